@@ -1,0 +1,56 @@
+"""Install uav-traj: the uav_synth and uav_predict Python packages and their ROS 2 entry points.
+
+One distribution serves two ROS 2 package names: both are registered in the ament index and
+every ``ros2 run`` target is installed as ``lib/<package>/<executable>`` through data_files,
+because ``pip install .`` ignores setup.cfg's script dir.
+"""
+
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+ROOT = Path(__file__).parent
+ROS_PACKAGES = ('uav_synth', 'uav_predict')
+
+
+def _files(folder: str, pattern: str = '*') -> list[str]:
+    return sorted(str(p) for p in (ROOT / folder).glob(pattern) if p.is_file())
+
+
+def _data_files() -> list[tuple[str, list[str]]]:
+    files: list[tuple[str, list[str]]] = []
+    for package in ROS_PACKAGES:
+        files.append(('share/ament_index/resource_index/packages', [f'resource/{package}']))
+        files.append((f'share/{package}', ['package.xml']))
+        files.append((f'share/{package}/launch', _files('launch_scripts', '*.launch.py')))
+        files.append((f'share/{package}/config', _files('config', '*.yaml')))
+        executables = _files(f'ros_executables/{package}')
+        if executables:
+            files.append((f'lib/{package}', executables))
+    return [(target, [str(Path(f).relative_to(ROOT)) if Path(f).is_absolute() else f
+                      for f in sources]) for target, sources in files if sources]
+
+
+setup(
+    name='uav_traj',
+    version='0.1.0',
+    description='Synthetic UAV trajectories and online UAV motion prediction in image space',
+    packages=find_packages(include=['uav_synth', 'uav_synth.*', 'uav_predict', 'uav_predict.*']),
+    package_data={
+        'uav_synth': ['py.typed', 'presets/*.yaml'],
+        'uav_predict': ['py.typed', 'models/*/*'],
+    },
+    data_files=_data_files(),
+    python_requires='>=3.11',
+    install_requires=['numpy', 'scipy', 'qpsolvers', 'torch', 'filterpy', 'rosbags', 'pyyaml',
+                      'matplotlib', 'tqdm'],
+    zip_safe=False,
+    maintainer='uav-traj team',
+    license='MIT',
+    entry_points={
+        'console_scripts': [
+            'uav-synth = uav_synth.cli:main',
+            'uav-predict = uav_predict.cli:main',
+        ],
+    },
+)

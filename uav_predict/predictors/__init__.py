@@ -1,0 +1,1 @@
+"""Predictors: every model behind one interface (see :mod:`uav_predict.predictors.base`)."""

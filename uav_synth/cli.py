@@ -1,0 +1,64 @@
+"""The ``uav-synth`` command line: one subcommand per module, each with its own arguments.
+
+Every subcommand module offers ``configure_parser(parser)`` and ``run(args) -> int``; this
+file only dispatches, and turns the package's own errors into one clear line and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from uav_synth.errors import UavSynthError
+
+SUBCOMMANDS = {
+    'generate': ('uav_synth.generate_cli', 'generate a synthetic trajectory dataset'),
+    'export-bag': ('uav_synth.bag_export', 'write a dataset as a rosbag2 (mcap)'),
+    'plot': ('uav_synth.plotting', 'draw 3D and image-space pictures of a dataset'),
+    'flight-report': ('uav_synth.flight.report', 'tracking error of PD-controlled flights'),
+}
+
+
+def build_parser(subcommands: dict[str, tuple[str, str]], prog: str) -> argparse.ArgumentParser:
+    """An argparse parser with one subparser per importable subcommand module."""
+    parser = argparse.ArgumentParser(prog=prog)
+    parser.add_argument('-v', '--verbose', action='store_true', help='debug logging')
+    sub = parser.add_subparsers(dest='command', required=True)
+    for name, (module_name, help_text) in subcommands.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not module_name.startswith(exc.name):
+                raise
+            continue  # a subcommand whose module is not built yet
+        subparser = sub.add_parser(name, help=help_text, description=help_text)
+        module.configure_parser(subparser)
+        subparser.set_defaults(_run=module.run)
+    return parser
+
+
+def dispatch(argv: Sequence[str] | None, subcommands: dict[str, tuple[str, str]], prog: str,
+             errors: tuple[type[BaseException], ...]) -> int:
+    """Parse ``argv``, run the chosen subcommand, report expected errors in one line."""
+    args = build_parser(subcommands, prog).parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format='%(levelname)s %(name)s: %(message)s')
+    try:
+        return int(args._run(args) or 0)
+    except errors as exc:
+        print(f'{prog} {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'{prog} {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return dispatch(argv, SUBCOMMANDS, 'uav-synth', (UavSynthError,))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
