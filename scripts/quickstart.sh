@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The main job on defaults: set up .venv, generate a synthetic dataset and draw it, run the
+# predictor node graph on a committed sample bag of real Anti-UAV annotations with the default
+# model, and print the FDE table. Outputs go to out/ (or $UAV_TRAJ_OUT).
+#   TRAIN=1 bash scripts/quickstart.sh   also trains a model on the generated data and uses it.
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$root"
+bash scripts/setup.sh
+out=${UAV_TRAJ_OUT:-out}
+bin=.venv/bin
+mkdir -p "$out"
+
+echo "== 1/4 generate 1000 synthetic trajectories"
+"$bin/uav-synth" generate --count 1000 --seed 0 --out "$out/synth" --overwrite
+echo "== 2/4 draw them"
+"$bin/uav-synth" plot "$out/synth" --out "$out/synth_plots"
+
+model_args=()
+if [ "${TRAIN:-0}" = 1 ]; then
+  echo "== 3/4 train the LSTM-MDN on them"
+  "$bin/uav-predict" train --data "$out/synth" --out "$out/model"
+  model_args=(--model "$out/model")
+else
+  echo "== 3/4 use the committed default model (TRAIN=1 trains one)"
+fi
+
+echo "== 4/4 replay a sample bag through the live predictor and score it"
+"$bin/uav-launch" evaluate --bag bags/anti_uav410_val_sample.mcap --out "$out/live_eval" \
+  "${model_args[@]}"
+cat "$out/live_eval/metrics.md"

@@ -1,0 +1,161 @@
+"""Input augmentation for synthetic training windows: label noise and label artefacts.
+
+Synthetic tracks are perfect; real annotations (box centres) are not. Two recipes, both
+configurable and seeded with an explicit ``numpy.random.Generator``, vectorised over windows:
+
+* the paper's white Gaussian noise (``noise_sigma_px = (1.5, 1.5)``);
+* the label-artefact recipe of /work/shared/SIM2REAL.md (the default here, its best measured
+  setting): per-window noise sigma log-uniform in 0.2-3 px; a fraction (30%) of windows
+  replaced by linear interpolation between key frames every 3-10 frames (annotation tools
+  interpolate between key frames); a fraction (20%) with a spike (one frame) or a persistent
+  step of 5-80 px (a box that jumps to another object, or a re-drawn box).
+
+Everything is applied to the observed inputs only. The one documented exception: with
+``noise_on_targets`` the white noise (same per-window sigma) is also added to the future
+points, so that the predicted covariance includes the label noise the real targets carry.
+Interpolation and jumps never touch targets: they are artefacts to be robust to, not to
+predict.
+
+Order within a window: noise, then interpolation (interpolated frames of a real label track are
+smooth between noisy key frames), then the jump.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uav_synth.configuration import require
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Augmentation of observed windows.
+
+    Attributes:
+        enabled: Master switch (off = windows unchanged).
+        noise_sigma_px: ``(low, high)`` of the per-window white-noise sigma, drawn log-uniform;
+            equal bounds give a fixed sigma (the paper: 1.5 px); ``(0, 0)`` disables noise.
+        noise_on_targets: Also add the window's white noise to its future points.
+        interpolation_fraction: Fraction of windows replaced by linear interpolation between
+            key frames.
+        keyframe_interval: ``(low, high)`` frames between key frames (inclusive, uniform).
+        jump_fraction: Fraction of windows given a spike or a persistent step.
+        jump_px: ``(low, high)`` jump magnitude, pixels (uniform, random direction).
+        spike_probability: Probability that a jump is a one-frame spike rather than a step.
+    """
+
+    enabled: bool = True
+    noise_sigma_px: tuple[float, float] = (0.2, 3.0)
+    noise_on_targets: bool = False
+    interpolation_fraction: float = 0.3
+    keyframe_interval: tuple[int, int] = (3, 10)
+    jump_fraction: float = 0.2
+    jump_px: tuple[float, float] = (5.0, 80.0)
+    spike_probability: float = 0.5
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.enabled, bool), 'enabled', self.enabled, 'true or false')
+        require(isinstance(self.noise_on_targets, bool), 'noise_on_targets',
+                self.noise_on_targets, 'true or false')
+        for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px'):
+            pair = getattr(self, name)
+            require(isinstance(pair, tuple) and len(pair) == 2
+                    and all(np.isfinite(v) for v in pair), name, pair, 'a pair (low, high)')
+        low, high = self.noise_sigma_px
+        require((low == high == 0) or (0 < low <= high), 'noise_sigma_px', self.noise_sigma_px,
+                '(0, 0) or 0 < low <= high (log-uniform needs positive bounds)')
+        low_k, high_k = self.keyframe_interval
+        require(all(isinstance(v, int) for v in self.keyframe_interval) and 2 <= low_k <= high_k,
+                'keyframe_interval', self.keyframe_interval, 'integers 2 <= low <= high')
+        require(0 <= self.jump_px[0] <= self.jump_px[1], 'jump_px', self.jump_px,
+                '0 <= low <= high')
+        for name in ('interpolation_fraction', 'jump_fraction', 'spike_probability'):
+            value = getattr(self, name)
+            require(0.0 <= value <= 1.0, name, value, 'a fraction in [0, 1]')
+
+
+def _noise_sigma(rng: np.random.Generator, count: int, config: AugmentConfig) -> np.ndarray:
+    """``[W]`` per-window sigma, pixels, log-uniform between the bounds."""
+    low, high = config.noise_sigma_px
+    if high == 0:
+        return np.zeros(count)
+    return np.exp(rng.uniform(np.log(low), np.log(high), size=count))
+
+
+def interpolate_keyframes(observed_px: np.ndarray, keyframe: np.ndarray) -> np.ndarray:
+    """Replace every non-key frame by linear interpolation between its neighbouring key frames.
+
+    Args:
+        observed_px: ``[W, T, 2]`` pixels.
+        keyframe: ``[W, T]`` bool; the first and last frame of each window must be key frames
+            (so every frame has a key frame on both sides).
+
+    Returns:
+        ``[W, T, 2]``; key frames unchanged.
+    """
+    W, T, _ = observed_px.shape
+    t = np.arange(T)
+    previous = np.maximum.accumulate(np.where(keyframe, t, 0), axis=1)  # [W, T]
+    following = np.minimum.accumulate(np.where(keyframe, t, T - 1)[:, ::-1], axis=1)[:, ::-1]
+    span = np.maximum(following - previous, 1)
+    fraction = ((t - previous) / span)[..., None]  # [W, T, 1]
+    rows = np.arange(W)[:, None]
+    start = observed_px[rows, previous]  # [W, T, 2]
+    end = observed_px[rows, following]
+    return start + fraction * (end - start)
+
+
+def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.random.Generator,
+                    config: AugmentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Augmented copies of training windows.
+
+    Args:
+        observed_px: ``[W, T, 2]`` observed positions, pixels.
+        future_px: ``[W, N, 2]`` future positions, pixels (changed only by
+            ``noise_on_targets``).
+        rng: The random stream; the same state gives the same result.
+        config: What to apply.
+
+    Returns:
+        ``(observed_px [W, T, 2], future_px [W, N, 2])``, new arrays.
+    """
+    observed = np.array(observed_px, dtype=float, copy=True)
+    future = np.array(future_px, dtype=float, copy=True)
+    if not config.enabled or observed.shape[0] == 0:
+        return observed, future
+    W, T, _ = observed.shape
+    # Draw every random quantity for every window, whether used or not, so that one
+    # option's setting does not shift the random stream of the others.
+    sigma = _noise_sigma(rng, W, config)  # [W] px
+    noise_observed = rng.standard_normal((W, T, 2))
+    noise_future = rng.standard_normal(future.shape)
+    interpolate = rng.random(W) < config.interpolation_fraction
+    interval = rng.integers(config.keyframe_interval[0], config.keyframe_interval[1] + 1, W)
+    phase = rng.integers(0, np.iinfo(np.int64).max, W) % interval
+    jump = rng.random(W) < config.jump_fraction
+    magnitude = rng.uniform(config.jump_px[0], config.jump_px[1], W)
+    angle = rng.uniform(0.0, 2.0 * np.pi, W)
+    onset = rng.integers(1, T, W)  # the first frame that jumps (never the first one)
+    spike = rng.random(W) < config.spike_probability
+
+    observed += sigma[:, None, None] * noise_observed
+    if config.noise_on_targets:
+        future += sigma[:, None, None] * noise_future
+
+    if interpolate.any():
+        t = np.arange(T)
+        keyframe = (t[None, :] - phase[:, None]) % interval[:, None] == 0  # [W, T]
+        keyframe[:, 0] = keyframe[:, -1] = True
+        selected = np.flatnonzero(interpolate)
+        observed[selected] = interpolate_keyframes(observed[selected], keyframe[selected])
+
+    if jump.any():
+        offset = magnitude[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)  # [W, 2]
+        t = np.arange(T)
+        affected = np.where(spike[:, None], t[None, :] == onset[:, None],
+                            t[None, :] >= onset[:, None])  # [W, T]
+        affected &= jump[:, None]
+        observed += affected[..., None] * offset[:, None, :]
+    return observed, future

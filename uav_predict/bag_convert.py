@@ -1,0 +1,331 @@
+"""Anti-UAV annotations to rosbag2 (mcap): the ``uav-predict convert-anti-uav`` subcommand.
+
+Pure core (no rclpy): messages are built and CDR-serialised with the rosbags Jazzy typestore, so
+the bags play with a stock ``ros2 bag play`` and with the project's own evaluator node.
+
+Bag layout (see also bags/README.md):
+
+- ``/uav/observation`` ``geometry_msgs/msg/PointStamped``: one message per annotated frame,
+  box centre ``(u, v)`` px in ``point.x, point.y`` (``z = 0``), ``header.frame_id`` the camera
+  optical frame. Frame ``i`` of a sequence is stamped ``t0 + i / fps``; an absent frame is
+  published as NaN so the timing stays visible.
+- ``/camera/camera_info`` ``sensor_msgs/msg/CameraInfo``: once at the start of every sequence
+  (transient-local, like a latched topic). Only width and height are real (IR 640x512, EO
+  1920x1080); focal length and principal point are the nominal presets of
+  :mod:`uav_synth.camera` and the distortion is zero: Anti-UAV publishes no calibration.
+- ``/uav/sequence`` ``std_msgs/msg/String``: the sequence name, logged at the first frame of
+  every sequence, so a consumer can cut windows per sequence.
+- bag metadata ``custom_data['uav_traj.sequences']``: the same as JSON (name, source file,
+  first stamp, frame count, fps, sensor, image size).
+
+Several sequences in one bag follow each other on one timeline; each is closed by an extra NaN
+frame and a time gap (``gap_s``) so the predictor's tracks end between sequences.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
+from rosbags.typesys import Stores, get_typestore
+from tqdm import tqdm
+
+from uav_predict.errors import AnnotationError, BagError
+from uav_synth.configuration import require
+from uav_synth.files import atomic_directory
+
+LOG = logging.getLogger(__name__)
+
+OBSERVATION_TOPIC = '/uav/observation'
+CAMERA_INFO_TOPIC = '/camera/camera_info'
+SEQUENCE_TOPIC = '/uav/sequence'
+OBSERVATION_TYPE = 'geometry_msgs/msg/PointStamped'
+CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
+SEQUENCE_TYPE = 'std_msgs/msg/String'
+#: Key of the sequence table in the bag metadata's ``custom_data``.
+SEQUENCES_KEY = 'uav_traj.sequences'
+SENSORS = ('ir', 'eo', 'auto')
+#: Image size (w, h) px of each Anti-UAV sensor.
+SENSOR_SIZES_PX = {'ir': (640, 512), 'eo': (1920, 1080)}
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+_INFINITE = QosTime(0, 0)
+
+
+def _qos(*, depth: int, durability: QosDurability) -> Qos:
+    """A reliable keep-last profile (what a live publisher of this topic would offer).
+
+    Reliable rather than the sensor-data best-effort: a reliable offer matches both reliable
+    and best-effort subscribers, and a replay must not silently drop observations.
+    """
+    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, _INFINITE,
+               _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
+
+
+OBSERVATION_QOS = _qos(depth=10, durability=QosDurability.VOLATILE)
+LATCHED_QOS = _qos(depth=1, durability=QosDurability.TRANSIENT_LOCAL)
+
+
+@dataclass(frozen=True)
+class ConvertConfig:
+    """How annotations become a bag.
+
+    Attributes:
+        fps: Frame rate of the recordings, Hz (Anti-UAV does not state one; 25 is reported).
+        sensor: ``ir`` or ``eo`` keeps only sequences of that image size; ``auto`` takes each
+            sequence's sensor from its image size.
+        frame_id: ``header.frame_id`` of observations and camera info (camera optical frame).
+        start_time_s: Stamp of the first frame of the first sequence, seconds since the epoch
+            (fixed, so a conversion is reproducible byte for byte).
+        gap_s: Time between the closing NaN of one sequence and the next sequence's first
+            frame; longer than any sensible track-gap parameter of the predictor.
+    """
+
+    fps: float = 25.0
+    sensor: str = 'auto'
+    frame_id: str = 'camera_optical_frame'
+    start_time_s: float = 1_600_000_000.0
+    gap_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        require(math.isfinite(self.fps) and self.fps > 0, 'fps', self.fps, 'a positive number')
+        require(self.sensor in SENSORS, 'sensor', self.sensor, f'one of {SENSORS}')
+        require(bool(self.frame_id), 'frame_id', self.frame_id, 'a non-empty string')
+        require(math.isfinite(self.start_time_s) and self.start_time_s >= 0, 'start_time_s',
+                self.start_time_s, 'a non-negative number of seconds')
+        require(math.isfinite(self.gap_s) and self.gap_s > 0, 'gap_s', self.gap_s,
+                'a positive number of seconds')
+
+
+@dataclass(frozen=True)
+class SequenceEntry:
+    """Where one sequence sits in a bag (the rows of ``custom_data['uav_traj.sequences']``)."""
+
+    name: str
+    source: str
+    start_ns: int
+    frames: int
+    fps: float
+    sensor: str
+    width_px: int
+    height_px: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def sensor_of(image_size_px: tuple[int, int], *, source: Path | str) -> str:
+    """``ir`` or ``eo`` from an image size (w, h).
+
+    Raises:
+        AnnotationError: For a size that is neither Anti-UAV sensor.
+    """
+    size = (int(image_size_px[0]), int(image_size_px[1]))
+    for sensor, known in SENSOR_SIZES_PX.items():
+        if size == known:
+            return sensor
+    msg = (f'{source}: image size {size[0]}x{size[1]} is neither the Anti-UAV IR (640x512) '
+           'nor the EO (1920x1080) camera')
+    raise AnnotationError(msg)
+
+
+def _stamp(ns: int) -> Any:
+    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _header(ns: int, frame_id: str) -> Any:
+    return TYPESTORE.types['std_msgs/msg/Header'](stamp=_stamp(ns), frame_id=frame_id)
+
+
+def observation_cdr(stamp_ns: int, uv_px: np.ndarray, frame_id: str) -> bytes:
+    """A serialised PointStamped: ``(u, v)`` px in x, y (NaN when absent), z = 0."""
+    Point = TYPESTORE.types['geometry_msgs/msg/Point']
+    msg = TYPESTORE.types[OBSERVATION_TYPE](
+        header=_header(stamp_ns, frame_id),
+        point=Point(x=float(uv_px[0]), y=float(uv_px[1]), z=0.0))
+    return bytes(TYPESTORE.serialize_cdr(msg, OBSERVATION_TYPE))
+
+
+def camera_info_cdr(stamp_ns: int, sensor: str, frame_id: str) -> bytes:
+    """A serialised CameraInfo of the sensor's nominal intrinsics (only the size is real)."""
+    from uav_synth.camera import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS
+
+    intr = ANTI_UAV_IR_INTRINSICS if sensor == 'ir' else ANTI_UAV_EO_INTRINSICS
+    K = np.array([intr.fx_px, 0.0, intr.cx_px, 0.0, intr.fy_px, intr.cy_px, 0.0, 0.0, 1.0])
+    P = np.array([intr.fx_px, 0.0, intr.cx_px, 0.0, 0.0, intr.fy_px, intr.cy_px, 0.0,
+                  0.0, 0.0, 1.0, 0.0])
+    Roi = TYPESTORE.types['sensor_msgs/msg/RegionOfInterest']
+    msg = TYPESTORE.types[CAMERA_INFO_TYPE](
+        header=_header(stamp_ns, frame_id), height=int(intr.height_px), width=int(intr.width_px),
+        distortion_model='plumb_bob', d=np.zeros(5), k=K, r=np.eye(3).ravel(), p=P,
+        binning_x=0, binning_y=0,
+        roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+    return bytes(TYPESTORE.serialize_cdr(msg, CAMERA_INFO_TYPE))
+
+
+def sequence_cdr(name: str) -> bytes:
+    """A serialised std_msgs/String carrying a sequence name."""
+    msg = TYPESTORE.types[SEQUENCE_TYPE](data=name)
+    return bytes(TYPESTORE.serialize_cdr(msg, SEQUENCE_TYPE))
+
+
+def _select(sequences: Sequence[Any], sensor: str, source: Path) -> list[tuple[Any, str]]:
+    """The sequences to convert, each with its sensor."""
+    chosen = []
+    for seq in sequences:
+        seq_sensor = sensor_of(seq.image_size_px, source=getattr(seq, 'source', source))
+        if sensor in ('auto', seq_sensor):
+            chosen.append((seq, seq_sensor))
+    if not chosen:
+        msg = f'{source}: no annotated sequence for sensor {sensor!r}'
+        raise AnnotationError(msg)
+    return chosen
+
+
+def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, *,
+              overwrite: bool = False, progress: bool = False) -> list[SequenceEntry]:
+    """Write ``sequences`` (AnnotatedSequence-like) one after another into one mcap bag.
+
+    Args:
+        out: The bag folder to create (atomically: a partial bag never appears under it).
+        sequences: Objects with ``name``, ``centers_px [F, 2] px`` (NaN where absent),
+            ``image_size_px (w, h)`` and ``source``.
+        config: Frame rate, sensor choice, stamps.
+        overwrite: Replace an existing bag at ``out``.
+        progress: Show a tqdm bar over frames.
+
+    Returns:
+        Where each sequence sits in the bag.
+
+    Raises:
+        AnnotationError: Sequences of an unknown sensor, or none for the chosen one.
+        BagError: If the bag cannot be written.
+    """
+    out = Path(out)
+    chosen = _select(sequences, config.sensor, out)
+    period_ns = 1e9 / config.fps
+    entries: list[SequenceEntry] = []
+    start_ns = round(config.start_time_s * 1e9)
+    for seq, sensor in chosen:
+        frames = int(np.asarray(seq.centers_px).shape[0])
+        width, height = SENSOR_SIZES_PX[sensor]
+        entries.append(SequenceEntry(str(seq.name), str(getattr(seq, 'source', '')), start_ns,
+                                     frames, float(config.fps), sensor, width, height))
+        # The closing NaN sits one period after the last frame, then the gap.
+        start_ns += round(frames * period_ns) + round(config.gap_s * 1e9)
+    total = sum(e.frames + 1 for e in entries)
+    try:
+        with atomic_directory(out, overwrite=overwrite) as tmp:
+            inner = tmp / out.name  # rosbags creates the bag folder itself and names files by it
+            with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+                writer.set_custom_data(SEQUENCES_KEY,
+                                       json.dumps([e.as_dict() for e in entries]))
+                obs = writer.add_connection(OBSERVATION_TOPIC, OBSERVATION_TYPE,
+                                            typestore=TYPESTORE,
+                                            offered_qos_profiles=[OBSERVATION_QOS])
+                info = writer.add_connection(CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE,
+                                             typestore=TYPESTORE,
+                                             offered_qos_profiles=[LATCHED_QOS])
+                name = writer.add_connection(SEQUENCE_TOPIC, SEQUENCE_TYPE, typestore=TYPESTORE,
+                                             offered_qos_profiles=[LATCHED_QOS])
+                bar = tqdm(total=total, unit='frame', disable=not progress, desc=out.name)
+                nan = np.full(2, np.nan)
+                for (seq, _), entry in zip(chosen, entries, strict=True):
+                    writer.write(name, entry.start_ns, sequence_cdr(entry.name))
+                    writer.write(info, entry.start_ns,
+                                 camera_info_cdr(entry.start_ns, entry.sensor, config.frame_id))
+                    centers = np.asarray(seq.centers_px, dtype=float)  # [F, 2] px
+                    for i in range(entry.frames + 1):
+                        t_ns = entry.start_ns + round(i * period_ns)
+                        uv = centers[i] if i < entry.frames else nan
+                        writer.write(obs, t_ns, observation_cdr(t_ns, uv, config.frame_id))
+                    bar.update(entry.frames + 1)
+                bar.close()
+            for item in inner.iterdir():
+                os.replace(item, tmp / item.name)
+            inner.rmdir()
+    except WriterError as exc:
+        msg = f'cannot write bag {out}: {exc}'
+        raise BagError(msg) from exc
+    LOG.info('wrote %s: %d sequence(s), %d observations', out, len(entries), total)
+    return entries
+
+
+def convert(source: Path | str, out: Path | str, config: ConvertConfig, *,
+            per_sequence: bool = False, overwrite: bool = False,
+            progress: bool = False) -> list[Path]:
+    """Convert an annotation file or folder to one bag, or to one bag per sequence.
+
+    Args:
+        source: An Anti-UAV ``.txt`` / ``.json`` annotation file or a folder of them.
+        out: The bag folder; with ``per_sequence`` the folder that receives one bag per
+            sequence, named after it.
+        config: See :class:`ConvertConfig`.
+        per_sequence: One bag per sequence instead of one for all.
+        overwrite: Replace existing bags.
+        progress: Show progress bars.
+
+    Returns:
+        The bags written.
+    """
+    from uav_predict.annotations import read_annotations
+
+    source = Path(source)
+    out = Path(out)
+    sequences = list(read_annotations(source))
+    if not sequences:
+        msg = f'{source}: no annotation files found'
+        raise AnnotationError(msg)
+    if not per_sequence:
+        write_bag(out, sequences, config, overwrite=overwrite, progress=progress)
+        return [out]
+    chosen = _select(sequences, config.sensor, source)
+    bags = []
+    for seq, _ in tqdm(chosen, unit='bag', disable=not progress or len(chosen) < 2):
+        bag = out / str(seq.name).replace('/', '_')
+        write_bag(bag, [seq], config, overwrite=overwrite)
+        bags.append(bag)
+    return bags
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('source', type=Path, help='Anti-UAV annotation file (txt/json) or folder')
+    parser.add_argument('--out', type=Path, required=True,
+                        help='bag folder to write (with --per-sequence: folder of bags)')
+    parser.add_argument('--fps', type=float, default=ConvertConfig.fps,
+                        help='frame rate for the stamps, Hz (default %(default)s)')
+    parser.add_argument('--per-sequence', action='store_true', help='one bag per sequence')
+    parser.add_argument('--sensor', choices=SENSORS, default=ConvertConfig.sensor,
+                        help='keep only IR (640x512) or EO (1920x1080) sequences')
+    parser.add_argument('--frame-id', default=ConvertConfig.frame_id,
+                        help='header.frame_id of the observations (default %(default)s)')
+    parser.add_argument('--overwrite', action='store_true', help='replace existing bags')
+
+
+def run(args: argparse.Namespace) -> int:
+    config = ConvertConfig(fps=args.fps, sensor=args.sensor, frame_id=args.frame_id)
+    bags = convert(args.source, args.out, config, per_sequence=args.per_sequence,
+                   overwrite=args.overwrite, progress=True)
+    for bag in bags:
+        print(bag)
+    return 0

@@ -1,0 +1,136 @@
+"""RNN-MDN checkpoints: a ``state_dict`` plus the configuration, as plain data.
+
+A checkpoint is untrusted input: it is read with ``torch.load(weights_only=True)`` (tensors,
+plain containers and numbers only, no pickled objects) and checked before use. Layout of the
+saved dict::
+
+    format: 'uav_predict.rnn_mdn'     # tells our checkpoints from any other .pt file
+    version: 1
+    model_config: {...}               # ModelConfig as a plain dict
+    state_dict: {...}                 # MdnLstm.state_dict()
+    ... anything else the caller adds (training state of last.pt: optimizer, scheduler,
+        epoch, RNG states, history)
+
+Every failure (missing, truncated, corrupt, foreign, mismatched) raises
+:class:`uav_predict.errors.CheckpointError` naming the file and the problem. Files are written
+atomically (:func:`uav_synth.files.atomic_write_bytes`), so a crash mid-save leaves the
+previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from uav_predict.errors import CheckpointError
+from uav_predict.model import MdnLstm, ModelConfig
+from uav_synth.configuration import from_mapping, to_mapping
+from uav_synth.errors import ConfigError
+from uav_synth.files import atomic_write_bytes
+
+FORMAT = 'uav_predict.rnn_mdn'
+VERSION = 1
+
+
+def save_checkpoint(path: str | Path, model: MdnLstm, **extra: Any) -> Path:
+    """Write ``model`` (weights + config) and ``extra`` plain data to ``path`` atomically.
+
+    Args:
+        path: Destination file (``.pt``).
+        model: The network; its ``config`` is stored as a plain dict.
+        **extra: Further entries (tensors, plain containers, numbers, strings).
+    """
+    payload = {'format': FORMAT, 'version': VERSION, 'model_config': to_mapping(model.config),
+               'state_dict': model.state_dict(), **extra}
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checked contents of a checkpoint file (weights not yet loaded into a model).
+
+    Raises:
+        CheckpointError: If the file is missing, unreadable, truncated or corrupt, or not a
+            uav_predict RNN-MDN checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        msg = f'checkpoint {path} does not exist or is not a file'
+        raise CheckpointError(msg)
+    try:
+        data = torch.load(path, map_location='cpu', weights_only=True)
+    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile,
+            pickle.UnpicklingError, KeyError, AttributeError, TypeError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = (f'checkpoint {path} is truncated, corrupt or not a safe torch file '
+               f'(torch.load(weights_only=True) failed: {detail})')
+        raise CheckpointError(msg) from exc
+    if not isinstance(data, Mapping) or data.get('format') != FORMAT:
+        if isinstance(data, Mapping) and data and all(isinstance(v, torch.Tensor)
+                                                      for v in data.values()):
+            what = f'a bare state_dict with keys {", ".join(list(data)[:4])}, ...'
+        else:
+            what = f'a {type(data).__name__} without format={FORMAT!r}'
+        msg = f'checkpoint {path} is not a uav_predict RNN-MDN checkpoint: it holds {what}'
+        raise CheckpointError(msg)
+    if data.get('version') != VERSION:
+        msg = (f'checkpoint {path} has format version {data.get("version")!r}; '
+               f'this code reads version {VERSION}')
+        raise CheckpointError(msg)
+    for key, kind in (('model_config', Mapping), ('state_dict', Mapping)):
+        if not isinstance(data.get(key), kind):
+            msg = f'checkpoint {path} lacks a {key!r} mapping'
+            raise CheckpointError(msg)
+    return dict(data)
+
+
+def model_from_checkpoint(data: Mapping[str, Any], path: str | Path) -> MdnLstm:
+    """Build the model described by checked checkpoint contents and load its weights.
+
+    Raises:
+        CheckpointError: If the stored config is invalid or does not match the weights.
+    """
+    try:
+        config = from_mapping(ModelConfig, data['model_config'])
+    except ConfigError as exc:
+        msg = f'checkpoint {path} has an invalid model config: {exc}'
+        raise CheckpointError(msg) from exc
+    model = MdnLstm(config)
+    state = data['state_dict']
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    wrong_shape = sorted(k for k in set(expected) & set(state)
+                         if not isinstance(state[k], torch.Tensor)
+                         or state[k].shape != expected[k].shape)
+    if missing or unexpected or wrong_shape:
+        parts = []
+        if missing:
+            parts.append(f'missing {", ".join(missing)}')
+        if unexpected:
+            parts.append(f'unexpected {", ".join(unexpected)}')
+        if wrong_shape:
+            parts.append('wrong shape ' + ', '.join(
+                f'{k} {tuple(getattr(state[k], "shape", ()))} != {tuple(expected[k].shape)}'
+                for k in wrong_shape))
+        msg = (f'checkpoint {path}: weights do not match its model config '
+               f'({"; ".join(parts)})')
+        raise CheckpointError(msg)
+    if not all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point()):
+        msg = f'checkpoint {path} contains non-finite weights'
+        raise CheckpointError(msg)
+    model.load_state_dict(state)
+    model.eval()
+    return model
+
+
+def load_model(path: str | Path) -> MdnLstm:
+    """Read and check a checkpoint file, return the model in eval mode."""
+    return model_from_checkpoint(read_checkpoint(path), path)

@@ -1,0 +1,220 @@
+"""Trajectory-prediction metrics, pure numpy, computed from predictions and ground truth only.
+
+Definitions (per window; ``h`` is the horizon in frames after the last observation):
+
+- **FDE@h**: Euclidean distance, pixels, between the point forecast (the mixture mean) at
+  future step ``h`` and the true position; reported as mean, standard deviation (population,
+  ``ddof=0``, the paper's sigma_FDE) and median over windows.
+- **ADE@h**: mean Euclidean distance over future steps ``1..h``; mean over windows.
+- **NLL@h**: ``-log p(true point at step h)`` under the predicted Gaussian mixture, nats,
+  evaluated with a log-sum-exp over components (no density floor); mean over windows.
+- **Coverage@h**: fraction of windows whose true point lies inside the 1-sigma / 2-sigma
+  ellipse of the moment-matched Gaussian (the mixture's mean and total covariance), i.e. with
+  squared Mahalanobis distance ``d^2 <= chi2.ppf(0.6827, 2) = 2.2957`` and
+  ``d^2 <= chi2.ppf(0.9545, 2) = 6.1801``: the 2-D regions holding the same probability as
+  +-1 and +-2 sigma in one dimension. A calibrated model covers 68.27 % and 95.45 %.
+
+:func:`score_predictions` is the one place these are computed; the offline evaluation and
+the live ROS evaluator both call it with ``(Prediction, future_px, clean)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import astuple, dataclass, fields
+
+import numpy as np
+from scipy.stats import chi2
+
+from uav_predict.errors import EvaluationError
+from uav_predict.predictors.base import Prediction
+
+COVERAGE_PROBABILITIES = (0.6827, 0.9545)
+"""Probability mass of +-1 and +-2 sigma of a 1-D Gaussian, used for the 2-D ellipses."""
+D2_1SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[0], 2))
+"""Squared Mahalanobis radius of the 2-D region holding 68.27 % (2.2957)."""
+D2_2SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[1], 2))
+"""Squared Mahalanobis radius of the 2-D region holding 95.45 % (6.1801)."""
+
+SUBSETS = ('all', 'clean')
+
+
+@dataclass(frozen=True)
+class MetricRow:
+    """One line of ``metrics.csv``: one model, subset and horizon.
+
+    Attributes:
+        model: Predictor name.
+        subset: ``all`` or ``clean``.
+        horizon: Future step scored, frames.
+        fde_mean: Mean FDE, pixels.
+        fde_std: Standard deviation of the FDE (ddof=0), pixels.
+        fde_median: Median FDE, pixels.
+        ade_mean: Mean ADE over steps 1..horizon, pixels.
+        nll_mean: Mean negative log-likelihood of the true point at ``horizon``, nats.
+        coverage_1sigma: Fraction of true points inside the 68.27 % ellipse.
+        coverage_2sigma: Fraction of true points inside the 95.45 % ellipse.
+        windows: Number of windows in the subset.
+    """
+
+    model: str
+    subset: str
+    horizon: int
+    fde_mean: float
+    fde_std: float
+    fde_median: float
+    ade_mean: float
+    nll_mean: float
+    coverage_1sigma: float
+    coverage_2sigma: float
+    windows: int
+
+    def as_tuple(self) -> tuple[object, ...]:
+        return astuple(self)
+
+
+METRIC_COLUMNS = tuple(f.name for f in fields(MetricRow))
+"""The ``metrics.csv`` header, in order."""
+
+
+def displacement_errors(point_px: np.ndarray, future_px: np.ndarray) -> np.ndarray:
+    """``[W, N]`` Euclidean errors, pixels, of ``[W, N, 2]`` forecasts against the truth."""
+    return np.linalg.norm(point_px - future_px, axis=-1)
+
+
+def _inverse_and_logdet(cov_px2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form inverse and log-determinant of ``[..., 2, 2]`` covariances."""
+    a, b, c = cov_px2[..., 0, 0], 0.5 * (cov_px2[..., 0, 1] + cov_px2[..., 1, 0]), \
+        cov_px2[..., 1, 1]
+    det = a * c - b * b
+    if not np.all((det > 0) & (a > 0)):
+        msg = 'a predicted covariance is not positive definite'
+        raise EvaluationError(msg)
+    inverse = np.stack([np.stack([c, -b], -1), np.stack([-b, a], -1)], -2) / det[..., None, None]
+    return inverse, np.log(det)
+
+
+def mahalanobis_sq(mean_px: np.ndarray, cov_px2: np.ndarray, point_px: np.ndarray) -> np.ndarray:
+    """``[...]`` squared Mahalanobis distance of ``[..., 2]`` points under ``N(mean, cov)``."""
+    inverse, _ = _inverse_and_logdet(cov_px2)
+    diff = point_px - mean_px
+    return np.einsum('...i,...ij,...j->...', diff, inverse, diff)
+
+
+def gaussian_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray,
+                      point_px: np.ndarray) -> np.ndarray:
+    """``[...]`` log density of ``[..., 2]`` points under 2-D Gaussians, log(1/px^2)."""
+    inverse, logdet = _inverse_and_logdet(cov_px2)
+    diff = point_px - mean_px
+    d2 = np.einsum('...i,...ij,...j->...', diff, inverse, diff)
+    return -math.log(2.0 * math.pi) - 0.5 * logdet - 0.5 * d2
+
+
+def mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
+                     point_px: np.ndarray) -> np.ndarray:
+    """``[...]`` log density of points under Gaussian mixtures, with a stable log-sum-exp.
+
+    Args:
+        mean_px: ``[..., K, 2]`` component means.
+        cov_px2: ``[..., K, 2, 2]`` component covariances.
+        weight: ``[..., K]`` mixture weights (summing to 1; zero weights allowed).
+        point_px: ``[..., 2]`` evaluation points.
+    """
+    component = gaussian_log_prob(mean_px, cov_px2, point_px[..., None, :])  # [..., K]
+    with np.errstate(divide='ignore'):
+        log_joint = np.log(weight) + component
+    peak = np.max(log_joint, axis=-1, keepdims=True)
+    return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
+
+
+def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.ndarray,
+           horizons: Sequence[int]) -> None:
+    W = prediction.batch
+    if future_px.ndim != 3 or future_px.shape[0] != W or future_px.shape[2] != 2:
+        msg = (f'{model}: future_px must be [W={W}, N, 2] to match the predictions, '
+               f'got {future_px.shape}')
+        raise EvaluationError(msg)
+    if clean.shape != (W,):
+        msg = f'{model}: clean mask must be [W={W}], got {clean.shape}'
+        raise EvaluationError(msg)
+    longest = max(horizons)
+    if prediction.horizon < longest or future_px.shape[1] < longest:
+        msg = (f'{model}: horizon {longest} needs {longest} predicted and true future steps, '
+               f'got {prediction.horizon} predicted and {future_px.shape[1]} true')
+        raise EvaluationError(msg)
+    for label, array in (('mean', prediction.mean_px), ('covariance', prediction.cov_px2),
+                         ('weight', prediction.weight)):
+        if not np.all(np.isfinite(array)):
+            msg = f'{model}: predictions contain non-finite {label} values'
+            raise EvaluationError(msg)
+    if not np.all(np.isfinite(future_px)):
+        msg = f'{model}: ground-truth future points contain NaN or inf'
+        raise EvaluationError(msg)
+
+
+def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
+                      clean: np.ndarray, horizons: Sequence[int] = (8, 10, 12)
+                      ) -> list[MetricRow]:
+    """Every metric of one model, on the ``all`` and ``clean`` subsets, at every horizon.
+
+    Args:
+        model: Name written to the ``model`` column.
+        prediction: ``W`` predictions of at least ``max(horizons)`` steps.
+        future_px: ``[W, N, 2]`` true future positions, pixels.
+        clean: ``[W]`` bool mask of the clean subset (see :func:`uav_predict.windows.clean_mask`).
+        horizons: Future steps to score, frames (1-based).
+
+    Returns:
+        One row per subset and horizon; a subset without windows yields no rows.
+
+    Raises:
+        EvaluationError: On zero windows, mismatched shapes, non-finite predictions or
+            covariances that are not positive definite.
+    """
+    future_px = np.asarray(future_px, dtype=float)
+    clean = np.asarray(clean, dtype=bool)
+    if prediction.batch == 0:
+        msg = f'{model}: nothing to score (zero windows)'
+        raise EvaluationError(msg)
+    _check(model, prediction, future_px, clean, horizons)
+    longest = max(horizons)
+    truth = future_px[:, :longest]  # [W, H, 2] px
+    errors = displacement_errors(prediction.point_px()[:, :longest], truth)  # [W, H] px
+    try:
+        log_prob = mixture_log_prob(prediction.mean_px[:, :longest],
+                                    prediction.cov_px2[:, :longest],
+                                    prediction.weight[:, :longest], truth)  # [W, H]
+        d2 = mahalanobis_sq(prediction.point_px()[:, :longest],
+                            prediction.moment_matched_cov_px2()[:, :longest], truth)
+    except EvaluationError as exc:
+        msg = f'{model}: {exc}'
+        raise EvaluationError(msg) from exc
+    rows: list[MetricRow] = []
+    for subset, mask in (('all', np.ones_like(clean)), ('clean', clean)):
+        count = int(mask.sum())
+        if count == 0:
+            continue
+        for h in horizons:
+            fde = errors[mask, h - 1]
+            rows.append(MetricRow(
+                model=model, subset=subset, horizon=int(h),
+                fde_mean=float(fde.mean()), fde_std=float(fde.std()),
+                fde_median=float(np.median(fde)),
+                ade_mean=float(errors[mask, :h].mean()),
+                nll_mean=float(-log_prob[mask, h - 1].mean()),
+                coverage_1sigma=float(np.mean(d2[mask, h - 1] <= D2_1SIGMA)),
+                coverage_2sigma=float(np.mean(d2[mask, h - 1] <= D2_2SIGMA)),
+                windows=count))
+    return rows
+
+
+def rows_to_csv(rows: Sequence[MetricRow]) -> str:
+    """``metrics.csv`` text: the header :data:`METRIC_COLUMNS`, then one line per row."""
+    lines = [','.join(METRIC_COLUMNS)]
+    for row in rows:
+        values = []
+        for value in row.as_tuple():
+            values.append(f'{value:.6g}' if isinstance(value, float) else str(value))
+        lines.append(','.join(values))
+    return '\n'.join(lines) + '\n'

@@ -1,0 +1,271 @@
+"""The LSTM mixture-density network (RNN-MDN) of Becker et al. 2021, as a torch module.
+
+Architecture (paper, section "Prediction model"): an embedding of each observed input
+(``Linear`` + ReLU, 64 wide), an LSTM encoder (hidden 64), and an MLP head on the last hidden
+state that gives, for each of the next ``N`` steps, the parameters of a 2D Gaussian mixture
+with ``K`` components and full covariance (``K = 1`` is the paper's model).
+
+Input representation, and why. Pixel speed depends on frame rate, focal length and distance,
+not on the image width, so absolute pixel coordinates (or a normalisation by the image size)
+do not transfer from the 1176x640 synthetic camera to 640x512 IR or 1920x1080 EO frames. The
+model therefore sees, for an observed window ``x [T, 2] px``:
+
+* ``scale = max(median_t |x[t+1] - x[t]|, scale_floor_px)``: a robust per-window scale, the
+  median step length. The median ignores a single spike or step in the window (a mean-speed
+  scale would blow up on it), and the floor keeps a hovering target from dividing by ~0.
+* features per observed step: the position relative to the last observation and the first
+  difference (zero for the first step), both divided by ``scale``: ``[T, 4]``.
+
+Predictions are made in the same frame (relative to the last observation, in units of
+``scale``) and mapped back to pixels: ``mean_px = last_px + scale * mean``,
+``scale_tril_px = scale * scale_tril`` (covariance times ``scale^2``). This makes the whole
+predictor exactly translation invariant and scale equivariant (for windows whose median step
+is above the floor), and the loss treats slow and fast windows alike.
+
+Optionally (``residual``, on by default) the network predicts a residual on a
+constant-velocity extrapolation of the window (a fixed linear map of the observed points,
+see :func:`cv_extrapolation_matrix`), so an untrained or unsure network defaults to the
+filter; /work/shared/SIM2REAL.md found this safe only together with the median-step scale.
+
+Covariance parametrisation: a lower-triangular Cholesky factor per component with diagonal
+``softplus(raw) + min_sigma`` and a free off-diagonal. ``min_sigma`` (default 0.01, in units
+of the window scale, i.e. 1% of a median step and at least 0.005 px) keeps the density finite on
+noise-free synthetic data; it is documented here because a hidden floor distorts the NLL.
+
+Output: a ``torch.distributions`` object with batch shape ``[B, N]`` and event shape ``[2]``:
+``MultivariateNormal(loc, scale_tril)`` for ``K = 1``, ``MixtureSameFamily`` over it for
+``K > 1``. The loss is ``-log_prob``; no density is written by hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.distributions import Categorical, Distribution, MixtureSameFamily, MultivariateNormal
+from torch.nn import functional
+
+from uav_synth.configuration import require
+
+BASELINES = ('least_squares', 'last_two', 'none')
+INPUT_FEATURES = 4  # relative position (2) + first difference (2), both in units of the scale
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Shape and input representation of the RNN-MDN.
+
+    Attributes:
+        observed: ``T``, observed points per window (the paper uses 8).
+        horizon: ``N``, future steps predicted.
+        components: ``K``, Gaussian mixture components per step (1 = the paper's model).
+        embedding_size: Width of the input embedding.
+        hidden_size: LSTM hidden state size.
+        head_size: Width of the MLP head's hidden layer.
+        residual: Predict a residual on the constant-velocity extrapolation ``baseline``.
+        baseline: ``least_squares`` (line fit over the window), ``last_two`` (last two points)
+            or ``none`` (mean relative to the last observation). Used when ``residual``.
+        scale_floor_px: Lower clip of the per-window median step, pixels.
+        min_sigma: Floor added to the Cholesky diagonal, in units of the window scale.
+    """
+
+    observed: int = 8
+    horizon: int = 12
+    components: int = 1
+    embedding_size: int = 64
+    hidden_size: int = 64
+    head_size: int = 64
+    residual: bool = True
+    baseline: str = 'least_squares'
+    scale_floor_px: float = 0.5
+    min_sigma: float = 0.01
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.observed, int) and self.observed >= 3, 'observed',
+                self.observed, 'an integer >= 3 (a median step needs at least two steps)')
+        require(isinstance(self.horizon, int) and self.horizon >= 1, 'horizon', self.horizon,
+                'an integer >= 1')
+        require(isinstance(self.components, int) and self.components >= 1, 'components',
+                self.components, 'an integer >= 1')
+        for name in ('embedding_size', 'hidden_size', 'head_size'):
+            value = getattr(self, name)
+            require(isinstance(value, int) and value >= 1, name, value, 'an integer >= 1')
+        require(isinstance(self.residual, bool), 'residual', self.residual, 'true or false')
+        require(self.baseline in BASELINES, 'baseline', self.baseline,
+                f'one of {", ".join(BASELINES)}')
+        require(np.isfinite(self.scale_floor_px) and self.scale_floor_px > 0, 'scale_floor_px',
+                self.scale_floor_px, 'a positive number of pixels')
+        require(np.isfinite(self.min_sigma) and self.min_sigma > 0, 'min_sigma', self.min_sigma,
+                'a positive number (units of the window scale)')
+
+
+def cv_extrapolation_matrix(observed: int, horizon: int, baseline: str) -> np.ndarray:
+    """``A [N, T]`` with ``extrapolation [N, 2] = A @ window [T, 2]``: a constant-velocity guess.
+
+    Both baselines are linear in the window with rows summing to 1, so they commute with
+    translation and scaling, which keeps the model's invariances exact.
+
+    Args:
+        observed: ``T``.
+        horizon: ``N``.
+        baseline: ``least_squares``: the least-squares line through all ``T`` points, evaluated
+            ``1..N`` steps after the last one (averages out label noise); ``last_two``:
+            ``x[T-1] + k (x[T-1] - x[T-2])``; ``none``: the last point repeated.
+    """
+    T, N = observed, horizon
+    A = np.zeros((N, T))
+    steps = np.arange(1, N + 1, dtype=float)
+    if baseline == 'least_squares':
+        t = np.arange(T, dtype=float)
+        design = np.stack([np.ones(T), t], axis=1)  # [T, 2]: intercept, velocity per frame
+        coefficients = np.linalg.pinv(design)  # [2, T]
+        query = np.stack([np.ones(N), T - 1 + steps], axis=1)  # [N, 2]
+        A = query @ coefficients
+    elif baseline == 'last_two':
+        A[:, -1] = 1.0 + steps
+        A[:, -2] = -steps
+    else:
+        A[:, -1] = 1.0
+    return A
+
+
+def window_scale(observed_px: torch.Tensor, floor_px: float) -> torch.Tensor:
+    """``[B]`` median step length of each window, clipped below at ``floor_px``.
+
+    Args:
+        observed_px: ``[B, T, 2]`` pixels.
+    """
+    steps = torch.linalg.vector_norm(observed_px[:, 1:] - observed_px[:, :-1], dim=-1)  # [B, T-1]
+    return steps.median(dim=1).values.clamp_min(floor_px)
+
+
+def encode_inputs(observed_px: torch.Tensor, floor_px: float
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The translation- and scale-free representation of observed windows.
+
+    Args:
+        observed_px: ``[B, T, 2]`` observed positions, pixels, oldest first.
+        floor_px: Lower clip of the window scale.
+
+    Returns:
+        ``features [B, T, 4]`` (relative position and first difference, units of the scale),
+        ``origin_px [B, 2]`` (the last observation) and ``scale_px [B]``.
+    """
+    origin = observed_px[:, -1]  # [B, 2] px
+    scale = window_scale(observed_px, floor_px)  # [B] px
+    relative = (observed_px - origin[:, None, :]) / scale[:, None, None]  # [B, T, 2]
+    steps = torch.zeros_like(relative)
+    steps[:, 1:] = relative[:, 1:] - relative[:, :-1]
+    return torch.cat([relative, steps], dim=-1), origin, scale
+
+
+def mixture_distribution(loc: torch.Tensor, scale_tril: torch.Tensor,
+                         logits: torch.Tensor) -> Distribution:
+    """A Gaussian mixture with batch shape ``[B, N]`` and event shape ``[2]``.
+
+    Args:
+        loc: ``[B, N, K, 2]`` component means.
+        scale_tril: ``[B, N, K, 2, 2]`` lower-triangular Cholesky factors.
+        logits: ``[B, N, K]`` unnormalised mixture weights.
+
+    Returns:
+        ``MultivariateNormal`` for ``K = 1``, else ``MixtureSameFamily``.
+    """
+    if loc.shape[2] == 1:
+        return MultivariateNormal(loc[:, :, 0], scale_tril=scale_tril[:, :, 0])
+    return MixtureSameFamily(Categorical(logits=logits),
+                             MultivariateNormal(loc, scale_tril=scale_tril))
+
+
+def mixture_parts(distribution: Distribution
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(loc [B, N, K, 2], scale_tril [B, N, K, 2, 2], weight [B, N, K])`` of a mixture."""
+    if isinstance(distribution, MixtureSameFamily):
+        component = distribution.component_distribution
+        assert isinstance(component, MultivariateNormal)
+        return (component.loc, component.scale_tril,
+                distribution.mixture_distribution.probs)
+    assert isinstance(distribution, MultivariateNormal)
+    loc = distribution.loc[:, :, None]
+    return loc, distribution.scale_tril[:, :, None], torch.ones_like(loc[..., 0])
+
+
+class MdnLstm(nn.Module):
+    """Embedding -> LSTM -> MLP head -> Gaussian mixture over the next ``N`` positions.
+
+    ``forward`` works in the scaled frame (see the module docstring); :meth:`predict_px`
+    maps back to pixels.
+    """
+
+    PARAMETERS_PER_COMPONENT = 6  # mean (2), Cholesky diagonal (2), off-diagonal (1), logit (1)
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.embedding = nn.Sequential(nn.Linear(INPUT_FEATURES, config.embedding_size),
+                                       nn.ReLU())
+        self.lstm = nn.LSTM(config.embedding_size, config.hidden_size, batch_first=True)
+        outputs = config.horizon * config.components * self.PARAMETERS_PER_COMPONENT
+        self.head = nn.Sequential(nn.Linear(config.hidden_size, config.head_size), nn.ReLU(),
+                                  nn.Linear(config.head_size, outputs))
+        # Small last layer: the untrained model predicts the baseline with a moderate spread.
+        with torch.no_grad():
+            self.head[-1].weight.mul_(0.1)
+            self.head[-1].bias.zero_()
+        baseline = config.baseline if config.residual else 'none'
+        A = cv_extrapolation_matrix(config.observed, config.horizon, baseline)
+        # Derived from the config, so not part of the state_dict.
+        self.register_buffer('extrapolation', torch.as_tensor(A, dtype=torch.float32),
+                             persistent=False)
+
+    def forward(self, features: torch.Tensor) -> Distribution:
+        """The predicted distribution in the scaled frame.
+
+        Args:
+            features: ``[B, T, 4]`` from :func:`encode_inputs`; ``T`` must equal
+                ``config.observed`` when ``residual`` is on (the baseline is a fixed map).
+
+        Returns:
+            Batch shape ``[B, N]``, event ``[2]``: future positions relative to the last
+            observation, in units of the window scale.
+        """
+        B = features.shape[0]
+        N, K = self.config.horizon, self.config.components
+        _, (h, _) = self.lstm(self.embedding(features))  # h: [1, B, H]
+        raw = self.head(h[-1]).view(B, N, K, self.PARAMETERS_PER_COMPONENT)
+        loc = raw[..., 0:2]  # [B, N, K, 2]
+        if self.config.residual:
+            baseline = torch.einsum('nt,btd->bnd', self.extrapolation, features[..., 0:2])
+            loc = loc + baseline[:, :, None, :]
+        diagonal = functional.softplus(raw[..., 2:4]) + self.config.min_sigma  # [B, N, K, 2]
+        scale_tril = torch.diag_embed(diagonal)  # [B, N, K, 2, 2]
+        scale_tril = scale_tril + functional.pad(raw[..., 4:5, None], (0, 1, 1, 0))
+        return mixture_distribution(loc, scale_tril, raw[..., 5])
+
+    def predict_px(self, observed_px: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Mixture parameters in pixels.
+
+        Args:
+            observed_px: ``[B, T, 2]`` observed positions, pixels (``T = config.observed``).
+
+        Returns:
+            ``loc_px [B, N, K, 2]``, ``scale_tril_px [B, N, K, 2, 2]``, ``weight [B, N, K]``.
+        """
+        features, origin, scale = encode_inputs(observed_px, self.config.scale_floor_px)
+        loc, scale_tril, weight = mixture_parts(self(features))
+        loc_px = origin[:, None, None, :] + scale[:, None, None, None] * loc
+        return loc_px, scale[:, None, None, None, None] * scale_tril, weight
+
+
+def scaled_targets(future_px: torch.Tensor, origin_px: torch.Tensor,
+                   scale_px: torch.Tensor) -> torch.Tensor:
+    """``[B, N, 2]`` future positions in the scaled frame of their observed window."""
+    return (future_px - origin_px[:, None, :]) / scale_px[:, None, None]
+
+
+def nll(distribution: Distribution, target: torch.Tensor) -> torch.Tensor:
+    """Mean negative log-likelihood per future point (``target [B, N, 2]``), a scalar."""
+    return -distribution.log_prob(target).mean()

@@ -1,0 +1,141 @@
+"""Constant-velocity Kalman filter in image space, vectorised over many tracks (``kalman_cv``).
+
+Model, per frame (``dt = 1 frame``; units px and px/frame):
+
+- state ``x = [u, u', v, v']`` (``[4]``), transition ``F`` = block-diag ``[[1, 1], [0, 1]]``;
+- process noise ``Q`` (``[4, 4]``, px^2 per frame): the discrete white-noise-acceleration
+  model per axis, ``filterpy.common.Q_discrete_white_noise(dim=2, dt=1, var=0.5)``, i.e.
+  ``0.5 * [[1/4, 1/2], [1/2, 1]]``;
+- observation ``z = H x`` with ``H = [[1, 0, 0, 0], [0, 0, 1, 0]]`` (``[2, 4]``) and noise
+  ``R = 1.5^2 I`` px^2 (``[2, 2]``);
+- initialisation from the first observation: ``x0 = [u0, 0, v0, 0]``,
+  ``P0 = diag(R, 100, R, 100)`` (position as uncertain as one observation; velocity with a
+  standard deviation of 10 px/frame, wide enough to be uninformative for Anti-UAV motion
+  while keeping the first updates well conditioned). With this choice the filter reproduces
+  the reference FDE figures on anti_uav410/val (34.0/43.4/52.9 px at 8/10/12 frames on all
+  windows, 13.0/17.0/21.0 px on clean ones).
+
+The filter updates on every observed point, then predicts ``horizon`` steps with growing
+covariance. The predicted covariance is, by default, that of the next *observation*,
+``H P H' + R``: the ground truth it is scored against is itself a noisy annotation.
+``include_observation_noise=False`` gives ``H P H'`` (the target's true position), which is
+slightly too narrow for noisy labels at short horizons (see test_kalman.py, which checks the
+calibration of both on tracks drawn from the model).
+
+Updates use the Joseph form, as filterpy's ``KalmanFilter.update`` does, so the vectorised
+filter equals a loop of filterpy filters to rounding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+
+from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.last_point import check_observed
+from uav_synth.configuration import require
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Settings of :class:`KalmanCV` (see the module docstring for the model).
+
+    Attributes:
+        horizon: Future steps predicted.
+        sigma_obs_px: Observation noise standard deviation, pixels.
+        accel_var: White-noise acceleration variance ``sigma^2_CV``, (px/frame^2)^2.
+        initial_velocity_var: Prior variance of each velocity component, (px/frame)^2.
+        include_observation_noise: Predict ``H P H' + R`` (True) or ``H P H'`` (False).
+    """
+
+    horizon: int = 12
+    sigma_obs_px: float = 1.5
+    accel_var: float = 0.5
+    initial_velocity_var: float = 100.0
+    include_observation_noise: bool = True
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.horizon, int) and self.horizon >= 1, 'horizon', self.horizon,
+                'an integer >= 1')
+        for name in ('sigma_obs_px', 'accel_var', 'initial_velocity_var'):
+            value = getattr(self, name)
+            require(isinstance(value, int | float) and bool(np.isfinite(value)) and value > 0,
+                    name, value, 'a finite number > 0')
+        require(isinstance(self.include_observation_noise, bool), 'include_observation_noise',
+                self.include_observation_noise, 'true or false')
+
+
+def cv_model(config: KalmanConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(F [4, 4], Q [4, 4], H [2, 4], R [2, 2])`` of the constant-velocity model."""
+    F = np.kron(np.eye(2), np.array([[1.0, 1.0], [0.0, 1.0]]))
+    Q = Q_discrete_white_noise(dim=2, dt=1.0, var=config.accel_var, block_size=2,
+                               order_by_dim=True)
+    H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    R = np.eye(2) * config.sigma_obs_px ** 2
+    return F, Q, H, R
+
+
+def initial_state(first_px: np.ndarray, config: KalmanConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``(x0 [B, 4], P0 [B, 4, 4])`` from ``[B, 2]`` first observations."""
+    B = first_px.shape[0]
+    x = np.zeros((B, 4))
+    x[:, 0], x[:, 2] = first_px[:, 0], first_px[:, 1]
+    r = config.sigma_obs_px ** 2
+    P0 = np.diag([r, config.initial_velocity_var, r, config.initial_velocity_var])
+    return x, np.broadcast_to(P0, (B, 4, 4)).copy()
+
+
+class KalmanCV:
+    """Vectorised constant-velocity Kalman filter (``kalman_cv``)."""
+
+    name = 'kalman_cv'
+    min_observations = 1
+
+    def __init__(self, config: KalmanConfig | None = None) -> None:
+        self.config = config or KalmanConfig()
+        self.horizon = self.config.horizon
+        self.F, self.Q, self.H, self.R = cv_model(self.config)
+
+    def filter(self, observed_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior ``(x [B, 4], P [B, 4, 4])`` after updating on every observed point.
+
+        Args:
+            observed_px: ``[B, T, 2]`` finite pixel positions, oldest first.
+        """
+        observed = check_observed(observed_px, self.min_observations, self.name)
+        F, Q, H, R = self.F, self.Q, self.H, self.R
+        x, P = initial_state(observed[:, 0], self.config)
+        identity = np.eye(4)
+        for t in range(1, observed.shape[1]):
+            x = x @ F.T
+            P = F @ P @ F.T + Q  # [B, 4, 4]
+            PHt = P @ H.T  # [B, 4, 2]
+            S = H @ PHt + R  # [B, 2, 2] innovation covariance, px^2
+            K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # [B, 4, 2]
+            innovation = observed[:, t] - x @ H.T  # [B, 2] px
+            x = x + np.einsum('bij,bj->bi', K, innovation)
+            I_KH = identity - K @ H  # [B, 4, 4]
+            P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+        return x, P
+
+    def forecast(self, x: np.ndarray, P: np.ndarray) -> Prediction:
+        """Predict ``horizon`` steps ahead of posterior states ``x [B, 4]``, ``P [B, 4, 4]``."""
+        F, Q, H, R = self.F, self.Q, self.H, self.R
+        B, N = x.shape[0], self.horizon
+        mean = np.empty((B, N, 2))
+        cov = np.empty((B, N, 2, 2))
+        for n in range(N):
+            x = x @ F.T
+            P = F @ P @ F.T + Q
+            mean[:, n] = x @ H.T
+            cov[:, n] = H @ P @ H.T
+        if self.config.include_observation_noise:
+            cov += R
+        return Prediction.gaussian(mean, cov)
+
+    def predict(self, observed_px: np.ndarray) -> Prediction:
+        """See :class:`uav_predict.predictors.base.Predictor`."""
+        x, P = self.filter(observed_px)
+        return self.forecast(x, P)

@@ -1,0 +1,92 @@
+"""The zero-velocity baseline: every future position equals the last observation.
+
+It is the floor every model must beat. Its uncertainty model: each future step may repeat a
+displacement as large as the typical observed one, so the per-axis variance at step ``n`` is
+``n^2 * s^2`` with ``s^2`` the mean squared per-frame displacement over the observed points on
+that axis (the variance of a constant but unknown velocity of that size), floored at
+``min_sigma_px^2`` so a hovering target does not get a zero covariance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uav_predict.errors import UavPredictError
+from uav_predict.predictors.base import Prediction
+from uav_synth.configuration import require
+
+
+def check_observed(observed_px: np.ndarray, min_observations: int, name: str) -> np.ndarray:
+    """``observed_px`` as a float ``[B, T, 2]`` array, validated against the Predictor contract.
+
+    Raises:
+        UavPredictError: If the shape is wrong, ``T < min_observations`` or a value is not
+            finite.
+    """
+    observed = np.asarray(observed_px, dtype=float)
+    if observed.ndim != 3 or observed.shape[2] != 2:
+        msg = f'{name}: observed_px must be [B, T, 2] pixels, got shape {observed.shape}'
+        raise UavPredictError(msg)
+    if observed.shape[1] < min_observations:
+        msg = (f'{name}: needs at least {min_observations} observed points, '
+               f'got {observed.shape[1]}')
+        raise UavPredictError(msg)
+    if not np.all(np.isfinite(observed)):
+        msg = f'{name}: observed_px contains NaN or inf'
+        raise UavPredictError(msg)
+    return observed
+
+
+def diagonal_cov(var_px2: np.ndarray) -> np.ndarray:
+    """``[..., 2, 2]`` diagonal covariances from ``[..., 2]`` per-axis variances."""
+    cov = np.zeros((*var_px2.shape, 2), dtype=float)
+    cov[..., 0, 0] = var_px2[..., 0]
+    cov[..., 1, 1] = var_px2[..., 1]
+    return cov
+
+
+@dataclass(frozen=True)
+class LastPointConfig:
+    """Settings of :class:`LastPoint`.
+
+    Attributes:
+        horizon: Future steps predicted.
+        min_sigma_px: Floor of the per-step displacement scale, pixels.
+    """
+
+    horizon: int = 12
+    min_sigma_px: float = 1.5
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.horizon, int) and self.horizon >= 1, 'horizon', self.horizon,
+                'an integer >= 1')
+        require(bool(np.isfinite(self.min_sigma_px)) and self.min_sigma_px > 0, 'min_sigma_px',
+                self.min_sigma_px, 'a finite number > 0')
+
+
+class LastPoint:
+    """Zero-velocity predictor (``last_point``)."""
+
+    name = 'last_point'
+    min_observations = 1
+
+    def __init__(self, config: LastPointConfig | None = None) -> None:
+        self.config = config or LastPointConfig()
+        self.horizon = self.config.horizon
+
+    def predict(self, observed_px: np.ndarray) -> Prediction:
+        """See :class:`uav_predict.predictors.base.Predictor`."""
+        observed = check_observed(observed_px, self.min_observations, self.name)
+        B, T, _ = observed.shape
+        N = self.horizon
+        mean = np.repeat(observed[:, -1:, :], N, axis=1)  # [B, N, 2] px
+        if T >= 2:
+            step_sq = np.mean(np.diff(observed, axis=1) ** 2, axis=1)  # [B, 2] px^2
+        else:
+            step_sq = np.zeros((B, 2))
+        scale_sq = np.maximum(step_sq, self.config.min_sigma_px ** 2)
+        steps = np.arange(1, N + 1, dtype=float)
+        var = scale_sq[:, None, :] * steps[None, :, None] ** 2  # [B, N, 2] px^2
+        return Prediction.gaussian(mean, diagonal_cov(var))

@@ -1,0 +1,325 @@
+"""Conversions between uav_predict arrays and ROS 2 messages (the only message code of the package).
+
+Message layout (see docs/ROS_INTERFACE.md for the topics):
+
+* Observation: ``geometry_msgs/PointStamped``; ``point.x, point.y`` = pixel ``(u, v)``,
+  ``point.z`` = 0; ``header.frame_id`` = the camera optical frame; ``header.stamp`` = the camera
+  frame time; NaN in x or y = the target was not seen in that frame.
+* Prediction: ``sensor_msgs/PointCloud2``, ``height`` 1, ``width`` ``N * K``, one point per
+  future step and mixture component, step-major (all components of step 1, then step 2, ...),
+  little-endian float32 fields :data:`PREDICTION_FIELDS` (``step`` counts 1..N frames after the
+  observation; ``component`` 0..K-1). Stamped with the observation's stamp, in its frame.
+* RViz: ``visualization_msgs/MarkerArray`` with one LINE_LIST marker per sigma level holding the
+  covariance ellipses of every step and component, and ``nav_msgs/Path`` of the mixture mean.
+  Pixels are drawn in the observation's optical frame at ``z = 0`` scaled by ``m_per_px``
+  (x right, y down, like u and v), so the picture is the image seen from the camera.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Point, PointStamped, Pose, PoseStamped
+from nav_msgs.msg import Path
+from sensor_msgs.msg import PointCloud2, PointField
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from uav_predict.errors import UavPredictError
+from uav_predict.predictors.base import Prediction
+
+#: Field names of a prediction PointCloud2, in storage order (all float32).
+PREDICTION_FIELDS = ('step', 'component', 'weight', 'mean_u', 'mean_v',
+                     'cov_uu', 'cov_uv', 'cov_vv')
+_PREDICTION_DTYPE = np.dtype([(name, '<f4') for name in PREDICTION_FIELDS])
+_NS_PER_S = 1_000_000_000
+
+
+class MessageError(UavPredictError, ValueError):
+    """A message whose content does not follow the layout this module documents."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One observation as the tracker core sees it.
+
+    Attributes:
+        key: Which target (the input topic name).
+        stamp_ns: Camera frame time, integer nanoseconds.
+        uv_px: ``[2]`` pixel position (NaN when the target was not seen).
+        frame_id: The camera optical frame.
+    """
+
+    key: str
+    stamp_ns: int
+    uv_px: np.ndarray
+    frame_id: str
+
+
+# --- time --------------------------------------------------------------------------------------
+
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` as integer nanoseconds."""
+    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    """Integer nanoseconds (>= 0) as ``builtin_interfaces/Time``.
+
+    Raises:
+        MessageError: For a negative or out-of-range time.
+    """
+    stamp_ns = int(stamp_ns)
+    sec, nanosec = divmod(stamp_ns, _NS_PER_S)
+    if not 0 <= sec < 2**31:
+        msg = f'stamp {stamp_ns} ns is outside builtin_interfaces/Time (0 .. 2^31 s)'
+        raise MessageError(msg)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def seconds_to_stamp(stamp_s: float) -> Time:
+    """Seconds (>= 0) as ``builtin_interfaces/Time``, rounded to the nanosecond."""
+    if not math.isfinite(stamp_s):
+        msg = f'stamp {stamp_s!r} s is not finite'
+        raise MessageError(msg)
+    return ns_to_stamp(round(stamp_s * _NS_PER_S))
+
+
+# --- observations ------------------------------------------------------------------------------
+
+def observation_to_msg(stamp_ns: int, uv_px: np.ndarray | tuple[float, float],
+                       frame_id: str) -> PointStamped:
+    """A pixel observation (NaN = not seen) as ``geometry_msgs/PointStamped``."""
+    u, v = (float(x) for x in uv_px)
+    msg = PointStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.point.x = u
+    msg.point.y = v
+    msg.point.z = 0.0
+    return msg
+
+
+def msg_to_observation(msg: PointStamped, key: str) -> Observation:
+    """An observation message as an :class:`Observation` of target ``key``.
+
+    Never raises on the values: a non-finite u or v is passed on as NaN (the tracker ends the
+    track), so a corrupt message cannot crash the node.
+    """
+    u, v = float(msg.point.x), float(msg.point.y)
+    if not (math.isfinite(u) and math.isfinite(v)):
+        u = v = math.nan
+    return Observation(key, stamp_to_ns(msg.header.stamp), np.array([u, v]),
+                       msg.header.frame_id)
+
+
+# --- predictions -------------------------------------------------------------------------------
+
+def _header(stamp: Time | int, frame_id: str) -> Header:
+    header = Header()
+    header.stamp = stamp if isinstance(stamp, Time) else ns_to_stamp(stamp)
+    header.frame_id = frame_id
+    return header
+
+
+_FIELDS_CACHE: list[PointField] | None = None
+
+
+def _prediction_fields() -> list[PointField]:
+    global _FIELDS_CACHE  # noqa: PLW0603 - built once: PointField objects are immutable in use
+    if _FIELDS_CACHE is None:
+        _FIELDS_CACHE = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32,
+                                    count=1) for i, name in enumerate(PREDICTION_FIELDS)]
+    return _FIELDS_CACHE
+
+
+def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str,
+                        index: int = 0) -> PointCloud2:
+    """Track ``index`` of ``prediction`` as a PointCloud2 in the documented layout.
+
+    Args:
+        prediction: Predictions of ``B`` tracks.
+        stamp: The observation's stamp (``Time`` or integer nanoseconds).
+        frame_id: The observation's frame.
+        index: Which of the ``B`` tracks.
+    """
+    mean = prediction.mean_px[index]  # [N, K, 2] px
+    cov = prediction.cov_px2[index]  # [N, K, 2, 2] px^2
+    weight = prediction.weight[index]  # [N, K]
+    N, K = weight.shape
+    points = np.empty(N * K, dtype=_PREDICTION_DTYPE)
+    points['step'] = np.repeat(np.arange(1, N + 1), K)
+    points['component'] = np.tile(np.arange(K), N)
+    points['weight'] = weight.reshape(-1)
+    points['mean_u'] = mean[..., 0].reshape(-1)
+    points['mean_v'] = mean[..., 1].reshape(-1)
+    points['cov_uu'] = cov[..., 0, 0].reshape(-1)
+    points['cov_uv'] = cov[..., 0, 1].reshape(-1)
+    points['cov_vv'] = cov[..., 1, 1].reshape(-1)
+    msg = PointCloud2()
+    msg.header = _header(stamp, frame_id)
+    msg.height = 1
+    msg.width = N * K
+    msg.fields = _prediction_fields()
+    msg.is_bigendian = False
+    msg.point_step = _PREDICTION_DTYPE.itemsize
+    msg.row_step = msg.point_step * msg.width
+    msg.data = array.array('B', points.tobytes())
+    msg.is_dense = bool(np.isfinite(points.view('<f4')).all())
+    return msg
+
+
+def cloud_to_prediction(msg: PointCloud2) -> Prediction:
+    """Decode a prediction PointCloud2 (any field order or padding) into a ``B = 1`` Prediction.
+
+    Raises:
+        MessageError: If a field is missing or not float32, the sizes do not add up, or the
+            (step, component) grid is incomplete.
+    """
+    by_name = {field.name: field for field in msg.fields}
+    missing = [name for name in PREDICTION_FIELDS if name not in by_name]
+    if missing:
+        msg_text = (f'prediction PointCloud2 lacks field(s) {", ".join(missing)} '
+                    f'(has {", ".join(by_name) or "none"})')
+        raise MessageError(msg_text)
+    for name in PREDICTION_FIELDS:
+        field = by_name[name]
+        if field.datatype != PointField.FLOAT32 or field.count != 1:
+            msg_text = (f'prediction PointCloud2 field {name!r} must be one FLOAT32, got '
+                        f'datatype {field.datatype} count {field.count}')
+            raise MessageError(msg_text)
+        if field.offset + 4 > msg.point_step:
+            msg_text = f'field {name!r} at offset {field.offset} exceeds point_step {msg.point_step}'
+            raise MessageError(msg_text)
+    count = int(msg.width) * int(msg.height)
+    data = bytes(msg.data)
+    if msg.row_step * msg.height != len(data) or msg.point_step * msg.width > msg.row_step:
+        msg_text = (f'prediction PointCloud2 holds {len(data)} bytes, expected row_step '
+                    f'{msg.row_step} x height {msg.height} with width {msg.width} x point_step '
+                    f'{msg.point_step}')
+        raise MessageError(msg_text)
+    order = '>' if msg.is_bigendian else '<'
+    dtype = np.dtype({'names': list(PREDICTION_FIELDS),
+                      'formats': [f'{order}f4'] * len(PREDICTION_FIELDS),
+                      'offsets': [by_name[name].offset for name in PREDICTION_FIELDS],
+                      'itemsize': msg.point_step})
+    rows = [np.frombuffer(data, dtype=dtype, count=msg.width, offset=r * msg.row_step)
+            for r in range(msg.height)]
+    points = np.concatenate(rows) if rows else np.empty(0, dtype=dtype)
+    if count == 0:
+        raise MessageError('prediction PointCloud2 is empty')
+    step = points['step'].astype(np.float64)
+    comp = points['component'].astype(np.float64)
+    if not (np.isfinite(step).all() and np.isfinite(comp).all()):
+        raise MessageError('prediction PointCloud2 has non-finite step or component values')
+    N, K = int(step.max()), int(comp.max()) + 1
+    if step.min() < 1 or comp.min() < 0 or N * K != count:
+        msg_text = (f'prediction PointCloud2 has {count} points, not a full grid of steps '
+                    f'1..{N} x components 0..{K - 1}')
+        raise MessageError(msg_text)
+    s = step.astype(np.int64) - 1
+    k = comp.astype(np.int64)
+    grid = np.zeros((N, K), dtype=bool)
+    grid[s, k] = True
+    if not grid.all() or not (np.array_equal(s, step - 1) and np.array_equal(k, comp)):
+        msg_text = 'prediction PointCloud2 has duplicate or fractional (step, component) pairs'
+        raise MessageError(msg_text)
+    mean = np.empty((1, N, K, 2))
+    cov = np.empty((1, N, K, 2, 2))
+    weight = np.empty((1, N, K))
+    mean[0, s, k, 0] = points['mean_u']
+    mean[0, s, k, 1] = points['mean_v']
+    cov[0, s, k, 0, 0] = points['cov_uu']
+    cov[0, s, k, 0, 1] = cov[0, s, k, 1, 0] = points['cov_uv']
+    cov[0, s, k, 1, 1] = points['cov_vv']
+    weight[0, s, k] = points['weight']
+    return Prediction(mean, cov, weight)
+
+
+def ellipse_points_px(mean_px: np.ndarray, cov_px2: np.ndarray, sigma: float,
+                      segments: int = 24) -> np.ndarray:
+    """``[..., segments + 1, 2]`` closed outlines of the ``sigma`` ellipses of 2D Gaussians.
+
+    Args:
+        mean_px: ``[..., 2]`` centres, pixels.
+        cov_px2: ``[..., 2, 2]`` covariances, pixels squared.
+        sigma: Mahalanobis radius of the outline (1 = one standard deviation).
+        segments: Line segments per outline.
+    """
+    angle = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    circle = np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # [S+1, 2]
+    sym = 0.5 * (cov_px2 + np.swapaxes(cov_px2, -1, -2))
+    values, vectors = np.linalg.eigh(sym)  # [..., 2], [..., 2, 2]
+    axes = vectors * np.sqrt(np.clip(values, 0.0, None))[..., None, :]  # columns scaled
+    return mean_px[..., None, :] + sigma * np.einsum('...ij,sj->...si', axes, circle)
+
+
+def _points(xy_m: np.ndarray) -> list[Point]:
+    return [Point(x=float(x), y=float(y), z=0.0) for x, y in xy_m]
+
+
+def prediction_to_markers(prediction: Prediction, stamp: Time | int, frame_id: str, *,
+                          index: int = 0, namespace: str = 'prediction',
+                          m_per_px: float = 0.001, sigmas: tuple[float, ...] = (1.0, 2.0),
+                          segments: int = 24, lifetime_s: float = 0.5) -> MarkerArray:
+    """Covariance ellipses (one LINE_LIST marker per sigma level) of track ``index``.
+
+    Marker ``id`` ``i`` holds the ``sigmas[i]`` ellipses of every step and component, so an
+    update replaces the previous picture; ``lifetime_s`` clears it when predictions stop.
+    """
+    header = _header(stamp, frame_id)
+    mean = prediction.mean_px[index].reshape(-1, 2)  # [N*K, 2] px
+    cov = prediction.cov_px2[index].reshape(-1, 2, 2)  # [N*K, 2, 2] px^2
+    lifetime = Duration(sec=int(lifetime_s), nanosec=int((lifetime_s % 1.0) * 1e9))
+    markers = MarkerArray()
+    for i, sigma in enumerate(sigmas):
+        outline = ellipse_points_px(mean, cov, sigma, segments) * m_per_px  # [M, S+1, 2] m
+        pairs = np.stack([outline[:, :-1], outline[:, 1:]], axis=2).reshape(-1, 2)
+        marker = Marker()
+        marker.header = header
+        marker.ns = namespace
+        marker.id = i
+        marker.type = Marker.LINE_LIST
+        marker.action = Marker.ADD
+        marker.pose.orientation.w = 1.0
+        marker.scale.x = 2.0 * m_per_px  # line width: two pixels
+        fade = 1.0 / (1.0 + i)
+        marker.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=float(fade))
+        marker.lifetime = lifetime
+        marker.points = _points(pairs)
+        markers.markers.append(marker)
+    return markers
+
+
+def prediction_to_path(prediction: Prediction, stamp: Time | int, frame_id: str, *,
+                       index: int = 0, m_per_px: float = 0.001) -> Path:
+    """``nav_msgs/Path`` through the mixture means of track ``index`` (z = 0, image plane)."""
+    header = _header(stamp, frame_id)
+    mean_m = prediction.point_px()[index] * m_per_px  # [N, 2] m
+    path = Path()
+    path.header = header
+    poses = []
+    for x, y in mean_m:
+        pose = PoseStamped()
+        pose.header = header
+        pose.pose = Pose()
+        pose.pose.position.x = float(x)
+        pose.pose.position.y = float(y)
+        pose.pose.orientation.w = 1.0
+        poses.append(pose)
+    path.poses = poses
+    return path
+
+
+def path_to_points_px(path: Path, m_per_px: float = 0.001) -> np.ndarray:
+    """``[N, 2]`` pixels of a path written by :func:`prediction_to_path`."""
+    xy = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
+    return np.asarray(xy, dtype=np.float64).reshape(-1, 2) / m_per_px
+
+
+assert sys.byteorder in ('little', 'big')  # documents that is_bigendian follows the data

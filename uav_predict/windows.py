@@ -1,0 +1,199 @@
+"""The evaluation protocol: which stretches of a track are scored, and which count as clean.
+
+Protocol (the same for real annotations, held-out synthetic data and the live ROS evaluator):
+
+1. A track is a sequence of per-frame image positions ``(u, v)`` in pixels; frames where the
+   target is absent are NaN.
+2. A **window** is ``observed + future`` consecutive frames (default 8 + 12 = 20) in which the
+   target is present in *every* frame. Windows start every ``stride`` frames (default 5)
+   counted from the first frame of each run of consecutive present frames; a run shorter than
+   the window yields no window, and no window spans an absent frame.
+3. A model sees the ``observed`` points and predicts the ``future`` ones. The horizons scored are
+   8, 10 and 12 frames: the final displacement error (FDE) at horizon ``h`` is the Euclidean
+   error of the ``h``-th future frame; the average displacement error (ADE) at ``h`` is the mean
+   error over future frames ``1..h``.
+4. Every metric is reported on two subsets: ``all`` windows, and ``clean`` windows, in which no
+   second difference of the position (Euclidean norm of ``p[t+1] - 2 p[t] + p[t-1]``, over all
+   frames of the window, observed and future) exceeds ``clean_threshold_px`` (default 15 px).
+   Clean windows exclude label jumps and abrupt camera pans; medians are reported beside means.
+
+On ``anti_uav410/val`` this gives 18,095 windows of which 13,848 are clean.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from uav_predict.errors import EvaluationError
+from uav_synth.configuration import require
+
+HORIZONS = (8, 10, 12)
+"""Horizons (frames after the last observation) reported in every table."""
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """How windows are cut (see the module docstring for the protocol).
+
+    Attributes:
+        observed: Observed frames per window.
+        future: Future frames per window (at least the largest horizon scored).
+        stride: Frames between window starts within a run of present frames.
+        clean_threshold_px: Largest second-difference norm a clean window may contain, px.
+    """
+
+    observed: int = 8
+    future: int = 12
+    stride: int = 5
+    clean_threshold_px: float = 15.0
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.observed, int) and self.observed >= 1, 'observed',
+                self.observed, 'an integer >= 1')
+        require(isinstance(self.future, int) and self.future >= 1, 'future', self.future,
+                'an integer >= 1')
+        require(isinstance(self.stride, int) and self.stride >= 1, 'stride', self.stride,
+                'an integer >= 1')
+        require(isinstance(self.clean_threshold_px, int | float)
+                and bool(np.isfinite(self.clean_threshold_px)) and self.clean_threshold_px > 0,
+                'clean_threshold_px', self.clean_threshold_px, 'a finite number > 0')
+
+    @property
+    def length(self) -> int:
+        """Frames per window."""
+        return self.observed + self.future
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Windows cut from tracks, ready to be predicted and scored.
+
+    Attributes:
+        observed_px: ``[W, O, 2]`` observed positions, pixels, oldest first.
+        future_px: ``[W, N, 2]`` the positions that followed, pixels.
+        clean: ``[W]`` bool, True for windows in the ``clean`` subset.
+        sequence: ``[W]`` name of the track each window was cut from.
+        start_frame: ``[W]`` index of the first observed frame within its track.
+        image_size_px: ``(width, height)`` per window's track, for plots (``[W, 2]``).
+    """
+
+    observed_px: np.ndarray
+    future_px: np.ndarray
+    clean: np.ndarray
+    sequence: np.ndarray
+    start_frame: np.ndarray
+    image_size_px: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.observed_px.shape[0])
+
+    def select(self, index: np.ndarray | slice) -> Windows:
+        """A subset of the windows."""
+        return Windows(self.observed_px[index], self.future_px[index], self.clean[index],
+                       self.sequence[index], self.start_frame[index], self.image_size_px[index])
+
+
+def second_difference_norms(track_px: np.ndarray) -> np.ndarray:
+    """``[..., T-2]`` Euclidean norms of the second differences of ``[..., T, 2]`` positions."""
+    second = track_px[..., 2:, :] - 2.0 * track_px[..., 1:-1, :] + track_px[..., :-2, :]
+    return np.linalg.norm(second, axis=-1)
+
+
+def clean_mask(observed_px: np.ndarray, future_px: np.ndarray,
+               clean_threshold_px: float = 15.0) -> np.ndarray:
+    """``[W]`` True where no second difference over observed + future frames exceeds the limit.
+
+    This is the one definition of ``clean``; the live evaluator calls it with the points it
+    collected so that both paths classify windows identically.
+
+    Args:
+        observed_px: ``[W, O, 2]`` pixels.
+        future_px: ``[W, N, 2]`` pixels.
+        clean_threshold_px: Largest allowed second-difference norm, pixels.
+    """
+    track = np.concatenate([observed_px, future_px], axis=1)  # [W, O+N, 2] px
+    if track.shape[1] < 3:
+        return np.ones(track.shape[0], dtype=bool)
+    return np.all(second_difference_norms(track) <= clean_threshold_px, axis=1)
+
+
+def window_starts(present: np.ndarray, length: int, stride: int) -> np.ndarray:
+    """Start frames of the windows of ``length`` frames over a ``[F]`` bool presence mask."""
+    present = np.asarray(present, dtype=bool)
+    padded = np.concatenate([[False], present, [False]])
+    edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
+    run_starts, run_ends = edges[0::2], edges[1::2]  # run = frames [start, end)
+    starts = [np.arange(s, e - length + 1, stride) for s, e in zip(run_starts, run_ends,
+                                                                      strict=True)]
+    return np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, np.int64)
+
+
+def _as_track(item: Any, position: int) -> tuple[str, np.ndarray, tuple[int, int]]:
+    """``(name, [F, 2] px, image size)`` of an annotated sequence, synthetic record or array."""
+    if hasattr(item, 'centers_px'):
+        return str(item.name), np.asarray(item.centers_px, float), tuple(item.image_size_px)
+    if hasattr(item, 'track_uv'):
+        intrinsics = getattr(item, 'intrinsics', None)
+        size = ((int(intrinsics.width_px), int(intrinsics.height_px)) if intrinsics is not None
+                else (0, 0))
+        return f'synthetic_{int(item.index):06d}', np.asarray(item.track_uv, float), size
+    array = np.asarray(item, dtype=float)
+    return f'track_{position}', array, (0, 0)
+
+
+def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: int = 8,
+                future: int = 12, stride: int = 5,
+                clean_threshold_px: float = 15.0) -> Windows:
+    """Cut the protocol's windows from tracks (see the module docstring).
+
+    Args:
+        sequences_or_tracks: :class:`~uav_predict.annotations.AnnotatedSequence` objects,
+            synthetic ``TrajectoryRecord`` objects (``track_uv``), or ``[F, 2]`` pixel arrays
+            with NaN where absent.
+        observed: Observed frames per window.
+        future: Future frames per window.
+        stride: Frames between window starts within a run of present frames.
+        clean_threshold_px: Clean-subset limit on the second difference, pixels.
+
+    Returns:
+        All windows, in input order; possibly zero of them (the caller decides whether
+        that is an error).
+
+    Raises:
+        ConfigError: On invalid window parameters.
+        EvaluationError: On a track that is not ``[F, 2]``.
+    """
+    config = WindowConfig(observed=observed, future=future, stride=stride,
+                          clean_threshold_px=clean_threshold_px)
+    length = config.length
+    chunks: list[np.ndarray] = []
+    names: list[str] = []
+    starts_all: list[np.ndarray] = []
+    sizes: list[tuple[int, int]] = []
+    for position, item in enumerate(sequences_or_tracks):
+        name, track, size = _as_track(item, position)
+        if track.ndim != 2 or track.shape[1] != 2:
+            msg = f'track {name!r} must be [F, 2] pixels, got shape {track.shape}'
+            raise EvaluationError(msg)
+        starts = window_starts(np.all(np.isfinite(track), axis=1), length, config.stride)
+        if starts.size == 0:
+            continue
+        chunks.append(track[starts[:, None] + np.arange(length)])  # [w, L, 2] px
+        names.extend([name] * starts.size)
+        starts_all.append(starts)
+        sizes.extend([size] * starts.size)
+    if chunks:
+        stacked = np.concatenate(chunks)
+        starts_arr = np.concatenate(starts_all)
+    else:
+        stacked = np.zeros((0, length, 2))
+        starts_arr = np.zeros(0, np.int64)
+    observed_px, future_px = stacked[:, :observed], stacked[:, observed:]
+    return Windows(observed_px=observed_px, future_px=future_px,
+                   clean=clean_mask(observed_px, future_px, config.clean_threshold_px),
+                   sequence=np.asarray(names, dtype=object), start_frame=starts_arr,
+                   image_size_px=np.asarray(sizes, dtype=np.int64).reshape(-1, 2))

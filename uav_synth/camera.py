@@ -1,0 +1,309 @@
+"""Pinhole camera with optional Brown-Conrady distortion, its pose, frustum and projection.
+
+Frames (see docs/INTERFACES.md): world is right-handed, z up, metres; the camera optical frame
+has x right, y down, z forward (ROS optical convention); image coordinates ``(u, v)`` are pixels,
+u right, v down, origin at the top-left pixel corner.
+
+The pose is stored as ``rotation_world_from_camera`` (columns are the camera's x/y/z axes in
+world coordinates) and ``position_world`` (the optical centre). A camera is built from the
+quantities the paper samples: height above ground, inclination (pitch up from horizontal) and
+heading (rotation about world z, 0 = looking along world +x, counter-clockwise positive).
+
+The viewing frustum is bounded by the planes at depth ``near_m`` and ``far_m`` along the
+optical axis. :func:`sample_in_frustum` draws points uniformly in its volume by inverse-CDF in
+depth (the cross-section grows with depth squared) and uniform undistorted pixel positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uav_synth.configuration import require
+
+# Points must be at least this far in front of the optical centre to count as projectable;
+# closer points give unbounded pixel coordinates.
+MIN_DEPTH_M = 1e-3
+
+# A distorted projection is only trusted while the undistorted point lies within this factor of
+# the image's normalised half-extent: far outside, a polynomial radial model folds back and
+# would map points behind the image border into it.
+_DISTORTION_TRUST_FACTOR = 1.5
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics plus Brown-Conrady (OpenCV / ROS ``plumb_bob``) distortion.
+
+    Attributes:
+        width_px: Image width, pixels.
+        height_px: Image height, pixels.
+        fx_px: Focal length along u, pixels.
+        fy_px: Focal length along v, pixels.
+        cx_px: Principal point u, pixels.
+        cy_px: Principal point v, pixels.
+        distortion: ``(k1, k2, p1, p2, k3)``; all zero means an ideal pinhole.
+    """
+
+    width_px: int = 1176
+    height_px: int = 640
+    fx_px: float = 1240.0
+    fy_px: float = 1240.0
+    cx_px: float = 579.0
+    cy_px: float = 212.0
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        require(int(self.width_px) == self.width_px and self.width_px > 0, 'width_px',
+                self.width_px, 'a positive integer')
+        require(int(self.height_px) == self.height_px and self.height_px > 0, 'height_px',
+                self.height_px, 'a positive integer')
+        object.__setattr__(self, 'width_px', int(self.width_px))
+        object.__setattr__(self, 'height_px', int(self.height_px))
+        for name in ('fx_px', 'fy_px'):
+            value = getattr(self, name)
+            require(np.isfinite(value) and value > 0, name, value, 'a positive finite number')
+        for name in ('cx_px', 'cy_px'):
+            value = getattr(self, name)
+            require(bool(np.isfinite(value)), name, value, 'finite')
+        dist = tuple(float(d) for d in self.distortion)
+        require(len(dist) == 5 and all(np.isfinite(dist)), 'distortion', self.distortion,
+                'five finite numbers (k1, k2, p1, p2, k3)')
+        object.__setattr__(self, 'distortion', dist)
+        for name in ('fx_px', 'fy_px', 'cx_px', 'cy_px'):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """``[3, 3]`` camera matrix K."""
+        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px],
+                         [0.0, 0.0, 1.0]])
+
+    @property
+    def has_distortion(self) -> bool:
+        return any(d != 0.0 for d in self.distortion)
+
+    @property
+    def horizontal_fov_deg(self) -> float:
+        """Full horizontal field of view of the undistorted pinhole, degrees."""
+        left = np.arctan2(self.cx_px, self.fx_px)
+        right = np.arctan2(self.width_px - self.cx_px, self.fx_px)
+        return float(np.degrees(left + right))
+
+    def as_array(self) -> np.ndarray:
+        """``[11]`` float64: width, height, fx, fy, cx, cy, k1, k2, p1, p2, k3."""
+        return np.array([self.width_px, self.height_px, self.fx_px, self.fy_px, self.cx_px,
+                         self.cy_px, *self.distortion], dtype=np.float64)
+
+    @staticmethod
+    def from_array(values: np.ndarray) -> Intrinsics:
+        """Inverse of :meth:`as_array`."""
+        v = [float(x) for x in values]
+        return Intrinsics(int(v[0]), int(v[1]), v[2], v[3], v[4], v[5], tuple(v[6:11]))  # type: ignore[arg-type]
+
+    def pixel_from_normalized(self, xy: np.ndarray) -> np.ndarray:
+        """Apply distortion and K to ``[..., 2]`` normalised coordinates ``(x/z, y/z)``.
+
+        Returns:
+            ``[..., 2]`` pixel coordinates ``(u, v)``.
+        """
+        x = xy[..., 0]
+        y = xy[..., 1]
+        if self.has_distortion:
+            k1, k2, p1, p2, k3 = self.distortion
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x, y = xd, yd
+        return np.stack([self.fx_px * x + self.cx_px, self.fy_px * y + self.cy_px], axis=-1)
+
+    def normalized_from_pixel_undistorted(self, uv_px: np.ndarray) -> np.ndarray:
+        """``[..., 2]`` ideal-pinhole pixels -> normalised ``(x/z, y/z)`` (no distortion)."""
+        return np.stack([(uv_px[..., 0] - self.cx_px) / self.fx_px,
+                         (uv_px[..., 1] - self.cy_px) / self.fy_px], axis=-1)
+
+    def in_image(self, uv_px: np.ndarray) -> np.ndarray:
+        """``[...]`` bool: inside ``[0, width) x [0, height)``."""
+        u = uv_px[..., 0]
+        v = uv_px[..., 1]
+        return (u >= 0.0) & (u < self.width_px) & (v >= 0.0) & (v < self.height_px)
+
+
+# The paper's camera: an intermediate resolution between the Anti-UAV IR and EO sensors.
+PAPER_INTRINSICS = Intrinsics(1176, 640, 1240.0, 1240.0, 579.0, 212.0)
+# Anti-UAV publishes no calibration. These focal lengths are plausible guesses, not measured:
+# IR 640x512 with f = 800 px gives a 43.6 deg horizontal field of view (a typical 25 mm lens on
+# a 17 um uncooled microbolometer is in that range); EO 1920x1080 with f = 2100 px gives
+# 49.1 deg, close to the paper camera's 50.7 deg. Principal points at the image centre.
+ANTI_UAV_IR_INTRINSICS = Intrinsics(640, 512, 800.0, 800.0, 320.0, 256.0)
+ANTI_UAV_EO_INTRINSICS = Intrinsics(1920, 1080, 2100.0, 2100.0, 960.0, 540.0)
+
+INTRINSICS_PRESETS: dict[str, Intrinsics] = {
+    'paper': PAPER_INTRINSICS,
+    'anti_uav_ir': ANTI_UAV_IR_INTRINSICS,
+    'anti_uav_eo': ANTI_UAV_EO_INTRINSICS,
+}
+
+
+def rotation_from_heading_inclination(heading_rad: np.ndarray | float,
+                                      inclination_rad: np.ndarray | float) -> np.ndarray:
+    """World-from-camera rotation(s) of a camera with no roll.
+
+    Args:
+        heading_rad: ``[...]`` rotation of the optical axis about world z (0 = along +x).
+        inclination_rad: ``[...]`` pitch of the optical axis up from the horizontal.
+
+    Returns:
+        ``[..., 3, 3]`` rotations whose columns are the camera x (right), y (down) and
+        z (forward) axes in world coordinates.
+    """
+    psi = np.asarray(heading_rad, dtype=np.float64)
+    theta = np.asarray(inclination_rad, dtype=np.float64)
+    psi, theta = np.broadcast_arrays(psi, theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    ct, st = np.cos(theta), np.sin(theta)
+    zeros = np.zeros_like(psi)
+    forward = np.stack([ct * cp, ct * sp, st], axis=-1)
+    right = np.stack([sp, -cp, zeros], axis=-1)
+    down = np.cross(forward, right)  # right x down = forward keeps the frame right-handed
+    return np.stack([right, down, forward], axis=-1)
+
+
+def project_world(intrinsics: Intrinsics, points_world: np.ndarray, position_world: np.ndarray,
+                  rotation_world_from_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                   np.ndarray]:
+    """Project world points through a (possibly per-point) camera pose.
+
+    Args:
+        intrinsics: The camera's intrinsics.
+        points_world: ``[T, 3]`` m, world frame.
+        position_world: ``[3]`` or ``[T, 3]`` m, optical centre in the world frame.
+        rotation_world_from_camera: ``[3, 3]`` or ``[T, 3, 3]``.
+
+    Returns:
+        ``uv_px [T, 2]`` (NaN where behind the camera), ``in_front [T]`` bool (depth above
+        :data:`MIN_DEPTH_M`) and ``visible [T]`` bool (in front and inside the image).
+    """
+    rel = np.asarray(points_world, dtype=np.float64) - position_world  # [T, 3] world
+    R = np.asarray(rotation_world_from_camera, dtype=np.float64)
+    # [T, 3] optical frame: R^T (p - c) for every row
+    points_cam = rel @ R if R.ndim == 2 else np.einsum('tij,ti->tj', R, rel)
+    depth = points_cam[:, 2]
+    in_front = depth > MIN_DEPTH_M
+    safe = np.where(in_front, depth, 1.0)
+    xy = points_cam[:, :2] / safe[:, None]  # [T, 2] normalised
+    uv = intrinsics.pixel_from_normalized(xy)
+    uv[~in_front] = np.nan
+    visible = in_front & intrinsics.in_image(uv)
+    if intrinsics.has_distortion:
+        ideal = xy * np.array([intrinsics.fx_px, intrinsics.fy_px]) + np.array(
+            [intrinsics.cx_px, intrinsics.cy_px])
+        half = np.array([intrinsics.width_px, intrinsics.height_px]) / 2.0
+        trusted = np.all(np.abs(ideal - half) <= _DISTORTION_TRUST_FACTOR * half, axis=1)
+        visible &= trusted
+    return uv, in_front, visible
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A camera with a fixed pose.
+
+    Attributes:
+        intrinsics: Pinhole intrinsics and distortion.
+        position_world: ``[3]`` m, optical centre in the world frame.
+        rotation_world_from_camera: ``[3, 3]``, columns = camera x/y/z axes in world.
+    """
+
+    intrinsics: Intrinsics
+    position_world: np.ndarray = field(repr=False)
+    rotation_world_from_camera: np.ndarray = field(repr=False)
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.position_world, dtype=np.float64).reshape(3)
+        R = np.asarray(self.rotation_world_from_camera, dtype=np.float64).reshape(3, 3)
+        require(bool(np.all(np.isfinite(p))), 'position_world', p, 'finite')
+        require(bool(np.allclose(R.T @ R, np.eye(3), atol=1e-6)) and np.linalg.det(R) > 0,
+                'rotation_world_from_camera', R, 'a proper rotation matrix')
+        object.__setattr__(self, 'position_world', p)
+        object.__setattr__(self, 'rotation_world_from_camera', R)
+
+    @staticmethod
+    def from_height_inclination(intrinsics: Intrinsics, *, height_m: float,
+                                inclination_rad: float, heading_rad: float = 0.0,
+                                ground_xy_m: tuple[float, float] = (0.0, 0.0)) -> Camera:
+        """A camera ``height_m`` above the ground point ``ground_xy_m``, pitched up."""
+        position = np.array([ground_xy_m[0], ground_xy_m[1], height_m], dtype=np.float64)
+        return Camera(intrinsics, position,
+                      rotation_from_heading_inclination(heading_rad, inclination_rad))
+
+    def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``points_world [T, 3]`` m -> ``(uv_px [T, 2], visible [T] bool)``.
+
+        ``visible`` is false for points behind the camera (their uv is NaN) or outside the
+        image.
+        """
+        uv, _, visible = project_world(self.intrinsics, points_world, self.position_world,
+                                       self.rotation_world_from_camera)
+        return uv, visible
+
+    def to_camera(self, points_world: np.ndarray) -> np.ndarray:
+        """``[T, 3]`` world -> ``[T, 3]`` optical frame, metres."""
+        return (np.asarray(points_world) - self.position_world) @ self.rotation_world_from_camera
+
+    def frustum_corners(self, near_m: float, far_m: float) -> np.ndarray:
+        """``[2, 4, 3]`` world corners of the near and far planes (undistorted pinhole).
+
+        Corner order per plane: top-left, top-right, bottom-right, bottom-left in the image.
+        """
+        return frustum_corners(self.intrinsics, self.position_world,
+                               self.rotation_world_from_camera, near_m, far_m)
+
+
+def frustum_corners(intrinsics: Intrinsics, position_world: np.ndarray,
+                    rotation_world_from_camera: np.ndarray, near_m: float,
+                    far_m: float) -> np.ndarray:
+    """``[2, 4, 3]`` world corners of the frustum's near and far planes (see Camera)."""
+    w, h = intrinsics.width_px, intrinsics.height_px
+    uv = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+    xy = intrinsics.normalized_from_pixel_undistorted(uv)  # [4, 2]
+    rays = np.concatenate([xy, np.ones((4, 1))], axis=1)  # [4, 3] optical, z = 1
+    depths = np.array([near_m, far_m], dtype=np.float64)
+    points_cam = depths[:, None, None] * rays[None]  # [2, 4, 3]
+    return points_cam @ np.asarray(rotation_world_from_camera).T + position_world
+
+
+def sample_in_frustum(rng: np.random.Generator, intrinsics: Intrinsics, count: int,
+                      near_m: float, far_m: float, *, margin_px: float = 0.0) -> np.ndarray:
+    """Points uniform in the volume of the frustum between two depths, optical frame.
+
+    Depth is drawn by inverse CDF of a density proportional to depth squared; the pixel
+    position uniformly in the image shrunk by ``margin_px`` on every side. Together that is
+    uniform in volume, because the cross-section at depth d is the image rectangle scaled by d.
+
+    Returns:
+        ``[count, 3]`` m, camera optical frame.
+    """
+    require(far_m > near_m > 0, 'far_m', far_m, f'greater than near_m={near_m} > 0')
+    require(0 <= 2 * margin_px < min(intrinsics.width_px, intrinsics.height_px), 'margin_px',
+            margin_px, 'non-negative and smaller than half the image')
+    draws = rng.random((count, 3))
+    n3, f3 = near_m ** 3, far_m ** 3
+    depth = np.cbrt(n3 + draws[:, 0] * (f3 - n3))
+    u = margin_px + draws[:, 1] * (intrinsics.width_px - 2 * margin_px)
+    v = margin_px + draws[:, 2] * (intrinsics.height_px - 2 * margin_px)
+    xy = intrinsics.normalized_from_pixel_undistorted(np.stack([u, v], axis=1))
+    return np.concatenate([xy * depth[:, None], depth[:, None]], axis=1)
+
+
+def in_frustum(intrinsics: Intrinsics, points_cam: np.ndarray, near_m: float,
+               far_m: float) -> np.ndarray:
+    """``[T]`` bool: optical-frame points between the depth planes and inside the image rays."""
+    depth = points_cam[:, 2]
+    ok = (depth >= near_m) & (depth <= far_m)
+    safe = np.where(depth > 0, depth, 1.0)
+    uv = intrinsics.matrix[:2, :2] @ (points_cam[:, :2] / safe[:, None]).T
+    uv = uv.T + np.array([intrinsics.cx_px, intrinsics.cy_px])
+    return ok & (uv[:, 0] >= 0) & (uv[:, 0] <= intrinsics.width_px) & (uv[:, 1] >= 0) & (
+        uv[:, 1] <= intrinsics.height_px)

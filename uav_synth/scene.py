@@ -1,0 +1,393 @@
+"""Scene sampling: a camera, its frustum, waypoints in it, speed, frame rate, camera motion.
+
+Defaults are the paper's (Becker et al. 2021): camera height U(1, 2) m, inclination
+U(10, 20) deg, frustum between 10 m and 30 m, 3-7 waypoints uniform in the frustum volume,
+speed U(1, 8) m/s, frame rate U(10, 20) fps, rest-to-rest flights, a static camera. The
+options the sim-to-real work needs are switched off by default:
+
+- boundary velocities other than rest (``start_velocity`` / ``end_velocity``: ``free`` leaves
+  them to the optimiser, ``sampled`` draws a speed and a direction near the first/last segment);
+- ``continuous`` flights: 10-30 waypoints on a smooth random walk through the frustum; the
+  generator cuts the first and last segment, so the kept track has no rest or braking prior,
+  and per-segment speeds vary (``segment_speed_jitter``) without stopping at waypoints;
+- a moving camera (``camera.motion.mode``): ``sinusoid`` pans/tilts as random sinusoids,
+  ``tracking`` follows the target with a first-order lag;
+- any frame-rate range, and a sensor preset (``camera.sensor``) or explicit intrinsics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import lfilter
+
+from uav_synth.camera import (
+    INTRINSICS_PRESETS,
+    Intrinsics,
+    in_frustum,
+    rotation_from_heading_inclination,
+    sample_in_frustum,
+)
+from uav_synth.configuration import require
+
+Range = tuple[float, float]
+
+BOUNDARY_MODES = ('rest', 'free', 'sampled')
+MOTION_MODES = ('static', 'sinusoid', 'tracking')
+
+
+def _check_range(name: str, value: tuple, *, positive: bool = False,
+                 non_negative: bool = False) -> tuple[float, float]:
+    require(isinstance(value, tuple | list) and len(value) == 2, name, value,
+            'a [low, high] pair')
+    low, high = float(value[0]), float(value[1])
+    require(bool(np.isfinite(low) and np.isfinite(high)), name, value, 'finite')
+    require(low <= high, name, value, 'a range with low <= high')
+    if positive:
+        require(low > 0, name, value, 'positive')
+    if non_negative:
+        require(low >= 0, name, value, 'non-negative')
+    return low, high
+
+
+@dataclass(frozen=True)
+class CameraMotionConfig:
+    """How the camera orientation changes during a track.
+
+    Attributes:
+        mode: ``static`` (paper), ``sinusoid`` (pan and tilt as independent random sinusoids)
+            or ``tracking`` (the camera turns towards the target through a first-order lag).
+        pan_amplitude_deg: Sinusoid pan amplitude range, degrees.
+        tilt_amplitude_deg: Sinusoid tilt amplitude range, degrees.
+        period_s: Sinusoid period range, seconds (drawn separately for pan and tilt).
+        tracking_lag_s: Time constant range of the tracking camera's lag, seconds.
+    """
+
+    mode: str = 'static'
+    pan_amplitude_deg: Range = (0.0, 5.0)
+    tilt_amplitude_deg: Range = (0.0, 3.0)
+    period_s: Range = (4.0, 20.0)
+    tracking_lag_s: Range = (0.2, 1.0)
+
+    def __post_init__(self) -> None:
+        require(self.mode in MOTION_MODES, 'camera.motion.mode', self.mode,
+                f'one of {", ".join(MOTION_MODES)}')
+        for name, kw in (('pan_amplitude_deg', {'non_negative': True}),
+                         ('tilt_amplitude_deg', {'non_negative': True}),
+                         ('period_s', {'positive': True}), ('tracking_lag_s', {'positive': True})):
+            object.__setattr__(self, name, _check_range(f'camera.motion.{name}',
+                                                        getattr(self, name), **kw))
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Camera intrinsics, pose distribution and frustum.
+
+    Attributes:
+        sensor: Intrinsics preset: ``paper``, ``anti_uav_ir`` or ``anti_uav_eo``.
+        intrinsics: Explicit intrinsics; overrides ``sensor`` when given.
+        height_m: Range of the camera height above ground, metres.
+        inclination_deg: Range of the pitch up from horizontal, degrees.
+        heading_deg: Range of the heading about world z, degrees (no effect on image tracks of
+            a static camera; it only rotates the world coordinates).
+        near_m: Near plane depth of the frustum, metres.
+        far_m: Far plane depth of the frustum, metres.
+        waypoint_margin_px: Waypoints are sampled at least this far inside the image border.
+        motion: Camera motion during a track.
+    """
+
+    sensor: str = 'paper'
+    intrinsics: Intrinsics | None = None
+    height_m: Range = (1.0, 2.0)
+    inclination_deg: Range = (10.0, 20.0)
+    heading_deg: Range = (0.0, 360.0)
+    near_m: float = 10.0
+    far_m: float = 30.0
+    waypoint_margin_px: float = 0.0
+    motion: CameraMotionConfig = field(default_factory=CameraMotionConfig)
+
+    def __post_init__(self) -> None:
+        require(self.intrinsics is not None or self.sensor in INTRINSICS_PRESETS,
+                'camera.sensor', self.sensor, f'one of {", ".join(INTRINSICS_PRESETS)}')
+        object.__setattr__(self, 'height_m', _check_range('camera.height_m', self.height_m))
+        object.__setattr__(self, 'inclination_deg',
+                           _check_range('camera.inclination_deg', self.inclination_deg))
+        object.__setattr__(self, 'heading_deg', _check_range('camera.heading_deg',
+                                                             self.heading_deg))
+        require(np.isfinite(self.near_m) and self.near_m > 0, 'camera.near_m', self.near_m,
+                'positive')
+        require(np.isfinite(self.far_m) and self.far_m > self.near_m, 'camera.far_m',
+                self.far_m, f'greater than near_m={self.near_m}')
+        lo, hi = self.inclination_deg
+        require(lo > -90 and hi < 90, 'camera.inclination_deg', self.inclination_deg,
+                'within (-90, 90) degrees')
+        intr = self.resolved_intrinsics
+        require(0 <= 2 * self.waypoint_margin_px < min(intr.width_px, intr.height_px),
+                'camera.waypoint_margin_px', self.waypoint_margin_px,
+                'non-negative and below half the image size')
+
+    @property
+    def resolved_intrinsics(self) -> Intrinsics:
+        return self.intrinsics if self.intrinsics is not None else INTRINSICS_PRESETS[self.sensor]
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Waypoints, timing and boundary conditions of one flight.
+
+    Attributes:
+        waypoints: Inclusive range of the number of waypoints (rest-to-rest mode).
+        speed_mps: Range of the constant speed used to allocate segment times, m/s.
+        fps: Range of the camera frame rate, frames per second.
+        start_velocity: ``rest`` (paper), ``free`` (optimised) or ``sampled``.
+        end_velocity: Same choices for the last waypoint.
+        boundary_speed_mps: Speed range of a ``sampled`` boundary velocity, m/s.
+        continuous: Long random-walk flights cut mid-flight instead of rest-to-rest.
+        continuous_waypoints: Inclusive range of the waypoint count of a continuous flight.
+        walk_step_m: Range of the distance between consecutive random-walk waypoints, m.
+        walk_turn_deg: Standard deviation of the direction change per random-walk step, deg.
+        segment_speed_jitter: Log-normal sigma of a per-segment speed factor (0 = constant).
+        yaw_step_deg: Standard deviation of the yaw change between waypoints, degrees.
+    """
+
+    waypoints: tuple[int, int] = (3, 7)
+    speed_mps: Range = (1.0, 8.0)
+    fps: Range = (10.0, 20.0)
+    start_velocity: str = 'rest'
+    end_velocity: str = 'rest'
+    boundary_speed_mps: Range = (1.0, 8.0)
+    continuous: bool = False
+    continuous_waypoints: tuple[int, int] = (10, 30)
+    walk_step_m: Range = (3.0, 8.0)
+    walk_turn_deg: float = 30.0
+    segment_speed_jitter: float = 0.0
+    yaw_step_deg: float = 45.0
+
+    def __post_init__(self) -> None:
+        for name in ('waypoints', 'continuous_waypoints'):
+            value = getattr(self, name)
+            low, high = _check_range(f'trajectory.{name}', value)
+            require(low == int(low) and high == int(high), f'trajectory.{name}', value,
+                    'integers')
+            require(low >= 2, f'trajectory.{name}', value, 'at least two waypoints')
+            object.__setattr__(self, name, (int(low), int(high)))
+        if self.continuous:
+            require(self.continuous_waypoints[0] >= 4, 'trajectory.continuous_waypoints',
+                    self.continuous_waypoints,
+                    'at least 4 (the first and last segment are cut)')
+        object.__setattr__(self, 'speed_mps', _check_range('trajectory.speed_mps',
+                                                           self.speed_mps, positive=True))
+        object.__setattr__(self, 'fps', _check_range('trajectory.fps', self.fps, positive=True))
+        object.__setattr__(self, 'boundary_speed_mps',
+                           _check_range('trajectory.boundary_speed_mps',
+                                        self.boundary_speed_mps, non_negative=True))
+        object.__setattr__(self, 'walk_step_m', _check_range('trajectory.walk_step_m',
+                                                             self.walk_step_m, positive=True))
+        for name in ('start_velocity', 'end_velocity'):
+            value = getattr(self, name)
+            require(value in BOUNDARY_MODES, f'trajectory.{name}', value,
+                    f'one of {", ".join(BOUNDARY_MODES)}')
+        for name in ('walk_turn_deg', 'segment_speed_jitter', 'yaw_step_deg'):
+            value = getattr(self, name)
+            require(bool(np.isfinite(value)) and value >= 0, f'trajectory.{name}', value,
+                    'a non-negative number')
+        require(isinstance(self.continuous, bool), 'trajectory.continuous', self.continuous,
+                'true or false')
+
+
+@dataclass(frozen=True)
+class CameraMotion:
+    """The sampled parameters of one track's camera motion (see CameraMotionConfig)."""
+
+    mode: str = 'static'
+    pan_amplitude_rad: float = 0.0
+    tilt_amplitude_rad: float = 0.0
+    pan_period_s: float = 1.0
+    tilt_period_s: float = 1.0
+    pan_phase_rad: float = 0.0
+    tilt_phase_rad: float = 0.0
+    lag_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Everything sampled for one candidate trajectory before planning.
+
+    Attributes:
+        intrinsics: Camera intrinsics.
+        camera_position_world: ``[3]`` m, optical centre (the camera does not translate).
+        heading_rad: Base heading of the optical axis about world z.
+        inclination_rad: Base pitch up from horizontal.
+        near_m: Frustum near depth.
+        far_m: Frustum far depth.
+        waypoints_world: ``[M, 3]`` m.
+        yaw_rad: ``[M]`` vehicle yaw at the waypoints.
+        speed_mps: Nominal speed used for the time allocation.
+        segment_speed_factor: ``[M-1]`` per-segment multiplier of ``speed_mps``.
+        fps: Frame rate of the camera.
+        start_velocity_world: ``[3]`` m/s, or None for a free start velocity.
+        end_velocity_world: ``[3]`` m/s, or None for a free end velocity.
+        cut_first_last: Keep only the time between the second and the second-to-last waypoint.
+        motion: The camera motion parameters.
+    """
+
+    intrinsics: Intrinsics
+    camera_position_world: np.ndarray
+    heading_rad: float
+    inclination_rad: float
+    near_m: float
+    far_m: float
+    waypoints_world: np.ndarray
+    yaw_rad: np.ndarray
+    speed_mps: float
+    segment_speed_factor: np.ndarray
+    fps: float
+    start_velocity_world: np.ndarray | None
+    end_velocity_world: np.ndarray | None
+    cut_first_last: bool
+    motion: CameraMotion
+
+    @property
+    def base_rotation_world_from_camera(self) -> np.ndarray:
+        """``[3, 3]`` rotation of the camera's initial pose."""
+        return rotation_from_heading_inclination(self.heading_rad, self.inclination_rad)
+
+    def camera_rotations(self, t_s: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+        """Per-frame world-from-camera rotations ``[T, 3, 3]``.
+
+        Args:
+            t_s: ``[T]`` seconds since the first kept frame.
+            points_world: ``[T, 3]`` m, target positions (used by the tracking camera).
+        """
+        m = self.motion
+        if m.mode == 'static':
+            base = self.base_rotation_world_from_camera
+            return np.broadcast_to(base, (len(t_s), 3, 3)).copy()
+        if m.mode == 'sinusoid':
+            pan = m.pan_amplitude_rad * np.sin(2 * np.pi * t_s / m.pan_period_s + m.pan_phase_rad)
+            tilt = m.tilt_amplitude_rad * np.sin(2 * np.pi * t_s / m.tilt_period_s
+                                                 + m.tilt_phase_rad)
+            # Offsets relative to the phase at t = 0, so the first frame has the base pose and
+            # the waypoint sampling (done in the base frustum) stays meaningful.
+            pan -= m.pan_amplitude_rad * np.sin(m.pan_phase_rad)
+            tilt -= m.tilt_amplitude_rad * np.sin(m.tilt_phase_rad)
+            return rotation_from_heading_inclination(self.heading_rad + pan,
+                                                     self.inclination_rad + tilt)
+        rel = points_world - self.camera_position_world  # [T, 3] world
+        want_heading = np.unwrap(np.arctan2(rel[:, 1], rel[:, 0]))
+        # Keep the desired heading on the branch nearest the base heading.
+        want_heading += 2 * np.pi * np.round((self.heading_rad - want_heading[0]) / (2 * np.pi))
+        want_tilt = np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1]))
+        dt = 1.0 / self.fps
+        alpha = 1.0 - np.exp(-dt / m.lag_s)
+        # First-order lag y[k] = y[k-1] + alpha (x[k] - y[k-1]), starting from the base pose.
+        heading = _first_order_lag(want_heading, alpha, self.heading_rad)
+        tilt = _first_order_lag(want_tilt, alpha, self.inclination_rad)
+        return rotation_from_heading_inclination(heading, tilt)
+
+
+def _first_order_lag(target: np.ndarray, alpha: float, initial: float) -> np.ndarray:
+    """Discrete first-order low-pass of ``target [T]`` whose state before frame 0 is ``initial``;
+    frame 0 keeps ``initial`` (the camera has not reacted yet)."""
+    if len(target) == 0:
+        return target.copy()
+    out = np.empty_like(target)
+    out[0] = initial
+    if len(target) > 1:
+        zi = np.array([(1.0 - alpha) * initial])
+        out[1:], _ = lfilter([alpha], [1.0, -(1.0 - alpha)], target[:-1], zi=zi)
+    return out
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def _random_walk_cam(rng: np.random.Generator, intrinsics: Intrinsics, cfg: CameraConfig,
+                     traj: TrajectoryConfig, count: int) -> np.ndarray:
+    """``[count, 3]`` optical-frame waypoints on a smooth random walk that stays in the frustum.
+
+    Each step turns the direction by a Gaussian perturbation; a step that would leave the
+    frustum is steered towards a random point inside it instead, so the walk bounces smoothly.
+    """
+    targets = sample_in_frustum(rng, intrinsics, count + 1, cfg.near_m, cfg.far_m,
+                                margin_px=cfg.waypoint_margin_px)
+    steps = rng.uniform(traj.walk_step_m[0], traj.walk_step_m[1], count)
+    turns = rng.normal(0.0, np.radians(traj.walk_turn_deg), (count, 3))
+    points = np.empty((count, 3))
+    points[0] = targets[0]
+    direction = _unit(rng.normal(size=3))
+    for i in range(1, count):
+        direction = _unit(direction + turns[i])
+        candidate = points[i - 1] + steps[i] * direction
+        if not in_frustum(intrinsics, candidate[None], cfg.near_m, cfg.far_m)[0]:
+            direction = _unit(targets[i] - points[i - 1])
+            candidate = points[i - 1] + min(steps[i], float(
+                np.linalg.norm(targets[i] - points[i - 1]))) * direction
+        points[i] = candidate
+    return points
+
+
+def sample_scene(rng: np.random.Generator, camera: CameraConfig,
+                 trajectory: TrajectoryConfig) -> Scene:
+    """Draw one scene from the configured distributions (every draw comes from ``rng``)."""
+    intrinsics = camera.resolved_intrinsics
+    height = rng.uniform(*camera.height_m)
+    inclination = np.radians(rng.uniform(*camera.inclination_deg))
+    heading = np.radians(rng.uniform(*camera.heading_deg))
+    position = np.array([0.0, 0.0, height])
+    R = rotation_from_heading_inclination(heading, inclination)
+
+    if trajectory.continuous:
+        count = int(rng.integers(trajectory.continuous_waypoints[0],
+                                 trajectory.continuous_waypoints[1] + 1))
+        points_cam = _random_walk_cam(rng, intrinsics, camera, trajectory, count)
+    else:
+        count = int(rng.integers(trajectory.waypoints[0], trajectory.waypoints[1] + 1))
+        points_cam = sample_in_frustum(rng, intrinsics, count, camera.near_m, camera.far_m,
+                                       margin_px=camera.waypoint_margin_px)
+    waypoints = points_cam @ R.T + position  # [M, 3] world
+
+    speed = rng.uniform(*trajectory.speed_mps)
+    fps = rng.uniform(*trajectory.fps)
+    if trajectory.segment_speed_jitter > 0:
+        factor = np.exp(rng.normal(0.0, trajectory.segment_speed_jitter, count - 1))
+    else:
+        factor = np.ones(count - 1)
+    yaw = rng.uniform(-np.pi, np.pi) + np.concatenate(
+        [[0.0], np.cumsum(rng.normal(0.0, np.radians(trajectory.yaw_step_deg), count - 1))])
+
+    def boundary(mode: str, segment: np.ndarray) -> np.ndarray | None:
+        if mode == 'rest':
+            return np.zeros(3)
+        if mode == 'free':
+            return None
+        spd = rng.uniform(*trajectory.boundary_speed_mps)
+        direction = _unit(_unit(segment) + rng.normal(0.0, 0.5, 3))
+        return spd * direction
+
+    start = boundary(trajectory.start_velocity, waypoints[1] - waypoints[0])
+    end = boundary(trajectory.end_velocity, waypoints[-1] - waypoints[-2])
+
+    mc = camera.motion
+    if mc.mode == 'static':
+        motion = CameraMotion()
+    else:
+        motion = CameraMotion(
+            mode=mc.mode,
+            pan_amplitude_rad=float(np.radians(rng.uniform(*mc.pan_amplitude_deg))),
+            tilt_amplitude_rad=float(np.radians(rng.uniform(*mc.tilt_amplitude_deg))),
+            pan_period_s=float(rng.uniform(*mc.period_s)),
+            tilt_period_s=float(rng.uniform(*mc.period_s)),
+            pan_phase_rad=float(rng.uniform(-np.pi, np.pi)),
+            tilt_phase_rad=float(rng.uniform(-np.pi, np.pi)),
+            lag_s=float(rng.uniform(*mc.tracking_lag_s)))
+
+    return Scene(intrinsics=intrinsics, camera_position_world=position,
+                 heading_rad=float(heading), inclination_rad=float(inclination),
+                 near_m=camera.near_m, far_m=camera.far_m, waypoints_world=waypoints,
+                 yaw_rad=yaw, speed_mps=float(speed), segment_speed_factor=factor,
+                 fps=float(fps), start_velocity_world=start, end_velocity_world=end,
+                 cut_first_last=trajectory.continuous, motion=motion)
