@@ -5,6 +5,8 @@ every ``ros2 run`` target is installed as ``lib/<package>/<executable>`` through
 because ``pip install .`` ignores setup.cfg's script dir.
 """
 
+import sys
+from distutils.command.install_data import install_data
 from pathlib import Path
 
 from setuptools import find_packages, setup
@@ -31,16 +33,46 @@ def _data_files() -> list[tuple[str, list[str]]]:
                       for f in sources]) for target, sources in files if sources]
 
 
+class InstallRosExecutables(install_data):
+    """install_data that points the lib/<package>/ executables at the installing interpreter.
+
+    data_files are copied verbatim (only ``scripts`` get their shebang rewritten), so a
+    ``#!/usr/bin/env python3`` would run whatever python is first on PATH, which may lack the
+    packages. Like setuptools' build_scripts, this writes ``sys.executable`` (the interpreter
+    pip or colcon installs with) into the shebang; long or spaced paths get an sh ``exec``
+    trampoline because the kernel truncates shebang lines.
+    """
+
+    def run(self) -> None:
+        super().run()
+        for output in self.get_outputs():
+            path = Path(output)
+            if path.parent.name not in ROS_PACKAGES or path.parent.parent.name != 'lib':
+                continue
+            text = path.read_text(encoding='utf-8')
+            if not text.startswith('#!'):
+                continue
+            body = text.split('\n', 1)[1]
+            python = sys.executable
+            if len(python) < 120 and ' ' not in python:
+                head = f'#!{python}\n'
+            else:
+                head = f"#!/bin/sh\n'''exec' \"{python}\" \"$0\" \"$@\"\n' '''\n"
+            path.write_text(head + body, encoding='utf-8')  # in place: keeps the exec bit
+
+
 setup(
     name='uav_traj',
     version='0.1.0',
     description='Synthetic UAV trajectories and online UAV motion prediction in image space',
-    packages=find_packages(include=['uav_synth', 'uav_synth.*', 'uav_predict', 'uav_predict.*']),
+    packages=find_packages(include=['uav_synth', 'uav_synth.*', 'uav_predict', 'uav_predict.*',
+                                    'launch_scripts']),
     package_data={
         'uav_synth': ['py.typed', 'presets/*.yaml'],
         'uav_predict': ['py.typed', 'models/*/*'],
     },
     data_files=_data_files(),
+    cmdclass={'install_data': InstallRosExecutables},
     python_requires='>=3.11',
     install_requires=['numpy', 'scipy', 'qpsolvers', 'torch', 'filterpy', 'rosbags', 'pyyaml',
                       'matplotlib', 'tqdm'],
@@ -51,6 +83,7 @@ setup(
         'console_scripts': [
             'uav-synth = uav_synth.cli:main',
             'uav-predict = uav_predict.cli:main',
+            'uav-launch = launch_scripts.launcher:main',
         ],
     },
 )

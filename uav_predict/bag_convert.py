@@ -296,10 +296,11 @@ def convert(source: Path | str, out: Path | str, config: ConvertConfig, *,
     if not sequences:
         msg = f'{source}: no annotation files found'
         raise AnnotationError(msg)
-    if not per_sequence:
-        write_bag(out, sequences, config, overwrite=overwrite, progress=progress)
-        return [out]
     chosen = _select(sequences, config.sensor, source)
+    if not per_sequence:
+        write_bag(out, [seq for seq, _ in chosen], config, overwrite=overwrite,
+                  progress=progress)
+        return [out]
     bags = []
     for seq, _ in tqdm(chosen, unit='bag', disable=not progress or len(chosen) < 2):
         bag = out / str(seq.name).replace('/', '_')

@@ -1,10 +1,12 @@
-"""Reading a bag's observation topic for replay: raw CDR bytes, stamps, type name, sequences.
+"""Reading a bag's observation topic for replay, and scoring what a live predictor made of it.
 
-Pure core (rosbags, no rclpy): the evaluator node publishes :attr:`RawObservation.data`
-unchanged, and cuts the evaluation windows from :func:`replayed_sequences`, which rebuilds the
-per-sequence tracks exactly as the converter (:mod:`uav_predict.bag_convert`) laid them out
-(the sequence table in ``custom_data``, else the ``/uav/sequence`` markers, else the whole
-topic as one sequence named after the bag).
+Pure core (rosbags + numpy, no rclpy): the evaluator node publishes
+:attr:`RawObservation.data` unchanged and collects the predictions by stamp; this module cuts
+the protocol's windows from :func:`replayed_sequences` (which rebuilds the per-sequence tracks
+exactly as the converter, :mod:`uav_predict.bag_convert`, laid them out: the sequence table in
+``custom_data``, else the ``/uav/sequence`` markers, else the whole topic as one sequence named
+after the bag), matches each window to the prediction stamped with its last observed frame, and
+scores them with the same :mod:`uav_predict.metrics` code as ``uav-predict evaluate``.
 """
 
 from __future__ import annotations
@@ -28,7 +30,12 @@ from uav_predict.bag_convert import (
     SEQUENCES_KEY,
     TYPESTORE,
 )
-from uav_predict.errors import BagError
+from uav_predict.errors import BagError, EvaluationError
+from uav_predict.metrics import MetricRow, rows_to_csv, score_predictions
+from uav_predict.predictors.base import Prediction
+from uav_predict.report import metrics_markdown
+from uav_predict.windows import HORIZONS, WindowConfig, Windows, cut_windows
+from uav_synth.files import atomic_write_text
 
 LOG = logging.getLogger(__name__)
 
@@ -217,3 +224,113 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
             out.append(ReplayedSequence(name, uv[lo:hi].copy(), (0, 0), bag.path,
                                         stamps[lo:hi].copy(), lo))
     return out
+
+
+@dataclass(frozen=True)
+class ReplayScore:
+    """The result of scoring a replay.
+
+    Attributes:
+        windows: Every protocol window cut from the replayed observations.
+        stamps_ns: ``[W]`` stamp of each window's last observed frame (the prediction's stamp).
+        predicted: ``[W]`` bool, True where a prediction with that stamp arrived.
+        rows: Metrics over the predicted windows (same rows as ``uav-predict evaluate``).
+    """
+
+    windows: Windows
+    stamps_ns: np.ndarray
+    predicted: np.ndarray
+    rows: tuple[MetricRow, ...]
+
+    @property
+    def missing(self) -> int:
+        """Windows without a prediction."""
+        return int((~self.predicted).sum())
+
+
+def window_stamps(sequences: list[ReplayedSequence], windows: Windows) -> np.ndarray:
+    """``[W]`` stamp (ns) of the last observed frame of every window."""
+    by_name = {s.name: s for s in sequences}
+    observed = windows.observed_px.shape[1]
+    return np.array([int(by_name[str(name)].stamps_ns[int(start) + observed - 1])
+                     for name, start in zip(windows.sequence, windows.start_frame, strict=True)],
+                    dtype=np.int64)
+
+
+def _stack(predictions: list[Prediction]) -> Prediction:
+    """One ``[W, N, K, 2]`` prediction from ``B = 1`` ones (K padded with zero weights)."""
+    N = min(p.horizon for p in predictions)
+    K = max(p.components for p in predictions)
+    means, covs, weights = [], [], []
+    for p in predictions:
+        pad = K - p.components
+        mean, cov, weight = p.mean_px[:, :N], p.cov_px2[:, :N], p.weight[:, :N]
+        if pad:
+            # copies of component 0 at weight 0 leave the mixture (and every metric) unchanged
+            mean = np.concatenate([mean, np.repeat(mean[:, :, :1], pad, axis=2)], axis=2)
+            cov = np.concatenate([cov, np.repeat(cov[:, :, :1], pad, axis=2)], axis=2)
+            weight = np.concatenate([weight, np.zeros((1, N, pad))], axis=2)
+        means.append(mean)
+        covs.append(cov)
+        weights.append(weight)
+    return Prediction(np.concatenate(means), np.concatenate(covs), np.concatenate(weights))
+
+
+def score_replay(sequences: list[ReplayedSequence], predictions: dict[int, Prediction],
+                 model: str, window_config: WindowConfig | None = None,
+                 horizons: tuple[int, ...] = HORIZONS) -> ReplayScore:
+    """Score the predictions a live predictor published for a replayed bag.
+
+    Args:
+        sequences: The bag's sequences (:func:`replayed_sequences`).
+        predictions: ``B = 1`` predictions keyed by their header stamp, ns.
+        model: The ``model`` column of the metrics.
+        window_config: The window protocol (default 8 observed + 12 future, stride 5).
+        horizons: Frames after the last observation to score.
+
+    Raises:
+        EvaluationError: If the bag yields no window, or no window has a prediction: metrics
+            over zero windows are never reported.
+    """
+    config = window_config or WindowConfig()
+    windows = cut_windows(sequences, observed=config.observed, future=config.future,
+                          stride=config.stride, clean_threshold_px=config.clean_threshold_px)
+    if len(windows) == 0:
+        names = ', '.join(s.name for s in sequences)
+        msg = (f'no evaluation window ({config.length} consecutive frames) in the replayed '
+               f'sequences {names}')
+        raise EvaluationError(msg)
+    stamps = window_stamps(sequences, windows)
+    predicted = np.array([int(t) in predictions for t in stamps], dtype=bool)
+    if not predicted.any():
+        msg = (f'{model}: none of the {len(windows)} windows received a prediction '
+               '(is the predictor running and subscribed to the replayed topic?)')
+        raise EvaluationError(msg)
+    chosen = windows.select(predicted)
+    stacked = _stack([predictions[int(t)] for t in stamps[predicted]])
+    rows = score_predictions(model, stacked, chosen.future_px, chosen.clean, horizons)
+    return ReplayScore(windows, stamps, predicted, tuple(rows))
+
+
+def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
+                        bag: Path | str) -> list[Path]:
+    """Write ``metrics.csv``, ``metrics.md`` and ``missing.csv`` (atomically) into ``out_dir``.
+
+    ``missing.csv`` lists every window without a prediction (header only when none is
+    missing), and ``metrics.md`` says how many there were.
+    """
+    out_dir = Path(out_dir)
+    predicted = int(score.predicted.sum())
+    notes = [f'live replay of {bag}', f'{len(score.windows)} windows, {predicted} predicted, '
+             f'{score.missing} without a prediction (see missing.csv)']
+    lines = ['sequence,start_frame,stamp_ns']
+    for i in np.flatnonzero(~score.predicted):
+        lines.append(f'{score.windows.sequence[i]},{int(score.windows.start_frame[i])},'
+                     f'{int(score.stamps_ns[i])}')
+    return [
+        atomic_write_text(out_dir / 'metrics.csv', rows_to_csv(score.rows)),
+        atomic_write_text(out_dir / 'metrics.md',
+                          metrics_markdown(score.rows, title=f'Live evaluation: {model}',
+                                           notes=notes)),
+        atomic_write_text(out_dir / 'missing.csv', '\n'.join(lines) + '\n'),
+    ]

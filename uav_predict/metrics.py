@@ -10,7 +10,7 @@ Definitions (per window; ``h`` is the horizon in frames after the last observati
   evaluated with a log-sum-exp over components (no density floor); mean over windows.
 - **Coverage@h**: fraction of windows whose true point lies inside the 1-sigma / 2-sigma
   ellipse of the moment-matched Gaussian (the mixture's mean and total covariance), i.e. with
-  squared Mahalanobis distance ``d^2 <= chi2.ppf(0.6827, 2) = 2.2957`` and
+  squared Mahalanobis distance ``d^2 <= chi2.ppf(0.6827, 2) = 2.2958`` and
   ``d^2 <= chi2.ppf(0.9545, 2) = 6.1801``: the 2-D regions holding the same probability as
   +-1 and +-2 sigma in one dimension. A calibrated model covers 68.27 % and 95.45 %.
 
@@ -33,7 +33,7 @@ from uav_predict.predictors.base import Prediction
 COVERAGE_PROBABILITIES = (0.6827, 0.9545)
 """Probability mass of +-1 and +-2 sigma of a 1-D Gaussian, used for the 2-D ellipses."""
 D2_1SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[0], 2))
-"""Squared Mahalanobis radius of the 2-D region holding 68.27 % (2.2957)."""
+"""Squared Mahalanobis radius of the 2-D region holding 68.27 % (2.2958)."""
 D2_2SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[1], 2))
 """Squared Mahalanobis radius of the 2-D region holding 95.45 % (6.1801)."""
 
@@ -215,6 +215,6 @@ def rows_to_csv(rows: Sequence[MetricRow]) -> str:
     for row in rows:
         values = []
         for value in row.as_tuple():
-            values.append(f'{value:.6g}' if isinstance(value, float) else str(value))
+            values.append(repr(value) if isinstance(value, float) else str(value))
         lines.append(','.join(values))
     return '\n'.join(lines) + '\n'

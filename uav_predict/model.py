@@ -210,10 +210,15 @@ class MdnLstm(nn.Module):
         outputs = config.horizon * config.components * self.PARAMETERS_PER_COMPONENT
         self.head = nn.Sequential(nn.Linear(config.hidden_size, config.head_size), nn.ReLU(),
                                   nn.Linear(config.head_size, outputs))
-        # Small last layer: the untrained model predicts the baseline with a moderate spread.
+        # Small last layer: the untrained model predicts the baseline with a spread growing
+        # with the step (0.5 + 0.5 n window scales), so the first batches see sane gradients.
         with torch.no_grad():
             self.head[-1].weight.mul_(0.1)
-            self.head[-1].bias.zero_()
+            bias = self.head[-1].bias.view(config.horizon, config.components,
+                                           self.PARAMETERS_PER_COMPONENT)
+            bias.zero_()
+            sigma = 0.5 + 0.5 * torch.arange(1, config.horizon + 1, dtype=torch.float32)
+            bias[:, :, 2:4] = torch.log(torch.expm1(sigma))[:, None, None]
         baseline = config.baseline if config.residual else 'none'
         A = cv_extrapolation_matrix(config.observed, config.horizon, baseline)
         # Derived from the config, so not part of the state_dict.

@@ -348,32 +348,42 @@ def fit_prototypes(aligned: Aligned | np.ndarray, config: PrototypeConfig | None
                       quantisation_error=best_error)
 
 
-def describe_shape(points: np.ndarray, *, curve_deg: float = 20.0, speed_ratio: float = 1.3,
-                   still_fraction: float = 0.35) -> str:
+def describe_shape(points: np.ndarray, *, curve_deg: float = 20.0, reversal_deg: float = 120.0,
+                   speed_ratio: float = 1.3, still_fraction: float = 0.35) -> str:
     """A descriptive motion label for one ``[L, 2]`` aligned shape (prototype).
 
-    ``'curve (left)'`` / ``'curve (right)'`` (as seen on screen, v down) when the heading of
-    the last third differs from that of the first third by more than ``curve_deg``;
-    otherwise ``'acceleration'`` / ``'deceleration'`` when the mean step of the last third is
-    more than ``speed_ratio`` times longer / shorter than that of the first third; otherwise
-    ``'constant'``. ``'near-stationary'`` when the shape's path length is below
-    ``still_fraction`` (in units of the normalised scale), i.e. mostly clamped samples.
+    The heading change is the angle between the displacement over the first half
+    (``p[0] -> p[L // 2]``) and over the second half (``p[L // 2] -> p[-1]``); positions, not
+    single steps, so the tiny steps of a slow end do not decide it. Labels, first match wins:
+
+    - ``'near-stationary'``: the shape's path length is below ``still_fraction`` (in units of
+      the normalised scale), i.e. mostly samples clamped by ``min_scale_px``;
+    - ``'reversal'``: the heading changes by more than ``reversal_deg``;
+    - ``'curve (left)'`` / ``'curve (right)'``, as seen on screen (v down): by more than
+      ``curve_deg``;
+    - ``'acceleration'`` / ``'deceleration'``: the mean step of the last third is more than
+      ``speed_ratio`` times longer / shorter than that of the first third;
+    - ``'constant'`` otherwise.
+
     A heuristic for titles and tables, not part of the learning.
     """
     points = np.asarray(points, dtype=float)
     steps = np.diff(points, axis=0)  # [L-1, 2]
     if np.linalg.norm(steps, axis=1).sum() < still_fraction:
         return 'near-stationary'
-    third = max(len(steps) // 3, 1)
-    head, tail = steps[:third].sum(axis=0), steps[-third:].sum(axis=0)
-    # Image frame has v down, so a negative cross product is a counter-clockwise (left)
+    middle = len(points) // 2
+    head, tail = points[middle] - points[0], points[-1] - points[middle]
+    # The image frame has v down, so a negative cross product is a counter-clockwise (left)
     # turn on screen.
     cross = head[0] * tail[1] - head[1] * tail[0]
     turn_deg = math.degrees(math.atan2(-cross, float(head @ tail)))
+    if abs(turn_deg) > reversal_deg:
+        return 'reversal'
     if turn_deg > curve_deg:
         return 'curve (left)'
     if turn_deg < -curve_deg:
         return 'curve (right)'
+    third = max(len(steps) // 3, 1)
     first = np.linalg.norm(steps[:third], axis=1).mean()
     last = np.linalg.norm(steps[-third:], axis=1).mean()
     if last > speed_ratio * first:

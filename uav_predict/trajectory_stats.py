@@ -57,14 +57,15 @@ class StatisticsConfig:
     Attributes:
         min_step_px: Displacements shorter than this give no turning angle.
         bins: Number of shared histogram bins per quantity.
-        log_floor: Per quantity, the lower edge of the log-spaced bins; smaller values
-            (exact zeros, common in interpolated labels) fall into one bin ``[0, floor)``.
+        log_floor_speed, log_floor_acceleration, log_floor_turning, log_floor_track_length:
+            Per quantity, the lower edge of the log-spaced bins; smaller values (exact zeros,
+            common in interpolated labels) fall into one bin ``[0, floor)``.
     """
 
     min_step_px: float = 1.0
     bins: int = 40
-    log_floor_speed: float = 0.01
-    log_floor_acceleration: float = 0.01
+    log_floor_speed: float = 0.1
+    log_floor_acceleration: float = 0.1
     log_floor_turning: float = 0.001
     log_floor_track_length: float = 1.0
 

@@ -159,16 +159,23 @@ def rotation_from_heading_inclination(heading_rad: np.ndarray | float,
         ``[..., 3, 3]`` rotations whose columns are the camera x (right), y (down) and
         z (forward) axes in world coordinates.
     """
-    psi = np.asarray(heading_rad, dtype=np.float64)
-    theta = np.asarray(inclination_rad, dtype=np.float64)
-    psi, theta = np.broadcast_arrays(psi, theta)
+    psi, theta = np.broadcast_arrays(np.asarray(heading_rad, dtype=np.float64),
+                                     np.asarray(inclination_rad, dtype=np.float64))
     cp, sp = np.cos(psi), np.sin(psi)
     ct, st = np.cos(theta), np.sin(theta)
-    zeros = np.zeros_like(psi)
-    forward = np.stack([ct * cp, ct * sp, st], axis=-1)
-    right = np.stack([sp, -cp, zeros], axis=-1)
-    down = np.cross(forward, right)  # right x down = forward keeps the frame right-handed
-    return np.stack([right, down, forward], axis=-1)
+    # Columns: right = (sin psi, -cos psi, 0), forward = (ct cp, ct sp, st) and
+    # down = forward x right (so right x down = forward: a right-handed optical frame).
+    R = np.empty((*psi.shape, 3, 3))
+    R[..., 0, 0] = sp
+    R[..., 1, 0] = -cp
+    R[..., 2, 0] = 0.0
+    R[..., 0, 1] = st * cp
+    R[..., 1, 1] = st * sp
+    R[..., 2, 1] = -ct
+    R[..., 0, 2] = ct * cp
+    R[..., 1, 2] = ct * sp
+    R[..., 2, 2] = st
+    return R
 
 
 def project_world(intrinsics: Intrinsics, points_world: np.ndarray, position_world: np.ndarray,
@@ -290,11 +297,14 @@ def sample_in_frustum(rng: np.random.Generator, intrinsics: Intrinsics, count: i
             margin_px, 'non-negative and smaller than half the image')
     draws = rng.random((count, 3))
     n3, f3 = near_m ** 3, far_m ** 3
+    out = np.empty((count, 3))
     depth = np.cbrt(n3 + draws[:, 0] * (f3 - n3))
     u = margin_px + draws[:, 1] * (intrinsics.width_px - 2 * margin_px)
     v = margin_px + draws[:, 2] * (intrinsics.height_px - 2 * margin_px)
-    xy = intrinsics.normalized_from_pixel_undistorted(np.stack([u, v], axis=1))
-    return np.concatenate([xy * depth[:, None], depth[:, None]], axis=1)
+    out[:, 0] = (u - intrinsics.cx_px) / intrinsics.fx_px * depth
+    out[:, 1] = (v - intrinsics.cy_px) / intrinsics.fy_px * depth
+    out[:, 2] = depth
+    return out
 
 
 def in_frustum(intrinsics: Intrinsics, points_cam: np.ndarray, near_m: float,

@@ -77,7 +77,7 @@ class PiecewisePolynomial:
             raise ConfigError(msg)
         if not np.all(np.isfinite(times)) or np.any(times <= 0):
             bad = int(np.flatnonzero(~(np.isfinite(times) & (times > 0)))[0])
-            msg = (f'segment_times_s[{bad}]={times[bad]!r} is invalid: every segment time '
+            msg = (f'segment_times_s[{bad}]={float(times[bad])!r} is invalid: every segment time '
                    'must be finite and > 0')
             raise ConfigError(msg)
         if not np.all(np.isfinite(coefficients)):
@@ -91,6 +91,23 @@ class PiecewisePolynomial:
         object.__setattr__(self, 'coefficients', coefficients)
         object.__setattr__(self, 'segment_times_s', times)
         object.__setattr__(self, 'breakpoints_s', breakpoints)
+
+    @classmethod
+    def _trusted(cls, coefficients: NDArray[np.float64],
+                 segment_times_s: NDArray[np.float64]) -> PiecewisePolynomial:
+        """Construct from a solver's own output without re-validating (the hot path)."""
+        poly = object.__new__(cls)
+        breakpoints = np.empty(segment_times_s.size + 1)
+        breakpoints[0] = 0.0
+        np.cumsum(segment_times_s, out=breakpoints[1:])
+        coefficients = np.array(coefficients)
+        times = np.array(segment_times_s)
+        for array in (coefficients, times, breakpoints):
+            array.setflags(write=False)
+        object.__setattr__(poly, 'coefficients', coefficients)
+        object.__setattr__(poly, 'segment_times_s', times)
+        object.__setattr__(poly, 'breakpoints_s', breakpoints)
+        return poly
 
     @property
     def segment_count(self) -> int:

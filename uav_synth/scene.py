@@ -330,38 +330,55 @@ def _random_walk_cam(rng: np.random.Generator, intrinsics: Intrinsics, cfg: Came
     return points
 
 
+_STATIC = CameraMotion()
+_ZERO_VELOCITY = np.zeros(3)
+_ZERO_VELOCITY.setflags(write=False)
+
+
+def _lerp(u: float, bounds: tuple[float, float]) -> float:
+    return bounds[0] + u * (bounds[1] - bounds[0])
+
+
 def sample_scene(rng: np.random.Generator, camera: CameraConfig,
                  trajectory: TrajectoryConfig) -> Scene:
-    """Draw one scene from the configured distributions (every draw comes from ``rng``)."""
+    """Draw one scene from the configured distributions (every draw comes from ``rng``).
+
+    Scalars are drawn in one call and mapped by hand: this runs once per candidate, and numpy
+    call overhead dominates at these sizes.
+    """
     intrinsics = camera.resolved_intrinsics
-    height = rng.uniform(*camera.height_m)
-    inclination = np.radians(rng.uniform(*camera.inclination_deg))
-    heading = np.radians(rng.uniform(*camera.heading_deg))
+    u = rng.random(6).tolist()
+    height = _lerp(u[0], camera.height_m)
+    inclination = np.radians(_lerp(u[1], camera.inclination_deg))
+    heading = np.radians(_lerp(u[2], camera.heading_deg))
+    speed = _lerp(u[3], trajectory.speed_mps)
+    fps = _lerp(u[4], trajectory.fps)
+    yaw0 = -np.pi + 2 * np.pi * u[5]
     position = np.array([0.0, 0.0, height])
     R = rotation_from_heading_inclination(heading, inclination)
 
     if trajectory.continuous:
-        count = int(rng.integers(trajectory.continuous_waypoints[0],
-                                 trajectory.continuous_waypoints[1] + 1))
+        low, high = trajectory.continuous_waypoints
+        count = int(rng.integers(low, high + 1))
         points_cam = _random_walk_cam(rng, intrinsics, camera, trajectory, count)
     else:
-        count = int(rng.integers(trajectory.waypoints[0], trajectory.waypoints[1] + 1))
+        low, high = trajectory.waypoints
+        count = int(rng.integers(low, high + 1))
         points_cam = sample_in_frustum(rng, intrinsics, count, camera.near_m, camera.far_m,
                                        margin_px=camera.waypoint_margin_px)
     waypoints = points_cam @ R.T + position  # [M, 3] world
 
-    speed = rng.uniform(*trajectory.speed_mps)
-    fps = rng.uniform(*trajectory.fps)
     if trajectory.segment_speed_jitter > 0:
         factor = np.exp(rng.normal(0.0, trajectory.segment_speed_jitter, count - 1))
     else:
         factor = np.ones(count - 1)
-    yaw = rng.uniform(-np.pi, np.pi) + np.concatenate(
-        [[0.0], np.cumsum(rng.normal(0.0, np.radians(trajectory.yaw_step_deg), count - 1))])
+    yaw = np.empty(count)
+    yaw[0] = yaw0
+    yaw[1:] = yaw0 + np.cumsum(rng.normal(0.0, np.radians(trajectory.yaw_step_deg), count - 1))
 
     def boundary(mode: str, segment: np.ndarray) -> np.ndarray | None:
         if mode == 'rest':
-            return np.zeros(3)
+            return _ZERO_VELOCITY
         if mode == 'free':
             return None
         spd = rng.uniform(*trajectory.boundary_speed_mps)
@@ -373,21 +390,20 @@ def sample_scene(rng: np.random.Generator, camera: CameraConfig,
 
     mc = camera.motion
     if mc.mode == 'static':
-        motion = CameraMotion()
+        motion = _STATIC
     else:
+        m = rng.random(8).tolist()
         motion = CameraMotion(
             mode=mc.mode,
-            pan_amplitude_rad=float(np.radians(rng.uniform(*mc.pan_amplitude_deg))),
-            tilt_amplitude_rad=float(np.radians(rng.uniform(*mc.tilt_amplitude_deg))),
-            pan_period_s=float(rng.uniform(*mc.period_s)),
-            tilt_period_s=float(rng.uniform(*mc.period_s)),
-            pan_phase_rad=float(rng.uniform(-np.pi, np.pi)),
-            tilt_phase_rad=float(rng.uniform(-np.pi, np.pi)),
-            lag_s=float(rng.uniform(*mc.tracking_lag_s)))
+            pan_amplitude_rad=float(np.radians(_lerp(m[0], mc.pan_amplitude_deg))),
+            tilt_amplitude_rad=float(np.radians(_lerp(m[1], mc.tilt_amplitude_deg))),
+            pan_period_s=_lerp(m[2], mc.period_s), tilt_period_s=_lerp(m[3], mc.period_s),
+            pan_phase_rad=-np.pi + 2 * np.pi * m[4], tilt_phase_rad=-np.pi + 2 * np.pi * m[5],
+            lag_s=_lerp(m[6], mc.tracking_lag_s))
 
     return Scene(intrinsics=intrinsics, camera_position_world=position,
                  heading_rad=float(heading), inclination_rad=float(inclination),
                  near_m=camera.near_m, far_m=camera.far_m, waypoints_world=waypoints,
-                 yaw_rad=yaw, speed_mps=float(speed), segment_speed_factor=factor,
-                 fps=float(fps), start_velocity_world=start, end_velocity_world=end,
+                 yaw_rad=yaw, speed_mps=speed, segment_speed_factor=factor,
+                 fps=fps, start_velocity_world=start, end_velocity_world=end,
                  cut_first_last=trajectory.continuous, motion=motion)

@@ -145,7 +145,7 @@ def test_no_sequence_for_sensor_names_source(tmp_path: Path) -> None:
 def test_malformed_annotation_names_file_and_writes_nothing(tmp_path: Path) -> None:
     source = tmp_path / 'broken.txt'
     source.write_text('1,2,3,4\n1,2,three,4\n', encoding='utf-8')
-    with pytest.raises(AnnotationError, match='broken.txt'):
+    with pytest.raises(AnnotationError, match=r'broken\.txt'):
         convert(source, tmp_path / 'bag', ConvertConfig())
     assert not (tmp_path / 'bag').exists()
 

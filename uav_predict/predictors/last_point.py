@@ -82,10 +82,8 @@ class LastPoint:
         B, T, _ = observed.shape
         N = self.horizon
         mean = np.repeat(observed[:, -1:, :], N, axis=1)  # [B, N, 2] px
-        if T >= 2:
-            step_sq = np.mean(np.diff(observed, axis=1) ** 2, axis=1)  # [B, 2] px^2
-        else:
-            step_sq = np.zeros((B, 2))
+        # [B, 2] px^2 mean squared per-frame displacement
+        step_sq = np.mean(np.diff(observed, axis=1) ** 2, axis=1) if T >= 2 else np.zeros((B, 2))
         scale_sq = np.maximum(step_sq, self.config.min_sigma_px ** 2)
         steps = np.arange(1, N + 1, dtype=float)
         var = scale_sq[:, None, :] * steps[None, :, None] ** 2  # [B, N, 2] px^2

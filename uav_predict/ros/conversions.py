@@ -1,4 +1,4 @@
-"""Conversions between uav_predict arrays and ROS 2 messages (the only message code of the package).
+"""Conversions between uav_predict arrays and ROS 2 messages (the package's only message code).
 
 Message layout (see docs/ROS_INTERFACE.md for the topics):
 
@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import array
 import math
-import sys
-from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -32,6 +30,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
+from uav_predict.tracker import Observation
 
 #: Field names of a prediction PointCloud2, in storage order (all float32).
 PREDICTION_FIELDS = ('step', 'component', 'weight', 'mean_u', 'mean_v',
@@ -42,23 +41,6 @@ _NS_PER_S = 1_000_000_000
 
 class MessageError(UavPredictError, ValueError):
     """A message whose content does not follow the layout this module documents."""
-
-
-@dataclass(frozen=True)
-class Observation:
-    """One observation as the tracker core sees it.
-
-    Attributes:
-        key: Which target (the input topic name).
-        stamp_ns: Camera frame time, integer nanoseconds.
-        uv_px: ``[2]`` pixel position (NaN when the target was not seen).
-        frame_id: The camera optical frame.
-    """
-
-    key: str
-    stamp_ns: int
-    uv_px: np.ndarray
-    frame_id: str
 
 
 # --- time --------------------------------------------------------------------------------------
@@ -106,7 +88,7 @@ def observation_to_msg(stamp_ns: int, uv_px: np.ndarray | tuple[float, float],
 
 
 def msg_to_observation(msg: PointStamped, key: str) -> Observation:
-    """An observation message as an :class:`Observation` of target ``key``.
+    """An observation message as a tracker :class:`~uav_predict.tracker.Observation` of ``key``.
 
     Never raises on the values: a non-finite u or v is passed on as NaN (the tracker ends the
     track), so a corrupt message cannot crash the node.
@@ -127,15 +109,9 @@ def _header(stamp: Time | int, frame_id: str) -> Header:
     return header
 
 
-_FIELDS_CACHE: list[PointField] | None = None
-
-
 def _prediction_fields() -> list[PointField]:
-    global _FIELDS_CACHE  # noqa: PLW0603 - built once: PointField objects are immutable in use
-    if _FIELDS_CACHE is None:
-        _FIELDS_CACHE = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32,
-                                    count=1) for i, name in enumerate(PREDICTION_FIELDS)]
-    return _FIELDS_CACHE
+    return [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+            for i, name in enumerate(PREDICTION_FIELDS)]
 
 
 def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str,
@@ -194,7 +170,8 @@ def cloud_to_prediction(msg: PointCloud2) -> Prediction:
                         f'datatype {field.datatype} count {field.count}')
             raise MessageError(msg_text)
         if field.offset + 4 > msg.point_step:
-            msg_text = f'field {name!r} at offset {field.offset} exceeds point_step {msg.point_step}'
+            msg_text = (f'prediction PointCloud2 field {name!r} at offset {field.offset} '
+                        f'exceeds point_step {msg.point_step}')
             raise MessageError(msg_text)
     count = int(msg.width) * int(msg.height)
     data = bytes(msg.data)
@@ -218,7 +195,7 @@ def cloud_to_prediction(msg: PointCloud2) -> Prediction:
     if not (np.isfinite(step).all() and np.isfinite(comp).all()):
         raise MessageError('prediction PointCloud2 has non-finite step or component values')
     N, K = int(step.max()), int(comp.max()) + 1
-    if step.min() < 1 or comp.min() < 0 or N * K != count:
+    if step.min() < 1 or comp.min() < 0 or count != N * K:
         msg_text = (f'prediction PointCloud2 has {count} points, not a full grid of steps '
                     f'1..{N} x components 0..{K - 1}')
         raise MessageError(msg_text)
@@ -320,6 +297,3 @@ def path_to_points_px(path: Path, m_per_px: float = 0.001) -> np.ndarray:
     """``[N, 2]`` pixels of a path written by :func:`prediction_to_path`."""
     xy = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
     return np.asarray(xy, dtype=np.float64).reshape(-1, 2) / m_per_px
-
-
-assert sys.byteorder in ('little', 'big')  # documents that is_bigendian follows the data

@@ -20,6 +20,7 @@ from uav_synth.flight.simulate import (
     FlightDivergedError,
     SimulationConfig,
     fly_flat_outputs,
+    fly_pd,
     fly_trajectories,
     fly_trajectory,
 )
@@ -39,6 +40,7 @@ __all__ = [
     'check_flight_feasibility',
     'flat_outputs_from_trajectory',
     'fly_flat_outputs',
+    'fly_pd',
     'fly_trajectories',
     'fly_trajectory',
 ]

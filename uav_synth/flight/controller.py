@@ -29,6 +29,7 @@ from uav_synth.flight.quadrotor import (
     VELOCITY,
     Mixer,
     QuadrotorParams,
+    cross,
     rotation_matrices,
 )
 
@@ -92,7 +93,8 @@ class NestedPDController:
         self.mixer = Mixer(params)
         g = self.gains
         self.kp = params.mass_kg * g.position_natural_frequency_rad_s ** 2  # N/m
-        self.kd = 2 * g.position_damping_ratio * params.mass_kg * g.position_natural_frequency_rad_s
+        self.kd = (2 * g.position_damping_ratio * params.mass_kg
+                   * g.position_natural_frequency_rad_s)  # N s/m
         self.k_rotation = params.inertia * g.attitude_natural_frequency_rad_s ** 2  # [3] N m/rad
         self.k_rate = (2 * g.attitude_damping_ratio * params.inertia
                        * g.attitude_natural_frequency_rad_s)  # [3] N m s/rad
@@ -115,7 +117,7 @@ class NestedPDController:
         relative = np.einsum('nji,njk->nik', rotation, rotation_des)  # body from desired body
         error_w = omega - np.einsum('nij,nj->ni', relative, rates_des)
         moments = (-self.k_rotation * error_r - self.k_rate * error_w
-                   + np.cross(omega, omega * params.inertia))
+                   + cross(omega, omega * params.inertia))
         return np.concatenate([thrust[:, None], moments], axis=1)
 
     def rotor_thrusts(self, state: FloatArray,

@@ -38,8 +38,8 @@ class LimitViolation:
 
     def __str__(self) -> str:
         relation = 'at least' if self.quantity == 'minimum thrust' else 'at most'
-        return (f'{self.quantity} at t={self.time_s:.3f} s: plan needs {self.required:.3g} '
-                f'{self.unit}, vehicle allows {relation} {self.available:.3g} {self.unit}')
+        return (f'{self.quantity} at t={self.time_s:.3f} s: plan needs {self.required:.1f} '
+                f'{self.unit}, vehicle allows {relation} {self.available:.1f} {self.unit}')
 
 
 @dataclass(frozen=True)

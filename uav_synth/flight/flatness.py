@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uav_synth.errors import UavSynthError
+from uav_synth.flight.quadrotor import cross
 
 FloatArray = NDArray[np.float64]
 
@@ -111,12 +112,12 @@ def desired_axes(force_world: FloatArray, yaw_rad: FloatArray) -> FloatArray:
     z_b = np.where(norm > _MIN_FORCE_N, force_world / np.maximum(norm, _MIN_FORCE_N),
                    np.array([0.0, 0.0, 1.0]))
     x_c = np.stack([np.cos(yaw_rad), np.sin(yaw_rad), np.zeros_like(yaw_rad)], axis=1)
-    y_b = np.cross(z_b, x_c)
+    y_b = cross(z_b, x_c)
     y_norm = np.linalg.norm(y_b, axis=1, keepdims=True)
     # Body z horizontal along the yaw direction (a 90° tilt) leaves y_b undefined; never
     # happens within the tilt limits, but must not produce NaN.
     y_b = np.where(y_norm > 1e-9, y_b / np.maximum(y_norm, 1e-9), np.array([0.0, 1.0, 0.0]))
-    x_b = np.cross(y_b, z_b)
+    x_b = cross(y_b, z_b)
     return np.stack([x_b, y_b, z_b], axis=2)
 
 

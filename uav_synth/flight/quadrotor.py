@@ -64,7 +64,7 @@ class QuadrotorParams:
     yaw_moment_per_thrust_m: float = 0.0244
     drag_coefficient_n_s_per_m: float = 0.05
     max_tilt_rad: float = float(np.deg2rad(50.0))
-    max_body_rate_rad_s: float = 6.0
+    max_body_rate_rad_s: float = 10.0
     control_margin: float = 0.1
     gravity_mps2: float = 9.81
 
@@ -156,6 +156,17 @@ class Mixer:
         return rotor_thrusts @ self.matrix.T
 
 
+def cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise cross product of [N, 3] arrays (``np.cross`` costs 10x more on small batches)."""
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def rotation_matrices(quaternions_xyzw: FloatArray) -> FloatArray:
     """World-from-body rotation matrices [N, 3, 3] from unit quaternions [N, 4] (x, y, z, w).
 
@@ -179,6 +190,16 @@ def rotation_matrices(quaternions_xyzw: FloatArray) -> FloatArray:
     return out
 
 
+def body_z_axes(quaternions_xyzw: FloatArray) -> FloatArray:
+    """[N, 3] world-frame body z axes (the thrust directions) of unit quaternions [N, 4]."""
+    x, y, z, w = (quaternions_xyzw[:, i] for i in range(4))
+    out = np.empty((quaternions_xyzw.shape[0], 3))
+    out[:, 0] = 2 * (x * z + w * y)
+    out[:, 1] = 2 * (y * z - w * x)
+    out[:, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
 def state_derivative(state: FloatArray, wrench: FloatArray,
                      params: QuadrotorParams) -> FloatArray:
     """Time derivative of ``state`` [N, 13] under the rotors' ``wrench`` [N, 4] (Newton-Euler).
@@ -187,21 +208,21 @@ def state_derivative(state: FloatArray, wrench: FloatArray,
 
     m dv/dt = -m g e3 + R e3 f - c v;  J dω/dt = M - ω × J ω;  dq/dt = q ⊗ (ω, 0) / 2.
     """
-    rotation = rotation_matrices(state[:, QUATERNION])  # [N, 3, 3] world from body
+    thrust_axis = body_z_axes(state[:, QUATERNION])  # [N, 3] world
     velocity = state[:, VELOCITY]
     omega = state[:, ANGULAR_VELOCITY]  # [N, 3] rad/s, body frame
     derivative = np.empty_like(state)
     derivative[:, POSITION] = velocity
-    acceleration = rotation[:, :, 2] * (wrench[:, :1] / params.mass_kg)
+    acceleration = thrust_axis * (wrench[:, :1] / params.mass_kg)
     acceleration -= velocity * (params.drag_coefficient_n_s_per_m / params.mass_kg)
     acceleration[:, 2] -= params.gravity_mps2
     derivative[:, VELOCITY] = acceleration
     q_vec = state[:, 6:9]
     q_w = state[:, 9:10]
-    derivative[:, 6:9] = 0.5 * (q_w * omega + np.cross(q_vec, omega))
-    derivative[:, 9] = -0.5 * np.einsum('ij,ij->i', q_vec, omega)
+    derivative[:, 6:9] = 0.5 * (q_w * omega + cross(q_vec, omega))
+    derivative[:, 9] = -0.5 * (q_vec * omega).sum(axis=1)
     inertia = params.inertia
-    derivative[:, ANGULAR_VELOCITY] = (wrench[:, 1:] - np.cross(omega, omega * inertia)) / inertia
+    derivative[:, ANGULAR_VELOCITY] = (wrench[:, 1:] - cross(omega, omega * inertia)) / inertia
     return derivative
 
 

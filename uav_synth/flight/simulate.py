@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from uav_synth.configuration import require
-from uav_synth.errors import UavSynthError
+from uav_synth.errors import InfeasibleError
 from uav_synth.flight.controller import ControllerGains, ControlReference, NestedPDController
 from uav_synth.flight.feasibility import InfeasibleFlightError, check_flight_feasibility
 from uav_synth.flight.flatness import FlatOutputs, flat_inputs, flat_outputs_from_trajectory
@@ -43,7 +43,7 @@ FloatArray = NDArray[np.float64]
 LOGGER = logging.getLogger(__name__)
 
 
-class FlightDivergedError(UavSynthError):
+class FlightDivergedError(InfeasibleError):
     """A simulated flight that left the plan by more than the divergence bound."""
 
 
@@ -277,3 +277,35 @@ def fly_trajectories(trajectories: Sequence[Any], *, params: QuadrotorParams | N
 def fly_trajectory(trajectory: Any, **options: Any) -> Flight:
     """Fly one FlatTrajectory; keyword options as :func:`fly_trajectories`."""
     return fly_trajectories([trajectory], **options)[0]
+
+
+def fly_pd(trajectory: Any, t_s: FloatArray,
+           rng: np.random.Generator | None = None) -> tuple[FloatArray, FloatArray]:
+    """The generator's ``pd`` flight model: fly ``trajectory`` with the default vehicle.
+
+    Args:
+        trajectory: A FlatTrajectory, flown from its start.
+        t_s: [T] flight times at which to report the executed flight (camera frames).
+        rng: Unused: the simulated flight is deterministic given its plan (the argument is
+            part of the generator's FlightModel signature, for disturbance models).
+
+    Returns:
+        ``(points_world [T, 3] m, yaw_rad [T])`` of the executed flight at ``t_s``.
+
+    Raises:
+        InfeasibleFlightError: If the plan exceeds the vehicle's limits (never flown).
+        FlightDivergedError: If the flight leaves the plan.
+    """
+    del rng
+    flight = fly_trajectory(trajectory)
+    points = flight.position_at(t_s)
+    # Yaw of the executed attitude: heading of body x, sampled at the nearest step.
+    steps = np.clip(np.rint(np.asarray(t_s) / (flight.t_s[1] - flight.t_s[0])).astype(int), 0,
+                    len(flight.t_s) - 1)
+    x_axes = flight.rotation[steps].apply([1.0, 0.0, 0.0])
+    flown = np.arctan2(x_axes[:, 1], x_axes[:, 0])
+    # The plan's yaw is continuous (may exceed pi); keep the flown yaw on the same branch.
+    planned = np.asarray(trajectory.yaw.evaluate(np.asarray(t_s, dtype=float)),
+                         dtype=float).reshape(-1)
+    yaw = planned + (flown - planned + np.pi) % (2 * np.pi) - np.pi
+    return points, yaw

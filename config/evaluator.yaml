@@ -1,0 +1,18 @@
+# Parameters of the evaluator node (uav_predict.ros.evaluator_node); see its docstring.
+# `bag` has no useful default: pass it (uav-launch evaluate_bag bag:=<folder>, or the launch
+# argument of evaluate_bag.launch.py).
+evaluator:
+  ros__parameters:
+    bag: ''
+    topic: /uav/observation
+    predictions_topic: ''    # empty: the predictor's <topic>/prediction
+    output_dir: evaluation_live
+    model: predictor
+    rate: 0.0              # 0: as fast as possible with flow control; r > 0: bag speed x r
+    max_in_flight: 8       # flow control: observations allowed without a prediction yet
+    timeout_s: 5.0         # then a due prediction counts as missing and the replay stops
+    startup_timeout_s: 20.0
+    observed: 8
+    future: 12
+    stride: 5
+    clean_threshold_px: 15.0

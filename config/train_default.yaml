@@ -1,0 +1,35 @@
+# Default configuration of `uav-predict train` (the same values are the dataclass defaults in
+# uav_predict/model.py, uav_predict/augment.py and uav_predict/training.py; this file only
+# documents them). Use it as a template: `uav-predict train --config my.yaml ...`.
+# Unknown keys are rejected.
+model:
+  observed: 8            # T, observed points per window (paper)
+  horizon: 12            # N, future steps predicted
+  components: 1          # K Gaussian components per step (1 = the paper's model)
+  embedding_size: 64     # paper
+  hidden_size: 64        # LSTM hidden size (paper)
+  head_size: 64
+  residual: true         # predict a residual on a constant-velocity extrapolation
+  baseline: least_squares  # least_squares | last_two | none
+  scale_floor_px: 0.5    # lower clip of the per-window median step length
+  min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
+augment:                 # /work/shared/SIM2REAL.md label-artefact recipe
+  enabled: true
+  noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper
+  noise_on_targets: false      # also add the white noise to the future points
+  interpolation_fraction: 0.3  # windows replaced by linear interpolation between key frames
+  keyframe_interval: [3, 10]   # frames between key frames
+  jump_fraction: 0.2           # windows with a spike or a persistent step
+  jump_px: [5.0, 80.0]
+  spike_probability: 0.5       # spike (one frame) vs persistent step
+train:
+  seed: 0
+  stride: 2              # frames between window starts
+  validation_fraction: 0.1   # of tracks (split by trajectory)
+  batch_size: 1024
+  epochs: 100
+  learning_rate: 0.01    # Adam (paper)
+  lr_decay: 0.95         # per epoch (paper)
+  patience: 10           # early stopping on validation NLL
+  gradient_clip: 1.0     # max global gradient norm
+  num_threads: 2

@@ -1,0 +1,298 @@
+"""``uav-launch``: run the project's node graphs without ros2cli / launch_ros.
+
+The same graphs as ``synthetic.launch.py`` and ``evaluate_bag.launch.py`` (kept equal by
+test/ros/test_install.py), started as processes the way ``ros2 run`` finds them: the package
+prefix from the ament index (``AMENT_PREFIX_PATH``), then ``lib/<package>/<executable>``, with
+``--ros-args --params-file share/<package>/config/<node>.yaml`` and any ``-p`` overrides.
+
+Stopping: on Ctrl-C or SIGTERM every node gets SIGINT (rclpy's clean shutdown path), then
+SIGTERM and SIGKILL after grace periods. When a node marked ``ends_graph`` exits (the
+evaluator, once it has written its metrics), the others are stopped the same way and its exit
+code is the launcher's.
+
+Usage::
+
+    uav-launch evaluate_bag bag:=bags/anti_uav_ir_sample evaluator.output_dir:=out/live
+    uav-launch synthetic --loopback
+
+``name:=value`` sets parameter ``name`` on every node of the graph (nodes ignore parameters
+they do not declare); ``node.name:=value`` on one node only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+LOG = logging.getLogger(__name__)
+
+
+class LaunchError(RuntimeError):
+    """A graph that cannot be started (unknown graph, package or executable, bad argument)."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of a graph.
+
+    Attributes:
+        package: ROS 2 package name (ament index).
+        executable: File in ``lib/<package>/``.
+        name: Node name (also the top-level key of its parameter YAML).
+        config: Parameter file in ``share/<package>/config/``.
+        ends_graph: When this node exits, stop the whole graph.
+    """
+
+    package: str
+    executable: str
+    name: str
+    config: str
+    ends_graph: bool = False
+
+
+GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
+    'synthetic': (
+        NodeSpec('uav_synth', 'generator', 'generator', 'generator.yaml'),
+        NodeSpec('uav_predict', 'predictor', 'predictor', 'predictor.yaml'),
+    ),
+    'evaluate_bag': (
+        NodeSpec('uav_predict', 'predictor', 'predictor', 'predictor.yaml'),
+        NodeSpec('uav_predict', 'evaluator', 'evaluator', 'evaluator.yaml', ends_graph=True),
+    ),
+}
+
+
+def package_prefix(package: str, env: Mapping[str, str] | None = None) -> Path:
+    """The install prefix of ``package``: first ``AMENT_PREFIX_PATH`` entry that registers it.
+
+    Same rule as ``ament_index_python.get_package_prefix`` (which ros2cli uses), written out
+    so it honours ``env`` rather than this process's environment.
+
+    Raises:
+        LaunchError: If no prefix registers the package.
+    """
+    env = os.environ if env is None else env
+    prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    for prefix in prefixes:
+        marker = Path(prefix) / 'share' / 'ament_index' / 'resource_index' / 'packages' / package
+        if marker.is_file():
+            return Path(prefix)
+    msg = (f'package {package!r} not found in the ament index (AMENT_PREFIX_PATH='
+           f'{os.pathsep.join(prefixes) or "<unset>"}); install the project with colcon or '
+           '`pip install --prefix` and put that prefix on AMENT_PREFIX_PATH')
+    raise LaunchError(msg)
+
+
+def executable_path(package: str, executable: str, env: Mapping[str, str] | None = None) -> Path:
+    """``<prefix>/lib/<package>/<executable>``, as ``ros2 run`` resolves it.
+
+    Raises:
+        LaunchError: If the package is unknown, or the file is missing or not executable.
+    """
+    path = package_prefix(package, env) / 'lib' / package / executable
+    if not path.is_file() or not os.access(path, os.X_OK):
+        msg = f'no executable {executable!r} in package {package!r} (looked for {path})'
+        raise LaunchError(msg)
+    return path
+
+
+def config_path(package: str, name: str, env: Mapping[str, str] | None = None) -> Path:
+    """``<prefix>/share/<package>/config/<name>``.
+
+    Raises:
+        LaunchError: If the file is missing.
+    """
+    path = package_prefix(package, env) / 'share' / package / 'config' / name
+    if not path.is_file():
+        msg = f'parameter file {path} of package {package!r} not found'
+        raise LaunchError(msg)
+    return path
+
+
+def parse_overrides(arguments: Sequence[str], graph: Sequence[NodeSpec]
+                    ) -> dict[str, list[str]]:
+    """``name:=value`` / ``node.name:=value`` arguments as ``-p`` lists per node name.
+
+    Raises:
+        LaunchError: On an argument without ``:=`` or naming a node not in the graph.
+    """
+    names = [n.name for n in graph]
+    overrides: dict[str, list[str]] = {n: [] for n in names}
+    for argument in arguments:
+        key, sep, value = argument.partition(':=')
+        if not sep or not key:
+            msg = f'launch argument {argument!r} is not name:=value'
+            raise LaunchError(msg)
+        node, dot, param = key.rpartition('.')
+        if dot and node in overrides:
+            overrides[node].append(f'{param}:={value}')
+        elif dot and node:
+            msg = f'launch argument {argument!r}: no node {node!r} in this graph ({names})'
+            raise LaunchError(msg)
+        else:
+            for name in names:
+                overrides[name].append(f'{key}:={value}')
+    return overrides
+
+
+def command(spec: NodeSpec, overrides: Sequence[str], env: Mapping[str, str] | None = None,
+            params_file: Path | None = None) -> list[str]:
+    """The argv that starts one node."""
+    argv = [str(executable_path(spec.package, spec.executable, env)), '--ros-args',
+            '-r', f'__node:={spec.name}',
+            '--params-file', str(params_file or config_path(spec.package, spec.config, env))]
+    for override in overrides:
+        argv += ['-p', override]
+    return argv
+
+
+class Graph:
+    """Running processes of one graph (see the module docstring for how they stop)."""
+
+    def __init__(self) -> None:
+        self.specs: list[NodeSpec] = []
+        self.processes: list[subprocess.Popen[bytes]] = []
+
+    def start(self, specs: Sequence[NodeSpec], argvs: Sequence[list[str]],
+              env: Mapping[str, str]) -> None:
+        """Start one process per node, in order."""
+        for spec, argv in zip(specs, argvs, strict=True):
+            LOG.info('starting %s: %s', spec.name, ' '.join(argv))
+            # own session: a terminal Ctrl-C reaches only the launcher, which then stops the
+            # nodes in order instead of racing them
+            self.processes.append(subprocess.Popen(argv, env=dict(env), start_new_session=True))
+            self.specs.append(spec)
+
+    def poll(self) -> tuple[NodeSpec, int] | None:
+        """The first node that has exited, with its code, or None."""
+        for spec, process in zip(self.specs, self.processes, strict=True):
+            code = process.poll()
+            if code is not None:
+                return spec, code
+        return None
+
+    def stop(self, grace_s: float = 10.0) -> dict[str, int]:
+        """SIGINT every running node, then SIGTERM, then SIGKILL; returns the exit codes."""
+        for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0),
+                            (signal.SIGKILL, 3.0)):
+            running = [p for p in self.processes if p.poll() is None]
+            if not running:
+                break
+            for process in running:
+                LOG.debug('sending %s to pid %d', sig.name, process.pid)
+                process.send_signal(sig)
+            deadline = time.monotonic() + wait_s
+            for process in running:
+                try:
+                    process.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    LOG.warning('pid %d did not stop on %s', process.pid, sig.name)
+        return {s.name: int(p.wait()) for s, p in zip(self.specs, self.processes, strict=True)}
+
+
+class _StopRequestedError(Exception):
+    """Raised by the signal handler to leave the wait loop."""
+
+
+def _raise_stop(signum: int, _frame: object) -> None:
+    raise _StopRequestedError(signal.Signals(signum).name)
+
+
+def launch(graph_name: str, arguments: Sequence[str] = (), *,
+           env: Mapping[str, str] | None = None, grace_s: float = 10.0,
+           params_files: Mapping[str, Path] | None = None) -> int:
+    """Start a graph, wait until a graph-ending node exits or a signal arrives, stop it.
+
+    Returns:
+        The exit code of the node that ended the graph, else 0 if every node stopped cleanly
+        on request, else 1.
+
+    Raises:
+        LaunchError: On an unknown graph, package, executable, parameter file or argument.
+    """
+    if graph_name not in GRAPHS:
+        msg = f'unknown graph {graph_name!r} (known: {", ".join(GRAPHS)})'
+        raise LaunchError(msg)
+    env = dict(os.environ if env is None else env)
+    specs = GRAPHS[graph_name]
+    overrides = parse_overrides(arguments, specs)
+    params_files = params_files or {}
+    unknown = sorted(set(params_files) - {s.name for s in specs})
+    if unknown:
+        msg = f'--params-file for node(s) {unknown} not in graph {graph_name!r}'
+        raise LaunchError(msg)
+    argvs = [command(s, overrides[s.name], env, params_files.get(s.name)) for s in specs]
+    previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    graph = Graph()
+    ended: tuple[NodeSpec, int] | None = None
+    try:
+        graph.start(specs, argvs, env)
+        while True:
+            ended = graph.poll()
+            if ended is not None:
+                break
+            time.sleep(0.1)
+        LOG.info('%s exited with code %d; stopping the graph', ended[0].name, ended[1])
+    except _StopRequestedError as stop:
+        LOG.info('%s: stopping the graph', stop)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not orphan nodes
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        codes = graph.stop(grace_s)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    for name, code in codes.items():
+        LOG.info('%s exit code %d', name, code)
+    if ended is not None and ended[0].ends_graph:
+        return ended[1]
+    return 0 if all(code == 0 for code in codes.values()) else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``uav-launch`` console script."""
+    parser = argparse.ArgumentParser(prog='uav-launch', description=__doc__.split('\n\n')[0])
+    parser.add_argument('graph', choices=sorted(GRAPHS), help='which node graph to run')
+    parser.add_argument('arguments', nargs='*', metavar='name:=value',
+                        help='parameter for every node, or node.name:=value for one')
+    parser.add_argument('--params-file', action='append', default=[], metavar='NODE=YAML',
+                        help="replace a node's installed parameter file")
+    parser.add_argument('--loopback', action='store_true',
+                        help='keep DDS on this machine (localhost discovery, loopback profile, '
+                             'random domain id)')
+    parser.add_argument('--grace', type=float, default=10.0,
+                        help='seconds a node gets to stop on SIGINT before SIGTERM')
+    parser.add_argument('-v', '--verbose', action='store_true', help='debug logging')
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format='[uav-launch] %(message)s')
+    try:
+        params_files = {}
+        for item in args.params_file:
+            node, sep, path = item.partition('=')
+            if not sep:
+                msg = f'--params-file {item!r} is not NODE=YAML'
+                raise LaunchError(msg)
+            params_files[node] = Path(path)
+        env = None
+        if args.loopback:
+            from uav_predict.ros.dds_env import loopback_dds_env
+
+            env = loopback_dds_env()
+            print(f'uav-launch: loopback DDS, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}')
+        return launch(args.graph, args.arguments, env=env, grace_s=args.grace,
+                      params_files=params_files)
+    except LaunchError as exc:
+        print(f'uav-launch: error: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

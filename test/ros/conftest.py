@@ -1,0 +1,118 @@
+"""Loopback-only DDS fixtures for every ROS test.
+
+``dds_env`` (session, autouse for tests under test/ros) sets ``ROS_AUTOMATIC_DISCOVERY_RANGE``,
+the loopback Fast DDS profile and a random ``ROS_DOMAIN_ID`` in ``os.environ`` before any
+rclpy context starts; subprocesses get the same variables from ``dds_env`` (a dict). Import
+the ROS modules inside tests or fixtures, never at collection time before this runs.
+
+``ros_context`` gives a fresh rclpy Context per test, an executor spinning in a thread, and
+shuts both down afterwards. ``wait_for`` polls a condition with a deadline (a functional
+timeout, not a timing assertion).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+
+from uav_predict.ros.dds_env import apply_loopback_dds_env, loopback_dds_env
+
+NON_LOOPBACK_PREFIXES = ('lo',)
+
+
+@pytest.fixture(scope='session', autouse=True)
+def dds_env() -> Iterator[dict[str, str]]:
+    """The loopback DDS environment (applied to ``os.environ`` for the whole session)."""
+    saved = dict(os.environ)
+    env = apply_loopback_dds_env()
+    yield loopback_dds_env(int(env['ROS_DOMAIN_ID']))
+    os.environ.clear()
+    os.environ.update(saved)
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0,
+             interval_s: float = 0.01) -> bool:
+    """Poll ``condition`` until it holds or ``timeout_s`` passes; return its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(interval_s)
+    return bool(condition())
+
+
+@dataclass
+class RosHarness:
+    """A private rclpy context with an executor spinning in a background thread."""
+
+    context: Any
+    executor: Any
+    thread: threading.Thread
+    nodes: list[Any] = field(default_factory=list)
+
+    def add(self, node: Any) -> Any:
+        """Spin ``node`` in this harness (destroyed at teardown)."""
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str) -> Any:
+        """A plain helper node in this context."""
+        import rclpy
+
+        return self.add(rclpy.create_node(name, context=self.context))
+
+
+@pytest.fixture
+def ros_context(dds_env: dict[str, str]) -> Iterator[RosHarness]:
+    """A fresh rclpy Context + spinning executor; everything is shut down afterwards."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(dds_env['ROS_DOMAIN_ID']))
+    executor = SingleThreadedExecutor(context=context)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    harness = RosHarness(context, executor, thread)
+    thread.start()
+    try:
+        yield harness
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+        thread.join(timeout=5.0)
+        for node in harness.nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def non_loopback_tx_packets() -> int:
+    """Packets sent so far by every network interface except loopback (from sysfs)."""
+    total = 0
+    root = '/sys/class/net'
+    for name in os.listdir(root):
+        if name.startswith(NON_LOOPBACK_PREFIXES):
+            continue
+        try:
+            with open(f'{root}/{name}/statistics/tx_packets', encoding='ascii') as handle:
+                total += int(handle.read())
+        except OSError:
+            continue
+    return total
+
+
+@pytest.fixture(name='wait_for')
+def wait_for_fixture() -> Callable[..., bool]:
+    """:func:`wait_for` for tests (test modules cannot import this conftest by name)."""
+    return wait_for
+
+
+@pytest.fixture(name='non_loopback_tx_packets')
+def non_loopback_tx_packets_fixture() -> Callable[[], int]:
+    """:func:`non_loopback_tx_packets` for tests."""
+    return non_loopback_tx_packets

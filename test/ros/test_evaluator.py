@@ -1,0 +1,187 @@
+"""Tests of the evaluator node: a real predictor process, real bags, loopback DDS only.
+
+Every process gets the loopback environment of the ``dds_env`` fixture (test/ros/conftest.py).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uav_predict.bag_convert import ConvertConfig, convert, observation_cdr
+from uav_predict.metrics import score_predictions
+from uav_predict.predictors.fallback import FallbackPredictor
+from uav_predict.windows import cut_windows
+
+pytestmark = pytest.mark.ros
+
+PYTHON = sys.executable
+#: Upper bound on any one process in these tests: a hang fails the test instead of the run.
+PROCESS_TIMEOUT_S = 90.0
+
+
+def _predictor(env: dict[str, str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [PYTHON, '-m', 'uav_predict.ros.predictor_node', '--ros-args', '-p', 'use_model:=false',
+         '-p', 'publish_markers:=false', '-p', 'publish_path:=false'],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _evaluator_argv(bag: Path, out: Path, *params: str) -> list[str]:
+    argv = [PYTHON, '-m', 'uav_predict.ros.evaluator_node', '--ros-args',
+            '-p', f'bag:={bag}', '-p', f'output_dir:={out}', '-p', 'model:=kalman_cv']
+    for param in params:
+        argv += ['-p', param]
+    return argv
+
+
+def _stop(process: subprocess.Popen[str]) -> tuple[int, str]:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    out, _ = process.communicate(timeout=PROCESS_TIMEOUT_S)
+    return process.returncode, out
+
+
+def _csv(path: Path) -> list[dict[str, str]]:
+    header, *lines = path.read_text(encoding='utf-8').splitlines()
+    return [dict(zip(header.split(','), line.split(','), strict=True)) for line in lines]
+
+
+@pytest.fixture
+def real_sequences(shared_data: Path, tmp_path: Path) -> Path:
+    """Two real Anti-UAV410 val sequences cut to 160 frames (keeps the replay short)."""
+    folder = tmp_path / 'ann'
+    folder.mkdir()
+    for path in sorted((shared_data / 'anti_uav410' / 'val').glob('*.txt'))[:2]:
+        lines = path.read_text(encoding='utf-8').splitlines()[:160]
+        (folder / path.name).write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    return folder
+
+
+@pytest.mark.data
+def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
+                                    dds_env: dict[str, str]) -> None:
+    bag = tmp_path / 'bag'
+    convert(real_sequences, bag, ConvertConfig())
+    out = tmp_path / 'live'
+    predictor = _predictor(dds_env)
+    try:
+        evaluator = subprocess.run(_evaluator_argv(bag, out), env=dds_env, capture_output=True,
+                                   text=True, timeout=PROCESS_TIMEOUT_S)
+    finally:
+        code, log = _stop(predictor)
+    assert evaluator.returncode == 0, evaluator.stderr
+    assert code == 0 and 'Traceback' not in log, log
+    live = _csv(out / 'metrics.csv')
+    assert _csv(out / 'missing.csv') == []
+
+    # offline: the same windows through the same predictor (the node's Kalman fallback)
+    from uav_predict.annotations import read_annotations
+
+    windows = cut_windows(read_annotations(real_sequences))
+    model = FallbackPredictor(None, horizon=12).fallback
+    rows = score_predictions('kalman_cv', model.predict(windows.observed_px),
+                             windows.future_px, windows.clean)
+    assert len(live) == len(rows) > 0
+    for got, want in zip(live, rows, strict=True):
+        assert (got['model'], got['subset'], int(got['horizon']), int(got['windows'])) == (
+            want.model, want.subset, want.horizon, want.windows)
+        for column in ('fde_mean', 'fde_std', 'fde_median', 'ade_mean', 'nll_mean',
+                       'coverage_1sigma', 'coverage_2sigma'):
+            # the PointCloud2 carries float32: equal up to single precision
+            assert float(got[column]) == pytest.approx(getattr(want, column), rel=1e-4,
+                                                       abs=1e-4), column
+    assert '# Live evaluation: kalman_cv' in (out / 'metrics.md').read_text(encoding='utf-8')
+
+
+def _synthetic_bag(tmp_path: Path, frames: int) -> Path:
+    lines = [f'{100 + 2 * i},{200 + (i % 7)},10,8' for i in range(frames)]
+    source = tmp_path / 'synthetic_seq.txt'
+    source.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    bag = tmp_path / 'bag'
+    convert(source, bag, ConvertConfig())
+    return bag
+
+
+def test_no_predictor_is_an_error_not_a_hang(tmp_path: Path, dds_env: dict[str, str]) -> None:
+    bag = _synthetic_bag(tmp_path, 40)
+    out = tmp_path / 'live'
+    result = subprocess.run(
+        _evaluator_argv(bag, out, 'startup_timeout_s:=1.0', 'timeout_s:=1.0'), env=dds_env,
+        capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    assert result.returncode == 1
+    assert 'predictor not connected' in result.stderr
+    assert 'none of the' in result.stderr and 'received a prediction' in result.stderr
+    assert not (out / 'metrics.csv').exists()  # never metrics over zero windows
+    assert 'Traceback' not in result.stderr
+
+
+def test_predictor_dying_mid_replay_is_reported(tmp_path: Path,
+                                                dds_env: dict[str, str]) -> None:
+    bag = _synthetic_bag(tmp_path, 250)  # 10 s at 25 fps, replayed in real time
+    out = tmp_path / 'live'
+    predictor = _predictor(dds_env)
+    evaluator = subprocess.Popen(_evaluator_argv(bag, out, 'rate:=1.0', 'timeout_s:=2.0'),
+                                 env=dds_env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True)
+    try:
+        assert evaluator.stdout is not None
+        seen = []
+        for line in evaluator.stdout:
+            seen.append(line)
+            if 'replaying' in line:
+                break
+        # let some predictions through, then kill the predictor without a goodbye
+        time.sleep(1.5)  # not a timing assertion: only lets part of the replay through
+        predictor.kill()
+        rest, _ = evaluator.communicate(timeout=PROCESS_TIMEOUT_S)
+    finally:
+        _stop(predictor)
+        if evaluator.poll() is None:
+            evaluator.kill()
+    log = ''.join(seen) + rest
+    assert evaluator.returncode == 0, log
+    missing = _csv(out / 'missing.csv')
+    rows = _csv(out / 'metrics.csv')
+    assert missing, log
+    assert rows, log
+    total = len(cut_windows([np.array([[100 + 2 * i, 200 + (i % 7)] for i in range(250)],
+                                      dtype=float) + np.array([5.0, 4.0])]))
+    predicted = int(rows[0]['windows'])
+    assert predicted + len(missing) == total
+    assert 'got no prediction' in log
+    assert 'Traceback' not in log
+
+
+@pytest.mark.parametrize('case', ['missing_topic', 'not_a_bag'])
+def test_bad_bag_names_it(case: str, tmp_path: Path, dds_env: dict[str, str]) -> None:
+    if case == 'missing_topic':
+        bag = _synthetic_bag(tmp_path, 20)
+        params = ('topic:=/other/topic',)
+    else:
+        bag = tmp_path / 'no_bag_here'
+        bag.mkdir()
+        params = ()
+    result = subprocess.run(_evaluator_argv(bag, tmp_path / 'out', *params), env=dds_env,
+                            capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    assert result.returncode == 2
+    assert str(bag) in result.stderr
+    assert 'Traceback' not in result.stderr
+
+
+def test_recorded_bytes_are_what_rclpy_serialises() -> None:
+    """The replay publishes rosbags' CDR unchanged: it must equal rclpy's own encoding."""
+    from geometry_msgs.msg import PointStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    data = observation_cdr(1_600_000_000_123_456_789, np.array([12.5, float('nan')]), 'cam')
+    msg = deserialize_message(data, PointStamped)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_600_000_000, 123_456_789)
+    assert msg.header.frame_id == 'cam' and msg.point.x == 12.5 and np.isnan(msg.point.y)
+    assert serialize_message(msg) == data

@@ -1,0 +1,239 @@
+"""The predictor node on loopback DDS: in-process nodes in private contexts, plus one
+cross-process run of ``python -m uav_predict.ros.predictor_node``."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+pytestmark = pytest.mark.ros
+
+FRAME_NS = 33_333_333
+
+
+@pytest.fixture(scope='module')
+def model_dir(tmp_path_factory):
+    """A real (small, untrained) LSTM-MDN checkpoint that needs 4 points."""
+    from uav_predict.checkpoint import save_checkpoint
+    from uav_predict.model import MdnLstm, ModelConfig
+
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp('model')
+    config = ModelConfig(observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8)
+    save_checkpoint(folder / 'model.pt', MdnLstm(config))
+    return folder
+
+
+class Probe:
+    """Publishes observations on some topics and collects everything the predictor says."""
+
+    def __init__(self, harness, topics):
+        from geometry_msgs.msg import PointStamped
+        from nav_msgs.msg import Path
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import PointCloud2
+        from visualization_msgs.msg import MarkerArray
+
+        from uav_predict.ros.predictor_node import prediction_topics
+
+        self.node = harness.node('probe')
+        qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self.lock = threading.Lock()
+        self.received = {}
+        self.publishers = {}
+        self.subscriptions = []
+        for topic in topics:
+            self.publishers[topic] = self.node.create_publisher(PointStamped, topic, qos)
+            for kind, name, cls in zip(('cloud', 'markers', 'path'), prediction_topics(topic),
+                                       (PointCloud2, MarkerArray, Path), strict=True):
+                self.received[(topic, kind)] = []
+                self.subscriptions.append(self.node.create_subscription(
+                    cls, name, self._collect(topic, kind), qos))
+
+    def _collect(self, topic, kind):
+        def callback(msg):
+            with self.lock:
+                self.received[(topic, kind)].append(msg)
+        return callback
+
+    def connected(self):
+        return (all(p.get_subscription_count() > 0 for p in self.publishers.values())
+                and all(s.get_publisher_count() > 0 for s in self.subscriptions))
+
+    def publish(self, topic, frame, u, v):
+        from uav_predict.ros.conversions import observation_to_msg
+
+        self.publishers[topic].publish(observation_to_msg(frame * FRAME_NS, (u, v), 'cam'))
+
+    def count(self, topic, kind='cloud'):
+        with self.lock:
+            return len(self.received[(topic, kind)])
+
+    def stamps(self, topic, kind='cloud'):
+        from uav_predict.ros.conversions import stamp_to_ns
+
+        with self.lock:
+            messages = list(self.received[(topic, kind)])
+        if kind == 'markers':  # a MarkerArray has no header: every marker carries the stamp
+            stamps = [{stamp_to_ns(m.header.stamp) for m in a.markers} for a in messages]
+            assert all(len(s) == 1 for s in stamps)
+            return [s.pop() for s in stamps]
+        return [stamp_to_ns(m.header.stamp) for m in messages]
+
+
+def _start(harness, wait_for, topics=('/uav/observation',), **parameters):
+    from rclpy.parameter import Parameter
+
+    from uav_predict.ros.predictor_node import PredictorNode
+
+    overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+    overrides.append(Parameter('observation_topics', value=list(topics)))
+    node = harness.add(PredictorNode(context=harness.context, parameter_overrides=overrides))
+    probe = Probe(harness, topics)
+    assert wait_for(probe.connected), 'predictor and probe did not discover each other'
+    return node, probe
+
+
+def test_a_prediction_per_observation_with_its_stamp_and_layout(ros_context, wait_for,
+                                                                model_dir):
+    from uav_predict.ros.conversions import cloud_to_prediction, path_to_points_px
+
+    node, probe = _start(ros_context, wait_for, model_dir=str(model_dir))
+    topic = '/uav/observation'
+    frames = range(1, 9)
+    for f in frames:
+        probe.publish(topic, f, 100.0 + 4.0 * f, 300.0 - 2.0 * f)
+    assert wait_for(lambda: all(probe.count(topic, k) == len(frames)
+                                for k in ('cloud', 'markers', 'path')))
+    expected = [f * FRAME_NS for f in frames]
+    for kind in ('cloud', 'markers', 'path'):
+        assert probe.stamps(topic, kind) == expected
+    clouds = probe.received[(topic, 'cloud')]
+    assert all(m.header.frame_id == 'cam' for m in clouds)
+    predictions = [cloud_to_prediction(m) for m in clouds]
+    assert {p.horizon for p in predictions} == {10}  # the model's horizon, fallback matched
+    assert node.tracker.stats.calls['kalman_cv'] == 3  # lengths 1..3
+    assert node.tracker.stats.calls['rnn_mdn'] == 5
+    last = predictions[-1]
+    # the predicted motion continues the observed one (the untrained model is residual on
+    # the line fit, so it extrapolates the line)
+    assert last.point_px()[0, 0, 0] > 100.0 + 4.0 * 8
+    path = probe.received[(topic, 'path')][-1]
+    np.testing.assert_allclose(path_to_points_px(path), last.point_px()[0], rtol=1e-4)
+    markers = probe.received[(topic, 'markers')][-1]
+    assert [m.id for m in markers.markers] == [0, 1]
+    assert markers.markers[0].ns == topic
+
+
+def test_nan_and_out_of_order_observations_end_tracks_without_crashing(ros_context, wait_for):
+    node, probe = _start(ros_context, wait_for, use_model=False)
+    topic = '/uav/observation'
+    sequence = [(1, 10.0, 10.0), (2, 11.0, 11.0), (3, math.nan, math.nan), (4, 13.0, 13.0),
+                (5, 14.0, 14.0), (2, 50.0, 50.0), (6, math.inf, 1.0), (7, 16.0, 16.0)]
+    for f, u, v in sequence:
+        probe.publish(topic, f, u, v)
+    usable = [f for f, u, v in sequence if math.isfinite(u) and math.isfinite(v)]
+    assert wait_for(lambda: probe.count(topic) == len(usable))
+    assert probe.stamps(topic) == [f * FRAME_NS for f in usable]
+    stats = node.tracker.stats
+    assert stats.tracks_ended['not seen'] == 2
+    assert stats.tracks_ended['stamp went backwards'] == 1
+    assert stats.tracks_started == 4  # 1-2 | 4-5 | 2 | 7
+
+
+def test_parameters_are_validated_and_rejections_name_the_reason(ros_context, wait_for):
+    from rclpy.parameter import Parameter
+
+    node, _ = _start(ros_context, wait_for, use_model=False)
+    (wrong_type,) = node.set_parameters([Parameter('tracker.max_gap_s', value='soon')])
+    assert not wrong_type.successful
+    assert 'tracker.max_gap_s' in wrong_type.reason and 'float' in wrong_type.reason
+    (bad_value,) = node.set_parameters([Parameter('tracker.max_gap_s', value=-1.0)])
+    assert not bad_value.successful and 'max_gap_s' in bad_value.reason
+    (read_only,) = node.set_parameters([Parameter('depth', value=5)])
+    assert not read_only.successful and 'read-only' in read_only.reason
+    assert node.tracker.config.max_gap_s == 0.25
+    (good,) = node.set_parameters([Parameter('tracker.max_gap_s', value=2)])
+    assert good.successful
+    assert node.tracker.config.max_gap_s == 2.0
+    assert node.get_parameter('tracker.max_gap_s').value == 2
+
+
+def test_invalid_start_parameters_fail_with_the_field_name(ros_context):
+    from rclpy.parameter import Parameter
+
+    from uav_predict.ros.predictor_node import PredictorNode
+    from uav_synth.errors import ConfigError
+
+    with pytest.raises(ConfigError, match='reliability'):
+        PredictorNode(context=ros_context.context,
+                      parameter_overrides=[Parameter('reliability', value='sometimes')])
+
+
+def test_two_topics_with_the_same_stamp_share_one_model_call(ros_context, wait_for,
+                                                             model_dir):
+    topics = ('/uav0/observation', '/uav1/observation')
+    node, probe = _start(ros_context, wait_for, topics, model_dir=str(model_dir),
+                         batch_window_s=0.05, publish_markers=False, publish_path=False)
+    frames = 6
+    for f in range(1, frames + 1):
+        for i, topic in enumerate(topics):
+            probe.publish(topic, f, 100.0 * i + f, 50.0 + 2.0 * f)
+        # wait for this frame's answers so the frames do not merge into one batch
+        assert wait_for(lambda f=f: all(probe.count(t) == f for t in topics))
+    for topic in topics:
+        assert probe.stamps(topic) == [f * FRAME_NS for f in range(1, frames + 1)]
+    stats = node.tracker.stats
+    # frames 4..6 have model-ready tracks on both topics: one call of batch 2 each
+    assert stats.calls['rnn_mdn'] == 3
+    assert stats.model_batch_sizes == {2: 3}
+
+
+def test_a_broken_model_falls_back_to_the_kalman_filter(ros_context, wait_for, tmp_path,
+                                                        caplog):
+    broken = tmp_path / 'model'
+    broken.mkdir()
+    (broken / 'model.pt').write_bytes(b'not a checkpoint')
+    node, probe = _start(ros_context, wait_for, model_dir=str(broken), horizon=7)
+    assert node.tracker.model is None
+    assert 'cannot load model' in caplog.text
+    for f in range(1, 4):
+        probe.publish('/uav/observation', f, 5.0 * f, 5.0)
+    assert wait_for(lambda: probe.count('/uav/observation') == 3)
+    from uav_predict.ros.conversions import cloud_to_prediction
+
+    assert cloud_to_prediction(probe.received[('/uav/observation', 'cloud')][0]).horizon == 7
+
+
+def test_cross_process_node_answers_and_stays_on_loopback(ros_context, wait_for, dds_env,
+                                                          project_root,
+                                                          non_loopback_tx_packets):
+    tx_before = non_loopback_tx_packets()
+    command = [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
+               '-p', 'use_model:=false', '-p', "observation_topics:=['/ext/observation']"]
+    process = subprocess.Popen(command, env=dds_env, cwd=project_root,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        probe = Probe(ros_context, ['/ext/observation'])
+        assert wait_for(probe.connected, timeout_s=30.0), 'no discovery with the subprocess'
+        for f in range(1, 6):
+            probe.publish('/ext/observation', f, 20.0 * f, 10.0)
+        assert wait_for(lambda: probe.count('/ext/observation') == 5, timeout_s=20.0)
+        assert probe.stamps('/ext/observation') == [f * FRAME_NS for f in range(1, 6)]
+    finally:
+        process.send_signal(signal.SIGINT)
+        try:
+            output, _ = process.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            output, _ = process.communicate()
+    assert process.returncode == 0, output
+    assert 'Kalman filter predicts every track' in output or 'kalman_cv only' in output
+    assert non_loopback_tx_packets() == tx_before, 'DDS traffic left the loopback interface'

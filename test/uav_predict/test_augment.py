@@ -1,0 +1,142 @@
+"""Tests of the input augmentation: reproducibility, what is touched, and the recipe's rates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_predict.augment import AugmentConfig, augment_windows, interpolate_keyframes
+from uav_synth.errors import ConfigError
+
+NOTHING = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0, jump_fraction=0.0)
+
+
+def curved_windows(count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``[W, 8, 2]`` observed and ``[W, 12, 2]`` future points on accelerating tracks."""
+    t = np.arange(20, dtype=float)[None, :, None]
+    start = rng.uniform(0, 1000, (count, 1, 2))
+    velocity = rng.normal(0, 5, (count, 1, 2))
+    acceleration = rng.normal(0, 0.5, (count, 1, 2)) + 0.3
+    track = start + velocity * t + 0.5 * acceleration * t**2
+    return track[:, :8], track[:, 8:]
+
+
+def test_same_seed_same_result_and_inputs_untouched() -> None:
+    observed, future = curved_windows(500, np.random.default_rng(0))
+    before = observed.copy()
+    a = augment_windows(observed, future, np.random.default_rng(5), AugmentConfig())
+    b = augment_windows(observed, future, np.random.default_rng(5), AugmentConfig())
+    c = augment_windows(observed, future, np.random.default_rng(6), AugmentConfig())
+    np.testing.assert_array_equal(a[0], b[0])
+    assert not np.allclose(a[0], c[0])
+    np.testing.assert_array_equal(observed, before)
+
+
+def test_targets_untouched_by_default_and_disabled_is_identity() -> None:
+    observed, future = curved_windows(200, np.random.default_rng(1))
+    augmented, target = augment_windows(observed, future, np.random.default_rng(0),
+                                        AugmentConfig())
+    np.testing.assert_array_equal(target, future)
+    assert not np.allclose(augmented, observed)
+    off = augment_windows(observed, future, np.random.default_rng(0),
+                          AugmentConfig(enabled=False))
+    np.testing.assert_array_equal(off[0], observed)
+    np.testing.assert_array_equal(off[1], future)
+
+
+def test_paper_white_noise_has_the_configured_sigma_also_on_targets() -> None:
+    observed, future = curved_windows(20000, np.random.default_rng(2))
+    config = AugmentConfig(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
+                           interpolation_fraction=0.0, jump_fraction=0.0)
+    augmented, target = augment_windows(observed, future, np.random.default_rng(0), config)
+    assert np.std(augmented - observed) == pytest.approx(1.5, rel=0.02)
+    assert np.std(target - future) == pytest.approx(1.5, rel=0.02)
+
+
+def test_per_window_noise_sigma_is_log_uniform() -> None:
+    observed, future = curved_windows(4000, np.random.default_rng(3))
+    config = AugmentConfig(interpolation_fraction=0.0, jump_fraction=0.0)
+    augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
+    per_window = np.sqrt(np.mean((augmented - observed) ** 2, axis=(1, 2)))  # [W] px
+    # The median of a log-uniform(0.2, 3) variable is the geometric mean of the bounds.
+    assert np.median(per_window) == pytest.approx(np.sqrt(0.2 * 3.0), rel=0.1)
+    assert np.quantile(per_window, 0.02) < 0.3
+    assert np.quantile(per_window, 0.98) > 2.3
+
+
+def test_interpolate_keyframes_matches_numpy_interp() -> None:
+    rng = np.random.default_rng(4)
+    observed = rng.normal(size=(3, 8, 2)) * 10
+    keyframe = np.zeros((3, 8), dtype=bool)
+    keyframe[:, [0, 7]] = True
+    keyframe[1, 3] = True
+    keyframe[2, [2, 5]] = True
+    result = interpolate_keyframes(observed, keyframe)
+    t = np.arange(8)
+    for w in range(3):
+        keys = np.flatnonzero(keyframe[w])
+        for d in range(2):
+            np.testing.assert_allclose(result[w, :, d], np.interp(t, keys, observed[w, keys, d]))
+
+
+def test_interpolation_fraction_and_piecewise_linearity() -> None:
+    observed, future = curved_windows(10000, np.random.default_rng(5))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), jump_fraction=0.0)
+    augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
+    changed = ~np.isclose(augmented, observed).all(axis=(1, 2))
+    # Some interpolated windows equal the originals only if all frames are key frames: never
+    # with intervals >= 3, so the changed fraction estimates the configured 30%.
+    assert changed.mean() == pytest.approx(0.3, abs=0.02)
+    np.testing.assert_array_equal(augmented[:, [0, -1]], observed[:, [0, -1]])
+    # Interpolated windows are piecewise linear with kinks only at interior key frames, of
+    # which there are at most 2 among frames 1..6 when key frames are >= 3 apart.
+    second = np.linalg.norm(np.diff(augmented[changed], n=2, axis=1), axis=-1)  # [W, 6]
+    assert (second < 1e-6).sum(axis=1).min() >= 4
+
+
+@pytest.mark.parametrize('spike', [True, False])
+def test_jumps_are_spikes_or_steps_of_configured_size(spike: bool) -> None:
+    observed, future = curved_windows(3000, np.random.default_rng(6))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                           jump_fraction=1.0, spike_probability=1.0 if spike else 0.0)
+    augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
+    offset = augmented - observed  # [W, T, 2]
+    size = np.linalg.norm(offset, axis=-1)  # [W, T]
+    moved = size > 1e-9
+    assert not moved[:, 0].any()
+    if spike:
+        assert (moved.sum(axis=1) == 1).all()
+    else:
+        onset = moved.argmax(axis=1)
+        assert (moved == (np.arange(8)[None] >= onset[:, None])).all()
+        np.testing.assert_allclose(offset, offset[np.arange(3000), onset][:, None, :] * moved[
+            ..., None], atol=1e-9)
+    jump = size.max(axis=1)
+    assert jump.min() >= 5.0 and jump.max() <= 80.0
+    assert np.median(jump) == pytest.approx(42.5, rel=0.1)
+
+
+def test_jump_fraction_rate() -> None:
+    observed, future = curved_windows(10000, np.random.default_rng(7))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0)
+    augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
+    jumped = np.linalg.norm(augmented - observed, axis=-1).max(axis=1) > 1.0
+    assert jumped.mean() == pytest.approx(0.2, abs=0.02)
+
+
+def test_nothing_enabled_is_identity() -> None:
+    observed, future = curved_windows(100, np.random.default_rng(8))
+    augmented, target = augment_windows(observed, future, np.random.default_rng(0), NOTHING)
+    np.testing.assert_array_equal(augmented, observed)
+    np.testing.assert_array_equal(target, future)
+
+
+@pytest.mark.parametrize(('field', 'value'), [('noise_sigma_px', (0.0, 1.0)),
+                                               ('noise_sigma_px', (3.0, 0.2)),
+                                               ('interpolation_fraction', 1.5),
+                                               ('keyframe_interval', (1, 4)),
+                                               ('jump_px', (10.0, 5.0)),
+                                               ('spike_probability', -0.1)])
+def test_config_validation_names_field(field: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=field):
+        AugmentConfig(**{field: value})

@@ -1,0 +1,232 @@
+"""``uav-predict evaluate`` end to end, the shared scoring core, registry and Kalman fallback."""
+
+from __future__ import annotations
+
+import csv
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uav_predict.cli import main
+from uav_predict.errors import EvaluationError
+from uav_predict.evaluation import evaluate_predictors, predict_windows
+from uav_predict.metrics import METRIC_COLUMNS, score_predictions
+from uav_predict.model import MdnLstm, ModelConfig
+from uav_predict.predictors.fallback import FallbackPredictor
+from uav_predict.predictors.kalman import KalmanCV
+from uav_predict.predictors.last_point import LastPoint, LastPointConfig
+from uav_predict.predictors.registry import build_predictor, parse_names
+from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
+from uav_predict.windows import cut_windows
+
+
+def curved_track(frames: int, rng: np.random.Generator) -> np.ndarray:
+    t = np.arange(frames, dtype=float)
+    return np.stack([200 + 3 * t + 20 * np.sin(t / 15), 250 + 10 * np.cos(t / 9)], axis=1) \
+        + rng.normal(scale=0.7, size=(frames, 2))
+
+
+def write_txt(path: Path, centers: np.ndarray, absent: slice | None = None) -> None:
+    """Anti-UAV txt boxes (10 x 6 px) around ``centers``; frames in ``absent`` are 0,0,0,0."""
+    lines = [f'{u - 5:.2f},{v - 3:.2f},10,6' for u, v in centers]
+    if absent is not None:
+        for i in range(*absent.indices(len(lines))):
+            lines[i] = '0,0,0,0'
+    path.write_text('\n'.join(lines) + '\n')
+
+
+@pytest.fixture
+def annotations(tmp_path: Path) -> Path:
+    rng = np.random.default_rng(0)
+    folder = tmp_path / 'annotations'
+    folder.mkdir()
+    write_txt(folder / 'seq_a.txt', curved_track(120, rng), absent=slice(50, 55))
+    write_txt(folder / 'seq_b.txt', curved_track(90, rng))
+    return folder
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open() as handle:
+        reader = csv.DictReader(handle)
+        assert tuple(reader.fieldnames or ()) == METRIC_COLUMNS
+        return list(reader)
+
+
+def test_cli_writes_csv_markdown_and_pngs(annotations: Path, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / 'out'
+    code = main(['evaluate', '--annotations', str(annotations), '--out', str(out),
+                 '--examples', '2', '--no-progress'])
+    assert code == 0
+    rows = read_csv(out / 'metrics.csv')
+    models = ['kalman_cv', 'linear', 'last_point']  # rnn_mdn skipped: no model shipped
+    assert [r['model'] for r in rows] == [m for m in models for _ in range(6)]
+    assert {(r['subset'], r['horizon']) for r in rows} == {
+        (s, h) for s in ('all', 'clean') for h in ('8', '10', '12')}
+    assert all(int(r['windows']) > 0 for r in rows)
+    assert all(np.isfinite(float(r[c])) for r in rows for c in METRIC_COLUMNS[3:])
+    markdown = (out / 'metrics.md').read_text()
+    assert '| Kalman filter (CV) |' in markdown and 'FDE/px 8/12' in markdown
+    assert 'rnn_mdn skipped' in markdown
+    pngs = sorted((out / 'examples').glob('*.png'))
+    assert len(pngs) == 2
+    assert all(p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' for p in pngs)
+    assert 'rnn_mdn skipped' in capsys.readouterr().err
+
+
+def test_csv_equals_the_shared_scoring_core(annotations: Path, tmp_path: Path) -> None:
+    """The live path (score_predictions on collected predictions) gives the CLI's numbers."""
+    out = tmp_path / 'out'
+    assert main(['evaluate', '--annotations', str(annotations), '--out', str(out),
+                 '--models', 'kalman_cv', '--examples', '0', '--no-progress']) == 0
+    from uav_predict.annotations import read_annotations
+
+    windows = cut_windows(read_annotations(annotations))
+    kalman = KalmanCV()
+    direct = score_predictions('kalman_cv', kalman.predict(windows.observed_px),
+                               windows.future_px, windows.clean)
+    for row, written in zip(direct, read_csv(out / 'metrics.csv'), strict=True):
+        assert float(written['fde_mean']) == row.fde_mean  # full precision round trip
+        assert float(written['nll_mean']) == row.nll_mean
+        assert int(written['windows']) == row.windows
+
+
+def test_zero_windows_is_an_error_not_a_table(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / 'short'
+    folder.mkdir()
+    write_txt(folder / 's.txt', curved_track(19, np.random.default_rng(1)))
+    out = tmp_path / 'out'
+    assert main(['evaluate', '--annotations', str(folder), '--out', str(out),
+                 '--models', 'kalman_cv']) == 2
+    assert 'no windows' in capsys.readouterr().err
+    assert not (out / 'metrics.csv').exists()
+    with pytest.raises(EvaluationError, match='no windows'):
+        evaluate_predictors([KalmanCV()], cut_windows([np.zeros((5, 2))]))
+
+
+@pytest.mark.parametrize(('argv', 'words'), [
+    (['--models', 'kalman_cv,bogus'], 'unknown predictor'),
+    (['--stride', '0'], 'stride'),
+    (['--clean-threshold', 'nan'], 'clean_threshold_px'),
+    (['--models', 'rnn_mdn'], 'needs a trained model'),
+    (['--model', 'MISSING'], 'no_model does not exist'),
+])
+def test_bad_arguments_give_one_clear_line(annotations: Path, tmp_path: Path, argv: list[str],
+                                           words: str,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    argv = [a.replace('MISSING', str(tmp_path / 'no_model')) for a in argv]
+    code = main(['evaluate', '--annotations', str(annotations), '--out',
+                 str(tmp_path / 'out'), '--no-progress', *argv])
+    assert code == 2
+    assert words in capsys.readouterr().err
+
+
+def test_malformed_annotations_fail_cleanly(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / 'bad.txt'
+    bad.write_text('1,2,3,4\n1,2,3\n')
+    assert main(['evaluate', '--annotations', str(bad), '--out', str(tmp_path / 'o')]) == 2
+    assert 'line 2' in capsys.readouterr().err
+
+
+def test_synthetic_dataset_is_scored_the_same_way(tmp_path: Path) -> None:
+    from uav_synth.camera import ANTI_UAV_IR_INTRINSICS
+    from uav_synth.dataset import TrajectoryRecord, write_dataset
+
+    rng = np.random.default_rng(4)
+    records = []
+    for index in range(3):
+        T = 60
+        track = curved_track(T, rng)
+        records.append(TrajectoryRecord(
+            index=index, seed=4, fps=25.0, stamps_s=np.arange(T) / 25.0, track_uv=track,
+            intrinsics=ANTI_UAV_IR_INTRINSICS, camera_position_world=np.zeros((T, 3)),
+            camera_rotation_world_from_camera=np.broadcast_to(np.eye(3), (T, 3, 3)).copy(),
+            points_world=np.ones((T, 3)), yaw_rad=np.zeros(T),
+            waypoints_world=np.array([[0.0, 0, 0], [1, 1, 1]]),
+            segment_times_s=np.array([2.4])))
+    dataset = tmp_path / 'synthetic'
+    write_dataset(dataset, records, {'note': 'test'})
+    out = tmp_path / 'out'
+    assert main(['evaluate', '--annotations', str(dataset), '--out', str(out),
+                 '--models', 'kalman_cv,last_point', '--examples', '1', '--no-progress']) == 0
+    rows = read_csv(out / 'metrics.csv')
+    assert int(rows[0]['windows']) == 3 * 9  # 60 frames: starts 0, 5, ..., 40
+    assert 'synthetic dataset' in (out / 'metrics.md').read_text()
+
+
+def untrained_rnn(tmp_path: Path) -> Path:
+    """A real (untrained) RNN-MDN checkpoint folder."""
+    import torch
+
+    from uav_predict.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    folder = tmp_path / 'model'
+    save_checkpoint(folder / 'model.pt', MdnLstm(ModelConfig()))
+    return folder
+
+
+def test_rnn_mdn_from_a_model_folder(annotations: Path, tmp_path: Path) -> None:
+    model = untrained_rnn(tmp_path)
+    out = tmp_path / 'out'
+    assert main(['evaluate', '--annotations', str(annotations), '--out', str(out), '--model',
+                 str(model), '--examples', '1', '--no-progress']) == 0
+    rows = read_csv(out / 'metrics.csv')
+    assert rows[0]['model'] == 'rnn_mdn'
+    assert all(np.isfinite(float(r['nll_mean'])) for r in rows)
+
+
+def test_predict_windows_batches_equal_one_call() -> None:
+    rng = np.random.default_rng(8)
+    observed = np.cumsum(rng.normal(size=(50, 8, 2)), axis=1)
+    whole, batched = KalmanCV().predict(observed), predict_windows(KalmanCV(), observed,
+                                                                   batch_size=7)
+    np.testing.assert_allclose(batched.mean_px, whole.mean_px)
+    np.testing.assert_allclose(batched.cov_px2, whole.cov_px2)
+
+
+def test_registry_names() -> None:
+    assert parse_names('kalman_cv, linear,kalman_cv') == ['kalman_cv', 'linear']
+    assert build_predictor('linear_last2', horizon=5).horizon == 5
+    with pytest.raises(EvaluationError, match='unknown'):
+        build_predictor('nope')
+
+
+def test_fallback_on_corrupt_checkpoint_logs_once(tmp_path: Path,
+                                                  caplog: pytest.LogCaptureFixture) -> None:
+    folder = tmp_path / 'broken'
+    folder.mkdir()
+    (folder / 'model.pt').write_bytes(b'not a checkpoint')
+    caplog.set_level(logging.WARNING, logger='uav_predict.predictors.fallback')
+    predictor = FallbackPredictor.from_model_dir(folder)
+    assert predictor.using_fallback and predictor.name == 'kalman_cv'
+    observed = np.cumsum(np.ones((3, 8, 2)), axis=1)
+    for _ in range(3):
+        pred = predictor.predict(observed)
+    np.testing.assert_allclose(pred.mean_px, KalmanCV().predict(observed).mean_px)
+    messages = [r.getMessage() for r in caplog.records]
+    assert len(messages) == 1 and str(folder) in messages[0]
+    assert FallbackPredictor.from_model_dir(None).using_fallback
+
+
+def test_fallback_for_short_tracks_and_primary_otherwise(tmp_path: Path,
+                                                         caplog: pytest.LogCaptureFixture
+                                                         ) -> None:
+    caplog.set_level(logging.WARNING, logger='uav_predict.predictors.fallback')
+    predictor = FallbackPredictor.from_model_dir(untrained_rnn(tmp_path))
+    assert isinstance(predictor.primary, RnnMdnPredictor) and predictor.name == 'rnn_mdn'
+    rng = np.random.default_rng(9)
+    long = np.cumsum(rng.normal(size=(4, 8, 2)), axis=1) + 100
+    short = long[:, :3]
+    np.testing.assert_allclose(predictor.predict(long).mean_px,
+                               predictor.primary.predict(long).mean_px)
+    np.testing.assert_allclose(predictor.predict(short).mean_px,
+                               KalmanCV().predict(short).mean_px)
+    predictor.predict(short)
+    assert len(caplog.records) == 1 and 'needs 8' in caplog.records[0].getMessage()
+    with pytest.raises(ValueError, match='predicts'):
+        FallbackPredictor(predictor.primary, LastPoint(LastPointConfig(horizon=5)))

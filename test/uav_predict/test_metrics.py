@@ -1,0 +1,136 @@
+"""Metrics against closed-form values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from uav_predict.errors import EvaluationError
+from uav_predict.metrics import (
+    D2_1SIGMA,
+    D2_2SIGMA,
+    METRIC_COLUMNS,
+    mixture_log_prob,
+    rows_to_csv,
+    score_predictions,
+)
+from uav_predict.predictors.base import Prediction
+
+
+def isotropic(mean_px: np.ndarray, sigma_px: float) -> Prediction:
+    """``[W, N, 2]`` means with ``sigma^2 I`` covariances."""
+    cov = np.broadcast_to(np.eye(2) * sigma_px ** 2, (*mean_px.shape[:2], 2, 2)).copy()
+    return Prediction.gaussian(mean_px, cov)
+
+
+def test_coverage_radii_are_the_chi2_quantiles() -> None:
+    # the chi-square CDF with 2 degrees of freedom is 1 - exp(-d2 / 2)
+    assert 1 - math.exp(-D2_1SIGMA / 2) == pytest.approx(0.6827)
+    assert 1 - math.exp(-D2_2SIGMA / 2) == pytest.approx(0.9545)
+    assert abs(D2_1SIGMA - 2.2958) < 1e-4
+    assert abs(D2_2SIGMA - 6.1801) < 1e-4
+
+
+def test_fde_ade_nll_and_coverage_closed_form() -> None:
+    sigma = 2.0
+    future = np.zeros((2, 12, 2))
+    mean = np.zeros((2, 12, 2))
+    mean[0, :, 0] = np.arange(1, 13)  # window 0: error n px at step n
+    mean[1, :, 1] = 3.0  # window 1: error 3 px everywhere
+    rows = score_predictions('m', isotropic(mean, sigma), future, np.array([True, False]),
+                             horizons=(8, 12))
+    by = {(r.subset, r.horizon): r for r in rows}
+    assert set(by) == {('all', 8), ('all', 12), ('clean', 8), ('clean', 12)}
+    r = by['all', 8]
+    assert r.fde_mean == pytest.approx((8 + 3) / 2)
+    assert r.fde_std == pytest.approx(2.5)  # population std of {8, 3}
+    assert r.fde_median == pytest.approx(5.5)
+    assert r.ade_mean == pytest.approx((np.mean(np.arange(1, 9)) + 3) / 2)
+    nll = [math.log(2 * math.pi * sigma ** 2) + e ** 2 / (2 * sigma ** 2) for e in (8, 3)]
+    assert r.nll_mean == pytest.approx(np.mean(nll))
+    # d2 = e^2 / sigma^2: 16 and 2.25 -> only window 1 inside the 1-sigma ellipse (2.2958)
+    assert (r.coverage_1sigma, r.coverage_2sigma) == (0.5, 0.5)
+    assert r.windows == 2
+    c = by['clean', 12]
+    assert (c.fde_mean, c.windows, c.ade_mean) == (pytest.approx(12), 1, pytest.approx(6.5))
+
+
+def test_mixture_log_prob_matches_scipy_and_is_stable() -> None:
+    rng = np.random.default_rng(0)
+    K = 3
+    mean = rng.normal(size=(5, K, 2)) * 10
+    a = rng.normal(size=(5, K, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) + np.eye(2)
+    weight = rng.dirichlet(np.ones(K), size=5)
+    x = rng.normal(size=(5, 2)) * 10
+    expected = [math.log(sum(weight[b, k] * multivariate_normal(mean[b, k], cov[b, k]).pdf(x[b])
+                             for k in range(K))) for b in range(5)]
+    assert mixture_log_prob(mean, cov, weight, x) == pytest.approx(expected, rel=1e-10)
+    # a point 1e4 sigma away: every density underflows, the log-sum-exp does not
+    far = mixture_log_prob(np.zeros((1, 2, 2)), np.broadcast_to(np.eye(2), (1, 2, 2, 2)),
+                           np.array([[0.5, 0.5]]), np.array([[1e4, 0.0]]))
+    assert far[0] == pytest.approx(-math.log(2 * math.pi) - 0.5e8)
+    # a zero-weight component changes nothing
+    one = mixture_log_prob(mean[:, :1], cov[:, :1], np.ones((5, 1)), x)
+    padded = mixture_log_prob(mean[:, :2], cov[:, :2], np.stack([np.ones(5), np.zeros(5)], 1), x)
+    assert padded == pytest.approx(one)
+
+
+def test_coverage_uses_the_moment_matched_gaussian() -> None:
+    # two unit components at u = -1 and +1: total covariance diag(2, 1), mean 0
+    mean = np.zeros((1, 1, 2, 2))
+    mean[0, 0, :, 0] = (-1.0, 1.0)
+    cov = np.broadcast_to(np.eye(2), (1, 1, 2, 2, 2)).copy()
+    pred = Prediction(mean, cov, np.full((1, 1, 2), 0.5))
+    inside = np.array([[[math.sqrt(2 * 2.29), 0.0]]])  # d2 = 2.29 < 2.2958
+    outside = np.array([[[math.sqrt(2 * 2.30), 0.0]]])
+    assert score_predictions('m', pred, inside, np.array([True]), (1,))[0].coverage_1sigma == 1
+    assert score_predictions('m', pred, outside, np.array([True]), (1,))[0].coverage_1sigma == 0
+
+
+def test_empty_clean_subset_gives_no_rows_and_zero_windows_is_an_error() -> None:
+    pred = isotropic(np.zeros((3, 12, 2)), 1.0)
+    rows = score_predictions('m', pred, np.zeros((3, 12, 2)), np.zeros(3, bool))
+    assert {r.subset for r in rows} == {'all'}
+    with pytest.raises(EvaluationError, match='zero windows'):
+        score_predictions('m', isotropic(np.zeros((0, 12, 2)), 1.0), np.zeros((0, 12, 2)),
+                          np.zeros(0, bool))
+
+
+@pytest.mark.parametrize(('break_it', 'words'), [
+    (lambda m, c: (m.__setitem__((0, 0, 0, 0), np.nan), c), 'non-finite mean'),
+    (lambda m, c: (m, c.__setitem__((1, 3, 0), np.diag([1.0, -1.0])) or c), 'positive'),
+])
+def test_bad_predictions_are_named(break_it, words: str) -> None:
+    mean = np.zeros((2, 12, 1, 2))
+    cov = np.broadcast_to(np.eye(2), (2, 12, 1, 2, 2)).copy()
+    break_it(mean, cov)
+    pred = Prediction(mean, cov, np.ones((2, 12, 1)))
+    with pytest.raises(EvaluationError, match=words) as info:
+        score_predictions('my_model', pred, np.zeros((2, 12, 2)), np.ones(2, bool))
+    assert 'my_model' in str(info.value)
+
+
+def test_short_predictions_and_mismatched_truth_are_errors() -> None:
+    with pytest.raises(EvaluationError, match='horizon 12'):
+        score_predictions('m', isotropic(np.zeros((2, 10, 2)), 1.0), np.zeros((2, 12, 2)),
+                          np.ones(2, bool))
+    with pytest.raises(EvaluationError, match='future_px'):
+        score_predictions('m', isotropic(np.zeros((2, 12, 2)), 1.0), np.zeros((3, 12, 2)),
+                          np.ones(2, bool))
+
+
+def test_csv_has_the_exact_header() -> None:
+    assert ','.join(METRIC_COLUMNS) == ('model,subset,horizon,fde_mean,fde_std,fde_median,'
+                                        'ade_mean,nll_mean,coverage_1sigma,coverage_2sigma,'
+                                        'windows')
+    rows = score_predictions('m', isotropic(np.ones((2, 12, 2)), 1.0), np.zeros((2, 12, 2)),
+                             np.ones(2, bool))
+    lines = rows_to_csv(rows).splitlines()
+    assert lines[0] == ','.join(METRIC_COLUMNS)
+    assert lines[1].split(',')[:3] == ['m', 'all', '8']
+    assert float(lines[1].split(',')[3]) == pytest.approx(math.sqrt(2))
+    assert len(lines) == 1 + 6

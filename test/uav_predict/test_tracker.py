@@ -1,0 +1,171 @@
+"""The online tracker core: track contract, bounded history, batching, fallback routing.
+
+Uses the real predictors: the vectorised Kalman filter and a (small, untrained) LSTM-MDN.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from uav_predict.model import MdnLstm, ModelConfig
+from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
+from uav_predict.tracker import Observation, Tracker, TrackerConfig
+from uav_synth.errors import ConfigError
+
+FRAME_NS = 33_333_333  # 30 Hz
+
+
+def small_model(observed: int = 8, horizon: int = 12, seed: int = 0) -> RnnMdnPredictor:
+    torch.manual_seed(seed)
+    config = ModelConfig(observed=observed, horizon=horizon, embedding_size=8, hidden_size=8,
+                         head_size=8)
+    return RnnMdnPredictor(MdnLstm(config), num_threads=1)
+
+
+def kalman(horizon: int = 12) -> KalmanCV:
+    return KalmanCV(KalmanConfig(horizon=horizon))
+
+
+def obs(key: str, frame: int, u: float, v: float, *, offset_ns: int = 0) -> Observation:
+    return Observation(key, frame * FRAME_NS + offset_ns, np.array([u, v]), 'cam')
+
+
+def line(key: str, frames: range, *, speed: float = 3.0) -> list[Observation]:
+    return [obs(key, f, 100.0 + speed * f, 200.0 - 0.5 * speed * f) for f in frames]
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ConfigError, match='max_gap_s'):
+        TrackerConfig(max_gap_s=0.0)
+    with pytest.raises(ConfigError, match='max_gap_s'):
+        TrackerConfig(max_gap_s=math.nan)
+    with pytest.raises(ConfigError, match='history'):
+        TrackerConfig(history=0)
+
+
+def test_fallback_must_accept_one_point():
+    class NeedsTwo:
+        name, min_observations, horizon = 'needs_two', 2, 12
+
+    with pytest.raises(ValueError, match='needs_two'):
+        Tracker(TrackerConfig(), None, NeedsTwo())  # type: ignore[arg-type]
+
+
+def test_young_tracks_use_the_fallback_until_the_model_has_enough_points():
+    model = small_model(observed=8)
+    tracker = Tracker(TrackerConfig(), model, kalman())
+    sources, lengths = [], []
+    for o in line('/a', range(12)):
+        (result,) = tracker.step([o])
+        sources.append(result.source)
+        lengths.append(result.length)
+        assert result.observation is o
+        assert result.prediction.batch == 1 and result.prediction.horizon == 12
+    assert sources == ['kalman_cv'] * 7 + ['rnn_mdn'] * 5
+    assert lengths == [1, 2, 3, 4, 5, 6, 7, 8, 8, 8, 8, 8]  # history bounded by the model's T
+
+
+def test_all_ready_tracks_go_into_one_model_call_with_unchanged_results():
+    model = small_model(observed=8)
+    tracker = Tracker(TrackerConfig(), model, kalman())
+    keys = [f'/uav{i}/observation' for i in range(5)]
+    speeds = [1.0, -2.0, 3.5, 0.0, 7.0]
+    for f in range(7):
+        tracker.step([line(k, range(f, f + 1), speed=s)[0] for k, s in zip(keys, speeds)])
+    # a sixth, young track joins the same step: it must go to the fallback
+    step = [line(k, range(7, 8), speed=s)[0] for k, s in zip(keys, speeds)]
+    step.append(obs('/young', 7, 10.0, 10.0))
+    calls_before = tracker.stats.calls['rnn_mdn']
+    results = tracker.step(step)
+    assert tracker.stats.calls['rnn_mdn'] == calls_before + 1
+    assert tracker.stats.model_batch_sizes[5] == 1
+    assert [r.source for r in results] == ['rnn_mdn'] * 5 + ['kalman_cv']
+    # batching must not change any track's prediction
+    for r, k, s in zip(results, keys, speeds):
+        window = np.array([o.uv_px for o in line(k, range(8), speed=s)])
+        alone = model.predict(window[None])
+        np.testing.assert_allclose(r.prediction.mean_px, alone.mean_px, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(r.prediction.cov_px2, alone.cov_px2, rtol=1e-4, atol=1e-4)
+
+
+def test_nan_ends_the_track_and_predicts_nothing():
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    first = [tracker.step([o])[0].track_id for o in line('/a', range(3))]
+    assert len(set(first)) == 1
+    assert tracker.step([obs('/a', 3, math.nan, math.nan)]) == []
+    assert '/a' not in tracker.live_tracks()
+    (after,) = tracker.step(line('/a', range(4, 5)))
+    assert after.track_id != first[0] and after.length == 1
+    assert tracker.stats.tracks_ended['not seen'] == 1
+
+
+@pytest.mark.parametrize('offset_frames', [-1, 0])
+def test_stamp_going_backwards_or_repeating_starts_a_new_track(offset_frames):
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    ids = [tracker.step([o])[0].track_id for o in line('/a', range(5))]
+    (again,) = tracker.step([obs('/a', 4 + offset_frames, 1.0, 2.0)])
+    assert again.track_id != ids[-1] and again.length == 1
+    assert tracker.stats.tracks_ended['stamp went backwards'] == 1
+
+
+def test_gap_longer_than_the_parameter_starts_a_new_track():
+    tracker = Tracker(TrackerConfig(max_gap_s=0.1), None, kalman())
+    (a,) = tracker.step([obs('/a', 0, 1.0, 1.0)])
+    (b,) = tracker.step([obs('/a', 3, 2.0, 2.0)])  # 0.1 s later: not longer than the gap
+    (c,) = tracker.step([obs('/a', 7, 3.0, 3.0)])  # 0.133 s later
+    assert a.track_id == b.track_id != c.track_id
+    assert (b.length, c.length) == (2, 1)
+    assert tracker.stats.tracks_ended['gap'] == 1
+
+
+def test_malformed_observations_never_crash():
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    tracker.step(line('/a', range(3)))
+    bad = [Observation('/a', 10 * FRAME_NS, np.array([math.inf, 1.0])),
+           Observation('/b', FRAME_NS, np.array([1.0, 2.0, 3.0])),
+           Observation('/c', None, np.array([1.0, 2.0])),  # type: ignore[arg-type]
+           Observation('/d', FRAME_NS, np.array([])),
+           Observation('/e', FRAME_NS, np.array([5.0, 6.0]))]
+    results = tracker.step(bad)
+    assert [r.observation.key for r in results] == ['/e']
+    assert set(tracker.live_tracks()) == {'/e'}
+
+
+def test_same_key_twice_in_one_step_predicts_from_each_state():
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    results = tracker.step(line('/a', range(4)))
+    assert [r.length for r in results] == [1, 2, 3, 4]
+    assert len({r.track_id for r in results}) == 1
+    # the last prediction is the one from the full track
+    full = kalman().predict(np.array([o.uv_px for o in line('/a', range(4))])[None])
+    np.testing.assert_allclose(results[-1].prediction.mean_px, full.mean_px)
+
+
+def test_a_model_returning_non_finite_values_is_replaced_by_the_fallback(caplog):
+    model = small_model(observed=4)
+    with torch.no_grad():
+        for p in model.model.parameters():
+            p.fill_(math.nan)  # a corrupt model: real network, broken weights
+    tracker = Tracker(TrackerConfig(), model, kalman())
+    results = [tracker.step([o])[0] for o in line('/a', range(6))]
+    assert [r.source for r in results] == ['kalman_cv'] * 6
+    assert all(np.isfinite(r.prediction.mean_px).all() for r in results)
+    assert tracker.stats.model_failures == 3
+    assert 'model rnn_mdn failed' in caplog.text
+
+
+def test_history_without_a_model_and_reconfigure():
+    tracker = Tracker(TrackerConfig(history=5), None, kalman())
+    lengths = [tracker.step([o])[0].length for o in line('/a', range(8))]
+    assert lengths == [1, 2, 3, 4, 5, 5, 5, 5]
+    tracker.reconfigure(TrackerConfig(history=3))
+    assert tracker.live_tracks() == {'/a': 3}
+    assert tracker.step(line('/a', range(8, 9)))[0].length == 3
+    # the model's window wins over a smaller history
+    with_model = Tracker(TrackerConfig(history=2), small_model(observed=6), kalman())
+    assert with_model.history == 6

@@ -1,0 +1,180 @@
+"""Tests of training: windows, split, learning, resume, reproducibility, outputs, CLI errors."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from uav_predict.augment import AugmentConfig
+from uav_predict.checkpoint import read_checkpoint
+from uav_predict.cli import main
+from uav_predict.errors import UavPredictError
+from uav_predict.model import ModelConfig
+from uav_predict.predictors.rnn_mdn import RnnMdnPredictor, load_predictor
+from uav_predict.training import RunConfig, TrainConfig, cut_windows, split_tracks, train
+from uav_synth.errors import ConfigError
+
+# Small and quick: a few seconds per run on one thread.
+TINY = RunConfig(model=ModelConfig(embedding_size=32, hidden_size=32, head_size=32),
+                 augment=AugmentConfig(noise_sigma_px=(0.5, 0.5), interpolation_fraction=0.0,
+                                       jump_fraction=0.0),
+                 train=TrainConfig(epochs=4, batch_size=128, stride=3, num_threads=1,
+                                   validation_fraction=0.2))
+
+
+def cv_tracks(rng: np.random.Generator, count: int, length: int = 50) -> list[np.ndarray]:
+    """Constant-velocity tracks with speeds of 1-8 px/frame and 0.3 px label noise."""
+    tracks = []
+    for _ in range(count):
+        speed = rng.uniform(1.0, 8.0)
+        angle = rng.uniform(0, 2 * np.pi)
+        velocity = speed * np.array([np.cos(angle), np.sin(angle)])
+        t = np.arange(length)[:, None]
+        start = rng.uniform(200, 800, 2)
+        tracks.append(start + velocity * t + rng.normal(0, 0.3, (length, 2)))
+    return tracks
+
+
+def learning(history: list[dict[str, float]]) -> list[dict[str, float]]:
+    """The history without its wall-clock column."""
+    return [{k: v for k, v in row.items() if k != 'windows_per_s'} for row in history]
+
+
+def with_train(config: RunConfig, **changes: object) -> RunConfig:
+    return dataclasses.replace(config, train=dataclasses.replace(config.train, **changes))
+
+
+def test_cut_windows_content_and_stride() -> None:
+    track = np.stack([np.arange(30.0), -np.arange(30.0)], axis=1)
+    windows = cut_windows([track, track[:19], track[:20]], observed=8, horizon=12, stride=5)
+    # 30 points: starts 0, 5, 10; 19 points: none; 20 points: start 0.
+    np.testing.assert_array_equal(windows.track, [0, 0, 0, 2])
+    np.testing.assert_array_equal(windows.observed_px[1, :, 0], np.arange(5, 13))
+    np.testing.assert_array_equal(windows.future_px[2, :, 0], np.arange(18, 30))
+    with pytest.raises(UavPredictError, match='track 1 has non-finite'):
+        cut_windows([track, np.full((25, 2), np.nan)], 8, 12, 1)
+    with pytest.raises(UavPredictError, match=r'track 0 must have shape \[T, 2\]'):
+        cut_windows([np.zeros((25, 3))], 8, 12, 1)
+
+
+def test_split_is_by_track() -> None:
+    is_val = split_tracks(50, 0.2, np.random.default_rng(0))
+    assert is_val.sum() == 10
+    with pytest.raises(UavPredictError, match='at least 2 usable tracks'):
+        split_tracks(1, 0.2, np.random.default_rng(0))
+
+
+def gaussian_nll_px(predictor: RnnMdnPredictor, tracks: list[np.ndarray]) -> tuple[float, float]:
+    """Mean pixel NLL over all future points and mean FDE at step 12 on fresh windows."""
+    windows = cut_windows(tracks, 8, 12, 4)
+    prediction = predictor.predict(windows.observed_px)
+    mean, cov = prediction.mean_px[:, :, 0], prediction.cov_px2[:, :, 0]
+    diff = windows.future_px - mean
+    mahalanobis = np.einsum('bni,bni->bn', diff, np.linalg.solve(cov, diff[..., None])[..., 0])
+    nll = 0.5 * mahalanobis + 0.5 * np.log(np.linalg.det(2 * np.pi * cov))
+    fde = np.linalg.norm(diff[:, -1], axis=-1)
+    return float(nll.mean()), float(fde.mean())
+
+
+def test_training_lowers_nll_and_beats_last_point(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    result = train(cv_tracks(rng, 60), TINY, tmp_path / 'run', progress=False)
+    fresh = cv_tracks(rng, 30)
+    torch.manual_seed(TINY.train.seed)
+    from uav_predict.model import MdnLstm
+
+    untrained_nll, _ = gaussian_nll_px(RnnMdnPredictor(MdnLstm(TINY.model)), fresh)
+    trained_nll, trained_fde = gaussian_nll_px(load_predictor(tmp_path / 'run'), fresh)
+    assert trained_nll < untrained_nll - 0.5
+    windows = cut_windows(fresh, 8, 12, 4)
+    last_point_fde = np.linalg.norm(windows.future_px[:, -1] - windows.observed_px[:, -1],
+                                    axis=-1).mean()
+    assert trained_fde < 0.5 * last_point_fde
+    assert result.history[-1]['val_nll'] < result.history[0]['val_nll']
+
+
+def test_outputs_written(tmp_path: Path) -> None:
+    out = tmp_path / 'run'
+    result = train(cv_tracks(np.random.default_rng(1), 20), with_train(TINY, epochs=2), out,
+                   progress=False, data_path='/data/synth', command_line='uav-predict train x')
+    assert {p.name for p in out.iterdir()} == {'model.pt', 'last.pt', 'config.yaml',
+                                              'history.csv', 'training_curve.png'}
+    document = yaml.safe_load((out / 'config.yaml').read_text())
+    assert document['command'] == 'uav-predict train x'
+    assert document['data'] == '/data/synth'
+    assert document['seed'] == 0
+    assert document['model']['hidden_size'] == 32
+    assert RunConfig(**{k: type(getattr(TINY, k))(**{
+        f: tuple(v) if isinstance(v, list) else v for f, v in document[k].items()})
+        for k in ('model', 'augment', 'train')}) == with_train(TINY, epochs=2)
+    with (out / 'history.csv').open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert [int(r['epoch']) for r in rows] == [1, 2]
+    assert float(rows[1]['learning_rate']) == pytest.approx(0.01 * 0.95)
+    assert (out / 'training_curve.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert read_checkpoint(out / 'model.pt')['epoch'] == result.best_epoch
+
+
+def test_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
+    tracks = cv_tracks(np.random.default_rng(2), 20)
+    config = dataclasses.replace(TINY, augment=AugmentConfig())  # every augmentation on
+    full = train(tracks, with_train(config, epochs=4), tmp_path / 'full', progress=False)
+    train(tracks, with_train(config, epochs=2), tmp_path / 'part', progress=False)
+    resumed = train(tracks, with_train(config, epochs=4), tmp_path / 'part', resume=True,
+                    progress=False)
+    assert learning(resumed.history) == learning(full.history)
+    a = read_checkpoint(tmp_path / 'full' / 'last.pt')['state_dict']
+    b = read_checkpoint(tmp_path / 'part' / 'last.pt')['state_dict']
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_same_seed_same_model_other_seed_other_model(tmp_path: Path) -> None:
+    tracks = cv_tracks(np.random.default_rng(3), 15)
+    config = with_train(TINY, epochs=2)
+    runs = [learning(train(tracks, c, tmp_path / name, progress=False).history) for name, c in
+            (('a', config), ('b', config), ('c', with_train(config, seed=1)))]
+    weights = [read_checkpoint(tmp_path / n / 'last.pt')['state_dict'] for n in 'abc']
+    assert runs[0] == runs[1]
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    assert not torch.equal(weights[0]['head.2.weight'], weights[2]['head.2.weight'])
+
+
+def test_existing_run_and_changed_config_on_resume(tmp_path: Path) -> None:
+    tracks = cv_tracks(np.random.default_rng(4), 12)
+    config = with_train(TINY, epochs=1)
+    train(tracks, config, tmp_path / 'run', progress=False)
+    with pytest.raises(UavPredictError, match='already holds a training run'):
+        train(tracks, config, tmp_path / 'run', progress=False)
+    with pytest.raises(ConfigError, match='train.batch_size'):
+        train(tracks, with_train(config, batch_size=64, epochs=2), tmp_path / 'run',
+              resume=True, progress=False)
+
+
+def test_early_stopping_on_unlearnable_data(tmp_path: Path) -> None:
+    # Pure noise: validation NLL cannot keep improving, so patience 1 ends the run early.
+    rng = np.random.default_rng(5)
+    tracks = [rng.normal(500, 5, (30, 2)) for _ in range(10)]
+    result = train(tracks, with_train(TINY, epochs=40, patience=1), tmp_path / 'run',
+                   progress=False)
+    assert result.stopped_early
+    assert len(result.history) < 40
+    assert result.best_epoch == len(result.history) - 1
+
+
+def test_cli_reports_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('train:\n  learning_rat: 0.1\n')
+    code = main(['train', '--data', str(tmp_path), '--out', str(tmp_path / 'm'),
+                 '--config', str(bad)])
+    assert code == 2
+    assert 'learning_rat' in capsys.readouterr().err
+    code = main(['train', '--data', str(tmp_path), '--out', str(tmp_path / 'm'),
+                 '--epochs', '0'])
+    assert code == 2
+    assert 'epochs=0' in capsys.readouterr().err

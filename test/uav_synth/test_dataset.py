@@ -1,0 +1,170 @@
+"""Tests of the dataset format: round trip, determinism, atomicity, clear errors on bad files."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from uav_synth.camera import PAPER_INTRINSICS, Intrinsics
+from uav_synth.dataset import (
+    ARRAYS_NAME,
+    MANIFEST_NAME,
+    TrajectoryRecord,
+    load_dataset,
+    write_dataset,
+)
+from uav_synth.errors import DatasetFormatError
+from uav_synth.files import OutputError
+
+
+def make_record(index: int, frames: int, waypoints: int, *, intrinsics: Intrinsics =
+                PAPER_INTRINSICS, planned: bool = False, seed: int = 5) -> TrajectoryRecord:
+    rng = np.random.default_rng(index)
+    fps = 10.0 + index
+    return TrajectoryRecord(
+        index=index, seed=seed, fps=fps, stamps_s=np.arange(frames) / fps,
+        track_uv=rng.uniform(0, 600, (frames, 2)), intrinsics=intrinsics,
+        camera_position_world=np.tile([0.0, 0.0, 1.5], (frames, 1)),
+        camera_rotation_world_from_camera=np.tile(np.eye(3), (frames, 1, 1)),
+        points_world=rng.normal(size=(frames, 3)), yaw_rad=rng.normal(size=frames),
+        waypoints_world=rng.normal(size=(waypoints, 3)),
+        segment_times_s=rng.uniform(1, 2, waypoints - 1), speed_mps=3.0,
+        time_offset_s=0.25 * index,
+        planned_points_world=rng.normal(size=(frames, 3)) if planned else None)
+
+
+def _records():
+    return [make_record(0, 25, 3), make_record(3, 40, 7, planned=True),
+            make_record(4, 21, 2, intrinsics=Intrinsics(
+                640, 512, 800.0, 800.0, 320.0, 256.0, (0.1, 0.0, 0.0, 0.0, 0.0)))]
+
+
+def _assert_same(a: TrajectoryRecord, b: TrajectoryRecord) -> None:
+    assert (a.index, a.seed, a.fps, a.speed_mps, a.time_offset_s) == (
+        b.index, b.seed, b.fps, b.speed_mps, b.time_offset_s)
+    assert a.intrinsics == b.intrinsics
+    for name in ('stamps_s', 'track_uv', 'camera_position_world',
+                 'camera_rotation_world_from_camera', 'points_world', 'yaw_rad',
+                 'waypoints_world', 'segment_times_s'):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    if a.planned_points_world is None:
+        assert b.planned_points_world is None
+    else:
+        np.testing.assert_array_equal(a.planned_points_world, b.planned_points_world)
+
+
+def test_round_trip_preserves_every_field(tmp_path):
+    records = _records()
+    out = write_dataset(tmp_path / 'ds', records, {'a': 1}, metadata={'seed': 5})
+    ds = load_dataset(out)
+    assert len(ds) == 3 and ds.config == {'a': 1} and ds.metadata == {'seed': 5}
+    for a, b in zip(records, ds, strict=True):
+        _assert_same(a, b)
+    assert ds[1].tracking_error_m is not None and ds[0].tracking_error_m is None
+    manifest = json.loads((out / MANIFEST_NAME).read_text())
+    assert manifest['format'] == 'uav-synth-dataset' and manifest['version'] == 1
+    assert manifest['count'] == 3 and manifest['frames'] == 86
+
+
+def test_empty_dataset_round_trips(tmp_path):
+    assert len(load_dataset(write_dataset(tmp_path / 'empty', [], {}))) == 0
+
+
+def test_writing_is_byte_identical(tmp_path):
+    a = write_dataset(tmp_path / 'a', _records(), {'x': [1, 2]}, metadata={'seed': 1})
+    b = write_dataset(tmp_path / 'b', _records(), {'x': [1, 2]}, metadata={'seed': 1})
+    for name in (MANIFEST_NAME, ARRAYS_NAME):
+        assert (a / name).read_bytes() == (b / name).read_bytes()
+    with zipfile.ZipFile(a / ARRAYS_NAME) as zf:
+        assert {info.date_time for info in zf.infolist()} == {(1980, 1, 1, 0, 0, 0)}
+
+
+def test_existing_output_is_kept_without_overwrite(tmp_path):
+    out = write_dataset(tmp_path / 'ds', _records()[:1], {})
+    before = (out / ARRAYS_NAME).read_bytes()
+    with pytest.raises(OutputError, match='already exists'):
+        write_dataset(out, _records(), {})
+    assert (out / ARRAYS_NAME).read_bytes() == before
+    write_dataset(out, _records(), {}, overwrite=True)
+    assert len(load_dataset(out)) == 3
+
+
+def test_unwritable_parent_gives_output_error(tmp_path):
+    blocker = tmp_path / 'file'
+    blocker.write_text('not a folder')
+    with pytest.raises(OutputError):
+        write_dataset(blocker / 'ds', _records(), {})
+
+
+def test_record_with_inconsistent_shapes_is_refused():
+    with pytest.raises(DatasetFormatError, match='track_uv'):
+        TrajectoryRecord(index=0, seed=0, fps=10.0, stamps_s=np.zeros(5),
+                         track_uv=np.zeros((4, 2)), intrinsics=PAPER_INTRINSICS,
+                         camera_position_world=np.zeros((5, 3)),
+                         camera_rotation_world_from_camera=np.zeros((5, 3, 3)),
+                         points_world=np.zeros((5, 3)), yaw_rad=np.zeros(5),
+                         waypoints_world=np.zeros((2, 3)), segment_times_s=np.ones(1))
+
+
+@pytest.fixture()
+def dataset_dir(tmp_path):
+    return write_dataset(tmp_path / 'ds', _records(), {})
+
+
+def test_missing_folder_or_manifest(tmp_path, dataset_dir):
+    with pytest.raises(DatasetFormatError, match='not a dataset folder'):
+        load_dataset(tmp_path / 'nope')
+    (dataset_dir / MANIFEST_NAME).unlink()
+    with pytest.raises(DatasetFormatError, match='manifest.json'):
+        load_dataset(dataset_dir)
+
+
+def test_truncated_arrays_file_is_detected(dataset_dir):
+    path = dataset_dir / ARRAYS_NAME
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(DatasetFormatError, match=r'trajectories\.npz.*checksum'):
+        load_dataset(dataset_dir)
+
+
+def test_foreign_manifest_is_refused(dataset_dir):
+    (dataset_dir / MANIFEST_NAME).write_text(json.dumps({'format': 'coco', 'version': 1}))
+    with pytest.raises(DatasetFormatError, match="format='coco'"):
+        load_dataset(dataset_dir)
+    (dataset_dir / MANIFEST_NAME).write_text('{"format": "uav-synth-data')
+    with pytest.raises(DatasetFormatError, match='not valid JSON'):
+        load_dataset(dataset_dir)
+
+
+def test_future_version_is_refused(dataset_dir):
+    manifest = json.loads((dataset_dir / MANIFEST_NAME).read_text())
+    manifest['version'] = 99
+    (dataset_dir / MANIFEST_NAME).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetFormatError, match='version 99'):
+        load_dataset(dataset_dir)
+
+
+def test_foreign_npz_with_matching_checksum_is_refused(dataset_dir):
+    # A file that passes the checksum but lacks the arrays (a consistent but foreign file).
+    import hashlib
+    import io
+
+    buffer = io.BytesIO()
+    np.savez(buffer, something=np.zeros(3))
+    data = buffer.getvalue()
+    (dataset_dir / ARRAYS_NAME).write_bytes(data)
+    manifest = json.loads((dataset_dir / MANIFEST_NAME).read_text())
+    manifest['arrays_sha256'] = hashlib.sha256(data).hexdigest()
+    (dataset_dir / MANIFEST_NAME).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetFormatError, match='missing arrays'):
+        load_dataset(dataset_dir)
+
+
+def test_wrong_count_in_manifest_is_refused(dataset_dir):
+    manifest = json.loads((dataset_dir / MANIFEST_NAME).read_text())
+    manifest['count'] = 4
+    (dataset_dir / MANIFEST_NAME).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetFormatError, match='offsets'):
+        load_dataset(dataset_dir)

@@ -1,0 +1,200 @@
+"""Tests of the generator: reproducibility, the sanity checks, the scene options end to end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import uav_synth.generator as generator_module
+from uav_synth.camera import project_world
+from uav_synth.configuration import from_mapping
+from uav_synth.dataset import TrajectoryRecord
+from uav_synth.errors import ConfigError, SolverError
+from uav_synth.generator import (
+    REJECTION_REASONS,
+    ChecksConfig,
+    GenerationError,
+    Rejection,
+    SynthConfig,
+    generate,
+    generate_one,
+)
+
+
+def _config(**sections) -> SynthConfig:
+    return from_mapping(SynthConfig, sections)
+
+
+def _assert_records_equal(a: TrajectoryRecord, b: TrajectoryRecord) -> None:
+    assert a.index == b.index and a.fps == b.fps
+    for name in ('track_uv', 'points_world', 'camera_rotation_world_from_camera',
+                 'waypoints_world', 'segment_times_s', 'yaw_rad'):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def _assert_consistent(record: TrajectoryRecord, checks: ChecksConfig) -> None:
+    """Properties every accepted record has, whatever the scene options."""
+    T = record.frames
+    assert checks.min_frames <= T <= checks.max_frames
+    np.testing.assert_allclose(record.stamps_s, np.arange(T) / record.fps)
+    intr = record.intrinsics
+    assert intr.in_image(record.track_uv).all()
+    steps = np.linalg.norm(np.diff(record.track_uv, axis=0), axis=1)
+    assert steps.max() <= checks.max_step_px
+    # The stored track is the projection of the stored 3D points through the stored camera.
+    uv, _, visible = project_world(intr, record.points_world, record.camera_position_world[0],
+                                   record.camera_rotation_world_from_camera)
+    assert visible.all()
+    np.testing.assert_allclose(uv, record.track_uv, atol=1e-9)
+    R = record.camera_rotation_world_from_camera
+    np.testing.assert_allclose(np.einsum('tji,tjk->tik', R, R), np.broadcast_to(np.eye(3),
+                                                                               R.shape),
+                               atol=1e-12)
+    np.testing.assert_allclose(record.segment_times_s.sum() >= record.time_offset_s, True)
+
+
+def test_same_seed_same_records_and_independent_of_workers_and_chunks():
+    config = SynthConfig()
+    one = generate(config, 12, 3, workers=1)
+    two = generate(config, 12, 3, workers=2, chunk_size=5)
+    assert [r.index for r in one.records] == [r.index for r in two.records]
+    assert one.candidates == two.candidates and one.rejections == two.rejections
+    for a, b in zip(one.records, two.records, strict=True):
+        _assert_records_equal(a, b)
+    other = generate(config, 12, 4)
+    assert not np.array_equal(other.records[0].track_uv, one.records[0].track_uv)
+
+
+def test_candidate_is_reproducible_from_index_and_seed():
+    result = generate(SynthConfig(), 5, 11)
+    record = result.records[-1]
+    again = generate_one(SynthConfig(), 11, record.index)
+    assert isinstance(again, TrajectoryRecord)
+    _assert_records_equal(record, again)
+
+
+def test_paper_default_records_pass_the_checks_and_match_the_plan():
+    config = SynthConfig()
+    result = generate(config, 25, 0)
+    assert result.candidates == 25 + sum(result.rejections.values())
+    assert set(result.rejections) <= set(REJECTION_REASONS)
+    for record in result.records:
+        _assert_consistent(record, config.checks)
+        assert 10.0 <= record.fps <= 20.0 and 1.0 <= record.speed_mps <= 8.0
+        assert 3 <= len(record.waypoints_world) <= 7
+        assert record.time_offset_s == 0.0 and record.planned_points_world is None
+        # Rest-to-rest: the flight starts exactly at the first waypoint, and the first frame
+        # step is far slower than the nominal speed (it starts from hover).
+        np.testing.assert_allclose(record.points_world[0], record.waypoints_world[0],
+                                   atol=1e-9)
+        first_speed = np.linalg.norm(record.points_world[1] - record.points_world[0]) * \
+            record.fps
+        assert first_speed < 0.5 * record.speed_mps
+        height = record.camera_position_world[0, 2]
+        assert 1.0 <= height <= 2.0
+        # Static camera: one rotation for every frame.
+        R = record.camera_rotation_world_from_camera
+        np.testing.assert_array_equal(R, np.broadcast_to(R[0], R.shape))
+
+
+def test_continuous_flights_are_cut_mid_flight():
+    config = _config(trajectory={'continuous': True, 'fps': [20, 60],
+                                 'segment_speed_jitter': 0.2})
+    result = generate(config, 10, 1)
+    for record in result.records:
+        _assert_consistent(record, config.checks)
+        assert 10 <= len(record.waypoints_world) <= 30
+        assert record.time_offset_s == pytest.approx(record.segment_times_s[0], abs=1e-9)
+        speed = np.linalg.norm(record.points_world[1] - record.points_world[0]) * record.fps
+        assert speed > 0.2  # already moving when first seen: no rest prior
+        assert 20 <= record.fps <= 60
+
+
+@pytest.mark.parametrize('mode', ['sinusoid', 'tracking'])
+def test_moving_camera_records_store_per_frame_rotations(mode):
+    config = _config(camera={'motion': {'mode': mode}})
+    result = generate(config, 6, 2)
+    moved = 0
+    for record in result.records:
+        _assert_consistent(record, config.checks)
+        R = record.camera_rotation_world_from_camera
+        moved += not np.allclose(R, R[0])
+    assert moved >= 5
+
+
+def test_moving_boundary_conditions_end_to_end():
+    config = _config(trajectory={'start_velocity': 'sampled', 'end_velocity': 'free',
+                                 'boundary_speed_mps': [3, 4]})
+    result = generate(config, 6, 5)
+    for record in result.records:
+        _assert_consistent(record, config.checks)
+        speed = np.linalg.norm(record.points_world[1] - record.points_world[0]) * record.fps
+        assert speed > 1.0
+
+
+def test_sensor_preset_flows_into_records():
+    config = _config(camera={'sensor': 'anti_uav_ir'})
+    result = generate(config, 4, 0)
+    assert all(r.intrinsics.width_px == 640 for r in result.records)
+
+
+def test_longest_run_policy_keeps_visible_part_of_flights_leaving_the_image():
+    reject = generate(SynthConfig(), 20, 8)
+    assert reject.rejections.get('left_image', 0) > 0
+    config = _config(checks={'outside': 'longest_run'})
+    keep = generate(config, 20, 8)
+    assert keep.rejections.get('left_image', 0) < reject.rejections['left_image']
+    for record in keep.records:
+        _assert_consistent(record, config.checks)
+
+
+def test_checks_count_rejection_reasons():
+    config = _config(checks={'max_step_px': 20.0})
+    result = generate(config, 5, 0, max_candidates=500)
+    assert result.rejections['pixel_step'] > 0
+    for record in result.records:
+        assert np.linalg.norm(np.diff(record.track_uv, axis=0), axis=1).max() <= 20.0
+    meta = result.metadata(0)
+    assert meta['accepted'] == 5 and meta['candidates'] == result.candidates
+    assert sum(meta['rejections'].values()) == result.candidates - 5
+
+
+def test_impossible_checks_fail_clearly():
+    config = _config(checks={'min_frames': 100_000, 'max_frames': 100_000})
+    with pytest.raises(GenerationError, match=r'only 0 of 3 .*too_short=50'):
+        generate(config, 3, 0, max_candidates=50)
+
+
+def test_solver_failure_is_a_rejection_naming_index_and_seed(monkeypatch):
+    # Fault injection: the real solver does not fail on paper-default problems, so the failure
+    # path is exercised by making the planning step raise what the solver raises.
+    def failing_plan(scene):
+        msg = 'KKT system singular'
+        raise SolverError(msg)
+
+    monkeypatch.setattr(generator_module, '_plan', failing_plan)
+    result = generate_one(SynthConfig(), 42, 7)
+    assert isinstance(result, Rejection) and result.reason == 'solver_failed'
+    assert 'index=7' in result.detail and 'seed=42' in result.detail
+    with pytest.raises(GenerationError, match='solver_failed=20'):
+        generate(SynthConfig(), 1, 42, max_candidates=20)
+
+
+@pytest.mark.parametrize(('data', 'field'), [
+    ({'checks': {'min_frames': 1}}, 'min_frames'),
+    ({'checks': {'min_frames': 50, 'max_frames': 10}}, 'max_frames'),
+    ({'checks': {'outside': 'clip'}}, 'outside'),
+    ({'flight': 'teleport'}, 'flight'),
+    ({'camera': {'near_m': 10, 'far_m': 10}}, 'far_m'),
+    ({'bogus': 1}, 'bogus'),
+])
+def test_invalid_synth_config(data, field):
+    with pytest.raises(ConfigError, match=field):
+        from_mapping(SynthConfig, data)
+
+
+def test_invalid_generate_arguments():
+    with pytest.raises(ConfigError, match='workers'):
+        generate(SynthConfig(), 1, 0, workers=0)
+    with pytest.raises(ConfigError, match='count'):
+        generate(SynthConfig(), -1, 0)

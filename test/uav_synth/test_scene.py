@@ -1,0 +1,145 @@
+"""Tests of scene sampling: the paper's distributions, the sim-to-real options, validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_synth.camera import ANTI_UAV_IR_INTRINSICS, in_frustum, project_world
+from uav_synth.configuration import from_mapping
+from uav_synth.errors import ConfigError
+from uav_synth.scene import (
+    CameraConfig,
+    CameraMotionConfig,
+    TrajectoryConfig,
+    sample_scene,
+)
+
+
+def _scenes(camera=None, trajectory=None, n=200, seed=0):
+    rng = np.random.default_rng(seed)
+    return [sample_scene(rng, camera or CameraConfig(), trajectory or TrajectoryConfig())
+            for _ in range(n)]
+
+
+def _to_cam(scene, points_world):
+    return (points_world - scene.camera_position_world) @ scene.base_rotation_world_from_camera
+
+
+def test_paper_defaults_are_sampled_within_their_ranges():
+    scenes = _scenes()
+    heights = np.array([s.camera_position_world[2] for s in scenes])
+    incl = np.degrees([s.inclination_rad for s in scenes])
+    counts = np.array([len(s.waypoints_world) for s in scenes])
+    speeds = np.array([s.speed_mps for s in scenes])
+    fps = np.array([s.fps for s in scenes])
+    assert heights.min() >= 1.0 and heights.max() <= 2.0 and np.ptp(heights) > 0.8
+    assert incl.min() >= 10.0 and incl.max() <= 20.0 and np.ptp(incl) > 8.0
+    assert set(counts) == {3, 4, 5, 6, 7}
+    assert speeds.min() >= 1.0 and speeds.max() <= 8.0
+    assert fps.min() >= 10.0 and fps.max() <= 20.0
+    for s in scenes:
+        assert in_frustum(s.intrinsics, _to_cam(s, s.waypoints_world), 10.0, 30.0).all()
+        np.testing.assert_array_equal(s.start_velocity_world, np.zeros(3))
+        np.testing.assert_array_equal(s.end_velocity_world, np.zeros(3))
+        np.testing.assert_array_equal(s.segment_speed_factor, 1.0)
+        assert not s.cut_first_last and s.motion.mode == 'static'
+        assert s.yaw_rad.shape == (len(s.waypoints_world),)
+
+
+def test_same_generator_state_gives_the_same_scene():
+    a = _scenes(n=3, seed=7)
+    b = _scenes(n=3, seed=7)
+    for sa, sb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(sa.waypoints_world, sb.waypoints_world)
+        assert sa.fps == sb.fps
+
+
+def test_sensor_preset_and_frame_rate_range():
+    cam = from_mapping(CameraConfig, {'sensor': 'anti_uav_ir'})
+    traj = from_mapping(TrajectoryConfig, {'fps': [20, 60]})
+    scenes = _scenes(cam, traj, n=100)
+    assert all(s.intrinsics == ANTI_UAV_IR_INTRINSICS for s in scenes)
+    fps = np.array([s.fps for s in scenes])
+    assert fps.min() >= 20 and fps.max() <= 60 and fps.max() > 40
+
+
+def test_continuous_flights_walk_smoothly_inside_the_frustum():
+    traj = TrajectoryConfig(continuous=True, segment_speed_jitter=0.2)
+    for s in _scenes(trajectory=traj, n=50):
+        m = len(s.waypoints_world)
+        assert 10 <= m <= 30 and s.cut_first_last
+        assert in_frustum(s.intrinsics, _to_cam(s, s.waypoints_world), 10.0, 30.0).all()
+        steps = np.linalg.norm(np.diff(s.waypoints_world, axis=0), axis=1)
+        assert steps.max() <= 8.0 + 1e-9 and steps.min() > 0
+        assert s.segment_speed_factor.shape == (m - 1,) and np.ptp(s.segment_speed_factor) > 0
+
+
+@pytest.mark.parametrize('mode', ['free', 'sampled'])
+def test_moving_boundary_conditions(mode):
+    traj = TrajectoryConfig(start_velocity=mode, end_velocity=mode, boundary_speed_mps=(2, 5))
+    for s in _scenes(trajectory=traj, n=30):
+        if mode == 'free':
+            assert s.start_velocity_world is None and s.end_velocity_world is None
+        else:
+            for v in (s.start_velocity_world, s.end_velocity_world):
+                assert 2.0 - 1e-9 <= np.linalg.norm(v) <= 5.0 + 1e-9
+
+
+def test_static_camera_keeps_its_pose():
+    s = _scenes(n=1)[0]
+    R = s.camera_rotations(np.arange(10) / s.fps, np.zeros((10, 3)))
+    np.testing.assert_array_equal(R, np.broadcast_to(s.base_rotation_world_from_camera,
+                                                     (10, 3, 3)))
+
+
+def test_sinusoid_camera_starts_at_base_pose_and_stays_within_amplitude():
+    cam = CameraConfig(motion=CameraMotionConfig(mode='sinusoid', pan_amplitude_deg=(4, 5),
+                                                 tilt_amplitude_deg=(2, 3), period_s=(2, 3)))
+    s = _scenes(camera=cam, n=1)[0]
+    t = np.linspace(0, 6, 200)
+    R = s.camera_rotations(t, np.zeros((200, 3)))
+    np.testing.assert_allclose(R[0], s.base_rotation_world_from_camera, atol=1e-12)
+    forward = R[:, :, 2]
+    heading = np.unwrap(np.arctan2(forward[:, 1], forward[:, 0]))
+    tilt = np.arcsin(forward[:, 2])
+    assert np.ptp(heading) > np.radians(3) and np.max(np.abs(heading - s.heading_rad)) <= 2 * (
+        np.radians(5) + 1e-9)
+    assert np.max(np.abs(tilt - s.inclination_rad)) <= 2 * (np.radians(3) + 1e-9)
+
+
+def test_tracking_camera_turns_towards_the_target_with_lag():
+    cam = CameraConfig(motion=CameraMotionConfig(mode='tracking', tracking_lag_s=(0.5, 0.5)))
+    s = _scenes(camera=cam, n=1)[0]
+    T = int(5 * s.fps)
+    # A target standing still off the optical axis: the camera must re-centre it.
+    R0 = s.base_rotation_world_from_camera
+    target = s.camera_position_world + 20 * (R0[:, 2] + 0.3 * R0[:, 0] - 0.1 * R0[:, 1])
+    points = np.tile(target, (T, 1))
+    R = s.camera_rotations(np.arange(T) / s.fps, points)
+    uv, _, _ = project_world(s.intrinsics, points, s.camera_position_world, R)
+    centre = np.array([s.intrinsics.cx_px, s.intrinsics.cy_px])
+    err = np.linalg.norm(uv - centre, axis=1)
+    np.testing.assert_allclose(R[0], R0, atol=1e-12)
+    assert err[0] > 300 and err[-1] < 2.0
+    assert np.all(np.diff(err) <= 1e-9)  # a first-order lag approaches without overshoot
+
+
+@pytest.mark.parametrize(('cls', 'data', 'field'), [
+    (CameraConfig, {'near_m': 30.0, 'far_m': 10.0}, 'far_m'),
+    (CameraConfig, {'near_m': 0.0}, 'near_m'),
+    (CameraConfig, {'height_m': [2.0, 1.0]}, 'height_m'),
+    (CameraConfig, {'sensor': 'kinect'}, 'sensor'),
+    (CameraConfig, {'intrinsics': {'fx_px': -1.0}}, 'fx_px'),
+    (CameraConfig, {'motion': {'mode': 'spin'}}, 'mode'),
+    (TrajectoryConfig, {'fps': [0.0, 20.0]}, 'fps'),
+    (TrajectoryConfig, {'fps': [20.0, 10.0]}, 'fps'),
+    (TrajectoryConfig, {'waypoints': [1, 5]}, 'waypoints'),
+    (TrajectoryConfig, {'speed_mps': [-1.0, 2.0]}, 'speed_mps'),
+    (TrajectoryConfig, {'start_velocity': 'fast'}, 'start_velocity'),
+    (TrajectoryConfig, {'wayponts': [3, 7]}, 'wayponts'),
+    (CameraConfig, {'motion': {'lag': 1.0}}, 'motion.lag'),
+])
+def test_invalid_config_raises_config_error_naming_the_field(cls, data, field):
+    with pytest.raises(ConfigError, match=field):
+        from_mapping(cls, data)

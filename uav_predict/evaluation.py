@@ -1,0 +1,215 @@
+"""``uav-predict evaluate``: score every predictor on the same windows, write the tables.
+
+The protocol is the one in :mod:`uav_predict.windows` (8 observed + 12 future frames, target
+present throughout, a window every 5 frames within each run of present frames, FDE/ADE/NLL/
+coverage at 8, 10 and 12 frames on ``all`` and ``clean`` windows); the metrics are those of
+:mod:`uav_predict.metrics`. The input is real annotations (a file or folder, see
+:mod:`uav_predict.annotations`) or a synthetic dataset folder (one holding a uav_synth
+``manifest.json``), so held-out synthetic data is scored the same way.
+
+Outputs in ``OUT_DIR`` (each written atomically): ``metrics.csv`` (columns
+:data:`uav_predict.metrics.METRIC_COLUMNS`), ``metrics.md`` (the paper's table plus the
+extended metrics) and ``examples/example_NN.png`` (a few windows with every model's
+predictions).
+
+The core is :func:`evaluate_predictors` (predict + score), which the ROS evaluator mirrors by
+calling :func:`uav_predict.metrics.score_predictions` on predictions collected over DDS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from uav_predict.annotations import read_annotations
+from uav_predict.errors import EvaluationError
+from uav_predict.metrics import MetricRow, rows_to_csv, score_predictions
+from uav_predict.predictors.base import Prediction, Predictor
+from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
+from uav_predict.report import metrics_markdown, plot_example
+from uav_predict.windows import HORIZONS, Windows, cut_windows
+from uav_synth.files import atomic_write_text
+
+LOG = logging.getLogger(__name__)
+
+DEFAULT_MODELS = ('rnn_mdn', 'kalman_cv', 'linear', 'last_point')
+DATASET_MANIFEST = 'manifest.json'
+"""A folder holding this file is read as a synthetic dataset, not as annotations."""
+
+
+def load_tracks(path: str | Path) -> tuple[list[Any], str]:
+    """The tracks under ``path`` and a description of the source.
+
+    A folder with a ``manifest.json`` is a synthetic dataset
+    (:func:`uav_synth.dataset.load_dataset`); anything else is read as annotations.
+
+    Raises:
+        AnnotationError: For missing or malformed annotations.
+        DatasetFormatError: For a corrupt synthetic dataset.
+    """
+    path = Path(path)
+    if path.is_dir() and (path / DATASET_MANIFEST).is_file():
+        from uav_synth.dataset import load_dataset
+
+        dataset = load_dataset(path)
+        return list(dataset), f'synthetic dataset {path} ({len(dataset)} trajectories)'
+    sequences = read_annotations(path)
+    return sequences, f'annotations {path} ({len(sequences)} sequences)'
+
+
+def predict_windows(predictor: Predictor, observed_px: np.ndarray, *, batch_size: int = 4096,
+                    progress: bool = False) -> Prediction:
+    """``predictor`` on ``[W, O, 2]`` windows, in batches, as one :class:`Prediction`.
+
+    Raises:
+        EvaluationError: If the windows are shorter than the predictor needs.
+    """
+    W, observed = observed_px.shape[0], observed_px.shape[1]
+    if observed < predictor.min_observations:
+        msg = (f'{predictor.name} needs {predictor.min_observations} observed points, the '
+               f'windows have {observed}')
+        raise EvaluationError(msg)
+    parts = []
+    starts = range(0, W, batch_size)
+    for start in tqdm(starts, desc=predictor.name, unit='batch', leave=False,
+                      disable=not progress or len(starts) < 2):
+        parts.append(predictor.predict(observed_px[start:start + batch_size]))
+    return Prediction(np.concatenate([p.mean_px for p in parts]),
+                      np.concatenate([p.cov_px2 for p in parts]),
+                      np.concatenate([p.weight for p in parts]))
+
+
+def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
+                        horizons: Sequence[int] = HORIZONS, progress: bool = False,
+                        predictions: dict[str, Prediction] | None = None) -> list[MetricRow]:
+    """Run every predictor on the same windows and score it.
+
+    Args:
+        predictors: The models; their ``name`` goes into the ``model`` column.
+        windows: From :func:`uav_predict.windows.cut_windows`.
+        horizons: Future steps scored.
+        progress: Show progress bars.
+        predictions: If given, filled with each model's predictions (for plots).
+
+    Returns:
+        The ``metrics.csv`` rows, model by model.
+
+    Raises:
+        EvaluationError: On zero windows or predictions that cannot be scored.
+    """
+    if len(windows) == 0:
+        msg = 'no windows to evaluate (every track is shorter than a window)'
+        raise EvaluationError(msg)
+    rows: list[MetricRow] = []
+    for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
+        prediction = predict_windows(predictor, windows.observed_px, progress=progress)
+        rows += score_predictions(predictor.name, prediction, windows.future_px,
+                                  windows.clean, horizons)
+        if predictions is not None:
+            predictions[predictor.name] = prediction
+    return rows
+
+
+def choose_examples(windows: Windows, count: int, seed: int) -> np.ndarray:
+    """Up to ``count`` window indices from different sequences where possible, reproducible."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(windows))
+    chosen: list[int] = []
+    seen: set[str] = set()
+    for i in order:  # first pass: one per sequence
+        if len(chosen) == count:
+            break
+        if windows.sequence[i] not in seen:
+            seen.add(windows.sequence[i])
+            chosen.append(int(i))
+    for i in order:
+        if len(chosen) >= count:
+            break
+        if int(i) not in chosen:
+            chosen.append(int(i))
+    return np.asarray(sorted(chosen), dtype=np.int64)
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``uav-predict evaluate``."""
+    parser.add_argument('--annotations', required=True, type=Path, metavar='DIR_OR_FILE',
+                        help='Anti-UAV annotation file or folder, or a synthetic dataset '
+                             'folder (one with a manifest.json)')
+    parser.add_argument('--out', required=True, type=Path, metavar='OUT_DIR',
+                        help='folder for metrics.csv, metrics.md and examples/')
+    parser.add_argument('--model', type=Path, default=None, metavar='MODEL_DIR',
+                        help='trained RNN-MDN folder (default: the shipped model, if any)')
+    parser.add_argument('--models', default=None,
+                        help=f'comma-separated predictors (default: {",".join(DEFAULT_MODELS)}; '
+                             'rnn_mdn is skipped with a warning when no model exists)')
+    parser.add_argument('--stride', type=int, default=5, help='frames between windows')
+    parser.add_argument('--clean-threshold', type=float, default=15.0, metavar='PX',
+                        help='largest second difference in a clean window, px')
+    parser.add_argument('--examples', type=int, default=6,
+                        help='number of example PNGs (0 for none)')
+    parser.add_argument('--seed', type=int, default=0, help='seed for choosing examples')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+
+
+def _build(names: Sequence[str], model_dir: Path | None,
+           explicit: bool) -> tuple[list[Predictor], list[str]]:
+    """The predictors, and notes on any that were skipped."""
+    predictors: list[Predictor] = []
+    notes: list[str] = []
+    for name in names:
+        if name == 'rnn_mdn' and model_dir is None and default_model_dir() is None \
+                and not explicit:
+            notes.append('rnn_mdn skipped: no --model given and no default model shipped')
+            continue
+        predictors.append(build_predictor(name, model_dir=model_dir))
+    return predictors, notes
+
+
+def run(args: argparse.Namespace) -> int:
+    """``uav-predict evaluate``."""
+    if args.examples < 0:
+        msg = f'--examples={args.examples} is invalid: must be >= 0'
+        raise EvaluationError(msg)
+    explicit = args.models is not None
+    names = parse_names(args.models) if explicit else list(DEFAULT_MODELS)
+    predictors, notes = _build(names, args.model, explicit)
+    for note in notes:
+        print(f'uav-predict evaluate: warning: {note}', file=sys.stderr)
+    tracks, source = load_tracks(args.annotations)
+    windows = cut_windows(tracks, stride=args.stride, clean_threshold_px=args.clean_threshold)
+    if len(windows) == 0:
+        msg = (f'no windows in {args.annotations}: no track has 20 consecutive frames with the '
+               'target present')
+        raise EvaluationError(msg)
+    clean = int(windows.clean.sum())
+    print(f'{source}: {len(windows)} windows, {clean} clean '
+          f'(stride {args.stride}, clean threshold {args.clean_threshold:g} px)')
+    predictions: dict[str, Prediction] = {}
+    rows = evaluate_predictors(predictors, windows, progress=not args.no_progress,
+                               predictions=predictions)
+    out: Path = args.out
+    atomic_write_text(out / 'metrics.csv', rows_to_csv(rows))
+    notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
+             f'future frames, stride {args.stride}, clean threshold '
+             f'{args.clean_threshold:g} px', *notes]
+    atomic_write_text(out / 'metrics.md', metrics_markdown(rows, notes=notes))
+    examples = choose_examples(windows, args.examples, args.seed) if args.examples else []
+    for number, index in enumerate(tqdm(examples, desc='examples', unit='png',
+                                        disable=args.no_progress or len(examples) < 2)):
+        plot_example(out / 'examples' / f'example_{number:02d}.png', windows, int(index),
+                     predictions)
+    for row in rows:
+        if row.horizon == max(HORIZONS):
+            print(f'{row.model:>12s} {row.subset:>5s} FDE@{row.horizon} '
+                  f'{row.fde_mean:8.2f} px  (median {row.fde_median:.2f}, NLL '
+                  f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
+                  f'{row.coverage_2sigma:.2f})')
+    print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"} and {len(examples)} example(s)')
+    return 0

@@ -1,0 +1,99 @@
+"""A predictor that falls back to the Kalman filter when its primary model cannot answer.
+
+The online node wraps its model in :class:`FallbackPredictor` so that it always predicts:
+the constant-velocity Kalman filter (:class:`~uav_predict.predictors.kalman.KalmanCV`) takes
+over whenever
+
+- no primary model was given (none configured, or none shipped),
+- the primary model failed to load (:class:`~uav_predict.errors.CheckpointError`), or
+- a track has fewer observed points than the primary model needs (a young track).
+
+Each reason is logged once (stdlib logging, warning level), not on every call. The fallback
+is configured with the primary's horizon so both produce predictions of the same shape.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from uav_predict.errors import CheckpointError
+from uav_predict.predictors.base import Prediction, Predictor
+from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+
+LOG = logging.getLogger(__name__)
+
+
+class FallbackPredictor:
+    """``primary`` when it can answer, the Kalman filter otherwise.
+
+    Args:
+        primary: The preferred model, or None to always use the fallback.
+        fallback: The replacement; by default a :class:`KalmanCV` with the primary's
+            horizon (or ``horizon``).
+        horizon: Steps to predict when there is no primary.
+        reason: Why ``primary`` is None, for the log (e.g. the load error).
+    """
+
+    def __init__(self, primary: Predictor | None, fallback: Predictor | None = None, *,
+                 horizon: int = 12, reason: str | None = None) -> None:
+        self.primary = primary
+        self.horizon = primary.horizon if primary is not None else horizon
+        self.fallback = fallback or KalmanCV(KalmanConfig(horizon=self.horizon))
+        if self.fallback.horizon != self.horizon:
+            msg = (f'fallback {self.fallback.name} predicts {self.fallback.horizon} steps, '
+                   f'primary {self.horizon}')
+            raise ValueError(msg)
+        self.name = primary.name if primary is not None else self.fallback.name
+        self.min_observations = self.fallback.min_observations
+        self._logged: set[str] = set()
+        if primary is None:
+            self._log_once('no-model', f'no prediction model ({reason or "none given"}); '
+                                       f'using {self.fallback.name}')
+
+    @classmethod
+    def from_model_dir(cls, model_dir: str | Path | None, *, horizon: int = 12,
+                       loader: Callable[[Path], Predictor] | None = None) -> FallbackPredictor:
+        """Load the primary model from ``model_dir``, falling back if that is impossible.
+
+        Args:
+            model_dir: Model folder (or checkpoint file), or None for no model.
+            horizon: Steps to predict if no model loads.
+            loader: ``model_dir -> Predictor``; default
+                :func:`uav_predict.predictors.rnn_mdn.load_predictor`.
+        """
+        if model_dir is None:
+            return cls(None, horizon=horizon, reason='no model directory configured')
+        if loader is None:
+            from uav_predict.predictors.rnn_mdn import load_predictor as loader
+        try:
+            primary = loader(Path(model_dir))
+        except CheckpointError as exc:
+            return cls(None, horizon=horizon, reason=f'cannot load {model_dir}: {exc}')
+        return cls(primary)
+
+    @property
+    def using_fallback(self) -> bool:
+        """True when there is no primary model at all."""
+        return self.primary is None
+
+    def _log_once(self, key: str, message: str) -> None:
+        if key not in self._logged:
+            self._logged.add(key)
+            LOG.warning('%s', message)
+
+    def predict(self, observed_px: np.ndarray) -> Prediction:
+        """See :class:`uav_predict.predictors.base.Predictor`; every track in the batch has
+        the same length, so the whole batch goes to one model."""
+        observed = np.asarray(observed_px)
+        if self.primary is None:
+            return self.fallback.predict(observed)
+        needed = self.primary.min_observations
+        if observed.ndim == 3 and observed.shape[1] < needed:
+            self._log_once('short', f'{self.primary.name} needs {needed} observed points; '
+                                    f'shorter tracks use {self.fallback.name}')
+            return self.fallback.predict(observed)
+        return self.primary.predict(observed)

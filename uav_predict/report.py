@@ -1,0 +1,142 @@
+"""Human-readable evaluation output: the metrics table as markdown, and example-prediction PNGs.
+
+The markdown follows the paper's table (FDE and sigma_FDE at 8/8, 8/10 and 8/12 frames, one row
+per approach), once per subset, followed by the metrics the paper lacks (median FDE, ADE, NLL
+and 1-/2-sigma coverage).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Ellipse
+
+from uav_predict.metrics import D2_1SIGMA, D2_2SIGMA, MetricRow
+from uav_predict.predictors.base import Prediction
+from uav_predict.windows import Windows
+from uav_synth.files import atomic_path
+
+DISPLAY_NAMES = {
+    'rnn_mdn': 'RNN-MDN',
+    'kalman_cv': 'Kalman filter (CV)',
+    'linear': 'Linear (least squares)',
+    'linear_last2': 'Linear (last two points)',
+    'last_point': 'Last point',
+}
+SUBSET_TITLES = {'all': 'All windows', 'clean': 'Clean windows'}
+
+
+def _display(model: str) -> str:
+    return DISPLAY_NAMES.get(model, model)
+
+
+def metrics_markdown(rows: Sequence[MetricRow], *, title: str = 'Evaluation',
+                     notes: Sequence[str] = ()) -> str:
+    """The metrics as markdown: the paper's FDE table and an extended table per subset.
+
+    Args:
+        rows: Rows from :func:`uav_predict.metrics.score_predictions`.
+        title: First heading.
+        notes: Lines printed under the heading (data source, window counts, skipped models).
+    """
+    lines = [f'# {title}', '']
+    lines.extend(f'- {note}' for note in notes)
+    if notes:
+        lines.append('')
+    models = list(dict.fromkeys(r.model for r in rows))
+    horizons = sorted({r.horizon for r in rows})
+    for subset in dict.fromkeys(r.subset for r in rows):
+        by_key = {(r.model, r.horizon): r for r in rows if r.subset == subset}
+        count = next(r.windows for r in rows if r.subset == subset)
+        lines += [f'## {SUBSET_TITLES.get(subset, subset)} ({count} windows)', '']
+        header = ['Approach'] + [f'{c} 8/{h}' for h in horizons for c in ('FDE/px', 'σ_FDE/px')]
+        lines += ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+        for model in models:
+            cells = [_display(model)]
+            for h in horizons:
+                row = by_key.get((model, h))
+                cells += ([f'{row.fde_mean:.3f}', f'{row.fde_std:.3f}'] if row else ['', ''])
+            lines.append('| ' + ' | '.join(cells) + ' |')
+        lines.append('')
+        header = ['Approach', 'horizon', 'FDE median/px', 'ADE/px', 'NLL/nats',
+                  'coverage 1σ (68.3 %)', 'coverage 2σ (95.4 %)']
+        lines += ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+        for model in models:
+            for h in horizons:
+                row = by_key.get((model, h))
+                if row is None:
+                    continue
+                lines.append(f'| {_display(model)} | {h} | {row.fde_median:.3f} | '
+                             f'{row.ade_mean:.3f} | {row.nll_mean:.3f} | '
+                             f'{row.coverage_1sigma:.3f} | {row.coverage_2sigma:.3f} |')
+        lines.append('')
+    return '\n'.join(lines)
+
+
+def _ellipse(mean_px: np.ndarray, cov_px2: np.ndarray, d2: float, **style: object) -> Ellipse:
+    """The ``d^2`` Mahalanobis contour of a 2-D Gaussian as a matplotlib patch."""
+    eigenvalues, eigenvectors = np.linalg.eigh(cov_px2)
+    # eigh sorts ascending: the second eigenvector is the major axis, drawn as the width.
+    minor, major = 2.0 * np.sqrt(d2 * np.maximum(eigenvalues, 0.0))
+    angle = float(np.degrees(np.arctan2(eigenvectors[1, 1], eigenvectors[0, 1])))
+    return Ellipse((float(mean_px[0]), float(mean_px[1])), float(major), float(minor),
+                   angle=angle, fill=False, **style)
+
+
+def plot_example(path: str | Path, windows: Windows, index: int,
+                 predictions: Mapping[str, Prediction],
+                 ellipse_steps: Sequence[int] = (8, 12)) -> Path:
+    """Draw one window: observed track, ground truth, each model's mean and 1/2-sigma ellipses.
+
+    The image axes are drawn like the image (v down). The ellipses are those of the
+    moment-matched Gaussian at the given future steps (1-based). Written atomically.
+
+    Args:
+        path: Output PNG.
+        windows: The evaluated windows.
+        index: Which window to draw.
+        predictions: Model name -> predictions for all windows.
+        ellipse_steps: Future steps that get ellipses.
+    """
+    observed = windows.observed_px[index]  # [O, 2] px
+    future = windows.future_px[index]  # [N, 2] px
+    figure = Figure(figsize=(7.0, 5.6), dpi=110)
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    axes.plot(observed[:, 0], observed[:, 1], 'o-', color='black', ms=3, lw=1.2,
+              label='observed')
+    truth = np.vstack([observed[-1:], future])
+    axes.plot(truth[:, 0], truth[:, 1], 'o-', color='tab:green', ms=3, lw=1.2,
+              label='ground truth')
+    colors = ['tab:red', 'tab:blue', 'tab:orange', 'tab:purple', 'tab:brown', 'tab:gray']
+    for color, (model, prediction) in zip(colors, predictions.items(), strict=False):
+        mean = prediction.point_px()[index]  # [N, 2] px
+        cov = prediction.moment_matched_cov_px2()[index]  # [N, 2, 2] px^2
+        path_px = np.vstack([observed[-1:], mean])
+        axes.plot(path_px[:, 0], path_px[:, 1], '.--', color=color, ms=3, lw=1.0,
+                  label=_display(model))
+        for step in ellipse_steps:
+            if step > mean.shape[0]:
+                continue
+            for d2, alpha in ((D2_1SIGMA, 0.9), (D2_2SIGMA, 0.45)):
+                axes.add_patch(_ellipse(mean[step - 1], cov[step - 1], d2, color=color,
+                                        alpha=alpha, lw=0.9))
+    axes.set_aspect('equal', adjustable='datalim')
+    axes.invert_yaxis()
+    axes.set_xlabel('u / px')
+    axes.set_ylabel('v / px')
+    subset = 'clean' if windows.clean[index] else 'not clean'
+    steps = '/'.join(str(s) for s in ellipse_steps)
+    axes.set_title(f'{windows.sequence[index]}, frames {windows.start_frame[index]}+ '
+                   f'({subset}); 1σ/2σ ellipses at steps {steps}', fontsize=9)
+    axes.legend(fontsize=8, loc='best')
+    axes.grid(alpha=0.3)
+    figure.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format='png')
+    return path

@@ -1,0 +1,304 @@
+"""The ``predictor`` node: online UAV motion prediction in image space for every input topic.
+
+Subscribes to each topic of ``observation_topics`` (``geometry_msgs/PointStamped`` pixels, one
+target per topic, NaN = not seen) and publishes, for every usable observation and stamped with
+its stamp:
+
+* ``<topic>/prediction`` (``sensor_msgs/PointCloud2``, layout in
+  :mod:`uav_predict.ros.conversions`),
+* ``<topic>/prediction/markers`` (``visualization_msgs/MarkerArray``, 1- and 2-sigma
+  ellipses) and ``<topic>/prediction/path`` (``nav_msgs/Path`` of the mean), both switchable.
+
+All maths is in :class:`uav_predict.tracker.Tracker`. Batching: subscription callbacks only
+queue observations and trigger a guard condition; rclpy's executor runs guard-condition
+callbacks after all subscription callbacks that were ready in the same wake-up, so
+observations of several topics that arrive together (same camera frame) are predicted in one
+model call, with no added latency. ``batch_window_s > 0`` additionally waits that long after
+the first queued observation, for inputs that arrive with jitter.
+
+Run: ``python -m uav_predict.ros.predictor_node --ros-args -p observation_topics:="['/a']"``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+import rclpy
+from geometry_msgs.msg import PointStamped
+from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from uav_predict.predictors.base import Predictor
+from uav_predict.predictors.fallback import FallbackPredictor
+from uav_predict.ros.conversions import (
+    msg_to_observation,
+    prediction_to_cloud,
+    prediction_to_markers,
+    prediction_to_path,
+)
+from uav_predict.tracker import Observation, Tracker, TrackerConfig, TrackPrediction
+from uav_synth.configuration import require
+from uav_synth.errors import ConfigError
+from uav_synth.ros.conversions import (
+    config_from_values,
+    current_values,
+    declare_config_parameters,
+)
+
+NODE_NAME = 'predictor'
+RELIABILITIES = ('reliable', 'best_effort')
+#: Parameters fixed at start-up (topics, QoS and the model cannot change while running).
+READ_ONLY = ('observation_topics', 'reliability', 'depth', 'model_dir', 'use_model', 'horizon',
+             'torch_threads', 'batch_window_s')
+
+
+@dataclass(frozen=True)
+class PredictorNodeConfig:
+    """ROS parameters of the predictor node (``config/predictor.yaml``).
+
+    Attributes:
+        observation_topics: Input topics, one target each.
+        reliability: QoS reliability of the inputs, reliable or best_effort (best effort
+            drops messages under load, which would corrupt a bag-replay evaluation).
+        depth: Keep-last depth of inputs and outputs.
+        model_dir: Model folder or checkpoint file; empty = the shipped default model.
+        use_model: False = the Kalman filter for every track.
+        horizon: Steps predicted when no model is loaded (a model fixes its own).
+        torch_threads: Torch intra-op threads for the model (1 is fastest for small batches).
+        batch_window_s: Extra wait to collect observations into one model call, seconds.
+        publish_markers: Publish the MarkerArray of covariance ellipses.
+        publish_path: Publish the Path of the predicted mean.
+        m_per_px: RViz scale of the image plane, metres per pixel.
+        ellipse_segments: Line segments per covariance ellipse.
+        marker_lifetime_s: Lifetime of the ellipse markers, seconds.
+        tracker: Track handling (gap, history).
+    """
+
+    observation_topics: tuple[str, ...] = ('/uav/observation',)
+    reliability: str = 'reliable'
+    depth: int = 50
+    model_dir: str = ''
+    use_model: bool = True
+    horizon: int = 12
+    torch_threads: int = 1
+    batch_window_s: float = 0.0
+    publish_markers: bool = True
+    publish_path: bool = True
+    m_per_px: float = 0.001
+    ellipse_segments: int = 24
+    marker_lifetime_s: float = 0.5
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+    def __post_init__(self) -> None:
+        topics = self.observation_topics
+        require(isinstance(topics, tuple) and len(topics) > 0
+                and all(isinstance(t, str) and t for t in topics)
+                and len(set(topics)) == len(topics), 'observation_topics', topics,
+                'a non-empty list of distinct topic names')
+        require(self.reliability in RELIABILITIES, 'reliability', self.reliability,
+                f'one of {", ".join(RELIABILITIES)}')
+        for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
+                          ('ellipse_segments', 3)):
+            value = getattr(self, name)
+            require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
+                    name, value, f'an integer >= {low}')
+        for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s'):
+            value = getattr(self, name)
+            positive = name != 'batch_window_s'
+            require(isinstance(value, int | float) and value == value and value != float('inf')
+                    and (value > 0 if positive else value >= 0), name, value,
+                    'a finite number ' + ('> 0' if positive else '>= 0'))
+        for name in ('use_model', 'publish_markers', 'publish_path'):
+            require(isinstance(getattr(self, name), bool), name, getattr(self, name),
+                    'true or false')
+
+
+def prediction_topics(topic: str) -> tuple[str, str, str]:
+    """The (cloud, markers, path) output topics of input ``topic``."""
+    base = topic.rstrip('/')
+    return f'{base}/prediction', f'{base}/prediction/markers', f'{base}/prediction/path'
+
+
+def load_models(config: PredictorNodeConfig, logger: logging.Logger | None = None
+                ) -> tuple[Predictor | None, Predictor, str]:
+    """``(model or None, fallback, description)`` as configured; never raises for a bad model.
+
+    A missing, corrupt or incompatible model is logged and replaced by the Kalman filter.
+    """
+    from uav_predict.predictors.registry import default_model_dir
+
+    log = logger or logging.getLogger(__name__)
+    primary: Predictor | None = None
+    reason = None
+    if not config.use_model:
+        reason = 'use_model is false'
+    else:
+        folder = Path(config.model_dir) if config.model_dir else default_model_dir()
+        if folder is None:
+            reason = 'no model_dir given and no default model is shipped'
+        else:
+            try:
+                from uav_predict.predictors.rnn_mdn import load_predictor
+
+                primary = load_predictor(folder, num_threads=config.torch_threads)
+            except Exception as exc:  # a broken model must not stop the node: fall back
+                reason = f'cannot load model {folder}: {type(exc).__name__}: {exc}'
+    wrapper = FallbackPredictor(primary, horizon=config.horizon, reason=reason)
+    if primary is None:
+        log.warning('no prediction model (%s); the Kalman filter predicts every track', reason)
+        text = f'{wrapper.fallback.name} only ({reason})'
+    else:
+        text = (f'{primary.name} (needs {primary.min_observations} points; shorter tracks '
+                f'use {wrapper.fallback.name})')
+    return primary, wrapper.fallback, text
+
+
+class PredictorNode(Node):
+    """See the module docstring.
+
+    Args:
+        context: rclpy context (tests use their own).
+        parameter_overrides: Initial parameter values (as from ``--ros-args -p``).
+        **kwargs: Passed to ``rclpy.node.Node``.
+    """
+
+    def __init__(self, *, context: rclpy.context.Context | None = None,
+                 parameter_overrides: list[Parameter] | None = None, **kwargs: object) -> None:
+        super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
+                         **kwargs)
+        self._specs = declare_config_parameters(self, PredictorNodeConfig, read_only=READ_ONLY)
+        self.config = config_from_values(PredictorNodeConfig, self._specs,
+                                         current_values(self, self._specs))
+        model, fallback, description = load_models(self.config, logging.getLogger(NODE_NAME))
+        if model is None:
+            self.get_logger().warning(f'predicting with {description}')
+        else:
+            self.get_logger().info(f'predicting with {description}')
+        self.tracker = Tracker(self.config.tracker, model, fallback)
+        self._pending: list[Observation] = []
+        self._process_gc = self.create_guard_condition(self._process)
+        self._window_timer = None
+        if self.config.batch_window_s > 0:
+            self._window_timer = self.create_timer(self.config.batch_window_s,
+                                                   self._on_window)
+            self._window_timer.cancel()
+
+        reliability = (ReliabilityPolicy.RELIABLE if self.config.reliability == 'reliable'
+                       else ReliabilityPolicy.BEST_EFFORT)
+        qos_in = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.depth,
+                            reliability=reliability, durability=DurabilityPolicy.VOLATILE)
+        qos_out = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.depth,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+        self._publishers_by_topic = {}
+        for topic in self.config.observation_topics:
+            cloud, markers, path = prediction_topics(topic)
+            self._publishers_by_topic[topic] = (
+                self.create_publisher(PointCloud2, cloud, qos_out),
+                self.create_publisher(MarkerArray, markers, qos_out),
+                self.create_publisher(PathMsg, path, qos_out))
+            self.create_subscription(PointStamped, topic, partial(self._on_observation, topic),
+                                     qos_in)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'listening on {", ".join(self.config.observation_topics)} '
+            f'({self.config.reliability}, depth {self.config.depth})')
+
+    # --- parameters ----------------------------------------------------------------------
+
+    def _on_set_parameters(self, parameters: Sequence[Parameter]) -> SetParametersResult:
+        values = current_values(self, self._specs)
+        known = {spec.name for spec in self._specs}
+        for parameter in parameters:
+            if parameter.name not in known:
+                reason = f'unknown parameter {parameter.name!r}'
+                self.get_logger().warning(f'rejected parameter change: {reason}')
+                return SetParametersResult(successful=False, reason=reason)
+            values[parameter.name] = parameter.value
+        try:
+            config = config_from_values(PredictorNodeConfig, self._specs, values)
+        except ConfigError as exc:
+            self.get_logger().warning(f'rejected parameter change: {exc}')
+            return SetParametersResult(successful=False, reason=str(exc))
+        if config.tracker != self.config.tracker:
+            self.tracker.reconfigure(config.tracker)
+        self.config = config
+        return SetParametersResult(successful=True)
+
+    # --- observations --------------------------------------------------------------------
+
+    def _on_observation(self, topic: str, msg: PointStamped) -> None:
+        self._pending.append(msg_to_observation(msg, topic))
+        if self._window_timer is None:
+            self._process_gc.trigger()
+        elif self._window_timer.is_canceled():
+            self._window_timer.reset()
+
+    def _on_window(self) -> None:
+        assert self._window_timer is not None
+        self._window_timer.cancel()
+        self._process()
+
+    def _process(self) -> None:
+        pending, self._pending = self._pending, []
+        if not pending:
+            return
+        for result in self.tracker.step(pending):
+            self._publish(result)
+
+    def _publish(self, result: TrackPrediction) -> None:
+        observation = result.observation
+        cloud_pub, marker_pub, path_pub = self._publishers_by_topic[observation.key]
+        stamp, frame = observation.stamp_ns, observation.frame_id
+        cloud_pub.publish(prediction_to_cloud(result.prediction, stamp, frame))
+        config = self.config
+        if config.publish_markers:
+            marker_pub.publish(prediction_to_markers(
+                result.prediction, stamp, frame, namespace=observation.key,
+                m_per_px=config.m_per_px, segments=config.ellipse_segments,
+                lifetime_s=config.marker_lifetime_s))
+        if config.publish_path:
+            path_pub.publish(prediction_to_path(result.prediction, stamp, frame,
+                                                m_per_px=config.m_per_px))
+
+    def destroy_node(self) -> None:
+        stats = self.tracker.stats
+        self.get_logger().info(
+            f'{stats.observations} observations, {stats.predictions} predictions, '
+            f'{stats.tracks_started} tracks, calls {dict(stats.calls)}, '
+            f'model failures {stats.model_failures}')
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run uav_predict predictor`` (Jazzy idiom, see ARCHITECTURE)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PredictorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f'{NODE_NAME}: invalid parameters: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,548 @@
+"""Training the RNN-MDN on synthetic tracks, and the ``uav-predict train`` subcommand.
+
+``uav-predict train --data SYNTH_DIR --out MODEL_DIR [--config FILE.yaml] [--seed S]
+[--epochs E] [--resume]``
+
+The core, :func:`train`, takes a list of ``[T, 2]`` pixel tracks, so it does not depend on the
+dataset file format. Windows of ``observed`` + ``horizon`` points are cut from every track with
+a configurable stride and held as one tensor; the validation split is by trajectory (all
+windows of a track are on one side), so overlapping windows cannot leak into validation.
+
+Per epoch: the training windows are augmented afresh (:mod:`uav_predict.augment`), encoded
+(:func:`uav_predict.model.encode_inputs`), shuffled with the run's numpy Generator, and fed in
+mini-batches; loss is the mean NLL per future point in the scaled frame (pixel NLL minus
+``2 log scale``, a constant per window, so that slow and fast windows weigh the same), Adam with
+exponential learning-rate decay per epoch, gradient-norm clipping. The validation windows are
+augmented once with their own stream (same distribution as training, same windows every
+epoch), and early stopping watches their NLL.
+
+MODEL_DIR receives, each written atomically: ``model.pt`` (best validation NLL), ``last.pt``
+(everything needed to resume: model, optimizer, scheduler, RNG states, epoch, history),
+``config.yaml`` (model, augment and train config, seed, data path, exact command line),
+``history.csv`` and ``training_curve.png``. A resumed run continues exactly where the
+interrupted one stopped: same windows, same shuffles, same weights as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import json
+import logging
+import math
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from uav_predict.augment import AugmentConfig, augment_windows
+from uav_predict.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
+from uav_predict.errors import CheckpointError, UavPredictError
+from uav_predict.model import (
+    MdnLstm,
+    ModelConfig,
+    cv_extrapolation_matrix,
+    encode_inputs,
+    nll,
+    scaled_targets,
+)
+from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
+from uav_synth.errors import ConfigError
+from uav_synth.files import atomic_path, atomic_write_text
+
+LOG = logging.getLogger(__name__)
+
+BEST_FILE = 'model.pt'
+LAST_FILE = 'last.pt'
+CONFIG_FILE = 'config.yaml'
+HISTORY_FILE = 'history.csv'
+CURVE_FILE = 'training_curve.png'
+HISTORY_FIELDS = ('epoch', 'train_nll', 'val_nll', 'val_fde_px', 'learning_rate',
+                  'windows_per_s')
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings.
+
+    Attributes:
+        seed: Seeds the split, the initial weights, augmentation and shuffling.
+        stride: Frames between the starts of consecutive windows of a track.
+        validation_fraction: Fraction of tracks (not windows) held out for validation.
+        batch_size: Windows per optimiser step.
+        epochs: Maximum number of epochs.
+        learning_rate: Adam's initial learning rate (the paper: 0.01).
+        lr_decay: Learning-rate factor per epoch (the paper: 0.95).
+        patience: Stop after this many epochs without a better validation NLL.
+        gradient_clip: Maximum global gradient norm.
+        num_threads: ``torch.set_num_threads`` for the run.
+    """
+
+    seed: int = 0
+    stride: int = 2
+    validation_fraction: float = 0.1
+    batch_size: int = 1024
+    epochs: int = 100
+    learning_rate: float = 0.01
+    lr_decay: float = 0.95
+    patience: int = 10
+    gradient_clip: float = 1.0
+    num_threads: int = 2
+
+    def __post_init__(self) -> None:
+        for name, low in (('seed', 0), ('stride', 1), ('batch_size', 1), ('epochs', 1),
+                          ('patience', 1), ('num_threads', 1)):
+            value = getattr(self, name)
+            require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
+                    name, value, f'an integer >= {low}')
+        require(0.0 < self.validation_fraction < 1.0, 'validation_fraction',
+                self.validation_fraction, 'a fraction strictly between 0 and 1')
+        require(math.isfinite(self.learning_rate) and self.learning_rate > 0, 'learning_rate',
+                self.learning_rate, 'positive')
+        require(0.0 < self.lr_decay <= 1.0, 'lr_decay', self.lr_decay, 'in (0, 1]')
+        require(math.isfinite(self.gradient_clip) and self.gradient_clip > 0, 'gradient_clip',
+                self.gradient_clip, 'positive')
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a training run is made of (the YAML file's ``model``/``augment``/``train``)."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Training windows cut from tracks.
+
+    Attributes:
+        observed_px: ``[W, T, 2]`` pixels.
+        future_px: ``[W, N, 2]`` pixels.
+        track: ``[W]`` index of the source track.
+    """
+
+    observed_px: np.ndarray
+    future_px: np.ndarray
+    track: np.ndarray
+
+    def select(self, mask: np.ndarray) -> Windows:
+        return Windows(self.observed_px[mask], self.future_px[mask], self.track[mask])
+
+    def __len__(self) -> int:
+        return int(self.track.shape[0])
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Outcome of :func:`train`.
+
+    Attributes:
+        out_dir: MODEL_DIR.
+        history: One dict per epoch (keys ``HISTORY_FIELDS``).
+        best_epoch: Epoch (1-based) of ``model.pt``.
+        best_val_nll: Its validation NLL per point (scaled frame).
+        stopped_early: True if patience ran out before ``epochs``.
+    """
+
+    out_dir: Path
+    history: list[dict[str, float]]
+    best_epoch: int
+    best_val_nll: float
+    stopped_early: bool
+
+
+def cut_windows(tracks: Sequence[np.ndarray], observed: int, horizon: int,
+                stride: int) -> Windows:
+    """All windows of ``observed + horizon`` consecutive points, ``stride`` frames apart.
+
+    Args:
+        tracks: ``[T_i, 2]`` pixel tracks, every point finite; shorter ones give no windows.
+
+    Raises:
+        UavPredictError: On a track of the wrong shape or with non-finite points.
+    """
+    length = observed + horizon
+    pieces, owners = [], []
+    for index, track in enumerate(tracks):
+        track = np.asarray(track, dtype=float)
+        if track.ndim != 2 or track.shape[1] != 2:
+            msg = f'track {index} must have shape [T, 2], got {track.shape}'
+            raise UavPredictError(msg)
+        if not np.isfinite(track).all():
+            msg = f'track {index} has non-finite points (synthetic tracks must be complete)'
+            raise UavPredictError(msg)
+        if track.shape[0] < length:
+            continue
+        view = np.lib.stride_tricks.sliding_window_view(track, length, axis=0)[::stride]
+        pieces.append(view.transpose(0, 2, 1))  # [W_i, length, 2]
+        owners.append(np.full(view.shape[0], index))
+    if not pieces:
+        return Windows(np.zeros((0, observed, 2)), np.zeros((0, horizon, 2)),
+                       np.zeros(0, dtype=int))
+    windows = np.concatenate(pieces)
+    return Windows(windows[:, :observed].copy(), windows[:, observed:].copy(),
+                   np.concatenate(owners))
+
+
+def split_tracks(count: int, validation_fraction: float,
+                 rng: np.random.Generator) -> np.ndarray:
+    """``[count]`` bool, True for validation tracks (at least one, and at least one not)."""
+    if count < 2:
+        msg = f'need at least 2 usable tracks for a train/validation split, got {count}'
+        raise UavPredictError(msg)
+    n_val = min(max(1, round(validation_fraction * count)), count - 1)
+    is_val = np.zeros(count, dtype=bool)
+    is_val[rng.permutation(count)[:n_val]] = True
+    return is_val
+
+
+@dataclass
+class _Encoded:
+    """Windows ready for the network (float32 tensors)."""
+
+    features: torch.Tensor  # [W, T, 4] scaled frame
+    targets: torch.Tensor  # [W, N, 2] scaled frame
+    scale_px: torch.Tensor  # [W] px
+
+
+def _encode(observed_px: np.ndarray, future_px: np.ndarray, floor_px: float) -> _Encoded:
+    # Relative to the last observation before the float32 cast (sub-pixel precision).
+    origin = observed_px[:, -1:, :]
+    observed = torch.from_numpy((observed_px - origin).astype(np.float32))
+    future = torch.from_numpy((future_px - origin).astype(np.float32))
+    features, last, scale = encode_inputs(observed, floor_px)
+    return _Encoded(features, scaled_targets(future, last, scale), scale)
+
+
+def _evaluate(model: MdnLstm, data: _Encoded, batch_size: int = 8192) -> tuple[float, float]:
+    """Mean NLL per point (scaled frame) and mean FDE at the last step (pixels)."""
+    model.eval()
+    total_nll, total_fde = 0.0, 0.0
+    count = data.features.shape[0]
+    with torch.no_grad():
+        for start in range(0, count, batch_size):
+            stop = min(start + batch_size, count)
+            distribution = model(data.features[start:stop])
+            target = data.targets[start:stop]
+            total_nll += float(-distribution.log_prob(target).sum())
+            error = torch.linalg.vector_norm(distribution.mean[:, -1] - target[:, -1], dim=-1)
+            total_fde += float((error * data.scale_px[start:stop]).sum())
+    points = count * data.targets.shape[1]
+    return total_nll / points, total_fde / count
+
+
+def _rng_state_json(rng: np.random.Generator) -> str:
+    # JSON string: the PCG64 state holds 128-bit ints, kept out of the weights_only pickle.
+    return json.dumps(rng.bit_generator.state)
+
+
+def _write_history(out_dir: Path, history: list[dict[str, float]]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=HISTORY_FIELDS, lineterminator='\n')
+    writer.writeheader()
+    for row in history:
+        writer.writerow({k: row[k] for k in HISTORY_FIELDS})
+    atomic_write_text(out_dir / HISTORY_FILE, buffer.getvalue())
+
+
+def plot_training_curve(history: list[dict[str, float]], path: Path, best_epoch: int) -> None:
+    """Train and validation NLL per epoch (left) and validation FDE in pixels (right)."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+
+    epochs = [row['epoch'] for row in history]
+    figure, (left, right) = pyplot.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    left.plot(epochs, [row['train_nll'] for row in history], marker='.', label='train')
+    left.plot(epochs, [row['val_nll'] for row in history], marker='.', label='validation')
+    left.axvline(best_epoch, color='grey', linestyle=':', label=f'best (epoch {best_epoch})')
+    left.set_xlabel('epoch')
+    left.set_ylabel('NLL per point (scaled frame)')
+    left.legend()
+    left.grid(alpha=0.3)
+    right.plot(epochs, [row['val_fde_px'] for row in history], marker='.', color='C1')
+    right.set_xlabel('epoch')
+    right.set_ylabel('validation FDE at last step [px]')
+    right.grid(alpha=0.3)
+    figure.suptitle('RNN-MDN training')
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format='png', dpi=100)
+    pyplot.close(figure)
+
+
+def _config_document(config: RunConfig, *, data_path: str | None, command_line: str | None,
+                     windows: dict[str, int], baselines: dict[str, float],
+                     resumed: list[str]) -> str:
+    document: dict[str, Any] = {
+        **to_mapping(config),
+        'seed': config.train.seed,
+        'data': data_path,
+        'command': command_line,
+        'resumed_by': resumed,
+        'windows': windows,
+        'validation_fde_px_baselines': baselines,
+        'torch_version': str(torch.__version__),
+    }
+    return yaml.safe_dump(document, sort_keys=False)
+
+
+def _check_resume_config(stored: dict[str, Any], config: RunConfig, path: Path) -> None:
+    """Raise ConfigError if ``config`` differs from the stored run in anything but epochs."""
+    current = to_mapping(config)
+    current['train'].pop('epochs')
+    stored = json.loads(json.dumps(stored))
+    stored.get('train', {}).pop('epochs', None)
+    differences = [f'{section}.{key}' for section in current
+                   for key in current[section]
+                   if stored.get(section, {}).get(key) != current[section][key]]
+    if differences:
+        msg = (f'cannot resume {path}: the config differs from the interrupted run in '
+               f'{", ".join(differences)} (only train.epochs may change)')
+        raise ConfigError(msg)
+
+
+def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, *,
+          resume: bool = False, data_path: str | None = None,
+          command_line: str | None = None, progress: bool = True) -> TrainResult:
+    """Train an RNN-MDN on pixel tracks and write MODEL_DIR.
+
+    Args:
+        tracks: ``[T_i, 2]`` pixel tracks (complete, one point per frame).
+        config: The run configuration.
+        out_dir: MODEL_DIR.
+        resume: Continue from ``out_dir/last.pt`` (its config must equal ``config`` except
+            ``train.epochs``).
+        data_path: Recorded in ``config.yaml``.
+        command_line: Recorded in ``config.yaml``.
+        progress: Show tqdm progress bars.
+
+    Raises:
+        UavPredictError: On unusable tracks or an existing run in ``out_dir`` without
+            ``resume``.
+        CheckpointError: If ``resume`` and ``last.pt`` is missing or bad.
+        ConfigError: If ``resume`` and the config changed.
+    """
+    out_dir = Path(out_dir)
+    last_path = out_dir / LAST_FILE
+    if not resume and last_path.exists():
+        msg = f'{out_dir} already holds a training run; pass --resume or choose another --out'
+        raise UavPredictError(msg)
+    checkpoint = read_checkpoint(last_path) if resume else None
+    if checkpoint is not None:
+        _check_resume_config(checkpoint.get('run_config', {}), config, last_path)
+
+    mc, tc = config.model, config.train
+    torch.set_num_threads(tc.num_threads)
+    split_rng, val_rng, train_rng = (np.random.default_rng(s)
+                                     for s in np.random.SeedSequence(tc.seed).spawn(3))
+
+    windows = cut_windows(tracks, mc.observed, mc.horizon, tc.stride)
+    owners = np.unique(windows.track)
+    is_val_track = np.zeros(len(tracks), dtype=bool)
+    is_val_track[owners] = split_tracks(owners.size, tc.validation_fraction, split_rng)
+    val_windows = windows.select(is_val_track[windows.track])
+    train_windows = windows.select(~is_val_track[windows.track])
+    LOG.info('%d tracks (%d usable): %d training windows, %d validation windows',
+             len(tracks), owners.size, len(train_windows), len(val_windows))
+
+    val = _encode(*augment_windows(val_windows.observed_px, val_windows.future_px, val_rng,
+                                   config.augment), mc.scale_floor_px)
+    baselines = _baseline_fde(val, mc)
+
+    torch.manual_seed(tc.seed)
+    model = MdnLstm(mc)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tc.lr_decay)
+    history: list[dict[str, float]] = []
+    best_val, best_epoch, since_best, start_epoch = math.inf, 0, 0, 0
+    resumed: list[str] = []
+    if checkpoint is not None:
+        model = model_from_checkpoint(checkpoint, last_path)
+        optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
+        scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tc.lr_decay)
+        try:
+            optimizer.load_state_dict(checkpoint['optimizer'])
+            scheduler.load_state_dict(checkpoint['scheduler'])
+            train_rng.bit_generator.state = json.loads(checkpoint['numpy_rng'])
+            torch.set_rng_state(checkpoint['torch_rng'])
+            history = [dict(row) for row in checkpoint['history']]
+            start_epoch = int(checkpoint['epoch'])
+            best_val = float(checkpoint['best_val_nll'])
+            best_epoch = int(checkpoint['best_epoch'])
+            since_best = int(checkpoint['epochs_since_best'])
+            resumed = list(checkpoint.get('resumed_by', []))
+        except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+            msg = f'checkpoint {last_path} lacks usable training state for --resume ({exc!r})'
+            raise CheckpointError(msg) from exc
+        resumed.append(command_line or '')
+        LOG.info('resuming after epoch %d (best %.4f at epoch %d)', start_epoch, best_val,
+                 best_epoch)
+
+    window_counts = {'train': len(train_windows), 'validation': len(val_windows)}
+    atomic_write_text(out_dir / CONFIG_FILE, _config_document(
+        config, data_path=data_path, command_line=command_line, windows=window_counts,
+        baselines=baselines, resumed=resumed) if checkpoint is None else _resumed_document(
+        out_dir, config, resumed))
+
+    stopped_early = since_best >= tc.patience
+    epochs = tqdm(range(start_epoch, tc.epochs), desc='epochs', unit='epoch',
+                  disable=not progress, initial=start_epoch, total=tc.epochs)
+    for epoch in epochs:
+        if stopped_early:
+            break
+        learning_rate = optimizer.param_groups[0]['lr']
+        started = time.perf_counter()
+        train_nll = _train_epoch(model, optimizer, train_windows, config, train_rng, progress)
+        elapsed = time.perf_counter() - started
+        val_nll, val_fde = _evaluate(model, val)
+        scheduler.step()
+        if not math.isfinite(train_nll) or not math.isfinite(val_nll):
+            msg = (f'training diverged at epoch {epoch + 1} (train NLL {train_nll}, val NLL '
+                   f'{val_nll}); lower train.learning_rate or gradient_clip')
+            raise UavPredictError(msg)
+        history.append({'epoch': epoch + 1, 'train_nll': train_nll, 'val_nll': val_nll,
+                        'val_fde_px': val_fde, 'learning_rate': learning_rate,
+                        'windows_per_s': len(train_windows) / elapsed})
+        if val_nll < best_val:
+            best_val, best_epoch, since_best = val_nll, epoch + 1, 0
+            save_checkpoint(out_dir / BEST_FILE, model, epoch=epoch + 1, val_nll=val_nll,
+                            run_config=to_mapping(config))
+        else:
+            since_best += 1
+        stopped_early = since_best >= tc.patience
+        save_checkpoint(last_path, model, run_config=to_mapping(config),
+                        optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
+                        numpy_rng=_rng_state_json(train_rng), torch_rng=torch.get_rng_state(),
+                        history=history, epoch=epoch + 1, best_val_nll=best_val,
+                        best_epoch=best_epoch, epochs_since_best=since_best,
+                        resumed_by=resumed)
+        _write_history(out_dir, history)
+        plot_training_curve(history, out_dir / CURVE_FILE, best_epoch)
+        epochs.set_postfix(train=f'{train_nll:.3f}', val=f'{val_nll:.3f}',
+                           fde=f'{val_fde:.1f}px')
+        LOG.debug('epoch %d: train %.4f val %.4f fde %.2f px (%.0f windows/s)', epoch + 1,
+                  train_nll, val_nll, val_fde, history[-1]['windows_per_s'])
+    epochs.close()
+    if stopped_early:
+        LOG.info('early stop: no better validation NLL for %d epochs', tc.patience)
+    return TrainResult(out_dir, history, best_epoch, best_val, stopped_early)
+
+
+def _resumed_document(out_dir: Path, config: RunConfig, resumed: list[str]) -> str:
+    """The existing config.yaml with the new epoch limit and the resume command appended."""
+    try:
+        document = yaml.safe_load((out_dir / CONFIG_FILE).read_text(encoding='utf-8')) or {}
+    except (OSError, yaml.YAMLError):
+        document = {}
+    document['train'] = to_mapping(config.train)
+    document['resumed_by'] = resumed
+    return yaml.safe_dump(document, sort_keys=False)
+
+
+def _baseline_fde(val: _Encoded, config: ModelConfig) -> dict[str, float]:
+    """Validation FDE at the last step (pixels, same augmented windows) of simple predictors.
+
+    A reference for the ``val_fde_px`` column: the network should beat these.
+    """
+    if val.features.shape[0] == 0:
+        return {}
+    relative = val.features[..., 0:2].double()  # [W, T, 2] scaled frame
+    target = val.targets[:, -1].double()  # [W, 2]
+    scale = val.scale_px.double()
+    result = {'last_point': float((torch.linalg.vector_norm(target, dim=-1) * scale).mean())}
+    for name in ('last_two', 'least_squares'):
+        A = cv_extrapolation_matrix(config.observed, config.horizon, name)[-1]  # [T]
+        guess = torch.einsum('t,wtd->wd', torch.from_numpy(A), relative)
+        error = torch.linalg.vector_norm(guess - target, dim=-1) * scale
+        result[name] = float(error.mean())
+    return result
+
+
+def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: Windows,
+                 config: RunConfig, rng: np.random.Generator, progress: bool) -> float:
+    """One pass over freshly augmented, shuffled training windows; mean NLL per point."""
+    tc = config.train
+    observed, future = augment_windows(windows.observed_px, windows.future_px, rng,
+                                       config.augment)
+    data = _encode(observed, future, config.model.scale_floor_px)
+    order = torch.from_numpy(rng.permutation(len(windows)))
+    model.train()
+    total, seen = 0.0, 0
+    batches = range(0, len(windows), tc.batch_size)
+    for start in tqdm(batches, desc='batches', unit='batch', leave=False,
+                      disable=not progress):
+        index = order[start:start + tc.batch_size]
+        loss = nll(model(data.features[index]), data.targets[index])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tc.gradient_clip)
+        optimizer.step()
+        total += float(loss.detach()) * index.numel()
+        seen += index.numel()
+    return total / max(seen, 1)
+
+
+def load_run_config(path: str | Path | None) -> RunConfig:
+    """The run config from a YAML file (sections ``model``, ``augment``, ``train``)."""
+    if path is None:
+        return RunConfig()
+    return load_yaml(RunConfig, path)
+
+
+def tracks_from_dataset(path: str | Path) -> list[np.ndarray]:
+    """The ``[T, 2]`` pixel tracks of a synthetic dataset written by uav_synth."""
+    from uav_synth.dataset import load_dataset
+
+    dataset = load_dataset(path)
+    records = getattr(dataset, 'records', dataset)
+    return [np.asarray(record.track_uv, dtype=float) for record in records]
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``uav-predict train``."""
+    parser.add_argument('--data', required=True, type=Path, help='synthetic dataset folder')
+    parser.add_argument('--out', required=True, type=Path, help='MODEL_DIR to write')
+    parser.add_argument('--config', type=Path, help='YAML with model/augment/train sections '
+                        '(default: the built-in defaults, as in config/train_default.yaml)')
+    parser.add_argument('--seed', type=int, help='overrides train.seed')
+    parser.add_argument('--epochs', type=int, help='overrides train.epochs')
+    parser.add_argument('--resume', action='store_true',
+                        help='continue the run in --out from its last.pt')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uav-predict train``."""
+    config = load_run_config(args.config)
+    overrides = {k: v for k, v in (('seed', args.seed), ('epochs', args.epochs))
+                 if v is not None}
+    if overrides:
+        train_config = from_mapping(TrainConfig, {**to_mapping(config.train), **overrides},
+                                    where='train')
+        config = dataclasses.replace(config, train=train_config)
+    if args.resume and args.config is None:
+        # Without --config, resume with the interrupted run's own config.
+        stored = read_checkpoint(args.out / LAST_FILE).get('run_config', {})
+        config = from_mapping(RunConfig, stored)
+        if overrides:
+            config = dataclasses.replace(config, train=from_mapping(
+                TrainConfig, {**to_mapping(config.train), **overrides}, where='train'))
+    tracks = tracks_from_dataset(args.data)
+    command = shlex.join(['uav-predict', *sys.argv[1:]]) if sys.argv[1:] else None
+    result = train(tracks, config, args.out, resume=args.resume, data_path=str(args.data),
+                   command_line=command)
+    print(f'best validation NLL {result.best_val_nll:.4f} at epoch {result.best_epoch}; '
+          f'model in {result.out_dir / BEST_FILE}')
+    return 0

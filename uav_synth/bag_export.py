@@ -1,0 +1,251 @@
+"""A synthetic dataset as a rosbag2 (mcap): the ``uav-synth export-bag`` subcommand.
+
+Pure core (no rclpy): messages are built and CDR-serialised with the rosbags Jazzy typestore,
+so the bag plays with a stock ``ros2 bag play`` and with the project's own replay. The layout
+matches the Anti-UAV converter (:mod:`uav_predict.bag_convert`), plus ground truth:
+
+- ``/uav/observation`` ``geometry_msgs/msg/PointStamped``: one per frame, ``(u, v)`` px in
+  ``point.x, point.y``, ``z = 0``, ``frame_id`` the camera optical frame. Each trajectory is
+  closed by one NaN observation one frame period after its last frame (it ends the track),
+  then a gap of ``gap_s``.
+- ``/uav/ground_truth`` ``geometry_msgs/msg/PointStamped``: the 3D centre of mass in ``world``.
+- ``/camera/pose`` ``geometry_msgs/msg/PoseStamped``: the camera optical frame in ``world``,
+  per frame (it changes when the camera pans or tilts).
+- ``/camera/camera_info`` ``sensor_msgs/msg/CameraInfo``: at the start of every trajectory
+  (transient-local, like a latched topic); ``plumb_bob`` distortion.
+- ``/uav/sequence`` ``std_msgs/msg/String``: ``synth_<index>`` at the start of every trajectory.
+- bag metadata ``custom_data['uav_traj.sequences']``: JSON rows (name, index, first stamp,
+  frame count, fps, image size).
+
+Every trajectory's frames are at its own fps on one common timeline starting at
+``start_time_s`` (fixed, so an export is reproducible).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
+from rosbags.typesys import Stores, get_typestore
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from uav_synth.camera import Intrinsics
+from uav_synth.configuration import require
+from uav_synth.dataset import Dataset, load_dataset
+from uav_synth.files import OutputError, atomic_directory
+
+logger = logging.getLogger(__name__)
+
+OBSERVATION_TOPIC = '/uav/observation'
+GROUND_TRUTH_TOPIC = '/uav/ground_truth'
+CAMERA_POSE_TOPIC = '/camera/pose'
+CAMERA_INFO_TOPIC = '/camera/camera_info'
+SEQUENCE_TOPIC = '/uav/sequence'
+POINT_TYPE = 'geometry_msgs/msg/PointStamped'
+POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
+CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
+STRING_TYPE = 'std_msgs/msg/String'
+SEQUENCES_KEY = 'uav_traj.sequences'
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+_INFINITE = QosTime(0, 0)
+
+
+def _qos(depth: int, durability: QosDurability) -> Qos:
+    # Reliable: matches reliable and best-effort subscribers; a replay must not drop frames.
+    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, _INFINITE,
+               _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
+
+
+STREAM_QOS = _qos(10, QosDurability.VOLATILE)
+LATCHED_QOS = _qos(1, QosDurability.TRANSIENT_LOCAL)
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """How a dataset becomes a bag.
+
+    Attributes:
+        camera_frame_id: ``frame_id`` of observations and camera info (camera optical frame).
+        world_frame_id: ``frame_id`` of ground truth and camera poses.
+        start_time_s: Stamp of the first frame, seconds since the epoch.
+        gap_s: Time between one trajectory's closing NaN and the next trajectory's first frame.
+    """
+
+    camera_frame_id: str = 'camera_optical_frame'
+    world_frame_id: str = 'world'
+    start_time_s: float = 1_600_000_000.0
+    gap_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        require(bool(self.camera_frame_id), 'camera_frame_id', self.camera_frame_id,
+                'a non-empty string')
+        require(bool(self.world_frame_id), 'world_frame_id', self.world_frame_id,
+                'a non-empty string')
+        require(math.isfinite(self.start_time_s) and self.start_time_s >= 0, 'start_time_s',
+                self.start_time_s, 'a non-negative number of seconds')
+        require(math.isfinite(self.gap_s) and self.gap_s > 0, 'gap_s', self.gap_s,
+                'a positive number of seconds')
+
+
+def _header(ns: int, frame_id: str) -> Any:
+    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+    return TYPESTORE.types['std_msgs/msg/Header'](
+        stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame_id)
+
+
+def point_cdr(stamp_ns: int, xyz: np.ndarray, frame_id: str) -> bytes:
+    """A serialised PointStamped."""
+    Point = TYPESTORE.types['geometry_msgs/msg/Point']
+    msg = TYPESTORE.types[POINT_TYPE](header=_header(stamp_ns, frame_id),
+                                      point=Point(x=float(xyz[0]), y=float(xyz[1]),
+                                                  z=float(xyz[2])))
+    return bytes(TYPESTORE.serialize_cdr(msg, POINT_TYPE))
+
+
+def pose_cdr(stamp_ns: int, position: np.ndarray, quat_xyzw: np.ndarray, frame_id: str) -> bytes:
+    """A serialised PoseStamped."""
+    T = TYPESTORE.types
+    pose = T['geometry_msgs/msg/Pose'](
+        position=T['geometry_msgs/msg/Point'](x=float(position[0]), y=float(position[1]),
+                                              z=float(position[2])),
+        orientation=T['geometry_msgs/msg/Quaternion'](x=float(quat_xyzw[0]),
+                                                      y=float(quat_xyzw[1]),
+                                                      z=float(quat_xyzw[2]),
+                                                      w=float(quat_xyzw[3])))
+    msg = T[POSE_TYPE](header=_header(stamp_ns, frame_id), pose=pose)
+    return bytes(TYPESTORE.serialize_cdr(msg, POSE_TYPE))
+
+
+def camera_info_cdr(stamp_ns: int, intr: Intrinsics, frame_id: str) -> bytes:
+    """A serialised CameraInfo (plumb_bob distortion, identity rectification)."""
+    P = np.array([intr.fx_px, 0.0, intr.cx_px, 0.0, 0.0, intr.fy_px, intr.cy_px, 0.0,
+                  0.0, 0.0, 1.0, 0.0])
+    Roi = TYPESTORE.types['sensor_msgs/msg/RegionOfInterest']
+    msg = TYPESTORE.types[CAMERA_INFO_TYPE](
+        header=_header(stamp_ns, frame_id), height=intr.height_px, width=intr.width_px,
+        distortion_model='plumb_bob', d=np.array(intr.distortion, dtype=np.float64),
+        k=intr.matrix.ravel(), r=np.eye(3).ravel(), p=P, binning_x=0, binning_y=0,
+        roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+    return bytes(TYPESTORE.serialize_cdr(msg, CAMERA_INFO_TYPE))
+
+
+def string_cdr(text: str) -> bytes:
+    msg = TYPESTORE.types[STRING_TYPE](data=text)
+    return bytes(TYPESTORE.serialize_cdr(msg, STRING_TYPE))
+
+
+def sequence_name(index: int) -> str:
+    return f'synth_{index:06d}'
+
+
+def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = None, *,
+               overwrite: bool = False, progress: bool = False) -> list[dict[str, Any]]:
+    """Write every trajectory of ``dataset`` into one mcap bag at ``out`` (atomically).
+
+    Returns:
+        One row per trajectory: name, index, start_ns, frames, fps, width_px, height_px.
+
+    Raises:
+        OutputError: If ``out`` exists without ``overwrite`` or the bag cannot be written.
+    """
+    config = config or ExportConfig()
+    out = Path(out)
+    rows: list[dict[str, Any]] = []
+    start_ns = round(config.start_time_s * 1e9)
+    for record in dataset:
+        rows.append({'name': sequence_name(record.index), 'index': record.index,
+                     'start_ns': start_ns, 'frames': record.frames, 'fps': record.fps,
+                     'width_px': record.intrinsics.width_px,
+                     'height_px': record.intrinsics.height_px})
+        # The closing NaN is one period after the last frame, then the gap.
+        start_ns += round(record.frames * 1e9 / record.fps) + round(config.gap_s * 1e9)
+    total = sum(r.frames + 1 for r in dataset)
+    nan = np.full(3, np.nan)
+    try:
+        with atomic_directory(out, overwrite=overwrite) as tmp:
+            inner = tmp / out.name  # rosbags creates the bag folder and names files after it
+            with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+                writer.set_custom_data(SEQUENCES_KEY, json.dumps(rows))
+
+                def connect(topic: str, msgtype: str, qos: Qos) -> Any:
+                    return writer.add_connection(topic, msgtype, typestore=TYPESTORE,
+                                                 offered_qos_profiles=[qos])
+
+                obs = connect(OBSERVATION_TOPIC, POINT_TYPE, STREAM_QOS)
+                truth = connect(GROUND_TRUTH_TOPIC, POINT_TYPE, STREAM_QOS)
+                pose = connect(CAMERA_POSE_TOPIC, POSE_TYPE, STREAM_QOS)
+                info = connect(CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
+                name = connect(SEQUENCE_TOPIC, STRING_TYPE, LATCHED_QOS)
+                cam, world = config.camera_frame_id, config.world_frame_id
+                with tqdm(total=total, unit='frame', disable=not progress,
+                          desc='export-bag') as bar:
+                    for record, row in zip(dataset, rows, strict=True):
+                        t0 = row['start_ns']
+                        writer.write(name, t0, string_cdr(row['name']))
+                        writer.write(info, t0, camera_info_cdr(t0, record.intrinsics, cam))
+                        quats = Rotation.from_matrix(
+                            record.camera_rotation_world_from_camera).as_quat()  # [T, 4] xyzw
+                        uvz = np.column_stack([record.track_uv, np.zeros(record.frames)])
+                        stamps = t0 + np.round(np.arange(record.frames + 1) * 1e9
+                                               / record.fps).astype(np.int64)
+                        for k in range(record.frames):
+                            t = int(stamps[k])
+                            writer.write(obs, t, point_cdr(t, uvz[k], cam))
+                            writer.write(truth, t, point_cdr(t, record.points_world[k], world))
+                            writer.write(pose, t, pose_cdr(
+                                t, record.camera_position_world[k], quats[k], world))
+                        t_end = int(stamps[-1])
+                        writer.write(obs, t_end, point_cdr(t_end, nan, cam))
+                        bar.update(record.frames + 1)
+            for item in inner.iterdir():
+                os.replace(item, tmp / item.name)
+            inner.rmdir()
+    except WriterError as exc:
+        msg = f'cannot write bag {out}: {exc}'
+        raise OutputError(msg) from exc
+    logger.info('wrote %s: %d trajectories, %d observations', out, len(rows), total)
+    return rows
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('dataset', type=Path, help='dataset folder (uav-synth generate)')
+    parser.add_argument('--out', type=Path, required=True, help='bag folder to write')
+    parser.add_argument('--gap', type=float, default=ExportConfig.gap_s,
+                        help='seconds between trajectories (default %(default)s)')
+    parser.add_argument('--frame-id', default=ExportConfig.camera_frame_id,
+                        help='camera optical frame id (default %(default)s)')
+    parser.add_argument('--limit', type=int, default=None,
+                        help='export only the first N trajectories')
+    parser.add_argument('--overwrite', action='store_true', help='replace an existing bag')
+
+
+def run(args: argparse.Namespace) -> int:
+    config = ExportConfig(camera_frame_id=args.frame_id, gap_s=args.gap)
+    dataset = load_dataset(args.dataset)
+    if args.limit is not None:
+        require(args.limit >= 1, '--limit', args.limit, 'a positive integer')
+        dataset = Dataset(dataset.records[:args.limit], dataset.config, dataset.metadata,
+                          dataset.path)
+    rows = export_bag(dataset, args.out, config, overwrite=args.overwrite, progress=True)
+    print(f'wrote {args.out}: {len(rows)} trajectories, '
+          f'{sum(r["frames"] for r in rows)} frames')
+    return 0

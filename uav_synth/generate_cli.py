@@ -1,0 +1,54 @@
+"""``uav-synth generate``: write a synthetic trajectory dataset (see docs/DATASET_FORMAT.md).
+
+Example::
+
+    uav-synth generate --count 1000 --seed 0 --out data/synth --workers 2
+    uav-synth generate --count 1000 --seed 0 --out data/synth --config my.yaml --overwrite
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from uav_synth.configuration import load_yaml, to_mapping
+from uav_synth.dataset import write_dataset
+from uav_synth.files import OutputError
+from uav_synth.generator import SynthConfig, generate
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--count', type=int, required=True,
+                        help='number of accepted trajectories to write')
+    parser.add_argument('--seed', type=int, default=0, help='run seed (default 0)')
+    parser.add_argument('--out', type=Path, required=True, help='dataset folder to create')
+    parser.add_argument('--config', type=Path, default=None,
+                        help='generator config YAML (default: config/synth_default.yaml '
+                             'values, built into the code)')
+    parser.add_argument('--workers', type=int, default=os.cpu_count() or 1,
+                        help='worker processes (default: all cores); does not change the '
+                             'output')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace an existing output folder')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_yaml(SynthConfig, args.config) if args.config else SynthConfig()
+    if args.out.exists() and not args.overwrite:
+        # Fail before the (possibly long) generation, not after it.
+        msg = f'output {args.out} already exists (pass --overwrite to replace it)'
+        raise OutputError(msg)
+    result = generate(config, args.count, args.seed, workers=args.workers,
+                      progress=not args.no_progress)
+    write_dataset(args.out, result.records, to_mapping(config),
+                  metadata=result.metadata(args.seed), overwrite=args.overwrite)
+    rejected = result.candidates - len(result.records)
+    print(f'wrote {len(result.records)} trajectories to {args.out} '
+          f'({result.candidates} candidates, {rejected} rejected)')
+    for reason, n in sorted(result.rejections.items(), key=lambda kv: -kv[1]):
+        print(f'  rejected {reason}: {n}')
+    for failure in result.solver_failures[:3]:
+        print(f'  solver failure: {failure}')
+    return 0
