@@ -25,7 +25,8 @@ def _data_files() -> list[tuple[str, list[str]]]:
         files.append(('share/ament_index/resource_index/packages', [f'resource/{package}']))
         files.append((f'share/{package}', ['package.xml']))
         files.append((f'share/{package}/launch', _files('launch_scripts', '*.launch.py')))
-        files.append((f'share/{package}/config', _files('config', '*.yaml')))
+        files.append((f'share/{package}/config',
+                      _files('config', '*.yaml') + _files('config', '*.xml')))
         executables = _files(f'ros_executables/{package}')
         if executables:
             files.append((f'lib/{package}', executables))

@@ -12,9 +12,14 @@ acceleration), the call the generator makes. Runs for a few seconds.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from collections.abc import Callable
+
+# One BLAS thread, as in the generator's workers: on 2 shared cores OpenBLAS threads spin
+# against each other and made the 88x88 KKT solve 17x slower (set before numpy loads).
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import numpy as np
 from tqdm import tqdm
@@ -47,9 +52,10 @@ def max_difference_m(a: PiecewisePolynomial, b: PiecewisePolynomial) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--repeats', type=int, default=2000, help='fast-path repetitions')
+    parser.add_argument('--repeats', type=int, default=1000, help='fast-path repetitions')
     args = parser.parse_args()
     rng = np.random.default_rng(2021)
+    print(f'OPENBLAS_NUM_THREADS={os.environ["OPENBLAS_NUM_THREADS"]}')
     print(f'{"waypoints":>9} {"method":<28} {"median":>11} {"vs fast":>8} {"max diff":>10}')
     for m in tqdm((7, 50), desc='problem sizes', leave=False):
         waypoints, times, yaw = problem(m, rng)
@@ -58,7 +64,7 @@ def main() -> None:
         kkt = solve_min_derivative(vertices, times, method='kkt')
         qp = solve_min_derivative(vertices, times, solver='clarabel')
         repeats = args.repeats if m < 20 else args.repeats // 4
-        slow_repeats = max(5, repeats // 50)
+        slow_repeats = 20 if m < 20 else 3
         t_fast = median_s(lambda v=vertices, t=times: solve_min_derivative(
             v, t, method='elimination'), repeats)
         t_plan = median_s(lambda w=waypoints, t=times, y=yaw: plan_flat_trajectory(

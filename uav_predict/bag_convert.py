@@ -271,13 +271,14 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
     return entries
 
 
-def convert(source: Path | str, out: Path | str, config: ConvertConfig, *,
-            per_sequence: bool = False, overwrite: bool = False,
+def convert(source: Path | str | Sequence[Path | str], out: Path | str, config: ConvertConfig,
+            *, per_sequence: bool = False, overwrite: bool = False,
             progress: bool = False) -> list[Path]:
-    """Convert an annotation file or folder to one bag, or to one bag per sequence.
+    """Convert annotation files or folders to one bag, or to one bag per sequence.
 
     Args:
-        source: An Anti-UAV ``.txt`` / ``.json`` annotation file or a folder of them.
+        source: An Anti-UAV ``.txt`` / ``.json`` annotation file or a folder of them, or
+            several; their sequences go into the bag in the order given.
         out: The bag folder; with ``per_sequence`` the folder that receives one bag per
             sequence, named after it.
         config: See :class:`ConvertConfig`.
@@ -290,9 +291,10 @@ def convert(source: Path | str, out: Path | str, config: ConvertConfig, *,
     """
     from uav_predict.annotations import read_annotations
 
-    source = Path(source)
+    sources = [Path(source)] if isinstance(source, str | Path) else [Path(s) for s in source]
     out = Path(out)
-    sequences = list(read_annotations(source))
+    sequences = [seq for path in sources for seq in read_annotations(path)]
+    source = sources[0] if len(sources) == 1 else Path(', '.join(map(str, sources)))
     if not sequences:
         msg = f'{source}: no annotation files found'
         raise AnnotationError(msg)
@@ -310,7 +312,9 @@ def convert(source: Path | str, out: Path | str, config: ConvertConfig, *,
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('source', type=Path, help='Anti-UAV annotation file (txt/json) or folder')
+    parser.add_argument('source', type=Path, nargs='+',
+                        help='Anti-UAV annotation file (txt/json) or folder; several go into '
+                             'one bag in the order given')
     parser.add_argument('--out', type=Path, required=True,
                         help='bag folder to write (with --per-sequence: folder of bags)')
     parser.add_argument('--fps', type=float, default=ConvertConfig.fps,

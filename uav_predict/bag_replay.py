@@ -11,11 +11,13 @@ scores them with the same :mod:`uav_predict.metrics` code as ``uav-predict evalu
 
 from __future__ import annotations
 
+# uav_predict.metrics and .report are imported where they are used: they load scipy.stats and
+# matplotlib (seconds), which validating a bag must not wait for.
 import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rosbags.interfaces import Qos
@@ -31,11 +33,12 @@ from uav_predict.bag_convert import (
     TYPESTORE,
 )
 from uav_predict.errors import BagError, EvaluationError
-from uav_predict.metrics import MetricRow, rows_to_csv, score_predictions
 from uav_predict.predictors.base import Prediction
-from uav_predict.report import metrics_markdown
 from uav_predict.windows import HORIZONS, WindowConfig, Windows, cut_windows
 from uav_synth.files import atomic_write_text
+
+if TYPE_CHECKING:
+    from uav_predict.metrics import MetricRow
 
 LOG = logging.getLogger(__name__)
 
@@ -292,6 +295,8 @@ def score_replay(sequences: list[ReplayedSequence], predictions: dict[int, Predi
         EvaluationError: If the bag yields no window, or no window has a prediction: metrics
             over zero windows are never reported.
     """
+    from uav_predict.metrics import score_predictions
+
     config = window_config or WindowConfig()
     windows = cut_windows(sequences, observed=config.observed, future=config.future,
                           stride=config.stride, clean_threshold_px=config.clean_threshold_px)
@@ -319,6 +324,9 @@ def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
     ``missing.csv`` lists every window without a prediction (header only when none is
     missing), and ``metrics.md`` says how many there were.
     """
+    from uav_predict.metrics import rows_to_csv
+    from uav_predict.report import metrics_markdown
+
     out_dir = Path(out_dir)
     predicted = int(score.predicted.sum())
     notes = [f'live replay of {bag}', f'{len(score.windows)} windows, {predicted} predicted, '

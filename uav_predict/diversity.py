@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import logging
 import math
 import re
 from collections.abc import Sequence
@@ -68,9 +67,6 @@ from uav_predict.trajectory_stats import (
 from uav_synth.dataset import MANIFEST_NAME, load_dataset
 from uav_synth.files import atomic_path, atomic_write_text
 
-logger = logging.getLogger(__name__)
-
-KINDS = ('synthetic', 'annotations')
 MAX_DRAWN_TRACKS = 300
 MAX_DRAWN_ALIGNED = 1500
 MAX_DRAWN_MEMBERS = 150
@@ -95,18 +91,6 @@ class TrackSet:
     tracks: list[np.ndarray]
     image_sizes_px: tuple[tuple[int, int], ...]
     fps: tuple[float, ...]
-
-
-@dataclass(frozen=True)
-class Analysis:
-    """Sub-sequences, their aligned form, and their assignment to prototypes."""
-
-    subsequences: SubSequences
-    aligned: Aligned
-    assignment: np.ndarray  # [N] prototype index per sub-sequence
-
-    def shares(self, prototypes: Prototypes) -> np.ndarray:
-        return prototypes.shares(self.assignment)
 
 
 def _looks_like_dataset(path: Path) -> bool:
@@ -177,8 +161,8 @@ def _unique_names(names: Sequence[str]) -> list[str]:
     return result
 
 
-def analyse(tracks: Sequence[np.ndarray], config: PrototypeConfig) -> tuple[SubSequences,
-                                                                            Aligned]:
+def analyse(tracks: Sequence[np.ndarray],
+            config: PrototypeConfig) -> tuple[SubSequences, Aligned]:
     """Cut and align the tracks of one input (no learning yet)."""
     subsequences = cut_subsequences(tracks, length=config.length, stride=config.stride)
     aligned = align(subsequences.points_px, scale=config.scale,
@@ -250,7 +234,7 @@ def plot_diversity(path: Path, track_set: TrackSet, aligned: Aligned, prototypes
         data_ax.autoscale()
         data_ax.invert_yaxis()
     data_ax.set_aspect('equal')
-    data_ax.set_title(f'Data\n{len(track_set.tracks)} tracks', fontsize=9)
+    data_ax.set_title(f'Data\n{len(track_set.tracks)} tracks ({len(drawn)} drawn)', fontsize=9)
     data_ax.set_xlabel('u / px', fontsize=8)
     data_ax.set_ylabel('v / px', fontsize=8)
     data_ax.tick_params(labelsize=6)
@@ -349,9 +333,9 @@ def plot_quantity(path: Path, quantity: str, sets: Sequence[TrackSet],
             ax.set_xscale('log')
         ax.grid(alpha=0.3)
     hist_ax.set_ylabel('probability per bin')
-    cdf_ax.legend(*hist_ax.get_legend_handles_labels(), fontsize=7, loc='lower right')
+    cdf_ax.legend(*hist_ax.get_legend_handles_labels(), fontsize=7, loc='best')
     cdf_ax.set_ylabel('empirical CDF')
-    if log:
+    if log and any(np.any(v < floor) for v in present):
         hist_ax.set_title(f'values < {floor:g} not drawn (log axis)', fontsize=8)
         cdf_ax.set_title(f'values < {floor:g} drawn at {floor:g}', fontsize=8)
     text = '; '.join(f'{sets[0].name} vs {sets[i + 1].name}: JS {d.js_divergence_bits:.3f} bit, '
@@ -385,6 +369,15 @@ def _share_divergence_bits(a: np.ndarray, b: np.ndarray) -> float:
     return float(jensenshannon(a, b, base=2.0)) ** 2
 
 
+def _describe_rates(rates: Sequence[float]) -> str:
+    """Frame rates for a report line: a short list, or the range of many."""
+    if not rates:
+        return 'not recorded'
+    if len(rates) <= 4:
+        return ', '.join(f'{r:g}' for r in rates)
+    return f'{min(rates):.3g}-{max(rates):.3g} ({len(rates)} distinct)'
+
+
 def _markdown(sets: Sequence[TrackSet], rows: Sequence[Sequence[object]], fit_on: str,
               shares: np.ndarray, labels: Sequence[str], config: PrototypeConfig) -> str:
     lines = ['# Synthetic vs real: trajectory statistics', '']
@@ -392,7 +385,7 @@ def _markdown(sets: Sequence[TrackSet], rows: Sequence[Sequence[object]], fit_on
     lines.append('')
     for s in sets:
         sizes = ', '.join(f'{w}x{h}' for w, h in s.image_sizes_px) or 'unknown'
-        rates = ', '.join(f'{r:g}' for r in s.fps) or 'not recorded'
+        rates = _describe_rates(s.fps)
         lengths = np.array([len(t) for t in s.tracks])
         lines.append(f'- **{s.name}** ({s.kind}, `{s.source}`): {len(s.tracks)} tracks, '
                      f'{int(lengths.sum())} frames, images {sizes} px, fps {rates}')
@@ -475,8 +468,8 @@ def run(args: argparse.Namespace) -> int:
         plot_diversity(out / f'diversity_{track_set.name}.png', track_set, aligned, prototypes,
                        assignment, rng)
         rows += _share_rows('own', track_set.name, prototypes, assignment)
-        print(f'{track_set.name}: {len(track_set.tracks)} tracks, {len(aligned)} samples, '
-              f'quantisation error {prototypes.quantisation_error:.4g}')
+        tqdm.write(f'{track_set.name}: {len(track_set.tracks)} tracks, {len(aligned)} '
+                   f'sub-sequences, quantisation error {prototypes.quantisation_error:.4g}')
     if len(sets) >= 2:
         rows += _compare(sets, [a for _, a in cut], config, stats_config, args.fit_on, out,
                          np.random.default_rng([args.seed, len(sets)]))
@@ -491,9 +484,12 @@ def _compare(sets: Sequence[TrackSet], aligned: Sequence[Aligned], config: Proto
              rng: np.random.Generator) -> list[list[object]]:
     """Write the comparison figures and tables; return the shared-fit prototype rows."""
     if fit_on == 'union':
-        # Equal weight per input, so a large synthetic set does not drown a small real one.
-        per_input = config.max_fit_samples // len(sets)
-        parts = [a.points[_subsample(len(a), per_input, rng)] for a in aligned]
+        # Equal weight per input, so a large real set does not drown a small synthetic one
+        # (or the reverse): the same number of samples from each, drawn with replacement
+        # from an input that has fewer.
+        per_input = min(config.max_fit_samples // len(sets), max(len(a) for a in aligned))
+        parts = [a.points[rng.choice(len(a), per_input, replace=len(a) < per_input)]
+                 for a in aligned]
         training = np.concatenate(parts)
     else:
         training = aligned[[s.name for s in sets].index(fit_on)].points

@@ -26,7 +26,7 @@ import logging
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -326,24 +326,35 @@ def generate_chunk(config: SynthConfig, seed: int, start: int, stop: int
     return [generate_one(config, seed, i) for i in range(start, stop)]
 
 
+def _chunk_bounds(chunk_size: int) -> Iterator[tuple[int, int]]:
+    """Consecutive ``[start, stop)`` candidate ranges, growing from 16 up to ``chunk_size``.
+
+    Small first chunks keep small runs from computing far more candidates than they need;
+    the bounds do not affect the result, only how the work is cut.
+    """
+    start, size = 0, min(16, chunk_size)
+    while True:
+        yield start, start + size
+        start += size
+        size = min(2 * size, chunk_size)
+
+
 def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
             ) -> Iterator[list[TrajectoryRecord | Rejection]]:
     """Results of consecutive chunks in index order, computed by ``workers`` processes."""
+    bounds = _chunk_bounds(chunk_size)
     if workers <= 1:
-        start = 0
-        while True:
-            yield generate_chunk(config, seed, start, start + chunk_size)
-            start += chunk_size
+        for start, stop in bounds:
+            yield generate_chunk(config, seed, start, stop)
+        return
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        pending = []
-        next_start = 0
+        pending: list[Future[list[TrajectoryRecord | Rejection]]] = []
         try:
             while True:
                 # Keep a few chunks per worker queued so no worker idles between results.
                 while len(pending) < 2 * workers:
-                    pending.append(pool.submit(generate_chunk, config, seed, next_start,
-                                               next_start + chunk_size))
-                    next_start += chunk_size
+                    start, stop = next(bounds)
+                    pending.append(pool.submit(generate_chunk, config, seed, start, stop))
                 yield pending.pop(0).result()
         finally:
             for future in pending:

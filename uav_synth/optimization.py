@@ -814,7 +814,10 @@ def plan_flat_trajectory(waypoints_world: ArrayLike, segment_times_s: ArrayLike,
         yaw_values = np.zeros((m, yaw_degree + 1, 1))
         yaw_fixed[:, 0] = True
         # Unwrapped so that a waypoint at +179 deg after one at -179 deg turns 2 deg, not 358.
-        yaw_values[:, 0, 0] = np.unwrap(angles)
+        yaw_values[:, 0, 0] = angles
+        # np.unwrap, without its generality (and overhead) in the hot path
+        yaw_values[1:, 0, 0] -= (2.0 * math.pi) * np.cumsum(
+            np.round(np.diff(angles) / (2.0 * math.pi)))
         for vertex, condition in ((0, start), (m - 1, end)):
             if condition.yaw_rate_radps is not None:
                 yaw_fixed[vertex, 1] = True

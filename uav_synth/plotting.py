@@ -17,14 +17,15 @@ import matplotlib
 
 matplotlib.use('Agg')
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from uav_synth.camera import frustum_corners  # noqa: E402
-from uav_synth.dataset import Dataset, TrajectoryRecord, load_dataset  # noqa: E402
-from uav_synth.files import atomic_path  # noqa: E402
+from uav_synth.camera import frustum_corners
+from uav_synth.dataset import Dataset, TrajectoryRecord, load_dataset
+from uav_synth.files import atomic_path
 
 FRUSTUM_STYLE = {'color': '0.55', 'linestyle': ':', 'linewidth': 1.0}
+NEAR_STYLE = {'color': '0.3', 'linestyle': '--', 'linewidth': 1.0}
 
 
 def _frustum_depths(dataset: Dataset) -> tuple[float, float]:
@@ -48,9 +49,9 @@ def _draw_3d(ax: plt.Axes, record: TrajectoryRecord, near_m: float, far_m: float
     position = record.camera_position_world[0]
     corners = frustum_corners(record.intrinsics, position,
                               record.camera_rotation_world_from_camera[0], near_m, far_m)
-    for plane in corners:  # [4, 3] near, then far rectangle
-        loop = np.vstack([plane, plane[:1]])
-        ax.plot(loop[:, 0], loop[:, 1], loop[:, 2], **FRUSTUM_STYLE)
+    for plane, style in zip(corners, (NEAR_STYLE, FRUSTUM_STYLE), strict=True):
+        loop = np.vstack([plane, plane[:1]])  # [5, 3] closed near / far rectangle
+        ax.plot(loop[:, 0], loop[:, 1], loop[:, 2], **style)
     for k in range(4):
         ray = np.vstack([position, corners[1, k]])
         ax.plot(ray[:, 0], ray[:, 1], ray[:, 2], **FRUSTUM_STYLE)
@@ -63,7 +64,6 @@ def _draw_3d(ax: plt.Axes, record: TrajectoryRecord, near_m: float, far_m: float
     if record.planned_points_world is not None:
         q = record.planned_points_world
         ax.plot(q[:, 0], q[:, 1], q[:, 2], color='red', linewidth=1.0, label='planned')
-    # The ground plane under the frustum, for orientation.
     everything = np.vstack([corners.reshape(-1, 3), position[None], wp, p])
     _set_axes_equal(ax, everything)
     ax.set_xlabel('x [m]')
@@ -104,7 +104,7 @@ def plot_image_tracks(records: Sequence[TrajectoryRecord], out: Path) -> Path:
     for i, record in enumerate(records):
         uv = record.track_uv
         colour = cmap(i / max(len(records) - 1, 1))
-        ax.plot(uv[:, 0], uv[:, 1], color=colour, linewidth=0.8, alpha=0.8)
+        ax.plot(uv[:, 0], uv[:, 1], color=colour, linewidth=0.7, alpha=0.8)
         ax.plot(uv[0, 0], uv[0, 1], 'o', color=colour, markersize=2.5)
     ax.add_patch(plt.Rectangle((0, 0), intr.width_px, intr.height_px, fill=False,
                                edgecolor='black', linewidth=1.5))
@@ -127,7 +127,7 @@ def plot_image_tracks(records: Sequence[TrajectoryRecord], out: Path) -> Path:
 
 
 def plot_dataset(dataset: Dataset, out_dir: str | Path, *, count_3d: int = 4,
-                 count_image: int = 200) -> list[Path]:
+                 count_image: int = 100) -> list[Path]:
     """Write ``trajectories_3d.png`` and ``tracks_image.png`` for ``dataset`` into ``out_dir``."""
     out_dir = Path(out_dir)
     if len(dataset) == 0:
@@ -143,7 +143,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, required=True, help='folder for the PNGs')
     parser.add_argument('--count-3d', type=int, default=4,
                         help='trajectories in the 3D view (default %(default)s)')
-    parser.add_argument('--count-image', type=int, default=200,
+    parser.add_argument('--count-image', type=int, default=100,
                         help='tracks in the image view (default %(default)s)')
 
 

@@ -241,7 +241,7 @@ def test_dataclass_parameters_round_trip_and_type_checks():
                                tracker=PredictorNodeConfig().tracker) == PredictorNodeConfig()
     with pytest.raises(ConfigError, match=r'tracker\.max_gap_s.*wrong type.*float'):
         check_parameter_value(by_name['tracker.max_gap_s'], 'soon')
-    with pytest.raises(ConfigError, match='depth.*int'):
+    with pytest.raises(ConfigError, match=r'depth.*int'):
         check_parameter_value(by_name['depth'], True)
     with pytest.raises(ConfigError, match='max_gap_s'):
         config_from_values(PredictorNodeConfig, specs, {'tracker.max_gap_s': -1.0})

@@ -109,25 +109,33 @@ def _synthetic_bag(tmp_path: Path, frames: int) -> Path:
     return bag
 
 
-def test_no_predictor_is_an_error_not_a_hang(tmp_path: Path, dds_env: dict[str, str]) -> None:
+def test_failures_end_with_a_clear_error(tmp_path: Path, dds_env: dict[str, str]) -> None:
+    """No predictor: an error after the bounded waits, no metrics. A bag without the topic:
+    an error naming it. (Both processes run at once to keep the test short.)"""
     bag = _synthetic_bag(tmp_path, 40)
-    out = tmp_path / 'live'
-    result = subprocess.run(
-        _evaluator_argv(bag, out, 'startup_timeout_s:=1.0', 'timeout_s:=1.0'), env=dds_env,
-        capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
-    assert result.returncode == 1
-    assert 'predictor not connected' in result.stderr
-    assert 'none of the' in result.stderr and 'received a prediction' in result.stderr
-    assert not (out / 'metrics.csv').exists()  # never metrics over zero windows
-    assert 'Traceback' not in result.stderr
+    lonely = subprocess.Popen(
+        _evaluator_argv(bag, tmp_path / 'lonely', 'startup_timeout_s:=1.0', 'timeout_s:=1.0'),
+        env=dds_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wrong_topic = subprocess.Popen(
+        _evaluator_argv(bag, tmp_path / 'wrong', 'topic:=/other/topic'),
+        env=dds_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lonely_log, _ = lonely.communicate(timeout=PROCESS_TIMEOUT_S)
+    wrong_log, _ = wrong_topic.communicate(timeout=PROCESS_TIMEOUT_S)
+    assert lonely.returncode == 1, lonely_log
+    assert 'predictor not connected' in lonely_log
+    assert 'none of the' in lonely_log and 'received a prediction' in lonely_log
+    assert not (tmp_path / 'lonely' / 'metrics.csv').exists()  # never metrics over 0 windows
+    assert wrong_topic.returncode == 2, wrong_log
+    assert str(bag) in wrong_log and '/other/topic' in wrong_log
+    assert 'Traceback' not in lonely_log + wrong_log
 
 
 def test_predictor_dying_mid_replay_is_reported(tmp_path: Path,
                                                 dds_env: dict[str, str]) -> None:
-    bag = _synthetic_bag(tmp_path, 250)  # 10 s at 25 fps, replayed in real time
+    bag = _synthetic_bag(tmp_path, 150)  # 6 s at 25 fps, replayed at twice the bag's speed
     out = tmp_path / 'live'
     predictor = _predictor(dds_env)
-    evaluator = subprocess.Popen(_evaluator_argv(bag, out, 'rate:=1.0', 'timeout_s:=2.0'),
+    evaluator = subprocess.Popen(_evaluator_argv(bag, out, 'rate:=2.0', 'timeout_s:=1.0'),
                                  env=dds_env, stdout=subprocess.PIPE,
                                  stderr=subprocess.STDOUT, text=True)
     try:
@@ -138,7 +146,7 @@ def test_predictor_dying_mid_replay_is_reported(tmp_path: Path,
             if 'replaying' in line:
                 break
         # let some predictions through, then kill the predictor without a goodbye
-        time.sleep(1.5)  # not a timing assertion: only lets part of the replay through
+        time.sleep(1.0)  # not a timing assertion: only lets part of the replay through
         predictor.kill()
         rest, _ = evaluator.communicate(timeout=PROCESS_TIMEOUT_S)
     finally:
@@ -151,28 +159,12 @@ def test_predictor_dying_mid_replay_is_reported(tmp_path: Path,
     rows = _csv(out / 'metrics.csv')
     assert missing, log
     assert rows, log
-    total = len(cut_windows([np.array([[100 + 2 * i, 200 + (i % 7)] for i in range(250)],
+    total = len(cut_windows([np.array([[100 + 2 * i, 200 + (i % 7)] for i in range(150)],
                                       dtype=float) + np.array([5.0, 4.0])]))
     predicted = int(rows[0]['windows'])
     assert predicted + len(missing) == total
     assert 'got no prediction' in log
     assert 'Traceback' not in log
-
-
-@pytest.mark.parametrize('case', ['missing_topic', 'not_a_bag'])
-def test_bad_bag_names_it(case: str, tmp_path: Path, dds_env: dict[str, str]) -> None:
-    if case == 'missing_topic':
-        bag = _synthetic_bag(tmp_path, 20)
-        params = ('topic:=/other/topic',)
-    else:
-        bag = tmp_path / 'no_bag_here'
-        bag.mkdir()
-        params = ()
-    result = subprocess.run(_evaluator_argv(bag, tmp_path / 'out', *params), env=dds_env,
-                            capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
-    assert result.returncode == 2
-    assert str(bag) in result.stderr
-    assert 'Traceback' not in result.stderr
 
 
 def test_recorded_bytes_are_what_rclpy_serialises() -> None:

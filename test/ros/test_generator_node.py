@@ -111,8 +111,8 @@ def test_generator_node_publishes_every_stream_of_two_targets(ros_context, wait_
     playbacks = [t['playback'] for t in node._targets]
     for t, ns in enumerate(namespaces):
         observations = listener.messages(f'{ns}/observation')
-        assert wait_for(lambda ns=ns, n=len(observations): len(
-            listener.messages(f'{ns}/camera_info')) == n)
+        count = len(observations)
+        assert wait_for(lambda ns=ns, n=count: len(listener.messages(f'{ns}/camera_info')) == n)
         obs = [msg_to_observation(m, ns) for m in observations]
         assert all(m.header.frame_id == f'camera_optical_{t}' for m in observations)
         assert np.isnan(obs[-1].uv_px).all() and np.isfinite(obs[0].uv_px).all()
@@ -149,3 +149,29 @@ def test_generator_rejects_ill_typed_and_invalid_scene_parameters(ros_context):
     with pytest.raises(ConfigError, match='speedup'):
         GeneratorNode(context=ros_context.context,
                       parameter_overrides=[Parameter('speedup', value=0.0)])
+
+
+def test_config_file_holds_known_parameters_with_default_values(project_root):
+    import yaml
+
+    from uav_synth.generator import SynthConfig
+    from uav_synth.ros.conversions import parameter_specs
+    from uav_synth.ros.generator_node import GeneratorNodeConfig
+
+    def flatten(mapping, prefix=''):
+        out = {}
+        for key, value in mapping.items():
+            if isinstance(value, dict):
+                out.update(flatten(value, f'{prefix}{key}.'))
+            else:
+                out[f'{prefix}{key}'] = value
+        return out
+
+    data = yaml.safe_load((project_root / 'config' / 'generator.yaml').read_text())
+    values = flatten(data['generator']['ros__parameters'])
+    defaults = {s.name: s.default for cls in (GeneratorNodeConfig, SynthConfig)
+                for s in parameter_specs(cls)}
+    assert {n for n in defaults if '.' not in n and n != 'flight'} <= set(values)
+    for name, value in values.items():
+        assert name in defaults, f'unknown parameter {name} in generator.yaml'
+        assert value == defaults[name], name

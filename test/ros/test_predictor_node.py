@@ -217,6 +217,7 @@ def test_cross_process_node_answers_and_stays_on_loopback(ros_context, wait_for,
                                                           non_loopback_tx_packets):
     tx_before = non_loopback_tx_packets()
     command = [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
+               '--params-file', str(project_root / 'config' / 'predictor.yaml'),
                '-p', 'use_model:=false', '-p', "observation_topics:=['/ext/observation']"]
     process = subprocess.Popen(command, env=dds_env, cwd=project_root,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -237,3 +238,26 @@ def test_cross_process_node_answers_and_stays_on_loopback(ros_context, wait_for,
     assert process.returncode == 0, output
     assert 'Kalman filter predicts every track' in output or 'kalman_cv only' in output
     assert non_loopback_tx_packets() == tx_before, 'DDS traffic left the loopback interface'
+
+
+def _flatten(mapping, prefix=''):
+    out = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
+
+
+def test_config_file_lists_every_parameter_with_its_default(project_root):
+    import yaml
+
+    from uav_predict.ros.predictor_node import PredictorNodeConfig
+    from uav_synth.ros.conversions import config_from_values, parameter_specs
+
+    data = yaml.safe_load((project_root / 'config' / 'predictor.yaml').read_text())
+    values = _flatten(data['predictor']['ros__parameters'])
+    specs = parameter_specs(PredictorNodeConfig)
+    assert set(values) == {s.name for s in specs}
+    assert config_from_values(PredictorNodeConfig, specs, values) == PredictorNodeConfig()

@@ -189,3 +189,12 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(['convert-anti-uav', str(tmp_path / 'missing.txt'), '--out',
                      str(tmp_path / 'x')]) == 2
     assert 'missing.txt' in capsys.readouterr().err
+
+
+def test_several_sources_keep_their_order(tmp_path: Path) -> None:
+    a = _write_txt(tmp_path / 'a.txt', _boxes(6))
+    b = _write_txt(tmp_path / 'b.txt', _boxes(4))
+    bag = tmp_path / 'bag'
+    convert([b, a], bag, ConvertConfig())
+    names = [m.data for _, m in _messages(bag)[SEQUENCE_TOPIC]]  # type: ignore[attr-defined]
+    assert names == ['b', 'a']

@@ -157,3 +157,17 @@ def test_garbage_message_is_a_bag_error(tmp_path: Path) -> None:
                [(OBSERVATION_TOPIC, 0, b'\x00\x01\x00\x00\x01')])
     with pytest.raises(BagError, match=r'garbage.*not a valid'):
         read_observation_bag(bag)
+
+
+@pytest.mark.data
+def test_committed_sample_bags_match_the_annotations(project_root: Path,
+                                                     shared_data: Path) -> None:
+    bags = sorted(p for p in (project_root / 'bags').iterdir() if p.is_dir())
+    assert len(bags) >= 2
+    assert sum(f.stat().st_size for b in bags for f in b.iterdir()) < 600_000
+    by_name = {s.name: s for s in read_annotations(shared_data)}
+    for bag in bags:
+        for seq in replayed_sequences(read_observation_bag(bag)):
+            np.testing.assert_array_equal(seq.centers_px, by_name[seq.name].centers_px,
+                                          err_msg=f'{bag}: {seq.name}')
+            assert seq.image_size_px == by_name[seq.name].image_size_px

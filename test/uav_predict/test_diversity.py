@@ -156,3 +156,14 @@ def test_corrupt_dataset_is_a_clear_error(tmp_path: Path,
     code = main(['diversity', '--data', str(synth), '--out', str(tmp_path / 'o')])
     assert code == 2
     assert 'trajectories.npz' in capsys.readouterr().err
+
+
+def test_unwritable_output_is_a_clear_error(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    synth = synthetic_dataset(tmp_path / 'synth', count=3)
+    blocker = tmp_path / 'file'
+    blocker.write_text('not a folder', encoding='utf-8')
+    code = main(['diversity', '--data', str(synth), '--out', str(blocker / 'out'),
+                 '--prototypes', '2'])
+    assert code == 2
+    assert 'file' in capsys.readouterr().err

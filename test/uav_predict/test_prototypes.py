@@ -67,7 +67,8 @@ def test_five_motion_kinds_land_on_matching_distinct_prototypes() -> None:
         assert share >= 0.95, f'{name}: only {share:.0%} on prototype {winner} ({counts})'
         assert labels[winner] == name, f'{name} landed on a prototype labelled {labels[winner]}'
         modal.append(winner)
-    assert len(set(modal)) == len(KINDS), f'kinds share prototypes: {dict(zip(KINDS, modal, strict=True))}'
+    pairs = dict(zip(KINDS, modal, strict=True))
+    assert len(set(modal)) == len(KINDS), f'kinds share prototypes: {pairs}'
 
 
 def test_fit_is_reproducible_from_the_generator_seed() -> None:

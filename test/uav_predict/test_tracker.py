@@ -76,9 +76,10 @@ def test_all_ready_tracks_go_into_one_model_call_with_unchanged_results():
     keys = [f'/uav{i}/observation' for i in range(5)]
     speeds = [1.0, -2.0, 3.5, 0.0, 7.0]
     for f in range(7):
-        tracker.step([line(k, range(f, f + 1), speed=s)[0] for k, s in zip(keys, speeds)])
+        tracker.step([line(k, range(f, f + 1), speed=s)[0]
+                      for k, s in zip(keys, speeds, strict=True)])
     # a sixth, young track joins the same step: it must go to the fallback
-    step = [line(k, range(7, 8), speed=s)[0] for k, s in zip(keys, speeds)]
+    step = [line(k, range(7, 8), speed=s)[0] for k, s in zip(keys, speeds, strict=True)]
     step.append(obs('/young', 7, 10.0, 10.0))
     calls_before = tracker.stats.calls['rnn_mdn']
     results = tracker.step(step)
@@ -86,7 +87,7 @@ def test_all_ready_tracks_go_into_one_model_call_with_unchanged_results():
     assert tracker.stats.model_batch_sizes[5] == 1
     assert [r.source for r in results] == ['rnn_mdn'] * 5 + ['kalman_cv']
     # batching must not change any track's prediction
-    for r, k, s in zip(results, keys, speeds):
+    for r, k, s in zip(results[:5], keys, speeds, strict=True):
         window = np.array([o.uv_px for o in line(k, range(8), speed=s)])
         alone = model.predict(window[None])
         np.testing.assert_allclose(r.prediction.mean_px, alone.mean_px, rtol=1e-5, atol=1e-4)

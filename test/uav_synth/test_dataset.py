@@ -118,7 +118,7 @@ def test_missing_folder_or_manifest(tmp_path, dataset_dir):
     with pytest.raises(DatasetFormatError, match='not a dataset folder'):
         load_dataset(tmp_path / 'nope')
     (dataset_dir / MANIFEST_NAME).unlink()
-    with pytest.raises(DatasetFormatError, match='manifest.json'):
+    with pytest.raises(DatasetFormatError, match=r'manifest\.json'):
         load_dataset(dataset_dir)
 
 

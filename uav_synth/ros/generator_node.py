@@ -300,10 +300,11 @@ class GeneratorNode(Node):
         if frame is None:
             if target['timer'] is not None:
                 target['timer'].cancel()
-            if all(tg['playback'].done or tg['timer'].is_canceled() for tg in self._targets):
-                if not self.finished.done():
-                    self.get_logger().info('all trajectories published')
-                    self.finished.set_result(True)
+            finished = all(tg['playback'].done or tg['timer'].is_canceled()
+                           for tg in self._targets)
+            if finished and not self.finished.done():
+                self.get_logger().info('all trajectories published')
+                self.finished.set_result(True)
             return
         record = frame.record
         camera_frame = target['camera_frame']

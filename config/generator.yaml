@@ -1,0 +1,25 @@
+# Parameters of the generator node (uav_synth.ros.generator_node, `ros2 run uav_synth
+# generator --ros-args --params-file config/generator.yaml`). Node values equal the built-in
+# defaults (GeneratorNodeConfig). Every field of uav_synth.generator.SynthConfig is also a
+# parameter with the same nesting as config/synth_default.yaml (camera.*, trajectory.*,
+# checks.*, flight); only a few are repeated here, with their default values.
+generator:
+  ros__parameters:
+    seed: 0
+    # Trajectories per target; 0 = forever (the node exits after `count`).
+    count: 0
+    # Targets at once: 1 -> /uav/..., n > 1 -> /uav0/... /uav<n-1>/... (own camera each).
+    targets: 1
+    # Publish at speedup x the trajectory's frame rate (stamps stay on the camera timeline).
+    speedup: 1.0
+    namespace: /uav
+    world_frame: world
+    camera_frame: camera_optical
+    max_rejections: 1000
+    camera:
+      sensor: paper
+      near_m: 10.0
+      far_m: 30.0
+    trajectory:
+      fps: [10.0, 20.0]
+      speed_mps: [1.0, 8.0]

@@ -1,0 +1,33 @@
+# Parameters of the predictor node (uav_predict.ros.predictor_node, `ros2 run uav_predict
+# predictor --ros-args --params-file config/predictor.yaml`). Every value equals the built-in
+# default (PredictorNodeConfig / TrackerConfig); topics and message layout: docs/ROS_INTERFACE.md.
+# Read-only after start: observation_topics, reliability, depth, model_dir, use_model, horizon,
+# torch_threads, batch_window_s. The others can be changed at run time (validated).
+predictor:
+  ros__parameters:
+    # One target per topic; predictions go to <topic>/prediction{,/markers,/path}.
+    observation_topics: ['/uav/observation']
+    # Input QoS: reliable (bag-replay evaluation needs every message) or best_effort.
+    reliability: reliable
+    depth: 50
+    # Model folder or checkpoint; '' = the shipped uav_predict/models/default (if any).
+    # Missing or broken model: the Kalman filter predicts every track (logged).
+    model_dir: ''
+    use_model: true
+    # Steps predicted when no model is loaded (a model fixes its own horizon).
+    horizon: 12
+    torch_threads: 1
+    # 0: predict as soon as the executor has taken every ready observation (no added
+    # latency); > 0: also wait this long to batch jittered inputs into one model call.
+    batch_window_s: 0.0
+    publish_markers: true
+    publish_path: true
+    # RViz: the image plane is drawn in the camera optical frame at this scale.
+    m_per_px: 0.001
+    ellipse_segments: 24
+    marker_lifetime_s: 0.5
+    tracker:
+      # A stamp later than the previous one by more than this starts a new track, seconds.
+      max_gap_s: 0.25
+      # Points kept per track (raised to what the model needs).
+      history: 8
