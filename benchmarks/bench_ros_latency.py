@@ -33,7 +33,8 @@ from pathlib import Path
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from uav_predict.ros.dds_env import apply_loopback_dds_env  # noqa: E402 - before rclpy
+# The loopback DDS environment must be in place before rclpy loads the middleware.
+from uav_predict.ros.dds_env import apply_loopback_dds_env
 
 ENV = apply_loopback_dds_env()
 
@@ -111,7 +112,7 @@ class Driver:
             self.sent.clear()
 
 
-def run(driver: Driver, executor, rate_hz: float, duration_s: float,
+def run(driver: Driver, rate_hz: float, duration_s: float,
         warmup_s: float = 0.5) -> dict[str, float]:
     """Publish at ``rate_hz`` frames/s for ``duration_s`` after a warm-up; latency figures."""
     period = 1.0 / rate_hz
@@ -147,7 +148,7 @@ def run(driver: Driver, executor, rate_hz: float, duration_s: float,
 
 
 def start_process(argv: list[str]) -> subprocess.Popen:
-    log = tempfile.TemporaryFile(mode='w+')
+    log = tempfile.TemporaryFile(mode='w+')  # noqa: SIM115 - lives as long as the process
     process = subprocess.Popen(argv, env=ENV, stdout=log, stderr=subprocess.STDOUT, text=True)
     process.log = log  # type: ignore[attr-defined]
     return process
@@ -182,14 +183,14 @@ def predictor_argv(topics: list[str], model_dir: Path, all_outputs: bool) -> lis
             '-p', f'publish_path:={flag}']
 
 
-def bench_predictor(node, executor, tracks: int, rate_hz: float, duration_s: float,
+def bench_predictor(node, tracks: int, rate_hz: float, duration_s: float,
                     model_dir: Path, all_outputs: bool) -> dict[str, float]:
     topics = [f'/bench/uav{i}/observation' for i in range(tracks)]
     process = start_process(predictor_argv(topics, model_dir, all_outputs))
     driver = Driver(node, topics, [f'{t}/prediction' for t in topics], PointCloud2)
     try:
         wait_connected(driver, process)
-        return run(driver, executor, rate_hz, duration_s)
+        return run(driver, rate_hz, duration_s)
     finally:
         stop_process(process)
         for entity in driver.pubs:
@@ -246,21 +247,22 @@ def main() -> int:
         try:
             wait_connected(driver, echo)
             results.append(('DDS round trip (echo), 1 topic @ 30 Hz',
-                            run(driver, executor, FRAME_RATE_HZ, args.duration)))
+                            run(driver, FRAME_RATE_HZ, args.duration)))
         finally:
             stop_process(echo)
         for tracks, all_outputs in tqdm(plan, desc='latency', unit='config'):
             label = (f'{tracks:3d} tracks @ 30 Hz, '
                      + ('cloud + markers + path' if all_outputs else 'cloud only'))
-            results.append((label, bench_predictor(node, executor, tracks, FRAME_RATE_HZ,
+            results.append((label, bench_predictor(node, tracks, FRAME_RATE_HZ,
                                                    args.duration, model_dir, all_outputs)))
         # Sustained rate: 10 tracks, cloud only, frame rate doubling until it breaks.
         best = None
         tracks = 10
         for rate in tqdm((30, 60, 120, 240, 480), desc='rate ramp', unit='step'):
-            result = bench_predictor(node, executor, tracks, rate, min(args.duration, 2.0),
+            result = bench_predictor(node, tracks, rate, min(args.duration, 2.0),
                                      model_dir, False)
-            results.append((f'{tracks:3d} tracks @ {rate} Hz = {tracks * rate} obs/s, cloud', result))
+            label = f'{tracks:3d} tracks @ {rate} Hz = {tracks * rate} obs/s, cloud'
+            results.append((label, result))
             sustained = (result['received'] == result['sent'] and result['drift_ms'] < 5.0
                          and result['p99_ms'] < 100.0)
             if not sustained:

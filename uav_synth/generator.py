@@ -256,7 +256,7 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
         return Rejection(index, seed, 'too_long', f'{frames} frames')
     t_flight = t0 + np.arange(frames) / scene.fps  # [T] s since the flight started
     points = trajectory.position.evaluate(t_flight)  # [T, 3] m world
-    yaw = trajectory.yaw.evaluate(t_flight)[:, 0]  # [T] rad
+    yaw: np.ndarray | None = None  # planned yaw is evaluated once the checks pass
     planned = None
     if config.flight != 'plan':
         planned = points
@@ -276,7 +276,7 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
                                           scene.camera_position_world, rotations)
     timer.lap('projection')
 
-    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(yaw))):
+    if not np.isfinite(points).all() or (yaw is not None and not np.isfinite(yaw).all()):
         timer.lap('checks')
         return Rejection(index, seed, 'non_finite', 'trajectory evaluated to NaN or inf')
     if not visible.all():
@@ -293,7 +293,8 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
             timer.lap('checks')
             return Rejection(index, seed, reason, f'longest visible run {stop - start} frames')
         keep = slice(start, stop)
-        uv, points, yaw = uv[keep], points[keep], yaw[keep]
+        uv, points, t_flight = uv[keep], points[keep], t_flight[keep]
+        yaw = yaw[keep] if yaw is not None else None
         rotations = rotations[keep] if rotations.ndim == 3 else rotations
         planned = planned[keep] if planned is not None else None
         t0 += start / scene.fps
@@ -305,6 +306,8 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
     if step > checks.max_step_px:
         timer.lap('checks')
         return Rejection(index, seed, 'pixel_step', f'{step:.1f} px in one frame')
+    if yaw is None:
+        yaw = trajectory.yaw.evaluate(t_flight)[:, 0]  # [T] rad
     timer.lap('checks')
 
     record = TrajectoryRecord(

@@ -16,12 +16,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 24480000000
     message_count: 521
-    path: anti_uav410_val_three.mcap
+    path: anti_uav410_val_sample.mcap
     starting_time:
       nanoseconds_since_epoch: 1600000000000000000
   message_count: 521
   relative_file_paths:
-  - anti_uav410_val_three.mcap
+  - anti_uav410_val_sample.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1600000000000000000
