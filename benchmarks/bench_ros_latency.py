@@ -36,12 +36,15 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 # The loopback DDS environment must be in place before rclpy loads the middleware.
 from uav_predict.ros.dds_env import apply_loopback_dds_env
 
-ENV = apply_loopback_dds_env()
+# The echo child runs this file too: it must join its parent's domain, not draw a new one.
+_PARENT_DOMAIN = os.environ.get('UAV_TRAJ_BENCH_DOMAIN')
+ENV = apply_loopback_dds_env(int(_PARENT_DOMAIN) if _PARENT_DOMAIN else None)
+ENV['UAV_TRAJ_BENCH_DOMAIN'] = ENV['ROS_DOMAIN_ID']
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import PointStamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -113,7 +116,7 @@ class Driver:
 
 
 def run(driver: Driver, rate_hz: float, duration_s: float,
-        warmup_s: float = 0.5) -> dict[str, float]:
+        warmup_s: float = 1.0) -> dict[str, float]:
     """Publish at ``rate_hz`` frames/s for ``duration_s`` after a warm-up; latency figures."""
     period = 1.0 / rate_hz
     deadline = time.perf_counter() + warmup_s
@@ -235,7 +238,9 @@ def main() -> int:
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_driver', context=context)
-    executor = SingleThreadedExecutor(context=context)
+    # The C++ events executor keeps the driver from being the bottleneck it would be with
+    # the Python executor at 3000 messages/s each way.
+    executor = EventsExecutor(context=context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()

@@ -68,6 +68,9 @@ checks:
   # reject: any frame behind the camera or outside the image rejects the candidate;
   # longest_run: keep the longest run of consecutive visible frames instead.
   outside: reject
+  # Reject flights whose kept part goes below this height, m (null = no ground check, as in
+  # the paper; for low inclinations the lower frustum reaches under the ground at far depth).
+  min_altitude_m: null
 
 # plan: the planned minimum-snap trajectory is the flight (paper); pd: fly it with the
 # PD-controlled quadrotor of uav_synth.flight (records then hold planned_points_world).

@@ -32,4 +32,5 @@ train:
   lr_decay: 0.95         # per epoch (paper)
   patience: 10           # early stopping on validation NLL
   gradient_clip: 1.0     # max global gradient norm
+  adam_betas: [0.8, 0.999]   # beta1 0.8: 0.9 overshot the shrinking variances at lr 0.01
   num_threads: 2

@@ -12,8 +12,12 @@ code is the launcher's.
 
 Usage::
 
-    uav-launch evaluate_bag bag:=bags/anti_uav_ir_sample evaluator.output_dir:=out/live
+    uav-launch evaluate --bag bags/anti_uav410_val_sample --out out/live [--model DIR]
+    uav-launch evaluate_bag bag:=bags/anti_uav410_val_sample evaluator.output_dir:=out/live
     uav-launch synthetic --loopback
+
+Packages missing from the ament index (a ``pip install -e`` checkout installs no data_files)
+run as ``python -m <module>`` with this interpreter and the source tree's ``config/``.
 
 ``name:=value`` sets parameter ``name`` on every node of the graph (nodes ignore parameters
 they do not declare); ``node.name:=value`` on one node only.
@@ -48,6 +52,7 @@ class NodeSpec:
         executable: File in ``lib/<package>/``.
         name: Node name (also the top-level key of its parameter YAML).
         config: Parameter file in ``share/<package>/config/``.
+        module: The Python module the executable runs (``python -m`` fallback).
         ends_graph: When this node exits, stop the whole graph.
     """
 
@@ -55,19 +60,26 @@ class NodeSpec:
     executable: str
     name: str
     config: str
+    module: str
     ends_graph: bool = False
 
 
 GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     'synthetic': (
-        NodeSpec('uav_synth', 'generator', 'generator', 'generator.yaml'),
-        NodeSpec('uav_predict', 'predictor', 'predictor', 'predictor.yaml'),
+        NodeSpec('uav_synth', 'generator', 'generator', 'generator.yaml',
+                 'uav_synth.ros.generator_node'),
+        NodeSpec('uav_predict', 'predictor', 'predictor', 'predictor.yaml',
+                 'uav_predict.ros.predictor_node'),
     ),
     'evaluate_bag': (
-        NodeSpec('uav_predict', 'predictor', 'predictor', 'predictor.yaml'),
-        NodeSpec('uav_predict', 'evaluator', 'evaluator', 'evaluator.yaml', ends_graph=True),
+        NodeSpec('uav_predict', 'predictor', 'predictor', 'predictor.yaml',
+                 'uav_predict.ros.predictor_node'),
+        NodeSpec('uav_predict', 'evaluator', 'evaluator', 'evaluator.yaml',
+                 'uav_predict.ros.evaluator_node', ends_graph=True),
     ),
 }
+#: The source tree's parameter files (used when the packages are not in the ament index).
+SOURCE_CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def package_prefix(package: str, env: Mapping[str, str] | None = None) -> Path:
@@ -145,10 +157,25 @@ def parse_overrides(arguments: Sequence[str], graph: Sequence[NodeSpec]
 
 def command(spec: NodeSpec, overrides: Sequence[str], env: Mapping[str, str] | None = None,
             params_file: Path | None = None) -> list[str]:
-    """The argv that starts one node."""
-    argv = [str(executable_path(spec.package, spec.executable, env)), '--ros-args',
-            '-r', f'__node:={spec.name}',
-            '--params-file', str(params_file or config_path(spec.package, spec.config, env))]
+    """The argv that starts one node.
+
+    Installed packages (colcon, ``pip install --prefix``) run as ``ros2 run`` would. A package
+    missing from the ament index (``pip install -e`` installs no data_files) runs its module
+    with this interpreter and the source tree's ``config/``, so a checkout works too.
+    """
+    try:
+        start = [str(executable_path(spec.package, spec.executable, env))]
+        default_params = config_path(spec.package, spec.config, env)
+    except LaunchError as exc:
+        source_params = SOURCE_CONFIG / spec.config
+        if not source_params.is_file():
+            raise
+        LOG.info('%s/%s: not installed (%s); running %s -m %s', spec.package,
+                 spec.executable, exc, sys.executable, spec.module)
+        start = [sys.executable, '-m', spec.module]
+        default_params = source_params
+    argv = [*start, '--ros-args', '-r', f'__node:={spec.name}',
+            '--params-file', str(params_file or default_params)]
     for override in overrides:
         argv += ['-p', override]
     return argv
@@ -256,9 +283,50 @@ def launch(graph_name: str, arguments: Sequence[str] = (), *,
     return 0 if all(code == 0 for code in codes.values()) else 1
 
 
+def evaluate_main(argv: Sequence[str]) -> int:
+    """``uav-launch evaluate --bag BAG --out DIR [--model DIR]``: the evaluate_bag graph.
+
+    DDS stays on this machine unless ``--no-loopback``: a bag evaluation has no reason to
+    discover anything beyond localhost.
+    """
+    parser = argparse.ArgumentParser(
+        prog='uav-launch evaluate',
+        description='replay a bag through the live predictor and score it (metrics.csv/.md)')
+    parser.add_argument('--bag', type=Path, required=True, help='rosbag2 folder or .mcap file')
+    parser.add_argument('--out', type=Path, required=True, help='folder for the metrics')
+    parser.add_argument('--model', default=None,
+                        help="predictor model folder (default: the predictor's own default)")
+    parser.add_argument('--kalman', action='store_true',
+                        help='no model: the Kalman filter predicts every track')
+    parser.add_argument('--name', default='predictor', help='model column of metrics.csv')
+    parser.add_argument('--no-loopback', action='store_true',
+                        help="use the environment's DDS settings as they are")
+    parser.add_argument('arguments', nargs='*', metavar='name:=value',
+                        help='further parameters, as for the graphs')
+    args = parser.parse_args(argv)
+    arguments = [f'evaluator.bag:={args.bag.resolve()}',
+                 f'evaluator.output_dir:={args.out.resolve()}', f'evaluator.model:={args.name}']
+    if args.model:
+        arguments.append(f'predictor.model_dir:={Path(args.model).resolve()}')
+    if args.kalman:
+        arguments.append('predictor.use_model:=false')
+    return _run(['evaluate_bag', *arguments, *args.arguments]
+                + ([] if args.no_loopback else ['--loopback']))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uav-launch`` console script."""
-    parser = argparse.ArgumentParser(prog='uav-launch', description=__doc__.split('\n\n')[0])
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ['evaluate']:
+        logging.basicConfig(level=logging.INFO, format='[uav-launch] %(message)s')
+        return evaluate_main(argv[1:])
+    return _run(argv)
+
+
+def _run(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog='uav-launch', description=__doc__.split('\n\n')[0],
+        epilog='uav-launch evaluate --help: the evaluate_bag graph with plain options')
     parser.add_argument('graph', choices=sorted(GRAPHS), help='which node graph to run')
     parser.add_argument('arguments', nargs='*', metavar='name:=value',
                         help='parameter for every node, or node.name:=value for one')

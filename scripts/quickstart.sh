@@ -26,6 +26,6 @@ else
 fi
 
 echo "== 4/4 replay a sample bag through the live predictor and score it"
-"$bin/uav-launch" evaluate --bag bags/anti_uav410_val_sample.mcap --out "$out/live_eval" \
+"$bin/uav-launch" evaluate --bag bags/anti_uav410_val_sample --out "$out/live_eval" \
   "${model_args[@]}"
 cat "$out/live_eval/metrics.md"

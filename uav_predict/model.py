@@ -27,10 +27,15 @@ constant-velocity extrapolation of the window (a fixed linear map of the observe
 see :func:`cv_extrapolation_matrix`), so an untrained or unsure network defaults to the
 filter; /work/shared/SIM2REAL.md found this safe only together with the median-step scale.
 
-Covariance parametrisation: a lower-triangular Cholesky factor per component with diagonal
-``softplus(raw) + min_sigma`` and a free off-diagonal. ``min_sigma`` (default 0.01, in units
-of the window scale, i.e. 1% of a median step and at least 0.005 px) keeps the density finite on
-noise-free synthetic data; it is documented here because a hidden floor distorts the NLL.
+Covariance parametrisation: a lower-triangular Cholesky factor per component,
+``L = [[d_u, 0], [c * d_v, d_v]]`` with diagonal ``d = softplus(raw) + min_sigma`` and a free
+shape parameter ``c`` (correlation ``c / sqrt(1 + c^2)``). Making the off-diagonal relative to
+``d_v`` keeps the ellipse's shape independent of its size: with an absolute off-diagonal, a
+shrinking diagonal turned small steps of the off-diagonal into near-singular covariances and
+training at the paper's learning rate diverged (measured on small constant-velocity sets).
+``min_sigma`` (default 0.01, in units of the window scale, i.e. 1% of a median step and at
+least 0.005 px) keeps the density finite on noise-free synthetic data; it is documented here
+because a hidden floor distorts the NLL.
 
 Output: a ``torch.distributions`` object with batch shape ``[B, N]`` and event shape ``[2]``:
 ``MultivariateNormal(loc, scale_tril)`` for ``K = 1``, ``MixtureSameFamily`` over it for
@@ -199,7 +204,7 @@ class MdnLstm(nn.Module):
     maps back to pixels.
     """
 
-    PARAMETERS_PER_COMPONENT = 6  # mean (2), Cholesky diagonal (2), off-diagonal (1), logit (1)
+    PARAMETERS_PER_COMPONENT = 6  # mean (2), Cholesky diagonal (2), shape c (1), logit (1)
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -246,7 +251,8 @@ class MdnLstm(nn.Module):
             loc = loc + baseline[:, :, None, :]
         diagonal = functional.softplus(raw[..., 2:4]) + self.config.min_sigma  # [B, N, K, 2]
         scale_tril = torch.diag_embed(diagonal)  # [B, N, K, 2, 2]
-        scale_tril = scale_tril + functional.pad(raw[..., 4:5, None], (0, 1, 1, 0))
+        off_diagonal = raw[..., 4:5] * diagonal[..., 1:2]  # [B, N, K, 1]
+        scale_tril = scale_tril + functional.pad(off_diagonal[..., None], (0, 1, 1, 0))
         return mixture_distribution(loc, scale_tril, raw[..., 5])
 
     def predict_px(self, observed_px: torch.Tensor

@@ -85,6 +85,9 @@ class TrainConfig:
         lr_decay: Learning-rate factor per epoch (the paper: 0.95).
         patience: Stop after this many epochs without a better validation NLL.
         gradient_clip: Maximum global gradient norm.
+        adam_betas: Adam's ``(beta1, beta2)``. beta1 = 0.8 rather than 0.9: with a learned
+            covariance, heavy momentum overshot the shrinking variances at lr 0.01 and the
+            NLL spiked (measured on small constant-velocity sets); 0.8 was stable there.
         num_threads: ``torch.set_num_threads`` for the run.
     """
 
@@ -97,6 +100,7 @@ class TrainConfig:
     lr_decay: float = 0.95
     patience: int = 10
     gradient_clip: float = 1.0
+    adam_betas: tuple[float, float] = (0.8, 0.999)
     num_threads: int = 2
 
     def __post_init__(self) -> None:
@@ -112,6 +116,9 @@ class TrainConfig:
         require(0.0 < self.lr_decay <= 1.0, 'lr_decay', self.lr_decay, 'in (0, 1]')
         require(math.isfinite(self.gradient_clip) and self.gradient_clip > 0, 'gradient_clip',
                 self.gradient_clip, 'positive')
+        require(isinstance(self.adam_betas, tuple) and len(self.adam_betas) == 2
+                and all(0.0 <= b < 1.0 for b in self.adam_betas), 'adam_betas',
+                self.adam_betas, 'a pair of numbers in [0, 1)')
 
 
 @dataclass(frozen=True)
@@ -209,24 +216,26 @@ def split_tracks(count: int, validation_fraction: float,
 
 
 @dataclass
-class _Encoded:
-    """Windows ready for the network (float32 tensors)."""
+class EncodedWindows:
+    """Windows ready for the network (float32 tensors, scaled frame of each window)."""
 
     features: torch.Tensor  # [W, T, 4] scaled frame
     targets: torch.Tensor  # [W, N, 2] scaled frame
     scale_px: torch.Tensor  # [W] px
 
 
-def _encode(observed_px: np.ndarray, future_px: np.ndarray, floor_px: float) -> _Encoded:
+def encode_windows(observed_px: np.ndarray, future_px: np.ndarray,
+                   floor_px: float) -> EncodedWindows:
+    """Pixel windows (``[W, T, 2]``, ``[W, N, 2]``) as network inputs and scaled targets."""
     # Relative to the last observation before the float32 cast (sub-pixel precision).
     origin = observed_px[:, -1:, :]
     observed = torch.from_numpy((observed_px - origin).astype(np.float32))
     future = torch.from_numpy((future_px - origin).astype(np.float32))
     features, last, scale = encode_inputs(observed, floor_px)
-    return _Encoded(features, scaled_targets(future, last, scale), scale)
+    return EncodedWindows(features, scaled_targets(future, last, scale), scale)
 
 
-def _evaluate(model: MdnLstm, data: _Encoded, batch_size: int = 8192) -> tuple[float, float]:
+def _evaluate(model: MdnLstm, data: EncodedWindows, batch_size: int = 8192) -> tuple[float, float]:
     """Mean NLL per point (scaled frame) and mean FDE at the last step (pixels)."""
     model.eval()
     total_nll, total_fde = 0.0, 0.0
@@ -344,8 +353,21 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
     if checkpoint is not None:
         _check_resume_config(checkpoint.get('run_config', {}), config, last_path)
 
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(config.train.num_threads)
+    try:
+        return _train(tracks, config, out_dir, checkpoint, data_path=data_path,
+                      command_line=command_line, progress=progress)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: Path,
+           checkpoint: dict[str, Any] | None, *, data_path: str | None,
+           command_line: str | None, progress: bool) -> TrainResult:
+    """The body of :func:`train` (``checkpoint``: the checked ``last.pt`` when resuming)."""
     mc, tc = config.model, config.train
-    torch.set_num_threads(tc.num_threads)
+    last_path = out_dir / LAST_FILE
     split_rng, val_rng, train_rng = (np.random.default_rng(s)
                                      for s in np.random.SeedSequence(tc.seed).spawn(3))
 
@@ -358,20 +380,20 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
     LOG.info('%d tracks (%d usable): %d training windows, %d validation windows',
              len(tracks), owners.size, len(train_windows), len(val_windows))
 
-    val = _encode(*augment_windows(val_windows.observed_px, val_windows.future_px, val_rng,
+    val = encode_windows(*augment_windows(val_windows.observed_px, val_windows.future_px, val_rng,
                                    config.augment), mc.scale_floor_px)
     baselines = _baseline_fde(val, mc)
 
     torch.manual_seed(tc.seed)
     model = MdnLstm(mc)
-    optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate, betas=tc.adam_betas)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tc.lr_decay)
     history: list[dict[str, float]] = []
     best_val, best_epoch, since_best, start_epoch = math.inf, 0, 0, 0
     resumed: list[str] = []
     if checkpoint is not None:
         model = model_from_checkpoint(checkpoint, last_path)
-        optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
+        optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate, betas=tc.adam_betas)
         scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tc.lr_decay)
         try:
             optimizer.load_state_dict(checkpoint['optimizer'])
@@ -452,7 +474,7 @@ def _resumed_document(out_dir: Path, config: RunConfig, resumed: list[str]) -> s
     return yaml.safe_dump(document, sort_keys=False)
 
 
-def _baseline_fde(val: _Encoded, config: ModelConfig) -> dict[str, float]:
+def _baseline_fde(val: EncodedWindows, config: ModelConfig) -> dict[str, float]:
     """Validation FDE at the last step (pixels, same augmented windows) of simple predictors.
 
     A reference for the ``val_fde_px`` column: the network should beat these.
@@ -477,7 +499,7 @@ def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: Wind
     tc = config.train
     observed, future = augment_windows(windows.observed_px, windows.future_px, rng,
                                        config.augment)
-    data = _encode(observed, future, config.model.scale_floor_px)
+    data = encode_windows(observed, future, config.model.scale_floor_px)
     order = torch.from_numpy(rng.permutation(len(windows)))
     model.train()
     total, seen = 0.0, 0

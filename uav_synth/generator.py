@@ -21,6 +21,7 @@ candidate's generator and returns the flown positions and yaw; the record then a
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib
 import logging
 import time
@@ -42,7 +43,7 @@ from uav_synth.scene import CameraConfig, Scene, TrajectoryConfig, sample_scene
 logger = logging.getLogger(__name__)
 
 REJECTION_REASONS = ('solver_failed', 'too_short', 'too_long', 'non_finite', 'behind_camera',
-                     'left_image', 'pixel_step', 'infeasible_flight')
+                     'left_image', 'pixel_step', 'infeasible_flight', 'below_ground')
 OUTSIDE_POLICIES = ('reject', 'longest_run')
 # Candidates per task sent to a worker: large enough to amortise pickling, small enough that
 # the last chunk does not waste much work past the requested count.
@@ -77,14 +78,20 @@ class ChecksConfig:
         max_step_px: Largest allowed image displacement between consecutive frames, px.
         outside: ``reject`` a candidate with any frame behind the camera or outside the image,
             or keep its ``longest_run`` of consecutive visible frames.
+        min_altitude_m: If set, reject flights whose kept part dips below this world z
+            (the lower frustum reaches under the ground for low inclinations; the paper does
+            not say, so the default keeps them).
     """
 
     min_frames: int = 20
     max_frames: int = 2000
     max_step_px: float = 150.0
     outside: str = 'reject'
+    min_altitude_m: float | None = None
 
     def __post_init__(self) -> None:
+        require(self.min_altitude_m is None or bool(np.isfinite(self.min_altitude_m)),
+                'checks.min_altitude_m', self.min_altitude_m, 'null or a finite number')
         require(int(self.min_frames) == self.min_frames and self.min_frames >= 2,
                 'checks.min_frames', self.min_frames, 'an integer >= 2')
         require(int(self.max_frames) == self.max_frames and self.max_frames >= self.min_frames,
@@ -169,14 +176,24 @@ class _Timer:
             self.last = now
 
 
+@functools.cache
+def _fixed_boundaries() -> tuple[Any, Any]:
+    """The (rest, free) boundary conditions, built once: they are immutable and per-candidate
+    construction was a measurable share of a candidate's time."""
+    from uav_synth.optimization import BoundaryCondition
+
+    return BoundaryCondition.rest(), BoundaryCondition.free()
+
+
 def _boundary(velocity_world: np.ndarray | None) -> Any:
     """The optimisation core's boundary condition for a fixed (or free) velocity."""
     from uav_synth.optimization import BoundaryCondition
 
+    rest, free = _fixed_boundaries()
     if velocity_world is None:
-        return BoundaryCondition.free()
-    if not np.any(velocity_world):
-        return BoundaryCondition.rest()
+        return free
+    if not velocity_world.any():
+        return rest
     return BoundaryCondition.moving(velocity_world)
 
 
@@ -302,6 +319,9 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
     if frames > checks.max_frames:
         timer.lap('checks')
         return Rejection(index, seed, 'too_long', f'{frames} frames')
+    if checks.min_altitude_m is not None and points[:, 2].min() < checks.min_altitude_m:
+        timer.lap('checks')
+        return Rejection(index, seed, 'below_ground', f'z down to {points[:, 2].min():.2f} m')
     step = np.max(np.linalg.norm(np.diff(uv, axis=0), axis=1)) if frames > 1 else 0.0
     if step > checks.max_step_px:
         timer.lap('checks')

@@ -231,3 +231,21 @@ def test_launcher_rejects_unknown_package(tmp_path: Path) -> None:
 
     with pytest.raises(LaunchError, match=r'uav_predict.*not found in the ament index'):
         executable_path('uav_predict', 'predictor', {'AMENT_PREFIX_PATH': str(tmp_path)})
+
+
+def test_launcher_evaluate_from_a_checkout(project_root: Path, tmp_path: Path,
+                                           dds_env: dict[str, str]) -> None:
+    """Without the ament index (editable install) the launcher runs the node modules."""
+    env = {k: v for k, v in dds_env.items() if k != 'AMENT_PREFIX_PATH'}
+    bag = _bag(tmp_path, 40)
+    out = tmp_path / 'live'
+    result = subprocess.run(
+        [sys.executable, '-m', 'launch_scripts.launcher', 'evaluate', '--bag', str(bag),
+         '--out', str(out), '--kalman', '--name', 'kalman_cv'],
+        env=env, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S, cwd=tmp_path)
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log
+    assert 'not installed' in log and '-m uav_predict.ros.evaluator_node' in log
+    assert 'loopback DDS' in log
+    rows = (out / 'metrics.csv').read_text(encoding='utf-8').splitlines()
+    assert rows[1].startswith('kalman_cv,all,8,')

@@ -40,7 +40,7 @@ def test_round_trip_gives_the_same_predictions(saved: tuple[Path, MdnLstm]) -> N
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match=r'nowhere\.pt does not exist'):
         load_model(tmp_path / 'nowhere.pt')
-    with pytest.raises(CheckpointError, match='model.pt does not exist'):
+    with pytest.raises(CheckpointError, match=r'model\.pt does not exist'):
         load_predictor(tmp_path)
 
 
@@ -67,14 +67,15 @@ def test_pickled_objects_are_refused(tmp_path: Path) -> None:
         load_model(path)
     plain = tmp_path / 'plain.pkl'
     plain.write_bytes(pickle.dumps({'format': FORMAT}))
-    with pytest.raises(CheckpointError, match='plain.pkl'):
+    with pytest.raises(CheckpointError, match=r'plain\.pkl'):
         load_model(plain)
 
 
 def test_foreign_state_dict(tmp_path: Path) -> None:
     path = tmp_path / 'linear.pt'
     torch.save(torch.nn.Linear(3, 2).state_dict(), path)
-    with pytest.raises(CheckpointError, match=r'not a uav_predict RNN-MDN.*bare state_dict.*weight'):
+    with pytest.raises(CheckpointError,
+                       match=r'not a uav_predict RNN-MDN.*bare state_dict.*weight'):
         load_model(path)
 
 
@@ -85,7 +86,8 @@ def test_weights_that_do_not_match_the_config(saved: tuple[Path, MdnLstm],
     data['model_config'] = to_mapping(ModelConfig(components=2, hidden_size=32))
     mismatched = tmp_path / 'mismatched.pt'
     torch.save(data, mismatched)
-    with pytest.raises(CheckpointError, match=r'mismatched\.pt.*do not match.*wrong shape.*lstm.weight_hh_l0'):
+    with pytest.raises(CheckpointError,
+                       match=r'mismatched\.pt.*do not match.*wrong shape.*lstm\.weight_hh_l0'):
         load_model(mismatched)
 
     other = torch.nn.Linear(3, 2).state_dict()
@@ -93,7 +95,7 @@ def test_weights_that_do_not_match_the_config(saved: tuple[Path, MdnLstm],
     data['state_dict'] = other
     foreign = tmp_path / 'foreign_weights.pt'
     torch.save(data, foreign)
-    with pytest.raises(CheckpointError, match='missing .*unexpected bias, weight'):
+    with pytest.raises(CheckpointError, match=r'missing .*unexpected bias, weight'):
         load_model(foreign)
 
 
@@ -103,7 +105,7 @@ def test_invalid_config_and_version(saved: tuple[Path, MdnLstm], tmp_path: Path)
     data['model_config'] = {**data['model_config'], 'components': 0}
     bad = tmp_path / 'bad_config.pt'
     torch.save(data, bad)
-    with pytest.raises(CheckpointError, match='invalid model config.*components'):
+    with pytest.raises(CheckpointError, match=r'invalid model config.*components'):
         load_model(bad)
     data = torch.load(path, weights_only=True)
     data['version'] = 99

@@ -51,7 +51,7 @@ def test_nll_equals_closed_form_gaussian() -> None:
     raw = np.zeros((3, 1, 6))
     raw[:, 0, 0:2] = [[0.5, -1.0], [2.0, 0.3], [-0.7, 1.1]]  # means (scaled frame)
     raw[:, 0, 2:4] = [[0.1, -0.4], [1.0, 0.2], [-1.5, 0.0]]  # raw Cholesky diagonals
-    raw[:, 0, 4] = [0.3, -0.8, 1.2]  # off-diagonals
+    raw[:, 0, 4] = [0.3, -0.8, 1.2]  # shape parameters (off-diagonal / second diagonal)
     model = constant_head(config, raw)
     features, _, _ = encode_inputs(torch.randn(4, 8, 2).cumsum(1) * 5, 0.5)
     target = torch.randn(4, 3, 2)
@@ -61,7 +61,7 @@ def test_nll_equals_closed_form_gaussian() -> None:
     expected = []
     for n in range(3):
         diagonal = functional.softplus(torch.as_tensor(raw[n, 0, 2:4])).numpy() + 0.01
-        L = np.array([[diagonal[0], 0.0], [raw[n, 0, 4], diagonal[1]]])
+        L = np.array([[diagonal[0], 0.0], [raw[n, 0, 4] * diagonal[1], diagonal[1]]])
         for b in range(4):
             expected.append(gaussian_nll(target[b, n].numpy(), raw[n, 0, 0:2], L @ L.T))
     assert loss == pytest.approx(np.mean(expected), rel=1e-5)

@@ -151,7 +151,7 @@ def test_existing_run_and_changed_config_on_resume(tmp_path: Path) -> None:
     train(tracks, config, tmp_path / 'run', progress=False)
     with pytest.raises(UavPredictError, match='already holds a training run'):
         train(tracks, config, tmp_path / 'run', progress=False)
-    with pytest.raises(ConfigError, match='train.batch_size'):
+    with pytest.raises(ConfigError, match=r'train\.batch_size'):
         train(tracks, with_train(config, batch_size=64, epochs=2), tmp_path / 'run',
               resume=True, progress=False)
 

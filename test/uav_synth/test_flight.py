@@ -300,3 +300,25 @@ def test_flight_interpolation_matches_the_simulation_samples() -> None:
     np.testing.assert_allclose(flight.position_at(between), midpoint, atol=1e-5)
     with pytest.raises(ValueError, match='outside the flight'):
         flight.position_at([flight.t_s[-1] + 0.1])
+
+
+# --- report -------------------------------------------------------------------------------------
+
+def test_flight_report_writes_figure_and_tables(tmp_path) -> None:
+    pytest.importorskip('uav_synth.generator')
+    from uav_synth.cli import main
+
+    out = tmp_path / 'report'
+    assert main(['flight-report', '--count', '2', '--seed', '4', '--out', str(out),
+                 '--rate-hz', '200']) == 0
+    assert (out / 'flight.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    lines = (out / 'tracking_error.csv').read_text().splitlines()
+    assert lines[0].split(',')[:3] == ['speed_bin_mps', 'flights', 'frames']
+    rows = [line.split(',') for line in lines[1:]]
+    assert sum(int(r[1]) for r in rows) == 2
+    for row in rows:
+        if int(row[1]):
+            mean_m, max_m, mean_px, max_px = map(float, row[3:])
+            assert 0 < mean_m <= max_m < 0.2 and 0 < mean_px <= max_px
+    assert '| average speed (m/s) |' in (out / 'tracking_error.md').read_text()
+    assert main(['flight-report', '--count', '2', '--out', str(out)]) == 2  # exists

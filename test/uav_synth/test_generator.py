@@ -198,3 +198,11 @@ def test_invalid_generate_arguments():
         generate(SynthConfig(), 1, 0, workers=0)
     with pytest.raises(ConfigError, match='count'):
         generate(SynthConfig(), -1, 0)
+
+
+def test_optional_ground_check_rejects_flights_below_the_ground():
+    config = _config(checks={'min_altitude_m': 0.5})
+    result = generate(config, 10, 3)
+    for record in result.records:
+        assert record.points_world[:, 2].min() >= 0.5
+    assert result.rejections.get('below_ground', 0) > 0

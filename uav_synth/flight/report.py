@@ -1,0 +1,256 @@
+"""``uav-synth flight-report``: how closely PD-controlled flights follow their planned MSTs.
+
+Draws candidates exactly as the generator does (candidate ``i`` from ``SeedSequence([seed,
+i])``: scene, time allocation, minimum-snap plan), keeps those whose plan is feasible for the
+vehicle and stays in the image, flies them all in one batch, and writes:
+
+- ``flight.png``: the paper's first figure: camera frustum, waypoints, planned MST and executed
+  flight in 3D, with a zoomed-in detail around the largest deviation;
+- ``tracking_error.csv`` / ``tracking_error.md``: mean and max tracking error in metres and in
+  pixels (flown vs planned, projected at the camera frame rate), binned by average speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import itertools
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from uav_synth.errors import UavSynthError
+from uav_synth.files import atomic_directory
+from uav_synth.flight.feasibility import check_flight_feasibility
+from uav_synth.flight.quadrotor import QuadrotorParams
+from uav_synth.flight.simulate import Flight, SimulationConfig, fly_flat_outputs, sample_trajectory
+
+LOGGER = logging.getLogger(__name__)
+SPEED_BINS_MPS = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, np.inf)
+COLUMNS = ('speed_bin_mps', 'flights', 'frames', 'mean_error_m', 'max_error_m', 'mean_error_px',
+           'max_error_px')
+
+
+@dataclass(frozen=True)
+class FlownCandidate:
+    """One flown candidate with what the figure and the table need."""
+
+    index: int
+    scene: Any
+    trajectory: Any
+    flight: Flight
+    frame_times_s: np.ndarray  # [T] s
+    error_m: np.ndarray  # [T] flown vs planned at the frames
+    error_px: np.ndarray  # [T]
+    average_speed_mps: float
+
+
+def _candidates(count: int, seed: int, params: QuadrotorParams, config: SimulationConfig,
+                max_candidates: int) -> tuple[list[tuple[int, Any, Any, Any]], dict[str, int]]:
+    """Feasible, visible plans (index, scene, trajectory, reference) and rejection counts."""
+    from uav_synth.camera import project_world
+    from uav_synth.generator import _plan
+    from uav_synth.scene import CameraConfig, TrajectoryConfig, sample_scene
+
+    kept: list[tuple[int, Any, Any, Any]] = []
+    rejected = {'solver_failed': 0, 'infeasible_flight': 0, 'not_visible': 0}
+    camera, trajectory_config = CameraConfig(), TrajectoryConfig()
+    with tqdm(total=count, desc='planning', unit='traj', leave=False) as bar:
+        for index in range(max_candidates):
+            if len(kept) == count:
+                break
+            rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
+            scene = sample_scene(rng, camera, trajectory_config)
+            try:
+                trajectory, _ = _plan(scene)
+            except (UavSynthError, np.linalg.LinAlgError):
+                rejected['solver_failed'] += 1
+                continue
+            reference = sample_trajectory(trajectory, config)
+            if not check_flight_feasibility(reference, params).feasible:
+                rejected['infeasible_flight'] += 1
+                continue
+            frames = np.arange(int(trajectory.duration_s * scene.fps) + 1) / scene.fps
+            _, _, visible = project_world(scene.intrinsics, trajectory.position.evaluate(frames),
+                                          scene.camera_position_world,
+                                          scene.base_rotation_world_from_camera)
+            if len(frames) < 2 or not visible.all():
+                rejected['not_visible'] += 1
+                continue
+            kept.append((index, scene, trajectory, reference))
+            bar.update(1)
+    if len(kept) < count:
+        msg = (f'only {len(kept)} of {count} flyable candidates in {max_candidates} '
+               f'(seed {seed}); rejected: {rejected}')
+        raise UavSynthError(msg)
+    return kept, rejected
+
+
+def fly_candidates(count: int, seed: int, *, params: QuadrotorParams | None = None,
+                   config: SimulationConfig | None = None,
+                   max_candidates: int = 100_000) -> tuple[list[FlownCandidate], dict[str, int]]:
+    """Plan, check and fly ``count`` candidates of the default generator configuration."""
+    from uav_synth.camera import project_world
+
+    params = params or QuadrotorParams()
+    config = config or SimulationConfig()
+    kept, rejected = _candidates(count, seed, params, config, max_candidates)
+    flights = fly_flat_outputs([k[3] for k in kept], params=params, config=config,
+                               show_progress=True)
+    flown = []
+    for (index, scene, trajectory, _), flight in zip(kept, flights, strict=True):
+        frames = np.arange(int(trajectory.duration_s * scene.fps) + 1) / scene.fps  # [T] s
+        executed = flight.position_at(frames)  # [T, 3] m world
+        planned = trajectory.position.evaluate(frames)
+        rotation = scene.base_rotation_world_from_camera
+        uv_flown, _, _ = project_world(scene.intrinsics, executed, scene.camera_position_world,
+                                       rotation)
+        uv_plan, _, _ = project_world(scene.intrinsics, planned, scene.camera_position_world,
+                                      rotation)
+        speed = float(np.linalg.norm(flight.velocity_world, axis=1).mean())
+        flown.append(FlownCandidate(index, scene, trajectory, flight, frames,
+                                    np.linalg.norm(executed - planned, axis=1),
+                                    np.linalg.norm(uv_flown - uv_plan, axis=1), speed))
+    return flown, rejected
+
+
+def error_table(flown: list[FlownCandidate]) -> list[dict[str, Any]]:
+    """Rows of COLUMNS: tracking error per average-speed bin (frames pooled within a bin)."""
+    rows = []
+    speeds = np.array([f.average_speed_mps for f in flown])
+    for low, high in itertools.pairwise(SPEED_BINS_MPS):
+        members = [f for f, s in zip(flown, speeds, strict=True) if low <= s < high]
+        label = f'{low:g}+' if np.isinf(high) else f'{low:g}-{high:g}'
+        if not members:
+            rows.append({'speed_bin_mps': label, 'flights': 0, 'frames': 0,
+                         **dict.fromkeys(COLUMNS[3:], float('nan'))})
+            continue
+        metres = np.concatenate([f.error_m for f in members])
+        pixels = np.concatenate([f.error_px for f in members])
+        rows.append({'speed_bin_mps': label, 'flights': len(members), 'frames': len(metres),
+                     'mean_error_m': float(metres.mean()), 'max_error_m': float(metres.max()),
+                     'mean_error_px': float(pixels.mean()), 'max_error_px': float(pixels.max())})
+    return rows
+
+
+def _csv(rows: list[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator='\n')
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: (f'{v:.6g}' if isinstance(v, float) else v) for k, v in row.items()})
+    return buffer.getvalue()
+
+
+def _markdown(rows: list[dict[str, Any]], rejected: dict[str, int], seed: int) -> str:
+    header = ('| average speed (m/s) | flights | frames | mean error (m) | max error (m) '
+              '| mean error (px) | max error (px) |')
+    lines = ['# Tracking error of PD-controlled flights vs their planned MSTs', '',
+             f'Seed {seed}; rejected before flying: '
+             + ', '.join(f'{k}={v}' for k, v in rejected.items()) + '.', '', header,
+             '|' + '---|' * 7]
+    for row in rows:
+        if row['flights'] == 0:
+            lines.append(f'| {row["speed_bin_mps"]} | 0 | 0 | - | - | - | - |')
+            continue
+        lines.append(f'| {row["speed_bin_mps"]} | {row["flights"]} | {row["frames"]} '
+                     f'| {row["mean_error_m"]:.4f} | {row["max_error_m"]:.4f} '
+                     f'| {row["mean_error_px"]:.3f} | {row["max_error_px"]:.3f} |')
+    return '\n'.join(lines) + '\n'
+
+
+def _draw(candidate: FlownCandidate, path: Path) -> None:
+    """The paper's Figure 1 for one candidate, plus a zoomed detail of its worst deviation."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from uav_synth.camera import frustum_corners
+
+    scene, flight = candidate.scene, candidate.flight
+    corners = frustum_corners(scene.intrinsics, scene.camera_position_world,
+                              scene.base_rotation_world_from_camera, scene.near_m, scene.far_m)
+    t = np.linspace(0.0, candidate.trajectory.duration_s, 2000)
+    planned = candidate.trajectory.position.evaluate(t)  # [2000, 3] m
+    executed = flight.position_at(t)
+    worst = int(np.argmax(np.linalg.norm(executed - planned, axis=1)))
+    box = max(0.15, 4 * float(np.linalg.norm(executed[worst] - planned[worst])))
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        """``points`` with samples outside the detail box set to NaN (3D axes do not clip)."""
+        out = points.copy()
+        out[np.any(np.abs(points - planned[worst]) > box, axis=1)] = np.nan
+        return out
+
+    figure = plt.figure(figsize=(13, 6))
+    overview = figure.add_subplot(1, 2, 1, projection='3d')
+    detail = figure.add_subplot(1, 2, 2, projection='3d')
+    for axes, plan_xyz, flown_xyz in ((overview, planned, executed),
+                                      (detail, inside(planned), inside(executed))):
+        axes.plot(*plan_xyz.T, color='purple', linewidth=2.0, label='planned MST')
+        axes.plot(*flown_xyz.T, color='red', linewidth=1.0, label='PD-controlled flight')
+        axes.set_xlabel('x (m)')
+        axes.set_ylabel('y (m)')
+        axes.set_zlabel('z (m)')
+    overview.scatter(*scene.waypoints_world.T, color='gold', edgecolor='black', s=50,
+                     label='waypoints', depthshade=False)
+    camera = scene.camera_position_world
+    for plane in corners:
+        closed = np.vstack([plane, plane[:1]])
+        overview.plot(*closed.T, color='gray', linestyle=':', linewidth=1.0)
+    for corner in corners[1]:
+        overview.plot(*np.stack([camera, corner]).T, color='gray', linestyle=':', linewidth=1.0)
+    overview.scatter(*camera, color='black', marker='^', s=40, label='camera')
+    everything = np.vstack([corners.reshape(-1, 3), camera[None]])
+    centre = (everything.max(axis=0) + everything.min(axis=0)) / 2
+    half = (everything.max(axis=0) - everything.min(axis=0)).max() / 2
+    overview.set_xlim(centre[0] - half, centre[0] + half)
+    overview.set_ylim(centre[1] - half, centre[1] + half)
+    overview.set_zlim(centre[2] - half, centre[2] + half)
+    overview.set_title(f'candidate {candidate.index}: {candidate.average_speed_mps:.1f} m/s '
+                       f'average, max error {candidate.error_m.max() * 100:.1f} cm')
+    overview.legend(loc='upper left', fontsize=8)
+    detail.scatter(*planned[worst], color='black', marker='x', s=40,
+                   label=f'largest deviation, t={t[worst]:.2f} s')
+    detail.set_xlim(planned[worst, 0] - box, planned[worst, 0] + box)
+    detail.set_ylim(planned[worst, 1] - box, planned[worst, 1] + box)
+    detail.set_zlim(planned[worst, 2] - box, planned[worst, 2] + box)
+    detail.set_title(f'detail: {2 * box:.2f} m cube around the largest deviation '
+                     f'({np.linalg.norm(executed[worst] - planned[worst]) * 100:.1f} cm)')
+    detail.legend(loc='upper left', fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--count', type=int, default=20, help='flights to simulate')
+    parser.add_argument('--seed', type=int, default=0, help='generator seed')
+    parser.add_argument('--out', type=Path, required=True, help='output folder')
+    parser.add_argument('--rate-hz', type=float, default=SimulationConfig().rate_hz,
+                        help='integration and control rate')
+    parser.add_argument('--overwrite', action='store_true', help='replace an existing --out')
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.count < 1:
+        msg = f'--count={args.count} is invalid: must be >= 1'
+        raise UavSynthError(msg)
+    config = SimulationConfig(rate_hz=args.rate_hz)
+    flown, rejected = fly_candidates(args.count, args.seed, config=config)
+    rows = error_table(flown)
+    with atomic_directory(args.out, overwrite=args.overwrite) as folder:
+        (folder / 'tracking_error.csv').write_text(_csv(rows), encoding='utf-8')
+        (folder / 'tracking_error.md').write_text(_markdown(rows, rejected, args.seed),
+                                                  encoding='utf-8')
+        worst = max(flown, key=lambda f: f.average_speed_mps)
+        _draw(worst, folder / 'flight.png')
+    print(_markdown(rows, rejected, args.seed))
+    print(f'wrote {args.out}/flight.png, tracking_error.csv, tracking_error.md')
+    return 0
