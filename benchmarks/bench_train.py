@@ -53,17 +53,26 @@ class PlainLstm(nn.Module):
         return self.head(h[-1]).view(features.shape[0], -1, 2)
 
 
-def time_steps(step: Callable[[torch.Tensor], None], count: int, batch: int,
-               seconds: float) -> float:
-    """Windows per second of ``step(index)`` over random batches for about ``seconds``."""
+def time_steps(steps: dict[str, Callable[[torch.Tensor], None]], count: int, batch: int,
+               seconds: float, rounds: int = 4) -> dict[str, float]:
+    """Best windows per second of each ``step(index)`` over random batches.
+
+    The steps take turns in ``rounds`` short rounds, so that load from other processes on the
+    shared machine hits them alike; the best round of each is reported.
+    """
     generator = torch.Generator().manual_seed(0)
-    for _ in range(3):  # warm-up
-        step(torch.randint(count, (batch,), generator=generator))
-    done, started = 0, time.perf_counter()
-    while time.perf_counter() - started < seconds:
-        step(torch.randint(count, (batch,), generator=generator))
-        done += batch
-    return done / (time.perf_counter() - started)
+    best = dict.fromkeys(steps, 0.0)
+    for step in steps.values():  # warm-up
+        for _ in range(3):
+            step(torch.randint(count, (batch,), generator=generator))
+    for _ in range(rounds):
+        for name, step in steps.items():
+            done, started = 0, time.perf_counter()
+            while time.perf_counter() - started < seconds / rounds:
+                step(torch.randint(count, (batch,), generator=generator))
+                done += batch
+            best[name] = max(best[name], done / (time.perf_counter() - started))
+    return best
 
 
 def latency_ms(predictor: RnnMdnPredictor, observed: np.ndarray, calls: int) -> float:
@@ -81,7 +90,7 @@ def latency_ms(predictor: RnnMdnPredictor, observed: np.ndarray, calls: int) -> 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--batch', type=int, default=1024)
-    parser.add_argument('--threads', type=int, default=2)
+    parser.add_argument('--threads', type=int, default=1)
     parser.add_argument('--seconds', type=float, default=2.0, help='per throughput figure')
     args = parser.parse_args()
 
@@ -120,8 +129,8 @@ def main() -> None:
         loss.backward()
         plain_optimizer.step()
 
-    plain_rate = time_steps(plain_step, W, args.batch, args.seconds)
-    mdn_rate = time_steps(mdn_step, W, args.batch, args.seconds)
+    rates = time_steps({'plain': plain_step, 'mdn': mdn_step}, W, args.batch, args.seconds)
+    plain_rate, mdn_rate = rates['plain'], rates['mdn']
     epoch_rate = W / (prepare_s + W / mdn_rate)
     print(f'training step, plain LSTM + MSE head : {plain_rate:9.0f} windows/s  (baseline)')
     print(f'training step, RNN-MDN (NLL, clip)   : {mdn_rate:9.0f} windows/s  '
@@ -132,7 +141,7 @@ def main() -> None:
 
     model.eval()
     tracks = windows.observed_px
-    for threads in sorted({1, args.threads}):
+    for threads in sorted({1, 2, args.threads}):
         predictor = RnnMdnPredictor(model, num_threads=threads)
         one = latency_ms(predictor, tracks[:1], 300)
         hundred = latency_ms(predictor, tracks[:100], 300)

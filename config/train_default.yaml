@@ -33,4 +33,4 @@ train:
   patience: 10           # early stopping on validation NLL
   gradient_clip: 1.0     # max global gradient norm
   adam_betas: [0.8, 0.999]   # beta1 0.8: 0.9 overshot the shrinking variances at lr 0.01
-  num_threads: 2
+  num_threads: 1         # 2 threads were up to 15x slower on the shared, loaded 2-core box

@@ -178,23 +178,13 @@ def mixture_distribution(loc: torch.Tensor, scale_tril: torch.Tensor,
     Returns:
         ``MultivariateNormal`` for ``K = 1``, else ``MixtureSameFamily``.
     """
+    # The constraints hold by construction; skipping torch's checks saves time per batch.
     if loc.shape[2] == 1:
-        return MultivariateNormal(loc[:, :, 0], scale_tril=scale_tril[:, :, 0])
-    return MixtureSameFamily(Categorical(logits=logits),
-                             MultivariateNormal(loc, scale_tril=scale_tril))
-
-
-def mixture_parts(distribution: Distribution
-                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(loc [B, N, K, 2], scale_tril [B, N, K, 2, 2], weight [B, N, K])`` of a mixture."""
-    if isinstance(distribution, MixtureSameFamily):
-        component = distribution.component_distribution
-        assert isinstance(component, MultivariateNormal)
-        return (component.loc, component.scale_tril,
-                distribution.mixture_distribution.probs)
-    assert isinstance(distribution, MultivariateNormal)
-    loc = distribution.loc[:, :, None]
-    return loc, distribution.scale_tril[:, :, None], torch.ones_like(loc[..., 0])
+        return MultivariateNormal(loc[:, :, 0], scale_tril=scale_tril[:, :, 0],
+                                  validate_args=False)
+    return MixtureSameFamily(Categorical(logits=logits, validate_args=False),
+                             MultivariateNormal(loc, scale_tril=scale_tril, validate_args=False),
+                             validate_args=False)
 
 
 class MdnLstm(nn.Module):
@@ -230,16 +220,17 @@ class MdnLstm(nn.Module):
         self.register_buffer('extrapolation', torch.as_tensor(A, dtype=torch.float32),
                              persistent=False)
 
-    def forward(self, features: torch.Tensor) -> Distribution:
-        """The predicted distribution in the scaled frame.
+    def mixture_parameters(self, features: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The raw mixture in the scaled frame (no distribution object: cheap for inference).
 
         Args:
             features: ``[B, T, 4]`` from :func:`encode_inputs`; ``T`` must equal
                 ``config.observed`` when ``residual`` is on (the baseline is a fixed map).
 
         Returns:
-            Batch shape ``[B, N]``, event ``[2]``: future positions relative to the last
-            observation, in units of the window scale.
+            ``loc [B, N, K, 2]`` (relative to the last observation, units of the window
+            scale), ``scale_tril [B, N, K, 2, 2]`` and ``logits [B, N, K]``.
         """
         B = features.shape[0]
         N, K = self.config.horizon, self.config.components
@@ -247,13 +238,25 @@ class MdnLstm(nn.Module):
         raw = self.head(h[-1]).view(B, N, K, self.PARAMETERS_PER_COMPONENT)
         loc = raw[..., 0:2]  # [B, N, K, 2]
         if self.config.residual:
-            baseline = torch.einsum('nt,btd->bnd', self.extrapolation, features[..., 0:2])
+            baseline = self.extrapolation @ features[..., 0:2]  # [N, T] @ [B, T, 2] -> [B, N, 2]
             loc = loc + baseline[:, :, None, :]
         diagonal = functional.softplus(raw[..., 2:4]) + self.config.min_sigma  # [B, N, K, 2]
-        scale_tril = torch.diag_embed(diagonal)  # [B, N, K, 2, 2]
-        off_diagonal = raw[..., 4:5] * diagonal[..., 1:2]  # [B, N, K, 1]
-        scale_tril = scale_tril + functional.pad(off_diagonal[..., None], (0, 1, 1, 0))
-        return mixture_distribution(loc, scale_tril, raw[..., 5])
+        off_diagonal = raw[..., 4] * diagonal[..., 1]  # [B, N, K]
+        scale_tril = torch.stack([diagonal[..., 0], torch.zeros_like(off_diagonal),
+                                  off_diagonal, diagonal[..., 1]], dim=-1)
+        return loc, scale_tril.view(B, N, K, 2, 2), raw[..., 5]
+
+    def forward(self, features: torch.Tensor) -> Distribution:
+        """The predicted distribution in the scaled frame.
+
+        Args:
+            features: ``[B, T, 4]``, see :meth:`mixture_parameters`.
+
+        Returns:
+            Batch shape ``[B, N]``, event ``[2]``: future positions relative to the last
+            observation, in units of the window scale.
+        """
+        return mixture_distribution(*self.mixture_parameters(features))
 
     def predict_px(self, observed_px: torch.Tensor
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -266,9 +269,9 @@ class MdnLstm(nn.Module):
             ``loc_px [B, N, K, 2]``, ``scale_tril_px [B, N, K, 2, 2]``, ``weight [B, N, K]``.
         """
         features, origin, scale = encode_inputs(observed_px, self.config.scale_floor_px)
-        loc, scale_tril, weight = mixture_parts(self(features))
+        loc, scale_tril, logits = self.mixture_parameters(features)
         loc_px = origin[:, None, None, :] + scale[:, None, None, None] * loc
-        return loc_px, scale[:, None, None, None, None] * scale_tril, weight
+        return loc_px, scale[:, None, None, None, None] * scale_tril, logits.softmax(dim=-1)
 
 
 def scaled_targets(future_px: torch.Tensor, origin_px: torch.Tensor,

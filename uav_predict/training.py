@@ -88,7 +88,9 @@ class TrainConfig:
         adam_betas: Adam's ``(beta1, beta2)``. beta1 = 0.8 rather than 0.9: with a learned
             covariance, heavy momentum overshot the shrinking variances at lr 0.01 and the
             NLL spiked (measured on small constant-velocity sets); 0.8 was stable there.
-        num_threads: ``torch.set_num_threads`` for the run.
+        num_threads: ``torch.set_num_threads`` for the run. 1 by default: on the shared
+            2-core machine two threads made a training step up to 15x slower under load from
+            other processes (benchmarks/bench_train.py); try 2 on an idle machine.
     """
 
     seed: int = 0
@@ -101,7 +103,7 @@ class TrainConfig:
     patience: int = 10
     gradient_clip: float = 1.0
     adam_betas: tuple[float, float] = (0.8, 0.999)
-    num_threads: int = 2
+    num_threads: int = 1
 
     def __post_init__(self) -> None:
         for name, low in (('seed', 0), ('stride', 1), ('batch_size', 1), ('epochs', 1),
@@ -545,6 +547,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help='continue the run in --out from its last.pt')
 
 
+def _command_line(args: argparse.Namespace) -> str:
+    """The command as parsed (``sys.argv`` is the host's when called as ``main(argv)``), plus
+    the process's own argv when that differs."""
+    words = ['uav-predict', 'train', '--data', str(args.data), '--out', str(args.out)]
+    for flag, value in (('--config', args.config), ('--seed', args.seed),
+                        ('--epochs', args.epochs)):
+        if value is not None:
+            words += [flag, str(value)]
+    if args.resume:
+        words.append('--resume')
+    command = shlex.join(words)
+    process = shlex.join(sys.argv)
+    return command if process.endswith(shlex.join(words[1:])) else f'{command}  # in: {process}'
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``uav-predict train``."""
     config = load_run_config(args.config)
@@ -562,7 +579,7 @@ def run(args: argparse.Namespace) -> int:
             config = dataclasses.replace(config, train=from_mapping(
                 TrainConfig, {**to_mapping(config.train), **overrides}, where='train'))
     tracks = tracks_from_dataset(args.data)
-    command = shlex.join(['uav-predict', *sys.argv[1:]]) if sys.argv[1:] else None
+    command = _command_line(args)
     result = train(tracks, config, args.out, resume=args.resume, data_path=str(args.data),
                    command_line=command)
     print(f'best validation NLL {result.best_val_nll:.4f} at epoch {result.best_epoch}; '

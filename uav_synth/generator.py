@@ -231,6 +231,14 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int]:
     return int(starts[best]), int(stops[best])
 
 
+def _rotations(scene: Scene, t_track_s: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+    """``[3, 3]`` for a static camera (one rotation projects faster than T copies; they are
+    expanded for the record), else ``[T, 3, 3]`` per frame."""
+    if scene.motion.mode == 'static':
+        return scene.base_rotation_world_from_camera
+    return scene.camera_rotations(t_track_s, points_world)
+
+
 def generate_one(config: SynthConfig, seed: int, index: int, *,
                  timings: dict[str, float] | None = None) -> TrajectoryRecord | Rejection:
     """Generate candidate ``index`` of the run with ``seed``.
@@ -276,6 +284,17 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
     yaw: np.ndarray | None = None  # planned yaw is evaluated once the checks pass
     planned = None
     if config.flight != 'plan':
+        if checks.outside == 'reject':
+            # A simulated flight costs seconds, planning milliseconds: reject on the plan's
+            # own visibility first (the controller follows the plan closely) and fly only
+            # candidates whose plan stays in view; the flown positions are checked again below.
+            _, pre_front, pre_visible = project_world(
+                scene.intrinsics, points, scene.camera_position_world,
+                _rotations(scene, t_flight - t0, points))
+            if not pre_visible.all():
+                timer.lap('solve')
+                reason = 'behind_camera' if not pre_front.all() else 'left_image'
+                return Rejection(index, seed, reason, 'the planned trajectory leaves the view')
         planned = points
         try:
             points, yaw = _flight_model(config.flight)(trajectory, t_flight, rng)
@@ -284,11 +303,7 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
             return Rejection(index, seed, 'infeasible_flight', str(exc))
     timer.lap('solve')
 
-    if scene.motion.mode == 'static':
-        # One [3, 3] rotation projects faster than T copies; they are expanded for the record.
-        rotations = scene.base_rotation_world_from_camera
-    else:
-        rotations = scene.camera_rotations(t_flight - t0, points)  # [T, 3, 3]
+    rotations = _rotations(scene, t_flight - t0, points)
     uv, in_front, visible = project_world(scene.intrinsics, points,
                                           scene.camera_position_world, rotations)
     timer.lap('projection')

@@ -178,3 +178,50 @@ def test_cli_reports_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[st
                  '--epochs', '0'])
     assert code == 2
     assert 'epochs=0' in capsys.readouterr().err
+
+
+def write_synthetic_dataset(path: Path, count: int = 16, frames: int = 60) -> Path:
+    """A real uav_synth dataset of constructed curved tracks (no generator needed)."""
+    from uav_synth.camera import PAPER_INTRINSICS
+    from uav_synth.dataset import TrajectoryRecord, write_dataset
+
+    rng = np.random.default_rng(0)
+    records = []
+    for index in range(count):
+        heading = rng.uniform(-np.pi, np.pi) + rng.uniform(-0.05, 0.05) * np.arange(frames)
+        steps = rng.uniform(1.0, 6.0) * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        track = np.array([588.0, 320.0]) + np.cumsum(steps, axis=0)
+        records.append(TrajectoryRecord(
+            index=index, seed=0, fps=25.0, stamps_s=np.arange(frames) / 25.0, track_uv=track,
+            intrinsics=PAPER_INTRINSICS, camera_position_world=np.zeros((frames, 3)),
+            camera_rotation_world_from_camera=np.repeat(np.eye(3)[None], frames, axis=0),
+            points_world=np.ones((frames, 3)), yaw_rad=np.zeros(frames),
+            waypoints_world=np.ones((2, 3)), segment_times_s=np.ones(1)))
+    return write_dataset(path, records, {'constructed': True})
+
+
+def test_cli_trains_on_a_dataset_and_resumes(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    data = write_synthetic_dataset(tmp_path / 'synth')
+    config = tmp_path / 'tiny.yaml'
+    config.write_text(yaml.safe_dump({'model': {'hidden_size': 16, 'embedding_size': 16,
+                                                'head_size': 16},
+                                      'train': {'batch_size': 128, 'stride': 4}}))
+    out = tmp_path / 'model'
+    assert main(['train', '--data', str(data), '--out', str(out), '--config', str(config),
+                 '--epochs', '1', '--seed', '3']) == 0
+    assert 'best validation NLL' in capsys.readouterr().out
+    document = yaml.safe_load((out / 'config.yaml').read_text())
+    assert document['command'].startswith(
+        f'uav-predict train --data {data} --out {out} --config {config} --seed 3 --epochs 1')
+    assert document['seed'] == 3 and document['data'] == str(data)
+    assert main(['train', '--data', str(data), '--out', str(out), '--epochs', '2',
+                 '--resume']) == 0
+    history = read_checkpoint(out / 'last.pt')['history']
+    assert [row['epoch'] for row in history] == [1, 2]
+    document = yaml.safe_load((out / 'config.yaml').read_text())
+    assert document['train']['epochs'] == 2 and len(document['resumed_by']) == 1
+    assert load_predictor(out).config.hidden_size == 16
+    # Without --resume an existing run is refused, with a one-line error.
+    assert main(['train', '--data', str(data), '--out', str(out), '--epochs', '1']) == 2
+    assert 'already holds a training run' in capsys.readouterr().err

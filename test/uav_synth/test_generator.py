@@ -206,3 +206,13 @@ def test_optional_ground_check_rejects_flights_below_the_ground():
     for record in result.records:
         assert record.points_world[:, 2].min() >= 0.5
     assert result.rejections.get('below_ground', 0) > 0
+
+
+def test_pd_flight_seam_records_plan_and_flown_positions():
+    config = _config(flight='pd')
+    record = next(r for r in (generate_one(config, 0, i) for i in range(20))
+                  if isinstance(r, TrajectoryRecord))
+    _assert_consistent(record, config.checks)
+    assert record.planned_points_world is not None
+    error = record.tracking_error_m
+    assert error is not None and 0.0 < error.max() < 0.5
