@@ -44,7 +44,7 @@ ENV['UAV_TRAJ_BENCH_DOMAIN'] = ENV['ROS_DOMAIN_ID']
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import PointStamped  # noqa: E402
-from rclpy.experimental import EventsExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -177,9 +177,11 @@ def wait_connected(driver: Driver, process: subprocess.Popen, timeout_s: float =
         time.sleep(0.05)
 
 
-def predictor_argv(topics: list[str], model_dir: Path, all_outputs: bool) -> list[str]:
+def predictor_argv(topics: list[str], model_dir: Path, all_outputs: bool,
+                   executor: str) -> list[str]:
     flag = 'true' if all_outputs else 'false'
     return [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
+            '-p', f'executor:={executor}',
             '--log-level', 'warn',
             '-p', f'observation_topics:=[{",".join(repr(t) for t in topics)}]',
             '-p', f'model_dir:={model_dir}', '-p', f'publish_markers:={flag}',
@@ -187,9 +189,9 @@ def predictor_argv(topics: list[str], model_dir: Path, all_outputs: bool) -> lis
 
 
 def bench_predictor(node, tracks: int, rate_hz: float, duration_s: float,
-                    model_dir: Path, all_outputs: bool) -> dict[str, float]:
+                    model_dir: Path, all_outputs: bool, executor: str) -> dict[str, float]:
     topics = [f'/bench/uav{i}/observation' for i in range(tracks)]
-    process = start_process(predictor_argv(topics, model_dir, all_outputs))
+    process = start_process(predictor_argv(topics, model_dir, all_outputs, executor))
     driver = Driver(node, topics, [f'{t}/prediction' for t in topics], PointCloud2)
     try:
         wait_connected(driver, process)
@@ -238,14 +240,17 @@ def main() -> int:
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_driver', context=context)
-    # The C++ events executor keeps the driver from being the bottleneck it would be with
-    # the Python executor at 3000 messages/s each way.
-    executor = EventsExecutor(context=context)
+    # (rclpy's experimental EventsExecutor would be faster, but it keeps the GIL while
+    # waiting in a background thread, which starves the publishing thread.)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     results: list[tuple[str, dict[str, float]]] = []
-    plan = [(1, False), (10, False), (100, False), (1, True), (10, True), (100, True)]
+    plan = [(1, False, 'single_threaded'), (10, False, 'single_threaded'),
+            (100, False, 'single_threaded'), (1, False, 'events'), (10, False, 'events'),
+            (100, False, 'events'), (1, True, 'events'), (10, True, 'events'),
+            (100, True, 'events')]
     try:
         echo = start_process([sys.executable, __file__, '--echo'])
         driver = Driver(node, ['/bench/ping'], ['/bench/pong'], PointStamped)
@@ -255,18 +260,19 @@ def main() -> int:
                             run(driver, FRAME_RATE_HZ, args.duration)))
         finally:
             stop_process(echo)
-        for tracks, all_outputs in tqdm(plan, desc='latency', unit='config'):
-            label = (f'{tracks:3d} tracks @ 30 Hz, '
-                     + ('cloud + markers + path' if all_outputs else 'cloud only'))
+        for tracks, all_outputs, executor in tqdm(plan, desc='latency', unit='config'):
+            label = (f'{tracks:3d} tracks @ 30 Hz, {executor}, '
+                     + ('cloud+markers+path' if all_outputs else 'cloud only'))
             results.append((label, bench_predictor(node, tracks, FRAME_RATE_HZ,
-                                                   args.duration, model_dir, all_outputs)))
+                                                   args.duration, model_dir, all_outputs,
+                                                   executor)))
         # Sustained rate: 10 tracks, cloud only, frame rate doubling until it breaks.
         best = None
         tracks = 10
         for rate in tqdm((30, 60, 120, 240, 480), desc='rate ramp', unit='step'):
             result = bench_predictor(node, tracks, rate, min(args.duration, 2.0),
-                                     model_dir, False)
-            label = f'{tracks:3d} tracks @ {rate} Hz = {tracks * rate} obs/s, cloud'
+                                     model_dir, False, 'events')
+            label = f'{tracks:3d} tracks @ {rate} Hz = {tracks * rate} obs/s, events, cloud'
             results.append((label, result))
             sustained = (result['received'] == result['sent'] and result['drift_ms'] < 5.0
                          and result['p99_ms'] < 100.0)
@@ -282,13 +288,14 @@ def main() -> int:
 
     print('\nobservation -> prediction latency through loopback DDS (separate processes)')
     for label, result in results:
-        print(f'  {label:55s} {fmt(result)}')
-    print(f'highest sustained rate (10 tracks, no loss, no latency growth): '
+        print(f'  {label:58s} {fmt(result)}')
+    print(f'highest sustained rate (10 tracks, events, no loss, no latency growth): '
           f'{best if best is not None else "< 300"} obs/s')
-    p99_100 = next(r['p99_ms'] for label, r in results if label.startswith('100 tracks')
-                   and 'cloud only' in label)
-    print(f'target p99 < 5 ms at 100 tracks x 30 Hz (cloud only): p99 = {p99_100:.2f} ms -> '
-          + ('met' if p99_100 < 5.0 else 'NOT met'))
+    for executor in ('single_threaded', 'events'):
+        p99 = next(r['p99_ms'] for label, r in results if label.startswith('100 tracks')
+                   and executor in label and 'cloud only' in label)
+        print(f'target p99 < 5 ms at 100 tracks x 30 Hz ({executor}, cloud only): '
+              f'p99 = {p99:.2f} ms -> ' + ('met' if p99 < 5.0 else 'NOT met'))
     return 0
 
 

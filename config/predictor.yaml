@@ -20,12 +20,17 @@ predictor:
     # 0: predict as soon as the executor has taken every ready observation (no added
     # latency); > 0: also wait this long to batch jittered inputs into one model call.
     batch_window_s: 0.0
+    # single_threaded (rclpy's Python executor) or events (rclpy.experimental.EventsExecutor:
+    # C++, far less overhead per message; batches with a window of at least 0.5 ms).
+    executor: single_threaded
     publish_markers: true
     publish_path: true
     # RViz: the image plane is drawn in the camera optical frame at this scale.
     m_per_px: 0.001
     ellipse_segments: 24
     marker_lifetime_s: 0.5
+    # Markers and path for every n-th prediction per topic only (they cost ~10x the cloud).
+    rviz_every_n: 1
     tracker:
       # A stamp later than the previous one by more than this starts a new track, seconds.
       max_gap_s: 0.25

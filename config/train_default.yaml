@@ -10,7 +10,7 @@ model:
   hidden_size: 64        # LSTM hidden size (paper)
   head_size: 64
   residual: true         # predict a residual on a constant-velocity extrapolation
-  baseline: least_squares  # least_squares | last_two | none
+  baseline: kalman_cv    # kalman_cv (SIM2REAL recipe) | least_squares | last_two | none
   scale_floor_px: 0.5    # lower clip of the per-window median step length
   min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
 augment:                 # /work/shared/SIM2REAL.md label-artefact recipe

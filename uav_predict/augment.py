@@ -129,8 +129,9 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
     # Draw every random quantity for every window, whether used or not, so that one
     # option's setting does not shift the random stream of the others.
     sigma = _noise_sigma(rng, W, config)  # [W] px
-    noise_observed = rng.standard_normal((W, T, 2))
-    noise_future = rng.standard_normal(future.shape)
+    # float32 draws: half the memory for the million-window datasets of a real run.
+    noise_observed = rng.standard_normal((W, T, 2), dtype=np.float32)
+    noise_future = rng.standard_normal(future.shape, dtype=np.float32)
     interpolate = rng.random(W) < config.interpolation_fraction
     interval = rng.integers(config.keyframe_interval[0], config.keyframe_interval[1] + 1, W)
     phase = rng.integers(0, np.iinfo(np.int64).max, W) % interval

@@ -54,7 +54,7 @@ from torch.nn import functional
 
 from uav_synth.configuration import require
 
-BASELINES = ('least_squares', 'last_two', 'none')
+BASELINES = ('least_squares', 'kalman_cv', 'last_two', 'none')
 INPUT_FEATURES = 4  # relative position (2) + first difference (2), both in units of the scale
 
 
@@ -70,8 +70,10 @@ class ModelConfig:
         hidden_size: LSTM hidden state size.
         head_size: Width of the MLP head's hidden layer.
         residual: Predict a residual on the constant-velocity extrapolation ``baseline``.
-        baseline: ``least_squares`` (line fit over the window), ``last_two`` (last two points)
-            or ``none`` (mean relative to the last observation). Used when ``residual``.
+        baseline: ``least_squares`` (line fit over the window), ``kalman_cv`` (the mean
+            forecast of the paper's constant-velocity Kalman filter run over the window, the
+            SIM2REAL recipe), ``last_two`` (last two points) or ``none`` (mean relative to the
+            last observation). Used when ``residual``.
         scale_floor_px: Lower clip of the per-window median step, pixels.
         min_sigma: Floor added to the Cholesky diagonal, in units of the window scale.
     """
@@ -83,7 +85,7 @@ class ModelConfig:
     hidden_size: int = 64
     head_size: int = 64
     residual: bool = True
-    baseline: str = 'least_squares'
+    baseline: str = 'kalman_cv'
     scale_floor_px: float = 0.5
     min_sigma: float = 0.01
 
@@ -116,7 +118,10 @@ def cv_extrapolation_matrix(observed: int, horizon: int, baseline: str) -> np.nd
         observed: ``T``.
         horizon: ``N``.
         baseline: ``least_squares``: the least-squares line through all ``T`` points, evaluated
-            ``1..N`` steps after the last one (averages out label noise); ``last_two``:
+            ``1..N`` steps after the last one (averages out label noise); ``kalman_cv``: the
+            mean forecast of :class:`uav_predict.predictors.kalman.KalmanCV` with its default
+            (the paper's) settings, which is linear in the window because the gains do not
+            depend on the data, obtained by filtering unit impulses; ``last_two``:
             ``x[T-1] + k (x[T-1] - x[T-2])``; ``none``: the last point repeated.
     """
     T, N = observed, horizon
@@ -128,6 +133,13 @@ def cv_extrapolation_matrix(observed: int, horizon: int, baseline: str) -> np.nd
         coefficients = np.linalg.pinv(design)  # [2, T]
         query = np.stack([np.ones(N), T - 1 + steps], axis=1)  # [N, 2]
         A = query @ coefficients
+    elif baseline == 'kalman_cv':
+        from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+
+        impulses = np.zeros((T, T, 2))  # [T impulses, T frames, 2]
+        impulses[np.arange(T), np.arange(T), 0] = 1.0
+        mean = KalmanCV(KalmanConfig(horizon=N)).predict(impulses).point_px()  # [T, N, 2]
+        A = mean[:, :, 0].T  # the u response at step n to an impulse at frame t
     elif baseline == 'last_two':
         A[:, -1] = 1.0 + steps
         A[:, -2] = -steps
@@ -216,9 +228,9 @@ class MdnLstm(nn.Module):
             bias[:, :, 2:4] = torch.log(torch.expm1(sigma))[:, None, None]
         baseline = config.baseline if config.residual else 'none'
         A = cv_extrapolation_matrix(config.observed, config.horizon, baseline)
-        # Derived from the config, so not part of the state_dict.
-        self.register_buffer('extrapolation', torch.as_tensor(A, dtype=torch.float32),
-                             persistent=False)
+        # Saved with the weights: the network learned residuals on exactly this map, even if
+        # the Kalman filter's defaults change later.
+        self.register_buffer('extrapolation', torch.as_tensor(A, dtype=torch.float32))
 
     def mixture_parameters(self, features: torch.Tensor
                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import logging
@@ -205,6 +206,16 @@ def cut_windows(tracks: Sequence[np.ndarray], observed: int, horizon: int,
                    np.concatenate(owners))
 
 
+def tracks_fingerprint(tracks: Sequence[np.ndarray]) -> str:
+    """SHA-256 of the tracks' float64 values and lengths (a resume must see the same data)."""
+    digest = hashlib.sha256()
+    for track in tracks:
+        values = np.ascontiguousarray(track, dtype=np.float64)
+        digest.update(np.int64(values.size).tobytes())
+        digest.update(values.tobytes())
+    return digest.hexdigest()
+
+
 def split_tracks(count: int, validation_fraction: float,
                  rng: np.random.Generator) -> np.ndarray:
     """``[count]`` bool, True for validation tracks (at least one, and at least one not)."""
@@ -268,12 +279,18 @@ def _write_history(out_dir: Path, history: list[dict[str, float]]) -> None:
     atomic_write_text(out_dir / HISTORY_FILE, buffer.getvalue())
 
 
-def plot_training_curve(history: list[dict[str, float]], path: Path, best_epoch: int) -> None:
-    """Train and validation NLL per epoch (left) and validation FDE in pixels (right)."""
+def plot_training_curve(history: list[dict[str, float]], path: Path, best_epoch: int,
+                        baselines: dict[str, float] | None = None) -> None:
+    """Train and validation NLL per epoch (left) and validation FDE in pixels (right).
+
+    ``baselines``: FDE of simple predictors on the same validation windows, drawn as
+    horizontal lines so the curve can be judged at a glance.
+    """
     import matplotlib
 
     matplotlib.use('Agg')
     from matplotlib import pyplot
+    from matplotlib.ticker import MaxNLocator
 
     epochs = [row['epoch'] for row in history]
     figure, (left, right) = pyplot.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
@@ -284,10 +301,21 @@ def plot_training_curve(history: list[dict[str, float]], path: Path, best_epoch:
     left.set_ylabel('NLL per point (scaled frame)')
     left.legend()
     left.grid(alpha=0.3)
-    right.plot(epochs, [row['val_fde_px'] for row in history], marker='.', color='C1')
+    right.plot(epochs, [row['val_fde_px'] for row in history], marker='.', color='C1',
+               label='RNN-MDN')
+    fde = [row['val_fde_px'] for row in history]
+    for index, (name, value) in enumerate(sorted((baselines or {}).items())):
+        right.axhline(value, color=f'C{index + 2}', linestyle='--',
+                      label=f'{name} {value:.1f} px')
+    # Keep the model's curve readable: far-off baselines stay in the legend only.
+    top = max(max(fde), min((baselines or {'': max(fde)}).values()))
+    right.set_ylim(0.0, 1.3 * top)
+    right.legend()
     right.set_xlabel('epoch')
     right.set_ylabel('validation FDE at last step [px]')
     right.grid(alpha=0.3)
+    for axis in (left, right):
+        axis.xaxis.set_major_locator(MaxNLocator(integer=True))
     figure.suptitle('RNN-MDN training')
     with atomic_path(path) as tmp:
         figure.savefig(tmp, format='png', dpi=100)
@@ -370,6 +398,12 @@ def _train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: Path,
     """The body of :func:`train` (``checkpoint``: the checked ``last.pt`` when resuming)."""
     mc, tc = config.model, config.train
     last_path = out_dir / LAST_FILE
+    fingerprint = tracks_fingerprint(tracks)
+    if checkpoint is not None and checkpoint.get('data_fingerprint') != fingerprint:
+        msg = (f'cannot resume {last_path}: the training tracks differ from those of the '
+               f'interrupted run (fingerprint {fingerprint[:12]} vs '
+               f'{str(checkpoint.get("data_fingerprint"))[:12]})')
+        raise ConfigError(msg)
     split_rng, val_rng, train_rng = (np.random.default_rng(s)
                                      for s in np.random.SeedSequence(tc.seed).spawn(3))
 
@@ -382,8 +416,8 @@ def _train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: Path,
     LOG.info('%d tracks (%d usable): %d training windows, %d validation windows',
              len(tracks), owners.size, len(train_windows), len(val_windows))
 
-    val = encode_windows(*augment_windows(val_windows.observed_px, val_windows.future_px, val_rng,
-                                   config.augment), mc.scale_floor_px)
+    val = encode_windows(*augment_windows(val_windows.observed_px, val_windows.future_px,
+                                          val_rng, config.augment), mc.scale_floor_px)
     baselines = _baseline_fde(val, mc)
 
     torch.manual_seed(tc.seed)
@@ -452,9 +486,9 @@ def _train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: Path,
                         numpy_rng=_rng_state_json(train_rng), torch_rng=torch.get_rng_state(),
                         history=history, epoch=epoch + 1, best_val_nll=best_val,
                         best_epoch=best_epoch, epochs_since_best=since_best,
-                        resumed_by=resumed)
+                        resumed_by=resumed, data_fingerprint=fingerprint)
         _write_history(out_dir, history)
-        plot_training_curve(history, out_dir / CURVE_FILE, best_epoch)
+        plot_training_curve(history, out_dir / CURVE_FILE, best_epoch, baselines)
         epochs.set_postfix(train=f'{train_nll:.3f}', val=f'{val_nll:.3f}',
                            fde=f'{val_fde:.1f}px')
         LOG.debug('epoch %d: train %.4f val %.4f fde %.2f px (%.0f windows/s)', epoch + 1,
@@ -487,7 +521,7 @@ def _baseline_fde(val: EncodedWindows, config: ModelConfig) -> dict[str, float]:
     target = val.targets[:, -1].double()  # [W, 2]
     scale = val.scale_px.double()
     result = {'last_point': float((torch.linalg.vector_norm(target, dim=-1) * scale).mean())}
-    for name in ('last_two', 'least_squares'):
+    for name in ('last_two', 'least_squares', 'kalman_cv'):
         A = cv_extrapolation_matrix(config.observed, config.horizon, name)[-1]  # [T]
         guess = torch.einsum('t,wtd->wd', torch.from_numpy(A), relative)
         error = torch.linalg.vector_norm(guess - target, dim=-1) * scale

@@ -399,7 +399,7 @@ def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
                 future.cancel()
 
 
-def generate(config: SynthConfig, count: int, seed: int, *, workers: int = 1,
+def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
              progress: bool = False, max_candidates: int | None = None,
              chunk_size: int = CHUNK_SIZE,
              on_accept: Callable[[int], None] | None = None) -> GenerationResult:

@@ -196,6 +196,15 @@ def test_two_topics_with_the_same_stamp_share_one_model_call(ros_context, wait_f
     assert stats.model_batch_sizes == {2: 3}
 
 
+def test_rviz_outputs_can_be_thinned_out(ros_context, wait_for):
+    _, probe = _start(ros_context, wait_for, use_model=False, rviz_every_n=3)
+    for f in range(1, 8):
+        probe.publish('/uav/observation', f, 3.0 * f, 1.0)
+    assert wait_for(lambda: probe.count('/uav/observation') == 7
+                    and probe.count('/uav/observation', 'path') == 3)
+    assert probe.stamps('/uav/observation', 'markers') == [f * FRAME_NS for f in (1, 4, 7)]
+
+
 def test_a_broken_model_falls_back_to_the_kalman_filter(ros_context, wait_for, tmp_path,
                                                         caplog):
     broken = tmp_path / 'model'
@@ -218,7 +227,8 @@ def test_cross_process_node_answers_and_stays_on_loopback(ros_context, wait_for,
     tx_before = non_loopback_tx_packets()
     command = [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
                '--params-file', str(project_root / 'config' / 'predictor.yaml'),
-               '-p', 'use_model:=false', '-p', "observation_topics:=['/ext/observation']"]
+               '-p', 'use_model:=false', '-p', "observation_topics:=['/ext/observation']",
+               '-p', 'executor:=events']
     process = subprocess.Popen(command, env=dds_env, cwd=project_root,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

@@ -140,18 +140,27 @@ def test_scale_is_median_step_with_floor() -> None:
     assert np.isfinite(prediction.mean_px).all() and np.isfinite(prediction.cov_px2).all()
 
 
-@pytest.mark.parametrize('baseline', ['least_squares', 'last_two'])
+@pytest.mark.parametrize('baseline', ['least_squares', 'last_two', 'kalman_cv'])
 def test_cv_extrapolation_is_exact_on_constant_velocity(baseline: str) -> None:
     A = cv_extrapolation_matrix(8, 12, baseline)
-    np.testing.assert_allclose(A.sum(axis=1), 1.0)
+    np.testing.assert_allclose(A.sum(axis=1), 1.0, atol=1e-9)
     t = np.arange(20)[:, None]
     track = np.array([3.0, -7.0]) + np.array([2.5, 0.75]) * t
-    np.testing.assert_allclose(A @ track[:8], track[8:], atol=1e-9)
+    if baseline == 'kalman_cv':
+        # The filter starts at rest, so it lags a moving target; compare with the filter.
+        from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+
+        rng = np.random.default_rng(0)
+        tracks = rng.normal(0, 5, (4, 8, 2)).cumsum(axis=1) + 300
+        expected = KalmanCV(KalmanConfig(horizon=12)).predict(tracks).point_px()
+        np.testing.assert_allclose(np.einsum('nt,btd->bnd', A, tracks), expected, atol=1e-9)
+    else:
+        np.testing.assert_allclose(A @ track[:8], track[8:], atol=1e-9)
 
 
 def test_residual_model_defaults_to_constant_velocity() -> None:
     # With a zero head the residual model predicts exactly the least-squares extrapolation.
-    model = constant_head(ModelConfig(), np.zeros((12, 1, 6)))
+    model = constant_head(ModelConfig(baseline='least_squares'), np.zeros((12, 1, 6)))
     t = np.arange(20)[:, None]
     track = (np.array([100.0, 50.0]) + np.array([4.0, -3.0]) * t)[None]
     prediction = RnnMdnPredictor(model).predict(track[:, :8])

@@ -96,7 +96,7 @@ def test_training_lowers_nll_and_beats_last_point(tmp_path: Path) -> None:
     last_point_fde = np.linalg.norm(windows.future_px[:, -1] - windows.observed_px[:, -1],
                                     axis=-1).mean()
     assert trained_fde < 0.5 * last_point_fde
-    assert result.history[-1]['val_nll'] < result.history[0]['val_nll']
+    assert result.best_val_nll < result.history[0]['val_nll'] - 0.5
 
 
 def test_outputs_written(tmp_path: Path) -> None:
@@ -154,6 +154,9 @@ def test_existing_run_and_changed_config_on_resume(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r'train\.batch_size'):
         train(tracks, with_train(config, batch_size=64, epochs=2), tmp_path / 'run',
               resume=True, progress=False)
+    with pytest.raises(ConfigError, match='training tracks differ'):
+        train(tracks[:-1], with_train(config, epochs=2), tmp_path / 'run', resume=True,
+              progress=False)
 
 
 def test_early_stopping_on_unlearnable_data(tmp_path: Path) -> None:
@@ -165,6 +168,16 @@ def test_early_stopping_on_unlearnable_data(tmp_path: Path) -> None:
     assert result.stopped_early
     assert len(result.history) < 40
     assert result.best_epoch == len(result.history) - 1
+
+
+def test_mixture_model_trains_and_predicts(tmp_path: Path) -> None:
+    config = dataclasses.replace(with_train(TINY, epochs=1), model=dataclasses.replace(
+        TINY.model, components=3))
+    train(cv_tracks(np.random.default_rng(6), 12), config, tmp_path / 'run', progress=False)
+    prediction = load_predictor(tmp_path / 'run').predict(cv_tracks(np.random.default_rng(7),
+                                                                    1)[0][None, :8])
+    assert prediction.components == 3
+    np.testing.assert_allclose(prediction.weight.sum(-1), 1.0, rtol=1e-6)
 
 
 def test_cli_reports_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

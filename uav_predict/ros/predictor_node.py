@@ -60,7 +60,11 @@ NODE_NAME = 'predictor'
 RELIABILITIES = ('reliable', 'best_effort')
 #: Parameters fixed at start-up (topics, QoS and the model cannot change while running).
 READ_ONLY = ('observation_topics', 'reliability', 'depth', 'model_dir', 'use_model', 'horizon',
-             'torch_threads', 'batch_window_s')
+             'torch_threads', 'batch_window_s', 'executor')
+EXECUTORS = ('single_threaded', 'events')
+#: Batch window when the events executor is used and none is configured: that executor has no
+#: guard conditions, so a short one-shot timer collects the observations of one frame.
+EVENTS_MIN_WINDOW_S = 0.0005
 
 
 @dataclass(frozen=True)
@@ -77,11 +81,16 @@ class PredictorNodeConfig:
         horizon: Steps predicted when no model is loaded (a model fixes its own).
         torch_threads: Torch intra-op threads for the model (1 is fastest for small batches).
         batch_window_s: Extra wait to collect observations into one model call, seconds.
+        executor: ``single_threaded`` (rclpy's Python executor) or ``events``
+            (``rclpy.experimental.EventsExecutor``, C++, much less overhead per message; it
+            has no guard conditions, so batching uses a window of at least 0.5 ms).
         publish_markers: Publish the MarkerArray of covariance ellipses.
         publish_path: Publish the Path of the predicted mean.
         m_per_px: RViz scale of the image plane, metres per pixel.
         ellipse_segments: Line segments per covariance ellipse.
         marker_lifetime_s: Lifetime of the ellipse markers, seconds.
+        rviz_every_n: Publish markers and path for every n-th prediction of a topic only
+            (they cost far more than the PointCloud2; 1 = every prediction).
         tracker: Track handling (gap, history).
     """
 
@@ -93,11 +102,13 @@ class PredictorNodeConfig:
     horizon: int = 12
     torch_threads: int = 1
     batch_window_s: float = 0.0
+    executor: str = 'single_threaded'
     publish_markers: bool = True
     publish_path: bool = True
     m_per_px: float = 0.001
     ellipse_segments: int = 24
     marker_lifetime_s: float = 0.5
+    rviz_every_n: int = 1
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
@@ -106,10 +117,12 @@ class PredictorNodeConfig:
                 and all(isinstance(t, str) and t for t in topics)
                 and len(set(topics)) == len(topics), 'observation_topics', topics,
                 'a non-empty list of distinct topic names')
+        require(self.executor in EXECUTORS, 'executor', self.executor,
+                f'one of {", ".join(EXECUTORS)}')
         require(self.reliability in RELIABILITIES, 'reliability', self.reliability,
                 f'one of {", ".join(RELIABILITIES)}')
         for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
-                          ('ellipse_segments', 3)):
+                          ('ellipse_segments', 3), ('rviz_every_n', 1)):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
                     name, value, f'an integer >= {low}')
@@ -187,12 +200,16 @@ class PredictorNode(Node):
             self.get_logger().info(f'predicting with {description}')
         self.tracker = Tracker(self.config.tracker, model, fallback)
         self._pending: list[Observation] = []
-        self._process_gc = self.create_guard_condition(self._process)
+        self._process_gc = None
         self._window_timer = None
-        if self.config.batch_window_s > 0:
-            self._window_timer = self.create_timer(self.config.batch_window_s,
-                                                   self._on_window)
+        window = self.config.batch_window_s
+        if self.config.executor == 'events':
+            window = max(window, EVENTS_MIN_WINDOW_S)
+        if window > 0:
+            self._window_timer = self.create_timer(window, self._on_window)
             self._window_timer.cancel()
+        else:
+            self._process_gc = self.create_guard_condition(self._process)
 
         reliability = (ReliabilityPolicy.RELIABLE if self.config.reliability == 'reliable'
                        else ReliabilityPolicy.BEST_EFFORT)
@@ -202,6 +219,7 @@ class PredictorNode(Node):
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
         self._publishers_by_topic = {}
+        self._published = dict.fromkeys(self.config.observation_topics, 0)
         for topic in self.config.observation_topics:
             cloud, markers, path = prediction_topics(topic)
             self._publishers_by_topic[topic] = (
@@ -240,7 +258,7 @@ class PredictorNode(Node):
 
     def _on_observation(self, topic: str, msg: PointStamped) -> None:
         self._pending.append(msg_to_observation(msg, topic))
-        if self._window_timer is None:
+        if self._process_gc is not None:
             self._process_gc.trigger()
         elif self._window_timer.is_canceled():
             self._window_timer.reset()
@@ -263,6 +281,10 @@ class PredictorNode(Node):
         stamp, frame = observation.stamp_ns, observation.frame_id
         cloud_pub.publish(prediction_to_cloud(result.prediction, stamp, frame))
         config = self.config
+        count = self._published[observation.key]
+        self._published[observation.key] = count + 1
+        if count % config.rviz_every_n:
+            return
         if config.publish_markers:
             marker_pub.publish(prediction_to_markers(
                 result.prediction, stamp, frame, namespace=observation.key,
@@ -287,7 +309,14 @@ def main(args: Sequence[str] | None = None) -> int:
     node = None
     try:
         node = PredictorNode()
-        rclpy.spin(node)
+        if node.config.executor == 'events':
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+            executor.add_node(node)
+            executor.spin()
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
