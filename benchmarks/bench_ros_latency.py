@@ -44,7 +44,7 @@ ENV['UAV_TRAJ_BENCH_DOMAIN'] = ENV['ROS_DOMAIN_ID']
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import PointStamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -84,6 +84,7 @@ class Driver:
         self.subs = [node.create_subscription(msg_type, o, partial(self._answer, t), QOS)
                      for t, o in zip(inputs, outputs, strict=True)]
         self.frame = 0
+        self.frames_left = -1  # < 0: unlimited (warm-up)
 
     def connected(self) -> bool:
         return (all(p.get_subscription_count() > 0 for p in self.pubs)
@@ -99,6 +100,9 @@ class Driver:
                 self.received += 1
 
     def publish_frame(self) -> None:
+        if self.frames_left == 0:
+            return
+        self.frames_left -= 1
         self.frame += 1
         stamp_ns = self.frame * round(1e9 / FRAME_RATE_HZ)
         for i, (topic, pub) in enumerate(zip(self.inputs, self.pubs, strict=True)):
@@ -113,30 +117,36 @@ class Driver:
             self.latency_ns.clear()
             self.received = 0
             self.sent.clear()
+            self.frames_left = -1
 
 
-def run(driver: Driver, rate_hz: float, duration_s: float,
+def spin_for(executor, seconds: float, until=None) -> None:
+    """Spin ``executor`` in this thread for ``seconds`` (or until ``until()`` holds)."""
+    deadline = time.perf_counter() + seconds
+    while time.perf_counter() < deadline and not (until is not None and until()):
+        executor.spin_once(timeout_sec=0.005)
+
+
+def run(driver: Driver, executor, rate_hz: float, duration_s: float,
         warmup_s: float = 1.0) -> dict[str, float]:
-    """Publish at ``rate_hz`` frames/s for ``duration_s`` after a warm-up; latency figures."""
-    period = 1.0 / rate_hz
-    deadline = time.perf_counter() + warmup_s
-    while time.perf_counter() < deadline:
-        driver.publish_frame()
-        time.sleep(period)
-    time.sleep(0.2)
+    """Publish at ``rate_hz`` frames/s for ``duration_s`` after a warm-up; latency figures.
+
+    Publishing is a timer of the driver node and everything runs in this one thread, so
+    the events executor can be used (it keeps the GIL while it waits).
+    """
+    timer = driver.node.create_timer(1.0 / rate_hz, driver.publish_frame)
+    spin_for(executor, warmup_s)
+    timer.cancel()
+    spin_for(executor, 0.2)
     driver.reset()
     frames = int(duration_s * rate_hz)
-    start = time.perf_counter()
-    for k in range(frames):
-        target = start + k * period
-        delay = target - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        driver.publish_frame()
+    driver.frames_left = frames
+    timer.reset()
+    spin_for(executor, duration_s + 5.0, until=lambda: driver.frames_left <= 0)
+    timer.cancel()
+    driver.node.destroy_timer(timer)
     sent = frames * len(driver.pubs)
-    deadline = time.perf_counter() + 1.0
-    while time.perf_counter() < deadline and driver.received < sent:
-        time.sleep(0.01)
+    spin_for(executor, 1.0, until=lambda: driver.received >= sent)
     with driver.lock:
         lat = np.array(driver.latency_ns, dtype=float) / 1e6
         received = driver.received
@@ -166,9 +176,11 @@ def stop_process(process: subprocess.Popen) -> None:
         process.wait()
 
 
-def wait_connected(driver: Driver, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+def wait_connected(driver: Driver, executor, process: subprocess.Popen,
+                   timeout_s: float = 60.0) -> None:
     deadline = time.perf_counter() + timeout_s
     while not driver.connected():
+        executor.spin_once(timeout_sec=0.01)
         if process.poll() is not None or time.perf_counter() > deadline:
             process.log.seek(0)  # type: ignore[attr-defined]
             output = process.log.read()  # type: ignore[attr-defined]
@@ -188,14 +200,14 @@ def predictor_argv(topics: list[str], model_dir: Path, all_outputs: bool,
             '-p', f'publish_path:={flag}']
 
 
-def bench_predictor(node, tracks: int, rate_hz: float, duration_s: float,
-                    model_dir: Path, all_outputs: bool, executor: str) -> dict[str, float]:
+def bench_predictor(node, executor, tracks: int, rate_hz: float, duration_s: float,
+                    model_dir: Path, all_outputs: bool, kind: str) -> dict[str, float]:
     topics = [f'/bench/uav{i}/observation' for i in range(tracks)]
-    process = start_process(predictor_argv(topics, model_dir, all_outputs, executor))
+    process = start_process(predictor_argv(topics, model_dir, all_outputs, kind))
     driver = Driver(node, topics, [f'{t}/prediction' for t in topics], PointCloud2)
     try:
-        wait_connected(driver, process)
-        return run(driver, rate_hz, duration_s)
+        wait_connected(driver, executor, process)
+        return run(driver, executor, rate_hz, duration_s)
     finally:
         stop_process(process)
         for entity in driver.pubs:
@@ -240,12 +252,10 @@ def main() -> int:
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_driver', context=context)
-    # (rclpy's experimental EventsExecutor would be faster, but it keeps the GIL while
-    # waiting in a background thread, which starves the publishing thread.)
-    executor = SingleThreadedExecutor(context=context)
+    # The C++ events executor, spun in this thread: with rclpy's Python executor the driver's
+    # own 100 subscriptions, not the predictor, limited the 100-track measurement.
+    executor = EventsExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
     results: list[tuple[str, dict[str, float]]] = []
     plan = [(1, False, 'single_threaded'), (10, False, 'single_threaded'),
             (100, False, 'single_threaded'), (1, False, 'events'), (10, False, 'events'),
@@ -255,22 +265,22 @@ def main() -> int:
         echo = start_process([sys.executable, __file__, '--echo'])
         driver = Driver(node, ['/bench/ping'], ['/bench/pong'], PointStamped)
         try:
-            wait_connected(driver, echo)
+            wait_connected(driver, executor, echo)
             results.append(('DDS round trip (echo), 1 topic @ 30 Hz',
-                            run(driver, FRAME_RATE_HZ, args.duration)))
+                            run(driver, executor, FRAME_RATE_HZ, args.duration)))
         finally:
             stop_process(echo)
-        for tracks, all_outputs, executor in tqdm(plan, desc='latency', unit='config'):
-            label = (f'{tracks:3d} tracks @ 30 Hz, {executor}, '
+        for tracks, all_outputs, kind in tqdm(plan, desc='latency', unit='config'):
+            label = (f'{tracks:3d} tracks @ 30 Hz, {kind}, '
                      + ('cloud+markers+path' if all_outputs else 'cloud only'))
-            results.append((label, bench_predictor(node, tracks, FRAME_RATE_HZ,
+            results.append((label, bench_predictor(node, executor, tracks, FRAME_RATE_HZ,
                                                    args.duration, model_dir, all_outputs,
-                                                   executor)))
+                                                   kind)))
         # Sustained rate: 10 tracks, cloud only, frame rate doubling until it breaks.
         best = None
         tracks = 10
         for rate in tqdm((30, 60, 120, 240, 480), desc='rate ramp', unit='step'):
-            result = bench_predictor(node, tracks, rate, min(args.duration, 2.0),
+            result = bench_predictor(node, executor, tracks, rate, min(args.duration, 2.0),
                                      model_dir, False, 'events')
             label = f'{tracks:3d} tracks @ {rate} Hz = {tracks * rate} obs/s, events, cloud'
             results.append((label, result))
@@ -280,8 +290,7 @@ def main() -> int:
                 break
             best = tracks * rate
     finally:
-        executor.shutdown(timeout_sec=5.0)
-        spinner.join(timeout=5.0)
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         tmp.cleanup()
@@ -291,10 +300,10 @@ def main() -> int:
         print(f'  {label:58s} {fmt(result)}')
     print(f'highest sustained rate (10 tracks, events, no loss, no latency growth): '
           f'{best if best is not None else "< 300"} obs/s')
-    for executor in ('single_threaded', 'events'):
+    for kind in ('single_threaded', 'events'):
         p99 = next(r['p99_ms'] for label, r in results if label.startswith('100 tracks')
-                   and executor in label and 'cloud only' in label)
-        print(f'target p99 < 5 ms at 100 tracks x 30 Hz ({executor}, cloud only): '
+                   and kind in label and 'cloud only' in label)
+        print(f'target p99 < 5 ms at 100 tracks x 30 Hz ({kind}, cloud only): '
               f'p99 = {p99:.2f} ms -> ' + ('met' if p99 < 5.0 else 'NOT met'))
     return 0
 

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from uav_synth.cli import main
 from uav_synth.dataset import ARRAYS_NAME, MANIFEST_NAME, load_dataset
 
@@ -110,12 +112,13 @@ def test_export_bag_and_corrupt_dataset(tmp_path, capsys):
     assert not (tmp_path / 'bag2').exists()
 
 
-def test_interrupted_run_leaves_no_dataset(tmp_path, project_root):
+@pytest.mark.parametrize('workers', ['1', '2'])
+def test_interrupted_run_leaves_no_dataset(tmp_path, project_root, workers):
     out = tmp_path / 'ds'
     env = dict(os.environ, PYTHONUNBUFFERED='1')
     proc = subprocess.Popen(
         [sys.executable, '-m', 'uav_synth.cli', 'generate', '--count', '1000000', '--out',
-         str(out), '--workers', '1'], cwd=project_root, env=env, stderr=subprocess.PIPE,
+         str(out), '--workers', workers], cwd=project_root, env=env, stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL, text=True)
     # Wait until the progress bar shows generation has started, then interrupt.
     assert proc.stderr is not None

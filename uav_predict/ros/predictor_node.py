@@ -314,7 +314,10 @@ def main(args: Sequence[str] | None = None) -> int:
 
             executor = EventsExecutor()
             executor.add_node(node)
-            executor.spin()
+            # spin() would block in C++ and never let Python's SIGINT handler run; short
+            # spin_once calls hand control back to Python between events.
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
         else:
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
