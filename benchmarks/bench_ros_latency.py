@@ -55,14 +55,20 @@ QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 FRAME_RATE_HZ = 30.0
 
 
-def echo_main() -> None:
-    """The echo node (run in a subprocess): republishes /bench/ping on /bench/pong."""
+def echo_main(topics: int) -> None:
+    """The echo node (run in a subprocess): republishes /bench/ping<i> on /bench/pong<i>."""
+    from rclpy.experimental import EventsExecutor
+
     rclpy.init()
     node = rclpy.create_node('bench_echo')
-    pub = node.create_publisher(PointStamped, '/bench/pong', QOS)
-    node.create_subscription(PointStamped, '/bench/ping', pub.publish, QOS)
+    for i in range(topics):
+        pub = node.create_publisher(PointStamped, f'/bench/pong{i}', QOS)
+        node.create_subscription(PointStamped, f'/bench/ping{i}', pub.publish, QOS)
+    executor = EventsExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     finally:
@@ -239,10 +245,10 @@ def main() -> int:
     parser.add_argument('--duration', type=float, default=3.0, help='seconds per measurement')
     parser.add_argument('--model-dir', type=Path, default=None,
                         help='model folder (default: an untrained default-size LSTM-MDN)')
-    parser.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--echo', type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.echo:
-        echo_main()
+        echo_main(args.echo)
         return 0
 
     print(f'ROS_DOMAIN_ID={ENV["ROS_DOMAIN_ID"]}, loopback profile '
@@ -262,14 +268,20 @@ def main() -> int:
             (100, False, 'events'), (1, True, 'events'), (10, True, 'events'),
             (100, True, 'events')]
     try:
-        echo = start_process([sys.executable, __file__, '--echo'])
-        driver = Driver(node, ['/bench/ping'], ['/bench/pong'], PointStamped)
-        try:
-            wait_connected(driver, executor, echo)
-            results.append(('DDS round trip (echo), 1 topic @ 30 Hz',
-                            run(driver, executor, FRAME_RATE_HZ, args.duration)))
-        finally:
-            stop_process(echo)
+        for topics in (1, 100):
+            echo = start_process([sys.executable, __file__, '--echo', str(topics)])
+            driver = Driver(node, [f'/bench/ping{i}' for i in range(topics)],
+                            [f'/bench/pong{i}' for i in range(topics)], PointStamped)
+            try:
+                wait_connected(driver, executor, echo)
+                results.append((f'DDS round trip (echo node), {topics} topic(s) @ 30 Hz',
+                                run(driver, executor, FRAME_RATE_HZ, args.duration)))
+            finally:
+                stop_process(echo)
+                for entity in driver.pubs:
+                    node.destroy_publisher(entity)
+                for entity in driver.subs:
+                    node.destroy_subscription(entity)
         for tracks, all_outputs, kind in tqdm(plan, desc='latency', unit='config'):
             label = (f'{tracks:3d} tracks @ 30 Hz, {kind}, '
                      + ('cloud+markers+path' if all_outputs else 'cloud only'))

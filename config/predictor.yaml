@@ -20,9 +20,9 @@ predictor:
     # 0: predict as soon as the executor has taken every ready observation (no added
     # latency); > 0: also wait this long to batch jittered inputs into one model call.
     batch_window_s: 0.0
-    # single_threaded (rclpy's Python executor) or events (rclpy.experimental.EventsExecutor:
-    # C++, far less overhead per message; batches with a window of at least 0.5 ms).
-    executor: single_threaded
+    # events (rclpy.experimental.EventsExecutor: C++, ~20x lower latency at 100 tracks; batches
+    # with a window of at least 0.5 ms) or single_threaded (rclpy's Python executor).
+    executor: events
     publish_markers: true
     publish_path: true
     # RViz: the image plane is drawn in the camera optical frame at this scale.

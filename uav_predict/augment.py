@@ -13,8 +13,11 @@ configurable and seeded with an explicit ``numpy.random.Generator``, vectorised 
 Everything is applied to the observed inputs only. The one documented exception: with
 ``noise_on_targets`` the white noise (same per-window sigma) is also added to the future
 points, so that the predicted covariance includes the label noise the real targets carry.
-Interpolation and jumps never touch targets: they are artefacts to be robust to, not to
-predict.
+With ``artefacts_on_targets`` the whole recipe (noise, interpolation, jumps) is applied to the
+whole window, observed and future frames alike: real ground truth is itself an annotation with
+these artefacts, so a model that is scored against real labels should predict their spread
+(this is what makes its uncertainty calibrated on real tracks). Without it, interpolation and
+jumps never touch targets: they are artefacts to be robust to, not to predict.
 
 Order within a window: noise, then interpolation (interpolated frames of a real label track are
 smooth between noisy key frames), then the jump.
@@ -22,6 +25,7 @@ smooth between noisy key frames), then the jump.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +42,8 @@ class AugmentConfig:
         noise_sigma_px: ``(low, high)`` of the per-window white-noise sigma, drawn log-uniform;
             equal bounds give a fixed sigma (the paper: 1.5 px); ``(0, 0)`` disables noise.
         noise_on_targets: Also add the window's white noise to its future points.
+        artefacts_on_targets: Apply noise, interpolation and jumps to the whole window
+            (observed + future), as real labels carry them in both parts.
         interpolation_fraction: Fraction of windows replaced by linear interpolation between
             key frames.
         keyframe_interval: ``(low, high)`` frames between key frames (inclusive, uniform).
@@ -49,6 +55,7 @@ class AugmentConfig:
     enabled: bool = True
     noise_sigma_px: tuple[float, float] = (0.2, 3.0)
     noise_on_targets: bool = False
+    artefacts_on_targets: bool = False
     interpolation_fraction: float = 0.3
     keyframe_interval: tuple[int, int] = (3, 10)
     jump_fraction: float = 0.2
@@ -59,6 +66,8 @@ class AugmentConfig:
         require(isinstance(self.enabled, bool), 'enabled', self.enabled, 'true or false')
         require(isinstance(self.noise_on_targets, bool), 'noise_on_targets',
                 self.noise_on_targets, 'true or false')
+        require(isinstance(self.artefacts_on_targets, bool), 'artefacts_on_targets',
+                self.artefacts_on_targets, 'true or false')
         for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px'):
             pair = getattr(self, name)
             require(isinstance(pair, tuple) and len(pair) == 2
@@ -125,6 +134,12 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
     future = np.array(future_px, dtype=float, copy=True)
     if not config.enabled or observed.shape[0] == 0:
         return observed, future
+    if config.artefacts_on_targets:
+        T_observed = observed.shape[1]
+        whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
+        plain = dataclasses.replace(config, artefacts_on_targets=False, noise_on_targets=False)
+        whole, _ = augment_windows(whole, future[:, :0], rng, plain)
+        return whole[:, :T_observed], whole[:, T_observed:]
     W, T, _ = observed.shape
     # Draw every random quantity for every window, whether used or not, so that one
     # option's setting does not shift the random stream of the others.

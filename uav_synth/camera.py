@@ -197,6 +197,39 @@ def project_world(intrinsics: Intrinsics, points_world: np.ndarray, position_wor
     R = np.asarray(rotation_world_from_camera, dtype=np.float64)
     # [T, 3] optical frame: R^T (p - c) for every row
     points_cam = rel @ R if R.ndim == 2 else np.einsum('tij,ti->tj', R, rel)
+    return _project_camera_points(intrinsics, points_cam)
+
+
+def project_points_batched(intrinsics: Intrinsics, points_world: np.ndarray,
+                           position_world: np.ndarray, rotation_world_from_camera: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`project_world` for many tracks at once, every point with its own pose.
+
+    The rotation is applied as explicit products and sums instead of a BLAS or einsum
+    contraction, so each point's result depends only on that point's inputs: the generator
+    projects candidates in batches of varying composition and must get the same pixels
+    whatever the batch (its output is byte-identical across worker counts).
+
+    Args:
+        intrinsics: The (shared) intrinsics.
+        points_world: ``[N, 3]`` m, world frame.
+        position_world: ``[N, 3]`` m, optical centre per point.
+        rotation_world_from_camera: ``[N, 3, 3]`` per point.
+
+    Returns:
+        As :func:`project_world`: ``uv_px [N, 2]``, ``in_front [N]``, ``visible [N]``.
+    """
+    rel = points_world - position_world  # [N, 3] world
+    R = rotation_world_from_camera
+    points_cam = np.empty_like(rel)  # [N, 3] optical
+    for j in range(3):
+        points_cam[:, j] = rel[:, 0] * R[:, 0, j] + rel[:, 1] * R[:, 1, j] + rel[:, 2] * R[:, 2, j]
+    return _project_camera_points(intrinsics, points_cam)
+
+
+def _project_camera_points(intrinsics: Intrinsics, points_cam: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels of optical-frame points ``[T, 3]``: (uv_px [T, 2], in_front [T], visible [T])."""
     depth = points_cam[:, 2]
     in_front = depth > MIN_DEPTH_M
     safe = np.where(in_front, depth, 1.0)
@@ -295,15 +328,27 @@ def sample_in_frustum(rng: np.random.Generator, intrinsics: Intrinsics, count: i
     require(far_m > near_m > 0, 'far_m', far_m, f'greater than near_m={near_m} > 0')
     require(0 <= 2 * margin_px < min(intrinsics.width_px, intrinsics.height_px), 'margin_px',
             margin_px, 'non-negative and smaller than half the image')
-    draws = rng.random((count, 3))
+    return frustum_points_from_draws(intrinsics, rng.random((count, 3)), near_m, far_m,
+                                     margin_px=margin_px)
+
+
+def frustum_points_from_draws(intrinsics: Intrinsics, draws: np.ndarray, near_m: float,
+                              far_m: float, *, margin_px: float = 0.0) -> np.ndarray:
+    """The points of :func:`sample_in_frustum` from its uniform draws ``[..., 3]`` in [0, 1).
+
+    Element-wise, so the generator can draw per candidate and transform many at once.
+
+    Returns:
+        ``[..., 3]`` m, camera optical frame.
+    """
     n3, f3 = near_m ** 3, far_m ** 3
-    out = np.empty((count, 3))
-    depth = np.cbrt(n3 + draws[:, 0] * (f3 - n3))
-    u = margin_px + draws[:, 1] * (intrinsics.width_px - 2 * margin_px)
-    v = margin_px + draws[:, 2] * (intrinsics.height_px - 2 * margin_px)
-    out[:, 0] = (u - intrinsics.cx_px) / intrinsics.fx_px * depth
-    out[:, 1] = (v - intrinsics.cy_px) / intrinsics.fy_px * depth
-    out[:, 2] = depth
+    out = np.empty(draws.shape)
+    depth = np.cbrt(n3 + draws[..., 0] * (f3 - n3))
+    u = margin_px + draws[..., 1] * (intrinsics.width_px - 2 * margin_px)
+    v = margin_px + draws[..., 2] * (intrinsics.height_px - 2 * margin_px)
+    out[..., 0] = (u - intrinsics.cx_px) / intrinsics.fx_px * depth
+    out[..., 1] = (v - intrinsics.cy_px) / intrinsics.fy_px * depth
+    out[..., 2] = depth
     return out
 
 

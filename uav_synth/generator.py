@@ -243,6 +243,9 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
                  timings: dict[str, float] | None = None) -> TrajectoryRecord | Rejection:
     """Generate candidate ``index`` of the run with ``seed``.
 
+    The batched path with a batch of one: the record is the one :func:`generate` accepts
+    for this (seed, index), bit for bit.
+
     Args:
         config: The generator configuration.
         seed: The run's seed.
@@ -253,10 +256,28 @@ def generate_one(config: SynthConfig, seed: int, index: int, *,
     Returns:
         The accepted record, or the Rejection saying why not.
     """
+    return generate_batch(config, seed, [index], timings=timings)[0]
+
+
+def generate_one_reference(config: SynthConfig, seed: int, index: int, *,
+                           timings: dict[str, float] | None = None
+                           ) -> TrajectoryRecord | Rejection:
+    """Candidate ``index`` through the per-candidate pipeline (one solve, one projection).
+
+    The reference the batched path is tested against (equal to floating-point rounding) and
+    the baseline of benchmarks/bench_generate.py; :func:`generate` does not use it.
+    """
     timer = _Timer(timings)
     rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
     scene = sample_scene(rng, config.camera, config.trajectory)
     timer.lap('sample')
+    return _generate_from_scene(config, seed, index, scene, rng, timer)
+
+
+def _generate_from_scene(config: SynthConfig, seed: int, index: int, scene: Scene,
+                         rng: np.random.Generator, timer: _Timer
+                         ) -> TrajectoryRecord | Rejection:
+    """The per-candidate pipeline after sampling (see generate_one_reference)."""
     try:
         trajectory, segment_times = _plan(scene)
     except (SolverError, InfeasibleError, np.linalg.LinAlgError) as exc:

@@ -828,3 +828,177 @@ def plan_flat_trajectory(waypoints_world: ArrayLike, segment_times_s: ArrayLike,
                              method='auto')
     return FlatTrajectory(PiecewisePolynomial._trusted(position, times),
                           PiecewisePolynomial._trusted(yaw, times))
+
+
+# ---------------------------------------------------------------------------------------------
+# Batched planning: many problems of one shape in stacked numpy calls
+
+
+def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float64],
+                             times: NDArray[np.float64], k: int
+                             ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """:func:`_solve_elimination` for B problems sharing one fixed pattern.
+
+    Args:
+        fixed: [M, k] bool, shared by the batch.
+        values: [B, M, k, D] fixed values (SI; ignored where not fixed).
+        times: [B, S] segment times, S = M - 1.
+        k: The cost derivative (degree 2k-1).
+
+    Returns:
+        ``coefficients [B, S, 2k, D]`` and ``solved [B]`` (False where the reduced cost is not
+        positive definite; those coefficients are NaN).
+
+    Every candidate's numbers come from per-candidate slices of stacked LAPACK/BLAS calls and
+    element-wise arithmetic, so a candidate's result does not depend on the rest of the batch.
+    """
+    count, segments = times.shape
+    template = _elimination_template(segments, k, np.ascontiguousarray(fixed).tobytes())
+    M, H_unit = _richter_unit_matrices(k, k)
+    nv = (segments + 1) * k
+    nf = template.free_count
+    s = times[:, :, None] ** template.cost_exponent  # [B, S, 2k]
+    H_all = H_unit * (s[:, :, :, None] * s[:, :, None, :])  # [B, S, 2k, 2k]
+    # One scatter-add for the whole batch: candidate b owns the block [b * nv^2, (b+1) nv^2).
+    target = (np.arange(count)[:, None] * (nv * nv) + template.target).reshape(-1)
+    H = np.bincount(target, H_all.reshape(-1), minlength=count * nv * nv).reshape(
+        count, nv, nv)
+    d_fixed = values[:, template.fixed_vertex, template.fixed_order]  # [B, nF, D] SI
+    solved = np.ones(count, dtype=bool)
+    if nf:
+        H_pp = H[:, :nf, :nf]
+        rhs = -(H[:, :nf, nf:] @ d_fixed)  # [B, nF_free, D]
+        # Jacobi scaling as in _solve_elimination (unit diagonal).
+        w = 1.0 / np.sqrt(np.diagonal(H_pp, axis1=1, axis2=2))  # [B, nF_free]
+        scaled = H_pp * w[:, :, None] * w[:, None, :]
+        b = rhs * w[:, :, None]
+        try:
+            np.linalg.cholesky(scaled)  # positive definiteness, as dposv checks it
+        except np.linalg.LinAlgError:
+            for i in range(count):
+                try:
+                    np.linalg.cholesky(scaled[i:i + 1])
+                except np.linalg.LinAlgError:
+                    solved[i] = False
+        y = np.full_like(b, np.nan)
+        if solved.all():
+            y = np.linalg.solve(scaled, b)
+        elif solved.any():
+            y[solved] = np.linalg.solve(scaled[solved], b[solved])
+        solved &= np.isfinite(y).all(axis=(1, 2))
+        d_free = y * w[:, :, None]
+        d = np.concatenate((d_free, d_fixed), axis=1)[:, template.inverse]  # [B, nv, D]
+    else:
+        d = d_fixed[:, template.inverse]
+    d_segment = d[:, template.segment_vars]  # [B, S, 2k, D] real-time derivatives at both ends
+    d_segment *= (times[:, :, None] ** template.time_exponent)[:, :, :, None]
+    return M @ d_segment, solved  # [B, S, 2k, D]
+
+
+@dataclass(frozen=True, eq=False)
+class FlatTrajectoryBatch:
+    """B flat trajectories with the same number of segments (see plan_flat_trajectories).
+
+    Attributes:
+        position_coefficients: [B, S, 8, 3] (degree 7, world frame, m; polynomial storage).
+        yaw_coefficients: [B, S, 4, 1] (degree 3, rad).
+        segment_times_s: [B, S].
+        solved: [B] bool; False where the reduced problem was not positive definite (the
+            per-candidate :func:`plan_flat_trajectory` raises ConfigError there).
+    """
+
+    position_coefficients: NDArray[np.float64]
+    yaw_coefficients: NDArray[np.float64]
+    segment_times_s: NDArray[np.float64]
+    solved: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return int(self.segment_times_s.shape[0])
+
+    def trajectory(self, index: int) -> FlatTrajectory:
+        """Trajectory ``index`` as a :class:`FlatTrajectory`."""
+        times = self.segment_times_s[index]
+        return FlatTrajectory(
+            PiecewisePolynomial._trusted(self.position_coefficients[index], times),
+            PiecewisePolynomial._trusted(self.yaw_coefficients[index], times))
+
+
+def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLike, *,
+                           yaw_rad: ArrayLike | None = None, start: BoundaryCondition = REST,
+                           end: BoundaryCondition = REST,
+                           start_velocity_mps: ArrayLike | None = None,
+                           end_velocity_mps: ArrayLike | None = None) -> FlatTrajectoryBatch:
+    """:func:`plan_flat_trajectory` for B problems of one shape, in stacked numpy calls.
+
+    Minimum snap (degree 7) position and minimum acceleration (degree 3) yaw, equality
+    constraints only (the elimination path); the result equals B calls of
+    :func:`plan_flat_trajectory` to floating-point rounding.
+
+    Args:
+        waypoints_world: [B, M >= 2, 3] m.
+        segment_times_s: [B, M-1] s, > 0.
+        yaw_rad: [B, M] rad, or None for yaw 0.
+        start: Which derivatives are fixed at the first waypoint, and their values (shared).
+        end: Same for the last waypoint.
+        start_velocity_mps: [B, 3] per-problem start velocities, replacing
+            ``start.velocity_mps`` (which must then be fixed, i.e. not None).
+        end_velocity_mps: Same for the end.
+
+    Raises:
+        ConfigError: Malformed shapes, non-finite values or non-positive times.
+    """
+    points = np.asarray(waypoints_world, dtype=np.float64)
+    times = np.asarray(segment_times_s, dtype=np.float64)
+    if points.ndim != 3 or points.shape[2] != 3 or points.shape[1] < 2:
+        msg = f'waypoints_world must have shape [B, M >= 2, 3], got {points.shape}'
+        raise ConfigError(msg)
+    count, m = points.shape[:2]
+    if times.shape != (count, m - 1):
+        msg = f'segment_times_s must have shape {(count, m - 1)}, got {times.shape}'
+        raise ConfigError(msg)
+    if not (np.isfinite(points).all() and np.isfinite(times).all() and (times > 0).all()):
+        msg = 'waypoints_world and segment_times_s must be finite, segment times > 0'
+        raise ConfigError(msg)
+    k = int(Derivative.SNAP)
+    fixed = np.zeros((m, k), dtype=bool)
+    values = np.zeros((count, m, k, 3))
+    fixed[:, 0] = True
+    values[:, :, 0] = points
+    for vertex, condition, override, name in ((0, start, start_velocity_mps, 'start'),
+                                              (m - 1, end, end_velocity_mps, 'end')):
+        for order, value in condition.position_constraints().items():
+            fixed[vertex, order] = True
+            values[:, vertex, order] = value
+        if override is not None:
+            if condition.velocity_mps is None:
+                msg = f'{name}_velocity_mps given but {name} leaves the velocity free'
+                raise ConfigError(msg)
+            velocity = np.asarray(override, dtype=np.float64)
+            if velocity.shape != (count, 3) or not np.isfinite(velocity).all():
+                msg = f'{name}_velocity_mps must be finite with shape {(count, 3)}'
+                raise ConfigError(msg)
+            values[:, vertex, Derivative.VELOCITY] = velocity
+    position, solved = _solve_elimination_batch(fixed, values, times, k)
+
+    yaw_k = int(Derivative.ACCELERATION)
+    if yaw_rad is None:
+        yaw = np.zeros((count, m - 1, 2 * yaw_k, 1))
+    else:
+        angles = np.asarray(yaw_rad, dtype=np.float64)
+        if angles.shape != (count, m) or not np.isfinite(angles).all():
+            msg = f'yaw_rad must be finite with shape {(count, m)}, got {angles.shape}'
+            raise ConfigError(msg)
+        yaw_fixed = np.zeros((m, yaw_k), dtype=bool)
+        yaw_values = np.zeros((count, m, yaw_k, 1))
+        yaw_fixed[:, 0] = True
+        yaw_values[:, :, 0, 0] = angles
+        # Unwrapped as in plan_flat_trajectory.
+        yaw_values[:, 1:, 0, 0] -= (2.0 * math.pi) * np.cumsum(
+            np.round(np.diff(angles, axis=1) / (2.0 * math.pi)), axis=1)
+        for vertex, condition in ((0, start), (m - 1, end)):
+            if condition.yaw_rate_radps is not None:
+                yaw_fixed[vertex, 1] = True
+                yaw_values[:, vertex, 1, 0] = condition.yaw_rate_radps
+        yaw, yaw_solved = _solve_elimination_batch(yaw_fixed, yaw_values, times, yaw_k)
+        solved &= yaw_solved
+    return FlatTrajectoryBatch(position, yaw, times, solved)

@@ -41,6 +41,38 @@ def unit_cost_matrix(degree: int, order: int) -> NDArray[np.float64]:
     return Q
 
 
+def evaluate_gathered(coefficients: NDArray[np.float64], segment: NDArray[np.intp],
+                      tau: NDArray[np.float64], duration_s: NDArray[np.float64],
+                      derivative: int = 0) -> NDArray[np.float64]:
+    """Horner evaluation of many (segment, tau) pairs: [T, D].
+
+    Args:
+        coefficients: [G, n+1, D] segment polynomials (any number of piecewise polynomials'
+            segments stacked, in the storage convention of the module docstring).
+        segment: [T] row of ``coefficients`` of each sample.
+        tau: [T] normalised time of each sample in its segment.
+        duration_s: [T] duration of each sample's segment (for the chain rule), s.
+        derivative: Order r of the time derivative, 0 <= r <= n.
+
+    Element-wise per sample, so a sample's value does not depend on the others (the batched
+    generator relies on that).
+    """
+    n = coefficients.shape[1] - 1
+    # Coefficients of d^r p / dtau^r, highest power first for Horner: [G, n+1-r, D].
+    if derivative:
+        coefficients = coefficients[:, derivative:, :] * derivative_factors(n, derivative)[
+            derivative:, None]
+    coeff = coefficients[segment]  # [T, n+1-r, D]
+    acc = coeff[:, -1, :].copy()
+    tau_col = tau[:, None]
+    for j in range(coeff.shape[1] - 2, -1, -1):
+        acc *= tau_col
+        acc += coeff[:, j, :]
+    if derivative:
+        acc *= (duration_s ** -float(derivative))[:, None]
+    return acc
+
+
 def _as_float_array(value: ArrayLike, name: str) -> NDArray[np.float64]:
     try:
         return np.asarray(value, dtype=np.float64)
@@ -155,17 +187,7 @@ class PiecewisePolynomial:
         index = self.segment_index(t)
         duration = self.segment_times_s[index]  # [T] s
         tau = (t - self.breakpoints_s[index]) / duration  # [T]
-        # Coefficients of d^r p / dtau^r, highest power first for Horner: [S, n+1-r, D].
-        scaled = self.coefficients[:, derivative:, :] * derivative_factors(n, derivative)[
-            derivative:, None]
-        coeff = scaled[index]  # [T, n+1-r, D]
-        acc = coeff[:, -1, :].copy()
-        tau_col = tau[:, None]
-        for j in range(coeff.shape[1] - 2, -1, -1):
-            acc *= tau_col
-            acc += coeff[:, j, :]
-        if derivative:
-            acc *= (duration ** -float(derivative))[:, None]
+        acc = evaluate_gathered(self.coefficients, index, tau, duration, derivative)
         return acc[0] if scalar else acc
 
     def sample(self, rate_hz: float, derivative: int = 0, *, start_s: float = 0.0

@@ -25,6 +25,7 @@ from scipy.signal import lfilter
 from uav_synth.camera import (
     INTRINSICS_PRESETS,
     Intrinsics,
+    frustum_points_from_draws,
     in_frustum,
     rotation_from_heading_inclination,
     sample_in_frustum,
@@ -339,15 +340,106 @@ def _lerp(u: float, bounds: tuple[float, float]) -> float:
     return bounds[0] + u * (bounds[1] - bounds[0])
 
 
-def sample_scene(rng: np.random.Generator, camera: CameraConfig,
-                 trajectory: TrajectoryConfig) -> Scene:
-    """Draw one scene from the configured distributions (every draw comes from ``rng``).
+@dataclass(frozen=True, eq=False)
+class SceneDraws:
+    """Every random draw of one scene, before any of them is turned into geometry.
+
+    :func:`sample_scene` is :func:`scene_from_draws` of :func:`draw_scene`; the batched
+    generator draws per candidate (each candidate has its own stream) and does the geometry
+    for many candidates at once.
+
+    Attributes:
+        uniforms: The six scalar draws in [0, 1): height, inclination, heading, speed, fps,
+            initial yaw.
+        frustum_draws: ``[M, 3]`` uniforms of the waypoints (see
+            :func:`uav_synth.camera.frustum_points_from_draws`), or None for a continuous
+            flight.
+        walk_points_cam: ``[M, 3]`` m optical-frame random-walk waypoints (continuous only).
+        segment_speed_factor: ``[M-1]``.
+        yaw_steps_rad: ``[M-1]`` yaw change per waypoint.
+        start_draw: ``(speed, noise [3])`` of a ``sampled`` start velocity, else None.
+        end_draw: Same for the end velocity.
+        motion_uniforms: The eight camera-motion draws, or None for a static camera.
+    """
+
+    uniforms: list[float]
+    frustum_draws: np.ndarray | None
+    walk_points_cam: np.ndarray | None
+    segment_speed_factor: np.ndarray
+    yaw_steps_rad: np.ndarray
+    start_draw: tuple[float, np.ndarray] | None
+    end_draw: tuple[float, np.ndarray] | None
+    motion_uniforms: list[float] | None
+
+    @property
+    def waypoint_count(self) -> int:
+        return len(self.segment_speed_factor) + 1
+
+
+def draw_scene(rng: np.random.Generator, camera: CameraConfig,
+               trajectory: TrajectoryConfig) -> SceneDraws:
+    """All draws of one scene from ``rng``, in the order :func:`sample_scene` makes them.
 
     Scalars are drawn in one call and mapped by hand: this runs once per candidate, and numpy
     call overhead dominates at these sizes.
     """
-    intrinsics = camera.resolved_intrinsics
     u = rng.random(6).tolist()
+    frustum_draws = walk = None
+    if trajectory.continuous:
+        low, high = trajectory.continuous_waypoints
+        count = int(rng.integers(low, high + 1))
+        walk = _random_walk_cam(rng, camera.resolved_intrinsics, camera, trajectory, count)
+    else:
+        low, high = trajectory.waypoints
+        count = int(rng.integers(low, high + 1))
+        frustum_draws = rng.random((count, 3))
+    if trajectory.segment_speed_jitter > 0:
+        factor = np.exp(rng.normal(0.0, trajectory.segment_speed_jitter, count - 1))
+    else:
+        factor = np.ones(count - 1)
+    yaw_steps = rng.normal(0.0, np.radians(trajectory.yaw_step_deg), count - 1)
+
+    def boundary(mode: str) -> tuple[float, np.ndarray] | None:
+        if mode != 'sampled':
+            return None
+        spd = rng.uniform(*trajectory.boundary_speed_mps)
+        return spd, rng.normal(0.0, 0.5, 3)
+
+    start = boundary(trajectory.start_velocity)
+    end = boundary(trajectory.end_velocity)
+    motion = None if camera.motion.mode == 'static' else rng.random(8).tolist()
+    return SceneDraws(u, frustum_draws, walk, factor, yaw_steps, start, end, motion)
+
+
+def boundary_velocity(mode: str, draw: tuple[float, np.ndarray] | None,
+                      segment: np.ndarray) -> np.ndarray | None:
+    """The boundary velocity ``[3]`` m/s of ``mode`` next to the (world) ``segment`` vector."""
+    if mode == 'rest':
+        return _ZERO_VELOCITY
+    if mode == 'free' or draw is None:
+        return None
+    spd, noise = draw
+    return spd * _unit(_unit(segment) + noise)
+
+
+def camera_motion_from_draws(config: CameraMotionConfig, m: list[float] | None) -> CameraMotion:
+    """The sampled camera motion of a scene (the static one when there are no draws)."""
+    if m is None:
+        return _STATIC
+    return CameraMotion(
+        mode=config.mode,
+        pan_amplitude_rad=float(np.radians(_lerp(m[0], config.pan_amplitude_deg))),
+        tilt_amplitude_rad=float(np.radians(_lerp(m[1], config.tilt_amplitude_deg))),
+        pan_period_s=_lerp(m[2], config.period_s), tilt_period_s=_lerp(m[3], config.period_s),
+        pan_phase_rad=-np.pi + 2 * np.pi * m[4], tilt_phase_rad=-np.pi + 2 * np.pi * m[5],
+        lag_s=_lerp(m[6], config.tracking_lag_s))
+
+
+def scene_from_draws(draws: SceneDraws, camera: CameraConfig,
+                     trajectory: TrajectoryConfig) -> Scene:
+    """The scene the draws describe (the per-candidate geometry of :func:`sample_scene`)."""
+    intrinsics = camera.resolved_intrinsics
+    u = draws.uniforms
     height = _lerp(u[0], camera.height_m)
     inclination = np.radians(_lerp(u[1], camera.inclination_deg))
     heading = np.radians(_lerp(u[2], camera.heading_deg))
@@ -356,54 +448,31 @@ def sample_scene(rng: np.random.Generator, camera: CameraConfig,
     yaw0 = -np.pi + 2 * np.pi * u[5]
     position = np.array([0.0, 0.0, height])
     R = rotation_from_heading_inclination(heading, inclination)
-
-    if trajectory.continuous:
-        low, high = trajectory.continuous_waypoints
-        count = int(rng.integers(low, high + 1))
-        points_cam = _random_walk_cam(rng, intrinsics, camera, trajectory, count)
+    if draws.walk_points_cam is not None:
+        points_cam = draws.walk_points_cam
     else:
-        low, high = trajectory.waypoints
-        count = int(rng.integers(low, high + 1))
-        points_cam = sample_in_frustum(rng, intrinsics, count, camera.near_m, camera.far_m,
-                                       margin_px=camera.waypoint_margin_px)
+        assert draws.frustum_draws is not None
+        points_cam = frustum_points_from_draws(intrinsics, draws.frustum_draws, camera.near_m,
+                                               camera.far_m, margin_px=camera.waypoint_margin_px)
     waypoints = points_cam @ R.T + position  # [M, 3] world
-
-    if trajectory.segment_speed_jitter > 0:
-        factor = np.exp(rng.normal(0.0, trajectory.segment_speed_jitter, count - 1))
-    else:
-        factor = np.ones(count - 1)
+    count = draws.waypoint_count
     yaw = np.empty(count)
     yaw[0] = yaw0
-    yaw[1:] = yaw0 + np.cumsum(rng.normal(0.0, np.radians(trajectory.yaw_step_deg), count - 1))
-
-    def boundary(mode: str, segment: np.ndarray) -> np.ndarray | None:
-        if mode == 'rest':
-            return _ZERO_VELOCITY
-        if mode == 'free':
-            return None
-        spd = rng.uniform(*trajectory.boundary_speed_mps)
-        direction = _unit(_unit(segment) + rng.normal(0.0, 0.5, 3))
-        return spd * direction
-
-    start = boundary(trajectory.start_velocity, waypoints[1] - waypoints[0])
-    end = boundary(trajectory.end_velocity, waypoints[-1] - waypoints[-2])
-
-    mc = camera.motion
-    if mc.mode == 'static':
-        motion = _STATIC
-    else:
-        m = rng.random(8).tolist()
-        motion = CameraMotion(
-            mode=mc.mode,
-            pan_amplitude_rad=float(np.radians(_lerp(m[0], mc.pan_amplitude_deg))),
-            tilt_amplitude_rad=float(np.radians(_lerp(m[1], mc.tilt_amplitude_deg))),
-            pan_period_s=_lerp(m[2], mc.period_s), tilt_period_s=_lerp(m[3], mc.period_s),
-            pan_phase_rad=-np.pi + 2 * np.pi * m[4], tilt_phase_rad=-np.pi + 2 * np.pi * m[5],
-            lag_s=_lerp(m[6], mc.tracking_lag_s))
-
+    yaw[1:] = yaw0 + np.cumsum(draws.yaw_steps_rad)
+    start = boundary_velocity(trajectory.start_velocity, draws.start_draw,
+                              waypoints[1] - waypoints[0])
+    end = boundary_velocity(trajectory.end_velocity, draws.end_draw,
+                            waypoints[-1] - waypoints[-2])
     return Scene(intrinsics=intrinsics, camera_position_world=position,
                  heading_rad=float(heading), inclination_rad=float(inclination),
                  near_m=camera.near_m, far_m=camera.far_m, waypoints_world=waypoints,
-                 yaw_rad=yaw, speed_mps=speed, segment_speed_factor=factor,
+                 yaw_rad=yaw, speed_mps=speed, segment_speed_factor=draws.segment_speed_factor,
                  fps=fps, start_velocity_world=start, end_velocity_world=end,
-                 cut_first_last=trajectory.continuous, motion=motion)
+                 cut_first_last=trajectory.continuous,
+                 motion=camera_motion_from_draws(camera.motion, draws.motion_uniforms))
+
+
+def sample_scene(rng: np.random.Generator, camera: CameraConfig,
+                 trajectory: TrajectoryConfig) -> Scene:
+    """Draw one scene from the configured distributions (every draw comes from ``rng``)."""
+    return scene_from_draws(draw_scene(rng, camera, trajectory), camera, trajectory)

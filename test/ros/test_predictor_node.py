@@ -119,8 +119,11 @@ def test_a_prediction_per_observation_with_its_stamp_and_layout(ros_context, wai
     assert all(m.header.frame_id == 'cam' for m in clouds)
     predictions = [cloud_to_prediction(m) for m in clouds]
     assert {p.horizon for p in predictions} == {10}  # the model's horizon, fallback matched
-    assert node.tracker.stats.calls['kalman_cv'] == 3  # lengths 1..3
-    assert node.tracker.stats.calls['rnn_mdn'] == 5
+    # (how many calls depends on how the frames were batched; what each track got does not)
+    stats = node.tracker.stats
+    model_predictions = sum(size * n for size, n in stats.model_batch_sizes.items())
+    assert model_predictions == 5  # lengths 4..8
+    assert stats.predictions - model_predictions == 3  # lengths 1..3: the Kalman filter
     last = predictions[-1]
     # the predicted motion continues the observed one (the untrained model is residual on
     # the line fit, so it extrapolates the line)
@@ -132,8 +135,11 @@ def test_a_prediction_per_observation_with_its_stamp_and_layout(ros_context, wai
     assert markers.markers[0].ns == topic
 
 
-def test_nan_and_out_of_order_observations_end_tracks_without_crashing(ros_context, wait_for):
-    node, probe = _start(ros_context, wait_for, use_model=False)
+@pytest.mark.parametrize('executor', ['events', 'single_threaded'])
+def test_nan_and_out_of_order_observations_end_tracks_without_crashing(ros_context, wait_for,
+                                                                       executor):
+    # 'single_threaded' flushes by guard condition, 'events' by the one-shot window timer
+    node, probe = _start(ros_context, wait_for, use_model=False, executor=executor)
     topic = '/uav/observation'
     sequence = [(1, 10.0, 10.0), (2, 11.0, 11.0), (3, math.nan, math.nan), (4, 13.0, 13.0),
                 (5, 14.0, 14.0), (2, 50.0, 50.0), (6, math.inf, 1.0), (7, 16.0, 16.0)]

@@ -140,3 +140,22 @@ def test_nothing_enabled_is_identity() -> None:
 def test_config_validation_names_field(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         AugmentConfig(**{field: value})
+
+
+def test_artefacts_on_targets_put_steps_in_the_future_part_too() -> None:
+    observed, future = curved_windows(4000, np.random.default_rng(1))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                           jump_fraction=1.0, jump_px=(10.0, 10.0), spike_probability=0.0,
+                           artefacts_on_targets=True)
+    new_observed, new_future = augment_windows(observed, future, np.random.default_rng(3),
+                                               config)
+    observed_hit = np.abs(new_observed - observed).max(axis=(1, 2)) > 1e-9
+    future_hit = np.abs(new_future - future).max(axis=(1, 2)) > 1e-9
+    # A persistent step always reaches the last future frame: every window's targets move.
+    assert future_hit.all()
+    # The onset is uniform over frames 1..T+N-1: steps that start in the future part leave
+    # the observed part clean (about N / (T + N - 1) of the windows).
+    T, N = observed.shape[1], future.shape[1]
+    assert (~observed_hit).mean() == pytest.approx(N / (T + N - 1), abs=0.03)
+    shift = np.linalg.norm(new_future[:, -1] - future[:, -1], axis=1)
+    np.testing.assert_allclose(shift, 10.0)

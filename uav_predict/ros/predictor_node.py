@@ -10,11 +10,13 @@ its stamp:
   ellipses) and ``<topic>/prediction/path`` (``nav_msgs/Path`` of the mean), both switchable.
 
 All maths is in :class:`uav_predict.tracker.Tracker`. Batching: subscription callbacks only
-queue observations and trigger a guard condition; rclpy's executor runs guard-condition
-callbacks after all subscription callbacks that were ready in the same wake-up, so
-observations of several topics that arrive together (same camera frame) are predicted in one
-model call, with no added latency. ``batch_window_s > 0`` additionally waits that long after
-the first queued observation, for inputs that arrive with jitter.
+queue observations. With rclpy's Python executor (``executor: single_threaded``) they trigger
+a guard condition, whose callback runs after all subscription callbacks that were ready in the
+same wake-up, so observations of several topics that arrive together (same camera frame) are
+predicted in one model call with no added latency. The default ``events`` executor (C++, far
+cheaper per message) has no guard conditions; there a one-shot timer of
+``max(batch_window_s, 0.5 ms)`` after the first queued observation collects the frame.
+``batch_window_s > 0`` sets that window for either executor (inputs with jitter).
 
 Run: ``python -m uav_predict.ros.predictor_node --ros-args -p observation_topics:="['/a']"``.
 """
@@ -81,9 +83,11 @@ class PredictorNodeConfig:
         horizon: Steps predicted when no model is loaded (a model fixes its own).
         torch_threads: Torch intra-op threads for the model (1 is fastest for small batches).
         batch_window_s: Extra wait to collect observations into one model call, seconds.
-        executor: ``single_threaded`` (rclpy's Python executor) or ``events``
-            (``rclpy.experimental.EventsExecutor``, C++, much less overhead per message; it
-            has no guard conditions, so batching uses a window of at least 0.5 ms).
+        executor: ``events`` (``rclpy.experimental.EventsExecutor``, C++: at 100 tracks x
+            30 Hz about 20x lower latency than the Python executor; it has no guard
+            conditions, so batching uses a window of at least 0.5 ms) or
+            ``single_threaded`` (rclpy's Python executor; batching by guard condition).
+            Only used by :func:`main`; an embedding process brings its own executor.
         publish_markers: Publish the MarkerArray of covariance ellipses.
         publish_path: Publish the Path of the predicted mean.
         m_per_px: RViz scale of the image plane, metres per pixel.
@@ -102,7 +106,7 @@ class PredictorNodeConfig:
     horizon: int = 12
     torch_threads: int = 1
     batch_window_s: float = 0.0
-    executor: str = 'single_threaded'
+    executor: str = 'events'
     publish_markers: bool = True
     publish_path: bool = True
     m_per_px: float = 0.001

@@ -21,6 +21,7 @@ from uav_synth.flight.simulate import (
     SimulationConfig,
     fly_flat_outputs,
     fly_pd,
+    fly_pd_batch,
     fly_trajectories,
     fly_trajectory,
 )
@@ -41,6 +42,7 @@ __all__ = [
     'flat_outputs_from_trajectory',
     'fly_flat_outputs',
     'fly_pd',
+    'fly_pd_batch',
     'fly_trajectories',
     'fly_trajectory',
 ]

@@ -182,10 +182,23 @@ def fly_flat_outputs(references: Sequence[FlatOutputs], *,
         FlightDivergedError: If a flight leaves its reference by more than
             ``config.divergence_m``.
     """
+    flights, _ = _fly_batch(references, params=params, gains=gains, config=config,
+                            initial_states=initial_states, show_progress=show_progress,
+                            raise_on_divergence=True)
+    return flights
+
+
+def _fly_batch(references: Sequence[FlatOutputs], *, params: QuadrotorParams | None,
+               gains: ControllerGains | None, config: SimulationConfig | None,
+               initial_states: FloatArray | None, show_progress: bool,
+               raise_on_divergence: bool) -> tuple[list[Flight], list[str | None]]:
+    """:func:`fly_flat_outputs`; with ``raise_on_divergence=False`` a diverged flight does not
+    stop the batch but gets a message in the second list (None for flights that stayed on
+    their plan). Each flight is checked exactly as if it were flown alone."""
     params = params or QuadrotorParams()
     config = config or SimulationConfig()
     if not references:
-        return []
+        return [], []
     for index, reference in enumerate(references):
         steps = np.diff(reference.t_s)
         if steps.size and not np.allclose(steps, config.step_s, rtol=1e-6, atol=1e-9):
@@ -214,18 +227,27 @@ def fly_flat_outputs(references: Sequence[FlatOutputs], *,
     applied = np.empty((count, total, 4))
     commanded = np.empty((count, total, 4))
     step_s = config.step_s
-    for k in tqdm(range(total), desc='flying', unit='step', disable=not show_progress,
-                  leave=False):
-        reference = ControlReference(position[:, k], velocity[:, k],
-                                     acceleration[:, k], jerk[:, k],
-                                     yaw[:, k], yaw_rate[:, k])
-        thrusts, commands = controller.rotor_thrusts(state, reference)
-        states[:, k] = state
-        applied[:, k] = thrusts
-        commanded[:, k] = commands
-        state = rk4_step(state, controller.mixer.wrench(thrusts), params, step_s)
-        if k % 50 == 0:
-            _check_divergence(state, position[:, min(k + 1, total - 1)], k, config)
+    diverged: list[str | None] = [None] * count
+    lengths_array = np.asarray(lengths)
+    # A diverged flight's state may overflow; it is reported, not used.
+    with np.errstate(all='ignore' if not raise_on_divergence else 'warn'):
+        for k in tqdm(range(total), desc='flying', unit='step', disable=not show_progress,
+                      leave=False):
+            reference = ControlReference(position[:, k], velocity[:, k],
+                                         acceleration[:, k], jerk[:, k],
+                                         yaw[:, k], yaw_rate[:, k])
+            thrusts, commands = controller.rotor_thrusts(state, reference)
+            states[:, k] = state
+            applied[:, k] = thrusts
+            commanded[:, k] = commands
+            state = rk4_step(state, controller.mixer.wrench(thrusts), params, step_s)
+            if k % 50 == 0:
+                planned = position[:, min(k + 1, total - 1)]
+                if raise_on_divergence:
+                    _check_divergence(state, planned, k, config)
+                else:
+                    # Only flights still running at step k, as if each were flown alone.
+                    _mark_divergence(state, planned, k, config, lengths_array > k, diverged)
     flights = []
     for i, reference in enumerate(references):
         n = lengths[i]
@@ -237,9 +259,28 @@ def fly_flat_outputs(references: Sequence[FlatOutputs], *,
             rotor_thrusts_n=applied[i, :n].copy(), rotor_commands_n=commanded[i, :n].copy(),
             planned_position_world=reference.position_world.copy(),
             planned_velocity_world=reference.velocity_world.copy()))
-        _check_divergence(states[i:i + 1, n - 1], reference.position_world[-1:], n - 1, config,
-                          index=i)
-    return flights
+        if raise_on_divergence:
+            _check_divergence(states[i:i + 1, n - 1], reference.position_world[-1:], n - 1,
+                              config, index=i)
+        elif diverged[i] is None:
+            one: list[str | None] = [None]
+            _mark_divergence(states[i:i + 1, n - 1], reference.position_world[-1:], n - 1,
+                             config, np.ones(1, dtype=bool), one)
+            diverged[i] = one[0]
+    return flights, diverged
+
+
+def _mark_divergence(state: FloatArray, planned_world: FloatArray, step: int,
+                     config: SimulationConfig, running: NDArray[np.bool_],
+                     diverged: list[str | None]) -> None:
+    """Record the first divergence of every running flight in ``diverged`` (see
+    :func:`_check_divergence`)."""
+    error = np.linalg.norm(state[:, POSITION] - planned_world, axis=1)
+    bad = (~np.isfinite(error) | (error > config.divergence_m)) & running
+    for i in np.flatnonzero(bad).tolist():
+        if diverged[i] is None:
+            diverged[i] = (f'flight diverged at step {step} (t={step * config.step_s:.3f} s): '
+                           f'{error[i]:.3g} m from its plan')
 
 
 def _check_divergence(state: FloatArray, planned_world: FloatArray, step: int,
@@ -297,7 +338,54 @@ def fly_pd(trajectory: Any, t_s: FloatArray,
         FlightDivergedError: If the flight leaves the plan.
     """
     del rng
-    flight = fly_trajectory(trajectory)
+    return _flown_at(fly_trajectory(trajectory), trajectory, t_s)
+
+
+def fly_pd_batch(trajectories: Sequence[Any], t_s: Sequence[FloatArray], *,
+                 config: SimulationConfig | None = None
+                 ) -> list[tuple[FloatArray, FloatArray] | InfeasibleError]:
+    """:func:`fly_pd` for many plans in one batched simulation (the generator's chunks).
+
+    Each plan is checked and flown exactly as :func:`fly_pd` would at the same rate; an
+    infeasible or diverged plan gets its error in place of a result instead of stopping the
+    batch.
+
+    Args:
+        trajectories: N FlatTrajectory plans, each flown from its start.
+        t_s: N arrays [T_i] of flight times at which to report each flight.
+        config: Integration settings (default :class:`SimulationConfig`; the generator passes
+            its chosen rate).
+
+    Returns:
+        Per plan ``(points_world [T_i, 3] m, yaw_rad [T_i])`` or the InfeasibleError.
+    """
+    config = config or SimulationConfig()
+    params = QuadrotorParams()
+    results: list[tuple[FloatArray, FloatArray] | InfeasibleError | None] = [None] * len(
+        trajectories)
+    references, flown = [], []
+    for i, trajectory in enumerate(trajectories):
+        reference = sample_trajectory(trajectory, config)
+        if config.check_feasibility:
+            feasibility = check_flight_feasibility(reference, params)
+            if not feasibility.feasible:
+                results[i] = InfeasibleFlightError(feasibility, 'reference 0')
+                continue
+        references.append(reference)
+        flown.append(i)
+    flights, diverged = _fly_batch(references, params=params, gains=None, config=config,
+                                   initial_states=None, show_progress=False,
+                                   raise_on_divergence=False)
+    for i, flight, problem in zip(flown, flights, diverged, strict=True):
+        if problem is not None:
+            results[i] = FlightDivergedError(problem)
+        else:
+            results[i] = _flown_at(flight, trajectories[i], t_s[i])
+    return [r for r in results if r is not None]
+
+
+def _flown_at(flight: Flight, trajectory: Any, t_s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Positions ``[T, 3]`` and yaw ``[T]`` of an executed flight at times ``t_s``."""
     points = flight.position_at(t_s)
     # Yaw of the executed attitude: heading of body x, sampled at the nearest step.
     steps = np.clip(np.rint(np.asarray(t_s) / (flight.t_s[1] - flight.t_s[0])).astype(int), 0,
