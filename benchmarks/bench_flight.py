@@ -1,18 +1,22 @@
 """Benchmark of the simulated flight: flight seconds per wall second, and its generation cost.
 
 Prints (1) simulated flight seconds per wall-clock second for one flight and for a batch of
-flights integrated together, and (2) the wall time per accepted trajectory of
-``uav_synth.generator.generate`` with ``flight='plan'`` (the baseline, measured in the same
-run) and with ``flight='pd'``, same seeds. Runs in tens of seconds; ``--count`` scales it.
+flights integrated together, at 500 and 200 Hz, and (2) for ``flight='pd'`` generation the
+seconds per accepted trajectory before (one flight at a time at 500 Hz, the old path; timed on
+every flown plan, one at a time) and after (the batched generator), plus the
+tracking error at 500 and 200 Hz on the same generated plans (how the generator's rate was
+chosen). Runs in about a minute; ``--candidates`` scales it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import numpy as np
 
+from uav_synth.errors import InfeasibleError
 from uav_synth.flight import FlatOutputs, SimulationConfig, fly_flat_outputs
 
 
@@ -38,34 +42,87 @@ def bench_integration(rate_hz: float, duration_s: float) -> None:
               f'flight s per wall s ({wall / batch * 1e3:7.1f} ms per {duration_s:g} s flight)')
 
 
-def bench_generation(count: int, seed: int) -> None:
-    from uav_synth.generator import SynthConfig, generate
+def bench_generation(candidates: int, seed: int) -> None:
+    """Seconds per accepted pd trajectory: old (one flight at a time, 500 Hz) vs batched."""
+    from uav_synth.camera import project_world
+    from uav_synth.flight import fly_pd, fly_pd_batch
+    from uav_synth.generator import (
+        PD_FLIGHT_RATE_HZ,
+        Rejection,
+        SynthConfig,
+        _plan,
+        generate_batch,
+    )
+    from uav_synth.scene import sample_scene
 
-    results = {}
-    for flight in ('plan', 'pd'):
-        start = time.perf_counter()
-        result = generate(SynthConfig(flight=flight), count, seed)
-        wall = time.perf_counter() - start
-        results[flight] = wall
-        frames = sum(r.frames for r in result.records)
-        print(f'  flight={flight:4s}: {wall / count * 1e3:8.1f} ms per accepted trajectory '
-              f'({result.candidates} candidates, {frames} frames, rejections '
-              f'{result.rejections})')
-    print(f'  flight=pd adds {(results["pd"] - results["plan"]) / count * 1e3:.1f} ms per '
-          f'accepted trajectory ({results["pd"] / results["plan"]:.1f}x the plan-only time)')
+    config = SynthConfig(flight='pd')
+    # The plans the old path flew: those whose planned track stays in view.
+    flown = []
+    for i in range(candidates):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
+        scene = sample_scene(rng, config.camera, config.trajectory)
+        trajectory, times = _plan(scene)
+        t = np.arange(int(np.floor(times.sum() * scene.fps + 1e-9)) + 1) / scene.fps
+        _, _, visible = project_world(scene.intrinsics, trajectory.position.evaluate(t),
+                                      scene.camera_position_world,
+                                      scene.base_rotation_world_from_camera)
+        if visible.all() and len(t) >= config.checks.min_frames:
+            flown.append((trajectory, t, scene))
+    start = time.perf_counter()
+    result = generate_batch(config, seed, range(candidates))
+    new_wall = time.perf_counter() - start
+    accepted = sum(not isinstance(r, Rejection) for r in result)
+    sample = flown
+    start = time.perf_counter()
+    for trajectory, t, _ in sample:
+        with contextlib.suppress(InfeasibleError):  # infeasible plans cost their check only
+            fly_pd(trajectory, t)
+    per_flight = (time.perf_counter() - start) / max(len(sample), 1)
+    old_estimate = per_flight * len(flown) / max(accepted, 1)
+    print(f'  {candidates} candidates, {len(flown)} flown (plan in view), {accepted} accepted')
+    print(f'  before: one flight at a time at 500 Hz: {per_flight:.2f} s per flight (mean of '
+          f'{len(sample)}) -> {old_estimate:.2f} s per accepted trajectory')
+    print(f'  after:  batched generate_batch at {PD_FLIGHT_RATE_HZ:g} Hz: '
+          f'{new_wall / max(accepted, 1):.3f} s per accepted trajectory '
+          f'({new_wall:.1f} s for the {candidates} candidates)')
+
+    # Tracking accuracy: the same plans flown at 500 Hz and at 200 Hz.
+    from uav_synth.flight import SimulationConfig
+
+    plans = [p for p, _, _ in flown]
+    times = [t for _, t, _ in flown]
+    runs = {rate: fly_pd_batch(plans, times, config=SimulationConfig(rate_hz=rate))
+            for rate in (500.0, 200.0)}
+    diff_m, diff_px, err = 0.0, 0.0, {500.0: 0.0, 200.0: 0.0}
+    for i, (plan, t, scene) in enumerate(flown):
+        a, b = runs[500.0][i], runs[200.0][i]
+        if isinstance(a, Exception) or isinstance(b, Exception):
+            continue
+        planned = plan.position.evaluate(t)
+        for rate, run in ((500.0, a), (200.0, b)):
+            err[rate] = max(err[rate], float(np.linalg.norm(run[0] - planned, axis=1).max()))
+        diff_m = max(diff_m, float(np.linalg.norm(a[0] - b[0], axis=1).max()))
+        R = scene.base_rotation_world_from_camera
+        uv_a, _, _ = project_world(scene.intrinsics, a[0], scene.camera_position_world, R)
+        uv_b, _, _ = project_world(scene.intrinsics, b[0], scene.camera_position_world, R)
+        diff_px = max(diff_px, float(np.linalg.norm(uv_a - uv_b, axis=1).max()))
+    print(f'  max tracking error vs plan: 500 Hz {err[500.0] * 100:.2f} cm, 200 Hz '
+          f'{err[200.0] * 100:.2f} cm; 500 vs 200 Hz flights differ by at most '
+          f'{diff_m * 1000:.3f} mm = {diff_px:.4f} px')
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument('--count', type=int, default=3, help='accepted trajectories per mode')
+    parser.add_argument('--candidates', type=int, default=48,
+                        help='pd candidates generated (about a third are flown)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--duration-s', type=float, default=2.0)
     args = parser.parse_args()
     print('integration (RK4 + nested PD, numpy batch):')
     for rate in (500.0, 200.0):
         bench_integration(rate, args.duration_s)
-    print(f'generation, {args.count} accepted trajectories, seed {args.seed}:')
-    bench_generation(args.count, args.seed)
+    print(f'generation with flight=pd, seed {args.seed}:')
+    bench_generation(args.candidates, args.seed)
 
 
 if __name__ == '__main__':

@@ -19,8 +19,18 @@ these artefacts, so a model that is scored against real labels should predict th
 (this is what makes its uncertainty calibrated on real tracks). Without it, interpolation and
 jumps never touch targets: they are artefacts to be robust to, not to predict.
 
-Order within a window: noise, then interpolation (interpolated frames of a real label track are
-smooth between noisy key frames), then the jump.
+A third, physical, perturbation (``acceleration_noise_px``, off by default) is applied to the
+whole window, observed and future: a white-noise image acceleration with a per-window sigma
+(log-uniform), integrated twice. It stands for what moves a real target in the image but is
+not in a planned flight: pan/tilt jitter of the camera (a small angular jitter moves every pixel
+by about f times the angle, whatever the target's distance) and gusts acting on the drone. It is
+the discrete white-noise-acceleration model the Kalman filter assumes, so the future is only
+partly predictable from the past, as on real tracks (the diversity comparison measured real
+per-frame accelerations about ten times the planned flights').
+
+Order within a window: acceleration noise (whole window), then label noise, then interpolation
+(interpolated frames of a real label track are smooth between noisy key frames), then the
+jump.
 """
 
 from __future__ import annotations
@@ -44,6 +54,9 @@ class AugmentConfig:
         noise_on_targets: Also add the window's white noise to its future points.
         artefacts_on_targets: Apply noise, interpolation and jumps to the whole window
             (observed + future), as real labels carry them in both parts.
+        acceleration_noise_px: ``(low, high)`` per-window sigma of a white image acceleration,
+            pixels per frame squared, log-uniform, applied to observed and future points;
+            ``(0, 0)`` disables it.
         interpolation_fraction: Fraction of windows replaced by linear interpolation between
             key frames.
         keyframe_interval: ``(low, high)`` frames between key frames (inclusive, uniform).
@@ -56,6 +69,7 @@ class AugmentConfig:
     noise_sigma_px: tuple[float, float] = (0.2, 3.0)
     noise_on_targets: bool = False
     artefacts_on_targets: bool = False
+    acceleration_noise_px: tuple[float, float] = (0.0, 0.0)
     interpolation_fraction: float = 0.3
     keyframe_interval: tuple[int, int] = (3, 10)
     jump_fraction: float = 0.2
@@ -68,13 +82,16 @@ class AugmentConfig:
                 self.noise_on_targets, 'true or false')
         require(isinstance(self.artefacts_on_targets, bool), 'artefacts_on_targets',
                 self.artefacts_on_targets, 'true or false')
-        for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px'):
+        for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px', 'acceleration_noise_px'):
             pair = getattr(self, name)
             require(isinstance(pair, tuple) and len(pair) == 2
                     and all(np.isfinite(v) for v in pair), name, pair, 'a pair (low, high)')
         low, high = self.noise_sigma_px
         require((low == high == 0) or (0 < low <= high), 'noise_sigma_px', self.noise_sigma_px,
                 '(0, 0) or 0 < low <= high (log-uniform needs positive bounds)')
+        low_a, high_a = self.acceleration_noise_px
+        require((low_a == high_a == 0) or (0 < low_a <= high_a), 'acceleration_noise_px',
+                self.acceleration_noise_px, '(0, 0) or 0 < low <= high')
         low_k, high_k = self.keyframe_interval
         require(all(isinstance(v, int) for v in self.keyframe_interval) and 2 <= low_k <= high_k,
                 'keyframe_interval', self.keyframe_interval, 'integers 2 <= low <= high')
@@ -134,8 +151,16 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
     future = np.array(future_px, dtype=float, copy=True)
     if not config.enabled or observed.shape[0] == 0:
         return observed, future
+    T_observed = observed.shape[1]
+    if config.acceleration_noise_px[1] > 0:
+        whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
+        low, high = config.acceleration_noise_px
+        sigma_a = np.exp(rng.uniform(np.log(low), np.log(high), size=whole.shape[0]))
+        acceleration = sigma_a[:, None, None] * rng.standard_normal(whole.shape)
+        whole += np.cumsum(np.cumsum(acceleration, axis=1), axis=1)
+        observed, future = whole[:, :T_observed], whole[:, T_observed:]
+        config = dataclasses.replace(config, acceleration_noise_px=(0.0, 0.0))
     if config.artefacts_on_targets:
-        T_observed = observed.shape[1]
         whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
         plain = dataclasses.replace(config, artefacts_on_targets=False, noise_on_targets=False)
         whole, _ = augment_windows(whole, future[:, :0], rng, plain)

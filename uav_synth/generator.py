@@ -24,9 +24,10 @@ import contextlib
 import functools
 import importlib
 import logging
+import os
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -34,11 +35,26 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm import tqdm
 
-from uav_synth.camera import project_world
+from uav_synth.camera import (
+    frustum_points_from_draws,
+    project_points_batched,
+    project_world,
+    rotation_from_heading_inclination,
+)
 from uav_synth.configuration import require
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import InfeasibleError, SolverError, UavSynthError
-from uav_synth.scene import CameraConfig, Scene, TrajectoryConfig, sample_scene
+from uav_synth.polynomial import evaluate_gathered
+from uav_synth.scene import (
+    CameraConfig,
+    Scene,
+    SceneDraws,
+    TrajectoryConfig,
+    camera_motion_from_draws,
+    draw_scene,
+    sample_scene,
+    scene_from_draws,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -66,6 +82,14 @@ class FlightModel(Protocol):
 # name -> 'module:function' of a FlightModel, imported lazily so the plan-only path never
 # imports the simulator.
 FLIGHT_MODELS: dict[str, str] = {'pd': 'uav_synth.flight:fly_pd'}
+# name -> 'module:function' flying many plans in one simulation:
+# ``(trajectories, t_s_list) -> [(points_world, yaw_rad) | InfeasibleError]``, each result
+# what the FlightModel gives for that plan (the generator flies a chunk's plans together).
+FLIGHT_BATCH_MODELS: dict[str, str] = {'pd': 'uav_synth.generator:_fly_pd_generator_rate'}
+# Simulation rate of generated pd flights. bench_flight.py compares 500 Hz with 200 Hz on
+# generated plans: the flown tracks differ by well under a millimetre, far below a pixel at
+# the 10-30 m frustum depths, while 200 Hz costs 2.5x less.
+PD_FLIGHT_RATE_HZ = 200.0
 
 
 @dataclass(frozen=True)
@@ -208,6 +232,25 @@ def _plan(scene: Scene) -> tuple[Any, np.ndarray]:
                                       start=_boundary(scene.start_velocity_world),
                                       end=_boundary(scene.end_velocity_world))
     return trajectory, times
+
+
+def _fly_pd_generator_rate(trajectories: Sequence[Any], t_s: Sequence[np.ndarray]
+                           ) -> list[Any]:
+    """The batched ``pd`` model at :data:`PD_FLIGHT_RATE_HZ`."""
+    from uav_synth.flight import SimulationConfig, fly_pd_batch
+
+    return fly_pd_batch(trajectories, t_s, config=SimulationConfig(rate_hz=PD_FLIGHT_RATE_HZ))
+
+
+def _flight_batch_model(name: str) -> Callable[..., list[Any]] | None:
+    if name not in FLIGHT_BATCH_MODELS:
+        return None
+    module_name, _, function = FLIGHT_BATCH_MODELS[name].partition(':')
+    try:
+        return getattr(importlib.import_module(module_name), function)
+    except (ImportError, AttributeError) as exc:
+        msg = f'flight={name!r} needs {FLIGHT_BATCH_MODELS[name]}, which is not available ({exc})'
+        raise GenerationError(msg) from exc
 
 
 def _flight_model(name: str) -> FlightModel:
@@ -379,10 +422,482 @@ def _generate_from_scene(config: SynthConfig, seed: int, index: int, scene: Scen
     return record
 
 
+# ---------------------------------------------------------------------------------------------
+# Batched path: many candidates per numpy call
+
+
+@functools.cache
+def _boundary_templates(mode: str) -> Any:
+    """The optimisation core's boundary condition shared by a group (velocity overridden per
+    candidate for ``sampled``)."""
+    from uav_synth.optimization import BoundaryCondition
+
+    if mode == 'rest':
+        return BoundaryCondition.rest()
+    if mode == 'free':
+        return BoundaryCondition.free()
+    return BoundaryCondition.moving((0.0, 0.0, 0.0))
+
+
+def _lerp(u: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
+    return bounds[0] + u * (bounds[1] - bounds[0])
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows of ``v [B, 3]`` scaled to unit length (zero rows stay zero)."""
+    n = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    return v / np.where(n > 0, n, 1.0)[:, None]
+
+
+@dataclass
+class _Group:
+    """Candidates of one chunk with the same waypoint count M: arrays over the group (G)."""
+
+    members: list[int]  # [G] positions in the chunk
+    height: np.ndarray  # [G] m
+    heading: np.ndarray  # [G] rad
+    inclination: np.ndarray  # [G] rad
+    speed: np.ndarray  # [G] m/s
+    fps: np.ndarray  # [G]
+    rotation: np.ndarray  # [G, 3, 3] world from camera (base pose)
+    position: np.ndarray  # [G, 3] m camera centre
+    waypoints: np.ndarray  # [G, M, 3] m world
+    yaw: np.ndarray  # [G, M] rad
+    times: np.ndarray  # [G, M-1] s
+    start_velocity: np.ndarray | None  # [G, 3] m/s ('sampled' only)
+    end_velocity: np.ndarray | None
+
+
+def _group_geometry(config: SynthConfig, draws: list[SceneDraws], members: list[int]
+                    ) -> tuple[_Group, list[int]]:
+    """The scene geometry of a group, vectorised; also the members that need the
+    per-candidate path (a degenerate draw the batched solve cannot pose the same way)."""
+    cam, traj = config.camera, config.trajectory
+    intr = cam.resolved_intrinsics
+    d = [draws[p] for p in members]
+    u = np.array([x.uniforms for x in d])  # [G, 6]
+    height = _lerp(u[:, 0], cam.height_m)
+    inclination = np.radians(_lerp(u[:, 1], cam.inclination_deg))
+    heading = np.radians(_lerp(u[:, 2], cam.heading_deg))
+    speed = _lerp(u[:, 3], traj.speed_mps)
+    fps = _lerp(u[:, 4], traj.fps)
+    yaw0 = -np.pi + 2 * np.pi * u[:, 5]
+    R = rotation_from_heading_inclination(heading, inclination)  # [G, 3, 3]
+    position = np.zeros((len(d), 3))
+    position[:, 2] = height
+    if traj.continuous:
+        points_cam = np.stack([x.walk_points_cam for x in d])  # [G, M, 3] optical
+    else:
+        points_cam = frustum_points_from_draws(
+            intr, np.stack([x.frustum_draws for x in d]), cam.near_m, cam.far_m,
+            margin_px=cam.waypoint_margin_px)
+    waypoints = np.empty_like(points_cam)  # [G, M, 3] world: R p + c, written out (see camera)
+    for i in range(3):
+        waypoints[:, :, i] = (points_cam[:, :, 0] * R[:, i, 0, None]
+                              + points_cam[:, :, 1] * R[:, i, 1, None]
+                              + points_cam[:, :, 2] * R[:, i, 2, None] + position[:, i, None])
+    steps = np.stack([x.yaw_steps_rad for x in d])  # [G, M-1]
+    yaw = np.empty(waypoints.shape[:2])
+    yaw[:, 0] = yaw0
+    yaw[:, 1:] = yaw0[:, None] + np.cumsum(steps, axis=1)
+    delta = np.diff(waypoints, axis=1)  # [G, M-1, 3]
+    distance = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1]
+                       + delta[..., 2] * delta[..., 2])
+    factor = np.stack([x.segment_speed_factor for x in d])
+    times = distance / speed[:, None] / factor
+    fallback = ~(distance > 0).all(axis=1)
+
+    def sampled(mode: str, which: str, segment: np.ndarray) -> np.ndarray | None:
+        if mode != 'sampled':
+            return None
+        spd = np.array([getattr(x, which)[0] for x in d])
+        noise = np.stack([getattr(x, which)[1] for x in d])
+        velocity = spd[:, None] * _unit_rows(_unit_rows(segment) + noise)
+        # A zero velocity is a rest condition (acceleration and jerk fixed too) in _boundary.
+        fallback[~velocity.any(axis=1)] = True
+        return velocity
+
+    start = sampled(traj.start_velocity, 'start_draw', delta[:, 0])
+    end = sampled(traj.end_velocity, 'end_draw', delta[:, -1])
+    group = _Group(list(members), height, heading, inclination, speed, fps, R, position,
+                   waypoints, yaw, times, start, end)
+    return group, np.flatnonzero(fallback).tolist()
+
+
+def _select(group: _Group, keep: np.ndarray) -> _Group:
+    """The group restricted to the members where ``keep [G]`` is True."""
+    values = {name: (value[keep] if isinstance(value, np.ndarray) else value)
+              for name, value in vars(group).items()}
+    values['members'] = [m for m, k in zip(group.members, keep.tolist(), strict=True) if k]
+    return _Group(**values)
+
+
+def _plan_group(config: SynthConfig, group: _Group) -> Any:
+    """The batched plan of a group (a FlatTrajectoryBatch)."""
+    from uav_synth.optimization import plan_flat_trajectories
+
+    traj = config.trajectory
+    return plan_flat_trajectories(
+        group.waypoints, group.times, yaw_rad=group.yaw,
+        start=_boundary_templates(traj.start_velocity), end=_boundary_templates(traj.end_velocity),
+        start_velocity_mps=group.start_velocity, end_velocity_mps=group.end_velocity)
+
+
+def _scene_of(config: SynthConfig, group: _Group, g: int, draws: SceneDraws) -> Scene:
+    """Member ``g`` of a group as a Scene (for the per-candidate camera motion)."""
+    traj = config.trajectory
+    return Scene(intrinsics=config.camera.resolved_intrinsics,
+                 camera_position_world=group.position[g], heading_rad=float(group.heading[g]),
+                 inclination_rad=float(group.inclination[g]), near_m=config.camera.near_m,
+                 far_m=config.camera.far_m, waypoints_world=group.waypoints[g],
+                 yaw_rad=group.yaw[g], speed_mps=float(group.speed[g]),
+                 segment_speed_factor=draws.segment_speed_factor, fps=float(group.fps[g]),
+                 start_velocity_world=None, end_velocity_world=None,
+                 cut_first_last=traj.continuous,
+                 motion=camera_motion_from_draws(config.camera.motion, draws.motion_uniforms))
+
+
+def generate_batch(config: SynthConfig, seed: int, indices: Sequence[int], *,
+                   timings: dict[str, float] | None = None
+                   ) -> list[TrajectoryRecord | Rejection]:
+    """Candidates ``indices`` of the run with ``seed``, in that order, batched.
+
+    Each candidate draws its scene from its own stream (``SeedSequence([seed, i])``); the
+    candidates are then grouped by waypoint count and every group is solved, sampled,
+    projected and checked in stacked numpy calls. Every operation is per candidate (stacked
+    LAPACK calls, element-wise arithmetic, written-out small products), so a candidate's
+    result does not depend on which other candidates share its batch: any chunking and any
+    worker count give the same bytes.
+
+    Args:
+        config: The generator configuration.
+        seed: The run's seed.
+        indices: Candidate indices.
+        timings: If given, seconds per stage are added to it (for the benchmark).
+    """
+    timer = _Timer(timings)
+    cam, traj = config.camera, config.trajectory
+    rngs = [np.random.default_rng(np.random.SeedSequence([seed, i])) for i in indices]
+    draws = [draw_scene(rng, cam, traj) for rng in rngs]
+    results: list[TrajectoryRecord | Rejection | None] = [None] * len(draws)
+    by_count: dict[int, list[int]] = {}
+    for position, d in enumerate(draws):
+        by_count.setdefault(d.waypoint_count, []).append(position)
+    timer.lap('sample')
+
+    def reference(p: int) -> None:
+        # The per-candidate pipeline on the same draws (rare: degenerate problems).
+        scene = scene_from_draws(draws[p], cam, traj)
+        results[p] = _generate_from_scene(config, seed, indices[p], scene, rngs[p], timer)
+
+    runs: list[Iterator[Any]] = []
+    for members in by_count.values():
+        group, fallback = _group_geometry(config, draws, members)
+        for g in fallback:
+            reference(members[g])
+        if fallback:
+            keep = np.ones(len(members), dtype=bool)
+            keep[fallback] = False
+            group = _select(group, keep)
+        if not group.members:
+            continue
+        timer.lap('sample')
+        try:
+            batch = _plan_group(config, group)
+            solved = batch.solved
+        except (SolverError, InfeasibleError, np.linalg.LinAlgError):
+            batch, solved = None, np.zeros(len(group.members), dtype=bool)
+        timer.lap('solve')
+        for g in np.flatnonzero(~solved).tolist():
+            reference(group.members[g])
+        if batch is None or not solved.any():
+            continue
+        runs.append(_run_group(config, seed, indices, draws, rngs, _select(group, solved),
+                               _select_batch(batch, solved), results, timer))
+    # A group run stops before projection when it has plans to fly (flight != 'plan'): the
+    # plans of all groups are flown in one batched simulation, then every run finishes.
+    waiting: list[tuple[Iterator[Any], int]] = []
+    plans: list[Any] = []
+    times: list[np.ndarray] = []
+    streams: list[np.random.Generator] = []
+    for run in runs:
+        try:
+            request = next(run)
+        except StopIteration:
+            continue
+        waiting.append((run, len(request[0])))
+        plans += request[0]
+        times += request[1]
+        streams += request[2]
+    flown = _fly_group(config, plans, times, streams) if waiting else []
+    used = 0
+    for run, count in waiting:
+        with contextlib.suppress(StopIteration):
+            run.send(flown[used:used + count])
+        used += count
+    assert all(r is not None for r in results)
+    return results  # type: ignore[return-value]
+
+
+def _select_batch(batch: Any, keep: np.ndarray) -> Any:
+    if keep.all():
+        return batch
+    return type(batch)(batch.position_coefficients[keep], batch.yaw_coefficients[keep],
+                       batch.segment_times_s[keep], batch.solved[keep])
+
+
+def _run_group(config: SynthConfig, seed: int, indices: Sequence[int],
+               draws: list[SceneDraws], rngs: list[np.random.Generator], group: _Group,
+               batch: Any, results: list[TrajectoryRecord | Rejection | None],
+               timer: _Timer) -> Iterator[Any]:
+    """Frame sampling, (flight), projection and checks of one solved group (see
+    _generate_from_scene for the per-candidate order of the checks, kept here).
+
+    A generator: with a simulated flight it yields ``(plans, t_s, rngs)`` once and expects
+    the flown results sent back (see generate_batch); results land in ``results``.
+    """
+    checks = config.checks
+    intr = config.camera.resolved_intrinsics
+    times = group.times  # [G, S]
+    segments = times.shape[1]
+    breakpoints = np.zeros((len(times), segments + 1))
+    np.cumsum(times, axis=1, out=breakpoints[:, 1:])
+    if config.trajectory.continuous:
+        t0, t1 = breakpoints[:, 1], breakpoints[:, -2]
+    else:
+        t0, t1 = np.zeros(len(times)), breakpoints[:, -1]
+    frames = (np.floor((t1 - t0) * group.fps + 1e-9)).astype(np.intp) + 1
+    ok = np.ones(len(times), dtype=bool)
+    for g, (n, p) in enumerate(zip(frames.tolist(), group.members, strict=True)):
+        index = indices[p]
+        if n < checks.min_frames:
+            results[p] = Rejection(index, seed, 'too_short', f'{n} frames')
+            ok[g] = False
+        elif n > checks.max_frames and checks.outside == 'reject':
+            results[p] = Rejection(index, seed, 'too_long', f'{n} frames')
+            ok[g] = False
+    live = np.flatnonzero(ok)  # group rows still in play
+    if not live.size:
+        timer.lap('checks')
+        return
+    counts = frames[live]
+    starts = np.zeros(len(live), dtype=np.intp)
+    np.cumsum(counts[:-1], out=starts[1:])
+    total = int(counts.sum())
+    row = np.repeat(live, counts)  # [N] group row of every frame
+    k = np.arange(total) - np.repeat(starts, counts)  # [N] frame number in its track
+    t = t0[row] + k / group.fps[row]  # [N] s since the flight started
+    segment = np.zeros(total, dtype=np.intp)
+    for s in range(1, segments):
+        segment += breakpoints[row, s] <= t
+    duration = times[row, segment]
+    tau = (t - breakpoints[row, segment]) / duration
+    flat_segment = row * segments + segment  # [N] row of the stacked segment polynomials
+    points = evaluate_gathered(batch.position_coefficients.reshape(-1, 8, 3), flat_segment,
+                               tau, duration)  # [N, 3] m world
+    static = config.camera.motion.mode == 'static'
+    if static:
+        rotations = group.rotation[row]  # [N, 3, 3]
+    else:
+        rotations = np.empty((total, 3, 3))
+        for j, g in enumerate(live.tolist()):
+            span = slice(starts[j], starts[j] + counts[j])
+            scene = _scene_of(config, group, g, draws[group.members[g]])
+            rotations[span] = scene.camera_rotations(t[span] - t0[g], points[span])
+    camera_position = group.position[row]  # [N, 3]
+    planned: np.ndarray | None = None
+    flown_yaw: np.ndarray | None = None
+    if config.flight != 'plan':
+        fly = np.ones(len(live), dtype=bool)
+        if checks.outside == 'reject':
+            # Reject on the plan's own visibility first (see _generate_from_scene).
+            _, pre_front, pre_visible = project_points_batched(intr, points, camera_position,
+                                                               rotations)
+            hidden = np.add.reduceat(~pre_visible, starts)
+            behind = np.add.reduceat(~pre_front, starts)
+            for j, g in enumerate(live.tolist()):
+                if hidden[j]:
+                    p = group.members[g]
+                    reason = 'behind_camera' if behind[j] else 'left_image'
+                    results[p] = Rejection(indices[p], seed, reason,
+                                           'the planned trajectory leaves the view')
+                    fly[j] = False
+        planned = points.copy()
+        flown_yaw = np.full(total, np.nan)
+        spans = [slice(starts[j], starts[j] + counts[j]) for j in range(len(live))]
+        chosen = np.flatnonzero(fly).tolist()
+        # Handed to generate_batch, which flies the plans of all groups of the chunk together.
+        flights = yield ([batch.trajectory(live[j]) for j in chosen],
+                         [t[spans[j]] for j in chosen],
+                         [rngs[group.members[live[j]]] for j in chosen])
+        for j, flight in zip(chosen, flights, strict=True):
+            p = group.members[live[j]]
+            if isinstance(flight, InfeasibleError):
+                results[p] = Rejection(indices[p], seed, 'infeasible_flight', str(flight))
+                fly[j] = False
+            else:
+                points[spans[j]], flown_yaw[spans[j]] = flight
+        if not fly.all():
+            # Drop rejected tracks (their frames) before projecting.
+            frame_keep = np.repeat(fly, counts)
+            live, counts, k = live[fly], counts[fly], k[frame_keep]
+            row, t, tau = row[frame_keep], t[frame_keep], tau[frame_keep]
+            flat_segment, duration = flat_segment[frame_keep], duration[frame_keep]
+            points, planned = points[frame_keep], planned[frame_keep]
+            flown_yaw = flown_yaw[frame_keep]
+            rotations, camera_position = rotations[frame_keep], camera_position[frame_keep]
+            starts = np.zeros(len(live), dtype=np.intp)
+            np.cumsum(counts[:-1], out=starts[1:])
+            total = int(counts.sum())
+            if not live.size:
+                timer.lap('solve')
+                return
+    timer.lap('solve')
+
+    uv, in_front, visible = project_points_batched(intr, points, camera_position, rotations)
+    timer.lap('projection')
+
+    finite = np.isfinite(points).all(axis=1)
+    if flown_yaw is not None:
+        finite &= np.isfinite(flown_yaw)
+    bad = np.add.reduceat(~finite, starts).tolist()
+    hidden = np.add.reduceat(~visible, starts).tolist()
+    behind = np.add.reduceat(~in_front, starts).tolist()
+    z_min = np.minimum.reduceat(points[:, 2], starts).tolist()
+    step = np.zeros(total)
+    du = np.diff(uv, axis=0)
+    step[1:] = np.sqrt(du[:, 0] * du[:, 0] + du[:, 1] * du[:, 1])
+    step[starts] = 0.0  # the first frame of a track has no step
+    step_max = np.maximum.reduceat(step, starts).tolist()
+    accepted: list[tuple[int, int, int, float]] = []  # (live row j, first frame, stop, t0)
+    for j, g in enumerate(live.tolist()):
+        p = group.members[g]
+        index = indices[p]
+        n = int(counts[j])
+        first, stop = int(starts[j]), int(starts[j]) + n
+        offset = float(t0[g])
+        if bad[j]:
+            results[p] = Rejection(index, seed, 'non_finite', 'trajectory evaluated to NaN or inf')
+            continue
+        z, largest = z_min[j], step_max[j]
+        if hidden[j]:
+            if checks.outside == 'reject':
+                if behind[j]:
+                    results[p] = Rejection(index, seed, 'behind_camera',
+                                           f'{behind[j]} of {n} frames')
+                else:
+                    results[p] = Rejection(index, seed, 'left_image',
+                                           f'{hidden[j]} of {n} frames outside the image')
+                continue
+            mask = visible[first:stop]
+            run_start, run_stop = _longest_run(mask)
+            reason = 'behind_camera' if not in_front[first + int(mask.argmin())] else 'left_image'
+            if run_stop - run_start < checks.min_frames:
+                results[p] = Rejection(index, seed, reason,
+                                       f'longest visible run {run_stop - run_start} frames')
+                continue
+            offset += run_start / float(group.fps[g])
+            first, stop = first + run_start, first + run_stop
+            n = stop - first
+            z = float(points[first:stop, 2].min())
+            largest = float(step[first + 1:stop].max()) if n > 1 else 0.0
+        if n > checks.max_frames:
+            results[p] = Rejection(index, seed, 'too_long', f'{n} frames')
+            continue
+        if checks.min_altitude_m is not None and z < checks.min_altitude_m:
+            results[p] = Rejection(index, seed, 'below_ground', f'z down to {z:.2f} m')
+            continue
+        if largest > checks.max_step_px:
+            results[p] = Rejection(index, seed, 'pixel_step', f'{largest:.1f} px in one frame')
+            continue
+        accepted.append((j, first, stop, offset))
+    if not accepted:
+        timer.lap('checks')
+        return
+    if flown_yaw is None:
+        kept = np.concatenate([np.arange(a, b) for _, a, b, _ in accepted])
+        yaw = np.empty(total)
+        yaw[kept] = evaluate_gathered(batch.yaw_coefficients.reshape(-1, 4, 1),
+                                      flat_segment[kept], tau[kept], duration[kept])[:, 0]
+    else:
+        yaw = flown_yaw
+    for j, first, stop, offset in accepted:
+        g = int(live[j])
+        p = group.members[g]
+        n = stop - first
+        fps = float(group.fps[g])
+        span = slice(first, stop)
+        rotation = (np.broadcast_to(group.rotation[g], (n, 3, 3)).copy() if static
+                    else rotations[span].copy())
+        results[p] = TrajectoryRecord(
+            index=indices[p], seed=seed, fps=fps, stamps_s=np.arange(n) / fps,
+            track_uv=uv[span].copy(), intrinsics=intr,
+            camera_position_world=np.broadcast_to(group.position[g], (n, 3)).copy(),
+            camera_rotation_world_from_camera=rotation, points_world=points[span].copy(),
+            yaw_rad=yaw[span].copy(), waypoints_world=group.waypoints[g].copy(),
+            segment_times_s=group.times[g].copy(), speed_mps=float(group.speed[g]),
+            time_offset_s=offset,
+            planned_points_world=planned[span].copy() if planned is not None else None)
+    timer.lap('checks')
+
+
+def _fly_group(config: SynthConfig, trajectories: list[Any], t_s: list[np.ndarray],
+               rngs: list[np.random.Generator]
+               ) -> list[tuple[np.ndarray, np.ndarray] | InfeasibleError]:
+    """Fly a group's plans: one batched simulation when the model has a batch form."""
+    if not trajectories:
+        return []
+    batched = _flight_batch_model(config.flight)
+    if batched is not None:
+        return batched(trajectories, t_s)
+    model = _flight_model(config.flight)
+    out: list[tuple[np.ndarray, np.ndarray] | InfeasibleError] = []
+    for trajectory, times, rng in zip(trajectories, t_s, rngs, strict=True):
+        try:
+            out.append(model(trajectory, times, rng))
+        except InfeasibleError as exc:
+            out.append(exc)
+    return out
+
+
 def generate_chunk(config: SynthConfig, seed: int, start: int, stop: int
                    ) -> list[TrajectoryRecord | Rejection]:
     """Candidates ``start .. stop - 1`` in order (the unit of work of a worker process)."""
-    return [generate_one(config, seed, i) for i in range(start, stop)]
+    return generate_batch(config, seed, range(start, stop))
+
+
+def _generate_chunk_packed(config: SynthConfig, seed: int, start: int, stop: int
+                           ) -> list[Rejection | tuple[Any, ...]]:
+    """:func:`generate_chunk` in a worker: records travel without their per-frame copies of
+    a constant camera pose (most of a record's bytes; pickling them made 2 workers slower
+    than 1), and :func:`_unpack` restores them bit for bit."""
+    out: list[Rejection | tuple[Any, ...]] = []
+    for r in generate_chunk(config, seed, start, stop):
+        if isinstance(r, Rejection):
+            out.append(r)
+            continue
+        R = r.camera_rotation_world_from_camera
+        constant = bool((R[0] == R).all()) and bool(
+            (r.camera_position_world == r.camera_position_world[0]).all())
+        fields = {k: v for k, v in vars(r).items()}
+        if constant:
+            fields['camera_rotation_world_from_camera'] = R[0]
+            fields['camera_position_world'] = r.camera_position_world[0]
+        out.append((constant, fields))
+    return out
+
+
+def _unpack(item: Rejection | tuple[Any, ...]) -> TrajectoryRecord | Rejection:
+    if isinstance(item, Rejection):
+        return item
+    constant, fields = item
+    if constant:
+        n = len(fields['stamps_s'])
+        fields['camera_rotation_world_from_camera'] = np.broadcast_to(
+            fields['camera_rotation_world_from_camera'], (n, 3, 3)).copy()
+        fields['camera_position_world'] = np.broadcast_to(
+            fields['camera_position_world'], (n, 3)).copy()
+    return TrajectoryRecord(**fields)
 
 
 def _chunk_bounds(chunk_size: int) -> Iterator[tuple[int, int]]:
@@ -398,6 +913,28 @@ def _chunk_bounds(chunk_size: int) -> Iterator[tuple[int, int]]:
         size = min(2 * size, chunk_size)
 
 
+_BLAS_LIMIT: Any = None  # keeps the worker's threadpoolctl limit alive
+
+
+def _init_worker() -> None:
+    """Pin BLAS/OpenMP to one thread in a worker process.
+
+    The batched solves are many small LAPACK calls; with several workers a multi-threaded
+    BLAS oversubscribes the cores (2 workers were slower than 1). A forked worker has
+    already loaded OpenBLAS, so the environment variables only reach libraries loaded later
+    (and spawned children); threadpoolctl changes the loaded library's thread count.
+    """
+    global _BLAS_LIMIT
+    for name in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+        os.environ[name] = '1'
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it only later-loaded libraries are pinned
+        logger.debug('threadpoolctl not installed: BLAS threads of the worker not limited')
+        return
+    _BLAS_LIMIT = threadpool_limits(limits=1)
+
+
 def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
             ) -> Iterator[list[TrajectoryRecord | Rejection]]:
     """Results of consecutive chunks in index order, computed by ``workers`` processes."""
@@ -406,15 +943,16 @@ def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
         for start, stop in bounds:
             yield generate_chunk(config, seed, start, stop)
         return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        pending: list[Future[list[TrajectoryRecord | Rejection]]] = []
+    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
+        pending: list[Future[list[Rejection | tuple[Any, ...]]]] = []
         try:
             while True:
                 # Keep a few chunks per worker queued so no worker idles between results.
                 while len(pending) < 2 * workers:
                     start, stop = next(bounds)
-                    pending.append(pool.submit(generate_chunk, config, seed, start, stop))
-                yield pending.pop(0).result()
+                    pending.append(pool.submit(_generate_chunk_packed, config, seed, start,
+                                               stop))
+                yield [_unpack(item) for item in pending.pop(0).result()]
         finally:
             for future in pending:
                 future.cancel()

@@ -867,7 +867,7 @@ def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float6
     solved = np.ones(count, dtype=bool)
     if nf:
         H_pp = H[:, :nf, :nf]
-        rhs = -(H[:, :nf, nf:] @ d_fixed)  # [B, nF_free, D]
+        rhs = -_stacked_product(H[:, :nf, nf:], d_fixed)  # [B, nF_free, D]
         # Jacobi scaling as in _solve_elimination (unit diagonal).
         w = 1.0 / np.sqrt(np.diagonal(H_pp, axis1=1, axis2=2))  # [B, nF_free]
         scaled = H_pp * w[:, :, None] * w[:, None, :]
@@ -892,7 +892,20 @@ def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float6
         d = d_fixed[:, template.inverse]
     d_segment = d[:, template.segment_vars]  # [B, S, 2k, D] real-time derivatives at both ends
     d_segment *= (times[:, :, None] ** template.time_exponent)[:, :, :, None]
-    return M @ d_segment, solved  # [B, S, 2k, D]
+    return _stacked_product(M, d_segment), solved  # [B, S, 2k, D]
+
+
+def _stacked_product(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a @ b`` for stacked [..., n, m] @ [..., m, p] as m element-wise multiply-adds.
+
+    BLAS kernels for tiny matrices round differently depending on the operands' memory
+    alignment, which depends on a problem's position in the batch; written out, a problem's
+    result depends only on its own numbers.
+    """
+    out = a[..., :, 0, None] * b[..., 0, None, :]
+    for j in range(1, a.shape[-1]):
+        out += a[..., :, j, None] * b[..., j, None, :]
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -159,3 +159,19 @@ def test_artefacts_on_targets_put_steps_in_the_future_part_too() -> None:
     assert (~observed_hit).mean() == pytest.approx(N / (T + N - 1), abs=0.03)
     shift = np.linalg.norm(new_future[:, -1] - future[:, -1], axis=1)
     np.testing.assert_allclose(shift, 10.0)
+
+
+def test_acceleration_noise_is_a_white_acceleration_on_the_whole_window() -> None:
+    observed, future = curved_windows(3000, np.random.default_rng(2))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                           jump_fraction=0.0, acceleration_noise_px=(0.4, 0.4))
+    new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
+                                               config)
+    added = np.concatenate([new_observed - observed, new_future - future], axis=1)
+    # Twice-integrated white noise: its second difference is white with the configured sigma,
+    # and the targets move too.
+    second = np.diff(added, 2, axis=1)
+    assert second.std() == pytest.approx(0.4, rel=0.03)
+    lag1 = (second[:, 1:] * second[:, :-1]).mean() / second.var()
+    assert abs(lag1) < 0.03
+    assert np.abs(new_future - future).max() > 1.0

@@ -17,6 +17,7 @@ from uav_synth.flight import (
     check_flight_feasibility,
     fly_flat_outputs,
     fly_pd,
+    fly_pd_batch,
     fly_trajectory,
 )
 from uav_synth.flight.flatness import FlatOutputsError
@@ -322,3 +323,15 @@ def test_flight_report_writes_figure_and_tables(tmp_path) -> None:
             assert 0 < mean_m <= max_m < 0.2 and 0 < mean_px <= max_px
     assert '| average speed (m/s) |' in (out / 'tracking_error.md').read_text()
     assert main(['flight-report', '--count', '2', '--out', str(out)]) == 2  # exists
+
+
+def test_batched_pd_flights_equal_single_flights_and_isolate_infeasible_plans() -> None:
+    slow, slower, aggressive = plan(1.0), plan(0.7), plan(5.0)
+    times = [np.linspace(0.0, p.duration_s, 40) for p in (slow, aggressive, slower)]
+    results = fly_pd_batch([slow, aggressive, slower], times)
+    assert isinstance(results[1], InfeasibleFlightError)
+    for trajectory, t, result in ((slow, times[0], results[0]), (slower, times[2], results[2])):
+        points, yaw = fly_pd(trajectory, t)
+        # Equal to rounding: the mixer's small BLAS products round by operand alignment.
+        np.testing.assert_allclose(result[0], points, atol=1e-12)
+        np.testing.assert_allclose(result[1], yaw, atol=1e-12)

@@ -17,7 +17,9 @@ from uav_synth.generator import (
     Rejection,
     SynthConfig,
     generate,
+    generate_batch,
     generate_one,
+    generate_one_reference,
 )
 
 
@@ -168,10 +170,12 @@ def test_impossible_checks_fail_clearly():
 def test_solver_failure_is_a_rejection_naming_index_and_seed(monkeypatch):
     # Fault injection: the real solver does not fail on paper-default problems, so the failure
     # path is exercised by making the planning step raise what the solver raises.
-    def failing_plan(scene):
+    def failing_plan(*args):
         msg = 'KKT system singular'
         raise SolverError(msg)
 
+    # The batched solve fails for the group, then the per-candidate retry fails too.
+    monkeypatch.setattr(generator_module, '_plan_group', failing_plan)
     monkeypatch.setattr(generator_module, '_plan', failing_plan)
     result = generate_one(SynthConfig(), 42, 7)
     assert isinstance(result, Rejection) and result.reason == 'solver_failed'
@@ -216,3 +220,52 @@ def test_pd_flight_seam_records_plan_and_flown_positions():
     assert record.planned_points_world is not None
     error = record.tracking_error_m
     assert error is not None and 0.0 < error.max() < 0.5
+
+
+_BATCH_CONFIGS = [
+    {},
+    {'trajectory': {'continuous': True, 'fps': [20, 60], 'segment_speed_jitter': 0.2}},
+    {'camera': {'motion': {'mode': 'tracking'}}, 'checks': {'outside': 'longest_run'}},
+    {'trajectory': {'start_velocity': 'sampled', 'end_velocity': 'free'},
+     'checks': {'min_altitude_m': 0.5, 'max_step_px': 40.0}},
+    {'camera': {'motion': {'mode': 'sinusoid'},
+                'intrinsics': {'distortion': [-0.2, 0.05, 0.001, 0.001, 0.0]}}},
+]
+
+
+@pytest.mark.parametrize('sections', _BATCH_CONFIGS)
+def test_batched_path_equals_the_per_candidate_path(sections):
+    config = _config(**sections)
+    batch = generate_batch(config, 5, range(60))
+    accepted = 0
+    for index, got in enumerate(batch):
+        want = generate_one_reference(config, 5, index)
+        assert type(got) is type(want), (index, got, want)
+        if isinstance(want, Rejection):
+            assert got.reason == want.reason, index
+            continue
+        accepted += 1
+        assert got.index == want.index and got.fps == want.fps
+        assert got.time_offset_s == pytest.approx(want.time_offset_s, abs=1e-9)
+        for name in ('stamps_s', 'track_uv', 'points_world', 'yaw_rad', 'waypoints_world',
+                     'segment_times_s', 'camera_position_world',
+                     'camera_rotation_world_from_camera'):
+            np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-9,
+                                       atol=1e-7, err_msg=f'candidate {index}: {name}')
+    assert accepted >= 5
+
+
+@pytest.mark.parametrize('sections', _BATCH_CONFIGS[:2])
+def test_batched_results_do_not_depend_on_the_batch_composition(sections):
+    config = _config(**sections)
+    whole = generate_batch(config, 9, range(40))
+    pieces = [r for start in range(0, 40, 7)
+              for r in generate_batch(config, 9, range(start, min(start + 7, 40)))]
+    singles = [generate_one(config, 9, i) for i in range(40)]
+    for a, b, c in zip(whole, pieces, singles, strict=True):
+        assert type(a) is type(b) is type(c)
+        if isinstance(a, Rejection):
+            assert a == b == c
+        else:
+            _assert_records_equal(a, b)
+            _assert_records_equal(a, c)
