@@ -35,7 +35,8 @@ from uav_synth.configuration import require
 Range = tuple[float, float]
 
 BOUNDARY_MODES = ('rest', 'free', 'sampled')
-MOTION_MODES = ('static', 'sinusoid', 'tracking')
+MOTION_MODES = ('static', 'sinusoid', 'tracking', 'mixed')
+MIXED_MODES = ('static', 'sinusoid', 'tracking')
 
 
 def _check_range(name: str, value: tuple, *, positive: bool = False,
@@ -58,7 +59,10 @@ class CameraMotionConfig:
 
     Attributes:
         mode: ``static`` (paper), ``sinusoid`` (pan and tilt as independent random sinusoids)
-            or ``tracking`` (the camera turns towards the target through a first-order lag).
+            or ``tracking`` (the camera turns towards the target through a first-order lag), or
+            ``mixed``: each track draws one of the three with the probabilities ``mixture``
+            (real footage mixes fixed cameras, shaky mounts and operators following the target).
+        mixture: Weights of ``static``, ``sinusoid`` and ``tracking`` in ``mixed`` mode.
         pan_amplitude_deg: Sinusoid pan amplitude range, degrees.
         tilt_amplitude_deg: Sinusoid tilt amplitude range, degrees.
         period_s: Sinusoid period range, seconds (drawn separately for pan and tilt).
@@ -66,6 +70,7 @@ class CameraMotionConfig:
     """
 
     mode: str = 'static'
+    mixture: tuple[float, float, float] = (1.0, 1.0, 1.0)
     pan_amplitude_deg: Range = (0.0, 5.0)
     tilt_amplitude_deg: Range = (0.0, 3.0)
     period_s: Range = (4.0, 20.0)
@@ -74,6 +79,11 @@ class CameraMotionConfig:
     def __post_init__(self) -> None:
         require(self.mode in MOTION_MODES, 'camera.motion.mode', self.mode,
                 f'one of {", ".join(MOTION_MODES)}')
+        mixture = tuple(float(w) for w in self.mixture)
+        require(len(mixture) == 3 and all(np.isfinite(w) and w >= 0 for w in mixture)
+                and sum(mixture) > 0, 'camera.motion.mixture', self.mixture,
+                'three non-negative weights (static, sinusoid, tracking) with a positive sum')
+        object.__setattr__(self, 'mixture', mixture)
         for name, kw in (('pan_amplitude_deg', {'non_negative': True}),
                          ('tilt_amplitude_deg', {'non_negative': True}),
                          ('period_s', {'positive': True}), ('tracking_lag_s', {'positive': True})):
@@ -426,8 +436,15 @@ def camera_motion_from_draws(config: CameraMotionConfig, m: list[float] | None) 
     """The sampled camera motion of a scene (the static one when there are no draws)."""
     if m is None:
         return _STATIC
+    mode = config.mode
+    if mode == 'mixed':
+        # The eighth draw picks the mode, so the other draws mean the same in every mode.
+        cumulative = np.cumsum(config.mixture) / sum(config.mixture)
+        mode = MIXED_MODES[min(int(np.searchsorted(cumulative, m[7], side='right')), 2)]
+        if mode == 'static':
+            return _STATIC
     return CameraMotion(
-        mode=config.mode,
+        mode=mode,
         pan_amplitude_rad=float(np.radians(_lerp(m[0], config.pan_amplitude_deg))),
         tilt_amplitude_rad=float(np.radians(_lerp(m[1], config.tilt_amplitude_deg))),
         pan_period_s=_lerp(m[2], config.period_s), tilt_period_s=_lerp(m[3], config.period_s),

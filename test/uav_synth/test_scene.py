@@ -93,6 +93,17 @@ def test_static_camera_keeps_its_pose():
                                                      (10, 3, 3)))
 
 
+def test_mixed_camera_draws_each_mode_with_its_weight():
+    camera = CameraConfig(motion=CameraMotionConfig(mode='mixed', mixture=(2.0, 1.0, 1.0)))
+    modes = [s.motion.mode for s in _scenes(camera=camera, n=2000)]
+    shares = {m: modes.count(m) / len(modes) for m in ('static', 'sinusoid', 'tracking')}
+    assert shares['static'] == pytest.approx(0.5, abs=0.04)
+    assert shares['sinusoid'] == pytest.approx(0.25, abs=0.04)
+    assert shares['tracking'] == pytest.approx(0.25, abs=0.04)
+    only_tracking = CameraConfig(motion=CameraMotionConfig(mode='mixed', mixture=(0, 0, 1)))
+    assert {s.motion.mode for s in _scenes(camera=only_tracking, n=50)} == {'tracking'}
+
+
 def test_sinusoid_camera_starts_at_base_pose_and_stays_within_amplitude():
     cam = CameraConfig(motion=CameraMotionConfig(mode='sinusoid', pan_amplitude_deg=(4, 5),
                                                  tilt_amplitude_deg=(2, 3), period_s=(2, 3)))
@@ -139,6 +150,8 @@ def test_tracking_camera_turns_towards_the_target_with_lag():
     (TrajectoryConfig, {'start_velocity': 'fast'}, 'start_velocity'),
     (TrajectoryConfig, {'wayponts': [3, 7]}, 'wayponts'),
     (CameraConfig, {'motion': {'lag': 1.0}}, 'motion.lag'),
+    (CameraConfig, {'motion': {'mode': 'mixed', 'mixture': [1.0, -1.0, 1.0]}}, 'mixture'),
+    (CameraConfig, {'motion': {'mode': 'mixed', 'mixture': [0.0, 0.0, 0.0]}}, 'mixture'),
 ])
 def test_invalid_config_raises_config_error_naming_the_field(cls, data, field):
     with pytest.raises(ConfigError, match=field):
