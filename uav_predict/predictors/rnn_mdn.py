@@ -3,21 +3,30 @@
 ``predict`` uses the last ``config.observed`` points of each track (the window length the
 network was trained on) and returns a Gaussian mixture per future step in pixels. It runs
 under ``torch.inference_mode`` in float32 and converts to float64 numpy at the end.
+
+A model folder may also hold an ensemble: an ``ensemble.yaml`` listing member folders
+(``members: [seed0, seed1, ...]``, relative to it). The ensemble's prediction is the
+equal-weight mixture of its members' mixtures (so ``K`` grows to members x K): averaging
+networks trained from different seeds removes part of their seed-to-seed variance, and the
+spread between members widens the predicted uncertainty where they disagree.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
 from uav_predict.checkpoint import load_model
-from uav_predict.errors import UavPredictError
+from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import MdnLstm
 from uav_predict.predictors.base import Prediction
 
 MODEL_FILE = 'model.pt'
+ENSEMBLE_FILE = 'ensemble.yaml'
 
 
 class RnnMdnPredictor:
@@ -74,13 +83,66 @@ class RnnMdnPredictor:
         return Prediction(mean, cov.numpy().astype(np.float64), weight.numpy().astype(np.float64))
 
 
-def load_predictor(model_dir: str | Path, *, num_threads: int | None = None) -> RnnMdnPredictor:
-    """The predictor saved in ``model_dir`` (its ``model.pt``), or in a ``.pt`` file itself.
+class EnsemblePredictor:
+    """The equal-weight mixture of several :class:`RnnMdnPredictor` (see the module docstring).
+
+    Args:
+        members: Predictors with the same ``min_observations`` and ``horizon``.
 
     Raises:
-        CheckpointError: If the checkpoint is missing, corrupt, foreign or mismatched.
+        CheckpointError: If there are no members or they disagree on window or horizon.
+    """
+
+    name = 'rnn_mdn'
+
+    def __init__(self, members: Sequence[RnnMdnPredictor]) -> None:
+        if not members:
+            msg = 'an ensemble needs at least one member'
+            raise CheckpointError(msg)
+        shapes = {(m.min_observations, m.horizon) for m in members}
+        if len(shapes) != 1:
+            msg = f'ensemble members disagree on (observed, horizon): {sorted(shapes)}'
+            raise CheckpointError(msg)
+        self.members = list(members)
+        self.min_observations, self.horizon = shapes.pop()
+
+    def predict(self, observed_px: np.ndarray) -> Prediction:
+        """See :meth:`uav_predict.predictors.base.Predictor.predict`."""
+        parts = [member.predict(observed_px) for member in self.members]
+        share = 1.0 / len(parts)
+        return Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
+                          np.concatenate([p.cov_px2 for p in parts], axis=2),
+                          np.concatenate([p.weight * share for p in parts], axis=2))
+
+
+def _ensemble_members(path: Path) -> list[Path]:
+    """The member folders an ``ensemble.yaml`` lists, resolved against its folder."""
+    try:
+        spec = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (OSError, yaml.YAMLError) as exc:
+        msg = f'cannot read ensemble file {path}: {exc}'
+        raise CheckpointError(msg) from exc
+    members = spec.get('members') if isinstance(spec, dict) else None
+    if not isinstance(members, list) or not members or not all(
+            isinstance(m, str) for m in members):
+        msg = f'{path}: expected "members: [folder, ...]" (a non-empty list of folder names)'
+        raise CheckpointError(msg)
+    return [path.parent / m for m in members]
+
+
+def load_predictor(model_dir: str | Path, *,
+                   num_threads: int | None = None) -> RnnMdnPredictor | EnsemblePredictor:
+    """The predictor saved in ``model_dir`` (its ``model.pt``, or the members its
+    ``ensemble.yaml`` lists), or in a ``.pt`` file itself.
+
+    Raises:
+        CheckpointError: If a checkpoint is missing, corrupt, foreign or mismatched, or the
+            ensemble file is malformed.
     """
     path = Path(model_dir)
+    if path.is_dir() and (path / ENSEMBLE_FILE).is_file():
+        return EnsemblePredictor([load_predictor(member, num_threads=num_threads)
+                                  for member in _ensemble_members(path / ENSEMBLE_FILE)])
     if path.is_dir():
         path = path / MODEL_FILE
     return RnnMdnPredictor(load_model(path), num_threads=num_threads)

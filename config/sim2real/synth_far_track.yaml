@@ -1,0 +1,14 @@
+camera:
+  near_m: 20.0
+  far_m: 150.0
+  motion:
+    mode: tracking
+trajectory:
+  fps: [20.0, 60.0]
+  speed_mps: [2.0, 15.0]
+  continuous: true
+  walk_turn_deg: 10.0
+  walk_step_m: [10.0, 40.0]
+  segment_speed_jitter: 0.1
+checks:
+  outside: longest_run

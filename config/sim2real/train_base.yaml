@@ -1,0 +1,4 @@
+train:
+  epochs: 30
+  stride: 5
+  patience: 6
