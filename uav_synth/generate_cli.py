@@ -9,6 +9,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 from pathlib import Path
 
@@ -32,10 +33,16 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--overwrite', action='store_true',
                         help='replace an existing output folder')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--flight', choices=('plan', 'pd'), default=None,
+                        help='plan: store the planned trajectories (paper); pd: fly them with '
+                             'the PD-controlled quadrotor and store the flights and the plans '
+                             '(overrides flight in the config file)')
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_yaml(SynthConfig, args.config) if args.config else SynthConfig()
+    if args.flight is not None:
+        config = dataclasses.replace(config, flight=args.flight)
     if args.out.exists() and not args.overwrite:
         # Fail before the (possibly long) generation, not after it.
         msg = f'output {args.out} already exists (pass --overwrite to replace it)'

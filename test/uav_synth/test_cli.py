@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from uav_synth.cli import main
@@ -133,3 +134,20 @@ def test_interrupted_run_leaves_no_dataset(tmp_path, project_root, workers):
     assert proc.returncode == 130, err
     assert not out.exists()
     assert not any(p.name.startswith('.ds') for p in tmp_path.iterdir())
+
+
+def test_flight_pd_stores_the_flown_trajectories_next_to_the_plans(tmp_path):
+    out = tmp_path / 'flown'
+    # Slow flights: the default quadrotor can fly them (faster plans are rejected as
+    # infeasible before flying).
+    config = tmp_path / 'slow.yaml'
+    config.write_text('trajectory:\n  speed_mps: [1.0, 2.0]\n', encoding='utf-8')
+    assert _generate(out, '--workers', '1', '--config', str(config), '--flight', 'pd',
+                     count=2) == 0
+    ds = load_dataset(out)
+    assert ds.config['flight'] == 'pd'
+    for record in ds.records:
+        assert record.planned_points_world is not None
+        gap = np.linalg.norm(record.points_world - record.planned_points_world, axis=1)
+        # A real flight deviates from the plan, but by centimetres, not metres.
+        assert 0.0 < gap.max() < 0.2
