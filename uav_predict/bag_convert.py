@@ -28,29 +28,27 @@ import argparse
 import json
 import logging
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.errors import WriterError
-from rosbags.typesys import Stores, get_typestore
 from tqdm import tqdm
 
 from uav_predict.errors import AnnotationError, BagError
+from uav_synth.bag_writing import (
+    LATCHED_QOS,
+    STREAM_QOS,
+    TYPESTORE,
+    connect,
+    mcap_bag,
+    stamped_header,
+)
+from uav_synth.bag_writing import (
+    camera_info_cdr as intrinsics_camera_info_cdr,
+)
 from uav_synth.configuration import require
-from uav_synth.files import atomic_directory
 
 LOG = logging.getLogger(__name__)
 
@@ -66,23 +64,8 @@ SENSORS = ('ir', 'eo', 'auto')
 #: Image size (w, h) px of each Anti-UAV sensor.
 SENSOR_SIZES_PX = {'ir': (640, 512), 'eo': (1920, 1080)}
 
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-
-_INFINITE = QosTime(0, 0)
-
-
-def _qos(*, depth: int, durability: QosDurability) -> Qos:
-    """A reliable keep-last profile (what a live publisher of this topic would offer).
-
-    Reliable rather than the sensor-data best-effort: a reliable offer matches both reliable
-    and best-effort subscribers, and a replay must not silently drop observations.
-    """
-    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, _INFINITE,
-               _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
-
-
-OBSERVATION_QOS = _qos(depth=10, durability=QosDurability.VOLATILE)
-LATCHED_QOS = _qos(depth=1, durability=QosDurability.TRANSIENT_LOCAL)
+#: QoS recorded for the observations (reliable keep-last 10, volatile).
+OBSERVATION_QOS = STREAM_QOS
 
 
 @dataclass(frozen=True)
@@ -148,20 +131,11 @@ def sensor_of(image_size_px: tuple[int, int], *, source: Path | str) -> str:
     raise AnnotationError(msg)
 
 
-def _stamp(ns: int) -> Any:
-    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def _header(ns: int, frame_id: str) -> Any:
-    return TYPESTORE.types['std_msgs/msg/Header'](stamp=_stamp(ns), frame_id=frame_id)
-
-
 def observation_cdr(stamp_ns: int, uv_px: np.ndarray, frame_id: str) -> bytes:
     """A serialised PointStamped: ``(u, v)`` px in x, y (NaN when absent), z = 0."""
     Point = TYPESTORE.types['geometry_msgs/msg/Point']
     msg = TYPESTORE.types[OBSERVATION_TYPE](
-        header=_header(stamp_ns, frame_id),
+        header=stamped_header(stamp_ns, frame_id),
         point=Point(x=float(uv_px[0]), y=float(uv_px[1]), z=0.0))
     return bytes(TYPESTORE.serialize_cdr(msg, OBSERVATION_TYPE))
 
@@ -171,16 +145,7 @@ def camera_info_cdr(stamp_ns: int, sensor: str, frame_id: str) -> bytes:
     from uav_synth.camera import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS
 
     intr = ANTI_UAV_IR_INTRINSICS if sensor == 'ir' else ANTI_UAV_EO_INTRINSICS
-    K = np.array([intr.fx_px, 0.0, intr.cx_px, 0.0, intr.fy_px, intr.cy_px, 0.0, 0.0, 1.0])
-    P = np.array([intr.fx_px, 0.0, intr.cx_px, 0.0, 0.0, intr.fy_px, intr.cy_px, 0.0,
-                  0.0, 0.0, 1.0, 0.0])
-    Roi = TYPESTORE.types['sensor_msgs/msg/RegionOfInterest']
-    msg = TYPESTORE.types[CAMERA_INFO_TYPE](
-        header=_header(stamp_ns, frame_id), height=int(intr.height_px), width=int(intr.width_px),
-        distortion_model='plumb_bob', d=np.zeros(5), k=K, r=np.eye(3).ravel(), p=P,
-        binning_x=0, binning_y=0,
-        roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
-    return bytes(TYPESTORE.serialize_cdr(msg, CAMERA_INFO_TYPE))
+    return intrinsics_camera_info_cdr(stamp_ns, intr, frame_id)
 
 
 def sequence_cdr(name: str) -> bytes:
@@ -234,39 +199,25 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
         # The closing NaN sits one period after the last frame, then the gap.
         start_ns += round(frames * period_ns) + round(config.gap_s * 1e9)
     total = sum(e.frames + 1 for e in entries)
-    try:
-        with atomic_directory(out, overwrite=overwrite) as tmp:
-            inner = tmp / out.name  # rosbags creates the bag folder itself and names files by it
-            with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-                writer.set_custom_data(SEQUENCES_KEY,
-                                       json.dumps([e.as_dict() for e in entries]))
-                obs = writer.add_connection(OBSERVATION_TOPIC, OBSERVATION_TYPE,
-                                            typestore=TYPESTORE,
-                                            offered_qos_profiles=[OBSERVATION_QOS])
-                info = writer.add_connection(CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE,
-                                             typestore=TYPESTORE,
-                                             offered_qos_profiles=[LATCHED_QOS])
-                name = writer.add_connection(SEQUENCE_TOPIC, SEQUENCE_TYPE, typestore=TYPESTORE,
-                                             offered_qos_profiles=[LATCHED_QOS])
-                bar = tqdm(total=total, unit='frame', disable=not progress, desc=out.name)
-                nan = np.full(2, np.nan)
-                for (seq, _), entry in zip(chosen, entries, strict=True):
-                    writer.write(name, entry.start_ns, sequence_cdr(entry.name))
-                    writer.write(info, entry.start_ns,
-                                 camera_info_cdr(entry.start_ns, entry.sensor, config.frame_id))
-                    centers = np.asarray(seq.centers_px, dtype=float)  # [F, 2] px
-                    for i in range(entry.frames + 1):
-                        t_ns = entry.start_ns + round(i * period_ns)
-                        uv = centers[i] if i < entry.frames else nan
-                        writer.write(obs, t_ns, observation_cdr(t_ns, uv, config.frame_id))
-                    bar.update(entry.frames + 1)
-                bar.close()
-            for item in inner.iterdir():
-                os.replace(item, tmp / item.name)
-            inner.rmdir()
-    except WriterError as exc:
-        msg = f'cannot write bag {out}: {exc}'
-        raise BagError(msg) from exc
+    with mcap_bag(out, overwrite=overwrite, error=BagError) as writer:
+        writer.set_custom_data(SEQUENCES_KEY,
+                               json.dumps([e.as_dict() for e in entries]))
+        obs = connect(writer, OBSERVATION_TOPIC, OBSERVATION_TYPE, OBSERVATION_QOS)
+        info = connect(writer, CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
+        name = connect(writer, SEQUENCE_TOPIC, SEQUENCE_TYPE, LATCHED_QOS)
+        bar = tqdm(total=total, unit='frame', disable=not progress, desc=out.name)
+        nan = np.full(2, np.nan)
+        for (seq, _), entry in zip(chosen, entries, strict=True):
+            writer.write(name, entry.start_ns, sequence_cdr(entry.name))
+            writer.write(info, entry.start_ns,
+                         camera_info_cdr(entry.start_ns, entry.sensor, config.frame_id))
+            centers = np.asarray(seq.centers_px, dtype=float)  # [F, 2] px
+            for i in range(entry.frames + 1):
+                t_ns = entry.start_ns + round(i * period_ns)
+                uv = centers[i] if i < entry.frames else nan
+                writer.write(obs, t_ns, observation_cdr(t_ns, uv, config.frame_id))
+            bar.update(entry.frames + 1)
+        bar.close()
     LOG.info('wrote %s: %d sequence(s), %d observations', out, len(entries), total)
     return entries
 

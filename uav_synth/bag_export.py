@@ -27,30 +27,26 @@ import argparse
 import json
 import logging
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.errors import WriterError
-from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from uav_synth.camera import Intrinsics
+from uav_synth.bag_writing import (
+    LATCHED_QOS,
+    STREAM_QOS,
+    TYPESTORE,
+    camera_info_cdr,
+    connect,
+    mcap_bag,
+    stamped_header,
+)
 from uav_synth.configuration import require
 from uav_synth.dataset import Dataset, load_dataset
-from uav_synth.files import OutputError, atomic_directory
+from uav_synth.files import OutputError
 
 logger = logging.getLogger(__name__)
 
@@ -64,20 +60,6 @@ POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
 STRING_TYPE = 'std_msgs/msg/String'
 SEQUENCES_KEY = 'uav_traj.sequences'
-
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-_INFINITE = QosTime(0, 0)
-
-
-def _qos(depth: int, durability: QosDurability) -> Qos:
-    # Reliable: matches reliable and best-effort subscribers; a replay must not drop frames.
-    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, _INFINITE,
-               _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
-
-
-STREAM_QOS = _qos(10, QosDurability.VOLATILE)
-LATCHED_QOS = _qos(1, QosDurability.TRANSIENT_LOCAL)
-
 
 @dataclass(frozen=True)
 class ExportConfig:
@@ -106,16 +88,10 @@ class ExportConfig:
                 'a positive number of seconds')
 
 
-def _header(ns: int, frame_id: str) -> Any:
-    Time = TYPESTORE.types['builtin_interfaces/msg/Time']
-    return TYPESTORE.types['std_msgs/msg/Header'](
-        stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame_id)
-
-
 def point_cdr(stamp_ns: int, xyz: np.ndarray, frame_id: str) -> bytes:
     """A serialised PointStamped."""
     Point = TYPESTORE.types['geometry_msgs/msg/Point']
-    msg = TYPESTORE.types[POINT_TYPE](header=_header(stamp_ns, frame_id),
+    msg = TYPESTORE.types[POINT_TYPE](header=stamped_header(stamp_ns, frame_id),
                                       point=Point(x=float(xyz[0]), y=float(xyz[1]),
                                                   z=float(xyz[2])))
     return bytes(TYPESTORE.serialize_cdr(msg, POINT_TYPE))
@@ -131,21 +107,8 @@ def pose_cdr(stamp_ns: int, position: np.ndarray, quat_xyzw: np.ndarray, frame_i
                                                       y=float(quat_xyzw[1]),
                                                       z=float(quat_xyzw[2]),
                                                       w=float(quat_xyzw[3])))
-    msg = T[POSE_TYPE](header=_header(stamp_ns, frame_id), pose=pose)
+    msg = T[POSE_TYPE](header=stamped_header(stamp_ns, frame_id), pose=pose)
     return bytes(TYPESTORE.serialize_cdr(msg, POSE_TYPE))
-
-
-def camera_info_cdr(stamp_ns: int, intr: Intrinsics, frame_id: str) -> bytes:
-    """A serialised CameraInfo (plumb_bob distortion, identity rectification)."""
-    P = np.array([intr.fx_px, 0.0, intr.cx_px, 0.0, 0.0, intr.fy_px, intr.cy_px, 0.0,
-                  0.0, 0.0, 1.0, 0.0])
-    Roi = TYPESTORE.types['sensor_msgs/msg/RegionOfInterest']
-    msg = TYPESTORE.types[CAMERA_INFO_TYPE](
-        header=_header(stamp_ns, frame_id), height=intr.height_px, width=intr.width_px,
-        distortion_model='plumb_bob', d=np.array(intr.distortion, dtype=np.float64),
-        k=intr.matrix.ravel(), r=np.eye(3).ravel(), p=P, binning_x=0, binning_y=0,
-        roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
-    return bytes(TYPESTORE.serialize_cdr(msg, CAMERA_INFO_TYPE))
 
 
 def string_cdr(text: str) -> bytes:
@@ -180,48 +143,33 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
         start_ns += round(record.frames * 1e9 / record.fps) + round(config.gap_s * 1e9)
     total = sum(r.frames + 1 for r in dataset)
     nan = np.full(3, np.nan)
-    try:
-        with atomic_directory(out, overwrite=overwrite) as tmp:
-            inner = tmp / out.name  # rosbags creates the bag folder and names files after it
-            with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-                writer.set_custom_data(SEQUENCES_KEY, json.dumps(rows))
-
-                def connect(topic: str, msgtype: str, qos: Qos) -> Any:
-                    return writer.add_connection(topic, msgtype, typestore=TYPESTORE,
-                                                 offered_qos_profiles=[qos])
-
-                obs = connect(OBSERVATION_TOPIC, POINT_TYPE, STREAM_QOS)
-                truth = connect(GROUND_TRUTH_TOPIC, POINT_TYPE, STREAM_QOS)
-                pose = connect(CAMERA_POSE_TOPIC, POSE_TYPE, STREAM_QOS)
-                info = connect(CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
-                name = connect(SEQUENCE_TOPIC, STRING_TYPE, LATCHED_QOS)
-                cam, world = config.camera_frame_id, config.world_frame_id
-                with tqdm(total=total, unit='frame', disable=not progress,
-                          desc='export-bag') as bar:
-                    for record, row in zip(dataset, rows, strict=True):
-                        t0 = row['start_ns']
-                        writer.write(name, t0, string_cdr(row['name']))
-                        writer.write(info, t0, camera_info_cdr(t0, record.intrinsics, cam))
-                        quats = Rotation.from_matrix(
-                            record.camera_rotation_world_from_camera).as_quat()  # [T, 4] xyzw
-                        uvz = np.column_stack([record.track_uv, np.zeros(record.frames)])
-                        stamps = t0 + np.round(np.arange(record.frames + 1) * 1e9
-                                               / record.fps).astype(np.int64)
-                        for k in range(record.frames):
-                            t = int(stamps[k])
-                            writer.write(obs, t, point_cdr(t, uvz[k], cam))
-                            writer.write(truth, t, point_cdr(t, record.points_world[k], world))
-                            writer.write(pose, t, pose_cdr(
-                                t, record.camera_position_world[k], quats[k], world))
-                        t_end = int(stamps[-1])
-                        writer.write(obs, t_end, point_cdr(t_end, nan, cam))
-                        bar.update(record.frames + 1)
-            for item in inner.iterdir():
-                os.replace(item, tmp / item.name)
-            inner.rmdir()
-    except WriterError as exc:
-        msg = f'cannot write bag {out}: {exc}'
-        raise OutputError(msg) from exc
+    with mcap_bag(out, overwrite=overwrite, error=OutputError) as writer:
+        writer.set_custom_data(SEQUENCES_KEY, json.dumps(rows))
+        obs = connect(writer, OBSERVATION_TOPIC, POINT_TYPE, STREAM_QOS)
+        truth = connect(writer, GROUND_TRUTH_TOPIC, POINT_TYPE, STREAM_QOS)
+        pose = connect(writer, CAMERA_POSE_TOPIC, POSE_TYPE, STREAM_QOS)
+        info = connect(writer, CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
+        name = connect(writer, SEQUENCE_TOPIC, STRING_TYPE, LATCHED_QOS)
+        cam, world = config.camera_frame_id, config.world_frame_id
+        with tqdm(total=total, unit='frame', disable=not progress, desc='export-bag') as bar:
+            for record, row in zip(dataset, rows, strict=True):
+                t0 = row['start_ns']
+                writer.write(name, t0, string_cdr(row['name']))
+                writer.write(info, t0, camera_info_cdr(t0, record.intrinsics, cam))
+                quats = Rotation.from_matrix(
+                    record.camera_rotation_world_from_camera).as_quat()  # [T, 4] xyzw
+                uvz = np.column_stack([record.track_uv, np.zeros(record.frames)])
+                stamps = t0 + np.round(np.arange(record.frames + 1) * 1e9
+                                       / record.fps).astype(np.int64)
+                for k in range(record.frames):
+                    t = int(stamps[k])
+                    writer.write(obs, t, point_cdr(t, uvz[k], cam))
+                    writer.write(truth, t, point_cdr(t, record.points_world[k], world))
+                    writer.write(pose, t, pose_cdr(
+                        t, record.camera_position_world[k], quats[k], world))
+                t_end = int(stamps[-1])
+                writer.write(obs, t_end, point_cdr(t_end, nan, cam))
+                bar.update(record.frames + 1)
     logger.info('wrote %s: %d trajectories, %d observations', out, len(rows), total)
     return rows
 

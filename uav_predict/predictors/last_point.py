@@ -48,12 +48,12 @@ def diagonal_cov(var_px2: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class LastPointConfig:
-    """Settings of :class:`LastPoint`.
+class BaselineConfig:
+    """Settings shared by the closed-form baselines (this one and :mod:`.linear`).
 
     Attributes:
         horizon: Future steps predicted.
-        min_sigma_px: Floor of the per-step displacement scale, pixels.
+        min_sigma_px: Floor of the noise scale the baseline estimates, pixels.
     """
 
     horizon: int = 12
@@ -66,25 +66,61 @@ class LastPointConfig:
                 self.min_sigma_px, 'a finite number > 0')
 
 
-class LastPoint:
-    """Zero-velocity predictor (``last_point``)."""
+class ClosedFormBaseline:
+    """A baseline whose forecast is a mean plus an inflated, floored diagonal noise variance.
 
-    name = 'last_point'
-    min_observations = 1
+    Subclasses set ``name``, ``min_observations`` and ``config_class`` and implement
+    :meth:`_extrapolate`; :meth:`predict` checks the input and builds the covariances.
+    """
 
-    def __init__(self, config: LastPointConfig | None = None) -> None:
-        self.config = config or LastPointConfig()
+    name: str
+    min_observations: int
+    config_class: type[BaselineConfig] = BaselineConfig
+
+    def __init__(self, config: BaselineConfig | None = None) -> None:
+        self.config = config or self.config_class()
         self.horizon = self.config.horizon
+
+    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The forecast of validated ``observed`` ``[B, T, 2]`` px.
+
+        Returns:
+            ``[B, N, 2]`` px means, ``[B, 2]`` px^2 per-axis noise variance before the floor,
+            and ``[N]`` the factor that variance is multiplied by at each future step.
+        """
+        raise NotImplementedError
 
     def predict(self, observed_px: np.ndarray) -> Prediction:
         """See :class:`uav_predict.predictors.base.Predictor`."""
         observed = check_observed(observed_px, self.min_observations, self.name)
+        mean, noise_sq, inflation = self._extrapolate(observed)
+        noise_sq = np.maximum(noise_sq, self.config.min_sigma_px ** 2)
+        var = noise_sq[:, None, :] * inflation[None, :, None]  # [B, N, 2] px^2
+        return Prediction.gaussian(mean, diagonal_cov(var))
+
+
+@dataclass(frozen=True)
+class LastPointConfig(BaselineConfig):
+    """Settings of :class:`LastPoint`.
+
+    Attributes:
+        horizon: Future steps predicted.
+        min_sigma_px: Floor of the per-step displacement scale, pixels.
+    """
+
+
+class LastPoint(ClosedFormBaseline):
+    """Zero-velocity predictor (``last_point``)."""
+
+    name = 'last_point'
+    min_observations = 1
+    config_class = LastPointConfig
+
+    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         B, T, _ = observed.shape
         N = self.horizon
         mean = np.repeat(observed[:, -1:, :], N, axis=1)  # [B, N, 2] px
         # [B, 2] px^2 mean squared per-frame displacement
         step_sq = np.mean(np.diff(observed, axis=1) ** 2, axis=1) if T >= 2 else np.zeros((B, 2))
-        scale_sq = np.maximum(step_sq, self.config.min_sigma_px ** 2)
         steps = np.arange(1, N + 1, dtype=float)
-        var = scale_sq[:, None, :] * steps[None, :, None] ** 2  # [B, N, 2] px^2
-        return Prediction.gaussian(mean, diagonal_cov(var))
+        return mean, step_sq, steps ** 2

@@ -24,13 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uav_predict.predictors.base import Prediction
-from uav_predict.predictors.last_point import check_observed, diagonal_cov
-from uav_synth.configuration import require
+from uav_predict.predictors.last_point import BaselineConfig, ClosedFormBaseline
 
 
 @dataclass(frozen=True)
-class LinearConfig:
+class LinearConfig(BaselineConfig):
     """Settings of the linear predictors.
 
     Attributes:
@@ -38,29 +36,15 @@ class LinearConfig:
         min_sigma_px: Floor of the per-point noise scale ``s``, pixels.
     """
 
-    horizon: int = 12
-    min_sigma_px: float = 1.5
 
-    def __post_init__(self) -> None:
-        require(isinstance(self.horizon, int) and self.horizon >= 1, 'horizon', self.horizon,
-                'an integer >= 1')
-        require(bool(np.isfinite(self.min_sigma_px)) and self.min_sigma_px > 0, 'min_sigma_px',
-                self.min_sigma_px, 'a finite number > 0')
-
-
-class LinearLeastSquares:
+class LinearLeastSquares(ClosedFormBaseline):
     """Least-squares line through the observed points, extrapolated (``linear``)."""
 
     name = 'linear'
     min_observations = 2
+    config_class = LinearConfig
 
-    def __init__(self, config: LinearConfig | None = None) -> None:
-        self.config = config or LinearConfig()
-        self.horizon = self.config.horizon
-
-    def predict(self, observed_px: np.ndarray) -> Prediction:
-        """See :class:`uav_predict.predictors.base.Predictor`."""
-        observed = check_observed(observed_px, self.min_observations, self.name)
+    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         B, T, _ = observed.shape
         t = np.arange(T, dtype=float)
         t_centered = t - t.mean()  # [T] frames
@@ -72,27 +56,20 @@ class LinearLeastSquares:
             noise_sq = np.sum((observed - fitted) ** 2, axis=1) / (T - 2)  # [B, 2] px^2
         else:
             noise_sq = np.zeros((B, 2))
-        noise_sq = np.maximum(noise_sq, self.config.min_sigma_px ** 2)
         future_t = (T - 1 + np.arange(1, self.horizon + 1, dtype=float)) - t.mean()  # [N]
         mean = mean_point[:, None, :] + future_t[None, :, None] * slope[:, None, :]
         inflation = 1.0 + 1.0 / T + future_t ** 2 / s_tt  # [N]
-        var = noise_sq[:, None, :] * inflation[None, :, None]  # [B, N, 2] px^2
-        return Prediction.gaussian(mean, diagonal_cov(var))
+        return mean, noise_sq, inflation
 
 
-class LinearLastTwo:
+class LinearLastTwo(ClosedFormBaseline):
     """Constant velocity from the last two observed points (``linear_last2``)."""
 
     name = 'linear_last2'
     min_observations = 2
+    config_class = LinearConfig
 
-    def __init__(self, config: LinearConfig | None = None) -> None:
-        self.config = config or LinearConfig()
-        self.horizon = self.config.horizon
-
-    def predict(self, observed_px: np.ndarray) -> Prediction:
-        """See :class:`uav_predict.predictors.base.Predictor`."""
-        observed = check_observed(observed_px, self.min_observations, self.name)
+    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         B, T, _ = observed.shape
         velocity = observed[:, -1] - observed[:, -2]  # [B, 2] px/frame
         steps = np.arange(1, self.horizon + 1, dtype=float)  # [N]
@@ -102,7 +79,5 @@ class LinearLastTwo:
             noise_sq = np.mean(second ** 2, axis=1) / 6.0  # [B, 2] px^2
         else:
             noise_sq = np.zeros((B, 2))
-        noise_sq = np.maximum(noise_sq, self.config.min_sigma_px ** 2)
         inflation = (1.0 + steps) ** 2 + steps ** 2  # [N]
-        var = noise_sq[:, None, :] * inflation[None, :, None]
-        return Prediction.gaussian(mean, diagonal_cov(var))
+        return mean, noise_sq, inflation

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import rclpy
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
@@ -45,6 +45,7 @@ from uav_predict.ros.predictor_node import prediction_topics
 from uav_predict.windows import WindowConfig
 from uav_synth.configuration import require
 from uav_synth.errors import UavSynthError
+from uav_synth.ros.node_main import run_node
 
 
 @dataclass(frozen=True)
@@ -259,29 +260,21 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     return 0
 
 
+def _spin(node: EvaluatorNode) -> int:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    return run(node, executor)
+
+
+def _report(node: EvaluatorNode | None, exc: Exception) -> None:
+    logger = node.get_logger() if node is not None else rclpy.logging.get_logger('evaluator')
+    logger.error(str(exc))
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run uav_predict evaluator``."""
-    rclpy.init(args=args)
-    node: EvaluatorNode | None = None
-    code = 0
-    try:
-        node = EvaluatorNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        code = run(node, executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0  # Ctrl-C / SIGTERM is a normal way to stop a node
-    except (UavPredictError, UavSynthError) as exc:
-        if node is not None:
-            node.get_logger().error(str(exc))
-        else:
-            rclpy.logging.get_logger('evaluator').error(str(exc))
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(EvaluatorNode, _spin, args, errors=(UavPredictError, UavSynthError),
+                    report=_report)
 
 
 if __name__ == '__main__':

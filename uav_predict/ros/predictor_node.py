@@ -34,7 +34,6 @@ import rclpy
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -57,6 +56,7 @@ from uav_synth.ros.conversions import (
     current_values,
     declare_config_parameters,
 )
+from uav_synth.ros.node_main import print_invalid_parameters, run_node
 
 NODE_NAME = 'predictor'
 RELIABILITIES = ('reliable', 'best_effort')
@@ -307,33 +307,24 @@ class PredictorNode(Node):
         super().destroy_node()
 
 
+def _spin(node: PredictorNode) -> None:
+    if node.config.executor == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+        executor.add_node(node)
+        # spin() would block in C++ and never let Python's SIGINT handler run; short
+        # spin_once calls hand control back to Python between events.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    else:
+        rclpy.spin(node)
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run uav_predict predictor`` (Jazzy idiom, see ARCHITECTURE)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PredictorNode()
-        if node.config.executor == 'events':
-            from rclpy.experimental import EventsExecutor
-
-            executor = EventsExecutor()
-            executor.add_node(node)
-            # spin() would block in C++ and never let Python's SIGINT handler run; short
-            # spin_once calls hand control back to Python between events.
-            while rclpy.ok():
-                executor.spin_once(timeout_sec=0.1)
-        else:
-            rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'{NODE_NAME}: invalid parameters: {exc}', file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(PredictorNode, _spin, args, errors=(ConfigError,),
+                    report=print_invalid_parameters(NODE_NAME))
 
 
 if __name__ == '__main__':

@@ -35,7 +35,6 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -59,6 +58,7 @@ from uav_synth.ros.conversions import (
     point_world_to_msg,
     waypoints_marker,
 )
+from uav_synth.ros.node_main import print_invalid_parameters, run_node
 
 NODE_NAME = 'generator'
 LOG = logging.getLogger(__name__)
@@ -343,23 +343,14 @@ class GeneratorNode(Node):
         return markers
 
 
+def _spin(node: GeneratorNode) -> None:
+    rclpy.spin_until_future_complete(node, node.finished)
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run uav_synth generator``: spins until ``count`` is reached."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = GeneratorNode()
-        rclpy.spin_until_future_complete(node, node.finished)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'{NODE_NAME}: invalid parameters: {exc}', file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(GeneratorNode, _spin, args, errors=(ConfigError,),
+                    report=print_invalid_parameters(NODE_NAME))
 
 
 if __name__ == '__main__':
