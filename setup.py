@@ -70,7 +70,7 @@ setup(
                                     'launch_scripts']),
     package_data={
         'uav_synth': ['py.typed', 'presets/*.yaml'],
-        'uav_predict': ['py.typed', 'models/*/*'],
+        'uav_predict': ['py.typed', 'models/*/*', 'models/*/*/*'],
     },
     data_files=_data_files(),
     cmdclass={'install_data': InstallRosExecutables},

@@ -16,6 +16,17 @@ class OutputError(UavSynthError, OSError):
     """An output path that cannot be written."""
 
 
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+def _file_mode() -> int:
+    """The mode a plain ``open()`` would give a new file (mkstemp's files are 0600)."""
+    return 0o666 & ~_umask()
+
+
 def _check_parent(path: Path) -> Path:
     parent = path.resolve().parent
     try:
@@ -35,6 +46,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     parent = _check_parent(path)
     fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=parent)
     try:
+        os.chmod(tmp, _file_mode())
         with os.fdopen(fd, 'wb') as handle:
             handle.write(data)
             handle.flush()
@@ -66,6 +78,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
                                dir=parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    os.chmod(tmp_path, _file_mode())
     try:
         yield tmp_path
         os.replace(tmp_path, path)
@@ -91,6 +104,7 @@ def atomic_directory(path: str | Path, *, overwrite: bool = False) -> Iterator[P
         raise OutputError(msg)
     parent = _check_parent(path)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.partial', dir=parent))
+    os.chmod(tmp, 0o777 & ~_umask())  # as mkdir() would (mkdtemp's folders are 0700)
     try:
         yield tmp
         if path.exists():

@@ -168,3 +168,22 @@ def test_wrong_count_in_manifest_is_refused(dataset_dir):
     (dataset_dir / MANIFEST_NAME).write_text(json.dumps(manifest))
     with pytest.raises(DatasetFormatError, match='offsets'):
         load_dataset(dataset_dir)
+
+
+def test_outputs_get_the_permissions_of_a_plain_open(tmp_path):
+    import os
+
+    from uav_synth.files import atomic_directory, atomic_path, atomic_write_text
+
+    umask = os.umask(0o022)
+    try:
+        written = atomic_write_text(tmp_path / 'a.txt', 'x')
+        with atomic_path(tmp_path / 'b.bin') as tmp:
+            tmp.write_bytes(b'y')
+        with atomic_directory(tmp_path / 'folder') as folder:
+            (folder / 'c').write_text('z')
+    finally:
+        os.umask(umask)
+    assert written.stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / 'b.bin').stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / 'folder').stat().st_mode & 0o777 == 0o755
