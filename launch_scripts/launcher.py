@@ -298,14 +298,17 @@ def evaluate_main(argv: Sequence[str]) -> int:
                         help="predictor model folder (default: the predictor's own default)")
     parser.add_argument('--kalman', action='store_true',
                         help='no model: the Kalman filter predicts every track')
-    parser.add_argument('--name', default='predictor', help='model column of metrics.csv')
+    parser.add_argument('--name', default=None,
+                        help='model column of metrics.csv (default: kalman_cv with --kalman, '
+                             'else rnn_mdn, as in uav-predict evaluate)')
     parser.add_argument('--no-loopback', action='store_true',
                         help="use the environment's DDS settings as they are")
     parser.add_argument('arguments', nargs='*', metavar='name:=value',
                         help='further parameters, as for the graphs')
     args = parser.parse_args(argv)
+    name = args.name or ('kalman_cv' if args.kalman else 'rnn_mdn')
     arguments = [f'evaluator.bag:={args.bag.resolve()}',
-                 f'evaluator.output_dir:={args.out.resolve()}', f'evaluator.model:={args.name}']
+                 f'evaluator.output_dir:={args.out.resolve()}', f'evaluator.model:={name}']
     if args.model:
         arguments.append(f'predictor.model_dir:={Path(args.model).resolve()}')
     if args.kalman:

@@ -3,6 +3,8 @@
 # predictor node graph on a committed sample bag of real Anti-UAV annotations with the default
 # model, and print the FDE table. Outputs go to out/ (or $UAV_TRAJ_OUT).
 #   TRAIN=1 bash scripts/quickstart.sh   also trains a model on the generated data and uses it.
+#   ANNOTATIONS=DIR bash scripts/quickstart.sh   scores every model offline on those Anti-UAV
+#   annotations too (default: ../shared/data/anti_uav410/val when it exists).
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -11,21 +13,33 @@ out=${UAV_TRAJ_OUT:-out}
 bin=.venv/bin
 mkdir -p "$out"
 
-echo "== 1/4 generate 1000 synthetic trajectories"
-"$bin/uav-synth" generate --count 1000 --seed 0 --out "$out/synth" --overwrite
+echo "== 1/4 generate 1000 synthetic trajectories (the preset the default model was trained on)"
+"$bin/uav-synth" generate --count 1000 --seed 7 --config config/sim2real/synth_far_mixed.yaml \
+  --out "$out/synth" --overwrite
 echo "== 2/4 draw them"
 "$bin/uav-synth" plot "$out/synth" --out "$out/synth_plots"
 
 model_args=()
 if [ "${TRAIN:-0}" = 1 ]; then
   echo "== 3/4 train the LSTM-MDN on them"
-  "$bin/uav-predict" train --data "$out/synth" --out "$out/model"
+  "$bin/uav-predict" train --data "$out/synth" --out "$out/model" \
+    --config config/sim2real/train_tgt.yaml
   model_args=(--model "$out/model")
 else
   echo "== 3/4 use the committed default model (TRAIN=1 trains one)"
 fi
 
-echo "== 4/4 replay a sample bag through the live predictor and score it"
+echo "== 4/5 replay a sample bag through the live predictor and score it"
 "$bin/uav-launch" evaluate --bag bags/anti_uav410_val_sample --out "$out/live_eval" \
   "${model_args[@]}"
 cat "$out/live_eval/metrics.md"
+
+annotations=${ANNOTATIONS:-../shared/data/anti_uav410/val}
+if [ -e "$annotations" ]; then
+  echo "== 5/5 score every model offline on $annotations"
+  "$bin/uav-predict" evaluate --annotations "$annotations" --out "$out/eval" "${model_args[@]}"
+  # the paper's table layout (FDE and its standard deviation at 8/8, 8/10, 8/12) per subset
+  awk '/^## /{print; next} /^\| Approach \| FDE/{t=1} t&&/^$/{t=0; print ""} t' "$out/eval/metrics.md"
+else
+  echo "== 5/5 skipped: no annotations at $annotations (set ANNOTATIONS=DIR)"
+fi
