@@ -28,12 +28,7 @@ def build_parser(subcommands: dict[str, tuple[str, str]], prog: str) -> argparse
     parser.add_argument('-v', '--verbose', action='store_true', help='debug logging')
     sub = parser.add_subparsers(dest='command', required=True)
     for name, (module_name, help_text) in subcommands.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name is None or not module_name.startswith(exc.name):
-                raise
-            continue  # a subcommand whose module is not built yet
+        module = importlib.import_module(module_name)
         subparser = sub.add_parser(name, help=help_text, description=help_text)
         module.configure_parser(subparser)
         subparser.set_defaults(_run=module.run)
