@@ -147,8 +147,10 @@ def test_installed_executables_start_and_stop_on_sigint(
     args = {
         'generator': [],
         'predictor': ['-p', 'use_model:=false'],
-        # no predictor answers its replay on this domain within the test: it keeps waiting
+        # it waits for predictions on a topic nobody publishes, so it is still running when
+        # the test stops it (the predictor above would otherwise answer the whole replay)
         'evaluator': ['-p', f'bag:={bag}', '-p', f'output_dir:={tmp_path / "out"}',
+                      '-p', 'predictions_topic:=/nobody/prediction',
                       '-p', 'startup_timeout_s:=600.0'],
     }
     processes = {}

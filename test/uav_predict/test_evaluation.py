@@ -14,10 +14,11 @@ from uav_predict.errors import EvaluationError
 from uav_predict.evaluation import evaluate_predictors, predict_windows
 from uav_predict.metrics import METRIC_COLUMNS, score_predictions
 from uav_predict.model import MdnLstm, ModelConfig
+from uav_predict.predictors import registry
 from uav_predict.predictors.fallback import FallbackPredictor
 from uav_predict.predictors.kalman import KalmanCV
 from uav_predict.predictors.last_point import LastPoint, LastPointConfig
-from uav_predict.predictors.registry import build_predictor, parse_names
+from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
 from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
 from uav_predict.windows import cut_windows
 
@@ -54,8 +55,22 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(reader)
 
 
+def test_cli_scores_the_shipped_default_model_by_default(annotations: Path,
+                                                         tmp_path: Path) -> None:
+    assert default_model_dir() is not None
+    out = tmp_path / 'out'
+    assert main(['evaluate', '--annotations', str(annotations), '--out', str(out),
+                 '--examples', '0', '--no-progress']) == 0
+    models = ['rnn_mdn', 'kalman_cv', 'linear', 'last_point']
+    assert [r['model'] for r in read_csv(out / 'metrics.csv')] == [
+        m for m in models for _ in range(6)]
+
+
 def test_cli_writes_csv_markdown_and_pngs(annotations: Path, tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
+                                          capsys: pytest.CaptureFixture[str],
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    # A package without a default model: rnn_mdn is skipped with a note, not an error.
+    monkeypatch.setattr(registry, 'DEFAULT_MODEL_DIR', tmp_path / 'no_default_model')
     out = tmp_path / 'out'
     code = main(['evaluate', '--annotations', str(annotations), '--out', str(out),
                  '--examples', '2', '--no-progress'])
@@ -111,13 +126,15 @@ def test_zero_windows_is_an_error_not_a_table(tmp_path: Path,
     (['--models', 'kalman_cv,bogus'], 'unknown predictor'),
     (['--stride', '0'], 'stride'),
     (['--clean-threshold', 'nan'], 'clean_threshold_px'),
-    (['--models', 'rnn_mdn'], 'needs a trained model'),
     (['--model', 'MISSING'], 'no_model does not exist'),
+    (['--model', 'CORRUPT'], 'truncated, corrupt or not a safe torch file'),
 ])
 def test_bad_arguments_give_one_clear_line(annotations: Path, tmp_path: Path, argv: list[str],
                                            words: str,
                                            capsys: pytest.CaptureFixture[str]) -> None:
-    argv = [a.replace('MISSING', str(tmp_path / 'no_model')) for a in argv]
+    (tmp_path / 'corrupt.pt').write_bytes(b'not a checkpoint')
+    argv = [a.replace('MISSING', str(tmp_path / 'no_model'))
+            .replace('CORRUPT', str(tmp_path / 'corrupt.pt')) for a in argv]
     code = main(['evaluate', '--annotations', str(annotations), '--out',
                  str(tmp_path / 'out'), '--no-progress', *argv])
     assert code == 2
@@ -230,3 +247,13 @@ def test_fallback_for_short_tracks_and_primary_otherwise(tmp_path: Path,
     assert len(caplog.records) == 1 and 'needs 8' in caplog.records[0].getMessage()
     with pytest.raises(ValueError, match='predicts'):
         FallbackPredictor(predictor.primary, LastPoint(LastPointConfig(horizon=5)))
+
+
+def test_asking_for_rnn_mdn_without_any_model_is_one_clear_error(
+        annotations: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(registry, 'DEFAULT_MODEL_DIR', tmp_path / 'no_default_model')
+    assert main(['evaluate', '--annotations', str(annotations), '--out', str(tmp_path / 'out'),
+                 '--no-progress', '--models', 'rnn_mdn']) == 2
+    assert 'needs a trained model' in capsys.readouterr().err
+    assert not (tmp_path / 'out' / 'metrics.csv').exists()
