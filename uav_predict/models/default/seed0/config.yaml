@@ -1,7 +1,7 @@
 model:
   observed: 8
   horizon: 12
-  components: 1
+  components: 3
   embedding_size: 64
   hidden_size: 64
   head_size: 64
@@ -43,8 +43,8 @@ train:
   - 0.999
   num_threads: 1
 seed: 0
-data: d_far_mixed
-command: uav-predict train --data d_far_mixed --out m_far_mixed_tgt --config tr_tgt.yaml
+data: d_default
+command: uav-predict train --data d_default --out m_far_mixed_tgt_k3 --config tr_tgt_k3.yaml
 resumed_by: []
 windows:
   train: 282404

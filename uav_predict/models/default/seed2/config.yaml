@@ -1,7 +1,7 @@
 model:
   observed: 8
   horizon: 12
-  components: 1
+  components: 3
   embedding_size: 64
   hidden_size: 64
   head_size: 64
@@ -44,9 +44,9 @@ train:
   num_threads: 1
 seed: 2
 data: d_default
-command: 'uav-predict train --data d_default --out final_seed2 --config /work/main/config/sim2real/train_tgt.yaml
-  --seed 2  # in: /work/main/.venv/bin/uav-predict train --data d_default --out final_seed2
-  --seed 2 --config /work/main/config/sim2real/train_tgt.yaml'
+command: 'uav-predict train --data d_default --out k3_seed2 --config /work/main/config/sim2real/train_tgt_k3.yaml
+  --seed 2  # in: /work/main/.venv/bin/uav-predict train --data d_default --out k3_seed2
+  --seed 2 --config /work/main/config/sim2real/train_tgt_k3.yaml'
 resumed_by: []
 windows:
   train: 280573
