@@ -22,23 +22,39 @@ SUBCOMMANDS = {
 }
 
 
-def build_parser(subcommands: dict[str, tuple[str, str]], prog: str) -> argparse.ArgumentParser:
-    """An argparse parser with one subparser per importable subcommand module."""
+def build_parser(subcommands: dict[str, tuple[str, str]], prog: str, *,
+                 only: str | None = None) -> argparse.ArgumentParser:
+    """An argparse parser with one subparser per subcommand module.
+
+    Args:
+        subcommands: ``name -> (module, help)``.
+        prog: Program name for usage lines.
+        only: Import just this subcommand's module (the others get an empty subparser):
+            the modules pull in torch, matplotlib, rosbags ..., which would cost every
+            command seconds of start-up for modules it never runs.
+    """
     parser = argparse.ArgumentParser(prog=prog)
     parser.add_argument('-v', '--verbose', action='store_true', help='debug logging')
     sub = parser.add_subparsers(dest='command', required=True)
     for name, (module_name, help_text) in subcommands.items():
-        module = importlib.import_module(module_name)
         subparser = sub.add_parser(name, help=help_text, description=help_text)
-        module.configure_parser(subparser)
-        subparser.set_defaults(_run=module.run)
+        if only is None or name == only:
+            module = importlib.import_module(module_name)
+            module.configure_parser(subparser)
+            subparser.set_defaults(_run=module.run)
     return parser
+
+
+def _chosen(argv: Sequence[str], subcommands: dict[str, tuple[str, str]]) -> str | None:
+    """The subcommand ``argv`` names (the first word that is one), or None."""
+    return next((word for word in argv if word in subcommands), None)
 
 
 def dispatch(argv: Sequence[str] | None, subcommands: dict[str, tuple[str, str]], prog: str,
              errors: tuple[type[BaseException], ...]) -> int:
     """Parse ``argv``, run the chosen subcommand, report expected errors in one line."""
-    args = build_parser(subcommands, prog).parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(subcommands, prog, only=_chosen(words, subcommands)).parse_args(words)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format='%(levelname)s %(name)s: %(message)s')
     try:

@@ -151,3 +151,17 @@ def test_flight_pd_stores_the_flown_trajectories_next_to_the_plans(tmp_path):
         gap = np.linalg.norm(record.points_world - record.planned_points_world, axis=1)
         # A real flight deviates from the plan, but by centimetres, not metres.
         assert 0.0 < gap.max() < 0.2
+
+
+def test_a_subcommand_imports_only_its_own_module():
+    # Start-up cost: `generate` must not pull in the plotting, report and bag modules.
+    script = ('import sys\n'
+              'from uav_synth.cli import SUBCOMMANDS, main\n'
+              'try:\n'
+              '    main(["generate", "--help"])\n'
+              'except SystemExit:\n'
+              '    pass\n'
+              'print(sorted(m for m, _ in SUBCOMMANDS.values() if m in sys.modules))\n')
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            check=True, timeout=120)
+    assert result.stdout.strip().splitlines()[-1] == "['uav_synth.generate_cli']"
