@@ -1,6 +1,6 @@
 """Pinhole camera with optional Brown-Conrady distortion, its pose, frustum and projection.
 
-Frames (see docs/INTERFACES.md): world is right-handed, z up, metres; the camera optical frame
+Frames (see docs/CONVENTIONS.md): world is right-handed, z up, metres; the camera optical frame
 has x right, y down, z forward (ROS optical convention); image coordinates ``(u, v)`` are pixels,
 u right, v down, origin at the top-left pixel corner.
 
