@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uav_predict.errors import UavPredictError
+from uav_predict.windows import complete_track
 from uav_synth.configuration import require
 
 logger = logging.getLogger(__name__)
@@ -192,13 +193,7 @@ def cut_subsequences(tracks: Sequence[np.ndarray], *, length: int = 20,
         raise UavPredictError(msg)
     windows, owners, starts = [], [], []
     for index, raw in enumerate(tracks):
-        track = np.asarray(raw, dtype=float)
-        if track.ndim != 2 or track.shape[1] != 2:
-            msg = f'track {index} must have shape [T, 2], got {track.shape}'
-            raise UavPredictError(msg)
-        if not np.isfinite(track).all():
-            msg = f'track {index} contains NaN or infinite positions'
-            raise UavPredictError(msg)
+        track = complete_track(raw, index)
         if len(track) < length:
             continue
         first = np.arange(0, len(track) - length + 1, stride)

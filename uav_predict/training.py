@@ -57,6 +57,7 @@ from uav_predict.model import (
     nll,
     scaled_targets,
 )
+from uav_predict.windows import complete_track
 from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 from uav_synth.errors import ConfigError
 from uav_synth.files import atomic_path, atomic_write_text
@@ -186,13 +187,8 @@ def cut_windows(tracks: Sequence[np.ndarray], observed: int, horizon: int,
     length = observed + horizon
     pieces, owners = [], []
     for index, track in enumerate(tracks):
-        track = np.asarray(track, dtype=float)
-        if track.ndim != 2 or track.shape[1] != 2:
-            msg = f'track {index} must have shape [T, 2], got {track.shape}'
-            raise UavPredictError(msg)
-        if not np.isfinite(track).all():
-            msg = f'track {index} has non-finite points (synthetic tracks must be complete)'
-            raise UavPredictError(msg)
+        track = complete_track(
+            track, index, non_finite='has non-finite points (synthetic tracks must be complete)')
         if track.shape[0] < length:
             continue
         view = np.lib.stride_tricks.sliding_window_view(track, length, axis=0)[::stride]

@@ -27,6 +27,7 @@ from scipy.spatial.distance import jensenshannon
 from scipy.stats import wasserstein_distance
 
 from uav_predict.errors import UavPredictError
+from uav_predict.windows import complete_track
 from uav_synth.configuration import require
 
 QUANTITIES = ('speed', 'acceleration', 'turning', 'track_length')
@@ -159,18 +160,6 @@ def split_present_runs(centers_px: np.ndarray, *, min_length: int = 1) -> list[n
             if b - a >= max(min_length, 1)]
 
 
-def _check_track(track: np.ndarray, index: int) -> np.ndarray:
-    track = np.asarray(track, dtype=float)
-    if track.ndim != 2 or track.shape[1] != 2:
-        msg = f'track {index} must have shape [T, 2], got {track.shape}'
-        raise UavPredictError(msg)
-    if not np.isfinite(track).all():
-        msg = (f'track {index} contains NaN or infinite positions; split it into runs of '
-               'present frames first (split_present_runs)')
-        raise UavPredictError(msg)
-    return track
-
-
 def turning_angles_rad(track: np.ndarray, *, min_step_px: float = 1.0) -> np.ndarray:
     """Absolute turning angle between consecutive displacements of one ``[T, 2]`` track.
 
@@ -201,7 +190,9 @@ def compute_statistics(tracks: Sequence[np.ndarray],
     config = config or StatisticsConfig()
     speed, accel, turning, lengths = [], [], [], []
     for index, raw in enumerate(tracks):
-        track = _check_track(raw, index)
+        track = complete_track(raw, index, non_finite=(
+            'contains NaN or infinite positions; split it into runs of present frames first '
+            '(split_present_runs)'))
         lengths.append(len(track))
         speed.append(np.linalg.norm(np.diff(track, axis=0), axis=1))
         accel.append(np.linalg.norm(np.diff(track, n=2, axis=0), axis=1))

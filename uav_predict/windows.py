@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from uav_predict.errors import EvaluationError
+from uav_predict.errors import EvaluationError, UavPredictError
 from uav_synth.configuration import require
 
 HORIZONS = (8, 10, 12)
@@ -130,6 +130,29 @@ def window_starts(present: np.ndarray, length: int, stride: int) -> np.ndarray:
     starts = [np.arange(s, e - length + 1, stride) for s, e in zip(run_starts, run_ends,
                                                                       strict=True)]
     return np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, np.int64)
+
+
+def complete_track(track: Any, index: int, *,
+                   non_finite: str = 'contains NaN or infinite positions') -> np.ndarray:
+    """``track`` as a ``[T, 2]`` float array with every point finite.
+
+    Args:
+        track: One track of image positions.
+        index: Its position in the caller's list, for the error message.
+        non_finite: What the error says of a track with a NaN or infinite point (callers add
+            what they expect instead).
+
+    Raises:
+        UavPredictError: If the shape is not ``[T, 2]`` or a point is NaN or infinite.
+    """
+    array = np.asarray(track, dtype=float)
+    if array.ndim != 2 or array.shape[1] != 2:
+        msg = f'track {index} must have shape [T, 2], got {array.shape}'
+        raise UavPredictError(msg)
+    if not np.isfinite(array).all():
+        msg = f'track {index} {non_finite}'
+        raise UavPredictError(msg)
+    return array
 
 
 def _as_track(item: Any, position: int) -> tuple[str, np.ndarray, tuple[int, int]]:
