@@ -21,6 +21,7 @@ augment:                 # /work/shared/SIM2REAL.md label-artefact recipe
   keyframe_interval: [3, 10]   # frames between key frames
   jump_fraction: 0.2           # windows with a spike or a persistent step
   jump_px: [5.0, 80.0]
+  jump_distribution: uniform   # uniform | log_uniform (heavy-tailed) magnitude between the bounds
   spike_probability: 0.5       # spike (one frame) vs persistent step
 train:
   seed: 0

@@ -61,7 +61,10 @@ class AugmentConfig:
             key frames.
         keyframe_interval: ``(low, high)`` frames between key frames (inclusive, uniform).
         jump_fraction: Fraction of windows given a spike or a persistent step.
-        jump_px: ``(low, high)`` jump magnitude, pixels (uniform, random direction).
+        jump_px: ``(low, high)`` jump magnitude, pixels (random direction).
+        jump_distribution: How the magnitude is drawn between the bounds: ``uniform`` or
+            ``log_uniform`` (heavy-tailed, as real label jumps: many small re-drawn boxes, a
+            few large jumps to another object).
         spike_probability: Probability that a jump is a one-frame spike rather than a step.
     """
 
@@ -74,6 +77,7 @@ class AugmentConfig:
     keyframe_interval: tuple[int, int] = (3, 10)
     jump_fraction: float = 0.2
     jump_px: tuple[float, float] = (5.0, 80.0)
+    jump_distribution: str = 'uniform'
     spike_probability: float = 0.5
 
     def __post_init__(self) -> None:
@@ -97,6 +101,10 @@ class AugmentConfig:
                 'keyframe_interval', self.keyframe_interval, 'integers 2 <= low <= high')
         require(0 <= self.jump_px[0] <= self.jump_px[1], 'jump_px', self.jump_px,
                 '0 <= low <= high')
+        require(self.jump_distribution in ('uniform', 'log_uniform'), 'jump_distribution',
+                self.jump_distribution, "'uniform' or 'log_uniform'")
+        require(self.jump_distribution == 'uniform' or self.jump_px[0] > 0, 'jump_px',
+                self.jump_px, 'a positive low bound for log_uniform')
         for name in ('interpolation_fraction', 'jump_fraction', 'spike_probability'):
             value = getattr(self, name)
             require(0.0 <= value <= 1.0, name, value, 'a fraction in [0, 1]')
@@ -176,7 +184,10 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
     interval = rng.integers(config.keyframe_interval[0], config.keyframe_interval[1] + 1, W)
     phase = rng.integers(0, np.iinfo(np.int64).max, W) % interval
     jump = rng.random(W) < config.jump_fraction
-    magnitude = rng.uniform(config.jump_px[0], config.jump_px[1], W)
+    if config.jump_distribution == 'log_uniform':
+        magnitude = np.exp(rng.uniform(np.log(config.jump_px[0]), np.log(config.jump_px[1]), W))
+    else:
+        magnitude = rng.uniform(config.jump_px[0], config.jump_px[1], W)
     angle = rng.uniform(0.0, 2.0 * np.pi, W)
     onset = rng.integers(1, T, W)  # the first frame that jumps (never the first one)
     spike = rng.random(W) < config.spike_probability

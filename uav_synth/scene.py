@@ -11,12 +11,15 @@ options the sim-to-real work needs are switched off by default:
   generator cuts the first and last segment, so the kept track has no rest or braking prior,
   and per-segment speeds vary (``segment_speed_jitter``) without stopping at waypoints;
 - a moving camera (``camera.motion.mode``): ``sinusoid`` pans/tilts as random sinusoids,
-  ``tracking`` follows the target with a first-order lag;
+  ``tracking`` follows the target with a first-order lag, ``ptz`` re-centres it in discrete
+  moves as a pan/tilt operator does (hold while the target is near the centre, slew towards it
+  when it leaves a dead zone, stop once it is re-centred);
 - any frame-rate range, and a sensor preset (``camera.sensor``) or explicit intrinsics.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,8 +38,8 @@ from uav_synth.configuration import require
 Range = tuple[float, float]
 
 BOUNDARY_MODES = ('rest', 'free', 'sampled')
-MOTION_MODES = ('static', 'sinusoid', 'tracking', 'mixed')
-MIXED_MODES = ('static', 'sinusoid', 'tracking')
+MOTION_MODES = ('static', 'sinusoid', 'tracking', 'ptz', 'mixed')
+MIXED_MODES = ('static', 'sinusoid', 'tracking', 'ptz')
 
 
 def _check_range(name: str, value: tuple, *, positive: bool = False,
@@ -60,33 +63,54 @@ class CameraMotionConfig:
     Attributes:
         mode: ``static`` (paper), ``sinusoid`` (pan and tilt as independent random sinusoids)
             or ``tracking`` (the camera turns towards the target through a first-order lag), or
-            ``mixed``: each track draws one of the three with the probabilities ``mixture``
+            ``ptz`` (an operator re-centring the target in discrete moves: the camera holds
+            while the target's angular offset from the optical axis is inside a dead zone;
+            when it leaves it, the camera slews towards the target at a constant rate, reached
+            through a first-order lag, until the offset is below a fraction of the dead zone),
+            or ``mixed``: each track draws one of the four with the probabilities ``mixture``
             (real footage mixes fixed cameras, shaky mounts and operators following the target).
-        mixture: Weights of ``static``, ``sinusoid`` and ``tracking`` in ``mixed`` mode.
+        mixture: Weights of ``static``, ``sinusoid``, ``tracking`` and ``ptz`` in ``mixed``
+            mode; three weights leave ``ptz`` out (weight 0), as before it existed.
         pan_amplitude_deg: Sinusoid pan amplitude range, degrees.
         tilt_amplitude_deg: Sinusoid tilt amplitude range, degrees.
         period_s: Sinusoid period range, seconds (drawn separately for pan and tilt).
         tracking_lag_s: Time constant range of the tracking camera's lag, seconds.
+        ptz_deadzone_deg: Range of the ``ptz`` dead zone (angular offset that starts a move).
+        ptz_recentre_fraction: Range of the offset that ends a move, as a fraction of the dead
+            zone.
+        ptz_rate_deg_s: Range of the ``ptz`` slew rate, degrees per second.
+        ptz_rate_lag_s: Range of the time constant with which the slew rate is reached and
+            left, seconds.
     """
 
     mode: str = 'static'
-    mixture: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    mixture: tuple[float, ...] = (1.0, 1.0, 1.0, 0.0)
     pan_amplitude_deg: Range = (0.0, 5.0)
     tilt_amplitude_deg: Range = (0.0, 3.0)
     period_s: Range = (4.0, 20.0)
     tracking_lag_s: Range = (0.2, 1.0)
+    ptz_deadzone_deg: Range = (0.5, 4.0)
+    ptz_recentre_fraction: Range = (0.1, 0.5)
+    ptz_rate_deg_s: Range = (2.0, 20.0)
+    ptz_rate_lag_s: Range = (0.05, 0.3)
 
     def __post_init__(self) -> None:
         require(self.mode in MOTION_MODES, 'camera.motion.mode', self.mode,
                 f'one of {", ".join(MOTION_MODES)}')
-        mixture = tuple(float(w) for w in self.mixture)
-        require(len(mixture) == 3 and all(np.isfinite(w) and w >= 0 for w in mixture)
-                and sum(mixture) > 0, 'camera.motion.mixture', self.mixture,
-                'three non-negative weights (static, sinusoid, tracking) with a positive sum')
+        require(isinstance(self.mixture, tuple | list) and len(self.mixture) in (3, 4),
+                'camera.motion.mixture', self.mixture,
+                'three or four weights (static, sinusoid, tracking[, ptz])')
+        mixture = tuple(float(w) for w in self.mixture) + (0.0,) * (4 - len(self.mixture))
+        require(all(np.isfinite(w) and w >= 0 for w in mixture) and sum(mixture) > 0,
+                'camera.motion.mixture', self.mixture, 'non-negative weights with a positive sum')
         object.__setattr__(self, 'mixture', mixture)
         for name, kw in (('pan_amplitude_deg', {'non_negative': True}),
                          ('tilt_amplitude_deg', {'non_negative': True}),
-                         ('period_s', {'positive': True}), ('tracking_lag_s', {'positive': True})):
+                         ('period_s', {'positive': True}), ('tracking_lag_s', {'positive': True}),
+                         ('ptz_deadzone_deg', {'positive': True}),
+                         ('ptz_recentre_fraction', {'non_negative': True}),
+                         ('ptz_rate_deg_s', {'positive': True}),
+                         ('ptz_rate_lag_s', {'positive': True})):
             object.__setattr__(self, name, _check_range(f'camera.motion.{name}',
                                                         getattr(self, name), **kw))
 
@@ -219,6 +243,10 @@ class CameraMotion:
     pan_phase_rad: float = 0.0
     tilt_phase_rad: float = 0.0
     lag_s: float = 1.0
+    deadzone_rad: float = 0.0
+    recentre_rad: float = 0.0
+    rate_rad_s: float = 0.0
+    rate_lag_s: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -291,6 +319,10 @@ class Scene:
         want_heading += 2 * np.pi * np.round((self.heading_rad - want_heading[0]) / (2 * np.pi))
         want_tilt = np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1]))
         dt = 1.0 / self.fps
+        if m.mode == 'ptz':
+            heading, tilt = _operator_pan_tilt(want_heading, want_tilt, self.heading_rad,
+                                               self.inclination_rad, dt, m)
+            return rotation_from_heading_inclination(heading, tilt)
         alpha = 1.0 - np.exp(-dt / m.lag_s)
         # First-order lag y[k] = y[k-1] + alpha (x[k] - y[k-1]), starting from the base pose.
         heading = _first_order_lag(want_heading, alpha, self.heading_rad)
@@ -309,6 +341,41 @@ def _first_order_lag(target: np.ndarray, alpha: float, initial: float) -> np.nda
         zi = np.array([(1.0 - alpha) * initial])
         out[1:], _ = lfilter([alpha], [1.0, -(1.0 - alpha)], target[:-1], zi=zi)
     return out
+
+
+def _operator_pan_tilt(want_heading: np.ndarray, want_tilt: np.ndarray, heading0: float,
+                       tilt0: float, dt: float, m: CameraMotion) -> tuple[np.ndarray, np.ndarray]:
+    """Heading and tilt ``[T]`` of a camera an operator re-centres on the target (``ptz``).
+
+    A two-state machine per frame: *holding* until the angular offset between the optical axis
+    and the target (``want_*``) exceeds the dead zone, then *slewing* towards the target at
+    ``rate_rad_s`` (never past it) until the offset is below ``recentre_rad``. The commanded
+    angular rate is reached through a first-order lag of ``rate_lag_s``, so moves start and
+    stop smoothly. Frame 0 keeps the base pose. A plain loop over frames: the state machine is
+    sequential, and tracks are at most a few thousand frames.
+    """
+    count = len(want_heading)
+    heading = np.empty(count)
+    tilt = np.empty(count)
+    beta = 1.0 - math.exp(-dt / m.rate_lag_s)
+    h, v, rate_h, rate_v, slewing = heading0, tilt0, 0.0, 0.0, False
+    for k in range(count):
+        heading[k], tilt[k] = h, v
+        err_h = float(want_heading[k]) - h
+        err_v = float(want_tilt[k]) - v
+        offset = math.hypot(err_h * math.cos(v), err_v)
+        # Hysteresis: a move starts outside the dead zone and ends once re-centred.
+        slewing = offset > (m.recentre_rad if slewing else m.deadzone_rad)
+        cmd_h = cmd_v = 0.0
+        if slewing and offset > 0:
+            # Slew rate along the offset, capped so one frame never passes the target.
+            speed = min(m.rate_rad_s, offset / dt) / offset
+            cmd_h, cmd_v = speed * err_h, speed * err_v
+        rate_h += beta * (cmd_h - rate_h)
+        rate_v += beta * (cmd_v - rate_v)
+        h += rate_h * dt
+        v += rate_v * dt
+    return heading, tilt
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -440,16 +507,23 @@ def camera_motion_from_draws(config: CameraMotionConfig, m: list[float] | None) 
     if mode == 'mixed':
         # The eighth draw picks the mode, so the other draws mean the same in every mode.
         cumulative = np.cumsum(config.mixture) / sum(config.mixture)
-        mode = MIXED_MODES[min(int(np.searchsorted(cumulative, m[7], side='right')), 2)]
+        index = int(np.searchsorted(cumulative, m[7], side='right'))
+        mode = MIXED_MODES[min(index, len(MIXED_MODES) - 1)]
         if mode == 'static':
             return _STATIC
+    deadzone = float(np.radians(_lerp(m[0], config.ptz_deadzone_deg)))
     return CameraMotion(
         mode=mode,
         pan_amplitude_rad=float(np.radians(_lerp(m[0], config.pan_amplitude_deg))),
         tilt_amplitude_rad=float(np.radians(_lerp(m[1], config.tilt_amplitude_deg))),
         pan_period_s=_lerp(m[2], config.period_s), tilt_period_s=_lerp(m[3], config.period_s),
         pan_phase_rad=-np.pi + 2 * np.pi * m[4], tilt_phase_rad=-np.pi + 2 * np.pi * m[5],
-        lag_s=_lerp(m[6], config.tracking_lag_s))
+        lag_s=_lerp(m[6], config.tracking_lag_s),
+        # ptz reuses the draws the sinusoid and tracking parameters come from (independent
+        # uniforms), so adding the mode did not change the random stream of the others.
+        deadzone_rad=deadzone, recentre_rad=deadzone * _lerp(m[2], config.ptz_recentre_fraction),
+        rate_rad_s=float(np.radians(_lerp(m[1], config.ptz_rate_deg_s))),
+        rate_lag_s=_lerp(m[6], config.ptz_rate_lag_s))
 
 
 def scene_from_draws(draws: SceneDraws, camera: CameraConfig,

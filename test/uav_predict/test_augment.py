@@ -116,6 +116,20 @@ def test_jumps_are_spikes_or_steps_of_configured_size(spike: bool) -> None:
     assert np.median(jump) == pytest.approx(42.5, rel=0.1)
 
 
+def test_log_uniform_jumps_are_heavy_tailed_within_bounds() -> None:
+    observed, future = curved_windows(6000, np.random.default_rng(9))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                           jump_fraction=1.0, spike_probability=1.0, jump_px=(5.0, 250.0),
+                           jump_distribution='log_uniform')
+    augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
+    jump = np.linalg.norm(augmented - observed, axis=-1).max(axis=1)
+    assert jump.min() >= 5.0 and jump.max() <= 250.0
+    # log-uniform: the median is the geometric mean of the bounds, and log size is uniform.
+    assert np.median(jump) == pytest.approx(np.sqrt(5.0 * 250.0), rel=0.08)
+    shares = np.histogram(np.log(jump), bins=4, range=(np.log(5.0), np.log(250.0)))[0] / 6000
+    np.testing.assert_allclose(shares, 0.25, atol=0.03)
+
+
 def test_jump_fraction_rate() -> None:
     observed, future = curved_windows(10000, np.random.default_rng(7))
     config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0)
@@ -136,10 +150,16 @@ def test_nothing_enabled_is_identity() -> None:
                                                ('interpolation_fraction', 1.5),
                                                ('keyframe_interval', (1, 4)),
                                                ('jump_px', (10.0, 5.0)),
-                                               ('spike_probability', -0.1)])
+                                               ('spike_probability', -0.1),
+                                               ('jump_distribution', 'pareto')])
 def test_config_validation_names_field(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         AugmentConfig(**{field: value})
+
+
+def test_log_uniform_jumps_need_a_positive_low_bound() -> None:
+    with pytest.raises(ConfigError, match='jump_px'):
+        AugmentConfig(jump_px=(0.0, 80.0), jump_distribution='log_uniform')
 
 
 def test_artefacts_on_targets_put_steps_in_the_future_part_too() -> None:

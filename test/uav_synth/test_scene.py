@@ -136,6 +136,66 @@ def test_tracking_camera_turns_towards_the_target_with_lag():
     assert np.all(np.diff(err) <= 1e-9)  # a first-order lag approaches without overshoot
 
 
+def _ptz_scene(**motion):
+    cam = CameraConfig(motion=CameraMotionConfig(mode='ptz', **motion))
+    return _scenes(camera=cam, n=1)[0]
+
+
+def _offset_deg(s, points, R):
+    """Angle between each frame's optical axis and the camera-to-target direction, degrees."""
+    rel = points - s.camera_position_world
+    rel /= np.linalg.norm(rel, axis=1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.einsum('ti,ti->t', rel, R[:, :, 2]), -1, 1)))
+
+
+def test_ptz_camera_holds_inside_the_dead_zone_and_recentres_outside_it():
+    s = _ptz_scene(ptz_deadzone_deg=(3.0, 3.0), ptz_recentre_fraction=(0.2, 0.2),
+                   ptz_rate_deg_s=(10.0, 10.0), ptz_rate_lag_s=(0.1, 0.1))
+    R0 = s.base_rotation_world_from_camera
+    T = int(8 * s.fps)
+    t = np.arange(T) / s.fps
+    # A target 30 m out crossing the view sideways at 1 m/s (about 1.9 deg/s, slower than the
+    # slew rate): it drifts out of the dead zone, the camera catches it up, holds, and so on.
+    start = s.camera_position_world + 30 * R0[:, 2]
+    points = start + np.outer(t, R0[:, 0])
+    R = s.camera_rotations(t, points)
+    offset = _offset_deg(s, points, R)
+    np.testing.assert_allclose(R[0], R0, atol=1e-12)
+    rate = np.degrees(np.arccos(np.clip(np.einsum('ti,ti->t', R[1:, :, 2], R[:-1, :, 2]),
+                                        -1, 1))) * s.fps  # deg/s of the optical axis
+    assert offset.max() < 3.0 + 0.5  # never far outside the dead zone
+    assert offset[: int(1.4 * s.fps)].max() < 3.0 and rate[: int(1.4 * s.fps)].max() < 1e-3
+    moving = rate > 0.5
+    assert moving.any() and (~moving[int(1.6 * s.fps):]).any()  # moves, then holds again
+    assert rate.max() <= 10.0 + 1e-6  # the slew rate is a limit
+    assert offset[1:][moving].min() <= 0.2 * 3.0 + 0.3  # moves end near the re-centre offset
+
+
+def test_ptz_camera_slews_to_a_distant_target_and_stops_without_overshoot():
+    s = _ptz_scene(ptz_deadzone_deg=(2.0, 2.0), ptz_recentre_fraction=(0.0, 0.0),
+                   ptz_rate_deg_s=(15.0, 15.0), ptz_rate_lag_s=(0.05, 0.05))
+    R0 = s.base_rotation_world_from_camera
+    T = int(5 * s.fps)
+    target = s.camera_position_world + 20 * (R0[:, 2] + 0.3 * R0[:, 0] - 0.1 * R0[:, 1])
+    points = np.tile(target, (T, 1))
+    R = s.camera_rotations(np.arange(T) / s.fps, points)
+    offset = _offset_deg(s, points, R)
+    assert offset[0] > 15 and offset[-1] < 0.5
+    # Constant-rate slew: the offset shrinks by about rate / fps per frame in mid-move.
+    mid = np.diff(offset)[int(0.3 * s.fps): int(0.8 * s.fps)]
+    np.testing.assert_allclose(mid, -15.0 / s.fps, rtol=0.05)
+
+
+def test_mixed_camera_with_four_weights_draws_ptz_and_three_weights_never_do():
+    four = CameraConfig(motion=CameraMotionConfig(mode='mixed', mixture=(1.0, 0.0, 0.0, 3.0)))
+    modes = [s.motion.mode for s in _scenes(camera=four, n=1000)]
+    assert modes.count('ptz') / len(modes) == pytest.approx(0.75, abs=0.05)
+    assert set(modes) == {'static', 'ptz'}
+    three = CameraConfig(motion=CameraMotionConfig(mode='mixed'))
+    assert three.motion.mixture == (1.0, 1.0, 1.0, 0.0)
+    assert 'ptz' not in {s.motion.mode for s in _scenes(camera=three, n=300)}
+
+
 @pytest.mark.parametrize(('cls', 'data', 'field'), [
     (CameraConfig, {'near_m': 30.0, 'far_m': 10.0}, 'far_m'),
     (CameraConfig, {'near_m': 0.0}, 'near_m'),
@@ -152,6 +212,9 @@ def test_tracking_camera_turns_towards_the_target_with_lag():
     (CameraConfig, {'motion': {'lag': 1.0}}, 'motion.lag'),
     (CameraConfig, {'motion': {'mode': 'mixed', 'mixture': [1.0, -1.0, 1.0]}}, 'mixture'),
     (CameraConfig, {'motion': {'mode': 'mixed', 'mixture': [0.0, 0.0, 0.0]}}, 'mixture'),
+    (CameraConfig, {'motion': {'mode': 'mixed', 'mixture': [1.0, 1.0]}}, 'mixture'),
+    (CameraConfig, {'motion': {'ptz_deadzone_deg': [0.0, 2.0]}}, 'ptz_deadzone_deg'),
+    (CameraConfig, {'motion': {'ptz_rate_deg_s': [5.0, 2.0]}}, 'ptz_rate_deg_s'),
 ])
 def test_invalid_config_raises_config_error_naming_the_field(cls, data, field):
     with pytest.raises(ConfigError, match=field):
