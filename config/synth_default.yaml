@@ -25,14 +25,25 @@ camera:
   waypoint_margin_px: 0.0
   motion:
     # static (paper) | sinusoid (random pan/tilt sinusoids) | tracking (follows the target
-    # with a first-order lag). The record stores the rotation of every frame.
+    # with a first-order lag) | ptz (an operator re-centring the target in discrete slews) |
+    # mixed (one of the four per track, weights `mixture`). The record stores the rotation of
+    # every frame.
     mode: static
+    # mixed: weights of static, sinusoid, tracking, ptz (three weights = ptz weight 0).
+    mixture: [1.0, 1.0, 1.0, 0.0]
     # sinusoid: amplitude ranges of pan and tilt, deg, and period range, s.
     pan_amplitude_deg: [0.0, 5.0]
     tilt_amplitude_deg: [0.0, 3.0]
     period_s: [4.0, 20.0]
     # tracking: time constant range of the lag, s.
     tracking_lag_s: [0.2, 1.0]
+    # ptz: the camera holds while the target is within the dead zone (angle off the optical
+    # axis, deg), then slews towards it at the slew rate (deg/s, reached and left with a
+    # first-order lag, s) until the offset is below recentre_fraction x dead zone.
+    ptz_deadzone_deg: [0.5, 4.0]
+    ptz_recentre_fraction: [0.1, 0.5]
+    ptz_rate_deg_s: [2.0, 20.0]
+    ptz_rate_lag_s: [0.05, 0.3]
 
 trajectory:
   # Number of waypoints, inclusive (paper: 3-7).
