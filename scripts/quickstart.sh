@@ -13,20 +13,20 @@ out=${UAV_TRAJ_OUT:-out}
 bin=.venv/bin
 mkdir -p "$out"
 
-echo "== 1/4 generate 1000 synthetic trajectories (the preset the default model was trained on)"
-"$bin/uav-synth" generate --count 1000 --seed 7 --config config/sim2real/synth_far_mixed.yaml \
+echo "== 1/5 generate 1000 synthetic trajectories (the preset the default model was trained on)"
+"$bin/uav-synth" generate --count 1000 --seed 7 --config config/sim2real/synth_far_ptz.yaml \
   --out "$out/synth" --overwrite
-echo "== 2/4 draw them"
+echo "== 2/5 draw them"
 "$bin/uav-synth" plot "$out/synth" --out "$out/synth_plots"
 
 model_args=()
 if [ "${TRAIN:-0}" = 1 ]; then
-  echo "== 3/4 train the LSTM-MDN on them"
+  echo "== 3/5 train the LSTM-MDN on them"
   "$bin/uav-predict" train --data "$out/synth" --out "$out/model" \
-    --config config/sim2real/train_tgt.yaml
+    --config config/sim2real/train_tgt_k3_heavy.yaml
   model_args=(--model "$out/model")
 else
-  echo "== 3/4 use the committed default model (TRAIN=1 trains one)"
+  echo "== 3/5 use the committed default model (TRAIN=1 trains one)"
 fi
 
 echo "== 4/5 replay a sample bag through the live predictor and score it"
