@@ -20,12 +20,19 @@ Outputs in ``--out`` (each file written atomically):
   ``comparison.md``.
 
 Real annotations are split into runs of consecutive present frames; each run is one track.
+
+Synthetic tracks are perfect; real ones carry label artefacts (jitter, interpolated stretches,
+jumps). ``--augment TRAIN_CONFIG`` applies the ``augment:`` section of a training config to the
+synthetic inputs, in consecutive ``--length``-frame chunks (the windows the model is trained
+on; a remainder shorter than a chunk is dropped), so that they are compared with real data as
+the model sees them. Annotations are never changed.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import io
 import math
 import re
@@ -41,6 +48,7 @@ from scipy.spatial.distance import jensenshannon
 from tqdm import tqdm
 
 from uav_predict.annotations import annotation_files, read_sequence
+from uav_predict.augment import AugmentConfig, augment_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.prototypes import (
     Aligned,
@@ -124,6 +132,26 @@ def _load_annotations(path: Path, name: str) -> TrackSet:
         msg = f'annotations under {path} have no frame with the target present'
         raise UavPredictError(msg)
     return TrackSet(name, 'annotations', path, tracks, tuple(sorted(sizes)), ())
+
+
+def augment_tracks(tracks: Sequence[np.ndarray], config: AugmentConfig, chunk: int,
+                   rng: np.random.Generator) -> list[np.ndarray]:
+    """Tracks with training label artefacts, applied per ``chunk``-frame piece.
+
+    Each track is cut into consecutive pieces of ``chunk`` frames (a shorter remainder is
+    dropped; tracks shorter than one chunk are dropped), the pieces are augmented as training
+    windows (observed part only, :func:`uav_predict.augment.augment_windows`) and put back
+    together.
+    """
+    out = []
+    for track in tracks:
+        pieces = len(track) // chunk
+        if pieces == 0:
+            continue
+        windows = np.asarray(track[: pieces * chunk], dtype=float).reshape(pieces, chunk, 2)
+        augmented, _ = augment_windows(windows, windows[:, :0], rng, config)
+        out.append(augmented.reshape(pieces * chunk, 2))
+    return out
 
 
 def load_track_set(path: str | Path, *, name: str | None = None) -> TrackSet:
@@ -438,6 +466,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help='with several inputs: fit the shared prototypes on "union" '
                              '(default) or on the input with this name')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    parser.add_argument('--augment', type=Path, default=None, metavar='TRAIN_CONFIG',
+                        help='apply the augment: section of this training config to synthetic '
+                             'inputs (label artefacts as in training), per --length frames')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -454,6 +485,16 @@ def run(args: argparse.Namespace) -> int:
         raise UavPredictError(msg)
     out: Path = args.out
     sets = [load_track_set(p, name=n) for p, n in zip(paths, names, strict=True)]
+    if args.augment is not None:
+        from uav_predict.training import load_run_config
+        augment = load_run_config(args.augment).augment
+        sets = [dataclasses.replace(s, tracks=augment_tracks(
+                    s.tracks, augment, config.length, np.random.default_rng([args.seed, 99, i])))
+                if s.kind == 'synthetic' else s for i, s in enumerate(sets)]
+        for s in sets:
+            if not s.tracks:
+                msg = f'{s.name}: no track of at least {config.length} frames to augment'
+                raise UavPredictError(msg)
     cut = [analyse(s.tracks, config) for s in sets]
     rows: list[list[object]] = []
     for i, (track_set, (_, aligned)) in enumerate(

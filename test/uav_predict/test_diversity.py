@@ -113,6 +113,28 @@ def test_cli_compares_synthetic_with_real(real_folder: Path, tmp_path: Path) -> 
     assert '| synth | real | speed |' in report and 'fps 25' in report
 
 
+def test_augment_adds_label_artefacts_to_synthetic_inputs_only(real_folder: Path,
+                                                                tmp_path: Path) -> None:
+    synth = synthetic_dataset(tmp_path / 'synth', frames=90)
+    config = tmp_path / 'train.yaml'
+    config.write_text('augment:\n  noise_sigma_px: [2.0, 2.0]\n  interpolation_fraction: 0.0\n'
+                      '  jump_fraction: 0.0\n', encoding='utf-8')
+    rows = {}
+    for label, extra in (('plain', []), ('augmented', ['--augment', str(config)])):
+        out = tmp_path / label
+        assert main(['diversity', '--data', str(synth), '--data', str(real_folder), '--out',
+                     str(out), '--prototypes', '3', *extra]) == 0
+        rows[label] = {r['quantity']: r for r in read_csv(out / 'comparison.csv')}
+    # Real tracks are unchanged (same count); synthetic tracks lose the 10-frame remainder.
+    assert rows['plain']['speed']['count_other'] == rows['augmented']['speed']['count_other']
+    assert int(rows['augmented']['track_length']['median_reference']) == 80
+    # 2 px white noise: the second difference has sigma sqrt(6) * 2 = 4.9 px per axis, and the
+    # median of its 2D norm is 4.9 * sqrt(2 ln 2) = 5.8 px / frame^2 (Rayleigh).
+    plain = float(rows['plain']['acceleration']['median_reference'])
+    noisy = float(rows['augmented']['acceleration']['median_reference'])
+    assert plain < 0.5 and 5.0 < noisy < 6.6
+
+
 def test_fit_on_one_input(real_folder: Path, tmp_path: Path) -> None:
     synth = synthetic_dataset(tmp_path / 'synth')
     out = tmp_path / 'cmp'
