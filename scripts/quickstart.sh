@@ -14,7 +14,7 @@ bin=.venv/bin
 mkdir -p "$out"
 
 echo "== 1/5 generate 1000 synthetic trajectories (the preset the default model was trained on)"
-"$bin/uav-synth" generate --count 1000 --seed 7 --config config/sim2real/synth_far_ptz.yaml \
+"$bin/uav-synth" generate --count 1000 --seed 7 --config config/sim2real/synth_far_ptz05.yaml \
   --out "$out/synth" --overwrite
 echo "== 2/5 draw them"
 "$bin/uav-synth" plot "$out/synth" --out "$out/synth_plots"
