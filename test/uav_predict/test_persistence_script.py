@@ -1,0 +1,39 @@
+"""Tests of scripts/persistence.py on constructed annotation files (run as a user runs it)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _write_track(path: Path, centres: np.ndarray) -> Path:
+    """An Anti-UAV txt annotation file of 10x10 px boxes around ``centres [F, 2]``."""
+    lines = [f'{x - 5:.3f},{y - 5:.3f},10,10' for x, y in centres]
+    path.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    return path
+
+
+def _persistence(project_root: Path, path: Path) -> float:
+    result = subprocess.run([sys.executable, str(project_root / 'scripts' / 'persistence.py'),
+                             str(path)], capture_output=True, text=True, check=True)
+    match = re.search(r'a \(all clean windows\) = ([-0-9.]+)', result.stdout)
+    assert match, result.stdout
+    return float(match.group(1))
+
+
+def test_constant_velocity_persists_and_stop_and_go_does_not(project_root: Path,
+                                                              tmp_path: Path) -> None:
+    frames = np.arange(400, dtype=float)[:, None]
+    straight = 100.0 + frames * np.array([2.0, 1.0])
+    assert abs(_persistence(project_root, _write_track(tmp_path / 'cv.txt', straight))
+               - 1.0) < 0.01  # the filter's velocity converges within the window
+    # Moves of 10 frames at 2 px/frame, each followed by 10 frames at rest: what continues of
+    # an extrapolated move is on average far below the extrapolation.
+    moving = (np.arange(400) // 10) % 2 == 0
+    stop_go = 100.0 + np.cumsum(np.where(moving, 2.0, 0.0))[:, None] * np.array([1.0, 0.0])
+    a = _persistence(project_root, _write_track(tmp_path / 'stop_go.txt', stop_go))
+    assert 0.0 < a < 0.6
