@@ -23,10 +23,11 @@ augment:
   keyframe_interval:
   - 3
   - 10
-  jump_fraction: 0.2
+  jump_fraction: 0.3
   jump_px:
   - 5.0
-  - 80.0
+  - 250.0
+  jump_distribution: log_uniform
   spike_probability: 0.5
 train:
   seed: 0
@@ -43,15 +44,17 @@ train:
   - 0.999
   num_threads: 1
 seed: 0
-data: d_default
-command: uav-predict train --data d_default --out m_far_mixed_tgt_k3 --config tr_tgt_k3.yaml
+data: d_ptz05
+command: 'uav-predict train --data d_ptz05 --out m_ptz05_heavy --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml
+  --seed 0  # in: /work/main/.venv/bin/uav-predict train --data d_ptz05 --out m_ptz05_heavy
+  --seed 0 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml'
 resumed_by: []
 windows:
-  train: 282404
-  validation: 31800
+  train: 285456
+  validation: 28192
 validation_fde_px_baselines:
-  last_point: 20.446404811299907
-  last_two: 28.631169377913675
-  least_squares: 11.8134226653566
-  kalman_cv: 13.580635712197427
+  last_point: 25.86734062140382
+  last_two: 40.61556407660333
+  least_squares: 20.89975393934283
+  kalman_cv: 23.131758078769863
 torch_version: 2.13.0+cpu

@@ -23,10 +23,11 @@ augment:
   keyframe_interval:
   - 3
   - 10
-  jump_fraction: 0.2
+  jump_fraction: 0.3
   jump_px:
   - 5.0
-  - 80.0
+  - 250.0
+  jump_distribution: log_uniform
   spike_probability: 0.5
 train:
   seed: 1
@@ -43,17 +44,17 @@ train:
   - 0.999
   num_threads: 1
 seed: 1
-data: d_default
-command: 'uav-predict train --data d_default --out k3_seed1 --config /work/main/config/sim2real/train_tgt_k3.yaml
-  --seed 1  # in: /work/main/.venv/bin/uav-predict train --data d_default --out k3_seed1
-  --seed 1 --config /work/main/config/sim2real/train_tgt_k3.yaml'
+data: d_ptz05
+command: 'uav-predict train --data d_ptz05 --out m_ptz05_heavy_s1 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml
+  --seed 1  # in: /work/main/.venv/bin/uav-predict train --data d_ptz05 --out m_ptz05_heavy_s1
+  --seed 1 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml'
 resumed_by: []
 windows:
-  train: 282821
-  validation: 31383
+  train: 280574
+  validation: 33074
 validation_fde_px_baselines:
-  last_point: 22.067978832346466
-  last_two: 28.452942374515477
-  least_squares: 12.57100134845179
-  kalman_cv: 14.335454866476287
+  last_point: 24.03496803898374
+  last_two: 41.89357101639164
+  least_squares: 21.057588126019823
+  kalman_cv: 24.009568834185647
 torch_version: 2.13.0+cpu

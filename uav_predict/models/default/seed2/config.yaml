@@ -23,10 +23,11 @@ augment:
   keyframe_interval:
   - 3
   - 10
-  jump_fraction: 0.2
+  jump_fraction: 0.3
   jump_px:
   - 5.0
-  - 80.0
+  - 250.0
+  jump_distribution: log_uniform
   spike_probability: 0.5
 train:
   seed: 2
@@ -43,17 +44,17 @@ train:
   - 0.999
   num_threads: 1
 seed: 2
-data: d_default
-command: 'uav-predict train --data d_default --out k3_seed2 --config /work/main/config/sim2real/train_tgt_k3.yaml
-  --seed 2  # in: /work/main/.venv/bin/uav-predict train --data d_default --out k3_seed2
-  --seed 2 --config /work/main/config/sim2real/train_tgt_k3.yaml'
+data: d_ptz05
+command: 'uav-predict train --data d_ptz05 --out m_ptz05_heavy_s2 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml
+  --seed 2  # in: /work/main/.venv/bin/uav-predict train --data d_ptz05 --out m_ptz05_heavy_s2
+  --seed 2 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml'
 resumed_by: []
 windows:
-  train: 280573
-  validation: 33631
+  train: 283872
+  validation: 29776
 validation_fde_px_baselines:
-  last_point: 20.493672035948645
-  last_two: 27.614594756302033
-  least_squares: 11.502263969432061
-  kalman_cv: 13.273273515041147
+  last_point: 26.464246492692173
+  last_two: 42.248293439389144
+  least_squares: 21.39160682040794
+  kalman_cv: 24.167558421276237
 torch_version: 2.13.0+cpu
