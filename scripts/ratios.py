@@ -36,7 +36,8 @@ def main() -> None:
                   f'{ratios[2]:.3f}  fde12 {float(m12["fde_mean"]):7.2f} vs '
                   f'{float(r12["fde_mean"]):7.2f}  med12 {float(m12["fde_median"]):6.2f} vs '
                   f'{float(r12["fde_median"]):6.2f}  cov2 {float(m12["coverage_2sigma"]):.3f} '
-                  f'(ref {float(r12["coverage_2sigma"]):.3f})  nll12 '
+                  f'(ref {float(r12["coverage_2sigma"]):.3f})  hdr2 '
+                  f'{float(m12.get("hdr_coverage_2sigma") or "nan"):.3f}  nll12 '
                   f'{float(m12["nll_mean"]):6.2f} vs {float(r12["nll_mean"]):6.2f}  '
                   f'n={m12["windows"]}')
 

@@ -210,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
             print(f'{row.model:>12s} {row.subset:>5s} FDE@{row.horizon} '
                   f'{row.fde_mean:8.2f} px  (median {row.fde_median:.2f}, NLL '
                   f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
-                  f'{row.coverage_2sigma:.2f})')
+                  f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
+                  f'{row.hdr_coverage_2sigma:.2f})')
     print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"} and {len(examples)} example(s)')
     return 0

@@ -13,6 +13,14 @@ Definitions (per window; ``h`` is the horizon in frames after the last observati
   squared Mahalanobis distance ``d^2 <= chi2.ppf(0.6827, 2) = 2.2958`` and
   ``d^2 <= chi2.ppf(0.9545, 2) = 6.1801``: the 2-D regions holding the same probability as
   +-1 and +-2 sigma in one dimension. A calibrated model covers 68.27 % and 95.45 %.
+- **HDR coverage@h**: the same fractions for the mixture's own highest-density regions (the
+  smallest regions holding 68.27 % / 95.45 % of the predicted mixture): a true point is inside
+  when its mixture density is at least the region's density threshold. For a single Gaussian
+  this is exactly the ellipse test above; for a mixture the threshold is the
+  ``1 - p`` quantile of the densities of :data:`HDR_SAMPLES` points drawn from the mixture
+  (seeded, so scores are reproducible). The moment-matched ellipse of a mixture with a wide
+  low-weight component (heavy tails) is much larger than its highest-density region and
+  over-covers; the HDR coverage is the calibration figure of the mixture itself.
 
 :func:`score_predictions` is the one place these are computed; the offline evaluation and
 the live ROS evaluator both call it with ``(Prediction, future_px, clean)``.
@@ -37,6 +45,11 @@ D2_1SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[0], 2))
 D2_2SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[1], 2))
 """Squared Mahalanobis radius of the 2-D region holding 95.45 % (6.1801)."""
 
+HDR_SAMPLES = 400
+"""Monte-Carlo samples per window for the density threshold of a mixture's HDR."""
+HDR_SEED = 0
+_HDR_CHUNK = 1024
+
 SUBSETS = ('all', 'clean')
 
 
@@ -55,6 +68,8 @@ class MetricRow:
         nll_mean: Mean negative log-likelihood of the true point at ``horizon``, nats.
         coverage_1sigma: Fraction of true points inside the 68.27 % ellipse.
         coverage_2sigma: Fraction of true points inside the 95.45 % ellipse.
+        hdr_coverage_1sigma: Fraction inside the mixture's 68.27 % highest-density region.
+        hdr_coverage_2sigma: Fraction inside the mixture's 95.45 % highest-density region.
         windows: Number of windows in the subset.
     """
 
@@ -68,6 +83,8 @@ class MetricRow:
     nll_mean: float
     coverage_1sigma: float
     coverage_2sigma: float
+    hdr_coverage_1sigma: float
+    hdr_coverage_2sigma: float
     windows: int
 
     def as_tuple(self) -> tuple[object, ...]:
@@ -126,6 +143,65 @@ def mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarra
         log_joint = np.log(weight) + component
     peak = np.max(log_joint, axis=-1, keepdims=True)
     return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
+
+
+def _fast_mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
+                           point_px: np.ndarray) -> np.ndarray:
+    """``[W, S]`` mixture log density of ``[W, S, 2]`` points under ``[W, K]`` mixtures.
+
+    :func:`mixture_log_prob` with the 2x2 quadratic form written out (no einsum over the
+    broadcast ``[W, S, K]`` shape): the HDR thresholds evaluate hundreds of points per window.
+    """
+    inverse, logdet = _inverse_and_logdet(cov_px2)  # [W, K, 2, 2], [W, K]
+    dx = point_px[:, :, None, 0] - mean_px[:, None, :, 0]  # [W, S, K]
+    dy = point_px[:, :, None, 1] - mean_px[:, None, :, 1]
+    d2 = (inverse[:, None, :, 0, 0] * dx * dx + 2.0 * inverse[:, None, :, 0, 1] * dx * dy
+          + inverse[:, None, :, 1, 1] * dy * dy)
+    with np.errstate(divide='ignore'):
+        log_joint = (np.log(weight) - 0.5 * logdet - math.log(2.0 * math.pi))[:, None] - 0.5 * d2
+    peak = np.max(log_joint, axis=-1, keepdims=True)
+    return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
+
+
+def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
+               point_px: np.ndarray, probabilities: Sequence[float] = COVERAGE_PROBABILITIES, *,
+               samples: int = HDR_SAMPLES, seed: int = HDR_SEED) -> np.ndarray:
+    """``[W, P]`` whether each true point lies in the mixture's highest-density regions.
+
+    Args:
+        mean_px: ``[W, K, 2]`` component means (one future step).
+        cov_px2: ``[W, K, 2, 2]`` component covariances.
+        weight: ``[W, K]`` mixture weights.
+        point_px: ``[W, 2]`` true points.
+        probabilities: Probability mass of each region.
+        samples: Monte-Carlo samples per window (mixtures only).
+        seed: Seed of the samples.
+
+    With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``.
+    """
+    W, K = weight.shape
+    if K == 1:
+        d2 = mahalanobis_sq(mean_px[:, 0], cov_px2[:, 0], point_px)
+        return np.stack([d2 <= chi2.ppf(p, 2) for p in probabilities], axis=1)
+    rng = np.random.default_rng(seed)
+    truth_log_prob = mixture_log_prob(mean_px, cov_px2, weight, point_px)  # [W]
+    inside = np.empty((W, len(probabilities)), dtype=bool)
+    for start in range(0, W, _HDR_CHUNK):
+        part = slice(start, min(start + _HDR_CHUNK, W))
+        m, c, w = mean_px[part], cov_px2[part], weight[part]
+        n = m.shape[0]
+        cumulative = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
+        u = rng.random((n, samples))
+        component = np.minimum((u[:, :, None] > cumulative[:, None, :]).sum(axis=2), K - 1)
+        rows = np.arange(n)[:, None]
+        chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
+        z = rng.standard_normal((n, samples, 2))
+        drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
+        drawn_log_prob = _fast_mixture_log_prob(m, c, w, drawn)  # [n, S]
+        for j, p in enumerate(probabilities):
+            threshold = np.quantile(drawn_log_prob, 1.0 - p, axis=1)
+            inside[part, j] = truth_log_prob[part] >= threshold
+    return inside
 
 
 def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.ndarray,
@@ -187,6 +263,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                                     prediction.weight[:, :longest], truth)  # [W, H]
         d2 = mahalanobis_sq(prediction.point_px()[:, :longest],
                             prediction.moment_matched_cov_px2()[:, :longest], truth)
+        hdr = {h: hdr_inside(prediction.mean_px[:, h - 1], prediction.cov_px2[:, h - 1],
+                             prediction.weight[:, h - 1], truth[:, h - 1]) for h in horizons}
     except EvaluationError as exc:
         msg = f'{model}: {exc}'
         raise EvaluationError(msg) from exc
@@ -205,6 +283,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                 nll_mean=float(-log_prob[mask, h - 1].mean()),
                 coverage_1sigma=float(np.mean(d2[mask, h - 1] <= D2_1SIGMA)),
                 coverage_2sigma=float(np.mean(d2[mask, h - 1] <= D2_2SIGMA)),
+                hdr_coverage_1sigma=float(np.mean(hdr[h][mask, 0])),
+                hdr_coverage_2sigma=float(np.mean(hdr[h][mask, 1])),
                 windows=count))
     return rows
 

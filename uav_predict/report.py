@@ -63,7 +63,7 @@ def metrics_markdown(rows: Sequence[MetricRow], *, title: str = 'Evaluation',
             lines.append('| ' + ' | '.join(cells) + ' |')
         lines.append('')
         header = ['Approach', 'horizon', 'FDE median/px', 'ADE/px', 'NLL/nats',
-                  'coverage 1σ (68.3 %)', 'coverage 2σ (95.4 %)']
+                  'coverage 1σ (68.3 %)', 'coverage 2σ (95.4 %)', 'HDR 1σ', 'HDR 2σ']
         lines += ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
         for model in models:
             for h in horizons:
@@ -72,7 +72,8 @@ def metrics_markdown(rows: Sequence[MetricRow], *, title: str = 'Evaluation',
                     continue
                 lines.append(f'| {_display(model)} | {h} | {row.fde_median:.3f} | '
                              f'{row.ade_mean:.3f} | {row.nll_mean:.3f} | '
-                             f'{row.coverage_1sigma:.3f} | {row.coverage_2sigma:.3f} |')
+                             f'{row.coverage_1sigma:.3f} | {row.coverage_2sigma:.3f} | '
+                             f'{row.hdr_coverage_1sigma:.3f} | {row.hdr_coverage_2sigma:.3f} |')
         lines.append('')
     return '\n'.join(lines)
 

@@ -126,7 +126,7 @@ def test_short_predictions_and_mismatched_truth_are_errors() -> None:
 def test_csv_has_the_exact_header() -> None:
     assert ','.join(METRIC_COLUMNS) == ('model,subset,horizon,fde_mean,fde_std,fde_median,'
                                         'ade_mean,nll_mean,coverage_1sigma,coverage_2sigma,'
-                                        'windows')
+                                        'hdr_coverage_1sigma,hdr_coverage_2sigma,windows')
     rows = score_predictions('m', isotropic(np.ones((2, 12, 2)), 1.0), np.zeros((2, 12, 2)),
                              np.ones(2, bool))
     lines = rows_to_csv(rows).splitlines()
@@ -134,3 +134,37 @@ def test_csv_has_the_exact_header() -> None:
     assert lines[1].split(',')[:3] == ['m', 'all', '8']
     assert float(lines[1].split(',')[3]) == pytest.approx(math.sqrt(2))
     assert len(lines) == 1 + 6
+
+
+def test_hdr_coverage_equals_the_ellipse_test_for_one_gaussian() -> None:
+    rng = np.random.default_rng(3)
+    mean = rng.normal(0, 5, (500, 12, 2))
+    cov = np.tile(np.array([[4.0, 1.0], [1.0, 2.0]]), (500, 12, 1, 1))
+    truth = mean + rng.normal(0, 2, mean.shape)
+    pred = Prediction(mean[:, :, None], cov[:, :, None], np.ones((500, 12, 1)))
+    for row in score_predictions('m', pred, truth, np.ones(500, bool)):
+        assert (row.hdr_coverage_1sigma, row.hdr_coverage_2sigma) == (
+            row.coverage_1sigma, row.coverage_2sigma)
+
+
+def test_hdr_coverage_is_nominal_for_points_drawn_from_a_heavy_tailed_mixture() -> None:
+    """Truth drawn from the predicted mixture itself: the HDR covers the nominal mass, while the
+    moment-matched ellipse of a narrow core plus a wide low-weight component does not (it holds
+    the whole core at 1 sigma, 0.91, and too little of the tail at 2 sigma, 0.93)."""
+    rng = np.random.default_rng(4)
+    W = 6000
+    mean = np.zeros((W, 12, 2, 2))
+    cov = np.empty((W, 12, 2, 2, 2))
+    cov[:, :, 0] = np.eye(2)
+    cov[:, :, 1] = 400.0 * np.eye(2)
+    weight = np.tile([0.9, 0.1], (W, 12, 1))
+    wide = rng.random((W, 12)) < 0.1
+    truth = rng.standard_normal((W, 12, 2)) * np.where(wide, 20.0, 1.0)[..., None]
+    rows = score_predictions('m', Prediction(mean, cov, weight), truth, np.ones(W, bool))
+    for row in rows:
+        assert row.hdr_coverage_1sigma == pytest.approx(0.6827, abs=0.02)
+        assert row.hdr_coverage_2sigma == pytest.approx(0.9545, abs=0.01)
+        assert row.coverage_1sigma == pytest.approx(0.911, abs=0.02)
+        assert row.coverage_2sigma == pytest.approx(0.927, abs=0.01)
+    again = score_predictions('m', Prediction(mean, cov, weight), truth, np.ones(W, bool))
+    assert [r.hdr_coverage_2sigma for r in again] == [r.hdr_coverage_2sigma for r in rows]
