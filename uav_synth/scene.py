@@ -352,8 +352,8 @@ def _operator_pan_tilt(want_heading: np.ndarray, want_tilt: np.ndarray, heading0
     ``rate_rad_s`` until the offset is below ``recentre_rad``; the command is capped so that it
     would not pass the target within one frame. The actual angular rate follows the command
     through a first-order lag of ``rate_lag_s``, so moves start and stop smoothly (and may end
-    slightly past the re-centre offset). Frame 0 keeps the base pose. A plain loop over frames: the state machine is
-    sequential, and tracks are at most a few thousand frames.
+    slightly past the re-centre offset). Frame 0 keeps the base pose. A plain loop over frames:
+    the state machine is sequential, and tracks are at most a few thousand frames.
     """
     count = len(want_heading)
     heading = np.empty(count)
