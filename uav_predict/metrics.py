@@ -112,19 +112,28 @@ def _inverse_and_logdet(cov_px2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return inverse, np.log(det)
 
 
+def _quadratic_form(diff: np.ndarray, inverse: np.ndarray) -> np.ndarray:
+    """``diff^T inverse diff`` over broadcast ``[..., 2]`` / ``[..., 2, 2]``, written out.
+
+    Elementwise products instead of an einsum, which is slow on broadcast shapes such as the
+    ``[W, samples, K]`` of the HDR thresholds.
+    """
+    dx, dy = diff[..., 0], diff[..., 1]
+    return (inverse[..., 0, 0] * dx * dx + 2.0 * inverse[..., 0, 1] * dx * dy
+            + inverse[..., 1, 1] * dy * dy)
+
+
 def mahalanobis_sq(mean_px: np.ndarray, cov_px2: np.ndarray, point_px: np.ndarray) -> np.ndarray:
     """``[...]`` squared Mahalanobis distance of ``[..., 2]`` points under ``N(mean, cov)``."""
     inverse, _ = _inverse_and_logdet(cov_px2)
-    diff = point_px - mean_px
-    return np.einsum('...i,...ij,...j->...', diff, inverse, diff)
+    return _quadratic_form(point_px - mean_px, inverse)
 
 
 def gaussian_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray,
                       point_px: np.ndarray) -> np.ndarray:
     """``[...]`` log density of ``[..., 2]`` points under 2-D Gaussians, log(1/px^2)."""
     inverse, logdet = _inverse_and_logdet(cov_px2)
-    diff = point_px - mean_px
-    d2 = np.einsum('...i,...ij,...j->...', diff, inverse, diff)
+    d2 = _quadratic_form(point_px - mean_px, inverse)
     return -math.log(2.0 * math.pi) - 0.5 * logdet - 0.5 * d2
 
 
@@ -141,24 +150,6 @@ def mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarra
     component = gaussian_log_prob(mean_px, cov_px2, point_px[..., None, :])  # [..., K]
     with np.errstate(divide='ignore'):
         log_joint = np.log(weight) + component
-    peak = np.max(log_joint, axis=-1, keepdims=True)
-    return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
-
-
-def _fast_mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
-                           point_px: np.ndarray) -> np.ndarray:
-    """``[W, S]`` mixture log density of ``[W, S, 2]`` points under ``[W, K]`` mixtures.
-
-    :func:`mixture_log_prob` with the 2x2 quadratic form written out (no einsum over the
-    broadcast ``[W, S, K]`` shape): the HDR thresholds evaluate hundreds of points per window.
-    """
-    inverse, logdet = _inverse_and_logdet(cov_px2)  # [W, K, 2, 2], [W, K]
-    dx = point_px[:, :, None, 0] - mean_px[:, None, :, 0]  # [W, S, K]
-    dy = point_px[:, :, None, 1] - mean_px[:, None, :, 1]
-    d2 = (inverse[:, None, :, 0, 0] * dx * dx + 2.0 * inverse[:, None, :, 0, 1] * dx * dy
-          + inverse[:, None, :, 1, 1] * dy * dy)
-    with np.errstate(divide='ignore'):
-        log_joint = (np.log(weight) - 0.5 * logdet - math.log(2.0 * math.pi))[:, None] - 0.5 * d2
     peak = np.max(log_joint, axis=-1, keepdims=True)
     return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
 
@@ -197,7 +188,7 @@ def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
         chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
         z = rng.standard_normal((n, samples, 2))
         drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
-        drawn_log_prob = _fast_mixture_log_prob(m, c, w, drawn)  # [n, S]
+        drawn_log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None], drawn)  # [n, S]
         for j, p in enumerate(probabilities):
             threshold = np.quantile(drawn_log_prob, 1.0 - p, axis=1)
             inside[part, j] = truth_log_prob[part] >= threshold
