@@ -154,6 +154,43 @@ def mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarra
     return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
 
 
+def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
+                               probabilities: Sequence[float] = COVERAGE_PROBABILITIES, *,
+                               samples: int = HDR_SAMPLES, seed: int = HDR_SEED) -> np.ndarray:
+    """``[W, P]`` log densities bounding the mixtures' highest-density regions.
+
+    The region of probability ``p`` is where the mixture's log density is at least the
+    threshold: the ``1 - p`` quantile of the log densities of ``samples`` points drawn from the
+    mixture (seeded Monte Carlo).
+
+    Args:
+        mean_px: ``[W, K, 2]`` component means (one future step).
+        cov_px2: ``[W, K, 2, 2]`` component covariances.
+        weight: ``[W, K]`` mixture weights.
+        probabilities: Probability mass of each region.
+        samples: Monte-Carlo samples per window.
+        seed: Seed of the samples.
+    """
+    W, K = weight.shape
+    rng = np.random.default_rng(seed)
+    thresholds = np.empty((W, len(probabilities)))
+    for start in range(0, W, _HDR_CHUNK):
+        part = slice(start, min(start + _HDR_CHUNK, W))
+        m, c, w = mean_px[part], cov_px2[part], weight[part]
+        n = m.shape[0]
+        cumulative = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
+        u = rng.random((n, samples))
+        component = np.minimum((u[:, :, None] > cumulative[:, None, :]).sum(axis=2), K - 1)
+        rows = np.arange(n)[:, None]
+        chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
+        z = rng.standard_normal((n, samples, 2))
+        drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
+        drawn_log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None], drawn)  # [n, S]
+        for j, p in enumerate(probabilities):
+            thresholds[part, j] = np.quantile(drawn_log_prob, 1.0 - p, axis=1)
+    return thresholds
+
+
 def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
                point_px: np.ndarray, probabilities: Sequence[float] = COVERAGE_PROBABILITIES, *,
                samples: int = HDR_SAMPLES, seed: int = HDR_SEED) -> np.ndarray:
@@ -168,31 +205,15 @@ def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
         samples: Monte-Carlo samples per window (mixtures only).
         seed: Seed of the samples.
 
-    With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``.
+    With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``; otherwise
+    see :func:`hdr_log_density_thresholds`.
     """
-    W, K = weight.shape
-    if K == 1:
+    if weight.shape[1] == 1:
         d2 = mahalanobis_sq(mean_px[:, 0], cov_px2[:, 0], point_px)
         return np.stack([d2 <= chi2.ppf(p, 2) for p in probabilities], axis=1)
-    rng = np.random.default_rng(seed)
-    truth_log_prob = mixture_log_prob(mean_px, cov_px2, weight, point_px)  # [W]
-    inside = np.empty((W, len(probabilities)), dtype=bool)
-    for start in range(0, W, _HDR_CHUNK):
-        part = slice(start, min(start + _HDR_CHUNK, W))
-        m, c, w = mean_px[part], cov_px2[part], weight[part]
-        n = m.shape[0]
-        cumulative = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
-        u = rng.random((n, samples))
-        component = np.minimum((u[:, :, None] > cumulative[:, None, :]).sum(axis=2), K - 1)
-        rows = np.arange(n)[:, None]
-        chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
-        z = rng.standard_normal((n, samples, 2))
-        drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
-        drawn_log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None], drawn)  # [n, S]
-        for j, p in enumerate(probabilities):
-            threshold = np.quantile(drawn_log_prob, 1.0 - p, axis=1)
-            inside[part, j] = truth_log_prob[part] >= threshold
-    return inside
+    thresholds = hdr_log_density_thresholds(mean_px, cov_px2, weight, probabilities,
+                                            samples=samples, seed=seed)
+    return mixture_log_prob(mean_px, cov_px2, weight, point_px)[:, None] >= thresholds
 
 
 def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.ndarray,

@@ -7,6 +7,7 @@ and 1-/2-sigma coverage).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -15,7 +16,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
-from uav_predict.metrics import D2_1SIGMA, D2_2SIGMA, MetricRow
+from uav_predict.metrics import (
+    D2_1SIGMA,
+    D2_2SIGMA,
+    MetricRow,
+    hdr_log_density_thresholds,
+    mixture_log_prob,
+)
 from uav_predict.predictors.base import Prediction
 from uav_predict.windows import Windows
 from uav_synth.files import atomic_path
@@ -88,13 +95,58 @@ def _ellipse(mean_px: np.ndarray, cov_px2: np.ndarray, d2: float, **style: objec
                    angle=angle, fill=False, **style)
 
 
+HDR_GRID = 200
+"""Grid points per axis for the highest-density contours of a mixture."""
+
+
+def _hdr_contours(axes: object, mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
+                  color: str) -> None:
+    """Draw the 68.27 % / 95.45 % highest-density contours of one 2-D Gaussian mixture.
+
+    Args:
+        axes: Matplotlib axes.
+        mean_px: ``[K, 2]`` component means.
+        cov_px2: ``[K, 2, 2]`` component covariances.
+        weight: ``[K]`` weights.
+        color: Line colour.
+    """
+    thresholds = hdr_log_density_thresholds(mean_px[None], cov_px2[None], weight[None])[0]
+    # A square grid around the mixture mean, 2.5 times the moment-matched 2-sigma radius: a
+    # heavy-tailed mixture's 95 % region reaches past that ellipse, but not this far.
+    mean = weight @ mean_px  # [2]
+    spread = mean_px - mean
+    total = np.einsum('k,kij->ij', weight, cov_px2) + np.einsum('k,ki,kj->ij', weight, spread,
+                                                                  spread)
+    reach = 2.5 * math.sqrt(D2_2SIGMA * float(np.linalg.eigvalsh(total)[-1]))
+    low, high = mean - reach, mean + reach
+    u = np.linspace(low[0], high[0], HDR_GRID)
+    v = np.linspace(low[1], high[1], HDR_GRID)
+    grid = np.stack(np.meshgrid(u, v), axis=-1).reshape(-1, 1, 2)  # [G, 1, 2]
+    count = grid.shape[0]
+    log_density = mixture_log_prob(np.broadcast_to(mean_px, (count, *mean_px.shape)),
+                                   np.broadcast_to(cov_px2, (count, *cov_px2.shape)),
+                                   np.broadcast_to(weight, (count, *weight.shape)),
+                                   grid[:, 0]).reshape(HDR_GRID, HDR_GRID)
+    # Ascending levels: the 95.45 % region has the lower density threshold. The view should
+    # follow the contours, not the grid they were traced on.
+    limits = axes.dataLim.frozen()
+    contours = axes.contour(u, v, log_density, levels=[thresholds[1], thresholds[0]],
+                            colors=[color], linewidths=0.9, linestyles='solid', alpha=0.7)
+    axes.dataLim.set(limits)
+    segments = [segment for level in contours.allsegs for segment in level if len(segment)]
+    if segments:
+        axes.update_datalim(np.concatenate(segments))
+
+
 def plot_example(path: str | Path, windows: Windows, index: int,
                  predictions: Mapping[str, Prediction],
                  ellipse_steps: Sequence[int] = (8, 12)) -> Path:
-    """Draw one window: observed track, ground truth, each model's mean and 1/2-sigma ellipses.
+    """Draw one window: observed track, ground truth, each model's mean and 1/2-sigma regions.
 
-    The image axes are drawn like the image (v down). The ellipses are those of the
-    moment-matched Gaussian at the given future steps (1-based). Written atomically.
+    The image axes are drawn like the image (v down). At the given future steps (1-based), a
+    single Gaussian gets its 1/2-sigma ellipses, and a mixture the contours of its 68.27 % /
+    95.45 % highest-density regions (the moment-matched ellipse of a mixture with a wide
+    low-weight component is much larger than where its mass is). Written atomically.
 
     Args:
         path: Output PNG.
@@ -123,6 +175,11 @@ def plot_example(path: str | Path, windows: Windows, index: int,
         for step in ellipse_steps:
             if step > mean.shape[0]:
                 continue
+            if prediction.weight.shape[2] > 1:
+                _hdr_contours(axes, prediction.mean_px[index, step - 1],
+                              prediction.cov_px2[index, step - 1],
+                              prediction.weight[index, step - 1], color)
+                continue
             for d2, alpha in ((D2_1SIGMA, 0.9), (D2_2SIGMA, 0.45)):
                 axes.add_patch(_ellipse(mean[step - 1], cov[step - 1], d2, color=color,
                                         alpha=alpha, lw=0.9))
@@ -133,7 +190,7 @@ def plot_example(path: str | Path, windows: Windows, index: int,
     subset = 'clean' if windows.clean[index] else 'not clean'
     steps = '/'.join(str(s) for s in ellipse_steps)
     axes.set_title(f'{windows.sequence[index]}, frames {windows.start_frame[index]}+ '
-                   f'({subset}); 1σ/2σ ellipses at steps {steps}', fontsize=9)
+                   f'({subset}); 1σ/2σ regions at steps {steps}', fontsize=9)
     axes.legend(fontsize=8, loc='best')
     axes.grid(alpha=0.3)
     figure.tight_layout()
