@@ -1,5 +1,6 @@
 # train_tgt_k3.yaml with heavy-tailed label jumps: 30% of windows, magnitude log-uniform
-# 5-250 px (real Anti-UAV410 label jumps: median about 33 px, 5% above 150 px).
+# 5-250 px (Anti-UAV410 val labels: the largest second difference of a window with a jump has
+# a median of 33 px, and 5% of those windows exceed 150 px).
 model:
   components: 3
 augment:
