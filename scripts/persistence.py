@@ -59,10 +59,7 @@ def report(path: str, horizon: int) -> None:
         print(f'  by {name}: ' + ' | '.join(cells))
     per_track = []
     for track in tracks:
-        try:
-            single = cut_windows([track])
-        except ValueError:
-            continue
+        single = cut_windows([track])
         if single.clean.sum() >= 20:
             a = persistence(single.observed_px[single.clean], single.future_px[single.clean],
                             horizon)
