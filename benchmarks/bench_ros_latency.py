@@ -206,11 +206,9 @@ def predictor_argv(topics: list[str], model_dir: Path, all_outputs: bool,
             '-p', f'publish_path:={flag}']
 
 
-def bench_predictor(node, executor, tracks: int, rate_hz: float, duration_s: float,
-                    model_dir: Path, all_outputs: bool, kind: str) -> dict[str, float]:
-    topics = [f'/bench/uav{i}/observation' for i in range(tracks)]
-    process = start_process(predictor_argv(topics, model_dir, all_outputs, kind))
-    driver = Driver(node, topics, [f'{t}/prediction' for t in topics], PointCloud2)
+def measure(node, executor, driver: Driver, process, rate_hz: float,
+            duration_s: float) -> dict[str, float]:
+    """Wait for ``process`` to connect to ``driver``, measure, then stop it and clean up."""
     try:
         wait_connected(driver, executor, process)
         return run(driver, executor, rate_hz, duration_s)
@@ -220,6 +218,14 @@ def bench_predictor(node, executor, tracks: int, rate_hz: float, duration_s: flo
             node.destroy_publisher(entity)
         for entity in driver.subs:
             node.destroy_subscription(entity)
+
+
+def bench_predictor(node, executor, tracks: int, rate_hz: float, duration_s: float,
+                    model_dir: Path, all_outputs: bool, kind: str) -> dict[str, float]:
+    topics = [f'/bench/uav{i}/observation' for i in range(tracks)]
+    process = start_process(predictor_argv(topics, model_dir, all_outputs, kind))
+    driver = Driver(node, topics, [f'{t}/prediction' for t in topics], PointCloud2)
+    return measure(node, executor, driver, process, rate_hz, duration_s)
 
 
 def make_model(folder: Path) -> Path:
@@ -272,16 +278,9 @@ def main() -> int:
             echo = start_process([sys.executable, __file__, '--echo', str(topics)])
             driver = Driver(node, [f'/bench/ping{i}' for i in range(topics)],
                             [f'/bench/pong{i}' for i in range(topics)], PointStamped)
-            try:
-                wait_connected(driver, executor, echo)
-                results.append((f'DDS round trip (echo node), {topics} topic(s) @ 30 Hz',
-                                run(driver, executor, FRAME_RATE_HZ, args.duration)))
-            finally:
-                stop_process(echo)
-                for entity in driver.pubs:
-                    node.destroy_publisher(entity)
-                for entity in driver.subs:
-                    node.destroy_subscription(entity)
+            results.append((f'DDS round trip (echo node), {topics} topic(s) @ 30 Hz',
+                            measure(node, executor, driver, echo, FRAME_RATE_HZ,
+                                    args.duration)))
         for tracks, all_outputs, kind in tqdm(plan, desc='latency', unit='config'):
             label = (f'{tracks:3d} tracks @ 30 Hz, {kind}, '
                      + ('cloud+markers+path' if all_outputs else 'cloud only'))
