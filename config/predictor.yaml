@@ -2,7 +2,8 @@
 # predictor --ros-args --params-file config/predictor.yaml`). Every value equals the built-in
 # default (PredictorNodeConfig / TrackerConfig); topics and message layout: docs/ROS_INTERFACE.md.
 # Read-only after start: observation_topics, reliability, depth, model_dir, use_model, horizon,
-# torch_threads, batch_window_s. The others can be changed at run time (validated).
+# torch_threads, batch_window_s, executor, camera_info_topics, image_width_px, image_height_px.
+# The others can be changed at run time (validated).
 predictor:
   ros__parameters:
     # One target per topic; predictions go to <topic>/prediction{,/markers,/path}.
@@ -31,6 +32,12 @@ predictor:
     marker_lifetime_s: 0.5
     # Markers and path for every n-th prediction per topic only (they cost ~10x the cloud).
     rviz_every_n: 1
+    # Only for a model that uses the image position (model.position_input): the CameraInfo
+    # topics giving each camera's principal point and width (per header.frame_id), and a
+    # default image size for cameras without one (0 = none: such tracks use the Kalman filter).
+    camera_info_topics: ['/camera/camera_info']
+    image_width_px: 0
+    image_height_px: 0
     tracker:
       # A stamp later than the previous one by more than this starts a new track, seconds.
       max_gap_s: 0.25

@@ -13,6 +13,7 @@ model:
   baseline: kalman_cv    # kalman_cv (SIM2REAL recipe) | least_squares | last_two | none
   scale_floor_px: 0.5    # lower clip of the per-window median step length
   min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
+  position_input: false  # also feed the offset from the image centre (needs image frames)
 augment:                 # /work/shared/SIM2REAL.md label-artefact recipe
   enabled: true
   noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper

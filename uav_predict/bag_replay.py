@@ -25,6 +25,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
 from uav_predict.bag_convert import (
+    CAMERA_INFO_TYPE,
     OBSERVATION_TOPIC,
     OBSERVATION_TYPE,
     SEQUENCE_TOPIC,
@@ -93,6 +94,8 @@ class ObservationBag:
         messages: Every message on the topic, in log-time order.
         custom_data: The bag metadata's ``custom_data``.
         sequence_markers: ``(log_time_ns, name)`` of every ``/uav/sequence`` message.
+        camera_infos: ``(log_time_ns, topic, CDR bytes)`` of every ``sensor_msgs/CameraInfo``
+            message in the bag, in log-time order (replayed for ``position_input`` models).
     """
 
     path: Path
@@ -102,6 +105,7 @@ class ObservationBag:
     messages: tuple[RawObservation, ...]
     custom_data: dict[str, str]
     sequence_markers: tuple[tuple[int, str], ...]
+    camera_infos: tuple[tuple[int, str, bytes], ...] = ()
 
     @property
     def stamps_ns(self) -> np.ndarray:
@@ -163,6 +167,9 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
                 for _, log_time, raw in reader.messages(connections=seq_conns):
                     name: Any = TYPESTORE.deserialize_cdr(bytes(raw), SEQUENCE_TYPE)
                     markers.append((int(log_time), str(name.data)))
+            info_conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE]
+            infos = ([(int(log_time), conn.topic, bytes(raw)) for conn, log_time, raw
+                      in reader.messages(connections=info_conns)] if info_conns else [])
             custom = dict(getattr(reader.storage.metadata, 'custom', None) or {})
     except (ReaderError, OSError) as exc:
         msg = f'cannot read bag {path}: {exc}'
@@ -172,7 +179,7 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
         raise BagError(msg)
     LOG.debug('read %d observations from %s', len(messages), path)
     return ObservationBag(path, topic, OBSERVATION_TYPE, tuple(qos), tuple(messages), custom,
-                          tuple(markers))
+                          tuple(markers), tuple(infos))
 
 
 def _table(bag: ObservationBag) -> list[dict[str, Any]] | None:

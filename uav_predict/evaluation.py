@@ -31,7 +31,7 @@ from tqdm import tqdm
 from uav_predict.annotations import read_annotations
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import MetricRow, rows_to_csv, score_predictions
-from uav_predict.predictors.base import Prediction, Predictor
+from uav_predict.predictors.base import ImageFrames, Prediction, Predictor
 from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
 from uav_predict.report import metrics_markdown, plot_example
 from uav_predict.windows import HORIZONS, Windows, cut_windows
@@ -64,9 +64,13 @@ def load_tracks(path: str | Path) -> tuple[list[Any], str]:
     return sequences, f'annotations {path} ({len(sequences)} sequences)'
 
 
-def predict_windows(predictor: Predictor, observed_px: np.ndarray, *, batch_size: int = 4096,
+def predict_windows(predictor: Predictor, observed_px: np.ndarray, *,
+                    frames: ImageFrames | None = None, batch_size: int = 4096,
                     progress: bool = False) -> Prediction:
     """``predictor`` on ``[W, O, 2]`` windows, in batches, as one :class:`Prediction`.
+
+    ``frames``: the windows' image frames, passed on to the predictor (see
+    :class:`~uav_predict.predictors.base.ImageFrames`).
 
     Raises:
         EvaluationError: If the windows are shorter than the predictor needs.
@@ -80,7 +84,9 @@ def predict_windows(predictor: Predictor, observed_px: np.ndarray, *, batch_size
     starts = range(0, W, batch_size)
     for start in tqdm(starts, desc=predictor.name, unit='batch', leave=False,
                       disable=not progress or len(starts) < 2):
-        parts.append(predictor.predict(observed_px[start:start + batch_size]))
+        batch = slice(start, start + batch_size)
+        parts.append(predictor.predict(observed_px[batch],
+                                       None if frames is None else frames.select(batch)))
     return Prediction(np.concatenate([p.mean_px for p in parts]),
                       np.concatenate([p.cov_px2 for p in parts]),
                       np.concatenate([p.weight for p in parts]))
@@ -109,7 +115,8 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
         raise EvaluationError(msg)
     rows: list[MetricRow] = []
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
-        prediction = predict_windows(predictor, windows.observed_px, progress=progress)
+        prediction = predict_windows(predictor, windows.observed_px, frames=windows.frames(),
+                                     progress=progress)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
                                   windows.clean, horizons)
         if predictions is not None:

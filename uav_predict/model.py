@@ -16,6 +16,15 @@ model therefore sees, for an observed window ``x [T, 2] px``:
 * features per observed step: the position relative to the last observation and the first
   difference (zero for the first step), both divided by ``scale``: ``[T, 4]``.
 
+Optionally (``position_input``, off by default) two more features per step say *where in the
+image* the point is: its offset from the image centre (principal point) in image widths,
+clipped to +-1 (:meth:`uav_predict.predictors.base.ImageFrames.position_features`), giving
+``[T, 6]``. This deliberately gives up translation invariance for one physical reason: a
+camera operator keeps the target near the centre, so image motion away from the centre tends
+to be cancelled by the next pan, and motion towards it tends to persist (measured on
+Anti-UAV410 labels, /work/shared/SIM2REAL.md and ``scripts/persistence.py``); the synthetic
+``ptz`` camera reproduces this. Such a model needs the image frame of every track.
+
 Predictions are made in the same frame (relative to the last observation, in units of
 ``scale``) and mapped back to pixels: ``mean_px = last_px + scale * mean``,
 ``scale_tril_px = scale * scale_tril`` (covariance times ``scale^2``). This makes the whole
@@ -52,10 +61,12 @@ from torch import nn
 from torch.distributions import Categorical, Distribution, MixtureSameFamily, MultivariateNormal
 from torch.nn import functional
 
+from uav_predict.errors import UavPredictError
 from uav_synth.configuration import require
 
 BASELINES = ('least_squares', 'kalman_cv', 'last_two', 'none')
 INPUT_FEATURES = 4  # relative position (2) + first difference (2), both in units of the scale
+POSITION_FEATURES = 2  # offset from the image centre, image widths (position_input)
 
 
 @dataclass(frozen=True)
@@ -76,6 +87,8 @@ class ModelConfig:
             last observation). Used when ``residual``.
         scale_floor_px: Lower clip of the per-window median step, pixels.
         min_sigma: Floor added to the Cholesky diagonal, in units of the window scale.
+        position_input: Also feed each point's offset from the image centre (see the module
+            docstring); the model then needs the image frame of every track.
     """
 
     observed: int = 8
@@ -88,6 +101,7 @@ class ModelConfig:
     baseline: str = 'kalman_cv'
     scale_floor_px: float = 0.5
     min_sigma: float = 0.01
+    position_input: bool = False
 
     def __post_init__(self) -> None:
         require(isinstance(self.observed, int) and self.observed >= 3, 'observed',
@@ -106,6 +120,13 @@ class ModelConfig:
                 self.scale_floor_px, 'a positive number of pixels')
         require(np.isfinite(self.min_sigma) and self.min_sigma > 0, 'min_sigma', self.min_sigma,
                 'a positive number (units of the window scale)')
+        require(isinstance(self.position_input, bool), 'position_input', self.position_input,
+                'true or false')
+
+    @property
+    def input_features(self) -> int:
+        """Features per observed step."""
+        return INPUT_FEATURES + POSITION_FEATURES * self.position_input
 
 
 def cv_extrapolation_matrix(observed: int, horizon: int, baseline: str) -> np.ndarray:
@@ -158,24 +179,30 @@ def window_scale(observed_px: torch.Tensor, floor_px: float) -> torch.Tensor:
     return steps.median(dim=1).values.clamp_min(floor_px)
 
 
-def encode_inputs(observed_px: torch.Tensor, floor_px: float
+def encode_inputs(observed_px: torch.Tensor, floor_px: float,
+                  position: torch.Tensor | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The translation- and scale-free representation of observed windows.
 
     Args:
-        observed_px: ``[B, T, 2]`` observed positions, pixels, oldest first.
+        observed_px: ``[B, T, 2]`` observed positions, pixels, oldest first (any common
+            offset per window: only differences are used).
         floor_px: Lower clip of the window scale.
+        position: ``[B, T, 2]`` offsets from the image centre in image widths, appended as
+            features when given (``position_input`` models).
 
     Returns:
-        ``features [B, T, 4]`` (relative position and first difference, units of the scale),
-        ``origin_px [B, 2]`` (the last observation) and ``scale_px [B]``.
+        ``features [B, T, 4]`` (relative position and first difference, units of the scale;
+        ``[B, T, 6]`` with ``position``), ``origin_px [B, 2]`` (the last observation) and
+        ``scale_px [B]``.
     """
     origin = observed_px[:, -1]  # [B, 2] px
     scale = window_scale(observed_px, floor_px)  # [B] px
     relative = (observed_px - origin[:, None, :]) / scale[:, None, None]  # [B, T, 2]
     steps = torch.zeros_like(relative)
     steps[:, 1:] = relative[:, 1:] - relative[:, :-1]
-    return torch.cat([relative, steps], dim=-1), origin, scale
+    parts = [relative, steps] if position is None else [relative, steps, position]
+    return torch.cat(parts, dim=-1), origin, scale
 
 
 def mixture_distribution(loc: torch.Tensor, scale_tril: torch.Tensor,
@@ -211,7 +238,7 @@ class MdnLstm(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.embedding = nn.Sequential(nn.Linear(INPUT_FEATURES, config.embedding_size),
+        self.embedding = nn.Sequential(nn.Linear(config.input_features, config.embedding_size),
                                        nn.ReLU())
         self.lstm = nn.LSTM(config.embedding_size, config.hidden_size, batch_first=True)
         outputs = config.horizon * config.components * self.PARAMETERS_PER_COMPONENT
@@ -237,7 +264,8 @@ class MdnLstm(nn.Module):
         """The raw mixture in the scaled frame (no distribution object: cheap for inference).
 
         Args:
-            features: ``[B, T, 4]`` from :func:`encode_inputs`; ``T`` must equal
+            features: ``[B, T, F]`` from :func:`encode_inputs` (``F`` is
+                ``config.input_features``); ``T`` must equal
                 ``config.observed`` when ``residual`` is on (the baseline is a fixed map).
 
         Returns:
@@ -262,7 +290,7 @@ class MdnLstm(nn.Module):
         """The predicted distribution in the scaled frame.
 
         Args:
-            features: ``[B, T, 4]``, see :meth:`mixture_parameters`.
+            features: ``[B, T, F]``, see :meth:`mixture_parameters`.
 
         Returns:
             Batch shape ``[B, N]``, event ``[2]``: future positions relative to the last
@@ -270,17 +298,25 @@ class MdnLstm(nn.Module):
         """
         return mixture_distribution(*self.mixture_parameters(features))
 
-    def predict_px(self, observed_px: torch.Tensor
+    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Mixture parameters in pixels.
 
         Args:
             observed_px: ``[B, T, 2]`` observed positions, pixels (``T = config.observed``).
+            position: ``[B, T, 2]`` image-centre offsets, required by ``position_input``
+                models (see :func:`encode_inputs`).
 
         Returns:
             ``loc_px [B, N, K, 2]``, ``scale_tril_px [B, N, K, 2, 2]``, ``weight [B, N, K]``.
         """
-        features, origin, scale = encode_inputs(observed_px, self.config.scale_floor_px)
+        if not self.config.position_input:
+            position = None
+        elif position is None:
+            msg = ('this model uses the image position (position_input: true): it needs the '
+                   'image frame (size, centre) of every track')
+            raise UavPredictError(msg)
+        features, origin, scale = encode_inputs(observed_px, self.config.scale_floor_px, position)
         loc, scale_tril, logits = self.mixture_parameters(features)
         loc_px = origin[:, None, None, :] + scale[:, None, None, None] * loc
         return loc_px, scale[:, None, None, None, None] * scale_tril, logits.softmax(dim=-1)

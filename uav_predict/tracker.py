@@ -17,6 +17,12 @@ valid observation: all tracks with at least ``model.min_observations`` points go
 rectangular); shorter tracks go to the fallback predictor (the constant-velocity Kalman
 filter), one call per distinct length. A model that raises or returns non-finite values is
 replaced by the fallback for that batch, and the reason is logged.
+
+A model that uses the image position (``position_input``) also needs each track's image frame
+(centre and width): :meth:`Tracker.set_image_frame` registers it per camera ``frame_id`` (the
+ROS node does so from ``sensor_msgs/CameraInfo``), and a default frame covers every other
+``frame_id``. Tracks in a camera with no known frame go to the fallback (logged once per
+``frame_id``).
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uav_predict.predictors.base import Prediction, Predictor
+from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
 from uav_synth.configuration import require
 
 LOG = logging.getLogger(__name__)
@@ -130,6 +136,8 @@ class Tracker:
 
     def __init__(self, config: TrackerConfig, model: Predictor | None,
                  fallback: Predictor) -> None:
+        self._image_frames: dict[str | None, tuple[tuple[float, float], float]] = {}
+        self._warned_frames: set[str] = set()
         if fallback.min_observations > 1:
             msg = (f'fallback predictor {fallback.name} needs {fallback.min_observations} '
                    'points; it must accept a single point')
@@ -157,6 +165,25 @@ class Tracker:
         self._history = self._effective_history(config)
         for track in self._tracks.values():
             track.points = deque(track.points, maxlen=self._history)
+
+    def set_image_frame(self, frame_id: str | None, centre_px: Sequence[float],
+                        width_px: float) -> None:
+        """Register the image centre and width of camera ``frame_id`` (None: the default for
+        every ``frame_id`` without its own).
+
+        Raises:
+            UavPredictError: If the centre is not two finite numbers or the width is not
+                positive.
+        """
+        frames = ImageFrames(np.asarray(centre_px, float).reshape(1, 2),
+                             np.array([width_px], float))
+        self._image_frames[frame_id] = ((float(frames.centre_px[0, 0]),
+                                         float(frames.centre_px[0, 1])),
+                                        float(frames.width_px[0]))
+
+    def image_frame(self, frame_id: str) -> tuple[tuple[float, float], float] | None:
+        """``((cx, cy), width)`` px used for tracks in camera ``frame_id``, or None."""
+        return self._image_frames.get(frame_id, self._image_frames.get(None))
 
     def live_tracks(self) -> dict[str, int]:
         """``{key: number of points}`` of every live track."""
@@ -236,10 +263,13 @@ class Tracker:
         needed = self.model.min_observations if self.model is not None else None
         for i, (_, _, window) in enumerate(pending):
             (ready if needed is not None and len(window) >= needed else short).append(i)
+        frames = None
+        if ready and uses_image_position(self.model):
+            ready, frames = self._with_frames([pending[i][0] for i in ready], ready, short)
         if ready:
             assert self.model is not None and needed is not None
             batch = np.stack([pending[i][2][-needed:] for i in ready])  # [B, T, 2] px
-            result = self._predict_model(batch)
+            result = self._predict_model(batch, frames)
             if result is None:
                 short.extend(ready)
             else:
@@ -261,10 +291,33 @@ class Tracker:
         self.stats.predictions += len(out)
         return out
 
-    def _predict_model(self, batch: np.ndarray) -> Prediction | None:
+    def _with_frames(self, observations: list[Observation], ready: list[int],
+                     short: list[int]) -> tuple[list[int], ImageFrames | None]:
+        """The ready tracks whose camera has a known image frame, and their frames; the
+        others are moved to ``short`` (the fallback)."""
+        known, centres, widths = [], [], []
+        for observation, i in zip(observations, ready, strict=True):
+            frame = self.image_frame(observation.frame_id)
+            if frame is None:
+                short.append(i)
+                if observation.frame_id not in self._warned_frames:
+                    self._warned_frames.add(observation.frame_id)
+                    LOG.warning('no image frame (size, centre) known for camera frame_id %r: '
+                                'its tracks use %s until its CameraInfo arrives',
+                                observation.frame_id, self.fallback.name)
+                continue
+            known.append(i)
+            centres.append(frame[0])
+            widths.append(frame[1])
+        if not known:
+            return [], None
+        return known, ImageFrames(np.array(centres), np.array(widths))
+
+    def _predict_model(self, batch: np.ndarray,
+                       frames: ImageFrames | None = None) -> Prediction | None:
         assert self.model is not None
         try:
-            result = self.model.predict(batch)
+            result = self.model.predict(batch, frames)
         except Exception as exc:  # any model bug must degrade to the fallback, not crash
             self._model_failed(f'{type(exc).__name__}: {exc}')
             return None

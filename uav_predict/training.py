@@ -57,6 +57,7 @@ from uav_predict.model import (
     nll,
     scaled_targets,
 )
+from uav_predict.predictors.base import ImageFrames
 from uav_predict.windows import complete_track
 from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 from uav_synth.errors import ConfigError
@@ -233,14 +234,19 @@ class EncodedWindows:
     scale_px: torch.Tensor  # [W] px
 
 
-def encode_windows(observed_px: np.ndarray, future_px: np.ndarray,
-                   floor_px: float) -> EncodedWindows:
-    """Pixel windows (``[W, T, 2]``, ``[W, N, 2]``) as network inputs and scaled targets."""
+def encode_windows(observed_px: np.ndarray, future_px: np.ndarray, floor_px: float,
+                   frames: ImageFrames | None = None) -> EncodedWindows:
+    """Pixel windows (``[W, T, 2]``, ``[W, N, 2]``) as network inputs and scaled targets.
+
+    ``frames`` (one per window) adds the image-position features of ``position_input``.
+    """
     # Relative to the last observation before the float32 cast (sub-pixel precision).
     origin = observed_px[:, -1:, :]
     observed = torch.from_numpy((observed_px - origin).astype(np.float32))
     future = torch.from_numpy((future_px - origin).astype(np.float32))
-    features, last, scale = encode_inputs(observed, floor_px)
+    position = (None if frames is None
+                else torch.from_numpy(frames.position_features(observed_px).astype(np.float32)))
+    features, last, scale = encode_inputs(observed, floor_px, position)
     return EncodedWindows(features, scaled_targets(future, last, scale), scale)
 
 
@@ -350,13 +356,16 @@ def _check_resume_config(stored: dict[str, Any], config: RunConfig, path: Path) 
 
 
 def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, *,
-          resume: bool = False, data_path: str | None = None,
-          command_line: str | None = None, progress: bool = True) -> TrainResult:
+          frames: ImageFrames | None = None, resume: bool = False,
+          data_path: str | None = None, command_line: str | None = None,
+          progress: bool = True) -> TrainResult:
     """Train an RNN-MDN on pixel tracks and write MODEL_DIR.
 
     Args:
         tracks: ``[T_i, 2]`` pixel tracks (complete, one point per frame).
         config: The run configuration.
+        frames: The image frame of each track; required (and only used) when
+            ``config.model.position_input``.
         out_dir: MODEL_DIR.
         resume: Continue from ``out_dir/last.pt`` (its config must equal ``config`` except
             ``train.epochs``).
@@ -365,8 +374,8 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
         progress: Show tqdm progress bars.
 
     Raises:
-        UavPredictError: On unusable tracks or an existing run in ``out_dir`` without
-            ``resume``.
+        UavPredictError: On unusable tracks, missing or mismatched ``frames`` for a
+            ``position_input`` model, or an existing run in ``out_dir`` without ``resume``.
         CheckpointError: If ``resume`` and ``last.pt`` is missing or bad.
         ConfigError: If ``resume`` and the config changed.
     """
@@ -375,6 +384,16 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
     if not resume and last_path.exists():
         msg = f'{out_dir} already holds a training run; pass --resume or choose another --out'
         raise UavPredictError(msg)
+    if config.model.position_input:
+        if frames is None:
+            msg = ('model.position_input needs the image frame of every training track '
+                   '(a synthetic dataset gives its intrinsics)')
+            raise UavPredictError(msg)
+        if len(frames) != len(tracks):
+            msg = f'{len(frames)} image frames for {len(tracks)} training tracks'
+            raise UavPredictError(msg)
+    else:
+        frames = None
     checkpoint = read_checkpoint(last_path) if resume else None
     if checkpoint is not None:
         _check_resume_config(checkpoint.get('run_config', {}), config, last_path)
@@ -382,14 +401,14 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
     threads_before = torch.get_num_threads()
     torch.set_num_threads(config.train.num_threads)
     try:
-        return _train(tracks, config, out_dir, checkpoint, data_path=data_path,
+        return _train(tracks, frames, config, out_dir, checkpoint, data_path=data_path,
                       command_line=command_line, progress=progress)
     finally:
         torch.set_num_threads(threads_before)
 
 
-def _train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: Path,
-           checkpoint: dict[str, Any] | None, *, data_path: str | None,
+def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: RunConfig,
+           out_dir: Path, checkpoint: dict[str, Any] | None, *, data_path: str | None,
            command_line: str | None, progress: bool) -> TrainResult:
     """The body of :func:`train` (``checkpoint``: the checked ``last.pt`` when resuming)."""
     mc, tc = config.model, config.train
@@ -413,7 +432,8 @@ def _train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: Path,
              len(tracks), owners.size, len(train_windows), len(val_windows))
 
     val = encode_windows(*augment_windows(val_windows.observed_px, val_windows.future_px,
-                                          val_rng, config.augment), mc.scale_floor_px)
+                                          val_rng, config.augment), mc.scale_floor_px,
+                         _window_frames(frames, val_windows))
     baselines = _baseline_fde(val, mc)
 
     torch.manual_seed(tc.seed)
@@ -459,7 +479,9 @@ def _train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: Path,
             break
         learning_rate = optimizer.param_groups[0]['lr']
         started = time.perf_counter()
-        train_nll = _train_epoch(model, optimizer, train_windows, config, train_rng, progress)
+        train_nll = _train_epoch(model, optimizer, train_windows,
+                                 _window_frames(frames, train_windows), config, train_rng,
+                                 progress)
         elapsed = time.perf_counter() - started
         val_nll, val_fde = _evaluate(model, val)
         scheduler.step()
@@ -525,13 +547,19 @@ def _baseline_fde(val: EncodedWindows, config: ModelConfig) -> dict[str, float]:
     return result
 
 
+def _window_frames(frames: ImageFrames | None, windows: Windows) -> ImageFrames | None:
+    """The image frame of each window's track (None for models without position input)."""
+    return None if frames is None else frames.select(windows.track)
+
+
 def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: Windows,
-                 config: RunConfig, rng: np.random.Generator, progress: bool) -> float:
+                 frames: ImageFrames | None, config: RunConfig, rng: np.random.Generator,
+                 progress: bool) -> float:
     """One pass over freshly augmented, shuffled training windows; mean NLL per point."""
     tc = config.train
     observed, future = augment_windows(windows.observed_px, windows.future_px, rng,
                                        config.augment)
-    data = encode_windows(observed, future, config.model.scale_floor_px)
+    data = encode_windows(observed, future, config.model.scale_floor_px, frames)
     order = torch.from_numpy(rng.permutation(len(windows)))
     model.train()
     total, seen = 0.0, 0
@@ -556,13 +584,19 @@ def load_run_config(path: str | Path | None) -> RunConfig:
     return load_yaml(RunConfig, path)
 
 
-def tracks_from_dataset(path: str | Path) -> list[np.ndarray]:
-    """The ``[T, 2]`` pixel tracks of a synthetic dataset written by uav_synth."""
+def tracks_from_dataset(path: str | Path) -> tuple[list[np.ndarray], ImageFrames]:
+    """The ``[T, 2]`` pixel tracks of a synthetic dataset written by uav_synth, and their
+    image frames (image width and principal point of each track's camera)."""
     from uav_synth.dataset import load_dataset
 
     dataset = load_dataset(path)
-    records = getattr(dataset, 'records', dataset)
-    return [np.asarray(record.track_uv, dtype=float) for record in records]
+    records = list(getattr(dataset, 'records', dataset))
+    tracks = [np.asarray(record.track_uv, dtype=float) for record in records]
+    frames = ImageFrames(
+        np.array([[r.intrinsics.cx_px, r.intrinsics.cy_px] for r in records],
+                 dtype=float).reshape(-1, 2),
+        np.array([r.intrinsics.width_px for r in records], dtype=float))
+    return tracks, frames
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -608,10 +642,10 @@ def run(args: argparse.Namespace) -> int:
         if overrides:
             config = dataclasses.replace(config, train=from_mapping(
                 TrainConfig, {**to_mapping(config.train), **overrides}, where='train'))
-    tracks = tracks_from_dataset(args.data)
+    tracks, frames = tracks_from_dataset(args.data)
     command = _command_line(args)
-    result = train(tracks, config, args.out, resume=args.resume, data_path=str(args.data),
-                   command_line=command)
+    result = train(tracks, config, args.out, frames=frames, resume=args.resume,
+                   data_path=str(args.data), command_line=command)
     print(f'best validation NLL {result.best_val_nll:.4f} at epoch {result.best_epoch}; '
           f'model in {result.out_dir / BEST_FILE}')
     return 0

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from uav_predict.errors import EvaluationError, UavPredictError
+from uav_predict.predictors.base import ImageFrames
 from uav_synth.configuration import require
 
 HORIZONS = (8, 10, 12)
@@ -78,7 +79,10 @@ class Windows:
         clean: ``[W]`` bool, True for windows in the ``clean`` subset.
         sequence: ``[W]`` name of the track each window was cut from.
         start_frame: ``[W]`` index of the first observed frame within its track.
-        image_size_px: ``(width, height)`` per window's track, for plots (``[W, 2]``).
+        image_size_px: ``(width, height)`` per window's track (``[W, 2]``; ``(0, 0)`` when
+            unknown).
+        image_centre_px: ``[W, 2]`` the image centre of each window's track: the principal
+            point of a synthetic camera, the middle of an annotated image, NaN when unknown.
     """
 
     observed_px: np.ndarray
@@ -87,6 +91,7 @@ class Windows:
     sequence: np.ndarray
     start_frame: np.ndarray
     image_size_px: np.ndarray
+    image_centre_px: np.ndarray
 
     def __len__(self) -> int:
         return int(self.observed_px.shape[0])
@@ -94,7 +99,15 @@ class Windows:
     def select(self, index: np.ndarray | slice) -> Windows:
         """A subset of the windows."""
         return Windows(self.observed_px[index], self.future_px[index], self.clean[index],
-                       self.sequence[index], self.start_frame[index], self.image_size_px[index])
+                       self.sequence[index], self.start_frame[index], self.image_size_px[index],
+                       self.image_centre_px[index])
+
+    def frames(self) -> ImageFrames | None:
+        """The windows' image frames, or None if any window's image is unknown."""
+        known = (self.image_size_px[:, 0] > 0) & np.isfinite(self.image_centre_px).all(axis=1)
+        if len(self) == 0 or not known.all():
+            return None
+        return ImageFrames(self.image_centre_px, self.image_size_px[:, 0])
 
 
 def second_difference_norms(track_px: np.ndarray) -> np.ndarray:
@@ -155,17 +168,25 @@ def complete_track(track: Any, index: int, *,
     return array
 
 
-def _as_track(item: Any, position: int) -> tuple[str, np.ndarray, tuple[int, int]]:
-    """``(name, [F, 2] px, image size)`` of an annotated sequence, synthetic record or array."""
+def _as_track(item: Any, position: int
+              ) -> tuple[str, np.ndarray, tuple[int, int], tuple[float, float]]:
+    """``(name, [F, 2] px, image size, image centre)`` of an annotated sequence, synthetic
+    record or array (size ``(0, 0)`` and centre NaN when unknown)."""
+    unknown = (float('nan'), float('nan'))
     if hasattr(item, 'centers_px'):
-        return str(item.name), np.asarray(item.centers_px, float), tuple(item.image_size_px)
+        width, height = (int(s) for s in item.image_size_px)
+        centre = (width / 2.0, height / 2.0) if width > 0 and height > 0 else unknown
+        return str(item.name), np.asarray(item.centers_px, float), (width, height), centre
     if hasattr(item, 'track_uv'):
         intrinsics = getattr(item, 'intrinsics', None)
-        size = ((int(intrinsics.width_px), int(intrinsics.height_px)) if intrinsics is not None
-                else (0, 0))
-        return f'synthetic_{int(item.index):06d}', np.asarray(item.track_uv, float), size
+        if intrinsics is None:
+            size, centre = (0, 0), unknown
+        else:
+            size = (int(intrinsics.width_px), int(intrinsics.height_px))
+            centre = (float(intrinsics.cx_px), float(intrinsics.cy_px))
+        return f'synthetic_{int(item.index):06d}', np.asarray(item.track_uv, float), size, centre
     array = np.asarray(item, dtype=float)
-    return f'track_{position}', array, (0, 0)
+    return f'track_{position}', array, (0, 0), unknown
 
 
 def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: int = 8,
@@ -197,8 +218,9 @@ def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: in
     names: list[str] = []
     starts_all: list[np.ndarray] = []
     sizes: list[tuple[int, int]] = []
+    centres: list[tuple[float, float]] = []
     for position, item in enumerate(sequences_or_tracks):
-        name, track, size = _as_track(item, position)
+        name, track, size, centre = _as_track(item, position)
         if track.ndim != 2 or track.shape[1] != 2:
             msg = f'track {name!r} must be [F, 2] pixels, got shape {track.shape}'
             raise EvaluationError(msg)
@@ -209,6 +231,7 @@ def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: in
         names.extend([name] * starts.size)
         starts_all.append(starts)
         sizes.extend([size] * starts.size)
+        centres.extend([centre] * starts.size)
     if chunks:
         stacked = np.concatenate(chunks)
         starts_arr = np.concatenate(starts_all)
@@ -219,4 +242,5 @@ def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: in
     return Windows(observed_px=observed_px, future_px=future_px,
                    clean=clean_mask(observed_px, future_px, config.clean_threshold_px),
                    sequence=np.asarray(names, dtype=object), start_frame=starts_arr,
-                   image_size_px=np.asarray(sizes, dtype=np.int64).reshape(-1, 2))
+                   image_size_px=np.asarray(sizes, dtype=np.int64).reshape(-1, 2),
+                   image_centre_px=np.asarray(centres, dtype=float).reshape(-1, 2))

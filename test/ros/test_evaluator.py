@@ -26,9 +26,10 @@ PYTHON = sys.executable
 PROCESS_TIMEOUT_S = 90.0
 
 
-def _predictor(env: dict[str, str]) -> subprocess.Popen[str]:
+def _predictor(env: dict[str, str], model_dir: Path | None = None) -> subprocess.Popen[str]:
+    model = ['-p', f'model_dir:={model_dir}'] if model_dir else ['-p', 'use_model:=false']
     return subprocess.Popen(
-        [PYTHON, '-m', 'uav_predict.ros.predictor_node', '--ros-args', '-p', 'use_model:=false',
+        [PYTHON, '-m', 'uav_predict.ros.predictor_node', '--ros-args', *model,
          '-p', 'publish_markers:=false', '-p', 'publish_path:=false'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
@@ -64,16 +65,39 @@ def real_sequences(shared_data: Path, tmp_path: Path) -> Path:
     return folder
 
 
+def _position_model(folder: Path) -> Path:
+    """A small, untrained ``position_input`` LSTM-MDN (it needs the bag's camera info)."""
+    import torch
+
+    from uav_predict.checkpoint import save_checkpoint
+    from uav_predict.model import MdnLstm, ModelConfig
+
+    torch.manual_seed(0)
+    folder.mkdir()
+    model = MdnLstm(ModelConfig(embedding_size=8, hidden_size=8, head_size=8, components=2,
+                                position_input=True))
+    with torch.no_grad():  # make the network (and the image position) matter
+        model.head[-1].weight.mul_(300.0)
+        model.embedding[0].weight[:, 4:].mul_(50.0)
+    save_checkpoint(folder / 'model.pt', model)
+    return folder
+
+
 @pytest.mark.data
+@pytest.mark.parametrize('model', ['kalman_cv', 'rnn_mdn_position'])
 def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
-                                    dds_env: dict[str, str]) -> None:
+                                    dds_env: dict[str, str], model: str) -> None:
+    """Live metrics equal offline ones: the node's Kalman filter, and a model that reads the
+    image position from the camera info the evaluator republishes from the bag."""
     bag = tmp_path / 'bag'
     convert(real_sequences, bag, ConvertConfig())
     out = tmp_path / 'live'
-    predictor = _predictor(dds_env)
+    model_dir = _position_model(tmp_path / 'model') if model != 'kalman_cv' else None
+    name = 'rnn_mdn' if model_dir else 'kalman_cv'
+    predictor = _predictor(dds_env, model_dir)
     try:
-        evaluator = subprocess.run(_evaluator_argv(bag, out), env=dds_env, capture_output=True,
-                                   text=True, timeout=PROCESS_TIMEOUT_S)
+        evaluator = subprocess.run(_evaluator_argv(bag, out, f'model:={name}'), env=dds_env,
+                                   capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
     finally:
         code, log = _stop(predictor)
     assert evaluator.returncode == 0, evaluator.stderr
@@ -81,23 +105,39 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     live = _csv(out / 'metrics.csv')
     assert _csv(out / 'missing.csv') == []
 
-    # offline: the same windows through the same predictor (the node's Kalman fallback)
+    # offline: the same windows through the same predictor
     from uav_predict.annotations import read_annotations
+    from uav_predict.predictors.rnn_mdn import load_predictor
 
     windows = cut_windows(read_annotations(real_sequences))
-    model = FallbackPredictor(None, horizon=12).fallback
-    rows = score_predictions('kalman_cv', model.predict(windows.observed_px),
-                             windows.future_px, windows.clean)
+    offline = (load_predictor(model_dir) if model_dir
+               else FallbackPredictor(None, horizon=12).fallback)
+    prediction = offline.predict(windows.observed_px, windows.frames())
+    rows = score_predictions(name, prediction, windows.future_px, windows.clean)
+    if model_dir:
+        assert "image frame of 'camera_optical_frame': centre (320, 256) px" in log, log
+        # Equal live and offline figures prove that the model answered with the bag's image
+        # frame: the fallback's figures, and the model's in another frame, differ.
+        from uav_predict.predictors.base import ImageFrames
+
+        frames = windows.frames()
+        shifted = ImageFrames(frames.centre_px + 100.0, frames.width_px)
+        for other in (FallbackPredictor(None, horizon=12).fallback.predict(windows.observed_px),
+                      offline.predict(windows.observed_px, shifted)):
+            other_rows = score_predictions(name, other, windows.future_px, windows.clean)
+            assert max(abs(o.fde_mean - r.fde_mean) for o, r in zip(other_rows, rows,
+                                                                    strict=True)) > 0.1
     assert len(live) == len(rows) > 0
     for got, want in zip(live, rows, strict=True):
         assert (got['model'], got['subset'], int(got['horizon']), int(got['windows'])) == (
             want.model, want.subset, want.horizon, want.windows)
-        for column in ('fde_mean', 'fde_std', 'fde_median', 'ade_mean', 'nll_mean',
-                       'coverage_1sigma', 'coverage_2sigma'):
+        columns = ['fde_mean', 'fde_std', 'fde_median', 'ade_mean', 'nll_mean',
+                   'coverage_1sigma', 'coverage_2sigma']
+        for column in columns:
             # the PointCloud2 carries float32: equal up to single precision
             assert float(got[column]) == pytest.approx(getattr(want, column), rel=1e-4,
                                                        abs=1e-4), column
-    assert '# Live evaluation: kalman_cv' in (out / 'metrics.md').read_text(encoding='utf-8')
+    assert f'# Live evaluation: {name}' in (out / 'metrics.md').read_text(encoding='utf-8')
 
 
 def _synthetic_bag(tmp_path: Path, frames: int) -> Path:

@@ -181,6 +181,9 @@ def test_invalid_start_parameters_fail_with_the_field_name(ros_context):
     with pytest.raises(ConfigError, match='reliability'):
         PredictorNode(context=ros_context.context,
                       parameter_overrides=[Parameter('reliability', value='sometimes')])
+    with pytest.raises(ConfigError, match='image_width_px'):
+        PredictorNode(context=ros_context.context,
+                      parameter_overrides=[Parameter('image_width_px', value=640)])
 
 
 def test_two_topics_with_the_same_stamp_share_one_model_call(ros_context, wait_for,
@@ -277,3 +280,66 @@ def test_config_file_lists_every_parameter_with_its_default(project_root):
     specs = parameter_specs(PredictorNodeConfig)
     assert set(values) == {s.name for s in specs}
     assert config_from_values(PredictorNodeConfig, specs, values) == PredictorNodeConfig()
+
+
+def test_a_position_model_reads_the_latched_camera_info(ros_context, wait_for, tmp_path):
+    """A ``position_input`` model predicts once the camera's CameraInfo (published latched,
+    before the node started) has arrived; without one its tracks get the Kalman filter."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import CameraInfo
+
+    from uav_predict.checkpoint import save_checkpoint
+    from uav_predict.model import MdnLstm, ModelConfig
+    from uav_synth.camera import Intrinsics
+    from uav_synth.ros.conversions import intrinsics_to_camera_info
+
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / 'model.pt', MdnLstm(ModelConfig(
+        observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8,
+        position_input=True)))
+    latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    publisher = ros_context.node('camera').create_publisher(CameraInfo, '/cam/camera_info',
+                                                            latched)
+    publisher.publish(intrinsics_to_camera_info(Intrinsics(width_px=640, height_px=512,
+                                                           cx_px=300.0, cy_px=250.0), 0, 'cam'))
+    node, probe = _start(ros_context, wait_for, model_dir=str(tmp_path),
+                         camera_info_topics=['/cam/camera_info'], publish_markers=False,
+                         publish_path=False)
+    assert wait_for(lambda: node.tracker.image_frame('cam') == ((300.0, 250.0), 640.0))
+    topic = '/uav/observation'
+    for f in range(1, 7):
+        probe.publish(topic, f, 100.0 + 4.0 * f, 300.0 - 2.0 * f)
+    assert wait_for(lambda: probe.count(topic) == 6)
+    stats = node.tracker.stats
+    assert sum(size * n for size, n in stats.model_batch_sizes.items()) == 3  # lengths 4..6
+    assert stats.model_failures == 0
+
+
+def test_a_position_model_without_camera_info_uses_the_kalman_filter(ros_context, wait_for,
+                                                                     tmp_path):
+    from uav_predict.checkpoint import save_checkpoint
+    from uav_predict.model import MdnLstm, ModelConfig
+
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / 'model.pt', MdnLstm(ModelConfig(
+        observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8,
+        position_input=True)))
+    node, probe = _start(ros_context, wait_for, model_dir=str(tmp_path),
+                         camera_info_topics=['/nobody/camera_info'], publish_markers=False,
+                         publish_path=False)
+    topic = '/uav/observation'
+    for f in range(1, 7):
+        probe.publish(topic, f, 100.0 + 4.0 * f, 300.0 - 2.0 * f)
+    assert wait_for(lambda: probe.count(topic) == 6)
+    assert node.tracker.stats.calls['rnn_mdn'] == 0
+    assert node.tracker.stats.calls['kalman_cv'] >= 1
+    # A default image size then lets the model predict.
+    node2, probe2 = _start(ros_context, wait_for, topics=('/uav2/observation',),
+                           model_dir=str(tmp_path), image_width_px=640, image_height_px=512,
+                           publish_markers=False, publish_path=False)
+    for f in range(1, 7):
+        probe2.publish('/uav2/observation', f, 100.0 + 4.0 * f, 300.0 - 2.0 * f)
+    assert wait_for(lambda: probe2.count('/uav2/observation') == 6)
+    assert node2.tracker.stats.calls['rnn_mdn'] >= 1

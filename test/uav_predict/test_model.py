@@ -17,7 +17,7 @@ from uav_predict.model import (
     nll,
     window_scale,
 )
-from uav_predict.predictors.base import Predictor
+from uav_predict.predictors.base import ImageFrames, Predictor
 from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
 from uav_synth.errors import ConfigError
 
@@ -130,6 +130,56 @@ def test_scale_and_translation_invariance(components: int) -> None:
     np.testing.assert_allclose(moved.cov_px2, base.cov_px2, rtol=1e-4)
 
 
+def test_position_input_model_moves_with_the_image_centre() -> None:
+    """With ``position_input`` the prediction depends on where the window is in the image,
+    and shifting window and image centre together only shifts it."""
+    torch.manual_seed(8)
+    model = MdnLstm(ModelConfig(components=2, position_input=True))
+    with torch.no_grad():
+        model.head[-1].weight.mul_(10.0)
+        model.embedding[0].weight[:, 4:].mul_(20.0)  # make the position features matter
+    predictor = RnnMdnPredictor(model)
+    observed = random_walk(np.random.default_rng(4), batch=5)
+    frames = ImageFrames(np.full((5, 2), [640.0, 360.0]), np.full(5, 1280.0))
+    base = predictor.predict(observed, frames)
+    shift = np.array([-300.0, 125.0])
+    moved = predictor.predict(observed + shift, ImageFrames(frames.centre_px + shift,
+                                                              frames.width_px))
+    np.testing.assert_allclose(moved.mean_px, base.mean_px + shift, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(moved.cov_px2, base.cov_px2, rtol=1e-4)
+    elsewhere = predictor.predict(observed + shift, frames)
+    assert np.abs(elsewhere.mean_px - shift - base.mean_px).max() > 0.1
+    # A model without position input ignores the frames.
+    plain = RnnMdnPredictor(MdnLstm(ModelConfig()))
+    np.testing.assert_array_equal(plain.predict(observed, frames).mean_px,
+                                  plain.predict(observed).mean_px)
+
+
+def test_position_input_model_needs_matching_frames() -> None:
+    predictor = RnnMdnPredictor(MdnLstm(ModelConfig(position_input=True)))
+    observed = random_walk(np.random.default_rng(5), batch=3)
+    with pytest.raises(UavPredictError, match='image position'):
+        predictor.predict(observed)
+    with pytest.raises(UavPredictError, match='2 image frames for 3 tracks'):
+        predictor.predict(observed, ImageFrames.of_size(np.full((2, 2), 640.0)))
+
+
+def test_image_frames_validate_and_clip() -> None:
+    frames = ImageFrames.of_size(np.array([[640, 512], [1920, 1080]]))
+    np.testing.assert_array_equal(frames.centre_px, [[320, 256], [960, 540]])
+    np.testing.assert_array_equal(frames.width_px, [640, 1920])
+    features = frames.position_features(np.array([[[0.0, 256.0], [2000.0, 256.0]],
+                                                  [[960.0, 540.0], [1920.0, 0.0]]]))
+    np.testing.assert_allclose(features, [[[-0.5, 0.0], [1.0, 0.0]],
+                                          [[0.0, 0.0], [0.5, -0.28125]]])
+    with pytest.raises(UavPredictError, match=r'track\(s\) \[1\].*image size is needed'):
+        ImageFrames(np.array([[1.0, 1.0], [np.nan, 2.0]]), np.array([10.0, 10.0]))
+    with pytest.raises(UavPredictError, match=r'track\(s\) \[0\]'):
+        ImageFrames(np.zeros((1, 2)), np.zeros(1))
+    with pytest.raises(UavPredictError, match=r'centre_px \[B, 2\]'):
+        ImageFrames(np.zeros((2, 3)), np.ones(2))
+
+
 def test_scale_is_median_step_with_floor() -> None:
     track = np.zeros((1, 8, 2))
     track[0, :, 0] = np.cumsum([0, 1, 1, 1, 50, 1, 2, 3])  # one 50 px jump among 1-3 px steps
@@ -181,7 +231,8 @@ def test_predictor_rejects_bad_input() -> None:
 
 @pytest.mark.parametrize(('field', 'value'), [('components', 0), ('observed', 2),
                                                ('baseline', 'kalman'), ('min_sigma', 0.0),
-                                               ('scale_floor_px', float('nan'))])
+                                               ('scale_floor_px', float('nan')),
+                                               ('position_input', 'yes')])
 def test_model_config_validation_names_field(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         ModelConfig(**{field: value})

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from uav_predict.errors import UavPredictError
 from uav_predict.model import MdnLstm, ModelConfig
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
@@ -170,3 +171,33 @@ def test_history_without_a_model_and_reconfigure():
     # the model's window wins over a smaller history
     with_model = Tracker(TrackerConfig(history=2), small_model(observed=6), kalman())
     assert with_model.history == 6
+
+
+def test_a_position_model_gets_each_cameras_image_frame(caplog):
+    torch.manual_seed(3)
+    model = RnnMdnPredictor(MdnLstm(ModelConfig(embedding_size=8, hidden_size=8, head_size=8,
+                                                position_input=True)), num_threads=1)
+    tracker = Tracker(TrackerConfig(), model, kalman())
+    tracker.set_image_frame('cam', (640.0, 360.0), 1280.0)
+    other = [Observation('/b', o.stamp_ns, o.uv_px, 'other_cam') for o in line('/b', range(8))]
+    with caplog.at_level('WARNING'):
+        for o, p in zip(line('/a', range(8)), other, strict=True):
+            results = tracker.step([o, p])
+    # The camera with a known frame gets the model, the other one the fallback (logged once).
+    assert [r.source for r in results] == ['rnn_mdn', 'kalman_cv']
+    assert sum("'other_cam'" in m for m in caplog.messages) == 1
+    window = np.array([o.uv_px for o in line('/a', range(8))])[None]
+    from uav_predict.predictors.base import ImageFrames
+
+    alone = model.predict(window, ImageFrames(np.array([[640.0, 360.0]]), np.array([1280.0])))
+    np.testing.assert_allclose(results[0].prediction.mean_px, alone.mean_px, rtol=1e-5,
+                               atol=1e-4)
+    # A default frame covers every camera without its own.
+    tracker.set_image_frame(None, (320.0, 256.0), 640.0)
+    assert tracker.image_frame('other_cam') == ((320.0, 256.0), 640.0)
+    assert tracker.image_frame('cam') == ((640.0, 360.0), 1280.0)
+    results = tracker.step([line('/a', range(8, 9))[0],
+                            Observation('/b', 8 * FRAME_NS, np.array([1.0, 2.0]), 'other_cam')])
+    assert [r.source for r in results] == ['rnn_mdn', 'rnn_mdn']
+    with pytest.raises(UavPredictError, match='image size is needed'):
+        tracker.set_image_frame('cam', (np.nan, 1.0), 640.0)

@@ -213,6 +213,49 @@ def write_synthetic_dataset(path: Path, count: int = 16, frames: int = 60) -> Pa
     return write_dataset(path, records, {'constructed': True})
 
 
+def stop_line_tracks(rng: np.random.Generator, count: int, centre_u: float,
+                     length: int = 50) -> list[np.ndarray]:
+    """Tracks moving right at 3-8 px/frame that stop dead at ``u = centre_u`` (a camera that
+    holds the target once it reaches the image centre): from the observed motion alone the
+    stop cannot be foreseen, from the image position it can."""
+    tracks = []
+    for _ in range(count):
+        speed, start = rng.uniform(3.0, 8.0), rng.uniform(centre_u - 300.0, centre_u - 60.0)
+        u = np.minimum(start + speed * np.arange(length), centre_u)
+        v = rng.uniform(100.0, 500.0) + 0.5 * speed * np.arange(length)
+        tracks.append(np.stack([u, v], axis=1) + rng.normal(0.0, 0.2, (length, 2)))
+    return tracks
+
+
+def test_position_input_learns_where_tracks_stop(tmp_path: Path) -> None:
+    from uav_predict.predictors.base import ImageFrames
+    from uav_predict.predictors.kalman import KalmanCV
+
+    rng = np.random.default_rng(11)
+    centre = np.array([600.0, 320.0])
+    tracks = stop_line_tracks(rng, 200, centre[0])
+    frames = ImageFrames(np.repeat(centre[None], 200, axis=0), np.full(200, 1200.0))
+    config = with_train(TINY, epochs=30)
+    config = dataclasses.replace(config, model=dataclasses.replace(config.model,
+                                                                   position_input=True))
+    with pytest.raises(UavPredictError, match='position_input needs the image frame'):
+        train(tracks, config, tmp_path / 'refused', progress=False)
+    train(tracks, config, tmp_path / 'position', frames=frames, progress=False)
+    fresh = cut_windows(stop_line_tracks(rng, 40, centre[0]), 8, 12, 2)
+    # Windows that are still moving and whose constant-velocity future crosses the line.
+    speed = fresh.observed_px[:, -1, 0] - fresh.observed_px[:, -2, 0]
+    stops = (speed > 1.0) & (fresh.observed_px[:, -1, 0] + 12 * speed > centre[0] + 20.0)
+    assert stops.sum() > 50
+    window_frames = ImageFrames(np.repeat(centre[None], len(fresh), axis=0),
+                                np.full(len(fresh), 1200.0))
+    errors = {}
+    for name, predictor in (('position', load_predictor(tmp_path / 'position')),
+                            ('kalman_cv', KalmanCV())):
+        point = predictor.predict(fresh.observed_px, window_frames).point_px()[:, -1]
+        errors[name] = np.linalg.norm(point - fresh.future_px[:, -1], axis=-1)[stops].mean()
+    assert errors['position'] < 0.7 * errors['kalman_cv'], errors
+
+
 def test_cli_trains_on_a_dataset_and_resumes(tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     data = write_synthetic_dataset(tmp_path / 'synth')

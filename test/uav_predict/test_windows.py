@@ -69,6 +69,12 @@ def test_sequences_keep_names_and_image_sizes() -> None:
     assert list(windows.sequence) == ['s'] * 3
     np.testing.assert_array_equal(windows.image_size_px, [[1920, 1080]] * 3)
     assert len(cut_windows([track[:19]])) == 0
+    # Annotated images are centred in the middle; a bare array has no image frame.
+    frames = windows.frames()
+    np.testing.assert_array_equal(frames.centre_px, [[960.0, 540.0]] * 3)
+    np.testing.assert_array_equal(frames.width_px, [1920.0] * 3)
+    assert cut_windows([seq, track]).frames() is None
+    assert windows.select(np.array([0, 2])).frames().centre_px.shape == (2, 2)
 
 
 @pytest.mark.parametrize('kwargs', [{'stride': 0}, {'observed': 0}, {'future': -1},

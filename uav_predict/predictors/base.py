@@ -74,6 +74,65 @@ class Prediction:
                           np.ones((B, N, 1), dtype=mean_px.dtype))
 
 
+@dataclass(frozen=True)
+class ImageFrames:
+    """Where in its image each of ``B`` tracks is seen: the image's centre and width.
+
+    Only models that use the image position (``ModelConfig.position_input``) need it; the
+    others ignore it. The centre is the principal point when the intrinsics are known (a
+    ``sensor_msgs/CameraInfo``, a synthetic dataset) and the middle of the image otherwise
+    (annotations only give the image size).
+
+    Attributes:
+        centre_px: ``[B, 2]`` pixels.
+        width_px: ``[B]`` pixels, positive.
+    """
+
+    centre_px: np.ndarray
+    width_px: np.ndarray
+
+    def __post_init__(self) -> None:
+        centre, width = np.asarray(self.centre_px, float), np.asarray(self.width_px, float)
+        if centre.ndim != 2 or centre.shape[1] != 2 or width.shape != (centre.shape[0],):
+            msg = (f'image frames need centre_px [B, 2] and width_px [B], got '
+                   f'{centre.shape} and {width.shape}')
+            raise UavPredictError(msg)
+        bad = ~(np.isfinite(centre).all(axis=1) & np.isfinite(width) & (width > 0))
+        if bad.any():
+            msg = (f'image frames of track(s) {np.flatnonzero(bad)[:10].tolist()} are unknown '
+                   f'or invalid (centre {centre[bad][0].tolist()}, width {width[bad][0]}); '
+                   'the image size is needed')
+            raise UavPredictError(msg)
+        object.__setattr__(self, 'centre_px', centre)
+        object.__setattr__(self, 'width_px', width)
+
+    def __len__(self) -> int:
+        return int(self.width_px.shape[0])
+
+    @staticmethod
+    def of_size(size_px: np.ndarray, centre_px: np.ndarray | None = None) -> ImageFrames:
+        """Frames from ``[B, 2]`` image sizes ``(width, height)``; the centre defaults to the
+        middle of the image."""
+        size = np.asarray(size_px, float).reshape(-1, 2)
+        centre = size / 2.0 if centre_px is None else np.asarray(centre_px, float)
+        return ImageFrames(centre, size[:, 0])
+
+    def select(self, index: np.ndarray | slice) -> ImageFrames:
+        """The frames of a subset of tracks."""
+        return ImageFrames(self.centre_px[index], self.width_px[index])
+
+    def position_features(self, observed_px: np.ndarray) -> np.ndarray:
+        """``[B, T, 2]``: each observed point's offset from the centre in image widths,
+        clipped to ``[-1, 1]``."""
+        offset = (np.asarray(observed_px, float) - self.centre_px[:, None, :])
+        return np.clip(offset / self.width_px[:, None, None], -1.0, 1.0)
+
+
+def uses_image_position(predictor: object) -> bool:
+    """True if ``predictor`` needs :class:`ImageFrames` (a ``position_input`` model)."""
+    return bool(getattr(predictor, 'position_input', False))
+
+
 @runtime_checkable
 class Predictor(Protocol):
     """What every model offers.
@@ -88,12 +147,15 @@ class Predictor(Protocol):
     min_observations: int
     horizon: int
 
-    def predict(self, observed_px: np.ndarray) -> Prediction:
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+                ) -> Prediction:
         """Predict the next ``horizon`` positions.
 
         Args:
             observed_px: ``[B, T, 2]`` observed positions, oldest first, one per frame,
                 finite, with ``T >= min_observations``.
+            frames: The image frame of each track (``B`` of them); models that do not use the
+                image position ignore it, those that do raise without it.
 
         Returns:
             The prediction for each of the ``B`` tracks, steps ``1..horizon`` after the last

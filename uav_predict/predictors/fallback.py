@@ -21,7 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from uav_predict.errors import CheckpointError
-from uav_predict.predictors.base import Prediction, Predictor
+from uav_predict.predictors.base import (
+    ImageFrames,
+    Prediction,
+    Predictor,
+    uses_image_position,
+)
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 
 LOG = logging.getLogger(__name__)
@@ -49,6 +54,7 @@ class FallbackPredictor:
             raise ValueError(msg)
         self.name = primary.name if primary is not None else self.fallback.name
         self.min_observations = self.fallback.min_observations
+        self.position_input = uses_image_position(primary)
         self._logged: set[str] = set()
         if primary is None:
             self._log_once('no-model', f'no prediction model ({reason or "none given"}); '
@@ -85,15 +91,16 @@ class FallbackPredictor:
             self._logged.add(key)
             LOG.warning('%s', message)
 
-    def predict(self, observed_px: np.ndarray) -> Prediction:
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+                ) -> Prediction:
         """See :class:`uav_predict.predictors.base.Predictor`; every track in the batch has
         the same length, so the whole batch goes to one model."""
         observed = np.asarray(observed_px)
         if self.primary is None:
-            return self.fallback.predict(observed)
+            return self.fallback.predict(observed, frames)
         needed = self.primary.min_observations
         if observed.ndim == 3 and observed.shape[1] < needed:
             self._log_once('short', f'{self.primary.name} needs {needed} observed points; '
                                     f'shorter tracks use {self.fallback.name}')
-            return self.fallback.predict(observed)
-        return self.primary.predict(observed)
+            return self.fallback.predict(observed, frames)
+        return self.primary.predict(observed, frames)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 
-from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_predict.predictors.last_point import check_observed
 from uav_synth.configuration import require
 
@@ -135,7 +135,8 @@ class KalmanCV:
             cov += R
         return Prediction.gaussian(mean, cov)
 
-    def predict(self, observed_px: np.ndarray) -> Prediction:
-        """See :class:`uav_predict.predictors.base.Predictor`."""
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+                ) -> Prediction:
+        """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used)."""
         x, P = self.filter(observed_px)
         return self.forecast(x, P)

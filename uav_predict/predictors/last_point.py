@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_synth.configuration import require
 
 
@@ -90,8 +90,9 @@ class ClosedFormBaseline:
         """
         raise NotImplementedError
 
-    def predict(self, observed_px: np.ndarray) -> Prediction:
-        """See :class:`uav_predict.predictors.base.Predictor`."""
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+                ) -> Prediction:
+        """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used)."""
         observed = check_observed(observed_px, self.min_observations, self.name)
         mean, noise_sq, inflation = self._extrapolate(observed)
         noise_sq = np.maximum(noise_sq, self.config.min_sigma_px ** 2)

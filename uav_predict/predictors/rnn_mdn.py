@@ -23,7 +23,7 @@ import yaml
 from uav_predict.checkpoint import load_model
 from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import MdnLstm
-from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.base import ImageFrames, Prediction
 
 MODEL_FILE = 'model.pt'
 ENSEMBLE_FILE = 'ensemble.yaml'
@@ -45,17 +45,21 @@ class RnnMdnPredictor:
         self.config = model.config
         self.min_observations = model.config.observed
         self.horizon = model.config.horizon
+        self.position_input = model.config.position_input
         self.num_threads = num_threads
 
-    def predict(self, observed_px: np.ndarray) -> Prediction:
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+                ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`.
 
         Args:
             observed_px: ``[B, T, 2]`` pixels, finite, ``T >= min_observations``; only the
                 last ``min_observations`` points are used.
+            frames: The tracks' image frames; required if the model has ``position_input``.
 
         Raises:
-            UavPredictError: On a wrong shape, too few points or non-finite values.
+            UavPredictError: On a wrong shape, too few points or non-finite values, or
+                missing or mismatched frames for a ``position_input`` model.
         """
         observed = np.asarray(observed_px)
         if observed.ndim != 3 or observed.shape[2] != 2:
@@ -77,10 +81,23 @@ class RnnMdnPredictor:
             # at large image coordinates.
             origin = window[:, -1:, :]
             inputs = torch.from_numpy((window - origin).astype(np.float32))
-            loc, scale_tril, weight = self.model.predict_px(inputs)
+            loc, scale_tril, weight = self.model.predict_px(inputs, self._position(window, frames))
             cov = scale_tril @ scale_tril.transpose(-1, -2)  # [B, N, K, 2, 2] px^2
         mean = loc.numpy().astype(np.float64) + origin[:, :, None, :]
         return Prediction(mean, cov.numpy().astype(np.float64), weight.numpy().astype(np.float64))
+
+    def _position(self, window: np.ndarray, frames: ImageFrames | None) -> torch.Tensor | None:
+        """The image-centre offsets of ``window`` for a ``position_input`` model, else None."""
+        if not self.config.position_input:
+            return None
+        if frames is None:
+            msg = (f'{self.name}: this model uses the image position (position_input); pass the '
+                   'image frame (size, centre) of every track')
+            raise UavPredictError(msg)
+        if len(frames) != window.shape[0]:
+            msg = f'{self.name}: {len(frames)} image frames for {window.shape[0]} tracks'
+            raise UavPredictError(msg)
+        return torch.from_numpy(frames.position_features(window).astype(np.float32))
 
 
 class EnsemblePredictor:
@@ -105,10 +122,12 @@ class EnsemblePredictor:
             raise CheckpointError(msg)
         self.members = list(members)
         self.min_observations, self.horizon = shapes.pop()
+        self.position_input = any(m.position_input for m in self.members)
 
-    def predict(self, observed_px: np.ndarray) -> Prediction:
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+                ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`."""
-        parts = [member.predict(observed_px) for member in self.members]
+        parts = [member.predict(observed_px, frames) for member in self.members]
         share = 1.0 / len(parts)
         return Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
                           np.concatenate([p.cov_px2 for p in parts], axis=2),

@@ -9,6 +9,9 @@ Message layout (see docs/ROS_INTERFACE.md for the topics):
   future step and mixture component, step-major (all components of step 1, then step 2, ...),
   little-endian float32 fields :data:`PREDICTION_FIELDS` (``step`` counts 1..N frames after the
   observation; ``component`` 0..K-1). Stamped with the observation's stamp, in its frame.
+* Camera info (read by the predictor for ``position_input`` models): ``sensor_msgs/CameraInfo``;
+  only ``width``, ``height`` and the principal point ``K[0, 2], K[1, 2]`` are used (the middle
+  of the image when ``K`` is all zero, i.e. uncalibrated).
 * RViz: ``visualization_msgs/MarkerArray`` with one LINE_LIST marker per sigma level holding the
   covariance ellipses of every step and component, and ``nav_msgs/Path`` of the mixture mean.
   Pixels are drawn in the observation's optical frame at ``z = 0`` scaled by ``m_per_px``
@@ -24,7 +27,7 @@ import numpy as np
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, PointStamped, Pose, PoseStamped
 from nav_msgs.msg import Path
-from sensor_msgs.msg import PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -98,6 +101,29 @@ def msg_to_observation(msg: PointStamped, key: str) -> Observation:
         u = v = math.nan
     return Observation(key, stamp_to_ns(msg.header.stamp), np.array([u, v]),
                        msg.header.frame_id)
+
+
+def camera_info_to_frame(msg: CameraInfo) -> tuple[str, tuple[float, float], float]:
+    """``(frame_id, (cx, cy), width)`` px of a CameraInfo: the image frame a
+    ``position_input`` model needs.
+
+    Raises:
+        MessageError: On a zero image size, or a principal point that is not finite or lies
+            outside the image.
+    """
+    width, height = int(msg.width), int(msg.height)
+    if width <= 0 or height <= 0:
+        text = f'camera info of {msg.header.frame_id!r} has no image size ({width}x{height})'
+        raise MessageError(text)
+    k = np.asarray(msg.k, dtype=float).reshape(-1)
+    if k.shape != (9,) or not np.any(k):
+        return msg.header.frame_id, (width / 2.0, height / 2.0), float(width)
+    cx, cy = float(k[2]), float(k[5])
+    if not (math.isfinite(cx) and math.isfinite(cy) and 0 <= cx <= width and 0 <= cy <= height):
+        text = (f'camera info of {msg.header.frame_id!r}: principal point ({cx}, {cy}) is '
+                f'outside the {width}x{height} image')
+        raise MessageError(text)
+    return msg.header.frame_id, (cx, cy), float(width)
 
 
 # --- predictions -------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from uav_predict.bag_convert import OBSERVATION_TOPIC
 from uav_predict.bag_replay import (
@@ -147,6 +147,12 @@ class EvaluatorNode(Node):
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE))
+        # The bag's camera info, latched like the recording (position_input models read it).
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._info_publishers = {topic: self.create_publisher(CameraInfo, topic, latched)
+                                 for topic in sorted({t for _, t, _ in self.bag.camera_infos})}
         self.predictions: dict[int, Prediction] = {}
         self.rejected = 0
         self._subscription = self.create_subscription(
@@ -171,6 +177,9 @@ class EvaluatorNode(Node):
     def publish_raw(self, data: bytes) -> None:
         self._publisher.publish(data)
 
+    def publish_camera_info(self, topic: str, data: bytes) -> None:
+        self._info_publishers[topic].publish(data)
+
 
 def _spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],
                 timeout_s: float) -> bool:
@@ -189,6 +198,8 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     log = node.get_logger()
     messages = node.bag.messages
     finite = [math.isfinite(m.uv_px[0]) and math.isfinite(m.uv_px[1]) for m in messages]
+    infos = node.bag.camera_infos
+    next_info = 0
     due: list[int] = []  # stamps published and still waiting for a prediction
     start_wall = time.monotonic()
     start_bag = messages[0].log_time_ns
@@ -219,6 +230,9 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
                           f'predictor dead or stalled; stopping the replay at message '
                           f'{index} of {len(messages)}')
                 break
+        while next_info < len(infos) and infos[next_info][0] <= message.log_time_ns:
+            node.publish_camera_info(infos[next_info][1], infos[next_info][2])
+            next_info += 1
         node.publish_raw(message.data)
         if finite[index]:
             if not due:

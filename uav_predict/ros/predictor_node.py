@@ -9,6 +9,13 @@ its stamp:
 * ``<topic>/prediction/markers`` (``visualization_msgs/MarkerArray``, 1- and 2-sigma
   ellipses) and ``<topic>/prediction/path`` (``nav_msgs/Path`` of the mean), both switchable.
 
+A model that uses the image position (``position_input``) also needs each camera's image frame:
+the node then subscribes to ``camera_info_topics`` (``sensor_msgs/CameraInfo``, transient local,
+so a latched camera info published before the node started arrives too) and registers the
+principal point and width per ``header.frame_id``; ``image_width_px``/``image_height_px``
+give a default frame (centred) for cameras without one. Until a camera's frame is known its
+tracks are predicted by the Kalman filter.
+
 All maths is in :class:`uav_predict.tracker.Tracker`. Batching: subscription callbacks only
 queue observations. With rclpy's Python executor (``executor: single_threaded``) they trigger
 a guard condition, whose callback runs after all subscription callbacks that were ready in the
@@ -37,12 +44,14 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import CameraInfo, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from uav_predict.predictors.base import Predictor
+from uav_predict.errors import UavPredictError
+from uav_predict.predictors.base import Predictor, uses_image_position
 from uav_predict.predictors.fallback import FallbackPredictor
 from uav_predict.ros.conversions import (
+    camera_info_to_frame,
     msg_to_observation,
     prediction_to_cloud,
     prediction_to_markers,
@@ -62,7 +71,8 @@ NODE_NAME = 'predictor'
 RELIABILITIES = ('reliable', 'best_effort')
 #: Parameters fixed at start-up (topics, QoS and the model cannot change while running).
 READ_ONLY = ('observation_topics', 'reliability', 'depth', 'model_dir', 'use_model', 'horizon',
-             'torch_threads', 'batch_window_s', 'executor')
+             'torch_threads', 'batch_window_s', 'executor', 'camera_info_topics',
+             'image_width_px', 'image_height_px')
 EXECUTORS = ('single_threaded', 'events')
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
@@ -95,6 +105,11 @@ class PredictorNodeConfig:
         marker_lifetime_s: Lifetime of the ellipse markers, seconds.
         rviz_every_n: Publish markers and path for every n-th prediction of a topic only
             (they cost far more than the PointCloud2; 1 = every prediction).
+        camera_info_topics: CameraInfo topics read when the model uses the image position
+            (``position_input``); ignored otherwise.
+        image_width_px: Default image width for cameras without a CameraInfo (0 = none; a
+            ``position_input`` model then waits for the CameraInfo).
+        image_height_px: Default image height (0 = none; set both or neither).
         tracker: Track handling (gap, history).
     """
 
@@ -113,6 +128,9 @@ class PredictorNodeConfig:
     ellipse_segments: int = 24
     marker_lifetime_s: float = 0.5
     rviz_every_n: int = 1
+    camera_info_topics: tuple[str, ...] = ('/camera/camera_info',)
+    image_width_px: int = 0
+    image_height_px: int = 0
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
@@ -125,11 +143,18 @@ class PredictorNodeConfig:
                 f'one of {", ".join(EXECUTORS)}')
         require(self.reliability in RELIABILITIES, 'reliability', self.reliability,
                 f'one of {", ".join(RELIABILITIES)}')
+        require(isinstance(self.camera_info_topics, tuple)
+                and all(isinstance(t, str) and t for t in self.camera_info_topics),
+                'camera_info_topics', self.camera_info_topics, 'a list of topic names')
         for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
-                          ('ellipse_segments', 3), ('rviz_every_n', 1)):
+                          ('ellipse_segments', 3), ('rviz_every_n', 1), ('image_width_px', 0),
+                          ('image_height_px', 0)):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
                     name, value, f'an integer >= {low}')
+        require((self.image_width_px > 0) == (self.image_height_px > 0), 'image_width_px',
+                (self.image_width_px, self.image_height_px),
+                'set together with image_height_px (both > 0) or both 0')
         for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s'):
             value = getattr(self, name)
             positive = name != 'batch_window_s'
@@ -232,6 +257,18 @@ class PredictorNode(Node):
                 self.create_publisher(PathMsg, path, qos_out))
             self.create_subscription(PointStamped, topic, partial(self._on_observation, topic),
                                      qos_in)
+        if self.config.image_width_px > 0:
+            width, height = self.config.image_width_px, self.config.image_height_px
+            self.tracker.set_image_frame(None, (width / 2.0, height / 2.0), width)
+        if uses_image_position(model):
+            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            for topic in self.config.camera_info_topics:
+                self.create_subscription(CameraInfo, topic, self._on_camera_info, latched)
+            self.get_logger().info(
+                'the model uses the image position: reading camera info from '
+                f'{", ".join(self.config.camera_info_topics) or "nowhere"}')
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'listening on {", ".join(self.config.observation_topics)} '
@@ -259,6 +296,16 @@ class PredictorNode(Node):
         return SetParametersResult(successful=True)
 
     # --- observations --------------------------------------------------------------------
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            frame_id, centre, width = camera_info_to_frame(msg)
+            if self.tracker.image_frame(frame_id) != (centre, width):
+                self.tracker.set_image_frame(frame_id, centre, width)
+                self.get_logger().info(f'image frame of {frame_id!r}: centre '
+                                       f'({centre[0]:g}, {centre[1]:g}) px, width {width:g} px')
+        except UavPredictError as exc:
+            self.get_logger().warning(f'ignored camera info: {exc}')
 
     def _on_observation(self, topic: str, msg: PointStamped) -> None:
         self._pending.append(msg_to_observation(msg, topic))

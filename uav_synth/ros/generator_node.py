@@ -240,7 +240,9 @@ class GeneratorNode(Node):
                 'playback': playback,
                 'camera_frame': target_camera_frame(self.config, t),
                 'observation': self.create_publisher(PointStamped, f'{ns}/observation', qos),
-                'camera_info': self.create_publisher(CameraInfo, f'{ns}/camera_info', qos),
+                # Latched (depth 1): a late subscriber still gets the current camera.
+                'camera_info': self.create_publisher(CameraInfo, f'{ns}/camera_info',
+                                                     latched),
                 'ground_truth': self.create_publisher(PointStamped, f'{ns}/ground_truth', qos),
                 'markers': self.create_publisher(MarkerArray, f'{ns}/markers', latched),
                 'timer': None,
