@@ -1,0 +1,62 @@
+"""Tests of scripts/ratio_ci.py on constructed annotation files (run as a user runs it)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _write_track(path: Path, centres: np.ndarray) -> Path:
+    """An Anti-UAV txt annotation file of 10x10 px boxes around ``centres [F, 2]``."""
+    lines = [f'{x - 5:.3f},{y - 5:.3f},10,10' for x, y in centres]
+    path.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    return path
+
+
+def _run(project_root: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(project_root / 'scripts' / 'ratio_ci.py'), *args],
+                          capture_output=True, text=True, check=False)
+
+
+def _rows(stdout: str) -> dict[tuple[str, int], tuple[float, float, float, float, int]]:
+    pattern = (r'(all|clean)\s+@\s*(\d+): ratio ([0-9.]+)\s+95% CI ([0-9.]+)-([0-9.]+)\s+'
+               r'P\(ratio < 1\) ([0-9.]+)\s+\((\d+) windows, (\d+) blocks\)')
+    return {(m[0], int(m[1])): (float(m[2]), float(m[3]), float(m[4]), float(m[5]), int(m[7]))
+            for m in re.findall(pattern, stdout)}
+
+
+def test_intervals_bracket_the_ratio_and_blocks_follow_the_windows(project_root: Path,
+                                                                   tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    frames = np.arange(400, dtype=float)[:, None]
+    for k in range(2):
+        track = 100.0 + frames * np.array([2.0, 1.0 + k]) + rng.normal(0, 0.5, (400, 2))
+        _write_track(tmp_path / f'cv{k}.txt', track)
+    # The zero-velocity predictor against the filter on constant-velocity tracks: far worse,
+    # in every bootstrap draw.
+    result = _run(project_root, str(tmp_path), '--models', 'last_point,kalman_cv',
+                  '--draws', '300')
+    assert result.returncode == 0, result.stderr
+    rows = _rows(result.stdout)
+    assert set(rows) == {(s, h) for s in ('all', 'clean') for h in (8, 10, 12)}
+    for ratio, low, high, better, blocks in rows.values():
+        assert low <= ratio <= high and ratio > 3.0 and better == 0.0
+        assert blocks == 2 * 20  # 77 windows per track, in blocks of 4
+    # A model against itself: exactly 1, with no spread.
+    same = _rows(_run(project_root, str(tmp_path), '--models', 'kalman_cv,kalman_cv',
+                      '--draws', '50', '--block', '1').stdout)
+    assert all(r[:3] == (1.0, 1.0, 1.0) and r[4] == 154 for r in same.values())
+
+
+def test_bad_input_gives_a_one_line_error(project_root: Path, tmp_path: Path) -> None:
+    bad = tmp_path / 'bad.txt'
+    bad.write_text('1,2,3\n', encoding='utf-8')
+    result = _run(project_root, str(bad), '--models', 'last_point,kalman_cv')
+    assert result.returncode == 2 and result.stderr.startswith('error: ')
+    assert 'bad.txt' in result.stderr and 'Traceback' not in result.stderr
+    result = _run(project_root, str(bad), '--models', 'kalman_cv')
+    assert result.returncode == 2 and 'exactly two' in result.stderr
