@@ -24,6 +24,10 @@ augment:                 # /work/shared/SIM2REAL.md label-artefact recipe
   jump_px: [5.0, 80.0]
   jump_distribution: uniform   # uniform | log_uniform (heavy-tailed) magnitude between the bounds
   spike_probability: 0.5       # spike (one frame) vs persistent step
+  artefacts_on_targets: false  # apply noise, interpolation and jumps to the future points too
+  acceleration_noise_px: [0.0, 0.0]   # white image acceleration (random-walk velocity); off
+  velocity_noise_px: [0.0, 0.0]       # mean-reverting (Ornstein-Uhlenbeck) image velocity; off
+  velocity_noise_tau_frames: [2.0, 10.0]  # its correlation time, frames
 train:
   seed: 0
   stride: 2              # frames between window starts

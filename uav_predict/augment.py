@@ -28,7 +28,18 @@ the discrete white-noise-acceleration model the Kalman filter assumes, so the fu
 partly predictable from the past, as on real tracks (the diversity comparison measured real
 per-frame accelerations about ten times the planned flights').
 
-Order within a window: acceleration noise (whole window), then label noise, then interpolation
+A fourth (``velocity_noise_px``, off by default) is a mean-reverting image velocity: an
+Ornstein-Uhlenbeck process per window (stationary sigma log-uniform in the bounds, correlation
+time ``velocity_noise_tau_frames`` uniform), integrated once and added to observed and future
+points. It stands for short disturbances that do not last (stick inputs, gusts, hand-held camera
+shake): real tracks change speed much more than the planned flights, and those changes do not
+continue (measured on Anti-UAV410: the observed speed trend over 8 frames does not predict the
+next 12 frames, while on the synthetic flights it does). Unlike ``acceleration_noise_px``
+(a random-walk velocity: every change persists), a change seen in the observed frames decays
+within a few correlation times.
+
+Order within a window: acceleration and velocity noise (whole window), then label noise, then
+interpolation
 (interpolated frames of a real label track are smooth between noisy key frames), then the
 jump.
 """
@@ -57,6 +68,10 @@ class AugmentConfig:
         acceleration_noise_px: ``(low, high)`` per-window sigma of a white image acceleration,
             pixels per frame squared, log-uniform, applied to observed and future points;
             ``(0, 0)`` disables it.
+        velocity_noise_px: ``(low, high)`` per-window stationary sigma of a mean-reverting
+            (Ornstein-Uhlenbeck) image velocity, pixels per frame, log-uniform, applied to
+            observed and future points; ``(0, 0)`` disables it.
+        velocity_noise_tau_frames: ``(low, high)`` of its correlation time, frames, uniform.
         interpolation_fraction: Fraction of windows replaced by linear interpolation between
             key frames.
         keyframe_interval: ``(low, high)`` frames between key frames (inclusive, uniform).
@@ -73,6 +88,8 @@ class AugmentConfig:
     noise_on_targets: bool = False
     artefacts_on_targets: bool = False
     acceleration_noise_px: tuple[float, float] = (0.0, 0.0)
+    velocity_noise_px: tuple[float, float] = (0.0, 0.0)
+    velocity_noise_tau_frames: tuple[float, float] = (2.0, 10.0)
     interpolation_fraction: float = 0.3
     keyframe_interval: tuple[int, int] = (3, 10)
     jump_fraction: float = 0.2
@@ -86,7 +103,8 @@ class AugmentConfig:
                 self.noise_on_targets, 'true or false')
         require(isinstance(self.artefacts_on_targets, bool), 'artefacts_on_targets',
                 self.artefacts_on_targets, 'true or false')
-        for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px', 'acceleration_noise_px'):
+        for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px', 'acceleration_noise_px',
+                     'velocity_noise_px', 'velocity_noise_tau_frames'):
             pair = getattr(self, name)
             require(isinstance(pair, tuple) and len(pair) == 2
                     and all(np.isfinite(v) for v in pair), name, pair, 'a pair (low, high)')
@@ -96,6 +114,12 @@ class AugmentConfig:
         low_a, high_a = self.acceleration_noise_px
         require((low_a == high_a == 0) or (0 < low_a <= high_a), 'acceleration_noise_px',
                 self.acceleration_noise_px, '(0, 0) or 0 < low <= high')
+        low_v, high_v = self.velocity_noise_px
+        require((low_v == high_v == 0) or (0 < low_v <= high_v), 'velocity_noise_px',
+                self.velocity_noise_px, '(0, 0) or 0 < low <= high')
+        low_tau, high_tau = self.velocity_noise_tau_frames
+        require(0 < low_tau <= high_tau, 'velocity_noise_tau_frames',
+                self.velocity_noise_tau_frames, '0 < low <= high (frames)')
         low_k, high_k = self.keyframe_interval
         require(all(isinstance(v, int) for v in self.keyframe_interval) and 2 <= low_k <= high_k,
                 'keyframe_interval', self.keyframe_interval, 'integers 2 <= low <= high')
@@ -116,6 +140,28 @@ def _noise_sigma(rng: np.random.Generator, count: int, config: AugmentConfig) ->
     if high == 0:
         return np.zeros(count)
     return np.exp(rng.uniform(np.log(low), np.log(high), size=count))
+
+
+def ou_displacement(rng: np.random.Generator, shape: tuple[int, ...],
+                    sigma_px: tuple[float, float],
+                    tau_frames: tuple[float, float]) -> np.ndarray:
+    """``[W, L, 2]`` displacement of an integrated Ornstein-Uhlenbeck image velocity.
+
+    Per window: ``sigma`` log-uniform in ``sigma_px`` (px/frame), ``tau`` uniform in
+    ``tau_frames``; the velocity starts in its stationary distribution, ``v[t+1] = phi v[t] +
+    sqrt(1 - phi^2) sigma e[t]`` with ``phi = exp(-1 / tau)``, and the displacement is its
+    cumulative sum.
+    """
+    W, L, _ = shape
+    sigma = np.exp(rng.uniform(np.log(sigma_px[0]), np.log(sigma_px[1]), W))  # [W] px/frame
+    phi = np.exp(-1.0 / rng.uniform(tau_frames[0], tau_frames[1], W))  # [W]
+    shocks = rng.standard_normal((W, L, 2))
+    velocity = np.empty((W, L, 2))
+    velocity[:, 0] = sigma[:, None] * shocks[:, 0]
+    innovation = (np.sqrt(1.0 - phi ** 2) * sigma)[:, None]  # [W, 1]
+    for t in range(1, L):
+        velocity[:, t] = phi[:, None] * velocity[:, t - 1] + innovation * shocks[:, t]
+    return np.cumsum(velocity, axis=1)
 
 
 def interpolate_keyframes(observed_px: np.ndarray, keyframe: np.ndarray) -> np.ndarray:
@@ -168,6 +214,12 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
         whole += np.cumsum(np.cumsum(acceleration, axis=1), axis=1)
         observed, future = whole[:, :T_observed], whole[:, T_observed:]
         config = dataclasses.replace(config, acceleration_noise_px=(0.0, 0.0))
+    if config.velocity_noise_px[1] > 0:
+        whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
+        whole += ou_displacement(rng, whole.shape, config.velocity_noise_px,
+                                 config.velocity_noise_tau_frames)
+        observed, future = whole[:, :T_observed], whole[:, T_observed:]
+        config = dataclasses.replace(config, velocity_noise_px=(0.0, 0.0))
     if config.artefacts_on_targets:
         whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
         plain = dataclasses.replace(config, artefacts_on_targets=False, noise_on_targets=False)

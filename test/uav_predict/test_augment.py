@@ -195,3 +195,32 @@ def test_acceleration_noise_is_a_white_acceleration_on_the_whole_window() -> Non
     lag1 = (second[:, 1:] * second[:, :-1]).mean() / second.var()
     assert abs(lag1) < 0.03
     assert np.abs(new_future - future).max() > 1.0
+
+
+def test_velocity_noise_is_a_mean_reverting_velocity_on_the_whole_window() -> None:
+    observed, future = curved_windows(4000, np.random.default_rng(3))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                           jump_fraction=0.0, velocity_noise_px=(0.5, 0.5),
+                           velocity_noise_tau_frames=(5.0, 5.0))
+    new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
+                                               config)
+    added = np.concatenate([new_observed - observed, new_future - future], axis=1)
+    # Its first difference is the velocity: stationary with the configured sigma, correlated
+    # over lags as exp(-lag / tau), so a change seen in the observed frames does not last.
+    velocity = np.diff(added, axis=1)  # [W, 19, 2]
+    assert velocity.std() == pytest.approx(0.5, rel=0.03)
+    for lag in (1, 5, 10):
+        corr = (velocity[:, lag:] * velocity[:, :-lag]).mean() / velocity.var()
+        assert corr == pytest.approx(np.exp(-lag / 5.0), abs=0.03)
+    assert np.abs(new_future - future).max() > 1.0
+    # Off by default.
+    assert AugmentConfig().velocity_noise_px == (0.0, 0.0)
+
+
+@pytest.mark.parametrize(('field', 'value'), [('velocity_noise_px', (0.0, 1.0)),
+                                               ('velocity_noise_px', (2.0, 1.0)),
+                                               ('velocity_noise_tau_frames', (0.0, 5.0)),
+                                               ('velocity_noise_tau_frames', (5.0, 2.0))])
+def test_velocity_noise_validation_names_field(field: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=field):
+        AugmentConfig(**{field: value})
