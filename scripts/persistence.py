@@ -1,6 +1,6 @@
 """How much of the constant-velocity forecast comes true: the motion persistence of a data set.
 
-Usage: python scripts/persistence.py DATA [DATA ...] [--horizon 12]
+Usage: python scripts/persistence.py DATA [DATA ...] [--horizon 12] [--plot OUT.png]
 
 DATA is an Anti-UAV annotation file or folder, or a uav_synth dataset folder. On the clean
 windows of the evaluation protocol (8 observed + 12 future frames, stride 5), the Kalman
@@ -9,23 +9,32 @@ compared with the true displacement ``t``; the least-squares factor ``a = sum(t 
 sum(d . d)`` says how much of the extrapolated motion continues (1: constant velocity holds;
 0: the target stops, as when a camera re-centres it). Printed: ``a`` over all clean windows,
 per speed bin (median observed step) and per observed speed change (last three steps over the
-first three), and the quantiles of ``a`` per sequence (sequences with at least 20 clean
-windows). A diagnostic for synthetic-vs-real comparisons; it never fits anything.
+first three), by where the target is in the image (distance of the last observed point from
+the image centre in image widths, and whether the forecast moves it towards the centre, across
+or away: a camera operator re-centres targets that drift away), and the quantiles of ``a`` per
+sequence (sequences with at least 20 clean windows). ``--plot`` draws the per-sequence
+distribution and the image-position breakdown of every DATA side by side. A diagnostic for
+synthetic-vs-real comparisons; it never fits anything.
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+from pathlib import Path
 
 import numpy as np
 
 from uav_predict.evaluation import load_tracks
+from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.kalman import KalmanCV
 from uav_predict.windows import cut_windows
+from uav_synth.files import atomic_path
 
 SPEED_BINS_PX = (0.0, 0.7, 1.1, 2.5, 4.5, np.inf)
 CHANGE_BINS = (-np.inf, 0.5, 0.8, 1.25, np.inf)
+OFFSET_BINS = (0.0, 0.05, 0.15, np.inf)  # distance from the image centre, image widths
+DIRECTIONS = ('towards', 'across', 'away')
 
 
 def persistence(observed_px: np.ndarray, future_px: np.ndarray, horizon: int) -> float:
@@ -37,7 +46,35 @@ def persistence(observed_px: np.ndarray, future_px: np.ndarray, horizon: int) ->
     return float((true * forecast).sum() / energy) if energy > 0 else float('nan')
 
 
-def report(path: str, horizon: int) -> None:
+def direction_of(observed_px: np.ndarray, frames: ImageFrames, horizon: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``[W]`` distance of the last point from the image centre (image widths) and ``[W]``
+    index into :data:`DIRECTIONS` of the forecast's motion relative to the centre."""
+    last = observed_px[:, -1]
+    forecast = KalmanCV().predict(observed_px).point_px()[:, horizon - 1] - last
+    offset = frames.position_features(observed_px)[:, -1]  # [W, 2] image widths
+    distance = np.linalg.norm(offset, axis=1)
+    cosine = (forecast * offset).sum(1) / np.maximum(
+        np.linalg.norm(forecast, axis=1) * distance, 1e-12)
+    return distance, np.digitize(cosine, (-0.5, 0.5))  # < -0.5 towards, > 0.5 away
+
+
+def by_position(observed: np.ndarray, future: np.ndarray, frames: ImageFrames,
+                horizon: int) -> dict[tuple[int, str], tuple[int, float]]:
+    """``{(offset bin, direction): (windows, a)}`` for cells with at least 20 windows."""
+    distance, direction = direction_of(observed, frames, horizon)
+    cells = {}
+    for b, (low, high) in enumerate(itertools.pairwise(OFFSET_BINS)):
+        for d, name in enumerate(DIRECTIONS):
+            inside = (distance >= low) & (distance < high) & (direction == d)
+            if inside.sum() >= 20:
+                cells[b, name] = (int(inside.sum()),
+                                  persistence(observed[inside], future[inside], horizon))
+    return cells
+
+
+def report(path: str, horizon: int) -> dict[str, object]:
+    """Print the persistence figures of one data set; returns what ``--plot`` draws."""
     tracks, description = load_tracks(path)
     windows = cut_windows(tracks)
     clean = windows.clean
@@ -57,6 +94,16 @@ def report(path: str, horizon: int) -> None:
                 a = persistence(observed[inside], future[inside], horizon)
                 cells.append(f'[{low:g}, {high:g}) n={int(inside.sum())} a={a:.2f}')
         print(f'  by {name}: ' + ' | '.join(cells))
+    frames = windows.frames()
+    positions = {}
+    if frames is not None:
+        positions = by_position(observed, future, frames.select(clean), horizon)
+        for b, (low, high) in enumerate(itertools.pairwise(OFFSET_BINS)):
+            row = [f'{name} n={positions[b, name][0]} a={positions[b, name][1]:.2f}'
+                   for name in DIRECTIONS if (b, name) in positions]
+            if row:
+                print(f'  by offset from the image centre [{low:g}, {high:g}) widths, moving: '
+                      + ' | '.join(row))
     per_track = []
     for track in tracks:
         single = cut_windows([track])
@@ -70,15 +117,65 @@ def report(path: str, horizon: int) -> None:
         print(f'  per sequence ({len(per_track)}): a quantiles 10/25/50/75/90 % = '
               + ' / '.join(f'{v:.2f}' for v in q)
               + f'; share with a > 0.85: {np.mean(np.array(per_track) > 0.85):.2f}')
+    source = Path(path)
+    name = f'{source.parent.name}/{source.name}' if source.is_file() else source.name
+    return {'name': name, 'per_track': per_track, 'positions': positions}
+
+
+def plot(results: list[dict[str, object]], path: str) -> None:
+    """Per-sequence ``a`` (cumulative share) and ``a`` by image position, one colour per set."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+
+    figure, (left, right) = pyplot.subplots(1, 2, figsize=(15, 5), constrained_layout=True,
+                                            gridspec_kw={'width_ratios': [1, 1.5]})
+    cells = [(b, name) for b in range(len(OFFSET_BINS) - 1) for name in DIRECTIONS]
+    width = 0.8 / max(len(results), 1)
+    for k, result in enumerate(results):
+        label = str(result['name'])
+        values = np.sort(np.asarray(result['per_track'], float))
+        if values.size:
+            left.step(values, np.arange(1, values.size + 1) / values.size, where='post',
+                      marker='o' if values.size < 5 else None,
+                      label=f'{label} ({values.size})')
+        positions = result['positions']
+        heights = [positions.get(c, (0, np.nan))[1] for c in cells]  # type: ignore[union-attr]
+        right.bar(np.arange(len(cells)) + (k - (len(results) - 1) / 2) * width, heights,
+                  width, label=label)
+    left.axvline(1.0, color='grey', linestyle=':')
+    left.set_xlim(-0.5, 1.5)
+    left.set_xlabel('a of a sequence (1 = constant velocity holds, 0 = the target stops)')
+    left.set_ylabel('share of sequences with at most this a')
+    left.set_title('Motion persistence per sequence (clean windows)')
+    left.legend(fontsize=8)
+    left.grid(alpha=0.3)
+    edges = [f'{low:g}-{high:g} W' if np.isfinite(high) else f'> {low:g} W'
+             for low, high in itertools.pairwise(OFFSET_BINS)]
+    right.set_xticks(np.arange(len(cells)), [f'{name}\n{edges[b]}' for b, name in cells],
+                     fontsize=8)
+    right.axhline(1.0, color='grey', linestyle=':')
+    right.set_ylabel('a')
+    right.set_title('By distance from the image centre (image widths W) and the motion '
+                    'relative to it')
+    right.legend(fontsize=8)
+    right.grid(alpha=0.3, axis='y')
+    with atomic_path(Path(path)) as tmp:
+        figure.savefig(tmp, format='png', dpi=110)
+    pyplot.close(figure)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('data', nargs='+')
     parser.add_argument('--horizon', type=int, default=12)
+    parser.add_argument('--plot', help='write the per-sequence and image-position figure here')
     args = parser.parse_args()
-    for path in args.data:
-        report(path, args.horizon)
+    results = [report(path, args.horizon) for path in args.data]
+    if args.plot:
+        plot(results, args.plot)
+        print(f'wrote {args.plot}')
 
 
 if __name__ == '__main__':

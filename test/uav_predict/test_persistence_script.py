@@ -37,3 +37,25 @@ def test_constant_velocity_persists_and_stop_and_go_does_not(project_root: Path,
     stop_go = 100.0 + np.cumsum(np.where(moving, 2.0, 0.0))[:, None] * np.array([1.0, 0.0])
     a = _persistence(project_root, _write_track(tmp_path / 'stop_go.txt', stop_go))
     assert 0.0 < a < 0.6
+
+
+def test_image_position_breakdown_and_plot(project_root: Path, tmp_path: Path) -> None:
+    """Annotations give the image frame: tracks moving away from the centre that stop, and
+    tracks moving towards it that keep going, land in the matching cells; --plot writes a PNG."""
+    frames = np.arange(400)
+    # towards the centre (320, 256) of a 640x512 image from the left edge, at constant speed
+    towards = np.stack([20.0 + 0.7 * frames, np.full(400, 256.0)], axis=1)
+    # away from it, in moves of 10 frames followed by 10 frames at rest
+    moving = (frames // 10) % 2 == 0
+    away = np.stack([330.0 + np.cumsum(np.where(moving, 0.6, 0.0)), np.full(400, 256.0)], axis=1)
+    folder = tmp_path / 'ann'
+    folder.mkdir()
+    _write_track(folder / 'towards.txt', towards)
+    _write_track(folder / 'away.txt', away)
+    png = tmp_path / 'persistence.png'
+    result = subprocess.run([sys.executable, str(project_root / 'scripts' / 'persistence.py'),
+                             str(folder), '--plot', str(png)], capture_output=True, text=True,
+                            check=True)
+    cells = dict(re.findall(r'(towards|across|away) n=\d+ a=([-0-9.]+)', result.stdout))
+    assert float(cells['towards']) > 0.95 and float(cells['away']) < 0.6, result.stdout
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
