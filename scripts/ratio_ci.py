@@ -7,7 +7,9 @@ DATA is an Anti-UAV annotation file or folder, or a uav_synth dataset folder; wi
 evaluation protocol's (8 observed + 12 future frames, stride 5). Windows of one sequence overlap
 (a window every 5 frames, 20 frames long), so they are not independent: the bootstrap resamples
 *blocks* of ``--block`` consecutive windows of one sequence (4 x 5 = 20 frames, one window
-length, by default), which keeps the correlation between neighbouring windows inside a block.
+length, by default), which keeps the correlation between neighbouring windows inside a
+block; ``--block 0`` resamples whole sequences (more conservative: it also keeps what one
+sequence has in common, its camera, target and annotator).
 Printed per subset (all, clean) and horizon (8, 10, 12): the ratio of mean FDEs, first model
 over second, its 2.5-97.5 % bootstrap interval, the share of draws in which the first model is
 better (ratio < 1), and the number of blocks. A diagnostic; it never fits anything.
@@ -28,12 +30,14 @@ from uav_synth.errors import UavSynthError
 
 
 def blocks_of(windows: Windows, index: np.ndarray, size: int) -> list[np.ndarray]:
-    """``index`` (window numbers) cut into runs of ``size`` consecutive windows per sequence."""
+    """``index`` (window numbers) cut into runs of ``size`` consecutive windows per sequence
+    (``size`` 0: one block per sequence)."""
     blocks = []
     for sequence in dict.fromkeys(windows.sequence[index]):
         mine = index[windows.sequence[index] == sequence]
         mine = mine[np.argsort(windows.start_frame[mine], kind='stable')]
-        blocks += [mine[i:i + size] for i in range(0, mine.size, size)]
+        step = size or mine.size
+        blocks += [mine[i:i + step] for i in range(0, mine.size, step)]
     return blocks
 
 
@@ -53,13 +57,14 @@ def main() -> None:
     parser.add_argument('--model', help='model folder for rnn_mdn (default: the shipped one)')
     parser.add_argument('--models', default='rnn_mdn,kalman_cv',
                         help='two predictors: the one compared, then the reference')
-    parser.add_argument('--block', type=int, default=4, help='windows per bootstrap block')
+    parser.add_argument('--block', type=int, default=4,
+                        help='windows per bootstrap block (0: whole sequences)')
     parser.add_argument('--draws', type=int, default=2000)
     parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args()
     names = parse_names(args.models)
-    if len(names) != 2 or args.block < 1 or args.draws < 1:
-        parser.error('--models needs exactly two names; --block and --draws must be >= 1')
+    if len(names) != 2 or args.block < 0 or args.draws < 1:
+        parser.error('--models needs exactly two names; --block must be >= 0 and --draws >= 1')
     try:
         predictors = [build_predictor(name, model_dir=args.model) for name in names]
         for path in args.data:

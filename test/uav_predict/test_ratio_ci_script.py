@@ -50,6 +50,10 @@ def test_intervals_bracket_the_ratio_and_blocks_follow_the_windows(project_root:
     same = _rows(_run(project_root, str(tmp_path), '--models', 'kalman_cv,kalman_cv',
                       '--draws', '50', '--block', '1').stdout)
     assert all(r[:3] == (1.0, 1.0, 1.0) and r[4] == 154 for r in same.values())
+    # Whole sequences as blocks: two of them.
+    whole = _rows(_run(project_root, str(tmp_path), '--models', 'last_point,kalman_cv',
+                       '--draws', '50', '--block', '0').stdout)
+    assert {r[4] for r in whole.values()} == {2}
 
 
 def test_bad_input_gives_a_one_line_error(project_root: Path, tmp_path: Path) -> None:
