@@ -39,7 +39,7 @@ from uav_predict.windows import HORIZONS, WindowConfig, Windows, cut_windows
 from uav_synth.files import atomic_write_text
 
 if TYPE_CHECKING:
-    from uav_predict.metrics import MetricRow
+    from uav_predict.metrics import CalibrationRow, MetricRow
 
 LOG = logging.getLogger(__name__)
 
@@ -245,12 +245,14 @@ class ReplayScore:
         stamps_ns: ``[W]`` stamp of each window's last observed frame (the prediction's stamp).
         predicted: ``[W]`` bool, True where a prediction with that stamp arrived.
         rows: Metrics over the predicted windows (same rows as ``uav-predict evaluate``).
+        calibration: Their calibration curves (same rows as ``calibration.csv`` there).
     """
 
     windows: Windows
     stamps_ns: np.ndarray
     predicted: np.ndarray
     rows: tuple[MetricRow, ...]
+    calibration: tuple[CalibrationRow, ...] = ()
 
     @property
     def missing(self) -> int:
@@ -320,13 +322,16 @@ def score_replay(sequences: list[ReplayedSequence], predictions: dict[int, Predi
         raise EvaluationError(msg)
     chosen = windows.select(predicted)
     stacked = _stack([predictions[int(t)] for t in stamps[predicted]])
-    rows = score_predictions(model, stacked, chosen.future_px, chosen.clean, horizons)
-    return ReplayScore(windows, stamps, predicted, tuple(rows))
+    calibration: list[CalibrationRow] = []
+    rows = score_predictions(model, stacked, chosen.future_px, chosen.clean, horizons,
+                             calibration=calibration)
+    return ReplayScore(windows, stamps, predicted, tuple(rows), tuple(calibration))
 
 
 def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
                         bag: Path | str) -> list[Path]:
-    """Write ``metrics.csv``, ``metrics.md`` and ``missing.csv`` (atomically) into ``out_dir``.
+    """Write ``metrics.csv``, ``metrics.md``, ``calibration.csv`` and ``missing.csv``
+    (atomically) into ``out_dir``.
 
     ``missing.csv`` lists every window without a prediction (header only when none is
     missing), and ``metrics.md`` says how many there were.
@@ -344,6 +349,8 @@ def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
                      f'{int(score.stamps_ns[i])}')
     return [
         atomic_write_text(out_dir / 'metrics.csv', rows_to_csv(score.rows)),
+        *([atomic_write_text(out_dir / 'calibration.csv', rows_to_csv(score.calibration))]
+          if score.calibration else []),
         atomic_write_text(out_dir / 'metrics.md',
                           metrics_markdown(score.rows, title=f'Live evaluation: {model}',
                                            notes=notes)),

@@ -9,8 +9,10 @@ coverage at 8, 10 and 12 frames on ``all`` and ``clean`` windows); the metrics a
 
 Outputs in ``OUT_DIR`` (each written atomically): ``metrics.csv`` (columns
 :data:`uav_predict.metrics.METRIC_COLUMNS`), ``metrics.md`` (the paper's table plus the
-extended metrics) and ``examples/example_NN.png`` (a few windows with every model's
-predictions).
+extended metrics), ``calibration.csv`` (columns
+:data:`uav_predict.metrics.CALIBRATION_COLUMNS`: HDR coverage at nominal levels 10-99 %) with
+``calibration.png`` (the curves at 12 frames) and ``examples/example_NN.png`` (a few windows
+with every model's predictions).
 
 The core is :func:`evaluate_predictors` (predict + score), which the ROS evaluator mirrors by
 calling :func:`uav_predict.metrics.score_predictions` on predictions collected over DDS.
@@ -30,10 +32,10 @@ from tqdm import tqdm
 
 from uav_predict.annotations import read_annotations
 from uav_predict.errors import EvaluationError
-from uav_predict.metrics import MetricRow, rows_to_csv, score_predictions
+from uav_predict.metrics import CalibrationRow, MetricRow, rows_to_csv, score_predictions
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor
 from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
-from uav_predict.report import metrics_markdown, plot_example
+from uav_predict.report import metrics_markdown, plot_calibration, plot_example
 from uav_predict.windows import HORIZONS, Windows, cut_windows
 from uav_synth.files import atomic_write_text
 
@@ -94,7 +96,8 @@ def predict_windows(predictor: Predictor, observed_px: np.ndarray, *,
 
 def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
                         horizons: Sequence[int] = HORIZONS, progress: bool = False,
-                        predictions: dict[str, Prediction] | None = None) -> list[MetricRow]:
+                        predictions: dict[str, Prediction] | None = None,
+                        calibration: list[CalibrationRow] | None = None) -> list[MetricRow]:
     """Run every predictor on the same windows and score it.
 
     Args:
@@ -103,6 +106,7 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
         horizons: Future steps scored.
         progress: Show progress bars.
         predictions: If given, filled with each model's predictions (for plots).
+        calibration: If given, each model's calibration curves are appended to it.
 
     Returns:
         The ``metrics.csv`` rows, model by model.
@@ -118,7 +122,7 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
         prediction = predict_windows(predictor, windows.observed_px, frames=windows.frames(),
                                      progress=progress)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
-                                  windows.clean, horizons)
+                                  windows.clean, horizons, calibration=calibration)
         if predictions is not None:
             predictions[predictor.name] = prediction
     return rows
@@ -199,10 +203,13 @@ def run(args: argparse.Namespace) -> int:
     print(f'{source}: {len(windows)} windows, {clean} clean '
           f'(stride {args.stride}, clean threshold {args.clean_threshold:g} px)')
     predictions: dict[str, Prediction] = {}
+    calibration: list[CalibrationRow] = []
     rows = evaluate_predictors(predictors, windows, progress=not args.no_progress,
-                               predictions=predictions)
+                               predictions=predictions, calibration=calibration)
     out: Path = args.out
     atomic_write_text(out / 'metrics.csv', rows_to_csv(rows))
+    atomic_write_text(out / 'calibration.csv', rows_to_csv(calibration))
+    plot_calibration(out / 'calibration.png', calibration)
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
              f'future frames, stride {args.stride}, clean threshold '
              f'{args.clean_threshold:g} px', *notes]
@@ -219,5 +226,6 @@ def run(args: argparse.Namespace) -> int:
                   f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
                   f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
                   f'{row.hdr_coverage_2sigma:.2f})')
-    print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"} and {len(examples)} example(s)')
+    print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"}, {out / "calibration.csv"}, '
+          f'{out / "calibration.png"} and {len(examples)} example(s)')
     return 0

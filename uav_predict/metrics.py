@@ -21,6 +21,9 @@ Definitions (per window; ``h`` is the horizon in frames after the last observati
   (seeded, so scores are reproducible). The moment-matched ellipse of a mixture with a wide
   low-weight component (heavy tails) is much larger than its highest-density region and
   over-covers; the HDR coverage is the calibration figure of the mixture itself.
+- **Calibration curve@h** (``calibration.csv``): the HDR coverage at every nominal level of
+  :data:`CALIBRATION_LEVELS` (10 % ... 99 %), from the same samples as the HDR coverage; a
+  calibrated model lies on the diagonal, an over-confident one below it.
 
 :func:`score_predictions` is the one place these are computed; the offline evaluation and
 the live ROS evaluator both call it with ``(Prediction, future_px, clean)``.
@@ -44,6 +47,9 @@ D2_1SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[0], 2))
 """Squared Mahalanobis radius of the 2-D region holding 68.27 % (2.2958)."""
 D2_2SIGMA = float(chi2.ppf(COVERAGE_PROBABILITIES[1], 2))
 """Squared Mahalanobis radius of the 2-D region holding 95.45 % (6.1801)."""
+
+CALIBRATION_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.6827, 0.8, 0.9, 0.9545, 0.99)
+"""Nominal probability of the highest-density regions on the calibration curve."""
 
 HDR_SAMPLES = 400
 """Monte-Carlo samples per window for the density threshold of a mixture's HDR."""
@@ -93,6 +99,34 @@ class MetricRow:
 
 METRIC_COLUMNS = tuple(f.name for f in fields(MetricRow))
 """The ``metrics.csv`` header, in order."""
+
+
+@dataclass(frozen=True)
+class CalibrationRow:
+    """One line of ``calibration.csv``: the HDR coverage of one model at one nominal level.
+
+    Attributes:
+        model: Predictor name.
+        subset: ``all`` or ``clean``.
+        horizon: Future step scored, frames.
+        level: Nominal probability of the highest-density region.
+        coverage: Fraction of true points inside it.
+        windows: Number of windows in the subset.
+    """
+
+    model: str
+    subset: str
+    horizon: int
+    level: float
+    coverage: float
+    windows: int
+
+    def as_tuple(self) -> tuple[object, ...]:
+        return astuple(self)
+
+
+CALIBRATION_COLUMNS = tuple(f.name for f in fields(CalibrationRow))
+"""The ``calibration.csv`` header, in order."""
 
 
 def displacement_errors(point_px: np.ndarray, future_px: np.ndarray) -> np.ndarray:
@@ -242,8 +276,8 @@ def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.
 
 
 def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
-                      clean: np.ndarray, horizons: Sequence[int] = (8, 10, 12)
-                      ) -> list[MetricRow]:
+                      clean: np.ndarray, horizons: Sequence[int] = (8, 10, 12), *,
+                      calibration: list[CalibrationRow] | None = None) -> list[MetricRow]:
     """Every metric of one model, on the ``all`` and ``clean`` subsets, at every horizon.
 
     Args:
@@ -252,6 +286,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         future_px: ``[W, N, 2]`` true future positions, pixels.
         clean: ``[W]`` bool mask of the clean subset (see :func:`uav_predict.windows.clean_mask`).
         horizons: Future steps to score, frames (1-based).
+        calibration: If given, the calibration curve of every subset and horizon is appended
+            to it (same Monte-Carlo samples as the HDR coverage, which it does not change).
 
     Returns:
         One row per subset and horizon; a subset without windows yields no rows.
@@ -275,8 +311,12 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                                     prediction.weight[:, :longest], truth)  # [W, H]
         d2 = mahalanobis_sq(prediction.point_px()[:, :longest],
                             prediction.moment_matched_cov_px2()[:, :longest], truth)
+        # The quantile of each level comes from the same samples, so the extra levels leave
+        # the 1- and 2-sigma columns exactly as they are on their own.
+        levels = COVERAGE_PROBABILITIES + (CALIBRATION_LEVELS if calibration is not None else ())
         hdr = {h: hdr_inside(prediction.mean_px[:, h - 1], prediction.cov_px2[:, h - 1],
-                             prediction.weight[:, h - 1], truth[:, h - 1]) for h in horizons}
+                             prediction.weight[:, h - 1], truth[:, h - 1], levels)
+               for h in horizons}
     except EvaluationError as exc:
         msg = f'{model}: {exc}'
         raise EvaluationError(msg) from exc
@@ -298,12 +338,21 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                 hdr_coverage_1sigma=float(np.mean(hdr[h][mask, 0])),
                 hdr_coverage_2sigma=float(np.mean(hdr[h][mask, 1])),
                 windows=count))
+            if calibration is not None:
+                inside = hdr[h][mask, len(COVERAGE_PROBABILITIES):]
+                calibration.extend(
+                    CalibrationRow(model, subset, int(h), float(level), float(covered), count)
+                    for level, covered in zip(CALIBRATION_LEVELS, inside.mean(axis=0),
+                                              strict=True))
     return rows
 
 
-def rows_to_csv(rows: Sequence[MetricRow]) -> str:
-    """``metrics.csv`` text: the header :data:`METRIC_COLUMNS`, then one line per row."""
-    lines = [','.join(METRIC_COLUMNS)]
+def rows_to_csv(rows: Sequence[MetricRow] | Sequence[CalibrationRow]) -> str:
+    """``metrics.csv`` (or ``calibration.csv``) text: the header :data:`METRIC_COLUMNS`
+    (:data:`CALIBRATION_COLUMNS`), then one line per row."""
+    columns = (CALIBRATION_COLUMNS if rows and isinstance(rows[0], CalibrationRow)
+               else METRIC_COLUMNS)
+    lines = [','.join(columns)]
     for row in rows:
         values = []
         for value in row.as_tuple():

@@ -1,4 +1,5 @@
-"""Human-readable evaluation output: the metrics table as markdown, and example-prediction PNGs.
+"""Human-readable evaluation output: the metrics table as markdown, example-prediction PNGs
+and the calibration curves.
 
 The markdown follows the paper's table (FDE and sigma_FDE at 8/8, 8/10 and 8/12 frames, one row
 per approach), once per subset, followed by the metrics the paper lacks (median FDE, ADE, NLL
@@ -19,6 +20,7 @@ from matplotlib.patches import Ellipse
 from uav_predict.metrics import (
     D2_1SIGMA,
     D2_2SIGMA,
+    CalibrationRow,
     MetricRow,
     hdr_log_density_thresholds,
     mixture_log_prob,
@@ -193,6 +195,49 @@ def plot_example(path: str | Path, windows: Windows, index: int,
                    f'({subset}); 1σ/2σ regions at steps {steps}', fontsize=9)
     axes.legend(fontsize=8, loc='best')
     axes.grid(alpha=0.3)
+    figure.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format='png')
+    return path
+
+
+def plot_calibration(path: str | Path, rows: Sequence[CalibrationRow],
+                     horizon: int | None = None) -> Path:
+    """The calibration curves: HDR coverage against nominal level, one panel per subset.
+
+    A calibrated model lies on the diagonal; below it, its regions are too small
+    (over-confident), above it too large. Written atomically.
+
+    Args:
+        path: Output PNG.
+        rows: From ``score_predictions(..., calibration=rows)``.
+        horizon: The horizon drawn (default: the largest in ``rows``).
+    """
+    horizon = max(r.horizon for r in rows) if horizon is None else horizon
+    subsets = list(dict.fromkeys(r.subset for r in rows))
+    figure = Figure(figsize=(5.0 * len(subsets), 4.6), dpi=110)
+    FigureCanvasAgg(figure)
+    colors = ['tab:red', 'tab:blue', 'tab:orange', 'tab:purple', 'tab:brown', 'tab:gray']
+    for k, subset in enumerate(subsets):
+        axes = figure.add_subplot(1, len(subsets), k + 1)
+        axes.plot([0, 1], [0, 1], color='grey', linestyle=':', label='calibrated')
+        mine = [r for r in rows if r.subset == subset and r.horizon == horizon]
+        models = list(dict.fromkeys(r.model for r in mine))
+        for color, model in zip(colors, models, strict=False):
+            points = sorted((r.level, r.coverage) for r in mine if r.model == model)
+            axes.plot(*zip(*points, strict=True), 'o-', color=color, ms=3, lw=1.2,
+                      label=_display(model))
+        count = mine[0].windows if mine else 0
+        axes.set_title(f'{SUBSET_TITLES.get(subset, subset)} ({count}), step {horizon}',
+                       fontsize=10)
+        axes.set_xlabel('nominal probability of the highest-density region')
+        axes.set_ylabel('share of true points inside')
+        axes.set_xlim(0, 1)
+        axes.set_ylim(0, 1)
+        axes.set_aspect('equal')
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8, loc='upper left')
     figure.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:

@@ -138,6 +138,15 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
             assert float(got[column]) == pytest.approx(getattr(want, column), rel=1e-4,
                                                        abs=1e-4), column
     assert f'# Live evaluation: {name}' in (out / 'metrics.md').read_text(encoding='utf-8')
+    # The calibration curves too (a mixture's Monte-Carlo thresholds depend on the window
+    # order, so only the Kalman filter's exact ones are compared value by value).
+    curve: list = []
+    score_predictions(name, prediction, windows.future_px, windows.clean, calibration=curve)
+    live_curve = _csv(out / 'calibration.csv')
+    assert len(live_curve) == len(curve) > 0
+    if not model_dir:
+        for got, want in zip(live_curve, curve, strict=True):
+            assert float(got['coverage']) == pytest.approx(want.coverage, abs=1e-4)
 
 
 def _synthetic_bag(tmp_path: Path, frames: int) -> Path:

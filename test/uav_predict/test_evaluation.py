@@ -12,7 +12,7 @@ import pytest
 from uav_predict.cli import main
 from uav_predict.errors import EvaluationError
 from uav_predict.evaluation import evaluate_predictors, predict_windows
-from uav_predict.metrics import METRIC_COLUMNS, score_predictions
+from uav_predict.metrics import CALIBRATION_LEVELS, METRIC_COLUMNS, score_predictions
 from uav_predict.model import MdnLstm, ModelConfig
 from uav_predict.predictors import registry
 from uav_predict.predictors.fallback import FallbackPredictor
@@ -89,6 +89,12 @@ def test_cli_writes_csv_markdown_and_pngs(annotations: Path, tmp_path: Path,
     assert len(pngs) == 2
     assert all(p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' for p in pngs)
     assert 'rnn_mdn skipped' in capsys.readouterr().err
+    # The calibration curves: every model, subset, horizon and level, and their picture.
+    with (out / 'calibration.csv').open(encoding='utf-8') as handle:
+        curve = list(csv.DictReader(handle))
+    assert len(curve) == len(models) * 6 * len(CALIBRATION_LEVELS)
+    assert all(0.0 <= float(r['coverage']) <= 1.0 for r in curve)
+    assert (out / 'calibration.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
 def test_csv_equals_the_shared_scoring_core(annotations: Path, tmp_path: Path) -> None:

@@ -168,3 +168,36 @@ def test_hdr_coverage_is_nominal_for_points_drawn_from_a_heavy_tailed_mixture() 
         assert row.coverage_2sigma == pytest.approx(0.927, abs=0.01)
     again = score_predictions('m', Prediction(mean, cov, weight), truth, np.ones(W, bool))
     assert [r.hdr_coverage_2sigma for r in again] == [r.hdr_coverage_2sigma for r in rows]
+
+
+def test_calibration_curve_is_the_diagonal_for_a_calibrated_mixture_and_changes_nothing() -> None:
+    """Truth drawn from the predicted mixture: every level's HDR holds its nominal share.
+    Asking for the curve leaves the metric rows exactly as they are without it."""
+    from uav_predict.metrics import CALIBRATION_COLUMNS, CALIBRATION_LEVELS
+
+    rng = np.random.default_rng(5)
+    W = 5000
+    mean = np.zeros((W, 12, 2, 2))
+    mean[:, :, 1] = [3.0, 0.0]
+    cov = np.empty((W, 12, 2, 2, 2))
+    cov[:, :, 0] = np.eye(2)
+    cov[:, :, 1] = 25.0 * np.eye(2)
+    weight = np.tile([0.7, 0.3], (W, 12, 1))
+    wide = rng.random((W, 12)) < 0.3
+    truth = np.where(wide[..., None], mean[:, :, 1] + 5.0 * rng.standard_normal((W, 12, 2)),
+                     rng.standard_normal((W, 12, 2)))
+    clean = rng.random(W) < 0.5
+    prediction = Prediction(mean, cov, weight)
+    curve = []
+    rows = score_predictions('m', prediction, truth, clean, calibration=curve)
+    assert rows == score_predictions('m', prediction, truth, clean)
+    assert len(curve) == 2 * 3 * len(CALIBRATION_LEVELS)
+    for row in curve:
+        assert row.coverage == pytest.approx(row.level, abs=0.03), row
+        assert row.windows == (W if row.subset == 'all' else int(clean.sum()))
+    # An over-confident Gaussian (sigma half the truth's) lies below the diagonal everywhere.
+    narrow = []
+    score_predictions('g', isotropic(np.zeros((W, 12, 2)), 0.5),
+                      rng.standard_normal((W, 12, 2)), clean, calibration=narrow)
+    assert all(r.coverage < r.level - 0.05 for r in narrow if 0.1 < r.level < 0.99)
+    assert rows_to_csv(curve).splitlines()[0] == ','.join(CALIBRATION_COLUMNS)
