@@ -281,3 +281,15 @@ def test_cli_trains_on_a_dataset_and_resumes(tmp_path: Path,
     # Without --resume an existing run is refused, with a one-line error.
     assert main(['train', '--data', str(data), '--out', str(out), '--epochs', '1']) == 2
     assert 'already holds a training run' in capsys.readouterr().err
+
+
+def test_documented_default_config_is_the_built_in_default(project_root: Path) -> None:
+    """config/train_default.yaml lists every field with the value the code uses."""
+    from uav_predict.training import load_run_config
+
+    path = project_root / 'config' / 'train_default.yaml'
+    assert load_run_config(path) == RunConfig()
+    document = yaml.safe_load(path.read_text(encoding='utf-8'))
+    for section in dataclasses.fields(RunConfig):
+        fields = dataclasses.fields(getattr(RunConfig(), section.name))
+        assert {f.name for f in fields} == set(document[section.name]), section.name
