@@ -26,6 +26,7 @@ augment:                 # /work/shared/SIM2REAL.md label-artefact recipe
   spike_probability: 0.5       # spike (one frame) vs persistent step
   artefacts_on_targets: false  # apply noise, interpolation and jumps to the future points too
   acceleration_noise_px: [0.0, 0.0]   # white image acceleration (random-walk velocity); off
+  acceleration_noise_future_only: false   # apply it to the future points only
   velocity_noise_px: [0.0, 0.0]       # mean-reverting (Ornstein-Uhlenbeck) image velocity; off
   velocity_noise_tau_frames: [2.0, 10.0]  # its correlation time, frames
 train:

@@ -68,6 +68,10 @@ class AugmentConfig:
         acceleration_noise_px: ``(low, high)`` per-window sigma of a white image acceleration,
             pixels per frame squared, log-uniform, applied to observed and future points;
             ``(0, 0)`` disables it.
+        acceleration_noise_future_only: Apply the acceleration noise to the future points
+            only, starting at the last observed frame with zero offset and velocity: the
+            observed track stays as planned and only the predicted spread learns it (a
+            calibration device; off by default).
         velocity_noise_px: ``(low, high)`` per-window stationary sigma of a mean-reverting
             (Ornstein-Uhlenbeck) image velocity, pixels per frame, log-uniform, applied to
             observed and future points; ``(0, 0)`` disables it.
@@ -88,6 +92,7 @@ class AugmentConfig:
     noise_on_targets: bool = False
     artefacts_on_targets: bool = False
     acceleration_noise_px: tuple[float, float] = (0.0, 0.0)
+    acceleration_noise_future_only: bool = False
     velocity_noise_px: tuple[float, float] = (0.0, 0.0)
     velocity_noise_tau_frames: tuple[float, float] = (2.0, 10.0)
     interpolation_fraction: float = 0.3
@@ -103,6 +108,9 @@ class AugmentConfig:
                 self.noise_on_targets, 'true or false')
         require(isinstance(self.artefacts_on_targets, bool), 'artefacts_on_targets',
                 self.artefacts_on_targets, 'true or false')
+        require(isinstance(self.acceleration_noise_future_only, bool),
+                'acceleration_noise_future_only', self.acceleration_noise_future_only,
+                'true or false')
         for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px', 'acceleration_noise_px',
                      'velocity_noise_px', 'velocity_noise_tau_frames'):
             pair = getattr(self, name)
@@ -211,6 +219,8 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
         low, high = config.acceleration_noise_px
         sigma_a = np.exp(rng.uniform(np.log(low), np.log(high), size=whole.shape[0]))
         acceleration = sigma_a[:, None, None] * rng.standard_normal(whole.shape)
+        if config.acceleration_noise_future_only:
+            acceleration[:, :T_observed] = 0.0  # the drift starts after the last observation
         whole += np.cumsum(np.cumsum(acceleration, axis=1), axis=1)
         observed, future = whole[:, :T_observed], whole[:, T_observed:]
         config = dataclasses.replace(config, acceleration_noise_px=(0.0, 0.0))

@@ -224,3 +224,19 @@ def test_velocity_noise_is_a_mean_reverting_velocity_on_the_whole_window() -> No
 def test_velocity_noise_validation_names_field(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         AugmentConfig(**{field: value})
+
+
+def test_future_only_acceleration_noise_leaves_the_observed_track_alone() -> None:
+    observed, future = curved_windows(3000, np.random.default_rng(6))
+    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                           jump_fraction=0.0, acceleration_noise_px=(0.4, 0.4),
+                           acceleration_noise_future_only=True)
+    new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
+                                               config)
+    np.testing.assert_array_equal(new_observed, observed)
+    added = new_future - future  # [W, N, 2]: a drift from rest at the last observed frame
+    steps = np.arange(1, future.shape[1] + 1)
+    # Twice-integrated white noise from rest: variance 0.16 * sum_{k<=n} k^2 at step n.
+    expected = 0.4 ** 2 * np.cumsum(steps ** 2)
+    np.testing.assert_allclose(added.var(axis=(0, 2)), expected, rtol=0.08)
+    assert np.abs(added.mean(axis=(0, 2))).max() < 0.1 * np.sqrt(expected[-1])
