@@ -33,7 +33,12 @@ from tqdm import tqdm
 from uav_predict.annotations import read_annotations
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import CalibrationRow, MetricRow, rows_to_csv, score_predictions
-from uav_predict.predictors.base import ImageFrames, Prediction, Predictor
+from uav_predict.predictors.base import (
+    ImageFrames,
+    Prediction,
+    Predictor,
+    uses_image_position,
+)
 from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
 from uav_predict.report import metrics_markdown, plot_calibration, plot_example
 from uav_predict.windows import HORIZONS, Windows, cut_windows
@@ -71,8 +76,9 @@ def predict_windows(predictor: Predictor, observed_px: np.ndarray, *,
                     progress: bool = False) -> Prediction:
     """``predictor`` on ``[W, O, 2]`` windows, in batches, as one :class:`Prediction`.
 
-    ``frames``: the windows' image frames, passed on to the predictor (see
-    :class:`~uav_predict.predictors.base.ImageFrames`).
+    ``frames``: the windows' image frames, passed on to a predictor that uses the image
+    position (see :class:`~uav_predict.predictors.base.ImageFrames`); any other predictor is
+    called as ``predict(observed)``, so one written before the argument existed still works.
 
     Raises:
         EvaluationError: If the windows are shorter than the predictor needs.
@@ -87,8 +93,10 @@ def predict_windows(predictor: Predictor, observed_px: np.ndarray, *,
     for start in tqdm(starts, desc=predictor.name, unit='batch', leave=False,
                       disable=not progress or len(starts) < 2):
         batch = slice(start, start + batch_size)
-        parts.append(predictor.predict(observed_px[batch],
-                                       None if frames is None else frames.select(batch)))
+        if frames is not None and uses_image_position(predictor):
+            parts.append(predictor.predict(observed_px[batch], frames.select(batch)))
+        else:
+            parts.append(predictor.predict(observed_px[batch]))
     return Prediction(np.concatenate([p.mean_px for p in parts]),
                       np.concatenate([p.cov_px2 for p in parts]),
                       np.concatenate([p.weight for p in parts]))

@@ -317,7 +317,8 @@ class Tracker:
                        frames: ImageFrames | None = None) -> Prediction | None:
         assert self.model is not None
         try:
-            result = self.model.predict(batch, frames)
+            result = (self.model.predict(batch) if frames is None
+                      else self.model.predict(batch, frames))
         except Exception as exc:  # any model bug must degrade to the fallback, not crash
             self._model_failed(f'{type(exc).__name__}: {exc}')
             return None

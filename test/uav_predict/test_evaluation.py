@@ -263,3 +263,25 @@ def test_asking_for_rnn_mdn_without_any_model_is_one_clear_error(
                  '--no-progress', '--models', 'rnn_mdn']) == 2
     assert 'needs a trained model' in capsys.readouterr().err
     assert not (tmp_path / 'out' / 'metrics.csv').exists()
+
+
+def test_a_predictor_without_the_frames_argument_still_evaluates(annotations: Path) -> None:
+    """Only models that use the image position get the image frames; a predictor written for
+    ``predict(observed)`` alone is scored as before."""
+    from uav_predict.annotations import read_annotations
+    from uav_predict.evaluation import evaluate_predictors
+    from uav_predict.predictors.base import Prediction
+    from uav_predict.windows import cut_windows
+
+    class LastPointOnly:
+        name, min_observations, horizon = 'last_only', 1, 12
+
+        def predict(self, observed_px: np.ndarray) -> Prediction:
+            B = observed_px.shape[0]
+            return Prediction.gaussian(np.repeat(observed_px[:, -1:], 12, axis=1),
+                                       np.tile(np.eye(2), (B, 12, 1, 1)))
+
+    windows = cut_windows(read_annotations(annotations))
+    assert windows.frames() is not None
+    rows = evaluate_predictors([LastPointOnly()], windows)
+    assert {r.model for r in rows} == {'last_only'} and len(rows) == 6
