@@ -364,9 +364,9 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
     Args:
         tracks: ``[T_i, 2]`` pixel tracks (complete, one point per frame).
         config: The run configuration.
+        out_dir: MODEL_DIR.
         frames: The image frame of each track; required (and only used) when
             ``config.model.position_input``.
-        out_dir: MODEL_DIR.
         resume: Continue from ``out_dir/last.pt`` (its config must equal ``config`` except
             ``train.epochs``).
         data_path: Recorded in ``config.yaml``.
