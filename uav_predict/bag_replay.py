@@ -336,7 +336,7 @@ def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
     ``missing.csv`` lists every window without a prediction (header only when none is
     missing), and ``metrics.md`` says how many there were.
     """
-    from uav_predict.metrics import rows_to_csv
+    from uav_predict.metrics import CALIBRATION_COLUMNS, rows_to_csv
     from uav_predict.report import metrics_markdown
 
     out_dir = Path(out_dir)
@@ -349,8 +349,8 @@ def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
                      f'{int(score.stamps_ns[i])}')
     return [
         atomic_write_text(out_dir / 'metrics.csv', rows_to_csv(score.rows)),
-        *([atomic_write_text(out_dir / 'calibration.csv', rows_to_csv(score.calibration))]
-          if score.calibration else []),
+        atomic_write_text(out_dir / 'calibration.csv',
+                          rows_to_csv(score.calibration, CALIBRATION_COLUMNS)),
         atomic_write_text(out_dir / 'metrics.md',
                           metrics_markdown(score.rows, title=f'Live evaluation: {model}',
                                            notes=notes)),

@@ -32,7 +32,13 @@ from tqdm import tqdm
 
 from uav_predict.annotations import read_annotations
 from uav_predict.errors import EvaluationError
-from uav_predict.metrics import CalibrationRow, MetricRow, rows_to_csv, score_predictions
+from uav_predict.metrics import (
+    CALIBRATION_COLUMNS,
+    CalibrationRow,
+    MetricRow,
+    rows_to_csv,
+    score_predictions,
+)
 from uav_predict.predictors.base import (
     ImageFrames,
     Prediction,
@@ -126,8 +132,9 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
         msg = 'no windows to evaluate (every track is shorter than a window)'
         raise EvaluationError(msg)
     rows: list[MetricRow] = []
+    frames = windows.frames()
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
-        prediction = predict_windows(predictor, windows.observed_px, frames=windows.frames(),
+        prediction = predict_windows(predictor, windows.observed_px, frames=frames,
                                      progress=progress)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
                                   windows.clean, horizons, calibration=calibration)
@@ -216,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
                                predictions=predictions, calibration=calibration)
     out: Path = args.out
     atomic_write_text(out / 'metrics.csv', rows_to_csv(rows))
-    atomic_write_text(out / 'calibration.csv', rows_to_csv(calibration))
+    atomic_write_text(out / 'calibration.csv', rows_to_csv(calibration, CALIBRATION_COLUMNS))
     plot_calibration(out / 'calibration.png', calibration)
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
              f'future frames, stride {args.stride}, clean threshold '

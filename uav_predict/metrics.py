@@ -93,9 +93,6 @@ class MetricRow:
     hdr_coverage_2sigma: float
     windows: int
 
-    def as_tuple(self) -> tuple[object, ...]:
-        return astuple(self)
-
 
 METRIC_COLUMNS = tuple(f.name for f in fields(MetricRow))
 """The ``metrics.csv`` header, in order."""
@@ -120,9 +117,6 @@ class CalibrationRow:
     level: float
     coverage: float
     windows: int
-
-    def as_tuple(self) -> tuple[object, ...]:
-        return astuple(self)
 
 
 CALIBRATION_COLUMNS = tuple(f.name for f in fields(CalibrationRow))
@@ -347,15 +341,14 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
     return rows
 
 
-def rows_to_csv(rows: Sequence[MetricRow] | Sequence[CalibrationRow]) -> str:
-    """``metrics.csv`` (or ``calibration.csv``) text: the header :data:`METRIC_COLUMNS`
-    (:data:`CALIBRATION_COLUMNS`), then one line per row."""
-    columns = (CALIBRATION_COLUMNS if rows and isinstance(rows[0], CalibrationRow)
-               else METRIC_COLUMNS)
+def rows_to_csv(rows: Sequence[MetricRow] | Sequence[CalibrationRow],
+                columns: Sequence[str] = METRIC_COLUMNS) -> str:
+    """CSV text: the header ``columns`` (:data:`METRIC_COLUMNS` for ``metrics.csv``,
+    :data:`CALIBRATION_COLUMNS` for ``calibration.csv``), then one line per row."""
     lines = [','.join(columns)]
     for row in rows:
         values = []
-        for value in row.as_tuple():
+        for value in astuple(row):
             values.append(repr(value) if isinstance(value, float) else str(value))
         lines.append(','.join(values))
     return '\n'.join(lines) + '\n'

@@ -200,4 +200,4 @@ def test_calibration_curve_is_the_diagonal_for_a_calibrated_mixture_and_changes_
     score_predictions('g', isotropic(np.zeros((W, 12, 2)), 0.5),
                       rng.standard_normal((W, 12, 2)), clean, calibration=narrow)
     assert all(r.coverage < r.level - 0.05 for r in narrow if 0.1 < r.level < 0.99)
-    assert rows_to_csv(curve).splitlines()[0] == ','.join(CALIBRATION_COLUMNS)
+    assert rows_to_csv(curve, CALIBRATION_COLUMNS).splitlines()[0] == ','.join(CALIBRATION_COLUMNS)

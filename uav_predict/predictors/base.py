@@ -110,12 +110,10 @@ class ImageFrames:
         return int(self.width_px.shape[0])
 
     @staticmethod
-    def of_size(size_px: np.ndarray, centre_px: np.ndarray | None = None) -> ImageFrames:
-        """Frames from ``[B, 2]`` image sizes ``(width, height)``; the centre defaults to the
-        middle of the image."""
+    def of_size(size_px: np.ndarray) -> ImageFrames:
+        """Frames from ``[B, 2]`` image sizes ``(width, height)``, centred in the image."""
         size = np.asarray(size_px, float).reshape(-1, 2)
-        centre = size / 2.0 if centre_px is None else np.asarray(centre_px, float)
-        return ImageFrames(centre, size[:, 0])
+        return ImageFrames(size / 2.0, size[:, 0])
 
     def select(self, index: np.ndarray | slice) -> ImageFrames:
         """The frames of a subset of tracks."""

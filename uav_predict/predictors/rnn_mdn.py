@@ -87,13 +87,10 @@ class RnnMdnPredictor:
         return Prediction(mean, cov.numpy().astype(np.float64), weight.numpy().astype(np.float64))
 
     def _position(self, window: np.ndarray, frames: ImageFrames | None) -> torch.Tensor | None:
-        """The image-centre offsets of ``window`` for a ``position_input`` model, else None."""
-        if not self.config.position_input:
+        """The image-centre offsets of ``window`` for a ``position_input`` model, else None
+        (:meth:`~uav_predict.model.MdnLstm.predict_px` refuses a missing one)."""
+        if frames is None or not self.config.position_input:
             return None
-        if frames is None:
-            msg = (f'{self.name}: this model uses the image position (position_input); pass the '
-                   'image frame (size, centre) of every track')
-            raise UavPredictError(msg)
         if len(frames) != window.shape[0]:
             msg = f'{self.name}: {len(frames)} image frames for {window.shape[0]} tracks'
             raise UavPredictError(msg)
