@@ -25,10 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_predict.errors import UavPredictError
 from uav_predict.evaluation import load_tracks
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.kalman import KalmanCV
 from uav_predict.windows import cut_windows
+from uav_synth.errors import UavSynthError
 from uav_synth.files import atomic_path
 
 SPEED_BINS_PX = (0.0, 0.7, 1.1, 2.5, 4.5, np.inf)
@@ -149,7 +151,8 @@ def plot(results: list[dict[str, object]], path: str) -> None:
     left.set_xlabel('a of a sequence (1 = constant velocity holds, 0 = the target stops)')
     left.set_ylabel('share of sequences with at most this a')
     left.set_title('Motion persistence per sequence (clean windows)')
-    left.legend(fontsize=8)
+    if left.get_legend_handles_labels()[0]:  # no sequence with 20 clean windows: no curve
+        left.legend(fontsize=8)
     left.grid(alpha=0.3)
     edges = [f'{low:g}-{high:g} W' if np.isfinite(high) else f'> {low:g} W'
              for low, high in itertools.pairwise(OFFSET_BINS)]
@@ -172,10 +175,13 @@ def main() -> None:
     parser.add_argument('--horizon', type=int, default=12)
     parser.add_argument('--plot', help='write the per-sequence and image-position figure here')
     args = parser.parse_args()
-    results = [report(path, args.horizon) for path in args.data]
-    if args.plot:
-        plot(results, args.plot)
-        print(f'wrote {args.plot}')
+    try:
+        results = [report(path, args.horizon) for path in args.data]
+        if args.plot:
+            plot(results, args.plot)
+            print(f'wrote {args.plot}')
+    except (UavPredictError, UavSynthError, OSError) as exc:
+        parser.exit(2, f'error: {exc}\n')
 
 
 if __name__ == '__main__':

@@ -59,3 +59,20 @@ def test_image_position_breakdown_and_plot(project_root: Path, tmp_path: Path) -
     cells = dict(re.findall(r'(towards|across|away) n=\d+ a=([-0-9.]+)', result.stdout))
     assert float(cells['towards']) > 0.95 and float(cells['away']) < 0.6, result.stdout
     assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_bad_input_and_unwritable_plot_give_one_line_errors(project_root: Path,
+                                                            tmp_path: Path) -> None:
+    script = str(project_root / 'scripts' / 'persistence.py')
+    bad = tmp_path / 'bad.txt'
+    bad.write_text('1,2,3\n', encoding='utf-8')
+    result = subprocess.run([sys.executable, script, str(bad)], capture_output=True, text=True,
+                            check=False)
+    assert result.returncode == 2 and result.stderr.startswith('error: ')
+    assert 'bad.txt' in result.stderr and 'Traceback' not in result.stderr
+    good = _write_track(tmp_path / 'cv.txt', 100.0 + np.arange(60.0)[:, None] * [2.0, 1.0])
+    target = good / 'plot.png'  # below a file: cannot be created
+    result = subprocess.run([sys.executable, script, str(good), '--plot', str(target)],
+                            capture_output=True, text=True, check=False)
+    assert result.returncode == 2 and result.stderr.startswith('error: ')
+    assert 'Traceback' not in result.stderr and not target.exists()
