@@ -25,6 +25,9 @@ predictor:
     # with a window of at least 0.5 ms) or single_threaded (rclpy's Python executor).
     executor: events
     publish_markers: true
+    # true: an ellipse per mixture component and step (K times the cost); false: one per step,
+    # the moment-matched Gaussian of the whole mixture.
+    marker_components: false
     publish_path: true
     # RViz: the image plane is drawn in the camera optical frame at this scale.
     m_per_px: 0.001
@@ -32,6 +35,10 @@ predictor:
     marker_lifetime_s: 0.5
     # Markers and path for every n-th prediction per topic only (they cost ~10x the cloud).
     rviz_every_n: 1
+    # Share of wall time markers and path may take (1 = no limit). They go out after all clouds,
+    # the longest-waiting topic first; the rest wait for their topic's next prediction. Keeps
+    # RViz from delaying predictions when many tracks are live.
+    rviz_max_load: 0.25
     # Only for a model that uses the image position (model.position_input): the CameraInfo
     # topics giving each camera's principal point and width (per header.frame_id), and a
     # default image size for cameras without one (0 = none: such tracks use the Kalman filter).

@@ -163,7 +163,16 @@ def test_markers_and_path_follow_the_prediction():
     for marker in markers.markers:
         assert marker.type == Marker.LINE_LIST
         assert (marker.header.stamp.sec, marker.header.stamp.nanosec) == (0, 7)
-        assert len(marker.points) == 12 * 2 * 16 * 2  # steps x components x segments x ends
+        assert len(marker.points) == 12 * 16 * 2  # steps x segments x ends
+    # by default each step's outline is the moment-matched Gaussian of the whole mixture
+    mean = pred.point_px()[0, 11]
+    inverse = np.linalg.inv(pred.moment_matched_cov_px2()[0, 11])
+    for marker, sigma in zip(markers.markers, (1.0, 2.0), strict=True):
+        last = np.array([(p.x, p.y) for p in marker.points[-16 * 2:]]) / 0.01 - mean
+        np.testing.assert_allclose(np.sqrt(np.einsum('si,ij,sj->s', last, inverse, last)),
+                                   sigma, rtol=1e-6)
+    each = prediction_to_markers(pred, 7, 'cam', segments=16, components=True)
+    assert [len(m.points) for m in each.markers] == [12 * 2 * 16 * 2] * 2  # x components
     path = _cdr_round_trip(prediction_to_path(pred, 7, 'cam', m_per_px=0.01))
     assert all(p.header.stamp.nanosec == 7 for p in path.poses)
     np.testing.assert_allclose(path_to_points_px(path, 0.01), pred.point_px()[0], rtol=1e-9)

@@ -214,6 +214,42 @@ def test_rviz_outputs_can_be_thinned_out(ros_context, wait_for):
     assert probe.stamps('/uav/observation', 'markers') == [f * FRAME_NS for f in (1, 4, 7)]
 
 
+def test_rviz_load_limit_defers_pictures_not_predictions(ros_context, wait_for):
+    topics = ('/uav0/observation', '/uav1/observation', '/uav2/observation')
+    # a share of time nothing fits in: the first RViz output only, every cloud still
+    node, probe = _start(ros_context, wait_for, topics, use_model=False, batch_window_s=0.05,
+                         rviz_max_load=1e-9)
+    frames = 4
+    for f in range(1, frames + 1):
+        for topic in topics:
+            probe.publish(topic, f, 3.0 * f, 1.0)
+        assert wait_for(lambda f=f: all(probe.count(t) == f for t in topics))
+    for topic in topics:
+        assert probe.stamps(topic) == [f * FRAME_NS for f in range(1, frames + 1)]
+    assert node.rviz_published == 1
+    assert wait_for(lambda: sum(probe.count(t, 'path') for t in topics) == 1)
+    assert wait_for(lambda: sum(probe.count(t, 'markers') for t in topics) == 1)
+    assert node.rviz_deferred == frames * len(topics) - 1
+
+
+def test_rviz_output_under_a_load_limit_takes_turns_across_topics(ros_context, wait_for):
+    topics = tuple(f'/uav{i}/observation' for i in range(4))
+    # a few ms of RViz time per frame (one 50 ms batch) against a few ms per output: most
+    # are deferred, and the longest-waiting topic goes first, so all get the same share
+    node, probe = _start(ros_context, wait_for, topics, use_model=False, batch_window_s=0.05,
+                         rviz_max_load=0.05)
+    frames = 30
+    for f in range(1, frames + 1):
+        for topic in topics:
+            probe.publish(topic, f, 3.0 * f, 1.0)
+        assert wait_for(lambda f=f: all(probe.count(t) == f for t in topics))
+    assert node.rviz_deferred > 0
+    assert wait_for(lambda: sum(probe.count(t, 'markers') for t in topics)
+                    == node.rviz_published)
+    counts = [probe.count(t, 'markers') for t in topics]
+    assert min(counts) >= 1 and max(counts) - min(counts) <= 1, counts
+
+
 def test_a_broken_model_falls_back_to_the_kalman_filter(ros_context, wait_for, tmp_path,
                                                         caplog):
     broken = tmp_path / 'model'

@@ -263,21 +263,38 @@ def ellipse_points_px(mean_px: np.ndarray, cov_px2: np.ndarray, sigma: float,
 
 
 def _points(xy_m: np.ndarray) -> list[Point]:
-    return [Point(x=float(x), y=float(y), z=0.0) for x, y in xy_m]
+    # Attribute assignment of plain floats: about half the cost of Point(x=..., y=...),
+    # which checks its keyword names first. z keeps its default 0.0.
+    points = []
+    for x, y in np.asarray(xy_m, dtype=np.float64).tolist():
+        point = Point()
+        point.x = x
+        point.y = y
+        points.append(point)
+    return points
 
 
 def prediction_to_markers(prediction: Prediction, stamp: Time | int, frame_id: str, *,
                           index: int = 0, namespace: str = 'prediction',
                           m_per_px: float = 0.001, sigmas: tuple[float, ...] = (1.0, 2.0),
-                          segments: int = 24, lifetime_s: float = 0.5) -> MarkerArray:
+                          segments: int = 24, lifetime_s: float = 0.5,
+                          components: bool = False) -> MarkerArray:
     """Covariance ellipses (one LINE_LIST marker per sigma level) of track ``index``.
 
-    Marker ``id`` ``i`` holds the ``sigmas[i]`` ellipses of every step and component, so an
-    update replaces the previous picture; ``lifetime_s`` clears it when predictions stop.
+    Marker ``id`` ``i`` holds the ``sigmas[i]`` ellipses of every step, so an update replaces
+    the previous picture; ``lifetime_s`` clears it when predictions stop. By default one
+    ellipse per step: the moment-matched Gaussian of the whole mixture (centred on the point
+    forecast). ``components=True`` draws every mixture component instead (``K`` times the
+    points; an ensemble of 3 x K = 3 gives 9 per step, and the message cost grows with them).
     """
     header = _header(stamp, frame_id)
-    mean = prediction.mean_px[index].reshape(-1, 2)  # [N*K, 2] px
-    cov = prediction.cov_px2[index].reshape(-1, 2, 2)  # [N*K, 2, 2] px^2
+    if components:
+        mean = prediction.mean_px[index].reshape(-1, 2)  # [N*K, 2] px
+        cov = prediction.cov_px2[index].reshape(-1, 2, 2)  # [N*K, 2, 2] px^2
+    else:
+        one = prediction.select(slice(index, index + 1))
+        mean = one.point_px()[0]  # [N, 2] px
+        cov = one.moment_matched_cov_px2()[0]  # [N, 2, 2] px^2
     lifetime = Duration(sec=int(lifetime_s), nanosec=int((lifetime_s % 1.0) * 1e9))
     markers = MarkerArray()
     for i, sigma in enumerate(sigmas):

@@ -30,8 +30,10 @@ Run: ``python -m uav_predict.ros.predictor_node --ros-args -p observation_topics
 
 from __future__ import annotations
 
+import gc
 import logging
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -77,6 +79,8 @@ EXECUTORS = ('single_threaded', 'events')
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
 EVENTS_MIN_WINDOW_S = 0.0005
+#: Longest burst of RViz output after an idle spell, as wall time at ``rviz_max_load``.
+RVIZ_BURST_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -99,12 +103,19 @@ class PredictorNodeConfig:
             ``single_threaded`` (rclpy's Python executor; batching by guard condition).
             Only used by :func:`main`; an embedding process brings its own executor.
         publish_markers: Publish the MarkerArray of covariance ellipses.
+        marker_components: Draw an ellipse per mixture component and step instead of one
+            per step (the moment-matched Gaussian); K times the marker points and cost.
         publish_path: Publish the Path of the predicted mean.
         m_per_px: RViz scale of the image plane, metres per pixel.
         ellipse_segments: Line segments per covariance ellipse.
         marker_lifetime_s: Lifetime of the ellipse markers, seconds.
         rviz_every_n: Publish markers and path for every n-th prediction of a topic only
             (they cost far more than the PointCloud2; 1 = every prediction).
+        rviz_max_load: Share of wall time that markers and path may take (0 < share <= 1;
+            1 = no limit). They are published after every cloud of a batch, the topic that
+            waited longest first; when the share is used up, the rest wait for their
+            topic's next prediction. So RViz output thins out under load instead of
+            delaying the predictions.
         camera_info_topics: CameraInfo topics read when the model uses the image position
             (``position_input``); ignored otherwise.
         image_width_px: Default image width for cameras without a CameraInfo (0 = none; a
@@ -123,11 +134,13 @@ class PredictorNodeConfig:
     batch_window_s: float = 0.0
     executor: str = 'events'
     publish_markers: bool = True
+    marker_components: bool = False
     publish_path: bool = True
     m_per_px: float = 0.001
     ellipse_segments: int = 24
     marker_lifetime_s: float = 0.5
     rviz_every_n: int = 1
+    rviz_max_load: float = 0.25
     camera_info_topics: tuple[str, ...] = ('/camera/camera_info',)
     image_width_px: int = 0
     image_height_px: int = 0
@@ -155,13 +168,15 @@ class PredictorNodeConfig:
         require((self.image_width_px > 0) == (self.image_height_px > 0), 'image_width_px',
                 (self.image_width_px, self.image_height_px),
                 'set together with image_height_px (both > 0) or both 0')
+        require(isinstance(self.rviz_max_load, int | float) and 0 < self.rviz_max_load <= 1,
+                'rviz_max_load', self.rviz_max_load, 'a share of time, 0 < share <= 1')
         for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s'):
             value = getattr(self, name)
             positive = name != 'batch_window_s'
             require(isinstance(value, int | float) and value == value and value != float('inf')
                     and (value > 0 if positive else value >= 0), name, value,
                     'a finite number ' + ('> 0' if positive else '>= 0'))
-        for name in ('use_model', 'publish_markers', 'publish_path'):
+        for name in ('use_model', 'publish_markers', 'marker_components', 'publish_path'):
             require(isinstance(getattr(self, name), bool), name, getattr(self, name),
                     'true or false')
 
@@ -248,7 +263,18 @@ class PredictorNode(Node):
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
         self._publishers_by_topic = {}
-        self._published = dict.fromkeys(self.config.observation_topics, 0)
+        topics = self.config.observation_topics
+        self._predictions = dict.fromkeys(topics, 0)  # predictions published per topic
+        self._rviz_due = dict.fromkeys(topics, 0)  # prediction index of the next RViz output
+        self._rviz_turn = dict.fromkeys(topics, -1)  # when the topic last had RViz output
+        #: RViz outputs (markers and/or path of one prediction) published so far.
+        self.rviz_published = 0
+        # Token bucket of RViz time: fills at rviz_max_load seconds per second, at most
+        # RVIZ_BURST_S worth; an output is published while it holds any, and costs its time.
+        self._rviz_tokens = self.config.rviz_max_load * RVIZ_BURST_S
+        self._rviz_clock = time.perf_counter()
+        #: RViz outputs that were due but not published because of ``rviz_max_load``.
+        self.rviz_deferred = 0
         for topic in self.config.observation_topics:
             cloud, markers, path = prediction_topics(topic)
             self._publishers_by_topic[topic] = (
@@ -323,24 +349,54 @@ class PredictorNode(Node):
         pending, self._pending = self._pending, []
         if not pending:
             return
-        for result in self.tracker.step(pending):
-            self._publish(result)
-
-    def _publish(self, result: TrackPrediction) -> None:
-        observation = result.observation
-        cloud_pub, marker_pub, path_pub = self._publishers_by_topic[observation.key]
-        stamp, frame = observation.stamp_ns, observation.frame_id
-        cloud_pub.publish(prediction_to_cloud(result.prediction, stamp, frame))
+        results = self.tracker.step(pending)
+        # Every track's PointCloud2 first: the RViz output of a batch costs far more, and no
+        # consumer of predictions should wait for another track's pictures.
+        indexed = []
+        for result in results:
+            key = result.observation.key
+            self._publish_cloud(result)
+            indexed.append((self._predictions[key], result))
+            self._predictions[key] += 1
         config = self.config
-        count = self._published[observation.key]
-        self._published[observation.key] = count + 1
-        if count % config.rviz_every_n:
+        if not (config.publish_markers or config.publish_path):
             return
+        due = [(i, r) for i, r in indexed if i >= self._rviz_due[r.observation.key]]
+        due.sort(key=lambda item: self._rviz_turn[item[1].observation.key])  # stable
+        for index, result in due:
+            key = result.observation.key
+            if index < self._rviz_due[key]:  # a second prediction of a topic in one batch
+                continue
+            now = time.perf_counter()
+            share = config.rviz_max_load
+            self._rviz_tokens = min(share * RVIZ_BURST_S,
+                                    self._rviz_tokens + share * (now - self._rviz_clock))
+            self._rviz_clock = now
+            if self._rviz_tokens <= 0.0:
+                self.rviz_deferred += 1
+                continue
+            self._publish_rviz(result)
+            self._rviz_tokens -= time.perf_counter() - now
+            self._rviz_due[key] = index + config.rviz_every_n
+            self._rviz_turn[key] = self.rviz_published
+            self.rviz_published += 1
+
+    def _publish_cloud(self, result: TrackPrediction) -> None:
+        observation = result.observation
+        cloud_pub = self._publishers_by_topic[observation.key][0]
+        cloud_pub.publish(prediction_to_cloud(result.prediction, observation.stamp_ns,
+                                              observation.frame_id))
+
+    def _publish_rviz(self, result: TrackPrediction) -> None:
+        observation = result.observation
+        _, marker_pub, path_pub = self._publishers_by_topic[observation.key]
+        stamp, frame = observation.stamp_ns, observation.frame_id
+        config = self.config
         if config.publish_markers:
             marker_pub.publish(prediction_to_markers(
                 result.prediction, stamp, frame, namespace=observation.key,
                 m_per_px=config.m_per_px, segments=config.ellipse_segments,
-                lifetime_s=config.marker_lifetime_s))
+                lifetime_s=config.marker_lifetime_s, components=config.marker_components))
         if config.publish_path:
             path_pub.publish(prediction_to_path(result.prediction, stamp, frame,
                                                 m_per_px=config.m_per_px))
@@ -350,11 +406,16 @@ class PredictorNode(Node):
         self.get_logger().info(
             f'{stats.observations} observations, {stats.predictions} predictions, '
             f'{stats.tracks_started} tracks, calls {dict(stats.calls)}, '
-            f'model failures {stats.model_failures}')
+            f'model failures {stats.model_failures}, RViz outputs deferred by '
+            f'rviz_max_load {self.rviz_deferred} (published {self.rviz_published})')
         super().destroy_node()
 
 
 def _spin(node: PredictorNode) -> None:
+    # Everything loaded so far (torch, the model, rclpy) lives for the whole run: moving it
+    # out of the collector's generations keeps full collections, which the many small
+    # message objects trigger, from scanning it (tens of ms each otherwise).
+    gc.freeze()
     if node.config.executor == 'events':
         from rclpy.experimental import EventsExecutor
 
