@@ -1,0 +1,67 @@
+"""Tests of scripts/cv_ceiling.py on constructed annotation files (run as a user runs it)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _write_track(path: Path, centres: np.ndarray) -> Path:
+    """An Anti-UAV txt annotation file of 10x10 px boxes around ``centres [F, 2]``."""
+    lines = [f'{x - 5:.3f},{y - 5:.3f},10,10' for x, y in centres]
+    path.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    return path
+
+
+def _run(project_root: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(project_root / 'scripts' / 'cv_ceiling.py'),
+                           *args], capture_output=True, text=True, check=check)
+
+
+def _best(stdout: str, family: str) -> tuple[float, list[float]]:
+    match = re.search(family + r' \S+ [-0-9.e+]+, factor ([0-9.]+): ratio ([0-9.]+) / '
+                      r'([0-9.]+) / ([0-9.]+)', stdout)
+    assert match, stdout
+    return float(match.group(1)), [float(match.group(i)) for i in (2, 3, 4)]
+
+
+def test_noisy_constant_velocity_keeps_the_full_extrapolation(project_root: Path,
+                                                              tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    frames = np.arange(600, dtype=float)[:, None]
+    noisy = 100.0 + frames * np.array([2.0, 1.0]) + rng.normal(0.0, 1.0, (600, 2))
+    result = _run(project_root, str(_write_track(tmp_path / 'cv.txt', noisy)))
+    for family in ('kalman_cv', 'weighted_line'):
+        factor, _ = _best(result.stdout, family)
+        assert abs(factor - 1.0) <= 0.1, result.stdout
+    # exact constant velocity in white noise: the plain least-squares line is optimal, far
+    # better than the default filter, which follows the noise as if the velocity changed
+    assert 'weighted_line lambda 1, factor 1.00' in result.stdout
+    ceiling = [float(v) for v in re.search(r'ceiling .*: ratio ([0-9.]+) / ([0-9.]+) / '
+                                           r'([0-9.]+)', result.stdout).groups()]
+    assert all(r < 0.7 for r in ceiling), result.stdout
+
+
+def test_stop_and_go_motion_is_damped(project_root: Path, tmp_path: Path) -> None:
+    # moves of 10 frames at 2 px/frame, each followed by 10 frames at rest
+    moving = (np.arange(600) // 10) % 2 == 0
+    stop_go = 100.0 + np.cumsum(np.where(moving, 2.0, 0.0))[:, None] * np.array([1.0, 0.0])
+    result = _run(project_root, str(_write_track(tmp_path / 'stop_go.txt', stop_go)))
+    factor, ratios = _best(result.stdout, 'kalman_cv')
+    assert factor < 0.8 and ratios[2] < 0.9, result.stdout
+
+
+def test_bad_input_and_empty_subsets_give_one_line_errors(project_root: Path,
+                                                          tmp_path: Path) -> None:
+    bad = tmp_path / 'bad.txt'
+    bad.write_text('1,2,3\n', encoding='utf-8')
+    result = _run(project_root, str(bad), check=False)
+    assert result.returncode == 2 and result.stderr.startswith('error: ')
+    assert 'bad.txt' in result.stderr and 'Traceback' not in result.stderr
+    short = _write_track(tmp_path / 'short.txt', 100.0 + np.arange(15.0)[:, None] * [2.0, 1.0])
+    result = _run(project_root, str(short), check=False)
+    assert result.returncode == 2 and 'no clean windows' in result.stderr, result.stderr
