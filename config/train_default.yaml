@@ -17,7 +17,8 @@ model:
 augment:                 # /work/shared/SIM2REAL.md label-artefact recipe
   enabled: true
   noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper
-  noise_on_targets: false      # also add the white noise to the future points
+  noise_correlation_frames: [0.0, 0.0]  # AR(1) label noise, correlation time in frames; [0, 0] = white
+  noise_on_targets: false      # also add the label noise to the future points
   interpolation_fraction: 0.3  # windows replaced by linear interpolation between key frames
   keyframe_interval: [3, 10]   # frames between key frames
   jump_fraction: 0.2           # windows with a spike or a persistent step

@@ -10,6 +10,12 @@ configurable and seeded with an explicit ``numpy.random.Generator``, vectorised 
   interpolate between key frames); a fraction (20%) with a spike (one frame) or a persistent
   step of 5-80 px (a box that jumps to another object, or a re-drawn box).
 
+The label noise can also be made temporally correlated (``noise_correlation_frames``, off by
+default): real box centres drift off the target for a few frames and back (measured: the
+residuals of a quadratic through 20 clean frames have a lag-1 correlation of 0.56 on the EO
+labels and 0.29 on Anti-UAV410 val, against 0.09 for synthetic windows with the default
+recipe). To a model, such a drift looks like a speed change that then reverses.
+
 Everything is applied to the observed inputs only. The one documented exception: with
 ``noise_on_targets`` the white noise (same per-window sigma) is also added to the future
 points, so that the predicted covariance includes the label noise the real targets carry.
@@ -62,7 +68,11 @@ class AugmentConfig:
         enabled: Master switch (off = windows unchanged).
         noise_sigma_px: ``(low, high)`` of the per-window white-noise sigma, drawn log-uniform;
             equal bounds give a fixed sigma (the paper: 1.5 px); ``(0, 0)`` disables noise.
-        noise_on_targets: Also add the window's white noise to its future points.
+        noise_correlation_frames: ``(low, high)`` of the label noise's correlation time,
+            frames, uniform per window: the noise becomes a stationary AR(1) process with
+            ``phi = exp(-1 / tau)`` and the same sigma, as when a box drifts off the target
+            for a few frames and back; ``(0, 0)`` keeps it white.
+        noise_on_targets: Also add the window's label noise to its future points.
         artefacts_on_targets: Apply noise, interpolation and jumps to the whole window
             (observed + future), as real labels carry them in both parts.
         acceleration_noise_px: ``(low, high)`` per-window sigma of a white image acceleration,
@@ -89,6 +99,7 @@ class AugmentConfig:
 
     enabled: bool = True
     noise_sigma_px: tuple[float, float] = (0.2, 3.0)
+    noise_correlation_frames: tuple[float, float] = (0.0, 0.0)
     noise_on_targets: bool = False
     artefacts_on_targets: bool = False
     acceleration_noise_px: tuple[float, float] = (0.0, 0.0)
@@ -112,7 +123,7 @@ class AugmentConfig:
                 'acceleration_noise_future_only', self.acceleration_noise_future_only,
                 'true or false')
         for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px', 'acceleration_noise_px',
-                     'velocity_noise_px', 'velocity_noise_tau_frames'):
+                     'velocity_noise_px', 'velocity_noise_tau_frames', 'noise_correlation_frames'):
             pair = getattr(self, name)
             require(isinstance(pair, tuple) and len(pair) == 2
                     and all(np.isfinite(v) for v in pair), name, pair, 'a pair (low, high)')
@@ -125,6 +136,9 @@ class AugmentConfig:
         low_v, high_v = self.velocity_noise_px
         require((low_v == high_v == 0) or (0 < low_v <= high_v), 'velocity_noise_px',
                 self.velocity_noise_px, '(0, 0) or 0 < low <= high')
+        low_c, high_c = self.noise_correlation_frames
+        require((low_c == high_c == 0) or (0 < low_c <= high_c), 'noise_correlation_frames',
+                self.noise_correlation_frames, '(0, 0) or 0 < low <= high (frames)')
         low_tau, high_tau = self.velocity_noise_tau_frames
         require(0 < low_tau <= high_tau, 'velocity_noise_tau_frames',
                 self.velocity_noise_tau_frames, '0 < low <= high (frames)')
@@ -170,6 +184,20 @@ def ou_displacement(rng: np.random.Generator, shape: tuple[int, ...],
     for t in range(1, L):
         velocity[:, t] = phi[:, None] * velocity[:, t - 1] + innovation * shocks[:, t]
     return np.cumsum(velocity, axis=1)
+
+
+def ar1_filter(white: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """``[W, L, D]`` stationary AR(1) processes of unit variance from unit white noise.
+
+    ``x[0] = e[0]``, ``x[t] = phi x[t-1] + sqrt(1 - phi^2) e[t]``, with ``phi [W]`` per window
+    (0 = white), so the lag-``k`` correlation is ``phi ** k``.
+    """
+    out = np.array(white, copy=True)
+    gain = np.sqrt(1.0 - phi ** 2)[:, None].astype(out.dtype)  # [W, 1]
+    phi = phi[:, None].astype(out.dtype)
+    for t in range(1, out.shape[1]):
+        out[:, t] = phi * out[:, t - 1] + gain * white[:, t]
+    return out
 
 
 def interpolate_keyframes(observed_px: np.ndarray, keyframe: np.ndarray) -> np.ndarray:
@@ -253,6 +281,11 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
     angle = rng.uniform(0.0, 2.0 * np.pi, W)
     onset = rng.integers(1, T, W)  # the first frame that jumps (never the first one)
     spike = rng.random(W) < config.spike_probability
+    if config.noise_correlation_frames[1] > 0:  # drawn last: the other draws stay the same
+        tau = rng.uniform(*config.noise_correlation_frames, W)
+        both = ar1_filter(np.concatenate([noise_observed, noise_future], axis=1),
+                          np.exp(-1.0 / tau))
+        noise_observed, noise_future = both[:, :T], both[:, T:]
 
     observed += sigma[:, None, None] * noise_observed
     if config.noise_on_targets:

@@ -240,3 +240,39 @@ def test_future_only_acceleration_noise_leaves_the_observed_track_alone() -> Non
     expected = 0.4 ** 2 * np.cumsum(steps ** 2)
     np.testing.assert_allclose(added.var(axis=(0, 2)), expected, rtol=0.08)
     assert np.abs(added.mean(axis=(0, 2))).max() < 0.1 * np.sqrt(expected[-1])
+
+
+def test_correlated_label_noise_is_ar1_across_observed_and_future_points() -> None:
+    observed, future = curved_windows(6000, np.random.default_rng(9))
+    white = AugmentConfig(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
+                          interpolation_fraction=0.0, jump_fraction=0.0)
+    correlated = AugmentConfig(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
+                               noise_correlation_frames=(3.0, 3.0),
+                               interpolation_fraction=0.0, jump_fraction=0.0)
+    new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
+                                               correlated)
+    noise = np.concatenate([new_observed - observed, new_future - future], axis=1)
+    # the same sigma, and a lag-k correlation of exp(-k / tau), also across the boundary
+    # between the last observed and the first future point
+    assert noise.std() == pytest.approx(1.5, rel=0.03)
+    for lag in (1, 2, 5):
+        corr = (noise[:, lag:] * noise[:, :-lag]).mean() / noise.var()
+        assert corr == pytest.approx(np.exp(-lag / 3.0), abs=0.03)
+    boundary = (noise[:, 8] * noise[:, 7]).mean() / noise.var()
+    assert boundary == pytest.approx(np.exp(-1 / 3.0), abs=0.04)
+    # white by default
+    assert AugmentConfig().noise_correlation_frames == (0.0, 0.0)
+    plain = augment_windows(observed, future, np.random.default_rng(4), white)[0] - observed
+    assert abs((plain[:, 1:] * plain[:, :-1]).mean()) / plain.var() < 0.03
+    # its draws come after all others: switching it on moves no jump
+    jumps = dict(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.5, jump_fraction=0.5)
+    np.testing.assert_array_equal(
+        augment_windows(observed, future, np.random.default_rng(2), AugmentConfig(**jumps))[0],
+        augment_windows(observed, future, np.random.default_rng(2),
+                        AugmentConfig(**jumps, noise_correlation_frames=(1.0, 4.0)))[0])
+
+
+@pytest.mark.parametrize('value', [(0.0, 2.0), (3.0, 1.0), (-1.0, -1.0)])
+def test_noise_correlation_validation_names_field(value: tuple[float, float]) -> None:
+    with pytest.raises(ConfigError, match='noise_correlation_frames'):
+        AugmentConfig(noise_correlation_frames=value)
