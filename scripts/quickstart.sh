@@ -23,7 +23,7 @@ model_args=()
 if [ "${TRAIN:-0}" = 1 ]; then
   echo "== 3/5 train the LSTM-MDN on them"
   "$bin/uav-predict" train --data "$out/synth" --out "$out/model" \
-    --config config/sim2real/train_tgt_k3_heavy.yaml
+    --config config/sim2real/train_tgt_k3_heavy_corr.yaml
   model_args=(--model "$out/model")
 else
   echo "== 3/5 use the committed default model (TRAIN=1 trains one)"

@@ -1,7 +1,10 @@
 """FDE ratio of two models with a block-bootstrap confidence interval: is a difference real?
 
 Usage: python scripts/ratio_ci.py DATA [DATA ...] [--model MODEL_DIR] [--models rnn_mdn,kalman_cv]
-[--block 4] [--draws 2000] [--seed 0]
+[--reference-model MODEL_DIR] [--block 4] [--draws 2000] [--seed 0]
+
+``--reference-model`` gives the second predictor its own model folder, so two trained models
+are compared: ``--models rnn_mdn,rnn_mdn --model NEW --reference-model OLD``.
 
 DATA is an Anti-UAV annotation file or folder, or a uav_synth dataset folder; windows are the
 evaluation protocol's (8 observed + 12 future frames, stride 5). Windows of one sequence overlap
@@ -57,16 +60,24 @@ def main() -> None:
     parser.add_argument('--model', help='model folder for rnn_mdn (default: the shipped one)')
     parser.add_argument('--models', default='rnn_mdn,kalman_cv',
                         help='two predictors: the one compared, then the reference')
+    parser.add_argument('--reference-model',
+                        help='model folder for the reference (default: that of --model)')
     parser.add_argument('--block', type=int, default=4,
                         help='windows per bootstrap block (0: whole sequences)')
     parser.add_argument('--draws', type=int, default=2000)
     parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args()
-    names = parse_names(args.models)
+    # not parse_names(args.models): it drops a repeated name, and a model may be compared
+    # with itself or, with --reference-model, with another folder of the same kind
+    names = [name.strip() for name in args.models.split(',') if name.strip()]
     if len(names) != 2 or args.block < 0 or args.draws < 1:
         parser.error('--models needs exactly two names; --block must be >= 0 and --draws >= 1')
     try:
-        predictors = [build_predictor(name, model_dir=args.model) for name in names]
+        for name in names:
+            parse_names(name)  # validates it
+        folders = (args.model, args.reference_model or args.model)
+        predictors = [build_predictor(name, model_dir=folder)
+                      for name, folder in zip(names, folders, strict=True)]
         for path in args.data:
             report(path, names, predictors, args)
     except (UavPredictError, UavSynthError) as exc:

@@ -49,6 +49,7 @@ def test_intervals_bracket_the_ratio_and_blocks_follow_the_windows(project_root:
     # A model against itself: exactly 1, with no spread.
     same = _rows(_run(project_root, str(tmp_path), '--models', 'kalman_cv,kalman_cv',
                       '--draws', '50', '--block', '1').stdout)
+    assert len(same) == 6
     assert all(r[:3] == (1.0, 1.0, 1.0) and r[4] == 154 for r in same.values())
     # Whole sequences as blocks: two of them.
     whole = _rows(_run(project_root, str(tmp_path), '--models', 'last_point,kalman_cv',
@@ -64,3 +65,36 @@ def test_bad_input_gives_a_one_line_error(project_root: Path, tmp_path: Path) ->
     assert 'bad.txt' in result.stderr and 'Traceback' not in result.stderr
     result = _run(project_root, str(bad), '--models', 'kalman_cv')
     assert result.returncode == 2 and 'exactly two' in result.stderr
+    result = _run(project_root, str(bad), '--models', 'kalman_cv,nonsense')
+    assert result.returncode == 2 and 'nonsense' in result.stderr
+    assert 'Traceback' not in result.stderr
+
+
+def test_two_model_folders_are_compared(project_root: Path, tmp_path: Path) -> None:
+    import torch
+
+    from uav_predict.checkpoint import save_checkpoint
+    from uav_predict.model import MdnLstm, ModelConfig
+
+    folders = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        folder = tmp_path / f'model{seed}'
+        folder.mkdir()
+        save_checkpoint(folder / 'model.pt', MdnLstm(ModelConfig(
+            embedding_size=8, hidden_size=8, head_size=8)))
+        folders.append(str(folder))
+    rng = np.random.default_rng(1)
+    frames = np.arange(200, dtype=float)[:, None]
+    data = _write_track(tmp_path / 'cv.txt', 100.0 + frames * np.array([2.0, 1.0])
+                        + rng.normal(0, 0.5, (200, 2)))
+    same = _run(project_root, str(data), '--models', 'rnn_mdn,rnn_mdn', '--model', folders[0],
+                '--reference-model', folders[0], '--draws', '50')
+    assert same.returncode == 0, same.stderr
+    rows = _rows(same.stdout)
+    assert len(rows) == 6 and all(r[:3] == (1.0, 1.0, 1.0) for r in rows.values())
+    other = _run(project_root, str(data), '--models', 'rnn_mdn,rnn_mdn', '--model', folders[0],
+                 '--reference-model', folders[1], '--draws', '50')
+    assert other.returncode == 0, other.stderr
+    rows = _rows(other.stdout)
+    assert len(rows) == 6 and any(r[0] != 1.0 for r in rows.values())

@@ -9,16 +9,27 @@ model:
   baseline: kalman_cv
   scale_floor_px: 0.5
   min_sigma: 0.01
+  position_input: false
 augment:
   enabled: true
   noise_sigma_px:
   - 0.2
   - 3.0
+  noise_correlation_frames:
+  - 0.5
+  - 4.0
   noise_on_targets: false
   artefacts_on_targets: true
   acceleration_noise_px:
   - 0.0
   - 0.0
+  acceleration_noise_future_only: false
+  velocity_noise_px:
+  - 0.0
+  - 0.0
+  velocity_noise_tau_frames:
+  - 2.0
+  - 10.0
   interpolation_fraction: 0.3
   keyframe_interval:
   - 3
@@ -44,17 +55,17 @@ train:
   - 0.999
   num_threads: 1
 seed: 0
-data: d_ptz05
-command: 'uav-predict train --data d_ptz05 --out m_ptz05_heavy --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml
-  --seed 0  # in: /work/main/.venv/bin/uav-predict train --data d_ptz05 --out m_ptz05_heavy
-  --seed 0 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml'
+data: /work/exp/d_ptz05
+command: 'uav-predict train --data /work/exp/d_ptz05 --out /work/exp/m_corr_s0 --config
+  train_corr.yaml --seed 0  # in: /work/main/.venv/bin/uav-predict train --data /work/exp/d_ptz05
+  --out /work/exp/m_corr_s0 --seed 0 --config train_corr.yaml'
 resumed_by: []
 windows:
   train: 285456
   validation: 28192
 validation_fde_px_baselines:
-  last_point: 25.86734062140382
-  last_two: 40.61556407660333
-  least_squares: 20.89975393934283
-  kalman_cv: 23.131758078769863
+  last_point: 25.876072754243165
+  last_two: 35.34336616521482
+  least_squares: 21.27194554286331
+  kalman_cv: 23.068275100916903
 torch_version: 2.13.0+cpu

@@ -9,16 +9,27 @@ model:
   baseline: kalman_cv
   scale_floor_px: 0.5
   min_sigma: 0.01
+  position_input: false
 augment:
   enabled: true
   noise_sigma_px:
   - 0.2
   - 3.0
+  noise_correlation_frames:
+  - 0.5
+  - 4.0
   noise_on_targets: false
   artefacts_on_targets: true
   acceleration_noise_px:
   - 0.0
   - 0.0
+  acceleration_noise_future_only: false
+  velocity_noise_px:
+  - 0.0
+  - 0.0
+  velocity_noise_tau_frames:
+  - 2.0
+  - 10.0
   interpolation_fraction: 0.3
   keyframe_interval:
   - 3
@@ -44,17 +55,17 @@ train:
   - 0.999
   num_threads: 1
 seed: 1
-data: d_ptz05
-command: 'uav-predict train --data d_ptz05 --out m_ptz05_heavy_s1 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml
-  --seed 1  # in: /work/main/.venv/bin/uav-predict train --data d_ptz05 --out m_ptz05_heavy_s1
-  --seed 1 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml'
+data: /work/exp/d_ptz05
+command: 'uav-predict train --data /work/exp/d_ptz05 --out /work/exp/m_corr_s1 --config
+  train_corr.yaml --seed 1  # in: /work/main/.venv/bin/uav-predict train --data /work/exp/d_ptz05
+  --out /work/exp/m_corr_s1 --seed 1 --config train_corr.yaml'
 resumed_by: []
 windows:
   train: 280574
   validation: 33074
 validation_fde_px_baselines:
-  last_point: 24.03496803898374
-  last_two: 41.89357101639164
-  least_squares: 21.057588126019823
-  kalman_cv: 24.009568834185647
+  last_point: 24.040969435415047
+  last_two: 36.407948987559664
+  least_squares: 21.406314366453376
+  kalman_cv: 23.91309174245479
 torch_version: 2.13.0+cpu

@@ -9,16 +9,27 @@ model:
   baseline: kalman_cv
   scale_floor_px: 0.5
   min_sigma: 0.01
+  position_input: false
 augment:
   enabled: true
   noise_sigma_px:
   - 0.2
   - 3.0
+  noise_correlation_frames:
+  - 0.5
+  - 4.0
   noise_on_targets: false
   artefacts_on_targets: true
   acceleration_noise_px:
   - 0.0
   - 0.0
+  acceleration_noise_future_only: false
+  velocity_noise_px:
+  - 0.0
+  - 0.0
+  velocity_noise_tau_frames:
+  - 2.0
+  - 10.0
   interpolation_fraction: 0.3
   keyframe_interval:
   - 3
@@ -44,17 +55,17 @@ train:
   - 0.999
   num_threads: 1
 seed: 2
-data: d_ptz05
-command: 'uav-predict train --data d_ptz05 --out m_ptz05_heavy_s2 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml
-  --seed 2  # in: /work/main/.venv/bin/uav-predict train --data d_ptz05 --out m_ptz05_heavy_s2
-  --seed 2 --config /work/main/config/sim2real/train_tgt_k3_heavy.yaml'
+data: /work/exp/d_ptz05
+command: 'uav-predict train --data /work/exp/d_ptz05 --out /work/exp/m_corr_s2 --config
+  train_corr.yaml --seed 2  # in: /work/main/.venv/bin/uav-predict train --data /work/exp/d_ptz05
+  --out /work/exp/m_corr_s2 --seed 2 --config train_corr.yaml'
 resumed_by: []
 windows:
   train: 283872
   validation: 29776
 validation_fde_px_baselines:
-  last_point: 26.464246492692173
-  last_two: 42.248293439389144
-  least_squares: 21.39160682040794
-  kalman_cv: 24.167558421276237
+  last_point: 26.467076207279526
+  last_two: 36.889906326035785
+  least_squares: 21.73545533982366
+  kalman_cv: 24.038995777500578
 torch_version: 2.13.0+cpu
