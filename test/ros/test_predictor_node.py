@@ -184,6 +184,10 @@ def test_invalid_start_parameters_fail_with_the_field_name(ros_context):
     with pytest.raises(ConfigError, match='image_width_px'):
         PredictorNode(context=ros_context.context,
                       parameter_overrides=[Parameter('image_width_px', value=640)])
+    for share in (0.0, 1.5):
+        with pytest.raises(ConfigError, match='rviz_max_load'):
+            PredictorNode(context=ros_context.context,
+                          parameter_overrides=[Parameter('rviz_max_load', value=share)])
 
 
 def test_two_topics_with_the_same_stamp_share_one_model_call(ros_context, wait_for,

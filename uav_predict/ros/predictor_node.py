@@ -168,7 +168,8 @@ class PredictorNodeConfig:
         require((self.image_width_px > 0) == (self.image_height_px > 0), 'image_width_px',
                 (self.image_width_px, self.image_height_px),
                 'set together with image_height_px (both > 0) or both 0')
-        require(isinstance(self.rviz_max_load, int | float) and 0 < self.rviz_max_load <= 1,
+        require(isinstance(self.rviz_max_load, int | float)
+                and not isinstance(self.rviz_max_load, bool) and 0 < self.rviz_max_load <= 1,
                 'rviz_max_load', self.rviz_max_load, 'a share of time, 0 < share <= 1')
         for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s'):
             value = getattr(self, name)
