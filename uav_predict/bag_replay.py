@@ -324,7 +324,7 @@ def score_replay(sequences: list[ReplayedSequence], predictions: dict[int, Predi
     stacked = _stack([predictions[int(t)] for t in stamps[predicted]])
     calibration: list[CalibrationRow] = []
     rows = score_predictions(model, stacked, chosen.future_px, chosen.clean, horizons,
-                             calibration=calibration)
+                             calibration=calibration, keys=chosen.keys())
     return ReplayScore(windows, stamps, predicted, tuple(rows), tuple(calibration))
 
 

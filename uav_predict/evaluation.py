@@ -133,11 +133,12 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
         raise EvaluationError(msg)
     rows: list[MetricRow] = []
     frames = windows.frames()
+    keys = windows.keys()
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
         prediction = predict_windows(predictor, windows.observed_px, frames=frames,
                                      progress=progress)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
-                                  windows.clean, horizons, calibration=calibration)
+                                  windows.clean, horizons, calibration=calibration, keys=keys)
         if predictions is not None:
             predictions[predictor.name] = prediction
     return rows

@@ -18,7 +18,9 @@ Definitions (per window; ``h`` is the horizon in frames after the last observati
   when its mixture density is at least the region's density threshold. For a single Gaussian
   this is exactly the ellipse test above; for a mixture the threshold is the
   ``1 - p`` quantile of the densities of :data:`HDR_SAMPLES` points drawn from the mixture
-  (seeded, so scores are reproducible). The moment-matched ellipse of a mixture with a wide
+  (seeded, so scores are reproducible; with window keys, as the evaluations pass them, each
+  window's samples come from its own stream, so a window scores the same in any order and in
+  any subset: offline and live). The moment-matched ellipse of a mixture with a wide
   low-weight component (heavy tails) is much larger than its highest-density region and
   over-covers; the HDR coverage is the calibration figure of the mixture itself.
 - **Calibration curve@h** (``calibration.csv``): the HDR coverage at every nominal level of
@@ -182,9 +184,26 @@ def mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarra
     return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
 
 
+def _uniform_and_normal(rng: np.random.Generator | None, keys: np.ndarray | None, seed: int,
+                        n: int, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """``([n, S], [n, S, 2])`` uniform and standard normal draws: from ``rng`` in one block,
+    or, with ``keys``, each window's from its own generator seeded ``(seed, key)``."""
+    if keys is None:
+        assert rng is not None
+        return rng.random((n, samples)), rng.standard_normal((n, samples, 2))
+    u = np.empty((n, samples))
+    z = np.empty((n, samples, 2))
+    for i, key in enumerate(keys.tolist()):
+        own = np.random.default_rng((seed, key))
+        u[i] = own.random(samples)
+        z[i] = own.standard_normal((samples, 2))
+    return u, z
+
+
 def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
                                probabilities: Sequence[float] = COVERAGE_PROBABILITIES, *,
-                               samples: int = HDR_SAMPLES, seed: int = HDR_SEED) -> np.ndarray:
+                               samples: int = HDR_SAMPLES, seed: int = HDR_SEED,
+                               keys: np.ndarray | None = None) -> np.ndarray:
     """``[W, P]`` log densities bounding the mixtures' highest-density regions.
 
     The region of probability ``p`` is where the mixture's log density is at least the
@@ -198,20 +217,23 @@ def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight:
         probabilities: Probability mass of each region.
         samples: Monte-Carlo samples per window.
         seed: Seed of the samples.
+        keys: ``[W]`` non-negative integers naming the windows (:meth:`Windows.keys
+            <uav_predict.windows.Windows.keys>`): each window's samples then come from a
+            generator seeded ``(seed, key)``, independent of the other windows and their order.
+            None: one stream for all, in window order.
     """
     W, K = weight.shape
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(seed) if keys is None else None
     thresholds = np.empty((W, len(probabilities)))
     for start in range(0, W, _HDR_CHUNK):
         part = slice(start, min(start + _HDR_CHUNK, W))
         m, c, w = mean_px[part], cov_px2[part], weight[part]
         n = m.shape[0]
         cumulative = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
-        u = rng.random((n, samples))
+        u, z = _uniform_and_normal(rng, None if keys is None else keys[part], seed, n, samples)
         component = np.minimum((u[:, :, None] > cumulative[:, None, :]).sum(axis=2), K - 1)
         rows = np.arange(n)[:, None]
         chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
-        z = rng.standard_normal((n, samples, 2))
         drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
         drawn_log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None], drawn)  # [n, S]
         for j, p in enumerate(probabilities):
@@ -221,7 +243,8 @@ def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight:
 
 def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
                point_px: np.ndarray, probabilities: Sequence[float] = COVERAGE_PROBABILITIES, *,
-               samples: int = HDR_SAMPLES, seed: int = HDR_SEED) -> np.ndarray:
+               samples: int = HDR_SAMPLES, seed: int = HDR_SEED,
+               keys: np.ndarray | None = None) -> np.ndarray:
     """``[W, P]`` whether each true point lies in the mixture's highest-density regions.
 
     Args:
@@ -232,6 +255,7 @@ def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
         probabilities: Probability mass of each region.
         samples: Monte-Carlo samples per window (mixtures only).
         seed: Seed of the samples.
+        keys: Per-window sample streams, see :func:`hdr_log_density_thresholds`.
 
     With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``; otherwise
     see :func:`hdr_log_density_thresholds`.
@@ -240,7 +264,7 @@ def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
         d2 = mahalanobis_sq(mean_px[:, 0], cov_px2[:, 0], point_px)
         return np.stack([d2 <= chi2.ppf(p, 2) for p in probabilities], axis=1)
     thresholds = hdr_log_density_thresholds(mean_px, cov_px2, weight, probabilities,
-                                            samples=samples, seed=seed)
+                                            samples=samples, seed=seed, keys=keys)
     return mixture_log_prob(mean_px, cov_px2, weight, point_px)[:, None] >= thresholds
 
 
@@ -271,7 +295,8 @@ def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.
 
 def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                       clean: np.ndarray, horizons: Sequence[int] = (8, 10, 12), *,
-                      calibration: list[CalibrationRow] | None = None) -> list[MetricRow]:
+                      calibration: list[CalibrationRow] | None = None,
+                      keys: np.ndarray | None = None) -> list[MetricRow]:
     """Every metric of one model, on the ``all`` and ``clean`` subsets, at every horizon.
 
     Args:
@@ -282,6 +307,9 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         horizons: Future steps to score, frames (1-based).
         calibration: If given, the calibration curve of every subset and horizon is appended
             to it (same Monte-Carlo samples as the HDR coverage, which it does not change).
+        keys: ``[W]`` window keys (:meth:`uav_predict.windows.Windows.keys`): the HDR samples
+            of each window (and horizon) then depend on nothing else, so a window scores the
+            same in any order or subset. None: one seeded stream in window order.
 
     Returns:
         One row per subset and horizon; a subset without windows yields no rows.
@@ -308,8 +336,14 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         # The quantile of each level comes from the same samples, so the extra levels leave
         # the 1- and 2-sigma columns exactly as they are on their own.
         levels = COVERAGE_PROBABILITIES + (CALIBRATION_LEVELS if calibration is not None else ())
+        if keys is not None:
+            keys = np.asarray(keys, dtype=np.int64)
+            if keys.shape != (prediction.batch,) or (keys < 0).any():
+                msg = f'keys must be {prediction.batch} non-negative integers, got {keys.shape}'
+                raise EvaluationError(msg)
         hdr = {h: hdr_inside(prediction.mean_px[:, h - 1], prediction.cov_px2[:, h - 1],
-                             prediction.weight[:, h - 1], truth[:, h - 1], levels)
+                             prediction.weight[:, h - 1], truth[:, h - 1], levels,
+                             keys=None if keys is None else keys * 1024 + h)
                for h in horizons}
     except EvaluationError as exc:
         msg = f'{model}: {exc}'

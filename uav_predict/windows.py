@@ -22,6 +22,7 @@ On ``anti_uav410/val`` this gives 18,095 windows of which 13,848 are clean.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -101,6 +102,17 @@ class Windows:
         return Windows(self.observed_px[index], self.future_px[index], self.clean[index],
                        self.sequence[index], self.start_frame[index], self.image_size_px[index],
                        self.image_centre_px[index])
+
+    def keys(self) -> np.ndarray:
+        """``[W]`` int64 names of the windows: a CRC-32 of the track name and start frame.
+
+        The same window has the same key in any order, subset or process (the evaluations
+        seed each window's Monte-Carlo samples with it, offline and live alike).
+        """
+        return np.array([zlib.crc32(f'{name}\0{int(start)}'.encode())
+                         for name, start in zip(self.sequence.tolist(),
+                                                self.start_frame.tolist(), strict=True)],
+                        dtype=np.int64)
 
     def frames(self) -> ImageFrames | None:
         """The windows' image frames, or None if any window's image is unknown."""

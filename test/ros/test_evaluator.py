@@ -113,7 +113,8 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     offline = (load_predictor(model_dir) if model_dir
                else FallbackPredictor(None, horizon=12).fallback)
     prediction = offline.predict(windows.observed_px, windows.frames())
-    rows = score_predictions(name, prediction, windows.future_px, windows.clean)
+    rows = score_predictions(name, prediction, windows.future_px, windows.clean,
+                             keys=windows.keys())
     if model_dir:
         assert "image frame of 'camera_optical_frame': centre (320, 256) px" in log, log
         # Equal live and offline figures prove that the model answered with the bag's image
@@ -131,22 +132,24 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     for got, want in zip(live, rows, strict=True):
         assert (got['model'], got['subset'], int(got['horizon']), int(got['windows'])) == (
             want.model, want.subset, want.horizon, want.windows)
+        # the HDR columns too: a mixture's Monte-Carlo samples are keyed by window, so the
+        # live subset in stamp order draws the same ones
         columns = ['fde_mean', 'fde_std', 'fde_median', 'ade_mean', 'nll_mean',
-                   'coverage_1sigma', 'coverage_2sigma']
+                   'coverage_1sigma', 'coverage_2sigma', 'hdr_coverage_1sigma',
+                   'hdr_coverage_2sigma']
         for column in columns:
             # the PointCloud2 carries float32: equal up to single precision
             assert float(got[column]) == pytest.approx(getattr(want, column), rel=1e-4,
                                                        abs=1e-4), column
     assert f'# Live evaluation: {name}' in (out / 'metrics.md').read_text(encoding='utf-8')
-    # The calibration curves too (a mixture's Monte-Carlo thresholds depend on the window
-    # order, so only the Kalman filter's exact ones are compared value by value).
+    # The calibration curves too, value by value (the mixture's as well: keyed samples).
     curve: list = []
-    score_predictions(name, prediction, windows.future_px, windows.clean, calibration=curve)
+    score_predictions(name, prediction, windows.future_px, windows.clean, calibration=curve,
+                      keys=windows.keys())
     live_curve = _csv(out / 'calibration.csv')
     assert len(live_curve) == len(curve) > 0
-    if not model_dir:
-        for got, want in zip(live_curve, curve, strict=True):
-            assert float(got['coverage']) == pytest.approx(want.coverage, abs=1e-4)
+    for got, want in zip(live_curve, curve, strict=True):
+        assert float(got['coverage']) == pytest.approx(want.coverage, abs=1e-4)
 
 
 def _synthetic_bag(tmp_path: Path, frames: int) -> Path:

@@ -201,3 +201,38 @@ def test_calibration_curve_is_the_diagonal_for_a_calibrated_mixture_and_changes_
                       rng.standard_normal((W, 12, 2)), clean, calibration=narrow)
     assert all(r.coverage < r.level - 0.05 for r in narrow if 0.1 < r.level < 0.99)
     assert rows_to_csv(curve, CALIBRATION_COLUMNS).splitlines()[0] == ','.join(CALIBRATION_COLUMNS)
+
+
+def test_keyed_hdr_samples_make_each_window_independent_of_order_and_subset() -> None:
+    """With window keys a window's HDR verdicts are the same in any order and any subset (the
+    live evaluator scores a subset in stamp order); one stream in window order is not."""
+    from uav_predict.metrics import CALIBRATION_LEVELS, hdr_inside
+    from uav_predict.windows import Windows
+
+    rng = np.random.default_rng(6)
+    W = 3000
+    mean = rng.normal(0.0, 1.0, (W, 3, 2))
+    cov = np.broadcast_to(np.diag([1.0, 2.0]), (W, 3, 2, 2)) * rng.uniform(0.5, 4.0, (W, 3, 1, 1))
+    weight = rng.dirichlet(np.ones(3), W)
+    truth = rng.normal(0.0, 2.0, (W, 2))
+    windows = Windows(np.zeros((W, 8, 2)), np.zeros((W, 12, 2)), np.ones(W, bool),
+                      np.array([f'seq{i % 7}' for i in range(W)]), np.arange(W) // 7 * 5,
+                      np.zeros((W, 2)), np.full((W, 2), np.nan))
+    keys = windows.keys()
+    assert len(np.unique(keys)) == W and keys.dtype == np.int64
+    np.testing.assert_array_equal(keys, windows.select(slice(None)).keys())
+    levels = (0.6827, 0.9545, *CALIBRATION_LEVELS)
+    full = hdr_inside(mean, cov, weight, truth, levels, keys=keys)
+    order = rng.permutation(W)[: W // 3]
+    part = hdr_inside(mean[order], cov[order], weight[order], truth[order], levels,
+                      keys=keys[order])
+    np.testing.assert_array_equal(part, full[order])
+    stream_full = hdr_inside(mean, cov, weight, truth, levels)
+    stream_part = hdr_inside(mean[order], cov[order], weight[order], truth[order], levels)
+    assert (stream_part != stream_full[order]).any()
+    # the keyed estimate is as good: coverage of the same mixtures agrees within MC noise
+    assert abs(full.mean() - stream_full.mean()) < 0.01
+    with pytest.raises(EvaluationError, match='keys'):
+        score_predictions('m', Prediction(mean[:, None], cov[:, None], weight[:, None]),
+                          truth[:, None].repeat(12, axis=1), np.ones(W, bool), horizons=(1,),
+                          keys=keys[:10])
