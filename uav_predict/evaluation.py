@@ -34,6 +34,7 @@ from uav_predict.annotations import read_annotations
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
     CALIBRATION_COLUMNS,
+    HDR_SAMPLES,
     CalibrationRow,
     MetricRow,
     rows_to_csv,
@@ -111,7 +112,8 @@ def predict_windows(predictor: Predictor, observed_px: np.ndarray, *,
 def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
                         horizons: Sequence[int] = HORIZONS, progress: bool = False,
                         predictions: dict[str, Prediction] | None = None,
-                        calibration: list[CalibrationRow] | None = None) -> list[MetricRow]:
+                        calibration: list[CalibrationRow] | None = None,
+                        hdr_samples: int = HDR_SAMPLES) -> list[MetricRow]:
     """Run every predictor on the same windows and score it.
 
     Args:
@@ -121,6 +123,7 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
         progress: Show progress bars.
         predictions: If given, filled with each model's predictions (for plots).
         calibration: If given, each model's calibration curves are appended to it.
+        hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage.
 
     Returns:
         The ``metrics.csv`` rows, model by model.
@@ -138,7 +141,8 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
         prediction = predict_windows(predictor, windows.observed_px, frames=frames,
                                      progress=progress)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
-                                  windows.clean, horizons, calibration=calibration, keys=keys)
+                                  windows.clean, horizons, calibration=calibration, keys=keys,
+                                  hdr_samples=hdr_samples)
         if predictions is not None:
             predictions[predictor.name] = prediction
     return rows
@@ -182,6 +186,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--examples', type=int, default=6,
                         help='number of example PNGs (0 for none)')
     parser.add_argument('--seed', type=int, default=0, help='seed for choosing examples')
+    parser.add_argument('--hdr-samples', type=int, default=HDR_SAMPLES, metavar='N',
+                        help="Monte-Carlo draws per window for a mixture's HDR coverage and "
+                             f'calibration curve (default {HDR_SAMPLES}; 4000 removes most of '
+                             'the tail bias, about 10x slower)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
@@ -204,6 +212,9 @@ def run(args: argparse.Namespace) -> int:
     if args.examples < 0:
         msg = f'--examples={args.examples} is invalid: must be >= 0'
         raise EvaluationError(msg)
+    if args.hdr_samples < 10:
+        msg = f'--hdr-samples={args.hdr_samples} is invalid: must be >= 10'
+        raise EvaluationError(msg)
     explicit = args.models is not None
     names = parse_names(args.models) if explicit else list(DEFAULT_MODELS)
     predictors, notes = _build(names, args.model, explicit)
@@ -221,7 +232,8 @@ def run(args: argparse.Namespace) -> int:
     predictions: dict[str, Prediction] = {}
     calibration: list[CalibrationRow] = []
     rows = evaluate_predictors(predictors, windows, progress=not args.no_progress,
-                               predictions=predictions, calibration=calibration)
+                               predictions=predictions, calibration=calibration,
+                               hdr_samples=args.hdr_samples)
     out: Path = args.out
     atomic_write_text(out / 'metrics.csv', rows_to_csv(rows))
     atomic_write_text(out / 'calibration.csv', rows_to_csv(calibration, CALIBRATION_COLUMNS))

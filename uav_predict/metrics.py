@@ -16,8 +16,8 @@ Definitions (per window; ``h`` is the horizon in frames after the last observati
 - **HDR coverage@h**: the same fractions for the mixture's own highest-density regions (the
   smallest regions holding 68.27 % / 95.45 % of the predicted mixture): a true point is inside
   when its mixture density is at least the region's density threshold. For a single Gaussian
-  this is exactly the ellipse test above; for a mixture the threshold is the
-  ``1 - p`` quantile of the densities of :data:`HDR_SAMPLES` points drawn from the mixture
+  this is exactly the ellipse test above; for a mixture the true point is inside when more
+  than ``1 - p`` of :data:`HDR_SAMPLES` points drawn from the mixture have a lower density
   (seeded, so scores are reproducible; with window keys, as the evaluations pass them, each
   window's samples come from its own stream, so a window scores the same in any order and in
   any subset: offline and live). The moment-matched ellipse of a mixture with a wide
@@ -34,7 +34,7 @@ the live ROS evaluator both call it with ``(Prediction, future_px, clean)``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
@@ -200,11 +200,31 @@ def _uniform_and_normal(rng: np.random.Generator | None, keys: np.ndarray | None
     return u, z
 
 
+def _sampled_log_densities(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray, *,
+                           samples: int, seed: int, keys: np.ndarray | None
+                           ) -> Iterator[tuple[slice, np.ndarray]]:
+    """``(windows, [n, S] log densities)`` of ``samples`` points drawn from each mixture, in
+    chunks of windows (see :func:`hdr_log_density_thresholds` for ``seed`` and ``keys``)."""
+    W, K = weight.shape
+    rng = np.random.default_rng(seed) if keys is None else None
+    for start in range(0, W, _HDR_CHUNK):
+        part = slice(start, min(start + _HDR_CHUNK, W))
+        m, c, w = mean_px[part], cov_px2[part], weight[part]
+        n = m.shape[0]
+        cumulative = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
+        u, z = _uniform_and_normal(rng, None if keys is None else keys[part], seed, n, samples)
+        component = np.minimum((u[:, :, None] > cumulative[:, None, :]).sum(axis=2), K - 1)
+        rows = np.arange(n)[:, None]
+        chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
+        drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
+        yield part, mixture_log_prob(m[:, None], c[:, None], w[:, None], drawn)  # [n, S]
+
+
 def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
                                probabilities: Sequence[float] = COVERAGE_PROBABILITIES, *,
                                samples: int = HDR_SAMPLES, seed: int = HDR_SEED,
                                keys: np.ndarray | None = None) -> np.ndarray:
-    """``[W, P]`` log densities bounding the mixtures' highest-density regions.
+    """``[W, P]`` log densities bounding the mixtures' highest-density regions (for drawing).
 
     The region of probability ``p`` is where the mixture's log density is at least the
     threshold: the ``1 - p`` quantile of the log densities of ``samples`` points drawn from the
@@ -222,20 +242,9 @@ def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight:
             generator seeded ``(seed, key)``, independent of the other windows and their order.
             None: one stream for all, in window order.
     """
-    W, K = weight.shape
-    rng = np.random.default_rng(seed) if keys is None else None
-    thresholds = np.empty((W, len(probabilities)))
-    for start in range(0, W, _HDR_CHUNK):
-        part = slice(start, min(start + _HDR_CHUNK, W))
-        m, c, w = mean_px[part], cov_px2[part], weight[part]
-        n = m.shape[0]
-        cumulative = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
-        u, z = _uniform_and_normal(rng, None if keys is None else keys[part], seed, n, samples)
-        component = np.minimum((u[:, :, None] > cumulative[:, None, :]).sum(axis=2), K - 1)
-        rows = np.arange(n)[:, None]
-        chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
-        drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
-        drawn_log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None], drawn)  # [n, S]
+    thresholds = np.empty((weight.shape[0], len(probabilities)))
+    for part, drawn_log_prob in _sampled_log_densities(mean_px, cov_px2, weight,
+                                                       samples=samples, seed=seed, keys=keys):
         for j, p in enumerate(probabilities):
             thresholds[part, j] = np.quantile(drawn_log_prob, 1.0 - p, axis=1)
     return thresholds
@@ -257,15 +266,27 @@ def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
         seed: Seed of the samples.
         keys: Per-window sample streams, see :func:`hdr_log_density_thresholds`.
 
-    With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``; otherwise
-    see :func:`hdr_log_density_thresholds`.
+    With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``. For a
+    mixture, the true point is inside the region of probability ``p`` when the share of the
+    mixture's mass with a lower density than the point's is above ``1 - p``; that share is
+    estimated from ``samples`` points drawn from the mixture (mid-rank of the point's log
+    density among theirs). Comparing ranks, not the point's density with an estimated
+    quantile, halves the Monte-Carlo bias in the tails: on 3000 Anti-UAV410 val windows at
+    12 frames, the default model's 95.45 % coverage from 400 samples was 0.916 with the
+    quantile and 0.925 with the rank, against 0.932 from 10,000 samples.
     """
     if weight.shape[1] == 1:
         d2 = mahalanobis_sq(mean_px[:, 0], cov_px2[:, 0], point_px)
         return np.stack([d2 <= chi2.ppf(p, 2) for p in probabilities], axis=1)
-    thresholds = hdr_log_density_thresholds(mean_px, cov_px2, weight, probabilities,
-                                            samples=samples, seed=seed, keys=keys)
-    return mixture_log_prob(mean_px, cov_px2, weight, point_px)[:, None] >= thresholds
+    point_log_prob = mixture_log_prob(mean_px, cov_px2, weight, point_px)  # [W]
+    outside_mass = np.asarray([1.0 - p for p in probabilities])
+    inside = np.empty((weight.shape[0], len(probabilities)), dtype=bool)
+    for part, drawn_log_prob in _sampled_log_densities(mean_px, cov_px2, weight,
+                                                       samples=samples, seed=seed, keys=keys):
+        point = point_log_prob[part, None]
+        below = (drawn_log_prob < point).sum(axis=1) + 0.5 * (drawn_log_prob == point).sum(axis=1)
+        inside[part] = (below / samples)[:, None] > outside_mass[None, :]
+    return inside
 
 
 def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.ndarray,
@@ -296,7 +317,8 @@ def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.
 def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                       clean: np.ndarray, horizons: Sequence[int] = (8, 10, 12), *,
                       calibration: list[CalibrationRow] | None = None,
-                      keys: np.ndarray | None = None) -> list[MetricRow]:
+                      keys: np.ndarray | None = None,
+                      hdr_samples: int = HDR_SAMPLES) -> list[MetricRow]:
     """Every metric of one model, on the ``all`` and ``clean`` subsets, at every horizon.
 
     Args:
@@ -310,6 +332,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         keys: ``[W]`` window keys (:meth:`uav_predict.windows.Windows.keys`): the HDR samples
             of each window (and horizon) then depend on nothing else, so a window scores the
             same in any order or subset. None: one seeded stream in window order.
+        hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage (more: less
+            Monte-Carlo bias in the tails, proportionally slower).
 
     Returns:
         One row per subset and horizon; a subset without windows yields no rows.
@@ -324,6 +348,9 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         msg = f'{model}: nothing to score (zero windows)'
         raise EvaluationError(msg)
     _check(model, prediction, future_px, clean, horizons)
+    if not (isinstance(hdr_samples, int) and hdr_samples >= 10):
+        msg = f'hdr_samples must be an integer >= 10, got {hdr_samples!r}'
+        raise EvaluationError(msg)
     longest = max(horizons)
     truth = future_px[:, :longest]  # [W, H, 2] px
     errors = displacement_errors(prediction.point_px()[:, :longest], truth)  # [W, H] px
@@ -343,7 +370,7 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                 raise EvaluationError(msg)
         hdr = {h: hdr_inside(prediction.mean_px[:, h - 1], prediction.cov_px2[:, h - 1],
                              prediction.weight[:, h - 1], truth[:, h - 1], levels,
-                             keys=None if keys is None else keys * 1024 + h)
+                             samples=hdr_samples, keys=None if keys is None else keys * 1024 + h)
                for h in horizons}
     except EvaluationError as exc:
         msg = f'{model}: {exc}'

@@ -134,6 +134,7 @@ def test_zero_windows_is_an_error_not_a_table(tmp_path: Path,
     (['--clean-threshold', 'nan'], 'clean_threshold_px'),
     (['--model', 'MISSING'], 'no_model does not exist'),
     (['--model', 'CORRUPT'], 'truncated, corrupt or not a safe torch file'),
+    (['--hdr-samples', '5'], '--hdr-samples=5 is invalid'),
 ])
 def test_bad_arguments_give_one_clear_line(annotations: Path, tmp_path: Path, argv: list[str],
                                            words: str,
@@ -201,6 +202,19 @@ def test_rnn_mdn_from_a_model_folder(annotations: Path, tmp_path: Path) -> None:
     rows = read_csv(out / 'metrics.csv')
     assert rows[0]['model'] == 'rnn_mdn'
     assert all(np.isfinite(float(r['nll_mean'])) for r in rows)
+    # more Monte-Carlo draws for the mixture's HDR: the same FDE, HDR figures of the same model
+    more = tmp_path / 'more'
+    assert main(['evaluate', '--annotations', str(annotations), '--out', str(more), '--model',
+                 str(model), '--models', 'rnn_mdn', '--examples', '0', '--no-progress',
+                 '--hdr-samples', '2000']) == 0
+    finer = read_csv(more / 'metrics.csv')
+    coarse = [r for r in rows if r['model'] == 'rnn_mdn']
+    assert [r['fde_mean'] for r in finer] == [r['fde_mean'] for r in coarse]
+    assert all(abs(float(a['hdr_coverage_2sigma']) - float(b['hdr_coverage_2sigma'])) < 0.1
+               for a, b in zip(finer, coarse, strict=True))
+    with pytest.raises(EvaluationError, match='hdr_samples'):
+        score_predictions('m', KalmanCV().predict(np.zeros((2, 8, 2))), np.zeros((2, 12, 2)),
+                          np.ones(2, bool), hdr_samples=3)
 
 
 def test_predict_windows_batches_equal_one_call() -> None:

@@ -236,3 +236,25 @@ def test_keyed_hdr_samples_make_each_window_independent_of_order_and_subset() ->
         score_predictions('m', Prediction(mean[:, None], cov[:, None], weight[:, None]),
                           truth[:, None].repeat(12, axis=1), np.ones(W, bool), horizons=(1,),
                           keys=keys[:10])
+
+
+def test_hdr_coverage_of_a_mis_specified_heavy_tailed_mixture_converges() -> None:
+    """Truth wider than the predicted mixture (as on real tracks): the default sample count
+    gives the coverage of a large-sample reference to within 1.5 % at every level (the
+    remaining Monte-Carlo bias grows with how unevenly the true points fall near a level)."""
+    from uav_predict.metrics import CALIBRATION_LEVELS, hdr_inside
+
+    rng = np.random.default_rng(7)
+    W = 2000
+    mean = np.zeros((W, 2, 2))
+    cov = np.empty((W, 2, 2, 2))
+    cov[:, 0] = np.eye(2)
+    cov[:, 1] = 100.0 * np.eye(2)
+    weight = np.tile([0.9, 0.1], (W, 1))
+    truth = rng.standard_normal((W, 2)) * np.where(rng.random(W) < 0.2, 15.0, 1.5)[:, None]
+    keys = np.arange(W)
+    levels = (0.6827, 0.9545, *CALIBRATION_LEVELS)
+    reference = hdr_inside(mean, cov, weight, truth, levels, samples=10000, keys=keys).mean(0)
+    default = hdr_inside(mean, cov, weight, truth, levels, keys=keys).mean(0)
+    assert np.abs(default - reference).max() < 0.015, (default, reference)
+    assert reference[1] < 0.9  # over-dispersed truth: the mixture is over-confident
