@@ -236,6 +236,18 @@ def test_rviz_load_limit_defers_pictures_not_predictions(ros_context, wait_for):
     assert node.rviz_deferred == frames * len(topics) - 1
 
 
+def test_a_deferred_topic_counts_once_per_batch(ros_context, wait_for):
+    topic = '/uav/observation'
+    node, probe = _start(ros_context, wait_for, use_model=False, batch_window_s=0.1,
+                         rviz_max_load=1e-9)
+    for pair in range(3):  # two frames per batch: the first batch publishes its first frame
+        for f in (2 * pair + 1, 2 * pair + 2):
+            probe.publish(topic, f, 3.0 * f, 1.0)
+        assert wait_for(lambda pair=pair: probe.count(topic) == 2 * pair + 2)
+    assert node.tracker.stats.predictions == 6 and node.rviz_published == 1
+    assert node.rviz_deferred == 3  # one per batch, not one per prediction
+
+
 def test_rviz_output_under_a_load_limit_takes_turns_across_topics(ros_context, wait_for):
     topics = tuple(f'/uav{i}/observation' for i in range(4))
     # a few ms of RViz time per frame (one 50 ms batch) against a few ms per output: most

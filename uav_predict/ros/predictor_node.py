@@ -274,7 +274,8 @@ class PredictorNode(Node):
         # RVIZ_BURST_S worth; an output is published while it holds any, and costs its time.
         self._rviz_tokens = self.config.rviz_max_load * RVIZ_BURST_S
         self._rviz_clock = time.perf_counter()
-        #: RViz outputs that were due but not published because of ``rviz_max_load``.
+        #: RViz outputs that were due but not published because of ``rviz_max_load`` (a topic
+        #: counts once per batch).
         self.rviz_deferred = 0
         for topic in self.config.observation_topics:
             cloud, markers, path = prediction_topics(topic)
@@ -364,6 +365,7 @@ class PredictorNode(Node):
             return
         due = [(i, r) for i, r in indexed if i >= self._rviz_due[r.observation.key]]
         due.sort(key=lambda item: self._rviz_turn[item[1].observation.key])  # stable
+        deferred: set[str] = set()
         for index, result in due:
             key = result.observation.key
             if index < self._rviz_due[key]:  # a second prediction of a topic in one batch
@@ -374,7 +376,8 @@ class PredictorNode(Node):
                                     self._rviz_tokens + share * (now - self._rviz_clock))
             self._rviz_clock = now
             if self._rviz_tokens <= 0.0:
-                self.rviz_deferred += 1
+                self.rviz_deferred += key not in deferred  # once per topic and batch
+                deferred.add(key)
                 continue
             self._publish_rviz(result)
             self._rviz_tokens -= time.perf_counter() - now
