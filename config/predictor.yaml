@@ -38,7 +38,7 @@ predictor:
     # Share of wall time markers and path may take (1 = no limit). They go out after all clouds,
     # the longest-waiting topic first; the rest wait for their topic's next prediction. Keeps
     # RViz from delaying predictions when many tracks are live.
-    rviz_max_load: 0.25
+    rviz_max_load: 0.15
     # Only for a model that uses the image position (model.position_input): the CameraInfo
     # topics giving each camera's principal point and width (per header.frame_id), and a
     # default image size for cameras without one (0 = none: such tracks use the Kalman filter).

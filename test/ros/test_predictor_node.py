@@ -105,7 +105,8 @@ def test_a_prediction_per_observation_with_its_stamp_and_layout(ros_context, wai
                                                                 model_dir):
     from uav_predict.ros.conversions import cloud_to_prediction, path_to_points_px
 
-    node, probe = _start(ros_context, wait_for, model_dir=str(model_dir))
+    # rviz_max_load 1: no limit, so every prediction also has its markers and path
+    node, probe = _start(ros_context, wait_for, model_dir=str(model_dir), rviz_max_load=1.0)
     topic = '/uav/observation'
     frames = range(1, 9)
     for f in frames:
@@ -210,7 +211,7 @@ def test_two_topics_with_the_same_stamp_share_one_model_call(ros_context, wait_f
 
 
 def test_rviz_outputs_can_be_thinned_out(ros_context, wait_for):
-    _, probe = _start(ros_context, wait_for, use_model=False, rviz_every_n=3)
+    _, probe = _start(ros_context, wait_for, use_model=False, rviz_every_n=3, rviz_max_load=1.0)
     for f in range(1, 8):
         probe.publish('/uav/observation', f, 3.0 * f, 1.0)
     assert wait_for(lambda: probe.count('/uav/observation') == 7

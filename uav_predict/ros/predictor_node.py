@@ -80,7 +80,7 @@ EXECUTORS = ('single_threaded', 'events')
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
 EVENTS_MIN_WINDOW_S = 0.0005
 #: Longest burst of RViz output after an idle spell, as wall time at ``rviz_max_load``.
-RVIZ_BURST_S = 1.0
+RVIZ_BURST_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ class PredictorNodeConfig:
     ellipse_segments: int = 24
     marker_lifetime_s: float = 0.5
     rviz_every_n: int = 1
-    rviz_max_load: float = 0.25
+    rviz_max_load: float = 0.15
     camera_info_topics: tuple[str, ...] = ('/camera/camera_info',)
     image_width_px: int = 0
     image_height_px: int = 0
