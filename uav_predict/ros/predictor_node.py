@@ -79,7 +79,8 @@ EXECUTORS = ('single_threaded', 'events')
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
 EVENTS_MIN_WINDOW_S = 0.0005
-#: Longest burst of RViz output after an idle spell, as wall time at ``rviz_max_load``.
+#: The token bucket holds what this much wall time accrues at ``rviz_max_load`` (the longest
+#: burst of RViz output after an idle spell: 30 ms of work at the default 0.15).
 RVIZ_BURST_S = 0.2
 
 
@@ -271,7 +272,7 @@ class PredictorNode(Node):
         #: RViz outputs (markers and/or path of one prediction) published so far.
         self.rviz_published = 0
         # Token bucket of RViz time: fills at rviz_max_load seconds per second, at most
-        # RVIZ_BURST_S worth; an output is published while it holds any, and costs its time.
+        # RVIZ_BURST_S of accrual; an output is published while it holds any, and costs its time.
         self._rviz_tokens = self.config.rviz_max_load * RVIZ_BURST_S
         self._rviz_clock = time.perf_counter()
         #: RViz outputs that were due but not published because of ``rviz_max_load`` (a topic
