@@ -72,8 +72,7 @@ def weighted_line(observed_px: np.ndarray, lam: float, horizon: int) -> np.ndarr
     return line.reshape(horizon, -1, 2).transpose(1, 0, 2) + last[:, None]
 
 
-def search(observed_px: np.ndarray, future_px: np.ndarray, horizon: int
-           ) -> tuple[np.ndarray, list[Setting]]:
+def search(observed_px: np.ndarray, future_px: np.ndarray) -> tuple[np.ndarray, list[Setting]]:
     """``(default FDE at HORIZONS, every searched setting)``."""
     steps = np.array(HORIZONS) - 1
     last = observed_px[:, -1][:, None]
@@ -102,7 +101,7 @@ def report(path: str, subset: str, horizon: int) -> dict[str, Setting]:
     chosen = windows.clean if subset == 'clean' else np.ones(len(windows.clean), bool)
     if not chosen.any():
         raise UavPredictError(f'{path}: no {subset} windows of 8 + 12 frames')
-    base, settings = search(windows.observed_px[chosen], windows.future_px[chosen], horizon)
+    base, settings = search(windows.observed_px[chosen], windows.future_px[chosen])
     at = HORIZONS.index(horizon)
     print(f'{description}: {int(chosen.sum())} {subset} windows; default Kalman filter FDE '
           + ' / '.join(f'{v:.2f}' for v in base) + ' px at ' + '/'.join(map(str, HORIZONS)))

@@ -54,7 +54,7 @@ CALIBRATION_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.6827, 0.8, 0.9, 0.9545, 0.
 """Nominal probability of the highest-density regions on the calibration curve."""
 
 HDR_SAMPLES = 400
-"""Monte-Carlo samples per window for the density threshold of a mixture's HDR."""
+"""Monte-Carlo draws per window for a mixture's HDR coverage (and its drawn regions)."""
 HDR_SEED = 0
 _HDR_CHUNK = 1024
 
