@@ -2,7 +2,9 @@
 # The main job on defaults: set up .venv, generate a synthetic dataset and draw it, run the
 # predictor node graph on a committed sample bag of real Anti-UAV annotations with the default
 # model, and print the FDE table. Outputs go to out/ (or $UAV_TRAJ_OUT).
-#   TRAIN=1 bash scripts/quickstart.sh   also trains a model on the generated data and uses it.
+#   TRAIN=1 bash scripts/quickstart.sh   also trains a model on the generated data the way the
+#                                        default model was trained (an ensemble of 3, two
+#                                        members at a time) and uses it.
 #   ANNOTATIONS=DIR bash scripts/quickstart.sh   scores every model offline on those Anti-UAV
 #   annotations too (default: ../shared/data/anti_uav410/val when it exists).
 set -euo pipefail
@@ -21,9 +23,14 @@ echo "== 2/5 draw them"
 
 model_args=()
 if [ "${TRAIN:-0}" = 1 ]; then
-  echo "== 3/5 train the LSTM-MDN on them"
+  echo "== 3/5 train an ensemble of three LSTM-MDNs on them (the default model's recipe)"
+  # A second run continues (or, when finished, keeps) the members of the first: the data
+  # above is the same bytes for the same seed.
+  resume=()
+  if compgen -G "$out/model/seed*/last.pt" > /dev/null; then resume=(--resume); fi
   "$bin/uav-predict" train --data "$out/synth" --out "$out/model" \
-    --config config/sim2real/train_tgt_k3_heavy_corr.yaml
+    --config config/sim2real/train_tgt_k3_heavy_corr.yaml --seeds 0,1,2 --workers 2 \
+    "${resume[@]}"
   model_args=(--model "$out/model")
 else
   echo "== 3/5 use the committed default model (TRAIN=1 trains one)"

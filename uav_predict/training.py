@@ -1,7 +1,7 @@
 """Training the RNN-MDN on synthetic tracks, and the ``uav-predict train`` subcommand.
 
-``uav-predict train --data SYNTH_DIR --out MODEL_DIR [--config FILE.yaml] [--seed S]
-[--epochs E] [--resume]``
+``uav-predict train --data SYNTH_DIR --out MODEL_DIR [--config FILE.yaml]
+[--seed S | --seeds S1,S2,... [--workers N]] [--epochs E] [--resume]``
 
 The core, :func:`train`, takes a list of ``[T, 2]`` pixel tracks, so it does not depend on the
 dataset file format. Windows of ``observed`` + ``horizon`` points are cut from every track with
@@ -21,6 +21,13 @@ MODEL_DIR receives, each written atomically: ``model.pt`` (best validation NLL),
 ``config.yaml`` (model, augment and train config, seed, data path, exact command line),
 ``history.csv`` and ``training_curve.png``. A resumed run continues exactly where the
 interrupted one stopped: same windows, same shuffles, same weights as an uninterrupted run.
+
+With ``--seeds`` (:func:`train_ensemble`) MODEL_DIR becomes an ensemble: one member run per
+seed in ``MODEL_DIR/seed<S>/`` (each exactly the run ``--seed S --out MODEL_DIR/seed<S>``
+would write) and, once every member has finished, ``MODEL_DIR/ensemble.yaml``, which
+:func:`uav_predict.predictors.rnn_mdn.load_predictor` loads as their equal-weight mixture.
+``--workers N`` trains N members at a time, one spawned process each (each with
+``train.num_threads`` torch threads).
 """
 
 from __future__ import annotations
@@ -33,10 +40,12 @@ import io
 import json
 import logging
 import math
+import multiprocessing
 import shlex
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +67,7 @@ from uav_predict.model import (
     scaled_targets,
 )
 from uav_predict.predictors.base import ImageFrames
+from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
 from uav_predict.windows import complete_track
 from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 from uav_synth.errors import ConfigError
@@ -407,6 +417,115 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
         torch.set_num_threads(threads_before)
 
 
+def member_name(seed: int) -> str:
+    """The folder of an ensemble's member trained with ``seed``."""
+    return f'seed{seed}'
+
+
+def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path,
+                   seeds: Sequence[int], *, workers: int = 1, frames: ImageFrames | None = None,
+                   resume: bool = False, data_path: str | None = None,
+                   command_line: str | None = None, progress: bool = True) -> list[TrainResult]:
+    """Train one member per seed into ``out_dir/seed<S>/``, then write ``out_dir/ensemble.yaml``.
+
+    Each member is exactly the run :func:`train` makes with ``train.seed = S`` (same
+    weights whatever ``workers`` is). ``ensemble.yaml`` is written, atomically, only after
+    every member has finished, so a folder with one is always a complete ensemble.
+
+    Args:
+        tracks, config, frames, data_path, command_line: As for :func:`train`
+            (``config.train.seed`` is replaced by each seed).
+        out_dir: The ensemble folder.
+        seeds: Distinct non-negative training seeds, one member each, in ``ensemble.yaml``'s
+            order.
+        workers: Members trained at the same time, each in its own spawned process
+            (1 = one after another in this process).
+        resume: Continue every member that has a ``last.pt``; start the others.
+        progress: Progress bars (per epoch with one worker, per member with several).
+
+    Returns:
+        The members' results, in the order of ``seeds``.
+
+    Raises:
+        ConfigError: On an empty, repeated or negative seed list, or ``workers < 1``.
+        UavPredictError: If, without ``resume``, ``out_dir`` already holds an ensemble or a
+            member run; or if a member fails (named by its seed). Queued members are then
+            not started, running ones finish; every finished epoch stays on disk for
+            ``resume``.
+    """
+    out_dir = Path(out_dir)
+    seeds = list(seeds)
+    require(bool(seeds) and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                                for s in seeds) and len(set(seeds)) == len(seeds),
+            'seeds', seeds, 'a non-empty list of distinct integers >= 0')
+    require(isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1,
+            'workers', workers, 'an integer >= 1')
+    members = [out_dir / member_name(seed) for seed in seeds]
+    if not resume:
+        taken = [str(m) for m in members if (m / LAST_FILE).exists()]
+        if (out_dir / ENSEMBLE_FILE).exists() or taken:
+            msg = (f'{out_dir} already holds an ensemble or member runs '
+                   f'({", ".join(taken) or ENSEMBLE_FILE}); pass --resume or choose another '
+                   '--out')
+            raise UavPredictError(msg)
+    jobs = [(seed, member,
+             dataclasses.replace(config, train=dataclasses.replace(config.train, seed=seed)),
+             resume and (member / LAST_FILE).exists())
+            for seed, member in zip(seeds, members, strict=True)]
+    options = {'frames': frames, 'data_path': data_path, 'command_line': command_line}
+    results: dict[int, TrainResult] = {}
+    if workers == 1 or len(jobs) == 1:
+        for seed, member, member_config, member_resume in jobs:
+            LOG.info('member %s', member_name(seed))
+            results[seed] = train(tracks, member_config, member, resume=member_resume,
+                                  progress=progress, **options)
+    else:
+        results = _train_members_in_processes(tracks, jobs, min(workers, len(jobs)), options,
+                                              progress)
+    names = [member_name(seed) for seed in seeds]
+    atomic_write_text(out_dir / ENSEMBLE_FILE, yaml.safe_dump({'members': names},
+                                                              default_flow_style=None))
+    return [results[seed] for seed in seeds]
+
+
+def _train_members_in_processes(tracks: Sequence[np.ndarray],
+                                jobs: list[tuple[int, Path, RunConfig, bool]], workers: int,
+                                options: dict[str, Any], progress: bool
+                                ) -> dict[int, TrainResult]:
+    """:func:`train` for each job in a pool of ``workers`` spawned processes.
+
+    Spawned, not forked: a forked child inherits torch's thread pools and locks in whatever
+    state the parent's threads left them.
+    """
+    results: dict[int, TrainResult] = {}
+    context = multiprocessing.get_context('spawn')
+    bar = tqdm(total=len(jobs), desc='members', unit='member', disable=not progress)
+    with bar, ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        pending = {pool.submit(train, tracks, member_config, member, resume=member_resume,
+                               progress=False, **options): seed
+                   for seed, member, member_config, member_resume in jobs}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_EXCEPTION)
+            for future in done:
+                seed = pending.pop(future)
+                try:
+                    results[seed] = future.result()
+                except Exception as exc:
+                    for other in pending:
+                        other.cancel()
+                    running = sum(not other.cancelled() for other in pending)
+                    if running:
+                        LOG.error('member %s failed (%s); waiting for the %d running '
+                                  'member(s) to finish', member_name(seed), exc, running)
+                    msg = f'ensemble member {member_name(seed)} failed: {exc}'
+                    raise UavPredictError(msg) from exc
+                LOG.info('member %s: best validation NLL %.4f at epoch %d',
+                         member_name(seed), results[seed].best_val_nll,
+                         results[seed].best_epoch)
+                bar.update(1)
+    return results
+
+
 def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: RunConfig,
            out_dir: Path, checkpoint: dict[str, Any] | None, *, data_path: str | None,
            command_line: str | None, progress: bool) -> TrainResult:
@@ -605,18 +724,32 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', required=True, type=Path, help='MODEL_DIR to write')
     parser.add_argument('--config', type=Path, help='YAML with model/augment/train sections '
                         '(default: the built-in defaults, as in config/train_default.yaml)')
-    parser.add_argument('--seed', type=int, help='overrides train.seed')
+    seeds = parser.add_mutually_exclusive_group()
+    seeds.add_argument('--seed', type=int, help='overrides train.seed')
+    seeds.add_argument('--seeds', type=_seed_list, metavar='S1,S2,...',
+                       help='train an ensemble: one member per seed in OUT/seed<S>/, then '
+                       'OUT/ensemble.yaml')
+    parser.add_argument('--workers', type=int, default=1,
+                        help='with --seeds: members trained at the same time, one process '
+                        'each (default 1)')
     parser.add_argument('--epochs', type=int, help='overrides train.epochs')
     parser.add_argument('--resume', action='store_true',
                         help='continue the run in --out from its last.pt')
+
+
+def _seed_list(text: str) -> list[int]:
+    """``--seeds`` as integers (argparse reports a ValueError as a usage error)."""
+    return [int(part) for part in text.split(',')]
 
 
 def _command_line(args: argparse.Namespace) -> str:
     """The command as parsed (``sys.argv`` is the host's when called as ``main(argv)``), plus
     the process's own argv when that differs."""
     words = ['uav-predict', 'train', '--data', str(args.data), '--out', str(args.out)]
-    for flag, value in (('--config', args.config), ('--seed', args.seed),
-                        ('--epochs', args.epochs)):
+    seeds = None if args.seeds is None else ','.join(map(str, args.seeds))
+    workers = None if args.workers == 1 else args.workers
+    for flag, value in (('--config', args.config), ('--seed', args.seed), ('--seeds', seeds),
+                        ('--workers', workers), ('--epochs', args.epochs)):
         if value is not None:
             words += [flag, str(value)]
     if args.resume:
@@ -635,17 +768,43 @@ def run(args: argparse.Namespace) -> int:
         train_config = from_mapping(TrainConfig, {**to_mapping(config.train), **overrides},
                                     where='train')
         config = dataclasses.replace(config, train=train_config)
+    if args.workers != 1 and args.seeds is None:
+        msg = f'--workers {args.workers} needs --seeds (it trains ensemble members in parallel)'
+        raise UavPredictError(msg)
     if args.resume and args.config is None:
-        # Without --config, resume with the interrupted run's own config.
-        stored = read_checkpoint(args.out / LAST_FILE).get('run_config', {})
+        # Without --config, resume with the interrupted run's own config (for an ensemble:
+        # the first member that has one; the members share it up to the seed).
+        stored = read_checkpoint(_resume_source(args)).get('run_config', {})
         config = from_mapping(RunConfig, stored)
         if overrides:
             config = dataclasses.replace(config, train=from_mapping(
                 TrainConfig, {**to_mapping(config.train), **overrides}, where='train'))
     tracks, frames = tracks_from_dataset(args.data)
     command = _command_line(args)
+    if args.seeds is not None:
+        results = train_ensemble(tracks, config, args.out, args.seeds, workers=args.workers,
+                                 frames=frames, resume=args.resume, data_path=str(args.data),
+                                 command_line=command)
+        for seed, member in zip(args.seeds, results, strict=True):
+            print(f'{member_name(seed)}: best validation NLL {member.best_val_nll:.4f} at '
+                  f'epoch {member.best_epoch}')
+        print(f'ensemble of {len(results)} members in {args.out / ENSEMBLE_FILE}')
+        return 0
     result = train(tracks, config, args.out, frames=frames, resume=args.resume,
                    data_path=str(args.data), command_line=command)
     print(f'best validation NLL {result.best_val_nll:.4f} at epoch {result.best_epoch}; '
           f'model in {result.out_dir / BEST_FILE}')
     return 0
+
+
+def _resume_source(args: argparse.Namespace) -> Path:
+    """The ``last.pt`` whose config a ``--resume`` without ``--config`` continues with."""
+    if args.seeds is None:
+        return args.out / LAST_FILE
+    for seed in args.seeds:
+        path = args.out / member_name(seed) / LAST_FILE
+        if path.exists():
+            return path
+    msg = (f'nothing to resume in {args.out}: no member of --seeds has a {LAST_FILE} '
+           '(pass --config to start them)')
+    raise UavPredictError(msg)

@@ -16,8 +16,15 @@ from uav_predict.checkpoint import read_checkpoint
 from uav_predict.cli import main
 from uav_predict.errors import UavPredictError
 from uav_predict.model import ModelConfig
-from uav_predict.predictors.rnn_mdn import RnnMdnPredictor, load_predictor
-from uav_predict.training import RunConfig, TrainConfig, cut_windows, split_tracks, train
+from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
+from uav_predict.training import (
+    RunConfig,
+    TrainConfig,
+    cut_windows,
+    split_tracks,
+    train,
+    train_ensemble,
+)
 from uav_synth.errors import ConfigError
 
 # Small and quick: a few seconds per run on one thread.
@@ -281,6 +288,94 @@ def test_cli_trains_on_a_dataset_and_resumes(tmp_path: Path,
     # Without --resume an existing run is refused, with a one-line error.
     assert main(['train', '--data', str(data), '--out', str(out), '--epochs', '1']) == 2
     assert 'already holds a training run' in capsys.readouterr().err
+
+
+def same_weights(a: Path, b: Path) -> bool:
+    """True if two runs' ``last.pt`` hold bit-identical weights."""
+    first, second = (read_checkpoint(p / 'last.pt')['state_dict'] for p in (a, b))
+    return first.keys() == second.keys() and all(torch.equal(first[k], second[k])
+                                                  for k in first)
+
+
+def test_ensemble_members_are_the_single_seed_runs_in_parallel(tmp_path: Path) -> None:
+    tracks = cv_tracks(np.random.default_rng(6), 15)
+    config = with_train(TINY, epochs=2)
+    results = train_ensemble(tracks, config, tmp_path / 'ens', [2, 0], workers=2,
+                             progress=False)
+    assert [r.out_dir.name for r in results] == ['seed2', 'seed0']
+    assert yaml.safe_load((tmp_path / 'ens' / 'ensemble.yaml').read_text()) == {
+        'members': ['seed2', 'seed0']}
+    single = train(tracks, with_train(config, seed=2), tmp_path / 'single', progress=False)
+    assert learning(results[0].history) == learning(single.history)
+    assert same_weights(tmp_path / 'ens' / 'seed2', tmp_path / 'single')
+    assert not same_weights(tmp_path / 'ens' / 'seed2', tmp_path / 'ens' / 'seed0')
+    assert yaml.safe_load((tmp_path / 'ens' / 'seed0' / 'config.yaml').read_text())['seed'] == 0
+    predictor = load_predictor(tmp_path / 'ens')
+    assert isinstance(predictor, EnsemblePredictor) and len(predictor.members) == 2
+
+
+def test_ensemble_refuses_existing_runs_resumes_and_validates(tmp_path: Path) -> None:
+    tracks = cv_tracks(np.random.default_rng(7), 12)
+    config = with_train(TINY, epochs=1)
+    out = tmp_path / 'ens'
+    train_ensemble(tracks, config, out, [0, 1], progress=False)
+    with pytest.raises(UavPredictError, match='already holds an ensemble'):
+        train_ensemble(tracks, config, out, [0, 1], progress=False)
+    # Resume: seed0 continues from its last.pt, seed3 (new) starts, and ensemble.yaml is
+    # replaced whole at the end.
+    results = train_ensemble(tracks, with_train(config, epochs=2), out, [0, 3], resume=True,
+                             progress=False)
+    assert [len(r.history) for r in results] == [2, 2]
+    uninterrupted = train(tracks, with_train(config, epochs=2), tmp_path / 'ref',
+                          progress=False)
+    assert learning(results[0].history) == learning(uninterrupted.history)
+    assert yaml.safe_load((out / 'ensemble.yaml').read_text()) == {'members': ['seed0', 'seed3']}
+    for seeds, workers in (([], 1), ([1, 1], 1), ([-1], 1), ([0], 0)):
+        with pytest.raises(ConfigError, match=r'seeds|workers'):
+            train_ensemble(tracks, config, tmp_path / 'bad', seeds, workers=workers,
+                           progress=False)
+
+
+def test_failed_member_is_named_and_no_ensemble_file_is_written(tmp_path: Path) -> None:
+    tracks = cv_tracks(np.random.default_rng(8), 12)
+    config = with_train(TINY, epochs=1)
+    out = tmp_path / 'ens'
+    (out / 'seed1').mkdir(parents=True)
+    (out / 'seed1' / 'last.pt').write_bytes(b'not a checkpoint')
+    with pytest.raises(UavPredictError, match=r'member seed1 failed: .*seed1'):
+        train_ensemble(tracks, config, out, [0, 1], workers=2, resume=True, progress=False)
+    assert not (out / 'ensemble.yaml').exists()
+    assert (out / 'seed0' / 'model.pt').is_file()  # the healthy member finished
+
+
+def test_cli_trains_an_ensemble(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = write_synthetic_dataset(tmp_path / 'synth')
+    config = tmp_path / 'tiny.yaml'
+    config.write_text(yaml.safe_dump({'model': {'hidden_size': 16, 'embedding_size': 16,
+                                                'head_size': 16},
+                                      'train': {'batch_size': 128, 'stride': 4}}))
+    out = tmp_path / 'model'
+    assert main(['train', '--data', str(data), '--out', str(out), '--config', str(config),
+                 '--epochs', '1', '--seeds', '4,5', '--workers', '2']) == 0
+    printed = capsys.readouterr().out
+    assert 'seed4: best validation NLL' in printed and 'ensemble of 2 members' in printed
+    document = yaml.safe_load((out / 'seed5' / 'config.yaml').read_text())
+    assert document['seed'] == 5
+    assert '--seeds 4,5 --workers 2 --epochs 1' in document['command']
+    assert isinstance(load_predictor(out), EnsemblePredictor)
+    # Resume without --config takes the members' stored config.
+    assert main(['train', '--data', str(data), '--out', str(out), '--epochs', '2',
+                 '--seeds', '4,5', '--resume']) == 0
+    assert len(read_checkpoint(out / 'seed4' / 'last.pt')['history']) == 2
+    assert main(['train', '--data', str(data), '--out', str(tmp_path / 'x'), '--epochs', '1',
+                 '--workers', '2']) == 2
+    assert '--workers 2 needs --seeds' in capsys.readouterr().err
+    assert main(['train', '--data', str(data), '--out', str(tmp_path / 'y'), '--resume',
+                 '--seeds', '0,1']) == 2
+    assert 'nothing to resume' in capsys.readouterr().err
+    for bad in (['--seeds', 'a,b'], ['--seed', '1', '--seeds', '0,1']):
+        with pytest.raises(SystemExit):
+            main(['train', '--data', str(data), '--out', str(tmp_path / 'z'), *bad])
 
 
 def test_documented_default_config_is_the_built_in_default(project_root: Path) -> None:
