@@ -2,11 +2,13 @@
 
 Prints
 * windows/s of our training step (embedding + LSTM + MDN head, NLL via ``log_prob``, gradient
-  clipping, Adam) against a plain torch LSTM of the same size with an MSE head, same batch;
+  clipping, Adam), for K = 1 (the paper's model) and K = 3 (a member of the default model),
+  against a plain torch LSTM of the same size with an MSE head, same batch;
 * windows/s of a whole epoch (per-epoch augmentation + encoding + all steps), the figure
   the >= 30,000 windows/s target refers to;
 * single-call latency of :class:`RnnMdnPredictor.predict` for 1 and 100 tracks, with
-  ``torch.set_num_threads(1)`` and with the run's thread count.
+  ``torch.set_num_threads(1)`` and with the run's thread count, and of an ensemble shaped like
+  the committed default model (three K = 3 members, one after another).
 
 The machine is shared: the load average is printed too, and only ratios measured in the same
 run are comparable. Runs in a few seconds: ``.venv/bin/python benchmarks/bench_train.py``.
@@ -15,6 +17,7 @@ run are comparable. Runs in a few seconds: ``.venv/bin/python benchmarks/bench_t
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import time
@@ -26,8 +29,8 @@ from torch import nn
 
 from uav_predict.augment import AugmentConfig, augment_windows
 from uav_predict.model import MdnLstm, ModelConfig, nll
-from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
-from uav_predict.training import cut_windows, encode_windows
+from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor
+from uav_predict.training import EncodedWindows, cut_windows, encode_windows
 
 
 def smooth_tracks(rng: np.random.Generator, count: int, length: int) -> list[np.ndarray]:
@@ -75,7 +78,8 @@ def time_steps(steps: dict[str, Callable[[torch.Tensor], None]], count: int, bat
     return best
 
 
-def latency_ms(predictor: RnnMdnPredictor, observed: np.ndarray, calls: int) -> float:
+def latency_ms(predictor: RnnMdnPredictor | EnsemblePredictor, observed: np.ndarray,
+               calls: int) -> float:
     """Median wall-clock milliseconds of one ``predict`` call."""
     for _ in range(10):
         predictor.predict(observed)
@@ -87,11 +91,28 @@ def latency_ms(predictor: RnnMdnPredictor, observed: np.ndarray, calls: int) -> 
     return 1e3 * statistics.median(samples)
 
 
+def mdn_step(model: MdnLstm, data: EncodedWindows) -> Callable[[torch.Tensor], None]:
+    """One training step of ``model`` as :func:`uav_predict.training._train_epoch` takes it."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=0.01, betas=(0.8, 0.999))
+
+    def step(index: torch.Tensor) -> None:
+        loss = nll(model(data.features[index]), data.targets[index])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+
+    return step
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--batch', type=int, default=1024)
     parser.add_argument('--threads', type=int, default=1)
     parser.add_argument('--seconds', type=float, default=2.0, help='per throughput figure')
+    parser.add_argument('--components', type=lambda text: [int(k) for k in text.split(',')],
+                        default=[1, 3], help="mixture sizes K to time (1: the paper's model, "
+                        "3: the default model's members; default 1,3)")
     args = parser.parse_args()
 
     torch.set_num_threads(args.threads)
@@ -109,17 +130,6 @@ def main() -> None:
     data = encode_windows(observed, future, config.scale_floor_px)
     prepare_s = time.perf_counter() - started
 
-    torch.manual_seed(0)
-    model = MdnLstm(config)
-    optimizer = torch.optim.Adam(model.parameters(), lr=0.01, betas=(0.8, 0.999))
-
-    def mdn_step(index: torch.Tensor) -> None:
-        loss = nll(model(data.features[index]), data.targets[index])
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optimizer.step()
-
     plain = PlainLstm(config)
     plain_optimizer = torch.optim.Adam(plain.parameters(), lr=0.01)
 
@@ -129,16 +139,23 @@ def main() -> None:
         loss.backward()
         plain_optimizer.step()
 
-    rates = time_steps({'plain': plain_step, 'mdn': mdn_step}, W, args.batch, args.seconds)
-    plain_rate, mdn_rate = rates['plain'], rates['mdn']
-    epoch_rate = W / (prepare_s + W / mdn_rate)
+    steps: dict[str, Callable[[torch.Tensor], None]] = {'plain': plain_step}
+    models: dict[int, MdnLstm] = {}
+    for components in args.components:
+        torch.manual_seed(0)
+        models[components] = MdnLstm(dataclasses.replace(config, components=components))
+        steps[f'K={components}'] = mdn_step(models[components], data)
+    rates = time_steps(steps, W, args.batch, args.seconds)
+    plain_rate = rates.pop('plain')
     print(f'training step, plain LSTM + MSE head : {plain_rate:9.0f} windows/s  (baseline)')
-    print(f'training step, RNN-MDN (NLL, clip)   : {mdn_rate:9.0f} windows/s  '
-          f'({mdn_rate / plain_rate:.2f} x baseline)')
+    for name, rate in rates.items():
+        epoch_rate = W / (prepare_s + W / rate)
+        print(f'training step, RNN-MDN {name} (NLL, clip): {rate:9.0f} windows/s  '
+              f'({rate / plain_rate:.2f} x baseline); whole epoch {epoch_rate:9.0f} windows/s '
+              f'(target >= 30000)')
     print(f'augment + encode all windows         : {W / prepare_s:9.0f} windows/s')
-    print(f'whole epoch (augment, encode, steps) : {epoch_rate:9.0f} windows/s  '
-          f'(target >= 30000)')
 
+    model = models[args.components[0]]
     model.eval()
     tracks = windows.observed_px
     for threads in sorted({1, 2, args.threads}):
@@ -147,6 +164,14 @@ def main() -> None:
         hundred = latency_ms(predictor, tracks[:100], 300)
         print(f'predict latency, {threads} thread(s): 1 track {one:.3f} ms, '
               f'100 tracks {hundred:.3f} ms (target < 1 ms)')
+    # The shape of the committed default model: an ensemble of three K = 3 members.
+    torch.manual_seed(0)
+    ensemble = EnsemblePredictor([RnnMdnPredictor(MdnLstm(dataclasses.replace(
+        config, components=3)), num_threads=1) for _ in range(3)])
+    one = latency_ms(ensemble, tracks[:1], 300)
+    hundred = latency_ms(ensemble, tracks[:100], 300)
+    print(f'predict latency, default model shape (3 members x K=3), 1 thread: 1 track '
+          f'{one:.3f} ms, 100 tracks {hundred:.3f} ms')
     torch.set_num_threads(args.threads)
 
 

@@ -53,6 +53,9 @@ Output: a ``torch.distributions`` object with batch shape ``[B, N]`` and event s
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -276,15 +279,7 @@ class MdnLstm(nn.Module):
         N, K = self.config.horizon, self.config.components
         _, (h, _) = self.lstm(self.embedding(features))  # h: [1, B, H]
         raw = self.head(h[-1]).view(B, N, K, self.PARAMETERS_PER_COMPONENT)
-        loc = raw[..., 0:2]  # [B, N, K, 2]
-        if self.config.residual:
-            baseline = self.extrapolation @ features[..., 0:2]  # [N, T] @ [B, T, 2] -> [B, N, 2]
-            loc = loc + baseline[:, :, None, :]
-        diagonal = functional.softplus(raw[..., 2:4]) + self.config.min_sigma  # [B, N, K, 2]
-        off_diagonal = raw[..., 4] * diagonal[..., 1]  # [B, N, K]
-        scale_tril = torch.stack([diagonal[..., 0], torch.zeros_like(off_diagonal),
-                                  off_diagonal, diagonal[..., 1]], dim=-1)
-        return loc, scale_tril.view(B, N, K, 2, 2), raw[..., 5]
+        return _mixture_from_raw(raw, features, self.extrapolation, self.config)
 
     def forward(self, features: torch.Tensor) -> Distribution:
         """The predicted distribution in the scaled frame.
@@ -310,16 +305,120 @@ class MdnLstm(nn.Module):
         Returns:
             ``loc_px [B, N, K, 2]``, ``scale_tril_px [B, N, K, 2, 2]``, ``weight [B, N, K]``.
         """
-        if not self.config.position_input:
-            position = None
-        elif position is None:
-            msg = ('this model uses the image position (position_input: true): it needs the '
-                   'image frame (size, centre) of every track')
-            raise UavPredictError(msg)
-        features, origin, scale = encode_inputs(observed_px, self.config.scale_floor_px, position)
-        loc, scale_tril, logits = self.mixture_parameters(features)
-        loc_px = origin[:, None, None, :] + scale[:, None, None, None] * loc
-        return loc_px, scale[:, None, None, None, None] * scale_tril, logits.softmax(dim=-1)
+        return _predict_px(self, observed_px, position)
+
+
+def _mixture_from_raw(raw: torch.Tensor, features: torch.Tensor, extrapolation: torch.Tensor,
+                      config: ModelConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(loc, scale_tril, logits)`` of :meth:`MdnLstm.mixture_parameters` from the head's
+    output ``raw [B, N, K, 6]`` (``K`` components of any number of networks)."""
+    B, N, K, _ = raw.shape
+    loc = raw[..., 0:2]  # [B, N, K, 2]
+    if config.residual:
+        baseline = extrapolation @ features[..., 0:2]  # [N, T] @ [B, T, 2] -> [B, N, 2]
+        loc = loc + baseline[:, :, None, :]
+    diagonal = functional.softplus(raw[..., 2:4]) + config.min_sigma  # [B, N, K, 2]
+    off_diagonal = raw[..., 4] * diagonal[..., 1]  # [B, N, K]
+    scale_tril = torch.stack([diagonal[..., 0], torch.zeros_like(off_diagonal),
+                              off_diagonal, diagonal[..., 1]], dim=-1)
+    return loc, scale_tril.view(B, N, K, 2, 2), raw[..., 5]
+
+
+def _predict_px(model: MdnLstm | FusedMdnLstm, observed_px: torch.Tensor,
+                position: torch.Tensor | None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:meth:`MdnLstm.predict_px` for either kind of network."""
+    if not model.config.position_input:
+        position = None
+    elif position is None:
+        msg = ('this model uses the image position (position_input: true): it needs the '
+               'image frame (size, centre) of every track')
+        raise UavPredictError(msg)
+    features, origin, scale = encode_inputs(observed_px, model.config.scale_floor_px, position)
+    loc, scale_tril, logits = model.mixture_parameters(features)
+    loc_px = origin[:, None, None, :] + scale[:, None, None, None] * loc
+    return loc_px, scale[:, None, None, None, None] * scale_tril, logits.softmax(dim=-1)
+
+
+class FusedMdnLstm(nn.Module):
+    """Several :class:`MdnLstm` of one config run as one network: the equal-weight mixture
+    of their mixtures, in one pass.
+
+    An ensemble's members are independent networks of the same shape. Side by side they are
+    one network of ``M`` times the width whose weights are block-diagonal: the embeddings
+    stacked, one LSTM whose every gate matrix holds the members' matrices on its diagonal
+    (torch orders the gates input, forget, cell, output; each gate's rows are the members'
+    rows in turn), and block-diagonal head layers. The zero blocks contribute exact zeros, so
+    each member's numbers are its own up to float summation order (tested against the
+    members one by one). For the small batches of online tracking one pass of the wide
+    network costs about as much as one member (``benchmarks/bench_train.py``).
+
+    The output has ``M x K`` components, member by member, each member's weights divided by
+    ``M`` (logits: the member's log-softmax minus ``log M``), as
+    :class:`uav_predict.predictors.rnn_mdn.EnsemblePredictor` concatenates them.
+
+    Args:
+        members: Networks with identical :class:`ModelConfig` and extrapolation map.
+
+    Raises:
+        ValueError: If the members differ in config or extrapolation map, or there are none.
+    """
+
+    def __init__(self, members: Sequence[MdnLstm]) -> None:
+        super().__init__()
+        if not members:
+            msg = 'nothing to fuse'
+            raise ValueError(msg)
+        first = members[0]
+        if any(m.config != first.config or not torch.equal(m.extrapolation, first.extrapolation)
+               for m in members):
+            msg = 'only networks with the same config and extrapolation map can be fused'
+            raise ValueError(msg)
+        c = first.config
+        M, E, H = len(members), c.embedding_size, c.hidden_size
+        self.members = M
+        self.member_components = c.components
+        self.config = dataclasses.replace(c, components=M * c.components)
+        self.register_buffer('extrapolation', first.extrapolation.clone())
+        self.embedding = nn.Sequential(nn.Linear(c.input_features, M * E), nn.ReLU())
+        self.lstm = nn.LSTM(M * E, M * H, batch_first=True)
+        outputs = c.horizon * c.components * MdnLstm.PARAMETERS_PER_COMPONENT
+        self.head = nn.Sequential(nn.Linear(M * H, M * c.head_size), nn.ReLU(),
+                                  nn.Linear(M * c.head_size, M * outputs))
+        with torch.no_grad():
+            self.embedding[0].weight.copy_(torch.cat([m.embedding[0].weight for m in members]))
+            self.embedding[0].bias.copy_(torch.cat([m.embedding[0].bias for m in members]))
+            for name in ('weight_ih_l0', 'weight_hh_l0', 'bias_ih_l0', 'bias_hh_l0'):
+                parts = [getattr(m.lstm, name).view(4, H, -1) for m in members]  # [gate, H, in]
+                fused = getattr(self.lstm, name).view(4, M * H, -1)
+                fused.zero_()
+                for j, part in enumerate(parts):
+                    if name.startswith('weight'):
+                        width = part.shape[-1]
+                        fused[:, j * H:(j + 1) * H, j * width:(j + 1) * width] = part
+                    else:
+                        fused[:, j * H:(j + 1) * H] = part
+            for index in (0, 2):
+                layer = self.head[index]
+                layer.weight.copy_(torch.block_diag(*[m.head[index].weight for m in members]))
+                layer.bias.copy_(torch.cat([m.head[index].bias for m in members]))
+
+    def mixture_parameters(self, features: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """As :meth:`MdnLstm.mixture_parameters`, with ``M x K`` components."""
+        B, N = features.shape[0], self.config.horizon
+        M, K = self.members, self.member_components
+        _, (h, _) = self.lstm(self.embedding(features))  # h: [1, B, M H]
+        raw = self.head(h[-1]).view(B, M, N, K, MdnLstm.PARAMETERS_PER_COMPONENT)
+        logits = functional.log_softmax(raw[..., 5], dim=-1) - math.log(M)  # [B, M, N, K]
+        raw = raw.transpose(1, 2).reshape(B, N, M * K, MdnLstm.PARAMETERS_PER_COMPONENT)
+        loc, scale_tril, _ = _mixture_from_raw(raw, features, self.extrapolation, self.config)
+        return loc, scale_tril, logits.transpose(1, 2).reshape(B, N, M * K)
+
+    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """As :meth:`MdnLstm.predict_px`, with ``M x K`` components."""
+        return _predict_px(self, observed_px, position)
 
 
 def scaled_targets(future_px: torch.Tensor, origin_px: torch.Tensor,

@@ -10,8 +10,9 @@ import torch
 
 from uav_predict.checkpoint import save_checkpoint
 from uav_predict.errors import CheckpointError
-from uav_predict.model import MdnLstm, ModelConfig
-from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
+from uav_predict.model import FusedMdnLstm, MdnLstm, ModelConfig
+from uav_predict.predictors.base import ImageFrames
+from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
 
 
 def _member(folder: Path, seed: int, **config: object) -> Path:
@@ -67,3 +68,40 @@ def test_members_with_other_horizons_are_refused(tmp_path: Path) -> None:
     (tmp_path / 'ensemble.yaml').write_text('members: [a, b]\n', encoding='utf-8')
     with pytest.raises(CheckpointError, match='disagree'):
         load_predictor(tmp_path)
+
+
+def _perturbed(seed: int, **config: object) -> RnnMdnPredictor:
+    """A member whose every weight is far from the small initial head (so that members
+    differ in means, covariances and mixture weights alike)."""
+    torch.manual_seed(seed)
+    model = MdnLstm(ModelConfig(**config))
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.add_(0.3 * torch.randn_like(parameter))
+    return RnnMdnPredictor(model)
+
+
+@pytest.mark.parametrize('config', [{'components': 3}, {'components': 2,
+                                                        'position_input': True}])
+def test_fused_ensemble_equals_its_members_one_by_one(config: dict[str, object]) -> None:
+    members = [_perturbed(seed, **config) for seed in range(3)]
+    fused, one_by_one = EnsemblePredictor(members), EnsemblePredictor(members, fuse=False)
+    assert fused.fused is not None and one_by_one.fused is None
+    observed = _track(40)
+    frames = ImageFrames(np.tile([[320.0, 256.0]], (40, 1)), np.full(40, 640.0))
+    a, b = fused.predict(observed, frames), one_by_one.predict(observed, frames)
+    assert a.components == b.components == 3 * int(config['components'])
+    np.testing.assert_allclose(a.mean_px, b.mean_px, rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(a.cov_px2, b.cov_px2, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(a.weight, b.weight, atol=1e-6)
+    # The members really differ: a mapping error between them could not hide.
+    first, second = (m.predict(observed, frames) for m in members[:2])
+    assert np.abs(first.point_px() - second.point_px()).max() > 1.0
+    assert np.abs(first.weight - second.weight).max() > 0.05
+
+
+def test_members_of_different_configs_are_not_fused() -> None:
+    members = [_perturbed(0), _perturbed(1, components=2)]
+    assert EnsemblePredictor(members).fused is None
+    with pytest.raises(ValueError, match='same config'):
+        FusedMdnLstm([m.model for m in members])

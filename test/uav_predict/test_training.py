@@ -263,13 +263,18 @@ def test_position_input_learns_where_tracks_stop(tmp_path: Path) -> None:
     assert errors['position'] < 0.7 * errors['kalman_cv'], errors
 
 
+def tiny_config_file(folder: Path) -> Path:
+    """A training config YAML for a 16-wide network, for CLI tests."""
+    path = folder / 'tiny.yaml'
+    path.write_text(yaml.safe_dump({'model': {'hidden_size': 16, 'embedding_size': 16,
+                                              'head_size': 16},
+                                    'train': {'batch_size': 128, 'stride': 4}}))
+    return path
+
+
 def test_cli_trains_on_a_dataset_and_resumes(tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
-    data = write_synthetic_dataset(tmp_path / 'synth')
-    config = tmp_path / 'tiny.yaml'
-    config.write_text(yaml.safe_dump({'model': {'hidden_size': 16, 'embedding_size': 16,
-                                                'head_size': 16},
-                                      'train': {'batch_size': 128, 'stride': 4}}))
+    data, config = write_synthetic_dataset(tmp_path / 'synth'), tiny_config_file(tmp_path)
     out = tmp_path / 'model'
     assert main(['train', '--data', str(data), '--out', str(out), '--config', str(config),
                  '--epochs', '1', '--seed', '3']) == 0
@@ -349,11 +354,7 @@ def test_failed_member_is_named_and_no_ensemble_file_is_written(tmp_path: Path) 
 
 
 def test_cli_trains_an_ensemble(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    data = write_synthetic_dataset(tmp_path / 'synth')
-    config = tmp_path / 'tiny.yaml'
-    config.write_text(yaml.safe_dump({'model': {'hidden_size': 16, 'embedding_size': 16,
-                                                'head_size': 16},
-                                      'train': {'batch_size': 128, 'stride': 4}}))
+    data, config = write_synthetic_dataset(tmp_path / 'synth'), tiny_config_file(tmp_path)
     out = tmp_path / 'model'
     assert main(['train', '--data', str(data), '--out', str(out), '--config', str(config),
                  '--epochs', '1', '--seeds', '4,5', '--workers', '2']) == 0

@@ -22,7 +22,7 @@ import yaml
 
 from uav_predict.checkpoint import load_model
 from uav_predict.errors import CheckpointError, UavPredictError
-from uav_predict.model import MdnLstm
+from uav_predict.model import FusedMdnLstm, MdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
 
 MODEL_FILE = 'model.pt'
@@ -40,7 +40,7 @@ class RnnMdnPredictor:
 
     name = 'rnn_mdn'
 
-    def __init__(self, model: MdnLstm, *, num_threads: int | None = None) -> None:
+    def __init__(self, model: MdnLstm | FusedMdnLstm, *, num_threads: int | None = None) -> None:
         self.model = model.eval()
         self.config = model.config
         self.min_observations = model.config.observed
@@ -100,8 +100,13 @@ class RnnMdnPredictor:
 class EnsemblePredictor:
     """The equal-weight mixture of several :class:`RnnMdnPredictor` (see the module docstring).
 
+    Members of one config (the usual case: one recipe, several seeds) run as one
+    :class:`~uav_predict.model.FusedMdnLstm` pass instead of one call each, with the same
+    numbers up to float rounding; others run one after another.
+
     Args:
         members: Predictors with the same ``min_observations`` and ``horizon``.
+        fuse: Run fusable members as one network (False: always one call per member).
 
     Raises:
         CheckpointError: If there are no members or they disagree on window or horizon.
@@ -109,7 +114,7 @@ class EnsemblePredictor:
 
     name = 'rnn_mdn'
 
-    def __init__(self, members: Sequence[RnnMdnPredictor]) -> None:
+    def __init__(self, members: Sequence[RnnMdnPredictor], *, fuse: bool = True) -> None:
         if not members:
             msg = 'an ensemble needs at least one member'
             raise CheckpointError(msg)
@@ -120,10 +125,20 @@ class EnsemblePredictor:
         self.members = list(members)
         self.min_observations, self.horizon = shapes.pop()
         self.position_input = any(m.position_input for m in self.members)
+        self.fused: RnnMdnPredictor | None = None
+        if fuse and len(self.members) > 1:
+            try:
+                network = FusedMdnLstm([m.model for m in self.members])
+            except ValueError:  # members of different configs: one call each
+                network = None
+            if network is not None:
+                self.fused = RnnMdnPredictor(network, num_threads=self.members[0].num_threads)
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`."""
+        if self.fused is not None:
+            return self.fused.predict(observed_px, frames)
         parts = [member.predict(observed_px, frames) for member in self.members]
         share = 1.0 / len(parts)
         return Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
