@@ -45,7 +45,7 @@ import shlex
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -505,7 +505,7 @@ def _train_members_in_processes(tracks: Sequence[np.ndarray],
                                progress=False, **options): seed
                    for seed, member, member_config, member_resume in jobs}
         while pending:
-            done, _ = wait(pending, return_when=FIRST_EXCEPTION)
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 seed = pending.pop(future)
                 try:
