@@ -8,7 +8,9 @@ Prints
   the >= 30,000 windows/s target refers to;
 * single-call latency of :class:`RnnMdnPredictor.predict` for 1 and 100 tracks, with
   ``torch.set_num_threads(1)`` and with the run's thread count, and of an ensemble shaped like
-  the committed default model (three K = 3 members, one after another).
+  the committed default model (three K = 3 members), one member after another against
+  the fused network (:class:`uav_predict.model.FusedMdnLstm`) that runs batches of up to
+  ``FUSED_MAX_TRACKS`` tracks.
 
 The machine is shared: the load average is printed too, and only ratios measured in the same
 run are comparable. Runs in a few seconds: ``.venv/bin/python benchmarks/bench_train.py``.
@@ -166,12 +168,13 @@ def main() -> None:
               f'100 tracks {hundred:.3f} ms (target < 1 ms)')
     # The shape of the committed default model: an ensemble of three K = 3 members.
     torch.manual_seed(0)
-    ensemble = EnsemblePredictor([RnnMdnPredictor(MdnLstm(dataclasses.replace(
-        config, components=3)), num_threads=1) for _ in range(3)])
-    one = latency_ms(ensemble, tracks[:1], 300)
-    hundred = latency_ms(ensemble, tracks[:100], 300)
-    print(f'predict latency, default model shape (3 members x K=3), 1 thread: 1 track '
-          f'{one:.3f} ms, 100 tracks {hundred:.3f} ms')
+    members = [RnnMdnPredictor(MdnLstm(dataclasses.replace(config, components=3)),
+                               num_threads=1) for _ in range(3)]
+    for label, ensemble in (('one member after another', EnsemblePredictor(
+            members, fuse_max_tracks=0)), ('fused (the default)', EnsemblePredictor(members))):
+        print(f'predict latency, default model shape (3 members x K=3), 1 thread, {label}: '
+              + ', '.join(f'{n} track(s) {latency_ms(ensemble, tracks[:n], 300):.3f} ms'
+                          for n in (1, 10, 30, 100)))
     torch.set_num_threads(args.threads)
 
 

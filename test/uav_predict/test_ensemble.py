@@ -85,10 +85,11 @@ def _perturbed(seed: int, **config: object) -> RnnMdnPredictor:
                                                         'position_input': True}])
 def test_fused_ensemble_equals_its_members_one_by_one(config: dict[str, object]) -> None:
     members = [_perturbed(seed, **config) for seed in range(3)]
-    fused, one_by_one = EnsemblePredictor(members), EnsemblePredictor(members, fuse=False)
+    fused = EnsemblePredictor(members, fuse_max_tracks=30)
+    one_by_one = EnsemblePredictor(members, fuse_max_tracks=0)
     assert fused.fused is not None and one_by_one.fused is None
-    observed = _track(40)
-    frames = ImageFrames(np.tile([[320.0, 256.0]], (40, 1)), np.full(40, 640.0))
+    observed = _track(30)
+    frames = ImageFrames(np.tile([[320.0, 256.0]], (30, 1)), np.full(30, 640.0))
     a, b = fused.predict(observed, frames), one_by_one.predict(observed, frames)
     assert a.components == b.components == 3 * int(config['components'])
     np.testing.assert_allclose(a.mean_px, b.mean_px, rtol=1e-6, atol=1e-4)
@@ -98,6 +99,13 @@ def test_fused_ensemble_equals_its_members_one_by_one(config: dict[str, object])
     first, second = (m.predict(observed, frames) for m in members[:2])
     assert np.abs(first.point_px() - second.point_px()).max() > 1.0
     assert np.abs(first.weight - second.weight).max() > 0.05
+    # The two paths round the weights differently (log-softmax vs softmax x 1/M), so the
+    # bits tell which one ran: above fuse_max_tracks the members run one by one.
+    assert not np.array_equal(a.weight, b.weight)
+    bigger = np.concatenate([observed, _track(1)])
+    frames = ImageFrames(np.tile([[320.0, 256.0]], (31, 1)), np.full(31, 640.0))
+    np.testing.assert_array_equal(fused.predict(bigger, frames).weight,
+                                  one_by_one.predict(bigger, frames).weight)
 
 
 def test_members_of_different_configs_are_not_fused() -> None:

@@ -27,6 +27,7 @@ from uav_predict.predictors.base import ImageFrames, Prediction
 
 MODEL_FILE = 'model.pt'
 ENSEMBLE_FILE = 'ensemble.yaml'
+FUSED_MAX_TRACKS = 32  # see EnsemblePredictor
 
 
 class RnnMdnPredictor:
@@ -102,11 +103,17 @@ class EnsemblePredictor:
 
     Members of one config (the usual case: one recipe, several seeds) run as one
     :class:`~uav_predict.model.FusedMdnLstm` pass instead of one call each, with the same
-    numbers up to float rounding; others run one after another.
+    numbers up to float rounding, for batches of up to ``fuse_max_tracks`` tracks; larger
+    batches, and members of different configs, run one member after another.
 
     Args:
         members: Predictors with the same ``min_observations`` and ``horizon``.
-        fuse: Run fusable members as one network (False: always one call per member).
+        fuse_max_tracks: Largest batch predicted by the fused network (0: never fuse).
+            The fused network does ``M`` times the arithmetic of one member in one call; it
+            wins while per-call overhead dominates. Measured for the default model (three
+            K = 3 members, 1 thread, idle 2-core machine), median ms per call one by one /
+            fused: 1 track 1.30 / 0.81, 10 tracks 1.85 / 1.34, 30 tracks 3.5 / 3.1,
+            100 tracks 6.0 / 6.4, 400 tracks 15.7 / 26.4.
 
     Raises:
         CheckpointError: If there are no members or they disagree on window or horizon.
@@ -114,7 +121,8 @@ class EnsemblePredictor:
 
     name = 'rnn_mdn'
 
-    def __init__(self, members: Sequence[RnnMdnPredictor], *, fuse: bool = True) -> None:
+    def __init__(self, members: Sequence[RnnMdnPredictor], *,
+                 fuse_max_tracks: int = FUSED_MAX_TRACKS) -> None:
         if not members:
             msg = 'an ensemble needs at least one member'
             raise CheckpointError(msg)
@@ -125,8 +133,9 @@ class EnsemblePredictor:
         self.members = list(members)
         self.min_observations, self.horizon = shapes.pop()
         self.position_input = any(m.position_input for m in self.members)
+        self.fuse_max_tracks = fuse_max_tracks
         self.fused: RnnMdnPredictor | None = None
-        if fuse and len(self.members) > 1:
+        if fuse_max_tracks > 0 and len(self.members) > 1:
             try:
                 network = FusedMdnLstm([m.model for m in self.members])
             except ValueError:  # members of different configs: one call each
@@ -137,7 +146,7 @@ class EnsemblePredictor:
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`."""
-        if self.fused is not None:
+        if self.fused is not None and len(observed_px) <= self.fuse_max_tracks:
             return self.fused.predict(observed_px, frames)
         parts = [member.predict(observed_px, frames) for member in self.members]
         share = 1.0 / len(parts)
