@@ -1,6 +1,7 @@
 """How far a tuned constant-velocity filter could beat the default one on a data set.
 
 Usage: python scripts/cv_ceiling.py DATA [DATA ...] [--subset clean|all] [--horizon 12]
+[--folds 5]
 
 DATA is an Anti-UAV annotation file or folder, or a uav_synth dataset folder. On the windows of
 the evaluation protocol (8 observed + 12 future frames, stride 5; ``--subset`` picks the clean
@@ -15,12 +16,25 @@ itself*, for the setting with the lowest mean final displacement error at ``--ho
 
 Printed: the default filter's FDE at 8 / 10 / 12 frames, and the FDE ratio (tuned / default)
 of the best setting of each family, plus the lowest ratio of any setting at each horizon on
-its own. Because the choice is made on the data it is scored on, these are ceilings, not
-forecasts: no constant-velocity filter, however tuned, does better on DATA. A model that
-must beat the default filter by more than the ceiling has to predict what no linear
-extrapolation of the 8 observed points can (turns, speed changes). The grid includes the
-default filter with ``f = 1``, so every ratio is at most 1. A diagnostic: nothing here is
-used to train or to choose a model.
+its own. Then a wider family: every map that is linear in the 8 observed points (which includes
+constant acceleration, damping, speed trends and every filter above), as a residual on the
+default filter's forecast. Per horizon, the future point's offset from that forecast, in the
+frame of the forecast's direction (along, across), is regressed on the observed points in the
+same frame (16 numbers; rotation and translation invariant) by ridge regression towards zero
+(so a strong penalty gives the default filter back). It is fitted on DATA with ``--folds``-fold
+cross-validation over consecutive windows (each fold's windows are scored by a map fitted on
+the others; consecutive windows share frames, so neighbours are mostly in the same fold), and
+the penalty is chosen in hindsight per horizon.
+
+Because the filters' settings are chosen on the data they are scored on, their ratios are
+ceilings, not forecasts: no constant-velocity filter, however tuned, does better on DATA. A
+model that must beat the default filter by more than that has to predict what no
+constant-velocity extrapolation of the 8 observed points can. The grid includes the default
+filter with ``f = 1``, so those ratios are at most 1. The linear map is scored out of fold (it
+has 32 coefficients per horizon and would otherwise fit the windows' noise), so it is not a
+ceiling but what a general linear predictor fitted to DATA itself achieves on windows it has
+not seen; a least-squares fit, it can be worse than the default filter in FDE. A diagnostic:
+nothing here is used to train or to choose a model.
 """
 
 from __future__ import annotations
@@ -94,7 +108,48 @@ def search(observed_px: np.ndarray, future_px: np.ndarray) -> tuple[np.ndarray, 
     return base, settings
 
 
-def report(path: str, subset: str, horizon: int) -> dict[str, Setting]:
+RIDGE_PENALTIES = tuple(10.0 ** k for k in range(-2, 7))
+
+
+def linear_map_ceiling(observed_px: np.ndarray, future_px: np.ndarray, folds: int
+                       ) -> tuple[list[float], list[float]]:
+    """``(FDE ratio to the default filter, chosen penalty)`` at HORIZONS of the best
+    cross-validated linear map of the observed points (see the module docstring)."""
+    count = observed_px.shape[0]
+    if count < 2 * folds:
+        msg = f'{count} windows are too few for {folds}-fold cross-validation'
+        raise UavPredictError(msg)
+    forecast = KalmanCV(KalmanConfig(horizon=max(HORIZONS))).predict(observed_px).point_px()
+    last = observed_px[:, -1]
+    parts = np.array_split(np.arange(count), folds)
+    ratios, penalties = [], []
+    for h in HORIZONS:
+        guess = forecast[:, h - 1]
+        along = guess - last
+        length = np.linalg.norm(along, axis=1, keepdims=True)
+        u = np.where(length > 1e-9, along / np.maximum(length, 1e-9), [1.0, 0.0])
+        v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+        relative = observed_px - last[:, None]
+        X = np.concatenate([(relative * u[:, None]).sum(2), (relative * v[:, None]).sum(2)],
+                           axis=1)  # [W, 2T]
+        offset = future_px[:, h - 1] - guess
+        Y = np.stack([(offset * u).sum(1), (offset * v).sum(1)], axis=1)  # [W, 2]
+        base = np.linalg.norm(offset, axis=1).mean()
+        best = (np.inf, np.nan)
+        for penalty in RIDGE_PENALTIES:
+            predicted = np.zeros_like(Y)
+            for held in parts:
+                fit = np.setdiff1d(np.arange(count), held)
+                A = X[fit]
+                coef = np.linalg.solve(A.T @ A + penalty * np.eye(A.shape[1]), A.T @ Y[fit])
+                predicted[held] = X[held] @ coef
+            best = min(best, (float(np.linalg.norm(predicted - Y, axis=1).mean()), penalty))
+        ratios.append(best[0] / base)
+        penalties.append(best[1])
+    return ratios, penalties
+
+
+def report(path: str, subset: str, horizon: int, folds: int = 5) -> dict[str, Setting]:
     """Print the ceilings of one data set; returns the best setting of each family."""
     tracks, description = load_tracks(path)
     windows = cut_windows(tracks)
@@ -113,6 +168,11 @@ def report(path: str, subset: str, horizon: int) -> dict[str, Setting]:
     floor = [min(s.ratios[i] for s in settings) for i in range(len(HORIZONS))]
     print('  ceiling (best setting per horizon): ratio '
           + ' / '.join(f'{r:.3f}' for r in floor))
+    ratios, penalties = linear_map_ceiling(windows.observed_px[chosen],
+                                           windows.future_px[chosen], folds)
+    print(f'  linear map of the observed points ({folds}-fold cross-validated, penalty '
+          + ' / '.join(f'{p:g}' for p in penalties) + '): ratio '
+          + ' / '.join(f'{r:.3f}' for r in ratios))
     return best
 
 
@@ -122,10 +182,14 @@ def main() -> None:
     parser.add_argument('--subset', choices=('clean', 'all'), default='clean')
     parser.add_argument('--horizon', type=int, choices=HORIZONS, default=12,
                         help='horizon the best setting of each family is chosen at')
+    parser.add_argument('--folds', type=int, default=5,
+                        help='cross-validation folds of the linear-map ceiling (>= 2)')
     args = parser.parse_args()
+    if args.folds < 2:
+        parser.error(f'--folds must be at least 2, got {args.folds}')
     try:
         for path in args.data:
-            report(path, args.subset, args.horizon)
+            report(path, args.subset, args.horizon, args.folds)
     except (UavPredictError, UavSynthError, OSError) as exc:
         parser.exit(2, f'error: {exc}\n')
 

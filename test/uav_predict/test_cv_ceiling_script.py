@@ -65,3 +65,37 @@ def test_bad_input_and_empty_subsets_give_one_line_errors(project_root: Path,
     short = _write_track(tmp_path / 'short.txt', 100.0 + np.arange(15.0)[:, None] * [2.0, 1.0])
     result = _run(project_root, str(short), check=False)
     assert result.returncode == 2 and 'no clean windows' in result.stderr, result.stderr
+
+
+def _linear_map(stdout: str) -> list[float]:
+    match = re.search(r'linear map of the observed points .*: ratio ([0-9.]+) / ([0-9.]+) / '
+                      r'([0-9.]+)', stdout)
+    assert match, stdout
+    return [float(v) for v in match.groups()]
+
+
+def test_constant_acceleration_is_caught_by_the_linear_map_only(project_root: Path,
+                                                                tmp_path: Path) -> None:
+    # 30 tracks, each with its own constant acceleration: the future is a quadratic, i.e.
+    # linear, function of the observed points, which no constant-velocity filter extrapolates
+    rng = np.random.default_rng(1)
+    folder = tmp_path / 'accelerating'
+    folder.mkdir()
+    t = np.arange(60, dtype=float)[:, None]
+    for index in range(30):
+        velocity, accel = rng.uniform(-3, 3, 2), rng.uniform(-0.2, 0.2, 2)
+        centres = 500.0 + velocity * t + 0.5 * accel * t**2 + rng.normal(0, 0.1, (60, 2))
+        _write_track(folder / f'track{index:02d}.txt', centres)
+    result = _run(project_root, str(folder))
+    ceiling = [float(v) for v in re.search(r'ceiling .*: ratio ([0-9.]+) / ([0-9.]+) / '
+                                           r'([0-9.]+)', result.stdout).groups()]
+    linear = _linear_map(result.stdout)
+    assert all(a < 0.5 * b for a, b in zip(linear, ceiling, strict=True)), result.stdout
+
+
+def test_linear_map_needs_enough_windows_and_folds(project_root: Path, tmp_path: Path) -> None:
+    track = _write_track(tmp_path / 'few.txt', 100.0 + np.arange(40.0)[:, None] * [2.0, 1.0])
+    result = _run(project_root, str(track), check=False)  # 5 windows, 5 folds
+    assert result.returncode == 2 and 'too few for 5-fold' in result.stderr, result.stderr
+    result = _run(project_root, str(track), '--folds', '1', check=False)
+    assert result.returncode == 2 and '--folds must be at least 2' in result.stderr
