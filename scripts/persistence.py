@@ -12,9 +12,10 @@ per speed bin (median observed step) and per observed speed change (last three s
 first three), by where the target is in the image (distance of the last observed point from
 the image centre in image widths, and whether the forecast moves it towards the centre, across
 or away: a camera operator re-centres targets that drift away), and the quantiles of ``a`` per
-sequence (sequences with at least 20 clean windows). ``--plot`` draws the per-sequence
+sequence (sequences with at least 20 clean windows), and whether an observed speed change
+continues (:func:`speed_change_slope`). ``--plot`` draws the per-sequence
 distribution and the image-position breakdown of every DATA side by side. A diagnostic for
-synthetic-vs-real comparisons; it never fits anything.
+synthetic-vs-real comparisons; nothing it computes is used to train or choose a model.
 """
 
 from __future__ import annotations
@@ -46,6 +47,33 @@ def persistence(observed_px: np.ndarray, future_px: np.ndarray, horizon: int) ->
     true = future_px[:, horizon - 1] - last
     energy = float((forecast ** 2).sum())
     return float((true * forecast).sum() / energy) if energy > 0 else float('nan')
+
+
+def speed_change_slope(observed_px: np.ndarray, future_px: np.ndarray, change: np.ndarray,
+                       horizon: int) -> tuple[float, float, int, float] | None:
+    """Does an observed speed change continue? ``(intercept, slope, windows, correlation)``
+    of the least-squares line ``share = intercept + slope (change - 1)``, or None with fewer
+    than 20 windows or no speed change among them.
+
+    ``share`` is one window's true displacement along the forecast as a fraction of the
+    forecast (``t . d / d . d``, clipped to [-1, 3] so that a label jump does not dominate);
+    ``change`` the observed speed change (late / early, as in the bins). Windows with a
+    forecast of more than 3 px and a moderate change (0.5-1.5) count. A slope near 1.2-1.7
+    is what constant acceleration gives (the speed keeps changing at the same rate), 0 says
+    an observed speed change tells nothing about the future, a negative slope that the speed
+    oscillates (what sped up slows down again).
+    """
+    last = observed_px[:, -1]
+    forecast = KalmanCV().predict(observed_px).point_px()[:, horizon - 1] - last
+    energy = (forecast ** 2).sum(1)
+    share = ((future_px[:, horizon - 1] - last) * forecast).sum(1) / np.maximum(energy, 1e-9)
+    used = (energy > 9.0) & (change > 0.5) & (change < 1.5)
+    x, y = change[used] - 1.0, np.clip(share[used], -1.0, 3.0)
+    if used.sum() < 20 or x.std() < 1e-9:  # too few windows, or no speed change to regress on
+        return None
+    slope, intercept = np.polyfit(x, y, 1)
+    correlation = float(np.corrcoef(x, y)[0, 1]) if y.std() > 0 else 0.0
+    return float(intercept), float(slope), int(used.sum()), correlation
 
 
 def direction_of(observed_px: np.ndarray, frames: ImageFrames, horizon: int
@@ -96,6 +124,10 @@ def report(path: str, horizon: int) -> dict[str, object]:
                 a = persistence(observed[inside], future[inside], horizon)
                 cells.append(f'[{low:g}, {high:g}) n={int(inside.sum())} a={a:.2f}')
         print(f'  by {name}: ' + ' | '.join(cells))
+    trend = speed_change_slope(observed, future, change, horizon)
+    if trend is not None:
+        print(f'  speed-change slope: share = {trend[0]:.2f} + {trend[1]:.2f} (change - 1) '
+              f'over {trend[2]} windows (corr {trend[3]:.2f})')
     frames = windows.frames()
     positions = {}
     if frames is not None:

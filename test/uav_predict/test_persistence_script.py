@@ -76,3 +76,27 @@ def test_bad_input_and_unwritable_plot_give_one_line_errors(project_root: Path,
                             capture_output=True, text=True, check=False)
     assert result.returncode == 2 and result.stderr.startswith('error: ')
     assert 'Traceback' not in result.stderr and not target.exists()
+
+
+def _slope(project_root: Path, path: Path) -> float:
+    result = subprocess.run([sys.executable, str(project_root / 'scripts' / 'persistence.py'),
+                             str(path)], capture_output=True, text=True, check=True)
+    match = re.search(r'speed-change slope: share = [-0-9.]+ \+ ([-0-9.]+)', result.stdout)
+    assert match, result.stdout
+    return float(match.group(1))
+
+
+def test_speed_change_slope_tells_persistent_from_oscillating_speed(project_root: Path,
+                                                                      tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    # Speed ramps that last (a triangle wave: 60 frames of constant acceleration, then 60 of
+    # constant deceleration): what sped up keeps speeding up.
+    t = np.arange(840, dtype=float)
+    speed = 4.0 + 2.0 * np.abs((t / 60.0) % 2.0 - 1.0)
+    track = 100.0 + np.cumsum(speed)[:, None] * np.array([1.0, 0.5])
+    assert _slope(project_root, _write_track(tmp_path / 'ramps.txt', track)) > 0.8
+    # Speed oscillating with a 16-frame period: what sped up in the observed frames slows down
+    # in the future ones.
+    speed = 4.0 + 1.0 * np.sin(2 * np.pi * t / 16.0 + rng.uniform(0, 2 * np.pi))
+    track = 100.0 + np.cumsum(speed)[:, None] * np.array([1.0, 0.5])
+    assert _slope(project_root, _write_track(tmp_path / 'oscillating.txt', track)) < -0.3
