@@ -477,8 +477,12 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
     if workers == 1 or len(jobs) == 1:
         for seed, member, member_config, member_resume in jobs:
             LOG.info('member %s', member_name(seed))
-            results[seed] = train(tracks, member_config, member, resume=member_resume,
-                                  progress=progress, **options)
+            try:
+                results[seed] = train(tracks, member_config, member, resume=member_resume,
+                                      progress=progress, **options)
+            except Exception as exc:
+                msg = f'ensemble member {member_name(seed)} failed: {exc}'
+                raise UavPredictError(msg) from exc
     else:
         results = _train_members_in_processes(tracks, jobs, min(workers, len(jobs)), options,
                                               progress)

@@ -351,6 +351,10 @@ def test_failed_member_is_named_and_no_ensemble_file_is_written(tmp_path: Path) 
         train_ensemble(tracks, config, out, [0, 1], workers=2, resume=True, progress=False)
     assert not (out / 'ensemble.yaml').exists()
     assert (out / 'seed0' / 'model.pt').is_file()  # the healthy member finished
+    # One after another, the same failure is named the same way.
+    with pytest.raises(UavPredictError, match=r'member seed1 failed: .*seed1'):
+        train_ensemble(tracks, config, out, [0, 1], resume=True, progress=False)
+    assert not (out / 'ensemble.yaml').exists()
 
 
 def test_cli_trains_an_ensemble(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
