@@ -17,12 +17,14 @@ Definitions (per window; ``h`` is the horizon in frames after the last observati
   smallest regions holding 68.27 % / 95.45 % of the predicted mixture): a true point is inside
   when its mixture density is at least the region's density threshold. For a single Gaussian
   this is exactly the ellipse test above; for a mixture the true point is inside when more
-  than ``1 - p`` of :data:`HDR_SAMPLES` points drawn from the mixture have a lower density
-  (seeded, so scores are reproducible; with window keys, as the evaluations pass them, each
-  window's samples come from its own stream, so a window scores the same in any order and in
-  any subset: offline and live). The moment-matched ellipse of a mixture with a wide
-  low-weight component (heavy tails) is much larger than its highest-density region and
-  over-covers; the HDR coverage is the calibration figure of the mixture itself.
+  than ``1 - p`` of the mixture's mass has a lower density, estimated from about
+  :data:`HDR_SAMPLES` points drawn from the mixture, the same number from each component
+  (:func:`mass_below`; seeded, so scores are reproducible; with window keys, as the
+  evaluations pass them, each window's samples come from its own stream, so a window scores
+  the same in any order and in any subset: offline and live). The moment-matched ellipse of
+  a mixture with a wide low-weight component (heavy tails) is much larger than its
+  highest-density region and over-covers; the HDR coverage is the calibration figure of the
+  mixture itself.
 - **Calibration curve@h** (``calibration.csv``): the HDR coverage at every nominal level of
   :data:`CALIBRATION_LEVELS` (10 % ... 99 %), from the same samples as the HDR coverage; a
   calibrated model lies on the diagonal, an over-confident one below it.
@@ -268,25 +270,63 @@ def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
 
     With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``. For a
     mixture, the true point is inside the region of probability ``p`` when the share of the
-    mixture's mass with a lower density than the point's is above ``1 - p``; that share is
-    estimated from ``samples`` points drawn from the mixture (mid-rank of the point's log
-    density among theirs). Comparing ranks, not the point's density with an estimated
-    quantile, halves the Monte-Carlo bias in the tails: on 3000 Anti-UAV410 val windows at
-    12 frames, the default model's 95.45 % coverage from 400 samples was 0.916 with the
-    quantile and 0.925 with the rank, against 0.932 from 10,000 samples.
+    mixture's mass with a lower density than the point's is above ``1 - p``
+    (:func:`mass_below`, stratified over components). Comparing that share, not the point's
+    density with an estimated density quantile, removes most of the Monte-Carlo bias in the
+    tails.
     """
     if weight.shape[1] == 1:
         d2 = mahalanobis_sq(mean_px[:, 0], cov_px2[:, 0], point_px)
         return np.stack([d2 <= chi2.ppf(p, 2) for p in probabilities], axis=1)
-    point_log_prob = mixture_log_prob(mean_px, cov_px2, weight, point_px)  # [W]
     outside_mass = np.asarray([1.0 - p for p in probabilities])
-    inside = np.empty((weight.shape[0], len(probabilities)), dtype=bool)
-    for part, drawn_log_prob in _sampled_log_densities(mean_px, cov_px2, weight,
-                                                       samples=samples, seed=seed, keys=keys):
-        point = point_log_prob[part, None]
-        below = (drawn_log_prob < point).sum(axis=1) + 0.5 * (drawn_log_prob == point).sum(axis=1)
-        inside[part] = (below / samples)[:, None] > outside_mass[None, :]
-    return inside
+    below = mass_below(mean_px, cov_px2, weight, point_px, samples=samples, seed=seed, keys=keys)
+    return below[:, None] > outside_mass[None, :]
+
+
+def mass_below(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
+               point_px: np.ndarray, *, samples: int = HDR_SAMPLES, seed: int = HDR_SEED,
+               keys: np.ndarray | None = None) -> np.ndarray:
+    """``[W]`` share of each mixture's mass where its density is below that at ``point_px``.
+
+    The point is inside the highest-density region of probability ``p`` exactly when this
+    share exceeds ``1 - p``. Estimated by stratified Monte Carlo: ``ceil(samples / K)`` points
+    drawn from *each* component, their shares below the point's density weighted by the
+    component weights (ties count half). Drawing which component a point comes from would add
+    the noise of the component counts; for the default model that noise dominated near the
+    2-sigma level, because its wide low-weight component (label jumps) puts the mass below
+    most true points just above 1 - 0.9545 (on 3000 Anti-UAV410 val windows at 12 frames,
+    2-sigma coverage from 400 draws: 0.918 drawing components, 0.944 stratified, against
+    0.945 from 20,000 draws drawing components).
+
+    Args: as :func:`hdr_inside` (``keys``: each window's draws from a generator seeded
+        ``(seed, key)``).
+    """
+    W, K = weight.shape
+    per_component = max(math.ceil(samples / K), 1)
+    share = weight / weight.sum(axis=1, keepdims=True)
+    point_log_prob = mixture_log_prob(mean_px, cov_px2, weight, point_px)  # [W]
+    rng = np.random.default_rng(seed) if keys is None else None
+    out = np.empty(W)
+    chunk = max(_HDR_CHUNK * HDR_SAMPLES // (K * per_component), 1)
+    for start in range(0, W, chunk):
+        part = slice(start, min(start + chunk, W))
+        m, c, w = mean_px[part], cov_px2[part], weight[part]
+        n = m.shape[0]
+        if keys is None:
+            assert rng is not None
+            z = rng.standard_normal((n, K, per_component, 2))
+        else:
+            z = np.stack([np.random.default_rng((seed, key)).standard_normal(
+                (K, per_component, 2)) for key in keys[part].tolist()]) if n else np.empty(
+                    (0, K, per_component, 2))
+        drawn = m[:, :, None] + np.einsum('nkij,nksj->nksi', np.linalg.cholesky(c), z)
+        log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None],
+                                    drawn.reshape(n, K * per_component, 2))
+        log_prob = log_prob.reshape(n, K, per_component)
+        point = point_log_prob[part, None, None]
+        below = ((log_prob < point).sum(axis=2) + 0.5 * (log_prob == point).sum(axis=2))
+        out[part] = (share[part] * below).sum(axis=1) / per_component
+    return out
 
 
 def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.ndarray,

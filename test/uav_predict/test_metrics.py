@@ -258,3 +258,29 @@ def test_hdr_coverage_of_a_mis_specified_heavy_tailed_mixture_converges() -> Non
     default = hdr_inside(mean, cov, weight, truth, levels, keys=keys).mean(0)
     assert np.abs(default - reference).max() < 0.015, (default, reference)
     assert reference[1] < 0.9  # over-dispersed truth: the mixture is over-confident
+
+
+def test_hdr_mass_is_stratified_over_components() -> None:
+    """A narrow core (weight 0.95) and a wide component (weight 0.05, 20x the spread): the
+    wide component's mass away from the core (about 0.048 of the total) has a lower density
+    than any true point drawn near the core, more than 1 - 0.9545: every such point is inside
+    the 2-sigma region. Drawing the component of each of 400 points (about 20 +- 4.4 wide
+    draws) put about 1 in 40 of them outside (0.9745 measured); the same draw count per
+    component gets it right."""
+    from uav_predict.metrics import hdr_inside, mass_below
+
+    rng = np.random.default_rng(8)
+    W = 2000
+    mean = np.zeros((W, 2, 2))
+    cov = np.empty((W, 2, 2, 2))
+    cov[:, 0] = np.eye(2)
+    cov[:, 1] = 400.0 * np.eye(2)
+    weight = np.tile([0.95, 0.05], (W, 1))
+    truth = 1.3 * rng.standard_normal((W, 2))
+    keys = np.arange(W)
+    below = mass_below(mean, cov, weight, truth, keys=keys)
+    assert below.min() > 0.047
+    inside = hdr_inside(mean, cov, weight, truth, (0.6827, 0.9545), keys=keys)
+    assert inside[:, 1].all()
+    reference = hdr_inside(mean, cov, weight, truth, (0.6827,), samples=10000, keys=keys)
+    assert abs(inside[:, 0].mean() - reference.mean()) < 0.015
