@@ -186,40 +186,32 @@ def mixture_log_prob(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarra
     return peak[..., 0] + np.log(np.sum(np.exp(log_joint - peak), axis=-1))
 
 
-def _uniform_and_normal(rng: np.random.Generator | None, keys: np.ndarray | None, seed: int,
-                        n: int, samples: int) -> tuple[np.ndarray, np.ndarray]:
-    """``([n, S], [n, S, 2])`` uniform and standard normal draws: from ``rng`` in one block,
-    or, with ``keys``, each window's from its own generator seeded ``(seed, key)``."""
-    if keys is None:
-        assert rng is not None
-        return rng.random((n, samples)), rng.standard_normal((n, samples, 2))
-    u = np.empty((n, samples))
-    z = np.empty((n, samples, 2))
-    for i, key in enumerate(keys.tolist()):
-        own = np.random.default_rng((seed, key))
-        u[i] = own.random(samples)
-        z[i] = own.standard_normal((samples, 2))
-    return u, z
-
-
-def _sampled_log_densities(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray, *,
-                           samples: int, seed: int, keys: np.ndarray | None
-                           ) -> Iterator[tuple[slice, np.ndarray]]:
-    """``(windows, [n, S] log densities)`` of ``samples`` points drawn from each mixture, in
-    chunks of windows (see :func:`hdr_log_density_thresholds` for ``seed`` and ``keys``)."""
+def _stratified_log_densities(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray, *,
+                              samples: int, seed: int, keys: np.ndarray | None
+                              ) -> Iterator[tuple[slice, np.ndarray]]:
+    """``(windows, [n, K, s] log densities)`` of ``s = ceil(samples / K)`` points drawn from
+    *each* of the ``K`` components of each mixture, in chunks of windows (see
+    :func:`hdr_log_density_thresholds` for ``seed`` and ``keys``)."""
     W, K = weight.shape
+    per_component = max(math.ceil(samples / K), 1)
     rng = np.random.default_rng(seed) if keys is None else None
-    for start in range(0, W, _HDR_CHUNK):
-        part = slice(start, min(start + _HDR_CHUNK, W))
+    chunk = max(_HDR_CHUNK * HDR_SAMPLES // (K * per_component), 1)
+    for start in range(0, W, chunk):
+        part = slice(start, min(start + chunk, W))
         m, c, w = mean_px[part], cov_px2[part], weight[part]
         n = m.shape[0]
-        cumulative = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
-        u, z = _uniform_and_normal(rng, None if keys is None else keys[part], seed, n, samples)
-        component = np.minimum((u[:, :, None] > cumulative[:, None, :]).sum(axis=2), K - 1)
-        rows = np.arange(n)[:, None]
-        chol = np.linalg.cholesky(c)  # [n, K, 2, 2]
-        drawn = m[rows, component] + np.einsum('nsij,nsj->nsi', chol[rows, component], z)
-        yield part, mixture_log_prob(m[:, None], c[:, None], w[:, None], drawn)  # [n, S]
+        if keys is None:
+            assert rng is not None
+            z = rng.standard_normal((n, K, per_component, 2))
+        else:
+            z = np.empty((n, K, per_component, 2))
+            for row, key in enumerate(keys[part].tolist()):
+                z[row] = np.random.default_rng((seed, key)).standard_normal(
+                    (K, per_component, 2))
+        drawn = m[:, :, None] + np.einsum('nkij,nksj->nksi', np.linalg.cholesky(c), z)
+        log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None],
+                                    drawn.reshape(n, K * per_component, 2))
+        yield part, log_prob.reshape(n, K, per_component)
 
 
 def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
@@ -229,8 +221,9 @@ def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight:
     """``[W, P]`` log densities bounding the mixtures' highest-density regions (for drawing).
 
     The region of probability ``p`` is where the mixture's log density is at least the
-    threshold: the ``1 - p`` quantile of the log densities of ``samples`` points drawn from the
-    mixture (seeded Monte Carlo).
+    threshold: the ``1 - p`` quantile of the mixture's log density, estimated from the same
+    stratified draws as :func:`mass_below` (each draw weighted by its component's weight over
+    the draws per component; seeded Monte Carlo).
 
     Args:
         mean_px: ``[W, K, 2]`` component means (one future step).
@@ -244,11 +237,21 @@ def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight:
             generator seeded ``(seed, key)``, independent of the other windows and their order.
             None: one stream for all, in window order.
     """
-    thresholds = np.empty((weight.shape[0], len(probabilities)))
-    for part, drawn_log_prob in _sampled_log_densities(mean_px, cov_px2, weight,
-                                                       samples=samples, seed=seed, keys=keys):
+    W, K = weight.shape
+    share = weight / weight.sum(axis=1, keepdims=True)
+    thresholds = np.empty((W, len(probabilities)))
+    for part, log_prob in _stratified_log_densities(mean_px, cov_px2, weight, samples=samples,
+                                                    seed=seed, keys=keys):
+        n, _, per_component = log_prob.shape
+        flat = log_prob.reshape(n, -1)
+        order = np.argsort(flat, axis=1)
+        mass = np.repeat(share[part] / per_component, per_component, axis=1)  # [n, K s]
+        cumulative = np.cumsum(np.take_along_axis(mass, order, axis=1), axis=1)
+        sorted_log_prob = np.take_along_axis(flat, order, axis=1)
         for j, p in enumerate(probabilities):
-            thresholds[part, j] = np.quantile(drawn_log_prob, 1.0 - p, axis=1)
+            # the lowest density whose cumulative mass from below reaches 1 - p
+            index = np.minimum((cumulative < 1.0 - p).sum(axis=1), K * per_component - 1)
+            thresholds[part, j] = sorted_log_prob[np.arange(n), index]
     return thresholds
 
 
@@ -301,31 +304,14 @@ def mass_below(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
     Args: as :func:`hdr_inside` (``keys``: each window's draws from a generator seeded
         ``(seed, key)``).
     """
-    W, K = weight.shape
-    per_component = max(math.ceil(samples / K), 1)
     share = weight / weight.sum(axis=1, keepdims=True)
     point_log_prob = mixture_log_prob(mean_px, cov_px2, weight, point_px)  # [W]
-    rng = np.random.default_rng(seed) if keys is None else None
-    out = np.empty(W)
-    chunk = max(_HDR_CHUNK * HDR_SAMPLES // (K * per_component), 1)
-    for start in range(0, W, chunk):
-        part = slice(start, min(start + chunk, W))
-        m, c, w = mean_px[part], cov_px2[part], weight[part]
-        n = m.shape[0]
-        if keys is None:
-            assert rng is not None
-            z = rng.standard_normal((n, K, per_component, 2))
-        else:
-            z = np.stack([np.random.default_rng((seed, key)).standard_normal(
-                (K, per_component, 2)) for key in keys[part].tolist()]) if n else np.empty(
-                    (0, K, per_component, 2))
-        drawn = m[:, :, None] + np.einsum('nkij,nksj->nksi', np.linalg.cholesky(c), z)
-        log_prob = mixture_log_prob(m[:, None], c[:, None], w[:, None],
-                                    drawn.reshape(n, K * per_component, 2))
-        log_prob = log_prob.reshape(n, K, per_component)
+    out = np.empty(weight.shape[0])
+    for part, log_prob in _stratified_log_densities(mean_px, cov_px2, weight, samples=samples,
+                                                    seed=seed, keys=keys):
         point = point_log_prob[part, None, None]
-        below = ((log_prob < point).sum(axis=2) + 0.5 * (log_prob == point).sum(axis=2))
-        out[part] = (share[part] * below).sum(axis=1) / per_component
+        below = (log_prob < point).sum(axis=2) + 0.5 * (log_prob == point).sum(axis=2)
+        out[part] = (share[part] * below).sum(axis=1) / log_prob.shape[2]
     return out
 
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import multivariate_normal
+from scipy.stats import chi2, multivariate_normal
 
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
@@ -284,3 +284,30 @@ def test_hdr_mass_is_stratified_over_components() -> None:
     assert inside[:, 1].all()
     reference = hdr_inside(mean, cov, weight, truth, (0.6827,), samples=10000, keys=keys)
     assert abs(inside[:, 0].mean() - reference.mean()) < 0.015
+
+
+def test_drawn_hdr_contours_agree_with_the_coverage_test() -> None:
+    """The density thresholds the example plots draw come from the same stratified draws as
+    the coverage: a point is above a window's threshold exactly when the coverage test puts it
+    inside, and for one Gaussian the threshold is the chi-square ellipse's density."""
+    from uav_predict.metrics import hdr_inside, hdr_log_density_thresholds, mixture_log_prob
+
+    rng = np.random.default_rng(9)
+    W = 1500
+    mean = rng.normal(0.0, 3.0, (W, 3, 2))
+    cov = np.broadcast_to(np.diag([1.0, 2.0]), (W, 3, 2, 2)) * rng.uniform(0.5, 9.0, (W, 3, 1, 1))
+    weight = rng.dirichlet(np.ones(3), W)
+    truth = rng.normal(0.0, 4.0, (W, 2))
+    keys = np.arange(W)
+    levels = (0.3, 0.6827, 0.9545)
+    thresholds = hdr_log_density_thresholds(mean, cov, weight, levels, keys=keys)
+    above = mixture_log_prob(mean, cov, weight, truth)[:, None] > thresholds
+    inside = hdr_inside(mean, cov, weight, truth, levels, keys=keys)
+    assert 0.2 < inside.mean() < 0.9
+    assert (above == inside).mean() > 0.998
+    # One component: the threshold converges to the density on the ellipse d^2 = chi2(p, 2).
+    single = hdr_log_density_thresholds(mean[:200, :1], cov[:200, :1], np.ones((200, 1)),
+                                        (0.6827,), samples=20000, keys=keys[:200])[:, 0]
+    d2 = chi2.ppf(0.6827, 2)
+    exact = -d2 / 2 - np.log(2 * np.pi) - 0.5 * np.log(np.linalg.det(cov[:200, 0]))
+    np.testing.assert_allclose(single, exact, atol=0.05)
