@@ -203,6 +203,17 @@ def test_calibration_curve_is_the_diagonal_for_a_calibrated_mixture_and_changes_
     assert rows_to_csv(curve, CALIBRATION_COLUMNS).splitlines()[0] == ','.join(CALIBRATION_COLUMNS)
 
 
+def random_mixtures(rng: np.random.Generator, windows: int, *, spread: float, scale: float,
+                    truth_sd: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Three-component mixtures with random means (sd ``spread``), sizes (0.5-``scale`` times
+    a fixed shape) and weights, and true points with sd ``truth_sd``: one step per window."""
+    mean = rng.normal(0.0, spread, (windows, 3, 2))
+    cov = np.broadcast_to(np.diag([1.0, 2.0]), (windows, 3, 2, 2)) * rng.uniform(
+        0.5, scale, (windows, 3, 1, 1))
+    weight = rng.dirichlet(np.ones(3), windows)
+    return mean, cov, weight, rng.normal(0.0, truth_sd, (windows, 2))
+
+
 def test_keyed_hdr_samples_make_each_window_independent_of_order_and_subset() -> None:
     """With window keys a window's HDR verdicts are the same in any order and any subset (the
     live evaluator scores a subset in stamp order); one stream in window order is not."""
@@ -211,10 +222,7 @@ def test_keyed_hdr_samples_make_each_window_independent_of_order_and_subset() ->
 
     rng = np.random.default_rng(6)
     W = 3000
-    mean = rng.normal(0.0, 1.0, (W, 3, 2))
-    cov = np.broadcast_to(np.diag([1.0, 2.0]), (W, 3, 2, 2)) * rng.uniform(0.5, 4.0, (W, 3, 1, 1))
-    weight = rng.dirichlet(np.ones(3), W)
-    truth = rng.normal(0.0, 2.0, (W, 2))
+    mean, cov, weight, truth = random_mixtures(rng, W, spread=1.0, scale=4.0, truth_sd=2.0)
     windows = Windows(np.zeros((W, 8, 2)), np.zeros((W, 12, 2)), np.ones(W, bool),
                       np.array([f'seq{i % 7}' for i in range(W)]), np.arange(W) // 7 * 5,
                       np.zeros((W, 2)), np.full((W, 2), np.nan))
@@ -238,6 +246,17 @@ def test_keyed_hdr_samples_make_each_window_independent_of_order_and_subset() ->
                           keys=keys[:10])
 
 
+def core_and_wide(windows: int, wide_weight: float, wide_variance: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step's mixture per window: a unit core at the origin and a wide component around
+    it (``mean [W, 2, 2]``, ``cov [W, 2, 2, 2]``, ``weight [W, 2]``)."""
+    mean = np.zeros((windows, 2, 2))
+    cov = np.empty((windows, 2, 2, 2))
+    cov[:, 0] = np.eye(2)
+    cov[:, 1] = wide_variance * np.eye(2)
+    return mean, cov, np.tile([1.0 - wide_weight, wide_weight], (windows, 1))
+
+
 def test_hdr_coverage_of_a_mis_specified_heavy_tailed_mixture_converges() -> None:
     """Truth wider than the predicted mixture (as on real tracks): the default sample count
     gives the coverage of a large-sample reference to within 1.5 % at every level (the
@@ -246,11 +265,7 @@ def test_hdr_coverage_of_a_mis_specified_heavy_tailed_mixture_converges() -> Non
 
     rng = np.random.default_rng(7)
     W = 2000
-    mean = np.zeros((W, 2, 2))
-    cov = np.empty((W, 2, 2, 2))
-    cov[:, 0] = np.eye(2)
-    cov[:, 1] = 100.0 * np.eye(2)
-    weight = np.tile([0.9, 0.1], (W, 1))
+    mean, cov, weight = core_and_wide(W, 0.1, 100.0)
     truth = rng.standard_normal((W, 2)) * np.where(rng.random(W) < 0.2, 15.0, 1.5)[:, None]
     keys = np.arange(W)
     levels = (0.6827, 0.9545, *CALIBRATION_LEVELS)
@@ -271,11 +286,7 @@ def test_hdr_mass_is_stratified_over_components() -> None:
 
     rng = np.random.default_rng(8)
     W = 2000
-    mean = np.zeros((W, 2, 2))
-    cov = np.empty((W, 2, 2, 2))
-    cov[:, 0] = np.eye(2)
-    cov[:, 1] = 400.0 * np.eye(2)
-    weight = np.tile([0.95, 0.05], (W, 1))
+    mean, cov, weight = core_and_wide(W, 0.05, 400.0)
     truth = 1.3 * rng.standard_normal((W, 2))
     keys = np.arange(W)
     below = mass_below(mean, cov, weight, truth, keys=keys)
@@ -294,10 +305,7 @@ def test_drawn_hdr_contours_agree_with_the_coverage_test() -> None:
 
     rng = np.random.default_rng(9)
     W = 1500
-    mean = rng.normal(0.0, 3.0, (W, 3, 2))
-    cov = np.broadcast_to(np.diag([1.0, 2.0]), (W, 3, 2, 2)) * rng.uniform(0.5, 9.0, (W, 3, 1, 1))
-    weight = rng.dirichlet(np.ones(3), W)
-    truth = rng.normal(0.0, 4.0, (W, 2))
+    mean, cov, weight, truth = random_mixtures(rng, W, spread=3.0, scale=9.0, truth_sd=4.0)
     keys = np.arange(W)
     levels = (0.3, 0.6827, 0.9545)
     thresholds = hdr_log_density_thresholds(mean, cov, weight, levels, keys=keys)

@@ -17,12 +17,17 @@ def _write_track(path: Path, centres: np.ndarray) -> Path:
     return path
 
 
-def _persistence(project_root: Path, path: Path) -> float:
+def _figure(project_root: Path, path: Path, pattern: str) -> float:
+    """The number ``pattern``'s group captures in the script's output on ``path``."""
     result = subprocess.run([sys.executable, str(project_root / 'scripts' / 'persistence.py'),
                              str(path)], capture_output=True, text=True, check=True)
-    match = re.search(r'a \(all clean windows\) = ([-0-9.]+)', result.stdout)
+    match = re.search(pattern, result.stdout)
     assert match, result.stdout
     return float(match.group(1))
+
+
+def _persistence(project_root: Path, path: Path) -> float:
+    return _figure(project_root, path, r'a \(all clean windows\) = ([-0-9.]+)')
 
 
 def test_constant_velocity_persists_and_stop_and_go_does_not(project_root: Path,
@@ -79,11 +84,7 @@ def test_bad_input_and_unwritable_plot_give_one_line_errors(project_root: Path,
 
 
 def _slope(project_root: Path, path: Path) -> float:
-    result = subprocess.run([sys.executable, str(project_root / 'scripts' / 'persistence.py'),
-                             str(path)], capture_output=True, text=True, check=True)
-    match = re.search(r'speed-change slope: share = [-0-9.]+ \+ ([-0-9.]+)', result.stdout)
-    assert match, result.stdout
-    return float(match.group(1))
+    return _figure(project_root, path, r'speed-change slope: share = [-0-9.]+ \+ ([-0-9.]+)')
 
 
 def test_speed_change_slope_tells_persistent_from_oscillating_speed(project_root: Path,
