@@ -267,16 +267,16 @@ def hdr_inside(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
         weight: ``[W, K]`` mixture weights.
         point_px: ``[W, 2]`` true points.
         probabilities: Probability mass of each region.
-        samples: Monte-Carlo samples per window (mixtures only).
+        samples: Monte-Carlo samples per window (mixtures only; rounded up to a multiple of
+            the component count).
         seed: Seed of the samples.
         keys: Per-window sample streams, see :func:`hdr_log_density_thresholds`.
 
     With ``K == 1`` the regions are the exact ellipses ``d^2 <= chi2.ppf(p, 2)``. For a
     mixture, the true point is inside the region of probability ``p`` when the share of the
     mixture's mass with a lower density than the point's is above ``1 - p``
-    (:func:`mass_below`, stratified over components). Comparing that share, not the point's
-    density with an estimated density quantile, removes most of the Monte-Carlo bias in the
-    tails.
+    (:func:`mass_below`: the same number of draws from each component, which removes the
+    Monte-Carlo bias that drawing each point's component left in the tails).
     """
     if weight.shape[1] == 1:
         d2 = mahalanobis_sq(mean_px[:, 0], cov_px2[:, 0], point_px)
