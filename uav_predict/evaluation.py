@@ -188,8 +188,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=0, help='seed for choosing examples')
     parser.add_argument('--hdr-samples', type=int, default=HDR_SAMPLES, metavar='N',
                         help="Monte-Carlo draws per window for a mixture's HDR coverage and "
-                             f'calibration curve (default {HDR_SAMPLES}; 4000 removes most of '
-                             'the tail bias, about 10x slower)')
+                             f'calibration curve, spread evenly over its components (default '
+                             f'{HDR_SAMPLES}; more: less Monte-Carlo noise, proportionally '
+                             'slower)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 

@@ -358,8 +358,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         keys: ``[W]`` window keys (:meth:`uav_predict.windows.Windows.keys`): the HDR samples
             of each window (and horizon) then depend on nothing else, so a window scores the
             same in any order or subset. None: one seeded stream in window order.
-        hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage (more: less
-            Monte-Carlo bias in the tails, proportionally slower).
+        hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage, spread
+            evenly over its components (more: less Monte-Carlo noise, proportionally slower).
 
     Returns:
         One row per subset and horizon; a subset without windows yields no rows.
