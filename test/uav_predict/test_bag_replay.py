@@ -165,7 +165,9 @@ def test_committed_sample_bags_match_the_annotations(project_root: Path,
     bags = sorted(p for p in (project_root / 'bags').iterdir() if p.is_dir())
     assert len(bags) >= 2
     assert sum(f.stat().st_size for b in bags for f in b.iterdir()) < 600_000
-    by_name = {s.name: s for s in read_annotations(shared_data)}
+    # the annotation sets the bags were made from (flights_3d holds 3D logs, not annotations)
+    by_name = {s.name: s for folder in ('anti_uav410', 'anti_uav_rgbt_sample')
+               for s in read_annotations(shared_data / folder)}
     for bag in bags:
         for seq in replayed_sequences(read_observation_bag(bag)):
             np.testing.assert_array_equal(seq.centers_px, by_name[seq.name].centers_px,
