@@ -25,9 +25,11 @@ frame and a time gap (``gap_s``) so the predictor's tracks end between sequences
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +40,7 @@ from tqdm import tqdm
 
 from uav_predict.errors import AnnotationError, BagError
 from uav_synth.bag_writing import (
+    BAG_OUTPUT,
     LATCHED_QOS,
     STREAM_QOS,
     TYPESTORE,
@@ -49,6 +52,7 @@ from uav_synth.bag_writing import (
     camera_info_cdr as intrinsics_camera_info_cdr,
 )
 from uav_synth.configuration import require
+from uav_synth.files import check_output_folder
 
 LOG = logging.getLogger(__name__)
 
@@ -244,7 +248,12 @@ def convert(source: Path | str | Sequence[Path | str], out: Path | str, config: 
 
     sources = [Path(source)] if isinstance(source, str | Path) else [Path(s) for s in source]
     out = Path(out)
-    sequences = [seq for path in sources for seq in read_annotations(path)]
+    # Each sequence's source is recorded relative to the folder it was found in (a file's
+    # own folder), never as a machine's absolute path.
+    if not per_sequence:  # fail before reading the annotations
+        check_output_folder(out, BAG_OUTPUT, overwrite=overwrite)
+    sequences = [dataclasses.replace(seq, source=_relative_source(seq.source, path))
+                 for path in sources for seq in read_annotations(path)]
     source = sources[0] if len(sources) == 1 else Path(', '.join(map(str, sources)))
     if not sequences:
         msg = f'{source}: no annotation files found'
@@ -254,12 +263,40 @@ def convert(source: Path | str | Sequence[Path | str], out: Path | str, config: 
         write_bag(out, [seq for seq, _ in chosen], config, overwrite=overwrite,
                   progress=progress)
         return [out]
-    bags = []
-    for seq, _ in tqdm(chosen, unit='bag', disable=not progress or len(chosen) < 2):
-        bag = out / str(seq.name).replace('/', '_')
+    bags = [out / name for name in bag_names([str(seq.name) for seq, _ in chosen])]
+    for bag in bags:  # refuse before writing any of them
+        check_output_folder(bag, BAG_OUTPUT, overwrite=overwrite)
+    for (seq, _), bag in tqdm(list(zip(chosen, bags, strict=True)), unit='bag',
+                              disable=not progress or len(chosen) < 2):
         write_bag(bag, [seq], config, overwrite=overwrite)
-        bags.append(bag)
     return bags
+
+
+def _relative_source(source: Path, given: Path) -> Path:
+    base = given if given.is_dir() else given.parent
+    try:
+        return Path(source).resolve().relative_to(base.resolve())
+    except ValueError:
+        return Path(Path(source).name)
+
+
+def bag_names(names: Sequence[str]) -> list[str]:
+    """Distinct, safe folder names for one bag per sequence, in order.
+
+    Characters other than letters, digits, ``_``, ``-`` and ``.`` become ``_`` (so
+    ``seq/IR_label`` is ``seq_IR_label``), leading dots are dropped (no ``.``, ``..`` or hidden
+    folders), and a repeated name gets ``_2``, ``_3``, ... appended.
+    """
+    used: set[str] = set()
+    result = []
+    for name in names:
+        base = re.sub(r'[^A-Za-z0-9_.-]', '_', name).lstrip('.') or 'sequence'
+        candidate, k = base, 2
+        while candidate.lower() in used:  # also distinct on case-insensitive file systems
+            candidate, k = f'{base}_{k}', k + 1
+        used.add(candidate.lower())
+        result.append(candidate)
+    return result
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

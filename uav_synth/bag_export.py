@@ -36,6 +36,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from uav_synth.bag_writing import (
+    BAG_OUTPUT,
     LATCHED_QOS,
     STREAM_QOS,
     TYPESTORE,
@@ -46,7 +47,7 @@ from uav_synth.bag_writing import (
 )
 from uav_synth.configuration import require
 from uav_synth.dataset import Dataset, load_dataset
-from uav_synth.files import OutputError
+from uav_synth.files import OutputError, check_output_folder
 
 logger = logging.getLogger(__name__)
 
@@ -132,6 +133,9 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
     """
     config = config or ExportConfig()
     out = Path(out)
+    if len(dataset) == 0:
+        msg = f'{dataset.path}: the dataset holds no trajectory; no bag written'
+        raise OutputError(msg)
     rows: list[dict[str, Any]] = []
     start_ns = round(config.start_time_s * 1e9)
     for record in dataset:
@@ -170,7 +174,8 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
                 t_end = int(stamps[-1])
                 writer.write(obs, t_end, point_cdr(t_end, nan, cam))
                 bar.update(record.frames + 1)
-    logger.info('wrote %s: %d trajectories, %d observations', out, len(rows), total)
+    logger.info('wrote %s: %d trajectories, %d frames, %d observations (with the closing NaNs)',
+                out, len(rows), total - len(rows), total)
     return rows
 
 
@@ -188,12 +193,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = ExportConfig(camera_frame_id=args.frame_id, gap_s=args.gap)
+    check_output_folder(args.out, BAG_OUTPUT, overwrite=args.overwrite)
     dataset = load_dataset(args.dataset)
     if args.limit is not None:
         require(args.limit >= 1, '--limit', args.limit, 'a positive integer')
         dataset = Dataset(dataset.records[:args.limit], dataset.config, dataset.metadata,
                           dataset.path)
     rows = export_bag(dataset, args.out, config, overwrite=args.overwrite, progress=True)
-    print(f'wrote {args.out}: {len(rows)} trajectories, '
-          f'{sum(r["frames"] for r in rows)} frames')
+    frames = sum(r['frames'] for r in rows)
+    print(f'wrote {args.out}: {len(rows)} trajectories, {frames} frames '
+          f'({frames + len(rows)} observations: one closing NaN per trajectory)')
     return 0

@@ -28,7 +28,7 @@ from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_typestore
 
 from uav_synth.camera import Intrinsics
-from uav_synth.files import atomic_directory
+from uav_synth.files import OutputKind, atomic_directory
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
@@ -78,6 +78,14 @@ def connect(writer: Writer, topic: str, msgtype: str, qos: Qos) -> Any:
                                  offered_qos_profiles=[qos])
 
 
+def _is_bag_metadata(path: Path) -> bool:
+    return 'rosbag2_bagfile_information' in path.read_text(encoding='utf-8')[:4096]
+
+
+#: A rosbag2 mcap bag folder (what ``--overwrite`` may replace).
+BAG_OUTPUT = OutputKind('bag', 'metadata.yaml', ('metadata.yaml', '*.mcap'), _is_bag_metadata)
+
+
 @contextlib.contextmanager
 def mcap_bag(out: Path, *, overwrite: bool, error: type[Exception]) -> Iterator[Writer]:
     """Yield an open rosbags mcap ``Writer`` for a bag that appears at ``out`` only when done.
@@ -88,10 +96,11 @@ def mcap_bag(out: Path, *, overwrite: bool, error: type[Exception]) -> Iterator[
         error: Raised (``cannot write bag <out>: ...``) when rosbags cannot write the bag.
 
     Raises:
-        OutputError: If ``out`` exists without ``overwrite`` or cannot be written.
+        OutputError: If ``out`` exists without ``overwrite``, is not a bag, or cannot be
+            written.
     """
     try:
-        with atomic_directory(out, overwrite=overwrite) as tmp:
+        with atomic_directory(out, BAG_OUTPUT, overwrite=overwrite) as tmp:
             inner = tmp / out.name  # rosbags creates the bag folder itself and names files by it
             with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
                 yield writer

@@ -22,7 +22,7 @@ import numpy as np
 
 from uav_synth.camera import Intrinsics
 from uav_synth.errors import DatasetFormatError
-from uav_synth.files import atomic_directory
+from uav_synth.files import OutputKind, atomic_directory
 
 FORMAT_NAME = 'uav-synth-dataset'
 FORMAT_VERSION = 1
@@ -205,7 +205,8 @@ def write_dataset(path: str | Path, records: Sequence[TrajectoryRecord],
         overwrite: Replace an existing folder (only once the new one is complete).
 
     Raises:
-        OutputError: If ``path`` exists without ``overwrite`` or cannot be written.
+        OutputError: If ``path`` exists without ``overwrite``, is not a dataset this tool
+            wrote, or cannot be written.
     """
     path = Path(path)
     data = npz_bytes(_pack(records))
@@ -220,10 +221,20 @@ def write_dataset(path: str | Path, records: Sequence[TrajectoryRecord],
         'metadata': dict(metadata or {}),
     }
     text = json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + '\n'
-    with atomic_directory(path, overwrite=overwrite) as tmp:
+    with atomic_directory(path, DATASET_OUTPUT, overwrite=overwrite) as tmp:
         (tmp / ARRAYS_NAME).write_bytes(data)
         (tmp / MANIFEST_NAME).write_text(text, encoding='utf-8')
     return path
+
+
+def _is_manifest(path: Path) -> bool:
+    manifest = json.loads(path.read_text(encoding='utf-8'))
+    return isinstance(manifest, dict) and manifest.get('format') == FORMAT_NAME
+
+
+#: A dataset folder, as :func:`write_dataset` writes it (what ``--overwrite`` may replace).
+DATASET_OUTPUT = OutputKind('dataset', MANIFEST_NAME, (MANIFEST_NAME, ARRAYS_NAME),
+                            _is_manifest)
 
 
 def _fail(where: Path, what: str) -> DatasetFormatError:

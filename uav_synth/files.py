@@ -1,12 +1,22 @@
-"""Atomic file and directory output: nothing half-written is ever visible under its final name."""
+"""Atomic file and directory output: nothing half-written is ever visible under its final name.
+
+An output folder is replaced (``overwrite``) only when it is recognisably the same tool's own
+output (:class:`OutputKind`: its signature file and nothing but the entries the tool writes);
+a regular file, a folder with anything else in it, the working folder and its parents are
+refused with one line. An empty folder is reused without ``overwrite`` (nothing is lost).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fnmatch
+import glob
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 from uav_synth.errors import UavSynthError
@@ -14,6 +24,40 @@ from uav_synth.errors import UavSynthError
 
 class OutputError(UavSynthError, OSError):
     """An output path that cannot be written."""
+
+
+@dataclass(frozen=True)
+class OutputKind:
+    """What a tool's own output folder holds, so that ``--overwrite`` replaces nothing else.
+
+    Attributes:
+        name: What the output is (``dataset``, ``bag``, ...), for messages.
+        signature: A file every such folder holds (``manifest.json``, ``metadata.yaml``).
+        entries: ``fnmatch`` patterns of every top-level entry the tool writes; anything
+            else makes the folder foreign.
+        check: Optional test of the signature file's content (True = ours).
+    """
+
+    name: str
+    signature: str
+    entries: tuple[str, ...]
+    check: Callable[[Path], bool] | None = None
+
+    def foreign(self, folder: Path) -> str | None:
+        """Why ``folder`` is not this kind's output (None if it is)."""
+        signature = folder / self.signature
+        if not signature.is_file():
+            return f'it holds no {self.signature}, so it is not a {self.name} this tool wrote'
+        try:
+            ours = self.check is None or self.check(signature)
+        except (OSError, ValueError, UnicodeDecodeError):
+            ours = False
+        if not ours:
+            return f'its {self.signature} is not a {self.name} this tool wrote'
+        for entry in sorted(os.listdir(folder)):
+            if not any(fnmatch.fnmatchcase(entry, pattern) for pattern in self.entries):
+                return f'it holds {entry!r}, which this tool does not write'
+        return None
 
 
 def _umask() -> int:
@@ -34,6 +78,9 @@ def _check_parent(path: Path) -> Path:
     except OSError as exc:
         msg = f'cannot create output folder {parent}: {exc.strerror or exc}'
         raise OutputError(msg) from exc
+    if not parent.is_dir():
+        msg = f'cannot create output folder {parent}: not a directory'
+        raise OutputError(msg)
     if not os.access(parent, os.W_OK):
         msg = f'output folder {parent} is not writable'
         raise OutputError(msg)
@@ -87,33 +134,108 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             tmp_path.unlink()
 
 
-@contextlib.contextmanager
-def atomic_directory(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
-    """Yield an empty temporary folder beside ``path``; move it onto ``path`` on success.
+def check_output_folder(path: str | Path, kind: OutputKind, *, overwrite: bool) -> Path:
+    """Refuse an output folder that cannot be (re)placed; return it resolved.
 
-    An interrupted run leaves only a hidden ``.<name>.*.partial`` folder, never a folder that
-    looks complete. An existing ``path`` is replaced only with ``overwrite=True`` (and only
-    after the new one is complete).
+    Call it before long work, so that a bad ``--out`` fails at once; :func:`atomic_directory`
+    calls it again just before it replaces anything.
 
     Raises:
-        OutputError: If ``path`` exists and ``overwrite`` is false, or it cannot be written.
+        OutputError: ``path`` is the working folder or one of its parents, is not a folder,
+            exists (non-empty) without ``overwrite``, or is not ``kind``'s output.
     """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        msg = f'output {path} already exists (pass overwrite to replace it)'
+    given = Path(path)
+    resolved = given.resolve()
+    cwd = Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        msg = (f'refusing to write the {kind.name} onto {given} (the working folder or a '
+               'parent of it); pass a new folder')
         raise OutputError(msg)
-    parent = _check_parent(path)
-    tmp = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.partial', dir=parent))
+    if not os.path.lexists(resolved):
+        return resolved
+    if resolved.is_symlink() or not resolved.is_dir():
+        msg = f'output {given} exists and is not a folder; refusing to replace it'
+        raise OutputError(msg)
+    if not any(resolved.iterdir()):
+        return resolved  # an empty folder: nothing to lose
+    if not overwrite:
+        msg = f'output {given} already exists (pass --overwrite to replace it)'
+        raise OutputError(msg)
+    reason = kind.foreign(resolved)
+    if reason is not None:
+        msg = f'refusing to overwrite {given}: {reason}'
+        raise OutputError(msg)
+    return resolved
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_partials(parent: Path, name: str) -> list[Path]:
+    """Remove ``.<name>.<pid>.*.partial`` folders of processes that no longer run."""
+    removed = []
+    prefix = f'.{name}.'
+    for entry in parent.glob(f'{glob.escape(prefix)}*.partial'):
+        pid_text = entry.name[len(prefix):].split('.', 1)[0]
+        if pid_text.isdigit() and entry.is_dir() and not entry.is_symlink() \
+                and not _pid_alive(int(pid_text)):
+            shutil.rmtree(entry, ignore_errors=True)
+            removed.append(entry)
+    return removed
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | Path, kind: OutputKind, *,
+                     overwrite: bool = False) -> Iterator[Path]:
+    """Yield an empty temporary folder beside ``path``; move it onto ``path`` on success.
+
+    An interrupted run leaves only a hidden ``.<name>.<pid>.*.partial`` folder, never a folder
+    that looks complete; the next run into the same folder removes those of dead processes.
+    An existing ``path`` is replaced only with ``overwrite=True``, only if it is ``kind``'s
+    output (see :func:`check_output_folder`), and only after the new one is complete.
+
+    Raises:
+        OutputError: If ``path`` cannot be replaced or written.
+    """
+    given = Path(path)
+    resolved = check_output_folder(given, kind, overwrite=overwrite)
+    parent = _check_parent(resolved)
+    remove_stale_partials(parent, resolved.name)
+    tmp = Path(tempfile.mkdtemp(prefix=f'.{resolved.name}.{os.getpid()}.', suffix='.partial',
+                                dir=parent))
     os.chmod(tmp, 0o777 & ~_umask())  # as mkdir() would (mkdtemp's folders are 0700)
+    old: Path | None = None
     try:
         yield tmp
-        if path.exists():
-            old = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.old', dir=parent))
-            os.replace(path, old / path.name)
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
+        check_output_folder(given, kind, overwrite=overwrite)  # it may have changed meanwhile
+        if os.path.lexists(resolved):
+            old = Path(tempfile.mkdtemp(prefix=f'.{resolved.name}.{os.getpid()}.',
+                                        suffix='.partial', dir=parent))
+            _move(resolved, old / resolved.name)
+            try:
+                _move(tmp, resolved)
+            except OutputError:
+                os.replace(old / resolved.name, resolved)  # put the previous output back
+                raise
         else:
-            os.replace(tmp, path)
+            _move(tmp, resolved)
     finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+        for leftover in (tmp, old):
+            if leftover is not None and leftover.exists():
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _move(source: Path, target: Path) -> None:
+    try:
+        os.replace(source, target)
+    except OSError as exc:
+        reason = 'it is in use' if exc.errno == errno.EBUSY else exc.strerror or str(exc)
+        msg = f'cannot move {source} to {target}: {reason}'
+        raise OutputError(msg) from exc

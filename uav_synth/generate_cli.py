@@ -13,9 +13,9 @@ import dataclasses
 import os
 from pathlib import Path
 
-from uav_synth.configuration import load_yaml, to_mapping
-from uav_synth.dataset import write_dataset
-from uav_synth.files import OutputError
+from uav_synth.configuration import load_yaml, require, to_mapping
+from uav_synth.dataset import DATASET_OUTPUT, write_dataset
+from uav_synth.files import check_output_folder
 from uav_synth.generator import SynthConfig, generate
 
 
@@ -40,13 +40,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    require(args.count >= 1, '--count', args.count, 'an integer >= 1 (an empty dataset is '
+            'of no use)')
     config = load_yaml(SynthConfig, args.config) if args.config else SynthConfig()
     if args.flight is not None:
         config = dataclasses.replace(config, flight=args.flight)
-    if args.out.exists() and not args.overwrite:
-        # Fail before the (possibly long) generation, not after it.
-        msg = f'output {args.out} already exists (pass --overwrite to replace it)'
-        raise OutputError(msg)
+    # Fail before the (possibly long) generation, not after it.
+    check_output_folder(args.out, DATASET_OUTPUT, overwrite=args.overwrite)
     result = generate(config, args.count, args.seed, workers=args.workers,
                       progress=not args.no_progress)
     write_dataset(args.out, result.records, to_mapping(config),

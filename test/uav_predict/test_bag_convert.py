@@ -87,7 +87,8 @@ def test_recorded_qos_and_sequence_table(tmp_path: Path) -> None:
     assert obs_qos.reliability == QosReliability.RELIABLE
     info_qos, = by_topic[CAMERA_INFO_TOPIC].ext.offered_qos_profiles
     assert info_qos.durability == QosDurability.TRANSIENT_LOCAL
-    assert table == [{'name': 'seq_b', 'source': str(source), 'start_ns': 1_600_000_000 * 10**9,
+    # the source is recorded relative to the input (here a file: its name), never absolute
+    assert table == [{'name': 'seq_b', 'source': source.name, 'start_ns': 1_600_000_000 * 10**9,
                       'frames': 12, 'fps': 25.0, 'sensor': 'ir', 'width_px': 640,
                       'height_px': 512}]
 

@@ -173,6 +173,7 @@ def test_wrong_count_in_manifest_is_refused(dataset_dir):
 def test_outputs_get_the_permissions_of_a_plain_open(tmp_path):
     import os
 
+    from uav_synth.dataset import DATASET_OUTPUT
     from uav_synth.files import atomic_directory, atomic_path, atomic_write_text
 
     umask = os.umask(0o022)
@@ -180,7 +181,7 @@ def test_outputs_get_the_permissions_of_a_plain_open(tmp_path):
         written = atomic_write_text(tmp_path / 'a.txt', 'x')
         with atomic_path(tmp_path / 'b.bin') as tmp:
             tmp.write_bytes(b'y')
-        with atomic_directory(tmp_path / 'folder') as folder:
+        with atomic_directory(tmp_path / 'folder', DATASET_OUTPUT) as folder:
             (folder / 'c').write_text('z')
     finally:
         os.umask(umask)

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uav_synth.errors import UavSynthError
-from uav_synth.files import atomic_directory
+from uav_synth.files import OutputKind, atomic_directory, check_output_folder
 from uav_synth.flight.feasibility import check_flight_feasibility
 from uav_synth.flight.quadrotor import QuadrotorParams
 from uav_synth.flight.simulate import Flight, SimulationConfig, fly_flat_outputs, sample_trajectory
@@ -229,6 +229,11 @@ def _draw(candidate: FlownCandidate, path: Path) -> None:
     plt.close(figure)
 
 
+#: The folder ``flight-report`` writes (what its ``--overwrite`` may replace).
+REPORT_OUTPUT = OutputKind('flight report', 'tracking_error.csv',
+                           ('tracking_error.csv', 'tracking_error.md', 'flight.png'))
+
+
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--count', type=int, default=20, help='flights to simulate')
     parser.add_argument('--seed', type=int, default=0, help='generator seed')
@@ -242,10 +247,11 @@ def run(args: argparse.Namespace) -> int:
     if args.count < 1:
         msg = f'--count={args.count} is invalid: must be >= 1'
         raise UavSynthError(msg)
+    check_output_folder(args.out, REPORT_OUTPUT, overwrite=args.overwrite)
     config = SimulationConfig(rate_hz=args.rate_hz)
     flown, rejected = fly_candidates(args.count, args.seed, config=config)
     rows = error_table(flown)
-    with atomic_directory(args.out, overwrite=args.overwrite) as folder:
+    with atomic_directory(args.out, REPORT_OUTPUT, overwrite=args.overwrite) as folder:
         (folder / 'tracking_error.csv').write_text(_csv(rows), encoding='utf-8')
         (folder / 'tracking_error.md').write_text(_markdown(rows, rejected, args.seed),
                                                   encoding='utf-8')
