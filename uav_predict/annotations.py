@@ -14,6 +14,13 @@ Two layouts are read (see ``../shared/data/README.md``):
 
 The output is one :class:`AnnotatedSequence` per file: the box centre ``(x + w/2, y + h/2)``
 per frame, NaN where the target is absent.
+
+Every value is checked, so a corrupt file cannot silently become a wrong metric: each of
+``x, y, w, h`` must be finite, ``w, h >= 0``, and ``|x|, |y|, w, h`` and the centre's
+``|u|, |v|`` at most :data:`MAX_COORDINATE_PX` (1e5 px, fifty times the widest Anti-UAV
+frame, so it never rejects a real box, not even one partly outside the image); anything else
+is an :class:`~uav_predict.errors.AnnotationError` naming the file and the line (txt) or frame
+(json). Errors quote at most 80 characters of the offending input.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from uav_predict.errors import AnnotationError
+from uav_synth.errors import excerpt
 
 LOG = logging.getLogger(__name__)
 
@@ -35,6 +43,11 @@ IR_IMAGE_SIZE_PX = (640, 512)
 """``(width, height)`` of Anti-UAV thermal-infrared frames."""
 RGB_IMAGE_SIZE_PX = (1920, 1080)
 """``(width, height)`` of Anti-UAV visible-light (EO) frames."""
+
+MAX_COORDINATE_PX = 1e5
+"""Largest ``|x|``, ``|y|``, ``w`` and ``h`` of a box, px: far outside any image (Anti-UAV
+frames are at most 1920 px wide), so only a corrupt value exceeds it. The box centres, and the
+positions the online tracker accepts (:mod:`uav_predict.tracker`), are bounded by it too."""
 
 ANNOTATION_SUFFIXES = ('.txt', '.json')
 IGNORED_FOLDERS = frozenset({'att'})
@@ -78,17 +91,31 @@ class AnnotatedSequence:
 
 
 def _box_center(box: tuple[float, ...], where: str) -> tuple[float, float]:
-    """Centre of an ``x, y, w, h`` box, NaN for the all-zero "absent" box."""
+    """Centre of an ``x, y, w, h`` box, NaN for the all-zero "absent" box.
+
+    Raises:
+        AnnotationError: If a value is not finite, ``w`` or ``h`` is negative, or a value
+            exceeds :data:`MAX_COORDINATE_PX` in magnitude.
+    """
     if not all(math.isfinite(value) for value in box):
-        msg = f'{where}: box {list(box)} has a non-finite value'
+        msg = f'{where}: box {excerpt(list(box))} has a non-finite value'
         raise AnnotationError(msg)
     x, y, w, h = box
     if w < 0 or h < 0:
-        msg = f'{where}: box {list(box)} has a negative width or height'
+        msg = f'{where}: box {excerpt(list(box))} has a negative width or height'
+        raise AnnotationError(msg)
+    if max(abs(x), abs(y), w, h) > MAX_COORDINATE_PX:
+        msg = (f'{where}: box {excerpt(list(box))} has a value beyond {MAX_COORDINATE_PX:g} px '
+               '(not an image coordinate)')
         raise AnnotationError(msg)
     if x == 0 and y == 0 and w == 0 and h == 0:
         return math.nan, math.nan
-    return x + w / 2, y + h / 2
+    u, v = x + w / 2, y + h / 2
+    if max(abs(u), abs(v)) > MAX_COORDINATE_PX:
+        msg = (f'{where}: box {excerpt(list(box))} has its centre beyond '
+               f'{MAX_COORDINATE_PX:g} px (not an image coordinate)')
+        raise AnnotationError(msg)
+    return u, v
 
 
 def _read_txt(path: Path, text: str) -> np.ndarray:
@@ -104,12 +131,12 @@ def _read_txt(path: Path, text: str) -> np.ndarray:
             raise AnnotationError(msg)
         fields = [f for f in _SEPARATOR.split(stripped) if f]
         if len(fields) != 4:
-            msg = f'{where}: expected 4 values x,y,w,h, got {len(fields)}: {stripped!r}'
+            msg = f'{where}: expected 4 values x,y,w,h, got {len(fields)}: {excerpt(stripped)}'
             raise AnnotationError(msg)
         try:
             box = tuple(float(f) for f in fields)
         except ValueError as exc:
-            msg = f'{where}: not a number in {stripped!r}'
+            msg = f'{where}: not a number in {excerpt(stripped)}'
             raise AnnotationError(msg) from exc
         centers[number - 1] = _box_center(box, where)
     return centers
@@ -120,6 +147,9 @@ def _read_json(path: Path, text: str) -> np.ndarray:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         msg = f'{path}, line {exc.lineno}: not valid JSON ({exc.msg})'
+        raise AnnotationError(msg) from exc
+    except (ValueError, RecursionError) as exc:  # an integer of > 4300 digits; deep nesting
+        msg = f'{path}: not valid JSON ({excerpt(str(exc))})'
         raise AnnotationError(msg) from exc
     if not isinstance(data, dict) or 'exist' not in data or 'gt_rect' not in data:
         msg = f'{path}: expected an object with "exist" and "gt_rect" lists'
@@ -136,13 +166,18 @@ def _read_json(path: Path, text: str) -> np.ndarray:
     for frame, (flag, rect) in enumerate(zip(exist, rects, strict=True)):
         where = f'{path}, frame {frame}'
         if isinstance(flag, str) or flag not in (0, 1):
-            msg = f'{where}: "exist" must be 0 or 1, got {flag!r}'
+            msg = f'{where}: "exist" must be 0 or 1, got {excerpt(flag)}'
             raise AnnotationError(msg)
         if not isinstance(rect, list) or len(rect) not in (0, 4):
-            msg = f'{where}: "gt_rect" entry must be [] or [x, y, w, h], got {rect!r}'
+            msg = f'{where}: "gt_rect" entry must be [] or [x, y, w, h], got {excerpt(rect)}'
             raise AnnotationError(msg)
         if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in rect):
-            msg = f'{where}: "gt_rect" entry {rect!r} has a non-number'
+            msg = f'{where}: "gt_rect" entry {excerpt(rect)} has a non-number'
+            raise AnnotationError(msg)
+        if any(isinstance(v, int) and abs(v) > MAX_COORDINATE_PX for v in rect):
+            # checked before float(), which overflows on integers beyond 1.8e308
+            msg = (f'{where}: "gt_rect" entry {excerpt(rect)} has a value beyond '
+                   f'{MAX_COORDINATE_PX:g} px (not an image coordinate)')
             raise AnnotationError(msg)
         center = _box_center(tuple(float(v) for v in rect), where) if rect else None
         if not flag:

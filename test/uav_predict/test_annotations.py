@@ -10,6 +10,7 @@ import pytest
 
 from uav_predict.annotations import (
     IR_IMAGE_SIZE_PX,
+    MAX_COORDINATE_PX,
     RGB_IMAGE_SIZE_PX,
     read_annotations,
     read_sequence,
@@ -83,6 +84,65 @@ def test_malformed_json_names_file_and_place(tmp_path: Path, text: str, words: s
     with pytest.raises(AnnotationError, match=words) as info:
         read_sequence(path)
     assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize(('text', 'line'), [
+    ('1,2,3,4\n1e30,199,24,9\n', 2),  # gave an FDE of 6.1e28 px
+    ('1.5e308,199,1.5e308,9\n', 1),  # the centre overflowed to inf: silently "absent"
+    ('1,2,3,4\n1,2,3,4\n1,-100001,3,4\n', 3),
+    ('1,2,3,100000.5\n', 1),
+])
+def test_txt_values_beyond_the_bound_are_errors(tmp_path: Path, text: str, line: int) -> None:
+    path = write(tmp_path / 'huge.txt', text)
+    with pytest.raises(AnnotationError, match=f'line {line}: .*beyond 100000 px') as info:
+        read_sequence(path)
+    assert str(path) in str(info.value)
+
+
+def test_txt_values_at_the_bound_are_kept(tmp_path: Path) -> None:
+    bound = MAX_COORDINATE_PX
+    seq = read_sequence(write(tmp_path / 'edge.txt', f'{-bound},{bound},{bound},0\n'))
+    np.testing.assert_array_equal(seq.centers_px, [[-bound / 2, bound]])
+
+
+@pytest.mark.parametrize(('rect', 'frame'), [
+    ([1e30, 199, 24, 9], 1),
+    ([1, 2, 10 ** 400, 4], 1),  # float() of this integer overflows
+    ([1.5e308, 1, 1.5e308, 1], 1),
+])
+def test_json_values_beyond_the_bound_are_errors(tmp_path: Path, rect: list, frame: int) -> None:
+    data = {'exist': [1, 0], 'gt_rect': [[1, 2, 3, 4], rect]}  # exist=0 does not hide it
+    path = write(tmp_path / 'IR_label.json', json.dumps(data))
+    with pytest.raises(AnnotationError, match=f'frame {frame}: .*beyond 100000 px') as info:
+        read_sequence(path)
+    assert str(path) in str(info.value)
+    assert len(str(info.value)) < len(str(path)) + 200
+
+
+@pytest.mark.parametrize('text', ['1e400', '[' * 100_000, '9' * 5000])
+def test_json_that_python_cannot_parse_is_an_annotation_error(tmp_path: Path,
+                                                              text: str) -> None:
+    path = write(tmp_path / 'IR_label.json', text)
+    with pytest.raises(AnnotationError):
+        read_sequence(path)
+
+
+def test_errors_quote_at_most_80_characters_of_a_line(tmp_path: Path) -> None:
+    long_line = '1,' * 1_000_000 + '1'
+    path = write(tmp_path / 'long.txt', f'1,2,3,4\n{long_line}\n')
+    with pytest.raises(AnnotationError, match='line 2: expected 4 values') as info:
+        read_sequence(path)
+    assert len(str(info.value)) < len(str(path)) + 160
+    assert str(info.value).endswith('...')
+    path = write(tmp_path / 'word.txt', '1,2,3,' + 'x' * 10_000 + '\n')
+    with pytest.raises(AnnotationError, match='not a number') as info:
+        read_sequence(path)
+    assert len(str(info.value)) < len(str(path)) + 160
+    rect = ['a'] * 100_000
+    path = write(tmp_path / 'IR_label.json', json.dumps({'exist': [1], 'gt_rect': [rect]}))
+    with pytest.raises(AnnotationError, match='frame 0') as info:
+        read_sequence(path)
+    assert len(str(info.value)) < len(str(path)) + 160
 
 
 def test_folder_recursive_sorted_att_ignored(tmp_path: Path) -> None:
