@@ -16,7 +16,9 @@ depth (the cross-section grows with depth squared) and uniform undistorted pixel
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -32,6 +34,17 @@ MIN_DEPTH_M = 1e-3
 _DISTORTION_TRUST_FACTOR = 1.5
 
 
+def _is_real(value: Any) -> bool:
+    """A finite real number that is not a boolean (configs never read true as 1)."""
+    if not isinstance(value, int | float | np.integer | np.floating) or isinstance(
+            value, bool | np.bool_):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int beyond the float range
+        return False
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics plus Brown-Conrady (OpenCV / ROS ``plumb_bob``) distortion.
@@ -44,7 +57,15 @@ class Intrinsics:
         cx_px: Principal point u, pixels.
         cy_px: Principal point v, pixels.
         distortion: ``(k1, k2, p1, p2, k3)``; all zero means an ideal pinhole.
+
+    The principal point must lie inside the image (``0 <= cx_px <= width_px``, ``0 <= cy_px
+    <= height_px``). An intrinsics block in a config file must give every field but
+    ``distortion`` (``CONFIG_REQUIRED_KEYS``): the defaults are the paper camera's, and a
+    partial block would silently mix them with the given values.
     """
+
+    CONFIG_REQUIRED_KEYS: ClassVar[tuple[str, ...]] = ('width_px', 'height_px', 'fx_px',
+                                                       'fy_px', 'cx_px', 'cy_px')
 
     width_px: int = 1176
     height_px: int = 640
@@ -55,21 +76,23 @@ class Intrinsics:
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        require(int(self.width_px) == self.width_px and self.width_px > 0, 'width_px',
-                self.width_px, 'a positive integer')
-        require(int(self.height_px) == self.height_px and self.height_px > 0, 'height_px',
-                self.height_px, 'a positive integer')
-        object.__setattr__(self, 'width_px', int(self.width_px))
-        object.__setattr__(self, 'height_px', int(self.height_px))
+        for name in ('width_px', 'height_px'):
+            value = getattr(self, name)
+            require(_is_real(value) and float(value).is_integer() and value > 0, name, value,
+                    'a positive integer')
+            object.__setattr__(self, name, int(value))
         for name in ('fx_px', 'fy_px'):
             value = getattr(self, name)
-            require(np.isfinite(value) and value > 0, name, value, 'a positive finite number')
-        for name in ('cx_px', 'cy_px'):
+            require(_is_real(value) and value > 0, name, value, 'a positive finite number')
+        for name, size in (('cx_px', self.width_px), ('cy_px', self.height_px)):
             value = getattr(self, name)
-            require(bool(np.isfinite(value)), name, value, 'finite')
+            require(_is_real(value), name, value, 'finite')
+            require(0 <= value <= size, name, value,
+                    f'inside the image, between 0 and {size} px (the principal point)')
+        require(isinstance(self.distortion, tuple | list | np.ndarray)
+                and len(self.distortion) == 5 and all(_is_real(d) for d in self.distortion),
+                'distortion', self.distortion, 'five finite numbers (k1, k2, p1, p2, k3)')
         dist = tuple(float(d) for d in self.distortion)
-        require(len(dist) == 5 and all(np.isfinite(dist)), 'distortion', self.distortion,
-                'five finite numbers (k1, k2, p1, p2, k3)')
         object.__setattr__(self, 'distortion', dist)
         for name in ('fx_px', 'fy_px', 'cx_px', 'cy_px'):
             object.__setattr__(self, name, float(getattr(self, name)))

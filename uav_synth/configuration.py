@@ -3,11 +3,24 @@
 Defaults live once, in the dataclasses themselves (validated in ``__post_init__``); YAML files
 and ROS parameters are loaded into the same classes through :func:`from_mapping`, which rejects
 unknown keys by name and builds nested dataclasses recursively.
+
+Config files are untrusted input: every problem with one (not UTF-8, not YAML, nested too
+deeply, a section of the wrong type, a value of the wrong type, a value the dataclass rejects)
+is a one-line :class:`~uav_synth.errors.ConfigError` naming the full dotted path of the field
+(``camera.intrinsics.fx_px``, ``trajectory.fps[0]``). Before a dataclass is built, every value
+is checked against the field's annotation: ``bool`` fields take only true/false, ``int`` and
+``float`` fields take numbers but never booleans (YAML ``true`` is not 1), ``str`` fields take
+strings, ``tuple[...]`` fields take lists of the right length and element types, and nested
+dataclass fields take mappings. A dataclass may list in ``CONFIG_REQUIRED_KEYS`` the keys a
+mapping must give (for a block whose defaults would be meaningless when mixed with explicit
+values, such as explicit camera intrinsics).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import reprlib
+import sys
 import types
 import typing
 from collections.abc import Mapping
@@ -19,6 +32,55 @@ import yaml
 from uav_synth.errors import ConfigError
 
 T = TypeVar('T')
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxstring = 60
+_REPR.maxother = 60
+_REPR.maxlong = 40
+
+
+def short_repr(value: Any) -> str:
+    """``repr(value)`` on one line and of bounded length (for error messages about
+    untrusted values, which may be huge or deeply nested)."""
+    try:
+        text = _REPR.repr(value)
+    except ValueError:  # an int too long to print (sys.get_int_max_str_digits)
+        return f'<{type(value).__name__} too long to print>'
+    return ' '.join(text.split()) if '\n' in text else text
+
+
+class ConfigValueError(ConfigError):
+    """A config value that fails a check; ``field`` is its (dotted) name.
+
+    The message is ``<field>=<value> is invalid: must be <expectation>``.
+    """
+
+    def __init__(self, field: str, value: Any, expectation: str) -> None:
+        self.field = field
+        self.value = value
+        self.expectation = expectation
+        super().__init__(f'{field}={short_repr(value)} is invalid: must be {expectation}')
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return type(self), (self.field, self.value, self.expectation)
+
+
+def qualified_name(where: str, field: str) -> str:
+    """``field`` as a full dotted path below ``where``.
+
+    Fields that already start with the end of ``where`` keep it once: ``('camera', 'near_m')``
+    and ``('camera', 'camera.near_m')`` both give ``camera.near_m``; ``('camera.intrinsics',
+    'fx_px')`` gives ``camera.intrinsics.fx_px``.
+    """
+    if not where:
+        return field
+    outer = where.split('.')
+    inner = field.split('.')
+    for k in range(min(len(outer), len(inner)), 0, -1):
+        if outer[-k:] == inner[:k]:
+            return '.'.join(outer[:-k] + inner)
+    return f'{where}.{field}'
 
 
 def _dataclass_type(annotation: Any) -> type | None:
@@ -34,46 +96,155 @@ def _dataclass_type(annotation: Any) -> type | None:
     return None
 
 
+def _allows_none(annotation: Any) -> bool:
+    return annotation is None or annotation is type(None) or (
+        typing.get_origin(annotation) in (typing.Union, types.UnionType)
+        and type(None) in typing.get_args(annotation))
+
+
+def _describe(hint: Any, *, plural: bool = False) -> str:
+    """What a value of annotation ``hint`` is, in words (``a number``, ``true or false``)."""
+    names = {bool: ('true or false', 'true/false values'), int: ('an integer', 'integers'),
+             float: ('a number', 'numbers'), str: ('a string', 'strings'),
+             type(None): ('null', 'nulls')}
+    if hint in names:
+        return names[hint][plural]
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return ' or '.join(_describe(a) for a in typing.get_args(hint))
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f'a list of {_describe(args[0], plural=True)}'
+        if len(set(args)) == 1:
+            return f'a list of {len(args)} {_describe(args[0], plural=True)}'
+        return f'a list of {len(args)} values ({", ".join(_describe(a) for a in args)})'
+    if origin is typing.Literal:
+        return 'one of ' + ', '.join(repr(a) for a in typing.get_args(hint))
+    return getattr(hint, '__name__', str(hint))
+
+
+def check_type(value: Any, hint: Any, field: str) -> Any:
+    """``value`` checked against the field annotation ``hint`` (lists become tuples).
+
+    Booleans are not numbers here. Annotations this function does not know (``Any``, classes)
+    pass the value through; the dataclass validates it.
+
+    Raises:
+        ConfigValueError: Naming ``field`` (or ``field[i]`` for an element of a list).
+    """
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return check_type(value, arg, field)
+            except ConfigValueError:
+                continue
+        raise ConfigValueError(field, value, _describe(hint))
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list | tuple):
+            raise ConfigValueError(field, value, _describe(hint))
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(check_type(v, args[0], f'{field}[{i}]') for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigValueError(field, value, _describe(hint))
+        return tuple(check_type(v, a, f'{field}[{i}]')
+                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if origin is typing.Literal:
+        if not any(value == a and type(value) is type(a) for a in typing.get_args(hint)):
+            raise ConfigValueError(field, value, _describe(hint))
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigValueError(field, value, 'true or false')
+    elif hint is int:
+        if isinstance(value, bool) or not (
+                isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+            raise ConfigValueError(field, value, 'an integer (not true/false)'
+                                   if isinstance(value, bool) else 'an integer')
+    elif hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigValueError(field, value, 'a number (not true/false)'
+                                   if isinstance(value, bool) else 'a number')
+        if isinstance(value, int) and abs(value) > sys.float_info.max:
+            raise ConfigValueError(field, value, 'a number within the float range')
+    elif hint is str and not isinstance(value, str):
+        raise ConfigValueError(field, value, 'a string')
+    return value
+
+
 def from_mapping(cls: type[T], data: Mapping[str, Any] | None, *, where: str = '') -> T:
     """Build dataclass ``cls`` from ``data``, recursing into nested dataclass fields.
 
     Args:
         cls: A (frozen) dataclass type.
-        data: Field values; missing fields keep their defaults.
+        data: Field values; missing fields keep their defaults (except the keys the class
+            lists in ``CONFIG_REQUIRED_KEYS``, which must be given).
         where: Dotted prefix of this mapping in the enclosing document, for error messages.
 
     Raises:
-        ConfigError: On an unknown key, a wrong type for a nested section, or any
-            validation error raised by the dataclass itself.
+        ConfigError: On an unknown key, a missing required key, a section that is not a
+            mapping, a value of the wrong type, or any validation error raised by the
+            dataclass itself; always naming the full dotted path of the field.
     """
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        msg = f'config section {where or "<root>"!r} must be a mapping, got {type(data).__name__}'
+        msg = (f'config section {where or "<root>"!r} must be a mapping, got '
+               f'{type(data).__name__}')
         raise ConfigError(msg)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
+    prefix = f'{where}.' if where else ''
+    unknown = sorted((k for k in data if not isinstance(k, str) or k not in fields), key=str)
     if unknown:
-        prefix = f'{where}.' if where else ''
-        names = ', '.join(f'{prefix}{k}' for k in unknown)
-        msg = f'unknown config key(s): {names} (known: {", ".join(sorted(fields))})'
+        names = ', '.join(f'{prefix}{k}' if isinstance(k, str) and len(k) <= 80
+                          else short_repr(k)
+                          for k in unknown[:20])
+        more = f' and {len(unknown) - 20} more' if len(unknown) > 20 else ''
+        msg = f'unknown config key(s): {names}{more} (known: {", ".join(sorted(fields))})'
+        raise ConfigError(msg)
+    required = getattr(cls, 'CONFIG_REQUIRED_KEYS', ())
+    missing = [k for k in required if k not in data]
+    if missing:
+        msg = (f'config section {where or "<root>"!r} is incomplete: missing '
+               f'{", ".join(prefix + k for k in missing)} (give all of {", ".join(required)})')
         raise ConfigError(msg)
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
-        sub = _dataclass_type(hints[key])
-        path = f'{where}.{key}' if where else key
-        if sub is not None and (value is None or isinstance(value, Mapping)):
-            kwargs[key] = None if value is None else from_mapping(sub, value, where=path)
-        elif isinstance(value, list):
-            kwargs[key] = tuple(value)
+        hint = hints[key]
+        sub = _dataclass_type(hint)
+        path = f'{prefix}{key}'
+        if sub is not None:
+            if value is None and _allows_none(hint):
+                kwargs[key] = None
+            elif isinstance(value, sub):
+                kwargs[key] = value
+            elif value is None or isinstance(value, Mapping):
+                # An empty YAML section (``camera:``) is null: the section's defaults.
+                kwargs[key] = from_mapping(sub, value, where=path)
+            else:
+                msg = (f'config section {path!r} must be a mapping, got '
+                       f'{type(value).__name__}: {short_repr(value)}')
+                raise ConfigError(msg)
         else:
-            kwargs[key] = value
+            kwargs[key] = check_type(value, hint, path)
     try:
         return cls(**kwargs)
+    except ConfigValueError as exc:
+        full = qualified_name(where, exc.field)
+        if full == exc.field:
+            raise
+        raise ConfigValueError(full, exc.value, exc.expectation) from exc
     except ConfigError:
         raise
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, ArithmeticError) as exc:
         msg = f'invalid config {where or cls.__name__}: {exc}'
         raise ConfigError(msg) from exc
 
@@ -91,27 +262,56 @@ def to_mapping(obj: Any) -> dict[str, Any]:
     return plain(dataclasses.asdict(obj))
 
 
-def load_yaml(cls: type[T], path: str | Path, *, section: str | None = None) -> T:
-    """Load dataclass ``cls`` from a YAML file (optionally one top-level section of it).
+def read_yaml(path: str | Path) -> Any:
+    """The YAML document in file ``path`` (safe loader).
 
     Raises:
-        ConfigError: If the file is missing, not YAML, or its values are invalid.
+        ConfigError: If the file is missing or unreadable, not UTF-8 text, not YAML (one
+            document), or nested too deeply to parse.
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding='utf-8')
+        raw = path.read_bytes()
     except OSError as exc:
         msg = f'cannot read config file {path}: {exc.strerror or exc}'
         raise ConfigError(msg) from exc
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        msg = (f'config file {path} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset '
+               f'{exc.start}): is it a YAML file?')
+        raise ConfigError(msg) from exc
+    try:
+        return yaml.safe_load(text)
+    except RecursionError as exc:
+        msg = f'config file {path} is nested too deeply to parse'
+        raise ConfigError(msg) from exc
     except yaml.YAMLError as exc:
+        detail = ' '.join(str(exc).split())
+        msg = f'config file {path} is not valid YAML: {detail}'
+        raise ConfigError(msg) from exc
+    except (ValueError, TypeError, OverflowError) as exc:
+        # Constructor errors outside PyYAML's own hierarchy, e.g. an impossible date
+        # (2020-13-45 is resolved as a timestamp).
         msg = f'config file {path} is not valid YAML: {exc}'
         raise ConfigError(msg) from exc
+
+
+def load_yaml(cls: type[T], path: str | Path, *, section: str | None = None) -> T:
+    """Load dataclass ``cls`` from a YAML file (optionally one top-level section of it).
+
+    Raises:
+        ConfigError: If the file is missing, not UTF-8, not YAML, or its values are invalid
+            (see the module docstring).
+    """
+    path = Path(path)
+    data = read_yaml(path)
+    where = ''
     if section is not None and isinstance(data, Mapping):
         data = data.get(section, {})
+        where = section
     try:
-        return from_mapping(cls, data)
+        return from_mapping(cls, data, where=where)
     except ConfigError as exc:
         msg = f'{path}: {exc}'
         raise ConfigError(msg) from exc
@@ -121,8 +321,82 @@ def require(condition: bool, field: str, value: Any, expectation: str) -> None:
     """Raise ConfigError naming ``field`` and ``value`` unless ``condition`` holds.
 
     For use in ``__post_init__``: ``require(self.far_m > self.near_m, 'far_m', self.far_m,
-    f'greater than near_m={self.near_m}')``.
+    f'greater than near_m={self.near_m}')``. :func:`from_mapping` extends ``field`` to the
+    full dotted path of the dataclass in the document.
     """
     if not condition:
-        msg = f'{field}={value!r} is invalid: must be {expectation}'
-        raise ConfigError(msg)
+        raise ConfigValueError(field, value, expectation)
+
+
+# --- ROS names ----------------------------------------------------------------------------------
+
+TOPIC_MAX_LENGTH = 255 - 8
+"""Longest fully qualified topic name rmw accepts (``RMW_TOPIC_MAX_NAME_LENGTH``)."""
+
+
+def topic_name_problem(name: Any, *, absolute: bool = False) -> str | None:
+    """Why ``name`` is not a valid ROS 2 topic name, or None if it is.
+
+    The rules of ``rcl_validate_topic_name`` (what rclpy checks when a publisher or
+    subscription is created), without needing rclpy: alphanumerics, ``_`` and ``/`` (plus
+    a leading ``~`` and ``{substitutions}``), no token starting with a digit, no trailing
+    ``/``; and of the expanded full name (``rmw_validate_full_topic_name``): no repeated
+    ``/`` and at most :data:`TOPIC_MAX_LENGTH` characters.
+
+    Args:
+        name: The name to check.
+        absolute: Also require a leading ``/``.
+    """
+    if not isinstance(name, str):
+        return 'a topic name must be a string'
+    if not name:
+        return 'topic name must not be empty'
+    if absolute and not name.startswith('/'):
+        return "topic name must be absolute (start with '/')"
+    if name[0].isdigit() and name[0].isascii():
+        return 'topic name token must not start with a number'
+    if name.endswith('/'):
+        return "topic name must not end with '/'"
+    in_brace = False
+    for i, char in enumerate(name):
+        if char.isascii() and char.isalnum():
+            if char.isdigit() and in_brace and name[i - 1] == '{':
+                return 'substitution name must not start with a number'
+        elif char in '_/':
+            if char == '/' and in_brace:
+                return "substitution name must not contain '/'"
+        elif char == '~':
+            if i != 0:
+                return "topic name must not have '~' unless it is the first character"
+        elif char == '{':
+            if in_brace:
+                return 'topic name must not nest substitutions {}'
+            in_brace = True
+        elif char == '}':
+            if not in_brace:
+                return "topic name must not have an unmatched '}'"
+            in_brace = False
+        else:
+            return (f'topic name must not contain {char!r} (only alphanumerics, "_", "/", a '
+                    'leading "~" and {substitutions})')
+    if in_brace:
+        return "topic name must not have an unmatched '{'"
+    for i, char in enumerate(name[:-1]):
+        nxt = name[i + 1]
+        if char == '/' and nxt.isdigit():
+            return 'topic name token must not start with a number'
+        if i == 0 and char == '~' and nxt != '/':
+            return "topic name must not have a '~' that is not followed by '/'"
+    if '//' in name:
+        return "topic name must not contain repeated '/'"
+    expanded = len(name) + (0 if name.startswith('/') else 1)
+    if expanded > TOPIC_MAX_LENGTH:
+        return f'topic name must not be longer than {TOPIC_MAX_LENGTH} characters'
+    return None
+
+
+def require_topic_name(name: Any, field: str, *, absolute: bool = False) -> None:
+    """Raise ConfigError naming ``field`` unless ``name`` is a valid ROS 2 topic name."""
+    problem = topic_name_problem(name, absolute=absolute)
+    if problem is not None:
+        raise ConfigValueError(field, name, f'a valid ROS 2 topic name ({problem})')
