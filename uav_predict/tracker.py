@@ -8,6 +8,10 @@ one observation per camera frame, stamped with the frame time. An observation en
 track of its key and
 
 * starts nothing, if it is NaN or otherwise non-finite (target not seen);
+* starts nothing, if it is malformed: a stamp that is not an integer, a position that is not
+  two numbers or lies beyond :data:`~uav_predict.annotations.MAX_COORDINATE_PX` (1e5 px, far
+  outside any image: a corrupt value); these, and infinite positions, are counted in
+  :attr:`TrackerStats.invalid_observations`;
 * starts a new track with itself, if its stamp is not later than the previous one (time went
   backwards or repeated, e.g. a bag restarted) or later by more than ``max_gap_s``.
 
@@ -16,7 +20,9 @@ valid observation: all tracks with at least ``model.min_observations`` points go
 ``model.predict`` call (their last ``model.min_observations`` points, so the batch is
 rectangular); shorter tracks go to the fallback predictor (the constant-velocity Kalman
 filter), one call per distinct length. A model that raises or returns non-finite values is
-replaced by the fallback for that batch, and the reason is logged.
+replaced by the fallback for that batch, and the reason is logged. Nothing non-finite is ever
+returned: a fallback forecast that is not finite (or a fallback that raises) drops that
+observation's prediction, counted in :attr:`TrackerStats.dropped_predictions` and logged.
 
 A model that uses the image position (``position_input``) also needs each track's image frame
 (centre and width): :meth:`Tracker.set_image_frame` registers it per camera ``frame_id`` (the
@@ -35,6 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uav_predict.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
 from uav_synth.configuration import require
 
@@ -112,7 +119,10 @@ class TrackerStats:
     """Counters since construction (for logs and diagnostics).
 
     ``calls`` counts predict calls per predictor name; ``model_batch_sizes`` maps a model
-    batch size to how many calls had it.
+    batch size to how many calls had it. ``invalid_observations`` counts observations rejected
+    as malformed (bad stamp, not two numbers, infinite, beyond ``MAX_COORDINATE_PX``; NaN, the
+    "not seen" marker, is not counted); ``dropped_predictions`` counts usable observations
+    whose prediction was dropped because the fallback could not make a finite one.
     """
 
     observations: int = 0
@@ -122,6 +132,8 @@ class TrackerStats:
     calls: Counter[str] = field(default_factory=Counter)
     model_batch_sizes: Counter[int] = field(default_factory=Counter)
     model_failures: int = 0
+    invalid_observations: int = 0
+    dropped_predictions: int = 0
 
 
 class Tracker:
@@ -213,18 +225,33 @@ class Tracker:
 
         Returns:
             ``(track_id, window [L, 2] px)`` to predict from, or None when the observation
-            was not usable (non-finite, malformed).
+            was not usable (non-finite, malformed, beyond ``MAX_COORDINATE_PX``); every
+            position in a returned window is finite and within that bound.
         """
         self.stats.observations += 1
         key = observation.key
-        uv = np.asarray(observation.uv_px, dtype=float).reshape(-1)
         try:
             stamp_ns = int(observation.stamp_ns)
         except (TypeError, ValueError, OverflowError):
+            self.stats.invalid_observations += 1
             self._end(key, 'bad stamp')
             return None
-        if uv.shape != (2,) or not np.isfinite(uv).all():
+        try:
+            uv = np.asarray(observation.uv_px, dtype=float).reshape(-1)
+        except (TypeError, ValueError, OverflowError):
+            uv = np.empty(0)
+        if uv.shape != (2,):
+            self.stats.invalid_observations += 1
+            self._end(key, 'invalid observation')
+            return None
+        if not np.isfinite(uv).all():
+            self.stats.invalid_observations += int(not np.isnan(uv).any())
             self._end(key, 'not seen')
+            return None
+        if np.abs(uv).max() > MAX_COORDINATE_PX:
+            self.stats.invalid_observations += 1
+            self._end(key, 'invalid observation')
+            self._log_rejected(key, uv)
             return None
         track = self._tracks.get(key)
         if track is not None:
@@ -248,7 +275,9 @@ class Tracker:
         observations is predicted from the track as it was right after that observation.
 
         Returns:
-            One entry per usable observation, in input order.
+            One entry per usable observation, in input order, except those whose prediction
+            was dropped (see :attr:`TrackerStats.dropped_predictions`); every returned
+            prediction is finite.
         """
         pending: list[tuple[Observation, int, np.ndarray]] = []
         for observation in observations:
@@ -280,16 +309,55 @@ class Tracker:
             by_length.setdefault(len(pending[i][2]), []).append(i)
         for indices in by_length.values():
             batch = np.stack([pending[i][2] for i in indices])  # [B, L, 2] px
-            result = self.fallback.predict(batch)
-            self.stats.calls[self.fallback.name] += 1
-            for b, i in enumerate(indices):
-                predictions[i] = (result.select(slice(b, b + 1)), self.fallback.name)
+            for b, made in enumerate(self._predict_fallback(batch)):
+                if made is not None:
+                    predictions[indices[b]] = (made, self.fallback.name)
         out = []
         for (observation, track_id, window), made in zip(pending, predictions, strict=True):
-            assert made is not None
+            if made is None:
+                continue  # dropped: no finite prediction (counted and logged)
             out.append(TrackPrediction(observation, track_id, len(window), made[1], made[0]))
         self.stats.predictions += len(out)
         return out
+
+    def _predict_fallback(self, batch: np.ndarray) -> list[Prediction | None]:
+        """``B = 1`` fallback predictions of the ``[B, L, 2]`` windows, None for each track
+        whose prediction is not finite (or for which the fallback raised)."""
+        try:
+            result = self.fallback.predict(batch)
+            self.stats.calls[self.fallback.name] += 1
+            if result.batch != batch.shape[0]:
+                msg = f'returned {result.batch} predictions for {batch.shape[0]} tracks'
+                raise ValueError(msg)
+        except Exception as exc:  # one bad window must not cost the others their prediction
+            if batch.shape[0] > 1:
+                return [made for b in range(batch.shape[0])
+                        for made in self._predict_fallback(batch[b:b + 1])]
+            self._drop(f'{type(exc).__name__}: {exc}')
+            return [None]
+        out: list[Prediction | None] = []
+        for b in range(batch.shape[0]):
+            one = result.select(slice(b, b + 1))
+            if _finite(one):
+                out.append(one)
+            else:
+                self._drop(f'non-finite forecast from {batch[b, -1].tolist()} px')
+                out.append(None)
+        return out
+
+    def _drop(self, reason: str) -> None:
+        self.stats.dropped_predictions += 1
+        count = self.stats.dropped_predictions
+        if count <= 3 or count % 1000 == 0:
+            LOG.warning('fallback %s made no usable prediction (%d dropped so far): %s',
+                        self.fallback.name, count, reason)
+
+    def _log_rejected(self, key: str, uv: np.ndarray) -> None:
+        count = self.stats.invalid_observations
+        if count <= 3 or count % 1000 == 0:
+            LOG.warning('observation on %s at %s px is beyond %g px, not an image position '
+                        '(%d invalid observations so far); its track ends', key, uv.tolist(),
+                        MAX_COORDINATE_PX, count)
 
     def _with_frames(self, observations: list[Observation], ready: list[int],
                      short: list[int]) -> tuple[list[int], ImageFrames | None]:
@@ -322,8 +390,7 @@ class Tracker:
         except Exception as exc:  # any model bug must degrade to the fallback, not crash
             self._model_failed(f'{type(exc).__name__}: {exc}')
             return None
-        finite = (np.isfinite(result.mean_px).all() and np.isfinite(result.cov_px2).all()
-                  and np.isfinite(result.weight).all())
+        finite = _finite(result)
         if result.batch != batch.shape[0] or not finite:
             self._model_failed(f'returned {result.batch} predictions for {batch.shape[0]} '
                                f'tracks, finite={finite}')
@@ -339,3 +406,9 @@ class Tracker:
             LOG.warning('model %s failed (%d times so far), using %s for this batch: %s',
                         self.model.name if self.model else '?', count, self.fallback.name,
                         reason)
+
+
+def _finite(prediction: Prediction) -> bool:
+    """True if every mean, covariance and weight of ``prediction`` is finite."""
+    return bool(np.isfinite(prediction.mean_px).all() and np.isfinite(prediction.cov_px2).all()
+                and np.isfinite(prediction.weight).all())

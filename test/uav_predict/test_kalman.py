@@ -9,6 +9,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 
 from uav_predict.annotations import read_annotations
+from uav_predict.errors import UavPredictError
 from uav_predict.metrics import D2_1SIGMA, D2_2SIGMA, mahalanobis_sq, score_predictions
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV, cv_model
 from uav_predict.windows import cut_windows
@@ -121,3 +122,12 @@ def test_reference_figures_on_anti_uav410_val(shared_data: Path) -> None:
                  ('clean', 8): 13.0, ('clean', 10): 17.0, ('clean', 12): 21.0}
     for key, value in reference.items():
         assert fde[key] == pytest.approx(value, rel=0.02), key
+
+
+def test_a_forecast_that_overflows_is_an_error_not_an_inf() -> None:
+    kf = KalmanCV()
+    observed = np.array([[[1.0, 1.0], [2.0, 2.0]], [[1e308, 1.0], [-1e308, 1.0]]])
+    with pytest.raises(UavPredictError, match=r'kalman_cv: forecast of track\(s\) \[1\]'):
+        kf.predict(observed)
+    bound = np.array([[[1e5, -1e5], [-1e5, 1e5]] * 4])  # [1, 8, 2]: the worst the tracker lets in
+    assert np.isfinite(kf.predict(bound).mean_px).all()

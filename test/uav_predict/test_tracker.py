@@ -201,3 +201,66 @@ def test_a_position_model_gets_each_cameras_image_frame(caplog):
     assert [r.source for r in results] == ['rnn_mdn', 'rnn_mdn']
     with pytest.raises(UavPredictError, match='image size is needed'):
         tracker.set_image_frame('cam', (np.nan, 1.0), 640.0)
+
+
+def test_observations_beyond_the_bound_are_rejected_and_counted(caplog):
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    tracker.step(line('/a', range(3)))
+    results = tracker.step([obs('/a', 3, 1e300, 200.0), obs('/b', 3, 5.0, -1e5 - 1),
+                            obs('/c', 3, math.inf, 1.0), obs('/d', 3, math.nan, math.nan),
+                            obs('/e', 3, 1e5, -1e5)])  # at the bound: kept
+    assert [r.observation.key for r in results] == ['/e']
+    assert set(tracker.live_tracks()) == {'/e'}
+    assert tracker.stats.invalid_observations == 3  # 1e300, -1e5-1, inf; NaN is "not seen"
+    assert tracker.stats.tracks_ended['invalid observation'] == 1  # /a had a track
+    assert tracker.stats.dropped_predictions == 0
+    assert 'beyond 100000 px' in caplog.text
+    assert all(np.isfinite(r.prediction.mean_px).all() for r in results)
+
+
+def test_observations_that_are_not_numbers_are_invalid():
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    results = tracker.step([Observation('/a', FRAME_NS, 'x'),  # type: ignore[arg-type]
+                            Observation('/b', FRAME_NS, [1.0, None]),  # type: ignore[arg-type]
+                            Observation('/c', FRAME_NS, np.array([1.0, 2.0]))])
+    assert [r.observation.key for r in results] == ['/c']
+    assert tracker.stats.invalid_observations == 1  # 'x'; [1, None] is NaN: not seen
+
+
+class _Unstable:
+    """A real Kalman filter, except that it overflows (inf) for tracks far to the right."""
+
+    name, min_observations, horizon = 'unstable', 1, 12
+
+    def __init__(self) -> None:
+        self.kalman = kalman()
+
+    def predict(self, observed_px, frames=None):
+        prediction = self.kalman.predict(observed_px)
+        far = np.asarray(observed_px)[:, -1, 0] > 1000.0
+        prediction.mean_px[far] = math.inf
+        return prediction
+
+
+def test_a_non_finite_fallback_forecast_is_dropped_not_published(caplog):
+    tracker = Tracker(TrackerConfig(), None, _Unstable())  # type: ignore[arg-type]
+    results = tracker.step([obs('/a', 1, 10.0, 10.0), obs('/b', 1, 2000.0, 10.0),
+                            obs('/c', 1, 30.0, 10.0)])
+    assert [r.observation.key for r in results] == ['/a', '/c']
+    assert all(np.isfinite(r.prediction.mean_px).all() for r in results)
+    assert tracker.stats.dropped_predictions == 1
+    assert tracker.stats.predictions == 2
+    assert 'non-finite forecast' in caplog.text
+
+
+def test_a_raising_fallback_costs_only_the_bad_tracks_their_prediction():
+    class Picky(_Unstable):
+        def predict(self, observed_px, frames=None):
+            if (np.asarray(observed_px)[:, -1, 0] > 1000.0).any():
+                raise UavPredictError('too far')
+            return self.kalman.predict(observed_px)
+
+    tracker = Tracker(TrackerConfig(), None, Picky())  # type: ignore[arg-type]
+    results = tracker.step([obs('/a', 1, 10.0, 10.0), obs('/b', 1, 2000.0, 10.0)])
+    assert [r.observation.key for r in results] == ['/a']
+    assert tracker.stats.dropped_predictions == 1

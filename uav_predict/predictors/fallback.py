@@ -6,10 +6,13 @@ over whenever
 
 - no primary model was given (none configured, or none shipped),
 - the primary model failed to load (:class:`~uav_predict.errors.CheckpointError`), or
-- a track has fewer observed points than the primary model needs (a young track).
+- a track has fewer observed points than the primary model needs (a young track), or
+- the primary raised, or returned a prediction with a non-finite value, for this batch.
 
 Each reason is logged once (stdlib logging, warning level), not on every call. The fallback
 is configured with the primary's horizon so both produce predictions of the same shape.
+:meth:`FallbackPredictor.predict` never returns a non-finite value: if the fallback cannot
+make a finite prediction either, it raises :class:`~uav_predict.errors.UavPredictError`.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_predict.errors import CheckpointError
+from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.predictors.base import (
     ImageFrames,
     Prediction,
@@ -94,13 +97,39 @@ class FallbackPredictor:
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
         """See :class:`uav_predict.predictors.base.Predictor`; every track in the batch has
-        the same length, so the whole batch goes to one model."""
+        the same length, so the whole batch goes to one model.
+
+        Raises:
+            UavPredictError: If the fallback's prediction is not finite (the primary's never
+                is returned then), or the input violates the fallback's contract.
+        """
         observed = np.asarray(observed_px)
         if self.primary is None:
-            return self.fallback.predict(observed, frames)
+            return self._checked(self.fallback.predict(observed, frames), self.fallback.name)
         needed = self.primary.min_observations
         if observed.ndim == 3 and observed.shape[1] < needed:
             self._log_once('short', f'{self.primary.name} needs {needed} observed points; '
                                     f'shorter tracks use {self.fallback.name}')
-            return self.fallback.predict(observed, frames)
-        return self.primary.predict(observed, frames)
+            return self._checked(self.fallback.predict(observed, frames), self.fallback.name)
+        try:
+            result = self.primary.predict(observed, frames)
+            if not _finite(result):
+                msg = 'a non-finite prediction'
+                raise UavPredictError(msg)
+        except Exception as exc:  # a failing primary degrades to the fallback, like a short track
+            self._log_once('failed', f'{self.primary.name} failed ({type(exc).__name__}: '
+                                     f'{exc}); such batches use {self.fallback.name}')
+            return self._checked(self.fallback.predict(observed, frames), self.fallback.name)
+        return result
+
+    @staticmethod
+    def _checked(prediction: Prediction, name: str) -> Prediction:
+        if not _finite(prediction):
+            msg = f'fallback {name} returned a non-finite prediction'
+            raise UavPredictError(msg)
+        return prediction
+
+
+def _finite(prediction: Prediction) -> bool:
+    return bool(np.isfinite(prediction.mean_px).all() and np.isfinite(prediction.cov_px2).all()
+                and np.isfinite(prediction.weight).all())

@@ -24,6 +24,12 @@ calibration of both on tracks drawn from the model).
 
 Updates use the Joseph form, as filterpy's ``KalmanFilter.update`` does, so the vectorised
 filter equals a loop of filterpy filters to rounding.
+
+:meth:`KalmanCV.predict` never returns a non-finite value: finite but absurd observations
+(``u = 1e300`` px) can overflow the extrapolation to inf, and such a forecast is an error
+(:class:`~uav_predict.errors.UavPredictError` naming the tracks), not a prediction. Positions
+within :data:`~uav_predict.annotations.MAX_COORDINATE_PX` (what the annotation readers and the
+online tracker let through) never overflow.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 
+from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_predict.predictors.last_point import check_observed
 from uav_synth.configuration import require
@@ -137,6 +144,21 @@ class KalmanCV:
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
-        """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used)."""
-        x, P = self.filter(observed_px)
-        return self.forecast(x, P)
+        """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used).
+
+        Raises:
+            UavPredictError: If ``observed_px`` violates the Predictor contract, or the
+                forecast of a track is not finite (observations too large to extrapolate).
+        """
+        with np.errstate(over='ignore', invalid='ignore'):  # checked below instead
+            x, P = self.filter(observed_px)
+            prediction = self.forecast(x, P)
+        bad = ~(np.isfinite(prediction.mean_px).all(axis=(1, 2, 3))
+                & np.isfinite(prediction.cov_px2).all(axis=(1, 2, 3, 4)))
+        if bad.any():
+            tracks = np.flatnonzero(bad)
+            largest = float(np.abs(np.asarray(observed_px, float)[tracks]).max())
+            msg = (f'{self.name}: forecast of track(s) {tracks[:10].tolist()} is not finite '
+                   f'(observations up to {largest:.3g} px are too large to extrapolate)')
+            raise UavPredictError(msg)
+        return prediction
