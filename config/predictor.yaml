@@ -2,7 +2,8 @@
 # predictor --ros-args --params-file config/predictor.yaml`). Every value equals the built-in
 # default (PredictorNodeConfig / TrackerConfig); topics and message layout: docs/ROS_INTERFACE.md.
 # Read-only after start: observation_topics, reliability, depth, model_dir, use_model, horizon,
-# torch_threads, batch_window_s, executor, camera_info_topics, image_width_px, image_height_px.
+# torch_threads, batch_window_s, executor, camera_info_topics, image_width_px, image_height_px,
+# max_pending.
 # The others can be changed at run time (validated).
 predictor:
   ros__parameters:
@@ -45,6 +46,10 @@ predictor:
     camera_info_topics: ['/camera/camera_info']
     image_width_px: 0
     image_height_px: 0
+    # Observations that may wait for their prediction; when the node falls behind, the oldest
+    # are shed (counted, logged every 5 s and in the shutdown line), so memory stays bounded
+    # and what is predicted stays recent. Malformed messages (stamps) are dropped the same way.
+    max_pending: 1000
     tracker:
       # A stamp later than the previous one by more than this starts a new track, seconds.
       max_gap_s: 0.25

@@ -53,6 +53,21 @@ def stamp_to_ns(stamp: Time) -> int:
     return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
 
 
+def valid_stamp_ns(stamp: Time) -> int:
+    """A received stamp as integer nanoseconds, if the outputs can carry it on unchanged.
+
+    Raises:
+        MessageError: For a stamp before the epoch (``sec < 0``) or with ``nanosec`` of a
+            second or more (not normalised): no output could be stamped from it.
+    """
+    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    if sec < 0 or not 0 <= nanosec < _NS_PER_S:
+        msg = (f'stamp sec={sec}, nanosec={nanosec} is not a normalised time after the epoch '
+               f'(0 <= sec < 2^31, 0 <= nanosec < 10^9)')
+        raise MessageError(msg)
+    return sec * _NS_PER_S + nanosec
+
+
 def ns_to_stamp(stamp_ns: int) -> Time:
     """Integer nanoseconds (>= 0) as ``builtin_interfaces/Time``.
 
@@ -93,14 +108,17 @@ def observation_to_msg(stamp_ns: int, uv_px: np.ndarray | tuple[float, float],
 def msg_to_observation(msg: PointStamped, key: str) -> Observation:
     """An observation message as a tracker :class:`~uav_predict.tracker.Observation` of ``key``.
 
-    Never raises on the values: a non-finite u or v is passed on as NaN (the tracker ends the
-    track), so a corrupt message cannot crash the node.
+    A non-finite u or v is passed on as NaN (the tracker ends the track).
+
+    Raises:
+        MessageError: For a stamp no output can carry (see :func:`valid_stamp_ns`); the
+            caller drops the message.
     """
+    stamp_ns = valid_stamp_ns(msg.header.stamp)
     u, v = float(msg.point.x), float(msg.point.y)
     if not (math.isfinite(u) and math.isfinite(v)):
         u = v = math.nan
-    return Observation(key, stamp_to_ns(msg.header.stamp), np.array([u, v]),
-                       msg.header.frame_id)
+    return Observation(key, stamp_ns, np.array([u, v]), msg.header.frame_id)
 
 
 def camera_info_to_frame(msg: CameraInfo) -> tuple[str, tuple[float, float], float]:

@@ -34,6 +34,7 @@ import gc
 import logging
 import sys
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -45,14 +46,17 @@ from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from uav_predict.errors import UavPredictError
+from uav_predict.input_monitor import InputMonitor
 from uav_predict.predictors.base import Predictor, uses_image_position
 from uav_predict.predictors.fallback import FallbackPredictor
 from uav_predict.ros.conversions import (
+    MessageError,
     camera_info_to_frame,
     msg_to_observation,
     prediction_to_cloud,
@@ -74,7 +78,7 @@ RELIABILITIES = ('reliable', 'best_effort')
 #: Parameters fixed at start-up (topics, QoS and the model cannot change while running).
 READ_ONLY = ('observation_topics', 'reliability', 'depth', 'model_dir', 'use_model', 'horizon',
              'torch_threads', 'batch_window_s', 'executor', 'camera_info_topics',
-             'image_width_px', 'image_height_px')
+             'image_width_px', 'image_height_px', 'max_pending')
 EXECUTORS = ('single_threaded', 'events')
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
@@ -82,6 +86,8 @@ EVENTS_MIN_WINDOW_S = 0.0005
 #: The token bucket holds what this much wall time accrues at ``rviz_max_load`` (the longest
 #: burst of RViz output after an idle spell: 30 ms of work at the default 0.15).
 RVIZ_BURST_S = 0.2
+#: Seconds between two log lines about dropped or failed inputs (they are all counted).
+DROP_LOG_PERIOD_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -122,6 +128,9 @@ class PredictorNodeConfig:
         image_width_px: Default image width for cameras without a CameraInfo (0 = none; a
             ``position_input`` model then waits for the CameraInfo).
         image_height_px: Default image height (0 = none; set both or neither).
+        max_pending: Observations that may wait for their prediction; when the node falls
+            behind, the oldest are shed (counted and logged) so that what is predicted stays
+            recent and memory stays bounded.
         tracker: Track handling (gap, history).
     """
 
@@ -145,6 +154,7 @@ class PredictorNodeConfig:
     camera_info_topics: tuple[str, ...] = ('/camera/camera_info',)
     image_width_px: int = 0
     image_height_px: int = 0
+    max_pending: int = 1000
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
@@ -162,7 +172,7 @@ class PredictorNodeConfig:
                 'camera_info_topics', self.camera_info_topics, 'a list of topic names')
         for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
                           ('ellipse_segments', 3), ('rviz_every_n', 1), ('image_width_px', 0),
-                          ('image_height_px', 0)):
+                          ('image_height_px', 0), ('max_pending', 1)):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
                     name, value, f'an integer >= {low}')
@@ -245,7 +255,11 @@ class PredictorNode(Node):
         else:
             self.get_logger().info(f'predicting with {description}')
         self.tracker = Tracker(self.config.tracker, model, fallback)
-        self._pending: list[Observation] = []
+        self._pending: deque[Observation] = deque(maxlen=self.config.max_pending)
+        #: What arrived and what was dropped (upstream, invalid, shed).
+        self.inputs = InputMonitor(self.config.tracker.max_gap_s)
+        #: Predictions that could not be published (e.g. an output that failed to convert).
+        self.publish_failures = 0
         self._process_gc = None
         self._window_timer = None
         window = self.config.batch_window_s
@@ -337,7 +351,20 @@ class PredictorNode(Node):
             self.get_logger().warning(f'ignored camera info: {exc}')
 
     def _on_observation(self, topic: str, msg: PointStamped) -> None:
-        self._pending.append(msg_to_observation(msg, topic))
+        try:
+            observation = msg_to_observation(msg, topic)
+        except MessageError as exc:  # no input message may end the node: drop it
+            self.inputs.invalid += 1
+            self.get_logger().warning(
+                f'dropped an observation on {topic}: {exc} ({self.inputs.invalid} invalid so '
+                'far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+            return
+        lost = self.inputs.arrived(topic, observation.stamp_ns)
+        if len(self._pending) == self._pending.maxlen:
+            self.inputs.shed += 1  # the deque drops its oldest entry on append
+        if lost or self.inputs.shed:
+            self._log_drops()
+        self._pending.append(observation)
         if self._process_gc is not None:
             self._process_gc.trigger()
         elif self._window_timer.is_canceled():
@@ -348,17 +375,23 @@ class PredictorNode(Node):
         self._window_timer.cancel()
         self._process()
 
+    def _log_drops(self) -> None:
+        self.get_logger().warning(f'inputs: {self.inputs.summary()}',
+                                  throttle_duration_sec=DROP_LOG_PERIOD_S)
+
     def _process(self) -> None:
-        pending, self._pending = self._pending, []
-        if not pending:
+        if not self._pending:
             return
+        pending = list(self._pending)
+        self._pending.clear()
         results = self.tracker.step(pending)
         # Every track's PointCloud2 first: the RViz output of a batch costs far more, and no
         # consumer of predictions should wait for another track's pictures.
         indexed = []
         for result in results:
             key = result.observation.key
-            self._publish_cloud(result)
+            if not self._publish_cloud(result):
+                continue
             indexed.append((self._predictions[key], result))
             self._predictions[key] += 1
         config = self.config
@@ -386,15 +419,35 @@ class PredictorNode(Node):
             self._rviz_turn[key] = self.rviz_published
             self.rviz_published += 1
 
-    def _publish_cloud(self, result: TrackPrediction) -> None:
+    def _publish_cloud(self, result: TrackPrediction) -> bool:
         observation = result.observation
         cloud_pub = self._publishers_by_topic[observation.key][0]
-        cloud_pub.publish(prediction_to_cloud(result.prediction, observation.stamp_ns,
-                                              observation.frame_id))
+        try:
+            cloud = prediction_to_cloud(result.prediction, observation.stamp_ns,
+                                        observation.frame_id)
+        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
+            self.publish_failures += 1
+            self.get_logger().error(
+                f'prediction for {observation.key} not published: {exc} '
+                f'({self.publish_failures} so far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+            return False
+        cloud_pub.publish(cloud)
+        return True
 
     def _publish_rviz(self, result: TrackPrediction) -> None:
         observation = result.observation
         _, marker_pub, path_pub = self._publishers_by_topic[observation.key]
+        try:
+            self._publish_rviz_messages(result, marker_pub, path_pub)
+        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
+            self.publish_failures += 1
+            self.get_logger().error(
+                f'RViz output for {observation.key} not published: {exc}',
+                throttle_duration_sec=DROP_LOG_PERIOD_S)
+
+    def _publish_rviz_messages(self, result: TrackPrediction, marker_pub: Publisher,
+                               path_pub: Publisher) -> None:
+        observation = result.observation
         stamp, frame = observation.stamp_ns, observation.frame_id
         config = self.config
         if config.publish_markers:
@@ -412,7 +465,8 @@ class PredictorNode(Node):
             f'{stats.observations} observations, {stats.predictions} predictions, '
             f'{stats.tracks_started} tracks, calls {dict(stats.calls)}, '
             f'model failures {stats.model_failures}, RViz outputs deferred by '
-            f'rviz_max_load {self.rviz_deferred} (published {self.rviz_published})')
+            f'rviz_max_load {self.rviz_deferred} (published {self.rviz_published}); inputs: '
+            f'{self.inputs.summary()}; {self.publish_failures} outputs not published')
         super().destroy_node()
 
 
