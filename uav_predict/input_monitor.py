@@ -31,6 +31,7 @@ _TOLERANCE = 0.25
 class _KeyState:
     last_stamp_ns: int
     steps_ns: deque[int] = field(default_factory=lambda: deque(maxlen=PERIOD_WINDOW))
+    rejected: int = 0  # invalid messages since the last valid one (already counted)
 
 
 @dataclass
@@ -54,8 +55,15 @@ class InputMonitor:
         """Every observation lost or discarded: upstream + invalid + shed."""
         return self.upstream + self.invalid + self.shed
 
+    def rejected(self, key: str) -> None:
+        """Record an invalid message of ``key`` (its frame is not lost upstream)."""
+        self.invalid += 1
+        state = self._keys.get(key)
+        if state is not None:
+            state.rejected += 1
+
     def arrived(self, key: str, stamp_ns: int) -> int:
-        """Record an observation of ``key``; return the frames lost just before it."""
+        """Record an observation of ``key``; return the frames lost upstream just before it."""
         self.received += 1
         state = self._keys.get(key)
         if state is None:
@@ -63,6 +71,7 @@ class InputMonitor:
             return 0
         step = stamp_ns - state.last_stamp_ns
         state.last_stamp_ns = stamp_ns
+        rejected, state.rejected = state.rejected, 0
         if step <= 0 or step > self.max_gap_s * 1e9:  # a new track: nothing to compare
             state.steps_ns.clear()
             return 0
@@ -71,7 +80,7 @@ class InputMonitor:
             period = min(state.steps_ns)
             periods = round(step / period)
             if periods >= 2 and abs(step - periods * period) <= _TOLERANCE * period:
-                lost = periods - 1
+                lost = max(0, periods - 1 - rejected)  # invalid frames are counted already
         state.steps_ns.append(step)
         self.upstream += lost
         return lost

@@ -46,3 +46,11 @@ def test_jittered_stamps_and_a_slower_rate_are_not_losses() -> None:
     _feed(slow, 'a', list(range(0, 400, 3)))  # a steady 10 Hz stream
     assert slow.upstream == 0
     assert 'dropped' in slow.summary()
+
+
+def test_an_invalid_message_is_not_also_counted_as_lost() -> None:
+    monitor = InputMonitor(max_gap_s=1.0)
+    _feed(monitor, 'a', [0, 1, 2, 3, 4])
+    monitor.rejected('a')  # frame 5 arrived with a malformed stamp
+    _feed(monitor, 'a', [6, 8])  # frame 7 was lost upstream
+    assert (monitor.invalid, monitor.upstream, monitor.dropped) == (1, 1, 2)

@@ -354,7 +354,7 @@ class PredictorNode(Node):
         try:
             observation = msg_to_observation(msg, topic)
         except MessageError as exc:  # no input message may end the node: drop it
-            self.inputs.invalid += 1
+            self.inputs.rejected(topic)
             self.get_logger().warning(
                 f'dropped an observation on {topic}: {exc} ({self.inputs.invalid} invalid so '
                 'far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
