@@ -27,7 +27,7 @@ import logging
 import os
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -55,6 +55,7 @@ from uav_synth.scene import (
     sample_scene,
     scene_from_draws,
 )
+from uav_synth.workers import bind_to_parent, kill_processes
 
 logger = logging.getLogger(__name__)
 
@@ -916,8 +917,11 @@ def _chunk_bounds(chunk_size: int) -> Iterator[tuple[int, int]]:
 _BLAS_LIMIT: Any = None  # keeps the worker's threadpoolctl limit alive
 
 
-def _init_worker() -> None:
-    """Pin BLAS/OpenMP to one thread in a worker process.
+def _init_worker(parent_pid: int) -> None:
+    """Tie a worker process to its parent and pin BLAS/OpenMP to one thread.
+
+    The worker dies with the parent (SIGKILL, SIGTERM or SIGINT of the parent) and ignores
+    SIGINT itself: :func:`uav_synth.workers.bind_to_parent`.
 
     The batched solves are many small LAPACK calls; with several workers a multi-threaded
     BLAS oversubscribes the cores (2 workers were slower than 1). A forked worker has
@@ -925,6 +929,7 @@ def _init_worker() -> None:
     (and spawned children); threadpoolctl changes the loaded library's thread count.
     """
     global _BLAS_LIMIT
+    bind_to_parent(parent_pid)
     for name in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
         os.environ[name] = '1'
     try:
@@ -935,27 +940,68 @@ def _init_worker() -> None:
     _BLAS_LIMIT = threadpool_limits(limits=1)
 
 
+def _kill_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop ``pool`` now: cancel its queued tasks and SIGKILL its workers mid-task.
+
+    For an interrupted run (Ctrl-C), which should not wait for the chunks in progress.
+    ``ProcessPoolExecutor.shutdown`` cannot do this before Python 3.14 (``kill_workers``),
+    hence the private attributes, each used only if present. After the workers are gone the
+    parent's end of the result pipe is closed, so that the pool's manager thread sees the end
+    of the pipe rather than waiting forever for the rest of a result a worker was killed
+    while sending (the interpreter joins that thread at exit).
+    """
+    processes = list((getattr(pool, '_processes', None) or {}).values())
+    results = getattr(pool, '_result_queue', None)
+    pool.shutdown(wait=False, cancel_futures=True)
+    kill_processes(processes)
+    writer = getattr(results, '_writer', None)
+    if writer is not None:
+        with contextlib.suppress(OSError):
+            writer.close()
+
+
 def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
-            ) -> Iterator[list[TrajectoryRecord | Rejection]]:
-    """Results of consecutive chunks in index order, computed by ``workers`` processes."""
+            ) -> Generator[list[TrajectoryRecord | Rejection], None, None]:
+    """Results of consecutive chunks in index order, computed by ``workers`` processes.
+
+    Closing the generator waits for the chunks in progress (a finished run); an exception
+    thrown into it (see :func:`generate`) kills the workers at once (an interrupted run).
+    """
     bounds = _chunk_bounds(chunk_size)
     if workers <= 1:
         for start, stop in bounds:
             yield generate_chunk(config, seed, start, stop)
         return
-    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
-        pending: list[Future[list[Rejection | tuple[Any, ...]]]] = []
-        try:
-            while True:
-                # Keep a few chunks per worker queued so no worker idles between results.
-                while len(pending) < 2 * workers:
-                    start, stop = next(bounds)
-                    pending.append(pool.submit(_generate_chunk_packed, config, seed, start,
-                                               stop))
-                yield [_unpack(item) for item in pending.pop(0).result()]
-        finally:
-            for future in pending:
-                future.cancel()
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
+                               initargs=(os.getpid(),))
+    pending: list[Future[list[Rejection | tuple[Any, ...]]]] = []
+    try:
+        while True:
+            # Keep a few chunks per worker queued so no worker idles between results.
+            while len(pending) < 2 * workers:
+                start, stop = next(bounds)
+                pending.append(pool.submit(_generate_chunk_packed, config, seed, start, stop))
+            yield [_unpack(item) for item in pending.pop(0).result()]
+    except GeneratorExit:
+        for future in pending:
+            future.cancel()
+        pool.shutdown(wait=True)
+        raise
+    except BaseException:
+        _kill_pool(pool)
+        raise
+
+
+@contextlib.contextmanager
+def _stopped_on_error(stream: Generator[Any, None, None]) -> Iterator[None]:
+    """On an exception in the block (Ctrl-C while records are handled), throw it into the
+    suspended ``stream`` first, so that it kills its workers instead of waiting for them."""
+    try:
+        yield
+    except BaseException as exc:
+        with contextlib.suppress(BaseException):
+            stream.throw(exc)
+        raise
 
 
 def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
@@ -991,7 +1037,7 @@ def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
         _flight_model(config.flight)  # fail before starting workers
     bar = tqdm(total=count, unit='traj', desc='generate', disable=not progress)
     stream = _chunks(config, int(seed), int(workers), chunk_size)
-    with bar, contextlib.closing(stream):
+    with bar, contextlib.closing(stream), _stopped_on_error(stream):
         for result in (r for chunk in stream for r in chunk):
             if candidates >= limit:
                 break
