@@ -7,6 +7,12 @@ exactly as the converter, :mod:`uav_predict.bag_convert`, laid them out: the seq
 ``custom_data``, else the ``/uav/sequence`` markers, else the whole topic as one sequence named
 after the bag), matches each window to the prediction stamped with its last observed frame, and
 scores them with the same :mod:`uav_predict.metrics` code as ``uav-predict evaluate``.
+
+Integrity: before a bag's data is used, :func:`verify_bag` checks every CRC-32 its mcap files
+carry (each chunk, the data section, the summary; see :mod:`uav_synth.mcap_crc`) and that the
+sequence table in ``metadata.yaml`` equals the CRC-protected copy inside the mcap file. A
+mismatch is a one-line :class:`~uav_predict.errors.BagError` naming the bag, the file and the
+bad chunk. Bags without CRCs (written by other tools, or sqlite3 bags) are read with a warning.
 """
 
 from __future__ import annotations
@@ -36,7 +42,9 @@ from uav_predict.bag_convert import (
 from uav_predict.errors import BagError, EvaluationError
 from uav_predict.predictors.base import Prediction
 from uav_predict.windows import HORIZONS, WindowConfig, Windows, cut_windows
+from uav_synth.errors import excerpt
 from uav_synth.files import atomic_write_text
+from uav_synth.mcap_crc import CrcReport, McapCrcError, verify_crcs
 
 if TYPE_CHECKING:
     from uav_predict.metrics import CalibrationRow, MetricRow
@@ -122,17 +130,76 @@ def _stamp_ns(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
+def verify_bag(path: Path | str) -> list[CrcReport]:
+    """Check the CRCs of every mcap file of bag ``path`` (a folder or one ``.mcap`` file).
+
+    A file without CRCs (stored as 0) passes with a warning: its corruption cannot be detected.
+
+    Returns:
+        One report per mcap file checked (none for a sqlite3 bag).
+
+    Raises:
+        BagError: ``bag <path> is corrupt: <file>: chunk <i> ... fails its CRC check ...``
+            (one line) for a mismatch or a malformed file; ``cannot read bag`` if unreadable.
+    """
+    path = Path(path)
+    files = sorted(path.glob('*.mcap')) if path.is_dir() else [path]
+    files = [f for f in files if f.suffix == '.mcap']
+    reports = []
+    for mcap in files:
+        try:
+            reports.append(verify_crcs(mcap))
+        except McapCrcError as exc:
+            msg = f'bag {path} is corrupt: {exc}'
+            raise BagError(msg) from exc
+        except OSError as exc:
+            msg = f'cannot read bag {path}: {exc.strerror or exc}'
+            raise BagError(msg) from exc
+    missing = [r for r in reports if not r.complete]
+    if not reports or missing:
+        what = ('no mcap file' if not reports else
+                ', '.join(f'{r.path.name} ({r.chunks_without_crc} of {r.chunks} chunks'
+                          f'{"" if r.data_crc else ", data section"}'
+                          f'{"" if r.summary_crc else ", summary"})' for r in missing))
+        LOG.warning('bag %s: no CRC to check in %s; corruption cannot be detected (bags written '
+                    'by this project carry CRCs)', path, what)
+    return reports
+
+
+def _check_sequence_table(path: Path, reports: list[CrcReport], custom: dict[str, str]) -> None:
+    """The sequence table of ``metadata.yaml`` must equal the CRC-checked copy in the mcap."""
+    import yaml
+
+    for report in reports:
+        if not report.data_crc or report.metadata is None:
+            continue
+        try:
+            embedded = (yaml.safe_load(report.metadata) or {}).get('custom_data') or {}
+        except (yaml.YAMLError, AttributeError, RecursionError):
+            continue  # a CRC-valid file from another writer: nothing to compare with
+        if SEQUENCES_KEY in embedded and embedded.get(SEQUENCES_KEY) != custom.get(
+                SEQUENCES_KEY):
+            msg = (f'bag {path} is corrupt: metadata.yaml custom_data {SEQUENCES_KEY!r} '
+                   f'({excerpt(custom.get(SEQUENCES_KEY))}) differs from the CRC-checked copy '
+                   f'in {report.path.name}')
+            raise BagError(msg)
+
+
 def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> ObservationBag:
     """Read and validate the observation topic of a rosbag2 (mcap or sqlite3).
 
+    The CRCs are checked first (:func:`verify_bag`), so no corrupt byte reaches a metric.
+
     Raises:
-        BagError: Naming the bag, if it cannot be read, lacks ``topic``, carries another type
-            on it, has no message on it, or holds a message that does not deserialise.
+        BagError: Naming the bag, if it cannot be read, fails a CRC check, lacks ``topic``,
+            carries another type on it, has no message on it, or holds a message that does
+            not deserialise.
     """
     path = Path(path)
     if not path.exists():
         msg = f'bag {path} does not exist'
         raise BagError(msg)
+    reports = verify_bag(path)
     try:
         with Reader(path) as reader:
             connections = [c for c in reader.connections if c.topic == topic]
@@ -174,6 +241,7 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
     except (ReaderError, OSError) as exc:
         msg = f'cannot read bag {path}: {exc}'
         raise BagError(msg) from exc
+    _check_sequence_table(path, reports, custom)
     if not messages:
         msg = f'bag {path} has no message on {topic!r}'
         raise BagError(msg)
@@ -216,12 +284,13 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
                 name, start_ns, frames = str(row['name']), int(row['start_ns']), int(row['frames'])
                 size = (int(row.get('width_px', 0)), int(row.get('height_px', 0)))
             except (KeyError, TypeError, ValueError) as exc:
-                msg = f'bag {bag.path}: malformed row {row!r} in {SEQUENCES_KEY!r}: {exc}'
+                msg = (f'bag {bag.path}: malformed row {excerpt(row)} in {SEQUENCES_KEY!r}: '
+                       f'{excerpt(str(exc))}')
                 raise BagError(msg) from exc
             first = int(np.searchsorted(stamps, start_ns))
             if first + frames > len(stamps) or (frames and stamps[first] != start_ns):
-                msg = (f'bag {bag.path}: sequence {name!r} ({frames} frames from {start_ns} ns) '
-                       f'does not match the observations on {bag.topic!r}')
+                msg = (f'bag {bag.path}: sequence {excerpt(name)} ({frames} frames from '
+                       f'{start_ns} ns) does not match the observations on {bag.topic!r}')
                 raise BagError(msg)
             out.append(ReplayedSequence(name, uv[first:first + frames].copy(), size, bag.path,
                                         stamps[first:first + frames].copy(), first))

@@ -4,6 +4,8 @@
 Pure core (no rclpy): messages are CDR-serialised with the rosbags Jazzy typestore, so the bags
 play with a stock ``ros2 bag play``. Connections record the QoS profile a live publisher of the
 topic would offer (``offered_qos_profiles``), which ``ros2 bag play`` offers again on replay.
+Every chunk, the data section and the summary carry a CRC-32 (:mod:`uav_synth.mcap_crc`;
+rosbags itself writes 0), so a reader can tell a corrupt bag from a real one.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from uav_synth.camera import Intrinsics
 from uav_synth.files import OutputKind, atomic_directory
+from uav_synth.mcap_crc import McapCrcError, write_crcs
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
@@ -104,9 +107,11 @@ def mcap_bag(out: Path, *, overwrite: bool, error: type[Exception]) -> Iterator[
             inner = tmp / out.name  # rosbags creates the bag folder itself and names files by it
             with Writer(inner, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
                 yield writer
+            for mcap in inner.glob('*.mcap'):  # rosbags writes every CRC as 0: fill them in
+                write_crcs(mcap)
             for item in inner.iterdir():
                 os.replace(item, tmp / item.name)
             inner.rmdir()
-    except WriterError as exc:
+    except (WriterError, McapCrcError) as exc:
         msg = f'cannot write bag {out}: {exc}'
         raise error(msg) from exc

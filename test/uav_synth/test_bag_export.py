@@ -28,6 +28,7 @@ from uav_synth.dataset import load_dataset, write_dataset
 from uav_synth.errors import ConfigError
 from uav_synth.files import OutputError
 from uav_synth.generator import SynthConfig, generate
+from uav_synth.mcap_crc import verify_crcs
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -57,6 +58,7 @@ def test_bag_holds_the_dataset_values(tmp_path, dataset):
     config = ExportConfig(start_time_s=100.0, gap_s=1.5)
     rows = export_bag(dataset, bag, config)
     assert sorted(p.name for p in bag.iterdir()) == ['metadata.yaml', 'synth_bag.mcap']
+    assert verify_crcs(bag / 'synth_bag.mcap').complete  # every chunk, data and summary CRC
     messages, conns = _read(bag)
     assert conns[OBSERVATION_TOPIC].msgtype == 'geometry_msgs/msg/PointStamped'
     assert conns[CAMERA_INFO_TOPIC].msgtype == 'sensor_msgs/msg/CameraInfo'
