@@ -31,7 +31,7 @@ import torch
 from uav_predict.errors import CheckpointError
 from uav_predict.model import MdnLstm, ModelConfig
 from uav_synth.configuration import from_mapping, to_mapping
-from uav_synth.errors import ConfigError
+from uav_synth.errors import ConfigError, excerpt
 from uav_synth.files import atomic_write_bytes
 
 FORMAT = 'uav_predict.rnn_mdn'
@@ -81,7 +81,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         msg = f'checkpoint {path} is not a uav_predict RNN-MDN checkpoint: it holds {what}'
         raise CheckpointError(msg)
     if data.get('version') != VERSION:
-        msg = (f'checkpoint {path} has format version {data.get("version")!r}; '
+        msg = (f'checkpoint {path} has format version {excerpt(data.get("version"))}; '
                f'this code reads version {VERSION}')
         raise CheckpointError(msg)
     for key, kind in (('model_config', Mapping), ('state_dict', Mapping)):

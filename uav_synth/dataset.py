@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from uav_synth.camera import Intrinsics
-from uav_synth.errors import DatasetFormatError
+from uav_synth.errors import DatasetFormatError, excerpt
 from uav_synth.files import OutputKind, atomic_directory
 
 FORMAT_NAME = 'uav-synth-dataset'
@@ -255,9 +255,10 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
         raise _fail(manifest_path, f'manifest is not valid JSON ({exc})') from exc
     if not isinstance(manifest, dict) or manifest.get('format') != FORMAT_NAME:
         found = manifest.get('format') if isinstance(manifest, dict) else type(manifest).__name__
-        raise _fail(manifest_path, f'not a {FORMAT_NAME} manifest (format={found!r})')
+        raise _fail(manifest_path, f'not a {FORMAT_NAME} manifest (format={excerpt(found)})')
     if manifest.get('version') != FORMAT_VERSION:
-        raise _fail(manifest_path, f'unsupported format version {manifest.get("version")!r} '
+        raise _fail(manifest_path, 'unsupported format version '
+                                   f'{excerpt(manifest.get("version"))} '
                                    f'(this reader supports {FORMAT_VERSION})')
     for key, kind in (('count', int), ('arrays', str), ('arrays_sha256', str),
                       ('config', dict)):
