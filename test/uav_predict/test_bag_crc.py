@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from uav_predict.bag_convert import (
@@ -180,3 +182,30 @@ def test_the_evaluator_refuses_a_corrupt_bag_with_one_line(tmp_path: Path) -> No
     assert f'bag {bag} is corrupt' in output and 'chunk 0' in output
     assert 'Traceback' not in output
     assert not (tmp_path / 'out' / 'metrics.csv').exists()
+
+
+@pytest.fixture(scope='module')
+def pristine(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, bytes, np.ndarray]:
+    """A converted bag, its mcap bytes and its replayed observations."""
+    bag = _converted_bag(tmp_path_factory.mktemp('pristine'))
+    (seq,) = replayed_sequences(read_observation_bag(bag))
+    return bag, (bag / 'bag.mcap').read_bytes(), seq.centers_px
+
+
+@given(where=st.floats(0.0, 1.0, exclude_max=True), bit=st.integers(0, 7))
+@settings(max_examples=200, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_no_flipped_bit_anywhere_changes_the_replay_silently(
+        pristine: tuple[Path, bytes, np.ndarray], where: float, bit: int) -> None:
+    bag, data, centres = pristine
+    flipped = bytearray(data)
+    flipped[int(where * len(data))] ^= 1 << bit
+    (bag / 'bag.mcap').write_bytes(bytes(flipped))
+    try:
+        (seq,) = replayed_sequences(read_observation_bag(bag))
+    except BagError as exc:
+        assert '\n' not in str(exc)
+    else:  # read without error: then not one observation may differ
+        np.testing.assert_array_equal(seq.centers_px, centres)
+    finally:
+        (bag / 'bag.mcap').write_bytes(data)
