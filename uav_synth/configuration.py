@@ -204,9 +204,8 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, *, where: str = '
     prefix = f'{where}.' if where else ''
     unknown = sorted((k for k in data if not isinstance(k, str) or k not in fields), key=str)
     if unknown:
-        names = ', '.join(f'{prefix}{k}' if isinstance(k, str) and len(k) <= 80
-                          else short_repr(k)
-                          for k in unknown[:20])
+        names = ', '.join(f'{prefix}{k}' if isinstance(k, str) and k.isidentifier()
+                          and len(k) <= 80 else short_repr(k) for k in unknown[:20])
         more = f' and {len(unknown) - 20} more' if len(unknown) > 20 else ''
         msg = f'unknown config key(s): {names}{more} (known: {", ".join(sorted(fields))})'
         raise ConfigError(msg)

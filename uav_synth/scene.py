@@ -40,13 +40,23 @@ Range = tuple[float, float]
 BOUNDARY_MODES = ('rest', 'free', 'sampled')
 MOTION_MODES = ('static', 'sinusoid', 'tracking', 'ptz', 'mixed')
 MIXED_MODES = ('static', 'sinusoid', 'tracking', 'ptz')
+# Sanity caps of config values (far above anything the paper or the sim-to-real work uses):
+# a mistyped value would otherwise ask for arrays of billions of waypoints or frames.
+MAX_WAYPOINTS = 1000
+MAX_FPS = 1000.0
 
 
 def _check_range(name: str, value: tuple, *, positive: bool = False,
                  non_negative: bool = False) -> tuple[float, float]:
     require(isinstance(value, tuple | list) and len(value) == 2, name, value,
             'a [low, high] pair')
-    low, high = float(value[0]), float(value[1])
+    require(all(isinstance(v, int | float | np.integer | np.floating)
+                and not isinstance(v, bool | np.bool_) for v in value), name, value,
+            'a [low, high] pair of numbers (not true/false)')
+    try:
+        low, high = float(value[0]), float(value[1])
+    except OverflowError:  # an int beyond the float range
+        low = high = math.inf
     require(bool(np.isfinite(low) and np.isfinite(high)), name, value, 'finite')
     require(low <= high, name, value, 'a range with low <= high')
     if positive:
@@ -172,9 +182,10 @@ class TrajectoryConfig:
     """Waypoints, timing and boundary conditions of one flight.
 
     Attributes:
-        waypoints: Inclusive range of the number of waypoints (rest-to-rest mode).
+        waypoints: Inclusive range of the number of waypoints (rest-to-rest mode; at most
+            ``MAX_WAYPOINTS``, as ``continuous_waypoints``).
         speed_mps: Range of the constant speed used to allocate segment times, m/s.
-        fps: Range of the camera frame rate, frames per second.
+        fps: Range of the camera frame rate, frames per second (at most ``MAX_FPS``).
         start_velocity: ``rest`` (paper), ``free`` (optimised) or ``sampled``.
         end_velocity: Same choices for the last waypoint.
         boundary_speed_mps: Speed range of a ``sampled`` boundary velocity, m/s.
@@ -206,6 +217,8 @@ class TrajectoryConfig:
             require(low == int(low) and high == int(high), f'trajectory.{name}', value,
                     'integers')
             require(low >= 2, f'trajectory.{name}', value, 'at least two waypoints')
+            require(high <= MAX_WAYPOINTS, f'trajectory.{name}', value,
+                    f'at most {MAX_WAYPOINTS} waypoints')
             object.__setattr__(self, name, (int(low), int(high)))
         if self.continuous:
             require(self.continuous_waypoints[0] >= 4, 'trajectory.continuous_waypoints',
@@ -214,6 +227,7 @@ class TrajectoryConfig:
         object.__setattr__(self, 'speed_mps', _check_range('trajectory.speed_mps',
                                                            self.speed_mps, positive=True))
         object.__setattr__(self, 'fps', _check_range('trajectory.fps', self.fps, positive=True))
+        require(self.fps[1] <= MAX_FPS, 'trajectory.fps', self.fps, f'at most {MAX_FPS:g} fps')
         object.__setattr__(self, 'boundary_speed_mps',
                            _check_range('trajectory.boundary_speed_mps',
                                         self.boundary_speed_mps, non_negative=True))
