@@ -5,10 +5,13 @@ log or a diagnostics message can say how many observations were lost and by whom
 
 * ``upstream``: frames that never arrived. A camera stamps its frames at a steady rate, so a
   stamp that jumps by ``n`` periods on a key means ``n - 1`` frames were lost before the node
-  (in the middleware or the sender). The period is the smallest positive stamp step among the
-  key's last :data:`PERIOD_WINDOW` steps (robust to the gaps themselves); a key needs
-  :data:`MIN_STEPS` steps before gaps are counted, and a jump longer than ``max_gap_s`` is a
-  new track, not a loss.
+  (in the middleware or the sender). The period is the smallest positive stamp step since
+  the key's stream (re)started: robust to the gaps themselves, also when a node that falls
+  behind receives only every n-th frame for a long time (a window of recent steps would then
+  take n periods for one); a key needs :data:`MIN_STEPS` steps before gaps are counted. Not
+  losses: a jump longer than ``max_loss_gap_s`` (the stream paused), a stamp that goes
+  backwards (it restarted), and the step after a NaN observation (the sender said the target
+  was gone; a pause may follow, as between the sequences of a bag).
 * ``invalid``: messages that arrived but cannot be used (a malformed stamp).
 * ``shed``: observations the node received but discarded because it was behind (its queue
   was full; the oldest are shed so that what is processed stays recent).
@@ -16,21 +19,24 @@ log or a diagnostics message can say how many observations were lost and by whom
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
-#: Stamp steps per key that the period estimate looks back on.
-PERIOD_WINDOW = 16
 #: Stamp steps a key needs before its gaps are counted as lost frames.
 MIN_STEPS = 3
 #: A step counts as ``n`` periods when it is within this fraction of ``n`` periods.
 _TOLERANCE = 0.25
 
 
+#: Longest stamp jump counted as lost frames, seconds (longer: the stream paused).
+MAX_LOSS_GAP_S = 5.0
+
+
 @dataclass
 class _KeyState:
     last_stamp_ns: int
-    steps_ns: deque[int] = field(default_factory=lambda: deque(maxlen=PERIOD_WINDOW))
+    last_seen: bool
+    steps: int = 0  # stamp steps since the stream (re)started
+    period_ns: int = 0  # the smallest of them
     rejected: int = 0  # invalid messages since the last valid one (already counted)
 
 
@@ -39,11 +45,10 @@ class InputMonitor:
     """Counts received, invalid, shed and upstream-lost observations per node.
 
     Args:
-        max_gap_s: Stamp jumps longer than this start a new track and are not counted as
-            loss (the tracker's ``max_gap_s``).
+        max_loss_gap_s: Stamp jumps longer than this are a paused stream, not lost frames.
     """
 
-    max_gap_s: float
+    max_loss_gap_s: float = MAX_LOSS_GAP_S
     received: int = 0
     invalid: int = 0
     shed: int = 0
@@ -62,26 +67,29 @@ class InputMonitor:
         if state is not None:
             state.rejected += 1
 
-    def arrived(self, key: str, stamp_ns: int) -> int:
-        """Record an observation of ``key``; return the frames lost upstream just before it."""
+    def arrived(self, key: str, stamp_ns: int, seen: bool = True) -> int:
+        """Record an observation of ``key`` (``seen`` False: a NaN, target not seen); return
+        the frames lost upstream just before it."""
         self.received += 1
         state = self._keys.get(key)
         if state is None:
-            self._keys[key] = _KeyState(stamp_ns)
+            self._keys[key] = _KeyState(stamp_ns, seen)
             return 0
         step = stamp_ns - state.last_stamp_ns
-        state.last_stamp_ns = stamp_ns
+        after_nan = not state.last_seen
         rejected, state.rejected = state.rejected, 0
-        if step <= 0 or step > self.max_gap_s * 1e9:  # a new track: nothing to compare
-            state.steps_ns.clear()
+        state.last_stamp_ns, state.last_seen = stamp_ns, seen
+        if step <= 0 or step > self.max_loss_gap_s * 1e9:
+            state.steps = 0  # restarted or paused: the period may have changed
             return 0
         lost = 0
-        if len(state.steps_ns) >= MIN_STEPS:
-            period = min(state.steps_ns)
+        if state.steps >= MIN_STEPS and not after_nan:
+            period = state.period_ns
             periods = round(step / period)
             if periods >= 2 and abs(step - periods * period) <= _TOLERANCE * period:
                 lost = max(0, periods - 1 - rejected)  # invalid frames are counted already
-        state.steps_ns.append(step)
+        state.period_ns = step if state.steps == 0 else min(state.period_ns, step)
+        state.steps += 1
         self.upstream += lost
         return lost
 

@@ -31,7 +31,6 @@ Run: ``python -m uav_predict.ros.predictor_node --ros-args -p observation_topics
 from __future__ import annotations
 
 import gc
-import logging
 import sys
 import time
 from collections import deque
@@ -40,6 +39,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path as PathMsg
@@ -71,7 +71,7 @@ from uav_synth.ros.conversions import (
     current_values,
     declare_config_parameters,
 )
-from uav_synth.ros.node_main import print_invalid_parameters, run_node
+from uav_synth.ros.node_main import print_invalid_parameters, run_node, signals_end_loop
 
 NODE_NAME = 'predictor'
 RELIABILITIES = ('reliable', 'best_effort')
@@ -199,15 +199,15 @@ def prediction_topics(topic: str) -> tuple[str, str, str]:
     return f'{base}/prediction', f'{base}/prediction/markers', f'{base}/prediction/path'
 
 
-def load_models(config: PredictorNodeConfig, logger: logging.Logger | None = None
-                ) -> tuple[Predictor | None, Predictor, str]:
+def load_models(config: PredictorNodeConfig) -> tuple[Predictor | None, Predictor, str]:
     """``(model or None, fallback, description)`` as configured; never raises for a bad model.
 
-    A missing, corrupt or incompatible model is logged and replaced by the Kalman filter.
+    A missing, corrupt or incompatible model is replaced by the Kalman filter; the
+    description says why. Nothing is logged here: the node reports it in one line.
     """
+    from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
     from uav_predict.predictors.registry import default_model_dir
 
-    log = logger or logging.getLogger(__name__)
     primary: Predictor | None = None
     reason = None
     if not config.use_model:
@@ -223,14 +223,14 @@ def load_models(config: PredictorNodeConfig, logger: logging.Logger | None = Non
                 primary = load_predictor(folder, num_threads=config.torch_threads)
             except Exception as exc:  # a broken model must not stop the node: fall back
                 reason = f'cannot load model {folder}: {type(exc).__name__}: {exc}'
-    wrapper = FallbackPredictor(primary, horizon=config.horizon, reason=reason)
     if primary is None:
-        log.warning('no prediction model (%s); the Kalman filter predicts every track', reason)
-        text = f'{wrapper.fallback.name} only ({reason})'
-    else:
-        text = (f'{primary.name} (needs {primary.min_observations} points; shorter tracks '
-                f'use {wrapper.fallback.name})')
-    return primary, wrapper.fallback, text
+        # not FallbackPredictor(None): it would log the missing model once more
+        fallback: Predictor = KalmanCV(KalmanConfig(horizon=config.horizon))
+        return None, fallback, f'{fallback.name} only ({reason})'
+    fallback = FallbackPredictor(primary).fallback
+    text = (f'{primary.name} (needs {primary.min_observations} points; shorter tracks '
+            f'use {fallback.name})')
+    return primary, fallback, text
 
 
 class PredictorNode(Node):
@@ -249,15 +249,18 @@ class PredictorNode(Node):
         self._specs = declare_config_parameters(self, PredictorNodeConfig, read_only=READ_ONLY)
         self.config = config_from_values(PredictorNodeConfig, self._specs,
                                          current_values(self, self._specs))
-        model, fallback, description = load_models(self.config, logging.getLogger(NODE_NAME))
+        model, fallback, description = load_models(self.config)
         if model is None:
             self.get_logger().warning(f'predicting with {description}')
         else:
             self.get_logger().info(f'predicting with {description}')
         self.tracker = Tracker(self.config.tracker, model, fallback)
         self._pending: deque[Observation] = deque(maxlen=self.config.max_pending)
+        #: Pending observations that are predicted at once (one per input topic: a frame).
+        self._flush_at = min(len(self.config.observation_topics), self.config.max_pending)
         #: What arrived and what was dropped (upstream, invalid, shed).
-        self.inputs = InputMonitor(self.config.tracker.max_gap_s)
+        self.inputs = InputMonitor()
+        self._next_drop_log = 0.0  # monotonic time of the next allowed log line about drops
         #: Predictions that could not be published (e.g. an output that failed to convert).
         self.publish_failures = 0
         self._process_gc = None
@@ -359,13 +362,23 @@ class PredictorNode(Node):
                 f'dropped an observation on {topic}: {exc} ({self.inputs.invalid} invalid so '
                 'far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
             return
-        lost = self.inputs.arrived(topic, observation.stamp_ns)
-        if len(self._pending) == self._pending.maxlen:
+        lost = self.inputs.arrived(topic, observation.stamp_ns,
+                                   seen=bool(np.isfinite(observation.uv_px).all()))
+        shed = len(self._pending) == self._pending.maxlen
+        if shed:
             self.inputs.shed += 1  # the deque drops its oldest entry on append
-        if lost or self.inputs.shed:
-            self._log_drops()
+        if (lost or shed) and time.monotonic() >= self._next_drop_log:
+            self._next_drop_log = time.monotonic() + DROP_LOG_PERIOD_S
+            self.get_logger().warning(f'inputs: {self.inputs.summary()}')
         self._pending.append(observation)
-        if self._process_gc is not None:
+        if len(self._pending) >= self._flush_at:
+            # A full frame's worth is waiting: predict now. Under load the batching timer's
+            # event queues behind every message event, so waiting for it would let the
+            # backlog (and the latency) grow without bound.
+            if self._window_timer is not None:
+                self._window_timer.cancel()
+            self._process()
+        elif self._process_gc is not None:
             self._process_gc.trigger()
         elif self._window_timer.is_canceled():
             self._window_timer.reset()
@@ -374,10 +387,6 @@ class PredictorNode(Node):
         assert self._window_timer is not None
         self._window_timer.cancel()
         self._process()
-
-    def _log_drops(self) -> None:
-        self.get_logger().warning(f'inputs: {self.inputs.summary()}',
-                                  throttle_duration_sec=DROP_LOG_PERIOD_S)
 
     def _process(self) -> None:
         if not self._pending:
@@ -481,9 +490,11 @@ def _spin(node: PredictorNode) -> None:
         executor = EventsExecutor()
         executor.add_node(node)
         # spin() would block in C++ and never let Python's SIGINT handler run; short
-        # spin_once calls hand control back to Python between events.
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        # spin_once calls hand control back to Python between events. A signal only ends the
+        # loop (no KeyboardInterrupt inside a callback, which would be logged as FATAL).
+        with signals_end_loop() as running:
+            while running():
+                executor.spin_once(timeout_sec=0.1)
     else:
         rclpy.spin(node)
 
