@@ -73,7 +73,7 @@ from uav_predict.trajectory_stats import (
     split_present_runs,
 )
 from uav_synth.dataset import MANIFEST_NAME, load_dataset
-from uav_synth.files import atomic_path, atomic_write_text
+from uav_synth.files import atomic_path, atomic_write_text, check_writable_folder
 
 MAX_DRAWN_TRACKS = 300
 MAX_DRAWN_ALIGNED = 1500
@@ -472,6 +472,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_writable_folder(args.out)  # before any data is loaded: a bad --out fails at once
     config = PrototypeConfig(length=args.length, stride=args.stride, prototypes=args.prototypes,
                              scale=args.scale, min_scale_px=args.min_scale_px)
     stats_config = StatisticsConfig()

@@ -168,6 +168,32 @@ def check_output_folder(path: str | Path, kind: OutputKind, *, overwrite: bool) 
     return resolved
 
 
+def check_writable_folder(path: str | Path, option: str = '--out') -> Path:
+    """Refuse at once an output folder that files cannot be written into; return it resolved.
+
+    For tools that write files into a folder one by one (no :class:`OutputKind`): the folder
+    must be one, or be creatable in a writable folder. Nothing is created.
+
+    Raises:
+        OutputError: ``path`` exists and is not a folder, or cannot be created or written.
+    """
+    given = Path(path)
+    resolved = given.resolve()
+    if os.path.lexists(resolved) and not resolved.is_dir():
+        msg = f'{option} {given} exists and is not a folder'
+        raise OutputError(msg)
+    existing = resolved
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        msg = f'{option} {given} cannot be created: {existing} is not a folder'
+        raise OutputError(msg)
+    if not os.access(existing, os.W_OK | os.X_OK):
+        msg = f'{option} {given}: folder {existing} is not writable'
+        raise OutputError(msg)
+    return resolved
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

@@ -4,19 +4,88 @@
 SIGTERM / context shutdown (``ExternalShutdownException``) are normal ways to stop a node and
 exit 0; ``finally`` destroys the node and calls ``rclpy.try_shutdown()`` (a no-op when the
 signal handler already shut the context down). See ARCHITECTURE.
+
+Two details keep a normal stop free of lines that look like errors:
+
+* rclpy's signal handler shuts the context down itself, so the rosout publisher is gone by
+  the time ``destroy_node`` logs a node's summary; rcl then prints "Failed to publish log
+  message to rosout" for every line. When the context is already down, rcl logging is
+  finished first (:func:`_console_only_logging`): the summary goes to the console only.
+* rclpy's handler also passes SIGINT on to Python, which raises ``KeyboardInterrupt`` in
+  whatever code runs next. Inside a callback of the C++ ``EventsExecutor`` that is caught and
+  logged as ``[FATAL] Exception in 'timers' callback``; and a callback still running when the
+  context goes down fails to publish (an ``RCLError``). A loop of short ``spin_once`` calls
+  runs inside :func:`signals_end_loop` instead: there SIGINT and SIGTERM only end the loop,
+  between callbacks, and the context stays up until the node is destroyed.
 """
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
-from collections.abc import Callable, Sequence
-from typing import TypeVar
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, TypeVar
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 NodeT = TypeVar('NodeT', bound=Node)
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_end_loop() -> Iterator[Callable[[], bool]]:
+    """Yield ``running()``: True until SIGINT or SIGTERM arrives (or the context shuts down).
+
+    For a loop of short ``spin_once`` calls (the C++ ``EventsExecutor``, whose ``spin()``
+    would never return to Python)::
+
+        with signals_end_loop() as running:
+            while running():
+                executor.spin_once(timeout_sec=0.1)
+
+    Inside the block rclpy's own signal handlers are off and a signal only sets a flag, so
+    no ``KeyboardInterrupt`` lands in a callback and the context is not shut down under a
+    running callback. Afterwards the previous handlers (rclpy's) are back. Outside the main
+    thread, where Python cannot take signals, it yields ``rclpy.ok`` and changes nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield rclpy.ok
+        return
+    from rclpy.signals import (
+        get_current_signal_handlers_options,
+        install_signal_handlers,
+        uninstall_signal_handlers,
+    )
+
+    received: list[int] = []
+    options = get_current_signal_handlers_options()
+    uninstall_signal_handlers()
+    previous = {sig: signal.signal(sig, lambda signum, _frame: received.append(signum))
+                for sig in STOP_SIGNALS}
+    try:
+        yield lambda: not received and rclpy.ok()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        install_signal_handlers(options)
+
+
+def _console_only_logging(context: Any) -> None:
+    """Finish rcl logging of a context that a signal already shut down.
+
+    ``Context.try_shutdown`` does nothing then, so rcl logging would keep its rosout
+    output handler, which fails on the dead context for every later line ("Failed to publish
+    log message to rosout: publisher's context is invalid"). Afterwards lines go to the
+    console only, in the same format.
+    """
+    with context._lock:  # what try_shutdown does after a shutdown of its own
+        context._logging_fini()
 
 
 def run_node(make_node: Callable[[], NodeT], spin: Callable[[NodeT], int | None],
@@ -46,7 +115,16 @@ def run_node(make_node: Callable[[], NodeT], spin: Callable[[NodeT], int | None]
     except errors as exc:
         report(node, exc)
         code = 2
+    except _rclpy.RCLError:
+        if rclpy.get_default_context().ok():
+            raise
+        # A signal shut the context down under a call that needed it (e.g. while the node
+        # was being built): a stop like any other, not a crash.
+        code = 0
     finally:
+        context = rclpy.get_default_context()
+        if not context.ok():
+            _console_only_logging(context)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
