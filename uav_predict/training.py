@@ -71,7 +71,7 @@ from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
 from uav_predict.windows import complete_track
 from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 from uav_synth.errors import ConfigError
-from uav_synth.files import atomic_path, atomic_write_text
+from uav_synth.files import atomic_path, atomic_write_text, check_writable_folder
 
 LOG = logging.getLogger(__name__)
 
@@ -742,8 +742,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def _seed_list(text: str) -> list[int]:
-    """``--seeds`` as integers (argparse reports a ValueError as a usage error)."""
-    return [int(part) for part in text.split(',')]
+    """``--seeds`` as integers (argparse reports the error as ``argument --seeds: ...``)."""
+    try:
+        return [int(part) for part in text.split(',')]
+    except ValueError:
+        msg = f'{text!r} is not a comma-separated list of integer seeds (e.g. 0,1,2)'
+        raise argparse.ArgumentTypeError(msg) from None
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -765,6 +769,7 @@ def _command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uav-predict train``."""
+    check_writable_folder(args.out)  # before any data is loaded: a bad --out fails at once
     config = load_run_config(args.config)
     overrides = {k: v for k, v in (('seed', args.seed), ('epochs', args.epochs))
                  if v is not None}
