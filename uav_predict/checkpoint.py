@@ -67,20 +67,21 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location='cpu', weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile,
-            pickle.UnpicklingError, KeyError, AttributeError, TypeError) as exc:
+            pickle.UnpicklingError, KeyError, AttributeError, TypeError, IndexError,
+            OverflowError, RecursionError) as exc:
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         msg = (f'checkpoint {path} is truncated, corrupt or not a safe torch file '
                f'(torch.load(weights_only=True) failed: {detail})')
         raise CheckpointError(msg) from exc
-    if not isinstance(data, Mapping) or data.get('format') != FORMAT:
+    if not isinstance(data, Mapping) or not _is(data.get('format'), FORMAT):
         if isinstance(data, Mapping) and data and all(isinstance(v, torch.Tensor)
                                                       for v in data.values()):
-            what = f'a bare state_dict with keys {", ".join(list(data)[:4])}, ...'
+            what = f'a bare state_dict with keys {_key_list(list(data)[:4])}, ...'
         else:
             what = f'a {type(data).__name__} without format={FORMAT!r}'
         msg = f'checkpoint {path} is not a uav_predict RNN-MDN checkpoint: it holds {what}'
         raise CheckpointError(msg)
-    if data.get('version') != VERSION:
+    if not _is(data.get('version'), VERSION):
         msg = (f'checkpoint {path} has format version {excerpt(data.get("version"))}; '
                f'this code reads version {VERSION}')
         raise CheckpointError(msg)
@@ -98,7 +99,9 @@ def model_from_checkpoint(data: Mapping[str, Any], path: str | Path) -> MdnLstm:
         CheckpointError: If the stored config is invalid or does not match the weights.
     """
     try:
-        config = from_mapping(ModelConfig, data['model_config'])
+        # Checked (types, bounds, total size) before the network is built: the config of an
+        # untrusted file must not decide how much memory the construction allocates.
+        config = from_mapping(ModelConfig, data['model_config'], where='model_config')
     except ConfigError as exc:
         msg = f'checkpoint {path} has an invalid model config: {exc}'
         raise CheckpointError(msg) from exc
@@ -106,19 +109,20 @@ def model_from_checkpoint(data: Mapping[str, Any], path: str | Path) -> MdnLstm:
     state = data['state_dict']
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
+    unexpected = sorted(set(state) - set(expected), key=repr)
     wrong_shape = sorted(k for k in set(expected) & set(state)
                          if not isinstance(state[k], torch.Tensor)
-                         or state[k].shape != expected[k].shape)
+                         or state[k].shape != expected[k].shape
+                         or state[k].dtype != expected[k].dtype)
     if missing or unexpected or wrong_shape:
         parts = []
         if missing:
             parts.append(f'missing {", ".join(missing)}')
         if unexpected:
-            parts.append(f'unexpected {", ".join(unexpected)}')
+            parts.append(f'unexpected {_key_list(unexpected)}')
         if wrong_shape:
-            parts.append('wrong shape ' + ', '.join(
-                f'{k} {tuple(getattr(state[k], "shape", ()))} != {tuple(expected[k].shape)}'
+            parts.append('wrong shape or dtype ' + ', '.join(
+                f'{k} {_shape(state[k])} != {tuple(expected[k].shape)} {expected[k].dtype}'
                 for k in wrong_shape))
         msg = (f'checkpoint {path}: weights do not match its model config '
                f'({"; ".join(parts)})')
@@ -129,6 +133,23 @@ def model_from_checkpoint(data: Mapping[str, Any], path: str | Path) -> MdnLstm:
     model.load_state_dict(state)
     model.eval()
     return model
+
+
+def _is(value: Any, expected: Any) -> bool:
+    """``value == expected`` for a value of the same type (a tensor or list never equals)."""
+    return type(value) is type(expected) and value == expected
+
+
+def _key_list(keys: list[Any]) -> str:
+    """Dictionary keys from an untrusted file, quoted when not plain names, on one line."""
+    return ', '.join(k if isinstance(k, str) and k.isprintable() and len(k) <= 80
+                     else excerpt(k) for k in keys[:20]) + (', ...' if len(keys) > 20 else '')
+
+
+def _shape(value: Any) -> str:
+    if isinstance(value, torch.Tensor):
+        return f'{tuple(value.shape)} {value.dtype}'
+    return f'({type(value).__name__})'
 
 
 def load_model(path: str | Path) -> MdnLstm:

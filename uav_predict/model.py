@@ -70,6 +70,14 @@ from uav_synth.configuration import require
 BASELINES = ('least_squares', 'kalman_cv', 'last_two', 'none')
 INPUT_FEATURES = 4  # relative position (2) + first difference (2), both in units of the scale
 POSITION_FEATURES = 2  # offset from the image centre, image widths (position_input)
+# Upper bounds of ModelConfig. A checkpoint is untrusted input and its config is checked
+# before the network is built: without bounds, ``hidden_size: 1000000`` asks torch for a
+# 16 TB LSTM. The caps are far above the paper's model (8 observed, 12 future, 64 wide,
+# about 40k parameters) and anything trained here.
+MAX_STEPS = 1000  # observed and horizon
+MAX_COMPONENTS = 100
+MAX_LAYER_SIZE = 4096  # embedding_size, hidden_size, head_size
+MAX_PARAMETERS = 50_000_000  # 200 MB of float32 weights
 
 
 @dataclass(frozen=True)
@@ -92,6 +100,12 @@ class ModelConfig:
         min_sigma: Floor added to the Cholesky diagonal, in units of the window scale.
         position_input: Also feed each point's offset from the image centre (see the module
             docstring); the model then needs the image frame of every track.
+
+    Sizes are integers (not booleans) with upper bounds: ``observed`` and ``horizon`` at
+    most ``MAX_STEPS``, ``components`` at most ``MAX_COMPONENTS``, layer widths at most
+    ``MAX_LAYER_SIZE``, and the whole network at most ``MAX_PARAMETERS`` weights
+    (:attr:`parameter_count`), so a config read from a checkpoint cannot make the network's
+    construction allocate without limit.
     """
 
     observed: int = 8
@@ -107,24 +121,39 @@ class ModelConfig:
     position_input: bool = False
 
     def __post_init__(self) -> None:
-        require(isinstance(self.observed, int) and self.observed >= 3, 'observed',
-                self.observed, 'an integer >= 3 (a median step needs at least two steps)')
-        require(isinstance(self.horizon, int) and self.horizon >= 1, 'horizon', self.horizon,
-                'an integer >= 1')
-        require(isinstance(self.components, int) and self.components >= 1, 'components',
-                self.components, 'an integer >= 1')
-        for name in ('embedding_size', 'hidden_size', 'head_size'):
+        for name, low, high, why in (
+                ('observed', 3, MAX_STEPS, ' (a median step needs at least two steps)'),
+                ('horizon', 1, MAX_STEPS, ''), ('components', 1, MAX_COMPONENTS, ''),
+                ('embedding_size', 1, MAX_LAYER_SIZE, ''), ('hidden_size', 1, MAX_LAYER_SIZE, ''),
+                ('head_size', 1, MAX_LAYER_SIZE, '')):
             value = getattr(self, name)
-            require(isinstance(value, int) and value >= 1, name, value, 'an integer >= 1')
+            require(isinstance(value, int) and not isinstance(value, bool)
+                    and low <= value <= high, name, value,
+                    f'an integer from {low} to {high}{why}')
         require(isinstance(self.residual, bool), 'residual', self.residual, 'true or false')
-        require(self.baseline in BASELINES, 'baseline', self.baseline,
-                f'one of {", ".join(BASELINES)}')
-        require(np.isfinite(self.scale_floor_px) and self.scale_floor_px > 0, 'scale_floor_px',
-                self.scale_floor_px, 'a positive number of pixels')
-        require(np.isfinite(self.min_sigma) and self.min_sigma > 0, 'min_sigma', self.min_sigma,
-                'a positive number (units of the window scale)')
+        require(isinstance(self.baseline, str) and self.baseline in BASELINES, 'baseline',
+                self.baseline, f'one of {", ".join(BASELINES)}')
+        for name, unit in (('scale_floor_px', 'a positive number of pixels'),
+                           ('min_sigma', 'a positive number (units of the window scale)')):
+            value = getattr(self, name)
+            require(isinstance(value, int | float) and not isinstance(value, bool)
+                    and math.isfinite(value) and value > 0, name, value, unit)
         require(isinstance(self.position_input, bool), 'position_input', self.position_input,
                 'true or false')
+        require(self.parameter_count <= MAX_PARAMETERS, 'model size', self.parameter_count,
+                f'at most {MAX_PARAMETERS} weights (embedding_size={self.embedding_size}, '
+                f'hidden_size={self.hidden_size}, head_size={self.head_size}, '
+                f'horizon x components={self.horizon} x {self.components})')
+
+    @property
+    def parameter_count(self) -> int:
+        """Number of weights of :class:`MdnLstm` with this config (known before building it)."""
+        E, H, D = self.embedding_size, self.hidden_size, self.head_size
+        outputs = self.horizon * self.components * MdnLstm.PARAMETERS_PER_COMPONENT
+        embedding = (self.input_features + 1) * E
+        lstm = 4 * H * (E + H) + 2 * 4 * H  # input and hidden weights, two bias vectors
+        head = (H + 1) * D + (D + 1) * outputs
+        return embedding + lstm + head
 
     @property
     def input_features(self) -> int:
