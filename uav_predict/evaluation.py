@@ -7,12 +7,15 @@ coverage at 8, 10 and 12 frames on ``all`` and ``clean`` windows); the metrics a
 :mod:`uav_predict.annotations`) or a synthetic dataset folder (one holding a uav_synth
 ``manifest.json``), so held-out synthetic data is scored the same way.
 
-Outputs in ``OUT_DIR`` (each written atomically): ``metrics.csv`` (columns
-:data:`uav_predict.metrics.METRIC_COLUMNS`), ``metrics.md`` (the paper's table plus the
-extended metrics), ``calibration.csv`` (columns
+Outputs in ``OUT_DIR``: ``metrics.csv`` (columns :data:`uav_predict.metrics.METRIC_COLUMNS`),
+``metrics.md`` (the paper's table plus the extended metrics), ``calibration.csv`` (columns
 :data:`uav_predict.metrics.CALIBRATION_COLUMNS`: HDR coverage at nominal levels 10-99 %) with
 ``calibration.png`` (the curves at 12 frames) and ``examples/example_NN.png`` (a few windows
-with every model's predictions).
+with every model's predictions). They are written as one folder that appears only when
+complete (:func:`uav_synth.files.atomic_directory`). A non-empty ``OUT_DIR`` is refused unless
+``--overwrite``, and then replaced as a whole (no stale example of an earlier run stays) only
+if it is an evaluation's output (:data:`EVALUATION_OUTPUT`); it is checked before anything
+is loaded.
 
 The core is :func:`evaluate_predictors` (predict + score), which the ROS evaluator mirrors by
 calling :func:`uav_predict.metrics.score_predictions` on predictions collected over DDS.
@@ -35,6 +38,7 @@ from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
     CALIBRATION_COLUMNS,
     HDR_SAMPLES,
+    METRIC_COLUMNS,
     CalibrationRow,
     MetricRow,
     rows_to_csv,
@@ -49,13 +53,39 @@ from uav_predict.predictors.base import (
 from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
 from uav_predict.report import metrics_markdown, plot_calibration, plot_example
 from uav_predict.windows import HORIZONS, Windows, cut_windows
-from uav_synth.files import atomic_write_text
+from uav_synth.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
 
 LOG = logging.getLogger(__name__)
 
 DEFAULT_MODELS = ('rnn_mdn', 'kalman_cv', 'linear', 'last_point')
 DATASET_MANIFEST = 'manifest.json'
 """A folder holding this file is read as a synthetic dataset, not as annotations."""
+METRICS_FILE = 'metrics.csv'
+
+
+def _is_metrics_csv(path: Path) -> bool:
+    with path.open(encoding='utf-8') as handle:
+        header = handle.readline().strip().split(',')
+    return header[:3] == list(METRIC_COLUMNS[:3])
+
+
+#: An evaluation's output folder, offline (``uav-predict evaluate``: metrics, calibration and
+#: ``examples/``) or live (the evaluator node: metrics, calibration and ``missing.csv``): what
+#: ``--overwrite`` (node parameter ``overwrite``) may replace, as a whole.
+EVALUATION_OUTPUT = OutputKind(
+    'evaluation', METRICS_FILE,
+    (METRICS_FILE, 'metrics.md', 'calibration.csv', 'calibration.png', 'missing.csv',
+     'examples'),
+    _is_metrics_csv)
+
+
+def check_evaluation_output(path: str | Path, *, overwrite: bool) -> Path:
+    """Refuse at once an output folder :func:`atomic_directory` would refuse at the end.
+
+    Raises:
+        OutputError: See :func:`uav_synth.files.check_output_folder`.
+    """
+    return check_output_folder(path, EVALUATION_OUTPUT, overwrite=overwrite)
 
 
 def load_tracks(path: str | Path) -> tuple[list[Any], str]:
@@ -174,7 +204,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help='Anti-UAV annotation file or folder, or a synthetic dataset '
                              'folder (one with a manifest.json)')
     parser.add_argument('--out', required=True, type=Path, metavar='OUT_DIR',
-                        help='folder for metrics.csv, metrics.md and examples/')
+                        help='folder for metrics.csv, metrics.md, calibration.csv/.png and '
+                             'examples/ (a new or empty folder, or see --overwrite)')
+    parser.add_argument('--overwrite', action='store_true',
+                        help="replace OUT_DIR if it holds an earlier evaluation's output (all "
+                             'of it, old examples too); anything else in it is refused')
     parser.add_argument('--model', type=Path, default=None, metavar='MODEL_DIR',
                         help='trained RNN-MDN folder (default: the shipped model, if any)')
     parser.add_argument('--models', default=None,
@@ -216,6 +250,8 @@ def run(args: argparse.Namespace) -> int:
     if args.hdr_samples < 10:
         msg = f'--hdr-samples={args.hdr_samples} is invalid: must be >= 10'
         raise EvaluationError(msg)
+    # before any data or model is loaded: a bad --out fails at once
+    check_evaluation_output(args.out, overwrite=args.overwrite)
     explicit = args.models is not None
     names = parse_names(args.models) if explicit else list(DEFAULT_MODELS)
     predictors, notes = _build(names, args.model, explicit)
@@ -236,18 +272,20 @@ def run(args: argparse.Namespace) -> int:
                                predictions=predictions, calibration=calibration,
                                hdr_samples=args.hdr_samples)
     out: Path = args.out
-    atomic_write_text(out / 'metrics.csv', rows_to_csv(rows))
-    atomic_write_text(out / 'calibration.csv', rows_to_csv(calibration, CALIBRATION_COLUMNS))
-    plot_calibration(out / 'calibration.png', calibration)
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
              f'future frames, stride {args.stride}, clean threshold '
              f'{args.clean_threshold:g} px', *notes]
-    atomic_write_text(out / 'metrics.md', metrics_markdown(rows, notes=notes))
     examples = choose_examples(windows, args.examples, args.seed) if args.examples else []
-    for number, index in enumerate(tqdm(examples, desc='examples', unit='png',
-                                        disable=args.no_progress or len(examples) < 2)):
-        plot_example(out / 'examples' / f'example_{number:02d}.png', windows, int(index),
-                     predictions)
+    with atomic_directory(out, EVALUATION_OUTPUT, overwrite=args.overwrite) as tmp:
+        atomic_write_text(tmp / METRICS_FILE, rows_to_csv(rows))
+        atomic_write_text(tmp / 'calibration.csv',
+                          rows_to_csv(calibration, CALIBRATION_COLUMNS))
+        plot_calibration(tmp / 'calibration.png', calibration)
+        atomic_write_text(tmp / 'metrics.md', metrics_markdown(rows, notes=notes))
+        for number, index in enumerate(tqdm(examples, desc='examples', unit='png',
+                                            disable=args.no_progress or len(examples) < 2)):
+            plot_example(tmp / 'examples' / f'example_{number:02d}.png', windows, int(index),
+                         predictions)
     for row in rows:
         if row.horizon == max(HORIZONS):
             print(f'{row.model:>12s} {row.subset:>5s} FDE@{row.horizon} '
