@@ -21,6 +21,7 @@ from __future__ import annotations
 # matplotlib (seconds), which validating a bag must not wait for.
 import json
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -61,12 +62,15 @@ class RawObservation:
         stamp_ns: Its ``header.stamp``, ns (what the predictor stamps its outputs with).
         data: The serialised message exactly as recorded (CDR with encapsulation header).
         uv_px: ``(u, v)`` px from ``point.x, point.y``; NaN when the target was not seen.
+        valid_stamp: False for a header stamp no output could carry; ``stamp_ns`` is then
+            the log time and ``uv_px`` NaN (see :func:`read_observation_bag`).
     """
 
     log_time_ns: int
     stamp_ns: int
     data: bytes
     uv_px: tuple[float, float]
+    valid_stamp: bool = True
 
 
 @dataclass(frozen=True)
@@ -185,6 +189,17 @@ def _check_sequence_table(path: Path, reports: list[CrcReport], custom: dict[str
             raise BagError(msg)
 
 
+def _observation(log_time_ns: int, msg: Any, data: bytes) -> RawObservation:
+    """A recorded observation; one with a stamp no output could carry (before the epoch, or
+    ``nanosec`` not below 10^9) is absent: the predictor drops such a message (counted as
+    invalid), so no prediction is due for it. Its log time orders it among the others."""
+    sec, nanosec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
+    if sec < 0 or not 0 <= nanosec < 1_000_000_000:
+        return RawObservation(log_time_ns, log_time_ns, data, (math.nan, math.nan), False)
+    return RawObservation(log_time_ns, sec * 1_000_000_000 + nanosec, data,
+                          (float(msg.point.x), float(msg.point.y)))
+
+
 def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> ObservationBag:
     """Read and validate the observation topic of a rosbag2 (mcap or sqlite3).
 
@@ -224,9 +239,7 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
                     msg = (f'bag {path}: message at log time {log_time} ns on {topic!r} is '
                            f'not a valid {OBSERVATION_TYPE}: {exc}')
                     raise BagError(msg) from exc
-                messages.append(RawObservation(int(log_time), _stamp_ns(msg_obj.header), data,
-                                               (float(msg_obj.point.x),
-                                                float(msg_obj.point.y))))
+                messages.append(_observation(int(log_time), msg_obj, data))
             markers = []
             seq_conns = [c for c in reader.connections
                          if c.topic == SEQUENCE_TOPIC and c.msgtype == SEQUENCE_TYPE]
@@ -245,6 +258,10 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
     if not messages:
         msg = f'bag {path} has no message on {topic!r}'
         raise BagError(msg)
+    invalid = sum(not m.valid_stamp for m in messages)
+    if invalid:
+        LOG.warning('bag %s: %d observation(s) with a malformed header stamp; replayed as '
+                    'recorded, scored as absent frames', path, invalid)
     LOG.debug('read %d observations from %s', len(messages), path)
     return ObservationBag(path, topic, OBSERVATION_TYPE, tuple(qos), tuple(messages), custom,
                           tuple(markers), tuple(infos))
