@@ -268,13 +268,14 @@ def test_rviz_output_under_a_load_limit_takes_turns_across_topics(ros_context, w
 
 
 def test_a_broken_model_falls_back_to_the_kalman_filter(ros_context, wait_for, tmp_path,
-                                                        caplog):
+                                                        capfd):
     broken = tmp_path / 'model'
     broken.mkdir()
     (broken / 'model.pt').write_bytes(b'not a checkpoint')
     node, probe = _start(ros_context, wait_for, model_dir=str(broken), horizon=7)
     assert node.tracker.model is None
-    assert 'cannot load model' in caplog.text
+    # said once, by the node's logger (not again by stdlib logging)
+    assert capfd.readouterr().err.count('cannot load model') == 1
     for f in range(1, 4):
         probe.publish('/uav/observation', f, 5.0 * f, 5.0)
     assert wait_for(lambda: probe.count('/uav/observation') == 3)
