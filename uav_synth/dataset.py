@@ -228,7 +228,10 @@ def write_dataset(path: str | Path, records: Sequence[TrajectoryRecord],
 
 
 def _is_manifest(path: Path) -> bool:
-    manifest = json.loads(path.read_text(encoding='utf-8'))
+    try:
+        manifest = json.loads(path.read_text(encoding='utf-8'))
+    except (OSError, ValueError, RecursionError):  # unreadable, not UTF-8 / JSON, too deep
+        return False
     return isinstance(manifest, dict) and manifest.get('format') == FORMAT_NAME
 
 
@@ -249,20 +252,25 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
         text = manifest_path.read_text(encoding='utf-8')
     except OSError as exc:
         raise _fail(manifest_path, f'cannot read manifest: {exc.strerror or exc}') from exc
+    except UnicodeDecodeError as exc:
+        raise _fail(manifest_path, f'manifest is not UTF-8 text (byte offset {exc.start})') \
+            from exc
     try:
         manifest = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except json.JSONDecodeError as exc:
         raise _fail(manifest_path, f'manifest is not valid JSON ({exc})') from exc
+    except RecursionError as exc:
+        raise _fail(manifest_path, 'manifest JSON is nested too deeply to parse') from exc
     if not isinstance(manifest, dict) or manifest.get('format') != FORMAT_NAME:
         found = manifest.get('format') if isinstance(manifest, dict) else type(manifest).__name__
         raise _fail(manifest_path, f'not a {FORMAT_NAME} manifest (format={excerpt(found)})')
-    if manifest.get('version') != FORMAT_VERSION:
+    if type(manifest.get('version')) is not int or manifest['version'] != FORMAT_VERSION:
         raise _fail(manifest_path, 'unsupported format version '
                                    f'{excerpt(manifest.get("version"))} '
                                    f'(this reader supports {FORMAT_VERSION})')
     for key, kind in (('count', int), ('arrays', str), ('arrays_sha256', str),
                       ('config', dict)):
-        if not isinstance(manifest.get(key), kind):
+        if not isinstance(manifest.get(key), kind) or isinstance(manifest.get(key), bool):
             raise _fail(manifest_path, f'manifest field {key!r} missing or not a '
                                        f'{kind.__name__}')
     return manifest
