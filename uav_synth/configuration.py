@@ -261,8 +261,8 @@ def to_mapping(obj: Any) -> dict[str, Any]:
     return plain(dataclasses.asdict(obj))
 
 
-def read_yaml(path: str | Path) -> Any:
-    """The YAML document in file ``path`` (safe loader).
+def read_yaml(path: str | Path, *, kind: str = 'config file') -> Any:
+    """The YAML document in file ``path`` (safe loader); ``kind`` names the file in errors.
 
     Raises:
         ConfigError: If the file is missing or unreadable, not UTF-8 text, not YAML (one
@@ -272,27 +272,27 @@ def read_yaml(path: str | Path) -> Any:
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        msg = f'cannot read config file {path}: {exc.strerror or exc}'
+        msg = f'cannot read {kind} {path}: {exc.strerror or exc}'
         raise ConfigError(msg) from exc
     try:
         text = raw.decode('utf-8')
     except UnicodeDecodeError as exc:
-        msg = (f'config file {path} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset '
+        msg = (f'{kind} {path} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset '
                f'{exc.start}): is it a YAML file?')
         raise ConfigError(msg) from exc
     try:
         return yaml.safe_load(text)
     except RecursionError as exc:
-        msg = f'config file {path} is nested too deeply to parse'
+        msg = f'{kind} {path} is nested too deeply to parse'
         raise ConfigError(msg) from exc
     except yaml.YAMLError as exc:
         detail = ' '.join(str(exc).split())
-        msg = f'config file {path} is not valid YAML: {detail}'
+        msg = f'{kind} {path} is not valid YAML: {detail}'
         raise ConfigError(msg) from exc
     except (ValueError, TypeError, OverflowError) as exc:
         # Constructor errors outside PyYAML's own hierarchy, e.g. an impossible date
         # (2020-13-45 is resolved as a timestamp).
-        msg = f'config file {path} is not valid YAML: {exc}'
+        msg = f'{kind} {path} is not valid YAML: {exc}'
         raise ConfigError(msg) from exc
 
 

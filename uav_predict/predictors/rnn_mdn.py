@@ -18,12 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from uav_predict.checkpoint import load_model
 from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import FusedMdnLstm, MdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
+from uav_synth.configuration import read_yaml
+from uav_synth.errors import ConfigError, excerpt
 
 MODEL_FILE = 'model.pt'
 ENSEMBLE_FILE = 'ensemble.yaml'
@@ -156,18 +157,38 @@ class EnsemblePredictor:
 
 
 def _ensemble_members(path: Path) -> list[Path]:
-    """The member folders an ``ensemble.yaml`` lists, resolved against its folder."""
+    """The member folders an ``ensemble.yaml`` lists, resolved against its folder.
+
+    Members are single models: a member that is the ensemble's own folder (``members:
+    ['.']``), another ensemble, or listed twice is refused, so loading cannot recurse.
+    """
     try:
-        spec = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except (OSError, yaml.YAMLError) as exc:
+        spec = read_yaml(path, kind='file')
+    except ConfigError as exc:
         msg = f'cannot read ensemble file {path}: {exc}'
         raise CheckpointError(msg) from exc
     members = spec.get('members') if isinstance(spec, dict) else None
     if not isinstance(members, list) or not members or not all(
-            isinstance(m, str) for m in members):
+            isinstance(m, str) and m for m in members):
         msg = f'{path}: expected "members: [folder, ...]" (a non-empty list of folder names)'
         raise CheckpointError(msg)
-    return [path.parent / m for m in members]
+    folders = [path.parent / m for m in members]
+    seen: set[Path] = set()
+    own = path.parent.resolve()
+    for name, folder in zip(members, folders, strict=True):
+        where = folder.resolve()
+        if where == own:
+            msg = f"{path}: member {excerpt(name)} is the ensemble's own folder"
+            raise CheckpointError(msg)
+        if folder.is_dir() and (folder / ENSEMBLE_FILE).exists():
+            msg = (f'{path}: member {excerpt(name)} is itself an ensemble (members must be '
+                   f'single models, folders with a {MODEL_FILE})')
+            raise CheckpointError(msg)
+        if where in seen:
+            msg = f'{path}: member {excerpt(name)} is listed twice'
+            raise CheckpointError(msg)
+        seen.add(where)
+    return folders
 
 
 def load_predictor(model_dir: str | Path, *,
