@@ -21,6 +21,7 @@ loopback DDS. Printed:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -53,7 +54,7 @@ def load_main(tracks: int, duration_s: float, result_path: str) -> None:
     import threading
 
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
@@ -77,7 +78,11 @@ def load_main(tracks: int, duration_s: float, result_path: str) -> None:
                      for t in topics]
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    def spin() -> None:
+        with contextlib.suppress(ExternalShutdownException):
+            executor.spin()
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     deadline = time.monotonic() + 60.0
     while not (all(p.get_subscription_count() for p in publishers)
@@ -188,20 +193,20 @@ def main() -> int:
             print('the load process gave no result')
             return 1
         result = json.loads(result_path.read_text())
-    match = SUMMARY.search(output)
-    if match is None:
-        print(output[-3000:])
-        print('no shutdown summary from the predictor')
-        return 1
-    predicted, received, dropped, upstream, invalid, shed = map(int, match.groups())
-    sent = result['sent']
-    made = sent - predicted
     growth = after - before
     print(f'overload: {args.tracks} topics, {args.duration:g} s, '
           f'{result["rate_per_s"]:,.0f} observations/s offered (30 Hz stamps per topic)')
     print(f'predictor RSS: before {before:.0f} MB, peak {peak:.0f} MB, after {after:.0f} MB; '
           f'growth {growth:+.0f} MB (bound +{RSS_BOUND_MB:.0f} MB: '
           f'{"ok" if growth <= RSS_BOUND_MB else "EXCEEDED"})')
+    print(f'predictions seen by the load process: {result["answered_seen_by_load"]}')
+    match = SUMMARY.search(output)
+    if match is None:  # e.g. a predictor version without input accounting
+        print('the predictor reported no input accounting in its shutdown line')
+        return 1
+    predicted, received, dropped, upstream, invalid, shed = map(int, match.groups())
+    sent = result['sent']
+    made = sent - predicted
     print(f'observations: sent {sent} (+{args.tracks} closing NaN), received by the node '
           f'{received}, predicted {predicted}')
     print(f'drops reported {dropped} (lost upstream {upstream}, invalid {invalid}, shed '
