@@ -254,6 +254,10 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
     except (ReaderError, OSError) as exc:
         msg = f'cannot read bag {path}: {exc}'
         raise BagError(msg) from exc
+    except (UnicodeDecodeError, RecursionError) as exc:  # rosbags lets these through
+        msg = (f'cannot read bag {path}: its metadata.yaml (or a message) is not readable '
+               f'text: {" ".join(str(exc).split())}')
+        raise BagError(msg) from exc
     _check_sequence_table(path, reports, custom)
     if not messages:
         msg = f'bag {path} has no message on {topic!r}'
