@@ -399,3 +399,9 @@ def require_topic_name(name: Any, field: str, *, absolute: bool = False) -> None
     problem = topic_name_problem(name, absolute=absolute)
     if problem is not None:
         raise ConfigValueError(field, name, f'a valid ROS 2 topic name ({problem})')
+
+
+def require_topic_names(names: Any, field: str, *, absolute: bool = False) -> None:
+    """:func:`require_topic_name` for each of ``names`` (errors name ``field[i]``)."""
+    for i, name in enumerate(names):
+        require_topic_name(name, f'{field}[{i}]', absolute=absolute)

@@ -43,7 +43,7 @@ from uav_predict.predictors.base import Prediction
 from uav_predict.ros.conversions import MessageError, cloud_to_prediction, stamp_to_ns
 from uav_predict.ros.predictor_node import prediction_topics
 from uav_predict.windows import WindowConfig
-from uav_synth.configuration import require
+from uav_synth.configuration import require, require_topic_name
 from uav_synth.errors import UavSynthError
 from uav_synth.ros.node_main import run_node
 
@@ -82,9 +82,9 @@ class EvaluatorConfig:
 
     def __post_init__(self) -> None:
         require(bool(self.bag), 'bag', self.bag, 'the path of a rosbag2 folder')
-        require(self.topic.startswith('/'), 'topic', self.topic, 'an absolute topic name')
-        require(self.predictions_topic == '' or self.predictions_topic.startswith('/'),
-                'predictions_topic', self.predictions_topic, 'empty or an absolute topic name')
+        require_topic_name(self.topic, 'topic', absolute=True)
+        if self.predictions_topic != '':
+            require_topic_name(self.predictions_topic, 'predictions_topic', absolute=True)
         require(bool(self.output_dir), 'output_dir', self.output_dir, 'a folder path')
         require(math.isfinite(self.rate) and self.rate >= 0, 'rate', self.rate,
                 '0 (flow control) or a positive speed factor')

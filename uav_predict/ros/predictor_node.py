@@ -170,6 +170,10 @@ class PredictorNodeConfig:
         require(isinstance(self.camera_info_topics, tuple)
                 and all(isinstance(t, str) and t for t in self.camera_info_topics),
                 'camera_info_topics', self.camera_info_topics, 'a list of topic names')
+        from uav_synth.configuration import require_topic_names  # rclpy's rules, tested
+
+        require_topic_names(topics, 'observation_topics')
+        require_topic_names(self.camera_info_topics, 'camera_info_topics')
         for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
                           ('ellipse_segments', 3), ('rviz_every_n', 1), ('image_width_px', 0),
                           ('image_height_px', 0), ('max_pending', 1)):

@@ -43,7 +43,7 @@ from sensor_msgs.msg import CameraInfo
 from visualization_msgs.msg import Marker, MarkerArray
 
 from uav_synth.camera import frustum_corners
-from uav_synth.configuration import require
+from uav_synth.configuration import require, require_topic_name
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import ConfigError
 from uav_synth.generator import Rejection, SynthConfig, generate_one
@@ -99,6 +99,7 @@ class GeneratorNodeConfig:
                 and self.speedup > 0, 'speedup', self.speedup, 'a finite number > 0')
         require(self.namespace.startswith('/') and not self.namespace.endswith('/'),
                 'namespace', self.namespace, 'an absolute topic prefix without trailing /')
+        require_topic_name(self.namespace, 'namespace', absolute=True)
         for name in ('world_frame', 'camera_frame'):
             require(bool(getattr(self, name)), name, getattr(self, name), 'non-empty')
 
