@@ -64,7 +64,7 @@ from uav_predict.ros.conversions import (
     prediction_to_path,
 )
 from uav_predict.tracker import Observation, Tracker, TrackerConfig, TrackPrediction
-from uav_synth.configuration import require
+from uav_synth.configuration import require, require_topic_names
 from uav_synth.errors import ConfigError
 from uav_synth.ros.conversions import (
     config_from_values,
@@ -170,8 +170,6 @@ class PredictorNodeConfig:
         require(isinstance(self.camera_info_topics, tuple)
                 and all(isinstance(t, str) and t for t in self.camera_info_topics),
                 'camera_info_topics', self.camera_info_topics, 'a list of topic names')
-        from uav_synth.configuration import require_topic_names  # rclpy's rules, tested
-
         require_topic_names(topics, 'observation_topics')
         require_topic_names(self.camera_info_topics, 'camera_info_topics')
         for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
@@ -260,8 +258,11 @@ class PredictorNode(Node):
             self.get_logger().info(f'predicting with {description}')
         self.tracker = Tracker(self.config.tracker, model, fallback)
         self._pending: deque[Observation] = deque(maxlen=self.config.max_pending)
-        #: Pending observations that are predicted at once (one per input topic: a frame).
-        self._flush_at = min(len(self.config.observation_topics), self.config.max_pending)
+        #: Pending observations that are predicted at once: one per input topic (a frame),
+        #: unless a batch window is configured (then the window decides).
+        self._flush_at = (min(len(self.config.observation_topics), self.config.max_pending)
+                          if self.config.batch_window_s == 0 else self.config.max_pending)
+        self._first_pending_s = 0.0  # monotonic time the oldest pending observation came
         #: What arrived and what was dropped (upstream, invalid, shed).
         self.inputs = InputMonitor()
         self._next_drop_log = 0.0  # monotonic time of the next allowed log line about drops
@@ -272,6 +273,7 @@ class PredictorNode(Node):
         window = self.config.batch_window_s
         if self.config.executor == 'events':
             window = max(window, EVENTS_MIN_WINDOW_S)
+        self._window_s = window if window > 0 else float('inf')
         if window > 0:
             self._window_timer = self.create_timer(window, self._on_window)
             self._window_timer.cancel()
@@ -374,11 +376,14 @@ class PredictorNode(Node):
         if (lost or shed) and time.monotonic() >= self._next_drop_log:
             self._next_drop_log = time.monotonic() + DROP_LOG_PERIOD_S
             self.get_logger().warning(f'inputs: {self.inputs.summary()}')
+        if not self._pending:
+            self._first_pending_s = time.monotonic()
         self._pending.append(observation)
-        if len(self._pending) >= self._flush_at:
-            # A full frame's worth is waiting: predict now. Under load the batching timer's
-            # event queues behind every message event, so waiting for it would let the
-            # backlog (and the latency) grow without bound.
+        if (len(self._pending) >= self._flush_at
+                or time.monotonic() - self._first_pending_s >= self._window_s):
+            # A frame's worth is waiting, or the oldest has waited the batch window: predict
+            # now. Under load the batching timer's event queues behind every message event,
+            # so waiting for it would let the backlog (and the latency) grow without bound.
             if self._window_timer is not None:
                 self._window_timer.cancel()
             self._process()
