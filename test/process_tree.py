@@ -47,6 +47,15 @@ def descendants(pid: int) -> set[tuple[int, int]]:
     return found
 
 
+def command_line(pid: int) -> str:
+    """The command line of ``pid`` (arguments joined by spaces), '' if it is gone."""
+    try:
+        return (PROC / str(pid) / 'cmdline').read_bytes().replace(b'\0', b' ').decode(
+            errors='replace').strip()
+    except OSError:
+        return ''
+
+
 def alive(processes: set[tuple[int, int]]) -> set[tuple[int, int]]:
     """The processes of ``processes`` still running (same pid and start time, not a zombie)."""
     survivors = set()

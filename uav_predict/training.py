@@ -22,12 +22,25 @@ MODEL_DIR receives, each written atomically: ``model.pt`` (best validation NLL),
 ``history.csv`` and ``training_curve.png``. A resumed run continues exactly where the
 interrupted one stopped: same windows, same shuffles, same weights as an uninterrupted run.
 
+A ``model.pt`` is always the model of a finished run. While the run trains, the best
+checkpoint so far is ``model.partial.pt``; only when the run finishes (epoch limit or early
+stop) is it renamed to ``model.pt``, the run's last step. A run that was killed, interrupted
+or diverged therefore leaves ``model.partial.pt`` and ``last.pt`` but no ``model.pt``
+(:func:`uav_predict.predictors.rnn_mdn.load_predictor` refuses the folder and says so; the
+partial file can still be loaded by its path), and ``--resume`` finishes it. A resume that
+raises the epoch limit of a finished run keeps that run's ``model.pt`` until it finishes in
+turn (then with the better of the two). A run also removes, on start, the hidden temporary
+files a killed run left beside its outputs (``.training_curve.XXXXXXXX.png``,
+``.last.pt.XXXXXXXX.tmp``, ...: exactly the names :mod:`uav_synth.files` gives them).
+
 With ``--seeds`` (:func:`train_ensemble`) MODEL_DIR becomes an ensemble: one member run per
 seed in ``MODEL_DIR/seed<S>/`` (each exactly the run ``--seed S --out MODEL_DIR/seed<S>``
 would write) and, once every member has finished, ``MODEL_DIR/ensemble.yaml``, which
 :func:`uav_predict.predictors.rnn_mdn.load_predictor` loads as their equal-weight mixture.
 ``--workers N`` trains N members at a time, one spawned process each (each with
-``train.num_threads`` torch threads).
+``train.num_threads`` torch threads). Member processes die with the parent (SIGKILL,
+SIGTERM) and ignore SIGINT; a Ctrl-C makes the parent SIGKILL them at once, so nothing keeps
+writing into MODEL_DIR after the command has ended (see :mod:`uav_synth.workers`).
 """
 
 from __future__ import annotations
@@ -41,11 +54,16 @@ import json
 import logging
 import math
 import multiprocessing
+import multiprocessing.connection
+import os
+import pickle
+import re
 import shlex
 import sys
+import threading
 import time
-from collections.abc import Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+import traceback
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,21 +85,25 @@ from uav_predict.model import (
     scaled_targets,
 )
 from uav_predict.predictors.base import ImageFrames
-from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
+from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE, MODEL_FILE, PARTIAL_MODEL_FILE
 from uav_predict.windows import complete_track
 from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 from uav_synth.errors import ConfigError
 from uav_synth.files import atomic_path, atomic_write_text, check_writable_folder
+from uav_synth.workers import bind_to_parent, kill_processes
 
 LOG = logging.getLogger(__name__)
 
-BEST_FILE = 'model.pt'
+BEST_FILE = MODEL_FILE
+PARTIAL_BEST_FILE = PARTIAL_MODEL_FILE
 LAST_FILE = 'last.pt'
 CONFIG_FILE = 'config.yaml'
 HISTORY_FILE = 'history.csv'
 CURVE_FILE = 'training_curve.png'
 HISTORY_FIELDS = ('epoch', 'train_nll', 'val_nll', 'val_fde_px', 'learning_rate',
                   'windows_per_s')
+# Every file a run writes into MODEL_DIR (their stale temporary files are removed on start).
+RUN_FILES = (BEST_FILE, PARTIAL_BEST_FILE, LAST_FILE, CONFIG_FILE, HISTORY_FILE, CURVE_FILE)
 
 
 @dataclass(frozen=True)
@@ -407,6 +429,7 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
     checkpoint = read_checkpoint(last_path) if resume else None
     if checkpoint is not None:
         _check_resume_config(checkpoint.get('run_config', {}), config, last_path)
+    remove_stale_temporaries(out_dir, RUN_FILES)
 
     threads_before = torch.get_num_threads()
     torch.set_num_threads(config.train.num_threads)
@@ -451,7 +474,8 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
         UavPredictError: If, without ``resume``, ``out_dir`` already holds an ensemble or a
             member run; or if a member fails (named by its seed). Queued members are then
             not started, running ones finish; every finished epoch stays on disk for
-            ``resume``.
+            ``resume``. On a KeyboardInterrupt (Ctrl-C) the running member processes are
+            killed at once, not waited for.
     """
     out_dir = Path(out_dir)
     seeds = list(seeds)
@@ -472,6 +496,7 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
              dataclasses.replace(config, train=dataclasses.replace(config.train, seed=seed)),
              resume and (member / LAST_FILE).exists())
             for seed, member in zip(seeds, members, strict=True)]
+    remove_stale_temporaries(out_dir, (ENSEMBLE_FILE,))
     options = {'frames': frames, 'data_path': data_path, 'command_line': command_line}
     results: dict[int, TrainResult] = {}
     if workers == 1 or len(jobs) == 1:
@@ -496,38 +521,104 @@ def _train_members_in_processes(tracks: Sequence[np.ndarray],
                                 jobs: list[tuple[int, Path, RunConfig, bool]], workers: int,
                                 options: dict[str, Any], progress: bool
                                 ) -> dict[int, TrainResult]:
-    """:func:`train` for each job in a pool of ``workers`` spawned processes.
+    """:func:`train` for each job, in up to ``workers`` spawned processes at a time.
 
     Spawned, not forked: a forked child inherits torch's thread pools and locks in whatever
-    state the parent's threads left them.
+    state the parent's threads left them. Each member process is bound to this one
+    (:func:`uav_synth.workers.bind_to_parent`): it dies when this process dies (SIGKILL,
+    SIGTERM) and ignores SIGINT. On an exception here, above all the KeyboardInterrupt of a
+    Ctrl-C, the running members are SIGKILLed at once rather than waited for; their finished
+    epochs stay on disk for ``--resume``. When a member fails, queued members are not
+    started, the running ones finish, then the failure is raised.
+
+    Each member has its own result pipe, so a member killed at any point cannot leave a
+    shared queue half-written.
     """
-    results: dict[int, TrainResult] = {}
     context = multiprocessing.get_context('spawn')
+    queued = list(jobs)
+    running: dict[Any, tuple[int, Any]] = {}  # result pipe -> (seed, process)
+    results: dict[int, TrainResult] = {}
+    failure: tuple[int, BaseException] | None = None
     bar = tqdm(total=len(jobs), desc='members', unit='member', disable=not progress)
-    with bar, ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        pending = {pool.submit(train, tracks, member_config, member, resume=member_resume,
-                               progress=False, **options): seed
-                   for seed, member, member_config, member_resume in jobs}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                seed = pending.pop(future)
-                try:
-                    results[seed] = future.result()
-                except Exception as exc:
-                    for other in pending:
-                        other.cancel()
-                    running = sum(not other.cancelled() for other in pending)
+    try:
+        with bar:
+            while running or (queued and failure is None):
+                while queued and failure is None and len(running) < workers:
+                    seed, member, member_config, member_resume = queued.pop(0)
+                    reader, writer = context.Pipe(duplex=False)
+                    process = context.Process(
+                        target=_train_member, name=f'train-{member_name(seed)}', daemon=True,
+                        args=(writer, os.getpid(), tracks, member_config, member,
+                              member_resume, options))
+                    running[reader] = (seed, process)
+                    process.start()
+                    writer.close()
+                for reader in multiprocessing.connection.wait(list(running)):
+                    seed, process = running.pop(reader)
+                    outcome = _member_outcome(reader, process)
+                    reader.close()
+                    if isinstance(outcome, TrainResult):
+                        results[seed] = outcome
+                        LOG.info('member %s: best validation NLL %.4f at epoch %d',
+                                 member_name(seed), outcome.best_val_nll, outcome.best_epoch)
+                        bar.update(1)
+                        continue
+                    if failure is None:
+                        failure = (seed, outcome)
                     if running:
                         LOG.error('member %s failed (%s); waiting for the %d running '
-                                  'member(s) to finish', member_name(seed), exc, running)
-                    msg = f'ensemble member {member_name(seed)} failed: {exc}'
-                    raise UavPredictError(msg) from exc
-                LOG.info('member %s: best validation NLL %.4f at epoch %d',
-                         member_name(seed), results[seed].best_val_nll,
-                         results[seed].best_epoch)
-                bar.update(1)
+                                  'member(s) to finish', member_name(seed), outcome,
+                                  len(running))
+    except BaseException:
+        kill_processes(process for _, process in running.values())
+        raise
+    finally:
+        for reader in running:
+            reader.close()
+    if failure is not None:
+        seed, exc = failure
+        msg = f'ensemble member {member_name(seed)} failed: {exc}'
+        raise UavPredictError(msg) from exc
     return results
+
+
+def _train_member(connection: Any, parent_pid: int, tracks: Sequence[np.ndarray],
+                  config: RunConfig, out_dir: Path, resume: bool,
+                  options: dict[str, Any]) -> None:
+    """The body of a member process: :func:`train`, then its result or error on
+    ``connection`` (an exception that does not survive pickling is sent as its message).
+
+    tqdm gets a thread lock: its default lock is a multiprocessing semaphore, which a member
+    killed by Ctrl-C would leave for the resource tracker to report as leaked.
+    """
+    bind_to_parent(parent_pid)
+    tqdm.set_lock(threading.RLock())
+    try:
+        outcome: tuple[str, Any] = ('ok', train(tracks, config, out_dir, resume=resume,
+                                                progress=False, **options))
+    except Exception as exc:
+        try:
+            error: BaseException = pickle.loads(pickle.dumps(exc))
+        except Exception:  # e.g. an exception class with extra required arguments
+            error = UavPredictError(f'{type(exc).__name__}: {exc}')
+        outcome = ('error', (error, traceback.format_exc()))
+    connection.send(outcome)
+    connection.close()
+
+
+def _member_outcome(reader: Any, process: Any) -> TrainResult | BaseException:
+    """The result a finished member process sent, or the error it sent or died of."""
+    try:
+        status, payload = reader.recv()
+    except (EOFError, OSError):
+        process.join()
+        return UavPredictError(f'its process died (exit code {process.exitcode})')
+    process.join()
+    if status == 'ok':
+        return payload
+    error, remote_traceback = payload
+    LOG.debug('member process traceback:\n%s', remote_traceback)
+    return error
 
 
 def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: RunConfig,
@@ -617,8 +708,8 @@ def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: Run
                         'windows_per_s': len(train_windows) / elapsed})
         if val_nll < best_val:
             best_val, best_epoch, since_best = val_nll, epoch + 1, 0
-            save_checkpoint(out_dir / BEST_FILE, model, epoch=epoch + 1, val_nll=val_nll,
-                            run_config=to_mapping(config))
+            save_checkpoint(out_dir / PARTIAL_BEST_FILE, model, epoch=epoch + 1,
+                            val_nll=val_nll, run_config=to_mapping(config))
         else:
             since_best += 1
         stopped_early = since_best >= tc.patience
@@ -637,7 +728,60 @@ def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: Run
     epochs.close()
     if stopped_early:
         LOG.info('early stop: no better validation NLL for %d epochs', tc.patience)
+    _publish_best(out_dir, best_epoch)
     return TrainResult(out_dir, history, best_epoch, best_val, stopped_early)
+
+
+def _publish_best(out_dir: Path, best_epoch: int) -> None:
+    """Rename the finished run's ``model.partial.pt`` onto ``model.pt`` (the last step).
+
+    Without a ``model.partial.pt`` the run (a resume) found nothing better than the
+    ``model.pt`` of the run it continued, which stays. One from an epoch other than
+    ``best_epoch`` (possible only after a resume with fewer epochs than were already run) is
+    not the best of the recorded history and is left unpublished, with a warning.
+    """
+    partial = out_dir / PARTIAL_BEST_FILE
+    if not partial.exists():
+        return
+    epoch = read_checkpoint(partial).get('epoch')
+    if epoch != best_epoch:
+        LOG.warning('%s is from epoch %s, not the best epoch %d of the history: not renamed '
+                    'to %s', partial, epoch, best_epoch, BEST_FILE)
+        return
+    os.replace(partial, out_dir / BEST_FILE)
+
+
+def remove_stale_temporaries(folder: Path, names: Iterable[str]) -> list[Path]:
+    """Remove the temporary files an interrupted run left in ``folder`` for ``names``.
+
+    Only exact matches of the hidden names that :mod:`uav_synth.files` gives the temporary
+    file of ``folder/<name>`` are removed: ``.<name>.XXXXXXXX.tmp`` (``atomic_write_bytes``)
+    and ``.<stem>.XXXXXXXX<suffix>`` (``atomic_path``), where ``XXXXXXXX`` are mkstemp's
+    eight random characters. Call it only where no other process is writing these files.
+
+    Returns:
+        The removed files.
+    """
+    patterns = []
+    for name in names:
+        stem, suffix = os.path.splitext(name)
+        patterns.append(re.escape(f'.{name}.') + '[a-z0-9_]{8}' + re.escape('.tmp'))
+        patterns.append(re.escape(f'.{stem}.') + '[a-z0-9_]{8}' + re.escape(suffix or '.tmp'))
+    matcher = re.compile('|'.join(f'(?:{p})' for p in patterns))
+    removed = []
+    if folder.is_dir():
+        for path in folder.iterdir():
+            if matcher.fullmatch(path.name) and path.is_file():
+                try:
+                    path.unlink()
+                except OSError as exc:
+                    LOG.warning('cannot remove stale temporary file %s: %s', path, exc)
+                    continue
+                removed.append(path)
+    if removed:
+        LOG.info('removed %d temporary file(s) of an interrupted run in %s: %s', len(removed),
+                 folder, ', '.join(p.name for p in removed))
+    return removed
 
 
 def _resumed_document(out_dir: Path, config: RunConfig, resumed: list[str]) -> str:

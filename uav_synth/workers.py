@@ -81,7 +81,7 @@ def kill_processes(processes: Iterable[BaseProcess], timeout_s: float = 5.0) -> 
     Returns:
         The pids of the processes still not reaped after ``timeout_s`` (normally none).
     """
-    processes = list(processes)
+    processes = [p for p in processes if p.pid is not None]  # skip ones never started
     for process in processes:
         try:
             if process.is_alive():

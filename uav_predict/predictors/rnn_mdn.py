@@ -27,6 +27,7 @@ from uav_synth.configuration import read_yaml
 from uav_synth.errors import ConfigError, excerpt
 
 MODEL_FILE = 'model.pt'
+PARTIAL_MODEL_FILE = 'model.partial.pt'  # an unfinished run's best (uav_predict.training)
 ENSEMBLE_FILE = 'ensemble.yaml'
 FUSED_MAX_TRACKS = 32  # see EnsemblePredictor
 
@@ -196,14 +197,22 @@ def load_predictor(model_dir: str | Path, *,
     """The predictor saved in ``model_dir`` (its ``model.pt``, or the members its
     ``ensemble.yaml`` lists), or in a ``.pt`` file itself.
 
+    A folder's ``model.pt`` exists only once its training run has finished; a folder with
+    only the ``model.partial.pt`` of an unfinished run is refused, naming it.
+
     Raises:
-        CheckpointError: If a checkpoint is missing, corrupt, foreign or mismatched, or the
-            ensemble file is malformed.
+        CheckpointError: If a checkpoint is missing, corrupt, foreign or mismatched, the
+            ensemble file is malformed, or a run has not finished.
     """
     path = Path(model_dir)
     if path.is_dir() and (path / ENSEMBLE_FILE).is_file():
         return EnsemblePredictor([load_predictor(member, num_threads=num_threads)
                                   for member in _ensemble_members(path / ENSEMBLE_FILE)])
     if path.is_dir():
+        if not (path / MODEL_FILE).exists() and (path / PARTIAL_MODEL_FILE).exists():
+            msg = (f'{path} holds an unfinished training run ({PARTIAL_MODEL_FILE}, no '
+                   f'{MODEL_FILE}): finish it with uav-predict train --resume, or load '
+                   f'{path / PARTIAL_MODEL_FILE} explicitly')
+            raise CheckpointError(msg)
         path = path / MODEL_FILE
     return RnnMdnPredictor(load_model(path), num_threads=num_threads)
