@@ -7,6 +7,7 @@ evaluator:
     topic: /uav/observation
     predictions_topic: ''    # empty: the predictor's <topic>/prediction
     output_dir: evaluation_live
+    overwrite: false       # true: replace an output_dir holding an earlier evaluation
     model: predictor
     rate: 0.0              # 0: as fast as possible with flow control; r > 0: bag speed x r
     max_in_flight: 8       # flow control: observations allowed without a prediction yet

@@ -12,12 +12,13 @@ code is the launcher's.
 
 Usage::
 
-    uav-launch evaluate --bag bags/anti_uav410_val_sample --out out/live [--model DIR]
+    uav-launch evaluate --bag bags/anti_uav410_val_sample --out out/live [--overwrite]
     uav-launch evaluate_bag bag:=bags/anti_uav410_val_sample evaluator.output_dir:=out/live
     uav-launch synthetic --loopback
 
 Packages missing from the ament index (a ``pip install -e`` checkout installs no data_files)
-run as ``python -m <module>`` with this interpreter and the source tree's ``config/``.
+run as ``python -m <module>`` with this interpreter and the source tree's ``config/``; one
+info line says so (``-v`` gives the lookup that failed).
 
 ``name:=value`` sets parameter ``name`` on every node of the graph (nodes ignore parameters
 they do not declare); ``node.name:=value`` on one node only.
@@ -170,8 +171,8 @@ def command(spec: NodeSpec, overrides: Sequence[str], env: Mapping[str, str] | N
         source_params = SOURCE_CONFIG / spec.config
         if not source_params.is_file():
             raise
-        LOG.info('%s/%s: not installed (%s); running %s -m %s', spec.package,
-                 spec.executable, exc, sys.executable, spec.module)
+        LOG.debug('%s/%s: %s; running %s -m %s', spec.package, spec.executable, exc,
+                  sys.executable, spec.module)
         start = [sys.executable, '-m', spec.module]
         default_params = source_params
     argv = [*start, '--ros-args', '-r', f'__node:={spec.name}',
@@ -257,6 +258,11 @@ def launch(graph_name: str, arguments: Sequence[str] = (), *,
         msg = f'--params-file for node(s) {unknown} not in graph {graph_name!r}'
         raise LaunchError(msg)
     argvs = [command(s, overrides[s.name], env, params_files.get(s.name)) for s in specs]
+    from_source = [s.package for s, argv in zip(specs, argvs, strict=True)
+                   if argv[:2] == [sys.executable, '-m']]
+    if from_source:
+        LOG.info('%s not installed in the ament index: running the source tree (python -m)',
+                 ', '.join(dict.fromkeys(from_source)))
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     graph = Graph()
     ended: tuple[NodeSpec, int] | None = None
@@ -287,13 +293,18 @@ def evaluate_main(argv: Sequence[str]) -> int:
     """``uav-launch evaluate --bag BAG --out DIR [--model DIR]``: the evaluate_bag graph.
 
     DDS stays on this machine unless ``--no-loopback``: a bag evaluation has no reason to
-    discover anything beyond localhost.
+    discover anything beyond localhost. ``--out`` is checked before any node starts (a
+    non-empty folder needs ``--overwrite``, see the evaluator node).
     """
     parser = argparse.ArgumentParser(
         prog='uav-launch evaluate',
         description='replay a bag through the live predictor and score it (metrics.csv/.md)')
     parser.add_argument('--bag', type=Path, required=True, help='rosbag2 folder or .mcap file')
-    parser.add_argument('--out', type=Path, required=True, help='folder for the metrics')
+    parser.add_argument('--out', type=Path, required=True,
+                        help='folder for the metrics (a new or empty folder, or see --overwrite)')
+    parser.add_argument('--overwrite', action='store_true',
+                        help="replace --out if it holds an earlier evaluation's output (all of "
+                             'it); anything else in it is refused')
     parser.add_argument('--model', default=None,
                         help="predictor model folder (default: the predictor's own default)")
     parser.add_argument('--kalman', action='store_true',
@@ -305,7 +316,15 @@ def evaluate_main(argv: Sequence[str]) -> int:
                         help="use the environment's DDS settings as they are")
     parser.add_argument('arguments', nargs='*', metavar='name:=value',
                         help='further parameters, as for the graphs')
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)
+    from uav_predict.evaluation import check_evaluation_output
+    from uav_synth.errors import UavSynthError
+
+    try:
+        check_evaluation_output(args.out, overwrite=args.overwrite)
+    except UavSynthError as exc:
+        print(f'uav-launch evaluate: error: {exc}', file=sys.stderr)
+        return 2
     name = args.name or ('kalman_cv' if args.kalman else 'rnn_mdn')
     arguments = [f'evaluator.bag:={args.bag.resolve()}',
                  f'evaluator.output_dir:={args.out.resolve()}', f'evaluator.model:={name}']
@@ -313,6 +332,8 @@ def evaluate_main(argv: Sequence[str]) -> int:
         arguments.append(f'predictor.model_dir:={Path(args.model).resolve()}')
     if args.kalman:
         arguments.append('predictor.use_model:=false')
+    if args.overwrite:
+        arguments.append('evaluator.overwrite:=true')
     return _run(['evaluate_bag', *arguments, *args.arguments]
                 + ([] if args.no_loopback else ['--loopback']))
 
@@ -341,7 +362,7 @@ def _run(argv: Sequence[str]) -> int:
     parser.add_argument('--grace', type=float, default=10.0,
                         help='seconds a node gets to stop on SIGINT before SIGTERM')
     parser.add_argument('-v', '--verbose', action='store_true', help='debug logging')
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)  # options before or after name:=value
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format='[uav-launch] %(message)s')
     try:

@@ -229,3 +229,80 @@ def test_recorded_bytes_are_what_rclpy_serialises() -> None:
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_600_000_000, 123_456_789)
     assert msg.header.frame_id == 'cam' and msg.point.x == 12.5 and np.isnan(msg.point.y)
     assert serialize_message(msg) == data
+
+
+def _answer_all_but(harness: object, skip: set[int]) -> object:
+    """A stand-in predictor in the test's own rclpy context: it answers every finite
+    observation with a fixed Gaussian at the last point, except those stamped in ``skip``."""
+    from geometry_msgs.msg import PointStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from uav_predict.predictors.base import Prediction
+    from uav_predict.ros.conversions import prediction_to_cloud
+
+    node = harness.node('answer_all_but')  # type: ignore[attr-defined]
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    publisher = node.create_publisher(PointCloud2, '/uav/observation/prediction', qos)
+
+    def answer(msg: PointStamped) -> None:
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if not np.isfinite([msg.point.x, msg.point.y]).all() or stamp_ns in skip:
+            return
+        mean = np.tile([msg.point.x, msg.point.y], (1, 12, 1, 1))
+        prediction = Prediction(mean, np.tile(np.eye(2) * 25.0, (1, 12, 1, 1, 1)),
+                                np.ones((1, 12, 1)))
+        publisher.publish(prediction_to_cloud(prediction, stamp_ns, msg.header.frame_id))
+
+    node.create_subscription(PointStamped, '/uav/observation', answer, qos)
+    return node
+
+
+def test_missing_count_agrees_with_missing_csv(tmp_path: Path, dds_env: dict[str, str],
+                                               ros_context: object) -> None:
+    """Observations without a prediction cost a window only if they end its observed part:
+    the warning counts both, and missing.csv lists exactly the windows it names. The run
+    also replaces (overwrite:=true) an earlier evaluation in output_dir, stale example too."""
+    from uav_predict.bag_replay import read_observation_bag, replayed_sequences
+
+    bag = _synthetic_bag(tmp_path, 40)  # windows start at 0, 5, .., 20: observed ends 7, .., 27
+    (sequence,) = replayed_sequences(read_observation_bag(bag))
+    skip = {int(sequence.stamps_ns[i]) for i in (12, 30, 35, 39)}  # 12 ends window 5
+    _answer_all_but(ros_context, skip)
+    out = tmp_path / 'live'
+    (out / 'examples').mkdir(parents=True)  # an offline evaluation's output
+    (out / 'metrics.csv').write_text('model,subset,horizon\n', encoding='utf-8')
+    (out / 'examples' / 'example_00.png').write_bytes(b'stale')
+    result = subprocess.run(_evaluator_argv(bag, out, 'timeout_s:=1.0', 'overwrite:=true'),
+                            env=dds_env, capture_output=True, text=True,
+                            timeout=PROCESS_TIMEOUT_S)
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log
+    assert ('4 observation(s) got no prediction; 1 of the 5 windows end on one: they are '
+            'listed in missing.csv and left out of the metrics') in log
+    assert _csv(out / 'missing.csv') == [
+        {'sequence': sequence.name, 'start_frame': '5',
+         'stamp_ns': str(int(sequence.stamps_ns[12]))}]
+    assert {int(r['windows']) for r in _csv(out / 'metrics.csv') if r['subset'] == 'all'} == {4}
+    assert sorted(p.name for p in out.iterdir()) == [
+        'calibration.csv', 'metrics.csv', 'metrics.md', 'missing.csv']
+    assert 'Traceback' not in log and 'Failed to publish' not in log
+
+
+def test_output_dir_is_checked_before_the_bag(tmp_path: Path, dds_env: dict[str, str]) -> None:
+    """A non-empty output_dir without overwrite, or one that is not an evaluation's output:
+    one error line naming it (the bag does not even exist), nothing touched."""
+    out = tmp_path / 'results'
+    out.mkdir()
+    (out / 'notes.txt').write_text('mine', encoding='utf-8')
+    missing_bag = tmp_path / 'no_such_bag'
+    cases = [((), f'output {out} already exists (set overwrite:=true to replace it)'),
+             (('overwrite:=true',), f'refusing to overwrite {out}: it holds no metrics.csv')]
+    for params, expected in cases:
+        result = subprocess.run(_evaluator_argv(missing_bag, out, *params), env=dds_env,
+                                capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+        log = result.stdout + result.stderr
+        assert result.returncode == 2, log
+        assert expected in log and str(missing_bag) not in log, log
+        assert 'Traceback' not in log
+    assert [p.name for p in out.iterdir()] == ['notes.txt']

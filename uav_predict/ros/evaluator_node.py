@@ -5,7 +5,12 @@ each recorded message's CDR bytes unchanged (``Publisher.publish`` accepts seria
 ``bytes``), collects the predictor's ``sensor_msgs/PointCloud2`` predictions keyed by their
 header stamp (the predictor stamps outputs with the observation's stamp), then cuts the
 protocol windows from the replayed observations and writes ``metrics.csv`` / ``metrics.md``
-with the same code as ``uav-predict evaluate``, plus ``missing.csv``.
+with the same code as ``uav-predict evaluate``, plus ``calibration.csv`` and ``missing.csv``
+(every window whose last observed frame got no prediction, so it is left out of the metrics).
+
+``output_dir`` is checked before the bag is read: a non-empty folder is refused unless
+``overwrite`` is true, and then replaced as a whole only if it holds an evaluation's output
+(:data:`uav_predict.evaluation.EVALUATION_OUTPUT`); the new one appears only when complete.
 
 Pacing (parameter ``rate``): ``0`` = as fast as possible with flow control (at most
 ``max_in_flight`` finite observations without a prediction yet); ``r > 0`` = the bag's own
@@ -21,6 +26,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import rclpy
 from geometry_msgs.msg import PointStamped
@@ -45,6 +51,7 @@ from uav_predict.ros.predictor_node import prediction_topics
 from uav_predict.windows import WindowConfig
 from uav_synth.configuration import require, require_topic_name
 from uav_synth.errors import UavSynthError
+from uav_synth.files import OutputError, atomic_directory
 from uav_synth.ros.node_main import run_node
 
 
@@ -57,7 +64,8 @@ class EvaluatorConfig:
         topic: Its observation topic, republished under the same name.
         predictions_topic: Where the predictor publishes its PointCloud2 predictions; empty =
             the predictor's rule, ``<topic>/prediction``.
-        output_dir: Folder for metrics.csv, metrics.md and missing.csv.
+        output_dir: Folder for metrics.csv, metrics.md, calibration.csv and missing.csv.
+        overwrite: Replace a non-empty ``output_dir`` holding an earlier evaluation.
         model: The ``model`` column of the metrics (the predictor being judged).
         rate: 0 = as fast as possible with flow control, else the bag's speed factor.
         max_in_flight: Flow control: finite observations allowed without a prediction yet.
@@ -70,6 +78,7 @@ class EvaluatorConfig:
     topic: str = OBSERVATION_TOPIC
     predictions_topic: str = ''
     output_dir: str = 'evaluation_live'
+    overwrite: bool = False
     model: str = 'predictor'
     rate: float = 0.0
     max_in_flight: int = 8
@@ -109,7 +118,8 @@ _DESCRIPTIONS = {
     'bag': 'rosbag2 folder to replay',
     'topic': 'observation topic in the bag (republished under this name)',
     'predictions_topic': 'PointCloud2 predictions (empty: <topic>/prediction)',
-    'output_dir': 'folder for metrics.csv, metrics.md, missing.csv',
+    'output_dir': 'folder for metrics.csv, metrics.md, calibration.csv, missing.csv',
+    'overwrite': 'replace a non-empty output_dir that holds an earlier evaluation',
     'model': 'model column of metrics.csv',
     'rate': '0: as fast as possible with flow control; r > 0: bag timing sped up by r',
     'max_in_flight': 'flow control: observations allowed without a prediction yet',
@@ -120,6 +130,18 @@ _DESCRIPTIONS = {
     'stride': 'frames between window starts',
     'clean_threshold_px': 'largest second difference in a clean window, px',
 }
+
+
+def _check_output(config: EvaluatorConfig) -> Path:
+    """``output_dir`` resolved, or an OutputError that names this node's parameter."""
+    # imported here, like bag_replay does: uav_predict.evaluation loads scipy and matplotlib
+    from uav_predict.evaluation import check_evaluation_output
+
+    try:
+        return check_evaluation_output(config.output_dir, overwrite=config.overwrite)
+    except OutputError as exc:
+        msg = str(exc).replace('pass --overwrite', 'set overwrite:=true')
+        raise OutputError(msg) from None
 
 
 class EvaluatorNode(Node):
@@ -138,6 +160,7 @@ class EvaluatorNode(Node):
         values['startup_timeout_s'] = float(values['startup_timeout_s'])
         values['clean_threshold_px'] = float(values['clean_threshold_px'])
         self.config = EvaluatorConfig(**values)
+        _check_output(self.config)  # before the bag is read: a bad output_dir fails at once
         self.bag: ObservationBag = read_observation_bag(self.config.bag, self.config.topic)
         qos = self.bag.qos[0] if self.bag.qos else None
         depth = max(10, self.config.max_in_flight * 2, qos.depth if qos else 0)
@@ -258,20 +281,40 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
         log.error(f'predictor not connected after {config.startup_timeout_s:g} s: nobody '
                   f'subscribes to {config.topic} or publishes {config.prediction_topic}')
     missing = replay(node, executor)
-    if missing:
-        log.warning(f'{missing} observation(s) got no prediction; windows that need them are '
-                    'listed in missing.csv and left out of the metrics')
     try:
         score = score_replay(replayed_sequences(node.bag), node.predictions, config.model,
                              config.window_config)
     except UavPredictError as exc:
+        if missing:
+            log.warning(f'{missing} observation(s) got no prediction')
         log.error(f'no metrics: {exc}')
         return 1
-    written = write_replay_report(config.output_dir, score, model=config.model,
-                                  bag=node.bag.path)
+    if missing or score.missing:
+        log.warning(missing_summary(missing, score.missing, len(score.windows)))
+    from uav_predict.evaluation import EVALUATION_OUTPUT
+
+    out = Path(config.output_dir)
+    with atomic_directory(out, EVALUATION_OUTPUT, overwrite=config.overwrite) as tmp:
+        written = [out / p.name for p in write_replay_report(tmp, score, model=config.model,
+                                                             bag=node.bag.path)]
     log.info(f'{len(score.windows)} windows, {score.missing} without a prediction; wrote '
              + ', '.join(str(p) for p in written))
     return 0
+
+
+def missing_summary(observations: int, windows: int, total: int) -> str:
+    """The warning about missing predictions: ``observations`` finite observations got none,
+    which leaves ``windows`` of the ``total`` windows (those listed in missing.csv) unscored.
+
+    Only a window's last observed frame carries its prediction, so an observation without
+    one costs a window only if it ends a window's observed part.
+    """
+    text = f'{observations} observation(s) got no prediction; '
+    if windows == 0:
+        return text + (f'none of them ends the observed part of a window, so all {total} '
+                       'windows are scored (missing.csv lists none)')
+    return text + (f'{windows} of the {total} windows end on one: they are listed in '
+                   'missing.csv and left out of the metrics')
 
 
 def _spin(node: EvaluatorNode) -> int:
