@@ -4,8 +4,10 @@ configs refuse invalid topic names with a one-line error naming the parameter.""
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -91,3 +93,42 @@ def test_predictor_node_with_an_invalid_topic_exits_with_one_line(dds_env: dict)
     assert result.returncode == 2, result.stderr
     assert 'Traceback' not in result.stderr
     assert "observation_topics[0]='bad topic!' is invalid" in result.stderr
+
+
+SAMPLE_BAG = Path(__file__).resolve().parents[2] / 'bags' / 'anti_uav410_val_sample'
+
+
+def _node(module: str, env: dict, *params: str) -> subprocess.CompletedProcess[str]:
+    argv = [sys.executable, '-m', module, '--ros-args']
+    for param in params:
+        argv += ['-p', param]
+    return subprocess.run(argv, env=env, capture_output=True, text=True, timeout=120,
+                          check=False)
+
+
+@pytest.mark.ros
+def test_generator_node_with_an_invalid_namespace_exits_with_one_line(dds_env: dict) -> None:
+    result = _node('uav_synth.ros.generator_node', dds_env, 'namespace:=/bad ns!', 'count:=1')
+    assert result.returncode == 2 and 'Traceback' not in result.stderr, result.stderr
+    assert "namespace='/bad ns!' is invalid: must be a valid ROS 2 topic name" in result.stderr
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(('params', 'expected'), [
+    (('topic:=/bad topic!',), "topic='/bad topic!' is invalid: must be a valid ROS 2 topic"),
+    (('metadata',), 'its metadata.yaml (or a message) is not readable text'),
+], ids=['topic', 'garbage_metadata'])
+def test_evaluator_node_on_bad_input_exits_with_one_line(dds_env: dict, tmp_path: Path,
+                                                         params: tuple[str, ...],
+                                                         expected: str) -> None:
+    bag = SAMPLE_BAG
+    if params == ('metadata',):
+        bag = tmp_path / 'bag'
+        shutil.copytree(SAMPLE_BAG, bag)
+        (bag / 'metadata.yaml').write_bytes(bytes(range(128, 256)) * 8)
+        params = ()
+    result = _node('uav_predict.ros.evaluator_node', dds_env, f'bag:={bag}',
+                   f'output_dir:={tmp_path / "out"}', 'model:=kalman_cv', *params)
+    assert result.returncode == 2 and 'Traceback' not in result.stderr, result.stderr
+    assert expected in result.stderr, result.stderr
+    assert not (tmp_path / 'out').exists()
