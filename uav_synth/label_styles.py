@@ -1,0 +1,482 @@
+"""Label styles: how an exact image track becomes the labels an annotator or a tool would write.
+
+A style turns one exact track ``track_uv: [F, 2] px`` (image frame, one row per video frame at
+``fps``) and its box sizes ``box_wh_px: [F, 2] px`` into a :class:`LabelTrack` of the same
+length. Each style is one function with its parameters in a frozen dataclass; the parameters
+that vary from track to track are drawn inside the function from the ``numpy.random.Generator``
+it is given, so a track's labels are reproducible from a seed.
+
+Styles (:data:`STYLES`):
+
+* ``exact``: the track itself, float pixels.
+* ``rounded``: boxes with whole-pixel corners and sizes, as most tools store them. A box of
+  integer width ``w`` has its centre on the grid ``w/2 + Z``: whole pixels for even ``w``,
+  half pixels for odd ``w``. The size is rounded to the nearest integer (at least 1 px), the
+  corner ``x = floor(u - w/2 + 1/2)`` to the nearest one, so the centre is within 0.5 px of the
+  truth on each axis and every coordinate is an integer or a half-integer.
+* ``held``: a label repeated over frames (an annotator who does not touch a box while the
+  target barely moves). Every frame after the first repeats the previous label with probability
+  ``p`` (per track, uniform in ``hold_probability``) unless the run of identical labels already
+  has ``max_run_frames`` frames. The expected fraction of zero steps is
+  :func:`expected_zero_step_fraction` (``p`` less a little for the cap).
+* ``fps_converted``: a video recorded at ``source_fps`` and converted to ``fps`` by repeating
+  frames. Output frame ``t`` shows source frame ``s(t) = floor(t * source_fps / fps)``
+  (exact rational arithmetic); its label is the truth at the source frame's time
+  ``s / source_fps`` (linear interpolation of the track), so frame ``t`` repeats frame
+  ``t - 1`` exactly when ``s(t) == s(t - 1)`` (:func:`duplicated_frames`). 25 -> 30 fps shows
+  every 5th source frame twice: one output frame in 6 is a repeat. The source rate is drawn
+  per track among the ``source_fps`` options below ``fps``.
+* ``keyframed``: labels drawn by hand every ``n`` frames (per track, uniform in
+  ``interval_frames``) and linearly interpolated between, as annotation tools do; key frames
+  are ``0, n, 2n, ...`` and the last frame (so nothing is extrapolated).
+* ``slow``: slow and sub-pixel motion. The track is scaled about its first point by
+  ``min(1, m / median step)`` with ``m`` per track log-uniform in ``median_step_px``, so its
+  median step becomes ``m`` (a track already slower than ``m`` keeps its motion; scaling never
+  enlarges, so a track inside the image stays inside). Box sizes are kept.
+
+Label noise (white or AR(1)) and jumps are training augmentations of
+:mod:`uav_predict.augment`, not styles here.
+
+:class:`LabelStyleConfig` holds every style's parameters and the mixture weights
+(:class:`MixtureWeights`); :func:`draw_style` draws a style name with probability proportional
+to its weight, and :func:`label_track` applies a named style or the ``mixture``.
+:func:`measure_style_evidence` measures what a style leaves in a label track (zero steps,
+integer and half-integer coordinates, median step).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import numpy as np
+
+from uav_synth.configuration import require
+from uav_synth.errors import ConfigError
+
+STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow')
+"""Every label style, in a fixed order (the order of :class:`MixtureWeights`)."""
+MIXTURE = 'mixture'
+"""The style name that draws one of :data:`STYLES` per track."""
+
+
+def _is_pair(value: object) -> bool:
+    return (isinstance(value, tuple) and len(value) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool)
+                    and math.isfinite(v) for v in value))
+
+
+@dataclass(frozen=True)
+class ExactStyle:
+    """Exact float labels (no parameters)."""
+
+
+@dataclass(frozen=True)
+class RoundedStyle:
+    """Whole-pixel boxes (see the module docstring for the quantisation).
+
+    Attributes:
+        box_px: ``(low, high)`` integer box size, px, drawn per track (uniform, inclusive)
+            when the caller gives no box sizes.
+    """
+
+    box_px: tuple[int, int] = (2, 40)
+
+    def __post_init__(self) -> None:
+        require(_is_pair(self.box_px) and all(isinstance(v, int) for v in self.box_px)
+                and 1 <= self.box_px[0] <= self.box_px[1], 'box_px', self.box_px,
+                'integers 1 <= low <= high (px)')
+
+
+@dataclass(frozen=True)
+class HeldStyle:
+    """Labels held (repeated) over runs of frames.
+
+    Attributes:
+        hold_probability: ``(low, high)`` of the per-track probability ``p`` that a frame
+            repeats the previous label, uniform.
+        max_run_frames: Longest run of identical labels, frames (``k``; 1 = never held).
+    """
+
+    hold_probability: tuple[float, float] = (0.15, 0.65)
+    max_run_frames: int = 6
+
+    def __post_init__(self) -> None:
+        require(_is_pair(self.hold_probability)
+                and 0.0 <= self.hold_probability[0] <= self.hold_probability[1] < 1.0,
+                'hold_probability', self.hold_probability, '0 <= low <= high < 1')
+        require(isinstance(self.max_run_frames, int) and not isinstance(self.max_run_frames, bool)
+                and self.max_run_frames >= 1, 'max_run_frames', self.max_run_frames,
+                'an integer >= 1 (frames)')
+
+
+@dataclass(frozen=True)
+class FpsConversionStyle:
+    """Frames duplicated by a frame-rate conversion from a lower source rate.
+
+    Attributes:
+        source_fps: Source frame rates, frames per second; per track one of those below the
+            track's ``fps`` is drawn (uniformly).
+    """
+
+    source_fps: tuple[float, ...] = (15.0, 20.0, 24.0, 25.0)
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.source_fps, tuple) and len(self.source_fps) >= 1
+                and all(isinstance(v, int | float) and not isinstance(v, bool)
+                        and math.isfinite(v) and v > 0 for v in self.source_fps),
+                'source_fps', self.source_fps, 'one or more positive frame rates')
+
+
+@dataclass(frozen=True)
+class KeyframeStyle:
+    """Labels interpolated linearly between key frames.
+
+    Attributes:
+        interval_frames: ``(low, high)`` frames between key frames, integers, uniform
+            (inclusive).
+    """
+
+    interval_frames: tuple[int, int] = (3, 10)
+
+    def __post_init__(self) -> None:
+        require(_is_pair(self.interval_frames)
+                and all(isinstance(v, int) for v in self.interval_frames)
+                and 1 <= self.interval_frames[0] <= self.interval_frames[1], 'interval_frames',
+                self.interval_frames, 'integers 1 <= low <= high (frames)')
+
+
+@dataclass(frozen=True)
+class SlowStyle:
+    """Motion scaled down to a small median step.
+
+    Attributes:
+        median_step_px: ``(low, high)`` of the target median step, px per frame, log-uniform.
+    """
+
+    median_step_px: tuple[float, float] = (0.2, 2.0)
+
+    def __post_init__(self) -> None:
+        require(_is_pair(self.median_step_px)
+                and 0.0 < self.median_step_px[0] <= self.median_step_px[1], 'median_step_px',
+                self.median_step_px, '0 < low <= high (px per frame)')
+
+
+@dataclass(frozen=True)
+class MixtureWeights:
+    """Relative weights of the styles in the ``mixture`` (non-negative, not all zero)."""
+
+    exact: float = 1.0
+    rounded: float = 1.0
+    held: float = 1.0
+    fps_converted: float = 1.0
+    keyframed: float = 1.0
+    slow: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in STYLES:
+            value = getattr(self, name)
+            require(isinstance(value, int | float) and not isinstance(value, bool)
+                    and math.isfinite(value) and value >= 0, name, value,
+                    'a finite weight >= 0')
+        total = sum(getattr(self, name) for name in STYLES)
+        require(total > 0, 'exact', self.exact, 'part of weights that are not all zero')
+
+    def probabilities(self) -> np.ndarray:
+        """``[len(STYLES)]`` probabilities in the order of :data:`STYLES`."""
+        weights = np.array([float(getattr(self, name)) for name in STYLES])
+        return weights / weights.sum()
+
+
+@dataclass(frozen=True)
+class LabelStyleConfig:
+    """Every style's parameters and the mixture weights."""
+
+    exact: ExactStyle = field(default_factory=ExactStyle)
+    rounded: RoundedStyle = field(default_factory=RoundedStyle)
+    held: HeldStyle = field(default_factory=HeldStyle)
+    fps_converted: FpsConversionStyle = field(default_factory=FpsConversionStyle)
+    keyframed: KeyframeStyle = field(default_factory=KeyframeStyle)
+    slow: SlowStyle = field(default_factory=SlowStyle)
+    weights: MixtureWeights = field(default_factory=MixtureWeights)
+
+
+@dataclass(frozen=True, eq=False)
+class LabelTrack:
+    """The labels of one track.
+
+    Attributes:
+        center_uv: ``[F, 2]`` px, labelled box centre per frame, image frame.
+        box_wh_px: ``[F, 2]`` px, labelled box width and height per frame.
+        style: The style that made them (one of :data:`STYLES`).
+    """
+
+    center_uv: np.ndarray
+    box_wh_px: np.ndarray
+    style: str
+
+
+@dataclass(frozen=True)
+class StyleEvidence:
+    """What a label style leaves in a track (see :func:`measure_style_evidence`).
+
+    Attributes:
+        zero_step_fraction: Fraction of steps (consecutive present frames) that do not move.
+        integer_fraction: Fraction of coordinates (u and v of present frames) that are whole
+            pixels.
+        half_integer_fraction: Fraction of coordinates that are whole or half pixels.
+        median_step_px: Median step length, px per frame (NaN without steps).
+    """
+
+    zero_step_fraction: float
+    integer_fraction: float
+    half_integer_fraction: float
+    median_step_px: float
+
+
+def _check_track(track_uv: np.ndarray, box_wh_px: np.ndarray | None) -> np.ndarray:
+    track = np.asarray(track_uv, dtype=np.float64)
+    if track.ndim != 2 or track.shape[1] != 2 or not np.all(np.isfinite(track)):
+        msg = f'track_uv must be a finite [F, 2] array, got shape {track.shape}'
+        raise ConfigError(msg)
+    if box_wh_px is not None and np.shape(box_wh_px) != track.shape:
+        msg = f'box_wh_px must have the shape of track_uv {track.shape}, got {np.shape(box_wh_px)}'
+        raise ConfigError(msg)
+    return track
+
+
+def _step_lengths(track_uv: np.ndarray) -> np.ndarray:
+    """``[F-1]`` px, length of each step (NaN where a frame of the pair is absent)."""
+    return np.linalg.norm(np.diff(track_uv, axis=0), axis=1)
+
+
+def label_exact(track_uv: np.ndarray, box_wh_px: np.ndarray, style: ExactStyle,
+                rng: np.random.Generator, *, fps: float) -> LabelTrack:
+    """The exact track as float labels."""
+    return LabelTrack(np.array(track_uv, dtype=np.float64),
+                      np.array(box_wh_px, dtype=np.float64), 'exact')
+
+
+def label_rounded(track_uv: np.ndarray, box_wh_px: np.ndarray, style: RoundedStyle,
+                  rng: np.random.Generator, *, fps: float) -> LabelTrack:
+    """Whole-pixel boxes: integer corners and sizes, centres on integer or half-integer pixels.
+
+    Every centre coordinate is within 0.5 px of the truth.
+    """
+    size = np.maximum(np.floor(np.asarray(box_wh_px, dtype=np.float64) + 0.5), 1.0)  # [F, 2]
+    corner = np.floor(np.asarray(track_uv, dtype=np.float64) - size / 2.0 + 0.5)
+    return LabelTrack(corner + size / 2.0, size, 'rounded')
+
+
+def expected_zero_step_fraction(hold_probability: float, max_run_frames: int) -> float:
+    """Long-run fraction of zero steps of :func:`label_held` for a moving track.
+
+    A run has ``1 + n`` frames with ``P(n) = p^n (1 - p)`` for ``n < k - 1`` (the rest of the
+    mass at ``n = k - 1``), so the fraction is ``E[n] / (1 + E[n])`` with
+    ``E[n] = p (1 - p^(k-1)) / (1 - p)``.
+    """
+    p, k = float(hold_probability), int(max_run_frames)
+    mean_holds = p * (1.0 - p ** (k - 1)) / (1.0 - p)
+    return mean_holds / (1.0 + mean_holds)
+
+
+def label_held(track_uv: np.ndarray, box_wh_px: np.ndarray, style: HeldStyle,
+               rng: np.random.Generator, *, fps: float) -> LabelTrack:
+    """Labels held over runs: a frame repeats the previous label with probability ``p``.
+
+    Runs of identical labels never exceed ``max_run_frames`` frames (of a moving track).
+    """
+    track = np.asarray(track_uv, dtype=np.float64)
+    frames = len(track)
+    p = rng.uniform(*style.hold_probability)
+    hold = rng.random(frames) < p  # [F] wish to repeat the previous label
+    source = np.zeros(frames, dtype=np.int64)  # [F] frame whose truth each label shows
+    run = 1
+    for t in range(1, frames):
+        if hold[t] and run < style.max_run_frames:
+            source[t] = source[t - 1]
+            run += 1
+        else:
+            source[t] = t
+            run = 1
+    return LabelTrack(track[source], np.asarray(box_wh_px, dtype=np.float64)[source], 'held')
+
+
+def source_frames(frames: int, source_fps: float, fps: float) -> np.ndarray:
+    """``[frames]`` source frame index ``floor(t * source_fps / fps)`` of each output frame.
+
+    Computed in exact rational arithmetic from the two rates (as given, in binary floating
+    point), so a 25 -> 30 conversion repeats exactly every 5th source frame.
+    """
+    ratio = Fraction(source_fps) / Fraction(fps)
+    t = np.arange(frames, dtype=object)
+    return np.array([(k * ratio.numerator) // ratio.denominator for k in t], dtype=np.int64)
+
+
+def duplicated_frames(frames: int, source_fps: float, fps: float) -> np.ndarray:
+    """``[frames]`` bool: output frame ``t`` shows the same source frame as ``t - 1``."""
+    source = source_frames(frames, source_fps, fps)
+    duplicate = np.zeros(frames, dtype=bool)
+    duplicate[1:] = source[1:] == source[:-1]
+    return duplicate
+
+
+def label_fps_converted(track_uv: np.ndarray, box_wh_px: np.ndarray, style: FpsConversionStyle,
+                        rng: np.random.Generator, *, fps: float) -> LabelTrack:
+    """Labels of a video converted from a lower source rate by repeating frames.
+
+    Raises:
+        ConfigError: If no ``source_fps`` option is below ``fps``.
+    """
+    options = [rate for rate in style.source_fps if rate < fps]
+    if not options:
+        msg = (f'fps_converted: no source_fps in {style.source_fps} is below the track rate '
+               f'{fps:g} fps')
+        raise ConfigError(msg)
+    source_fps = options[int(rng.integers(len(options)))]
+    track = np.asarray(track_uv, dtype=np.float64)
+    frames = len(track)
+    # The source frame's capture time as a (fractional) output frame index.
+    at = source_frames(frames, source_fps, fps) * (fps / source_fps)  # [F]
+    index = np.arange(frames)
+    centre = np.stack([np.interp(at, index, track[:, j]) for j in range(2)], axis=1)
+    boxes = np.asarray(box_wh_px, dtype=np.float64)
+    size = np.stack([np.interp(at, index, boxes[:, j]) for j in range(2)], axis=1)
+    duplicate = duplicated_frames(frames, source_fps, fps)
+    for t in np.flatnonzero(duplicate):  # identical to the frame it repeats, bit for bit
+        centre[t] = centre[t - 1]
+        size[t] = size[t - 1]
+    return LabelTrack(centre, size, 'fps_converted')
+
+
+def keyframe_mask(frames: int, interval_frames: int) -> np.ndarray:
+    """``[frames]`` bool: key frames ``0, n, 2n, ...`` and the last frame."""
+    key = np.arange(frames) % interval_frames == 0
+    key[-1] = True
+    return key
+
+
+def interpolate_between_keyframes(values: np.ndarray, key: np.ndarray) -> np.ndarray:
+    """``[F, D]`` values linearly interpolated between the key frames ``key [F]`` bool.
+
+    The first and last frames must be key frames; key frames keep their values.
+    """
+    index = np.arange(len(values))
+    keys = np.flatnonzero(key)
+    out = np.stack([np.interp(index, keys, values[keys, j]) for j in range(values.shape[1])],
+                   axis=1)
+    out[keys] = values[keys]
+    return out
+
+
+def label_keyframed(track_uv: np.ndarray, box_wh_px: np.ndarray, style: KeyframeStyle,
+                    rng: np.random.Generator, *, fps: float) -> LabelTrack:
+    """Labels equal to the truth at key frames every ``n`` frames, linear in between."""
+    track = np.asarray(track_uv, dtype=np.float64)
+    low, high = style.interval_frames
+    key = keyframe_mask(len(track), int(rng.integers(low, high + 1)))
+    return LabelTrack(interpolate_between_keyframes(track, key),
+                      interpolate_between_keyframes(np.asarray(box_wh_px, np.float64), key),
+                      'keyframed')
+
+
+def label_slow(track_uv: np.ndarray, box_wh_px: np.ndarray, style: SlowStyle,
+               rng: np.random.Generator, *, fps: float) -> LabelTrack:
+    """The track scaled about its first point so that its median step is ``m`` (or less).
+
+    ``m`` is log-uniform in ``median_step_px``; the scale is ``min(1, m / median step)``, so a
+    track already slower than ``m`` (or standing still) is unchanged.
+    """
+    track = np.asarray(track_uv, dtype=np.float64)
+    low, high = style.median_step_px
+    target = math.exp(rng.uniform(math.log(low), math.log(high)))
+    median = float(np.median(_step_lengths(track))) if len(track) > 1 else 0.0
+    scale = min(1.0, target / median) if median > 0 else 1.0
+    return LabelTrack(track[0] + scale * (track - track[0]),
+                      np.array(box_wh_px, dtype=np.float64), 'slow')
+
+
+_LABELLERS = {
+    'exact': label_exact,
+    'rounded': label_rounded,
+    'held': label_held,
+    'fps_converted': label_fps_converted,
+    'keyframed': label_keyframed,
+    'slow': label_slow,
+}
+
+
+def check_style_name(name: str) -> str:
+    """``name`` if it is one of :data:`STYLES` or ``mixture``; else a one-line ConfigError."""
+    if name not in (*STYLES, MIXTURE):
+        msg = f'unknown label style {name!r} (expected one of {", ".join((*STYLES, MIXTURE))})'
+        raise ConfigError(msg)
+    return name
+
+
+def draw_style(rng: np.random.Generator, weights: MixtureWeights) -> str:
+    """One of :data:`STYLES`, with probability proportional to its weight."""
+    return STYLES[int(rng.choice(len(STYLES), p=weights.probabilities()))]
+
+
+def label_track(track_uv: np.ndarray, rng: np.random.Generator, *, fps: float,
+                style: str = MIXTURE, config: LabelStyleConfig | None = None,
+                box_wh_px: np.ndarray | None = None) -> LabelTrack:
+    """Labels of one exact track in a named style, or in a style drawn from the mixture.
+
+    Args:
+        track_uv: ``[F, 2]`` px, exact image positions, image frame, one row per frame.
+        rng: Draws the mixture's style (first, for ``mixture`` only) and the style's
+            per-track parameters.
+        fps: Frame rate of the track, frames per second.
+        style: One of :data:`STYLES` or ``mixture``.
+        config: Style parameters and mixture weights (default :class:`LabelStyleConfig`).
+        box_wh_px: ``[F, 2]`` px box sizes; default: a constant square box per track, of an
+            integer size drawn in ``config.rounded.box_px``.
+
+    Raises:
+        ConfigError: For an unknown style, a track that is not a finite ``[F, 2]`` array or a
+            rate that a style cannot work with.
+    """
+    config = config or LabelStyleConfig()
+    check_style_name(style)
+    track = _check_track(track_uv, box_wh_px)
+    require(isinstance(fps, int | float) and math.isfinite(fps) and fps > 0, 'fps', fps,
+            'a positive frame rate')
+    name = draw_style(rng, config.weights) if style == MIXTURE else style
+    if box_wh_px is None:
+        size = float(rng.integers(config.rounded.box_px[0], config.rounded.box_px[1] + 1))
+        box_wh_px = np.full(track.shape, size)
+    if len(track) == 0:
+        return LabelTrack(track.copy(), np.array(box_wh_px, dtype=np.float64), name)
+    return _LABELLERS[name](track, box_wh_px, getattr(config, name), rng, fps=float(fps))
+
+
+def measure_style_evidence(track_uv: np.ndarray) -> StyleEvidence:
+    """The evidence of a label style in ``track_uv [F, 2]`` px (NaN rows = absent frames).
+
+    Steps are taken between consecutive frames that are both present; a step is zero when
+    both coordinates are equal. Coordinates count as integer or half-integer within 1e-9 px.
+    """
+    track = np.asarray(track_uv, dtype=np.float64)
+    present = np.all(np.isfinite(track), axis=1)
+    coordinates = track[present].ravel()
+    steps = _step_lengths(track) if len(track) > 1 else np.empty(0)
+    steps = steps[np.isfinite(steps)]
+
+    def fraction(mask: np.ndarray) -> float:
+        return float(np.mean(mask)) if mask.size else math.nan
+
+    return StyleEvidence(
+        zero_step_fraction=fraction(steps == 0.0),
+        integer_fraction=fraction(np.abs(coordinates - np.round(coordinates)) <= 1e-9),
+        half_integer_fraction=fraction(
+            np.abs(2 * coordinates - np.round(2 * coordinates)) <= 2e-9),
+        median_step_px=float(np.median(steps)) if steps.size else math.nan)
+
+
+def with_weights(config: LabelStyleConfig, **weights: float) -> LabelStyleConfig:
+    """``config`` with some mixture weights replaced (``with_weights(c, exact=0)``)."""
+    return dataclasses.replace(config, weights=dataclasses.replace(config.weights, **weights))
