@@ -1,0 +1,117 @@
+"""A node stopped by a signal prints nothing that looks like an error (real node processes).
+
+Before: every stop printed "Failed to publish log message to rosout: publisher's context is
+invalid" (the shutdown summary logged after rclpy's signal handler had shut the context
+down), and SIGINT under load printed ``[FATAL] Exception in 'timers' callback`` (a
+KeyboardInterrupt raised inside a callback of the predictor's EventsExecutor). Every process
+gets the loopback environment of the ``dds_env`` fixture (test/ros/conftest.py).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+PYTHON = sys.executable
+PROCESS_TIMEOUT_S = 60.0
+ERROR_LOOKING = ('Failed to publish', 'FATAL', 'Traceback', 'Error occurred', 'RCLError')
+
+
+def _start(module: str, env: dict[str, str], *params: str) -> subprocess.Popen[str]:
+    argv = [PYTHON, '-m', module, '--ros-args']
+    for param in params:
+        argv += ['-p', param]
+    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def _interrupt(process: subprocess.Popen[str]) -> str:
+    process.send_signal(signal.SIGINT)
+    try:
+        out, _ = process.communicate(timeout=PROCESS_TIMEOUT_S)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    return out
+
+
+def _assert_clean(process: subprocess.Popen[str], log: str) -> None:
+    assert process.returncode == 0, log
+    for text in ERROR_LOOKING:
+        assert text not in log, log
+
+
+def test_predictor_stops_cleanly_on_sigint_under_load(ros_context: object,
+                                                      dds_env: dict[str, str],
+                                                      wait_for: Callable[..., bool]) -> None:
+    """SIGINT lands while the EventsExecutor runs callbacks: no FATAL, no failed publish, the
+    summary is logged, exit 0."""
+    from geometry_msgs.msg import PointStamped
+
+    predictor = _start('uav_predict.ros.predictor_node', dds_env, 'executor:=events',
+                       'publish_markers:=false', 'publish_path:=false')
+    try:
+        node = ros_context.node('flood')  # type: ignore[attr-defined]
+        publisher = node.create_publisher(PointStamped, '/uav/observation', 50)
+        assert wait_for(lambda: publisher.get_subscription_count() > 0, 60.0, 0.05)
+        msg = PointStamped()
+        frame = 0
+
+        def publish_for(seconds: float) -> None:
+            nonlocal frame
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                frame += 1
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(frame * 40_000_000,
+                                                                        1_000_000_000)
+                msg.point.x, msg.point.y = 100.0 + 0.5 * frame, 200.0
+                publisher.publish(msg)
+
+        publish_for(2.0)  # not a timing assertion: only builds up load
+        predictor.send_signal(signal.SIGINT)
+        publish_for(0.5)  # still flooding while it stops
+        log, _ = predictor.communicate(timeout=PROCESS_TIMEOUT_S)
+    finally:
+        if predictor.poll() is None:
+            predictor.kill()
+            predictor.communicate()
+    _assert_clean(predictor, log)
+    assert ' observations, ' in log and ' predictions, ' in log, log  # the shutdown summary
+
+
+def test_fallback_reported_once_and_idle_stop_is_clean(dds_env: dict[str, str]) -> None:
+    """use_model:=false: one line says that the Kalman filter predicts (not three); the
+    single-threaded executor stops as cleanly as the events one."""
+    for executor in ('events', 'single_threaded'):
+        predictor = _start('uav_predict.ros.predictor_node', dds_env, 'use_model:=false',
+                           f'executor:={executor}')
+        assert predictor.stdout is not None
+        seen = []
+        for line in predictor.stdout:
+            seen.append(line)
+            if 'listening on' in line:
+                break
+        log = ''.join(seen) + _interrupt(predictor)
+        _assert_clean(predictor, log)
+        assert log.count('use_model is false') == 1, log
+        assert '[predictor]: predicting with kalman_cv only (use_model is false)' in log, log
+
+
+def test_generator_stops_cleanly_on_sigint(dds_env: dict[str, str]) -> None:
+    generator = _start('uav_synth.ros.generator_node', dds_env, 'speedup:=5.0')
+    assert generator.stdout is not None
+    seen = []
+    for line in generator.stdout:
+        seen.append(line)
+        if 'publishing' in line:
+            break
+    time.sleep(1.0)  # not a timing assertion: lets it publish a while
+    log = ''.join(seen) + _interrupt(generator)
+    _assert_clean(generator, log)
