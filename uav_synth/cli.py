@@ -19,6 +19,8 @@ SUBCOMMANDS = {
     'export-bag': ('uav_synth.bag_export', 'write a dataset as a rosbag2 (mcap)'),
     'plot': ('uav_synth.plotting', 'draw 3D and image-space pictures of a dataset'),
     'flight-report': ('uav_synth.flight.report', 'tracking error of PD-controlled flights'),
+    'project-flights': ('uav_synth.flight_logs_cli', 'real flight logs as annotations'),
+    'label-dataset': ('uav_synth.label_dataset_cli', 'a dataset as annotations in a style'),
 }
 
 

@@ -1,0 +1,575 @@
+"""Real flight logs seen by virtual static cameras, written as Anti-UAV annotations.
+
+For validation only (never for training): real flight dynamics, projected through this
+project's camera model, with a known label style (:mod:`uav_synth.label_styles`).
+
+Flight log format: one pose per line, ``timestamp tx ty tz qx qy qz qw`` (seconds, then the
+position in metres in a world frame with z up, then the orientation quaternion), separated by
+whitespace or commas; blank lines and lines starting with ``#`` are skipped. Timestamps must
+increase strictly. The orientation is read and checked but not used: the target is a point.
+
+Cameras (:func:`place_cameras`): per flight, ``cameras`` static cameras drawn from a seed.
+Each looks at the centre ``c`` of the flight's bounding box from a heading uniform in
+[0, 360) deg and an inclination (pitch up from the horizontal, so the camera is below ``c``
+for positive values) uniform in ``inclination_deg``; its position is ``c - d * forward`` (so
+its height is ``c_z - d sin(inclination)``; the logs' world has no ground, the camera may be
+below the floor of an indoor flight). The distance ``d`` is the least one at which every
+resampled position of the flight projects at least ``min_depth_m`` in front of the camera and
+inside the image shrunk by ``margin_fraction`` of its size on every side (closed form, exact
+for the undistorted presets). With ``distance_m = (low, high)`` the distance is drawn uniform
+in that range instead, and raised to the fitting distance where it is shorter (small, far
+targets: ``(50, 200)``); the placement records both. So a projected flight never leaves the
+image; should a frame still project outside it or behind the camera (or its label land
+outside the image), the frame is written absent (``exist`` 0), never cut from the sequence.
+
+Frames: the log is resampled to ``fps`` by linear interpolation of the positions in time, at
+``t0 + k / fps`` for every such time within the log. Labels: the box centre of each frame is
+the projection labelled in ``style`` (one of :data:`uav_synth.label_styles.STYLES`, or
+``mixture``: one style drawn per sequence); styles are applied to each run of consecutive
+present frames. The box is square in metres: ``drone_size_m`` at the target's depth,
+``f * size / depth`` px on each axis, at least ``min_box_px``.
+
+Output (:func:`write_annotations`): a folder with one sub-folder per sequence,
+``<flight>_cam<k>/IR_label.json`` (sensor ``ir``, 640x512) or ``RGB_label.json`` (``eo``,
+1920x1080), in the Anti-UAV JSON layout ``{"exist": [...], "gt_rect": [[x, y, w, h] | [],
+...]}``, which ``uav-predict evaluate --annotations OUT`` reads as sequences
+``<flight>_cam<k>/IR_label``; and ``projection.yaml`` recording the seed, style, sensor, frame
+rate, every camera (pose and intrinsics) and the source file names (never paths). The record
+is YAML rather than JSON so that the annotation reader, which takes every ``*.json`` under the
+folder for a sequence, does not read it. The same writer labels a synthetic dataset
+(:func:`label_dataset`), whose sequences are ``track_<index>``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import zlib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from uav_synth.camera import (
+    ANTI_UAV_EO_INTRINSICS,
+    ANTI_UAV_IR_INTRINSICS,
+    Camera,
+    Intrinsics,
+    rotation_from_heading_inclination,
+)
+from uav_synth.configuration import require
+from uav_synth.dataset import Dataset
+from uav_synth.errors import UavSynthError, excerpt
+from uav_synth.files import OutputKind, atomic_directory
+from uav_synth.label_styles import (
+    MIXTURE,
+    LabelStyleConfig,
+    check_style_name,
+    draw_style,
+    label_track,
+)
+
+LOG = logging.getLogger(__name__)
+
+SENSORS: dict[str, tuple[Intrinsics, str]] = {
+    'ir': (ANTI_UAV_IR_INTRINSICS, 'IR_label.json'),
+    'eo': (ANTI_UAV_EO_INTRINSICS, 'RGB_label.json'),
+}
+"""Sensor preset -> (intrinsics, annotation file name the Anti-UAV reader sizes by)."""
+FORMAT_NAME = 'uav-synth-labels'
+FORMAT_VERSION = 1
+RECORD_NAME = 'projection.yaml'
+LOG_SUFFIXES = ('.txt', '.csv', '.log')
+"""File suffixes taken from a folder of flight logs (a file given by name may have any)."""
+_FIELDS = 8
+
+
+class FlightLogError(UavSynthError, ValueError):
+    """A flight log that cannot be read (the message names the file and line)."""
+
+
+def _is_record(path: Path) -> bool:
+    data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    return isinstance(data, dict) and data.get('format') == FORMAT_NAME
+
+
+LABELS_OUTPUT = OutputKind('label folder', RECORD_NAME,
+                           (RECORD_NAME, '*_cam[0-9]*', 'track_[0-9]*'), _is_record)
+
+
+@dataclass(frozen=True, eq=False)
+class FlightLog:
+    """One flight: poses in time.
+
+    Attributes:
+        name: The log file's stem.
+        stamps_s: ``[N]`` s, strictly increasing.
+        positions_world: ``[N, 3]`` m, world frame (z up).
+    """
+
+    name: str
+    stamps_s: np.ndarray
+    positions_world: np.ndarray
+
+    def resampled(self, fps: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(stamps_s [T], positions_world [T, 3] m)`` at ``t0 + k / fps`` within the log.
+
+        Positions are linearly interpolated in time.
+        """
+        t0 = float(self.stamps_s[0])
+        frames = math.floor((float(self.stamps_s[-1]) - t0) * fps + 1e-9) + 1
+        stamps = t0 + np.arange(frames) / fps
+        positions = np.stack([np.interp(stamps, self.stamps_s, self.positions_world[:, j])
+                              for j in range(3)], axis=1)
+        return stamps, positions
+
+
+def read_flight_log(path: str | Path) -> FlightLog:
+    """Read one flight log (see the module docstring for the format).
+
+    Raises:
+        FlightLogError: Naming the file and line: unreadable, not UTF-8, a line without 8
+            numbers, a non-finite value, a timestamp that does not increase, fewer than 2 poses.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode('utf-8')
+    except OSError as exc:
+        msg = f'cannot read flight log {path}: {exc.strerror or exc}'
+        raise FlightLogError(msg) from exc
+    except UnicodeDecodeError as exc:
+        msg = f'flight log {path} is not UTF-8 text (byte offset {exc.start})'
+        raise FlightLogError(msg) from exc
+    rows: list[tuple[float, ...]] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip().lstrip('\ufeff')
+        if not stripped or stripped.startswith('#'):
+            continue
+        where = f'{path}, line {number}'
+        fields = stripped.replace(',', ' ').split()
+        if len(fields) != _FIELDS:
+            msg = (f'{where}: expected 8 values "timestamp tx ty tz qx qy qz qw", got '
+                   f'{len(fields)}: {excerpt(stripped)}')
+            raise FlightLogError(msg)
+        try:
+            values = tuple(float(f) for f in fields)
+        except ValueError as exc:
+            msg = f'{where}: not a number in {excerpt(stripped)}'
+            raise FlightLogError(msg) from exc
+        if not all(math.isfinite(v) for v in values):
+            msg = f'{where}: non-finite value in {excerpt(stripped)}'
+            raise FlightLogError(msg)
+        if rows and values[0] <= rows[-1][0]:
+            msg = (f'{where}: timestamp {values[0]!r} does not increase (previous '
+                   f'{rows[-1][0]!r})')
+            raise FlightLogError(msg)
+        rows.append(values)
+    if len(rows) < 2:
+        msg = f'{path}: {len(rows)} pose(s); a flight log needs at least 2'
+        raise FlightLogError(msg)
+    data = np.array(rows)  # [N, 8]
+    return FlightLog(name=path.stem, stamps_s=data[:, 0], positions_world=data[:, 1:4])
+
+
+def flight_log_files(paths: Iterable[str | Path]) -> list[Path]:
+    """The flight log files named by ``paths`` (files, or folders: their ``*.txt``, ``*.csv``,
+    ``*.log`` files, not recursive), in the order given, each folder's sorted.
+
+    Raises:
+        FlightLogError: A path that does not exist, a folder without logs, or two logs with
+            the same stem (their sequences would collide).
+    """
+    files: list[Path] = []
+    for given in paths:
+        path = Path(given)
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.is_file()
+                           and p.suffix.lower() in LOG_SUFFIXES and not p.name.startswith('.'))
+            if not found:
+                msg = f'no flight logs ({", ".join(LOG_SUFFIXES)}) in folder {path}'
+                raise FlightLogError(msg)
+            files.extend(found)
+        elif path.is_file():
+            files.append(path)
+        else:
+            msg = f'flight log not found: {path}'
+            raise FlightLogError(msg)
+    stems: dict[str, Path] = {}
+    for path in files:
+        if path.stem in stems:
+            msg = f'two flight logs named {path.stem!r}: {stems[path.stem]} and {path}'
+            raise FlightLogError(msg)
+        stems[path.stem] = path
+    return files
+
+
+def _is_range(value: object, *, positive: bool = True) -> bool:
+    return (isinstance(value, tuple) and len(value) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in value)
+            and value[0] <= value[1] and (not positive or value[0] > 0))
+
+
+@dataclass(frozen=True)
+class ProjectionConfig:
+    """How flights are seen and labelled.
+
+    Attributes:
+        cameras: Cameras per flight.
+        sensor: ``ir`` (640x512) or ``eo`` (1920x1080) preset of :mod:`uav_synth.camera`.
+        fps: Camera frame rate, frames per second.
+        style: Label style name, or ``mixture``.
+        distance_m: ``(low, high)`` camera distance to the flight's centre, m, uniform, raised
+            to the fitting distance where shorter; None: the fitting distance.
+        margin_fraction: Image margin kept free on every side, a fraction of the image size.
+        inclination_deg: ``(low, high)`` pitch of the camera up from the horizontal, uniform.
+        min_depth_m: Least depth of any flight position in front of the camera, m.
+        drone_size_m: Nominal size of the drone, m (the box side at its depth).
+        min_box_px: Least box side, px.
+        styles: Label style parameters and mixture weights.
+    """
+
+    cameras: int = 4
+    sensor: str = 'ir'
+    fps: float = 30.0
+    style: str = 'exact'
+    distance_m: tuple[float, float] | None = None
+    margin_fraction: float = 0.1
+    inclination_deg: tuple[float, float] = (0.0, 20.0)
+    min_depth_m: float = 1.0
+    drone_size_m: float = 0.5
+    min_box_px: float = 2.0
+    styles: LabelStyleConfig = field(default_factory=LabelStyleConfig)
+
+    def __post_init__(self) -> None:
+        require(isinstance(self.cameras, int) and not isinstance(self.cameras, bool)
+                and self.cameras >= 1, 'cameras', self.cameras, 'an integer >= 1')
+        require(self.sensor in SENSORS, 'sensor', self.sensor, f'one of {", ".join(SENSORS)}')
+        require(isinstance(self.fps, int | float) and math.isfinite(self.fps) and self.fps > 0,
+                'fps', self.fps, 'a positive frame rate')
+        check_style_name(self.style)
+        require(self.distance_m is None or _is_range(self.distance_m), 'distance_m',
+                self.distance_m, 'none or 0 < low <= high (m)')
+        require(0.0 <= self.margin_fraction < 0.5, 'margin_fraction', self.margin_fraction,
+                'in [0, 0.5)')
+        require(_is_range(self.inclination_deg, positive=False)
+                and self.inclination_deg[0] >= -80 and self.inclination_deg[1] <= 80,
+                'inclination_deg', self.inclination_deg, '-80 <= low <= high <= 80 (deg)')
+        for name in ('min_depth_m', 'drone_size_m', 'min_box_px'):
+            value = getattr(self, name)
+            require(isinstance(value, int | float) and math.isfinite(value) and value > 0,
+                    name, value, 'a positive number')
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return SENSORS[self.sensor][0]
+
+
+@dataclass(frozen=True, eq=False)
+class CameraPlacement:
+    """One virtual camera of a flight.
+
+    Attributes:
+        camera: Pose and intrinsics.
+        heading_rad: Direction of the optical axis about world z (0 = +x).
+        inclination_rad: Pitch of the optical axis up from the horizontal.
+        distance_m: Distance from the optical centre to the flight's centre, m.
+        fit_distance_m: The least distance at which the flight fits the image, m.
+    """
+
+    camera: Camera
+    heading_rad: float
+    inclination_rad: float
+    distance_m: float
+    fit_distance_m: float
+
+
+def fit_distance_m(points_world: np.ndarray, center_world: np.ndarray,
+                   rotation_world_from_camera: np.ndarray, intrinsics: Intrinsics, *,
+                   margin_fraction: float, min_depth_m: float) -> float:
+    """Least ``d`` for which a camera at ``center - d * forward`` sees every point in the image.
+
+    "In the image": at least ``min_depth_m`` deep and inside the image shrunk by
+    ``margin_fraction`` of its width (height) on the left and right (top and bottom), for an
+    undistorted pinhole. With the camera on the axis through ``center``, a point's optical
+    coordinates are ``(x, y, z + d)`` for its coordinates ``(x, y, z)`` relative to the centre,
+    so each bound on ``u`` or ``v`` is linear in ``d``.
+
+    Args:
+        points_world: ``[N, 3]`` m, world frame.
+        center_world: ``[3]`` m, the point the camera looks at.
+        rotation_world_from_camera: ``[3, 3]``.
+        intrinsics: The camera's intrinsics.
+    """
+    rel = (np.asarray(points_world) - center_world) @ rotation_world_from_camera  # [N, 3] opt.
+    x, y, z = rel[:, 0], rel[:, 1], rel[:, 2]
+    k = intrinsics
+    mu, mv = margin_fraction * k.width_px, margin_fraction * k.height_px
+    bounds = [np.full(len(rel), min_depth_m) - z]
+    for coord, focal, low, high in ((x, k.fx_px, mu - k.cx_px, k.width_px - mu - k.cx_px),
+                                    (y, k.fy_px, mv - k.cy_px, k.height_px - mv - k.cy_px)):
+        # focal * coord / (z + d) must lie in [low, high] (low < 0 < high)
+        bounds.append(np.where(coord > 0, focal * coord / high, focal * coord / low) - z)
+    return float(max(np.max(b) for b in bounds))
+
+
+def place_cameras(points_world: np.ndarray, config: ProjectionConfig,
+                  rng: Sequence[np.random.Generator]) -> list[CameraPlacement]:
+    """One camera per generator in ``rng`` around the flight ``points_world [N, 3]`` m.
+
+    See the module docstring for the geometry.
+    """
+    points = np.asarray(points_world, dtype=np.float64)
+    center = (points.min(axis=0) + points.max(axis=0)) / 2.0  # [3] world, bounding-box centre
+    placements = []
+    for generator in rng:
+        heading = float(generator.uniform(0.0, 2.0 * math.pi))
+        inclination = math.radians(float(generator.uniform(*config.inclination_deg)))
+        rotation = rotation_from_heading_inclination(heading, inclination)
+        fit = fit_distance_m(points, center, rotation, config.intrinsics,
+                             margin_fraction=config.margin_fraction,
+                             min_depth_m=config.min_depth_m)
+        distance = fit
+        if config.distance_m is not None:
+            distance = max(fit, float(generator.uniform(*config.distance_m)))
+        position = center - distance * rotation[:, 2]
+        placements.append(CameraPlacement(Camera(config.intrinsics, position, rotation),
+                                          heading, inclination, distance, fit))
+    return placements
+
+
+@dataclass(frozen=True, eq=False)
+class LabelledSequence:
+    """The labels of one sequence, ready to be written.
+
+    Attributes:
+        name: Folder name of the sequence (``<flight>_cam<k>``, ``track_<index>``).
+        center_uv: ``[F, 2]`` px, labelled box centres, image frame, NaN where absent.
+        box_wh_px: ``[F, 2]`` px, box sizes (NaN where absent).
+        style: The label style used.
+        details: What to record about the sequence in ``projection.yaml``.
+    """
+
+    name: str
+    center_uv: np.ndarray
+    box_wh_px: np.ndarray
+    style: str
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+def box_size_px(depth_m: np.ndarray, intrinsics: Intrinsics, *, drone_size_m: float,
+                min_box_px: float) -> np.ndarray:
+    """``[F, 2]`` px box width and height of a ``drone_size_m`` target at ``depth_m [F]``."""
+    depth = np.asarray(depth_m, dtype=np.float64)
+    return np.maximum(min_box_px, np.stack([intrinsics.fx_px * drone_size_m / depth,
+                                            intrinsics.fy_px * drone_size_m / depth], axis=1))
+
+
+def label_visible_runs(track_uv: np.ndarray, visible: np.ndarray, box_wh_px: np.ndarray,
+                       intrinsics: Intrinsics, rng: np.random.Generator, *, fps: float,
+                       style: str, styles: LabelStyleConfig) -> tuple[np.ndarray, np.ndarray,
+                                                                      str]:
+    """Label each run of consecutive ``visible [F]`` frames of ``track_uv [F, 2]`` px.
+
+    For ``mixture`` one style is drawn for the whole sequence. A label outside the image is
+    made absent.
+
+    Returns:
+        ``(center_uv [F, 2], box_wh_px [F, 2], style)``, NaN where absent.
+    """
+    name = draw_style(rng, styles.weights) if style == MIXTURE else style
+    centers = np.full(track_uv.shape, np.nan)
+    boxes = np.full(track_uv.shape, np.nan)
+    edges = np.diff(np.concatenate([[0], visible.astype(np.int8), [0]]))
+    for start, end in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+        labels = label_track(track_uv[start:end], rng, fps=fps, style=name, config=styles,
+                             box_wh_px=box_wh_px[start:end])
+        centers[start:end] = labels.center_uv
+        boxes[start:end] = labels.box_wh_px
+    outside = ~intrinsics.in_image(np.nan_to_num(centers, nan=-1.0))
+    centers[outside] = np.nan
+    boxes[outside] = np.nan
+    return centers, boxes, name
+
+
+def _flight_key(name: str) -> int:
+    """A seed component from a flight's name, so its cameras do not depend on the others."""
+    return zlib.crc32(name.encode('utf-8'))
+
+
+def _camera_record(placement: CameraPlacement) -> dict[str, Any]:
+    camera = placement.camera
+    k = camera.intrinsics
+    return {
+        'position_world_m': [float(v) for v in camera.position_world],
+        'rotation_world_from_camera': [[float(v) for v in row]
+                                       for row in camera.rotation_world_from_camera],
+        'heading_deg': math.degrees(placement.heading_rad),
+        'inclination_deg': math.degrees(placement.inclination_rad),
+        'distance_m': placement.distance_m,
+        'fit_distance_m': placement.fit_distance_m,
+        'intrinsics': {'width_px': k.width_px, 'height_px': k.height_px, 'fx_px': k.fx_px,
+                       'fy_px': k.fy_px, 'cx_px': k.cx_px, 'cy_px': k.cy_px,
+                       'distortion': list(k.distortion)},
+    }
+
+
+def project_flight(log: FlightLog, config: ProjectionConfig, seed: int
+                   ) -> list[LabelledSequence]:
+    """The labelled sequences of ``config.cameras`` virtual cameras watching ``log``.
+
+    Camera ``k`` of a flight is drawn from ``default_rng([seed, crc32(name), k, 0])`` and its
+    labels from ``[..., 1]``: reproducible from the seed, independent of the other flights.
+    """
+    _, points = log.resampled(config.fps)  # [T, 3] world
+    key = _flight_key(log.name)
+    placements = place_cameras(points, config, [np.random.default_rng([seed, key, k, 0])
+                                                for k in range(config.cameras)])
+    sequences = []
+    for k, placement in enumerate(placements):
+        camera = placement.camera
+        track, visible = camera.project(points)
+        depth = camera.to_camera(points)[:, 2]
+        boxes = box_size_px(np.where(visible, depth, 1.0), camera.intrinsics,
+                            drone_size_m=config.drone_size_m, min_box_px=config.min_box_px)
+        centers, boxes, style = label_visible_runs(
+            track, visible, boxes, camera.intrinsics, np.random.default_rng([seed, key, k, 1]),
+            fps=config.fps, style=config.style, styles=config.styles)
+        present = int(np.all(np.isfinite(centers), axis=1).sum())
+        if present < len(points):
+            LOG.info('%s camera %d: %d of %d frames absent (outside the image)', log.name, k,
+                     len(points) - present, len(points))
+        sequences.append(LabelledSequence(
+            name=f'{log.name}_cam{k}', center_uv=centers, box_wh_px=boxes, style=style,
+            details={'source': log.name, 'camera': _camera_record(placement),
+                     'frames': len(points), 'present': present}))
+    return sequences
+
+
+def _number(value: float) -> int | float:
+    """A JSON number: whole values as integers (the rounded style writes whole pixels)."""
+    return int(value) if float(value).is_integer() else float(value)
+
+
+def annotation_json(center_uv: np.ndarray, box_wh_px: np.ndarray) -> str:
+    """The Anti-UAV JSON text of one sequence: ``x, y`` is the top-left corner."""
+    exist, rects = [], []
+    for (u, v), (w, h) in zip(center_uv.tolist(), box_wh_px.tolist(), strict=True):
+        if math.isfinite(u) and math.isfinite(v):
+            exist.append(1)
+            rects.append([_number(u - w / 2), _number(v - h / 2), _number(w), _number(h)])
+        else:
+            exist.append(0)
+            rects.append([])
+    return json.dumps({'exist': exist, 'gt_rect': rects}) + '\n'
+
+
+def write_annotations(out: str | Path, sequences: Sequence[LabelledSequence], *, sensor: str,
+                      record: dict[str, Any], overwrite: bool = False) -> Path:
+    """Write ``sequences`` and ``projection.yaml`` (``record`` plus the sequences) atomically.
+
+    Raises:
+        OutputError: See :func:`uav_synth.files.atomic_directory`.
+    """
+    file_name = SENSORS[sensor][1]
+    document = {'format': FORMAT_NAME, 'version': FORMAT_VERSION, **record,
+                'sequences': [{'name': s.name, 'style': s.style, **s.details}
+                              for s in sequences]}
+    with atomic_directory(out, LABELS_OUTPUT, overwrite=overwrite) as tmp:
+        for sequence in sequences:
+            folder = tmp / sequence.name
+            folder.mkdir()
+            (folder / file_name).write_text(
+                annotation_json(sequence.center_uv, sequence.box_wh_px), encoding='utf-8')
+        text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+        (tmp / RECORD_NAME).write_text(text, encoding='utf-8')
+    return Path(out)
+
+
+def project_flights(files: Sequence[Path], config: ProjectionConfig, seed: int
+                    ) -> tuple[list[LabelledSequence], dict[str, Any]]:
+    """Read and project every flight log; the sequences and the record of the run.
+
+    Raises:
+        FlightLogError: For an unreadable log.
+    """
+    require(isinstance(seed, int) and seed >= 0, 'seed', seed, 'an integer >= 0')
+    sequences: list[LabelledSequence] = []
+    for path in files:
+        sequences.extend(project_flight(read_flight_log(path), config, seed))
+    record = {'source': 'flight logs', 'seed': seed, 'style': config.style,
+              'sensor': config.sensor, 'fps': config.fps, 'cameras': config.cameras,
+              'distance_m': None if config.distance_m is None else list(config.distance_m),
+              'margin_fraction': config.margin_fraction,
+              'inclination_deg': list(config.inclination_deg),
+              'drone_size_m': config.drone_size_m, 'min_box_px': config.min_box_px,
+              'source_files': [path.name for path in files]}
+    return sequences, record
+
+
+def closest_sensor(intrinsics: Intrinsics) -> str:
+    """The preset whose image size is closest to ``intrinsics``' (log-ratio of each side)."""
+    def gap(name: str) -> float:
+        preset = SENSORS[name][0]
+        return (abs(math.log(intrinsics.width_px / preset.width_px))
+                + abs(math.log(intrinsics.height_px / preset.height_px)))
+
+    return min(SENSORS, key=gap)
+
+
+def label_dataset(dataset: Dataset, *, style: str, seed: int, sensor: str | None = None,
+                  styles: LabelStyleConfig | None = None, drone_size_m: float = 0.5,
+                  min_box_px: float = 2.0) -> tuple[list[LabelledSequence], dict[str, Any]]:
+    """Label every record of a synthetic dataset in ``style``.
+
+    The sequences are written for ``sensor`` (default: the preset closest in image size to
+    the first record's camera; pixel coordinates are kept, never rescaled). A record whose
+    track leaves that preset's image is skipped (counted in the record). Record ``i`` is
+    labelled with ``default_rng([seed, index])``. Boxes: ``drone_size_m`` at the record's
+    depth, with its own camera's focal lengths.
+
+    Raises:
+        FlightLogError: If no record fits the chosen image.
+    """
+    check_style_name(style)
+    require(isinstance(seed, int) and seed >= 0, 'seed', seed, 'an integer >= 0')
+    for name, value in (('drone_size_m', drone_size_m), ('min_box_px', min_box_px)):
+        require(math.isfinite(value) and value > 0, name, value, 'a positive number')
+    styles = styles or LabelStyleConfig()
+    if sensor is None:
+        sensor = closest_sensor(dataset.records[0].intrinsics) if len(dataset) else 'ir'
+    image = SENSORS[sensor][0]
+    sequences, skipped = [], []
+    for record in dataset:
+        track = np.asarray(record.track_uv, dtype=np.float64)
+        if not np.all(image.in_image(track)):
+            skipped.append(record.index)
+            continue
+        rel = record.points_world - record.camera_position_world  # [T, 3] world
+        depth = np.einsum('tij,ti->tj', record.camera_rotation_world_from_camera, rel)[:, 2]
+        boxes = box_size_px(depth, record.intrinsics, drone_size_m=drone_size_m,
+                            min_box_px=min_box_px)
+        visible = np.ones(len(track), dtype=bool)
+        centers, boxes, name = label_visible_runs(
+            track, visible, boxes, image, np.random.default_rng([seed, record.index]),
+            fps=record.fps, style=style, styles=styles)
+        sequences.append(LabelledSequence(
+            name=f'track_{record.index:06d}', center_uv=centers, box_wh_px=boxes, style=name,
+            details={'index': record.index, 'fps': record.fps, 'frames': len(track),
+                     'present': int(np.all(np.isfinite(centers), axis=1).sum())}))
+    if not sequences:
+        msg = (f'no track of the dataset fits the {sensor} image ({image.width_px}x'
+               f'{image.height_px} px); {len(skipped)} skipped')
+        raise FlightLogError(msg)
+    if skipped:
+        LOG.warning('%d of %d tracks leave the %dx%d image and are skipped', len(skipped),
+                    len(dataset), image.width_px, image.height_px)
+    source = dataset.path.name if dataset.path is not None else None
+    record_out = {'source': 'synthetic dataset', 'dataset': source, 'seed': seed,
+                  'style': style, 'sensor': sensor, 'drone_size_m': drone_size_m,
+                  'min_box_px': min_box_px, 'skipped_indices': skipped}
+    return sequences, record_out
