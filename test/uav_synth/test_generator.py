@@ -229,7 +229,10 @@ _BATCH_CONFIGS = [
     {'trajectory': {'start_velocity': 'sampled', 'end_velocity': 'free'},
      'checks': {'min_altitude_m': 0.5, 'max_step_px': 40.0}},
     {'camera': {'motion': {'mode': 'sinusoid'},
-                'intrinsics': {'distortion': [-0.2, 0.05, 0.001, 0.001, 0.0]}}},
+                # the paper camera with distortion (a partial intrinsics block is refused)
+                'intrinsics': {'width_px': 1176, 'height_px': 640, 'fx_px': 1240.0,
+                               'fy_px': 1240.0, 'cx_px': 579.0, 'cy_px': 212.0,
+                               'distortion': [-0.2, 0.05, 0.001, 0.001, 0.0]}}},
 ]
 
 
