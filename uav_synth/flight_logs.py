@@ -371,29 +371,32 @@ def box_size_px(depth_m: np.ndarray, intrinsics: Intrinsics, *, drone_size_m: fl
 
 def label_visible_runs(track_uv: np.ndarray, visible: np.ndarray, box_wh_px: np.ndarray,
                        intrinsics: Intrinsics, rng: np.random.Generator, *, fps: float,
-                       style: str, styles: LabelStyleConfig) -> tuple[np.ndarray, np.ndarray,
-                                                                      str]:
+                       style: str, styles: LabelStyleConfig
+                       ) -> tuple[np.ndarray, np.ndarray, str, list[dict[str, Any]]]:
     """Label each run of consecutive ``visible [F]`` frames of ``track_uv [F, 2]`` px.
 
     For ``mixture`` one style is drawn for the whole sequence. A label outside the image is
     made absent.
 
     Returns:
-        ``(center_uv [F, 2], box_wh_px [F, 2], style)``, NaN where absent.
+        ``(center_uv [F, 2], box_wh_px [F, 2], style, runs)``, NaN where absent; ``runs``
+        lists each labelled run's first frame, end frame (exclusive) and drawn parameters.
     """
     name = draw_style(rng, styles.weights) if style == MIXTURE else style
     centers = np.full(track_uv.shape, np.nan)
     boxes = np.full(track_uv.shape, np.nan)
+    runs: list[dict[str, Any]] = []
     edges = np.diff(np.concatenate([[0], visible.astype(np.int8), [0]]))
     for start, end in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
         labels = label_track(track_uv[start:end], rng, fps=fps, style=name, config=styles,
                              box_wh_px=box_wh_px[start:end])
         centers[start:end] = labels.center_uv
         boxes[start:end] = labels.box_wh_px
+        runs.append({'start': int(start), 'end': int(end), **labels.parameters})
     outside = ~intrinsics.in_image(np.nan_to_num(centers, nan=-1.0))
     centers[outside] = np.nan
     boxes[outside] = np.nan
-    return centers, boxes, name
+    return centers, boxes, name, runs
 
 
 def _flight_key(name: str) -> int:
@@ -436,7 +439,7 @@ def project_flight(log: FlightLog, config: ProjectionConfig, seed: int
         depth = camera.to_camera(points)[:, 2]
         boxes = box_size_px(np.where(visible, depth, 1.0), camera.intrinsics,
                             drone_size_m=config.drone_size_m, min_box_px=config.min_box_px)
-        centers, boxes, style = label_visible_runs(
+        centers, boxes, style, runs = label_visible_runs(
             track, visible, boxes, camera.intrinsics, np.random.default_rng([seed, key, k, 1]),
             fps=config.fps, style=config.style, styles=config.styles)
         present = int(np.all(np.isfinite(centers), axis=1).sum())
@@ -446,7 +449,7 @@ def project_flight(log: FlightLog, config: ProjectionConfig, seed: int
         sequences.append(LabelledSequence(
             name=f'{log.name}_cam{k}', center_uv=centers, box_wh_px=boxes, style=style,
             details={'source': log.name, 'camera': _camera_record(placement),
-                     'frames': len(points), 'present': present}))
+                     'frames': len(points), 'present': present, 'runs': runs}))
     return sequences
 
 
@@ -554,13 +557,14 @@ def label_dataset(dataset: Dataset, *, style: str, seed: int, sensor: str | None
         boxes = box_size_px(depth, record.intrinsics, drone_size_m=drone_size_m,
                             min_box_px=min_box_px)
         visible = np.ones(len(track), dtype=bool)
-        centers, boxes, name = label_visible_runs(
+        centers, boxes, name, runs = label_visible_runs(
             track, visible, boxes, image, np.random.default_rng([seed, record.index]),
             fps=record.fps, style=style, styles=styles)
         sequences.append(LabelledSequence(
             name=f'track_{record.index:06d}', center_uv=centers, box_wh_px=boxes, style=name,
             details={'index': record.index, 'fps': record.fps, 'frames': len(track),
-                     'present': int(np.all(np.isfinite(centers), axis=1).sum())}))
+                     'present': int(np.all(np.isfinite(centers), axis=1).sum()),
+                     'runs': runs}))
     if not sequences:
         msg = (f'no track of the dataset fits the {sensor} image ({image.width_px}x'
                f'{image.height_px} px); {len(skipped)} skipped')

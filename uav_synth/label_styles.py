@@ -211,11 +211,14 @@ class LabelTrack:
         center_uv: ``[F, 2]`` px, labelled box centre per frame, image frame.
         box_wh_px: ``[F, 2]`` px, labelled box width and height per frame.
         style: The style that made them (one of :data:`STYLES`).
+        parameters: The style parameters drawn for this track (``hold_probability``,
+            ``source_fps``, ``interval_frames``, ``median_step_px`` and ``scale``).
     """
 
     center_uv: np.ndarray
     box_wh_px: np.ndarray
     style: str
+    parameters: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -301,7 +304,8 @@ def label_held(track_uv: np.ndarray, box_wh_px: np.ndarray, style: HeldStyle,
         else:
             source[t] = t
             run = 1
-    return LabelTrack(track[source], np.asarray(box_wh_px, dtype=np.float64)[source], 'held')
+    return LabelTrack(track[source], np.asarray(box_wh_px, dtype=np.float64)[source], 'held',
+                      {'hold_probability': float(p), 'max_run_frames': style.max_run_frames})
 
 
 def source_frames(frames: int, source_fps: float, fps: float) -> np.ndarray:
@@ -348,7 +352,7 @@ def label_fps_converted(track_uv: np.ndarray, box_wh_px: np.ndarray, style: FpsC
     for t in np.flatnonzero(duplicate):  # identical to the frame it repeats, bit for bit
         centre[t] = centre[t - 1]
         size[t] = size[t - 1]
-    return LabelTrack(centre, size, 'fps_converted')
+    return LabelTrack(centre, size, 'fps_converted', {'source_fps': float(source_fps)})
 
 
 def keyframe_mask(frames: int, interval_frames: int) -> np.ndarray:
@@ -376,10 +380,11 @@ def label_keyframed(track_uv: np.ndarray, box_wh_px: np.ndarray, style: Keyframe
     """Labels equal to the truth at key frames every ``n`` frames, linear in between."""
     track = np.asarray(track_uv, dtype=np.float64)
     low, high = style.interval_frames
-    key = keyframe_mask(len(track), int(rng.integers(low, high + 1)))
+    interval = int(rng.integers(low, high + 1))
+    key = keyframe_mask(len(track), interval)
     return LabelTrack(interpolate_between_keyframes(track, key),
                       interpolate_between_keyframes(np.asarray(box_wh_px, np.float64), key),
-                      'keyframed')
+                      'keyframed', {'interval_frames': interval})
 
 
 def label_slow(track_uv: np.ndarray, box_wh_px: np.ndarray, style: SlowStyle,
@@ -395,7 +400,8 @@ def label_slow(track_uv: np.ndarray, box_wh_px: np.ndarray, style: SlowStyle,
     median = float(np.median(_step_lengths(track))) if len(track) > 1 else 0.0
     scale = min(1.0, target / median) if median > 0 else 1.0
     return LabelTrack(track[0] + scale * (track - track[0]),
-                      np.array(box_wh_px, dtype=np.float64), 'slow')
+                      np.array(box_wh_px, dtype=np.float64), 'slow',
+                      {'median_step_px': target, 'scale': scale})
 
 
 _LABELLERS = {
