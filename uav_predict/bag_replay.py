@@ -280,7 +280,7 @@ def _table(bag: ObservationBag) -> list[dict[str, Any]] | None:
         if not isinstance(table, list):
             raise TypeError('not a list')
         return [dict(row) for row in table]
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, RecursionError) as exc:  # RecursionError: nested 100k deep
         msg = f'bag {bag.path}: custom_data {SEQUENCES_KEY!r} is not a sequence table: {exc}'
         raise BagError(msg) from exc
 

@@ -140,3 +140,30 @@ def test_a_garbage_bag_metadata_is_a_bag_error(tmp_path: Path, metadata: bytes) 
     with pytest.raises(BagError, match=rf'cannot read bag {bag}: its metadata.yaml') as info:
         read_observation_bag(bag)
     assert '\n' not in str(info.value)
+
+
+def test_a_100k_deep_sequence_table_is_a_bag_error(tmp_path: Path) -> None:
+    """A bag without CRCs (written by plain rosbags) whose metadata.yaml sequence table is a
+    100k-deep JSON string: a BagError when the table is read, not a RecursionError."""
+    import numpy as np
+    import yaml
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from uav_predict.bag_convert import (
+        OBSERVATION_TOPIC,
+        OBSERVATION_TYPE,
+        TYPESTORE,
+        observation_cdr,
+    )
+    from uav_predict.bag_replay import SEQUENCES_KEY, replayed_sequences
+
+    bag = tmp_path / 'bag'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection(OBSERVATION_TOPIC, OBSERVATION_TYPE, typestore=TYPESTORE)
+        for i in range(4):
+            writer.write(conn, i, observation_cdr(i, np.array([1.0, 2.0]), 'cam'))
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text(encoding='utf-8'))
+    meta['rosbag2_bagfile_information']['custom_data'] = {SEQUENCES_KEY: '[' * DEEP}
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump(meta), encoding='utf-8')
+    with pytest.raises(BagError, match='is not a sequence table: maximum recursion depth'):
+        replayed_sequences(read_observation_bag(bag))
