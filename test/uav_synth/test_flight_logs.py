@@ -256,10 +256,12 @@ def test_a_real_euroc_flight_keeps_what_each_style_promises(tmp_path, shared_dat
     exact_steps: dict[str, float] = {}
     for style in STYLES:
         out = tmp_path / style
-        assert _project(log, out, '--style', style, '--cameras', '2', seed=0) == 0
+        # EO: the flight moves about 1.8 px per frame at the fitting distance (0.6 px in IR)
+        assert _project(log, out, '--style', style, '--cameras', '2', '--sensor', 'eo',
+                        seed=0) == 0
         record = _record(out)
         for entry in record['sequences']:
-            sequence = read_sequence(out / entry['name'] / 'IR_label.json')
+            sequence = read_sequence(out / entry['name'] / 'RGB_label.json')
             assert sequence.present.all()
             evidence = measure_style_evidence(sequence.centers_px)
             parameters = entry['runs'][0]
@@ -279,4 +281,4 @@ def test_a_real_euroc_flight_keeps_what_each_style_promises(tmp_path, shared_dat
             elif style == 'slow':
                 assert evidence.median_step_px == pytest.approx(
                     min(parameters['median_step_px'], exact_steps[entry['name']]), rel=1e-6)
-                assert 0.2 <= evidence.median_step_px <= 2.0
+                assert 0.2 <= evidence.median_step_px <= 2.0 and parameters['scale'] < 1
