@@ -117,7 +117,8 @@ def test_generator_node_with_an_invalid_namespace_exits_with_one_line(dds_env: d
 @pytest.mark.parametrize(('params', 'expected'), [
     (('topic:=/bad topic!',), "topic='/bad topic!' is invalid: must be a valid ROS 2 topic"),
     (('metadata',), 'its metadata.yaml (or a message) is not readable text'),
-], ids=['topic', 'garbage_metadata'])
+    (('rate:=true',), "Trying to set parameter 'rate' to 'True' of type 'BOOL'"),
+], ids=['topic', 'garbage_metadata', 'bool_rate'])
 def test_evaluator_node_on_bad_input_exits_with_one_line(dds_env: dict, tmp_path: Path,
                                                          params: tuple[str, ...],
                                                          expected: str) -> None:

@@ -330,7 +330,9 @@ def _report(node: EvaluatorNode | None, exc: Exception) -> None:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run uav_predict evaluator``."""
-    return run_node(EvaluatorNode, _spin, args, errors=(UavPredictError, UavSynthError),
+    return run_node(EvaluatorNode, _spin, args,
+                    errors=(UavPredictError, UavSynthError,
+                            rclpy.exceptions.InvalidParameterTypeException),  # rate:=true
                     report=_report)
 
 
