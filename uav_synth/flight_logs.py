@@ -93,7 +93,10 @@ class FlightLogError(UavSynthError, ValueError):
 
 
 def _is_record(path: Path) -> bool:
-    data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (yaml.YAMLError, RecursionError):
+        return False
     return isinstance(data, dict) and data.get('format') == FORMAT_NAME
 
 
