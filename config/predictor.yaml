@@ -55,3 +55,6 @@ predictor:
       max_gap_s: 0.25
       # Points kept per track (raised to what the model needs).
       history: 8
+      # Weight each model forecast against the Kalman filter's by how both did on the track
+      # and its camera so far, and recalibrate the covariances (uav_predict.self_scoring).
+      self_scoring: true

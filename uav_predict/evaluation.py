@@ -50,14 +50,20 @@ from uav_predict.predictors.base import (
     Predictor,
     uses_image_position,
 )
-from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
+from uav_predict.predictors.registry import (
+    RAW_MODEL_NAME,
+    build_predictor,
+    default_model_dir,
+    parse_names,
+)
 from uav_predict.report import metrics_markdown, plot_calibration, plot_example
+from uav_predict.self_scoring import SelfScoredModel
 from uav_predict.windows import HORIZONS, Windows, cut_windows
 from uav_synth.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
 
 LOG = logging.getLogger(__name__)
 
-DEFAULT_MODELS = ('rnn_mdn', 'kalman_cv', 'linear', 'last_point')
+DEFAULT_MODELS = ('rnn_mdn', 'rnn_mdn_raw', 'kalman_cv', 'linear', 'last_point')
 DATASET_MANIFEST = 'manifest.json'
 """A folder holding this file is read as a synthetic dataset, not as annotations."""
 METRICS_FILE = 'metrics.csv'
@@ -139,7 +145,8 @@ def predict_windows(predictor: Predictor, observed_px: np.ndarray, *,
                       np.concatenate([p.weight for p in parts]))
 
 
-def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
+def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windows: Windows, *,
+                        tracks: Sequence[Any] | None = None,
                         horizons: Sequence[int] = HORIZONS, progress: bool = False,
                         predictions: dict[str, Prediction] | None = None,
                         calibration: list[CalibrationRow] | None = None,
@@ -147,8 +154,11 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
     """Run every predictor on the same windows and score it.
 
     Args:
-        predictors: The models; their ``name`` goes into the ``model`` column.
+        predictors: The models; their ``name`` goes into the ``model`` column. A
+            :class:`~uav_predict.self_scoring.SelfScoredModel` forecasts the ``tracks``
+            frame by frame, as the predictor node does.
         windows: From :func:`uav_predict.windows.cut_windows`.
+        tracks: What ``windows`` were cut from (needed by a self-scored model).
         horizons: Future steps scored.
         progress: Show progress bars.
         predictions: If given, filled with each model's predictions (for plots).
@@ -168,8 +178,14 @@ def evaluate_predictors(predictors: Sequence[Predictor], windows: Windows, *,
     frames = windows.frames()
     keys = windows.keys()
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
-        prediction = predict_windows(predictor, windows.observed_px, frames=frames,
-                                     progress=progress)
+        if isinstance(predictor, SelfScoredModel):
+            if tracks is None:
+                msg = f'{predictor.name} is self-scored: it needs the tracks, not only windows'
+                raise EvaluationError(msg)
+            prediction = predictor.predict_windows(tracks, windows)
+        else:
+            prediction = predict_windows(predictor, windows.observed_px, frames=frames,
+                                         progress=progress)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
                                   windows.clean, horizons, calibration=calibration, keys=keys,
                                   hdr_samples=hdr_samples)
@@ -229,16 +245,23 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def _build(names: Sequence[str], model_dir: Path | None,
-           explicit: bool) -> tuple[list[Predictor], list[str]]:
-    """The predictors, and notes on any that were skipped."""
-    predictors: list[Predictor] = []
+           explicit: bool) -> tuple[list[Predictor | SelfScoredModel], list[str]]:
+    """The predictors, and notes on any that were skipped. ``rnn_mdn`` is the model
+    self-scored against the Kalman filter, as the predictor node runs it; ``rnn_mdn_raw``
+    the model's own forecasts."""
+    predictors: list[Predictor | SelfScoredModel] = []
     notes: list[str] = []
     for name in names:
-        if name == 'rnn_mdn' and model_dir is None and default_model_dir() is None \
-                and not explicit:
-            notes.append('rnn_mdn skipped: no --model given and no default model shipped')
+        if name in ('rnn_mdn', RAW_MODEL_NAME) and model_dir is None \
+                and default_model_dir() is None and not explicit:
+            notes.append(f'{name} skipped: no --model given and no default model shipped')
             continue
-        predictors.append(build_predictor(name, model_dir=model_dir))
+        predictor = build_predictor(name, model_dir=model_dir)
+        if name == 'rnn_mdn':  # the node's default: self-scored against the Kalman filter
+            predictors.append(SelfScoredModel(predictor, build_predictor('kalman_cv',
+                                                                         horizon=predictor.horizon)))
+        else:
+            predictors.append(predictor)
     return predictors, notes
 
 
@@ -268,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
           f'(stride {args.stride}, clean threshold {args.clean_threshold:g} px)')
     predictions: dict[str, Prediction] = {}
     calibration: list[CalibrationRow] = []
-    rows = evaluate_predictors(predictors, windows, progress=not args.no_progress,
+    rows = evaluate_predictors(predictors, windows, tracks=tracks, progress=not args.no_progress,
                                predictions=predictions, calibration=calibration,
                                hdr_samples=args.hdr_samples)
     out: Path = args.out

@@ -43,6 +43,7 @@ import numpy as np
 
 from uav_predict.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
+from uav_predict.self_scoring import SelfScoring
 from uav_synth.configuration import require
 
 LOG = logging.getLogger(__name__)
@@ -58,15 +59,21 @@ class TrackerConfig:
             the track (and starts a new one). Default: a bit over 7 frames at 30 Hz.
         history: Points kept per track; raised to the model's ``min_observations`` if lower.
             With no model, the fallback sees at most this many points.
+        self_scoring: Weight each model forecast against the fallback's by how both have
+            done on the track and its camera so far, and recalibrate the covariances
+            (:mod:`uav_predict.self_scoring`); False: the model's forecasts as they are.
     """
 
     max_gap_s: float = 0.25
     history: int = 8
+    self_scoring: bool = True
 
     def __post_init__(self) -> None:
         require(isinstance(self.max_gap_s, int | float) and math.isfinite(self.max_gap_s)
                 and self.max_gap_s > 0, 'max_gap_s', self.max_gap_s,
                 'a finite number of seconds > 0')
+        require(isinstance(self.self_scoring, bool), 'self_scoring', self.self_scoring,
+                'true or false')
         require(isinstance(self.history, int) and not isinstance(self.history, bool)
                 and self.history >= 1, 'history', self.history, 'an integer >= 1')
 
@@ -112,6 +119,7 @@ class _Track:
     track_id: int
     points: deque[np.ndarray]  # each [2] px, oldest first
     last_stamp_ns: int
+    count: int = 0  # points the track has had (the index of the next one)
 
 
 @dataclass
@@ -161,6 +169,14 @@ class Tracker:
         self._next_id = 0
         self.config = config
         self._history = self._effective_history(config)
+        self._scoring: SelfScoring | None = None
+        self._configure_scoring(config)
+
+    def _configure_scoring(self, config: TrackerConfig) -> None:
+        if not (config.self_scoring and self.model is not None):
+            self._scoring = None
+        elif self._scoring is None:
+            self._scoring = SelfScoring(self.model.horizon)
 
     def _effective_history(self, config: TrackerConfig) -> int:
         needed = self.model.min_observations if self.model is not None else 1
@@ -175,6 +191,7 @@ class Tracker:
         """Use ``config`` from now on; live tracks keep their (possibly trimmed) points."""
         self.config = config
         self._history = self._effective_history(config)
+        self._configure_scoring(config)
         for track in self._tracks.values():
             track.points = deque(track.points, maxlen=self._history)
 
@@ -209,6 +226,8 @@ class Tracker:
     def _end(self, key: str, reason: str) -> None:
         track = self._tracks.pop(key, None)
         if track is not None:
+            if self._scoring is not None:
+                self._scoring.end_track(track.track_id)
             self.stats.tracks_ended[reason] += 1
             LOG.debug('track %d of %s ended (%s) after %d points', track.track_id, key,
                       reason, len(track.points))
@@ -264,6 +283,7 @@ class Tracker:
         if track is None:
             track = self._start(key, stamp_ns)
         track.points.append(uv)
+        track.count += 1
         track.last_stamp_ns = stamp_ns
         return track.track_id, np.array(track.points)
 
@@ -280,10 +300,12 @@ class Tracker:
             prediction is finite.
         """
         pending: list[tuple[Observation, int, np.ndarray]] = []
+        indices: list[int] = []  # each pending observation's index in its track
         for observation in observations:
             result = self.observe(observation)
             if result is not None:
                 pending.append((observation, *result))
+                indices.append(self._tracks[observation.key].count - 1)
         if not pending:
             return []
         predictions: list[tuple[Prediction, str] | None] = [None] * len(pending)
@@ -301,6 +323,8 @@ class Tracker:
             result = self._predict_model(batch, frames)
             if result is None:
                 short.extend(ready)
+            elif self._scoring is not None:
+                self._self_score(pending, indices, ready, result, predictions, batch)
             else:
                 for b, i in enumerate(ready):
                     predictions[i] = (result.select(slice(b, b + 1)), self.model.name)
@@ -319,6 +343,49 @@ class Tracker:
             out.append(TrackPrediction(observation, track_id, len(window), made[1], made[0]))
         self.stats.predictions += len(out)
         return out
+
+    def _self_score(self, pending: list[tuple[Observation, int, np.ndarray]],
+                    indices: list[int], ready: list[int], result: Prediction,
+                    predictions: list[tuple[Prediction, str] | None],
+                    batch: np.ndarray) -> None:
+        """Fill ``predictions`` of the ``ready`` tracks with the self-scored combination of
+        the model's forecasts ``result`` and the fallback's on the same ``batch`` windows;
+        tracks with no finite fallback forecast keep the raw model's.
+
+        The points of the batch are scored in rounds (the first observation of every track,
+        then the second, ...), each round's forecasts made after its points are scored, so a
+        track with several observations in one batch is handled as if they came one by one.
+        """
+        assert self._scoring is not None and self.model is not None
+        scoring = self._scoring
+        filtered = self._predict_fallback(batch)
+        slot = {i: b for b, i in enumerate(ready)}
+        seen: dict[int, int] = {}
+        rounds: list[list[int]] = []
+        for i, (_, track_id, _) in enumerate(pending):
+            r = seen.get(track_id, 0)
+            seen[track_id] = r + 1
+            if r == len(rounds):
+                rounds.append([])
+            rounds[r].append(i)
+        for members in rounds:
+            scoring.observe([pending[i][1] for i in members],
+                            [pending[i][0].frame_id for i in members],
+                            [indices[i] for i in members],
+                            np.array([pending[i][2][-1] for i in members]))
+            both = [i for i in members if i in slot and filtered[slot[i]] is not None]
+            if both:
+                model = result.select(np.array([slot[i] for i in both]))
+                kalman = _concat([filtered[slot[i]] for i in both])
+                combined = scoring.combine([pending[i][1] for i in both],
+                                           [pending[i][0].frame_id for i in both],
+                                           [indices[i] for i in both], model, kalman)
+                for b, i in enumerate(both):
+                    predictions[i] = (combined.select(slice(b, b + 1)), self.model.name)
+            for i in members:
+                if i in slot and filtered[slot[i]] is None:
+                    b = slot[i]
+                    predictions[i] = (result.select(slice(b, b + 1)), self.model.name)
 
     def _predict_fallback(self, batch: np.ndarray) -> list[Prediction | None]:
         """``B = 1`` fallback predictions of the ``[B, L, 2]`` windows, None for each track
@@ -406,6 +473,13 @@ class Tracker:
             LOG.warning('model %s failed (%d times so far), using %s for this batch: %s',
                         self.model.name if self.model else '?', count, self.fallback.name,
                         reason)
+
+
+def _concat(predictions: list[Prediction]) -> Prediction:
+    """One batch from several predictions of the same shape."""
+    return Prediction(np.concatenate([p.mean_px for p in predictions]),
+                      np.concatenate([p.cov_px2 for p in predictions]),
+                      np.concatenate([p.weight for p in predictions]))
 
 
 def _finite(prediction: Prediction) -> bool:

@@ -201,6 +201,15 @@ def _as_track(item: Any, position: int
     return f'track_{position}', array, (0, 0), unknown
 
 
+def track_and_frame(item: Any, position: int) -> tuple[str, np.ndarray, ImageFrames | None]:
+    """``(name, [F, 2] px, image frame or None)`` of one of :func:`cut_windows`' inputs
+    (the frame of a ``B = 1`` batch: its centre and width, when known)."""
+    name, track, size, centre = _as_track(item, position)
+    if size[0] > 0 and np.isfinite(centre).all():
+        return name, track, ImageFrames(np.array([centre], float), np.array([size[0]], float))
+    return name, track, None
+
+
 def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: int = 8,
                 future: int = 12, stride: int = 5,
                 clean_threshold_px: float = 15.0) -> Windows:

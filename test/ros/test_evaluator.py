@@ -26,11 +26,13 @@ PYTHON = sys.executable
 PROCESS_TIMEOUT_S = 90.0
 
 
-def _predictor(env: dict[str, str], model_dir: Path | None = None) -> subprocess.Popen[str]:
+def _predictor(env: dict[str, str], model_dir: Path | None = None,
+               *params: str) -> subprocess.Popen[str]:
     model = ['-p', f'model_dir:={model_dir}'] if model_dir else ['-p', 'use_model:=false']
     return subprocess.Popen(
         [PYTHON, '-m', 'uav_predict.ros.predictor_node', '--ros-args', *model,
-         '-p', 'publish_markers:=false', '-p', 'publish_path:=false'],
+         '-p', 'publish_markers:=false', '-p', 'publish_path:=false',
+         *[word for param in params for word in ('-p', param)]],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -65,8 +67,8 @@ def real_sequences(shared_data: Path, tmp_path: Path) -> Path:
     return folder
 
 
-def _position_model(folder: Path) -> Path:
-    """A small, untrained ``position_input`` LSTM-MDN (it needs the bag's camera info)."""
+def _small_model(folder: Path, *, position_input: bool) -> Path:
+    """A small, untrained LSTM-MDN; with ``position_input`` it needs the bag's camera info."""
     import torch
 
     from uav_predict.checkpoint import save_checkpoint
@@ -75,26 +77,32 @@ def _position_model(folder: Path) -> Path:
     torch.manual_seed(0)
     folder.mkdir()
     model = MdnLstm(ModelConfig(embedding_size=8, hidden_size=8, head_size=8, components=2,
-                                position_input=True))
+                                position_input=position_input))
     with torch.no_grad():  # make the network (and the image position) matter
         model.head[-1].weight.mul_(300.0)
-        model.embedding[0].weight[:, 4:].mul_(50.0)
+        if position_input:
+            model.embedding[0].weight[:, 4:].mul_(50.0)
     save_checkpoint(folder / 'model.pt', model)
     return folder
 
 
 @pytest.mark.data
-@pytest.mark.parametrize('model', ['kalman_cv', 'rnn_mdn_position'])
+@pytest.mark.parametrize('model', ['kalman_cv', 'rnn_mdn_position', 'rnn_mdn_self_scored'])
 def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
                                     dds_env: dict[str, str], model: str) -> None:
-    """Live metrics equal offline ones: the node's Kalman filter, and a model that reads the
-    image position from the camera info the evaluator republishes from the bag."""
+    """Live metrics equal offline ones: the node's Kalman filter; a model that reads the
+    image position from the camera info the evaluator republishes from the bag (as it is,
+    self-scoring off); and a model self-scored against the filter, as the node runs it by
+    default (offline, the same tracks are replayed frame by frame in the same order)."""
     bag = tmp_path / 'bag'
     convert(real_sequences, bag, ConvertConfig())
     out = tmp_path / 'live'
-    model_dir = _position_model(tmp_path / 'model') if model != 'kalman_cv' else None
+    model_dir = (None if model == 'kalman_cv' else
+                 _small_model(tmp_path / 'model', position_input=model == 'rnn_mdn_position'))
+    self_scored = model == 'rnn_mdn_self_scored'
     name = 'rnn_mdn' if model_dir else 'kalman_cv'
-    predictor = _predictor(dds_env, model_dir)
+    predictor = _predictor(dds_env, model_dir,
+                           f'tracker.self_scoring:={"true" if self_scored else "false"}')
     try:
         evaluator = subprocess.run(_evaluator_argv(bag, out, f'model:={name}'), env=dds_env,
                                    capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
@@ -109,13 +117,24 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     from uav_predict.annotations import read_annotations
     from uav_predict.predictors.rnn_mdn import load_predictor
 
-    windows = cut_windows(read_annotations(real_sequences))
+    sequences = read_annotations(real_sequences)
+    windows = cut_windows(sequences)
     offline = (load_predictor(model_dir) if model_dir
                else FallbackPredictor(None, horizon=12).fallback)
-    prediction = offline.predict(windows.observed_px, windows.frames())
+    if self_scored:  # the node self-scores its model against the filter, in track order
+        from uav_predict.self_scoring import SelfScoredModel
+
+        kalman = FallbackPredictor(None, horizon=offline.horizon).fallback
+        prediction = SelfScoredModel(offline, kalman).predict_windows(sequences, windows)
+        raw = score_predictions(name, offline.predict(windows.observed_px), windows.future_px,
+                                windows.clean)
+        gated = score_predictions(name, prediction, windows.future_px, windows.clean)
+        assert max(abs(r.fde_mean - g.fde_mean) for r, g in zip(raw, gated, strict=True)) > 0.1
+    else:
+        prediction = offline.predict(windows.observed_px, windows.frames())
     rows = score_predictions(name, prediction, windows.future_px, windows.clean,
                              keys=windows.keys())
-    if model_dir:
+    if model == 'rnn_mdn_position':
         assert "image frame of 'camera_optical_frame': centre (320, 256) px" in log, log
         # Equal live and offline figures prove that the model answered with the bag's image
         # frame: the fallback's figures, and the model's in another frame, differ.

@@ -61,7 +61,7 @@ def test_cli_scores_the_shipped_default_model_by_default(annotations: Path,
     out = tmp_path / 'out'
     assert main(['evaluate', '--annotations', str(annotations), '--out', str(out),
                  '--examples', '0', '--no-progress']) == 0
-    models = ['rnn_mdn', 'kalman_cv', 'linear', 'last_point']
+    models = ['rnn_mdn', 'rnn_mdn_raw', 'kalman_cv', 'linear', 'last_point']
     assert [r['model'] for r in read_csv(out / 'metrics.csv')] == [
         m for m in models for _ in range(6)]
 

@@ -73,7 +73,7 @@ def test_young_tracks_use_the_fallback_until_the_model_has_enough_points():
 
 def test_all_ready_tracks_go_into_one_model_call_with_unchanged_results():
     model = small_model(observed=8)
-    tracker = Tracker(TrackerConfig(), model, kalman())
+    tracker = Tracker(TrackerConfig(self_scoring=False), model, kalman())  # the raw model
     keys = [f'/uav{i}/observation' for i in range(5)]
     speeds = [1.0, -2.0, 3.5, 0.0, 7.0]
     for f in range(7):
@@ -177,7 +177,7 @@ def test_a_position_model_gets_each_cameras_image_frame(caplog):
     torch.manual_seed(3)
     model = RnnMdnPredictor(MdnLstm(ModelConfig(embedding_size=8, hidden_size=8, head_size=8,
                                                 position_input=True)), num_threads=1)
-    tracker = Tracker(TrackerConfig(), model, kalman())
+    tracker = Tracker(TrackerConfig(self_scoring=False), model, kalman())  # the raw model
     tracker.set_image_frame('cam', (640.0, 360.0), 1280.0)
     other = [Observation('/b', o.stamp_ns, o.uv_px, 'other_cam') for o in line('/b', range(8))]
     with caplog.at_level('WARNING'):

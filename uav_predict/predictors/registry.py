@@ -1,8 +1,10 @@
 """Build predictors by name: the names used in metrics tables and on the command line.
 
 ``rnn_mdn`` is the trained LSTM-MDN, loaded from a model folder: the one given, else the
-default model shipped in ``uav_predict/models/default/`` when it exists. The classic
-baselines need no files.
+default model shipped in ``uav_predict/models/default/`` when it exists; ``rnn_mdn_raw`` is
+the same network under the name the evaluations give its forecasts as they are, next to the
+self-scored ``rnn_mdn`` (:mod:`uav_predict.self_scoring`). The classic baselines need no
+files.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ CLASSIC: dict[str, Callable[[int], Predictor]] = {
     'linear_last2': lambda horizon: LinearLastTwo(LinearConfig(horizon=horizon)),
     'last_point': lambda horizon: LastPoint(LastPointConfig(horizon=horizon)),
 }
-PREDICTOR_NAMES = ('rnn_mdn', *CLASSIC)
+#: The model's forecasts without self-scoring, in tables beside the self-scored ``rnn_mdn``.
+RAW_MODEL_NAME = 'rnn_mdn_raw'
+PREDICTOR_NAMES = ('rnn_mdn', RAW_MODEL_NAME, *CLASSIC)
 """Every name :func:`build_predictor` knows."""
 
 
@@ -49,7 +53,7 @@ def build_predictor(name: str, *, model_dir: str | Path | None = None,
     """
     if name in CLASSIC:
         return CLASSIC[name](horizon)
-    if name != 'rnn_mdn':
+    if name not in ('rnn_mdn', RAW_MODEL_NAME):
         msg = f'unknown predictor {name!r} (known: {", ".join(PREDICTOR_NAMES)})'
         raise EvaluationError(msg)
     folder = Path(model_dir) if model_dir is not None else default_model_dir()
@@ -59,7 +63,10 @@ def build_predictor(name: str, *, model_dir: str | Path | None = None,
         raise EvaluationError(msg)
     from uav_predict.predictors.rnn_mdn import load_predictor
 
-    return load_predictor(folder)
+    model = load_predictor(folder)
+    if name == RAW_MODEL_NAME:
+        model.name = RAW_MODEL_NAME
+    return model
 
 
 def parse_names(text: str) -> list[str]:

@@ -1,0 +1,115 @@
+"""The robustness table: the default model against the Kalman filter on every label style.
+
+Builds (once, into ``--work``) the evaluation sets and scores each with ``uav-predict
+evaluate`` (self-scored ``rnn_mdn``, the raw model ``rnn_mdn_raw`` and ``kalman_cv``):
+
+* the EuRoC MAV flights of ``../shared/data/flights_3d`` projected through virtual static
+  cameras (``uav-synth project-flights``), EO and IR presets, in every label style;
+* synthetic stress sets (``uav-synth generate`` then ``uav-synth label-dataset``) with
+  repeated labels and with slow, sub-pixel motion;
+* Anti-UAV410 val and the EO sample (``../shared/data``).
+
+Prints a markdown table: FDE ratio to the filter at 8/10/12 frames on all and on clean
+windows, and the 2σ HDR coverage at 12 frames, for the self-scored and the raw model. All
+sets are for evaluation only: nothing here trains on them.
+
+    .venv/bin/python scripts/robustness.py [--work out/robustness] [--data ../shared/data]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow')
+HORIZONS = (8, 10, 12)
+
+
+def run(*argv: str) -> None:
+    result = subprocess.run([sys.executable, '-m', *argv], cwd=ROOT, capture_output=True,
+                            text=True, check=False)
+    if result.returncode != 0:
+        raise SystemExit(f'{" ".join(argv[:2])} failed:\n{result.stderr[-2000:]}')
+
+
+def build_sets(work: Path, data: Path, cameras: int) -> dict[str, Path]:
+    sets: dict[str, Path] = {}
+    flights = data / 'flights_3d' / 'euroc_mav'
+    if flights.is_dir():
+        for sensor in ('eo', 'ir'):
+            for style in STYLES:
+                out = work / f'euroc_{sensor}_{style}'
+                if not out.exists():
+                    run('uav_synth.cli', 'project-flights', str(flights), '--out', str(out),
+                        '--style', style, '--sensor', sensor, '--cameras', str(cameras),
+                        '--seed', '0')
+                sets[f'EuRoC {sensor.upper()}, {style}'] = out
+    synthetic = work / 'synthetic_ir'
+    if not synthetic.exists():
+        config = work / 'synth_ir.yaml'
+        config.write_text('camera:\n  sensor: anti_uav_ir\ntrajectory:\n  continuous: true\n'
+                          '  fps: [20.0, 60.0]\n', encoding='utf-8')
+        run('uav_synth.cli', 'generate', '--count', '300', '--seed', '11', '--out',
+            str(synthetic), '--config', str(config), '--no-progress')
+    for style in ('held', 'slow'):
+        out = work / f'stress_{style}'
+        if not out.exists():
+            run('uav_synth.cli', 'label-dataset', str(synthetic), '--out', str(out), '--style',
+                style, '--seed', '0', '--sensor', 'ir')
+        sets[f'synthetic stress, {style}'] = out
+    if (data / 'anti_uav410' / 'val').is_dir():
+        sets['Anti-UAV410 val'] = data / 'anti_uav410' / 'val'
+    sample = data / 'anti_uav_rgbt_sample' / '20190925_213001_1_2' / 'RGB_label.json'
+    if sample.is_file():
+        sets['EO sample'] = sample
+    return sets
+
+
+def score(name: str, annotations: Path, work: Path) -> dict[tuple[str, str, int], dict]:
+    out = work / 'eval' / name.replace(' ', '_').replace(',', '')
+    run('uav_predict.cli', 'evaluate', '--annotations', str(annotations), '--out', str(out),
+        '--models', 'rnn_mdn,rnn_mdn_raw,kalman_cv', '--examples', '0', '--no-progress',
+        '--overwrite')
+    with (out / 'metrics.csv').open(encoding='utf-8') as handle:
+        return {(r['model'], r['subset'], int(r['horizon'])): r for r in csv.DictReader(handle)}
+
+
+def ratios(rows: dict, model: str, subset: str) -> str:
+    values = [float(rows[(model, subset, h)]['fde_mean'])
+              / float(rows[('kalman_cv', subset, h)]['fde_mean']) for h in HORIZONS]
+    return '/'.join(f'{v:.3f}' for v in values)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--work', type=Path, default=ROOT / 'out' / 'robustness')
+    parser.add_argument('--data', type=Path, default=ROOT.parent / 'shared' / 'data')
+    parser.add_argument('--cameras', type=int, default=2, help='virtual cameras per flight')
+    args = parser.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    sets = build_sets(args.work.resolve(), args.data.resolve(), args.cameras)
+    print('| set | windows (clean) | self-scored all | clean | raw model all | clean '
+          '| 2σ HDR @12 self-scored all / clean | raw all / clean |')
+    print('|---|---|---|---|---|---|---|---|')
+    for name, path in sets.items():
+        rows = score(name, path, args.work.resolve())
+        windows = rows[('kalman_cv', 'all', 12)]['windows']
+        clean = rows[('kalman_cv', 'clean', 12)]['windows']
+
+        def hdr(model: str, rows: dict = rows) -> str:
+            return '/'.join(f"{float(rows[(model, s, 12)]['hdr_coverage_2sigma']):.2f}"
+                            for s in ('all', 'clean'))
+
+        print(f'| {name} | {windows} ({clean}) | {ratios(rows, "rnn_mdn", "all")} '
+              f'| {ratios(rows, "rnn_mdn", "clean")} | {ratios(rows, "rnn_mdn_raw", "all")} '
+              f'| {ratios(rows, "rnn_mdn_raw", "clean")} | {hdr("rnn_mdn")} '
+              f'| {hdr("rnn_mdn_raw")} |', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""Self-scoring: the weight goes to whichever expert has been right, causally; the covariance
+scale follows the realised errors; the offline replay equals the online tracker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+from uav_predict.self_scoring import (
+    CHI2_2SIGMA,
+    SelfScoredModel,
+    SelfScoring,
+    SelfScoringConfig,
+    _discounted,
+    self_scored_windows,
+)
+from uav_predict.tracker import Observation, Tracker, TrackerConfig
+from uav_predict.windows import cut_windows
+from uav_synth.errors import ConfigError
+
+HORIZON = 12
+
+
+class Shifted:
+    """The Kalman filter's forecast moved by a fixed offset per step: a model that is wrong
+    (``offset_px`` > 0) or, on tracks that drift by that offset, right where the filter is not.
+    Its covariance is ``cov_scale`` times the filter's."""
+
+    name = 'shifted'
+    min_observations = 8
+    horizon = HORIZON
+
+    def __init__(self, offset_px: float, cov_scale: float = 1.0) -> None:
+        self.kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+        self.offset_px = offset_px
+        self.cov_scale = cov_scale
+
+    def predict(self, observed_px, frames=None):
+        base = self.kalman.predict(observed_px)
+        steps = np.arange(1, HORIZON + 1)[None, :, None, None]
+        mean = base.mean_px + self.offset_px * steps * np.array([1.0, 0.0])
+        return Prediction(mean, base.cov_px2 * self.cov_scale, base.weight)
+
+
+def _tracks(count: int, frames: int, rng: np.random.Generator, *, noise_px: float = 1.0,
+            drift_px: float = 0.0) -> list[np.ndarray]:
+    """Constant-velocity tracks with white label noise; ``drift_px``: a constant acceleration
+    along u that makes the true future run ahead of the filter."""
+    out = []
+    for _ in range(count):
+        t = np.arange(frames, dtype=float)
+        start = rng.uniform(100, 500, 2)
+        velocity = rng.uniform(-3, 3, 2)
+        track = start + t[:, None] * velocity + noise_px * rng.standard_normal((frames, 2))
+        track[:, 0] += 0.5 * drift_px * t ** 2
+        out.append(track)
+    return out
+
+
+def _fde_at_12(prediction: Prediction, future_px: np.ndarray) -> float:
+    return float(np.linalg.norm(prediction.point_px()[:, -1] - future_px[:, -1], axis=-1).mean())
+
+
+def test_the_weight_goes_to_the_expert_that_is_right() -> None:
+    rng = np.random.default_rng(0)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    for model, tracks, winner in (
+            (Shifted(1.0), _tracks(6, 200, rng), 'filter'),  # the model is biased
+            (Shifted(0.0), _tracks(6, 200, rng), 'equal'),
+    ):
+        windows = cut_windows(tracks)
+        gated = self_scored_windows(tracks, windows, model, kalman)
+        filter_weight = gated.weight[:, 0, -1]  # [W] the filter's component
+        late = filter_weight[len(windows) // 2:]
+        if winner == 'filter':
+            assert late.min() > 0.99
+            fde = _fde_at_12(gated, windows.future_px)
+            assert fde == pytest.approx(_fde_at_12(kalman.predict(windows.observed_px),
+                                                   windows.future_px), rel=0.02)
+        else:
+            assert 0.05 < np.median(late) < 0.95  # no evidence either way: a blend
+
+
+def test_a_model_that_is_right_where_the_filter_lags_takes_over() -> None:
+    rng = np.random.default_rng(1)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    # tracks accelerate by 0.3 px/frame²: the truth at step k runs about 0.15 k² px ahead
+    tracks = _tracks(6, 200, rng, drift_px=0.3)
+    model = Shifted(0.3 * 6.5)  # roughly the mean lead over the 12 steps
+    windows = cut_windows(tracks)
+    gated = self_scored_windows(tracks, windows, model, kalman)
+    assert gated.weight[len(windows) // 2:, 0, :-1].sum(axis=-1).min() > 0.99
+    assert _fde_at_12(gated, windows.future_px) < 0.9 * _fde_at_12(
+        kalman.predict(windows.observed_px), windows.future_px)
+
+
+def test_forecasts_are_causal() -> None:
+    rng = np.random.default_rng(2)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(2, 120, rng)
+    windows = cut_windows(tracks)
+    before = self_scored_windows(tracks, windows, Shifted(0.5), kalman)
+    changed = [tracks[0], tracks[1].copy()]
+    changed[1][90:] += 50.0  # a different future of the second track only
+    after = self_scored_windows(changed, cut_windows(changed), Shifted(0.5), kalman)
+    made_before = (windows.sequence == 'track_0') | (windows.start_frame + 7 < 90)
+    np.testing.assert_array_equal(before.mean_px[made_before], after.mean_px[made_before])
+    np.testing.assert_array_equal(before.cov_px2[made_before], after.cov_px2[made_before])
+    assert not np.array_equal(before.weight, after.weight)
+
+
+def test_covariances_too_wide_are_shrunk_to_calibration() -> None:
+    rng = np.random.default_rng(3)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(16, 400, rng)
+    windows = cut_windows(tracks)
+    model = Shifted(0.0, cov_scale=1.0)
+    # the filter's covariances are far too wide on these tracks (1 px white label noise on
+    # exact constant velocity), and three times more here: without recalibration every true
+    # point is inside the 2σ region, with it about the nominal 95.45 %
+    for config, inside_low, inside_high in ((SelfScoringConfig(recalibrate=False), 0.99, 1.0),
+                                            (SelfScoringConfig(), 0.92, 0.985)):
+        wide = KalmanCV(KalmanConfig(horizon=HORIZON))
+        gated = self_scored_windows(tracks, windows, _Widened(model, 3.0),
+                                    _Widened(wide, 3.0), config=config)
+        late = slice(2 * len(windows) // 3, None)
+        diff = windows.future_px[late, -1] - gated.point_px()[late, -1]
+        cov = gated.moment_matched_cov_px2()[late, -1]
+        d2 = np.einsum('wi,wij,wj->w', diff, np.linalg.inv(cov), diff)
+        inside = float((d2 <= CHI2_2SIGMA).mean())
+        assert inside_low <= inside <= inside_high, (config.recalibrate, inside)
+    del kalman
+
+
+class _Widened:
+    """``inner`` with every covariance multiplied by ``factor``."""
+
+    def __init__(self, inner, factor: float) -> None:
+        self.inner, self.factor = inner, factor
+        self.name, self.horizon = inner.name, inner.horizon
+        self.min_observations = inner.min_observations
+
+    def predict(self, observed_px, frames=None):
+        made = self.inner.predict(observed_px)
+        return Prediction(made.mean_px, made.cov_px2 * self.factor, made.weight)
+
+
+def test_offline_replay_equals_the_online_tracker() -> None:
+    rng = np.random.default_rng(4)
+    model = Shifted(0.4)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(3, 90, rng)
+    tracks[1][40] = np.nan  # an absent frame ends a track
+    windows = cut_windows(tracks)
+    offline = SelfScoredModel(model, kalman).predict_windows(tracks, windows)
+    tracker = Tracker(TrackerConfig(), model, kalman)
+    made = {}
+    stamp = 0
+    for i, track in enumerate(tracks):
+        stamp += 10**10  # a new sequence: a new track
+        for frame, uv in enumerate(track):
+            stamp += 40_000_000
+            for result in tracker.step([Observation('k', stamp, uv, 'camera_optical_frame')]):
+                made[(f'track_{i}', frame)] = result.prediction
+    online = [made[(str(n), int(s) + 7)] for n, s in zip(windows.sequence, windows.start_frame,
+                                                         strict=True)]
+    for field in ('mean_px', 'cov_px2', 'weight'):
+        np.testing.assert_allclose(np.concatenate([getattr(p, field) for p in online]),
+                                   getattr(offline, field), rtol=1e-9, atol=1e-9)
+
+
+def test_several_observations_of_a_track_in_one_batch_equal_one_by_one() -> None:
+    rng = np.random.default_rng(5)
+    model = Shifted(0.4)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    track = _tracks(1, 60, rng)[0]
+    results = []
+    for batched in (False, True):
+        tracker = Tracker(TrackerConfig(), model, kalman)
+        observations = [Observation('k', (f + 1) * 40_000_000, uv, 'cam')
+                        for f, uv in enumerate(track)]
+        if batched:  # three frames per step, as under a backlog
+            made = [r for i in range(0, len(observations), 3)
+                    for r in tracker.step(observations[i:i + 3])]
+        else:
+            made = [r for o in observations for r in tracker.step([o])]
+        results.append(np.concatenate([r.prediction.point_px() for r in made]))
+    np.testing.assert_allclose(results[0], results[1], rtol=1e-9, atol=1e-9)
+
+
+def test_discounted_closed_form_equals_the_recursion() -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        count = int(rng.integers(1, 4))
+        groups = rng.integers(0, count, int(rng.integers(1, 30)))
+        values = rng.standard_normal(groups.size)
+        state = rng.standard_normal(count)
+        expected = state.copy()
+        for g, v in zip(groups, values, strict=True):
+            expected[g] = 0.9 * expected[g] + v
+        _discounted(values, groups, count, 0.9, state)
+        np.testing.assert_allclose(state, expected)
+
+
+def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
+    scoring = SelfScoring(HORIZON)
+    assert scoring.model_weights([1], ['cam']) == pytest.approx([0.5])
+    scoring.end_track(1)  # unknown: nothing happens
+    for rows in range(40):  # more tracks than the first capacity
+        kalman = KalmanCV(KalmanConfig(horizon=HORIZON)).predict(np.zeros((1, 8, 2)))
+        scoring.combine([rows], ['cam'], [7], kalman, kalman)
+    assert len(scoring._row_of) == 40
+
+
+@pytest.mark.parametrize('field, value', [('camera_half_life', 0), ('sharpness', -1.0),
+                                          ('prior', float('nan')), ('recalibrate', 1),
+                                          ('min_calibration', 0), ('scale_bounds', (2.0, 4.0)),
+                                          ('eps_px', True)])
+def test_invalid_settings_are_refused(field: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=field):
+        SelfScoringConfig(**{field: value})

@@ -1,0 +1,428 @@
+"""Online self-scoring: move each forecast towards whichever of model and filter has been right.
+
+In an online pipeline the truth of a forecast arrives ``k`` frames after it was made, so a
+predictor can score itself causally. :class:`SelfScoring` keeps, per track, the forecasts of
+its last ``N`` frames from two experts, the learned model and the constant-velocity Kalman
+filter, and when a track's new point arrives it scores every forecast step that point matures:
+
+* **Expert weight.** The evidence against the model is the discounted sum, over matured
+  steps, of ``log(e_model + eps) - log(e_filter + eps)`` (``e``: the step's Euclidean error,
+  px; each step counts ``1/N``, so one whole forecast counts one). It is scale free: a
+  camera's pixel size and speed drop out, only who is closer matters. The model's weight is
+  ``sigmoid(prior - sharpness * (E_camera + E_track))``: the camera's evidence (pooled over its
+  tracks, half-life ``camera_half_life`` forecasts) carries what was learned to new tracks,
+  the track's own (half-life ``track_half_life``) reacts within a track. With little evidence
+  the forecast is a blend; as one expert keeps winning the weight goes to 0 or 1 (the blend of
+  two forecasts that are equally good on average is better than either).
+* **Forecast.** The mixture of the two experts' predictive distributions with those weights
+  (the model's ``K`` components times ``w``, the filter's Gaussian times ``1 - w``): its mean
+  is the point forecast, its spread contains both.
+* **Covariance recalibration.** Per camera and step, the ``2σ`` quantile of the realised
+  squared Mahalanobis distance of the truth under the (moment-matched) unscaled combination is
+  tracked by stochastic approximation; every covariance of that step is scaled by the ratio
+  of that quantile to the chi-square one (``q / 6.18``, clipped to ``scale_bounds``), once the
+  step has ``min_calibration`` matured forecasts. So regions too wide on precise labels shrink
+  and too narrow ones on stuttering labels grow.
+
+Everything is causal and deterministic given the order of the points: the predictor node
+(through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
+evaluator feed the same points in track order and get the same forecasts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from uav_predict.errors import UavPredictError
+from uav_predict.predictors.base import Prediction, Predictor, uses_image_position
+from uav_synth.configuration import require
+
+if TYPE_CHECKING:
+    from uav_predict.windows import Windows
+
+#: Chi-square (2 dof) quantile of the 2σ probability 0.9545: ``-2 ln(1 - 0.9545)``.
+CHI2_2SIGMA = -2.0 * math.log(1.0 - 0.954499736)
+_LEVEL = 0.954499736
+
+
+@dataclass(frozen=True)
+class SelfScoringConfig:
+    """Settings of :class:`SelfScoring`.
+
+    Attributes:
+        camera_half_life: Forecasts after which a camera's evidence has half its weight.
+        track_half_life: The same for a track's own evidence.
+        sharpness: Log-odds of the model per unit of evidence (one forecast whose error is
+            ``e`` times the filter's adds ``log e``).
+        prior: Log-odds of the model before any evidence (0: an even blend).
+        eps_px: Added to both errors before the logarithm, px (exact labels on exact motion
+            make both errors vanish; this keeps such steps from deciding anything).
+        recalibrate: Scale the covariances from the realised normalised errors.
+        min_calibration: Matured forecasts of a step before its scale is used.
+        calibration_rate: Step size of the stochastic-approximation quantile (in log space).
+        scale_bounds: Smallest and largest covariance scale.
+    """
+
+    camera_half_life: float = 200.0
+    track_half_life: float = 30.0
+    sharpness: float = 1.0
+    prior: float = 0.0
+    eps_px: float = 0.1
+    recalibrate: bool = True
+    min_calibration: int = 50
+    calibration_rate: float = 0.05
+    scale_bounds: tuple[float, float] = (1.0 / 64.0, 64.0)
+
+    def __post_init__(self) -> None:
+        for name in ('camera_half_life', 'track_half_life', 'sharpness', 'eps_px',
+                     'calibration_rate'):
+            value = getattr(self, name)
+            require(isinstance(value, int | float) and not isinstance(value, bool)
+                    and math.isfinite(value) and value > 0, name, value,
+                    'a finite number > 0')
+        require(isinstance(self.prior, int | float) and not isinstance(self.prior, bool)
+                and math.isfinite(self.prior), 'prior', self.prior, 'a finite number')
+        require(isinstance(self.recalibrate, bool), 'recalibrate', self.recalibrate,
+                'true or false')
+        require(isinstance(self.min_calibration, int)
+                and not isinstance(self.min_calibration, bool) and self.min_calibration >= 1,
+                'min_calibration', self.min_calibration, 'an integer >= 1')
+        low, high = self.scale_bounds
+        require(0 < low <= 1 <= high and math.isfinite(high), 'scale_bounds',
+                self.scale_bounds, 'two numbers with 0 < low <= 1 <= high')
+
+
+def _discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
+                state: np.ndarray) -> None:
+    """``state[g] = decay**n * state[g] + sum_i decay**(n - 1 - i) * values_i`` for every
+    group ``g`` over its ``n`` values in order (``groups``: ``[V]`` ints < ``count``): the
+    recursion ``s = decay * s + v`` applied value by value, in closed form."""
+    if values.size == 0:
+        return
+    if groups.min() == groups.max():  # one group (one track, one camera): the common case
+        g = int(groups[0])
+        n = values.size
+        state[g] = state[g] * decay ** n + float(values @ decay ** np.arange(n - 1, -1, -1))
+        return
+    order = np.argsort(groups, kind='stable')
+    g = groups[order]
+    first = np.searchsorted(g, np.arange(count))
+    n = np.bincount(groups, minlength=count)
+    position = np.arange(values.size) - first[g]  # rank within its group
+    power = n[g] - 1 - position
+    np.multiply(state, decay ** n, out=state)
+    np.add.at(state, g, values[order] * decay ** power)
+
+
+class SelfScoring:
+    """Causal expert weighting and recalibration of model and filter forecasts (module doc).
+
+    Tracks and cameras live in arrays (a row per live track, one per camera), so one call
+    scores or combines a whole batch of tracks with no per-track Python.
+
+    Args:
+        horizon: Steps ``N`` of every forecast.
+        config: Settings.
+    """
+
+    def __init__(self, horizon: int, config: SelfScoringConfig | None = None) -> None:
+        self.horizon = N = int(horizon)
+        self.config = c = config or SelfScoringConfig()
+        # discount per matured step (a forecast has N of them)
+        self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
+        self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
+        self._camera_index: dict[str, int] = {}
+        self._cam_evidence = np.zeros(0)
+        self._cam_error_sum = np.zeros(0)  # discounted sum of the experts' mean error, px
+        self._cam_error_count = np.zeros(0)  # discounted count of matured steps
+        self._cam_log_quantile = np.zeros((0, N))
+        self._cam_matured = np.zeros((0, N), dtype=np.int64)
+        self._row_of: dict[int, int] = {}
+        self._free: list[int] = []
+        self._grow_tracks(16)
+
+    # --- state -------------------------------------------------------------------------------
+
+    def _grow_tracks(self, capacity: int) -> None:
+        N = self.horizon
+        old = len(getattr(self, '_made_at', ()))
+
+        def grown(array: np.ndarray | None, shape: tuple[int, ...], fill: float) -> np.ndarray:
+            out = np.full((capacity, *shape), fill, dtype=float if fill != -1 else np.int64)
+            if array is not None:
+                out[:old] = array
+            return out
+
+        self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
+        self._mean_model = grown(getattr(self, '_mean_model', None), (N, N, 2), 0.0)
+        self._mean_filter = grown(getattr(self, '_mean_filter', None), (N, N, 2), 0.0)
+        self._mean_combined = grown(getattr(self, '_mean_combined', None), (N, N, 2), 0.0)
+        self._cov_combined = grown(getattr(self, '_cov_combined', None), (N, N, 2, 2), 0.0)
+        self._track_evidence = grown(getattr(self, '_track_evidence', None), (), 0.0)
+        self._track_camera = grown(getattr(self, '_track_camera', None), (), -1)
+        self._free.extend(range(capacity - 1, old - 1, -1))
+
+    def _cameras(self, names: Sequence[str]) -> np.ndarray:
+        """``[B]`` camera indices, new cameras added."""
+        out = np.empty(len(names), dtype=np.int64)
+        for b, name in enumerate(names):
+            index = self._camera_index.get(name)
+            if index is None:
+                index = self._camera_index[name] = len(self._camera_index)
+                N = self.horizon
+                self._cam_evidence = np.append(self._cam_evidence, 0.0)
+                self._cam_error_sum = np.append(self._cam_error_sum, 0.0)
+                self._cam_error_count = np.append(self._cam_error_count, 0.0)
+                self._cam_log_quantile = np.vstack(
+                    [self._cam_log_quantile, np.full((1, N), math.log(CHI2_2SIGMA))])
+                self._cam_matured = np.vstack([self._cam_matured,
+                                               np.zeros((1, N), dtype=np.int64)])
+            out[b] = index
+        return out
+
+    def _rows(self, track_ids: Sequence[int], cameras: np.ndarray) -> np.ndarray:
+        """``[B]`` rows of the tracks, new tracks given a fresh row."""
+        out = np.empty(len(track_ids), dtype=np.int64)
+        for b, track_id in enumerate(track_ids):
+            row = self._row_of.get(track_id)
+            if row is None:
+                if not self._free:
+                    self._grow_tracks(2 * len(self._made_at))
+                row = self._row_of[track_id] = self._free.pop()
+                self._track_camera[row] = cameras[b]
+            out[b] = row
+        return out
+
+    def end_track(self, track_id: int) -> None:
+        """Forget a track's pending forecasts (its camera keeps what was learned)."""
+        row = self._row_of.pop(track_id, None)
+        if row is not None:
+            self._made_at[row] = -1
+            self._track_evidence[row] = 0.0
+            self._track_camera[row] = -1
+            self._free.append(row)
+
+    def model_weights(self, track_ids: Sequence[int], cameras: Sequence[str]) -> np.ndarray:
+        """``[B]`` the model's weight for the next forecast of each track."""
+        c = self.config
+        cams = self._cameras(cameras)
+        evidence = self._cam_evidence[cams].copy()
+        for b, track_id in enumerate(track_ids):
+            row = self._row_of.get(track_id)
+            if row is not None:
+                evidence[b] += self._track_evidence[row]
+        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)
+        return 1.0 / (1.0 + np.exp(-z))
+
+    def scales(self, cameras: Sequence[str]) -> np.ndarray:
+        """``[B, N]`` covariance scale per step (1 until calibrated, or without
+        ``recalibrate``)."""
+        c = self.config
+        cams = self._cameras(cameras)
+        if not c.recalibrate:
+            return np.ones((len(cams), self.horizon))
+        scale = np.clip(np.exp(self._cam_log_quantile[cams]) / CHI2_2SIGMA, *c.scale_bounds)
+        return np.where(self._cam_matured[cams] >= c.min_calibration, scale, 1.0)
+
+    # --- scoring -----------------------------------------------------------------------------
+
+    def observe(self, track_ids: Sequence[int], cameras: Sequence[str],
+                indices: Sequence[int], uv_px: np.ndarray) -> None:
+        """Score the pending forecasts that the tracks' new points mature.
+
+        Call it with each track's every point, in order, and before :meth:`combine` of the
+        forecast made at that point; a call takes distinct tracks (one point each).
+
+        Args:
+            track_ids: ``B`` distinct track identifiers.
+            cameras: Their camera names.
+            indices: ``B`` index of the new point within its track.
+            uv_px: ``[B, 2]`` the new points, px.
+        """
+        known = [b for b, t in enumerate(track_ids) if t in self._row_of]
+        if not known:
+            return
+        rows = np.array([self._row_of[track_ids[b]] for b in known])
+        points = np.asarray(uv_px, dtype=float).reshape(-1, 2)[known]  # [R, 2]
+        steps = np.asarray(indices, dtype=np.int64)[known][:, None] - self._made_at[rows]
+        due = (self._made_at[rows] >= 0) & (steps >= 1) & (steps <= self.horizon)
+        r, slot = np.nonzero(due)  # items in track order, then slot order
+        if r.size == 0:
+            return
+        k = steps[r, slot] - 1
+        row = rows[r]
+        truth = points[r]  # [D, 2]
+        e_model = np.linalg.norm(self._mean_model[row, slot, k] - truth, axis=-1)
+        e_filter = np.linalg.norm(self._mean_filter[row, slot, k] - truth, axis=-1)
+        cam = self._track_camera[row]
+        C = len(self._camera_index)
+        c = self.config
+        # the camera's error level, this call's steps included, makes the terms scale free
+        _discounted(0.5 * (e_model + e_filter), cam, C, self._camera_decay, self._cam_error_sum)
+        _discounted(np.ones(r.size), cam, C, self._camera_decay, self._cam_error_count)
+        level = self._cam_error_sum[cam] / self._cam_error_count[cam] + c.eps_px
+        terms = (e_model - e_filter) / level / self.horizon
+        _discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
+        evidence = self._track_evidence[rows]
+        _discounted(terms, r, len(rows), self._track_decay, evidence)
+        self._track_evidence[rows] = evidence
+        if c.recalibrate:
+            diff = truth - self._mean_combined[row, slot, k]  # [D, 2]
+            d2 = np.einsum('di,dij,dj->d', diff, np.linalg.inv(self._cov_combined[row, slot, k]),
+                           diff)
+            # Robbins-Monro on each step's log quantile (against its value before this call):
+            # up by rate*level when outside, down by rate*(1 - level) inside; its fixed point
+            # is the level's quantile
+            above = d2 > np.exp(self._cam_log_quantile[cam, k])
+            np.add.at(self._cam_log_quantile, (cam, k),
+                      c.calibration_rate * np.where(above, _LEVEL, _LEVEL - 1.0))
+            np.add.at(self._cam_matured, (cam, k), 1)
+
+    def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
+                indices: Sequence[int], model: Prediction, kalman: Prediction) -> Prediction:
+        """The weighted, recalibrated forecasts of ``B`` distinct tracks made at their points
+        ``indices``, recorded to be scored when their truth arrives.
+
+        Args:
+            track_ids: ``B`` distinct track identifiers.
+            cameras: ``B`` camera names (``frame_id``).
+            indices: ``B`` index of each track's latest point (the forecast's origin).
+            model: ``B`` model forecasts, ``K`` components.
+            kalman: ``B`` filter forecasts (one component).
+
+        Returns:
+            ``B`` forecasts with ``K + 1`` components (the model's, then the filter's).
+        """
+        weights = self.model_weights(track_ids, cameras)  # [B]
+        weight = np.concatenate([model.weight * weights[:, None, None],
+                                 kalman.weight * (1.0 - weights)[:, None, None]], axis=2)
+        mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
+        cov = np.concatenate([model.cov_px2, kalman.cov_px2], axis=2)  # [B, N, K+1, 2, 2]
+        unscaled = Prediction(mean, cov, weight)
+        rows = self._rows(track_ids, self._cameras(cameras))
+        slot = np.asarray(indices, dtype=np.int64) % self.horizon
+        self._made_at[rows, slot] = indices
+        self._mean_model[rows, slot] = model.point_px()
+        self._mean_filter[rows, slot] = kalman.point_px()
+        self._mean_combined[rows, slot] = unscaled.point_px()
+        self._cov_combined[rows, slot] = unscaled.moment_matched_cov_px2()
+        scales = self.scales(cameras)  # [B, N]
+        return Prediction(mean, cov * scales[:, :, None, None, None], weight)
+
+
+#: The camera name offline tracks are scored under (the converter's bags use this frame_id,
+#: so a live replay pools its evidence under the same name).
+OFFLINE_CAMERA = 'camera_optical_frame'
+
+
+def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predictor,
+                        kalman: Predictor, *, config: SelfScoringConfig | None = None,
+                        camera: str = OFFLINE_CAMERA) -> Prediction:
+    """The forecasts the online predictor makes for ``windows``, self-scored, offline.
+
+    Every frame of every track is replayed in order, as the predictor node sees it (one
+    camera, tracks one after another; a track ends at an absent frame): each frame with
+    ``model.min_observations`` points of history gets both experts' forecasts from its last
+    ``min_observations`` points (computed in one batch per track: they do not depend on the
+    scoring state), then :class:`SelfScoring` scores and combines them in frame order.
+
+    Args:
+        tracks: What ``windows`` were cut from, in the same order (annotated sequences,
+            synthetic records or ``[F, 2]`` arrays, see :func:`uav_predict.windows.cut_windows`).
+        windows: The windows to return forecasts for.
+        model: The learned model.
+        kalman: The filter (``min_observations`` 1).
+        config: Self-scoring settings.
+        camera: Camera name of every track.
+
+    Returns:
+        ``[W]`` forecasts, one per window, made at its last observed frame.
+    """
+    from uav_predict.windows import track_and_frame
+
+    scoring = SelfScoring(model.horizon, config)
+    T = model.min_observations
+    wanted: dict[tuple[str, int], int] = {
+        (str(name), int(start) + windows.observed_px.shape[1] - 1): w
+        for w, (name, start) in enumerate(zip(windows.sequence.tolist(),
+                                              windows.start_frame.tolist(), strict=True))}
+    found: list[Prediction | None] = [None] * len(windows)
+    next_track = 0
+    for position, item in enumerate(tracks):
+        name, track_px, frames = track_and_frame(item, position)
+        present = np.isfinite(track_px).all(axis=1)
+        run_start = np.zeros(len(track_px), dtype=np.int64)  # first frame of each run
+        for t in range(1, len(track_px)):
+            run_start[t] = run_start[t - 1] if present[t - 1] else t
+        ends = np.flatnonzero(present & (np.arange(len(track_px)) - run_start >= T - 1))
+        if ends.size:
+            batch = track_px[ends[:, None] + np.arange(-T + 1, 1)]  # [M, T, 2] px
+            made = (model.predict(batch, frames.select(np.zeros(ends.size, np.int64)))
+                    if frames is not None and uses_image_position(model)
+                    else model.predict(batch))
+            filtered = kalman.predict(batch)
+        forecast_at = {int(t): m for m, t in enumerate(ends)}
+        track_id = -1
+        for t in range(len(track_px)):
+            if not present[t]:
+                continue
+            if run_start[t] == t:
+                next_track += 1
+                track_id = next_track
+            index = t - int(run_start[t])
+            scoring.observe([track_id], [camera], [index], track_px[t:t + 1])
+            m = forecast_at.get(t)
+            if m is None:
+                continue
+            one = slice(m, m + 1)
+            combined = scoring.combine([track_id], [camera], [index], made.select(one),
+                                       filtered.select(one))
+            w = wanted.get((name, t))
+            if w is not None:
+                found[w] = combined
+        scoring.end_track(track_id)
+    missing = [w for w, p in enumerate(found) if p is None]
+    if missing:
+        msg = f'{len(missing)} window(s) have no self-scored forecast (not cut from tracks?)'
+        raise UavPredictError(msg)
+    return Prediction(np.concatenate([p.mean_px for p in found if p is not None]),
+                      np.concatenate([p.cov_px2 for p in found if p is not None]),
+                      np.concatenate([p.weight for p in found if p is not None]))
+
+
+@dataclass(frozen=True)
+class SelfScoredModel:
+    """A model and the filter under :class:`SelfScoring`: what the predictor node runs.
+
+    It forecasts tracks, not isolated windows (a forecast depends on how the experts did on
+    the earlier frames): :meth:`predict_windows` replays the tracks the windows were cut from.
+
+    Attributes:
+        model: The learned model.
+        kalman: The filter.
+        config: Self-scoring settings.
+        name: The name its rows get in metrics tables.
+    """
+
+    model: Predictor
+    kalman: Predictor
+    config: SelfScoringConfig = SelfScoringConfig()
+    name: str = 'rnn_mdn'
+
+    @property
+    def min_observations(self) -> int:
+        return self.model.min_observations
+
+    @property
+    def horizon(self) -> int:
+        return self.model.horizon
+
+    def predict_windows(self, tracks: Sequence[Any], windows: Windows) -> Prediction:
+        """See :func:`self_scored_windows`."""
+        return self_scored_windows(tracks, windows, self.model, self.kalman,
+                                   config=self.config)
