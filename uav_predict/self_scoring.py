@@ -18,11 +18,16 @@ filter, and when a track's new point arrives it scores every forecast step that 
   (the model's ``K`` components times ``w``, the filter's Gaussian times ``1 - w``): its mean
   is the point forecast, its spread contains both.
 * **Covariance recalibration.** Per camera and step, the ``2σ`` quantile of the realised
-  squared Mahalanobis distance of the truth under the (moment-matched) unscaled combination is
+  squared Mahalanobis distance of the truth under the unscaled combination's core (the step's
+  heaviest component: it sets the highest-density region of a heavy-tailed mixture) is
   tracked by stochastic approximation; every covariance of that step is scaled by the ratio
   of that quantile to the chi-square one (``q / 6.18``, clipped to ``scale_bounds``), once the
   step has ``min_calibration`` matured forecasts. So regions too wide on precise labels shrink
-  and too narrow ones on stuttering labels grow.
+  and too narrow ones on stuttering labels grow. Only truths that came from the core count
+  there; the light components outside it (a model's label-jump tails) get their weight
+  scaled by how often truths came from them (their posterior responsibility) against how
+  often the mixture said they would, so tails that never happen, as on exact labels, fade.
+  Neither changes the point forecast (the means are shifted back to it).
 
 Everything is causal and deterministic given the order of the points: the predictor node
 (through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
@@ -97,6 +102,40 @@ class SelfScoringConfig:
                 self.scale_bounds, 'two numbers with 0 < low <= 1 <= high')
 
 
+#: A component belongs to a mixture's core when its weight is at least this share of the
+#: heaviest component's.
+CORE_WEIGHT_SHARE = 0.25
+
+
+def core_components(weight: np.ndarray) -> np.ndarray:
+    """``[..., K]`` bool: the components of each mixture (weights ``[..., K]``) that are
+    substantial: at least :data:`CORE_WEIGHT_SHARE` of the heaviest one's weight."""
+    return weight >= CORE_WEIGHT_SHARE * weight.max(axis=-1, keepdims=True)
+
+
+def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+                   weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For truths ``[D, 2]`` and their mixtures (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``,
+    ``weight [D, K]``): ``([D] squared Mahalanobis distance to the nearest core component,
+    [D] posterior probability that the truth came from a component outside the core)``.
+
+    The highest-density region of a heavy-tailed mixture (light, wide components for label
+    jumps) or of an ensemble (members whose cores sit apart) is close to the union of its
+    substantial components' regions, not the moment-matched Gaussian's: a truth within 2σ of
+    one of them is within it."""
+    diff = truth[:, None, :] - mean  # [D, K, 2]
+    inverse = np.linalg.inv(cov)
+    d2 = np.einsum('dki,dkij,dkj->dk', diff, inverse, diff)
+    core = core_components(weight)
+    log_density = np.log(np.maximum(weight, 1e-300)) - 0.5 * d2 + 0.5 * np.log(
+        np.maximum(np.linalg.det(inverse), 1e-300))
+    log_density = np.where(weight > 0, log_density, -np.inf)
+    responsibility = np.exp(log_density - log_density.max(axis=1, keepdims=True))
+    responsibility /= responsibility.sum(axis=1, keepdims=True)
+    outside = np.where(core, 0.0, responsibility).sum(axis=1)
+    return np.where(core, d2, np.inf).min(axis=1), outside
+
+
 def _discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
                 state: np.ndarray) -> None:
     """``state[g] = decay**n * state[g] + sum_i decay**(n - 1 - i) * values_i`` for every
@@ -142,8 +181,11 @@ class SelfScoring:
         self._cam_error_count = np.zeros(0)  # discounted count of matured steps
         self._cam_log_quantile = np.zeros((0, N))
         self._cam_matured = np.zeros((0, N), dtype=np.int64)
+        self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
+        self._cam_tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
         self._row_of: dict[int, int] = {}
         self._free: list[int] = []
+        self._components = 2  # mixture components stored per forecast step (grows)
         self._grow_tracks(16)
 
     # --- state -------------------------------------------------------------------------------
@@ -161,11 +203,32 @@ class SelfScoring:
         self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
         self._mean_model = grown(getattr(self, '_mean_model', None), (N, N, 2), 0.0)
         self._mean_filter = grown(getattr(self, '_mean_filter', None), (N, N, 2), 0.0)
-        self._mean_combined = grown(getattr(self, '_mean_combined', None), (N, N, 2), 0.0)
-        self._cov_combined = grown(getattr(self, '_cov_combined', None), (N, N, 2, 2), 0.0)
+        K = self._components
+        self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
+        self._cov_all = grown(getattr(self, '_cov_all', None), (N, N, K, 2, 2), 1.0)
+        self._weight_all = grown(getattr(self, '_weight_all', None), (N, N, K), 0.0)
         self._track_evidence = grown(getattr(self, '_track_evidence', None), (), 0.0)
         self._track_camera = grown(getattr(self, '_track_camera', None), (), -1)
         self._free.extend(range(capacity - 1, old - 1, -1))
+
+    def _store_components(self, rows: np.ndarray, slot: np.ndarray, mean: np.ndarray,
+                          cov: np.ndarray, weight: np.ndarray) -> None:
+        """Keep the unscaled mixtures of new forecasts (padded with weightless components
+        to a common count) for the calibration."""
+        K = mean.shape[2]
+        if self._components < K:
+            pad = K - self._components
+            self._mean_all = np.concatenate(
+                [self._mean_all, np.zeros((*self._mean_all.shape[:3], pad, 2))], axis=3)
+            eye = np.broadcast_to(np.eye(2), (*self._cov_all.shape[:3], pad, 2, 2))
+            self._cov_all = np.concatenate([self._cov_all, eye], axis=3)
+            self._weight_all = np.concatenate(
+                [self._weight_all, np.zeros((*self._weight_all.shape[:3], pad))], axis=3)
+            self._components = K
+        self._weight_all[rows, slot] = 0.0
+        self._mean_all[rows, slot, :, :K] = mean
+        self._cov_all[rows, slot, :, :K] = cov
+        self._weight_all[rows, slot, :, :K] = weight
 
     def _cameras(self, names: Sequence[str]) -> np.ndarray:
         """``[B]`` camera indices, new cameras added."""
@@ -180,6 +243,9 @@ class SelfScoring:
                 self._cam_error_count = np.append(self._cam_error_count, 0.0)
                 self._cam_log_quantile = np.vstack(
                     [self._cam_log_quantile, np.full((1, N), math.log(CHI2_2SIGMA))])
+                self._cam_tail_seen = np.vstack([self._cam_tail_seen, np.zeros((1, N))])
+                self._cam_tail_expected = np.vstack([self._cam_tail_expected,
+                                                     np.zeros((1, N))])
                 self._cam_matured = np.vstack([self._cam_matured,
                                                np.zeros((1, N), dtype=np.int64)])
             out[b] = index
@@ -229,6 +295,18 @@ class SelfScoring:
         scale = np.clip(np.exp(self._cam_log_quantile[cams]) / CHI2_2SIGMA, *c.scale_bounds)
         return np.where(self._cam_matured[cams] >= c.min_calibration, scale, 1.0)
 
+    def tail_factors(self, cameras: Sequence[str]) -> np.ndarray:
+        """``[B, N]`` factor on the weight of the components outside each mixture's core:
+        the realised share of truths from outside it over the predicted share (1 until
+        calibrated, or without ``recalibrate``; within ``scale_bounds``)."""
+        c = self.config
+        cams = self._cameras(cameras)
+        if not c.recalibrate:
+            return np.ones((len(cams), self.horizon))
+        seen, expected = self._cam_tail_seen[cams], self._cam_tail_expected[cams]
+        factor = np.clip((seen + 1e-3) / (expected + 1e-3), *c.scale_bounds)
+        return np.where(self._cam_matured[cams] >= c.min_calibration, factor, 1.0)
+
     # --- scoring -----------------------------------------------------------------------------
 
     def observe(self, track_ids: Sequence[int], cameras: Sequence[str],
@@ -272,15 +350,25 @@ class SelfScoring:
         _discounted(terms, r, len(rows), self._track_decay, evidence)
         self._track_evidence[rows] = evidence
         if c.recalibrate:
-            diff = truth - self._mean_combined[row, slot, k]  # [D, 2]
-            d2 = np.einsum('di,dij,dj->d', diff, np.linalg.inv(self._cov_combined[row, slot, k]),
-                           diff)
-            # Robbins-Monro on each step's log quantile (against its value before this call):
-            # up by rate*level when outside, down by rate*(1 - level) inside; its fixed point
-            # is the level's quantile
+            weight = self._weight_all[row, slot, k]
+            d2, outside = _core_distance(truth, self._mean_all[row, slot, k],
+                                         self._cov_all[row, slot, k], weight)
+            # how often the truth came from outside the core, against how often the mixture
+            # said it would: the light components' weight is scaled by the ratio
+            expected = np.where(core_components(weight), 0.0, weight).sum(axis=1)
+            group = cam * self.horizon + k
+            _discounted(outside, group, C * self.horizon, self._camera_decay,
+                        self._cam_tail_seen.reshape(-1))
+            _discounted(expected, group, C * self.horizon, self._camera_decay,
+                        self._cam_tail_expected.reshape(-1))
+            # Robbins-Monro on each step's log quantile of the core distance (against its
+            # value before this call), over the truths that came from the core (the others
+            # are the tails' business): up by rate*level when outside, down by
+            # rate*(1 - level) inside; its fixed point is the level's quantile
             above = d2 > np.exp(self._cam_log_quantile[cam, k])
-            np.add.at(self._cam_log_quantile, (cam, k),
-                      c.calibration_rate * np.where(above, _LEVEL, _LEVEL - 1.0))
+            from_core = 1.0 - outside
+            np.add.at(self._cam_log_quantile, (cam, k), c.calibration_rate * from_core
+                      * np.where(above, _LEVEL, _LEVEL - 1.0))
             np.add.at(self._cam_matured, (cam, k), 1)
 
     def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
@@ -303,15 +391,19 @@ class SelfScoring:
                                  kalman.weight * (1.0 - weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         cov = np.concatenate([model.cov_px2, kalman.cov_px2], axis=2)  # [B, N, K+1, 2, 2]
-        unscaled = Prediction(mean, cov, weight)
         rows = self._rows(track_ids, self._cameras(cameras))
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         self._mean_model[rows, slot] = model.point_px()
         self._mean_filter[rows, slot] = kalman.point_px()
-        self._mean_combined[rows, slot] = unscaled.point_px()
-        self._cov_combined[rows, slot] = unscaled.moment_matched_cov_px2()
+        self._store_components(rows, slot, mean, cov, weight)
         scales = self.scales(cameras)  # [B, N]
+        tails = self.tail_factors(cameras)  # [B, N]
+        point = np.einsum('bnk,bnkd->bnd', weight, mean)  # the weighted experts' forecast
+        weight = np.where(core_components(weight), weight, weight * tails[:, :, None])
+        weight /= weight.sum(axis=2, keepdims=True)
+        # the calibration reshapes the spread, not the point forecast: keep the mean
+        mean = mean + (point - np.einsum('bnk,bnkd->bnd', weight, mean))[:, :, None, :]
         return Prediction(mean, cov * scales[:, :, None, None, None], weight)
 
 

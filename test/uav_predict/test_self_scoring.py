@@ -221,3 +221,35 @@ def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
 def test_invalid_settings_are_refused(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         SelfScoringConfig(**{field: value})
+
+
+class _WithTail:
+    """The filter plus a light, wide component (weight 0.1, 100 times its covariance, same
+    mean): a model that expects label jumps."""
+
+    name, min_observations, horizon = 'tailed', 8, HORIZON
+
+    def __init__(self) -> None:
+        self.kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+
+    def predict(self, observed_px, frames=None):
+        base = self.kalman.predict(observed_px)
+        mean = np.concatenate([base.mean_px, base.mean_px], axis=2)
+        cov = np.concatenate([base.cov_px2, 100.0 * base.cov_px2], axis=2)
+        weight = np.concatenate([0.9 * base.weight, 0.1 * base.weight], axis=2)
+        return Prediction(mean, cov, weight)
+
+
+def test_tails_that_never_happen_fade_and_the_point_forecast_stays() -> None:
+    rng = np.random.default_rng(7)
+    tracks = _tracks(8, 300, rng)
+    windows = cut_windows(tracks)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    model = _WithTail()
+    late = slice(len(windows) // 2, None)
+    fixed = self_scored_windows(tracks, windows, model, kalman,
+                                config=SelfScoringConfig(recalibrate=False))
+    calibrated = self_scored_windows(tracks, windows, model, kalman)
+    assert fixed.weight[late, -1, 1].min() > 0.04  # the tail's share of the model's weight
+    assert calibrated.weight[late, -1, 1].max() < 0.005
+    np.testing.assert_allclose(calibrated.point_px(), fixed.point_px(), atol=1e-9)
