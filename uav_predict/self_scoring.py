@@ -123,12 +123,12 @@ def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     jumps) or of an ensemble (members whose cores sit apart) is close to the union of its
     substantial components' regions, not the moment-matched Gaussian's: a truth within 2σ of
     one of them is within it."""
-    diff = truth[:, None, :] - mean  # [D, K, 2]
-    inverse = np.linalg.inv(cov)
-    d2 = np.einsum('dki,dkij,dkj->dk', diff, inverse, diff)
+    x, y = (truth[:, None, :] - mean).transpose(2, 0, 1)  # [D, K] each
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]  # symmetric 2x2, closed form
+    det = np.maximum(a * c - b * b, 1e-300)
+    d2 = (c * x * x - 2.0 * b * x * y + a * y * y) / det
     core = core_components(weight)
-    log_density = np.log(np.maximum(weight, 1e-300)) - 0.5 * d2 + 0.5 * np.log(
-        np.maximum(np.linalg.det(inverse), 1e-300))
+    log_density = np.log(np.maximum(weight, 1e-300)) - 0.5 * d2 - 0.5 * np.log(det)
     log_density = np.where(weight > 0, log_density, -np.inf)
     responsibility = np.exp(log_density - log_density.max(axis=1, keepdims=True))
     responsibility /= responsibility.sum(axis=1, keepdims=True)
@@ -275,21 +275,24 @@ class SelfScoring:
 
     def model_weights(self, track_ids: Sequence[int], cameras: Sequence[str]) -> np.ndarray:
         """``[B]`` the model's weight for the next forecast of each track."""
-        c = self.config
         cams = self._cameras(cameras)
-        evidence = self._cam_evidence[cams].copy()
-        for b, track_id in enumerate(track_ids):
-            row = self._row_of.get(track_id)
-            if row is not None:
-                evidence[b] += self._track_evidence[row]
+        rows = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
+        return self._weights(cams, rows)
+
+    def _weights(self, cams: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        c = self.config
+        evidence = self._cam_evidence[cams] + np.where(rows >= 0, self._track_evidence[rows],
+                                                       0.0)
         z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)
         return 1.0 / (1.0 + np.exp(-z))
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
         """``[B, N]`` covariance scale per step (1 until calibrated, or without
         ``recalibrate``)."""
+        return self._scales(self._cameras(cameras))
+
+    def _scales(self, cams: np.ndarray) -> np.ndarray:
         c = self.config
-        cams = self._cameras(cameras)
         if not c.recalibrate:
             return np.ones((len(cams), self.horizon))
         scale = np.clip(np.exp(self._cam_log_quantile[cams]) / CHI2_2SIGMA, *c.scale_bounds)
@@ -299,8 +302,10 @@ class SelfScoring:
         """``[B, N]`` factor on the weight of the components outside each mixture's core:
         the realised share of truths from outside it over the predicted share (1 until
         calibrated, or without ``recalibrate``; within ``scale_bounds``)."""
+        return self._tail_factors(self._cameras(cameras))
+
+    def _tail_factors(self, cams: np.ndarray) -> np.ndarray:
         c = self.config
-        cams = self._cameras(cameras)
         if not c.recalibrate:
             return np.ones((len(cams), self.horizon))
         seen, expected = self._cam_tail_seen[cams], self._cam_tail_expected[cams]
@@ -386,19 +391,21 @@ class SelfScoring:
         Returns:
             ``B`` forecasts with ``K + 1`` components (the model's, then the filter's).
         """
-        weights = self.model_weights(track_ids, cameras)  # [B]
+        cams = self._cameras(cameras)
+        known = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
+        weights = self._weights(cams, known)  # [B]
         weight = np.concatenate([model.weight * weights[:, None, None],
                                  kalman.weight * (1.0 - weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         cov = np.concatenate([model.cov_px2, kalman.cov_px2], axis=2)  # [B, N, K+1, 2, 2]
-        rows = self._rows(track_ids, self._cameras(cameras))
+        rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         self._mean_model[rows, slot] = model.point_px()
         self._mean_filter[rows, slot] = kalman.point_px()
         self._store_components(rows, slot, mean, cov, weight)
-        scales = self.scales(cameras)  # [B, N]
-        tails = self.tail_factors(cameras)  # [B, N]
+        scales = self._scales(cams)  # [B, N]
+        tails = self._tail_factors(cams)  # [B, N]
         point = np.einsum('bnk,bnkd->bnd', weight, mean)  # the weighted experts' forecast
         weight = np.where(core_components(weight), weight, weight * tails[:, :, None])
         weight /= weight.sum(axis=2, keepdims=True)

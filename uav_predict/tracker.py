@@ -358,7 +358,9 @@ class Tracker:
         """
         assert self._scoring is not None and self.model is not None
         scoring = self._scoring
-        filtered = self._predict_fallback(batch)
+        filtered = self._fallback_batch(batch)  # [B] (or None)
+        usable = (np.zeros(len(ready), dtype=bool) if filtered is None
+                  else _finite_rows(filtered))  # tracks with a finite filter forecast
         slot = {i: b for b, i in enumerate(ready)}
         seen: dict[int, int] = {}
         rounds: list[list[int]] = []
@@ -373,19 +375,30 @@ class Tracker:
                             [pending[i][0].frame_id for i in members],
                             [indices[i] for i in members],
                             np.array([pending[i][2][-1] for i in members]))
-            both = [i for i in members if i in slot and filtered[slot[i]] is not None]
+            both = [i for i in members if i in slot and usable[slot[i]]]
             if both:
-                model = result.select(np.array([slot[i] for i in both]))
-                kalman = _concat([filtered[slot[i]] for i in both])
+                rows = np.array([slot[i] for i in both])
+                model, kalman = result.select(rows), filtered.select(rows)
                 combined = scoring.combine([pending[i][1] for i in both],
                                            [pending[i][0].frame_id for i in both],
                                            [indices[i] for i in both], model, kalman)
                 for b, i in enumerate(both):
                     predictions[i] = (combined.select(slice(b, b + 1)), self.model.name)
             for i in members:
-                if i in slot and filtered[slot[i]] is None:
+                if i in slot and not usable[slot[i]]:
                     b = slot[i]
                     predictions[i] = (result.select(slice(b, b + 1)), self.model.name)
+
+    def _fallback_batch(self, batch: np.ndarray) -> Prediction | None:
+        """The fallback's forecasts of the ``[B, T, 2]`` windows in one call, or None if it
+        raised (the model's forecasts are then used as they are)."""
+        try:
+            result = self.fallback.predict(batch)
+        except Exception as exc:  # the model's forecasts stand without a second opinion
+            LOG.debug('fallback %s failed for self-scoring: %s', self.fallback.name, exc)
+            return None
+        self.stats.calls[self.fallback.name] += 1
+        return result if result.batch == batch.shape[0] else None
 
     def _predict_fallback(self, batch: np.ndarray) -> list[Prediction | None]:
         """``B = 1`` fallback predictions of the ``[B, L, 2]`` windows, None for each track
@@ -475,11 +488,12 @@ class Tracker:
                         reason)
 
 
-def _concat(predictions: list[Prediction]) -> Prediction:
-    """One batch from several predictions of the same shape."""
-    return Prediction(np.concatenate([p.mean_px for p in predictions]),
-                      np.concatenate([p.cov_px2 for p in predictions]),
-                      np.concatenate([p.weight for p in predictions]))
+def _finite_rows(prediction: Prediction) -> np.ndarray:
+    """``[B]`` bool: True for each track whose forecast is finite throughout."""
+    B = prediction.batch
+    return (np.isfinite(prediction.mean_px.reshape(B, -1)).all(axis=1)
+            & np.isfinite(prediction.cov_px2.reshape(B, -1)).all(axis=1)
+            & np.isfinite(prediction.weight.reshape(B, -1)).all(axis=1))
 
 
 def _finite(prediction: Prediction) -> bool:

@@ -131,3 +131,16 @@ def test_a_forecast_that_overflows_is_an_error_not_an_inf() -> None:
         kf.predict(observed)
     bound = np.array([[[1e5, -1e5], [-1e5, 1e5]] * 4])  # [1, 8, 2]: the worst the tracker lets in
     assert np.isfinite(kf.predict(bound).mean_px).all()
+
+
+def test_predict_equals_filtering_step_by_step() -> None:
+    """predict() is the filter as one linear map; it equals filter() + forecast()."""
+    rng = np.random.default_rng(11)
+    kf = KalmanCV()
+    for T in (1, 2, 5, 8, 20):
+        observed = rng.uniform(-1e4, 1e4, (7, T, 2))
+        fast = kf.predict(observed)
+        slow = kf.forecast(*kf.filter(observed))
+        np.testing.assert_allclose(fast.mean_px, slow.mean_px, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(fast.cov_px2, slow.cov_px2, rtol=1e-12)
+        np.testing.assert_array_equal(fast.weight, slow.weight)

@@ -104,6 +104,8 @@ class KalmanCV:
         self.config = config or KalmanConfig()
         self.horizon = self.config.horizon
         self.F, self.Q, self.H, self.R = cv_model(self.config)
+        #: Per observed length T: the forecast's linear map and covariance (see predict).
+        self._maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def filter(self, observed_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Posterior ``(x [B, 4], P [B, 4, 4])`` after updating on every observed point.
@@ -142,6 +144,27 @@ class KalmanCV:
             cov += R
         return Prediction.gaussian(mean, cov)
 
+    def _linear_forecast(self, observed: np.ndarray) -> Prediction:
+        """:meth:`filter` then :meth:`forecast`, as one matrix product.
+
+        The filter's gains and covariances do not depend on the data (``P`` evolves the same
+        way for every track of ``T`` points), and the state starts at the first point with
+        zero velocity, so the forecast mean is a linear map of the ``2T`` observed values and
+        its covariance a constant; both are computed once per ``T`` by filtering the unit
+        vectors.
+        """
+        B, T = observed.shape[:2]
+        cached = self._maps.get(T)
+        if cached is None:
+            basis = np.eye(2 * T).reshape(2 * T, T, 2)  # unit i: value 1 at (t, d) = divmod
+            made = self.forecast(*self.filter(basis))
+            cached = (made.mean_px[:, :, 0, :].reshape(2 * T, -1), made.cov_px2[:1])
+            self._maps[T] = cached
+        gain, cov = cached  # [2T, N*2], [1, N, 1, 2, 2]
+        mean = (observed.reshape(B, 2 * T) @ gain).reshape(B, self.horizon, 1, 2)
+        return Prediction(mean, np.broadcast_to(cov, (B, *cov.shape[1:])).copy(),
+                          np.ones((B, self.horizon, 1)))
+
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
         """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used).
@@ -150,9 +173,9 @@ class KalmanCV:
             UavPredictError: If ``observed_px`` violates the Predictor contract, or the
                 forecast of a track is not finite (observations too large to extrapolate).
         """
+        observed = check_observed(observed_px, self.min_observations, self.name)
         with np.errstate(over='ignore', invalid='ignore'):  # checked below instead
-            x, P = self.filter(observed_px)
-            prediction = self.forecast(x, P)
+            prediction = self._linear_forecast(observed)
         bad = ~(np.isfinite(prediction.mean_px).all(axis=(1, 2, 3))
                 & np.isfinite(prediction.cov_px2).all(axis=(1, 2, 3, 4)))
         if bad.any():
