@@ -38,13 +38,14 @@ fi
 
 echo "== 4/5 replay a sample bag through the live predictor and score it"
 "$bin/uav-launch" evaluate --bag bags/anti_uav410_val_sample --out "$out/live_eval" \
-  "${model_args[@]}"
+  --overwrite "${model_args[@]}"
 cat "$out/live_eval/metrics.md"
 
 annotations=${ANNOTATIONS:-../shared/data/anti_uav410/val}
 if [ -e "$annotations" ]; then
   echo "== 5/5 score every model offline on $annotations"
-  "$bin/uav-predict" evaluate --annotations "$annotations" --out "$out/eval" "${model_args[@]}"
+  "$bin/uav-predict" evaluate --annotations "$annotations" --out "$out/eval" --overwrite \
+    "${model_args[@]}"
   # the paper's table layout (FDE and its standard deviation at 8/8, 8/10, 8/12) per subset
   awk '/^## /{print; next} /^\| Approach \| FDE/{t=1} t&&/^$/{t=0; print ""} t' "$out/eval/metrics.md"
 else
