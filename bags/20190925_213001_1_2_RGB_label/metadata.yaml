@@ -2,7 +2,7 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    uav_traj.sequences: '[{"name": "20190925_213001_1_2/RGB_label", "source": "/work/shared/data/anti_uav_rgbt_sample/20190925_213001_1_2/RGB_label.json",
+    uav_traj.sequences: '[{"name": "20190925_213001_1_2/RGB_label", "source": "20190925_213001_1_2/RGB_label.json",
       "start_ns": 1600000000000000000, "frames": 936, "fps": 25.0, "sensor": "eo",
       "width_px": 1920, "height_px": 1080}]'
   duration:

@@ -2,14 +2,13 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    uav_traj.sequences: '[{"name": "20190925_200320_1_8", "source": "/work/shared/data/anti_uav410/val/20190925_200320_1_8.txt",
+    uav_traj.sequences: '[{"name": "20190925_200320_1_8", "source": "20190925_200320_1_8.txt",
       "start_ns": 1600000000000000000, "frames": 39, "fps": 25.0, "sensor": "ir",
       "width_px": 640, "height_px": 512}, {"name": "20190926_144550_1_10", "source":
-      "/work/shared/data/anti_uav410/val/20190926_144550_1_10.txt", "start_ns": 1600000003560000000,
-      "frames": 174, "fps": 25.0, "sensor": "ir", "width_px": 640, "height_px": 512},
-      {"name": "20190926_142435_1_9", "source": "/work/shared/data/anti_uav410/val/20190926_142435_1_9.txt",
-      "start_ns": 1600000012520000000, "frames": 299, "fps": 25.0, "sensor": "ir",
-      "width_px": 640, "height_px": 512}]'
+      "20190926_144550_1_10.txt", "start_ns": 1600000003560000000, "frames": 174,
+      "fps": 25.0, "sensor": "ir", "width_px": 640, "height_px": 512}, {"name": "20190926_142435_1_9",
+      "source": "20190926_142435_1_9.txt", "start_ns": 1600000012520000000, "frames":
+      299, "fps": 25.0, "sensor": "ir", "width_px": 640, "height_px": 512}]'
   duration:
     nanoseconds: 24480000000
   files:
