@@ -356,13 +356,40 @@ def plot_training_curve(history: list[dict[str, float]], path: Path, best_epoch:
     pyplot.close(figure)
 
 
+def _portable_path(text: str) -> str:
+    """A path as ``config.yaml`` records it, without the machine's folders: as given when
+    relative, else relative to the working folder when inside it, else just its name."""
+    path = Path(text)
+    if not path.is_absolute() or not path.name:
+        return text
+    try:
+        cwd = Path.cwd()
+        pairs = ((path, cwd), (path.resolve(), cwd.resolve()))
+    except OSError:
+        pairs = ()
+    for candidate, base in pairs:
+        try:
+            return str(candidate.relative_to(base))
+        except ValueError:
+            continue
+    return path.name
+
+
+# An absolute path inside free text (a word starting with '/', also after '=' as in --x=/a/b).
+_ABSOLUTE_WORD = re.compile(r"(?<![\w.\-/~:])/[^\s'\"]+")
+
+
 def _config_document(config: RunConfig, *, data_path: str | None, command_line: str | None,
                      windows: dict[str, int], baselines: dict[str, float],
                      resumed: list[str]) -> str:
+    # No machine-specific absolute paths in the record (a committed config.yaml is read
+    # anywhere): the data path and every absolute path of the command made portable.
+    if command_line is not None:
+        command_line = _ABSOLUTE_WORD.sub(lambda m: _portable_path(m.group()), command_line)
     document: dict[str, Any] = {
         **to_mapping(config),
         'seed': config.train.seed,
-        'data': data_path,
+        'data': None if data_path is None else _portable_path(data_path),
         'command': command_line,
         'resumed_by': resumed,
         'windows': windows,
@@ -896,18 +923,23 @@ def _seed_list(text: str) -> list[int]:
 
 def _command_line(args: argparse.Namespace) -> str:
     """The command as parsed (``sys.argv`` is the host's when called as ``main(argv)``), plus
-    the process's own argv when that differs."""
-    words = ['uav-predict', 'train', '--data', str(args.data), '--out', str(args.out)]
+    the process's own argv when that differs; absolute paths made portable
+    (:func:`_portable_path`)."""
+    words = ['uav-predict', 'train', '--data', _portable_path(str(args.data)),
+             '--out', _portable_path(str(args.out))]
     seeds = None if args.seeds is None else ','.join(map(str, args.seeds))
     workers = None if args.workers == 1 else args.workers
-    for flag, value in (('--config', args.config), ('--seed', args.seed), ('--seeds', seeds),
+    config = None if args.config is None else _portable_path(str(args.config))
+    for flag, value in (('--config', config), ('--seed', args.seed), ('--seeds', seeds),
                         ('--workers', workers), ('--epochs', args.epochs)):
         if value is not None:
             words += [flag, str(value)]
     if args.resume:
         words.append('--resume')
     command = shlex.join(words)
-    process = shlex.join(sys.argv)
+    process = shlex.join(
+        _portable_path(word) if word.startswith('/')
+        else _ABSOLUTE_WORD.sub(lambda m: _portable_path(m.group()), word) for word in sys.argv)
     return command if process.endswith(shlex.join(words[1:])) else f'{command}  # in: {process}'
 
 

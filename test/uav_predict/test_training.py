@@ -114,7 +114,7 @@ def test_outputs_written(tmp_path: Path) -> None:
                                               'history.csv', 'training_curve.png'}
     document = yaml.safe_load((out / 'config.yaml').read_text())
     assert document['command'] == 'uav-predict train x'
-    assert document['data'] == '/data/synth'
+    assert document['data'] == 'synth'  # absolute, outside the working folder: its name
     assert document['seed'] == 0
     assert document['model']['hidden_size'] == 32
     assert RunConfig(**{k: type(getattr(TINY, k))(**{
@@ -280,9 +280,11 @@ def test_cli_trains_on_a_dataset_and_resumes(tmp_path: Path,
                  '--epochs', '1', '--seed', '3']) == 0
     assert 'best validation NLL' in capsys.readouterr().out
     document = yaml.safe_load((out / 'config.yaml').read_text())
+    # tmp_path is outside the working folder: only the names are recorded (no machine paths).
     assert document['command'].startswith(
-        f'uav-predict train --data {data} --out {out} --config {config} --seed 3 --epochs 1')
-    assert document['seed'] == 3 and document['data'] == str(data)
+        f'uav-predict train --data {data.name} --out {out.name} --config {config.name} '
+        '--seed 3 --epochs 1')
+    assert document['seed'] == 3 and document['data'] == data.name
     assert main(['train', '--data', str(data), '--out', str(out), '--epochs', '2',
                  '--resume']) == 0
     history = read_checkpoint(out / 'last.pt')['history']

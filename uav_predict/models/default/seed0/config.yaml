@@ -55,10 +55,9 @@ train:
   - 0.999
   num_threads: 1
 seed: 0
-data: /work/exp/d_ptz05
-command: 'uav-predict train --data /work/exp/d_ptz05 --out /work/exp/m_corr_s0 --config
-  train_corr.yaml --seed 0  # in: /work/main/.venv/bin/uav-predict train --data /work/exp/d_ptz05
-  --out /work/exp/m_corr_s0 --seed 0 --config train_corr.yaml'
+data: out/default_data
+command: uav-predict train --data out/default_data --out out/default_model/seed0 --config
+  config/sim2real/train_tgt_k3_heavy_corr.yaml --seed 0
 resumed_by: []
 windows:
   train: 285456

@@ -55,10 +55,9 @@ train:
   - 0.999
   num_threads: 1
 seed: 2
-data: /work/exp/d_ptz05
-command: 'uav-predict train --data /work/exp/d_ptz05 --out /work/exp/m_corr_s2 --config
-  train_corr.yaml --seed 2  # in: /work/main/.venv/bin/uav-predict train --data /work/exp/d_ptz05
-  --out /work/exp/m_corr_s2 --seed 2 --config train_corr.yaml'
+data: out/default_data
+command: uav-predict train --data out/default_data --out out/default_model/seed2 --config
+  config/sim2real/train_tgt_k3_heavy_corr.yaml --seed 2
 resumed_by: []
 windows:
   train: 283872
