@@ -14,7 +14,7 @@ model:
   scale_floor_px: 0.5    # lower clip of the per-window median step length
   min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
   position_input: false  # also feed the offset from the image centre (needs image frames)
-augment:                 # /work/shared/SIM2REAL.md label-artefact recipe
+augment:                 # ../shared/SIM2REAL.md label-artefact recipe
   enabled: true
   noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper
   noise_correlation_frames: [0.0, 0.0]  # AR(1) label noise, correlation time in frames; [0, 0] = white

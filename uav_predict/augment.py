@@ -4,7 +4,7 @@ Synthetic tracks are perfect; real annotations (box centres) are not. Two recipe
 configurable and seeded with an explicit ``numpy.random.Generator``, vectorised over windows:
 
 * the paper's white Gaussian noise (``noise_sigma_px = (1.5, 1.5)``);
-* the label-artefact recipe of /work/shared/SIM2REAL.md (the default here, its best measured
+* the label-artefact recipe of ``../shared/SIM2REAL.md`` (the default here, its best measured
   setting): per-window noise sigma log-uniform in 0.2-3 px; a fraction (30%) of windows
   replaced by linear interpolation between key frames every 3-10 frames (annotation tools
   interpolate between key frames); a fraction (20%) with a spike (one frame) or a persistent
