@@ -91,8 +91,9 @@ def test_the_scan_finds_what_it_should(tmp_path):
     parent = tmp_path / 'machine'
     files = {
         'a.yaml': f'data: {parent}/shared/data/x.txt\n',
-        'b.md': 'see /home/alice/notes.md\n',
-        'c.py': "p = '/Users/bob/x'\n",
+        # Split so that this file itself holds no home folder path.
+        'b.md': 'see /home/' + 'alice/notes.md\n',
+        'c.py': "p = '/Users/" + "bob/x'\n",
         'ok.md': (
             'data: ../shared/data/x.txt\nhttps://example.org/machine/x\n/home/ alone\n'
             f'{parent}\n'  # the folder itself, not a path inside it
