@@ -36,6 +36,7 @@ import numpy as np
 
 from uav_predict.errors import AnnotationError
 from uav_synth.errors import excerpt
+from uav_synth.files import read_text_file
 
 LOG = logging.getLogger(__name__)
 
@@ -203,14 +204,7 @@ def read_sequence(path: str | Path) -> AnnotatedSequence:
     if suffix not in ANNOTATION_SUFFIXES:
         msg = f'{path}: not an annotation file (expected one of {", ".join(ANNOTATION_SUFFIXES)})'
         raise AnnotationError(msg)
-    try:
-        text = path.read_text(encoding='utf-8')
-    except UnicodeDecodeError as exc:
-        msg = f'{path}: not a UTF-8 text file'
-        raise AnnotationError(msg) from exc
-    except OSError as exc:
-        msg = f'cannot read annotation file {path}: {exc.strerror or exc}'
-        raise AnnotationError(msg) from exc
+    text = read_text_file(path, what='annotation file', error=AnnotationError)
     if suffix == '.txt':
         centers = _read_txt(path, text)
         name, size = path.stem, IR_IMAGE_SIZE_PX

@@ -268,18 +268,9 @@ def read_yaml(path: str | Path, *, kind: str = 'config file') -> Any:
         ConfigError: If the file is missing or unreadable, not UTF-8 text, not YAML (one
             document), or nested too deeply to parse.
     """
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        msg = f'cannot read {kind} {path}: {exc.strerror or exc}'
-        raise ConfigError(msg) from exc
-    try:
-        text = raw.decode('utf-8')
-    except UnicodeDecodeError as exc:
-        msg = (f'{kind} {path} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset '
-               f'{exc.start}): is it a YAML file?')
-        raise ConfigError(msg) from exc
+    from uav_synth.files import read_text_file
+
+    text = read_text_file(path, what=kind, error=ConfigError)
     try:
         return yaml.safe_load(text)
     except RecursionError as exc:

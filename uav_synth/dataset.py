@@ -22,7 +22,7 @@ import numpy as np
 
 from uav_synth.camera import Intrinsics
 from uav_synth.errors import DatasetFormatError, excerpt
-from uav_synth.files import OutputKind, atomic_directory
+from uav_synth.files import OutputKind, atomic_directory, read_text_file
 
 FORMAT_NAME = 'uav-synth-dataset'
 FORMAT_VERSION = 1
@@ -248,13 +248,7 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
     manifest_path = folder / MANIFEST_NAME
     if not folder.is_dir():
         raise _fail(folder, 'not a dataset folder (missing or not a directory)')
-    try:
-        text = manifest_path.read_text(encoding='utf-8')
-    except OSError as exc:
-        raise _fail(manifest_path, f'cannot read manifest: {exc.strerror or exc}') from exc
-    except UnicodeDecodeError as exc:
-        raise _fail(manifest_path, f'manifest is not UTF-8 text (byte offset {exc.start})') \
-            from exc
+    text = read_text_file(manifest_path, what='dataset manifest', error=DatasetFormatError)
     try:
         manifest = json.loads(text)
     except json.JSONDecodeError as exc:

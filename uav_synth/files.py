@@ -87,6 +87,26 @@ def _check_parent(path: Path) -> Path:
     return parent
 
 
+def read_text_file(path: str | Path, *, what: str, error: type[Exception]) -> str:
+    """The UTF-8 text of ``path``.
+
+    Raises:
+        error: One line naming ``what`` and ``path`` when the file cannot be read or is not
+            UTF-8 (with the first bad byte and its offset).
+    """
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        msg = f'cannot read {what} {path}: {exc.strerror or exc}'
+        raise error(msg) from exc
+    try:
+        return raw.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        msg = (f'{what} {path} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset '
+               f'{exc.start})')
+        raise error(msg) from exc
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder, then rename."""
     path = Path(path)

@@ -64,7 +64,7 @@ from uav_synth.camera import (
 from uav_synth.configuration import require
 from uav_synth.dataset import Dataset
 from uav_synth.errors import UavSynthError, excerpt
-from uav_synth.files import OutputKind, atomic_directory
+from uav_synth.files import OutputKind, atomic_directory, read_text_file
 from uav_synth.label_styles import (
     MIXTURE,
     LabelStyleConfig,
@@ -139,14 +139,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
             numbers, a non-finite value, a timestamp that does not increase, fewer than 2 poses.
     """
     path = Path(path)
-    try:
-        text = path.read_bytes().decode('utf-8')
-    except OSError as exc:
-        msg = f'cannot read flight log {path}: {exc.strerror or exc}'
-        raise FlightLogError(msg) from exc
-    except UnicodeDecodeError as exc:
-        msg = f'flight log {path} is not UTF-8 text (byte offset {exc.start})'
-        raise FlightLogError(msg) from exc
+    text = read_text_file(path, what='flight log', error=FlightLogError)
     rows: list[tuple[float, ...]] = []
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip().lstrip('\ufeff')
