@@ -13,6 +13,9 @@ evaluator:
     max_in_flight: 8       # flow control: observations allowed without a prediction yet
     timeout_s: 5.0         # then a due prediction counts as missing and the replay stops
     startup_timeout_s: 20.0
+    predictor_node: /predictor  # only its predictions count; other publishers are foreign
+    expected_model: ''     # e.g. rnn_mdn: the predictor must report it on <predictor_node>/model
+    progress: true         # tqdm bar over the observations sent (only on a terminal)
     observed: 8
     future: 12
     stride: 5

@@ -16,9 +16,18 @@ Usage::
     uav-launch evaluate_bag bag:=bags/anti_uav410_val_sample evaluator.output_dir:=out/live
     uav-launch synthetic --loopback
 
-Packages missing from the ament index (a ``pip install -e`` checkout installs no data_files)
-run as ``python -m <module>`` with this interpreter and the source tree's ``config/``; one
-info line says so (``-v`` gives the lookup that failed).
+Where a package is found: the first ``AMENT_PREFIX_PATH`` entry that registers it, else this
+interpreter's prefix (``sys.prefix``: the venv into which ``scripts/setup.sh`` registers its
+editable install, see :mod:`launch_scripts.install_index`; it is then added to the nodes'
+``AMENT_PREFIX_PATH``). A package found in neither (a ``pip install -e`` without that step
+installs no data_files) runs as ``python -m <module>`` with this interpreter and the source
+tree's ``config/``; one info line says so (``-v`` gives the lookup that failed).
+
+``--loopback`` keeps DDS on this machine (localhost discovery, the loopback Fast DDS profile)
+and keeps the ``ROS_DOMAIN_ID`` you exported; only when it is unset (or empty) is a random
+one drawn. ``uav-launch evaluate`` is on loopback unless ``--no-loopback``, and loads the
+model up front with the project's loader: a model that cannot be loaded is one error line
+and exit code 2, before any node starts.
 
 ``name:=value`` sets parameter ``name`` on every node of the graph (nodes ignore parameters
 they do not declare); ``node.name:=value`` on one node only.
@@ -156,17 +165,35 @@ def parse_overrides(arguments: Sequence[str], graph: Sequence[NodeSpec]
     return overrides
 
 
+def own_prefixes() -> list[str]:
+    """Prefixes searched after ``AMENT_PREFIX_PATH``: this interpreter's (the venv)."""
+    return [sys.prefix]
+
+
+def with_own_prefix(env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``env`` (default ``os.environ``) with :func:`own_prefixes` appended to
+    ``AMENT_PREFIX_PATH`` where missing."""
+    env = dict(os.environ if env is None else env)
+    prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    prefixes += [p for p in own_prefixes() if p not in prefixes]
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
+    return env
+
+
 def command(spec: NodeSpec, overrides: Sequence[str], env: Mapping[str, str] | None = None,
             params_file: Path | None = None) -> list[str]:
     """The argv that starts one node.
 
-    Installed packages (colcon, ``pip install --prefix``) run as ``ros2 run`` would. A package
-    missing from the ament index (``pip install -e`` installs no data_files) runs its module
-    with this interpreter and the source tree's ``config/``, so a checkout works too.
+    Installed packages (colcon, ``pip install --prefix``, an editable install registered by
+    ``scripts/setup.sh``) run as ``ros2 run`` would, found on ``AMENT_PREFIX_PATH`` and then
+    in this interpreter's prefix. A package found in neither (``pip install -e`` alone
+    installs no data_files) runs its module with this interpreter and the source tree's
+    ``config/``, so a checkout works too.
     """
     try:
-        start = [str(executable_path(spec.package, spec.executable, env))]
-        default_params = config_path(spec.package, spec.config, env)
+        search = with_own_prefix(env)
+        start = [str(executable_path(spec.package, spec.executable, search))]
+        default_params = config_path(spec.package, spec.config, search)
     except LaunchError as exc:
         source_params = SOURCE_CONFIG / spec.config
         if not source_params.is_file():
@@ -263,6 +290,8 @@ def launch(graph_name: str, arguments: Sequence[str] = (), *,
     if from_source:
         LOG.info('%s not installed in the ament index: running the source tree (python -m)',
                  ', '.join(dict.fromkeys(from_source)))
+    if len(from_source) < len(specs):
+        env = with_own_prefix(env)  # the nodes find their share/ files like ros2 run's do
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     graph = Graph()
     ended: tuple[NodeSpec, int] | None = None
@@ -325,9 +354,17 @@ def evaluate_main(argv: Sequence[str]) -> int:
     except UavSynthError as exc:
         print(f'uav-launch evaluate: error: {exc}', file=sys.stderr)
         return 2
-    name = args.name or ('kalman_cv' if args.kalman else 'rnn_mdn')
+    expected = 'kalman_cv'
+    if not args.kalman:
+        try:
+            expected = check_model(args.model)
+        except LaunchError as exc:
+            print(f'uav-launch evaluate: error: {exc}', file=sys.stderr)
+            return 2
+    name = args.name or expected
     arguments = [f'evaluator.bag:={args.bag.resolve()}',
-                 f'evaluator.output_dir:={args.out.resolve()}', f'evaluator.model:={name}']
+                 f'evaluator.output_dir:={args.out.resolve()}', f'evaluator.model:={name}',
+                 f'evaluator.expected_model:={expected}']
     if args.model:
         arguments.append(f'predictor.model_dir:={Path(args.model).resolve()}')
     if args.kalman:
@@ -336,6 +373,30 @@ def evaluate_main(argv: Sequence[str]) -> int:
         arguments.append('evaluator.overwrite:=true')
     return _run(['evaluate_bag', *arguments, *args.arguments]
                 + ([] if args.no_loopback else ['--loopback']))
+
+
+def check_model(model: str | Path | None) -> str:
+    """Load ``model`` (default: the shipped default model) as the predictor will, and
+    return the name the predictor will report for it (``rnn_mdn``).
+
+    Raises:
+        LaunchError: In one line, if there is no model or it cannot be loaded.
+    """
+    from uav_predict.predictors.registry import default_model_dir
+
+    folder = Path(model) if model else default_model_dir()
+    if folder is None:
+        msg = 'no --model given and no default model is shipped: pass --model DIR or --kalman'
+        raise LaunchError(msg)
+    try:
+        from uav_predict.predictors.rnn_mdn import load_predictor
+
+        return str(load_predictor(folder, num_threads=1).name)
+    except Exception as exc:  # any reason the predictor would fall back
+        text = ' '.join(str(exc).split())
+        msg = (f'cannot load model {folder}: {type(exc).__name__}: {text} (--kalman '
+               'evaluates the Kalman filter)')
+        raise LaunchError(msg) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -357,8 +418,8 @@ def _run(argv: Sequence[str]) -> int:
     parser.add_argument('--params-file', action='append', default=[], metavar='NODE=YAML',
                         help="replace a node's installed parameter file")
     parser.add_argument('--loopback', action='store_true',
-                        help='keep DDS on this machine (localhost discovery, loopback profile, '
-                             'random domain id)')
+                        help='keep DDS on this machine (localhost discovery, loopback profile; '
+                             'ROS_DOMAIN_ID as exported, else a random one)')
     parser.add_argument('--grace', type=float, default=10.0,
                         help='seconds a node gets to stop on SIGINT before SIGTERM')
     parser.add_argument('-v', '--verbose', action='store_true', help='debug logging')
@@ -375,10 +436,17 @@ def _run(argv: Sequence[str]) -> int:
             params_files[node] = Path(path)
         env = None
         if args.loopback:
-            from uav_predict.ros.dds_env import loopback_dds_env
+            from uav_predict.errors import UavPredictError
+            from uav_predict.ros.dds_env import loopback_dds_env, user_domain_id
 
-            env = loopback_dds_env()
-            print(f'uav-launch: loopback DDS, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}')
+            try:
+                kept = user_domain_id() is not None
+                env = loopback_dds_env(keep_domain_id=True)
+            except UavPredictError as exc:
+                raise LaunchError(str(exc)) from None
+            origin = 'from the environment' if kept else 'random'
+            print(f'uav-launch: loopback DDS, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]} ({origin})',
+                  flush=True)
         return launch(args.graph, args.arguments, env=env, grace_s=args.grace,
                       params_files=params_files)
     except LaunchError as exc:

@@ -292,7 +292,8 @@ def test_missing_count_agrees_with_missing_csv(tmp_path: Path, dds_env: dict[str
     (out / 'examples').mkdir(parents=True)  # an offline evaluation's output
     (out / 'metrics.csv').write_text('model,subset,horizon\n', encoding='utf-8')
     (out / 'examples' / 'example_00.png').write_bytes(b'stale')
-    result = subprocess.run(_evaluator_argv(bag, out, 'timeout_s:=1.0', 'overwrite:=true'),
+    result = subprocess.run(_evaluator_argv(bag, out, 'timeout_s:=1.0', 'overwrite:=true',
+                                            'predictor_node:=/answer_all_but'),
                             env=dds_env, capture_output=True, text=True,
                             timeout=PROCESS_TIMEOUT_S)
     log = result.stdout + result.stderr

@@ -6,6 +6,11 @@
 data_files, so this builds and installs a copy of the source tree into a temporary prefix
 (``--ignore-installed``: without it pip would uninstall the venv's editable install first).
 The installed executables and the ``uav-launch`` launcher are then run on loopback DDS.
+
+The editable install of ``scripts/setup.sh`` is checked the same way: its registration step
+(:mod:`launch_scripts.install_index`, cheap and idempotent) is run on this interpreter's venv
+(``sys.prefix``), which must then hold what the regular install holds, and its
+``lib/<package>/<executable>`` files must run.
 """
 
 from __future__ import annotations
@@ -142,7 +147,13 @@ def _bag(tmp_path: Path, frames: int) -> Path:
 def test_installed_executables_start_and_stop_on_sigint(
         prefix: Path, tmp_path: Path, dds_env: dict[str, str], ros_context: object,
         wait_for: Callable[..., bool]) -> None:
-    env = _installed_env(prefix, dds_env)
+    _start_and_stop(prefix, _installed_env(prefix, dds_env), tmp_path, ros_context, wait_for)
+
+
+def _start_and_stop(prefix: Path, env: dict[str, str], tmp_path: Path, ros_context: object,
+                    wait_for: Callable[..., bool]) -> None:
+    """Run every ``<prefix>/lib/<package>/<executable>`` until its node is on the graph,
+    then SIGINT it: each must exit 0 without a traceback."""
     bag = _bag(tmp_path, 30)
     args = {
         'generator': [],
@@ -235,19 +246,97 @@ def test_launcher_rejects_unknown_package(tmp_path: Path) -> None:
         executable_path('uav_predict', 'predictor', {'AMENT_PREFIX_PATH': str(tmp_path)})
 
 
-def test_launcher_evaluate_from_a_checkout(project_root: Path, tmp_path: Path,
-                                           dds_env: dict[str, str]) -> None:
-    """Without the ament index (editable install) the launcher runs the node modules."""
+@pytest.mark.parametrize('registered', [True, False])
+def test_launcher_evaluate_from_a_checkout(venv: Path, tmp_path: Path, dds_env: dict[str, str],
+                                           registered: bool) -> None:
+    """An editable install with no AMENT_PREFIX_PATH: registered by setup.sh, the launcher
+    finds the venv's lib/<package>/<executable>; not registered (pip install -e alone,
+    simulated by searching no prefix of its own), it runs the node modules."""
     env = {k: v for k, v in dds_env.items() if k != 'AMENT_PREFIX_PATH'}
     bag = _bag(tmp_path, 40)
     out = tmp_path / 'live'
+    patch = '' if registered else 'launcher.own_prefixes = list; '
     result = subprocess.run(
-        [sys.executable, '-m', 'launch_scripts.launcher', 'evaluate', '--bag', str(bag),
+        [sys.executable, '-c', 'import sys; import launch_scripts.launcher as launcher; '
+         f'{patch}sys.exit(launcher.main(sys.argv[1:]))', 'evaluate', '--bag', str(bag),
          '--out', str(out), '--kalman', '--name', 'kalman_cv'],
         env=env, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S, cwd=tmp_path)
     log = result.stdout + result.stderr
     assert result.returncode == 0, log
-    assert 'not installed' in log and '-m uav_predict.ros.evaluator_node' in log
+    if registered:
+        assert f'starting evaluator: {venv / "lib" / "uav_predict" / "evaluator"} ' in log
+        assert f'--params-file {venv / "share" / "uav_predict" / "config"}' in log
+        assert 'not installed' not in log
+    else:
+        assert 'not installed' in log and '-m uav_predict.ros.evaluator_node' in log
     assert 'loopback DDS' in log
     rows = (out / 'metrics.csv').read_text(encoding='utf-8').splitlines()
     assert rows[1].startswith('kalman_cv,all,8,')
+    assert 'Traceback' not in log
+
+
+@pytest.fixture(scope='session')
+def venv() -> Path:
+    """This interpreter's venv with the editable install registered (setup.sh's step)."""
+    from launch_scripts.install_index import install
+
+    prefix = Path(sys.prefix)
+    install(prefix)
+    return prefix
+
+
+def _tree(prefix: Path) -> set[str]:
+    """What an install put under ``prefix`` for the two ROS 2 packages (relative paths)."""
+    paths = set()
+    for package in ('uav_synth', 'uav_predict'):
+        marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / package
+        if marker.is_file():
+            paths.add(marker.relative_to(prefix).as_posix())
+        for folder in (prefix / 'share' / package, prefix / 'lib' / package):
+            paths |= {p.relative_to(prefix).as_posix() for p in folder.rglob('*')
+                      if p.is_file() and '__pycache__' not in p.parts}  # pip byte-compiles
+    return paths
+
+
+def test_editable_install_is_in_the_ament_index(venv: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """After setup.sh (pip install -e + install_index), AMENT_PREFIX_PATH=.venv is enough
+    for ament_index_python and for ros2 run's rule (prefix + lib/<package>/<executable>);
+    running the registration again changes nothing."""
+    from ament_index_python.packages import get_package_prefix, get_packages_with_prefixes
+
+    from launch_scripts.install_index import install
+    from launch_scripts.launcher import executable_path
+
+    assert install(venv) == []  # idempotent
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(venv))
+    packages = get_packages_with_prefixes()
+    assert packages['uav_synth'] == packages['uav_predict'] == str(venv)
+    for package, executable in sorted(TARGETS):
+        path = Path(get_package_prefix(package)) / 'lib' / package / executable
+        assert path == executable_path(package, executable, {'AMENT_PREFIX_PATH': str(venv)})
+        assert path.is_file() and os.access(path, os.X_OK), path
+        assert path.read_text(encoding='utf-8').splitlines()[0] == f'#!{venv / "bin" / "python"}'
+        share = venv / 'share' / package
+        assert (share / 'package.xml').is_file()
+        assert (share / 'launch' / 'evaluate_bag.launch.py').is_file()
+        assert (share / 'config' / 'evaluator.yaml').is_file()
+
+
+def test_editable_install_holds_what_a_regular_install_does(venv: Path, prefix: Path) -> None:
+    assert _tree(prefix) <= _tree(venv), sorted(_tree(prefix) - _tree(venv))
+
+
+def test_setup_sh_registers_the_editable_install(project_root: Path) -> None:
+    text = (project_root / 'scripts' / 'setup.sh').read_text(encoding='utf-8')
+    install = text.index('-m launch_scripts.install_index')
+    assert text.index(' -e .') < install
+
+
+def test_venv_executables_start_and_stop_on_sigint(
+        venv: Path, tmp_path: Path, dds_env: dict[str, str], ros_context: object,
+        wait_for: Callable[..., bool]) -> None:
+    """``<venv>/lib/uav_predict/predictor --ros-args -p use_model:=false`` and the others,
+    as ros2 run starts them with AMENT_PREFIX_PATH=.venv."""
+    env = {**dds_env, 'AMENT_PREFIX_PATH': str(venv)}
+    _start_and_stop(venv, env, tmp_path, ros_context, wait_for)

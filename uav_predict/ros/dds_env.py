@@ -7,6 +7,11 @@ localhost, the Fast DDS profile ``config/fastdds_loopback.xml`` (UDPv4 whitelist
 127.0.0.1 plus shared memory, builtin transports off, initial peer 127.0.0.1) and a random
 ``ROS_DOMAIN_ID`` so parallel runs of several engineers do not see each other.
 
+``keep_domain_id=True`` (``uav-launch --loopback``) keeps a ``ROS_DOMAIN_ID`` that the user
+set in the environment (so other tools on that domain, e.g. RViz, see the graph) and draws a
+random one only when it is unset or empty. Tests leave it False: a test always gets a domain
+of its own, whatever the shell exports.
+
 No ROS import here: the environment must be set before the middleware loads.
 """
 
@@ -22,6 +27,8 @@ from uav_predict.errors import UavPredictError
 PROFILE_NAME = 'fastdds_loopback.xml'
 #: Domain ids drawn by :func:`random_domain_id` (inclusive); 0 is the ROS default, kept free.
 DOMAIN_ID_RANGE = (1, 100)
+#: Largest ``ROS_DOMAIN_ID`` accepted from the user (Fast DDS's port formula ends at 232).
+MAX_DOMAIN_ID = 232
 
 
 def profile_path() -> Path:
@@ -52,15 +59,43 @@ def random_domain_id(rng: random.Random | None = None) -> int:
     return rng.randint(*DOMAIN_ID_RANGE)
 
 
+def user_domain_id(base: Mapping[str, str] | None = None) -> int | None:
+    """The ``ROS_DOMAIN_ID`` set in ``base`` (default ``os.environ``), None if unset or empty.
+
+    Raises:
+        UavPredictError: If it is set but not an integer in 0..:data:`MAX_DOMAIN_ID`.
+    """
+    env = os.environ if base is None else base
+    text = env.get('ROS_DOMAIN_ID', '').strip()
+    if not text:
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_DOMAIN_ID:
+        msg = f'ROS_DOMAIN_ID={text!r} is not an integer in 0..{MAX_DOMAIN_ID}'
+        raise UavPredictError(msg)
+    return value
+
+
 def loopback_dds_env(domain_id: int | None = None,
-                     base: Mapping[str, str] | None = None) -> dict[str, str]:
+                     base: Mapping[str, str] | None = None, *,
+                     keep_domain_id: bool = False) -> dict[str, str]:
     """A copy of ``base`` (default ``os.environ``) with the loopback DDS settings applied.
 
     Args:
-        domain_id: ``ROS_DOMAIN_ID``; a random one from :data:`DOMAIN_ID_RANGE` if None.
+        domain_id: ``ROS_DOMAIN_ID``; if None, the user's (``keep_domain_id``) or a random
+            one from :data:`DOMAIN_ID_RANGE`.
         base: The environment to start from.
+        keep_domain_id: Keep a ``ROS_DOMAIN_ID`` set in ``base`` (see the module docstring).
+
+    Raises:
+        UavPredictError: If ``keep_domain_id`` and ``base`` has an invalid ``ROS_DOMAIN_ID``.
     """
     env = dict(os.environ if base is None else base)
+    if domain_id is None and keep_domain_id:
+        domain_id = user_domain_id(env)
     profile = str(profile_path())
     env.update({
         'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
@@ -78,13 +113,14 @@ def loopback_dds_env(domain_id: int | None = None,
     return env
 
 
-def apply_loopback_dds_env(domain_id: int | None = None) -> dict[str, str]:
+def apply_loopback_dds_env(domain_id: int | None = None, *,
+                           keep_domain_id: bool = False) -> dict[str, str]:
     """Apply :func:`loopback_dds_env` to ``os.environ`` (call before ``rclpy.init``).
 
     Returns:
         The variables that were set (the full environment after the change).
     """
-    env = loopback_dds_env(domain_id)
+    env = loopback_dds_env(domain_id, keep_domain_id=keep_domain_id)
     for key in ('FASTDDS_BUILTIN_TRANSPORTS', 'ROS_LOCALHOST_ONLY'):
         os.environ.pop(key, None)
     os.environ.update(env)

@@ -18,11 +18,35 @@ timing sped up by ``r`` (1 = real time), no flow control. If no prediction arriv
 ``timeout_s`` while some are due, the predictor is taken as dead or stalled: the replay stops,
 the missing predictions are counted, logged and listed, and metrics are written over the
 windows that did get one (an error, exit code 1, if none did). The node exits when done.
+
+Whose predictions count: the evaluator scores only answers to what it sent. A prediction for a
+stamp it never published, or a second one for a stamp already answered (the first is kept),
+is ignored and counted; the counts are logged and listed in metrics.md. Its predictor is the
+node ``predictor_node`` (default ``/predictor``; empty = any): the replay starts only once that
+node publishes the predictions, a prediction that arrives while no publisher of that node is
+on the topic is ignored and counted, and every other publisher on the topic is logged as
+foreign (name and gid, from the ROS graph) and listed in metrics.md. rclpy on Jazzy gives a
+subscription callback no publisher gid (its MessageInfo holds timestamps and sequence numbers
+only), so while both are on the topic messages are not attributed one by one: a foreign
+publisher's answers are caught by the stamp rules, and one that answers a sent stamp before
+the predictor cannot be told from it (such a run has duplicates that differ from the kept
+answer: counted as conflicting, warned).
+
+Which model answered: the predictor publishes it, latched, on ``<predictor_node>/model``
+(:data:`uav_predict.ros.predictor_node.MODEL_TOPIC`). With ``expected_model`` set (``uav-launch
+evaluate`` sets ``rnn_mdn``, or ``kalman_cv`` with ``--kalman``) the evaluator waits for it; if
+the predictor runs something else (the model could not be loaded and the Kalman filter answers)
+the rows are labelled with what answered, the error is logged and the exit code is 1.
+
+A tqdm progress bar over the observations sent is shown on a terminal (``progress:=false``
+turns it off; it is off anyway when stderr is not a TTY).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +59,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
+from std_msgs.msg import String
 
 from uav_predict.bag_convert import OBSERVATION_TOPIC
 from uav_predict.bag_replay import (
@@ -47,7 +72,7 @@ from uav_predict.bag_replay import (
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.ros.conversions import MessageError, cloud_to_prediction, stamp_to_ns
-from uav_predict.ros.predictor_node import prediction_topics
+from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
 from uav_predict.windows import WindowConfig
 from uav_synth.configuration import require, require_topic_name
 from uav_synth.errors import UavSynthError
@@ -71,6 +96,11 @@ class EvaluatorConfig:
         max_in_flight: Flow control: finite observations allowed without a prediction yet.
         timeout_s: Longest wait for a due prediction before the predictor is declared stalled.
         startup_timeout_s: Longest wait for the predictor to subscribe and publish.
+        predictor_node: Fully qualified name of the predictor whose predictions are scored
+            (other publishers on the predictions topic are foreign); empty = any publisher.
+        expected_model: The model the predictor must report on ``<predictor_node>/model``
+            (``rnn_mdn``, ``kalman_cv``, ...); empty = not checked.
+        progress: Show a progress bar (only when stderr is a terminal).
         observed, future, stride, clean_threshold_px: The window protocol.
     """
 
@@ -84,6 +114,9 @@ class EvaluatorConfig:
     max_in_flight: int = 8
     timeout_s: float = 5.0
     startup_timeout_s: float = 20.0
+    predictor_node: str = '/predictor'
+    expected_model: str = ''
+    progress: bool = True
     observed: int = 8
     future: int = 12
     stride: int = 5
@@ -102,6 +135,12 @@ class EvaluatorConfig:
                 self.timeout_s, 'a positive number of seconds')
         require(math.isfinite(self.startup_timeout_s) and self.startup_timeout_s > 0,
                 'startup_timeout_s', self.startup_timeout_s, 'a positive number of seconds')
+        if self.predictor_node != '':
+            require_topic_name(self.predictor_node, 'predictor_node', absolute=True)
+        require(self.expected_model == '' or self.expected_model.strip() == self.expected_model,
+                'expected_model', self.expected_model, 'a model name or empty')
+        require(self.expected_model == '' or self.predictor_node != '', 'expected_model',
+                self.expected_model, 'empty when predictor_node is empty (who would report it?)')
 
     @property
     def prediction_topic(self) -> str:
@@ -125,6 +164,9 @@ _DESCRIPTIONS = {
     'max_in_flight': 'flow control: observations allowed without a prediction yet',
     'timeout_s': 'wait this long for a due prediction, then report it missing',
     'startup_timeout_s': 'wait this long for the predictor to connect',
+    'predictor_node': 'the predictor whose predictions count (empty: any publisher)',
+    'expected_model': 'model the predictor must report on <predictor_node>/model (empty: any)',
+    'progress': 'progress bar over the observations sent (only on a terminal)',
     'observed': 'observed frames per window',
     'future': 'future frames per window',
     'stride': 'frames between window starts',
@@ -177,27 +219,132 @@ class EvaluatorNode(Node):
         self._info_publishers = {topic: self.create_publisher(CameraInfo, topic, latched)
                                  for topic in sorted({t for _, t, _ in self.bag.camera_infos})}
         self.predictions: dict[int, Prediction] = {}
-        self.rejected = 0
+        self._prediction_data: dict[int, bytes] = {}  # the kept answers' point data
+        #: Stamps published so far (only answers to these count).
+        self.sent: set[int] = set()
+        self.rejected = 0  # malformed
+        self.unsent = 0  # for a stamp never published
+        self.duplicates = 0  # a second answer for a stamp (the first is kept) ...
+        self.conflicting = 0  # ... of which differed from the kept one
+        self.untrusted = 0  # while no publisher of predictor_node was on the topic
+        self._undiscovered = 0  # publishers whose node the graph does not name yet
+        #: Publishers seen on the predictions topic: gid (hex) -> node name.
+        self.trusted: dict[str, str] = {}
+        self.foreign: dict[str, str] = {}
+        self._next_scan = 0.0
+        #: What the predictor reports on <predictor_node>/model (None until it does).
+        self.reported_model: dict[str, str] | None = None
         self._subscription = self.create_subscription(
             PointCloud2, self.config.prediction_topic, self._on_prediction,
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE))
+        if self.config.predictor_node:
+            self.create_subscription(
+                String, self.model_topic, self._on_model,
+                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    @property
+    def model_topic(self) -> str:
+        """Where the predictor reports its model (``<predictor_node>/model``)."""
+        return self.config.predictor_node.rstrip('/') + '/' + MODEL_TOPIC.removeprefix('~/')
+
+    def _on_model(self, msg: String) -> None:
+        try:
+            report = json.loads(msg.data)
+            if not isinstance(report, dict) or not isinstance(report.get('model'), str):
+                raise ValueError('no "model" string')
+        except ValueError as exc:
+            self.get_logger().warning(f'ignored a malformed model report on '
+                                      f'{self.model_topic}: {exc}')
+            return
+        self.reported_model = {'model': report['model'],
+                               'description': str(report.get('description', ''))}
 
     def _on_prediction(self, msg: PointCloud2) -> None:
+        if self.config.predictor_node and not self.trusted:
+            self.scan_publishers(force=True)
+            if not self.trusted and not self._undiscovered:  # then it cannot be ours
+                self.untrusted += 1
+                self.get_logger().warning(
+                    f'ignored a prediction: {self.config.predictor_node} does not publish on '
+                    f'{self.config.prediction_topic} ({self.untrusted} so far)',
+                    throttle_duration_sec=5.0)
+                return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp not in self.sent:
+            self.unsent += 1
+            self.get_logger().warning(
+                f'ignored a prediction for stamp {stamp}, which was never sent '
+                f'({self.unsent} so far)', throttle_duration_sec=5.0)
+            return
+        if stamp in self.predictions:
+            self.duplicates += 1
+            self.conflicting += bytes(msg.data) != self._prediction_data[stamp]
+            self.get_logger().warning(
+                f'ignored a second prediction for stamp {stamp} ({self.duplicates} so far, '
+                f'{self.conflicting} differing from the first)', throttle_duration_sec=5.0)
+            return
         try:
             prediction = cloud_to_prediction(msg)
         except MessageError as exc:
             self.rejected += 1
             self.get_logger().warning(f'ignored a malformed prediction: {exc}')
             return
-        self.predictions[stamp_to_ns(msg.header.stamp)] = prediction
+        self.predictions[stamp] = prediction
+        self._prediction_data[stamp] = bytes(msg.data)
+
+    def scan_publishers(self, force: bool = False) -> None:
+        """Sort the publishers of the predictions topic into trusted and foreign (at most
+        once a second unless ``force``); log each foreign one once."""
+        now = time.monotonic()
+        if not force and now < self._next_scan:
+            return
+        self._next_scan = now + 1.0
+        own = self.config.predictor_node
+        self._undiscovered = 0
+        for info in self.get_publishers_info_by_topic(self.config.prediction_topic):
+            gid = '.'.join(f'{b:02x}' for b in info.endpoint_gid)
+            if gid in self.trusted or gid in self.foreign:
+                continue
+            if info.node_name.startswith('_NODE_NAME_UNKNOWN_'):
+                self._undiscovered += 1
+                continue  # its node is not discovered yet: next scan
+            name = info.node_namespace.rstrip('/') + '/' + info.node_name
+            if not own or name == own:
+                self.trusted[gid] = name
+            else:
+                self.foreign[gid] = name
+                self.get_logger().warning(
+                    f'foreign publisher on {self.config.prediction_topic}: node {name} '
+                    f'(gid {gid}); only answers from {own} to stamps sent count')
 
     def connected(self) -> bool:
-        """True once the predictor subscribes to the observations and publishes predictions."""
-        return (self._publisher.get_subscription_count() > 0
-                and self.count_publishers(self.config.prediction_topic) > 0)
+        """True once the predictor subscribes to the observations, publishes predictions
+        and (with ``expected_model``) has said which model it runs."""
+        if self._publisher.get_subscription_count() == 0:
+            return False
+        if self.config.expected_model and self.reported_model is None:
+            return False
+        if not self.config.predictor_node:
+            return self.count_publishers(self.config.prediction_topic) > 0
+        self.scan_publishers(force=True)
+        return bool(self.trusted)
 
-    def publish_raw(self, data: bytes) -> None:
+    def ignored_summary(self) -> str:
+        """One line on the predictions that were not scored and on foreign publishers."""
+        text = (f'ignored predictions: {self.unsent} for stamps never sent, {self.duplicates} '
+                f'duplicate(s) ({self.conflicting} differing from the first), {self.rejected} '
+                f'malformed, {self.untrusted} while only foreign publishers were on the topic')
+        if self.foreign:
+            text += ('; foreign publishers on ' + self.config.prediction_topic + ': '
+                     + ', '.join(f'{n} (gid {g})' for g, n in sorted(self.foreign.items())))
+        return text
+
+    def publish_raw(self, data: bytes, stamp_ns: int | None = None) -> None:
+        if stamp_ns is not None:
+            self.sent.add(stamp_ns)
         self._publisher.publish(data)
 
     def publish_camera_info(self, topic: str, data: bytes) -> None:
@@ -231,6 +378,10 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     pace = 'flow control' if config.rate == 0 else f'{config.rate:g} x bag time'
     log.info(f'replaying {len(messages)} messages from {node.bag.path} on {config.topic} '
              f'({pace})')
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(messages), unit='obs', desc='replay', file=sys.stderr,
+               disable=not (config.progress and sys.stderr.isatty()), leave=False)
     for index, message in enumerate(messages):
         if config.rate > 0:
             target = start_wall + (message.log_time_ns - start_bag) / 1e9 / config.rate
@@ -256,21 +407,49 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
         while next_info < len(infos) and infos[next_info][0] <= message.log_time_ns:
             node.publish_camera_info(infos[next_info][1], infos[next_info][2])
             next_info += 1
-        node.publish_raw(message.data)
+        node.publish_raw(message.data, message.stamp_ns)
+        bar.update(1)
         if finite[index]:
             if not due:
                 last_progress = time.monotonic()
             due.append(message.stamp_ns)
         executor.spin_once(timeout_sec=0.0)
+        node.scan_publishers()
+    bar.close()
     # Drain: the last predictions may still be on their way.
     if not stalled:
         _spin_until(executor, lambda: all(t in node.predictions for t in due),
                     config.timeout_s)
+    node.scan_publishers(force=True)
     expected = [m.stamp_ns for m, ok in zip(messages, finite, strict=True) if ok]
     missing = sum(1 for t in expected if t not in node.predictions)
     log.info(f'replayed {node.bag.path}: {len(expected)} finite observations, '
              f'{len(node.predictions)} predictions received, {missing} missing')
+    ignored = node.unsent + node.duplicates + node.rejected + node.untrusted
+    if ignored or node.foreign:
+        log.warning(node.ignored_summary())
+    if node.conflicting:
+        log.warning(f'{node.conflicting} stamp(s) got differing answers: the first was scored, '
+                    "which is the predictor's only if it answered first (publishers: "
+                    + ', '.join(sorted({**node.trusted, **node.foreign}.values())) + ')')
     return missing
+
+
+def check_model(node: EvaluatorNode) -> tuple[str, str | None]:
+    """``(label of the rows, error or None)``: the ``model`` parameter, unless the predictor
+    reports another model than ``expected_model`` (then what answered, and the error)."""
+    config = node.config
+    if not config.expected_model:
+        return config.model, None
+    report = node.reported_model
+    if report is None:
+        return config.model, (f'the predictor did not report its model on {node.model_topic}: '
+                              f'cannot confirm that {config.expected_model} answered')
+    if report['model'] != config.expected_model:
+        return report['model'], (f'requested model {config.expected_model}, but the predictor '
+                                 f'runs {report["description"] or report["model"]}: the rows '
+                                 f'are labelled {report["model"]}')
+    return config.model, None
 
 
 def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
@@ -278,11 +457,20 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     config = node.config
     log = node.get_logger()
     if not _spin_until(executor, node.connected, config.startup_timeout_s):
+        who = config.predictor_node or 'nobody'
+        verb = 'does not publish' if config.predictor_node else 'publishes'
         log.error(f'predictor not connected after {config.startup_timeout_s:g} s: nobody '
-                  f'subscribes to {config.topic} or publishes {config.prediction_topic}')
+                  f'subscribes to {config.topic}, or {who} {verb} {config.prediction_topic}'
+                  + (f' or report its model on {node.model_topic}'
+                     if config.expected_model and config.predictor_node else ''))
+    label, model_error = check_model(node)
+    if model_error:
+        log.error(model_error)
+    elif node.reported_model is not None:
+        log.info(f'the predictor runs {node.reported_model["description"]}')
     missing = replay(node, executor)
     try:
-        score = score_replay(replayed_sequences(node.bag), node.predictions, config.model,
+        score = score_replay(replayed_sequences(node.bag), node.predictions, label,
                              config.window_config)
     except UavPredictError as exc:
         if missing:
@@ -295,11 +483,28 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
 
     out = Path(config.output_dir)
     with atomic_directory(out, EVALUATION_OUTPUT, overwrite=config.overwrite) as tmp:
-        written = [out / p.name for p in write_replay_report(tmp, score, model=config.model,
+        written = [out / p.name for p in write_replay_report(tmp, score, model=label,
                                                              bag=node.bag.path)]
+        _append_notes(tmp / 'metrics.md', node, model_error)
     log.info(f'{len(score.windows)} windows, {score.missing} without a prediction; wrote '
              + ', '.join(str(p) for p in written))
+    if model_error:
+        log.error(f'exit code 1: {model_error}')
+        return 1
     return 0
+
+
+def _append_notes(path: Path, node: EvaluatorNode, model_error: str | None) -> None:
+    """Add what the replay ignored, and the model check, to metrics.md."""
+    lines = ['', '## Replay notes', '', f'- {node.ignored_summary()}']
+    if node.trusted:
+        lines.append('- predictions scored from: ' + ', '.join(sorted(set(node.trusted.values()))))
+    if node.reported_model is not None:
+        lines.append(f'- the predictor reported: {node.reported_model["description"]}')
+    if model_error:
+        lines.append(f'- error: {model_error}')
+    text = path.read_text(encoding='utf-8').rstrip('\n') + '\n' + '\n'.join(lines) + '\n'
+    path.write_text(text, encoding='utf-8')
 
 
 def missing_summary(observations: int, windows: int, total: int) -> str:

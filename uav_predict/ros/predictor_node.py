@@ -9,6 +9,9 @@ its stamp:
 * ``<topic>/prediction/markers`` (``visualization_msgs/MarkerArray``, 1- and 2-sigma
   ellipses) and ``<topic>/prediction/path`` (``nav_msgs/Path`` of the mean), both switchable.
 
+and once, latched, ``~/model`` (``std_msgs/String``, JSON: which model answers; see
+:data:`MODEL_TOPIC`).
+
 A model that uses the image position (``position_input``) also needs each camera's image frame:
 the node then subscribes to ``camera_info_topics`` (``sensor_msgs/CameraInfo``, transient local,
 so a latched camera info published before the node started arrives too) and registers the
@@ -31,6 +34,7 @@ Run: ``python -m uav_predict.ros.predictor_node --ros-args -p observation_topics
 from __future__ import annotations
 
 import gc
+import json
 import sys
 import time
 from collections import deque
@@ -49,6 +53,7 @@ from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
+from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from uav_predict.errors import UavPredictError
@@ -74,6 +79,9 @@ from uav_synth.ros.conversions import (
 from uav_synth.ros.node_main import print_invalid_parameters, run_node, signals_end_loop
 
 NODE_NAME = 'predictor'
+#: Latched ``std_msgs/String`` (transient local, depth 1): JSON ``{"model": name of what
+#: predicts (``rnn_mdn``, ``kalman_cv``, ...), "description": the 'predicting with' text}``.
+MODEL_TOPIC = '~/model'
 RELIABILITIES = ('reliable', 'best_effort')
 #: Parameters fixed at start-up (topics, QoS and the model cannot change while running).
 READ_ONLY = ('observation_topics', 'reliability', 'depth', 'model_dir', 'use_model', 'horizon',
@@ -256,6 +264,12 @@ class PredictorNode(Node):
             self.get_logger().warning(f'predicting with {description}')
         else:
             self.get_logger().info(f'predicting with {description}')
+        # What answers, latched on ~/model (the evaluator checks it against what it asked for)
+        self._model_publisher = self.create_publisher(String, MODEL_TOPIC, QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._model_publisher.publish(String(data=json.dumps(
+            {'model': (model or fallback).name, 'description': description})))
         self.tracker = Tracker(self.config.tracker, model, fallback)
         self._pending: deque[Observation] = deque(maxlen=self.config.max_pending)
         #: Pending observations that are predicted at once: one per input topic (a frame),
