@@ -218,13 +218,27 @@ class Graph:
 
     def start(self, specs: Sequence[NodeSpec], argvs: Sequence[list[str]],
               env: Mapping[str, str]) -> None:
-        """Start one process per node, in order."""
-        for spec, argv in zip(specs, argvs, strict=True):
-            LOG.info('starting %s: %s', spec.name, ' '.join(argv))
-            # own session: a terminal Ctrl-C reaches only the launcher, which then stops the
-            # nodes in order instead of racing them
-            self.processes.append(subprocess.Popen(argv, env=dict(env), start_new_session=True))
-            self.specs.append(spec)
+        """Start one process per node, in order.
+
+        A stop signal that arrives meanwhile is held (see :func:`_raise_stop`) until the
+        process being started is recorded, then raised: raised inside ``Popen`` after the
+        fork, it would leave a node running that :meth:`stop` does not know.
+        """
+        _STOP.hold = True
+        try:
+            for spec, argv in zip(specs, argvs, strict=True):
+                if _STOP.pending:
+                    break
+                LOG.info('starting %s: %s', spec.name, ' '.join(argv))
+                # own session: a terminal Ctrl-C reaches only the launcher, which then stops
+                # the nodes in order instead of racing them
+                self.processes.append(subprocess.Popen(argv, env=dict(env),
+                                                       start_new_session=True))
+                self.specs.append(spec)
+        finally:
+            _STOP.hold = False
+        if _STOP.pending:
+            raise _StopRequestedError(_STOP.pending)
 
     def poll(self) -> tuple[NodeSpec, int] | None:
         """The first node that has exited, with its code, or None."""
@@ -257,8 +271,22 @@ class _StopRequestedError(Exception):
     """Raised by the signal handler to leave the wait loop."""
 
 
+class _StopState:
+    """``hold``: a stop signal is only recorded in ``pending`` (while nodes are started)."""
+
+    hold = False
+    pending: str | None = None
+
+
+_STOP = _StopState()
+
+
 def _raise_stop(signum: int, _frame: object) -> None:
-    raise _StopRequestedError(signal.Signals(signum).name)
+    name = signal.Signals(signum).name
+    if _STOP.hold:
+        _STOP.pending = name
+        return
+    raise _StopRequestedError(name)
 
 
 def launch(graph_name: str, arguments: Sequence[str] = (), *,
@@ -292,6 +320,7 @@ def launch(graph_name: str, arguments: Sequence[str] = (), *,
                  ', '.join(dict.fromkeys(from_source)))
     if len(from_source) < len(specs):
         env = with_own_prefix(env)  # the nodes find their share/ files like ros2 run's do
+    _STOP.pending = None
     previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     graph = Graph()
     ended: tuple[NodeSpec, int] | None = None
@@ -402,10 +431,14 @@ def check_model(model: str | Path | None) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uav-launch`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ['evaluate']:
-        logging.basicConfig(level=logging.INFO, format='[uav-launch] %(message)s')
-        return evaluate_main(argv[1:])
-    return _run(argv)
+    try:
+        if argv[:1] == ['evaluate']:
+            logging.basicConfig(level=logging.INFO, format='[uav-launch] %(message)s')
+            return evaluate_main(argv[1:])
+        return _run(argv)
+    except (KeyboardInterrupt, _StopRequestedError):  # before any node is started
+        print('uav-launch: interrupted before the graph started', file=sys.stderr)
+        return 130
 
 
 def _run(argv: Sequence[str]) -> int:

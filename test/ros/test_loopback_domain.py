@@ -69,20 +69,40 @@ def test_launcher_loopback_runs_on_the_exported_domain(
     assert 'Traceback' not in log
 
 
+def _node_names_on(domain: int, wanted: set[str], wait_for: Callable[..., bool]) -> bool:
+    """True once ``wanted`` nodes are on ``domain`` (seen from a private rclpy context; the
+    session's loopback settings stay in force, only the domain differs)."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node('random_domain_probe', context=context)
+    try:
+        return wait_for(lambda: wanted <= set(node.get_node_names()), 60.0, 0.1)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 def test_launcher_loopback_draws_one_when_unset_and_refuses_a_bad_one(
-        dds_env: dict[str, str]) -> None:
+        dds_env: dict[str, str], wait_for: Callable[..., bool]) -> None:
     env = {k: v for k, v in dds_env.items() if k != 'ROS_DOMAIN_ID'}
     launcher = _launch(env)
     try:
         assert launcher.stdout is not None
         first = launcher.stdout.readline()
+        assert first.startswith('uav-launch: loopback DDS, ROS_DOMAIN_ID='), first
+        assert first.rstrip().endswith('(random)'), first
+        drawn = int(first.split('ROS_DOMAIN_ID=')[1].split()[0])
+        assert DOMAIN_ID_RANGE[0] <= drawn <= DOMAIN_ID_RANGE[1]
+        found = _node_names_on(drawn, {'generator', 'predictor'}, wait_for)
         launcher.send_signal(signal.SIGINT)
         rest, _ = launcher.communicate(timeout=PROCESS_TIMEOUT_S)
     finally:
         if launcher.poll() is None:
             launcher.kill()
-    assert first.startswith('uav-launch: loopback DDS, ROS_DOMAIN_ID='), first + rest
-    assert first.rstrip().endswith('(random)'), first
+    assert found, rest
+    assert launcher.returncode == 0, rest
     assert 'Traceback' not in rest
 
     result = subprocess.run(

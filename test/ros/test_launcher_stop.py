@@ -1,0 +1,47 @@
+"""A stop signal while ``uav-launch`` is still starting its nodes leaves none running.
+
+Raised inside ``subprocess.Popen`` after the fork, the signal used to leave the node being
+started running and unknown to the launcher (an orphan that also held the launcher's stdout).
+The launcher now holds the signal until the process is recorded, then stops the graph.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from collections.abc import Callable
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_during_start_leaves_no_node_running(
+        sig: signal.Signals, dds_env: dict[str, str], ros_context: object,
+        wait_for: Callable[..., bool]) -> None:
+    launcher = subprocess.Popen(
+        [sys.executable, '-m', 'launch_scripts.launcher', 'synthetic',
+         'predictor.use_model:=false'],
+        env=dds_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    helper = ros_context.node('start_stop_probe')  # type: ignore[attr-defined]
+    try:
+        assert launcher.stdout is not None
+        seen = []
+        for line in launcher.stdout:
+            seen.append(line)
+            if 'starting generator' in line:
+                break
+        launcher.send_signal(sig)  # while the generator's Popen is (about to be) running
+        # an orphan node would keep stdout open: communicate would time out
+        rest, _ = launcher.communicate(timeout=60.0)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    log = ''.join(seen) + rest
+    assert f'{sig.name}: stopping the graph' in log, log
+    assert 'generator exit code' in log, log
+    # nodes stopped while importing may exit non-zero; none may stay behind
+    assert wait_for(lambda: not {'generator', 'predictor'} & set(helper.get_node_names()),
+                    10.0, 0.1)
