@@ -8,9 +8,11 @@ Prints
   the >= 30,000 windows/s target refers to;
 * single-call latency of :class:`RnnMdnPredictor.predict` for 1 and 100 tracks, with
   ``torch.set_num_threads(1)`` and with the run's thread count, and of an ensemble shaped like
-  the committed default model (three K = 3 members), one member after another against
-  the fused network (:class:`uav_predict.model.FusedMdnLstm`) that runs batches of up to
-  ``FUSED_MAX_TRACKS`` tracks.
+  the committed default model (three K = 3 members), one member after another, the previous
+  dispatch (the fused network :class:`uav_predict.model.FusedMdnLstm` for batches of up to
+  ``FUSED_MAX_TRACKS`` tracks) and the stacked members
+  (:class:`uav_predict.model.StackedMdnLstm`, the default); the committed model itself:
+  ``benchmarks/bench_inference.py``.
 
 The machine is shared: the load average is printed too, and only ratios measured in the same
 run are comparable. Runs in a few seconds: ``.venv/bin/python benchmarks/bench_train.py``.
@@ -170,8 +172,11 @@ def main() -> None:
     torch.manual_seed(0)
     members = [RnnMdnPredictor(MdnLstm(dataclasses.replace(config, components=3)),
                                num_threads=1) for _ in range(3)]
-    for label, ensemble in (('one member after another', EnsemblePredictor(
-            members, fuse_max_tracks=0)), ('fused (the default)', EnsemblePredictor(members))):
+    for label, ensemble in (
+            ('one member after another', EnsemblePredictor(members, fuse_max_tracks=0,
+                                                           lean=False)),
+            ('previous dispatch (fused up to 32)', EnsemblePredictor(members, lean=False)),
+            ('stacked (the default)', EnsemblePredictor(members))):
         print(f'predict latency, default model shape (3 members x K=3), 1 thread, {label}: '
               + ', '.join(f'{n} track(s) {latency_ms(ensemble, tracks[:n], 300):.3f} ms'
                           for n in (1, 10, 30, 100)))

@@ -380,7 +380,9 @@ class FusedMdnLstm(nn.Module):
     rows in turn), and block-diagonal head layers. The zero blocks contribute exact zeros, so
     each member's numbers are its own up to float summation order (tested against the
     members one by one). For the small batches of online tracking one pass of the wide
-    network costs about as much as one member (``benchmarks/bench_train.py``).
+    network costs about as much as one member (``benchmarks/bench_train.py``), but it does
+    ``M`` times the arithmetic; :class:`StackedMdnLstm` does neither and is what
+    :class:`uav_predict.predictors.rnn_mdn.EnsemblePredictor` runs by default.
 
     The output has ``M x K`` components, member by member, each member's weights divided by
     ``M`` (logits: the member's log-softmax minus ``log M``), as
@@ -448,6 +450,152 @@ class FusedMdnLstm(nn.Module):
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """As :meth:`MdnLstm.predict_px`, with ``M x K`` components."""
         return _predict_px(self, observed_px, position)
+
+
+class StackedMdnLstm:
+    """Several :class:`MdnLstm` of one config evaluated side by side, for inference only:
+    the members' weights stacked along a leading member axis and every layer one batched
+    matrix product over it (``torch.baddbmm``), so ``M`` members cost one member's number of
+    calls and exactly their own arithmetic (no zero blocks, unlike :class:`FusedMdnLstm`).
+
+    The LSTM is written out by hand: the embedding and the input projection of all ``T``
+    steps are two batched products (``[M, T B, E] @ [M, E, 4H]``), and each step then adds
+    only ``h @ W_hh`` (none at the first step, whose state is zero) before the gate
+    nonlinearities, applied in place. The weights are rearranged once, here: the gates
+    reordered to input, forget, output, cell, and the cell gate's rows doubled (exact in
+    floating point), so that one sigmoid covers all four gates with
+    ``tanh(x) = 2 sigmoid(2x) - 1`` (torch's ``tanh`` costs about three sigmoids on CPU);
+    the head's outputs reordered parameter-major (``[6, K, N]``), so that each mixture
+    parameter is one contiguous block. The mixture is decoded batched over members too,
+    straight to pixels, with the covariance ``scale^2 L L^T`` written out for
+    ``L = [[d_u, 0], [c d_v, d_v]]``.
+
+    Same numbers as the members one by one (:meth:`MdnLstm.predict_px`) up to float
+    rounding (summation order; the tanh identity, about 1e-7 absolute), components member
+    by member, each member's weights divided by ``M``, as
+    :class:`uav_predict.predictors.rnn_mdn.EnsemblePredictor` concatenates them. The weights
+    are copied here: later changes to the members are not seen.
+
+    Args:
+        members: Networks with identical :class:`ModelConfig` and extrapolation map.
+
+    Raises:
+        ValueError: If the members differ in config or extrapolation map, or there are none.
+    """
+
+    def __init__(self, members: Sequence[MdnLstm]) -> None:
+        if not members:
+            msg = 'nothing to stack'
+            raise ValueError(msg)
+        first = members[0]
+        if any(m.config != first.config or not torch.equal(m.extrapolation, first.extrapolation)
+               for m in members):
+            msg = 'only networks with the same config and extrapolation map can be stacked'
+            raise ValueError(msg)
+        c = first.config
+        self.config = c
+        self.members = len(members)
+        self.member_components = c.components
+        H, N, K = c.hidden_size, c.horizon, c.components
+        P = MdnLstm.PARAMETERS_PER_COMPONENT
+        # torch's gate order (input, forget, cell, output) -> input, forget, output, cell
+        gates = torch.cat([torch.arange(0, 2 * H), torch.arange(3 * H, 4 * H),
+                           torch.arange(2 * H, 3 * H)])
+        gain = torch.ones(4 * H, 1)
+        gain[3 * H:] = 2.0
+        # head outputs (step, component, parameter) -> (parameter, component, step)
+        outputs = torch.arange(N * K * P).view(N, K, P).permute(2, 1, 0).reshape(-1)
+
+        def stack(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+            return torch.stack([t.detach().to(torch.float32) for t in tensors]).contiguous()
+
+        with torch.no_grad():
+            self.extrapolation_t = first.extrapolation.detach().T.contiguous()  # [T, N]
+            self.embedding_weight = stack([m.embedding[0].weight.T for m in members])  # [M, F, E]
+            self.embedding_bias = stack([m.embedding[0].bias[None] for m in members])  # [M, 1, E]
+            self.input_weight = stack([(gain * m.lstm.weight_ih_l0[gates]).T
+                                       for m in members])  # [M, E, 4H]
+            self.hidden_weight = stack([(gain * m.lstm.weight_hh_l0[gates]).T
+                                        for m in members])  # [M, H, 4H]
+            self.gate_bias = stack([(gain[:, 0] * (m.lstm.bias_ih_l0 + m.lstm.bias_hh_l0)
+                                     [gates])[None] for m in members])  # [M, 1, 4H]
+            self.head_weight = stack([m.head[0].weight.T for m in members])  # [M, H, D]
+            self.head_bias = stack([m.head[0].bias[None] for m in members])  # [M, 1, D]
+            self.out_weight = stack([m.head[2].weight[outputs].T for m in members])  # [M, D, O]
+            self.out_bias = stack([m.head[2].bias[outputs][None] for m in members])  # [M, 1, O]
+
+    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The ensemble's mixture in pixels; call under ``torch.inference_mode``.
+
+        Args:
+            observed_px: ``[B, T, 2]`` float32 pixels (``T = config.observed``).
+            position: ``[B, T, 2]`` image-centre offsets, required by ``position_input``
+                models (see :func:`encode_inputs`).
+
+        Returns:
+            Member-major views (``M`` first, components of a member together):
+            ``loc_px [M, B, 2, K, N]``, ``cov_px2 [M, B, 4, K, N]`` (the covariance's
+            elements ``uu, uv, vu, vv``, not the Cholesky factor of
+            :meth:`MdnLstm.predict_px`) and ``weight [M, B, K, N]`` (each member's softmax
+            divided by ``M``). :func:`ensemble_layout` reorders them to ``[B, N, M K, ...]``.
+        """
+        c = self.config
+        if not c.position_input:
+            position = None
+        elif position is None:
+            msg = ('this model uses the image position (position_input: true): it needs the '
+                   'image frame (size, centre) of every track')
+            raise UavPredictError(msg)
+        features, origin, scale = encode_inputs(observed_px, c.scale_floor_px, position)
+        B, T, F = features.shape
+        M, N, K, H = self.members, c.horizon, self.member_components, c.hidden_size
+        # Time-major rows, so that step t of every member is the slice [:, t].
+        rows = features.transpose(0, 1).reshape(1, T * B, F).expand(M, T * B, F)
+        embedded = torch.baddbmm(self.embedding_bias, rows, self.embedding_weight).relu_()
+        inputs = torch.baddbmm(self.gate_bias, embedded, self.input_weight).view(M, T, B, 4 * H)
+        hidden = cell = None
+        for t in range(T):
+            gates = (inputs[:, t] if hidden is None  # zero state: no h @ W_hh
+                     else torch.baddbmm(inputs[:, t], hidden, self.hidden_weight))
+            gates.sigmoid_()
+            i, f, o, g = gates.view(M, B, 4, H).unbind(2)
+            # c = f c + i tanh(x_g) with tanh(x_g) = 2 g - 1 (the cell gate's rows doubled)
+            if cell is None:  # zero state: no forget term
+                cell = torch.addcmul(-i, i, g, value=2.0)
+            else:
+                cell.mul_(f).sub_(i).addcmul_(i, g, value=2.0)
+            # h = o tanh(c) = 2 o sigmoid(2 c) - o
+            hidden = torch.mul(cell, 2.0).sigmoid_().mul_(o).mul_(2.0).sub_(o)
+        raw = torch.baddbmm(self.out_bias, torch.baddbmm(self.head_bias, hidden,
+                                                         self.head_weight).relu_(),
+                            self.out_weight).view(M, B, MdnLstm.PARAMETERS_PER_COMPONENT, K, N)
+        scale = scale[:, None, None, None]  # [B, 1, 1, 1]
+        loc = raw[:, :, 0:2]  # [M, B, 2, K, N]
+        if c.residual:
+            baseline = features[..., 0:2].transpose(1, 2) @ self.extrapolation_t  # [B, 2, N]
+            loc = loc + baseline[:, :, None, :]
+        loc_px = torch.addcmul(origin[:, :, None, None], loc, scale)
+        diagonal = (functional.softplus(raw[:, :, 2:4]) + c.min_sigma).mul_(scale)  # px
+        d_u, d_v = diagonal[:, :, 0], diagonal[:, :, 1]  # [M, B, K, N]
+        below = raw[:, :, 4] * d_v  # L[1, 0] in px
+        across = d_u * below
+        cov = torch.stack([d_u * d_u, across, across, torch.addcmul(d_v * d_v, below, below)],
+                          dim=2)
+        weight = raw[:, :, 5].softmax(dim=2).div_(M)
+        return loc_px, cov, weight
+
+
+def ensemble_layout(loc_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`StackedMdnLstm.predict_px`'s member-major arrays as C-ordered float64
+    ``mean [B, N, M K, 2]``, ``cov [B, N, M K, 2, 2]`` and ``weight [B, N, M K]``."""
+    M, B, _, K, N = loc_px.shape
+    mean = loc_px.transpose(1, 4, 0, 3, 2).astype(np.float64, order='C')
+    cov = cov_px2.transpose(1, 4, 0, 3, 2).astype(np.float64, order='C')
+    weight = weight.transpose(1, 3, 0, 2).astype(np.float64, order='C')
+    return (mean.reshape(B, N, M * K, 2), cov.reshape(B, N, M * K, 2, 2),
+            weight.reshape(B, N, M * K))
 
 
 def scaled_targets(future_px: torch.Tensor, origin_px: torch.Tensor,

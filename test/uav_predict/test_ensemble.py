@@ -85,8 +85,9 @@ def _perturbed(seed: int, **config: object) -> RnnMdnPredictor:
                                                         'position_input': True}])
 def test_fused_ensemble_equals_its_members_one_by_one(config: dict[str, object]) -> None:
     members = [_perturbed(seed, **config) for seed in range(3)]
-    fused = EnsemblePredictor(members, fuse_max_tracks=30)
-    one_by_one = EnsemblePredictor(members, fuse_max_tracks=0)
+    # The previous dispatch (lean=False; the stacked default: test_lean_inference.py).
+    fused = EnsemblePredictor(members, fuse_max_tracks=30, lean=False)
+    one_by_one = EnsemblePredictor(members, fuse_max_tracks=0, lean=False)
     assert fused.fused is not None and one_by_one.fused is None
     observed = _track(30)
     frames = ImageFrames(np.tile([[320.0, 256.0]], (30, 1)), np.full(30, 640.0))
@@ -111,5 +112,7 @@ def test_fused_ensemble_equals_its_members_one_by_one(config: dict[str, object])
 def test_members_of_different_configs_are_not_fused() -> None:
     members = [_perturbed(0), _perturbed(1, components=2)]
     assert EnsemblePredictor(members).fused is None
+    assert EnsemblePredictor(members).stacked is None
+    assert EnsemblePredictor(members, lean=False).fused is None
     with pytest.raises(ValueError, match='same config'):
         FusedMdnLstm([m.model for m in members])

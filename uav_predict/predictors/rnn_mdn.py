@@ -21,7 +21,7 @@ import torch
 
 from uav_predict.checkpoint import load_model
 from uav_predict.errors import CheckpointError, UavPredictError
-from uav_predict.model import FusedMdnLstm, MdnLstm
+from uav_predict.model import FusedMdnLstm, MdnLstm, StackedMdnLstm, ensemble_layout
 from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_synth.configuration import read_yaml
 from uav_synth.errors import ConfigError, excerpt
@@ -29,7 +29,7 @@ from uav_synth.errors import ConfigError, excerpt
 MODEL_FILE = 'model.pt'
 PARTIAL_MODEL_FILE = 'model.partial.pt'  # an unfinished run's best (uav_predict.training)
 ENSEMBLE_FILE = 'ensemble.yaml'
-FUSED_MAX_TRACKS = 32  # see EnsemblePredictor
+FUSED_MAX_TRACKS = 32  # the previous dispatch (lean=False), see EnsemblePredictor
 
 
 class RnnMdnPredictor:
@@ -64,19 +64,7 @@ class RnnMdnPredictor:
             UavPredictError: On a wrong shape, too few points or non-finite values, or
                 missing or mismatched frames for a ``position_input`` model.
         """
-        observed = np.asarray(observed_px)
-        if observed.ndim != 3 or observed.shape[2] != 2:
-            msg = f'observed_px must have shape [B, T, 2], got {observed.shape}'
-            raise UavPredictError(msg)
-        T = self.min_observations
-        if observed.shape[1] < T:
-            msg = f'{self.name} needs at least {T} observed points, got {observed.shape[1]}'
-            raise UavPredictError(msg)
-        window = observed[:, -T:]
-        if not np.isfinite(window).all():
-            bad = np.flatnonzero(~np.isfinite(window).all(axis=(1, 2)))
-            msg = f'observed_px has non-finite values in track(s) {bad[:10].tolist()}'
-            raise UavPredictError(msg)
+        window = _checked_window(observed_px, self.min_observations, self.name)
         if self.num_threads is not None and torch.get_num_threads() != self.num_threads:
             torch.set_num_threads(self.num_threads)
         with torch.inference_mode():
@@ -92,30 +80,67 @@ class RnnMdnPredictor:
     def _position(self, window: np.ndarray, frames: ImageFrames | None) -> torch.Tensor | None:
         """The image-centre offsets of ``window`` for a ``position_input`` model, else None
         (:meth:`~uav_predict.model.MdnLstm.predict_px` refuses a missing one)."""
-        if frames is None or not self.config.position_input:
-            return None
-        if len(frames) != window.shape[0]:
-            msg = f'{self.name}: {len(frames)} image frames for {window.shape[0]} tracks'
-            raise UavPredictError(msg)
-        return torch.from_numpy(frames.position_features(window).astype(np.float32))
+        return _position_features(self.config.position_input, window, frames, self.name)
+
+
+def _checked_window(observed_px: np.ndarray, observed: int, name: str) -> np.ndarray:
+    """The last ``observed`` points of each track of ``observed_px [B, T, 2]``, checked.
+
+    Raises:
+        UavPredictError: On a wrong shape, too few points or non-finite values.
+    """
+    observed_px = np.asarray(observed_px)
+    if observed_px.ndim != 3 or observed_px.shape[2] != 2:
+        msg = f'observed_px must have shape [B, T, 2], got {observed_px.shape}'
+        raise UavPredictError(msg)
+    if observed_px.shape[1] < observed:
+        msg = f'{name} needs at least {observed} observed points, got {observed_px.shape[1]}'
+        raise UavPredictError(msg)
+    window = observed_px[:, -observed:]
+    if not np.isfinite(window).all():
+        bad = np.flatnonzero(~np.isfinite(window).all(axis=(1, 2)))
+        msg = f'observed_px has non-finite values in track(s) {bad[:10].tolist()}'
+        raise UavPredictError(msg)
+    return window
+
+
+def _position_features(position_input: bool, window: np.ndarray, frames: ImageFrames | None,
+                       name: str) -> torch.Tensor | None:
+    """``[B, T, 2]`` image-centre offsets of ``window`` if the model takes them and
+    ``frames`` are given, else None (the model refuses a missing one)."""
+    if frames is None or not position_input:
+        return None
+    if len(frames) != window.shape[0]:
+        msg = f'{name}: {len(frames)} image frames for {window.shape[0]} tracks'
+        raise UavPredictError(msg)
+    return torch.from_numpy(frames.position_features(window).astype(np.float32))
 
 
 class EnsemblePredictor:
     """The equal-weight mixture of several :class:`RnnMdnPredictor` (see the module docstring).
 
-    Members of one config (the usual case: one recipe, several seeds) run as one
-    :class:`~uav_predict.model.FusedMdnLstm` pass instead of one call each, with the same
-    numbers up to float rounding, for batches of up to ``fuse_max_tracks`` tracks; larger
-    batches, and members of different configs, run one member after another.
+    Members of one config (the usual case: one recipe, several seeds) run, by default, as one
+    :class:`~uav_predict.model.StackedMdnLstm`: every layer one batched product over the
+    member axis, each member's own arithmetic and nothing more, in about one member's number
+    of torch calls, with the same numbers as the members one by one up to float rounding.
+    It is the fastest path at every batch size measured, so it is taken at all of them
+    (``benchmarks/bench_inference.py``, default model, 1 thread, medians of the same run on
+    the shared 2-core machine at load average 3, ms per call, previous dispatch / stacked:
+    1 track 1.37 / 1.16, 10 tracks 2.77 / 1.87, 100 tracks 10.6 / 6.8, 400 tracks 28.8 /
+    19.7; also faster at 2, 5, 32, 33 and 64 tracks, by 1.4-2.3 times). For 100 tracks the
+    matrix products alone take 2.5 ms there: 160 MFLOP of float32, the members' arithmetic.
+
+    The previous dispatch (``lean=False``) is kept for comparison: batches of up to
+    ``fuse_max_tracks`` tracks through one :class:`~uav_predict.model.FusedMdnLstm` pass (a
+    block-diagonal network of ``M`` times the arithmetic, which wins only while per-call
+    overhead dominates), larger batches one member after another. Members of different
+    configs always run one after another.
 
     Args:
         members: Predictors with the same ``min_observations`` and ``horizon``.
-        fuse_max_tracks: Largest batch predicted by the fused network (0: never fuse).
-            The fused network does ``M`` times the arithmetic of one member in one call; it
-            wins while per-call overhead dominates. Measured for the default model (three
-            K = 3 members, 1 thread, idle 2-core machine), median ms per call one by one /
-            fused: 1 track 1.30 / 0.81, 10 tracks 1.85 / 1.34, 30 tracks 3.5 / 3.1,
-            100 tracks 6.0 / 6.4, 400 tracks 15.7 / 26.4.
+        fuse_max_tracks: Largest batch predicted by the fused network (0: never fuse) when
+            not ``lean``.
+        lean: Run members of one config as one :class:`~uav_predict.model.StackedMdnLstm`.
 
     Raises:
         CheckpointError: If there are no members or they disagree on window or horizon.
@@ -124,7 +149,7 @@ class EnsemblePredictor:
     name = 'rnn_mdn'
 
     def __init__(self, members: Sequence[RnnMdnPredictor], *,
-                 fuse_max_tracks: int = FUSED_MAX_TRACKS) -> None:
+                 fuse_max_tracks: int = FUSED_MAX_TRACKS, lean: bool = True) -> None:
         if not members:
             msg = 'an ensemble needs at least one member'
             raise CheckpointError(msg)
@@ -135,19 +160,30 @@ class EnsemblePredictor:
         self.members = list(members)
         self.min_observations, self.horizon = shapes.pop()
         self.position_input = any(m.position_input for m in self.members)
+        self.num_threads = self.members[0].num_threads
         self.fuse_max_tracks = fuse_max_tracks
         self.fused: RnnMdnPredictor | None = None
-        if fuse_max_tracks > 0 and len(self.members) > 1:
+        self.stacked: StackedMdnLstm | None = None
+        networks = [m.model for m in self.members]
+        same = len(networks) > 1 and all(type(n) is MdnLstm for n in networks)
+        if same and lean:
             try:
-                network = FusedMdnLstm([m.model for m in self.members])
+                self.stacked = StackedMdnLstm(networks)
+            except ValueError:  # members of different configs: one call each
+                self.stacked = None
+        elif same and fuse_max_tracks > 0:
+            try:
+                network = FusedMdnLstm(networks)
             except ValueError:  # members of different configs: one call each
                 network = None
             if network is not None:
-                self.fused = RnnMdnPredictor(network, num_threads=self.members[0].num_threads)
+                self.fused = RnnMdnPredictor(network, num_threads=self.num_threads)
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`."""
+        if self.stacked is not None:
+            return self._predict_stacked(self.stacked, observed_px, frames)
         if self.fused is not None and len(observed_px) <= self.fuse_max_tracks:
             return self.fused.predict(observed_px, frames)
         parts = [member.predict(observed_px, frames) for member in self.members]
@@ -155,6 +191,23 @@ class EnsemblePredictor:
         return Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
                           np.concatenate([p.cov_px2 for p in parts], axis=2),
                           np.concatenate([p.weight * share for p in parts], axis=2))
+
+    def _predict_stacked(self, network: StackedMdnLstm, observed_px: np.ndarray,
+                         frames: ImageFrames | None) -> Prediction:
+        """:meth:`predict` through the stacked members (checks as
+        :meth:`RnnMdnPredictor.predict`)."""
+        window = _checked_window(observed_px, self.min_observations, self.name)
+        if self.num_threads is not None and torch.get_num_threads() != self.num_threads:
+            torch.set_num_threads(self.num_threads)
+        position = _position_features(network.config.position_input, window, frames,
+                                      self.name)
+        with torch.inference_mode():
+            origin = window[:, -1:, :]  # float64 offset, as RnnMdnPredictor.predict
+            inputs = torch.from_numpy((window - origin).astype(np.float32))
+            loc, cov, weight = network.predict_px(inputs, position)
+            mean, cov, weight = ensemble_layout(loc.numpy(), cov.numpy(), weight.numpy())
+        mean += origin[:, :, None, :]
+        return Prediction(mean, cov, weight)
 
 
 def _ensemble_members(path: Path) -> list[Path]:
