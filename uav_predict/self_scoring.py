@@ -81,7 +81,7 @@ class SelfScoringConfig:
     recalibrate: bool = True
     min_calibration: int = 50
     calibration_rate: float = 0.05
-    scale_bounds: tuple[float, float] = (1.0 / 64.0, 64.0)
+    scale_bounds: tuple[float, float] = (1e-4, 1e4)
 
     def __post_init__(self) -> None:
         for name in ('camera_half_life', 'track_half_life', 'sharpness', 'eps_px',
