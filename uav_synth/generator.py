@@ -958,6 +958,11 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
     if writer is not None:
         with contextlib.suppress(OSError):
             writer.close()
+    # Let the manager thread finish closing the pool's pipes now: the interpreter's exit hook
+    # wakes it through one of them, and racing its close gives an EBADF traceback at exit.
+    manager = getattr(pool, '_executor_manager_thread', None)
+    if manager is not None:
+        manager.join(timeout=5.0)
 
 
 def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int

@@ -519,7 +519,18 @@ def _spin(node: PredictorNode) -> None:
             while running():
                 executor.spin_once(timeout_sec=0.1)
     else:
-        rclpy.spin(node)
+        from rclpy.executors import SingleThreadedExecutor
+
+        # as rclpy.spin(node) does, but a signal only ends the loop: one arriving while the
+        # executor is being built must not leave a half-built executor behind
+        with signals_end_loop() as running:
+            single = SingleThreadedExecutor()
+            single.add_node(node)
+            try:
+                while running():
+                    single.spin_once(timeout_sec=0.1)
+            finally:
+                single.shutdown(timeout_sec=1.0)
 
 
 def main(args: Sequence[str] | None = None) -> int:
