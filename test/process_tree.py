@@ -93,3 +93,15 @@ def stop(process: subprocess.Popen[bytes]) -> None:
     if process.poll() is None:
         process.kill()
     process.wait(timeout=30)
+
+
+def interrupt(process: subprocess.Popen[str], timeout_s: float = 20.0) -> str:
+    """Send SIGINT (a Ctrl-C) to ``process``, wait for it (kill it after ``timeout_s``) and
+    return what it printed."""
+    process.send_signal(signal.SIGINT)
+    try:
+        output, _ = process.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        output, _ = process.communicate()
+    return output

@@ -4,7 +4,6 @@ cross-process run of ``python -m uav_predict.ros.predictor_node``."""
 from __future__ import annotations
 
 import math
-import signal
 import subprocess
 import sys
 import threading
@@ -12,6 +11,7 @@ import threading
 import numpy as np
 import pytest
 import torch
+from process_tree import interrupt
 
 pytestmark = pytest.mark.ros
 
@@ -302,12 +302,7 @@ def test_cross_process_node_answers_and_stays_on_loopback(ros_context, wait_for,
         assert wait_for(lambda: probe.count('/ext/observation') == 5, timeout_s=20.0)
         assert probe.stamps('/ext/observation') == [f * FRAME_NS for f in range(1, 6)]
     finally:
-        process.send_signal(signal.SIGINT)
-        try:
-            output, _ = process.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            output, _ = process.communicate()
+        output = interrupt(process)
     assert process.returncode == 0, output
     assert 'Kalman filter predicts every track' in output or 'kalman_cv only' in output
     assert non_loopback_tx_packets() == tx_before, 'DDS traffic left the loopback interface'

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import math
 import random
-import signal
 import subprocess
 import sys
 import threading
 
 import numpy as np
 import pytest
+from process_tree import interrupt
 
 pytestmark = pytest.mark.ros
 
@@ -131,12 +131,7 @@ def test_a_node_process_survives_the_probes_stamps(ros_context, wait_for, dds_en
         assert wait_for(lambda: sender.count(topic) == 7, timeout_s=20.0)
         assert process.poll() is None, 'the node died'
     finally:
-        process.send_signal(signal.SIGINT)
-        try:
-            output, _ = process.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            output, _ = process.communicate()
+        output = interrupt(process)
     assert process.returncode == 0, output
     assert '[FATAL]' not in output and 'Traceback' not in output, output
     assert 'dropped an observation' in output and '3 invalid' in output, output
