@@ -6,9 +6,12 @@ its last ``N`` frames from two experts, the learned model and the constant-veloc
 filter, and when a track's new point arrives it scores every forecast step that point matures:
 
 * **Expert weight.** The evidence against the model is the discounted sum, over matured
-  steps, of ``log(e_model + eps) - log(e_filter + eps)`` (``e``: the step's Euclidean error,
-  px; each step counts ``1/N``, so one whole forecast counts one). It is scale free: a
-  camera's pixel size and speed drop out, only who is closer matters. The model's weight is
+  steps, of ``(e_model - e_filter) / (level + eps)`` (``e``: the step's Euclidean error, px;
+  ``level``: the camera's discounted mean of ``(e_model + e_filter) / 2``; each step counts
+  ``1/N``, so one whole forecast counts one). It follows the mean error, which the FDE is
+  (a log-error score, tried first, follows the median and preferred the filter on
+  Anti-UAV410, where the model wins by its tails), and it is scale free: a camera's pixel
+  size and speed drop out. The model's weight is
   ``sigmoid(prior - sharpness * (E_camera + E_track))``: the camera's evidence (pooled over its
   tracks, half-life ``camera_half_life`` forecasts) carries what was learned to new tracks,
   the track's own (half-life ``track_half_life``) reacts within a track. With little evidence
@@ -65,8 +68,8 @@ class SelfScoringConfig:
         sharpness: Log-odds of the model per unit of evidence (one forecast whose error is
             ``e`` times the filter's adds ``log e``).
         prior: Log-odds of the model before any evidence (0: an even blend).
-        eps_px: Added to both errors before the logarithm, px (exact labels on exact motion
-            make both errors vanish; this keeps such steps from deciding anything).
+        eps_px: Added to the camera's error level, px (exact labels on exact motion make
+            both errors vanish; this keeps such steps from deciding much).
         recalibrate: Scale the covariances from the realised normalised errors.
         min_calibration: Matured forecasts of a step before its scale is used.
         calibration_rate: Step size of the stochastic-approximation quantile (in log space).
