@@ -171,9 +171,12 @@ def check_output_folder(path: str | Path, kind: OutputKind, *, overwrite: bool) 
         msg = (f'refusing to write the {kind.name} onto {given} (the working folder or a '
                'parent of it); pass a new folder')
         raise OutputError(msg)
+    if given.is_symlink():
+        msg = f'output {given} is a symbolic link; refusing to replace it'
+        raise OutputError(msg)
     if not os.path.lexists(resolved):
         return resolved
-    if resolved.is_symlink() or not resolved.is_dir():
+    if not resolved.is_dir():
         msg = f'output {given} exists and is not a folder; refusing to replace it'
         raise OutputError(msg)
     if not any(resolved.iterdir()):

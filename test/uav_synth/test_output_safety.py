@@ -205,3 +205,11 @@ def test_a_folder_changed_during_the_run_is_not_replaced(tmp_path: Path) -> None
         (tmp_path / 'ds' / 'thesis.tex').write_text('written meanwhile')
     assert (tmp_path / 'ds' / 'thesis.tex').read_text() == 'written meanwhile'
     assert _hidden(tmp_path) == []
+
+
+def test_a_symbolic_link_is_not_replaced(tmp_path: Path) -> None:
+    assert _generate(tmp_path, 'ds').returncode == 0
+    (tmp_path / 'link').symlink_to(tmp_path / 'ds')
+    result = _generate(tmp_path, 'link', '--overwrite')
+    _one_line_error(result, 'symbolic link')
+    assert (tmp_path / 'link').is_symlink() and len(load_dataset(tmp_path / 'ds')) == 3
