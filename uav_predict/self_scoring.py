@@ -105,6 +105,10 @@ class SelfScoringConfig:
                 self.scale_bounds, 'two numbers with 0 < low <= 1 <= high')
 
 
+#: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
+MAX_CAMERAS = 256
+OVERFLOW_CAMERA = '\x00 other cameras'
+
 #: A component belongs to a mixture's core when its weight is at least this share of the
 #: heaviest component's.
 CORE_WEIGHT_SHARE = 0.25
@@ -234,10 +238,15 @@ class SelfScoring:
         self._weight_all[rows, slot, :, :K] = weight
 
     def _cameras(self, names: Sequence[str]) -> np.ndarray:
-        """``[B]`` camera indices, new cameras added."""
+        """``[B]`` camera indices, new cameras added (beyond :data:`MAX_CAMERAS` distinct
+        names, all further ones share one pool: a stream of ever-new ``frame_id`` values
+        cannot grow the state without bound)."""
         out = np.empty(len(names), dtype=np.int64)
         for b, name in enumerate(names):
             index = self._camera_index.get(name)
+            if index is None and len(self._camera_index) >= MAX_CAMERAS:
+                name = OVERFLOW_CAMERA
+                index = self._camera_index.get(name)
             if index is None:
                 index = self._camera_index[name] = len(self._camera_index)
                 N = self.horizon

@@ -253,3 +253,15 @@ def test_tails_that_never_happen_fade_and_the_point_forecast_stays() -> None:
     assert fixed.weight[late, -1, 1].min() > 0.04  # the tail's share of the model's weight
     assert calibrated.weight[late, -1, 1].max() < 0.005
     np.testing.assert_allclose(calibrated.point_px(), fixed.point_px(), atol=1e-9)
+
+
+def test_ever_new_camera_names_share_one_pool_beyond_the_limit() -> None:
+    from uav_predict.self_scoring import MAX_CAMERAS
+
+    scoring = SelfScoring(HORIZON)
+    forecast = KalmanCV(KalmanConfig(horizon=HORIZON)).predict(np.zeros((1, 8, 2)))
+    for i in range(MAX_CAMERAS + 50):
+        scoring.combine([i], [f'camera {i}'], [7], forecast, forecast)
+        scoring.end_track(i)
+    assert len(scoring._camera_index) == MAX_CAMERAS + 1
+    assert len(scoring._cam_evidence) == MAX_CAMERAS + 1
