@@ -1,8 +1,8 @@
 """No tracked file names a path of the machine it was made on (issue #13, item 6).
 
 Every file ``git ls-files`` lists (binary files skipped) is scanned for the absolute path of
-the folder that holds the project (followed by ``/``) and for home folders
-(``/home/<user>/``, ``/Users/<user>/``). Paths in committed files must be relative to the
+the folder that holds the project (followed by ``/``) and for users' home folders (under
+``home`` on Linux, ``Users`` on macOS). Paths in committed files must be relative to the
 project root (or just a name), so a checkout works, and tells nothing, anywhere else.
 """
 
@@ -24,7 +24,8 @@ BINARY_SUFFIXES = frozenset({
     '.pkl', '.gz', '.zip', '.tar', '.bz2', '.xz', '.so', '.pyc',
 })
 
-# A name of a user's home folder: /home/<user>/ or /Users/<user>/ (not '/home/' alone).
+# A user's home folder: home/<user>/ or Users/<user>/ after a leading slash (not the bare
+# home folder alone).
 HOME_PATTERN = re.compile(r'(?<![\w.\-~])/(?:home|Users)/[A-Za-z0-9_.\-]+/')
 
 
@@ -33,7 +34,7 @@ def _parent_pattern(parent: Path) -> re.Pattern | None:
     text = str(parent)
     if text in ('/', '') or parent == Path(parent.anchor):
         return None  # the project sits at the file system root: nothing machine-specific
-    # Not a piece of a longer path or of a URL ("../x/work/" or "https://host/work/").
+    # Not a piece of a longer path or of a URL ("../x/<parent>/" or "https://host/<parent>/").
     return re.compile(r'(?<![\w.\-/~:])' + re.escape(text.rstrip('/')) + '/')
 
 
@@ -93,7 +94,7 @@ def test_the_scan_finds_what_it_should(tmp_path):
         'a.yaml': f'data: {parent}/shared/data/x.txt\n',
         # Split so that this file itself holds no home folder path.
         'b.md': 'see /home/' + 'alice/notes.md\n',
-        'c.py': "p = '/Users/" + "bob/x'\n",
+        'c.py': "p = '/" + 'Users/' + "bob/x'\n",
         'ok.md': (
             'data: ../shared/data/x.txt\nhttps://example.org/machine/x\n/home/ alone\n'
             f'{parent}\n'  # the folder itself, not a path inside it
