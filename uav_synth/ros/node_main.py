@@ -77,12 +77,13 @@ def signals_end_loop() -> Iterator[Callable[[], bool]]:
 
 
 def _console_only_logging(context: Any) -> None:
-    """Finish rcl logging of a context that a signal already shut down.
+    """Finish rcl logging of ``context`` before the node is destroyed (idempotent).
 
-    ``Context.try_shutdown`` does nothing then, so rcl logging would keep its rosout
-    output handler, which fails on the dead context for every later line ("Failed to publish
-    log message to rosout: publisher's context is invalid"). Afterwards lines go to the
-    console only, in the same format.
+    After a signal shut the context down ``Context.try_shutdown`` does nothing, so rcl
+    logging would keep its rosout output handler, which fails on the dead context for every
+    later line ("Failed to publish log message to rosout: publisher's context is invalid");
+    and a signal can still arrive between a check of the context and the last log line.
+    Afterwards lines go to the console only, in the same format.
     """
     with context._lock:  # what try_shutdown does after a shutdown of its own
         context._logging_fini()
@@ -122,9 +123,10 @@ def run_node(make_node: Callable[[], NodeT], spin: Callable[[NodeT], int | None]
         # was being built): a stop like any other, not a crash.
         code = 0
     finally:
-        context = rclpy.get_default_context()
-        if not context.ok():
-            _console_only_logging(context)
+        # The shutdown summary goes to the console only, always: a signal may shut the
+        # context down at any moment now (rclpy's handlers are back), and a line published
+        # to rosout on a dead context fails with an error-looking message.
+        _console_only_logging(rclpy.get_default_context())
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
