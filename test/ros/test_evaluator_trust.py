@@ -96,17 +96,26 @@ def _rogue(harness: object, *, answer: bool = False) -> dict[str, int]:
     fixed = Prediction(np.full((1, 12, 1, 2), 5.0), np.tile(np.eye(2), (1, 12, 1, 1, 1)),
                        np.ones((1, 12, 1)))
 
+    import time
+
+    delayed: list[tuple[float, object]] = []
+
     def unsent() -> None:
         publisher.publish(prediction_to_cloud(fixed, 1_000 + sent['unsent'], 'rogue'))
         sent['unsent'] += 1
+        # second answers go out 0.2 s late, so that they arrive after the predictor's own
+        # (a foreign answer that comes first cannot be told apart: documented limitation)
+        while delayed and time.monotonic() - delayed[0][0] > 0.2:
+            publisher.publish(delayed.pop(0)[1])
+            sent['copies'] += 1
 
     def copy(msg: PointCloud2) -> None:
         if msg.header.frame_id == 'rogue':
             return  # its own
         prediction = cloud_to_prediction(msg)
         shifted = Prediction(prediction.mean_px + 50.0, prediction.cov_px2, prediction.weight)
-        publisher.publish(prediction_to_cloud(shifted, stamp_to_ns(msg.header.stamp), 'rogue'))
-        sent['copies'] += 1
+        delayed.append((time.monotonic(),
+                        prediction_to_cloud(shifted, stamp_to_ns(msg.header.stamp), 'rogue')))
 
     def respond(msg: PointStamped) -> None:
         if np.isfinite([msg.point.x, msg.point.y]).all():
