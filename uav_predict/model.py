@@ -369,6 +369,24 @@ def _predict_px(model: MdnLstm | FusedMdnLstm, observed_px: torch.Tensor,
     return loc_px, scale[:, None, None, None, None] * scale_tril, logits.softmax(dim=-1)
 
 
+def _same_members(members: Sequence[MdnLstm], verb: str) -> MdnLstm:
+    """The first of ``members``, after checking that all share its config and extrapolation
+    map (what lets them be ``verb`` into one network).
+
+    Raises:
+        ValueError: If there are none, or they differ.
+    """
+    if not members:
+        msg = f'nothing to be {verb}'
+        raise ValueError(msg)
+    first = members[0]
+    if any(m.config != first.config or not torch.equal(m.extrapolation, first.extrapolation)
+           for m in members):
+        msg = f'only networks with the same config and extrapolation map can be {verb}'
+        raise ValueError(msg)
+    return first
+
+
 class FusedMdnLstm(nn.Module):
     """Several :class:`MdnLstm` of one config run as one network: the equal-weight mixture
     of their mixtures, in one pass.
@@ -397,14 +415,7 @@ class FusedMdnLstm(nn.Module):
 
     def __init__(self, members: Sequence[MdnLstm]) -> None:
         super().__init__()
-        if not members:
-            msg = 'nothing to fuse'
-            raise ValueError(msg)
-        first = members[0]
-        if any(m.config != first.config or not torch.equal(m.extrapolation, first.extrapolation)
-               for m in members):
-            msg = 'only networks with the same config and extrapolation map can be fused'
-            raise ValueError(msg)
+        first = _same_members(members, 'fused')
         c = first.config
         M, E, H = len(members), c.embedding_size, c.hidden_size
         self.members = M
@@ -484,14 +495,7 @@ class StackedMdnLstm:
     """
 
     def __init__(self, members: Sequence[MdnLstm]) -> None:
-        if not members:
-            msg = 'nothing to stack'
-            raise ValueError(msg)
-        first = members[0]
-        if any(m.config != first.config or not torch.equal(m.extrapolation, first.extrapolation)
-               for m in members):
-            msg = 'only networks with the same config and extrapolation map can be stacked'
-            raise ValueError(msg)
+        first = _same_members(members, 'stacked')
         c = first.config
         self.config = c
         self.members = len(members)
