@@ -16,12 +16,13 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
 
-from uav_predict.ros.dds_env import apply_loopback_dds_env, loopback_dds_env
+from uav_predict.ros.dds_env import apply_loopback_dds_env, loopback_dds_env, random_domain_id
 
 NON_LOOPBACK_PREFIXES = ('lo',)
 
@@ -69,14 +70,13 @@ class RosHarness:
         return self.add(rclpy.create_node(name, context=self.context))
 
 
-@pytest.fixture
-def ros_context(dds_env: dict[str, str]) -> Iterator[RosHarness]:
-    """A fresh rclpy Context + spinning executor; everything is shut down afterwards."""
+@contextmanager
+def _harness(domain_id: int) -> Iterator[RosHarness]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(dds_env['ROS_DOMAIN_ID']))
+    rclpy.init(context=context, domain_id=domain_id)
     executor = SingleThreadedExecutor(context=context)
     thread = threading.Thread(target=executor.spin, daemon=True)
     harness = RosHarness(context, executor, thread)
@@ -89,6 +89,36 @@ def ros_context(dds_env: dict[str, str]) -> Iterator[RosHarness]:
         for node in harness.nodes:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def ros_context(dds_env: dict[str, str]) -> Iterator[RosHarness]:
+    """A fresh rclpy Context + spinning executor; everything is shut down afterwards."""
+    with _harness(int(dds_env['ROS_DOMAIN_ID'])) as harness:
+        yield harness
+
+
+@dataclass
+class PrivateGraph:
+    """A loopback domain of one test's own: ``env`` for its subprocesses, ``ros`` to watch it."""
+
+    env: dict[str, str]
+    ros: RosHarness
+
+
+@pytest.fixture
+def private_graph(dds_env: dict[str, str]) -> Iterator[PrivateGraph]:
+    """A harness on a domain other than the session's, for tests that check the node graph.
+
+    A node process that an earlier test killed stays in its domain's graph until its DDS lease
+    runs out, so a check that no ``predictor`` is left would see that stale one on the
+    session's domain.
+    """
+    session = int(dds_env['ROS_DOMAIN_ID'])
+    while (domain := random_domain_id()) == session:
+        pass
+    with _harness(domain) as harness:
+        yield PrivateGraph(loopback_dds_env(domain, dds_env), harness)
 
 
 def non_loopback_tx_packets() -> int:

@@ -25,6 +25,7 @@ import sys
 import sysconfig
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -212,31 +213,31 @@ def test_launcher_runs_evaluate_bag_to_the_end(prefix: Path, tmp_path: Path,
 
 
 def test_launcher_stops_the_graph_on_sigterm(prefix: Path, tmp_path: Path,
-                                             dds_env: dict[str, str], ros_context: object,
+                                             private_graph: Any,
                                              wait_for: Callable[..., bool]) -> None:
-    env = _installed_env(prefix, dds_env)
+    env = _installed_env(prefix, private_graph.env)
+    helper = private_graph.ros.node('launch_probe')
     bag = _bag(tmp_path, 200)  # 8 s of bag replayed at a quarter speed: still running
     launcher = subprocess.Popen(
         [str(prefix / 'bin' / 'uav-launch'), 'evaluate_bag', f'bag:={bag}',
          f'evaluator.output_dir:={tmp_path / "live"}', 'evaluator.rate:=0.25',
          '--params-file', f'predictor={_predictor_params(tmp_path)}'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    helper = ros_context.node('launch_probe')  # type: ignore[attr-defined]
     try:
         started = wait_for(lambda: {'predictor', 'evaluator'} <= set(helper.get_node_names()),
                            60.0, 0.1)
         launcher.send_signal(signal.SIGTERM)
         log, _ = launcher.communicate(timeout=PROCESS_TIMEOUT_S)
+        assert started, log
+        assert launcher.returncode == 0, log
+        assert 'SIGTERM: stopping the graph' in log
+        assert 'predictor exit code 0' in log and 'evaluator exit code 0' in log
+        assert wait_for(lambda: not {'predictor', 'evaluator'} & set(helper.get_node_names()),
+                        30.0, 0.1), helper.get_node_names()
+        assert 'Traceback' not in log
     finally:
         if launcher.poll() is None:
             launcher.kill()
-    assert started, log
-    assert launcher.returncode == 0, log
-    assert 'SIGTERM: stopping the graph' in log
-    assert 'predictor exit code 0' in log and 'evaluator exit code 0' in log
-    assert wait_for(lambda: not {'predictor', 'evaluator'} & set(helper.get_node_names()),
-                    30.0, 0.1)
-    assert 'Traceback' not in log
 
 
 def test_launcher_rejects_unknown_package(tmp_path: Path) -> None:

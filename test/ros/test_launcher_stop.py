@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Callable
+from typing import Any
 
 import pytest
 
@@ -19,13 +20,12 @@ pytestmark = pytest.mark.ros
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_during_start_leaves_no_node_running(
-        sig: signal.Signals, dds_env: dict[str, str], ros_context: object,
-        wait_for: Callable[..., bool]) -> None:
+        sig: signal.Signals, private_graph: Any, wait_for: Callable[..., bool]) -> None:
     launcher = subprocess.Popen(
         [sys.executable, '-m', 'launch_scripts.launcher', 'synthetic',
          'predictor.use_model:=false'],
-        env=dds_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    helper = ros_context.node('start_stop_probe')  # type: ignore[attr-defined]
+        env=private_graph.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    helper = private_graph.ros.node('start_stop_probe')
     try:
         assert launcher.stdout is not None
         seen = []
