@@ -30,11 +30,13 @@ from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_typestore
 
 from uav_synth.camera import Intrinsics
+from uav_synth.cloud_layout import CloudData
 from uav_synth.files import OutputKind, atomic_directory
 from uav_synth.mcap_crc import McapCrcError, write_crcs
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
+CLOUD_TYPE = 'sensor_msgs/msg/PointCloud2'
 
 _INFINITE = QosTime(0, 0)
 
@@ -73,6 +75,20 @@ def camera_info_cdr(stamp_ns: int, intr: Intrinsics, frame_id: str) -> bytes:
         k=intr.matrix.ravel(), r=np.eye(3).ravel(), p=P, binning_x=0, binning_y=0,
         roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
     return bytes(TYPESTORE.serialize_cdr(msg, CAMERA_INFO_TYPE))
+
+
+def cloud_cdr(stamp_ns: int, frame_id: str, cloud: CloudData) -> bytes:
+    """A serialised PointCloud2 (``height`` 1) of packed cloud data
+    (:mod:`uav_synth.cloud_layout`: the multi-target detection and prediction layouts)."""
+    T = TYPESTORE.types
+    fields = [T['sensor_msgs/msg/PointField'](name=f.name, offset=f.offset, datatype=f.datatype,
+                                              count=1) for f in cloud.fields]
+    msg = T[CLOUD_TYPE](header=stamped_header(stamp_ns, frame_id), height=1,
+                        width=cloud.width, fields=fields, is_bigendian=False,
+                        point_step=cloud.point_step, row_step=cloud.row_step,
+                        data=np.frombuffer(cloud.data, dtype=np.uint8),
+                        is_dense=cloud.is_dense)
+    return bytes(TYPESTORE.serialize_cdr(msg, CLOUD_TYPE))
 
 
 def connect(writer: Writer, topic: str, msgtype: str, qos: Qos) -> Any:

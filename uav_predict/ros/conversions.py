@@ -9,6 +9,9 @@ Message layout (see docs/ROS_INTERFACE.md for the topics):
   future step and mixture component, step-major (all components of step 1, then step 2, ...),
   little-endian float32 fields :data:`PREDICTION_FIELDS` (``step`` counts 1..N frames after the
   observation; ``component`` 0..K-1). Stamped with the observation's stamp, in its frame.
+* Multi-target detections and track predictions: one ``sensor_msgs/PointCloud2`` per camera
+  frame holding every target (fields ``id``, ``u``, ``v`` [, ``w``, ``h``]) or every track's
+  forecast (``id`` then :data:`PREDICTION_FIELDS`); layouts in :mod:`uav_synth.cloud_layout`.
 * Camera info (read by the predictor for ``position_input`` models): ``sensor_msgs/CameraInfo``;
   only ``width``, ``height`` and the principal point ``K[0, 2], K[1, 2]`` are used (the middle
   of the image when ``K`` is all zero, i.e. uncalibrated).
@@ -22,6 +25,8 @@ from __future__ import annotations
 
 import array
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -34,10 +39,20 @@ from visualization_msgs.msg import Marker, MarkerArray
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.tracker import Observation
+from uav_synth.cloud_layout import (
+    FLOAT32,
+    PREDICTION_FIELDS,
+    CloudData,
+    CloudLayoutError,
+    Field,
+    pack_detections,
+    pack_track_predictions,
+    prediction_grid,
+    read_points,
+    unpack_detections,
+    unpack_track_predictions,
+)
 
-#: Field names of a prediction PointCloud2, in storage order (all float32).
-PREDICTION_FIELDS = ('step', 'component', 'weight', 'mean_u', 'mean_v',
-                     'cov_uu', 'cov_uv', 'cov_vv')
 _PREDICTION_DTYPE = np.dtype([(name, '<f4') for name in PREDICTION_FIELDS])
 _NS_PER_S = 1_000_000_000
 
@@ -194,6 +209,30 @@ def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str
     return msg
 
 
+def _layout(msg: PointCloud2) -> tuple:
+    """The arguments of the :mod:`uav_synth.cloud_layout` readers, from a message."""
+    fields = tuple(Field(f.name, int(f.offset), int(f.datatype)) for f in msg.fields
+                   if int(f.count) == 1)
+    return (fields, int(msg.point_step), int(msg.width), int(msg.height), int(msg.row_step),
+            bool(msg.is_bigendian), bytes(msg.data))
+
+
+def cloud_message(data: CloudData, stamp: Time | int, frame_id: str) -> PointCloud2:
+    """A PointCloud2 (``height`` 1) of packed :class:`~uav_synth.cloud_layout.CloudData`."""
+    msg = PointCloud2()
+    msg.header = _header(stamp, frame_id)
+    msg.height = 1
+    msg.width = data.width
+    msg.fields = [PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=1)
+                  for f in data.fields]
+    msg.is_bigendian = False
+    msg.point_step = data.point_step
+    msg.row_step = data.row_step
+    msg.data = array.array('B', data.data)
+    msg.is_dense = data.is_dense
+    return msg
+
+
 def cloud_to_prediction(msg: PointCloud2) -> Prediction:
     """Decode a prediction PointCloud2 (any field order or padding) into a ``B = 1`` Prediction.
 
@@ -201,65 +240,101 @@ def cloud_to_prediction(msg: PointCloud2) -> Prediction:
         MessageError: If a field is missing or not float32, the sizes do not add up, or the
             (step, component) grid is incomplete.
     """
-    by_name = {field.name: field for field in msg.fields}
-    missing = [name for name in PREDICTION_FIELDS if name not in by_name]
-    if missing:
-        msg_text = (f'prediction PointCloud2 lacks field(s) {", ".join(missing)} '
-                    f'(has {", ".join(by_name) or "none"})')
-        raise MessageError(msg_text)
-    for name in PREDICTION_FIELDS:
-        field = by_name[name]
-        if field.datatype != PointField.FLOAT32 or field.count != 1:
-            msg_text = (f'prediction PointCloud2 field {name!r} must be one FLOAT32, got '
-                        f'datatype {field.datatype} count {field.count}')
-            raise MessageError(msg_text)
-        if field.offset + 4 > msg.point_step:
-            msg_text = (f'prediction PointCloud2 field {name!r} at offset {field.offset} '
-                        f'exceeds point_step {msg.point_step}')
-            raise MessageError(msg_text)
-    count = int(msg.width) * int(msg.height)
-    data = bytes(msg.data)
-    if msg.row_step * msg.height != len(data) or msg.point_step * msg.width > msg.row_step:
-        msg_text = (f'prediction PointCloud2 holds {len(data)} bytes, expected row_step '
-                    f'{msg.row_step} x height {msg.height} with width {msg.width} x point_step '
-                    f'{msg.point_step}')
-        raise MessageError(msg_text)
-    order = '>' if msg.is_bigendian else '<'
-    dtype = np.dtype({'names': list(PREDICTION_FIELDS),
-                      'formats': [f'{order}f4'] * len(PREDICTION_FIELDS),
-                      'offsets': [by_name[name].offset for name in PREDICTION_FIELDS],
-                      'itemsize': msg.point_step})
-    rows = [np.frombuffer(data, dtype=dtype, count=msg.width, offset=r * msg.row_step)
-            for r in range(msg.height)]
-    points = np.concatenate(rows) if rows else np.empty(0, dtype=dtype)
-    if count == 0:
-        raise MessageError('prediction PointCloud2 is empty')
-    step = points['step'].astype(np.float64)
-    comp = points['component'].astype(np.float64)
-    if not (np.isfinite(step).all() and np.isfinite(comp).all()):
-        raise MessageError('prediction PointCloud2 has non-finite step or component values')
-    N, K = int(step.max()), int(comp.max()) + 1
-    if step.min() < 1 or comp.min() < 0 or count != N * K:
-        msg_text = (f'prediction PointCloud2 has {count} points, not a full grid of steps '
-                    f'1..{N} x components 0..{K - 1}')
-        raise MessageError(msg_text)
-    s = step.astype(np.int64) - 1
-    k = comp.astype(np.int64)
-    grid = np.zeros((N, K), dtype=bool)
-    grid[s, k] = True
-    if not grid.all() or not (np.array_equal(s, step - 1) and np.array_equal(k, comp)):
-        msg_text = 'prediction PointCloud2 has duplicate or fractional (step, component) pairs'
-        raise MessageError(msg_text)
-    mean = np.empty((1, N, K, 2))
-    cov = np.empty((1, N, K, 2, 2))
-    weight = np.empty((1, N, K))
-    mean[0, s, k, 0] = points['mean_u']
-    mean[0, s, k, 1] = points['mean_v']
-    cov[0, s, k, 0, 0] = points['cov_uu']
-    cov[0, s, k, 0, 1] = cov[0, s, k, 1, 0] = points['cov_uv']
-    cov[0, s, k, 1, 1] = points['cov_vv']
-    weight[0, s, k] = points['weight']
-    return Prediction(mean, cov, weight)
+    try:
+        points = read_points(*_layout(msg), what='prediction PointCloud2',
+                             required=dict.fromkeys(PREDICTION_FIELDS, (FLOAT32,)))
+        mean, cov, weight = prediction_grid(points, 'prediction PointCloud2')
+    except CloudLayoutError as exc:
+        raise MessageError(str(exc)) from None
+    return Prediction(mean[None], cov[None], weight[None])
+
+
+# --- multi-target clouds (layouts in uav_synth.cloud_layout) ----------------------------------
+
+@dataclass(frozen=True)
+class Detections:
+    """One camera frame of a multi-target detection cloud.
+
+    Attributes:
+        stamp_ns: Frame time, integer nanoseconds.
+        frame_id: The camera optical frame.
+        ids: ``[D]`` target ids (distinct).
+        uv_px: ``[D, 2]`` pixel positions, NaN for a target reported lost.
+        size_px: ``[D, 2]`` box width and height, or None when the cloud has no ``w``, ``h``.
+    """
+
+    stamp_ns: int
+    frame_id: str
+    ids: np.ndarray
+    uv_px: np.ndarray
+    size_px: np.ndarray | None = None
+
+    def observations(self, topic: str) -> list[Observation]:
+        """One tracker observation per detection, keyed by :func:`target_key`."""
+        return [Observation(target_key(topic, int(i)), self.stamp_ns, uv, self.frame_id)
+                for i, uv in zip(self.ids.tolist(), self.uv_px, strict=True)]
+
+
+def target_key(topic: str, target_id: int) -> str:
+    """The tracker key of target ``target_id`` of detection topic ``topic``."""
+    return f'{topic}#{target_id}'
+
+
+def detections_to_cloud(stamp: Time | int, frame_id: str, ids: Sequence[int] | np.ndarray,
+                        uv_px: np.ndarray, size_px: np.ndarray | None = None) -> PointCloud2:
+    """One frame's detections (``[D]`` ids, ``[D, 2]`` px, optional ``[D, 2]`` box sizes)
+    as a detection PointCloud2; no detections = an empty cloud (nothing seen)."""
+    try:
+        data = pack_detections(ids, uv_px, size_px)
+    except CloudLayoutError as exc:
+        raise MessageError(str(exc)) from None
+    return cloud_message(data, stamp, frame_id)
+
+
+def cloud_to_detections(msg: PointCloud2) -> Detections:
+    """Decode a detection PointCloud2 (any field order, padding or endianness).
+
+    Raises:
+        MessageError: For a stamp no output can carry, a missing or mistyped field, sizes
+            that do not add up, or a repeated id; the caller drops the message.
+    """
+    stamp_ns = valid_stamp_ns(msg.header.stamp)
+    try:
+        ids, uv, size = unpack_detections(*_layout(msg))
+    except CloudLayoutError as exc:
+        raise MessageError(str(exc)) from None
+    return Detections(stamp_ns, msg.header.frame_id, ids, uv, size)
+
+
+def track_predictions_to_cloud(ids: Sequence[int], predictions: Sequence[Prediction],
+                               stamp: Time | int, frame_id: str) -> PointCloud2:
+    """The ``B = 1`` forecasts of one frame's tracks (``ids[i]`` for ``predictions[i]``) as
+    one track-prediction PointCloud2; none = an empty cloud.
+
+    Raises:
+        MessageError: On ids out of the uint32 range or a count mismatch.
+    """
+    try:
+        data = pack_track_predictions(ids, [p.mean_px[0] for p in predictions],
+                                      [p.cov_px2[0] for p in predictions],
+                                      [p.weight[0] for p in predictions])
+    except CloudLayoutError as exc:
+        raise MessageError(str(exc)) from None
+    return cloud_message(data, stamp, frame_id)
+
+
+def cloud_to_track_predictions(msg: PointCloud2) -> dict[int, Prediction]:
+    """``{id: B = 1 Prediction}`` of a track-prediction PointCloud2, in cloud order.
+
+    Raises:
+        MessageError: On a layout error or a track whose points are not a full grid.
+    """
+    try:
+        tracks = unpack_track_predictions(*_layout(msg))
+    except CloudLayoutError as exc:
+        raise MessageError(str(exc)) from None
+    return {track_id: Prediction(mean[None], cov[None], weight[None])
+            for track_id, (mean, cov, weight) in tracks.items()}
 
 
 def ellipse_points_px(mean_px: np.ndarray, cov_px2: np.ndarray, sigma: float,
