@@ -14,7 +14,9 @@ members, K = 3) on one torch thread for 1, 10, 100 and 400 tracks of 8 observed 
 The variants take turns: in each of ``--rounds`` rounds every (size, variant) pair is timed
 over ``--calls`` calls after a warm-up, and the figure printed is the median over all calls
 of all rounds; the ratio is the median of the per-round ratios. It also prints the largest
-difference between the two paths' outputs. The machine is shared, so the load average is
+difference between the two paths' outputs, and an arithmetic bound: the floating-point
+operations of the products divided by the best rate this core reaches on a large matrix
+product (measured in the same run), the least time any float32 path of this model can take. The machine is shared, so the load average is
 printed; only figures of the same run are comparable.
 Runs in about a minute: ``.venv/bin/python benchmarks/bench_inference.py``.
 """
@@ -65,6 +67,32 @@ def matmul_floor(network: StackedMdnLstm, count: int) -> Callable[[], None]:
             torch.bmm(head, network.out_weight)
 
     return run
+
+
+def forward_flops(network: StackedMdnLstm, count: int) -> int:
+    """Floating-point operations of the lean path's matrix products for ``count`` tracks
+    (2 per multiply-add; the nonlinearities and the decoding come on top)."""
+    c = network.config
+    M, T, F, E, H = (network.members, c.observed, c.input_features, c.embedding_size,
+                     c.hidden_size)
+    D, O = network.head_weight.shape[-1], network.out_weight.shape[-1]
+    per_member = (T * count * F * E + T * count * E * 4 * H + (T - 1) * count * H * 4 * H
+                  + count * H * D + count * D * O)
+    return 2 * M * per_member
+
+
+def sgemm_rate(size: int = 1024, calls: int = 20) -> float:
+    """The best rate of one thread on a large square float32 matrix product, FLOP/s: what
+    this core sustains at best (the model's small products run below it)."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    for _ in range(3):
+        a @ b
+    best = float('inf')
+    for _ in range(calls):
+        started = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - started)
+    return 2 * size**3 / best
 
 
 def main() -> None:
@@ -131,6 +159,10 @@ def main() -> None:
     print(f'100 tracks, lean path: {lean_100:.3f} ms {verdict} the {TARGET_MS} ms target '
           f'(its matrix products alone: {floor_100:.3f} ms); load average now '
           f'{os.getloadavg()[0]:.1f}')
+    flops, rate = forward_flops(lean.stacked, 100), sgemm_rate()
+    print(f'arithmetic bound: the products for 100 tracks are {flops / 1e6:.0f} MFLOP; at the '
+          f'best one-thread float32 rate of this core ({rate / 1e9:.0f} GFLOP/s, a 1024^2 '
+          f'matrix product, same run) they need at least {1e3 * flops / rate:.2f} ms')
 
 
 if __name__ == '__main__':
