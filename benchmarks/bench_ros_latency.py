@@ -1,11 +1,13 @@
 """Observation-to-prediction latency of the predictor node through loopback DDS.
 
-A driver node publishes one PointStamped per track per camera frame (all tracks of a frame at
-once, like one camera seeing several targets) on ``/bench/uav<i>/observation`` and timestamps
-the matching ``.../prediction`` PointCloud2 when it arrives. The predictor runs in its own
-process (``python -m uav_predict.ros.predictor_node``) with an untrained LSTM-MDN of the
-default size (same compute as a trained one; ``--model-dir`` to use another) so short tracks
-use the Kalman filter and long ones the network. Measured in the same run:
+Two input forms (docs/ROS_INTERFACE.md), each against a predictor in its own process
+(``python -m uav_predict.ros.predictor_node``) running the shipped default model unless
+``--model-dir`` names another (``--untrained``: an untrained LSTM-MDN of the default size,
+the figures of the first version of this benchmark; ``--kalman-only``: ``use_model:=false``).
+
+**Per topic** (default): a driver node publishes one PointStamped per track per camera frame
+(all tracks of a frame at once) on ``/bench/uav<i>/observation`` and timestamps the matching
+``.../prediction`` PointCloud2 when it arrives. Measured in the same run:
 
 1. the bare DDS round trip of a PointStamped through an echo node in another process
    (baseline: two DDS hops and two rclpy callbacks, no prediction);
@@ -14,15 +16,32 @@ use the Kalman filter and long ones the network. Measured in the same run:
 3. the highest sustained total observation rate: 10 tracks at a rising frame rate until
    predictions go missing or latency keeps growing.
 
-Target: p99 < 5 ms at 100 tracks x 30 Hz. Runs for about a minute; ``--duration`` shortens it.
-
     .venv/bin/python benchmarks/bench_ros_latency.py [--duration 3] [--model-dir DIR]
+
+**Multi target** (``--multi-target``): a load generator publishes at ``--rate`` Hz one
+detection PointCloud2 per frame with ``--tracks`` targets (ids 0..N-1, smooth motion,
+``detections_to_cloud``) on ``/bench/detections``; the predictor
+(``detection_topics:=['/bench/detections']``, markers and path off unless ``--rviz``) answers
+each frame with one track-prediction cloud on ``/bench/detections/predictions``. Latency =
+receive time of the answer minus send time of the frame with the same stamp, both in the load
+generator (one clock). In the same run a bare DDS echo (another process that answers each
+detection cloud with a serialised PointCloud2 of the size of the predictor's median answer,
+only the stamp patched in) gives the floor. ``--find-max-rate`` then steps the number of
+tracks (or, ``--ramp rate``, the frame rate) up until answers go missing or latency keeps
+growing, and reports the highest sustained rate in track-observations/s. ``--json OUT``
+writes every figure, with the load average of the machine before and after each.
+Targets: p99 <= 5 ms at 100 tracks x 30 Hz, p99 <= 15 ms at 500 x 30, >= 30,000 obs/s.
+
+    .venv/bin/python benchmarks/bench_ros_latency.py --multi-target --tracks 100 --rate 30 \
+        --duration 10 --json out/bench_ros_multi.json [--torch-threads 2] [--find-max-rate]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import struct
 import subprocess
 import sys
 import tempfile
@@ -49,7 +68,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from uav_predict.ros.conversions import observation_to_msg, stamp_to_ns  # noqa: E402
+from uav_predict.ros.conversions import (  # noqa: E402
+    detections_to_cloud,
+    observation_to_msg,
+    stamp_to_ns,
+)
 
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 FRAME_RATE_HZ = 30.0
@@ -126,6 +149,11 @@ class Driver:
             self.frames_left = -1
 
 
+def loadavg() -> list[float]:
+    """1, 5 and 15 min load average (2 shared cores: other work runs too)."""
+    return [round(x, 2) for x in os.getloadavg()]
+
+
 def spin_for(executor, seconds: float, until=None) -> None:
     """Spin ``executor`` in this thread for ``seconds`` (or until ``until()`` holds)."""
     deadline = time.perf_counter() + seconds
@@ -195,23 +223,31 @@ def wait_connected(driver: Driver, executor, process: subprocess.Popen,
         time.sleep(0.05)
 
 
-def predictor_argv(topics: list[str], model_dir: Path, all_outputs: bool,
+def model_params(model_dir: Path | None, kalman_only: bool = False) -> list[str]:
+    """Predictor ``--ros-args`` for the model: none = the shipped default model."""
+    if kalman_only:
+        return ['-p', 'use_model:=false']
+    return [] if model_dir is None else ['-p', f'model_dir:={model_dir}']
+
+
+def predictor_argv(topics: list[str], model: list[str], all_outputs: bool,
                    executor: str) -> list[str]:
     flag = 'true' if all_outputs else 'false'
     return [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
             '-p', f'executor:={executor}',
             '--log-level', 'warn',
             '-p', f'observation_topics:=[{",".join(repr(t) for t in topics)}]',
-            '-p', f'model_dir:={model_dir}', '-p', f'publish_markers:={flag}',
+            *model, '-p', f'publish_markers:={flag}',
             '-p', f'publish_path:={flag}']
 
 
 def measure(node, executor, driver: Driver, process, rate_hz: float,
             duration_s: float) -> dict[str, float]:
     """Wait for ``process`` to connect to ``driver``, measure, then stop it and clean up."""
+    before = loadavg()
     try:
         wait_connected(driver, executor, process)
-        return run(driver, executor, rate_hz, duration_s)
+        return {**run(driver, executor, rate_hz, duration_s), 'loadavg': before}
     finally:
         stop_process(process)
         for entity in driver.pubs:
@@ -221,9 +257,9 @@ def measure(node, executor, driver: Driver, process, rate_hz: float,
 
 
 def bench_predictor(node, executor, tracks: int, rate_hz: float, duration_s: float,
-                    model_dir: Path, all_outputs: bool, kind: str) -> dict[str, float]:
+                    model: list[str], all_outputs: bool, kind: str) -> dict[str, float]:
     topics = [f'/bench/uav{i}/observation' for i in range(tracks)]
-    process = start_process(predictor_argv(topics, model_dir, all_outputs, kind))
+    process = start_process(predictor_argv(topics, model, all_outputs, kind))
     driver = Driver(node, topics, [f'{t}/prediction' for t in topics], PointCloud2)
     return measure(node, executor, driver, process, rate_hz, duration_s)
 
@@ -243,24 +279,511 @@ def fmt(result: dict[str, float]) -> str:
     lost = result['sent'] - result['received']
     return (f"p50 {result['p50_ms']:7.2f} ms  p99 {result['p99_ms']:7.2f} ms  "
             f"max {result['max_ms']:8.2f} ms  drift {result['drift_ms']:+7.2f} ms  "
-            f"answers {result['received']}/{result['sent']}" + (f'  LOST {lost}' if lost else ''))
+            f"answers {result['received']}/{result['sent']}" + (f'  LOST {lost}' if lost else '')
+            + '  load ' + '/'.join(f'{x:.2f}' for x in result.get('loadavg', ())))
+
+
+# --- multi-target form -------------------------------------------------------------------------
+
+DETECTION_TOPIC = '/bench/detections'
+ANSWER_TOPIC = f'{DETECTION_TOPIC}/predictions'
+ECHO_DETECTION_TOPIC = '/bench/echo/detections'
+ECHO_ANSWER_TOPIC = '/bench/echo/predictions'
+CAMERA_FRAME = 'bench_camera'
+#: Track-prediction point: ``id`` (uint32) and eight float32 fields (docs/ROS_INTERFACE.md).
+TRACK_POINT_STEP = 36
+#: A ramp step is sustained when nothing is lost, the median latency of the second half of
+#: the run exceeds that of the first half by less than this plus ``DRIFT_SHARE`` of the
+#: median (a backlog grows without bound), and p99 stays under ``MAX_P99_MS``.
+DRIFT_MS = 5.0
+DRIFT_SHARE = 0.2
+MAX_P99_MS = 250.0
+
+
+def cdr_stamp_ns(raw: bytes) -> int:
+    """``header.stamp`` of a serialised (little-endian CDR) message that starts with a Header."""
+    sec, nanosec = struct.unpack_from('<iI', raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def cdr_cloud_width(raw: bytes) -> int:
+    """``width`` of a serialised little-endian PointCloud2 (after the header's frame_id)."""
+    length, = struct.unpack_from('<I', raw, 12)
+    offset = 16 + length
+    offset += -(offset - 4) % 4  # CDR aligns relative to the end of the 4-byte encapsulation
+    return struct.unpack_from('<I', raw, offset + 4)[0]  # height, then width
+
+
+def answer_template(points: int, point_step: int = TRACK_POINT_STEP) -> bytearray:
+    """A serialised track-prediction-sized PointCloud2 (zero data) whose stamp gets patched."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import PointField
+
+    from uav_synth.cloud_layout import TRACK_PREDICTION_FIELDS
+
+    msg = PointCloud2()
+    msg.header.frame_id = CAMERA_FRAME
+    msg.height, msg.width = 1, points
+    msg.fields = [PointField(name=name, offset=4 * i, count=1,
+                             datatype=PointField.UINT32 if i == 0 else PointField.FLOAT32)
+                  for i, name in enumerate(TRACK_PREDICTION_FIELDS)]
+    msg.is_bigendian, msg.is_dense = False, True
+    msg.point_step = point_step
+    msg.row_step = point_step * points
+    msg.data = bytes(point_step * points)
+    return bytearray(serialize_message(msg))
+
+
+def echo_multi_main(points: int) -> None:
+    """The bare echo (run in a subprocess): answers every detection cloud on
+    ``ECHO_DETECTION_TOPIC`` with a PointCloud2 of ``points`` track-prediction points on
+    ``ECHO_ANSWER_TOPIC``, same stamp. Raw bytes both ways: no decoding, no building."""
+    rclpy.init()
+    node = rclpy.create_node('bench_echo_multi')
+    template = answer_template(points)
+    pub = node.create_publisher(PointCloud2, ECHO_ANSWER_TOPIC, QOS)
+
+    def answer(raw: bytes) -> None:
+        template[4:12] = raw[4:12]
+        pub.publish(bytes(template))
+
+    node.create_subscription(PointCloud2, ECHO_DETECTION_TOPIC, answer, QOS, raw=True)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+class MultiDriver:
+    """The load generator: one detection cloud of ``tracks`` targets per frame on ``input``,
+    the latency of each answer on ``output`` (a raw subscription: only the stamp and the
+    width are read, so decoding large answers costs the generator nothing)."""
+
+    def __init__(self, node, tracks: int, rate_hz: float, input_topic: str,
+                 output_topic: str, seed: int = 0) -> None:
+        self.node = node
+        self.lock = threading.Lock()
+        self.sent: dict[int, int] = {}
+        self.latency_ns: list[int] = []
+        self.widths: list[int] = []
+        self.answer_bytes = 0
+        self.last_answer: bytes | None = None
+        self.received = 0
+        self.send_times: list[int] = []
+        self.period_ns = round(1e9 / rate_hz)
+        self.pubs = [node.create_publisher(PointCloud2, input_topic, QOS)]
+        self.subs = [node.create_subscription(PointCloud2, output_topic, self._answer, QOS,
+                                              raw=True)]
+        self.ids = np.arange(tracks, dtype=np.uint32)
+        rng = np.random.default_rng(seed)
+        # Smooth motion: each target on its own Lissajous figure inside a 1920 x 1080 image,
+        # at most about 25 px per frame at 30 Hz.
+        self.centre = np.column_stack([rng.uniform(560, 1360, tracks),
+                                       rng.uniform(340, 740, tracks)])
+        self.amplitude = np.column_stack([rng.uniform(100, 500, tracks),
+                                          rng.uniform(50, 280, tracks)])
+        self.omega = 2 * np.pi * rng.uniform(0.05, 0.25, (tracks, 2))
+        self.phase = rng.uniform(0, 2 * np.pi, (tracks, 2))
+        self.frame = 0
+        self.frames_left = -1  # < 0: unlimited (warm-up)
+
+    def connected(self) -> bool:
+        return (all(p.get_subscription_count() > 0 for p in self.pubs)
+                and all(s.get_publisher_count() > 0 for s in self.subs))
+
+    def positions(self, stamp_ns: int) -> np.ndarray:
+        t = stamp_ns * 1e-9
+        return self.centre + self.amplitude * np.sin(self.omega * t + self.phase)
+
+    def _answer(self, raw: bytes) -> None:
+        now = time.perf_counter_ns()
+        stamp_ns = cdr_stamp_ns(raw)
+        with self.lock:
+            sent = self.sent.pop(stamp_ns, None)
+            if sent is not None:
+                self.latency_ns.append(now - sent)
+                self.received += 1
+                self.widths.append(cdr_cloud_width(raw))
+                self.answer_bytes = len(raw)
+                self.last_answer = raw
+
+    def publish_frame(self) -> None:
+        if self.frames_left == 0:
+            return
+        self.frames_left -= 1
+        self.frame += 1
+        stamp_ns = 1_000_000_000 + self.frame * self.period_ns  # after the epoch, increasing
+        msg = detections_to_cloud(stamp_ns, CAMERA_FRAME, self.ids, self.positions(stamp_ns))
+        with self.lock:
+            now = time.perf_counter_ns()
+            self.sent[stamp_ns] = now
+            if self.frames_left >= 0:
+                self.send_times.append(now)
+        self.pubs[0].publish(msg)
+
+    def reset(self) -> None:
+        with self.lock:
+            self.latency_ns.clear()
+            self.widths.clear()
+            self.send_times.clear()
+            self.received = 0
+            self.sent.clear()
+            self.frames_left = -1
+
+
+def multi_predictor_argv(args: argparse.Namespace, torch_threads: int) -> list[str]:
+    flag = 'true' if args.rviz else 'false'
+    argv = [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
+            '--log-level', 'warn',
+            '-p', f'detection_topics:=[{DETECTION_TOPIC!r}]', '-p', 'observation_topics:=[]',
+            '-p', f'executor:={args.executor}', '-p', f'torch_threads:={torch_threads}',
+            *model_params(args.model_dir, args.kalman_only),
+            '-p', f'publish_markers:={flag}', '-p', f'publish_path:={flag}']
+    for param in args.param:
+        argv += ['-p', param]
+    return argv
+
+
+def process_log_tail(process: subprocess.Popen, lines: int = 15) -> list[str]:
+    process.log.seek(0)  # type: ignore[attr-defined]
+    return process.log.read().splitlines()[-lines:]  # type: ignore[attr-defined]
+
+
+def describe_answer(raw: bytes) -> dict:
+    """Tracks and mixture components in one serialised track-prediction answer."""
+    from rclpy.serialization import deserialize_message
+
+    from uav_predict.ros.conversions import MessageError, cloud_to_track_predictions
+
+    try:
+        forecasts = cloud_to_track_predictions(deserialize_message(raw, PointCloud2))
+    except MessageError as exc:
+        return {'error': str(exc)}
+    components = [int(p.weight.shape[-1]) for p in forecasts.values()]
+    steps = {int(p.mean_px.shape[1]) for p in forecasts.values()}
+    return {'tracks': len(forecasts), 'steps': sorted(steps),
+            'components': {str(k): components.count(k) for k in sorted(set(components))}}
+
+
+def measure_multi(node, executor, driver: MultiDriver, process: subprocess.Popen,
+                  rate_hz: float, duration_s: float, warmup_s: float,
+                  decode: bool = True) -> dict:
+    """:func:`measure` for the multi-target driver, with the load average and the answers'
+    size (and, ``decode``, what the last answer holds); the process's last log lines (its
+    shutdown summary) are kept."""
+    before = loadavg()
+    try:
+        wait_connected(driver, executor, process)
+        result = run(driver, executor, rate_hz, duration_s, warmup_s=warmup_s)
+    finally:
+        stop_process(process)
+        for entity in driver.pubs:
+            node.destroy_publisher(entity)
+        for entity in driver.subs:
+            node.destroy_subscription(entity)
+    with driver.lock:
+        widths = np.array(driver.widths)
+        sends = np.array(driver.send_times, dtype=float)
+        answer_bytes = driver.answer_bytes
+        last = driver.last_answer
+    result = {'sent': result['sent'], 'answered': result['received'],
+              'lost': result['sent'] - result['received'],
+              **{k: round(v, 3) for k, v in result.items() if k.endswith('_ms')}}
+    result['answer_points'] = int(np.median(widths)) if widths.size else 0
+    result['answer_bytes'] = answer_bytes
+    result['achieved_rate_hz'] = (round((sends.size - 1) / ((sends[-1] - sends[0]) * 1e-9), 2)
+                                  if sends.size > 1 else 0.0)
+    if decode and last is not None:
+        result['last_answer'] = describe_answer(last)
+    result['loadavg_before'] = before
+    result['loadavg_after'] = loadavg()
+    result['log_tail'] = process_log_tail(process)
+    return result
+
+
+class ModelWatch:
+    """The predictor's latched ``/predictor/model`` String: what actually predicts."""
+
+    def __init__(self, node) -> None:
+        from rclpy.qos import DurabilityPolicy
+        from std_msgs.msg import String
+
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.text: str | None = None
+        self.sub = node.create_subscription(String, '/predictor/model', self._got, qos)
+
+    def _got(self, msg) -> None:
+        self.text = msg.data
+
+    def take(self) -> dict | str | None:
+        text, self.text = self.text, None
+        if text is None:
+            return None
+        try:
+            return json.loads(text)
+        except ValueError:
+            return text
+
+
+def bench_multi_predictor(node, executor, args: argparse.Namespace, tracks: int,
+                          rate_hz: float, duration_s: float, torch_threads: int,
+                          watch: ModelWatch) -> dict:
+    process = start_process(multi_predictor_argv(args, torch_threads))
+    driver = MultiDriver(node, tracks, rate_hz, DETECTION_TOPIC, ANSWER_TOPIC)
+    result = measure_multi(node, executor, driver, process, rate_hz, duration_s, args.warmup)
+    spin_for(executor, 0.1)
+    result['predictor_model'] = watch.take()
+    return {'tracks': tracks, 'rate_hz': rate_hz, 'track_obs_per_s': round(tracks * rate_hz),
+            'torch_threads': torch_threads, **result}
+
+
+def bench_multi_echo(node, executor, args: argparse.Namespace, tracks: int, rate_hz: float,
+                     duration_s: float, points: int) -> dict:
+    process = start_process([sys.executable, __file__, '--echo-multi', str(points)])
+    driver = MultiDriver(node, tracks, rate_hz, ECHO_DETECTION_TOPIC, ECHO_ANSWER_TOPIC)
+    result = measure_multi(node, executor, driver, process, rate_hz, duration_s,
+                           min(args.warmup, 1.0), decode=False)
+    return {'tracks': tracks, 'rate_hz': rate_hz, **result}
+
+
+def sustained(result: dict) -> bool:
+    """No answer lost, no growing backlog, p99 bounded (see :data:`DRIFT_MS`)."""
+    return (result['answered'] == result['sent'] and result['sent'] > 0
+            and result['drift_ms'] < DRIFT_MS + DRIFT_SHARE * result['p50_ms']
+            and result['p99_ms'] < MAX_P99_MS)
+
+
+def line(result: dict) -> str:
+    load = '/'.join(f'{x:.2f}' for x in result['loadavg_before'])
+    return (f"{result['tracks']:5d} tracks x {result['rate_hz']:g} Hz "
+            f"(torch {result.get('torch_threads', '-')}): "
+            f"p50 {result['p50_ms']:7.2f}  p99 {result['p99_ms']:7.2f}  "
+            f"max {result['max_ms']:8.2f}  drift {result['drift_ms']:+7.2f} ms  "
+            f"answered {result['answered']}/{result['sent']}  "
+            f"{result['answer_points']} pts/answer  load {load}")
+
+
+def multi_main(args: argparse.Namespace) -> int:
+    print(f'ROS_DOMAIN_ID={ENV["ROS_DOMAIN_ID"]}, loopback profile '
+          f'{ENV["FASTRTPS_DEFAULT_PROFILES_FILE"]}, load average {loadavg()}', flush=True)
+    threads = args.torch_threads
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bench_load_generator', context=context)
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    watch = ModelWatch(node)
+    model = ('kalman only (use_model:=false)' if args.kalman_only
+             else str(args.model_dir) if args.model_dir else 'shipped default')
+    out: dict = {'tracks': args.tracks, 'rate_hz': args.rate, 'duration_s': args.duration,
+                 'warmup_s': args.warmup, 'executor': args.executor, 'model': model,
+                 'rviz': args.rviz, 'torch_threads': threads[0], 'params': args.param}
+    try:
+        runs = []
+        if not args.echo_only:
+            for n in threads:
+                result = bench_multi_predictor(node, executor, args, args.tracks, args.rate,
+                                               args.duration, n, watch)
+                print('predictor ' + line(result), flush=True)
+                runs.append(result)
+        main_run = min(runs, key=lambda r: (r['lost'], r['p99_ms'])) if runs else None
+        points = args.answer_points
+        if points is None:
+            points = main_run['answer_points'] if main_run and main_run['answer_points'] \
+                else args.tracks * 12
+        echo = None
+        if not args.no_echo:
+            echo = bench_multi_echo(node, executor, args, args.tracks, args.rate,
+                                    args.duration, points)
+            print('echo      ' + line(echo), flush=True)
+        if main_run is not None:
+            out.update({k: main_run[k] for k in (
+                'p50_ms', 'p99_ms', 'max_ms', 'drift_ms', 'sent', 'answered', 'lost',
+                'answer_points', 'answer_bytes', 'achieved_rate_hz', 'track_obs_per_s',
+                'torch_threads', 'loadavg_before', 'loadavg_after', 'predictor_model')})
+            out['runs'] = runs
+        else:
+            out.update({'p50_ms': None, 'p99_ms': None, 'sent': 0, 'answered': 0})
+        out.update({'echo_p50_ms': echo and echo['p50_ms'], 'echo_p99_ms': echo and echo['p99_ms'],
+                    'echo': echo, 'echo_answer_points': points})
+        if args.find_max_rate and not args.echo_only:
+            out['max_rate'] = find_max_rate(node, executor, args, main_run, watch)
+            print(f"highest sustained rate: {out['max_rate']['max_track_obs_per_s']} "
+                  'track-observations/s', flush=True)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    out['loadavg_end'] = loadavg()
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1) + '\n')
+        print(f'wrote {args.json}')
+    return 0
+
+
+def find_max_rate(node, executor, args: argparse.Namespace, first: dict | None,
+                  watch: ModelWatch) -> dict:
+    """Step tracks (``--ramp tracks``, at ``--rate``) or the frame rate (``--ramp rate``, at
+    ``--tracks``) up by ``--ramp-factor`` from the main measurement until a step is not
+    :func:`sustained`, then bisect ``--ramp-refine`` times between the last sustained and the
+    first failed step; the highest sustained step is the answer. The bare echo then runs at
+    the first failed load (same answer size) to tell the transport's limit from the node's."""
+    threads = first['torch_threads'] if first else args.torch_threads[0]
+    tracks, rate = args.tracks, args.rate
+    steps = []
+
+    def step(tracks: int, rate: float) -> dict:
+        result = bench_multi_predictor(node, executor, args, tracks, rate,
+                                       args.ramp_duration, threads, watch)
+        print('ramp      ' + line(result), flush=True)
+        return result
+
+    def record(result: dict) -> bool:
+        ok = sustained(result)
+        steps.append({**{k: v for k, v in result.items() if k != 'log_tail'},
+                      'sustained': ok})
+        return ok
+
+    def load(value: float) -> tuple[int, float]:
+        return (round(value), rate) if args.ramp == 'tracks' else (tracks, round(value, 1))
+
+    best, failed = None, None
+    result = first
+    value = float(tracks if args.ramp == 'tracks' else rate)
+    for _ in range(args.ramp_steps):
+        if result is None:
+            result = step(*load(value))
+        if not record(result):
+            failed = result
+            break
+        best, result = result, None
+        value = max(value + 1, value * args.ramp_factor) if args.ramp == 'tracks' \
+            else value * args.ramp_factor
+    while best is None and failed is not None and len(steps) < 2 * args.ramp_steps:
+        value = value / args.ramp_factor  # the first step failed: step down instead
+        if (args.ramp == 'tracks' and value < 1) or value < 0.5:
+            break
+        if record(step(*load(value))):
+            best = steps[-1]
+        else:
+            failed = steps[-1]
+    if best is not None and failed is not None:
+        key = 'tracks' if args.ramp == 'tracks' else 'rate_hz'
+        low, high = float(best[key]), float(failed[key])
+        for _ in range(args.ramp_refine):
+            middle = (low + high) / 2
+            if (args.ramp == 'tracks' and round(middle) in (round(low), round(high))) \
+                    or high - low < 1:
+                break
+            if record(step(*load(middle))):
+                low, best = middle, steps[-1]
+            else:
+                high, failed = middle, steps[-1]
+    echo = None
+    if failed is not None and not args.no_echo:
+        echo = bench_multi_echo(node, executor, args, failed['tracks'], failed['rate_hz'],
+                                args.ramp_duration,
+                                failed['answer_points'] or failed['tracks'] * 12)
+        print('echo      ' + line(echo), flush=True)
+    return {'ramp': args.ramp, 'criteria': {'lost': 0, 'drift_ms_below':
+                                            f'{DRIFT_MS} + {DRIFT_SHARE} * p50',
+                                            'p99_ms_below': MAX_P99_MS},
+            'max_track_obs_per_s': best['track_obs_per_s'] if best else 0,
+            'max_tracks': best['tracks'] if best else 0,
+            'max_rate_hz': best['rate_hz'] if best else 0,
+            'p99_ms_at_max': best['p99_ms'] if best else None,
+            'first_failed': failed and {k: failed[k] for k in (
+                'tracks', 'rate_hz', 'track_obs_per_s', 'p99_ms', 'drift_ms', 'sent',
+                'answered')},
+            'echo_at_first_failed': echo and {k: v for k, v in echo.items() if k != 'log_tail'},
+            'limited_by_steps': failed is None,
+            'steps': steps}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--duration', type=float, default=None,
+                        help='seconds per measurement (default 3, multi-target 10)')
+    model = parser.add_mutually_exclusive_group()
+    model.add_argument('--model-dir', type=Path, default=None,
+                       help='model folder (default: the shipped default model)')
+    model.add_argument('--untrained', action='store_true',
+                       help='an untrained default-size LSTM-MDN (same compute as a trained one)')
+    model.add_argument('--kalman-only', action='store_true',
+                       help='no model: the predictor runs with use_model:=false')
+    multi = parser.add_argument_group('multi-target form')
+    multi.add_argument('--multi-target', action='store_true',
+                       help='one detection PointCloud2 per frame instead of a topic per track')
+    multi.add_argument('--tracks', type=int, default=100, help='targets per frame')
+    multi.add_argument('--rate', type=float, default=30.0, help='frames per second')
+    multi.add_argument('--json', type=Path, default=None, help='write the figures here')
+    multi.add_argument('--torch-threads', type=lambda t: [int(x) for x in t.split(',')],
+                       default=[1], metavar='N[,N...]',
+                       help='predictor torch_threads; several: one run each, the best (no '
+                            'loss, then lowest p99) is the headline (default 1)')
+    multi.add_argument('--executor', default='events', choices=('events', 'single_threaded'))
+    multi.add_argument('--rviz', action='store_true', help='markers and path on')
+    multi.add_argument('--warmup', type=float, default=2.0,
+                       help='seconds of load before measuring (tracks reach the model)')
+    multi.add_argument('--param', '-P', action='append', default=[], metavar='NAME:=VALUE',
+                       help='extra predictor parameter (repeatable)')
+    multi.add_argument('--no-echo', action='store_true', help='skip the bare DDS echo')
+    multi.add_argument('--echo-only', action='store_true',
+                       help='only the echo (no predictor); answers of --answer-points')
+    multi.add_argument('--answer-points', type=int, default=None,
+                       help="echo answer size in points (default: the predictor's median)")
+    multi.add_argument('--find-max-rate', action='store_true',
+                       help='then step the load up until it is no longer sustained')
+    multi.add_argument('--ramp', choices=('tracks', 'rate'), default='tracks')
+    multi.add_argument('--ramp-factor', type=float, default=1.5)
+    multi.add_argument('--ramp-steps', type=int, default=10, help='most steps up')
+    multi.add_argument('--ramp-refine', type=int, default=2,
+                       help='bisection steps between the last sustained and the first failed')
+    multi.add_argument('--ramp-duration', type=float, default=None,
+                       help='seconds per ramp step (default --duration)')
+    parser.add_argument('--echo', type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument('--echo-multi', type=int, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.duration is None:
+        args.duration = 10.0 if args.multi_target else 3.0
+    if args.ramp_duration is None:
+        args.ramp_duration = args.duration
+    if args.tracks < 1 or args.rate <= 0 or args.duration <= 0:
+        parser.error('--tracks, --rate and --duration must be positive')
+    if args.multi_target and args.untrained:
+        parser.error('--untrained is for the per-topic form (use --model-dir)')
+    return args
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--duration', type=float, default=3.0, help='seconds per measurement')
-    parser.add_argument('--model-dir', type=Path, default=None,
-                        help='model folder (default: an untrained default-size LSTM-MDN)')
-    parser.add_argument('--echo', type=int, default=0, help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parse_args()
     if args.echo:
         echo_main(args.echo)
         return 0
+    if args.echo_multi is not None:
+        echo_multi_main(args.echo_multi)
+        return 0
+    if args.multi_target:
+        return multi_main(args)
+    return per_topic_main(args)
 
+
+def per_topic_main(args: argparse.Namespace) -> int:
     print(f'ROS_DOMAIN_ID={ENV["ROS_DOMAIN_ID"]}, loopback profile '
           f'{ENV["FASTRTPS_DEFAULT_PROFILES_FILE"]}')
     tmp = tempfile.TemporaryDirectory()
-    model_dir = args.model_dir or make_model(Path(tmp.name))
+    model_dir = make_model(Path(tmp.name)) if args.untrained else args.model_dir
+    model = model_params(model_dir, args.kalman_only)
+    print('model: ' + ('kalman only' if args.kalman_only else str(model_dir) if model_dir
+                       else 'shipped default'))
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_driver', context=context)
@@ -285,19 +808,19 @@ def main() -> int:
             label = (f'{tracks:3d} tracks @ 30 Hz, {kind}, '
                      + ('cloud+markers+path' if all_outputs else 'cloud only'))
             results.append((label, bench_predictor(node, executor, tracks, FRAME_RATE_HZ,
-                                                   args.duration, model_dir, all_outputs,
+                                                   args.duration, model, all_outputs,
                                                    kind)))
         # Sustained rate: 10 tracks, cloud only, frame rate doubling until it breaks.
         best = None
         tracks = 10
         for rate in tqdm((30, 60, 120, 240, 480), desc='rate ramp', unit='step'):
             result = bench_predictor(node, executor, tracks, rate, min(args.duration, 2.0),
-                                     model_dir, False, 'events')
+                                     model, False, 'events')
             label = f'{tracks:3d} tracks @ {rate} Hz = {tracks * rate} obs/s, events, cloud'
             results.append((label, result))
-            sustained = (result['received'] == result['sent'] and result['drift_ms'] < 5.0
-                         and result['p99_ms'] < 100.0)
-            if not sustained:
+            kept_up = (result['received'] == result['sent'] and result['drift_ms'] < 5.0
+                       and result['p99_ms'] < 100.0)
+            if not kept_up:
                 break
             best = tracks * rate
     finally:
