@@ -18,6 +18,17 @@ Bag layout (see also bags/README.md):
 - bag metadata ``custom_data['uav_traj.sequences']``: the same as JSON (name, source file,
   first stamp, frame count, fps, sensor, image size).
 
+With ``multi_target`` (``--multi-target``) the observations are multi-target detection clouds
+instead (docs/ROS_INTERFACE.md, "Multi-target PointCloud2 layouts"):
+
+- ``/camera/detections`` ``sensor_msgs/msg/PointCloud2``: one cloud per frame with one point,
+  ``id`` = the sequence's number in the bag (0, 1, ...: a new sequence is a new track), at the
+  same stamps as the PointStamped form; an absent frame and the closing frame are a NaN point
+  of that id (target lost: it ends the track exactly as the NaN PointStamped does, so a
+  replay scores the same). The sequence table rows carry the id as ``target_id``.
+
+Camera info, sequence names and stamps are the same in both forms.
+
 Several sequences in one bag follow each other on one timeline; each is closed by an extra NaN
 frame and a time gap (``gap_s``) so the predictor's tracks end between sequences.
 """
@@ -41,9 +52,11 @@ from tqdm import tqdm
 from uav_predict.errors import AnnotationError, BagError
 from uav_synth.bag_writing import (
     BAG_OUTPUT,
+    CLOUD_TYPE,
     LATCHED_QOS,
     STREAM_QOS,
     TYPESTORE,
+    cloud_cdr,
     connect,
     mcap_bag,
     stamped_header,
@@ -51,12 +64,16 @@ from uav_synth.bag_writing import (
 from uav_synth.bag_writing import (
     camera_info_cdr as intrinsics_camera_info_cdr,
 )
+from uav_synth.cloud_layout import pack_detections
 from uav_synth.configuration import require
 from uav_synth.files import check_output_folder
 
 LOG = logging.getLogger(__name__)
 
 OBSERVATION_TOPIC = '/uav/observation'
+#: The detection clouds of the multi-target form.
+DETECTIONS_TOPIC = '/camera/detections'
+DETECTIONS_TYPE = CLOUD_TYPE
 CAMERA_INFO_TOPIC = '/camera/camera_info'
 SEQUENCE_TOPIC = '/uav/sequence'
 OBSERVATION_TYPE = 'geometry_msgs/msg/PointStamped'
@@ -85,6 +102,8 @@ class ConvertConfig:
             (fixed, so a conversion is reproducible byte for byte).
         gap_s: Time between the closing NaN of one sequence and the next sequence's first
             frame; longer than any sensible track-gap parameter of the predictor.
+        multi_target: Write detection clouds on ``/camera/detections`` (one point per frame,
+            ``id`` = the sequence's number) instead of PointStamped on ``/uav/observation``.
     """
 
     fps: float = 25.0
@@ -92,6 +111,7 @@ class ConvertConfig:
     frame_id: str = 'camera_optical_frame'
     start_time_s: float = 1_600_000_000.0
     gap_s: float = 2.0
+    multi_target: bool = False
 
     def __post_init__(self) -> None:
         require(math.isfinite(self.fps) and self.fps > 0, 'fps', self.fps, 'a positive number')
@@ -101,6 +121,8 @@ class ConvertConfig:
                 self.start_time_s, 'a non-negative number of seconds')
         require(math.isfinite(self.gap_s) and self.gap_s > 0, 'gap_s', self.gap_s,
                 'a positive number of seconds')
+        require(isinstance(self.multi_target, bool), 'multi_target', self.multi_target,
+                'true or false')
 
 
 @dataclass(frozen=True)
@@ -115,9 +137,14 @@ class SequenceEntry:
     sensor: str
     width_px: int
     height_px: int
+    target_id: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
+        """The table row (``target_id`` only in the multi-target form)."""
+        row = dict(self.__dict__)
+        if row['target_id'] is None:
+            del row['target_id']
+        return row
 
 
 def sensor_of(image_size_px: tuple[int, int], *, source: Path | str) -> str:
@@ -142,6 +169,11 @@ def observation_cdr(stamp_ns: int, uv_px: np.ndarray, frame_id: str) -> bytes:
         header=stamped_header(stamp_ns, frame_id),
         point=Point(x=float(uv_px[0]), y=float(uv_px[1]), z=0.0))
     return bytes(TYPESTORE.serialize_cdr(msg, OBSERVATION_TYPE))
+
+
+def detection_cdr(stamp_ns: int, target_id: int, uv_px: np.ndarray, frame_id: str) -> bytes:
+    """A serialised detection PointCloud2 of one target (NaN ``uv_px``: the target is lost)."""
+    return cloud_cdr(stamp_ns, frame_id, pack_detections([target_id], np.reshape(uv_px, (1, 2))))
 
 
 def camera_info_cdr(stamp_ns: int, sensor: str, frame_id: str) -> bytes:
@@ -195,18 +227,22 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
     period_ns = 1e9 / config.fps
     entries: list[SequenceEntry] = []
     start_ns = round(config.start_time_s * 1e9)
-    for seq, sensor in chosen:
+    for number, (seq, sensor) in enumerate(chosen):
         frames = int(np.asarray(seq.centers_px).shape[0])
         width, height = SENSOR_SIZES_PX[sensor]
         entries.append(SequenceEntry(str(seq.name), str(getattr(seq, 'source', '')), start_ns,
-                                     frames, float(config.fps), sensor, width, height))
+                                     frames, float(config.fps), sensor, width, height,
+                                     number if config.multi_target else None))
         # The closing NaN sits one period after the last frame, then the gap.
         start_ns += round(frames * period_ns) + round(config.gap_s * 1e9)
     total = sum(e.frames + 1 for e in entries)
     with mcap_bag(out, overwrite=overwrite, error=BagError) as writer:
         writer.set_custom_data(SEQUENCES_KEY,
                                json.dumps([e.as_dict() for e in entries]))
-        obs = connect(writer, OBSERVATION_TOPIC, OBSERVATION_TYPE, OBSERVATION_QOS)
+        if config.multi_target:
+            obs = connect(writer, DETECTIONS_TOPIC, DETECTIONS_TYPE, OBSERVATION_QOS)
+        else:
+            obs = connect(writer, OBSERVATION_TOPIC, OBSERVATION_TYPE, OBSERVATION_QOS)
         info = connect(writer, CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
         name = connect(writer, SEQUENCE_TOPIC, SEQUENCE_TYPE, LATCHED_QOS)
         bar = tqdm(total=total, unit='frame', disable=not progress, desc=out.name)
@@ -219,7 +255,11 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
             for i in range(entry.frames + 1):
                 t_ns = entry.start_ns + round(i * period_ns)
                 uv = centers[i] if i < entry.frames else nan
-                writer.write(obs, t_ns, observation_cdr(t_ns, uv, config.frame_id))
+                if entry.target_id is not None:
+                    data = detection_cdr(t_ns, entry.target_id, uv, config.frame_id)
+                else:
+                    data = observation_cdr(t_ns, uv, config.frame_id)
+                writer.write(obs, t_ns, data)
             bar.update(entry.frames + 1)
         bar.close()
     LOG.info('wrote %s: %d sequence(s), %d observations', out, len(entries), total)
@@ -313,10 +353,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--frame-id', default=ConvertConfig.frame_id,
                         help='header.frame_id of the observations (default %(default)s)')
     parser.add_argument('--overwrite', action='store_true', help='replace existing bags')
+    parser.add_argument('--multi-target', action='store_true',
+                        help=f'write detection clouds on {DETECTIONS_TOPIC} (one point per '
+                             f'frame, id = sequence number) instead of {OBSERVATION_TOPIC}')
 
 
 def run(args: argparse.Namespace) -> int:
-    config = ConvertConfig(fps=args.fps, sensor=args.sensor, frame_id=args.frame_id)
+    config = ConvertConfig(fps=args.fps, sensor=args.sensor, frame_id=args.frame_id,
+                           multi_target=args.multi_target)
     bags = convert(args.source, args.out, config, per_sequence=args.per_sequence,
                    overwrite=args.overwrite, progress=True)
     for bag in bags:

@@ -8,6 +8,14 @@ exactly as the converter, :mod:`uav_predict.bag_convert`, laid them out: the seq
 after the bag), matches each window to the prediction stamped with its last observed frame, and
 scores them with the same :mod:`uav_predict.metrics` code as ``uav-predict evaluate``.
 
+Either form of the track contract is replayed (docs/ROS_INTERFACE.md): per target, one
+``geometry_msgs/PointStamped`` topic (``/uav/observation``), or per camera frame, one detection
+``sensor_msgs/PointCloud2`` topic (``/camera/detections``, written by ``--multi-target``). The
+form is the recorded type of the topic; without a topic named, ``/uav/observation`` is read if
+the bag has it, else ``/camera/detections``. In the multi-target form a sequence is one target
+id (the table's ``target_id``; without a table every id is a sequence, named
+``<bag>#<id>``), and its predictions are keyed by ``(id, stamp)``.
+
 Integrity: before a bag's data is used, :func:`verify_bag` checks every CRC-32 its mcap files
 carry (each chunk, the data section, the summary; see :mod:`uav_synth.mcap_crc`) and that the
 sequence table in ``metadata.yaml`` equals the CRC-protected copy inside the mcap file. A
@@ -33,6 +41,8 @@ from rosbags.rosbag2.errors import ReaderError
 
 from uav_predict.bag_convert import (
     CAMERA_INFO_TYPE,
+    DETECTIONS_TOPIC,
+    DETECTIONS_TYPE,
     OBSERVATION_TOPIC,
     OBSERVATION_TYPE,
     SEQUENCE_TOPIC,
@@ -43,6 +53,7 @@ from uav_predict.bag_convert import (
 from uav_predict.errors import BagError, EvaluationError
 from uav_predict.predictors.base import Prediction
 from uav_predict.windows import HORIZONS, WindowConfig, Windows, cut_windows
+from uav_synth.cloud_layout import Field, unpack_detections
 from uav_synth.errors import excerpt
 from uav_synth.files import atomic_write_text
 from uav_synth.mcap_crc import CrcReport, McapCrcError, verify_crcs
@@ -51,6 +62,11 @@ if TYPE_CHECKING:
     from uav_predict.metrics import CalibrationRow, MetricRow
 
 LOG = logging.getLogger(__name__)
+
+#: The topics read when none is named, in this order.
+AUTO_TOPICS = (OBSERVATION_TOPIC, DETECTIONS_TOPIC)
+#: Key of a multi-target prediction: ``(target id, header stamp ns)``.
+TargetStamp = tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -64,6 +80,8 @@ class RawObservation:
         uv_px: ``(u, v)`` px from ``point.x, point.y``; NaN when the target was not seen.
         valid_stamp: False for a header stamp no output could carry; ``stamp_ns`` is then
             the log time and ``uv_px`` NaN (see :func:`read_observation_bag`).
+        detections: For a detection cloud, ``(id, u, v)`` of every point (``uv_px`` is then
+            NaN); None for a PointStamped.
     """
 
     log_time_ns: int
@@ -71,6 +89,17 @@ class RawObservation:
     data: bytes
     uv_px: tuple[float, float]
     valid_stamp: bool = True
+    detections: tuple[tuple[int, float, float], ...] | None = None
+
+    @property
+    def answer_due(self) -> bool:
+        """True when the predictor owes an answer: a finite observation, or a cloud with a
+        finite detection (one answer per cloud; one without any may get one or none)."""
+        if not self.valid_stamp:
+            return False
+        if self.detections is None:
+            return math.isfinite(self.uv_px[0]) and math.isfinite(self.uv_px[1])
+        return any(math.isfinite(u) and math.isfinite(v) for _, u, v in self.detections)
 
 
 @dataclass(frozen=True)
@@ -84,6 +113,7 @@ class ReplayedSequence:
         source: The bag.
         stamps_ns: ``[F]`` header stamps of the frames, ns.
         first_index: Index of frame 0 in :attr:`ObservationBag.messages`.
+        target_id: The detection id of the sequence (multi-target form), else None.
     """
 
     name: str
@@ -92,6 +122,7 @@ class ReplayedSequence:
     source: Path
     stamps_ns: np.ndarray
     first_index: int
+    target_id: int | None = None
 
 
 @dataclass(frozen=True)
@@ -101,7 +132,8 @@ class ObservationBag:
     Attributes:
         path: The bag folder.
         topic: The topic read.
-        msgtype: Its ROS type name (``geometry_msgs/msg/PointStamped``).
+        msgtype: Its ROS type name (``geometry_msgs/msg/PointStamped``, or
+            ``sensor_msgs/msg/PointCloud2`` for detection clouds).
         qos: The QoS profiles the recorder saw offered (may be empty).
         messages: Every message on the topic, in log-time order.
         custom_data: The bag metadata's ``custom_data``.
@@ -118,6 +150,11 @@ class ObservationBag:
     custom_data: dict[str, str]
     sequence_markers: tuple[tuple[int, str], ...]
     camera_infos: tuple[tuple[int, str, bytes], ...] = ()
+
+    @property
+    def multi_target(self) -> bool:
+        """True for a detection-cloud topic (the multi-target form)."""
+        return self.msgtype == DETECTIONS_TYPE
 
     @property
     def stamps_ns(self) -> np.ndarray:
@@ -200,15 +237,38 @@ def _observation(log_time_ns: int, msg: Any, data: bytes) -> RawObservation:
                           (float(msg.point.x), float(msg.point.y)))
 
 
-def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> ObservationBag:
+def _detections(log_time_ns: int, msg: Any, data: bytes) -> RawObservation:
+    """A recorded detection cloud (a bad stamp: an absent frame, as for :func:`_observation`).
+
+    Raises:
+        CloudLayoutError: If the cloud does not follow the detection layout.
+    """
+    sec, nanosec = int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)
+    nan = (math.nan, math.nan)
+    if sec < 0 or not 0 <= nanosec < 1_000_000_000:
+        return RawObservation(log_time_ns, log_time_ns, data, nan, False, ())
+    fields = [Field(str(f.name), int(f.offset), int(f.datatype)) for f in msg.fields]
+    ids, uv, _ = unpack_detections(fields, int(msg.point_step), int(msg.width),
+                                   int(msg.height), int(msg.row_step), bool(msg.is_bigendian),
+                                   bytes(msg.data))
+    points = tuple((int(i), float(p[0]), float(p[1])) for i, p in zip(ids, uv, strict=True))
+    return RawObservation(log_time_ns, sec * 1_000_000_000 + nanosec, data, nan, True, points)
+
+
+def read_observation_bag(path: Path | str, topic: str = '') -> ObservationBag:
     """Read and validate the observation topic of a rosbag2 (mcap or sqlite3).
 
     The CRCs are checked first (:func:`verify_bag`), so no corrupt byte reaches a metric.
 
+    Args:
+        path: The bag.
+        topic: The observation topic (PointStamped) or detection topic (PointCloud2); empty =
+            the first of :data:`AUTO_TOPICS` that the bag has.
+
     Raises:
         BagError: Naming the bag, if it cannot be read, fails a CRC check, lacks ``topic``,
             carries another type on it, has no message on it, or holds a message that does
-            not deserialise.
+            not deserialise (or a cloud that breaks the detection layout).
     """
     path = Path(path)
     if not path.exists():
@@ -217,16 +277,22 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
     reports = verify_bag(path)
     try:
         with Reader(path) as reader:
+            present = {c.topic for c in reader.connections}
+            wanted = (topic,) if topic else AUTO_TOPICS
+            topic = next((t for t in wanted if t in present), topic)
             connections = [c for c in reader.connections if c.topic == topic]
             if not connections:
-                known = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
-                msg = f'bag {path} has no topic {topic!r} (topics: {known})'
+                known = ', '.join(sorted(present)) or 'none'
+                names = ' or '.join(repr(t) for t in wanted)
+                msg = f'bag {path} has no topic {names} (topics: {known})'
                 raise BagError(msg)
             types = sorted({c.msgtype for c in connections})
-            if types != [OBSERVATION_TYPE]:
+            if types not in ([OBSERVATION_TYPE], [DETECTIONS_TYPE]):
                 msg = (f'bag {path}: topic {topic!r} carries {", ".join(types)}, '
-                       f'expected {OBSERVATION_TYPE}')
+                       f'expected {OBSERVATION_TYPE} (or a {DETECTIONS_TYPE} of detections)')
                 raise BagError(msg)
+            msgtype = types[0]
+            decode = _detections if msgtype == DETECTIONS_TYPE else _observation
             qos: list[Qos] = []
             for conn in connections:
                 qos.extend(getattr(conn.ext, 'offered_qos_profiles', []) or [])
@@ -234,12 +300,12 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
             for _, log_time, raw in reader.messages(connections=connections):
                 data = bytes(raw)
                 try:
-                    msg_obj: Any = TYPESTORE.deserialize_cdr(data, OBSERVATION_TYPE)
+                    msg_obj: Any = TYPESTORE.deserialize_cdr(data, msgtype)
+                    messages.append(decode(int(log_time), msg_obj, data))
                 except Exception as exc:  # rosbags raises assorted errors on truncated CDR
                     msg = (f'bag {path}: message at log time {log_time} ns on {topic!r} is '
-                           f'not a valid {OBSERVATION_TYPE}: {exc}')
+                           f'not a valid {msgtype}: {exc}')
                     raise BagError(msg) from exc
-                messages.append(_observation(int(log_time), msg_obj, data))
             markers = []
             seq_conns = [c for c in reader.connections
                          if c.topic == SEQUENCE_TOPIC and c.msgtype == SEQUENCE_TYPE]
@@ -267,7 +333,7 @@ def read_observation_bag(path: Path | str, topic: str = OBSERVATION_TOPIC) -> Ob
         LOG.warning('bag %s: %d observation(s) with a malformed header stamp; replayed as '
                     'recorded, scored as absent frames', path, invalid)
     LOG.debug('read %d observations from %s', len(messages), path)
-    return ObservationBag(path, topic, OBSERVATION_TYPE, tuple(qos), tuple(messages), custom,
+    return ObservationBag(path, topic, msgtype, tuple(qos), tuple(messages), custom,
                           tuple(markers), tuple(infos))
 
 
@@ -292,6 +358,10 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
     first stamp (the closing NaN is dropped, so the tracks equal the annotations). Else the
     ``/uav/sequence`` markers split the topic by log time; else it is one sequence.
 
+    Detection clouds (multi-target form): a table row's track is the point of its
+    ``target_id`` in each of its frames (NaN where the id is absent or lost); without a table
+    every id is one sequence (``<bag>#<id>``) from its first to its last cloud.
+
     Raises:
         BagError: If the sequence table does not match the observations.
     """
@@ -299,11 +369,14 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
     uv = bag.uv_px  # [M, 2] px
     out: list[ReplayedSequence] = []
     table = _table(bag)
+    if bag.multi_target and table is None:
+        return _sequences_by_id(bag, stamps)
     if table is not None:
         for row in table:
             try:
                 name, start_ns, frames = str(row['name']), int(row['start_ns']), int(row['frames'])
                 size = (int(row.get('width_px', 0)), int(row.get('height_px', 0)))
+                target_id = int(row['target_id']) if bag.multi_target else None
             except (KeyError, TypeError, ValueError) as exc:
                 msg = (f'bag {bag.path}: malformed row {excerpt(row)} in {SEQUENCES_KEY!r}: '
                        f'{excerpt(str(exc))}')
@@ -313,8 +386,10 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
                 msg = (f'bag {bag.path}: sequence {excerpt(name)} ({frames} frames from '
                        f'{start_ns} ns) does not match the observations on {bag.topic!r}')
                 raise BagError(msg)
-            out.append(ReplayedSequence(name, uv[first:first + frames].copy(), size, bag.path,
-                                        stamps[first:first + frames].copy(), first))
+            track = (uv[first:first + frames].copy() if target_id is None
+                     else _track_of(bag, target_id, first, first + frames))
+            out.append(ReplayedSequence(name, track, size, bag.path,
+                                        stamps[first:first + frames].copy(), first, target_id))
         return out
     log_times = np.array([m.log_time_ns for m in bag.messages], dtype=np.int64)
     markers = list(bag.sequence_markers) or [(int(log_times[0]), bag.path.name)]
@@ -324,6 +399,35 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
             out.append(ReplayedSequence(name, uv[lo:hi].copy(), (0, 0), bag.path,
                                         stamps[lo:hi].copy(), lo))
     return out
+
+
+def _track_of(bag: ObservationBag, target_id: int, lo: int, hi: int) -> np.ndarray:
+    """``[hi - lo, 2]`` px: target ``target_id`` in clouds ``lo .. hi - 1`` (NaN if absent)."""
+    track = np.full((hi - lo, 2), np.nan)
+    for k, message in enumerate(bag.messages[lo:hi]):
+        for i, u, v in message.detections or ():
+            if i == target_id:
+                track[k] = u, v
+    return track
+
+
+def _sequences_by_id(bag: ObservationBag, stamps: np.ndarray) -> list[ReplayedSequence]:
+    """One sequence per detection id, in order of first appearance."""
+    spans: dict[int, list[int]] = {}
+    for k, message in enumerate(bag.messages):
+        for i, _, _ in message.detections or ():
+            spans.setdefault(i, [k, k])[1] = k
+    return [ReplayedSequence(f'{bag.path.name}#{i}', _track_of(bag, i, lo, hi + 1), (0, 0),
+                             bag.path, stamps[lo:hi + 1].copy(), lo, i)
+            for i, (lo, hi) in spans.items()]
+
+
+def prediction_key(sequence: ReplayedSequence, stamp_ns: int) -> int | TargetStamp:
+    """The key of a window's prediction: its stamp, or ``(target id, stamp)`` for a
+    multi-target sequence."""
+    if sequence.target_id is None:
+        return int(stamp_ns)
+    return (sequence.target_id, int(stamp_ns))
 
 
 @dataclass(frozen=True)
@@ -378,14 +482,16 @@ def _stack(predictions: list[Prediction]) -> Prediction:
     return Prediction(np.concatenate(means), np.concatenate(covs), np.concatenate(weights))
 
 
-def score_replay(sequences: list[ReplayedSequence], predictions: dict[int, Prediction],
+def score_replay(sequences: list[ReplayedSequence],
+                 predictions: dict[int, Prediction] | dict[TargetStamp, Prediction],
                  model: str, window_config: WindowConfig | None = None,
                  horizons: tuple[int, ...] = HORIZONS) -> ReplayScore:
     """Score the predictions a live predictor published for a replayed bag.
 
     Args:
         sequences: The bag's sequences (:func:`replayed_sequences`).
-        predictions: ``B = 1`` predictions keyed by their header stamp, ns.
+        predictions: ``B = 1`` predictions keyed by their header stamp, ns, or by ``(target
+            id, stamp)`` for multi-target sequences (:func:`prediction_key`).
         model: The ``model`` column of the metrics.
         window_config: The window protocol (default 8 observed + 12 future, stride 5).
         horizons: Frames after the last observation to score.
@@ -405,13 +511,17 @@ def score_replay(sequences: list[ReplayedSequence], predictions: dict[int, Predi
                f'sequences {names}')
         raise EvaluationError(msg)
     stamps = window_stamps(sequences, windows)
-    predicted = np.array([int(t) in predictions for t in stamps], dtype=bool)
+    by_name = {s.name: s for s in sequences}
+    keys = [prediction_key(by_name[str(name)], int(t))
+            for name, t in zip(windows.sequence, stamps, strict=True)]
+    table: dict[Any, Prediction] = dict(predictions)
+    predicted = np.array([key in table for key in keys], dtype=bool)
     if not predicted.any():
         msg = (f'{model}: none of the {len(windows)} windows received a prediction '
                '(is the predictor running and subscribed to the replayed topic?)')
         raise EvaluationError(msg)
     chosen = windows.select(predicted)
-    stacked = _stack([predictions[int(t)] for t in stamps[predicted]])
+    stacked = _stack([table[key] for key, ok in zip(keys, predicted, strict=True) if ok])
     calibration: list[CalibrationRow] = []
     rows = score_predictions(model, stacked, chosen.future_px, chosen.clean, horizons,
                              calibration=calibration, keys=chosen.keys())

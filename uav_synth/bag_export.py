@@ -17,6 +17,13 @@ matches the Anti-UAV converter (:mod:`uav_predict.bag_convert`), plus ground tru
 - bag metadata ``custom_data['uav_traj.sequences']``: JSON rows (name, index, first stamp,
   frame count, fps, image size).
 
+With ``multi_target`` (``--multi-target``) the observations are multi-target detection clouds
+(docs/ROS_INTERFACE.md, "Multi-target PointCloud2 layouts") on ``/camera/detections`` instead:
+one point per frame, ``id`` = the trajectory's candidate index (a new trajectory is a new
+track), at the same stamps; the closing frame is a NaN point of that id (target lost: it ends
+the track as the NaN PointStamped does). The sequence table rows carry the id as
+``target_id``. Everything else is the same in both forms.
+
 Every trajectory's frames are at its own fps on one common timeline starting at
 ``start_time_s`` (fixed, so an export is reproducible).
 """
@@ -37,14 +44,17 @@ from tqdm import tqdm
 
 from uav_synth.bag_writing import (
     BAG_OUTPUT,
+    CLOUD_TYPE,
     LATCHED_QOS,
     STREAM_QOS,
     TYPESTORE,
     camera_info_cdr,
+    cloud_cdr,
     connect,
     mcap_bag,
     stamped_header,
 )
+from uav_synth.cloud_layout import pack_detections
 from uav_synth.configuration import require
 from uav_synth.dataset import Dataset, load_dataset
 from uav_synth.files import OutputError, check_output_folder
@@ -52,6 +62,7 @@ from uav_synth.files import OutputError, check_output_folder
 logger = logging.getLogger(__name__)
 
 OBSERVATION_TOPIC = '/uav/observation'
+DETECTIONS_TOPIC = '/camera/detections'
 GROUND_TRUTH_TOPIC = '/uav/ground_truth'
 CAMERA_POSE_TOPIC = '/camera/pose'
 CAMERA_INFO_TOPIC = '/camera/camera_info'
@@ -71,12 +82,15 @@ class ExportConfig:
         world_frame_id: ``frame_id`` of ground truth and camera poses.
         start_time_s: Stamp of the first frame, seconds since the epoch.
         gap_s: Time between one trajectory's closing NaN and the next trajectory's first frame.
+        multi_target: Write detection clouds on ``/camera/detections`` (``id`` = candidate
+            index) instead of PointStamped on ``/uav/observation``.
     """
 
     camera_frame_id: str = 'camera_optical_frame'
     world_frame_id: str = 'world'
     start_time_s: float = 1_600_000_000.0
     gap_s: float = 2.0
+    multi_target: bool = False
 
     def __post_init__(self) -> None:
         require(bool(self.camera_frame_id), 'camera_frame_id', self.camera_frame_id,
@@ -87,6 +101,8 @@ class ExportConfig:
                 self.start_time_s, 'a non-negative number of seconds')
         require(math.isfinite(self.gap_s) and self.gap_s > 0, 'gap_s', self.gap_s,
                 'a positive number of seconds')
+        require(isinstance(self.multi_target, bool), 'multi_target', self.multi_target,
+                'true or false')
 
 
 def point_cdr(stamp_ns: int, xyz: np.ndarray, frame_id: str) -> bytes:
@@ -110,6 +126,11 @@ def pose_cdr(stamp_ns: int, position: np.ndarray, quat_xyzw: np.ndarray, frame_i
                                                       w=float(quat_xyzw[3])))
     msg = T[POSE_TYPE](header=stamped_header(stamp_ns, frame_id), pose=pose)
     return bytes(TYPESTORE.serialize_cdr(msg, POSE_TYPE))
+
+
+def detection_cdr(stamp_ns: int, target_id: int, uv_px: np.ndarray, frame_id: str) -> bytes:
+    """A serialised detection PointCloud2 of one target (NaN ``uv_px``: the target is lost)."""
+    return cloud_cdr(stamp_ns, frame_id, pack_detections([target_id], np.reshape(uv_px, (1, 2))))
 
 
 def string_cdr(text: str) -> bytes:
@@ -143,13 +164,17 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
                      'start_ns': start_ns, 'frames': record.frames, 'fps': record.fps,
                      'width_px': record.intrinsics.width_px,
                      'height_px': record.intrinsics.height_px})
+        if config.multi_target:
+            rows[-1]['target_id'] = int(record.index)
         # The closing NaN is one period after the last frame, then the gap.
         start_ns += round(record.frames * 1e9 / record.fps) + round(config.gap_s * 1e9)
     total = sum(r.frames + 1 for r in dataset)
     nan = np.full(3, np.nan)
     with mcap_bag(out, overwrite=overwrite, error=OutputError) as writer:
         writer.set_custom_data(SEQUENCES_KEY, json.dumps(rows))
-        obs = connect(writer, OBSERVATION_TOPIC, POINT_TYPE, STREAM_QOS)
+        multi = config.multi_target
+        obs = (connect(writer, DETECTIONS_TOPIC, CLOUD_TYPE, STREAM_QOS) if multi
+               else connect(writer, OBSERVATION_TOPIC, POINT_TYPE, STREAM_QOS))
         truth = connect(writer, GROUND_TRUTH_TOPIC, POINT_TYPE, STREAM_QOS)
         pose = connect(writer, CAMERA_POSE_TOPIC, POSE_TYPE, STREAM_QOS)
         info = connect(writer, CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
@@ -167,12 +192,14 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
                                        / record.fps).astype(np.int64)
                 for k in range(record.frames):
                     t = int(stamps[k])
-                    writer.write(obs, t, point_cdr(t, uvz[k], cam))
+                    writer.write(obs, t, detection_cdr(t, record.index, uvz[k, :2], cam)
+                                 if multi else point_cdr(t, uvz[k], cam))
                     writer.write(truth, t, point_cdr(t, record.points_world[k], world))
                     writer.write(pose, t, pose_cdr(
                         t, record.camera_position_world[k], quats[k], world))
                 t_end = int(stamps[-1])
-                writer.write(obs, t_end, point_cdr(t_end, nan, cam))
+                writer.write(obs, t_end, detection_cdr(t_end, record.index, nan[:2], cam)
+                             if multi else point_cdr(t_end, nan, cam))
                 bar.update(record.frames + 1)
     logger.info('wrote %s: %d trajectories, %d frames, %d observations (with the closing NaNs)',
                 out, len(rows), total - len(rows), total)
@@ -189,10 +216,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--limit', type=int, default=None,
                         help='export only the first N trajectories')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing bag')
+    parser.add_argument('--multi-target', action='store_true',
+                        help=f'write detection clouds on {DETECTIONS_TOPIC} (id = candidate '
+                             f'index) instead of {OBSERVATION_TOPIC}')
 
 
 def run(args: argparse.Namespace) -> int:
-    config = ExportConfig(camera_frame_id=args.frame_id, gap_s=args.gap)
+    config = ExportConfig(camera_frame_id=args.frame_id, gap_s=args.gap,
+                          multi_target=args.multi_target)
     check_output_folder(args.out, BAG_OUTPUT, overwrite=args.overwrite)
     dataset = load_dataset(args.dataset)
     if args.limit is not None:
