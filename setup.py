@@ -2,9 +2,13 @@
 
 One distribution serves two ROS 2 package names: both are registered in the ament index and
 every ``ros2 run`` target is installed as ``lib/<package>/<executable>`` through data_files,
-because ``pip install .`` ignores setup.cfg's script dir.
+because ``pip install .`` ignores setup.cfg's script dir. ``share/<package>/package.xml`` is the
+top-level manifest with ``<name>`` set to ``<package>`` at install time. The manifest's own name,
+``uav_traj`` (the one colcon and rosdep see), is registered as well, with its package.xml
+unchanged, so that colcon-ros finds both installed explicitly and warns about neither.
 """
 
+import re
 import sys
 from distutils.command.install_data import install_data
 from pathlib import Path
@@ -13,6 +17,10 @@ from setuptools import find_packages, setup
 
 ROOT = Path(__file__).parent
 ROS_PACKAGES = ('uav_synth', 'uav_predict')
+#: The name in the top-level package.xml: the one package colcon builds from this tree.
+MANIFEST_PACKAGE = 'uav_traj'
+#: Installed next to the launch files' parameter files in share/<package>/config/.
+CONFIG_PATTERNS = ('*.yaml', '*.xml', '*.rviz')
 
 
 def _files(folder: str, pattern: str = '*') -> list[str]:
@@ -23,19 +31,32 @@ def _data_files() -> list[tuple[str, list[str]]]:
     files: list[tuple[str, list[str]]] = []
     for package in ROS_PACKAGES:
         files.append(('share/ament_index/resource_index/packages', [f'resource/{package}']))
-        files.append((f'share/{package}', ['package.xml']))
+        files.append((f'share/{package}', ['package.xml']))  # renamed by InstallRosExecutables
         files.append((f'share/{package}/launch', _files('launch_scripts', '*.launch.py')))
         files.append((f'share/{package}/config',
-                      _files('config', '*.yaml') + _files('config', '*.xml')))
+                      [f for pattern in CONFIG_PATTERNS for f in _files('config', pattern)]))
         executables = _files(f'ros_executables/{package}')
         if executables:
             files.append((f'lib/{package}', executables))
+    # Last: colcon-ros reads data_files as a {source: destination} dict (the last destination
+    # of a source wins) and warns unless package.xml maps to share/<manifest name>/.
+    files.append(('share/ament_index/resource_index/packages', [f'resource/{MANIFEST_PACKAGE}']))
+    files.append((f'share/{MANIFEST_PACKAGE}', ['package.xml']))
     return [(target, [str(Path(f).relative_to(ROOT)) if Path(f).is_absolute() else f
                       for f in sources]) for target, sources in files if sources]
 
 
+def package_manifest(text: str, package: str) -> str:
+    """The package.xml ``text`` with its (first) ``<name>`` element set to ``package``."""
+    renamed, count = re.subn(r'<name>[^<]*</name>', f'<name>{package}</name>', text, count=1)
+    if not count:
+        raise ValueError('package.xml has no <name> element')
+    return renamed
+
+
 class InstallRosExecutables(install_data):
-    """install_data that points the lib/<package>/ executables at the installing interpreter.
+    """install_data that points the lib/<package>/ executables at the installing interpreter
+    and names each share/<package>/package.xml after its package.
 
     data_files are copied verbatim (only ``scripts`` get their shebang rewritten), so a
     ``#!/usr/bin/env python3`` would run whatever python is first on PATH, which may lack the
@@ -48,7 +69,13 @@ class InstallRosExecutables(install_data):
         super().run()
         for output in self.get_outputs():
             path = Path(output)
-            if path.parent.name not in ROS_PACKAGES or path.parent.parent.name != 'lib':
+            if path.parent.name not in ROS_PACKAGES or path.is_symlink():
+                continue  # a symlink (colcon --symlink-install) points into the source tree
+            if path.name == 'package.xml' and path.parent.parent.name == 'share':
+                text = path.read_text(encoding='utf-8')
+                path.write_text(package_manifest(text, path.parent.name), encoding='utf-8')
+                continue
+            if path.parent.parent.name != 'lib':
                 continue
             text = path.read_text(encoding='utf-8')
             if not text.startswith('#!'):

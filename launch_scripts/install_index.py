@@ -7,7 +7,7 @@ install, for both ROS 2 package names:
 
 * ``share/ament_index/resource_index/packages/<package>`` (the marker ros2cli looks up),
 * ``share/<package>/package.xml``, ``share/<package>/launch/*.launch.py`` and
-  ``share/<package>/config/*.yaml|*.xml`` as symlinks into the source tree (an editable
+  ``share/<package>/config/*.yaml|*.xml|*.rviz`` as symlinks into the source tree (an editable
   install: edits of the checkout's config apply without reinstalling),
 * ``lib/<package>/<executable>`` for every file of ``ros_executables/<package>/``: the same
   scripts with the shebang pointed at the venv's interpreter (as setup.py's install_data
@@ -47,7 +47,7 @@ def share_links(root: Path = ROOT) -> dict[str, Path]:
         links[f'share/{package}/package.xml'] = root / 'package.xml'
         for path in sorted((root / 'launch_scripts').glob('*.launch.py')):
             links[f'share/{package}/launch/{path.name}'] = path
-        for pattern in ('*.yaml', '*.xml'):
+        for pattern in ('*.yaml', '*.xml', '*.rviz'):
             for path in sorted((root / 'config').glob(pattern)):
                 if path.is_file():
                     links[f'share/{package}/config/{path.name}'] = path

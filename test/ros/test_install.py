@@ -18,7 +18,6 @@ from __future__ import annotations
 import ast
 import os
 import py_compile
-import shutil
 import signal
 import subprocess
 import sys
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from install_helpers import copy_sources, manifest_name
 
 from launch_scripts.launcher import GRAPHS
 from uav_predict.bag_convert import ConvertConfig, convert
@@ -36,8 +36,6 @@ pytestmark = pytest.mark.ros
 
 TARGETS = {('uav_synth', 'generator'), ('uav_predict', 'predictor'),
            ('uav_predict', 'evaluator')}
-SOURCES = ('setup.py', 'setup.cfg', 'pyproject.toml', 'package.xml', 'resource', 'uav_synth',
-           'uav_predict', 'launch_scripts', 'ros_executables', 'config')
 PROCESS_TIMEOUT_S = 90.0
 
 
@@ -45,15 +43,7 @@ PROCESS_TIMEOUT_S = 90.0
 def prefix(project_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The project installed by pip into a fresh prefix (from a copy of the source tree)."""
     root = tmp_path_factory.mktemp('install')
-    src = root / 'src'
-    src.mkdir()
-    ignore = shutil.ignore_patterns('__pycache__', '*.pyc', '*.egg-info', 'build')
-    for name in SOURCES:
-        path = project_root / name
-        if path.is_dir():
-            shutil.copytree(path, src / name, ignore=ignore)
-        else:
-            shutil.copy2(path, src / name)
+    src = copy_sources(project_root, root / 'src')
     target = root / 'prefix'
     subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet',
                     '--disable-pip-version-check', '--no-index', '--ignore-installed',
@@ -90,7 +80,7 @@ def test_ros2_run_resolution(prefix: Path, monkeypatch: pytest.MonkeyPatch) -> N
         first = path.read_text(encoding='utf-8').splitlines()[0]
         assert first == f'#!{sys.executable}' or (
             first == '#!/bin/sh' and sys.executable in path.read_text(encoding='utf-8'))
-        assert (found / 'share' / package / 'package.xml').is_file()
+        assert manifest_name(found / 'share' / package / 'package.xml') == package
         for launch_file in ('synthetic.launch.py', 'evaluate_bag.launch.py'):
             assert (found / 'share' / package / 'launch' / launch_file).is_file()
         assert (found / 'share' / package / 'config' / 'evaluator.yaml').is_file()
