@@ -75,8 +75,9 @@ class CloudData:
 def _packed(names: Sequence[str]) -> tuple[np.dtype, tuple[Field, ...]]:
     formats = ['<u4' if name == 'id' else '<f4' for name in names]
     dtype = np.dtype({'names': list(names), 'formats': formats})
-    fields = tuple(Field(name, dtype.fields[name][1], UINT32 if name == 'id' else FLOAT32)
-                   for name in names)
+    offsets = [4 * i for i in range(len(names))]  # packed: every field is 4 bytes
+    fields = tuple(Field(name, offset, UINT32 if name == 'id' else FLOAT32)
+                   for name, offset in zip(names, offsets, strict=True))
     return dtype, fields
 
 
@@ -252,7 +253,8 @@ def unpack_track_predictions(fields: Sequence[Field], point_step: int, width: in
             steps 1..N x components 0..K-1.
     """
     what = 'track-prediction PointCloud2'
-    required = {'id': (UINT32,)} | dict.fromkeys(PREDICTION_FIELDS, _FLOATS)
+    required: dict[str, tuple[int, ...]] = {'id': (UINT32,)}
+    required.update(dict.fromkeys(PREDICTION_FIELDS, _FLOATS))
     points = read_points(fields, point_step, width, height, row_step, is_bigendian, data,
                          what=what, required=required)
     out: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
