@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 from scipy.cluster.vq import kmeans2
 
+from uav_predict.analysis.diversity import analyse, load_track_set
+from uav_predict.analysis.prototypes import PrototypeConfig, fit_prototypes
+from uav_predict.analysis.trajectory_stats import compute_statistics
 from uav_predict.cli import main as cli_main
-from uav_predict.diversity import analyse, load_track_set
-from uav_predict.prototypes import PrototypeConfig, fit_prototypes
-from uav_predict.trajectory_stats import compute_statistics
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -22,4 +22,4 @@ models=rnn_mdn,kalman_cv,linear,last_point
 "$bin/uav-predict" evaluate --annotations "$data/anti_uav410/val" --out "$out/eval_val" --model "$out/model" --models $models
 "$bin/uav-predict" evaluate --annotations "$data/anti_uav_rgbt_sample/20190925_213001_1_2/RGB_label.json" --out "$out/eval_eo" --model "$out/model" --models $models
 "$bin/uav-predict" evaluate --annotations "$out/test_data" --out "$out/eval_synth" --model "$out/model" --models $models
-"$bin/python" "$root/scripts/ratios.py" "$out/eval_val" "$out/eval_eo" "$out/eval_synth"
+"$bin/uav-predict" ratios "$out/eval_val" "$out/eval_eo" "$out/eval_synth"

@@ -12,8 +12,18 @@ from uav_synth.errors import UavSynthError
 SUBCOMMANDS = {
     'train': ('uav_predict.training', 'train the LSTM-MDN on a synthetic dataset'),
     'evaluate': ('uav_predict.evaluation', 'score every predictor on real annotations'),
-    'diversity': ('uav_predict.diversity', 'alignment + prototype analysis of trajectories'),
     'convert-anti-uav': ('uav_predict.bag_convert', 'Anti-UAV annotations to rosbag2 (mcap)'),
+    # the diagnostics (uav_predict.analysis), each through its module in analysis/cli/
+    'diversity': ('uav_predict.analysis.cli.diversity',
+                  'alignment + prototype analysis of trajectories'),
+    'ratio-ci': ('uav_predict.analysis.cli.ratio_ci',
+                 'FDE ratio of two predictors with a block-bootstrap confidence interval'),
+    'cv-ceiling': ('uav_predict.analysis.cli.cv_ceiling',
+                   'how far a tuned constant-velocity filter could beat the default one'),
+    'persistence': ('uav_predict.analysis.cli.persistence',
+                    'how much of the constant-velocity forecast comes true'),
+    'ratios': ('uav_predict.analysis.cli.ratios',
+               'FDE ratios (model / reference) from the metrics.csv of evaluation runs'),
 }
 
 

@@ -22,7 +22,7 @@ clipped to +-1 (:meth:`uav_predict.predictors.base.ImageFrames.position_features
 ``[T, 6]``. This deliberately gives up translation invariance for one physical reason: a
 camera operator keeps the target near the centre, so image motion away from the centre tends
 to be cancelled by the next pan, and motion towards it tends to persist (measured on
-Anti-UAV410 labels, ``../shared/SIM2REAL.md`` and ``scripts/persistence.py``); the synthetic
+Anti-UAV410 labels, ``../shared/SIM2REAL.md`` and ``uav-predict persistence``); the synthetic
 ``ptz`` camera reproduces this. Such a model needs the image frame of every track.
 
 Predictions are made in the same frame (relative to the last observation, in units of

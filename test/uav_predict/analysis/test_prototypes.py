@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from uav_predict.errors import UavPredictError
-from uav_predict.prototypes import (
+from uav_predict.analysis.prototypes import (
     PrototypeConfig,
     Prototypes,
     align,
@@ -16,6 +15,7 @@ from uav_predict.prototypes import (
     describe_shape,
     fit_prototypes,
 )
+from uav_predict.errors import UavPredictError
 from uav_synth.errors import ConfigError
 
 LENGTH = 20

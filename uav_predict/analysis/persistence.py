@@ -1,6 +1,6 @@
 """How much of the constant-velocity forecast comes true: the motion persistence of a data set.
 
-Usage: python scripts/persistence.py DATA [DATA ...] [--horizon 12] [--plot OUT.png]
+Usage: uav-predict persistence DATA [DATA ...] [--horizon 12] [--plot OUT.png]
 
 DATA is an Anti-UAV annotation file or folder, or a uav_synth dataset folder. On the clean
 windows of the evaluation protocol (8 observed + 12 future frames, stride 5), the Kalman
@@ -14,14 +14,15 @@ the image centre in image widths, and whether the forecast moves it towards the 
 or away: a camera operator re-centres targets that drift away), and the quantiles of ``a`` per
 sequence (sequences with at least 20 clean windows), and whether an observed speed change
 continues (:func:`speed_change_slope`). ``--plot`` draws the per-sequence
-distribution and the image-position breakdown of every DATA side by side. A diagnostic for
+distribution and the image-position breakdown of every DATA side by side
+(:func:`uav_predict.analysis.plots.plot_persistence`). A diagnostic for
 synthetic-vs-real comparisons; nothing it computes is used to train or choose a model.
 """
 
 from __future__ import annotations
 
-import argparse
 import itertools
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,13 +32,29 @@ from uav_predict.evaluation import load_tracks
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.kalman import KalmanCV
 from uav_predict.windows import cut_windows
-from uav_synth.errors import UavSynthError
-from uav_synth.files import atomic_path
 
 SPEED_BINS_PX = (0.0, 0.7, 1.1, 2.5, 4.5, np.inf)
 CHANGE_BINS = (-np.inf, 0.5, 0.8, 1.25, np.inf)
 OFFSET_BINS = (0.0, 0.05, 0.15, np.inf)  # distance from the image centre, image widths
 DIRECTIONS = ('towards', 'across', 'away')
+FUTURE_FRAMES = 12  # of the evaluation protocol's windows (cut_windows' default)
+
+
+@dataclass(frozen=True)
+class PersistenceReport:
+    """The persistence figures of one data set.
+
+    Attributes:
+        name: Short name of the source (its folder, or ``folder/file``), for legends.
+        lines: The printed report, one string per line.
+        per_track: ``a`` of every sequence with at least 20 clean windows.
+        positions: ``{(offset bin, direction): (windows, a)}`` (:func:`by_position`).
+    """
+
+    name: str
+    lines: list[str]
+    per_track: list[float]
+    positions: dict[tuple[int, str], tuple[int, float]]
 
 
 def persistence(observed_px: np.ndarray, future_px: np.ndarray, horizon: int) -> float:
@@ -103,14 +120,26 @@ def by_position(observed: np.ndarray, future: np.ndarray, frames: ImageFrames,
     return cells
 
 
-def report(path: str, horizon: int) -> dict[str, object]:
-    """Print the persistence figures of one data set; returns what ``--plot`` draws."""
+def persistence_report(path: str | Path, horizon: int) -> PersistenceReport:
+    """The persistence figures of one data set (see the module docstring).
+
+    Args:
+        path: An Anti-UAV annotation file or folder, or a uav_synth dataset folder.
+        horizon: Future frame the forecast is compared at (1 ... 12).
+
+    Raises:
+        UavPredictError: For a horizon outside the windows' future.
+        AnnotationError / DatasetFormatError: For missing or malformed data.
+    """
+    if not 1 <= horizon <= FUTURE_FRAMES:
+        msg = f'--horizon must be 1 ... {FUTURE_FRAMES} (future frames per window), got {horizon}'
+        raise UavPredictError(msg)
     tracks, description = load_tracks(path)
     windows = cut_windows(tracks)
     clean = windows.clean
     observed, future = windows.observed_px[clean], windows.future_px[clean]
-    print(f'{description}: {int(clean.sum())} clean windows of {len(clean)}')
-    print(f'  a (all clean windows) = {persistence(observed, future, horizon):.3f}')
+    lines = [f'{description}: {int(clean.sum())} clean windows of {len(clean)}']
+    lines.append(f'  a (all clean windows) = {persistence(observed, future, horizon):.3f}')
     step = np.median(np.linalg.norm(np.diff(observed, axis=1), axis=2), axis=1)
     early = (observed[:, 3] - observed[:, 0]) / 3
     late = (observed[:, -1] - observed[:, -4]) / 3
@@ -123,22 +152,22 @@ def report(path: str, horizon: int) -> dict[str, object]:
             if inside.sum() >= 20:
                 a = persistence(observed[inside], future[inside], horizon)
                 cells.append(f'[{low:g}, {high:g}) n={int(inside.sum())} a={a:.2f}')
-        print(f'  by {name}: ' + ' | '.join(cells))
+        lines.append(f'  by {name}: ' + ' | '.join(cells))
     trend = speed_change_slope(observed, future, change, horizon)
     if trend is not None:
-        print(f'  speed-change slope: share = {trend[0]:.2f} + {trend[1]:.2f} (change - 1) '
-              f'over {trend[2]} windows (corr {trend[3]:.2f})')
+        lines.append(f'  speed-change slope: share = {trend[0]:.2f} + {trend[1]:.2f} '
+                     f'(change - 1) over {trend[2]} windows (corr {trend[3]:.2f})')
     frames = windows.frames()
-    positions = {}
+    positions: dict[tuple[int, str], tuple[int, float]] = {}
     if frames is not None:
         positions = by_position(observed, future, frames.select(clean), horizon)
         for b, (low, high) in enumerate(itertools.pairwise(OFFSET_BINS)):
             row = [f'{name} n={positions[b, name][0]} a={positions[b, name][1]:.2f}'
                    for name in DIRECTIONS if (b, name) in positions]
             if row:
-                print(f'  by offset from the image centre [{low:g}, {high:g}) widths, moving: '
-                      + ' | '.join(row))
-    per_track = []
+                lines.append(f'  by offset from the image centre [{low:g}, {high:g}) widths, '
+                             'moving: ' + ' | '.join(row))
+    per_track: list[float] = []
     for track in tracks:
         single = cut_windows([track])
         if single.clean.sum() >= 20:
@@ -148,73 +177,9 @@ def report(path: str, horizon: int) -> dict[str, object]:
                 per_track.append(a)
     if per_track:
         q = np.quantile(per_track, [0.1, 0.25, 0.5, 0.75, 0.9])
-        print(f'  per sequence ({len(per_track)}): a quantiles 10/25/50/75/90 % = '
-              + ' / '.join(f'{v:.2f}' for v in q)
-              + f'; share with a > 0.85: {np.mean(np.array(per_track) > 0.85):.2f}')
+        lines.append(f'  per sequence ({len(per_track)}): a quantiles 10/25/50/75/90 % = '
+                     + ' / '.join(f'{v:.2f}' for v in q)
+                     + f'; share with a > 0.85: {np.mean(np.array(per_track) > 0.85):.2f}')
     source = Path(path)
     name = f'{source.parent.name}/{source.name}' if source.is_file() else source.name
-    return {'name': name, 'per_track': per_track, 'positions': positions}
-
-
-def plot(results: list[dict[str, object]], path: str) -> None:
-    """Per-sequence ``a`` (cumulative share) and ``a`` by image position, one colour per set."""
-    import matplotlib
-
-    matplotlib.use('Agg')
-    from matplotlib import pyplot
-
-    figure, (left, right) = pyplot.subplots(1, 2, figsize=(15, 5), constrained_layout=True,
-                                            gridspec_kw={'width_ratios': [1, 1.5]})
-    cells = [(b, name) for b in range(len(OFFSET_BINS) - 1) for name in DIRECTIONS]
-    width = 0.8 / max(len(results), 1)
-    for k, result in enumerate(results):
-        label = str(result['name'])
-        values = np.sort(np.asarray(result['per_track'], float))
-        if values.size:
-            left.step(values, np.arange(1, values.size + 1) / values.size, where='post',
-                      marker='o' if values.size < 5 else None,
-                      label=f'{label} ({values.size})')
-        positions = result['positions']
-        heights = [positions.get(c, (0, np.nan))[1] for c in cells]  # type: ignore[union-attr]
-        right.bar(np.arange(len(cells)) + (k - (len(results) - 1) / 2) * width, heights,
-                  width, label=label)
-    left.axvline(1.0, color='grey', linestyle=':')
-    left.set_xlim(-0.5, 1.5)
-    left.set_xlabel('a of a sequence (1 = constant velocity holds, 0 = the target stops)')
-    left.set_ylabel('share of sequences with at most this a')
-    left.set_title('Motion persistence per sequence (clean windows)')
-    if left.get_legend_handles_labels()[0]:  # no sequence with 20 clean windows: no curve
-        left.legend(fontsize=8)
-    left.grid(alpha=0.3)
-    edges = [f'{low:g}-{high:g} W' if np.isfinite(high) else f'> {low:g} W'
-             for low, high in itertools.pairwise(OFFSET_BINS)]
-    right.set_xticks(np.arange(len(cells)), [f'{name}\n{edges[b]}' for b, name in cells],
-                     fontsize=8)
-    right.axhline(1.0, color='grey', linestyle=':')
-    right.set_ylabel('a')
-    right.set_title('By distance from the image centre (image widths W) and the motion '
-                    'relative to it')
-    right.legend(fontsize=8)
-    right.grid(alpha=0.3, axis='y')
-    with atomic_path(Path(path)) as tmp:
-        figure.savefig(tmp, format='png', dpi=110)
-    pyplot.close(figure)
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('data', nargs='+')
-    parser.add_argument('--horizon', type=int, default=12)
-    parser.add_argument('--plot', help='write the per-sequence and image-position figure here')
-    args = parser.parse_args()
-    try:
-        results = [report(path, args.horizon) for path in args.data]
-        if args.plot:
-            plot(results, args.plot)
-            print(f'wrote {args.plot}')
-    except (UavPredictError, UavSynthError, OSError) as exc:
-        parser.exit(2, f'error: {exc}\n')
-
-
-if __name__ == '__main__':
-    main()
+    return PersistenceReport(name, lines, per_track, positions)

@@ -1,6 +1,6 @@
 """FDE ratio of two models with a block-bootstrap confidence interval: is a difference real?
 
-Usage: python scripts/ratio_ci.py DATA [DATA ...] [--model MODEL_DIR] [--models rnn_mdn,kalman_cv]
+Usage: uav-predict ratio-ci DATA [DATA ...] [--model MODEL_DIR] [--models rnn_mdn,kalman_cv]
 [--reference-model MODEL_DIR] [--block 4] [--draws 2000] [--seed 0]
 
 ``--reference-model`` gives the second predictor its own model folder, so two trained models
@@ -20,7 +20,9 @@ better (ratio < 1), and the number of blocks. A diagnostic; it never fits anythi
 
 from __future__ import annotations
 
-import argparse
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -29,7 +31,49 @@ from uav_predict.evaluation import load_tracks, predict_windows
 from uav_predict.predictors.base import Predictor
 from uav_predict.predictors.registry import build_predictor, parse_names
 from uav_predict.windows import HORIZONS, Windows, cut_windows
-from uav_synth.errors import UavSynthError
+
+
+@dataclass(frozen=True)
+class BootstrapConfig:
+    """How the windows are resampled.
+
+    Attributes:
+        block: Consecutive windows of one sequence per block; 0: one block per sequence.
+        draws: Bootstrap draws per subset and horizon.
+        seed: Seed of the resampling (the same draws at every horizon).
+    """
+
+    block: int = 4
+    draws: int = 2000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.block < 0 or self.draws < 1:
+            msg = f'--block must be >= 0 and --draws >= 1, got {self.block} and {self.draws}'
+            raise UavPredictError(msg)
+
+
+def build_pair(models: str, model_dir: str | Path | None = None,
+               reference_model_dir: str | Path | None = None) -> tuple[list[str], list[Predictor]]:
+    """The two predictors ``models`` (``'compared,reference'``) names, and their names.
+
+    ``reference_model_dir`` defaults to ``model_dir``; ``None`` is the shipped model.
+
+    Raises:
+        UavPredictError: Unless ``models`` names exactly two known predictors.
+        CheckpointError: For a bad model folder.
+    """
+    # not parse_names(models): it drops a repeated name, and a model may be compared
+    # with itself or, with a reference folder, with another folder of the same kind
+    names = [name.strip() for name in models.split(',') if name.strip()]
+    if len(names) != 2:
+        msg = f'--models needs exactly two names (compared,reference), got {models!r}'
+        raise UavPredictError(msg)
+    for name in names:
+        parse_names(name)  # validates it
+    folders = (model_dir, reference_model_dir or model_dir)
+    return names, [build_predictor(name, model_dir=folder)
+                   for name, folder in zip(names, folders, strict=True)]
 
 
 def blocks_of(windows: Windows, index: np.ndarray, size: int) -> list[np.ndarray]:
@@ -54,63 +98,33 @@ def bootstrap_ratio(errors: np.ndarray, reference: np.ndarray, blocks: list[np.n
     return ratios
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('data', nargs='+')
-    parser.add_argument('--model', help='model folder for rnn_mdn (default: the shipped one)')
-    parser.add_argument('--models', default='rnn_mdn,kalman_cv',
-                        help='two predictors: the one compared, then the reference')
-    parser.add_argument('--reference-model',
-                        help='model folder for the reference (default: that of --model)')
-    parser.add_argument('--block', type=int, default=4,
-                        help='windows per bootstrap block (0: whole sequences)')
-    parser.add_argument('--draws', type=int, default=2000)
-    parser.add_argument('--seed', type=int, default=0)
-    args = parser.parse_args()
-    # not parse_names(args.models): it drops a repeated name, and a model may be compared
-    # with itself or, with --reference-model, with another folder of the same kind
-    names = [name.strip() for name in args.models.split(',') if name.strip()]
-    if len(names) != 2 or args.block < 0 or args.draws < 1:
-        parser.error('--models needs exactly two names; --block must be >= 0 and --draws >= 1')
-    try:
-        for name in names:
-            parse_names(name)  # validates it
-        folders = (args.model, args.reference_model or args.model)
-        predictors = [build_predictor(name, model_dir=folder)
-                      for name, folder in zip(names, folders, strict=True)]
-        for path in args.data:
-            report(path, names, predictors, args)
-    except (UavPredictError, UavSynthError) as exc:
-        parser.exit(2, f'error: {exc}\n')
+def ratio_report(path: str | Path, names: Sequence[str], predictors: Sequence[Predictor],
+                 config: BootstrapConfig) -> list[str]:
+    """The ratios and intervals of one data set, as printed lines (see the module docstring).
 
-
-def report(path: str, names: list[str], predictors: list[Predictor],
-           args: argparse.Namespace) -> None:
-    """Print the ratios and intervals of one data set."""
+    Raises:
+        AnnotationError / DatasetFormatError: For missing or malformed data.
+    """
     tracks, description = load_tracks(path)
     windows = cut_windows(tracks)
     if len(windows) == 0:
-        print(f'{description}: no windows (every track is shorter than 20 frames)')
-        return
+        return [f'{description}: no windows (every track is shorter than 20 frames)']
     points = [predict_windows(p, windows.observed_px, frames=windows.frames()).point_px()
               for p in predictors]
-    print(f'{description}: {names[0]} / {names[1]}')
+    lines = [f'{description}: {names[0]} / {names[1]}']
     for subset, mask in (('all', np.ones(len(windows), bool)), ('clean', windows.clean)):
         index = np.flatnonzero(mask)
         if index.size == 0:
             continue
-        blocks = blocks_of(windows, index, args.block)
-        rng = np.random.default_rng(args.seed)
+        blocks = blocks_of(windows, index, config.block)
+        rng = np.random.default_rng(config.seed)
         for h in HORIZONS:
             errors = [np.linalg.norm(p[:, h - 1] - windows.future_px[:, h - 1], axis=1)
                       for p in points]
             ratio = errors[0][index].mean() / errors[1][index].mean()
-            draws = bootstrap_ratio(errors[0], errors[1], blocks, args.draws, rng)
+            draws = bootstrap_ratio(errors[0], errors[1], blocks, config.draws, rng)
             low, high = np.percentile(draws, [2.5, 97.5])
-            print(f'  {subset:5s} @{h:2d}: ratio {ratio:.3f}  95% CI {low:.3f}-{high:.3f}  '
-                  f'P(ratio < 1) {np.mean(draws < 1.0):.2f}  ({index.size} windows, '
-                  f'{len(blocks)} blocks)')
-
-
-if __name__ == '__main__':
-    main()
+            lines.append(f'  {subset:5s} @{h:2d}: ratio {ratio:.3f}  95% CI {low:.3f}-{high:.3f}'
+                         f'  P(ratio < 1) {np.mean(draws < 1.0):.2f}  ({index.size} windows, '
+                         f'{len(blocks)} blocks)')
+    return lines

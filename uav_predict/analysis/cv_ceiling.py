@@ -1,6 +1,6 @@
 """How far a tuned constant-velocity filter could beat the default one on a data set.
 
-Usage: python scripts/cv_ceiling.py DATA [DATA ...] [--subset clean|all] [--horizon 12]
+Usage: uav-predict cv-ceiling DATA [DATA ...] [--subset clean|all] [--horizon 12]
 [--folds 5]
 
 DATA is an Anti-UAV annotation file or folder, or a uav_synth dataset folder. On the windows of
@@ -39,8 +39,8 @@ nothing here is used to train or to choose a model.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -48,7 +48,6 @@ from uav_predict.errors import UavPredictError
 from uav_predict.evaluation import load_tracks
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.windows import cut_windows
-from uav_synth.errors import UavSynthError
 
 HORIZONS = (8, 10, 12)
 ACCEL_VARS = tuple(sorted({*np.geomspace(1e-4, 1e4, 33).tolist(), KalmanConfig().accel_var}))
@@ -149,50 +148,46 @@ def linear_map_ceiling(observed_px: np.ndarray, future_px: np.ndarray, folds: in
     return ratios, penalties
 
 
-def report(path: str, subset: str, horizon: int, folds: int = 5) -> dict[str, Setting]:
-    """Print the ceilings of one data set; returns the best setting of each family."""
+def ceiling_report(path: str | Path, *, subset: str = 'clean', horizon: int = 12,
+                   folds: int = 5) -> list[str]:
+    """The ceilings of one data set, as printed lines (see the module docstring).
+
+    Args:
+        path: An Anti-UAV annotation file or folder, or a uav_synth dataset folder.
+        subset: ``'clean'`` or ``'all'`` windows.
+        horizon: One of :data:`HORIZONS`, where the best setting of each family is chosen.
+        folds: Cross-validation folds of the linear-map ceiling (>= 2).
+
+    Raises:
+        UavPredictError: For a bad option, no window of ``subset``, or too few windows for
+            ``folds``.
+        AnnotationError / DatasetFormatError: For missing or malformed data.
+    """
+    if folds < 2:
+        msg = f'--folds must be at least 2, got {folds}'
+        raise UavPredictError(msg)
+    if subset not in ('clean', 'all') or horizon not in HORIZONS:
+        msg = f'--subset must be clean or all and --horizon one of {HORIZONS}'
+        raise UavPredictError(msg)
     tracks, description = load_tracks(path)
     windows = cut_windows(tracks)
     chosen = windows.clean if subset == 'clean' else np.ones(len(windows.clean), bool)
     if not chosen.any():
-        raise UavPredictError(f'{path}: no {subset} windows of 8 + 12 frames')
+        msg = f'{path}: no {subset} windows of 8 + 12 frames'
+        raise UavPredictError(msg)
     base, settings = search(windows.observed_px[chosen], windows.future_px[chosen])
     at = HORIZONS.index(horizon)
-    print(f'{description}: {int(chosen.sum())} {subset} windows; default Kalman filter FDE '
-          + ' / '.join(f'{v:.2f}' for v in base) + ' px at ' + '/'.join(map(str, HORIZONS)))
-    best = {}
+    lines = [f'{description}: {int(chosen.sum())} {subset} windows; default Kalman filter FDE '
+             + ' / '.join(f'{v:.2f}' for v in base) + ' px at ' + '/'.join(map(str, HORIZONS))]
     for family in ('kalman_cv', 'weighted_line'):
-        best[family] = min((s for s in settings if s.family == family),
-                           key=lambda s: s.ratios[at])
-        print(f'  best at {horizon}: {best[family].describe()}')
+        best = min((s for s in settings if s.family == family), key=lambda s: s.ratios[at])
+        lines.append(f'  best at {horizon}: {best.describe()}')
     floor = [min(s.ratios[i] for s in settings) for i in range(len(HORIZONS))]
-    print('  ceiling (best setting per horizon): ratio '
-          + ' / '.join(f'{r:.3f}' for r in floor))
+    lines.append('  ceiling (best setting per horizon): ratio '
+                 + ' / '.join(f'{r:.3f}' for r in floor))
     ratios, penalties = linear_map_ceiling(windows.observed_px[chosen],
                                            windows.future_px[chosen], folds)
-    print(f'  linear map of the observed points ({folds}-fold cross-validated, penalty '
-          + ' / '.join(f'{p:g}' for p in penalties) + '): ratio '
-          + ' / '.join(f'{r:.3f}' for r in ratios))
-    return best
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('data', nargs='+')
-    parser.add_argument('--subset', choices=('clean', 'all'), default='clean')
-    parser.add_argument('--horizon', type=int, choices=HORIZONS, default=12,
-                        help='horizon the best setting of each family is chosen at')
-    parser.add_argument('--folds', type=int, default=5,
-                        help='cross-validation folds of the linear-map ceiling (>= 2)')
-    args = parser.parse_args()
-    if args.folds < 2:
-        parser.error(f'--folds must be at least 2, got {args.folds}')
-    try:
-        for path in args.data:
-            report(path, args.subset, args.horizon, args.folds)
-    except (UavPredictError, UavSynthError, OSError) as exc:
-        parser.exit(2, f'error: {exc}\n')
-
-
-if __name__ == '__main__':
-    main()
+    lines.append(f'  linear map of the observed points ({folds}-fold cross-validated, penalty '
+                 + ' / '.join(f'{p:g}' for p in penalties) + '): ratio '
+                 + ' / '.join(f'{r:.3f}' for r in ratios))
+    return lines

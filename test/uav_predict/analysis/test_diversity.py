@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from uav_predict.analysis.diversity import load_track_set
 from uav_predict.cli import main
-from uav_predict.diversity import load_track_set
 from uav_synth.camera import ANTI_UAV_IR_INTRINSICS
 from uav_synth.dataset import TrajectoryRecord, write_dataset
 

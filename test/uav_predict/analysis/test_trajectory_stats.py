@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from uav_predict.errors import UavPredictError
-from uav_predict.trajectory_stats import (
+from uav_predict.analysis.trajectory_stats import (
     QUANTITIES,
     StatisticsConfig,
     compare_statistics,
@@ -18,6 +17,7 @@ from uav_predict.trajectory_stats import (
     split_present_runs,
     turning_angles_rad,
 )
+from uav_predict.errors import UavPredictError
 from uav_synth.errors import ConfigError
 
 
