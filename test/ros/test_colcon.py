@@ -34,8 +34,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 COLCON_PACKAGE = 'uav_traj'
 ROS_PACKAGES = ('uav_synth', 'uav_predict')
 CONSOLE_SCRIPTS = ('uav-synth', 'uav-predict', 'uav-launch')
-#: What a clean build must not print: colcon's logger, setuptools' and Python's warnings.
-WARNING = re.compile(r'warn', re.IGNORECASE)
+#: A warning line: colcon's logger ('WARNING:colcon...'), distutils ('warning: build_py'),
+#: ROS ('[WARN]') and Python's categories ('SetuptoolsDeprecationWarning'); not a file name.
+WARNING = re.compile(r'\b(?i:warn|warning)\s*[:\]]|\w+Warning\b')
 PIP_TIMEOUT_S = 300.0
 BUILD_TIMEOUT_S = 300.0
 PROCESS_TIMEOUT_S = 60.0
