@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import scipy.linalg
@@ -56,7 +56,7 @@ logger = logging.getLogger(__name__)
 
 DEFAULT_SOLVER = 'clarabel'
 # Tighter than clarabel's 1e-8 defaults: the optimum is compared against a direct solve.
-SOLVER_OPTIONS: dict[str, dict[str, float]] = {
+SOLVER_OPTIONS: dict[str, dict[str, Any]] = {  # keyword options passed to the solver
     'clarabel': {'tol_gap_abs': 1e-10, 'tol_gap_rel': 1e-10, 'tol_feas': 1e-10},
 }
 REFUSED_SOLVERS = {'daqp': 'it returned wrong optima on 50-waypoint problems'}
@@ -197,7 +197,8 @@ def _richter_unit_matrices(k: int, cost_order: int) -> tuple[NDArray[np.float64]
         A[r] = 0.0
         A[r, r] = math.factorial(r)
         A[k + r] = derivative_factors(degree, r)
-    M = np.linalg.inv(A)
+    # float64 in, float64 out (the numpy stubs widen linalg results to floating)
+    M = cast(NDArray[np.float64], np.linalg.inv(A))
     H = M.T @ unit_cost_matrix(degree, cost_order) @ M
     H = 0.5 * (H + H.T)
     M.setflags(write=False)
@@ -263,7 +264,9 @@ def _solve_elimination(pattern: _Pattern, times: NDArray[np.float64], k: int
     nf = template.free_count
     s = times[:, None] ** template.cost_exponent  # [S, 2k]
     H_all = H_unit * (s[:, :, None] * s[:, None, :])  # [S, 2k, 2k]
-    H = np.bincount(template.target, H_all.reshape(-1), minlength=nv * nv).reshape(nv, nv)
+    # With weights, bincount returns float64 (the numpy stubs say intp).
+    H = cast(NDArray[np.float64],
+             np.bincount(template.target, H_all.reshape(-1), minlength=nv * nv)).reshape(nv, nv)
     d_fixed = pattern.values[template.fixed_vertex, template.fixed_order]  # [nF, D] SI
     if nf:
         H_pp = H[:nf, :nf]
@@ -294,7 +297,8 @@ def _cost_matrix(times: NDArray[np.float64], degree: int, k: int) -> NDArray[np.
     """Block-diagonal Q [S*(n+1), S*(n+1)], normalised by the median segment weight."""
     weights = times ** (1.0 - 2.0 * k)
     weights = weights / np.median(weights)  # a global scale does not move the optimum
-    return np.kron(np.diag(weights), unit_cost_matrix(degree, k))
+    # float64 in, float64 out (the numpy stubs widen kron to floating)
+    return cast(NDArray[np.float64], np.kron(np.diag(weights), unit_cost_matrix(degree, k)))
 
 
 def _derivative_row(degree: int, order: int, tau: float) -> NDArray[np.float64]:
@@ -443,7 +447,8 @@ def _inequality_constraints(pattern: _Pattern, times: NDArray[np.float64], degre
         perpendicular = np.eye(D) - np.outer(direction, direction)  # [D, D]
         for tau in np.arange(1, corridor.samples + 1) / (corridor.samples + 1):
             phi = _derivative_row(degree, 0, tau)
-            block = np.zeros((D, D, width))  # [component j, dimension d, coefficient]
+            # [component j, dimension d, coefficient], then [D, D * width]
+            block: NDArray[np.float64] = np.zeros((D, D, width))
             block[:, :, i * N:(i + 1) * N] = perpendicular[:, :, None] * phi
             block = block.reshape(D, D * width)
             offset = perpendicular @ a  # [D]
@@ -522,10 +527,12 @@ def _solve_qp(pattern: _Pattern, times: NDArray[np.float64], degree: int, k: int
     G, h = _inequality_constraints(pattern, times, degree, corridors, bounds)
     eye = sparse.identity(D, format='csc')
     P = sparse.kron(eye, sparse.csc_matrix(2.0 * _cost_matrix(times, degree, k)), format='csc')
+    A_all = sparse.kron(eye, sparse.csc_matrix(A), format='csc')
+    b_all = b.T.reshape(-1)
     problem = qpsolvers.Problem(
         P, np.zeros(P.shape[0]),
         sparse.csc_matrix(G) if G.shape[0] else None, h if G.shape[0] else None,
-        sparse.kron(eye, sparse.csc_matrix(A), format='csc'), b.T.reshape(-1))
+        A_all, b_all)
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')  # the status is inspected below
         try:
@@ -559,8 +566,8 @@ def _solve_qp(pattern: _Pattern, times: NDArray[np.float64], degree: int, k: int
                f'solve_min_derivative(..., solver={solver!r})')
         raise SolverError(msg)
     x = np.asarray(solution.x, dtype=np.float64)
-    residual = np.abs(problem.A @ x - problem.b).max(initial=0.0)
-    if not np.isfinite(residual) or residual > 1e-5 * (1.0 + np.abs(problem.b).max()):
+    residual = np.abs(A_all @ x - b_all).max(initial=0.0)
+    if not np.isfinite(residual) or residual > 1e-5 * (1.0 + np.abs(b_all).max()):
         path = _save_problem(pattern, times, degree, k, continuity, corridors, bounds)
         msg = (f'solver {solver!r} returned a point that violates the equality constraints by '
                f'{residual:.3g}; reproduce with uav_synth.optimization.load_problem('
@@ -659,8 +666,8 @@ Vector3 = tuple[float, float, float]
 def _check_vector3(value: object, field: str) -> None:
     if value is None:
         return
-    ok = isinstance(value, tuple) and len(value) == 3
-    ok = ok and all(isinstance(x, int | float) and math.isfinite(x) for x in value)  # type: ignore[union-attr]
+    ok = (isinstance(value, tuple) and len(value) == 3
+          and all(isinstance(x, int | float) and math.isfinite(x) for x in value))
     require(ok, field, value, 'None (free) or a tuple of 3 finite numbers')
 
 
@@ -861,7 +868,9 @@ def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float6
     H_all = H_unit * (s[:, :, :, None] * s[:, :, None, :])  # [B, S, 2k, 2k]
     # One scatter-add for the whole batch: candidate b owns the block [b * nv^2, (b+1) nv^2).
     target = (np.arange(count)[:, None] * (nv * nv) + template.target).reshape(-1)
-    H = np.bincount(target, H_all.reshape(-1), minlength=count * nv * nv).reshape(
+    # With weights, bincount returns float64 (the numpy stubs say intp).
+    H = cast(NDArray[np.float64],
+             np.bincount(target, H_all.reshape(-1), minlength=count * nv * nv)).reshape(
         count, nv, nv)
     d_fixed = values[:, template.fixed_vertex, template.fixed_order]  # [B, nF, D] SI
     solved = np.ones(count, dtype=bool)
@@ -882,7 +891,7 @@ def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float6
                     solved[i] = False
         y = np.full_like(b, np.nan)
         if solved.all():
-            y = np.linalg.solve(scaled, b)
+            y = cast(NDArray[np.float64], np.linalg.solve(scaled, b))  # stubs: floating
         elif solved.any():
             y[solved] = np.linalg.solve(scaled[solved], b[solved])
         solved &= np.isfinite(y).all(axis=(1, 2))
