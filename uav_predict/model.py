@@ -57,6 +57,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -266,6 +267,7 @@ class MdnLstm(nn.Module):
     """
 
     PARAMETERS_PER_COMPONENT = 6  # mean (2), Cholesky diagonal (2), shape c (1), logit (1)
+    extrapolation: torch.Tensor  # buffer [N, T], see cv_extrapolation_matrix
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -274,14 +276,15 @@ class MdnLstm(nn.Module):
                                        nn.ReLU())
         self.lstm = nn.LSTM(config.embedding_size, config.hidden_size, batch_first=True)
         outputs = config.horizon * config.components * self.PARAMETERS_PER_COMPONENT
+        last = nn.Linear(config.head_size, outputs)
         self.head = nn.Sequential(nn.Linear(config.hidden_size, config.head_size), nn.ReLU(),
-                                  nn.Linear(config.head_size, outputs))
+                                  last)
         # Small last layer: the untrained model predicts the baseline with a spread growing
         # with the step (0.5 + 0.5 n window scales), so the first batches see sane gradients.
         with torch.no_grad():
-            self.head[-1].weight.mul_(0.1)
-            bias = self.head[-1].bias.view(config.horizon, config.components,
-                                           self.PARAMETERS_PER_COMPONENT)
+            last.weight.mul_(0.1)
+            bias = last.bias.view(config.horizon, config.components,
+                                  self.PARAMETERS_PER_COMPONENT)
             bias.zero_()
             sigma = 0.5 + 0.5 * torch.arange(1, config.horizon + 1, dtype=torch.float32)
             bias[:, :, 2:4] = torch.log(torch.expm1(sigma))[:, None, None]
@@ -369,6 +372,12 @@ def _predict_px(model: MdnLstm | FusedMdnLstm, observed_px: torch.Tensor,
     return loc_px, scale[:, None, None, None, None] * scale_tril, logits.softmax(dim=-1)
 
 
+def _linear(layers: nn.Sequential, index: int) -> nn.Linear:
+    """Layer ``index`` of an embedding or head (indexing ``nn.Sequential`` is typed
+    ``nn.Module``)."""
+    return cast(nn.Linear, layers[index])
+
+
 def _same_members(members: Sequence[MdnLstm], verb: str) -> MdnLstm:
     """The first of ``members``, after checking that all share its config and extrapolation
     map (what lets them be ``verb`` into one network).
@@ -413,6 +422,8 @@ class FusedMdnLstm(nn.Module):
         ValueError: If the members differ in config or extrapolation map, or there are none.
     """
 
+    extrapolation: torch.Tensor  # buffer [N, T], the members' map
+
     def __init__(self, members: Sequence[MdnLstm]) -> None:
         super().__init__()
         first = _same_members(members, 'fused')
@@ -428,8 +439,9 @@ class FusedMdnLstm(nn.Module):
         self.head = nn.Sequential(nn.Linear(M * H, M * c.head_size), nn.ReLU(),
                                   nn.Linear(M * c.head_size, M * outputs))
         with torch.no_grad():
-            self.embedding[0].weight.copy_(torch.cat([m.embedding[0].weight for m in members]))
-            self.embedding[0].bias.copy_(torch.cat([m.embedding[0].bias for m in members]))
+            embedding = _linear(self.embedding, 0)
+            embedding.weight.copy_(torch.cat([_linear(m.embedding, 0).weight for m in members]))
+            embedding.bias.copy_(torch.cat([_linear(m.embedding, 0).bias for m in members]))
             for name in ('weight_ih_l0', 'weight_hh_l0', 'bias_ih_l0', 'bias_hh_l0'):
                 parts = [getattr(m.lstm, name).view(4, H, -1) for m in members]  # [gate, H, in]
                 fused = getattr(self.lstm, name).view(4, M * H, -1)
@@ -441,9 +453,10 @@ class FusedMdnLstm(nn.Module):
                     else:
                         fused[:, j * H:(j + 1) * H] = part
             for index in (0, 2):
-                layer = self.head[index]
-                layer.weight.copy_(torch.block_diag(*[m.head[index].weight for m in members]))
-                layer.bias.copy_(torch.cat([m.head[index].bias for m in members]))
+                layer = _linear(self.head, index)
+                layer.weight.copy_(torch.block_diag(*[_linear(m.head, index).weight
+                                                      for m in members]))
+                layer.bias.copy_(torch.cat([_linear(m.head, index).bias for m in members]))
 
     def mixture_parameters(self, features: torch.Tensor
                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -515,18 +528,22 @@ class StackedMdnLstm:
 
         with torch.no_grad():
             self.extrapolation_t = first.extrapolation.detach().T.contiguous()  # [T, N]
-            self.embedding_weight = stack([m.embedding[0].weight.T for m in members])  # [M, F, E]
-            self.embedding_bias = stack([m.embedding[0].bias[None] for m in members])  # [M, 1, E]
-            self.input_weight = stack([(gain * m.lstm.weight_ih_l0[gates]).T
+            embeddings = [_linear(m.embedding, 0) for m in members]
+            hiddens = [_linear(m.head, 0) for m in members]
+            outs = [_linear(m.head, 2) for m in members]
+            self.embedding_weight = stack([e.weight.T for e in embeddings])  # [M, F, E]
+            self.embedding_bias = stack([e.bias[None] for e in embeddings])  # [M, 1, E]
+            self.input_weight = stack([(gain * m.lstm.get_parameter('weight_ih_l0')[gates]).T
                                        for m in members])  # [M, E, 4H]
-            self.hidden_weight = stack([(gain * m.lstm.weight_hh_l0[gates]).T
+            self.hidden_weight = stack([(gain * m.lstm.get_parameter('weight_hh_l0')[gates]).T
                                         for m in members])  # [M, H, 4H]
-            self.gate_bias = stack([(gain[:, 0] * (m.lstm.bias_ih_l0 + m.lstm.bias_hh_l0)
+            self.gate_bias = stack([(gain[:, 0] * (m.lstm.get_parameter('bias_ih_l0')
+                                                   + m.lstm.get_parameter('bias_hh_l0'))
                                      [gates])[None] for m in members])  # [M, 1, 4H]
-            self.head_weight = stack([m.head[0].weight.T for m in members])  # [M, H, D]
-            self.head_bias = stack([m.head[0].bias[None] for m in members])  # [M, 1, D]
-            self.out_weight = stack([m.head[2].weight[outputs].T for m in members])  # [M, D, O]
-            self.out_bias = stack([m.head[2].bias[outputs][None] for m in members])  # [M, 1, O]
+            self.head_weight = stack([h.weight.T for h in hiddens])  # [M, H, D]
+            self.head_bias = stack([h.bias[None] for h in hiddens])  # [M, 1, D]
+            self.out_weight = stack([o.weight[outputs].T for o in outs])  # [M, D, O]
+            self.out_bias = stack([o.bias[outputs][None] for o in outs])  # [M, 1, O]
 
     def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -571,6 +588,7 @@ class StackedMdnLstm:
                 cell.mul_(f).sub_(i).addcmul_(i, g, value=2.0)
             # h = o tanh(c) = 2 o sigmoid(2 c) - o
             hidden = torch.mul(cell, 2.0).sigmoid_().mul_(o).mul_(2.0).sub_(o)
+        assert hidden is not None  # T >= 1: encode_inputs has indexed the last step
         raw = torch.baddbmm(self.out_bias, torch.baddbmm(self.head_bias, hidden,
                                                          self.head_weight).relu_(),
                             self.out_weight).view(M, B, MdnLstm.PARAMETERS_PER_COMPONENT, K, N)
