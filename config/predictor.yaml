@@ -1,14 +1,19 @@
 # Parameters of the predictor node (uav_predict.ros.predictor_node, `ros2 run uav_predict
 # predictor --ros-args --params-file config/predictor.yaml`). Every value equals the built-in
 # default (PredictorNodeConfig / TrackerConfig); topics and message layout: docs/ROS_INTERFACE.md.
-# Read-only after start: observation_topics, reliability, depth, model_dir, use_model, horizon,
-# torch_threads, batch_window_s, executor, camera_info_topics, image_width_px, image_height_px,
-# max_pending.
+# Read-only after start: observation_topics, detection_topics, reliability, depth, model_dir,
+# use_model, horizon, torch_threads, batch_window_s, executor, camera_info_topics,
+# image_width_px, image_height_px, max_pending, idle_timeout_s, diagnostics_period_s.
 # The others can be changed at run time (validated).
 predictor:
   ros__parameters:
     # One target per topic; predictions go to <topic>/prediction{,/markers,/path}.
+    # [] (-p "observation_topics:=[]") for none, when detection_topics are given.
     observation_topics: ['/uav/observation']
+    # Multi-target PointCloud2 topics (one cloud per camera frame, fields id, u, v); each
+    # cloud is answered on <topic>/predictions (one cloud, every track) and, rate-limited,
+    # <topic>/predictions/markers (one MarkerArray, ns <topic>#<id> per track).
+    detection_topics: []
     # Input QoS: reliable (bag-replay evaluation needs every message) or best_effort.
     reliability: reliable
     depth: 50
@@ -50,6 +55,11 @@ predictor:
     # are shed (counted, logged every 5 s and in the shutdown line), so memory stays bounded
     # and what is predicted stays recent. Malformed messages (stamps) are dropped the same way.
     max_pending: 1000
+    # Wall time without any message after which an input topic's tracks are evicted (frees
+    # the memory of a topic that went silent; 0 = never), seconds.
+    idle_timeout_s: 5.0
+    # Period of the diagnostic_msgs/DiagnosticArray on /diagnostics (0 = none), seconds.
+    diagnostics_period_s: 1.0
     tracker:
       # A stamp later than the previous one by more than this starts a new track, seconds.
       max_gap_s: 0.25
@@ -58,3 +68,8 @@ predictor:
       # Weight each model forecast against the Kalman filter's by how both did on the track
       # and its camera so far, and recalibrate the covariances (uav_predict.self_scoring).
       self_scoring: true
+      # A multi-target track this far (stamp time, at least max_gap_s) behind its topic's
+      # newest frame is evicted, seconds.
+      track_timeout_s: 1.0
+      # Most live tracks; a new track beyond is refused (counted, logged).
+      max_tracks: 1000

@@ -3,9 +3,10 @@
 The predictor node (``uav_predict.ros.predictor_node``) is a thin shell around
 :class:`Tracker`; this module imports no ROS and is tested without middleware.
 
-Track contract (docs/ROS_INTERFACE.md): every input key (topic) carries one target at a time,
-one observation per camera frame, stamped with the frame time. An observation ends the current
-track of its key and
+Track contract (docs/ROS_INTERFACE.md): every input key (a topic, or a target id of a
+multi-target topic) carries one target at a time, one observation per camera frame, stamped
+with the frame time. A new key starts a track. An observation ends the current track of its
+key and
 
 * starts nothing, if it is NaN or otherwise non-finite (target not seen);
 * starts nothing, if it is malformed: a stamp that is not an integer, a position that is not
@@ -15,27 +16,40 @@ track of its key and
 * starts a new track with itself, if its stamp is not later than the previous one (time went
   backwards or repeated, e.g. a bag restarted) or later by more than ``max_gap_s``.
 
-Each track keeps only the last ``history`` points. :meth:`Tracker.step` predicts for every
-valid observation: all tracks with at least ``model.min_observations`` points go into *one*
-``model.predict`` call (their last ``model.min_observations`` points, so the batch is
-rectangular); shorter tracks go to the fallback predictor (the constant-velocity Kalman
-filter), one call per distinct length. A model that raises or returns non-finite values is
-replaced by the fallback for that batch, and the reason is logged. Nothing non-finite is ever
-returned: a fallback forecast that is not finite (or a fallback that raises) drops that
-observation's prediction, counted in :attr:`TrackerStats.dropped_predictions` and logged.
+Tracks of a multi-target frame (:meth:`Tracker.step_frame`) belong to a *group* (the
+detection topic). A track whose last stamp is more than ``track_timeout_s`` away from its
+group's newest frame is evicted (a target that left the picture; the timeout is never
+shorter than ``max_gap_s``). Since the frames of a group come in stamp order, an evicted
+track would have ended on a gap at its next observation anyway: eviction frees memory
+without changing any prediction, so a replay still equals an offline run.
+:meth:`Tracker.evict_group` and :meth:`Tracker.evict_keys` let the caller free the tracks of
+an input that went silent (the node does so on a wall-clock timer). At most ``max_tracks``
+tracks live at once; an observation that would start one more is refused (no prediction,
+counted in :attr:`TrackerStats.refused_tracks`, logged rate-limited).
+
+Each track keeps only the last ``history`` points (rows of one array for all tracks, so a
+step updates and reads every track with a few array operations). :meth:`Tracker.step`
+predicts for every valid observation: all tracks with at least ``model.min_observations``
+points go into *one* ``model.predict`` call (their last ``model.min_observations`` points,
+so the batch is rectangular); shorter tracks go to the fallback predictor (the
+constant-velocity Kalman filter), one call per distinct length. A model that raises or
+returns non-finite values is replaced by the fallback for that batch, and the reason is
+logged. Nothing non-finite is ever returned: a fallback forecast that is not finite (or a
+fallback that raises) drops that observation's prediction, counted in
+:attr:`TrackerStats.dropped_predictions` and logged.
 
 A model that uses the image position (``position_input``) also needs each track's image frame
 (centre and width): :meth:`Tracker.set_image_frame` registers it per camera ``frame_id`` (the
 ROS node does so from ``sensor_msgs/CameraInfo``), and a default frame covers every other
 ``frame_id``. Tracks in a camera with no known frame go to the fallback (logged once per
-``frame_id``).
+``frame_id``, for the first :data:`MAX_WARNED_FRAMES` of them).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -48,6 +62,11 @@ from uav_synth.configuration import require
 
 LOG = logging.getLogger(__name__)
 _NS_PER_S = 1_000_000_000
+#: Camera ``frame_id`` values remembered as already warned about (a stream of ever-new ones
+#: must not grow the state).
+MAX_WARNED_FRAMES = 256
+#: Reasons in :attr:`TrackerStats.tracks_ended` that are evictions, not track ends.
+EVICTION_REASONS = ('timeout', 'idle')
 
 
 @dataclass(frozen=True)
@@ -62,11 +81,17 @@ class TrackerConfig:
         self_scoring: Weight each model forecast against the fallback's by how both have
             done on the track and its camera so far, and recalibrate the covariances
             (:mod:`uav_predict.self_scoring`); False: the model's forecasts as they are.
+        track_timeout_s: A multi-target track whose last stamp is this far from its topic's
+            newest frame is evicted, seconds; ``max_gap_s`` if that is longer (so that
+            eviction never changes a prediction).
+        max_tracks: Most tracks alive at once; a new one beyond is refused (counted, logged).
     """
 
     max_gap_s: float = 0.25
     history: int = 8
     self_scoring: bool = True
+    track_timeout_s: float = 1.0
+    max_tracks: int = 1000
 
     def __post_init__(self) -> None:
         require(isinstance(self.max_gap_s, int | float) and math.isfinite(self.max_gap_s)
@@ -76,6 +101,12 @@ class TrackerConfig:
                 'true or false')
         require(isinstance(self.history, int) and not isinstance(self.history, bool)
                 and self.history >= 1, 'history', self.history, 'an integer >= 1')
+        require(isinstance(self.track_timeout_s, int | float)
+                and not isinstance(self.track_timeout_s, bool)
+                and math.isfinite(self.track_timeout_s) and self.track_timeout_s > 0,
+                'track_timeout_s', self.track_timeout_s, 'a finite number of seconds > 0')
+        require(isinstance(self.max_tracks, int) and not isinstance(self.max_tracks, bool)
+                and self.max_tracks >= 1, 'max_tracks', self.max_tracks, 'an integer >= 1')
 
 
 @dataclass(frozen=True)
@@ -114,12 +145,26 @@ class TrackPrediction:
     prediction: Prediction
 
 
-@dataclass
-class _Track:
-    track_id: int
-    points: deque[np.ndarray]  # each [2] px, oldest first
-    last_stamp_ns: int
-    count: int = 0  # points the track has had (the index of the next one)
+@dataclass(frozen=True)
+class PredictionBatch:
+    """Predictions for several observations of one step, made by one predictor call.
+
+    Attributes:
+        positions: ``[b]`` indices of the observations in the step's input.
+        track_ids: ``[b]`` their tracks.
+        lengths: ``[b]`` points each prediction was conditioned on.
+        source: ``name`` of the predictor that made them.
+        prediction: ``B = b`` predictions (all of one horizon and component count).
+    """
+
+    positions: np.ndarray
+    track_ids: np.ndarray
+    lengths: np.ndarray
+    source: str
+    prediction: Prediction
+
+    def __len__(self) -> int:
+        return int(self.positions.size)
 
 
 @dataclass
@@ -131,24 +176,41 @@ class TrackerStats:
     as malformed (bad stamp, not two numbers, infinite, beyond ``MAX_COORDINATE_PX``; NaN, the
     "not seen" marker, is not counted); ``dropped_predictions`` counts usable observations
     whose prediction was dropped because the fallback could not make a finite one.
+    ``tracks_ended`` counts by reason, evictions (``timeout``: stamp time, ``idle``: the caller
+    freed a silent input) included; ``refused_tracks`` counts observations that would have
+    started a track beyond ``max_tracks``. ``predictions_by_source`` counts predictions per
+    predictor name.
     """
 
     observations: int = 0
     predictions: int = 0
     tracks_started: int = 0
     tracks_ended: Counter[str] = field(default_factory=Counter)
+    refused_tracks: int = 0
     calls: Counter[str] = field(default_factory=Counter)
+    predictions_by_source: Counter[str] = field(default_factory=Counter)
     model_batch_sizes: Counter[int] = field(default_factory=Counter)
     model_failures: int = 0
     invalid_observations: int = 0
     dropped_predictions: int = 0
+
+    @property
+    def tracks_evicted(self) -> int:
+        """Tracks evicted (timeout or idle input)."""
+        return sum(self.tracks_ended[r] for r in EVICTION_REASONS)
+
+
+# Outcome of an observation's validation (before it meets its track)
+_OK, _NOT_SEEN, _INFINITE, _BAD_STAMP, _BAD_SHAPE, _BEYOND = range(6)
+_END_REASON = {_NOT_SEEN: 'not seen', _INFINITE: 'not seen', _BAD_STAMP: 'bad stamp',
+               _BAD_SHAPE: 'invalid observation', _BEYOND: 'invalid observation'}
 
 
 class Tracker:
     """Per-key track state plus batched prediction (see the module docstring).
 
     Args:
-        config: Gap and history settings.
+        config: Gap, history, timeout and capacity settings.
         model: The main predictor, or None to use only the fallback.
         fallback: Predictor for short tracks and for model failures; must accept
             ``min_observations <= 1`` so that every valid observation gets a prediction.
@@ -165,12 +227,24 @@ class Tracker:
         self.model = model
         self.fallback = fallback
         self.stats = TrackerStats()
-        self._tracks: dict[str, _Track] = {}
         self._next_id = 0
         self.config = config
         self._history = self._effective_history(config)
+        # Track state, one row per live track (rows are reused; see _allocate):
+        self._row_of: dict[str, int] = {}  # key -> row
+        self._key_of: list[str | None] = []  # row -> key (None: free)
+        self._free: list[int] = []
+        self._points = np.zeros((0, self._history, 2))  # [R, H, 2] px, newest last
+        self._length = np.zeros(0, dtype=np.int64)  # [R] points held (<= H)
+        self._count = np.zeros(0, dtype=np.int64)  # [R] points the track has had
+        self._last_ns = np.zeros(0, dtype=np.int64)  # [R] stamp of the newest point
+        self._track_id = np.zeros(0, dtype=np.int64)  # [R]
+        self._group = np.zeros(0, dtype=np.int64)  # [R] group index, -1: none
+        self._group_index: dict[str, int] = {}  # group name -> index (bounded: see _gid)
+        self._refusal_logged = 0
         self._scoring: SelfScoring | None = None
         self._configure_scoring(config)
+        self._grow(16)
 
     def _configure_scoring(self, config: TrackerConfig) -> None:
         if not (config.self_scoring and self.model is not None):
@@ -190,10 +264,16 @@ class Tracker:
     def reconfigure(self, config: TrackerConfig) -> None:
         """Use ``config`` from now on; live tracks keep their (possibly trimmed) points."""
         self.config = config
-        self._history = self._effective_history(config)
+        history = self._effective_history(config)
+        if history != self._history:
+            R, H = self._points.shape[:2]
+            points = np.zeros((R, history, 2))
+            keep = min(H, history)
+            points[:, history - keep:] = self._points[:, H - keep:]
+            self._points = points
+            self._length = np.minimum(self._length, history)
+            self._history = history
         self._configure_scoring(config)
-        for track in self._tracks.values():
-            track.points = deque(track.points, maxlen=self._history)
 
     def set_image_frame(self, frame_id: str | None, centre_px: Sequence[float],
                         width_px: float) -> None:
@@ -216,76 +296,123 @@ class Tracker:
 
     def live_tracks(self) -> dict[str, int]:
         """``{key: number of points}`` of every live track."""
-        return {key: len(track.points) for key, track in self._tracks.items()}
+        return {key: int(self._length[row]) for key, row in self._row_of.items()}
+
+    @property
+    def live_count(self) -> int:
+        """Number of live tracks."""
+        return len(self._row_of)
 
     def reset(self) -> None:
         """End every track."""
-        for key in list(self._tracks):
+        for key in list(self._row_of):
             self._end(key, 'reset')
 
+    # --- track state -------------------------------------------------------------------------
+
+    def _grow(self, capacity: int) -> None:
+        old = self._length.size
+
+        def grown(array: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full((capacity, *array.shape[1:]), fill, dtype=array.dtype)
+            out[:old] = array
+            return out
+
+        self._points = grown(self._points, 0.0)
+        self._length = grown(self._length, 0)
+        self._count = grown(self._count, 0)
+        self._last_ns = grown(self._last_ns, 0)
+        self._track_id = grown(self._track_id, -1)
+        self._group = grown(self._group, -1)
+        self._key_of.extend([None] * (capacity - old))
+        self._free.extend(range(capacity - 1, old - 1, -1))
+
+    def _gid(self, group: str) -> int:
+        """The index of ``group``; groups without live tracks are forgotten when there are
+        as many groups as ``max_tracks`` (so ever-new group names cannot grow the state)."""
+        index = self._group_index.get(group)
+        if index is None:
+            if len(self._group_index) >= self.config.max_tracks:
+                used = set(self._group[np.asarray([r for r in self._row_of.values()],
+                                                  dtype=np.int64)].tolist())
+                self._group_index = {g: i for g, i in self._group_index.items() if i in used}
+            index = max(self._group_index.values(), default=-1) + 1
+            self._group_index[group] = index
+        return index
+
     def _end(self, key: str, reason: str) -> None:
-        track = self._tracks.pop(key, None)
-        if track is not None:
-            if self._scoring is not None:
-                self._scoring.end_track(track.track_id)
-            self.stats.tracks_ended[reason] += 1
-            LOG.debug('track %d of %s ended (%s) after %d points', track.track_id, key,
-                      reason, len(track.points))
+        row = self._row_of.pop(key, None)
+        if row is None:
+            return
+        track_id = int(self._track_id[row])
+        if self._scoring is not None:
+            self._scoring.end_track(track_id)
+        self.stats.tracks_ended[reason] += 1
+        LOG.debug('track %d of %s ended (%s) after %d points', track_id, key, reason,
+                  int(self._length[row]))
+        self._key_of[row] = None
+        self._length[row] = 0
+        self._group[row] = -1
+        self._free.append(row)
 
-    def _start(self, key: str, stamp_ns: int) -> _Track:
-        track = _Track(self._next_id, deque(maxlen=self._history), stamp_ns)
+    def _start(self, key: str, stamp_ns: int, group: int) -> int:
+        """A fresh track of ``key``: its row, or -1 if ``max_tracks`` are alive (refused)."""
+        if len(self._row_of) >= self.config.max_tracks:
+            self.stats.refused_tracks += 1
+            count = self.stats.refused_tracks
+            if count <= 3 or count >= 2 * self._refusal_logged:
+                self._refusal_logged = count
+                LOG.warning('refused a new track of %s: %d tracks are alive (max_tracks); '
+                            '%d refused so far', key, len(self._row_of), count)
+            return -1
+        if not self._free:
+            self._grow(min(2 * self._length.size, max(self.config.max_tracks, 16)))
+        row = self._free.pop()
+        self._row_of[key] = row
+        self._key_of[row] = key
+        self._length[row] = 0
+        self._count[row] = 0
+        self._last_ns[row] = stamp_ns
+        self._track_id[row] = self._next_id
+        self._group[row] = group
         self._next_id += 1
-        self._tracks[key] = track
         self.stats.tracks_started += 1
-        return track
+        return row
 
-    def observe(self, observation: Observation) -> tuple[int, np.ndarray] | None:
-        """Apply one observation to its track.
+    def _evict_rows(self, rows: np.ndarray, reason: str) -> None:
+        for row in rows.tolist():
+            key = self._key_of[row]
+            if key is not None:
+                self._end(key, reason)
 
-        Returns:
-            ``(track_id, window [L, 2] px)`` to predict from, or None when the observation
-            was not usable (non-finite, malformed, beyond ``MAX_COORDINATE_PX``); every
-            position in a returned window is finite and within that bound.
-        """
-        self.stats.observations += 1
-        key = observation.key
-        try:
-            stamp_ns = int(observation.stamp_ns)
-        except (TypeError, ValueError, OverflowError):
-            self.stats.invalid_observations += 1
-            self._end(key, 'bad stamp')
-            return None
-        try:
-            uv = np.asarray(observation.uv_px, dtype=float).reshape(-1)
-        except (TypeError, ValueError, OverflowError):
-            uv = np.empty(0)
-        if uv.shape != (2,):
-            self.stats.invalid_observations += 1
-            self._end(key, 'invalid observation')
-            return None
-        if not np.isfinite(uv).all():
-            self.stats.invalid_observations += int(not np.isnan(uv).any())
-            self._end(key, 'not seen')
-            return None
-        if np.abs(uv).max() > MAX_COORDINATE_PX:
-            self.stats.invalid_observations += 1
-            self._end(key, 'invalid observation')
-            self._log_rejected(key, uv)
-            return None
-        track = self._tracks.get(key)
-        if track is not None:
-            if stamp_ns <= track.last_stamp_ns:
-                self._end(key, 'stamp went backwards')
-                track = None
-            elif stamp_ns - track.last_stamp_ns > self.config.max_gap_s * _NS_PER_S:
-                self._end(key, 'gap')
-                track = None
-        if track is None:
-            track = self._start(key, stamp_ns)
-        track.points.append(uv)
-        track.count += 1
-        track.last_stamp_ns = stamp_ns
-        return track.track_id, np.array(track.points)
+    def evict_group(self, group: str) -> int:
+        """End every track of multi-target ``group`` (its input went silent); returns how
+        many. Counted as ``idle`` in :attr:`TrackerStats.tracks_ended`."""
+        index = self._group_index.get(group)
+        if index is None:
+            return 0
+        rows = np.flatnonzero(self._group == index)
+        self._evict_rows(rows, 'idle')
+        return int(rows.size)
+
+    def evict_keys(self, keys: Sequence[str]) -> int:
+        """End the tracks of ``keys`` (inputs that went silent); returns how many ended."""
+        live = [key for key in keys if key in self._row_of]
+        for key in live:
+            self._end(key, 'idle')
+        return len(live)
+
+    def _evict_stale(self, group: int, stamp_ns: int) -> None:
+        """Evict the tracks of ``group`` whose newest stamp is more than ``track_timeout_s``
+        from ``stamp_ns`` (the group's newest frame; either direction: a restarted stream's
+        old tracks are stale too)."""
+        timeout_ns = max(self.config.track_timeout_s, self.config.max_gap_s) * _NS_PER_S
+        stale = np.flatnonzero((self._group == group)
+                               & (np.abs(stamp_ns - self._last_ns) > timeout_ns))
+        if stale.size:
+            self._evict_rows(stale, 'timeout')
+
+    # --- observations ------------------------------------------------------------------------
 
     def step(self, observations: Sequence[Observation]) -> list[TrackPrediction]:
         """Apply ``observations`` in order and predict for each usable one.
@@ -299,95 +426,250 @@ class Tracker:
             was dropped (see :attr:`TrackerStats.dropped_predictions`); every returned
             prediction is finite.
         """
-        pending: list[tuple[Observation, int, np.ndarray]] = []
-        indices: list[int] = []  # each pending observation's index in its track
-        for observation in observations:
-            result = self.observe(observation)
-            if result is not None:
-                pending.append((observation, *result))
-                indices.append(self._tracks[observation.key].count - 1)
-        if not pending:
-            return []
-        predictions: list[tuple[Prediction, str] | None] = [None] * len(pending)
-        short: list[int] = []
-        ready: list[int] = []
-        needed = self.model.min_observations if self.model is not None else None
-        for i, (_, _, window) in enumerate(pending):
-            (ready if needed is not None and len(window) >= needed else short).append(i)
-        frames = None
-        if ready and uses_image_position(self.model):
-            ready, frames = self._with_frames([pending[i][0] for i in ready], ready, short)
-        if ready:
-            assert self.model is not None and needed is not None
-            batch = np.stack([pending[i][2][-needed:] for i in ready])  # [B, T, 2] px
-            result = self._predict_model(batch, frames)
-            if result is None:
-                short.extend(ready)
-            elif self._scoring is not None:
-                self._self_score(pending, indices, ready, result, predictions, batch)
+        B = len(observations)
+        stamps = np.zeros(B, dtype=np.int64)
+        uv = np.full((B, 2), np.nan)
+        status = np.zeros(B, dtype=np.int64)
+        for b, observation in enumerate(observations):
+            try:
+                stamps[b] = int(observation.stamp_ns)
+            except (TypeError, ValueError, OverflowError):
+                status[b] = _BAD_STAMP
+                continue
+            try:
+                one = np.asarray(observation.uv_px, dtype=float).reshape(-1)
+            except (TypeError, ValueError, OverflowError):
+                one = np.empty(0)
+            if one.shape != (2,):
+                status[b] = _BAD_SHAPE
             else:
-                for b, i in enumerate(ready):
-                    predictions[i] = (result.select(slice(b, b + 1)), self.model.name)
-        by_length: dict[int, list[int]] = {}
-        for i in short:
-            by_length.setdefault(len(pending[i][2]), []).append(i)
-        for indices in by_length.values():
-            batch = np.stack([pending[i][2] for i in indices])  # [B, L, 2] px
-            for b, made in enumerate(self._predict_fallback(batch)):
-                if made is not None:
-                    predictions[indices[b]] = (made, self.fallback.name)
-        out = []
-        for (observation, track_id, window), made in zip(pending, predictions, strict=True):
-            if made is None:
-                continue  # dropped: no finite prediction (counted and logged)
-            out.append(TrackPrediction(observation, track_id, len(window), made[1], made[0]))
-        self.stats.predictions += len(out)
+                uv[b] = one
+        batches = self._step([o.key for o in observations], stamps, uv,
+                             [o.frame_id for o in observations], status, -1)
+        out: list[tuple[int, TrackPrediction]] = []
+        for batch in batches:
+            for j, position in enumerate(batch.positions.tolist()):
+                out.append((position, TrackPrediction(
+                    observations[position], int(batch.track_ids[j]), int(batch.lengths[j]),
+                    batch.source, batch.prediction.select(slice(j, j + 1)))))
+        out.sort(key=lambda item: item[0])
+        return [made for _, made in out]
+
+    def step_frame(self, group: str, stamp_ns: int, frame_id: str, keys: Sequence[str],
+                   uv_px: np.ndarray) -> list[PredictionBatch]:
+        """Apply one multi-target camera frame and predict for each usable target.
+
+        The tracks of ``group`` (the detection topic) that the frame leaves more than
+        ``track_timeout_s`` behind are evicted first; then every target is one observation
+        of its key, all in one batch as in :meth:`step`.
+
+        Args:
+            group: The input the frame came on.
+            stamp_ns: Frame time, integer nanoseconds.
+            frame_id: The camera optical frame.
+            keys: ``[D]`` distinct track keys of the targets.
+            uv_px: ``[D, 2]`` pixel positions (NaN: the target was lost).
+
+        Returns:
+            The predictions in batches (one per predictor call that made them); their
+            ``positions`` index ``keys``.
+        """
+        D = len(keys)
+        uv = np.asarray(uv_px, dtype=float).reshape(D, 2)
+        status = np.zeros(D, dtype=np.int64)
+        try:
+            stamp = int(stamp_ns)
+        except (TypeError, ValueError, OverflowError):
+            stamp = 0
+            status[:] = _BAD_STAMP
+        gid = self._gid(group)
+        if status.size == 0 or status[0] != _BAD_STAMP:
+            self._evict_stale(gid, stamp)
+        return self._step(list(keys), np.full(D, stamp, dtype=np.int64), uv,
+                          [frame_id] * D, status, gid)
+
+    def _classify(self, uv: np.ndarray, status: np.ndarray) -> np.ndarray:
+        """``status`` completed with the checks of the positions (vectorised)."""
+        out = status.copy()
+        fresh = out == _OK
+        finite = np.isfinite(uv).all(axis=1)
+        nan = np.isnan(uv).any(axis=1)
+        out[fresh & ~finite & nan] = _NOT_SEEN
+        out[fresh & ~finite & ~nan] = _INFINITE
+        beyond = finite & (np.abs(np.where(finite[:, None], uv, 0.0)).max(axis=1)
+                           > MAX_COORDINATE_PX)
+        out[fresh & beyond] = _BEYOND
         return out
 
-    def _self_score(self, pending: list[tuple[Observation, int, np.ndarray]],
-                    indices: list[int], ready: list[int], result: Prediction,
-                    predictions: list[tuple[Prediction, str] | None],
-                    batch: np.ndarray) -> None:
-        """Fill ``predictions`` of the ``ready`` tracks with the self-scored combination of
-        the model's forecasts ``result`` and the fallback's on the same ``batch`` windows;
-        tracks with no finite fallback forecast keep the raw model's.
+    def _step(self, keys: list[str], stamps: np.ndarray, uv: np.ndarray,
+              frame_ids: list[str], status: np.ndarray, group: int) -> list[PredictionBatch]:
+        """The common body of :meth:`step` and :meth:`step_frame` (``group`` -1: none)."""
+        B = len(keys)
+        self.stats.observations += B
+        if B == 0:
+            return []
+        status = self._classify(uv, status)
+        # Rounds: the r-th observation of each key goes into round r (almost always one
+        # round), so each round updates distinct tracks with array operations.
+        seen: dict[str, int] = {}
+        round_of = np.zeros(B, dtype=np.int64)
+        if len(set(keys)) != B:
+            for b, key in enumerate(keys):
+                r = seen.get(key, 0)
+                seen[key] = r + 1
+                round_of[b] = r
+        H = self._history
+        max_gap_ns = self.config.max_gap_s * _NS_PER_S
+        # per usable observation (over all rounds, in round order)
+        positions, rows_used, lengths, indices, windows_at, ids = [], [], [], [], [], []
+        rounds: list[np.ndarray] = []  # per round, the slice of the above it covers
+        start = 0
+        for r in range(int(round_of.max()) + 1):
+            members = np.flatnonzero(round_of == r)
+            rows = np.fromiter((self._row_of.get(keys[b], -1) for b in members.tolist()),
+                               dtype=np.int64, count=members.size)
+            st = status[members]
+            for b in members[st != _OK].tolist():  # the track ends; nothing starts
+                code = int(status[b])
+                if code not in (_NOT_SEEN,):
+                    self.stats.invalid_observations += 1
+                self._end(keys[b], _END_REASON[code])
+                if code == _BEYOND:
+                    self._log_rejected(keys[b], uv[b])
+            ok = st == _OK
+            members, rows = members[ok], rows[ok]
+            stamp = stamps[members]
+            known = rows >= 0
+            last = self._last_ns[np.where(known, rows, 0)]
+            backwards = known & (stamp <= last)
+            gap = known & ~backwards & (stamp - last > max_gap_ns)
+            for b in members[backwards].tolist():
+                self._end(keys[b], 'stamp went backwards')
+            for b in members[gap].tolist():
+                self._end(keys[b], 'gap')
+            rows = np.where(backwards | gap, -1, rows)
+            new = np.flatnonzero(rows < 0)
+            for j in new.tolist():
+                b = int(members[j])
+                rows[j] = self._start(keys[b], int(stamps[b]), group)
+            accepted = rows >= 0
+            members, rows, stamp = members[accepted], rows[accepted], stamp[accepted]
+            # append the new points (newest last)
+            self._points[rows, :-1] = self._points[rows, 1:]
+            self._points[rows, -1] = uv[members]
+            self._length[rows] = np.minimum(self._length[rows] + 1, H)
+            self._count[rows] += 1
+            self._last_ns[rows] = stamp
+            n = members.size
+            rounds.append(np.arange(start, start + n))
+            start += n
+            positions.append(members)
+            rows_used.append(rows)
+            lengths.append(self._length[rows].copy())
+            indices.append(self._count[rows] - 1)
+            ids.append(self._track_id[rows])  # (a later round may reuse a freed row)
+            # each round's windows are read before the next round moves the points
+            windows_at.append(self._points[rows].copy() if r < round_of.max() else None)
+        if start == 0:
+            return []
+        position = np.concatenate(positions)
+        row = np.concatenate(rows_used)
+        length = np.concatenate(lengths)
+        index = np.concatenate(indices)
+        points = (self._points[row] if len(windows_at) == 1
+                  else np.concatenate([w if w is not None else self._points[r]
+                                       for w, r in zip(windows_at, rows_used, strict=True)]))
+        track_id = np.concatenate(ids)
+        frame_of = [frame_ids[b] for b in position.tolist()]
+        return self._predict(position, track_id, length, index, points, frame_of, rounds)
 
-        The points of the batch are scored in rounds (the first observation of every track,
-        then the second, ...), each round's forecasts made after its points are scored, so a
-        track with several observations in one batch is handled as if they came one by one.
+    def _predict(self, position: np.ndarray, track_id: np.ndarray, length: np.ndarray,
+                 index: np.ndarray, points: np.ndarray, frame_ids: list[str],
+                 rounds: list[np.ndarray]) -> list[PredictionBatch]:
+        """Predict the ``P`` usable observations: ``points [P, H, 2]`` px hold each window in
+        its last ``length`` rows; ``index`` is each point's index in its track."""
+        P = position.size
+        needed = self.model.min_observations if self.model is not None else None
+        is_ready = (length >= needed) if needed is not None else np.zeros(P, dtype=bool)
+        ready = np.flatnonzero(is_ready)
+        short = list(np.flatnonzero(~is_ready).tolist())
+        frames = None
+        if ready.size and uses_image_position(self.model):
+            ready, frames = self._with_frames(frame_ids, ready, short)
+        out: list[PredictionBatch] = []
+        if ready.size:
+            assert self.model is not None and needed is not None
+            batch = points[ready, -needed:]  # [B, T, 2] px
+            result = self._predict_model(batch, frames)
+            if result is None:
+                short.extend(ready.tolist())
+            elif self._scoring is not None:
+                out.extend(self._self_score(position, track_id, length, index, points,
+                                            frame_ids, rounds, ready, result, batch))
+            else:
+                out.append(self._batch(ready, position, track_id, length, self.model.name,
+                                       result))
+        if short:
+            short_rows = np.array(sorted(short), dtype=np.int64)
+            for L in np.unique(length[short_rows]).tolist():
+                members = short_rows[length[short_rows] == L]
+                made, keep = self._predict_fallback(points[members, -L:])
+                if made is not None:
+                    out.append(self._batch(members[keep], position, track_id, length,
+                                           self.fallback.name, made))
+        for batch in out:
+            self.stats.predictions_by_source[batch.source] += len(batch)
+            self.stats.predictions += len(batch)
+        return out
+
+    @staticmethod
+    def _batch(which: np.ndarray, position: np.ndarray, track_id: np.ndarray,
+               length: np.ndarray, source: str, prediction: Prediction) -> PredictionBatch:
+        return PredictionBatch(position[which], track_id[which], length[which], source,
+                               prediction)
+
+    def _self_score(self, position: np.ndarray, track_id: np.ndarray, length: np.ndarray,
+                    index: np.ndarray, points: np.ndarray, frame_ids: list[str],
+                    rounds: list[np.ndarray], ready: np.ndarray, result: Prediction,
+                    batch: np.ndarray) -> list[PredictionBatch]:
+        """The self-scored combination of the model's forecasts ``result`` of the ``ready``
+        observations and the fallback's on the same ``batch`` windows; tracks with no finite
+        fallback forecast keep the raw model's.
+
+        The points are scored in rounds (the first observation of every track, then the
+        second, ...), each round's forecasts made after its points are scored, so a track
+        with several observations in one step is handled as if they came one by one.
         """
         assert self._scoring is not None and self.model is not None
         scoring = self._scoring
+        name = self.model.name
         filtered = self._fallback_batch(batch)  # [B] (or None)
-        usable = (np.zeros(len(ready), dtype=bool) if filtered is None
+        usable = (np.zeros(ready.size, dtype=bool) if filtered is None
                   else _finite_rows(filtered))  # tracks with a finite filter forecast
-        slot = {i: b for b, i in enumerate(ready)}
-        seen: dict[int, int] = {}
-        rounds: list[list[int]] = []
-        for i, (_, track_id, _) in enumerate(pending):
-            r = seen.get(track_id, 0)
-            seen[track_id] = r + 1
-            if r == len(rounds):
-                rounds.append([])
-            rounds[r].append(i)
+        slot = np.full(position.size, -1, dtype=np.int64)
+        slot[ready] = np.arange(ready.size)
+        ids = track_id.tolist()
+        last = points[:, -1]  # [P, 2] each observation's point
+        out = []
         for members in rounds:
-            scoring.observe([pending[i][1] for i in members],
-                            [pending[i][0].frame_id for i in members],
-                            [indices[i] for i in members],
-                            np.array([pending[i][2][-1] for i in members]))
-            both = [i for i in members if i in slot and usable[slot[i]]]
-            if both:
-                rows = np.array([slot[i] for i in both])
-                model, kalman = result.select(rows), filtered.select(rows)
-                combined = scoring.combine([pending[i][1] for i in both],
-                                           [pending[i][0].frame_id for i in both],
-                                           [indices[i] for i in both], model, kalman)
-                for b, i in enumerate(both):
-                    predictions[i] = (combined.select(slice(b, b + 1)), self.model.name)
-            for i in members:
-                if i in slot and not usable[slot[i]]:
-                    b = slot[i]
-                    predictions[i] = (result.select(slice(b, b + 1)), self.model.name)
+            scoring.observe([ids[i] for i in members.tolist()],
+                            [frame_ids[i] for i in members.tolist()],
+                            index[members], last[members])
+            s = slot[members]
+            has = s >= 0
+            both = members[has][usable[s[has]]]
+            if both.size:
+                rows = slot[both]
+                combined = scoring.combine([ids[i] for i in both.tolist()],
+                                           [frame_ids[i] for i in both.tolist()],
+                                           index[both], result.select(rows),
+                                           filtered.select(rows))
+                out.append(self._batch(both, position, track_id, length, name, combined))
+            raw = members[has][~usable[s[has]]]
+            if raw.size:
+                out.append(self._batch(raw, position, track_id, length, name,
+                                       result.select(slot[raw])))
+        return out
 
     def _fallback_batch(self, batch: np.ndarray) -> Prediction | None:
         """The fallback's forecasts of the ``[B, T, 2]`` windows in one call, or None if it
@@ -400,30 +682,35 @@ class Tracker:
         self.stats.calls[self.fallback.name] += 1
         return result if result.batch == batch.shape[0] else None
 
-    def _predict_fallback(self, batch: np.ndarray) -> list[Prediction | None]:
-        """``B = 1`` fallback predictions of the ``[B, L, 2]`` windows, None for each track
-        whose prediction is not finite (or for which the fallback raised)."""
+    def _predict_fallback(self, batch: np.ndarray) -> tuple[Prediction | None, np.ndarray]:
+        """``[B]`` which of the ``[B, L, 2]`` windows got a usable fallback prediction (not
+        for a track whose prediction is not finite, or for which the fallback raised), and
+        those predictions (None when there are none)."""
+        B = batch.shape[0]
         try:
             result = self.fallback.predict(batch)
             self.stats.calls[self.fallback.name] += 1
-            if result.batch != batch.shape[0]:
-                msg = f'returned {result.batch} predictions for {batch.shape[0]} tracks'
+            if result.batch != B:
+                msg = f'returned {result.batch} predictions for {B} tracks'
                 raise ValueError(msg)
         except Exception as exc:  # one bad window must not cost the others their prediction
-            if batch.shape[0] > 1:
-                return [made for b in range(batch.shape[0])
-                        for made in self._predict_fallback(batch[b:b + 1])]
+            if B > 1:
+                singles = [self._predict_fallback(batch[b:b + 1]) for b in range(B)]
+                keep = np.array([bool(k[0]) for _, k in singles])
+                made = [p for p, k in singles if k[0]]
+                if not made:
+                    return None, keep
+                return Prediction(np.concatenate([p.mean_px for p in made]),
+                                  np.concatenate([p.cov_px2 for p in made]),
+                                  np.concatenate([p.weight for p in made])), keep
             self._drop(f'{type(exc).__name__}: {exc}')
-            return [None]
-        out: list[Prediction | None] = []
-        for b in range(batch.shape[0]):
-            one = result.select(slice(b, b + 1))
-            if _finite(one):
-                out.append(one)
-            else:
-                self._drop(f'non-finite forecast from {batch[b, -1].tolist()} px')
-                out.append(None)
-        return out
+            return None, np.zeros(1, dtype=bool)
+        keep = _finite_rows(result)
+        if keep.all():
+            return result, keep
+        for b in np.flatnonzero(~keep).tolist():
+            self._drop(f'non-finite forecast from {batch[b, -1].tolist()} px')
+        return (result.select(keep) if keep.any() else None), keep
 
     def _drop(self, reason: str) -> None:
         self.stats.dropped_predictions += 1
@@ -439,27 +726,30 @@ class Tracker:
                         '(%d invalid observations so far); its track ends', key, uv.tolist(),
                         MAX_COORDINATE_PX, count)
 
-    def _with_frames(self, observations: list[Observation], ready: list[int],
-                     short: list[int]) -> tuple[list[int], ImageFrames | None]:
+    def _with_frames(self, frame_ids: list[str], ready: np.ndarray,
+                     short: list[int]) -> tuple[np.ndarray, ImageFrames | None]:
         """The ready tracks whose camera has a known image frame, and their frames; the
         others are moved to ``short`` (the fallback)."""
         known, centres, widths = [], [], []
-        for observation, i in zip(observations, ready, strict=True):
-            frame = self.image_frame(observation.frame_id)
+        for i in ready.tolist():
+            frame_id = frame_ids[i]
+            frame = self.image_frame(frame_id)
             if frame is None:
                 short.append(i)
-                if observation.frame_id not in self._warned_frames:
-                    self._warned_frames.add(observation.frame_id)
+                if (frame_id not in self._warned_frames
+                        and len(self._warned_frames) < MAX_WARNED_FRAMES):
+                    self._warned_frames.add(frame_id)
                     LOG.warning('no image frame (size, centre) known for camera frame_id %r: '
                                 'its tracks use %s until its CameraInfo arrives',
-                                observation.frame_id, self.fallback.name)
+                                frame_id, self.fallback.name)
                 continue
             known.append(i)
             centres.append(frame[0])
             widths.append(frame[1])
         if not known:
-            return [], None
-        return known, ImageFrames(np.array(centres), np.array(widths))
+            return np.zeros(0, dtype=np.int64), None
+        return np.array(known, dtype=np.int64), ImageFrames(np.array(centres),
+                                                            np.array(widths))
 
     def _predict_model(self, batch: np.ndarray,
                        frames: ImageFrames | None = None) -> Prediction | None:

@@ -60,3 +60,11 @@ def test_an_invalid_message_is_not_also_counted_as_lost() -> None:
     monitor.rejected('a')  # frame 5 arrived with a malformed stamp
     _feed(monitor, 'a', [6, 8])  # frame 7 was lost upstream
     assert (monitor.invalid, monitor.upstream, monitor.dropped) == (1, 1, 2)
+
+
+def test_middleware_losses_count_as_dropped() -> None:
+    monitor = InputMonitor()
+    monitor.lost_in_middleware(3)
+    monitor.lost_in_middleware(-1)  # never negative
+    assert monitor.qos_lost == 3 and monitor.dropped == 3
+    assert '3 reported lost by the middleware' in monitor.summary()

@@ -42,6 +42,8 @@ from uav_predict.tracker import Observation
 from uav_synth.cloud_layout import (
     FLOAT32,
     PREDICTION_FIELDS,
+    TRACK_PREDICTION_FIELDS,
+    UINT32,
     CloudData,
     CloudLayoutError,
     Field,
@@ -335,6 +337,129 @@ def cloud_to_track_predictions(msg: PointCloud2) -> dict[int, Prediction]:
         raise MessageError(str(exc)) from None
     return {track_id: Prediction(mean[None], cov[None], weight[None])
             for track_id, (mean, cov, weight) in tracks.items()}
+
+
+_TRACK_PREDICTION_DTYPE = np.dtype([('id', '<u4')] + [(name, '<f4') for name in PREDICTION_FIELDS])
+_TRACK_PREDICTION_LAYOUT = tuple(
+    Field(name, _TRACK_PREDICTION_DTYPE.fields[name][1], UINT32 if name == 'id' else FLOAT32)
+    for name in TRACK_PREDICTION_FIELDS)
+
+
+def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction]],
+                                stamp: Time | int, frame_id: str) -> PointCloud2:
+    """One frame's forecasts, given as batches ``(ids [b], Prediction with B = b)`` (e.g. one
+    per predictor call), as one track-prediction PointCloud2 (the layout of
+    :func:`track_predictions_to_cloud`, which gives the same bytes for the same tracks in
+    the same order); no batches or empty ones = an empty cloud.
+
+    Each batch is packed with a few array operations, whatever its number of tracks.
+
+    Raises:
+        MessageError: On ids out of the uint32 range or an id count that does not match.
+    """
+    sizes = []
+    for ids, prediction in batches:
+        if np.asarray(ids).shape != (prediction.batch,):
+            msg = f'{np.asarray(ids).size} ids for {prediction.batch} forecasts'
+            raise MessageError(msg)
+        sizes.append(prediction.weight.size)
+    points = np.empty(sum(sizes), dtype=_TRACK_PREDICTION_DTYPE)
+    start = 0
+    for (ids, prediction), size in zip(batches, sizes, strict=True):
+        if size == 0:
+            continue
+        values = np.asarray(ids)
+        if (not np.issubdtype(values.dtype, np.integer) or values.min() < 0
+                or values.max() > 2**32 - 1):
+            raise MessageError('target ids must be integers in 0..2^32 - 1')
+        B, N, K = prediction.weight.shape
+        block = points[start:start + size]
+        start += size
+        block['id'] = np.repeat(values, N * K)
+        block['step'] = np.tile(np.repeat(np.arange(1, N + 1), K), B)
+        block['component'] = np.tile(np.arange(K), B * N)
+        block['weight'] = prediction.weight.reshape(-1)
+        mean = prediction.mean_px.reshape(-1, 2)
+        cov = prediction.cov_px2.reshape(-1, 4)
+        block['mean_u'], block['mean_v'] = mean[:, 0], mean[:, 1]
+        block['cov_uu'], block['cov_uv'], block['cov_vv'] = cov[:, 0], cov[:, 1], cov[:, 3]
+    dense = all(bool(np.isfinite(points[name]).all()) for name in PREDICTION_FIELDS)
+    data = CloudData(_TRACK_PREDICTION_LAYOUT, _TRACK_PREDICTION_DTYPE.itemsize, points.size,
+                     points.tobytes(), dense)
+    return cloud_message(data, stamp, frame_id)
+
+
+def track_markers_namespace(topic: str, target_id: int) -> str:
+    """The MarkerArray ``ns`` of target ``target_id`` of detection topic ``topic``."""
+    return target_key(topic, target_id)
+
+
+def prediction_batches_to_markers(batches: Sequence[tuple[np.ndarray, Prediction]],
+                                  stamp: Time | int, frame_id: str, *, topic: str,
+                                  ended: Sequence[int] = (), m_per_px: float = 0.001,
+                                  sigmas: tuple[float, ...] = (1.0, 2.0),
+                                  steps: Sequence[int] | None = None, segments: int = 24,
+                                  lifetime_s: float = 0.5, path: bool = True) -> MarkerArray:
+    """One MarkerArray for every track of a multi-target frame.
+
+    Per track (``ns`` = :func:`track_markers_namespace`): marker ``id`` 0 is a LINE_LIST of
+    the ``sigmas`` ellipses of the moment-matched Gaussian at the 1-based ``steps`` (None:
+    the last step only; a few hundred points per track instead of the single-target
+    picture's ~1200, whose cost at 100 tracks would be hundreds of ms), and with ``path``
+    marker 1 the LINE_STRIP through the mean of steps 1..N. Tracks in ``ended`` (drawn
+    before, not in this frame) get a DELETE of both; ``lifetime_s`` clears the rest when
+    predictions stop. The geometry of a batch is computed in one go.
+    """
+    header = _header(stamp, frame_id)
+    lifetime = Duration(sec=int(lifetime_s), nanosec=int((lifetime_s % 1.0) * 1e9))
+    markers = MarkerArray()
+    out = markers.markers
+    for ids, prediction in batches:
+        B, N = prediction.batch, prediction.horizon
+        if B == 0:
+            continue
+        chosen = np.array([N - 1] if steps is None else [s - 1 for s in steps if 1 <= s <= N],
+                          dtype=np.int64)
+        mean = prediction.point_px()  # [B, N, 2] px
+        cov = prediction.moment_matched_cov_px2()  # [B, N, 2, 2] px^2
+        outlines = np.stack([ellipse_points_px(mean[:, chosen], cov[:, chosen], sigma, segments)
+                             for sigma in sigmas], axis=1) * m_per_px  # [B, S, n, s+1, 2] m
+        pairs = np.stack([outlines[..., :-1, :], outlines[..., 1:, :]], axis=-2)
+        pairs = pairs.reshape(B, -1, 2)  # [B, S*n*s*2, 2] m
+        strip = mean * m_per_px
+        for b, target_id in enumerate(np.asarray(ids).tolist()):
+            ns = track_markers_namespace(topic, int(target_id))
+            out.append(_line_marker(header, ns, 0, Marker.LINE_LIST, pairs[b], m_per_px, 0.8,
+                                    lifetime))
+            if path:
+                out.append(_line_marker(header, ns, 1, Marker.LINE_STRIP, strip[b], m_per_px,
+                                        1.0, lifetime))
+    for target_id in ended:
+        ns = track_markers_namespace(topic, int(target_id))
+        for i in (0, 1):
+            marker = Marker()
+            marker.header = header
+            marker.ns = ns
+            marker.id = i
+            marker.action = Marker.DELETE
+            out.append(marker)
+    return markers
+
+
+def _line_marker(header: Header, ns: str, marker_id: int, kind: int, xy_m: np.ndarray,
+                 m_per_px: float, alpha: float, lifetime: Duration) -> Marker:
+    marker = Marker()
+    marker.header = header
+    marker.ns = ns
+    marker.id = marker_id
+    marker.type = kind
+    marker.action = Marker.ADD
+    marker.pose.orientation.w = 1.0
+    marker.scale.x = 2.0 * m_per_px  # line width: two pixels
+    marker.color = ColorRGBA(r=0.1, g=0.3, b=1.0, a=float(alpha))
+    marker.lifetime = lifetime
+    marker.points = _points(xy_m)
+    return marker
 
 
 def ellipse_points_px(mean_px: np.ndarray, cov_px2: np.ndarray, sigma: float,

@@ -9,8 +9,16 @@ its stamp:
 * ``<topic>/prediction/markers`` (``visualization_msgs/MarkerArray``, 1- and 2-sigma
   ellipses) and ``<topic>/prediction/path`` (``nav_msgs/Path`` of the mean), both switchable.
 
-and once, latched, ``~/model`` (``std_msgs/String``, JSON: which model answers; see
-:data:`MODEL_TOPIC`).
+Subscribes to each topic of ``detection_topics`` (multi-target ``sensor_msgs/PointCloud2``,
+one per camera frame, fields ``id``, ``u``, ``v``) and answers every cloud with one
+``<topic>/predictions`` track-prediction cloud (same stamp and frame; empty when nothing was
+predicted) and, rate-limited, one ``<topic>/predictions/markers`` MarkerArray for all its
+tracks. A cloud is one ``Tracker.step_frame``: one model call for all its targets.
+
+Also publishes once, latched, ``~/model`` (``std_msgs/String``, JSON: which model answers; see
+:data:`MODEL_TOPIC`) and every ``diagnostics_period_s`` a ``diagnostic_msgs/DiagnosticArray``
+on ``/diagnostics`` (tracks, input rates, drops, latency percentiles, model), whose summary is
+also the shutdown log line.
 
 A model that uses the image position (``position_input``) also needs each camera's image frame:
 the node then subscribes to ``camera_info_topics`` (``sensor_msgs/CameraInfo``, transient local,
@@ -35,9 +43,10 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import sys
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -45,9 +54,11 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
@@ -63,12 +74,22 @@ from uav_predict.predictors.fallback import FallbackPredictor
 from uav_predict.ros.conversions import (
     MessageError,
     camera_info_to_frame,
+    cloud_to_detections,
     msg_to_observation,
+    prediction_batches_to_cloud,
+    prediction_batches_to_markers,
     prediction_to_cloud,
     prediction_to_markers,
     prediction_to_path,
+    target_key,
 )
-from uav_predict.tracker import Observation, Tracker, TrackerConfig, TrackPrediction
+from uav_predict.tracker import (
+    Observation,
+    PredictionBatch,
+    Tracker,
+    TrackerConfig,
+    TrackPrediction,
+)
 from uav_synth.configuration import require, require_topic_names
 from uav_synth.errors import ConfigError
 from uav_synth.ros.conversions import (
@@ -84,9 +105,17 @@ NODE_NAME = 'predictor'
 MODEL_TOPIC = '~/model'
 RELIABILITIES = ('reliable', 'best_effort')
 #: Parameters fixed at start-up (topics, QoS and the model cannot change while running).
-READ_ONLY = ('observation_topics', 'reliability', 'depth', 'model_dir', 'use_model', 'horizon',
-             'torch_threads', 'batch_window_s', 'executor', 'camera_info_topics',
-             'image_width_px', 'image_height_px', 'max_pending')
+READ_ONLY = ('observation_topics', 'detection_topics', 'reliability', 'depth', 'model_dir',
+             'use_model', 'horizon', 'torch_threads', 'batch_window_s', 'executor',
+             'camera_info_topics', 'image_width_px', 'image_height_px', 'max_pending',
+             'idle_timeout_s', 'diagnostics_period_s')
+#: Topic-list parameters: ``:=[]`` on the command line leaves a parameter unset (rclpy cannot
+#: tell the element type of an empty list), which the node reads as the empty list.
+TOPIC_LISTS = ('observation_topics', 'detection_topics', 'camera_info_topics')
+#: The diagnostics topic (the ROS convention; aggregators and rqt_runtime_monitor read it).
+DIAGNOSTICS_TOPIC = '/diagnostics'
+#: Latencies kept per diagnostics period (a sample per answered input; older ones dropped).
+MAX_LATENCY_SAMPLES = 100_000
 EXECUTORS = ('single_threaded', 'events')
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
@@ -103,7 +132,11 @@ class PredictorNodeConfig:
     """ROS parameters of the predictor node (``config/predictor.yaml``).
 
     Attributes:
-        observation_topics: Input topics, one target each.
+        observation_topics: Input topics, one target each (``[]``: none; the default stays
+            subscribed when only ``detection_topics`` are given, at no cost while nothing
+            publishes there).
+        detection_topics: Multi-target input topics (PointCloud2 per camera frame, fields
+            id, u, v); answers on ``<topic>/predictions``.
         reliability: QoS reliability of the inputs, reliable or best_effort (best effort
             drops messages under load, which would corrupt a bag-replay evaluation).
         depth: Keep-last depth of inputs and outputs.
@@ -139,10 +172,15 @@ class PredictorNodeConfig:
         max_pending: Observations that may wait for their prediction; when the node falls
             behind, the oldest are shed (counted and logged) so that what is predicted stays
             recent and memory stays bounded.
-        tracker: Track handling (gap, history).
+        idle_timeout_s: Wall time without a message after which an input topic's tracks
+            are evicted (frees memory when a topic goes silent; 0 = never). Longer than
+            ``tracker.track_timeout_s`` so that a replay that stalls briefly keeps its tracks.
+        diagnostics_period_s: Period of the ``/diagnostics`` message, seconds (0 = none).
+        tracker: Track handling (gap, history, timeout, bound).
     """
 
     observation_topics: tuple[str, ...] = ('/uav/observation',)
+    detection_topics: tuple[str, ...] = ()
     reliability: str = 'reliable'
     depth: int = 50
     model_dir: str = ''
@@ -163,14 +201,22 @@ class PredictorNodeConfig:
     image_width_px: int = 0
     image_height_px: int = 0
     max_pending: int = 1000
+    idle_timeout_s: float = 5.0
+    diagnostics_period_s: float = 1.0
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
         topics = self.observation_topics
-        require(isinstance(topics, tuple) and len(topics) > 0
-                and all(isinstance(t, str) and t for t in topics)
-                and len(set(topics)) == len(topics), 'observation_topics', topics,
-                'a non-empty list of distinct topic names')
+        detections = self.detection_topics
+        for name, value in (('observation_topics', topics), ('detection_topics', detections)):
+            require(isinstance(value, tuple) and all(isinstance(t, str) and t for t in value)
+                    and len(set(value)) == len(value), name, value,
+                    'a list of distinct topic names')
+        require(len(topics) + len(detections) > 0, 'observation_topics', topics,
+                'a non-empty list when detection_topics is empty (at least one input)')
+        require(not set(topics) & set(detections), 'detection_topics', detections,
+                'topics that are not also in observation_topics')
+        require_topic_names(detections, 'detection_topics')
         require(self.executor in EXECUTORS, 'executor', self.executor,
                 f'one of {", ".join(EXECUTORS)}')
         require(self.reliability in RELIABILITIES, 'reliability', self.reliability,
@@ -192,9 +238,10 @@ class PredictorNodeConfig:
         require(isinstance(self.rviz_max_load, int | float)
                 and not isinstance(self.rviz_max_load, bool) and 0 < self.rviz_max_load <= 1,
                 'rviz_max_load', self.rviz_max_load, 'a share of time, 0 < share <= 1')
-        for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s'):
+        for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s', 'idle_timeout_s',
+                     'diagnostics_period_s'):
             value = getattr(self, name)
-            positive = name != 'batch_window_s'
+            positive = name in ('m_per_px', 'marker_lifetime_s')
             require(isinstance(value, int | float) and value == value and value != float('inf')
                     and (value > 0 if positive else value >= 0), name, value,
                     'a finite number ' + ('> 0' if positive else '>= 0'))
@@ -207,6 +254,16 @@ def prediction_topics(topic: str) -> tuple[str, str, str]:
     """The (cloud, markers, path) output topics of input ``topic``."""
     base = topic.rstrip('/')
     return f'{base}/prediction', f'{base}/prediction/markers', f'{base}/prediction/path'
+
+
+def track_prediction_topics(topic: str) -> tuple[str, str]:
+    """The (track-prediction cloud, markers) output topics of detection topic ``topic``."""
+    base = topic.rstrip('/')
+    return f'{base}/predictions', f'{base}/predictions/markers'
+
+
+def _percentile_ms(samples: Sequence[float], q: float) -> float:
+    return float(np.percentile(samples, q)) * 1e3 if len(samples) else math.nan
 
 
 def load_models(config: PredictorNodeConfig) -> tuple[Predictor | None, Predictor, str]:
@@ -257,9 +314,10 @@ class PredictorNode(Node):
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
                          **kwargs)
         self._specs = declare_config_parameters(self, PredictorNodeConfig, read_only=READ_ONLY)
-        self.config = config_from_values(PredictorNodeConfig, self._specs,
-                                         current_values(self, self._specs))
+        self.config = config_from_values(PredictorNodeConfig, self._specs, self._values())
         model, fallback, description = load_models(self.config)
+        #: What answers: the model's name and description, or the fallback and why.
+        self.model_description = description
         if model is None:
             self.get_logger().warning(f'predicting with {description}')
         else:
@@ -272,9 +330,11 @@ class PredictorNode(Node):
             {'model': (model or fallback).name, 'description': description})))
         self.tracker = Tracker(self.config.tracker, model, fallback)
         self._pending: deque[Observation] = deque(maxlen=self.config.max_pending)
+        self._arrivals: deque[float] = deque(maxlen=self.config.max_pending)  # perf_counter
         #: Pending observations that are predicted at once: one per input topic (a frame),
         #: unless a batch window is configured (then the window decides).
-        self._flush_at = (min(len(self.config.observation_topics), self.config.max_pending)
+        self._flush_at = (max(1, min(len(self.config.observation_topics),
+                                     self.config.max_pending))
                           if self.config.batch_window_s == 0 else self.config.max_pending)
         self._first_pending_s = 0.0  # monotonic time the oldest pending observation came
         #: What arrived and what was dropped (upstream, invalid, shed).
@@ -321,8 +381,34 @@ class PredictorNode(Node):
                 self.create_publisher(PointCloud2, cloud, qos_out),
                 self.create_publisher(MarkerArray, markers, qos_out),
                 self.create_publisher(PathMsg, path, qos_out))
-            self.create_subscription(PointStamped, topic, partial(self._on_observation, topic),
-                                     qos_in)
+            self._subscribe(PointStamped, topic, partial(self._on_observation, topic), qos_in)
+        #: Per detection topic: (cloud, markers) publishers, and the ids drawn last time.
+        self._detection_publishers: dict[str, tuple[Publisher, Publisher]] = {}
+        self._drawn: dict[str, np.ndarray] = {}
+        for topic in self.config.detection_topics:
+            cloud, markers = track_prediction_topics(topic)
+            self._detection_publishers[topic] = (
+                self.create_publisher(PointCloud2, cloud, qos_out),
+                self.create_publisher(MarkerArray, markers, qos_out))
+            self._predictions[topic] = 0
+            self._rviz_due[topic] = 0
+            self._rviz_turn[topic] = -1
+            self._drawn[topic] = np.zeros(0, dtype=np.int64)
+            self._subscribe(PointCloud2, topic, partial(self._on_detections, topic), qos_in)
+        # Diagnostics: counters since the last report (totals are in inputs / tracker.stats)
+        self._frames = 0  # input messages (observations and detection clouds) so far
+        self._observations = 0  # targets in them (an observation, or each detection)
+        self._period = _Period(time.monotonic(), self._totals())
+        self._latencies: deque[float] = deque(maxlen=MAX_LATENCY_SAMPLES)  # s, this period
+        #: Monotonic time of each input topic's last message (for idle eviction).
+        self._last_input_s: dict[str, float] = {}
+        if self.config.idle_timeout_s > 0:
+            self.create_timer(min(1.0, self.config.idle_timeout_s / 2.0), self._evict_idle)
+        self._diagnostics_publisher = None
+        if self.config.diagnostics_period_s > 0:
+            self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
+                                                                DIAGNOSTICS_TOPIC, 10)
+            self.create_timer(self.config.diagnostics_period_s, self._publish_diagnostics)
         if self.config.image_width_px > 0:
             width, height = self.config.image_width_px, self.config.image_height_px
             self.tracker.set_image_frame(None, (width / 2.0, height / 2.0), width)
@@ -336,14 +422,40 @@ class PredictorNode(Node):
                 'the model uses the image position: reading camera info from '
                 f'{", ".join(self.config.camera_info_topics) or "nowhere"}')
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        inputs = (list(self.config.observation_topics)
+                  + [f'{t} (detections)' for t in self.config.detection_topics])
         self.get_logger().info(
-            f'listening on {", ".join(self.config.observation_topics)} '
+            f'listening on {", ".join(inputs)} '
             f'({self.config.reliability}, depth {self.config.depth})')
+
+    def _values(self) -> dict[str, object]:
+        values = current_values(self, self._specs)
+        for name in TOPIC_LISTS:
+            if values[name] is None:  # ':=[]' on the command line
+                values[name] = []
+        return values
+
+    def _subscribe(self, kind: type, topic: str, callback: object, qos: QoSProfile) -> None:
+        """A subscription whose QoS ``message_lost`` events are counted as drops."""
+        events = SubscriptionEventCallbacks(message_lost=partial(self._on_message_lost, topic))
+        try:
+            self.create_subscription(kind, topic, callback, qos, event_callbacks=events)
+        except UnsupportedEventTypeError:  # an rmw without the event: stamp gaps only
+            self.get_logger().info(f'the middleware reports no lost messages on {topic}',
+                                   once=True)
+            self.create_subscription(kind, topic, callback, qos)
+
+    def _on_message_lost(self, topic: str, info: object) -> None:
+        count = int(getattr(info, 'total_count_change', 0))
+        self.inputs.lost_in_middleware(count)
+        self.get_logger().warning(
+            f'the middleware lost {count} message(s) on {topic} '
+            f'({self.inputs.qos_lost} so far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
 
     # --- parameters ----------------------------------------------------------------------
 
     def _on_set_parameters(self, parameters: Sequence[Parameter]) -> SetParametersResult:
-        values = current_values(self, self._specs)
+        values = self._values()
         known = {spec.name for spec in self._specs}
         for parameter in parameters:
             if parameter.name not in known:
@@ -374,6 +486,10 @@ class PredictorNode(Node):
             self.get_logger().warning(f'ignored camera info: {exc}')
 
     def _on_observation(self, topic: str, msg: PointStamped) -> None:
+        arrival = time.perf_counter()
+        self._last_input_s[topic] = time.monotonic()
+        self._frames += 1
+        self._observations += 1
         try:
             observation = msg_to_observation(msg, topic)
         except MessageError as exc:  # no input message may end the node: drop it
@@ -393,6 +509,7 @@ class PredictorNode(Node):
         if not self._pending:
             self._first_pending_s = time.monotonic()
         self._pending.append(observation)
+        self._arrivals.append(arrival)
         if (len(self._pending) >= self._flush_at
                 or time.monotonic() - self._first_pending_s >= self._window_s):
             # A frame's worth is waiting, or the oldest has waited the batch window: predict
@@ -415,7 +532,9 @@ class PredictorNode(Node):
         if not self._pending:
             return
         pending = list(self._pending)
+        arrivals = list(self._arrivals)
         self._pending.clear()
+        self._arrivals.clear()
         results = self.tracker.step(pending)
         # Every track's PointCloud2 first: the RViz output of a batch costs far more, and no
         # consumer of predictions should wait for another track's pictures.
@@ -426,6 +545,8 @@ class PredictorNode(Node):
                 continue
             indexed.append((self._predictions[key], result))
             self._predictions[key] += 1
+        done = time.perf_counter()
+        self._latencies.extend(done - t for t in arrivals)
         config = self.config
         if not (config.publish_markers or config.publish_path):
             return
@@ -436,20 +557,175 @@ class PredictorNode(Node):
             key = result.observation.key
             if index < self._rviz_due[key]:  # a second prediction of a topic in one batch
                 continue
-            now = time.perf_counter()
-            share = config.rviz_max_load
-            self._rviz_tokens = min(share * RVIZ_BURST_S,
-                                    self._rviz_tokens + share * (now - self._rviz_clock))
-            self._rviz_clock = now
-            if self._rviz_tokens <= 0.0:
+            now = self._rviz_tokens_left()
+            if now is None:
                 self.rviz_deferred += key not in deferred  # once per topic and batch
                 deferred.add(key)
                 continue
             self._publish_rviz(result)
-            self._rviz_tokens -= time.perf_counter() - now
-            self._rviz_due[key] = index + config.rviz_every_n
-            self._rviz_turn[key] = self.rviz_published
-            self.rviz_published += 1
+            self._rviz_spent(key, index, now)
+
+    def _rviz_tokens_left(self) -> float | None:
+        """The time now if the RViz token bucket (refilled first) allows an output, else None."""
+        now = time.perf_counter()
+        share = self.config.rviz_max_load
+        self._rviz_tokens = min(share * RVIZ_BURST_S,
+                                self._rviz_tokens + share * (now - self._rviz_clock))
+        self._rviz_clock = now
+        return now if self._rviz_tokens > 0.0 else None
+
+    def _rviz_spent(self, key: str, index: int, started: float) -> None:
+        """Account an RViz output of ``key``'s prediction ``index`` begun at ``started``."""
+        self._rviz_tokens -= time.perf_counter() - started
+        self._rviz_due[key] = index + self.config.rviz_every_n
+        self._rviz_turn[key] = self.rviz_published
+        self.rviz_published += 1
+
+    # --- multi-target detections ---------------------------------------------------------
+
+    def _on_detections(self, topic: str, msg: PointCloud2) -> None:
+        arrival = time.perf_counter()
+        self._last_input_s[topic] = time.monotonic()
+        self._frames += 1
+        try:
+            frame = cloud_to_detections(msg)
+        except MessageError as exc:  # no input message may end the node: drop it
+            self.inputs.rejected(topic)
+            self.get_logger().warning(
+                f'dropped a detection cloud on {topic}: {exc} ({self.inputs.invalid} invalid '
+                'so far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+            return
+        lost = self.inputs.arrived(topic, frame.stamp_ns)
+        if lost and time.monotonic() >= self._next_drop_log:
+            self._next_drop_log = time.monotonic() + DROP_LOG_PERIOD_S
+            self.get_logger().warning(f'inputs: {self.inputs.summary()}')
+        ids = frame.ids
+        self._observations += int(ids.size)
+        keys = [target_key(topic, i) for i in ids.tolist()]
+        batches = self.tracker.step_frame(topic, frame.stamp_ns, frame.frame_id, keys,
+                                          frame.uv_px)
+        by_id = [(ids[b.positions], b.prediction) for b in batches]
+        cloud_pub, marker_pub = self._detection_publishers[topic]
+        try:
+            cloud = prediction_batches_to_cloud(by_id, msg.header.stamp, frame.frame_id)
+        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
+            self.publish_failures += 1
+            self.get_logger().error(
+                f'predictions for {topic} not published: {exc} ({self.publish_failures} so '
+                'far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+            return
+        cloud_pub.publish(cloud)
+        self._latencies.append(time.perf_counter() - arrival)
+        index = self._predictions[topic]
+        self._predictions[topic] += 1
+        if self.config.publish_markers and index >= self._rviz_due[topic]:
+            self._publish_track_markers(topic, batches, ids, msg, frame.frame_id, index,
+                                        marker_pub)
+
+    def _publish_track_markers(self, topic: str, batches: list[PredictionBatch],
+                               ids: np.ndarray, msg: PointCloud2, frame_id: str, index: int,
+                               marker_pub: Publisher) -> None:
+        now = self._rviz_tokens_left()
+        if now is None:
+            self.rviz_deferred += 1
+            return
+        config = self.config
+        drawn = np.concatenate([ids[b.positions] for b in batches]) if batches else ids[:0]
+        ended = np.setdiff1d(self._drawn[topic], drawn)
+        try:
+            marker_pub.publish(prediction_batches_to_markers(
+                [(ids[b.positions], b.prediction) for b in batches], msg.header.stamp,
+                frame_id, topic=topic, ended=ended.tolist(), m_per_px=config.m_per_px,
+                segments=config.ellipse_segments, lifetime_s=config.marker_lifetime_s,
+                path=config.publish_path))
+            self._drawn[topic] = drawn
+        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
+            self.publish_failures += 1
+            self.get_logger().error(f'RViz output for {topic} not published: {exc}',
+                                    throttle_duration_sec=DROP_LOG_PERIOD_S)
+        self._rviz_spent(topic, index, now)
+
+    # --- eviction and diagnostics ----------------------------------------------------------
+
+    def _evict_idle(self) -> None:
+        """Free the tracks of input topics silent for ``idle_timeout_s`` of wall time."""
+        limit = time.monotonic() - self.config.idle_timeout_s
+        for topic, last in list(self._last_input_s.items()):
+            if last > limit:
+                continue
+            del self._last_input_s[topic]  # evicted once; the next message starts afresh
+            if topic in self._detection_publishers:
+                count = self.tracker.evict_group(topic)
+            else:
+                count = self.tracker.evict_keys([topic])
+            if count:
+                self.get_logger().info(f'{topic} silent for {self.config.idle_timeout_s:g} s: '
+                                       f'{count} track(s) evicted')
+
+    def _totals(self) -> dict[str, int]:
+        """Cumulative counters that diagnostics report per period."""
+        inputs = self.inputs
+        return {'frames': self._frames, 'observations': self._observations,
+                'upstream': inputs.upstream, 'invalid': inputs.invalid, 'shed': inputs.shed,
+                'qos_lost': inputs.qos_lost}
+
+    def diagnostics(self) -> tuple[bytes, list[tuple[str, str]]]:
+        """``(level, [(key, value)])`` of the period since the last call (or start)."""
+        now = time.monotonic()
+        totals = self._totals()
+        period = self._period
+        seconds = max(now - period.start_s, 1e-9)
+        delta = {name: totals[name] - period.totals[name] for name in totals}
+        latencies = list(self._latencies)
+        self._latencies.clear()
+        self._period = _Period(now, totals)
+        stats = self.tracker.stats
+        drops = delta['upstream'] + delta['invalid'] + delta['shed'] + delta['qos_lost']
+        ended = sum(stats.tracks_ended.values()) - stats.tracks_evicted
+        by_source = Counter(stats.predictions_by_source)
+        model = self.tracker.model
+        values = [
+            ('live tracks', str(self.tracker.live_count)),
+            ('tracks started', str(stats.tracks_started)),
+            ('tracks ended', str(ended)),
+            ('tracks evicted', str(stats.tracks_evicted)),
+            ('tracks refused', str(stats.refused_tracks)),
+            ('input frames/s', f'{delta["frames"] / seconds:.1f}'),
+            ('input observations/s', f'{delta["observations"] / seconds:.1f}'),
+            ('dropped', str(drops)),
+            ('dropped upstream', str(delta['upstream'])),
+            ('dropped invalid', str(delta['invalid'])),
+            ('dropped shed', str(delta['shed'])),
+            ('dropped qos lost', str(delta['qos_lost'])),
+            ('latency p50 ms', f'{_percentile_ms(latencies, 50):.3f}'),
+            ('latency p99 ms', f'{_percentile_ms(latencies, 99):.3f}'),
+            ('latency samples', str(len(latencies))),
+            ('predictions model', str(by_source[model.name] if model is not None else 0)),
+            ('predictions fallback', str(by_source[self.tracker.fallback.name])),
+            ('model', self.model_description),
+            ('period s', f'{seconds:.3f}'),
+        ]
+        level = DiagnosticStatus.WARN if drops or model is None else DiagnosticStatus.OK
+        return level, values
+
+    def _diagnostic_message(self, level: bytes) -> str:
+        if self.tracker.model is None:
+            return f'no model: {self.model_description}'
+        return 'inputs dropped' if level != DiagnosticStatus.OK else 'ok'
+
+    def _publish_diagnostics(self) -> None:
+        level, values = self.diagnostics()
+        status = DiagnosticStatus()
+        status.level = level
+        status.name = f'predictor: {self.get_name()}'
+        status.hardware_id = self.get_name()
+        status.message = self._diagnostic_message(level)
+        status.values = [KeyValue(key=k, value=v) for k, v in values]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        assert self._diagnostics_publisher is not None
+        self._diagnostics_publisher.publish(array)
 
     def _publish_cloud(self, result: TrackPrediction) -> bool:
         observation = result.observation
@@ -493,13 +769,24 @@ class PredictorNode(Node):
 
     def destroy_node(self) -> None:
         stats = self.tracker.stats
+        _, values = self.diagnostics()
+        summary = ', '.join(f'{k} {v}' for k, v in values if k != 'model')
         self.get_logger().info(
             f'{stats.observations} observations, {stats.predictions} predictions, '
             f'{stats.tracks_started} tracks, calls {dict(stats.calls)}, '
             f'model failures {stats.model_failures}, RViz outputs deferred by '
             f'rviz_max_load {self.rviz_deferred} (published {self.rviz_published}); inputs: '
-            f'{self.inputs.summary()}; {self.publish_failures} outputs not published')
+            f'{self.inputs.summary()}; {self.publish_failures} outputs not published; '
+            f'last period: {summary}')
         super().destroy_node()
+
+
+@dataclass(frozen=True)
+class _Period:
+    """Start of a diagnostics period and the cumulative counters then."""
+
+    start_s: float
+    totals: dict[str, int]
 
 
 def _spin(node: PredictorNode) -> None:

@@ -1,0 +1,305 @@
+"""The predictor's multi-target interface on loopback DDS: real in-process nodes, real clouds.
+
+Detection clouds in, one track-prediction cloud out per frame, markers for all tracks, dynamic
+tracks (appear, end, evict, refuse), bad clouds, diagnostics, and the same numbers as the
+per-topic interface.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+pytestmark = pytest.mark.ros
+
+FRAME_NS = 33_333_333
+TOPIC = '/cam/detections'
+
+
+@pytest.fixture(scope='module')
+def model_dir(tmp_path_factory):
+    """A real (small, untrained) LSTM-MDN checkpoint that needs 4 points."""
+    from uav_predict.checkpoint import save_checkpoint
+    from uav_predict.model import MdnLstm, ModelConfig
+
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp('model')
+    config = ModelConfig(observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8)
+    save_checkpoint(folder / 'model.pt', MdnLstm(config))
+    return folder
+
+
+class CloudProbe:
+    """Publishes detection clouds (and per-topic observations) and collects the answers."""
+
+    def __init__(self, harness, topics=(TOPIC,), observation_topics=()):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PointStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import PointCloud2
+        from visualization_msgs.msg import MarkerArray
+
+        from uav_predict.ros.predictor_node import prediction_topics, track_prediction_topics
+
+        self.node = harness.node('cloud_probe')
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.lock = threading.Lock()
+        self.received: dict[tuple[str, str], list] = {}
+        self.publishers = {}
+        self.subscriptions = []
+        for topic in topics:
+            self.publishers[topic] = self.node.create_publisher(PointCloud2, topic, qos)
+            for kind, name, cls in zip(('cloud', 'markers'), track_prediction_topics(topic),
+                                       (PointCloud2, MarkerArray), strict=True):
+                self._listen(topic, kind, name, cls, qos)
+        for topic in observation_topics:
+            self.publishers[topic] = self.node.create_publisher(PointStamped, topic, qos)
+            self._listen(topic, 'cloud', prediction_topics(topic)[0], PointCloud2, qos)
+        self.diagnostics = []
+        self.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                      self._collect_into(self.diagnostics), 10)
+
+    def _listen(self, topic, kind, name, cls, qos):
+        self.received[(topic, kind)] = []
+        self.subscriptions.append(self.node.create_subscription(
+            cls, name, self._collect_into(self.received[(topic, kind)]), qos))
+
+    def _collect_into(self, store):
+        def callback(msg):
+            with self.lock:
+                store.append(msg)
+        return callback
+
+    def connected(self):
+        return (all(p.get_subscription_count() > 0 for p in self.publishers.values())
+                and all(s.get_publisher_count() > 0 for s in self.subscriptions))
+
+    def send(self, frame, ids, uv=None, *, topic=TOPIC, stamp_ns=None, frame_id='cam'):
+        from uav_predict.ros.conversions import detections_to_cloud
+
+        if uv is None:
+            uv = np.array([[100.0 + 3.0 * frame + 7.0 * i, 200.0 - 2.0 * frame + i]
+                           for i in ids]).reshape(-1, 2)
+        stamp = frame * FRAME_NS if stamp_ns is None else stamp_ns
+        self.publishers[topic].publish(detections_to_cloud(stamp, frame_id, ids, uv))
+
+    def send_raw(self, msg, topic=TOPIC):
+        self.publishers[topic].publish(msg)
+
+    def messages(self, topic=TOPIC, kind='cloud'):
+        with self.lock:
+            return list(self.received[(topic, kind)])
+
+    def count(self, topic=TOPIC, kind='cloud'):
+        with self.lock:
+            return len(self.received[(topic, kind)])
+
+    def answer(self, index, topic=TOPIC):
+        """``(stamp_ns, frame_id, {id: Prediction})`` of answer ``index``."""
+        from uav_predict.ros.conversions import cloud_to_track_predictions, stamp_to_ns
+
+        msg = self.messages(topic)[index]
+        return (stamp_to_ns(msg.header.stamp), msg.header.frame_id,
+                cloud_to_track_predictions(msg))
+
+
+def _start(harness, wait_for, topics=(TOPIC,), observation_topics=(), **parameters):
+    from rclpy.parameter import Parameter
+
+    from uav_predict.ros.predictor_node import PredictorNode
+
+    overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+    overrides.append(Parameter('detection_topics', value=list(topics)))
+    if observation_topics:
+        overrides.append(Parameter('observation_topics', value=list(observation_topics)))
+    else:  # none: what ':=[]' on the command line gives (an unset parameter)
+        overrides.append(Parameter('observation_topics', Parameter.Type.NOT_SET))
+    node = harness.add(PredictorNode(context=harness.context, parameter_overrides=overrides))
+    probe = CloudProbe(harness, topics, observation_topics)
+    assert wait_for(probe.connected), 'predictor and probe did not discover each other'
+    return node, probe
+
+
+def _exchange(probe, wait_for, frame, ids, uv=None, **kwargs):
+    """Send one frame, wait for its answer, return it."""
+    before = probe.count()
+    probe.send(frame, ids, uv, **kwargs)
+    assert wait_for(lambda: probe.count() == before + 1), f'no answer to frame {frame}'
+    return probe.answer(before)
+
+
+def test_one_answer_per_cloud_as_ids_appear_and_disappear(ros_context, wait_for, model_dir):
+    node, probe = _start(ros_context, wait_for, model_dir=str(model_dir), rviz_max_load=1.0)
+    assert node.config.observation_topics == ()
+    frames = [[1, 2], [1, 2, 3], [2, 3], [], [2, 3, 9], [2, 3, 9], [2, 3, 9], [3, 9]]
+    for f, ids in enumerate(frames, start=1):
+        stamp, frame_id, tracks = _exchange(probe, wait_for, f, ids)
+        assert stamp == f * FRAME_NS and frame_id == 'cam'
+        assert sorted(tracks) == ids  # every target of the frame, nothing else
+        assert {p.horizon for p in tracks.values()} <= {10}
+    stats = node.tracker.stats
+    assert stats.tracks_started == 4
+    assert stats.predictions_by_source['rnn_mdn'] > 0  # track 2 reached 4 points
+    # the empty frame got an empty cloud
+    assert probe.messages()[3].width == 0
+    # one MarkerArray per frame (no load limit), a namespace per track, DELETE for ended ones
+    assert wait_for(lambda: probe.count(kind='markers') == len(frames))
+    markers = probe.messages(kind='markers')
+    last = markers[-1].markers
+    added = {m.ns for m in last if m.action == m.ADD}
+    assert added == {f'{TOPIC}#3', f'{TOPIC}#9'}
+    assert {m.ns for m in last if m.action == m.DELETE} == {f'{TOPIC}#2'}
+    assert all(m.header.frame_id == 'cam' for m in last)
+
+
+def test_nan_ends_a_track_and_a_backwards_stamp_restarts(ros_context, wait_for):
+    node, probe = _start(ros_context, wait_for, use_model=False, publish_markers=False)
+    for f in range(1, 4):
+        _exchange(probe, wait_for, f, [5, 6])
+    _, _, tracks = _exchange(probe, wait_for, 4, [5, 6], np.array([[math.nan, 1.0],
+                                                                    [40.0, 50.0]]))
+    assert sorted(tracks) == [6]
+    assert node.tracker.stats.tracks_ended['not seen'] == 1
+    stamp, _, tracks = _exchange(probe, wait_for, 2, [5, 6])  # back in time
+    assert stamp == 2 * FRAME_NS and sorted(tracks) == [5, 6]
+    assert node.tracker.stats.tracks_ended['stamp went backwards'] == 1
+    assert node.tracker.live_tracks() == {f'{TOPIC}#5': 1, f'{TOPIC}#6': 1}
+
+
+def test_tracks_are_evicted_by_timeout_and_refused_beyond_max_tracks(ros_context, wait_for):
+    node, probe = _start(ros_context, wait_for, use_model=False, publish_markers=False,
+                         **{'tracker.track_timeout_s': 0.3, 'tracker.max_tracks': 3})
+    _, _, tracks = _exchange(probe, wait_for, 1, [1, 2, 3, 4])
+    assert sorted(tracks) == [1, 2, 3]
+    assert node.tracker.stats.refused_tracks == 1
+    _exchange(probe, wait_for, 2, [1])
+    # frame 11 is more than 0.3 s after frame 1 (2 and 3 are evicted: room for 4 and 5),
+    # not after frame 2 (1 goes on)
+    _, _, tracks = _exchange(probe, wait_for, 11, [1, 4, 5])
+    assert sorted(tracks) == [1, 4, 5]
+    assert node.tracker.stats.tracks_ended['timeout'] == 2
+    assert node.tracker.stats.refused_tracks == 1
+
+
+def test_bad_clouds_are_dropped_and_counted_and_the_node_answers(ros_context, wait_for):
+    import array
+
+    from sensor_msgs.msg import PointCloud2, PointField
+
+    from uav_predict.ros.conversions import detections_to_cloud
+
+    node, probe = _start(ros_context, wait_for, use_model=False, publish_markers=False)
+    missing = PointCloud2()  # no v field
+    missing.header.frame_id = 'cam'
+    missing.header.stamp.sec = 1
+    missing.height, missing.width, missing.point_step, missing.row_step = 1, 1, 8, 8
+    missing.fields = [PointField(name='id', offset=0, datatype=PointField.UINT32, count=1),
+                      PointField(name='u', offset=4, datatype=PointField.FLOAT32, count=1)]
+    missing.data = array.array('B', bytes(8))
+    repeated = detections_to_cloud(2 * FRAME_NS, 'cam', [1, 2], np.ones((2, 2)))
+    raw = bytearray(repeated.data)
+    raw[12:16] = raw[0:4]  # the second point gets the first one's id
+    repeated.data = array.array('B', bytes(raw))
+    bad_stamp = detections_to_cloud(3 * FRAME_NS, 'cam', [1], np.ones((1, 2)))
+    bad_stamp.header.stamp.nanosec = 1_000_000_000
+    short = detections_to_cloud(4 * FRAME_NS, 'cam', [1], np.ones((1, 2)))
+    short.data = array.array('B', bytes(short.data)[:-1])
+    for msg in (missing, repeated, bad_stamp, short):
+        probe.send_raw(msg)
+    assert wait_for(lambda: node.inputs.invalid == 4)
+    _, _, tracks = _exchange(probe, wait_for, 5, [1, 2])
+    assert sorted(tracks) == [1, 2]
+    assert probe.count() == 1  # the bad clouds got no answer
+
+
+def test_diagnostics_report_tracks_rates_drops_latency_and_the_fallback(ros_context, wait_for):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    node, probe = _start(ros_context, wait_for, use_model=False, publish_markers=False,
+                         diagnostics_period_s=0.2)
+    for f in range(1, 6):
+        _exchange(probe, wait_for, f, [1, 2, 3])
+    _exchange(probe, wait_for, 8, [1, 2, 3])  # frames 6 and 7 lost upstream
+
+    def report():
+        with probe.lock:
+            arrays = list(probe.diagnostics)
+        for array in arrays:
+            (status,) = array.status
+            values = {kv.key: kv.value for kv in status.values}
+            if int(values['latency samples']) > 0:
+                return status, values
+        return None
+
+    assert wait_for(lambda: report() is not None)
+    status, values = report()
+    assert status.name == f'predictor: {node.get_name()}'
+    assert status.hardware_id == node.get_name()
+    assert status.level == DiagnosticStatus.WARN  # no model
+    assert 'kalman_cv only' in values['model'] and 'use_model is false' in values['model']
+    assert int(values['live tracks']) == 3
+    assert int(values['tracks started']) == 3
+    for key in ('tracks ended', 'tracks evicted', 'tracks refused', 'dropped invalid',
+                'dropped shed', 'dropped qos lost', 'predictions model'):
+        assert values[key] == '0', key
+    assert float(values['latency p50 ms']) <= float(values['latency p99 ms'])
+    assert float(values['input frames/s']) > 0 and float(values['input observations/s']) > 0
+    # over all reports: the two frames lost upstream, 18 predictions by the fallback
+    with probe.lock:
+        arrays = list(probe.diagnostics)
+    upstream = sum(int({kv.key: kv.value for kv in a.status[0].values}['dropped upstream'])
+                   for a in arrays)
+    assert wait_for(lambda: node.inputs.upstream == 2)
+    assert upstream <= 2
+    assert node.tracker.stats.predictions_by_source['kalman_cv'] == 18
+
+
+def test_the_multi_target_path_predicts_what_the_per_topic_path_does(ros_context, wait_for,
+                                                                     model_dir):
+    """Two targets sent both ways in one node (separate cameras, so the self-scoring pools
+    do not mix) get the same forecasts: one Tracker, the same maths."""
+    from uav_predict.ros.conversions import cloud_to_prediction, observation_to_msg
+
+    per_topic = ('/t0/observation', '/t1/observation')
+    node, probe = _start(ros_context, wait_for, observation_topics=per_topic,
+                         model_dir=str(model_dir), batch_window_s=0.05,
+                         publish_markers=False, publish_path=False)
+    rng = np.random.default_rng(5)
+    track = np.cumsum(rng.normal(0.0, 3.0, (12, 2, 2)), axis=0) + 300.0  # [F, target, 2]
+    track = track.astype(np.float32).astype(np.float64)  # what a detection cloud can carry
+    for f in range(1, 13):
+        _exchange(probe, wait_for, f, [0, 1], track[f - 1], frame_id='cam_multi')
+        for i, topic in enumerate(per_topic):
+            probe.publishers[topic].publish(observation_to_msg(f * FRAME_NS, track[f - 1, i],
+                                                               'cam_single'))
+        assert wait_for(lambda f=f: all(probe.count(t) == f for t in per_topic))
+    for f in range(12):
+        _, _, tracks = probe.answer(f)
+        for i, topic in enumerate(per_topic):
+            single = cloud_to_prediction(probe.messages(topic)[f])
+            np.testing.assert_allclose(tracks[i].mean_px, single.mean_px, rtol=1e-6)
+            np.testing.assert_allclose(tracks[i].cov_px2, single.cov_px2, rtol=1e-6)
+            np.testing.assert_allclose(tracks[i].weight, single.weight, rtol=1e-6)
+    stats = node.tracker.stats
+    assert stats.model_batch_sizes == {2: 18}  # frames 4..12, both paths
+
+
+def test_ten_thousand_ids_keep_the_live_tracks_within_the_timeout(ros_context, wait_for):
+    node, probe = _start(ros_context, wait_for, use_model=False, publish_markers=False,
+                         diagnostics_period_s=0.0, **{'tracker.track_timeout_s': 0.25})
+    per_frame = 40
+    window = math.floor(0.25 * 30) + 1  # frames a track outlives its last observation
+    peak = 0
+    for f in range(1, 10_000 // per_frame + 1):
+        ids = list(range((f - 1) * per_frame, f * per_frame))  # every id seen once
+        before = probe.count()
+        probe.send(f, ids, np.full((per_frame, 2), 100.0))
+        assert wait_for(lambda before=before: probe.count() == before + 1)
+        peak = max(peak, node.tracker.live_count)
+    assert node.tracker.stats.tracks_started == 10_000
+    assert peak <= per_frame * (window + 1)
+    assert node.tracker._length.size <= 2 * per_frame * (window + 1)

@@ -1,0 +1,194 @@
+"""Dynamic tracks of multi-target frames: creation by id, ends, eviction, the track bound,
+bounded memory over ever-new ids, and the batched frame path against the per-key path.
+
+Real predictors throughout: the vectorised Kalman filter and a small, untrained LSTM-MDN.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_tracker import FRAME_NS, kalman, small_model
+
+from uav_predict.tracker import Observation, Tracker, TrackerConfig
+from uav_synth.errors import ConfigError
+
+TOPIC = '/cam/detections'
+
+
+def key(target_id: int) -> str:
+    return f'{TOPIC}#{target_id}'
+
+
+def frame(tracker: Tracker, f: int, ids: list[int], uv: np.ndarray | None = None,
+          *, stamp_ns: int | None = None) -> dict[int, object]:
+    """Feed frame ``f`` with targets ``ids`` (on a line unless ``uv``); ``{id: batch row}``."""
+    if uv is None:
+        uv = np.array([[100.0 + 3.0 * (f % 100) + 10.0 * (i % 40), 200.0 + 0.5 * (f % 100)]
+                       for i in ids]).reshape(-1, 2)
+    batches = tracker.step_frame(TOPIC, f * FRAME_NS if stamp_ns is None else stamp_ns,
+                                 'cam', [key(i) for i in ids], uv)
+    out = {}
+    for batch in batches:
+        for j, position in enumerate(batch.positions.tolist()):
+            out[ids[position]] = (batch.source, int(batch.lengths[j]),
+                                  batch.prediction.select(slice(j, j + 1)))
+    return out
+
+
+def test_new_config_fields_are_validated():
+    with pytest.raises(ConfigError, match='track_timeout_s'):
+        TrackerConfig(track_timeout_s=0.0)
+    with pytest.raises(ConfigError, match='track_timeout_s'):
+        TrackerConfig(track_timeout_s=math.inf)
+    with pytest.raises(ConfigError, match='max_tracks'):
+        TrackerConfig(max_tracks=0)
+
+
+def test_ids_appear_and_disappear_across_frames():
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    assert set(frame(tracker, 1, [1, 2])) == {1, 2}
+    assert set(frame(tracker, 2, [2, 3])) == {2, 3}
+    got = frame(tracker, 3, [1, 2, 3])
+    assert {i: length for i, (_, length, _) in got.items()} == {1: 2, 2: 3, 3: 2}
+    assert tracker.stats.tracks_started == 3
+    assert frame(tracker, 4, []) == {}  # nothing seen: no prediction, tracks stay
+    assert tracker.live_count == 3
+
+
+def test_nan_ends_a_track_and_a_backwards_stamp_restarts_it():
+    tracker = Tracker(TrackerConfig(), None, kalman())
+    for f in range(1, 4):
+        frame(tracker, f, [7, 8])
+    got = frame(tracker, 4, [7, 8], np.array([[math.nan, math.nan], [50.0, 60.0]]))
+    assert set(got) == {8}
+    assert tracker.stats.tracks_ended['not seen'] == 1
+    assert key(7) not in tracker.live_tracks()
+    # the stream restarts a little earlier (within the timeout): 8 restarts, 7 starts anew
+    got = frame(tracker, 3, [7, 8], stamp_ns=3 * FRAME_NS)
+    assert {i: length for i, (_, length, _) in got.items()} == {7: 1, 8: 1}
+    assert tracker.stats.tracks_ended['stamp went backwards'] == 1
+
+
+def test_tracks_left_behind_by_their_topic_are_evicted_after_the_timeout():
+    tracker = Tracker(TrackerConfig(track_timeout_s=0.5), None, kalman())
+    frame(tracker, 1, [1, 2])
+    frame(tracker, 2, [2])
+    assert tracker.live_count == 2
+    # 0.5 s after frame 1 (15 frames) the track of 1 is still within the timeout
+    frame(tracker, 16, [2])
+    assert key(1) in tracker.live_tracks()
+    frame(tracker, 17, [])  # an empty frame also moves the topic's clock
+    assert set(tracker.live_tracks()) == {key(2)}
+    assert tracker.stats.tracks_ended['timeout'] == 1
+    assert tracker.stats.tracks_evicted == 1
+    # a restarted stream (stamps far back) evicts what is left of the old one
+    frame(tracker, 1, [5], stamp_ns=FRAME_NS // 2)
+    assert set(tracker.live_tracks()) == {key(5)}
+    # another topic's frames never evict this one's tracks
+    tracker.step_frame('/other', 10_000 * FRAME_NS, 'cam', ['/other#1'], np.array([[1.0, 2]]))
+    assert key(5) in tracker.live_tracks()
+    assert tracker.evict_group(TOPIC) == 1 and tracker.stats.tracks_ended['idle'] == 1
+    assert tracker.evict_keys(['/other#1', '/nothing']) == 1
+    assert tracker.live_count == 0
+
+
+def test_tracks_beyond_max_tracks_are_refused_and_counted(caplog):
+    tracker = Tracker(TrackerConfig(max_tracks=3), None, kalman())
+    got = frame(tracker, 1, [1, 2, 3, 4, 5])
+    assert set(got) == {1, 2, 3}
+    assert tracker.stats.refused_tracks == 2
+    assert 'max_tracks' in caplog.text
+    got = frame(tracker, 2, [1, 4])  # still full: 4 is refused again, 1 goes on
+    assert set(got) == {1} and tracker.stats.refused_tracks == 3
+    frame(tracker, 3, [2], np.array([[math.nan, math.nan]]))  # 2 ends: room for one
+    assert set(frame(tracker, 4, [4, 5])) == {4}
+    assert tracker.live_count == 3
+
+
+def test_ten_thousand_distinct_ids_keep_the_state_bounded():
+    model = small_model(observed=4)
+    tracker = Tracker(TrackerConfig(track_timeout_s=0.3, max_gap_s=0.25), model, kalman())
+    per_frame, life = 10, 6  # each id is seen for 6 frames, 10 ids per frame
+    timeout_frames = math.ceil(0.3 * 30) + 1
+    peak = 0
+    next_id = 0
+    alive: list[tuple[int, int]] = []  # (id, frames left)
+    for f in range(1, 6001):
+        alive = [(i, n - 1) for i, n in alive if n > 1]
+        while len(alive) < per_frame:
+            alive.append((next_id, life))
+            next_id += 1
+        frame(tracker, f, [i for i, _ in alive])
+        peak = max(peak, tracker.live_count)
+        if next_id >= 10_000:
+            break
+    assert next_id >= 10_000
+    # live: those seen within the timeout (ids leave after `life` frames, evicted after it)
+    bound = per_frame * (timeout_frames + life) // life + per_frame
+    assert peak <= bound, (peak, bound)
+    assert tracker.stats.tracks_started == next_id
+    assert tracker.stats.tracks_evicted >= next_id - bound
+    # every per-track store is bounded by the peak, not by the ids seen
+    assert len(tracker._row_of) == tracker.live_count
+    assert tracker._length.size <= 2 * max(peak, 16)
+    assert len(tracker._scoring._row_of) <= tracker.live_count
+    assert len(tracker._scoring._made_at) <= 2 * max(peak, 16)
+    assert len(tracker._group_index) == 1
+
+
+def test_a_frame_equals_the_same_observations_through_step():
+    """The batched frame path and the per-observation path are one implementation."""
+    a = Tracker(TrackerConfig(), small_model(observed=4), kalman())
+    b = Tracker(TrackerConfig(), small_model(observed=4), kalman())
+    rng = np.random.default_rng(3)
+    for f in range(1, 15):
+        ids = sorted(rng.choice(6, size=rng.integers(0, 6), replace=False).tolist())
+        uv = rng.uniform(0, 600, (len(ids), 2))
+        batches = a.step_frame(TOPIC, f * FRAME_NS, 'cam', [key(i) for i in ids], uv)
+        results = b.step([Observation(key(i), f * FRAME_NS, uv[j], 'cam')
+                          for j, i in enumerate(ids)])
+        by_key = {r.observation.key: r for r in results}
+        rows = [(batch, j, p) for batch in batches for j, p in enumerate(batch.positions)]
+        assert sorted(key(ids[p]) for _, _, p in rows) == sorted(by_key)
+        for batch, j, p in rows:
+            expected = by_key[key(ids[p])]
+            assert batch.source == expected.source
+            assert int(batch.lengths[j]) == expected.length
+            np.testing.assert_array_equal(batch.prediction.mean_px[j],
+                                          expected.prediction.mean_px[0])
+            np.testing.assert_array_equal(batch.prediction.cov_px2[j],
+                                          expected.prediction.cov_px2[0])
+
+
+frames_strategy = st.lists(
+    st.tuples(st.integers(1, 40),  # frames advanced (1 = the next frame)
+              st.sets(st.integers(0, 7), max_size=6),  # ids seen
+              st.sets(st.integers(0, 7), max_size=2)),  # of them, reported lost (NaN)
+    min_size=1, max_size=40)
+
+
+@settings(max_examples=40, deadline=None)
+@given(frames_strategy)
+def test_eviction_never_changes_a_prediction(frames):
+    """An evicted track (after at least ``max_gap_s``) would have ended on a gap at its next
+    observation: the predictions equal those of a tracker that never evicts."""
+    evicting = Tracker(TrackerConfig(track_timeout_s=0.01), None, kalman())  # max_gap_s: 0.25
+    keeping = Tracker(TrackerConfig(track_timeout_s=1e9), None, kalman())
+    f = 0
+    for advance, ids, lost in frames:
+        f += advance
+        order = sorted(ids)
+        uv = np.array([[math.nan, math.nan] if i in lost else [10.0 * i + f, 5.0 * f]
+                       for i in order]).reshape(-1, 2)
+        got = frame(evicting, f, order, uv)
+        want = frame(keeping, f, order, uv)
+        assert got.keys() == want.keys()
+        for i in got:
+            assert got[i][:2] == want[i][:2]
+            np.testing.assert_array_equal(got[i][2].mean_px, want[i][2].mean_px)
+        assert evicting.live_count <= keeping.live_count
