@@ -30,7 +30,7 @@ from collections import Counter
 from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 from tqdm import tqdm
@@ -91,6 +91,10 @@ FLIGHT_BATCH_MODELS: dict[str, str] = {'pd': 'uav_synth.generator:_fly_pd_genera
 # generated plans: the flown tracks differ by well under a millimetre, far below a pixel at
 # the 10-30 m frustum depths, while 200 Hz costs 2.5x less.
 PD_FLIGHT_RATE_HZ = 200.0
+# One flown plan, ``(points_world [T, 3] m, yaw_rad [T])``, or why it could not be flown.
+_Flight = tuple[np.ndarray, np.ndarray] | InfeasibleError
+# What a group run asks generate_batch to fly: ``(plans, t_s, rngs)``, one entry per plan.
+_FlightRequest = tuple[list[Any], list[np.ndarray], list[np.random.Generator]]
 
 
 @dataclass(frozen=True)
@@ -486,11 +490,14 @@ def _group_geometry(config: SynthConfig, draws: list[SceneDraws], members: list[
     R = rotation_from_heading_inclination(heading, inclination)  # [G, 3, 3]
     position = np.zeros((len(d), 3))
     position[:, 2] = height
+    # The trajectory mode decides which of the two draws every scene has.
     if traj.continuous:
-        points_cam = np.stack([x.walk_points_cam for x in d])  # [G, M, 3] optical
+        walks = cast(list[np.ndarray], [x.walk_points_cam for x in d])
+        points_cam = np.stack(walks)  # [G, M, 3] optical
     else:
+        frustum_draws = cast(list[np.ndarray], [x.frustum_draws for x in d])
         points_cam = frustum_points_from_draws(
-            intr, np.stack([x.frustum_draws for x in d]), cam.near_m, cam.far_m,
+            intr, np.stack(frustum_draws), cam.near_m, cam.far_m,
             margin_px=cam.waypoint_margin_px)
     waypoints = np.empty_like(points_cam)  # [G, M, 3] world: R p + c, written out (see camera)
     for i in range(3):
@@ -591,7 +598,7 @@ def generate_batch(config: SynthConfig, seed: int, indices: Sequence[int], *,
         scene = scene_from_draws(draws[p], cam, traj)
         results[p] = _generate_from_scene(config, seed, indices[p], scene, rngs[p], timer)
 
-    runs: list[Iterator[Any]] = []
+    runs: list[Generator[_FlightRequest, list[_Flight], None]] = []
     for members in by_count.values():
         group, fallback = _group_geometry(config, draws, members)
         for g in fallback:
@@ -617,7 +624,7 @@ def generate_batch(config: SynthConfig, seed: int, indices: Sequence[int], *,
                                _select_batch(batch, solved), results, timer))
     # A group run stops before projection when it has plans to fly (flight != 'plan'): the
     # plans of all groups are flown in one batched simulation, then every run finishes.
-    waiting: list[tuple[Iterator[Any], int]] = []
+    waiting: list[tuple[Generator[_FlightRequest, list[_Flight], None], int]] = []
     plans: list[Any] = []
     times: list[np.ndarray] = []
     streams: list[np.random.Generator] = []
@@ -650,7 +657,7 @@ def _select_batch(batch: Any, keep: np.ndarray) -> Any:
 def _run_group(config: SynthConfig, seed: int, indices: Sequence[int],
                draws: list[SceneDraws], rngs: list[np.random.Generator], group: _Group,
                batch: Any, results: list[TrajectoryRecord | Rejection | None],
-               timer: _Timer) -> Iterator[Any]:
+               timer: _Timer) -> Generator[_FlightRequest, list[_Flight], None]:
     """Frame sampling, (flight), projection and checks of one solved group (see
     _generate_from_scene for the per-candidate order of the checks, kept here).
 
@@ -844,7 +851,7 @@ def _run_group(config: SynthConfig, seed: int, indices: Sequence[int],
 
 def _fly_group(config: SynthConfig, trajectories: list[Any], t_s: list[np.ndarray],
                rngs: list[np.random.Generator]
-               ) -> list[tuple[np.ndarray, np.ndarray] | InfeasibleError]:
+               ) -> list[_Flight]:
     """Fly a group's plans: one batched simulation when the model has a batch form."""
     if not trajectories:
         return []
@@ -852,7 +859,7 @@ def _fly_group(config: SynthConfig, trajectories: list[Any], t_s: list[np.ndarra
     if batched is not None:
         return batched(trajectories, t_s)
     model = _flight_model(config.flight)
-    out: list[tuple[np.ndarray, np.ndarray] | InfeasibleError] = []
+    out: list[_Flight] = []
     for trajectory, times, rng in zip(trajectories, t_s, rngs, strict=True):
         try:
             out.append(model(trajectory, times, rng))
