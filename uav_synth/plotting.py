@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import matplotlib
 
@@ -24,8 +25,11 @@ from uav_synth.camera import frustum_corners
 from uav_synth.dataset import Dataset, TrajectoryRecord, load_dataset
 from uav_synth.files import atomic_path
 
-FRUSTUM_STYLE = {'color': '0.55', 'linestyle': ':', 'linewidth': 1.0}
-NEAR_STYLE = {'color': '0.3', 'linestyle': '--', 'linewidth': 1.0}
+if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d.axes3d import Axes3D
+
+FRUSTUM_STYLE: dict[str, Any] = {'color': '0.55', 'linestyle': ':', 'linewidth': 1.0}
+NEAR_STYLE: dict[str, Any] = {'color': '0.3', 'linestyle': '--', 'linewidth': 1.0}
 
 
 def _frustum_depths(dataset: Dataset) -> tuple[float, float]:
@@ -33,7 +37,7 @@ def _frustum_depths(dataset: Dataset) -> tuple[float, float]:
     return float(camera.get('near_m', 10.0)), float(camera.get('far_m', 30.0))
 
 
-def _set_axes_equal(ax: plt.Axes, points: np.ndarray) -> None:
+def _set_axes_equal(ax: Axes3D, points: np.ndarray) -> None:
     """Equal scale on x, y, z around ``points [N, 3]`` (matplotlib 3D has no 'equal' aspect)."""
     low, high = points.min(axis=0), points.max(axis=0)
     centre = (low + high) / 2
@@ -45,7 +49,7 @@ def _set_axes_equal(ax: plt.Axes, points: np.ndarray) -> None:
     ax.set_box_aspect(np.ptp(lim, axis=1))
 
 
-def _draw_3d(ax: plt.Axes, record: TrajectoryRecord, near_m: float, far_m: float) -> None:
+def _draw_3d(ax: Axes3D, record: TrajectoryRecord, near_m: float, far_m: float) -> None:
     position = record.camera_position_world[0]
     corners = frustum_corners(record.intrinsics, position,
                               record.camera_rotation_world_from_camera[0], near_m, far_m)
@@ -81,7 +85,7 @@ def plot_3d(records: Sequence[TrajectoryRecord], near_m: float, far_m: float,
     rows = (n + cols - 1) // cols
     fig = plt.figure(figsize=(6.5 * cols, 5.5 * rows))
     for i, record in enumerate(records):
-        ax = fig.add_subplot(rows, cols, i + 1, projection='3d')
+        ax = cast('Axes3D', fig.add_subplot(rows, cols, i + 1, projection='3d'))
         _draw_3d(ax, record, near_m, far_m)
         # Look from behind and above the camera, towards the frustum.
         heading = np.degrees(np.arctan2(record.camera_rotation_world_from_camera[0, 1, 2],
