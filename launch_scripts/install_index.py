@@ -6,9 +6,11 @@ this interpreter's, the venv of ``scripts/setup.sh``) what setup.py's data_files
 install, for both ROS 2 package names:
 
 * ``share/ament_index/resource_index/packages/<package>`` (the marker ros2cli looks up),
-* ``share/<package>/package.xml``, ``share/<package>/launch/*.launch.py`` and
-  ``share/<package>/config/*.yaml|*.xml|*.rviz`` as symlinks into the source tree (an editable
-  install: edits of the checkout's config apply without reinstalling),
+* ``share/<package>/package.xml``: the top-level manifest with ``<name>`` set to ``<package>``
+  (as setup.py's install_data writes it),
+* ``share/<package>/launch/*.launch.py`` and ``share/<package>/config/*.yaml|*.xml|*.rviz``
+  as symlinks into the source tree (an editable install: edits of the checkout's config apply
+  without reinstalling),
 * ``lib/<package>/<executable>`` for every file of ``ros_executables/<package>/``: the same
   scripts with the shebang pointed at the venv's interpreter (as setup.py's install_data
   does), executable.
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -44,7 +47,6 @@ def share_links(root: Path = ROOT) -> dict[str, Path]:
     """``{path under the prefix: source file}`` of the share files of both packages."""
     links: dict[str, Path] = {}
     for package in ROS_PACKAGES:
-        links[f'share/{package}/package.xml'] = root / 'package.xml'
         for path in sorted((root / 'launch_scripts').glob('*.launch.py')):
             links[f'share/{package}/launch/{path.name}'] = path
         for pattern in ('*.yaml', '*.xml', '*.rviz'):
@@ -65,6 +67,21 @@ def executables(python: str, root: Path = ROOT) -> dict[str, str]:
             body = text.split('\n', 1)[1] if text.startswith('#!') else text
             scripts[f'lib/{package}/{path.name}'] = shebang(python) + MARK + '\n' + body
     return scripts
+
+
+def manifests(root: Path = ROOT) -> dict[str, str]:
+    """``{path under the prefix: text}`` of each ``share/<package>/package.xml``: the
+    top-level manifest named after its package, marked :data:`MARK` (in a comment)."""
+    text = (root / 'package.xml').read_text(encoding='utf-8')
+    out = {}
+    for package in ROS_PACKAGES:
+        renamed, count = re.subn(r'<name>[^<]*</name>', f'<name>{package}</name>', text, count=1)
+        if not count:
+            msg = f'{root / "package.xml"} has no <name> element'
+            raise OSError(msg)
+        out[f'share/{package}/package.xml'] = renamed.replace(
+            '<package ', f'<!-- {MARK.lstrip("# ")} -->\n<package ', 1)
+    return out
 
 
 def _write(path: Path, text: str, mode: int) -> bool:
@@ -106,7 +123,8 @@ def _remove_stale(prefix: Path, root: Path, keep: set[str]) -> list[str]:
                     continue
                 ours = (path.is_symlink() and str(os.readlink(path)).startswith(str(root)))
                 if not ours and path.is_file():
-                    ours = MARK in path.read_text(encoding='utf-8', errors='replace')[:400]
+                    ours = MARK.lstrip('# ') in path.read_text(encoding='utf-8',
+                                                               errors='replace')[:400]
                 if ours:
                     path.unlink()
                     removed.append(relative)
@@ -141,7 +159,11 @@ def install(prefix: Path, python: str | None = None, root: Path = ROOT) -> list[
     for relative, text in scripts.items():
         if _write(prefix / relative, text, 0o755):
             changed.append(relative)
-    changed += _remove_stale(prefix, root, set(links) | set(scripts))
+    written = manifests(root)
+    for relative, text in written.items():
+        if _write(prefix / relative, text, 0o644):
+            changed.append(relative)
+    changed += _remove_stale(prefix, root, set(links) | set(scripts) | set(written))
     return changed
 
 

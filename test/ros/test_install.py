@@ -309,7 +309,7 @@ def test_editable_install_is_in_the_ament_index(venv: Path,
         assert path.is_file() and os.access(path, os.X_OK), path
         assert path.read_text(encoding='utf-8').splitlines()[0] == f'#!{venv / "bin" / "python"}'
         share = venv / 'share' / package
-        assert (share / 'package.xml').is_file()
+        assert manifest_name(share / 'package.xml') == package
         assert (share / 'launch' / 'evaluate_bag.launch.py').is_file()
         assert (share / 'config' / 'evaluator.yaml').is_file()
 
