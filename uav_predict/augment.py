@@ -263,6 +263,8 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
         plain = dataclasses.replace(config, artefacts_on_targets=False, noise_on_targets=False)
         whole, _ = augment_windows(whole, future[:, :0], rng, plain)
         return whole[:, :T_observed], whole[:, T_observed:]
+    W: int  # the draws' size: typed, else the stubs pick their scalar (size=None) overloads
+    T: int
     W, T, _ = observed.shape
     # Draw every random quantity for every window, whether used or not, so that one
     # option's setting does not shift the random stream of the others.
