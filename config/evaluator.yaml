@@ -4,8 +4,8 @@
 evaluator:
   ros__parameters:
     bag: ''
-    topic: /uav/observation
-    predictions_topic: ''    # empty: the predictor's <topic>/prediction
+    topic: ''               # empty: /uav/observation if the bag has it, else /camera/detections
+    predictions_topic: ''    # empty: <topic>/prediction (<topic>/predictions for detection clouds)
     output_dir: evaluation_live
     overwrite: false       # true: replace an output_dir holding an earlier evaluation
     model: predictor

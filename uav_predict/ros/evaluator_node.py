@@ -38,6 +38,16 @@ evaluate`` sets ``rnn_mdn``, or ``kalman_cv`` with ``--kalman``) the evaluator w
 the predictor runs something else (the model could not be loaded and the Kalman filter answers)
 the rows are labelled with what answered, the error is logged and the exit code is 1.
 
+Either form of the track contract (docs/ROS_INTERFACE.md): a bag of ``PointStamped``
+observations (``uav-predict convert-anti-uav``, ``uav-synth export-bag``) is replayed on its
+topic and the predictions are read from ``<topic>/prediction``; a bag of detection
+``PointCloud2`` clouds (the same tools with ``--multi-target``) is replayed on its topic
+(``/camera/detections``; the predictor must list it in ``detection_topics``) and the
+track-prediction clouds are read from ``<topic>/predictions``, one per cloud sent, each
+window scored with the forecast of its sequence's target id. The form is the recorded type
+of ``topic``; an empty ``topic`` (the default) takes ``/uav/observation``, else
+``/camera/detections``.
+
 A tqdm progress bar over the observations sent is shown on a terminal (``progress:=false``
 turns it off; it is off anyway when stderr is not a TTY).
 """
@@ -61,9 +71,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 
-from uav_predict.bag_convert import OBSERVATION_TOPIC
 from uav_predict.bag_replay import (
     ObservationBag,
+    TargetStamp,
     read_observation_bag,
     replayed_sequences,
     score_replay,
@@ -71,7 +81,12 @@ from uav_predict.bag_replay import (
 )
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
-from uav_predict.ros.conversions import MessageError, cloud_to_prediction, stamp_to_ns
+from uav_predict.ros.conversions import (
+    MessageError,
+    cloud_to_prediction,
+    cloud_to_track_predictions,
+    stamp_to_ns,
+)
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
 from uav_predict.windows import WindowConfig
 from uav_synth.configuration import require, require_topic_name
@@ -86,9 +101,12 @@ class EvaluatorConfig:
 
     Attributes:
         bag: The rosbag2 to replay.
-        topic: Its observation topic, republished under the same name.
+        topic: Its observation (PointStamped) or detection (PointCloud2) topic, republished
+            under the same name; empty = ``/uav/observation`` if the bag has it, else
+            ``/camera/detections``.
         predictions_topic: Where the predictor publishes its PointCloud2 predictions; empty =
-            the predictor's rule, ``<topic>/prediction``.
+            the predictor's rule, ``<topic>/prediction`` (``<topic>/predictions`` for
+            detection clouds).
         output_dir: Folder for metrics.csv, metrics.md, calibration.csv and missing.csv.
         overwrite: Replace a non-empty ``output_dir`` holding an earlier evaluation.
         model: The ``model`` column of the metrics (the predictor being judged).
@@ -105,7 +123,7 @@ class EvaluatorConfig:
     """
 
     bag: str = ''
-    topic: str = OBSERVATION_TOPIC
+    topic: str = ''
     predictions_topic: str = ''
     output_dir: str = 'evaluation_live'
     overwrite: bool = False
@@ -124,7 +142,8 @@ class EvaluatorConfig:
 
     def __post_init__(self) -> None:
         require(bool(self.bag), 'bag', self.bag, 'the path of a rosbag2 folder')
-        require_topic_name(self.topic, 'topic', absolute=True)
+        if self.topic != '':
+            require_topic_name(self.topic, 'topic', absolute=True)
         if self.predictions_topic != '':
             require_topic_name(self.predictions_topic, 'predictions_topic', absolute=True)
         require(bool(self.output_dir), 'output_dir', self.output_dir, 'a folder path')
@@ -142,10 +161,11 @@ class EvaluatorConfig:
         require(self.expected_model == '' or self.predictor_node != '', 'expected_model',
                 self.expected_model, 'empty when predictor_node is empty (who would report it?)')
 
-    @property
-    def prediction_topic(self) -> str:
-        """The topic the predictions are read from."""
-        return self.predictions_topic or prediction_topics(self.topic)[0]
+    def prediction_topic(self, topic: str, multi_target: bool) -> str:
+        """The topic the predictions are read from, for the bag's ``topic`` and form."""
+        if self.predictions_topic:
+            return self.predictions_topic
+        return f'{topic}/predictions' if multi_target else prediction_topics(topic)[0]
 
     @property
     def window_config(self) -> WindowConfig:
@@ -155,8 +175,10 @@ class EvaluatorConfig:
 
 _DESCRIPTIONS = {
     'bag': 'rosbag2 folder to replay',
-    'topic': 'observation topic in the bag (republished under this name)',
-    'predictions_topic': 'PointCloud2 predictions (empty: <topic>/prediction)',
+    'topic': 'observation or detection topic in the bag, republished under this name '
+             '(empty: /uav/observation, else /camera/detections)',
+    'predictions_topic': 'PointCloud2 predictions (empty: <topic>/prediction, or '
+                         '<topic>/predictions for detection clouds)',
     'output_dir': 'folder for metrics.csv, metrics.md, calibration.csv, missing.csv',
     'overwrite': 'replace a non-empty output_dir that holds an earlier evaluation',
     'model': 'model column of metrics.csv',
@@ -204,11 +226,15 @@ class EvaluatorNode(Node):
         self.config = EvaluatorConfig(**values)
         _check_output(self.config)  # before the bag is read: a bad output_dir fails at once
         self.bag: ObservationBag = read_observation_bag(self.config.bag, self.config.topic)
+        #: The replayed topic and the predictions topic (from the bag and its form).
+        self.topic = self.bag.topic
+        self.multi_target = self.bag.multi_target
+        self.prediction_topic = self.config.prediction_topic(self.topic, self.multi_target)
         qos = self.bag.qos[0] if self.bag.qos else None
         depth = max(10, self.config.max_in_flight * 2, qos.depth if qos else 0)
         # Reliable even if the recording was best effort: a replay must not lose frames.
         self._publisher = self.create_publisher(
-            PointStamped, self.config.topic,
+            PointCloud2 if self.multi_target else PointStamped, self.topic,
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE))
@@ -218,7 +244,8 @@ class EvaluatorNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._info_publishers = {topic: self.create_publisher(CameraInfo, topic, latched)
                                  for topic in sorted({t for _, t, _ in self.bag.camera_infos})}
-        self.predictions: dict[int, Prediction] = {}
+        #: Answers by stamp: a Prediction, or ``{target id: Prediction}`` for a cloud.
+        self.predictions: dict[int, Prediction | dict[int, Prediction]] = {}
         self._prediction_data: dict[int, bytes] = {}  # the kept answers' point data
         #: Stamps published so far (only answers to these count).
         self.sent: set[int] = set()
@@ -235,7 +262,7 @@ class EvaluatorNode(Node):
         #: What the predictor reports on <predictor_node>/model (None until it does).
         self.reported_model: dict[str, str] | None = None
         self._subscription = self.create_subscription(
-            PointCloud2, self.config.prediction_topic, self._on_prediction,
+            PointCloud2, self.prediction_topic, self._on_prediction,
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE))
         if self.config.predictor_node:
@@ -269,7 +296,7 @@ class EvaluatorNode(Node):
                 self.untrusted += 1
                 self.get_logger().warning(
                     f'ignored a prediction: {self.config.predictor_node} does not publish on '
-                    f'{self.config.prediction_topic} ({self.untrusted} so far)',
+                    f'{self.prediction_topic} ({self.untrusted} so far)',
                     throttle_duration_sec=5.0)
                 return
         stamp = stamp_to_ns(msg.header.stamp)
@@ -287,13 +314,23 @@ class EvaluatorNode(Node):
                 f'{self.conflicting} differing from the first)', throttle_duration_sec=5.0)
             return
         try:
-            prediction = cloud_to_prediction(msg)
+            prediction: Prediction | dict[int, Prediction] = (
+                cloud_to_track_predictions(msg) if self.multi_target
+                else cloud_to_prediction(msg))
         except MessageError as exc:
             self.rejected += 1
             self.get_logger().warning(f'ignored a malformed prediction: {exc}')
             return
         self.predictions[stamp] = prediction
         self._prediction_data[stamp] = bytes(msg.data)
+
+    def scored_predictions(self) -> dict[int, Prediction] | dict[TargetStamp, Prediction]:
+        """The kept answers as :func:`uav_predict.bag_replay.score_replay` takes them: by
+        stamp, or by ``(target id, stamp)`` in the multi-target form."""
+        if not self.multi_target:
+            return {t: p for t, p in self.predictions.items() if isinstance(p, Prediction)}
+        return {(i, t): p for t, tracks in self.predictions.items() if isinstance(tracks, dict)
+                for i, p in tracks.items()}
 
     def scan_publishers(self, force: bool = False) -> None:
         """Sort the publishers of the predictions topic into trusted and foreign (at most
@@ -304,7 +341,7 @@ class EvaluatorNode(Node):
         self._next_scan = now + 1.0
         own = self.config.predictor_node
         self._undiscovered = 0
-        for info in self.get_publishers_info_by_topic(self.config.prediction_topic):
+        for info in self.get_publishers_info_by_topic(self.prediction_topic):
             gid = '.'.join(f'{b:02x}' for b in info.endpoint_gid)
             if gid in self.trusted or gid in self.foreign:
                 continue
@@ -317,7 +354,7 @@ class EvaluatorNode(Node):
             else:
                 self.foreign[gid] = name
                 self.get_logger().warning(
-                    f'foreign publisher on {self.config.prediction_topic}: node {name} '
+                    f'foreign publisher on {self.prediction_topic}: node {name} '
                     f'(gid {gid}); only answers from {own} to stamps sent count')
 
     def connected(self) -> bool:
@@ -328,7 +365,7 @@ class EvaluatorNode(Node):
         if self.config.expected_model and self.reported_model is None:
             return False
         if not self.config.predictor_node:
-            return self.count_publishers(self.config.prediction_topic) > 0
+            return self.count_publishers(self.prediction_topic) > 0
         self.scan_publishers(force=True)
         return bool(self.trusted)
 
@@ -338,7 +375,7 @@ class EvaluatorNode(Node):
                 f'duplicate(s) ({self.conflicting} differing from the first), {self.rejected} '
                 f'malformed, {self.untrusted} while only foreign publishers were on the topic')
         if self.foreign:
-            text += ('; foreign publishers on ' + self.config.prediction_topic + ': '
+            text += ('; foreign publishers on ' + self.prediction_topic + ': '
                      + ', '.join(f'{n} (gid {g})' for g, n in sorted(self.foreign.items())))
         return text
 
@@ -367,7 +404,7 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     config = node.config
     log = node.get_logger()
     messages = node.bag.messages
-    finite = [math.isfinite(m.uv_px[0]) and math.isfinite(m.uv_px[1]) for m in messages]
+    finite = [m.answer_due for m in messages]
     infos = node.bag.camera_infos
     next_info = 0
     due: list[int] = []  # stamps published and still waiting for a prediction
@@ -376,8 +413,9 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     last_progress = time.monotonic()
     stalled = False
     pace = 'flow control' if config.rate == 0 else f'{config.rate:g} x bag time'
-    log.info(f'replaying {len(messages)} messages from {node.bag.path} on {config.topic} '
-             f'({pace})')
+    log.info(f'replaying {len(messages)} messages from {node.bag.path} on {node.topic} '
+             f'({pace}{", detection clouds" if node.multi_target else ""}); predictions on '
+             f'{node.prediction_topic}')
     from tqdm import tqdm
 
     bar = tqdm(total=len(messages), unit='obs', desc='replay', file=sys.stderr,
@@ -460,7 +498,7 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
         who = config.predictor_node or 'nobody'
         verb = 'does not publish' if config.predictor_node else 'publishes'
         log.error(f'predictor not connected after {config.startup_timeout_s:g} s: nobody '
-                  f'subscribes to {config.topic}, or {who} {verb} {config.prediction_topic}'
+                  f'subscribes to {node.topic}, or {who} {verb} {node.prediction_topic}'
                   + (f' or report its model on {node.model_topic}'
                      if config.expected_model and config.predictor_node else ''))
     label, model_error = check_model(node)
@@ -470,7 +508,7 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
         log.info(f'the predictor runs {node.reported_model["description"]}')
     missing = replay(node, executor)
     try:
-        score = score_replay(replayed_sequences(node.bag), node.predictions, label,
+        score = score_replay(replayed_sequences(node.bag), node.scored_predictions(), label,
                              config.window_config)
     except UavPredictError as exc:
         if missing:
