@@ -165,15 +165,16 @@ class EnsemblePredictor:
         self.fused: RnnMdnPredictor | None = None
         self.stacked: StackedMdnLstm | None = None
         networks = [m.model for m in self.members]
-        same = len(networks) > 1 and all(type(n) is MdnLstm for n in networks)
+        plain = [n for n in networks if type(n) is MdnLstm]  # not already fused
+        same = len(networks) > 1 and len(plain) == len(networks)
         if same and lean:
             try:
-                self.stacked = StackedMdnLstm(networks)
+                self.stacked = StackedMdnLstm(plain)
             except ValueError:  # members of different configs: one call each
                 self.stacked = None
         elif same and fuse_max_tracks > 0:
             try:
-                network = FusedMdnLstm(networks)
+                network = FusedMdnLstm(plain)
             except ValueError:  # members of different configs: one call each
                 network = None
             if network is not None:
@@ -204,8 +205,8 @@ class EnsemblePredictor:
         with torch.inference_mode():
             origin = window[:, -1:, :]  # float64 offset, as RnnMdnPredictor.predict
             inputs = torch.from_numpy((window - origin).astype(np.float32))
-            loc, cov, weight = network.predict_px(inputs, position)
-            mean, cov, weight = ensemble_layout(loc.numpy(), cov.numpy(), weight.numpy())
+            loc_t, cov_t, weight_t = network.predict_px(inputs, position)
+            mean, cov, weight = ensemble_layout(loc_t.numpy(), cov_t.numpy(), weight_t.numpy())
         mean += origin[:, :, None, :]
         return Prediction(mean, cov, weight)
 
@@ -259,8 +260,14 @@ def load_predictor(model_dir: str | Path, *,
     """
     path = Path(model_dir)
     if path.is_dir() and (path / ENSEMBLE_FILE).is_file():
-        return EnsemblePredictor([load_predictor(member, num_threads=num_threads)
+        # _ensemble_members refuses members that are ensembles: each is a single model
+        return EnsemblePredictor([_load_single(member, num_threads)
                                   for member in _ensemble_members(path / ENSEMBLE_FILE)])
+    return _load_single(path, num_threads)
+
+
+def _load_single(path: Path, num_threads: int | None) -> RnnMdnPredictor:
+    """:func:`load_predictor` of a single model: a folder's ``model.pt`` or a ``.pt`` file."""
     if path.is_dir():
         if not (path / MODEL_FILE).exists() and (path / PARTIAL_MODEL_FILE).exists():
             msg = (f'{path} holds an unfinished training run ({PARTIAL_MODEL_FILE}, no '
