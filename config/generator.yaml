@@ -16,6 +16,13 @@ generator:
     world_frame: world
     camera_frame: camera_optical
     max_rejections: 1000
+    # UAVs at once in ONE camera (shared pose and frame rate; needs targets: 1 and a static
+    # camera): 1 -> /uav/..., n > 1 -> /uav0/... /uav<n-1>/...
+    uavs: 1
+    # per_topic: <ns>/observation per UAV; multi_target: one detection PointCloud2 per frame
+    # on detections_topic (id = candidate index), camera info beside it.
+    output: per_topic
+    detections_topic: /camera/detections
     camera:
       sensor: paper
       near_m: 10.0

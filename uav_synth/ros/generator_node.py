@@ -12,6 +12,34 @@ from :func:`uav_synth.generator.generate_one` are played one after another. Per 
 and once per trajectory ``<ns>/markers`` (``visualization_msgs/MarkerArray``, transient
 local): camera frustum, waypoints and the 3D path.
 
+Several UAVs in one camera (``uavs > 1``, with ``targets`` 1): the camera's pose (height,
+inclination, heading) and frame rate are drawn once from the scene ranges (stream
+``SeedSequence(seed, spawn_key=(1,))``) and every trajectory is sampled in that camera, so
+all UAVs share one static camera, one frame rate and one timeline (a moving camera cannot
+follow several targets: ``camera.motion.mode`` must be ``static``; later changes of the pose
+ranges and ``trajectory.fps`` do not move the camera). UAV ``u`` plays the candidates
+``u, u + uavs, ...`` one after another, like a target. ``output`` says how the observations
+go out:
+
+* ``per_topic`` (default): each UAV on its own ``/uav<u>/observation`` and
+  ``/uav<u>/camera_info`` (the same ``camera_frame`` for all: one camera);
+* ``multi_target``: one detection ``sensor_msgs/PointCloud2`` per camera frame on
+  ``detections_topic`` (default ``/camera/detections``; layout in docs/ROS_INTERFACE.md),
+  ``id`` = the trajectory's candidate index, so every new trajectory is a new track (and the
+  id reproduces it: ``generate_one(synth, seed, id)``); a UAV's closing frame is a NaN point
+  of its id (target lost, ends the track); the camera info goes to ``camera_info`` beside
+  the detections topic (``/camera/camera_info``, latched).
+
+Ground truth and markers stay per UAV (``<ns>/ground_truth``, ``<ns>/markers``) in both.
+
+The camera pose: ``<camera>/pose`` (``geometry_msgs/PoseStamped`` in ``world_frame``,
+latched; ``<camera>`` is the detections topic's namespace, ``/camera``, numbered per target
+when ``targets > 1``) and the static transform ``world_frame`` -> camera optical frame on
+``/tf_static`` (tf2_ros' StaticTransformBroadcaster, else a transient-local ``TFMessage``
+publisher) when ``tf2_msgs`` is installed; without it (the PyPI wheels have none) the node
+says so once and the pose topic is the only one. Both are sent at each trajectory start when
+the camera changes (the first frame's pose; a moving camera turns during the track).
+
 Stamps follow a synthetic timeline that starts at the node clock's time at start-up and
 advances by one frame period of the current trajectory per frame, so it stays exact even
 when publishing faster than real time (``speedup``). Target ``t`` of ``targets`` uses the
@@ -29,20 +57,22 @@ import logging
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, PoseStamped, TransformStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from sensor_msgs.msg import CameraInfo
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 from visualization_msgs.msg import Marker, MarkerArray
 
 from uav_synth.camera import frustum_corners
+from uav_synth.cloud_layout import CloudData, pack_detections
 from uav_synth.configuration import require, require_topic_name
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import ConfigError
@@ -63,6 +93,8 @@ from uav_synth.ros.node_main import print_invalid_parameters, run_node
 NODE_NAME = 'generator'
 LOG = logging.getLogger(__name__)
 _NS_PER_S = 1_000_000_000
+OUTPUTS = ('per_topic', 'multi_target')
+TF_STATIC_TOPIC = '/tf_static'
 
 
 @dataclass(frozen=True)
@@ -79,6 +111,11 @@ class GeneratorNodeConfig:
         camera_frame: frame_id of observations and camera info (``_<i>`` per target if
             several).
         max_rejections: Consecutive rejected candidates after which a target gives up.
+        uavs: UAVs flying at once in one camera (needs ``targets`` 1).
+        output: ``per_topic`` (``<ns>/observation`` per UAV) or ``multi_target`` (one
+            detection PointCloud2 per frame on ``detections_topic``; needs ``targets`` 1).
+        detections_topic: Topic of the multi-target detections; its namespace carries
+            ``camera_info`` (multi_target) and the camera ``pose``.
     """
 
     seed: int = 0
@@ -89,9 +126,13 @@ class GeneratorNodeConfig:
     world_frame: str = 'world'
     camera_frame: str = 'camera_optical'
     max_rejections: int = 1000
+    uavs: int = 1
+    output: str = 'per_topic'
+    detections_topic: str = '/camera/detections'
 
     def __post_init__(self) -> None:
-        for name, low in (('seed', 0), ('count', 0), ('targets', 1), ('max_rejections', 1)):
+        for name, low in (('seed', 0), ('count', 0), ('targets', 1), ('max_rejections', 1),
+                          ('uavs', 1)):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
                     name, value, f'an integer >= {low}')
@@ -102,6 +143,28 @@ class GeneratorNodeConfig:
         require_topic_name(self.namespace, 'namespace', absolute=True)
         for name in ('world_frame', 'camera_frame'):
             require(bool(getattr(self, name)), name, getattr(self, name), 'non-empty')
+        require(self.output in OUTPUTS, 'output', self.output, f'one of {", ".join(OUTPUTS)}')
+        require_topic_name(self.detections_topic, 'detections_topic', absolute=True)
+        require(self.detections_topic.count('/') >= 2, 'detections_topic',
+                self.detections_topic, 'a topic in a namespace (/camera/detections)')
+        require(self.targets == 1 or (self.uavs == 1 and self.output == 'per_topic'),
+                'targets', self.targets, '1 with uavs > 1 or output multi_target (several '
+                'UAVs share one camera; targets gives each its own)')
+
+    @property
+    def one_camera(self) -> bool:
+        """True when several UAVs share one camera."""
+        return self.uavs > 1
+
+    @property
+    def streams(self) -> int:
+        """How many trajectory streams play at once (targets, or UAVs in one camera)."""
+        return max(self.targets, self.uavs)
+
+    @property
+    def camera_namespace(self) -> str:
+        """The namespace of the detections topic (``/camera``)."""
+        return self.detections_topic.rsplit('/', 1)[0]
 
 
 @dataclass(frozen=True)
@@ -195,13 +258,129 @@ class TargetPlayback:
 
 
 def target_namespace(config: GeneratorNodeConfig, target: int) -> str:
-    """Topic prefix of ``target``: the namespace itself for one target, else with ``i``."""
-    return config.namespace if config.targets == 1 else f'{config.namespace}{target}'
+    """Topic prefix of ``target`` (or UAV): the namespace itself for one, else with ``i``."""
+    return config.namespace if config.streams == 1 else f'{config.namespace}{target}'
 
 
 def target_camera_frame(config: GeneratorNodeConfig, target: int) -> str:
-    """Camera optical frame of ``target``."""
+    """Camera optical frame of ``target`` (UAVs in one camera share it)."""
     return config.camera_frame if config.targets == 1 else f'{config.camera_frame}_{target}'
+
+
+def camera_pose_topic(config: GeneratorNodeConfig, target: int) -> str:
+    """Where the pose of ``target``'s camera goes (``/camera/pose``; numbered per target)."""
+    suffix = '' if config.targets == 1 else str(target)
+    return f'{config.camera_namespace}{suffix}/pose'
+
+
+#: The four draws that place the shared camera: height, inclination, heading, frame rate.
+_CAMERA_STREAM = 1
+
+
+def shared_camera(synth: SynthConfig, seed: int) -> tuple[float, float, float, float]:
+    """``(height_m, inclination_deg, heading_deg, fps)`` of the camera that several UAVs
+    share, drawn uniformly from the scene's ranges (its own random stream of ``seed``)."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_CAMERA_STREAM,)))
+    u = rng.random(4)
+    ranges = (synth.camera.height_m, synth.camera.inclination_deg, synth.camera.heading_deg,
+              synth.trajectory.fps)
+    low, high = np.array(ranges, dtype=float).T
+    height, inclination, heading, fps = (low + u * (high - low)).tolist()
+    return height, inclination, heading, fps
+
+
+def pin_camera(synth: SynthConfig, camera: tuple[float, float, float, float]) -> SynthConfig:
+    """``synth`` with every candidate sampled in the one ``camera`` (see shared_camera);
+    a moving camera is refused.
+
+    Raises:
+        ConfigError: If ``camera.motion.mode`` is not ``static``.
+    """
+    require(synth.camera.motion.mode == 'static', 'camera.motion.mode',
+            synth.camera.motion.mode, 'static when several UAVs share one camera (uavs > 1)')
+    height, inclination, heading, fps = camera
+    return replace(synth,
+                   camera=replace(synth.camera, height_m=(height, height),
+                                  inclination_deg=(inclination, inclination),
+                                  heading_deg=(heading, heading)),
+                   trajectory=replace(synth.trajectory, fps=(fps, fps)))
+
+
+def camera_transform(stamp_ns: int, world_frame: str, camera_frame: str,
+                     position_world: np.ndarray, rotation_world_from_camera: np.ndarray
+                     ) -> TransformStamped:
+    """The transform ``world_frame`` -> ``camera_frame`` (optical: x right, y down, z forward)
+    of a camera at ``position_world [3]`` m with ``rotation_world_from_camera [3, 3]``."""
+    msg = TransformStamped()
+    msg.header = header(stamp_ns, world_frame)
+    msg.child_frame_id = camera_frame
+    x, y, z = (float(c) for c in np.asarray(position_world).reshape(3))
+    msg.transform.translation.x, msg.transform.translation.y = x, y
+    msg.transform.translation.z = z
+    q = Rotation.from_matrix(rotation_world_from_camera).as_quat()  # [x, y, z, w]
+    rotation = msg.transform.rotation
+    rotation.x, rotation.y, rotation.z, rotation.w = (float(c) for c in q)
+    return msg
+
+
+def transform_to_pose(transform: TransformStamped) -> PoseStamped:
+    """The camera pose in the parent frame of ``transform``."""
+    msg = PoseStamped()
+    msg.header = transform.header
+    t = transform.transform.translation
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = t.x, t.y, t.z
+    msg.pose.orientation = transform.transform.rotation
+    return msg
+
+
+def detections_message(cloud: CloudData, stamp_ns: int, frame_id: str) -> PointCloud2:
+    """Packed detections (:func:`uav_synth.cloud_layout.pack_detections`) as a PointCloud2."""
+    msg = PointCloud2()
+    msg.header = header(stamp_ns, frame_id)
+    msg.height, msg.width = 1, cloud.width
+    msg.fields = [PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=1)
+                  for f in cloud.fields]
+    msg.is_bigendian = False
+    msg.point_step, msg.row_step = cloud.point_step, cloud.row_step
+    msg.data = cloud.data
+    msg.is_dense = cloud.is_dense
+    return msg
+
+
+class StaticTransforms:
+    """Latched ``/tf_static`` of every camera frame, when tf2 messages are installed.
+
+    Every message carries all transforms sent so far (a late subscriber gets the last one
+    only), as tf2_ros' StaticTransformBroadcaster does; it is used when importable.
+    """
+
+    def __init__(self, node: Node, latched: QoSProfile) -> None:
+        self._transforms: dict[str, TransformStamped] = {}
+        self._broadcaster = self._publisher = self._message = None
+        try:
+            from tf2_ros import StaticTransformBroadcaster
+        except ImportError:
+            try:
+                from tf2_msgs.msg import TFMessage
+            except ImportError:
+                return
+            self._message = TFMessage
+            self._publisher = node.create_publisher(TFMessage, TF_STATIC_TOPIC, latched)
+            return
+        self._broadcaster = StaticTransformBroadcaster(node)
+
+    @property
+    def available(self) -> bool:
+        """False when neither tf2_ros nor tf2_msgs can be imported."""
+        return self._broadcaster is not None or self._publisher is not None
+
+    def send(self, transform: TransformStamped) -> None:
+        """Add or replace the transform of its child frame and publish them all."""
+        if self._broadcaster is not None:
+            self._broadcaster.sendTransform(transform)
+        elif self._publisher is not None:
+            self._transforms[transform.child_frame_id] = transform
+            self._publisher.publish(self._message(transforms=list(self._transforms.values())))
 
 
 class GeneratorNode(Node):
@@ -218,12 +397,18 @@ class GeneratorNode(Node):
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
                          **kwargs)
         self._node_specs = declare_config_parameters(
-            self, GeneratorNodeConfig, read_only=('targets', 'namespace', 'seed'))
+            self, GeneratorNodeConfig,
+            read_only=('targets', 'namespace', 'seed', 'uavs', 'output', 'detections_topic'))
         self._synth_specs = declare_config_parameters(self, SynthConfig)
         self.config = config_from_values(GeneratorNodeConfig, self._node_specs,
                                          current_values(self, self._node_specs))
         self.synth = config_from_values(SynthConfig, self._synth_specs,
                                         current_values(self, self._synth_specs))
+        #: The shared camera of several UAVs (None: every trajectory samples its own).
+        self.camera = (shared_camera(self.synth, self.config.seed) if self.config.one_camera
+                       else None)
+        if self.camera is not None:
+            self.synth = pin_camera(self.synth, self.camera)
         self.finished = Future()
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -232,28 +417,64 @@ class GeneratorNode(Node):
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         start_ns = self.get_clock().now().nanoseconds
+        config = self.config
+        multi = config.output == 'multi_target'
         self._targets = []
-        for t in range(self.config.targets):
-            ns = target_namespace(self.config, t)
-            playback = TargetPlayback(self.synth, self.config.seed, t, self.config.targets,
-                                      self.config.count, start_ns, self.config.max_rejections)
+        for t in range(config.streams):
+            ns = target_namespace(config, t)
+            playback = TargetPlayback(self.synth, config.seed, t, config.streams,
+                                      config.count, start_ns, config.max_rejections)
             self._targets.append({
                 'playback': playback,
-                'camera_frame': target_camera_frame(self.config, t),
-                'observation': self.create_publisher(PointStamped, f'{ns}/observation', qos),
+                'camera_frame': target_camera_frame(config, t),
+                'observation': (None if multi else
+                                self.create_publisher(PointStamped, f'{ns}/observation', qos)),
                 # Latched (depth 1): a late subscriber still gets the current camera.
-                'camera_info': self.create_publisher(CameraInfo, f'{ns}/camera_info',
-                                                     latched),
+                'camera_info': (None if multi else
+                                self.create_publisher(CameraInfo, f'{ns}/camera_info',
+                                                      latched)),
                 'ground_truth': self.create_publisher(PointStamped, f'{ns}/ground_truth', qos),
                 'markers': self.create_publisher(MarkerArray, f'{ns}/markers', latched),
+                'pose_topic': camera_pose_topic(config, t),
                 'timer': None,
                 'period_s': None,
             })
-            self._schedule(t)
+        self._detections = self._camera_info = None
+        if multi:
+            self._detections = self.create_publisher(PointCloud2, config.detections_topic, qos)
+            self._camera_info = self.create_publisher(
+                CameraInfo, f'{config.camera_namespace}/camera_info', latched)
+        self._poses = {topic: self.create_publisher(PoseStamped, topic, latched)
+                       for topic in dict.fromkeys(t['pose_topic'] for t in self._targets)}
+        self._sent_transforms: dict[str, tuple] = {}
+        self._tf = StaticTransforms(self, latched)
+        if not self._tf.available:
+            self.get_logger().info(
+                'tf2_msgs is not installed: no static transform on /tf_static; the camera '
+                'pose goes to ' + ', '.join(self._poses))
+        self._camera_timer = None
+        self._camera_period_s = None
+        if config.one_camera:
+            self._schedule_camera()
+        else:
+            for t in range(config.streams):
+                self._schedule(t)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        where = ('in one camera' if config.one_camera else 'one camera each')
         self.get_logger().info(
-            f'publishing {self.config.targets} target(s), seed {self.config.seed}, count '
-            f'{self.config.count or "forever"}, speedup {self.config.speedup}')
+            f'publishing {config.streams} target(s) {where} ({config.output}), seed '
+            f'{config.seed}, count {config.count or "forever"}, speedup {config.speedup}')
+
+    def _schedule_camera(self) -> None:
+        """(Re)create the shared camera's timer at its frame rate x speedup."""
+        assert self.camera is not None
+        period = 1.0 / self.camera[3] / self.config.speedup
+        if self._camera_timer is not None and self._camera_period_s == period:
+            return
+        if self._camera_timer is not None:
+            self.destroy_timer(self._camera_timer)
+        self._camera_timer = self.create_timer(period, self._tick_camera)
+        self._camera_period_s = period
 
     def _schedule(self, t: int) -> None:
         """(Re)create target ``t``'s timer at its current trajectory's rate x speedup."""
@@ -281,6 +502,8 @@ class GeneratorNode(Node):
         try:
             config = config_from_values(GeneratorNodeConfig, self._node_specs, node_values)
             synth = config_from_values(SynthConfig, self._synth_specs, synth_values)
+            if self.camera is not None:  # the shared camera stays where it is
+                synth = pin_camera(synth, self.camera)
         except ConfigError as exc:
             self.get_logger().warning(f'rejected parameter change: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
@@ -288,42 +511,103 @@ class GeneratorNode(Node):
         for target in self._targets:  # takes effect from each target's next trajectory
             target['playback'].synth = synth
             target['playback'].count = config.count
+        if self.camera is not None:
+            self._schedule_camera()  # speedup
         return SetParametersResult(successful=True)
+
+    def _next_frame(self, t: int) -> Frame | None:
+        """Target ``t``'s next frame; None when it is done (or gave up on its scene)."""
+        playback: TargetPlayback = self._targets[t]['playback']
+        try:
+            return playback.next_frame()
+        except ConfigError as exc:
+            self.get_logger().error(f'target {t}: {exc}')
+            playback.count = max(playback.played, 1)  # stop this target
+            playback.played = playback.count
+            return None
+
+    def _finish_if_done(self) -> None:
+        finished = all(tg['playback'].done or tg['timer'] is None or tg['timer'].is_canceled()
+                       for tg in self._targets)
+        if self._camera_timer is not None:
+            finished = all(tg['playback'].done for tg in self._targets)
+        if finished and not self.finished.done():
+            if self._camera_timer is not None:
+                self._camera_timer.cancel()
+            self.get_logger().info('all trajectories published')
+            self.finished.set_result(True)
+
+    def _tick_camera(self) -> None:
+        """One frame of the shared camera: every UAV that is still flying."""
+        frames = [(t, frame) for t in range(len(self._targets))
+                  if (frame := self._next_frame(t)) is not None]
+        if not frames:
+            self._finish_if_done()
+            return
+        stamp_ns = frames[0][1].stamp_ns  # one frame rate, one start: the stamps agree
+        for t, frame in frames:
+            self._publish(t, frame)
+        if self._detections is not None:
+            self._publish_detections(stamp_ns, frames)
 
     def _tick(self, t: int) -> None:
         target = self._targets[t]
-        playback: TargetPlayback = target['playback']
-        try:
-            frame = playback.next_frame()
-        except ConfigError as exc:
-            self.get_logger().error(f'target {t}: {exc}')
-            frame = None
-            playback.count = max(playback.played, 1)  # stop this target
-            playback.played = playback.count
+        frame = self._next_frame(t)
         if frame is None:
             if target['timer'] is not None:
                 target['timer'].cancel()
-            finished = all(tg['playback'].done or tg['timer'].is_canceled()
-                           for tg in self._targets)
-            if finished and not self.finished.done():
-                self.get_logger().info('all trajectories published')
-                self.finished.set_result(True)
+            self._finish_if_done()
             return
+        if frame.first:
+            self._schedule(t)
+        self._publish(t, frame)
+        if self._detections is not None:
+            self._publish_detections(frame.stamp_ns, [(t, frame)])
+
+    def _publish(self, t: int, frame: Frame) -> None:
+        """Target ``t``'s own streams of ``frame`` (observation and camera info only in the
+        per-topic output)."""
+        target = self._targets[t]
         record = frame.record
         camera_frame = target['camera_frame']
         world = self.config.world_frame
         if frame.first:
             target['markers'].publish(self._markers(record, frame.stamp_ns, t))
-            self._schedule(t)
-        msg = PointStamped()
-        msg.header = header(frame.stamp_ns, camera_frame)
-        msg.point.x, msg.point.y = float(frame.uv_px[0]), float(frame.uv_px[1])
-        target['observation'].publish(msg)
-        target['camera_info'].publish(
-            intrinsics_to_camera_info(record.intrinsics, frame.stamp_ns, camera_frame))
+            self._send_camera_pose(t, record, frame.stamp_ns)
+        if target['observation'] is not None:
+            msg = PointStamped()
+            msg.header = header(frame.stamp_ns, camera_frame)
+            msg.point.x, msg.point.y = float(frame.uv_px[0]), float(frame.uv_px[1])
+            target['observation'].publish(msg)
+            target['camera_info'].publish(
+                intrinsics_to_camera_info(record.intrinsics, frame.stamp_ns, camera_frame))
         if frame.point_world is not None:
             target['ground_truth'].publish(point_world_to_msg(frame.point_world,
                                                               frame.stamp_ns, world))
+
+    def _publish_detections(self, stamp_ns: int, frames: list[tuple[int, Frame]]) -> None:
+        """One detection cloud of the camera: a point per UAV, id = candidate index."""
+        ids = [frame.record.index for _, frame in frames]
+        uv = np.array([frame.uv_px for _, frame in frames], dtype=float).reshape(-1, 2)
+        camera_frame = self._targets[frames[0][0]]['camera_frame']
+        self._detections.publish(detections_message(pack_detections(ids, uv), stamp_ns,
+                                                    camera_frame))
+        self._camera_info.publish(intrinsics_to_camera_info(frames[0][1].record.intrinsics,
+                                                            stamp_ns, camera_frame))
+
+    def _send_camera_pose(self, t: int, record: TrajectoryRecord, stamp_ns: int) -> None:
+        """The pose and static transform of target ``t``'s camera, when it changed."""
+        target = self._targets[t]
+        position = record.camera_position_world[0]
+        rotation = record.camera_rotation_world_from_camera[0]
+        key = (tuple(position.tolist()), tuple(rotation.ravel().tolist()))
+        if self._sent_transforms.get(target['camera_frame']) == key:
+            return  # UAVs in one camera: sent once
+        self._sent_transforms[target['camera_frame']] = key
+        transform = camera_transform(stamp_ns, self.config.world_frame, target['camera_frame'],
+                                     position, rotation)
+        self._poses[target['pose_topic']].publish(transform_to_pose(transform))
+        self._tf.send(transform)
 
     def _markers(self, record: TrajectoryRecord, stamp_ns: int, t: int) -> MarkerArray:
         world = self.config.world_frame
