@@ -396,12 +396,28 @@ def evaluate_main(argv: Sequence[str]) -> int:
                  f'evaluator.expected_model:={expected}']
     if args.model:
         arguments.append(f'predictor.model_dir:={Path(args.model).resolve()}')
+    arguments += _detection_arguments(args.bag, args.arguments)
     if args.kalman:
         arguments.append('predictor.use_model:=false')
     if args.overwrite:
         arguments.append('evaluator.overwrite:=true')
     return _run(['evaluate_bag', *arguments, *args.arguments]
                 + ([] if args.no_loopback else ['--loopback']))
+
+
+def _detection_arguments(bag: Path, extra: Sequence[str]) -> list[str]:
+    """``predictor.detection_topics:=[<topic>]`` for a bag of detection clouds (the
+    multi-target form), so the predictor reads what the evaluator replays; none otherwise
+    (or when the bag cannot be read: the evaluator then says why)."""
+    from uav_predict.bag_replay import replay_topic
+    from uav_predict.errors import BagError
+
+    topic = next((a.split(':=', 1)[1] for a in extra if a.startswith('evaluator.topic:=')), '')
+    try:
+        name, multi_target = replay_topic(bag, topic)
+    except BagError:
+        return []
+    return [f"predictor.detection_topics:=['{name}']"] if multi_target else []
 
 
 def check_model(model: str | Path | None) -> str:

@@ -255,6 +255,26 @@ def _detections(log_time_ns: int, msg: Any, data: bytes) -> RawObservation:
     return RawObservation(log_time_ns, sec * 1_000_000_000 + nanosec, data, nan, True, points)
 
 
+def replay_topic(path: Path | str, topic: str = '') -> tuple[str, bool]:
+    """``(topic, multi_target)`` that :func:`read_observation_bag` would read, from the bag's
+    connections only (no message is read, no CRC checked).
+
+    Raises:
+        BagError: If the bag cannot be opened or has no such topic of a known type.
+    """
+    try:
+        with Reader(Path(path)) as reader:
+            types = {c.topic: c.msgtype for c in reader.connections}
+    except (ReaderError, OSError, UnicodeDecodeError, RecursionError) as exc:
+        msg = f'cannot read bag {path}: {exc}'
+        raise BagError(msg) from exc
+    for name in (topic,) if topic else AUTO_TOPICS:
+        if types.get(name) in (OBSERVATION_TYPE, DETECTIONS_TYPE):
+            return name, types[name] == DETECTIONS_TYPE
+    msg = f'bag {path} has no observation or detection topic {topic or AUTO_TOPICS}'
+    raise BagError(msg)
+
+
 def read_observation_bag(path: Path | str, topic: str = '') -> ObservationBag:
     """Read and validate the observation topic of a rosbag2 (mcap or sqlite3).
 

@@ -194,3 +194,21 @@ def test_cli_flags(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         ConvertConfig(multi_target='yes')  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match='multi_target'):
         ExportConfig(multi_target=1)  # type: ignore[arg-type]
+
+
+def test_launcher_points_the_predictor_at_a_bags_detections(tmp_path: Path) -> None:
+    """``uav-launch evaluate`` reads the form from the bag's connections (no message)."""
+    from launch_scripts.launcher import _detection_arguments
+    from uav_predict.bag_replay import replay_topic
+
+    source = _write_txt(tmp_path / 'ann' / 'a.txt', 12)
+    convert(source, tmp_path / 'single', ConvertConfig())
+    convert(source, tmp_path / 'multi', ConvertConfig(multi_target=True))
+    assert replay_topic(tmp_path / 'single') == (OBSERVATION_TOPIC, False)
+    assert replay_topic(tmp_path / 'multi') == (DETECTIONS_TOPIC, True)
+    assert _detection_arguments(tmp_path / 'single', []) == []
+    assert _detection_arguments(tmp_path / 'multi', []) == [
+        f"predictor.detection_topics:=['{DETECTIONS_TOPIC}']"]
+    assert _detection_arguments(tmp_path / 'nowhere', []) == []  # the evaluator says why
+    with pytest.raises(BagError, match='no observation or detection topic'):
+        replay_topic(tmp_path / 'multi', '/uav/observation')
