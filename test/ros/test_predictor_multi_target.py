@@ -303,3 +303,67 @@ def test_ten_thousand_ids_keep_the_live_tracks_within_the_timeout(ros_context, w
     assert node.tracker.stats.tracks_started == 10_000
     assert peak <= per_frame * (window + 1)
     assert node.tracker._length.size <= 2 * per_frame * (window + 1)
+
+
+def test_a_silent_topic_frees_its_tracks_on_the_wall_clock(ros_context, wait_for):
+    from uav_predict.ros.conversions import observation_to_msg
+
+    node, probe = _start(ros_context, wait_for, observation_topics=('/one/observation',),
+                         use_model=False, publish_markers=False, publish_path=False,
+                         idle_timeout_s=0.3)
+    _exchange(probe, wait_for, 1, [1, 2])
+    probe.publishers['/one/observation'].publish(observation_to_msg(FRAME_NS, (1.0, 2.0), 'c'))
+    assert wait_for(lambda: node.tracker.stats.tracks_started == 3)
+    assert wait_for(lambda: node.tracker.live_count == 0, timeout_s=5.0)
+    assert node.tracker.stats.tracks_ended['idle'] == 3
+    # the topic speaks again: new tracks, answered as before
+    _, _, tracks = _exchange(probe, wait_for, 2, [1])
+    assert sorted(tracks) == [1] and node.tracker.live_count == 1
+
+
+def test_middleware_losses_are_subscribed_to_and_counted(ros_context, wait_for):
+    from types import SimpleNamespace
+
+    from rclpy.event_handler import QoSSubscriptionEventType
+
+    node, _ = _start(ros_context, wait_for, use_model=False, diagnostics_period_s=0.0)
+    lost_event = QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST
+    inputs = [s for s in node.subscriptions if s.topic_name == TOPIC]
+    assert [h.event_type for s in inputs for h in s.event_handlers].count(lost_event) == 1
+    # what rmw_fastrtps reports for a best-effort reader that missed samples
+    node._on_message_lost(TOPIC, SimpleNamespace(total_count=2, total_count_change=2))
+    assert node.inputs.qos_lost == 2 and node.inputs.dropped == 2
+    level, values = node.diagnostics()
+    assert dict(values)['dropped qos lost'] == '2' and level != b'\x00'
+
+
+def test_batched_packing_gives_the_bytes_of_the_per_track_packing():
+    from uav_predict.predictors.base import Prediction
+    from uav_predict.ros.conversions import (
+        cloud_to_track_predictions,
+        prediction_batches_to_cloud,
+        track_predictions_to_cloud,
+    )
+
+    rng = np.random.default_rng(0)
+
+    def forecasts(B, N, K):
+        a = rng.normal(size=(B, N, K, 2, 2))
+        weight = rng.random((B, N, K))
+        return Prediction(rng.normal(size=(B, N, K, 2)) * 100.0,
+                          a @ np.swapaxes(a, -1, -2) + np.eye(2),
+                          weight / weight.sum(axis=-1, keepdims=True))
+
+    model, kalman = forecasts(3, 12, 4), forecasts(2, 12, 1)
+    ids = [np.array([5, 9, 2]), np.array([7, 2**32 - 1])]
+    batched = prediction_batches_to_cloud(list(zip(ids, (model, kalman), strict=True)), 12,
+                                          'cam')
+    singles = ([model.select(slice(b, b + 1)) for b in range(3)]
+               + [kalman.select(slice(b, b + 1)) for b in range(2)])
+    one_by_one = track_predictions_to_cloud([5, 9, 2, 7, 2**32 - 1], singles, 12, 'cam')
+    assert bytes(batched.data) == bytes(one_by_one.data)
+    for name in ('fields', 'point_step', 'row_step', 'width', 'height', 'is_dense', 'header'):
+        assert getattr(batched, name) == getattr(one_by_one, name), name
+    assert sorted(cloud_to_track_predictions(batched)) == [2, 5, 7, 9, 2**32 - 1]
+    empty = prediction_batches_to_cloud([], 12, 'cam')
+    assert empty.width == 0 and len(empty.data) == 0
