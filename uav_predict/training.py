@@ -66,7 +66,7 @@ import traceback
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import numpy as np
 import torch
@@ -362,6 +362,7 @@ def _portable_path(text: str) -> str:
     path = Path(text)
     if not path.is_absolute() or not path.name:
         return text
+    pairs: tuple[tuple[Path, Path], ...]
     try:
         cwd = Path.cwd()
         pairs = ((path, cwd), (path.resolve(), cwd.resolve()))
@@ -524,7 +525,8 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
              resume and (member / LAST_FILE).exists())
             for seed, member in zip(seeds, members, strict=True)]
     remove_stale_temporaries(out_dir, (ENSEMBLE_FILE,))
-    options = {'frames': frames, 'data_path': data_path, 'command_line': command_line}
+    options: _MemberOptions = {'frames': frames, 'data_path': data_path,
+                               'command_line': command_line}
     results: dict[int, TrainResult] = {}
     if workers == 1 or len(jobs) == 1:
         for seed, member, member_config, member_resume in jobs:
@@ -544,9 +546,17 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
     return [results[seed] for seed in seeds]
 
 
+class _MemberOptions(TypedDict):
+    """The keyword arguments of :func:`train` that every member of an ensemble shares."""
+
+    frames: ImageFrames | None
+    data_path: str | None
+    command_line: str | None
+
+
 def _train_members_in_processes(tracks: Sequence[np.ndarray],
                                 jobs: list[tuple[int, Path, RunConfig, bool]], workers: int,
-                                options: dict[str, Any], progress: bool
+                                options: _MemberOptions, progress: bool
                                 ) -> dict[int, TrainResult]:
     """:func:`train` for each job, in up to ``workers`` spawned processes at a time.
 
@@ -580,7 +590,10 @@ def _train_members_in_processes(tracks: Sequence[np.ndarray],
                     running[reader] = (seed, process)
                     process.start()
                     writer.close()
-                for reader in multiprocessing.connection.wait(list(running)):
+                # wait returns the readers it was given (typed as any waitable)
+                ready = cast(list[multiprocessing.connection.Connection],
+                             multiprocessing.connection.wait(list(running)))
+                for reader in ready:
                     seed, process = running.pop(reader)
                     outcome = _member_outcome(reader, process)
                     reader.close()
@@ -611,7 +624,7 @@ def _train_members_in_processes(tracks: Sequence[np.ndarray],
 
 def _train_member(connection: Any, parent_pid: int, tracks: Sequence[np.ndarray],
                   config: RunConfig, out_dir: Path, resume: bool,
-                  options: dict[str, Any]) -> None:
+                  options: _MemberOptions) -> None:
     """The body of a member process: :func:`train`, then its result or error on
     ``connection`` (an exception that does not survive pickling is sent as its message).
 
