@@ -90,14 +90,15 @@ def flat_outputs_from_trajectory(trajectory: Any, t_s: FloatArray) -> FlatOutput
     inside = np.clip(t_s, 0.0, duration)
     after = t_s > duration
     position = np.asarray(trajectory.position.evaluate(inside, 0), dtype=float)
-    derivatives = [np.asarray(trajectory.position.evaluate(inside, order), dtype=float)
-                   for order in (1, 2, 3)]
+    velocity, acceleration, jerk = (
+        np.asarray(trajectory.position.evaluate(inside, order), dtype=float)
+        for order in (1, 2, 3))
     yaw = np.asarray(trajectory.yaw.evaluate(inside, 0), dtype=float).reshape(-1)
     yaw_rate = np.asarray(trajectory.yaw.evaluate(inside, 1), dtype=float).reshape(-1)
-    for values in derivatives:
+    for values in (velocity, acceleration, jerk):
         values[after] = 0.0
     yaw_rate[after] = 0.0
-    return FlatOutputs(t_s, position, *derivatives, yaw, yaw_rate)
+    return FlatOutputs(t_s, position, velocity, acceleration, jerk, yaw, yaw_rate)
 
 
 def desired_axes(force_world: FloatArray, yaw_rad: FloatArray) -> FloatArray:

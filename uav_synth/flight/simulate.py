@@ -233,10 +233,10 @@ def _fly_batch(references: Sequence[FlatOutputs], *, params: QuadrotorParams | N
     with np.errstate(all='ignore' if not raise_on_divergence else 'warn'):
         for k in tqdm(range(total), desc='flying', unit='step', disable=not show_progress,
                       leave=False):
-            reference = ControlReference(position[:, k], velocity[:, k],
-                                         acceleration[:, k], jerk[:, k],
-                                         yaw[:, k], yaw_rate[:, k])
-            thrusts, commands = controller.rotor_thrusts(state, reference)
+            setpoint = ControlReference(position[:, k], velocity[:, k],
+                                        acceleration[:, k], jerk[:, k],
+                                        yaw[:, k], yaw_rate[:, k])
+            thrusts, commands = controller.rotor_thrusts(state, setpoint)
             states[:, k] = state
             applied[:, k] = thrusts
             commanded[:, k] = commands
@@ -297,7 +297,8 @@ def _check_divergence(state: FloatArray, planned_world: FloatArray, step: int,
 def sample_trajectory(trajectory: Any, config: SimulationConfig) -> FlatOutputs:
     """A FlatTrajectory's flat outputs at the simulation rate, one step past its end."""
     steps = int(np.ceil(float(trajectory.duration_s) * config.rate_hz - 1e-9)) + 1
-    return flat_outputs_from_trajectory(trajectory, np.arange(steps + 1) * config.step_s)
+    return flat_outputs_from_trajectory(trajectory,
+                                        np.arange(steps + 1, dtype=np.float64) * config.step_s)
 
 
 def fly_trajectories(trajectories: Sequence[Any], *, params: QuadrotorParams | None = None,
