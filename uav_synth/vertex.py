@@ -117,7 +117,7 @@ class Vertex:
 
     def with_constraint(self, order: int, value: ArrayLike) -> Vertex:
         """A copy of this vertex that also fixes derivative ``order`` to ``value``."""
-        constraints = dict(self.constraints)
+        constraints: dict[int, ArrayLike] = dict(self.constraints)
         constraints[int(order)] = value
         return Vertex(constraints)
 
