@@ -50,6 +50,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from fractions import Fraction
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -404,7 +405,14 @@ def label_slow(track_uv: np.ndarray, box_wh_px: np.ndarray, style: SlowStyle,
                       {'median_step_px': target, 'scale': scale})
 
 
-_LABELLERS = {
+class _Labeller(Protocol):
+    """The shape of the ``label_*`` functions; ``style`` is the style's own parameters."""
+
+    def __call__(self, track_uv: np.ndarray, box_wh_px: np.ndarray, style: Any,
+                 rng: np.random.Generator, *, fps: float) -> LabelTrack: ...
+
+
+_LABELLERS: dict[str, _Labeller] = {
     'exact': label_exact,
     'rounded': label_rounded,
     'held': label_held,
