@@ -16,7 +16,7 @@ import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -132,7 +132,13 @@ class Dataset(Sequence[TrajectoryRecord]):
     def __len__(self) -> int:
         return len(self.records)
 
-    def __getitem__(self, i):  # type: ignore[override]
+    @overload
+    def __getitem__(self, i: int) -> TrajectoryRecord: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> tuple[TrajectoryRecord, ...]: ...
+
+    def __getitem__(self, i: int | slice) -> TrajectoryRecord | tuple[TrajectoryRecord, ...]:
         return self.records[i]
 
     def __iter__(self) -> Iterator[TrajectoryRecord]:
