@@ -216,3 +216,25 @@ def test_one_uav_is_todays_generator():
     config = GeneratorNodeConfig()
     assert (config.uavs, config.output, config.streams, config.one_camera) == (
         1, 'per_topic', 1, False)
+
+
+def test_one_uav_multi_target_keeps_its_own_cameras(ros_context, wait_for):
+    """uavs 1 with output multi_target: today's playback (a camera per trajectory), each
+    frame a one-point cloud on /camera/detections."""
+    from sensor_msgs.msg import PointCloud2
+
+    from uav_predict.ros.conversions import cloud_to_detections
+    from uav_synth.ros.generator_node import TargetPlayback
+
+    recorder = Recorder(ros_context, [('/camera/detections', PointCloud2, False)])
+    node = _node(ros_context, wait_for, recorder, output='multi_target')
+    assert node.camera is None
+    playback = TargetPlayback(node.synth, 4, 0, 1, 2, 0)
+    frames = []
+    while (frame := playback.next_frame()) is not None:
+        frames.append(frame)
+    assert wait_for(lambda: len(recorder['/camera/detections']) == len(frames))
+    clouds = [cloud_to_detections(m) for m in recorder['/camera/detections']]
+    assert [c.ids.tolist() for c in clouds] == [[f.record.index] for f in frames]
+    np.testing.assert_array_equal(np.concatenate([c.uv_px for c in clouds]),
+                                  np.array([f.uv_px for f in frames]).astype(np.float32))
