@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
@@ -101,7 +102,7 @@ HDR_GRID = 200
 """Grid points per axis for the highest-density contours of a mixture."""
 
 
-def _hdr_contours(axes: object, mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
+def _hdr_contours(axes: Axes, mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
                   color: str) -> None:
     """Draw the 68.27 % / 95.45 % highest-density contours of one 2-D Gaussian mixture.
 
