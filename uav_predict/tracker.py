@@ -660,10 +660,11 @@ class Tracker:
             both = members[has][usable[s[has]]]
             if both.size:
                 rows = slot[both]
+                whole = rows.size == ready.size and bool((rows == np.arange(rows.size)).all())
                 combined = scoring.combine([ids[i] for i in both.tolist()],
                                            [frame_ids[i] for i in both.tolist()],
-                                           index[both], result.select(rows),
-                                           filtered.select(rows))
+                                           index[both], result if whole else result.select(rows),
+                                           filtered if whole else filtered.select(rows))
                 out.append(self._batch(both, position, track_id, length, name, combined))
             raw = members[has][~usable[s[has]]]
             if raw.size:
