@@ -1,0 +1,127 @@
+"""The predictor's per-frame cost on a multi-target detection cloud, in-process, by part.
+
+One detection PointCloud2 per frame with ``--tracks`` targets (constant velocity plus label
+noise) goes through what ``PredictorNode._on_detections`` does: decode the cloud, one
+``Tracker.step_frame`` (model, Kalman filter, self-scoring) and pack the answer from the
+prediction batches. In the same run, interleaved, the per-track way that the batched path
+replaced: ``Tracker.step`` on the frame's ``Observation`` list and the answer packed from a
+``select`` per track (``track_predictions_to_cloud``). Printed: median and p99 ms per frame
+of each part (the model call and the self-scoring timed inside), after the tracks are
+model-ready. No DDS: for end-to-end latency see ``bench_ros_latency.py --multi-target``.
+
+    .venv/bin/python benchmarks/bench_predictor_frame.py [--tracks 100] [--frames 200]
+        [--torch-threads 1] [--no-self-scoring]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Callable
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+import numpy as np
+import torch
+
+from uav_predict.predictors.registry import build_predictor
+from uav_predict.ros.conversions import (
+    cloud_to_detections,
+    detections_to_cloud,
+    prediction_batches_to_cloud,
+    target_key,
+    track_predictions_to_cloud,
+)
+from uav_predict.tracker import Tracker, TrackerConfig
+
+TOPIC = '/bench/detections'
+PARTS = ('decode', 'model', 'self-scoring', 'tracker (rest)', 'encode', 'frame')
+
+
+class _Clock:
+    """Accumulates the time spent in wrapped callables."""
+
+    def __init__(self) -> None:
+        self.spent = 0.0
+
+    def wrap(self, function: Callable) -> Callable:
+        def timed(*args: object, **kwargs: object) -> object:
+            start = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                self.spent += time.perf_counter() - start
+        return timed
+
+
+def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
+        seed: int = 0) -> np.ndarray:
+    """``[frames, len(PARTS)]`` seconds per frame and part."""
+    rng = np.random.default_rng(seed)
+    model = build_predictor('rnn_mdn')
+    kalman = build_predictor('kalman_cv', horizon=model.horizon)
+    tracker = Tracker(TrackerConfig(self_scoring=self_scoring), model, kalman)
+    model_clock, scoring_clock = _Clock(), _Clock()
+    model.predict = model_clock.wrap(model.predict)  # type: ignore[method-assign]
+    if tracker._scoring is not None:
+        scoring = tracker._scoring
+        scoring.observe = scoring_clock.wrap(scoring.observe)  # type: ignore[method-assign]
+        scoring.combine = scoring_clock.wrap(scoring.combine)  # type: ignore[method-assign]
+    start = rng.uniform(100, 500, (tracks, 2))
+    velocity = rng.uniform(-3, 3, (tracks, 2))
+    ids = np.arange(tracks)
+    out = []
+    for f in range(frames):
+        uv = start + f * velocity + rng.normal(0, 1, (tracks, 2))
+        msg = detections_to_cloud((f + 1) * 33_333_333, 'cam', ids, uv)
+        model_clock.spent = scoring_clock.spent = 0.0
+        t0 = time.perf_counter()
+        frame = cloud_to_detections(msg)
+        t1 = time.perf_counter()
+        if batched:
+            keys = [target_key(TOPIC, i) for i in frame.ids.tolist()]
+            batches = tracker.step_frame(TOPIC, frame.stamp_ns, frame.frame_id, keys,
+                                         frame.uv_px)
+            t2 = time.perf_counter()
+            prediction_batches_to_cloud([(frame.ids[b.positions], b.prediction)
+                                         for b in batches], msg.header.stamp, 'cam')
+        else:
+            results = tracker.step(frame.observations(TOPIC))
+            t2 = time.perf_counter()
+            track_predictions_to_cloud([int(r.observation.key.rpartition('#')[2])
+                                        for r in results], [r.prediction for r in results],
+                                       msg.header.stamp, 'cam')
+        t3 = time.perf_counter()
+        inner = model_clock.spent + scoring_clock.spent
+        out.append((t1 - t0, model_clock.spent, scoring_clock.spent, t2 - t1 - inner, t3 - t2,
+                    t3 - t0))
+    return np.array(out[20:])  # the tracks are model-ready after the first frames
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--tracks', type=int, default=100)
+    parser.add_argument('--frames', type=int, default=200)
+    parser.add_argument('--torch-threads', type=int, default=1)
+    parser.add_argument('--no-self-scoring', action='store_true')
+    args = parser.parse_args()
+    torch.set_num_threads(args.torch_threads)
+    results: dict[bool, list[np.ndarray]] = {}
+    for batched in (False, True, False, True):  # interleaved: drift hits both alike
+        results.setdefault(batched, []).append(
+            run(batched, args.tracks, args.frames, not args.no_self_scoring))
+    print(f'{args.tracks} tracks, torch threads {args.torch_threads}, self-scoring '
+          f'{not args.no_self_scoring}, load average {os.getloadavg()[0]:.2f}; ms per frame '
+          '(median / p99)')
+    print(f'{"path":10s}' + ''.join(f'{p:>20s}' for p in PARTS))
+    for batched, label in ((False, 'per track'), (True, 'batched')):
+        ms = np.concatenate(results[batched]) * 1e3
+        cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} ' for c in ms.T)
+        print(f'{label:10s}{cells}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
