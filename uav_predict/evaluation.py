@@ -298,7 +298,8 @@ def run(args: argparse.Namespace) -> int:
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
              f'future frames, stride {args.stride}, clean threshold '
              f'{args.clean_threshold:g} px', *notes]
-    examples = choose_examples(windows, args.examples, args.seed) if args.examples else []
+    examples: np.ndarray | list[int] = (choose_examples(windows, args.examples, args.seed)
+                                        if args.examples else [])
     with atomic_directory(out, EVALUATION_OUTPUT, overwrite=args.overwrite) as tmp:
         atomic_write_text(tmp / METRICS_FILE, rows_to_csv(rows))
         atomic_write_text(tmp / 'calibration.csv',

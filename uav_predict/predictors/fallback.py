@@ -77,7 +77,9 @@ class FallbackPredictor:
         if model_dir is None:
             return cls(None, horizon=horizon, reason='no model directory configured')
         if loader is None:
-            from uav_predict.predictors.rnn_mdn import load_predictor as loader
+            from uav_predict.predictors.rnn_mdn import load_predictor
+
+            loader = load_predictor
         try:
             primary = loader(Path(model_dir))
         except CheckpointError as exc:
