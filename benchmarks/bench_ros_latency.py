@@ -294,10 +294,11 @@ CAMERA_FRAME = 'bench_camera'
 TRACK_POINT_STEP = 36
 #: A ramp step is sustained when nothing is lost, the median latency of the second half of
 #: the run exceeds that of the first half by less than this plus ``DRIFT_SHARE`` of the
-#: median (a backlog grows without bound), and p99 stays under ``MAX_P99_MS``.
+#: median (a backlog grows without bound), and p99 stays under ``--max-p99-ms`` (default
+#: ``MAX_P99_MS``: three frames at 30 Hz, the per-topic ramp's bound).
 DRIFT_MS = 5.0
 DRIFT_SHARE = 0.2
-MAX_P99_MS = 250.0
+MAX_P99_MS = 100.0
 
 
 def cdr_stamp_ns(raw: bytes) -> int:
@@ -437,7 +438,13 @@ class MultiDriver:
             self.frames_left = -1
 
 
-def multi_predictor_argv(args: argparse.Namespace, torch_threads: int) -> list[str]:
+#: The predictor's default ``tracker.max_tracks``; more tracks than this get it raised.
+DEFAULT_MAX_TRACKS = 1000
+
+
+def multi_predictor_argv(args: argparse.Namespace, torch_threads: int, tracks: int) -> list[str]:
+    """The predictor's command line; ``tracker.max_tracks`` raised to ``tracks`` if needed
+    (unless ``--param`` sets it), so that a ramp measures capacity, not the memory bound."""
     flag = 'true' if args.rviz else 'false'
     argv = [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
             '--log-level', 'warn',
@@ -447,6 +454,9 @@ def multi_predictor_argv(args: argparse.Namespace, torch_threads: int) -> list[s
             '-p', f'publish_markers:={flag}', '-p', f'publish_path:={flag}']
     for param in args.param:
         argv += ['-p', param]
+    if tracks > DEFAULT_MAX_TRACKS and not any(p.startswith('tracker.max_tracks:=')
+                                               for p in args.param):
+        argv += ['-p', f'tracker.max_tracks:={tracks}']
     return argv
 
 
@@ -532,14 +542,64 @@ class ModelWatch:
             return text
 
 
+class DiagnosticsWatch:
+    """The predictor's ``/diagnostics`` (per period: its own arrival-to-publish latency,
+    drops, tracks), kept with their receive times to cut out the measured window."""
+
+    KEYS = ('latency p50 ms', 'latency p99 ms', 'live tracks', 'tracks refused', 'dropped',
+            'dropped shed', 'predictions model', 'predictions fallback')
+
+    def __init__(self, node) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.lock = threading.Lock()
+        self.samples: list[tuple[int, dict[str, str]]] = []
+        self.sub = node.create_subscription(DiagnosticArray, '/diagnostics', self._got, 10)
+
+    def _got(self, msg) -> None:
+        now = time.perf_counter_ns()
+        for status in msg.status:
+            if status.hardware_id == 'predictor':
+                with self.lock:
+                    self.samples.append((now, {v.key: v.value for v in status.values}))
+
+    def summary(self, start_ns: int, end_ns: int) -> dict | None:
+        """The periods that ended in ``[start_ns, end_ns]``; then forget everything."""
+        with self.lock:
+            periods = [v for t, v in self.samples if start_ns <= t <= end_ns]
+            self.samples.clear()
+        if not periods:
+            return None
+
+        def numbers(key: str) -> list[float]:
+            return [float(v[key]) for v in periods if key in v and v[key] != 'nan']
+
+        p50, p99 = numbers('latency p50 ms'), numbers('latency p99 ms')
+        out = {'periods': len(periods),
+               'node_p50_ms_median': round(float(np.median(p50)), 3) if p50 else None,
+               'node_p99_ms_max': round(max(p99), 3) if p99 else None}
+        for key in ('dropped', 'dropped shed', 'tracks refused', 'predictions model',
+                    'predictions fallback'):
+            values = numbers(key)
+            out[key.replace(' ', '_')] = (int(sum(values)) if key not in ('tracks refused',)
+                                          else int(max(values, default=0)))
+        out['live_tracks_max'] = int(max(numbers('live tracks'), default=0))
+        return out
+
+
 def bench_multi_predictor(node, executor, args: argparse.Namespace, tracks: int,
                           rate_hz: float, duration_s: float, torch_threads: int,
-                          watch: ModelWatch) -> dict:
-    process = start_process(multi_predictor_argv(args, torch_threads))
+                          watch: ModelWatch, diagnostics: DiagnosticsWatch) -> dict:
+    process = start_process(multi_predictor_argv(args, torch_threads, tracks))
     driver = MultiDriver(node, tracks, rate_hz, DETECTION_TOPIC, ANSWER_TOPIC)
     result = measure_multi(node, executor, driver, process, rate_hz, duration_s, args.warmup)
     spin_for(executor, 0.1)
     result['predictor_model'] = watch.take()
+    sends = driver.send_times
+    # diagnostics periods (1 s) that ended within the measurement, the first one excluded
+    result['predictor_diagnostics'] = (diagnostics.summary(sends[0] + 1_000_000_000,
+                                                           sends[-1] + 500_000_000)
+                                       if sends else None)
     return {'tracks': tracks, 'rate_hz': rate_hz, 'track_obs_per_s': round(tracks * rate_hz),
             'torch_threads': torch_threads, **result}
 
@@ -553,11 +613,16 @@ def bench_multi_echo(node, executor, args: argparse.Namespace, tracks: int, rate
     return {'tracks': tracks, 'rate_hz': rate_hz, **result}
 
 
-def sustained(result: dict) -> bool:
-    """No answer lost, no growing backlog, p99 bounded (see :data:`DRIFT_MS`)."""
+def sustained(result: dict, max_p99_ms: float = MAX_P99_MS) -> bool:
+    """No answer lost, every track in the answers (none refused), no growing backlog, p99
+    bounded (see :data:`DRIFT_MS`)."""
+    answer = result.get('last_answer') or {}
+    diagnostics = result.get('predictor_diagnostics') or {}
     return (result['answered'] == result['sent'] and result['sent'] > 0
+            and answer.get('tracks', result['tracks']) == result['tracks']
+            and not diagnostics.get('tracks_refused')
             and result['drift_ms'] < DRIFT_MS + DRIFT_SHARE * result['p50_ms']
-            and result['p99_ms'] < MAX_P99_MS)
+            and result['p99_ms'] < max_p99_ms)
 
 
 def line(result: dict) -> str:
@@ -567,7 +632,9 @@ def line(result: dict) -> str:
             f"p50 {result['p50_ms']:7.2f}  p99 {result['p99_ms']:7.2f}  "
             f"max {result['max_ms']:8.2f}  drift {result['drift_ms']:+7.2f} ms  "
             f"answered {result['answered']}/{result['sent']}  "
-            f"{result['answer_points']} pts/answer  load {load}")
+            f"{result['answer_points']} pts/answer  load {load}"
+            + (f"  (node's own p50 {diag['node_p50_ms_median']} p99 {diag['node_p99_ms_max']} ms)"
+               if (diag := result.get('predictor_diagnostics')) else ''))
 
 
 def multi_main(args: argparse.Namespace) -> int:
@@ -580,6 +647,7 @@ def multi_main(args: argparse.Namespace) -> int:
     executor = EventsExecutor(context=context)
     executor.add_node(node)
     watch = ModelWatch(node)
+    diagnostics = DiagnosticsWatch(node)
     model = ('kalman only (use_model:=false)' if args.kalman_only
              else str(args.model_dir) if args.model_dir else 'shipped default')
     out: dict = {'tracks': args.tracks, 'rate_hz': args.rate, 'duration_s': args.duration,
@@ -590,7 +658,7 @@ def multi_main(args: argparse.Namespace) -> int:
         if not args.echo_only:
             for n in threads:
                 result = bench_multi_predictor(node, executor, args, args.tracks, args.rate,
-                                               args.duration, n, watch)
+                                               args.duration, n, watch, diagnostics)
                 print('predictor ' + line(result), flush=True)
                 runs.append(result)
         main_run = min(runs, key=lambda r: (r['lost'], r['p99_ms'])) if runs else None
@@ -604,17 +672,18 @@ def multi_main(args: argparse.Namespace) -> int:
                                     args.duration, points)
             print('echo      ' + line(echo), flush=True)
         if main_run is not None:
-            out.update({k: main_run[k] for k in (
+            out.update({k: main_run.get(k) for k in (
                 'p50_ms', 'p99_ms', 'max_ms', 'drift_ms', 'sent', 'answered', 'lost',
                 'answer_points', 'answer_bytes', 'achieved_rate_hz', 'track_obs_per_s',
-                'torch_threads', 'loadavg_before', 'loadavg_after', 'predictor_model')})
+                'torch_threads', 'loadavg_before', 'loadavg_after', 'predictor_model',
+                'last_answer', 'predictor_diagnostics')})
             out['runs'] = runs
         else:
             out.update({'p50_ms': None, 'p99_ms': None, 'sent': 0, 'answered': 0})
         out.update({'echo_p50_ms': echo and echo['p50_ms'], 'echo_p99_ms': echo and echo['p99_ms'],
                     'echo': echo, 'echo_answer_points': points})
         if args.find_max_rate and not args.echo_only:
-            out['max_rate'] = find_max_rate(node, executor, args, main_run, watch)
+            out['max_rate'] = find_max_rate(node, executor, args, main_run, watch, diagnostics)
             print(f"highest sustained rate: {out['max_rate']['max_track_obs_per_s']} "
                   'track-observations/s', flush=True)
     finally:
@@ -630,7 +699,7 @@ def multi_main(args: argparse.Namespace) -> int:
 
 
 def find_max_rate(node, executor, args: argparse.Namespace, first: dict | None,
-                  watch: ModelWatch) -> dict:
+                  watch: ModelWatch, diagnostics: DiagnosticsWatch) -> dict:
     """Step tracks (``--ramp tracks``, at ``--rate``) or the frame rate (``--ramp rate``, at
     ``--tracks``) up by ``--ramp-factor`` from the main measurement until a step is not
     :func:`sustained`, then bisect ``--ramp-refine`` times between the last sustained and the
@@ -642,12 +711,12 @@ def find_max_rate(node, executor, args: argparse.Namespace, first: dict | None,
 
     def step(tracks: int, rate: float) -> dict:
         result = bench_multi_predictor(node, executor, args, tracks, rate,
-                                       args.ramp_duration, threads, watch)
+                                       args.ramp_duration, threads, watch, diagnostics)
         print('ramp      ' + line(result), flush=True)
         return result
 
     def record(result: dict) -> bool:
-        ok = sustained(result)
+        ok = sustained(result, args.max_p99_ms)
         steps.append({**{k: v for k, v in result.items() if k != 'log_tail'},
                       'sustained': ok})
         return ok
@@ -695,7 +764,7 @@ def find_max_rate(node, executor, args: argparse.Namespace, first: dict | None,
         print('echo      ' + line(echo), flush=True)
     return {'ramp': args.ramp, 'criteria': {'lost': 0, 'drift_ms_below':
                                             f'{DRIFT_MS} + {DRIFT_SHARE} * p50',
-                                            'p99_ms_below': MAX_P99_MS},
+                                            'p99_ms_below': args.max_p99_ms},
             'max_track_obs_per_s': best['track_obs_per_s'] if best else 0,
             'max_tracks': best['tracks'] if best else 0,
             'max_rate_hz': best['rate_hz'] if best else 0,
@@ -747,6 +816,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     multi.add_argument('--ramp-steps', type=int, default=10, help='most steps up')
     multi.add_argument('--ramp-refine', type=int, default=2,
                        help='bisection steps between the last sustained and the first failed')
+    multi.add_argument('--max-p99-ms', type=float, default=MAX_P99_MS,
+                       help='a ramp step with a higher p99 is not sustained (default %(default)s)')
     multi.add_argument('--ramp-duration', type=float, default=None,
                        help='seconds per ramp step (default --duration)')
     parser.add_argument('--echo', type=int, default=0, help=argparse.SUPPRESS)
