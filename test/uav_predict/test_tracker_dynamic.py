@@ -192,3 +192,48 @@ def test_eviction_never_changes_a_prediction(frames):
             assert got[i][:2] == want[i][:2]
             np.testing.assert_array_equal(got[i][2].mean_px, want[i][2].mean_px)
         assert evicting.live_count <= keeping.live_count
+
+
+observations_strategy = st.lists(
+    st.tuples(st.sampled_from(['/a', '/b', '/c']),
+              st.sampled_from([1, 1, 1, 1, 2, 9, 0, -2]),  # frames since the key's last
+              st.booleans()),  # seen (False: NaN)
+    min_size=1, max_size=60)
+
+
+@pytest.fixture(scope='module')
+def shared_model():
+    return small_model(observed=4)
+
+
+@settings(max_examples=25, deadline=None)
+@given(observations_strategy, st.lists(st.integers(1, 8), min_size=1, max_size=30),
+       st.booleans())
+def test_batching_never_changes_a_prediction(shared_model, sequence, cuts, self_scoring):
+    """Observations stepped one by one or in batches of any size (a key several times in
+    one batch included) get the same predictions, self-scored or not."""
+    frame_of = {'/a': 0, '/b': 0, '/c': 0}
+    observations = []
+    for key, advance, seen in sequence:
+        frame_of[key] += advance
+        f = frame_of[key]
+        uv = [100.0 + 3.0 * f, 50.0 + 0.5 * f * f] if seen else [math.nan, math.nan]
+        observations.append(Observation(key, 10 * FRAME_NS + f * FRAME_NS, np.array(uv), 'cam'))
+    config = TrackerConfig(self_scoring=self_scoring)
+    one_by_one = Tracker(config, shared_model, kalman())
+    batched = Tracker(config, shared_model, kalman())
+    expected = [r for o in observations for r in one_by_one.step([o])]
+    got, start = [], 0
+    for size in cuts * (len(observations) // len(cuts) + 1):
+        if start >= len(observations):
+            break
+        got += batched.step(observations[start:start + size])
+        start += size
+    assert [(r.observation, r.length, r.source) for r in got] == \
+        [(r.observation, r.length, r.source) for r in expected]
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_allclose(a.prediction.mean_px, b.prediction.mean_px, rtol=1e-6)
+        np.testing.assert_allclose(a.prediction.cov_px2, b.prediction.cov_px2, rtol=1e-6)
+        np.testing.assert_allclose(a.prediction.weight, b.prediction.weight, rtol=1e-6)
+    assert batched.live_tracks() == one_by_one.live_tracks()
+    assert batched.stats.tracks_ended == one_by_one.stats.tracks_ended
