@@ -617,9 +617,9 @@ class Tracker:
                 if made is not None:
                     out.append(self._batch(members[keep], position, track_id, length,
                                            self.fallback.name, made))
-        for batch in out:
-            self.stats.predictions_by_source[batch.source] += len(batch)
-            self.stats.predictions += len(batch)
+        for made_batch in out:
+            self.stats.predictions_by_source[made_batch.source] += len(made_batch)
+            self.stats.predictions += len(made_batch)
         return out
 
     @staticmethod
@@ -646,6 +646,7 @@ class Tracker:
         filtered = self._fallback_batch(batch)  # [B] (or None)
         usable = (np.zeros(ready.size, dtype=bool) if filtered is None
                   else _finite_rows(filtered))  # tracks with a finite filter forecast
+        kalman = filtered if filtered is not None else result  # (only read where usable)
         slot = np.full(position.size, -1, dtype=np.int64)
         slot[ready] = np.arange(ready.size)
         ids = track_id.tolist()
@@ -664,7 +665,7 @@ class Tracker:
                 combined = scoring.combine([ids[i] for i in both.tolist()],
                                            [frame_ids[i] for i in both.tolist()],
                                            index[both], result if whole else result.select(rows),
-                                           filtered if whole else filtered.select(rows))
+                                           kalman if whole else kalman.select(rows))
                 out.append(self._batch(both, position, track_id, length, name, combined))
             raw = members[has][~usable[s[has]]]
             if raw.size:
@@ -698,7 +699,7 @@ class Tracker:
             if B > 1:
                 singles = [self._predict_fallback(batch[b:b + 1]) for b in range(B)]
                 keep = np.array([bool(k[0]) for _, k in singles])
-                made = [p for p, k in singles if k[0]]
+                made = [p for p, k in singles if k[0] and p is not None]
                 if not made:
                     return None, keep
                 return Prediction(np.concatenate([p.mean_px for p in made]),
