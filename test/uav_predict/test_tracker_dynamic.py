@@ -237,3 +237,28 @@ def test_batching_never_changes_a_prediction(shared_model, sequence, cuts, self_
         np.testing.assert_allclose(a.prediction.weight, b.prediction.weight, rtol=1e-6)
     assert batched.live_tracks() == one_by_one.live_tracks()
     assert batched.stats.tracks_ended == one_by_one.stats.tracks_ended
+
+
+coordinate = st.one_of(st.floats(-2e5, 2e5), st.sampled_from([math.nan, math.inf, -math.inf,
+                                                               1e300]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.integers(-3, 3), st.lists(st.tuples(coordinate, coordinate),
+                                                        max_size=6)),
+                min_size=1, max_size=12))
+def test_any_frame_content_gives_finite_predictions_for_the_valid_targets(frames):
+    tracker = Tracker(TrackerConfig(max_tracks=4), None, kalman())
+    f = 100
+    for advance, points in frames:
+        f += advance
+        uv = np.array(points, dtype=float).reshape(-1, 2)
+        got = frame(tracker, f, list(range(len(points))), uv)
+        valid = {i for i, p in enumerate(uv) if np.isfinite(p).all() and np.abs(p).max() <= 1e5}
+        assert set(got) <= valid
+        for _, _, prediction in got.values():
+            assert np.isfinite(prediction.mean_px).all() and np.isfinite(prediction.cov_px2).all()
+        assert tracker.live_count <= 4
+    stats = tracker.stats
+    assert stats.predictions + stats.refused_tracks + stats.invalid_observations <= \
+        stats.observations
