@@ -43,18 +43,15 @@ from __future__ import annotations
 
 import gc
 import json
-import math
 import sys
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from functools import partial
-from pathlib import Path
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
@@ -69,8 +66,7 @@ from visualization_msgs.msg import MarkerArray
 
 from uav_predict.errors import UavPredictError
 from uav_predict.input_monitor import InputMonitor
-from uav_predict.predictors.base import Predictor, uses_image_position
-from uav_predict.predictors.fallback import FallbackPredictor
+from uav_predict.predictors.base import uses_image_position
 from uav_predict.ros.conversions import (
     MessageError,
     camera_info_to_frame,
@@ -83,14 +79,21 @@ from uav_predict.ros.conversions import (
     prediction_to_path,
     target_key,
 )
+from uav_predict.ros.predictor_config import (
+    READ_ONLY,
+    TOPIC_LISTS,
+    PredictorNodeConfig,
+    load_models,
+    prediction_topics,
+    track_prediction_topics,
+)
+from uav_predict.ros.predictor_diagnostics import DiagnosticsPeriod, diagnostic_array
 from uav_predict.tracker import (
     Observation,
     PredictionBatch,
     Tracker,
-    TrackerConfig,
     TrackPrediction,
 )
-from uav_synth.configuration import require, require_topic_names
 from uav_synth.errors import ConfigError
 from uav_synth.ros.conversions import (
     config_from_values,
@@ -103,20 +106,8 @@ NODE_NAME = 'predictor'
 #: Latched ``std_msgs/String`` (transient local, depth 1): JSON ``{"model": name of what
 #: predicts (``rnn_mdn``, ``kalman_cv``, ...), "description": the 'predicting with' text}``.
 MODEL_TOPIC = '~/model'
-RELIABILITIES = ('reliable', 'best_effort')
-#: Parameters fixed at start-up (topics, QoS and the model cannot change while running).
-READ_ONLY = ('observation_topics', 'detection_topics', 'reliability', 'depth', 'model_dir',
-             'use_model', 'horizon', 'torch_threads', 'batch_window_s', 'executor',
-             'camera_info_topics', 'image_width_px', 'image_height_px', 'max_pending',
-             'idle_timeout_s', 'diagnostics_period_s')
-#: Topic-list parameters: ``:=[]`` on the command line leaves a parameter unset (rclpy cannot
-#: tell the element type of an empty list), which the node reads as the empty list.
-TOPIC_LISTS = ('observation_topics', 'detection_topics', 'camera_info_topics')
 #: The diagnostics topic (the ROS convention; aggregators and rqt_runtime_monitor read it).
 DIAGNOSTICS_TOPIC = '/diagnostics'
-#: Latencies kept per diagnostics period (a sample per answered input; older ones dropped).
-MAX_LATENCY_SAMPLES = 100_000
-EXECUTORS = ('single_threaded', 'events')
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
 EVENTS_MIN_WINDOW_S = 0.0005
@@ -125,179 +116,6 @@ EVENTS_MIN_WINDOW_S = 0.0005
 RVIZ_BURST_S = 0.2
 #: Seconds between two log lines about dropped or failed inputs (they are all counted).
 DROP_LOG_PERIOD_S = 5.0
-
-
-@dataclass(frozen=True)
-class PredictorNodeConfig:
-    """ROS parameters of the predictor node (``config/predictor.yaml``).
-
-    Attributes:
-        observation_topics: Input topics, one target each (``[]``: none; the default stays
-            subscribed when only ``detection_topics`` are given, at no cost while nothing
-            publishes there).
-        detection_topics: Multi-target input topics (PointCloud2 per camera frame, fields
-            id, u, v); answers on ``<topic>/predictions``.
-        reliability: QoS reliability of the inputs, reliable or best_effort (best effort
-            drops messages under load, which would corrupt a bag-replay evaluation).
-        depth: Keep-last depth of inputs and outputs.
-        model_dir: Model folder or checkpoint file; empty = the shipped default model.
-        use_model: False = the Kalman filter for every track.
-        horizon: Steps predicted when no model is loaded (a model fixes its own).
-        torch_threads: Torch intra-op threads for the model (1 is fastest for small batches).
-        batch_window_s: Extra wait to collect observations into one model call, seconds.
-        executor: ``events`` (``rclpy.experimental.EventsExecutor``, C++: at 100 tracks x
-            30 Hz about 20x lower latency than the Python executor; it has no guard
-            conditions, so batching uses a window of at least 0.5 ms) or
-            ``single_threaded`` (rclpy's Python executor; batching by guard condition).
-            Only used by :func:`main`; an embedding process brings its own executor.
-        publish_markers: Publish the MarkerArray of covariance ellipses.
-        marker_components: Draw an ellipse per mixture component and step instead of one
-            per step (the moment-matched Gaussian); K times the marker points and cost.
-        publish_path: Publish the Path of the predicted mean.
-        m_per_px: RViz scale of the image plane, metres per pixel.
-        ellipse_segments: Line segments per covariance ellipse.
-        marker_lifetime_s: Lifetime of the ellipse markers, seconds.
-        rviz_every_n: Publish markers and path for every n-th prediction of a topic only
-            (they cost far more than the PointCloud2; 1 = every prediction).
-        rviz_max_load: Share of wall time that markers and path may take (0 < share <= 1;
-            1 = no limit). They are published after every cloud of a batch, the topic that
-            waited longest first; when the share is used up, the rest wait for their
-            topic's next prediction. So RViz output thins out under load instead of
-            delaying the predictions.
-        camera_info_topics: CameraInfo topics read when the model uses the image position
-            (``position_input``); ignored otherwise.
-        image_width_px: Default image width for cameras without a CameraInfo (0 = none; a
-            ``position_input`` model then waits for the CameraInfo).
-        image_height_px: Default image height (0 = none; set both or neither).
-        max_pending: Observations that may wait for their prediction; when the node falls
-            behind, the oldest are shed (counted and logged) so that what is predicted stays
-            recent and memory stays bounded.
-        idle_timeout_s: Wall time without a message after which an input topic's tracks
-            are evicted (frees memory when a topic goes silent; 0 = never). Longer than
-            ``tracker.track_timeout_s`` so that a replay that stalls briefly keeps its tracks.
-        diagnostics_period_s: Period of the ``/diagnostics`` message, seconds (0 = none).
-        tracker: Track handling (gap, history, timeout, bound).
-    """
-
-    observation_topics: tuple[str, ...] = ('/uav/observation',)
-    detection_topics: tuple[str, ...] = ()
-    reliability: str = 'reliable'
-    depth: int = 50
-    model_dir: str = ''
-    use_model: bool = True
-    horizon: int = 12
-    torch_threads: int = 1
-    batch_window_s: float = 0.0
-    executor: str = 'events'
-    publish_markers: bool = True
-    marker_components: bool = False
-    publish_path: bool = True
-    m_per_px: float = 0.001
-    ellipse_segments: int = 24
-    marker_lifetime_s: float = 0.5
-    rviz_every_n: int = 1
-    rviz_max_load: float = 0.15
-    camera_info_topics: tuple[str, ...] = ('/camera/camera_info',)
-    image_width_px: int = 0
-    image_height_px: int = 0
-    max_pending: int = 1000
-    idle_timeout_s: float = 5.0
-    diagnostics_period_s: float = 1.0
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
-
-    def __post_init__(self) -> None:
-        topics = self.observation_topics
-        detections = self.detection_topics
-        for name, value in (('observation_topics', topics), ('detection_topics', detections)):
-            require(isinstance(value, tuple) and all(isinstance(t, str) and t for t in value)
-                    and len(set(value)) == len(value), name, value,
-                    'a list of distinct topic names')
-        require(len(topics) + len(detections) > 0, 'observation_topics', topics,
-                'a non-empty list when detection_topics is empty (at least one input)')
-        require(not set(topics) & set(detections), 'detection_topics', detections,
-                'topics that are not also in observation_topics')
-        require_topic_names(detections, 'detection_topics')
-        require(self.executor in EXECUTORS, 'executor', self.executor,
-                f'one of {", ".join(EXECUTORS)}')
-        require(self.reliability in RELIABILITIES, 'reliability', self.reliability,
-                f'one of {", ".join(RELIABILITIES)}')
-        require(isinstance(self.camera_info_topics, tuple)
-                and all(isinstance(t, str) and t for t in self.camera_info_topics),
-                'camera_info_topics', self.camera_info_topics, 'a list of topic names')
-        require_topic_names(topics, 'observation_topics')
-        require_topic_names(self.camera_info_topics, 'camera_info_topics')
-        for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
-                          ('ellipse_segments', 3), ('rviz_every_n', 1), ('image_width_px', 0),
-                          ('image_height_px', 0), ('max_pending', 1)):
-            value = getattr(self, name)
-            require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
-                    name, value, f'an integer >= {low}')
-        require((self.image_width_px > 0) == (self.image_height_px > 0), 'image_width_px',
-                (self.image_width_px, self.image_height_px),
-                'set together with image_height_px (both > 0) or both 0')
-        require(isinstance(self.rviz_max_load, int | float)
-                and not isinstance(self.rviz_max_load, bool) and 0 < self.rviz_max_load <= 1,
-                'rviz_max_load', self.rviz_max_load, 'a share of time, 0 < share <= 1')
-        for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s', 'idle_timeout_s',
-                     'diagnostics_period_s'):
-            value = getattr(self, name)
-            positive = name in ('m_per_px', 'marker_lifetime_s')
-            require(isinstance(value, int | float) and value == value and value != float('inf')
-                    and (value > 0 if positive else value >= 0), name, value,
-                    'a finite number ' + ('> 0' if positive else '>= 0'))
-        for name in ('use_model', 'publish_markers', 'marker_components', 'publish_path'):
-            require(isinstance(getattr(self, name), bool), name, getattr(self, name),
-                    'true or false')
-
-
-def prediction_topics(topic: str) -> tuple[str, str, str]:
-    """The (cloud, markers, path) output topics of input ``topic``."""
-    base = topic.rstrip('/')
-    return f'{base}/prediction', f'{base}/prediction/markers', f'{base}/prediction/path'
-
-
-def track_prediction_topics(topic: str) -> tuple[str, str]:
-    """The (track-prediction cloud, markers) output topics of detection topic ``topic``."""
-    base = topic.rstrip('/')
-    return f'{base}/predictions', f'{base}/predictions/markers'
-
-
-def _percentile_ms(samples: Sequence[float], q: float) -> float:
-    return float(np.percentile(samples, q)) * 1e3 if len(samples) else math.nan
-
-
-def load_models(config: PredictorNodeConfig) -> tuple[Predictor | None, Predictor, str]:
-    """``(model or None, fallback, description)`` as configured; never raises for a bad model.
-
-    A missing, corrupt or incompatible model is replaced by the Kalman filter; the
-    description says why. Nothing is logged here: the node reports it in one line.
-    """
-    from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
-    from uav_predict.predictors.registry import default_model_dir
-
-    primary: Predictor | None = None
-    reason = None
-    if not config.use_model:
-        reason = 'use_model is false'
-    else:
-        folder = Path(config.model_dir) if config.model_dir else default_model_dir()
-        if folder is None:
-            reason = 'no model_dir given and no default model is shipped'
-        else:
-            try:
-                from uav_predict.predictors.rnn_mdn import load_predictor
-
-                primary = load_predictor(folder, num_threads=config.torch_threads)
-            except Exception as exc:  # a broken model must not stop the node: fall back
-                reason = f'cannot load model {folder}: {type(exc).__name__}: {exc}'
-    if primary is None:
-        # not FallbackPredictor(None): it would log the missing model once more
-        fallback: Predictor = KalmanCV(KalmanConfig(horizon=config.horizon))
-        return None, fallback, f'{fallback.name} only ({reason})'
-    fallback = FallbackPredictor(primary).fallback
-    text = (f'{primary.name} (needs {primary.min_observations} points; shorter tracks '
-            f'use {fallback.name})')
-    return primary, fallback, text
 
 
 class PredictorNode(Node):
@@ -398,8 +216,7 @@ class PredictorNode(Node):
         # Diagnostics: counters since the last report (totals are in inputs / tracker.stats)
         self._frames = 0  # input messages (observations and detection clouds) so far
         self._observations = 0  # targets in them (an observation, or each detection)
-        self._period = _Period(time.monotonic(), self._totals())
-        self._latencies: deque[float] = deque(maxlen=MAX_LATENCY_SAMPLES)  # s, this period
+        self._period = DiagnosticsPeriod(self._totals())
         #: Monotonic time of each input topic's last message (for idle eviction).
         self._last_input_s: dict[str, float] = {}
         if self.config.idle_timeout_s > 0:
@@ -546,7 +363,7 @@ class PredictorNode(Node):
             indexed.append((self._predictions[key], result))
             self._predictions[key] += 1
         done = time.perf_counter()
-        self._latencies.extend(done - t for t in arrivals)
+        self._period.latencies.extend(done - t for t in arrivals)
         config = self.config
         if not (config.publish_markers or config.publish_path):
             return
@@ -615,7 +432,7 @@ class PredictorNode(Node):
                 'far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
             return
         cloud_pub.publish(cloud)
-        self._latencies.append(time.perf_counter() - arrival)
+        self._period.latencies.append(time.perf_counter() - arrival)
         index = self._predictions[topic]
         self._predictions[topic] += 1
         if self.config.publish_markers and index >= self._rviz_due[topic]:
@@ -671,61 +488,15 @@ class PredictorNode(Node):
 
     def diagnostics(self) -> tuple[bytes, list[tuple[str, str]]]:
         """``(level, [(key, value)])`` of the period since the last call (or start)."""
-        now = time.monotonic()
-        totals = self._totals()
-        period = self._period
-        seconds = max(now - period.start_s, 1e-9)
-        delta = {name: totals[name] - period.totals[name] for name in totals}
-        latencies = list(self._latencies)
-        self._latencies.clear()
-        self._period = _Period(now, totals)
-        stats = self.tracker.stats
-        drops = delta['upstream'] + delta['invalid'] + delta['shed'] + delta['qos_lost']
-        ended = sum(stats.tracks_ended.values()) - stats.tracks_evicted
-        by_source = Counter(stats.predictions_by_source)
-        model = self.tracker.model
-        values = [
-            ('live tracks', str(self.tracker.live_count)),
-            ('tracks started', str(stats.tracks_started)),
-            ('tracks ended', str(ended)),
-            ('tracks evicted', str(stats.tracks_evicted)),
-            ('tracks refused', str(stats.refused_tracks)),
-            ('input frames/s', f'{delta["frames"] / seconds:.1f}'),
-            ('input observations/s', f'{delta["observations"] / seconds:.1f}'),
-            ('dropped', str(drops)),
-            ('dropped upstream', str(delta['upstream'])),
-            ('dropped invalid', str(delta['invalid'])),
-            ('dropped shed', str(delta['shed'])),
-            ('dropped qos lost', str(delta['qos_lost'])),
-            ('latency p50 ms', f'{_percentile_ms(latencies, 50):.3f}'),
-            ('latency p99 ms', f'{_percentile_ms(latencies, 99):.3f}'),
-            ('latency samples', str(len(latencies))),
-            ('predictions model', str(by_source[model.name] if model is not None else 0)),
-            ('predictions fallback', str(by_source[self.tracker.fallback.name])),
-            ('model', self.model_description),
-            ('period s', f'{seconds:.3f}'),
-        ]
-        level = DiagnosticStatus.WARN if drops or model is None else DiagnosticStatus.OK
-        return level, values
-
-    def _diagnostic_message(self, level: bytes) -> str:
-        if self.tracker.model is None:
-            return f'no model: {self.model_description}'
-        return 'inputs dropped' if level != DiagnosticStatus.OK else 'ok'
+        return self._period.close(self._totals(), self.tracker, self.model_description)
 
     def _publish_diagnostics(self) -> None:
         level, values = self.diagnostics()
-        status = DiagnosticStatus()
-        status.level = level
-        status.name = f'predictor: {self.get_name()}'
-        status.hardware_id = self.get_name()
-        status.message = self._diagnostic_message(level)
-        status.values = [KeyValue(key=k, value=v) for k, v in values]
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [status]
         assert self._diagnostics_publisher is not None
-        self._diagnostics_publisher.publish(array)
+        self._diagnostics_publisher.publish(diagnostic_array(
+            self.get_name(), level, values, self.get_clock().now().to_msg(),
+            model_loaded=self.tracker.model is not None,
+            model_description=self.model_description))
 
     def _publish_cloud(self, result: TrackPrediction) -> bool:
         observation = result.observation
@@ -779,14 +550,6 @@ class PredictorNode(Node):
             f'{self.inputs.summary()}; {self.publish_failures} outputs not published; '
             f'last period: {summary}')
         super().destroy_node()
-
-
-@dataclass(frozen=True)
-class _Period:
-    """Start of a diagnostics period and the cumulative counters then."""
-
-    start_s: float
-    totals: dict[str, int]
 
 
 def _spin(node: PredictorNode) -> None:

@@ -1,0 +1,96 @@
+"""The predictor node's ``/diagnostics`` report: what one period of inputs, tracks and
+latencies adds up to, and the ``diagnostic_msgs/DiagnosticArray`` that carries it.
+
+:class:`DiagnosticsPeriod` holds the period's latency samples and the cumulative counters at
+its start; :meth:`DiagnosticsPeriod.close` turns the counters now into the period's key/value
+list (rates, drops by kind, latency percentiles, tracks, predictions by source) and starts
+the next period. The node publishes it every ``diagnostics_period_s`` and logs the last one
+at shutdown.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter, deque
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from uav_predict.tracker import Tracker
+
+#: Latencies kept per period (a sample per answered input; older ones dropped).
+MAX_LATENCY_SAMPLES = 100_000
+#: The cumulative counters a period reports the change of.
+DROP_KINDS = ('upstream', 'invalid', 'shed', 'qos_lost')
+COUNTERS = ('frames', 'observations', *DROP_KINDS)
+
+
+def percentile_ms(samples: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile of latencies in seconds, as milliseconds (NaN if none)."""
+    return float(np.percentile(samples, q)) * 1e3 if len(samples) else math.nan
+
+
+class DiagnosticsPeriod:
+    """One diagnostics period: started with the cumulative ``totals`` (see :data:`COUNTERS`)."""
+
+    def __init__(self, totals: Mapping[str, int]) -> None:
+        self._start_s = time.monotonic()
+        self._totals = dict(totals)
+        self.latencies: deque[float] = deque(maxlen=MAX_LATENCY_SAMPLES)  # s
+
+    def close(self, totals: Mapping[str, int], tracker: Tracker,
+              model_description: str) -> tuple[bytes, list[tuple[str, str]]]:
+        """``(level, [(key, value)])`` of the period up to now; a new period starts."""
+        now = time.monotonic()
+        seconds = max(now - self._start_s, 1e-9)
+        delta = {name: totals[name] - self._totals[name] for name in COUNTERS}
+        latencies = list(self.latencies)
+        self.latencies.clear()
+        self._start_s, self._totals = now, dict(totals)
+        stats = tracker.stats
+        drops = sum(delta[kind] for kind in DROP_KINDS)
+        ended = sum(stats.tracks_ended.values()) - stats.tracks_evicted
+        by_source = Counter(stats.predictions_by_source)
+        model = tracker.model
+        values = [
+            ('live tracks', str(tracker.live_count)),
+            ('tracks started', str(stats.tracks_started)),
+            ('tracks ended', str(ended)),
+            ('tracks evicted', str(stats.tracks_evicted)),
+            ('tracks refused', str(stats.refused_tracks)),
+            ('input frames/s', f'{delta["frames"] / seconds:.1f}'),
+            ('input observations/s', f'{delta["observations"] / seconds:.1f}'),
+            ('dropped', str(drops)),
+            *((f'dropped {kind.replace("_", " ")}', str(delta[kind])) for kind in DROP_KINDS),
+            ('latency p50 ms', f'{percentile_ms(latencies, 50):.3f}'),
+            ('latency p99 ms', f'{percentile_ms(latencies, 99):.3f}'),
+            ('latency samples', str(len(latencies))),
+            ('predictions model', str(by_source[model.name] if model is not None else 0)),
+            ('predictions fallback', str(by_source[tracker.fallback.name])),
+            ('model', model_description),
+            ('period s', f'{seconds:.3f}'),
+        ]
+        level = DiagnosticStatus.WARN if drops or model is None else DiagnosticStatus.OK
+        return level, values
+
+
+def diagnostic_array(node_name: str, level: bytes, values: Sequence[tuple[str, str]],
+                     stamp: Time, *, model_loaded: bool, model_description: str
+                     ) -> DiagnosticArray:
+    """The DiagnosticArray of one period: one status named ``predictor: <node>``."""
+    status = DiagnosticStatus()
+    status.level = level
+    status.name = f'predictor: {node_name}'
+    status.hardware_id = node_name
+    if not model_loaded:
+        status.message = f'no model: {model_description}'
+    else:
+        status.message = 'inputs dropped' if level != DiagnosticStatus.OK else 'ok'
+    status.values = [KeyValue(key=k, value=v) for k, v in values]
+    array = DiagnosticArray()
+    array.header.stamp = stamp
+    array.status = [status]
+    return array
