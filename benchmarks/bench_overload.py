@@ -142,7 +142,7 @@ def rss_mb(pid: int, field: str = 'VmRSS') -> float:
     return int(match.group(1)) / 1024 if match else float('nan')
 
 
-SUMMARY = re.compile(r'(\d+) predictions,.*inputs: (\d+) observations received, (\d+) dropped '
+SUMMARY = re.compile(r'(\d+) predictions,.*inputs: (\d+) input messages received, (\d+) dropped '
                      r'\((\d+) lost upstream, (\d+) invalid, (\d+) shed when behind\)')
 
 

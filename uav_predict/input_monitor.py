@@ -111,6 +111,6 @@ class InputMonitor:
 
     def summary(self) -> str:
         """One line for logs."""
-        return (f'{self.received} observations received, {self.dropped} dropped '
+        return (f'{self.received} input messages received, {self.dropped} dropped '
                 f'({self.upstream} lost upstream, {self.invalid} invalid, {self.shed} shed '
                 f'when behind, {self.qos_lost} reported lost by the middleware)')
