@@ -48,158 +48,26 @@ ROS node does so from ``sensor_msgs/CameraInfo``), and a default frame covers ev
 from __future__ import annotations
 
 import logging
-import math
-from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from uav_predict.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
 from uav_predict.self_scoring import SelfScoring
-from uav_synth.configuration import require
+from uav_predict.track_types import (
+    Observation,
+    PredictionBatch,
+    TrackerConfig,
+    TrackerStats,
+    TrackPrediction,
+)
 
 LOG = logging.getLogger(__name__)
 _NS_PER_S = 1_000_000_000
 #: Camera ``frame_id`` values remembered as already warned about (a stream of ever-new ones
 #: must not grow the state).
 MAX_WARNED_FRAMES = 256
-#: Reasons in :attr:`TrackerStats.tracks_ended` that are evictions, not track ends.
-EVICTION_REASONS = ('timeout', 'idle')
-
-
-@dataclass(frozen=True)
-class TrackerConfig:
-    """Settings of :class:`Tracker`.
-
-    Attributes:
-        max_gap_s: A stamp later than the previous one of the same key by more than this ends
-            the track (and starts a new one). Default: a bit over 7 frames at 30 Hz.
-        history: Points kept per track; raised to the model's ``min_observations`` if lower.
-            With no model, the fallback sees at most this many points.
-        self_scoring: Weight each model forecast against the fallback's by how both have
-            done on the track and its camera so far, and recalibrate the covariances
-            (:mod:`uav_predict.self_scoring`); False: the model's forecasts as they are.
-        track_timeout_s: A multi-target track whose last stamp is this far from its topic's
-            newest frame is evicted, seconds; ``max_gap_s`` if that is longer (so that
-            eviction never changes a prediction).
-        max_tracks: Most tracks alive at once; a new one beyond is refused (counted, logged).
-    """
-
-    max_gap_s: float = 0.25
-    history: int = 8
-    self_scoring: bool = True
-    track_timeout_s: float = 1.0
-    max_tracks: int = 1000
-
-    def __post_init__(self) -> None:
-        require(isinstance(self.max_gap_s, int | float) and math.isfinite(self.max_gap_s)
-                and self.max_gap_s > 0, 'max_gap_s', self.max_gap_s,
-                'a finite number of seconds > 0')
-        require(isinstance(self.self_scoring, bool), 'self_scoring', self.self_scoring,
-                'true or false')
-        require(isinstance(self.history, int) and not isinstance(self.history, bool)
-                and self.history >= 1, 'history', self.history, 'an integer >= 1')
-        require(isinstance(self.track_timeout_s, int | float)
-                and not isinstance(self.track_timeout_s, bool)
-                and math.isfinite(self.track_timeout_s) and self.track_timeout_s > 0,
-                'track_timeout_s', self.track_timeout_s, 'a finite number of seconds > 0')
-        require(isinstance(self.max_tracks, int) and not isinstance(self.max_tracks, bool)
-                and self.max_tracks >= 1, 'max_tracks', self.max_tracks, 'an integer >= 1')
-
-
-@dataclass(frozen=True)
-class Observation:
-    """One observation of one target.
-
-    Attributes:
-        key: Which target (the input topic name).
-        stamp_ns: Camera frame time, integer nanoseconds.
-        uv_px: ``[2]`` pixel position; NaN when the target was not seen.
-        frame_id: The camera optical frame the pixels are in.
-    """
-
-    key: str
-    stamp_ns: int
-    uv_px: np.ndarray
-    frame_id: str = ''
-
-
-@dataclass(frozen=True)
-class TrackPrediction:
-    """The prediction made for one observation.
-
-    Attributes:
-        observation: The observation predicted from (its stamp and frame stamp the output).
-        track_id: Identifier of the track, unique within a :class:`Tracker`.
-        length: Points the prediction was conditioned on.
-        source: ``name`` of the predictor that made it (the model or the fallback).
-        prediction: ``B = 1`` prediction, steps 1..N frames after the observation.
-    """
-
-    observation: Observation
-    track_id: int
-    length: int
-    source: str
-    prediction: Prediction
-
-
-@dataclass(frozen=True)
-class PredictionBatch:
-    """Predictions for several observations of one step, made by one predictor call.
-
-    Attributes:
-        positions: ``[b]`` indices of the observations in the step's input.
-        track_ids: ``[b]`` their tracks.
-        lengths: ``[b]`` points each prediction was conditioned on.
-        source: ``name`` of the predictor that made them.
-        prediction: ``B = b`` predictions (all of one horizon and component count).
-    """
-
-    positions: np.ndarray
-    track_ids: np.ndarray
-    lengths: np.ndarray
-    source: str
-    prediction: Prediction
-
-    def __len__(self) -> int:
-        return int(self.positions.size)
-
-
-@dataclass
-class TrackerStats:
-    """Counters since construction (for logs and diagnostics).
-
-    ``calls`` counts predict calls per predictor name; ``model_batch_sizes`` maps a model
-    batch size to how many calls had it. ``invalid_observations`` counts observations rejected
-    as malformed (bad stamp, not two numbers, infinite, beyond ``MAX_COORDINATE_PX``; NaN, the
-    "not seen" marker, is not counted); ``dropped_predictions`` counts usable observations
-    whose prediction was dropped because the fallback could not make a finite one.
-    ``tracks_ended`` counts by reason, evictions (``timeout``: stamp time, ``idle``: the caller
-    freed a silent input) included; ``refused_tracks`` counts observations that would have
-    started a track beyond ``max_tracks``. ``predictions_by_source`` counts predictions per
-    predictor name.
-    """
-
-    observations: int = 0
-    predictions: int = 0
-    tracks_started: int = 0
-    tracks_ended: Counter[str] = field(default_factory=Counter)
-    refused_tracks: int = 0
-    calls: Counter[str] = field(default_factory=Counter)
-    predictions_by_source: Counter[str] = field(default_factory=Counter)
-    model_batch_sizes: Counter[int] = field(default_factory=Counter)
-    model_failures: int = 0
-    invalid_observations: int = 0
-    dropped_predictions: int = 0
-
-    @property
-    def tracks_evicted(self) -> int:
-        """Tracks evicted (timeout or idle input)."""
-        return sum(self.tracks_ended[r] for r in EVICTION_REASONS)
-
-
 # Outcome of an observation's validation (before it meets its track)
 _OK, _NOT_SEEN, _INFINITE, _BAD_STAMP, _BAD_SHAPE, _BEYOND = range(6)
 _END_REASON = {_NOT_SEEN: 'not seen', _INFINITE: 'not seen', _BAD_STAMP: 'bad stamp',
