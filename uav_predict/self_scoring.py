@@ -151,9 +151,9 @@ def _discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float
     if values.size == 0:
         return
     if groups.min() == groups.max():  # one group (one track, one camera): the common case
-        g = int(groups[0])
-        n = values.size
-        state[g] = state[g] * decay ** n + float(values @ decay ** np.arange(n - 1, -1, -1))
+        only, size = int(groups[0]), values.size
+        state[only] = (state[only] * decay ** size
+                       + float(values @ decay ** np.arange(size - 1, -1, -1)))
         return
     order = np.argsort(groups, kind='stable')
     g = groups[order]
