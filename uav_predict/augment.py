@@ -48,6 +48,20 @@ Order within a window: acceleration and velocity noise (whole window), then labe
 interpolation
 (interpolated frames of a real label track are smooth between noisy key frames), then the
 jump.
+
+Label styles (``label_style_fraction``, off by default) replace that recipe in a share of the
+windows by the labels another kind of annotation writes (the styles of
+:mod:`uav_synth.label_styles`, per window; docs/LABEL_STYLES.md), drawn with
+``label_style_weights`` from :data:`LABEL_STYLES`: ``exact`` (the track itself: precise
+detections), ``rounded`` (centres on the half-pixel grid of whole-pixel boxes), ``held``
+(each frame repeats the previous label with a per-window probability in ``hold_probability``),
+``fps_converted`` (every ``k``-th frame a duplicate of the one before, ``k`` per window in
+``duplicate_every_frames``, as after a frame-rate conversion) and ``slow`` (the window's motion
+scaled down about its first point to a median step log-uniform in ``slow_median_step_px``;
+never up). A styled window carries no noise, interpolation or jump, so a model sees that
+windows without them exist and must tell them from the observed points. Styles are drawn after
+every other draw (the other windows' augmentation stays the same) and, like the recipe, apply
+to the future points too with ``artefacts_on_targets``.
 """
 
 from __future__ import annotations
@@ -58,6 +72,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from uav_synth.configuration import require
+
+#: Label styles a window can be given instead of the noise recipe (``label_style_weights``).
+LABEL_STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'slow')
 
 
 @dataclass(frozen=True)
@@ -95,6 +112,15 @@ class AugmentConfig:
             ``log_uniform`` (heavy-tailed, as real label jumps: many small re-drawn boxes, a
             few large jumps to another object).
         spike_probability: Probability that a jump is a one-frame spike rather than a step.
+        label_style_fraction: Fraction of windows given a label style (module docstring)
+            instead of noise, interpolation and jumps; 0 = none.
+        label_style_weights: Relative weights of :data:`LABEL_STYLES`.
+        hold_probability: ``(low, high)`` per-window probability that a ``held`` label
+            repeats the previous one, uniform.
+        duplicate_every_frames: ``(low, high)`` frames between duplicates of
+            ``fps_converted`` (inclusive, uniform; 6 = 25 -> 30 fps).
+        slow_median_step_px: ``(low, high)`` median step of a ``slow`` window, px,
+            log-uniform.
     """
 
     enabled: bool = True
@@ -112,6 +138,11 @@ class AugmentConfig:
     jump_px: tuple[float, float] = (5.0, 80.0)
     jump_distribution: str = 'uniform'
     spike_probability: float = 0.5
+    label_style_fraction: float = 0.0
+    label_style_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0)
+    hold_probability: tuple[float, float] = (0.15, 0.6)
+    duplicate_every_frames: tuple[int, int] = (4, 8)
+    slow_median_step_px: tuple[float, float] = (0.1, 2.0)
 
     def __post_init__(self) -> None:
         require(isinstance(self.enabled, bool), 'enabled', self.enabled, 'true or false')
@@ -151,9 +182,28 @@ class AugmentConfig:
                 self.jump_distribution, "'uniform' or 'log_uniform'")
         require(self.jump_distribution == 'uniform' or self.jump_px[0] > 0, 'jump_px',
                 self.jump_px, 'a positive low bound for log_uniform')
-        for name in ('interpolation_fraction', 'jump_fraction', 'spike_probability'):
+        for name in ('interpolation_fraction', 'jump_fraction', 'spike_probability',
+                     'label_style_fraction'):
             value = getattr(self, name)
             require(0.0 <= value <= 1.0, name, value, 'a fraction in [0, 1]')
+        weights = self.label_style_weights
+        require(isinstance(weights, tuple) and len(weights) == len(LABEL_STYLES)
+                and all(isinstance(w, int | float) and not isinstance(w, bool)
+                        and np.isfinite(w) and w >= 0 for w in weights) and sum(weights) > 0,
+                'label_style_weights', weights,
+                f'{len(LABEL_STYLES)} weights >= 0 ({", ".join(LABEL_STYLES)}), not all 0')
+        low_h, high_h = self.hold_probability
+        require(isinstance(self.hold_probability, tuple) and 0 <= low_h <= high_h < 1,
+                'hold_probability', self.hold_probability, 'a pair 0 <= low <= high < 1')
+        low_d, high_d = self.duplicate_every_frames
+        require(all(isinstance(v, int) and not isinstance(v, bool)
+                    for v in self.duplicate_every_frames) and 2 <= low_d <= high_d,
+                'duplicate_every_frames', self.duplicate_every_frames,
+                'integers 2 <= low <= high')
+        low_s, high_s = self.slow_median_step_px
+        require(isinstance(self.slow_median_step_px, tuple) and 0 < low_s <= high_s
+                and np.isfinite(high_s), 'slow_median_step_px', self.slow_median_step_px,
+                'a pair 0 < low <= high, px')
 
 
 def _noise_sigma(rng: np.random.Generator, count: int, config: AugmentConfig) -> np.ndarray:
@@ -266,6 +316,7 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
     W: int  # the draws' size: typed, else the stubs pick their scalar (size=None) overloads
     T: int
     W, T, _ = observed.shape
+    clean = observed.copy() if config.label_style_fraction > 0 else observed
     # Draw every random quantity for every window, whether used or not, so that one
     # option's setting does not shift the random stream of the others.
     sigma = _noise_sigma(rng, W, config)  # [W] px
@@ -307,4 +358,69 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
                             t[None, :] >= onset[:, None])  # [W, T]
         affected &= jump[:, None]
         observed += affected[..., None] * offset[:, None, :]
+    if config.label_style_fraction > 0:  # drawn after everything else
+        styled, labels, factor = label_styled_windows(clean, rng, config)
+        observed[styled] = labels
+        # a slowed window's future slows with it (about the same first point); the other
+        # styles leave targets alone unless they are part of the window (artefacts_on_targets)
+        slowed = styled[factor < 1.0]
+        origin = clean[slowed, :1]
+        future[slowed] = origin + (future[slowed] - origin) * factor[factor < 1.0, None, None]
     return observed, future
+
+
+def _held(track_px: np.ndarray, hold: np.ndarray) -> np.ndarray:
+    """``[W, T, 2]`` with every frame where ``hold [W, T]`` is True showing the label of the
+    last frame before it that is not held (frame 0 is never held)."""
+    T = track_px.shape[1]
+    index = np.where(hold, 0, np.arange(T)[None, :])
+    index[:, 0] = 0
+    source = np.maximum.accumulate(index, axis=1)
+    return np.take_along_axis(track_px, source[..., None], axis=1)
+
+
+def label_styled_windows(clean_px: np.ndarray, rng: np.random.Generator,
+                         config: AugmentConfig
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which windows get a label style, their labels, and the motion scale of each:
+    ``(index [S], labels [S, T, 2], factor [S])`` (``factor`` < 1 for ``slow`` windows, whose
+    future, when not part of ``clean_px``, must be scaled the same way about the first point).
+
+    Args:
+        clean_px: ``[W, T, 2]`` windows before any label noise.
+        rng: The random stream (every draw is made for every window).
+        config: ``label_style_fraction`` and the styles' parameters.
+    """
+    W: int
+    T: int
+    W, T, _ = clean_px.shape
+    chosen = rng.random(W) < config.label_style_fraction
+    weights = np.asarray(config.label_style_weights, dtype=float)
+    style = rng.choice(len(LABEL_STYLES), size=W, p=weights / weights.sum())
+    hold_p = rng.uniform(*config.hold_probability, W)
+    hold_draw = rng.random((W, T))
+    every = rng.integers(config.duplicate_every_frames[0],
+                         config.duplicate_every_frames[1] + 1, W)
+    phase = rng.integers(0, np.iinfo(np.int64).max, W) % every
+    low, high = config.slow_median_step_px
+    slow_step = np.exp(rng.uniform(np.log(low), np.log(high), W))
+    index = np.flatnonzero(chosen)
+    labels = np.array(clean_px[index], dtype=float, copy=True)
+    kind = np.asarray(LABEL_STYLES)[style[index]]
+    t = np.arange(T)[None, :]
+    rounded = kind == 'rounded'
+    labels[rounded] = np.round(labels[rounded] * 2.0) / 2.0
+    held = kind == 'held'
+    labels[held] = _held(labels[held], hold_draw[index][held] < hold_p[index][held, None])
+    converted = kind == 'fps_converted'
+    duplicate = (t - phase[index][converted, None]) % every[index][converted, None] == 0
+    labels[converted] = _held(labels[converted], duplicate)
+    slow = kind == 'slow'
+    factor = np.ones(index.size)
+    if slow.any():
+        track = labels[slow]
+        steps = np.linalg.norm(np.diff(track, axis=1), axis=-1)
+        median = np.median(steps, axis=1)
+        factor[slow] = np.minimum(1.0, slow_step[index][slow] / np.maximum(median, 1e-12))
+        labels[slow] = track[:, :1] + (track - track[:, :1]) * factor[slow, None, None]
+    return index, labels, factor
