@@ -16,7 +16,8 @@ over ``--calls`` calls after a warm-up, and the figure printed is the median ove
 of all rounds; the ratio is the median of the per-round ratios. It also prints the largest
 difference between the two paths' outputs, and an arithmetic bound: the floating-point
 operations of the products divided by the best rate this core reaches on a large matrix
-product (measured in the same run), the least time any float32 path of this model can take. The machine is shared, so the load average is
+product (measured in the same run), the least time any float32 path of this model can
+take. The machine is shared, so the load average is
 printed; only figures of the same run are comparable.
 Runs in about a minute: ``.venv/bin/python benchmarks/bench_inference.py``.
 """
@@ -75,9 +76,9 @@ def forward_flops(network: StackedMdnLstm, count: int) -> int:
     c = network.config
     M, T, F, E, H = (network.members, c.observed, c.input_features, c.embedding_size,
                      c.hidden_size)
-    D, O = network.head_weight.shape[-1], network.out_weight.shape[-1]
+    head, out = network.head_weight.shape[-1], network.out_weight.shape[-1]
     per_member = (T * count * F * E + T * count * E * 4 * H + (T - 1) * count * H * 4 * H
-                  + count * H * D + count * D * O)
+                  + count * H * head + count * head * out)
     return 2 * M * per_member
 
 
