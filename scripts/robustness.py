@@ -14,6 +14,7 @@ windows, and the 2σ HDR coverage at 12 frames, for the self-scored and the raw 
 sets are for evaluation only: nothing here trains on them.
 
     .venv/bin/python scripts/robustness.py [--work out/robustness] [--data ../shared/data]
+        [--model DIR] [--sets "EO sample,val"]
 """
 
 from __future__ import annotations
@@ -69,11 +70,13 @@ def build_sets(work: Path, data: Path, cameras: int) -> dict[str, Path]:
     return sets
 
 
-def score(name: str, annotations: Path, work: Path) -> dict[tuple[str, str, int], dict]:
+def score(name: str, annotations: Path, work: Path,
+          model: Path | None = None) -> dict[tuple[str, str, int], dict]:
     out = work / 'eval' / name.replace(' ', '_').replace(',', '')
+    extra = ['--model', str(model)] if model is not None else []
     run('uav_predict.cli', 'evaluate', '--annotations', str(annotations), '--out', str(out),
         '--models', 'rnn_mdn,rnn_mdn_raw,kalman_cv', '--examples', '0', '--no-progress',
-        '--overwrite')
+        '--overwrite', *extra)
     with (out / 'metrics.csv').open(encoding='utf-8') as handle:
         return {(r['model'], r['subset'], int(r['horizon'])): r for r in csv.DictReader(handle)}
 
@@ -89,14 +92,21 @@ def main() -> int:
     parser.add_argument('--work', type=Path, default=ROOT / 'out' / 'robustness')
     parser.add_argument('--data', type=Path, default=ROOT.parent / 'shared' / 'data')
     parser.add_argument('--cameras', type=int, default=2, help='virtual cameras per flight')
+    parser.add_argument('--model', type=Path, default=None,
+                        help='model folder (default: the committed default model)')
+    parser.add_argument('--sets', default='',
+                        help='comma-separated substrings: only the sets whose name holds one')
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     sets = build_sets(args.work.resolve(), args.data.resolve(), args.cameras)
     print('| set | windows (clean) | self-scored all | clean | raw model all | clean '
           '| 2σ HDR @12 self-scored all / clean | raw all / clean |')
     print('|---|---|---|---|---|---|---|---|')
+    wanted = [w.strip() for w in args.sets.split(',') if w.strip()]
     for name, path in sets.items():
-        rows = score(name, path, args.work.resolve())
+        if wanted and not any(w in name for w in wanted):
+            continue
+        rows = score(name, path, args.work.resolve(), args.model)
         windows = rows[('kalman_cv', 'all', 12)]['windows']
         clean = rows[('kalman_cv', 'clean', 12)]['windows']
 
