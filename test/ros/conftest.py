@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -134,6 +135,21 @@ def non_loopback_tx_packets() -> int:
         except OSError:
             continue
     return total
+
+
+@pytest.fixture(scope='module')
+def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real (small, untrained) LSTM-MDN checkpoint that needs 4 points."""
+    import torch
+
+    from uav_predict.checkpoint import save_checkpoint
+    from uav_predict.model import MdnLstm, ModelConfig
+
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp('model')
+    config = ModelConfig(observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8)
+    save_checkpoint(folder / 'model.pt', MdnLstm(config))
+    return folder
 
 
 @pytest.fixture(name='wait_for')

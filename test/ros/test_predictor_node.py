@@ -18,19 +18,6 @@ pytestmark = pytest.mark.ros
 FRAME_NS = 33_333_333
 
 
-@pytest.fixture(scope='module')
-def model_dir(tmp_path_factory):
-    """A real (small, untrained) LSTM-MDN checkpoint that needs 4 points."""
-    from uav_predict.checkpoint import save_checkpoint
-    from uav_predict.model import MdnLstm, ModelConfig
-
-    torch.manual_seed(0)
-    folder = tmp_path_factory.mktemp('model')
-    config = ModelConfig(observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8)
-    save_checkpoint(folder / 'model.pt', MdnLstm(config))
-    return folder
-
-
 class Probe:
     """Publishes observations on some topics and collects everything the predictor says."""
 
