@@ -1,4 +1,4 @@
-"""A synthetic dataset as a rosbag2 (mcap): the ``uav-synth export-bag`` subcommand.
+"""A synthetic dataset as a rosbag2 (mcap): the core of ``uav-synth export-bag``.
 
 Pure core (no rclpy): messages are built and CDR-serialised with the rosbags Jazzy typestore,
 so the bag plays with a stock ``ros2 bag play`` and with the project's own replay. The layout
@@ -30,7 +30,6 @@ Every trajectory's frames are at its own fps on one common timeline starting at
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -43,7 +42,6 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from uav_synth.bag_writing import (
-    BAG_OUTPUT,
     CLOUD_TYPE,
     LATCHED_QOS,
     STREAM_QOS,
@@ -56,8 +54,8 @@ from uav_synth.bag_writing import (
 )
 from uav_synth.cloud_layout import pack_detections
 from uav_synth.configuration import require
-from uav_synth.dataset import Dataset, load_dataset
-from uav_synth.files import OutputError, check_output_folder
+from uav_synth.dataset import Dataset
+from uav_synth.files import OutputError
 
 logger = logging.getLogger(__name__)
 
@@ -204,34 +202,3 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
     logger.info('wrote %s: %d trajectories, %d frames, %d observations (with the closing NaNs)',
                 out, len(rows), total - len(rows), total)
     return rows
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('dataset', type=Path, help='dataset folder (uav-synth generate)')
-    parser.add_argument('--out', type=Path, required=True, help='bag folder to write')
-    parser.add_argument('--gap', type=float, default=ExportConfig.gap_s,
-                        help='seconds between trajectories (default %(default)s)')
-    parser.add_argument('--frame-id', default=ExportConfig.camera_frame_id,
-                        help='camera optical frame id (default %(default)s)')
-    parser.add_argument('--limit', type=int, default=None,
-                        help='export only the first N trajectories')
-    parser.add_argument('--overwrite', action='store_true', help='replace an existing bag')
-    parser.add_argument('--multi-target', action='store_true',
-                        help=f'write detection clouds on {DETECTIONS_TOPIC} (id = candidate '
-                             f'index) instead of {OBSERVATION_TOPIC}')
-
-
-def run(args: argparse.Namespace) -> int:
-    config = ExportConfig(camera_frame_id=args.frame_id, gap_s=args.gap,
-                          multi_target=args.multi_target)
-    check_output_folder(args.out, BAG_OUTPUT, overwrite=args.overwrite)
-    dataset = load_dataset(args.dataset)
-    if args.limit is not None:
-        require(args.limit >= 1, '--limit', args.limit, 'a positive integer')
-        dataset = Dataset(dataset.records[:args.limit], dataset.config, dataset.metadata,
-                          dataset.path)
-    rows = export_bag(dataset, args.out, config, overwrite=args.overwrite, progress=True)
-    frames = sum(r['frames'] for r in rows)
-    print(f'wrote {args.out}: {len(rows)} trajectories, {frames} frames '
-          f'({frames + len(rows)} observations: one closing NaN per trajectory)')
-    return 0

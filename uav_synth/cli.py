@@ -1,7 +1,9 @@
 """The ``uav-synth`` command line: one subcommand per module, each with its own arguments.
 
-Every subcommand module offers ``configure_parser(parser)`` and ``run(args) -> int``; this
-file only dispatches, and turns the package's own errors into one clear line and exit code 2.
+The subcommand modules (:mod:`uav_synth.commands`, :mod:`uav_predict.commands`) only parse
+arguments and call the cores. Each offers ``configure_parser(parser)`` and
+``run(args) -> int``; this file only dispatches, and turns the package's own errors into one
+clear line and exit code 2.
 """
 
 from __future__ import annotations
@@ -15,12 +17,13 @@ from collections.abc import Sequence
 from uav_synth.errors import UavSynthError
 
 SUBCOMMANDS = {
-    'generate': ('uav_synth.generate_cli', 'generate a synthetic trajectory dataset'),
-    'export-bag': ('uav_synth.bag_export', 'write a dataset as a rosbag2 (mcap)'),
-    'plot': ('uav_synth.plotting', 'draw 3D and image-space pictures of a dataset'),
-    'flight-report': ('uav_synth.flight.report', 'tracking error of PD-controlled flights'),
-    'project-flights': ('uav_synth.flight_logs_cli', 'real flight logs as annotations'),
-    'label-dataset': ('uav_synth.label_dataset_cli', 'a dataset as annotations in a style'),
+    'generate': ('uav_synth.commands.generate', 'generate a synthetic trajectory dataset'),
+    'export-bag': ('uav_synth.commands.export_bag', 'write a dataset as a rosbag2 (mcap)'),
+    'plot': ('uav_synth.commands.plot', 'draw 3D and image-space pictures of a dataset'),
+    'flight-report': ('uav_synth.commands.flight_report',
+                      'tracking error of PD-controlled flights'),
+    'project-flights': ('uav_synth.commands.project_flights', 'real flight logs as annotations'),
+    'label-dataset': ('uav_synth.commands.label_dataset', 'a dataset as annotations in a style'),
 }
 
 

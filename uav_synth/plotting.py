@@ -1,4 +1,4 @@
-"""``uav-synth plot``: 3D and image-space pictures of a dataset (PNG, matplotlib Agg).
+"""3D and image-space pictures of a dataset (PNG, matplotlib Agg).
 
 - ``trajectories_3d.png``: for a few trajectories, the camera, its viewing frustum between the
   near and far depth (dotted grey, as in the paper's figure), the waypoints and the trajectory,
@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -22,7 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from uav_synth.camera import frustum_corners
-from uav_synth.dataset import Dataset, TrajectoryRecord, load_dataset
+from uav_synth.dataset import Dataset, TrajectoryRecord
 from uav_synth.files import atomic_path
 
 if TYPE_CHECKING:
@@ -140,27 +139,3 @@ def plot_dataset(dataset: Dataset, out_dir: str | Path, *, count_3d: int = 4,
     records = list(dataset)
     return [plot_3d(records[:count_3d], near_m, far_m, out_dir / 'trajectories_3d.png'),
             plot_image_tracks(records[:count_image], out_dir / 'tracks_image.png')]
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('dataset', type=Path, help='dataset folder (uav-synth generate)')
-    parser.add_argument('--out', type=Path, required=True, help='folder for the PNGs')
-    parser.add_argument('--count-3d', type=int, default=4,
-                        help='trajectories in the 3D view (default %(default)s)')
-    parser.add_argument('--count-image', type=int, default=100,
-                        help='tracks in the image view (default %(default)s)')
-
-
-def run(args: argparse.Namespace) -> int:
-    from uav_synth.configuration import require
-
-    require(args.count_3d >= 1, '--count-3d', args.count_3d, 'a positive integer')
-    require(args.count_image >= 1, '--count-image', args.count_image, 'a positive integer')
-    dataset = load_dataset(args.dataset)
-    paths = plot_dataset(dataset, args.out, count_3d=args.count_3d,
-                         count_image=args.count_image)
-    if not paths:
-        print(f'{args.dataset} holds no trajectories; nothing drawn')
-    for path in paths:
-        print(path)
-    return 0

@@ -164,4 +164,4 @@ def test_a_subcommand_imports_only_its_own_module():
               'print(sorted(m for m, _ in SUBCOMMANDS.values() if m in sys.modules))\n')
     result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
                             check=True, timeout=120)
-    assert result.stdout.strip().splitlines()[-1] == "['uav_synth.generate_cli']"
+    assert result.stdout.strip().splitlines()[-1] == "['uav_synth.commands.generate']"

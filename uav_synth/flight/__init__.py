@@ -3,7 +3,7 @@
 ``quadrotor`` (rigid body, motor mixing and saturation), ``flatness`` (flat outputs to thrust,
 attitude and rates), ``feasibility`` (limits checked on a plan before it is flown),
 ``controller`` (Michael et al. 2010 / Mellinger-Kumar 2011), ``simulate`` (batched RK4
-flights) and ``report`` (the ``uav-synth flight-report`` subcommand).
+flights) and ``report`` (the tracking-error report of ``uav-synth flight-report``).
 """
 
 from uav_synth.flight.controller import ControllerGains, NestedPDController

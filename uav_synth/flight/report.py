@@ -1,4 +1,4 @@
-"""``uav-synth flight-report``: how closely PD-controlled flights follow their planned MSTs.
+"""How closely PD-controlled flights follow their planned MSTs (``uav-synth flight-report``).
 
 Draws candidates exactly as the generator does (candidate ``i`` from ``SeedSequence([seed,
 i])``: scene, time allocation, minimum-snap plan), keeps those whose plan is feasible for the
@@ -12,7 +12,6 @@ vehicle and stays in the image, flies them all in one batch, and writes:
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import itertools
@@ -234,29 +233,25 @@ REPORT_OUTPUT = OutputKind('flight report', 'tracking_error.csv',
                            ('tracking_error.csv', 'tracking_error.md', 'flight.png'))
 
 
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--count', type=int, default=20, help='flights to simulate')
-    parser.add_argument('--seed', type=int, default=0, help='generator seed')
-    parser.add_argument('--out', type=Path, required=True, help='output folder')
-    parser.add_argument('--rate-hz', type=float, default=SimulationConfig().rate_hz,
-                        help='integration and control rate')
-    parser.add_argument('--overwrite', action='store_true', help='replace an existing --out')
+def write_report(out: str | Path, *, count: int, seed: int,
+                 config: SimulationConfig | None = None, overwrite: bool = False) -> str:
+    """Fly ``count`` candidates and write the report folder ``out``; return its markdown table.
 
-
-def run(args: argparse.Namespace) -> int:
-    if args.count < 1:
-        msg = f'--count={args.count} is invalid: must be >= 1'
+    Raises:
+        UavSynthError: On ``count < 1`` (before anything is flown) or too few feasible
+            candidates.
+        OutputError: If ``out`` may not be written (checked before anything is flown).
+    """
+    if count < 1:
+        msg = f'--count={count} is invalid: must be >= 1'
         raise UavSynthError(msg)
-    check_output_folder(args.out, REPORT_OUTPUT, overwrite=args.overwrite)
-    config = SimulationConfig(rate_hz=args.rate_hz)
-    flown, rejected = fly_candidates(args.count, args.seed, config=config)
+    check_output_folder(out, REPORT_OUTPUT, overwrite=overwrite)
+    flown, rejected = fly_candidates(count, seed, config=config)
     rows = error_table(flown)
-    with atomic_directory(args.out, REPORT_OUTPUT, overwrite=args.overwrite) as folder:
+    markdown = _markdown(rows, rejected, seed)
+    with atomic_directory(out, REPORT_OUTPUT, overwrite=overwrite) as folder:
         (folder / 'tracking_error.csv').write_text(_csv(rows), encoding='utf-8')
-        (folder / 'tracking_error.md').write_text(_markdown(rows, rejected, args.seed),
-                                                  encoding='utf-8')
+        (folder / 'tracking_error.md').write_text(markdown, encoding='utf-8')
         worst = max(flown, key=lambda f: f.average_speed_mps)
         _draw(worst, folder / 'flight.png')
-    print(_markdown(rows, rejected, args.seed))
-    print(f'wrote {args.out}/flight.png, tracking_error.csv, tracking_error.md')
-    return 0
+    return markdown
