@@ -302,6 +302,13 @@ class PredictorNode(Node):
         except UavPredictError as exc:
             self.get_logger().warning(f'ignored camera info: {exc}')
 
+    def _drop_invalid(self, topic: str, what: str, exc: MessageError) -> None:
+        """Count and log (rate-limited) an input message that cannot be used."""
+        self.inputs.rejected(topic)
+        self.get_logger().warning(
+            f'dropped {what} on {topic}: {exc} ({self.inputs.invalid} invalid so far)',
+            throttle_duration_sec=DROP_LOG_PERIOD_S)
+
     def _on_observation(self, topic: str, msg: PointStamped) -> None:
         arrival = time.perf_counter()
         self._last_input_s[topic] = time.monotonic()
@@ -310,10 +317,7 @@ class PredictorNode(Node):
         try:
             observation = msg_to_observation(msg, topic)
         except MessageError as exc:  # no input message may end the node: drop it
-            self.inputs.rejected(topic)
-            self.get_logger().warning(
-                f'dropped an observation on {topic}: {exc} ({self.inputs.invalid} invalid so '
-                'far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+            self._drop_invalid(topic, 'an observation', exc)
             return
         lost = self.inputs.arrived(topic, observation.stamp_ns,
                                    seen=bool(np.isfinite(observation.uv_px).all()))
@@ -407,10 +411,7 @@ class PredictorNode(Node):
         try:
             frame = cloud_to_detections(msg)
         except MessageError as exc:  # no input message may end the node: drop it
-            self.inputs.rejected(topic)
-            self.get_logger().warning(
-                f'dropped a detection cloud on {topic}: {exc} ({self.inputs.invalid} invalid '
-                'so far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+            self._drop_invalid(topic, 'a detection cloud', exc)
             return
         lost = self.inputs.arrived(topic, frame.stamp_ns)
         if lost and time.monotonic() >= self._next_drop_log:
