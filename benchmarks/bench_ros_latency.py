@@ -78,15 +78,9 @@ QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 FRAME_RATE_HZ = 30.0
 
 
-def echo_main(topics: int) -> None:
-    """The echo node (run in a subprocess): republishes /bench/ping<i> on /bench/pong<i>."""
-    from rclpy.experimental import EventsExecutor
 
-    rclpy.init()
-    node = rclpy.create_node('bench_echo')
-    for i in range(topics):
-        pub = node.create_publisher(PointStamped, f'/bench/pong{i}', QOS)
-        node.create_subscription(PointStamped, f'/bench/ping{i}', pub.publish, QOS)
+def _spin_until_shutdown(node: rclpy.node.Node) -> None:
+    """Spin ``node`` on an events executor until Ctrl-C or shutdown, then destroy it."""
     executor = EventsExecutor()
     executor.add_node(node)
     try:
@@ -97,6 +91,17 @@ def echo_main(topics: int) -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def echo_main(topics: int) -> None:
+    """The echo node (run in a subprocess): republishes /bench/ping<i> on /bench/pong<i>."""
+
+    rclpy.init()
+    node = rclpy.create_node('bench_echo')
+    for i in range(topics):
+        pub = node.create_publisher(PointStamped, f'/bench/pong{i}', QOS)
+        node.create_subscription(PointStamped, f'/bench/ping{i}', pub.publish, QOS)
+    _spin_until_shutdown(node)
 
 
 class Driver:
@@ -349,16 +354,7 @@ def echo_multi_main(points: int) -> None:
         pub.publish(bytes(template))
 
     node.create_subscription(PointCloud2, ECHO_DETECTION_TOPIC, answer, QOS, raw=True)
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    _spin_until_shutdown(node)
 
 
 class MultiDriver:
