@@ -1,4 +1,4 @@
-"""Anti-UAV annotations to rosbag2 (mcap): the ``uav-predict convert-anti-uav`` subcommand.
+"""Anti-UAV annotations to rosbag2 (mcap): the core of ``uav-predict convert-anti-uav``.
 
 Pure core (no rclpy): messages are built and CDR-serialised with the rosbags Jazzy typestore, so
 the bags play with a stock ``ros2 bag play`` and with the project's own evaluator node.
@@ -35,7 +35,6 @@ frame and a time gap (``gap_s``) so the predictor's tracks end between sequences
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
@@ -337,32 +336,3 @@ def bag_names(names: Sequence[str]) -> list[str]:
         used.add(candidate.lower())
         result.append(candidate)
     return result
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('source', type=Path, nargs='+',
-                        help='Anti-UAV annotation file (txt/json) or folder; several go into '
-                             'one bag in the order given')
-    parser.add_argument('--out', type=Path, required=True,
-                        help='bag folder to write (with --per-sequence: folder of bags)')
-    parser.add_argument('--fps', type=float, default=ConvertConfig.fps,
-                        help='frame rate for the stamps, Hz (default %(default)s)')
-    parser.add_argument('--per-sequence', action='store_true', help='one bag per sequence')
-    parser.add_argument('--sensor', choices=SENSORS, default=ConvertConfig.sensor,
-                        help='keep only IR (640x512) or EO (1920x1080) sequences')
-    parser.add_argument('--frame-id', default=ConvertConfig.frame_id,
-                        help='header.frame_id of the observations (default %(default)s)')
-    parser.add_argument('--overwrite', action='store_true', help='replace existing bags')
-    parser.add_argument('--multi-target', action='store_true',
-                        help=f'write detection clouds on {DETECTIONS_TOPIC} (one point per '
-                             f'frame, id = sequence number) instead of {OBSERVATION_TOPIC}')
-
-
-def run(args: argparse.Namespace) -> int:
-    config = ConvertConfig(fps=args.fps, sensor=args.sensor, frame_id=args.frame_id,
-                           multi_target=args.multi_target)
-    bags = convert(args.source, args.out, config, per_sequence=args.per_sequence,
-                   overwrite=args.overwrite, progress=True)
-    for bag in bags:
-        print(bag)
-    return 0

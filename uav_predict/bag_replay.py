@@ -556,8 +556,8 @@ def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
     ``missing.csv`` lists every window without a prediction (header only when none is
     missing), and ``metrics.md`` says how many there were.
     """
+    from uav_predict.evaluation_figures import metrics_markdown
     from uav_predict.metrics import CALIBRATION_COLUMNS, rows_to_csv
-    from uav_predict.report import metrics_markdown
 
     out_dir = Path(out_dir)
     predicted = int(score.predicted.sum())

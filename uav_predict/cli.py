@@ -1,4 +1,5 @@
-"""The ``uav-predict`` command line: one subcommand per module (see :mod:`uav_synth.cli`)."""
+"""The ``uav-predict`` command line: one subcommand per module (see :mod:`uav_synth.cli`), in
+:mod:`uav_predict.commands` and, for the diagnostics, :mod:`uav_predict.analysis.cli`."""
 
 from __future__ import annotations
 
@@ -10,9 +11,10 @@ from uav_synth.cli import dispatch
 from uav_synth.errors import UavSynthError
 
 SUBCOMMANDS = {
-    'train': ('uav_predict.training', 'train the LSTM-MDN on a synthetic dataset'),
-    'evaluate': ('uav_predict.evaluation', 'score every predictor on real annotations'),
-    'convert-anti-uav': ('uav_predict.bag_convert', 'Anti-UAV annotations to rosbag2 (mcap)'),
+    'train': ('uav_predict.commands.train', 'train the LSTM-MDN on a synthetic dataset'),
+    'evaluate': ('uav_predict.commands.evaluate', 'score every predictor on real annotations'),
+    'convert-anti-uav': ('uav_predict.commands.convert_anti_uav',
+                         'Anti-UAV annotations to rosbag2 (mcap)'),
     # the diagnostics (uav_predict.analysis), each through its module in analysis/cli/
     'diversity': ('uav_predict.analysis.cli.diversity',
                   'alignment + prototype analysis of trajectories'),

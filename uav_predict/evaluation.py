@@ -1,4 +1,4 @@
-"""``uav-predict evaluate``: score every predictor on the same windows, write the tables.
+"""Score every predictor on the same windows, write the tables (``uav-predict evaluate``).
 
 The protocol is the one in :mod:`uav_predict.windows` (8 observed + 12 future frames, target
 present throughout, a window every 5 frames within each run of present frames, FDE/ADE/NLL/
@@ -23,9 +23,7 @@ calling :func:`uav_predict.metrics.score_predictions` on predictions collected o
 
 from __future__ import annotations
 
-import argparse
 import logging
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -54,11 +52,9 @@ from uav_predict.predictors.registry import (
     RAW_MODEL_NAME,
     build_predictor,
     default_model_dir,
-    parse_names,
 )
-from uav_predict.report import metrics_markdown, plot_calibration, plot_example
 from uav_predict.self_scoring import SelfScoredModel
-from uav_predict.windows import HORIZONS, Windows, cut_windows
+from uav_predict.windows import HORIZONS, Windows
 from uav_synth.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
 
 LOG = logging.getLogger(__name__)
@@ -214,41 +210,15 @@ def choose_examples(windows: Windows, count: int, seed: int) -> np.ndarray:
     return np.asarray(sorted(chosen), dtype=np.int64)
 
 
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``uav-predict evaluate``."""
-    parser.add_argument('--annotations', required=True, type=Path, metavar='DIR_OR_FILE',
-                        help='Anti-UAV annotation file or folder, or a synthetic dataset '
-                             'folder (one with a manifest.json)')
-    parser.add_argument('--out', required=True, type=Path, metavar='OUT_DIR',
-                        help='folder for metrics.csv, metrics.md, calibration.csv/.png and '
-                             'examples/ (a new or empty folder, or see --overwrite)')
-    parser.add_argument('--overwrite', action='store_true',
-                        help="replace OUT_DIR if it holds an earlier evaluation's output (all "
-                             'of it, old examples too); anything else in it is refused')
-    parser.add_argument('--model', type=Path, default=None, metavar='MODEL_DIR',
-                        help='trained RNN-MDN folder (default: the shipped model, if any)')
-    parser.add_argument('--models', default=None,
-                        help=f'comma-separated predictors (default: {",".join(DEFAULT_MODELS)}; '
-                             'rnn_mdn is skipped with a warning when no model exists)')
-    parser.add_argument('--stride', type=int, default=5, help='frames between windows')
-    parser.add_argument('--clean-threshold', type=float, default=15.0, metavar='PX',
-                        help='largest second difference in a clean window, px')
-    parser.add_argument('--examples', type=int, default=6,
-                        help='number of example PNGs (0 for none)')
-    parser.add_argument('--seed', type=int, default=0, help='seed for choosing examples')
-    parser.add_argument('--hdr-samples', type=int, default=HDR_SAMPLES, metavar='N',
-                        help="Monte-Carlo draws per window for a mixture's HDR coverage and "
-                             f'calibration curve, spread evenly over its components (default '
-                             f'{HDR_SAMPLES}; more: less Monte-Carlo noise, proportionally '
-                             'slower)')
-    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
-
-
-def _build(names: Sequence[str], model_dir: Path | None,
+def build_predictors(names: Sequence[str], model_dir: Path | None,
            explicit: bool) -> tuple[list[Predictor | SelfScoredModel], list[str]]:
-    """The predictors, and notes on any that were skipped. ``rnn_mdn`` is the model
-    self-scored against the Kalman filter, as the predictor node runs it; ``rnn_mdn_raw``
-    the model's own forecasts."""
+    """The predictors named, and notes on any that were skipped.
+
+    ``rnn_mdn`` is the model self-scored against the Kalman filter, as the predictor node
+    runs it; ``rnn_mdn_raw`` the model's own forecasts. Without ``model_dir`` and without a
+    shipped model, these two are skipped (with a note) unless ``explicit`` (the names were
+    given by the user), when building them raises.
+    """
     predictors: list[Predictor | SelfScoredModel] = []
     notes: list[str] = []
     for name in names:
@@ -265,58 +235,32 @@ def _build(names: Sequence[str], model_dir: Path | None,
     return predictors, notes
 
 
-def run(args: argparse.Namespace) -> int:
-    """``uav-predict evaluate``."""
-    if args.examples < 0:
-        msg = f'--examples={args.examples} is invalid: must be >= 0'
-        raise EvaluationError(msg)
-    if args.hdr_samples < 10:
-        msg = f'--hdr-samples={args.hdr_samples} is invalid: must be >= 10'
-        raise EvaluationError(msg)
-    # before any data or model is loaded: a bad --out fails at once
-    check_evaluation_output(args.out, overwrite=args.overwrite)
-    explicit = args.models is not None
-    names = parse_names(args.models) if explicit else list(DEFAULT_MODELS)
-    predictors, notes = _build(names, args.model, explicit)
-    for note in notes:
-        print(f'uav-predict evaluate: warning: {note}', file=sys.stderr)
-    tracks, source = load_tracks(args.annotations)
-    windows = cut_windows(tracks, stride=args.stride, clean_threshold_px=args.clean_threshold)
-    if len(windows) == 0:
-        msg = (f'no windows in {args.annotations}: no track has 20 consecutive frames with the '
-               'target present')
-        raise EvaluationError(msg)
-    clean = int(windows.clean.sum())
-    print(f'{source}: {len(windows)} windows, {clean} clean '
-          f'(stride {args.stride}, clean threshold {args.clean_threshold:g} px)')
-    predictions: dict[str, Prediction] = {}
-    calibration: list[CalibrationRow] = []
-    rows = evaluate_predictors(predictors, windows, tracks=tracks, progress=not args.no_progress,
-                               predictions=predictions, calibration=calibration,
-                               hdr_samples=args.hdr_samples)
-    out: Path = args.out
-    notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
-             f'future frames, stride {args.stride}, clean threshold '
-             f'{args.clean_threshold:g} px', *notes]
-    examples: np.ndarray | list[int] = (choose_examples(windows, args.examples, args.seed)
-                                        if args.examples else [])
-    with atomic_directory(out, EVALUATION_OUTPUT, overwrite=args.overwrite) as tmp:
+
+def write_outputs(out: Path, *, rows: Sequence[MetricRow],
+                  calibration: Sequence[CalibrationRow], notes: Sequence[str],
+                  windows: Windows, examples: Sequence[int] | np.ndarray,
+                  predictions: dict[str, Prediction], overwrite: bool = False,
+                  progress: bool = True) -> None:
+    """Write the evaluation folder ``out`` as a whole (see the module docstring).
+
+    Args:
+        rows, calibration: From :func:`evaluate_predictors`.
+        notes: Lines for ``metrics.md``.
+        windows, predictions: The scored windows and each model's predictions on them.
+        examples: Indices of the windows drawn as ``examples/example_NN.png``.
+        overwrite: Replace an earlier evaluation's output (see :data:`EVALUATION_OUTPUT`).
+        progress: A progress bar over the examples.
+    """
+    # The figures need matplotlib: imported here, so that scoring alone does not load it.
+    from uav_predict.evaluation_figures import metrics_markdown, plot_calibration, plot_example
+
+    with atomic_directory(out, EVALUATION_OUTPUT, overwrite=overwrite) as tmp:
         atomic_write_text(tmp / METRICS_FILE, rows_to_csv(rows))
         atomic_write_text(tmp / 'calibration.csv',
                           rows_to_csv(calibration, CALIBRATION_COLUMNS))
         plot_calibration(tmp / 'calibration.png', calibration)
         atomic_write_text(tmp / 'metrics.md', metrics_markdown(rows, notes=notes))
         for number, index in enumerate(tqdm(examples, desc='examples', unit='png',
-                                            disable=args.no_progress or len(examples) < 2)):
+                                            disable=not progress or len(examples) < 2)):
             plot_example(tmp / 'examples' / f'example_{number:02d}.png', windows, int(index),
                          predictions)
-    for row in rows:
-        if row.horizon == max(HORIZONS):
-            print(f'{row.model:>12s} {row.subset:>5s} FDE@{row.horizon} '
-                  f'{row.fde_mean:8.2f} px  (median {row.fde_median:.2f}, NLL '
-                  f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
-                  f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
-                  f'{row.hdr_coverage_2sigma:.2f})')
-    print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"}, {out / "calibration.csv"}, '
-          f'{out / "calibration.png"} and {len(examples)} example(s)')
-    return 0

@@ -1,7 +1,5 @@
-"""Training the RNN-MDN on synthetic tracks, and the ``uav-predict train`` subcommand.
-
-``uav-predict train --data SYNTH_DIR --out MODEL_DIR [--config FILE.yaml]
-[--seed S | --seeds S1,S2,... [--workers N]] [--epochs E] [--resume]``
+"""Training the RNN-MDN on synthetic tracks (the core of ``uav-predict train``, whose
+command line is :mod:`uav_predict.commands.train`).
 
 The core, :func:`train`, takes a list of ``[T, 2]`` pixel tracks, so it does not depend on the
 dataset file format. Windows of ``observed`` + ``horizon`` points are cut from every track with
@@ -45,7 +43,6 @@ writing into MODEL_DIR after the command has ended (see :mod:`uav_synth.workers`
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
@@ -58,8 +55,6 @@ import multiprocessing.connection
 import os
 import pickle
 import re
-import shlex
-import sys
 import threading
 import time
 import traceback
@@ -89,7 +84,7 @@ from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE, MODEL_FILE, PARTIAL_MO
 from uav_predict.windows import complete_track
 from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 from uav_synth.errors import ConfigError
-from uav_synth.files import atomic_path, atomic_write_text, check_writable_folder
+from uav_synth.files import atomic_path, atomic_write_text
 from uav_synth.workers import bind_to_parent, kill_processes
 
 LOG = logging.getLogger(__name__)
@@ -356,7 +351,7 @@ def plot_training_curve(history: list[dict[str, float]], path: Path, best_epoch:
     pyplot.close(figure)
 
 
-def _portable_path(text: str) -> str:
+def portable_path(text: str) -> str:
     """A path as ``config.yaml`` records it, without the machine's folders: as given when
     relative, else relative to the working folder when inside it, else just its name."""
     path = Path(text)
@@ -380,17 +375,22 @@ def _portable_path(text: str) -> str:
 _ABSOLUTE_WORD = re.compile(r"(?<![\w.\-/~:])/[^\s'\"]+")
 
 
+def portable_text(text: str) -> str:
+    """``text`` with every absolute path in it made portable (:func:`portable_path`)."""
+    return _ABSOLUTE_WORD.sub(lambda m: portable_path(m.group()), text)
+
+
 def _config_document(config: RunConfig, *, data_path: str | None, command_line: str | None,
                      windows: dict[str, int], baselines: dict[str, float],
                      resumed: list[str]) -> str:
     # No machine-specific absolute paths in the record (a committed config.yaml is read
     # anywhere): the data path and every absolute path of the command made portable.
     if command_line is not None:
-        command_line = _ABSOLUTE_WORD.sub(lambda m: _portable_path(m.group()), command_line)
+        command_line = portable_text(command_line)
     document: dict[str, Any] = {
         **to_mapping(config),
         'seed': config.train.seed,
-        'data': None if data_path is None else _portable_path(data_path),
+        'data': None if data_path is None else portable_path(data_path),
         'command': command_line,
         'resumed_by': resumed,
         'windows': windows,
@@ -906,103 +906,35 @@ def tracks_from_dataset(path: str | Path) -> tuple[list[np.ndarray], ImageFrames
     return tracks, frames
 
 
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``uav-predict train``."""
-    parser.add_argument('--data', required=True, type=Path, help='synthetic dataset folder')
-    parser.add_argument('--out', required=True, type=Path, help='MODEL_DIR to write')
-    parser.add_argument('--config', type=Path, help='YAML with model/augment/train sections '
-                        '(default: the built-in defaults, as in config/train_default.yaml)')
-    seeds = parser.add_mutually_exclusive_group()
-    seeds.add_argument('--seed', type=int, help='overrides train.seed')
-    seeds.add_argument('--seeds', type=_seed_list, metavar='S1,S2,...',
-                       help='train an ensemble: one member per seed in OUT/seed<S>/, then '
-                       'OUT/ensemble.yaml')
-    parser.add_argument('--workers', type=int, default=1,
-                        help='with --seeds: members trained at the same time, one process '
-                        'each (default 1)')
-    parser.add_argument('--epochs', type=int, help='overrides train.epochs')
-    parser.add_argument('--resume', action='store_true',
-                        help='continue the run in --out from its last.pt')
+def with_overrides(config: RunConfig, *, seed: int | None = None,
+                   epochs: int | None = None) -> RunConfig:
+    """``config`` with ``train.seed`` and ``train.epochs`` replaced where given (validated).
+
+    Raises:
+        ConfigError: On an invalid seed or epoch count.
+    """
+    overrides = {k: v for k, v in (('seed', seed), ('epochs', epochs)) if v is not None}
+    if not overrides:
+        return config
+    train_config = from_mapping(TrainConfig, {**to_mapping(config.train), **overrides},
+                                where='train')
+    return dataclasses.replace(config, train=train_config)
 
 
-def _seed_list(text: str) -> list[int]:
-    """``--seeds`` as integers (argparse reports the error as ``argument --seeds: ...``)."""
-    try:
-        return [int(part) for part in text.split(',')]
-    except ValueError:
-        msg = f'{text!r} is not a comma-separated list of integer seeds (e.g. 0,1,2)'
-        raise argparse.ArgumentTypeError(msg) from None
+def resume_source(out_dir: Path, seeds: Sequence[int] | None) -> Path:
+    """The ``last.pt`` whose config a resume without a config file continues with: the run's
+    own, or for an ensemble (``seeds``) that of the first member that has one (the members
+    share it up to the seed).
 
-
-def _command_line(args: argparse.Namespace) -> str:
-    """The command as parsed (``sys.argv`` is the host's when called as ``main(argv)``), plus
-    the process's own argv when that differs; absolute paths made portable
-    (:func:`_portable_path`)."""
-    words = ['uav-predict', 'train', '--data', _portable_path(str(args.data)),
-             '--out', _portable_path(str(args.out))]
-    seeds = None if args.seeds is None else ','.join(map(str, args.seeds))
-    workers = None if args.workers == 1 else args.workers
-    config = None if args.config is None else _portable_path(str(args.config))
-    for flag, value in (('--config', config), ('--seed', args.seed), ('--seeds', seeds),
-                        ('--workers', workers), ('--epochs', args.epochs)):
-        if value is not None:
-            words += [flag, str(value)]
-    if args.resume:
-        words.append('--resume')
-    command = shlex.join(words)
-    process = shlex.join(
-        _portable_path(word) if word.startswith('/')
-        else _ABSOLUTE_WORD.sub(lambda m: _portable_path(m.group()), word) for word in sys.argv)
-    return command if process.endswith(shlex.join(words[1:])) else f'{command}  # in: {process}'
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``uav-predict train``."""
-    check_writable_folder(args.out)  # before any data is loaded: a bad --out fails at once
-    config = load_run_config(args.config)
-    overrides = {k: v for k, v in (('seed', args.seed), ('epochs', args.epochs))
-                 if v is not None}
-    if overrides:
-        train_config = from_mapping(TrainConfig, {**to_mapping(config.train), **overrides},
-                                    where='train')
-        config = dataclasses.replace(config, train=train_config)
-    if args.workers != 1 and args.seeds is None:
-        msg = f'--workers {args.workers} needs --seeds (it trains ensemble members in parallel)'
-        raise UavPredictError(msg)
-    if args.resume and args.config is None:
-        # Without --config, resume with the interrupted run's own config (for an ensemble:
-        # the first member that has one; the members share it up to the seed).
-        stored = read_checkpoint(_resume_source(args)).get('run_config', {})
-        config = from_mapping(RunConfig, stored)
-        if overrides:
-            config = dataclasses.replace(config, train=from_mapping(
-                TrainConfig, {**to_mapping(config.train), **overrides}, where='train'))
-    tracks, frames = tracks_from_dataset(args.data)
-    command = _command_line(args)
-    if args.seeds is not None:
-        results = train_ensemble(tracks, config, args.out, args.seeds, workers=args.workers,
-                                 frames=frames, resume=args.resume, data_path=str(args.data),
-                                 command_line=command)
-        for seed, member in zip(args.seeds, results, strict=True):
-            print(f'{member_name(seed)}: best validation NLL {member.best_val_nll:.4f} at '
-                  f'epoch {member.best_epoch}')
-        print(f'ensemble of {len(results)} members in {args.out / ENSEMBLE_FILE}')
-        return 0
-    result = train(tracks, config, args.out, frames=frames, resume=args.resume,
-                   data_path=str(args.data), command_line=command)
-    print(f'best validation NLL {result.best_val_nll:.4f} at epoch {result.best_epoch}; '
-          f'model in {result.out_dir / BEST_FILE}')
-    return 0
-
-
-def _resume_source(args: argparse.Namespace) -> Path:
-    """The ``last.pt`` whose config a ``--resume`` without ``--config`` continues with."""
-    if args.seeds is None:
-        return args.out / LAST_FILE
-    for seed in args.seeds:
-        path = args.out / member_name(seed) / LAST_FILE
+    Raises:
+        UavPredictError: If no member of ``seeds`` has a ``last.pt``.
+    """
+    if seeds is None:
+        return out_dir / LAST_FILE
+    for seed in seeds:
+        path = out_dir / member_name(seed) / LAST_FILE
         if path.exists():
             return path
-    msg = (f'nothing to resume in {args.out}: no member of --seeds has a {LAST_FILE} '
+    msg = (f'nothing to resume in {out_dir}: no member of --seeds has a {LAST_FILE} '
            '(pass --config to start them)')
     raise UavPredictError(msg)

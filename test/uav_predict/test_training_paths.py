@@ -9,13 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from uav_predict.training import (
-    RunConfig,
-    _command_line,
-    _config_document,
-    _portable_path,
-    configure_parser,
-)
+from uav_predict.commands.train import _command_line, configure_parser
+from uav_predict.training import RunConfig, _config_document, portable_path
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -24,15 +19,15 @@ def parse(argv: list[str]) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def test_portable_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def testportable_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     project = tmp_path / 'project'
     (project / 'out').mkdir(parents=True)
     monkeypatch.chdir(project)
-    assert _portable_path('out/data') == 'out/data'  # relative: as given
-    assert _portable_path('../shared/data') == '../shared/data'
-    assert _portable_path(str(project / 'out' / 'data')) == 'out/data'  # inside the cwd
-    assert _portable_path(str(tmp_path / 'elsewhere' / 'd_ptz05')) == 'd_ptz05'  # outside
-    assert _portable_path('/') == '/'
+    assert portable_path('out/data') == 'out/data'  # relative: as given
+    assert portable_path('../shared/data') == '../shared/data'
+    assert portable_path(str(project / 'out' / 'data')) == 'out/data'  # inside the cwd
+    assert portable_path(str(tmp_path / 'elsewhere' / 'd_ptz05')) == 'd_ptz05'  # outside
+    assert portable_path('/') == '/'
 
 
 def test_command_line_without_machine_paths(tmp_path: Path,
