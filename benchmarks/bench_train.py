@@ -34,7 +34,7 @@ from torch import nn
 from uav_predict.augment import AugmentConfig, augment_windows
 from uav_predict.model import MdnLstm, ModelConfig, nll
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor
-from uav_predict.training import EncodedWindows, cut_windows, encode_windows
+from uav_predict.training import EncodedWindows, cut_training_windows, encode_windows
 
 
 def smooth_tracks(rng: np.random.Generator, count: int, length: int) -> list[np.ndarray]:
@@ -121,7 +121,7 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
-    windows = cut_windows(smooth_tracks(rng, 300, 120), 8, 12, stride=1)
+    windows = cut_training_windows(smooth_tracks(rng, 300, 120), 8, 12, stride=1)
     W = len(windows)
     config = ModelConfig()
     print(f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; '

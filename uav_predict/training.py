@@ -163,8 +163,9 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
-class Windows:
-    """Training windows cut from tracks.
+class TrainingWindows:
+    """Training windows cut from complete synthetic tracks (the evaluation's windows, with
+    presence and clean flags, are :class:`uav_predict.windows.Windows`).
 
     Attributes:
         observed_px: ``[W, T, 2]`` pixels.
@@ -176,8 +177,8 @@ class Windows:
     future_px: np.ndarray
     track: np.ndarray
 
-    def select(self, mask: np.ndarray) -> Windows:
-        return Windows(self.observed_px[mask], self.future_px[mask], self.track[mask])
+    def select(self, mask: np.ndarray) -> TrainingWindows:
+        return TrainingWindows(self.observed_px[mask], self.future_px[mask], self.track[mask])
 
     def __len__(self) -> int:
         return int(self.track.shape[0])
@@ -202,8 +203,8 @@ class TrainResult:
     stopped_early: bool
 
 
-def cut_windows(tracks: Sequence[np.ndarray], observed: int, horizon: int,
-                stride: int) -> Windows:
+def cut_training_windows(tracks: Sequence[np.ndarray], observed: int, horizon: int,
+                         stride: int) -> TrainingWindows:
     """All windows of ``observed + horizon`` consecutive points, ``stride`` frames apart.
 
     Args:
@@ -223,11 +224,11 @@ def cut_windows(tracks: Sequence[np.ndarray], observed: int, horizon: int,
         pieces.append(view.transpose(0, 2, 1))  # [W_i, length, 2]
         owners.append(np.full(view.shape[0], index))
     if not pieces:
-        return Windows(np.zeros((0, observed, 2)), np.zeros((0, horizon, 2)),
-                       np.zeros(0, dtype=int))
+        return TrainingWindows(np.zeros((0, observed, 2)), np.zeros((0, horizon, 2)),
+                               np.zeros(0, dtype=int))
     windows = np.concatenate(pieces)
-    return Windows(windows[:, :observed].copy(), windows[:, observed:].copy(),
-                   np.concatenate(owners))
+    return TrainingWindows(windows[:, :observed].copy(), windows[:, observed:].copy(),
+                           np.concatenate(owners))
 
 
 def tracks_fingerprint(tracks: Sequence[np.ndarray]) -> str:
@@ -676,7 +677,7 @@ def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: Run
     split_rng, val_rng, train_rng = (np.random.default_rng(s)
                                      for s in np.random.SeedSequence(tc.seed).spawn(3))
 
-    windows = cut_windows(tracks, mc.observed, mc.horizon, tc.stride)
+    windows = cut_training_windows(tracks, mc.observed, mc.horizon, tc.stride)
     owners = np.unique(windows.track)
     is_val_track = np.zeros(len(tracks), dtype=bool)
     is_val_track[owners] = split_tracks(owners.size, tc.validation_fraction, split_rng)
@@ -854,12 +855,12 @@ def _baseline_fde(val: EncodedWindows, config: ModelConfig) -> dict[str, float]:
     return result
 
 
-def _window_frames(frames: ImageFrames | None, windows: Windows) -> ImageFrames | None:
+def _window_frames(frames: ImageFrames | None, windows: TrainingWindows) -> ImageFrames | None:
     """The image frame of each window's track (None for models without position input)."""
     return None if frames is None else frames.select(windows.track)
 
 
-def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: Windows,
+def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: TrainingWindows,
                  frames: ImageFrames | None, config: RunConfig, rng: np.random.Generator,
                  progress: bool) -> float:
     """One pass over freshly augmented, shuffled training windows; mean NLL per point."""

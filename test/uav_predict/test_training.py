@@ -20,7 +20,7 @@ from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, l
 from uav_predict.training import (
     RunConfig,
     TrainConfig,
-    cut_windows,
+    cut_training_windows,
     split_tracks,
     train,
     train_ensemble,
@@ -57,17 +57,18 @@ def with_train(config: RunConfig, **changes: object) -> RunConfig:
     return dataclasses.replace(config, train=dataclasses.replace(config.train, **changes))
 
 
-def test_cut_windows_content_and_stride() -> None:
+def test_cut_training_windows_content_and_stride() -> None:
     track = np.stack([np.arange(30.0), -np.arange(30.0)], axis=1)
-    windows = cut_windows([track, track[:19], track[:20]], observed=8, horizon=12, stride=5)
+    windows = cut_training_windows([track, track[:19], track[:20]], observed=8, horizon=12,
+                                   stride=5)
     # 30 points: starts 0, 5, 10; 19 points: none; 20 points: start 0.
     np.testing.assert_array_equal(windows.track, [0, 0, 0, 2])
     np.testing.assert_array_equal(windows.observed_px[1, :, 0], np.arange(5, 13))
     np.testing.assert_array_equal(windows.future_px[2, :, 0], np.arange(18, 30))
     with pytest.raises(UavPredictError, match='track 1 has non-finite'):
-        cut_windows([track, np.full((25, 2), np.nan)], 8, 12, 1)
+        cut_training_windows([track, np.full((25, 2), np.nan)], 8, 12, 1)
     with pytest.raises(UavPredictError, match=r'track 0 must have shape \[T, 2\]'):
-        cut_windows([np.zeros((25, 3))], 8, 12, 1)
+        cut_training_windows([np.zeros((25, 3))], 8, 12, 1)
 
 
 def test_split_is_by_track() -> None:
@@ -79,7 +80,7 @@ def test_split_is_by_track() -> None:
 
 def gaussian_nll_px(predictor: RnnMdnPredictor, tracks: list[np.ndarray]) -> tuple[float, float]:
     """Mean pixel NLL over all future points and mean FDE at step 12 on fresh windows."""
-    windows = cut_windows(tracks, 8, 12, 4)
+    windows = cut_training_windows(tracks, 8, 12, 4)
     prediction = predictor.predict(windows.observed_px)
     mean, cov = prediction.mean_px[:, :, 0], prediction.cov_px2[:, :, 0]
     diff = windows.future_px - mean
@@ -99,7 +100,7 @@ def test_training_lowers_nll_and_beats_last_point(tmp_path: Path) -> None:
     untrained_nll, _ = gaussian_nll_px(RnnMdnPredictor(MdnLstm(TINY.model)), fresh)
     trained_nll, trained_fde = gaussian_nll_px(load_predictor(tmp_path / 'run'), fresh)
     assert trained_nll < untrained_nll - 0.5
-    windows = cut_windows(fresh, 8, 12, 4)
+    windows = cut_training_windows(fresh, 8, 12, 4)
     last_point_fde = np.linalg.norm(windows.future_px[:, -1] - windows.observed_px[:, -1],
                                     axis=-1).mean()
     assert trained_fde < 0.5 * last_point_fde
@@ -248,7 +249,7 @@ def test_position_input_learns_where_tracks_stop(tmp_path: Path) -> None:
     with pytest.raises(UavPredictError, match='position_input needs the image frame'):
         train(tracks, config, tmp_path / 'refused', progress=False)
     train(tracks, config, tmp_path / 'position', frames=frames, progress=False)
-    fresh = cut_windows(stop_line_tracks(rng, 40, centre[0]), 8, 12, 2)
+    fresh = cut_training_windows(stop_line_tracks(rng, 40, centre[0]), 8, 12, 2)
     # Windows that are still moving and whose constant-velocity future crosses the line.
     speed = fresh.observed_px[:, -1, 0] - fresh.observed_px[:, -2, 0]
     stops = (speed > 1.0) & (fresh.observed_px[:, -1, 0] + 12 * speed > centre[0] + 20.0)
