@@ -1,0 +1,108 @@
+"""The cores import neither argparse nor matplotlib nor rclpy (issue #13).
+
+Command lines live in ``*/commands/``, ``uav_predict/analysis/cli/`` and the two ``cli.py``
+dispatchers, ROS in ``*/ros/``, figures in the figure modules below; every other module of
+``uav_synth`` and ``uav_predict`` is a core. ``uav_synth.flight.report`` is a core: it draws
+its figure with matplotlib imported inside the drawing function.
+
+argparse is checked in the source, not in ``sys.modules``: numpy (``numpy.testing``,
+``numpy.f2py``) and torch import it themselves, so any core that uses them would load it.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+PACKAGES = ('uav_synth', 'uav_predict')
+#: Modules whose purpose is to draw (matplotlib at module level is theirs to import).
+FIGURE_MODULES = frozenset({'uav_synth.plotting', 'uav_predict.evaluation_figures',
+                            'uav_predict.analysis.plots'})
+#: Subpackages that are not cores: ROS nodes and command lines.
+NON_CORE_PACKAGES = ('ros', 'commands', 'analysis.cli')
+DISPATCHERS = frozenset({'uav_synth.cli', 'uav_predict.cli'})
+#: Loaded by no core, checked after importing each one.
+FORBIDDEN = ('matplotlib', 'rclpy')
+TIMEOUT_S = 120
+
+# Imports the modules one by one and names, for each forbidden package, the first module
+# after whose import it was loaded (or the first module that failed to import).
+# argv: the forbidden packages, comma-separated, then the modules.
+_PROBE = """
+import importlib, json, sys, traceback
+forbidden = sys.argv[1].split(',')
+first = {}
+for name in sys.argv[2:]:
+    try:
+        importlib.import_module(name)
+    except Exception:
+        first.setdefault('<import error>', name + ': ' + traceback.format_exc(limit=3))
+        continue
+    for package in forbidden:
+        if package in sys.modules:
+            first.setdefault(package, name)
+print(json.dumps(first))
+"""
+
+
+def _module_name(root: Path, path: Path) -> str:
+    parts = path.relative_to(root).with_suffix('').parts
+    return '.'.join(parts[:-1] if parts[-1] == '__init__' else parts)
+
+
+def core_modules(root: Path) -> dict[str, Path]:
+    """``module name -> file`` of every core module of the project's packages."""
+    modules = {}
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob('*.py')):
+            name = _module_name(root, path)
+            inner = name.split('.', 1)[1] if '.' in name else ''
+            if any(inner == sub or inner.startswith(f'{sub}.') for sub in NON_CORE_PACKAGES):
+                continue
+            if name in DISPATCHERS or name in FIGURE_MODULES:
+                continue
+            modules[name] = path
+    return modules
+
+
+def test_the_core_list_is_plausible(project_root: Path) -> None:
+    modules = core_modules(project_root)
+    for expected in ('uav_synth.generator', 'uav_synth.flight.report', 'uav_predict.training',
+                     'uav_predict.evaluation', 'uav_predict.analysis.diversity'):
+        assert expected in modules
+    for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',
+                     'uav_predict.analysis.cli.ratios', 'uav_predict.cli',
+                     'uav_predict.evaluation_figures'):
+        assert excluded not in modules
+
+
+def test_no_core_imports_argparse(project_root: Path) -> None:
+    offenders = []
+    for name, path in core_modules(project_root).items():
+        tree = ast.parse(path.read_text(encoding='utf-8'), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                imported = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                imported = [node.module]
+            else:
+                continue
+            if any(m == 'argparse' or m.startswith('argparse.') for m in imported):
+                offenders.append(f'{name} (line {node.lineno})')
+    assert not offenders, ('argparse imported by cores (move the command line to a commands '
+                           f'module): {", ".join(offenders)}')
+
+
+def test_no_core_loads_matplotlib_or_rclpy(project_root: Path) -> None:
+    modules = sorted(core_modules(project_root))
+    argv = [sys.executable, '-c', _PROBE, ','.join(FORBIDDEN), *modules]
+    result = subprocess.run(argv, cwd=project_root, capture_output=True, text=True,
+                            timeout=TIMEOUT_S, check=False)
+    assert result.returncode == 0, result.stderr
+    first = json.loads(result.stdout.strip().splitlines()[-1])
+    assert '<import error>' not in first, first['<import error>']
+    assert not first, ('loaded on import of a core (import it inside the function that needs '
+                       f'it): {", ".join(f"{p} by {m}" for p, m in first.items())}')
