@@ -30,6 +30,11 @@ augment:                 # ../shared/SIM2REAL.md label-artefact recipe
   acceleration_noise_future_only: false   # apply it to the future points only
   velocity_noise_px: [0.0, 0.0]       # mean-reverting (Ornstein-Uhlenbeck) image velocity; off
   velocity_noise_tau_frames: [2.0, 10.0]  # its correlation time, frames
+  label_style_fraction: 0.0    # windows given a label style instead of the recipe; off
+  label_style_weights: [1.0, 1.0, 1.0, 1.0, 1.0]  # exact, rounded, held, fps_converted, slow
+  hold_probability: [0.15, 0.6]   # held: chance a label repeats the previous one
+  duplicate_every_frames: [4, 8]  # fps_converted: frames between duplicates
+  slow_median_step_px: [0.1, 2.0] # slow: median step of the window, log-uniform
 train:
   seed: 0
   stride: 2              # frames between window starts
