@@ -14,7 +14,7 @@ windows, and the 2σ HDR coverage at 12 frames, for the self-scored and the raw 
 sets are for evaluation only: nothing here trains on them.
 
     .venv/bin/python scripts/robustness.py [--work out/robustness] [--data ../shared/data]
-        [--model DIR] [--sets "EO sample,val"]
+        [--model DIR] [--sets "EO sample,val"] [--raw MODEL [MODEL ...]]
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import csv
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow')
@@ -87,6 +88,46 @@ def ratios(rows: dict, model: str, subset: str) -> str:
     return '/'.join(f'{v:.3f}' for v in values)
 
 
+def _errors(predictor: Any, observed_px: Any, truth: Any, steps: list[int]) -> Any:
+    """``[W, H]`` point-forecast errors, px, at the horizons' steps."""
+    import numpy as np
+
+    from uav_predict.evaluation import predict_windows
+
+    forecast = predict_windows(predictor, observed_px).point_px()[:, steps]
+    return np.linalg.norm(forecast - truth, axis=-1)
+
+
+def raw_table(sets: dict[str, Path], models: list[Path]) -> None:
+    """The raw models' FDE ratios to the filter (all | clean windows) on every set, batched:
+    minutes instead of the self-scored replay's hour, for comparing trained models."""
+    import numpy as np
+
+    from uav_predict.evaluation import load_tracks
+    from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+    from uav_predict.predictors.rnn_mdn import load_predictor
+    from uav_predict.windows import cut_windows
+
+    steps = [h - 1 for h in HORIZONS]
+    predictors = [load_predictor(m) for m in models]
+    kalman = KalmanCV(KalmanConfig(horizon=12))
+    print('| set | ' + ' | '.join(f'{m} all | clean' for m in models) + ' |')
+    print('|---|' + '---|---|' * len(models))
+    for name, path in sets.items():
+        tracks, _ = load_tracks(path)
+        windows = cut_windows(tracks)
+        truth = windows.future_px[:, steps]
+
+        reference = _errors(kalman, windows.observed_px, truth, steps)
+        cells = []
+        for predictor in predictors:
+            error = _errors(predictor, windows.observed_px, truth, steps)
+            for mask in (np.ones(len(windows), dtype=bool), windows.clean):
+                ratio = error[mask].mean(axis=0) / reference[mask].mean(axis=0)
+                cells.append('/'.join(f'{r:.3f}' for r in ratio))
+        print(f'| {name} ({len(windows)}) | ' + ' | '.join(cells) + ' |', flush=True)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--work', type=Path, default=ROOT / 'out' / 'robustness')
@@ -96,6 +137,8 @@ def main() -> int:
                         help='model folder (default: the committed default model)')
     parser.add_argument('--sets', default='',
                         help='comma-separated substrings: only the sets whose name holds one')
+    parser.add_argument('--raw', type=Path, nargs='+', default=None, metavar='MODEL',
+                        help="only the raw models' ratios (no self-scoring), for these models")
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     sets = build_sets(args.work.resolve(), args.data.resolve(), args.cameras)
@@ -103,9 +146,12 @@ def main() -> int:
           '| 2σ HDR @12 self-scored all / clean | raw all / clean |')
     print('|---|---|---|---|---|---|---|---|')
     wanted = [w.strip() for w in args.sets.split(',') if w.strip()]
+    if wanted:
+        sets = {n: p for n, p in sets.items() if any(w in n for w in wanted)}
+    if args.raw:
+        raw_table(sets, args.raw)
+        return 0
     for name, path in sets.items():
-        if wanted and not any(w in name for w in wanted):
-            continue
         rows = score(name, path, args.work.resolve(), args.model)
         windows = rows[('kalman_cv', 'all', 12)]['windows']
         clean = rows[('kalman_cv', 'clean', 12)]['windows']
