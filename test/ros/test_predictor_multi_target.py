@@ -353,3 +353,19 @@ def test_batched_packing_gives_the_bytes_of_the_per_track_packing():
     assert sorted(cloud_to_track_predictions(batched)) == [2, 5, 7, 9, 2**32 - 1]
     empty = prediction_batches_to_cloud([], 12, 'cam')
     assert empty.width == 0 and len(empty.data) == 0
+
+
+def test_a_pause_after_every_target_ended_is_not_a_loss(ros_context, wait_for):
+    """As between the sequences of a multi-target bag: the last frame of a sequence holds
+    only NaN points (every track ended), then the stamps jump; a jump while targets are in
+    sight counts its missing frames."""
+    node, probe = _start(ros_context, wait_for, use_model=False, publish_markers=False)
+    for f in range(1, 6):
+        _exchange(probe, wait_for, f, [1])
+    _exchange(probe, wait_for, 6, [1], np.full((1, 2), np.nan))  # the sequence ends
+    _exchange(probe, wait_for, 66, [2])  # 2 s later, the next one starts
+    assert node.inputs.upstream == 0
+    for f in range(67, 71):
+        _exchange(probe, wait_for, f, [2])
+    _exchange(probe, wait_for, 74, [2])  # frames 71-73 lost while target 2 was in sight
+    assert node.inputs.upstream == 3

@@ -413,7 +413,10 @@ class PredictorNode(Node):
         except MessageError as exc:  # no input message may end the node: drop it
             self._drop_invalid(topic, 'a detection cloud', exc)
             return
-        lost = self.inputs.arrived(topic, frame.stamp_ns)
+        # a frame with no target in sight (empty, or only NaN points: every track ended) may
+        # be followed by a pause, as between the sequences of a bag: not a loss
+        seen = bool(np.isfinite(frame.uv_px).all(axis=1).any())
+        lost = self.inputs.arrived(topic, frame.stamp_ns, seen=seen)
         if lost and time.monotonic() >= self._next_drop_log:
             self._next_drop_log = time.monotonic() + DROP_LOG_PERIOD_S
             self.get_logger().warning(f'inputs: {self.inputs.summary()}')
