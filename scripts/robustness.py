@@ -142,15 +142,15 @@ def main() -> int:
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     sets = build_sets(args.work.resolve(), args.data.resolve(), args.cameras)
-    print('| set | windows (clean) | self-scored all | clean | raw model all | clean '
-          '| 2σ HDR @12 self-scored all / clean | raw all / clean |')
-    print('|---|---|---|---|---|---|---|---|')
     wanted = [w.strip() for w in args.sets.split(',') if w.strip()]
     if wanted:
         sets = {n: p for n, p in sets.items() if any(w in n for w in wanted)}
     if args.raw:
         raw_table(sets, args.raw)
         return 0
+    print('| set | windows (clean) | self-scored all | clean | raw model all | clean '
+          '| 2σ HDR @12 self-scored all / clean | raw all / clean |')
+    print('|---|---|---|---|---|---|---|---|')
     for name, path in sets.items():
         rows = score(name, path, args.work.resolve(), args.model)
         windows = rows[('kalman_cv', 'all', 12)]['windows']
