@@ -115,3 +115,20 @@ def test_generator_stops_cleanly_on_sigint(dds_env: dict[str, str]) -> None:
     time.sleep(1.0)  # not a timing assertion: lets it publish a while
     log = ''.join(seen) + _interrupt(generator)
     _assert_clean(generator, log)
+
+
+def test_sigint_while_the_node_is_being_built_stops_it_cleanly(dds_env: dict[str, str]) -> None:
+    """SIGINT as soon as the predictor says which model predicts (inside its constructor,
+    before it subscribes): it stops once built, with its summary, nothing error-looking
+    (the signal used to shut the context down under the constructor, whose last log line
+    then failed to reach rosout, and no summary followed)."""
+    predictor = _start('uav_predict.ros.predictor_node', dds_env, 'use_model:=false')
+    assert predictor.stdout is not None
+    seen = []
+    for line in predictor.stdout:
+        seen.append(line)
+        if 'predicting with' in line:
+            break
+    log = ''.join(seen) + _interrupt(predictor)
+    _assert_clean(predictor, log)
+    assert 'observations,' in log and 'predictions' in log, log  # the shutdown summary

@@ -16,7 +16,10 @@ Two details keep a normal stop free of lines that look like errors:
   logged as ``[FATAL] Exception in 'timers' callback``; and a callback still running when the
   context goes down fails to publish (an ``RCLError``). A loop of short ``spin_once`` calls
   runs inside :func:`signals_end_loop` instead: there SIGINT and SIGTERM only end the loop,
-  between callbacks, and the context stays up until the node is destroyed.
+  between callbacks, and the context stays up until the node is destroyed. The node is built
+  inside it too: a signal that arrives then (a user's early Ctrl-C, or a launcher stopping a
+  graph that is still starting) stops the node once it is built, instead of shutting the
+  context down under its constructor, whose last log line would then fail to reach rosout.
 """
 
 from __future__ import annotations
@@ -109,8 +112,13 @@ def run_node(make_node: Callable[[], NodeT], spin: Callable[[NodeT], int | None]
     node: NodeT | None = None
     code: int | None = 0
     try:
-        node = make_node()
-        code = spin(node)
+        # A stop signal while the node is being built only ends it once it is built: rclpy's
+        # handler would shut the context down under the constructor (a startup log line
+        # then fails to reach rosout, an error-looking message) and leave a half-built node.
+        with signals_end_loop() as running:
+            node = make_node()
+        if running():
+            code = spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0  # Ctrl-C / SIGTERM is a normal way to stop a node
     except errors as exc:
