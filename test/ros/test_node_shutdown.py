@@ -42,6 +42,17 @@ def _interrupt(process: subprocess.Popen[str]) -> str:
     return out
 
 
+def _interrupt_after(process: subprocess.Popen[str], text: str) -> str:
+    """SIGINT as soon as ``process`` prints a line holding ``text``; its whole output."""
+    assert process.stdout is not None
+    seen = []
+    for line in process.stdout:
+        seen.append(line)
+        if text in line:
+            break
+    return ''.join(seen) + _interrupt(process)
+
+
 def _assert_clean(process: subprocess.Popen[str], log: str) -> None:
     assert process.returncode == 0, log
     for text in ERROR_LOOKING:
@@ -92,13 +103,7 @@ def test_fallback_reported_once_and_idle_stop_is_clean(dds_env: dict[str, str]) 
     for executor in ('events', 'single_threaded'):
         predictor = _start('uav_predict.ros.predictor_node', dds_env, 'use_model:=false',
                            f'executor:={executor}')
-        assert predictor.stdout is not None
-        seen = []
-        for line in predictor.stdout:
-            seen.append(line)
-            if 'listening on' in line:
-                break
-        log = ''.join(seen) + _interrupt(predictor)
+        log = _interrupt_after(predictor, 'listening on')
         _assert_clean(predictor, log)
         assert log.count('use_model is false') == 1, log
         assert '[predictor]: predicting with kalman_cv only (use_model is false)' in log, log
@@ -123,12 +128,6 @@ def test_sigint_while_the_node_is_being_built_stops_it_cleanly(dds_env: dict[str
     (the signal used to shut the context down under the constructor, whose last log line
     then failed to reach rosout, and no summary followed)."""
     predictor = _start('uav_predict.ros.predictor_node', dds_env, 'use_model:=false')
-    assert predictor.stdout is not None
-    seen = []
-    for line in predictor.stdout:
-        seen.append(line)
-        if 'predicting with' in line:
-            break
-    log = ''.join(seen) + _interrupt(predictor)
+    log = _interrupt_after(predictor, 'predicting with')
     _assert_clean(predictor, log)
     assert 'observations,' in log and 'predictions' in log, log  # the shutdown summary
