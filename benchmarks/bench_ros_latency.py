@@ -254,11 +254,16 @@ def measure(node, executor, driver: Driver, process, rate_hz: float,
         wait_connected(driver, executor, process)
         return {**run(driver, executor, rate_hz, duration_s), 'loadavg': before}
     finally:
-        stop_process(process)
-        for entity in driver.pubs:
-            node.destroy_publisher(entity)
-        for entity in driver.subs:
-            node.destroy_subscription(entity)
+        release(node, driver, process)
+
+
+def release(node, driver: Driver | MultiDriver, process: subprocess.Popen) -> None:
+    """Stop ``process`` and destroy the driver's publishers and subscriptions on ``node``."""
+    stop_process(process)
+    for entity in driver.pubs:
+        node.destroy_publisher(entity)
+    for entity in driver.subs:
+        node.destroy_subscription(entity)
 
 
 def bench_predictor(node, executor, tracks: int, rate_hz: float, duration_s: float,
@@ -488,11 +493,7 @@ def measure_multi(node, executor, driver: MultiDriver, process: subprocess.Popen
         wait_connected(driver, executor, process)
         result = run(driver, executor, rate_hz, duration_s, warmup_s=warmup_s)
     finally:
-        stop_process(process)
-        for entity in driver.pubs:
-            node.destroy_publisher(entity)
-        for entity in driver.subs:
-            node.destroy_subscription(entity)
+        release(node, driver, process)
     with driver.lock:
         widths = np.array(driver.widths)
         sends = np.array(driver.send_times, dtype=float)
