@@ -7,12 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from member_helpers import perturbed_member
 
 from uav_predict.checkpoint import save_checkpoint
 from uav_predict.errors import CheckpointError
 from uav_predict.model import FusedMdnLstm, MdnLstm, ModelConfig
 from uav_predict.predictors.base import ImageFrames
-from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
+from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
 
 
 def _member(folder: Path, seed: int, **config: object) -> Path:
@@ -70,21 +71,10 @@ def test_members_with_other_horizons_are_refused(tmp_path: Path) -> None:
         load_predictor(tmp_path)
 
 
-def _perturbed(seed: int, **config: object) -> RnnMdnPredictor:
-    """A member whose every weight is far from the small initial head (so that members
-    differ in means, covariances and mixture weights alike)."""
-    torch.manual_seed(seed)
-    model = MdnLstm(ModelConfig(**config))
-    with torch.no_grad():
-        for parameter in model.parameters():
-            parameter.add_(0.3 * torch.randn_like(parameter))
-    return RnnMdnPredictor(model)
-
-
 @pytest.mark.parametrize('config', [{'components': 3}, {'components': 2,
                                                         'position_input': True}])
 def test_fused_ensemble_equals_its_members_one_by_one(config: dict[str, object]) -> None:
-    members = [_perturbed(seed, **config) for seed in range(3)]
+    members = [perturbed_member(seed, **config) for seed in range(3)]
     # The previous dispatch (lean=False; the stacked default: test_lean_inference.py).
     fused = EnsemblePredictor(members, fuse_max_tracks=30, lean=False)
     one_by_one = EnsemblePredictor(members, fuse_max_tracks=0, lean=False)
@@ -110,7 +100,7 @@ def test_fused_ensemble_equals_its_members_one_by_one(config: dict[str, object])
 
 
 def test_members_of_different_configs_are_not_fused() -> None:
-    members = [_perturbed(0), _perturbed(1, components=2)]
+    members = [perturbed_member(0), perturbed_member(1, components=2)]
     assert EnsemblePredictor(members).fused is None
     assert EnsemblePredictor(members).stacked is None
     assert EnsemblePredictor(members, lean=False).fused is None

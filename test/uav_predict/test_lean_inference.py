@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from member_helpers import perturbed_member
 
 from uav_predict.errors import UavPredictError
-from uav_predict.model import MdnLstm, ModelConfig, StackedMdnLstm
+from uav_predict.model import StackedMdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
+from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / 'uav_predict' / 'models' / 'default'
 # Float tolerance of the comparison. The two paths sum in different orders (and the stacked
@@ -100,17 +101,6 @@ def test_lean_path_accepts_longer_tracks_and_rejects_bad_input(
         default_model.predict(observed)
 
 
-def _perturbed(seed: int, **config: object) -> RnnMdnPredictor:
-    """A member whose every weight is far from the small initial head (members then differ
-    in means, covariances and mixture weights alike)."""
-    torch.manual_seed(seed)
-    model = MdnLstm(ModelConfig(**config))
-    with torch.no_grad():
-        for parameter in model.parameters():
-            parameter.add_(0.3 * torch.randn_like(parameter))
-    return RnnMdnPredictor(model)
-
-
 @pytest.mark.parametrize('config', [
     {'components': 2, 'position_input': True},
     {'components': 1, 'residual': False},
@@ -120,7 +110,7 @@ def _perturbed(seed: int, **config: object) -> RnnMdnPredictor:
 @pytest.mark.parametrize('batch', [1, 7, 32, 100])
 def test_other_configs_lean_path_equals_the_previous_dispatch(config: dict[str, object],
                                                               batch: int) -> None:
-    members = [_perturbed(seed, **config) for seed in range(3)]
+    members = [perturbed_member(seed, **config) for seed in range(3)]
     lean, previous = EnsemblePredictor(members), EnsemblePredictor(members, lean=False)
     assert lean.stacked is not None
     observed = _tracks(batch, seed=batch)[:, -members[0].min_observations:]
@@ -130,7 +120,7 @@ def test_other_configs_lean_path_equals_the_previous_dispatch(config: dict[str, 
 
 
 def test_position_input_lean_path_needs_matching_frames() -> None:
-    members = [_perturbed(seed, components=2, position_input=True) for seed in range(2)]
+    members = [perturbed_member(seed, components=2, position_input=True) for seed in range(2)]
     ensemble = EnsemblePredictor(members)
     assert ensemble.stacked is not None and ensemble.position_input
     observed = _tracks(4)
@@ -156,14 +146,14 @@ def test_dispatch(monkeypatch: pytest.MonkeyPatch) -> None:
         return stacked_predict(self, observed_px, position)
 
     monkeypatch.setattr(StackedMdnLstm, 'predict_px', counting)
-    members = [_perturbed(seed, components=3) for seed in range(3)]
+    members = [perturbed_member(seed, components=3) for seed in range(3)]
     lean = EnsemblePredictor(members)
     for batch in (1, 32, 33, 400):
         lean.predict(_tracks(batch))
     assert calls == [1, 32, 33, 400]
 
     calls.clear()
-    mixed = EnsemblePredictor([_perturbed(0), _perturbed(1, components=2)])
+    mixed = EnsemblePredictor([perturbed_member(0), perturbed_member(1, components=2)])
     assert mixed.stacked is None and mixed.fused is None
     observed = _tracks(5)
     parts = [m.predict(observed) for m in mixed.members]
@@ -184,7 +174,7 @@ def test_dispatch(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_stacked_network_copies_the_weights() -> None:
-    members = [_perturbed(seed) for seed in range(2)]
+    members = [perturbed_member(seed) for seed in range(2)]
     ensemble = EnsemblePredictor(members)
     observed = _tracks(3)
     before = ensemble.predict(observed).mean_px
