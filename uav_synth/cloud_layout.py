@@ -81,10 +81,10 @@ def _packed(names: Sequence[str]) -> tuple[np.dtype, tuple[Field, ...]]:
     return dtype, fields
 
 
-def _ids(ids: Sequence[int] | np.ndarray, count: int) -> np.ndarray:
+def _ids(ids: Sequence[int] | np.ndarray, count: int, what: str = 'points') -> np.ndarray:
     values = np.asarray(ids).reshape(-1)
     if values.shape != (count,):
-        msg = f'{values.size} ids for {count} points'
+        msg = f'{values.size} ids for {count} {what}'
         raise CloudLayoutError(msg)
     if values.size and (not np.issubdtype(values.dtype, np.integer)
                         or values.min() < 0 or values.max() > MAX_TARGET_ID):
@@ -125,40 +125,41 @@ def pack_detections(ids: Sequence[int] | np.ndarray, uv_px: np.ndarray,
                      bool(np.isfinite(uv.astype(np.float32)).all()))
 
 
-def pack_track_predictions(ids: Sequence[int], mean_px: Sequence[np.ndarray],
-                           cov_px2: Sequence[np.ndarray],
-                           weight: Sequence[np.ndarray]) -> CloudData:
-    """Every track's forecast of one frame as cloud data.
+def pack_track_predictions(batches: Sequence[tuple[Sequence[int] | np.ndarray, np.ndarray,
+                                                   np.ndarray, np.ndarray]]) -> CloudData:
+    """Every track's forecast of one frame as cloud data, tracks in the order given.
 
     Args:
-        ids: ``[P]`` target ids, one per track (distinct).
-        mean_px: Per track ``[N, K, 2]`` component means (``K`` may differ between tracks).
-        cov_px2: Per track ``[N, K, 2, 2]`` covariances.
-        weight: Per track ``[N, K]`` component weights.
+        batches: ``(ids [b], mean_px [b, N, K, 2], cov_px2 [b, N, K, 2, 2], weight [b, N, K])``
+            per group of tracks with one horizon and component count (e.g. one predictor
+            call; ``K`` may differ between groups, ``b = 1`` packs a track on its own). Each
+            group is packed with a few array operations, whatever its size.
+
+    Raises:
+        CloudLayoutError: On ids out of the uint32 range or an id count that does not match.
     """
-    values = _ids(np.asarray(ids, dtype=np.int64), len(mean_px))
-    if not len(mean_px) == len(cov_px2) == len(weight):
-        raise CloudLayoutError('means, covariances and weights of different track counts')
+    sizes = []
+    for ids, _, _, weight in batches:
+        _ids(ids, np.shape(weight)[0], 'forecasts')
+        sizes.append(int(np.size(weight)))
     dtype, fields = _packed(TRACK_PREDICTION_FIELDS)
-    sizes = [int(np.asarray(w).size) for w in weight]
     points = np.empty(sum(sizes), dtype=dtype)
     start = 0
-    for track_id, mean, cov, w, size in zip(values, mean_px, cov_px2, weight, sizes,
-                                            strict=True):
-        N, K = np.asarray(w).shape
+    for (ids, mean_px, cov_px2, weight), size in zip(batches, sizes, strict=True):
+        if size == 0:
+            continue
+        B, N, K = np.shape(weight)
         block = points[start:start + size]
         start += size
-        block['id'] = track_id
-        block['step'] = np.repeat(np.arange(1, N + 1), K)
-        block['component'] = np.tile(np.arange(K), N)
-        block['weight'] = np.asarray(w).reshape(-1)
-        mean = np.asarray(mean).reshape(N * K, 2)
-        cov = np.asarray(cov).reshape(N * K, 2, 2)
+        block['id'] = np.repeat(_ids(ids, B, 'forecasts'), N * K)
+        block['step'] = np.tile(np.repeat(np.arange(1, N + 1), K), B)
+        block['component'] = np.tile(np.arange(K), B * N)
+        block['weight'] = np.asarray(weight).reshape(-1)
+        mean = np.asarray(mean_px).reshape(-1, 2)
+        cov = np.asarray(cov_px2).reshape(-1, 4)
         block['mean_u'], block['mean_v'] = mean[:, 0], mean[:, 1]
-        block['cov_uu'], block['cov_uv'], block['cov_vv'] = (cov[:, 0, 0], cov[:, 0, 1],
-                                                              cov[:, 1, 1])
-    floats = points[list(PREDICTION_FIELDS)]
-    dense = all(np.isfinite(floats[name]).all() for name in PREDICTION_FIELDS)
+        block['cov_uu'], block['cov_uv'], block['cov_vv'] = cov[:, 0], cov[:, 1], cov[:, 3]
+    dense = all(bool(np.isfinite(points[name]).all()) for name in PREDICTION_FIELDS)
     return CloudData(fields, dtype.itemsize, len(points), points.tobytes(), dense)
 
 

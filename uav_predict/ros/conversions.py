@@ -42,8 +42,6 @@ from uav_predict.tracker import Observation
 from uav_synth.cloud_layout import (
     FLOAT32,
     PREDICTION_FIELDS,
-    TRACK_PREDICTION_FIELDS,
-    UINT32,
     CloudData,
     CloudLayoutError,
     Field,
@@ -316,10 +314,12 @@ def track_predictions_to_cloud(ids: Sequence[int], predictions: Sequence[Predict
     Raises:
         MessageError: On ids out of the uint32 range or a count mismatch.
     """
+    if len(ids) != len(predictions):
+        msg = f'{len(ids)} ids for {len(predictions)} forecasts'
+        raise MessageError(msg)
     try:
-        data = pack_track_predictions(ids, [p.mean_px[0] for p in predictions],
-                                      [p.cov_px2[0] for p in predictions],
-                                      [p.weight[0] for p in predictions])
+        data = pack_track_predictions([([track_id], p.mean_px[:1], p.cov_px2[:1], p.weight[:1])
+                                       for track_id, p in zip(ids, predictions, strict=True)])
     except CloudLayoutError as exc:
         raise MessageError(str(exc)) from None
     return cloud_message(data, stamp, frame_id)
@@ -339,12 +339,6 @@ def cloud_to_track_predictions(msg: PointCloud2) -> dict[int, Prediction]:
             for track_id, (mean, cov, weight) in tracks.items()}
 
 
-_TRACK_PREDICTION_DTYPE = np.dtype([('id', '<u4')] + [(name, '<f4') for name in PREDICTION_FIELDS])
-_TRACK_PREDICTION_LAYOUT = tuple(
-    Field(name, _TRACK_PREDICTION_DTYPE.fields[name][1], UINT32 if name == 'id' else FLOAT32)
-    for name in TRACK_PREDICTION_FIELDS)
-
-
 def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction]],
                                 stamp: Time | int, frame_id: str) -> PointCloud2:
     """One frame's forecasts, given as batches ``(ids [b], Prediction with B = b)`` (e.g. one
@@ -357,35 +351,11 @@ def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction]]
     Raises:
         MessageError: On ids out of the uint32 range or an id count that does not match.
     """
-    sizes = []
-    for ids, prediction in batches:
-        if np.asarray(ids).shape != (prediction.batch,):
-            msg = f'{np.asarray(ids).size} ids for {prediction.batch} forecasts'
-            raise MessageError(msg)
-        sizes.append(prediction.weight.size)
-    points = np.empty(sum(sizes), dtype=_TRACK_PREDICTION_DTYPE)
-    start = 0
-    for (ids, prediction), size in zip(batches, sizes, strict=True):
-        if size == 0:
-            continue
-        values = np.asarray(ids)
-        if (not np.issubdtype(values.dtype, np.integer) or values.min() < 0
-                or values.max() > 2**32 - 1):
-            raise MessageError('target ids must be integers in 0..2^32 - 1')
-        B, N, K = prediction.weight.shape
-        block = points[start:start + size]
-        start += size
-        block['id'] = np.repeat(values, N * K)
-        block['step'] = np.tile(np.repeat(np.arange(1, N + 1), K), B)
-        block['component'] = np.tile(np.arange(K), B * N)
-        block['weight'] = prediction.weight.reshape(-1)
-        mean = prediction.mean_px.reshape(-1, 2)
-        cov = prediction.cov_px2.reshape(-1, 4)
-        block['mean_u'], block['mean_v'] = mean[:, 0], mean[:, 1]
-        block['cov_uu'], block['cov_uv'], block['cov_vv'] = cov[:, 0], cov[:, 1], cov[:, 3]
-    dense = all(bool(np.isfinite(points[name]).all()) for name in PREDICTION_FIELDS)
-    data = CloudData(_TRACK_PREDICTION_LAYOUT, _TRACK_PREDICTION_DTYPE.itemsize, points.size,
-                     points.tobytes(), dense)
+    try:
+        data = pack_track_predictions([(ids, p.mean_px, p.cov_px2, p.weight)
+                                       for ids, p in batches])
+    except CloudLayoutError as exc:
+        raise MessageError(str(exc)) from None
     return cloud_message(data, stamp, frame_id)
 
 
