@@ -387,10 +387,10 @@ def test_cli_trains_an_ensemble(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 
 def test_documented_default_config_is_the_built_in_default(project_root: Path) -> None:
-    """config/train_default.yaml lists every field with the value the code uses."""
+    """config/paper/train.yaml lists every field with the value the code uses."""
     from uav_predict.training import load_run_config
 
-    path = project_root / 'config' / 'train_default.yaml'
+    path = project_root / 'config' / 'paper' / 'train.yaml'
     assert load_run_config(path) == RunConfig()
     document = yaml.safe_load(path.read_text(encoding='utf-8'))
     for section in dataclasses.fields(RunConfig):

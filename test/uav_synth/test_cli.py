@@ -71,7 +71,7 @@ def test_config_file_is_used_and_unknown_keys_are_named(tmp_path, capsys):
 def test_default_config_file_equals_built_in_defaults(tmp_path, project_root):
     a, b = tmp_path / 'a', tmp_path / 'b'
     assert _generate(a, count=3) == 0
-    assert _generate(b, '--config', str(project_root / 'config' / 'synth_default.yaml'),
+    assert _generate(b, '--config', str(project_root / 'config' / 'paper' / 'synth.yaml'),
                      count=3) == 0
     assert (a / ARRAYS_NAME).read_bytes() == (b / ARRAYS_NAME).read_bytes()
 

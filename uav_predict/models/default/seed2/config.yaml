@@ -57,7 +57,7 @@ train:
 seed: 2
 data: out/default_data
 command: uav-predict train --data out/default_data --out out/default_model/seed2 --config
-  config/sim2real/train_tgt_k3_heavy_corr.yaml --seed 2
+  config/experiments/train_tgt_k3_heavy_corr.yaml --seed 2
 resumed_by: []
 windows:
   train: 283872

@@ -1,6 +1,6 @@
-# Default configuration of `uav-predict train` (the same values are the dataclass defaults in
-# uav_predict/model.py, uav_predict/augment.py and uav_predict/training.py; this file only
-# documents them). Use it as a template: `uav-predict train --config my.yaml ...`.
+# The paper's network (Becker et al. 2021: one Gaussian per step, K = 1, embedding and LSTM
+# size 64, Adam at 0.01 with decay 0.95) with the first label-artefact recipe of
+# ../shared/SIM2REAL.md, every key given. The shipped recipe is config/defaults/train.yaml.
 # Unknown keys are rejected.
 model:
   observed: 8            # T, observed points per window (paper)

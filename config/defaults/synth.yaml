@@ -1,5 +1,8 @@
-# Default configuration of `uav-synth generate` (uav_synth.generator.SynthConfig).
-# Every value here equals the built-in default, which follows Becker et al. 2021 ("paper").
+# Default configuration of `uav-synth generate` (uav_synth.generator.SynthConfig): the shipped
+# recipe, the synthesis the default model was trained on. Every value here equals the built-in
+# default (a test checks it). Becker et al. 2021's own settings are config/paper/synth.yaml.
+# Continuous far flights (20-150 m, 2-15 m/s), 20-60 fps, a camera per track drawn from
+# static / sinusoid / tracking / ptz with weights 1 / 1 / 1 / 0.5.
 # Ranges are [low, high] and drawn uniformly per trajectory. Unknown keys are rejected.
 # Units: metres, seconds, degrees, pixels, frames per second.
 
@@ -19,8 +22,8 @@ camera:
   # Heading of the optical axis about world z, deg. Only rotates world coordinates.
   heading_deg: [0.0, 360.0]
   # Frustum between these depths along the optical axis, m (paper: 10 and 30).
-  near_m: 10.0
-  far_m: 30.0
+  near_m: 20.0
+  far_m: 150.0
   # Waypoints are sampled at least this many pixels inside the image border.
   waypoint_margin_px: 0.0
   motion:
@@ -28,9 +31,9 @@ camera:
     # with a first-order lag) | ptz (an operator re-centring the target in discrete slews) |
     # mixed (one of the four per track, weights `mixture`). The record stores the rotation of
     # every frame.
-    mode: static
+    mode: mixed
     # mixed: weights of static, sinusoid, tracking, ptz (three weights = ptz weight 0).
-    mixture: [1.0, 1.0, 1.0, 0.0]
+    mixture: [1.0, 1.0, 1.0, 0.5]
     # sinusoid: amplitude ranges of pan and tilt, deg, and period range, s.
     pan_amplitude_deg: [0.0, 5.0]
     tilt_amplitude_deg: [0.0, 3.0]
@@ -40,7 +43,7 @@ camera:
     # ptz: the camera holds while the target is within the dead zone (angle off the optical
     # axis, deg), then slews towards it at the slew rate (deg/s, reached and left with a
     # first-order lag, s) until the offset is below recentre_fraction x dead zone.
-    ptz_deadzone_deg: [0.5, 4.0]
+    ptz_deadzone_deg: [1.0, 8.0]
     ptz_recentre_fraction: [0.1, 0.5]
     ptz_rate_deg_s: [2.0, 20.0]
     ptz_rate_lag_s: [0.05, 0.3]
@@ -49,9 +52,9 @@ trajectory:
   # Number of waypoints, inclusive (paper: 3-7).
   waypoints: [3, 7]
   # Constant speed for the segment-time allocation, m/s (paper: U(1, 8)).
-  speed_mps: [1.0, 8.0]
+  speed_mps: [2.0, 15.0]
   # Camera frame rate, fps (paper: U(10, 20); 20-60 is closer to real Anti-UAV pixel speeds).
-  fps: [10.0, 20.0]
+  fps: [20.0, 60.0]
   # Boundary conditions at the first/last waypoint: rest (paper) | free (optimised) |
   # sampled (speed from boundary_speed_mps, direction near the first/last segment).
   start_velocity: rest
@@ -59,26 +62,26 @@ trajectory:
   boundary_speed_mps: [1.0, 8.0]
   # Continuous flights: a smooth random walk of continuous_waypoints waypoints; the first and
   # last segment are cut off so tracks start and end mid-flight (no rest/braking prior).
-  continuous: false
+  continuous: true
   continuous_waypoints: [10, 30]
   # Random walk: distance between waypoints, m, and direction change per step (sigma), deg.
-  walk_step_m: [3.0, 8.0]
-  walk_turn_deg: 30.0
+  walk_step_m: [10.0, 40.0]
+  walk_turn_deg: 10.0
   # Log-normal sigma of a per-segment speed factor (0 = one speed for the flight; 0.2 gives
   # speed changes between segments of continuous flights).
-  segment_speed_jitter: 0.0
+  segment_speed_jitter: 0.1
   # Yaw: random walk over the waypoints with this step sigma, deg (min-acceleration yaw).
   yaw_step_deg: 45.0
 
 checks:
   # Fewest and most frames of a kept track (8 observed + 12 future = 20).
   min_frames: 20
-  max_frames: 2000
+  max_frames: 4000
   # Largest image displacement between consecutive frames, px.
   max_step_px: 150.0
   # reject: any frame behind the camera or outside the image rejects the candidate;
   # longest_run: keep the longest run of consecutive visible frames instead.
-  outside: reject
+  outside: longest_run
   # Reject flights whose kept part goes below this height, m (null = no ground check, as in
   # the paper; for low inclinations the lower frustum reaches under the ground at far depth).
   min_altitude_m: null

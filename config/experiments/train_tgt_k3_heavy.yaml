@@ -1,0 +1,50 @@
+# train_tgt_k3.yaml with heavy-tailed label jumps: 30% of windows, magnitude log-uniform
+# 5-250 px (Anti-UAV410 val labels: the largest second difference of a window with a jump has
+# a median of 33 px, and 5% of those windows exceed 150 px).
+# Every key is given (an experiment of the sim2real study, see docs/RESULTS.md), so the
+# file keeps its meaning whatever the defaults are.
+model:
+  observed: 8
+  horizon: 12
+  components: 3
+  embedding_size: 64
+  hidden_size: 64
+  head_size: 64
+  residual: true
+  baseline: kalman_cv
+  scale_floor_px: 0.5
+  min_sigma: 0.01
+  position_input: false
+augment:
+  enabled: true
+  noise_sigma_px: [0.2, 3.0]
+  noise_correlation_frames: [0.0, 0.0]
+  noise_on_targets: false
+  artefacts_on_targets: true
+  acceleration_noise_px: [0.0, 0.0]
+  acceleration_noise_future_only: false
+  velocity_noise_px: [0.0, 0.0]
+  velocity_noise_tau_frames: [2.0, 10.0]
+  interpolation_fraction: 0.3
+  keyframe_interval: [3, 10]
+  jump_fraction: 0.3
+  jump_px: [5.0, 250.0]
+  jump_distribution: log_uniform
+  spike_probability: 0.5
+  label_style_fraction: 0.0
+  label_style_weights: [1.0, 1.0, 1.0, 1.0, 1.0]
+  hold_probability: [0.15, 0.6]
+  duplicate_every_frames: [4, 8]
+  slow_median_step_px: [0.1, 2.0]
+train:
+  seed: 0
+  stride: 5
+  validation_fraction: 0.1
+  batch_size: 1024
+  epochs: 30
+  learning_rate: 0.01
+  lr_decay: 0.95
+  patience: 6
+  gradient_clip: 1.0
+  adam_betas: [0.8, 0.999]
+  num_threads: 1

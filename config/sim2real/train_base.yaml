@@ -1,4 +1,0 @@
-train:
-  epochs: 30
-  stride: 5
-  patience: 6
