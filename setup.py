@@ -1,4 +1,5 @@
-"""Install uav-traj: the uav_synth and uav_predict Python packages and their ROS 2 entry points.
+"""Install uav-traj: the uav_common, uav_synth and uav_predict Python packages and their ROS 2
+entry points.
 
 One distribution serves two ROS 2 package names: both are registered in the ament index and
 every ``ros2 run`` target is installed as ``lib/<package>/<executable>`` through data_files,
@@ -93,9 +94,11 @@ setup(
     name='uav_traj',
     version='0.1.0',
     description='Synthetic UAV trajectories and online UAV motion prediction in image space',
-    packages=find_packages(include=['uav_synth', 'uav_synth.*', 'uav_predict', 'uav_predict.*',
+    packages=find_packages(include=['uav_common', 'uav_common.*', 'uav_synth', 'uav_synth.*',
+                                    'uav_predict', 'uav_predict.*',
                                     'launch_scripts']),
     package_data={
+        'uav_common': ['py.typed'],
         'uav_synth': ['py.typed', 'presets/*.yaml'],
         'uav_predict': ['py.typed', 'models/*/*', 'models/*/*/*'],
     },

@@ -330,7 +330,7 @@ def answer_template(points: int, point_step: int = TRACK_POINT_STEP) -> bytearra
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import PointField
 
-    from uav_synth.cloud_layout import TRACK_PREDICTION_FIELDS
+    from uav_common.cloud_layout import TRACK_PREDICTION_FIELDS
 
     msg = PointCloud2()
     msg.header.frame_id = CAMERA_FRAME

@@ -375,12 +375,12 @@ def evaluate_main(argv: Sequence[str]) -> int:
     parser.add_argument('arguments', nargs='*', metavar='name:=value',
                         help='further parameters, as for the graphs')
     args = parser.parse_intermixed_args(argv)
+    from uav_common.errors import UavTrajError
     from uav_predict.evaluation import check_evaluation_output
-    from uav_synth.errors import UavSynthError
 
     try:
         check_evaluation_output(args.out, overwrite=args.overwrite)
-    except UavSynthError as exc:
+    except UavTrajError as exc:
         print(f'uav-launch evaluate: error: {exc}', file=sys.stderr)
         return 2
     expected = 'kalman_cv'
@@ -409,8 +409,8 @@ def _detection_arguments(bag: Path, extra: Sequence[str]) -> list[str]:
     """``predictor.detection_topics:=[<topic>]`` for a bag of detection clouds (the
     multi-target form), so the predictor reads what the evaluator replays; none otherwise
     (or when the bag cannot be read: the evaluator then says why)."""
-    from uav_predict.bag_replay import replay_topic
-    from uav_predict.errors import BagError
+    from uav_common.bags import replay_topic
+    from uav_common.errors import BagError
 
     topic = next((a.split(':=', 1)[1] for a in extra if a.startswith('evaluator.topic:=')), '')
     try:

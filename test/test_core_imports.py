@@ -1,6 +1,6 @@
 """The cores import neither argparse nor matplotlib nor rclpy (issue #13).
 
-Command lines live in ``*/commands/``, ``uav_predict/analysis/cli/`` and the two ``cli.py``
+Command lines live in ``*/commands/``, ``uav_predict/analysis/cli/`` and the three ``cli.py``
 dispatchers, ROS in ``*/ros/``, figures in the figure modules below; every other module of
 ``uav_synth`` and ``uav_predict`` is a core. ``uav_synth.flight.report`` is a core: it draws
 its figure with matplotlib imported inside the drawing function.
@@ -17,13 +17,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-PACKAGES = ('uav_synth', 'uav_predict')
+PACKAGES = ('uav_common', 'uav_synth', 'uav_predict')
 #: Modules whose purpose is to draw (matplotlib at module level is theirs to import).
 FIGURE_MODULES = frozenset({'uav_synth.plotting', 'uav_predict.evaluation_figures',
                             'uav_predict.analysis.plots'})
 #: Subpackages that are not cores: ROS nodes and command lines.
 NON_CORE_PACKAGES = ('ros', 'commands', 'analysis.cli')
-DISPATCHERS = frozenset({'uav_synth.cli', 'uav_predict.cli'})
+DISPATCHERS = frozenset({'uav_common.cli', 'uav_synth.cli', 'uav_predict.cli'})
 #: Loaded by no core, checked after importing each one.
 FORBIDDEN = ('matplotlib', 'rclpy')
 TIMEOUT_S = 120
@@ -70,7 +70,8 @@ def core_modules(root: Path) -> dict[str, Path]:
 
 def test_the_core_list_is_plausible(project_root: Path) -> None:
     modules = core_modules(project_root)
-    for expected in ('uav_synth.generator', 'uav_synth.flight.report', 'uav_predict.training',
+    for expected in ('uav_common.bags', 'uav_synth.generator', 'uav_synth.flight.report',
+                     'uav_predict.training',
                      'uav_predict.evaluation', 'uav_predict.analysis.diversity'):
         assert expected in modules
     for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',
@@ -106,3 +107,21 @@ def test_no_core_loads_matplotlib_or_rclpy(project_root: Path) -> None:
     assert '<import error>' not in first, first['<import error>']
     assert not first, ('loaded on import of a core (import it inside the function that needs '
                        f'it): {", ".join(f"{p} by {m}" for p, m in first.items())}')
+
+
+def test_uav_common_imports_neither_synthesis_nor_prediction(project_root: Path) -> None:
+    """The shared package is the bottom layer: uav_synth and uav_predict import it, never the
+    other way round (a cycle would make every command load both)."""
+    offenders = []
+    for path in sorted((project_root / 'uav_common').rglob('*.py')):
+        tree = ast.parse(path.read_text(encoding='utf-8'), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                imported = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                imported = [node.module]
+            else:
+                continue
+            if any(m.split('.')[0] in ('uav_synth', 'uav_predict') for m in imported):
+                offenders.append(f'{path.relative_to(project_root)} (line {node.lineno})')
+    assert not offenders, f'uav_common imports a package above it: {", ".join(offenders)}'

@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_common.errors import excerpt
+from uav_common.files import read_text_file
 from uav_predict.errors import AnnotationError
-from uav_synth.errors import excerpt
-from uav_synth.files import read_text_file
 
 LOG = logging.getLogger(__name__)
 

@@ -71,7 +71,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
 
 #: Label styles a window can be given instead of the noise recipe (``label_style_weights``).
 LABEL_STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'slow')

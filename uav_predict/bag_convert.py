@@ -48,44 +48,37 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from uav_predict.errors import AnnotationError, BagError
-from uav_synth.bag_writing import (
+from uav_common.bags import (
     BAG_OUTPUT,
-    CLOUD_TYPE,
+    CAMERA_INFO_TOPIC,
+    CAMERA_INFO_TYPE,
+    DETECTIONS_TOPIC,
+    DETECTIONS_TYPE,
     LATCHED_QOS,
+    OBSERVATION_TOPIC,
+    OBSERVATION_TYPE,
+    SEQUENCE_TOPIC,
+    SEQUENCE_TYPE,
+    SEQUENCES_KEY,
     STREAM_QOS,
-    TYPESTORE,
-    cloud_cdr,
     connect,
+    detection_cdr,
     mcap_bag,
-    stamped_header,
+    observation_cdr,
+    string_cdr,
 )
-from uav_synth.bag_writing import (
-    camera_info_cdr as intrinsics_camera_info_cdr,
-)
-from uav_synth.cloud_layout import pack_detections
-from uav_synth.configuration import require
-from uav_synth.files import check_output_folder
+from uav_common.bags import camera_info_cdr as intrinsics_camera_info_cdr
+from uav_common.configuration import require
+from uav_common.errors import BagError
+from uav_common.files import check_output_folder
+from uav_predict.errors import AnnotationError
 
 LOG = logging.getLogger(__name__)
 
-OBSERVATION_TOPIC = '/uav/observation'
-#: The detection clouds of the multi-target form.
-DETECTIONS_TOPIC = '/camera/detections'
-DETECTIONS_TYPE = CLOUD_TYPE
-CAMERA_INFO_TOPIC = '/camera/camera_info'
-SEQUENCE_TOPIC = '/uav/sequence'
-OBSERVATION_TYPE = 'geometry_msgs/msg/PointStamped'
-CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
-SEQUENCE_TYPE = 'std_msgs/msg/String'
-#: Key of the sequence table in the bag metadata's ``custom_data``.
-SEQUENCES_KEY = 'uav_traj.sequences'
 SENSORS = ('ir', 'eo', 'auto')
 #: Image size (w, h) px of each Anti-UAV sensor.
 SENSOR_SIZES_PX = {'ir': (640, 512), 'eo': (1920, 1080)}
 
-#: QoS recorded for the observations (reliable keep-last 10, volatile).
-OBSERVATION_QOS = STREAM_QOS
 
 
 @dataclass(frozen=True)
@@ -161,32 +154,12 @@ def sensor_of(image_size_px: tuple[int, int], *, source: Path | str) -> str:
     raise AnnotationError(msg)
 
 
-def observation_cdr(stamp_ns: int, uv_px: np.ndarray, frame_id: str) -> bytes:
-    """A serialised PointStamped: ``(u, v)`` px in x, y (NaN when absent), z = 0."""
-    Point = TYPESTORE.types['geometry_msgs/msg/Point']
-    msg = TYPESTORE.types[OBSERVATION_TYPE](
-        header=stamped_header(stamp_ns, frame_id),
-        point=Point(x=float(uv_px[0]), y=float(uv_px[1]), z=0.0))
-    return bytes(TYPESTORE.serialize_cdr(msg, OBSERVATION_TYPE))
-
-
-def detection_cdr(stamp_ns: int, target_id: int, uv_px: np.ndarray, frame_id: str) -> bytes:
-    """A serialised detection PointCloud2 of one target (NaN ``uv_px``: the target is lost)."""
-    return cloud_cdr(stamp_ns, frame_id, pack_detections([target_id], np.reshape(uv_px, (1, 2))))
-
-
 def camera_info_cdr(stamp_ns: int, sensor: str, frame_id: str) -> bytes:
     """A serialised CameraInfo of the sensor's nominal intrinsics (only the size is real)."""
     from uav_synth.camera import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS
 
     intr = ANTI_UAV_IR_INTRINSICS if sensor == 'ir' else ANTI_UAV_EO_INTRINSICS
     return intrinsics_camera_info_cdr(stamp_ns, intr, frame_id)
-
-
-def sequence_cdr(name: str) -> bytes:
-    """A serialised std_msgs/String carrying a sequence name."""
-    msg = TYPESTORE.types[SEQUENCE_TYPE](data=name)
-    return bytes(TYPESTORE.serialize_cdr(msg, SEQUENCE_TYPE))
 
 
 def _select(sequences: Sequence[Any], sensor: str, source: Path) -> list[tuple[Any, str]]:
@@ -239,15 +212,15 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
         writer.set_custom_data(SEQUENCES_KEY,
                                json.dumps([e.as_dict() for e in entries]))
         if config.multi_target:
-            obs = connect(writer, DETECTIONS_TOPIC, DETECTIONS_TYPE, OBSERVATION_QOS)
+            obs = connect(writer, DETECTIONS_TOPIC, DETECTIONS_TYPE, STREAM_QOS)
         else:
-            obs = connect(writer, OBSERVATION_TOPIC, OBSERVATION_TYPE, OBSERVATION_QOS)
+            obs = connect(writer, OBSERVATION_TOPIC, OBSERVATION_TYPE, STREAM_QOS)
         info = connect(writer, CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
         name = connect(writer, SEQUENCE_TOPIC, SEQUENCE_TYPE, LATCHED_QOS)
         bar = tqdm(total=total, unit='frame', disable=not progress, desc=out.name)
         nan = np.full(2, np.nan)
         for (seq, _), entry in zip(chosen, entries, strict=True):
-            writer.write(name, entry.start_ns, sequence_cdr(entry.name))
+            writer.write(name, entry.start_ns, string_cdr(entry.name))
             writer.write(info, entry.start_ns,
                          camera_info_cdr(entry.start_ns, entry.sensor, config.frame_id))
             centers = np.asarray(seq.centers_px, dtype=float)  # [F, 2] px

@@ -13,7 +13,7 @@ saved dict::
 
 Every failure (missing, truncated, corrupt, foreign, mismatched) raises
 :class:`uav_predict.errors.CheckpointError` naming the file and the problem. Files are written
-atomically (:func:`uav_synth.files.atomic_write_bytes`), so a crash mid-save leaves the
+atomically (:func:`uav_common.files.atomic_write_bytes`), so a crash mid-save leaves the
 previous checkpoint intact.
 """
 
@@ -28,11 +28,11 @@ from typing import Any
 
 import torch
 
+from uav_common.configuration import from_mapping, to_mapping
+from uav_common.errors import ConfigError, excerpt
+from uav_common.files import atomic_write_bytes
 from uav_predict.errors import CheckpointError
 from uav_predict.model import MdnLstm, ModelConfig
-from uav_synth.configuration import from_mapping, to_mapping
-from uav_synth.errors import ConfigError, excerpt
-from uav_synth.files import atomic_write_bytes
 
 FORMAT = 'uav_predict.rnn_mdn'
 VERSION = 1

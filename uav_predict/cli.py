@@ -1,4 +1,5 @@
-"""The ``uav-predict`` command line: one subcommand per module (see :mod:`uav_synth.cli`), in
+"""The ``uav-predict`` command line: one subcommand per module (dispatched by
+:mod:`uav_common.cli`), in
 :mod:`uav_predict.commands` and, for the diagnostics, :mod:`uav_predict.analysis.cli`."""
 
 from __future__ import annotations
@@ -6,9 +7,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from uav_predict.errors import UavPredictError
-from uav_synth.cli import dispatch
-from uav_synth.errors import UavSynthError
+from uav_common.cli import dispatch
 
 SUBCOMMANDS = {
     'train': ('uav_predict.commands.train', 'train the LSTM-MDN on a synthetic dataset'),
@@ -30,7 +29,7 @@ SUBCOMMANDS = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return dispatch(argv, SUBCOMMANDS, 'uav-predict', (UavPredictError, UavSynthError))
+    return dispatch(argv, SUBCOMMANDS, 'uav-predict')
 
 
 if __name__ == '__main__':

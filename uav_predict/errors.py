@@ -1,7 +1,11 @@
-"""The exception hierarchy of uav_predict: one base class, one subclass per kind of failure."""
+"""The exception hierarchy of uav_predict: one base class, one subclass per kind of failure.
+
+Bag errors are :class:`uav_common.errors.BagError`, shared with uav_synth."""
+
+from uav_common.errors import UavTrajError
 
 
-class UavPredictError(Exception):
+class UavPredictError(UavTrajError):
     """Base class of every error uav_predict raises on purpose."""
 
 
@@ -11,10 +15,6 @@ class AnnotationError(UavPredictError, ValueError):
 
 class CheckpointError(UavPredictError):
     """A model checkpoint that is missing, corrupt, truncated, foreign or mismatched."""
-
-
-class BagError(UavPredictError):
-    """A bag without the expected topic or type, an empty bag, or an unreadable one."""
 
 
 class EvaluationError(UavPredictError):

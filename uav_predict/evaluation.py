@@ -12,7 +12,7 @@ Outputs in ``OUT_DIR``: ``metrics.csv`` (columns :data:`uav_predict.metrics.METR
 :data:`uav_predict.metrics.CALIBRATION_COLUMNS`: HDR coverage at nominal levels 10-99 %) with
 ``calibration.png`` (the curves at 12 frames) and ``examples/example_NN.png`` (a few windows
 with every model's predictions). They are written as one folder that appears only when
-complete (:func:`uav_synth.files.atomic_directory`). A non-empty ``OUT_DIR`` is refused unless
+complete (:func:`uav_common.files.atomic_directory`). A non-empty ``OUT_DIR`` is refused unless
 ``--overwrite``, and then replaced as a whole (no stale example of an earlier run stays) only
 if it is an evaluation's output (:data:`EVALUATION_OUTPUT`); it is checked before anything
 is loaded.
@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from uav_common.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
 from uav_predict.annotations import read_annotations
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
@@ -55,7 +56,6 @@ from uav_predict.predictors.registry import (
 )
 from uav_predict.self_scoring import SelfScoredModel
 from uav_predict.windows import HORIZONS, Windows
-from uav_synth.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
 
 LOG = logging.getLogger(__name__)
 
@@ -85,7 +85,7 @@ def check_evaluation_output(path: str | Path, *, overwrite: bool) -> Path:
     """Refuse at once an output folder :func:`atomic_directory` would refuse at the end.
 
     Raises:
-        OutputError: See :func:`uav_synth.files.check_output_folder`.
+        OutputError: See :func:`uav_common.files.check_output_folder`.
     """
     return check_output_folder(path, EVALUATION_OUTPUT, overwrite=overwrite)
 

@@ -18,6 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
+from uav_common.files import atomic_path
 from uav_predict.metrics import (
     D2_1SIGMA,
     D2_2SIGMA,
@@ -28,7 +29,6 @@ from uav_predict.metrics import (
 )
 from uav_predict.predictors.base import Prediction
 from uav_predict.windows import Windows
-from uav_synth.files import atomic_path
 
 DISPLAY_NAMES = {
     'rnn_mdn': 'RNN-MDN',

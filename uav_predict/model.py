@@ -65,8 +65,8 @@ from torch import nn
 from torch.distributions import Categorical, Distribution, MixtureSameFamily, MultivariateNormal
 from torch.nn import functional
 
+from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
-from uav_synth.configuration import require
 
 BASELINES = ('least_squares', 'kalman_cv', 'last_two', 'none')
 INPUT_FEATURES = 4  # relative position (2) + first difference (2), both in units of the scale

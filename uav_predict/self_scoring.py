@@ -46,9 +46,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, Predictor, uses_image_position
-from uav_synth.configuration import require
 
 if TYPE_CHECKING:
     from uav_predict.windows import Windows

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uav_common.configuration import require
 from uav_predict.predictors.base import Prediction
-from uav_synth.configuration import require
 
 #: Reasons in :attr:`TrackerStats.tracks_ended` that are evictions, not track ends.
 EVICTION_REASONS = ('timeout', 'idle')

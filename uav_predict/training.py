@@ -29,7 +29,7 @@ partial file can still be loaded by its path), and ``--resume`` finishes it. A r
 raises the epoch limit of a finished run keeps that run's ``model.pt`` until it finishes in
 turn (then with the better of the two). A run also removes, on start, the hidden temporary
 files a killed run left beside its outputs (``.training_curve.XXXXXXXX.png``,
-``.last.pt.XXXXXXXX.tmp``, ...: exactly the names :mod:`uav_synth.files` gives them).
+``.last.pt.XXXXXXXX.tmp``, ...: exactly the names :mod:`uav_common.files` gives them).
 
 With ``--seeds`` (:func:`train_ensemble`) MODEL_DIR becomes an ensemble: one member run per
 seed in ``MODEL_DIR/seed<S>/`` (each exactly the run ``--seed S --out MODEL_DIR/seed<S>``
@@ -68,6 +68,9 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from uav_common.configuration import from_mapping, load_yaml, require, to_mapping
+from uav_common.errors import ConfigError
+from uav_common.files import atomic_path, atomic_write_text
 from uav_predict.augment import AugmentConfig, augment_windows
 from uav_predict.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
 from uav_predict.errors import CheckpointError, UavPredictError
@@ -82,9 +85,6 @@ from uav_predict.model import (
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE, MODEL_FILE, PARTIAL_MODEL_FILE
 from uav_predict.windows import complete_track
-from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
-from uav_synth.errors import ConfigError
-from uav_synth.files import atomic_path, atomic_write_text
 from uav_synth.workers import bind_to_parent, kill_processes
 
 LOG = logging.getLogger(__name__)
@@ -795,7 +795,7 @@ def _publish_best(out_dir: Path, best_epoch: int) -> None:
 def remove_stale_temporaries(folder: Path, names: Iterable[str]) -> list[Path]:
     """Remove the temporary files an interrupted run left in ``folder`` for ``names``.
 
-    Only exact matches of the hidden names that :mod:`uav_synth.files` gives the temporary
+    Only exact matches of the hidden names that :mod:`uav_common.files` gives the temporary
     file of ``folder/<name>`` are removed: ``.<name>.XXXXXXXX.tmp`` (``atomic_write_bytes``)
     and ``.<stem>.XXXXXXXX<suffix>`` (``atomic_path``), where ``XXXXXXXX`` are mkstemp's
     eight random characters. Call it only where no other process is writing these files.

@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
+from uav_common.configuration import require
 from uav_predict.errors import EvaluationError, UavPredictError
 from uav_predict.predictors.base import ImageFrames
-from uav_synth.configuration import require
 
 HORIZONS = (8, 10, 12)
 """Horizons (frames after the last observation) reported in every table."""

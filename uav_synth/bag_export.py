@@ -41,35 +41,35 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from uav_synth.bag_writing import (
+from uav_common.bags import (
+    CAMERA_INFO_TOPIC,
+    CAMERA_INFO_TYPE,
+    CAMERA_POSE_TOPIC,
     CLOUD_TYPE,
+    DETECTIONS_TOPIC,
+    GROUND_TRUTH_TOPIC,
     LATCHED_QOS,
+    OBSERVATION_TOPIC,
+    OBSERVATION_TYPE,
+    POSE_TYPE,
+    SEQUENCE_TOPIC,
+    SEQUENCE_TYPE,
+    SEQUENCES_KEY,
     STREAM_QOS,
-    TYPESTORE,
     camera_info_cdr,
-    cloud_cdr,
     connect,
+    detection_cdr,
     mcap_bag,
-    stamped_header,
+    point_cdr,
+    pose_cdr,
+    string_cdr,
 )
-from uav_synth.cloud_layout import pack_detections
-from uav_synth.configuration import require
+from uav_common.configuration import require
+from uav_common.files import OutputError
 from uav_synth.dataset import Dataset
-from uav_synth.files import OutputError
 
 logger = logging.getLogger(__name__)
 
-OBSERVATION_TOPIC = '/uav/observation'
-DETECTIONS_TOPIC = '/camera/detections'
-GROUND_TRUTH_TOPIC = '/uav/ground_truth'
-CAMERA_POSE_TOPIC = '/camera/pose'
-CAMERA_INFO_TOPIC = '/camera/camera_info'
-SEQUENCE_TOPIC = '/uav/sequence'
-POINT_TYPE = 'geometry_msgs/msg/PointStamped'
-POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
-CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
-STRING_TYPE = 'std_msgs/msg/String'
-SEQUENCES_KEY = 'uav_traj.sequences'
 
 @dataclass(frozen=True)
 class ExportConfig:
@@ -101,39 +101,6 @@ class ExportConfig:
                 'a positive number of seconds')
         require(isinstance(self.multi_target, bool), 'multi_target', self.multi_target,
                 'true or false')
-
-
-def point_cdr(stamp_ns: int, xyz: np.ndarray, frame_id: str) -> bytes:
-    """A serialised PointStamped."""
-    Point = TYPESTORE.types['geometry_msgs/msg/Point']
-    msg = TYPESTORE.types[POINT_TYPE](header=stamped_header(stamp_ns, frame_id),
-                                      point=Point(x=float(xyz[0]), y=float(xyz[1]),
-                                                  z=float(xyz[2])))
-    return bytes(TYPESTORE.serialize_cdr(msg, POINT_TYPE))
-
-
-def pose_cdr(stamp_ns: int, position: np.ndarray, quat_xyzw: np.ndarray, frame_id: str) -> bytes:
-    """A serialised PoseStamped."""
-    T = TYPESTORE.types
-    pose = T['geometry_msgs/msg/Pose'](
-        position=T['geometry_msgs/msg/Point'](x=float(position[0]), y=float(position[1]),
-                                              z=float(position[2])),
-        orientation=T['geometry_msgs/msg/Quaternion'](x=float(quat_xyzw[0]),
-                                                      y=float(quat_xyzw[1]),
-                                                      z=float(quat_xyzw[2]),
-                                                      w=float(quat_xyzw[3])))
-    msg = T[POSE_TYPE](header=stamped_header(stamp_ns, frame_id), pose=pose)
-    return bytes(TYPESTORE.serialize_cdr(msg, POSE_TYPE))
-
-
-def detection_cdr(stamp_ns: int, target_id: int, uv_px: np.ndarray, frame_id: str) -> bytes:
-    """A serialised detection PointCloud2 of one target (NaN ``uv_px``: the target is lost)."""
-    return cloud_cdr(stamp_ns, frame_id, pack_detections([target_id], np.reshape(uv_px, (1, 2))))
-
-
-def string_cdr(text: str) -> bytes:
-    msg = TYPESTORE.types[STRING_TYPE](data=text)
-    return bytes(TYPESTORE.serialize_cdr(msg, STRING_TYPE))
 
 
 def sequence_name(index: int) -> str:
@@ -172,11 +139,11 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
         writer.set_custom_data(SEQUENCES_KEY, json.dumps(rows))
         multi = config.multi_target
         obs = (connect(writer, DETECTIONS_TOPIC, CLOUD_TYPE, STREAM_QOS) if multi
-               else connect(writer, OBSERVATION_TOPIC, POINT_TYPE, STREAM_QOS))
-        truth = connect(writer, GROUND_TRUTH_TOPIC, POINT_TYPE, STREAM_QOS)
+               else connect(writer, OBSERVATION_TOPIC, OBSERVATION_TYPE, STREAM_QOS))
+        truth = connect(writer, GROUND_TRUTH_TOPIC, OBSERVATION_TYPE, STREAM_QOS)
         pose = connect(writer, CAMERA_POSE_TOPIC, POSE_TYPE, STREAM_QOS)
         info = connect(writer, CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
-        name = connect(writer, SEQUENCE_TOPIC, STRING_TYPE, LATCHED_QOS)
+        name = connect(writer, SEQUENCE_TOPIC, SEQUENCE_TYPE, LATCHED_QOS)
         cam, world = config.camera_frame_id, config.world_frame_id
         with tqdm(total=total, unit='frame', disable=not progress, desc='export-bag') as bar:
             for record, row in zip(dataset, rows, strict=True):

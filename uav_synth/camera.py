@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
 
 # Points must be at least this far in front of the optical centre to count as projectable;
 # closer points give unbounded pixel coordinates.

@@ -20,9 +20,10 @@ from typing import Any, overload
 
 import numpy as np
 
+from uav_common.errors import excerpt
+from uav_common.files import OutputKind, atomic_directory, read_text_file
 from uav_synth.camera import Intrinsics
-from uav_synth.errors import DatasetFormatError, excerpt
-from uav_synth.files import OutputKind, atomic_directory, read_text_file
+from uav_synth.errors import DatasetFormatError
 
 FORMAT_NAME = 'uav-synth-dataset'
 FORMAT_VERSION = 1

@@ -54,6 +54,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from uav_common.configuration import require
+from uav_common.errors import excerpt
+from uav_common.files import OutputKind, atomic_directory, read_text_file
 from uav_synth.camera import (
     ANTI_UAV_EO_INTRINSICS,
     ANTI_UAV_IR_INTRINSICS,
@@ -61,10 +64,8 @@ from uav_synth.camera import (
     Intrinsics,
     rotation_from_heading_inclination,
 )
-from uav_synth.configuration import require
 from uav_synth.dataset import Dataset
-from uav_synth.errors import UavSynthError, excerpt
-from uav_synth.files import OutputKind, atomic_directory, read_text_file
+from uav_synth.errors import UavSynthError
 from uav_synth.label_styles import (
     MIXTURE,
     LabelStyleConfig,
@@ -472,7 +473,7 @@ def write_annotations(out: str | Path, sequences: Sequence[LabelledSequence], *,
     """Write ``sequences`` and ``projection.yaml`` (``record`` plus the sequences) atomically.
 
     Raises:
-        OutputError: See :func:`uav_synth.files.atomic_directory`.
+        OutputError: See :func:`uav_common.files.atomic_directory`.
     """
     file_name = SENSORS[sensor][1]
     document = {'format': FORMAT_NAME, 'version': FORMAT_VERSION, **record,

@@ -35,13 +35,13 @@ from typing import Any, Protocol, cast
 import numpy as np
 from tqdm import tqdm
 
+from uav_common.configuration import require
 from uav_synth.camera import (
     frustum_points_from_draws,
     project_points_batched,
     project_world,
     rotation_from_heading_inclination,
 )
-from uav_synth.configuration import require
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import InfeasibleError, SolverError, UavSynthError
 from uav_synth.polynomial import evaluate_gathered

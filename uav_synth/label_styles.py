@@ -54,8 +54,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from uav_synth.configuration import require
-from uav_synth.errors import ConfigError
+from uav_common.configuration import require
+from uav_common.errors import ConfigError
 
 STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow')
 """Every label style, in a fixed order (the order of :class:`MixtureWeights`)."""

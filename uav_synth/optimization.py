@@ -46,9 +46,10 @@ import scipy.linalg
 import scipy.sparse as sparse
 from numpy.typing import ArrayLike, NDArray
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
+from uav_common.errors import ConfigError
 from uav_synth.derivatives import Derivative, derivative_name
-from uav_synth.errors import ConfigError, InfeasibleError, SolverError
+from uav_synth.errors import InfeasibleError, SolverError
 from uav_synth.polynomial import PiecewisePolynomial, derivative_factors, unit_cost_matrix
 from uav_synth.vertex import Vertex, check_vertices
 

@@ -20,9 +20,9 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
+from uav_common.files import atomic_path
 from uav_synth.camera import frustum_corners
 from uav_synth.dataset import Dataset, TrajectoryRecord
-from uav_synth.files import atomic_path
 
 if TYPE_CHECKING:
     from mpl_toolkits.mplot3d.axes3d import Axes3D

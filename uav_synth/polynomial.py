@@ -17,7 +17,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_synth.errors import ConfigError
+from uav_common.errors import ConfigError
 
 
 @lru_cache(maxsize=64)

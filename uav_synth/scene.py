@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import lfilter
 
+from uav_common.configuration import require
 from uav_synth.camera import (
     INTRINSICS_PRESETS,
     Intrinsics,
@@ -33,7 +34,6 @@ from uav_synth.camera import (
     rotation_from_heading_inclination,
     sample_in_frustum,
 )
-from uav_synth.configuration import require
 
 Range = tuple[float, float]
 

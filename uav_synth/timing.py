@@ -18,9 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
+from uav_common.errors import ConfigError
 from uav_synth.derivatives import Derivative
-from uav_synth.errors import ConfigError, InfeasibleError
+from uav_synth.errors import InfeasibleError
 from uav_synth.optimization import FlatTrajectory
 from uav_synth.polynomial import PiecewisePolynomial
 

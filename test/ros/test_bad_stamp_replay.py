@@ -10,10 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from uav_common.bags import TYPESTORE, read_observation_bag
+from uav_common.mcap_crc import write_crcs
 from uav_predict.bag_convert import ConvertConfig, convert
-from uav_predict.bag_replay import read_observation_bag
-from uav_synth.bag_writing import TYPESTORE
-from uav_synth.mcap_crc import write_crcs
 
 pytestmark = pytest.mark.ros
 

@@ -227,8 +227,8 @@ def test_world_point_and_scene_markers():
 
 
 def test_dataclass_parameters_round_trip_and_type_checks():
+    from uav_common.errors import ConfigError
     from uav_predict.ros.predictor_node import PredictorNodeConfig
-    from uav_synth.errors import ConfigError
     from uav_synth.ros.conversions import (
         check_parameter_value,
         config_from_values,

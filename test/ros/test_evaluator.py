@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uav_predict.bag_convert import ConvertConfig, convert, observation_cdr
+from uav_common.bags import observation_cdr
+from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.metrics import score_predictions
 from uav_predict.predictors.fallback import FallbackPredictor
 from uav_predict.windows import cut_windows
@@ -282,7 +283,8 @@ def test_missing_count_agrees_with_missing_csv(tmp_path: Path, dds_env: dict[str
     """Observations without a prediction cost a window only if they end its observed part:
     the warning counts both, and missing.csv lists exactly the windows it names. The run
     also replaces (overwrite:=true) an earlier evaluation in output_dir, stale example too."""
-    from uav_predict.bag_replay import read_observation_bag, replayed_sequences
+    from uav_common.bags import read_observation_bag
+    from uav_predict.bag_replay import replayed_sequences
 
     bag = _synthetic_bag(tmp_path, 40)  # windows start at 0, 5, .., 20: observed ends 7, .., 27
     (sequence,) = replayed_sequences(read_observation_bag(bag))

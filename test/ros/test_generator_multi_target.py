@@ -188,7 +188,7 @@ def test_camera_transform_conversion():
 def test_invalid_combinations_name_the_field(ros_context):
     from rclpy.parameter import Parameter
 
-    from uav_synth.errors import ConfigError
+    from uav_common.errors import ConfigError
     from uav_synth.ros.generator_node import GeneratorNode, GeneratorNodeConfig
 
     with pytest.raises(ConfigError, match=r'^targets='):

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.ros
 
 
 def _synth(**trajectory):
-    from uav_synth.configuration import from_mapping
+    from uav_common.configuration import from_mapping
     from uav_synth.generator import SynthConfig
 
     # Fast frame rates keep the tests short; everything else is the paper's default.
@@ -45,8 +45,8 @@ def test_playback_plays_records_then_a_nan_frame_with_exact_stamps():
 
 
 def test_playback_gives_up_on_impossible_scenes():
-    from uav_synth.configuration import from_mapping
-    from uav_synth.errors import ConfigError
+    from uav_common.configuration import from_mapping
+    from uav_common.errors import ConfigError
     from uav_synth.generator import SynthConfig
     from uav_synth.ros.generator_node import TargetPlayback
 
@@ -135,7 +135,7 @@ def test_generator_node_publishes_every_stream_of_two_targets(ros_context, wait_
 def test_generator_rejects_ill_typed_and_invalid_scene_parameters(ros_context):
     from rclpy.parameter import Parameter
 
-    from uav_synth.errors import ConfigError
+    from uav_common.errors import ConfigError
     from uav_synth.ros.generator_node import GeneratorNode
 
     node = ros_context.add(GeneratorNode(context=ros_context.context,

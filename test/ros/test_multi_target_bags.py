@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uav_predict.bag_convert import DETECTIONS_TOPIC, ConvertConfig, convert
+from uav_common.bags import DETECTIONS_TOPIC
+from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.metrics import score_predictions
 from uav_predict.windows import cut_windows
 

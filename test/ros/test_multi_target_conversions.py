@@ -70,9 +70,9 @@ def test_rosbags_cdr_equals_the_rclpy_message() -> None:
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import PointCloud2
 
+    from uav_common.bags import cloud_cdr
+    from uav_common.cloud_layout import pack_detections
     from uav_predict.ros.conversions import detections_to_cloud
-    from uav_synth.bag_writing import cloud_cdr
-    from uav_synth.cloud_layout import pack_detections
 
     ids, uv = [3, 1, 2], np.array([[1.0, 2.0], [np.nan, np.nan], [5.5, 6.25]])
     assert deserialize_message(cloud_cdr(123, 'cam', pack_detections(ids, uv)),

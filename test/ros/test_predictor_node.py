@@ -163,8 +163,8 @@ def test_parameters_are_validated_and_rejections_name_the_reason(ros_context, wa
 def test_invalid_start_parameters_fail_with_the_field_name(ros_context):
     from rclpy.parameter import Parameter
 
+    from uav_common.errors import ConfigError
     from uav_predict.ros.predictor_node import PredictorNode
-    from uav_synth.errors import ConfigError
 
     with pytest.raises(ConfigError, match='reliability'):
         PredictorNode(context=ros_context.context,

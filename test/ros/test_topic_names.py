@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uav_synth.configuration import TOPIC_MAX_LENGTH, topic_name_problem
-from uav_synth.errors import ConfigError
+from uav_common.configuration import TOPIC_MAX_LENGTH, topic_name_problem
+from uav_common.errors import ConfigError
 
 EXAMPLES = 300
 _alphabet = st.sampled_from([*'ab_Z09/~{} !-.é', '//', '/a', '/7'])

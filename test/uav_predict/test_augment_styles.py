@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from uav_common.errors import ConfigError
 from uav_predict.augment import LABEL_STYLES, AugmentConfig, augment_windows
-from uav_synth.errors import ConfigError
 
 
 def _windows(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -10,20 +10,19 @@ import pytest
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 
-from uav_predict import cli
-from uav_predict.annotations import read_annotations, read_sequence
-from uav_predict.bag_convert import (
+from uav_common.bags import (
     CAMERA_INFO_TOPIC,
     OBSERVATION_TOPIC,
     SEQUENCE_TOPIC,
     SEQUENCES_KEY,
     TYPESTORE,
-    ConvertConfig,
-    convert,
 )
+from uav_common.errors import ConfigError
+from uav_common.files import OutputError
+from uav_predict import cli
+from uav_predict.annotations import read_annotations, read_sequence
+from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.errors import AnnotationError
-from uav_synth.errors import ConfigError
-from uav_synth.files import OutputError
 
 
 def _write_txt(path: Path, boxes: list[tuple[int, int, int, int]]) -> Path:

@@ -18,18 +18,19 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-from uav_predict.bag_convert import (
-    OBSERVATION_QOS,
+from uav_common.bags import (
     OBSERVATION_TOPIC,
     OBSERVATION_TYPE,
+    STREAM_QOS,
     TYPESTORE,
-    ConvertConfig,
-    convert,
     observation_cdr,
+    read_observation_bag,
+    verify_bag,
 )
-from uav_predict.bag_replay import read_observation_bag, replayed_sequences, verify_bag
-from uav_predict.errors import BagError
-from uav_synth.mcap_crc import McapCrcError, verify_crcs, write_crcs
+from uav_common.errors import BagError
+from uav_common.mcap_crc import McapCrcError, verify_crcs, write_crcs
+from uav_predict.bag_convert import ConvertConfig, convert
+from uav_predict.bag_replay import replayed_sequences
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
@@ -132,7 +133,7 @@ def test_a_bag_without_crcs_is_read_with_a_warning(tmp_path: Path,
     bag = tmp_path / 'foreign'
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conn = writer.add_connection(OBSERVATION_TOPIC, OBSERVATION_TYPE, typestore=TYPESTORE,
-                                     offered_qos_profiles=[OBSERVATION_QOS])
+                                     offered_qos_profiles=[STREAM_QOS])
         for i in range(3):
             writer.write(conn, i, observation_cdr(i, np.array([1.0, 2.0]), 'cam'))
     caplog.set_level(logging.WARNING, logger='uav_predict.bag_replay')

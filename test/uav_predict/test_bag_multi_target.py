@@ -14,28 +14,22 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from uav_predict import cli
-from uav_predict.bag_convert import (
+from uav_common.bags import (
     DETECTIONS_TOPIC,
     OBSERVATION_TOPIC,
     SEQUENCES_KEY,
     TYPESTORE,
-    ConvertConfig,
-    convert,
-)
-from uav_predict.bag_replay import (
-    prediction_key,
     read_observation_bag,
-    replayed_sequences,
-    score_replay,
 )
-from uav_predict.errors import BagError
+from uav_common.cloud_layout import Field, unpack_detections
+from uav_common.configuration import from_mapping
+from uav_common.errors import BagError, ConfigError
+from uav_predict import cli
+from uav_predict.bag_convert import ConvertConfig, convert
+from uav_predict.bag_replay import prediction_key, replayed_sequences, score_replay
 from uav_predict.predictors.base import Prediction
 from uav_synth.bag_export import ExportConfig, export_bag
-from uav_synth.cloud_layout import Field, unpack_detections
-from uav_synth.configuration import from_mapping
 from uav_synth.dataset import load_dataset, write_dataset
-from uav_synth.errors import ConfigError
 from uav_synth.generator import SynthConfig, generate
 
 
@@ -149,9 +143,8 @@ def test_multi_target_score_uses_each_sequences_id(tmp_path: Path) -> None:
 def test_cloud_bag_without_table_is_one_sequence_per_id(tmp_path: Path) -> None:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from uav_predict.bag_convert import detection_cdr
-    from uav_synth.bag_writing import STREAM_QOS, cloud_cdr, connect
-    from uav_synth.cloud_layout import pack_detections
+    from uav_common.bags import STREAM_QOS, cloud_cdr, connect, detection_cdr
+    from uav_common.cloud_layout import pack_detections
 
     bag = tmp_path / 'plain'
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -172,8 +165,8 @@ def test_cloud_bag_without_table_is_one_sequence_per_id(tmp_path: Path) -> None:
 def test_a_cloud_that_breaks_the_layout_is_a_bag_error(tmp_path: Path) -> None:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from uav_synth.bag_writing import STREAM_QOS, cloud_cdr, connect
-    from uav_synth.cloud_layout import pack_detections
+    from uav_common.bags import STREAM_QOS, cloud_cdr, connect
+    from uav_common.cloud_layout import pack_detections
 
     good = pack_detections([1], np.array([[1.0, 2.0]]))
     bad = type(good)(good.fields[1:], good.point_step, 1, good.data, True)  # no 'id'
@@ -199,7 +192,7 @@ def test_cli_flags(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 def test_launcher_points_the_predictor_at_a_bags_detections(tmp_path: Path) -> None:
     """``uav-launch evaluate`` reads the form from the bag's connections (no message)."""
     from launch_scripts.launcher import _detection_arguments
-    from uav_predict.bag_replay import replay_topic
+    from uav_common.bags import replay_topic
 
     source = _write_txt(tmp_path / 'ann' / 'a.txt', 12)
     convert(source, tmp_path / 'single', ConvertConfig())

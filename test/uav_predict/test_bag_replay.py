@@ -8,21 +8,21 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from uav_predict.annotations import read_annotations
-from uav_predict.bag_convert import (
-    OBSERVATION_QOS,
+from uav_common.bags import (
     OBSERVATION_TOPIC,
     OBSERVATION_TYPE,
     SEQUENCE_TOPIC,
     SEQUENCE_TYPE,
+    STREAM_QOS,
     TYPESTORE,
-    ConvertConfig,
-    convert,
     observation_cdr,
-    sequence_cdr,
+    read_observation_bag,
+    string_cdr,
 )
-from uav_predict.bag_replay import read_observation_bag, replayed_sequences
-from uav_predict.errors import BagError
+from uav_common.errors import BagError
+from uav_predict.annotations import read_annotations
+from uav_predict.bag_convert import ConvertConfig, convert
+from uav_predict.bag_replay import replayed_sequences
 from uav_predict.windows import cut_windows
 
 
@@ -40,7 +40,7 @@ def test_round_trip_equals_annotations(tmp_path: Path) -> None:
     convert(tmp_path / 'ann', bag, ConvertConfig(fps=25.0))
     observations = read_observation_bag(bag)
     assert observations.msgtype == OBSERVATION_TYPE
-    assert observations.qos == (OBSERVATION_QOS,)
+    assert observations.qos == (STREAM_QOS,)
     assert len(observations.messages) == 40 + 1 + 25 + 1
     # the recorded bytes are the CDR of the recorded message, unchanged
     first = observations.messages[0]
@@ -84,10 +84,10 @@ def _bag(path: Path, topics: dict[str, str], writes: list[tuple[str, int, bytes]
 
 
 def test_markers_split_a_bag_without_sequence_table(tmp_path: Path) -> None:
-    writes = [(SEQUENCE_TOPIC, 0, sequence_cdr('first'))]
+    writes = [(SEQUENCE_TOPIC, 0, string_cdr('first'))]
     writes += [(OBSERVATION_TOPIC, i, observation_cdr(i, np.array([i, 2.0 * i]), 'cam'))
                for i in range(5)]
-    writes += [(SEQUENCE_TOPIC, 10, sequence_cdr('second'))]
+    writes += [(SEQUENCE_TOPIC, 10, string_cdr('second'))]
     writes += [(OBSERVATION_TOPIC, i, observation_cdr(i, np.array([i, 1.0]), 'cam'))
                for i in range(10, 13)]
     bag = _bag(tmp_path / 'bag', {OBSERVATION_TOPIC: OBSERVATION_TYPE,
@@ -108,14 +108,14 @@ def test_plain_bag_is_one_sequence_named_after_it(tmp_path: Path) -> None:
 
 def test_missing_topic_names_bag_and_topic(tmp_path: Path) -> None:
     bag = _bag(tmp_path / 'other', {SEQUENCE_TOPIC: SEQUENCE_TYPE},
-               [(SEQUENCE_TOPIC, 0, sequence_cdr('x'))])
+               [(SEQUENCE_TOPIC, 0, string_cdr('x'))])
     with pytest.raises(BagError, match=r'other.*no topic .*/uav/observation'):
         read_observation_bag(bag)
 
 
 def test_wrong_type_names_bag_and_type(tmp_path: Path) -> None:
     bag = _bag(tmp_path / 'wrong', {OBSERVATION_TOPIC: SEQUENCE_TYPE},
-               [(OBSERVATION_TOPIC, 0, sequence_cdr('x'))])
+               [(OBSERVATION_TOPIC, 0, string_cdr('x'))])
     with pytest.raises(BagError, match=r'wrong.*std_msgs/msg/String.*PointStamped'):
         read_observation_bag(bag)
 

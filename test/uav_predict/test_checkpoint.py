@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
+from uav_common.configuration import to_mapping
 from uav_predict.checkpoint import FORMAT, load_model, read_checkpoint, save_checkpoint
 from uav_predict.errors import CheckpointError
 from uav_predict.model import MdnLstm, ModelConfig
 from uav_predict.predictors.rnn_mdn import load_predictor
-from uav_synth.configuration import to_mapping
 
 
 @pytest.fixture

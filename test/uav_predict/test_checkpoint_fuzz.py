@@ -24,11 +24,11 @@ import torch
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from uav_common.configuration import to_mapping
 from uav_predict.checkpoint import FORMAT, VERSION, save_checkpoint
 from uav_predict.errors import CheckpointError
 from uav_predict.model import MdnLstm, ModelConfig
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
-from uav_synth.configuration import to_mapping
 
 EXAMPLES = 250
 FUZZ = settings(max_examples=EXAMPLES, deadline=None,

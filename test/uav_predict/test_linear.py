@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from uav_common.errors import ConfigError
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.last_point import LastPoint
 from uav_predict.predictors.linear import LinearConfig, LinearLastTwo, LinearLeastSquares
-from uav_synth.errors import ConfigError
 
 
 def line(count: int, start: tuple[float, float], velocity: tuple[float, float]) -> np.ndarray:

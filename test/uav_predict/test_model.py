@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch.nn import functional
 
+from uav_common.errors import ConfigError
 from uav_predict.errors import UavPredictError
 from uav_predict.model import (
     MdnLstm,
@@ -19,7 +20,6 @@ from uav_predict.model import (
 )
 from uav_predict.predictors.base import ImageFrames, Predictor
 from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
-from uav_synth.errors import ConfigError
 
 
 def gaussian_nll(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> float:

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from uav_common.errors import ConfigError
 from uav_predict.errors import UavPredictError
 from uav_predict.model import MdnLstm, ModelConfig
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
-from uav_synth.errors import ConfigError
 
 FRAME_NS = 33_333_333  # 30 Hz
 

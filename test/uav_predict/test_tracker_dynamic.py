@@ -14,8 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_tracker import FRAME_NS, kalman, small_model
 
+from uav_common.errors import ConfigError
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
-from uav_synth.errors import ConfigError
 
 TOPIC = '/cam/detections'
 

@@ -11,6 +11,7 @@ import pytest
 import torch
 import yaml
 
+from uav_common.errors import ConfigError
 from uav_predict.augment import AugmentConfig
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.cli import main
@@ -25,7 +26,6 @@ from uav_predict.training import (
     train,
     train_ensemble,
 )
-from uav_synth.errors import ConfigError
 
 # Small and quick: a few seconds per run on one thread.
 TINY = RunConfig(model=ModelConfig(embedding_size=32, hidden_size=32, head_size=32),

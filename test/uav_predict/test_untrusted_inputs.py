@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from uav_predict.bag_replay import read_observation_bag
+from uav_common.bags import read_observation_bag
+from uav_common.errors import BagError
 from uav_predict.checkpoint import save_checkpoint
-from uav_predict.errors import BagError
 from uav_predict.model import MdnLstm, ModelConfig
 
 DEEP = 100_000
@@ -149,12 +149,7 @@ def test_a_100k_deep_sequence_table_is_a_bag_error(tmp_path: Path) -> None:
     import yaml
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from uav_predict.bag_convert import (
-        OBSERVATION_TOPIC,
-        OBSERVATION_TYPE,
-        TYPESTORE,
-        observation_cdr,
-    )
+    from uav_common.bags import OBSERVATION_TOPIC, OBSERVATION_TYPE, TYPESTORE, observation_cdr
     from uav_predict.bag_replay import SEQUENCES_KEY, replayed_sequences
 
     bag = tmp_path / 'bag'

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from uav_common.errors import ConfigError
 from uav_predict.annotations import AnnotatedSequence, read_annotations
 from uav_predict.windows import clean_mask, cut_windows, window_starts
-from uav_synth.errors import ConfigError
 
 
 def test_window_starts_follow_runs_of_present_frames() -> None:

@@ -13,22 +13,21 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
-from uav_synth.bag_export import (
+from uav_common.bags import (
     CAMERA_INFO_TOPIC,
     CAMERA_POSE_TOPIC,
     GROUND_TRUTH_TOPIC,
     OBSERVATION_TOPIC,
     SEQUENCE_TOPIC,
     SEQUENCES_KEY,
-    ExportConfig,
-    export_bag,
 )
-from uav_synth.configuration import from_mapping
+from uav_common.configuration import from_mapping
+from uav_common.errors import ConfigError
+from uav_common.files import OutputError
+from uav_common.mcap_crc import verify_crcs
+from uav_synth.bag_export import ExportConfig, export_bag
 from uav_synth.dataset import load_dataset, write_dataset
-from uav_synth.errors import ConfigError
-from uav_synth.files import OutputError
 from uav_synth.generator import SynthConfig, generate
-from uav_synth.mcap_crc import verify_crcs
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from uav_common.errors import ConfigError
 from uav_synth.camera import (
     ANTI_UAV_EO_INTRINSICS,
     ANTI_UAV_IR_INTRINSICS,
@@ -17,7 +18,6 @@ from uav_synth.camera import (
     rotation_from_heading_inclination,
     sample_in_frustum,
 )
-from uav_synth.errors import ConfigError
 
 
 def test_paper_and_sensor_presets():

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from uav_common.configuration import from_mapping, load_yaml, qualified_name
+from uav_common.errors import ConfigError
 from uav_synth.camera import Intrinsics
-from uav_synth.configuration import from_mapping, load_yaml, qualified_name
-from uav_synth.errors import ConfigError
 from uav_synth.generator import SynthConfig
 
 DEEP = 100_000

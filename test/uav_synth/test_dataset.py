@@ -8,6 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 
+from uav_common.files import OutputError
 from uav_synth.camera import PAPER_INTRINSICS, Intrinsics
 from uav_synth.dataset import (
     ARRAYS_NAME,
@@ -17,7 +18,6 @@ from uav_synth.dataset import (
     write_dataset,
 )
 from uav_synth.errors import DatasetFormatError
-from uav_synth.files import OutputError
 
 
 def make_record(index: int, frames: int, waypoints: int, *, intrinsics: Intrinsics =
@@ -173,8 +173,8 @@ def test_wrong_count_in_manifest_is_refused(dataset_dir):
 def test_outputs_get_the_permissions_of_a_plain_open(tmp_path):
     import os
 
+    from uav_common.files import atomic_directory, atomic_path, atomic_write_text
     from uav_synth.dataset import DATASET_OUTPUT
-    from uav_synth.files import atomic_directory, atomic_path, atomic_write_text
 
     umask = os.umask(0o022)
     try:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from uav_synth.configuration import from_mapping, load_yaml, require
-from uav_synth.errors import EXCERPT_CHARS, ConfigError, excerpt
+from uav_common.configuration import from_mapping, load_yaml, require
+from uav_common.errors import EXCERPT_CHARS, ConfigError, excerpt
 
 
 def test_excerpt_keeps_short_values_and_cuts_long_ones() -> None:

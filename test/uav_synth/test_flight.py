@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from uav_synth.configuration import from_mapping
-from uav_synth.errors import ConfigError, InfeasibleError
+from uav_common.configuration import from_mapping
+from uav_common.errors import ConfigError
+from uav_synth.errors import InfeasibleError
 from uav_synth.flight import (
     FlatOutputs,
     InfeasibleFlightError,

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import yaml
 
+from uav_common.errors import EXCERPT_CHARS
 from uav_predict.annotations import read_annotations, read_sequence
 from uav_synth.camera import Camera, Intrinsics, rotation_from_heading_inclination
 from uav_synth.cli import main
 from uav_synth.dataset import load_dataset
-from uav_synth.errors import EXCERPT_CHARS
 from uav_synth.flight_logs import (
     RECORD_NAME,
     SENSORS,

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 import uav_synth.generator as generator_module
+from uav_common.configuration import from_mapping
+from uav_common.errors import ConfigError
 from uav_synth.camera import project_world
-from uav_synth.configuration import from_mapping
 from uav_synth.dataset import TrajectoryRecord
-from uav_synth.errors import ConfigError, SolverError
+from uav_synth.errors import SolverError
 from uav_synth.generator import (
     REJECTION_REASONS,
     ChecksConfig,

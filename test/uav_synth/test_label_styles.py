@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from uav_synth.errors import ConfigError
+from uav_common.errors import ConfigError
 from uav_synth.label_styles import (
     STYLES,
     FpsConversionStyle,

@@ -14,9 +14,10 @@ import pytest
 import scipy.linalg
 from scipy import integrate
 
+from uav_common.errors import ConfigError
 from uav_synth import optimization
 from uav_synth.derivatives import Derivative
-from uav_synth.errors import ConfigError, InfeasibleError, SolverError
+from uav_synth.errors import InfeasibleError, SolverError
 from uav_synth.optimization import (
     BoundaryCondition,
     Corridor,

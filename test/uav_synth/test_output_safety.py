@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from uav_common.files import OutputError, atomic_directory, remove_stale_partials
 from uav_synth.dataset import DATASET_OUTPUT, load_dataset, write_dataset
-from uav_synth.files import OutputError, atomic_directory, remove_stale_partials
 
 
 def _run(cwd: Path, module: str, *args: str) -> subprocess.CompletedProcess[str]:

@@ -7,7 +7,7 @@ import pytest
 from numpy.polynomial import polynomial as npoly
 from scipy import integrate
 
-from uav_synth.errors import ConfigError
+from uav_common.errors import ConfigError
 from uav_synth.polynomial import PiecewisePolynomial, unit_cost_matrix
 
 

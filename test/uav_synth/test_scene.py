@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from uav_common.configuration import from_mapping
+from uav_common.errors import ConfigError
 from uav_synth.camera import ANTI_UAV_IR_INTRINSICS, in_frustum, project_world
-from uav_synth.configuration import from_mapping
-from uav_synth.errors import ConfigError
 from uav_synth.scene import (
     CameraConfig,
     CameraMotionConfig,

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from uav_synth.errors import ConfigError, InfeasibleError
+from uav_common.errors import ConfigError
+from uav_synth.errors import InfeasibleError
 from uav_synth.optimization import plan_flat_trajectory
 from uav_synth.timing import (
     STANDARD_GRAVITY_MPS2,

@@ -45,6 +45,7 @@ import numpy as np
 from scipy.spatial.distance import jensenshannon
 from tqdm import tqdm
 
+from uav_common.files import atomic_write_text, check_writable_folder
 from uav_predict.analysis.prototypes import (
     Aligned,
     PrototypeConfig,
@@ -65,7 +66,6 @@ from uav_predict.annotations import annotation_files, read_sequence
 from uav_predict.augment import AugmentConfig, augment_windows
 from uav_predict.errors import UavPredictError
 from uav_synth.dataset import MANIFEST_NAME, load_dataset
-from uav_synth.files import atomic_write_text, check_writable_folder
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The figures of the analysis subcommands (matplotlib; imported only when a figure is drawn).
 
 Every figure is written atomically as a PNG; an unwritable path raises
-:class:`uav_synth.files.OutputError`. Image-space axes follow the image frame (u right, v
+:class:`uav_common.files.OutputError`. Image-space axes follow the image frame (u right, v
 down), so v is drawn downwards as on screen.
 """
 
@@ -17,6 +17,7 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
+from uav_common.files import atomic_path
 from uav_predict.analysis.persistence import DIRECTIONS, OFFSET_BINS, PersistenceReport
 from uav_predict.analysis.prototypes import Aligned, Prototypes
 from uav_predict.analysis.trajectory_stats import (
@@ -28,7 +29,6 @@ from uav_predict.analysis.trajectory_stats import (
     TrajectoryStatistics,
     shared_bins,
 )
-from uav_synth.files import atomic_path
 
 if TYPE_CHECKING:
     from uav_predict.analysis.diversity import TrackSet

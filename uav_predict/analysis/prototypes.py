@@ -40,9 +40,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.windows import complete_track
-from uav_synth.configuration import require
 
 logger = logging.getLogger(__name__)
 

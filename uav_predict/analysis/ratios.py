@@ -15,8 +15,8 @@ import io
 from collections.abc import Sequence
 from pathlib import Path
 
+from uav_common.files import read_text_file
 from uav_predict.errors import UavPredictError
-from uav_synth.files import read_text_file
 
 METRICS_NAME = 'metrics.csv'  # uav_predict.evaluation.METRICS_FILE (not imported: torch)
 HORIZONS = (8, 10, 12)

@@ -5,13 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uav_predict.bag_convert import (
-    DETECTIONS_TOPIC,
-    OBSERVATION_TOPIC,
-    SENSORS,
-    ConvertConfig,
-    convert,
-)
+from uav_common.bags import DETECTIONS_TOPIC, OBSERVATION_TOPIC
+from uav_predict.bag_convert import SENSORS, ConvertConfig, convert
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

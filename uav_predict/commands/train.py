@@ -12,6 +12,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from uav_common.configuration import from_mapping
+from uav_common.files import check_writable_folder
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
@@ -28,8 +30,6 @@ from uav_predict.training import (
     train_ensemble,
     with_overrides,
 )
-from uav_synth.configuration import from_mapping
-from uav_synth.files import check_writable_folder
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

@@ -39,10 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 
+from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_predict.predictors.last_point import check_observed
-from uav_synth.configuration import require
 
 
 @dataclass(frozen=True)

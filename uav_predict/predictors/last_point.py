@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_synth.configuration import require
 
 
 def check_observed(observed_px: np.ndarray, min_observations: int, name: str) -> np.ndarray:

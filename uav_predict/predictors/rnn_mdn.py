@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from uav_common.configuration import read_yaml
+from uav_common.errors import ConfigError, excerpt
 from uav_predict.checkpoint import load_model
 from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import FusedMdnLstm, MdnLstm, StackedMdnLstm, ensemble_layout
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_synth.configuration import read_yaml
-from uav_synth.errors import ConfigError, excerpt
 
 MODEL_FILE = 'model.pt'
 PARTIAL_MODEL_FILE = 'model.partial.pt'  # an unfinished run's best (uav_predict.training)

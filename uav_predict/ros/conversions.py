@@ -11,7 +11,7 @@ Message layout (see docs/ROS_INTERFACE.md for the topics):
   observation; ``component`` 0..K-1). Stamped with the observation's stamp, in its frame.
 * Multi-target detections and track predictions: one ``sensor_msgs/PointCloud2`` per camera
   frame holding every target (fields ``id``, ``u``, ``v`` [, ``w``, ``h``]) or every track's
-  forecast (``id`` then :data:`PREDICTION_FIELDS`); layouts in :mod:`uav_synth.cloud_layout`.
+  forecast (``id`` then :data:`PREDICTION_FIELDS`); layouts in :mod:`uav_common.cloud_layout`.
 * Camera info (read by the predictor for ``position_input`` models): ``sensor_msgs/CameraInfo``;
   only ``width``, ``height`` and the principal point ``K[0, 2], K[1, 2]`` are used (the middle
   of the image when ``K`` is all zero, i.e. uncalibrated).
@@ -36,10 +36,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction
-from uav_predict.tracker import Observation
-from uav_synth.cloud_layout import (
+from uav_common.cloud_layout import (
     FLOAT32,
     PREDICTION_FIELDS,
     CloudData,
@@ -52,6 +49,9 @@ from uav_synth.cloud_layout import (
     unpack_detections,
     unpack_track_predictions,
 )
+from uav_predict.errors import UavPredictError
+from uav_predict.predictors.base import Prediction
+from uav_predict.tracker import Observation
 
 _PREDICTION_DTYPE = np.dtype([(name, '<f4') for name in PREDICTION_FIELDS])
 _NS_PER_S = 1_000_000_000
@@ -210,7 +210,7 @@ def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str
 
 
 def _layout(msg: PointCloud2) -> tuple:
-    """The arguments of the :mod:`uav_synth.cloud_layout` readers, from a message."""
+    """The arguments of the :mod:`uav_common.cloud_layout` readers, from a message."""
     fields = tuple(Field(f.name, int(f.offset), int(f.datatype)) for f in msg.fields
                    if int(f.count) == 1)
     return (fields, int(msg.point_step), int(msg.width), int(msg.height), int(msg.row_step),
@@ -218,7 +218,7 @@ def _layout(msg: PointCloud2) -> tuple:
 
 
 def cloud_message(data: CloudData, stamp: Time | int, frame_id: str) -> PointCloud2:
-    """A PointCloud2 (``height`` 1) of packed :class:`~uav_synth.cloud_layout.CloudData`."""
+    """A PointCloud2 (``height`` 1) of packed :class:`~uav_common.cloud_layout.CloudData`."""
     msg = PointCloud2()
     msg.header = _header(stamp, frame_id)
     msg.height = 1
@@ -249,7 +249,7 @@ def cloud_to_prediction(msg: PointCloud2) -> Prediction:
     return Prediction(mean[None], cov[None], weight[None])
 
 
-# --- multi-target clouds (layouts in uav_synth.cloud_layout) ----------------------------------
+# --- multi-target clouds (layouts in uav_common.cloud_layout) ----------------------------------
 
 @dataclass(frozen=True)
 class Detections:

@@ -71,15 +71,17 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 
+from uav_common.bags import ObservationBag, read_observation_bag
+from uav_common.configuration import require, require_topic_name
+from uav_common.errors import UavTrajError
+from uav_common.files import OutputError, atomic_directory
+from uav_common.ros.node_main import run_node
 from uav_predict.bag_replay import (
-    ObservationBag,
     TargetStamp,
-    read_observation_bag,
     replayed_sequences,
     score_replay,
     write_replay_report,
 )
-from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.ros.conversions import (
     MessageError,
@@ -89,10 +91,6 @@ from uav_predict.ros.conversions import (
 )
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
 from uav_predict.windows import WindowConfig
-from uav_synth.configuration import require, require_topic_name
-from uav_synth.errors import UavSynthError
-from uav_synth.files import OutputError, atomic_directory
-from uav_synth.ros.node_main import run_node
 
 
 @dataclass(frozen=True)
@@ -510,7 +508,7 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     try:
         score = score_replay(replayed_sequences(node.bag), node.scored_predictions(), label,
                              config.window_config)
-    except UavPredictError as exc:
+    except UavTrajError as exc:
         if missing:
             log.warning(f'{missing} observation(s) got no prediction')
         log.error(f'no metrics: {exc}')
@@ -574,7 +572,7 @@ def _report(node: EvaluatorNode | None, exc: Exception) -> None:
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run uav_predict evaluator``."""
     return run_node(EvaluatorNode, _spin, args,
-                    errors=(UavPredictError, UavSynthError,
+                    errors=(UavTrajError,
                             rclpy.exceptions.InvalidParameterTypeException),  # rate:=true
                     report=_report)
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from uav_common.configuration import require, require_topic_names
 from uav_predict.predictors.base import Predictor
 from uav_predict.predictors.fallback import FallbackPredictor
 from uav_predict.tracker import TrackerConfig
-from uav_synth.configuration import require, require_topic_names
 
 RELIABILITIES = ('reliable', 'best_effort')
 #: Parameters fixed at start-up (topics, QoS and the model cannot change while running).

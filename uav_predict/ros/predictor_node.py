@@ -64,6 +64,8 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
+from uav_common.errors import ConfigError
+from uav_common.ros.node_main import print_invalid_parameters, run_node, signals_end_loop
 from uav_predict.errors import UavPredictError
 from uav_predict.input_monitor import InputMonitor
 from uav_predict.predictors.base import uses_image_position
@@ -94,13 +96,11 @@ from uav_predict.tracker import (
     Tracker,
     TrackPrediction,
 )
-from uav_synth.errors import ConfigError
 from uav_synth.ros.conversions import (
     config_from_values,
     current_values,
     declare_config_parameters,
 )
-from uav_synth.ros.node_main import print_invalid_parameters, run_node, signals_end_loop
 
 NODE_NAME = 'predictor'
 #: Latched ``std_msgs/String`` (transient local, depth 1): JSON ``{"model": name of what

@@ -1,2 +1,2 @@
 """The ``uav-synth`` subcommands' command lines: one module per subcommand, each only parsing
-and calling its core (the ``configure_parser`` / ``run`` protocol of :mod:`uav_synth.cli`)."""
+and calling its core (the ``configure_parser`` / ``run`` protocol of :mod:`uav_common.cli`)."""

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uav_synth.bag_export import DETECTIONS_TOPIC, OBSERVATION_TOPIC, ExportConfig, export_bag
-from uav_synth.bag_writing import BAG_OUTPUT
-from uav_synth.configuration import require
+from uav_common.bags import BAG_OUTPUT, DETECTIONS_TOPIC, OBSERVATION_TOPIC
+from uav_common.configuration import require
+from uav_common.files import check_output_folder
+from uav_synth.bag_export import ExportConfig, export_bag
 from uav_synth.dataset import Dataset, load_dataset
-from uav_synth.files import check_output_folder
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

@@ -13,9 +13,9 @@ import dataclasses
 import os
 from pathlib import Path
 
-from uav_synth.configuration import load_yaml, require, to_mapping
+from uav_common.configuration import load_yaml, require, to_mapping
+from uav_common.files import check_output_folder
 from uav_synth.dataset import DATASET_OUTPUT, write_dataset
-from uav_synth.files import check_output_folder
 from uav_synth.generator import SynthConfig, generate
 
 

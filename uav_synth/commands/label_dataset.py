@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uav_common.files import check_output_folder
 from uav_synth.commands.project_flights import add_label_options
 from uav_synth.dataset import load_dataset
-from uav_synth.files import check_output_folder
 from uav_synth.flight_logs import LABELS_OUTPUT, SENSORS, label_dataset, write_annotations
 
 

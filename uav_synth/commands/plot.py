@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
 from uav_synth.dataset import load_dataset
 from uav_synth.plotting import plot_dataset
 

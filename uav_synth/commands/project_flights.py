@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uav_synth.files import check_output_folder
+from uav_common.files import check_output_folder
 from uav_synth.flight_logs import (
     LABELS_OUTPUT,
     SENSORS,

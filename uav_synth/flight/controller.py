@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
 from uav_synth.flight.flatness import body_rates, desired_axes
 from uav_synth.flight.quadrotor import (
     ANGULAR_VELOCITY,

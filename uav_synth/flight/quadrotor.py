@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
 
 FloatArray = NDArray[np.float64]
 

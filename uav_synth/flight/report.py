@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from uav_common.files import OutputKind, atomic_directory, check_output_folder
 from uav_synth.errors import UavSynthError
-from uav_synth.files import OutputKind, atomic_directory, check_output_folder
 from uav_synth.flight.feasibility import check_flight_feasibility
 from uav_synth.flight.quadrotor import QuadrotorParams
 from uav_synth.flight.simulate import Flight, SimulationConfig, fly_flat_outputs, sample_trajectory

@@ -24,7 +24,7 @@ from scipy.interpolate import CubicHermiteSpline
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from uav_synth.configuration import require
+from uav_common.configuration import require
 from uav_synth.errors import InfeasibleError
 from uav_synth.flight.controller import ControllerGains, ControlReference, NestedPDController
 from uav_synth.flight.feasibility import InfeasibleFlightError, check_flight_feasibility

@@ -9,7 +9,7 @@
   becomes a parameter named by its dotted path (``camera.near_m``); ranges and other tuples
   become array parameters. :func:`declare_config_parameters` declares them with the
   dataclass defaults, :func:`config_from_parameters` loads values back through
-  :func:`uav_synth.configuration.from_mapping` (so the dataclass validates them), and
+  :func:`uav_common.configuration.from_mapping` (so the dataclass validates them), and
   :func:`check_parameter_value` checks one incoming value against the field's type. Nested
   dataclass fields whose default is None (optional sections) are not exposed.
 
@@ -35,9 +35,10 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker
 
+from uav_common.configuration import from_mapping
+from uav_common.errors import ConfigError
 from uav_synth.camera import Intrinsics
-from uav_synth.configuration import from_mapping
-from uav_synth.errors import ConfigError, UavSynthError
+from uav_synth.errors import UavSynthError
 
 T = TypeVar('T')
 _NS_PER_S = 1_000_000_000

@@ -71,11 +71,12 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 from visualization_msgs.msg import Marker, MarkerArray
 
+from uav_common.cloud_layout import CloudData, pack_detections
+from uav_common.configuration import require, require_topic_name
+from uav_common.errors import ConfigError
+from uav_common.ros.node_main import print_invalid_parameters, run_node
 from uav_synth.camera import frustum_corners
-from uav_synth.cloud_layout import CloudData, pack_detections
-from uav_synth.configuration import require, require_topic_name
 from uav_synth.dataset import TrajectoryRecord
-from uav_synth.errors import ConfigError
 from uav_synth.generator import Rejection, SynthConfig, generate_one
 from uav_synth.ros.conversions import (
     config_from_values,
@@ -88,7 +89,6 @@ from uav_synth.ros.conversions import (
     point_world_to_msg,
     waypoints_marker,
 )
-from uav_synth.ros.node_main import print_invalid_parameters, run_node
 
 NODE_NAME = 'generator'
 LOG = logging.getLogger(__name__)
@@ -334,7 +334,7 @@ def transform_to_pose(transform: TransformStamped) -> PoseStamped:
 
 
 def detections_message(cloud: CloudData, stamp_ns: int, frame_id: str) -> PointCloud2:
-    """Packed detections (:func:`uav_synth.cloud_layout.pack_detections`) as a PointCloud2."""
+    """Packed detections (:func:`uav_common.cloud_layout.pack_detections`) as a PointCloud2."""
     msg = PointCloud2()
     msg.header = header(stamp_ns, frame_id)
     msg.height, msg.width = 1, cloud.width

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from uav_common.errors import ConfigError
 from uav_predict.analysis.prototypes import (
     PrototypeConfig,
     Prototypes,
@@ -16,7 +17,6 @@ from uav_predict.analysis.prototypes import (
     fit_prototypes,
 )
 from uav_predict.errors import UavPredictError
-from uav_synth.errors import ConfigError
 
 LENGTH = 20
 KINDS = ('constant', 'curve (left)', 'curve (right)', 'acceleration', 'deceleration')

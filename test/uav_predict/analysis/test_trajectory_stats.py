@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from uav_common.errors import ConfigError
 from uav_predict.analysis.trajectory_stats import (
     QUANTITIES,
     StatisticsConfig,
@@ -18,7 +19,6 @@ from uav_predict.analysis.trajectory_stats import (
     turning_angles_rad,
 )
 from uav_predict.errors import UavPredictError
-from uav_synth.errors import ConfigError
 
 
 def test_split_present_runs_cuts_at_every_absent_frame() -> None:

@@ -19,10 +19,10 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from uav_synth.errors import UavSynthError
+from uav_common.errors import UavTrajError
 
 
-class OutputError(UavSynthError, OSError):
+class OutputError(UavTrajError, OSError):
     """An output path that cannot be written."""
 
 

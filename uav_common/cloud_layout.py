@@ -15,7 +15,7 @@ One camera frame of a multi-target tracker is one cloud (docs/ROS_INTERFACE.md):
 
 This module packs and unpacks the point data only, so that the rclpy messages
 (:mod:`uav_predict.ros.conversions`), the rosbags messages of the bag writers
-(:mod:`uav_synth.bag_writing`) and the generator use one definition. A reader accepts any
+(:mod:`uav_common.bags`) and the generator use one definition. A reader accepts any
 field order, padding, row layout and endianness, and float64 as well as float32 values.
 """
 

@@ -6,7 +6,7 @@ unknown keys by name and builds nested dataclasses recursively.
 
 Config files are untrusted input: every problem with one (not UTF-8, not YAML, nested too
 deeply, a section of the wrong type, a value of the wrong type, a value the dataclass rejects)
-is a one-line :class:`~uav_synth.errors.ConfigError` naming the full dotted path of the field
+is a one-line :class:`~uav_common.errors.ConfigError` naming the full dotted path of the field
 (``camera.intrinsics.fx_px``, ``trajectory.fps[0]``). Before a dataclass is built, every value
 is checked against the field's annotation: ``bool`` fields take only true/false, ``int`` and
 ``float`` fields take numbers but never booleans (YAML ``true`` is not 1), ``str`` fields take
@@ -29,7 +29,7 @@ from typing import Any, TypeVar
 
 import yaml
 
-from uav_synth.errors import ConfigError
+from uav_common.errors import ConfigError
 
 T = TypeVar('T')
 
@@ -268,7 +268,7 @@ def read_yaml(path: str | Path, *, kind: str = 'config file') -> Any:
         ConfigError: If the file is missing or unreadable, not UTF-8 text, not YAML (one
             document), or nested too deeply to parse.
     """
-    from uav_synth.files import read_text_file
+    from uav_common.files import read_text_file
 
     text = read_text_file(path, what=kind, error=ConfigError)
     try:
