@@ -24,10 +24,11 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 import numpy as np
 from tqdm import tqdm
 
-from uav_synth.optimization import plan_flat_trajectory, solve_min_derivative
-from uav_synth.polynomial import PiecewisePolynomial
-from uav_synth.timing import allocate_segment_times
-from uav_synth.vertex import vertices_from_waypoints
+from uav_synth.mst.planning import plan_flat_trajectory
+from uav_synth.mst.polynomial import PiecewisePolynomial
+from uav_synth.mst.qp import solve_min_derivative
+from uav_synth.mst.timing import allocate_segment_times
+from uav_synth.mst.vertex import vertices_from_waypoints
 
 
 def median_s(function: Callable[[], object], repeats: int) -> float:

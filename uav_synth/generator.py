@@ -3,7 +3,7 @@
 One candidate (``generate_one``) follows the paper's pipeline: draw the camera and waypoints
 (:mod:`uav_synth.scene`), allocate segment times from a sampled speed, plan the flat outputs
 (position: minimum snap, yaw: minimum acceleration) through
-:func:`uav_synth.optimization.plan_flat_trajectory`, sample at the camera frame rate, project
+:func:`uav_synth.mst.planning.plan_flat_trajectory`, sample at the camera frame rate, project
 into the image and apply the sanity checks. A candidate that fails a check is a
 :class:`Rejection` with a reason from :data:`REJECTION_REASONS`.
 
@@ -44,7 +44,7 @@ from uav_synth.camera import (
 from uav_synth.configuration import require
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import InfeasibleError, SolverError, UavSynthError
-from uav_synth.polynomial import evaluate_gathered
+from uav_synth.mst.polynomial import evaluate_gathered
 from uav_synth.scene import (
     CameraConfig,
     Scene,
@@ -209,14 +209,14 @@ class _Timer:
 def _fixed_boundaries() -> tuple[Any, Any]:
     """The (rest, free) boundary conditions, built once: they are immutable and per-candidate
     construction was a measurable share of a candidate's time."""
-    from uav_synth.optimization import BoundaryCondition
+    from uav_synth.mst.planning import BoundaryCondition
 
     return BoundaryCondition.rest(), BoundaryCondition.free()
 
 
 def _boundary(velocity_world: np.ndarray | None) -> Any:
     """The optimisation core's boundary condition for a fixed (or free) velocity."""
-    from uav_synth.optimization import BoundaryCondition
+    from uav_synth.mst.planning import BoundaryCondition
 
     rest, free = _fixed_boundaries()
     if velocity_world is None:
@@ -228,8 +228,8 @@ def _boundary(velocity_world: np.ndarray | None) -> Any:
 
 def _plan(scene: Scene) -> tuple[Any, np.ndarray]:
     """Plan the flat outputs through the scene's waypoints; returns (trajectory, times_s)."""
-    from uav_synth.optimization import plan_flat_trajectory
-    from uav_synth.timing import allocate_segment_times
+    from uav_synth.mst.planning import plan_flat_trajectory
+    from uav_synth.mst.timing import allocate_segment_times
 
     times = np.asarray(allocate_segment_times(scene.waypoints_world, scene.speed_mps),
                        dtype=np.float64) / scene.segment_speed_factor
@@ -435,7 +435,7 @@ def _generate_from_scene(config: SynthConfig, seed: int, index: int, scene: Scen
 def _boundary_templates(mode: str) -> Any:
     """The optimisation core's boundary condition shared by a group (velocity overridden per
     candidate for ``sampled``)."""
-    from uav_synth.optimization import BoundaryCondition
+    from uav_synth.mst.planning import BoundaryCondition
 
     if mode == 'rest':
         return BoundaryCondition.rest()
@@ -542,7 +542,7 @@ def _select(group: _Group, keep: np.ndarray) -> _Group:
 
 def _plan_group(config: SynthConfig, group: _Group) -> Any:
     """The batched plan of a group (a FlatTrajectoryBatch)."""
-    from uav_synth.optimization import plan_flat_trajectories
+    from uav_synth.mst.planning import plan_flat_trajectories
 
     traj = config.trajectory
     return plan_flat_trajectories(

@@ -269,9 +269,9 @@ WAYPOINTS = np.array([[0.0, 0.0, 2.0], [3.0, 1.0, 3.0], [5.0, -2.0, 2.5], [8.0, 
 
 
 def plan(speed_mps: float):
-    optimization = pytest.importorskip('uav_synth.optimization')
+    planning = pytest.importorskip('uav_synth.mst.planning')
     times = np.linalg.norm(np.diff(WAYPOINTS, axis=0), axis=1) / speed_mps
-    return optimization.plan_flat_trajectory(WAYPOINTS, times, yaw_rad=[0.0, 0.5, 1.0, 0.2])
+    return planning.plan_flat_trajectory(WAYPOINTS, times, yaw_rad=[0.0, 0.5, 1.0, 0.2])
 
 
 def test_tracks_a_slow_minimum_snap_trajectory() -> None:

@@ -2,7 +2,7 @@
 
 Every check names the failing vertex and derivative. The constraint operator used for the
 perturbation test is rebuilt here from evaluations of the polynomial, independently of the
-constraint matrices inside uav_synth.optimization.
+constraint matrices inside uav_synth.mst.qp.
 """
 
 from __future__ import annotations
@@ -14,19 +14,14 @@ import pytest
 import scipy.linalg
 from scipy import integrate
 
-from uav_synth import optimization
-from uav_synth.derivatives import Derivative
 from uav_synth.errors import ConfigError, InfeasibleError, SolverError
-from uav_synth.optimization import (
-    BoundaryCondition,
-    Corridor,
-    DerivativeBounds,
-    load_problem,
-    plan_flat_trajectory,
-    solve_min_derivative,
-)
-from uav_synth.polynomial import PiecewisePolynomial
-from uav_synth.vertex import Vertex, vertices_from_waypoints
+from uav_synth.mst import qp
+from uav_synth.mst.derivatives import Derivative
+from uav_synth.mst.planning import BoundaryCondition, plan_flat_trajectory
+from uav_synth.mst.polynomial import PiecewisePolynomial
+from uav_synth.mst.problem import Corridor, DerivativeBounds, load_problem
+from uav_synth.mst.qp import solve_min_derivative
+from uav_synth.mst.vertex import Vertex, vertices_from_waypoints
 
 SNAP = Derivative.SNAP
 
@@ -318,13 +313,13 @@ def test_unreachable_bounds_are_infeasible() -> None:
 
 def test_solver_failure_names_a_reproducible_problem(monkeypatch: pytest.MonkeyPatch) -> None:
     # A real clarabel run stopped after one iteration: a genuine solver failure.
-    monkeypatch.setitem(optimization.SOLVER_OPTIONS, 'clarabel', {'max_iter': 1})
+    monkeypatch.setitem(qp.SOLVER_OPTIONS, 'clarabel', {'max_iter': 1})
     waypoints, times = random_problem(12, 4)
     corridors = [Corridor(1, 0.5)]
     with pytest.raises(SolverError, match='clarabel') as caught:
         solve_min_derivative(vertices_from_waypoints(waypoints), times, corridors=corridors)
     path = Path(str(caught.value).split("load_problem('")[1].split("'")[0])
-    monkeypatch.setitem(optimization.SOLVER_OPTIONS, 'clarabel', {})
+    monkeypatch.setitem(qp.SOLVER_OPTIONS, 'clarabel', {})
     try:
         kwargs = load_problem(path)
     finally:

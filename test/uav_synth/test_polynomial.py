@@ -8,7 +8,7 @@ from numpy.polynomial import polynomial as npoly
 from scipy import integrate
 
 from uav_synth.errors import ConfigError
-from uav_synth.polynomial import PiecewisePolynomial, unit_cost_matrix
+from uav_synth.mst.polynomial import PiecewisePolynomial, unit_cost_matrix
 
 
 @pytest.fixture

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from uav_synth.errors import ConfigError, InfeasibleError
-from uav_synth.optimization import plan_flat_trajectory
-from uav_synth.timing import (
+from uav_synth.mst.planning import plan_flat_trajectory
+from uav_synth.mst.timing import (
     STANDARD_GRAVITY_MPS2,
     VehicleLimits,
     allocate_segment_times,

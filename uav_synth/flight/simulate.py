@@ -305,7 +305,7 @@ def fly_trajectories(trajectories: Sequence[Any], *, params: QuadrotorParams | N
                      gains: ControllerGains | None = None,
                      config: SimulationConfig | None = None,
                      show_progress: bool = False) -> list[Flight]:
-    """Fly ``uav_synth.optimization.FlatTrajectory`` plans (one batch); see fly_flat_outputs.
+    """Fly ``uav_synth.mst.planning.FlatTrajectory`` plans (one batch); see fly_flat_outputs.
 
     Each flight covers ``[0, duration_s]`` and a step or two beyond (holding the final pose),
     so :meth:`Flight.position_at` can be asked for every time of the plan.

@@ -19,10 +19,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uav_synth.configuration import require
-from uav_synth.derivatives import Derivative
 from uav_synth.errors import ConfigError, InfeasibleError
-from uav_synth.optimization import FlatTrajectory
-from uav_synth.polynomial import PiecewisePolynomial
+from uav_synth.mst.derivatives import Derivative
+from uav_synth.mst.planning import FlatTrajectory
+from uav_synth.mst.polynomial import PiecewisePolynomial
 
 logger = logging.getLogger(__name__)
 

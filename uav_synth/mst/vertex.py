@@ -16,8 +16,8 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from uav_synth.derivatives import Derivative, derivative_name
 from uav_synth.errors import ConfigError
+from uav_synth.mst.derivatives import Derivative, derivative_name
 
 
 def _as_vector(value: ArrayLike, what: str) -> NDArray[np.float64]:
