@@ -17,7 +17,11 @@ from scipy import integrate
 from uav_synth.errors import ConfigError, InfeasibleError, SolverError
 from uav_synth.mst import qp
 from uav_synth.mst.derivatives import Derivative
-from uav_synth.mst.planning import BoundaryCondition, plan_flat_trajectory
+from uav_synth.mst.planning import (
+    BoundaryCondition,
+    plan_flat_trajectories,
+    plan_flat_trajectory,
+)
 from uav_synth.mst.polynomial import PiecewisePolynomial
 from uav_synth.mst.problem import Corridor, DerivativeBounds, load_problem
 from uav_synth.mst.qp import solve_min_derivative
@@ -169,12 +173,95 @@ def test_yaw_is_a_min_acceleration_clamped_spline_and_unwrapped() -> None:
     assert reference.derivative_cost(2) == pytest.approx(poly.derivative_cost(2), rel=1e-8)
 
 
-def test_plan_flat_trajectory_equals_solve_min_derivative() -> None:
+def boundary_vertices(waypoints: np.ndarray, start: BoundaryCondition,
+                      end: BoundaryCondition) -> list[Vertex]:
+    """The position vertices plan_flat_trajectory poses, built independently of it."""
+    vertices = [Vertex.fixed(p) for p in waypoints]
+    for index, condition in ((0, start), (len(vertices) - 1, end)):
+        for order, value in condition.position_constraints().items():
+            vertices[index] = vertices[index].with_constraint(order, value)
+    return vertices
+
+
+BOUNDARY_CASES = {
+    'rest': (BoundaryCondition.rest(), BoundaryCondition.rest()),
+    'free': (BoundaryCondition.free(), BoundaryCondition.free()),
+    'moving-free': (BoundaryCondition.moving((3.0, -1.0, 0.5)), BoundaryCondition.free()),
+    'moving-moving': (BoundaryCondition.moving((0.0, 2.0, -1.0), yaw_rate_radps=0.3),
+                      BoundaryCondition.moving((1.5, 0.0, 0.0))),
+}
+
+
+@pytest.mark.parametrize('case', sorted(BOUNDARY_CASES))
+@pytest.mark.parametrize('m', [5, 8])  # free ends: a cubic cannot pass >= 5 waypoints
+def test_plan_flat_trajectory_agrees_with_the_reference_paths(case: str, m: int) -> None:
+    # The equality-only planner is the B = 1 call of plan_flat_trajectories; it must meet
+    # its vertices and agree with the KKT reference and clarabel, position and yaw.
+    start, end = BOUNDARY_CASES[case]
+    waypoints, times = random_problem(7, m)
+    yaw = np.random.default_rng(m).uniform(-3.0, 3.0, m)
+    trajectory = plan_flat_trajectory(waypoints, times, yaw_rad=yaw, start=start, end=end)
+    vertices = boundary_vertices(waypoints, start, end)
+    assert_hits(trajectory.position, vertices, atol=1e-9)
+    assert_continuous(trajectory.position, range(SNAP + 1), rtol=1e-8, what=f'{case}: ')
+    kkt = solve_min_derivative(vertices, times, method='kkt')
+    qp = plan_flat_trajectory(waypoints, times, yaw_rad=yaw, start=start, end=end,
+                              solver='clarabel')  # the general path
+    t = np.linspace(0.0, trajectory.duration_s, 500)
+    scale = np.abs(waypoints).max()
+    for name, other, atol in (('kkt', kkt, 1e-9), ('clarabel', qp.position, 1e-6)):
+        difference = np.abs(trajectory.position.evaluate(t) - other.evaluate(t)).max()
+        assert difference <= atol * scale, f'{case}: planner vs {name}: {difference:.3g} m'
+    yaw_vertices = [Vertex.fixed([a]) for a in np.unwrap(yaw)]
+    for index, condition in ((0, start), (m - 1, end)):
+        if condition.yaw_rate_radps is not None:
+            yaw_vertices[index] = yaw_vertices[index].with_constraint(
+                Derivative.VELOCITY, [condition.yaw_rate_radps])
+    yaw_kkt = solve_min_derivative(yaw_vertices, times, cost_derivative=Derivative.ACCELERATION,
+                                   degree=3, method='kkt')
+    np.testing.assert_allclose(trajectory.yaw.evaluate(t), yaw_kkt.evaluate(t), atol=1e-9)
+    np.testing.assert_allclose(qp.yaw.evaluate(t), yaw_kkt.evaluate(t), atol=1e-9)
+
+
+def test_a_batch_member_equals_its_own_plan_bit_for_bit() -> None:
+    # A problem's numbers do not depend on the rest of the batch (the generator's bytes rely
+    # on it): member i of a batch is plan_flat_trajectory of problem i, to the last bit.
+    problems = [random_problem(20 + i, 5) for i in range(6)]
+    waypoints = np.stack([w for w, _ in problems])
+    times = np.stack([t for _, t in problems])
+    yaw = np.random.default_rng(3).uniform(-3.0, 3.0, (6, 5))
+    start, end = BoundaryCondition.moving((1.0, 0.0, 0.0)), BoundaryCondition.free()
+    velocities = np.random.default_rng(4).normal(size=(6, 3))
+    batch = plan_flat_trajectories(waypoints, times, yaw_rad=yaw, start=start, end=end,
+                                   start_velocity_mps=velocities)
+    assert batch.solved.all()
+    for i in range(6):
+        single = plan_flat_trajectory(
+            waypoints[i], times[i], yaw_rad=yaw[i], end=end,
+            start=BoundaryCondition.moving(velocities[i]))
+        member = batch.trajectory(i)
+        np.testing.assert_array_equal(member.position.coefficients, single.position.coefficients)
+        np.testing.assert_array_equal(member.yaw.coefficients, single.yaw.coefficients)
+
+
+def test_unsolved_batch_members_are_flagged_and_the_planner_raises() -> None:
+    # Two waypoints with free ends: every cubic through them has zero snap.
+    waypoints = np.array([[[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]], [[0.0, 0.0, 0.0], [1.0, 0, 0]]])
+    free = BoundaryCondition.free()
+    batch = plan_flat_trajectories(waypoints, [[1.0], [1.0]], start=free, end=free)
+    assert not batch.solved.any()
+    assert np.isnan(batch.position_coefficients).all()
+    rest = plan_flat_trajectories(waypoints, [[1.0], [2.0]])
+    assert rest.solved.all()
+    with pytest.raises(ConfigError, match='under-determined'):
+        plan_flat_trajectory(waypoints[0], [1.0], start=free, end=free)
+
+
+def test_plan_flat_trajectory_without_yaw_plans_yaw_zero() -> None:
     waypoints, times = random_problem(7, 7)
     trajectory = plan_flat_trajectory(waypoints, times)
-    poly = solve_min_derivative(vertices_from_waypoints(waypoints), times)
-    np.testing.assert_array_equal(trajectory.position.coefficients, poly.coefficients)
     assert trajectory.duration_s == pytest.approx(times.sum())
+    assert trajectory.yaw.coefficients.shape == (6, 4, 1)
     np.testing.assert_array_equal(trajectory.yaw.coefficients, 0.0)
 
 

@@ -3,8 +3,8 @@
 Richter et al. 2016: for degree 2k-1 the unknowns are the vertex derivatives ``0..k-1``
 (shared between the two segments of an inner vertex, so continuity up to k-1 holds by
 construction). The fixed ones are eliminated and one small Jacobi-scaled solve handles all D
-dimensions at once. See :mod:`uav_synth.mst.qp` for when this equals the optimum of the
-problem as posed.
+dimensions at once (multi-RHS). See :mod:`uav_synth.mst.qp` for when this equals the optimum
+of the problem as posed.
 """
 
 from __future__ import annotations
@@ -15,12 +15,11 @@ from functools import lru_cache
 from typing import cast
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from uav_synth.errors import ConfigError
 from uav_synth.mst.polynomial import derivative_factors, unit_cost_matrix
-from uav_synth.mst.problem import _Pattern
+from uav_synth.mst.problem import UNDER_DETERMINED, _Pattern
 
 # ---------------------------------------------------------------------------------------------
 # Fast path: elimination of the fixed vertex derivatives (Richter et al. 2016)
@@ -96,50 +95,10 @@ def _elimination_applicable(fixed: NDArray[np.bool_], degree: int, k: int,
     return not fixed[1:-1, 2 * k - 1 - continuity:k].any()
 
 
-def _solve_elimination(pattern: _Pattern, times: NDArray[np.float64], k: int
-                       ) -> NDArray[np.float64]:
-    """Coefficients [S, 2k, D] by elimination; see the module docstring."""
-    segments = times.size
-    fixed = np.ascontiguousarray(pattern.fixed[:, :k])
-    template = _elimination_template(segments, k, fixed.tobytes())
-    M, H_unit = _richter_unit_matrices(k, k)
-    nv = (segments + 1) * k
-    nf = template.free_count
-    s = times[:, None] ** template.cost_exponent  # [S, 2k]
-    H_all = H_unit * (s[:, :, None] * s[:, None, :])  # [S, 2k, 2k]
-    # With weights, bincount returns float64 (the numpy stubs say intp).
-    H = cast(NDArray[np.float64],
-             np.bincount(template.target, H_all.reshape(-1), minlength=nv * nv)).reshape(nv, nv)
-    d_fixed = pattern.values[template.fixed_vertex, template.fixed_order]  # [nF, D] SI
-    if nf:
-        H_pp = H[:nf, :nf]
-        rhs = -(H[:nf, nf:] @ d_fixed)  # [nF_free, D]
-        # Jacobi scaling: the unknowns are derivatives of different orders in SI units, so
-        # their magnitudes differ by T^r; the scaled matrix has a unit diagonal.
-        w = 1.0 / np.sqrt(np.diagonal(H_pp))
-        _, y, info = scipy.linalg.lapack.dposv(H_pp * w[:, None] * w[None, :],
-                                               rhs * w[:, None])
-        if info != 0 or not np.all(np.isfinite(y)):
-            msg = ('the problem is under-determined: the cost does not fix every free '
-                   'derivative (fix more boundary derivatives, e.g. velocity, or add waypoints)')
-            raise ConfigError(msg)
-        d_free = y * w[:, None]
-        d = np.concatenate((d_free, d_fixed))[template.inverse]  # [nv, D]
-    else:
-        d = d_fixed[template.inverse]
-    d_segment = d[template.segment_vars]  # [S, 2k, D] real-time derivatives at both ends
-    d_segment *= (times[:, None] ** template.time_exponent)[:, :, None]
-    return M @ d_segment  # [S, 2k, D]
-
-
-# ---------------------------------------------------------------------------------------------
-# Batched: B problems of one fixed pattern in stacked numpy calls
-
-
 def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float64],
                              times: NDArray[np.float64], k: int
                              ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """:func:`_solve_elimination` for B problems sharing one fixed pattern.
+    """Elimination (module docstring) for B problems sharing one fixed pattern.
 
     Args:
         fixed: [M, k] bool, shared by the batch.
@@ -172,7 +131,8 @@ def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float6
     if nf:
         H_pp = H[:, :nf, :nf]
         rhs = -_stacked_product(H[:, :nf, nf:], d_fixed)  # [B, nF_free, D]
-        # Jacobi scaling as in _solve_elimination (unit diagonal).
+        # Jacobi scaling: the unknowns are derivatives of different orders in SI units, so
+        # their magnitudes differ by T^r; the scaled matrix has a unit diagonal.
         w = 1.0 / np.sqrt(np.diagonal(H_pp, axis1=1, axis2=2))  # [B, nF_free]
         scaled = H_pp * w[:, :, None] * w[:, None, :]
         b = rhs * w[:, :, None]
@@ -210,3 +170,17 @@ def _stacked_product(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[
     for j in range(1, a.shape[-1]):
         out += a[..., :, j, None] * b[..., j, None, :]
     return out
+
+
+def _solve_elimination(pattern: _Pattern, times: NDArray[np.float64], k: int
+                       ) -> NDArray[np.float64]:
+    """Coefficients [S, 2k, D] by elimination: the B = 1 call of the batched solve.
+
+    Raises:
+        ConfigError: The reduced cost is not positive definite (under-determined problem).
+    """
+    coefficients, solved = _solve_elimination_batch(
+        pattern.fixed[:, :k], pattern.values[None, :, :k], times[None], k)
+    if not solved[0]:
+        raise ConfigError(UNDER_DETERMINED)
+    return coefficients[0]

@@ -19,7 +19,13 @@ from uav_synth.errors import ConfigError
 from uav_synth.mst.derivatives import Derivative
 from uav_synth.mst.elimination import _solve_elimination_batch
 from uav_synth.mst.polynomial import PiecewisePolynomial
-from uav_synth.mst.problem import Corridor, DerivativeBounds, _check_segment_times, _Pattern
+from uav_synth.mst.problem import (
+    UNDER_DETERMINED,
+    Corridor,
+    DerivativeBounds,
+    _check_segment_times,
+    _Pattern,
+)
 from uav_synth.mst.qp import _solve_pattern
 
 Vector3 = tuple[float, float, float]
@@ -116,89 +122,6 @@ class FlatTrajectory:
                               self.yaw.scaled_in_time(factor))
 
 
-def plan_flat_trajectory(waypoints_world: ArrayLike, segment_times_s: ArrayLike, *,
-                         yaw_rad: ArrayLike | None = None, start: BoundaryCondition = REST,
-                         end: BoundaryCondition = REST, corridors: Sequence[Corridor] = (),
-                         bounds: DerivativeBounds | None = None, solver: str | None = None,
-                         degree: int = 7, yaw_degree: int = 3) -> FlatTrajectory:
-    """A minimum-snap position and minimum-acceleration yaw trajectory through waypoints.
-
-    Args:
-        waypoints_world: [M >= 2, 3] m, world frame; passed at the breakpoints.
-        segment_times_s: [M-1] s, > 0 (see :func:`uav_synth.mst.timing.allocate_segment_times`).
-        yaw_rad: [M] yaw at every waypoint (unwrapped before planning), or None for yaw 0.
-        start: Derivatives fixed at the first waypoint (default: rest).
-        end: Derivatives fixed at the last waypoint (default: rest).
-        corridors: Optional corridor constraints on the position.
-        bounds: Optional per-axis velocity/acceleration bounds on the position.
-        solver: qpsolvers solver for the position QP (default 'clarabel' when needed).
-        degree: Position polynomial degree (7: min snap, k_r = 4).
-        yaw_degree: Yaw polynomial degree (3: min acceleration, k_psi = 2).
-
-    Raises:
-        ConfigError, InfeasibleError, SolverError: as :func:`solve_min_derivative`.
-    """
-    try:
-        points = np.asarray(waypoints_world, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        msg = f'waypoints_world must be numeric: {exc}'
-        raise ConfigError(msg) from exc
-    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 2:
-        msg = f'waypoints_world must have shape [M >= 2, 3], got {points.shape}'
-        raise ConfigError(msg)
-    if not np.isfinite(points).all():
-        row = int(np.flatnonzero(~np.isfinite(points).all(axis=1))[0])
-        msg = f'waypoints_world[{row}]={points[row].tolist()!r} is invalid: must be finite'
-        raise ConfigError(msg)
-    m = points.shape[0]
-    times = _check_segment_times(segment_times_s, m - 1)
-    require(isinstance(degree, int) and degree >= 1, 'degree', degree, 'an int >= 1')
-
-    fixed = np.zeros((m, degree + 1), dtype=bool)
-    values = np.zeros((m, degree + 1, 3))
-    fixed[:, 0] = True
-    values[:, 0] = points
-    for vertex, condition in ((0, start), (m - 1, end)):
-        for order, value in condition.position_constraints().items():
-            fixed[vertex, order] = True
-            values[vertex, order] = value
-    position = _solve_pattern(_Pattern(fixed, values), times, cost_derivative=Derivative.SNAP,
-                              degree=degree, continuity=None, corridors=corridors,
-                              bounds=bounds, solver=solver, method='auto')
-
-    if yaw_rad is None:
-        yaw = np.zeros((m - 1, yaw_degree + 1, 1))
-    else:
-        try:
-            angles = np.asarray(yaw_rad, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            msg = f'yaw_rad must be numeric: {exc}'
-            raise ConfigError(msg) from exc
-        if angles.size != m or not np.isfinite(angles).all():
-            msg = f'yaw_rad must hold {m} finite angles (one per waypoint), got {angles!r}'
-            raise ConfigError(msg)
-        require(isinstance(yaw_degree, int) and yaw_degree >= 2, 'yaw_degree', yaw_degree,
-                'an int >= 2')
-        yaw_fixed = np.zeros((m, yaw_degree + 1), dtype=bool)
-        yaw_values = np.zeros((m, yaw_degree + 1, 1))
-        yaw_fixed[:, 0] = True
-        # Unwrapped so that a waypoint at +179 deg after one at -179 deg turns 2 deg, not 358.
-        yaw_values[:, 0, 0] = angles
-        # np.unwrap, without its generality (and overhead) in the hot path
-        yaw_values[1:, 0, 0] -= (2.0 * math.pi) * np.cumsum(
-            np.round(np.diff(angles) / (2.0 * math.pi)))
-        for vertex, condition in ((0, start), (m - 1, end)):
-            if condition.yaw_rate_radps is not None:
-                yaw_fixed[vertex, 1] = True
-                yaw_values[vertex, 1, 0] = condition.yaw_rate_radps
-        yaw = _solve_pattern(_Pattern(yaw_fixed, yaw_values), times,
-                             cost_derivative=Derivative.ACCELERATION, degree=yaw_degree,
-                             continuity=None, corridors=(), bounds=None, solver=None,
-                             method='auto')
-    return FlatTrajectory(PiecewisePolynomial._trusted(position, times),
-                          PiecewisePolynomial._trusted(yaw, times))
-
-
 @dataclass(frozen=True, eq=False)
 class FlatTrajectoryBatch:
     """B flat trajectories with the same number of segments (see plan_flat_trajectories).
@@ -227,16 +150,59 @@ class FlatTrajectoryBatch:
             PiecewisePolynomial._trusted(self.yaw_coefficients[index], times))
 
 
+# ---------------------------------------------------------------------------------------------
+# Vertex patterns of the flat outputs (shared by the batched and the general planner)
+
+
+def _position_pattern(points: NDArray[np.float64], start: BoundaryCondition,
+                      end: BoundaryCondition, orders: int
+                      ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """(fixed [M, orders], values [B, M, orders, 3]) for waypoints ``points [B, M, 3]`` m."""
+    count, m = points.shape[:2]
+    fixed = np.zeros((m, orders), dtype=bool)
+    values = np.zeros((count, m, orders, 3))
+    fixed[:, 0] = True
+    values[:, :, 0] = points
+    for vertex, condition in ((0, start), (m - 1, end)):
+        for order, value in condition.position_constraints().items():
+            fixed[vertex, order] = True
+            values[:, vertex, order] = value
+    return fixed, values
+
+
+def _yaw_pattern(angles: NDArray[np.float64], start: BoundaryCondition, end: BoundaryCondition,
+                 orders: int) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """(fixed [M, orders], values [B, M, orders, 1]) for yaw ``angles [B, M]`` rad."""
+    count, m = angles.shape
+    fixed = np.zeros((m, orders), dtype=bool)
+    values = np.zeros((count, m, orders, 1))
+    fixed[:, 0] = True
+    values[:, :, 0, 0] = angles
+    # Unwrapped so that a waypoint at +179 deg after one at -179 deg turns 2 deg, not 358
+    # (np.unwrap, without its generality and overhead in the hot path).
+    values[:, 1:, 0, 0] -= (2.0 * math.pi) * np.cumsum(
+        np.round(np.diff(angles, axis=1) / (2.0 * math.pi)), axis=1)
+    for vertex, condition in ((0, start), (m - 1, end)):
+        if condition.yaw_rate_radps is not None:
+            fixed[vertex, 1] = True
+            values[:, vertex, 1, 0] = condition.yaw_rate_radps
+    return fixed, values
+
+
+# ---------------------------------------------------------------------------------------------
+# Planners
+
+
 def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLike, *,
                            yaw_rad: ArrayLike | None = None, start: BoundaryCondition = REST,
                            end: BoundaryCondition = REST,
                            start_velocity_mps: ArrayLike | None = None,
                            end_velocity_mps: ArrayLike | None = None) -> FlatTrajectoryBatch:
-    """:func:`plan_flat_trajectory` for B problems of one shape, in stacked numpy calls.
+    """Minimum-snap flat outputs for B problems of one shape, in stacked numpy calls.
 
     Minimum snap (degree 7) position and minimum acceleration (degree 3) yaw, equality
-    constraints only (the elimination path); the result equals B calls of
-    :func:`plan_flat_trajectory` to floating-point rounding.
+    constraints only (the elimination path). A problem's result depends only on its own
+    numbers, not on the rest of the batch; :func:`plan_flat_trajectory` is its B = 1 call.
 
     Args:
         waypoints_world: [B, M >= 2, 3] m.
@@ -264,15 +230,9 @@ def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLik
         msg = 'waypoints_world and segment_times_s must be finite, segment times > 0'
         raise ConfigError(msg)
     k = int(Derivative.SNAP)
-    fixed = np.zeros((m, k), dtype=bool)
-    values = np.zeros((count, m, k, 3))
-    fixed[:, 0] = True
-    values[:, :, 0] = points
+    fixed, values = _position_pattern(points, start, end, k)
     for vertex, condition, override, name in ((0, start, start_velocity_mps, 'start'),
                                               (m - 1, end, end_velocity_mps, 'end')):
-        for order, value in condition.position_constraints().items():
-            fixed[vertex, order] = True
-            values[:, vertex, order] = value
         if override is not None:
             if condition.velocity_mps is None:
                 msg = f'{name}_velocity_mps given but {name} leaves the velocity free'
@@ -292,17 +252,96 @@ def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLik
         if angles.shape != (count, m) or not np.isfinite(angles).all():
             msg = f'yaw_rad must be finite with shape {(count, m)}, got {angles.shape}'
             raise ConfigError(msg)
-        yaw_fixed = np.zeros((m, yaw_k), dtype=bool)
-        yaw_values = np.zeros((count, m, yaw_k, 1))
-        yaw_fixed[:, 0] = True
-        yaw_values[:, :, 0, 0] = angles
-        # Unwrapped as in plan_flat_trajectory.
-        yaw_values[:, 1:, 0, 0] -= (2.0 * math.pi) * np.cumsum(
-            np.round(np.diff(angles, axis=1) / (2.0 * math.pi)), axis=1)
-        for vertex, condition in ((0, start), (m - 1, end)):
-            if condition.yaw_rate_radps is not None:
-                yaw_fixed[vertex, 1] = True
-                yaw_values[:, vertex, 1, 0] = condition.yaw_rate_radps
+        yaw_fixed, yaw_values = _yaw_pattern(angles, start, end, yaw_k)
         yaw, yaw_solved = _solve_elimination_batch(yaw_fixed, yaw_values, times, yaw_k)
         solved &= yaw_solved
     return FlatTrajectoryBatch(position, yaw, times, solved)
+
+
+def _check_waypoints(waypoints_world: ArrayLike) -> NDArray[np.float64]:
+    """The waypoints as [M >= 2, 3] finite float64, or ConfigError naming the bad row."""
+    try:
+        points = np.asarray(waypoints_world, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        msg = f'waypoints_world must be numeric: {exc}'
+        raise ConfigError(msg) from exc
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 2:
+        msg = f'waypoints_world must have shape [M >= 2, 3], got {points.shape}'
+        raise ConfigError(msg)
+    if not np.isfinite(points).all():
+        row = int(np.flatnonzero(~np.isfinite(points).all(axis=1))[0])
+        msg = f'waypoints_world[{row}]={points[row].tolist()!r} is invalid: must be finite'
+        raise ConfigError(msg)
+    return points
+
+
+def _check_yaw(yaw_rad: ArrayLike, m: int) -> NDArray[np.float64]:
+    """The yaw angles as [M] finite float64 rad, or ConfigError."""
+    try:
+        angles = np.asarray(yaw_rad, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        msg = f'yaw_rad must be numeric: {exc}'
+        raise ConfigError(msg) from exc
+    if angles.size != m or not np.isfinite(angles).all():
+        msg = f'yaw_rad must hold {m} finite angles (one per waypoint), got {angles!r}'
+        raise ConfigError(msg)
+    return angles
+
+
+def plan_flat_trajectory(waypoints_world: ArrayLike, segment_times_s: ArrayLike, *,
+                         yaw_rad: ArrayLike | None = None, start: BoundaryCondition = REST,
+                         end: BoundaryCondition = REST, corridors: Sequence[Corridor] = (),
+                         bounds: DerivativeBounds | None = None, solver: str | None = None,
+                         degree: int = 7, yaw_degree: int = 3) -> FlatTrajectory:
+    """A minimum-snap position and minimum-acceleration yaw trajectory through waypoints.
+
+    With equality constraints only at the default degrees this is the B = 1 call of
+    :func:`plan_flat_trajectories`; corridors, bounds, an explicit solver or other degrees go
+    through :func:`uav_synth.mst.qp.solve_min_derivative`'s general paths.
+
+    Args:
+        waypoints_world: [M >= 2, 3] m, world frame; passed at the breakpoints.
+        segment_times_s: [M-1] s, > 0 (see :func:`uav_synth.mst.timing.allocate_segment_times`).
+        yaw_rad: [M] yaw at every waypoint (unwrapped before planning), or None for yaw 0.
+        start: Derivatives fixed at the first waypoint (default: rest).
+        end: Derivatives fixed at the last waypoint (default: rest).
+        corridors: Optional corridor constraints on the position.
+        bounds: Optional per-axis velocity/acceleration bounds on the position.
+        solver: qpsolvers solver for the position QP (default 'clarabel' when needed).
+        degree: Position polynomial degree (7: min snap, k_r = 4).
+        yaw_degree: Yaw polynomial degree (3: min acceleration, k_psi = 2).
+
+    Raises:
+        ConfigError, InfeasibleError, SolverError: as :func:`solve_min_derivative`.
+    """
+    points = _check_waypoints(waypoints_world)
+    m = points.shape[0]
+    times = _check_segment_times(segment_times_s, m - 1)
+    require(isinstance(degree, int) and degree >= 1, 'degree', degree, 'an int >= 1')
+    angles = None if yaw_rad is None else _check_yaw(yaw_rad, m)
+    if angles is not None:
+        require(isinstance(yaw_degree, int) and yaw_degree >= 2, 'yaw_degree', yaw_degree,
+                'an int >= 2')
+    inequalities = bool(corridors) or (bounds is not None and bool(bounds.by_order()))
+    if not inequalities and solver is None and degree == 7 and yaw_degree == 3:
+        batch = plan_flat_trajectories(points[None], times[None],
+                                       yaw_rad=None if angles is None else angles[None],
+                                       start=start, end=end)
+        if not batch.solved[0]:
+            raise ConfigError(UNDER_DETERMINED)
+        return batch.trajectory(0)
+
+    fixed, values = _position_pattern(points[None], start, end, degree + 1)
+    position = _solve_pattern(_Pattern(fixed, values[0]), times,
+                              cost_derivative=Derivative.SNAP, degree=degree, continuity=None,
+                              corridors=corridors, bounds=bounds, solver=solver, method='auto')
+    if angles is None:
+        yaw = np.zeros((m - 1, yaw_degree + 1, 1))
+    else:
+        yaw_fixed, yaw_values = _yaw_pattern(angles[None], start, end, yaw_degree + 1)
+        yaw = _solve_pattern(_Pattern(yaw_fixed, yaw_values[0]), times,
+                             cost_derivative=Derivative.ACCELERATION, degree=yaw_degree,
+                             continuity=None, corridors=(), bounds=None, solver=None,
+                             method='auto')
+    return FlatTrajectory(PiecewisePolynomial._trusted(position, times),
+                          PiecewisePolynomial._trusted(yaw, times))

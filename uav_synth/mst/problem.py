@@ -23,6 +23,9 @@ from uav_synth.errors import ConfigError
 from uav_synth.mst.derivatives import Derivative, derivative_name
 from uav_synth.mst.vertex import Vertex
 
+UNDER_DETERMINED = ('the problem is under-determined: the cost does not fix every free '
+                    'derivative (fix more boundary derivatives, e.g. velocity, or add waypoints)')
+
 # ---------------------------------------------------------------------------------------------
 # Inequality constraints
 

@@ -13,14 +13,14 @@ conditioned for segment times from 0.1 s to 30 s.
 
 Three ways to solve it, picked by :func:`solve_min_derivative`:
 
-* **elimination** (the fast path, equality-only): the unknowns are the vertex derivatives
-  ``0..k-1`` (Richter's parametrisation for degree 2k-1; shared between the two segments of an
-  inner vertex, so continuity up to k-1 holds by construction). The fixed ones are eliminated
-  and one small Jacobi-scaled Cholesky solve handles all D dimensions at once (multi-RHS). The
-  index bookkeeping is cached per problem shape. The optimum of this problem is C^(2k-2) at
-  inner vertices whose derivative k-1 is free (the natural conditions of the Euler-Lagrange
-  equation), so it equals the optimum with continuity enforced up to k; the fast path is used
-  only when that holds.
+* **elimination** (the fast path, equality-only, :mod:`uav_synth.mst.elimination`): the
+  unknowns are the vertex derivatives ``0..k-1`` (Richter's parametrisation for degree 2k-1;
+  shared between the two segments of an inner vertex, so continuity up to k-1 holds by
+  construction). The fixed ones are eliminated and one small Jacobi-scaled solve handles all D
+  dimensions at once (multi-RHS). The index bookkeeping is cached per problem shape. The
+  optimum of this problem is C^(2k-2) at inner vertices whose derivative k-1 is free (the
+  natural conditions of the Euler-Lagrange equation), so it equals the optimum with continuity
+  enforced up to k; the fast path is used only when that holds.
 * **kkt** (reference, equality-only): the full, unreduced KKT system of the QP above in the
   tau-coefficients, solved with ``scipy.linalg.solve``; handles any degree, continuity order
   and fixed derivative.
@@ -47,6 +47,7 @@ from uav_synth.mst.derivatives import Derivative, derivative_name
 from uav_synth.mst.elimination import _elimination_applicable, _solve_elimination
 from uav_synth.mst.polynomial import PiecewisePolynomial, derivative_factors, unit_cost_matrix
 from uav_synth.mst.problem import (
+    UNDER_DETERMINED,
     Corridor,
     DerivativeBounds,
     _check_segment_times,
@@ -147,9 +148,7 @@ def _diagnose_equalities(A: NDArray[np.float64], b: NDArray[np.float64],
                f'{labels[worst]}); {A.shape[0]} equality constraints on {A.shape[1]} '
                'coefficients per dimension')
         raise InfeasibleError(msg)
-    msg = ('the problem is under-determined: the cost does not fix every free derivative '
-           '(fix more boundary derivatives, e.g. velocity, or add waypoints)')
-    raise ConfigError(msg)
+    raise ConfigError(UNDER_DETERMINED)
 
 
 def _ruiz_scaling(K: NDArray[np.float64], iterations: int = 10) -> NDArray[np.float64]:
