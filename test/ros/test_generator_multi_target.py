@@ -173,7 +173,7 @@ def test_camera_transform_conversion():
     from scipy.spatial.transform import Rotation
 
     from uav_synth.camera import rotation_from_heading_inclination
-    from uav_synth.ros.generator_node import camera_transform, transform_to_pose
+    from uav_synth.ros.conversions import camera_transform, transform_to_pose
 
     R = rotation_from_heading_inclination(0.3, 0.2)
     msg = camera_transform(5, 'world', 'cam', np.array([0.0, 0.0, 1.5]), R)

@@ -4,7 +4,9 @@
   ``R`` = identity, distortion ``(k1, k2, p1, p2, k3)``).
 * World points ``[3]`` m <-> ``geometry_msgs/PointStamped`` in the world frame (ground truth).
 * RViz ``visualization_msgs/Marker``: camera frustum (LINE_LIST), waypoints (SPHERE_LIST) and
-  the 3D path (LINE_STRIP), all in the world frame.
+  the 3D path (LINE_STRIP), all in the world frame; one target's three in a MarkerArray.
+* A camera pose -> ``geometry_msgs/TransformStamped`` (world -> optical frame) and
+  ``PoseStamped``; packed detections -> ``sensor_msgs/PointCloud2``.
 * Frozen config dataclasses <-> flat ROS parameters: every leaf field of a (nested) dataclass
   becomes a parameter named by its dotted path (``camera.near_m``); ranges and other tuples
   become array parameters. :func:`declare_config_parameters` declares them with the
@@ -29,13 +31,15 @@ from typing import Any, TypeVar
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, PointStamped
+from geometry_msgs.msg import Point, PointStamped, PoseStamped, TransformStamped
 from rcl_interfaces.msg import ParameterDescriptor
-from sensor_msgs.msg import CameraInfo
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
-from visualization_msgs.msg import Marker
+from visualization_msgs.msg import Marker, MarkerArray
 
 from uav_synth.camera import Intrinsics
+from uav_synth.cloud_layout import CloudData
 from uav_synth.configuration import from_mapping
 from uav_synth.errors import ConfigError, UavSynthError
 
@@ -176,6 +180,74 @@ def path_marker(points_world: np.ndarray, stamp_ns: int, frame_id: str, *,
                      (0.2, 0.8, 0.3, 1.0), 0.08)
     marker.points = _points(np.asarray(points_world, dtype=float).reshape(-1, 3))
     return marker
+
+
+def camera_transform(stamp_ns: int, world_frame: str, camera_frame: str,
+                     position_world: np.ndarray, rotation_world_from_camera: np.ndarray
+                     ) -> TransformStamped:
+    """The transform ``world_frame`` -> ``camera_frame`` (optical: x right, y down, z forward)
+    of a camera at ``position_world [3]`` m with ``rotation_world_from_camera [3, 3]``."""
+    msg = TransformStamped()
+    msg.header = header(stamp_ns, world_frame)
+    msg.child_frame_id = camera_frame
+    x, y, z = (float(c) for c in np.asarray(position_world).reshape(3))
+    msg.transform.translation.x, msg.transform.translation.y = x, y
+    msg.transform.translation.z = z
+    q = Rotation.from_matrix(rotation_world_from_camera).as_quat()  # [x, y, z, w]
+    rotation = msg.transform.rotation
+    rotation.x, rotation.y, rotation.z, rotation.w = (float(c) for c in q)
+    return msg
+
+
+def transform_to_pose(transform: TransformStamped) -> PoseStamped:
+    """The camera pose in the parent frame of ``transform``."""
+    msg = PoseStamped()
+    msg.header = transform.header
+    t = transform.transform.translation
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = t.x, t.y, t.z
+    msg.pose.orientation = transform.transform.rotation
+    return msg
+
+
+def detections_message(cloud: CloudData, stamp_ns: int, frame_id: str) -> PointCloud2:
+    """Packed detections (:func:`uav_synth.cloud_layout.pack_detections`) as a PointCloud2."""
+    msg = PointCloud2()
+    msg.header = header(stamp_ns, frame_id)
+    msg.height, msg.width = 1, cloud.width
+    msg.fields = [PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=1)
+                  for f in cloud.fields]
+    msg.is_bigendian = False
+    msg.point_step, msg.row_step = cloud.point_step, cloud.row_step
+    msg.data = cloud.data
+    msg.is_dense = cloud.is_dense
+    return msg
+
+
+def scene_markers(corners_world: np.ndarray, waypoints_world: np.ndarray,
+                  points_world: np.ndarray, stamp_ns: int, frame_id: str, *,
+                  namespace: str) -> MarkerArray:
+    """One target's scene for RViz: a DELETEALL, then its frustum, waypoints and path.
+
+    Args:
+        corners_world: [8, 3] m, the camera frustum (:func:`uav_synth.camera.frustum_corners`).
+        waypoints_world: [M, 3] m.
+        points_world: [T, 3] m, the sampled trajectory.
+        stamp_ns: Header stamp, ns.
+        frame_id: The world frame of the three arrays.
+        namespace: Marker namespace prefix; the markers use ``<namespace>/frustum`` etc.
+    """
+    clear = Marker()
+    clear.header = header(stamp_ns, frame_id)
+    clear.action = Marker.DELETEALL
+    clear.ns = ''
+    markers = MarkerArray()
+    markers.markers = [
+        clear,
+        frustum_marker(corners_world, stamp_ns, frame_id, namespace=f'{namespace}/frustum'),
+        waypoints_marker(waypoints_world, stamp_ns, frame_id, namespace=f'{namespace}/waypoints'),
+        path_marker(points_world, stamp_ns, frame_id, namespace=f'{namespace}/path'),
+    ]
+    return markers
 
 
 # --- config dataclasses <-> ROS parameters -----------------------------------------------------

@@ -67,26 +67,26 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from scipy.spatial.transform import Rotation
-from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
-from visualization_msgs.msg import Marker, MarkerArray
+from sensor_msgs.msg import CameraInfo, PointCloud2
+from visualization_msgs.msg import MarkerArray
 
 from uav_synth.camera import frustum_corners
-from uav_synth.cloud_layout import CloudData, pack_detections
+from uav_synth.cloud_layout import pack_detections
 from uav_synth.configuration import require, require_topic_name
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import ConfigError
 from uav_synth.generator import Rejection, SynthConfig, generate_one
 from uav_synth.ros.conversions import (
+    camera_transform,
     config_from_values,
     current_values,
     declare_config_parameters,
-    frustum_marker,
+    detections_message,
     header,
     intrinsics_to_camera_info,
-    path_marker,
     point_world_to_msg,
-    waypoints_marker,
+    scene_markers,
+    transform_to_pose,
 )
 from uav_synth.ros.node_main import print_invalid_parameters, run_node
 
@@ -304,47 +304,6 @@ def pin_camera(synth: SynthConfig, camera: tuple[float, float, float, float]) ->
                                   inclination_deg=(inclination, inclination),
                                   heading_deg=(heading, heading)),
                    trajectory=replace(synth.trajectory, fps=(fps, fps)))
-
-
-def camera_transform(stamp_ns: int, world_frame: str, camera_frame: str,
-                     position_world: np.ndarray, rotation_world_from_camera: np.ndarray
-                     ) -> TransformStamped:
-    """The transform ``world_frame`` -> ``camera_frame`` (optical: x right, y down, z forward)
-    of a camera at ``position_world [3]`` m with ``rotation_world_from_camera [3, 3]``."""
-    msg = TransformStamped()
-    msg.header = header(stamp_ns, world_frame)
-    msg.child_frame_id = camera_frame
-    x, y, z = (float(c) for c in np.asarray(position_world).reshape(3))
-    msg.transform.translation.x, msg.transform.translation.y = x, y
-    msg.transform.translation.z = z
-    q = Rotation.from_matrix(rotation_world_from_camera).as_quat()  # [x, y, z, w]
-    rotation = msg.transform.rotation
-    rotation.x, rotation.y, rotation.z, rotation.w = (float(c) for c in q)
-    return msg
-
-
-def transform_to_pose(transform: TransformStamped) -> PoseStamped:
-    """The camera pose in the parent frame of ``transform``."""
-    msg = PoseStamped()
-    msg.header = transform.header
-    t = transform.transform.translation
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = t.x, t.y, t.z
-    msg.pose.orientation = transform.transform.rotation
-    return msg
-
-
-def detections_message(cloud: CloudData, stamp_ns: int, frame_id: str) -> PointCloud2:
-    """Packed detections (:func:`uav_synth.cloud_layout.pack_detections`) as a PointCloud2."""
-    msg = PointCloud2()
-    msg.header = header(stamp_ns, frame_id)
-    msg.height, msg.width = 1, cloud.width
-    msg.fields = [PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=1)
-                  for f in cloud.fields]
-    msg.is_bigendian = False
-    msg.point_step, msg.row_step = cloud.point_step, cloud.row_step
-    msg.data = cloud.data
-    msg.is_dense = cloud.is_dense
-    return msg
 
 
 class StaticTransforms:
@@ -610,24 +569,12 @@ class GeneratorNode(Node):
         self._tf.send(transform)
 
     def _markers(self, record: TrajectoryRecord, stamp_ns: int, t: int) -> MarkerArray:
-        world = self.config.world_frame
-        ns = target_namespace(self.config, t).strip('/')
         corners = frustum_corners(record.intrinsics, record.camera_position_world[0],
                                   record.camera_rotation_world_from_camera[0],
                                   self.synth.camera.near_m, self.synth.camera.far_m)
-        clear = Marker()
-        clear.header = header(stamp_ns, world)
-        clear.action = Marker.DELETEALL
-        clear.ns = ''
-        markers = MarkerArray()
-        markers.markers = [
-            clear,
-            frustum_marker(corners, stamp_ns, world, namespace=f'{ns}/frustum'),
-            waypoints_marker(record.waypoints_world, stamp_ns, world,
-                             namespace=f'{ns}/waypoints'),
-            path_marker(record.points_world, stamp_ns, world, namespace=f'{ns}/path'),
-        ]
-        return markers
+        return scene_markers(corners, record.waypoints_world, record.points_world, stamp_ns,
+                             self.config.world_frame,
+                             namespace=target_namespace(self.config, t).strip('/'))
 
 
 def _spin(node: GeneratorNode) -> None:
