@@ -10,6 +10,7 @@ of the problem as posed.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import cast
@@ -50,18 +51,28 @@ def _richter_unit_matrices(k: int, cost_order: int) -> tuple[NDArray[np.float64]
 
 @dataclass(frozen=True, eq=False)
 class _EliminationTemplate:
-    """Index bookkeeping of one problem shape (segments, k, fixed pattern), built once."""
+    """Index bookkeeping of one problem shape (segments, k, fixed pattern), built once.
+
+    Vertex derivatives are numbered ``v * k + r`` (vertex v, order r): the natural order.
+    """
 
     k: int
     segments: int
-    free_count: int
-    target: NDArray[np.intp]  # [S * 4k^2] flat index into the permuted [nv, nv] matrix
-    inverse: NDArray[np.intp]  # [nv] position of every vertex derivative in the permuted order
-    segment_vars: NDArray[np.intp]  # [S, 2k] vertex-derivative index of each segment end
-    fixed_vertex: NDArray[np.intp]  # [nF] vertex of each fixed unknown, permuted order
-    fixed_order: NDArray[np.intp]  # [nF] its derivative order
-    cost_exponent: NDArray[np.float64]  # [2k] s = T^e: H_i = H_unit * s s'
-    time_exponent: NDArray[np.float64]  # [2k] tau-derivative = T^r * real-time derivative
+    free_vars: NDArray[np.intp]  # [nf] the free vertex derivatives, natural order
+    fixed_vars: NDArray[np.intp]  # [nF] the fixed ones
+    inverse: NDArray[np.intp]  # [nv] position of every vertex derivative in (free, fixed)
+    fixed_vertex: NDArray[np.intp]  # [nF] vertex of each fixed derivative
+    fixed_order: NDArray[np.intp]  # [nF] its order
+    segment_vars: NDArray[np.intp]  # [2k, S] vertex derivative of each end of each segment
+    # (segments, flat [2k, 2k, n] index into the [nv * nv] cost) of the even, then the odd
+    # segments: no two segments of one layer share an entry
+    layers: tuple[tuple[NDArray[np.intp], NDArray[np.intp]], ...]
+    cost_exponent: tuple[float, ...]  # [2k] s = T^e: H_i = H_unit * s s'
+    time_exponent: tuple[float, ...]  # [2k] tau-derivative = T^r * real-time derivative
+
+    @property
+    def free_count(self) -> int:
+        return int(self.free_vars.size)
 
 
 @lru_cache(maxsize=256)
@@ -69,19 +80,59 @@ def _elimination_template(segments: int, k: int, fixed_bytes: bytes) -> _Elimina
     fixed = np.frombuffer(fixed_bytes, dtype=bool).reshape(segments + 1, k)
     nv = (segments + 1) * k
     flat_fixed = fixed.reshape(-1)
-    order = np.concatenate((np.flatnonzero(~flat_fixed), np.flatnonzero(flat_fixed)))
+    free_vars, fixed_vars = np.flatnonzero(~flat_fixed), np.flatnonzero(flat_fixed)
     inverse = np.empty(nv, dtype=np.intp)
-    inverse[order] = np.arange(nv)
-    base = np.arange(segments)[:, None] * k
-    segment_vars = np.concatenate((base + np.arange(k), base + k + np.arange(k)), axis=1)
-    permuted = inverse[segment_vars]  # [S, 2k]
-    target = (permuted[:, :, None] * nv + permuted[:, None, :]).reshape(-1)
-    fixed_vars = order[int((~flat_fixed).sum()):]
-    r = np.tile(np.arange(k), 2).astype(np.float64)
+    inverse[np.concatenate((free_vars, fixed_vars))] = np.arange(nv)
+    base = np.arange(segments)[None, :] * k
+    segment_vars = np.concatenate((base + np.arange(k)[:, None],
+                                   base + k + np.arange(k)[:, None]), axis=0)
+    layers = []
+    for first in (0, 1):
+        chosen = np.arange(first, segments, 2)
+        rows = chosen * k + np.arange(2 * k)[:, None]  # [2k, n]
+        layers.append((chosen, rows[:, None, :] * nv + rows[None, :, :]))
+    r = [float(x) for x in range(k)] * 2
+    arrays = (free_vars, fixed_vars, inverse, segment_vars, *(a for p in layers for a in p))
+    for array in arrays:
+        array.setflags(write=False)
     return _EliminationTemplate(
-        k=k, segments=segments, free_count=int((~flat_fixed).sum()), target=target,
-        inverse=inverse, segment_vars=segment_vars, fixed_vertex=fixed_vars // k,
-        fixed_order=fixed_vars % k, cost_exponent=r + 0.5 - k, time_exponent=r)
+        k=k, segments=segments, free_vars=free_vars, fixed_vars=fixed_vars, inverse=inverse,
+        fixed_vertex=fixed_vars // k, fixed_order=fixed_vars % k, segment_vars=segment_vars,
+        layers=tuple(layers), cost_exponent=tuple(x + 0.5 - k for x in r),
+        time_exponent=tuple(r))
+
+
+def elimination_exponents(k: int) -> tuple[float, ...]:
+    """The powers of the segment times that the elimination for cost derivative k uses."""
+    return tuple(sorted({r + 0.5 - k for r in range(k)} | {float(r) for r in range(k)}))
+
+
+@dataclass(frozen=True, eq=False)
+class TimePowers:
+    """Powers ``T^e`` of a batch's segment times, computed once for its position and yaw.
+
+    Attributes:
+        table: [E, S, B] one row per exponent.
+        row: ``{exponent: row of table}``.
+    """
+
+    table: NDArray[np.float64]
+    row: Mapping[float, int]
+
+    def of(self, exponents: Sequence[float]) -> NDArray[np.float64]:
+        """``[len(exponents), S, B]``: the rows of ``exponents``, in that order."""
+        return self.table[[self.row[e] for e in exponents]]
+
+
+def time_powers(times: NDArray[np.float64], exponents: Sequence[float]) -> TimePowers:
+    """The powers ``exponents`` of segment times ``times [B, S]``, in one power call.
+
+    The exponents are an array operand (never a Python scalar, for which numpy substitutes
+    sqrt or a square), so every value is the same ``pow`` as in a per-exponent computation.
+    """
+    unique = np.array(sorted(set(exponents)), dtype=np.float64)
+    table = np.ascontiguousarray((times[:, :, None] ** unique).transpose(2, 1, 0))  # [E, S, B]
+    return TimePowers(table, {float(e): i for i, e in enumerate(unique.tolist())})
 
 
 def _elimination_applicable(fixed: NDArray[np.bool_], degree: int, k: int,
@@ -96,7 +147,8 @@ def _elimination_applicable(fixed: NDArray[np.bool_], degree: int, k: int,
 
 
 def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float64],
-                             times: NDArray[np.float64], k: int
+                             times: NDArray[np.float64], k: int, *,
+                             powers: TimePowers | None = None
                              ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Elimination (module docstring) for B problems sharing one fixed pattern.
 
@@ -105,70 +157,104 @@ def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float6
         values: [B, M, k, D] fixed values (SI; ignored where not fixed).
         times: [B, S] segment times, S = M - 1.
         k: The cost derivative (degree 2k-1).
+        powers: :func:`time_powers` of ``times`` for at least :func:`elimination_exponents`
+            of k (computed here when None).
 
     Returns:
         ``coefficients [B, S, 2k, D]`` and ``solved [B]`` (False where the reduced cost is not
         positive definite; those coefficients are NaN).
 
-    Every candidate's numbers come from per-candidate slices of stacked LAPACK/BLAS calls and
+    Every candidate's numbers come from per-candidate slices of stacked LAPACK calls and
     element-wise arithmetic, so a candidate's result does not depend on the rest of the batch.
+    The element-wise work runs batch-last (``[..., B]``), where numpy's inner loops are long.
     """
     count, segments = times.shape
     template = _elimination_template(segments, k, np.ascontiguousarray(fixed).tobytes())
     M, H_unit = _richter_unit_matrices(k, k)
-    nv = (segments + 1) * k
-    nf = template.free_count
-    s = times[:, :, None] ** template.cost_exponent  # [B, S, 2k]
-    H_all = H_unit * (s[:, :, :, None] * s[:, :, None, :])  # [B, S, 2k, 2k]
-    # One scatter-add for the whole batch: candidate b owns the block [b * nv^2, (b+1) nv^2).
-    target = (np.arange(count)[:, None] * (nv * nv) + template.target).reshape(-1)
-    # With weights, bincount returns float64 (the numpy stubs say intp).
-    H = cast(NDArray[np.float64],
-             np.bincount(target, H_all.reshape(-1), minlength=count * nv * nv)).reshape(
-        count, nv, nv)
-    d_fixed = values[:, template.fixed_vertex, template.fixed_order]  # [B, nF, D] SI
+    if powers is None:
+        powers = time_powers(times, elimination_exponents(k))
+    nv, nf = (segments + 1) * k, template.free_count
+    s = powers.of(template.cost_exponent)  # [2k, S, B]
+    H_all = H_unit[:, :, None, None] * (s[:, None] * s[None, :])  # [2k, 2k, S, B]
+    # The cost in the natural order: segment i adds its block at rows/columns ik..ik+2k. An
+    # entry is 0 + one or two segments' terms; IEEE addition commutes and the leading +0 makes
+    # the result independent of their order, so the even and then the odd segments are added
+    # in two scatters.
+    H = np.zeros((nv * nv, count))
+    for chosen, flat in template.layers:
+        H[flat] += H_all[:, :, chosen]
+    H = H.reshape(nv, nv, count)
+    # [nF, D, B] SI
+    d_fixed = values.transpose(1, 2, 3, 0)[template.fixed_vertex, template.fixed_order]
     solved = np.ones(count, dtype=bool)
     if nf:
-        H_pp = H[:, :nf, :nf]
-        rhs = -_stacked_product(H[:, :nf, nf:], d_fixed)  # [B, nF_free, D]
-        # Jacobi scaling: the unknowns are derivatives of different orders in SI units, so
-        # their magnitudes differ by T^r; the scaled matrix has a unit diagonal.
-        w = 1.0 / np.sqrt(np.diagonal(H_pp, axis1=1, axis2=2))  # [B, nF_free]
-        scaled = H_pp * w[:, :, None] * w[:, None, :]
-        b = rhs * w[:, :, None]
-        try:
-            np.linalg.cholesky(scaled)  # positive definiteness, as dposv checks it
-        except np.linalg.LinAlgError:
-            for i in range(count):
-                try:
-                    np.linalg.cholesky(scaled[i:i + 1])
-                except np.linalg.LinAlgError:
-                    solved[i] = False
-        y = np.full_like(b, np.nan)
-        if solved.all():
-            y = cast(NDArray[np.float64], np.linalg.solve(scaled, b))  # stubs: floating
-        elif solved.any():
-            y[solved] = np.linalg.solve(scaled[solved], b[solved])
-        solved &= np.isfinite(y).all(axis=(1, 2))
-        d_free = y * w[:, :, None]
-        d = np.concatenate((d_free, d_fixed), axis=1)[:, template.inverse]  # [B, nv, D]
+        y, w, solved = _solve_free(H, d_fixed, template)
+        d_free = y * w[:, None, :]  # [nf, D, B]
+        d = np.concatenate((d_free, d_fixed))[template.inverse]  # [nv, D, B]
     else:
-        d = d_fixed[:, template.inverse]
-    d_segment = d[:, template.segment_vars]  # [B, S, 2k, D] real-time derivatives at both ends
-    d_segment *= (times[:, :, None] ** template.time_exponent)[:, :, :, None]
-    return _stacked_product(M, d_segment), solved  # [B, S, 2k, D]
+        d = d_fixed[template.inverse]
+    d_segment = d[template.segment_vars]  # [2k, S, D, B] real-time derivatives at both ends
+    d_segment *= powers.of(template.time_exponent)[:, :, None, :]
+    coefficients = _stacked_product(M, d_segment.reshape(2 * k, -1))  # [2k, S * D * B]
+    coefficients = coefficients.reshape(2 * k, segments, -1, count).transpose(3, 1, 0, 2)
+    return np.ascontiguousarray(coefficients), solved  # [B, S, 2k, D]
+
+
+def _solve_free(H: NDArray[np.float64], d_fixed: NDArray[np.float64],
+                template: _EliminationTemplate
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """The Jacobi-scaled free derivatives: ``(y [nf, D, B], w [nf, B], solved [B])``.
+
+    ``H [nv, nv, B]`` is the cost in the natural order, ``d_fixed [nF, D, B]`` the fixed
+    derivatives; the free derivatives are ``y * w``.
+    """
+    free, fixed = template.free_vars, template.fixed_vars
+    count = H.shape[2]
+    H_pp = H[free[:, None], free[None, :]]  # [nf, nf, B]
+    if fixed.size:
+        H_pf = H[free[:, None], fixed[None, :]]  # [nf, nF, B]
+        rhs = -_stacked_product(H_pf, d_fixed)  # [nf, D, B]
+    else:
+        rhs = np.zeros((free.size, d_fixed.shape[1], count))
+    # Jacobi scaling: the unknowns are derivatives of different orders in SI units, so their
+    # magnitudes differ by T^r; the scaled matrix has a unit diagonal.
+    diagonal = np.arange(free.size)
+    w = 1.0 / np.sqrt(H_pp[diagonal, diagonal])  # [nf, B]
+    H_pp *= w[:, None, :]
+    H_pp *= w[None, :, :]
+    rhs *= w[:, None, :]
+    scaled = np.ascontiguousarray(H_pp.transpose(2, 0, 1))  # [B, nf, nf] for LAPACK
+    b = np.ascontiguousarray(rhs.transpose(2, 0, 1))  # [B, nf, D]
+    solved = np.ones(count, dtype=bool)
+    try:
+        np.linalg.cholesky(scaled)  # positive definiteness, as dposv checks it
+    except np.linalg.LinAlgError:
+        for i in range(count):
+            try:
+                np.linalg.cholesky(scaled[i:i + 1])
+            except np.linalg.LinAlgError:
+                solved[i] = False
+    y = np.full_like(b, np.nan)
+    if solved.all():
+        y = cast(NDArray[np.float64], np.linalg.solve(scaled, b))  # stubs: floating
+    elif solved.any():
+        y[solved] = np.linalg.solve(scaled[solved], b[solved])
+    solved &= np.isfinite(y).all(axis=(1, 2))
+    return y.transpose(1, 2, 0), w, solved
 
 
 def _stacked_product(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``a @ b`` for stacked [..., n, m] @ [..., m, p] as m element-wise multiply-adds.
+    """``a @ b`` over the first two axes: [n, m, ...] @ [m, p, ...] as m multiply-adds.
 
-    BLAS kernels for tiny matrices round differently depending on the operands' memory
-    alignment, which depends on a problem's position in the batch; written out, a problem's
-    result depends only on its own numbers.
+    Batch-last: the trailing axes (the batch, if any) are element-wise and have the same
+    shape in ``a`` and ``b``. BLAS kernels for tiny
+    matrices round differently depending on the operands' memory alignment, which depends on
+    a problem's position in the batch; written out, a problem's result depends only on its
+    own numbers (and equals the sum ``a[:, 0] b[0] + a[:, 1] b[1] + ...`` in that order).
     """
-    out = a[..., :, 0, None] * b[..., 0, None, :]
-    for j in range(1, a.shape[-1]):
-        out += a[..., :, j, None] * b[..., j, None, :]
+    out = a[:, 0, None] * b[None, 0]
+    for j in range(1, a.shape[1]):
+        out += a[:, j, None] * b[None, j]
     return out
 
 

@@ -17,7 +17,11 @@ from numpy.typing import ArrayLike, NDArray
 from uav_synth.configuration import require
 from uav_synth.errors import ConfigError
 from uav_synth.mst.derivatives import Derivative
-from uav_synth.mst.elimination import _solve_elimination_batch
+from uav_synth.mst.elimination import (
+    _solve_elimination_batch,
+    elimination_exponents,
+    time_powers,
+)
 from uav_synth.mst.polynomial import PiecewisePolynomial
 from uav_synth.mst.problem import (
     UNDER_DETERMINED,
@@ -242,9 +246,11 @@ def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLik
                 msg = f'{name}_velocity_mps must be finite with shape {(count, 3)}'
                 raise ConfigError(msg)
             values[:, vertex, Derivative.VELOCITY] = velocity
-    position, solved = _solve_elimination_batch(fixed, values, times, k)
-
     yaw_k = int(Derivative.ACCELERATION)
+    # The yaw solve's powers of the segment times are a subset of the position solve's.
+    powers = time_powers(times, elimination_exponents(k) + elimination_exponents(yaw_k))
+    position, solved = _solve_elimination_batch(fixed, values, times, k, powers=powers)
+
     if yaw_rad is None:
         yaw = np.zeros((count, m - 1, 2 * yaw_k, 1))
     else:
@@ -253,7 +259,8 @@ def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLik
             msg = f'yaw_rad must be finite with shape {(count, m)}, got {angles.shape}'
             raise ConfigError(msg)
         yaw_fixed, yaw_values = _yaw_pattern(angles, start, end, yaw_k)
-        yaw, yaw_solved = _solve_elimination_batch(yaw_fixed, yaw_values, times, yaw_k)
+        yaw, yaw_solved = _solve_elimination_batch(yaw_fixed, yaw_values, times, yaw_k,
+                                                   powers=powers)
         solved &= yaw_solved
     return FlatTrajectoryBatch(position, yaw, times, solved)
 
