@@ -64,9 +64,7 @@ class _EliminationTemplate:
     fixed_vertex: NDArray[np.intp]  # [nF] vertex of each fixed derivative
     fixed_order: NDArray[np.intp]  # [nF] its order
     segment_vars: NDArray[np.intp]  # [2k, S] vertex derivative of each end of each segment
-    # (segments, flat [2k, 2k, n] index into the [nv * nv] cost) of the even, then the odd
-    # segments: no two segments of one layer share an entry
-    layers: tuple[tuple[NDArray[np.intp], NDArray[np.intp]], ...]
+    flat: NDArray[np.intp]  # [2k, 2k, S] index of each segment's terms in the [nv, nv] cost
     cost_exponent: tuple[float, ...]  # [2k] s = T^e: H_i = H_unit * s s'
     time_exponent: tuple[float, ...]  # [2k] tau-derivative = T^r * real-time derivative
 
@@ -86,22 +84,28 @@ def _elimination_template(segments: int, k: int, fixed_bytes: bytes) -> _Elimina
     base = np.arange(segments)[None, :] * k
     segment_vars = np.concatenate((base + np.arange(k)[:, None],
                                    base + k + np.arange(k)[:, None]), axis=0)
-    layers = []
-    for first in (0, 1):
-        chosen = np.arange(first, segments, 2)
-        rows = chosen * k + np.arange(2 * k)[:, None]  # [2k, n]
-        layers.append((chosen, rows[:, None, :] * nv + rows[None, :, :]))
+    permuted = inverse[segment_vars]  # [2k, S], in the (free, fixed) order
+    flat = permuted[:, None, :] * nv + permuted[None, :, :]
     r = [float(x) for x in range(k)] * 2
-    arrays = (free_vars, fixed_vars, inverse, segment_vars, *(a for p in layers for a in p))
-    for array in arrays:
+    for array in (free_vars, fixed_vars, inverse, segment_vars, flat):
         array.setflags(write=False)
     return _EliminationTemplate(
         k=k, segments=segments, free_vars=free_vars, fixed_vars=fixed_vars, inverse=inverse,
         fixed_vertex=fixed_vars // k, fixed_order=fixed_vars % k, segment_vars=segment_vars,
-        layers=tuple(layers), cost_exponent=tuple(x + 0.5 - k for x in r),
+        flat=flat, cost_exponent=tuple(x + 0.5 - k for x in r),
         time_exponent=tuple(r))
 
 
+@lru_cache(maxsize=64)
+def _cost_target(segments: int, k: int, fixed_bytes: bytes, count: int) -> NDArray[np.intp]:
+    """[2k * 2k * S * B] bincount index of ``H_all [2k, 2k, S, B]`` into ``H [nv, nv, B]``."""
+    flat = _elimination_template(segments, k, fixed_bytes).flat
+    target = (flat[..., None] * count + np.arange(count)).reshape(-1)
+    target.setflags(write=False)
+    return target
+
+
+@lru_cache(maxsize=16)
 def elimination_exponents(k: int) -> tuple[float, ...]:
     """The powers of the segment times that the elimination for cost derivative k uses."""
     return tuple(sorted({r + 0.5 - k for r in range(k)} | {float(r) for r in range(k)}))
@@ -169,21 +173,21 @@ def _solve_elimination_batch(fixed: NDArray[np.bool_], values: NDArray[np.float6
     The element-wise work runs batch-last (``[..., B]``), where numpy's inner loops are long.
     """
     count, segments = times.shape
-    template = _elimination_template(segments, k, np.ascontiguousarray(fixed).tobytes())
+    fixed_bytes = np.ascontiguousarray(fixed).tobytes()
+    template = _elimination_template(segments, k, fixed_bytes)
     M, H_unit = _richter_unit_matrices(k, k)
     if powers is None:
         powers = time_powers(times, elimination_exponents(k))
     nv, nf = (segments + 1) * k, template.free_count
     s = powers.of(template.cost_exponent)  # [2k, S, B]
     H_all = H_unit[:, :, None, None] * (s[:, None] * s[None, :])  # [2k, 2k, S, B]
-    # The cost in the natural order: segment i adds its block at rows/columns ik..ik+2k. An
-    # entry is 0 + one or two segments' terms; IEEE addition commutes and the leading +0 makes
-    # the result independent of their order, so the even and then the odd segments are added
-    # in two scatters.
-    H = np.zeros((nv * nv, count))
-    for chosen, flat in template.layers:
-        H[flat] += H_all[:, :, chosen]
-    H = H.reshape(nv, nv, count)
+    # The cost in the (free, fixed) order, one scatter-add for the batch. An entry is 0 + the
+    # terms of one or two segments; IEEE addition commutes and the leading +0 makes the sum
+    # independent of their order.
+    target = _cost_target(segments, k, fixed_bytes, count)
+    # With weights, bincount returns float64 (the numpy stubs say intp).
+    H = cast(NDArray[np.float64], np.bincount(target, H_all.reshape(-1),
+                                              minlength=nv * nv * count)).reshape(nv, nv, count)
     # [nF, D, B] SI
     d_fixed = values.transpose(1, 2, 3, 0)[template.fixed_vertex, template.fixed_order]
     solved = np.ones(count, dtype=bool)
@@ -205,20 +209,18 @@ def _solve_free(H: NDArray[np.float64], d_fixed: NDArray[np.float64],
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """The Jacobi-scaled free derivatives: ``(y [nf, D, B], w [nf, B], solved [B])``.
 
-    ``H [nv, nv, B]`` is the cost in the natural order, ``d_fixed [nF, D, B]`` the fixed
-    derivatives; the free derivatives are ``y * w``.
+    ``H [nv, nv, B]`` is the cost in the (free, fixed) order (scaled in place),
+    ``d_fixed [nF, D, B]`` the fixed derivatives; the free derivatives are ``y * w``.
     """
-    free, fixed = template.free_vars, template.fixed_vars
-    count = H.shape[2]
-    H_pp = H[free[:, None], free[None, :]]  # [nf, nf, B]
-    if fixed.size:
-        H_pf = H[free[:, None], fixed[None, :]]  # [nf, nF, B]
-        rhs = -_stacked_product(H_pf, d_fixed)  # [nf, D, B]
+    nf, count = template.free_count, H.shape[2]
+    H_pp = H[:nf, :nf]  # [nf, nf, B]
+    if template.fixed_vars.size:
+        rhs = -_stacked_product(H[:nf, nf:], d_fixed)  # [nf, D, B]
     else:
-        rhs = np.zeros((free.size, d_fixed.shape[1], count))
+        rhs = np.zeros((nf, d_fixed.shape[1], count))
     # Jacobi scaling: the unknowns are derivatives of different orders in SI units, so their
     # magnitudes differ by T^r; the scaled matrix has a unit diagonal.
-    diagonal = np.arange(free.size)
+    diagonal = np.arange(nf)
     w = 1.0 / np.sqrt(H_pp[diagonal, diagonal])  # [nf, B]
     H_pp *= w[:, None, :]
     H_pp *= w[None, :, :]
@@ -247,10 +249,10 @@ def _stacked_product(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[
     """``a @ b`` over the first two axes: [n, m, ...] @ [m, p, ...] as m multiply-adds.
 
     Batch-last: the trailing axes (the batch, if any) are element-wise and have the same
-    shape in ``a`` and ``b``. BLAS kernels for tiny
-    matrices round differently depending on the operands' memory alignment, which depends on
-    a problem's position in the batch; written out, a problem's result depends only on its
-    own numbers (and equals the sum ``a[:, 0] b[0] + a[:, 1] b[1] + ...`` in that order).
+    shape in ``a`` and ``b``. BLAS kernels for tiny matrices round differently depending on
+    the operands' memory alignment, which depends on a problem's position in the batch;
+    written out, a problem's result depends only on its own numbers (and equals the sum
+    ``a[:, 0] b[0] + a[:, 1] b[1] + ...`` in that order).
     """
     out = a[:, 0, None] * b[None, 0]
     for j in range(1, a.shape[1]):
