@@ -5,6 +5,10 @@ Richter et al. 2016: for degree 2k-1 the unknowns are the vertex derivatives ``0
 construction). The fixed ones are eliminated and one small Jacobi-scaled solve handles all D
 dimensions at once (multi-RHS). See :mod:`uav_synth.mst.qp` for when this equals the optimum
 of the problem as posed.
+
+B problems that share one fixed pattern are solved together (:func:`_solve_elimination_batch`;
+the single-problem form is its B = 1 call). Their element-wise work runs batch-last
+(``[..., B]``) and a problem's numbers never depend on the rest of its batch.
 """
 
 from __future__ import annotations
@@ -96,7 +100,7 @@ def _elimination_template(segments: int, k: int, fixed_bytes: bytes) -> _Elimina
         time_exponent=tuple(r))
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=32)
 def _cost_target(segments: int, k: int, fixed_bytes: bytes, count: int) -> NDArray[np.intp]:
     """[2k * 2k * S * B] bincount index of ``H_all [2k, 2k, S, B]`` into ``H [nv, nv, B]``."""
     flat = _elimination_template(segments, k, fixed_bytes).flat
