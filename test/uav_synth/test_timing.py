@@ -9,8 +9,8 @@ import pytest
 
 from uav_common.errors import ConfigError
 from uav_synth.errors import InfeasibleError
-from uav_synth.optimization import plan_flat_trajectory
-from uav_synth.timing import (
+from uav_synth.mst.planning import plan_flat_trajectory
+from uav_synth.mst.timing import (
     STANDARD_GRAVITY_MPS2,
     VehicleLimits,
     allocate_segment_times,

@@ -20,10 +20,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from uav_common.configuration import require
 from uav_common.errors import ConfigError
-from uav_synth.derivatives import Derivative
 from uav_synth.errors import InfeasibleError
-from uav_synth.optimization import FlatTrajectory
-from uav_synth.polynomial import PiecewisePolynomial
+from uav_synth.mst.derivatives import Derivative
+from uav_synth.mst.planning import FlatTrajectory
+from uav_synth.mst.polynomial import PiecewisePolynomial
 
 logger = logging.getLogger(__name__)
 
