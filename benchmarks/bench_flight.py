@@ -46,13 +46,8 @@ def bench_generation(candidates: int, seed: int) -> None:
     """Seconds per accepted pd trajectory: old (one flight at a time, 500 Hz) vs batched."""
     from uav_synth.camera import project_world
     from uav_synth.flight import fly_pd, fly_pd_batch
-    from uav_synth.generator import (
-        PD_FLIGHT_RATE_HZ,
-        Rejection,
-        SynthConfig,
-        _plan,
-        generate_batch,
-    )
+    from uav_synth.pipeline import PD_FLIGHT_RATE_HZ, Rejection, SynthConfig, generate_batch
+    from uav_synth.pipeline.stages import plan_scene
     from uav_synth.scene import sample_scene
 
     config = SynthConfig(flight='pd')
@@ -61,7 +56,7 @@ def bench_generation(candidates: int, seed: int) -> None:
     for i in range(candidates):
         rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
         scene = sample_scene(rng, config.camera, config.trajectory)
-        trajectory, times = _plan(scene)
+        trajectory, times = plan_scene(scene)
         t = np.arange(int(np.floor(times.sum() * scene.fps + 1e-9)) + 1) / scene.fps
         _, _, visible = project_world(scene.intrinsics, trajectory.position.evaluate(t),
                                       scene.camera_position_world,

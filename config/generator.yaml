@@ -1,6 +1,6 @@
 # Parameters of the generator node (uav_synth.ros.generator_node, `ros2 run uav_synth
 # generator --ros-args --params-file config/generator.yaml`). Node values equal the built-in
-# defaults (GeneratorNodeConfig). Every field of uav_synth.generator.SynthConfig is also a
+# defaults (GeneratorNodeConfig). Every field of uav_synth.pipeline.SynthConfig is also a
 # parameter with the same nesting as config/defaults/synth.yaml (camera.*, trajectory.*,
 # checks.*, flight); only a few are repeated here, with their default values.
 generator:

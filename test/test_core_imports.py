@@ -70,7 +70,7 @@ def core_modules(root: Path) -> dict[str, Path]:
 
 def test_the_core_list_is_plausible(project_root: Path) -> None:
     modules = core_modules(project_root)
-    for expected in ('uav_synth.generator', 'uav_synth.flight.report', 'uav_predict.training',
+    for expected in ('uav_synth.pipeline.run', 'uav_synth.flight.report', 'uav_predict.training',
                      'uav_predict.evaluation', 'uav_predict.analysis.diversity'):
         assert expected in modules
     for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',

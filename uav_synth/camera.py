@@ -204,29 +204,7 @@ def rotation_from_heading_inclination(heading_rad: np.ndarray | float,
 def project_world(intrinsics: Intrinsics, points_world: np.ndarray, position_world: np.ndarray,
                   rotation_world_from_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                                    np.ndarray]:
-    """Project world points through a (possibly per-point) camera pose.
-
-    Args:
-        intrinsics: The camera's intrinsics.
-        points_world: ``[T, 3]`` m, world frame.
-        position_world: ``[3]`` or ``[T, 3]`` m, optical centre in the world frame.
-        rotation_world_from_camera: ``[3, 3]`` or ``[T, 3, 3]``.
-
-    Returns:
-        ``uv_px [T, 2]`` (NaN where behind the camera), ``in_front [T]`` bool (depth above
-        :data:`MIN_DEPTH_M`) and ``visible [T]`` bool (in front and inside the image).
-    """
-    rel = np.asarray(points_world, dtype=np.float64) - position_world  # [T, 3] world
-    R = np.asarray(rotation_world_from_camera, dtype=np.float64)
-    # [T, 3] optical frame: R^T (p - c) for every row
-    points_cam = rel @ R if R.ndim == 2 else np.einsum('tij,ti->tj', R, rel)
-    return _project_camera_points(intrinsics, points_cam)
-
-
-def project_points_batched(intrinsics: Intrinsics, points_world: np.ndarray,
-                           position_world: np.ndarray, rotation_world_from_camera: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`project_world` for many tracks at once, every point with its own pose.
+    """Project world points through one camera pose or a pose per point.
 
     The rotation is applied as explicit products and sums instead of a BLAS or einsum
     contraction, so each point's result depends only on that point's inputs: the generator
@@ -234,17 +212,20 @@ def project_points_batched(intrinsics: Intrinsics, points_world: np.ndarray,
     whatever the batch (its output is byte-identical across worker counts).
 
     Args:
-        intrinsics: The (shared) intrinsics.
+        intrinsics: The camera's intrinsics.
         points_world: ``[N, 3]`` m, world frame.
-        position_world: ``[N, 3]`` m, optical centre per point.
-        rotation_world_from_camera: ``[N, 3, 3]`` per point.
+        position_world: ``[3]`` or ``[N, 3]`` m, optical centre in the world frame.
+        rotation_world_from_camera: ``[3, 3]`` or ``[N, 3, 3]``.
 
     Returns:
-        As :func:`project_world`: ``uv_px [N, 2]``, ``in_front [N]``, ``visible [N]``.
+        ``uv_px [N, 2]`` (NaN where behind the camera), ``in_front [N]`` bool (depth above
+        :data:`MIN_DEPTH_M`) and ``visible [N]`` bool (in front and inside the image).
     """
-    rel = points_world - position_world  # [N, 3] world
-    R = rotation_world_from_camera
-    points_cam = np.empty_like(rel)  # [N, 3] optical
+    rel = np.asarray(points_world, dtype=np.float64) - position_world  # [N, 3] world
+    R = np.asarray(rotation_world_from_camera, dtype=np.float64)
+    if R.ndim == 2:
+        R = R[None]  # one pose for every point
+    points_cam = np.empty_like(rel)  # [N, 3] optical: R^T (p - c) for every row
     for j in range(3):
         points_cam[:, j] = rel[:, 0] * R[:, 0, j] + rel[:, 1] * R[:, 1, j] + rel[:, 2] * R[:, 2, j]
     return _project_camera_points(intrinsics, points_cam)

@@ -1,4 +1,4 @@
-# Default configuration of `uav-synth generate` (uav_synth.generator.SynthConfig): the shipped
+# Default configuration of `uav-synth generate` (uav_synth.pipeline.SynthConfig): the shipped
 # recipe, the synthesis the default model was trained on. Every value here equals the built-in
 # default (a test checks it). Becker et al. 2021's own settings are config/paper/synth.yaml.
 # Continuous far flights (20-150 m, 2-15 m/s), 20-60 fps, a camera per track drawn from

@@ -14,14 +14,14 @@ pytestmark = pytest.mark.ros
 
 def _synth(**trajectory):
     from uav_synth.configuration import from_mapping
-    from uav_synth.generator import SynthConfig
+    from uav_synth.pipeline import SynthConfig
 
     # Fast frame rates keep the tests short; everything else is the paper's default.
     return from_mapping(SynthConfig, {'trajectory': {'fps': [40.0, 40.0], **trajectory}})
 
 
 def test_playback_plays_records_then_a_nan_frame_with_exact_stamps():
-    from uav_synth.generator import Rejection, generate_one
+    from uav_synth.pipeline import Rejection, generate_one
     from uav_synth.ros.generator_node import TargetPlayback
 
     synth = _synth()
@@ -47,7 +47,7 @@ def test_playback_plays_records_then_a_nan_frame_with_exact_stamps():
 def test_playback_gives_up_on_impossible_scenes():
     from uav_synth.configuration import from_mapping
     from uav_synth.errors import ConfigError
-    from uav_synth.generator import SynthConfig
+    from uav_synth.pipeline import SynthConfig
     from uav_synth.ros.generator_node import TargetPlayback
 
     impossible = from_mapping(SynthConfig, {'trajectory': {'fps': [40.0, 40.0]},
@@ -154,7 +154,7 @@ def test_generator_rejects_ill_typed_and_invalid_scene_parameters(ros_context):
 def test_config_file_holds_known_parameters_with_default_values(project_root):
     import yaml
 
-    from uav_synth.generator import SynthConfig
+    from uav_synth.pipeline import SynthConfig
     from uav_synth.ros.conversions import parameter_specs
     from uav_synth.ros.generator_node import GeneratorNodeConfig
 

@@ -36,7 +36,7 @@ from uav_synth.cloud_layout import Field, unpack_detections
 from uav_synth.configuration import from_mapping
 from uav_synth.dataset import load_dataset, write_dataset
 from uav_synth.errors import ConfigError
-from uav_synth.generator import SynthConfig, generate
+from uav_synth.pipeline import SynthConfig, generate
 
 
 def _write_txt(path: Path, frames: int, absent: tuple[int, ...] = ()) -> Path:

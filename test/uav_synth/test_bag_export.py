@@ -27,8 +27,8 @@ from uav_synth.configuration import from_mapping
 from uav_synth.dataset import load_dataset, write_dataset
 from uav_synth.errors import ConfigError
 from uav_synth.files import OutputError
-from uav_synth.generator import SynthConfig, generate
 from uav_synth.mcap_crc import verify_crcs
+from uav_synth.pipeline import SynthConfig, generate
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

@@ -16,7 +16,7 @@ import pytest
 from uav_synth.camera import Intrinsics
 from uav_synth.configuration import from_mapping, load_yaml, qualified_name
 from uav_synth.errors import ConfigError
-from uav_synth.generator import SynthConfig
+from uav_synth.pipeline import SynthConfig
 
 DEEP = 100_000
 

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from uav_predict.training import RunConfig, load_run_config
 from uav_synth.configuration import from_mapping, load_yaml, to_mapping
 from uav_synth.errors import ConfigError
-from uav_synth.generator import SynthConfig
+from uav_synth.pipeline import SynthConfig
 
 EXAMPLES = 300
 FUZZ = settings(max_examples=EXAMPLES, deadline=None,

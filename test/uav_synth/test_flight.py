@@ -281,7 +281,7 @@ def test_tracks_a_slow_minimum_snap_trajectory() -> None:
     assert flight.tracking_error_m.max() < 0.03
     assert not flight.saturated.any()
     t = np.linspace(0.0, trajectory.duration_s, 50)
-    points, yaw = fly_pd(trajectory, t, np.random.default_rng(0))
+    points, yaw = fly_pd(trajectory, t)
     np.testing.assert_allclose(points, flight.position_at(t), atol=1e-12)
     assert np.abs(points - trajectory.position.evaluate(t)).max() < 0.03
     assert np.abs(yaw - trajectory.yaw.evaluate(t)[:, 0]).max() < 0.02
@@ -306,7 +306,7 @@ def test_flight_interpolation_matches_the_simulation_samples() -> None:
 # --- report -------------------------------------------------------------------------------------
 
 def test_flight_report_writes_figure_and_tables(tmp_path) -> None:
-    pytest.importorskip('uav_synth.generator')
+    pytest.importorskip('uav_synth.pipeline')
     from uav_synth.cli import main
 
     out = tmp_path / 'report'
@@ -325,11 +325,13 @@ def test_flight_report_writes_figure_and_tables(tmp_path) -> None:
     assert main(['flight-report', '--count', '2', '--out', str(out)]) == 2  # exists
 
 
-def test_batched_pd_flights_equal_single_flights_and_isolate_infeasible_plans() -> None:
+def test_a_pd_flight_does_not_depend_on_its_batch_and_infeasible_plans_are_isolated() -> None:
     slow, slower, aggressive = plan(1.0), plan(0.7), plan(5.0)
     times = [np.linspace(0.0, p.duration_s, 40) for p in (slow, aggressive, slower)]
     results = fly_pd_batch([slow, aggressive, slower], times)
     assert isinstance(results[1], InfeasibleFlightError)
+    with pytest.raises(InfeasibleFlightError):
+        fly_pd(aggressive, times[1])
     for trajectory, t, result in ((slow, times[0], results[0]), (slower, times[2], results[2])):
         points, yaw = fly_pd(trajectory, t)
         # Equal to rounding: the mixer's small BLAS products round by operand alignment.

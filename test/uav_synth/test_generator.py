@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import uav_synth.generator as generator_module
+import uav_synth.pipeline.run as run_module
 from uav_synth.camera import project_world
 from uav_synth.configuration import from_mapping
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import ConfigError, SolverError
-from uav_synth.generator import (
+from uav_synth.pipeline import (
     REJECTION_REASONS,
     ChecksConfig,
     GenerationError,
@@ -19,7 +19,6 @@ from uav_synth.generator import (
     generate,
     generate_batch,
     generate_one,
-    generate_one_reference,
 )
 
 
@@ -174,9 +173,7 @@ def test_solver_failure_is_a_rejection_naming_index_and_seed(monkeypatch):
         msg = 'KKT system singular'
         raise SolverError(msg)
 
-    # The batched solve fails for the group, then the per-candidate retry fails too.
-    monkeypatch.setattr(generator_module, '_plan_group', failing_plan)
-    monkeypatch.setattr(generator_module, '_plan', failing_plan)
+    monkeypatch.setattr(run_module, 'plan_group', failing_plan)
     result = generate_one(SynthConfig(), 42, 7)
     assert isinstance(result, Rejection) and result.reason == 'solver_failed'
     assert 'index=7' in result.detail and 'seed=42' in result.detail
@@ -237,25 +234,37 @@ _BATCH_CONFIGS = [
 
 
 @pytest.mark.parametrize('sections', _BATCH_CONFIGS)
-def test_batched_path_equals_the_per_candidate_path(sections):
+def test_every_accepted_track_passes_every_check_and_rejections_are_named(sections):
     config = _config(**sections)
     batch = generate_batch(config, 5, range(60))
-    accepted = 0
+    accepted = [r for r in batch if isinstance(r, TrajectoryRecord)]
+    assert len(accepted) >= 5
     for index, got in enumerate(batch):
-        want = generate_one_reference(config, 5, index)
-        assert type(got) is type(want), (index, got, want)
-        if isinstance(want, Rejection):
-            assert got.reason == want.reason, index
+        assert got.index == index and got.seed == 5
+        if isinstance(got, Rejection):
+            assert got.reason in REJECTION_REASONS and got.detail
             continue
-        accepted += 1
-        assert got.index == want.index and got.fps == want.fps
-        assert got.time_offset_s == pytest.approx(want.time_offset_s, abs=1e-9)
-        for name in ('stamps_s', 'track_uv', 'points_world', 'yaw_rad', 'waypoints_world',
-                     'segment_times_s', 'camera_position_world',
-                     'camera_rotation_world_from_camera'):
-            np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-9,
-                                       atol=1e-7, err_msg=f'candidate {index}: {name}')
-    assert accepted >= 5
+        _assert_consistent(got, config.checks)
+        if config.checks.min_altitude_m is not None:
+            assert got.points_world[:, 2].min() >= config.checks.min_altitude_m
+        # The kept frames lie on the plan: the first one at time_offset_s into the flight.
+        breakpoints = np.concatenate([[0.0], np.cumsum(got.segment_times_s)])
+        assert 0.0 <= got.time_offset_s <= breakpoints[-1] - (got.frames - 1) / got.fps + 1e-9
+
+
+def test_a_sampled_boundary_speed_of_zero_is_a_rest_condition():
+    config = _config(trajectory={'start_velocity': 'sampled', 'end_velocity': 'sampled',
+                                 'boundary_speed_mps': [0.0, 0.0]},
+                     checks={'outside': 'longest_run'})
+    records = [r for r in generate_batch(config, 2, range(30))
+               if isinstance(r, TrajectoryRecord) and r.time_offset_s == 0.0]
+    assert records
+    for record in records:
+        np.testing.assert_allclose(record.points_world[0], record.waypoints_world[0],
+                                   atol=1e-9)
+        first_speed = np.linalg.norm(record.points_world[1] - record.points_world[0]) * \
+            record.fps
+        assert first_speed < 0.5 * record.speed_mps
 
 
 @pytest.mark.parametrize('sections', _BATCH_CONFIGS[:2])
@@ -265,7 +274,13 @@ def test_batched_results_do_not_depend_on_the_batch_composition(sections):
     pieces = [r for start in range(0, 40, 7)
               for r in generate_batch(config, 9, range(start, min(start + 7, 40)))]
     singles = [generate_one(config, 9, i) for i in range(40)]
-    for a, b, c in zip(whole, pieces, singles, strict=True):
+    backwards = generate_batch(config, 9, range(39, -1, -1))[::-1]
+    for a, b, c, d in zip(whole, pieces, singles, backwards, strict=True):
+        assert type(a) is type(d)
+        if isinstance(a, Rejection):
+            assert a == d
+        else:
+            _assert_records_equal(a, d)
         assert type(a) is type(b) is type(c)
         if isinstance(a, Rejection):
             assert a == b == c

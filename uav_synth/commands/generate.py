@@ -16,7 +16,7 @@ from pathlib import Path
 from uav_synth.configuration import load_yaml, require, to_mapping
 from uav_synth.dataset import DATASET_OUTPUT, write_dataset
 from uav_synth.files import check_output_folder
-from uav_synth.generator import SynthConfig, generate
+from uav_synth.pipeline import SynthConfig, generate
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

@@ -53,7 +53,7 @@ def _candidates(count: int, seed: int, params: QuadrotorParams, config: Simulati
                 max_candidates: int) -> tuple[list[tuple[int, Any, Any, Any]], dict[str, int]]:
     """Feasible, visible plans (index, scene, trajectory, reference) and rejection counts."""
     from uav_synth.camera import project_world
-    from uav_synth.generator import _plan
+    from uav_synth.pipeline.stages import plan_scene as _plan
     from uav_synth.scene import CameraConfig, TrajectoryConfig, sample_scene
 
     kept: list[tuple[int, Any, Any, Any]] = []

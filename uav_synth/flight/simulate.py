@@ -321,15 +321,9 @@ def fly_trajectory(trajectory: Any, **options: Any) -> Flight:
     return fly_trajectories([trajectory], **options)[0]
 
 
-def fly_pd(trajectory: Any, t_s: FloatArray,
-           rng: np.random.Generator | None = None) -> tuple[FloatArray, FloatArray]:
-    """The generator's ``pd`` flight model: fly ``trajectory`` with the default vehicle.
-
-    Args:
-        trajectory: A FlatTrajectory, flown from its start.
-        t_s: [T] flight times at which to report the executed flight (camera frames).
-        rng: Unused: the simulated flight is deterministic given its plan (the argument is
-            part of the generator's FlightModel signature, for disturbance models).
+def fly_pd(trajectory: Any, t_s: FloatArray, *, config: SimulationConfig | None = None
+           ) -> tuple[FloatArray, FloatArray]:
+    """One plan flown by :func:`fly_pd_batch` (the batch of one).
 
     Returns:
         ``(points_world [T, 3] m, yaw_rad [T])`` of the executed flight at ``t_s``.
@@ -338,16 +332,19 @@ def fly_pd(trajectory: Any, t_s: FloatArray,
         InfeasibleFlightError: If the plan exceeds the vehicle's limits (never flown).
         FlightDivergedError: If the flight leaves the plan.
     """
-    del rng
-    return _flown_at(fly_trajectory(trajectory), trajectory, t_s)
+    result = fly_pd_batch([trajectory], [t_s], config=config)[0]
+    if isinstance(result, InfeasibleError):
+        raise result
+    return result
 
 
 def fly_pd_batch(trajectories: Sequence[Any], t_s: Sequence[FloatArray], *,
                  config: SimulationConfig | None = None
                  ) -> list[tuple[FloatArray, FloatArray] | InfeasibleError]:
-    """:func:`fly_pd` for many plans in one batched simulation (the generator's chunks).
+    """The generator's ``pd`` flight model: fly many plans with the default vehicle in one
+    batched simulation (the generator's chunks).
 
-    Each plan is checked and flown exactly as :func:`fly_pd` would at the same rate; an
+    Each plan is checked and flown on its own (its result does not depend on the others); an
     infeasible or diverged plan gets its error in place of a result instead of stopping the
     batch.
 

@@ -1,7 +1,7 @@
 """The ``generator`` node: synthetic UAV trajectories published live, like a camera would.
 
 For each of ``targets`` independent targets (each with its own sampled camera), trajectories
-from :func:`uav_synth.generator.generate_one` are played one after another. Per target
+from :func:`uav_synth.pipeline.generate_one` are played one after another. Per target
 ``<ns>`` (``/uav`` for one target, ``/uav0``, ``/uav1``, ... for several) and per frame:
 
 * ``<ns>/observation`` (``geometry_msgs/PointStamped``): pixel ``(u, v)`` in x, y, in the
@@ -47,7 +47,7 @@ candidate indices ``t, t + targets, t + 2 targets, ...`` of ``seed`` (rejected c
 skipped), so every run with the same parameters publishes the same data.
 
 Parameters: the node's own (:class:`GeneratorNodeConfig`) plus every field of
-:class:`uav_synth.generator.SynthConfig` as a dotted parameter (``camera.near_m``,
+:class:`uav_synth.pipeline.SynthConfig` as a dotted parameter (``camera.near_m``,
 ``trajectory.fps``, ...; see ``config/generator.yaml``).
 """
 
@@ -76,7 +76,7 @@ from uav_synth.cloud_layout import CloudData, pack_detections
 from uav_synth.configuration import require, require_topic_name
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import ConfigError
-from uav_synth.generator import Rejection, SynthConfig, generate_one
+from uav_synth.pipeline import Rejection, SynthConfig, generate_one
 from uav_synth.ros.conversions import (
     config_from_values,
     current_values,

@@ -1,0 +1,134 @@
+"""Sampling stage: the draws of each candidate and the scene geometry of a group of them.
+
+Candidate ``i`` of a run with seed ``s`` draws everything from ``SeedSequence([s, i])``
+(:func:`uav_synth.scene.draw_scene`); the geometry (camera pose, waypoints in the world,
+yaw, segment times, boundary velocities) is then computed for a whole group of candidates
+with the same waypoint count in stacked numpy calls. Every operation is per candidate
+(element-wise arithmetic, written-out small products), so a candidate's geometry does not
+depend on which others share its group.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import cast
+
+import numpy as np
+
+from uav_synth.camera import frustum_points_from_draws, rotation_from_heading_inclination
+from uav_synth.pipeline.config import SynthConfig
+from uav_synth.scene import SceneDraws, draw_scene
+
+
+@dataclass
+class Group:
+    """Candidates with the same waypoint count M: arrays over the group (G members).
+
+    ``start_velocity`` / ``end_velocity`` are set for ``sampled`` boundaries only; a zero row
+    there means a rest condition (see :func:`uav_synth.pipeline.stages.plan_group`).
+    """
+
+    members: list[int]  # [G] positions in the batch
+    height: np.ndarray  # [G] m
+    heading: np.ndarray  # [G] rad
+    inclination: np.ndarray  # [G] rad
+    speed: np.ndarray  # [G] m/s
+    fps: np.ndarray  # [G]
+    rotation: np.ndarray  # [G, 3, 3] world from camera (base pose)
+    position: np.ndarray  # [G, 3] m camera centre
+    waypoints: np.ndarray  # [G, M, 3] m world
+    yaw: np.ndarray  # [G, M] rad
+    times: np.ndarray  # [G, M-1] s
+    start_velocity: np.ndarray | None  # [G, 3] m/s world ('sampled' only)
+    end_velocity: np.ndarray | None
+
+    def select(self, keep: np.ndarray) -> Group:
+        """The group restricted to the members where ``keep [G]`` is True."""
+        values = {name: (value[keep] if isinstance(value, np.ndarray) else value)
+                  for name, value in vars(self).items()}
+        values['members'] = [m for m, k in zip(self.members, keep.tolist(), strict=True) if k]
+        return Group(**values)
+
+
+def draw_candidates(config: SynthConfig, seed: int, indices: Sequence[int]
+                    ) -> list[SceneDraws]:
+    """The draws of candidates ``indices`` of the run with ``seed``, each from its own stream."""
+    cam, traj = config.camera, config.trajectory
+    return [draw_scene(np.random.default_rng(np.random.SeedSequence([seed, i])), cam, traj)
+            for i in indices]
+
+
+def groups_by_waypoint_count(draws: Sequence[SceneDraws]) -> list[list[int]]:
+    """Positions in ``draws`` grouped by waypoint count, in order of first appearance."""
+    by_count: dict[int, list[int]] = {}
+    for position, d in enumerate(draws):
+        by_count.setdefault(d.waypoint_count, []).append(position)
+    return list(by_count.values())
+
+
+def _lerp(u: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
+    return bounds[0] + u * (bounds[1] - bounds[0])
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows of ``v [B, 3]`` scaled to unit length (zero rows stay zero)."""
+    n = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    return v / np.where(n > 0, n, 1.0)[:, None]
+
+
+def _waypoints_cam(config: SynthConfig, d: list[SceneDraws]) -> np.ndarray:
+    """``[G, M, 3]`` m optical-frame waypoints of the group's draws."""
+    cam = config.camera
+    # The trajectory mode decides which of the two draws every scene has.
+    if config.trajectory.continuous:
+        return np.stack(cast(list[np.ndarray], [x.walk_points_cam for x in d]))
+    frustum_draws = cast(list[np.ndarray], [x.frustum_draws for x in d])
+    return frustum_points_from_draws(cam.resolved_intrinsics, np.stack(frustum_draws),
+                                     cam.near_m, cam.far_m, margin_px=cam.waypoint_margin_px)
+
+
+def _boundary_velocity(mode: str, which: str, d: list[SceneDraws], segment: np.ndarray
+                       ) -> np.ndarray | None:
+    """``[G, 3]`` m/s sampled boundary velocities next to ``segment [G, 3]``, or None."""
+    if mode != 'sampled':
+        return None
+    spd = np.array([getattr(x, which)[0] for x in d])
+    noise = np.stack([getattr(x, which)[1] for x in d])
+    return spd[:, None] * _unit_rows(_unit_rows(segment) + noise)
+
+
+def group_geometry(config: SynthConfig, draws: Sequence[SceneDraws], members: list[int]
+                   ) -> Group:
+    """The scene geometry of the group ``members`` of ``draws``, vectorised."""
+    cam, traj = config.camera, config.trajectory
+    d = [draws[p] for p in members]
+    u = np.array([x.uniforms for x in d])  # [G, 6]
+    height = _lerp(u[:, 0], cam.height_m)
+    inclination = np.radians(_lerp(u[:, 1], cam.inclination_deg))
+    heading = np.radians(_lerp(u[:, 2], cam.heading_deg))
+    speed = _lerp(u[:, 3], traj.speed_mps)
+    fps = _lerp(u[:, 4], traj.fps)
+    yaw0 = -np.pi + 2 * np.pi * u[:, 5]
+    R = rotation_from_heading_inclination(heading, inclination)  # [G, 3, 3]
+    position = np.zeros((len(d), 3))
+    position[:, 2] = height
+    points_cam = _waypoints_cam(config, d)
+    waypoints = np.empty_like(points_cam)  # [G, M, 3] world: R p + c, written out (see camera)
+    for i in range(3):
+        waypoints[:, :, i] = (points_cam[:, :, 0] * R[:, i, 0, None]
+                              + points_cam[:, :, 1] * R[:, i, 1, None]
+                              + points_cam[:, :, 2] * R[:, i, 2, None] + position[:, i, None])
+    steps = np.stack([x.yaw_steps_rad for x in d])  # [G, M-1]
+    yaw = np.empty(waypoints.shape[:2])
+    yaw[:, 0] = yaw0
+    yaw[:, 1:] = yaw0[:, None] + np.cumsum(steps, axis=1)
+    delta = np.diff(waypoints, axis=1)  # [G, M-1, 3]
+    distance = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1]
+                       + delta[..., 2] * delta[..., 2])
+    factor = np.stack([x.segment_speed_factor for x in d])
+    times = distance / speed[:, None] / factor  # 0 for a repeated waypoint (rejected later)
+    start = _boundary_velocity(traj.start_velocity, 'start_draw', d, delta[:, 0])
+    end = _boundary_velocity(traj.end_velocity, 'end_draw', d, delta[:, -1])
+    return Group(list(members), height, heading, inclination, speed, fps, R, position,
+                 waypoints, yaw, times, start, end)
