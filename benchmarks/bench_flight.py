@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -45,12 +47,15 @@ def bench_integration(rate_hz: float, duration_s: float) -> None:
 def bench_generation(candidates: int, seed: int) -> None:
     """Seconds per accepted pd trajectory: old (one flight at a time, 500 Hz) vs batched."""
     from uav_synth.camera import project_world
+    from uav_synth.configuration import load_yaml
     from uav_synth.flight import fly_pd, fly_pd_batch
     from uav_synth.pipeline import PD_FLIGHT_RATE_HZ, Rejection, SynthConfig, generate_batch
     from uav_synth.pipeline.stages import plan_scene
     from uav_synth.scene import sample_scene
 
-    config = SynthConfig(flight='pd')
+    # The paper preset's scenes (10-30 m, 1-8 m/s), flown.
+    paper = Path(__file__).resolve().parents[1] / 'config' / 'paper' / 'synth.yaml'
+    config = dataclasses.replace(load_yaml(SynthConfig, paper), flight='pd')
     # The plans the old path flew: those whose planned track stays in view.
     flown = []
     for i in range(candidates):

@@ -2,7 +2,9 @@
 # generator --ros-args --params-file config/generator.yaml`). Node values equal the built-in
 # defaults (GeneratorNodeConfig). Every field of uav_synth.pipeline.SynthConfig is also a
 # parameter with the same nesting as config/defaults/synth.yaml (camera.*, trajectory.*,
-# checks.*, flight); only a few are repeated here, with their default values.
+# checks.*, flight); only a few are repeated here, with their default values (the shipped
+# recipe; config/paper/synth.yaml holds the paper's values, e.g. near_m 10, far_m 30,
+# fps [10, 20], speed_mps [1, 8], camera.motion.mode static).
 generator:
   ros__parameters:
     seed: 0
@@ -25,8 +27,8 @@ generator:
     detections_topic: /camera/detections
     camera:
       sensor: paper
-      near_m: 10.0
-      far_m: 30.0
+      near_m: 20.0
+      far_m: 150.0
     trajectory:
-      fps: [10.0, 20.0]
-      speed_mps: [1.0, 8.0]
+      fps: [20.0, 60.0]
+      speed_mps: [2.0, 15.0]

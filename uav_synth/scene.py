@@ -1,9 +1,11 @@
 """Scene sampling: a camera, its frustum, waypoints in it, speed, frame rate, camera motion.
 
-Defaults are the paper's (Becker et al. 2021): camera height U(1, 2) m, inclination
-U(10, 20) deg, frustum between 10 m and 30 m, 3-7 waypoints uniform in the frustum volume,
-speed U(1, 8) m/s, frame rate U(10, 20) fps, rest-to-rest flights, a static camera. The
-options the sim-to-real work needs are switched off by default:
+The defaults are the shipped recipe (config/defaults/synth.yaml): continuous far flights
+(20-150 m, 2-15 m/s) at 20-60 fps seen by a camera drawn per track from static / sinusoid /
+tracking / ptz. The paper's own scenes (Becker et al. 2021, config/paper/synth.yaml): camera
+height U(1, 2) m, inclination U(10, 20) deg, frustum between 10 m and 30 m, 3-7 waypoints
+uniform in the frustum volume, speed U(1, 8) m/s, frame rate U(10, 20) fps, rest-to-rest
+flights, a static camera. The options beyond the paper:
 
 - boundary velocities other than rest (``start_velocity`` / ``end_velocity``: ``free`` leaves
   them to the optimiser, ``sampled`` draws a speed and a direction near the first/last segment);
@@ -93,13 +95,13 @@ class CameraMotionConfig:
             left, seconds.
     """
 
-    mode: str = 'static'
-    mixture: tuple[float, ...] = (1.0, 1.0, 1.0, 0.0)
+    mode: str = 'mixed'
+    mixture: tuple[float, ...] = (1.0, 1.0, 1.0, 0.5)
     pan_amplitude_deg: Range = (0.0, 5.0)
     tilt_amplitude_deg: Range = (0.0, 3.0)
     period_s: Range = (4.0, 20.0)
     tracking_lag_s: Range = (0.2, 1.0)
-    ptz_deadzone_deg: Range = (0.5, 4.0)
+    ptz_deadzone_deg: Range = (1.0, 8.0)
     ptz_recentre_fraction: Range = (0.1, 0.5)
     ptz_rate_deg_s: Range = (2.0, 20.0)
     ptz_rate_lag_s: Range = (0.05, 0.3)
@@ -147,8 +149,8 @@ class CameraConfig:
     height_m: Range = (1.0, 2.0)
     inclination_deg: Range = (10.0, 20.0)
     heading_deg: Range = (0.0, 360.0)
-    near_m: float = 10.0
-    far_m: float = 30.0
+    near_m: float = 20.0
+    far_m: float = 150.0
     waypoint_margin_px: float = 0.0
     motion: CameraMotionConfig = field(default_factory=CameraMotionConfig)
 
@@ -198,16 +200,16 @@ class TrajectoryConfig:
     """
 
     waypoints: tuple[int, int] = (3, 7)
-    speed_mps: Range = (1.0, 8.0)
-    fps: Range = (10.0, 20.0)
+    speed_mps: Range = (2.0, 15.0)
+    fps: Range = (20.0, 60.0)
     start_velocity: str = 'rest'
     end_velocity: str = 'rest'
     boundary_speed_mps: Range = (1.0, 8.0)
-    continuous: bool = False
+    continuous: bool = True
     continuous_waypoints: tuple[int, int] = (10, 30)
-    walk_step_m: Range = (3.0, 8.0)
-    walk_turn_deg: float = 30.0
-    segment_speed_jitter: float = 0.0
+    walk_step_m: Range = (10.0, 40.0)
+    walk_turn_deg: float = 10.0
+    segment_speed_jitter: float = 0.1
     yaw_step_deg: float = 45.0
 
     def __post_init__(self) -> None:

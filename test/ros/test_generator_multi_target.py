@@ -7,10 +7,13 @@ import threading
 
 import numpy as np
 import pytest
+from synth_presets import paper_parameters
 
 pytestmark = pytest.mark.ros
 
-FAST = [('trajectory.fps', [10.0, 20.0]), ('checks.max_frames', 60), ('count', 2),
+# The paper preset (short flights, a static camera several UAVs can share), made faster.
+FAST = [*paper_parameters(), ('trajectory.fps', [10.0, 20.0]), ('checks.max_frames', 60),
+        ('count', 2),
         ('speedup', 20.0), ('seed', 4)]
 
 
@@ -201,7 +204,8 @@ def test_invalid_combinations_name_the_field(ros_context):
         GeneratorNode(context=ros_context.context, parameter_overrides=[
             Parameter('uavs', value=2), Parameter('camera.motion.mode', value='tracking')])
     node = ros_context.add(GeneratorNode(context=ros_context.context, parameter_overrides=[
-        Parameter('uavs', value=2), Parameter('count', value=1)]))
+        Parameter('uavs', value=2), Parameter('count', value=1),
+        Parameter('camera.motion.mode', value='static')]))
     (moving,) = node.set_parameters([Parameter('camera.motion.mode', value='sinusoid')])
     assert not moving.successful and 'camera.motion.mode' in moving.reason
     camera = node.synth.camera

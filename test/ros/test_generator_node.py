@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import threading
@@ -13,11 +14,18 @@ pytestmark = pytest.mark.ros
 
 
 def _synth(**trajectory):
-    from uav_synth.configuration import from_mapping
-    from uav_synth.pipeline import SynthConfig
+    from synth_presets import paper_config
 
-    # Fast frame rates keep the tests short; everything else is the paper's default.
-    return from_mapping(SynthConfig, {'trajectory': {'fps': [40.0, 40.0], **trajectory}})
+    # Fast frame rates keep the tests short; everything else is the paper's preset.
+    return paper_config(trajectory={'fps': [40.0, 40.0], **trajectory})
+
+
+def _paper_parameters():
+    """The paper preset as parameter overrides (its short flights keep the test fast)."""
+    from rclpy.parameter import Parameter
+    from synth_presets import paper_parameters
+
+    return [Parameter(name, value=value) for name, value in paper_parameters()]
 
 
 def test_playback_plays_records_then_a_nan_frame_with_exact_stamps():
@@ -45,13 +53,12 @@ def test_playback_plays_records_then_a_nan_frame_with_exact_stamps():
 
 
 def test_playback_gives_up_on_impossible_scenes():
-    from uav_synth.configuration import from_mapping
     from uav_synth.errors import ConfigError
-    from uav_synth.pipeline import SynthConfig
     from uav_synth.ros.generator_node import TargetPlayback
 
-    impossible = from_mapping(SynthConfig, {'trajectory': {'fps': [40.0, 40.0]},
-                                            'checks': {'min_frames': 1999}})
+    impossible = _synth()
+    impossible = dataclasses.replace(impossible, checks=dataclasses.replace(
+        impossible.checks, min_frames=1999))
     playback = TargetPlayback(impossible, 0, 0, 1, 1, 0, max_rejections=5)
     with pytest.raises(ConfigError, match='5 consecutive candidates rejected'):
         playback.next_frame()
@@ -100,7 +107,8 @@ def test_generator_node_publishes_every_stream_of_two_targets(ros_context, wait_
 
     namespaces = ('/gen0', '/gen1')
     listener = Listener(ros_context, namespaces)  # first, so no early frame is missed
-    overrides = [Parameter('targets', value=2), Parameter('namespace', value='/gen'),
+    overrides = [*_paper_parameters(), Parameter('targets', value=2),
+                 Parameter('namespace', value='/gen'),
                  Parameter('count', value=1), Parameter('speedup', value=8.0),
                  Parameter('seed', value=5), Parameter('trajectory.fps', value=[40.0, 40.0]),
                  Parameter('checks.max_frames', value=120)]

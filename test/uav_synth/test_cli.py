@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synth_presets import PAPER, paper_yaml
 
 from uav_synth.cli import main
 from uav_synth.dataset import ARRAYS_NAME, MANIFEST_NAME, load_dataset
@@ -23,7 +24,7 @@ def _generate(out: Path, *extra: str, count: int = 8, seed: int = 1) -> int:
 
 def test_generate_writes_a_loadable_dataset_with_statistics(tmp_path, capsys):
     out = tmp_path / 'ds'
-    assert _generate(out, '--workers', '1') == 0
+    assert _generate(out, '--workers', '1', '--config', str(PAPER)) == 0
     printed = capsys.readouterr().out
     assert 'wrote 8 trajectories' in printed and 'rejected left_image' in printed
     ds = load_dataset(out)
@@ -71,7 +72,7 @@ def test_config_file_is_used_and_unknown_keys_are_named(tmp_path, capsys):
 def test_default_config_file_equals_built_in_defaults(tmp_path, project_root):
     a, b = tmp_path / 'a', tmp_path / 'b'
     assert _generate(a, count=3) == 0
-    assert _generate(b, '--config', str(project_root / 'config' / 'paper' / 'synth.yaml'),
+    assert _generate(b, '--config', str(project_root / 'config' / 'defaults' / 'synth.yaml'),
                      count=3) == 0
     assert (a / ARRAYS_NAME).read_bytes() == (b / ARRAYS_NAME).read_bytes()
 
@@ -140,8 +141,7 @@ def test_flight_pd_stores_the_flown_trajectories_next_to_the_plans(tmp_path):
     out = tmp_path / 'flown'
     # Slow flights: the default quadrotor can fly them (faster plans are rejected as
     # infeasible before flying).
-    config = tmp_path / 'slow.yaml'
-    config.write_text('trajectory:\n  speed_mps: [1.0, 2.0]\n', encoding='utf-8')
+    config = paper_yaml(tmp_path / 'slow.yaml', trajectory={'speed_mps': [1.0, 2.0]})
     assert _generate(out, '--workers', '1', '--config', str(config), '--flight', 'pd',
                      count=2) == 0
     ds = load_dataset(out)

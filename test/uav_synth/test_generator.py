@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synth_presets import paper_config
 
 import uav_synth.pipeline.run as run_module
 from uav_synth.camera import project_world
@@ -23,7 +24,7 @@ from uav_synth.pipeline import (
 
 
 def _config(**sections) -> SynthConfig:
-    return from_mapping(SynthConfig, sections)
+    return paper_config(**sections)
 
 
 def _assert_records_equal(a: TrajectoryRecord, b: TrajectoryRecord) -> None:
@@ -55,7 +56,7 @@ def _assert_consistent(record: TrajectoryRecord, checks: ChecksConfig) -> None:
 
 
 def test_same_seed_same_records_and_independent_of_workers_and_chunks():
-    config = SynthConfig()
+    config = paper_config()
     one = generate(config, 12, 3, workers=1)
     two = generate(config, 12, 3, workers=2, chunk_size=5)
     assert [r.index for r in one.records] == [r.index for r in two.records]
@@ -67,15 +68,15 @@ def test_same_seed_same_records_and_independent_of_workers_and_chunks():
 
 
 def test_candidate_is_reproducible_from_index_and_seed():
-    result = generate(SynthConfig(), 5, 11)
+    result = generate(paper_config(), 5, 11)
     record = result.records[-1]
-    again = generate_one(SynthConfig(), 11, record.index)
+    again = generate_one(paper_config(), 11, record.index)
     assert isinstance(again, TrajectoryRecord)
     _assert_records_equal(record, again)
 
 
 def test_paper_default_records_pass_the_checks_and_match_the_plan():
-    config = SynthConfig()
+    config = paper_config()
     result = generate(config, 25, 0)
     assert result.candidates == 25 + sum(result.rejections.values())
     assert set(result.rejections) <= set(REJECTION_REASONS)
@@ -140,7 +141,7 @@ def test_sensor_preset_flows_into_records():
 
 
 def test_longest_run_policy_keeps_visible_part_of_flights_leaving_the_image():
-    reject = generate(SynthConfig(), 20, 8)
+    reject = generate(paper_config(), 20, 8)
     assert reject.rejections.get('left_image', 0) > 0
     config = _config(checks={'outside': 'longest_run'})
     keep = generate(config, 20, 8)
@@ -174,11 +175,11 @@ def test_solver_failure_is_a_rejection_naming_index_and_seed(monkeypatch):
         raise SolverError(msg)
 
     monkeypatch.setattr(run_module, 'plan_group', failing_plan)
-    result = generate_one(SynthConfig(), 42, 7)
+    result = generate_one(paper_config(), 42, 7)
     assert isinstance(result, Rejection) and result.reason == 'solver_failed'
     assert 'index=7' in result.detail and 'seed=42' in result.detail
     with pytest.raises(GenerationError, match='solver_failed=20'):
-        generate(SynthConfig(), 1, 42, max_candidates=20)
+        generate(paper_config(), 1, 42, max_candidates=20)
 
 
 @pytest.mark.parametrize(('data', 'field'), [
@@ -196,9 +197,9 @@ def test_invalid_synth_config(data, field):
 
 def test_invalid_generate_arguments():
     with pytest.raises(ConfigError, match='workers'):
-        generate(SynthConfig(), 1, 0, workers=0)
+        generate(paper_config(), 1, 0, workers=0)
     with pytest.raises(ConfigError, match='count'):
-        generate(SynthConfig(), -1, 0)
+        generate(paper_config(), -1, 0)
 
 
 def test_optional_ground_check_rejects_flights_below_the_ground():

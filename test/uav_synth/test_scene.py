@@ -4,21 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synth_presets import paper_camera, paper_trajectory
 
 from uav_synth.camera import ANTI_UAV_IR_INTRINSICS, in_frustum, project_world
 from uav_synth.configuration import from_mapping
 from uav_synth.errors import ConfigError
-from uav_synth.scene import (
-    CameraConfig,
-    CameraMotionConfig,
-    TrajectoryConfig,
-    sample_scene,
-)
+from uav_synth.scene import CameraConfig, TrajectoryConfig, sample_scene
 
 
 def _scenes(camera=None, trajectory=None, n=200, seed=0):
     rng = np.random.default_rng(seed)
-    return [sample_scene(rng, camera or CameraConfig(), trajectory or TrajectoryConfig())
+    return [sample_scene(rng, camera or paper_camera(), trajectory or paper_trajectory())
             for _ in range(n)]
 
 
@@ -56,8 +52,8 @@ def test_same_generator_state_gives_the_same_scene():
 
 
 def test_sensor_preset_and_frame_rate_range():
-    cam = from_mapping(CameraConfig, {'sensor': 'anti_uav_ir'})
-    traj = from_mapping(TrajectoryConfig, {'fps': [20, 60]})
+    cam = paper_camera({'sensor': 'anti_uav_ir'})
+    traj = paper_trajectory({'fps': [20, 60]})
     scenes = _scenes(cam, traj, n=100)
     assert all(s.intrinsics == ANTI_UAV_IR_INTRINSICS for s in scenes)
     fps = np.array([s.fps for s in scenes])
@@ -65,7 +61,7 @@ def test_sensor_preset_and_frame_rate_range():
 
 
 def test_continuous_flights_walk_smoothly_inside_the_frustum():
-    traj = TrajectoryConfig(continuous=True, segment_speed_jitter=0.2)
+    traj = paper_trajectory({'continuous': True, 'segment_speed_jitter': 0.2})
     for s in _scenes(trajectory=traj, n=50):
         m = len(s.waypoints_world)
         assert 10 <= m <= 30 and s.cut_first_last
@@ -77,7 +73,8 @@ def test_continuous_flights_walk_smoothly_inside_the_frustum():
 
 @pytest.mark.parametrize('mode', ['free', 'sampled'])
 def test_moving_boundary_conditions(mode):
-    traj = TrajectoryConfig(start_velocity=mode, end_velocity=mode, boundary_speed_mps=(2, 5))
+    traj = paper_trajectory({'start_velocity': mode, 'end_velocity': mode,
+                             'boundary_speed_mps': (2, 5)})
     for s in _scenes(trajectory=traj, n=30):
         if mode == 'free':
             assert s.start_velocity_world is None and s.end_velocity_world is None
@@ -94,19 +91,19 @@ def test_static_camera_keeps_its_pose():
 
 
 def test_mixed_camera_draws_each_mode_with_its_weight():
-    camera = CameraConfig(motion=CameraMotionConfig(mode='mixed', mixture=(2.0, 1.0, 1.0)))
+    camera = paper_camera({'motion': dict(mode='mixed', mixture=(2.0, 1.0, 1.0))})
     modes = [s.motion.mode for s in _scenes(camera=camera, n=2000)]
     shares = {m: modes.count(m) / len(modes) for m in ('static', 'sinusoid', 'tracking')}
     assert shares['static'] == pytest.approx(0.5, abs=0.04)
     assert shares['sinusoid'] == pytest.approx(0.25, abs=0.04)
     assert shares['tracking'] == pytest.approx(0.25, abs=0.04)
-    only_tracking = CameraConfig(motion=CameraMotionConfig(mode='mixed', mixture=(0, 0, 1)))
+    only_tracking = paper_camera({'motion': dict(mode='mixed', mixture=(0, 0, 1))})
     assert {s.motion.mode for s in _scenes(camera=only_tracking, n=50)} == {'tracking'}
 
 
 def test_sinusoid_camera_starts_at_base_pose_and_stays_within_amplitude():
-    cam = CameraConfig(motion=CameraMotionConfig(mode='sinusoid', pan_amplitude_deg=(4, 5),
-                                                 tilt_amplitude_deg=(2, 3), period_s=(2, 3)))
+    cam = paper_camera({'motion': dict(mode='sinusoid', pan_amplitude_deg=(4, 5),
+                                                 tilt_amplitude_deg=(2, 3), period_s=(2, 3))})
     s = _scenes(camera=cam, n=1)[0]
     t = np.linspace(0, 6, 200)
     R = s.camera_rotations(t, np.zeros((200, 3)))
@@ -120,7 +117,7 @@ def test_sinusoid_camera_starts_at_base_pose_and_stays_within_amplitude():
 
 
 def test_tracking_camera_turns_towards_the_target_with_lag():
-    cam = CameraConfig(motion=CameraMotionConfig(mode='tracking', tracking_lag_s=(0.5, 0.5)))
+    cam = paper_camera({'motion': dict(mode='tracking', tracking_lag_s=(0.5, 0.5))})
     s = _scenes(camera=cam, n=1)[0]
     T = int(5 * s.fps)
     # A target standing still off the optical axis: the camera must re-centre it.
@@ -137,7 +134,7 @@ def test_tracking_camera_turns_towards_the_target_with_lag():
 
 
 def _ptz_scene(**motion):
-    cam = CameraConfig(motion=CameraMotionConfig(mode='ptz', **motion))
+    cam = paper_camera({'motion': dict(mode='ptz', **motion)})
     return _scenes(camera=cam, n=1)[0]
 
 
@@ -187,11 +184,11 @@ def test_ptz_camera_slews_to_a_distant_target_and_stops_without_overshoot():
 
 
 def test_mixed_camera_with_four_weights_draws_ptz_and_three_weights_never_do():
-    four = CameraConfig(motion=CameraMotionConfig(mode='mixed', mixture=(1.0, 0.0, 0.0, 3.0)))
+    four = paper_camera({'motion': dict(mode='mixed', mixture=(1.0, 0.0, 0.0, 3.0))})
     modes = [s.motion.mode for s in _scenes(camera=four, n=1000)]
     assert modes.count('ptz') / len(modes) == pytest.approx(0.75, abs=0.05)
     assert set(modes) == {'static', 'ptz'}
-    three = CameraConfig(motion=CameraMotionConfig(mode='mixed'))
+    three = paper_camera({'motion': dict(mode='mixed', mixture=(1.0, 1.0, 1.0))})
     assert three.motion.mixture == (1.0, 1.0, 1.0, 0.0)
     assert 'ptz' not in {s.motion.mode for s in _scenes(camera=three, n=300)}
 

@@ -25,8 +25,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=0, help='run seed (default 0)')
     parser.add_argument('--out', type=Path, required=True, help='dataset folder to create')
     parser.add_argument('--config', type=Path, default=None,
-                        help='generator config YAML (default: config/synth_default.yaml '
-                             'values, built into the code)')
+                        help='generator config YAML (default: the values of '
+                             "config/defaults/synth.yaml, built into the code; the paper's "
+                             'settings: config/paper/synth.yaml)')
     parser.add_argument('--workers', type=int, default=os.cpu_count() or 1,
                         help='worker processes (default: all cores); does not change the '
                              'output')

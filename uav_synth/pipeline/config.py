@@ -49,9 +49,9 @@ class ChecksConfig:
     """
 
     min_frames: int = 20
-    max_frames: int = 2000
+    max_frames: int = 4000
     max_step_px: float = 150.0
-    outside: str = 'reject'
+    outside: str = 'longest_run'
     min_altitude_m: float | None = None
 
     def __post_init__(self) -> None:
