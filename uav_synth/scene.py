@@ -25,7 +25,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import lfilter
 
 from uav_synth.camera import (
     INTRINSICS_PRESETS,
@@ -355,6 +354,10 @@ def _first_order_lag(target: np.ndarray, alpha: float, initial: float) -> np.nda
     out[0] = initial
     if len(target) > 1:
         zi = np.array([(1.0 - alpha) * initial])
+        # Imported here: scipy.signal costs about a second of start-up, and only the tracking
+        # camera needs it.
+        from scipy.signal import lfilter
+
         out[1:], _ = lfilter([alpha], [1.0, -(1.0 - alpha)], target[:-1], zi=zi)
     return out
 

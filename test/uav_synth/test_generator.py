@@ -288,3 +288,17 @@ def test_batched_results_do_not_depend_on_the_batch_composition(sections):
         else:
             _assert_records_equal(a, b)
             _assert_records_equal(a, c)
+
+
+@pytest.mark.parametrize('seed', [0, 7, 2**31 + 3, 2**32 + 5, 2**70 + 1])
+def test_candidate_streams_are_the_seed_sequence_streams(seed):
+    from uav_synth.pipeline.sampling import candidate_streams, seed_states
+
+    indices = [*range(300), 2**32 - 1, 123_456_789]
+    states = seed_states(seed, indices)
+    for row, i in zip(states, indices, strict=True):
+        want = np.random.SeedSequence([seed, i]).generate_state(4, np.uint64)
+        np.testing.assert_array_equal(row, want, err_msg=f'index {i}')
+    for rng, i in zip(candidate_streams(seed, indices[:30]), indices, strict=False):
+        want = np.random.default_rng(np.random.SeedSequence([seed, i]))
+        np.testing.assert_array_equal(rng.random(7), want.random(7))

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
+from numpy.random.bit_generator import ISeedSequence
 
 from uav_synth.camera import frustum_points_from_draws, rotation_from_heading_inclination
 from uav_synth.pipeline.config import SynthConfig
@@ -51,12 +52,100 @@ class Group:
         return Group(**values)
 
 
+# numpy's SeedSequence constants (numpy/random/bit_generator.pyx, O'Neill's seed_seq_fe).
+_MASK32 = 0xFFFFFFFF
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R, _POOL_SIZE = 0xCA01F9DD, 0x4973F715, 4
+
+
+class _Hash:
+    """SeedSequence's hashmix with its running constant, on ``[B]`` uint32 words."""
+
+    def __init__(self, const: int) -> None:
+        self.const = const
+
+    def __call__(self, value: np.ndarray) -> np.ndarray:
+        value = value ^ np.uint32(self.const)
+        self.const = (self.const * _MULT_A) & _MASK32
+        value = value * np.uint32(self.const)
+        return value ^ (value >> np.uint32(16))
+
+
+def _mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    r: np.ndarray = np.uint32(_MIX_L) * x - np.uint32(_MIX_R) * y
+    return r ^ (r >> np.uint32(16))
+
+
+def _words(n: int) -> list[int]:
+    """The uint32 words of a non-negative int, least significant first (as SeedSequence)."""
+    out = [n & _MASK32]
+    n >>= 32
+    while n:
+        out.append(n & _MASK32)
+        n >>= 32
+    return out
+
+
+def seed_states(seed: int, indices: Sequence[int]) -> np.ndarray:
+    """``[B, 4]`` uint64: ``SeedSequence([seed, i]).generate_state(4, uint64)`` for every
+    ``i`` of ``indices`` (each below 2**32), computed for all of them at once.
+
+    SeedSequence hashes its entropy in a Python-level loop per instance, a fifth of a
+    candidate's time; the same uint32 arithmetic over arrays gives the same words.
+    """
+    idx = np.asarray(indices, dtype=np.uint64)
+    count = len(idx)
+    entropy = [np.full(count, w, dtype=np.uint32) for w in _words(int(seed))]
+    entropy.append(idx.astype(np.uint32))
+    h = _Hash(_INIT_A)
+    zero = np.zeros(count, dtype=np.uint32)
+    mixer = [h(entropy[i] if i < len(entropy) else zero) for i in range(_POOL_SIZE)]
+    for src in range(_POOL_SIZE):
+        for dst in range(_POOL_SIZE):
+            if src != dst:
+                mixer[dst] = _mix(mixer[dst], h(mixer[src]))
+    for src in range(_POOL_SIZE, len(entropy)):
+        for dst in range(_POOL_SIZE):
+            mixer[dst] = _mix(mixer[dst], h(entropy[src]))
+    const = _INIT_B
+    state = np.empty((count, 8), dtype='<u4')
+    for i in range(8):
+        v = mixer[i % _POOL_SIZE] ^ np.uint32(const)
+        const = (const * _MULT_B) & _MASK32
+        v = v * np.uint32(const)
+        state[:, i] = v ^ (v >> np.uint32(16))
+    return state.view('<u8').astype(np.uint64)
+
+
+class _FixedState(ISeedSequence):
+    """A seed sequence whose state is already known (see seed_states)."""
+
+    __slots__ = ('state',)
+
+    def __init__(self, state: np.ndarray) -> None:
+        self.state = state
+
+    def generate_state(self, n_words: int, dtype: Any = np.uint32) -> np.ndarray:
+        if n_words != len(self.state) or np.dtype(dtype) != np.uint64:
+            msg = f'this state holds {len(self.state)} uint64 words'
+            raise ValueError(msg)
+        return self.state
+
+
+def candidate_streams(seed: int, indices: Sequence[int]) -> list[np.random.Generator]:
+    """The generator of each candidate: ``default_rng(SeedSequence([seed, i]))``, same stream."""
+    if not len(indices) or min(indices) < 0 or max(indices) > _MASK32:
+        return [np.random.default_rng(np.random.SeedSequence([seed, i])) for i in indices]
+    # A BitGenerator takes any ISeedSequence (numpy's stubs name only SeedSequence).
+    return [np.random.Generator(np.random.PCG64(_FixedState(row)))  # type: ignore[arg-type]
+            for row in seed_states(seed, indices)]
+
+
 def draw_candidates(config: SynthConfig, seed: int, indices: Sequence[int]
                     ) -> list[SceneDraws]:
     """The draws of candidates ``indices`` of the run with ``seed``, each from its own stream."""
     cam, traj = config.camera, config.trajectory
-    return [draw_scene(np.random.default_rng(np.random.SeedSequence([seed, i])), cam, traj)
-            for i in indices]
+    return [draw_scene(rng, cam, traj) for rng in candidate_streams(seed, indices)]
 
 
 def groups_by_waypoint_count(draws: Sequence[SceneDraws]) -> list[list[int]]:
