@@ -12,8 +12,12 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
+import struct
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, overload
@@ -184,16 +188,64 @@ def _pack(records: Sequence[TrajectoryRecord]) -> dict[str, np.ndarray]:
 
 
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """A deterministic ``.npz`` (readable by ``np.load``): fixed timestamps, entries in order."""
+    """A deterministic ``.npz`` (readable by ``np.load``): fixed timestamps, entries in order.
+
+    The bytes are those :mod:`zipfile` writes (deflate level 1, one entry per array); the
+    entries are compressed in parallel threads (zlib releases the GIL), which matters because
+    the random-looking float arrays take most of a large dataset's write time.
+    """
+    raws = []
+    for array in arrays.values():
+        entry = io.BytesIO()
+        np.lib.format.write_array(entry, np.ascontiguousarray(array), allow_pickle=False)
+        raws.append(entry.getvalue())
+    if sum(len(r) for r in raws) * 1.05 > zipfile.ZIP64_LIMIT:
+        return _zipfile_npz(list(arrays), raws)  # zip64 records: left to zipfile itself
+    with ThreadPoolExecutor(max_workers=min(len(raws), os.cpu_count() or 1) or 1) as pool:
+        deflated = list(pool.map(_deflate, raws))
+    return _zip(list(arrays), raws, deflated)
+
+
+def _deflate(raw: bytes) -> tuple[bytes, int]:
+    """``(deflate stream, crc32)`` of one entry, as zipfile makes them at level 1."""
+    compressor = zlib.compressobj(1, zlib.DEFLATED, -15)
+    return compressor.compress(raw) + compressor.flush(), zlib.crc32(raw)
+
+
+def _zip(names: list[str], raws: list[bytes], deflated: list[tuple[bytes, int]]) -> bytes:
+    """The archive zipfile writes to a seekable file for these entries (no zip64 fields;
+    test_dataset checks the bytes against zipfile's)."""
+    dostime = _ZIP_DATE[3] << 11 | _ZIP_DATE[4] << 5 | _ZIP_DATE[5] // 2
+    dosdate = (_ZIP_DATE[0] - 1980) << 9 | _ZIP_DATE[1] << 5 | _ZIP_DATE[2]
+    out = bytearray()
+    central = bytearray()
+    for name, raw, (data, crc) in zip(names, raws, deflated, strict=True):
+        filename = f'{name}.npy'.encode('ascii')
+        offset = len(out)
+        out += struct.pack('<4s2B4HL2L2H', b'PK\x03\x04', 20, 0, 0, zipfile.ZIP_DEFLATED,
+                           dostime, dosdate, crc, len(data), len(raw), len(filename), 0)
+        out += filename
+        out += data
+        central += struct.pack('<4s4B4HL2L5H2L', b'PK\x01\x02', 20, 3, 20, 0, 0,
+                               zipfile.ZIP_DEFLATED, dostime, dosdate, crc, len(data), len(raw),
+                               len(filename), 0, 0, 0, 0, 0o644 << 16, offset)
+        central += filename
+    start = len(out)
+    out += central
+    out += struct.pack('<4s4H2LH', b'PK\x05\x06', 0, 0, len(names), len(names), len(central),
+                       start, 0)
+    return bytes(out)
+
+
+def _zipfile_npz(names: list[str], raws: list[bytes]) -> bytes:
+    """:func:`npz_bytes` through zipfile (the reference for :func:`_zip`, and zip64)."""
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, 'w', compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
-        for name, array in arrays.items():
-            entry = io.BytesIO()
-            np.lib.format.write_array(entry, np.ascontiguousarray(array), allow_pickle=False)
+        for name, raw in zip(names, raws, strict=True):
             info = zipfile.ZipInfo(f'{name}.npy', date_time=_ZIP_DATE)
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
-            zf.writestr(info, entry.getvalue(), compresslevel=1)
+            zf.writestr(info, raw, compresslevel=1)
     return buffer.getvalue()
 
 

@@ -188,3 +188,24 @@ def test_outputs_get_the_permissions_of_a_plain_open(tmp_path):
     assert written.stat().st_mode & 0o777 == 0o644
     assert (tmp_path / 'b.bin').stat().st_mode & 0o777 == 0o644
     assert (tmp_path / 'folder').stat().st_mode & 0o777 == 0o755
+
+
+def test_npz_bytes_are_zipfiles_bytes_and_load_back() -> None:
+    import io
+
+    from uav_synth.dataset import _zipfile_npz, npz_bytes
+
+    rng = np.random.default_rng(0)
+    arrays = {'floats': rng.random((4000, 3)), 'ints': np.arange(10), 'empty': np.zeros((0, 3)),
+              'flags': np.ones(5, dtype=bool), 'big': rng.random(400_000)}
+    raws = []
+    for array in arrays.values():
+        entry = io.BytesIO()
+        np.lib.format.write_array(entry, array, allow_pickle=False)
+        raws.append(entry.getvalue())
+    data = npz_bytes(arrays)
+    assert data == _zipfile_npz(list(arrays), raws)
+    assert npz_bytes({}) == _zipfile_npz([], [])
+    with np.load(io.BytesIO(data)) as loaded:
+        for name, array in arrays.items():
+            np.testing.assert_array_equal(loaded[name], array)
