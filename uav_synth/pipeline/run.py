@@ -68,7 +68,10 @@ logger = logging.getLogger(__name__)
 # Candidates per task sent to a worker: large enough to amortise pickling, small enough that
 # the last chunk does not waste much work past the requested count.
 CHUNK_SIZE = 256
-_Results = list[TrajectoryRecord | Rejection | None]
+# An accepted candidate travels as its record's fields with one camera pose for a static
+# camera (see _record_fields) until it is built into a TrajectoryRecord.
+_Fields = dict[str, Any]
+_Results = list[_Fields | Rejection | None]
 
 
 class _Timer:
@@ -139,6 +142,13 @@ def generate_batch(config: SynthConfig, seed: int, indices: Sequence[int], *,
     Returns:
         Per candidate the accepted record or the Rejection saying why not.
     """
+    return [r if isinstance(r, Rejection) else _build(r)
+            for r in _run_batch(config, seed, indices, timings)]
+
+
+def _run_batch(config: SynthConfig, seed: int, indices: Sequence[int],
+               timings: dict[str, float] | None) -> list[_Fields | Rejection]:
+    """:func:`generate_batch` with the accepted candidates as record fields."""
     timer = _Timer(timings)
     draws = draw_candidates(config, seed, indices)
     run = _Batch(config, seed, indices, draws, [None] * len(draws), timer)
@@ -263,30 +273,42 @@ def _project_and_check(run: _Batch, framed: _Framed) -> None:
     for j, k in kept:
         g = int(tracks.live[j])
         p = group.members[g]
-        run.results[p] = _record(run, framed, g, k, uv, yaw)
+        run.results[p] = _record_fields(run, framed, g, k, uv, yaw)
     run.timer.lap('checks')
 
 
-def _record(run: _Batch, framed: _Framed, g: int, kept: check.Kept, uv: np.ndarray,
-            yaw: np.ndarray) -> TrajectoryRecord:
-    """The record of group row ``g`` whose frames ``kept`` passed every check."""
+def _record_fields(run: _Batch, framed: _Framed, g: int, kept: check.Kept, uv: np.ndarray,
+                   yaw: np.ndarray) -> _Fields:
+    """The record fields of group row ``g`` whose frames ``kept`` passed every check; a
+    static camera's pose is given once (``[3, 3]``, ``[3]``) instead of per frame."""
     group, tracks = framed.group, framed.tracks
     n = kept.stop - kept.first
     fps = float(group.fps[g])
     span = slice(kept.first, kept.stop)
-    rotation = (np.broadcast_to(group.rotation[g], (n, 3, 3)).copy()
-                if run.config.camera.motion.mode == 'static' else tracks.rotations[span].copy())
+    rotation = (group.rotation[g].copy() if run.config.camera.motion.mode == 'static'
+                else tracks.rotations[span].copy())
     planned = tracks.planned_points_world
-    return TrajectoryRecord(
+    return dict(
         index=run.indices[group.members[g]], seed=run.seed, fps=fps,
         stamps_s=np.arange(n) / fps, track_uv=uv[span].copy(),
         intrinsics=run.config.camera.resolved_intrinsics,
-        camera_position_world=np.broadcast_to(group.position[g], (n, 3)).copy(),
+        camera_position_world=group.position[g].copy(),
         camera_rotation_world_from_camera=rotation,
         points_world=tracks.points_world[span].copy(), yaw_rad=yaw[span].copy(),
         waypoints_world=group.waypoints[g].copy(), segment_times_s=group.times[g].copy(),
         speed_mps=float(group.speed[g]), time_offset_s=float(framed.t0[g]) + kept.skipped_s,
         planned_points_world=planned[span].copy() if planned is not None else None)
+
+
+def _build(fields: _Fields) -> TrajectoryRecord:
+    """The TrajectoryRecord of :func:`_record_fields`, the camera pose given for every frame."""
+    n = len(fields['stamps_s'])
+    rotation = fields['camera_rotation_world_from_camera']
+    if rotation.ndim == 2:
+        rotation = np.broadcast_to(rotation, (n, 3, 3)).copy()
+    position = np.broadcast_to(fields['camera_position_world'], (n, 3)).copy()
+    return TrajectoryRecord(**{**fields, 'camera_rotation_world_from_camera': rotation,
+                               'camera_position_world': position})
 
 
 def generate_chunk(config: SynthConfig, seed: int, start: int, stop: int
@@ -296,37 +318,15 @@ def generate_chunk(config: SynthConfig, seed: int, start: int, stop: int
 
 
 def _generate_chunk_packed(config: SynthConfig, seed: int, start: int, stop: int
-                           ) -> list[Rejection | tuple[Any, ...]]:
-    """:func:`generate_chunk` in a worker: records travel without their per-frame copies of
-    a constant camera pose (most of a record's bytes; pickling them made 2 workers slower
-    than 1), and :func:`_unpack` restores them bit for bit."""
-    out: list[Rejection | tuple[Any, ...]] = []
-    for r in generate_chunk(config, seed, start, stop):
-        if isinstance(r, Rejection):
-            out.append(r)
-            continue
-        R = r.camera_rotation_world_from_camera
-        constant = bool((R[0] == R).all()) and bool(
-            (r.camera_position_world == r.camera_position_world[0]).all())
-        fields = {k: v for k, v in vars(r).items()}
-        if constant:
-            fields['camera_rotation_world_from_camera'] = R[0]
-            fields['camera_position_world'] = r.camera_position_world[0]
-        out.append((constant, fields))
-    return out
+                           ) -> list[_Fields | Rejection]:
+    """:func:`generate_chunk` in a worker: records travel as their fields, without the
+    per-frame copies of a static camera's pose (most of a record's bytes; pickling them made
+    2 workers slower than 1), and :func:`_unpack` builds the records in the parent."""
+    return _run_batch(config, seed, range(start, stop), None)
 
 
-def _unpack(item: Rejection | tuple[Any, ...]) -> TrajectoryRecord | Rejection:
-    if isinstance(item, Rejection):
-        return item
-    constant, fields = item
-    if constant:
-        n = len(fields['stamps_s'])
-        fields['camera_rotation_world_from_camera'] = np.broadcast_to(
-            fields['camera_rotation_world_from_camera'], (n, 3, 3)).copy()
-        fields['camera_position_world'] = np.broadcast_to(
-            fields['camera_position_world'], (n, 3)).copy()
-    return TrajectoryRecord(**fields)
+def _unpack(item: _Fields | Rejection) -> TrajectoryRecord | Rejection:
+    return item if isinstance(item, Rejection) else _build(item)
 
 
 def _chunk_bounds(chunk_size: int) -> Iterator[tuple[int, int]]:
@@ -407,7 +407,7 @@ def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
         return
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
                                initargs=(os.getpid(),))
-    pending: list[Future[list[Rejection | tuple[Any, ...]]]] = []
+    pending: list[Future[list[_Fields | Rejection]]] = []
     try:
         while True:
             # Keep a few chunks per worker queued so no worker idles between results.
