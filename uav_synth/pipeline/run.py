@@ -172,6 +172,15 @@ def _plan_and_frame(run: _Batch, members: list[int]) -> _Framed | None:
         run.solver_failed(group.members[g], 'ConfigError: a zero-length segment')
     if degenerate.any():
         group = group.select(~degenerate)
+    # The frame count needs only the segment times: reject on it before solving.
+    t0, frames = flight_window(config, group)
+    ok = np.ones(len(group.members), dtype=bool)
+    for g, n in enumerate(frames.tolist()):
+        failure = check.frame_count(n, config.checks)
+        if failure is not None:
+            run.reject(group.members[g], failure)
+            ok[g] = False
+    group, t0, frames = group.select(ok), t0[ok], frames[ok]
     run.timer.lap('sample')
     if not group.members:
         return None
@@ -189,17 +198,9 @@ def _plan_and_frame(run: _Batch, members: list[int]) -> _Framed | None:
     if plans is None or not solved.any():
         return None
     group, plans = group.select(solved), select_plans(plans, solved)
-    t0, frames = flight_window(config, group)
-    ok = np.ones(len(group.members), dtype=bool)
-    for g, n in enumerate(frames.tolist()):
-        failure = check.frame_count(n, config.checks)
-        if failure is not None:
-            run.reject(group.members[g], failure)
-            ok[g] = False
-    if not ok.any():
-        run.timer.lap('checks')
-        return None
-    tracks = frame_tracks(config, group, run.draws, plans, np.flatnonzero(ok), t0, frames)
+    t0, frames = t0[solved], frames[solved]
+    tracks = frame_tracks(config, group, run.draws, plans, np.arange(len(group.members)), t0,
+                          frames)
     run.timer.lap('solve')
     return _Framed(group, plans, tracks, t0)
 
