@@ -90,19 +90,17 @@ def longest_run(mask: np.ndarray) -> tuple[int, int]:
     return int(starts[best]), int(stops[best])
 
 
+def out_of_view(hidden: int, behind: int, frames: int) -> Failure:
+    """``outside: reject``: a track with hidden frames, behind the camera or outside the image."""
+    if behind:
+        return Failure('behind_camera', f'{behind} of {frames} frames')
+    return Failure('left_image', f'{hidden} of {frames} frames outside the image')
+
+
 def visible_run(visible: np.ndarray, in_front: np.ndarray, checks: ChecksConfig
                 ) -> Failure | tuple[int, int]:
-    """The ``[start, stop)`` frames of a partly hidden track that are kept, or why not.
-
-    ``outside: reject`` rejects any hidden frame; ``longest_run`` keeps the longest visible
-    run if it has at least ``min_frames``.
-    """
-    hidden = int((~visible).sum())
-    if checks.outside == 'reject':
-        behind = int((~in_front).sum())
-        if behind:
-            return Failure('behind_camera', f'{behind} of {len(visible)} frames')
-        return Failure('left_image', f'{hidden} of {len(visible)} frames outside the image')
+    """``outside: longest_run``: the ``[start, stop)`` frames of a partly hidden track that
+    are kept (its longest visible run, if it has at least ``min_frames``), or why not."""
     start, stop = longest_run(visible)
     reason = 'behind_camera' if not in_front[int(visible.argmin())] else 'left_image'
     if stop - start < checks.min_frames:
@@ -116,19 +114,21 @@ class TrackStats:
 
     bad: list[int]  # [L] frames with a non-finite value
     hidden: list[int]  # [L] frames not visible
+    behind: list[int]  # [L] frames behind the camera
     z_min_m: list[float]  # [L] lowest world z, m
     step_max_px: list[float]  # [L] largest frame-to-frame step, px
     step_px: np.ndarray  # [N] step into each frame (0 at a track's first frame)
 
     @classmethod
-    def of(cls, points_world: np.ndarray, uv_px: np.ndarray, visible: np.ndarray,
-           finite_frames: np.ndarray, starts: np.ndarray) -> TrackStats:
+    def of(cls, points_world: np.ndarray, uv_px: np.ndarray, in_front: np.ndarray,
+           visible: np.ndarray, finite_frames: np.ndarray, starts: np.ndarray) -> TrackStats:
         step = np.zeros(len(uv_px))
         du = np.diff(uv_px, axis=0)
         step[1:] = np.sqrt(du[:, 0] * du[:, 0] + du[:, 1] * du[:, 1])
         step[starts] = 0.0  # the first frame of a track has no step
         return cls(np.add.reduceat(~finite_frames, starts).tolist(),
                    np.add.reduceat(~visible, starts).tolist(),
+                   np.add.reduceat(~in_front, starts).tolist(),
                    np.minimum.reduceat(points_world[:, 2], starts).tolist(),
                    np.maximum.reduceat(step, starts).tolist(), step)
 
@@ -148,6 +148,9 @@ def judge_tracks(checks: ChecksConfig, stats: TrackStats, starts: np.ndarray,
             out.append(failure)
             continue
         z, largest = stats.z_min_m[j], stats.step_max_px[j]
+        if stats.hidden[j] and checks.outside == 'reject':
+            out.append(out_of_view(stats.hidden[j], stats.behind[j], n))
+            continue
         if stats.hidden[j]:
             run = visible_run(visible[first:stop], in_front[first:stop], checks)
             if isinstance(run, Failure):

@@ -253,7 +253,8 @@ def _project_and_check(run: _Batch, framed: _Framed) -> None:
     finite = np.isfinite(tracks.points_world).all(axis=1)
     if tracks.flown_yaw_rad is not None:
         finite &= np.isfinite(tracks.flown_yaw_rad)
-    stats = check.TrackStats.of(tracks.points_world, uv, visible, finite, tracks.starts)
+    stats = check.TrackStats.of(tracks.points_world, uv, in_front, visible, finite,
+                                tracks.starts)
     verdicts = check.judge_tracks(config.checks, stats, tracks.starts, tracks.counts,
                                   tracks.points_world, in_front, visible,
                                   group.fps[tracks.live])
