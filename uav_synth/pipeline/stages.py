@@ -171,9 +171,10 @@ def frame_tracks(config: SynthConfig, group: Group, draws: Sequence[SceneDraws],
     row = np.repeat(live, counts)  # [N] group row of every frame
     k = np.arange(total) - np.repeat(starts, counts)  # [N] frame number in its track
     t = t0[row] + k / group.fps[row]  # [N] s since the flight started
-    # Segment of every frame: how many inner breakpoints it has passed (one gather).
-    inner = breakpoints[:, 1:segments][row]  # [N, S-1]
-    segment = (inner <= t[:, None]).sum(axis=1, dtype=np.intp)
+    # Segment of every frame: how many inner breakpoints it has passed.
+    segment = np.zeros(total, dtype=np.intp)
+    for s in range(1, segments):
+        segment += breakpoints[:, s][row] <= t
     flat_segment = row * segments + segment  # [N] row of the stacked segment polynomials
     duration = times.ravel()[flat_segment]
     tau = (t - breakpoints[:, :segments].ravel()[flat_segment]) / duration
