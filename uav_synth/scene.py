@@ -345,6 +345,17 @@ class Scene:
         return rotation_from_heading_inclination(heading, tilt)
 
 
+def import_motion_models(config: CameraMotionConfig) -> None:
+    """Import what the configured camera motion needs (scipy.signal for ``tracking``) now.
+
+    scipy.signal costs about a second, so it is not imported with this module; a run imports
+    it before it starts rather than in its first candidates (an interrupt that lands during a
+    first import of scipy could end the process with SIGINT instead of a clean exit).
+    """
+    if config.mode == 'tracking' or (config.mode == 'mixed' and config.mixture[2] > 0):
+        import scipy.signal  # noqa: F401
+
+
 def _first_order_lag(target: np.ndarray, alpha: float, initial: float) -> np.ndarray:
     """Discrete first-order low-pass of ``target [T]`` whose state before frame 0 is ``initial``;
     frame 0 keeps ``initial`` (the camera has not reacted yet)."""

@@ -60,7 +60,7 @@ from uav_synth.pipeline.stages import (
     select_plans,
     with_flights,
 )
-from uav_synth.scene import SceneDraws
+from uav_synth.scene import SceneDraws, import_motion_models
 from uav_synth.workers import bind_to_parent, kill_processes
 
 logger = logging.getLogger(__name__)
@@ -478,6 +478,7 @@ def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
         return GenerationResult(records, 0, {})
     if config.flight != 'plan':
         _check_flight_model(config.flight)  # fail before starting workers
+    import_motion_models(config.camera.motion)  # before the workers fork, not mid-run
     bar = tqdm(total=count, unit='traj', desc='generate', disable=not progress)
     stream = _chunks(config, int(seed), int(workers), chunk_size)
     with bar, contextlib.closing(stream), _stopped_on_error(stream):

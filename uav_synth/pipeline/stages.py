@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from uav_synth.camera import project_world
-from uav_synth.errors import InfeasibleError
+from uav_synth.errors import InfeasibleError, SolverError
+from uav_synth.optimization import BoundaryCondition, plan_flat_trajectories
 from uav_synth.pipeline.config import PD_FLIGHT_RATE_HZ, SynthConfig
 from uav_synth.pipeline.sampling import Group
 from uav_synth.polynomial import evaluate_gathered
@@ -32,8 +33,6 @@ Flight = tuple[np.ndarray, np.ndarray] | InfeasibleError
 def _boundary_template(mode: str) -> Any:
     """The optimisation core's boundary condition shared by a group (velocity overridden per
     candidate for ``sampled``; ``rest`` also stands for a sampled velocity of zero)."""
-    from uav_synth.optimization import BoundaryCondition
-
     if mode == 'rest':
         return BoundaryCondition.rest()
     if mode == 'free':
@@ -42,8 +41,6 @@ def _boundary_template(mode: str) -> Any:
 
 
 def _plan_rows(group: Group, start_mode: str, end_mode: str) -> Any:
-    from uav_synth.optimization import plan_flat_trajectories
-
     return plan_flat_trajectories(
         group.waypoints, group.times, yaw_rad=group.yaw, start=_boundary_template(start_mode),
         end=_boundary_template(end_mode),
@@ -242,8 +239,6 @@ def plan_scene(scene: Scene) -> tuple[Any, np.ndarray]:
         ConfigError: A repeated waypoint (zero-length segment); SolverError,
             numpy.linalg.LinAlgError: a problem the solver cannot solve.
     """
-    from uav_synth.errors import SolverError
-    from uav_synth.optimization import plan_flat_trajectories
     from uav_synth.timing import allocate_segment_times
 
     times = np.asarray(allocate_segment_times(scene.waypoints_world, scene.speed_mps),
