@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -44,24 +46,22 @@ def bench_integration(rate_hz: float, duration_s: float) -> None:
 
 def bench_generation(candidates: int, seed: int) -> None:
     """Seconds per accepted pd trajectory: old (one flight at a time, 500 Hz) vs batched."""
+    from uav_common.configuration import load_yaml
     from uav_synth.camera import project_world
     from uav_synth.flight import fly_pd, fly_pd_batch
-    from uav_synth.generator import (
-        PD_FLIGHT_RATE_HZ,
-        Rejection,
-        SynthConfig,
-        _plan,
-        generate_batch,
-    )
+    from uav_synth.pipeline import PD_FLIGHT_RATE_HZ, Rejection, SynthConfig, generate_batch
+    from uav_synth.pipeline.stages import plan_scene
     from uav_synth.scene import sample_scene
 
-    config = SynthConfig(flight='pd')
+    # The paper preset's scenes (10-30 m, 1-8 m/s), flown.
+    paper = Path(__file__).resolve().parents[1] / 'config' / 'paper' / 'synth.yaml'
+    config = dataclasses.replace(load_yaml(SynthConfig, paper), flight='pd')
     # The plans the old path flew: those whose planned track stays in view.
     flown = []
     for i in range(candidates):
         rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
         scene = sample_scene(rng, config.camera, config.trajectory)
-        trajectory, times = _plan(scene)
+        trajectory, times = plan_scene(scene)
         t = np.arange(int(np.floor(times.sum() * scene.fps + 1e-9)) + 1) / scene.fps
         _, _, visible = project_world(scene.intrinsics, trajectory.position.evaluate(t),
                                       scene.camera_position_world,

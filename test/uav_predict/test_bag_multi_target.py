@@ -30,7 +30,7 @@ from uav_predict.bag_replay import prediction_key, replayed_sequences, score_rep
 from uav_predict.predictors.base import Prediction
 from uav_synth.bag_export import ExportConfig, export_bag
 from uav_synth.dataset import load_dataset, write_dataset
-from uav_synth.generator import SynthConfig, generate
+from uav_synth.pipeline import SynthConfig, generate
 
 
 def _write_txt(path: Path, frames: int, absent: tuple[int, ...] = ()) -> Path:

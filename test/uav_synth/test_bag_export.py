@@ -27,7 +27,7 @@ from uav_common.files import OutputError
 from uav_common.mcap_crc import verify_crcs
 from uav_synth.bag_export import ExportConfig, export_bag
 from uav_synth.dataset import load_dataset, write_dataset
-from uav_synth.generator import SynthConfig, generate
+from uav_synth.pipeline import SynthConfig, generate
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

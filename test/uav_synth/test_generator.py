@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synth_presets import paper_config
 
-import uav_synth.generator as generator_module
+import uav_synth.pipeline.run as run_module
 from uav_common.configuration import from_mapping
 from uav_common.errors import ConfigError
 from uav_synth.camera import project_world
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import SolverError
-from uav_synth.generator import (
+from uav_synth.pipeline import (
     REJECTION_REASONS,
     ChecksConfig,
     GenerationError,
@@ -20,12 +21,11 @@ from uav_synth.generator import (
     generate,
     generate_batch,
     generate_one,
-    generate_one_reference,
 )
 
 
 def _config(**sections) -> SynthConfig:
-    return from_mapping(SynthConfig, sections)
+    return paper_config(**sections)
 
 
 def _assert_records_equal(a: TrajectoryRecord, b: TrajectoryRecord) -> None:
@@ -57,7 +57,7 @@ def _assert_consistent(record: TrajectoryRecord, checks: ChecksConfig) -> None:
 
 
 def test_same_seed_same_records_and_independent_of_workers_and_chunks():
-    config = SynthConfig()
+    config = paper_config()
     one = generate(config, 12, 3, workers=1)
     two = generate(config, 12, 3, workers=2, chunk_size=5)
     assert [r.index for r in one.records] == [r.index for r in two.records]
@@ -69,15 +69,15 @@ def test_same_seed_same_records_and_independent_of_workers_and_chunks():
 
 
 def test_candidate_is_reproducible_from_index_and_seed():
-    result = generate(SynthConfig(), 5, 11)
+    result = generate(paper_config(), 5, 11)
     record = result.records[-1]
-    again = generate_one(SynthConfig(), 11, record.index)
+    again = generate_one(paper_config(), 11, record.index)
     assert isinstance(again, TrajectoryRecord)
     _assert_records_equal(record, again)
 
 
 def test_paper_default_records_pass_the_checks_and_match_the_plan():
-    config = SynthConfig()
+    config = paper_config()
     result = generate(config, 25, 0)
     assert result.candidates == 25 + sum(result.rejections.values())
     assert set(result.rejections) <= set(REJECTION_REASONS)
@@ -142,7 +142,7 @@ def test_sensor_preset_flows_into_records():
 
 
 def test_longest_run_policy_keeps_visible_part_of_flights_leaving_the_image():
-    reject = generate(SynthConfig(), 20, 8)
+    reject = generate(paper_config(), 20, 8)
     assert reject.rejections.get('left_image', 0) > 0
     config = _config(checks={'outside': 'longest_run'})
     keep = generate(config, 20, 8)
@@ -175,14 +175,12 @@ def test_solver_failure_is_a_rejection_naming_index_and_seed(monkeypatch):
         msg = 'KKT system singular'
         raise SolverError(msg)
 
-    # The batched solve fails for the group, then the per-candidate retry fails too.
-    monkeypatch.setattr(generator_module, '_plan_group', failing_plan)
-    monkeypatch.setattr(generator_module, '_plan', failing_plan)
-    result = generate_one(SynthConfig(), 42, 7)
+    monkeypatch.setattr(run_module, 'plan_group', failing_plan)
+    result = generate_one(paper_config(), 42, 7)
     assert isinstance(result, Rejection) and result.reason == 'solver_failed'
     assert 'index=7' in result.detail and 'seed=42' in result.detail
     with pytest.raises(GenerationError, match='solver_failed=20'):
-        generate(SynthConfig(), 1, 42, max_candidates=20)
+        generate(paper_config(), 1, 42, max_candidates=20)
 
 
 @pytest.mark.parametrize(('data', 'field'), [
@@ -200,9 +198,9 @@ def test_invalid_synth_config(data, field):
 
 def test_invalid_generate_arguments():
     with pytest.raises(ConfigError, match='workers'):
-        generate(SynthConfig(), 1, 0, workers=0)
+        generate(paper_config(), 1, 0, workers=0)
     with pytest.raises(ConfigError, match='count'):
-        generate(SynthConfig(), -1, 0)
+        generate(paper_config(), -1, 0)
 
 
 def test_optional_ground_check_rejects_flights_below_the_ground():
@@ -238,25 +236,37 @@ _BATCH_CONFIGS = [
 
 
 @pytest.mark.parametrize('sections', _BATCH_CONFIGS)
-def test_batched_path_equals_the_per_candidate_path(sections):
+def test_every_accepted_track_passes_every_check_and_rejections_are_named(sections):
     config = _config(**sections)
     batch = generate_batch(config, 5, range(60))
-    accepted = 0
+    accepted = [r for r in batch if isinstance(r, TrajectoryRecord)]
+    assert len(accepted) >= 5
     for index, got in enumerate(batch):
-        want = generate_one_reference(config, 5, index)
-        assert type(got) is type(want), (index, got, want)
-        if isinstance(want, Rejection):
-            assert got.reason == want.reason, index
+        assert got.index == index and got.seed == 5
+        if isinstance(got, Rejection):
+            assert got.reason in REJECTION_REASONS and got.detail
             continue
-        accepted += 1
-        assert got.index == want.index and got.fps == want.fps
-        assert got.time_offset_s == pytest.approx(want.time_offset_s, abs=1e-9)
-        for name in ('stamps_s', 'track_uv', 'points_world', 'yaw_rad', 'waypoints_world',
-                     'segment_times_s', 'camera_position_world',
-                     'camera_rotation_world_from_camera'):
-            np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-9,
-                                       atol=1e-7, err_msg=f'candidate {index}: {name}')
-    assert accepted >= 5
+        _assert_consistent(got, config.checks)
+        if config.checks.min_altitude_m is not None:
+            assert got.points_world[:, 2].min() >= config.checks.min_altitude_m
+        # The kept frames lie on the plan: the first one at time_offset_s into the flight.
+        breakpoints = np.concatenate([[0.0], np.cumsum(got.segment_times_s)])
+        assert 0.0 <= got.time_offset_s <= breakpoints[-1] - (got.frames - 1) / got.fps + 1e-9
+
+
+def test_a_sampled_boundary_speed_of_zero_is_a_rest_condition():
+    config = _config(trajectory={'start_velocity': 'sampled', 'end_velocity': 'sampled',
+                                 'boundary_speed_mps': [0.0, 0.0]},
+                     checks={'outside': 'longest_run'})
+    records = [r for r in generate_batch(config, 2, range(30))
+               if isinstance(r, TrajectoryRecord) and r.time_offset_s == 0.0]
+    assert records
+    for record in records:
+        np.testing.assert_allclose(record.points_world[0], record.waypoints_world[0],
+                                   atol=1e-9)
+        first_speed = np.linalg.norm(record.points_world[1] - record.points_world[0]) * \
+            record.fps
+        assert first_speed < 0.5 * record.speed_mps
 
 
 @pytest.mark.parametrize('sections', _BATCH_CONFIGS[:2])
@@ -266,10 +276,30 @@ def test_batched_results_do_not_depend_on_the_batch_composition(sections):
     pieces = [r for start in range(0, 40, 7)
               for r in generate_batch(config, 9, range(start, min(start + 7, 40)))]
     singles = [generate_one(config, 9, i) for i in range(40)]
-    for a, b, c in zip(whole, pieces, singles, strict=True):
+    backwards = generate_batch(config, 9, range(39, -1, -1))[::-1]
+    for a, b, c, d in zip(whole, pieces, singles, backwards, strict=True):
+        assert type(a) is type(d)
+        if isinstance(a, Rejection):
+            assert a == d
+        else:
+            _assert_records_equal(a, d)
         assert type(a) is type(b) is type(c)
         if isinstance(a, Rejection):
             assert a == b == c
         else:
             _assert_records_equal(a, b)
             _assert_records_equal(a, c)
+
+
+@pytest.mark.parametrize('seed', [0, 7, 2**31 + 3, 2**32 + 5, 2**70 + 1])
+def test_candidate_streams_are_the_seed_sequence_streams(seed):
+    from uav_synth.pipeline.sampling import candidate_streams, seed_states
+
+    indices = [*range(300), 2**32 - 1, 123_456_789]
+    states = seed_states(seed, indices)
+    for row, i in zip(states, indices, strict=True):
+        want = np.random.SeedSequence([seed, i]).generate_state(4, np.uint64)
+        np.testing.assert_array_equal(row, want, err_msg=f'index {i}')
+    for rng, i in zip(candidate_streams(seed, indices[:30]), indices, strict=False):
+        want = np.random.default_rng(np.random.SeedSequence([seed, i]))
+        np.testing.assert_array_equal(rng.random(7), want.random(7))

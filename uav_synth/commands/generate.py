@@ -16,7 +16,7 @@ from pathlib import Path
 from uav_common.configuration import load_yaml, require, to_mapping
 from uav_common.files import check_output_folder
 from uav_synth.dataset import DATASET_OUTPUT, write_dataset
-from uav_synth.generator import SynthConfig, generate
+from uav_synth.pipeline import SynthConfig, generate
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -25,8 +25,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=0, help='run seed (default 0)')
     parser.add_argument('--out', type=Path, required=True, help='dataset folder to create')
     parser.add_argument('--config', type=Path, default=None,
-                        help='generator config YAML (default: config/synth_default.yaml '
-                             'values, built into the code)')
+                        help='generator config YAML (default: the values of '
+                             "config/defaults/synth.yaml, built into the code; the paper's "
+                             'settings: config/paper/synth.yaml)')
     parser.add_argument('--workers', type=int, default=os.cpu_count() or 1,
                         help='worker processes (default: all cores); does not change the '
                              'output')
