@@ -34,7 +34,8 @@ from torch import nn
 from uav_predict.augment import AugmentConfig, augment_windows
 from uav_predict.model import MdnLstm, ModelConfig, nll
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor
-from uav_predict.training import EncodedWindows, cut_training_windows, encode_windows
+from uav_predict.training.loop import EncodedWindows, encode_windows
+from uav_predict.windows import cut_training_windows
 
 
 def smooth_tracks(rng: np.random.Generator, count: int, length: int) -> list[np.ndarray]:
@@ -96,7 +97,7 @@ def latency_ms(predictor: RnnMdnPredictor | EnsemblePredictor, observed: np.ndar
 
 
 def mdn_step(model: MdnLstm, data: EncodedWindows) -> Callable[[torch.Tensor], None]:
-    """One training step of ``model`` as :func:`uav_predict.training._train_epoch` takes it."""
+    """One training step of ``model``, as in :func:`uav_predict.training.loop._train_epoch`."""
     optimizer = torch.optim.Adam(model.parameters(), lr=0.01, betas=(0.8, 0.999))
 
     def step(index: torch.Tensor) -> None:

@@ -71,6 +71,9 @@ def core_modules(root: Path) -> dict[str, Path]:
 def test_the_core_list_is_plausible(project_root: Path) -> None:
     modules = core_modules(project_root)
     for expected in ('uav_synth.generator', 'uav_synth.flight.report', 'uav_predict.training',
+                     'uav_predict.training.config', 'uav_predict.training.loop',
+                     'uav_predict.training.record', 'uav_predict.training.resume',
+                     'uav_predict.training.ensemble',
                      'uav_predict.evaluation', 'uav_predict.analysis.diversity'):
         assert expected in modules
     for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',

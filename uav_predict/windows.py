@@ -18,6 +18,9 @@ Protocol (the same for real annotations, held-out synthetic data and the live RO
    Clean windows exclude label jumps and abrupt camera pans; medians are reported beside means.
 
 On ``anti_uav410/val`` this gives 18,095 windows of which 13,848 are clean.
+
+Training uses a simpler cut (:func:`cut_training_windows`): complete synthetic tracks, no
+presence or clean flags, the windows of a track ``stride`` frames apart.
 """
 
 from __future__ import annotations
@@ -265,3 +268,53 @@ def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: in
                    sequence=np.asarray(names, dtype=object), start_frame=starts_arr,
                    image_size_px=np.asarray(sizes, dtype=np.int64).reshape(-1, 2),
                    image_centre_px=np.asarray(centres, dtype=float).reshape(-1, 2))
+
+
+@dataclass(frozen=True)
+class TrainingWindows:
+    """Training windows cut from complete synthetic tracks (the evaluation's windows, with
+    presence and clean flags, are :class:`Windows`).
+
+    Attributes:
+        observed_px: ``[W, T, 2]`` pixels.
+        future_px: ``[W, N, 2]`` pixels.
+        track: ``[W]`` index of the source track.
+    """
+
+    observed_px: np.ndarray
+    future_px: np.ndarray
+    track: np.ndarray
+
+    def select(self, mask: np.ndarray) -> TrainingWindows:
+        return TrainingWindows(self.observed_px[mask], self.future_px[mask], self.track[mask])
+
+    def __len__(self) -> int:
+        return int(self.track.shape[0])
+
+
+def cut_training_windows(tracks: Sequence[np.ndarray], observed: int, horizon: int,
+                         stride: int) -> TrainingWindows:
+    """All windows of ``observed + horizon`` consecutive points, ``stride`` frames apart.
+
+    Args:
+        tracks: ``[T_i, 2]`` pixel tracks, every point finite; shorter ones give no windows.
+
+    Raises:
+        UavPredictError: On a track of the wrong shape or with non-finite points.
+    """
+    length = observed + horizon
+    pieces, owners = [], []
+    for index, track in enumerate(tracks):
+        track = complete_track(
+            track, index, non_finite='has non-finite points (synthetic tracks must be complete)')
+        if track.shape[0] < length:
+            continue
+        view = np.lib.stride_tricks.sliding_window_view(track, length, axis=0)[::stride]
+        pieces.append(view.transpose(0, 2, 1))  # [W_i, length, 2]
+        owners.append(np.full(view.shape[0], index))
+    if not pieces:
+        return TrainingWindows(np.zeros((0, observed, 2)), np.zeros((0, horizon, 2)),
+                               np.zeros(0, dtype=int))
+    windows = np.concatenate(pieces)
+    return TrainingWindows(windows[:, :observed].copy(), windows[:, observed:].copy(),
+                           np.concatenate(owners))

@@ -17,14 +17,10 @@ from uav_predict.cli import main
 from uav_predict.errors import UavPredictError
 from uav_predict.model import ModelConfig
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
-from uav_predict.training import (
-    RunConfig,
-    TrainConfig,
-    cut_training_windows,
-    split_tracks,
-    train,
-    train_ensemble,
-)
+from uav_predict.training.config import RunConfig, TrainConfig
+from uav_predict.training.ensemble import train_ensemble
+from uav_predict.training.loop import split_tracks, train
+from uav_predict.windows import cut_training_windows
 from uav_synth.errors import ConfigError
 
 # Small and quick: a few seconds per run on one thread.
@@ -388,7 +384,7 @@ def test_cli_trains_an_ensemble(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 def test_documented_default_config_is_the_built_in_default(project_root: Path) -> None:
     """config/paper/train.yaml lists every field with the value the code uses."""
-    from uav_predict.training import load_run_config
+    from uav_predict.training.config import load_run_config
 
     path = project_root / 'config' / 'paper' / 'train.yaml'
     assert load_run_config(path) == RunConfig()

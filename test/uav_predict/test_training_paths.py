@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from uav_predict.commands.train import _command_line, configure_parser
-from uav_predict.training import RunConfig, _config_document, portable_path
+from uav_predict.training.config import RunConfig
+from uav_predict.training.record import config_document, portable_path
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -56,7 +57,7 @@ def test_command_line_without_machine_paths(tmp_path: Path,
 def test_config_document_records_portable_paths(tmp_path: Path,
                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    text = _config_document(
+    text = config_document(
         RunConfig(), data_path=str(tmp_path / 'out' / 'data'),
         command_line='uav-predict train --data /somewhere/else/d_ptz05 --out out/m',
         windows={'train': 1, 'validation': 1}, baselines={}, resumed=[])
@@ -64,7 +65,7 @@ def test_config_document_records_portable_paths(tmp_path: Path,
     assert document['data'] == 'out/data'
     assert document['command'] == 'uav-predict train --data d_ptz05 --out out/m'
     assert str(tmp_path) not in text
-    relative = yaml.safe_load(_config_document(
+    relative = yaml.safe_load(config_document(
         RunConfig(), data_path='out/default_data', command_line=None, windows={}, baselines={},
         resumed=[]))
     assert relative['data'] == 'out/default_data' and relative['command'] is None

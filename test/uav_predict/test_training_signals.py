@@ -22,7 +22,7 @@ from test_training import write_synthetic_dataset
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.errors import CheckpointError
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
-from uav_predict.training import remove_stale_temporaries
+from uav_predict.training.record import remove_stale_temporaries
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith('linux'), reason='reads /proc')
 

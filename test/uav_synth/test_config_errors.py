@@ -125,7 +125,7 @@ def _complete(doc: dict) -> dict:
 
 
 def _run_config() -> type:
-    from uav_predict.training import RunConfig
+    from uav_predict.training.config import RunConfig
 
     return RunConfig
 
@@ -143,7 +143,7 @@ def test_every_nested_field_error_names_the_full_path(cls: type | str) -> None:
 
 
 def test_value_errors_raised_in_post_init_get_the_full_path() -> None:
-    from uav_predict.training import RunConfig
+    from uav_predict.training.config import RunConfig
 
     cases = {'model.observed': 2, 'train.batch_size': 0, 'augment.jump_fraction': 2.0,
              'camera.motion.mode': 'wobble', 'camera.far_m': 5.0, 'checks.outside': 'x'}

@@ -19,7 +19,7 @@ from typing import Any
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from uav_predict.training import RunConfig, load_run_config
+from uav_predict.training.config import RunConfig, load_run_config
 from uav_synth.configuration import from_mapping, load_yaml, to_mapping
 from uav_synth.errors import ConfigError
 from uav_synth.generator import SynthConfig

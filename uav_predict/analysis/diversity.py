@@ -289,7 +289,7 @@ def write_diversity(paths: Sequence[Path], out: Path, *, config: PrototypeConfig
         raise UavPredictError(msg)
     sets = [load_track_set(p, name=n) for p, n in zip(paths, names, strict=True)]
     if augment is not None:
-        from uav_predict.training import load_run_config
+        from uav_predict.training.config import load_run_config
         augment_config = load_run_config(augment).augment
         sets = [dataclasses.replace(s, tracks=augment_tracks(
                     s.tracks, augment_config, config.length,

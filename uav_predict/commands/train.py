@@ -1,5 +1,5 @@
-"""``uav-predict train``: arguments of :func:`uav_predict.training.train` and
-:func:`uav_predict.training.train_ensemble`.
+"""``uav-predict train``: arguments of :func:`uav_predict.training.loop.train` and
+:func:`uav_predict.training.ensemble.train_ensemble`.
 
 ``uav-predict train --data SYNTH_DIR --out MODEL_DIR [--config FILE.yaml]
 [--seed S | --seeds S1,S2,... [--workers N]] [--epochs E] [--resume]``
@@ -15,19 +15,11 @@ from pathlib import Path
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
-from uav_predict.training import (
-    BEST_FILE,
-    RunConfig,
-    load_run_config,
-    member_name,
-    portable_path,
-    portable_text,
-    resume_source,
-    tracks_from_dataset,
-    train,
-    train_ensemble,
-    with_overrides,
-)
+from uav_predict.training.config import RunConfig, load_run_config, with_overrides
+from uav_predict.training.ensemble import train_ensemble
+from uav_predict.training.loop import tracks_from_dataset, train
+from uav_predict.training.record import BEST_FILE, member_name, portable_path, portable_text
+from uav_predict.training.resume import resume_source
 from uav_synth.configuration import from_mapping
 from uav_synth.files import check_writable_folder
 
@@ -63,7 +55,7 @@ def _seed_list(text: str) -> list[int]:
 def _command_line(args: argparse.Namespace) -> str:
     """The command as parsed (``sys.argv`` is the host's when called as ``main(argv)``), plus
     the process's own argv when that differs; absolute paths made portable
-    (:func:`uav_predict.training.portable_path`)."""
+    (:func:`uav_predict.training.record.portable_path`)."""
     words = ['uav-predict', 'train', '--data', portable_path(str(args.data)),
              '--out', portable_path(str(args.out))]
     seeds = None if args.seeds is None else ','.join(map(str, args.seeds))
