@@ -20,13 +20,13 @@ import numpy as np
 import torch
 from filterpy.kalman import KalmanFilter
 
-from uav_predict.annotations import read_annotations
+from uav_predict.data.annotations import read_annotations
+from uav_predict.data.windows import cut_windows
 from uav_predict.evaluation import evaluate_predictors
 from uav_predict.model import MdnLstm, ModelConfig
 from uav_predict.predictors.kalman import KalmanCV, cv_model
 from uav_predict.predictors.registry import build_predictor, default_model_dir
 from uav_predict.predictors.rnn_mdn import RnnMdnPredictor, load_predictor
-from uav_predict.windows import cut_windows
 
 ROOT = Path(__file__).resolve().parents[1]
 

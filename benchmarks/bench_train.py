@@ -31,11 +31,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from uav_predict.augment import AugmentConfig, augment_windows
+from uav_predict.data.augment import AugmentConfig, augment_windows
+from uav_predict.data.windows import cut_training_windows
 from uav_predict.model import MdnLstm, ModelConfig, nll
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor
 from uav_predict.training.loop import EncodedWindows, encode_windows
-from uav_predict.windows import cut_training_windows
 
 
 def smooth_tracks(rng: np.random.Generator, count: int, length: int) -> list[np.ndarray]:

@@ -103,10 +103,10 @@ def raw_table(sets: dict[str, Path], models: list[Path]) -> None:
     minutes instead of the self-scored replay's hour, for comparing trained models."""
     import numpy as np
 
+    from uav_predict.data.windows import cut_windows
     from uav_predict.evaluation import load_tracks
     from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
     from uav_predict.predictors.rnn_mdn import load_predictor
-    from uav_predict.windows import cut_windows
 
     steps = [h - 1 for h in HORIZONS]
     predictors = [load_predictor(m) for m in models]

@@ -73,7 +73,9 @@ def test_the_core_list_is_plausible(project_root: Path) -> None:
     for expected in ('uav_synth.generator', 'uav_synth.flight.report', 'uav_predict.training',
                      'uav_predict.training.config', 'uav_predict.training.loop',
                      'uav_predict.training.record', 'uav_predict.training.resume',
-                     'uav_predict.training.ensemble',
+                     'uav_predict.training.ensemble', 'uav_predict.data.annotations',
+                     'uav_predict.data.windows', 'uav_predict.data.augment',
+                     'uav_predict.data.synthetic',
                      'uav_predict.evaluation', 'uav_predict.analysis.diversity'):
         assert expected in modules
     for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',

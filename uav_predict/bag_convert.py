@@ -283,7 +283,7 @@ def convert(source: Path | str | Sequence[Path | str], out: Path | str, config: 
     Returns:
         The bags written.
     """
-    from uav_predict.annotations import read_annotations
+    from uav_predict.data.annotations import read_annotations
 
     sources = [Path(source)] if isinstance(source, str | Path) else [Path(s) for s in source]
     out = Path(out)

@@ -50,9 +50,9 @@ from uav_predict.bag_convert import (
     SEQUENCES_KEY,
     TYPESTORE,
 )
+from uav_predict.data.windows import HORIZONS, WindowConfig, Windows, cut_windows
 from uav_predict.errors import BagError, EvaluationError
 from uav_predict.predictors.base import Prediction
-from uav_predict.windows import HORIZONS, WindowConfig, Windows, cut_windows
 from uav_synth.cloud_layout import Field, unpack_detections
 from uav_synth.errors import excerpt
 from uav_synth.files import atomic_write_text

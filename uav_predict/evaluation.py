@@ -1,10 +1,10 @@
 """Score every predictor on the same windows, write the tables (``uav-predict evaluate``).
 
-The protocol is the one in :mod:`uav_predict.windows` (8 observed + 12 future frames, target
+The protocol is the one in :mod:`uav_predict.data.windows` (8 observed + 12 future frames, target
 present throughout, a window every 5 frames within each run of present frames, FDE/ADE/NLL/
 coverage at 8, 10 and 12 frames on ``all`` and ``clean`` windows); the metrics are those of
 :mod:`uav_predict.metrics`. The input is real annotations (a file or folder, see
-:mod:`uav_predict.annotations`) or a synthetic dataset folder (one holding a uav_synth
+:mod:`uav_predict.data.annotations`) or a synthetic dataset folder (one holding a uav_synth
 ``manifest.json``), so held-out synthetic data is scored the same way.
 
 Outputs in ``OUT_DIR``: ``metrics.csv`` (columns :data:`uav_predict.metrics.METRIC_COLUMNS`),
@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from uav_predict.annotations import read_annotations
+from uav_predict.data.annotations import read_annotations
+from uav_predict.data.windows import HORIZONS, Windows
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
     CALIBRATION_COLUMNS,
@@ -54,7 +55,6 @@ from uav_predict.predictors.registry import (
     default_model_dir,
 )
 from uav_predict.self_scoring import SelfScoredModel
-from uav_predict.windows import HORIZONS, Windows
 from uav_synth.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
 
 LOG = logging.getLogger(__name__)
@@ -153,7 +153,7 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
         predictors: The models; their ``name`` goes into the ``model`` column. A
             :class:`~uav_predict.self_scoring.SelfScoredModel` forecasts the ``tracks``
             frame by frame, as the predictor node does.
-        windows: From :func:`uav_predict.windows.cut_windows`.
+        windows: From :func:`uav_predict.data.windows.cut_windows`.
         tracks: What ``windows`` were cut from (needed by a self-scored model).
         horizons: Future steps scored.
         progress: Show progress bars.

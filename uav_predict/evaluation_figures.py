@@ -18,6 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
+from uav_predict.data.windows import Windows
 from uav_predict.metrics import (
     D2_1SIGMA,
     D2_2SIGMA,
@@ -27,7 +28,6 @@ from uav_predict.metrics import (
     mixture_log_prob,
 )
 from uav_predict.predictors.base import Prediction
-from uav_predict.windows import Windows
 from uav_synth.files import atomic_path
 
 DISPLAY_NAMES = {

@@ -233,7 +233,7 @@ def hdr_log_density_thresholds(mean_px: np.ndarray, cov_px2: np.ndarray, weight:
         samples: Monte-Carlo samples per window.
         seed: Seed of the samples.
         keys: ``[W]`` non-negative integers naming the windows (:meth:`Windows.keys
-            <uav_predict.windows.Windows.keys>`): each window's samples then come from a
+            <uav_predict.data.windows.Windows.keys>`): each window's samples then come from a
             generator seeded ``(seed, key)``, independent of the other windows and their order.
             None: one stream for all, in window order.
     """
@@ -351,11 +351,12 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         model: Name written to the ``model`` column.
         prediction: ``W`` predictions of at least ``max(horizons)`` steps.
         future_px: ``[W, N, 2]`` true future positions, pixels.
-        clean: ``[W]`` bool mask of the clean subset (see :func:`uav_predict.windows.clean_mask`).
+        clean: ``[W]`` bool mask of the clean subset (see
+            :func:`uav_predict.data.windows.clean_mask`).
         horizons: Future steps to score, frames (1-based).
         calibration: If given, the calibration curve of every subset and horizon is appended
             to it (same Monte-Carlo samples as the HDR coverage, which it does not change).
-        keys: ``[W]`` window keys (:meth:`uav_predict.windows.Windows.keys`): the HDR samples
+        keys: ``[W]`` window keys (:meth:`uav_predict.data.windows.Windows.keys`): the HDR samples
             of each window (and horizon) then depend on nothing else, so a window scores the
             same in any order or subset. None: one seeded stream in window order.
         hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage, spread

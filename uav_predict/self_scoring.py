@@ -51,7 +51,7 @@ from uav_predict.predictors.base import Prediction, Predictor, uses_image_positi
 from uav_synth.configuration import require
 
 if TYPE_CHECKING:
-    from uav_predict.windows import Windows
+    from uav_predict.data.windows import Windows
 
 #: Chi-square (2 dof) quantile of the 2σ probability 0.9545: ``-2 ln(1 - 0.9545)``.
 CHI2_2SIGMA = -2.0 * math.log(1.0 - 0.954499736)
@@ -444,7 +444,8 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
 
     Args:
         tracks: What ``windows`` were cut from, in the same order (annotated sequences,
-            synthetic records or ``[F, 2]`` arrays, see :func:`uav_predict.windows.cut_windows`).
+            synthetic records or ``[F, 2]`` arrays, see
+            :func:`uav_predict.data.windows.cut_windows`).
         windows: The windows to return forecasts for.
         model: The learned model.
         kalman: The filter (``min_observations`` 1).
@@ -454,7 +455,7 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
     Returns:
         ``[W]`` forecasts, one per window, made at its last observed frame.
     """
-    from uav_predict.windows import track_and_frame
+    from uav_predict.data.windows import track_and_frame
 
     scoring = SelfScoring(model.horizon, config)
     T = model.min_observations

@@ -10,7 +10,7 @@ key and
 
 * starts nothing, if it is NaN or otherwise non-finite (target not seen);
 * starts nothing, if it is malformed: a stamp that is not an integer, a position that is not
-  two numbers or lies beyond :data:`~uav_predict.annotations.MAX_COORDINATE_PX` (1e5 px, far
+  two numbers or lies beyond :data:`~uav_predict.data.annotations.MAX_COORDINATE_PX` (1e5 px, far
   outside any image: a corrupt value); these, and infinite positions, are counted in
   :attr:`TrackerStats.invalid_observations`;
 * starts a new track with itself, if its stamp is not later than the previous one (time went
@@ -52,7 +52,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from uav_predict.annotations import MAX_COORDINATE_PX
+from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
 from uav_predict.self_scoring import SelfScoring
 from uav_predict.track_types import (

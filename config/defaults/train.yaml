@@ -1,6 +1,6 @@
 # Default configuration of `uav-predict train`: the shipped recipe, the one the default model's
 # members were trained with. Every value here equals the dataclass defaults in
-# uav_predict/model.py, uav_predict/augment.py and uav_predict/training/config.py (a test checks it).
+# uav_predict/model.py, uav_predict/data/augment.py and uav_predict/training/config.py (a test checks it).
 # K = 3, label artefacts on observed and future points, heavy-tailed jumps, label noise
 # correlated over 0.5-4 frames. Use it as a template: `uav-predict train --config my.yaml ...`.
 # Unknown keys are rejected.

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from uav_predict.bag_convert import ConvertConfig, convert, observation_cdr
+from uav_predict.data.windows import cut_windows
 from uav_predict.metrics import score_predictions
 from uav_predict.predictors.fallback import FallbackPredictor
-from uav_predict.windows import cut_windows
 
 pytestmark = pytest.mark.ros
 
@@ -114,7 +114,7 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     assert _csv(out / 'missing.csv') == []
 
     # offline: the same windows through the same predictor
-    from uav_predict.annotations import read_annotations
+    from uav_predict.data.annotations import read_annotations
     from uav_predict.predictors.rnn_mdn import load_predictor
 
     sequences = read_annotations(real_sequences)

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from uav_predict.bag_convert import DETECTIONS_TOPIC, ConvertConfig, convert
+from uav_predict.data.windows import cut_windows
 from uav_predict.metrics import score_predictions
-from uav_predict.windows import cut_windows
 
 pytestmark = pytest.mark.ros
 
@@ -111,7 +111,7 @@ def _stand_in(harness: object) -> None:
 
 def test_multi_target_replay_scores_like_the_per_topic_one(
         tmp_path: Path, dds_env: dict[str, str], ros_context: object) -> None:
-    from uav_predict.annotations import read_annotations
+    from uav_predict.data.annotations import read_annotations
 
     ann = _annotations(tmp_path / 'ann')
     convert(ann, tmp_path / 'single', ConvertConfig())
@@ -145,7 +145,7 @@ def test_live_multi_target_metrics_equal_offline(tmp_path: Path,
     """End to end: the real predictor reads the detection clouds (``detection_topics``) and
     answers on ``<topic>/predictions``; its Kalman filter's live metrics equal offline.
     Without the predictor's multi-target input nobody subscribes and the run fails."""
-    from uav_predict.annotations import read_annotations
+    from uav_predict.data.annotations import read_annotations
     from uav_predict.predictors.fallback import FallbackPredictor
 
     ann = _annotations(tmp_path / 'ann')

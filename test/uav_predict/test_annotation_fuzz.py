@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from uav_predict.annotations import MAX_COORDINATE_PX, AnnotatedSequence, read_sequence
+from uav_predict.data.annotations import MAX_COORDINATE_PX, AnnotatedSequence, read_sequence
 from uav_predict.errors import AnnotationError
 
 EXAMPLES = 300

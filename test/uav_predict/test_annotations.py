@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uav_predict.annotations import (
+from uav_predict.data.annotations import (
     IR_IMAGE_SIZE_PX,
     MAX_COORDINATE_PX,
     RGB_IMAGE_SIZE_PX,

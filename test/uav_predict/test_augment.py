@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_predict.augment import AugmentConfig, augment_windows, interpolate_keyframes
+from uav_predict.data.augment import AugmentConfig, augment_windows, interpolate_keyframes
 from uav_synth.errors import ConfigError
 
 NOTHING = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0, jump_fraction=0.0)

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uav_predict.augment import LABEL_STYLES, AugmentConfig, augment_windows
+from uav_predict.data.augment import LABEL_STYLES, AugmentConfig, augment_windows
 from uav_synth.errors import ConfigError
 
 

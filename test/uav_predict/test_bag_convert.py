@@ -11,7 +11,6 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
 
 from uav_predict import cli
-from uav_predict.annotations import read_annotations, read_sequence
 from uav_predict.bag_convert import (
     CAMERA_INFO_TOPIC,
     OBSERVATION_TOPIC,
@@ -21,6 +20,7 @@ from uav_predict.bag_convert import (
     ConvertConfig,
     convert,
 )
+from uav_predict.data.annotations import read_annotations, read_sequence
 from uav_predict.errors import AnnotationError
 from uav_synth.errors import ConfigError
 from uav_synth.files import OutputError

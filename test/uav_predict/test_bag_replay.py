@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from uav_predict.annotations import read_annotations
 from uav_predict.bag_convert import (
     OBSERVATION_QOS,
     OBSERVATION_TOPIC,
@@ -22,8 +21,9 @@ from uav_predict.bag_convert import (
     sequence_cdr,
 )
 from uav_predict.bag_replay import read_observation_bag, replayed_sequences
+from uav_predict.data.annotations import read_annotations
+from uav_predict.data.windows import cut_windows
 from uav_predict.errors import BagError
-from uav_predict.windows import cut_windows
 
 
 def _write_txt(path: Path, frames: int, absent: tuple[int, ...] = ()) -> Path:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from uav_predict.cli import main
+from uav_predict.data.windows import cut_windows
 from uav_predict.errors import EvaluationError
 from uav_predict.evaluation import evaluate_predictors, predict_windows
 from uav_predict.metrics import CALIBRATION_LEVELS, METRIC_COLUMNS, score_predictions
@@ -20,7 +21,6 @@ from uav_predict.predictors.kalman import KalmanCV
 from uav_predict.predictors.last_point import LastPoint, LastPointConfig
 from uav_predict.predictors.registry import build_predictor, default_model_dir, parse_names
 from uav_predict.predictors.rnn_mdn import RnnMdnPredictor
-from uav_predict.windows import cut_windows
 
 
 def curved_track(frames: int, rng: np.random.Generator) -> np.ndarray:
@@ -102,7 +102,7 @@ def test_csv_equals_the_shared_scoring_core(annotations: Path, tmp_path: Path) -
     out = tmp_path / 'out'
     assert main(['evaluate', '--annotations', str(annotations), '--out', str(out),
                  '--models', 'kalman_cv', '--examples', '0', '--no-progress']) == 0
-    from uav_predict.annotations import read_annotations
+    from uav_predict.data.annotations import read_annotations
 
     windows = cut_windows(read_annotations(annotations))
     kalman = KalmanCV()
@@ -282,10 +282,10 @@ def test_asking_for_rnn_mdn_without_any_model_is_one_clear_error(
 def test_a_predictor_without_the_frames_argument_still_evaluates(annotations: Path) -> None:
     """Only models that use the image position get the image frames; a predictor written for
     ``predict(observed)`` alone is scored as before."""
-    from uav_predict.annotations import read_annotations
+    from uav_predict.data.annotations import read_annotations
+    from uav_predict.data.windows import cut_windows
     from uav_predict.evaluation import evaluate_predictors
     from uav_predict.predictors.base import Prediction
-    from uav_predict.windows import cut_windows
 
     class LastPointOnly:
         name, min_observations, horizon = 'last_only', 1, 12

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from uav_predict.annotations import read_annotations
+from uav_predict.data.annotations import read_annotations
+from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.metrics import D2_1SIGMA, D2_2SIGMA, mahalanobis_sq, score_predictions
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV, cv_model
-from uav_predict.windows import cut_windows
 from uav_synth.errors import ConfigError
 
 

@@ -217,8 +217,8 @@ def random_mixtures(rng: np.random.Generator, windows: int, *, spread: float, sc
 def test_keyed_hdr_samples_make_each_window_independent_of_order_and_subset() -> None:
     """With window keys a window's HDR verdicts are the same in any order and any subset (the
     live evaluator scores a subset in stamp order); one stream in window order is not."""
+    from uav_predict.data.windows import Windows
     from uav_predict.metrics import CALIBRATION_LEVELS, hdr_inside
-    from uav_predict.windows import Windows
 
     rng = np.random.default_rng(6)
     W = 3000

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from uav_predict.data.windows import cut_windows
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.self_scoring import (
@@ -17,7 +18,6 @@ from uav_predict.self_scoring import (
     self_scored_windows,
 )
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
-from uav_predict.windows import cut_windows
 from uav_synth.errors import ConfigError
 
 HORIZON = 12

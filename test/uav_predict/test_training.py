@@ -11,16 +11,16 @@ import pytest
 import torch
 import yaml
 
-from uav_predict.augment import AugmentConfig
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.cli import main
+from uav_predict.data.augment import AugmentConfig
+from uav_predict.data.windows import cut_training_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.model import ModelConfig
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
 from uav_predict.training.config import RunConfig, TrainConfig
 from uav_predict.training.ensemble import train_ensemble
 from uav_predict.training.loop import split_tracks, train
-from uav_predict.windows import cut_training_windows
 from uav_synth.errors import ConfigError
 
 # Small and quick: a few seconds per run on one thread.

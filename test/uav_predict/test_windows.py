@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uav_predict.annotations import AnnotatedSequence, read_annotations
-from uav_predict.windows import clean_mask, cut_windows, window_starts
+from uav_predict.data.annotations import AnnotatedSequence, read_annotations
+from uav_predict.data.windows import clean_mask, cut_windows, window_starts
 from uav_synth.errors import ConfigError
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
-from uav_predict.annotations import read_annotations, read_sequence
+from uav_predict.data.annotations import read_annotations, read_sequence
 from uav_synth.camera import Camera, Intrinsics, rotation_from_heading_inclination
 from uav_synth.cli import main
 from uav_synth.dataset import load_dataset

@@ -44,10 +44,10 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.evaluation import load_tracks
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
-from uav_predict.windows import cut_windows
 
 HORIZONS = (8, 10, 12)
 ACCEL_VARS = tuple(sorted({*np.geomspace(1e-4, 1e4, 33).tolist(), KalmanConfig().accel_var}))

@@ -61,8 +61,8 @@ from uav_predict.analysis.trajectory_stats import (
     compute_statistics,
     split_present_runs,
 )
-from uav_predict.annotations import annotation_files, read_sequence
-from uav_predict.augment import AugmentConfig, augment_windows
+from uav_predict.data.annotations import annotation_files, read_sequence
+from uav_predict.data.augment import AugmentConfig, augment_windows
 from uav_predict.errors import UavPredictError
 from uav_synth.dataset import MANIFEST_NAME, load_dataset
 from uav_synth.files import atomic_write_text, check_writable_folder

@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.evaluation import load_tracks
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.kalman import KalmanCV
-from uav_predict.windows import cut_windows
 
 SPEED_BINS_PX = (0.0, 0.7, 1.1, 2.5, 4.5, np.inf)
 CHANGE_BINS = (-np.inf, 0.5, 0.8, 1.25, np.inf)

@@ -40,8 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uav_predict.data.windows import complete_track
 from uav_predict.errors import UavPredictError
-from uav_predict.windows import complete_track
 from uav_synth.configuration import require
 
 logger = logging.getLogger(__name__)

@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_predict.data.windows import HORIZONS, Windows, cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.evaluation import load_tracks, predict_windows
 from uav_predict.predictors.base import Predictor
 from uav_predict.predictors.registry import build_predictor, parse_names
-from uav_predict.windows import HORIZONS, Windows, cut_windows
 
 
 @dataclass(frozen=True)

@@ -26,8 +26,8 @@ import numpy as np
 from scipy.spatial.distance import jensenshannon
 from scipy.stats import wasserstein_distance
 
+from uav_predict.data.windows import complete_track
 from uav_predict.errors import UavPredictError
-from uav_predict.windows import complete_track
 from uav_synth.configuration import require
 
 QUANTITIES = ('speed', 'acceleration', 'turning', 'track_length')

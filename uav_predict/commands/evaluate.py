@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_predict.data.windows import HORIZONS, cut_windows
 from uav_predict.errors import EvaluationError
 from uav_predict.evaluation import (
     DEFAULT_MODELS,
@@ -22,7 +23,6 @@ from uav_predict.evaluation import (
 from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.registry import parse_names
-from uav_predict.windows import HORIZONS, cut_windows
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

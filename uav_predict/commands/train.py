@@ -13,11 +13,12 @@ import sys
 from pathlib import Path
 
 from uav_predict.checkpoint import read_checkpoint
+from uav_predict.data.synthetic import tracks_from_dataset
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
 from uav_predict.training.config import RunConfig, load_run_config, with_overrides
 from uav_predict.training.ensemble import train_ensemble
-from uav_predict.training.loop import tracks_from_dataset, train
+from uav_predict.training.loop import train
 from uav_predict.training.record import BEST_FILE, member_name, portable_path, portable_text
 from uav_predict.training.resume import resume_source
 from uav_synth.configuration import from_mapping

@@ -28,7 +28,7 @@ filter equals a loop of filterpy filters to rounding.
 :meth:`KalmanCV.predict` never returns a non-finite value: finite but absurd observations
 (``u = 1e300`` px) can overflow the extrapolation to inf, and such a forecast is an error
 (:class:`~uav_predict.errors.UavPredictError` naming the tracks), not a prediction. Positions
-within :data:`~uav_predict.annotations.MAX_COORDINATE_PX` (what the annotation readers and the
+within :data:`~uav_predict.data.annotations.MAX_COORDINATE_PX` (what the annotation readers and the
 online tracker let through) never overflow.
 """
 

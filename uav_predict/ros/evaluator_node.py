@@ -79,6 +79,7 @@ from uav_predict.bag_replay import (
     score_replay,
     write_replay_report,
 )
+from uav_predict.data.windows import WindowConfig
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.ros.conversions import (
@@ -88,7 +89,6 @@ from uav_predict.ros.conversions import (
     stamp_to_ns,
 )
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
-from uav_predict.windows import WindowConfig
 from uav_synth.configuration import require, require_topic_name
 from uav_synth.errors import UavSynthError
 from uav_synth.files import OutputError, atomic_directory

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from uav_predict.augment import AugmentConfig
+from uav_predict.data.augment import AugmentConfig
 from uav_predict.model import ModelConfig
 from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 

@@ -1,7 +1,7 @@
 """The training loop: :func:`train` cuts and splits the windows, builds (or restores) the
 model and optimiser, runs the epochs and publishes the best model.
 
-Per epoch: the training windows are augmented afresh (:mod:`uav_predict.augment`), encoded
+Per epoch: the training windows are augmented afresh (:mod:`uav_predict.data.augment`), encoded
 (:func:`uav_predict.model.encode_inputs`), shuffled with the run's numpy Generator, and fed in
 mini-batches; loss is the mean NLL per future point in the scaled frame (pixel NLL minus
 ``2 log scale``, a constant per window, so that slow and fast windows weigh the same), Adam with
@@ -25,8 +25,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from uav_predict.augment import augment_windows
 from uav_predict.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
+from uav_predict.data.augment import augment_windows
+from uav_predict.data.windows import TrainingWindows, cut_training_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.model import (
     MdnLstm,
@@ -59,7 +60,6 @@ from uav_predict.training.resume import (
     save_resume_point,
     tracks_fingerprint,
 )
-from uav_predict.windows import TrainingWindows, cut_training_windows
 from uav_synth.configuration import to_mapping
 from uav_synth.files import atomic_write_text
 
@@ -239,21 +239,6 @@ def train(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str | Path, 
                       command_line=command_line, progress=progress)
     finally:
         torch.set_num_threads(threads_before)
-
-
-def tracks_from_dataset(path: str | Path) -> tuple[list[np.ndarray], ImageFrames]:
-    """The ``[T, 2]`` pixel tracks of a synthetic dataset written by uav_synth, and their
-    image frames (image width and principal point of each track's camera)."""
-    from uav_synth.dataset import load_dataset
-
-    dataset = load_dataset(path)
-    records = list(getattr(dataset, 'records', dataset))
-    tracks = [np.asarray(record.track_uv, dtype=float) for record in records]
-    frames = ImageFrames(
-        np.array([[r.intrinsics.cx_px, r.intrinsics.cy_px] for r in records],
-                 dtype=float).reshape(-1, 2),
-        np.array([r.intrinsics.width_px for r in records], dtype=float))
-    return tracks, frames
 
 
 @dataclass(frozen=True)

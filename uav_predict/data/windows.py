@@ -219,7 +219,7 @@ def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: in
     """Cut the protocol's windows from tracks (see the module docstring).
 
     Args:
-        sequences_or_tracks: :class:`~uav_predict.annotations.AnnotatedSequence` objects,
+        sequences_or_tracks: :class:`~uav_predict.data.annotations.AnnotatedSequence` objects,
             synthetic ``TrajectoryRecord`` objects (``track_uv``), or ``[F, 2]`` pixel arrays
             with NaN where absent.
         observed: Observed frames per window.
