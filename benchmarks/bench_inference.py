@@ -5,8 +5,9 @@ Times :meth:`EnsemblePredictor.predict` of ``uav_predict/models/default`` (three
 members, K = 3) on one torch thread for 1, 10, 100 and 400 tracks of 8 observed points:
 
 * ``old``: the previous dispatch (``lean=False``): batches of up to 32 tracks through the
-  block-diagonal :class:`~uav_predict.model.FusedMdnLstm`, larger ones member after member;
-* ``lean``: :class:`~uav_predict.model.StackedMdnLstm` (the default now);
+  block-diagonal :class:`~uav_predict.ensemble_network.FusedMdnLstm`, larger ones member
+  after member;
+* ``lean``: :class:`~uav_predict.ensemble_network.StackedMdnLstm` (the default now);
 * ``matmul floor``: only the batched matrix products the lean path must do (embedding,
   input projection of all steps, 7 recurrent steps, the two head layers; same shapes, no
   nonlinearities, no decoding), i.e. what remains if everything else cost nothing.
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uav_predict.model import StackedMdnLstm
+from uav_predict.ensemble_network import StackedMdnLstm
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / 'uav_predict' / 'models' / 'default'

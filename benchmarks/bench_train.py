@@ -9,9 +9,10 @@ Prints
 * single-call latency of :class:`RnnMdnPredictor.predict` for 1 and 100 tracks, with
   ``torch.set_num_threads(1)`` and with the run's thread count, and of an ensemble shaped like
   the committed default model (three K = 3 members), one member after another, the previous
-  dispatch (the fused network :class:`uav_predict.model.FusedMdnLstm` for batches of up to
-  ``FUSED_MAX_TRACKS`` tracks) and the stacked members
-  (:class:`uav_predict.model.StackedMdnLstm`, the default); the committed model itself:
+  dispatch (the fused network :class:`uav_predict.ensemble_network.FusedMdnLstm` for batches
+  of up to ``FUSED_MAX_TRACKS`` tracks) and the stacked members
+  (:class:`uav_predict.ensemble_network.StackedMdnLstm`, the default); the committed model
+  itself:
   ``benchmarks/bench_inference.py``.
 
 The machine is shared: the load average is printed too, and only ratios measured in the same

@@ -425,6 +425,56 @@ class SelfScoring:
         mean = mean + (point - np.einsum('bnk,bnkd->bnd', weight, mean))[:, :, None, :]
         return Prediction(mean, cov * scales[:, :, None, None, None], weight)
 
+    def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
+                     cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray,
+                     ready: np.ndarray, model: Prediction, kalman: Prediction | None
+                     ) -> list[tuple[np.ndarray, Prediction]]:
+        """:meth:`observe` the ``P`` points of one tracker step and :meth:`combine` the
+        forecasts made at the ``ready`` ones.
+
+        The points are scored in rounds (the first point of every track, then the second,
+        ...), each round's forecasts combined after its points are scored, so a track with
+        several points in one step is handled as if they came one by one.
+
+        Args:
+            rounds: Per round, the indices (into the ``P``) of its points.
+            track_ids: ``P`` each point's track.
+            cameras: ``P`` each point's camera name.
+            indices: ``[P]`` each point's index within its track.
+            uv_px: ``[P, 2]`` the points, px.
+            ready: ``[B]`` the points the model forecast from (indices into the ``P``).
+            model: ``B`` model forecasts, in the order of ``ready``.
+            kalman: ``B`` filter forecasts of the same windows, or None if there are none.
+
+        Returns:
+            ``(points, forecasts)`` pairs: combined forecasts where the filter's is finite,
+            the model's as they are where it is not (or there is none).
+        """
+        usable = (np.zeros(ready.size, dtype=bool) if kalman is None
+                  else kalman.finite_rows())  # tracks with a finite filter forecast
+        filtered = kalman if kalman is not None else model  # (only read where usable)
+        slot = np.full(len(track_ids), -1, dtype=np.int64)
+        slot[ready] = np.arange(ready.size)
+        out = []
+        for members in rounds:
+            self.observe([track_ids[i] for i in members.tolist()],
+                         [cameras[i] for i in members.tolist()], indices[members],
+                         uv_px[members])
+            s = slot[members]
+            has = s >= 0
+            both = members[has][usable[s[has]]]
+            if both.size:
+                rows = slot[both]
+                whole = rows.size == ready.size and bool((rows == np.arange(rows.size)).all())
+                out.append((both, self.combine(
+                    [track_ids[i] for i in both.tolist()], [cameras[i] for i in both.tolist()],
+                    indices[both], model if whole else model.select(rows),
+                    filtered if whole else filtered.select(rows))))
+            raw = members[has][~usable[s[has]]]
+            if raw.size:
+                out.append((raw, model.select(slot[raw])))
+        return out
+
 
 #: The camera name offline tracks are scored under (the converter's bags use this frame_id,
 #: so a live replay pools its evidence under the same name).

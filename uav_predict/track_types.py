@@ -1,20 +1,29 @@
-"""The data of :mod:`uav_predict.tracker`: its settings, what goes in (observations), what
-comes out (per-observation predictions and per-call batches) and its counters. ROS-free.
+"""The data of :mod:`uav_predict.tracker`: its settings, what goes in (observations, and
+the checks that sort out the unusable ones), what comes out (per-observation predictions and
+per-call batches) and its counters. ROS-free.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import Prediction
 from uav_synth.configuration import require
 
 #: Reasons in :attr:`TrackerStats.tracks_ended` that are evictions, not track ends.
 EVICTION_REASONS = ('timeout', 'idle')
+# Outcome of an observation's validation (before it meets its track), one code per
+# observation in an int array.
+VALID, NOT_SEEN, INFINITE, BAD_STAMP, BAD_SHAPE, BEYOND = range(6)
+#: Why an observation of each invalid outcome ends its key's track.
+END_REASON = {NOT_SEEN: 'not seen', INFINITE: 'not seen', BAD_STAMP: 'bad stamp',
+              BAD_SHAPE: 'invalid observation', BEYOND: 'invalid observation'}
 
 
 @dataclass(frozen=True)
@@ -72,6 +81,49 @@ class Observation:
     stamp_ns: int
     uv_px: np.ndarray
     frame_id: str = ''
+
+
+def observation_arrays(observations: Sequence[Observation]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(stamps [B] int64 ns, uv [B, 2] px, status [B])`` of ``observations``: ``status``
+    is ``BAD_STAMP`` for a stamp that is not an integer, ``BAD_SHAPE`` for a position that is
+    not two numbers (its ``uv`` NaN), else ``VALID`` (the positions are checked by
+    :func:`classify_positions`)."""
+    B = len(observations)
+    stamps = np.zeros(B, dtype=np.int64)
+    uv = np.full((B, 2), np.nan)
+    status = np.zeros(B, dtype=np.int64)
+    for b, observation in enumerate(observations):
+        try:
+            stamps[b] = int(observation.stamp_ns)
+        except (TypeError, ValueError, OverflowError):
+            status[b] = BAD_STAMP
+            continue
+        try:
+            one = np.asarray(observation.uv_px, dtype=float).reshape(-1)
+        except (TypeError, ValueError, OverflowError):
+            one = np.empty(0)
+        if one.shape != (2,):
+            status[b] = BAD_SHAPE
+        else:
+            uv[b] = one
+    return stamps, uv, status
+
+
+def classify_positions(uv: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """``status`` completed with the checks of the ``[B, 2]`` px positions (vectorised):
+    ``NOT_SEEN`` for NaN, ``INFINITE``, ``BEYOND`` for a coordinate beyond
+    ``MAX_COORDINATE_PX``."""
+    out = status.copy()
+    fresh = out == VALID
+    finite = np.isfinite(uv).all(axis=1)
+    nan = np.isnan(uv).any(axis=1)
+    out[fresh & ~finite & nan] = NOT_SEEN
+    out[fresh & ~finite & ~nan] = INFINITE
+    beyond = finite & (np.abs(np.where(finite[:, None], uv, 0.0)).max(axis=1)
+                       > MAX_COORDINATE_PX)
+    out[fresh & beyond] = BEYOND
+    return out
 
 
 @dataclass(frozen=True)

@@ -56,11 +56,18 @@ from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
 from uav_predict.self_scoring import SelfScoring
 from uav_predict.track_types import (
+    BAD_STAMP,
+    BEYOND,
+    END_REASON,
+    NOT_SEEN,
+    VALID,
     Observation,
     PredictionBatch,
     TrackerConfig,
     TrackerStats,
     TrackPrediction,
+    classify_positions,
+    observation_arrays,
 )
 
 LOG = logging.getLogger(__name__)
@@ -68,10 +75,6 @@ _NS_PER_S = 1_000_000_000
 #: Camera ``frame_id`` values remembered as already warned about (a stream of ever-new ones
 #: must not grow the state).
 MAX_WARNED_FRAMES = 256
-# Outcome of an observation's validation (before it meets its track)
-_OK, _NOT_SEEN, _INFINITE, _BAD_STAMP, _BAD_SHAPE, _BEYOND = range(6)
-_END_REASON = {_NOT_SEEN: 'not seen', _INFINITE: 'not seen', _BAD_STAMP: 'bad stamp',
-               _BAD_SHAPE: 'invalid observation', _BEYOND: 'invalid observation'}
 
 
 class Tracker:
@@ -294,24 +297,7 @@ class Tracker:
             was dropped (see :attr:`TrackerStats.dropped_predictions`); every returned
             prediction is finite.
         """
-        B = len(observations)
-        stamps = np.zeros(B, dtype=np.int64)
-        uv = np.full((B, 2), np.nan)
-        status = np.zeros(B, dtype=np.int64)
-        for b, observation in enumerate(observations):
-            try:
-                stamps[b] = int(observation.stamp_ns)
-            except (TypeError, ValueError, OverflowError):
-                status[b] = _BAD_STAMP
-                continue
-            try:
-                one = np.asarray(observation.uv_px, dtype=float).reshape(-1)
-            except (TypeError, ValueError, OverflowError):
-                one = np.empty(0)
-            if one.shape != (2,):
-                status[b] = _BAD_SHAPE
-            else:
-                uv[b] = one
+        stamps, uv, status = observation_arrays(observations)
         batches = self._step([o.key for o in observations], stamps, uv,
                              [o.frame_id for o in observations], status, -1)
         out: list[tuple[int, TrackPrediction]] = []
@@ -349,25 +335,12 @@ class Tracker:
             stamp = int(stamp_ns)
         except (TypeError, ValueError, OverflowError):
             stamp = 0
-            status[:] = _BAD_STAMP
+            status[:] = BAD_STAMP
         gid = self._gid(group)
-        if status.size == 0 or status[0] != _BAD_STAMP:
+        if status.size == 0 or status[0] != BAD_STAMP:
             self._evict_stale(gid, stamp)
         return self._step(list(keys), np.full(D, stamp, dtype=np.int64), uv,
                           [frame_id] * D, status, gid)
-
-    def _classify(self, uv: np.ndarray, status: np.ndarray) -> np.ndarray:
-        """``status`` completed with the checks of the positions (vectorised)."""
-        out = status.copy()
-        fresh = out == _OK
-        finite = np.isfinite(uv).all(axis=1)
-        nan = np.isnan(uv).any(axis=1)
-        out[fresh & ~finite & nan] = _NOT_SEEN
-        out[fresh & ~finite & ~nan] = _INFINITE
-        beyond = finite & (np.abs(np.where(finite[:, None], uv, 0.0)).max(axis=1)
-                           > MAX_COORDINATE_PX)
-        out[fresh & beyond] = _BEYOND
-        return out
 
     def _step(self, keys: list[str], stamps: np.ndarray, uv: np.ndarray,
               frame_ids: list[str], status: np.ndarray, group: int) -> list[PredictionBatch]:
@@ -376,58 +349,16 @@ class Tracker:
         self.stats.observations += B
         if B == 0:
             return []
-        status = self._classify(uv, status)
-        # Rounds: the r-th observation of each key goes into round r (almost always one
-        # round), so each round updates distinct tracks with array operations.
-        seen: dict[str, int] = {}
-        round_of = np.zeros(B, dtype=np.int64)
-        if len(set(keys)) != B:
-            for b, key in enumerate(keys):
-                r = seen.get(key, 0)
-                seen[key] = r + 1
-                round_of[b] = r
-        H = self._history
-        max_gap_ns = self.config.max_gap_s * _NS_PER_S
+        status = classify_positions(uv, status)
+        round_of = _rounds(keys)
+        last_round = int(round_of.max())
         # per usable observation (over all rounds, in round order)
         positions, rows_used, lengths, indices, windows_at, ids = [], [], [], [], [], []
         rounds: list[np.ndarray] = []  # per round, the slice of the above it covers
         start = 0
-        for r in range(int(round_of.max()) + 1):
-            members = np.flatnonzero(round_of == r)
-            rows = np.fromiter((self._row_of.get(keys[b], -1) for b in members.tolist()),
-                               dtype=np.int64, count=members.size)
-            st = status[members]
-            for b in members[st != _OK].tolist():  # the track ends; nothing starts
-                code = int(status[b])
-                if code not in (_NOT_SEEN,):
-                    self.stats.invalid_observations += 1
-                self._end(keys[b], _END_REASON[code])
-                if code == _BEYOND:
-                    self._log_rejected(keys[b], uv[b])
-            ok = st == _OK
-            members, rows = members[ok], rows[ok]
-            stamp = stamps[members]
-            known = rows >= 0
-            last = self._last_ns[np.where(known, rows, 0)]
-            backwards = known & (stamp <= last)
-            gap = known & ~backwards & (stamp - last > max_gap_ns)
-            for b in members[backwards].tolist():
-                self._end(keys[b], 'stamp went backwards')
-            for b in members[gap].tolist():
-                self._end(keys[b], 'gap')
-            rows = np.where(backwards | gap, -1, rows)
-            new = np.flatnonzero(rows < 0)
-            for j in new.tolist():
-                b = int(members[j])
-                rows[j] = self._start(keys[b], int(stamps[b]), group)
-            accepted = rows >= 0
-            members, rows, stamp = members[accepted], rows[accepted], stamp[accepted]
-            # append the new points (newest last)
-            self._points[rows, :-1] = self._points[rows, 1:]
-            self._points[rows, -1] = uv[members]
-            self._length[rows] = np.minimum(self._length[rows] + 1, H)
-            self._count[rows] += 1
-            self._last_ns[rows] = stamp
+        for r in range(last_round + 1):
+            members, rows = self._apply_round(keys, np.flatnonzero(round_of == r), stamps, uv,
+                                              status, group)
             n = members.size
             rounds.append(np.arange(start, start + n))
             start += n
@@ -437,19 +368,59 @@ class Tracker:
             indices.append(self._count[rows] - 1)
             ids.append(self._track_id[rows])  # (a later round may reuse a freed row)
             # each round's windows are read before the next round moves the points
-            windows_at.append(self._points[rows].copy() if r < round_of.max() else None)
+            windows_at.append(self._points[rows].copy() if r < last_round else None)
         if start == 0:
             return []
         position = np.concatenate(positions)
         row = np.concatenate(rows_used)
-        length = np.concatenate(lengths)
-        index = np.concatenate(indices)
         points = (self._points[row] if len(windows_at) == 1
                   else np.concatenate([w if w is not None else self._points[r]
                                        for w, r in zip(windows_at, rows_used, strict=True)]))
-        track_id = np.concatenate(ids)
         frame_of = [frame_ids[b] for b in position.tolist()]
-        return self._predict(position, track_id, length, index, points, frame_of, rounds)
+        return self._predict(position, np.concatenate(ids), np.concatenate(lengths),
+                             np.concatenate(indices), points, frame_of, rounds)
+
+    def _apply_round(self, keys: list[str], members: np.ndarray, stamps: np.ndarray,
+                     uv: np.ndarray, status: np.ndarray, group: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Apply the observations ``members`` (of distinct keys) to their tracks: invalid
+        ones end their track; a stamp that goes backwards or jumps a gap ends it and starts a
+        new one; the point is appended. Returns the observations that were appended and the
+        rows of their tracks."""
+        rows = np.fromiter((self._row_of.get(keys[b], -1) for b in members.tolist()),
+                           dtype=np.int64, count=members.size)
+        st = status[members]
+        for b in members[st != VALID].tolist():  # the track ends; nothing starts
+            code = int(status[b])
+            if code not in (NOT_SEEN,):
+                self.stats.invalid_observations += 1
+            self._end(keys[b], END_REASON[code])
+            if code == BEYOND:
+                self._log_rejected(keys[b], uv[b])
+        ok = st == VALID
+        members, rows = members[ok], rows[ok]
+        stamp = stamps[members]
+        known = rows >= 0
+        last = self._last_ns[np.where(known, rows, 0)]
+        backwards = known & (stamp <= last)
+        gap = known & ~backwards & (stamp - last > self.config.max_gap_s * _NS_PER_S)
+        for b in members[backwards].tolist():
+            self._end(keys[b], 'stamp went backwards')
+        for b in members[gap].tolist():
+            self._end(keys[b], 'gap')
+        rows = np.where(backwards | gap, -1, rows)
+        for j in np.flatnonzero(rows < 0).tolist():
+            b = int(members[j])
+            rows[j] = self._start(keys[b], int(stamps[b]), group)
+        accepted = rows >= 0
+        members, rows, stamp = members[accepted], rows[accepted], stamp[accepted]
+        # append the new points (newest last)
+        self._points[rows, :-1] = self._points[rows, 1:]
+        self._points[rows, -1] = uv[members]
+        self._length[rows] = np.minimum(self._length[rows] + 1, self._history)
+        self._count[rows] += 1
+        self._last_ns[rows] = stamp
+        return members, rows
 
     def _predict(self, position: np.ndarray, track_id: np.ndarray, length: np.ndarray,
                  index: np.ndarray, points: np.ndarray, frame_ids: list[str],
@@ -500,46 +471,15 @@ class Tracker:
                     index: np.ndarray, points: np.ndarray, frame_ids: list[str],
                     rounds: list[np.ndarray], ready: np.ndarray, result: Prediction,
                     batch: np.ndarray) -> list[PredictionBatch]:
-        """The self-scored combination of the model's forecasts ``result`` of the ``ready``
-        observations and the fallback's on the same ``batch`` windows; tracks with no finite
-        fallback forecast keep the raw model's.
-
-        The points are scored in rounds (the first observation of every track, then the
-        second, ...), each round's forecasts made after its points are scored, so a track
-        with several observations in one step is handled as if they came one by one.
-        """
+        """The self-scored combination (:meth:`SelfScoring.score_rounds`) of the model's
+        forecasts ``result`` of the ``ready`` observations and the fallback's on the same
+        ``batch`` windows."""
         assert self._scoring is not None and self.model is not None
-        scoring = self._scoring
-        name = self.model.name
-        filtered = self._fallback_batch(batch)  # [B] (or None)
-        usable = (np.zeros(ready.size, dtype=bool) if filtered is None
-                  else _finite_rows(filtered))  # tracks with a finite filter forecast
-        kalman = filtered if filtered is not None else result  # (only read where usable)
-        slot = np.full(position.size, -1, dtype=np.int64)
-        slot[ready] = np.arange(ready.size)
-        ids = track_id.tolist()
-        last = points[:, -1]  # [P, 2] each observation's point
-        out = []
-        for members in rounds:
-            scoring.observe([ids[i] for i in members.tolist()],
-                            [frame_ids[i] for i in members.tolist()],
-                            index[members], last[members])
-            s = slot[members]
-            has = s >= 0
-            both = members[has][usable[s[has]]]
-            if both.size:
-                rows = slot[both]
-                whole = rows.size == ready.size and bool((rows == np.arange(rows.size)).all())
-                combined = scoring.combine([ids[i] for i in both.tolist()],
-                                           [frame_ids[i] for i in both.tolist()],
-                                           index[both], result if whole else result.select(rows),
-                                           kalman if whole else kalman.select(rows))
-                out.append(self._batch(both, position, track_id, length, name, combined))
-            raw = members[has][~usable[s[has]]]
-            if raw.size:
-                out.append(self._batch(raw, position, track_id, length, name,
-                                       result.select(slot[raw])))
-        return out
+        scored = self._scoring.score_rounds(rounds, track_id.tolist(), frame_ids, index,
+                                            points[:, -1], ready, result,
+                                            self._fallback_batch(batch))
+        return [self._batch(which, position, track_id, length, self.model.name, made)
+                for which, made in scored]
 
     def _fallback_batch(self, batch: np.ndarray) -> Prediction | None:
         """The fallback's forecasts of the ``[B, T, 2]`` windows in one call, or None if it
@@ -575,7 +515,7 @@ class Tracker:
                                   np.concatenate([p.weight for p in made])), keep
             self._drop(f'{type(exc).__name__}: {exc}')
             return None, np.zeros(1, dtype=bool)
-        keep = _finite_rows(result)
+        keep = result.finite_rows()
         if keep.all():
             return result, keep
         for b in np.flatnonzero(~keep).tolist():
@@ -630,7 +570,7 @@ class Tracker:
         except Exception as exc:  # any model bug must degrade to the fallback, not crash
             self._model_failed(f'{type(exc).__name__}: {exc}')
             return None
-        finite = _finite(result)
+        finite = result.is_finite()
         if result.batch != batch.shape[0] or not finite:
             self._model_failed(f'returned {result.batch} predictions for {batch.shape[0]} '
                                f'tracks, finite={finite}')
@@ -648,15 +588,15 @@ class Tracker:
                         reason)
 
 
-def _finite_rows(prediction: Prediction) -> np.ndarray:
-    """``[B]`` bool: True for each track whose forecast is finite throughout."""
-    B = prediction.batch
-    return (np.isfinite(prediction.mean_px.reshape(B, -1)).all(axis=1)
-            & np.isfinite(prediction.cov_px2.reshape(B, -1)).all(axis=1)
-            & np.isfinite(prediction.weight.reshape(B, -1)).all(axis=1))
-
-
-def _finite(prediction: Prediction) -> bool:
-    """True if every mean, covariance and weight of ``prediction`` is finite."""
-    return bool(np.isfinite(prediction.mean_px).all() and np.isfinite(prediction.cov_px2).all()
-                and np.isfinite(prediction.weight).all())
+def _rounds(keys: list[str]) -> np.ndarray:
+    """``[B]`` the round of each observation: the r-th observation of a key goes into round
+    r (almost always there is one round), so each round updates distinct tracks with array
+    operations."""
+    round_of = np.zeros(len(keys), dtype=np.int64)
+    if len(set(keys)) != len(keys):
+        seen: dict[str, int] = {}
+        for b, key in enumerate(keys):
+            r = seen.get(key, 0)
+            seen[key] = r + 1
+            round_of[b] = r
+    return round_of

@@ -10,8 +10,9 @@ import torch
 from member_helpers import perturbed_member
 
 from uav_predict.checkpoint import save_checkpoint
+from uav_predict.ensemble_network import FusedMdnLstm
 from uav_predict.errors import CheckpointError
-from uav_predict.model import FusedMdnLstm, MdnLstm, ModelConfig
+from uav_predict.model import MdnLstm, ModelConfig
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
 

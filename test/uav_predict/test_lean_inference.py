@@ -10,8 +10,8 @@ import pytest
 import torch
 from member_helpers import perturbed_member
 
+from uav_predict.ensemble_network import StackedMdnLstm
 from uav_predict.errors import UavPredictError
-from uav_predict.model import StackedMdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
 

@@ -62,6 +62,18 @@ class Prediction:
         within = np.einsum('bnk,bnkij->bnij', self.weight, self.cov_px2)
         return within + spread
 
+    def finite_rows(self) -> np.ndarray:
+        """``[B]`` bool: True for each track whose forecast is finite throughout."""
+        B = self.batch
+        return (np.isfinite(self.mean_px.reshape(B, -1)).all(axis=1)
+                & np.isfinite(self.cov_px2.reshape(B, -1)).all(axis=1)
+                & np.isfinite(self.weight.reshape(B, -1)).all(axis=1))
+
+    def is_finite(self) -> bool:
+        """True if every mean, covariance and weight is finite."""
+        return bool(np.isfinite(self.mean_px).all() and np.isfinite(self.cov_px2).all()
+                    and np.isfinite(self.weight).all())
+
     def select(self, index: np.ndarray | slice) -> Prediction:
         """The predictions of a subset of tracks."""
         return Prediction(self.mean_px[index], self.cov_px2[index], self.weight[index])

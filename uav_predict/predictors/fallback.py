@@ -115,7 +115,7 @@ class FallbackPredictor:
             return self._checked(self.fallback.predict(observed, frames), self.fallback.name)
         try:
             result = self.primary.predict(observed, frames)
-            if not _finite(result):
+            if not result.is_finite():
                 msg = 'a non-finite prediction'
                 raise UavPredictError(msg)
         except Exception as exc:  # a failing primary degrades to the fallback, like a short track
@@ -126,12 +126,8 @@ class FallbackPredictor:
 
     @staticmethod
     def _checked(prediction: Prediction, name: str) -> Prediction:
-        if not _finite(prediction):
+        if not prediction.is_finite():
             msg = f'fallback {name} returned a non-finite prediction'
             raise UavPredictError(msg)
         return prediction
 
-
-def _finite(prediction: Prediction) -> bool:
-    return bool(np.isfinite(prediction.mean_px).all() and np.isfinite(prediction.cov_px2).all()
-                and np.isfinite(prediction.weight).all())

@@ -20,8 +20,9 @@ import numpy as np
 import torch
 
 from uav_predict.checkpoint import load_model
+from uav_predict.ensemble_network import FusedMdnLstm, StackedMdnLstm, ensemble_layout
 from uav_predict.errors import CheckpointError, UavPredictError
-from uav_predict.model import FusedMdnLstm, MdnLstm, StackedMdnLstm, ensemble_layout
+from uav_predict.model import MdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_synth.configuration import read_yaml
 from uav_synth.errors import ConfigError, excerpt
@@ -120,8 +121,8 @@ class EnsemblePredictor:
     """The equal-weight mixture of several :class:`RnnMdnPredictor` (see the module docstring).
 
     Members of one config (the usual case: one recipe, several seeds) run, by default, as one
-    :class:`~uav_predict.model.StackedMdnLstm`: every layer one batched product over the
-    member axis, each member's own arithmetic and nothing more, in about one member's number
+    :class:`~uav_predict.ensemble_network.StackedMdnLstm`: every layer one batched product over
+    the member axis, each member's own arithmetic and nothing more, in about one member's number
     of torch calls, with the same numbers as the members one by one up to float rounding.
     It is the fastest path at every batch size measured, so it is taken at all of them
     (``benchmarks/bench_inference.py``, default model, 1 thread, medians of the same run on
@@ -131,8 +132,8 @@ class EnsemblePredictor:
     matrix products alone take 2.5 ms there: 160 MFLOP of float32, the members' arithmetic.
 
     The previous dispatch (``lean=False``) is kept for comparison: batches of up to
-    ``fuse_max_tracks`` tracks through one :class:`~uav_predict.model.FusedMdnLstm` pass (a
-    block-diagonal network of ``M`` times the arithmetic, which wins only while per-call
+    ``fuse_max_tracks`` tracks through one :class:`~uav_predict.ensemble_network.FusedMdnLstm`
+    pass (a block-diagonal network of ``M`` times the arithmetic, which wins only while per-call
     overhead dominates), larger batches one member after another. Members of different
     configs always run one after another.
 
@@ -140,7 +141,8 @@ class EnsemblePredictor:
         members: Predictors with the same ``min_observations`` and ``horizon``.
         fuse_max_tracks: Largest batch predicted by the fused network (0: never fuse) when
             not ``lean``.
-        lean: Run members of one config as one :class:`~uav_predict.model.StackedMdnLstm`.
+        lean: Run members of one config as one
+            :class:`~uav_predict.ensemble_network.StackedMdnLstm`.
 
     Raises:
         CheckpointError: If there are no members or they disagree on window or horizon.
