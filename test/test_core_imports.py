@@ -75,7 +75,7 @@ def test_the_core_list_is_plausible(project_root: Path) -> None:
                      'uav_predict.training.record', 'uav_predict.training.resume',
                      'uav_predict.training.ensemble', 'uav_predict.data.annotations',
                      'uav_predict.data.windows', 'uav_predict.data.augment',
-                     'uav_predict.data.synthetic',
+                     'uav_predict.data.synthetic', 'uav_predict.ensemble_network',
                      'uav_predict.evaluation', 'uav_predict.analysis.diversity'):
         assert expected in modules
     for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',

@@ -378,27 +378,11 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
     if not (isinstance(hdr_samples, int) and hdr_samples >= 10):
         msg = f'hdr_samples must be an integer >= 10, got {hdr_samples!r}'
         raise EvaluationError(msg)
-    longest = max(horizons)
-    truth = future_px[:, :longest]  # [W, H, 2] px
-    errors = displacement_errors(prediction.point_px()[:, :longest], truth)  # [W, H] px
+    truth = future_px[:, :max(horizons)]  # [W, H, 2] px
+    errors = displacement_errors(prediction.point_px()[:, :truth.shape[1]], truth)  # [W, H] px
     try:
-        log_prob = mixture_log_prob(prediction.mean_px[:, :longest],
-                                    prediction.cov_px2[:, :longest],
-                                    prediction.weight[:, :longest], truth)  # [W, H]
-        d2 = mahalanobis_sq(prediction.point_px()[:, :longest],
-                            prediction.moment_matched_cov_px2()[:, :longest], truth)
-        # The quantile of each level comes from the same samples, so the extra levels leave
-        # the 1- and 2-sigma columns exactly as they are on their own.
-        levels = COVERAGE_PROBABILITIES + (CALIBRATION_LEVELS if calibration is not None else ())
-        if keys is not None:
-            keys = np.asarray(keys, dtype=np.int64)
-            if keys.shape != (prediction.batch,) or (keys < 0).any():
-                msg = f'keys must be {prediction.batch} non-negative integers, got {keys.shape}'
-                raise EvaluationError(msg)
-        hdr = {h: hdr_inside(prediction.mean_px[:, h - 1], prediction.cov_px2[:, h - 1],
-                             prediction.weight[:, h - 1], truth[:, h - 1], levels,
-                             samples=hdr_samples, keys=None if keys is None else keys * 1024 + h)
-               for h in horizons}
+        log_prob, d2, hdr = _densities(prediction, truth, horizons, keys, hdr_samples,
+                                       calibration is not None)
     except EvaluationError as exc:
         msg = f'{model}: {exc}'
         raise EvaluationError(msg) from exc
@@ -427,6 +411,39 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                     for level, covered in zip(CALIBRATION_LEVELS, inside.mean(axis=0),
                                               strict=True))
     return rows
+
+
+def _densities(prediction: Prediction, truth: np.ndarray, horizons: Sequence[int],
+               keys: np.ndarray | None, hdr_samples: int, with_calibration: bool
+               ) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+    """What :func:`score_predictions` needs of the predicted densities at the true points
+    ``truth [W, H, 2]`` px: ``log_prob [W, H]``, the squared Mahalanobis distance under the
+    moment-matched Gaussian ``d2 [W, H]``, and per horizon whether each window's truth is
+    inside the HDR of every level (``[W, levels]``; the calibration levels appended when
+    ``with_calibration``).
+
+    Raises:
+        EvaluationError: On bad ``keys`` or covariances that are not positive definite.
+    """
+    longest = truth.shape[1]
+    log_prob = mixture_log_prob(prediction.mean_px[:, :longest],
+                                prediction.cov_px2[:, :longest],
+                                prediction.weight[:, :longest], truth)  # [W, H]
+    d2 = mahalanobis_sq(prediction.point_px()[:, :longest],
+                        prediction.moment_matched_cov_px2()[:, :longest], truth)
+    # The quantile of each level comes from the same samples, so the extra levels leave
+    # the 1- and 2-sigma columns exactly as they are on their own.
+    levels = COVERAGE_PROBABILITIES + (CALIBRATION_LEVELS if with_calibration else ())
+    if keys is not None:
+        keys = np.asarray(keys, dtype=np.int64)
+        if keys.shape != (prediction.batch,) or (keys < 0).any():
+            msg = f'keys must be {prediction.batch} non-negative integers, got {keys.shape}'
+            raise EvaluationError(msg)
+    hdr = {h: hdr_inside(prediction.mean_px[:, h - 1], prediction.cov_px2[:, h - 1],
+                         prediction.weight[:, h - 1], truth[:, h - 1], levels,
+                         samples=hdr_samples, keys=None if keys is None else keys * 1024 + h)
+           for h in horizons}
+    return log_prob, d2, hdr
 
 
 def rows_to_csv(rows: Sequence[MetricRow] | Sequence[CalibrationRow],

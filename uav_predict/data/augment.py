@@ -292,6 +292,21 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
     if not config.enabled or observed.shape[0] == 0:
         return observed, future
     T_observed = observed.shape[1]
+    observed, future, config = _perturb_motion(observed, future, rng, config)
+    if config.artefacts_on_targets:
+        whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
+        plain = dataclasses.replace(config, artefacts_on_targets=False, noise_on_targets=False)
+        whole, _ = augment_windows(whole, future[:, :0], rng, plain)
+        return whole[:, :T_observed], whole[:, T_observed:]
+    return _label_artefacts(observed, future, rng, config)
+
+
+def _perturb_motion(observed: np.ndarray, future: np.ndarray, rng: np.random.Generator,
+                    config: AugmentConfig
+                    ) -> tuple[np.ndarray, np.ndarray, AugmentConfig]:
+    """The acceleration and velocity noise of the whole windows (``[W, T, 2]``,
+    ``[W, N, 2]`` px), and ``config`` without them (they are applied once)."""
+    T_observed = observed.shape[1]
     if config.acceleration_noise_px[1] > 0:
         whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
         low, high = config.acceleration_noise_px
@@ -308,21 +323,35 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
                                  config.velocity_noise_tau_frames)
         observed, future = whole[:, :T_observed], whole[:, T_observed:]
         config = dataclasses.replace(config, velocity_noise_px=(0.0, 0.0))
-    if config.artefacts_on_targets:
-        whole = np.concatenate([observed, future], axis=1)  # [W, T + N, 2]
-        plain = dataclasses.replace(config, artefacts_on_targets=False, noise_on_targets=False)
-        whole, _ = augment_windows(whole, future[:, :0], rng, plain)
-        return whole[:, :T_observed], whole[:, T_observed:]
-    W: int  # the draws' size: typed, else the stubs pick their scalar (size=None) overloads
-    T: int
-    W, T, _ = observed.shape
-    clean = observed.copy() if config.label_style_fraction > 0 else observed
-    # Draw every random quantity for every window, whether used or not, so that one
-    # option's setting does not shift the random stream of the others.
+    return observed, future, config
+
+
+@dataclass(frozen=True)
+class _ArtefactDraws:
+    """The random quantities of the label recipe, one per window (``[W]``, noise
+    ``[W, T, 2]`` and ``[W, N, 2]``), all drawn whether used or not."""
+
+    sigma: np.ndarray  # px
+    noise_observed: np.ndarray
+    noise_future: np.ndarray
+    interpolate: np.ndarray
+    interval: np.ndarray
+    phase: np.ndarray
+    jump: np.ndarray
+    magnitude: np.ndarray  # px
+    angle: np.ndarray
+    onset: np.ndarray
+    spike: np.ndarray
+
+
+def _draw_artefacts(rng: np.random.Generator, W: int, T: int, future_shape: tuple[int, ...],
+                    config: AugmentConfig) -> _ArtefactDraws:
+    """Every random quantity of the label recipe for every window, whether used or not, so
+    that one option's setting does not shift the random stream of the others."""
     sigma = _noise_sigma(rng, W, config)  # [W] px
     # float32 draws: half the memory for the million-window datasets of a real run.
     noise_observed = rng.standard_normal((W, T, 2), dtype=np.float32)
-    noise_future = rng.standard_normal(future.shape, dtype=np.float32)
+    noise_future = rng.standard_normal(future_shape, dtype=np.float32)
     interpolate = rng.random(W) < config.interpolation_fraction
     interval = rng.integers(config.keyframe_interval[0], config.keyframe_interval[1] + 1, W)
     phase = rng.integers(0, np.iinfo(np.int64).max, W) % interval
@@ -339,24 +368,37 @@ def augment_windows(observed_px: np.ndarray, future_px: np.ndarray, rng: np.rand
         both = ar1_filter(np.concatenate([noise_observed, noise_future], axis=1),
                           np.exp(-1.0 / tau))
         noise_observed, noise_future = both[:, :T], both[:, T:]
+    return _ArtefactDraws(sigma, noise_observed, noise_future, interpolate, interval, phase,
+                          jump, magnitude, angle, onset, spike)
 
-    observed += sigma[:, None, None] * noise_observed
+
+def _label_artefacts(observed: np.ndarray, future: np.ndarray, rng: np.random.Generator,
+                     config: AugmentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Label noise, interpolation, jumps and label styles on the observed windows
+    ``[W, T, 2]`` px (in place; the future ``[W, N, 2]`` only by ``noise_on_targets`` and
+    ``slow`` styles)."""
+    W: int  # the draws' size: typed, else the stubs pick their scalar (size=None) overloads
+    T: int
+    W, T, _ = observed.shape
+    clean = observed.copy() if config.label_style_fraction > 0 else observed
+    draws = _draw_artefacts(rng, W, T, future.shape, config)
+    observed += draws.sigma[:, None, None] * draws.noise_observed
     if config.noise_on_targets:
-        future += sigma[:, None, None] * noise_future
+        future += draws.sigma[:, None, None] * draws.noise_future
 
-    if interpolate.any():
-        t = np.arange(T)
-        keyframe = (t[None, :] - phase[:, None]) % interval[:, None] == 0  # [W, T]
+    t = np.arange(T)
+    if draws.interpolate.any():
+        keyframe = (t[None, :] - draws.phase[:, None]) % draws.interval[:, None] == 0  # [W, T]
         keyframe[:, 0] = keyframe[:, -1] = True
-        selected = np.flatnonzero(interpolate)
+        selected = np.flatnonzero(draws.interpolate)
         observed[selected] = interpolate_keyframes(observed[selected], keyframe[selected])
 
-    if jump.any():
-        offset = magnitude[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)  # [W, 2]
-        t = np.arange(T)
-        affected = np.where(spike[:, None], t[None, :] == onset[:, None],
-                            t[None, :] >= onset[:, None])  # [W, T]
-        affected &= jump[:, None]
+    if draws.jump.any():
+        offset = draws.magnitude[:, None] * np.stack([np.cos(draws.angle),
+                                                      np.sin(draws.angle)], axis=1)  # [W, 2]
+        affected = np.where(draws.spike[:, None], t[None, :] == draws.onset[:, None],
+                            t[None, :] >= draws.onset[:, None])  # [W, T]
+        affected &= draws.jump[:, None]
         observed += affected[..., None] * offset[:, None, :]
     if config.label_style_fraction > 0:  # drawn after everything else
         styled, labels, factor = label_styled_windows(clean, rng, config)

@@ -66,7 +66,7 @@ from visualization_msgs.msg import MarkerArray
 
 from uav_predict.errors import UavPredictError
 from uav_predict.input_monitor import InputMonitor
-from uav_predict.predictors.base import uses_image_position
+from uav_predict.predictors.base import Predictor, uses_image_position
 from uav_predict.ros.conversions import (
     MessageError,
     camera_info_to_frame,
@@ -88,6 +88,7 @@ from uav_predict.ros.predictor_config import (
     track_prediction_topics,
 )
 from uav_predict.ros.predictor_diagnostics import DiagnosticsPeriod, diagnostic_array
+from uav_predict.ros.rviz_budget import RvizBudget
 from uav_predict.tracker import (
     Observation,
     PredictionBatch,
@@ -134,6 +135,22 @@ class PredictorNode(Node):
         self._specs = declare_config_parameters(self, PredictorNodeConfig, read_only=READ_ONLY)
         self.config = config_from_values(PredictorNodeConfig, self._specs, self._values())
         model, fallback, description = load_models(self.config)
+        self._announce_model(model, fallback, description)
+        self.tracker = Tracker(self.config.tracker, model, fallback)
+        self._init_batching()
+        self._init_topics()
+        self._init_diagnostics()
+        self._init_image_frames(model)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        inputs = (list(self.config.observation_topics)
+                  + [f'{t} (detections)' for t in self.config.detection_topics])
+        self.get_logger().info(
+            f'listening on {", ".join(inputs)} '
+            f'({self.config.reliability}, depth {self.config.depth})')
+
+    def _announce_model(self, model: Predictor | None, fallback: Predictor,
+                        description: str) -> None:
+        """Log what predicts and publish it, latched, on ``~/model``."""
         #: What answers: the model's name and description, or the fallback and why.
         self.model_description = description
         if model is None:
@@ -146,7 +163,10 @@ class PredictorNode(Node):
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._model_publisher.publish(String(data=json.dumps(
             {'model': (model or fallback).name, 'description': description})))
-        self.tracker = Tracker(self.config.tracker, model, fallback)
+
+    def _init_batching(self) -> None:
+        """The pending queue, the drop counters and what triggers a batch (guard condition,
+        or the batch-window timer)."""
         self._pending: deque[Observation] = deque(maxlen=self.config.max_pending)
         self._arrivals: deque[float] = deque(maxlen=self.config.max_pending)  # perf_counter
         #: Pending observations that are predicted at once: one per input topic (a frame),
@@ -172,6 +192,9 @@ class PredictorNode(Node):
         else:
             self._process_gc = self.create_guard_condition(self._process)
 
+    def _init_topics(self) -> None:
+        """The subscriptions and prediction publishers of every input topic, and the RViz
+        output budget."""
         reliability = (ReliabilityPolicy.RELIABLE if self.config.reliability == 'reliable'
                        else ReliabilityPolicy.BEST_EFFORT)
         qos_in = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.depth,
@@ -182,18 +205,10 @@ class PredictorNode(Node):
         self._publishers_by_topic = {}
         topics = self.config.observation_topics
         self._predictions = dict.fromkeys(topics, 0)  # predictions published per topic
-        self._rviz_due = dict.fromkeys(topics, 0)  # prediction index of the next RViz output
-        self._rviz_turn = dict.fromkeys(topics, -1)  # when the topic last had RViz output
-        #: RViz outputs (markers and/or path of one prediction) published so far.
-        self.rviz_published = 0
-        # Token bucket of RViz time: fills at rviz_max_load seconds per second, at most
-        # RVIZ_BURST_S of accrual; an output is published while it holds any, and costs its time.
-        self._rviz_tokens = self.config.rviz_max_load * RVIZ_BURST_S
-        self._rviz_clock = time.perf_counter()
-        #: RViz outputs that were due but not published because of ``rviz_max_load`` (a topic
-        #: counts once per batch).
-        self.rviz_deferred = 0
+        #: Which predictions get RViz output (its counters: published, deferred).
+        self.rviz = RvizBudget(self.config.rviz_max_load, RVIZ_BURST_S)
         for topic in self.config.observation_topics:
+            self.rviz.add_topic(topic)
             cloud, markers, path = prediction_topics(topic)
             self._publishers_by_topic[topic] = (
                 self.create_publisher(PointCloud2, cloud, qos_out),
@@ -209,10 +224,12 @@ class PredictorNode(Node):
                 self.create_publisher(PointCloud2, cloud, qos_out),
                 self.create_publisher(MarkerArray, markers, qos_out))
             self._predictions[topic] = 0
-            self._rviz_due[topic] = 0
-            self._rviz_turn[topic] = -1
+            self.rviz.add_topic(topic)
             self._drawn[topic] = np.zeros(0, dtype=np.int64)
             self._subscribe(PointCloud2, topic, partial(self._on_detections, topic), qos_in)
+
+    def _init_diagnostics(self) -> None:
+        """The diagnostics counters and publisher, and the idle-eviction timer."""
         # Diagnostics: counters since the last report (totals are in inputs / tracker.stats)
         self._frames = 0  # input messages (observations and detection clouds) so far
         self._observations = 0  # targets in them (an observation, or each detection)
@@ -226,6 +243,10 @@ class PredictorNode(Node):
             self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
                                                                 DIAGNOSTICS_TOPIC, 10)
             self.create_timer(self.config.diagnostics_period_s, self._publish_diagnostics)
+
+    def _init_image_frames(self, model: Predictor | None) -> None:
+        """The default image frame, and the camera-info subscriptions of a model that uses
+        the image position."""
         if self.config.image_width_px > 0:
             width, height = self.config.image_width_px, self.config.image_height_px
             self.tracker.set_image_frame(None, (width / 2.0, height / 2.0), width)
@@ -238,12 +259,6 @@ class PredictorNode(Node):
             self.get_logger().info(
                 'the model uses the image position: reading camera info from '
                 f'{", ".join(self.config.camera_info_topics) or "nowhere"}')
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        inputs = (list(self.config.observation_topics)
-                  + [f'{t} (detections)' for t in self.config.detection_topics])
-        self.get_logger().info(
-            f'listening on {", ".join(inputs)} '
-            f'({self.config.reliability}, depth {self.config.depth})')
 
     def _values(self) -> dict[str, object]:
         values = current_values(self, self._specs)
@@ -364,43 +379,34 @@ class PredictorNode(Node):
             key = result.observation.key
             if not self._publish_cloud(result):
                 continue
-            indexed.append((self._predictions[key], result))
+            indexed.append((self._predictions[key], key, result))
             self._predictions[key] += 1
         done = time.perf_counter()
         self._period.latencies.extend(done - t for t in arrivals)
         config = self.config
         if not (config.publish_markers or config.publish_path):
             return
-        due = [(i, r) for i, r in indexed if i >= self._rviz_due[r.observation.key]]
-        due.sort(key=lambda item: self._rviz_turn[item[1].observation.key])  # stable
         deferred: set[str] = set()
-        for index, result in due:
-            key = result.observation.key
-            if index < self._rviz_due[key]:  # a second prediction of a topic in one batch
+        for index, key, result in self.rviz.in_turn(indexed):
+            if not self.rviz.is_due(key, index):  # a second prediction of a topic in one batch
                 continue
-            now = self._rviz_tokens_left()
+            now = self.rviz.tokens_left(config.rviz_max_load)
             if now is None:
-                self.rviz_deferred += key not in deferred  # once per topic and batch
+                self.rviz.deferred += key not in deferred  # once per topic and batch
                 deferred.add(key)
                 continue
             self._publish_rviz(result)
-            self._rviz_spent(key, index, now)
+            self.rviz.spent(key, index, now, config.rviz_every_n)
 
-    def _rviz_tokens_left(self) -> float | None:
-        """The time now if the RViz token bucket (refilled first) allows an output, else None."""
-        now = time.perf_counter()
-        share = self.config.rviz_max_load
-        self._rviz_tokens = min(share * RVIZ_BURST_S,
-                                self._rviz_tokens + share * (now - self._rviz_clock))
-        self._rviz_clock = now
-        return now if self._rviz_tokens > 0.0 else None
+    @property
+    def rviz_published(self) -> int:
+        """RViz outputs (markers and/or path of one prediction) published so far."""
+        return self.rviz.published
 
-    def _rviz_spent(self, key: str, index: int, started: float) -> None:
-        """Account an RViz output of ``key``'s prediction ``index`` begun at ``started``."""
-        self._rviz_tokens -= time.perf_counter() - started
-        self._rviz_due[key] = index + self.config.rviz_every_n
-        self._rviz_turn[key] = self.rviz_published
-        self.rviz_published += 1
+    @property
+    def rviz_deferred(self) -> int:
+        """RViz outputs that were due but not published because of ``rviz_max_load``."""
+        return self.rviz.deferred
 
     # --- multi-target detections ---------------------------------------------------------
 
@@ -439,16 +445,16 @@ class PredictorNode(Node):
         self._period.latencies.append(time.perf_counter() - arrival)
         index = self._predictions[topic]
         self._predictions[topic] += 1
-        if self.config.publish_markers and index >= self._rviz_due[topic]:
+        if self.config.publish_markers and self.rviz.is_due(topic, index):
             self._publish_track_markers(topic, batches, ids, msg, frame.frame_id, index,
                                         marker_pub)
 
     def _publish_track_markers(self, topic: str, batches: list[PredictionBatch],
                                ids: np.ndarray, msg: PointCloud2, frame_id: str, index: int,
                                marker_pub: Publisher) -> None:
-        now = self._rviz_tokens_left()
+        now = self.rviz.tokens_left(self.config.rviz_max_load)
         if now is None:
-            self.rviz_deferred += 1
+            self.rviz.deferred += 1
             return
         config = self.config
         drawn = np.concatenate([ids[b.positions] for b in batches]) if batches else ids[:0]
@@ -464,7 +470,7 @@ class PredictorNode(Node):
             self.publish_failures += 1
             self.get_logger().error(f'RViz output for {topic} not published: {exc}',
                                     throttle_duration_sec=DROP_LOG_PERIOD_S)
-        self._rviz_spent(topic, index, now)
+        self.rviz.spent(topic, index, now, config.rviz_every_n)
 
     # --- eviction and diagnostics ----------------------------------------------------------
 
