@@ -89,7 +89,8 @@ class ModelConfig:
     Attributes:
         observed: ``T``, observed points per window (the paper uses 8).
         horizon: ``N``, future steps predicted.
-        components: ``K``, Gaussian mixture components per step (1 = the paper's model).
+        components: ``K``, Gaussian mixture components per step (1 = the paper's model; 3,
+            the shipped recipe, config/defaults/train.yaml).
         embedding_size: Width of the input embedding.
         hidden_size: LSTM hidden state size.
         head_size: Width of the MLP head's hidden layer.
@@ -112,7 +113,7 @@ class ModelConfig:
 
     observed: int = 8
     horizon: int = 12
-    components: int = 1
+    components: int = 3
     embedding_size: int = 64
     hidden_size: int = 64
     head_size: int = 64

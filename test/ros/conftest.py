@@ -139,7 +139,7 @@ def non_loopback_tx_packets() -> int:
 
 @pytest.fixture(scope='module')
 def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real (small, untrained) LSTM-MDN checkpoint that needs 4 points."""
+    """A real (small, untrained, K = 1) LSTM-MDN checkpoint that needs 4 points."""
     import torch
 
     from uav_predict.checkpoint import save_checkpoint
@@ -147,7 +147,8 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     torch.manual_seed(0)
     folder = tmp_path_factory.mktemp('model')
-    config = ModelConfig(observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8)
+    config = ModelConfig(observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8,
+                         components=1)
     save_checkpoint(folder / 'model.pt', MdnLstm(config))
     return folder
 

@@ -331,7 +331,7 @@ def test_a_position_model_reads_the_latched_camera_info(ros_context, wait_for, t
 
     torch.manual_seed(0)
     save_checkpoint(tmp_path / 'model.pt', MdnLstm(ModelConfig(
-        observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8,
+        observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8, components=1,
         position_input=True)))
     latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -360,7 +360,7 @@ def test_a_position_model_without_camera_info_uses_the_kalman_filter(ros_context
 
     torch.manual_seed(0)
     save_checkpoint(tmp_path / 'model.pt', MdnLstm(ModelConfig(
-        observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8,
+        observed=4, horizon=10, embedding_size=8, hidden_size=8, head_size=8, components=1,
         position_input=True)))
     node, probe = _start(ros_context, wait_for, model_dir=str(tmp_path),
                          camera_info_topics=['/nobody/camera_info'], publish_markers=False,

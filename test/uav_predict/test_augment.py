@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from paper_recipe import paper_augment as paper
 
 from uav_predict.data.augment import AugmentConfig, augment_windows, interpolate_keyframes
 from uav_synth.errors import ConfigError
@@ -32,22 +33,22 @@ def test_same_seed_same_result_and_inputs_untouched() -> None:
     np.testing.assert_array_equal(observed, before)
 
 
-def test_targets_untouched_by_default_and_disabled_is_identity() -> None:
+def test_targets_untouched_by_the_paper_recipe_and_disabled_is_identity() -> None:
     observed, future = curved_windows(200, np.random.default_rng(1))
     augmented, target = augment_windows(observed, future, np.random.default_rng(0),
-                                        AugmentConfig())
+                                        paper())
     np.testing.assert_array_equal(target, future)
     assert not np.allclose(augmented, observed)
     off = augment_windows(observed, future, np.random.default_rng(0),
-                          AugmentConfig(enabled=False))
+                          paper(enabled=False))
     np.testing.assert_array_equal(off[0], observed)
     np.testing.assert_array_equal(off[1], future)
 
 
 def test_paper_white_noise_has_the_configured_sigma_also_on_targets() -> None:
     observed, future = curved_windows(20000, np.random.default_rng(2))
-    config = AugmentConfig(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
-                           interpolation_fraction=0.0, jump_fraction=0.0)
+    config = paper(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
+                   interpolation_fraction=0.0, jump_fraction=0.0)
     augmented, target = augment_windows(observed, future, np.random.default_rng(0), config)
     assert np.std(augmented - observed) == pytest.approx(1.5, rel=0.02)
     assert np.std(target - future) == pytest.approx(1.5, rel=0.02)
@@ -55,7 +56,7 @@ def test_paper_white_noise_has_the_configured_sigma_also_on_targets() -> None:
 
 def test_per_window_noise_sigma_is_log_uniform() -> None:
     observed, future = curved_windows(4000, np.random.default_rng(3))
-    config = AugmentConfig(interpolation_fraction=0.0, jump_fraction=0.0)
+    config = paper(interpolation_fraction=0.0, jump_fraction=0.0)
     augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
     per_window = np.sqrt(np.mean((augmented - observed) ** 2, axis=(1, 2)))  # [W] px
     # The median of a log-uniform(0.2, 3) variable is the geometric mean of the bounds.
@@ -81,7 +82,7 @@ def test_interpolate_keyframes_matches_numpy_interp() -> None:
 
 def test_interpolation_fraction_and_piecewise_linearity() -> None:
     observed, future = curved_windows(10000, np.random.default_rng(5))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), jump_fraction=0.0)
+    config = paper(noise_sigma_px=(0.0, 0.0), jump_fraction=0.0)
     augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
     changed = ~np.isclose(augmented, observed).all(axis=(1, 2))
     # Some interpolated windows equal the originals only if all frames are key frames: never
@@ -97,8 +98,8 @@ def test_interpolation_fraction_and_piecewise_linearity() -> None:
 @pytest.mark.parametrize('spike', [True, False])
 def test_jumps_are_spikes_or_steps_of_configured_size(spike: bool) -> None:
     observed, future = curved_windows(3000, np.random.default_rng(6))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
-                           jump_fraction=1.0, spike_probability=1.0 if spike else 0.0)
+    config = paper(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                   jump_fraction=1.0, spike_probability=1.0 if spike else 0.0)
     augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
     offset = augmented - observed  # [W, T, 2]
     size = np.linalg.norm(offset, axis=-1)  # [W, T]
@@ -118,9 +119,9 @@ def test_jumps_are_spikes_or_steps_of_configured_size(spike: bool) -> None:
 
 def test_log_uniform_jumps_are_heavy_tailed_within_bounds() -> None:
     observed, future = curved_windows(6000, np.random.default_rng(9))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
-                           jump_fraction=1.0, spike_probability=1.0, jump_px=(5.0, 250.0),
-                           jump_distribution='log_uniform')
+    config = paper(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                   jump_fraction=1.0, spike_probability=1.0, jump_px=(5.0, 250.0),
+                   jump_distribution='log_uniform')
     augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
     jump = np.linalg.norm(augmented - observed, axis=-1).max(axis=1)
     assert jump.min() >= 5.0 and jump.max() <= 250.0
@@ -132,7 +133,7 @@ def test_log_uniform_jumps_are_heavy_tailed_within_bounds() -> None:
 
 def test_jump_fraction_rate() -> None:
     observed, future = curved_windows(10000, np.random.default_rng(7))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0)
+    config = paper(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0)
     augmented, _ = augment_windows(observed, future, np.random.default_rng(0), config)
     jumped = np.linalg.norm(augmented - observed, axis=-1).max(axis=1) > 1.0
     assert jumped.mean() == pytest.approx(0.2, abs=0.02)
@@ -164,9 +165,9 @@ def test_log_uniform_jumps_need_a_positive_low_bound() -> None:
 
 def test_artefacts_on_targets_put_steps_in_the_future_part_too() -> None:
     observed, future = curved_windows(4000, np.random.default_rng(1))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
-                           jump_fraction=1.0, jump_px=(10.0, 10.0), spike_probability=0.0,
-                           artefacts_on_targets=True)
+    config = paper(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                   jump_fraction=1.0, jump_px=(10.0, 10.0), spike_probability=0.0,
+                   artefacts_on_targets=True)
     new_observed, new_future = augment_windows(observed, future, np.random.default_rng(3),
                                                config)
     observed_hit = np.abs(new_observed - observed).max(axis=(1, 2)) > 1e-9
@@ -183,8 +184,8 @@ def test_artefacts_on_targets_put_steps_in_the_future_part_too() -> None:
 
 def test_acceleration_noise_is_a_white_acceleration_on_the_whole_window() -> None:
     observed, future = curved_windows(3000, np.random.default_rng(2))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
-                           jump_fraction=0.0, acceleration_noise_px=(0.4, 0.4))
+    config = paper(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                   jump_fraction=0.0, acceleration_noise_px=(0.4, 0.4))
     new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
                                                config)
     added = np.concatenate([new_observed - observed, new_future - future], axis=1)
@@ -199,9 +200,9 @@ def test_acceleration_noise_is_a_white_acceleration_on_the_whole_window() -> Non
 
 def test_velocity_noise_is_a_mean_reverting_velocity_on_the_whole_window() -> None:
     observed, future = curved_windows(4000, np.random.default_rng(3))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
-                           jump_fraction=0.0, velocity_noise_px=(0.5, 0.5),
-                           velocity_noise_tau_frames=(5.0, 5.0))
+    config = paper(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                   jump_fraction=0.0, velocity_noise_px=(0.5, 0.5),
+                   velocity_noise_tau_frames=(5.0, 5.0))
     new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
                                                config)
     added = np.concatenate([new_observed - observed, new_future - future], axis=1)
@@ -228,9 +229,9 @@ def test_velocity_noise_validation_names_field(field: str, value: object) -> Non
 
 def test_future_only_acceleration_noise_leaves_the_observed_track_alone() -> None:
     observed, future = curved_windows(3000, np.random.default_rng(6))
-    config = AugmentConfig(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
-                           jump_fraction=0.0, acceleration_noise_px=(0.4, 0.4),
-                           acceleration_noise_future_only=True)
+    config = paper(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.0,
+                   jump_fraction=0.0, acceleration_noise_px=(0.4, 0.4),
+                   acceleration_noise_future_only=True)
     new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
                                                config)
     np.testing.assert_array_equal(new_observed, observed)
@@ -244,11 +245,11 @@ def test_future_only_acceleration_noise_leaves_the_observed_track_alone() -> Non
 
 def test_correlated_label_noise_is_ar1_across_observed_and_future_points() -> None:
     observed, future = curved_windows(6000, np.random.default_rng(9))
-    white = AugmentConfig(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
-                          interpolation_fraction=0.0, jump_fraction=0.0)
-    correlated = AugmentConfig(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
-                               noise_correlation_frames=(3.0, 3.0),
-                               interpolation_fraction=0.0, jump_fraction=0.0)
+    white = paper(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
+                  interpolation_fraction=0.0, jump_fraction=0.0)
+    correlated = paper(noise_sigma_px=(1.5, 1.5), noise_on_targets=True,
+                       noise_correlation_frames=(3.0, 3.0),
+                       interpolation_fraction=0.0, jump_fraction=0.0)
     new_observed, new_future = augment_windows(observed, future, np.random.default_rng(4),
                                                correlated)
     noise = np.concatenate([new_observed - observed, new_future - future], axis=1)
@@ -260,16 +261,17 @@ def test_correlated_label_noise_is_ar1_across_observed_and_future_points() -> No
         assert corr == pytest.approx(np.exp(-lag / 3.0), abs=0.03)
     boundary = (noise[:, 8] * noise[:, 7]).mean() / noise.var()
     assert boundary == pytest.approx(np.exp(-1 / 3.0), abs=0.04)
-    # white by default
-    assert AugmentConfig().noise_correlation_frames == (0.0, 0.0)
+    # correlated in the shipped recipe (the defaults), white in the paper's
+    assert AugmentConfig().noise_correlation_frames == (0.5, 4.0)
+    assert paper().noise_correlation_frames == (0.0, 0.0)
     plain = augment_windows(observed, future, np.random.default_rng(4), white)[0] - observed
     assert abs((plain[:, 1:] * plain[:, :-1]).mean()) / plain.var() < 0.03
     # its draws come after all others: switching it on moves no jump
     jumps = dict(noise_sigma_px=(0.0, 0.0), interpolation_fraction=0.5, jump_fraction=0.5)
     np.testing.assert_array_equal(
-        augment_windows(observed, future, np.random.default_rng(2), AugmentConfig(**jumps))[0],
+        augment_windows(observed, future, np.random.default_rng(2), paper(**jumps))[0],
         augment_windows(observed, future, np.random.default_rng(2),
-                        AugmentConfig(**jumps, noise_correlation_frames=(1.0, 4.0)))[0])
+                        paper(**jumps, noise_correlation_frames=(1.0, 4.0)))[0])
 
 
 @pytest.mark.parametrize('value', [(0.0, 2.0), (3.0, 1.0), (-1.0, -1.0)])

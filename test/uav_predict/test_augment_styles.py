@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paper_recipe import paper_augment
 
 from uav_predict.data.augment import LABEL_STYLES, AugmentConfig, augment_windows
 from uav_synth.errors import ConfigError
@@ -23,8 +24,7 @@ def _windows(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def _only(style: str, **changes: object) -> AugmentConfig:
     weights = tuple(float(name == style) for name in LABEL_STYLES)
-    return dataclasses.replace(AugmentConfig(), label_style_fraction=1.0,
-                               label_style_weights=weights, **changes)
+    return paper_augment(label_style_fraction=1.0, label_style_weights=weights, **changes)
 
 
 def test_exact_windows_carry_no_noise_and_targets_stay() -> None:

@@ -31,7 +31,7 @@ def _track(count: int = 5) -> np.ndarray:
 
 
 def test_ensemble_is_the_equal_weight_mixture_of_its_members(tmp_path: Path) -> None:
-    _member(tmp_path / 'a', 0)
+    _member(tmp_path / 'a', 0, components=1)
     _member(tmp_path / 'b', 1, components=2)
     (tmp_path / 'ensemble.yaml').write_text('members: [a, b]\n', encoding='utf-8')
     ensemble = load_predictor(tmp_path)

@@ -47,7 +47,7 @@ def constant_head(config: ModelConfig, raw: np.ndarray) -> MdnLstm:
 
 
 def test_nll_equals_closed_form_gaussian() -> None:
-    config = ModelConfig(horizon=3, residual=False)
+    config = ModelConfig(horizon=3, residual=False, components=1)
     raw = np.zeros((3, 1, 6))
     raw[:, 0, 0:2] = [[0.5, -1.0], [2.0, 0.3], [-0.7, 1.1]]  # means (scaled frame)
     raw[:, 0, 2:4] = [[0.1, -0.4], [1.0, 0.2], [-1.5, 0.0]]  # raw Cholesky diagonals
@@ -210,7 +210,8 @@ def test_cv_extrapolation_is_exact_on_constant_velocity(baseline: str) -> None:
 
 def test_residual_model_defaults_to_constant_velocity() -> None:
     # With a zero head the residual model predicts exactly the least-squares extrapolation.
-    model = constant_head(ModelConfig(baseline='least_squares'), np.zeros((12, 1, 6)))
+    model = constant_head(ModelConfig(baseline='least_squares', components=1),
+                          np.zeros((12, 1, 6)))
     t = np.arange(20)[:, None]
     track = (np.array([100.0, 50.0]) + np.array([4.0, -3.0]) * t)[None]
     prediction = RnnMdnPredictor(model).predict(track[:, :8])

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from paper_recipe import PAPER_MODEL, PAPER_TRAIN, paper_augment
 
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.cli import main
@@ -21,14 +22,17 @@ from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, l
 from uav_predict.training.config import RunConfig, TrainConfig
 from uav_predict.training.ensemble import train_ensemble
 from uav_predict.training.loop import split_tracks, train
+from uav_synth.configuration import to_mapping
 from uav_synth.errors import ConfigError
 
-# Small and quick: a few seconds per run on one thread.
-TINY = RunConfig(model=ModelConfig(embedding_size=32, hidden_size=32, head_size=32),
-                 augment=AugmentConfig(noise_sigma_px=(0.5, 0.5), interpolation_fraction=0.0,
+# Small and quick: a few seconds per run on one thread (the paper's K = 1 and augmentation).
+TINY = RunConfig(model=ModelConfig(embedding_size=32, hidden_size=32, head_size=32,
+                                   **PAPER_MODEL),
+                 augment=paper_augment(noise_sigma_px=(0.5, 0.5), interpolation_fraction=0.0,
                                        jump_fraction=0.0),
                  train=TrainConfig(epochs=4, batch_size=128, stride=3, num_threads=1,
-                                   validation_fraction=0.2))
+                                   validation_fraction=0.2,
+                                   patience=PAPER_TRAIN['patience']))
 
 
 def cv_tracks(rng: np.random.Generator, count: int, length: int = 50) -> list[np.ndarray]:
@@ -383,12 +387,34 @@ def test_cli_trains_an_ensemble(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 
 def test_documented_default_config_is_the_built_in_default(project_root: Path) -> None:
-    """config/paper/train.yaml lists every field with the value the code uses."""
+    """config/defaults/train.yaml lists every field with the value the code uses."""
     from uav_predict.training.config import load_run_config
 
-    path = project_root / 'config' / 'paper' / 'train.yaml'
+    path = project_root / 'config' / 'defaults' / 'train.yaml'
     assert load_run_config(path) == RunConfig()
     document = yaml.safe_load(path.read_text(encoding='utf-8'))
     for section in dataclasses.fields(RunConfig):
         fields = dataclasses.fields(getattr(RunConfig(), section.name))
         assert {f.name for f in fields} == set(document[section.name]), section.name
+
+
+def test_the_paper_config_loads_and_differs_from_the_defaults_in_the_recipe(
+        project_root: Path) -> None:
+    """config/paper/train.yaml (the former defaults) loads, lists every field, and differs
+    from the shipped recipe exactly where the recipe changed it."""
+    from uav_predict.training.config import load_run_config
+
+    path = project_root / 'config' / 'paper' / 'train.yaml'
+    paper = load_run_config(path)
+    document = yaml.safe_load(path.read_text(encoding='utf-8'))
+    for section in dataclasses.fields(RunConfig):
+        fields = dataclasses.fields(getattr(RunConfig(), section.name))
+        assert {f.name for f in fields} == set(document[section.name]), section.name
+    paper_values, default_values = to_mapping(paper), to_mapping(RunConfig())
+    changed = {f'{section}.{key}' for section, values in paper_values.items()
+               for key, value in values.items() if default_values[section][key] != value}
+    assert changed == {'model.components', 'augment.noise_correlation_frames',
+                       'augment.jump_fraction', 'augment.jump_px', 'augment.jump_distribution',
+                       'augment.artefacts_on_targets', 'train.stride', 'train.epochs',
+                       'train.patience'}
+    assert paper.model.components == 1 and paper.train.epochs == 100

@@ -30,7 +30,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--data', required=True, type=Path, help='synthetic dataset folder')
     parser.add_argument('--out', required=True, type=Path, help='MODEL_DIR to write')
     parser.add_argument('--config', type=Path, help='YAML with model/augment/train sections '
-                        '(default: the built-in defaults, as in config/train_default.yaml)')
+                        '(default: the built-in defaults, the shipped recipe of '
+                        'config/defaults/train.yaml)')
     seeds = parser.add_mutually_exclusive_group()
     seeds.add_argument('--seed', type=int, help='overrides train.seed')
     seeds.add_argument('--seeds', type=_seed_list, metavar='S1,S2,...',

@@ -4,17 +4,23 @@ Synthetic tracks are perfect; real annotations (box centres) are not. Two recipe
 configurable and seeded with an explicit ``numpy.random.Generator``, vectorised over windows:
 
 * the paper's white Gaussian noise (``noise_sigma_px = (1.5, 1.5)``);
-* the label-artefact recipe of ``../shared/SIM2REAL.md`` (the default here, its best measured
-  setting): per-window noise sigma log-uniform in 0.2-3 px; a fraction (30%) of windows
-  replaced by linear interpolation between key frames every 3-10 frames (annotation tools
-  interpolate between key frames); a fraction (20%) with a spike (one frame) or a persistent
-  step of 5-80 px (a box that jumps to another object, or a re-drawn box).
+* the label-artefact recipe of ``../shared/SIM2REAL.md``: per-window noise sigma log-uniform
+  in 0.2-3 px; a fraction (30%) of windows replaced by linear interpolation between key
+  frames every 3-10 frames (annotation tools interpolate between key frames); a fraction
+  (first 20%, now 30%) with a spike (one frame) or a persistent step (a box that jumps to
+  another object, or a re-drawn box) of 5-80 px uniform, or, heavy-tailed, 5-250 px
+  log-uniform (``jump_distribution``).
 
-The label noise can also be made temporally correlated (``noise_correlation_frames``, off by
-default): real box centres drift off the target for a few frames and back (measured: the
-residuals of a quadratic through 20 clean frames have a lag-1 correlation of 0.56 on the EO
-labels and 0.29 on Anti-UAV410 val, against 0.09 for synthetic windows with the default
-recipe). To a model, such a drift looks like a speed change that then reverses.
+The defaults are the shipped recipe (config/defaults/train.yaml): that recipe with 30%
+heavy-tailed jumps, correlated label noise and ``artefacts_on_targets``; the first recipe is
+config/paper/train.yaml.
+
+The label noise can also be made temporally correlated (``noise_correlation_frames``, 0.5-4
+frames by default; ``(0, 0)`` = white): real box centres drift off the target for a few frames
+and back (measured: the residuals of a quadratic through 20 clean frames have a lag-1
+correlation of 0.56 on the EO labels and 0.29 on Anti-UAV410 val, against 0.09 for synthetic
+windows with the first recipe). To a model, such a drift looks like a speed change that then
+reverses.
 
 Everything is applied to the observed inputs only. The one documented exception: with
 ``noise_on_targets`` the white noise (same per-window sigma) is also added to the future
@@ -79,7 +85,8 @@ LABEL_STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'slow')
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """Augmentation of observed windows.
+    """Augmentation of observed windows (defaults: the shipped recipe, see the module
+    docstring).
 
     Attributes:
         enabled: Master switch (off = windows unchanged).
@@ -125,18 +132,18 @@ class AugmentConfig:
 
     enabled: bool = True
     noise_sigma_px: tuple[float, float] = (0.2, 3.0)
-    noise_correlation_frames: tuple[float, float] = (0.0, 0.0)
+    noise_correlation_frames: tuple[float, float] = (0.5, 4.0)
     noise_on_targets: bool = False
-    artefacts_on_targets: bool = False
+    artefacts_on_targets: bool = True
     acceleration_noise_px: tuple[float, float] = (0.0, 0.0)
     acceleration_noise_future_only: bool = False
     velocity_noise_px: tuple[float, float] = (0.0, 0.0)
     velocity_noise_tau_frames: tuple[float, float] = (2.0, 10.0)
     interpolation_fraction: float = 0.3
     keyframe_interval: tuple[int, int] = (3, 10)
-    jump_fraction: float = 0.2
-    jump_px: tuple[float, float] = (5.0, 80.0)
-    jump_distribution: str = 'uniform'
+    jump_fraction: float = 0.3
+    jump_px: tuple[float, float] = (5.0, 250.0)
+    jump_distribution: str = 'log_uniform'
     spike_probability: float = 0.5
     label_style_fraction: float = 0.0
     label_style_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0)

@@ -17,7 +17,8 @@ from uav_synth.configuration import from_mapping, load_yaml, require, to_mapping
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation settings.
+    """Optimisation settings (defaults: the shipped recipe, config/defaults/train.yaml; the
+    paper's run is config/paper/train.yaml: stride 2, 100 epochs, patience 10).
 
     Attributes:
         seed: Seeds the split, the initial weights, augmentation and shuffling.
@@ -38,13 +39,13 @@ class TrainConfig:
     """
 
     seed: int = 0
-    stride: int = 2
+    stride: int = 5
     validation_fraction: float = 0.1
     batch_size: int = 1024
-    epochs: int = 100
+    epochs: int = 30
     learning_rate: float = 0.01
     lr_decay: float = 0.95
-    patience: int = 10
+    patience: int = 6
     gradient_clip: float = 1.0
     adam_betas: tuple[float, float] = (0.8, 0.999)
     num_threads: int = 1
@@ -69,7 +70,8 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything a training run is made of (the YAML file's ``model``/``augment``/``train``)."""
+    """Everything a training run is made of (the YAML file's ``model``/``augment``/``train``);
+    the defaults are config/defaults/train.yaml, every key of which equals them."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)

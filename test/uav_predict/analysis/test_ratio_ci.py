@@ -88,7 +88,7 @@ def test_two_model_folders_are_compared(uav_predict, tmp_path: Path) -> None:
         folder = tmp_path / f'model{seed}'
         folder.mkdir()
         save_checkpoint(folder / 'model.pt', MdnLstm(ModelConfig(
-            embedding_size=8, hidden_size=8, head_size=8)))
+            embedding_size=8, hidden_size=8, head_size=8, components=1)))
         folders.append(str(folder))
     rng = np.random.default_rng(1)
     frames = np.arange(200, dtype=float)[:, None]
