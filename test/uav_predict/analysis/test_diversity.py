@@ -117,8 +117,10 @@ def test_augment_adds_label_artefacts_to_synthetic_inputs_only(real_folder: Path
                                                                 tmp_path: Path) -> None:
     synth = synthetic_dataset(tmp_path / 'synth', frames=90)
     config = tmp_path / 'train.yaml'
+    # white noise, as in the paper recipe (the shipped defaults correlate it)
     config.write_text('augment:\n  noise_sigma_px: [2.0, 2.0]\n  interpolation_fraction: 0.0\n'
-                      '  jump_fraction: 0.0\n', encoding='utf-8')
+                      '  jump_fraction: 0.0\n  noise_correlation_frames: [0.0, 0.0]\n',
+                      encoding='utf-8')
     rows = {}
     for label, extra in (('plain', []), ('augmented', ['--augment', str(config)])):
         out = tmp_path / label
