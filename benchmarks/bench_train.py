@@ -9,9 +9,10 @@ Prints
 * single-call latency of :class:`RnnMdnPredictor.predict` for 1 and 100 tracks, with
   ``torch.set_num_threads(1)`` and with the run's thread count, and of an ensemble shaped like
   the committed default model (three K = 3 members), one member after another, the previous
-  dispatch (the fused network :class:`uav_predict.model.FusedMdnLstm` for batches of up to
-  ``FUSED_MAX_TRACKS`` tracks) and the stacked members
-  (:class:`uav_predict.model.StackedMdnLstm`, the default); the committed model itself:
+  dispatch (the fused network :class:`uav_predict.ensemble_network.FusedMdnLstm` for batches
+  of up to ``FUSED_MAX_TRACKS`` tracks) and the stacked members
+  (:class:`uav_predict.ensemble_network.StackedMdnLstm`, the default); the committed model
+  itself:
   ``benchmarks/bench_inference.py``.
 
 The machine is shared: the load average is printed too, and only ratios measured in the same
@@ -31,10 +32,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from uav_predict.augment import AugmentConfig, augment_windows
+from uav_predict.data.augment import AugmentConfig, augment_windows
+from uav_predict.data.windows import cut_training_windows
 from uav_predict.model import MdnLstm, ModelConfig, nll
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor
-from uav_predict.training import EncodedWindows, cut_training_windows, encode_windows
+from uav_predict.training.loop import EncodedWindows, encode_windows
 
 
 def smooth_tracks(rng: np.random.Generator, count: int, length: int) -> list[np.ndarray]:
@@ -96,7 +98,7 @@ def latency_ms(predictor: RnnMdnPredictor | EnsemblePredictor, observed: np.ndar
 
 
 def mdn_step(model: MdnLstm, data: EncodedWindows) -> Callable[[torch.Tensor], None]:
-    """One training step of ``model`` as :func:`uav_predict.training._train_epoch` takes it."""
+    """One training step of ``model``, as in :func:`uav_predict.training.loop._train_epoch`."""
     optimizer = torch.optim.Adam(model.parameters(), lr=0.01, betas=(0.8, 0.999))
 
     def step(index: torch.Tensor) -> None:

@@ -70,9 +70,16 @@ def core_modules(root: Path) -> dict[str, Path]:
 
 def test_the_core_list_is_plausible(project_root: Path) -> None:
     modules = core_modules(project_root)
-    for expected in ('uav_common.bags', 'uav_synth.pipeline.run', 'uav_synth.flight.report',
-                     'uav_predict.training',
-                     'uav_predict.evaluation', 'uav_predict.analysis.diversity'):
+    for expected in ('uav_common.bags', 'uav_common.configuration', 'uav_common.files',
+                     'uav_synth.pipeline.run', 'uav_synth.pipeline.checks', 'uav_synth.mst.qp',
+                     'uav_synth.mst.planning', 'uav_synth.flight.report',
+                     'uav_predict.training', 'uav_predict.training.config',
+                     'uav_predict.training.loop', 'uav_predict.training.record',
+                     'uav_predict.training.resume', 'uav_predict.training.ensemble',
+                     'uav_predict.data.annotations', 'uav_predict.data.windows',
+                     'uav_predict.data.augment', 'uav_predict.data.synthetic',
+                     'uav_predict.ensemble_network', 'uav_predict.evaluation',
+                     'uav_predict.analysis.diversity'):
         assert expected in modules
     for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',
                      'uav_predict.analysis.cli.ratios', 'uav_predict.cli',

@@ -34,9 +34,9 @@ from uav_common.bags import (
 )
 from uav_common.errors import BagError, excerpt
 from uav_common.files import atomic_write_text
+from uav_predict.data.windows import HORIZONS, WindowConfig, Windows, cut_windows
 from uav_predict.errors import EvaluationError
 from uav_predict.predictors.base import Prediction
-from uav_predict.windows import HORIZONS, WindowConfig, Windows, cut_windows
 
 if TYPE_CHECKING:
     from uav_predict.metrics import CalibrationRow, MetricRow
@@ -49,7 +49,7 @@ TargetStamp = tuple[int, int]
 
 @dataclass(frozen=True)
 class ReplayedSequence:
-    """One sequence of a bag, shaped like :class:`uav_predict.annotations.AnnotatedSequence`.
+    """One sequence of a bag, shaped like :class:`uav_predict.data.annotations.AnnotatedSequence`.
 
     Attributes:
         name: Sequence name.

@@ -35,7 +35,7 @@ Styles (:data:`STYLES`):
   enlarges, so a track inside the image stays inside). Box sizes are kept.
 
 Label noise (white or AR(1)) and jumps are training augmentations of
-:mod:`uav_predict.augment`, not styles here.
+:mod:`uav_predict.data.augment`, not styles here.
 
 :class:`LabelStyleConfig` holds every style's parameters and the mixture weights
 (:class:`MixtureWeights`); :func:`draw_style` draws a style name with probability proportional

@@ -20,8 +20,8 @@ from uav_common.bags import (
 from uav_common.errors import ConfigError
 from uav_common.files import OutputError
 from uav_predict import cli
-from uav_predict.annotations import read_annotations, read_sequence
 from uav_predict.bag_convert import ConvertConfig, convert
+from uav_predict.data.annotations import read_annotations, read_sequence
 from uav_predict.errors import AnnotationError
 
 

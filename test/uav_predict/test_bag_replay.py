@@ -20,10 +20,10 @@ from uav_common.bags import (
     string_cdr,
 )
 from uav_common.errors import BagError
-from uav_predict.annotations import read_annotations
 from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.bag_replay import replayed_sequences
-from uav_predict.windows import cut_windows
+from uav_predict.data.annotations import read_annotations
+from uav_predict.data.windows import cut_windows
 
 
 def _write_txt(path: Path, frames: int, absent: tuple[int, ...] = ()) -> Path:

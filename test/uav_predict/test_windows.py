@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from uav_common.errors import ConfigError
-from uav_predict.annotations import AnnotatedSequence, read_annotations
-from uav_predict.windows import clean_mask, cut_windows, window_starts
+from uav_predict.data.annotations import AnnotatedSequence, read_annotations
+from uav_predict.data.windows import clean_mask, cut_windows, window_starts
 
 
 def test_window_starts_follow_runs_of_present_frames() -> None:

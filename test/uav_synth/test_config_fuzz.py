@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from uav_common.configuration import from_mapping, load_yaml, to_mapping
 from uav_common.errors import ConfigError
-from uav_predict.training import RunConfig, load_run_config
+from uav_predict.training.config import RunConfig, load_run_config
 from uav_synth.pipeline import SynthConfig
 
 EXAMPLES = 300

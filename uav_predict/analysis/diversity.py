@@ -62,8 +62,8 @@ from uav_predict.analysis.trajectory_stats import (
     compute_statistics,
     split_present_runs,
 )
-from uav_predict.annotations import annotation_files, read_sequence
-from uav_predict.augment import AugmentConfig, augment_windows
+from uav_predict.data.annotations import annotation_files, read_sequence
+from uav_predict.data.augment import AugmentConfig, augment_windows
 from uav_predict.errors import UavPredictError
 from uav_synth.dataset import MANIFEST_NAME, load_dataset
 
@@ -130,7 +130,7 @@ def augment_tracks(tracks: Sequence[np.ndarray], config: AugmentConfig, chunk: i
 
     Each track is cut into consecutive pieces of ``chunk`` frames (a shorter remainder is
     dropped; tracks shorter than one chunk are dropped), the pieces are augmented as training
-    windows (observed part only, :func:`uav_predict.augment.augment_windows`) and put back
+    windows (observed part only, :func:`uav_predict.data.augment.augment_windows`) and put back
     together.
     """
     out = []
@@ -289,7 +289,7 @@ def write_diversity(paths: Sequence[Path], out: Path, *, config: PrototypeConfig
         raise UavPredictError(msg)
     sets = [load_track_set(p, name=n) for p, n in zip(paths, names, strict=True)]
     if augment is not None:
-        from uav_predict.training import load_run_config
+        from uav_predict.training.config import load_run_config
         augment_config = load_run_config(augment).augment
         sets = [dataclasses.replace(s, tracks=augment_tracks(
                     s.tracks, augment_config, config.length,

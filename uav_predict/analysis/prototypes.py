@@ -41,8 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from uav_common.configuration import require
+from uav_predict.data.windows import complete_track
 from uav_predict.errors import UavPredictError
-from uav_predict.windows import complete_track
 
 logger = logging.getLogger(__name__)
 

@@ -27,8 +27,8 @@ from scipy.spatial.distance import jensenshannon
 from scipy.stats import wasserstein_distance
 
 from uav_common.configuration import require
+from uav_predict.data.windows import complete_track
 from uav_predict.errors import UavPredictError
-from uav_predict.windows import complete_track
 
 QUANTITIES = ('speed', 'acceleration', 'turning', 'track_length')
 """The compared quantities, in report order."""

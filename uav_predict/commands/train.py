@@ -1,5 +1,5 @@
-"""``uav-predict train``: arguments of :func:`uav_predict.training.train` and
-:func:`uav_predict.training.train_ensemble`.
+"""``uav-predict train``: arguments of :func:`uav_predict.training.loop.train` and
+:func:`uav_predict.training.ensemble.train_ensemble`.
 
 ``uav-predict train --data SYNTH_DIR --out MODEL_DIR [--config FILE.yaml]
 [--seed S | --seeds S1,S2,... [--workers N]] [--epochs E] [--resume]``
@@ -15,21 +15,14 @@ from pathlib import Path
 from uav_common.configuration import from_mapping
 from uav_common.files import check_writable_folder
 from uav_predict.checkpoint import read_checkpoint
+from uav_predict.data.synthetic import tracks_from_dataset
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
-from uav_predict.training import (
-    BEST_FILE,
-    RunConfig,
-    load_run_config,
-    member_name,
-    portable_path,
-    portable_text,
-    resume_source,
-    tracks_from_dataset,
-    train,
-    train_ensemble,
-    with_overrides,
-)
+from uav_predict.training.config import RunConfig, load_run_config, with_overrides
+from uav_predict.training.ensemble import train_ensemble
+from uav_predict.training.loop import train
+from uav_predict.training.record import BEST_FILE, member_name, portable_path, portable_text
+from uav_predict.training.resume import resume_source
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +30,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--data', required=True, type=Path, help='synthetic dataset folder')
     parser.add_argument('--out', required=True, type=Path, help='MODEL_DIR to write')
     parser.add_argument('--config', type=Path, help='YAML with model/augment/train sections '
-                        '(default: the built-in defaults, as in config/train_default.yaml)')
+                        '(default: the built-in defaults, the shipped recipe of '
+                        'config/defaults/train.yaml)')
     seeds = parser.add_mutually_exclusive_group()
     seeds.add_argument('--seed', type=int, help='overrides train.seed')
     seeds.add_argument('--seeds', type=_seed_list, metavar='S1,S2,...',
@@ -63,7 +57,7 @@ def _seed_list(text: str) -> list[int]:
 def _command_line(args: argparse.Namespace) -> str:
     """The command as parsed (``sys.argv`` is the host's when called as ``main(argv)``), plus
     the process's own argv when that differs; absolute paths made portable
-    (:func:`uav_predict.training.portable_path`)."""
+    (:func:`uav_predict.training.record.portable_path`)."""
     words = ['uav-predict', 'train', '--data', portable_path(str(args.data)),
              '--out', portable_path(str(args.out))]
     seeds = None if args.seeds is None else ','.join(map(str, args.seeds))

@@ -82,6 +82,7 @@ from uav_predict.bag_replay import (
     score_replay,
     write_replay_report,
 )
+from uav_predict.data.windows import WindowConfig
 from uav_predict.predictors.base import Prediction
 from uav_predict.ros.conversions import (
     MessageError,
@@ -90,7 +91,6 @@ from uav_predict.ros.conversions import (
     stamp_to_ns,
 )
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
-from uav_predict.windows import WindowConfig
 
 
 @dataclass(frozen=True)
