@@ -16,7 +16,7 @@ bin=.venv/bin
 mkdir -p "$out"
 
 echo "== 1/5 generate 1000 synthetic trajectories (the preset the default model was trained on)"
-"$bin/uav-synth" generate --count 1000 --seed 7 --config config/experiments/synth_far_ptz05.yaml \
+"$bin/uav-synth" generate --count 1000 --seed 7 --config config/defaults/synth.yaml \
   --out "$out/synth" --overwrite
 echo "== 2/5 draw them"
 "$bin/uav-synth" plot "$out/synth" --out "$out/synth_plots"
@@ -29,7 +29,7 @@ if [ "${TRAIN:-0}" = 1 ]; then
   resume=()
   if compgen -G "$out/model/seed*/last.pt" > /dev/null; then resume=(--resume); fi
   "$bin/uav-predict" train --data "$out/synth" --out "$out/model" \
-    --config config/experiments/train_tgt_k3_heavy_corr.yaml --seeds 0,1,2 --workers 2 \
+    --config config/defaults/train.yaml --seeds 0,1,2 --workers 2 \
     "${resume[@]}"
   model_args=(--model "$out/model")
 else
