@@ -50,8 +50,8 @@ def bench_generation(candidates: int, seed: int) -> None:
     from uav_synth.camera import project_world
     from uav_synth.flight import fly_pd, fly_pd_batch
     from uav_synth.pipeline import PD_FLIGHT_RATE_HZ, Rejection, SynthConfig, generate_batch
+    from uav_synth.pipeline.sampling import sample_scene
     from uav_synth.pipeline.stages import plan_scene
-    from uav_synth.scene import sample_scene
 
     # The paper preset's scenes (10-30 m, 1-8 m/s), flown.
     paper = Path(__file__).resolve().parents[1] / 'config' / 'paper' / 'synth.yaml'
@@ -60,7 +60,7 @@ def bench_generation(candidates: int, seed: int) -> None:
     flown = []
     for i in range(candidates):
         rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
-        scene = sample_scene(rng, config.camera, config.trajectory)
+        scene = sample_scene(rng, config)
         trajectory, times = plan_scene(scene)
         t = np.arange(int(np.floor(times.sum() * scene.fps + 1e-9)) + 1) / scene.fps
         _, _, visible = project_world(scene.intrinsics, trajectory.position.evaluate(t),

@@ -30,7 +30,6 @@ from uav_common.configuration import require
 from uav_synth.camera import (
     INTRINSICS_PRESETS,
     Intrinsics,
-    frustum_points_from_draws,
     in_frustum,
     rotation_from_heading_inclination,
     sample_in_frustum,
@@ -452,9 +451,9 @@ def _lerp(u: float, bounds: tuple[float, float]) -> float:
 class SceneDraws:
     """Every random draw of one scene, before any of them is turned into geometry.
 
-    :func:`sample_scene` is :func:`scene_from_draws` of :func:`draw_scene`; the batched
-    generator draws per candidate (each candidate has its own stream) and does the geometry
-    for many candidates at once.
+    The pipeline draws per candidate (each candidate has its own stream) and turns the draws
+    of many candidates into geometry at once (:func:`uav_synth.pipeline.sampling.group_geometry`;
+    :func:`uav_synth.pipeline.sampling.sample_scene` is its batch of one).
 
     Attributes:
         uniforms: The six scalar draws in [0, 1): height, inclination, heading, speed, fps,
@@ -519,17 +518,6 @@ def draw_scene(rng: np.random.Generator, camera: CameraConfig,
     return SceneDraws(u, frustum_draws, walk, factor, yaw_steps, start, end, motion)
 
 
-def boundary_velocity(mode: str, draw: tuple[float, np.ndarray] | None,
-                      segment: np.ndarray) -> np.ndarray | None:
-    """The boundary velocity ``[3]`` m/s of ``mode`` next to the (world) ``segment`` vector."""
-    if mode == 'rest':
-        return _ZERO_VELOCITY
-    if mode == 'free' or draw is None:
-        return None
-    spd, noise = draw
-    return spd * _unit(_unit(segment) + noise)
-
-
 def camera_motion_from_draws(config: CameraMotionConfig, m: list[float] | None) -> CameraMotion:
     """The sampled camera motion of a scene (the static one when there are no draws)."""
     if m is None:
@@ -555,46 +543,3 @@ def camera_motion_from_draws(config: CameraMotionConfig, m: list[float] | None) 
         deadzone_rad=deadzone, recentre_rad=deadzone * _lerp(m[2], config.ptz_recentre_fraction),
         rate_rad_s=float(np.radians(_lerp(m[1], config.ptz_rate_deg_s))),
         rate_lag_s=_lerp(m[6], config.ptz_rate_lag_s))
-
-
-def scene_from_draws(draws: SceneDraws, camera: CameraConfig,
-                     trajectory: TrajectoryConfig) -> Scene:
-    """The scene the draws describe (the per-candidate geometry of :func:`sample_scene`)."""
-    intrinsics = camera.resolved_intrinsics
-    u = draws.uniforms
-    height = _lerp(u[0], camera.height_m)
-    inclination = np.radians(_lerp(u[1], camera.inclination_deg))
-    heading = np.radians(_lerp(u[2], camera.heading_deg))
-    speed = _lerp(u[3], trajectory.speed_mps)
-    fps = _lerp(u[4], trajectory.fps)
-    yaw0 = -np.pi + 2 * np.pi * u[5]
-    position = np.array([0.0, 0.0, height])
-    R = rotation_from_heading_inclination(heading, inclination)
-    if draws.walk_points_cam is not None:
-        points_cam = draws.walk_points_cam
-    else:
-        assert draws.frustum_draws is not None
-        points_cam = frustum_points_from_draws(intrinsics, draws.frustum_draws, camera.near_m,
-                                               camera.far_m, margin_px=camera.waypoint_margin_px)
-    waypoints = points_cam @ R.T + position  # [M, 3] world
-    count = draws.waypoint_count
-    yaw = np.empty(count)
-    yaw[0] = yaw0
-    yaw[1:] = yaw0 + np.cumsum(draws.yaw_steps_rad)
-    start = boundary_velocity(trajectory.start_velocity, draws.start_draw,
-                              waypoints[1] - waypoints[0])
-    end = boundary_velocity(trajectory.end_velocity, draws.end_draw,
-                            waypoints[-1] - waypoints[-2])
-    return Scene(intrinsics=intrinsics, camera_position_world=position,
-                 heading_rad=float(heading), inclination_rad=float(inclination),
-                 near_m=camera.near_m, far_m=camera.far_m, waypoints_world=waypoints,
-                 yaw_rad=yaw, speed_mps=speed, segment_speed_factor=draws.segment_speed_factor,
-                 fps=fps, start_velocity_world=start, end_velocity_world=end,
-                 cut_first_last=trajectory.continuous,
-                 motion=camera_motion_from_draws(camera.motion, draws.motion_uniforms))
-
-
-def sample_scene(rng: np.random.Generator, camera: CameraConfig,
-                 trajectory: TrajectoryConfig) -> Scene:
-    """Draw one scene from the configured distributions (every draw comes from ``rng``)."""
-    return scene_from_draws(draw_scene(rng, camera, trajectory), camera, trajectory)

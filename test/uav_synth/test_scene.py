@@ -9,13 +9,16 @@ from synth_presets import paper_camera, paper_trajectory
 from uav_common.configuration import from_mapping
 from uav_common.errors import ConfigError
 from uav_synth.camera import ANTI_UAV_IR_INTRINSICS, in_frustum, project_world
-from uav_synth.scene import CameraConfig, TrajectoryConfig, sample_scene
+from uav_synth.pipeline import SynthConfig
+from uav_synth.pipeline.sampling import sample_scene
+from uav_synth.scene import CameraConfig, TrajectoryConfig
 
 
 def _scenes(camera=None, trajectory=None, n=200, seed=0):
     rng = np.random.default_rng(seed)
-    return [sample_scene(rng, camera or paper_camera(), trajectory or paper_trajectory())
-            for _ in range(n)]
+    config = SynthConfig(camera=camera or paper_camera(),
+                         trajectory=trajectory or paper_trajectory())
+    return [sample_scene(rng, config) for _ in range(n)]
 
 
 def _to_cam(scene, points_world):

@@ -53,18 +53,19 @@ def _candidates(count: int, seed: int, params: QuadrotorParams, config: Simulati
                 max_candidates: int) -> tuple[list[tuple[int, Any, Any, Any]], dict[str, int]]:
     """Feasible, visible plans (index, scene, trajectory, reference) and rejection counts."""
     from uav_synth.camera import project_world
+    from uav_synth.pipeline.config import SynthConfig
+    from uav_synth.pipeline.sampling import sample_scene
     from uav_synth.pipeline.stages import plan_scene as _plan
-    from uav_synth.scene import CameraConfig, TrajectoryConfig, sample_scene
 
     kept: list[tuple[int, Any, Any, Any]] = []
     rejected = {'solver_failed': 0, 'infeasible_flight': 0, 'not_visible': 0}
-    camera, trajectory_config = CameraConfig(), TrajectoryConfig()
+    synth = SynthConfig()
     with tqdm(total=count, desc='planning', unit='traj', leave=False) as bar:
         for index in range(max_candidates):
             if len(kept) == count:
                 break
             rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
-            scene = sample_scene(rng, camera, trajectory_config)
+            scene = sample_scene(rng, synth)
             try:
                 trajectory, _ = _plan(scene)
             except (UavSynthError, np.linalg.LinAlgError):

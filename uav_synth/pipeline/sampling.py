@@ -19,7 +19,7 @@ from numpy.random.bit_generator import ISeedSequence
 
 from uav_synth.camera import frustum_points_from_draws, rotation_from_heading_inclination
 from uav_synth.pipeline.config import SynthConfig
-from uav_synth.scene import SceneDraws, draw_scene
+from uav_synth.scene import Scene, SceneDraws, camera_motion_from_draws, draw_scene
 
 
 @dataclass
@@ -221,3 +221,31 @@ def group_geometry(config: SynthConfig, draws: Sequence[SceneDraws], members: li
     end = _boundary_velocity(traj.end_velocity, 'end_draw', d, delta[:, -1])
     return Group(list(members), height, heading, inclination, speed, fps, R, position,
                  waypoints, yaw, times, start, end)
+
+
+def scene_of(config: SynthConfig, group: Group, g: int, draws: SceneDraws) -> Scene:
+    """Member ``g`` of a group as a :class:`~uav_synth.scene.Scene` (its boundary velocities as
+    the scene states them: zero at rest, None when free, the sampled one otherwise)."""
+    def boundary(mode: str, sampled: np.ndarray | None) -> np.ndarray | None:
+        if mode == 'rest':
+            return np.zeros(3)
+        return None if sampled is None else sampled[g].copy()
+
+    trajectory = config.trajectory
+    return Scene(intrinsics=config.camera.resolved_intrinsics,
+                 camera_position_world=group.position[g], heading_rad=float(group.heading[g]),
+                 inclination_rad=float(group.inclination[g]), near_m=config.camera.near_m,
+                 far_m=config.camera.far_m, waypoints_world=group.waypoints[g],
+                 yaw_rad=group.yaw[g], speed_mps=float(group.speed[g]),
+                 segment_speed_factor=draws.segment_speed_factor, fps=float(group.fps[g]),
+                 start_velocity_world=boundary(trajectory.start_velocity, group.start_velocity),
+                 end_velocity_world=boundary(trajectory.end_velocity, group.end_velocity),
+                 cut_first_last=trajectory.continuous,
+                 motion=camera_motion_from_draws(config.camera.motion, draws.motion_uniforms))
+
+
+def sample_scene(rng: np.random.Generator, config: SynthConfig) -> Scene:
+    """One scene drawn from ``config``'s distributions (every draw from ``rng``): the batch of
+    one of :func:`draw_scene` and :func:`group_geometry`."""
+    draws = draw_scene(rng, config.camera, config.trajectory)
+    return scene_of(config, group_geometry(config, [draws], [0]), 0, draws)

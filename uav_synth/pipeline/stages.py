@@ -22,8 +22,8 @@ from uav_synth.errors import InfeasibleError, SolverError
 from uav_synth.mst.planning import BoundaryCondition, plan_flat_trajectories
 from uav_synth.mst.polynomial import evaluate_gathered
 from uav_synth.pipeline.config import PD_FLIGHT_RATE_HZ, SynthConfig
-from uav_synth.pipeline.sampling import Group
-from uav_synth.scene import Scene, SceneDraws, camera_motion_from_draws
+from uav_synth.pipeline.sampling import Group, scene_of
+from uav_synth.scene import Scene, SceneDraws
 
 # One flown plan, ``(points_world [T, 3] m, yaw_rad [T])``, or why it could not be flown.
 Flight = tuple[np.ndarray, np.ndarray] | InfeasibleError
@@ -140,19 +140,6 @@ class Tracks:
         return Tracks(**values)
 
 
-def _scene_of(config: SynthConfig, group: Group, g: int, draws: SceneDraws) -> Scene:
-    """Member ``g`` of a group as a Scene (for the per-candidate camera motion)."""
-    return Scene(intrinsics=config.camera.resolved_intrinsics,
-                 camera_position_world=group.position[g], heading_rad=float(group.heading[g]),
-                 inclination_rad=float(group.inclination[g]), near_m=config.camera.near_m,
-                 far_m=config.camera.far_m, waypoints_world=group.waypoints[g],
-                 yaw_rad=group.yaw[g], speed_mps=float(group.speed[g]),
-                 segment_speed_factor=draws.segment_speed_factor, fps=float(group.fps[g]),
-                 start_velocity_world=None, end_velocity_world=None,
-                 cut_first_last=config.trajectory.continuous,
-                 motion=camera_motion_from_draws(config.camera.motion, draws.motion_uniforms))
-
-
 def frame_tracks(config: SynthConfig, group: Group, draws: Sequence[SceneDraws], batch: Any,
                  live: np.ndarray, t0: np.ndarray, frames: np.ndarray) -> Tracks:
     """Sample the plans of group rows ``live`` at their frame times, with the camera pose of
@@ -183,7 +170,7 @@ def frame_tracks(config: SynthConfig, group: Group, draws: Sequence[SceneDraws],
         rotations = np.empty((total, 3, 3))
         for j, g in enumerate(live.tolist()):
             span = slice(starts[j], starts[j] + counts[j])
-            scene = _scene_of(config, group, g, draws[group.members[g]])
+            scene = scene_of(config, group, g, draws[group.members[g]])
             rotations[span] = scene.camera_rotations(t[span] - t0[g], points[span])
     return Tracks(live, counts, starts, t, flat_segment, tau, duration, points, rotations,
                   group.position[row])
