@@ -68,6 +68,18 @@ def core_modules(root: Path) -> dict[str, Path]:
     return modules
 
 
+def _imports(path: Path) -> list[tuple[str, int]]:
+    """``(module, line)`` of every absolute import statement in the file (``import a.b`` and
+    ``from a.b import c`` both give ``a.b``)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found.extend((alias.name, node.lineno) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.append((node.module, node.lineno))
+    return found
+
+
 def test_the_core_list_is_plausible(project_root: Path) -> None:
     modules = core_modules(project_root)
     for expected in ('uav_common.bags', 'uav_common.configuration', 'uav_common.files',
@@ -88,18 +100,9 @@ def test_the_core_list_is_plausible(project_root: Path) -> None:
 
 
 def test_no_core_imports_argparse(project_root: Path) -> None:
-    offenders = []
-    for name, path in core_modules(project_root).items():
-        tree = ast.parse(path.read_text(encoding='utf-8'), filename=str(path))
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                imported = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                imported = [node.module]
-            else:
-                continue
-            if any(m == 'argparse' or m.startswith('argparse.') for m in imported):
-                offenders.append(f'{name} (line {node.lineno})')
+    offenders = [f'{name} (line {line})' for name, path in core_modules(project_root).items()
+                 for module, line in _imports(path)
+                 if module == 'argparse' or module.startswith('argparse.')]
     assert not offenders, ('argparse imported by cores (move the command line to a commands '
                            f'module): {", ".join(offenders)}')
 
@@ -119,16 +122,8 @@ def test_no_core_loads_matplotlib_or_rclpy(project_root: Path) -> None:
 def test_uav_common_imports_neither_synthesis_nor_prediction(project_root: Path) -> None:
     """The shared package is the bottom layer: uav_synth and uav_predict import it, never the
     other way round (a cycle would make every command load both)."""
-    offenders = []
-    for path in sorted((project_root / 'uav_common').rglob('*.py')):
-        tree = ast.parse(path.read_text(encoding='utf-8'), filename=str(path))
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                imported = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                imported = [node.module]
-            else:
-                continue
-            if any(m.split('.')[0] in ('uav_synth', 'uav_predict') for m in imported):
-                offenders.append(f'{path.relative_to(project_root)} (line {node.lineno})')
+    offenders = [f'{path.relative_to(project_root)} (line {line})'
+                 for path in sorted((project_root / 'uav_common').rglob('*.py'))
+                 for module, line in _imports(path)
+                 if module.split('.')[0] in ('uav_synth', 'uav_predict')]
     assert not offenders, f'uav_common imports a package above it: {", ".join(offenders)}'

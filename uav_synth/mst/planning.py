@@ -265,15 +265,16 @@ def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLik
     return FlatTrajectoryBatch(position, yaw, times, solved)
 
 
-def _check_waypoints(waypoints_world: ArrayLike) -> NDArray[np.float64]:
-    """The waypoints as [M >= 2, 3] finite float64, or ConfigError naming the bad row."""
+def waypoint_array(waypoints_world: ArrayLike, *, dims: int | None = 3) -> NDArray[np.float64]:
+    """The waypoints as [M >= 2, dims] finite float64 (any width for ``dims`` None), or
+    ConfigError naming the bad row."""
     try:
         points = np.asarray(waypoints_world, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         msg = f'waypoints_world must be numeric: {exc}'
         raise ConfigError(msg) from exc
-    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 2:
-        msg = f'waypoints_world must have shape [M >= 2, 3], got {points.shape}'
+    if points.ndim != 2 or points.shape[0] < 2 or dims not in (None, points.shape[1]):
+        msg = f'waypoints_world must have shape [M >= 2, {dims or "D"}], got {points.shape}'
         raise ConfigError(msg)
     if not np.isfinite(points).all():
         row = int(np.flatnonzero(~np.isfinite(points).all(axis=1))[0])
@@ -321,7 +322,7 @@ def plan_flat_trajectory(waypoints_world: ArrayLike, segment_times_s: ArrayLike,
     Raises:
         ConfigError, InfeasibleError, SolverError: as :func:`solve_min_derivative`.
     """
-    points = _check_waypoints(waypoints_world)
+    points = waypoint_array(waypoints_world)
     m = points.shape[0]
     times = _check_segment_times(segment_times_s, m - 1)
     require(isinstance(degree, int) and degree >= 1, 'degree', degree, 'an int >= 1')

@@ -22,7 +22,7 @@ from uav_common.configuration import require
 from uav_common.errors import ConfigError
 from uav_synth.errors import InfeasibleError
 from uav_synth.mst.derivatives import Derivative
-from uav_synth.mst.planning import FlatTrajectory
+from uav_synth.mst.planning import FlatTrajectory, waypoint_array
 from uav_synth.mst.polynomial import PiecewisePolynomial
 
 logger = logging.getLogger(__name__)
@@ -43,18 +43,7 @@ def allocate_segment_times(waypoints_world: ArrayLike, speed_mps: float, *,
         ConfigError: Fewer than two waypoints, non-finite values, a non-positive speed, or
             repeated consecutive waypoints (a zero-length segment has no time).
     """
-    try:
-        points = np.asarray(waypoints_world, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        msg = f'waypoints_world must be numeric: {exc}'
-        raise ConfigError(msg) from exc
-    if points.ndim != 2 or points.shape[0] < 2:
-        msg = f'waypoints_world must have shape [M >= 2, D], got {points.shape}'
-        raise ConfigError(msg)
-    if not np.isfinite(points).all():
-        row = int(np.flatnonzero(~np.isfinite(points).all(axis=1))[0])
-        msg = f'waypoints_world[{row}]={points[row].tolist()!r} is invalid: must be finite'
-        raise ConfigError(msg)
+    points = waypoint_array(waypoints_world, dims=None)
     require(math.isfinite(speed_mps) and speed_mps > 0, 'speed_mps', speed_mps,
             'finite and > 0')
     require(math.isfinite(min_segment_time_s) and min_segment_time_s >= 0,
