@@ -141,7 +141,8 @@ def config_path(package: str, name: str, env: Mapping[str, str] | None = None) -
 
 def parse_overrides(arguments: Sequence[str], graph: Sequence[NodeSpec]
                     ) -> dict[str, list[str]]:
-    """``name:=value`` / ``node.name:=value`` arguments as ``-p`` lists per node name.
+    """``name:=value`` / ``node.name:=value`` arguments as ``-p`` lists per node name (``name``
+    may be nested: ``node.camera.motion.mode:=static``).
 
     Raises:
         LaunchError: On an argument without ``:=`` or naming a node not in the graph.
@@ -153,7 +154,9 @@ def parse_overrides(arguments: Sequence[str], graph: Sequence[NodeSpec]
         if not sep or not key:
             msg = f'launch argument {argument!r} is not name:=value'
             raise LaunchError(msg)
-        node, dot, param = key.rpartition('.')
+        # The node is the first word: ``generator.camera.motion.mode`` is the generator's
+        # nested parameter ``camera.motion.mode``.
+        node, dot, param = key.partition('.')
         if dot and node in overrides:
             overrides[node].append(f'{param}:={value}')
         elif dot and node:
