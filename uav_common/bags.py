@@ -94,6 +94,9 @@ class CameraIntrinsics(Protocol):
     def matrix(self) -> np.ndarray: ...
 
 
+# ---------------------------------------------------------------------------------------------
+# QoS and messages
+
 _INFINITE = QosTime(0, 0)
 
 
@@ -106,9 +109,6 @@ def reliable_qos(depth: int, durability: QosDurability) -> Qos:
     return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, _INFINITE,
                _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
 
-
-# ---------------------------------------------------------------------------------------------
-# QoS and messages
 
 #: Per-frame topics (observations, ground truth, poses).
 STREAM_QOS = reliable_qos(10, QosDurability.VOLATILE)

@@ -1,6 +1,5 @@
-"""The ``uav-predict`` command line: one subcommand per module (dispatched by
-:mod:`uav_common.cli`), in
-:mod:`uav_predict.commands` and, for the diagnostics, :mod:`uav_predict.analysis.cli`."""
+"""The ``uav-predict`` command line: one subcommand per module, in :mod:`uav_predict.commands`
+and, for the diagnostics, :mod:`uav_predict.analysis.cli`; dispatched by :mod:`uav_common.cli`."""
 
 from __future__ import annotations
 

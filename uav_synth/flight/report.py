@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from uav_common.errors import UavTrajError
 from uav_common.files import OutputKind, atomic_directory, check_output_folder
 from uav_synth.errors import UavSynthError
 from uav_synth.flight.feasibility import check_flight_feasibility
@@ -68,7 +69,7 @@ def _candidates(count: int, seed: int, params: QuadrotorParams, config: Simulati
             scene = sample_scene(rng, synth)
             try:
                 trajectory, _ = _plan(scene)
-            except (UavSynthError, np.linalg.LinAlgError):
+            except (UavTrajError, np.linalg.LinAlgError):
                 rejected['solver_failed'] += 1
                 continue
             reference = sample_trajectory(trajectory, config)
