@@ -11,6 +11,8 @@ from uav_common.cli import dispatch
 SUBCOMMANDS = {
     'train': ('uav_predict.commands.train', 'train the LSTM-MDN on a synthetic dataset'),
     'evaluate': ('uav_predict.commands.evaluate', 'score every predictor on real annotations'),
+    'experts': ('uav_predict.commands.experts',
+                'group trained models into experts that self-scoring weighs online'),
     'convert-anti-uav': ('uav_predict.commands.convert_anti_uav',
                          'Anti-UAV annotations to rosbag2 (mcap)'),
     # the diagnostics (uav_predict.analysis), each through its module in analysis/cli/

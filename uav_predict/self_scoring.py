@@ -174,16 +174,32 @@ class SelfScoring:
     Args:
         horizon: Steps ``N`` of every forecast.
         config: Settings.
+        component_expert: ``[K]`` the expert (``0 .. E - 1``) of each of the model's
+            components, as
+            :attr:`uav_predict.predictors.rnn_mdn.EnsemblePredictor.component_expert`, or
+            None: the model is one expert.
     """
 
-    def __init__(self, horizon: int, config: SelfScoringConfig | None = None) -> None:
+    def __init__(self, horizon: int, config: SelfScoringConfig | None = None,
+                 component_expert: np.ndarray | None = None) -> None:
         self.horizon = N = int(horizon)
         self.config = c = config or SelfScoringConfig()
+        if component_expert is None:
+            self._component_expert: np.ndarray | None = None
+            self.experts = 1
+        else:
+            groups = np.asarray(component_expert, dtype=np.int64)
+            E = int(groups.max()) + 1 if groups.size else 0
+            if groups.ndim != 1 or E < 1 or np.bincount(groups, minlength=E).min() == 0:
+                msg = f'component_expert must number the experts 0 .. E - 1, got {groups}'
+                raise UavPredictError(msg)
+            self._component_expert = groups
+            self.experts = E
         # discount per matured step (a forecast has N of them)
         self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
         self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
         self._camera_index: dict[str, int] = {}
-        self._cam_evidence = np.zeros(0)
+        self._cam_evidence = np.zeros((0, self.experts))  # [C, E] each model expert's
         self._cam_error_sum = np.zeros(0)  # discounted sum of the experts' mean error, px
         self._cam_error_count = np.zeros(0)  # discounted count of matured steps
         self._cam_log_quantile = np.zeros((0, N))
@@ -207,14 +223,16 @@ class SelfScoring:
                 out[:old] = array
             return out
 
+        E = self.experts
         self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
-        self._mean_model = grown(getattr(self, '_mean_model', None), (N, N, 2), 0.0)
+        # [R, slot, step, E, 2] each model expert's point forecast
+        self._mean_model = grown(getattr(self, '_mean_model', None), (N, N, E, 2), 0.0)
         self._mean_filter = grown(getattr(self, '_mean_filter', None), (N, N, 2), 0.0)
         K = self._components
         self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
         self._cov_all = grown(getattr(self, '_cov_all', None), (N, N, K, 2, 2), 1.0)
         self._weight_all = grown(getattr(self, '_weight_all', None), (N, N, K), 0.0)
-        self._track_evidence = grown(getattr(self, '_track_evidence', None), (), 0.0)
+        self._track_evidence = grown(getattr(self, '_track_evidence', None), (E,), 0.0)
         self._track_camera = grown(getattr(self, '_track_camera', None), (), -1)
         self._free.extend(range(capacity - 1, old - 1, -1))
 
@@ -250,7 +268,8 @@ class SelfScoring:
             if index is None:
                 index = self._camera_index[name] = len(self._camera_index)
                 N = self.horizon
-                self._cam_evidence = np.append(self._cam_evidence, 0.0)
+                self._cam_evidence = np.vstack([self._cam_evidence,
+                                                np.zeros((1, self.experts))])
                 self._cam_error_sum = np.append(self._cam_error_sum, 0.0)
                 self._cam_error_count = np.append(self._cam_error_count, 0.0)
                 self._cam_log_quantile = np.vstack(
@@ -286,17 +305,25 @@ class SelfScoring:
             self._free.append(row)
 
     def model_weights(self, track_ids: Sequence[int], cameras: Sequence[str]) -> np.ndarray:
-        """``[B]`` the model's weight for the next forecast of each track."""
+        """``[B]`` the model's weight (all its experts') for the next forecast of each track."""
+        return self.expert_weights(track_ids, cameras).sum(axis=1)
+
+    def expert_weights(self, track_ids: Sequence[int], cameras: Sequence[str]) -> np.ndarray:
+        """``[B, E]`` each model expert's weight for the next forecast of each track (the
+        filter has the rest)."""
         cams = self._cameras(cameras)
         rows = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
         return self._weights(cams, rows)
 
     def _weights(self, cams: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``[B, E]``: the softmax of the experts' log-odds against the filter (whose own
+        is 0); for one expert, ``sigmoid(log-odds)``."""
         c = self.config
-        evidence = self._cam_evidence[cams] + np.where(rows >= 0, self._track_evidence[rows],
-                                                       0.0)
-        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)
-        return 1.0 / (1.0 + np.exp(-z))
+        evidence = self._cam_evidence[cams] + np.where(rows[:, None] >= 0,
+                                                       self._track_evidence[rows], 0.0)
+        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)  # [B, E]
+        # w_e = 1 / (exp(-z_e) + sum_j exp(z_j - z_e)), the filter's z being 0
+        return 1.0 / (np.exp(-z) + np.exp(z[:, None, :] - z[:, :, None]).sum(axis=2))
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
         """``[B, N]`` covariance scale per step (1 until calibrated, or without
@@ -352,19 +379,25 @@ class SelfScoring:
         k = steps[r, slot] - 1
         row = rows[r]
         truth = points[r]  # [D, 2]
-        e_model = np.linalg.norm(self._mean_model[row, slot, k] - truth, axis=-1)
+        E = self.experts
+        e_model = np.linalg.norm(self._mean_model[row, slot, k] - truth[:, None], axis=-1)
         e_filter = np.linalg.norm(self._mean_filter[row, slot, k] - truth, axis=-1)
         cam = self._track_camera[row]
         C = len(self._camera_index)
         c = self.config
-        # the camera's error level, this call's steps included, makes the terms scale free
-        _discounted(0.5 * (e_model + e_filter), cam, C, self._camera_decay, self._cam_error_sum)
+        # the camera's error level (the mean of the experts' and the filter's errors), this
+        # call's steps included, makes the terms scale free
+        _discounted((e_model.sum(axis=1) + e_filter) / (E + 1), cam, C, self._camera_decay,
+                    self._cam_error_sum)
         _discounted(np.ones(r.size), cam, C, self._camera_decay, self._cam_error_count)
         level = self._cam_error_sum[cam] / self._cam_error_count[cam] + c.eps_px
-        terms = (e_model - e_filter) / level / self.horizon
-        _discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
-        evidence = self._track_evidence[rows]
-        _discounted(terms, r, len(rows), self._track_decay, evidence)
+        terms = ((e_model - e_filter[:, None]) / level[:, None] / self.horizon).ravel()
+        expert = np.arange(E)
+        _discounted(terms, (cam[:, None] * E + expert).ravel(), C * E, self._camera_decay,
+                    self._cam_evidence.reshape(-1))
+        evidence = self._track_evidence[rows]  # [len(rows), E]
+        _discounted(terms, (r[:, None] * E + expert).ravel(), len(rows) * E,
+                    self._track_decay, evidence.reshape(-1))
         self._track_evidence[rows] = evidence
         if c.recalibrate:
             weight = self._weight_all[row, slot, k]
@@ -405,15 +438,20 @@ class SelfScoring:
         """
         cams = self._cameras(cameras)
         known = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
-        weights = self._weights(cams, known)  # [B]
-        weight = np.concatenate([model.weight * weights[:, None, None],
-                                 kalman.weight * (1.0 - weights)[:, None, None]], axis=2)
+        weights = self._weights(cams, known)  # [B, E]
+        # each expert's components, renormalised within the expert, times its weight
+        own, points = self._experts_of(model)  # [B, N, K] share within its expert
+        groups = (np.zeros(model.components, dtype=np.int64) if self._component_expert is None
+                  else self._component_expert)
+        weight = np.concatenate([own * weights[:, None, groups],
+                                 kalman.weight * (1.0 - weights.sum(axis=1))[:, None, None]],
+                                axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         cov = np.concatenate([model.cov_px2, kalman.cov_px2], axis=2)  # [B, N, K+1, 2, 2]
         rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
-        self._mean_model[rows, slot] = model.point_px()
+        self._mean_model[rows, slot] = points
         self._mean_filter[rows, slot] = kalman.point_px()
         self._store_components(rows, slot, mean, cov, weight)
         scales = self._scales(cams)  # [B, N]
@@ -424,6 +462,22 @@ class SelfScoring:
         # the calibration reshapes the spread, not the point forecast: keep the mean
         mean = mean + (point - np.einsum('bnk,bnkd->bnd', weight, mean))[:, :, None, :]
         return Prediction(mean, cov * scales[:, :, None, None, None], weight)
+
+    def _experts_of(self, model: Prediction) -> tuple[np.ndarray, np.ndarray]:
+        """``([B, N, K] each component's weight within its expert, [B, N, E, 2] each
+        expert's point forecast)``."""
+        if self._component_expert is None:  # one expert: the model as it is
+            return model.weight, model.point_px()[:, :, None, :]
+        groups = self._component_expert
+        if groups.size != model.components:
+            msg = (f'the model forecast has {model.components} components, the experts '
+                   f'cover {groups.size}')
+            raise UavPredictError(msg)
+        one_hot = np.eye(self.experts)[groups]  # [K, E]
+        total = model.weight @ one_hot  # [B, N, E]
+        own = model.weight / total[:, :, groups]
+        points = np.einsum('bnk,ke,bnkd->bned', own, one_hot, model.mean_px)
+        return own, points
 
     def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
                      cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray,
@@ -507,7 +561,7 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
     """
     from uav_predict.data.windows import track_and_frame
 
-    scoring = SelfScoring(model.horizon, config)
+    scoring = SelfScoring(model.horizon, config, getattr(model, 'component_expert', None))
     T = model.min_observations
     wanted: dict[tuple[str, int], int] = {
         (str(name), int(start) + windows.observed_px.shape[1] - 1): w

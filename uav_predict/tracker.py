@@ -121,7 +121,8 @@ class Tracker:
         if not (config.self_scoring and self.model is not None):
             self._scoring = None
         elif self._scoring is None:
-            self._scoring = SelfScoring(self.model.horizon)
+            self._scoring = SelfScoring(self.model.horizon, component_expert=getattr(
+                self.model, 'component_expert', None))
 
     def _effective_history(self, config: TrackerConfig) -> int:
         needed = self.model.min_observations if self.model is not None else 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +66,43 @@ def test_malformed_ensemble_file_names_the_problem(tmp_path: Path, text: str,
         load_predictor(tmp_path)
 
 
+def test_experts_have_equal_weight_shared_by_their_members(tmp_path: Path) -> None:
+    for name, seed in (('a', 0), ('b', 1), ('c', 2)):
+        _member(tmp_path / name, seed, components=2)
+    (tmp_path / 'ensemble.yaml').write_text(
+        'members: [a, b, c]\nexperts: {first: [a, b], second: [c]}\n', encoding='utf-8')
+    ensemble = load_predictor(tmp_path)
+    assert isinstance(ensemble, EnsemblePredictor)
+    assert ensemble.expert_names == ('first', 'second')
+    np.testing.assert_array_equal(ensemble.component_expert, [0, 0, 0, 0, 1, 1])
+    observed = _track()
+    parts = [load_predictor(tmp_path / n).predict(observed) for n in 'abc']
+    made = ensemble.predict(observed)  # the stacked path
+    np.testing.assert_allclose(made.weight[..., :4].sum(axis=2), 0.5, rtol=1e-5)
+    np.testing.assert_allclose(made.weight[..., 4:].sum(axis=2), 0.5, rtol=1e-5)
+    expected = 0.25 * (parts[0].point_px() + parts[1].point_px()) + 0.5 * parts[2].point_px()
+    np.testing.assert_allclose(made.point_px(), expected, rtol=1e-4, atol=1e-3)
+    one_by_one = EnsemblePredictor(ensemble.members, experts=[(0, 1), (2,)], lean=False,
+                                   fuse_max_tracks=0).predict(observed)
+    np.testing.assert_allclose(one_by_one.weight, made.weight, rtol=1e-5)
+
+
+@pytest.mark.parametrize(('experts', 'match'), [
+    ('experts: [a, b]', 'expected "experts: {name'),
+    ('experts: {one: [a]}', 'every member must be in exactly one expert'),
+    ('experts: {one: [a, b], two: [b]}', 'every member must be in exactly one expert'),
+    ('experts: {one: [a], two: [z]}', "'z' is not a member"),
+    ('experts: {one: []}', 'non-empty lists'),
+])
+def test_malformed_experts_name_the_problem(tmp_path: Path, experts: str, match: str) -> None:
+    _member(tmp_path / 'a', 0)
+    _member(tmp_path / 'b', 1)
+    (tmp_path / 'ensemble.yaml').write_text(f'members: [a, b]\n{experts}\n',
+                                            encoding='utf-8')
+    with pytest.raises(CheckpointError, match=match):
+        load_predictor(tmp_path)
+
+
 def test_members_with_other_horizons_are_refused(tmp_path: Path) -> None:
     _member(tmp_path / 'a', 0)
     _member(tmp_path / 'b', 1, horizon=8)
@@ -107,3 +146,38 @@ def test_members_of_different_configs_are_not_fused() -> None:
     assert EnsemblePredictor(members, lean=False).fused is None
     with pytest.raises(ValueError, match='same config'):
         FusedMdnLstm([m.model for m in members])
+
+
+def _experts_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, '-m', 'uav_predict.cli', 'experts', *args],
+                          capture_output=True, text=True, timeout=300, check=False)
+
+
+def test_experts_command_writes_an_ensemble_that_loads(tmp_path: Path) -> None:
+    for name, seed in (('seed0', 0), ('seed1', 1), ('styles/seed0', 2)):
+        _member(tmp_path / name, seed)
+    (tmp_path / 'ensemble.yaml').write_text('members: [seed0, seed1]\n', encoding='utf-8')
+    before = (tmp_path / 'ensemble.yaml').read_bytes()
+    args = (str(tmp_path), 'anti_uav=seed0,seed1', 'label_styles=styles/seed0')
+    refused = _experts_cli(*args)
+    assert refused.returncode == 2 and 'pass --overwrite' in refused.stderr
+    assert (tmp_path / 'ensemble.yaml').read_bytes() == before
+    missing = _experts_cli(*args[:2], 'label_styles=nowhere', '--overwrite')
+    assert missing.returncode == 2 and 'nowhere' in missing.stderr
+    assert len(missing.stderr.strip().splitlines()) == 1, missing.stderr
+    assert (tmp_path / 'ensemble.yaml').read_bytes() == before
+    done = _experts_cli(*args, '--overwrite')
+    assert done.returncode == 0, done.stderr
+    ensemble = load_predictor(tmp_path)
+    assert isinstance(ensemble, EnsemblePredictor)
+    assert ensemble.expert_names == ('anti_uav', 'label_styles')
+    np.testing.assert_array_equal(ensemble.component_expert, [0, 0, 0, 0, 0, 0, 1, 1, 1])
+
+
+@pytest.mark.parametrize('word', ['anti_uav', '=seed0', 'a=seed0,', 'a=seed0 a=seed1'])
+def test_experts_command_refuses_malformed_groups(tmp_path: Path, word: str) -> None:
+    _member(tmp_path / 'seed0', 0)
+    _member(tmp_path / 'seed1', 1)
+    result = _experts_cli(str(tmp_path), *word.split())
+    assert result.returncode == 2 and 'NAME=MEMBER' in result.stderr, result.stderr
+    assert not (tmp_path / 'ensemble.yaml').exists()

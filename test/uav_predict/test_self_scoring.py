@@ -8,6 +8,7 @@ import pytest
 
 from uav_common.errors import ConfigError
 from uav_predict.data.windows import cut_windows
+from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.self_scoring import (
@@ -265,3 +266,58 @@ def test_ever_new_camera_names_share_one_pool_beyond_the_limit() -> None:
         scoring.end_track(i)
     assert len(scoring._camera_index) == MAX_CAMERAS + 1
     assert len(scoring._cam_evidence) == MAX_CAMERAS + 1
+
+
+class Experts:
+    """Several :class:`Shifted` models as one predictor whose components are grouped into
+    experts (as :class:`uav_predict.predictors.rnn_mdn.EnsemblePredictor` groups members)."""
+
+    name = 'experts'
+    min_observations = 8
+    horizon = HORIZON
+
+    def __init__(self, *offsets_px: float) -> None:
+        self.parts = [Shifted(o) for o in offsets_px]
+        self.component_expert = np.arange(len(offsets_px))
+
+    def predict(self, observed_px, frames=None):
+        parts = [p.predict(observed_px) for p in self.parts]
+        share = 1.0 / len(parts)
+        return Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
+                          np.concatenate([p.cov_px2 for p in parts], axis=2),
+                          np.concatenate([p.weight * share for p in parts], axis=2))
+
+
+def test_among_several_experts_the_weight_goes_to_the_one_that_is_right() -> None:
+    rng = np.random.default_rng(5)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(6, 200, rng, drift_px=0.3)  # the truth runs ahead of the filter
+    model = Experts(-2.0, 0.3 * 6.5, 4.0)  # expert 1 is right, 0 and 2 are off
+    windows = cut_windows(tracks)
+    gated = self_scored_windows(tracks, windows, model, kalman)
+    late = gated.weight[len(windows) // 2:, 0]  # [W, 3 + 1] at the first step
+    assert late[:, 1].min() > 0.95
+    assert _fde_at_12(gated, windows.future_px) < 0.9 * _fde_at_12(
+        kalman.predict(windows.observed_px), windows.future_px)
+    # each expert's components are renormalised within it: the weights still sum to one
+    np.testing.assert_allclose(gated.weight.sum(axis=-1), 1.0)
+
+
+def test_one_expert_given_explicitly_equals_the_model_as_one_expert() -> None:
+    rng = np.random.default_rng(6)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(3, 150, rng, drift_px=0.1)
+    windows = cut_windows(tracks)
+    model = Shifted(0.4)
+    plain = self_scored_windows(tracks, windows, model, kalman)
+    model.component_expert = np.zeros(1, dtype=np.int64)
+    grouped = self_scored_windows(tracks, windows, model, kalman)
+    np.testing.assert_allclose(grouped.mean_px, plain.mean_px, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(grouped.weight, plain.weight, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(grouped.cov_px2, plain.cov_px2, rtol=1e-12)
+
+
+@pytest.mark.parametrize('groups', [[1, 1], [0, 2], [[0, 1]]])
+def test_experts_must_be_numbered_from_zero(groups: list) -> None:
+    with pytest.raises(UavPredictError, match='component_expert'):
+        SelfScoring(HORIZON, component_expert=np.array(groups))

@@ -9,6 +9,17 @@ A model folder may also hold an ensemble: an ``ensemble.yaml`` listing member fo
 equal-weight mixture of its members' mixtures (so ``K`` grows to members x K): averaging
 networks trained from different seeds removes part of their seed-to-seed variance, and the
 spread between members widens the predicted uncertainty where they disagree.
+
+An ensemble may group its members into named experts, models trained for different label
+styles or cameras::
+
+    members: [seed0, seed1, seed2, styles0]
+    experts: {anti_uav: [seed0, seed1, seed2], label_styles: [styles0]}
+
+Each expert then has equal weight (shared equally by its members), and online self-scoring
+(:mod:`uav_predict.self_scoring`) weighs the experts against each other and the filter by how
+each has done on the camera and the track (:attr:`EnsemblePredictor.component_expert` tells
+it which components belong to which expert).
 """
 
 from __future__ import annotations
@@ -139,18 +150,29 @@ class EnsemblePredictor:
 
     Args:
         members: Predictors with the same ``min_observations`` and ``horizon``.
+        experts: The members' grouping into experts (each a tuple of member indices; every
+            member in exactly one), or None: one expert of all members.
+        expert_names: One name per expert (default ``expert0``, ``expert1``, ...).
         fuse_max_tracks: Largest batch predicted by the fused network (0: never fuse) when
             not ``lean``.
         lean: Run members of one config as one
             :class:`~uav_predict.ensemble_network.StackedMdnLstm`.
 
+    Attributes:
+        component_expert: ``[K]`` the expert of each component of a prediction (members in
+            order, each member's components together).
+        expert_names: The experts' names.
+
     Raises:
-        CheckpointError: If there are no members or they disagree on window or horizon.
+        CheckpointError: If there are no members, they disagree on window or horizon, or
+            ``experts`` is not a partition of the members.
     """
 
     name = 'rnn_mdn'
 
     def __init__(self, members: Sequence[RnnMdnPredictor], *,
+                 experts: Sequence[Sequence[int]] | None = None,
+                 expert_names: Sequence[str] | None = None,
                  fuse_max_tracks: int = FUSED_MAX_TRACKS, lean: bool = True) -> None:
         if not members:
             msg = 'an ensemble needs at least one member'
@@ -160,6 +182,7 @@ class EnsemblePredictor:
             msg = f'ensemble members disagree on (observed, horizon): {sorted(shapes)}'
             raise CheckpointError(msg)
         self.members = list(members)
+        self._group_experts(experts, expert_names)
         self.min_observations, self.horizon = shapes.pop()
         self.position_input = any(m.position_input for m in self.members)
         self.num_threads = self.members[0].num_threads
@@ -182,18 +205,55 @@ class EnsemblePredictor:
             if network is not None:
                 self.fused = RnnMdnPredictor(network, num_threads=self.num_threads)
 
+    def _group_experts(self, experts: Sequence[Sequence[int]] | None,
+                       expert_names: Sequence[str] | None) -> None:
+        """Set :attr:`component_expert`, :attr:`expert_names` and the members' weight
+        factors (each expert's members share ``1 / E`` equally)."""
+        M = len(self.members)
+        groups = [tuple(range(M))] if experts is None else [tuple(g) for g in experts]
+        flat = sorted(i for g in groups for i in g)
+        if flat != list(range(M)) or not all(groups):
+            msg = (f'experts {groups} must split the {M} members into non-empty groups, '
+                   'each member in exactly one')
+            raise CheckpointError(msg)
+        names = (tuple(expert_names) if expert_names is not None
+                 else tuple(f'expert{e}' for e in range(len(groups))))
+        if len(names) != len(groups) or len(set(names)) != len(names):
+            msg = f'expert names {list(names)} must be {len(groups)} distinct names'
+            raise CheckpointError(msg)
+        self.expert_names = names
+        expert_of = np.empty(M, dtype=np.int64)
+        for e, group in enumerate(groups):
+            expert_of[list(group)] = e
+        sizes = np.bincount(expert_of)
+        # a member's share of the mixture: 1 / (E |its expert|), against the 1 / M it has
+        self._member_factor = M / (len(groups) * sizes[expert_of])
+        self._expert_of_member = expert_of
+        self.component_expert = np.repeat(expert_of, [m.config.components
+                                                      for m in self.members])
+
+    def _regroup(self, prediction: Prediction) -> Prediction:
+        """Give each expert equal weight (a no-op when they have equally many members)."""
+        factor = self._member_factor
+        if np.all(factor == 1.0):
+            return prediction
+        per_component = np.repeat(factor, [m.config.components for m in self.members])
+        return Prediction(prediction.mean_px, prediction.cov_px2,
+                          prediction.weight * per_component)
+
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`."""
         if self.stacked is not None:
-            return self._predict_stacked(self.stacked, observed_px, frames)
+            return self._regroup(self._predict_stacked(self.stacked, observed_px, frames))
         if self.fused is not None and len(observed_px) <= self.fuse_max_tracks:
-            return self.fused.predict(observed_px, frames)
+            return self._regroup(self.fused.predict(observed_px, frames))
         parts = [member.predict(observed_px, frames) for member in self.members]
         share = 1.0 / len(parts)
-        return Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
-                          np.concatenate([p.cov_px2 for p in parts], axis=2),
-                          np.concatenate([p.weight * share for p in parts], axis=2))
+        return self._regroup(Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
+                                        np.concatenate([p.cov_px2 for p in parts], axis=2),
+                                        np.concatenate([p.weight * share for p in parts],
+                                                       axis=2)))
 
     def _predict_stacked(self, network: StackedMdnLstm, observed_px: np.ndarray,
                          frames: ImageFrames | None) -> Prediction:
@@ -213,8 +273,33 @@ class EnsemblePredictor:
         return Prediction(mean, cov, weight)
 
 
-def _ensemble_members(path: Path) -> list[Path]:
-    """The member folders an ``ensemble.yaml`` lists, resolved against its folder.
+def _ensemble_experts(path: Path, spec: dict, members: list[str]
+                      ) -> tuple[list[tuple[int, ...]], list[str]] | tuple[None, None]:
+    """The ``experts`` mapping of an ``ensemble.yaml`` (``{name: [member, ...]}``) as member
+    index groups and names, or ``(None, None)`` without one."""
+    experts = spec.get('experts')
+    if experts is None:
+        return None, None
+    if not isinstance(experts, dict) or not experts or not all(
+            isinstance(name, str) and name and isinstance(group, list) and group
+            and all(isinstance(m, str) for m in group) for name, group in experts.items()):
+        msg = f'{path}: expected "experts: {{name: [member, ...], ...}}" (non-empty lists)'
+        raise CheckpointError(msg)
+    index = {m: i for i, m in enumerate(members)}
+    listed = [m for group in experts.values() for m in group]
+    unknown = [m for m in listed if m not in index]
+    if unknown or sorted(listed) != sorted(members):
+        what = (f'{excerpt(unknown[0])} is not a member' if unknown
+                else 'every member must be in exactly one expert')
+        msg = f'{path}: experts: {what}'
+        raise CheckpointError(msg)
+    return ([tuple(index[m] for m in group) for group in experts.values()],
+            list(experts))
+
+
+def _ensemble_members(path: Path) -> tuple[list[Path], dict]:
+    """The member folders an ``ensemble.yaml`` lists, resolved against its folder, and the
+    file's contents.
 
     Members are single models: a member that is the ensemble's own folder (``members:
     ['.']``), another ensemble, or listed twice is refused, so loading cannot recurse.
@@ -245,7 +330,7 @@ def _ensemble_members(path: Path) -> list[Path]:
             msg = f'{path}: member {excerpt(name)} is listed twice'
             raise CheckpointError(msg)
         seen.add(where)
-    return folders
+    return folders, spec
 
 
 def load_predictor(model_dir: str | Path, *,
@@ -263,8 +348,10 @@ def load_predictor(model_dir: str | Path, *,
     path = Path(model_dir)
     if path.is_dir() and (path / ENSEMBLE_FILE).is_file():
         # _ensemble_members refuses members that are ensembles: each is a single model
-        return EnsemblePredictor([_load_single(member, num_threads)
-                                  for member in _ensemble_members(path / ENSEMBLE_FILE)])
+        folders, spec = _ensemble_members(path / ENSEMBLE_FILE)
+        experts, names = _ensemble_experts(path / ENSEMBLE_FILE, spec, spec['members'])
+        return EnsemblePredictor([_load_single(member, num_threads) for member in folders],
+                                 experts=experts, expert_names=names)
     return _load_single(path, num_threads)
 
 

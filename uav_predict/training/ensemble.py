@@ -223,3 +223,53 @@ def _member_outcome(reader: Any, process: Any) -> TrainResult | BaseException:
     error, remote_traceback = payload
     LOG.debug('member process traceback:\n%s', remote_traceback)
     return error
+
+
+def write_experts(model_dir: str | Path, experts: dict[str, list[str]], *,
+                  overwrite: bool = False) -> Path:
+    """Write ``model_dir/ensemble.yaml`` grouping trained models into named experts, which
+    online self-scoring weighs against each other and the filter per camera and track (see
+    :mod:`uav_predict.predictors.rnn_mdn`).
+
+    Args:
+        model_dir: The ensemble's folder (it must exist).
+        experts: Expert name -> member folders, relative to ``model_dir`` (each a finished
+            single model, see :func:`~uav_predict.predictors.rnn_mdn.load_predictor`).
+        overwrite: Replace an existing ``ensemble.yaml`` (such as the one ``train --seeds``
+            wrote); without it one is refused.
+
+    Returns:
+        The file written.
+
+    Raises:
+        UavPredictError: If the folder is missing, an ``ensemble.yaml`` is there without
+            ``overwrite``, or the experts do not load as one ensemble (a missing, unfinished or
+            incompatible member, a member in two experts); nothing is written then.
+    """
+    from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
+
+    folder = Path(model_dir)
+    if not folder.is_dir():
+        msg = f'model folder {folder} does not exist'
+        raise UavPredictError(msg)
+    target = folder / ENSEMBLE_FILE
+    if target.exists() and not overwrite:
+        msg = f'{target} exists; pass --overwrite to replace it'
+        raise UavPredictError(msg)
+    members = [m for group in experts.values() for m in group]
+    if not experts or not all(experts.values()) or len(set(members)) != len(members):
+        msg = 'every expert needs members, and every member may be in one expert only'
+        raise UavPredictError(msg)
+    index = {m: i for i, m in enumerate(members)}
+    for member in members:
+        if (folder / member).resolve() == folder.resolve() or (
+                (folder / member / ENSEMBLE_FILE).exists()):
+            msg = f'member {member} must be a single model, not an ensemble'
+            raise UavPredictError(msg)
+    # load them as the ensemble the file will describe: what cannot load is not written
+    EnsemblePredictor([load_predictor(folder / m) for m in members],
+                      experts=[tuple(index[m] for m in g) for g in experts.values()],
+                      expert_names=list(experts))
+    spec = {'members': members, 'experts': {name: list(g) for name, g in experts.items()}}
+    return atomic_write_text(target, yaml.safe_dump(spec, default_flow_style=None,
+                                                    sort_keys=False))
