@@ -350,13 +350,14 @@ def load_predictor(model_dir: str | Path, *,
         # _ensemble_members refuses members that are ensembles: each is a single model
         folders, spec = _ensemble_members(path / ENSEMBLE_FILE)
         experts, names = _ensemble_experts(path / ENSEMBLE_FILE, spec, spec['members'])
-        return EnsemblePredictor([_load_single(member, num_threads) for member in folders],
+        return EnsemblePredictor([load_single(member, num_threads) for member in folders],
                                  experts=experts, expert_names=names)
-    return _load_single(path, num_threads)
+    return load_single(path, num_threads)
 
 
-def _load_single(path: Path, num_threads: int | None) -> RnnMdnPredictor:
+def load_single(path: str | Path, num_threads: int | None = None) -> RnnMdnPredictor:
     """:func:`load_predictor` of a single model: a folder's ``model.pt`` or a ``.pt`` file."""
+    path = Path(path)
     if path.is_dir():
         if not (path / MODEL_FILE).exists() and (path / PARTIAL_MODEL_FILE).exists():
             msg = (f'{path} holds an unfinished training run ({PARTIAL_MODEL_FILE}, no '

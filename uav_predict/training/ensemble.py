@@ -246,7 +246,7 @@ def write_experts(model_dir: str | Path, experts: dict[str, list[str]], *,
             ``overwrite``, or the experts do not load as one ensemble (a missing, unfinished or
             incompatible member, a member in two experts); nothing is written then.
     """
-    from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
+    from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_single
 
     folder = Path(model_dir)
     if not folder.is_dir():
@@ -267,7 +267,7 @@ def write_experts(model_dir: str | Path, experts: dict[str, list[str]], *,
             msg = f'member {member} must be a single model, not an ensemble'
             raise UavPredictError(msg)
     # load them as the ensemble the file will describe: what cannot load is not written
-    EnsemblePredictor([load_predictor(folder / m) for m in members],
+    EnsemblePredictor([load_single(folder / m) for m in members],
                       experts=[tuple(index[m] for m in g) for g in experts.values()],
                       expert_names=list(experts))
     spec = {'members': members, 'experts': {name: list(g) for name, g in experts.items()}}
