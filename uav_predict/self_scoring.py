@@ -2,8 +2,10 @@
 
 In an online pipeline the truth of a forecast arrives ``k`` frames after it was made, so a
 predictor can score itself causally. :class:`SelfScoring` keeps, per track, the forecasts of
-its last ``N`` frames from two experts, the learned model and the constant-velocity Kalman
-filter, and when a track's new point arrives it scores every forecast step that point matures:
+its last ``N`` frames from the experts, the learned model (or its ``E`` experts: models
+trained for different label styles, grouped in the model's ``ensemble.yaml``) and the
+constant-velocity Kalman filter, and when a track's new point arrives it scores every
+forecast step that point matures:
 
 * **Expert weight.** The evidence against the model is the discounted sum, over matured
   steps, of ``(e_model - e_filter) / (level + eps)`` (``e``: the step's Euclidean error, px;
@@ -16,10 +18,13 @@ filter, and when a track's new point arrives it scores every forecast step that 
   tracks, half-life ``camera_half_life`` forecasts) carries what was learned to new tracks,
   the track's own (half-life ``track_half_life``) reacts within a track. With little evidence
   the forecast is a blend; as one expert keeps winning the weight goes to 0 or 1 (the blend of
-  two forecasts that are equally good on average is better than either).
-* **Forecast.** The mixture of the two experts' predictive distributions with those weights
-  (the model's ``K`` components times ``w``, the filter's Gaussian times ``1 - w``): its mean
-  is the point forecast, its spread contains both.
+  two forecasts that are equally good on average is better than either). With several model
+  experts each has its own evidence against the filter, and the weights are the softmax of
+  their log-odds ``z_e = prior - sharpness * E_e`` and the filter's 0 (for one expert, the
+  sigmoid): exponentially weighted experts (Hedge) on the scale-free losses.
+* **Forecast.** The mixture of the experts' predictive distributions with those weights
+  (each model expert's components, renormalised within it, times its ``w_e``, the filter's
+  Gaussian times ``1 - sum w_e``): its mean is the point forecast, its spread contains all.
 * **Covariance recalibration.** Per camera and step, the ``2σ`` quantile of the realised
   squared Mahalanobis distance of the truth under the unscaled combination's core (the step's
   heaviest component: it sets the highest-density region of a heavy-tailed mixture) is

@@ -148,9 +148,10 @@ class _Widened:
         return Prediction(made.mean_px, made.cov_px2 * self.factor, made.weight)
 
 
-def test_offline_replay_equals_the_online_tracker() -> None:
+@pytest.mark.parametrize('experts', [1, 3])
+def test_offline_replay_equals_the_online_tracker(experts: int) -> None:
     rng = np.random.default_rng(4)
-    model = Shifted(0.4)
+    model = Shifted(0.4) if experts == 1 else Experts(0.4, -0.2, 0.1)
     kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
     tracks = _tracks(3, 90, rng)
     tracks[1][40] = np.nan  # an absent frame ends a track
