@@ -10,7 +10,10 @@ of each part (the model call and the self-scoring timed inside), after the track
 model-ready. No DDS: for end-to-end latency see ``bench_ros_latency.py --multi-target``.
 
     .venv/bin/python benchmarks/bench_predictor_frame.py [--tracks 100] [--frames 200]
-        [--torch-threads 1] [--no-self-scoring]
+        [--torch-threads 1] [--no-self-scoring] [--model DIR [--model DIR ...]]
+
+With several ``--model`` folders (default: the shipped model), each is measured on the
+same frames, interleaved with the others, e.g. a model with experts against one without.
 """
 
 from __future__ import annotations
@@ -57,10 +60,10 @@ class _Clock:
 
 
 def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
-        seed: int = 0) -> np.ndarray:
+        seed: int = 0, model_dir: str | None = None) -> np.ndarray:
     """``[frames, len(PARTS)]`` seconds per frame and part."""
     rng = np.random.default_rng(seed)
-    model = build_predictor('rnn_mdn')
+    model = build_predictor('rnn_mdn', model_dir=model_dir)
     kalman = build_predictor('kalman_cv', horizon=model.horizon)
     tracker = Tracker(TrackerConfig(self_scoring=self_scoring), model, kalman)
     model_clock, scoring_clock = _Clock(), _Clock()
@@ -106,20 +109,29 @@ def main() -> int:
     parser.add_argument('--frames', type=int, default=200)
     parser.add_argument('--torch-threads', type=int, default=1)
     parser.add_argument('--no-self-scoring', action='store_true')
+    parser.add_argument('--model', action='append', default=None,
+                        help='model folder (repeat to compare; default: the shipped model)')
     args = parser.parse_args()
     torch.set_num_threads(args.torch_threads)
-    results: dict[bool, list[np.ndarray]] = {}
-    for batched in (False, True, False, True):  # interleaved: drift hits both alike
-        results.setdefault(batched, []).append(
-            run(batched, args.tracks, args.frames, not args.no_self_scoring))
+    models = args.model or [None]
+    results: dict[tuple[str | None, bool], list[np.ndarray]] = {}
+    for _ in range(2):  # interleaved: drift hits every variant alike
+        for model_dir in models:
+            for batched in (False, True):
+                results.setdefault((model_dir, batched), []).append(
+                    run(batched, args.tracks, args.frames, not args.no_self_scoring,
+                        model_dir=model_dir))
     print(f'{args.tracks} tracks, torch threads {args.torch_threads}, self-scoring '
           f'{not args.no_self_scoring}, load average {os.getloadavg()[0]:.2f}; ms per frame '
           '(median / p99)')
     print(f'{"path":10s}' + ''.join(f'{p:>20s}' for p in PARTS))
-    for batched, label in ((False, 'per track'), (True, 'batched')):
-        ms = np.concatenate(results[batched]) * 1e3
-        cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} ' for c in ms.T)
-        print(f'{label:10s}{cells}')
+    for model_dir in models:
+        if len(models) > 1:
+            print(f'model {model_dir or "(shipped)"}')
+        for batched, label in ((False, 'per track'), (True, 'batched')):
+            ms = np.concatenate(results[(model_dir, batched)]) * 1e3
+            cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} ' for c in ms.T)
+            print(f'{label:10s}{cells}')
     return 0
 
 

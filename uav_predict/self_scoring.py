@@ -20,8 +20,10 @@ forecast step that point matures:
   the forecast is a blend; as one expert keeps winning the weight goes to 0 or 1 (the blend of
   two forecasts that are equally good on average is better than either). With several model
   experts each has its own evidence against the filter, and the weights are the softmax of
-  their log-odds ``z_e = prior - sharpness * E_e`` and the filter's 0 (for one expert, the
-  sigmoid): exponentially weighted experts (Hedge) on the scale-free losses.
+  their log-odds ``z_e = prior - ln E - sharpness * E_e`` and the filter's 0 (for one
+  expert, the sigmoid; the experts share the model's prior, so the filter starts with the
+  weight it has against one): exponentially weighted experts (Hedge) on the scale-free
+  losses.
 * **Forecast.** The mixture of the experts' predictive distributions with those weights
   (each model expert's components, renormalised within it, times its ``w_e``, the filter's
   Gaussian times ``1 - sum w_e``): its mean is the point forecast, its spread contains all.
@@ -322,11 +324,14 @@ class SelfScoring:
 
     def _weights(self, cams: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``[B, E]``: the softmax of the experts' log-odds against the filter (whose own
-        is 0); for one expert, ``sigmoid(log-odds)``."""
+        is 0); for one expert, ``sigmoid(log-odds)``. The prior is the model's as a whole:
+        its ``E`` experts share it (``- ln E`` each), so that without evidence the filter has
+        the weight it has against one expert."""
         c = self.config
         evidence = self._cam_evidence[cams] + np.where(rows[:, None] >= 0,
                                                        self._track_evidence[rows], 0.0)
-        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)  # [B, E]
+        prior = c.prior - math.log(self.experts)
+        z = np.clip(prior - c.sharpness * evidence, -50.0, 50.0)  # [B, E]
         # w_e = 1 / (exp(-z_e) + sum_j exp(z_j - z_e)), the filter's z being 0
         return 1.0 / (np.exp(-z) + np.exp(z[:, None, :] - z[:, :, None]).sum(axis=2))
 
