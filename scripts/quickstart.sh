@@ -3,8 +3,9 @@
 # predictor node graph on a committed sample bag of real Anti-UAV annotations with the default
 # model, and print the FDE table. Outputs go to out/ (or $UAV_TRAJ_OUT).
 #   TRAIN=1 bash scripts/quickstart.sh   also trains a model on the generated data the way the
-#                                        default model was trained (an ensemble of 3, two
-#                                        members at a time) and uses it.
+#                                        default model was trained (three members of the
+#                                        recipe, two at a time, and a label-styles expert),
+#                                        groups them into its two experts and uses it.
 #   ANNOTATIONS=DIR bash scripts/quickstart.sh   scores every model offline on those Anti-UAV
 #   annotations too (default: ../shared/data/anti_uav410/val when it exists).
 set -euo pipefail
@@ -23,7 +24,7 @@ echo "== 2/5 draw them"
 
 model_args=()
 if [ "${TRAIN:-0}" = 1 ]; then
-  echo "== 3/5 train an ensemble of three LSTM-MDNs on them (the default model's recipe)"
+  echo "== 3/5 train the default model's members on them and group them into its experts"
   # A second run continues (or, when finished, keeps) the members of the first: the data
   # above is the same bytes for the same seed.
   resume=()
@@ -31,6 +32,12 @@ if [ "${TRAIN:-0}" = 1 ]; then
   "$bin/uav-predict" train --data "$out/synth" --out "$out/model" \
     --config config/defaults/train.yaml --seeds 0,1,2 --workers 2 \
     "${resume[@]}"
+  resume=()
+  if [ -e "$out/model/label_styles_seed0/last.pt" ]; then resume=(--resume); fi
+  "$bin/uav-predict" train --data "$out/synth" --out "$out/model/label_styles_seed0" \
+    --config config/defaults/train_label_styles.yaml --seed 0 "${resume[@]}"
+  "$bin/uav-predict" experts "$out/model" anti_uav=seed0,seed1,seed2 \
+    label_styles=label_styles_seed0 --overwrite
   model_args=(--model "$out/model")
 else
   echo "== 3/5 use the committed default model (TRAIN=1 trains one)"

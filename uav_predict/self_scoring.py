@@ -206,7 +206,8 @@ class SelfScoring:
         self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
         self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
         self._camera_index: dict[str, int] = {}
-        self._cam_evidence = np.zeros((0, self.experts))  # [C, E] each model expert's
+        self._cam_evidence = np.zeros(0)  # [C] the model's (its experts' mixture's)
+        self._cam_expert_evidence = np.zeros((0, self.experts))  # [C, E] each expert's
         self._cam_error_sum = np.zeros(0)  # discounted sum of the experts' mean error, px
         self._cam_error_count = np.zeros(0)  # discounted count of matured steps
         self._cam_log_quantile = np.zeros((0, N))
@@ -235,11 +236,13 @@ class SelfScoring:
         # [R, slot, step, E, 2] each model expert's point forecast
         self._mean_model = grown(getattr(self, '_mean_model', None), (N, N, E, 2), 0.0)
         self._mean_filter = grown(getattr(self, '_mean_filter', None), (N, N, 2), 0.0)
+        # [R, slot, step, 2] the model's point forecast (its experts' mixture)
+        self._mean_mix = grown(getattr(self, '_mean_mix', None), (N, N, 2), 0.0)
         K = self._components
         self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
         self._cov_all = grown(getattr(self, '_cov_all', None), (N, N, K, 2, 2), 1.0)
         self._weight_all = grown(getattr(self, '_weight_all', None), (N, N, K), 0.0)
-        self._track_evidence = grown(getattr(self, '_track_evidence', None), (E,), 0.0)
+        self._track_evidence = grown(getattr(self, '_track_evidence', None), (), 0.0)
         self._track_camera = grown(getattr(self, '_track_camera', None), (), -1)
         self._free.extend(range(capacity - 1, old - 1, -1))
 
@@ -275,8 +278,9 @@ class SelfScoring:
             if index is None:
                 index = self._camera_index[name] = len(self._camera_index)
                 N = self.horizon
-                self._cam_evidence = np.vstack([self._cam_evidence,
-                                                np.zeros((1, self.experts))])
+                self._cam_evidence = np.append(self._cam_evidence, 0.0)
+                self._cam_expert_evidence = np.vstack([self._cam_expert_evidence,
+                                                       np.zeros((1, self.experts))])
                 self._cam_error_sum = np.append(self._cam_error_sum, 0.0)
                 self._cam_error_count = np.append(self._cam_error_count, 0.0)
                 self._cam_log_quantile = np.vstack(
@@ -323,17 +327,27 @@ class SelfScoring:
         return self._weights(cams, rows)
 
     def _weights(self, cams: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """``[B, E]``: the softmax of the experts' log-odds against the filter (whose own
-        is 0); for one expert, ``sigmoid(log-odds)``. The prior is the model's as a whole:
-        its ``E`` experts share it (``- ln E`` each), so that without evidence the filter has
-        the weight it has against one expert."""
+        """``[B, E]`` the model experts' weights (the filter has the rest).
+
+        A label style belongs to a camera, so the experts are weighed against each other by
+        the camera's evidence alone: ``pi = softmax(-sharpness * E_camera)``; the model, their
+        ``pi``-mixture, against the filter as one expert is (its log-odds from the
+        ``pi``-weighted camera and track evidence). For one expert, ``pi = 1`` and the weight
+        is ``sigmoid(prior - sharpness * (E_camera + E_track))``."""
         c = self.config
-        evidence = self._cam_evidence[cams] + np.where(rows[:, None] >= 0,
-                                                       self._track_evidence[rows], 0.0)
-        prior = c.prior - math.log(self.experts)
-        z = np.clip(prior - c.sharpness * evidence, -50.0, 50.0)  # [B, E]
-        # w_e = 1 / (exp(-z_e) + sum_j exp(z_j - z_e)), the filter's z being 0
-        return 1.0 / (np.exp(-z) + np.exp(z[:, None, :] - z[:, :, None]).sum(axis=2))
+        evidence = self._cam_evidence[cams] + np.where(rows >= 0, self._track_evidence[rows],
+                                                       0.0)
+        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)  # [B]
+        return self._shares(cams) / (1.0 + np.exp(-z))[:, None]
+
+    def _shares(self, cams: np.ndarray) -> np.ndarray:
+        """``[B, E]`` the experts' shares of the model: ``softmax(-sharpness *
+        E_camera)`` over each one's camera evidence against the filter."""
+        if self.experts == 1:
+            return np.ones((cams.size, 1))
+        logits = -self.config.sharpness * self._cam_expert_evidence[cams]
+        share = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return share / share.sum(axis=1, keepdims=True)
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
         """``[B, N]`` covariance scale per step (1 until calibrated, or without
@@ -389,26 +403,26 @@ class SelfScoring:
         k = steps[r, slot] - 1
         row = rows[r]
         truth = points[r]  # [D, 2]
-        E = self.experts
-        e_model = np.linalg.norm(self._mean_model[row, slot, k] - truth[:, None], axis=-1)
+        e_model = np.linalg.norm(self._mean_mix[row, slot, k] - truth, axis=-1)
         e_filter = np.linalg.norm(self._mean_filter[row, slot, k] - truth, axis=-1)
         cam = self._track_camera[row]
         C = len(self._camera_index)
         c = self.config
-        # the camera's error level (the mean of the experts' and the filter's errors), this
-        # call's steps included, makes the terms scale free
-        _discounted((e_model.sum(axis=1) + e_filter) / (E + 1), cam, C, self._camera_decay,
-                    self._cam_error_sum)
+        # the camera's error level, this call's steps included, makes the terms scale free
+        _discounted(0.5 * (e_model + e_filter), cam, C, self._camera_decay, self._cam_error_sum)
         _discounted(np.ones(r.size), cam, C, self._camera_decay, self._cam_error_count)
         level = self._cam_error_sum[cam] / self._cam_error_count[cam] + c.eps_px
-        terms = ((e_model - e_filter[:, None]) / level[:, None] / self.horizon).ravel()
-        expert = np.arange(E)
-        _discounted(terms, (cam[:, None] * E + expert).ravel(), C * E, self._camera_decay,
-                    self._cam_evidence.reshape(-1))
-        evidence = self._track_evidence[rows]  # [len(rows), E]
-        _discounted(terms, (r[:, None] * E + expert).ravel(), len(rows) * E,
-                    self._track_decay, evidence.reshape(-1))
+        terms = (e_model - e_filter) / level / self.horizon
+        _discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
+        evidence = self._track_evidence[rows]
+        _discounted(terms, r, len(rows), self._track_decay, evidence)
         self._track_evidence[rows] = evidence
+        E = self.experts
+        if E > 1:  # each expert against the filter, per camera: their shares of the model
+            e_expert = np.linalg.norm(self._mean_model[row, slot, k] - truth[:, None], axis=-1)
+            expert_terms = (e_expert - e_filter[:, None]) / level[:, None] / self.horizon
+            _discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
+                        self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
             weight = self._weight_all[row, slot, k]
             d2, outside = _core_distance(truth, self._mean_all[row, slot, k],
@@ -462,6 +476,7 @@ class SelfScoring:
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         self._mean_model[rows, slot] = points
+        self._mean_mix[rows, slot] = np.einsum('be,bned->bnd', self._shares(cams), points)
         self._mean_filter[rows, slot] = kalman.point_px()
         self._store_components(rows, slot, mean, cov, weight)
         scales = self._scales(cams)  # [B, N]

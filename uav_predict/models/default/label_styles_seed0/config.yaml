@@ -1,0 +1,86 @@
+model:
+  observed: 8
+  horizon: 12
+  components: 3
+  embedding_size: 64
+  hidden_size: 64
+  head_size: 64
+  residual: true
+  baseline: kalman_cv
+  scale_floor_px: 0.5
+  min_sigma: 0.01
+  position_input: false
+augment:
+  enabled: true
+  noise_sigma_px:
+  - 0.2
+  - 3.0
+  noise_correlation_frames:
+  - 0.5
+  - 4.0
+  noise_on_targets: false
+  artefacts_on_targets: true
+  acceleration_noise_px:
+  - 0.0
+  - 0.0
+  acceleration_noise_future_only: false
+  velocity_noise_px:
+  - 0.0
+  - 0.0
+  velocity_noise_tau_frames:
+  - 2.0
+  - 10.0
+  interpolation_fraction: 0.3
+  keyframe_interval:
+  - 3
+  - 10
+  jump_fraction: 0.3
+  jump_px:
+  - 5.0
+  - 250.0
+  jump_distribution: log_uniform
+  spike_probability: 0.5
+  label_style_fraction: 0.4
+  label_style_weights:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  hold_probability:
+  - 0.15
+  - 0.6
+  duplicate_every_frames:
+  - 4
+  - 8
+  slow_median_step_px:
+  - 0.1
+  - 2.0
+train:
+  seed: 0
+  stride: 5
+  validation_fraction: 0.1
+  batch_size: 1024
+  epochs: 30
+  learning_rate: 0.01
+  lr_decay: 0.95
+  patience: 6
+  gradient_clip: 1.0
+  adam_betas:
+  - 0.8
+  - 0.999
+  num_threads: 1
+seed: 0
+data: out/default_data
+command: uav-predict train --data out/default_data --out out/default_model/label_styles_seed0
+  --config config/defaults/train_label_styles.yaml --seed 0
+resumed_by: []
+windows:
+  train: 285456
+  validation: 28192
+validation_fde_px_baselines:
+  last_point: 22.651332719671668
+  last_two: 24.454166896586205
+  least_squares: 15.17398508841961
+  kalman_cv: 16.058779809872398
+torch_version: 2.13.0+cpu
