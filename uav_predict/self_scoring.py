@@ -19,14 +19,16 @@ forecast step that point matures:
   the track's own (half-life ``track_half_life``) reacts within a track. With little evidence
   the forecast is a blend; as one expert keeps winning the weight goes to 0 or 1 (the blend of
   two forecasts that are equally good on average is better than either). With several model
-  experts each has its own evidence against the filter, and the weights are the softmax of
-  their log-odds ``z_e = prior - ln E - sharpness * E_e`` and the filter's 0 (for one
-  expert, the sigmoid; the experts share the model's prior, so the filter starts with the
-  weight it has against one): exponentially weighted experts (Hedge) on the scale-free
-  losses.
+  experts (models trained for different label styles), the model is their mixture with
+  shares ``softmax(-sharpness * E_e)``, ``E_e`` each expert's camera evidence against the
+  filter (a label style belongs to the camera: no track evidence there), and that mixture is
+  weighed against the filter as the one expert above. Weighing every expert per track against
+  every other (Hedge over all of them) was tried first: it switched on noise, within tracks,
+  and lost to the anti_uav expert alone on Anti-UAV410 val (docs/RESULTS.md).
 * **Forecast.** The mixture of the experts' predictive distributions with those weights
-  (each model expert's components, renormalised within it, times its ``w_e``, the filter's
-  Gaussian times ``1 - sum w_e``): its mean is the point forecast, its spread contains all.
+  (each model expert's components, renormalised within it, times its share times the model's
+  weight ``w``; the filter's Gaussian times ``1 - w``): its mean is the point forecast, its
+  spread contains all.
 * **Covariance recalibration.** Per camera and step, the ``2σ`` quantile of the realised
   squared Mahalanobis distance of the truth under the unscaled combination's core (the step's
   heaviest component: it sets the highest-density region of a heavy-tailed mixture) is
