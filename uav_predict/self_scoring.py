@@ -333,9 +333,9 @@ class SelfScoring:
 
         A label style belongs to a camera, so the experts are weighed against each other by
         the camera's evidence alone: ``pi = softmax(-sharpness * E_camera)``; the model, their
-        ``pi``-mixture, against the filter as one expert is (its log-odds from the
-        ``pi``-weighted camera and track evidence). For one expert, ``pi = 1`` and the weight
-        is ``sigmoid(prior - sharpness * (E_camera + E_track))``."""
+        ``pi``-mixture, is weighed against the filter as one expert is, by the camera's and the
+        track's evidence of the mixture's own point forecasts:
+        ``pi * sigmoid(prior - sharpness * (E_camera + E_track))``."""
         c = self.config
         evidence = self._cam_evidence[cams] + np.where(rows >= 0, self._track_evidence[rows],
                                                        0.0)
