@@ -75,15 +75,18 @@ def default_model() -> EnsemblePredictor:
 def test_default_model_lean_path_equals_the_previous_dispatch(
         default_model: EnsemblePredictor, batch: int) -> None:
     assert default_model.stacked is not None and default_model.fused is None
-    previous = EnsemblePredictor(default_model.members, lean=False)
+    groups, names = default_model.expert_groups, default_model.expert_names
+    previous = EnsemblePredictor(default_model.members, lean=False, experts=groups,
+                                 expert_names=names)
     assert previous.stacked is None and previous.fused is not None
     assert previous.fuse_max_tracks == 32  # so 1, 7, 32 fused, 100, 400 one by one
     observed = _tracks(batch, seed=batch)
     lean, old = default_model.predict(observed), previous.predict(observed)
-    assert lean.components == 9
+    assert lean.components == 3 * len(default_model.members)
     _assert_same(lean, old, observed)
     # The previous dispatch's two paths agree with each other to the same tolerance.
-    one_by_one = EnsemblePredictor(default_model.members, fuse_max_tracks=0, lean=False)
+    one_by_one = EnsemblePredictor(default_model.members, fuse_max_tracks=0, lean=False,
+                                   experts=groups, expert_names=names)
     _assert_same(lean, one_by_one.predict(observed), observed)
 
 

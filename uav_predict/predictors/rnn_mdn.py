@@ -162,6 +162,7 @@ class EnsemblePredictor:
         component_expert: ``[K]`` the expert of each component of a prediction (members in
             order, each member's components together).
         expert_names: The experts' names.
+        expert_groups: The member indices of each expert (``experts``, or all in one).
 
     Raises:
         CheckpointError: If there are no members, they disagree on window or horizon, or
@@ -222,6 +223,7 @@ class EnsemblePredictor:
             msg = f'expert names {list(names)} must be {len(groups)} distinct names'
             raise CheckpointError(msg)
         self.expert_names = names
+        self.expert_groups = tuple(groups)
         expert_of = np.empty(M, dtype=np.int64)
         for e, group in enumerate(groups):
             expert_of[list(group)] = e
