@@ -1,8 +1,9 @@
 """Benchmark: the default model's ensemble prediction, the previous dispatch against the lean
 (stacked) path, in the same run (issue #16 item 4).
 
-Times :meth:`EnsemblePredictor.predict` of ``uav_predict/models/default`` (three LSTM-MDN
-members, K = 3) on one torch thread for 1, 10, 100 and 400 tracks of 8 observed points:
+Times :meth:`EnsemblePredictor.predict` of ``uav_predict/models/default`` (its LSTM-MDN
+members, K = 3 each, both experts) on one torch thread for 1, 10, 100 and 400 tracks of 8
+observed points:
 
 * ``old``: the previous dispatch (``lean=False``): batches of up to 32 tracks through the
   block-diagonal :class:`~uav_predict.ensemble_network.FusedMdnLstm`, larger ones member
@@ -108,7 +109,8 @@ def main() -> None:
     torch.set_num_threads(1)
     lean = load_predictor(DEFAULT_MODEL, num_threads=1)
     assert isinstance(lean, EnsemblePredictor) and lean.stacked is not None
-    old = EnsemblePredictor(lean.members, lean=False)
+    old = EnsemblePredictor(lean.members, lean=False, experts=lean.expert_groups,
+                            expert_names=lean.expert_names)
     print(f'load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; torch '
           f'{torch.__version__}, {torch.get_num_threads()} thread; default model, '
           f'{len(lean.members)} members x K={lean.stacked.member_components}; '

@@ -170,7 +170,7 @@ def main() -> None:
         hundred = latency_ms(predictor, tracks[:100], 300)
         print(f'predict latency, {threads} thread(s): 1 track {one:.3f} ms, '
               f'100 tracks {hundred:.3f} ms (target < 1 ms)')
-    # The shape of the committed default model: an ensemble of three K = 3 members.
+    # The shape of the default model's anti_uav expert: an ensemble of three K = 3 members.
     torch.manual_seed(0)
     members = [RnnMdnPredictor(MdnLstm(dataclasses.replace(config, components=3)),
                                num_threads=1) for _ in range(3)]
