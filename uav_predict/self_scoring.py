@@ -235,7 +235,7 @@ class SelfScoring:
 
         E = self.experts
         self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
-        # [R, slot, step, E, 2] each model expert's point forecast
+        # [R, slot, step, E, 2] each model expert's point forecast (kept with E > 1 only)
         self._mean_model = grown(getattr(self, '_mean_model', None), (N, N, E, 2), 0.0)
         self._mean_filter = grown(getattr(self, '_mean_filter', None), (N, N, 2), 0.0)
         # [R, slot, step, 2] the model's point forecast (its experts' mixture)
@@ -467,9 +467,9 @@ class SelfScoring:
         weights = self._weights(cams, known)  # [B, E]
         # each expert's components, renormalised within the expert, times its weight
         own, points = self._experts_of(model)  # [B, N, K] share within its expert
-        groups = (np.zeros(model.components, dtype=np.int64) if self._component_expert is None
-                  else self._component_expert)
-        weight = np.concatenate([own * weights[:, None, groups],
+        share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
+                 else weights[:, None, self._component_expert])  # [B, 1, K]
+        weight = np.concatenate([own * share,
                                  kalman.weight * (1.0 - weights.sum(axis=1))[:, None, None]],
                                 axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
@@ -477,7 +477,8 @@ class SelfScoring:
         rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
-        self._mean_model[rows, slot] = points
+        if self.experts > 1:  # (one expert: its forecast is the mixture's)
+            self._mean_model[rows, slot] = points
         self._mean_mix[rows, slot] = np.einsum('be,bned->bnd', self._shares(cams), points)
         self._mean_filter[rows, slot] = kalman.point_px()
         self._store_components(rows, slot, mean, cov, weight)

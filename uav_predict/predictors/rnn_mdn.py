@@ -227,21 +227,19 @@ class EnsemblePredictor:
         expert_of = np.empty(M, dtype=np.int64)
         for e, group in enumerate(groups):
             expert_of[list(group)] = e
-        sizes = np.bincount(expert_of)
+        components = [m.config.components for m in self.members]
+        self.component_expert = np.repeat(expert_of, components)
         # a member's share of the mixture: 1 / (E |its expert|), against the 1 / M it has
-        self._member_factor = M / (len(groups) * sizes[expert_of])
-        self._expert_of_member = expert_of
-        self.component_expert = np.repeat(expert_of, [m.config.components
-                                                      for m in self.members])
+        factor = M / (len(groups) * np.bincount(expert_of)[expert_of])
+        self._component_factor = (None if np.all(factor == 1.0)
+                                  else np.repeat(factor, components))
 
     def _regroup(self, prediction: Prediction) -> Prediction:
         """Give each expert equal weight (a no-op when they have equally many members)."""
-        factor = self._member_factor
-        if np.all(factor == 1.0):
+        if self._component_factor is None:
             return prediction
-        per_component = np.repeat(factor, [m.config.components for m in self.members])
         return Prediction(prediction.mean_px, prediction.cov_px2,
-                          prediction.weight * per_component)
+                          prediction.weight * self._component_factor)
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
@@ -299,18 +297,28 @@ def _ensemble_experts(path: Path, spec: dict, members: list[str]
             list(experts))
 
 
-def _ensemble_members(path: Path) -> tuple[list[Path], dict]:
-    """The member folders an ``ensemble.yaml`` lists, resolved against its folder, and the
-    file's contents.
+def ensemble_from_spec(path: Path, spec: object, num_threads: int | None = None
+                       ) -> EnsemblePredictor:
+    """The ensemble that the contents ``spec`` of the ``ensemble.yaml`` at ``path`` describe
+    (members resolved against its folder, optional ``experts``), loaded.
+
+    Raises:
+        CheckpointError: As :func:`load_predictor`, naming ``path``.
+    """
+    folders = _ensemble_members(path, spec)
+    assert isinstance(spec, dict)  # _ensemble_members refuses anything else
+    experts, names = _ensemble_experts(path, spec, spec['members'])
+    return EnsemblePredictor([load_single(member, num_threads) for member in folders],
+                             experts=experts, expert_names=names)
+
+
+def _ensemble_members(path: Path, spec: object) -> list[Path]:
+    """The member folders the contents ``spec`` of the ``ensemble.yaml`` at ``path`` list,
+    resolved against its folder.
 
     Members are single models: a member that is the ensemble's own folder (``members:
     ['.']``), another ensemble, or listed twice is refused, so loading cannot recurse.
     """
-    try:
-        spec = read_yaml(path, kind='file')
-    except ConfigError as exc:
-        msg = f'cannot read ensemble file {path}: {exc}'
-        raise CheckpointError(msg) from exc
     members = spec.get('members') if isinstance(spec, dict) else None
     if not isinstance(members, list) or not members or not all(
             isinstance(m, str) and m for m in members):
@@ -332,7 +340,7 @@ def _ensemble_members(path: Path) -> tuple[list[Path], dict]:
             msg = f'{path}: member {excerpt(name)} is listed twice'
             raise CheckpointError(msg)
         seen.add(where)
-    return folders, spec
+    return folders
 
 
 def load_predictor(model_dir: str | Path, *,
@@ -349,11 +357,13 @@ def load_predictor(model_dir: str | Path, *,
     """
     path = Path(model_dir)
     if path.is_dir() and (path / ENSEMBLE_FILE).is_file():
-        # _ensemble_members refuses members that are ensembles: each is a single model
-        folders, spec = _ensemble_members(path / ENSEMBLE_FILE)
-        experts, names = _ensemble_experts(path / ENSEMBLE_FILE, spec, spec['members'])
-        return EnsemblePredictor([load_single(member, num_threads) for member in folders],
-                                 experts=experts, expert_names=names)
+        # members that are ensembles are refused: each is a single model
+        try:
+            spec = read_yaml(path / ENSEMBLE_FILE, kind='file')
+        except ConfigError as exc:
+            msg = f'cannot read ensemble file {path / ENSEMBLE_FILE}: {exc}'
+            raise CheckpointError(msg) from exc
+        return ensemble_from_spec(path / ENSEMBLE_FILE, spec, num_threads)
     return load_single(path, num_threads)
 
 

@@ -28,7 +28,7 @@ from uav_common.configuration import require
 from uav_common.files import atomic_write_text
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames
-from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE
+from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE, ensemble_from_spec
 from uav_predict.training.config import RunConfig
 from uav_predict.training.loop import TrainResult, train
 from uav_predict.training.record import LAST_FILE, member_name, remove_stale_temporaries
@@ -246,8 +246,6 @@ def write_experts(model_dir: str | Path, experts: dict[str, list[str]], *,
             ``overwrite``, or the experts do not load as one ensemble (a missing, unfinished or
             incompatible member, a member in two experts); nothing is written then.
     """
-    from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_single
-
     folder = Path(model_dir)
     if not folder.is_dir():
         msg = f'model folder {folder} does not exist'
@@ -256,20 +254,9 @@ def write_experts(model_dir: str | Path, experts: dict[str, list[str]], *,
     if target.exists() and not overwrite:
         msg = f'{target} exists; pass --overwrite to replace it'
         raise UavPredictError(msg)
-    members = [m for group in experts.values() for m in group]
-    if not experts or not all(experts.values()) or len(set(members)) != len(members):
-        msg = 'every expert needs members, and every member may be in one expert only'
-        raise UavPredictError(msg)
-    index = {m: i for i, m in enumerate(members)}
-    for member in members:
-        if (folder / member).resolve() == folder.resolve() or (
-                (folder / member / ENSEMBLE_FILE).exists()):
-            msg = f'member {member} must be a single model, not an ensemble'
-            raise UavPredictError(msg)
-    # load them as the ensemble the file will describe: what cannot load is not written
-    EnsemblePredictor([load_single(folder / m) for m in members],
-                      experts=[tuple(index[m] for m in g) for g in experts.values()],
-                      expert_names=list(experts))
-    spec = {'members': members, 'experts': {name: list(g) for name, g in experts.items()}}
+    spec = {'members': [m for group in experts.values() for m in group],
+            'experts': {name: list(group) for name, group in experts.items()}}
+    # load it as the loader will: what cannot load is not written
+    ensemble_from_spec(target, spec)
     return atomic_write_text(target, yaml.safe_dump(spec, default_flow_style=None,
                                                     sort_keys=False))
