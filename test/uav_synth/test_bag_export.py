@@ -87,8 +87,10 @@ def test_bag_holds_the_dataset_values(tmp_path, dataset):
             _, pose = poses[j + k]
             q = pose.pose.orientation
             R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+            # The dataset stores the rotation in float32, a few 1e-8 from orthonormal; the
+            # quaternion is of the nearest rotation.
             np.testing.assert_allclose(R, record.camera_rotation_world_from_camera[k],
-                                       atol=1e-12)
+                                       atol=1e-6)
         end_ns, closing = obs[i + record.frames]
         assert np.isnan(closing.point.x) and np.isnan(closing.point.y)
         assert end_ns == t0 + round(record.frames * 1e9 / record.fps)

@@ -42,18 +42,27 @@ def _records():
                 640, 512, 800.0, 800.0, 320.0, 256.0, (0.1, 0.0, 0.0, 0.0, 0.0)))]
 
 
-def _assert_same(a: TrajectoryRecord, b: TrajectoryRecord) -> None:
+FLOAT32_FIELDS = ('camera_position_world', 'camera_rotation_world_from_camera', 'points_world',
+                  'yaw_rad', 'planned_points_world')
+
+
+def _assert_same(a: TrajectoryRecord, b: TrajectoryRecord, *, stored: bool = True) -> None:
+    """``b`` holds what ``a`` holds; with ``stored``, as the format stores it (float32 fields
+    rounded to float32, every value float64 in memory)."""
     assert (a.index, a.seed, a.fps, a.speed_mps, a.time_offset_s) == (
         b.index, b.seed, b.fps, b.speed_mps, b.time_offset_s)
     assert a.intrinsics == b.intrinsics
-    for name in ('stamps_s', 'track_uv', 'camera_position_world',
-                 'camera_rotation_world_from_camera', 'points_world', 'yaw_rad',
-                 'waypoints_world', 'segment_times_s'):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     if a.planned_points_world is None:
         assert b.planned_points_world is None
-    else:
-        np.testing.assert_array_equal(a.planned_points_world, b.planned_points_world)
+    for name in ('stamps_s', 'track_uv', 'waypoints_world', 'segment_times_s',
+                 *FLOAT32_FIELDS):
+        expected = getattr(a, name)
+        if expected is None:
+            continue
+        if stored and name in FLOAT32_FIELDS:
+            expected = np.asarray(expected).astype(np.float32).astype(np.float64)
+        assert getattr(b, name).dtype == np.float64, name
+        np.testing.assert_array_equal(getattr(b, name), expected, err_msg=name)
 
 
 def test_round_trip_preserves_every_field(tmp_path):
@@ -65,7 +74,7 @@ def test_round_trip_preserves_every_field(tmp_path):
         _assert_same(a, b)
     assert ds[1].tracking_error_m is not None and ds[0].tracking_error_m is None
     manifest = json.loads((out / MANIFEST_NAME).read_text())
-    assert manifest['format'] == 'uav-synth-dataset' and manifest['version'] == 1
+    assert manifest['format'] == 'uav-synth-dataset' and manifest['version'] == 2
     assert manifest['count'] == 3 and manifest['frames'] == 86
 
 
@@ -190,22 +199,118 @@ def test_outputs_get_the_permissions_of_a_plain_open(tmp_path):
     assert (tmp_path / 'folder').stat().st_mode & 0o777 == 0o755
 
 
-def test_npz_bytes_are_zipfiles_bytes_and_load_back() -> None:
+def test_npz_bytes_are_deterministic_and_load_back() -> None:
     import io
 
-    from uav_synth.dataset import _zipfile_npz, npz_bytes
+    from uav_synth.dataset import npz_bytes
 
     rng = np.random.default_rng(0)
     arrays = {'floats': rng.random((4000, 3)), 'ints': np.arange(10), 'empty': np.zeros((0, 3)),
-              'flags': np.ones(5, dtype=bool), 'big': rng.random(400_000)}
-    raws = []
-    for array in arrays.values():
-        entry = io.BytesIO()
-        np.lib.format.write_array(entry, array, allow_pickle=False)
-        raws.append(entry.getvalue())
+              'flags': np.ones(5, dtype=bool), 'f32': rng.random(400_000).astype(np.float32),
+              'strided': rng.random((10, 4))[:, ::2]}
     data = npz_bytes(arrays)
-    assert data == _zipfile_npz(list(arrays), raws)
-    assert npz_bytes({}) == _zipfile_npz([], [])
+    assert data == npz_bytes(dict(arrays))
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        assert [i.filename for i in zf.infolist()] == [f'{n}.npy' for n in arrays]
+        assert {i.compress_type for i in zf.infolist()} == {zipfile.ZIP_STORED}
     with np.load(io.BytesIO(data)) as loaded:
+        assert list(loaded.files) == list(arrays)
         for name, array in arrays.items():
+            assert loaded[name].dtype == array.dtype
             np.testing.assert_array_equal(loaded[name], array)
+
+
+def _write_v1(folder, records) -> None:
+    """A version 1 dataset, as the writer of version 1 stored it (float64, a camera pose and
+    a planned row per frame, NaN rows where there is no plan, the stamps)."""
+    import hashlib
+    import io
+
+    def cat(name, trailing):
+        return np.concatenate([np.asarray(getattr(r, name), dtype=np.float64)
+                               for r in records]).reshape(-1, *trailing)
+
+    frames = [r.frames for r in records]
+    arrays = {
+        'index': np.array([r.index for r in records]), 'seed': np.array([r.seed for r in records]),
+        'fps': np.array([r.fps for r in records]),
+        'speed_mps': np.array([r.speed_mps for r in records]),
+        'time_offset_s': np.array([r.time_offset_s for r in records]),
+        'intrinsics': np.array([r.intrinsics.as_array() for r in records]),
+        'has_planned': np.array([r.planned_points_world is not None for r in records]),
+        'frame_offsets': np.concatenate([[0], np.cumsum(frames)]),
+        'waypoint_offsets': np.concatenate([[0], np.cumsum([len(r.waypoints_world)
+                                                             for r in records])]),
+        'stamps_s': cat('stamps_s', ()), 'track_uv': cat('track_uv', (2,)),
+        'points_world': cat('points_world', (3,)), 'yaw_rad': cat('yaw_rad', ()),
+        'camera_position_world': cat('camera_position_world', (3,)),
+        'camera_rotation_world_from_camera': cat('camera_rotation_world_from_camera', (3, 3)),
+        'planned_points_world': np.concatenate([
+            r.planned_points_world if r.planned_points_world is not None
+            else np.full((r.frames, 3), np.nan) for r in records]),
+        'waypoints_world': cat('waypoints_world', (3,)),
+        'segment_times_s': cat('segment_times_s', ()),
+    }
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    folder.mkdir()
+    (folder / ARRAYS_NAME).write_bytes(buffer.getvalue())
+    (folder / MANIFEST_NAME).write_text(json.dumps({
+        'format': 'uav-synth-dataset', 'version': 1, 'count': len(records),
+        'frames': sum(frames), 'arrays': ARRAYS_NAME,
+        'arrays_sha256': hashlib.sha256(buffer.getvalue()).hexdigest(), 'config': {'v': 1}}))
+
+
+def test_version_1_datasets_still_load_exactly(tmp_path):
+    records = _records()
+    _write_v1(tmp_path / 'v1', records)
+    ds = load_dataset(tmp_path / 'v1')
+    assert ds.config == {'v': 1} and len(ds) == 3
+    for a, b in zip(records, ds, strict=True):
+        _assert_same(a, b, stored=False)  # version 1 held float64: nothing was rounded
+    # and written again, as version 2
+    again = load_dataset(write_dataset(tmp_path / 'v2', ds, ds.config))
+    for a, b in zip(records, again, strict=True):
+        _assert_same(a, b)
+
+
+def test_a_moving_camera_keeps_a_pose_per_frame_and_a_static_one_stores_one(tmp_path):
+    from uav_synth.records import RecordArrays
+
+    still, moving = make_record(0, 30, 3), make_record(1, 22, 4)
+    turn = np.tile(np.eye(3), (22, 1, 1))
+    turn[:, 0, 1] = np.linspace(0.0, 0.1, 22)
+    moving = TrajectoryRecord(**{**vars(moving), 'camera_rotation_world_from_camera': turn})
+    packed = RecordArrays.from_records([still, moving])
+    assert packed.arrays['pose_offsets'].tolist() == [0, 1, 23]
+    ds = load_dataset(write_dataset(tmp_path / 'ds', [still, moving], {}))
+    _assert_same(still, ds[0])
+    _assert_same(moving, ds[1])
+    assert ds[0].camera_rotation_world_from_camera.strides[0] == 0  # one pose, broadcast
+
+
+def test_stamps_other_than_k_over_fps_are_refused(tmp_path):
+    record = make_record(0, 25, 3)
+    odd = TrajectoryRecord(**{**vars(record), 'stamps_s': record.stamps_s * 1.01})
+    with pytest.raises(DatasetFormatError, match='stamps_s must be k / fps'):
+        write_dataset(tmp_path / 'ds', [odd], {})
+    assert not (tmp_path / 'ds').exists()
+
+
+def test_record_arrays_take_and_concatenate_keep_every_record() -> None:
+    from uav_synth.records import RecordArrays
+
+    records = [make_record(i, 20 + 3 * i, 2 + i % 5, planned=i % 2 == 1) for i in range(7)]
+    packed = RecordArrays.from_records(records)
+    order = [5, 0, 3, 3, 6]
+    for a, b in zip([records[i] for i in order], packed.take(order), strict=True):
+        _assert_same(a, b)
+    parts = [RecordArrays.from_records(records[:2]), RecordArrays.empty(),
+             RecordArrays.from_records(records[2:])]
+    joined = RecordArrays.concatenate(parts)
+    for name, array in packed.arrays.items():
+        np.testing.assert_array_equal(joined.arrays[name], array, err_msg=name)
+    assert len(packed.take([])) == 0 and packed.take([]).frames == 0
+    assert packed[-1].index == 6 and [r.index for r in packed[1:3]] == [1, 2]
+    with pytest.raises(IndexError):
+        packed[7]
