@@ -44,15 +44,16 @@ def _assert_consistent(record: TrajectoryRecord, checks: ChecksConfig) -> None:
     assert intr.in_image(record.track_uv).all()
     steps = np.linalg.norm(np.diff(record.track_uv, axis=0), axis=1)
     assert steps.max() <= checks.max_step_px
-    # The stored track is the projection of the stored 3D points through the stored camera.
+    # The stored track is the projection of the stored 3D points through the stored camera
+    # (the track is float64, the world data float32: a few 1e-5 px apart).
     uv, _, visible = project_world(intr, record.points_world, record.camera_position_world[0],
                                    record.camera_rotation_world_from_camera)
     assert visible.all()
-    np.testing.assert_allclose(uv, record.track_uv, atol=1e-9)
+    np.testing.assert_allclose(uv, record.track_uv, atol=1e-3)
     R = record.camera_rotation_world_from_camera
     np.testing.assert_allclose(np.einsum('tji,tjk->tik', R, R), np.broadcast_to(np.eye(3),
                                                                                R.shape),
-                               atol=1e-12)
+                               atol=1e-6)
     np.testing.assert_allclose(record.segment_times_s.sum() >= record.time_offset_s, True)
 
 

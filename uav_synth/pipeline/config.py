@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from uav_common.configuration import require
-from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import UavSynthError
+from uav_synth.records import RecordArrays
 from uav_synth.scene import CameraConfig, TrajectoryConfig
 
 REJECTION_REASONS = ('solver_failed', 'too_short', 'too_long', 'non_finite', 'behind_camera',
@@ -106,13 +106,14 @@ class GenerationResult:
     """What :func:`uav_synth.pipeline.generate` produced.
 
     Attributes:
-        records: The accepted trajectories, ordered by candidate index.
+        records: The accepted trajectories, ordered by candidate index (a sequence of
+            TrajectoryRecord, held as the dataset's flat arrays).
         candidates: Candidates examined up to the last accepted one.
         rejections: Count per reason among those candidates.
         solver_failures: ``'index=.. seed=..: message'`` of the first few solver failures.
     """
 
-    records: list[TrajectoryRecord]
+    records: RecordArrays
     candidates: int
     rejections: dict[str, int]
     solver_failures: list[str] = field(default_factory=list)

@@ -34,7 +34,6 @@ import numpy as np
 from tqdm import tqdm
 
 from uav_common.configuration import require
-from uav_synth.dataset import TrajectoryRecord
 from uav_synth.errors import InfeasibleError, SolverError
 from uav_synth.pipeline import checks as check
 from uav_synth.pipeline.config import (
@@ -60,6 +59,7 @@ from uav_synth.pipeline.stages import (
     select_plans,
     with_flights,
 )
+from uav_synth.records import RecordArrays, TrajectoryRecord
 from uav_synth.scene import SceneDraws, import_motion_models
 from uav_synth.workers import bind_to_parent, kill_processes
 
@@ -68,10 +68,8 @@ logger = logging.getLogger(__name__)
 # Candidates per task sent to a worker: large enough to amortise pickling, small enough that
 # the last chunk does not waste much work past the requested count.
 CHUNK_SIZE = 256
-# An accepted candidate travels as its record's fields with one camera pose for a static
-# camera (see _record_fields) until it is built into a TrajectoryRecord.
-_Fields = dict[str, Any]
-_Results = list[_Fields | Rejection | None]
+# The outcome of each candidate of a batch: its row in the batch's RecordArrays, or why not.
+_Outcomes = list[int | Rejection]
 
 
 class _Timer:
@@ -98,8 +96,9 @@ class _Batch:
     seed: int
     indices: Sequence[int]
     draws: list[SceneDraws]
-    results: _Results
+    results: list[Rejection | None]  # None: accepted (or not judged yet)
     timer: _Timer
+    accepted: list[tuple[np.ndarray, RecordArrays]]  # (batch positions, their records)
 
     def reject(self, p: int, failure: check.Failure) -> None:
         self.results[p] = Rejection(self.indices[p], self.seed, failure.reason, failure.detail)
@@ -142,16 +141,17 @@ def generate_batch(config: SynthConfig, seed: int, indices: Sequence[int], *,
     Returns:
         Per candidate the accepted record or the Rejection saying why not.
     """
-    return [r if isinstance(r, Rejection) else _build(r)
-            for r in _run_batch(config, seed, indices, timings)]
+    outcomes, records = run_batch(config, seed, indices, timings)
+    return [o if isinstance(o, Rejection) else records.record(o) for o in outcomes]
 
 
-def _run_batch(config: SynthConfig, seed: int, indices: Sequence[int],
-               timings: dict[str, float] | None) -> list[_Fields | Rejection]:
-    """:func:`generate_batch` with the accepted candidates as record fields."""
+def run_batch(config: SynthConfig, seed: int, indices: Sequence[int],
+              timings: dict[str, float] | None = None) -> tuple[_Outcomes, RecordArrays]:
+    """:func:`generate_batch` as the outcome of each candidate (its row in the returned
+    records, in candidate order, or its Rejection) and the accepted records' arrays."""
     timer = _Timer(timings)
     draws = draw_candidates(config, seed, indices)
-    run = _Batch(config, seed, indices, draws, [None] * len(draws), timer)
+    run = _Batch(config, seed, indices, draws, [None] * len(draws), timer, [])
     timer.lap('sample')
     framed = [f for members in groups_by_waypoint_count(draws)
               if (f := _plan_and_frame(run, members)) is not None]
@@ -159,8 +159,18 @@ def _run_batch(config: SynthConfig, seed: int, indices: Sequence[int],
         framed = _fly(run, framed)
     for f in framed:
         _project_and_check(run, f)
-    assert all(r is not None for r in run.results)
-    return run.results  # type: ignore[return-value]
+    if run.accepted:
+        positions = np.concatenate([p for p, _ in run.accepted])
+        order = np.argsort(positions, kind='stable')
+        records = RecordArrays.concatenate([r for _, r in run.accepted]).take(order)
+        row_of = dict(zip(positions[order].tolist(), range(len(order)), strict=True))
+    else:
+        records, row_of = RecordArrays.empty(), {}
+    outcomes: _Outcomes = []
+    for p, result in enumerate(run.results):
+        outcomes.append(result if result is not None else row_of[p])
+    timer.lap('checks')
+    return outcomes, records
 
 
 def _plan_and_frame(run: _Batch, members: list[int]) -> _Framed | None:
@@ -264,71 +274,59 @@ def _project_and_check(run: _Batch, framed: _Framed) -> None:
             run.reject(group.members[tracks.live[j]], verdict)
         else:
             kept.append((j, verdict))
-    if not kept:
-        run.timer.lap('checks')
-        return
-    if tracks.flown_yaw_rad is None:
-        frames = np.concatenate([np.arange(k.first, k.stop) for _, k in kept])
-        yaw = planned_yaw(framed.plans, tracks, frames)
-    else:
-        yaw = tracks.flown_yaw_rad
-    for j, k in kept:
-        g = int(tracks.live[j])
-        p = group.members[g]
-        run.results[p] = _record_fields(run, framed, g, k, uv, yaw)
+    if kept:
+        run.accepted.append(_kept_records(run, framed, kept, uv))
     run.timer.lap('checks')
 
 
-def _record_fields(run: _Batch, framed: _Framed, g: int, kept: check.Kept, uv: np.ndarray,
-                   yaw: np.ndarray) -> _Fields:
-    """The record fields of group row ``g`` whose frames ``kept`` passed every check; a
-    static camera's pose is given once (``[3, 3]``, ``[3]``) instead of per frame."""
-    group, tracks = framed.group, framed.tracks
-    n = kept.stop - kept.first
-    fps = float(group.fps[g])
-    span = slice(kept.first, kept.stop)
-    rotation = (group.rotation[g].copy() if run.config.camera.motion.mode == 'static'
-                else tracks.rotations[span].copy())
+def _kept_records(run: _Batch, framed: _Framed, kept: list[tuple[int, check.Kept]],
+                  uv: np.ndarray) -> tuple[np.ndarray, RecordArrays]:
+    """``(batch positions [K], records)`` of the group's tracks whose frames ``kept`` passed
+    every check (a static camera's pose stored once per record)."""
+    group, tracks, config = framed.group, framed.tracks, run.config
+    g = tracks.live[[j for j, _ in kept]]  # [K] group rows
+    first = np.array([k.first for _, k in kept], dtype=np.intp)
+    counts = np.array([k.stop - k.first for _, k in kept], dtype=np.intp)
+    ends = np.cumsum(counts)
+    frames = np.arange(int(ends[-1])) + np.repeat(first - (ends - counts), counts)  # [F] kept
+    yaw = (planned_yaw(framed.plans, tracks, frames) if tracks.flown_yaw_rad is None
+           else tracks.flown_yaw_rad)
+    static = config.camera.motion.mode == 'static'
+    rows = np.repeat(g, counts)
+    offsets = np.concatenate([[0], ends]).astype(np.int64)
     planned = tracks.planned_points_world
-    return dict(
-        index=run.indices[group.members[g]], seed=run.seed, fps=fps,
-        stamps_s=np.arange(n) / fps, track_uv=uv[span].copy(),
-        intrinsics=run.config.camera.resolved_intrinsics,
-        camera_position_world=group.position[g].copy(),
-        camera_rotation_world_from_camera=rotation,
-        points_world=tracks.points_world[span].copy(), yaw_rad=yaw[span].copy(),
-        waypoints_world=group.waypoints[g].copy(), segment_times_s=group.times[g].copy(),
-        speed_mps=float(group.speed[g]), time_offset_s=float(framed.t0[g]) + kept.skipped_s,
-        planned_points_world=planned[span].copy() if planned is not None else None)
-
-
-def _build(fields: _Fields) -> TrajectoryRecord:
-    """The TrajectoryRecord of :func:`_record_fields`, the camera pose given for every frame."""
-    n = len(fields['stamps_s'])
-    rotation = fields['camera_rotation_world_from_camera']
-    if rotation.ndim == 2:
-        rotation = np.broadcast_to(rotation, (n, 3, 3)).copy()
-    position = np.broadcast_to(fields['camera_position_world'], (n, 3)).copy()
-    return TrajectoryRecord(**{**fields, 'camera_rotation_world_from_camera': rotation,
-                               'camera_position_world': position})
+    m = group.waypoints.shape[1]
+    positions = np.array([group.members[r] for r in g.tolist()], dtype=np.intp)
+    records = RecordArrays({
+        'index': np.asarray(run.indices, dtype=np.int64)[positions],
+        'seed': np.full(len(g), run.seed, dtype=np.int64),
+        'fps': group.fps[g], 'speed_mps': group.speed[g],
+        'time_offset_s': framed.t0[g] + np.array([k.skipped_s for _, k in kept]),
+        'intrinsics': np.tile(config.camera.resolved_intrinsics.as_array(), (len(g), 1)),
+        'has_planned': np.full(len(g), planned is not None),
+        'frame_offsets': offsets,
+        'pose_offsets': np.arange(len(g) + 1, dtype=np.int64) if static else offsets,
+        'waypoint_offsets': np.arange(len(g) + 1, dtype=np.int64) * m,
+        'track_uv': uv[frames],
+        'points_world': tracks.points_world[frames].astype(np.float32),
+        'yaw_rad': yaw[frames].astype(np.float32),
+        'camera_position_world': (group.position[g] if static
+                                  else group.position[rows]).astype(np.float32),
+        'camera_rotation_world_from_camera': (group.rotation[g] if static
+                                              else tracks.rotations[frames]).astype(np.float32),
+        'planned_points_world': (planned[frames] if planned is not None
+                                 else np.zeros((0, 3))).astype(np.float32),
+        'waypoints_world': group.waypoints[g].reshape(-1, 3),
+        'segment_times_s': group.times[g].reshape(-1),
+    })
+    return positions, records
 
 
 def generate_chunk(config: SynthConfig, seed: int, start: int, stop: int
-                   ) -> list[TrajectoryRecord | Rejection]:
-    """Candidates ``start .. stop - 1`` in order (the unit of work of a worker process)."""
-    return generate_batch(config, seed, range(start, stop))
-
-
-def _generate_chunk_packed(config: SynthConfig, seed: int, start: int, stop: int
-                           ) -> list[_Fields | Rejection]:
-    """:func:`generate_chunk` in a worker: records travel as their fields, without the
-    per-frame copies of a static camera's pose (most of a record's bytes; pickling them made
-    2 workers slower than 1), and :func:`_unpack` builds the records in the parent."""
-    return _run_batch(config, seed, range(start, stop), None)
-
-
-def _unpack(item: _Fields | Rejection) -> TrajectoryRecord | Rejection:
-    return item if isinstance(item, Rejection) else _build(item)
+                   ) -> tuple[_Outcomes, RecordArrays]:
+    """:func:`run_batch` of candidates ``start .. stop - 1``, the unit of work of a worker
+    (the records travel as a few flat arrays, cheap to pickle)."""
+    return run_batch(config, seed, range(start, stop))
 
 
 def _chunk_bounds(chunk_size: int) -> Iterator[tuple[int, int]]:
@@ -396,7 +394,7 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
 
 
 def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
-            ) -> Generator[list[TrajectoryRecord | Rejection], None, None]:
+            ) -> Generator[tuple[_Outcomes, RecordArrays], None, None]:
     """Results of consecutive chunks in index order, computed by ``workers`` processes.
 
     Closing the generator waits for the chunks in progress (a finished run); an exception
@@ -409,14 +407,14 @@ def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
         return
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
                                initargs=(os.getpid(),))
-    pending: list[Future[list[_Fields | Rejection]]] = []
+    pending: list[Future[tuple[_Outcomes, RecordArrays]]] = []
     try:
         while True:
             # Keep a few chunks per worker queued so no worker idles between results.
             while len(pending) < 2 * workers:
                 start, stop = next(bounds)
-                pending.append(pool.submit(_generate_chunk_packed, config, seed, start, stop))
-            yield [_unpack(item) for item in pending.pop(0).result()]
+                pending.append(pool.submit(generate_chunk, config, seed, start, stop))
+            yield pending.pop(0).result()
     except GeneratorExit:
         for future in pending:
             future.cancel()
@@ -470,33 +468,39 @@ def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
     require(int(workers) == workers and workers >= 1, 'workers', workers, 'a positive integer')
     require(int(seed) == seed and seed >= 0, 'seed', seed, 'a non-negative integer')
     limit = max_candidates if max_candidates is not None else max(10_000, 200 * count)
-    records: list[TrajectoryRecord] = []
+    parts: list[RecordArrays] = []
+    accepted = 0
     reasons: Counter[str] = Counter()
     failures: list[str] = []
     candidates = 0
     if count == 0:
-        return GenerationResult(records, 0, {})
+        return GenerationResult(RecordArrays.empty(), 0, {})
     if config.flight != 'plan':
         _check_flight_model(config.flight)  # fail before starting workers
     import_motion_models(config.camera.motion)  # before the workers fork, not mid-run
     bar = tqdm(total=count, unit='traj', desc='generate', disable=not progress)
     stream = _chunks(config, int(seed), int(workers), chunk_size)
     with bar, contextlib.closing(stream), _stopped_on_error(stream):
-        for result in (r for chunk in stream for r in chunk):
-            if candidates >= limit:
+        for outcomes, chunk in stream:
+            taken = 0
+            for outcome in outcomes:
+                if candidates >= limit or accepted == count:
+                    break
+                candidates += 1
+                if isinstance(outcome, Rejection):
+                    reasons[outcome.reason] += 1
+                    if outcome.reason == 'solver_failed' and len(failures) < 10:
+                        failures.append(outcome.detail)
+                    continue
+                taken += 1
+                accepted += 1
+                if on_accept is not None:
+                    on_accept(accepted)
+            parts.append(chunk if taken == len(chunk) else chunk.take(np.arange(taken)))
+            bar.update(taken)
+            if candidates >= limit or accepted == count:
                 break
-            candidates += 1
-            if isinstance(result, Rejection):
-                reasons[result.reason] += 1
-                if result.reason == 'solver_failed' and len(failures) < 10:
-                    failures.append(result.detail)
-                continue
-            records.append(result)
-            bar.update(1)
-            if on_accept is not None:
-                on_accept(len(records))
-            if len(records) == count:
-                break
+    records = RecordArrays.concatenate(parts)
     if len(records) < count:
         summary = ', '.join(f'{k}={v}' for k, v in reasons.most_common())
         msg = (f'only {len(records)} of {count} trajectories accepted after {candidates} '
