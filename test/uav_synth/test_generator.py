@@ -304,3 +304,48 @@ def test_candidate_streams_are_the_seed_sequence_streams(seed):
     for rng, i in zip(candidate_streams(seed, indices[:30]), indices, strict=False):
         want = np.random.default_rng(np.random.SeedSequence([seed, i]))
         np.testing.assert_array_equal(rng.random(7), want.random(7))
+
+
+@pytest.mark.parametrize('sections', [_BATCH_CONFIGS[0], {'trajectory': {'fps': [20.0, 60.0]}}])
+def test_the_sparse_view_pass_accepts_and_rejects_as_checking_every_frame(sections, monkeypatch):
+    """The first visibility pass (every VIEW_SAMPLE_EVERY-th frame) changes nothing but the
+    work: with it sampling every frame (a full first pass) the same candidates are accepted,
+    with the same bytes, and rejected, for the same reasons but the detail's frame counts."""
+    config = _config(**sections)
+    assert config.checks.outside == 'reject' and config.camera.motion.mode == 'static'
+    sparse = generate_batch(config, 4, range(300))
+    monkeypatch.setattr(run_module, 'VIEW_SAMPLE_EVERY', 1)
+    full = generate_batch(config, 4, range(300))
+    accepted = [a for a in sparse if not isinstance(a, Rejection)]
+    assert 20 <= len(accepted) <= 280
+    reasons = 0
+    for a, b in zip(sparse, full, strict=True):
+        assert type(a) is type(b)
+        if isinstance(a, Rejection):
+            reasons += a.reason == b.reason
+            assert a.reason in ('behind_camera', 'left_image') or a == b
+        else:
+            _assert_records_equal(a, b)
+    assert reasons >= 0.95 * (len(sparse) - len(accepted))
+
+
+def test_sparse_frame_sampling_gives_the_values_of_full_sampling():
+    from uav_synth.pipeline.sampling import draw_candidates, group_geometry
+    from uav_synth.pipeline.stages import flight_window, frame_tracks, plan_group
+
+    config = _config()
+    draws = draw_candidates(config, 3, range(40))
+    members = [p for p, d in enumerate(draws) if d.waypoint_count == draws[0].waypoint_count]
+    group = group_geometry(config, draws, members)
+    t0, frames = flight_window(config, group)
+    plans = plan_group(config, group)
+    rows = np.arange(len(members))
+    full = frame_tracks(config, group, draws, plans, rows, t0, frames)
+    sparse = frame_tracks(config, group, draws, plans, rows, t0, frames, every=8)
+    for j, (span_full, span_sparse) in enumerate(zip(full.spans(), sparse.spans(), strict=True)):
+        np.testing.assert_array_equal(sparse.points_world[span_sparse],
+                                      full.points_world[span_full][::8], err_msg=str(j))
+        np.testing.assert_array_equal(sparse.t_s[span_sparse], full.t_s[span_full][::8])
+    moving = _config(camera={'motion': {'mode': 'tracking'}})
+    with pytest.raises(ValueError, match='moving camera'):
+        frame_tracks(moving, group, draws, plans, rows, t0, frames, every=8)

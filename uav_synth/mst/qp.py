@@ -37,8 +37,6 @@ from collections.abc import Sequence
 from typing import Any, Literal, cast
 
 import numpy as np
-import scipy.linalg
-import scipy.sparse as sparse
 from numpy.typing import ArrayLike, NDArray
 
 from uav_common.configuration import require
@@ -180,6 +178,8 @@ def _solve_kkt(pattern: _Pattern, times: NDArray[np.float64], degree: int, k: in
     # Ruiz equilibration: segment weights T^(1-2k) span many decades when short and long
     # segments mix; a symmetric diagonal scaling removes that without moving the solution.
     scale = _ruiz_scaling(K)
+    import scipy.linalg  # the batched elimination path (what the generator runs) needs none
+
     try:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore', scipy.linalg.LinAlgWarning)
@@ -254,6 +254,7 @@ def _solve_qp(pattern: _Pattern, times: NDArray[np.float64], degree: int, k: int
               solver: str) -> NDArray[np.float64]:
     """Coefficients [S, n+1, D] from qpsolvers with the named solver (all D at once)."""
     import qpsolvers  # only this path needs it; keeps the import of the fast path light
+    import scipy.sparse as sparse
 
     if solver in REFUSED_SOLVERS:
         msg = f'solver={solver!r} is refused: {REFUSED_SOLVERS[solver]}; use clarabel or piqp'

@@ -90,11 +90,13 @@ def longest_run(mask: np.ndarray) -> tuple[int, int]:
     return int(starts[best]), int(stops[best])
 
 
-def out_of_view(hidden: int, behind: int, frames: int) -> Failure:
-    """``outside: reject``: a track with hidden frames, behind the camera or outside the image."""
+def out_of_view(hidden: int, behind: int, frames: int, *, sampled: bool = False) -> Failure:
+    """``outside: reject``: a track with hidden frames, behind the camera or outside the image
+    (``sampled``: counted among the frames of a first, sparse pass)."""
+    of = f'{frames} sampled frames' if sampled else f'{frames} frames'
     if behind:
-        return Failure('behind_camera', f'{behind} of {frames} frames')
-    return Failure('left_image', f'{hidden} of {frames} frames outside the image')
+        return Failure('behind_camera', f'{behind} of {of}')
+    return Failure('left_image', f'{hidden} of {of} outside the image')
 
 
 def visible_run(visible: np.ndarray, in_front: np.ndarray, checks: ChecksConfig

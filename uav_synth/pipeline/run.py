@@ -67,7 +67,7 @@ logger = logging.getLogger(__name__)
 
 # Candidates per task sent to a worker: large enough to amortise pickling, small enough that
 # the last chunk does not waste much work past the requested count.
-CHUNK_SIZE = 256
+CHUNK_SIZE = 1024
 # The outcome of each candidate of a batch: its row in the batch's RecordArrays, or why not.
 _Outcomes = list[int | Rejection]
 
@@ -151,6 +151,7 @@ def run_batch(config: SynthConfig, seed: int, indices: Sequence[int],
     records, in candidate order, or its Rejection) and the accepted records' arrays."""
     timer = _Timer(timings)
     draws = draw_candidates(config, seed, indices)
+    timer.lap('draw')
     run = _Batch(config, seed, indices, draws, [None] * len(draws), timer, [])
     timer.lap('sample')
     framed = [f for members in groups_by_waypoint_count(draws)
@@ -202,17 +203,54 @@ def _plan_and_frame(run: _Batch, members: list[int]) -> _Framed | None:
         message = f'{type(exc).__name__}: {exc}'
     else:
         message = 'SolverError: the reduced problem is not positive definite'
-    run.timer.lap('solve')
+    run.timer.lap('plan')
     for g in np.flatnonzero(~solved).tolist():
         run.solver_failed(group.members[g], message)
     if plans is None or not solved.any():
         return None
     group, plans = group.select(solved), select_plans(plans, solved)
     t0, frames = t0[solved], frames[solved]
+    if config.checks.outside == 'reject' and config.camera.motion.mode == 'static':
+        seen = _sampled_frames_in_view(run, group, plans, t0, frames)
+        run.timer.lap('view')
+        group, plans, t0, frames = group.select(seen), select_plans(plans, seen), t0[seen], frames[
+            seen]
+        if not group.members:
+            run.timer.lap('solve')
+            return None
     tracks = frame_tracks(config, group, run.draws, plans, np.arange(len(group.members)), t0,
                           frames)
     run.timer.lap('solve')
     return _Framed(group, plans, tracks, t0)
+
+
+# Frames between the samples of the first visibility pass (see _sampled_frames_in_view).
+VIEW_SAMPLE_EVERY = 8
+
+
+def _sampled_frames_in_view(run: _Batch, group: Group, plans: Any, t0: np.ndarray,
+                            frames: np.ndarray) -> np.ndarray:
+    """``[G]`` whether every ``VIEW_SAMPLE_EVERY``-th frame of each plan is in view; the
+    others are rejected here, before their frames are all sampled (``outside: reject`` and a
+    static camera only).
+
+    Two thirds of the candidates of the paper's scenes leave the image, mostly for many frames:
+    these are rejected on an eighth of their frames. The frames sampled here have the values
+    the full sampling gives them, so a candidate is accepted or rejected as if every frame had
+    been checked; only the reason of a rejection here (``behind_camera`` if one of the sampled
+    frames is behind the camera, else ``left_image``) is from the sampled frames alone.
+    """
+    sampled = frame_tracks(run.config, group, run.draws, plans, np.arange(len(group.members)),
+                           t0, frames, every=VIEW_SAMPLE_EVERY)
+    _, in_front, visible = project_tracks(run.config, sampled)
+    hidden = np.add.reduceat(~visible, sampled.starts).tolist()
+    behind = np.add.reduceat(~in_front, sampled.starts).tolist()
+    seen = np.ones(len(group.members), dtype=bool)
+    for g in np.flatnonzero(hidden).tolist():
+        run.reject(group.members[g], check.out_of_view(hidden[g], behind[g],
+                                                       int(sampled.counts[g]), sampled=True))
+        seen[g] = False
+    return seen
 
 
 def _fly(run: _Batch, framed: list[_Framed]) -> list[_Framed]:
@@ -397,8 +435,8 @@ def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
             ) -> Generator[tuple[_Outcomes, RecordArrays], None, None]:
     """Results of consecutive chunks in index order, computed by ``workers`` processes.
 
-    Closing the generator waits for the chunks in progress (a finished run); an exception
-    thrown into it (see :func:`generate`) kills the workers at once (an interrupted run).
+    Closing the generator (a finished run, which needs no more chunks) or an exception thrown
+    into it (an interrupted run, see :func:`generate`) kills the workers at once.
     """
     bounds = _chunk_bounds(chunk_size)
     if workers <= 1:
@@ -415,12 +453,7 @@ def _chunks(config: SynthConfig, seed: int, workers: int, chunk_size: int
                 start, stop = next(bounds)
                 pending.append(pool.submit(generate_chunk, config, seed, start, stop))
             yield pending.pop(0).result()
-    except GeneratorExit:
-        for future in pending:
-            future.cancel()
-        pool.shutdown(wait=True)
-        raise
-    except BaseException:
+    except BaseException:  # GeneratorExit: the run has what it needs, the rest is unwanted
         _kill_pool(pool)
         raise
 

@@ -141,19 +141,28 @@ class Tracks:
 
 
 def frame_tracks(config: SynthConfig, group: Group, draws: Sequence[SceneDraws], batch: Any,
-                 live: np.ndarray, t0: np.ndarray, frames: np.ndarray) -> Tracks:
+                 live: np.ndarray, t0: np.ndarray, frames: np.ndarray, every: int = 1
+                 ) -> Tracks:
     """Sample the plans of group rows ``live`` at their frame times, with the camera pose of
-    every frame (static, or the member's camera motion)."""
+    every frame (static, or the member's camera motion).
+
+    ``every > 1`` samples only frames ``0, every, 2 every, ...`` (static cameras only: a moving
+    camera's pose depends on all earlier frames), each with the values the full sampling gives
+    it.
+    """
     times = group.times  # [G, S]
     segments = times.shape[1]
     breakpoints = np.zeros((len(times), segments + 1))
     np.cumsum(times, axis=1, out=breakpoints[:, 1:])
-    counts = frames[live]
+    if every > 1 and config.camera.motion.mode != 'static':
+        msg = 'frames of a moving camera can only be sampled all together'
+        raise ValueError(msg)
+    counts = (frames[live] - 1) // every + 1
     starts = np.zeros(len(live), dtype=np.intp)
     np.cumsum(counts[:-1], out=starts[1:])
     total = int(counts.sum())
     row = np.repeat(live, counts)  # [N] group row of every frame
-    k = np.arange(total) - np.repeat(starts, counts)  # [N] frame number in its track
+    k = (np.arange(total) - np.repeat(starts, counts)) * every  # [N] frame number in its track
     t = t0[row] + k / group.fps[row]  # [N] s since the flight started
     # Segment of every frame: how many inner breakpoints it has passed.
     segment = np.zeros(total, dtype=np.intp)
