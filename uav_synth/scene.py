@@ -21,6 +21,7 @@ flights, a static camera. The options beyond the paper:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -483,6 +484,20 @@ class SceneDraws:
         return len(self.segment_speed_factor) + 1
 
 
+@functools.lru_cache(maxsize=64)
+def _ones(n: int) -> np.ndarray:
+    """A read-only ``[n]`` array of ones, shared (a candidate's numpy calls cost more than its
+    arithmetic)."""
+    ones = np.ones(n)
+    ones.setflags(write=False)
+    return ones
+
+
+@functools.lru_cache(maxsize=16)
+def _radians(degrees: float) -> float:
+    return float(np.radians(degrees))
+
+
 def draw_scene(rng: np.random.Generator, camera: CameraConfig,
                trajectory: TrajectoryConfig) -> SceneDraws:
     """All draws of one scene from ``rng``, in the order :func:`sample_scene` makes them.
@@ -503,8 +518,8 @@ def draw_scene(rng: np.random.Generator, camera: CameraConfig,
     if trajectory.segment_speed_jitter > 0:
         factor = np.exp(rng.normal(0.0, trajectory.segment_speed_jitter, count - 1))
     else:
-        factor = np.ones(count - 1)
-    yaw_steps = rng.normal(0.0, np.radians(trajectory.yaw_step_deg), count - 1)
+        factor = _ones(count - 1)
+    yaw_steps = rng.normal(0.0, _radians(trajectory.yaw_step_deg), count - 1)
 
     def boundary(mode: str) -> tuple[float, np.ndarray] | None:
         if mode != 'sampled':
