@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import pickle
+import struct
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -68,7 +69,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         data = torch.load(path, map_location='cpu', weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile,
             pickle.UnpicklingError, KeyError, AttributeError, TypeError, IndexError,
-            OverflowError, RecursionError) as exc:
+            OverflowError, RecursionError, struct.error) as exc:
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         msg = (f'checkpoint {path} is truncated, corrupt or not a safe torch file '
                f'(torch.load(weights_only=True) failed: {detail})')

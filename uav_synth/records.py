@@ -9,6 +9,7 @@ float64, and one camera pose per trajectory when the camera does not move.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import overload
@@ -155,6 +156,10 @@ class RecordArrays(Sequence[TrajectoryRecord]):
         counts = np.diff(a['frame_offsets']) * a['has_planned']
         return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
+    @functools.cached_property
+    def _planned_offsets(self) -> np.ndarray:
+        return self.offsets('planned')
+
     @overload
     def __getitem__(self, i: int) -> TrajectoryRecord: ...
 
@@ -186,12 +191,12 @@ class RecordArrays(Sequence[TrajectoryRecord]):
         n, fps = f1 - f0, float(a['fps'][i])
         position = a['camera_position_world'][p0:p1].astype(np.float64)
         rotation = a['camera_rotation_world_from_camera'][p0:p1].astype(np.float64)
-        if p1 - p0 != n:  # one pose for every frame
+        if p1 - p0 != n:  # one pose for all the frames
             position = np.broadcast_to(position, (n, 3))
             rotation = np.broadcast_to(rotation, (n, 3, 3))
         planned = None
         if a['has_planned'][i]:
-            start = int(self.offsets('planned')[i])
+            start = int(self._planned_offsets[i])
             planned = a['planned_points_world'][start:start + n].astype(np.float64)
         return TrajectoryRecord(
             index=int(a['index'][i]), seed=int(a['seed'][i]), fps=fps,
@@ -200,8 +205,8 @@ class RecordArrays(Sequence[TrajectoryRecord]):
             camera_position_world=position, camera_rotation_world_from_camera=rotation,
             points_world=a['points_world'][f0:f1].astype(np.float64),
             yaw_rad=a['yaw_rad'][f0:f1].astype(np.float64),
-            waypoints_world=a['waypoints_world'][w0:w1], segment_times_s=a['segment_times_s'][
-                w0 - i:w1 - i - 1],
+            waypoints_world=a['waypoints_world'][w0:w1],
+            segment_times_s=a['segment_times_s'][w0 - i:w1 - i - 1],
             speed_mps=float(a['speed_mps'][i]), time_offset_s=float(a['time_offset_s'][i]),
             planned_points_world=planned)
 

@@ -150,7 +150,9 @@ def test_camera_pose_and_static_transform(ros_context, wait_for):
     p, q = pose.pose.position, pose.pose.orientation
     np.testing.assert_allclose([p.x, p.y, p.z], record.camera_position_world[0])
     R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    np.testing.assert_allclose(R, record.camera_rotation_world_from_camera[0], atol=1e-12)
+    # the record's rotation is float32 (a few 1e-8 from orthonormal): the quaternion is of
+    # the nearest rotation
+    np.testing.assert_allclose(R, record.camera_rotation_world_from_camera[0], atol=1e-6)
     # optical frame: z (forward) points from the camera towards the UAV, y (down) downwards
     towards = record.points_world[0] - record.camera_position_world[0]
     assert R[:, 2] @ towards > 0 and R[2, 1] < 0

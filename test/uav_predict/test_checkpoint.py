@@ -52,6 +52,16 @@ def test_truncated_file(saved: tuple[Path, MdnLstm]) -> None:
         load_model(path)
 
 
+@pytest.mark.parametrize('raw', [b'\x80\x02J\x01', b'\x80\x02G\x01\x02'])
+def test_a_pickle_cut_inside_a_number_is_corrupt(tmp_path: Path, raw: bytes) -> None:
+    # a legacy (non-zip) pickle whose integer or float operand is cut short: the unpickler
+    # raises struct.error (found by test_checkpoint_fuzz)
+    path = tmp_path / 'cut.pt'
+    path.write_bytes(raw)
+    with pytest.raises(CheckpointError, match=rf'{path}.*truncated, corrupt'):
+        load_model(path)
+
+
 def test_corrupt_file(tmp_path: Path) -> None:
     path = tmp_path / 'noise.pt'
     path.write_bytes(np.random.default_rng(0).bytes(5000))
