@@ -36,9 +36,12 @@ def test_generate_writes_a_loadable_dataset_with_statistics(tmp_path, capsys):
 
 
 def test_output_is_byte_identical_whatever_the_worker_count(tmp_path):
+    # the paper preset: about three candidates per accepted one, so 80 accepted take the chunks
+    # of 16, 32, 64 and 128 candidates, spread over the workers, the last one cut short
     a, b = tmp_path / 'a', tmp_path / 'b'
-    assert _generate(a, '--workers', '1', count=6) == 0
-    assert _generate(b, '--workers', '2', count=6) == 0
+    assert _generate(a, '--workers', '1', '--config', str(PAPER), count=80) == 0
+    assert _generate(b, '--workers', '2', '--config', str(PAPER), count=80) == 0
+    assert load_dataset(a).metadata['candidates'] > 16 + 32 + 64
     for name in (MANIFEST_NAME, ARRAYS_NAME):
         assert (a / name).read_bytes() == (b / name).read_bytes()
 
