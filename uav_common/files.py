@@ -217,7 +217,8 @@ def check_writable_folder(path: str | Path, option: str = '--out') -> Path:
     return resolved
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether ``pid`` is a process (a zombie too)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -234,7 +235,7 @@ def remove_stale_partials(parent: Path, name: str) -> list[Path]:
     for entry in parent.glob(f'{glob.escape(prefix)}*.partial'):
         pid_text = entry.name[len(prefix):].split('.', 1)[0]
         if pid_text.isdigit() and entry.is_dir() and not entry.is_symlink() \
-                and not _pid_alive(int(pid_text)):
+                and not pid_alive(int(pid_text)):
             shutil.rmtree(entry, ignore_errors=True)
             removed.append(entry)
     return removed

@@ -30,6 +30,8 @@ import time
 from collections.abc import Iterable
 from multiprocessing.process import BaseProcess
 
+from uav_common.files import pid_alive
+
 logger = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
@@ -75,19 +77,6 @@ def bind_to_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _exists(pid: int) -> bool:
-    """Whether ``pid`` is still a process (a zombie too). A process another thread has reaped
-    (a process pool's manager thread joins the workers it sees die) looks alive to its
-    ``multiprocessing`` handle forever, since its own ``waitpid`` then fails."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def kill_processes(processes: Iterable[BaseProcess], timeout_s: float = 5.0) -> list[int]:
     """SIGKILL every process of ``processes`` that still runs and wait for it (reap it).
 
@@ -106,7 +95,9 @@ def kill_processes(processes: Iterable[BaseProcess], timeout_s: float = 5.0) -> 
     for process in processes:
         try:
             process.join(max(0.0, deadline - time.monotonic()))
-            if process.is_alive() and _exists(int(process.pid or 0)):
+            # (a process another thread reaped, as a pool's manager thread joins the workers it
+            # sees die, looks alive to its handle forever: its own waitpid fails)
+            if process.is_alive() and pid_alive(int(process.pid or 0)):
                 stuck.append(int(process.pid or 0))
         except ValueError:  # closed
             continue
