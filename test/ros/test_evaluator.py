@@ -123,7 +123,7 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     offline = (load_predictor(model_dir) if model_dir
                else FallbackPredictor(None, horizon=12).fallback)
     if self_scored:  # the node self-scores its model against the filter, in track order
-        from uav_predict.self_scoring import SelfScoredModel
+        from uav_predict.self_scored import SelfScoredModel
 
         kalman = FallbackPredictor(None, horizon=offline.horizon).fallback
         prediction = SelfScoredModel(offline, kalman).predict_windows(sequences, windows)

@@ -11,13 +11,12 @@ from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+from uav_predict.self_scored import SelfScoredModel, self_scored_windows
 from uav_predict.self_scoring import (
     CHI2_2SIGMA,
-    SelfScoredModel,
     SelfScoring,
     SelfScoringConfig,
     _discounted,
-    self_scored_windows,
 )
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
