@@ -65,8 +65,9 @@ from uav_synth.workers import bind_to_parent, kill_processes
 
 logger = logging.getLogger(__name__)
 
-# Candidates per task sent to a worker: large enough to amortise pickling, small enough that
-# the last chunk does not waste much work past the requested count.
+# Candidates per task sent to a worker: large enough to amortise the per-group numpy calls (a
+# third of the time at 256), small enough that a small run does not wait long for its last
+# chunk (the chunks still running once a run has what it needs are killed).
 CHUNK_SIZE = 1024
 # The outcome of each candidate of a batch: its row in the batch's RecordArrays, or why not.
 _Outcomes = list[int | Rejection]
@@ -213,8 +214,8 @@ def _plan_and_frame(run: _Batch, members: list[int]) -> _Framed | None:
     if config.checks.outside == 'reject' and config.camera.motion.mode == 'static':
         seen = _sampled_frames_in_view(run, group, plans, t0, frames)
         run.timer.lap('view')
-        group, plans, t0, frames = group.select(seen), select_plans(plans, seen), t0[seen], frames[
-            seen]
+        group, plans = group.select(seen), select_plans(plans, seen)
+        t0, frames = t0[seen], frames[seen]
         if not group.members:
             run.timer.lap('solve')
             return None
