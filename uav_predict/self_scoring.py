@@ -7,13 +7,10 @@ trained for different label styles, grouped in the model's ``ensemble.yaml``) an
 constant-velocity Kalman filter, and when a track's new point arrives it scores every
 forecast step that point matures:
 
-* **Expert weight, per forecast step.** The evidence against the model at step ``h`` is the
-  discounted sum, over the matured forecasts, of ``(e_model - e_filter) / (level + eps)`` at
-  that step (``e``: the step's Euclidean error, px; ``level``: the camera's discounted mean of
-  ``(e_model + e_filter) / 2`` at that step). Each step has its own weight: a model can beat
-  the filter a few frames ahead and lose to it further out (or the other way round), and
-  the forecast of every step goes to whichever has been better at that step. It follows the
-  mean error, which the FDE is
+* **Expert weight.** The evidence against the model is the discounted sum, over matured
+  steps, of ``(e_model - e_filter) / (level + eps)`` (``e``: the step's Euclidean error, px;
+  ``level``: the camera's discounted mean of ``(e_model + e_filter) / 2``; each step counts
+  ``1/N``, so one whole forecast counts one). It follows the mean error, which the FDE is
   (a log-error score, tried first, follows the median and preferred the filter on
   Anti-UAV410, where the model wins by its tails), and it is scale free: a camera's pixel
   size and speed drop out. The model's weight is
@@ -207,16 +204,14 @@ class SelfScoring:
                 raise UavPredictError(msg)
             self._component_expert = groups
             self.experts = E
-        # discount per matured forecast, of the per-step states (one term per forecast)
-        self._camera_decay = 0.5 ** (1.0 / c.camera_half_life)
-        self._track_decay = 0.5 ** (1.0 / c.track_half_life)
-        # ... and of the experts' shares, pooled over the steps (N terms per forecast)
-        self._share_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
+        # discount per matured step (a forecast has N of them)
+        self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
+        self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
         self._camera_index: dict[str, int] = {}
-        self._cam_evidence = np.zeros((0, N))  # [C, N] the model's (its experts' mixture's)
+        self._cam_evidence = np.zeros(0)  # [C] the model's (its experts' mixture's)
         self._cam_expert_evidence = np.zeros((0, self.experts))  # [C, E] each expert's
-        self._cam_error_sum = np.zeros((0, N))  # discounted sum of the experts' mean error
-        self._cam_error_count = np.zeros((0, N))  # discounted count of matured forecasts
+        self._cam_error_sum = np.zeros(0)  # discounted sum of the experts' mean error, px
+        self._cam_error_count = np.zeros(0)  # discounted count of matured steps
         self._cam_log_quantile = np.zeros((0, N))
         self._cam_matured = np.zeros((0, N), dtype=np.int64)
         self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
@@ -249,7 +244,7 @@ class SelfScoring:
         self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
         self._cov_all = grown(getattr(self, '_cov_all', None), (N, N, K, 2, 2), 1.0)
         self._weight_all = grown(getattr(self, '_weight_all', None), (N, N, K), 0.0)
-        self._track_evidence = grown(getattr(self, '_track_evidence', None), (N,), 0.0)
+        self._track_evidence = grown(getattr(self, '_track_evidence', None), (), 0.0)
         self._track_camera = grown(getattr(self, '_track_camera', None), (), -1)
         self._free.extend(range(capacity - 1, old - 1, -1))
 
@@ -285,11 +280,11 @@ class SelfScoring:
             if index is None:
                 index = self._camera_index[name] = len(self._camera_index)
                 N = self.horizon
-                self._cam_evidence = np.vstack([self._cam_evidence, np.zeros((1, N))])
+                self._cam_evidence = np.append(self._cam_evidence, 0.0)
                 self._cam_expert_evidence = np.vstack([self._cam_expert_evidence,
                                                        np.zeros((1, self.experts))])
-                self._cam_error_sum = np.vstack([self._cam_error_sum, np.zeros((1, N))])
-                self._cam_error_count = np.vstack([self._cam_error_count, np.zeros((1, N))])
+                self._cam_error_sum = np.append(self._cam_error_sum, 0.0)
+                self._cam_error_count = np.append(self._cam_error_count, 0.0)
                 self._cam_log_quantile = np.vstack(
                     [self._cam_log_quantile, np.full((1, N), math.log(CHI2_2SIGMA))])
                 self._cam_tail_seen = np.vstack([self._cam_tail_seen, np.zeros((1, N))])
@@ -323,31 +318,29 @@ class SelfScoring:
             self._free.append(row)
 
     def model_weights(self, track_ids: Sequence[int], cameras: Sequence[str]) -> np.ndarray:
-        """``[B, N]`` the model's weight (all its experts') per step of the next forecast of
-        each track."""
-        return self.expert_weights(track_ids, cameras).sum(axis=2)
+        """``[B]`` the model's weight (all its experts') for the next forecast of each track."""
+        return self.expert_weights(track_ids, cameras).sum(axis=1)
 
     def expert_weights(self, track_ids: Sequence[int], cameras: Sequence[str]) -> np.ndarray:
-        """``[B, N, E]`` each model expert's weight per step of the next forecast of each
-        track (the filter has the rest)."""
+        """``[B, E]`` each model expert's weight for the next forecast of each track (the
+        filter has the rest)."""
         cams = self._cameras(cameras)
         rows = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
         return self._weights(cams, rows)
 
     def _weights(self, cams: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """``[B, N, E]`` the model experts' weights per step (the filter has the rest).
+        """``[B, E]`` the model experts' weights (the filter has the rest).
 
         A label style belongs to a camera, so the experts are weighed against each other by
-        the camera's evidence alone, pooled over the steps: ``pi = softmax(-sharpness *
-        E_camera)``; the model, their ``pi``-mixture, is weighed against the filter at each
-        step as one expert is, by the camera's and the track's evidence of the mixture's own
-        point forecasts at that step: ``pi * sigmoid(prior - sharpness * (E_camera[h] +
-        E_track[h]))``."""
+        the camera's evidence alone: ``pi = softmax(-sharpness * E_camera)``; the model, their
+        ``pi``-mixture, is weighed against the filter as one expert is, by the camera's and the
+        track's evidence of the mixture's own point forecasts:
+        ``pi * sigmoid(prior - sharpness * (E_camera + E_track))``."""
         c = self.config
-        evidence = self._cam_evidence[cams] + np.where(
-            (rows >= 0)[:, None], self._track_evidence[rows], 0.0)  # [B, N]
-        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)
-        return self._shares(cams)[:, None, :] / (1.0 + np.exp(-z))[:, :, None]
+        evidence = self._cam_evidence[cams] + np.where(rows >= 0, self._track_evidence[rows],
+                                                       0.0)
+        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)  # [B]
+        return self._shares(cams) / (1.0 + np.exp(-z))[:, None]
 
     def _shares(self, cams: np.ndarray) -> np.ndarray:
         """``[B, E]`` the experts' shares of the model: ``softmax(-sharpness *
@@ -415,27 +408,23 @@ class SelfScoring:
         e_model = np.linalg.norm(self._mean_mix[row, slot, k] - truth, axis=-1)
         e_filter = np.linalg.norm(self._mean_filter[row, slot, k] - truth, axis=-1)
         cam = self._track_camera[row]
-        C, N = len(self._camera_index), self.horizon
+        C = len(self._camera_index)
         c = self.config
-        # the camera's error level at each step, this call's included, makes the terms scale
-        # free; each step's evidence (camera and track) collects that step's terms
-        step = cam * N + k
-        _discounted(0.5 * (e_model + e_filter), step, C * N, self._camera_decay,
-                    self._cam_error_sum.reshape(-1))
-        _discounted(np.ones(r.size), step, C * N, self._camera_decay,
-                    self._cam_error_count.reshape(-1))
-        level = self._cam_error_sum[cam, k] / self._cam_error_count[cam, k] + c.eps_px
-        terms = (e_model - e_filter) / level
-        _discounted(terms, step, C * N, self._camera_decay, self._cam_evidence.reshape(-1))
-        evidence = self._track_evidence[rows]  # [R, N]
-        _discounted(terms, r * N + k, len(rows) * N, self._track_decay, evidence.reshape(-1))
+        # the camera's error level, this call's steps included, makes the terms scale free
+        _discounted(0.5 * (e_model + e_filter), cam, C, self._camera_decay, self._cam_error_sum)
+        _discounted(np.ones(r.size), cam, C, self._camera_decay, self._cam_error_count)
+        level = self._cam_error_sum[cam] / self._cam_error_count[cam] + c.eps_px
+        terms = (e_model - e_filter) / level / self.horizon
+        _discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
+        evidence = self._track_evidence[rows]
+        _discounted(terms, r, len(rows), self._track_decay, evidence)
         self._track_evidence[rows] = evidence
         E = self.experts
         if E > 1:  # each expert against the filter, per camera: their shares of the model
             e_expert = np.linalg.norm(self._mean_model[row, slot, k] - truth[:, None], axis=-1)
-            expert_terms = (e_expert - e_filter[:, None]) / level[:, None] / N
+            expert_terms = (e_expert - e_filter[:, None]) / level[:, None] / self.horizon
             _discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
-                        self._share_decay, self._cam_expert_evidence.reshape(-1))
+                        self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
             weight = self._weight_all[row, slot, k]
             d2, outside = _core_distance(truth, self._mean_all[row, slot, k],
@@ -475,13 +464,13 @@ class SelfScoring:
         """
         cams = self._cameras(cameras)
         known = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
-        weights = self._weights(cams, known)  # [B, N, E]
+        weights = self._weights(cams, known)  # [B, E]
         # each expert's components, renormalised within the expert, times its weight
         own, points = self._experts_of(model)  # [B, N, K] share within its expert
-        share = (weights if self._component_expert is None  # [B, N, 1]
-                 else weights[:, :, self._component_expert])  # [B, N, K]
+        share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
+                 else weights[:, None, self._component_expert])  # [B, 1, K]
         weight = np.concatenate([own * share,
-                                 kalman.weight * (1.0 - weights.sum(axis=2))[:, :, None]],
+                                 kalman.weight * (1.0 - weights.sum(axis=1))[:, None, None]],
                                 axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         cov = np.concatenate([model.cov_px2, kalman.cov_px2], axis=2)  # [B, N, K+1, 2, 2]

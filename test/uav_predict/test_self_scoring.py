@@ -44,17 +44,6 @@ class Shifted:
         return Prediction(mean, base.cov_px2 * self.cov_scale, base.weight)
 
 
-class LateBias(Shifted):
-    """The filter's forecast for the first ``HORIZON // 2`` steps, then off by a growing
-    offset: as good as the filter a few frames ahead, worse further out."""
-
-    def predict(self, observed_px, frames=None):
-        base = self.kalman.predict(observed_px)
-        late = np.maximum(np.arange(1, HORIZON + 1) - HORIZON // 2, 0)[None, :, None, None]
-        return Prediction(base.mean_px + self.offset_px * late * np.array([1.0, 0.0]),
-                          base.cov_px2, base.weight)
-
-
 def _tracks(count: int, frames: int, rng: np.random.Generator, *, noise_px: float = 1.0,
             drift_px: float = 0.0) -> list[np.ndarray]:
     """Constant-velocity tracks with white label noise; ``drift_px``: a constant acceleration
@@ -202,18 +191,6 @@ def test_several_observations_of_a_track_in_one_batch_equal_one_by_one() -> None
     np.testing.assert_allclose(results[0], results[1], rtol=1e-9, atol=1e-9)
 
 
-def test_each_step_goes_to_the_expert_that_is_right_at_that_step() -> None:
-    rng = np.random.default_rng(3)
-    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
-    tracks = _tracks(6, 200, rng)
-    windows = cut_windows(tracks)
-    gated = self_scored_windows(tracks, windows, LateBias(2.0), kalman)
-    filter_weight = gated.weight[len(windows) // 2:, :, -1]  # [W, N] the filter's component
-    # where the model is the filter, the evidence stays even; where it is off, the filter wins
-    np.testing.assert_allclose(filter_weight[:, :HORIZON // 2], 0.5, atol=1e-9)
-    assert filter_weight[:, HORIZON // 2:].min() > 0.99
-
-
 def test_discounted_closed_form_equals_the_recursion() -> None:
     rng = np.random.default_rng(6)
     for _ in range(50):
@@ -230,8 +207,7 @@ def test_discounted_closed_form_equals_the_recursion() -> None:
 
 def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
     scoring = SelfScoring(HORIZON)
-    np.testing.assert_array_equal(scoring.model_weights([1], ['cam']),
-                                  np.full((1, HORIZON), 0.5))
+    assert scoring.model_weights([1], ['cam']) == pytest.approx([0.5])
     scoring.end_track(1)  # unknown: nothing happens
     for rows in range(40):  # more tracks than the first capacity
         kalman = KalmanCV(KalmanConfig(horizon=HORIZON)).predict(np.zeros((1, 8, 2)))
