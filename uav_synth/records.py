@@ -114,14 +114,22 @@ FIELDS: dict[str, tuple[type, tuple[int, ...], str]] = {
 _RAGGED = ('frame', 'pose', 'planned', 'waypoint', 'segment')
 
 
-def ragged_rows(offsets: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Indices of the entries of ``rows`` in a ragged array with ``offsets``, concatenated."""
-    rows = np.asarray(rows, dtype=np.intp)
-    first = offsets[rows]
-    lengths = offsets[rows + 1] - first
+def offsets_of(counts: Sequence[int] | np.ndarray) -> np.ndarray:
+    """``[n + 1]`` int64 offsets of ``n`` consecutive runs of ``counts`` entries."""
+    return np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int64)
+
+
+def ranges(first: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The ranges ``first[i] .. first[i] + lengths[i] - 1``, concatenated."""
     ends = np.cumsum(lengths)
     return np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(first - (ends - lengths),
                                                                       lengths)
+
+
+def ragged_rows(offsets: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Indices of the entries of ``rows`` in a ragged array with ``offsets``, concatenated."""
+    rows = np.asarray(rows, dtype=np.intp)
+    return ranges(offsets[rows], offsets[rows + 1] - offsets[rows])
 
 
 def _is_constant(values: np.ndarray) -> bool:
@@ -153,8 +161,7 @@ class RecordArrays(Sequence[TrajectoryRecord]):
             return a[f'{axis}_offsets']
         if axis == 'segment':
             return a['waypoint_offsets'] - np.arange(len(self) + 1)
-        counts = np.diff(a['frame_offsets']) * a['has_planned']
-        return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        return offsets_of(np.diff(a['frame_offsets']) * a['has_planned'])
 
     @functools.cached_property
     def _planned_offsets(self) -> np.ndarray:
@@ -235,9 +242,6 @@ class RecordArrays(Sequence[TrajectoryRecord]):
             static.append(r.frames > 1 and _is_constant(r.camera_position_world)
                           and _is_constant(r.camera_rotation_world_from_camera))
 
-        def offsets(counts: list[int]) -> np.ndarray:
-            return np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int64)
-
         def cat(name: str, parts: list[np.ndarray]) -> np.ndarray:
             dtype, trailing, _ = FIELDS[name]
             if not parts:
@@ -257,10 +261,10 @@ class RecordArrays(Sequence[TrajectoryRecord]):
             'time_offset_s': np.array([r.time_offset_s for r in records], dtype=np.float64),
             'intrinsics': np.array([r.intrinsics.as_array() for r in records]),
             'has_planned': np.array([r.planned_points_world is not None for r in records]),
-            'frame_offsets': offsets([r.frames for r in records]),
-            'pose_offsets': offsets([1 if s else r.frames
-                                     for r, s in zip(records, static, strict=True)]),
-            'waypoint_offsets': offsets([len(r.waypoints_world) for r in records]),
+            'frame_offsets': offsets_of([r.frames for r in records]),
+            'pose_offsets': offsets_of([1 if s else r.frames
+                                        for r, s in zip(records, static, strict=True)]),
+            'waypoint_offsets': offsets_of([len(r.waypoints_world) for r in records]),
             'track_uv': cat('track_uv', [r.track_uv for r in records]),
             'points_world': cat('points_world', [r.points_world for r in records]),
             'yaw_rad': cat('yaw_rad', [r.yaw_rad for r in records]),
@@ -298,6 +302,5 @@ class RecordArrays(Sequence[TrajectoryRecord]):
             for name in names:
                 out[name] = self.arrays[name][index]
         for axis in ('frame', 'pose', 'waypoint'):
-            counts = np.diff(self.arrays[f'{axis}_offsets'])[rows]
-            out[f'{axis}_offsets'] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+            out[f'{axis}_offsets'] = offsets_of(np.diff(self.arrays[f'{axis}_offsets'])[rows])
         return RecordArrays(out)

@@ -59,7 +59,7 @@ from uav_synth.pipeline.stages import (
     select_plans,
     with_flights,
 )
-from uav_synth.records import RecordArrays, TrajectoryRecord
+from uav_synth.records import RecordArrays, TrajectoryRecord, offsets_of, ranges
 from uav_synth.scene import SceneDraws, import_motion_models
 from uav_synth.workers import bind_to_parent, kill_processes
 
@@ -225,6 +225,13 @@ def _plan_and_frame(run: _Batch, members: list[int]) -> _Framed | None:
     return _Framed(group, plans, tracks, t0)
 
 
+def _out_of_view_counts(config: SynthConfig, tracks: Tracks) -> tuple[list[int], list[int]]:
+    """Per track of ``tracks``: its frames out of view, and its frames behind the camera."""
+    _, in_front, visible = project_tracks(config, tracks)
+    return (np.add.reduceat(~visible, tracks.starts).tolist(),
+            np.add.reduceat(~in_front, tracks.starts).tolist())
+
+
 # Frames between the samples of the first visibility pass (see _sampled_frames_in_view).
 VIEW_SAMPLE_EVERY = 8
 
@@ -243,9 +250,7 @@ def _sampled_frames_in_view(run: _Batch, group: Group, plans: Any, t0: np.ndarra
     """
     sampled = frame_tracks(run.config, group, run.draws, plans, np.arange(len(group.members)),
                            t0, frames, every=VIEW_SAMPLE_EVERY)
-    _, in_front, visible = project_tracks(run.config, sampled)
-    hidden = np.add.reduceat(~visible, sampled.starts).tolist()
-    behind = np.add.reduceat(~in_front, sampled.starts).tolist()
+    hidden, behind = _out_of_view_counts(run.config, sampled)
     seen = np.ones(len(group.members), dtype=bool)
     for g in np.flatnonzero(hidden).tolist():
         run.reject(group.members[g], check.out_of_view(hidden[g], behind[g],
@@ -264,9 +269,7 @@ def _fly(run: _Batch, framed: list[_Framed]) -> list[_Framed]:
         tr, members = f.tracks, f.group.members
         fly = np.ones(len(tr.live), dtype=bool)
         if run.config.checks.outside == 'reject':
-            _, front, visible = project_tracks(run.config, tr)
-            hidden = np.add.reduceat(~visible, tr.starts).tolist()
-            behind = np.add.reduceat(~front, tr.starts).tolist()
+            hidden, behind = _out_of_view_counts(run.config, tr)
             for j, g in enumerate(tr.live.tolist()):
                 failure = check.planned_view(hidden[j], behind[j])
                 if failure is not None:
@@ -326,13 +329,12 @@ def _kept_records(run: _Batch, framed: _Framed, kept: list[tuple[int, check.Kept
     g = tracks.live[[j for j, _ in kept]]  # [K] group rows
     first = np.array([k.first for _, k in kept], dtype=np.intp)
     counts = np.array([k.stop - k.first for _, k in kept], dtype=np.intp)
-    ends = np.cumsum(counts)
-    frames = np.arange(int(ends[-1])) + np.repeat(first - (ends - counts), counts)  # [F] kept
+    frames = ranges(first, counts)  # [F] the kept frames
     yaw = (planned_yaw(framed.plans, tracks, frames) if tracks.flown_yaw_rad is None
            else tracks.flown_yaw_rad)
     static = config.camera.motion.mode == 'static'
     rows = np.repeat(g, counts)
-    offsets = np.concatenate([[0], ends]).astype(np.int64)
+    offsets = offsets_of(counts)
     planned = tracks.planned_points_world
     m = group.waypoints.shape[1]
     positions = np.array([group.members[r] for r in g.tolist()], dtype=np.intp)
