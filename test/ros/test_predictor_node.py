@@ -242,11 +242,15 @@ def test_rviz_output_under_a_load_limit_takes_turns_across_topics(ros_context, w
     # are deferred, and the longest-waiting topic goes first, so all get the same share
     node, probe = _start(ros_context, wait_for, topics, use_model=False, batch_window_s=0.05,
                          rviz_max_load=0.05)
-    frames = 30
-    for f in range(1, frames + 1):
+    # how many outputs the budget allows depends on this machine's speed and load: publish
+    # frames until two rounds of turns were made (at most 400 frames)
+    f = 0
+    while node.rviz_published < 2 * len(topics) and f < 400:
+        f += 1
         for topic in topics:
             probe.publish(topic, f, 3.0 * f, 1.0)
         assert wait_for(lambda f=f: all(probe.count(t) == f for t in topics))
+    assert node.rviz_published >= 2 * len(topics), (f, node.rviz_published)
     assert node.rviz_deferred > 0
     assert wait_for(lambda: sum(probe.count(t, 'markers') for t in topics)
                     == node.rviz_published)
