@@ -1,8 +1,9 @@
 # ruff: noqa: N999  (ros2 launch finds launch files by the .launch.py suffix)
 """Bag evaluation graph: the evaluator replays a bag into the predictor and scores it.
 
-``ros2 launch uav_predict evaluate_bag.launch.py bag:=<bag folder> output_dir:=<folder>``.
-The launch ends when the evaluator exits (after writing metrics.csv / metrics.md).
+``ros2 launch uav_predict evaluate_bag.launch.py bag:=<bag folder> output_dir:=<folder>``
+(``overwrite:=true`` replaces an earlier evaluation's output there). The launch ends when
+the evaluator exits (after writing metrics.csv / metrics.md).
 Without ros2cli: ``uav-launch evaluate_bag bag:=<bag folder>`` (launch_scripts/launcher.py).
 """
 
@@ -27,12 +28,15 @@ def generate_launch_description() -> LaunchDescription:
     evaluator = Node(package='uav_predict', executable='evaluator', name='evaluator',
                      parameters=[LaunchConfiguration('evaluator_params'),
                                  {'bag': LaunchConfiguration('bag'),
-                                  'output_dir': LaunchConfiguration('output_dir')}],
+                                  'output_dir': LaunchConfiguration('output_dir'),
+                                  'overwrite': LaunchConfiguration('overwrite')}],
                      output='screen')
     return LaunchDescription([
         DeclareLaunchArgument('bag', description='rosbag2 folder to replay'),
         DeclareLaunchArgument('output_dir', default_value='evaluation_live',
                               description='folder for metrics.csv, metrics.md, missing.csv'),
+        DeclareLaunchArgument('overwrite', default_value='false', choices=['true', 'false'],
+                              description='replace an earlier evaluation in output_dir'),
         DeclareLaunchArgument('predictor_params', default_value=_config('predictor.yaml'),
                               description='parameter YAML of the predictor'),
         DeclareLaunchArgument('evaluator_params', default_value=_config('evaluator.yaml'),
