@@ -29,17 +29,23 @@ forecast step that point matures:
   (each model expert's components, renormalised within it, times its share times the model's
   weight ``w``; the filter's Gaussian times ``1 - w``): its mean is the point forecast, its
   spread contains all.
-* **Covariance recalibration.** Per camera and step, the ``2σ`` quantile of the realised
-  squared Mahalanobis distance of the truth under the unscaled combination's core (the step's
-  heaviest component: it sets the highest-density region of a heavy-tailed mixture) is
-  tracked by stochastic approximation; every covariance of that step is scaled by the ratio
-  of that quantile to the chi-square one (``q / 6.18``, clipped to ``scale_bounds``), once the
+* **Covariance recalibration, per expert.** The model's components and the filter's
+  Gaussian are recalibrated apart, each on its own forecasts, whatever its weight in the
+  blend. Per camera and step, the ``2σ`` quantile of the truth's realised squared
+  Mahalanobis distance is tracked by stochastic approximation, for the model under its
+  unscaled mixture's core (its components of at least a quarter of the heaviest one's
+  weight: they set the highest-density region of a heavy-tailed mixture) and for the
+  filter under its Gaussian; each expert's covariances of that step are scaled by the ratio
+  of its quantile to the chi-square one (``q / 6.18``, clipped to ``scale_bounds``), once the
   step has ``min_calibration`` matured forecasts. So regions too wide on precise labels shrink
-  and too narrow ones on stuttering labels grow. Only truths that came from the core count
-  there; the light components outside it (a model's label-jump tails) get their weight
-  scaled by how often truths came from them (their posterior responsibility) against how
-  often the mixture said they would, so tails that never happen, as on exact labels, fade.
-  Neither changes the point forecast (the means are shifted back to it).
+  and too narrow ones on stuttering labels grow. (Calibrating the blend's core as one, the
+  nearest core component of either expert, let a blend's weights decide whose spread was
+  calibrated, and over-covered where the two disagree: docs/RESULTS.md.) Only truths that
+  came from the model's core count for its quantile; the light components outside it (its
+  label-jump tails) get their weight scaled by how often truths came from them (their
+  posterior responsibility within the model's mixture) against how often the mixture said
+  they would, so tails that never happen, as on exact labels, fade. Neither changes the
+  point forecast (the means are shifted back to it).
 
 Everything is causal and deterministic given the order of the points: the predictor node
 (through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
@@ -212,13 +218,15 @@ class SelfScoring:
         self._cam_expert_evidence = np.zeros((0, self.experts))  # [C, E] each expert's
         self._cam_error_sum = np.zeros(0)  # discounted sum of the experts' mean error, px
         self._cam_error_count = np.zeros(0)  # discounted count of matured steps
-        self._cam_log_quantile = np.zeros((0, N))
+        self._cam_log_quantile = np.zeros((0, N))  # the model's core, per step
+        self._cam_log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian, per step
         self._cam_matured = np.zeros((0, N), dtype=np.int64)
         self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
         self._cam_tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
         self._row_of: dict[int, int] = {}
         self._free: list[int] = []
         self._components = 2  # mixture components stored per forecast step (grows)
+        self._filter_index = 1  # the filter's component: after the model's (set by combine)
         self._grow_tracks(16)
 
     # --- state -------------------------------------------------------------------------------
@@ -287,6 +295,8 @@ class SelfScoring:
                 self._cam_error_count = np.append(self._cam_error_count, 0.0)
                 self._cam_log_quantile = np.vstack(
                     [self._cam_log_quantile, np.full((1, N), math.log(CHI2_2SIGMA))])
+                self._cam_log_quantile_filter = np.vstack(
+                    [self._cam_log_quantile_filter, np.full((1, N), math.log(CHI2_2SIGMA))])
                 self._cam_tail_seen = np.vstack([self._cam_tail_seen, np.zeros((1, N))])
                 self._cam_tail_expected = np.vstack([self._cam_tail_expected,
                                                      np.zeros((1, N))])
@@ -352,20 +362,22 @@ class SelfScoring:
         return share / share.sum(axis=1, keepdims=True)
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
-        """``[B, N]`` covariance scale per step (1 until calibrated, or without
-        ``recalibrate``)."""
+        """``[B, N, 2]`` covariance scale per step of the model's components and of the
+        filter's (1 until calibrated, or without ``recalibrate``)."""
         return self._scales(self._cameras(cameras))
 
     def _scales(self, cams: np.ndarray) -> np.ndarray:
         c = self.config
         if not c.recalibrate:
-            return np.ones((len(cams), self.horizon))
-        scale = np.clip(np.exp(self._cam_log_quantile[cams]) / CHI2_2SIGMA, *c.scale_bounds)
-        return np.where(self._cam_matured[cams] >= c.min_calibration, scale, 1.0)
+            return np.ones((len(cams), self.horizon, 2))
+        log_q = np.stack([self._cam_log_quantile[cams], self._cam_log_quantile_filter[cams]],
+                         axis=-1)
+        scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
+        return np.where(self._cam_matured[cams, :, None] >= c.min_calibration, scale, 1.0)
 
     def tail_factors(self, cameras: Sequence[str]) -> np.ndarray:
-        """``[B, N]`` factor on the weight of the components outside each mixture's core:
-        the realised share of truths from outside it over the predicted share (1 until
+        """``[B, N]`` factor on the weight of the model's components outside its mixture's
+        core: the realised share of truths from outside it over the predicted share (1 until
         calibrated, or without ``recalibrate``; within ``scale_bounds``)."""
         return self._tail_factors(self._cameras(cameras))
 
@@ -426,26 +438,38 @@ class SelfScoring:
             _discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
                         self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
-            weight = self._weight_all[row, slot, k]
-            d2, outside = _core_distance(truth, self._mean_all[row, slot, k],
-                                         self._cov_all[row, slot, k], weight)
-            # how often the truth came from outside the core, against how often the mixture
-            # said it would: the light components' weight is scaled by the ratio
-            expected = np.where(core_components(weight), 0.0, weight).sum(axis=1)
-            group = cam * self.horizon + k
-            _discounted(outside, group, C * self.horizon, self._camera_decay,
-                        self._cam_tail_seen.reshape(-1))
-            _discounted(expected, group, C * self.horizon, self._camera_decay,
-                        self._cam_tail_expected.reshape(-1))
-            # Robbins-Monro on each step's log quantile of the core distance (against its
-            # value before this call), over the truths that came from the core (the others
-            # are the tails' business): up by rate*level when outside, down by
-            # rate*(1 - level) inside; its fixed point is the level's quantile
-            above = d2 > np.exp(self._cam_log_quantile[cam, k])
-            from_core = 1.0 - outside
-            np.add.at(self._cam_log_quantile, (cam, k), c.calibration_rate * from_core
+            self._calibrate(truth, row, slot, k, cam)
+
+    def _calibrate(self, truth: np.ndarray, row: np.ndarray, slot: np.ndarray, k: np.ndarray,
+                   cam: np.ndarray) -> None:
+        """Score ``D`` matured steps (``truth [D, 2]`` of the forecasts at ``row, slot``,
+        step ``k``, camera ``cam``) for the per-expert recalibration (module docstring)."""
+        c, C, fi = self.config, len(self._camera_index), self._filter_index
+        mean, cov = self._mean_all[row, slot, k], self._cov_all[row, slot, k]
+        d2_filter = _core_distance(truth, mean[:, fi:fi + 1], cov[:, fi:fi + 1],
+                                   np.ones((len(truth), 1)))[0]
+        weight = self._weight_all[row, slot, k].copy()  # the model's mixture alone
+        weight[:, fi] = 0.0
+        weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
+        d2, outside = _core_distance(truth, mean, cov, weight)
+        # how often the truth came from outside the core, against how often the mixture
+        # said it would: the light components' weight is scaled by the ratio
+        expected = np.where(core_components(weight), 0.0, weight).sum(axis=1)
+        group = cam * self.horizon + k
+        _discounted(outside, group, C * self.horizon, self._camera_decay,
+                    self._cam_tail_seen.reshape(-1))
+        _discounted(expected, group, C * self.horizon, self._camera_decay,
+                    self._cam_tail_expected.reshape(-1))
+        # Robbins-Monro on each step's log quantile of the distance (against its value
+        # before this call): up by rate*level when outside, down by rate*(1 - level) inside;
+        # its fixed point is the level's quantile. For the model, over the truths that came
+        # from its core (the others are the tails' business); for the filter, over all.
+        for log_quantile, distance, count in ((self._cam_log_quantile, d2, 1.0 - outside),
+                                              (self._cam_log_quantile_filter, d2_filter, 1.0)):
+            above = distance > np.exp(log_quantile[cam, k])
+            np.add.at(log_quantile, (cam, k), c.calibration_rate * count
                       * np.where(above, _LEVEL, _LEVEL - 1.0))
-            np.add.at(self._cam_matured, (cam, k), 1)
+        np.add.at(self._cam_matured, (cam, k), 1)
 
     def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction) -> Prediction:
@@ -482,14 +506,17 @@ class SelfScoring:
         self._mean_mix[rows, slot] = np.einsum('be,bned->bnd', self._shares(cams), points)
         self._mean_filter[rows, slot] = kalman.point_px()
         self._store_components(rows, slot, mean, cov, weight)
-        scales = self._scales(cams)  # [B, N]
+        self._filter_index = K = model.components
+        scales = self._scales(cams)[:, :, [0] * K + [1]]  # [B, N, K + 1] per component
         tails = self._tail_factors(cams)  # [B, N]
         point = np.einsum('bnk,bnkd->bnd', weight, mean)  # the weighted experts' forecast
-        weight = np.where(core_components(weight), weight, weight * tails[:, :, None])
+        core = np.concatenate([core_components(weight[..., :K]),  # (the filter: no tail)
+                               np.ones((*weight.shape[:2], 1), dtype=bool)], axis=2)
+        weight = np.where(core, weight, weight * tails[:, :, None])
         weight /= weight.sum(axis=2, keepdims=True)
         # the calibration reshapes the spread, not the point forecast: keep the mean
         mean = mean + (point - np.einsum('bnk,bnkd->bnd', weight, mean))[:, :, None, :]
-        return Prediction(mean, cov * scales[:, :, None, None, None], weight)
+        return Prediction(mean, cov * scales[..., None, None], weight)
 
     def _experts_of(self, model: Prediction) -> tuple[np.ndarray, np.ndarray]:
         """``([B, N, K] each component's weight within its expert, [B, N, E, 2] each

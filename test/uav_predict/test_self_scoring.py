@@ -147,6 +147,25 @@ class _Widened:
         return Prediction(made.mean_px, made.cov_px2 * self.factor, made.weight)
 
 
+def test_each_expert_is_calibrated_on_its_own_whatever_its_weight() -> None:
+    rng = np.random.default_rng(5)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(16, 400, rng)
+    windows = cut_windows(tracks)
+    # the same point forecasts, so the two stay blended; the model's regions ten times too
+    # wide, the filter's as they are: each is scaled to the truths on its own (a joint
+    # calibration of the blend's nearest component would follow the wide one alone)
+    gated = self_scored_windows(tracks, windows, _Widened(Shifted(0.0), 10.0), kalman)
+    late = slice(2 * len(windows) // 3, None)
+    assert 0.2 < np.median(gated.weight[late, -1, -1]) < 0.8  # still a blend
+    for component in (0, 1):  # the model's, then the filter's
+        diff = windows.future_px[late, -1] - gated.mean_px[late, -1, component]
+        cov = gated.cov_px2[late, -1, component]
+        d2 = np.einsum('wi,wij,wj->w', diff, np.linalg.inv(cov), diff)
+        inside = float((d2 <= CHI2_2SIGMA).mean())
+        assert 0.92 <= inside <= 0.985, (component, inside)
+
+
 @pytest.mark.parametrize('experts', [1, 3])
 def test_offline_replay_equals_the_online_tracker(experts: int) -> None:
     rng = np.random.default_rng(4)
