@@ -27,8 +27,14 @@ forecast step that point matures:
   and lost to the anti_uav expert alone on Anti-UAV410 val (docs/RESULTS.md).
 * **Forecast.** The mixture of the experts' predictive distributions with those weights
   (each model expert's components, renormalised within it, times its share times the model's
-  weight ``w``; the filter's Gaussian times ``1 - w``): its mean is the point forecast, its
-  spread contains all.
+  weight ``w``; the filter's Gaussian times ``1 - w``), its spread, is centred on a point
+  forecast blended with the same evidence at ``point_sharpness`` instead of ``sharpness``
+  (every component moved by the same offset). The evidence is a discounted sum of strongly
+  correlated terms (consecutive forecasts share all but one observed point and score the
+  same truths): within one camera it swings by several log-odds on noise, and at
+  ``sharpness`` the point would flip between two near-equal experts where a steady blend of
+  them beats either; so the point follows the evidence more gently, and the spread is the
+  leading expert's (blending two spreads that disagree as gently over-covers).
 * **Covariance recalibration, per expert.** The model's components and the filter's
   Gaussian are recalibrated apart, each on its own forecasts, whatever its weight in the
   blend. Per camera and step, the ``2σ`` quantile of the truth's realised squared
@@ -80,8 +86,10 @@ class SelfScoringConfig:
     Attributes:
         camera_half_life: Forecasts after which a camera's evidence has half its weight.
         track_half_life: The same for a track's own evidence.
-        sharpness: Log-odds of the model per unit of evidence (one forecast whose error is
-            ``e`` times the filter's adds ``log e``).
+        sharpness: Log-odds of the model per unit of evidence in the mixture's weights (one
+            forecast whose error is ``e`` times the filter's adds ``log e``).
+        point_sharpness: The same for the weights that blend the experts' point forecasts
+            (the forecast's mean).
         prior: Log-odds of the model before any evidence (0: an even blend).
         eps_px: Added to the camera's error level, px (exact labels on exact motion make
             both errors vanish; this keeps such steps from deciding much).
@@ -94,6 +102,7 @@ class SelfScoringConfig:
     camera_half_life: float = 200.0
     track_half_life: float = 30.0
     sharpness: float = 1.0
+    point_sharpness: float = 0.1
     prior: float = 0.0
     eps_px: float = 0.1
     recalibrate: bool = True
@@ -102,8 +111,8 @@ class SelfScoringConfig:
     scale_bounds: tuple[float, float] = (1e-4, 1e4)
 
     def __post_init__(self) -> None:
-        for name in ('camera_half_life', 'track_half_life', 'sharpness', 'eps_px',
-                     'calibration_rate'):
+        for name in ('camera_half_life', 'track_half_life', 'sharpness', 'point_sharpness',
+                     'eps_px', 'calibration_rate'):
             value = getattr(self, name)
             require(isinstance(value, int | float) and not isinstance(value, bool)
                     and math.isfinite(value) and value > 0, name, value,
@@ -338,26 +347,30 @@ class SelfScoring:
         rows = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
         return self._weights(cams, rows)
 
-    def _weights(self, cams: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    def _weights(self, cams: np.ndarray, rows: np.ndarray, sharpness: float | None = None
+                 ) -> np.ndarray:
         """``[B, E]`` the model experts' weights (the filter has the rest).
 
         A label style belongs to a camera, so the experts are weighed against each other by
         the camera's evidence alone: ``pi = softmax(-sharpness * E_camera)``; the model, their
         ``pi``-mixture, is weighed against the filter as one expert is, by the camera's and the
         track's evidence of the mixture's own point forecasts:
-        ``pi * sigmoid(prior - sharpness * (E_camera + E_track))``."""
+        ``pi * sigmoid(prior - sharpness * (E_camera + E_track))``, at ``config.sharpness``
+        unless ``sharpness`` is given."""
         c = self.config
+        sharpness = c.sharpness if sharpness is None else sharpness
         evidence = self._cam_evidence[cams] + np.where(rows >= 0, self._track_evidence[rows],
                                                        0.0)
-        z = np.clip(c.prior - c.sharpness * evidence, -50.0, 50.0)  # [B]
-        return self._shares(cams) / (1.0 + np.exp(-z))[:, None]
+        z = np.clip(c.prior - sharpness * evidence, -50.0, 50.0)  # [B]
+        return self._shares(cams, sharpness) / (1.0 + np.exp(-z))[:, None]
 
-    def _shares(self, cams: np.ndarray) -> np.ndarray:
+    def _shares(self, cams: np.ndarray, sharpness: float | None = None) -> np.ndarray:
         """``[B, E]`` the experts' shares of the model: ``softmax(-sharpness *
         E_camera)`` over each one's camera evidence against the filter."""
         if self.experts == 1:
             return np.ones((cams.size, 1))
-        logits = -self.config.sharpness * self._cam_expert_evidence[cams]
+        sharpness = self.config.sharpness if sharpness is None else sharpness
+        logits = -sharpness * self._cam_expert_evidence[cams]
         share = np.exp(logits - logits.max(axis=1, keepdims=True))
         return share / share.sum(axis=1, keepdims=True)
 
@@ -486,6 +499,7 @@ class SelfScoring:
         Returns:
             ``B`` forecasts with ``K + 1`` components (the model's, then the filter's).
         """
+        c = self.config
         cams = self._cameras(cameras)
         known = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
         weights = self._weights(cams, known)  # [B, E]
@@ -505,11 +519,17 @@ class SelfScoring:
             self._mean_model[rows, slot] = points
         self._mean_mix[rows, slot] = np.einsum('be,bned->bnd', self._shares(cams), points)
         self._mean_filter[rows, slot] = kalman.point_px()
+        point = np.einsum('bnk,bnkd->bnd', weight, mean)  # the mixture's mean
+        if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
+            gentle = self._weights(cams, known, c.point_sharpness)  # [B, E]
+            blended = (np.einsum('be,bned->bnd', gentle, points)
+                       + (1.0 - gentle.sum(axis=1))[:, None, None] * kalman.point_px())
+            mean = mean + (blended - point)[:, :, None, :]
+            point = blended
         self._store_components(rows, slot, mean, cov, weight)
         self._filter_index = K = model.components
         scales = self._scales(cams)[:, :, [0] * K + [1]]  # [B, N, K + 1] per component
         tails = self._tail_factors(cams)  # [B, N]
-        point = np.einsum('bnk,bnkd->bnd', weight, mean)  # the weighted experts' forecast
         core = np.concatenate([core_components(weight[..., :K]),  # (the filter: no tail)
                                np.ones((*weight.shape[:2], 1), dtype=bool)], axis=2)
         weight = np.where(core, weight, weight * tails[:, :, None])

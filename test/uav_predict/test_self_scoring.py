@@ -147,6 +147,25 @@ class _Widened:
         return Prediction(made.mean_px, made.cov_px2 * self.factor, made.weight)
 
 
+@pytest.mark.parametrize('seed', [6, 7, 8])
+def test_two_near_equal_experts_give_a_steady_blend_better_than_either(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    tracks = _tracks(6, 300, rng, noise_px=2.0)
+    windows = cut_windows(tracks)
+    # one expert leads the truth as much as the other lags it: the even blend is right, and
+    # the evidence is all noise. Weights that follow it at full sharpness flip between the
+    # two (about as wrong as either); the gentler point blend stays near the middle
+    ahead, behind = Shifted(0.5), Shifted(-0.5)
+    best_single = min(_fde_at_12(e.predict(windows.observed_px), windows.future_px)
+                      for e in (ahead, behind))
+    fdes = {}
+    for name, config in (('gentle', SelfScoringConfig()),
+                         ('sharp', SelfScoringConfig(point_sharpness=1.0))):
+        gated = self_scored_windows(tracks, windows, ahead, behind, config=config)
+        fdes[name] = _fde_at_12(gated, windows.future_px)
+    assert fdes['gentle'] < 0.95 * best_single < fdes['sharp'], (fdes, best_single)
+
+
 def test_each_expert_is_calibrated_on_its_own_whatever_its_weight() -> None:
     rng = np.random.default_rng(5)
     kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
