@@ -1,0 +1,89 @@
+"""Self-scoring settings side by side: the default model's self-scored forecast under several
+:class:`~uav_predict.self_scoring.SelfScoringConfig` variants, on annotation sets.
+
+The model's and the filter's own forecasts do not depend on the scoring, so each track's are
+computed once and shared by the variants. Prints, per set and variant, the FDE ratio to the
+Kalman filter at 8/10/12 frames on all and on clean windows, and the 2σ HDR coverage at 12
+(``--hdr-samples`` draws per window; ``uav-predict evaluate`` uses 400). For evaluation only:
+nothing here trains on the sets.
+
+    .venv/bin/python scripts/self_scoring_variants.py \\
+        '{"default": {}, "sharp point": {"point_sharpness": 1.0}}' SET [SET ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uav_predict.data.windows import cut_windows
+from uav_predict.evaluation import load_tracks
+from uav_predict.metrics import score_predictions
+from uav_predict.predictors.registry import build_predictor
+from uav_predict.self_scored import self_scored_windows
+from uav_predict.self_scoring import SelfScoringConfig
+
+HORIZONS = (8, 10, 12)
+
+
+class Remembered:
+    """A predictor whose forecasts of a batch are computed once (keyed by its bytes)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.cache: dict[str, Any] = {}
+        for name in ('min_observations', 'horizon', 'name', 'component_expert'):
+            if hasattr(inner, name):
+                setattr(self, name, getattr(inner, name))
+
+    def predict(self, batch: np.ndarray, *frames: Any) -> Any:
+        key = hashlib.sha1(np.ascontiguousarray(batch).tobytes()).hexdigest()
+        if key not in self.cache:
+            self.cache[key] = self.inner.predict(batch, *frames)
+        return self.cache[key]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('variants', help='JSON object: name -> SelfScoringConfig fields')
+    parser.add_argument('sets', nargs='+', type=Path, help='annotation files or folders')
+    parser.add_argument('--model', type=Path, default=None,
+                        help='model folder (default: the committed default model)')
+    parser.add_argument('--hdr-samples', type=int, default=256)
+    args = parser.parse_args()
+    try:
+        variants = {name: SelfScoringConfig(**fields)
+                    for name, fields in json.loads(args.variants).items()}
+    except (ValueError, TypeError) as exc:
+        parser.error(f'variants: {exc}')
+    model = Remembered(build_predictor('rnn_mdn_raw', model_dir=args.model))
+    kalman = Remembered(build_predictor('kalman_cv', horizon=model.horizon))
+    for path in args.sets:
+        tracks, _ = load_tracks(path)
+        windows = cut_windows(tracks)
+        filtered = kalman.inner.predict(windows.observed_px)
+        base = {(r.subset, r.horizon): r.fde_mean
+                for r in score_predictions('kalman_cv', filtered, windows.future_px,
+                                           windows.clean, HORIZONS, hdr_samples=10)}
+        for name, config in variants.items():
+            made = self_scored_windows(tracks, windows, model, kalman, config=config)
+            rows = {(r.subset, r.horizon): r
+                    for r in score_predictions(name, made, windows.future_px, windows.clean,
+                                               HORIZONS, hdr_samples=args.hdr_samples)}
+            ratios = ' | '.join('/'.join(f'{rows[(s, h)].fde_mean / base[(s, h)]:.3f}'
+                                         for h in HORIZONS) for s in ('all', 'clean'))
+            cover = '/'.join(f'{rows[(s, 12)].hdr_coverage_2sigma:.3f}' for s in ('all', 'clean'))
+            print(f'| {path.name} | {name} | {ratios} | {cover} |', flush=True)
+        model.cache.clear()
+        kalman.cache.clear()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
