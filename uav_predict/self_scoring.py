@@ -63,16 +63,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
-
-if TYPE_CHECKING:
-    pass
 
 #: Chi-square (2 dof) quantile of the 2σ probability 0.9545: ``-2 ln(1 - 0.9545)``.
 CHI2_2SIGMA = -2.0 * math.log(1.0 - 0.954499736)
@@ -144,6 +140,17 @@ def core_components(weight: np.ndarray) -> np.ndarray:
     return weight >= CORE_WEIGHT_SHARE * weight.max(axis=-1, keepdims=True)
 
 
+def _mahalanobis_sq(point: np.ndarray, mean: np.ndarray, cov: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``([...] squared Mahalanobis distance, [...] determinant)`` of ``[..., 2]`` points
+    under 2-D Gaussians (``mean [..., 2]``, ``cov [..., 2, 2]``, symmetric), in closed form;
+    a degenerate covariance gives a large finite distance, never an error (online use)."""
+    x, y = (point - mean)[..., 0], (point - mean)[..., 1]
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    det = np.maximum(a * c - b * b, 1e-300)
+    return (c * x * x - 2.0 * b * x * y + a * y * y) / det, det
+
+
 def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
                    weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For truths ``[D, 2]`` and their mixtures (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``,
@@ -154,10 +161,7 @@ def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     jumps) or of an ensemble (members whose cores sit apart) is close to the union of its
     substantial components' regions, not the moment-matched Gaussian's: a truth within 2σ of
     one of them is within it."""
-    x, y = (truth[:, None, :] - mean).transpose(2, 0, 1)  # [D, K] each
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]  # symmetric 2x2, closed form
-    det = np.maximum(a * c - b * b, 1e-300)
-    d2 = (c * x * x - 2.0 * b * x * y + a * y * y) / det
+    d2, det = _mahalanobis_sq(truth[:, None, :], mean, cov)  # [D, K] each
     core = core_components(weight)
     log_density = np.log(np.maximum(weight, 1e-300)) - 0.5 * d2 - 0.5 * np.log(det)
     log_density = np.where(weight > 0, log_density, -np.inf)
@@ -459,8 +463,7 @@ class SelfScoring:
         step ``k``, camera ``cam``) for the per-expert recalibration (module docstring)."""
         c, C, fi = self.config, len(self._camera_index), self._filter_index
         mean, cov = self._mean_all[row, slot, k], self._cov_all[row, slot, k]
-        d2_filter = _core_distance(truth, mean[:, fi:fi + 1], cov[:, fi:fi + 1],
-                                   np.ones((len(truth), 1)))[0]
+        d2_filter = _mahalanobis_sq(truth, mean[:, fi], cov[:, fi])[0]
         weight = self._weight_all[row, slot, k].copy()  # the model's mixture alone
         weight[:, fi] = 0.0
         weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
