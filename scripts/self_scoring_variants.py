@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from uav_common.errors import UavTrajError
 from uav_predict.data.windows import cut_windows
 from uav_predict.evaluation import load_tracks
 from uav_predict.metrics import score_predictions
@@ -62,9 +63,20 @@ def main() -> int:
                     for name, fields in json.loads(args.variants).items()}
     except (ValueError, TypeError) as exc:
         parser.error(f'variants: {exc}')
-    model = Remembered(build_predictor('rnn_mdn_raw', model_dir=args.model))
+    try:
+        score_sets(variants, args.sets, args.model, args.hdr_samples)
+    except UavTrajError as exc:  # a missing or malformed set or model: one line
+        print(f'self_scoring_variants.py: error: {exc}', file=sys.stderr)
+        return 2
+    return 0
+
+
+def score_sets(variants: dict[str, SelfScoringConfig], sets: list[Path], model_dir: Path | None,
+               hdr_samples: int) -> None:
+    """Print one table row per set and variant (module docstring)."""
+    model = Remembered(build_predictor('rnn_mdn_raw', model_dir=model_dir))
     kalman = Remembered(build_predictor('kalman_cv', horizon=model.horizon))
-    for path in args.sets:
+    for path in sets:
         tracks, _ = load_tracks(path)
         windows = cut_windows(tracks)
         filtered = kalman.inner.predict(windows.observed_px)
@@ -75,14 +87,13 @@ def main() -> int:
             made = self_scored_windows(tracks, windows, model, kalman, config=config)
             rows = {(r.subset, r.horizon): r
                     for r in score_predictions(name, made, windows.future_px, windows.clean,
-                                               HORIZONS, hdr_samples=args.hdr_samples)}
+                                               HORIZONS, hdr_samples=hdr_samples)}
             ratios = ' | '.join('/'.join(f'{rows[(s, h)].fde_mean / base[(s, h)]:.3f}'
                                          for h in HORIZONS) for s in ('all', 'clean'))
             cover = '/'.join(f'{rows[(s, 12)].hdr_coverage_2sigma:.3f}' for s in ('all', 'clean'))
             print(f'| {path.name} | {name} | {ratios} | {cover} |', flush=True)
         model.cache.clear()
         kalman.cache.clear()
-    return 0
 
 
 if __name__ == '__main__':
