@@ -131,3 +131,41 @@ def test_sigint_while_the_node_is_being_built_stops_it_cleanly(dds_env: dict[str
     log = _interrupt_after(predictor, 'predicting with')
     _assert_clean(predictor, log)
     assert 'observations,' in log and 'predictions' in log, log  # the shutdown summary
+
+
+_SIGNAL_IN_A_CALLBACK = """
+import os, signal, sys, time
+import rclpy
+from rclpy.node import Node
+from uav_common.ros.node_main import run_node, spin_until_stopped
+
+def make():
+    node = Node('signalled')
+    def tick():
+        os.kill(os.getpid(), signal.SIGTERM if sys.argv[1] == 'term' else signal.SIGINT)
+        time.sleep(0.3)  # Python code keeps running after the signal ...
+        import xml.dom.minidom  # ... and a first import, as the generator's scipy was
+        print('callback finished', flush=True)
+        timer.cancel()
+    timer = node.create_timer(0.05, tick)
+    return node
+
+sys.exit(run_node(make, spin_until_stopped, [], errors=(), report=print))
+"""
+
+
+@pytest.mark.parametrize('which', ['int', 'term'])
+def test_a_signal_inside_a_callback_lets_it_finish_and_exits_0(dds_env: dict[str, str],
+                                                                which: str) -> None:
+    """The node's own callback signals its process, then runs on (a sleep, a first import):
+    the callback completes, the loop ends, exit 0. With the signal raising a
+    KeyboardInterrupt there (rclpy.spin's handlers), the callback was cut short, and a
+    KeyboardInterrupt inside an import made CPython end the process by SIGINT (-2) at exit
+    although main returned 0: the generator's rare death when stopped during its first tick."""
+    process = subprocess.run([PYTHON, '-c', _SIGNAL_IN_A_CALLBACK, which], env=dds_env,
+                             capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    log = process.stdout + process.stderr
+    assert process.returncode == 0, log
+    assert 'callback finished' in log, log
+    for text in ERROR_LOOKING:
+        assert text not in log, log

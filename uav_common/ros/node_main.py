@@ -79,6 +79,39 @@ def signals_end_loop() -> Iterator[Callable[[], bool]]:
         install_signal_handlers(options)
 
 
+def spin_until_stopped(node: Node, executor: Any = None,
+                       done: Callable[[], bool] = lambda: False) -> None:
+    """Spin ``node`` until ``done()`` holds or SIGINT / SIGTERM arrives (or the context ends).
+
+    Short ``spin_once`` calls inside :func:`signals_end_loop`: a signal only ends the loop
+    between callbacks, so no ``KeyboardInterrupt`` lands inside one. That matters beyond tidy
+    logs: a ``KeyboardInterrupt`` raised inside an ``import`` (a callback's first, lazy import
+    of scipy, say) makes CPython end the process by SIGINT at exit (return code -2) even when
+    the exception was caught and ``main`` returned 0.
+
+    Args:
+        node: The node to spin.
+        executor: The executor to spin (``node`` already added to it); None builds a
+            ``SingleThreadedExecutor`` inside the loop's signal handling (a signal that
+            arrives while it is being built leaves no half-built executor behind) and shuts
+            it down afterwards.
+        done: Checked after every ``spin_once``; True ends the loop.
+    """
+    with signals_end_loop() as running:
+        own = executor is None
+        if own:
+            from rclpy.executors import SingleThreadedExecutor
+
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+        try:
+            while running() and not done():
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            if own:
+                executor.shutdown(timeout_sec=1.0)
+
+
 def _console_only_logging(context: Any) -> None:
     """Finish rcl logging of ``context`` before the node is destroyed (idempotent).
 

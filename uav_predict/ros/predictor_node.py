@@ -65,7 +65,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from uav_common.errors import ConfigError
-from uav_common.ros.node_main import print_invalid_parameters, run_node, signals_end_loop
+from uav_common.ros.node_main import print_invalid_parameters, run_node, spin_until_stopped
 from uav_predict.errors import UavPredictError
 from uav_predict.input_monitor import InputMonitor
 from uav_predict.predictors.base import Predictor, uses_image_position
@@ -575,22 +575,9 @@ def _spin(node: PredictorNode) -> None:
         # spin() would block in C++ and never let Python's SIGINT handler run; short
         # spin_once calls hand control back to Python between events. A signal only ends the
         # loop (no KeyboardInterrupt inside a callback, which would be logged as FATAL).
-        with signals_end_loop() as running:
-            while running():
-                executor.spin_once(timeout_sec=0.1)
+        spin_until_stopped(node, executor)
     else:
-        from rclpy.executors import SingleThreadedExecutor
-
-        # as rclpy.spin(node) does, but a signal only ends the loop: one arriving while the
-        # executor is being built must not leave a half-built executor behind
-        with signals_end_loop() as running:
-            single = SingleThreadedExecutor()
-            single.add_node(node)
-            try:
-                while running():
-                    single.spin_once(timeout_sec=0.1)
-            finally:
-                single.shutdown(timeout_sec=1.0)
+        spin_until_stopped(node)  # as rclpy.spin(node) does, but a signal only ends the loop
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -73,7 +73,7 @@ from visualization_msgs.msg import MarkerArray
 from uav_common.cloud_layout import pack_detections
 from uav_common.configuration import require, require_topic_name
 from uav_common.errors import ConfigError
-from uav_common.ros.node_main import print_invalid_parameters, run_node
+from uav_common.ros.node_main import print_invalid_parameters, run_node, spin_until_stopped
 from uav_synth.camera import frustum_corners
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.pipeline import Rejection, SynthConfig, generate_one
@@ -578,7 +578,9 @@ class GeneratorNode(Node):
 
 
 def _spin(node: GeneratorNode) -> None:
-    rclpy.spin_until_future_complete(node, node.finished)
+    # A signal only ends the loop, between callbacks: one landing in a tick's first, lazy
+    # import (scipy, for the camera's heading lag) killed the process by SIGINT at exit.
+    spin_until_stopped(node, done=node.finished.done)
 
 
 def main(args: Sequence[str] | None = None) -> int:
