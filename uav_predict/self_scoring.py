@@ -68,7 +68,7 @@ import numpy as np
 
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.base import Prediction, weighted_mean
 
 #: Chi-square (2 dof) quantile of the 2σ probability 0.9545: ``-2 ln(1 - 0.9545)``.
 CHI2_2SIGMA = -2.0 * math.log(1.0 - 0.954499736)
@@ -145,17 +145,19 @@ def _mahalanobis_sq(point: np.ndarray, mean: np.ndarray, cov: np.ndarray
     """``([...] squared Mahalanobis distance, [...] determinant)`` of ``[..., 2]`` points
     under 2-D Gaussians (``mean [..., 2]``, ``cov [..., 2, 2]``, symmetric), in closed form;
     a degenerate covariance gives a large finite distance, never an error (online use)."""
-    x, y = (point - mean)[..., 0], (point - mean)[..., 1]
+    diff = point - mean
+    x, y = diff[..., 0], diff[..., 1]
     a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
     det = np.maximum(a * c - b * b, 1e-300)
     return (c * x * x - 2.0 * b * x * y + a * y * y) / det, det
 
 
 def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-                   weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                   weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For truths ``[D, 2]`` and their mixtures (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``,
     ``weight [D, K]``): ``([D] squared Mahalanobis distance to the nearest core component,
-    [D] posterior probability that the truth came from a component outside the core)``.
+    [D] posterior probability that the truth came from a component outside the core,
+    [D, K] the core)``.
 
     The highest-density region of a heavy-tailed mixture (light, wide components for label
     jumps) or of an ensemble (members whose cores sit apart) is close to the union of its
@@ -163,34 +165,58 @@ def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     one of them is within it."""
     d2, det = _mahalanobis_sq(truth[:, None, :], mean, cov)  # [D, K] each
     core = core_components(weight)
-    log_density = np.log(np.maximum(weight, 1e-300)) - 0.5 * d2 - 0.5 * np.log(det)
-    log_density = np.where(weight > 0, log_density, -np.inf)
-    responsibility = np.exp(log_density - log_density.max(axis=1, keepdims=True))
-    responsibility /= responsibility.sum(axis=1, keepdims=True)
-    outside = np.where(core, 0.0, responsibility).sum(axis=1)
-    return np.where(core, d2, np.inf).min(axis=1), outside
+    # densities relative to the nearest live component's exp(-d2 / 2), in which that
+    # component's term is positive and one that underflows is negligible next to it (no
+    # logs: exp and log of [D, K] arrays were much of this function's time)
+    d2_live = np.where(weight > 0, d2, np.inf)
+    density = weight / np.sqrt(det) * np.exp(-0.5 * (d2_live
+                                                     - d2_live.min(axis=1, keepdims=True)))
+    outside = np.where(core, 0.0, density).sum(axis=1) / density.sum(axis=1)
+    return np.where(core, d2, np.inf).min(axis=1), outside, core
+
+
+_POWER_TABLES: dict[float, np.ndarray] = {}
+
+
+def _powers(decay: float, count: int) -> np.ndarray:
+    """``decay ** arange(m)`` for some ``m >= count`` (cached per decay: indexing the table
+    is several times faster than a power of every element)."""
+    table = _POWER_TABLES.get(decay)
+    if table is None or table.size < count:
+        if len(_POWER_TABLES) >= 64:  # a few decays per process in practice: stay bounded
+            _POWER_TABLES.clear()
+        size = max(count, 256, 0 if table is None else 2 * table.size)
+        table = _POWER_TABLES[decay] = decay ** np.arange(size)
+    return table
 
 
 def _discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
-                state: np.ndarray) -> None:
+                state: np.ndarray, *, ordered: bool = False) -> None:
     """``state[g] = decay**n * state[g] + sum_i decay**(n - 1 - i) * values_i`` for every
-    group ``g`` over its ``n`` values in order (``groups``: ``[V]`` ints < ``count``): the
-    recursion ``s = decay * s + v`` applied value by value, in closed form."""
+    group ``g`` over its ``n`` values in order (``groups``: ``[V]`` ints < ``count``;
+    ``ordered``: they are already sorted): the recursion ``s = decay * s + v`` applied value
+    by value, in closed form."""
     if values.size == 0:
         return
+    powers = _powers(decay, values.size + 1)
     if groups.min() == groups.max():  # one group (one track, one camera): the common case
         only, size = int(groups[0]), values.size
-        state[only] = (state[only] * decay ** size
-                       + float(values @ decay ** np.arange(size - 1, -1, -1)))
+        state[only] = state[only] * powers[size] + float(values @ powers[size - 1::-1])
         return
-    order = np.argsort(groups, kind='stable')
+    order = slice(None) if ordered else np.argsort(groups, kind='stable')
     g = groups[order]
     first = np.searchsorted(g, np.arange(count))
     n = np.bincount(groups, minlength=count)
     position = np.arange(values.size) - first[g]  # rank within its group
-    power = n[g] - 1 - position
-    np.multiply(state, decay ** n, out=state)
-    np.add.at(state, g, values[order] * decay ** power)
+    np.multiply(state, powers[n], out=state)
+    state += np.bincount(g, weights=values[order] * powers[n[g] - 1 - position],
+                         minlength=count)
+
+
+def _flat(array: np.ndarray) -> np.ndarray:
+    """A ``[R, N, N, ...]`` state array (row, slot, step) as ``[R * N * N, ...]`` (a view):
+    one flat index gathers faster than three."""
+    return array.reshape(-1, *array.shape[3:])
 
 
 class SelfScoring:
@@ -223,6 +249,13 @@ class SelfScoring:
                 raise UavPredictError(msg)
             self._component_expert = groups
             self.experts = E
+        # where each expert's components start, if each expert's are one run in expert
+        # order (an ensemble's are): sums over them are then a reduceat, not a matmul
+        self._expert_starts = (
+            None if self._component_expert is None
+            or (np.diff(self._component_expert) < 0).any()
+            or (np.diff(self._component_expert) > 1).any()
+            else np.flatnonzero(np.diff(self._component_expert, prepend=-1)))
         # discount per matured step (a forecast has N of them)
         self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
         self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
@@ -256,11 +289,10 @@ class SelfScoring:
 
         E = self.experts
         self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
-        # [R, slot, step, E, 2] each model expert's point forecast (kept with E > 1 only)
-        self._mean_model = grown(getattr(self, '_mean_model', None), (N, N, E, 2), 0.0)
-        self._mean_filter = grown(getattr(self, '_mean_filter', None), (N, N, 2), 0.0)
-        # [R, slot, step, 2] the model's point forecast (its experts' mixture)
-        self._mean_mix = grown(getattr(self, '_mean_mix', None), (N, N, 2), 0.0)
+        # [R, slot, step, 2 + E, 2] the point forecasts of the model (its experts' mixture),
+        # of the filter and of each model expert: one gather reads them all
+        self._points = grown(getattr(self, '_points', None), (N, N, 2 + E, 2), 0.0)
+        # [R, slot, step, K, ...] the unscaled mixtures (weightless components pad them)
         K = self._components
         self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
         self._cov_all = grown(getattr(self, '_cov_all', None), (N, N, K, 2, 2), 1.0)
@@ -283,7 +315,8 @@ class SelfScoring:
             self._weight_all = np.concatenate(
                 [self._weight_all, np.zeros((*self._weight_all.shape[:3], pad))], axis=3)
             self._components = K
-        self._weight_all[rows, slot] = 0.0
+        if self._components > K:
+            self._weight_all[rows, slot] = 0.0
         self._mean_all[rows, slot, :, :K] = mean
         self._cov_all[rows, slot, :, :K] = cov
         self._weight_all[rows, slot, :, :K] = weight
@@ -434,8 +467,10 @@ class SelfScoring:
         k = steps[r, slot] - 1
         row = rows[r]
         truth = points[r]  # [D, 2]
-        e_model = np.linalg.norm(self._mean_mix[row, slot, k] - truth, axis=-1)
-        e_filter = np.linalg.norm(self._mean_filter[row, slot, k] - truth, axis=-1)
+        at = (row * self.horizon + slot) * self.horizon + k  # into [R * N * N] (row, slot, k)
+        diff = _flat(self._points)[at] - truth[:, None]  # [D, 2 + E, 2]
+        errors = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)  # [D, 2 + E]
+        e_model, e_filter = errors[:, 0], errors[:, 1]
         cam = self._track_camera[row]
         C = len(self._camera_index)
         c = self.config
@@ -446,31 +481,30 @@ class SelfScoring:
         terms = (e_model - e_filter) / level / self.horizon
         _discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
         evidence = self._track_evidence[rows]
-        _discounted(terms, r, len(rows), self._track_decay, evidence)
+        _discounted(terms, r, len(rows), self._track_decay, evidence, ordered=True)
         self._track_evidence[rows] = evidence
         E = self.experts
         if E > 1:  # each expert against the filter, per camera: their shares of the model
-            e_expert = np.linalg.norm(self._mean_model[row, slot, k] - truth[:, None], axis=-1)
-            expert_terms = (e_expert - e_filter[:, None]) / level[:, None] / self.horizon
+            expert_terms = (errors[:, 2:] - e_filter[:, None]) / level[:, None] / self.horizon
             _discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
                         self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
-            self._calibrate(truth, row, slot, k, cam)
+            self._calibrate(truth, at, k, cam)
 
-    def _calibrate(self, truth: np.ndarray, row: np.ndarray, slot: np.ndarray, k: np.ndarray,
+    def _calibrate(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
                    cam: np.ndarray) -> None:
-        """Score ``D`` matured steps (``truth [D, 2]`` of the forecasts at ``row, slot``,
+        """Score ``D`` matured steps (``truth [D, 2]`` of the stored forecasts' steps ``at``,
         step ``k``, camera ``cam``) for the per-expert recalibration (module docstring)."""
         c, C, fi = self.config, len(self._camera_index), self._filter_index
-        mean, cov = self._mean_all[row, slot, k], self._cov_all[row, slot, k]
+        mean, cov = _flat(self._mean_all)[at], _flat(self._cov_all)[at]
         d2_filter = _mahalanobis_sq(truth, mean[:, fi], cov[:, fi])[0]
-        weight = self._weight_all[row, slot, k].copy()  # the model's mixture alone
+        weight = _flat(self._weight_all)[at]  # (a copy) the model's mixture alone
         weight[:, fi] = 0.0
         weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
-        d2, outside = _core_distance(truth, mean, cov, weight)
+        d2, outside, core = _core_distance(truth, mean, cov, weight)
         # how often the truth came from outside the core, against how often the mixture
         # said it would: the light components' weight is scaled by the ratio
-        expected = np.where(core_components(weight), 0.0, weight).sum(axis=1)
+        expected = np.where(core, 0.0, weight).sum(axis=1)
         group = cam * self.horizon + k
         _discounted(outside, group, C * self.horizon, self._camera_decay,
                     self._cam_tail_seen.reshape(-1))
@@ -518,14 +552,13 @@ class SelfScoring:
         rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
-        if self.experts > 1:  # (one expert: its forecast is the mixture's)
-            self._mean_model[rows, slot] = points
-        self._mean_mix[rows, slot] = np.einsum('be,bned->bnd', self._shares(cams), points)
-        self._mean_filter[rows, slot] = kalman.point_px()
-        point = np.einsum('bnk,bnkd->bnd', weight, mean)  # the mixture's mean
+        self._points[rows, slot] = np.concatenate(
+            [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
+             kalman.point_px()[:, :, None], points], axis=2)
+        point = weighted_mean(weight, mean)  # the mixture's mean
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
             gentle = self._weights(cams, known, c.point_sharpness)  # [B, E]
-            blended = (np.einsum('be,bned->bnd', gentle, points)
+            blended = (weighted_mean(gentle[:, None], points)
                        + (1.0 - gentle.sum(axis=1))[:, None, None] * kalman.point_px())
             mean = mean + (blended - point)[:, :, None, :]
             point = blended
@@ -538,7 +571,7 @@ class SelfScoring:
         weight = np.where(core, weight, weight * tails[:, :, None])
         weight /= weight.sum(axis=2, keepdims=True)
         # the calibration reshapes the spread, not the point forecast: keep the mean
-        mean = mean + (point - np.einsum('bnk,bnkd->bnd', weight, mean))[:, :, None, :]
+        mean = mean + (point - weighted_mean(weight, mean))[:, :, None, :]
         return Prediction(mean, cov * scales[..., None, None], weight)
 
     def _experts_of(self, model: Prediction) -> tuple[np.ndarray, np.ndarray]:
@@ -551,10 +584,15 @@ class SelfScoring:
             msg = (f'the model forecast has {model.components} components, the experts '
                    f'cover {groups.size}')
             raise UavPredictError(msg)
+        starts = self._expert_starts
+        if starts is not None:  # each expert's components are one run
+            total = np.add.reduceat(model.weight, starts, axis=2)  # [B, N, E]
+            own = model.weight / total[:, :, groups]
+            return own, np.add.reduceat(own[..., None] * model.mean_px, starts, axis=2)
         one_hot = np.eye(self.experts)[groups]  # [K, E]
         total = model.weight @ one_hot  # [B, N, E]
         own = model.weight / total[:, :, groups]
-        points = np.einsum('bnk,ke,bnkd->bned', own, one_hot, model.mean_px)
+        points = np.matmul(one_hot.T, own[..., None] * model.mean_px)  # [B, N, E, 2]
         return own, points
 
     def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],

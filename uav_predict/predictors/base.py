@@ -16,6 +16,12 @@ import numpy as np
 from uav_predict.errors import UavPredictError
 
 
+def weighted_mean(weight: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``[..., 2]``: ``points [..., K, 2]`` averaged with ``weight [..., K]`` (as a batched
+    matrix product, a few times faster than the equal ``einsum`` on these small shapes)."""
+    return np.matmul(weight[..., None, :], points)[..., 0, :]
+
+
 @dataclass(frozen=True)
 class Prediction:
     """Gaussian-mixture predictions of ``N`` future positions for ``B`` tracks.
@@ -52,7 +58,7 @@ class Prediction:
 
     def point_px(self) -> np.ndarray:
         """``[B, N, 2]`` point forecast: the mixture mean."""
-        return np.einsum('bnk,bnkd->bnd', self.weight, self.mean_px)
+        return weighted_mean(self.weight, self.mean_px)
 
     def moment_matched_cov_px2(self) -> np.ndarray:
         """``[B, N, 2, 2]`` covariance of the whole mixture (law of total covariance)."""
