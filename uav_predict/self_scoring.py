@@ -148,8 +148,20 @@ def _mahalanobis_sq(point: np.ndarray, mean: np.ndarray, cov: np.ndarray
     diff = point - mean
     x, y = diff[..., 0], diff[..., 1]
     a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    det = np.maximum(a * c - b * b, 1e-300)
-    return (c * x * x - 2.0 * b * x * y + a * y * y) / det, det
+    det = a * c  # (in place from here: these run on every matured step's components)
+    det -= b * b
+    np.maximum(det, 1e-300, out=det)
+    d2 = c * x
+    d2 *= x
+    term = b * x
+    term *= y
+    term *= 2.0
+    d2 -= term
+    np.multiply(a, y, out=term)
+    term *= y
+    d2 += term
+    d2 /= det
+    return d2, det
 
 
 def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
@@ -169,8 +181,11 @@ def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     # component's term is positive and one that underflows is negligible next to it (no
     # logs: exp and log of [D, K] arrays were much of this function's time)
     d2_live = np.where(weight > 0, d2, np.inf)
-    density = weight / np.sqrt(det) * np.exp(-0.5 * (d2_live
-                                                     - d2_live.min(axis=1, keepdims=True)))
+    density = d2_live - d2_live.min(axis=1, keepdims=True)
+    density *= -0.5
+    np.exp(density, out=density)
+    density *= weight
+    density /= np.sqrt(det, out=det)  # (det is not needed after this)
     outside = np.where(core, 0.0, density).sum(axis=1) / density.sum(axis=1)
     return np.where(core, d2, np.inf).min(axis=1), outside, core
 
@@ -302,9 +317,10 @@ class SelfScoring:
         self._free.extend(range(capacity - 1, old - 1, -1))
 
     def _store_components(self, rows: np.ndarray, slot: np.ndarray, mean: np.ndarray,
-                          cov: np.ndarray, weight: np.ndarray) -> None:
+                          covs: Sequence[np.ndarray], weight: np.ndarray) -> None:
         """Keep the unscaled mixtures of new forecasts (padded with weightless components
-        to a common count) for the calibration."""
+        to a common count) for the calibration; ``covs``: the covariances of the leading
+        components, then of the rest (the model's, the filter's: never concatenated)."""
         K = mean.shape[2]
         if self._components < K:
             pad = K - self._components
@@ -315,11 +331,16 @@ class SelfScoring:
             self._weight_all = np.concatenate(
                 [self._weight_all, np.zeros((*self._weight_all.shape[:3], pad))], axis=3)
             self._components = K
+        at = rows * self.horizon + slot  # (one flat index writes faster than two)
+        weights = self._weight_all.reshape(-1, *self._weight_all.shape[2:])
         if self._components > K:
-            self._weight_all[rows, slot] = 0.0
-        self._mean_all[rows, slot, :, :K] = mean
-        self._cov_all[rows, slot, :, :K] = cov
-        self._weight_all[rows, slot, :, :K] = weight
+            weights[at] = 0.0
+        self._mean_all.reshape(-1, *self._mean_all.shape[2:])[at, :, :K] = mean
+        cov_all, start = self._cov_all.reshape(-1, *self._cov_all.shape[2:]), 0
+        for cov in covs:
+            cov_all[at, :, start:start + cov.shape[2]] = cov
+            start += cov.shape[2]
+        weights[at, :, :K] = weight
 
     def _cameras(self, names: Sequence[str]) -> np.ndarray:
         """``[B]`` camera indices, new cameras added (beyond :data:`MAX_CAMERAS` distinct
@@ -548,7 +569,6 @@ class SelfScoring:
                                  kalman.weight * (1.0 - weights.sum(axis=1))[:, None, None]],
                                 axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
-        cov = np.concatenate([model.cov_px2, kalman.cov_px2], axis=2)  # [B, N, K+1, 2, 2]
         rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
@@ -562,9 +582,12 @@ class SelfScoring:
                        + (1.0 - gentle.sum(axis=1))[:, None, None] * kalman.point_px())
             mean = mean + (blended - point)[:, :, None, :]
             point = blended
-        self._store_components(rows, slot, mean, cov, weight)
+        self._store_components(rows, slot, mean, (model.cov_px2, kalman.cov_px2), weight)
         self._filter_index = K = model.components
-        scales = self._scales(cams)[:, :, [0] * K + [1]]  # [B, N, K + 1] per component
+        scales = self._scales(cams)  # [B, N, 2]: the model's components', the filter's
+        cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
+        np.multiply(model.cov_px2, scales[:, :, None, 0, None, None], out=cov[:, :, :K])
+        np.multiply(kalman.cov_px2, scales[:, :, None, 1, None, None], out=cov[:, :, K:])
         tails = self._tail_factors(cams)  # [B, N]
         core = np.concatenate([core_components(weight[..., :K]),  # (the filter: no tail)
                                np.ones((*weight.shape[:2], 1), dtype=bool)], axis=2)
@@ -572,7 +595,7 @@ class SelfScoring:
         weight /= weight.sum(axis=2, keepdims=True)
         # the calibration reshapes the spread, not the point forecast: keep the mean
         mean = mean + (point - weighted_mean(weight, mean))[:, :, None, :]
-        return Prediction(mean, cov * scales[..., None, None], weight)
+        return Prediction(mean, cov, weight)
 
     def _experts_of(self, model: Prediction) -> tuple[np.ndarray, np.ndarray]:
         """``([B, N, K] each component's weight within its expert, [B, N, E, 2] each
