@@ -69,6 +69,13 @@ import numpy as np
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, weighted_mean
+from uav_predict.scoring_kernels import (
+    core_components,
+    core_distance,
+    discounted,
+    flat_steps,
+    gaussian_distance_sq,
+)
 
 #: Chi-square (2 dof) quantile of the 2σ probability 0.9545: ``-2 ln(1 - 0.9545)``.
 CHI2_2SIGMA = -2.0 * math.log(1.0 - 0.954499736)
@@ -128,111 +135,6 @@ class SelfScoringConfig:
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
-
-#: A component belongs to a mixture's core when its weight is at least this share of the
-#: heaviest component's.
-CORE_WEIGHT_SHARE = 0.25
-
-
-def core_components(weight: np.ndarray) -> np.ndarray:
-    """``[..., K]`` bool: the components of each mixture (weights ``[..., K]``) that are
-    substantial: at least :data:`CORE_WEIGHT_SHARE` of the heaviest one's weight."""
-    return weight >= CORE_WEIGHT_SHARE * weight.max(axis=-1, keepdims=True)
-
-
-def _mahalanobis_sq(point: np.ndarray, mean: np.ndarray, cov: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """``([...] squared Mahalanobis distance, [...] determinant)`` of ``[..., 2]`` points
-    under 2-D Gaussians (``mean [..., 2]``, ``cov [..., 2, 2]``, symmetric), in closed form;
-    a degenerate covariance gives a large finite distance, never an error (online use)."""
-    diff = point - mean
-    x, y = diff[..., 0], diff[..., 1]
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    det = a * c  # (in place from here: these run on every matured step's components)
-    det -= b * b
-    np.maximum(det, 1e-300, out=det)
-    d2 = c * x
-    d2 *= x
-    term = b * x
-    term *= y
-    term *= 2.0
-    d2 -= term
-    np.multiply(a, y, out=term)
-    term *= y
-    d2 += term
-    d2 /= det
-    return d2, det
-
-
-def _core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-                   weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For truths ``[D, 2]`` and their mixtures (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``,
-    ``weight [D, K]``): ``([D] squared Mahalanobis distance to the nearest core component,
-    [D] posterior probability that the truth came from a component outside the core,
-    [D, K] the core)``.
-
-    The highest-density region of a heavy-tailed mixture (light, wide components for label
-    jumps) or of an ensemble (members whose cores sit apart) is close to the union of its
-    substantial components' regions, not the moment-matched Gaussian's: a truth within 2σ of
-    one of them is within it."""
-    d2, det = _mahalanobis_sq(truth[:, None, :], mean, cov)  # [D, K] each
-    core = core_components(weight)
-    # densities relative to the nearest live component's exp(-d2 / 2), in which that
-    # component's term is positive and one that underflows is negligible next to it (no
-    # logs: exp and log of [D, K] arrays were much of this function's time)
-    d2_live = np.where(weight > 0, d2, np.inf)
-    density = d2_live - d2_live.min(axis=1, keepdims=True)
-    density *= -0.5
-    np.exp(density, out=density)
-    density *= weight
-    density /= np.sqrt(det, out=det)  # (det is not needed after this)
-    outside = np.where(core, 0.0, density).sum(axis=1) / density.sum(axis=1)
-    return np.where(core, d2, np.inf).min(axis=1), outside, core
-
-
-_POWER_TABLES: dict[float, np.ndarray] = {}
-
-
-def _powers(decay: float, count: int) -> np.ndarray:
-    """``decay ** arange(m)`` for some ``m >= count`` (cached per decay: indexing the table
-    is several times faster than a power of every element)."""
-    table = _POWER_TABLES.get(decay)
-    if table is None or table.size < count:
-        if len(_POWER_TABLES) >= 64:  # a few decays per process in practice: stay bounded
-            _POWER_TABLES.clear()
-        size = max(count, 256, 0 if table is None else 2 * table.size)
-        table = _POWER_TABLES[decay] = decay ** np.arange(size)
-    return table
-
-
-def _discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
-                state: np.ndarray, *, ordered: bool = False) -> None:
-    """``state[g] = decay**n * state[g] + sum_i decay**(n - 1 - i) * values_i`` for every
-    group ``g`` over its ``n`` values in order (``groups``: ``[V]`` ints < ``count``;
-    ``ordered``: they are already sorted): the recursion ``s = decay * s + v`` applied value
-    by value, in closed form."""
-    if values.size == 0:
-        return
-    powers = _powers(decay, values.size + 1)
-    if groups.min() == groups.max():  # one group (one track, one camera): the common case
-        only, size = int(groups[0]), values.size
-        state[only] = state[only] * powers[size] + float(values @ powers[size - 1::-1])
-        return
-    order = slice(None) if ordered else np.argsort(groups, kind='stable')
-    g = groups[order]
-    first = np.searchsorted(g, np.arange(count))
-    n = np.bincount(groups, minlength=count)
-    position = np.arange(values.size) - first[g]  # rank within its group
-    np.multiply(state, powers[n], out=state)
-    state += np.bincount(g, weights=values[order] * powers[n[g] - 1 - position],
-                         minlength=count)
-
-
-def _flat(array: np.ndarray) -> np.ndarray:
-    """A ``[R, N, N, ...]`` state array (row, slot, step) as ``[R * N * N, ...]`` (a view):
-    one flat index gathers faster than three."""
-    return array.reshape(-1, *array.shape[3:])
-
 
 class SelfScoring:
     """Causal expert weighting and recalibration of model and filter forecasts (module doc).
@@ -489,25 +391,25 @@ class SelfScoring:
         row = rows[r]
         truth = points[r]  # [D, 2]
         at = (row * self.horizon + slot) * self.horizon + k  # into [R * N * N] (row, slot, k)
-        diff = _flat(self._points)[at] - truth[:, None]  # [D, 2 + E, 2]
+        diff = flat_steps(self._points)[at] - truth[:, None]  # [D, 2 + E, 2]
         errors = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)  # [D, 2 + E]
         e_model, e_filter = errors[:, 0], errors[:, 1]
         cam = self._track_camera[row]
         C = len(self._camera_index)
         c = self.config
         # the camera's error level, this call's steps included, makes the terms scale free
-        _discounted(0.5 * (e_model + e_filter), cam, C, self._camera_decay, self._cam_error_sum)
-        _discounted(np.ones(r.size), cam, C, self._camera_decay, self._cam_error_count)
+        discounted(0.5 * (e_model + e_filter), cam, C, self._camera_decay, self._cam_error_sum)
+        discounted(np.ones(r.size), cam, C, self._camera_decay, self._cam_error_count)
         level = self._cam_error_sum[cam] / self._cam_error_count[cam] + c.eps_px
         terms = (e_model - e_filter) / level / self.horizon
-        _discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
+        discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
         evidence = self._track_evidence[rows]
-        _discounted(terms, r, len(rows), self._track_decay, evidence, ordered=True)
+        discounted(terms, r, len(rows), self._track_decay, evidence, ordered=True)
         self._track_evidence[rows] = evidence
         E = self.experts
         if E > 1:  # each expert against the filter, per camera: their shares of the model
             expert_terms = (errors[:, 2:] - e_filter[:, None]) / level[:, None] / self.horizon
-            _discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
+            discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
                         self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
             self._calibrate(truth, at, k, cam)
@@ -517,19 +419,19 @@ class SelfScoring:
         """Score ``D`` matured steps (``truth [D, 2]`` of the stored forecasts' steps ``at``,
         step ``k``, camera ``cam``) for the per-expert recalibration (module docstring)."""
         c, C, fi = self.config, len(self._camera_index), self._filter_index
-        mean, cov = _flat(self._mean_all)[at], _flat(self._cov_all)[at]
-        d2_filter = _mahalanobis_sq(truth, mean[:, fi], cov[:, fi])[0]
-        weight = _flat(self._weight_all)[at]  # (a copy) the model's mixture alone
+        mean, cov = flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at]
+        d2_filter = gaussian_distance_sq(truth, mean[:, fi], cov[:, fi])[0]
+        weight = flat_steps(self._weight_all)[at]  # (a copy) the model's mixture alone
         weight[:, fi] = 0.0
         weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
-        d2, outside, core = _core_distance(truth, mean, cov, weight)
+        d2, outside, core = core_distance(truth, mean, cov, weight)
         # how often the truth came from outside the core, against how often the mixture
         # said it would: the light components' weight is scaled by the ratio
         expected = np.where(core, 0.0, weight).sum(axis=1)
         group = cam * self.horizon + k
-        _discounted(outside, group, C * self.horizon, self._camera_decay,
+        discounted(outside, group, C * self.horizon, self._camera_decay,
                     self._cam_tail_seen.reshape(-1))
-        _discounted(expected, group, C * self.horizon, self._camera_decay,
+        discounted(expected, group, C * self.horizon, self._camera_decay,
                     self._cam_tail_expected.reshape(-1))
         # Robbins-Monro on each step's log quantile of the distance (against its value
         # before this call): up by rate*level when outside, down by rate*(1 - level) inside;

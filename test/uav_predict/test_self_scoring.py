@@ -11,13 +11,9 @@ from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+from uav_predict.scoring_kernels import core_distance, discounted
 from uav_predict.self_scored import SelfScoredModel, self_scored_windows
-from uav_predict.self_scoring import (
-    CHI2_2SIGMA,
-    SelfScoring,
-    SelfScoringConfig,
-    _discounted,
-)
+from uav_predict.self_scoring import CHI2_2SIGMA, SelfScoring, SelfScoringConfig
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
 HORIZON = 12
@@ -231,16 +227,49 @@ def test_several_observations_of_a_track_in_one_batch_equal_one_by_one() -> None
 
 def test_discounted_closed_form_equals_the_recursion() -> None:
     rng = np.random.default_rng(6)
-    for _ in range(50):
+    for trial in range(60):
         count = int(rng.integers(1, 4))
-        groups = rng.integers(0, count, int(rng.integers(1, 30)))
+        groups = rng.integers(0, count, int(rng.integers(1, 300 if trial % 10 == 0 else 30)))
+        if trial % 2:  # sorted groups, with and without saying so
+            groups = np.sort(groups)
         values = rng.standard_normal(groups.size)
         state = rng.standard_normal(count)
         expected = state.copy()
         for g, v in zip(groups, values, strict=True):
             expected[g] = 0.9 * expected[g] + v
-        _discounted(values, groups, count, 0.9, state)
+        ordered = state.copy()
+        discounted(values, groups, count, 0.9, state)
         np.testing.assert_allclose(state, expected)
+        if trial % 2:
+            discounted(values, groups, count, 0.9, ordered, ordered=True)
+            np.testing.assert_allclose(ordered, expected)
+
+
+def test_core_distance_posterior_equals_the_log_space_one_far_from_every_component() -> None:
+    """The tail responsibility, computed without logs, equals scipy's logsumexp form, for
+    truths near and hundreds of sigma away from every component, with weightless ones."""
+    from scipy.special import logsumexp
+
+    rng = np.random.default_rng(8)
+    D, K = 400, 7
+    for scale in (0.1, 1.0, 100.0, 1e4):
+        truth = rng.normal(size=(D, 2)) * scale
+        mean = rng.normal(size=(D, K, 2))
+        root = rng.normal(size=(D, K, 2, 2)) * rng.uniform(0.01, 10, (D, K, 1, 1))
+        cov = root @ root.transpose(0, 1, 3, 2) + 1e-4 * np.eye(2)
+        weight = rng.random((D, K)) ** 4
+        weight[:, 2] = 0.0
+        weight /= weight.sum(axis=1, keepdims=True)
+        d2, outside, core = core_distance(truth, mean, cov, weight)
+        diff = truth[:, None] - mean
+        exact = np.einsum('dki,dkij,dkj->dk', diff, np.linalg.inv(cov), diff)
+        with np.errstate(divide='ignore'):
+            log_density = (np.log(weight) - 0.5 * exact
+                           - 0.5 * np.log(np.linalg.det(cov)))
+        log_post = log_density - logsumexp(log_density, axis=1, keepdims=True)
+        np.testing.assert_allclose(outside, np.where(core, 0.0, np.exp(log_post)).sum(axis=1),
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(d2, np.where(core, exact, np.inf).min(axis=1), rtol=1e-9)
 
 
 def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
