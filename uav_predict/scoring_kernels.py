@@ -108,7 +108,10 @@ def discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
                          minlength=count)
 
 
-def flat_steps(array: np.ndarray) -> np.ndarray:
-    """A ``[R, N, N, ...]`` state array (row, slot, step) as ``[R * N * N, ...]`` (a view):
-    one flat index gathers faster than three."""
-    return array.reshape(-1, *array.shape[3:])
+def flat_steps(array: np.ndarray, lead: int = 3) -> np.ndarray:
+    """A ``[R, N, N, ...]`` state array (row, slot, step) as ``[R * N * N, ...]``, or with
+    ``lead=2`` as ``[R * N, N, ...]`` (row, slot): one flat index gathers and writes faster
+    than several. Always a view, so that writes through it land in ``array``."""
+    if not array.flags.c_contiguous:
+        raise ValueError('flat_steps needs a C-contiguous state array')
+    return array.reshape(-1, *array.shape[lead:])

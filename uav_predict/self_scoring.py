@@ -233,12 +233,12 @@ class SelfScoring:
             self._weight_all = np.concatenate(
                 [self._weight_all, np.zeros((*self._weight_all.shape[:3], pad))], axis=3)
             self._components = K
-        at = rows * self.horizon + slot  # (one flat index writes faster than two)
-        weights = self._weight_all.reshape(-1, *self._weight_all.shape[2:])
+        at = rows * self.horizon + slot  # into [R * N] (row, slot)
+        weights = flat_steps(self._weight_all, lead=2)
         if self._components > K:
             weights[at] = 0.0
-        self._mean_all.reshape(-1, *self._mean_all.shape[2:])[at, :, :K] = mean
-        cov_all, start = self._cov_all.reshape(-1, *self._cov_all.shape[2:]), 0
+        flat_steps(self._mean_all, lead=2)[at, :, :K] = mean
+        cov_all, start = flat_steps(self._cov_all, lead=2), 0
         for cov in covs:
             cov_all[at, :, start:start + cov.shape[2]] = cov
             start += cov.shape[2]

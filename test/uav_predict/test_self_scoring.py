@@ -384,6 +384,27 @@ def test_one_expert_given_explicitly_equals_the_model_as_one_expert() -> None:
     np.testing.assert_allclose(grouped.cov_px2, plain.cov_px2, rtol=1e-12)
 
 
+def test_experts_in_runs_or_interleaved_give_the_same_forecasts() -> None:
+    """Each expert's components in one run (summed by reduceat) or interleaved (by a
+    matrix product): the same forecasts, component for component."""
+    rng = np.random.default_rng(9)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(4, 150, rng, drift_px=0.3)
+    windows = cut_windows(tracks)
+    runs = Experts(-2.0, 1.0, 2.0, 4.0)
+    runs.component_expert = np.array([0, 0, 1, 1])
+    mixed = Experts(-2.0, 2.0, 1.0, 4.0)
+    mixed.component_expert = np.array([0, 1, 0, 1])
+    assert SelfScoring(HORIZON, component_expert=runs.component_expert)._expert_starts is not None
+    assert SelfScoring(HORIZON, component_expert=mixed.component_expert)._expert_starts is None
+    a = self_scored_windows(tracks, windows, runs, kalman)
+    b = self_scored_windows(tracks, windows, mixed, kalman)
+    order = [0, 2, 1, 3, 4]  # mixed's components in the runs' order, then the filter's
+    np.testing.assert_allclose(b.mean_px[:, :, order], a.mean_px, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.weight[:, :, order], a.weight, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.cov_px2[:, :, order], a.cov_px2, rtol=1e-9)
+
+
 @pytest.mark.parametrize('groups', [[1, 1], [0, 2], [[0, 1]]])
 def test_experts_must_be_numbered_from_zero(groups: list) -> None:
     with pytest.raises(UavPredictError, match='component_expert'):
