@@ -335,6 +335,17 @@ def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.
         if not np.all(np.isfinite(array)):
             msg = f'{model}: predictions contain non-finite {label} values'
             raise EvaluationError(msg)
+    # a negative weight made the mixture's log density NaN: NLL nan, and the window counted
+    # as inside every highest-density region
+    if (prediction.weight < 0).any():
+        msg = (f'{model}: predictions contain negative mixture weights (smallest '
+               f'{prediction.weight.min():.3g})')
+        raise EvaluationError(msg)
+    total = prediction.weight.sum(axis=-1)
+    if np.abs(total - 1.0).max() > 1e-6:
+        msg = (f'{model}: mixture weights must sum to 1 over the components, found sums '
+               f'from {total.min():.6g} to {total.max():.6g}')
+        raise EvaluationError(msg)
     if not np.all(np.isfinite(future_px)):
         msg = f'{model}: ground-truth future points contain NaN or inf'
         raise EvaluationError(msg)

@@ -467,9 +467,10 @@ class SelfScoring:
         own, points = self._experts_of(model)  # [B, N, K] share within its expert
         share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
                  else weights[:, None, self._component_expert])  # [B, 1, K]
-        weight = np.concatenate([own * share,
-                                 kalman.weight * (1.0 - weights.sum(axis=1))[:, None, None]],
-                                axis=2)
+        # (the experts' weights can sum to 1 + 1 ulp where the model's saturates: the filter's
+        # weight would be -2e-16, and its log NaN)
+        rest = np.maximum(1.0 - weights.sum(axis=1), 0.0)
+        weight = np.concatenate([own * share, kalman.weight * rest[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
@@ -481,7 +482,8 @@ class SelfScoring:
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
             gentle = self._weights(cams, known, c.point_sharpness)  # [B, E]
             blended = (weighted_mean(gentle[:, None], points)
-                       + (1.0 - gentle.sum(axis=1))[:, None, None] * kalman.point_px())
+                       + np.maximum(1.0 - gentle.sum(axis=1), 0.0)[:, None, None]
+                       * kalman.point_px())
             mean = mean + (blended - point)[:, :, None, :]
             point = blended
         self._store_components(rows, slot, mean, (model.cov_px2, kalman.cov_px2), weight)

@@ -114,6 +114,20 @@ def test_bad_predictions_are_named(break_it, words: str) -> None:
     assert 'my_model' in str(info.value)
 
 
+@pytest.mark.parametrize(('weights', 'words'), [
+    ((1.0 + 2e-16, -2e-16), 'negative mixture weights'),  # was: NLL nan, counted in every HDR
+    ((0.5, 0.4), 'sum to 1'),
+])
+def test_bad_mixture_weights_are_named(weights: tuple[float, float], words: str) -> None:
+    mean = np.zeros((2, 12, 2, 2))
+    cov = np.broadcast_to(np.eye(2), (2, 12, 2, 2, 2)).copy()
+    weight = np.broadcast_to(np.array(weights), (2, 12, 2)).copy()
+    with pytest.raises(EvaluationError, match=words) as info:
+        score_predictions('my_model', Prediction(mean, cov, weight), np.zeros((2, 12, 2)),
+                          np.ones(2, bool))
+    assert 'my_model' in str(info.value)
+
+
 def test_short_predictions_and_mismatched_truth_are_errors() -> None:
     with pytest.raises(EvaluationError, match='horizon 12'):
         score_predictions('m', isotropic(np.zeros((2, 10, 2)), 1.0), np.zeros((2, 12, 2)),

@@ -384,6 +384,21 @@ def test_one_expert_given_explicitly_equals_the_model_as_one_expert() -> None:
     np.testing.assert_allclose(grouped.cov_px2, plain.cov_px2, rtol=1e-12)
 
 
+def test_a_saturated_model_weight_leaves_the_filter_weight_zero_not_negative() -> None:
+    """Noise-free tracks that run ahead of the filter, three experts near right: the
+    model's weight saturates to 1 in floating point. The experts' weights then summed to
+    1 + 1 ulp and the filter's was -2e-16 (NLL nan on Anti-UAV410 val)."""
+    rng = np.random.default_rng(10)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(2, 600, rng, noise_px=0.0, drift_px=0.3)
+    windows = cut_windows(tracks)
+    model = Experts(1.9, 1.95, 2.0)  # three experts, each nearly right
+    gated = self_scored_windows(tracks, windows, model, kalman)
+    assert gated.weight[:, :, -1].min() == 0.0  # saturated: the filter has no weight left
+    assert gated.weight.min() >= 0.0
+    np.testing.assert_allclose(gated.weight.sum(axis=-1), 1.0)
+
+
 def test_experts_in_runs_or_interleaved_give_the_same_forecasts() -> None:
     """Each expert's components in one run (summed by reduceat) or interleaved (by a
     matrix product): the same forecasts, component for component."""
