@@ -336,7 +336,7 @@ def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.
             msg = f'{model}: predictions contain non-finite {label} values'
             raise EvaluationError(msg)
     # a negative weight made the mixture's log density NaN: NLL nan, and the window counted
-    # as inside every highest-density region
+    # as outside every highest-density region (no sample's density compares below a NaN)
     if (prediction.weight < 0).any():
         msg = (f'{model}: predictions contain negative mixture weights (smallest '
                f'{prediction.weight.min():.3g})')
