@@ -136,6 +136,13 @@ class SelfScoringConfig:
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
 
+def _filter_weight(weights: np.ndarray) -> np.ndarray:
+    """``[B]`` the filter's weight, the rest of the model experts' ``weights [B, E]``: never
+    negative (where the model's weight saturates they can sum to 1 + 1 ulp, and a weight of
+    -2e-16 has a NaN log)."""
+    return np.maximum(1.0 - weights.sum(axis=1), 0.0)
+
+
 class SelfScoring:
     """Causal expert weighting and recalibration of model and filter forecasts (module doc).
 
@@ -168,11 +175,11 @@ class SelfScoring:
             self.experts = E
         # where each expert's components start, if each expert's are one run in expert
         # order (an ensemble's are): sums over them are then a reduceat, not a matmul
-        self._expert_starts = (
-            None if self._component_expert is None
-            or (np.diff(self._component_expert) < 0).any()
-            or (np.diff(self._component_expert) > 1).any()
-            else np.flatnonzero(np.diff(self._component_expert, prepend=-1)))
+        self._expert_starts = None
+        if self._component_expert is not None:
+            steps = np.diff(self._component_expert, prepend=-1)  # (expert 0 first: 1)
+            if ((steps == 0) | (steps == 1)).all():
+                self._expert_starts = np.flatnonzero(steps)
         # discount per matured step (a forecast has N of them)
         self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
         self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
@@ -467,23 +474,21 @@ class SelfScoring:
         own, points = self._experts_of(model)  # [B, N, K] share within its expert
         share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
                  else weights[:, None, self._component_expert])  # [B, 1, K]
-        # (the experts' weights can sum to 1 + 1 ulp where the model's saturates: the filter's
-        # weight would be -2e-16, and its log NaN)
-        rest = np.maximum(1.0 - weights.sum(axis=1), 0.0)
-        weight = np.concatenate([own * share, kalman.weight * rest[:, None, None]], axis=2)
+        weight = np.concatenate(
+            [own * share, kalman.weight * _filter_weight(weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
+        filter_point = kalman.point_px()  # [B, N, 2]
         self._points[rows, slot] = np.concatenate(
             [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
-             kalman.point_px()[:, :, None], points], axis=2)
+             filter_point[:, :, None], points], axis=2)
         point = weighted_mean(weight, mean)  # the mixture's mean
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
             gentle = self._weights(cams, known, c.point_sharpness)  # [B, E]
             blended = (weighted_mean(gentle[:, None], points)
-                       + np.maximum(1.0 - gentle.sum(axis=1), 0.0)[:, None, None]
-                       * kalman.point_px())
+                       + _filter_weight(gentle)[:, None, None] * filter_point)
             mean = mean + (blended - point)[:, :, None, :]
             point = blended
         self._store_components(rows, slot, mean, (model.cov_px2, kalman.cov_px2), weight)
