@@ -99,6 +99,9 @@ class SelfScoringConfig:
         recalibrate: Scale the covariances from the realised normalised errors.
         min_calibration: Matured forecasts of a step before its scale is used.
         calibration_rate: Step size of the stochastic-approximation quantile (in log space).
+        calibration_per_call: Most matured forecasts of one camera and step that one call
+            scores for the recalibration; beyond it (many tracks on one camera), the tracks
+            take turns. The weights still score every track.
         scale_bounds: Smallest and largest covariance scale.
     """
 
@@ -111,6 +114,7 @@ class SelfScoringConfig:
     recalibrate: bool = True
     min_calibration: int = 50
     calibration_rate: float = 0.05
+    calibration_per_call: int = 16
     scale_bounds: tuple[float, float] = (1e-4, 1e4)
 
     def __post_init__(self) -> None:
@@ -124,9 +128,10 @@ class SelfScoringConfig:
                 and math.isfinite(self.prior), 'prior', self.prior, 'a finite number')
         require(isinstance(self.recalibrate, bool), 'recalibrate', self.recalibrate,
                 'true or false')
-        require(isinstance(self.min_calibration, int)
-                and not isinstance(self.min_calibration, bool) and self.min_calibration >= 1,
-                'min_calibration', self.min_calibration, 'an integer >= 1')
+        for name in ('min_calibration', 'calibration_per_call'):
+            value = getattr(self, name)
+            require(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                    name, value, 'an integer >= 1')
         low, high = self.scale_bounds
         require(0 < low <= 1 <= high and math.isfinite(high), 'scale_bounds',
                 self.scale_bounds, 'two numbers with 0 < low <= 1 <= high')
@@ -191,6 +196,7 @@ class SelfScoring:
         self._cam_log_quantile = np.zeros((0, N))  # the model's core, per step
         self._cam_log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian, per step
         self._cam_matured = np.zeros((0, N), dtype=np.int64)
+        self._cam_turn = np.zeros((0, N), dtype=np.int64)  # whose turn to calibrate
         self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
         self._cam_tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
         self._row_of: dict[int, int] = {}
@@ -278,6 +284,7 @@ class SelfScoring:
                                                      np.zeros((1, N))])
                 self._cam_matured = np.vstack([self._cam_matured,
                                                np.zeros((1, N), dtype=np.int64)])
+                self._cam_turn = np.vstack([self._cam_turn, np.zeros((1, N), dtype=np.int64)])
             out[b] = index
         return out
 
@@ -419,7 +426,30 @@ class SelfScoring:
             discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
                         self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
-            self._calibrate(truth, at, k, cam)
+            turns = self._calibration_turns(cam * self.horizon + k)
+            if turns is None:
+                self._calibrate(truth, at, k, cam)
+            else:
+                self._calibrate(truth[turns], at[turns], k[turns], cam[turns])
+
+    def _calibration_turns(self, group: np.ndarray) -> np.ndarray | None:
+        """The matured steps (``group``: ``[D]`` camera * N + step, in track order) this
+        call calibrates on, or None for all: at most ``calibration_per_call`` per camera and
+        step, the next ones after those of the camera's last call (round robin over its
+        tracks, in their order within the call)."""
+        budget = self.config.calibration_per_call
+        count = np.bincount(group)
+        if count.max() <= budget:
+            return None
+        order = np.argsort(group, kind='stable')
+        rank = np.empty(group.size, dtype=np.int64)
+        rank[order] = np.arange(group.size) - np.searchsorted(group[order], group[order])
+        turn = self._cam_turn.reshape(-1)
+        keep = (rank - turn[group]) % count[group] < budget
+        crowded = np.flatnonzero(count > budget)
+        turn[crowded] = (turn[crowded] + budget) % count[crowded]
+        self._cam_turn = turn.reshape(self._cam_turn.shape)
+        return np.flatnonzero(keep)
 
     def _calibrate(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
                    cam: np.ndarray) -> None:

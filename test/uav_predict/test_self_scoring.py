@@ -285,6 +285,7 @@ def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
 @pytest.mark.parametrize('field, value', [('camera_half_life', 0), ('sharpness', -1.0),
                                           ('prior', float('nan')), ('recalibrate', 1),
                                           ('min_calibration', 0), ('scale_bounds', (2.0, 4.0)),
+                                          ('calibration_per_call', 0),
                                           ('eps_px', True)])
 def test_invalid_settings_are_refused(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
@@ -424,3 +425,61 @@ def test_experts_in_runs_or_interleaved_give_the_same_forecasts() -> None:
 def test_experts_must_be_numbered_from_zero(groups: list) -> None:
     with pytest.raises(UavPredictError, match='component_expert'):
         SelfScoring(HORIZON, component_expert=np.array(groups))
+
+
+def _lockstep(tracks: list[np.ndarray], model, kalman, config: SelfScoringConfig
+              ) -> tuple[SelfScoring, list[tuple[np.ndarray, Prediction]]]:
+    """All tracks on one camera at once, one call per frame (as a multi-target node sees
+    them): ``(the scoring, per frame from the 8th on (frame index, its forecasts))``."""
+    scoring = SelfScoring(HORIZON, config)
+    ids, cams = list(range(len(tracks))), ['cam'] * len(tracks)
+    stacked = np.stack(tracks)  # [B, F, 2]
+    out = []
+    for f in range(stacked.shape[1]):
+        scoring.observe(ids, cams, [f] * len(ids), stacked[:, f])
+        if f >= 7:
+            window = stacked[:, f - 7:f + 1]
+            out.append((f, scoring.combine(ids, cams, [f] * len(ids), model.predict(window),
+                                           kalman.predict(window))))
+    return scoring, out
+
+
+def test_calibration_within_its_budget_per_call_scores_every_track() -> None:
+    rng = np.random.default_rng(11)
+    tracks = _tracks(6, 80, rng)
+    model, kalman = _Widened(Shifted(0.2), 3.0), KalmanCV(KalmanConfig(horizon=HORIZON))
+    runs = [_lockstep(tracks, model, kalman, SelfScoringConfig(calibration_per_call=budget))[1]
+            for budget in (6, 10**9)]
+    for (_, a), (_, b) in zip(*runs, strict=True):
+        for field in ('mean_px', 'cov_px2', 'weight'):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+
+
+def test_many_tracks_on_one_camera_take_turns_and_calibrate_alike() -> None:
+    rng = np.random.default_rng(12)
+    tracks = _tracks(40, 240, rng)
+    model, kalman = _Widened(Shifted(0.0), 3.0), _Widened(KalmanCV(KalmanConfig(horizon=HORIZON)),
+                                                          3.0)
+    covered = {}
+    for budget in (16, 10**9):  # 16 of 40 tracks per call
+        scoring, made = _lockstep(tracks, model, kalman,
+                                  SelfScoringConfig(calibration_per_call=budget))
+        late = [(f, p) for f, p in made if f >= 160 and f + HORIZON < 240]
+        truth = np.concatenate([np.stack(tracks)[:, f + HORIZON] for f, _ in late])
+        point = np.concatenate([p.point_px()[:, -1] for _, p in late])
+        cov = np.concatenate([p.moment_matched_cov_px2()[:, -1] for _, p in late])
+        diff = truth - point
+        d2 = np.einsum('wi,wij,wj->w', diff, np.linalg.inv(cov), diff)
+        covered[budget] = float((d2 <= CHI2_2SIGMA).mean())
+        assert scoring.scales(['cam'])[0, -1].max() < 0.05  # far too wide: shrunk
+    assert 0.92 <= covered[16] <= 0.985, covered
+    assert abs(covered[16] - covered[10**9]) < 0.03, covered
+
+
+def test_calibration_turns_go_round_the_tracks() -> None:
+    scoring = SelfScoring(HORIZON, SelfScoringConfig(calibration_per_call=2))
+    scoring._cameras(['cam'])
+    group = np.zeros(5, dtype=np.int64)  # five tracks' steps of one camera and step
+    turns = [scoring._calibration_turns(group).tolist() for _ in range(5)]
+    assert turns == [[0, 1], [2, 3], [0, 4], [1, 2], [3, 4]]
+    assert scoring._calibration_turns(np.array([0, 0, 1])) is None  # within the budget
