@@ -7,7 +7,11 @@ mixture component), so they are written for few numpy calls and few temporaries.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from uav_predict.predictors.base import weighted_mean
 
 #: A component belongs to a mixture's core when its weight is at least this share of the
 #: heaviest component's.
@@ -70,6 +74,56 @@ def core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     return np.where(core, d2, np.inf).min(axis=1), outside, core
 
 
+def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``([d] the items, of ``D`` in track order with ``group`` ``[D]`` (camera * N + step),
+    that a call scores: at most ``budget`` per group, the next ones after those of the
+    group's last call (round robin over its tracks), and the groups' turns after it)``.
+    ``turn``: ``[C, N]`` where each group's turn is."""
+    count = np.bincount(group)
+    if count.max() <= budget:
+        return np.arange(group.size), turn
+    order = np.argsort(group, kind='stable')
+    rank = np.empty(group.size, dtype=np.int64)
+    rank[order] = np.arange(group.size) - np.searchsorted(group[order], group[order])
+    flat = turn.reshape(-1).copy()
+    keep = (rank - flat[group]) % count[group] < budget
+    crowded = np.flatnonzero(count > budget)
+    flat[crowded] = (flat[crowded] + budget) % count[crowded]
+    return np.flatnonzero(keep), flat.reshape(turn.shape)
+
+
+def recalibrated_blend(weight: np.ndarray, mean: np.ndarray, is_filter: np.ndarray,
+                  scales: np.ndarray, tails: np.ndarray, point: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The forecast of a blend (``weight [..., K]``, ``mean [..., K, 2]``, unscaled, centred
+    on ``point [..., 2]``; ``is_filter [K]``: the filter's component) after recalibration
+    with ``scales [..., 2]`` (the model's components', the filter's) and ``tails [...]``
+    (the factor on the weight of the model's components outside its core): ``([..., K]
+    covariance scale per component, weight, mean)``. The point forecast stays."""
+    core = core_components(np.where(is_filter, 0.0, weight)) | is_filter
+    scale = np.where(is_filter, scales[..., 1:], scales[..., :1])
+    weight = np.where(core, weight, weight * tails[..., None])
+    weight /= weight.sum(axis=-1, keepdims=True)
+    return scale, weight, mean + (point - weighted_mean(weight, mean))[..., None, :]
+
+
+def expert_points(weight: np.ndarray, mean: np.ndarray, groups: np.ndarray | None,
+                  starts: np.ndarray | None, experts: int) -> tuple[np.ndarray, np.ndarray]:
+    """For a model forecast (``weight [B, N, K]``, ``mean [B, N, K, 2]``) whose components
+    belong to experts ``groups`` (``[K]``; None: one expert), ``starts`` (where each expert's
+    run of components starts, if they are runs in expert order, else None): ``([B, N, K]
+    each component's weight within its expert, [B, N, E, 2] each expert's point forecast)``."""
+    if groups is None:  # one expert: the model as it is
+        return weight, weighted_mean(weight, mean)[:, :, None, :]
+    if starts is not None:  # each expert's components are one run: sums are a reduceat
+        total = np.add.reduceat(weight, starts, axis=2)  # [B, N, E]
+        own = weight / total[:, :, groups]
+        return own, np.add.reduceat(own[..., None] * mean, starts, axis=2)
+    one_hot = np.eye(experts)[groups]  # [K, E]
+    own = weight / (weight @ one_hot)[:, :, groups]
+    return own, np.matmul(one_hot.T, own[..., None] * mean)
+
+
 _POWER_TABLES: dict[float, np.ndarray] = {}
 
 
@@ -115,3 +169,66 @@ def flat_steps(array: np.ndarray, lead: int = 3) -> np.ndarray:
     if not array.flags.c_contiguous:
         raise ValueError('flat_steps needs a C-contiguous state array')
     return array.reshape(-1, *array.shape[lead:])
+
+
+#: Draws per component for :func:`outside_hdr`.
+HDR_DRAWS = 8
+
+
+def hdr_draws(turn: int, draws: int = HDR_DRAWS) -> np.ndarray:
+    """``[draws, 2]`` standard-normal draws for call ``turn`` of :func:`outside_hdr`: one in
+    the middle of each equal-probability ring (radii at the chi(2) quantiles of
+    ``(i + 1/2) / draws``, which makes the estimate exact for one Gaussian), on a
+    golden-angle spiral turned by a low-discrepancy step per call (a fixed set of directions
+    would bias it for elongated mixtures)."""
+    i = np.arange(draws)
+    radius = np.sqrt(-2.0 * np.log1p(-(i + 0.5) / draws))
+    angle = i * math.pi * (3.0 - math.sqrt(5.0)) + 2.0 * math.pi * ((turn * math.sqrt(2.0)) % 1.0)
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+
+
+def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np.ndarray,
+                level: float, z: np.ndarray) -> np.ndarray:
+    """``[D]`` bool: each truth (``[D, 2]``) lies outside its mixture's (``mean [D, K, 2]``,
+    ``cov [D, K, 2, 2]``, ``weight [D, K]`` summing to 1) highest-density region of
+    probability ``level``.
+
+    As the evaluation's HDR coverage: the truth is outside when the mixture's mass at lower
+    density than the truth's is at most ``1 - level``, estimated from the same draws ``z``
+    (``[S, 2]`` standard normal, :func:`hdr_draws`) of every component; per component, by
+    placing the truth's density among its draws' in log mass, which is exact for one
+    Gaussian (its log density is the log of its mass at lower density, up to a constant) and
+    near it for few draws of a mixture."""
+    D, K, _ = mean.shape
+    S = z.shape[0]
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    l11 = np.sqrt(a)  # the Cholesky factor, in closed form
+    l21 = b / l11
+    l22 = np.sqrt(np.maximum(c - l21 * l21, 1e-300))
+    points = np.empty((D, K * S + 1, 2))  # every component's draws, then the truth
+    drawn = points[:, :-1].reshape(D, K, S, 2)
+    drawn[..., 0] = mean[..., None, 0] + l11[..., None] * z[:, 0]
+    drawn[..., 1] = mean[..., None, 1] + l21[..., None] * z[:, 0] + l22[..., None] * z[:, 1]
+    points[:, -1] = truth
+    d2, det = gaussian_distance_sq(points[:, :, None], mean[:, None], cov[:, None])  # [D, M, K]
+    with np.errstate(divide='ignore'):
+        term = np.log(weight)[:, None] - 0.5 * np.log(det)  # [D, 1, K]
+    term = term - 0.5 * d2
+    peak = term.max(axis=2, keepdims=True)
+    term -= peak
+    np.exp(term, out=term)
+    log_density = np.log(term.sum(axis=2)) + peak[..., 0]  # [D, M], up to log(2 pi)
+    # per component, the mass at lower density than the truth's: its draws sorted by density
+    # (the j-th lowest holds the mass (j + 1/2) / S below it, exact for one Gaussian), the
+    # truth's density placed among them in log mass, linearly (also exact for one Gaussian)
+    drawn = np.sort(log_density[:, :-1].reshape(D, K, S), axis=2)
+    x = np.log((np.arange(S) + 0.5) / S)
+    truth_log = log_density[:, -1, None]  # [D, 1]
+    hi = np.clip((drawn < truth_log[..., None]).sum(axis=2), 1, S - 1)  # [D, K]
+    y0 = np.take_along_axis(drawn, (hi - 1)[..., None], axis=2)[..., 0]
+    y1 = np.take_along_axis(drawn, hi[..., None], axis=2)[..., 0]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        slope = np.where(y1 > y0, (x[hi] - x[hi - 1]) / (y1 - y0), 0.0)
+    log_below = x[hi - 1] + (truth_log - y0) * slope
+    below = (np.exp(np.minimum(log_below, 0.0)) * weight).sum(axis=1)
+    return below <= 1.0 - level

@@ -52,6 +52,20 @@ forecast step that point matures:
   posterior responsibility within the model's mixture) against how often the mixture said
   they would, so tails that never happen, as on exact labels, fade. Neither changes the
   point forecast (the means are shifted back to it).
+* **The blend's highest-density region.** Calibrating the pieces does not calibrate the
+  whole: the forecast's ``2σ`` highest-density region is one density level set of the blend,
+  and where the model's tails hold more than the region leaves out, it reaches far into
+  them and holds nearly every truth near the core (calibrating the tails on their own
+  truths instead left it too small), and a blend of two calibrated experts is not
+  calibrated either. So, per camera and step, a factor on all the blend's covariances is
+  tracked by the same stochastic approximation, from whether each truth lies inside the
+  ``2σ`` highest-density region of its forecast as it would be made now
+  (:func:`~uav_predict.scoring_kernels.outside_hdr`: the evaluation's test, on a few fixed
+  draws per component). Where one expert leads, its own calibration already holds and the
+  factor stays near 1.
+* **Cost.** With many tracks on one camera, one call scores at most ``calibration_per_call``
+  matured forecasts of each step for the recalibration, and ``hdr_per_call`` for the region
+  test, the tracks taking turns; the weights score every track.
 
 Everything is causal and deterministic given the order of the points: the predictor node
 (through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
@@ -70,11 +84,15 @@ from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, weighted_mean
 from uav_predict.scoring_kernels import (
-    core_components,
     core_distance,
     discounted,
+    expert_points,
     flat_steps,
     gaussian_distance_sq,
+    hdr_draws,
+    outside_hdr,
+    recalibrated_blend,
+    round_robin,
 )
 
 #: Chi-square (2 dof) quantile of the 2σ probability 0.9545: ``-2 ln(1 - 0.9545)``.
@@ -102,6 +120,8 @@ class SelfScoringConfig:
         calibration_per_call: Most matured forecasts of one camera and step that one call
             scores for the recalibration; beyond it (many tracks on one camera), the tracks
             take turns. The weights still score every track.
+        hdr_per_call: The same for the test of the truth against the forecast's 2σ
+            highest-density region (the costliest part of the recalibration).
         scale_bounds: Smallest and largest covariance scale.
     """
 
@@ -115,6 +135,7 @@ class SelfScoringConfig:
     min_calibration: int = 50
     calibration_rate: float = 0.05
     calibration_per_call: int = 16
+    hdr_per_call: int = 2
     scale_bounds: tuple[float, float] = (1e-4, 1e4)
 
     def __post_init__(self) -> None:
@@ -128,7 +149,7 @@ class SelfScoringConfig:
                 and math.isfinite(self.prior), 'prior', self.prior, 'a finite number')
         require(isinstance(self.recalibrate, bool), 'recalibrate', self.recalibrate,
                 'true or false')
-        for name in ('min_calibration', 'calibration_per_call'):
+        for name in ('min_calibration', 'calibration_per_call', 'hdr_per_call'):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                     name, value, 'an integer >= 1')
@@ -196,7 +217,10 @@ class SelfScoring:
         self._cam_log_quantile = np.zeros((0, N))  # the model's core, per step
         self._cam_log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian, per step
         self._cam_matured = np.zeros((0, N), dtype=np.int64)
+        self._cam_log_hdr = np.zeros((0, N))  # the model's spread, for its blend's HDR
         self._cam_turn = np.zeros((0, N), dtype=np.int64)  # whose turn to calibrate
+        self._cam_hdr_turn = np.zeros((0, N), dtype=np.int64)  # whose turn for the HDR
+        self._hdr_calls = 0  # turns the HDR test's draws
         self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
         self._cam_tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
         self._row_of: dict[int, int] = {}
@@ -284,7 +308,10 @@ class SelfScoring:
                                                      np.zeros((1, N))])
                 self._cam_matured = np.vstack([self._cam_matured,
                                                np.zeros((1, N), dtype=np.int64)])
+                self._cam_log_hdr = np.vstack([self._cam_log_hdr, np.zeros((1, N))])
                 self._cam_turn = np.vstack([self._cam_turn, np.zeros((1, N), dtype=np.int64)])
+                self._cam_hdr_turn = np.vstack([self._cam_hdr_turn,
+                                                np.zeros((1, N), dtype=np.int64)])
             out[b] = index
         return out
 
@@ -350,7 +377,8 @@ class SelfScoring:
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
         """``[B, N, 2]`` covariance scale per step of the model's components and of the
-        filter's (1 until calibrated, or without ``recalibrate``)."""
+        filter's, each expert's own times the blend's factor (1 until calibrated, or without
+        ``recalibrate``)."""
         return self._scales(self._cameras(cameras))
 
     def _scales(self, cams: np.ndarray) -> np.ndarray:
@@ -358,7 +386,7 @@ class SelfScoring:
         if not c.recalibrate:
             return np.ones((len(cams), self.horizon, 2))
         log_q = np.stack([self._cam_log_quantile[cams], self._cam_log_quantile_filter[cams]],
-                         axis=-1)
+                         axis=-1) + self._cam_log_hdr[cams, :, None]
         scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
         return np.where(self._cam_matured[cams, :, None] >= c.min_calibration, scale, 1.0)
 
@@ -426,30 +454,11 @@ class SelfScoring:
             discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
                         self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
-            turns = self._calibration_turns(cam * self.horizon + k)
-            if turns is None:
-                self._calibrate(truth, at, k, cam)
-            else:
-                self._calibrate(truth[turns], at[turns], k[turns], cam[turns])
-
-    def _calibration_turns(self, group: np.ndarray) -> np.ndarray | None:
-        """The matured steps (``group``: ``[D]`` camera * N + step, in track order) this
-        call calibrates on, or None for all: at most ``calibration_per_call`` per camera and
-        step, the next ones after those of the camera's last call (round robin over its
-        tracks, in their order within the call)."""
-        budget = self.config.calibration_per_call
-        count = np.bincount(group)
-        if count.max() <= budget:
-            return None
-        order = np.argsort(group, kind='stable')
-        rank = np.empty(group.size, dtype=np.int64)
-        rank[order] = np.arange(group.size) - np.searchsorted(group[order], group[order])
-        turn = self._cam_turn.reshape(-1)
-        keep = (rank - turn[group]) % count[group] < budget
-        crowded = np.flatnonzero(count > budget)
-        turn[crowded] = (turn[crowded] + budget) % count[crowded]
-        self._cam_turn = turn.reshape(self._cam_turn.shape)
-        return np.flatnonzero(keep)
+            group = cam * self.horizon + k
+            turns, self._cam_turn = round_robin(group, c.calibration_per_call, self._cam_turn)
+            self._calibrate(truth[turns], at[turns], k[turns], cam[turns])
+            turns, self._cam_hdr_turn = round_robin(group, c.hdr_per_call, self._cam_hdr_turn)
+            self._calibrate_hdr(truth[turns], at[turns], k[turns], cam[turns])
 
     def _calibrate(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
                    cam: np.ndarray) -> None:
@@ -481,6 +490,26 @@ class SelfScoring:
                       * np.where(above, _LEVEL, _LEVEL - 1.0))
         np.add.at(self._cam_matured, (cam, k), 1)
 
+    def _calibrate_hdr(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
+                       cam: np.ndarray) -> None:
+        """Robbins-Monro on each camera and step's factor on the blend's spread (module
+        docstring), from whether the truths lie in the 2σ highest-density regions of their
+        forecasts as they would be made now."""
+        if truth.shape[0] == 0:
+            return
+        weight, mean = flat_steps(self._weight_all)[at], flat_steps(self._mean_all)[at]
+        is_filter = np.arange(weight.shape[1]) == self._filter_index
+        D = np.arange(truth.shape[0])
+        scale, forecast_weight, forecast_mean = recalibrated_blend(
+            weight, mean, is_filter, self._scales(cam)[D, k], self._tail_factors(cam)[D, k],
+            weighted_mean(weight, mean))
+        cov = flat_steps(self._cov_all)[at] * scale[..., None, None]
+        self._hdr_calls += 1
+        outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, _LEVEL,
+                              hdr_draws(self._hdr_calls))
+        np.add.at(self._cam_log_hdr, (cam, k), self.config.calibration_rate
+                  * np.where(outside, _LEVEL, _LEVEL - 1.0))
+
     def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction) -> Prediction:
         """The weighted, recalibrated forecasts of ``B`` distinct tracks made at their points
@@ -501,7 +530,13 @@ class SelfScoring:
         known = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
         weights = self._weights(cams, known)  # [B, E]
         # each expert's components, renormalised within the expert, times its weight
-        own, points = self._experts_of(model)  # [B, N, K] share within its expert
+        if self._component_expert is not None and (
+                self._component_expert.size != model.components):
+            msg = (f'the model forecast has {model.components} components, the experts '
+                   f'cover {self._component_expert.size}')
+            raise UavPredictError(msg)
+        own, points = expert_points(model.weight, model.mean_px, self._component_expert,
+                                    self._expert_starts, self.experts)  # [B, N, K], [B, N, E, 2]
         share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
                  else weights[:, None, self._component_expert])  # [B, 1, K]
         weight = np.concatenate(
@@ -523,39 +558,12 @@ class SelfScoring:
             point = blended
         self._store_components(rows, slot, mean, (model.cov_px2, kalman.cov_px2), weight)
         self._filter_index = K = model.components
-        scales = self._scales(cams)  # [B, N, 2]: the model's components', the filter's
+        scale, weight, mean = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
+                                            self._scales(cams), self._tail_factors(cams), point)
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
-        np.multiply(model.cov_px2, scales[:, :, None, 0, None, None], out=cov[:, :, :K])
-        np.multiply(kalman.cov_px2, scales[:, :, None, 1, None, None], out=cov[:, :, K:])
-        tails = self._tail_factors(cams)  # [B, N]
-        core = np.concatenate([core_components(weight[..., :K]),  # (the filter: no tail)
-                               np.ones((*weight.shape[:2], 1), dtype=bool)], axis=2)
-        weight = np.where(core, weight, weight * tails[:, :, None])
-        weight /= weight.sum(axis=2, keepdims=True)
-        # the calibration reshapes the spread, not the point forecast: keep the mean
-        mean = mean + (point - weighted_mean(weight, mean))[:, :, None, :]
+        np.multiply(model.cov_px2, scale[:, :, :1, None, None], out=cov[:, :, :K])
+        np.multiply(kalman.cov_px2, scale[:, :, K:, None, None], out=cov[:, :, K:])
         return Prediction(mean, cov, weight)
-
-    def _experts_of(self, model: Prediction) -> tuple[np.ndarray, np.ndarray]:
-        """``([B, N, K] each component's weight within its expert, [B, N, E, 2] each
-        expert's point forecast)``."""
-        if self._component_expert is None:  # one expert: the model as it is
-            return model.weight, model.point_px()[:, :, None, :]
-        groups = self._component_expert
-        if groups.size != model.components:
-            msg = (f'the model forecast has {model.components} components, the experts '
-                   f'cover {groups.size}')
-            raise UavPredictError(msg)
-        starts = self._expert_starts
-        if starts is not None:  # each expert's components are one run
-            total = np.add.reduceat(model.weight, starts, axis=2)  # [B, N, E]
-            own = model.weight / total[:, :, groups]
-            return own, np.add.reduceat(own[..., None] * model.mean_px, starts, axis=2)
-        one_hot = np.eye(self.experts)[groups]  # [K, E]
-        total = model.weight @ one_hot  # [B, N, E]
-        own = model.weight / total[:, :, groups]
-        points = np.matmul(one_hot.T, own[..., None] * model.mean_px)  # [B, N, E, 2]
-        return own, points
 
     def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
                      cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray,

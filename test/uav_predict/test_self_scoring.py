@@ -11,7 +11,7 @@ from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
-from uav_predict.scoring_kernels import core_distance, discounted
+from uav_predict.scoring_kernels import core_distance, discounted, round_robin
 from uav_predict.self_scored import SelfScoredModel, self_scored_windows
 from uav_predict.self_scoring import CHI2_2SIGMA, SelfScoring, SelfScoringConfig
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
@@ -285,7 +285,7 @@ def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
 @pytest.mark.parametrize('field, value', [('camera_half_life', 0), ('sharpness', -1.0),
                                           ('prior', float('nan')), ('recalibrate', 1),
                                           ('min_calibration', 0), ('scale_bounds', (2.0, 4.0)),
-                                          ('calibration_per_call', 0),
+                                          ('calibration_per_call', 0), ('hdr_per_call', 1.5),
                                           ('eps_px', True)])
 def test_invalid_settings_are_refused(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
@@ -456,30 +456,106 @@ def test_calibration_within_its_budget_per_call_scores_every_track() -> None:
 
 
 def test_many_tracks_on_one_camera_take_turns_and_calibrate_alike() -> None:
+    from uav_predict.metrics import hdr_inside
+
     rng = np.random.default_rng(12)
-    tracks = _tracks(40, 240, rng)
+    tracks = _tracks(40, 400, rng)
     model, kalman = _Widened(Shifted(0.0), 3.0), _Widened(KalmanCV(KalmanConfig(horizon=HORIZON)),
                                                           3.0)
     covered = {}
-    for budget in (16, 10**9):  # 16 of 40 tracks per call
-        scoring, made = _lockstep(tracks, model, kalman,
-                                  SelfScoringConfig(calibration_per_call=budget))
-        late = [(f, p) for f, p in made if f >= 160 and f + HORIZON < 240]
+    for name, config in (('budgets', SelfScoringConfig()),  # 16 and 2 of 40 tracks per call
+                         ('all', SelfScoringConfig(calibration_per_call=10**9,
+                                                   hdr_per_call=10**9))):
+        scoring, made = _lockstep(tracks, model, kalman, config)
+        late = [(f, p) for f, p in made if f >= 300 and f + HORIZON < 400]
         truth = np.concatenate([np.stack(tracks)[:, f + HORIZON] for f, _ in late])
-        point = np.concatenate([p.point_px()[:, -1] for _, p in late])
-        cov = np.concatenate([p.moment_matched_cov_px2()[:, -1] for _, p in late])
-        diff = truth - point
-        d2 = np.einsum('wi,wij,wj->w', diff, np.linalg.inv(cov), diff)
-        covered[budget] = float((d2 <= CHI2_2SIGMA).mean())
+        inside = hdr_inside(np.concatenate([p.mean_px[:, -1] for _, p in late]),
+                            np.concatenate([p.cov_px2[:, -1] for _, p in late]),
+                            np.concatenate([p.weight[:, -1] for _, p in late]), truth, [0.9545])
+        covered[name] = float(inside.mean())
         assert scoring.scales(['cam'])[0, -1].max() < 0.05  # far too wide: shrunk
-    assert 0.92 <= covered[16] <= 0.985, covered
-    assert abs(covered[16] - covered[10**9]) < 0.03, covered
+    assert 0.92 <= covered['budgets'] <= 0.985, covered
+    assert abs(covered['budgets'] - covered['all']) < 0.03, covered
 
 
 def test_calibration_turns_go_round_the_tracks() -> None:
-    scoring = SelfScoring(HORIZON, SelfScoringConfig(calibration_per_call=2))
-    scoring._cameras(['cam'])
+    turn = np.zeros((1, HORIZON), dtype=np.int64)
     group = np.zeros(5, dtype=np.int64)  # five tracks' steps of one camera and step
-    turns = [scoring._calibration_turns(group).tolist() for _ in range(5)]
+    turns = []
+    for _ in range(5):
+        kept, turn = round_robin(group, 2, turn)
+        turns.append(kept.tolist())
     assert turns == [[0, 1], [2, 3], [0, 4], [1, 2], [3, 4]]
-    assert scoring._calibration_turns(np.array([0, 0, 1])) is None  # within the budget
+    kept, after = round_robin(np.array([0, 0, 1]), 2, turn)  # within the budget: all of them
+    assert kept.tolist() == [0, 1, 2] and after is turn
+
+
+class _NarrowWithTail:
+    """The filter's forecast with ``core`` times its covariance, plus a light, wide
+    component (weight 0.1, 100 times that): a model that expects label jumps."""
+
+    name, min_observations, horizon = 'narrow_tailed', 8, HORIZON
+
+    def __init__(self, core: float) -> None:
+        self.kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+        self.core = core
+
+    def predict(self, observed_px, frames=None):
+        base = self.kalman.predict(observed_px)
+        cov = self.core * base.cov_px2
+        return Prediction(np.concatenate([base.mean_px, base.mean_px], axis=2),
+                          np.concatenate([cov, 100.0 * cov], axis=2),
+                          np.concatenate([0.9 * base.weight, 0.1 * base.weight], axis=2))
+
+
+def _hdr_coverage_late(made: Prediction, windows) -> float:
+    from uav_predict.metrics import hdr_inside
+
+    late = np.arange(len(windows)) >= len(windows) // 2
+    return float(hdr_inside(made.mean_px[late, -1], made.cov_px2[late, -1],
+                            made.weight[late, -1], windows.future_px[late, -1],
+                            [0.9545], samples=2000)[:, 0].mean())
+
+
+def test_the_blends_highest_density_region_is_calibrated_where_tails_happen(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Labels that jump now and then (one point in ten, 6 px) and a model with a tail that
+    expects jumps much wider: each expert calibrated on its own, and the tail's weight on how
+    often truths come from it, leave the blend's 2σ highest-density region holding nearly
+    every truth; its own calibration brings it to about 2σ."""
+    rng = np.random.default_rng(13)
+    tracks = _tracks(12, 400, rng, noise_px=0.5)
+    for track in tracks:
+        jumps = rng.random(len(track)) < 0.1
+        angle = rng.uniform(0, 2 * np.pi, jumps.sum())
+        track[jumps] += 6.0 * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    windows = cut_windows(tracks)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    calibrated = _hdr_coverage_late(
+        self_scored_windows(tracks, windows, _NarrowWithTail(0.05), kalman), windows)
+    monkeypatch.setattr(SelfScoring, '_calibrate_hdr', lambda *args: None)
+    pieces_only = _hdr_coverage_late(
+        self_scored_windows(tracks, windows, _NarrowWithTail(0.05), kalman), windows)
+    assert pieces_only > 0.98, pieces_only
+    assert 0.935 <= calibrated <= 0.97, calibrated
+
+
+def test_the_region_test_matches_the_evaluations_monte_carlo() -> None:
+    from uav_predict.metrics import hdr_inside
+    from uav_predict.scoring_kernels import hdr_draws, outside_hdr
+
+    rng = np.random.default_rng(14)
+    D = 3000
+    for K in (1, 3, 13):
+        mean = rng.normal(0, 2, (D, K, 2))
+        root = rng.normal(0, 1, (D, K, 2, 2))
+        cov = root @ np.swapaxes(root, -1, -2) + 0.1 * np.eye(2)
+        cov[:, K // 2 + 1:] *= 10.0  # wide tails
+        weight = rng.dirichlet(np.ones(K), D)
+        truth = np.einsum('dk,dki->di', weight, mean) + rng.normal(0, 2.0, (D, 2))
+        reference = hdr_inside(mean, cov, weight, truth, [0.9545], samples=4000)[:, 0]
+        outside = np.concatenate([
+            outside_hdr(truth[i:i + 100], mean[i:i + 100], cov[i:i + 100],
+                        weight[i:i + 100], 0.9545, hdr_draws(i)) for i in range(0, D, 100)])
+        assert (reference == ~outside).mean() > (0.999 if K == 1 else 0.98), K
+        assert abs(reference.mean() - (1 - outside.mean())) < 0.006, K
