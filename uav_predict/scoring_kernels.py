@@ -75,10 +75,10 @@ def core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
 
 
 def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``([d] the items, of ``D`` in track order with ``group`` ``[D]`` (camera * N + step),
-    that a call scores: at most ``budget`` per group, the next ones after those of the
-    group's last call (round robin over its tracks), and the groups' turns after it)``.
-    ``turn``: ``[C, N]`` where each group's turn is."""
+    """``([d] the items, of ``D`` with ``group`` ``[D]`` (e.g. camera * N + step, in track
+    order), that a call scores: at most ``budget`` per group, the next ones after those of
+    the group's last call (round robin), and the groups' turns after it)``. ``turn``: where
+    each group's turn is (any shape, indexed flat by the group)."""
     count = np.bincount(group)
     if count.max() <= budget:
         return np.arange(group.size), turn
@@ -201,23 +201,35 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     near it for few draws of a mixture."""
     D, K, _ = mean.shape
     S = z.shape[0]
-    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]  # [D, K] each
+    det = np.maximum(a * c - b * b, 1e-300)
     l11 = np.sqrt(a)  # the Cholesky factor, in closed form
     l21 = b / l11
     l22 = np.sqrt(np.maximum(c - l21 * l21, 1e-300))
-    points = np.empty((D, K * S + 1, 2))  # every component's draws, then the truth
-    drawn = points[:, :-1].reshape(D, K, S, 2)
-    drawn[..., 0] = mean[..., None, 0] + l11[..., None] * z[:, 0]
-    drawn[..., 1] = mean[..., None, 1] + l21[..., None] * z[:, 0] + l22[..., None] * z[:, 1]
-    points[:, -1] = truth
-    d2, det = gaussian_distance_sq(points[:, :, None], mean[:, None], cov[:, None])  # [D, M, K]
+    # the points, coordinate by coordinate: every component's draws, then the truth ([D, M]);
+    # every array below is [D, K, M], the long axis last (numpy's inner loop runs along it)
+    u = np.empty((D, K * S + 1))
+    v = np.empty((D, K * S + 1))
+    u[:, :-1] = (mean[..., 0, None] + l11[..., None] * z[:, 0]).reshape(D, -1)
+    v[:, :-1] = (mean[..., 1, None] + l21[..., None] * z[:, 0]
+                 + l22[..., None] * z[:, 1]).reshape(D, -1)
+    u[:, -1], v[:, -1] = truth[:, 0], truth[:, 1]
+    du = u[:, None, :] - mean[..., 0, None]
+    dv = v[:, None, :] - mean[..., 1, None]
+    term = du * du
+    term *= (-0.5 * c / det)[..., None]
+    du *= dv
+    du *= (b / det)[..., None]
+    term += du
+    dv *= dv
+    dv *= (-0.5 * a / det)[..., None]
+    term += dv  # -d2 / 2
     with np.errstate(divide='ignore'):
-        term = np.log(weight)[:, None] - 0.5 * np.log(det)  # [D, 1, K]
-    term = term - 0.5 * d2
-    peak = term.max(axis=2, keepdims=True)
+        term += (np.log(weight) - 0.5 * np.log(det))[..., None]
+    peak = term.max(axis=1, keepdims=True)  # [D, 1, M]
     term -= peak
     np.exp(term, out=term)
-    log_density = np.log(term.sum(axis=2)) + peak[..., 0]  # [D, M], up to log(2 pi)
+    log_density = np.log(term.sum(axis=1)) + peak[:, 0]  # [D, M], up to log(2 pi)
     # per component, the mass at lower density than the truth's: its draws sorted by density
     # (the j-th lowest holds the mass (j + 1/2) / S below it, exact for one Gaussian), the
     # truth's density placed among them in log mass, linearly (also exact for one Gaussian)

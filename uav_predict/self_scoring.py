@@ -64,8 +64,10 @@ forecast step that point matures:
   draws per component). Where one expert leads, its own calibration already holds and the
   factor stays near 1.
 * **Cost.** With many tracks on one camera, one call scores at most ``calibration_per_call``
-  matured forecasts of each step for the recalibration, and ``hdr_per_call`` for the region
-  test, the tracks taking turns; the weights score every track.
+  matured forecasts of each step for the recalibration, the tracks taking turns, and tests
+  at most ``hdr_per_call`` of a camera's matured forecast steps against their region, the
+  tracks and steps taking turns (the costliest test: a slowly moving correction needs few);
+  the weights score every track.
 
 Everything is causal and deterministic given the order of the points: the predictor node
 (through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
@@ -120,8 +122,9 @@ class SelfScoringConfig:
         calibration_per_call: Most matured forecasts of one camera and step that one call
             scores for the recalibration; beyond it (many tracks on one camera), the tracks
             take turns. The weights still score every track.
-        hdr_per_call: The same for the test of the truth against the forecast's 2σ
-            highest-density region (the costliest part of the recalibration).
+        hdr_per_call: Most matured forecast steps of one camera, over all steps, that one
+            call tests against their 2σ highest-density region (the costliest part of the
+            recalibration); beyond it, tracks and steps take turns.
         scale_bounds: Smallest and largest covariance scale.
     """
 
@@ -135,7 +138,7 @@ class SelfScoringConfig:
     min_calibration: int = 50
     calibration_rate: float = 0.05
     calibration_per_call: int = 16
-    hdr_per_call: int = 2
+    hdr_per_call: int = 4
     scale_bounds: tuple[float, float] = (1e-4, 1e4)
 
     def __post_init__(self) -> None:
@@ -219,7 +222,7 @@ class SelfScoring:
         self._cam_matured = np.zeros((0, N), dtype=np.int64)
         self._cam_log_hdr = np.zeros((0, N))  # the model's spread, for its blend's HDR
         self._cam_turn = np.zeros((0, N), dtype=np.int64)  # whose turn to calibrate
-        self._cam_hdr_turn = np.zeros((0, N), dtype=np.int64)  # whose turn for the HDR
+        self._cam_hdr_turn = np.zeros(0, dtype=np.int64)  # whose turn for the HDR test
         self._hdr_calls = 0  # turns the HDR test's draws
         self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
         self._cam_tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
@@ -310,8 +313,7 @@ class SelfScoring:
                                                np.zeros((1, N), dtype=np.int64)])
                 self._cam_log_hdr = np.vstack([self._cam_log_hdr, np.zeros((1, N))])
                 self._cam_turn = np.vstack([self._cam_turn, np.zeros((1, N), dtype=np.int64)])
-                self._cam_hdr_turn = np.vstack([self._cam_hdr_turn,
-                                                np.zeros((1, N), dtype=np.int64)])
+                self._cam_hdr_turn = np.append(self._cam_hdr_turn, 0)
             out[b] = index
         return out
 
@@ -457,7 +459,7 @@ class SelfScoring:
             group = cam * self.horizon + k
             turns, self._cam_turn = round_robin(group, c.calibration_per_call, self._cam_turn)
             self._calibrate(truth[turns], at[turns], k[turns], cam[turns])
-            turns, self._cam_hdr_turn = round_robin(group, c.hdr_per_call, self._cam_hdr_turn)
+            turns, self._cam_hdr_turn = round_robin(cam, c.hdr_per_call, self._cam_hdr_turn)
             self._calibrate_hdr(truth[turns], at[turns], k[turns], cam[turns])
 
     def _calibrate(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
