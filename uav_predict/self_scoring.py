@@ -63,11 +63,11 @@ forecast step that point matures:
   (:func:`~uav_predict.scoring_kernels.outside_hdr`: the evaluation's test, on a few fixed
   draws per component). Where one expert leads, its own calibration already holds and the
   factor stays near 1.
-* **Cost.** With many tracks on one camera, one call scores at most ``calibration_per_call``
-  matured forecasts of each step for the recalibration, the tracks taking turns, and tests
-  at most ``hdr_per_call`` of a camera's matured forecast steps against their region, the
-  tracks and steps taking turns (the costliest test: a slowly moving correction needs few);
-  the weights score every track.
+* **Cost.** With many tracks on one camera, one call keeps at most ``calibration_per_call``
+  forecasts for the recalibration, the tracks taking turns, and tests at most
+  ``hdr_per_call`` of a camera's matured forecast steps against their region, tracks and
+  steps taking turns (the costliest test; a slowly moving correction needs few). The
+  weights score every track.
 
 Everything is causal and deterministic given the order of the points: the predictor node
 (through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
@@ -119,9 +119,9 @@ class SelfScoringConfig:
         recalibrate: Scale the covariances from the realised normalised errors.
         min_calibration: Matured forecasts of a step before its scale is used.
         calibration_rate: Step size of the stochastic-approximation quantile (in log space).
-        calibration_per_call: Most matured forecasts of one camera and step that one call
-            scores for the recalibration; beyond it (many tracks on one camera), the tracks
-            take turns. The weights still score every track.
+        calibration_per_call: Most forecasts of one camera that one call keeps to be scored
+            for the recalibration (each of their steps, as it matures); beyond it (many
+            tracks on one camera), the tracks take turns. The weights score every track.
         hdr_per_call: Most matured forecast steps of one camera, over all steps, that one
             call tests against their 2σ highest-density region (the costliest part of the
             recalibration); beyond it, tracks and steps take turns.
@@ -221,7 +221,7 @@ class SelfScoring:
         self._cam_log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian, per step
         self._cam_matured = np.zeros((0, N), dtype=np.int64)
         self._cam_log_hdr = np.zeros((0, N))  # the model's spread, for its blend's HDR
-        self._cam_turn = np.zeros((0, N), dtype=np.int64)  # whose turn to calibrate
+        self._cam_turn = np.zeros(0, dtype=np.int64)  # whose forecasts to keep for calibration
         self._cam_hdr_turn = np.zeros(0, dtype=np.int64)  # whose turn for the HDR test
         self._hdr_calls = 0  # turns the HDR test's draws
         self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
@@ -238,14 +238,18 @@ class SelfScoring:
         N = self.horizon
         old = len(getattr(self, '_made_at', ()))
 
-        def grown(array: np.ndarray | None, shape: tuple[int, ...], fill: float) -> np.ndarray:
-            out = np.full((capacity, *shape), fill, dtype=float if fill != -1 else np.int64)
+        def grown(array: np.ndarray | None, shape: tuple[int, ...], fill: float | bool
+                  ) -> np.ndarray:
+            dtype = bool if isinstance(fill, bool) else float if fill != -1 else np.int64
+            out = np.full((capacity, *shape), fill, dtype=dtype)
             if array is not None:
                 out[:old] = array
             return out
 
         E = self.experts
         self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
+        # [R, N] whether the forecast's mixtures were kept, to be scored for the calibration
+        self._kept = grown(getattr(self, '_kept', None), (N,), False)
         # [R, slot, step, 2 + E, 2] the point forecasts of the model (its experts' mixture),
         # of the filter and of each model expert: one gather reads them all
         self._points = grown(getattr(self, '_points', None), (N, N, 2 + E, 2), 0.0)
@@ -312,7 +316,7 @@ class SelfScoring:
                 self._cam_matured = np.vstack([self._cam_matured,
                                                np.zeros((1, N), dtype=np.int64)])
                 self._cam_log_hdr = np.vstack([self._cam_log_hdr, np.zeros((1, N))])
-                self._cam_turn = np.vstack([self._cam_turn, np.zeros((1, N), dtype=np.int64)])
+                self._cam_turn = np.append(self._cam_turn, 0)
                 self._cam_hdr_turn = np.append(self._cam_hdr_turn, 0)
             out[b] = index
         return out
@@ -335,6 +339,7 @@ class SelfScoring:
         row = self._row_of.pop(track_id, None)
         if row is not None:
             self._made_at[row] = -1
+            self._kept[row] = False
             self._track_evidence[row] = 0.0
             self._track_camera[row] = -1
             self._free.append(row)
@@ -456,11 +461,13 @@ class SelfScoring:
             discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
                         self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
-            group = cam * self.horizon + k
-            turns, self._cam_turn = round_robin(group, c.calibration_per_call, self._cam_turn)
-            self._calibrate(truth[turns], at[turns], k[turns], cam[turns])
-            turns, self._cam_hdr_turn = round_robin(cam, c.hdr_per_call, self._cam_hdr_turn)
-            self._calibrate_hdr(truth[turns], at[turns], k[turns], cam[turns])
+            kept = np.flatnonzero(self._kept[row, slot])
+            if kept.size:
+                self._calibrate(truth[kept], at[kept], k[kept], cam[kept])
+                turns, self._cam_hdr_turn = round_robin(cam[kept], c.hdr_per_call,
+                                                        self._cam_hdr_turn)
+                kept = kept[turns]
+                self._calibrate_hdr(truth[kept], at[kept], k[kept], cam[kept])
 
     def _calibrate(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
                    cam: np.ndarray) -> None:
@@ -558,7 +565,17 @@ class SelfScoring:
                        + _filter_weight(gentle)[:, None, None] * filter_point)
             mean = mean + (blended - point)[:, :, None, :]
             point = blended
-        self._store_components(rows, slot, mean, (model.cov_px2, kalman.cov_px2), weight)
+        if c.recalibrate:  # the mixtures of at most calibration_per_call per camera, in turn
+            keep, self._cam_turn = round_robin(cams, c.calibration_per_call, self._cam_turn)
+            self._kept[rows, slot] = False
+            self._kept[rows[keep], slot[keep]] = True
+            if keep.size == rows.size:
+                self._store_components(rows, slot, mean, (model.cov_px2, kalman.cov_px2),
+                                       weight)
+            else:
+                self._store_components(rows[keep], slot[keep], mean[keep],
+                                       (model.cov_px2[keep], kalman.cov_px2[keep]),
+                                       weight[keep])
         self._filter_index = K = model.components
         scale, weight, mean = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
                                             self._scales(cams), self._tail_factors(cams), point)
