@@ -93,18 +93,15 @@ def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.nd
 
 
 def recalibrated_blend(weight: np.ndarray, mean: np.ndarray, is_filter: np.ndarray,
-                  scales: np.ndarray, tails: np.ndarray, point: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The forecast of a blend (``weight [..., K]``, ``mean [..., K, 2]``, unscaled, centred
-    on ``point [..., 2]``; ``is_filter [K]``: the filter's component) after recalibration
-    with ``scales [..., 2]`` (the model's components', the filter's) and ``tails [...]``
-    (the factor on the weight of the model's components outside its core): ``([..., K]
-    covariance scale per component, weight, mean)``. The point forecast stays."""
+                       tails: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The weights and means of a blend (``weight [..., K]``, ``mean [..., K, 2]``;
+    ``is_filter [K]``: the filter's component) after recalibration with ``tails [...]`` (the
+    factor on the weight of the model's components outside its core), centred on the point
+    forecast ``point [..., 2]``. (The covariances are scaled apart: model and filter.)"""
     core = core_components(np.where(is_filter, 0.0, weight)) | is_filter
-    scale = np.where(is_filter, scales[..., 1:], scales[..., :1])
     weight = np.where(core, weight, weight * tails[..., None])
     weight /= weight.sum(axis=-1, keepdims=True)
-    return scale, weight, mean + (point - weighted_mean(weight, mean))[..., None, :]
+    return weight, mean + (point - weighted_mean(weight, mean))[..., None, :]
 
 
 def expert_points(weight: np.ndarray, mean: np.ndarray, groups: np.ndarray | None,

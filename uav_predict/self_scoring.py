@@ -509,10 +509,11 @@ class SelfScoring:
         weight, mean = flat_steps(self._weight_all)[at], flat_steps(self._mean_all)[at]
         is_filter = np.arange(weight.shape[1]) == self._filter_index
         D = np.arange(truth.shape[0])
-        scale, forecast_weight, forecast_mean = recalibrated_blend(
-            weight, mean, is_filter, self._scales(cam)[D, k], self._tail_factors(cam)[D, k],
-            weighted_mean(weight, mean))
-        cov = flat_steps(self._cov_all)[at] * scale[..., None, None]
+        forecast_weight, forecast_mean = recalibrated_blend(
+            weight, mean, is_filter, self._tail_factors(cam)[D, k], weighted_mean(weight, mean))
+        scales = self._scales(cam)[D, k]  # [D, 2]
+        cov = flat_steps(self._cov_all)[at] * np.where(
+            is_filter, scales[:, 1:], scales[:, :1])[..., None, None]
         self._hdr_calls += 1
         outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, _LEVEL,
                               hdr_draws(self._hdr_calls))
@@ -558,30 +559,31 @@ class SelfScoring:
         self._points[rows, slot] = np.concatenate(
             [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
              filter_point[:, :, None], points], axis=2)
-        point = weighted_mean(weight, mean)  # the mixture's mean
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
             gentle = self._weights(cams, known, c.point_sharpness)  # [B, E]
-            blended = (weighted_mean(gentle[:, None], points)
-                       + _filter_weight(gentle)[:, None, None] * filter_point)
-            mean = mean + (blended - point)[:, :, None, :]
-            point = blended
+            point = (weighted_mean(gentle[:, None], points)
+                     + _filter_weight(gentle)[:, None, None] * filter_point)
+        else:
+            point = weighted_mean(weight, mean)  # the mixture's mean
+        self._filter_index = K = model.components
         if c.recalibrate:  # the mixtures of at most calibration_per_call per camera, in turn
             keep, self._cam_turn = round_robin(cams, c.calibration_per_call, self._cam_turn)
             self._kept[rows, slot] = False
             self._kept[rows[keep], slot[keep]] = True
-            if keep.size == rows.size:
-                self._store_components(rows, slot, mean, (model.cov_px2, kalman.cov_px2),
-                                       weight)
-            else:
-                self._store_components(rows[keep], slot[keep], mean[keep],
-                                       (model.cov_px2[keep], kalman.cov_px2[keep]),
-                                       weight[keep])
-        self._filter_index = K = model.components
-        scale, weight, mean = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
-                                            self._scales(cams), self._tail_factors(cams), point)
+            whole = keep.size == rows.size
+            kept_weight, kept_mean = (weight, mean) if whole else (weight[keep], mean[keep])
+            self._store_components(  # centred on the point forecast
+                rows[keep], slot[keep],
+                kept_mean + ((point if whole else point[keep])
+                             - weighted_mean(kept_weight, kept_mean))[:, :, None, :],
+                (model.cov_px2, kalman.cov_px2) if whole
+                else (model.cov_px2[keep], kalman.cov_px2[keep]), kept_weight)
+        weight, mean = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
+                                          self._tail_factors(cams), point)
+        scales = self._scales(cams)  # [B, N, 2]: the model's components', the filter's
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
-        np.multiply(model.cov_px2, scale[:, :, :1, None, None], out=cov[:, :, :K])
-        np.multiply(kalman.cov_px2, scale[:, :, K:, None, None], out=cov[:, :, K:])
+        np.multiply(model.cov_px2, scales[:, :, None, :1, None], out=cov[:, :, :K])
+        np.multiply(kalman.cov_px2, scales[:, :, None, 1:, None], out=cov[:, :, K:])
         return Prediction(mean, cov, weight)
 
     def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
