@@ -35,34 +35,9 @@ forecast step that point matures:
   ``sharpness`` the point would flip between two near-equal experts where a steady blend of
   them beats either; so the point follows the evidence more gently, and the spread is the
   leading expert's (blending two spreads that disagree as gently over-covers).
-* **Covariance recalibration, per expert.** The model's components and the filter's
-  Gaussian are recalibrated apart, each on its own forecasts, whatever its weight in the
-  blend. Per camera and step, the ``2σ`` quantile of the truth's realised squared
-  Mahalanobis distance is tracked by stochastic approximation, for the model under its
-  unscaled mixture's core (its components of at least a quarter of the heaviest one's
-  weight: they set the highest-density region of a heavy-tailed mixture) and for the
-  filter under its Gaussian; each expert's covariances of that step are scaled by the ratio
-  of its quantile to the chi-square one (``q / 6.18``, clipped to ``scale_bounds``), once the
-  step has ``min_calibration`` matured forecasts. So regions too wide on precise labels shrink
-  and too narrow ones on stuttering labels grow. (Calibrating the blend's core as one, the
-  nearest core component of either expert, let a blend's weights decide whose spread was
-  calibrated, and over-covered where the two disagree: docs/RESULTS.md.) Only truths that
-  came from the model's core count for its quantile; the light components outside it (its
-  label-jump tails) get their weight scaled by how often truths came from them (their
-  posterior responsibility within the model's mixture) against how often the mixture said
-  they would, so tails that never happen, as on exact labels, fade. Neither changes the
-  point forecast (the means are shifted back to it).
-* **The blend's highest-density region.** Calibrating the pieces does not calibrate the
-  whole: the forecast's ``2σ`` highest-density region is one density level set of the blend,
-  and where the model's tails hold more than the region leaves out, it reaches far into
-  them and holds nearly every truth near the core (calibrating the tails on their own
-  truths instead left it too small), and a blend of two calibrated experts is not
-  calibrated either. So, per camera and step, a factor on all the blend's covariances is
-  tracked by the same stochastic approximation, from whether each truth lies inside the
-  ``2σ`` highest-density region of its forecast as it would be made now
-  (:func:`~uav_predict.scoring_kernels.outside_hdr`: the evaluation's test, on a few fixed
-  draws per component). Where one expert leads, its own calibration already holds and the
-  factor stays near 1.
+* **Covariance recalibration** (:mod:`uav_predict.recalibration`): each expert's spread on
+  its own forecasts, the model's tails on how often truths come from them, and the blend's
+  ``2σ`` highest-density region as a whole.
 * **Cost.** With many tracks on one camera, one call keeps at most ``calibration_per_call``
   forecasts for the recalibration, the tracks taking turns, and tests at most
   ``hdr_per_call`` of a camera's matured forecast steps against their region, tracks and
@@ -85,21 +60,14 @@ import numpy as np
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, weighted_mean
+from uav_predict.recalibration import Recalibration
 from uav_predict.scoring_kernels import (
-    core_distance,
     discounted,
     expert_points,
     flat_steps,
-    gaussian_distance_sq,
-    hdr_draws,
-    outside_hdr,
     recalibrated_blend,
     round_robin,
 )
-
-#: Chi-square (2 dof) quantile of the 2σ probability 0.9545: ``-2 ln(1 - 0.9545)``.
-CHI2_2SIGMA = -2.0 * math.log(1.0 - 0.954499736)
-_LEVEL = 0.954499736
 
 
 @dataclass(frozen=True)
@@ -217,15 +185,8 @@ class SelfScoring:
         self._cam_expert_evidence = np.zeros((0, self.experts))  # [C, E] each expert's
         self._cam_error_sum = np.zeros(0)  # discounted sum of the experts' mean error, px
         self._cam_error_count = np.zeros(0)  # discounted count of matured steps
-        self._cam_log_quantile = np.zeros((0, N))  # the model's core, per step
-        self._cam_log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian, per step
-        self._cam_matured = np.zeros((0, N), dtype=np.int64)
-        self._cam_log_hdr = np.zeros((0, N))  # the model's spread, for its blend's HDR
         self._cam_turn = np.zeros(0, dtype=np.int64)  # whose forecasts to keep for calibration
-        self._cam_hdr_turn = np.zeros(0, dtype=np.int64)  # whose turn for the HDR test
-        self._hdr_calls = 0  # turns the HDR test's draws
-        self._cam_tail_seen = np.zeros((0, N))  # discounted truths from outside the core
-        self._cam_tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
+        self._calibration = Recalibration(N, c, self._camera_decay)
         self._row_of: dict[int, int] = {}
         self._free: list[int] = []
         self._components = 2  # mixture components stored per forecast step (grows)
@@ -300,24 +261,13 @@ class SelfScoring:
                 index = self._camera_index.get(name)
             if index is None:
                 index = self._camera_index[name] = len(self._camera_index)
-                N = self.horizon
                 self._cam_evidence = np.append(self._cam_evidence, 0.0)
                 self._cam_expert_evidence = np.vstack([self._cam_expert_evidence,
                                                        np.zeros((1, self.experts))])
                 self._cam_error_sum = np.append(self._cam_error_sum, 0.0)
                 self._cam_error_count = np.append(self._cam_error_count, 0.0)
-                self._cam_log_quantile = np.vstack(
-                    [self._cam_log_quantile, np.full((1, N), math.log(CHI2_2SIGMA))])
-                self._cam_log_quantile_filter = np.vstack(
-                    [self._cam_log_quantile_filter, np.full((1, N), math.log(CHI2_2SIGMA))])
-                self._cam_tail_seen = np.vstack([self._cam_tail_seen, np.zeros((1, N))])
-                self._cam_tail_expected = np.vstack([self._cam_tail_expected,
-                                                     np.zeros((1, N))])
-                self._cam_matured = np.vstack([self._cam_matured,
-                                               np.zeros((1, N), dtype=np.int64)])
-                self._cam_log_hdr = np.vstack([self._cam_log_hdr, np.zeros((1, N))])
                 self._cam_turn = np.append(self._cam_turn, 0)
-                self._cam_hdr_turn = np.append(self._cam_hdr_turn, 0)
+                self._calibration.add_camera()
             out[b] = index
         return out
 
@@ -384,32 +334,13 @@ class SelfScoring:
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
         """``[B, N, 2]`` covariance scale per step of the model's components and of the
-        filter's, each expert's own times the blend's factor (1 until calibrated, or without
-        ``recalibrate``)."""
-        return self._scales(self._cameras(cameras))
-
-    def _scales(self, cams: np.ndarray) -> np.ndarray:
-        c = self.config
-        if not c.recalibrate:
-            return np.ones((len(cams), self.horizon, 2))
-        log_q = np.stack([self._cam_log_quantile[cams], self._cam_log_quantile_filter[cams]],
-                         axis=-1) + self._cam_log_hdr[cams, :, None]
-        scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
-        return np.where(self._cam_matured[cams, :, None] >= c.min_calibration, scale, 1.0)
+        filter's (:meth:`Recalibration.scales`)."""
+        return self._calibration.scales(self._cameras(cameras))
 
     def tail_factors(self, cameras: Sequence[str]) -> np.ndarray:
-        """``[B, N]`` factor on the weight of the model's components outside its mixture's
-        core: the realised share of truths from outside it over the predicted share (1 until
-        calibrated, or without ``recalibrate``; within ``scale_bounds``)."""
-        return self._tail_factors(self._cameras(cameras))
-
-    def _tail_factors(self, cams: np.ndarray) -> np.ndarray:
-        c = self.config
-        if not c.recalibrate:
-            return np.ones((len(cams), self.horizon))
-        seen, expected = self._cam_tail_seen[cams], self._cam_tail_expected[cams]
-        factor = np.clip((seen + 1e-3) / (expected + 1e-3), *c.scale_bounds)
-        return np.where(self._cam_matured[cams] >= c.min_calibration, factor, 1.0)
+        """``[B, N]`` factor on the weight of the model's components outside its core
+        (:meth:`Recalibration.tail_factors`)."""
+        return self._calibration.tail_factors(self._cameras(cameras))
 
     # --- scoring -----------------------------------------------------------------------------
 
@@ -463,62 +394,10 @@ class SelfScoring:
         if c.recalibrate:
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
-                self._calibrate(truth[kept], at[kept], k[kept], cam[kept])
-                turns, self._cam_hdr_turn = round_robin(cam[kept], c.hdr_per_call,
-                                                        self._cam_hdr_turn)
-                kept = kept[turns]
-                self._calibrate_hdr(truth[kept], at[kept], k[kept], cam[kept])
-
-    def _calibrate(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
-                   cam: np.ndarray) -> None:
-        """Score ``D`` matured steps (``truth [D, 2]`` of the stored forecasts' steps ``at``,
-        step ``k``, camera ``cam``) for the per-expert recalibration (module docstring)."""
-        c, C, fi = self.config, len(self._camera_index), self._filter_index
-        mean, cov = flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at]
-        d2_filter = gaussian_distance_sq(truth, mean[:, fi], cov[:, fi])[0]
-        weight = flat_steps(self._weight_all)[at]  # (a copy) the model's mixture alone
-        weight[:, fi] = 0.0
-        weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
-        d2, outside, core = core_distance(truth, mean, cov, weight)
-        # how often the truth came from outside the core, against how often the mixture
-        # said it would: the light components' weight is scaled by the ratio
-        expected = np.where(core, 0.0, weight).sum(axis=1)
-        group = cam * self.horizon + k
-        discounted(outside, group, C * self.horizon, self._camera_decay,
-                    self._cam_tail_seen.reshape(-1))
-        discounted(expected, group, C * self.horizon, self._camera_decay,
-                    self._cam_tail_expected.reshape(-1))
-        # Robbins-Monro on each step's log quantile of the distance (against its value
-        # before this call): up by rate*level when outside, down by rate*(1 - level) inside;
-        # its fixed point is the level's quantile. For the model, over the truths that came
-        # from its core (the others are the tails' business); for the filter, over all.
-        for log_quantile, distance, count in ((self._cam_log_quantile, d2, 1.0 - outside),
-                                              (self._cam_log_quantile_filter, d2_filter, 1.0)):
-            above = distance > np.exp(log_quantile[cam, k])
-            np.add.at(log_quantile, (cam, k), c.calibration_rate * count
-                      * np.where(above, _LEVEL, _LEVEL - 1.0))
-        np.add.at(self._cam_matured, (cam, k), 1)
-
-    def _calibrate_hdr(self, truth: np.ndarray, at: np.ndarray, k: np.ndarray,
-                       cam: np.ndarray) -> None:
-        """Robbins-Monro on each camera and step's factor on the blend's spread (module
-        docstring), from whether the truths lie in the 2σ highest-density regions of their
-        forecasts as they would be made now."""
-        if truth.shape[0] == 0:
-            return
-        weight, mean = flat_steps(self._weight_all)[at], flat_steps(self._mean_all)[at]
-        is_filter = np.arange(weight.shape[1]) == self._filter_index
-        D = np.arange(truth.shape[0])
-        forecast_weight, forecast_mean = recalibrated_blend(
-            weight, mean, is_filter, self._tail_factors(cam)[D, k], weighted_mean(weight, mean))
-        scales = self._scales(cam)[D, k]  # [D, 2]
-        cov = flat_steps(self._cov_all)[at] * np.where(
-            is_filter, scales[:, 1:], scales[:, :1])[..., None, None]
-        self._hdr_calls += 1
-        outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, _LEVEL,
-                              hdr_draws(self._hdr_calls))
-        np.add.at(self._cam_log_hdr, (cam, k), self.config.calibration_rate
-                  * np.where(outside, _LEVEL, _LEVEL - 1.0))
+                at, k, cam = at[kept], k[kept], cam[kept]
+                self._calibration.score(
+                    truth[kept], flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at],
+                    flat_steps(self._weight_all)[at], self._filter_index, k, cam)
 
     def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction) -> Prediction:
@@ -579,8 +458,8 @@ class SelfScoring:
                 (model.cov_px2, kalman.cov_px2) if whole
                 else (model.cov_px2[keep], kalman.cov_px2[keep]), kept_weight)
         weight, mean = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
-                                          self._tail_factors(cams), point)
-        scales = self._scales(cams)  # [B, N, 2]: the model's components', the filter's
+                                          self._calibration.tail_factors(cams), point)
+        scales = self._calibration.scales(cams)  # [B, N, 2]: the model's components', the filter's
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
         np.multiply(model.cov_px2, scales[:, :, None, :1, None], out=cov[:, :, :K])
         np.multiply(kalman.cov_px2, scales[:, :, None, 1:, None], out=cov[:, :, K:])

@@ -11,9 +11,10 @@ from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+from uav_predict.recalibration import CHI2_2SIGMA, Recalibration
 from uav_predict.scoring_kernels import core_distance, discounted, round_robin
 from uav_predict.self_scored import SelfScoredModel, self_scored_windows
-from uav_predict.self_scoring import CHI2_2SIGMA, SelfScoring, SelfScoringConfig
+from uav_predict.self_scoring import SelfScoring, SelfScoringConfig
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
 HORIZON = 12
@@ -533,7 +534,7 @@ def test_the_blends_highest_density_region_is_calibrated_where_tails_happen(
     kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
     calibrated = _hdr_coverage_late(
         self_scored_windows(tracks, windows, _NarrowWithTail(0.05), kalman), windows)
-    monkeypatch.setattr(SelfScoring, '_calibrate_hdr', lambda *args: None)
+    monkeypatch.setattr(Recalibration, '_score_blend', lambda *args: None)
     pieces_only = _hdr_coverage_late(
         self_scored_windows(tracks, windows, _NarrowWithTail(0.05), kalman), windows)
     assert pieces_only > 0.98, pieces_only

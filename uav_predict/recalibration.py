@@ -1,0 +1,173 @@
+"""Per-camera covariance recalibration of the self-scored forecast
+(:class:`uav_predict.self_scoring.SelfScoring`), from the realised errors of its matured steps.
+
+**Each expert on its own.** The model's components and the filter's Gaussian are
+recalibrated apart, each on its own forecasts, whatever its weight in the blend. Per camera and step, the ``2σ`` quantile of the truth's realised squared
+Mahalanobis distance is tracked by stochastic approximation, for the model under its
+unscaled mixture's core (its components of at least a quarter of the heaviest one's
+weight: they set the highest-density region of a heavy-tailed mixture) and for the
+filter under its Gaussian; each expert's covariances of that step are scaled by the ratio
+of its quantile to the chi-square one (``q / 6.18``, clipped to ``scale_bounds``), once the
+step has ``min_calibration`` matured forecasts. So regions too wide on precise labels shrink
+and too narrow ones on stuttering labels grow. (Calibrating the blend's core as one, the
+nearest core component of either expert, let a blend's weights decide whose spread was
+calibrated, and over-covered where the two disagree: docs/RESULTS.md.) Only truths that
+came from the model's core count for its quantile; the light components outside it (its
+label-jump tails) get their weight scaled by how often truths came from them (their
+posterior responsibility within the model's mixture) against how often the mixture said
+they would, so tails that never happen, as on exact labels, fade. Neither changes the
+point forecast (the means are shifted back to it).
+
+**The blend's highest-density region.** Calibrating the pieces does not calibrate the
+whole: the forecast's ``2σ`` highest-density region is one density level set of the blend,
+and where the model's tails hold more than the region leaves out, it reaches far into
+them and holds nearly every truth near the core (calibrating the tails on their own
+truths instead left it too small), and a blend of two calibrated experts is not
+calibrated either. So, per camera and step, a factor on all the blend's covariances is
+tracked by the same stochastic approximation, from whether each truth lies inside the
+``2σ`` highest-density region of its forecast as it would be made now
+(:func:`~uav_predict.scoring_kernels.outside_hdr`: the evaluation's test, on a few fixed
+draws per component). Where one expert leads, its own calibration already holds and the
+factor stays near 1.
+
+With many tracks on one camera, a call tests at most ``hdr_per_call`` matured steps against
+their region, tracks and steps taking turns (the costliest test; a slowly moving correction
+needs few).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from uav_predict.predictors.base import weighted_mean
+from uav_predict.scoring_kernels import (
+    core_distance,
+    discounted,
+    gaussian_distance_sq,
+    hdr_draws,
+    outside_hdr,
+    recalibrated_blend,
+    round_robin,
+)
+
+if TYPE_CHECKING:
+    from uav_predict.self_scoring import SelfScoringConfig
+
+#: The probability of a 2σ region of a 2-D Gaussian, and its chi-square (2 dof) quantile.
+LEVEL = 0.954499736
+CHI2_2SIGMA = -2.0 * math.log(1.0 - LEVEL)
+
+
+class Recalibration:
+    """Per camera and forecast step: each expert's covariance scale, the factor on the weight
+    of the model's components outside its core, and the blend's factor (module docstring).
+
+    Args:
+        horizon: Steps ``N`` of every forecast.
+        config: The self-scoring settings (``recalibrate``, ``min_calibration``,
+            ``calibration_rate``, ``hdr_per_call``, ``scale_bounds``).
+        decay: Discount per matured step of the tails' counts.
+    """
+
+    def __init__(self, horizon: int, config: SelfScoringConfig, decay: float) -> None:
+        self.horizon = N = horizon
+        self.config = config
+        self.decay = decay
+        self._log_quantile = np.zeros((0, N))  # the model's core
+        self._log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian
+        self._log_blend = np.zeros((0, N))  # the blend's factor, for its HDR
+        self._matured = np.zeros((0, N), dtype=np.int64)
+        self._tail_seen = np.zeros((0, N))  # discounted truths from outside the core
+        self._tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
+        self._hdr_turn = np.zeros(0, dtype=np.int64)  # whose turn for the region test
+        self._hdr_calls = 0  # turns the region test's draws
+
+    def add_camera(self) -> None:
+        """Room for one more camera, uncalibrated."""
+        N, start = self.horizon, math.log(CHI2_2SIGMA)
+        self._log_quantile = np.vstack([self._log_quantile, np.full((1, N), start)])
+        self._log_quantile_filter = np.vstack([self._log_quantile_filter,
+                                               np.full((1, N), start)])
+        self._log_blend = np.vstack([self._log_blend, np.zeros((1, N))])
+        self._matured = np.vstack([self._matured, np.zeros((1, N), dtype=np.int64)])
+        self._tail_seen = np.vstack([self._tail_seen, np.zeros((1, N))])
+        self._tail_expected = np.vstack([self._tail_expected, np.zeros((1, N))])
+        self._hdr_turn = np.append(self._hdr_turn, 0)
+
+    def scales(self, cams: np.ndarray) -> np.ndarray:
+        """``[B, N, 2]`` covariance scale per step of the model's components and of the
+        filter's, each expert's own times the blend's factor (1 until calibrated, or without
+        ``recalibrate``)."""
+        c = self.config
+        if not c.recalibrate:
+            return np.ones((len(cams), self.horizon, 2))
+        log_q = np.stack([self._log_quantile[cams], self._log_quantile_filter[cams]],
+                         axis=-1) + self._log_blend[cams, :, None]
+        scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
+        return np.where(self._matured[cams, :, None] >= c.min_calibration, scale, 1.0)
+
+    def tail_factors(self, cams: np.ndarray) -> np.ndarray:
+        """``[B, N]`` factor on the weight of the model's components outside its mixture's
+        core: the realised share of truths from outside it over the predicted share (1 until
+        calibrated, or without ``recalibrate``; within ``scale_bounds``)."""
+        c = self.config
+        if not c.recalibrate:
+            return np.ones((len(cams), self.horizon))
+        seen, expected = self._tail_seen[cams], self._tail_expected[cams]
+        factor = np.clip((seen + 1e-3) / (expected + 1e-3), *c.scale_bounds)
+        return np.where(self._matured[cams] >= c.min_calibration, factor, 1.0)
+
+    def score(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np.ndarray,
+              filter_index: int, k: np.ndarray, cam: np.ndarray) -> None:
+        """Score ``D`` matured steps: ``truth [D, 2]`` against the unscaled blends they
+        mature (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``, ``weight [D, K]``, the filter's
+        component at ``filter_index``), of step ``k`` and camera ``cam`` (``[D]`` each)."""
+        self._score_experts(truth, mean, cov, weight, filter_index, k, cam)
+        turns, self._hdr_turn = round_robin(cam, self.config.hdr_per_call, self._hdr_turn)
+        self._score_blend(truth[turns], mean[turns], cov[turns], weight[turns], filter_index,
+                          k[turns], cam[turns])
+
+    def _score_experts(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+                       weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray) -> None:
+        C, N, rate = self._matured.shape[0], self.horizon, self.config.calibration_rate
+        d2_filter = gaussian_distance_sq(truth, mean[:, fi], cov[:, fi])[0]
+        weight = weight.copy()  # the model's mixture alone
+        weight[:, fi] = 0.0
+        weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
+        d2, outside, core = core_distance(truth, mean, cov, weight)
+        # how often the truth came from outside the core, against how often the mixture
+        # said it would: the light components' weight is scaled by the ratio
+        expected = np.where(core, 0.0, weight).sum(axis=1)
+        group = cam * N + k
+        discounted(outside, group, C * N, self.decay, self._tail_seen.reshape(-1))
+        discounted(expected, group, C * N, self.decay, self._tail_expected.reshape(-1))
+        # Robbins-Monro on each step's log quantile of the distance (against its value
+        # before this call): up by rate*level when outside, down by rate*(1 - level) inside;
+        # its fixed point is the level's quantile. For the model, over the truths that came
+        # from its core (the others are the tails' business); for the filter, over all.
+        for log_quantile, distance, count in ((self._log_quantile, d2, 1.0 - outside),
+                                              (self._log_quantile_filter, d2_filter, 1.0)):
+            above = distance > np.exp(log_quantile[cam, k])
+            np.add.at(log_quantile, (cam, k), rate * count * np.where(above, LEVEL, LEVEL - 1.0))
+        np.add.at(self._matured, (cam, k), 1)
+
+    def _score_blend(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+                     weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray) -> None:
+        """Robbins-Monro on the blend's factor, from whether the truths lie in the 2σ
+        highest-density regions of their forecasts as they would be made now."""
+        if truth.shape[0] == 0:
+            return
+        is_filter = np.arange(weight.shape[1]) == fi
+        D = np.arange(truth.shape[0])
+        forecast_weight, forecast_mean = recalibrated_blend(
+            weight, mean, is_filter, self.tail_factors(cam)[D, k], weighted_mean(weight, mean))
+        scales = self.scales(cam)[D, k]  # [D, 2]
+        cov = cov * np.where(is_filter, scales[:, 1:], scales[:, :1])[..., None, None]
+        self._hdr_calls += 1
+        outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, LEVEL,
+                              hdr_draws(self._hdr_calls))
+        np.add.at(self._log_blend, (cam, k), self.config.calibration_rate
+                  * np.where(outside, LEVEL, LEVEL - 1.0))
