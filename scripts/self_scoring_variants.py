@@ -3,9 +3,9 @@
 
 The model's and the filter's own forecasts do not depend on the scoring, so each track's are
 computed once and shared by the variants. Prints, per set and variant, the FDE ratio to the
-Kalman filter at 8/10/12 frames on all and on clean windows, and the 2σ HDR coverage at 12
-(``--hdr-samples`` draws per window; ``uav-predict evaluate`` uses 400). For evaluation only:
-nothing here trains on the sets.
+Kalman filter at 8/10/12 frames on all and on clean windows, and the 2σ and 1σ HDR coverage
+(``--hdr-samples`` draws per window; ``uav-predict evaluate`` uses 400) and the NLL at 12, on
+all / clean windows. For evaluation only: nothing here trains on the sets.
 
     .venv/bin/python scripts/self_scoring_variants.py \\
         '{"default": {}, "sharp point": {"point_sharpness": 1.0}}' SET [SET ...]
@@ -91,7 +91,9 @@ def score_sets(variants: dict[str, SelfScoringConfig], sets: list[Path], model_d
             ratios = ' | '.join('/'.join(f'{rows[(s, h)].fde_mean / base[(s, h)]:.3f}'
                                          for h in HORIZONS) for s in ('all', 'clean'))
             cover = '/'.join(f'{rows[(s, 12)].hdr_coverage_2sigma:.3f}' for s in ('all', 'clean'))
-            print(f'| {path.name} | {name} | {ratios} | {cover} |', flush=True)
+            inner = '/'.join(f'{rows[(s, 12)].hdr_coverage_1sigma:.3f}' for s in ('all', 'clean'))
+            nll = '/'.join(f'{rows[(s, 12)].nll_mean:.2f}' for s in ('all', 'clean'))
+            print(f'| {path.name} | {name} | {ratios} | {cover} | {inner} | {nll} |', flush=True)
         model.cache.clear()
         kalman.cache.clear()
 

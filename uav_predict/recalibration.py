@@ -2,8 +2,9 @@
 (:class:`uav_predict.self_scoring.SelfScoring`), from the realised errors of its matured steps.
 
 **Each expert on its own.** The model's components and the filter's Gaussian are
-recalibrated apart, each on its own forecasts, whatever its weight in the blend. Per camera and step, the ``2σ`` quantile of the truth's realised squared
-Mahalanobis distance is tracked by stochastic approximation, for the model under its
+recalibrated apart, each on its own forecasts, whatever its weight in the blend. Per camera
+and step, the ``2σ`` quantile of the truth's realised squared Mahalanobis distance is
+tracked by stochastic approximation, for the model under its
 unscaled mixture's core (its components of at least a quarter of the heaviest one's
 weight: they set the highest-density region of a heavy-tailed mixture) and for the
 filter under its Gaussian; each expert's covariances of that step are scaled by the ratio
@@ -20,15 +21,17 @@ point forecast (the means are shifted back to it).
 
 **The blend's highest-density region.** Calibrating the pieces does not calibrate the
 whole: the forecast's ``2σ`` highest-density region is one density level set of the blend,
-and where the model's tails hold more than the region leaves out, it reaches far into
-them and holds nearly every truth near the core (calibrating the tails on their own
-truths instead left it too small), and a blend of two calibrated experts is not
-calibrated either. So, per camera and step, a factor on all the blend's covariances is
-tracked by the same stochastic approximation, from whether each truth lies inside the
-``2σ`` highest-density region of its forecast as it would be made now
+and where the model's tails hold more than the region leaves out, it reaches far into them
+and holds nearly every truth near the core. Calibrating the tails on their own truths left
+it too small (a ``2σ`` region holds only part of a light component's own ``2σ`` ellipse),
+and a factor on all of the blend's covariances shrank the core with it (the ``1σ`` regions
+then held far too little). So, per camera and step, a factor on the spread of the model's
+tails is tracked by the same stochastic approximation, from whether each truth lies inside
+the ``2σ`` highest-density region of its forecast as it would be made now
 (:func:`~uav_predict.scoring_kernels.outside_hdr`: the evaluation's test, on a few fixed
-draws per component). Where one expert leads, its own calibration already holds and the
-factor stays near 1.
+draws per component), each truth counting by the tails' share of the blend's mass (up to
+the ``1 - 0.9545`` the region leaves out: where the filter or the core holds nearly all of
+it, the tails cannot move the region, and the experts' own calibration holds).
 
 With many tracks on one camera, a call tests at most ``hdr_per_call`` matured steps against
 their region, tracks and steps taking turns (the costliest test; a slowly moving correction
@@ -98,14 +101,15 @@ class Recalibration:
         self._hdr_turn = np.append(self._hdr_turn, 0)
 
     def scales(self, cams: np.ndarray) -> np.ndarray:
-        """``[B, N, 2]`` covariance scale per step of the model's components and of the
-        filter's, each expert's own times the blend's factor (1 until calibrated, or without
-        ``recalibrate``)."""
+        """``[B, N, 3]`` covariance scale per step of the model's core components, of the
+        filter's and of the model's other components (its tails: the core's times the
+        blend's factor); 1 until calibrated, or without ``recalibrate``."""
         c = self.config
         if not c.recalibrate:
-            return np.ones((len(cams), self.horizon, 2))
-        log_q = np.stack([self._log_quantile[cams], self._log_quantile_filter[cams]],
-                         axis=-1) + self._log_blend[cams, :, None]
+            return np.ones((len(cams), self.horizon, 3))
+        core = self._log_quantile[cams]
+        log_q = np.stack([core, self._log_quantile_filter[cams], core + self._log_blend[cams]],
+                         axis=-1)
         scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
         return np.where(self._matured[cams, :, None] >= c.min_calibration, scale, 1.0)
 
@@ -156,18 +160,23 @@ class Recalibration:
 
     def _score_blend(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
                      weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray) -> None:
-        """Robbins-Monro on the blend's factor, from whether the truths lie in the 2σ
+        """Robbins-Monro on the tails' factor, from whether the truths lie in the 2σ
         highest-density regions of their forecasts as they would be made now."""
         if truth.shape[0] == 0:
             return
         is_filter = np.arange(weight.shape[1]) == fi
         D = np.arange(truth.shape[0])
-        forecast_weight, forecast_mean = recalibrated_blend(
+        forecast_weight, forecast_mean, core = recalibrated_blend(
             weight, mean, is_filter, self.tail_factors(cam)[D, k], weighted_mean(weight, mean))
-        scales = self.scales(cam)[D, k]  # [D, 2]
-        cov = cov * np.where(is_filter, scales[:, 1:], scales[:, :1])[..., None, None]
+        scales = self.scales(cam)[D, k]  # [D, 3]
+        cov = cov * np.where(is_filter, scales[:, 1:2], np.where(core, scales[:, :1],
+                                                                  scales[:, 2:]))[..., None, None]
         self._hdr_calls += 1
         outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, LEVEL,
                               hdr_draws(self._hdr_calls))
-        np.add.at(self._log_blend, (cam, k), self.config.calibration_rate
+        # each truth counts by what the tails can move: their share of the blend's mass, up
+        # to the mass the region leaves out (a blend the filter leads moves nothing)
+        tail_mass = np.where(core | is_filter, 0.0, forecast_weight).sum(axis=1)
+        count = np.minimum(tail_mass / (1.0 - LEVEL), 1.0)
+        np.add.at(self._log_blend, (cam, k), self.config.calibration_rate * count
                   * np.where(outside, LEVEL, LEVEL - 1.0))

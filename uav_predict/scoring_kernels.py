@@ -93,15 +93,17 @@ def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.nd
 
 
 def recalibrated_blend(weight: np.ndarray, mean: np.ndarray, is_filter: np.ndarray,
-                       tails: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                       tails: np.ndarray, point: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The weights and means of a blend (``weight [..., K]``, ``mean [..., K, 2]``;
     ``is_filter [K]``: the filter's component) after recalibration with ``tails [...]`` (the
     factor on the weight of the model's components outside its core), centred on the point
-    forecast ``point [..., 2]``. (The covariances are scaled apart: model and filter.)"""
-    core = core_components(np.where(is_filter, 0.0, weight)) | is_filter
-    weight = np.where(core, weight, weight * tails[..., None])
+    forecast ``point [..., 2]``, and ``[..., K]`` the model's core (the covariances are
+    scaled by the caller)."""
+    core = core_components(np.where(is_filter, 0.0, weight))
+    weight = np.where(core | is_filter, weight, weight * tails[..., None])
     weight /= weight.sum(axis=-1, keepdims=True)
-    return weight, mean + (point - weighted_mean(weight, mean))[..., None, :]
+    return weight, mean + (point - weighted_mean(weight, mean))[..., None, :], core
 
 
 def expert_points(weight: np.ndarray, mean: np.ndarray, groups: np.ndarray | None,

@@ -333,8 +333,8 @@ class SelfScoring:
         return share / share.sum(axis=1, keepdims=True)
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
-        """``[B, N, 2]`` covariance scale per step of the model's components and of the
-        filter's (:meth:`Recalibration.scales`)."""
+        """``[B, N, 3]`` covariance scale per step of the model's core components, of the
+        filter's and of the model's other components (:meth:`Recalibration.scales`)."""
         return self._calibration.scales(self._cameras(cameras))
 
     def tail_factors(self, cameras: Sequence[str]) -> np.ndarray:
@@ -457,12 +457,13 @@ class SelfScoring:
                              - weighted_mean(kept_weight, kept_mean))[:, :, None, :],
                 (model.cov_px2, kalman.cov_px2) if whole
                 else (model.cov_px2[keep], kalman.cov_px2[keep]), kept_weight)
-        weight, mean = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
-                                          self._calibration.tail_factors(cams), point)
-        scales = self._calibration.scales(cams)  # [B, N, 2]: the model's components', the filter's
+        weight, mean, core = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
+                                                self._calibration.tail_factors(cams), point)
+        scales = self._calibration.scales(cams)  # [B, N, 3]: model core, filter, model tails
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
-        np.multiply(model.cov_px2, scales[:, :, None, :1, None], out=cov[:, :, :K])
-        np.multiply(kalman.cov_px2, scales[:, :, None, 1:, None], out=cov[:, :, K:])
+        np.multiply(model.cov_px2, np.where(core[..., :K], scales[..., :1], scales[..., 2:])[
+            ..., None, None], out=cov[:, :, :K])
+        np.multiply(kalman.cov_px2, scales[:, :, None, 1:2, None], out=cov[:, :, K:])
         return Prediction(mean, cov, weight)
 
     def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
