@@ -66,7 +66,8 @@ CHI2_2SIGMA = -2.0 * math.log(1.0 - LEVEL)
 
 class Recalibration:
     """Per camera and forecast step: each expert's covariance scale, the factor on the weight
-    of the model's components outside its core, and the blend's factor (module docstring).
+    of the model's components outside its core, and the factor on their spread (module
+    docstring).
 
     Args:
         horizon: Steps ``N`` of every forecast.
@@ -81,7 +82,7 @@ class Recalibration:
         self.decay = decay
         self._log_quantile = np.zeros((0, N))  # the model's core
         self._log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian
-        self._log_blend = np.zeros((0, N))  # the blend's factor, for its HDR
+        self._log_tail_spread = np.zeros((0, N))  # the tails' spread factor, for the HDR
         self._matured = np.zeros((0, N), dtype=np.int64)
         self._tail_seen = np.zeros((0, N))  # discounted truths from outside the core
         self._tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
@@ -94,7 +95,7 @@ class Recalibration:
         self._log_quantile = np.vstack([self._log_quantile, np.full((1, N), start)])
         self._log_quantile_filter = np.vstack([self._log_quantile_filter,
                                                np.full((1, N), start)])
-        self._log_blend = np.vstack([self._log_blend, np.zeros((1, N))])
+        self._log_tail_spread = np.vstack([self._log_tail_spread, np.zeros((1, N))])
         self._matured = np.vstack([self._matured, np.zeros((1, N), dtype=np.int64)])
         self._tail_seen = np.vstack([self._tail_seen, np.zeros((1, N))])
         self._tail_expected = np.vstack([self._tail_expected, np.zeros((1, N))])
@@ -103,13 +104,13 @@ class Recalibration:
     def scales(self, cams: np.ndarray) -> np.ndarray:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
         filter's and of the model's other components (its tails: the core's times the
-        blend's factor); 1 until calibrated, or without ``recalibrate``."""
+        factor from the blend's region); 1 until calibrated, or without ``recalibrate``."""
         c = self.config
         if not c.recalibrate:
             return np.ones((len(cams), self.horizon, 3))
         core = self._log_quantile[cams]
-        log_q = np.stack([core, self._log_quantile_filter[cams], core + self._log_blend[cams]],
-                         axis=-1)
+        log_q = np.stack([core, self._log_quantile_filter[cams],
+                          core + self._log_tail_spread[cams]], axis=-1)
         scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
         return np.where(self._matured[cams, :, None] >= c.min_calibration, scale, 1.0)
 
@@ -178,5 +179,5 @@ class Recalibration:
         # to the mass the region leaves out (a blend the filter leads moves nothing)
         tail_mass = np.where(core | is_filter, 0.0, forecast_weight).sum(axis=1)
         count = np.minimum(tail_mass / (1.0 - LEVEL), 1.0)
-        np.add.at(self._log_blend, (cam, k), self.config.calibration_rate * count
+        np.add.at(self._log_tail_spread, (cam, k), self.config.calibration_rate * count
                   * np.where(outside, LEVEL, LEVEL - 1.0))
