@@ -83,8 +83,9 @@ def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.nd
     if count.max() <= budget:
         return np.arange(group.size), turn
     order = np.argsort(group, kind='stable')
+    ordered = group[order]
     rank = np.empty(group.size, dtype=np.int64)
-    rank[order] = np.arange(group.size) - np.searchsorted(group[order], group[order])
+    rank[order] = np.arange(group.size) - np.searchsorted(ordered, ordered)
     flat = turn.reshape(-1).copy()
     keep = (rank - flat[group]) % count[group] < budget
     crowded = np.flatnonzero(count > budget)

@@ -449,14 +449,12 @@ class SelfScoring:
             keep, self._cam_turn = round_robin(cams, c.calibration_per_call, self._cam_turn)
             self._kept[rows, slot] = False
             self._kept[rows[keep], slot[keep]] = True
-            whole = keep.size == rows.size
-            kept_weight, kept_mean = (weight, mean) if whole else (weight[keep], mean[keep])
+            take = slice(None) if keep.size == rows.size else keep  # (all: views, no copies)
+            kept_weight, kept_mean = weight[take], mean[take]
             self._store_components(  # centred on the point forecast
-                rows[keep], slot[keep],
-                kept_mean + ((point if whole else point[keep])
-                             - weighted_mean(kept_weight, kept_mean))[:, :, None, :],
-                (model.cov_px2, kalman.cov_px2) if whole
-                else (model.cov_px2[keep], kalman.cov_px2[keep]), kept_weight)
+                rows[take], slot[take],
+                kept_mean + (point[take] - weighted_mean(kept_weight, kept_mean))[:, :, None, :],
+                (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
         weight, mean, core = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
                                                 self._calibration.tail_factors(cams), point)
         scales = self._calibration.scales(cams)  # [B, N, 3]: model core, filter, model tails
