@@ -84,8 +84,8 @@ class Recalibration:
         self._log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian
         self._log_tail_spread = np.zeros((0, N))  # the tails' spread factor, for the HDR
         self._matured = np.zeros((0, N), dtype=np.int64)
-        self._tail_seen = np.zeros((0, N))  # discounted truths from outside the core
-        self._tail_expected = np.zeros((0, N))  # discounted predicted weight outside it
+        # [C, N, 2] discounted truths from outside the core, and predicted weight outside it
+        self._tail = np.zeros((0, N, 2))
         self._hdr_turn = np.zeros(0, dtype=np.int64)  # whose turn for the region test
         self._hdr_calls = 0  # turns the region test's draws
 
@@ -97,33 +97,40 @@ class Recalibration:
                                                np.full((1, N), start)])
         self._log_tail_spread = np.vstack([self._log_tail_spread, np.zeros((1, N))])
         self._matured = np.vstack([self._matured, np.zeros((1, N), dtype=np.int64)])
-        self._tail_seen = np.vstack([self._tail_seen, np.zeros((1, N))])
-        self._tail_expected = np.vstack([self._tail_expected, np.zeros((1, N))])
+        self._tail = np.vstack([self._tail, np.zeros((1, N, 2))])
         self._hdr_turn = np.append(self._hdr_turn, 0)
 
     def scales(self, cams: np.ndarray) -> np.ndarray:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
         filter's and of the model's other components (its tails: the core's times the
         factor from the blend's region); 1 until calibrated, or without ``recalibrate``."""
-        c = self.config
-        if not c.recalibrate:
-            return np.ones((len(cams), self.horizon, 3))
-        core = self._log_quantile[cams]
-        log_q = np.stack([core, self._log_quantile_filter[cams],
-                          core + self._log_tail_spread[cams]], axis=-1)
-        scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
-        return np.where(self._matured[cams, :, None] >= c.min_calibration, scale, 1.0)
+        return self._scale_table()[cams]
 
     def tail_factors(self, cams: np.ndarray) -> np.ndarray:
         """``[B, N]`` factor on the weight of the model's components outside its mixture's
         core: the realised share of truths from outside it over the predicted share (1 until
         calibrated, or without ``recalibrate``; within ``scale_bounds``)."""
+        return self._tail_table()[cams]
+
+    def _scale_table(self) -> np.ndarray:
+        """:meth:`scales` of every camera, ``[C, N, 3]``."""
         c = self.config
         if not c.recalibrate:
-            return np.ones((len(cams), self.horizon))
-        seen, expected = self._tail_seen[cams], self._tail_expected[cams]
-        factor = np.clip((seen + 1e-3) / (expected + 1e-3), *c.scale_bounds)
-        return np.where(self._matured[cams] >= c.min_calibration, factor, 1.0)
+            return np.ones((*self._matured.shape, 3))
+        core = self._log_quantile
+        log_q = np.stack([core, self._log_quantile_filter, core + self._log_tail_spread],
+                         axis=-1)
+        scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
+        return np.where(self._matured[:, :, None] >= c.min_calibration, scale, 1.0)
+
+    def _tail_table(self) -> np.ndarray:
+        """:meth:`tail_factors` of every camera, ``[C, N]``."""
+        c = self.config
+        if not c.recalibrate:
+            return np.ones(self._matured.shape)
+        factor = np.clip((self._tail[..., 0] + 1e-3) / (self._tail[..., 1] + 1e-3),
+                         *c.scale_bounds)
+        return np.where(self._matured >= c.min_calibration, factor, 1.0)
 
     def score(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np.ndarray,
               filter_index: int, k: np.ndarray, cam: np.ndarray) -> None:
@@ -147,8 +154,8 @@ class Recalibration:
         # said it would: the light components' weight is scaled by the ratio
         expected = np.where(core, 0.0, weight).sum(axis=1)
         group = cam * N + k
-        discounted(outside, group, C * N, self.decay, self._tail_seen.reshape(-1))
-        discounted(expected, group, C * N, self.decay, self._tail_expected.reshape(-1))
+        discounted(np.stack([outside, expected], axis=1), group, C * N, self.decay,
+                   self._tail.reshape(-1, 2))
         # Robbins-Monro on each step's log quantile of the distance (against its value
         # before this call): up by rate*level when outside, down by rate*(1 - level) inside;
         # its fixed point is the level's quantile. For the model, over the truths that came
@@ -166,10 +173,9 @@ class Recalibration:
         if truth.shape[0] == 0:
             return
         is_filter = np.arange(weight.shape[1]) == fi
-        D = np.arange(truth.shape[0])
         forecast_weight, forecast_mean, core = recalibrated_blend(
-            weight, mean, is_filter, self.tail_factors(cam)[D, k], weighted_mean(weight, mean))
-        scales = self.scales(cam)[D, k]  # [D, 3]
+            weight, mean, is_filter, self._tail_table()[cam, k], weighted_mean(weight, mean))
+        scales = self._scale_table()[cam, k]  # [D, 3]
         cov = cov * np.where(is_filter, scales[:, 1:2], np.where(core, scales[:, :1],
                                                                   scales[:, 2:]))[..., None, None]
         self._hdr_calls += 1

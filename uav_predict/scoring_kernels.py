@@ -21,7 +21,26 @@ CORE_WEIGHT_SHARE = 0.25
 def core_components(weight: np.ndarray) -> np.ndarray:
     """``[..., K]`` bool: the components of each mixture (weights ``[..., K]``) that are
     substantial: at least :data:`CORE_WEIGHT_SHARE` of the heaviest one's weight."""
-    return weight >= CORE_WEIGHT_SHARE * weight.max(axis=-1, keepdims=True)
+    # (the maximum over a components-first copy: a reduction along a short last axis is
+    # slow in numpy, and so is a broadcast whose inner axis is short, as in shifted below)
+    heaviest = np.ascontiguousarray(np.moveaxis(weight, -1, 0)).max(axis=0)
+    return weight >= (CORE_WEIGHT_SHARE * heaviest)[..., None]
+
+
+def shifted(mean: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """``mean [..., K, 2] + shift [..., 2]`` (each mixture's components moved alike), a new
+    array, computed coordinate by coordinate."""
+    out = np.empty(np.broadcast_shapes(mean.shape, (*shift.shape[:-1], 1, 2)))
+    for d in (0, 1):
+        np.add(mean[..., d], shift[..., d, None], out=out[..., d])
+    return out
+
+
+def scaled(cov: np.ndarray, factor: np.ndarray, out: np.ndarray) -> None:
+    """``out = cov [..., 2, 2] * factor [...]``, entry by entry (see :func:`shifted`)."""
+    for i in (0, 1):
+        for j in (0, 1):
+            np.multiply(cov[..., i, j], factor, out=out[..., i, j])
 
 
 def gaussian_distance_sq(point: np.ndarray, mean: np.ndarray, cov: np.ndarray
@@ -103,25 +122,25 @@ def recalibrated_blend(weight: np.ndarray, mean: np.ndarray, is_filter: np.ndarr
     scaled by the caller)."""
     core = core_components(np.where(is_filter, 0.0, weight))
     weight = np.where(core | is_filter, weight, weight * tails[..., None])
-    weight /= weight.sum(axis=-1, keepdims=True)
-    return weight, mean + (point - weighted_mean(weight, mean))[..., None, :], core
+    weight /= np.einsum('...k->...', weight)[..., None]
+    return weight, shifted(mean, point - weighted_mean(weight, mean)), core
 
 
-def expert_points(weight: np.ndarray, mean: np.ndarray, groups: np.ndarray | None,
-                  starts: np.ndarray | None, experts: int) -> tuple[np.ndarray, np.ndarray]:
+def expert_points(weight: np.ndarray, mean: np.ndarray, one_hot: np.ndarray | None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """For a model forecast (``weight [B, N, K]``, ``mean [B, N, K, 2]``) whose components
-    belong to experts ``groups`` (``[K]``; None: one expert), ``starts`` (where each expert's
-    run of components starts, if they are runs in expert order, else None): ``([B, N, K]
-    each component's weight within its expert, [B, N, E, 2] each expert's point forecast)``."""
-    if groups is None:  # one expert: the model as it is
+    belong to experts ``one_hot`` (``[K, E]``, 1 where component ``k`` is expert ``e``'s;
+    None: one expert): ``([B, N, K] each component's weight within its expert, [B, N, E, 2]
+    each expert's point forecast)``. The sums over each expert's components are matrix
+    products with ``one_hot``, coordinate by coordinate."""
+    if one_hot is None:  # one expert: the model as it is
         return weight, weighted_mean(weight, mean)[:, :, None, :]
-    if starts is not None:  # each expert's components are one run: sums are a reduceat
-        total = np.add.reduceat(weight, starts, axis=2)  # [B, N, E]
-        own = weight / total[:, :, groups]
-        return own, np.add.reduceat(own[..., None] * mean, starts, axis=2)
-    one_hot = np.eye(experts)[groups]  # [K, E]
-    own = weight / (weight @ one_hot)[:, :, groups]
-    return own, np.matmul(one_hot.T, own[..., None] * mean)
+    total = weight @ one_hot  # [B, N, E]
+    own = weight / (total @ one_hot.T)
+    points = np.empty((*total.shape, 2))
+    for d in (0, 1):
+        np.matmul(own * mean[..., d], one_hot, out=points[..., d])
+    return own, points
 
 
 _POWER_TABLES: dict[float, np.ndarray] = {}
@@ -144,22 +163,26 @@ def discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
     """``state[g] = decay**n * state[g] + sum_i decay**(n - 1 - i) * values_i`` for every
     group ``g`` over its ``n`` values in order (``groups``: ``[V]`` ints < ``count``;
     ``ordered``: they are already sorted): the recursion ``s = decay * s + v`` applied value
-    by value, in closed form."""
-    if values.size == 0:
+    by value, in closed form. ``values`` ``[V]`` with ``state`` ``[count]``, or ``[V, M]``
+    with ``[count, M]``: ``M`` sums over the same groups at once."""
+    V = values.shape[0]
+    if V == 0:
         return
-    powers = _powers(decay, values.size + 1)
+    powers = _powers(decay, V + 1)
     if groups.min() == groups.max():  # one group (one track, one camera): the common case
-        only, size = int(groups[0]), values.size
-        state[only] = state[only] * powers[size] + float(values @ powers[size - 1::-1])
+        only = int(groups[0])
+        state[only] = state[only] * powers[V] + powers[V - 1::-1] @ values
         return
     order = slice(None) if ordered else np.argsort(groups, kind='stable')
     g = groups[order]
     first = np.searchsorted(g, np.arange(count))
     n = np.bincount(groups, minlength=count)
-    position = np.arange(values.size) - first[g]  # rank within its group
-    np.multiply(state, powers[n], out=state)
-    state += np.bincount(g, weights=values[order] * powers[n[g] - 1 - position],
-                         minlength=count)
+    weight = powers[n[g] - 1 - (np.arange(V) - first[g])]  # (by the rank within its group)
+    columns = [state] if values.ndim == 1 else [state[:, m] for m in range(values.shape[1])]
+    ordered_values = values[order].reshape(V, -1)
+    for m, column in enumerate(columns):
+        np.multiply(column, powers[n], out=column)
+        column += np.bincount(g, weights=ordered_values[:, m] * weight, minlength=count)
 
 
 def flat_steps(array: np.ndarray, lead: int = 3) -> np.ndarray:

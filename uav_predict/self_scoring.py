@@ -67,6 +67,8 @@ from uav_predict.scoring_kernels import (
     flat_steps,
     recalibrated_blend,
     round_robin,
+    scaled,
+    shifted,
 )
 
 
@@ -170,21 +172,20 @@ class SelfScoring:
                 raise UavPredictError(msg)
             self._component_expert = groups
             self.experts = E
-        # where each expert's components start, if each expert's are one run in expert
-        # order (an ensemble's are): sums over them are then a reduceat, not a matmul
-        self._expert_starts = None
-        if self._component_expert is not None:
-            steps = np.diff(self._component_expert, prepend=-1)  # (expert 0 first: 1)
-            if ((steps == 0) | (steps == 1)).all():
-                self._expert_starts = np.flatnonzero(steps)
+        # [K, E] 1 where a component is the expert's: sums over experts are products with it
+        self._one_hot = (None if self._component_expert is None
+                         else np.eye(self.experts)[self._component_expert])
         # discount per matured step (a forecast has N of them)
         self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
         self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
         self._camera_index: dict[str, int] = {}
-        self._cam_evidence = np.zeros(0)  # [C] the model's (its experts' mixture's)
-        self._cam_expert_evidence = np.zeros((0, self.experts))  # [C, E] each expert's
-        self._cam_error_sum = np.zeros(0)  # discounted sum of the experts' mean error, px
-        self._cam_error_count = np.zeros(0)  # discounted count of matured steps
+        # [C, 1 + E] the model's evidence (its experts' mixture's), then each expert's
+        self._cam_evidence = np.zeros((0, 1 + self.experts))
+        # the columns of the gathered errors (model, filter, experts) that those are from
+        self._evidence_columns = [0, *range(2, 2 + self.experts)] if self.experts > 1 else [0]
+        # [C, 2] discounted sum of the model's and filter's mean error (px), and count of
+        # matured steps
+        self._cam_error = np.zeros((0, 2))
         self._cam_turn = np.zeros(0, dtype=np.int64)  # whose forecasts to keep for calibration
         self._calibration = Recalibration(N, c, self._camera_decay)
         self._row_of: dict[int, int] = {}
@@ -250,39 +251,35 @@ class SelfScoring:
         weights[at, :, :K] = weight
 
     def _cameras(self, names: Sequence[str]) -> np.ndarray:
-        """``[B]`` camera indices, new cameras added (beyond :data:`MAX_CAMERAS` distinct
-        names, all further ones share one pool: a stream of ever-new ``frame_id`` values
-        cannot grow the state without bound)."""
-        out = np.empty(len(names), dtype=np.int64)
-        for b, name in enumerate(names):
+        """``[B]`` camera indices, new cameras added in order of first appearance (beyond
+        :data:`MAX_CAMERAS` distinct names, all further ones share one pool: a stream of
+        ever-new ``frame_id`` values cannot grow the state without bound)."""
+        index = {name: self._camera(name) for name in dict.fromkeys(names)}  # (few: a batch
+        return np.array([index[name] for name in names], dtype=np.int64)  # has one or two)
+
+    def _camera(self, name: str) -> int:
+        index = self._camera_index.get(name)
+        if index is None and len(self._camera_index) >= MAX_CAMERAS:
+            name = OVERFLOW_CAMERA
             index = self._camera_index.get(name)
-            if index is None and len(self._camera_index) >= MAX_CAMERAS:
-                name = OVERFLOW_CAMERA
-                index = self._camera_index.get(name)
-            if index is None:
-                index = self._camera_index[name] = len(self._camera_index)
-                self._cam_evidence = np.append(self._cam_evidence, 0.0)
-                self._cam_expert_evidence = np.vstack([self._cam_expert_evidence,
-                                                       np.zeros((1, self.experts))])
-                self._cam_error_sum = np.append(self._cam_error_sum, 0.0)
-                self._cam_error_count = np.append(self._cam_error_count, 0.0)
-                self._cam_turn = np.append(self._cam_turn, 0)
-                self._calibration.add_camera()
-            out[b] = index
-        return out
+        if index is None:
+            index = self._camera_index[name] = len(self._camera_index)
+            self._cam_evidence = np.vstack([self._cam_evidence, np.zeros((1, 1 + self.experts))])
+            self._cam_error = np.vstack([self._cam_error, np.zeros((1, 2))])
+            self._cam_turn = np.append(self._cam_turn, 0)
+            self._calibration.add_camera()
+        return index
 
     def _rows(self, track_ids: Sequence[int], cameras: np.ndarray) -> np.ndarray:
-        """``[B]`` rows of the tracks, new tracks given a fresh row."""
-        out = np.empty(len(track_ids), dtype=np.int64)
-        for b, track_id in enumerate(track_ids):
-            row = self._row_of.get(track_id)
+        """``[B]`` rows of the tracks, new tracks given a fresh row (with no evidence)."""
+        rows = [self._row_of.get(t) for t in track_ids]
+        for b, row in enumerate(rows):
             if row is None:
                 if not self._free:
                     self._grow_tracks(2 * len(self._made_at))
-                row = self._row_of[track_id] = self._free.pop()
+                row = rows[b] = self._row_of[track_ids[b]] = self._free.pop()
                 self._track_camera[row] = cameras[b]
-            out[b] = row
-        return out
+        return np.array(rows, dtype=np.int64)
 
     def end_track(self, track_id: int) -> None:
         """Forget a track's pending forecasts (its camera keeps what was learned)."""
@@ -317,7 +314,7 @@ class SelfScoring:
         unless ``sharpness`` is given."""
         c = self.config
         sharpness = c.sharpness if sharpness is None else sharpness
-        evidence = self._cam_evidence[cams] + np.where(rows >= 0, self._track_evidence[rows],
+        evidence = self._cam_evidence[cams, 0] + np.where(rows >= 0, self._track_evidence[rows],
                                                        0.0)
         z = np.clip(c.prior - sharpness * evidence, -50.0, 50.0)  # [B]
         return self._shares(cams, sharpness) / (1.0 + np.exp(-z))[:, None]
@@ -328,9 +325,9 @@ class SelfScoring:
         if self.experts == 1:
             return np.ones((cams.size, 1))
         sharpness = self.config.sharpness if sharpness is None else sharpness
-        logits = -sharpness * self._cam_expert_evidence[cams]
+        logits = -sharpness * self._cam_evidence[:, 1:]  # per camera, then gathered
         share = np.exp(logits - logits.max(axis=1, keepdims=True))
-        return share / share.sum(axis=1, keepdims=True)
+        return (share / share.sum(axis=1, keepdims=True))[cams]
 
     def scales(self, cameras: Sequence[str]) -> np.ndarray:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
@@ -371,26 +368,25 @@ class SelfScoring:
         row = rows[r]
         truth = points[r]  # [D, 2]
         at = (row * self.horizon + slot) * self.horizon + k  # into [R * N * N] (row, slot, k)
-        diff = flat_steps(self._points)[at] - truth[:, None]  # [D, 2 + E, 2]
-        errors = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)  # [D, 2 + E]
+        points_at = flat_steps(self._points)[at]  # [D, 2 + E, 2]
+        errors = np.hypot(points_at[..., 0] - truth[:, 0, None],
+                          points_at[..., 1] - truth[:, 1, None])  # [D, 2 + E]
         e_model, e_filter = errors[:, 0], errors[:, 1]
         cam = self._track_camera[row]
         C = len(self._camera_index)
         c = self.config
         # the camera's error level, this call's steps included, makes the terms scale free
-        discounted(0.5 * (e_model + e_filter), cam, C, self._camera_decay, self._cam_error_sum)
-        discounted(np.ones(r.size), cam, C, self._camera_decay, self._cam_error_count)
-        level = self._cam_error_sum[cam] / self._cam_error_count[cam] + c.eps_px
-        terms = (e_model - e_filter) / level / self.horizon
-        discounted(terms, cam, C, self._camera_decay, self._cam_evidence)
+        discounted(np.stack([0.5 * (e_model + e_filter), np.ones(r.size)], axis=1), cam, C,
+                   self._camera_decay, self._cam_error)
+        level = self._cam_error[cam, 0] / self._cam_error[cam, 1] + c.eps_px
+        # the model's terms, then each expert's (if there are several), against the filter's
+        scored = self._evidence_columns
+        terms = errors[:, scored] - e_filter[:, None]
+        terms /= (level * self.horizon)[:, None]
+        discounted(terms, cam, C, self._camera_decay, self._cam_evidence[:, :len(scored)])
         evidence = self._track_evidence[rows]
-        discounted(terms, r, len(rows), self._track_decay, evidence, ordered=True)
+        discounted(terms[:, 0], r, len(rows), self._track_decay, evidence, ordered=True)
         self._track_evidence[rows] = evidence
-        E = self.experts
-        if E > 1:  # each expert against the filter, per camera: their shares of the model
-            expert_terms = (errors[:, 2:] - e_filter[:, None]) / level[:, None] / self.horizon
-            discounted(expert_terms.ravel(), (cam[:, None] * E + np.arange(E)).ravel(), C * E,
-                        self._camera_decay, self._cam_expert_evidence.reshape(-1))
         if c.recalibrate:
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
@@ -415,23 +411,22 @@ class SelfScoring:
             ``B`` forecasts with ``K + 1`` components (the model's, then the filter's).
         """
         c = self.config
-        cams = self._cameras(cameras)
-        known = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
-        weights = self._weights(cams, known)  # [B, E]
-        # each expert's components, renormalised within the expert, times its weight
         if self._component_expert is not None and (
                 self._component_expert.size != model.components):
             msg = (f'the model forecast has {model.components} components, the experts '
                    f'cover {self._component_expert.size}')
             raise UavPredictError(msg)
-        own, points = expert_points(model.weight, model.mean_px, self._component_expert,
-                                    self._expert_starts, self.experts)  # [B, N, K], [B, N, E, 2]
+        cams = self._cameras(cameras)
+        rows = self._rows(track_ids, cams)
+        weights = self._weights(cams, rows)  # [B, E]
+        # each expert's components, renormalised within the expert, times its weight
+        own, points = expert_points(model.weight, model.mean_px,
+                                    self._one_hot)  # [B, N, K], [B, N, E, 2]
         share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
                  else weights[:, None, self._component_expert])  # [B, 1, K]
         weight = np.concatenate(
             [own * share, kalman.weight * _filter_weight(weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
-        rows = self._rows(track_ids, cams)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         filter_point = kalman.point_px()  # [B, N, 2]
@@ -439,7 +434,7 @@ class SelfScoring:
             [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
              filter_point[:, :, None], points], axis=2)
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
-            gentle = self._weights(cams, known, c.point_sharpness)  # [B, E]
+            gentle = self._weights(cams, rows, c.point_sharpness)  # [B, E]
             point = (weighted_mean(gentle[:, None], points)
                      + _filter_weight(gentle)[:, None, None] * filter_point)
         else:
@@ -453,15 +448,15 @@ class SelfScoring:
             kept_weight, kept_mean = weight[take], mean[take]
             self._store_components(  # centred on the point forecast
                 rows[take], slot[take],
-                kept_mean + (point[take] - weighted_mean(kept_weight, kept_mean))[:, :, None, :],
+                shifted(kept_mean, point[take] - weighted_mean(kept_weight, kept_mean)),
                 (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
         weight, mean, core = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
                                                 self._calibration.tail_factors(cams), point)
         scales = self._calibration.scales(cams)  # [B, N, 3]: model core, filter, model tails
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
-        np.multiply(model.cov_px2, np.where(core[..., :K], scales[..., :1], scales[..., 2:])[
-            ..., None, None], out=cov[:, :, :K])
-        np.multiply(kalman.cov_px2, scales[:, :, None, 1:2, None], out=cov[:, :, K:])
+        scaled(model.cov_px2, np.where(core[..., :K], scales[..., :1], scales[..., 2:]),
+               cov[:, :, :K])
+        scaled(kalman.cov_px2, scales[:, :, 1:2], cov[:, :, K:])
         return Prediction(mean, cov, weight)
 
     def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],

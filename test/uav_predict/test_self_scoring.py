@@ -402,8 +402,8 @@ def test_a_saturated_model_weight_leaves_the_filter_weight_zero_not_negative() -
 
 
 def test_experts_in_runs_or_interleaved_give_the_same_forecasts() -> None:
-    """Each expert's components in one run (summed by reduceat) or interleaved (by a
-    matrix product): the same forecasts, component for component."""
+    """Each expert's components in one run or interleaved: the same forecasts, component
+    for component."""
     rng = np.random.default_rng(9)
     kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
     tracks = _tracks(4, 150, rng, drift_px=0.3)
@@ -412,8 +412,6 @@ def test_experts_in_runs_or_interleaved_give_the_same_forecasts() -> None:
     runs.component_expert = np.array([0, 0, 1, 1])
     mixed = Experts(-2.0, 2.0, 1.0, 4.0)
     mixed.component_expert = np.array([0, 1, 0, 1])
-    assert SelfScoring(HORIZON, component_expert=runs.component_expert)._expert_starts is not None
-    assert SelfScoring(HORIZON, component_expert=mixed.component_expert)._expert_starts is None
     a = self_scored_windows(tracks, windows, runs, kalman)
     b = self_scored_windows(tracks, windows, mixed, kalman)
     order = [0, 2, 1, 3, 4]  # mixed's components in the runs' order, then the filter's

@@ -17,9 +17,14 @@ from uav_predict.errors import UavPredictError
 
 
 def weighted_mean(weight: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``[..., 2]``: ``points [..., K, 2]`` averaged with ``weight [..., K]`` (as a batched
-    matrix product, a few times faster than the equal ``einsum`` on these small shapes)."""
-    return np.matmul(weight[..., None, :], points)[..., 0, :]
+    """``[..., 2]``: ``points [..., K, 2]`` averaged with ``weight [..., K]`` (broadcast),
+    coordinate by coordinate: numpy's inner loop then runs along ``K``, not along the pair,
+    which is several times faster on a frame's many forecasts than one product over both."""
+    shape = np.broadcast_shapes(weight.shape, points.shape[:-1])[:-1]
+    out = np.empty((*shape, 2), dtype=np.result_type(weight, points))
+    for d in (0, 1):
+        np.einsum('...k,...k->...', weight, points[..., d], out=out[..., d])
+    return out
 
 
 @dataclass(frozen=True)
