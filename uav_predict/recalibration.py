@@ -49,7 +49,6 @@ from uav_predict.predictors.base import weighted_mean
 from uav_predict.scoring_kernels import (
     core_distance,
     discounted,
-    gaussian_distance_sq,
     hdr_draws,
     outside_hdr,
     recalibrated_blend,
@@ -145,11 +144,11 @@ class Recalibration:
     def _score_experts(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
                        weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray) -> None:
         C, N, rate = self._matured.shape[0], self.horizon, self.config.calibration_rate
-        d2_filter = gaussian_distance_sq(truth, mean[:, fi], cov[:, fi])[0]
         weight = weight.copy()  # the model's mixture alone
         weight[:, fi] = 0.0
         weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
-        d2, outside, core = core_distance(truth, mean, cov, weight)
+        d2, outside, core, d2_each = core_distance(truth, mean, cov, weight)
+        d2_filter = d2_each[:, fi]
         # how often the truth came from outside the core, against how often the mixture
         # said it would: the light components' weight is scaled by the ratio
         expected = np.where(core, 0.0, weight).sum(axis=1)

@@ -68,11 +68,12 @@ def gaussian_distance_sq(point: np.ndarray, mean: np.ndarray, cov: np.ndarray
 
 
 def core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-                   weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   weight: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For truths ``[D, 2]`` and their mixtures (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``,
     ``weight [D, K]``): ``([D] squared Mahalanobis distance to the nearest core component,
     [D] posterior probability that the truth came from a component outside the core,
-    [D, K] the core)``.
+    [D, K] the core, [D, K] the squared distance to each component)``.
 
     The highest-density region of a heavy-tailed mixture (light, wide components for label
     jumps) or of an ensemble (members whose cores sit apart) is close to the union of its
@@ -90,7 +91,7 @@ def core_distance(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
     density *= weight
     density /= np.sqrt(det, out=det)  # (det is not needed after this)
     outside = np.where(core, 0.0, density).sum(axis=1) / density.sum(axis=1)
-    return np.where(core, d2, np.inf).min(axis=1), outside, core
+    return np.where(core, d2, np.inf).min(axis=1), outside, core, d2
 
 
 def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -261,7 +261,7 @@ def test_core_distance_posterior_equals_the_log_space_one_far_from_every_compone
         weight = rng.random((D, K)) ** 4
         weight[:, 2] = 0.0
         weight /= weight.sum(axis=1, keepdims=True)
-        d2, outside, core = core_distance(truth, mean, cov, weight)
+        d2, outside, core, each = core_distance(truth, mean, cov, weight)
         diff = truth[:, None] - mean
         exact = np.einsum('dki,dkij,dkj->dk', diff, np.linalg.inv(cov), diff)
         with np.errstate(divide='ignore'):
@@ -271,6 +271,7 @@ def test_core_distance_posterior_equals_the_log_space_one_far_from_every_compone
         np.testing.assert_allclose(outside, np.where(core, 0.0, np.exp(log_post)).sum(axis=1),
                                    rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(d2, np.where(core, exact, np.inf).min(axis=1), rtol=1e-9)
+        np.testing.assert_allclose(each, exact, rtol=1e-9)
 
 
 def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
