@@ -7,6 +7,7 @@ mixture component), so they are written for few numpy calls and few temporaries.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -205,10 +206,22 @@ def hdr_draws(turn: int, draws: int = HDR_DRAWS) -> np.ndarray:
     ``(i + 1/2) / draws``, which makes the estimate exact for one Gaussian), on a
     golden-angle spiral turned by a low-discrepancy step per call (a fixed set of directions
     would bias it for elongated mixtures)."""
+    radius, angle = _spiral(draws)
+    angle = angle + 2.0 * math.pi * ((turn * math.sqrt(2.0)) % 1.0)
+    out = np.empty((draws, 2))
+    np.multiply(radius, np.cos(angle), out=out[:, 0])
+    np.multiply(radius, np.sin(angle), out=out[:, 1])
+    return out
+
+
+@functools.cache
+def _spiral(draws: int) -> tuple[np.ndarray, np.ndarray]:
+    """The radii and unturned angles of :func:`hdr_draws`."""
     i = np.arange(draws)
     radius = np.sqrt(-2.0 * np.log1p(-(i + 0.5) / draws))
-    angle = i * math.pi * (3.0 - math.sqrt(5.0)) + 2.0 * math.pi * ((turn * math.sqrt(2.0)) % 1.0)
-    return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+    angle = i * math.pi * (3.0 - math.sqrt(5.0))
+    radius.flags.writeable = angle.flags.writeable = False  # (shared by every call)
+    return radius, angle
 
 
 def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np.ndarray,
