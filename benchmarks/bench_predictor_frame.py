@@ -10,10 +10,13 @@ of each part (the model call and the self-scoring timed inside), after the track
 model-ready. No DDS: for end-to-end latency see ``bench_ros_latency.py --multi-target``.
 
     .venv/bin/python benchmarks/bench_predictor_frame.py [--tracks 100] [--frames 200]
-        [--torch-threads 1] [--no-self-scoring] [--model DIR [--model DIR ...]]
+        [--torch-threads 1] [--self-scoring on|off|both] [--model DIR [--model DIR ...]]
 
 With several ``--model`` folders (default: the shipped model), each is measured on the
 same frames, interleaved with the others, e.g. a model with experts against one without.
+By default every variant runs with and without self-scoring, interleaved in the one process
+(the model call's speed drifts from process to process by more than self-scoring costs), and
+the ratio of the batched frame's median and p99 with self-scoring to without is printed.
 """
 
 from __future__ import annotations
@@ -108,30 +111,42 @@ def main() -> int:
     parser.add_argument('--tracks', type=int, default=100)
     parser.add_argument('--frames', type=int, default=200)
     parser.add_argument('--torch-threads', type=int, default=1)
-    parser.add_argument('--no-self-scoring', action='store_true')
+    parser.add_argument('--self-scoring', choices=('on', 'off', 'both'), default='both',
+                        help='measure with self-scoring, without, or both interleaved '
+                        '(default)')
+    parser.add_argument('--no-self-scoring', action='store_const', const='off',
+                        dest='self_scoring', help='the same as --self-scoring off')
     parser.add_argument('--model', action='append', default=None,
                         help='model folder (repeat to compare; default: the shipped model)')
     args = parser.parse_args()
     torch.set_num_threads(args.torch_threads)
     models = args.model or [None]
-    results: dict[tuple[str | None, bool], list[np.ndarray]] = {}
+    scorings = {'on': [True], 'off': [False], 'both': [True, False]}[args.self_scoring]
+    results: dict[tuple[str | None, bool, bool], list[np.ndarray]] = {}
     for _ in range(2):  # interleaved: drift hits every variant alike
         for model_dir in models:
-            for batched in (False, True):
-                results.setdefault((model_dir, batched), []).append(
-                    run(batched, args.tracks, args.frames, not args.no_self_scoring,
-                        model_dir=model_dir))
-    print(f'{args.tracks} tracks, torch threads {args.torch_threads}, self-scoring '
-          f'{not args.no_self_scoring}, load average {os.getloadavg()[0]:.2f}; ms per frame '
-          '(median / p99)')
-    print(f'{"path":10s}' + ''.join(f'{p:>20s}' for p in PARTS))
+            for scoring in scorings:
+                for batched in (False, True):
+                    results.setdefault((model_dir, scoring, batched), []).append(
+                        run(batched, args.tracks, args.frames, scoring, model_dir=model_dir))
+    print(f'{args.tracks} tracks, torch threads {args.torch_threads}, load average '
+          f'{os.getloadavg()[0]:.2f}; ms per frame (median / p99)')
+    print(f'{"path":26s}' + ''.join(f'{p:>20s}' for p in PARTS))
     for model_dir in models:
         if len(models) > 1:
             print(f'model {model_dir or "(shipped)"}')
-        for batched, label in ((False, 'per track'), (True, 'batched')):
-            ms = np.concatenate(results[(model_dir, batched)]) * 1e3
-            cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} ' for c in ms.T)
-            print(f'{label:10s}{cells}')
+        for scoring in scorings:
+            for batched, label in ((False, 'per track'), (True, 'batched')):
+                ms = np.concatenate(results[(model_dir, scoring, batched)]) * 1e3
+                cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} '
+                                for c in ms.T)
+                name = f'{label}, self-scoring {"on" if scoring else "off"}'
+                print(f'{name:26s}{cells}')
+        if len(scorings) == 2:
+            on, off = (np.concatenate(results[(model_dir, s, True)])[:, -1] for s in scorings)
+            print(f'batched frame, self-scoring on / off: median '
+                  f'{np.median(on) / np.median(off):.2f}x, p99 '
+                  f'{np.percentile(on, 99) / np.percentile(off, 99):.2f}x')
     return 0
 
 
