@@ -71,8 +71,27 @@ def _file_mode() -> int:
     return 0o666 & ~_umask()
 
 
+def _resolved(given: Path) -> Path:
+    """``given`` resolved, or an :class:`OutputError` if it is relative and the working
+    folder no longer exists (it was deleted while the command ran, or before)."""
+    try:
+        return given.resolve()
+    except FileNotFoundError as exc:  # (what os.getcwd raises for a deleted folder)
+        msg = (f'cannot place the output {given}: the working folder no longer exists '
+               '(run from an existing folder, or pass an absolute path)')
+        raise OutputError(msg) from exc
+
+
+def _working_folder() -> Path | None:
+    """The working folder, resolved; None if it no longer exists."""
+    try:
+        return Path.cwd().resolve()
+    except FileNotFoundError:
+        return None
+
+
 def _check_parent(path: Path) -> Path:
-    parent = path.resolve().parent
+    parent = _resolved(path).parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -165,9 +184,9 @@ def check_output_folder(path: str | Path, kind: OutputKind, *, overwrite: bool) 
             exists (non-empty) without ``overwrite``, or is not ``kind``'s output.
     """
     given = Path(path)
-    resolved = given.resolve()
-    cwd = Path.cwd().resolve()
-    if resolved == cwd or resolved in cwd.parents:
+    resolved = _resolved(given)
+    cwd = _working_folder()  # (a deleted one is neither the output nor inside it)
+    if cwd is not None and (resolved == cwd or resolved in cwd.parents):
         msg = (f'refusing to write the {kind.name} onto {given} (the working folder or a '
                'parent of it); pass a new folder')
         raise OutputError(msg)
@@ -201,7 +220,7 @@ def check_writable_folder(path: str | Path, option: str = '--out') -> Path:
         OutputError: ``path`` exists and is not a folder, or cannot be created or written.
     """
     given = Path(path)
-    resolved = given.resolve()
+    resolved = _resolved(given)
     if os.path.lexists(resolved) and not resolved.is_dir():
         msg = f'{option} {given} exists and is not a folder'
         raise OutputError(msg)

@@ -80,6 +80,26 @@ def test_the_working_folder_and_its_parents_are_refused(tmp_path: Path, out: str
     assert _hidden(cwd) == [] and _hidden(tmp_path) == []
 
 
+def _generate_in_deleted_folder(folder: Path, out: str) -> subprocess.CompletedProcess[str]:
+    """``generate`` started in ``folder`` after it was deleted (as when a worktree is removed
+    under a running command: the output is then placed once the work is done)."""
+    folder.mkdir()
+    script = 'cd "$1" && rmdir "$1" && shift && exec "$@"'
+    return subprocess.run(
+        ['sh', '-c', script, 'sh', str(folder), sys.executable, '-m', 'uav_synth.cli',
+         'generate', '--count', '3', '--seed', '1', '--workers', '1', '--no-progress',
+         '--out', out], capture_output=True, text=True, timeout=300, check=False)
+
+
+def test_a_deleted_working_folder_is_a_one_line_error_or_no_matter(tmp_path: Path) -> None:
+    _one_line_error(_generate_in_deleted_folder(tmp_path / 'gone', 'ds'),
+                    'ds', 'working folder no longer exists')
+    absolute = tmp_path / 'kept'
+    result = _generate_in_deleted_folder(tmp_path / 'gone_too', str(absolute))
+    assert result.returncode == 0, result.stderr
+    assert len(load_dataset(absolute)) == 3
+
+
 def test_overwrite_replaces_its_own_dataset_and_leaves_nothing_behind(tmp_path: Path) -> None:
     assert _generate(tmp_path, 'ds').returncode == 0
     refused = _generate(tmp_path, 'ds')
