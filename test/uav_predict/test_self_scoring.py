@@ -244,6 +244,14 @@ def test_discounted_closed_form_equals_the_recursion() -> None:
         if trial % 2:
             discounted(values, groups, count, 0.9, ordered, ordered=True)
             np.testing.assert_allclose(ordered, expected)
+        # several columns at once, into a view of a wider state (as the camera's evidence)
+        columns = rng.standard_normal((groups.size, 3))
+        wide = rng.standard_normal((count, 5))
+        expected_wide = wide.copy()
+        for g, row in zip(groups, columns, strict=True):
+            expected_wide[g, :3] = 0.9 * expected_wide[g, :3] + row
+        discounted(columns, groups, count, 0.9, wide[:, :3], ordered=bool(trial % 2))
+        np.testing.assert_allclose(wide, expected_wide)
 
 
 def test_core_distance_posterior_equals_the_log_space_one_far_from_every_component() -> None:
