@@ -24,7 +24,8 @@ def core_components(weight: np.ndarray) -> np.ndarray:
     substantial: at least :data:`CORE_WEIGHT_SHARE` of the heaviest one's weight."""
     # (the maximum over a components-first copy: a reduction along a short last axis is
     # slow in numpy, and so is a broadcast whose inner axis is short, as in shifted below)
-    heaviest = np.ascontiguousarray(np.moveaxis(weight, -1, 0)).max(axis=0)
+    heaviest = (weight.max(axis=-1) if weight.size < 4096  # (small: the copy costs more)
+                else np.ascontiguousarray(np.moveaxis(weight, -1, 0)).max(axis=0))
     return weight >= (CORE_WEIGHT_SHARE * heaviest)[..., None]
 
 
@@ -273,9 +274,10 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     drawn = np.sort(log_density[:, :-1].reshape(D, K, S), axis=2)
     x = np.log((np.arange(S) + 0.5) / S)
     truth_log = log_density[:, -1, None]  # [D, 1]
-    hi = np.clip((drawn < truth_log[..., None]).sum(axis=2), 1, S - 1)  # [D, K]
-    y0 = np.take_along_axis(drawn, (hi - 1)[..., None], axis=2)[..., 0]
-    y1 = np.take_along_axis(drawn, hi[..., None], axis=2)[..., 0]
+    hi = np.clip(np.count_nonzero(drawn < truth_log[..., None], axis=2), 1, S - 1)  # [D, K]
+    at = np.arange(D * K).reshape(D, K) * S + hi  # into the flat draws
+    flat = drawn.reshape(-1)
+    y0, y1 = flat[at - 1], flat[at]
     with np.errstate(invalid='ignore', divide='ignore'):
         slope = np.where(y1 > y0, (x[hi] - x[hi - 1]) / (y1 - y0), 0.0)
     log_below = x[hi - 1] + (truth_log - y0) * slope
