@@ -47,12 +47,14 @@ import numpy as np
 
 from uav_predict.predictors.base import weighted_mean
 from uav_predict.scoring_kernels import (
+    component_scales,
     core_distance,
     discounted,
     hdr_draws,
     outside_hdr,
     recalibrated_blend,
     round_robin,
+    scaled,
 )
 
 if TYPE_CHECKING:
@@ -174,9 +176,8 @@ class Recalibration:
         is_filter = np.arange(weight.shape[1]) == fi
         forecast_weight, forecast_mean, core = recalibrated_blend(
             weight, mean, is_filter, self._tail_table()[cam, k], weighted_mean(weight, mean))
-        scales = self._scale_table()[cam, k]  # [D, 3]
-        cov = cov * np.where(is_filter, scales[:, 1:2], np.where(core, scales[:, :1],
-                                                                  scales[:, 2:]))[..., None, None]
+        # (in place: this call's copy of the stored covariances)
+        scaled(cov, component_scales(self._scale_table()[cam, k], core, is_filter), cov)
         self._hdr_calls += 1
         outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, LEVEL,
                               hdr_draws(self._hdr_calls))

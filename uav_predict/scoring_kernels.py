@@ -45,6 +45,15 @@ def scaled(cov: np.ndarray, factor: np.ndarray, out: np.ndarray) -> None:
             np.multiply(cov[..., i, j], factor, out=out[..., i, j])
 
 
+def component_scales(scales: np.ndarray, core: np.ndarray, is_filter: np.ndarray
+                     ) -> np.ndarray:
+    """``[..., K]`` each blend component's covariance scale, from ``scales [..., 3]`` (the
+    model's core, the filter's, the model's tails: :meth:`Recalibration.scales`), the
+    model's ``core [..., K]`` and ``is_filter [K]``."""
+    return np.where(is_filter, scales[..., 1:2],
+                    np.where(core, scales[..., :1], scales[..., 2:]))
+
+
 def gaussian_distance_sq(point: np.ndarray, mean: np.ndarray, cov: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
     """``([...] squared Mahalanobis distance, [...] determinant)`` of ``[..., 2]`` points

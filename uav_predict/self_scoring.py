@@ -62,6 +62,7 @@ from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, weighted_mean
 from uav_predict.recalibration import Recalibration
 from uav_predict.scoring_kernels import (
+    component_scales,
     discounted,
     expert_points,
     flat_steps,
@@ -450,13 +451,13 @@ class SelfScoring:
                 rows[take], slot[take],
                 shifted(kept_mean, point[take] - weighted_mean(kept_weight, kept_mean)),
                 (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
-        weight, mean, core = recalibrated_blend(weight, mean, np.arange(K + 1) == K,
+        is_filter = np.arange(K + 1) == K
+        weight, mean, core = recalibrated_blend(weight, mean, is_filter,
                                                 self._calibration.tail_factors(cams), point)
-        scales = self._calibration.scales(cams)  # [B, N, 3]: model core, filter, model tails
+        factor = component_scales(self._calibration.scales(cams), core, is_filter)
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
-        scaled(model.cov_px2, np.where(core[..., :K], scales[..., :1], scales[..., 2:]),
-               cov[:, :, :K])
-        scaled(kalman.cov_px2, scales[:, :, 1:2], cov[:, :, K:])
+        scaled(model.cov_px2, factor[..., :K], cov[:, :, :K])
+        scaled(kalman.cov_px2, factor[..., K:], cov[:, :, K:])
         return Prediction(mean, cov, weight)
 
     def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
