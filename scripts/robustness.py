@@ -26,8 +26,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from uav_synth.label_styles import STYLES
+
 ROOT = Path(__file__).resolve().parents[1]
-STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow')
 HORIZONS = (8, 10, 12)
 
 

@@ -33,9 +33,15 @@ Styles (:data:`STYLES`):
   ``min(1, m / median step)`` with ``m`` per track log-uniform in ``median_step_px``, so its
   median step becomes ``m`` (a track already slower than ``m`` keeps its motion; scaling never
   enlarges, so a track inside the image stays inside). Box sizes are kept.
+* ``detected``: boxes from a precise detector, off the truth by a small error that changes
+  slowly. Each axis of the centre is off by ``f * size`` times a unit AR(1) series (the box's
+  width for ``u``, its height for ``v``), with the fraction ``f`` per track log-uniform in
+  ``noise_fraction`` and the series' time constant ``tau`` uniform in ``correlation_frames``
+  (coefficient ``exp(-1 / tau)``, white for ``tau = 0``), started in its stationary
+  distribution. No jumps, no misses.
 
-Label noise (white or AR(1)) and jumps are training augmentations of
-:mod:`uav_predict.data.augment`, not styles here.
+The heavier label noise of hand-drawn boxes (white or AR(1)) and their jumps are training
+augmentations of :mod:`uav_predict.data.augment`, not styles here.
 
 :class:`LabelStyleConfig` holds every style's parameters and the mixture weights
 (:class:`MixtureWeights`); :func:`draw_style` draws a style name with probability proportional
@@ -57,7 +63,7 @@ import numpy as np
 from uav_common.configuration import require
 from uav_common.errors import ConfigError
 
-STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow')
+STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow', 'detected')
 """Every label style, in a fixed order (the order of :class:`MixtureWeights`)."""
 MIXTURE = 'mixture'
 """The style name that draws one of :data:`STYLES` per track."""
@@ -166,6 +172,29 @@ class SlowStyle:
 
 
 @dataclass(frozen=True)
+class DetectedStyle:
+    """A precise detector's boxes: a small, slowly changing error of the centre.
+
+    Attributes:
+        noise_fraction: ``(low, high)`` of the per-track error ``f``, a fraction of the box
+            size (standard deviation per axis), log-uniform.
+        correlation_frames: ``(low, high)`` of the per-track time constant of the error,
+            frames, uniform (0 = independent from frame to frame).
+    """
+
+    noise_fraction: tuple[float, float] = (0.01, 0.05)
+    correlation_frames: tuple[float, float] = (0.0, 4.0)
+
+    def __post_init__(self) -> None:
+        require(_is_pair(self.noise_fraction)
+                and 0.0 < self.noise_fraction[0] <= self.noise_fraction[1], 'noise_fraction',
+                self.noise_fraction, '0 < low <= high (fraction of the box size)')
+        require(_is_pair(self.correlation_frames)
+                and 0.0 <= self.correlation_frames[0] <= self.correlation_frames[1],
+                'correlation_frames', self.correlation_frames, '0 <= low <= high (frames)')
+
+
+@dataclass(frozen=True)
 class MixtureWeights:
     """Relative weights of the styles in the ``mixture`` (non-negative, not all zero)."""
 
@@ -175,6 +204,7 @@ class MixtureWeights:
     fps_converted: float = 1.0
     keyframed: float = 1.0
     slow: float = 1.0
+    detected: float = 1.0
 
     def __post_init__(self) -> None:
         for name in STYLES:
@@ -201,6 +231,7 @@ class LabelStyleConfig:
     fps_converted: FpsConversionStyle = field(default_factory=FpsConversionStyle)
     keyframed: KeyframeStyle = field(default_factory=KeyframeStyle)
     slow: SlowStyle = field(default_factory=SlowStyle)
+    detected: DetectedStyle = field(default_factory=DetectedStyle)
     weights: MixtureWeights = field(default_factory=MixtureWeights)
 
 
@@ -213,7 +244,8 @@ class LabelTrack:
         box_wh_px: ``[F, 2]`` px, labelled box width and height per frame.
         style: The style that made them (one of :data:`STYLES`).
         parameters: The style parameters drawn for this track (``hold_probability``,
-            ``source_fps``, ``interval_frames``, ``median_step_px`` and ``scale``).
+            ``source_fps``, ``interval_frames``, ``median_step_px`` and ``scale``,
+            ``noise_fraction`` and ``correlation_frames``).
     """
 
     center_uv: np.ndarray
@@ -405,6 +437,34 @@ def label_slow(track_uv: np.ndarray, box_wh_px: np.ndarray, style: SlowStyle,
                       {'median_step_px': target, 'scale': scale})
 
 
+def unit_ar1(rng: np.random.Generator, frames: int, coefficient: float, axes: int = 2
+             ) -> np.ndarray:
+    """``[frames, axes]`` AR(1) series ``x_t = a x_(t-1) + sqrt(1 - a^2) e_t`` with unit
+    variance at every frame (``x_0 = e_0``, the stationary start), ``e`` standard normal."""
+    from scipy.signal import lfilter
+
+    a = float(coefficient)
+    innovations = rng.standard_normal((frames, axes))
+    if a == 0.0 or frames == 0:
+        return innovations
+    innovations[1:] *= math.sqrt(1.0 - a * a)
+    return np.asarray(lfilter([1.0], [1.0, -a], innovations, axis=0))
+
+
+def label_detected(track_uv: np.ndarray, box_wh_px: np.ndarray, style: DetectedStyle,
+                   rng: np.random.Generator, *, fps: float) -> LabelTrack:
+    """A precise detector's boxes: the centre off the truth by ``f * size`` times a unit AR(1)
+    series per axis (see the module docstring); box sizes as given."""
+    track = np.asarray(track_uv, dtype=np.float64)
+    boxes = np.asarray(box_wh_px, dtype=np.float64)
+    low, high = style.noise_fraction
+    fraction = math.exp(rng.uniform(math.log(low), math.log(high)))
+    tau = float(rng.uniform(*style.correlation_frames))
+    error = unit_ar1(rng, len(track), math.exp(-1.0 / tau) if tau > 0 else 0.0)
+    return LabelTrack(track + fraction * boxes * error, boxes.copy(), 'detected',
+                      {'noise_fraction': fraction, 'correlation_frames': tau})
+
+
 class _Labeller(Protocol):
     """The shape of the ``label_*`` functions; ``style`` is the style's own parameters."""
 
@@ -419,6 +479,7 @@ _LABELLERS: dict[str, _Labeller] = {
     'fps_converted': label_fps_converted,
     'keyframed': label_keyframed,
     'slow': label_slow,
+    'detected': label_detected,
 }
 
 

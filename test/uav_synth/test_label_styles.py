@@ -11,6 +11,7 @@ import pytest
 from uav_common.errors import ConfigError
 from uav_synth.label_styles import (
     STYLES,
+    DetectedStyle,
     FpsConversionStyle,
     HeldStyle,
     KeyframeStyle,
@@ -149,6 +150,41 @@ def test_slow_labels_have_the_requested_median_step():
     np.testing.assert_array_equal(labels.center_uv, slow)
 
 
+@pytest.mark.parametrize('tau', [0.0, 1.0, 4.0])
+def test_detected_labels_are_off_by_the_drawn_fraction_of_the_box_with_its_correlation(tau):
+    fraction = 0.03
+    config = LabelStyleConfig(detected=DetectedStyle(noise_fraction=(fraction, fraction),
+                                                     correlation_frames=(tau, tau)))
+    rng = np.random.default_rng(4)
+    track = _moving_track(rng, frames=40000)
+    boxes = _boxes(rng, len(track))
+    labels = label_track(track, rng, fps=30, style='detected', config=config, box_wh_px=boxes)
+    assert labels.parameters == {'noise_fraction': pytest.approx(fraction),
+                                 'correlation_frames': tau}
+    np.testing.assert_array_equal(labels.box_wh_px, boxes)
+    unit = (labels.center_uv - track) / (fraction * boxes)  # [F, 2] the unit error series
+    np.testing.assert_allclose(unit.mean(axis=0), 0.0, atol=0.05)
+    np.testing.assert_allclose(unit.std(axis=0), 1.0, atol=0.05)
+    # lag-one autocorrelation exp(-1 / tau) on each axis (0: white), from the first frame on
+    lag_one = [np.corrcoef(unit[:-1, j], unit[1:, j])[0, 1] for j in range(2)]
+    np.testing.assert_allclose(lag_one, math.exp(-1 / tau) if tau else 0.0, atol=0.03)
+    first = np.stack([label_track(track[:2], np.random.default_rng(s), fps=30,
+                                  style='detected', config=config,
+                                  box_wh_px=boxes[:2]).center_uv[0] for s in range(3000)])
+    np.testing.assert_allclose(((first - track[0]) / (fraction * boxes[0])).std(axis=0), 1.0,
+                               atol=0.06)
+
+
+def test_detected_noise_is_log_uniform_in_its_range():
+    drawn = [label_track(np.zeros((2, 2)), np.random.default_rng(s), fps=30, style='detected',
+                         box_wh_px=np.ones((2, 2))).parameters['noise_fraction']
+             for s in range(4000)]
+    logs = np.log(drawn)
+    low, high = DetectedStyle().noise_fraction
+    assert np.log(low) <= logs.min() and logs.max() <= np.log(high)
+    assert np.median(logs) == pytest.approx((np.log(low) + np.log(high)) / 2, abs=0.05)
+
+
 @pytest.mark.parametrize('style', [*STYLES, 'mixture'])
 def test_every_style_is_reproducible_from_a_seed(style):
     track = _moving_track(np.random.default_rng(9))
@@ -160,7 +196,8 @@ def test_every_style_is_reproducible_from_a_seed(style):
 
 
 def test_the_mixture_draws_every_style_with_its_weight():
-    weights = MixtureWeights(exact=1, rounded=2, held=3, fps_converted=1, keyframed=2, slow=1)
+    weights = MixtureWeights(exact=1, rounded=2, held=3, fps_converted=1, keyframed=2, slow=1,
+                             detected=2)
     rng = np.random.default_rng(11)
     draws = 2000
     counts = {name: 0 for name in STYLES}
@@ -170,7 +207,7 @@ def test_the_mixture_draws_every_style_with_its_weight():
         bound = 5 * math.sqrt(draws * p * (1 - p))  # a loose binomial bound
         assert abs(counts[name] - draws * p) <= bound, (name, counts[name], draws * p)
     only_held = with_weights(LabelStyleConfig(), exact=0, rounded=0, fps_converted=0,
-                             keyframed=0, slow=0)
+                             keyframed=0, slow=0, detected=0)
     rng = np.random.default_rng(0)
     assert {label_track(np.zeros((3, 2)), rng, fps=30, config=only_held).style
             for _ in range(20)} == {'held'}
@@ -192,7 +229,10 @@ def test_the_evidence_of_a_track():
     lambda: FpsConversionStyle(source_fps=()),
     lambda: KeyframeStyle(interval_frames=(0, 3)),
     lambda: SlowStyle(median_step_px=(0.0, 1.0)),
-    lambda: MixtureWeights(exact=0, rounded=0, held=0, fps_converted=0, keyframed=0, slow=0),
+    lambda: DetectedStyle(noise_fraction=(0.0, 0.1)),
+    lambda: DetectedStyle(correlation_frames=(-1.0, 2.0)),
+    lambda: MixtureWeights(exact=0, rounded=0, held=0, fps_converted=0, keyframed=0, slow=0,
+                           detected=0),
     lambda: MixtureWeights(held=-1),
 ])
 def test_bad_parameters_are_one_line_config_errors(make):
