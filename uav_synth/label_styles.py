@@ -43,6 +43,10 @@ Styles (:data:`STYLES`):
 The heavier label noise of hand-drawn boxes (white or AR(1)) and their jumps are training
 augmentations of :mod:`uav_predict.data.augment`, not styles here.
 
+Styles compose: ``slow+held`` (:data:`COMPOSE`) applies ``slow`` and then ``held`` to its
+output, as real labels often combine artefacts (a slow, far target whose labels an annotator
+holds; rounded boxes of a converted video). Each part draws its own parameters, in order.
+
 :class:`LabelStyleConfig` holds every style's parameters and the mixture weights
 (:class:`MixtureWeights`); :func:`draw_style` draws a style name with probability proportional
 to its weight, and :func:`label_track` applies a named style or the ``mixture``.
@@ -67,6 +71,8 @@ STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow', 'det
 """Every label style, in a fixed order (the order of :class:`MixtureWeights`)."""
 MIXTURE = 'mixture'
 """The style name that draws one of :data:`STYLES` per track."""
+COMPOSE = '+'
+"""Joins styles applied one after the other (``slow+held``, see :func:`style_parts`)."""
 
 
 def _is_pair(value: object) -> bool:
@@ -242,7 +248,8 @@ class LabelTrack:
     Attributes:
         center_uv: ``[F, 2]`` px, labelled box centre per frame, image frame.
         box_wh_px: ``[F, 2]`` px, labelled box width and height per frame.
-        style: The style that made them (one of :data:`STYLES`).
+        style: The style that made them (one of :data:`STYLES`, or a composition such as
+            ``slow+held``).
         parameters: The style parameters drawn for this track (``hold_probability``,
             ``source_fps``, ``interval_frames``, ``median_step_px`` and ``scale``,
             ``noise_fraction`` and ``correlation_frames``).
@@ -483,11 +490,30 @@ _LABELLERS: dict[str, _Labeller] = {
 }
 
 
-def check_style_name(name: str) -> str:
-    """``name`` if it is one of :data:`STYLES` or ``mixture``; else a one-line ConfigError."""
-    if name not in (*STYLES, MIXTURE):
-        msg = f'unknown label style {name!r} (expected one of {", ".join((*STYLES, MIXTURE))})'
+def style_parts(name: str) -> tuple[str, ...]:
+    """The styles of ``name``: one of :data:`STYLES`, or several joined by ``+`` (a
+    composition, applied left to right: ``slow+held`` slows the track, then holds labels).
+
+    Raises:
+        ConfigError: For an unknown style, ``mixture`` inside a composition or a style named
+            twice.
+    """
+    parts = tuple(name.split(COMPOSE)) if isinstance(name, str) else (name,)
+    unknown = [p for p in parts if p not in STYLES]
+    if unknown or len(set(parts)) != len(parts):
+        what = (f'unknown label style {unknown[0]!r}' if unknown
+                else f'label style {name!r} names a style twice')
+        msg = (f'{what} (expected one of {", ".join((*STYLES, MIXTURE))}, or styles joined '
+               f'by {COMPOSE!r} such as slow+held)')
         raise ConfigError(msg)
+    return parts
+
+
+def check_style_name(name: str) -> str:
+    """``name`` if it is ``mixture``, one of :data:`STYLES` or a composition of them
+    (:func:`style_parts`); else a one-line ConfigError."""
+    if name != MIXTURE:
+        style_parts(name)
     return name
 
 
@@ -506,7 +532,8 @@ def label_track(track_uv: np.ndarray, rng: np.random.Generator, *, fps: float,
         rng: Draws the mixture's style (first, for ``mixture`` only) and the style's
             per-track parameters.
         fps: Frame rate of the track, frames per second.
-        style: One of :data:`STYLES` or ``mixture``.
+        style: One of :data:`STYLES`, several joined by ``+`` (applied left to right, with
+            the parameters of each) or ``mixture``.
         config: Style parameters and mixture weights (default :class:`LabelStyleConfig`).
         box_wh_px: ``[F, 2]`` px box sizes; default: a constant square box per track, of an
             integer size drawn in ``config.rounded.box_px``.
@@ -526,7 +553,13 @@ def label_track(track_uv: np.ndarray, rng: np.random.Generator, *, fps: float,
         box_wh_px = np.full(track.shape, size)
     if len(track) == 0:
         return LabelTrack(track.copy(), np.array(box_wh_px, dtype=np.float64), name)
-    return _LABELLERS[name](track, box_wh_px, getattr(config, name), rng, fps=float(fps))
+    labels = LabelTrack(track, np.asarray(box_wh_px, dtype=np.float64), name)
+    parameters: dict[str, float] = {}
+    for part in style_parts(name):
+        labels = _LABELLERS[part](labels.center_uv, labels.box_wh_px, getattr(config, part),
+                                  rng, fps=float(fps))
+        parameters.update(labels.parameters)
+    return LabelTrack(labels.center_uv, labels.box_wh_px, name, parameters)
 
 
 def measure_style_evidence(track_uv: np.ndarray) -> StyleEvidence:

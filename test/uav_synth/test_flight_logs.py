@@ -254,7 +254,8 @@ def test_a_real_euroc_flight_keeps_what_each_style_promises(tmp_path, shared_dat
     if not log.is_file():
         pytest.skip(f'EuRoC flight not found at {log}')
     exact_steps: dict[str, float] = {}
-    for style in STYLES:
+    exact: dict[str, np.ndarray] = {}
+    for style in (*STYLES, 'slow+held'):
         out = tmp_path / style
         # EO: the flight moves about 1.8 px per frame at the fitting distance (0.6 px in IR)
         assert _project(log, out, '--style', style, '--cameras', '2', '--sensor', 'eo',
@@ -268,6 +269,7 @@ def test_a_real_euroc_flight_keeps_what_each_style_promises(tmp_path, shared_dat
             if style == 'exact':
                 assert evidence.zero_step_fraction == 0.0
                 exact_steps[entry['name']] = evidence.median_step_px
+                exact[entry['name']] = sequence.centers_px
             elif style == 'rounded':
                 assert evidence.half_integer_fraction == 1.0
             elif style == 'held':
@@ -282,3 +284,14 @@ def test_a_real_euroc_flight_keeps_what_each_style_promises(tmp_path, shared_dat
                 assert evidence.median_step_px == pytest.approx(
                     min(parameters['median_step_px'], exact_steps[entry['name']]), rel=1e-6)
                 assert 0.2 <= evidence.median_step_px <= 2.0 and parameters['scale'] < 1
+            elif style == 'detected':
+                error = sequence.centers_px - exact[entry['name']]
+                rects = json.loads((out / entry['name'] / 'RGB_label.json').read_text())
+                sizes = np.array(rects['gt_rect'], dtype=float)[:, 2:]  # [F, 2] w, h px
+                unit = error / (parameters['noise_fraction'] * sizes)
+                assert 0.01 <= parameters['noise_fraction'] <= 0.05
+                assert 0.7 < unit.std() < 1.3 and evidence.zero_step_fraction == 0.0
+            else:  # slow+held: held labels of the slowed track
+                assert entry['style'] == 'slow+held' and parameters['scale'] < 1
+                assert evidence.zero_step_fraction == pytest.approx(expected_zero_step_fraction(
+                    parameters['hold_probability'], parameters['max_run_frames']), abs=0.03)

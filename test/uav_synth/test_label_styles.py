@@ -185,7 +185,36 @@ def test_detected_noise_is_log_uniform_in_its_range():
     assert np.median(logs) == pytest.approx((np.log(low) + np.log(high)) / 2, abs=0.05)
 
 
-@pytest.mark.parametrize('style', [*STYLES, 'mixture'])
+def test_composed_styles_apply_each_part_in_order_with_its_own_draws():
+    rng = np.random.default_rng(6)
+    track = _moving_track(rng, frames=3000)
+    boxes = _boxes(rng, len(track))
+    composed = label_track(track, np.random.default_rng(8), fps=30, style='slow+held',
+                           box_wh_px=boxes)
+    # the same draws, part by part
+    parts_rng = np.random.default_rng(8)
+    slow = label_track(track, parts_rng, fps=30, style='slow', box_wh_px=boxes)
+    held = label_track(slow.center_uv, parts_rng, fps=30, style='held',
+                       box_wh_px=slow.box_wh_px)
+    np.testing.assert_array_equal(composed.center_uv, held.center_uv)
+    assert composed.style == 'slow+held'
+    assert composed.parameters == {**slow.parameters, **held.parameters}
+    evidence = measure_style_evidence(composed.center_uv)
+    assert evidence.zero_step_fraction == pytest.approx(
+        expected_zero_step_fraction(held.parameters['hold_probability'], 6), abs=0.03)
+    # held then slow: the runs of identical labels survive the scaling
+    reverse = label_track(track, rng, fps=30, style='held+slow', box_wh_px=boxes)
+    assert measure_style_evidence(reverse.center_uv).zero_step_fraction > 0.1
+
+
+@pytest.mark.parametrize('name', ['slow+', 'slow+slow', 'slow+mixture', 'slow+blurred'])
+def test_a_bad_composition_is_a_one_line_config_error(name):
+    with pytest.raises(ConfigError) as info:
+        label_track(np.zeros((3, 2)), np.random.default_rng(0), fps=30, style=name)
+    assert '\n' not in str(info.value) and 'joined by' in str(info.value)
+
+
+@pytest.mark.parametrize('style', [*STYLES, 'mixture', 'rounded+held', 'slow+detected+held'])
 def test_every_style_is_reproducible_from_a_seed(style):
     track = _moving_track(np.random.default_rng(9))
     a = label_track(track, np.random.default_rng(5), fps=30, style=style)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uav_common.errors import ConfigError
 from uav_common.files import check_output_folder
 from uav_synth.flight_logs import (
     LABELS_OUTPUT,
@@ -23,7 +24,14 @@ from uav_synth.flight_logs import (
     project_flights,
     write_annotations,
 )
-from uav_synth.label_styles import MIXTURE, STYLES
+from uav_synth.label_styles import MIXTURE, STYLES, check_style_name
+
+
+def _style(text: str) -> str:
+    try:
+        return check_style_name(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def add_label_options(parser: argparse.ArgumentParser) -> None:
@@ -31,9 +39,10 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, required=True,
                         help='folder to create: one <sequence>/IR_label.json (or '
                              'RGB_label.json) per sequence and projection.yaml')
-    parser.add_argument('--style', choices=(*STYLES, MIXTURE), default='exact',
-                        help='label style (default exact; mixture: one style drawn per '
-                             'sequence, equal weights)')
+    parser.add_argument('--style', type=_style, default='exact', metavar='STYLE',
+                        help=f'label style: {", ".join(STYLES)}, several joined by + '
+                             f'(applied left to right, e.g. slow+held) or {MIXTURE} (one '
+                             'style drawn per sequence, equal weights); default exact')
     parser.add_argument('--seed', type=int, default=0, help='run seed (default 0)')
     parser.add_argument('--drone-size-m', type=float, default=0.5,
                         help='nominal drone size, m: the box side at its depth (default 0.5)')
