@@ -4,7 +4,8 @@ Builds (once, into ``--work``) the evaluation sets and scores each with ``uav-pr
 evaluate`` (self-scored ``rnn_mdn``, the raw model ``rnn_mdn_raw`` and ``kalman_cv``):
 
 * the EuRoC MAV flights of ``../shared/data/flights_3d`` projected through virtual static
-  cameras (``uav-synth project-flights``), EO and IR presets, in every label style;
+  cameras (``uav-synth project-flights``), EO and IR presets, in every label style and in
+  the compositions of :data:`COMPOSED`;
 * synthetic stress sets (``uav-synth generate`` then ``uav-synth label-dataset``) with
   repeated labels and with slow, sub-pixel motion;
 * Anti-UAV410 val and the EO sample (``../shared/data``).
@@ -30,6 +31,8 @@ from uav_synth.label_styles import STYLES
 
 ROOT = Path(__file__).resolve().parents[1]
 HORIZONS = (8, 10, 12)
+#: Label styles combined, as real labels of slow, far targets are (held and detector noise).
+COMPOSED = ('slow+held', 'slow+detected+held')
 
 
 def run(*argv: str) -> None:
@@ -44,7 +47,7 @@ def build_sets(work: Path, data: Path, cameras: int) -> dict[str, Path]:
     flights = data / 'flights_3d' / 'euroc_mav'
     if flights.is_dir():
         for sensor in ('eo', 'ir'):
-            for style in STYLES:
+            for style in (*STYLES, *COMPOSED):
                 out = work / f'euroc_{sensor}_{style}'
                 if not out.exists():
                     run('uav_synth.cli', 'project-flights', str(flights), '--out', str(out),
