@@ -56,6 +56,7 @@ from uav_predict.predictors.registry import (
     default_model_dir,
 )
 from uav_predict.self_scored import SelfScoredModel
+from uav_predict.self_scoring import CameraScore
 
 LOG = logging.getLogger(__name__)
 
@@ -146,7 +147,9 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
                         horizons: Sequence[int] = HORIZONS, progress: bool = False,
                         predictions: dict[str, Prediction] | None = None,
                         calibration: list[CalibrationRow] | None = None,
-                        hdr_samples: int = HDR_SAMPLES) -> list[MetricRow]:
+                        hdr_samples: int = HDR_SAMPLES,
+                        self_scores: dict[str, list[CameraScore]] | None = None
+                        ) -> list[MetricRow]:
     """Run every predictor on the same windows and score it.
 
     Args:
@@ -160,6 +163,8 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
         predictions: If given, filled with each model's predictions (for plots).
         calibration: If given, each model's calibration curves are appended to it.
         hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage.
+        self_scores: If given, filled with each self-scored model's own measure of its
+            forecasts at the end of the replay (per camera, causal and discounted).
 
     Returns:
         The ``metrics.csv`` rows, model by model.
@@ -178,7 +183,11 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
             if tracks is None:
                 msg = f'{predictor.name} is self-scored: it needs the tracks, not only windows'
                 raise EvaluationError(msg)
-            prediction = predictor.predict_windows(tracks, windows)
+            scoring = predictor.new_scoring()
+            prediction = predictor.predict_windows(tracks, windows, scoring)
+            if self_scores is not None:
+                self_scores[predictor.name] = scoring.camera_scores(
+                    getattr(predictor.model, 'expert_names', None))
         else:
             prediction = predict_windows(predictor, windows.observed_px, frames=frames,
                                          progress=progress)

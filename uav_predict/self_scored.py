@@ -25,7 +25,8 @@ OFFLINE_CAMERA = 'camera_optical_frame'
 
 def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predictor,
                         kalman: Predictor, *, config: SelfScoringConfig | None = None,
-                        camera: str = OFFLINE_CAMERA) -> Prediction:
+                        camera: str = OFFLINE_CAMERA,
+                        scoring: SelfScoring | None = None) -> Prediction:
     """The forecasts the online predictor makes for ``windows``, self-scored, offline.
 
     Every frame of every track is replayed in order, as the predictor node sees it (one
@@ -43,13 +44,16 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
         kalman: The filter (``min_observations`` 1).
         config: Self-scoring settings.
         camera: Camera name of every track.
+        scoring: The scoring state to run (default: a new one with ``config``), to read its
+            :meth:`~uav_predict.self_scoring.SelfScoring.camera_scores` afterwards.
 
     Returns:
         ``[W]`` forecasts, one per window, made at its last observed frame.
     """
     from uav_predict.data.windows import track_and_frame
 
-    scoring = SelfScoring(model.horizon, config, getattr(model, 'component_expert', None))
+    if scoring is None:
+        scoring = new_scoring(model, config)
     T = model.min_observations
     wanted: dict[tuple[str, int], int] = {
         (str(name), int(start) + windows.observed_px.shape[1] - 1): w
@@ -99,6 +103,11 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
                       np.concatenate([p.weight for p in found if p is not None]))
 
 
+def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
+    """A fresh :class:`SelfScoring` for ``model`` (its experts, if it has several)."""
+    return SelfScoring(model.horizon, config, getattr(model, 'component_expert', None))
+
+
 @dataclass(frozen=True)
 class SelfScoredModel:
     """A model and the filter under :class:`SelfScoring`: what the predictor node runs.
@@ -126,7 +135,12 @@ class SelfScoredModel:
     def horizon(self) -> int:
         return self.model.horizon
 
-    def predict_windows(self, tracks: Sequence[Any], windows: Windows) -> Prediction:
+    def new_scoring(self) -> SelfScoring:
+        """A fresh scoring state for :meth:`predict_windows`."""
+        return new_scoring(self.model, self.config)
+
+    def predict_windows(self, tracks: Sequence[Any], windows: Windows,
+                        scoring: SelfScoring | None = None) -> Prediction:
         """See :func:`self_scored_windows`."""
         return self_scored_windows(tracks, windows, self.model, self.kalman,
-                                   config=self.config)
+                                   config=self.config, scoring=scoring)

@@ -132,6 +132,55 @@ class SelfScoringConfig:
                 self.scale_bounds, 'two numbers with 0 < low <= 1 <= high')
 
 
+@dataclass(frozen=True)
+class CameraScore:
+    """How the forecasts of one camera have done (:meth:`SelfScoring.camera_scores`).
+
+    Attributes:
+        camera: The camera name (``frame_id``).
+        forecasts: Forecasts scored so far (each once its last step's truth arrived).
+        fde_px: Final displacement error, px, of the point forecasts ``self_scored`` (what
+            the predictor gives), ``model`` (the experts' mixture) and ``filter``: a
+            discounted mean over the camera's recent forecasts (half-life
+            ``camera_half_life`` forecasts, as its evidence), NaN before any.
+        expert_fde_px: The same for each model expert, by name.
+        model_weight: The model's weight for a new track on the camera (the filter has the
+            rest).
+        expert_shares: Each expert's part of ``model_weight``, by name.
+        half_life: The discount's half-life, forecasts.
+    """
+
+    camera: str
+    forecasts: int
+    fde_px: dict[str, float]
+    expert_fde_px: dict[str, float]
+    model_weight: float
+    expert_shares: dict[str, float]
+    half_life: float
+
+    def ratio(self, name: str = 'self_scored') -> float:
+        """The final error of ``name`` (a key of ``fde_px`` or an expert's name) over the
+        filter's: below 1, better than the filter; NaN before any forecast was scored."""
+        error = self.fde_px[name] if name in self.fde_px else self.expert_fde_px[name]
+        filtered = self.fde_px['filter']
+        return error / filtered if filtered > 0 else math.nan
+
+    def describe(self) -> str:
+        """One line: the camera, forecasts scored, final errors and ratios, the weights."""
+        return f'{self.camera}: {self.summary()}'
+
+    def summary(self) -> str:
+        """:meth:`describe` without the camera's name."""
+        shares = ', '.join(f'{name} {share:.2f}' for name, share in self.expert_shares.items())
+        fde = self.fde_px
+        return (f'{self.forecasts} forecasts scored; final error (mean of the '
+                f'recent ones, half-life {self.half_life:g}) self-scored '
+                f'{fde["self_scored"]:.2f} px, model {fde["model"]:.2f}, filter '
+                f'{fde["filter"]:.2f} (ratio to the filter {self.ratio():.3f}, the model alone '
+                f'{self.ratio("model"):.3f}); model weight {self.model_weight:.2f}'
+                + (f' ({shares})' if len(self.expert_shares) > 1 else ''))
+
+
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
@@ -188,6 +237,11 @@ class SelfScoring:
         # matured steps
         self._cam_error = np.zeros((0, 2))
         self._cam_turn = np.zeros(0, dtype=np.int64)  # whose forecasts to keep for calibration
+        # [C, 3 + E + 1] discounted sums of the final-step error of each point forecast
+        # (model, filter, experts, self-scored), and their count; [C] forecasts scored
+        self._forecast_decay = 0.5 ** (1.0 / c.camera_half_life)  # per matured forecast
+        self._cam_final = np.zeros((0, 4 + self.experts))
+        self._cam_forecasts = np.zeros(0, dtype=np.int64)
         self._calibration = Recalibration(N, c, self._camera_decay)
         self._row_of: dict[int, int] = {}
         self._free: list[int] = []
@@ -213,9 +267,9 @@ class SelfScoring:
         self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
         # [R, N] whether the forecast's mixtures were kept, to be scored for the calibration
         self._kept = grown(getattr(self, '_kept', None), (N,), False)
-        # [R, slot, step, 2 + E, 2] the point forecasts of the model (its experts' mixture),
-        # of the filter and of each model expert: one gather reads them all
-        self._points = grown(getattr(self, '_points', None), (N, N, 2 + E, 2), 0.0)
+        # [R, slot, step, 3 + E, 2] the point forecasts of the model (its experts' mixture),
+        # of the filter, of each model expert and the self-scored one: one gather reads them
+        self._points = grown(getattr(self, '_points', None), (N, N, 3 + E, 2), 0.0)
         # [R, slot, step, K, ...] the unscaled mixtures (weightless components pad them)
         K = self._components
         self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
@@ -268,6 +322,8 @@ class SelfScoring:
             self._cam_evidence = np.vstack([self._cam_evidence, np.zeros((1, 1 + self.experts))])
             self._cam_error = np.vstack([self._cam_error, np.zeros((1, 2))])
             self._cam_turn = np.append(self._cam_turn, 0)
+            self._cam_final = np.vstack([self._cam_final, np.zeros((1, 4 + self.experts))])
+            self._cam_forecasts = np.append(self._cam_forecasts, 0)
             self._calibration.add_camera()
         return index
 
@@ -369,9 +425,9 @@ class SelfScoring:
         row = rows[r]
         truth = points[r]  # [D, 2]
         at = (row * self.horizon + slot) * self.horizon + k  # into [R * N * N] (row, slot, k)
-        points_at = flat_steps(self._points)[at]  # [D, 2 + E, 2]
+        points_at = flat_steps(self._points)[at]  # [D, 3 + E, 2]
         errors = np.hypot(points_at[..., 0] - truth[:, 0, None],
-                          points_at[..., 1] - truth[:, 1, None])  # [D, 2 + E]
+                          points_at[..., 1] - truth[:, 1, None])  # [D, 3 + E]
         e_model, e_filter = errors[:, 0], errors[:, 1]
         cam = self._track_camera[row]
         C = len(self._camera_index)
@@ -388,6 +444,7 @@ class SelfScoring:
         evidence = self._track_evidence[rows]
         discounted(terms[:, 0], r, len(rows), self._track_decay, evidence, ordered=True)
         self._track_evidence[rows] = evidence
+        self._score_final_steps(errors, k, cam, C)
         if c.recalibrate:
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
@@ -395,6 +452,44 @@ class SelfScoring:
                 self._calibration.score(
                     truth[kept], flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at],
                     flat_steps(self._weight_all)[at], self._filter_index, k, cam)
+
+    def _score_final_steps(self, errors: np.ndarray, k: np.ndarray, cam: np.ndarray,
+                           cameras: int) -> None:
+        """Add the matured forecasts' final-step errors (``errors [D, 3 + E]`` where ``k``
+        is the last step) to their cameras' discounted sums (:meth:`camera_scores`)."""
+        final = np.flatnonzero(k == self.horizon - 1)
+        if final.size:
+            values = np.concatenate([errors[final], np.ones((final.size, 1))], axis=1)
+            discounted(values, cam[final], cameras, self._forecast_decay, self._cam_final)
+            self._cam_forecasts += np.bincount(cam[final], minlength=cameras)
+
+    def camera_scores(self, expert_names: Sequence[str] | None = None) -> list[CameraScore]:
+        """How each camera's forecasts have done, as the scoring measured them (causal: each
+        forecast scored when its last step's truth arrived), cameras in order of first
+        appearance.
+
+        Args:
+            expert_names: A name per model expert (default ``expert0``, ``expert1``, ...).
+        """
+        E = self.experts
+        names = list(expert_names) if expert_names is not None else [
+            f'expert{e}' for e in range(E)]
+        if len(names) != E:
+            msg = f'{len(names)} expert names for {E} experts'
+            raise UavPredictError(msg)
+        cams = np.arange(len(self._camera_index))
+        weights = self._weights(cams, np.full(cams.size, -1))  # [C, E] with no track evidence
+        count = self._cam_final[:, -1:]
+        fde = np.divide(self._cam_final[:, :-1], count, out=np.full((cams.size, 3 + E), np.nan),
+                        where=count > 0)  # [C, 3 + E] model, filter, experts, self-scored
+        return [CameraScore(
+            name, int(self._cam_forecasts[c]),
+            {'self_scored': float(fde[c, -1]), 'model': float(fde[c, 0]),
+             'filter': float(fde[c, 1])},
+            dict(zip(names, map(float, fde[c, 2:-1]), strict=True)),
+            float(weights[c].sum()), dict(zip(names, map(float, weights[c]), strict=True)),
+            self.config.camera_half_life)
+            for name, c in self._camera_index.items()]
 
     def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction) -> Prediction:
@@ -431,15 +526,15 @@ class SelfScoring:
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         filter_point = kalman.point_px()  # [B, N, 2]
-        self._points[rows, slot] = np.concatenate(
-            [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
-             filter_point[:, :, None], points], axis=2)
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
             gentle = self._weights(cams, rows, c.point_sharpness)  # [B, E]
             point = (weighted_mean(gentle[:, None], points)
                      + _filter_weight(gentle)[:, None, None] * filter_point)
         else:
             point = weighted_mean(weight, mean)  # the mixture's mean
+        self._points[rows, slot] = np.concatenate(
+            [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
+             filter_point[:, :, None], points, point[:, :, None]], axis=2)
         self._filter_index = K = model.components
         if c.recalibrate:  # the mixtures of at most calibration_per_call per camera, in turn
             keep, self._cam_turn = round_robin(cams, c.calibration_per_call, self._cam_turn)

@@ -54,7 +54,7 @@ import numpy as np
 
 from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
-from uav_predict.self_scoring import SelfScoring
+from uav_predict.self_scoring import CameraScore, SelfScoring
 from uav_predict.track_types import (
     BAD_STAMP,
     BEYOND,
@@ -174,6 +174,12 @@ class Tracker:
     def live_count(self) -> int:
         """Number of live tracks."""
         return len(self._row_of)
+
+    def camera_scores(self) -> list[CameraScore]:
+        """Self-scoring's measure of each camera's forecasts so far (none when it is off)."""
+        if self._scoring is None:
+            return []
+        return self._scoring.camera_scores(getattr(self.model, 'expert_names', None))
 
     def reset(self) -> None:
         """End every track."""

@@ -568,3 +568,59 @@ def test_the_region_test_matches_the_evaluations_monte_carlo() -> None:
         agree = (reference == ~outside).mean()  # (both estimates: the reference's too)
         assert agree > (0.999 if K == 1 else 0.97), (K, agree)
         assert abs(reference.mean() - (1 - outside.mean())) < 0.006, K
+
+
+@pytest.mark.parametrize('experts', [1, 3])
+def test_the_cameras_own_score_is_the_mean_final_error_of_its_forecasts(experts: int) -> None:
+    """With no discount to speak of, the final error self-scoring measured online on a camera
+    is the FDE at 12 of every window with a whole future (stride 1: one per forecast), for
+    the self-scored forecast, the model, the filter and each expert."""
+    rng = np.random.default_rng(12)
+    model = Shifted(0.4) if experts == 1 else Experts(0.4, -0.2, 0.1)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(4, 120, rng, drift_px=0.05)
+    tracks[2][70] = np.nan  # an absent frame ends a track: its pending forecasts never mature
+    windows = cut_windows(tracks, stride=1)
+    config = SelfScoringConfig(camera_half_life=1e12)
+    scoring = SelfScoredModel(model, kalman, config).new_scoring()
+    assert [s.forecasts for s in scoring.camera_scores()] == []
+    gated = self_scored_windows(tracks, windows, model, kalman, config=config, scoring=scoring)
+    names = None if experts == 1 else ['slow', 'fast', 'even']
+    [score] = scoring.camera_scores(names)
+    assert score.camera == 'camera_optical_frame' and score.forecasts == len(windows)
+    assert score.half_life == 1e12
+    raw = model.predict(windows.observed_px)
+    assert score.fde_px['self_scored'] == pytest.approx(_fde_at_12(gated, windows.future_px),
+                                                       rel=1e-6)
+    assert score.fde_px['filter'] == pytest.approx(
+        _fde_at_12(kalman.predict(windows.observed_px), windows.future_px), rel=1e-6)
+    if experts == 1:  # (with several, the model is their mixture at the shares of the time)
+        assert score.fde_px['model'] == pytest.approx(_fde_at_12(raw, windows.future_px),
+                                                      rel=1e-6)
+    parts = model.parts if experts > 1 else [model]
+    assert list(score.expert_fde_px.values()) == pytest.approx(
+        [_fde_at_12(p.predict(windows.observed_px), windows.future_px) for p in parts],
+        rel=1e-6)
+    assert list(score.expert_fde_px) == (names or ['expert0'])
+    assert score.ratio() == pytest.approx(score.fde_px['self_scored'] / score.fde_px['filter'])
+    # the weights are those a new track on the camera gets
+    fresh = scoring.expert_weights([10**6], ['camera_optical_frame'])[0]
+    assert list(score.expert_shares.values()) == pytest.approx(fresh.tolist())
+    assert score.model_weight == pytest.approx(fresh.sum())
+    line = score.describe()
+    assert '\n' not in line and f'{len(windows)} forecasts' in line
+
+
+def test_the_cameras_own_score_forgets_old_forecasts_at_its_half_life() -> None:
+    """A model that is right, then wrong: the discounted score follows the recent forecasts."""
+    rng = np.random.default_rng(13)
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
+    tracks = _tracks(2, 400, rng)
+    scores = []
+    for half_life in (1e12, 20.0):
+        scoring = SelfScoring(HORIZON, SelfScoringConfig(camera_half_life=half_life))
+        for offset, track in zip((0.0, 3.0), tracks, strict=True):
+            windows = cut_windows([track], stride=1)
+            self_scored_windows([track], windows, Shifted(offset), kalman, scoring=scoring)
+        scores.append(scoring.camera_scores()[0].ratio('model'))
+    assert scores[1] > 1.5 * scores[0]  # the recent, wrong forecasts weigh more

@@ -264,3 +264,34 @@ def test_a_raising_fallback_costs_only_the_bad_tracks_their_prediction():
     results = tracker.step([obs('/a', 1, 10.0, 10.0), obs('/b', 1, 2000.0, 10.0)])
     assert [r.observation.key for r in results] == ['/a']
     assert tracker.stats.dropped_predictions == 1
+
+
+def test_the_tracker_reports_each_cameras_self_scoring_and_diagnostics_carry_it():
+    from uav_predict.ros.predictor_diagnostics import (
+        MAX_CAMERA_SCORES,
+        DiagnosticsPeriod,
+        camera_score_values,
+    )
+
+    model = small_model()
+    tracker = Tracker(TrackerConfig(), model, kalman())
+    assert tracker.camera_scores() == [] and camera_score_values(tracker) == []
+    frames = 60
+    for cam in range(MAX_CAMERA_SCORES + 1):  # camera k has 12 + 3 k forecasts matured
+        for f in range(frames if cam == 0 else 8 + 12 + 3 * cam - 1):
+            tracker.step([Observation(f'k{cam}', f * FRAME_NS, np.array([100.0 + 3 * f, 200.0]),
+                                      f'cam{cam}')])
+    scores = {s.camera: s for s in tracker.camera_scores()}
+    assert scores['cam0'].forecasts == frames - 8 - 12 + 1
+    assert [scores[f'cam{k}'].forecasts for k in range(1, 5)] == [3, 6, 9, 12]
+    assert all(0 < v < 1 for v in scores['cam0'].fde_px.values())  # a straight line: small
+    values = dict(camera_score_values(tracker))
+    assert list(values) == [f'self-scoring cam{k}' for k in (0, 4, 3, 2)]  # the busiest
+    assert values['self-scoring cam0'] == scores['cam0'].summary()
+    _, report = DiagnosticsPeriod({'frames': 0, 'observations': 0, 'upstream': 0, 'invalid': 0,
+                                   'shed': 0, 'qos_lost': 0}).close(
+        {'frames': 1, 'observations': 1, 'upstream': 0, 'invalid': 0, 'shed': 0, 'qos_lost': 0},
+        tracker, 'test model')
+    assert dict(report)['self-scoring cam0'] == values['self-scoring cam0']
+    off = Tracker(TrackerConfig(self_scoring=False), model, kalman())
+    assert off.camera_scores() == []

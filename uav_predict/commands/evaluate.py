@@ -23,6 +23,7 @@ from uav_predict.evaluation import (
 from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.registry import parse_names
+from uav_predict.self_scoring import CameraScore
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -81,13 +82,16 @@ def run(args: argparse.Namespace) -> int:
           f'(stride {args.stride}, clean threshold {args.clean_threshold:g} px)')
     predictions: dict[str, Prediction] = {}
     calibration: list[CalibrationRow] = []
+    self_scores: dict[str, list[CameraScore]] = {}
     rows = evaluate_predictors(predictors, windows, tracks=tracks, progress=not args.no_progress,
                                predictions=predictions, calibration=calibration,
-                               hdr_samples=args.hdr_samples)
+                               hdr_samples=args.hdr_samples, self_scores=self_scores)
+    own = [f'{name} scored itself online (each forecast when its truth arrived) on '
+           f'{score.describe()}' for name, scores in self_scores.items() for score in scores]
     out: Path = args.out
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
              f'future frames, stride {args.stride}, clean threshold '
-             f'{args.clean_threshold:g} px', *notes]
+             f'{args.clean_threshold:g} px', *notes, *own]
     examples: np.ndarray | list[int] = (choose_examples(windows, args.examples, args.seed)
                                         if args.examples else [])
     write_outputs(out, rows=rows, calibration=calibration, notes=notes, windows=windows,
@@ -100,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
                   f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
                   f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
                   f'{row.hdr_coverage_2sigma:.2f})')
+    for line in own:
+        print(line)
     print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"}, {out / "calibration.csv"}, '
           f'{out / "calibration.png"} and {len(examples)} example(s)')
     return 0

@@ -3,7 +3,8 @@ latencies adds up to, and the ``diagnostic_msgs/DiagnosticArray`` that carries i
 
 :class:`DiagnosticsPeriod` holds the period's latency samples and the cumulative counters at
 its start; :meth:`DiagnosticsPeriod.close` turns the counters now into the period's key/value
-list (rates, drops by kind, latency percentiles, tracks, predictions by source) and starts
+list (rates, drops by kind, latency percentiles, tracks, predictions by source, and
+self-scoring's own score of its busiest cameras: :func:`camera_score_values`) and starts
 the next period. The node publishes it every ``diagnostics_period_s`` and logs the last one
 at shutdown.
 """
@@ -23,6 +24,8 @@ from uav_predict.tracker import Tracker
 
 #: Latencies kept per period (a sample per answered input; older ones dropped).
 MAX_LATENCY_SAMPLES = 100_000
+#: Cameras whose self-scoring is reported (those with the most scored forecasts).
+MAX_CAMERA_SCORES = 4
 #: The cumulative counters a period reports the change of.
 DROP_KINDS = ('upstream', 'invalid', 'shed', 'qos_lost')
 COUNTERS = ('frames', 'observations', *DROP_KINDS)
@@ -72,9 +75,18 @@ class DiagnosticsPeriod:
             ('predictions fallback', str(by_source[tracker.fallback.name])),
             ('model', model_description),
             ('period s', f'{seconds:.3f}'),
+            *camera_score_values(tracker),
         ]
         level = DiagnosticStatus.WARN if drops or model is None else DiagnosticStatus.OK
         return level, values
+
+
+def camera_score_values(tracker: Tracker) -> list[tuple[str, str]]:
+    """``('self-scoring <camera>', summary)`` of the :data:`MAX_CAMERA_SCORES` cameras with
+    the most scored forecasts (none while self-scoring is off or nothing has been scored)."""
+    scores = [s for s in tracker.camera_scores() if s.forecasts > 0]
+    scores.sort(key=lambda s: -s.forecasts)
+    return [(f'self-scoring {s.camera}', s.summary()) for s in scores[:MAX_CAMERA_SCORES]]
 
 
 def diagnostic_array(node_name: str, level: bytes, values: Sequence[tuple[str, str]],
