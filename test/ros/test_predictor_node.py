@@ -238,14 +238,15 @@ def test_a_deferred_topic_counts_once_per_batch(ros_context, wait_for):
 
 def test_rviz_output_under_a_load_limit_takes_turns_across_topics(ros_context, wait_for):
     topics = tuple(f'/uav{i}/observation' for i in range(4))
-    # a few ms of RViz time per frame (one 50 ms batch) against a few ms per output: most
-    # are deferred, and the longest-waiting topic goes first, so all get the same share
+    # well under a ms of RViz time per frame (one 50 ms batch) against about a ms per output:
+    # most are deferred, and the longest-waiting topic goes first, so all get the same share
     node, probe = _start(ros_context, wait_for, topics, use_model=False, batch_window_s=0.05,
-                         rviz_max_load=0.05)
-    # how many outputs the budget allows depends on this machine's speed and load: publish
-    # frames until two rounds of turns were made (at most 400 frames)
+                         rviz_max_load=0.01)
+    # how many outputs the budget allows depends on this machine's speed and load (a fast one
+    # drew 8 from the full bucket at 0.05 before deferring any): publish frames until two
+    # rounds of turns were made and some output was deferred (at most 400 frames)
     f = 0
-    while node.rviz_published < 2 * len(topics) and f < 400:
+    while (node.rviz_published < 2 * len(topics) or node.rviz_deferred == 0) and f < 400:
         f += 1
         for topic in topics:
             probe.publish(topic, f, 3.0 * f, 1.0)
