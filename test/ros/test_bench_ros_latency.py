@@ -1,4 +1,5 @@
-"""benchmarks/bench_ros_latency.py --multi-target: the JSON it writes, and its CDR shortcuts.
+"""benchmarks/bench_ros_latency.py --multi-target: the JSON it writes, and its CDR shortcuts
+(benchmarks/ros_multi_target.py).
 
 The benchmark runs as the user runs it (a subprocess that starts the predictor and the echo as
 processes of their own), on a loopback domain of its own, with a Kalman-only predictor so that
@@ -72,7 +73,9 @@ def test_echo_only_json(dds_env, tmp_path):
 def test_cdr_shortcuts_match_the_serialised_messages(dds_env, monkeypatch):
     # Importing the benchmark applies the loopback environment: keep the session's domain.
     monkeypatch.setenv('UAV_TRAJ_BENCH_DOMAIN', dds_env['ROS_DOMAIN_ID'])
-    spec = importlib.util.spec_from_file_location('bench_ros_latency', BENCH)
+    monkeypatch.syspath_prepend(str(BENCH.parent))  # the scripts import their siblings by name
+    spec = importlib.util.spec_from_file_location('ros_multi_target',
+                                                  BENCH.with_name('ros_multi_target.py'))
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     from rclpy.serialization import deserialize_message, serialize_message
