@@ -289,3 +289,18 @@ def write_replay_report(out_dir: Path | str, score: ReplayScore, *, model: str,
                                            notes=notes)),
         atomic_write_text(out_dir / 'missing.csv', '\n'.join(lines) + '\n'),
     ]
+
+
+def missing_summary(observations: int, windows: int, total: int) -> str:
+    """The warning about missing predictions: ``observations`` finite observations got none,
+    which leaves ``windows`` of the ``total`` windows (those listed in missing.csv) unscored.
+
+    Only a window's last observed frame carries its prediction, so an observation without
+    one costs a window only if it ends a window's observed part.
+    """
+    text = f'{observations} observation(s) got no prediction; '
+    if windows == 0:
+        return text + (f'none of them ends the observed part of a window, so all {total} '
+                       'windows are scored (missing.csv lists none)')
+    return text + (f'{windows} of the {total} windows end on one: they are listed in '
+                   'missing.csv and left out of the metrics')

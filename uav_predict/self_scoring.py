@@ -181,6 +181,14 @@ class CameraScore:
                 + (f' ({shares})' if len(self.expert_shares) > 1 else ''))
 
 
+
+def self_score_line(model: str, camera: str, summary: str) -> str:
+    """The line ``uav-predict evaluate`` and the live evaluator write of what the
+    self-scored ``model`` measured of itself on ``camera`` (``summary``:
+    :meth:`CameraScore.summary`, as in the predictor's ``/diagnostics``)."""
+    return (f'{model} scored itself online (each forecast when its truth arrived) on '
+            f'{camera}: {summary}')
+
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'

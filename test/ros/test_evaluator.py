@@ -5,6 +5,7 @@ Every process gets the loopback environment of the ``dds_env`` fixture (test/ros
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -19,12 +20,14 @@ from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.data.windows import cut_windows
 from uav_predict.metrics import score_predictions
 from uav_predict.predictors.fallback import FallbackPredictor
+from uav_predict.self_scoring import self_score_line
 
 pytestmark = pytest.mark.ros
 
 PYTHON = sys.executable
 #: Upper bound on any one process in these tests: a hang fails the test instead of the run.
 PROCESS_TIMEOUT_S = 90.0
+NUMBER = r'-?\d+(?:\.\d+)?'
 
 
 def _predictor(env: dict[str, str], model_dir: Path | None = None,
@@ -126,7 +129,11 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
         from uav_predict.self_scored import SelfScoredModel
 
         kalman = FallbackPredictor(None, horizon=offline.horizon).fallback
-        prediction = SelfScoredModel(offline, kalman).predict_windows(sequences, windows)
+        self_scored_model = SelfScoredModel(offline, kalman)
+        scoring = self_scored_model.new_scoring()
+        prediction = self_scored_model.predict_windows(sequences, windows, scoring)
+        own = [self_score_line(name, score.camera, score.summary())
+               for score in scoring.camera_scores()]
         raw = score_predictions(name, offline.predict(windows.observed_px), windows.future_px,
                                 windows.clean)
         gated = score_predictions(name, prediction, windows.future_px, windows.clean)
@@ -161,7 +168,22 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
             # the PointCloud2 carries float32: equal up to single precision
             assert float(got[column]) == pytest.approx(getattr(want, column), rel=1e-4,
                                                        abs=1e-4), column
-    assert f'# Live evaluation: {name}' in (out / 'metrics.md').read_text(encoding='utf-8')
+    report = (out / 'metrics.md').read_text(encoding='utf-8')
+    assert f'# Live evaluation: {name}' in report
+    # The predictor's own score, from its /diagnostics after the replay, is what the offline
+    # replay measures of itself (numbers to the last printed digit: float32 clouds aside, the
+    # predictor's forecasts equal the offline ones to about 1e-9)
+    live_own = [line.removeprefix('- ') for line in report.splitlines()
+                if 'scored itself online' in line]
+    if not self_scored:
+        assert live_own == []
+    else:
+        assert len(own) == 1 and 'camera_optical_frame' in own[0], own
+        assert len(live_own) == 1, report
+        assert re.sub(NUMBER, '#', live_own[0]) == re.sub(NUMBER, '#', own[0])
+        assert [float(x) for x in re.findall(NUMBER, live_own[0])] == pytest.approx(
+            [float(x) for x in re.findall(NUMBER, own[0])], abs=0.011)
+        assert "/predictor's /diagnostics after the replay" in report
     # The calibration curves too, value by value (the mixture's as well: keyed samples).
     curve: list = []
     score_predictions(name, prediction, windows.future_px, windows.clean, calibration=curve,

@@ -23,7 +23,7 @@ from uav_predict.evaluation import (
 from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.registry import parse_names
-from uav_predict.self_scoring import CameraScore
+from uav_predict.self_scoring import CameraScore, self_score_line
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -86,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
     rows = evaluate_predictors(predictors, windows, tracks=tracks, progress=not args.no_progress,
                                predictions=predictions, calibration=calibration,
                                hdr_samples=args.hdr_samples, self_scores=self_scores)
-    own = [f'{name} scored itself online (each forecast when its truth arrived) on '
-           f'{score.describe()}' for name, scores in self_scores.items() for score in scores]
+    own = [self_score_line(name, score.camera, score.summary())
+           for name, scores in self_scores.items() for score in scores]
     out: Path = args.out
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
              f'future frames, stride {args.stride}, clean threshold '

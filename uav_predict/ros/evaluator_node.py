@@ -7,6 +7,8 @@ header stamp (the predictor stamps outputs with the observation's stamp), then c
 protocol windows from the replayed observations and writes ``metrics.csv`` / ``metrics.md``
 with the same code as ``uav-predict evaluate``, plus ``calibration.csv`` and ``missing.csv``
 (every window whose last observed frame got no prediction, so it is left out of the metrics).
+What the predictor's self-scoring measured of itself, from its first ``/diagnostics`` after
+the replay, goes into metrics.md too (:mod:`uav_predict.ros.self_score_watch`).
 
 ``output_dir`` is checked before the bag is read: a non-empty folder is refused unless
 ``overwrite`` is true, and then replaced as a whole only if it holds an evaluation's output
@@ -78,6 +80,7 @@ from uav_common.files import OutputError, atomic_directory
 from uav_common.ros.node_main import run_node
 from uav_predict.bag_replay import (
     TargetStamp,
+    missing_summary,
     replayed_sequences,
     score_replay,
     write_replay_report,
@@ -91,6 +94,7 @@ from uav_predict.ros.conversions import (
     stamp_to_ns,
 )
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
+from uav_predict.ros.self_score_watch import SelfScoreWatch
 
 
 @dataclass(frozen=True)
@@ -263,6 +267,11 @@ class EvaluatorNode(Node):
             PointCloud2, self.prediction_topic, self._on_prediction,
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE))
+        #: The predictor's own score on /diagnostics, and when its last prediction came
+        #: (wall clock, ns).
+        self.self_scores = (SelfScoreWatch(self, self.config.predictor_node)
+                            if self.config.predictor_node else None)
+        self.last_answer_ns = 0
         if self.config.predictor_node:
             self.create_subscription(
                 String, self.model_topic, self._on_model,
@@ -321,6 +330,7 @@ class EvaluatorNode(Node):
             return
         self.predictions[stamp] = prediction
         self._prediction_data[stamp] = bytes(msg.data)
+        self.last_answer_ns = time.time_ns()
 
     def scored_predictions(self) -> dict[int, Prediction] | dict[TargetStamp, Prediction]:
         """The kept answers as :func:`uav_predict.bag_replay.score_replay` takes them: by
@@ -515,13 +525,14 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
         return 1
     if missing or score.missing:
         log.warning(missing_summary(missing, score.missing, len(score.windows)))
+    own = self_score_report(node, executor, label)
     from uav_predict.evaluation import EVALUATION_OUTPUT
 
     out = Path(config.output_dir)
     with atomic_directory(out, EVALUATION_OUTPUT, overwrite=config.overwrite) as tmp:
         written = [out / p.name for p in write_replay_report(tmp, score, model=label,
                                                              bag=node.bag.path)]
-        _append_notes(tmp / 'metrics.md', node, model_error)
+        _append_notes(tmp / 'metrics.md', node, model_error, own)
     log.info(f'{len(score.windows)} windows, {score.missing} without a prediction; wrote '
              + ', '.join(str(p) for p in written))
     if model_error:
@@ -530,32 +541,39 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     return 0
 
 
-def _append_notes(path: Path, node: EvaluatorNode, model_error: str | None) -> None:
-    """Add what the replay ignored, and the model check, to metrics.md."""
+def self_score_report(node: EvaluatorNode, executor: SingleThreadedExecutor,
+                      label: str) -> list[str]:
+    """What the predictor's self-scoring measured of itself (logged, for metrics.md): its
+    first ``/diagnostics`` after the last prediction, awaited up to ``timeout_s``."""
+    watch, config = node.self_scores, node.config
+    if watch is None:
+        return []
+    if not _spin_until(executor, lambda: watch.current_after(node.last_answer_ns),
+                       config.timeout_s):
+        return [f'no self-scoring report: {config.predictor_node} published no /diagnostics '
+                f'after the last prediction within {config.timeout_s:g} s (diagnostics_period_s '
+                f'0, or a clock other than the wall clock)']
+    lines = watch.lines(label, f"(from {config.predictor_node}'s /diagnostics after the "
+                               'replay: every forecast it scored since it started)')
+    for line in lines:
+        node.get_logger().info(line)
+    return lines
+
+
+def _append_notes(path: Path, node: EvaluatorNode, model_error: str | None,
+                  self_scores: list[str]) -> None:
+    """Add what the replay ignored, the model check and the predictor's own score to
+    metrics.md."""
     lines = ['', '## Replay notes', '', f'- {node.ignored_summary()}']
     if node.trusted:
         lines.append('- predictions scored from: ' + ', '.join(sorted(set(node.trusted.values()))))
     if node.reported_model is not None:
         lines.append(f'- the predictor reported: {node.reported_model["description"]}')
+    lines += [f'- {line}' for line in self_scores]
     if model_error:
         lines.append(f'- error: {model_error}')
     text = path.read_text(encoding='utf-8').rstrip('\n') + '\n' + '\n'.join(lines) + '\n'
     path.write_text(text, encoding='utf-8')
-
-
-def missing_summary(observations: int, windows: int, total: int) -> str:
-    """The warning about missing predictions: ``observations`` finite observations got none,
-    which leaves ``windows`` of the ``total`` windows (those listed in missing.csv) unscored.
-
-    Only a window's last observed frame carries its prediction, so an observation without
-    one costs a window only if it ends a window's observed part.
-    """
-    text = f'{observations} observation(s) got no prediction; '
-    if windows == 0:
-        return text + (f'none of them ends the observed part of a window, so all {total} '
-                       'windows are scored (missing.csv lists none)')
-    return text + (f'{windows} of the {total} windows end on one: they are listed in '
-                   'missing.csv and left out of the metrics')
 
 
 def _spin(node: EvaluatorNode) -> int:

@@ -1,0 +1,65 @@
+"""What a predictor's self-scoring measured of itself, read from its ``/diagnostics``, for the
+live evaluator's ``metrics.md`` (the same lines ``uav-predict evaluate`` writes offline).
+
+The predictor reports, per camera, ``self-scoring <camera>`` values in its periodic
+DiagnosticArray (:mod:`uav_predict.ros.predictor_diagnostics`). After a replay the evaluator
+waits for one that was published after the last prediction it received: its header stamp
+(the predictor clock's now) at or after the evaluator's wall-clock time of that prediction,
+so it holds every forecast whose truth the replay sent. Matched by the status name
+``predictor: <node name>``; two predictors of that name in different namespaces cannot be
+told apart there.
+"""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from uav_predict.ros.conversions import stamp_to_ns
+from uav_predict.ros.predictor_node import DIAGNOSTICS_TOPIC
+from uav_predict.self_scoring import self_score_line
+
+#: The key prefix of a camera's self-scoring report in the predictor's diagnostics.
+KEY_PREFIX = 'self-scoring '
+
+
+class SelfScoreWatch:
+    """Keeps the latest ``/diagnostics`` status of the predictor ``predictor_node`` (a fully
+    qualified node name) that ``node`` hears.
+
+    Attributes:
+        reports: Diagnostics of that predictor received so far.
+        stamp_ns: Header stamp of the latest one (None before any).
+        values: Its ``(camera, summary)`` self-scoring reports.
+    """
+
+    def __init__(self, node: Node, predictor_node: str) -> None:
+        self.status_name = f'predictor: {predictor_node.rsplit("/", 1)[-1]}'
+        self.reports = 0
+        self.stamp_ns: int | None = None
+        self.values: list[tuple[str, str]] = []
+        node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                 QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                            reliability=ReliabilityPolicy.RELIABLE))
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name != self.status_name:
+                continue
+            self.reports += 1
+            self.stamp_ns = stamp_to_ns(msg.header.stamp)
+            self.values = [(kv.key.removeprefix(KEY_PREFIX), kv.value) for kv in status.values
+                           if kv.key.startswith(KEY_PREFIX)]
+
+    def current_after(self, wall_ns: int) -> bool:
+        """True once a report published at or after ``wall_ns`` (wall clock) was received."""
+        return self.stamp_ns is not None and self.stamp_ns >= wall_ns
+
+    def lines(self, model: str, scope: str) -> list[str]:
+        """The report as ``metrics.md`` lines: one per camera, then ``scope`` (whose forecasts
+        they cover); none if the predictor reported no self-scoring."""
+        if not self.values:
+            return []
+        return [*(self_score_line(model, camera, summary) for camera, summary in self.values),
+                scope]
