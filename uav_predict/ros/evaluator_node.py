@@ -272,6 +272,8 @@ class EvaluatorNode(Node):
         self.self_scores = (SelfScoreWatch(self, self.config.predictor_node)
                             if self.config.predictor_node else None)
         self.last_answer_ns = 0
+        #: :meth:`ignored_summary` when the replay ended (later answers are not scored).
+        self.replay_summary = ''
         if self.config.predictor_node:
             self.create_subscription(
                 String, self.model_topic, self._on_model,
@@ -472,8 +474,9 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     log.info(f'replayed {node.bag.path}: {len(expected)} finite observations, '
              f'{len(node.predictions)} predictions received, {missing} missing')
     ignored = node.unsent + node.duplicates + node.rejected + node.untrusted
+    node.replay_summary = node.ignored_summary()  # for metrics.md: as logged, at the end
     if ignored or node.foreign:
-        log.warning(node.ignored_summary())
+        log.warning(node.replay_summary)
     if node.conflicting:
         log.warning(f'{node.conflicting} stamp(s) got differing answers: the first was scored, '
                     "which is the predictor's only if it answered first (publishers: "
@@ -564,7 +567,7 @@ def _append_notes(path: Path, node: EvaluatorNode, model_error: str | None,
                   self_scores: list[str]) -> None:
     """Add what the replay ignored, the model check and the predictor's own score to
     metrics.md."""
-    lines = ['', '## Replay notes', '', f'- {node.ignored_summary()}']
+    lines = ['', '## Replay notes', '', f'- {node.replay_summary or node.ignored_summary()}']
     if node.trusted:
         lines.append('- predictions scored from: ' + ', '.join(sorted(set(node.trusted.values()))))
     if node.reported_model is not None:
