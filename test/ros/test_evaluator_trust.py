@@ -144,8 +144,10 @@ def test_rogue_publisher_does_not_change_the_metrics(
 
     sent = _rogue(ros_context)
     assert wait_for(lambda: sent['unsent'] > 5, 10.0)
-    # at the bag's own pace (3.2 s): time for the new processes to discover the rogue
-    log = _evaluate_with_predictor(dds_env, bag, tmp_path / 'rogue', 'rate:=1.0')
+    # at half the bag's pace (6.4 s): time for the new processes to discover the rogue (on a
+    # fast host the evaluator sometimes matched it only about 3 s in, a periodic discovery
+    # announcement later, and at the bag's pace then saw no second answer)
+    log = _evaluate_with_predictor(dds_env, bag, tmp_path / 'rogue', 'rate:=0.5')
     assert sent['copies'] > 0, log
     clean = (tmp_path / 'clean' / 'metrics.csv').read_text(encoding='utf-8')
     assert (tmp_path / 'rogue' / 'metrics.csv').read_text(encoding='utf-8') == clean
