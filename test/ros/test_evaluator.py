@@ -175,8 +175,8 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     # predictor's forecasts equal the offline ones to about 1e-9)
     live_own = [line.removeprefix('- ') for line in report.splitlines()
                 if 'scored itself online' in line]
-    if not self_scored:
-        assert live_own == []
+    if not self_scored:  # the filter, or a model without self-scoring: nothing to report
+        assert live_own == [] and 'self-scoring report' not in report
     else:
         assert len(own) == 1 and 'camera_optical_frame' in own[0], own
         assert len(live_own) == 1, report
@@ -222,6 +222,25 @@ def test_failures_end_with_a_clear_error(tmp_path: Path, dds_env: dict[str, str]
     assert wrong_topic.returncode == 2, wrong_log
     assert str(bag) in wrong_log and '/other/topic' in wrong_log
     assert 'Traceback' not in lonely_log + wrong_log
+
+
+def test_a_predictor_without_diagnostics_gets_a_note_not_a_report(
+        tmp_path: Path, dds_env: dict[str, str]) -> None:
+    """With the predictor's /diagnostics off there is nothing to copy: metrics.md says so in
+    one line after the bounded wait, and the run still succeeds."""
+    bag = _synthetic_bag(tmp_path, 40)
+    predictor = _predictor(dds_env, None, 'diagnostics_period_s:=0.0')
+    try:
+        evaluator = subprocess.run(_evaluator_argv(bag, tmp_path / 'out', 'timeout_s:=1.0'),
+                                   env=dds_env, capture_output=True, text=True,
+                                   timeout=PROCESS_TIMEOUT_S)
+    finally:
+        code, log = _stop(predictor)
+    assert evaluator.returncode == 0 and code == 0, evaluator.stderr + log
+    report = (tmp_path / 'out' / 'metrics.md').read_text(encoding='utf-8')
+    assert ('- no self-scoring report: /predictor published no /diagnostics after the last '
+            'prediction within 1 s') in report
+    assert 'scored itself online' not in report
 
 
 def test_predictor_dying_mid_replay_is_reported(tmp_path: Path,

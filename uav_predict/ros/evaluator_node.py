@@ -553,11 +553,12 @@ def self_score_report(node: EvaluatorNode, executor: SingleThreadedExecutor,
         return []
     if not _spin_until(executor, lambda: watch.current_after(node.last_answer_ns),
                        config.timeout_s):
-        return [f'no self-scoring report: {config.predictor_node} published no /diagnostics '
-                f'after the last prediction within {config.timeout_s:g} s (diagnostics_period_s '
-                f'0, or a clock other than the wall clock)']
-    lines = watch.lines(label, f"(from {config.predictor_node}'s /diagnostics after the "
-                               'replay: every forecast it scored since it started)')
+        lines = [f'no self-scoring report: {config.predictor_node} published no /diagnostics '
+                 f'after the last prediction within {config.timeout_s:g} s '
+                 '(diagnostics_period_s 0, or a clock other than the wall clock)']
+    else:
+        lines = watch.lines(label, f"(from {config.predictor_node}'s /diagnostics after the "
+                                'replay: every forecast it scored since it started)')
     for line in lines:
         node.get_logger().info(line)
     return lines
