@@ -256,3 +256,39 @@ def test_progress_bar_only_on_a_terminal(tmp_path: Path, dds_env: dict[str, str]
         outputs[progress] = b''.join(chunks).decode('utf-8', 'replace')
     assert 'replay:' in outputs['true'] and '/41 [' in outputs['true'], outputs['true']
     assert 'replay:' not in outputs['false'], outputs['false']
+
+
+def test_the_self_scoring_report_is_read_bounded_from_the_named_predictor_only(
+        ros_context: object, wait_for: Callable[..., bool]) -> None:
+    """/diagnostics is anyone's topic: the evaluator's watch keeps only the status of its
+    predictor's name, at most MAX_CAMERA_SCORES cameras, each a single bounded line."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES
+    from uav_predict.ros.self_score_watch import MAX_TEXT, SelfScoreWatch
+
+    watch = SelfScoreWatch(ros_context.node('evaluator_watch'),  # type: ignore[attr-defined]
+                           '/predictor')
+    publisher = ros_context.node('forger').create_publisher(  # type: ignore[attr-defined]
+        DiagnosticArray, '/diagnostics', 10)
+
+    def array(name: str, stamp_s: int, values: list[tuple[str, str]]) -> DiagnosticArray:
+        status = DiagnosticStatus(name=name, values=[KeyValue(key=k, value=v)
+                                                     for k, v in values])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp.sec = stamp_s
+        return msg
+
+    forged = [(f'self-scoring cam{i}', 'line one\n- injected bullet' + 'x' * 5000)
+              for i in range(10)]
+    assert wait_for(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(array('predictor: other', 5, forged))
+    publisher.publish(array('predictor: predictor', 7, [('live tracks', '3'), *forged]))
+    assert wait_for(lambda: watch.reports == 1)
+    assert watch.stamp_ns == 7_000_000_000 and watch.current_after(7_000_000_000)
+    assert not watch.current_after(7_000_000_001)
+    assert len(watch.values) == MAX_CAMERA_SCORES
+    assert [camera for camera, _ in watch.values] == ['cam0', 'cam1', 'cam2', 'cam3']
+    for line in watch.lines('rnn_mdn', '(scope)')[:-1]:
+        assert '\n' not in line and len(line) < 2 * MAX_TEXT + 100
+        assert line.startswith('rnn_mdn scored itself online') and 'line one - injected' in line

@@ -17,11 +17,14 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from uav_predict.ros.conversions import stamp_to_ns
+from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES
 from uav_predict.ros.predictor_node import DIAGNOSTICS_TOPIC
 from uav_predict.self_scoring import self_score_line
 
 #: The key prefix of a camera's self-scoring report in the predictor's diagnostics.
 KEY_PREFIX = 'self-scoring '
+#: Longest camera name or summary copied (characters); a summary is about 250.
+MAX_TEXT = 1000
 
 
 class SelfScoreWatch:
@@ -49,8 +52,11 @@ class SelfScoreWatch:
                 continue
             self.reports += 1
             self.stamp_ns = stamp_to_ns(msg.header.stamp)
-            self.values = [(kv.key.removeprefix(KEY_PREFIX), kv.value) for kv in status.values
-                           if kv.key.startswith(KEY_PREFIX)]
+            reports = [(kv.key.removeprefix(KEY_PREFIX), kv.value) for kv in status.values
+                       if kv.key.startswith(KEY_PREFIX)][:MAX_CAMERA_SCORES]
+            # one line each in metrics.md, bounded (anyone can publish on /diagnostics)
+            self.values = [(' '.join(camera.split())[:MAX_TEXT],
+                            ' '.join(summary.split())[:MAX_TEXT]) for camera, summary in reports]
 
     def current_after(self, wall_ns: int) -> bool:
         """True once a report published at or after ``wall_ns`` (wall clock) was received."""
