@@ -165,12 +165,9 @@ class CameraScore:
         filtered = self.fde_px['filter']
         return error / filtered if filtered > 0 else math.nan
 
-    def describe(self) -> str:
-        """One line: the camera, forecasts scored, final errors and ratios, the weights."""
-        return f'{self.camera}: {self.summary()}'
-
     def summary(self) -> str:
-        """:meth:`describe` without the camera's name."""
+        """One line: forecasts scored, final errors and ratios, the weights (the camera's
+        name is not in it: see :func:`self_score_line`)."""
         shares = ', '.join(f'{name} {share:.2f}' for name, share in self.expert_shares.items())
         fde = self.fde_px
         return (f'{self.forecasts} forecasts scored; final error (mean of the '
@@ -181,13 +178,13 @@ class CameraScore:
                 + (f' ({shares})' if len(self.expert_shares) > 1 else ''))
 
 
-
 def self_score_line(model: str, camera: str, summary: str) -> str:
     """The line ``uav-predict evaluate`` and the live evaluator write of what the
     self-scored ``model`` measured of itself on ``camera`` (``summary``:
     :meth:`CameraScore.summary`, as in the predictor's ``/diagnostics``)."""
     return (f'{model} scored itself online (each forecast when its truth arrived) on '
             f'{camera}: {summary}')
+
 
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256

@@ -14,7 +14,7 @@ from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.recalibration import CHI2_2SIGMA, Recalibration
 from uav_predict.scoring_kernels import core_distance, discounted, round_robin
 from uav_predict.self_scored import SelfScoredModel, self_scored_windows
-from uav_predict.self_scoring import SelfScoring, SelfScoringConfig
+from uav_predict.self_scoring import SelfScoring, SelfScoringConfig, self_score_line
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
 HORIZON = 12
@@ -607,7 +607,7 @@ def test_the_cameras_own_score_is_the_mean_final_error_of_its_forecasts(experts:
     fresh = scoring.expert_weights([10**6], ['camera_optical_frame'])[0]
     assert list(score.expert_shares.values()) == pytest.approx(fresh.tolist())
     assert score.model_weight == pytest.approx(fresh.sum())
-    line = score.describe()
+    line = self_score_line('rnn_mdn', score.camera, score.summary())
     assert '\n' not in line and f'{len(windows)} forecasts' in line
 
 
