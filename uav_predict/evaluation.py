@@ -186,8 +186,7 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
             scoring = predictor.new_scoring()
             prediction = predictor.predict_windows(tracks, windows, scoring)
             if self_scores is not None:
-                self_scores[predictor.name] = scoring.camera_scores(
-                    getattr(predictor.model, 'expert_names', None))
+                self_scores[predictor.name] = scoring.camera_scores()
         else:
             prediction = predict_windows(predictor, windows.observed_px, frames=frames,
                                          progress=progress)

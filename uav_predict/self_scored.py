@@ -104,8 +104,10 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
 
 
 def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
-    """A fresh :class:`SelfScoring` for ``model`` (its experts, if it has several)."""
-    return SelfScoring(model.horizon, config, getattr(model, 'component_expert', None))
+    """A fresh :class:`SelfScoring` for ``model`` (its experts and their names, if it has
+    several)."""
+    return SelfScoring(model.horizon, config, getattr(model, 'component_expert', None),
+                       getattr(model, 'expert_names', None))
 
 
 @dataclass(frozen=True)

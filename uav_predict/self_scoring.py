@@ -210,10 +210,17 @@ class SelfScoring:
             components, as
             :attr:`uav_predict.predictors.rnn_mdn.EnsemblePredictor.component_expert`, or
             None: the model is one expert.
+        expert_names: A name per expert, for :meth:`camera_scores` (default ``expert0``,
+            ``expert1``, ...).
+
+    Raises:
+        UavPredictError: On experts not numbered ``0 .. E - 1``, or a name count that is
+            not ``E``.
     """
 
     def __init__(self, horizon: int, config: SelfScoringConfig | None = None,
-                 component_expert: np.ndarray | None = None) -> None:
+                 component_expert: np.ndarray | None = None,
+                 expert_names: Sequence[str] | None = None) -> None:
         self.horizon = N = int(horizon)
         self.config = c = config or SelfScoringConfig()
         if component_expert is None:
@@ -227,6 +234,11 @@ class SelfScoring:
                 raise UavPredictError(msg)
             self._component_expert = groups
             self.experts = E
+        self.expert_names = (tuple(expert_names) if expert_names is not None
+                             else tuple(f'expert{e}' for e in range(self.experts)))
+        if len(self.expert_names) != self.experts:
+            msg = f'{len(self.expert_names)} expert names for {self.experts} experts'
+            raise UavPredictError(msg)
         # [K, E] 1 where a component is the expert's: sums over experts are products with it
         self._one_hot = (None if self._component_expert is None
                          else np.eye(self.experts)[self._component_expert])
@@ -468,20 +480,12 @@ class SelfScoring:
             discounted(values, cam[final], cameras, self._forecast_decay, self._cam_final)
             self._cam_forecasts += np.bincount(cam[final], minlength=cameras)
 
-    def camera_scores(self, expert_names: Sequence[str] | None = None) -> list[CameraScore]:
+    def camera_scores(self) -> list[CameraScore]:
         """How each camera's forecasts have done, as the scoring measured them (causal: each
         forecast scored when its last step's truth arrived), cameras in order of first
-        appearance.
-
-        Args:
-            expert_names: A name per model expert (default ``expert0``, ``expert1``, ...).
-        """
+        appearance, the experts under :attr:`expert_names`."""
         E = self.experts
-        names = list(expert_names) if expert_names is not None else [
-            f'expert{e}' for e in range(E)]
-        if len(names) != E:
-            msg = f'{len(names)} expert names for {E} experts'
-            raise UavPredictError(msg)
+        names = self.expert_names
         cams = np.arange(len(self._camera_index))
         weights = self._weights(cams, np.full(cams.size, -1))  # [C, E] with no track evidence
         count = self._cam_final[:, -1:]

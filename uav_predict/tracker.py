@@ -54,6 +54,7 @@ import numpy as np
 
 from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
+from uav_predict.self_scored import new_scoring
 from uav_predict.self_scoring import CameraScore, SelfScoring
 from uav_predict.track_types import (
     BAD_STAMP,
@@ -121,8 +122,7 @@ class Tracker:
         if not (config.self_scoring and self.model is not None):
             self._scoring = None
         elif self._scoring is None:
-            self._scoring = SelfScoring(self.model.horizon, component_expert=getattr(
-                self.model, 'component_expert', None))
+            self._scoring = new_scoring(self.model)
 
     def _effective_history(self, config: TrackerConfig) -> int:
         needed = self.model.min_observations if self.model is not None else 1
@@ -179,7 +179,7 @@ class Tracker:
         """Self-scoring's measure of each camera's forecasts so far (none when it is off)."""
         if self._scoring is None:
             return []
-        return self._scoring.camera_scores(getattr(self.model, 'expert_names', None))
+        return self._scoring.camera_scores()
 
     def reset(self) -> None:
         """End every track."""

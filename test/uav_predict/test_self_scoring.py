@@ -435,6 +435,11 @@ def test_experts_must_be_numbered_from_zero(groups: list) -> None:
         SelfScoring(HORIZON, component_expert=np.array(groups))
 
 
+def test_one_name_per_expert() -> None:
+    with pytest.raises(UavPredictError, match='3 expert names for 2 experts'):
+        SelfScoring(HORIZON, component_expert=np.array([0, 1]), expert_names=['a', 'b', 'c'])
+
+
 def _lockstep(tracks: list[np.ndarray], model, kalman, config: SelfScoringConfig
               ) -> tuple[SelfScoring, list[tuple[np.ndarray, Prediction]]]:
     """All tracks on one camera at once, one call per frame (as a multi-target node sees
@@ -582,11 +587,12 @@ def test_the_cameras_own_score_is_the_mean_final_error_of_its_forecasts(experts:
     tracks[2][70] = np.nan  # an absent frame ends a track: its pending forecasts never mature
     windows = cut_windows(tracks, stride=1)
     config = SelfScoringConfig(camera_half_life=1e12)
+    if experts > 1:
+        model.expert_names = ('slow', 'fast', 'even')
     scoring = SelfScoredModel(model, kalman, config).new_scoring()
     assert [s.forecasts for s in scoring.camera_scores()] == []
     gated = self_scored_windows(tracks, windows, model, kalman, config=config, scoring=scoring)
-    names = None if experts == 1 else ['slow', 'fast', 'even']
-    [score] = scoring.camera_scores(names)
+    [score] = scoring.camera_scores()
     assert score.camera == 'camera_optical_frame' and score.forecasts == len(windows)
     assert score.half_life == 1e12
     raw = model.predict(windows.observed_px)
@@ -601,7 +607,7 @@ def test_the_cameras_own_score_is_the_mean_final_error_of_its_forecasts(experts:
     assert list(score.expert_fde_px.values()) == pytest.approx(
         [_fde_at_12(p.predict(windows.observed_px), windows.future_px) for p in parts],
         rel=1e-6)
-    assert list(score.expert_fde_px) == (names or ['expert0'])
+    assert list(score.expert_fde_px) == (['slow', 'fast', 'even'] if experts > 1 else ['expert0'])
     assert score.ratio() == pytest.approx(score.fde_px['self_scored'] / score.fde_px['filter'])
     # the weights are those a new track on the camera gets
     fresh = scoring.expert_weights([10**6], ['camera_optical_frame'])[0]
