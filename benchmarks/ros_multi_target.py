@@ -295,7 +295,7 @@ class DiagnosticsWatch:
     def _got(self, msg) -> None:
         now = time.perf_counter_ns()
         for status in msg.status:
-            if status.hardware_id == 'predictor':
+            if status.name == 'predictor: predictor':
                 with self.lock:
                     self.samples.append((now, {v.key: v.value for v in status.values}))
 

@@ -31,10 +31,11 @@ NUMBER = r'-?\d+(?:\.\d+)?'
 
 
 def _predictor(env: dict[str, str], model_dir: Path | None = None,
-               *params: str) -> subprocess.Popen[str]:
+               *params: str, namespace: str | None = None) -> subprocess.Popen[str]:
     model = ['-p', f'model_dir:={model_dir}'] if model_dir else ['-p', 'use_model:=false']
+    remap = ['-r', f'__ns:={namespace}'] if namespace else []
     return subprocess.Popen(
-        [PYTHON, '-m', 'uav_predict.ros.predictor_node', '--ros-args', *model,
+        [PYTHON, '-m', 'uav_predict.ros.predictor_node', '--ros-args', *remap, *model,
          '-p', 'publish_markers:=false', '-p', 'publish_path:=false',
          *[word for param in params for word in ('-p', param)]],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -241,6 +242,33 @@ def test_a_predictor_without_diagnostics_gets_a_note_not_a_report(
     assert ('- no self-scoring report: /predictor published no /diagnostics after the last '
             'prediction within 1 s') in report
     assert 'scored itself online' not in report
+
+
+def test_a_namespaced_predictor_reports_to_its_evaluator_only(
+        tmp_path: Path, dds_env: dict[str, str]) -> None:
+    """Two self-scoring predictors named ``predictor``, in /cam1 and /cam2: the evaluator
+    of /cam1/predictor scores its predictions and copies its report, not the namesake's (it
+    has forecast nothing and reports 20 times as often: its report, if taken, would have no
+    camera line)."""
+    bag = _synthetic_bag(tmp_path, 60)
+    model_dir = _small_model(tmp_path / 'model', position_input=False)
+    ours = _predictor(dds_env, model_dir, namespace='/cam1')
+    namesake = _predictor(dds_env, model_dir, 'observation_topics:=[/elsewhere]',
+                          'diagnostics_period_s:=0.05', namespace='/cam2')  # reports often
+    try:
+        evaluator = subprocess.run(
+            _evaluator_argv(bag, tmp_path / 'out', 'model:=rnn_mdn',
+                            'predictor_node:=/cam1/predictor'),
+            env=dds_env, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    finally:
+        code, log = _stop(ours)
+        other_code, other_log = _stop(namesake)
+    assert evaluator.returncode == 0 and code == 0 and other_code == 0, (
+        evaluator.stderr + log + other_log)
+    report = (tmp_path / 'out' / 'metrics.md').read_text(encoding='utf-8')
+    own = [line for line in report.splitlines() if 'scored itself online' in line]
+    assert len(own) == 1 and 'camera_optical_frame' in own[0], report
+    assert "(from /cam1/predictor's /diagnostics after the replay" in report
 
 
 def test_predictor_dying_mid_replay_is_reported(tmp_path: Path,

@@ -261,7 +261,8 @@ def test_progress_bar_only_on_a_terminal(tmp_path: Path, dds_env: dict[str, str]
 def test_the_self_scoring_report_is_read_bounded_from_the_named_predictor_only(
         ros_context: object, wait_for: Callable[..., bool]) -> None:
     """/diagnostics is anyone's topic: the evaluator's watch keeps only the status of its
-    predictor's name, at most MAX_CAMERA_SCORES cameras, each a single bounded line."""
+    predictor (name and fully qualified name: not a namesake in another namespace), at most
+    MAX_CAMERA_SCORES cameras, each a single bounded line."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES
@@ -272,9 +273,10 @@ def test_the_self_scoring_report_is_read_bounded_from_the_named_predictor_only(
     publisher = ros_context.node('forger').create_publisher(  # type: ignore[attr-defined]
         DiagnosticArray, '/diagnostics', 10)
 
-    def array(name: str, stamp_s: int, values: list[tuple[str, str]]) -> DiagnosticArray:
-        status = DiagnosticStatus(name=name, values=[KeyValue(key=k, value=v)
-                                                     for k, v in values])
+    def array(name: str, stamp_s: int, values: list[tuple[str, str]],
+              hardware_id: str = '/predictor') -> DiagnosticArray:
+        status = DiagnosticStatus(name=name, hardware_id=hardware_id,
+                                  values=[KeyValue(key=k, value=v) for k, v in values])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp.sec = stamp_s
         return msg
@@ -282,7 +284,8 @@ def test_the_self_scoring_report_is_read_bounded_from_the_named_predictor_only(
     forged = [(f'self-scoring cam{i}', 'line one\n- injected bullet' + 'x' * 5000)
               for i in range(10)]
     assert wait_for(lambda: publisher.get_subscription_count() > 0)
-    publisher.publish(array('predictor: other', 5, forged))
+    publisher.publish(array('predictor: other', 5, forged, '/other'))
+    publisher.publish(array('predictor: predictor', 6, forged, '/cam2/predictor'))
     publisher.publish(array('predictor: predictor', 7, [('live tracks', '3'), *forged]))
     assert wait_for(lambda: watch.reports == 1)
     assert watch.stamp_ns == 7_000_000_000 and watch.current_after(7_000_000_000)

@@ -224,7 +224,7 @@ def test_diagnostics_report_tracks_rates_drops_latency_and_the_fallback(ros_cont
     assert wait_for(lambda: report() is not None)
     status, values = report()
     assert status.name == f'predictor: {node.get_name()}'
-    assert status.hardware_id == node.get_name()
+    assert status.hardware_id == node.get_fully_qualified_name()
     assert status.level == DiagnosticStatus.WARN  # no model
     assert 'kalman_cv only' in values['model'] and 'use_model is false' in values['model']
     assert int(values['live tracks']) == 3

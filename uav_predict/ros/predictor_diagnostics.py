@@ -89,14 +89,16 @@ def camera_score_values(tracker: Tracker) -> list[tuple[str, str]]:
     return [(f'self-scoring {s.camera}', s.summary()) for s in scores[:MAX_CAMERA_SCORES]]
 
 
-def diagnostic_array(node_name: str, level: bytes, values: Sequence[tuple[str, str]],
+def diagnostic_array(node: str, level: bytes, values: Sequence[tuple[str, str]],
                      stamp: Time, *, model_loaded: bool, model_description: str
                      ) -> DiagnosticArray:
-    """The DiagnosticArray of one period: one status named ``predictor: <node>``."""
+    """The DiagnosticArray of one period: one status named ``predictor: <node name>``, its
+    ``hardware_id`` the fully qualified name ``node`` (which tells predictors of one name in
+    different namespaces apart)."""
     status = DiagnosticStatus()
     status.level = level
-    status.name = f'predictor: {node_name}'
-    status.hardware_id = node_name
+    status.name = f'predictor: {node.rsplit("/", 1)[-1]}'
+    status.hardware_id = node
     if not model_loaded:
         status.message = f'no model: {model_description}'
     else:

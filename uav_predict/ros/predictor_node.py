@@ -504,7 +504,7 @@ class PredictorNode(Node):
         level, values = self.diagnostics()
         assert self._diagnostics_publisher is not None
         self._diagnostics_publisher.publish(diagnostic_array(
-            self.get_name(), level, values, self.get_clock().now().to_msg(),
+            self.get_fully_qualified_name(), level, values, self.get_clock().now().to_msg(),
             model_loaded=self.tracker.model is not None,
             model_description=self.model_description))
 

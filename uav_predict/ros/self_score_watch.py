@@ -6,8 +6,8 @@ DiagnosticArray (:mod:`uav_predict.ros.predictor_diagnostics`). After a replay t
 waits for one that was published after the last prediction it received: its header stamp
 (the predictor clock's now) at or after the evaluator's wall-clock time of that prediction,
 so it holds every forecast whose truth the replay sent. Matched by the status name
-``predictor: <node name>``; two predictors of that name in different namespaces cannot be
-told apart there.
+``predictor: <node name>`` and its ``hardware_id``, the predictor's fully qualified name (so
+``/cam1/predictor`` is not taken for ``/cam2/predictor``).
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ class SelfScoreWatch:
 
     def __init__(self, node: Node, predictor_node: str) -> None:
         self.status_name = f'predictor: {predictor_node.rsplit("/", 1)[-1]}'
+        self.hardware_id = predictor_node
         self.reports = 0
         self.stamp_ns: int | None = None
         self.values: list[tuple[str, str]] = []
@@ -48,7 +49,7 @@ class SelfScoreWatch:
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if status.name != self.status_name:
+            if status.name != self.status_name or status.hardware_id != self.hardware_id:
                 continue
             self.reports += 1
             self.stamp_ns = stamp_to_ns(msg.header.stamp)
