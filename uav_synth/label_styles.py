@@ -66,6 +66,7 @@ import numpy as np
 
 from uav_common.configuration import require
 from uav_common.errors import ConfigError
+from uav_common.noise import ar1_filter
 
 STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow', 'detected')
 """Every label style, in a fixed order (the order of :class:`MixtureWeights`)."""
@@ -444,20 +445,6 @@ def label_slow(track_uv: np.ndarray, box_wh_px: np.ndarray, style: SlowStyle,
                       {'median_step_px': target, 'scale': scale})
 
 
-def unit_ar1(rng: np.random.Generator, frames: int, coefficient: float, axes: int = 2
-             ) -> np.ndarray:
-    """``[frames, axes]`` AR(1) series ``x_t = a x_(t-1) + sqrt(1 - a^2) e_t`` with unit
-    variance at every frame (``x_0 = e_0``, the stationary start), ``e`` standard normal."""
-    from scipy.signal import lfilter
-
-    a = float(coefficient)
-    innovations = rng.standard_normal((frames, axes))
-    if a == 0.0 or frames == 0:
-        return innovations
-    innovations[1:] *= math.sqrt(1.0 - a * a)
-    return np.asarray(lfilter([1.0], [1.0, -a], innovations, axis=0))
-
-
 def label_detected(track_uv: np.ndarray, box_wh_px: np.ndarray, style: DetectedStyle,
                    rng: np.random.Generator, *, fps: float) -> LabelTrack:
     """A precise detector's boxes: the centre off the truth by ``f * size`` times a unit AR(1)
@@ -467,7 +454,8 @@ def label_detected(track_uv: np.ndarray, box_wh_px: np.ndarray, style: DetectedS
     low, high = style.noise_fraction
     fraction = math.exp(rng.uniform(math.log(low), math.log(high)))
     tau = float(rng.uniform(*style.correlation_frames))
-    error = unit_ar1(rng, len(track), math.exp(-1.0 / tau) if tau > 0 else 0.0)
+    phi = math.exp(-1.0 / tau) if tau > 0 else 0.0
+    error = ar1_filter(rng.standard_normal((1, len(track), 2)), np.array([phi]))[0]
     return LabelTrack(track + fraction * boxes * error, boxes.copy(), 'detected',
                       {'noise_fraction': fraction, 'correlation_frames': tau})
 

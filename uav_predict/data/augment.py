@@ -78,6 +78,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uav_common.configuration import require
+from uav_common.noise import ar1_filter
 
 #: Label styles a window can be given instead of the noise recipe (``label_style_weights``).
 LABEL_STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'slow')
@@ -241,20 +242,6 @@ def ou_displacement(rng: np.random.Generator, shape: tuple[int, ...],
     for t in range(1, L):
         velocity[:, t] = phi[:, None] * velocity[:, t - 1] + innovation * shocks[:, t]
     return np.cumsum(velocity, axis=1)
-
-
-def ar1_filter(white: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """``[W, L, D]`` stationary AR(1) processes of unit variance from unit white noise.
-
-    ``x[0] = e[0]``, ``x[t] = phi x[t-1] + sqrt(1 - phi^2) e[t]``, with ``phi [W]`` per window
-    (0 = white), so the lag-``k`` correlation is ``phi ** k``.
-    """
-    out = np.array(white, copy=True)
-    gain = np.sqrt(1.0 - phi ** 2)[:, None].astype(out.dtype)  # [W, 1]
-    phi = phi[:, None].astype(out.dtype)
-    for t in range(1, out.shape[1]):
-        out[:, t] = phi * out[:, t - 1] + gain * white[:, t]
-    return out
 
 
 def interpolate_keyframes(observed_px: np.ndarray, keyframe: np.ndarray) -> np.ndarray:
