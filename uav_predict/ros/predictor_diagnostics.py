@@ -26,6 +26,8 @@ from uav_predict.tracker import Tracker
 MAX_LATENCY_SAMPLES = 100_000
 #: Cameras whose self-scoring is reported (those with the most scored forecasts).
 MAX_CAMERA_SCORES = 4
+#: The key prefix of a camera's self-scoring report (``self-scoring <camera>``).
+SELF_SCORE_KEY = 'self-scoring '
 #: The cumulative counters a period reports the change of.
 DROP_KINDS = ('upstream', 'invalid', 'shed', 'qos_lost')
 COUNTERS = ('frames', 'observations', *DROP_KINDS)
@@ -86,7 +88,12 @@ def camera_score_values(tracker: Tracker) -> list[tuple[str, str]]:
     the most scored forecasts (none while self-scoring is off or nothing has been scored)."""
     scores = [s for s in tracker.camera_scores() if s.forecasts > 0]
     scores.sort(key=lambda s: -s.forecasts)
-    return [(f'self-scoring {s.camera}', s.summary()) for s in scores[:MAX_CAMERA_SCORES]]
+    return [(SELF_SCORE_KEY + s.camera, s.summary()) for s in scores[:MAX_CAMERA_SCORES]]
+
+
+def status_name(node: str) -> str:
+    """The status name of the predictor ``node`` (fully qualified): ``predictor: <name>``."""
+    return f'predictor: {node.rsplit("/", 1)[-1]}'
 
 
 def diagnostic_array(node: str, level: bytes, values: Sequence[tuple[str, str]],
@@ -97,7 +104,7 @@ def diagnostic_array(node: str, level: bytes, values: Sequence[tuple[str, str]],
     different namespaces apart)."""
     status = DiagnosticStatus()
     status.level = level
-    status.name = f'predictor: {node.rsplit("/", 1)[-1]}'
+    status.name = status_name(node)
     status.hardware_id = node
     if not model_loaded:
         status.message = f'no model: {model_description}'

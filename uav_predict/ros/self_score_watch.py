@@ -17,12 +17,10 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from uav_predict.ros.conversions import stamp_to_ns
-from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES
+from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES, SELF_SCORE_KEY, status_name
 from uav_predict.ros.predictor_node import DIAGNOSTICS_TOPIC
 from uav_predict.self_scoring import self_score_line
 
-#: The key prefix of a camera's self-scoring report in the predictor's diagnostics.
-KEY_PREFIX = 'self-scoring '
 #: Longest camera name or summary copied (characters); a summary is about 250.
 MAX_TEXT = 1000
 
@@ -38,7 +36,7 @@ class SelfScoreWatch:
     """
 
     def __init__(self, node: Node, predictor_node: str) -> None:
-        self.status_name = f'predictor: {predictor_node.rsplit("/", 1)[-1]}'
+        self.status_name = status_name(predictor_node)
         self.hardware_id = predictor_node
         self.reports = 0
         self.stamp_ns: int | None = None
@@ -53,8 +51,8 @@ class SelfScoreWatch:
                 continue
             self.reports += 1
             self.stamp_ns = stamp_to_ns(msg.header.stamp)
-            reports = [(kv.key.removeprefix(KEY_PREFIX), kv.value) for kv in status.values
-                       if kv.key.startswith(KEY_PREFIX)][:MAX_CAMERA_SCORES]
+            reports = [(kv.key.removeprefix(SELF_SCORE_KEY), kv.value) for kv in status.values
+                       if kv.key.startswith(SELF_SCORE_KEY)][:MAX_CAMERA_SCORES]
             # one line each in metrics.md, bounded (anyone can publish on /diagnostics)
             self.values = [(' '.join(camera.split())[:MAX_TEXT],
                             ' '.join(summary.split())[:MAX_TEXT]) for camera, summary in reports]
