@@ -15,9 +15,6 @@ log or a diagnostics message can say how many observations were lost and by whom
 * ``invalid``: messages that arrived but cannot be used (a malformed stamp).
 * ``shed``: observations the node received but discarded because it was behind (its queue
   was full; the oldest are shed so that what is processed stays recent).
-* ``qos_lost``: messages the middleware reports as lost (a QoS ``message_lost`` event of the
-  subscription, :meth:`InputMonitor.lost_in_middleware`); with rmw_fastrtps a best-effort
-  reader reports samples it never got, and the frame may also show as a stamp gap.
 
 The keys are the node's input streams (one per topic, also for a multi-target topic, whose
 frames are its stamps), so the per-key state is bounded by the topics subscribed; a caller
@@ -60,17 +57,12 @@ class InputMonitor:
     invalid: int = 0
     shed: int = 0
     upstream: int = 0
-    qos_lost: int = 0
     _keys: dict[str, _KeyState] = field(default_factory=dict)
 
     @property
     def dropped(self) -> int:
-        """Every observation lost or discarded: upstream + invalid + shed + qos_lost."""
-        return self.upstream + self.invalid + self.shed + self.qos_lost
-
-    def lost_in_middleware(self, count: int) -> None:
-        """Record ``count`` messages the middleware reported lost (a QoS event)."""
-        self.qos_lost += max(0, int(count))
+        """Every observation lost or discarded: upstream + invalid + shed."""
+        return self.upstream + self.invalid + self.shed
 
     def rejected(self, key: str) -> None:
         """Record an invalid message of ``key`` (its frame is not lost upstream)."""
@@ -113,4 +105,4 @@ class InputMonitor:
         """One line for logs."""
         return (f'{self.received} input messages received, {self.dropped} dropped '
                 f'({self.upstream} lost upstream, {self.invalid} invalid, {self.shed} shed '
-                f'when behind, {self.qos_lost} reported lost by the middleware)')
+                f'when behind)')

@@ -59,18 +59,33 @@ def _assert_clean(process: subprocess.Popen[str], log: str) -> None:
         assert text not in log, log
 
 
+@pytest.mark.parametrize('reliability, depth, flood_s', [('reliable', 50, 2.0),
+                                                        ('best_effort', 1, 5.0)])
 def test_predictor_stops_cleanly_on_sigint_under_load(ros_context: object,
                                                       dds_env: dict[str, str],
-                                                      wait_for: Callable[..., bool]) -> None:
+                                                      wait_for: Callable[..., bool],
+                                                      reliability: str, depth: int,
+                                                      flood_s: float) -> None:
     """SIGINT lands while the EventsExecutor runs callbacks: no FATAL, no failed publish, the
-    summary is logged, exit 0."""
+    summary is logged, exit 0.
+
+    A best-effort depth-1 input loses samples all the time. While the predictor took the QoS
+    ``message_lost`` event, rmw_fastrtps deadlocked there (lock-order inversion against its
+    receive thread) and the node never answered again: this case hung in 3 of 22 runs of
+    the old code (2-8 s floods); the reliable case hung in CI after its summary.
+    """
     from geometry_msgs.msg import PointStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     predictor = _start('uav_predict.ros.predictor_node', dds_env, 'executor:=events',
-                       'publish_markers:=false', 'publish_path:=false')
+                       'publish_markers:=false', 'publish_path:=false',
+                       f'reliability:={reliability}', f'depth:={depth}')
     try:
         node = ros_context.node('flood')  # type: ignore[attr-defined]
-        publisher = node.create_publisher(PointStamped, '/uav/observation', 50)
+        policy = (ReliabilityPolicy.RELIABLE if reliability == 'reliable'
+                  else ReliabilityPolicy.BEST_EFFORT)
+        publisher = node.create_publisher(PointStamped, '/uav/observation',
+                                          QoSProfile(depth=50, reliability=policy))
         assert wait_for(lambda: publisher.get_subscription_count() > 0, 60.0, 0.05)
         msg = PointStamped()
         frame = 0
@@ -85,7 +100,7 @@ def test_predictor_stops_cleanly_on_sigint_under_load(ros_context: object,
                 msg.point.x, msg.point.y = 100.0 + 0.5 * frame, 200.0
                 publisher.publish(msg)
 
-        publish_for(2.0)  # not a timing assertion: only builds up load
+        publish_for(flood_s)  # not a timing assertion: only builds up load
         predictor.send_signal(signal.SIGINT)
         publish_for(0.5)  # still flooding while it stops
         log, _ = predictor.communicate(timeout=PROCESS_TIMEOUT_S)

@@ -230,7 +230,7 @@ def test_diagnostics_report_tracks_rates_drops_latency_and_the_fallback(ros_cont
     assert int(values['live tracks']) == 3
     assert int(values['tracks started']) == 3
     for key in ('tracks ended', 'tracks evicted', 'tracks refused', 'dropped invalid',
-                'dropped shed', 'dropped qos lost', 'predictions model'):
+                'dropped shed', 'predictions model'):
         assert values[key] == '0', key
     assert float(values['latency p50 ms']) <= float(values['latency p99 ms'])
     assert float(values['input frames/s']) > 0 and float(values['input observations/s']) > 0
@@ -307,20 +307,17 @@ def test_a_silent_topic_frees_its_tracks_on_the_wall_clock(ros_context, wait_for
     assert sorted(tracks) == [1] and node.tracker.live_count == 1
 
 
-def test_middleware_losses_are_subscribed_to_and_counted(ros_context, wait_for):
-    from types import SimpleNamespace
-
+def test_no_input_takes_the_message_lost_event(ros_context, wait_for):
+    """No input subscription has a ``message_lost`` handler: taking that event deadlocks
+    rmw_fastrtps_cpp 8.4.3 against its receive thread (see ``PredictorNode._subscribe``; the
+    stop under best-effort load in test_node_shutdown.py is what hung)."""
     from rclpy.event_handler import QoSSubscriptionEventType
 
     node, _ = _start(ros_context, wait_for, use_model=False, diagnostics_period_s=0.0)
     lost_event = QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST
     inputs = [s for s in node.subscriptions if s.topic_name == TOPIC]
-    assert [h.event_type for s in inputs for h in s.event_handlers].count(lost_event) == 1
-    # what rmw_fastrtps reports for a best-effort reader that missed samples
-    node._on_message_lost(TOPIC, SimpleNamespace(total_count=2, total_count_change=2))
-    assert node.inputs.qos_lost == 2 and node.inputs.dropped == 2
-    level, values = node.diagnostics()
-    assert dict(values)['dropped qos lost'] == '2' and level != b'\x00'
+    assert len(inputs) == 1
+    assert lost_event not in [h.event_type for h in inputs[0].event_handlers]
 
 
 def test_batched_packing_gives_the_bytes_of_the_per_track_packing():

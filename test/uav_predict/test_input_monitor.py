@@ -62,9 +62,12 @@ def test_an_invalid_message_is_not_also_counted_as_lost() -> None:
     assert (monitor.invalid, monitor.upstream, monitor.dropped) == (1, 1, 2)
 
 
-def test_middleware_losses_count_as_dropped() -> None:
+
+def test_the_summary_names_every_kind_of_drop() -> None:
     monitor = InputMonitor()
-    monitor.lost_in_middleware(3)
-    monitor.lost_in_middleware(-1)  # never negative
-    assert monitor.qos_lost == 3 and monitor.dropped == 3
-    assert '3 reported lost by the middleware' in monitor.summary()
+    _feed(monitor, 'a', [0, 1, 2, 3, 4])
+    monitor.rejected('a')
+    _feed(monitor, 'a', [6, 8])
+    monitor.shed += 2
+    assert monitor.summary() == ('7 input messages received, 4 dropped (1 lost upstream, '
+                                 '1 invalid, 2 shed when behind)')

@@ -289,8 +289,8 @@ def test_the_tracker_reports_each_cameras_self_scoring_and_diagnostics_carry_it(
     assert list(values) == [f'self-scoring cam{k}' for k in (0, 4, 3, 2)]  # the busiest
     assert values['self-scoring cam0'] == scores['cam0'].summary()
     _, report = DiagnosticsPeriod({'frames': 0, 'observations': 0, 'upstream': 0, 'invalid': 0,
-                                   'shed': 0, 'qos_lost': 0}).close(
-        {'frames': 1, 'observations': 1, 'upstream': 0, 'invalid': 0, 'shed': 0, 'qos_lost': 0},
+                                   'shed': 0}).close(
+        {'frames': 1, 'observations': 1, 'upstream': 0, 'invalid': 0, 'shed': 0},
         tracker, 'test model')
     assert dict(report)['self-scoring cam0'] == values['self-scoring cam0']
     off = Tracker(TrackerConfig(self_scoring=False), model, kalman())

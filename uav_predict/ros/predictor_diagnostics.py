@@ -29,7 +29,7 @@ MAX_CAMERA_SCORES = 4
 #: The key prefix of a camera's self-scoring report (``self-scoring <camera>``).
 SELF_SCORE_KEY = 'self-scoring '
 #: The cumulative counters a period reports the change of.
-DROP_KINDS = ('upstream', 'invalid', 'shed', 'qos_lost')
+DROP_KINDS = ('upstream', 'invalid', 'shed')
 COUNTERS = ('frames', 'observations', *DROP_KINDS)
 
 

@@ -55,7 +55,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
@@ -268,21 +267,16 @@ class PredictorNode(Node):
         return values
 
     def _subscribe(self, kind: type, topic: str, callback: object, qos: QoSProfile) -> None:
-        """A subscription whose QoS ``message_lost`` events are counted as drops."""
-        events = SubscriptionEventCallbacks(message_lost=partial(self._on_message_lost, topic))
-        try:
-            self.create_subscription(kind, topic, callback, qos, event_callbacks=events)
-        except UnsupportedEventTypeError:  # an rmw without the event: stamp gaps only
-            self.get_logger().info(f'the middleware reports no lost messages on {topic}',
-                                   once=True)
-            self.create_subscription(kind, topic, callback, qos)
+        """An input subscription, with no QoS ``message_lost`` event handler.
 
-    def _on_message_lost(self, topic: str, info: object) -> None:
-        count = int(getattr(info, 'total_count_change', 0))
-        self.inputs.lost_in_middleware(count)
-        self.get_logger().warning(
-            f'the middleware lost {count} message(s) on {topic} '
-            f'({self.inputs.qos_lost} so far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+        rmw_fastrtps_cpp 8.4.3 (Jazzy) deadlocks when the event is taken while Fast DDS
+        reports a lost sample: ``take_event`` holds the event's mutex and waits for the
+        reader's, and the receive thread holds the reader's while it waits for the event's
+        (lock-order inversion, fixed upstream by ros2/rmw_fastrtps#890). The node then stops
+        for good, in a callback or when it is destroyed. Lost frames show as stamp gaps
+        (``lost upstream``) instead.
+        """
+        self.create_subscription(kind, topic, callback, qos)
 
     # --- parameters ----------------------------------------------------------------------
 
@@ -493,8 +487,7 @@ class PredictorNode(Node):
         """Cumulative counters that diagnostics report per period."""
         inputs = self.inputs
         return {'frames': self._frames, 'observations': self._observations,
-                'upstream': inputs.upstream, 'invalid': inputs.invalid, 'shed': inputs.shed,
-                'qos_lost': inputs.qos_lost}
+                'upstream': inputs.upstream, 'invalid': inputs.invalid, 'shed': inputs.shed}
 
     def diagnostics(self) -> tuple[bytes, list[tuple[str, str]]]:
         """``(level, [(key, value)])`` of the period since the last call (or start)."""
