@@ -366,3 +366,16 @@ def test_a_pause_after_every_target_ended_is_not_a_loss(ros_context, wait_for):
         _exchange(probe, wait_for, f, [2])
     _exchange(probe, wait_for, 74, [2])  # frames 71-73 lost while target 2 was in sight
     assert node.inputs.upstream == 3
+
+
+def test_on_simulated_time_with_no_clock_it_still_answers_and_reports(ros_context, wait_for):
+    """use_sim_time with no /clock (a bag played without --clock): ROS time stands still, but
+    the batch window, idle eviction and diagnostics are wall-clock duties (their timers run
+    on the steady clock), so frames are answered, reported and evicted as on system time."""
+    node, probe = _start(ros_context, wait_for, use_model=False, use_sim_time=True,
+                         batch_window_s=0.01, diagnostics_period_s=0.2, idle_timeout_s=1.0)
+    assert node.get_clock().now().nanoseconds == 0  # no /clock: time stands still
+    for frame in range(1, 4):
+        _exchange(probe, wait_for, frame, [1, 2])
+    assert wait_for(lambda: len(probe.diagnostics) > 0), 'no diagnostics on simulated time'
+    assert wait_for(lambda: node.tracker.live_count == 0, timeout_s=5.0)  # evicted when idle

@@ -46,7 +46,7 @@ import json
 import sys
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 
 import numpy as np
@@ -55,10 +55,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.timer import Timer
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
@@ -131,6 +133,7 @@ class PredictorNode(Node):
                  parameter_overrides: list[Parameter] | None = None, **kwargs: object) -> None:
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
                          **kwargs)
+        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)  # see _wall_timer
         self._specs = declare_config_parameters(self, PredictorNodeConfig, read_only=READ_ONLY)
         self.config = config_from_values(PredictorNodeConfig, self._specs, self._values())
         model, fallback, description = load_models(self.config)
@@ -186,10 +189,16 @@ class PredictorNode(Node):
             window = max(window, EVENTS_MIN_WINDOW_S)
         self._window_s = window if window > 0 else float('inf')
         if window > 0:
-            self._window_timer = self.create_timer(window, self._on_window)
+            self._window_timer = self._wall_timer(window, self._on_window)
             self._window_timer.cancel()
         else:
             self._process_gc = self.create_guard_condition(self._process)
+
+    def _wall_timer(self, period_s: float, callback: Callable[[], None]) -> Timer:
+        """A timer on the steady clock: the batch window, idle eviction and diagnostics are
+        about wall time (latency, silence, rates), and on simulated time with no ``/clock``
+        (a bag played without ``--clock``) a ROS-time timer would never fire."""
+        return self.create_timer(period_s, callback, clock=self._steady_clock)
 
     def _init_topics(self) -> None:
         """The subscriptions and prediction publishers of every input topic, and the RViz
@@ -236,12 +245,12 @@ class PredictorNode(Node):
         #: Monotonic time of each input topic's last message (for idle eviction).
         self._last_input_s: dict[str, float] = {}
         if self.config.idle_timeout_s > 0:
-            self.create_timer(min(1.0, self.config.idle_timeout_s / 2.0), self._evict_idle)
+            self._wall_timer(min(1.0, self.config.idle_timeout_s / 2.0), self._evict_idle)
         self._diagnostics_publisher = None
         if self.config.diagnostics_period_s > 0:
             self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
                                                                 DIAGNOSTICS_TOPIC, 10)
-            self.create_timer(self.config.diagnostics_period_s, self._publish_diagnostics)
+            self._wall_timer(self.config.diagnostics_period_s, self._publish_diagnostics)
 
     def _init_image_frames(self, model: Predictor | None) -> None:
         """The default image frame, and the camera-info subscriptions of a model that uses
