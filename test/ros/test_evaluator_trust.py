@@ -171,8 +171,10 @@ def test_only_the_named_predictor_starts_the_replay(tmp_path: Path, dds_env: dic
     its predictor: it reports the predictor as not connected, ignores and counts every
     answer, and writes no metrics (before, it scored the rogue's answers)."""
     _rogue(ros_context, answer=True)
+    # The whole wait passes (no /predictor ever comes); it is also the time the rogue and
+    # the evaluator have to discover each other: at 2 s, once in CI no answer arrived at all.
     result = _evaluate(dds_env, _bag(tmp_path, 40), tmp_path / 'out',
-                       'startup_timeout_s:=2.0', 'timeout_s:=1.0')
+                       'startup_timeout_s:=5.0', 'timeout_s:=1.0')
     log = result.stdout + result.stderr
     assert result.returncode == 1, log
     assert 'predictor not connected' in log and '/predictor does not publish' in log
