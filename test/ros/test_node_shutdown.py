@@ -71,8 +71,8 @@ def test_predictor_stops_cleanly_on_sigint_under_load(ros_context: object,
 
     A best-effort depth-1 input loses samples all the time. While the predictor took the QoS
     ``message_lost`` event, rmw_fastrtps deadlocked there (lock-order inversion against its
-    receive thread) and the node never answered again: this case hung in 3 of 22 runs of
-    the old code (2-8 s floods); the reliable case hung in CI after its summary.
+    receive thread) and the node never answered again: this case hung in 2 of 10 runs of
+    the old code; the reliable case hung in CI after its summary.
     """
     from geometry_msgs.msg import PointStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
