@@ -377,5 +377,11 @@ def test_on_simulated_time_with_no_clock_it_still_answers_and_reports(ros_contex
     assert node.get_clock().now().nanoseconds == 0  # no /clock: time stands still
     for frame in range(1, 4):
         _exchange(probe, wait_for, frame, [1, 2])
-    assert wait_for(lambda: len(probe.diagnostics) > 0), 'no diagnostics on simulated time'
+
+    def reports() -> int:
+        with probe.lock:
+            arrays = list(probe.diagnostics)
+        return sum(a.status[0].hardware_id == node.get_fully_qualified_name() for a in arrays)
+
+    assert wait_for(lambda: reports() > 0), 'no diagnostics on simulated time'
     assert wait_for(lambda: node.tracker.live_count == 0, timeout_s=5.0)  # evicted when idle

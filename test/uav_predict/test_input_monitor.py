@@ -62,7 +62,6 @@ def test_an_invalid_message_is_not_also_counted_as_lost() -> None:
     assert (monitor.invalid, monitor.upstream, monitor.dropped) == (1, 1, 2)
 
 
-
 def test_the_summary_names_every_kind_of_drop() -> None:
     monitor = InputMonitor()
     _feed(monitor, 'a', [0, 1, 2, 3, 4])
