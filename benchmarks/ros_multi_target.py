@@ -44,6 +44,8 @@ ANSWER_TOPIC = f'{DETECTION_TOPIC}/predictions'
 ECHO_DETECTION_TOPIC = '/bench/echo/detections'
 ECHO_ANSWER_TOPIC = '/bench/echo/predictions'
 CAMERA_FRAME = 'bench_camera'
+#: The benchmarked predictor's fully qualified name (its diagnostics' ``hardware_id``).
+PREDICTOR = '/predictor'
 #: Track-prediction point: ``id`` (uint32) and eight float32 fields (docs/ROS_INTERFACE.md).
 TRACK_POINT_STEP = 36
 #: A ramp step is sustained when nothing is lost, the median latency of the second half of
@@ -295,7 +297,7 @@ class DiagnosticsWatch:
     def _got(self, msg) -> None:
         now = time.perf_counter_ns()
         for status in msg.status:
-            if status.name == 'predictor: predictor':
+            if status.hardware_id == PREDICTOR:
                 with self.lock:
                     self.samples.append((now, {v.key: v.value for v in status.values}))
 
