@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import io
 import pickle
+import re
 import struct
+import warnings
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -66,13 +68,16 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         msg = f'checkpoint {path} does not exist or is not a file'
         raise CheckpointError(msg)
     try:
-        data = torch.load(path, map_location='cpu', weights_only=True)
+        with warnings.catch_warnings():
+            # torch warns (in two lines naming its installation) about a pickle it then refuses
+            # to load; the CheckpointError below is the one message about the file.
+            warnings.simplefilter('ignore')
+            data = torch.load(path, map_location='cpu', weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile,
             pickle.UnpicklingError, KeyError, AttributeError, TypeError, IndexError,
             OverflowError, RecursionError, struct.error) as exc:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         msg = (f'checkpoint {path} is truncated, corrupt or not a safe torch file '
-               f'(torch.load(weights_only=True) failed: {detail})')
+               f'(torch.load(weights_only=True) failed: {_load_failure(exc)})')
         raise CheckpointError(msg) from exc
     if not isinstance(data, Mapping) or not _is(data.get('format'), FORMAT):
         if isinstance(data, Mapping) and data and all(isinstance(v, torch.Tensor)
@@ -91,6 +96,28 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             msg = f'checkpoint {path} lacks a {key!r} mapping'
             raise CheckpointError(msg)
     return dict(data)
+
+
+_ANSI_ESCAPE = re.compile(r'\x1b\[[0-9;]*[A-Za-z]')
+_WEIGHTS_UNPICKLER = 'WeightsUnpickler error:'
+_DETAIL_CHARS = 200
+
+
+def _load_failure(exc: BaseException) -> str:
+    """Why ``torch.load`` failed, in one line without terminal escapes.
+
+    A refused pickle's message is a paragraph of advice (load it with ``weights_only=False``)
+    around the reason; only the reason is kept (``Unsupported global: GLOBAL __main__.Foo was
+    not an allowed global by default``).
+    """
+    text = _ANSI_ESCAPE.sub('', str(exc))
+    if _WEIGHTS_UNPICKLER in text:
+        text = text.split(_WEIGHTS_UNPICKLER, 1)[1]
+        text = text.split('. Please use', 1)[0]
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    if not lines:
+        return type(exc).__name__
+    return lines[0] if len(lines[0]) <= _DETAIL_CHARS else f'{lines[0][:_DETAIL_CHARS]}...'
 
 
 def model_from_checkpoint(data: Mapping[str, Any], path: str | Path) -> MdnLstm:

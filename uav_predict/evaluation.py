@@ -32,7 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uav_common.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
-from uav_predict.data.annotations import read_annotations
+from uav_predict.data.annotations import printable_name, read_annotations
 from uav_predict.data.windows import HORIZONS, Windows
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
@@ -102,13 +102,14 @@ def load_tracks(path: str | Path) -> tuple[list[Any], str]:
         DatasetFormatError: For a corrupt synthetic dataset.
     """
     path = Path(path)
+    shown = printable_name(str(path))  # the description is written to metrics.md
     if path.is_dir() and (path / DATASET_MANIFEST).is_file():
         from uav_synth.dataset import load_dataset
 
         dataset = load_dataset(path)
-        return list(dataset), f'synthetic dataset {path} ({len(dataset)} trajectories)'
+        return list(dataset), f'synthetic dataset {shown} ({len(dataset)} trajectories)'
     sequences = read_annotations(path)
-    return sequences, f'annotations {path} ({len(sequences)} sequences)'
+    return sequences, f'annotations {shown} ({len(sequences)} sequences)'
 
 
 def predict_windows(predictor: Predictor, observed_px: np.ndarray, *,

@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,7 +64,8 @@ class AnnotatedSequence:
 
     Attributes:
         name: Sequence name (file stem; ``<folder>/<stem>`` for json files, whose stems are
-            ``IR_label`` / ``RGB_label`` in every sequence).
+            ``IR_label`` / ``RGB_label`` in every sequence), with any bytes of the file name
+            that are not UTF-8 as ``\\xNN`` escapes (:func:`printable_name`).
         centers_px: ``[F, 2]`` box centres ``(u, v)`` in image pixels, one row per frame,
             NaN in both columns where the target is absent.
         image_size_px: ``(width, height)`` of the frames, pixels.
@@ -212,7 +214,19 @@ def read_sequence(path: str | Path) -> AnnotatedSequence:
         centers = _read_json(path, text)
         name = f'{path.parent.name}/{path.stem}' if path.parent.name else path.stem
         size = RGB_IMAGE_SIZE_PX if path.name.lower().startswith('rgb') else IR_IMAGE_SIZE_PX
-    return AnnotatedSequence(name=name, centers_px=centers, image_size_px=size, source=path)
+    return AnnotatedSequence(name=printable_name(name), centers_px=centers, image_size_px=size,
+                             source=path)
+
+
+def printable_name(file_name: str) -> str:
+    """``file_name`` (a path or part of one) as valid Unicode, for names and messages.
+
+    Linux file names are bytes; Python keeps the bytes that are not UTF-8 as lone surrogates
+    (:func:`os.fsdecode`), which no UTF-8 writer (CSV, Markdown, figures, ROS strings)
+    accepts. Those bytes become ``\\xNN`` escapes here (``seq_\\xff``); a UTF-8 name is
+    returned unchanged.
+    """
+    return os.fsencode(file_name).decode('utf-8', 'backslashreplace')
 
 
 def annotation_files(path: str | Path) -> list[Path]:
