@@ -13,7 +13,8 @@ evaluator:
     max_in_flight: 8       # flow control: observations allowed without a prediction yet
     timeout_s: 5.0         # then a due prediction counts as missing and the replay stops
     startup_timeout_s: 20.0
-    predictor_node: /predictor  # only its predictions count; other publishers are foreign
+    predictor_node: /predictor  # only it may publish on the topics read (else: no metrics, exit 1)
+    predictor_pid: 0            # its process id, checked in its gids (uav-launch sets it)
     expected_model: ''     # e.g. rnn_mdn: the predictor must report it on <predictor_node>/model
     progress: true         # tqdm bar over the observations sent (only on a terminal)
     observed: 8

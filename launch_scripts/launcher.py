@@ -64,6 +64,9 @@ class NodeSpec:
         config: Parameter file in ``share/<package>/config/``.
         module: The Python module the executable runs (``python -m`` fallback).
         ends_graph: When this node exits, stop the whole graph.
+        pid_parameters: ``(parameter, node name)`` pairs: this node gets the process id of
+            that earlier node of the graph as ``parameter`` (the evaluator checks that its
+            predictor is the process that was started).
     """
 
     package: str
@@ -72,6 +75,7 @@ class NodeSpec:
     config: str
     module: str
     ends_graph: bool = False
+    pid_parameters: tuple[tuple[str, str], ...] = ()
 
 
 GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
@@ -85,7 +89,8 @@ GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
         NodeSpec('uav_predict', 'predictor', 'predictor', 'predictor.yaml',
                  'uav_predict.ros.predictor_node'),
         NodeSpec('uav_predict', 'evaluator', 'evaluator', 'evaluator.yaml',
-                 'uav_predict.ros.evaluator_node', ends_graph=True),
+                 'uav_predict.ros.evaluator_node', ends_graph=True,
+                 pid_parameters=(('predictor_pid', 'predictor'),)),
     ),
 }
 #: The source tree's parameter files (used when the packages are not in the ament index).
@@ -232,6 +237,10 @@ class Graph:
             for spec, argv in zip(specs, argvs, strict=True):
                 if _STOP.pending:
                     break
+                pids = {s.name: p.pid for s, p in zip(self.specs, self.processes, strict=True)}
+                argv = [*argv, *(word for parameter, name in spec.pid_parameters
+                                 if name in pids
+                                 for word in ('-p', f'{parameter}:={pids[name]}'))]
                 LOG.info('starting %s: %s', spec.name, ' '.join(argv))
                 # own session: a terminal Ctrl-C reaches only the launcher, which then stops
                 # the nodes in order instead of racing them

@@ -1,7 +1,8 @@
-"""The evaluator trusts only its own predictor, and only the model it asked for (issue #16.7).
+"""The evaluator trusts only its own predictor, and only the model it asked for.
 
-Real processes on loopback DDS (the ``dds_env`` fixture): a predictor, the evaluator, and a
-rogue node in the test's own rclpy context that publishes predictions on the same topic.
+Real processes on loopback DDS: a predictor, the evaluator, and a rogue node in the test's
+own rclpy context that publishes on the topics the evaluator reads; the runs with a rogue use
+a domain of their own (``private_graph``).
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def _evaluate_with_predictor(env: dict[str, str], bag: Path, out: Path,
     return text
 
 
-def _rogue(harness: object, *, answer: bool = False) -> dict[str, int]:
+def _rogue(harness: object, *, answer: bool = False, name: str = 'rogue') -> dict[str, int]:
     """A foreign node publishing PointCloud2 predictions on the evaluator's topic: one for a
     stamp never sent every 10 ms, and a shifted copy of every prediction it sees; with
     ``answer`` also a fixed Gaussian for every observation (a stand-in predictor)."""
@@ -89,7 +90,7 @@ def _rogue(harness: object, *, answer: bool = False) -> dict[str, int]:
     from uav_predict.predictors.base import Prediction
     from uav_predict.ros.conversions import cloud_to_prediction, prediction_to_cloud, stamp_to_ns
 
-    node = harness.node('rogue')  # type: ignore[attr-defined]
+    node = harness.node(name)  # type: ignore[attr-defined]
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     publisher = node.create_publisher(PointCloud2, PREDICTIONS, qos)
     sent = {'unsent': 0, 'copies': 0}
@@ -129,62 +130,164 @@ def _rogue(harness: object, *, answer: bool = False) -> dict[str, int]:
     return sent
 
 
-def test_rogue_publisher_does_not_change_the_metrics(
-        tmp_path: Path, dds_env: dict[str, str], ros_context: object,
-        wait_for: Callable[..., bool]) -> None:
-    """A clean run, then the same with a rogue publisher on the predictions topic: equal
-    metrics; the rogue's predictions (unsent stamps, second answers) ignored and counted."""
+def _untrusted_line(log: str) -> str:
+    """The evaluator's final error line of an untrusted run (exactly one)."""
+    lines = [line for line in log.splitlines()
+             if 'no metrics written, exit code 1: untrusted evaluation: ' in line]
+    assert len(lines) == 1, log
+    return lines[0]
+
+
+def test_a_rogue_answering_beside_the_predictor_fails_the_run(
+        tmp_path: Path, private_graph: object, wait_for: Callable[..., bool]) -> None:
+    """A clean run scores the predictor; the same run with a rogue that answers every
+    observation at once (and publishes for stamps never sent, and shifted copies) ends with
+    exit 1, one line naming the rogue, and no metrics at all."""
+    env = private_graph.env  # type: ignore[attr-defined]
     bag = _bag(tmp_path)
-    clean_log = _evaluate_with_predictor(dds_env, bag, tmp_path / 'clean')
-    assert 'ignored predictions' not in clean_log
+    clean_log = _evaluate_with_predictor(env, bag, tmp_path / 'clean')
+    assert 'untrusted' not in clean_log and 'ignored predictions' not in clean_log
     clean_md = (tmp_path / 'clean' / 'metrics.md').read_text(encoding='utf-8')
     assert ('- ignored predictions: 0 for stamps never sent, 0 duplicate(s) (0 differing from '
             'the first), 0 malformed') in clean_md
-    assert '- predictions scored from: /predictor' in clean_md
+    assert '- predictions scored from: /predictor (no other publisher seen' in clean_md
 
-    sent = _rogue(ros_context)
+    sent = _rogue(private_graph.ros, answer=True)  # type: ignore[attr-defined]
     assert wait_for(lambda: sent['unsent'] > 5, 10.0)
-    # at half the bag's pace (6.4 s): time for the new processes to discover the rogue (on a
-    # fast host the evaluator sometimes matched it only about 3 s in, a periodic discovery
-    # announcement later, and at the bag's pace then saw no second answer)
-    log = _evaluate_with_predictor(dds_env, bag, tmp_path / 'rogue', 'rate:=0.5')
-    assert sent['copies'] > 0, log
-    clean = (tmp_path / 'clean' / 'metrics.csv').read_text(encoding='utf-8')
-    assert (tmp_path / 'rogue' / 'metrics.csv').read_text(encoding='utf-8') == clean
-    assert (tmp_path / 'rogue' / 'calibration.csv').read_text(encoding='utf-8') == (
-        tmp_path / 'clean' / 'calibration.csv').read_text(encoding='utf-8')
-    assert 'foreign publisher on /uav/observation/prediction: node /rogue' in log
-    summary = [line for line in log.splitlines() if 'ignored predictions:' in line]
-    assert len(summary) == 1, log
-    unsent = int(summary[0].split('ignored predictions: ')[1].split()[0])
-    duplicates = int(summary[0].split('stamps never sent, ')[1].split()[0])
-    assert unsent > 0 and duplicates > 0, summary
-    assert 'foreign publishers on /uav/observation/prediction: /rogue (gid ' in summary[0]
-    md = (tmp_path / 'rogue' / 'metrics.md').read_text(encoding='utf-8')
-    assert f'- ignored predictions: {unsent} for stamps never sent, {duplicates} dup' in md
-    assert '/rogue (gid ' in md
-
-
-def test_only_the_named_predictor_starts_the_replay(tmp_path: Path, dds_env: dict[str, str],
-                                                    ros_context: object) -> None:
-    """With only a rogue that answers every observation, the evaluator does not take it for
-    its predictor: it reports the predictor as not connected, ignores and counts every
-    answer, and writes no metrics (before, it scored the rogue's answers)."""
-    _rogue(ros_context, answer=True)
-    # The whole wait passes (no /predictor ever comes); it is also the time the rogue and
-    # the evaluator have to discover each other: at 2 s, once in CI no answer arrived at all.
-    result = _evaluate(dds_env, _bag(tmp_path, 40), tmp_path / 'out',
-                       'startup_timeout_s:=5.0', 'timeout_s:=1.0')
+    predictor = _predictor(env)
+    try:
+        # at half the bag's pace (6.4 s): new participants can take a periodic discovery
+        # announcement (about 3 s) to match the rogue; unmatched, it could send nothing
+        result = _evaluate(env, bag, tmp_path / 'rogue', 'rate:=0.5')
+    finally:
+        code, predictor_log = _stop(predictor)
+    assert code == 0, predictor_log
     log = result.stdout + result.stderr
     assert result.returncode == 1, log
-    assert 'predictor not connected' in log and '/predictor does not publish' in log
-    assert 'ignored a prediction: /predictor does not publish' in log
-    summary = [line for line in log.splitlines() if 'ignored predictions:' in line]
-    assert len(summary) == 1, log
-    untrusted = int(summary[0].split('malformed, ')[1].split()[0])
-    assert untrusted >= 30, summary  # 40 frames, all answered (plus the unsent ones)
-    assert not (tmp_path / 'out' / 'metrics.csv').exists()
     assert 'Traceback' not in log
+    # the first sign wins: the rogue's node in the graph, or its sequence numbers
+    line = _untrusted_line(log)
+    assert ('foreign publisher on /uav/observation/prediction: node /rogue (gid ' in line
+            or 'messages on /uav/observation/prediction come from more than one writer' in line
+            ), line
+    assert not (tmp_path / 'rogue').exists()  # no metrics.csv that looks clean
+
+
+def test_a_rogue_alone_is_not_taken_for_the_predictor(tmp_path: Path,
+                                                      private_graph: object) -> None:
+    """With only a rogue that answers every observation, the evaluator does not take it for
+    its predictor: exit 1 at once, one line naming it, no metrics."""
+    _rogue(private_graph.ros, answer=True)  # type: ignore[attr-defined]
+    result = _evaluate(private_graph.env, _bag(tmp_path, 40),  # type: ignore[attr-defined]
+                       tmp_path / 'out', 'startup_timeout_s:=10.0', 'timeout_s:=1.0')
+    log = result.stdout + result.stderr
+    assert result.returncode == 1, log
+    assert 'foreign publisher on /uav/observation/prediction: node /rogue' in (
+        _untrusted_line(log))
+    assert 'replaying' not in log  # it stopped before sending anything
+    assert not (tmp_path / 'out').exists()
+    assert 'Traceback' not in log
+
+
+def test_a_forged_model_report_fails_the_run(tmp_path: Path, private_graph: object) -> None:
+    """The predictor cannot load its model and runs the Kalman filter; a rogue publishes a
+    latched ``{"model": "rnn_mdn"}`` on /predictor/model. The evaluator that expects rnn_mdn
+    does not headline the filter's numbers as rnn_mdn: exit 1, the rogue named, no metrics."""
+    import json
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    ros, env = private_graph.ros, private_graph.env  # type: ignore[attr-defined]
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    forger = ros.node('forger').create_publisher(String, '/predictor/model', latched)
+    forger.publish(String(data=json.dumps({'model': 'rnn_mdn', 'description': 'rnn_mdn'})))
+    predictor = _predictor(env, f'model_dir:={tmp_path / "nonexistent"}')
+    try:
+        # at a quarter of the bag's pace (6.4 s): time for the new processes to match the
+        # forger (discovery can take a periodic announcement, about 2 s here)
+        result = _evaluate(env, _bag(tmp_path, 40), tmp_path / 'out', 'model:=rnn_mdn',
+                           'expected_model:=rnn_mdn', 'rate:=0.25')
+    finally:
+        code, predictor_log = _stop(predictor)
+    assert code == 0, predictor_log
+    log = result.stdout + result.stderr
+    assert result.returncode == 1, log
+    assert 'foreign publisher on /predictor/model: node /forger' in _untrusted_line(log)
+    assert not (tmp_path / 'out').exists()
+    assert 'Traceback' not in log
+
+
+def test_a_namesake_of_the_predictor_in_another_process_is_refused(
+        tmp_path: Path, private_graph: object) -> None:
+    """A node named ``predictor`` that answers every observation, with no real predictor
+    running: told apart by ``predictor_pid`` (the process the launcher started), exit 1."""
+    _rogue(private_graph.ros, answer=True, name='predictor')  # type: ignore[attr-defined]
+    sleeper = subprocess.Popen(['sleep', '60'])  # a process that is not the impostor
+    try:
+        result = _evaluate(private_graph.env, _bag(tmp_path, 40),  # type: ignore[attr-defined]
+                           tmp_path / 'out', f'predictor_pid:={sleeper.pid}',
+                           'startup_timeout_s:=10.0')
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    log = result.stdout + result.stderr
+    assert result.returncode == 1, log
+    line = _untrusted_line(log)
+    assert f'from another process than predictor_pid {sleeper.pid}' in line, line
+    assert not (tmp_path / 'out').exists()
+
+
+def test_the_launcher_binds_the_evaluator_to_the_predictor_it_started(
+        tmp_path: Path, private_graph: object) -> None:
+    """``uav-launch evaluate`` beside a namesake ``/predictor`` that answers every
+    observation: the evaluator checks the process the launcher started, and the run fails
+    (exit 1) instead of scoring whichever answered."""
+    _rogue(private_graph.ros, answer=True, name='predictor')  # type: ignore[attr-defined]
+    result = subprocess.run(
+        [str(Path(sys.prefix) / 'bin' / 'uav-launch'), 'evaluate', '--bag',
+         str(_bag(tmp_path, 40)), '--out', str(tmp_path / 'out'), '--kalman',
+         'evaluator.rate:=0.25'],  # 6.4 s: time to match the namesake (see above)
+        env=private_graph.env, capture_output=True, text=True,  # type: ignore[attr-defined]
+        timeout=PROCESS_TIMEOUT_S)
+    log = result.stdout + result.stderr
+    assert result.returncode == 1, log
+    assert '-p predictor_pid:=' in log
+    assert 'untrusted evaluation' in _untrusted_line(log)
+    assert not (tmp_path / 'out').exists()
+
+
+def test_the_trust_checks_on_real_endpoints(ros_context: object,
+                                            wait_for: Callable[..., bool]) -> None:
+    """Fast DDS gids carry this process's id; one writer's sequence numbers must increase;
+    a second participant publishing as the predictor is a violation."""
+    from std_msgs.msg import String
+
+    from uav_predict.ros.graph_trust import GraphTrust, gid_process
+
+    evaluator = ros_context.node('evaluator_probe')  # type: ignore[attr-defined]
+    subscription = evaluator.create_subscription(String, '/trusted', lambda _msg: None, 10)
+    ros_context.node('predictor').create_publisher(  # type: ignore[attr-defined]
+        String, '/trusted', 10)
+    assert wait_for(lambda: subscription.get_publisher_count() == 1)
+    infos = evaluator.get_publishers_info_by_topic('/trusted')
+    assert [gid_process(i.endpoint_gid)[1] for i in infos] == [os.getpid() & 0xFFFF]
+
+    trust = GraphTrust(evaluator, '/predictor', predictor_pid=os.getpid())
+    trust.watch_output('/trusted', subscription)
+    assert wait_for(lambda: trust.ready('/trusted'))
+    assert trust.message('/trusted', {'publication_sequence_number': 3})
+    assert trust.message('/trusted', {'publication_sequence_number': 7})
+    assert not trust.violations
+    assert not trust.message('/trusted', {'publication_sequence_number': 5})
+    assert trust.violations == ['messages on /trusted come from more than one writer '
+                                '(publication sequence number 5 after 7)']
+
+    other = GraphTrust(evaluator, '/predictor', predictor_pid=os.getpid() + 1)
+    other.watch_output('/trusted', subscription)
+    assert not other.ready('/trusted')
+    assert 'from another process than predictor_pid' in other.violations[0]
 
 
 def test_wrong_model_is_an_error_with_honest_rows(tmp_path: Path,

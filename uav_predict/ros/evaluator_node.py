@@ -21,18 +21,15 @@ timing sped up by ``r`` (1 = real time), no flow control. If no prediction arriv
 the missing predictions are counted, logged and listed, and metrics are written over the
 windows that did get one (an error, exit code 1, if none did). The node exits when done.
 
-Whose predictions count: the evaluator scores only answers to what it sent. A prediction for a
-stamp it never published, or a second one for a stamp already answered (the first is kept),
-is ignored and counted; the counts are logged and listed in metrics.md. Its predictor is the
-node ``predictor_node`` (default ``/predictor``; empty = any): the replay starts only once that
-node publishes the predictions, a prediction that arrives while no publisher of that node is
-on the topic is ignored and counted, and every other publisher on the topic is logged as
-foreign (name and gid, from the ROS graph) and listed in metrics.md. rclpy on Jazzy gives a
-subscription callback no publisher gid (its MessageInfo holds timestamps and sequence numbers
-only), so while both are on the topic messages are not attributed one by one: a foreign
-publisher's answers are caught by the stamp rules, and one that answers a sent stamp before
-the predictor cannot be told from it (such a run has duplicates that differ from the kept
-answer: counted as conflicting, warned).
+Whose predictions count: only the predictor ``predictor_node`` (default ``/predictor``; empty =
+the first node that answers) may publish on the topics the evaluator reads (predictions,
+model report, ``/diagnostics``), and only the evaluator on what it replays. Any other
+publisher seen there, a second writer betrayed by the matched-publisher count or by
+publication sequence numbers, two nodes of the predictor's name, or (``predictor_pid``, which
+``uav-launch evaluate`` sets) a predictor in another process than the one started, is a
+violation (:mod:`uav_predict.ros.graph_trust`): the replay stops, no metrics are written and
+the exit code is 1. Of the predictor's own answers, one for a stamp never sent or a second one
+for a stamp (the first is kept) is ignored, counted and listed in metrics.md.
 
 Which model answered: the predictor publishes it, latched, on ``<predictor_node>/model``
 (:data:`uav_predict.ros.predictor_node.MODEL_TOPIC`). With ``expected_model`` set (``uav-launch
@@ -63,6 +60,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from geometry_msgs.msg import PointStamped
@@ -93,6 +91,7 @@ from uav_predict.ros.conversions import (
     cloud_to_track_predictions,
     stamp_to_ns,
 )
+from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
 from uav_predict.ros.self_score_watch import SelfScoreWatch
 
@@ -117,7 +116,10 @@ class EvaluatorConfig:
         timeout_s: Longest wait for a due prediction before the predictor is declared stalled.
         startup_timeout_s: Longest wait for the predictor to subscribe and publish.
         predictor_node: Fully qualified name of the predictor whose predictions are scored
-            (other publishers on the predictions topic are foreign); empty = any publisher.
+            (any other publisher on the topics read is a violation); empty = the first node
+            that publishes predictions.
+        predictor_pid: Process id of that predictor as its launcher knows it (0 = not
+            checked): its publishers must come from that process on this host.
         expected_model: The model the predictor must report on ``<predictor_node>/model``
             (``rnn_mdn``, ``kalman_cv``, ...); empty = not checked.
         progress: Show a progress bar (only when stderr is a terminal).
@@ -135,6 +137,7 @@ class EvaluatorConfig:
     timeout_s: float = 5.0
     startup_timeout_s: float = 20.0
     predictor_node: str = '/predictor'
+    predictor_pid: int = 0
     expected_model: str = ''
     progress: bool = True
     observed: int = 8
@@ -158,6 +161,8 @@ class EvaluatorConfig:
                 'startup_timeout_s', self.startup_timeout_s, 'a positive number of seconds')
         if self.predictor_node != '':
             require_topic_name(self.predictor_node, 'predictor_node', absolute=True)
+        require(0 <= self.predictor_pid < 2**31, 'predictor_pid', self.predictor_pid,
+                'a process id, or 0 (not checked)')
         require(self.expected_model == '' or self.expected_model.strip() == self.expected_model,
                 'expected_model', self.expected_model, 'a model name or empty')
         require(self.expected_model == '' or self.predictor_node != '', 'expected_model',
@@ -188,7 +193,8 @@ _DESCRIPTIONS = {
     'max_in_flight': 'flow control: observations allowed without a prediction yet',
     'timeout_s': 'wait this long for a due prediction, then report it missing',
     'startup_timeout_s': 'wait this long for the predictor to connect',
-    'predictor_node': 'the predictor whose predictions count (empty: any publisher)',
+    'predictor_node': 'the predictor whose predictions count (empty: the first that answers)',
+    'predictor_pid': "the predictor's process id, checked in its publishers' gids (0: not)",
     'expected_model': 'model the predictor must report on <predictor_node>/model (empty: any)',
     'progress': 'progress bar over the observations sent (only on a terminal)',
     'observed': 'observed frames per window',
@@ -255,38 +261,39 @@ class EvaluatorNode(Node):
         self.unsent = 0  # for a stamp never published
         self.duplicates = 0  # a second answer for a stamp (the first is kept) ...
         self.conflicting = 0  # ... of which differed from the kept one
-        self.untrusted = 0  # while no publisher of predictor_node was on the topic
-        self._undiscovered = 0  # publishers whose node the graph does not name yet
-        #: Publishers seen on the predictions topic: gid (hex) -> node name.
-        self.trusted: dict[str, str] = {}
-        self.foreign: dict[str, str] = {}
-        self._next_scan = 0.0
+        self.unattributed = 0  # before the predictor was identified on the topic
+        #: Who may publish where (a violation ends the run without metrics).
+        self.trust = GraphTrust(self, self.config.predictor_node, self.config.predictor_pid)
+        self.trust.watch_inputs([self.topic, *self._info_publishers])
         #: What the predictor reports on <predictor_node>/model (None until it does).
         self.reported_model: dict[str, str] | None = None
-        self._subscription = self.create_subscription(
+        subscription = self.create_subscription(
             PointCloud2, self.prediction_topic, self._on_prediction,
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE))
+        self.trust.watch_output(self.prediction_topic, subscription)
         #: The predictor's own score on /diagnostics, and when its last prediction came
         #: (wall clock, ns).
-        self.self_scores = (SelfScoreWatch(self, self.config.predictor_node)
+        self.self_scores = (SelfScoreWatch(self, self.config.predictor_node, self.trust)
                             if self.config.predictor_node else None)
         self.last_answer_ns = 0
         #: :meth:`ignored_summary` when the replay ended (later answers are not scored).
         self.replay_summary = ''
         if self.config.predictor_node:
-            self.create_subscription(
+            self.trust.watch_output(self.model_topic, self.create_subscription(
                 String, self.model_topic, self._on_model,
                 QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)))
 
     @property
     def model_topic(self) -> str:
         """Where the predictor reports its model (``<predictor_node>/model``)."""
         return self.config.predictor_node.rstrip('/') + '/' + MODEL_TOPIC.removeprefix('~/')
 
-    def _on_model(self, msg: String) -> None:
+    def _on_model(self, msg: String, info: dict[str, Any]) -> None:
+        if not self.trust.message(self.model_topic, info):
+            return
         try:
             report = json.loads(msg.data)
             if not isinstance(report, dict) or not isinstance(report.get('model'), str):
@@ -298,16 +305,15 @@ class EvaluatorNode(Node):
         self.reported_model = {'model': report['model'],
                                'description': str(report.get('description', ''))}
 
-    def _on_prediction(self, msg: PointCloud2) -> None:
-        if self.config.predictor_node and not self.trusted:
-            self.scan_publishers(force=True)
-            if not self.trusted and not self._undiscovered:  # then it cannot be ours
-                self.untrusted += 1
+    def _on_prediction(self, msg: PointCloud2, info: dict[str, Any]) -> None:
+        if not self.trust.message(self.prediction_topic, info):
+            if not self.trust.violations:
+                self.unattributed += 1
                 self.get_logger().warning(
-                    f'ignored a prediction: {self.config.predictor_node} does not publish on '
-                    f'{self.prediction_topic} ({self.untrusted} so far)',
-                    throttle_duration_sec=5.0)
-                return
+                    f'ignored a prediction: its publisher on {self.prediction_topic} is not '
+                    f'identified as {self.config.predictor_node or "the predictor"} yet '
+                    f'({self.unattributed} so far)', throttle_duration_sec=5.0)
+            return
         stamp = stamp_to_ns(msg.header.stamp)
         if stamp not in self.sent:
             self.unsent += 1
@@ -342,31 +348,6 @@ class EvaluatorNode(Node):
         return {(i, t): p for t, tracks in self.predictions.items() if isinstance(tracks, dict)
                 for i, p in tracks.items()}
 
-    def scan_publishers(self, force: bool = False) -> None:
-        """Sort the publishers of the predictions topic into trusted and foreign (at most
-        once a second unless ``force``); log each foreign one once."""
-        now = time.monotonic()
-        if not force and now < self._next_scan:
-            return
-        self._next_scan = now + 1.0
-        own = self.config.predictor_node
-        self._undiscovered = 0
-        for info in self.get_publishers_info_by_topic(self.prediction_topic):
-            gid = '.'.join(f'{b:02x}' for b in info.endpoint_gid)
-            if gid in self.trusted or gid in self.foreign:
-                continue
-            if info.node_name.startswith('_NODE_NAME_UNKNOWN_'):
-                self._undiscovered += 1
-                continue  # its node is not discovered yet: next scan
-            name = info.node_namespace.rstrip('/') + '/' + info.node_name
-            if not own or name == own:
-                self.trusted[gid] = name
-            else:
-                self.foreign[gid] = name
-                self.get_logger().warning(
-                    f'foreign publisher on {self.prediction_topic}: node {name} '
-                    f'(gid {gid}); only answers from {own} to stamps sent count')
-
     def connected(self) -> bool:
         """True once the predictor subscribes to the observations, publishes predictions
         and (with ``expected_model``) has said which model it runs."""
@@ -376,18 +357,14 @@ class EvaluatorNode(Node):
             return False
         if not self.config.predictor_node:
             return self.count_publishers(self.prediction_topic) > 0
-        self.scan_publishers(force=True)
-        return bool(self.trusted)
+        # a publisher the graph has not named yet may be foreign: wait for its name
+        return self.trust.ready(self.prediction_topic) and not self.trust.unidentified()
 
     def ignored_summary(self) -> str:
-        """One line on the predictions that were not scored and on foreign publishers."""
-        text = (f'ignored predictions: {self.unsent} for stamps never sent, {self.duplicates} '
+        """One line on the predictor's answers that were not scored."""
+        return (f'ignored predictions: {self.unsent} for stamps never sent, {self.duplicates} '
                 f'duplicate(s) ({self.conflicting} differing from the first), {self.rejected} '
-                f'malformed, {self.untrusted} while only foreign publishers were on the topic')
-        if self.foreign:
-            text += ('; foreign publishers on ' + self.prediction_topic + ': '
-                     + ', '.join(f'{n} (gid {g})' for g, n in sorted(self.foreign.items())))
-        return text
+                f'malformed, {self.unattributed} before the predictor was identified')
 
     def publish_raw(self, data: bytes, stamp_ns: int | None = None) -> None:
         if stamp_ns is not None:
@@ -431,6 +408,10 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     bar = tqdm(total=len(messages), unit='obs', desc='replay', file=sys.stderr,
                disable=not (config.progress and sys.stderr.isatty()), leave=False)
     for index, message in enumerate(messages):
+        if node.trust.violations:
+            log.error(f'stopping the replay at message {index} of {len(messages)}: '
+                      'untrusted evaluation')
+            break
         if config.rate > 0:
             target = start_wall + (message.log_time_ns - start_bag) / 1e9 / config.rate
             while (wait := target - time.monotonic()) > 0:
@@ -442,6 +423,9 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
                 if len(due) < config.max_in_flight:
                     break
                 executor.spin_once(timeout_sec=0.05)
+                node.trust.scan()
+                if node.trust.violations:
+                    break
                 if len(node.predictions) > received:
                     last_progress = time.monotonic()
                 elif time.monotonic() - last_progress > config.timeout_s:
@@ -462,25 +446,21 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
                 last_progress = time.monotonic()
             due.append(message.stamp_ns)
         executor.spin_once(timeout_sec=0.0)
-        node.scan_publishers()
+        node.trust.scan()
     bar.close()
     # Drain: the last predictions may still be on their way.
-    if not stalled:
-        _spin_until(executor, lambda: all(t in node.predictions for t in due),
-                    config.timeout_s)
-    node.scan_publishers(force=True)
+    if not stalled and not node.trust.violations:
+        _spin_until(executor, lambda: (all(t in node.predictions for t in due)
+                                       or bool(node.trust.violations)), config.timeout_s)
+    node.trust.scan(force=True)
     expected = [m.stamp_ns for m, ok in zip(messages, finite, strict=True) if ok]
     missing = sum(1 for t in expected if t not in node.predictions)
     log.info(f'replayed {node.bag.path}: {len(expected)} finite observations, '
              f'{len(node.predictions)} predictions received, {missing} missing')
-    ignored = node.unsent + node.duplicates + node.rejected + node.untrusted
+    ignored = node.unsent + node.duplicates + node.rejected + node.unattributed
     node.replay_summary = node.ignored_summary()  # for metrics.md: as logged, at the end
-    if ignored or node.foreign:
+    if ignored:
         log.warning(node.replay_summary)
-    if node.conflicting:
-        log.warning(f'{node.conflicting} stamp(s) got differing answers: the first was scored, '
-                    "which is the predictor's only if it answered first (publishers: "
-                    + ', '.join(sorted({**node.trusted, **node.foreign}.values())) + ')')
     return missing
 
 
@@ -501,11 +481,38 @@ def check_model(node: EvaluatorNode) -> tuple[str, str | None]:
     return config.model, None
 
 
+def _untrusted(node: EvaluatorNode) -> int:
+    """Log why the run cannot be trusted (one line) and return its exit code, 1."""
+    first, more = node.trust.violations[0], len(node.trust.violations) - 1
+    node.get_logger().error(
+        f'no metrics written, exit code 1: untrusted evaluation: {first}'
+        + (f' (and {more} more reason(s), logged above)' if more else ''))
+    return 1
+
+
+def _final_check(node: EvaluatorNode, executor: SingleThreadedExecutor) -> bool:
+    """True if nothing foreign was seen: a last graph scan once discovery has named every
+    publisher on the watched topics (awaited up to ``timeout_s``); one still unnamed then
+    counts as foreign."""
+    def settled() -> bool:
+        node.trust.scan(force=True)
+        return bool(node.trust.violations) or not node.trust.unidentified()
+
+    _spin_until(executor, settled, node.config.timeout_s)
+    for topic in node.trust.unidentified():
+        node.trust.violate(f'a publisher on {topic} whose node the ROS graph never named')
+    return not node.trust.violations
+
+
 def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     """Wait for the predictor, replay, score; returns the process exit code."""
     config = node.config
     log = node.get_logger()
-    if not _spin_until(executor, node.connected, config.startup_timeout_s):
+    connected = _spin_until(executor, lambda: node.connected() or bool(node.trust.violations),
+                            config.startup_timeout_s)
+    if node.trust.violations:
+        return _untrusted(node)
+    if not connected:
         who = config.predictor_node or 'nobody'
         verb = 'does not publish' if config.predictor_node else 'publishes'
         log.error(f'predictor not connected after {config.startup_timeout_s:g} s: nobody '
@@ -518,6 +525,8 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     elif node.reported_model is not None:
         log.info(f'the predictor runs {node.reported_model["description"]}')
     missing = replay(node, executor)
+    if node.trust.violations:
+        return _untrusted(node)
     try:
         score = score_replay(replayed_sequences(node.bag), node.scored_predictions(), label,
                              config.window_config)
@@ -529,6 +538,8 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     if missing or score.missing:
         log.warning(missing_summary(missing, score.missing, len(score.windows)))
     own = self_score_report(node, executor, label)
+    if not _final_check(node, executor):
+        return _untrusted(node)
     from uav_predict.evaluation import EVALUATION_OUTPUT
 
     out = Path(config.output_dir)
@@ -569,8 +580,10 @@ def _append_notes(path: Path, node: EvaluatorNode, model_error: str | None,
     """Add what the replay ignored, the model check and the predictor's own score to
     metrics.md."""
     lines = ['', '## Replay notes', '', f'- {node.replay_summary or node.ignored_summary()}']
-    if node.trusted:
-        lines.append('- predictions scored from: ' + ', '.join(sorted(set(node.trusted.values()))))
+    if node.trust.trusted:
+        lines.append('- predictions scored from: '
+                     + ', '.join(sorted(set(node.trust.trusted.values())))
+                     + ' (no other publisher seen on the topics read or replayed)')
     if node.reported_model is not None:
         lines.append(f'- the predictor reported: {node.reported_model["description"]}')
     lines += [f'- {line}' for line in self_scores]

@@ -7,16 +7,21 @@ waits for one that was published after the last prediction it received: its head
 (the predictor clock's now) at or after the evaluator's wall-clock time of that prediction,
 so it holds every forecast whose truth the replay sent. Matched by the status name
 ``predictor: <node name>`` and its ``hardware_id``, the predictor's fully qualified name (so
-``/cam1/predictor`` is not taken for ``/cam2/predictor``).
+``/cam1/predictor`` is not taken for ``/cam2/predictor``). With a
+:class:`~uav_predict.ros.graph_trust.GraphTrust`, a report is taken only when it can have
+come from that predictor alone (anyone may publish on ``/diagnostics``).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from uav_predict.ros.conversions import stamp_to_ns
+from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES, SELF_SCORE_KEY, status_name
 from uav_predict.ros.predictor_node import DIAGNOSTICS_TOPIC
 from uav_predict.self_scoring import self_score_line
@@ -35,17 +40,24 @@ class SelfScoreWatch:
         values: Its ``(camera, summary)`` self-scoring reports.
     """
 
-    def __init__(self, node: Node, predictor_node: str) -> None:
+    def __init__(self, node: Node, predictor_node: str, trust: GraphTrust | None = None
+                 ) -> None:
         self.status_name = status_name(predictor_node)
         self.hardware_id = predictor_node
         self.reports = 0
         self.stamp_ns: int | None = None
         self.values: list[tuple[str, str]] = []
-        node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
-                                 QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                                            reliability=ReliabilityPolicy.RELIABLE))
+        self._trust = trust
+        subscription = node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE))
+        if trust is not None:
+            trust.watch_output(DIAGNOSTICS_TOPIC, subscription)
 
-    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+    def _on_diagnostics(self, msg: DiagnosticArray, info: dict[str, Any]) -> None:
+        if self._trust is not None and not self._trust.message(DIAGNOSTICS_TOPIC, info):
+            return
         for status in msg.status:
             if status.name != self.status_name or status.hardware_id != self.hardware_id:
                 continue
