@@ -110,6 +110,9 @@ NODE_NAME = 'predictor'
 MODEL_TOPIC = '~/model'
 #: The diagnostics topic (the ROS convention; aggregators and rqt_runtime_monitor read it).
 DIAGNOSTICS_TOPIC = '/diagnostics'
+#: The same report on the node's own topic: ``/diagnostics`` is every node's, so a reader that
+#: must attribute the report (the evaluator) reads this one, where only the predictor publishes.
+OWN_DIAGNOSTICS_TOPIC = '~/diagnostics'
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
 EVENTS_MIN_WINDOW_S = 0.0005
@@ -246,10 +249,11 @@ class PredictorNode(Node):
         self._last_input_s: dict[str, float] = {}
         if self.config.idle_timeout_s > 0:
             self._wall_timer(min(1.0, self.config.idle_timeout_s / 2.0), self._evict_idle)
-        self._diagnostics_publisher = None
+        self._diagnostics_publishers = []
         if self.config.diagnostics_period_s > 0:
-            self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
-                                                                DIAGNOSTICS_TOPIC, 10)
+            self._diagnostics_publishers = [
+                self.create_publisher(DiagnosticArray, topic, 10)
+                for topic in (DIAGNOSTICS_TOPIC, OWN_DIAGNOSTICS_TOPIC)]
             self._wall_timer(self.config.diagnostics_period_s, self._publish_diagnostics)
 
     def _init_image_frames(self, model: Predictor | None) -> None:
@@ -504,11 +508,12 @@ class PredictorNode(Node):
 
     def _publish_diagnostics(self) -> None:
         level, values = self.diagnostics()
-        assert self._diagnostics_publisher is not None
-        self._diagnostics_publisher.publish(diagnostic_array(
+        report = diagnostic_array(
             self.get_fully_qualified_name(), level, values, self.get_clock().now().to_msg(),
             model_loaded=self.tracker.model is not None,
-            model_description=self.model_description))
+            model_description=self.model_description)
+        for publisher in self._diagnostics_publishers:
+            publisher.publish(report)
 
     def _publish_cloud(self, result: TrackPrediction) -> bool:
         observation = result.observation
