@@ -69,6 +69,43 @@ def build_predictor(name: str, *, model_dir: str | Path | None = None,
     return model
 
 
+def load_online_models(model_dir: str | Path | None = None, *, use_model: bool = True,
+                       horizon: int = 12, torch_threads: int | None = None
+                       ) -> tuple[Predictor | None, Predictor, str]:
+    """``(model or None, fallback, description)`` for online prediction; never raises for a
+    bad model.
+
+    The model is loaded from ``model_dir`` (default: the shipped default model); a missing,
+    corrupt or incompatible one is replaced by the Kalman filter (``horizon`` steps) and the
+    description says why. Nothing is logged here: the caller reports it in one line.
+    """
+    from uav_predict.predictors.fallback import FallbackPredictor
+
+    primary: Predictor | None = None
+    reason = None
+    if not use_model:
+        reason = 'use_model is false'
+    else:
+        folder = Path(model_dir) if model_dir else default_model_dir()
+        if folder is None:
+            reason = 'no model_dir given and no default model is shipped'
+        else:
+            try:
+                from uav_predict.predictors.rnn_mdn import load_predictor
+
+                primary = load_predictor(folder, num_threads=torch_threads)
+            except Exception as exc:  # a broken model must not stop the caller: fall back
+                reason = f'cannot load model {folder}: {type(exc).__name__}: {exc}'
+    if primary is None:
+        # not FallbackPredictor(None): it would log the missing model once more
+        fallback: Predictor = KalmanCV(KalmanConfig(horizon=horizon))
+        return None, fallback, f'{fallback.name} only ({reason})'
+    fallback = FallbackPredictor(primary).fallback
+    text = (f'{primary.name} (needs {primary.min_observations} points; shorter tracks '
+            f'use {fallback.name})')
+    return primary, fallback, text
+
+
 def parse_names(text: str) -> list[str]:
     """Comma-separated predictor names, validated, duplicates removed, order kept.
 

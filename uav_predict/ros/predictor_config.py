@@ -5,11 +5,9 @@ model loading: what :mod:`uav_predict.ros.predictor_node` is configured with, RO
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from uav_common.configuration import require, require_topic_names
 from uav_predict.predictors.base import Predictor
-from uav_predict.predictors.fallback import FallbackPredictor
 from uav_predict.tracker import TrackerConfig
 
 RELIABILITIES = ('reliable', 'best_effort')
@@ -160,34 +158,9 @@ def track_prediction_topics(topic: str) -> tuple[str, str]:
 
 
 def load_models(config: PredictorNodeConfig) -> tuple[Predictor | None, Predictor, str]:
-    """``(model or None, fallback, description)`` as configured; never raises for a bad model.
+    """``(model or None, fallback, description)`` as configured; never raises for a bad model
+    (:func:`uav_predict.predictors.registry.load_online_models`)."""
+    from uav_predict.predictors.registry import load_online_models
 
-    A missing, corrupt or incompatible model is replaced by the Kalman filter; the
-    description says why. Nothing is logged here: the node reports it in one line.
-    """
-    from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
-    from uav_predict.predictors.registry import default_model_dir
-
-    primary: Predictor | None = None
-    reason = None
-    if not config.use_model:
-        reason = 'use_model is false'
-    else:
-        folder = Path(config.model_dir) if config.model_dir else default_model_dir()
-        if folder is None:
-            reason = 'no model_dir given and no default model is shipped'
-        else:
-            try:
-                from uav_predict.predictors.rnn_mdn import load_predictor
-
-                primary = load_predictor(folder, num_threads=config.torch_threads)
-            except Exception as exc:  # a broken model must not stop the node: fall back
-                reason = f'cannot load model {folder}: {type(exc).__name__}: {exc}'
-    if primary is None:
-        # not FallbackPredictor(None): it would log the missing model once more
-        fallback: Predictor = KalmanCV(KalmanConfig(horizon=config.horizon))
-        return None, fallback, f'{fallback.name} only ({reason})'
-    fallback = FallbackPredictor(primary).fallback
-    text = (f'{primary.name} (needs {primary.min_observations} points; shorter tracks '
-            f'use {fallback.name})')
-    return primary, fallback, text
+    return load_online_models(config.model_dir or None, use_model=config.use_model,
+                              horizon=config.horizon, torch_threads=config.torch_threads)
