@@ -121,8 +121,10 @@ def test_export_bag_and_corrupt_dataset(tmp_path, capsys):
 def test_interrupted_run_leaves_no_dataset(tmp_path, project_root, workers):
     out = tmp_path / 'ds'
     env = dict(os.environ, PYTHONUNBUFFERED='1')
+    # 2,000 trajectories: far longer than the test waits, small enough to fit (a count whose
+    # dataset cannot fit the disk or memory is refused within the first chunks)
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'uav_synth.cli', 'generate', '--count', '1000000', '--out',
+        [sys.executable, '-m', 'uav_synth.cli', 'generate', '--count', '2000', '--out',
          str(out), '--workers', workers], cwd=project_root, env=env, stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL, text=True)
     # Wait until the progress bar shows generation has started, then interrupt.

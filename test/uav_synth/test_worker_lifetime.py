@@ -17,16 +17,21 @@ from pathlib import Path
 import pytest
 from process_tree import alive, descendants, kill_all, stop, wait_until
 
+from uav_common.limits import usable_cores
+
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not sys.platform.startswith('linux'), reason='reads /proc')]
+              pytest.mark.skipif(not sys.platform.startswith('linux'), reason='reads /proc'),
+              pytest.mark.skipif(usable_cores() < 2,
+                                 reason='two workers need two cores (fewer are not started)')]
 
 
 def start_generate(tmp_path: Path, project_root: Path) -> tuple[subprocess.Popen[bytes], Path]:
-    """``uav-synth generate --workers 2`` in its own session; stderr goes to a file."""
+    """``uav-synth generate --workers 2`` in its own session; stderr goes to a file (2,000
+    PD-flown trajectories: minutes of work, a dataset that fits)."""
     log = tmp_path / 'stderr.txt'
     with log.open('wb') as handle:
         process = subprocess.Popen(
-            [sys.executable, '-m', 'uav_synth.cli', 'generate', '--count', '1000000',
+            [sys.executable, '-m', 'uav_synth.cli', 'generate', '--count', '2000',
              '--seed', '0', '--flight', 'pd', '--out', str(tmp_path / 'ds'), '--workers', '2'],
             cwd=project_root, stdout=subprocess.DEVNULL, stderr=handle, start_new_session=True)
     return process, log

@@ -15,6 +15,7 @@ import argparse
 from pathlib import Path
 
 from uav_common.files import check_output_folder
+from uav_common.limits import check_seed
 from uav_synth.commands.project_flights import add_label_options
 from uav_synth.dataset import load_dataset
 from uav_synth.flight_logs import LABELS_OUTPUT, SENSORS, label_dataset, write_annotations
@@ -30,6 +31,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_seed(args.seed)
     check_output_folder(args.out, LABELS_OUTPUT, overwrite=args.overwrite)
     dataset = load_dataset(args.dataset)
     sequences, record = label_dataset(dataset, style=args.style, seed=args.seed,

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from uav_common.errors import ConfigError
 from uav_common.files import check_output_folder
+from uav_common.limits import check_seed
 from uav_synth.flight_logs import (
     LABELS_OUTPUT,
     SENSORS,
@@ -43,7 +44,8 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
                         help=f'label style: {", ".join(STYLES)}, several joined by + '
                              f'(applied left to right, e.g. slow+held) or {MIXTURE} (one '
                              'style drawn per sequence, equal weights); default exact')
-    parser.add_argument('--seed', type=int, default=0, help='run seed (default 0)')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='run seed, 0 to 2**63 - 1 (default 0)')
     parser.add_argument('--drone-size-m', type=float, default=0.5,
                         help='nominal drone size, m: the box side at its depth (default 0.5)')
     parser.add_argument('--overwrite', action='store_true',
@@ -72,6 +74,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_seed(args.seed)
     config = ProjectionConfig(
         cameras=args.cameras, sensor=args.sensor, fps=args.fps, style=args.style,
         distance_m=None if args.distance_m is None else tuple(args.distance_m),

@@ -34,8 +34,15 @@ import numpy as np
 from tqdm import tqdm
 
 from uav_common.configuration import require
+from uav_common.limits import SEED_MAX, capped_workers
 from uav_synth.errors import InfeasibleError, SolverError
 from uav_synth.pipeline import checks as check
+from uav_synth.pipeline.budget import (
+    MEASURE_AFTER,
+    OutputBudget,
+    records_bytes,
+    smallest_trajectory_bytes,
+)
 from uav_synth.pipeline.config import (
     GenerationError,
     GenerationResult,
@@ -484,25 +491,33 @@ def _check_flight_model(mode: str) -> None:
 def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
              progress: bool = False, max_candidates: int | None = None,
              chunk_size: int = CHUNK_SIZE,
-             on_accept: Callable[[int], None] | None = None) -> GenerationResult:
+             on_accept: Callable[[int], None] | None = None,
+             budget: OutputBudget | None = None) -> GenerationResult:
     """Generate ``count`` accepted trajectories (candidates ``0, 1, 2, ...`` in order).
 
     Args:
         config: The generator configuration.
         count: Accepted trajectories wanted.
-        seed: The run's seed.
-        workers: Worker processes (1 = in this process). The result does not depend on it.
+        seed: The run's seed, ``0 .. 2**63 - 1`` (records store it as int64).
+        workers: Worker processes (1 = in this process), cut to the usable cores and to
+            ``count`` (one log line says so). The result does not depend on it.
         progress: Show a tqdm progress bar of accepted trajectories.
         max_candidates: Give up after this many candidates (default ``max(10000, 200 count)``).
         chunk_size: Candidates per task.
         on_accept: Called with the number accepted so far (for callers with their own UI).
+        budget: If given, the room for the dataset: ``count`` is refused before any work if
+            even its smallest trajectories cannot fit, and during the run once the mean size
+            of the accepted ones says the whole count will not (see
+            :mod:`uav_synth.pipeline.budget`).
 
     Raises:
-        GenerationError: If fewer than ``count`` are accepted within ``max_candidates``.
+        GenerationError: If fewer than ``count`` are accepted within ``max_candidates``, or
+            ``count`` does not fit ``budget``.
     """
     require(int(count) == count and count >= 0, 'count', count, 'a non-negative integer')
     require(int(workers) == workers and workers >= 1, 'workers', workers, 'a positive integer')
-    require(int(seed) == seed and seed >= 0, 'seed', seed, 'a non-negative integer')
+    require(int(seed) == seed and 0 <= seed <= SEED_MAX, 'seed', seed,
+            f'an integer from 0 to {SEED_MAX} (2**63 - 1)')
     limit = max_candidates if max_candidates is not None else max(10_000, 200 * count)
     parts: list[RecordArrays] = []
     accepted = 0
@@ -511,11 +526,16 @@ def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
     candidates = 0
     if count == 0:
         return GenerationResult(RecordArrays.empty(), 0, {})
+    if budget is not None:
+        budget.check(count, smallest_trajectory_bytes(config), estimate='at least',
+                     basis=f'{config.checks.min_frames} frames, two waypoints')
     if config.flight != 'plan':
         _check_flight_model(config.flight)  # fail before starting workers
     import_motion_models(config.camera.motion)  # before the workers fork, not mid-run
+    workers = capped_workers(int(workers), count, tasks_name='trajectories')
+    held = 0  # bytes of the records in parts
     bar = tqdm(total=count, unit='traj', desc='generate', disable=not progress)
-    stream = _chunks(config, int(seed), int(workers), chunk_size)
+    stream = _chunks(config, int(seed), workers, chunk_size)
     with bar, contextlib.closing(stream), _stopped_on_error(stream):
         for outcomes, chunk in stream:
             taken = 0
@@ -533,7 +553,11 @@ def generate(config: SynthConfig, count: int, seed: int, workers: int = 1, *,
                 if on_accept is not None:
                     on_accept(accepted)
             parts.append(chunk if taken == len(chunk) else chunk.take(np.arange(taken)))
+            held += records_bytes(parts[-1])
             bar.update(taken)
+            if budget is not None and MEASURE_AFTER <= accepted < count:
+                budget.check(count, held / accepted, estimate='about',
+                             basis=f'the mean of the first {accepted}')
             if candidates >= limit or accepted == count:
                 break
     records = RecordArrays.concatenate(parts)
