@@ -4,8 +4,9 @@ subcommand per module, each with its own arguments.
 The subcommand modules (:mod:`uav_synth.commands`, :mod:`uav_predict.commands`,
 :mod:`uav_predict.analysis.cli`) only parse arguments and call the cores. Each offers
 ``configure_parser(parser)`` and ``run(args) -> int``; this module only dispatches, and turns
-the project's own errors (:class:`uav_common.errors.UavTrajError`) into one clear line and
-exit code 2.
+the project's own errors (:class:`uav_common.errors.UavTrajError`), and any ``OSError`` (a full
+disk, an I/O error), into one clear line and exit code 2. A closed stdout (``| head``) ends
+the command quietly with exit code 1.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -47,6 +49,15 @@ def _chosen(argv: Sequence[str], subcommands: dict[str, tuple[str, str]]) -> str
     return next((word for word in argv if word in subcommands), None)
 
 
+def _os_error(exc: OSError) -> str:
+    """``exc`` in one line: what failed and, when it says so, on which file."""
+    what = exc.strerror or str(exc) or type(exc).__name__
+    if exc.filename is None:
+        return what
+    return f'{what}: {os.fsdecode(exc.filename)!r}' if exc.filename2 is None else \
+        f'{what}: {os.fsdecode(exc.filename)!r} -> {os.fsdecode(exc.filename2)!r}'
+
+
 def dispatch(argv: Sequence[str] | None, subcommands: dict[str, tuple[str, str]], prog: str,
              errors: tuple[type[BaseException], ...] = (UavTrajError,)) -> int:
     """Parse ``argv``, run the chosen subcommand, report expected errors in one line."""
@@ -55,9 +66,24 @@ def dispatch(argv: Sequence[str] | None, subcommands: dict[str, tuple[str, str]]
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format='%(levelname)s %(name)s: %(message)s')
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        if sys.stdout is not None:  # (None when started with stdout closed)
+            sys.stdout.flush()  # here, where a closed stdout (EPIPE) is caught below
+        return code
+    except BrokenPipeError:
+        # The reader of stdout went away (``| head -1``): the Python docs' recipe. Point stdout
+        # at devnull, so that the flush at exit does not raise again, and exit quietly.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
     except errors as exc:
         print(f'{prog} {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:
+        # A failure of the system (a full disk, an I/O error) that no check could foresee:
+        # one line too, the traceback only with --verbose.
+        logging.getLogger(__name__).debug('%s %s failed', prog, args.command, exc_info=True)
+        print(f'{prog} {args.command}: error: {_os_error(exc)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f'{prog} {args.command}: interrupted', file=sys.stderr)

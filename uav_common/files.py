@@ -4,6 +4,13 @@ An output folder is replaced (``overwrite``) only when it is recognisably the sa
 output (:class:`OutputKind`: its signature file and nothing but the entries the tool writes);
 a regular file, a folder with anything else in it, the working folder and its parents are
 refused with one line. An empty folder is reused without ``overwrite`` (nothing is lost).
+
+The checks (:func:`check_output_folder`, :func:`check_writable_folder`,
+:func:`check_output_file`) run before the work: besides the permission bits (which root
+ignores, and which do not show a read-only mount) they create and remove a hidden probe folder
+where the output will go, and they refuse a path component longer than the file system allows.
+A write that fails for lack of space, quota or a read-only file system inside the atomic
+writers is an :class:`OutputError` naming the output, and leaves no temporary behind.
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ import glob
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +31,60 @@ from uav_common.errors import UavTrajError
 
 class OutputError(UavTrajError, OSError):
     """An output path that cannot be written."""
+
+
+#: Errors of writing, not of reading: raised while an output is written, they are reported as
+#: that output's failure (one line naming it), whatever file the writer had open.
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
+
+#: Bytes of an output's name kept in its temporaries' names (``.<name>.<pid>.XXXXXXXX.partial``
+#: must stay within the usual 255-byte limit of one path component).
+_STEM_BYTES = 200
+
+
+def _stem(name: str) -> str:
+    """``name`` cut to at most ``_STEM_BYTES`` bytes, for the names of its temporaries."""
+    raw = os.fsencode(name)
+    return name if len(raw) <= _STEM_BYTES else os.fsdecode(raw[:_STEM_BYTES])
+
+
+def _write_error(target: Path | str, exc: OSError) -> OutputError:
+    """``exc``, raised while ``target`` was written, as one line naming ``target``."""
+    return OutputError(f'cannot write {target}: {exc.strerror or exc}')
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not os.path.lexists(path) and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _check_name_lengths(given: Path, resolved: Path) -> None:
+    """Refuse a component of ``resolved`` longer than its file system's limit (``os.stat``
+    would only say it does not exist, and the writer would fail after the work)."""
+    try:
+        limit = os.pathconf(_nearest_existing(resolved), 'PC_NAME_MAX')
+    except (OSError, ValueError):
+        limit = 255
+    for part in resolved.parts[1:]:
+        size = len(os.fsencode(part))
+        if size > limit:
+            msg = (f'cannot write {given}: the name {part[:40]!r}... is {size} bytes long, '
+                   f'more than the {limit} a file name may have')
+            raise OutputError(msg)
+
+
+def _probe(folder: Path, name: str, what: str) -> None:
+    """Create and remove a hidden folder in ``folder`` (an existing folder), or raise an
+    :class:`OutputError` naming ``what``: only trying tells whether it is writable."""
+    try:
+        probe = tempfile.mkdtemp(prefix=f'.{_stem(name)}.{os.getpid()}.', suffix='.partial',
+                                 dir=folder)
+    except OSError as exc:
+        msg = f'cannot write {what}: folder {folder} is not writable ({exc.strerror or exc})'
+        raise OutputError(msg) from exc
+    with contextlib.suppress(OSError):
+        os.rmdir(probe)
 
 
 @dataclass(frozen=True)
@@ -130,7 +191,10 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder, then rename."""
     path = Path(path)
     parent = _check_parent(path)
-    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f'.{_stem(path.name)}.', suffix='.tmp', dir=parent)
+    except OSError as exc:
+        raise _write_error(path, exc) from exc
     try:
         os.chmod(tmp, _file_mode())
         with os.fdopen(fd, 'wb') as handle:
@@ -138,9 +202,11 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise _write_error(path, exc) from exc
         raise
     return path
 
@@ -156,35 +222,55 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
     For writers that want a file name (``np.savez``, ``matplotlib.savefig``, rosbags): the
     caller writes to the yielded path; on an exception the temporary file is removed and
-    ``path`` keeps whatever it held before.
+    ``path`` keeps whatever it held before. A write error of :data:`WRITE_ERRNOS` (a full
+    disk) is raised as an :class:`OutputError` naming ``path``.
     """
     path = Path(path)
     parent = _check_parent(path)
-    fd, tmp = tempfile.mkstemp(prefix=f'.{path.stem}.', suffix=path.suffix or '.tmp',
-                               dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f'.{_stem(path.stem)}.',
+                                   suffix=path.suffix or '.tmp', dir=parent)
+    except OSError as exc:
+        raise _write_error(path, exc) from exc
     os.close(fd)
     tmp_path = Path(tmp)
-    os.chmod(tmp_path, _file_mode())
     try:
+        os.chmod(tmp_path, _file_mode())
         yield tmp_path
         os.replace(tmp_path, path)
+    except OSError as exc:
+        error = _as_output_error(exc, path)
+        if error is exc:
+            raise
+        raise error from exc
     finally:
         with contextlib.suppress(OSError):
             tmp_path.unlink()
 
 
-def check_output_folder(path: str | Path, kind: OutputKind, *, overwrite: bool) -> Path:
+def check_output_folder(path: str | Path, kind: OutputKind, *, overwrite: bool,
+                        probe: bool = True) -> Path:
     """Refuse an output folder that cannot be (re)placed; return it resolved.
 
     Call it before long work, so that a bad ``--out`` fails at once; :func:`atomic_directory`
-    calls it again just before it replaces anything.
+    calls it again just before it replaces anything. Nothing is left behind: with ``probe``
+    a hidden folder is created and removed where the output's temporary folder will go (in
+    the nearest existing folder on the way there).
 
     Raises:
         OutputError: ``path`` is the working folder or one of its parents, is not a folder,
-            exists (non-empty) without ``overwrite``, or is not ``kind``'s output.
+            exists (non-empty) without ``overwrite``, is not ``kind``'s output, has a name
+            too long for its file system, or (``probe``) its folder cannot be written.
     """
-    given = Path(path)
+    resolved = _check_output_folder(Path(path), kind, overwrite=overwrite)
+    if probe:
+        _probe(_nearest_existing(resolved.parent), resolved.name, str(path))
+    return resolved
+
+
+def _check_output_folder(given: Path, kind: OutputKind, *, overwrite: bool) -> Path:
     resolved = _resolved(given)
+    _check_name_lengths(given, resolved)
     cwd = _working_folder()  # (a deleted one is neither the output nor inside it)
     if cwd is not None and (resolved == cwd or resolved in cwd.parents):
         msg = (f'refusing to write the {kind.name} onto {given} (the working folder or a '
@@ -214,13 +300,16 @@ def check_writable_folder(path: str | Path, option: str = '--out') -> Path:
     """Refuse at once an output folder that files cannot be written into; return it resolved.
 
     For tools that write files into a folder one by one (no :class:`OutputKind`): the folder
-    must be one, or be creatable in a writable folder. Nothing is created.
+    must be one, or be creatable in a writable folder. Nothing is left behind (a hidden probe
+    folder is created and removed in the nearest existing folder on the way).
 
     Raises:
-        OutputError: ``path`` exists and is not a folder, or cannot be created or written.
+        OutputError: ``path`` exists and is not a folder, has a name too long for its file
+            system, or cannot be created or written.
     """
     given = Path(path)
     resolved = _resolved(given)
+    _check_name_lengths(given, resolved)
     if os.path.lexists(resolved) and not resolved.is_dir():
         msg = f'{option} {given} exists and is not a folder'
         raise OutputError(msg)
@@ -230,10 +319,60 @@ def check_writable_folder(path: str | Path, option: str = '--out') -> Path:
     if not existing.is_dir():
         msg = f'{option} {given} cannot be created: {existing} is not a folder'
         raise OutputError(msg)
-    if not os.access(existing, os.W_OK | os.X_OK):
-        msg = f'{option} {given}: folder {existing} is not writable'
-        raise OutputError(msg)
+    _probe(existing, resolved.name, f'{option} {given}')
     return resolved
+
+
+def check_output_file(path: str | Path, option: str) -> Path:
+    """Refuse at once an output file that cannot be written (atomically, beside itself);
+    return it resolved. Nothing is left behind.
+
+    Raises:
+        OutputError: ``path`` is a folder, has a name too long for its file system, or its
+            folder cannot be created or written.
+    """
+    given = Path(path)
+    resolved = _resolved(given)
+    _check_name_lengths(given, resolved)
+    if resolved.is_dir():
+        msg = f'{option} {given} is a folder, not a file'
+        raise OutputError(msg)
+    existing = _nearest_existing(resolved.parent)
+    if not existing.is_dir():
+        msg = f'{option} {given} cannot be created: {existing} is not a folder'
+        raise OutputError(msg)
+    _probe(existing, resolved.name, f'{option} {given}')
+    return resolved
+
+
+@contextlib.contextmanager
+def new_folder(path: str | Path) -> Iterator[Path]:
+    """Yield ``path`` as a folder, created (with the missing parents) if need be; on an
+    exception the folders created here are removed again if they are still empty, so that a
+    failed writer leaves no empty output folder behind (nothing else is ever removed).
+
+    Raises:
+        OutputError: If the folder cannot be created.
+    """
+    given = Path(path)
+    resolved = _resolved(given)
+    created = []
+    missing = resolved
+    while not os.path.lexists(missing) and missing != missing.parent:
+        created.append(missing)  # the deepest first
+        missing = missing.parent
+    try:
+        resolved.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = f'cannot create output folder {given}: {exc.strerror or exc}'
+        raise OutputError(msg) from exc
+    try:
+        yield resolved
+    except BaseException:
+        for folder in created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        raise
 
 
 def pid_alive(pid: int) -> bool:
@@ -248,9 +387,10 @@ def pid_alive(pid: int) -> bool:
 
 
 def remove_stale_partials(parent: Path, name: str) -> list[Path]:
-    """Remove ``.<name>.<pid>.*.partial`` folders of processes that no longer run."""
+    """Remove ``.<name>.<pid>.*.partial`` folders of processes that no longer run (``name``
+    as the temporaries' names keep it, see :func:`atomic_directory`)."""
     removed = []
-    prefix = f'.{name}.'
+    prefix = f'.{_stem(name)}.'
     for entry in parent.glob(f'{glob.escape(prefix)}*.partial'):
         pid_text = entry.name[len(prefix):].split('.', 1)[0]
         if pid_text.isdigit() and entry.is_dir() and not entry.is_symlink() \
@@ -258,6 +398,29 @@ def remove_stale_partials(parent: Path, name: str) -> list[Path]:
             shutil.rmtree(entry, ignore_errors=True)
             removed.append(entry)
     return removed
+
+
+def _partial(parent: Path, name: str) -> Path:
+    """A new empty ``parent/.<name>.<pid>.XXXXXXXX.partial`` folder, mode as mkdir() gives."""
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f'.{_stem(name)}.{os.getpid()}.', suffix='.partial',
+                                    dir=parent))
+    except OSError as exc:
+        raise _write_error(parent / name, exc) from exc
+    os.chmod(tmp, 0o777 & ~_umask())  # (mkdtemp's folders are 0700)
+    return tmp
+
+
+def _as_output_error(exc: OSError, given: Path) -> OSError:
+    """``exc`` raised while ``given`` was written: a :data:`WRITE_ERRNOS` error (also one an
+    inner writer already reported, naming its temporary file) as an :class:`OutputError`
+    naming ``given``; any other as it is."""
+    cause: BaseException | None = exc
+    while isinstance(cause, OutputError):
+        cause = cause.__cause__
+    if not isinstance(cause, OSError) or cause.errno not in WRITE_ERRNOS:
+        return exc
+    return _write_error(given, cause)
 
 
 @contextlib.contextmanager
@@ -268,25 +431,25 @@ def atomic_directory(path: str | Path, kind: OutputKind, *,
     An interrupted run leaves only a hidden ``.<name>.<pid>.*.partial`` folder, never a folder
     that looks complete; the next run into the same folder removes those of dead processes.
     An existing ``path`` is replaced only with ``overwrite=True``, only if it is ``kind``'s
-    output (see :func:`check_output_folder`), and only after the new one is complete.
+    output (see :func:`check_output_folder`), and only after the new one is complete. On an
+    exception the temporary folder is removed.
 
     Raises:
-        OutputError: If ``path`` cannot be replaced or written.
+        OutputError: If ``path`` cannot be replaced or written (also for a write error of
+            :data:`WRITE_ERRNOS`, such as a full disk, raised while the caller writes).
     """
     given = Path(path)
     resolved = check_output_folder(given, kind, overwrite=overwrite)
     parent = _check_parent(resolved)
     remove_stale_partials(parent, resolved.name)
-    tmp = Path(tempfile.mkdtemp(prefix=f'.{resolved.name}.{os.getpid()}.', suffix='.partial',
-                                dir=parent))
-    os.chmod(tmp, 0o777 & ~_umask())  # as mkdir() would (mkdtemp's folders are 0700)
+    tmp = _partial(parent, resolved.name)
     old: Path | None = None
     try:
         yield tmp
-        check_output_folder(given, kind, overwrite=overwrite)  # it may have changed meanwhile
+        # it may have changed meanwhile (no probe: the work is done, the folder was writable)
+        check_output_folder(given, kind, overwrite=overwrite, probe=False)
         if os.path.lexists(resolved):
-            old = Path(tempfile.mkdtemp(prefix=f'.{resolved.name}.{os.getpid()}.',
-                                        suffix='.partial', dir=parent))
+            old = _partial(parent, resolved.name)
             _move(resolved, old / resolved.name)
             try:
                 _move(tmp, resolved)
@@ -295,10 +458,89 @@ def atomic_directory(path: str | Path, kind: OutputKind, *,
                 raise
         else:
             _move(tmp, resolved)
+    except OSError as exc:
+        error = _as_output_error(exc, given)
+        if error is exc:
+            raise
+        raise error from exc
     finally:
         for leftover in (tmp, old):
             if leftover is not None and leftover.exists():
                 shutil.rmtree(leftover, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def atomic_entries(path: str | Path, names: Sequence[str], kind: OutputKind, *,
+                   overwrite: bool = False) -> Iterator[Path]:
+    """Yield an empty temporary folder to write the entries ``names`` of the folder ``path``
+    into (each one ``kind``'s output); on success they appear in ``path`` as a set.
+
+    A ``path`` that does not exist yet is the temporary folder itself, moved into place in
+    one rename: the entries appear all at once or not at all, and an interrupted run leaves
+    only a hidden ``.<name>.<pid>.*.partial`` folder beside it. An existing ``path`` may hold
+    anything else (it is never touched); the temporary folder is then a hidden
+    ``.<kind>s.<pid>.*.partial`` inside it, and only after every entry is complete are they
+    moved into place, one rename each (if one fails, those already moved are taken back and
+    the entries they replaced restored). The next run removes such folders of dead processes.
+    An existing entry is replaced only with ``overwrite=True`` and only if it is ``kind``'s
+    output (see :func:`check_output_folder`).
+
+    Raises:
+        OutputError: If ``path`` or one of the entries cannot be (re)placed or written (also
+            for a write error of :data:`WRITE_ERRNOS`, such as a full disk).
+    """
+    given = Path(path)
+    resolved = check_writable_folder(given)
+    targets = [resolved / name for name in names]
+    for target in targets:
+        check_output_folder(target, kind, overwrite=overwrite, probe=False)
+    fresh = not os.path.lexists(resolved)
+    if fresh:
+        parent = _check_parent(resolved)
+        remove_stale_partials(parent, resolved.name)
+        tmp = _partial(parent, resolved.name)
+    else:
+        remove_stale_partials(resolved, f'{kind.name}s')
+        tmp = _partial(resolved, f'{kind.name}s')
+    old: Path | None = None
+    try:
+        yield tmp
+        if fresh and not os.path.lexists(resolved):
+            _move(tmp, resolved)
+            return
+        for target in targets:  # they may have changed meanwhile
+            check_output_folder(target, kind, overwrite=overwrite, probe=False)
+        old = _partial(resolved, f'{kind.name}s')
+        _move_set(tmp, old, targets)
+    except OSError as exc:
+        error = _as_output_error(exc, given)
+        if error is exc:
+            raise
+        raise error from exc
+    finally:
+        for leftover in (tmp, old):
+            if leftover is not None and leftover.exists():
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _move_set(new: Path, old: Path, targets: Sequence[Path]) -> None:
+    """Move ``new/<name>`` onto every target, the previous one into ``old``; all or none."""
+    moved: list[Path] = []
+    replaced: list[Path] = []
+    try:
+        for target in targets:
+            if os.path.lexists(target):
+                _move(target, old / target.name)
+                replaced.append(target)
+            _move(new / target.name, target)
+            moved.append(target)
+    except OutputError:
+        with contextlib.suppress(OSError):
+            for target in reversed(moved):
+                os.replace(target, new / target.name)
+            for target in reversed(replaced):
+                os.replace(old / target.name, target)
+        raise
 
 
 def _move(source: Path, target: Path) -> None:

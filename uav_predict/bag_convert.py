@@ -70,7 +70,7 @@ from uav_common.bags import (
 from uav_common.bags import camera_info_cdr as intrinsics_camera_info_cdr
 from uav_common.configuration import require
 from uav_common.errors import BagError
-from uav_common.files import check_output_folder
+from uav_common.files import atomic_entries, check_output_folder, check_writable_folder
 from uav_predict.errors import AnnotationError
 
 LOG = logging.getLogger(__name__)
@@ -176,7 +176,8 @@ def _select(sequences: Sequence[Any], sensor: str, source: Path) -> list[tuple[A
 
 
 def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, *,
-              overwrite: bool = False, progress: bool = False) -> list[SequenceEntry]:
+              overwrite: bool = False, progress: bool = False,
+              log_as: Path | None = None) -> list[SequenceEntry]:
     """Write ``sequences`` (AnnotatedSequence-like) one after another into one mcap bag.
 
     Args:
@@ -186,6 +187,8 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
         config: Frame rate, sensor choice, stamps.
         overwrite: Replace an existing bag at ``out``.
         progress: Show a tqdm bar over frames.
+        log_as: The bag's name in the log line (default ``out``; for a bag written into a
+            temporary folder, where it will be).
 
     Returns:
         Where each sequence sits in the bag.
@@ -234,7 +237,7 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
                 writer.write(obs, t_ns, data)
             bar.update(entry.frames + 1)
         bar.close()
-    LOG.info('wrote %s: %d sequence(s), %d observations', out, len(entries), total)
+    LOG.info('wrote %s: %d sequence(s), %d observations', log_as or out, len(entries), total)
     return entries
 
 
@@ -247,7 +250,9 @@ def convert(source: Path | str | Sequence[Path | str], out: Path | str, config: 
         source: An Anti-UAV ``.txt`` / ``.json`` annotation file or a folder of them, or
             several; their sequences go into the bag in the order given.
         out: The bag folder; with ``per_sequence`` the folder that receives one bag per
-            sequence, named after it.
+            sequence, named after it, all of them at once
+            (:func:`uav_common.files.atomic_entries`): a new folder appears whole, an
+            existing one keeps its other entries.
         config: See :class:`ConvertConfig`.
         per_sequence: One bag per sequence instead of one for all.
         overwrite: Replace existing bags.
@@ -262,7 +267,9 @@ def convert(source: Path | str | Sequence[Path | str], out: Path | str, config: 
     out = Path(out)
     # Each sequence's source is recorded relative to the folder it was found in (a file's
     # own folder), never as a machine's absolute path.
-    if not per_sequence:  # fail before reading the annotations
+    if per_sequence:  # fail before reading the annotations
+        check_writable_folder(out)
+    else:
         check_output_folder(out, BAG_OUTPUT, overwrite=overwrite)
     sequences = [dataclasses.replace(seq, source=_relative_source(seq.source, path))
                  for path in sources for seq in read_annotations(path)]
@@ -275,13 +282,14 @@ def convert(source: Path | str | Sequence[Path | str], out: Path | str, config: 
         write_bag(out, [seq for seq, _ in chosen], config, overwrite=overwrite,
                   progress=progress)
         return [out]
-    bags = [out / name for name in bag_names([str(seq.name) for seq, _ in chosen])]
-    for bag in bags:  # refuse before writing any of them
-        check_output_folder(bag, BAG_OUTPUT, overwrite=overwrite)
-    for (seq, _), bag in tqdm(list(zip(chosen, bags, strict=True)), unit='bag',
-                              disable=not progress or len(chosen) < 2):
-        write_bag(bag, [seq], config, overwrite=overwrite)
-    return bags
+    names = bag_names([str(seq.name) for seq, _ in chosen])
+    # All bags are written into one hidden folder and appear together (refused before any
+    # is written): an interrupted run leaves no set of complete-looking bags behind.
+    with atomic_entries(out, names, BAG_OUTPUT, overwrite=overwrite) as tmp:
+        for (seq, _), name in tqdm(list(zip(chosen, names, strict=True)), unit='bag',
+                                   disable=not progress or len(chosen) < 2):
+            write_bag(tmp / name, [seq], config, log_as=out / name)
+    return [out / name for name in names]
 
 
 def _relative_source(source: Path, given: Path) -> Path:

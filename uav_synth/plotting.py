@@ -20,11 +20,12 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
-from uav_common.files import atomic_path
+from uav_common.files import atomic_path, new_folder
 from uav_synth.camera import frustum_corners
 from uav_synth.dataset import Dataset, TrajectoryRecord
 
 if TYPE_CHECKING:
+    from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 FRUSTUM_STYLE: dict[str, Any] = {'color': '0.55', 'linestyle': ':', 'linewidth': 1.0}
@@ -79,6 +80,20 @@ def _draw_3d(ax: Axes3D, record: TrajectoryRecord, near_m: float, far_m: float) 
 def plot_3d(records: Sequence[TrajectoryRecord], near_m: float, far_m: float,
             out: Path) -> Path:
     """Write the 3D views of ``records`` (one panel each) to ``out``."""
+    return _save(_figure_3d(records, near_m, far_m), out)
+
+
+def _save(fig: Figure, out: Path) -> Path:
+    """``fig`` written atomically to ``out`` as a PNG, and closed."""
+    try:
+        with atomic_path(out) as tmp:
+            fig.savefig(tmp, dpi=110, format='png')
+    finally:
+        plt.close(fig)
+    return out
+
+
+def _figure_3d(records: Sequence[TrajectoryRecord], near_m: float, far_m: float) -> Figure:
     n = len(records)
     cols = min(n, 2)
     rows = (n + cols - 1) // cols
@@ -93,14 +108,15 @@ def plot_3d(records: Sequence[TrajectoryRecord], near_m: float, far_m: float,
         if i == 0:
             ax.legend(loc='upper left', fontsize=8)
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format='png')
-    plt.close(fig)
-    return out
+    return fig
 
 
 def plot_image_tracks(records: Sequence[TrajectoryRecord], out: Path) -> Path:
     """Write many image tracks over the image rectangle of the first record to ``out``."""
+    return _save(_figure_image(records), out)
+
+
+def _figure_image(records: Sequence[TrajectoryRecord]) -> Figure:
     intr = records[0].intrinsics
     fig, ax = plt.subplots(figsize=(10, 10 * intr.height_px / intr.width_px + 0.8))
     cmap = plt.get_cmap('viridis')
@@ -123,19 +139,34 @@ def plot_image_tracks(records: Sequence[TrajectoryRecord], out: Path) -> Path:
                  '(dots mark the first frame)')
     ax.legend(loc='lower right')
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format='png')
-    plt.close(fig)
-    return out
+    return fig
 
 
 def plot_dataset(dataset: Dataset, out_dir: str | Path, *, count_3d: int = 4,
                  count_image: int = 100) -> list[Path]:
-    """Write ``trajectories_3d.png`` and ``tracks_image.png`` for ``dataset`` into ``out_dir``."""
+    """Write ``trajectories_3d.png`` and ``tracks_image.png`` for ``dataset`` into ``out_dir``.
+
+    Both appear together or neither: each is drawn into a temporary file, renamed into place
+    once both are complete. On a failure (a full disk) ``out_dir`` keeps what it held before,
+    and is removed again if this call created it.
+
+    Raises:
+        OutputError: If ``out_dir`` or a picture cannot be written.
+    """
     out_dir = Path(out_dir)
     if len(dataset) == 0:
         return []
     near_m, far_m = _frustum_depths(dataset)
     records = list(dataset)
-    return [plot_3d(records[:count_3d], near_m, far_m, out_dir / 'trajectories_3d.png'),
-            plot_image_tracks(records[:count_image], out_dir / 'tracks_image.png')]
+    paths = [out_dir / 'trajectories_3d.png', out_dir / 'tracks_image.png']
+    figures = [_figure_3d(records[:count_3d], near_m, far_m),
+               _figure_image(records[:count_image])]
+    try:
+        with new_folder(out_dir), atomic_path(paths[0]) as tmp_3d, \
+                atomic_path(paths[1]) as tmp_image:
+            for fig, tmp in zip(figures, (tmp_3d, tmp_image), strict=True):
+                fig.savefig(tmp, dpi=110, format='png')
+    finally:
+        for fig in figures:
+            plt.close(fig)
+    return paths

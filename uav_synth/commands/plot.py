@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from uav_common.configuration import require
+from uav_common.files import check_writable_folder
 from uav_synth.dataset import load_dataset
 from uav_synth.plotting import plot_dataset
 
@@ -22,6 +23,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     require(args.count_3d >= 1, '--count-3d', args.count_3d, 'a positive integer')
     require(args.count_image >= 1, '--count-image', args.count_image, 'a positive integer')
+    check_writable_folder(args.out)  # before the dataset is read: a bad --out fails at once
     dataset = load_dataset(args.dataset)
     paths = plot_dataset(dataset, args.out, count_3d=args.count_3d,
                          count_image=args.count_image)

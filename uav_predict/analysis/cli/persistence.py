@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uav_common.files import check_output_file
 from uav_predict.analysis.persistence import persistence_report
 
 
@@ -18,6 +19,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plot:  # before any data is read: a bad --plot fails at once
+        check_output_file(args.plot, '--plot')
     reports = []
     for path in args.data:
         reports.append(persistence_report(path, args.horizon))
