@@ -8,7 +8,6 @@ and 1-/2-sigma coverage).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -16,13 +15,12 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.patches import Ellipse
+from matplotlib.patches import Rectangle
 
 from uav_common.files import atomic_path
 from uav_predict.data.windows import Windows
 from uav_predict.metrics import (
-    D2_1SIGMA,
-    D2_2SIGMA,
+    COVERAGE_PROBABILITIES,
     CalibrationRow,
     MetricRow,
     hdr_log_density_thresholds,
@@ -88,119 +86,152 @@ def metrics_markdown(rows: Sequence[MetricRow], *, title: str = 'Evaluation',
     return '\n'.join(lines)
 
 
-def _ellipse(mean_px: np.ndarray, cov_px2: np.ndarray, d2: float, **style: object) -> Ellipse:
-    """The ``d^2`` Mahalanobis contour of a 2-D Gaussian as a matplotlib patch."""
-    eigenvalues, eigenvectors = np.linalg.eigh(cov_px2)
-    # eigh sorts ascending: the second eigenvector is the major axis, drawn as the width.
-    minor, major = 2.0 * np.sqrt(d2 * np.maximum(eigenvalues, 0.0))
-    angle = float(np.degrees(np.arctan2(eigenvectors[1, 1], eigenvectors[0, 1])))
-    return Ellipse((float(mean_px[0]), float(mean_px[1])), float(major), float(minor),
-                   angle=angle, fill=False, **style)
+HDR_GRID = 240
+"""Grid points per axis of the view on which the highest-density regions are traced."""
+#: Smallest margin around the drawn track, pixels, and the share of its extent added.
+VIEW_MARGIN_PX = 12.0
+VIEW_MARGIN_SHARE = 0.25
+#: The shorter side of the view is at least this share of the longer one.
+VIEW_MIN_ASPECT = 0.75
+#: Line style of each future step's region (by rank of the step: the first, the second, ...).
+STEP_STYLES = ('dashed', 'solid', 'dotted', 'dashdot')
+COLORS = ('tab:red', 'tab:blue', 'tab:orange', 'tab:purple', 'tab:brown', 'tab:gray',
+          'tab:olive', 'tab:cyan')
 
 
-HDR_GRID = 200
-"""Grid points per axis for the highest-density contours of a mixture."""
+def example_view(points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` corners, pixels, of the view on ``[P, 2]`` points: their bounding box
+    with a margin, widened so that neither side is much shorter than the other."""
+    finite = points_px[np.isfinite(points_px).all(axis=1)]
+    low, high = finite.min(axis=0), finite.max(axis=0)
+    span = high - low
+    margin = max(VIEW_MARGIN_PX, VIEW_MARGIN_SHARE * float(span.max()))
+    side = np.maximum(span + 2 * margin, VIEW_MIN_ASPECT * float(span.max() + 2 * margin))
+    centre = (low + high) / 2
+    return centre - side / 2, centre + side / 2
 
 
-def _hdr_contours(axes: Axes, mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
-                  color: str) -> None:
-    """Draw the 68.27 % / 95.45 % highest-density contours of one 2-D Gaussian mixture.
-
-    Args:
-        axes: Matplotlib axes.
-        mean_px: ``[K, 2]`` component means.
-        cov_px2: ``[K, 2, 2]`` component covariances.
-        weight: ``[K]`` weights.
-        color: Line colour.
-    """
-    thresholds = hdr_log_density_thresholds(mean_px[None], cov_px2[None], weight[None])[0]
-    # A square grid around the mixture mean, 2.5 times the moment-matched 2-sigma radius: a
-    # heavy-tailed mixture's 95 % region reaches past that ellipse, but not this far.
-    mean = weight @ mean_px  # [2]
-    spread = mean_px - mean
-    total = np.einsum('k,kij->ij', weight, cov_px2) + np.einsum('k,ki,kj->ij', weight, spread,
-                                                                  spread)
-    reach = 2.5 * math.sqrt(D2_2SIGMA * float(np.linalg.eigvalsh(total)[-1]))
-    low, high = mean - reach, mean + reach
+def _region(axes: Axes, low: np.ndarray, high: np.ndarray, mean_px: np.ndarray,
+            cov_px2: np.ndarray, weight: np.ndarray, probability: float, color: str,
+            linestyle: str) -> str:
+    """Trace the highest-density region of probability ``probability`` of one 2-D mixture
+    (``[K, 2]`` means, ``[K, 2, 2]`` covariances, ``[K]`` weights) inside the view ``low`` ..
+    ``high``. Returns ``'inside'``, ``'beyond'`` (it reaches past the view) or ``'covers'`` (it
+    holds the whole view, so no line is drawn)."""
+    threshold = hdr_log_density_thresholds(mean_px[None], cov_px2[None], weight[None],
+                                           (probability,))[0, 0]
     u = np.linspace(low[0], high[0], HDR_GRID)
     v = np.linspace(low[1], high[1], HDR_GRID)
-    grid = np.stack(np.meshgrid(u, v), axis=-1).reshape(-1, 1, 2)  # [G, 1, 2]
+    grid = np.stack(np.meshgrid(u, v), axis=-1).reshape(-1, 2)  # [G, 2]
     count = grid.shape[0]
     log_density = mixture_log_prob(np.broadcast_to(mean_px, (count, *mean_px.shape)),
                                    np.broadcast_to(cov_px2, (count, *cov_px2.shape)),
                                    np.broadcast_to(weight, (count, *weight.shape)),
-                                   grid[:, 0]).reshape(HDR_GRID, HDR_GRID)
-    # Ascending levels: the 95.45 % region has the lower density threshold. The view should
-    # follow the contours, not the grid they were traced on.
-    limits = axes.dataLim.frozen()
-    contours = axes.contour(u, v, log_density, levels=[thresholds[1], thresholds[0]],
-                            colors=[color], linewidths=0.9, linestyles='solid', alpha=0.7)
-    axes.dataLim.set(limits)
-    segments = [segment for level in contours.allsegs for segment in level if len(segment)]
-    if segments:
-        axes.update_datalim(np.concatenate(segments))
+                                   grid).reshape(HDR_GRID, HDR_GRID)
+    inside = log_density >= threshold
+    if inside.any() and not inside.all():
+        axes.contour(u, v, log_density, levels=[threshold], colors=[color], linewidths=1.0,
+                     linestyles=linestyle, alpha=0.8)
+    border = np.concatenate([inside[0], inside[-1], inside[:, 0], inside[:, -1]])
+    return 'covers' if inside.all() else 'beyond' if border.any() else 'inside'
+
+
+def _border_in_view(low: np.ndarray, high: np.ndarray, width: float, height: float) -> bool:
+    """True if an edge of the ``width`` x ``height`` image crosses the view ``low`` .. ``high``."""
+    spans_u = low[0] < width and high[0] > 0
+    spans_v = low[1] < height and high[1] > 0
+    crosses_u = any(low[0] <= edge <= high[0] for edge in (0.0, width))
+    crosses_v = any(low[1] <= edge <= high[1] for edge in (0.0, height))
+    return bool((crosses_u and spans_v) or (crosses_v and spans_u))
+
+
+def _extent_note(extents: Mapping[int, str]) -> str:
+    """The legend's note on the regions that are not wholly in view (``step -> extent``)."""
+    parts = []
+    for extent, text in (('beyond', 'reaches past the view'), ('covers', 'holds the view')):
+        steps = [str(step) for step, e in extents.items() if e == extent]
+        if steps:
+            parts.append(f'{" and ".join(steps)} {text}')
+    return f' (region at {"; ".join(parts)})' if parts else ''
 
 
 def plot_example(path: str | Path, windows: Windows, index: int,
-                 predictions: Mapping[str, Prediction],
-                 ellipse_steps: Sequence[int] = (8, 12)) -> Path:
-    """Draw one window: observed track, ground truth, each model's mean and 1/2-sigma regions.
+                 predictions: Mapping[str, Prediction], **options: object) -> Path:
+    """:func:`example_figure` written to the PNG ``path`` (atomically)."""
+    figure = example_figure(windows, index, predictions, **options)  # type: ignore[arg-type]
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format='png', bbox_inches='tight')  # the legend is outside
+    return path
 
-    The image axes are drawn like the image (v down). At the given future steps (1-based), a
-    single Gaussian gets its 1/2-sigma ellipses, and a mixture the contours of its 68.27 % /
-    95.45 % highest-density regions (the moment-matched ellipse of a mixture with a wide
-    low-weight component is much larger than where its mass is). Written atomically.
+
+def example_figure(windows: Windows, index: int, predictions: Mapping[str, Prediction],
+                   region_steps: Sequence[int] = (8, 12),
+                   probability: float = COVERAGE_PROBABILITIES[0]) -> Figure:
+    """Draw one window: the observed track, the truth, each model's mean forecast and its
+    highest-density region of ``probability`` at the future steps ``region_steps`` (1-based).
+
+    The view is zoomed on the track, the truth and the forecast means (with a margin), drawn
+    like the image (v down), with the image border where it is in view. Regions are traced
+    exactly inside the view (a mixture's moment-matched ellipse is much larger than where its
+    mass is); the legend, outside the axes, says which regions reach beyond the view.
 
     Args:
-        path: Output PNG.
         windows: The evaluated windows.
         index: Which window to draw.
         predictions: Model name -> predictions for all windows.
-        ellipse_steps: Future steps that get ellipses.
+        region_steps: Future steps that get their region.
+        probability: Probability mass of the drawn regions (default 1σ, 68.27 %: the 2σ
+            region of a mixture with a wide low-weight component often holds the whole
+            view).
     """
     observed = windows.observed_px[index]  # [O, 2] px
     future = windows.future_px[index]  # [N, 2] px
-    figure = Figure(figsize=(7.0, 5.6), dpi=110)
+    means = {model: prediction.point_px()[index] for model, prediction in predictions.items()}
+    low, high = example_view(np.vstack([observed, future, *means.values()]))
+    figure = Figure(figsize=(8.6, 5.4), dpi=110)
     FigureCanvasAgg(figure)
     axes = figure.add_subplot()
-    axes.plot(observed[:, 0], observed[:, 1], 'o-', color='black', ms=3, lw=1.2,
-              label='observed')
+    width, height = (float(x) for x in windows.image_size_px[index])
+    if width > 0 and height > 0 and _border_in_view(low, high, width, height):
+        axes.add_patch(Rectangle((0.0, 0.0), width, height, fill=False, color='black',
+                                 lw=1.5, label=f'image border ({width:g} x {height:g} px)'))
+    axes.plot(observed[:, 0], observed[:, 1], 'o-', color='black', ms=3.5, lw=1.2,
+              label='observed', zorder=4)
     truth = np.vstack([observed[-1:], future])
-    axes.plot(truth[:, 0], truth[:, 1], 'o-', color='tab:green', ms=3, lw=1.2,
-              label='ground truth')
-    colors = ['tab:red', 'tab:blue', 'tab:orange', 'tab:purple', 'tab:brown', 'tab:gray']
-    for color, (model, prediction) in zip(colors, predictions.items(), strict=False):
-        mean = prediction.point_px()[index]  # [N, 2] px
-        cov = prediction.moment_matched_cov_px2()[index]  # [N, 2, 2] px^2
+    axes.plot(truth[:, 0], truth[:, 1], 'o-', color='tab:green', ms=3.5, lw=1.2,
+              label='ground truth', zorder=4)
+    marked = [step for step in region_steps if step <= future.shape[0]]
+    if marked:
+        axes.plot(future[np.array(marked) - 1, 0], future[np.array(marked) - 1, 1], 's',
+                  mfc='none', mec='tab:green', ms=9, zorder=4,
+                  label='truth at step ' + ', '.join(map(str, marked)))
+    for color, (model, prediction) in zip(COLORS, predictions.items(), strict=False):
+        mean = means[model]  # [N, 2] px
+        extents = {}
+        for k, step in enumerate(region_steps):
+            if step <= mean.shape[0]:
+                extents[step] = _region(axes, low, high, prediction.mean_px[index, step - 1],
+                                        prediction.cov_px2[index, step - 1],
+                                        prediction.weight[index, step - 1], probability,
+                                        color, STEP_STYLES[k % len(STEP_STYLES)])
         path_px = np.vstack([observed[-1:], mean])
-        axes.plot(path_px[:, 0], path_px[:, 1], '.--', color=color, ms=3, lw=1.0,
-                  label=_display(model))
-        for step in ellipse_steps:
-            if step > mean.shape[0]:
-                continue
-            if prediction.weight.shape[2] > 1:
-                _hdr_contours(axes, prediction.mean_px[index, step - 1],
-                              prediction.cov_px2[index, step - 1],
-                              prediction.weight[index, step - 1], color)
-                continue
-            for d2, alpha in ((D2_1SIGMA, 0.9), (D2_2SIGMA, 0.45)):
-                axes.add_patch(_ellipse(mean[step - 1], cov[step - 1], d2, color=color,
-                                        alpha=alpha, lw=0.9))
-    axes.set_aspect('equal', adjustable='datalim')
-    axes.invert_yaxis()
+        axes.plot(path_px[:, 0], path_px[:, 1], '.--', color=color, ms=3, lw=1.0, zorder=3,
+                  label=_display(model) + _extent_note(extents))
+    axes.set_xlim(low[0], high[0])
+    axes.set_ylim(high[1], low[1])  # v down, as in the image
+    axes.set_aspect('equal', adjustable='box')
     axes.set_xlabel('u / px')
     axes.set_ylabel('v / px')
     subset = 'clean' if windows.clean[index] else 'not clean'
-    steps = '/'.join(str(s) for s in ellipse_steps)
+    styles = ', '.join(f'step {s} {STEP_STYLES[k % len(STEP_STYLES)]}'
+                       for k, s in enumerate(region_steps))
     axes.set_title(f'{windows.sequence[index]}, frames {windows.start_frame[index]}+ '
-                   f'({subset}); 1σ/2σ regions at steps {steps}', fontsize=9)
-    axes.legend(fontsize=8, loc='best')
+                   f'({subset})\n{100 * probability:.1f} % highest-density regions: {styles}',
+                   fontsize=9)
+    axes.legend(fontsize=8, loc='upper left', bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     axes.grid(alpha=0.3)
-    figure.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        figure.savefig(tmp, format='png')
-    return path
+    return figure
 
 
 def plot_calibration(path: str | Path, rows: Sequence[CalibrationRow],
@@ -219,13 +250,12 @@ def plot_calibration(path: str | Path, rows: Sequence[CalibrationRow],
     subsets = list(dict.fromkeys(r.subset for r in rows))
     figure = Figure(figsize=(5.0 * len(subsets), 4.6), dpi=110)
     FigureCanvasAgg(figure)
-    colors = ['tab:red', 'tab:blue', 'tab:orange', 'tab:purple', 'tab:brown', 'tab:gray']
     for k, subset in enumerate(subsets):
         axes = figure.add_subplot(1, len(subsets), k + 1)
         axes.plot([0, 1], [0, 1], color='grey', linestyle=':', label='calibrated')
         mine = [r for r in rows if r.subset == subset and r.horizon == horizon]
         models = list(dict.fromkeys(r.model for r in mine))
-        for color, model in zip(colors, models, strict=False):
+        for color, model in zip(COLORS, models, strict=False):
             points = sorted((r.level, r.coverage) for r in mine if r.model == model)
             axes.plot(*zip(*points, strict=True), 'o-', color=color, ms=3, lw=1.2,
                       label=_display(model))
