@@ -126,11 +126,12 @@ COMMANDS = [
      ('convert-anti-uav', 'ann', '--per-sequence', '--out', 'OUT')),
     ('evaluate', PREDICT, ('evaluate', '--annotations', 'ann', '--out', 'OUT', '--models',
                            'linear,last_point', '--examples', '1', '--no-progress')),
-]
-#: Commands whose work takes long: only their read-only check is run.
-SLOW_COMMANDS = [
     ('flight-report', SYNTH, ('flight-report', '--count', '1', '--rate-hz', '50',
                               '--out', 'OUT')),
+]
+#: Commands run on a read-only folder only (training takes long; diversity and persistence
+#: write their files one by one, not as one output).
+READ_ONLY_COMMANDS = [
     ('train', PREDICT, ('train', '--data', 'ds', '--epochs', '1', '--out', 'OUT')),
     ('diversity', PREDICT, ('diversity', '--data', 'ds', '--out', 'OUT')),
     ('persistence --plot', PREDICT, ('persistence', 'ann', '--plot', 'OUT')),
@@ -211,8 +212,8 @@ def test_per_sequence_bags_killed_half_way_leave_no_bag(tmp_path: Path, existing
     assert hidden == []  # the killed run's partial folder is gone too
 
 
-@pytest.mark.parametrize(('name', 'module', 'args'), COMMANDS + SLOW_COMMANDS,
-                         ids=[c[0] for c in COMMANDS + SLOW_COMMANDS])
+@pytest.mark.parametrize(('name', 'module', 'args'), COMMANDS + READ_ONLY_COMMANDS,
+                         ids=[c[0] for c in COMMANDS + READ_ONLY_COMMANDS])
 def test_a_read_only_folder_is_refused_before_the_work(read_only: Path, inputs: Path,
                                                        name: str, module: str,
                                                        args: tuple[str, ...]) -> None:
