@@ -15,7 +15,10 @@ windows, and the 2σ HDR coverage at 12 frames, for the self-scored and the raw 
 sets are for evaluation only: nothing here trains on them.
 
     .venv/bin/python scripts/robustness.py [--work out/robustness] [--data ../shared/data]
-        [--model DIR] [--sets "EO sample,val"] [--raw MODEL [MODEL ...]]
+        [--model DIR] [--sets "EO sample,val"] [--raw MODEL [MODEL ...]] [--summary CSV]
+
+``--summary`` also writes the table as CSV (one row per set, subset and horizon), the input of
+``scripts/readme_figures.py``.
 """
 
 from __future__ import annotations
@@ -143,6 +146,8 @@ def main() -> int:
                         help='comma-separated substrings: only the sets whose name holds one')
     parser.add_argument('--raw', type=Path, nargs='+', default=None, metavar='MODEL',
                         help="only the raw models' ratios (no self-scoring), for these models")
+    parser.add_argument('--summary', type=Path, default=None, metavar='CSV',
+                        help='also write the table as CSV (docs/figures/robustness.csv)')
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     sets = build_sets(args.work.resolve(), args.data.resolve(), args.cameras)
@@ -155,8 +160,10 @@ def main() -> int:
     print('| set | windows (clean) | self-scored all | clean | raw model all | clean '
           '| 2σ HDR @12 self-scored all / clean | raw all / clean |')
     print('|---|---|---|---|---|---|---|---|')
+    summary: list[dict[str, Any]] = []
     for name, path in sets.items():
         rows = score(name, path, args.work.resolve(), args.model)
+        summary += summary_rows(name, rows)
         windows = rows[('kalman_cv', 'all', 12)]['windows']
         clean = rows[('kalman_cv', 'clean', 12)]['windows']
 
@@ -168,7 +175,38 @@ def main() -> int:
               f'| {ratios(rows, "rnn_mdn", "clean")} | {ratios(rows, "rnn_mdn_raw", "all")} '
               f'| {ratios(rows, "rnn_mdn_raw", "clean")} | {hdr("rnn_mdn")} '
               f'| {hdr("rnn_mdn_raw")} |', flush=True)
+    if args.summary is not None:
+        write_summary(args.summary, summary)
     return 0
+
+
+SUMMARY_COLUMNS = ('set', 'subset', 'horizon', 'windows', 'ratio_self_scored', 'ratio_raw',
+                   'hdr_2sigma_self_scored', 'hdr_2sigma_raw')
+
+
+def summary_rows(name: str, rows: dict) -> list[dict[str, Any]]:
+    """The CSV rows of one set: FDE ratios to the filter and 2σ HDR coverage."""
+    out = []
+    for subset in ('all', 'clean'):
+        for h in HORIZONS:
+            reference = float(rows[('kalman_cv', subset, h)]['fde_mean'])
+            own, raw = rows[('rnn_mdn', subset, h)], rows[('rnn_mdn_raw', subset, h)]
+            out.append({
+                'set': name, 'subset': subset, 'horizon': h,
+                'windows': rows[('kalman_cv', subset, h)]['windows'],
+                'ratio_self_scored': f"{float(own['fde_mean']) / reference:.4f}",
+                'ratio_raw': f"{float(raw['fde_mean']) / reference:.4f}",
+                'hdr_2sigma_self_scored': own['hdr_coverage_2sigma'],
+                'hdr_2sigma_raw': raw['hdr_coverage_2sigma']})
+    return out
+
+
+def write_summary(path: Path, rows: list[dict[str, Any]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open('w', newline='', encoding='utf-8') as handle:
+        writer = csv.DictWriter(handle, fieldnames=SUMMARY_COLUMNS, lineterminator='\n')
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 if __name__ == '__main__':

@@ -57,10 +57,15 @@ def metrics_markdown(rows: Sequence[MetricRow], *, title: str = 'Evaluation',
         lines.append('')
     models = list(dict.fromkeys(r.model for r in rows))
     horizons = sorted({r.horizon for r in rows})
+    counts = {r.subset: r.windows for r in rows}
+    all_clean = 'clean' in counts and counts.get('all') == counts['clean']
     for subset in dict.fromkeys(r.subset for r in rows):
+        if all_clean and subset == 'clean':
+            continue  # the same windows as 'all': the same table
         by_key = {(r.model, r.horizon): r for r in rows if r.subset == subset}
-        count = next(r.windows for r in rows if r.subset == subset)
-        lines += [f'## {SUBSET_TITLES.get(subset, subset)} ({count} windows)', '']
+        count = counts[subset]
+        note = '; every window is clean' if all_clean and subset == 'all' else ''
+        lines += [f'## {SUBSET_TITLES.get(subset, subset)} ({count} windows{note})', '']
         header = ['Approach'] + [f'{c} 8/{h}' for h in horizons for c in ('FDE/px', 'σ_FDE/px')]
         lines += ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
         for model in models:

@@ -13,8 +13,10 @@ from uav_predict.evaluation_figures import (
     _extent_note,
     example_figure,
     example_view,
+    metrics_markdown,
     plot_example,
 )
+from uav_predict.metrics import MetricRow
 from uav_predict.predictors.base import Prediction
 
 STEPS = 12
@@ -91,3 +93,19 @@ def test_the_legend_note_names_the_steps() -> None:
         ' (region at 8 reaches past the view; 12 holds the view)')
     assert _extent_note({8: 'beyond', 12: 'beyond'}) == (
         ' (region at 8 and 12 reaches past the view)')
+
+
+def _rows(all_windows: int, clean_windows: int) -> list[MetricRow]:
+    return [MetricRow('kalman_cv', subset, h, 1.0, 0.5, 0.9, 0.7, 3.0, 0.7, 0.95, 0.7, 0.95,
+                      count)
+            for subset, count in (('all', all_windows), ('clean', clean_windows))
+            for h in (8, 10, 12)]
+
+
+def test_one_table_when_every_window_is_clean() -> None:
+    both = metrics_markdown(_rows(91, 60))
+    assert '## All windows (91 windows)' in both and '## Clean windows (60 windows)' in both
+    one = metrics_markdown(_rows(91, 91))
+    assert '## All windows (91 windows; every window is clean)' in one
+    assert 'Clean windows' not in one
+    assert one.count('| Kalman filter (CV) | 12 |') == 1
