@@ -22,14 +22,14 @@ the missing predictions are counted, logged and listed, and metrics are written 
 windows that did get one (an error, exit code 1, if none did). The node exits when done.
 
 Whose predictions count: only the predictor ``predictor_node`` (default ``/predictor``; empty =
-the first node that answers) may publish on the topics the evaluator reads (predictions,
-model report, ``/diagnostics``), and only the evaluator on what it replays. Any other
-publisher seen there, a second writer betrayed by the matched-publisher count or by
-publication sequence numbers, two nodes of the predictor's name, or (``predictor_pid``, which
-``uav-launch evaluate`` sets) a predictor in another process than the one started, is a
-violation (:mod:`uav_predict.ros.graph_trust`): the replay stops, no metrics are written and
-the exit code is 1. Of the predictor's own answers, one for a stamp never sent or a second one
-for a stamp (the first is kept) is ignored, counted and listed in metrics.md.
+the first node that answers) may publish on the topics the evaluator reads (predictions, its
+model report and its own diagnostics), and only the evaluator on what it replays. Any other
+publisher there, a second writer betrayed by the matched-publisher count or by publication
+sequence numbers, two nodes of the predictor's name, or (``predictor_pid``, which ``uav-launch
+evaluate`` sets) a predictor in another process than the one started, is a violation
+(:mod:`uav_predict.ros.graph_trust`): the replay stops, no metrics are written, exit code 1.
+Of the predictor's own answers, one for a stamp never sent or a second one for a stamp (the
+first is kept) is ignored, counted and listed in metrics.md.
 
 Which model answered: the predictor publishes it, latched, on ``<predictor_node>/model``
 (:data:`uav_predict.ros.predictor_node.MODEL_TOPIC`). With ``expected_model`` set (``uav-launch

@@ -1,15 +1,17 @@
-"""What a predictor's self-scoring measured of itself, read from its ``/diagnostics``, for the
+"""What a predictor's self-scoring measured of itself, read from its diagnostics, for the
 live evaluator's ``metrics.md`` (the same lines ``uav-predict evaluate`` writes offline).
 
 The predictor reports, per camera, ``self-scoring <camera>`` values in its periodic
-DiagnosticArray (:mod:`uav_predict.ros.predictor_diagnostics`). After a replay the evaluator
+DiagnosticArray (:mod:`uav_predict.ros.predictor_diagnostics`), on ``/diagnostics`` and on its
+own ``<predictor>/diagnostics``; the watch reads the latter, which only the predictor
+publishes. After a replay the evaluator
 waits for one that was published after the last prediction it received: its header stamp
 (the predictor clock's now) at or after the evaluator's wall-clock time of that prediction,
 so it holds every forecast whose truth the replay sent. Matched by the status name
 ``predictor: <node name>`` and its ``hardware_id``, the predictor's fully qualified name (so
 ``/cam1/predictor`` is not taken for ``/cam2/predictor``). With a
 :class:`~uav_predict.ros.graph_trust.GraphTrust`, a report is taken only when it can have
-come from that predictor alone (anyone may publish on ``/diagnostics``).
+come from that predictor alone.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from uav_predict.ros.conversions import stamp_to_ns
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES, SELF_SCORE_KEY, status_name
-from uav_predict.ros.predictor_node import DIAGNOSTICS_TOPIC
+from uav_predict.ros.predictor_node import OWN_DIAGNOSTICS_TOPIC
 from uav_predict.self_scoring import self_score_line
 
 #: Longest camera name or summary copied (characters); a summary is about 250.
@@ -48,15 +50,17 @@ class SelfScoreWatch:
         self.stamp_ns: int | None = None
         self.values: list[tuple[str, str]] = []
         self._trust = trust
+        #: The predictor's own diagnostics topic.
+        self.topic = predictor_node.rstrip('/') + '/' + OWN_DIAGNOSTICS_TOPIC.removeprefix('~/')
         subscription = node.create_subscription(
-            DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+            DiagnosticArray, self.topic, self._on_diagnostics,
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE))
         if trust is not None:
-            trust.watch_output(DIAGNOSTICS_TOPIC, subscription)
+            trust.watch_output(self.topic, subscription)
 
     def _on_diagnostics(self, msg: DiagnosticArray, info: dict[str, Any]) -> None:
-        if self._trust is not None and not self._trust.message(DIAGNOSTICS_TOPIC, info):
+        if self._trust is not None and not self._trust.message(self.topic, info):
             return
         for status in msg.status:
             if status.name != self.status_name or status.hardware_id != self.hardware_id:
