@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_common.limits import check_seed
 from uav_predict.data.windows import HORIZONS, cut_windows
 from uav_predict.errors import EvaluationError
 from uav_predict.evaluation import (
@@ -47,7 +48,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help='largest second difference in a clean window, px')
     parser.add_argument('--examples', type=int, default=6,
                         help='number of example PNGs (0 for none)')
-    parser.add_argument('--seed', type=int, default=0, help='seed for choosing examples')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='seed for choosing examples, 0 to 2**63 - 1 (default 0)')
     parser.add_argument('--hdr-samples', type=int, default=HDR_SAMPLES, metavar='N',
                         help="Monte-Carlo draws per window for a mixture's HDR coverage and "
                              f'calibration curve, spread evenly over its components (default '
@@ -58,6 +60,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``uav-predict evaluate``."""
+    check_seed(args.seed)
     if args.examples < 0:
         msg = f'--examples={args.examples} is invalid: must be >= 0'
         raise EvaluationError(msg)

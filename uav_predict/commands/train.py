@@ -12,8 +12,9 @@ import shlex
 import sys
 from pathlib import Path
 
-from uav_common.configuration import from_mapping
+from uav_common.configuration import from_mapping, require
 from uav_common.files import check_writable_folder
+from uav_common.limits import check_seed
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.data.synthetic import tracks_from_dataset
 from uav_predict.errors import UavPredictError
@@ -33,13 +34,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         '(default: the built-in defaults, the shipped recipe of '
                         'config/defaults/train.yaml)')
     seeds = parser.add_mutually_exclusive_group()
-    seeds.add_argument('--seed', type=int, help='overrides train.seed')
+    seeds.add_argument('--seed', type=int, help='overrides train.seed (0 to 2**63 - 1)')
     seeds.add_argument('--seeds', type=_seed_list, metavar='S1,S2,...',
                        help='train an ensemble: one member per seed in OUT/seed<S>/, then '
                        'OUT/ensemble.yaml')
     parser.add_argument('--workers', type=int, default=1,
                         help='with --seeds: members trained at the same time, one process '
-                        'each (default 1)')
+                        'each (default 1; never more than the usable cores or the seeds)')
     parser.add_argument('--epochs', type=int, help='overrides train.epochs')
     parser.add_argument('--resume', action='store_true',
                         help='continue the run in --out from its last.pt')
@@ -78,6 +79,11 @@ def _command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uav-predict train``."""
+    if args.seed is not None:
+        check_seed(args.seed)
+    for seed in args.seeds or ():
+        check_seed(seed, '--seeds')
+    require(args.workers >= 1, '--workers', args.workers, 'an integer >= 1')
     check_writable_folder(args.out)  # before any data is loaded: a bad --out fails at once
     config = with_overrides(load_run_config(args.config), seed=args.seed, epochs=args.epochs)
     if args.workers != 1 and args.seeds is None:

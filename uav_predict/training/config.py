@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from uav_common.configuration import from_mapping, load_yaml, require, to_mapping
+from uav_common.limits import SEED_MAX
 from uav_predict.data.augment import AugmentConfig
 from uav_predict.model import ModelConfig
 
@@ -21,7 +22,8 @@ class TrainConfig:
     paper's run is config/paper/train.yaml: stride 2, 100 epochs, patience 10).
 
     Attributes:
-        seed: Seeds the split, the initial weights, augmentation and shuffling.
+        seed: Seeds the split, the initial weights, augmentation and shuffling
+            (``0 .. 2**63 - 1``).
         stride: Frames between the starts of consecutive windows of a track.
         validation_fraction: Fraction of tracks (not windows) held out for validation.
         batch_size: Windows per optimiser step.
@@ -56,6 +58,7 @@ class TrainConfig:
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
                     name, value, f'an integer >= {low}')
+        require(self.seed <= SEED_MAX, 'seed', self.seed, f'an integer from 0 to {SEED_MAX}')
         require(0.0 < self.validation_fraction < 1.0, 'validation_fraction',
                 self.validation_fraction, 'a fraction strictly between 0 and 1')
         require(math.isfinite(self.learning_rate) and self.learning_rate > 0, 'learning_rate',

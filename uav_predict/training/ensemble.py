@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from uav_common.configuration import require
 from uav_common.files import atomic_write_text
+from uav_common.limits import SEED_MAX, capped_workers
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE, ensemble_from_spec
@@ -54,7 +55,8 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
         seeds: Distinct non-negative training seeds, one member each, in ``ensemble.yaml``'s
             order.
         workers: Members trained at the same time, each in its own spawned process
-            (1 = one after another in this process).
+            (1 = one after another in this process); at most the usable cores and the
+            members (one log line says when fewer than asked).
         resume: Continue every member that has a ``last.pt``; start the others.
         progress: Progress bars (per epoch with one worker, per member with several).
 
@@ -62,7 +64,8 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
         The members' results, in the order of ``seeds``.
 
     Raises:
-        ConfigError: On an empty, repeated or negative seed list, or ``workers < 1``.
+        ConfigError: On an empty or repeated seed list, a seed outside ``0 .. 2**63 - 1``,
+            or ``workers < 1``.
         UavPredictError: If, without ``resume``, ``out_dir`` already holds an ensemble or a
             member run; or if a member fails (named by its seed). Queued members are then
             not started, running ones finish; every finished epoch stays on disk for
@@ -71,9 +74,10 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
     """
     out_dir = Path(out_dir)
     seeds = list(seeds)
-    require(bool(seeds) and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
-                                for s in seeds) and len(set(seeds)) == len(seeds),
-            'seeds', seeds, 'a non-empty list of distinct integers >= 0')
+    require(bool(seeds) and all(isinstance(s, int) and not isinstance(s, bool)
+                                and 0 <= s <= SEED_MAX for s in seeds)
+            and len(set(seeds)) == len(seeds),
+            'seeds', seeds, f'a non-empty list of distinct integers from 0 to {SEED_MAX}')
     require(isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1,
             'workers', workers, 'an integer >= 1')
     members = [out_dir / member_name(seed) for seed in seeds]
@@ -92,7 +96,8 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
     options: _MemberOptions = {'frames': frames, 'data_path': data_path,
                                'command_line': command_line}
     results: dict[int, TrainResult] = {}
-    if workers == 1 or len(jobs) == 1:
+    workers = capped_workers(workers, len(jobs), tasks_name='ensemble members')
+    if workers == 1:
         for seed, member, member_config, member_resume in jobs:
             LOG.info('member %s', member_name(seed))
             try:
@@ -102,8 +107,7 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
                 msg = f'ensemble member {member_name(seed)} failed: {exc}'
                 raise UavPredictError(msg) from exc
     else:
-        results = _train_members_in_processes(tracks, jobs, min(workers, len(jobs)), options,
-                                              progress)
+        results = _train_members_in_processes(tracks, jobs, workers, options, progress)
     names = [member_name(seed) for seed in seeds]
     atomic_write_text(out_dir / ENSEMBLE_FILE, yaml.safe_dump({'members': names},
                                                               default_flow_style=None))

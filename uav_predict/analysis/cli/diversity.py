@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uav_common.limits import check_seed
 from uav_predict.analysis.diversity import write_diversity
 from uav_predict.analysis.prototypes import PrototypeConfig
 
@@ -31,13 +32,15 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--fit-on', default='union',
                         help='with several inputs: fit the shared prototypes on "union" '
                              '(default) or on the input with this name')
-    parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='random seed, 0 to 2**63 - 1 (default 0)')
     parser.add_argument('--augment', type=Path, default=None, metavar='TRAIN_CONFIG',
                         help='apply the augment: section of this training config to synthetic '
                              'inputs (label artefacts as in training), per --length frames')
 
 
 def run(args: argparse.Namespace) -> int:
+    check_seed(args.seed)
     config = PrototypeConfig(length=args.length, stride=args.stride, prototypes=args.prototypes,
                              scale=args.scale, min_scale_px=args.min_scale_px)
     for line in write_diversity(args.data, args.out, config=config, names=args.name,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from uav_common.limits import check_seed
 from uav_predict.analysis.ratio_ci import BootstrapConfig, build_pair, ratio_report
 
 
@@ -23,10 +24,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--draws', type=int, default=defaults.draws,
                         help='bootstrap draws (default %(default)s)')
     parser.add_argument('--seed', type=int, default=defaults.seed,
-                        help='seed of the resampling (default %(default)s)')
+                        help='seed of the resampling, 0 to 2**63 - 1 (default %(default)s)')
 
 
 def run(args: argparse.Namespace) -> int:
+    check_seed(args.seed)
     config = BootstrapConfig(block=args.block, draws=args.draws, seed=args.seed)
     names, predictors = build_pair(args.models, args.model, args.reference_model)
     for path in args.data:
