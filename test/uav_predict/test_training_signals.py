@@ -19,6 +19,7 @@ import yaml
 from process_tree import alive, command_line, descendants, kill_all, stop, wait_until
 from test_training import write_synthetic_dataset
 
+from uav_common.limits import usable_cores
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.errors import CheckpointError
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, RnnMdnPredictor, load_predictor
@@ -66,6 +67,8 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(usable_cores() < 2,
+                    reason='two member processes need two cores (fewer are not started)')
 @pytest.mark.parametrize('how', ['SIGKILL', 'SIGTERM', 'SIGINT', 'SIGINT to the group'])
 def test_members_stop_with_the_parent(tmp_path: Path, project_root: Path, dataset: Path,
                                       how: str) -> None:
