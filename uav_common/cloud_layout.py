@@ -176,6 +176,11 @@ def read_points(fields: Sequence[Field], point_step: int, width: int, height: in
         required: Field name -> accepted PointField datatypes.
         optional: The same for fields that may be absent (absent ones are left out).
 
+    The sizes are checked (``row_step x height`` must be the data's length) before any point
+    is read, and the read is one strided copy: its cost follows the data's size, never the
+    ``height`` a header claims (a cloud of no points with ``height`` 2^32 - 1 is as cheap as
+    any empty one).
+
     Raises:
         CloudLayoutError: On a missing or mistyped field, a field past ``point_step``, or
             sizes that do not add up.
@@ -204,17 +209,22 @@ def read_points(fields: Sequence[Field], point_step: int, width: int, height: in
         names.append(name)
         formats.append(order + _NUMPY_OF[field.datatype])
         offsets.append(field.offset)
-    if (width < 0 or height < 0 or row_step * height != len(data)
-            or point_step * width > row_step):
+    if (width < 0 or height < 0 or row_step < 0 or row_step * height != len(data)
+            or point_step * width > row_step or (width > 0 and point_step < 1)):
         msg = (f'{what} holds {len(data)} bytes, expected row_step {row_step} x height '
                f'{height} with width {width} x point_step {point_step}')
         raise CloudLayoutError(msg)
     dtype = np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
                       'itemsize': point_step})
-    rows = [np.frombuffer(data, dtype=dtype, count=width, offset=r * row_step)
-            for r in range(height) if width]
-    points = np.concatenate(rows) if rows else np.empty(0, dtype=dtype)
-    return points.astype([(n, points.dtype[n].newbyteorder('=')) for n in names])
+    native = [(n, dtype[n].newbyteorder('=')) for n in names]
+    if width == 0 or height == 0:
+        # no point, however many (empty) rows the header claims: no per-row work
+        return np.empty(0, dtype=native)
+    # One strided view of all rows: row_step >= width x point_step >= 1 here, so height is
+    # at most len(data) and the read costs O(data), not O(height).
+    rows = np.ndarray((height, width), dtype=dtype, buffer=data,
+                      strides=(row_step, point_step))
+    return rows.reshape(-1).astype(native)
 
 
 def unpack_detections(fields: Sequence[Field], point_step: int, width: int, height: int,
