@@ -4,7 +4,8 @@
 # Read-only after start: observation_topics, detection_topics, reliability, depth, model_dir,
 # use_model, horizon, torch_threads, batch_window_s, executor, camera_info_topics,
 # image_width_px, image_height_px, max_pending, idle_timeout_s, diagnostics_period_s.
-# The others can be changed at run time (validated).
+# The others can be changed at run time (validated). Every number has a range, refused outside
+# (docs/ROS_INTERFACE.md, "Parameter ranges"; `ros2 param describe` shows it).
 predictor:
   ros__parameters:
     # One target per topic; predictions go to <topic>/prediction{,/markers,/path}.

@@ -307,6 +307,108 @@ def load_yaml(cls: type[T], path: str | Path, *, section: str | None = None) -> 
         raise ConfigError(msg) from exc
 
 
+# --- numeric ranges -----------------------------------------------------------------------------
+
+#: Key of a :class:`Range` in a dataclass field's ``metadata`` (see :func:`ranged`).
+RANGE_KEY = 'uav_range'
+
+
+def _number_text(value: float) -> str:
+    if isinstance(value, int) or (value.is_integer() and abs(value) < 1e15):
+        return str(int(value))
+    return repr(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The values a numeric config field accepts.
+
+    ``low <= value <= high`` (``low < value`` when ``low_open``), and also exactly 0 when
+    ``zero_off`` (0 switches the feature off). Upper bounds keep what a value sizes (arrays,
+    queues, messages, timer periods) bounded, so a configuration that passes never allocates
+    without limit. The value must be finite; an integer field takes only integers, a float
+    field integers or floats, never booleans.
+
+    Attributes:
+        low: Smallest value (or the open lower end, see ``low_open``).
+        high: Largest value.
+        low_open: ``low`` itself is not allowed.
+        zero_off: 0 is allowed besides the range.
+        unit: What the number counts (``seconds``), for the error message; '' for none.
+    """
+
+    low: float
+    high: float
+    low_open: bool = False
+    zero_off: bool = False
+    unit: str = ''
+
+    def admits(self, value: Any, *, integer: bool) -> bool:
+        """Whether ``value`` is of the field's kind and in range."""
+        if isinstance(value, bool) or not isinstance(value, int if integer else int | float):
+            return False
+        if isinstance(value, float) and not (value == value and abs(value) != float('inf')):
+            return False
+        if self.zero_off and value == 0:
+            return True
+        above = value > self.low if self.low_open else value >= self.low
+        return above and value <= self.high
+
+    def describe(self, *, integer: bool) -> str:
+        """The expectation in words: ``an integer in 1..1000``, ``a number of seconds in
+        (0, 3600]``, ``0 (off) or a number in [0.01, 3600]``."""
+        low, high = _number_text(self.low), _number_text(self.high)
+        kind = 'an integer' if integer else 'a number'
+        if self.unit:
+            kind += f' of {self.unit}'
+        if integer:
+            interval = f'{low}..{high}'
+        else:
+            interval = f'{"(" if self.low_open else "["}{low}, {high}]'
+        return f'{"0 (off) or " if self.zero_off else ""}{kind} in {interval}'
+
+
+def ranged(default: int | float, low: float, high: float, *, low_open: bool = False,
+           zero_off: bool = False, unit: str = '') -> Any:
+    """A dataclass ``field`` with ``default`` and a :class:`Range` in its metadata.
+
+    The field is an integer field when ``default`` is an int, else a float field;
+    :func:`require_ranges` checks it, and the ROS parameter declaration publishes the range
+    in the parameter's descriptor.
+    """
+    if not low <= default <= high and not (zero_off and default == 0):
+        msg = f'default {default} outside its own range {low}..{high}'
+        raise ValueError(msg)
+    bounds = Range(low, high, low_open, zero_off, unit)
+    return dataclasses.field(default=default, metadata={RANGE_KEY: bounds})
+
+
+def field_range(field: dataclasses.Field) -> tuple[Range, bool] | None:
+    """``(range, integer field)`` of a field declared with :func:`ranged`, or None."""
+    bounds = field.metadata.get(RANGE_KEY)
+    if bounds is None:
+        return None
+    default = field.default
+    return bounds, isinstance(default, int) and not isinstance(default, bool)
+
+
+def require_ranges(obj: Any) -> None:
+    """Check every :func:`ranged` field of dataclass instance ``obj`` (for ``__post_init__``).
+
+    Raises:
+        ConfigValueError: For the first field out of its range, naming the field, its value
+            and the range.
+    """
+    for f in dataclasses.fields(obj):
+        found = field_range(f)
+        if found is None:
+            continue
+        bounds, integer = found
+        value = getattr(obj, f.name)
+        require(bounds.admits(value, integer=integer), f.name, value,
+                bounds.describe(integer=integer))
+
+
 def require(condition: bool, field: str, value: Any, expectation: str) -> None:
     """Raise ConfigError naming ``field`` and ``value`` unless ``condition`` holds.
 

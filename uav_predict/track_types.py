@@ -5,14 +5,13 @@ per-call batches) and its counters. ROS-free.
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from uav_common.configuration import require
+from uav_common.configuration import ranged, require, require_ranges
 from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import Prediction
 
@@ -24,6 +23,14 @@ VALID, NOT_SEEN, INFINITE, BAD_STAMP, BAD_SHAPE, BEYOND = range(6)
 #: Why an observation of each invalid outcome ends its key's track.
 END_REASON = {NOT_SEEN: 'not seen', INFINITE: 'not seen', BAD_STAMP: 'bad stamp',
               BAD_SHAPE: 'invalid observation', BEYOND: 'invalid observation'}
+
+
+#: Upper bounds of :class:`TrackerConfig`: a time in seconds, points kept per track, live
+#: tracks, and points of all tracks together (history x max_tracks).
+MAX_SECONDS = 3600.0
+MAX_HISTORY = 1000
+MAX_TRACKS = 100_000
+MAX_TRACK_POINTS = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -42,28 +49,27 @@ class TrackerConfig:
             newest frame is evicted, seconds; ``max_gap_s`` if that is longer (so that
             eviction never changes a prediction).
         max_tracks: Most tracks alive at once; a new one beyond is refused (counted, logged).
+
+    Ranges (``ros2 param describe`` shows them): ``max_gap_s`` and ``track_timeout_s`` in
+    (0, :data:`MAX_SECONDS`], ``history`` 1..:data:`MAX_HISTORY`, ``max_tracks``
+    1..:data:`MAX_TRACKS`, and ``history x max_tracks <= MAX_TRACK_POINTS`` (the track
+    state's size: 160 MB of points at most).
     """
 
-    max_gap_s: float = 0.25
-    history: int = 8
+    max_gap_s: float = ranged(0.25, 0.0, MAX_SECONDS, low_open=True, unit='seconds')
+    history: int = ranged(8, 1, MAX_HISTORY)
     self_scoring: bool = True
-    track_timeout_s: float = 1.0
-    max_tracks: int = 1000
+    track_timeout_s: float = ranged(1.0, 0.0, MAX_SECONDS, low_open=True, unit='seconds')
+    max_tracks: int = ranged(1000, 1, MAX_TRACKS)
 
     def __post_init__(self) -> None:
-        require(isinstance(self.max_gap_s, int | float) and math.isfinite(self.max_gap_s)
-                and self.max_gap_s > 0, 'max_gap_s', self.max_gap_s,
-                'a finite number of seconds > 0')
+        require_ranges(self)
         require(isinstance(self.self_scoring, bool), 'self_scoring', self.self_scoring,
                 'true or false')
-        require(isinstance(self.history, int) and not isinstance(self.history, bool)
-                and self.history >= 1, 'history', self.history, 'an integer >= 1')
-        require(isinstance(self.track_timeout_s, int | float)
-                and not isinstance(self.track_timeout_s, bool)
-                and math.isfinite(self.track_timeout_s) and self.track_timeout_s > 0,
-                'track_timeout_s', self.track_timeout_s, 'a finite number of seconds > 0')
-        require(isinstance(self.max_tracks, int) and not isinstance(self.max_tracks, bool)
-                and self.max_tracks >= 1, 'max_tracks', self.max_tracks, 'an integer >= 1')
+        # the track state is one [max_tracks, history, 2] array at most: bound its size
+        require(self.history * self.max_tracks <= MAX_TRACK_POINTS, 'history', self.history,
+                f'at most {MAX_TRACK_POINTS // self.max_tracks} with max_tracks='
+                f'{self.max_tracks} (history x max_tracks <= {MAX_TRACK_POINTS})')
 
 
 @dataclass(frozen=True)

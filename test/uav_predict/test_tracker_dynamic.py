@@ -178,7 +178,7 @@ def test_eviction_never_changes_a_prediction(frames):
     """An evicted track (after at least ``max_gap_s``) would have ended on a gap at its next
     observation: the predictions equal those of a tracker that never evicts."""
     evicting = Tracker(TrackerConfig(track_timeout_s=0.01), None, kalman())  # max_gap_s: 0.25
-    keeping = Tracker(TrackerConfig(track_timeout_s=1e9), None, kalman())
+    keeping = Tracker(TrackerConfig(track_timeout_s=3600.0), None, kalman())  # the longest
     f = 0
     for advance, ids, lost in frames:
         f += advance

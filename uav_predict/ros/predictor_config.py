@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from uav_common.configuration import require, require_topic_names
+from uav_common.configuration import ranged, require, require_ranges, require_topic_names
 from uav_predict.predictors.base import Predictor
 from uav_predict.tracker import TrackerConfig
 
@@ -72,32 +72,39 @@ class PredictorNodeConfig:
             ``tracker.track_timeout_s`` so that a replay that stalls briefly keeps its tracks.
         diagnostics_period_s: Period of the ``/diagnostics`` message, seconds (0 = none).
         tracker: Track handling (gap, history, timeout, bound).
+
+    Every number has a range (:func:`uav_common.configuration.ranged`; the parameter
+    descriptors carry it, docs/ROS_INTERFACE.md lists them): the upper bounds keep what a
+    value sizes bounded (DDS histories, the pending queue, marker points, timer periods), so
+    a configuration that validates never allocates without limit. ``idle_timeout_s`` and
+    ``diagnostics_period_s`` take 0 (off) besides their range.
     """
 
     observation_topics: tuple[str, ...] = ('/uav/observation',)
     detection_topics: tuple[str, ...] = ()
     reliability: str = 'reliable'
-    depth: int = 50
+    depth: int = ranged(50, 1, 10_000)
     model_dir: str = ''
     use_model: bool = True
-    horizon: int = 12
-    torch_threads: int = 1
-    batch_window_s: float = 0.0
+    horizon: int = ranged(12, 1, 300)
+    torch_threads: int = ranged(1, 1, 256)
+    batch_window_s: float = ranged(0.0, 0.0, 1.0, unit='seconds')
     executor: str = 'events'
     publish_markers: bool = True
     marker_components: bool = False
     publish_path: bool = True
-    m_per_px: float = 0.001
-    ellipse_segments: int = 24
-    marker_lifetime_s: float = 0.5
-    rviz_every_n: int = 1
-    rviz_max_load: float = 0.15
+    m_per_px: float = ranged(0.001, 0.0, 1000.0, low_open=True, unit='metres per pixel')
+    ellipse_segments: int = ranged(24, 3, 128)
+    marker_lifetime_s: float = ranged(0.5, 0.0, 3600.0, low_open=True, unit='seconds')
+    rviz_every_n: int = ranged(1, 1, 1_000_000)
+    rviz_max_load: float = ranged(0.15, 0.0, 1.0, low_open=True)
     camera_info_topics: tuple[str, ...] = ('/camera/camera_info',)
-    image_width_px: int = 0
-    image_height_px: int = 0
-    max_pending: int = 1000
-    idle_timeout_s: float = 5.0
-    diagnostics_period_s: float = 1.0
+    image_width_px: int = ranged(0, 0, 100_000)
+    image_height_px: int = ranged(0, 0, 100_000)
+    max_pending: int = ranged(1000, 1, 100_000)
+    idle_timeout_s: float = ranged(5.0, 0.1, 86_400.0, zero_off=True, unit='seconds')
+    diagnostics_period_s: float = ranged(1.0, 0.01, 3600.0, zero_off=True,
+                                         unit='seconds')
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
@@ -121,25 +128,10 @@ class PredictorNodeConfig:
                 'camera_info_topics', self.camera_info_topics, 'a list of topic names')
         require_topic_names(topics, 'observation_topics')
         require_topic_names(self.camera_info_topics, 'camera_info_topics')
-        for name, low in (('depth', 1), ('horizon', 1), ('torch_threads', 1),
-                          ('ellipse_segments', 3), ('rviz_every_n', 1), ('image_width_px', 0),
-                          ('image_height_px', 0), ('max_pending', 1)):
-            value = getattr(self, name)
-            require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
-                    name, value, f'an integer >= {low}')
+        require_ranges(self)
         require((self.image_width_px > 0) == (self.image_height_px > 0), 'image_width_px',
                 (self.image_width_px, self.image_height_px),
                 'set together with image_height_px (both > 0) or both 0')
-        require(isinstance(self.rviz_max_load, int | float)
-                and not isinstance(self.rviz_max_load, bool) and 0 < self.rviz_max_load <= 1,
-                'rviz_max_load', self.rviz_max_load, 'a share of time, 0 < share <= 1')
-        for name in ('batch_window_s', 'm_per_px', 'marker_lifetime_s', 'idle_timeout_s',
-                     'diagnostics_period_s'):
-            value = getattr(self, name)
-            positive = name in ('m_per_px', 'marker_lifetime_s')
-            require(isinstance(value, int | float) and value == value and value != float('inf')
-                    and (value > 0 if positive else value >= 0), name, value,
-                    'a finite number ' + ('> 0' if positive else '>= 0'))
         for name in ('use_model', 'publish_markers', 'marker_components', 'publish_path'):
             require(isinstance(getattr(self, name), bool), name, getattr(self, name),
                     'true or false')

@@ -17,7 +17,8 @@
 
 Parameters are declared with dynamic typing so that a wrong type reaches the node's
 set-parameters callback (which names the field and the expected type) instead of rclpy's
-generic message.
+generic message. A field declared with :func:`uav_common.configuration.ranged` carries its
+range in the descriptor (an ``IntegerRange`` or ``FloatingPointRange``).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from uav_common.cloud_layout import CloudData
-from uav_common.configuration import from_mapping
+from uav_common.configuration import ConfigValueError, Range, field_range, from_mapping
 from uav_common.errors import ConfigError
 from uav_synth.camera import Intrinsics
 from uav_synth.errors import UavSynthError
@@ -262,12 +263,14 @@ class ParameterSpec:
         hint: The field's type annotation.
         default: The default as a ROS parameter value (tuples as lists).
         description: The field's line from the dataclass docstring, if any.
+        bounds: The field's range (:func:`uav_common.configuration.ranged`), or None.
     """
 
     name: str
     hint: Any
     default: Any
     description: str
+    bounds: Range | None = None
 
 
 def _optional_dataclass(hint: Any) -> type | None:
@@ -328,8 +331,9 @@ def parameter_specs(cls: type, *, prefix: str = '') -> list[ParameterSpec]:
             if value is not None:
                 specs += parameter_specs(sub, prefix=f'{name}.')
             continue  # optional section without a default: not a ROS parameter
+        found = field_range(f)
         specs.append(ParameterSpec(name, hints[f.name], _ros_value(value, hints[f.name]),
-                                   docs.get(f.name, '')))
+                                   docs.get(f.name, ''), found[0] if found else None))
     return specs
 
 
@@ -447,18 +451,46 @@ def declare_config_parameters(node: Any, cls: type, *, prefix: str = '',
     Returns:
         The specs, with prefixed names.
     """
+    from rclpy.exceptions import InvalidParameterValueException
+
     read_only = set(read_only)
     descriptions = descriptions or {}
     specs = []
     for spec in parameter_specs(cls):
-        full = ParameterSpec(f'{prefix}{spec.name}', spec.hint, spec.default,
-                             descriptions.get(spec.name, spec.description))
+        full = dataclasses.replace(spec, name=f'{prefix}{spec.name}',
+                                   description=descriptions.get(spec.name, spec.description))
         descriptor = ParameterDescriptor(
             description=f'{full.description} ({_type_name(spec.hint)})'.strip(),
             dynamic_typing=True, read_only=spec.name in read_only)
-        node.declare_parameter(full.name, full.default, descriptor)
+        if spec.bounds is not None:
+            _describe_range(descriptor, spec.bounds, integer=spec.hint is int)
+        try:
+            node.declare_parameter(full.name, full.default, descriptor)
+        except InvalidParameterValueException as exc:
+            # an override outside the descriptor's range: the same one-line error as the
+            # dataclass gives, not rclpy's exception
+            assert spec.bounds is not None
+            overrides = getattr(node, '_parameter_overrides', {})  # rclpy has no getter
+            value = overrides[full.name].value if full.name in overrides else exc
+            raise ConfigValueError(full.name, value,
+                                   spec.bounds.describe(integer=spec.hint is int)) from None
         specs.append(full)
     return specs
+
+
+def _describe_range(descriptor: ParameterDescriptor, bounds: Range, *, integer: bool) -> None:
+    """Put ``bounds`` into ``descriptor`` (``ros2 param describe`` shows it; rclpy refuses a
+    value of the field's type outside it). A range with 0 as the off value starts at 0, and
+    an open lower end is given closed: the config dataclass refuses those values itself."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange
+
+    low = 0.0 if bounds.zero_off else bounds.low
+    if integer:
+        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(bounds.high),
+                                                 step=0)]
+    else:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(low), to_value=float(bounds.high), step=0.0)]
 
 
 def current_values(node: Any, specs: Iterable[ParameterSpec]) -> dict[str, Any]:

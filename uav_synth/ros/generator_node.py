@@ -71,7 +71,7 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from uav_common.cloud_layout import pack_detections
-from uav_common.configuration import require, require_topic_name
+from uav_common.configuration import ranged, require, require_ranges, require_topic_name
 from uav_common.errors import ConfigError
 from uav_common.ros.node_main import print_invalid_parameters, run_node, spin_until_stopped
 from uav_synth.camera import frustum_corners
@@ -94,6 +94,8 @@ NODE_NAME = 'generator'
 LOG = logging.getLogger(__name__)
 _NS_PER_S = 1_000_000_000
 OUTPUTS = ('per_topic', 'multi_target')
+#: Most trajectory streams at once (``targets``, or ``uavs`` in one camera).
+MAX_STREAMS = 1000
 TF_STATIC_TOPIC = '/tf_static'
 
 
@@ -116,28 +118,26 @@ class GeneratorNodeConfig:
             detection PointCloud2 per frame on ``detections_topic``; needs ``targets`` 1).
         detections_topic: Topic of the multi-target detections; its namespace carries
             ``camera_info`` (multi_target) and the camera ``pose``.
+
+    Every number has a range (``ros2 param describe`` shows it): ``targets`` and ``uavs``
+    size the publishers and per-stream state (at most :data:`MAX_STREAMS`), ``speedup``
+    the timer period ((0, 1000]).
     """
 
-    seed: int = 0
-    count: int = 0
-    targets: int = 1
-    speedup: float = 1.0
+    seed: int = ranged(0, 0, 2**63 - 1)
+    count: int = ranged(0, 0, 10**9)
+    targets: int = ranged(1, 1, MAX_STREAMS)
+    speedup: float = ranged(1.0, 0.0, 1000.0, low_open=True)
     namespace: str = '/uav'
     world_frame: str = 'world'
     camera_frame: str = 'camera_optical'
-    max_rejections: int = 1000
-    uavs: int = 1
+    max_rejections: int = ranged(1000, 1, 10**9)
+    uavs: int = ranged(1, 1, MAX_STREAMS)
     output: str = 'per_topic'
     detections_topic: str = '/camera/detections'
 
     def __post_init__(self) -> None:
-        for name, low in (('seed', 0), ('count', 0), ('targets', 1), ('max_rejections', 1),
-                          ('uavs', 1)):
-            value = getattr(self, name)
-            require(isinstance(value, int) and not isinstance(value, bool) and value >= low,
-                    name, value, f'an integer >= {low}')
-        require(isinstance(self.speedup, int | float) and math.isfinite(self.speedup)
-                and self.speedup > 0, 'speedup', self.speedup, 'a finite number > 0')
+        require_ranges(self)
         require(self.namespace.startswith('/') and not self.namespace.endswith('/'),
                 'namespace', self.namespace, 'an absolute topic prefix without trailing /')
         require_topic_name(self.namespace, 'namespace', absolute=True)
