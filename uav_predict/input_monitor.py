@@ -5,13 +5,21 @@ log or a diagnostics message can say how many observations were lost and by whom
 
 * ``upstream``: frames that never arrived. A camera stamps its frames at a steady rate, so a
   stamp that jumps by ``n`` periods on a key means ``n - 1`` frames were lost before the node
-  (in the middleware or the sender). The period is the smallest positive stamp step since
-  the key's stream (re)started: robust to the gaps themselves, also when a node that falls
-  behind receives only every n-th frame for a long time (a window of recent steps would then
-  take n periods for one); a key needs :data:`MIN_STEPS` steps before gaps are counted. Not
-  losses: a jump longer than ``max_loss_gap_s`` (the stream paused), a stamp that goes
-  backwards (it restarted), and the step after a NaN observation (the sender said the target
-  was gone; a pause may follow, as between the sequences of a bag).
+  (in the middleware or the sender). The period is estimated from the key's last
+  :data:`WINDOW` stamp steps: the median of their lowest cluster (steps within
+  ``1 + 2 x tolerance`` of the cluster's smallest) that holds at least a quarter of them
+  (:data:`SUPPORT`), and at least :data:`MIN_STEPS`, before any gap is counted. So one short
+  step (a frame sent twice, an extra frame 1 ms after another) or a few cannot shrink the
+  period and turn every later step into "lost" frames; jitter averages out; and gaps
+  themselves do not widen it, however many frames are lost. When a node that falls behind
+  receives only every ``n``-th frame for long, the window holds only multiples of the
+  period; an estimate that is an integer multiple (2 or more) of the current one keeps the
+  current one. (A stream whose rate drops to an exact fraction of its old rate without a
+  pause is therefore indistinguishable from steady losses.) Not losses, and not period
+  samples: a jump longer than ``max_loss_gap_s`` (the stream paused; the estimate starts
+  afresh), a stamp that goes backwards (it restarted; likewise), a repeated stamp (no
+  step: ignored), and the step after a NaN observation (the sender said the target was
+  gone; a pause may follow, as between the sequences of a bag).
 * ``invalid``: messages that arrived but cannot be used (a malformed stamp).
 * ``shed``: observations the node received but discarded because it was behind (its queue
   was full; the oldest are shed so that what is processed stays recent).
@@ -23,10 +31,17 @@ with ever-new keys calls :meth:`InputMonitor.forget`.
 
 from __future__ import annotations
 
+import bisect
+import math
+from collections import deque
 from dataclasses import dataclass, field
 
 #: Stamp steps a key needs before its gaps are counted as lost frames.
 MIN_STEPS = 3
+#: Recent stamp steps per key that the period is estimated from.
+WINDOW = 32
+#: Share of the window the period's cluster must hold (fewer short steps are outliers).
+SUPPORT = 0.25
 #: A step counts as ``n`` periods when it is within this fraction of ``n`` periods.
 _TOLERANCE = 0.25
 
@@ -39,9 +54,42 @@ MAX_LOSS_GAP_S = 5.0
 class _KeyState:
     last_stamp_ns: int
     last_seen: bool
-    steps: int = 0  # stamp steps since the stream (re)started
-    period_ns: int = 0  # the smallest of them
+    period_ns: int = 0  # the estimate (0: none yet)
     rejected: int = 0  # invalid messages since the last valid one (already counted)
+    recent: deque[int] = field(default_factory=lambda: deque(maxlen=WINDOW))  # arrival order
+    ordered: list[int] = field(default_factory=list)  # the same steps, sorted
+
+    def restart(self) -> None:
+        """Forget the steps: the stream restarted or paused, its rate may have changed."""
+        self.period_ns = 0
+        self.recent.clear()
+        self.ordered.clear()
+
+    def add_step(self, step: int) -> None:
+        """Take ``step`` into the window and re-estimate the period."""
+        if len(self.recent) == WINDOW:
+            oldest = self.recent[0]
+            del self.ordered[bisect.bisect_left(self.ordered, oldest)]
+        self.recent.append(step)
+        bisect.insort(self.ordered, step)
+        estimate = _lowest_cluster_median(self.ordered)
+        if estimate and self.period_ns and estimate > self.period_ns:
+            multiple = round(estimate / self.period_ns)
+            if multiple >= 2 and abs(estimate - multiple * self.period_ns) <= (
+                    _TOLERANCE * self.period_ns):
+                return  # only every n-th frame arrives of late: the period is unchanged
+        self.period_ns = estimate
+
+
+def _lowest_cluster_median(ordered: list[int]) -> int:
+    """The median of the lowest cluster of sorted steps ``ordered`` that is supported (see the
+    module docstring), or 0 if there is none."""
+    need = max(MIN_STEPS, math.ceil(SUPPORT * len(ordered)))
+    for i in range(len(ordered) - need + 1):
+        end = bisect.bisect_right(ordered, ordered[i] * (1 + 2 * _TOLERANCE), lo=i)
+        if end - i >= need:
+            return ordered[(i + end) // 2]
+    return 0
 
 
 @dataclass
@@ -80,20 +128,24 @@ class InputMonitor:
             self._keys[key] = _KeyState(stamp_ns, seen)
             return 0
         step = stamp_ns - state.last_stamp_ns
+        if step == 0:
+            state.last_seen = seen
+            return 0  # the same frame again: no step, nothing lost
         after_nan = not state.last_seen
         rejected, state.rejected = state.rejected, 0
         state.last_stamp_ns, state.last_seen = stamp_ns, seen
-        if step <= 0 or step > self.max_loss_gap_s * 1e9:
-            state.steps = 0  # restarted or paused: the period may have changed
+        if step < 0 or step > self.max_loss_gap_s * 1e9:
+            state.restart()
+            return 0
+        if after_nan:
             return 0
         lost = 0
-        if state.steps >= MIN_STEPS and not after_nan:
-            period = state.period_ns
+        period = state.period_ns
+        if period:
             periods = round(step / period)
             if periods >= 2 and abs(step - periods * period) <= _TOLERANCE * period:
                 lost = max(0, periods - 1 - rejected)  # invalid frames are counted already
-        state.period_ns = step if state.steps == 0 else min(state.period_ns, step)
-        state.steps += 1
+        state.add_step(step)
         self.upstream += lost
         return lost
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from uav_predict.input_monitor import MIN_STEPS, InputMonitor
 
@@ -70,3 +72,67 @@ def test_the_summary_names_every_kind_of_drop() -> None:
     monitor.shed += 2
     assert monitor.summary() == ('7 input messages received, 4 dropped (1 lost upstream, '
                                  '1 invalid, 2 shed when behind)')
+
+
+PERIOD_25HZ_NS = 40_000_000
+
+
+def test_one_extra_frame_does_not_shrink_the_period():
+    """A 25 Hz stream with one extra frame 1 ms after frame 10: nothing was lost; a loss
+    afterwards still counts once."""
+    stamps = [f * PERIOD_25HZ_NS for f in range(40)]
+    stamps.insert(11, 10 * PERIOD_25HZ_NS + 1_000_000)
+    monitor = InputMonitor()
+    assert sum(monitor.arrived('a', s) for s in stamps) == 0
+    assert monitor.arrived('a', 41 * PERIOD_25HZ_NS) == 1  # frame 40 was lost
+
+
+def test_a_node_that_gets_every_third_frame_for_long_counts_every_loss():
+    monitor = InputMonitor()
+    _feed(monitor, 'a', list(range(10)))
+    _feed(monitor, 'a', list(range(12, 600, 3)))  # 2 of every 3 frames lost, for long
+    assert monitor.upstream == 2 * len(range(12, 600, 3))
+
+
+@st.composite
+def streams(draw, *, extras: bool):
+    """``(stamps, lost)``: a steady stream of period P with jitter, repeated stamps, runs of
+    lost frames (``lost`` of them, after a clean start) and, if ``extras``, now and then an
+    extra frame anywhere between two frames (a short step)."""
+    period = draw(st.integers(5_000_000, 100_000_000))
+    jitter = draw(st.floats(0.0, 0.01 if not extras else 0.05))
+    count = draw(st.integers(10, 300))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    gaps = rng.choice(6, size=count, p=[0.6, 0.2, 0.1, 0.05, 0.03, 0.02])
+    gaps[:8] = 0  # a clean start: the period is known before the first loss
+    frames = np.cumsum(gaps + 1)
+    stamps = (frames * period + rng.uniform(-jitter, jitter, count) * period).astype(np.int64)
+    out = []
+    repeat = draw(st.floats(0.0, 0.3))
+    extra = draw(st.floats(0.0, 0.1)) if extras else 0.0
+    for k, stamp in enumerate(stamps.tolist()):
+        out.append(stamp)
+        if rng.random() < repeat:
+            out.append(stamp)
+        if k + 1 < count and k >= 1 and rng.random() < extra:
+            # an extra frame somewhere before the next one (never in the clean start's place)
+            out.append(stamp + int(rng.uniform(0.001, 0.999) * (stamps[k + 1] - stamp)))
+    return out, int(gaps.sum())
+
+
+@settings(max_examples=300, deadline=None)
+@given(streams(extras=False))
+def test_jittered_repeated_stamps_count_exactly_the_lost_frames(stream):
+    stamps, lost = stream
+    monitor = InputMonitor()
+    assert sum(monitor.arrived('a', s) for s in stamps) == lost == monitor.upstream
+
+
+@settings(max_examples=300, deadline=None)
+@given(streams(extras=True))
+def test_short_steps_never_invent_losses(stream):
+    stamps, lost = stream
+    monitor = InputMonitor()
+    for stamp in stamps:
+        monitor.arrived('a', stamp)
+    assert monitor.upstream <= lost
