@@ -94,3 +94,38 @@ def test_workers_below_one_is_one_error_line(tmp_path: Path, dataset: Path) -> N
     assert result.returncode == 2
     assert result.stderr.splitlines() == [
         'uav-predict train: error: --workers=0 is invalid: must be an integer >= 1']
+
+
+HUGE = 10**20  # beyond int64: numpy can take it neither as a size nor as a step
+
+
+@pytest.mark.parametrize(('command', 'expected'), [
+    ('ratio-ci --draws', 'uav-predict ratio-ci: error: --block must be >= 0 and --draws from 1 '
+                         f'to 100000, got 4 and {HUGE}'),
+    ('diversity --length', f'uav-predict diversity: error: length={HUGE} is invalid: must be '
+                           'an integer from 3 to 1000000'),
+])
+def test_a_size_beyond_its_range_is_one_error_line(tmp_path: Path, dataset: Path,
+                                                   annotations: Path, command: str,
+                                                   expected: str) -> None:
+    name, option = command.split()
+    if name == 'ratio-ci':
+        argv = ['ratio-ci', str(annotations), '--models', 'kalman_cv,linear']
+    else:
+        argv = ['diversity', '--data', str(dataset), '--out', str(tmp_path / 'out')]
+    result = _run(*argv, option, str(HUGE))
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [expected]
+
+
+def test_a_stride_beyond_every_track_takes_each_first_window(tmp_path: Path, dataset: Path,
+                                                              annotations: Path) -> None:
+    # the same windows as a stride of the longest track: one per run of present frames
+    evaluated = _run('evaluate', '--annotations', str(annotations), '--out',
+                     str(tmp_path / 'ev'), '--models', 'kalman_cv', '--no-progress',
+                     '--examples', '1', '--stride', str(HUGE))
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert 'annotations' in evaluated.stdout and ': 1 windows' in evaluated.stdout
+    diversity = _run('diversity', '--data', str(dataset), '--out', str(tmp_path / 'div'),
+                     '--prototypes', '2', '--stride', str(HUGE))
+    assert diversity.returncode == 0, diversity.stderr

@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 
 import pytest
-from process_tree import descendants
+from process_tree import command_line, descendants
 
 from uav_common.limits import SEED_MAX, usable_cores
 from uav_synth.dataset import ARRAYS_NAME, MANIFEST_NAME
@@ -67,12 +67,15 @@ def test_a_count_that_fits_is_generated_with_a_budget(tmp_path: Path) -> None:
     assert len(result.records) == 3
 
 
-def _sampled_children(process: subprocess.Popen[str]) -> int:
-    """The most descendants of ``process`` seen at once while it ran (sampled, so a lower
-    bound of the real maximum)."""
+def _sampled_workers(process: subprocess.Popen[str]) -> int:
+    """The most worker processes of ``process`` seen at once while it ran (sampled, so a
+    lower bound of the real maximum). The workers are forked: their command line is the
+    parent's (multiprocessing's resource tracker, should one run, has its own)."""
     most = 0
+    own = command_line(process.pid)
     while process.poll() is None:
-        most = max(most, len(descendants(process.pid)))
+        workers = [c for c in descendants(process.pid) if command_line(c[0]) == own]
+        most = max(most, len(workers))
         threading.Event().wait(0.005)
     return most
 
@@ -84,7 +87,7 @@ def test_workers_are_capped_at_the_cores_and_the_count(tmp_path: Path) -> None:
         [*CLI, 'generate', '--count', '3', '--seed', '4', '--workers', '40', '--no-progress',
          '--out', str(tmp_path / 'many')], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
-    most = _sampled_children(process)
+    most = _sampled_workers(process)
     _, err = process.communicate(timeout=TIMEOUT_S)
     assert process.returncode == 0, err
     assert most <= expected, f'{most} worker processes for 3 trajectories'
@@ -119,3 +122,14 @@ def test_the_largest_seed_generates(tmp_path: Path) -> None:
                   '--no-progress', '--out', str(out))
     assert result.returncode == 0, result.stderr
     assert f'"seed": {SEED_MAX}' in (out / MANIFEST_NAME).read_text(encoding='utf-8')
+
+
+def test_a_flight_report_count_that_cannot_fit_the_memory_is_one_error_line(
+        tmp_path: Path) -> None:
+    out = tmp_path / 'report'
+    line = _one_error_line(_run('flight-report', '--count', str(10**20), '--out', str(out)),
+                           'flight-report')
+    assert line.startswith(f'uav-synth flight-report: error: --count={10**20} does not fit: '
+                           'flying it needs about ')
+    assert 'per flight at 500 Hz), more than the ' in line
+    assert not out.exists()

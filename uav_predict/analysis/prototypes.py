@@ -47,6 +47,8 @@ from uav_predict.errors import UavPredictError
 logger = logging.getLogger(__name__)
 
 SCALES = ('path_length', 'chord', 'none')
+MAX_LENGTH = 1_000_000
+"""Most frames per sub-sequence: nine hours at 30 fps, longer than any annotated video."""
 
 
 @dataclass(frozen=True)
@@ -54,7 +56,8 @@ class PrototypeConfig:
     """Sub-sequence cutting, alignment and learning vector quantisation parameters.
 
     Attributes:
-        length: Frames per sub-sequence (the paper's 8 observed + 12 future).
+        length: Frames per sub-sequence (the paper's 8 observed + 12 future; at most
+            :data:`MAX_LENGTH`).
         stride: Frames between the starts of consecutive sub-sequences of one track.
         prototypes: Number of prototypes to learn.
         scale: Scale normalisation, one of ``'path_length'``, ``'chord'``, ``'none'``.
@@ -87,6 +90,8 @@ class PrototypeConfig:
                     name, value, f'an integer >= {minimum}')
 
         positive_int('length', 3)
+        require(self.length <= MAX_LENGTH, 'length', self.length,
+                f'an integer from 3 to {MAX_LENGTH}')
         positive_int('stride')
         positive_int('prototypes')
         positive_int('epochs')
@@ -196,7 +201,8 @@ def cut_subsequences(tracks: Sequence[np.ndarray], *, length: int = 20,
         track = complete_track(raw, index)
         if len(track) < length:
             continue
-        first = np.arange(0, len(track) - length + 1, stride)
+        # a step beyond the track gives the same starts; beyond int64, numpy could not take it
+        first = np.arange(0, len(track) - length + 1, min(stride, len(track)))
         windows.append(np.lib.stride_tricks.sliding_window_view(track, length, axis=0)
                        [first].transpose(0, 2, 1))
         owners.append(np.full(len(first), index))

@@ -32,6 +32,10 @@ from uav_predict.evaluation import load_tracks, predict_windows
 from uav_predict.predictors.base import Predictor
 from uav_predict.predictors.registry import build_predictor, parse_names
 
+MAX_DRAWS = 100_000
+"""Most bootstrap draws: fifty times the default, whose interval ends already move by well
+under their distance; more only cost time (one resampling each, per subset and horizon)."""
+
 
 @dataclass(frozen=True)
 class BootstrapConfig:
@@ -39,7 +43,7 @@ class BootstrapConfig:
 
     Attributes:
         block: Consecutive windows of one sequence per block; 0: one block per sequence.
-        draws: Bootstrap draws per subset and horizon.
+        draws: Bootstrap draws per subset and horizon (1 to :data:`MAX_DRAWS`).
         seed: Seed of the resampling (the same draws at every horizon).
     """
 
@@ -48,8 +52,9 @@ class BootstrapConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.block < 0 or self.draws < 1:
-            msg = f'--block must be >= 0 and --draws >= 1, got {self.block} and {self.draws}'
+        if self.block < 0 or not 1 <= self.draws <= MAX_DRAWS:
+            msg = (f'--block must be >= 0 and --draws from 1 to {MAX_DRAWS}, got {self.block} '
+                   f'and {self.draws}')
             raise UavPredictError(msg)
 
 

@@ -150,13 +150,15 @@ def clean_mask(observed_px: np.ndarray, future_px: np.ndarray,
 
 
 def window_starts(present: np.ndarray, length: int, stride: int) -> np.ndarray:
-    """Start frames of the windows of ``length`` frames over a ``[F]`` bool presence mask."""
+    """Start frames of the windows of ``length`` frames over a ``[F]`` bool presence mask
+    (any ``stride >= 1``: one longer than a run gives its first window only)."""
     present = np.asarray(present, dtype=bool)
     padded = np.concatenate([[False], present, [False]])
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
     run_starts, run_ends = edges[0::2], edges[1::2]  # run = frames [start, end)
-    starts = [np.arange(s, e - length + 1, stride) for s, e in zip(run_starts, run_ends,
-                                                                      strict=True)]
+    # a step beyond the run gives the same starts; beyond int64, numpy could not take it
+    starts = [np.arange(s, e - length + 1, min(stride, e - s)) for s, e in zip(
+        run_starts.tolist(), run_ends.tolist(), strict=True)]
     return np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, np.int64)
 
 

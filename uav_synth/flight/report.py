@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from uav_common.errors import UavTrajError
 from uav_common.files import OutputKind, atomic_directory, check_output_folder
+from uav_common.limits import available_memory_bytes, format_bytes
 from uav_synth.errors import UavSynthError
 from uav_synth.flight.feasibility import check_flight_feasibility
 from uav_synth.flight.quadrotor import QuadrotorParams
@@ -32,6 +33,10 @@ from uav_synth.flight.simulate import Flight, SimulationConfig, fly_flat_outputs
 
 LOGGER = logging.getLogger(__name__)
 SPEED_BINS_MPS = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, np.inf)
+# Peak memory per flight and per Hz of the simulation rate: every flight's states at every
+# step are held until the report is drawn. Measured: 3.8 GB above the interpreter's own for
+# 60 flights of the default generator at 500 Hz.
+FLIGHT_BYTES_PER_HZ = 130_000
 COLUMNS = ('speed_bin_mps', 'flights', 'frames', 'mean_error_m', 'max_error_m', 'mean_error_px',
            'max_error_px')
 
@@ -240,12 +245,20 @@ def write_report(out: str | Path, *, count: int, seed: int,
     """Fly ``count`` candidates and write the report folder ``out``; return its markdown table.
 
     Raises:
-        UavSynthError: On ``count < 1`` (before anything is flown) or too few feasible
-            candidates.
+        UavSynthError: On ``count < 1`` or a ``count`` whose flights would need more memory
+            than is available (before anything is flown), or too few feasible candidates.
         OutputError: If ``out`` may not be written (checked before anything is flown).
     """
     if count < 1:
         msg = f'--count={count} is invalid: must be >= 1'
+        raise UavSynthError(msg)
+    rate_hz = (config or SimulationConfig()).rate_hz
+    each = rate_hz * FLIGHT_BYTES_PER_HZ
+    available = available_memory_bytes()
+    if available is not None and count * each > available:
+        msg = (f'--count={count} does not fit: flying it needs about '
+               f'{format_bytes(count * each)} of memory ({format_bytes(each)} per flight at '
+               f'{rate_hz:g} Hz), more than the {format_bytes(available)} available')
         raise UavSynthError(msg)
     check_output_folder(out, REPORT_OUTPUT, overwrite=overwrite)
     flown, rejected = fly_candidates(count, seed, config=config)
