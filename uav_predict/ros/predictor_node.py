@@ -36,6 +36,10 @@ cheaper per message) has no guard conditions; there a one-shot timer of
 ``max(batch_window_s, 0.5 ms)`` after the first queued observation collects the frame.
 ``batch_window_s > 0`` sets that window for either executor (inputs with jitter).
 
+Each input topic is one stream (one target, or one camera's frames): a steady-clock timer
+checks the graph, and a topic found with more than one publisher is warned about once (their
+stamps would interleave into one zig-zagging track without any other sign).
+
 Run: ``python -m uav_predict.ros.predictor_node --ros-args -p observation_topics:="['/a']"``.
 """
 
@@ -121,6 +125,8 @@ EVENTS_MIN_WINDOW_S = 0.0005
 RVIZ_BURST_S = 0.2
 #: Seconds between two log lines about dropped or failed inputs (they are all counted).
 DROP_LOG_PERIOD_S = 5.0
+#: Longest period of the steady-clock housekeeping (idle eviction, shared-topic check), s.
+GRAPH_CHECK_PERIOD_S = 1.0
 
 
 class PredictorNode(Node):
@@ -247,8 +253,14 @@ class PredictorNode(Node):
         self._period = DiagnosticsPeriod(self._totals())
         #: Monotonic time of each input topic's last message (for idle eviction).
         self._last_input_s: dict[str, float] = {}
-        if self.config.idle_timeout_s > 0:
-            self._wall_timer(min(1.0, self.config.idle_timeout_s / 2.0), self._evict_idle)
+        #: Input topics not yet found with more than one publisher (see _check_publishers).
+        self._unshared_inputs = list(self.config.observation_topics
+                                     + self.config.detection_topics)
+        #: Graph checks for shared input topics done so far.
+        self.graph_checks = 0
+        idle = self.config.idle_timeout_s
+        self._wall_timer(min(GRAPH_CHECK_PERIOD_S, idle / 2.0) if idle > 0
+                         else GRAPH_CHECK_PERIOD_S, self._housekeeping)
         self._diagnostics_publishers = []
         if self.config.diagnostics_period_s > 0:
             self._diagnostics_publishers = [
@@ -480,6 +492,33 @@ class PredictorNode(Node):
         self.rviz.spent(topic, index, now, config.rviz_every_n)
 
     # --- eviction and diagnostics ----------------------------------------------------------
+
+    def _housekeeping(self) -> None:
+        """The steady-clock chores: idle eviction (if on) and the shared-topic check."""
+        if self.config.idle_timeout_s > 0:
+            self._evict_idle()
+        self._check_publishers()
+
+    def _check_publishers(self) -> None:
+        """Warn once per input topic that has more than one publisher.
+
+        Each input topic is one stream (one target, or one camera's frames): the stamps of
+        two senders interleave and their observations merge into one zig-zagging track with
+        no other sign. The graph tells: a periodic count (no QoS event handler; see
+        :meth:`_subscribe`).
+        """
+        self.graph_checks += 1
+        for topic in list(self._unshared_inputs):
+            count = self.count_publishers(topic)
+            if count < 2:
+                continue
+            self._unshared_inputs.remove(topic)
+            names = sorted({f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+                            for info in self.get_publishers_info_by_topic(topic)})
+            self.get_logger().warning(
+                f'{topic} has {count} publishers ({", ".join(names)}): an input topic carries '
+                'one stream (one target, or the frames of one camera), so theirs are merged '
+                'into the same tracks; give each sender its own topic (warned once per topic)')
 
     def _evict_idle(self) -> None:
         """Free the tracks of input topics silent for ``idle_timeout_s`` of wall time."""
