@@ -13,7 +13,9 @@ is checked against the field's annotation: ``bool`` fields take only true/false,
 strings, ``tuple[...]`` fields take lists of the right length and element types, and nested
 dataclass fields take mappings. A dataclass may list in ``CONFIG_REQUIRED_KEYS`` the keys a
 mapping must give (for a block whose defaults would be meaningless when mixed with explicit
-values, such as explicit camera intrinsics).
+values, such as explicit camera intrinsics). A numeric field declared with :func:`ranged`
+keeps its range beside its default: :func:`require_ranges` checks it in ``__post_init__``, and
+the ROS parameter declaration puts it into the parameter's descriptor.
 """
 
 from __future__ import annotations
