@@ -6,8 +6,8 @@
 - :func:`capped_workers`: worker processes beyond the cores this process may run on (its CPU
   affinity) or beyond the tasks there are only cost memory and start-up; the count is cut and
   one log line says so.
-- :func:`available_memory_bytes` and :func:`free_disk_bytes`: what a command can compare its
-  estimated needs with before starting work it could not finish.
+- :func:`available_memory_bytes`, :func:`free_disk_bytes` and :func:`check_room`: what a
+  command compares its estimated needs with before starting work it could not finish.
 """
 
 from __future__ import annotations
@@ -97,6 +97,23 @@ def free_disk_bytes(path: str | Path) -> tuple[int, Path] | None:
         return shutil.disk_usage(folder).free, folder
     except OSError:
         return None
+
+
+def check_room(disk_bytes: float, memory_bytes: float, out: str | Path, what: str,
+               error: type[Exception]) -> None:
+    """Raise ``error`` (one line, naming ``what`` and the sizes) if ``disk_bytes`` exceed
+    the free disk where ``out`` is created or ``memory_bytes`` the available memory (a check
+    that cannot be measured on this system is skipped)."""
+    disk = free_disk_bytes(out)
+    memory = available_memory_bytes()
+    if disk is not None and disk_bytes > disk[0]:
+        msg = (f'{what} does not fit: it needs about {format_bytes(disk_bytes)} on disk, more '
+               f'than the {format_bytes(disk[0])} free on {disk[1]}')
+        raise error(msg)
+    if memory is not None and memory_bytes > memory:
+        msg = (f'{what} does not fit: it needs about {format_bytes(memory_bytes)} of memory, '
+               f'more than the {format_bytes(memory)} available')
+        raise error(msg)
 
 
 def format_bytes(n: float) -> str:

@@ -57,6 +57,7 @@ import yaml
 from uav_common.configuration import require
 from uav_common.errors import excerpt
 from uav_common.files import OutputKind, atomic_directory, read_text_file
+from uav_common.limits import check_room
 from uav_synth.camera import (
     ANTI_UAV_EO_INTRINSICS,
     ANTI_UAV_IR_INTRINSICS,
@@ -490,17 +491,48 @@ def write_annotations(out: str | Path, sequences: Sequence[LabelledSequence], *,
     return Path(out)
 
 
-def project_flights(files: Sequence[Path], config: ProjectionConfig, seed: int
+# Bytes of one labelled frame on disk (its JSON flag and box) and, below that, in memory.
+# Measured: 199 MB of annotations for the 2.4 million frames of 40 cameras at 60 fps watching
+# a 1,000 s log (83 bytes each), at a peak of 90 MB above the interpreter's own.
+LABEL_FRAME_BYTES = 100
+
+
+def labelled_frames(logs: Sequence[FlightLog], config: ProjectionConfig) -> int:
+    """Frames :func:`project_flights` labels for ``logs``: each of ``config.cameras``
+    cameras sees every frame of each log resampled at ``config.fps``."""
+    total = 0
+    for log in logs:
+        span_s = float(log.stamps_s[-1]) - float(log.stamps_s[0])
+        total += (math.floor(span_s * config.fps + 1e-9) + 1) * config.cameras
+    return total
+
+
+def project_flights(files: Sequence[Path], config: ProjectionConfig, seed: int, *,
+                    out: str | Path | None = None
                     ) -> tuple[list[LabelledSequence], dict[str, Any]]:
     """Read and project every flight log; the sequences and the record of the run.
 
+    Args:
+        files: The flight logs.
+        config: Cameras, frame rate, styles.
+        seed: The run's seed.
+        out: If given, the folder the annotations will be written to: the labels of every
+            camera at every frame (:func:`labelled_frames`) must fit the free disk there and
+            the available memory, checked before any is projected.
+
     Raises:
-        FlightLogError: For an unreadable log.
+        FlightLogError: For an unreadable log, or labels that do not fit (``out``).
     """
     require(isinstance(seed, int) and seed >= 0, 'seed', seed, 'an integer >= 0')
+    logs = [read_flight_log(path) for path in files]
+    if out is not None:
+        frames = labelled_frames(logs, config)
+        check_room(frames * LABEL_FRAME_BYTES, frames * LABEL_FRAME_BYTES, out,
+                   f'{frames} labelled frames ({len(logs)} flights x {config.cameras} cameras '
+                   f'at {config.fps:g} fps)', FlightLogError)
     sequences: list[LabelledSequence] = []
-    for path in files:
-        sequences.extend(project_flight(read_flight_log(path), config, seed))
+    for log in logs:
+        sequences.extend(project_flight(log, config, seed))
     record = {'source': 'flight logs', 'seed': seed, 'style': config.style,
               'sensor': config.sensor, 'fps': config.fps, 'cameras': config.cameras,
               'distance_m': None if config.distance_m is None else list(config.distance_m),

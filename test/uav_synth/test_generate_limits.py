@@ -133,3 +133,16 @@ def test_a_flight_report_count_that_cannot_fit_the_memory_is_one_error_line(
                            'flying it needs about ')
     assert 'per flight at 500 Hz), more than the ' in line
     assert not out.exists()
+
+
+@pytest.mark.parametrize(('option', 'value'), [('--cameras', str(10**20)), ('--fps', '1e15')])
+def test_project_flights_refuses_labels_that_cannot_fit(tmp_path: Path, option: str,
+                                                         value: str) -> None:
+    log = tmp_path / 'flight.txt'
+    log.write_text(''.join(f'{0.05 * i:.2f} {i * 0.1:.2f} 0.0 5.0 0 0 0 1\n'
+                           for i in range(100)), encoding='utf-8')
+    out = tmp_path / 'labels'
+    line = _one_error_line(_run('project-flights', str(log), '--out', str(out), option, value),
+                           'project-flights')
+    assert 'labelled frames (1 flights x ' in line and ' does not fit: it needs about ' in line
+    assert not out.exists()

@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         margin_fraction=args.margin, drone_size_m=args.drone_size_m)
     files = flight_log_files(args.logs)
     check_output_folder(args.out, LABELS_OUTPUT, overwrite=args.overwrite)
-    sequences, record = project_flights(files, config, args.seed)
+    sequences, record = project_flights(files, config, args.seed, out=args.out)
     write_annotations(args.out, sequences, sensor=config.sensor, record=record,
                       overwrite=args.overwrite)
     print(f'wrote {len(sequences)} sequences ({len(files)} flights x {config.cameras} '
