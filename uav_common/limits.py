@@ -59,9 +59,9 @@ def capped_workers(requested: int, tasks: int, *, what: str = 'workers',
     cores = usable_cores()
     used = max(1, min(requested, cores, tasks))
     if used < requested:
-        limits = [f'{cores} usable core{"s" * (cores != 1)}'] if used == cores else []
+        limits = [f'usable cores: {cores}'] if used == cores else []
         if used == max(1, tasks):
-            limits.append(f'{tasks} {tasks_name}')
+            limits.append(f'{tasks_name}: {tasks}')
         LOG.info('%s %d capped at %d (%s)', what, requested, used, ', '.join(limits))
     return used
 
