@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -76,22 +77,27 @@ def _fill(disk: Path, free: int = 0) -> int:
     return size - free
 
 
+@contextmanager
+def _tmpfs(folder: Path, options: str) -> Iterator[Path]:
+    _mount_tmpfs(folder, options)
+    try:
+        yield folder
+    finally:
+        _unmount(folder)
+
+
 @pytest.fixture
 def disk(tmp_path: Path) -> Iterator[Path]:
     """An empty 256 KiB tmpfs."""
-    folder = tmp_path / 'disk'
-    _mount_tmpfs(folder, 'size=256k')
-    yield folder
-    _unmount(folder)
+    with _tmpfs(tmp_path / 'disk', 'size=256k') as folder:
+        yield folder
 
 
 @pytest.fixture
 def read_only(tmp_path: Path) -> Iterator[Path]:
     """A read-only tmpfs (root ignores permission bits, not a read-only mount)."""
-    folder = tmp_path / 'ro'
-    _mount_tmpfs(folder, 'ro,size=64k')
-    yield folder
-    _unmount(folder)
+    with _tmpfs(tmp_path / 'ro', 'ro,size=64k') as folder:
+        yield folder
 
 
 @pytest.fixture(scope='module')

@@ -235,14 +235,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        os.chmod(tmp_path, _file_mode())
-        yield tmp_path
-        os.replace(tmp_path, path)
-    except OSError as exc:
-        error = _as_output_error(exc, path)
-        if error is exc:
-            raise
-        raise error from exc
+        with _written_as(path, lambda: ()):
+            os.chmod(tmp_path, _file_mode())
+            yield tmp_path
+            os.replace(tmp_path, path)
     finally:
         with contextlib.suppress(OSError):
             tmp_path.unlink()
@@ -424,6 +420,23 @@ def _as_output_error(exc: OSError, given: Path) -> OSError:
 
 
 @contextlib.contextmanager
+def _written_as(given: Path, leftovers: Callable[[], Sequence[Path | None]]) -> Iterator[None]:
+    """Report a write error of the block as :func:`_as_output_error` does for ``given``, and
+    remove the temporary folders ``leftovers()`` names afterwards, whatever happened."""
+    try:
+        yield
+    except OSError as exc:
+        error = _as_output_error(exc, given)
+        if error is exc:
+            raise
+        raise error from exc
+    finally:
+        for leftover in leftovers():
+            if leftover is not None and leftover.exists():
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+@contextlib.contextmanager
 def atomic_directory(path: str | Path, kind: OutputKind, *,
                      overwrite: bool = False) -> Iterator[Path]:
     """Yield an empty temporary folder beside ``path``; move it onto ``path`` on success.
@@ -444,7 +457,7 @@ def atomic_directory(path: str | Path, kind: OutputKind, *,
     remove_stale_partials(parent, resolved.name)
     tmp = _partial(parent, resolved.name)
     old: Path | None = None
-    try:
+    with _written_as(given, lambda: (tmp, old)):
         yield tmp
         # it may have changed meanwhile (no probe: the work is done, the folder was writable)
         check_output_folder(given, kind, overwrite=overwrite, probe=False)
@@ -458,15 +471,6 @@ def atomic_directory(path: str | Path, kind: OutputKind, *,
                 raise
         else:
             _move(tmp, resolved)
-    except OSError as exc:
-        error = _as_output_error(exc, given)
-        if error is exc:
-            raise
-        raise error from exc
-    finally:
-        for leftover in (tmp, old):
-            if leftover is not None and leftover.exists():
-                shutil.rmtree(leftover, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -503,7 +507,7 @@ def atomic_entries(path: str | Path, names: Sequence[str], kind: OutputKind, *,
         remove_stale_partials(resolved, f'{kind.name}s')
         tmp = _partial(resolved, f'{kind.name}s')
     old: Path | None = None
-    try:
+    with _written_as(given, lambda: (tmp, old)):
         yield tmp
         if fresh and not os.path.lexists(resolved):
             _move(tmp, resolved)
@@ -512,15 +516,6 @@ def atomic_entries(path: str | Path, names: Sequence[str], kind: OutputKind, *,
             check_output_folder(target, kind, overwrite=overwrite, probe=False)
         old = _partial(resolved, f'{kind.name}s')
         _move_set(tmp, old, targets)
-    except OSError as exc:
-        error = _as_output_error(exc, given)
-        if error is exc:
-            raise
-        raise error from exc
-    finally:
-        for leftover in (tmp, old):
-            if leftover is not None and leftover.exists():
-                shutil.rmtree(leftover, ignore_errors=True)
 
 
 def _move_set(new: Path, old: Path, targets: Sequence[Path]) -> None:
