@@ -2,8 +2,8 @@
 
 Prints (1) simulated flight seconds per wall-clock second for one flight and for a batch of
 flights integrated together, at 500 and 200 Hz, and (2) for ``flight='pd'`` generation the
-seconds per accepted trajectory before (one flight at a time at 500 Hz, the old path; timed on
-every flown plan, one at a time) and after (the batched generator), plus the
+seconds per accepted trajectory of the baseline (one flight at a time at 500 Hz; timed on
+every flown plan, one at a time) and of the batched generator, plus the
 tracking error at 500 and 200 Hz on the same generated plans (how the generator's rate was
 chosen). Runs in about a minute; ``--candidates`` scales it.
 """
@@ -56,7 +56,7 @@ def bench_generation(candidates: int, seed: int) -> None:
     # The paper preset's scenes (10-30 m, 1-8 m/s), flown.
     paper = Path(__file__).resolve().parents[1] / 'config' / 'paper' / 'synth.yaml'
     config = dataclasses.replace(load_yaml(SynthConfig, paper), flight='pd')
-    # The plans the old path flew: those whose planned track stays in view.
+    # The plans the baseline flies: those whose planned track stays in view.
     flown = []
     for i in range(candidates):
         rng = np.random.default_rng(np.random.SeedSequence([seed, i]))

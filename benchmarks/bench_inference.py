@@ -1,14 +1,14 @@
-"""Benchmark: the default model's ensemble prediction, the previous dispatch against the lean
-(stacked) path, in the same run (issue #16 item 4).
+"""Benchmark: the default model's ensemble prediction, the fused dispatch against the lean
+(stacked) path, in the same run.
 
 Times :meth:`EnsemblePredictor.predict` of ``uav_predict/models/default`` (its LSTM-MDN
 members, K = 3 each, both experts) on one torch thread for 1, 10, 100 and 400 tracks of 8
 observed points:
 
-* ``old``: the previous dispatch (``lean=False``): batches of up to 32 tracks through the
+* ``old``: the fused dispatch (``lean=False``): batches of up to 32 tracks through the
   block-diagonal :class:`~uav_predict.ensemble_network.FusedMdnLstm`, larger ones member
   after member;
-* ``lean``: :class:`~uav_predict.ensemble_network.StackedMdnLstm` (the default now);
+* ``lean``: :class:`~uav_predict.ensemble_network.StackedMdnLstm` (the default);
 * ``matmul floor``: only the batched matrix products the lean path must do (embedding,
   input projection of all steps, 7 recurrent steps, the two head layers; same shapes, no
   nonlinearities, no decoding), i.e. what remains if everything else cost nothing.

@@ -6,8 +6,8 @@ prints the median time of the elimination fast path, of the full unreduced KKT s
 references from the fast path. It also times ``plan_flat_trajectory`` (3-D min snap + yaw min
 acceleration) and, in a last row, ``plan_flat_trajectories`` (the call the generator makes)
 in problems/s for batches of 256 problems of 3..7 waypoints, against a frozen copy of the
-batched elimination before its batch-last rewrite, timed interleaved in the same run and
-checked bit for bit against it. Runs for a few seconds.
+batched elimination in a batch-first array layout (the baseline), timed interleaved in
+the same run and checked bit for bit against it. Runs for a few seconds.
 
     .venv/bin/python benchmarks/bench_mst.py [--repeats N]
 """
@@ -67,7 +67,7 @@ def max_difference_m(a: PiecewisePolynomial, b: PiecewisePolynomial) -> float:
 
 
 # ---------------------------------------------------------------------------------------------
-# Frozen copy of the batched elimination before the batch-last rewrite (the baseline)
+# Frozen copy of the batched elimination, batch-first layout (the baseline)
 
 
 def _frozen_template(segments: int, k: int, fixed: NDArray[np.bool_]) -> dict[str, object]:

@@ -1,4 +1,4 @@
-"""The cores import neither argparse nor matplotlib nor rclpy (issue #13).
+"""The cores import neither argparse nor matplotlib nor rclpy.
 
 Command lines live in ``*/commands/``, ``uav_predict/analysis/cli/`` and the three ``cli.py``
 dispatchers, ROS in ``*/ros/``, figures in the figure modules below; every other module of

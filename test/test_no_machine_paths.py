@@ -1,4 +1,4 @@
-"""No tracked file names a path of the machine it was made on (issue #13, item 6).
+"""No tracked file names a path of the machine it was made on.
 
 Every file ``git ls-files`` lists (binary files skipped) is scanned for the absolute path of
 the folder that holds the project (followed by ``/``) and for users' home folders (under

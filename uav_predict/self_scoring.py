@@ -23,8 +23,8 @@ forecast step that point matures:
   shares ``softmax(-sharpness * E_e)``, ``E_e`` each expert's camera evidence against the
   filter (a label style belongs to the camera: no track evidence there), and that mixture is
   weighed against the filter as the one expert above. Weighing every expert per track against
-  every other (Hedge over all of them) was tried first: it switched on noise, within tracks,
-  and lost to the anti_uav expert alone on Anti-UAV410 val (docs/RESULTS.md).
+  every other (Hedge over all of them) switches on noise, within tracks, and loses to the
+  anti_uav expert alone on Anti-UAV410 val (measured: docs/RESULTS.md).
 * **Forecast.** The mixture of the experts' predictive distributions with those weights
   (each model expert's components, renormalised within it, times its share times the model's
   weight ``w``; the filter's Gaussian times ``1 - w``), its spread, is centred on a point

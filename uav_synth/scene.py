@@ -81,7 +81,7 @@ class CameraMotionConfig:
             or ``mixed``: each track draws one of the four with the probabilities ``mixture``
             (real footage mixes fixed cameras, shaky mounts and operators following the target).
         mixture: Weights of ``static``, ``sinusoid``, ``tracking`` and ``ptz`` in ``mixed``
-            mode; three weights leave ``ptz`` out (weight 0), as before it existed.
+            mode; three weights leave ``ptz`` out (weight 0).
         pan_amplitude_deg: Sinusoid pan amplitude range, degrees.
         tilt_amplitude_deg: Sinusoid tilt amplitude range, degrees.
         period_s: Sinusoid period range, seconds (drawn separately for pan and tilt).

@@ -1,4 +1,4 @@
-# train_tgt_k3_heavy_corr.yaml plus label styles (#14): 40 % of the windows get exact, rounded
+# train_tgt_k3_heavy_corr.yaml plus label styles: 40 % of the windows get exact, rounded
 # (half-pixel grid), held (15-60 % repeated labels), fps-converted (a duplicate every 4-8
 # frames) or slow (median step 0.1-2 px) labels instead of noise, interpolation and jumps,
 # on observed and future points, so that the model must read the label style from the window.

@@ -314,7 +314,7 @@ def test_wrong_model_is_an_error_with_honest_rows(tmp_path: Path,
 def test_launcher_refuses_a_model_it_cannot_load(tmp_path: Path,
                                                  dds_env: dict[str, str]) -> None:
     """``uav-launch evaluate --model /nonexistent``: one error line, exit 2, no node started
-    and no rnn_mdn rows (before, the fallback's figures were written as rnn_mdn, exit 0)."""
+    and no rnn_mdn rows (the fallback's figures must never be written as rnn_mdn)."""
     out = tmp_path / 'out'
     result = subprocess.run(
         [str(Path(sys.prefix) / 'bin' / 'uav-launch'), 'evaluate', '--bag',

@@ -1,8 +1,8 @@
 """A stop signal while ``uav-launch`` is still starting its nodes leaves none running.
 
-Raised inside ``subprocess.Popen`` after the fork, the signal used to leave the node being
-started running and unknown to the launcher (an orphan that also held the launcher's stdout).
-The launcher now holds the signal until the process is recorded, then stops the graph.
+A signal raised inside ``subprocess.Popen`` after the fork would leave the node being
+started running and unknown to the launcher (an orphan that also holds the launcher's
+stdout). The launcher holds the signal until the process is recorded, then stops the graph.
 """
 
 from __future__ import annotations

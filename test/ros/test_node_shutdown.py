@@ -1,8 +1,8 @@
 """A node stopped by a signal prints nothing that looks like an error (real node processes).
 
-Before: every stop printed "Failed to publish log message to rosout: publisher's context is
-invalid" (the shutdown summary logged after rclpy's signal handler had shut the context
-down), and SIGINT under load printed ``[FATAL] Exception in 'timers' callback`` (a
+The failure modes checked: "Failed to publish log message to rosout: publisher's context
+is invalid" (a shutdown summary logged after rclpy's signal handler has shut the context
+down) and ``[FATAL] Exception in 'timers' callback`` on SIGINT under load (a
 KeyboardInterrupt raised inside a callback of the predictor's EventsExecutor). Every process
 gets the loopback environment of the ``dds_env`` fixture (test/ros/conftest.py).
 """
@@ -69,10 +69,10 @@ def test_predictor_stops_cleanly_on_sigint_under_load(ros_context: object,
     """SIGINT lands while the EventsExecutor runs callbacks: no FATAL, no failed publish, the
     summary is logged, exit 0.
 
-    A best-effort depth-1 input loses samples all the time. While the predictor took the QoS
-    ``message_lost`` event, rmw_fastrtps deadlocked there (lock-order inversion against its
-    receive thread) and the node never answered again: this case hung in 2 of 10 runs of
-    the old code; the reliable case hung in CI after its summary.
+    A best-effort depth-1 input loses samples all the time. A node that takes the QoS
+    ``message_lost`` event deadlocks rmw_fastrtps there (lock-order inversion against its
+    receive thread, ros2/rmw_fastrtps#890) and never answers again; this case guards
+    against that hang, and the reliable case against a hang after the summary.
     """
     from geometry_msgs.msg import PointStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -140,8 +140,8 @@ def test_generator_stops_cleanly_on_sigint(dds_env: dict[str, str]) -> None:
 def test_sigint_while_the_node_is_being_built_stops_it_cleanly(dds_env: dict[str, str]) -> None:
     """SIGINT as soon as the predictor says which model predicts (inside its constructor,
     before it subscribes): it stops once built, with its summary, nothing error-looking
-    (the signal used to shut the context down under the constructor, whose last log line
-    then failed to reach rosout, and no summary followed)."""
+    (a signal that shut the context down under the constructor would make its last log line
+    fail to reach rosout, and no summary would follow)."""
     predictor = _start('uav_predict.ros.predictor_node', dds_env, 'use_model:=false')
     log = _interrupt_after(predictor, 'predicting with')
     _assert_clean(predictor, log)
@@ -159,7 +159,7 @@ def make():
     def tick():
         os.kill(os.getpid(), signal.SIGTERM if sys.argv[1] == 'term' else signal.SIGINT)
         time.sleep(0.3)  # Python code keeps running after the signal ...
-        import xml.dom.minidom  # ... and a first import, as the generator's scipy was
+        import xml.dom.minidom  # ... and a first import (scipy, in the generator)
         print('callback finished', flush=True)
         timer.cancel()
     timer = node.create_timer(0.05, tick)
@@ -173,10 +173,10 @@ sys.exit(run_node(make, spin_until_stopped, [], errors=(), report=print))
 def test_a_signal_inside_a_callback_lets_it_finish_and_exits_0(dds_env: dict[str, str],
                                                                 which: str) -> None:
     """The node's own callback signals its process, then runs on (a sleep, a first import):
-    the callback completes, the loop ends, exit 0. With the signal raising a
-    KeyboardInterrupt there (rclpy.spin's handlers), the callback was cut short, and a
-    KeyboardInterrupt inside an import made CPython end the process by SIGINT (-2) at exit
-    although main returned 0: the generator's rare death when stopped during its first tick."""
+    the callback completes, the loop ends, exit 0. A signal raising a KeyboardInterrupt
+    there (rclpy.spin's handlers) would cut the callback short, and a KeyboardInterrupt
+    inside an import makes CPython end the process by SIGINT (-2) at exit although main
+    returned 0 (a generator stopped during its first tick, which imports scipy)."""
     process = subprocess.run([PYTHON, '-c', _SIGNAL_IN_A_CALLBACK, which], env=dds_env,
                              capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
     log = process.stdout + process.stderr

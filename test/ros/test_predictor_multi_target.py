@@ -309,8 +309,8 @@ def test_a_silent_topic_frees_its_tracks_on_the_wall_clock(ros_context, wait_for
 
 def test_no_input_takes_the_message_lost_event(ros_context, wait_for):
     """No input subscription has a ``message_lost`` handler: taking that event deadlocks
-    rmw_fastrtps_cpp 8.4.3 against its receive thread (see ``PredictorNode._subscribe``; the
-    stop under best-effort load in test_node_shutdown.py is what hung)."""
+    rmw_fastrtps_cpp 8.4.3 against its receive thread (ros2/rmw_fastrtps#890, see
+    ``PredictorNode._subscribe``; test_node_shutdown.py stops a node under best-effort load)."""
     from rclpy.event_handler import QoSSubscriptionEventType
 
     node, _ = _start(ros_context, wait_for, use_model=False, diagnostics_period_s=0.0)

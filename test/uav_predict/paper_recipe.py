@@ -1,4 +1,4 @@
-"""The paper recipe (config/paper/train.yaml, the former built-in defaults), for the tests
+"""The paper recipe (config/paper/train.yaml, Becker et al.'s settings), for the tests
 whose rates and sizes are stated in it: the fields in which it differs from the shipped
 defaults (config/defaults/train.yaml), per section, and configs built on it."""
 

@@ -1,4 +1,4 @@
-"""Bag integrity: the project's bags carry CRC-32s and corrupt bags are refused (issue #15).
+"""Bag integrity: the project's bags carry CRC-32s and corrupt bags are refused.
 
 Real bags written by ``uav-predict convert-anti-uav`` (and by rosbags directly for a bag
 without CRCs), real bit flips in the files, the real reader, the real evaluator process.

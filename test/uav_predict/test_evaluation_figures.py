@@ -30,8 +30,8 @@ def _windows(image_size: tuple[float, float] = (640.0, 512.0)) -> Windows:
 
 
 def _wide_mixture(future_px: np.ndarray) -> Prediction:
-    """A tight component on the truth and a 5 % component 1,000 px wide (the shape that made
-    the old pictures unreadable)."""
+    """A tight component on the truth and a 5 % component 1,000 px wide (the shape that
+    makes a figure scaled to every component unreadable)."""
     mean = np.stack([future_px, future_px + 3.0], axis=1)[None]  # [1, N, 2, 2]
     cov = np.stack([np.tile(np.eye(2) * 4.0, (STEPS, 1, 1)),
                     np.tile(np.eye(2) * 1e6, (STEPS, 1, 1))], axis=1)[None]

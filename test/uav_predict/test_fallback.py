@@ -1,4 +1,4 @@
-"""FallbackPredictor never returns a non-finite prediction (issue #15, item 3)."""
+"""FallbackPredictor never returns a non-finite prediction."""
 
 from __future__ import annotations
 

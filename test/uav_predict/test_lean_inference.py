@@ -1,5 +1,5 @@
-"""The stacked (lean) ensemble path: the same predictions as the previous dispatch, and when
-it is taken (issue #16 item 4)."""
+"""The stacked (lean) ensemble path: the same predictions as the fused dispatch
+(``lean=False``), and when it is taken."""
 
 from __future__ import annotations
 

@@ -115,7 +115,7 @@ def test_bad_predictions_are_named(break_it, words: str) -> None:
 
 
 @pytest.mark.parametrize(('weights', 'words'), [
-    ((1.0 + 2e-16, -2e-16), 'negative mixture weights'),  # was: NLL nan, outside every HDR
+    ((1.0 + 2e-16, -2e-16), 'negative mixture weights'),  # else: NLL nan, outside every HDR
     ((0.5, 0.4), 'sum to 1'),
 ])
 def test_bad_mixture_weights_are_named(weights: tuple[float, float], words: str) -> None:

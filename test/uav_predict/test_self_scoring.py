@@ -397,8 +397,8 @@ def test_one_expert_given_explicitly_equals_the_model_as_one_expert() -> None:
 
 def test_a_saturated_model_weight_leaves_the_filter_weight_zero_not_negative() -> None:
     """Noise-free tracks that run ahead of the filter, three experts near right: the
-    model's weight saturates to 1 in floating point. The experts' weights then summed to
-    1 + 1 ulp and the filter's was -2e-16 (NLL nan on Anti-UAV410 val)."""
+    model's weight saturates to 1 in floating point. The experts' weights must not sum to
+    1 + 1 ulp with the filter's at -2e-16 (a negative weight makes the NLL nan)."""
     rng = np.random.default_rng(10)
     kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
     tracks = _tracks(2, 600, rng, noise_px=0.0, drift_px=0.3)

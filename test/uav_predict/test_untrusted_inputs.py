@@ -1,5 +1,5 @@
-"""Untrusted files given to ``uav-predict`` give one line and exit code 2, never a traceback
-(issue #15 item 7): training configs, model folders (checkpoint configs, ensembles),
+"""Untrusted files given to ``uav-predict`` give one line and exit code 2, never a traceback:
+training configs, model folders (checkpoint configs, ensembles),
 dataset manifests and bag metadata, each a real file through the real CLI or loader."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Bad config files and dataset manifests give one line naming the full dotted path of the
-field (issue #15 items 7 and 8): the real CLI on real files, and the real loader for the
+field: the real CLI on real files, and the real loader for the
 per-field checks."""
 
 from __future__ import annotations

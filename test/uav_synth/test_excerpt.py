@@ -1,4 +1,4 @@
-"""Errors quote at most ~80 characters of their input (issue #15, item 9)."""
+"""Errors quote at most ~80 characters of their input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`--overwrite` replaces only the tool's own output: the probes of issue #15, run as a user.
+"""`--overwrite` replaces only the tool's own output, probed the way a user would.
 
 Every command runs as a real subprocess (``python -m uav_synth.cli`` / ``uav_predict.cli``) in
 its own working folder, so ``--out .`` and parents of the working folder are the real thing.

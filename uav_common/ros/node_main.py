@@ -3,7 +3,7 @@
 ``rclpy.init()``; build the node and spin it inside ``try``; Ctrl-C (``KeyboardInterrupt``) and
 SIGTERM / context shutdown (``ExternalShutdownException``) are normal ways to stop a node and
 exit 0; ``finally`` destroys the node and calls ``rclpy.try_shutdown()`` (a no-op when the
-signal handler already shut the context down). See ARCHITECTURE.
+signal handler already shut the context down). See docs/ARCHITECTURE.md.
 
 Two details keep a normal stop free of lines that look like errors:
 

@@ -627,7 +627,7 @@ def _spin(node: PredictorNode) -> None:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Entry point of ``ros2 run uav_predict predictor`` (Jazzy idiom, see ARCHITECTURE)."""
+    """Entry point of ``ros2 run uav_predict predictor`` (Jazzy idiom: docs/ARCHITECTURE.md)."""
     return run_node(PredictorNode, _spin, args, errors=(ConfigError,),
                     report=print_invalid_parameters(NODE_NAME))
 
