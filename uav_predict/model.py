@@ -22,7 +22,7 @@ clipped to +-1 (:meth:`uav_predict.predictors.base.ImageFrames.position_features
 ``[T, 6]``. This deliberately gives up translation invariance for one physical reason: a
 camera operator keeps the target near the centre, so image motion away from the centre tends
 to be cancelled by the next pan, and motion towards it tends to persist (measured on
-Anti-UAV410 labels, ``../shared/SIM2REAL.md`` and ``uav-predict persistence``); the synthetic
+Anti-UAV410 labels with ``uav-predict persistence``, docs/RESULTS.md); the synthetic
 ``ptz`` camera reproduces this. Such a model needs the image frame of every track.
 
 Predictions are made in the same frame (relative to the last observation, in units of
@@ -34,7 +34,7 @@ is above the floor), and the loss treats slow and fast windows alike.
 Optionally (``residual``, on by default) the network predicts a residual on a
 constant-velocity extrapolation of the window (a fixed linear map of the observed points,
 see :func:`cv_extrapolation_matrix`), so an untrained or unsure network defaults to the
-filter; ``../shared/SIM2REAL.md`` found this safe only together with the median-step scale.
+filter; this is safe only together with the median-step scale (docs/TRAINING.md).
 
 Covariance parametrisation: a lower-triangular Cholesky factor per component,
 ``L = [[d_u, 0], [c * d_v, d_v]]`` with diagonal ``d = softplus(raw) + min_sigma`` and a free
@@ -97,7 +97,7 @@ class ModelConfig:
         residual: Predict a residual on the constant-velocity extrapolation ``baseline``.
         baseline: ``least_squares`` (line fit over the window), ``kalman_cv`` (the mean
             forecast of the paper's constant-velocity Kalman filter run over the window, the
-            SIM2REAL recipe), ``last_two`` (last two points) or ``none`` (mean relative to the
+            shipped recipe), ``last_two`` (last two points) or ``none`` (mean relative to the
             last observation). Used when ``residual``.
         scale_floor_px: Lower clip of the per-window median step, pixels.
         min_sigma: Floor added to the Cholesky diagonal, in units of the window scale.

@@ -13,11 +13,11 @@ model:
   hidden_size: 64        # LSTM hidden size (paper)
   head_size: 64
   residual: true         # predict a residual on a constant-velocity extrapolation
-  baseline: kalman_cv    # kalman_cv (SIM2REAL recipe) | least_squares | last_two | none
+  baseline: kalman_cv    # kalman_cv (the recipe) | least_squares | last_two | none
   scale_floor_px: 0.5    # lower clip of the per-window median step length
   min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
   position_input: false  # also feed the offset from the image centre (needs image frames)
-augment:                 # ../shared/SIM2REAL.md label-artefact recipe
+augment:                 # the label-artefact recipe (docs/TRAINING.md)
   enabled: true
   noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper
   noise_correlation_frames: [0.5, 4.0]  # AR(1) label noise, correlation time in frames; [0, 0] = white

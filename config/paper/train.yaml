@@ -1,6 +1,6 @@
 # The paper's network (Becker et al. 2021: one Gaussian per step, K = 1, embedding and LSTM
-# size 64, Adam at 0.01 with decay 0.95) with the first label-artefact recipe of
-# ../shared/SIM2REAL.md, every key given. The shipped recipe is config/defaults/train.yaml.
+# size 64, Adam at 0.01 with decay 0.95) with the first label-artefact recipe
+# (docs/TRAINING.md), every key given. The shipped recipe is config/defaults/train.yaml.
 # Unknown keys are rejected.
 model:
   observed: 8            # T, observed points per window (paper)
@@ -10,11 +10,11 @@ model:
   hidden_size: 64        # LSTM hidden size (paper)
   head_size: 64
   residual: true         # predict a residual on a constant-velocity extrapolation
-  baseline: kalman_cv    # kalman_cv (SIM2REAL recipe) | least_squares | last_two | none
+  baseline: kalman_cv    # kalman_cv (the recipe) | least_squares | last_two | none
   scale_floor_px: 0.5    # lower clip of the per-window median step length
   min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
   position_input: false  # also feed the offset from the image centre (needs image frames)
-augment:                 # ../shared/SIM2REAL.md label-artefact recipe
+augment:                 # the label-artefact recipe (docs/TRAINING.md)
   enabled: true
   noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper
   noise_correlation_frames: [0.0, 0.0]  # AR(1) label noise, correlation time in frames; [0, 0] = white
