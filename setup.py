@@ -99,7 +99,7 @@ setup(
                                     'launch_scripts']),
     package_data={
         'uav_common': ['py.typed'],
-        'uav_synth': ['py.typed', 'presets/*.yaml'],
+        'uav_synth': ['py.typed'],
         'uav_predict': ['py.typed', 'models/*/*', 'models/*/*/*'],
     },
     data_files=_data_files(),
