@@ -17,8 +17,7 @@ sets are for evaluation only: nothing here trains on them.
     .venv/bin/python scripts/robustness.py [--work out/robustness] [--data ../shared/data]
         [--model DIR] [--sets "EO sample,val"] [--raw MODEL [MODEL ...]] [--summary CSV]
 
-``--summary`` also writes the table as CSV (one row per set, subset and horizon), the input of
-``scripts/readme_figures.py``.
+``--summary`` also writes the table as CSV (one row per set, subset and horizon).
 """
 
 from __future__ import annotations
