@@ -1,54 +1,22 @@
 """The LSTM mixture-density network (RNN-MDN) of Becker et al. 2021, as a torch module.
 
-Architecture (paper, section "Prediction model"): an embedding of each observed input
-(``Linear`` + ReLU, 64 wide), an LSTM encoder (hidden 64), and an MLP head on the last hidden
-state that gives, for each of the next ``N`` steps, the parameters of a 2D Gaussian mixture
-with ``K`` components and full covariance (``K = 1`` is the paper's model).
+An embedding of each observed input (``Linear`` + ReLU, 64 wide), an LSTM encoder (hidden
+64) and an MLP head on the last hidden state give, for each of the next ``N`` steps, a 2D
+Gaussian mixture with ``K`` components and full covariance (``K = 1``: the paper's model).
 
-Input representation, and why. Pixel speed depends on frame rate, focal length and distance,
-not on the image width, so absolute pixel coordinates (or a normalisation by the image size)
-do not transfer from the 1176x640 synthetic camera to 640x512 IR or 1920x1080 EO frames. The
-model therefore sees, for an observed window ``x [T, 2] px``:
+Input, for an observed window ``x [T, 2] px``: ``scale = max(median step length,
+scale_floor_px)``; per step the position relative to the last observation and the first
+difference, both divided by ``scale`` (``[T, 4]``); with ``position_input`` also the offset
+from the image centre in image widths, clipped to +-1 (``[T, 6]``). Output in the same frame,
+mapped back as ``mean_px = last_px + scale * mean``, ``scale_tril_px = scale * scale_tril``:
+exactly translation invariant and scale equivariant. With ``residual`` (the default) the
+network predicts a residual on a constant-velocity extrapolation
+(:func:`cv_extrapolation_matrix`). Covariances: a Cholesky factor per component,
+``L = [[d_u, 0], [c * d_v, d_v]]``, ``d = softplus(raw) + min_sigma`` (units of ``scale``).
 
-* ``scale = max(median_t |x[t+1] - x[t]|, scale_floor_px)``: a robust per-window scale, the
-  median step length. The median ignores a single spike or step in the window (a mean-speed
-  scale would blow up on it), and the floor keeps a hovering target from dividing by ~0.
-* features per observed step: the position relative to the last observation and the first
-  difference (zero for the first step), both divided by ``scale``: ``[T, 4]``.
-
-Optionally (``position_input``, off by default) two more features per step say *where in the
-image* the point is: its offset from the image centre (principal point) in image widths,
-clipped to +-1 (:meth:`uav_predict.predictors.base.ImageFrames.position_features`), giving
-``[T, 6]``. This deliberately gives up translation invariance for one physical reason: a
-camera operator keeps the target near the centre, so image motion away from the centre tends
-to be cancelled by the next pan, and motion towards it tends to persist (measured on
-Anti-UAV410 labels with ``uav-predict persistence``, docs/RESULTS.md); the synthetic
-``ptz`` camera reproduces this. Such a model needs the image frame of every track.
-
-Predictions are made in the same frame (relative to the last observation, in units of
-``scale``) and mapped back to pixels: ``mean_px = last_px + scale * mean``,
-``scale_tril_px = scale * scale_tril`` (covariance times ``scale^2``). This makes the whole
-predictor exactly translation invariant and scale equivariant (for windows whose median step
-is above the floor), and the loss treats slow and fast windows alike.
-
-Optionally (``residual``, on by default) the network predicts a residual on a
-constant-velocity extrapolation of the window (a fixed linear map of the observed points,
-see :func:`cv_extrapolation_matrix`), so an untrained or unsure network defaults to the
-filter; this is safe only together with the median-step scale (docs/TRAINING.md).
-
-Covariance parametrisation: a lower-triangular Cholesky factor per component,
-``L = [[d_u, 0], [c * d_v, d_v]]`` with diagonal ``d = softplus(raw) + min_sigma`` and a free
-shape parameter ``c`` (correlation ``c / sqrt(1 + c^2)``). Making the off-diagonal relative to
-``d_v`` keeps the ellipse's shape independent of its size: with an absolute off-diagonal, a
-shrinking diagonal turned small steps of the off-diagonal into near-singular covariances and
-training at the paper's learning rate diverged (measured on small constant-velocity sets).
-``min_sigma`` (default 0.01, in units of the window scale, i.e. 1% of a median step and at
-least 0.005 px) keeps the density finite on noise-free synthetic data; it is documented here
-because a hidden floor distorts the NLL.
-
-Output: a ``torch.distributions`` object with batch shape ``[B, N]`` and event shape ``[2]``:
-``MultivariateNormal(loc, scale_tril)`` for ``K = 1``, ``MixtureSameFamily`` over it for
-``K > 1``. The loss is ``-log_prob``; no density is written by hand.
+Returns a ``torch.distributions`` object, batch shape ``[B, N]``, event shape ``[2]``:
+``MultivariateNormal`` for ``K = 1``, ``MixtureSameFamily`` over it for ``K > 1``; the loss
+is ``-log_prob``. Why each choice: docs/TRAINING.md ("The model").
 """
 
 from __future__ import annotations

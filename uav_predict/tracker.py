@@ -3,46 +3,21 @@
 The predictor node (``uav_predict.ros.predictor_node``) is a thin shell around
 :class:`Tracker`; this module imports no ROS and is tested without middleware.
 
-Track contract (docs/ROS_INTERFACE.md): every input key (a topic, or a target id of a
-multi-target topic) carries one target at a time, one observation per camera frame, stamped
-with the frame time. A new key starts a track. An observation ends the current track of its
-key and
+Every input key (a topic, or a target id of a multi-target topic) carries one target at a
+time. A non-finite or malformed observation (counted in
+:attr:`TrackerStats.invalid_observations`) ends its key's track; a stamp not later than the
+previous one, or later by more than ``max_gap_s``, starts a new one. Tracks of a multi-target
+group idle for ``track_timeout_s`` are evicted without changing any prediction, so a replay
+equals an offline run; at most ``max_tracks`` live at once. The rules in full:
+docs/ROS_INTERFACE.md ("Track contract").
 
-* starts nothing, if it is NaN or otherwise non-finite (target not seen);
-* starts nothing, if it is malformed: a stamp that is not an integer, a position that is not
-  two numbers or lies beyond :data:`~uav_predict.data.annotations.MAX_COORDINATE_PX` (1e5 px, far
-  outside any image: a corrupt value); these, and infinite positions, are counted in
-  :attr:`TrackerStats.invalid_observations`;
-* starts a new track with itself, if its stamp is not later than the previous one (time went
-  backwards or repeated, e.g. a bag restarted) or later by more than ``max_gap_s``.
-
-Tracks of a multi-target frame (:meth:`Tracker.step_frame`) belong to a *group* (the
-detection topic). A track whose last stamp is more than ``track_timeout_s`` away from its
-group's newest frame is evicted (a target that left the picture; the timeout is never
-shorter than ``max_gap_s``). Since the frames of a group come in stamp order, an evicted
-track would have ended on a gap at its next observation anyway: eviction frees memory
-without changing any prediction, so a replay still equals an offline run.
-:meth:`Tracker.evict_group` and :meth:`Tracker.evict_keys` let the caller free the tracks of
-an input that went silent (the node does so on a wall-clock timer). At most ``max_tracks``
-tracks live at once; an observation that would start one more is refused (no prediction,
-counted in :attr:`TrackerStats.refused_tracks`, logged rate-limited).
-
-Each track keeps only the last ``history`` points (rows of one array for all tracks, so a
-step updates and reads every track with a few array operations). :meth:`Tracker.step`
-predicts for every valid observation: all tracks with at least ``model.min_observations``
-points go into *one* ``model.predict`` call (their last ``model.min_observations`` points,
-so the batch is rectangular); shorter tracks go to the fallback predictor (the
-constant-velocity Kalman filter), one call per distinct length. A model that raises or
-returns non-finite values is replaced by the fallback for that batch, and the reason is
-logged. Nothing non-finite is ever returned: a fallback forecast that is not finite (or a
-fallback that raises) drops that observation's prediction, counted in
-:attr:`TrackerStats.dropped_predictions` and logged.
-
-A model that uses the image position (``position_input``) also needs each track's image frame
-(centre and width): :meth:`Tracker.set_image_frame` registers it per camera ``frame_id`` (the
-ROS node does so from ``sensor_msgs/CameraInfo``), and a default frame covers every other
-``frame_id``. Tracks in a camera with no known frame go to the fallback (logged once per
-``frame_id``, for the first :data:`MAX_WARNED_FRAMES` of them).
+Each track keeps its last ``history`` points as rows of one array. :meth:`Tracker.step`
+predicts for every valid observation: tracks with at least ``model.min_observations`` points
+in *one* ``model.predict`` call, shorter ones (and tracks in a camera whose image frame a
+``position_input`` model lacks, see :meth:`Tracker.set_image_frame`) with the fallback
+Kalman filter. A model that raises or returns non-finite values is replaced by the fallback
+for that batch; nothing non-finite is ever returned (such a prediction is dropped and counted
+in :attr:`TrackerStats.dropped_predictions`).
 """
 
 from __future__ import annotations

@@ -1,54 +1,19 @@
 """The ``evaluator`` node: replays a bag into the live predictor and scores what comes back.
 
-It reads the bag's observation topic with rosbags (:mod:`uav_predict.bag_replay`), publishes
-each recorded message's CDR bytes unchanged (``Publisher.publish`` accepts serialised
-``bytes``), collects the predictor's ``sensor_msgs/PointCloud2`` predictions keyed by their
-header stamp (the predictor stamps outputs with the observation's stamp), then cuts the
-protocol windows from the replayed observations and writes ``metrics.csv`` / ``metrics.md``
-with the same code as ``uav-predict evaluate``, plus ``calibration.csv`` and ``missing.csv``
-(every window whose last observed frame got no prediction, so it is left out of the metrics).
-What the predictor's self-scoring measured of itself, from its first ``/diagnostics`` after
-the replay, goes into metrics.md too (:mod:`uav_predict.ros.self_score_watch`).
+It publishes each recorded observation's CDR bytes unchanged (:mod:`uav_predict.bag_replay`;
+either form of the track contract, told apart by the recorded type of ``topic``), collects
+the predictor's answers keyed by their header stamp, and writes ``metrics.csv``,
+``metrics.md``, ``calibration.csv`` and ``missing.csv`` into ``output_dir`` with the same
+code as ``uav-predict evaluate`` (one folder, appearing only when complete; checked before the
+bag is read, replaced only with ``overwrite``). Pacing: ``rate: 0`` is as fast as the
+predictor keeps up (at most ``max_in_flight`` unanswered), ``rate: r`` the bag's own timing
+times ``r``; no answer for ``timeout_s`` stops the replay and scores what was answered.
 
-``output_dir`` is checked before the bag is read: a non-empty folder is refused unless
-``overwrite`` is true, and then replaced as a whole only if it holds an evaluation's output
-(:data:`uav_predict.evaluation.EVALUATION_OUTPUT`); the new one appears only when complete.
-
-Pacing (parameter ``rate``): ``0`` = as fast as possible with flow control (at most
-``max_in_flight`` finite observations without a prediction yet); ``r > 0`` = the bag's own
-timing sped up by ``r`` (1 = real time), no flow control. If no prediction arrives for
-``timeout_s`` while some are due, the predictor is taken as dead or stalled: the replay stops,
-the missing predictions are counted, logged and listed, and metrics are written over the
-windows that did get one (an error, exit code 1, if none did). The node exits when done.
-
-Whose predictions count: only the predictor ``predictor_node`` (default ``/predictor``; empty =
-the first node that answers) may publish on the topics the evaluator reads (predictions, its
-model report and its own diagnostics), and only the evaluator on what it replays. Any other
-publisher there, a second writer betrayed by the matched-publisher count or by publication
-sequence numbers, two nodes of the predictor's name, or (``predictor_pid``, which ``uav-launch
-evaluate`` sets) a predictor in another process than the one started, is a violation
-(:mod:`uav_predict.ros.graph_trust`): the replay stops, no metrics are written, exit code 1.
-Of the predictor's own answers, one for a stamp never sent or a second one for a stamp (the
-first is kept) is ignored, counted and listed in metrics.md.
-
-Which model answered: the predictor publishes it, latched, on ``<predictor_node>/model``
-(:data:`uav_predict.ros.predictor_node.MODEL_TOPIC`). With ``expected_model`` set (``uav-launch
-evaluate`` sets ``rnn_mdn``, or ``kalman_cv`` with ``--kalman``) the evaluator waits for it; if
-the predictor runs something else (the model could not be loaded and the Kalman filter answers)
-the rows are labelled with what answered, the error is logged and the exit code is 1.
-
-Either form of the track contract (docs/ROS_INTERFACE.md): a bag of ``PointStamped``
-observations (``uav-predict convert-anti-uav``, ``uav-synth export-bag``) is replayed on its
-topic and the predictions are read from ``<topic>/prediction``; a bag of detection
-``PointCloud2`` clouds (the same tools with ``--multi-target``) is replayed on its topic
-(``/camera/detections``; the predictor must list it in ``detection_topics``) and the
-track-prediction clouds are read from ``<topic>/predictions``, one per cloud sent, each
-window scored with the forecast of its sequence's target id. The form is the recorded type
-of ``topic``; an empty ``topic`` (the default) takes ``/uav/observation``, else
-``/camera/detections``.
-
-A tqdm progress bar over the observations sent is shown on a terminal (``progress:=false``
-turns it off; it is off anyway when stderr is not a TTY).
+It scores only the predictor it checked (:mod:`uav_predict.ros.graph_trust`): any other
+publisher on the topics it reads or replays ends the run with no metrics and exit code 1, as
+does a predictor running another model than ``expected_model``. Self-scoring's own report is
+copied into ``metrics.md`` (:mod:`uav_predict.ros.self_score_watch`). The node exits when
+done. Details: docs/ROS_INTERFACE.md ("Bag replay" and "Trust on the DDS graph").
 """
 
 from __future__ import annotations

@@ -1,44 +1,20 @@
 """The ``predictor`` node: online UAV motion prediction in image space for every input topic.
 
-Subscribes to each topic of ``observation_topics`` (``geometry_msgs/PointStamped`` pixels, one
-target per topic, NaN = not seen) and publishes, for every usable observation and stamped with
-its stamp:
+Subscribes to ``observation_topics`` (``geometry_msgs/PointStamped`` pixels, one target per
+topic, NaN = not seen) and answers every usable observation, with its stamp, on
+``<topic>/prediction`` (``sensor_msgs/PointCloud2``, layout in
+:mod:`uav_predict.ros.conversions`) plus, switchable, ``<topic>/prediction/markers``
+(``MarkerArray``: 1- and 2-sigma ellipses) and ``<topic>/prediction/path`` (``nav_msgs/Path``
+of the mean). Subscribes to ``detection_topics`` (one multi-target ``PointCloud2`` per camera
+frame: ``id``, ``u``, ``v``) and answers every cloud with one ``<topic>/predictions`` cloud
+(one ``Tracker.step_frame``: one model call for all its targets) and, rate-limited, one
+MarkerArray. Publishes ``~/model`` once, latched (:data:`MODEL_TOPIC`), and
+``/diagnostics`` every ``diagnostics_period_s``; a ``position_input`` model also reads
+``camera_info_topics``.
 
-* ``<topic>/prediction`` (``sensor_msgs/PointCloud2``, layout in
-  :mod:`uav_predict.ros.conversions`),
-* ``<topic>/prediction/markers`` (``visualization_msgs/MarkerArray``, 1- and 2-sigma
-  ellipses) and ``<topic>/prediction/path`` (``nav_msgs/Path`` of the mean), both switchable.
-
-Subscribes to each topic of ``detection_topics`` (multi-target ``sensor_msgs/PointCloud2``,
-one per camera frame, fields ``id``, ``u``, ``v``) and answers every cloud with one
-``<topic>/predictions`` track-prediction cloud (same stamp and frame; empty when nothing was
-predicted) and, rate-limited, one ``<topic>/predictions/markers`` MarkerArray for all its
-tracks. A cloud is one ``Tracker.step_frame``: one model call for all its targets.
-
-Also publishes once, latched, ``~/model`` (``std_msgs/String``, JSON: which model answers; see
-:data:`MODEL_TOPIC`) and every ``diagnostics_period_s`` a ``diagnostic_msgs/DiagnosticArray``
-on ``/diagnostics`` (tracks, input rates, drops, latency percentiles, model), whose summary is
-also the shutdown log line.
-
-A model that uses the image position (``position_input``) also needs each camera's image frame:
-the node then subscribes to ``camera_info_topics`` (``sensor_msgs/CameraInfo``, transient local,
-so a latched camera info published before the node started arrives too) and registers the
-principal point and width per ``header.frame_id``; ``image_width_px``/``image_height_px``
-give a default frame (centred) for cameras without one. Until a camera's frame is known its
-tracks are predicted by the Kalman filter.
-
-All maths is in :class:`uav_predict.tracker.Tracker`. Batching: subscription callbacks only
-queue observations. With rclpy's Python executor (``executor: single_threaded``) they trigger
-a guard condition, whose callback runs after all subscription callbacks that were ready in the
-same wake-up, so observations of several topics that arrive together (same camera frame) are
-predicted in one model call with no added latency. The default ``events`` executor (C++, far
-cheaper per message) has no guard conditions; there a one-shot timer of
-``max(batch_window_s, 0.5 ms)`` after the first queued observation collects the frame.
-``batch_window_s > 0`` sets that window for either executor (inputs with jitter).
-
-Each input topic is one stream (one target, or one camera's frames): a steady-clock timer
-checks the graph, and a topic found with more than one publisher is warned about once (their
-stamps would interleave into one zig-zagging track without any other sign).
+All maths is in :class:`uav_predict.tracker.Tracker`; per-topic observations that arrive
+together are batched into one model call (``executor``, ``batch_window_s``). Topics, layouts,
+batching, parameters and overload behaviour: docs/ROS_INTERFACE.md.
 
 Run: ``python -m uav_predict.ros.predictor_node --ros-args -p observation_topics:="['/a']"``.
 """
