@@ -3,41 +3,20 @@
 For validation only (never for training): real flight dynamics, projected through this
 project's camera model, with a known label style (:mod:`uav_synth.label_styles`).
 
-Flight log format: one pose per line, ``timestamp tx ty tz qx qy qz qw`` (seconds, then the
-position in metres in a world frame with z up, then the orientation quaternion), separated by
-whitespace or commas; blank lines and lines starting with ``#`` are skipped. Timestamps must
-increase strictly. The orientation is read and checked but not used: the target is a point.
+Input: one pose per line, ``timestamp tx ty tz qx qy qz qw`` (s, m in a world frame with z
+up, quaternion read and checked but not used), timestamps strictly increasing, ``#`` lines
+skipped. The log is resampled to ``fps`` by linear interpolation. :func:`place_cameras` draws
+``cameras`` static cameras per flight from a seed, each looking at the centre of the flight's
+bounding box from a distance at which every position projects in front of the camera and
+inside the image less ``margin_fraction`` (closed form), or drawn from ``distance_m``. A
+frame that still falls outside is written absent (``exist`` 0), never cut. Boxes are square,
+``drone_size_m`` at the target's depth, at least ``min_box_px``.
 
-Cameras (:func:`place_cameras`): per flight, ``cameras`` static cameras drawn from a seed.
-Each looks at the centre ``c`` of the flight's bounding box from a heading uniform in
-[0, 360) deg and an inclination (pitch up from the horizontal, so the camera is below ``c``
-for positive values) uniform in ``inclination_deg``; its position is ``c - d * forward`` (so
-its height is ``c_z - d sin(inclination)``; the logs' world has no ground, the camera may be
-below the floor of an indoor flight). The distance ``d`` is the least one at which every
-resampled position of the flight projects at least ``min_depth_m`` in front of the camera and
-inside the image shrunk by ``margin_fraction`` of its size on every side (closed form, exact
-for the undistorted presets). With ``distance_m = (low, high)`` the distance is drawn uniform
-in that range instead, and raised to the fitting distance where it is shorter (small, far
-targets: ``(50, 200)``); the placement records both. So a projected flight never leaves the
-image; should a frame still project outside it or behind the camera (or its label land
-outside the image), the frame is written absent (``exist`` 0), never cut from the sequence.
-
-Frames: the log is resampled to ``fps`` by linear interpolation of the positions in time, at
-``t0 + k / fps`` for every such time within the log. Labels: the box centre of each frame is
-the projection labelled in ``style`` (one of :data:`uav_synth.label_styles.STYLES`, or
-``mixture``: one style drawn per sequence); styles are applied to each run of consecutive
-present frames. The box is square in metres: ``drone_size_m`` at the target's depth,
-``f * size / depth`` px on each axis, at least ``min_box_px``.
-
-Output (:func:`write_annotations`): a folder with one sub-folder per sequence,
-``<flight>_cam<k>/IR_label.json`` (sensor ``ir``, 640x512) or ``RGB_label.json`` (``eo``,
-1920x1080), in the Anti-UAV JSON layout ``{"exist": [...], "gt_rect": [[x, y, w, h] | [],
-...]}``, which ``uav-predict evaluate --annotations OUT`` reads as sequences
-``<flight>_cam<k>/IR_label``; and ``projection.yaml`` recording the seed, style, sensor, frame
-rate, every camera (pose and intrinsics) and the source file names (never paths). The record
-is YAML rather than JSON so that the annotation reader, which takes every ``*.json`` under the
-folder for a sequence, does not read it. The same writer labels a synthetic dataset
-(:func:`label_dataset`), whose sequences are ``track_<index>``.
+Output (:func:`write_annotations`): ``<flight>_cam<k>/IR_label.json`` (``ir``, 640x512) or
+``RGB_label.json`` (``eo``, 1920x1080) in the Anti-UAV JSON layout, which ``uav-predict
+evaluate --annotations`` reads, and ``projection.yaml`` recording seed, style, sensor, frame
+rate, every camera and the source file names (never paths). :func:`label_dataset` writes a
+synthetic dataset the same way (sequences ``track_<index>``). Details: docs/LABEL_STYLES.md.
 """
 
 from __future__ import annotations

@@ -4,37 +4,16 @@ Usage: uav-predict cv-ceiling DATA [DATA ...] [--subset clean|all] [--horizon 12
 [--folds 5]
 
 DATA is an Anti-UAV annotation file or folder, or a uav_synth dataset folder. On the windows of
-the evaluation protocol (8 observed + 12 future frames, stride 5; ``--subset`` picks the clean
-or all windows), two families of linear extrapolators are searched *in hindsight, on DATA
-itself*, for the setting with the lowest mean final displacement error at ``--horizon``:
-
-* the constant-velocity Kalman filter with white-noise acceleration variance ``accel_var``
-  (1e-4 ... 1e4 px^2/frame^4, plus the default 0.5), its forecast displacement scaled by a
-  factor ``f`` (0 ... 1.3; ``f < 1`` damps: the target slows down or a camera re-centres it);
-* an exponentially weighted least-squares line through the observed points (weight
-  ``lambda ** age``, lambda 0.2 ... 1.0), scaled the same way.
-
-Printed: the default filter's FDE at 8 / 10 / 12 frames, and the FDE ratio (tuned / default)
-of the best setting of each family, plus the lowest ratio of any setting at each horizon on
-its own. Then a wider family: every map that is linear in the 8 observed points (which includes
-constant acceleration, damping, speed trends and every filter above), as a residual on the
-default filter's forecast. Per horizon, the future point's offset from that forecast, in the
-frame of the forecast's direction (along, across), is regressed on the observed points in the
-same frame (16 numbers; rotation and translation invariant) by ridge regression towards zero
-(so a strong penalty gives the default filter back). It is fitted on DATA with ``--folds``-fold
-cross-validation over consecutive windows (each fold's windows are scored by a map fitted on
-the others; consecutive windows share frames, so neighbours are mostly in the same fold), and
-the penalty is chosen in hindsight per horizon.
-
-Because the filters' settings are chosen on the data they are scored on, their ratios are
-ceilings, not forecasts: no constant-velocity filter, however tuned, does better on DATA. A
-model that must beat the default filter by more than that has to predict what no
-constant-velocity extrapolation of the 8 observed points can. The grid includes the default
-filter with ``f = 1``, so those ratios are at most 1. The linear map is scored out of fold (it
-has 32 coefficients per horizon and would otherwise fit the windows' noise), so it is not a
-ceiling but what a general linear predictor fitted to DATA itself achieves on windows it has
-not seen; a least-squares fit, it can be worse than the default filter in FDE. A diagnostic:
-nothing here is used to train or to choose a model.
+the evaluation protocol, two families of linear extrapolators are searched *in hindsight, on
+DATA itself*, for the lowest mean FDE at ``--horizon``: the constant-velocity Kalman filter
+over ``accel_var`` (1e-4 ... 1e4 px^2/frame^4) with its forecast displacement scaled by ``f``
+(0 ... 1.3), and an exponentially weighted least-squares line (lambda 0.2 ... 1.0) scaled the
+same way. Their FDE ratios to the default filter are ceilings (at most 1: the grid holds the
+default), not forecasts. A wider family, every map linear in the 8 observed points as a
+residual on the default forecast (ridge regression in the forecast's along/across frame), is
+fitted with ``--folds``-fold cross-validation and scored out of fold: what a general linear
+predictor fitted to DATA achieves on windows it has not seen. A diagnostic: nothing here
+trains or chooses a model. Method in full: docs/EVALUATION.md ("Diagnostics").
 """
 
 from __future__ import annotations

@@ -1,33 +1,19 @@
 """Prototype analysis and sim-to-real comparison of trajectory sets (``uav-predict diversity``).
 
-For every input (a uav_synth dataset folder, or Anti-UAV annotation files / folders) the tracks
-are cut into sub-sequences of ``PrototypeConfig.length`` frames, aligned and quantised into
-``PrototypeConfig.prototypes`` prototypes (:mod:`uav_predict.analysis.prototypes`), and drawn
-in the paper's layout (columns: data, aligned data, one panel per prototype with its share of
-samples).
+For every input (a uav_synth dataset folder, or Anti-UAV annotation files / folders; real
+annotations split into runs of present frames) the tracks are cut into sub-sequences of
+``PrototypeConfig.length`` frames, aligned and quantised (:mod:`uav_predict.analysis.prototypes`)
+and drawn in the paper's layout. With two or more inputs the first is the reference: shared
+prototypes (fitted on the union, or on ``fit_on``), each input's shares side by side, and the
+per-frame speed, acceleration, turning and track-length distributions with their
+Jensen-Shannon divergence and Wasserstein distance
+(:mod:`uav_predict.analysis.trajectory_stats`). ``augment`` (a training config) applies its
+label artefacts to the synthetic inputs, so they are compared as the model sees them;
+annotations are never changed.
 
-With two or more inputs the first one is the reference and every other input is compared with
-it: prototypes fitted on the union of all inputs (or on the input named by ``fit_on``), the
-share of each input's samples per prototype side by side, and the distributions of per-frame
-speed, acceleration, turning angle and track length with their Jensen-Shannon divergence and
-Wasserstein distance (:mod:`uav_predict.analysis.trajectory_stats`).
-
-Outputs in ``out`` (each file written atomically; the figures by
-:mod:`uav_predict.analysis.plots`, imported only when they are drawn):
-
-- ``diversity_<input>.png`` per input, ``prototypes.csv`` (shares per prototype: per-input fits
-  with ``fit=own``, the shared fit with ``fit=<union|input name>``);
-- with two or more inputs: ``comparison_prototypes.png``, ``comparison_<quantity>.png`` per
-  quantity (histograms on shared bins and empirical CDFs), ``comparison.csv`` and
-  ``comparison.md``.
-
-Real annotations are split into runs of consecutive present frames; each run is one track.
-
-Synthetic tracks are perfect; real ones carry label artefacts (jitter, interpolated stretches,
-jumps). ``augment`` (a training config) applies its ``augment:`` section to the synthetic
-inputs, in consecutive ``length``-frame chunks (the windows the model is trained on; a
-remainder shorter than a chunk is dropped), so that they are compared with real data as the
-model sees them. Annotations are never changed.
+Outputs in ``out``, each written atomically: ``diversity_<input>.png``, ``prototypes.csv``
+and, with two or more inputs, ``comparison_prototypes.png``, ``comparison_<quantity>.png``,
+``comparison.csv`` and ``comparison.md``. Details: docs/EVALUATION.md ("Diagnostics").
 """
 
 from __future__ import annotations

@@ -1,34 +1,18 @@
 """Trajectory alignment and learned motion prototypes (after Hug et al., IEEE Access 2021).
 
-The dataset-complexity analysis of the paper's "Diversity Analysis" section: cut every track
-into fixed-length sub-sequences, align them spatially so that only their *shape* is left, and
-quantise the aligned set with learning vector quantisation (unsupervised competitive
-learning) into a few prototypes. Every sample is then a variation of its nearest prototype, and
-the share of samples per prototype describes the dataset's motion patterns (constant velocity,
-left / right curves, acceleration, deceleration, near-stationary).
+The paper's "Diversity Analysis": cut every track into fixed-length sub-sequences, align them
+so that only their *shape* is left, and quantise the aligned set with learning vector
+quantisation into a few prototypes; the share of samples per prototype describes a dataset's
+motion patterns (constant velocity, curves, acceleration, near-stationary).
 
-Alignment of one sub-sequence ``x [L, 2]`` px (image frame: u right, v down):
-
-1. Translation: subtract ``x[0]``, so every aligned sample starts at the origin.
-2. Rotation: rotate about the origin so the direction from the first to the last point lies
-   along +x. The rotation keeps the image frame's handedness, so the aligned +y axis is the
-   image's "down" side of the direction of travel; plots invert y so that a left turn on
-   screen is a left turn in the picture.
-3. Scale: divide by the sample's scale, by default its path length (sum of step lengths), so a
-   constant-velocity sample becomes ``L`` evenly spaced points from 0 to 1 on the x axis and
-   acceleration shows as uneven spacing. ``scale='chord'`` divides by the first-to-last
-   distance instead, ``scale='none'`` keeps pixels. The scale is clamped below at
-   ``min_scale_px``: a target that moves less than that over the whole sub-sequence is not
-   blown up to full size (its direction and shape are label noise), so near-stationary samples
-   gather near the origin in a prototype of their own. The raw scale (px) is kept per sample.
-
-Prototype learning: k-means++ seeding, then mini-batch winner-take-all competitive learning
-with an exponentially decaying learning rate (a sample batch moves its winning prototype by
-``1 - (1 - eta)^n`` of the way to the batch mean of the ``n`` samples it won, which is what
-``n`` sequential updates with rate ``eta`` would do for identical samples). Prototypes that
-win nothing in an epoch are re-seeded on a badly represented sample. Several seeded restarts,
-the lowest quantisation error wins. Everything is pure numpy and reproducible from the
-``numpy.random.Generator`` passed in.
+Alignment of ``x [L, 2]`` px (image frame: u right, v down): subtract ``x[0]``; rotate so the
+first-to-last direction lies along +x (handedness kept: aligned +y is the image's "down"
+side); divide by the scale (``'path'`` length by default, ``'chord'``, or ``'none'``),
+clamped below at ``min_scale_px`` so near-stationary samples stay near the origin.
+Prototypes: k-means++ seeding, then mini-batch winner-take-all competitive learning with a
+decaying rate; prototypes that win nothing are re-seeded; several restarts, the lowest
+quantisation error wins. Pure numpy, reproducible from the ``numpy.random.Generator`` passed
+in. Details: docs/EVALUATION.md ("Diagnostics").
 """
 
 from __future__ import annotations
