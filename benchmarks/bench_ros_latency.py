@@ -2,8 +2,8 @@
 
 Two input forms (docs/ROS_INTERFACE.md), each against a predictor in its own process
 (``python -m uav_predict.ros.predictor_node``) running the shipped default model unless
-``--model-dir`` names another (``--untrained``: an untrained LSTM-MDN of the default size,
-the figures of the first version of this benchmark; ``--kalman-only``: ``use_model:=false``).
+``--model-dir`` names another (``--untrained``: an untrained LSTM-MDN of the default size;
+``--kalman-only``: ``use_model:=false``).
 
 **Per topic** (default): a driver node publishes one PointStamped per track per camera frame
 (all tracks of a frame at once) on ``/bench/uav<i>/observation`` and timestamps the matching

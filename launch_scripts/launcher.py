@@ -1,36 +1,23 @@
 """``uav-launch``: run the project's node graphs without ros2cli / launch_ros.
 
 The same graphs as ``synthetic.launch.py`` and ``evaluate_bag.launch.py`` (kept equal by
-test/ros/test_install.py), started as processes the way ``ros2 run`` finds them: the package
-prefix from the ament index (``AMENT_PREFIX_PATH``), then ``lib/<package>/<executable>``, with
-``--ros-args --params-file share/<package>/config/<node>.yaml`` and any ``-p`` overrides.
+test/ros/test_install.py), each node started the way ``ros2 run`` finds it (ament index
+prefix, ``lib/<package>/<executable>``, ``--params-file share/<package>/config/<node>.yaml``);
+a package found nowhere runs as ``python -m <module>`` from the source tree, and one info line
+says so. ``name:=value`` sets a parameter on every node, ``node.name:=value`` on one.
 
-Stopping: on Ctrl-C or SIGTERM every node gets SIGINT (rclpy's clean shutdown path), then
-SIGTERM and SIGKILL after grace periods. When a node marked ``ends_graph`` exits (the
-evaluator, once it has written its metrics), the others are stopped the same way and its exit
-code is the launcher's.
+Ctrl-C or SIGTERM gives every node SIGINT, then SIGTERM and SIGKILL after grace periods; when
+a node marked ``ends_graph`` exits (the evaluator), the others are stopped and its exit code
+is the launcher's. ``--loopback`` keeps DDS on this machine (and a random ``ROS_DOMAIN_ID``
+unless one is exported); ``uav-launch evaluate`` is on loopback unless ``--no-loopback`` and
+loads the model up front (a bad ``--model`` is one error line, exit code 2). Lookup order and
+install layouts: docs/INSTALL.md ("uav-launch").
 
 Usage::
 
     uav-launch evaluate --bag bags/anti_uav410_val_sample --out out/live [--overwrite]
     uav-launch evaluate_bag bag:=bags/anti_uav410_val_sample evaluator.output_dir:=out/live
     uav-launch synthetic --loopback
-
-Where a package is found: the first ``AMENT_PREFIX_PATH`` entry that registers it, else this
-interpreter's prefix (``sys.prefix``: the venv into which ``scripts/setup.sh`` registers its
-editable install, see :mod:`launch_scripts.install_index`; it is then added to the nodes'
-``AMENT_PREFIX_PATH``). A package found in neither (a ``pip install -e`` without that step
-installs no data_files) runs as ``python -m <module>`` with this interpreter and the source
-tree's ``config/``; one info line says so (``-v`` gives the lookup that failed).
-
-``--loopback`` keeps DDS on this machine (localhost discovery, the loopback Fast DDS profile)
-and keeps the ``ROS_DOMAIN_ID`` you exported; only when it is unset (or empty) is a random
-one drawn. ``uav-launch evaluate`` is on loopback unless ``--no-loopback``, and loads the
-model up front with the project's loader: a model that cannot be loaded is one error line
-and exit code 2, before any node starts.
-
-``name:=value`` sets parameter ``name`` on every node of the graph (nodes ignore parameters
-they do not declare); ``node.name:=value`` on one node only.
 """
 
 from __future__ import annotations

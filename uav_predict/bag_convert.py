@@ -3,34 +3,15 @@
 Pure core (no rclpy): messages are built and CDR-serialised with the rosbags Jazzy typestore, so
 the bags play with a stock ``ros2 bag play`` and with the project's own evaluator node.
 
-Bag layout (see also bags/README.md):
-
-- ``/uav/observation`` ``geometry_msgs/msg/PointStamped``: one message per annotated frame,
-  box centre ``(u, v)`` px in ``point.x, point.y`` (``z = 0``), ``header.frame_id`` the camera
-  optical frame. Frame ``i`` of a sequence is stamped ``t0 + i / fps``; an absent frame is
-  published as NaN so the timing stays visible.
-- ``/camera/camera_info`` ``sensor_msgs/msg/CameraInfo``: once at the start of every sequence
-  (transient-local, like a latched topic). Only width and height are real (IR 640x512, EO
-  1920x1080); focal length and principal point are the nominal presets of
-  :mod:`uav_synth.camera` and the distortion is zero: Anti-UAV publishes no calibration.
-- ``/uav/sequence`` ``std_msgs/msg/String``: the sequence name, logged at the first frame of
-  every sequence, so a consumer can cut windows per sequence.
-- bag metadata ``custom_data['uav_traj.sequences']``: the same as JSON (name, source file,
-  first stamp, frame count, fps, sensor, image size).
-
-With ``multi_target`` (``--multi-target``) the observations are multi-target detection clouds
-instead (docs/ROS_INTERFACE.md, "Multi-target PointCloud2 layouts"):
-
-- ``/camera/detections`` ``sensor_msgs/msg/PointCloud2``: one cloud per frame with one point,
-  ``id`` = the sequence's number in the bag (0, 1, ...: a new sequence is a new track), at the
-  same stamps as the PointStamped form; an absent frame and the closing frame are a NaN point
-  of that id (target lost: it ends the track exactly as the NaN PointStamped does, so a
-  replay scores the same). The sequence table rows carry the id as ``target_id``.
-
-Camera info, sequence names and stamps are the same in both forms.
-
-Several sequences in one bag follow each other on one timeline; each is closed by an extra NaN
-frame and a time gap (``gap_s``) so the predictor's tracks end between sequences.
+Per annotated frame one ``/uav/observation`` ``PointStamped`` (box centre px, frame ``i``
+stamped ``t0 + i / fps``, NaN when absent); once per sequence ``/camera/camera_info``
+(transient local; real width and height, nominal intrinsics of :mod:`uav_synth.camera`) and
+``/uav/sequence`` (its name); the sequence table in the bag metadata
+(``custom_data['uav_traj.sequences']``). With ``multi_target`` the observations are one
+``/camera/detections`` ``PointCloud2`` per frame instead, ``id`` = the sequence's number in
+the bag, a NaN point where the PointStamped form has NaN. Sequences follow each other on one
+timeline, each closed by a NaN frame and a ``gap_s`` gap so the predictor's tracks end.
+Layout in full: bags/README.md and docs/ROS_INTERFACE.md ("Multi-target PointCloud2 layouts").
 """
 
 from __future__ import annotations

@@ -1,36 +1,21 @@
 """Trajectory-prediction metrics, pure numpy, computed from predictions and ground truth only.
 
-Definitions (per window; ``h`` is the horizon in frames after the last observation):
+Per window, at horizon ``h`` frames after the last observation:
 
-- **FDE@h**: Euclidean distance, pixels, between the point forecast (the mixture mean) at
-  future step ``h`` and the true position; reported as mean, standard deviation (population,
-  ``ddof=0``, the paper's sigma_FDE) and median over windows.
-- **ADE@h**: mean Euclidean distance over future steps ``1..h``; mean over windows.
-- **NLL@h**: ``-log p(true point at step h)`` under the predicted Gaussian mixture, nats,
-  evaluated with a log-sum-exp over components (no density floor); mean over windows.
-- **Coverage@h**: fraction of windows whose true point lies inside the 1-sigma / 2-sigma
-  ellipse of the moment-matched Gaussian (the mixture's mean and total covariance), i.e. with
-  squared Mahalanobis distance ``d^2 <= chi2.ppf(0.6827, 2) = 2.2958`` and
-  ``d^2 <= chi2.ppf(0.9545, 2) = 6.1801``: the 2-D regions holding the same probability as
-  +-1 and +-2 sigma in one dimension. A calibrated model covers 68.27 % and 95.45 %.
-- **HDR coverage@h**: the same fractions for the mixture's own highest-density regions (the
-  smallest regions holding 68.27 % / 95.45 % of the predicted mixture): a true point is inside
-  when its mixture density is at least the region's density threshold. For a single Gaussian
-  this is exactly the ellipse test above; for a mixture the true point is inside when more
-  than ``1 - p`` of the mixture's mass has a lower density, estimated from about
-  :data:`HDR_SAMPLES` points drawn from the mixture, the same number from each component
-  (:func:`mass_below`; seeded, so scores are reproducible; with window keys, as the
-  evaluations pass them, each window's samples come from its own stream, so a window scores
-  the same in any order and in any subset: offline and live). The moment-matched ellipse of
-  a mixture with a wide low-weight component (heavy tails) is much larger than its
-  highest-density region and over-covers; the HDR coverage is the calibration figure of the
-  mixture itself.
-- **Calibration curve@h** (``calibration.csv``): the HDR coverage at every nominal level of
-  :data:`CALIBRATION_LEVELS` (10 % ... 99 %), from the same samples as the HDR coverage; a
-  calibrated model lies on the diagonal, an over-confident one below it.
+- **FDE@h**: Euclidean distance, px, of the point forecast (the mixture mean) at step ``h``
+  from the truth; mean, population standard deviation (the paper's sigma_FDE) and median.
+- **ADE@h**: mean Euclidean distance over steps ``1..h``.
+- **NLL@h**: ``-log p(truth at h)`` under the mixture, nats, by log-sum-exp (no floor).
+- **Coverage@h**: fraction of truths inside the 1σ / 2σ ellipse of the moment-matched Gaussian
+  (``d^2 <= 2.2958`` / ``6.1801``; nominal 68.27 % / 95.45 %).
+- **HDR coverage@h**: the same for the mixture's own highest-density regions, estimated from
+  :data:`HDR_SAMPLES` draws, the same number per component (:func:`mass_below`), seeded per
+  window key so a window scores the same in any order and subset, offline and live.
+- **Calibration curve@h** (``calibration.csv``): HDR coverage at :data:`CALIBRATION_LEVELS`.
 
 :func:`score_predictions` is the one place these are computed; the offline evaluation and
-the live ROS evaluator both call it with ``(Prediction, future_px, clean)``.
+the live ROS evaluator both call it with ``(Prediction, future_px, clean)``. Why the HDR and
+not the ellipse is the calibration figure of a mixture: docs/EVALUATION.md.
 """
 
 from __future__ import annotations
