@@ -1,32 +1,21 @@
 """Accounting of an online predictor's inputs: what arrived, what was dropped, and where.
 
-Pure core (no ROS), used by the predictor node. Three kinds of drop are told apart, so that a
-log or a diagnostics message can say how many observations were lost and by whom:
+Pure core (no ROS), used by the predictor node. Three kinds of drop are told apart:
 
-* ``upstream``: frames that never arrived. A camera stamps its frames at a steady rate, so a
-  stamp that jumps by ``n`` periods on a key means ``n - 1`` frames were lost before the node
-  (in the middleware or the sender). The period is estimated from the key's last
-  :data:`WINDOW` stamp steps: the median of their lowest cluster (steps within
-  ``1 + 2 x tolerance`` of the cluster's smallest) that holds at least a quarter of them
-  (:data:`SUPPORT`), and at least :data:`MIN_STEPS`, before any gap is counted. So one short
-  step (a frame sent twice, an extra frame 1 ms after another) or a few cannot shrink the
-  period and turn every later step into "lost" frames; jitter averages out; and gaps
-  themselves do not widen it, however many frames are lost. When a node that falls behind
-  receives only every ``n``-th frame for long, the window holds only multiples of the
-  period; an estimate that is an integer multiple (2 or more) of the current one keeps the
-  current one. (A stream whose rate drops to an exact fraction of its old rate without a
-  pause is therefore indistinguishable from steady losses.) Not losses, and not period
-  samples: a jump longer than ``max_loss_gap_s`` (the stream paused; the estimate starts
-  afresh), a stamp that goes backwards (it restarted; likewise), a repeated stamp (no
-  step: ignored), and the step after a NaN observation (the sender said the target was
-  gone; a pause may follow, as between the sequences of a bag).
+* ``upstream``: frames that never arrived. A stamp that jumps by ``n`` periods on a key
+  means ``n - 1`` frames were lost before the node. The period is the median of the lowest
+  well-supported cluster of the key's last :data:`WINDOW` stamp steps (at least
+  :data:`SUPPORT` of them, and :data:`MIN_STEPS` before any gap is counted), so a few short
+  steps cannot shrink it and gaps do not widen it; an estimate that is an integer multiple of
+  the current one keeps the current one (a node that gets every ``n``-th frame for long). A
+  jump over ``max_loss_gap_s``, a stamp going backwards, a repeated stamp and the step after
+  a NaN observation are not losses.
 * ``invalid``: messages that arrived but cannot be used (a malformed stamp).
-* ``shed``: observations the node received but discarded because it was behind (its queue
-  was full; the oldest are shed so that what is processed stays recent).
+* ``shed``: observations the node received but discarded because it was behind.
 
-The keys are the node's input streams (one per topic, also for a multi-target topic, whose
-frames are its stamps), so the per-key state is bounded by the topics subscribed; a caller
-with ever-new keys calls :meth:`InputMonitor.forget`.
+The keys are the node's input streams (one per topic), so the state is bounded by the topics
+subscribed; a caller with ever-new keys calls :meth:`InputMonitor.forget`. How the counts are
+reported: docs/ROS_INTERFACE.md ("Bad input and overload", "Diagnostics").
 """
 
 from __future__ import annotations

@@ -2,30 +2,13 @@
 
 Pure core (no rclpy): messages are built and CDR-serialised with the rosbags Jazzy typestore,
 so the bag plays with a stock ``ros2 bag play`` and with the project's own replay. The layout
-matches the Anti-UAV converter (:mod:`uav_predict.bag_convert`), plus ground truth:
-
-- ``/uav/observation`` ``geometry_msgs/msg/PointStamped``: one per frame, ``(u, v)`` px in
-  ``point.x, point.y``, ``z = 0``, ``frame_id`` the camera optical frame. Each trajectory is
-  closed by one NaN observation one frame period after its last frame (it ends the track),
-  then a gap of ``gap_s``.
-- ``/uav/ground_truth`` ``geometry_msgs/msg/PointStamped``: the 3D centre of mass in ``world``.
-- ``/camera/pose`` ``geometry_msgs/msg/PoseStamped``: the camera optical frame in ``world``,
-  per frame (it changes when the camera pans or tilts).
-- ``/camera/camera_info`` ``sensor_msgs/msg/CameraInfo``: at the start of every trajectory
-  (transient-local, like a latched topic); ``plumb_bob`` distortion.
-- ``/uav/sequence`` ``std_msgs/msg/String``: ``synth_<index>`` at the start of every trajectory.
-- bag metadata ``custom_data['uav_traj.sequences']``: JSON rows (name, index, first stamp,
-  frame count, fps, image size).
-
-With ``multi_target`` (``--multi-target``) the observations are multi-target detection clouds
-(docs/ROS_INTERFACE.md, "Multi-target PointCloud2 layouts") on ``/camera/detections`` instead:
-one point per frame, ``id`` = the trajectory's candidate index (a new trajectory is a new
-track), at the same stamps; the closing frame is a NaN point of that id (target lost: it ends
-the track as the NaN PointStamped does). The sequence table rows carry the id as
-``target_id``. Everything else is the same in both forms.
-
-Every trajectory's frames are at its own fps on one common timeline starting at
-``start_time_s`` (fixed, so an export is reproducible).
+is the Anti-UAV converter's (:mod:`uav_predict.bag_convert`) plus ground truth
+(``/uav/ground_truth``, world frame) and the camera pose per frame (``/camera/pose``); with
+``multi_target`` the observations are one ``/camera/detections`` cloud per frame, ``id`` =
+the trajectory's candidate index. Each trajectory is closed by a NaN observation one frame
+period after its last frame, then a ``gap_s`` gap; every trajectory keeps its own fps on one
+timeline starting at ``start_time_s`` (fixed, so an export is reproducible). Topics in full:
+docs/SYNTHESIS.md ("Exporting a bag").
 """
 
 from __future__ import annotations
