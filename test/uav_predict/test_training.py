@@ -400,8 +400,8 @@ def test_documented_default_config_is_the_built_in_default(project_root: Path) -
 
 def test_the_paper_config_loads_and_differs_from_the_defaults_in_the_recipe(
         project_root: Path) -> None:
-    """config/paper/train.yaml (the former defaults) loads, lists every field, and differs
-    from the shipped recipe exactly where the recipe changed it."""
+    """config/paper/train.yaml (the paper's settings) loads, lists every field, and differs
+    from the shipped recipe exactly in the fields the recipe sets otherwise."""
     from uav_predict.training.config import load_run_config
 
     path = project_root / 'config' / 'paper' / 'train.yaml'
