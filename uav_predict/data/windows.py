@@ -1,23 +1,12 @@
 """The evaluation protocol: which stretches of a track are scored, and which count as clean.
 
-Protocol (the same for real annotations, held-out synthetic data and the live ROS evaluator):
-
-1. A track is a sequence of per-frame image positions ``(u, v)`` in pixels; frames where the
-   target is absent are NaN.
-2. A **window** is ``observed + future`` consecutive frames (default 8 + 12 = 20) in which the
-   target is present in *every* frame. Windows start every ``stride`` frames (default 5)
-   counted from the first frame of each run of consecutive present frames; a run shorter than
-   the window yields no window, and no window spans an absent frame.
-3. A model sees the ``observed`` points and predicts the ``future`` ones. The horizons scored are
-   8, 10 and 12 frames: the final displacement error (FDE) at horizon ``h`` is the Euclidean
-   error of the ``h``-th future frame; the average displacement error (ADE) at ``h`` is the mean
-   error over future frames ``1..h``.
-4. Every metric is reported on two subsets: ``all`` windows, and ``clean`` windows, in which no
-   second difference of the position (Euclidean norm of ``p[t+1] - 2 p[t] + p[t-1]``, over all
-   frames of the window, observed and future) exceeds ``clean_threshold_px`` (default 15 px).
-   Clean windows exclude label jumps and abrupt camera pans; medians are reported beside means.
-
-On ``anti_uav410/val`` this gives 18,095 windows of which 13,848 are clean.
+The same for real annotations, held-out synthetic data and the live ROS evaluator. A track
+is per-frame image positions ``(u, v)`` px, NaN where the target is absent. A **window** is
+``observed + future`` consecutive frames (default 8 + 12) in which the target is present in
+*every* frame; windows start every ``stride`` frames (default 5) from the first frame of each
+run of present frames, and none spans an absent frame. A window is **clean** when no second
+difference ``|p[t+1] - 2 p[t] + p[t-1]|`` over all its frames exceeds ``clean_threshold_px``
+(default 15 px). The horizons scored and the metrics: docs/EVALUATION.md.
 
 Training uses a simpler cut (:func:`cut_training_windows`): complete synthetic tracks, no
 presence or clean flags, the windows of a track ``stride`` frames apart.
