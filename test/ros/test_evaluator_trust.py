@@ -214,7 +214,9 @@ def test_a_forged_model_report_fails_the_run(tmp_path: Path, private_graph: obje
     assert code == 0, predictor_log
     log = result.stdout + result.stderr
     assert result.returncode == 1, log
-    assert 'foreign publisher on /predictor/model: node /forger' in _untrusted_line(log)
+    line = _untrusted_line(log)  # the first sign wins: the graph or the sequence numbers
+    assert ('foreign publisher on /predictor/model: node /forger' in line
+            or 'messages on /predictor/model come from more than one writer' in line), line
     assert not (tmp_path / 'out').exists()
     assert 'Traceback' not in log
 
