@@ -17,7 +17,8 @@ sets are for evaluation only: nothing here trains on them.
     .venv/bin/python scripts/robustness.py [--work out/robustness] [--data ../shared/data]
         [--model DIR] [--sets "EO sample,val"] [--raw MODEL [MODEL ...]] [--summary CSV]
 
-``--summary`` also writes the table as CSV (one row per set, subset and horizon).
+``--summary`` also writes the table as CSV (one row per set, subset and horizon), the input of
+``scripts/readme_figures.py``.
 """
 
 from __future__ import annotations
