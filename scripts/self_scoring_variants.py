@@ -1,5 +1,5 @@
 """Self-scoring settings side by side: the default model's self-scored forecast under several
-:class:`~uav_predict.self_scoring.SelfScoringConfig` variants, on annotation sets.
+:class:`~uav_predict.self_scoring.config.SelfScoringConfig` variants, on annotation sets.
 
 The model's and the filter's own forecasts do not depend on the scoring, so each track's are
 computed once and shared by the variants. Prints, per set and variant, the FDE ratio to the
@@ -27,8 +27,8 @@ from uav_predict.data.windows import cut_windows
 from uav_predict.evaluation import load_tracks
 from uav_predict.metrics import score_predictions
 from uav_predict.predictors.registry import build_predictor
-from uav_predict.self_scored import self_scored_windows
-from uav_predict.self_scoring import SelfScoringConfig
+from uav_predict.self_scoring.config import SelfScoringConfig
+from uav_predict.self_scoring.offline import self_scored_windows
 
 HORIZONS = (8, 10, 12)
 

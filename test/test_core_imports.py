@@ -91,11 +91,15 @@ def test_the_core_list_is_plausible(project_root: Path) -> None:
                      'uav_predict.data.annotations', 'uav_predict.data.windows',
                      'uav_predict.data.augment', 'uav_predict.data.synthetic',
                      'uav_predict.ensemble_network', 'uav_predict.evaluation',
-                     'uav_predict.analysis.diversity'):
+                     'uav_predict.analysis.diversity', 'uav_predict.self_scoring',
+                     'uav_predict.self_scoring.config', 'uav_predict.self_scoring.online',
+                     'uav_predict.self_scoring.offline', 'uav_predict.self_scoring.kernels',
+                     'uav_predict.self_scoring.recalibration',
+                     'uav_predict.self_scoring.report'):
         assert expected in modules
     for excluded in ('uav_synth.ros.generator_node', 'uav_synth.commands.generate',
                      'uav_predict.analysis.cli.ratios', 'uav_predict.cli',
-                     'uav_predict.evaluation_figures'):
+                     'uav_predict.evaluation_figures', 'uav_predict.ros.self_scoring_reader'):
         assert excluded not in modules
 
 
@@ -127,3 +131,49 @@ def test_uav_common_imports_neither_synthesis_nor_prediction(project_root: Path)
                  for module, line in _imports(path)
                  if module.split('.')[0] in ('uav_synth', 'uav_predict')]
     assert not offenders, f'uav_common imports a package above it: {", ".join(offenders)}'
+
+
+def _module_imports(path: Path) -> list[str]:
+    """The absolute imports at a module's top level, those under ``if TYPE_CHECKING:``
+    included (a type-only cycle is still a cycle); ``from a import b`` gives ``a`` and
+    ``a.b``, which is the module when ``b`` is one."""
+    found = []
+
+    def visit(statements: list[ast.stmt]) -> None:
+        for node in statements:
+            if isinstance(node, ast.Import):
+                found.extend(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.append(node.module)
+                found.extend(f'{node.module}.{alias.name}' for alias in node.names)
+            elif isinstance(node, ast.If):
+                visit(node.body)
+                visit(node.orelse)
+
+    visit(ast.parse(path.read_text(encoding='utf-8'), filename=str(path)).body)
+    return found
+
+
+def test_the_self_scoring_modules_import_in_one_direction(project_root: Path) -> None:
+    """config and kernels at the bottom, offline at the top: no module of the subpackage
+    imports, even for types only, one that imports it back."""
+    package = project_root / 'uav_predict' / 'self_scoring'
+    graph = {_module_name(project_root, path): path for path in sorted(package.glob('*.py'))}
+    edges = {name: {m for m in _module_imports(path) if m in graph and m != name}
+             for name, path in graph.items()}
+    done: set[str] = set()
+
+    def cycle_from(name: str, trail: tuple[str, ...]) -> tuple[str, ...] | None:
+        if name in trail:
+            return (*trail[trail.index(name):], name)
+        if name in done:
+            return None
+        for imported in sorted(edges[name]):
+            found = cycle_from(imported, (*trail, name))
+            if found:
+                return found
+        done.add(name)
+        return None
+
+    cycles = [found for name in sorted(graph) if (found := cycle_from(name, ()))]
+    assert not cycles, f'import cycle: {" -> ".join(cycles[0])}'

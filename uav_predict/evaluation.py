@@ -55,8 +55,8 @@ from uav_predict.predictors.registry import (
     build_predictor,
     default_model_dir,
 )
-from uav_predict.self_scored import SelfScoredModel
-from uav_predict.self_scoring import CameraScore
+from uav_predict.self_scoring.offline import SelfScoredModel
+from uav_predict.self_scoring.report import CameraScore
 
 LOG = logging.getLogger(__name__)
 
@@ -155,7 +155,7 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
 
     Args:
         predictors: The models; their ``name`` goes into the ``model`` column. A
-            :class:`~uav_predict.self_scored.SelfScoredModel` forecasts the ``tracks``
+            :class:`~uav_predict.self_scoring.offline.SelfScoredModel` forecasts the ``tracks``
             frame by frame, as the predictor node does.
         windows: From :func:`uav_predict.data.windows.cut_windows`.
         tracks: What ``windows`` were cut from (needed by a self-scored model).

@@ -54,8 +54,8 @@ import numpy as np
 
 from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
-from uav_predict.self_scored import new_scoring
-from uav_predict.self_scoring import CameraScore, SelfScoring
+from uav_predict.self_scoring.online import SelfScoring, new_scoring
+from uav_predict.self_scoring.report import CameraScore
 from uav_predict.track_types import (
     BAD_STAMP,
     BEYOND,

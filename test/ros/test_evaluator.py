@@ -20,7 +20,7 @@ from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.data.windows import cut_windows
 from uav_predict.metrics import score_predictions
 from uav_predict.predictors.fallback import FallbackPredictor
-from uav_predict.self_scoring import self_score_line
+from uav_predict.self_scoring.report import self_score_line
 
 pytestmark = pytest.mark.ros
 
@@ -127,7 +127,7 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     offline = (load_predictor(model_dir) if model_dir
                else FallbackPredictor(None, horizon=12).fallback)
     if self_scored:  # the node self-scores its model against the filter, in track order
-        from uav_predict.self_scored import SelfScoredModel
+        from uav_predict.self_scoring.offline import SelfScoredModel
 
         kalman = FallbackPredictor(None, horizon=offline.horizon).fallback
         self_scored_model = SelfScoredModel(offline, kalman)

@@ -365,16 +365,16 @@ def test_progress_bar_only_on_a_terminal(tmp_path: Path, dds_env: dict[str, str]
 
 def test_the_self_scoring_report_is_read_bounded_from_the_named_predictor_only(
         ros_context: object, wait_for: Callable[..., bool]) -> None:
-    """The evaluator's watch keeps only the status of its predictor (name and fully qualified
+    """The evaluator's reader keeps only the status of its predictor (name and fully qualified
     name: not a namesake in another namespace), at most MAX_CAMERA_SCORES cameras, each a
     single bounded line (without a GraphTrust, as here, any publisher is heard)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES
-    from uav_predict.ros.self_score_watch import MAX_TEXT, SelfScoreWatch
+    from uav_predict.ros.self_scoring_reader import MAX_TEXT, SelfScoringReader
 
-    watch = SelfScoreWatch(ros_context.node('evaluator_watch'),  # type: ignore[attr-defined]
-                           '/predictor')
+    watch = SelfScoringReader(ros_context.node('evaluator_watch'),  # type: ignore[attr-defined]
+                              '/predictor')
     publisher = ros_context.node('forger').create_publisher(  # type: ignore[attr-defined]
         DiagnosticArray, '/predictor/diagnostics', 10)
 

@@ -11,10 +11,12 @@ from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
-from uav_predict.recalibration import CHI2_2SIGMA, Recalibration
-from uav_predict.scoring_kernels import core_distance, discounted, round_robin
-from uav_predict.self_scored import SelfScoredModel, self_scored_windows
-from uav_predict.self_scoring import SelfScoring, SelfScoringConfig, self_score_line
+from uav_predict.self_scoring.config import SelfScoringConfig
+from uav_predict.self_scoring.kernels import core_distance, discounted, round_robin
+from uav_predict.self_scoring.offline import SelfScoredModel, self_scored_windows
+from uav_predict.self_scoring.online import SelfScoring
+from uav_predict.self_scoring.recalibration import CHI2_2SIGMA, Recalibration
+from uav_predict.self_scoring.report import self_score_line
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
 HORIZON = 12
@@ -335,7 +337,7 @@ def test_tails_that_never_happen_fade_and_the_point_forecast_stays() -> None:
 
 
 def test_ever_new_camera_names_share_one_pool_beyond_the_limit() -> None:
-    from uav_predict.self_scoring import MAX_CAMERAS
+    from uav_predict.self_scoring.online import MAX_CAMERAS
 
     scoring = SelfScoring(HORIZON)
     forecast = KalmanCV(KalmanConfig(horizon=HORIZON)).predict(np.zeros((1, 8, 2)))
@@ -555,7 +557,7 @@ def test_the_blends_highest_density_region_is_calibrated_where_tails_happen(
 
 def test_the_region_test_matches_the_evaluations_monte_carlo() -> None:
     from uav_predict.metrics import hdr_inside
-    from uav_predict.scoring_kernels import hdr_draws, outside_hdr
+    from uav_predict.self_scoring.kernels import hdr_draws, outside_hdr
 
     rng = np.random.default_rng(14)
     D = 2000

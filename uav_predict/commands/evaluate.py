@@ -24,7 +24,7 @@ from uav_predict.evaluation import (
 from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.registry import parse_names
-from uav_predict.self_scoring import CameraScore, self_score_line
+from uav_predict.self_scoring.report import CameraScore, self_score_line
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

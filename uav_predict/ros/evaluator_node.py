@@ -8,7 +8,7 @@ protocol windows from the replayed observations and writes ``metrics.csv`` / ``m
 with the same code as ``uav-predict evaluate``, plus ``calibration.csv`` and ``missing.csv``
 (every window whose last observed frame got no prediction, so it is left out of the metrics).
 What the predictor's self-scoring measured of itself, from its first ``/diagnostics`` after
-the replay, goes into metrics.md too (:mod:`uav_predict.ros.self_score_watch`).
+the replay, goes into metrics.md too (:mod:`uav_predict.ros.self_scoring_reader`).
 
 ``output_dir`` is checked before the bag is read: a non-empty folder is refused unless
 ``overwrite`` is true, and then replaced as a whole only if it holds an evaluation's output
@@ -93,7 +93,7 @@ from uav_predict.ros.conversions import (
 )
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
-from uav_predict.ros.self_score_watch import SelfScoreWatch
+from uav_predict.ros.self_scoring_reader import SelfScoringReader
 
 
 @dataclass(frozen=True)
@@ -274,7 +274,7 @@ class EvaluatorNode(Node):
         self.trust.watch_output(self.prediction_topic, subscription)
         #: The predictor's own score on /diagnostics, and when its last prediction came
         #: (wall clock, ns).
-        self.self_scores = (SelfScoreWatch(self, self.config.predictor_node, self.trust)
+        self.self_scores = (SelfScoringReader(self, self.config.predictor_node, self.trust)
                             if self.config.predictor_node else None)
         self.last_answer_ns = 0
         #: :meth:`ignored_summary` when the replay ended (later answers are not scored).

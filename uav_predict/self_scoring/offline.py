@@ -1,5 +1,5 @@
 """The self-scored model offline: :func:`self_scored_windows` replays tracks through
-:class:`~uav_predict.self_scoring.SelfScoring` as the predictor node sees them, and
+:class:`~uav_predict.self_scoring.online.SelfScoring` as the predictor node sees them, and
 :class:`SelfScoredModel` is that predictor (the ``rnn_mdn`` row of ``uav-predict evaluate``).
 """
 
@@ -7,16 +7,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from uav_predict.data.windows import Windows, track_and_frame
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, Predictor, uses_image_position
-from uav_predict.self_scoring import SelfScoring, SelfScoringConfig
-
-if TYPE_CHECKING:
-    from uav_predict.data.windows import Windows
+from uav_predict.self_scoring.config import SelfScoringConfig
+from uav_predict.self_scoring.online import SelfScoring, new_scoring
 
 #: The camera name offline tracks are scored under (the converter's bags use this frame_id,
 #: so a live replay pools its evidence under the same name).
@@ -45,13 +44,11 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
         config: Self-scoring settings.
         camera: Camera name of every track.
         scoring: The scoring state to run (default: a new one with ``config``), to read its
-            :meth:`~uav_predict.self_scoring.SelfScoring.camera_scores` afterwards.
+            :meth:`~uav_predict.self_scoring.online.SelfScoring.camera_scores` afterwards.
 
     Returns:
         ``[W]`` forecasts, one per window, made at its last observed frame.
     """
-    from uav_predict.data.windows import track_and_frame
-
     if scoring is None:
         scoring = new_scoring(model, config)
     T = model.min_observations
@@ -101,13 +98,6 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
     return Prediction(np.concatenate([p.mean_px for p in found if p is not None]),
                       np.concatenate([p.cov_px2 for p in found if p is not None]),
                       np.concatenate([p.weight for p in found if p is not None]))
-
-
-def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
-    """A fresh :class:`SelfScoring` for ``model`` (its experts and their names, if it has
-    several)."""
-    return SelfScoring(model.horizon, config, getattr(model, 'component_expert', None),
-                       getattr(model, 'expert_names', None))
 
 
 @dataclass(frozen=True)

@@ -35,9 +35,9 @@ forecast step that point matures:
   ``sharpness`` the point would flip between two near-equal experts where a steady blend of
   them beats either; so the point follows the evidence more gently, and the spread is the
   leading expert's (blending two spreads that disagree as gently over-covers).
-* **Covariance recalibration** (:mod:`uav_predict.recalibration`): each expert's spread on
-  its own forecasts, the model's tails on how often truths come from them, and the blend's
-  ``2σ`` highest-density region as a whole.
+* **Covariance recalibration** (:mod:`uav_predict.self_scoring.recalibration`): each
+  expert's spread on its own forecasts, the model's tails on how often truths come from
+  them, and the blend's ``2σ`` highest-density region as a whole.
 * **Cost.** With many tracks on one camera, one call keeps at most ``calibration_per_call``
   forecasts for the recalibration, the tracks taking turns, and tests at most
   ``hdr_per_call`` of a camera's matured forecast steps against their region, tracks and
@@ -51,17 +51,14 @@ evaluator feed the same points in track order and get the same forecasts.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
-from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction, weighted_mean
-from uav_predict.recalibration import Recalibration
-from uav_predict.scoring_kernels import (
+from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
+from uav_predict.self_scoring.config import SelfScoringConfig
+from uav_predict.self_scoring.kernels import (
     component_scales,
     discounted,
     expert_points,
@@ -71,124 +68,13 @@ from uav_predict.scoring_kernels import (
     scaled,
     shifted,
 )
-
-
-@dataclass(frozen=True)
-class SelfScoringConfig:
-    """Settings of :class:`SelfScoring`.
-
-    Attributes:
-        camera_half_life: Forecasts after which a camera's evidence has half its weight.
-        track_half_life: The same for a track's own evidence.
-        sharpness: Log-odds of the model per unit of evidence in the mixture's weights (one
-            forecast whose error is ``e`` times the filter's adds ``log e``).
-        point_sharpness: The same for the weights that blend the experts' point forecasts
-            (the forecast's mean).
-        prior: Log-odds of the model before any evidence (0: an even blend).
-        eps_px: Added to the camera's error level, px (exact labels on exact motion make
-            both errors vanish; this keeps such steps from deciding much).
-        recalibrate: Scale the covariances from the realised normalised errors.
-        min_calibration: Matured forecasts of a step before its scale is used.
-        calibration_rate: Step size of the stochastic-approximation quantile (in log space).
-        calibration_per_call: Most forecasts of one camera that one call keeps to be scored
-            for the recalibration (each of their steps, as it matures); beyond it (many
-            tracks on one camera), the tracks take turns. The weights score every track.
-        hdr_per_call: Most matured forecast steps of one camera, over all steps, that one
-            call tests against their 2σ highest-density region (the costliest part of the
-            recalibration); beyond it, tracks and steps take turns.
-        scale_bounds: Smallest and largest covariance scale.
-    """
-
-    camera_half_life: float = 200.0
-    track_half_life: float = 30.0
-    sharpness: float = 1.0
-    point_sharpness: float = 0.1
-    prior: float = 0.0
-    eps_px: float = 0.1
-    recalibrate: bool = True
-    min_calibration: int = 50
-    calibration_rate: float = 0.05
-    calibration_per_call: int = 16
-    hdr_per_call: int = 4
-    scale_bounds: tuple[float, float] = (1e-4, 1e4)
-
-    def __post_init__(self) -> None:
-        for name in ('camera_half_life', 'track_half_life', 'sharpness', 'point_sharpness',
-                     'eps_px', 'calibration_rate'):
-            value = getattr(self, name)
-            require(isinstance(value, int | float) and not isinstance(value, bool)
-                    and math.isfinite(value) and value > 0, name, value,
-                    'a finite number > 0')
-        require(isinstance(self.prior, int | float) and not isinstance(self.prior, bool)
-                and math.isfinite(self.prior), 'prior', self.prior, 'a finite number')
-        require(isinstance(self.recalibrate, bool), 'recalibrate', self.recalibrate,
-                'true or false')
-        for name in ('min_calibration', 'calibration_per_call', 'hdr_per_call'):
-            value = getattr(self, name)
-            require(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
-                    name, value, 'an integer >= 1')
-        low, high = self.scale_bounds
-        require(0 < low <= 1 <= high and math.isfinite(high), 'scale_bounds',
-                self.scale_bounds, 'two numbers with 0 < low <= 1 <= high')
-
-
-@dataclass(frozen=True)
-class CameraScore:
-    """How the forecasts of one camera have done (:meth:`SelfScoring.camera_scores`).
-
-    Attributes:
-        camera: The camera name (``frame_id``).
-        forecasts: Forecasts scored so far (each once its last step's truth arrived).
-        fde_px: Final displacement error, px, of the point forecasts ``self_scored`` (what
-            the predictor gives), ``model`` (the experts' mixture) and ``filter``: a
-            discounted mean over the camera's recent forecasts (half-life
-            ``camera_half_life`` forecasts, as its evidence), NaN before any.
-        expert_fde_px: The same for each model expert, by name.
-        model_weight: The model's weight for a new track on the camera (the filter has the
-            rest).
-        expert_shares: Each expert's part of ``model_weight``, by name.
-        half_life: The discount's half-life, forecasts.
-    """
-
-    camera: str
-    forecasts: int
-    fde_px: dict[str, float]
-    expert_fde_px: dict[str, float]
-    model_weight: float
-    expert_shares: dict[str, float]
-    half_life: float
-
-    def ratio(self, name: str = 'self_scored') -> float:
-        """The final error of ``name`` (a key of ``fde_px`` or an expert's name) over the
-        filter's: below 1, better than the filter; NaN before any forecast was scored."""
-        error = self.fde_px[name] if name in self.fde_px else self.expert_fde_px[name]
-        filtered = self.fde_px['filter']
-        return error / filtered if filtered > 0 else math.nan
-
-    def summary(self) -> str:
-        """One line: forecasts scored, final errors and ratios, the weights (the camera's
-        name is not in it: see :func:`self_score_line`)."""
-        shares = ', '.join(f'{name} {share:.2f}' for name, share in self.expert_shares.items())
-        fde = self.fde_px
-        return (f'{self.forecasts} forecasts scored; final error (mean of the '
-                f'recent ones, half-life {self.half_life:g}) self-scored '
-                f'{fde["self_scored"]:.2f} px, model {fde["model"]:.2f}, filter '
-                f'{fde["filter"]:.2f} (ratio to the filter {self.ratio():.3f}, the model alone '
-                f'{self.ratio("model"):.3f}); model weight {self.model_weight:.2f}'
-                + (f' ({shares})' if len(self.expert_shares) > 1 else ''))
-
-
-def self_score_line(model: str, camera: str, summary: str) -> str:
-    """The line ``uav-predict evaluate`` and the live evaluator write of what the
-    self-scored ``model`` measured of itself on ``camera`` (``summary``:
-    :meth:`CameraScore.summary`, as in the predictor's ``/diagnostics``)."""
-    return (f'{model} scored itself online (each forecast when its truth arrived) on '
-            f'{camera}: {summary}')
-
+from uav_predict.self_scoring.recalibration import Recalibration
+from uav_predict.self_scoring.report import CameraScore
 
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
+
 
 def _filter_weight(weights: np.ndarray) -> np.ndarray:
     """``[B]`` the filter's weight, the rest of the model experts' ``weights [B, E]``: never
@@ -613,3 +499,10 @@ class SelfScoring:
             if raw.size:
                 out.append((raw, model.select(slot[raw])))
         return out
+
+
+def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
+    """A fresh :class:`SelfScoring` for ``model`` (its experts and their names, if it has
+    several)."""
+    return SelfScoring(model.horizon, config, getattr(model, 'component_expert', None),
+                       getattr(model, 'expert_names', None))

@@ -1,5 +1,6 @@
-"""The array kernels of :mod:`uav_predict.self_scoring`: Gaussian distances, a mixture's
-core, discounted sums per group, and flat indexing into its per-step state.
+"""The array kernels of self-scoring (:mod:`~uav_predict.self_scoring.online` and
+:mod:`~uav_predict.self_scoring.recalibration`): Gaussian distances, a mixture's core,
+discounted sums per group, and flat indexing into its per-step state.
 
 They run on every matured forecast step of a frame (``tracks x N`` of them, each against every
 mixture component), so they are written for few numpy calls and few temporaries.

@@ -3,7 +3,7 @@ live evaluator's ``metrics.md`` (the same lines ``uav-predict evaluate`` writes 
 
 The predictor reports, per camera, ``self-scoring <camera>`` values in its periodic
 DiagnosticArray (:mod:`uav_predict.ros.predictor_diagnostics`), on ``/diagnostics`` and on its
-own ``<predictor>/diagnostics``; the watch reads the latter, which only the predictor
+own ``<predictor>/diagnostics``; the reader takes the latter, which only the predictor
 publishes. After a replay the evaluator
 waits for one that was published after the last prediction it received: its header stamp
 (the predictor clock's now) at or after the evaluator's wall-clock time of that prediction,
@@ -26,13 +26,13 @@ from uav_predict.ros.conversions import stamp_to_ns
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES, SELF_SCORE_KEY, status_name
 from uav_predict.ros.predictor_node import OWN_DIAGNOSTICS_TOPIC
-from uav_predict.self_scoring import self_score_line
+from uav_predict.self_scoring.report import self_score_line
 
 #: Longest camera name or summary copied (characters); a summary is about 250.
 MAX_TEXT = 1000
 
 
-class SelfScoreWatch:
+class SelfScoringReader:
     """Keeps the latest ``/diagnostics`` status of the predictor ``predictor_node`` (a fully
     qualified node name) that ``node`` hears.
 

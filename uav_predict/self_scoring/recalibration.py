@@ -1,5 +1,6 @@
 """Per-camera covariance recalibration of the self-scored forecast
-(:class:`uav_predict.self_scoring.SelfScoring`), from the realised errors of its matured steps.
+(:class:`uav_predict.self_scoring.online.SelfScoring`), from the realised errors of its
+matured steps.
 
 **Each expert on its own.** The model's components and the filter's Gaussian are
 recalibrated apart, each on its own forecasts, whatever its weight in the blend. Per camera
@@ -28,7 +29,7 @@ and a factor on all of the blend's covariances shrank the core with it (the ``1�
 then held far too little). So, per camera and step, a factor on the spread of the model's
 tails is tracked by the same stochastic approximation, from whether each truth lies inside
 the ``2σ`` highest-density region of its forecast as it would be made now
-(:func:`~uav_predict.scoring_kernels.outside_hdr`: the evaluation's test, on a few fixed
+(:func:`~uav_predict.self_scoring.kernels.outside_hdr`: the evaluation's test, on a few fixed
 draws per component), each truth counting by the tails' share of the blend's mass (up to
 the ``1 - 0.9545`` the region leaves out: where the filter or the core holds nearly all of
 it, the tails cannot move the region, and the experts' own calibration holds).
@@ -41,12 +42,12 @@ needs few).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from uav_predict.predictors.base import weighted_mean
-from uav_predict.scoring_kernels import (
+from uav_predict.self_scoring.config import SelfScoringConfig
+from uav_predict.self_scoring.kernels import (
     component_scales,
     core_distance,
     discounted,
@@ -56,9 +57,6 @@ from uav_predict.scoring_kernels import (
     round_robin,
     scaled,
 )
-
-if TYPE_CHECKING:
-    from uav_predict.self_scoring import SelfScoringConfig
 
 #: The probability of a 2σ region of a 2-D Gaussian, and its chi-square (2 dof) quantile.
 LEVEL = 0.954499736
