@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_predict.data.windows import cut_windows
+from uav_predict.data.windows import WindowConfig, cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.evaluation import load_tracks
 from uav_predict.predictors.base import ImageFrames
@@ -37,7 +37,7 @@ SPEED_BINS_PX = (0.0, 0.7, 1.1, 2.5, 4.5, np.inf)
 CHANGE_BINS = (-np.inf, 0.5, 0.8, 1.25, np.inf)
 OFFSET_BINS = (0.0, 0.05, 0.15, np.inf)  # distance from the image centre, image widths
 DIRECTIONS = ('towards', 'across', 'away')
-FUTURE_FRAMES = 12  # of the evaluation protocol's windows (cut_windows' default)
+FUTURE_FRAMES = WindowConfig().future  # of the evaluation protocol's windows
 
 
 @dataclass(frozen=True)

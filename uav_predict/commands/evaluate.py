@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from uav_common.limits import check_seed
-from uav_predict.data.windows import HORIZONS, cut_windows
+from uav_predict.data.windows import HORIZONS, WindowConfig, cut_windows
 from uav_predict.errors import EvaluationError
 from uav_predict.evaluation import (
     DEFAULT_MODELS,
@@ -29,6 +29,7 @@ from uav_predict.self_scoring.report import CameraScore, self_score_line
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``uav-predict evaluate``."""
+    protocol = WindowConfig()
     parser.add_argument('--annotations', required=True, type=Path, metavar='DIR_OR_FILE',
                         help='Anti-UAV annotation file or folder, or a synthetic dataset '
                              'folder (one with a manifest.json)')
@@ -43,8 +44,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--models', default=None,
                         help=f'comma-separated predictors (default: {",".join(DEFAULT_MODELS)}; '
                              'rnn_mdn is skipped with a warning when no model exists)')
-    parser.add_argument('--stride', type=int, default=5, help='frames between windows')
-    parser.add_argument('--clean-threshold', type=float, default=15.0, metavar='PX',
+    parser.add_argument('--stride', type=int, default=protocol.stride,
+                        help='frames between windows')
+    parser.add_argument('--clean-threshold', type=float, default=protocol.clean_threshold_px,
+                        metavar='PX',
                         help='largest second difference in a clean window, px')
     parser.add_argument('--examples', type=int, default=6,
                         help='number of example PNGs (0 for none)')
@@ -75,10 +78,11 @@ def run(args: argparse.Namespace) -> int:
     for note in notes:
         print(f'uav-predict evaluate: warning: {note}', file=sys.stderr)
     tracks, source = load_tracks(args.annotations)
+    protocol = WindowConfig()  # observed and future frames are not options
     windows = cut_windows(tracks, stride=args.stride, clean_threshold_px=args.clean_threshold)
     if len(windows) == 0:
-        msg = (f'no windows in {args.annotations}: no track has 20 consecutive frames with the '
-               'target present')
+        msg = (f'no windows in {args.annotations}: no track has {protocol.length} consecutive '
+               'frames with the target present')
         raise EvaluationError(msg)
     clean = int(windows.clean.sum())
     print(f'{source}: {len(windows)} windows, {clean} clean '
@@ -92,8 +96,9 @@ def run(args: argparse.Namespace) -> int:
     own = [self_score_line(name, score.camera, score.summary())
            for name, scores in self_scores.items() for score in scores]
     out: Path = args.out
-    notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), 8 observed + 12 '
-             f'future frames, stride {args.stride}, clean threshold '
+    notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), '
+             f'{protocol.observed} observed + {protocol.future} future frames, stride '
+             f'{args.stride}, clean threshold '
              f'{args.clean_threshold:g} px', *notes, *own]
     examples: np.ndarray | list[int] = (choose_examples(windows, args.examples, args.seed)
                                         if args.examples else [])

@@ -73,6 +73,10 @@ class WindowConfig:
         return self.observed + self.future
 
 
+# the keyword defaults below are the config's own: the protocol is written once
+_DEFAULTS = WindowConfig()
+
+
 @dataclass(frozen=True)
 class Windows:
     """Windows cut from tracks, ready to be predicted and scored.
@@ -132,7 +136,7 @@ def second_difference_norms(track_px: np.ndarray) -> np.ndarray:
 
 
 def clean_mask(observed_px: np.ndarray, future_px: np.ndarray,
-               clean_threshold_px: float = 15.0) -> np.ndarray:
+               clean_threshold_px: float = _DEFAULTS.clean_threshold_px) -> np.ndarray:
     """``[W]`` True where no second difference over observed + future frames exceeds the limit.
 
     This is the one definition of ``clean``; the live evaluator calls it with the points it
@@ -215,9 +219,10 @@ def track_and_frame(item: Any, position: int) -> tuple[str, np.ndarray, ImageFra
     return name, track, None
 
 
-def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any], observed: int = 8,
-                future: int = 12, stride: int = 5,
-                clean_threshold_px: float = 15.0) -> Windows:
+def cut_windows(sequences_or_tracks: Iterable[Any] | Sequence[Any],
+                observed: int = _DEFAULTS.observed, future: int = _DEFAULTS.future,
+                stride: int = _DEFAULTS.stride,
+                clean_threshold_px: float = _DEFAULTS.clean_threshold_px) -> Windows:
     """Cut the protocol's windows from tracks (see the module docstring).
 
     Args:

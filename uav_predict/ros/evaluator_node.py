@@ -95,6 +95,9 @@ from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
 from uav_predict.ros.self_scoring_reader import SelfScoringReader
 
+#: The window protocol's defaults (the evaluator's parameters default to them).
+_WINDOWS = WindowConfig()
+
 
 @dataclass(frozen=True)
 class EvaluatorConfig:
@@ -140,10 +143,10 @@ class EvaluatorConfig:
     predictor_pid: int = 0
     expected_model: str = ''
     progress: bool = True
-    observed: int = 8
-    future: int = 12
-    stride: int = 5
-    clean_threshold_px: float = 15.0
+    observed: int = _WINDOWS.observed
+    future: int = _WINDOWS.future
+    stride: int = _WINDOWS.stride
+    clean_threshold_px: float = _WINDOWS.clean_threshold_px
 
     def __post_init__(self) -> None:
         require(bool(self.bag), 'bag', self.bag, 'the path of a rosbag2 folder')
