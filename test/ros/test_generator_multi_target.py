@@ -59,7 +59,7 @@ def _node(harness, wait_for, recorder, **params):
 
 def _expected(node):
     """Per UAV, the frames its playback would give (a fresh, identical playback)."""
-    from uav_synth.ros.generator_node import TargetPlayback
+    from uav_synth.ros.generator_playback import TargetPlayback
 
     out = []
     for t, target in enumerate(node._targets):
@@ -139,7 +139,7 @@ def test_camera_pose_and_static_transform(ros_context, wait_for):
     from geometry_msgs.msg import PoseStamped
     from scipy.spatial.transform import Rotation
 
-    from uav_synth.ros.generator_node import TargetPlayback
+    from uav_synth.ros.generator_playback import TargetPlayback
 
     recorder = Recorder(ros_context, [('/camera/pose', PoseStamped, True)])
     node = _node(ros_context, wait_for, recorder, count=1)
@@ -194,7 +194,8 @@ def test_invalid_combinations_name_the_field(ros_context):
     from rclpy.parameter import Parameter
 
     from uav_common.errors import ConfigError
-    from uav_synth.ros.generator_node import GeneratorNode, GeneratorNodeConfig
+    from uav_synth.ros.generator_config import GeneratorNodeConfig
+    from uav_synth.ros.generator_node import GeneratorNode
 
     with pytest.raises(ConfigError, match=r'^targets='):
         GeneratorNodeConfig(targets=2, uavs=2)
@@ -217,7 +218,7 @@ def test_invalid_combinations_name_the_field(ros_context):
 
 def test_one_uav_is_todays_generator():
     """uavs 1 / per_topic: the node's streams are today's (same playback, no pinning)."""
-    from uav_synth.ros.generator_node import GeneratorNodeConfig
+    from uav_synth.ros.generator_config import GeneratorNodeConfig
 
     config = GeneratorNodeConfig()
     assert (config.uavs, config.output, config.streams, config.one_camera) == (
@@ -230,7 +231,7 @@ def test_one_uav_multi_target_keeps_its_own_cameras(ros_context, wait_for):
     from sensor_msgs.msg import PointCloud2
 
     from uav_predict.ros.conversions import cloud_to_detections
-    from uav_synth.ros.generator_node import TargetPlayback
+    from uav_synth.ros.generator_playback import TargetPlayback
 
     recorder = Recorder(ros_context, [('/camera/detections', PointCloud2, False)])
     node = _node(ros_context, wait_for, recorder, output='multi_target')

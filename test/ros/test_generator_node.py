@@ -30,7 +30,7 @@ def _paper_parameters():
 
 def test_playback_plays_records_then_a_nan_frame_with_exact_stamps():
     from uav_synth.pipeline import Rejection, generate_one
-    from uav_synth.ros.generator_node import TargetPlayback
+    from uav_synth.ros.generator_playback import TargetPlayback
 
     synth = _synth()
     playback = TargetPlayback(synth, seed=3, target=1, targets=2, count=2, start_ns=10**9)
@@ -54,7 +54,7 @@ def test_playback_plays_records_then_a_nan_frame_with_exact_stamps():
 
 def test_playback_gives_up_on_impossible_scenes():
     from uav_common.errors import ConfigError
-    from uav_synth.ros.generator_node import TargetPlayback
+    from uav_synth.ros.generator_playback import TargetPlayback
 
     impossible = _synth()
     impossible = dataclasses.replace(impossible, checks=dataclasses.replace(
@@ -164,7 +164,7 @@ def test_config_file_holds_known_parameters_with_default_values(project_root):
 
     from uav_synth.pipeline import SynthConfig
     from uav_synth.ros.conversions import parameter_specs
-    from uav_synth.ros.generator_node import GeneratorNodeConfig
+    from uav_synth.ros.generator_config import GeneratorNodeConfig
 
     def flatten(mapping, prefix=''):
         out = {}

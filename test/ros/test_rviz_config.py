@@ -64,7 +64,7 @@ def _type_name(msg_type: type) -> str:
 
 def test_fixed_frame_is_the_generators_world_frame(rviz: dict[str, Any],
                                                    project_root: Path) -> None:
-    from uav_synth.ros.generator_node import GeneratorNodeConfig
+    from uav_synth.ros.generator_config import GeneratorNodeConfig
 
     fixed = rviz['Visualization Manager']['Global Options']['Fixed Frame']
     assert fixed == 'world' == GeneratorNodeConfig().world_frame
@@ -87,7 +87,7 @@ def test_every_topic_is_published_by_default_with_a_matching_type_and_qos(
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
     from uav_predict.ros.predictor_node import PredictorNodeConfig, prediction_topics
-    from uav_synth.ros.generator_node import GeneratorNodeConfig, target_namespace
+    from uav_synth.ros.generator_config import GeneratorNodeConfig, target_namespace
 
     named = {}
     for display in _displays(rviz['Visualization Manager']['Displays']):

@@ -71,7 +71,7 @@ def test_absolute_is_required_when_asked() -> None:
      {'bag': 'x', 'topic': '/bad topic!'}, 'topic'),
     ('uav_predict.ros.evaluator_node:EvaluatorConfig',
      {'bag': 'x', 'predictions_topic': '/7up'}, 'predictions_topic'),
-    ('uav_synth.ros.generator_node:GeneratorNodeConfig', {'namespace': '/bad ns!'},
+    ('uav_synth.ros.generator_config:GeneratorNodeConfig', {'namespace': '/bad ns!'},
      'namespace'),
 ])
 def test_node_configs_refuse_invalid_topic_names(config: str, params: dict, field: str) -> None:

@@ -46,22 +46,20 @@ when publishing faster than real time (``speedup``). Target ``t`` of ``targets``
 candidate indices ``t, t + targets, t + 2 targets, ...`` of ``seed`` (rejected candidates are
 skipped), so every run with the same parameters publishes the same data.
 
-Parameters: the node's own (:class:`GeneratorNodeConfig`) plus every field of
-:class:`uav_synth.pipeline.SynthConfig` as a dotted parameter (``camera.near_m``,
-``trajectory.fps``, ...; see ``config/generator.yaml``).
+Parameters: the node's own (:class:`uav_synth.ros.generator_config.GeneratorNodeConfig`)
+plus every field of :class:`uav_synth.pipeline.SynthConfig` as a dotted parameter
+(``camera.near_m``, ``trajectory.fps``, ...; see ``config/generator.yaml``). What it plays is
+:mod:`uav_synth.ros.generator_playback`.
 """
 
 from __future__ import annotations
 
-import logging
-import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PointStamped, PoseStamped, TransformStamped
+from geometry_msgs.msg import PointStamped, PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -71,12 +69,11 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from uav_common.cloud_layout import pack_detections
-from uav_common.configuration import ranged, require, require_ranges, require_topic_name
 from uav_common.errors import ConfigError
 from uav_common.ros.node_main import print_invalid_parameters, run_node, spin_until_stopped
 from uav_synth.camera import frustum_corners
 from uav_synth.dataset import TrajectoryRecord
-from uav_synth.pipeline import Rejection, SynthConfig, generate_one
+from uav_synth.pipeline import SynthConfig
 from uav_synth.ros.conversions import (
     camera_transform,
     config_from_values,
@@ -89,257 +86,17 @@ from uav_synth.ros.conversions import (
     scene_markers,
     transform_to_pose,
 )
+from uav_synth.ros.generator_config import (
+    READ_ONLY,
+    GeneratorNodeConfig,
+    camera_pose_topic,
+    target_camera_frame,
+    target_namespace,
+)
+from uav_synth.ros.generator_playback import Frame, TargetPlayback, pin_camera, shared_camera
+from uav_synth.ros.static_transforms import StaticTransforms
 
 NODE_NAME = 'generator'
-LOG = logging.getLogger(__name__)
-_NS_PER_S = 1_000_000_000
-OUTPUTS = ('per_topic', 'multi_target')
-#: Most trajectory streams at once (``targets``, or ``uavs`` in one camera).
-MAX_STREAMS = 1000
-TF_STATIC_TOPIC = '/tf_static'
-
-
-@dataclass(frozen=True)
-class GeneratorNodeConfig:
-    """The generator node's own ROS parameters (scene parameters: SynthConfig).
-
-    Attributes:
-        seed: Seed of the run; candidate ``i`` draws from ``SeedSequence([seed, i])``.
-        count: Trajectories per target; 0 = forever.
-        targets: Targets published at once, each on its own topics and camera.
-        speedup: Publish at this multiple of the trajectory's frame rate.
-        namespace: Topic prefix; several targets get ``<namespace><i>``.
-        world_frame: frame_id of ground truth and markers.
-        camera_frame: frame_id of observations and camera info (``_<i>`` per target if
-            several).
-        max_rejections: Consecutive rejected candidates after which a target gives up.
-        uavs: UAVs flying at once in one camera (needs ``targets`` 1).
-        output: ``per_topic`` (``<ns>/observation`` per UAV) or ``multi_target`` (one
-            detection PointCloud2 per frame on ``detections_topic``; needs ``targets`` 1).
-        detections_topic: Topic of the multi-target detections; its namespace carries
-            ``camera_info`` (multi_target) and the camera ``pose``.
-
-    Every number has a range (``ros2 param describe`` shows it): ``targets`` and ``uavs``
-    size the publishers and per-stream state (at most :data:`MAX_STREAMS`), ``speedup``
-    the timer period ((0, 1000]).
-    """
-
-    seed: int = ranged(0, 0, 2**63 - 1)
-    count: int = ranged(0, 0, 10**9)
-    targets: int = ranged(1, 1, MAX_STREAMS)
-    speedup: float = ranged(1.0, 0.0, 1000.0, low_open=True)
-    namespace: str = '/uav'
-    world_frame: str = 'world'
-    camera_frame: str = 'camera_optical'
-    max_rejections: int = ranged(1000, 1, 10**9)
-    uavs: int = ranged(1, 1, MAX_STREAMS)
-    output: str = 'per_topic'
-    detections_topic: str = '/camera/detections'
-
-    def __post_init__(self) -> None:
-        require_ranges(self)
-        require(self.namespace.startswith('/') and not self.namespace.endswith('/'),
-                'namespace', self.namespace, 'an absolute topic prefix without trailing /')
-        require_topic_name(self.namespace, 'namespace', absolute=True)
-        for name in ('world_frame', 'camera_frame'):
-            require(bool(getattr(self, name)), name, getattr(self, name), 'non-empty')
-        require(self.output in OUTPUTS, 'output', self.output, f'one of {", ".join(OUTPUTS)}')
-        require_topic_name(self.detections_topic, 'detections_topic', absolute=True)
-        require(self.detections_topic.count('/') >= 2, 'detections_topic',
-                self.detections_topic, 'a topic in a namespace (/camera/detections)')
-        require(self.targets == 1 or (self.uavs == 1 and self.output == 'per_topic'),
-                'targets', self.targets, '1 with uavs > 1 or output multi_target (several '
-                'UAVs share one camera; targets gives each its own)')
-
-    @property
-    def one_camera(self) -> bool:
-        """True when several UAVs share one camera."""
-        return self.uavs > 1
-
-    @property
-    def streams(self) -> int:
-        """How many trajectory streams play at once (targets, or UAVs in one camera)."""
-        return max(self.targets, self.uavs)
-
-    @property
-    def camera_namespace(self) -> str:
-        """The namespace of the detections topic (``/camera``)."""
-        return self.detections_topic.rsplit('/', 1)[0]
-
-
-@dataclass(frozen=True)
-class Frame:
-    """One frame to publish for one target.
-
-    Attributes:
-        stamp_ns: Frame time on the node's timeline.
-        uv_px: ``[2]`` pixels, NaN for the separator frame after a trajectory.
-        point_world: ``[3]`` m ground truth, or None for the separator frame.
-        record: The trajectory the frame belongs to.
-        first: True on the first frame of a trajectory (markers are published then).
-    """
-
-    stamp_ns: int
-    uv_px: np.ndarray
-    point_world: np.ndarray | None
-    record: TrajectoryRecord
-    first: bool
-
-
-class TargetPlayback:
-    """The frame sequence of one target (pure, no ROS): trajectories then a NaN frame each.
-
-    Args:
-        synth: Scene configuration.
-        seed: The run's seed.
-        target: This target's number, ``0 .. targets - 1``.
-        targets: How many targets share the candidate index sequence.
-        count: Trajectories to play; 0 = forever.
-        start_ns: Stamp of the first frame.
-        max_rejections: Consecutive rejections after which :meth:`next_frame` raises.
-    """
-
-    def __init__(self, synth: SynthConfig, seed: int, target: int, targets: int, count: int,
-                 start_ns: int, max_rejections: int = 1000) -> None:
-        self.synth = synth
-        self.seed = seed
-        self.targets = targets
-        self.count = count
-        self.max_rejections = max_rejections
-        self.played = 0
-        self.rejected = 0
-        self._next_index = target
-        self._stamp_ns = start_ns
-        self._record: TrajectoryRecord | None = None
-        self._frame = 0
-
-    @property
-    def done(self) -> bool:
-        """True after ``count`` trajectories (never for ``count = 0``)."""
-        return self.count > 0 and self.played >= self.count and self._record is None
-
-    @property
-    def period_s(self) -> float:
-        """Frame period of the current (or next) trajectory, seconds."""
-        return 1.0 / self._record.fps if self._record is not None else 0.05
-
-    def _load(self) -> TrajectoryRecord:
-        for _ in range(self.max_rejections):
-            index = self._next_index
-            self._next_index += self.targets
-            result = generate_one(self.synth, self.seed, index)
-            if not isinstance(result, Rejection):
-                return result
-            self.rejected += 1
-            LOG.debug('candidate %d rejected: %s', index, result.reason)
-        msg = (f'{self.max_rejections} consecutive candidates rejected (last index '
-               f'{self._next_index - self.targets}); the scene parameters admit no trajectory')
-        raise ConfigError(msg)
-
-    def next_frame(self) -> Frame | None:
-        """The next frame, or None when done."""
-        if self._record is None:
-            if self.done:
-                return None
-            self._record = self._load()
-            self._frame = 0
-        record = self._record
-        step_ns = round(_NS_PER_S / record.fps)
-        stamp = self._stamp_ns
-        self._stamp_ns += step_ns
-        if self._frame < record.frames:
-            k = self._frame
-            self._frame += 1
-            return Frame(stamp, record.track_uv[k], record.points_world[k], record, k == 0)
-        # One frame past the end: the target is not seen, which ends the track.
-        self._record = None
-        self.played += 1
-        return Frame(stamp, np.array([math.nan, math.nan]), None, record, False)
-
-
-def target_namespace(config: GeneratorNodeConfig, target: int) -> str:
-    """Topic prefix of ``target`` (or UAV): the namespace itself for one, else with ``i``."""
-    return config.namespace if config.streams == 1 else f'{config.namespace}{target}'
-
-
-def target_camera_frame(config: GeneratorNodeConfig, target: int) -> str:
-    """Camera optical frame of ``target`` (UAVs in one camera share it)."""
-    return config.camera_frame if config.targets == 1 else f'{config.camera_frame}_{target}'
-
-
-def camera_pose_topic(config: GeneratorNodeConfig, target: int) -> str:
-    """Where the pose of ``target``'s camera goes (``/camera/pose``; numbered per target)."""
-    suffix = '' if config.targets == 1 else str(target)
-    return f'{config.camera_namespace}{suffix}/pose'
-
-
-#: The four draws that place the shared camera: height, inclination, heading, frame rate.
-_CAMERA_STREAM = 1
-
-
-def shared_camera(synth: SynthConfig, seed: int) -> tuple[float, float, float, float]:
-    """``(height_m, inclination_deg, heading_deg, fps)`` of the camera that several UAVs
-    share, drawn uniformly from the scene's ranges (its own random stream of ``seed``)."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_CAMERA_STREAM,)))
-    u = rng.random(4)
-    ranges = (synth.camera.height_m, synth.camera.inclination_deg, synth.camera.heading_deg,
-              synth.trajectory.fps)
-    low, high = np.array(ranges, dtype=float).T
-    height, inclination, heading, fps = (low + u * (high - low)).tolist()
-    return height, inclination, heading, fps
-
-
-def pin_camera(synth: SynthConfig, camera: tuple[float, float, float, float]) -> SynthConfig:
-    """``synth`` with every candidate sampled in the one ``camera`` (see shared_camera);
-    a moving camera is refused.
-
-    Raises:
-        ConfigError: If ``camera.motion.mode`` is not ``static``.
-    """
-    require(synth.camera.motion.mode == 'static', 'camera.motion.mode',
-            synth.camera.motion.mode, 'static when several UAVs share one camera (uavs > 1)')
-    height, inclination, heading, fps = camera
-    return replace(synth,
-                   camera=replace(synth.camera, height_m=(height, height),
-                                  inclination_deg=(inclination, inclination),
-                                  heading_deg=(heading, heading)),
-                   trajectory=replace(synth.trajectory, fps=(fps, fps)))
-
-
-class StaticTransforms:
-    """Latched ``/tf_static`` of every camera frame, when tf2 messages are installed.
-
-    Every message carries all transforms sent so far (a late subscriber gets the last one
-    only), as tf2_ros' StaticTransformBroadcaster does; it is used when importable.
-    """
-
-    def __init__(self, node: Node, latched: QoSProfile) -> None:
-        self._transforms: dict[str, TransformStamped] = {}
-        self._broadcaster = self._publisher = self._message = None
-        try:
-            from tf2_ros import StaticTransformBroadcaster
-        except ImportError:
-            try:
-                from tf2_msgs.msg import TFMessage
-            except ImportError:
-                return
-            self._message = TFMessage
-            self._publisher = node.create_publisher(TFMessage, TF_STATIC_TOPIC, latched)
-            return
-        self._broadcaster = StaticTransformBroadcaster(node)
-
-    @property
-    def available(self) -> bool:
-        """False when neither tf2_ros nor tf2_msgs can be imported."""
-        return self._broadcaster is not None or self._publisher is not None
-
-    def send(self, transform: TransformStamped) -> None:
-        """Add or replace the transform of its child frame and publish them all."""
-        if self._broadcaster is not None:
-            self._broadcaster.sendTransform(transform)
-        elif self._publisher is not None:
-            self._transforms[transform.child_frame_id] = transform
-            self._publisher.publish(self._message(transforms=list(self._transforms.values())))
 
 
 class GeneratorNode(Node):
@@ -355,9 +112,8 @@ class GeneratorNode(Node):
                  parameter_overrides: list[Parameter] | None = None, **kwargs: object) -> None:
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
                          **kwargs)
-        self._node_specs = declare_config_parameters(
-            self, GeneratorNodeConfig,
-            read_only=('targets', 'namespace', 'seed', 'uavs', 'output', 'detections_topic'))
+        self._node_specs = declare_config_parameters(self, GeneratorNodeConfig,
+                                                     read_only=READ_ONLY)
         self._synth_specs = declare_config_parameters(self, SynthConfig)
         self.config = config_from_values(GeneratorNodeConfig, self._node_specs,
                                          current_values(self, self._node_specs))
