@@ -12,7 +12,7 @@ from uav_common.configuration import ranged, require, require_ranges, require_to
 OUTPUTS = ('per_topic', 'multi_target')
 #: Most trajectory streams at once (``targets``, or ``uavs`` in one camera).
 MAX_STREAMS = 1000
-#: Parameters fixed at start-up (they size the publishers and name the topics).
+#: Parameters fixed at start-up (the streams, their topics and the seed they play).
 READ_ONLY = ('targets', 'namespace', 'seed', 'uavs', 'output', 'detections_topic')
 
 
