@@ -58,7 +58,10 @@ from uav_predict.ros.conversions import (
 )
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
-from uav_predict.ros.self_score_watch import SelfScoreWatch
+from uav_predict.ros.self_scoring_reader import SelfScoringReader
+
+#: The window protocol's defaults (the evaluator's parameters default to them).
+_WINDOWS = WindowConfig()
 
 
 @dataclass(frozen=True)
@@ -105,10 +108,10 @@ class EvaluatorConfig:
     predictor_pid: int = 0
     expected_model: str = ''
     progress: bool = True
-    observed: int = 8
-    future: int = 12
-    stride: int = 5
-    clean_threshold_px: float = 15.0
+    observed: int = _WINDOWS.observed
+    future: int = _WINDOWS.future
+    stride: int = _WINDOWS.stride
+    clean_threshold_px: float = _WINDOWS.clean_threshold_px
 
     def __post_init__(self) -> None:
         require(bool(self.bag), 'bag', self.bag, 'the path of a rosbag2 folder')
@@ -239,7 +242,7 @@ class EvaluatorNode(Node):
         self.trust.watch_output(self.prediction_topic, subscription)
         #: The predictor's own score on /diagnostics, and when its last prediction came
         #: (wall clock, ns).
-        self.self_scores = (SelfScoreWatch(self, self.config.predictor_node, self.trust)
+        self.self_scores = (SelfScoringReader(self, self.config.predictor_node, self.trust)
                             if self.config.predictor_node else None)
         self.last_answer_ns = 0
         #: :meth:`ignored_summary` when the replay ended (later answers are not scored).
