@@ -4,6 +4,7 @@ in the share of windows it is drawn for, and a slowed window's future slows with
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 
 import numpy as np
 import pytest
@@ -103,3 +104,48 @@ def test_fraction_picks_that_share_and_the_rest_get_the_recipe() -> None:
 def test_bad_style_settings_are_refused_by_name(changes: dict[str, object]) -> None:
     with pytest.raises(ConfigError, match=next(iter(changes))):
         dataclasses.replace(AugmentConfig(), **changes)
+
+
+def _digest(*arrays: np.ndarray) -> str:
+    """The first 16 hex digits of the sha256 of the arrays' float64 bytes."""
+    h = hashlib.sha256()
+    for array in arrays:
+        h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+#: Digests of the augmentation of ``_pinned_windows()`` with ``default_rng(7)``, per config of
+#: ``_PINNED_CONFIGS``: the training augmentation of a seed and config never changes, so a
+#: trained model's numbers stay reproducible.
+_PINNED = {
+    'shipped': 'd641e7f3246593e4',
+    'label_styles_expert': '1e3f4cd93d11b4f3',
+    'paper_all_styles': '1e9fd99e6ba1116a',
+    'only_exact': '53c10d0591c2ed0f',
+    'only_rounded': 'c66c4723bac932b9',
+    'only_held': '886696ae2cf48f94',
+    'only_fps_converted': '208c072fbac9f217',
+    'only_slow': 'aa22be3f70420ac4',
+}
+
+
+def _pinned_configs() -> dict[str, AugmentConfig]:
+    return {'shipped': AugmentConfig(),
+            'label_styles_expert': dataclasses.replace(AugmentConfig(),
+                                                       label_style_fraction=0.4),
+            'paper_all_styles': paper_augment(label_style_fraction=1.0),
+            **{f'only_{style}': _only(style) for style in LABEL_STYLES}}
+
+
+def _pinned_windows() -> tuple[np.ndarray, np.ndarray]:
+    observed, future = _windows(300)
+    whole = np.concatenate([observed, future], axis=1)
+    whole[:3] = whole[:3, :1]  # targets standing still: a median step of zero
+    return whole[:, :8], whole[:, 8:]
+
+
+@pytest.mark.parametrize('name', sorted(_PINNED))
+def test_the_augmentation_of_a_seed_and_config_is_pinned(name: str) -> None:
+    observed, future = _pinned_windows()
+    out = augment_windows(observed, future, np.random.default_rng(7), _pinned_configs()[name])
+    assert _digest(*out) == _PINNED[name]

@@ -6,6 +6,7 @@ The annotations are read back with the real Anti-UAV reader and scored by the re
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -295,3 +296,50 @@ def test_a_real_euroc_flight_keeps_what_each_style_promises(tmp_path, shared_dat
                 assert entry['style'] == 'slow+held' and parameters['scale'] < 1
                 assert evidence.zero_step_fraction == pytest.approx(expected_zero_step_fraction(
                     parameters['hold_probability'], parameters['max_run_frames']), abs=0.03)
+
+
+def _files_digest(folder: Path) -> str:
+    """The first 16 hex digits of the sha256 of every file's name and bytes below ``folder``."""
+    h = hashlib.sha256()
+    for name, content in _files(folder).items():
+        h.update(name.encode() + b'\0' + content)
+    return h.hexdigest()[:16]
+
+
+#: Digests of the outputs of ``project-flights`` (circle log, seed 3) and ``label-dataset``
+#: (a 3-track dataset of seed 2, label seed 1) per style: the files of a seed never change.
+_PINNED_OUTPUTS = {
+    'project-flights mixture': '3cf9f30359f211ac',
+    'project-flights rounded': '784fcfd37d998aa1',
+    'project-flights held': '4aeabd498c88cd8e',
+    'project-flights slow+held': 'eac560b2b75c024a',
+    'label-dataset held': 'dfbb22ffa6e678ad',
+    'label-dataset rounded': '92f45a79f007661f',
+    'label-dataset fps_converted+slow': '2281e6b4b4776581',
+    'label-dataset mixture': '41b2eef5151195bc',
+}
+
+
+def test_the_outputs_of_a_seed_are_pinned(tmp_path, circle_log, capsys):
+    config = tmp_path / 'ir.yaml'
+    config.write_text('camera:\n  sensor: anti_uav_ir\n', encoding='utf-8')
+    dataset = tmp_path / 'ds'
+    assert main(['generate', '--count', '3', '--seed', '2', '--out', str(dataset),
+                 '--config', str(config), '--workers', '1', '--no-progress']) == 0
+    digests = {}
+    for name in _PINNED_OUTPUTS:
+        command, style = name.split()
+        out = tmp_path / f'{command}_{style}'
+        if command == 'project-flights':
+            assert _project(circle_log, out, '--style', style, '--cameras', '2') == 0
+        else:
+            assert main(['label-dataset', str(dataset), '--out', str(out), '--style', style,
+                         '--seed', '1']) == 0
+        digests[name] = _files_digest(out)
+    printed = capsys.readouterr().out.replace(str(tmp_path), 'TMP').splitlines()
+    assert digests == _PINNED_OUTPUTS
+    assert printed[2:] == [
+        f'wrote 2 sequences (1 flights x 2 cameras, style {style}) to TMP/project-flights_{style}'
+        for style in ('mixture', 'rounded', 'held', 'slow+held')] + [
+        f'wrote 3 sequences (style {style}, ir) to TMP/label-dataset_{style}'
+        for style in ('held', 'rounded', 'fps_converted+slow', 'mixture')]

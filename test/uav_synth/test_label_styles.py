@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 
@@ -16,6 +17,7 @@ from uav_synth.label_styles import (
     HeldStyle,
     KeyframeStyle,
     LabelStyleConfig,
+    LabelTrack,
     MixtureWeights,
     RoundedStyle,
     SlowStyle,
@@ -278,3 +280,40 @@ def test_bad_input_is_a_config_error():
         label_track(np.full((3, 2), np.nan), rng, fps=30, style='exact')
     with pytest.raises(ConfigError, match='fps'):
         label_track(np.zeros((3, 2)), rng, fps=0, style='exact')
+
+
+def _digest(labels: LabelTrack) -> str:
+    """The first 16 hex digits of the sha256 of a label track's arrays and parameters."""
+    h = hashlib.sha256()
+    for array in (labels.center_uv, labels.box_wh_px):
+        h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    h.update(repr(sorted(labels.parameters.items())).encode())
+    return h.hexdigest()[:16]
+
+
+#: Digests of ``label_track`` of one moving track with ``default_rng(5)`` per style, with the
+#: given box sizes and with drawn ones: a style's labels of a seed never change.
+_PINNED = {
+    'exact': ('646a2b6d3f558a58', '49356255073d7f27'),
+    'rounded': ('ce138a798f3b4291', '760ca1cec2356d90'),
+    'held': ('5ad7b4f36aff6df0', '12b050967f81288a'),
+    'fps_converted': ('9f8ae8b965cdbeda', '487f0af0502e6003'),
+    'keyframed': ('bbaa8c01c653af3d', '2d42dfaeb5206ef5'),
+    'slow': ('7d54b23416549e17', 'a805bf9e902f92b4'),
+    'detected': ('36a9d7e9b1607766', '7afee1d72d5c0d1b'),
+    'slow+held': ('8206f53ac3224d66', '92eebdc1feb49530'),
+    'slow+detected+held': ('9a9ad56d12db9ff5', '2de2f4b963efc4ae'),
+    'fps_converted+rounded': ('9f2073177f0b01dc', '34bd816fe81ba272'),
+    'mixture': ('1cdf7b623cb6df40', 'd83bc6b2ddf8e20c'),
+}
+
+
+@pytest.mark.parametrize('style', list(_PINNED))
+def test_the_labels_of_a_seed_are_pinned(style):
+    track = _moving_track(np.random.default_rng(0))
+    track[150:190] = track[150]  # a stop of 40 frames
+    boxes = np.abs(np.random.default_rng(1).normal(12.0, 4.0, track.shape)) + 1.0
+    given = label_track(track, np.random.default_rng(5), fps=30.0, style=style,
+                        box_wh_px=boxes)
+    drawn = label_track(track, np.random.default_rng(5), fps=30.0, style=style)
+    assert (_digest(given), _digest(drawn)) == _PINNED[style]
