@@ -30,7 +30,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from uav_synth.label_styles import STYLES
+from uav_common.label_styles import STYLES
 
 ROOT = Path(__file__).resolve().parents[1]
 HORIZONS = (8, 10, 12)

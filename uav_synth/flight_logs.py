@@ -24,7 +24,7 @@ outside the image), the frame is written absent (``exist`` 0), never cut from th
 
 Frames: the log is resampled to ``fps`` by linear interpolation of the positions in time, at
 ``t0 + k / fps`` for every such time within the log. Labels: the box centre of each frame is
-the projection labelled in ``style`` (one of :data:`uav_synth.label_styles.STYLES`, or
+the projection labelled in ``style`` (one of :data:`uav_common.label_styles.STYLES`, or
 ``mixture``: one style drawn per sequence); styles are applied to each run of consecutive
 present frames. The box is square in metres: ``drone_size_m`` at the target's depth,
 ``f * size / depth`` px on each axis, at least ``min_box_px``.

@@ -2,56 +2,19 @@
 
 A style turns one exact track ``track_uv: [F, 2] px`` (image frame, one row per video frame at
 ``fps``) and its box sizes ``box_wh_px: [F, 2] px`` into a :class:`LabelTrack` of the same
-length. Each style is one function with its parameters in a frozen dataclass; the parameters
-that vary from track to track are drawn inside the function from the ``numpy.random.Generator``
-it is given, so a track's labels are reproducible from a seed.
-
-Styles (:data:`STYLES`):
-
-* ``exact``: the track itself, float pixels.
-* ``rounded``: boxes with whole-pixel corners and sizes, as most tools store them. A box of
-  integer width ``w`` has its centre on the grid ``w/2 + Z``: whole pixels for even ``w``,
-  half pixels for odd ``w``. The size is rounded to the nearest integer (at least 1 px), the
-  corner ``x = floor(u - w/2 + 1/2)`` to the nearest one, so the centre is within 0.5 px of the
-  truth on each axis and every coordinate is an integer or a half-integer.
-* ``held``: a label repeated over frames (an annotator who does not touch a box while the
-  target barely moves). Every frame after the first repeats the previous label with probability
-  ``p`` (per track, uniform in ``hold_probability``) unless the run of identical labels already
-  has ``max_run_frames`` frames. The expected fraction of zero steps is
-  :func:`expected_zero_step_fraction` (``p`` less a little for the cap).
-* ``fps_converted``: a video recorded at ``source_fps`` and converted to ``fps`` by repeating
-  frames. Output frame ``t`` shows source frame ``s(t) = floor(t * source_fps / fps)``
-  (exact rational arithmetic); its label is the truth at the source frame's time
-  ``s / source_fps`` (linear interpolation of the track), so frame ``t`` repeats frame
-  ``t - 1`` exactly when ``s(t) == s(t - 1)`` (:func:`duplicated_frames`). 25 -> 30 fps shows
-  every 5th source frame twice: one output frame in 6 is a repeat. The source rate is drawn
-  per track among the ``source_fps`` options below ``fps``.
-* ``keyframed``: labels drawn by hand every ``n`` frames (per track, uniform in
-  ``interval_frames``) and linearly interpolated between, as annotation tools do; key frames
-  are ``0, n, 2n, ...`` and the last frame (so nothing is extrapolated).
-* ``slow``: slow and sub-pixel motion. The track is scaled about its first point by
-  ``min(1, m / median step)`` with ``m`` per track log-uniform in ``median_step_px``, so its
-  median step becomes ``m`` (a track already slower than ``m`` keeps its motion; scaling never
-  enlarges, so a track inside the image stays inside). Box sizes are kept.
-* ``detected``: boxes from a precise detector, off the truth by a small error that changes
-  slowly. Each axis of the centre is off by ``f * size`` times a unit AR(1) series (the box's
-  width for ``u``, its height for ``v``), with the fraction ``f`` per track log-uniform in
-  ``noise_fraction`` and the series' time constant ``tau`` uniform in ``correlation_frames``
-  (coefficient ``exp(-1 / tau)``, white for ``tau = 0``), started in its stationary
-  distribution. No jumps, no misses.
-
-The heavier label noise of hand-drawn boxes (white or AR(1)) and their jumps are training
-augmentations of :mod:`uav_predict.data.augment`, not styles here.
+length: ``exact``, ``rounded``, ``held``, ``fps_converted``, ``keyframed``, ``slow`` and
+``detected`` (:data:`uav_common.label_styles.STYLES`; docs/LABEL_STYLES.md says what each
+does). Each style is one ``label_<style>`` function with its parameters in a frozen dataclass;
+the parameters that vary from track to track are drawn inside it from the
+``numpy.random.Generator`` it is given, so a track's labels are reproducible from a seed. The
+arithmetic shared with the training augmentation (rounding, holding, slowing) is the one
+implementation in :mod:`uav_common.label_styles`.
 
 Styles compose: ``slow+held`` (:data:`COMPOSE`) applies ``slow`` and then ``held`` to its
-output, as real labels often combine artefacts (a slow, far target whose labels an annotator
-holds; rounded boxes of a converted video). Each part draws its own parameters, in order.
-
-:class:`LabelStyleConfig` holds every style's parameters and the mixture weights
-(:class:`MixtureWeights`); :func:`draw_style` draws a style name with probability proportional
-to its weight, and :func:`label_track` applies a named style or the ``mixture``.
-:func:`measure_style_evidence` measures what a style leaves in a label track (zero steps,
-integer and half-integer coordinates, median step).
+output, each part drawing its own parameters, in order. :class:`LabelStyleConfig` holds every
+style's parameters and the mixture weights (:class:`MixtureWeights`); :func:`label_track`
+applies a named style or the ``mixture``, and :func:`measure_style_evidence` measures what a
+style leaves in a label track (zero steps, integer and half-integer coordinates, median step).
 """
 
 from __future__ import annotations
@@ -66,10 +29,18 @@ import numpy as np
 
 from uav_common.configuration import require
 from uav_common.errors import ConfigError
+from uav_common.label_styles import (
+    ROUNDINGS,
+    STYLES,
+    held_frames,
+    hold_labels,
+    round_labels,
+    scale_motion,
+    slow_factor,
+    step_lengths,
+)
 from uav_common.noise import ar1_filter
 
-STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'keyframed', 'slow', 'detected')
-"""Every label style, in a fixed order (the order of :class:`MixtureWeights`)."""
 MIXTURE = 'mixture'
 """The style name that draws one of :data:`STYLES` per track."""
 COMPOSE = '+'
@@ -89,19 +60,24 @@ class ExactStyle:
 
 @dataclass(frozen=True)
 class RoundedStyle:
-    """Whole-pixel boxes (see the module docstring for the quantisation).
+    """Rounded labels (:func:`uav_common.label_styles.round_labels`).
 
     Attributes:
         box_px: ``(low, high)`` integer box size, px, drawn per track (uniform, inclusive)
             when the caller gives no box sizes.
+        rounding: ``corners`` (whole-pixel boxes: integer corners and sizes) or
+            ``centre_half_px`` (centres on the half-pixel grid, sizes kept).
     """
 
     box_px: tuple[int, int] = (2, 40)
+    rounding: str = 'corners'
 
     def __post_init__(self) -> None:
         require(_is_pair(self.box_px) and all(isinstance(v, int) for v in self.box_px)
                 and 1 <= self.box_px[0] <= self.box_px[1], 'box_px', self.box_px,
                 'integers 1 <= low <= high (px)')
+        require(self.rounding in ROUNDINGS, 'rounding', self.rounding,
+                f'one of {", ".join(ROUNDINGS)}')
 
 
 @dataclass(frozen=True)
@@ -291,11 +267,6 @@ def _check_track(track_uv: np.ndarray, box_wh_px: np.ndarray | None) -> np.ndarr
     return track
 
 
-def _step_lengths(track_uv: np.ndarray) -> np.ndarray:
-    """``[F-1]`` px, length of each step (NaN where a frame of the pair is absent)."""
-    return np.linalg.norm(np.diff(track_uv, axis=0), axis=1)
-
-
 def label_exact(track_uv: np.ndarray, box_wh_px: np.ndarray, style: ExactStyle,
                 rng: np.random.Generator, *, fps: float) -> LabelTrack:
     """The exact track as float labels."""
@@ -305,13 +276,12 @@ def label_exact(track_uv: np.ndarray, box_wh_px: np.ndarray, style: ExactStyle,
 
 def label_rounded(track_uv: np.ndarray, box_wh_px: np.ndarray, style: RoundedStyle,
                   rng: np.random.Generator, *, fps: float) -> LabelTrack:
-    """Whole-pixel boxes: integer corners and sizes, centres on integer or half-integer pixels.
-
-    Every centre coordinate is within 0.5 px of the truth.
-    """
-    size = np.maximum(np.floor(np.asarray(box_wh_px, dtype=np.float64) + 0.5), 1.0)  # [F, 2]
-    corner = np.floor(np.asarray(track_uv, dtype=np.float64) - size / 2.0 + 0.5)
-    return LabelTrack(corner + size / 2.0, size, 'rounded')
+    """Rounded labels, in ``style.rounding``: whole-pixel boxes (every centre coordinate
+    within 0.5 px of the truth) or centres on the half-pixel grid (within 0.25 px)."""
+    center, size = round_labels(track_uv, np.asarray(box_wh_px, dtype=np.float64),
+                                rounding=style.rounding)
+    assert size is not None  # box sizes in, box sizes out
+    return LabelTrack(center, size, 'rounded')
 
 
 def expected_zero_step_fraction(hold_probability: float, max_run_frames: int) -> float:
@@ -336,15 +306,7 @@ def label_held(track_uv: np.ndarray, box_wh_px: np.ndarray, style: HeldStyle,
     frames = len(track)
     p = rng.uniform(*style.hold_probability)
     hold = rng.random(frames) < p  # [F] wish to repeat the previous label
-    source = np.zeros(frames, dtype=np.int64)  # [F] frame whose truth each label shows
-    run = 1
-    for t in range(1, frames):
-        if hold[t] and run < style.max_run_frames:
-            source[t] = source[t - 1]
-            run += 1
-        else:
-            source[t] = t
-            run = 1
+    source = held_frames(hold[None], max_run=style.max_run_frames)[0]  # [F] frame shown
     return LabelTrack(track[source], np.asarray(box_wh_px, dtype=np.float64)[source], 'held',
                       {'hold_probability': float(p), 'max_run_frames': style.max_run_frames})
 
@@ -389,11 +351,11 @@ def label_fps_converted(track_uv: np.ndarray, box_wh_px: np.ndarray, style: FpsC
     centre = np.stack([np.interp(at, index, track[:, j]) for j in range(2)], axis=1)
     boxes = np.asarray(box_wh_px, dtype=np.float64)
     size = np.stack([np.interp(at, index, boxes[:, j]) for j in range(2)], axis=1)
-    duplicate = duplicated_frames(frames, source_fps, fps)
-    for t in np.flatnonzero(duplicate):  # identical to the frame it repeats, bit for bit
-        centre[t] = centre[t - 1]
-        size[t] = size[t - 1]
-    return LabelTrack(centre, size, 'fps_converted', {'source_fps': float(source_fps)})
+    # a repeated frame carries the label of the frame it repeats, bit for bit
+    duplicate = duplicated_frames(frames, source_fps, fps)[None]  # [1, F]
+    return LabelTrack(hold_labels(centre[None], duplicate)[0],
+                      hold_labels(size[None], duplicate)[0], 'fps_converted',
+                      {'source_fps': float(source_fps)})
 
 
 def keyframe_mask(frames: int, interval_frames: int) -> np.ndarray:
@@ -438,11 +400,10 @@ def label_slow(track_uv: np.ndarray, box_wh_px: np.ndarray, style: SlowStyle,
     track = np.asarray(track_uv, dtype=np.float64)
     low, high = style.median_step_px
     target = math.exp(rng.uniform(math.log(low), math.log(high)))
-    median = float(np.median(_step_lengths(track))) if len(track) > 1 else 0.0
-    scale = min(1.0, target / median) if median > 0 else 1.0
-    return LabelTrack(track[0] + scale * (track - track[0]),
+    scale = slow_factor(track[None], np.array([target]))  # [1]
+    return LabelTrack(scale_motion(track[None], scale)[0],
                       np.array(box_wh_px, dtype=np.float64), 'slow',
-                      {'median_step_px': target, 'scale': scale})
+                      {'median_step_px': target, 'scale': float(scale[0])})
 
 
 def label_detected(track_uv: np.ndarray, box_wh_px: np.ndarray, style: DetectedStyle,
@@ -559,7 +520,7 @@ def measure_style_evidence(track_uv: np.ndarray) -> StyleEvidence:
     track = np.asarray(track_uv, dtype=np.float64)
     present = np.all(np.isfinite(track), axis=1)
     coordinates = track[present].ravel()
-    steps = _step_lengths(track) if len(track) > 1 else np.empty(0)
+    steps = step_lengths(track) if len(track) > 1 else np.empty(0)
     steps = steps[np.isfinite(steps)]
 
     def fraction(mask: np.ndarray) -> float:

@@ -17,6 +17,7 @@ import pytest
 import yaml
 
 from uav_common.errors import EXCERPT_CHARS
+from uav_common.label_styles import STYLES
 from uav_predict.data.annotations import read_annotations, read_sequence
 from uav_synth.camera import Camera, Intrinsics, rotation_from_heading_inclination
 from uav_synth.cli import main
@@ -28,7 +29,7 @@ from uav_synth.flight_logs import (
     fit_distance_m,
     read_flight_log,
 )
-from uav_synth.label_styles import STYLES, expected_zero_step_fraction, measure_style_evidence
+from uav_synth.label_styles import expected_zero_step_fraction, measure_style_evidence
 
 RATE_HZ = 200.0
 

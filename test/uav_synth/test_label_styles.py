@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from uav_common.errors import ConfigError
+from uav_common.label_styles import STYLES
 from uav_synth.label_styles import (
-    STYLES,
     DetectedStyle,
     FpsConversionStyle,
     HeldStyle,

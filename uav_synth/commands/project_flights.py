@@ -16,6 +16,7 @@ from pathlib import Path
 
 from uav_common.errors import ConfigError
 from uav_common.files import check_output_folder
+from uav_common.label_styles import STYLES
 from uav_common.limits import check_seed
 from uav_synth.flight_logs import (
     LABELS_OUTPUT,
@@ -25,7 +26,7 @@ from uav_synth.flight_logs import (
     project_flights,
     write_annotations,
 )
-from uav_synth.label_styles import MIXTURE, STYLES, check_style_name
+from uav_synth.label_styles import MIXTURE, check_style_name
 
 
 def _style(text: str) -> str:
