@@ -35,7 +35,10 @@ augment:                 # ../shared/SIM2REAL.md label-artefact recipe
   velocity_noise_tau_frames: [2.0, 10.0]  # its correlation time, frames
   label_style_fraction: 0.4    # windows given a label style instead of the recipe
   label_style_weights: [1.0, 1.0, 1.0, 1.0, 1.0]  # exact, rounded, held, fps_converted, slow
+  rounding: centre_half_px      # rounded: half-pixel centres | corners (whole-pixel boxes)
+  rounded_box_px: [2, 40]       # rounded with corners: square box size per window, px
   hold_probability: [0.15, 0.6]   # held: chance a label repeats the previous one
+  hold_max_run_frames: null     # held: longest run of one label, frames; null = no cap
   duplicate_every_frames: [4, 8]  # fps_converted: frames between duplicates
   slow_median_step_px: [0.1, 2.0] # slow: median step of the window, log-uniform
 train:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from paper_recipe import paper_augment
 
+from uav_common.configuration import from_mapping, read_yaml
 from uav_common.errors import ConfigError
 from uav_predict.data.augment import LABEL_STYLES, AugmentConfig, augment_windows
 
@@ -40,6 +42,33 @@ def test_rounded_windows_sit_on_the_half_pixel_grid() -> None:
     out, _ = augment_windows(observed, future, np.random.default_rng(1), _only('rounded'))
     np.testing.assert_array_equal(out * 2.0, np.round(out * 2.0))
     assert np.abs(out - observed).max() <= 0.25 + 1e-12
+
+
+def test_corner_rounded_windows_are_whole_pixel_boxes_of_one_size_per_window() -> None:
+    observed, future = _windows(200)
+    config = _only('rounded', rounding='corners', rounded_box_px=(3, 4))
+    out, _ = augment_windows(observed, future, np.random.default_rng(1), config)
+    odd = np.all(out * 2.0 % 2.0 == 1.0, axis=(1, 2))  # 3 px boxes: half-pixel centres
+    even = np.all(out % 1.0 == 0.0, axis=(1, 2))  # 4 px boxes: whole-pixel centres
+    assert np.all(odd ^ even) and 0.3 < odd.mean() < 0.7
+    assert np.abs(out - observed).max() <= 0.5
+    # the box sizes are drawn after everything else: the other styles' windows stay the same
+    mixed = augment_windows(observed, future, np.random.default_rng(1),
+                            paper_augment(label_style_fraction=1.0, rounding='corners'))[0]
+    half = augment_windows(observed, future, np.random.default_rng(1),
+                           paper_augment(label_style_fraction=1.0))[0]
+    rounded_half = np.all(half * 2.0 == np.round(half * 2.0), axis=(1, 2))
+    same = np.all(mixed == half, axis=(1, 2))
+    assert np.all(same | rounded_half) and same.mean() > 0.7
+
+
+def test_held_runs_are_capped_by_hold_max_run_frames() -> None:
+    observed, future = _windows(400)
+    config = _only('held', hold_probability=(0.9, 0.9), hold_max_run_frames=2,
+                   artefacts_on_targets=True)
+    out, fut = augment_windows(observed, future, np.random.default_rng(3), config)
+    zero = np.all(np.diff(np.concatenate([out, fut], axis=1), axis=1) == 0, axis=-1)
+    assert zero.mean() > 0.4 and not np.any(zero[:, 1:] & zero[:, :-1])
 
 
 @settings(max_examples=25, deadline=None)
@@ -100,7 +129,8 @@ def test_fraction_picks_that_share_and_the_rest_get_the_recipe() -> None:
 @pytest.mark.parametrize('changes', [
     {'label_style_fraction': 1.5}, {'label_style_weights': (1.0, 1.0)},
     {'label_style_weights': (0.0,) * 5}, {'hold_probability': (0.5, 1.0)},
-    {'duplicate_every_frames': (1, 3)}, {'slow_median_step_px': (0.0, 1.0)}])
+    {'duplicate_every_frames': (1, 3)}, {'slow_median_step_px': (0.0, 1.0)},
+    {'rounding': 'floor'}, {'rounded_box_px': (0, 4)}, {'hold_max_run_frames': 0}])
 def test_bad_style_settings_are_refused_by_name(changes: dict[str, object]) -> None:
     with pytest.raises(ConfigError, match=next(iter(changes))):
         dataclasses.replace(AugmentConfig(), **changes)
@@ -149,3 +179,15 @@ def test_the_augmentation_of_a_seed_and_config_is_pinned(name: str) -> None:
     observed, future = _pinned_windows()
     out = augment_windows(observed, future, np.random.default_rng(7), _pinned_configs()[name])
     assert _digest(*out) == _PINNED[name]
+
+
+def test_the_shipped_label_styles_expert_keeps_the_meanings_it_was_trained_with(
+        project_root: Path) -> None:
+    """Its saved config predates ``rounding`` and ``hold_max_run_frames``: the defaults are
+    the meanings it was trained with, and so is the config that trains it again."""
+    saved = project_root / 'uav_predict' / 'models' / 'default' / 'label_styles_seed0'
+    for path in (saved / 'config.yaml',
+                 project_root / 'config' / 'defaults' / 'train_label_styles.yaml'):
+        augment = from_mapping(AugmentConfig, read_yaml(path)['augment'], where='augment')
+        assert augment.label_style_fraction == 0.4
+        assert (augment.rounding, augment.hold_max_run_frames) == ('centre_half_px', None)

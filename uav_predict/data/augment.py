@@ -78,10 +78,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from uav_common.configuration import require
+from uav_common.label_styles import (
+    ROUNDINGS,
+    STYLES,
+    hold_labels,
+    round_labels,
+    scale_motion,
+    slow_factor,
+)
 from uav_common.noise import ar1_filter
 
-#: Label styles a window can be given instead of the noise recipe (``label_style_weights``).
-LABEL_STYLES = ('exact', 'rounded', 'held', 'fps_converted', 'slow')
+#: Label styles a window can be given instead of the noise recipe (``label_style_weights``):
+#: all but ``keyframed`` and ``detected``, which the recipe's interpolation and label noise are.
+LABEL_STYLES = tuple(name for name in STYLES if name not in ('keyframed', 'detected'))
 
 
 @dataclass(frozen=True)
@@ -123,8 +132,16 @@ class AugmentConfig:
         label_style_fraction: Fraction of windows given a label style (module docstring)
             instead of noise, interpolation and jumps; 0 = none.
         label_style_weights: Relative weights of :data:`LABEL_STYLES`.
+        rounding: How ``rounded`` windows are rounded
+            (:func:`uav_common.label_styles.round_labels`): ``centre_half_px`` (centres on the
+            half-pixel grid, the shipped models' training) or ``corners`` (whole-pixel boxes
+            of an integer square size per window, drawn in ``rounded_box_px``).
+        rounded_box_px: ``(low, high)`` integer box size of a ``corners`` window, px, uniform
+            (inclusive); drawn after every other draw, and only for ``corners``.
         hold_probability: ``(low, high)`` per-window probability that a ``held`` label
             repeats the previous one, uniform.
+        hold_max_run_frames: Longest run of identical ``held`` labels, frames (1 = never
+            held); None (YAML null) = no cap, the shipped models' training.
         duplicate_every_frames: ``(low, high)`` frames between duplicates of
             ``fps_converted`` (inclusive, uniform; 6 = 25 -> 30 fps).
         slow_median_step_px: ``(low, high)`` median step of a ``slow`` window, px,
@@ -148,7 +165,10 @@ class AugmentConfig:
     spike_probability: float = 0.5
     label_style_fraction: float = 0.0
     label_style_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0)
+    rounding: str = 'centre_half_px'
+    rounded_box_px: tuple[int, int] = (2, 40)
     hold_probability: tuple[float, float] = (0.15, 0.6)
+    hold_max_run_frames: int | None = None
     duplicate_every_frames: tuple[int, int] = (4, 8)
     slow_median_step_px: tuple[float, float] = (0.1, 2.0)
 
@@ -200,6 +220,15 @@ class AugmentConfig:
                         and np.isfinite(w) and w >= 0 for w in weights) and sum(weights) > 0,
                 'label_style_weights', weights,
                 f'{len(LABEL_STYLES)} weights >= 0 ({", ".join(LABEL_STYLES)}), not all 0')
+        require(self.rounding in ROUNDINGS, 'rounding', self.rounding,
+                f'one of {", ".join(ROUNDINGS)}')
+        low_b, high_b = self.rounded_box_px
+        require(all(isinstance(v, int) and not isinstance(v, bool) for v in self.rounded_box_px)
+                and 1 <= low_b <= high_b, 'rounded_box_px', self.rounded_box_px,
+                'integers 1 <= low <= high (px)')
+        run = self.hold_max_run_frames
+        require(run is None or (isinstance(run, int) and not isinstance(run, bool) and run >= 1),
+                'hold_max_run_frames', run, 'null (no cap) or an integer >= 1 (frames)')
         low_h, high_h = self.hold_probability
         require(isinstance(self.hold_probability, tuple) and 0 <= low_h <= high_h < 1,
                 'hold_probability', self.hold_probability, 'a pair 0 <= low <= high < 1')
@@ -400,19 +429,8 @@ def _label_artefacts(observed: np.ndarray, future: np.ndarray, rng: np.random.Ge
         # a slowed window's future slows with it (about the same first point); the other
         # styles leave targets alone unless they are part of the window (artefacts_on_targets)
         slowed = styled[factor < 1.0]
-        origin = clean[slowed, :1]
-        future[slowed] = origin + (future[slowed] - origin) * factor[factor < 1.0, None, None]
+        future[slowed] = scale_motion(future[slowed], factor[factor < 1.0], clean[slowed, :1])
     return observed, future
-
-
-def _held(track_px: np.ndarray, hold: np.ndarray) -> np.ndarray:
-    """``[W, T, 2]`` with every frame where ``hold [W, T]`` is True showing the label of the
-    last frame before it that is not held (frame 0 is never held)."""
-    T = track_px.shape[1]
-    index = np.where(hold, 0, np.arange(T)[None, :])
-    index[:, 0] = 0
-    source = np.maximum.accumulate(index, axis=1)
-    return np.take_along_axis(track_px, source[..., None], axis=1)
 
 
 def label_styled_windows(clean_px: np.ndarray, rng: np.random.Generator,
@@ -445,18 +463,20 @@ def label_styled_windows(clean_px: np.ndarray, rng: np.random.Generator,
     kind = np.asarray(LABEL_STYLES)[style[index]]
     t = np.arange(T)[None, :]
     rounded = kind == 'rounded'
-    labels[rounded] = np.round(labels[rounded] * 2.0) / 2.0
+    box = None
+    if config.rounding == 'corners':  # drawn last: the default's stream stays the same
+        size = rng.integers(config.rounded_box_px[0], config.rounded_box_px[1] + 1, W)
+        box = np.broadcast_to(size[index][rounded, None, None], labels[rounded].shape)
+    labels[rounded] = round_labels(labels[rounded], box, rounding=config.rounding)[0]
     held = kind == 'held'
-    labels[held] = _held(labels[held], hold_draw[index][held] < hold_p[index][held, None])
+    labels[held] = hold_labels(labels[held], hold_draw[index][held] < hold_p[index][held, None],
+                               max_run=config.hold_max_run_frames)
     converted = kind == 'fps_converted'
     duplicate = (t - phase[index][converted, None]) % every[index][converted, None] == 0
-    labels[converted] = _held(labels[converted], duplicate)
+    labels[converted] = hold_labels(labels[converted], duplicate)
     slow = kind == 'slow'
     factor = np.ones(index.size)
     if slow.any():
-        track = labels[slow]
-        steps = np.linalg.norm(np.diff(track, axis=1), axis=-1)
-        median = np.median(steps, axis=1)
-        factor[slow] = np.minimum(1.0, slow_step[index][slow] / np.maximum(median, 1e-12))
-        labels[slow] = track[:, :1] + (track - track[:, :1]) * factor[slow, None, None]
+        factor[slow] = slow_factor(labels[slow], slow_step[index][slow])
+        labels[slow] = scale_motion(labels[slow], factor[slow])
     return index, labels, factor
