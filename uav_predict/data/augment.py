@@ -56,18 +56,16 @@ interpolation
 jump.
 
 Label styles (``label_style_fraction``, off by default) replace that recipe in a share of the
-windows by the labels another kind of annotation writes (the styles of
-:mod:`uav_synth.label_styles`, per window; docs/LABEL_STYLES.md), drawn with
-``label_style_weights`` from :data:`LABEL_STYLES`: ``exact`` (the track itself: precise
-detections), ``rounded`` (centres on the half-pixel grid of whole-pixel boxes), ``held``
-(each frame repeats the previous label with a per-window probability in ``hold_probability``),
-``fps_converted`` (every ``k``-th frame a duplicate of the one before, ``k`` per window in
-``duplicate_every_frames``, as after a frame-rate conversion) and ``slow`` (the window's motion
-scaled down about its first point to a median step log-uniform in ``slow_median_step_px``;
-never up). A styled window carries no noise, interpolation or jump, so a model sees that
-windows without them exist and must tell them from the observed points. Styles are drawn after
-every other draw (the other windows' augmentation stays the same) and, like the recipe, apply
-to the future points too with ``artefacts_on_targets``.
+windows by the labels another kind of annotation writes: one of :data:`LABEL_STYLES` per window,
+drawn with ``label_style_weights``, applied by the kernels of :mod:`uav_common.label_styles`
+(docs/LABEL_STYLES.md). Their meaning here is the config's: ``rounding`` (``centre_half_px``,
+the default: centres on the half-pixel grid; ``corners``: whole-pixel boxes),
+``hold_max_run_frames`` (default: runs of ``held`` labels uncapped), ``fps_converted`` a
+duplicate every ``k``-th frame (``duplicate_every_frames``), ``slow`` the motion scaled down
+about the first point (``slow_median_step_px``). A styled window carries no noise,
+interpolation or jump; styles are drawn after every other draw (the other windows'
+augmentation stays the same) and, like the recipe, apply to the future points too with
+``artefacts_on_targets``.
 """
 
 from __future__ import annotations
