@@ -4,11 +4,11 @@ in the share of windows it is drawn for, and a slowed window's future slows with
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from digests import digest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from paper_recipe import paper_augment
@@ -136,16 +136,8 @@ def test_bad_style_settings_are_refused_by_name(changes: dict[str, object]) -> N
         dataclasses.replace(AugmentConfig(), **changes)
 
 
-def _digest(*arrays: np.ndarray) -> str:
-    """The first 16 hex digits of the sha256 of the arrays' float64 bytes."""
-    h = hashlib.sha256()
-    for array in arrays:
-        h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
-    return h.hexdigest()[:16]
-
-
 #: Digests of the augmentation of ``_pinned_windows()`` with ``default_rng(7)``, per config of
-#: ``_PINNED_CONFIGS``: the training augmentation of a seed and config never changes, so a
+#: ``_pinned_configs()``: the training augmentation of a seed and config never changes, so a
 #: trained model's numbers stay reproducible.
 _PINNED = {
     'shipped': 'd641e7f3246593e4',
@@ -178,7 +170,7 @@ def _pinned_windows() -> tuple[np.ndarray, np.ndarray]:
 def test_the_augmentation_of_a_seed_and_config_is_pinned(name: str) -> None:
     observed, future = _pinned_windows()
     out = augment_windows(observed, future, np.random.default_rng(7), _pinned_configs()[name])
-    assert _digest(*out) == _PINNED[name]
+    assert digest(*out) == _PINNED[name]
 
 
 def test_the_shipped_label_styles_expert_keeps_the_meanings_it_was_trained_with(

@@ -6,7 +6,6 @@ The annotations are read back with the real Anti-UAV reader and scored by the re
 
 from __future__ import annotations
 
-import hashlib
 import json
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from digests import digest
 
 from uav_common.errors import EXCERPT_CHARS
 from uav_common.label_styles import STYLES
@@ -300,11 +300,7 @@ def test_a_real_euroc_flight_keeps_what_each_style_promises(tmp_path, shared_dat
 
 
 def _files_digest(folder: Path) -> str:
-    """The first 16 hex digits of the sha256 of every file's name and bytes below ``folder``."""
-    h = hashlib.sha256()
-    for name, content in _files(folder).items():
-        h.update(name.encode() + b'\0' + content)
-    return h.hexdigest()[:16]
+    return digest(*(name.encode() + b'\0' + content for name, content in _files(folder).items()))
 
 
 #: Digests of the outputs of ``project-flights`` (circle log, seed 3) and ``label-dataset``

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import math
 
 import numpy as np
 import pytest
+from digests import digest
 
 from uav_common.errors import ConfigError
 from uav_common.label_styles import STYLES
@@ -283,12 +283,7 @@ def test_bad_input_is_a_config_error():
 
 
 def _digest(labels: LabelTrack) -> str:
-    """The first 16 hex digits of the sha256 of a label track's arrays and parameters."""
-    h = hashlib.sha256()
-    for array in (labels.center_uv, labels.box_wh_px):
-        h.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
-    h.update(repr(sorted(labels.parameters.items())).encode())
-    return h.hexdigest()[:16]
+    return digest(labels.center_uv, labels.box_wh_px, repr(sorted(labels.parameters.items())))
 
 
 #: Digests of ``label_track`` of one moving track with ``default_rng(5)`` per style, with the
