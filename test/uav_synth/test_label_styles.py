@@ -255,6 +255,7 @@ def test_the_evidence_of_a_track():
 
 @pytest.mark.parametrize('make', [
     lambda: RoundedStyle(box_px=(0, 3)),
+    lambda: RoundedStyle(rounding='floor'),
     lambda: HeldStyle(hold_probability=(0.5, 1.0)),
     lambda: HeldStyle(max_run_frames=0),
     lambda: FpsConversionStyle(source_fps=()),
@@ -301,6 +302,17 @@ _PINNED = {
     'fps_converted+rounded': ('9f2073177f0b01dc', '34bd816fe81ba272'),
     'mixture': ('1cdf7b623cb6df40', 'd83bc6b2ddf8e20c'),
 }
+
+
+def test_half_pixel_rounding_rounds_the_centres_and_keeps_the_sizes():
+    track = _moving_track(np.random.default_rng(3))
+    boxes = np.random.default_rng(4).uniform(2.0, 20.0, track.shape)
+    config = LabelStyleConfig(rounded=RoundedStyle(rounding='centre_half_px'))
+    labels = label_track(track, np.random.default_rng(0), fps=30, style='rounded',
+                         config=config, box_wh_px=boxes)
+    np.testing.assert_array_equal(labels.box_wh_px, boxes)
+    assert measure_style_evidence(labels.center_uv).half_integer_fraction == 1.0
+    assert np.abs(labels.center_uv - track).max() <= 0.25
 
 
 @pytest.mark.parametrize('style', list(_PINNED))
