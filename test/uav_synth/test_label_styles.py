@@ -7,15 +7,17 @@ import math
 
 import numpy as np
 import pytest
+from digests import digest
 
 from uav_common.errors import ConfigError
+from uav_common.label_styles import STYLES
 from uav_synth.label_styles import (
-    STYLES,
     DetectedStyle,
     FpsConversionStyle,
     HeldStyle,
     KeyframeStyle,
     LabelStyleConfig,
+    LabelTrack,
     MixtureWeights,
     RoundedStyle,
     SlowStyle,
@@ -253,6 +255,7 @@ def test_the_evidence_of_a_track():
 
 @pytest.mark.parametrize('make', [
     lambda: RoundedStyle(box_px=(0, 3)),
+    lambda: RoundedStyle(rounding='floor'),
     lambda: HeldStyle(hold_probability=(0.5, 1.0)),
     lambda: HeldStyle(max_run_frames=0),
     lambda: FpsConversionStyle(source_fps=()),
@@ -278,3 +281,46 @@ def test_bad_input_is_a_config_error():
         label_track(np.full((3, 2), np.nan), rng, fps=30, style='exact')
     with pytest.raises(ConfigError, match='fps'):
         label_track(np.zeros((3, 2)), rng, fps=0, style='exact')
+
+
+def _digest(labels: LabelTrack) -> str:
+    return digest(labels.center_uv, labels.box_wh_px, repr(sorted(labels.parameters.items())))
+
+
+#: Digests of ``label_track`` of one moving track with ``default_rng(5)`` per style, with the
+#: given box sizes and with drawn ones: a style's labels of a seed never change.
+_PINNED = {
+    'exact': ('646a2b6d3f558a58', '49356255073d7f27'),
+    'rounded': ('ce138a798f3b4291', '760ca1cec2356d90'),
+    'held': ('5ad7b4f36aff6df0', '12b050967f81288a'),
+    'fps_converted': ('9f8ae8b965cdbeda', '487f0af0502e6003'),
+    'keyframed': ('bbaa8c01c653af3d', '2d42dfaeb5206ef5'),
+    'slow': ('7d54b23416549e17', 'a805bf9e902f92b4'),
+    'detected': ('36a9d7e9b1607766', '7afee1d72d5c0d1b'),
+    'slow+held': ('8206f53ac3224d66', '92eebdc1feb49530'),
+    'slow+detected+held': ('9a9ad56d12db9ff5', '2de2f4b963efc4ae'),
+    'fps_converted+rounded': ('9f2073177f0b01dc', '34bd816fe81ba272'),
+    'mixture': ('1cdf7b623cb6df40', 'd83bc6b2ddf8e20c'),
+}
+
+
+def test_half_pixel_rounding_rounds_the_centres_and_keeps_the_sizes():
+    track = _moving_track(np.random.default_rng(3))
+    boxes = np.random.default_rng(4).uniform(2.0, 20.0, track.shape)
+    config = LabelStyleConfig(rounded=RoundedStyle(rounding='centre_half_px'))
+    labels = label_track(track, np.random.default_rng(0), fps=30, style='rounded',
+                         config=config, box_wh_px=boxes)
+    np.testing.assert_array_equal(labels.box_wh_px, boxes)
+    assert measure_style_evidence(labels.center_uv).half_integer_fraction == 1.0
+    assert np.abs(labels.center_uv - track).max() <= 0.25
+
+
+@pytest.mark.parametrize('style', list(_PINNED))
+def test_the_labels_of_a_seed_are_pinned(style):
+    track = _moving_track(np.random.default_rng(0))
+    track[150:190] = track[150]  # a stop of 40 frames
+    boxes = np.abs(np.random.default_rng(1).normal(12.0, 4.0, track.shape)) + 1.0
+    given = label_track(track, np.random.default_rng(5), fps=30.0, style=style,
+                        box_wh_px=boxes)
+    drawn = label_track(track, np.random.default_rng(5), fps=30.0, style=style)
+    assert (_digest(given), _digest(drawn)) == _PINNED[style]
