@@ -74,7 +74,7 @@ AUTO_TOPICS = (OBSERVATION_TOPIC, DETECTIONS_TOPIC)
 
 
 class CameraIntrinsics(Protocol):
-    """What a CameraInfo message is made of (:class:`uav_synth.camera.Intrinsics` is one)."""
+    """What a CameraInfo message is made of (:class:`uav_common.sensors.Intrinsics` is one)."""
 
     @property
     def width_px(self) -> int: ...

@@ -12,7 +12,7 @@ Bag layout (see also bags/README.md):
 - ``/camera/camera_info`` ``sensor_msgs/msg/CameraInfo``: once at the start of every sequence
   (transient-local, like a latched topic). Only width and height are real (IR 640x512, EO
   1920x1080); focal length and principal point are the nominal presets of
-  :mod:`uav_synth.camera` and the distortion is zero: Anti-UAV publishes no calibration.
+  :mod:`uav_common.sensors` and the distortion is zero: Anti-UAV publishes no calibration.
 - ``/uav/sequence`` ``std_msgs/msg/String``: the sequence name, logged at the first frame of
   every sequence, so a consumer can cut windows per sequence.
 - bag metadata ``custom_data['uav_traj.sequences']``: the same as JSON (name, source file,
@@ -71,13 +71,15 @@ from uav_common.bags import camera_info_cdr as intrinsics_camera_info_cdr
 from uav_common.configuration import require
 from uav_common.errors import BagError
 from uav_common.files import atomic_entries, check_output_folder, check_writable_folder
+from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, ANTI_UAV_SENSORS
 from uav_predict.errors import AnnotationError
 
 LOG = logging.getLogger(__name__)
 
 SENSORS = ('ir', 'eo', 'auto')
 #: Image size (w, h) px of each Anti-UAV sensor.
-SENSOR_SIZES_PX = {'ir': (640, 512), 'eo': (1920, 1080)}
+SENSOR_SIZES_PX = {name: (intr.width_px, intr.height_px)
+                   for name, intr in ANTI_UAV_SENSORS.items()}
 
 
 
@@ -156,8 +158,6 @@ def sensor_of(image_size_px: tuple[int, int], *, source: Path | str) -> str:
 
 def camera_info_cdr(stamp_ns: int, sensor: str, frame_id: str) -> bytes:
     """A serialised CameraInfo of the sensor's nominal intrinsics (only the size is real)."""
-    from uav_synth.camera import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS
-
     intr = ANTI_UAV_IR_INTRINSICS if sensor == 'ir' else ANTI_UAV_EO_INTRINSICS
     return intrinsics_camera_info_cdr(stamp_ns, intr, frame_id)
 

@@ -58,13 +58,8 @@ from uav_common.configuration import require
 from uav_common.errors import excerpt
 from uav_common.files import OutputKind, atomic_directory, read_text_file
 from uav_common.limits import check_room
-from uav_synth.camera import (
-    ANTI_UAV_EO_INTRINSICS,
-    ANTI_UAV_IR_INTRINSICS,
-    Camera,
-    Intrinsics,
-    rotation_from_heading_inclination,
-)
+from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, Intrinsics
+from uav_synth.camera import Camera, rotation_from_heading_inclination
 from uav_synth.dataset import Dataset
 from uav_synth.errors import UavSynthError
 from uav_synth.label_styles import (

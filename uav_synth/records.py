@@ -16,7 +16,7 @@ from typing import overload
 
 import numpy as np
 
-from uav_synth.camera import Intrinsics
+from uav_common.sensors import Intrinsics
 from uav_synth.errors import DatasetFormatError
 
 

@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uav_common.configuration import require
+from uav_common.sensors import Intrinsics
 from uav_synth.camera import (
     INTRINSICS_PRESETS,
-    Intrinsics,
     in_frustum,
     rotation_from_heading_inclination,
     sample_in_frustum,

@@ -157,7 +157,7 @@ def test_malformed_annotations_fail_cleanly(tmp_path: Path,
 
 
 def test_synthetic_dataset_is_scored_the_same_way(tmp_path: Path) -> None:
-    from uav_synth.camera import ANTI_UAV_IR_INTRINSICS
+    from uav_common.sensors import ANTI_UAV_IR_INTRINSICS
     from uav_synth.dataset import TrajectoryRecord, write_dataset
 
     rng = np.random.default_rng(4)

@@ -7,12 +7,10 @@ import pytest
 from scipy import stats
 
 from uav_common.errors import ConfigError
+from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, Intrinsics
 from uav_synth.camera import (
-    ANTI_UAV_EO_INTRINSICS,
-    ANTI_UAV_IR_INTRINSICS,
     PAPER_INTRINSICS,
     Camera,
-    Intrinsics,
     in_frustum,
     project_world,
     rotation_from_heading_inclination,

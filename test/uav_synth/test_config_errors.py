@@ -15,7 +15,7 @@ import pytest
 
 from uav_common.configuration import from_mapping, load_yaml, qualified_name
 from uav_common.errors import ConfigError
-from uav_synth.camera import Intrinsics
+from uav_common.sensors import Intrinsics
 from uav_synth.pipeline import SynthConfig
 
 DEEP = 100_000

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from uav_common.files import OutputError
-from uav_synth.camera import PAPER_INTRINSICS, Intrinsics
+from uav_common.sensors import Intrinsics
+from uav_synth.camera import PAPER_INTRINSICS
 from uav_synth.dataset import (
     ARRAYS_NAME,
     MANIFEST_NAME,

@@ -16,8 +16,9 @@ import pytest
 import yaml
 
 from uav_common.errors import EXCERPT_CHARS
+from uav_common.sensors import Intrinsics
 from uav_predict.data.annotations import read_annotations, read_sequence
-from uav_synth.camera import Camera, Intrinsics, rotation_from_heading_inclination
+from uav_synth.camera import Camera, rotation_from_heading_inclination
 from uav_synth.cli import main
 from uav_synth.dataset import load_dataset
 from uav_synth.flight_logs import (

@@ -8,7 +8,8 @@ from synth_presets import paper_camera, paper_trajectory
 
 from uav_common.configuration import from_mapping
 from uav_common.errors import ConfigError
-from uav_synth.camera import ANTI_UAV_IR_INTRINSICS, in_frustum, project_world
+from uav_common.sensors import ANTI_UAV_IR_INTRINSICS
+from uav_synth.camera import in_frustum, project_world
 from uav_synth.pipeline import SynthConfig
 from uav_synth.pipeline.sampling import sample_scene
 from uav_synth.scene import CameraConfig, TrajectoryConfig

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from uav_common.sensors import ANTI_UAV_IR_INTRINSICS
 from uav_predict.analysis.diversity import load_track_set
 from uav_predict.cli import main
-from uav_synth.camera import ANTI_UAV_IR_INTRINSICS
 from uav_synth.dataset import TrajectoryRecord, write_dataset
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
