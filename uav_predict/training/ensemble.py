@@ -3,7 +3,7 @@
 
 Member processes die with the parent (SIGKILL, SIGTERM) and ignore SIGINT; a Ctrl-C makes the
 parent SIGKILL them at once, so nothing keeps writing into MODEL_DIR after the command has
-ended (see :mod:`uav_synth.workers`).
+ended (see :mod:`uav_common.processes`).
 """
 
 from __future__ import annotations
@@ -27,13 +27,13 @@ from tqdm import tqdm
 from uav_common.configuration import require
 from uav_common.files import atomic_write_text
 from uav_common.limits import SEED_MAX, capped_workers
+from uav_common.processes import bind_to_parent, kill_processes
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.rnn_mdn import ENSEMBLE_FILE, ensemble_from_spec
 from uav_predict.training.config import RunConfig
 from uav_predict.training.loop import TrainResult, train
 from uav_predict.training.record import LAST_FILE, member_name, remove_stale_temporaries
-from uav_synth.workers import bind_to_parent, kill_processes
 
 LOG = logging.getLogger(__name__)
 
@@ -130,7 +130,7 @@ def _train_members_in_processes(tracks: Sequence[np.ndarray],
 
     Spawned, not forked: a forked child inherits torch's thread pools and locks in whatever
     state the parent's threads left them. Each member process is bound to this one
-    (:func:`uav_synth.workers.bind_to_parent`): it dies when this process dies (SIGKILL,
+    (:func:`uav_common.processes.bind_to_parent`): it dies when this process dies (SIGKILL,
     SIGTERM) and ignores SIGINT. On an exception here, above all the KeyboardInterrupt of a
     Ctrl-C, the running members are SIGKILLed at once rather than waited for; their finished
     epochs stay on disk for ``--resume``. When a member fails, queued members are not

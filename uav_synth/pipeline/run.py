@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from uav_common.configuration import require
 from uav_common.limits import SEED_MAX, capped_workers
+from uav_common.processes import bind_to_parent, kill_processes
 from uav_synth.errors import InfeasibleError, SolverError
 from uav_synth.pipeline import checks as check
 from uav_synth.pipeline.budget import (
@@ -68,7 +69,6 @@ from uav_synth.pipeline.stages import (
 )
 from uav_synth.records import RecordArrays, TrajectoryRecord, offsets_of, ranges
 from uav_synth.scene import SceneDraws, import_motion_models
-from uav_synth.workers import bind_to_parent, kill_processes
 
 logger = logging.getLogger(__name__)
 
@@ -397,7 +397,7 @@ def _init_worker(parent_pid: int) -> None:
     """Tie a worker process to its parent and pin BLAS/OpenMP to one thread.
 
     The worker dies with the parent (SIGKILL, SIGTERM or SIGINT of the parent) and ignores
-    SIGINT itself: :func:`uav_synth.workers.bind_to_parent`.
+    SIGINT itself: :func:`uav_common.processes.bind_to_parent`.
 
     The batched solves are many small LAPACK calls; with several workers a multi-threaded
     BLAS oversubscribes the cores (2 workers were slower than 1). A forked worker has

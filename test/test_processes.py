@@ -1,6 +1,6 @@
-"""uav_synth.workers in real processes: the parent-death binding, its race check and fallback.
+"""uav_common.processes in real processes: the parent-death binding, its race check and fallback.
 
-The prctl path is exercised end to end by test_worker_lifetime.py and
+The prctl path is exercised end to end by test/uav_synth/test_worker_lifetime.py and
 test/uav_predict/test_training_signals.py; here a worker is bound to a parent that is already
 gone, and the polling fallback of platforms without prctl is forced and checked on Linux.
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from process_tree import alive, descendants, kill_all, stop, wait_until
 
-from uav_synth.workers import kill_processes
+from uav_common.processes import kill_processes
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith('linux'), reason='reads /proc')
 
@@ -24,7 +24,7 @@ NOT_A_PID = 2**22 + 1  # above Linux's largest pid_max: nobody's parent
 
 
 def test_worker_whose_parent_is_already_gone_exits_at_once(project_root: Path) -> None:
-    code = ('from uav_synth.workers import bind_to_parent\n'
+    code = ('from uav_common.processes import bind_to_parent\n'
             f'bind_to_parent({NOT_A_PID})\n'
             'print("still running")\n')
     done = subprocess.run([sys.executable, '-c', code], cwd=project_root, capture_output=True,
@@ -36,10 +36,10 @@ def test_polling_fallback_ends_an_orphan(project_root: Path) -> None:
     # A middle process starts a worker bound with prctl disabled, then is SIGKILLed.
     worker = textwrap.dedent("""
         import os, sys, time
-        import uav_synth.workers as workers
-        workers._set_parent_death_signal = lambda number: False  # as without prctl
-        workers.PARENT_POLL_S = 0.05
-        workers.bind_to_parent(os.getppid())
+        import uav_common.processes as processes
+        processes._set_parent_death_signal = lambda number: False  # as without prctl
+        processes.PARENT_POLL_S = 0.05
+        processes.bind_to_parent(os.getppid())
         print('bound', flush=True)
         time.sleep(60)
     """)
