@@ -58,7 +58,8 @@ def load_main(tracks: int, duration_s: float, result_path: str) -> None:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
-    from uav_predict.ros.conversions import observation_to_msg, stamp_to_ns
+    from uav_common.ros.messages import stamp_to_ns
+    from uav_predict.ros.conversions import observation_to_msg
 
     rclpy.init()
     node = rclpy.create_node('bench_load')

@@ -69,7 +69,8 @@ from ros_multi_target import MAX_P99_MS, echo_multi_main, multi_main
 from sensor_msgs.msg import PointCloud2
 from tqdm import tqdm
 
-from uav_predict.ros.conversions import observation_to_msg, stamp_to_ns
+from uav_common.ros.messages import stamp_to_ns
+from uav_predict.ros.conversions import observation_to_msg
 
 
 def echo_main(topics: int) -> None:

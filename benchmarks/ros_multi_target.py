@@ -211,7 +211,8 @@ def describe_answer(raw: bytes) -> dict:
     """Tracks and mixture components in one serialised track-prediction answer."""
     from rclpy.serialization import deserialize_message
 
-    from uav_predict.ros.conversions import MessageError, cloud_to_track_predictions
+    from uav_common.ros.messages import MessageError
+    from uav_predict.ros.conversions import cloud_to_track_predictions
 
     try:
         forecasts = cloud_to_track_predictions(deserialize_message(raw, PointCloud2))

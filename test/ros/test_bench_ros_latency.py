@@ -81,7 +81,8 @@ def test_cdr_shortcuts_match_the_serialised_messages(dds_env, monkeypatch):
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import PointCloud2
 
-    from uav_predict.ros.conversions import detections_to_cloud, stamp_to_ns
+    from uav_common.ros.messages import stamp_to_ns
+    from uav_predict.ros.conversions import detections_to_cloud
 
     for frame_id in ('', 'c', 'cam', 'camera_optical'):  # every padding of the string
         msg = detections_to_cloud(1_234_567_890_123, frame_id, [3, 1], [[1.0, 2.0], [3, 4]])

@@ -29,7 +29,8 @@ TEXT = st.text(max_size=300)
 def test_msg_to_observation(sec, nanosec, u, v, z, frame_id) -> None:
     from geometry_msgs.msg import PointStamped
 
-    from uav_predict.ros.conversions import MessageError, msg_to_observation, ns_to_stamp
+    from uav_common.ros.messages import MessageError, ns_to_stamp
+    from uav_predict.ros.conversions import msg_to_observation
 
     msg = PointStamped()
     msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
@@ -71,7 +72,8 @@ def clouds(draw):
 @SETTINGS
 @given(msg=clouds())
 def test_cloud_to_prediction_on_arbitrary_clouds(msg) -> None:
-    from uav_predict.ros.conversions import MessageError, cloud_to_prediction
+    from uav_common.ros.messages import MessageError
+    from uav_predict.ros.conversions import cloud_to_prediction
 
     try:
         prediction = cloud_to_prediction(msg)
@@ -85,8 +87,9 @@ def test_cloud_to_prediction_on_arbitrary_clouds(msg) -> None:
        values=st.lists(FLOATS, min_size=8 * 18, max_size=8 * 18), flip=st.integers(0, 8 * 18))
 def test_cloud_round_trip_with_corrupted_values(steps, components, values, flip) -> None:
     """A well-formed cloud whose float values are replaced: decoded, or refused by name."""
+    from uav_common.ros.messages import MessageError
     from uav_predict.predictors.base import Prediction
-    from uav_predict.ros.conversions import MessageError, cloud_to_prediction, prediction_to_cloud
+    from uav_predict.ros.conversions import cloud_to_prediction, prediction_to_cloud
 
     mean = np.zeros((1, steps, components, 2))
     cov = np.broadcast_to(np.eye(2), (1, steps, components, 2, 2)).copy()
@@ -109,7 +112,8 @@ def test_cloud_round_trip_with_corrupted_values(steps, components, values, flip)
 def test_camera_info_to_frame(width, height, k, frame_id) -> None:
     from sensor_msgs.msg import CameraInfo
 
-    from uav_predict.ros.conversions import MessageError, camera_info_to_frame
+    from uav_common.ros.messages import MessageError
+    from uav_predict.ros.conversions import camera_info_to_frame
 
     msg = CameraInfo()
     msg.width, msg.height = width, height

@@ -32,12 +32,37 @@ def _random_prediction(rng: np.random.Generator, B: int, N: int, K: int):
 
 
 def test_stamp_round_trip_and_bounds():
-    from uav_predict.ros.conversions import MessageError, ns_to_stamp, stamp_to_ns
+    from uav_common.ros.messages import MessageError, ns_to_stamp, stamp_to_ns
 
     for ns in (0, 1, 999_999_999, 1_000_000_000, 1_700_000_000_123_456_789):
         assert stamp_to_ns(_cdr_round_trip(ns_to_stamp(ns))) == ns
     with pytest.raises(MessageError, match='outside'):
         ns_to_stamp(-1)
+
+
+def test_one_stamp_check_and_one_message_error_serve_both_packages():
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import CameraInfo
+
+    from uav_common.errors import UavTrajError
+    from uav_common.ros.messages import MessageError, header, ns_to_stamp, valid_stamp_ns
+    from uav_predict.ros.conversions import camera_info_to_frame
+    from uav_synth.ros.conversions import camera_info_to_intrinsics
+
+    last_ns = 2**31 * 1_000_000_000 - 1
+    assert valid_stamp_ns(ns_to_stamp(last_ns)) == last_ns
+    with pytest.raises(MessageError, match='outside'):
+        ns_to_stamp(last_ns + 1)
+    with pytest.raises(MessageError, match='outside'):
+        header(-1, 'cam')  # the generator's headers are checked like the predictor's stamps
+    # the wire type carries what no output can: before the epoch, nanosec not normalised
+    for sec, nanosec in ((-1, 0), (0, 1_000_000_000), (5, 2**32 - 1)):
+        with pytest.raises(MessageError, match='normalised'):
+            valid_stamp_ns(Time(sec=sec, nanosec=nanosec))
+    assert issubclass(MessageError, UavTrajError) and issubclass(MessageError, ValueError)
+    for convert in (camera_info_to_intrinsics, camera_info_to_frame):
+        with pytest.raises(MessageError):
+            convert(CameraInfo(distortion_model='equidistant', width=0))
 
 
 def test_observation_round_trip_keeps_nan():
@@ -111,7 +136,8 @@ def test_cloud_decoding_accepts_reordered_padded_fields():
 
 
 def test_cloud_decoding_rejects_bad_layouts():
-    from uav_predict.ros.conversions import MessageError, cloud_to_prediction, prediction_to_cloud
+    from uav_common.ros.messages import MessageError
+    from uav_predict.ros.conversions import cloud_to_prediction, prediction_to_cloud
 
     pred = _random_prediction(np.random.default_rng(0), 1, 4, 2)
     good = prediction_to_cloud(pred, 0, 'cam')
@@ -181,12 +207,9 @@ def test_markers_and_path_follow_the_prediction():
 def test_camera_info_round_trip():
     from sensor_msgs.msg import CameraInfo
 
-    from uav_synth.camera import Intrinsics
-    from uav_synth.ros.conversions import (
-        MessageError,
-        camera_info_to_intrinsics,
-        intrinsics_to_camera_info,
-    )
+    from uav_common.ros.messages import MessageError
+    from uav_common.sensors import Intrinsics
+    from uav_synth.ros.conversions import camera_info_to_intrinsics, intrinsics_to_camera_info
 
     intrinsics = Intrinsics(1920, 1080, 1500.0, 1490.0, 960.5, 540.25,
                             (-0.1, 0.01, 0.001, -0.002, 0.0005))
@@ -228,12 +251,12 @@ def test_world_point_and_scene_markers():
 
 def test_dataclass_parameters_round_trip_and_type_checks():
     from uav_common.errors import ConfigError
-    from uav_predict.ros.predictor_node import PredictorNodeConfig
-    from uav_synth.ros.conversions import (
+    from uav_common.ros.parameters import (
         check_parameter_value,
         config_from_values,
         parameter_specs,
     )
+    from uav_predict.ros.predictor_node import PredictorNodeConfig
 
     specs = parameter_specs(PredictorNodeConfig)
     by_name = {s.name: s for s in specs}

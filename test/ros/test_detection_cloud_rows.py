@@ -36,7 +36,7 @@ class Probe:
             PointCloud2, track_prediction_topics(TOPIC)[0], self._collect, qos)
 
     def _collect(self, msg):
-        from uav_predict.ros.conversions import stamp_to_ns
+        from uav_common.ros.messages import stamp_to_ns
 
         with self.lock:
             self.answers[stamp_to_ns(msg.header.stamp)] = msg

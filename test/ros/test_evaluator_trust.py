@@ -87,8 +87,9 @@ def _rogue(harness: object, *, answer: bool = False, name: str = 'rogue') -> dic
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
+    from uav_common.ros.messages import stamp_to_ns
     from uav_predict.predictors.base import Prediction
-    from uav_predict.ros.conversions import cloud_to_prediction, prediction_to_cloud, stamp_to_ns
+    from uav_predict.ros.conversions import cloud_to_prediction, prediction_to_cloud
 
     node = harness.node(name)  # type: ignore[attr-defined]
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

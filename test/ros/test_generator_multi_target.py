@@ -77,7 +77,7 @@ def _expected(node):
 def test_three_uavs_in_one_camera_per_topic(ros_context, wait_for):
     from geometry_msgs.msg import PointStamped
 
-    from uav_synth.ros.conversions import stamp_to_ns
+    from uav_common.ros.messages import stamp_to_ns
 
     topics = [(f'/uav{u}/{name}', PointStamped, False) for u in range(3)
               for name in ('observation', 'ground_truth')]

@@ -101,8 +101,9 @@ class Listener:
 def test_generator_node_publishes_every_stream_of_two_targets(ros_context, wait_for):
     from rclpy.parameter import Parameter
 
+    from uav_common.ros.messages import stamp_to_ns
     from uav_predict.ros.conversions import msg_to_observation
-    from uav_synth.ros.conversions import camera_info_to_intrinsics, stamp_to_ns
+    from uav_synth.ros.conversions import camera_info_to_intrinsics
     from uav_synth.ros.generator_node import GeneratorNode
 
     namespaces = ('/gen0', '/gen1')
@@ -162,8 +163,8 @@ def test_generator_rejects_ill_typed_and_invalid_scene_parameters(ros_context):
 def test_config_file_holds_known_parameters_with_default_values(project_root):
     import yaml
 
+    from uav_common.ros.parameters import parameter_specs
     from uav_synth.pipeline import SynthConfig
-    from uav_synth.ros.conversions import parameter_specs
     from uav_synth.ros.generator_node import GeneratorNodeConfig
 
     def flatten(mapping, prefix=''):

@@ -109,8 +109,8 @@ def test_foreign_layout_decodes() -> None:
 def test_bad_clouds_give_one_line_errors() -> None:
     from sensor_msgs.msg import PointField
 
+    from uav_common.ros.messages import MessageError
     from uav_predict.ros.conversions import (
-        MessageError,
         cloud_to_detections,
         cloud_to_track_predictions,
         detections_to_cloud,

@@ -86,7 +86,8 @@ class CloudProbe:
 
     def answer(self, index, topic=TOPIC):
         """``(stamp_ns, frame_id, {id: Prediction})`` of answer ``index``."""
-        from uav_predict.ros.conversions import cloud_to_track_predictions, stamp_to_ns
+        from uav_common.ros.messages import stamp_to_ns
+        from uav_predict.ros.conversions import cloud_to_track_predictions
 
         msg = self.messages(topic)[index]
         return (stamp_to_ns(msg.header.stamp), msg.header.frame_id,

@@ -64,7 +64,7 @@ class Probe:
             return len(self.received[(topic, kind)])
 
     def stamps(self, topic, kind='cloud'):
-        from uav_predict.ros.conversions import stamp_to_ns
+        from uav_common.ros.messages import stamp_to_ns
 
         with self.lock:
             messages = list(self.received[(topic, kind)])
@@ -313,8 +313,8 @@ def _flatten(mapping, prefix=''):
 def test_config_file_lists_every_parameter_with_its_default(project_root):
     import yaml
 
+    from uav_common.ros.parameters import config_from_values, parameter_specs
     from uav_predict.ros.predictor_node import PredictorNodeConfig
-    from uav_synth.ros.conversions import config_from_values, parameter_specs
 
     data = yaml.safe_load((project_root / 'config' / 'predictor.yaml').read_text())
     values = _flatten(data['predictor']['ros__parameters'])
@@ -329,9 +329,9 @@ def test_a_position_model_reads_the_latched_camera_info(ros_context, wait_for, t
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo
 
+    from uav_common.sensors import Intrinsics
     from uav_predict.checkpoint import save_checkpoint
     from uav_predict.model import MdnLstm, ModelConfig
-    from uav_synth.camera import Intrinsics
     from uav_synth.ros.conversions import intrinsics_to_camera_info
 
     torch.manual_seed(0)

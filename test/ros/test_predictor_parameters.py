@@ -29,8 +29,8 @@ RSS_SLACK_KB = 300_000
 
 
 def _numeric_specs():
+    from uav_common.ros.parameters import parameter_specs
     from uav_predict.ros.predictor_config import PredictorNodeConfig
-    from uav_synth.ros.conversions import parameter_specs
 
     return [spec for spec in parameter_specs(PredictorNodeConfig) if spec.bounds is not None]
 
@@ -41,8 +41,8 @@ SPECS = {spec.name: spec for spec in _numeric_specs()}
 def _accepted(values: dict[str, object]) -> bool:
     """Whether the predictor's config takes these parameter values (the contract)."""
     from uav_common.errors import ConfigError
+    from uav_common.ros.parameters import config_from_values, parameter_specs
     from uav_predict.ros.predictor_config import PredictorNodeConfig
-    from uav_synth.ros.conversions import config_from_values, parameter_specs
 
     try:
         config_from_values(PredictorNodeConfig, parameter_specs(PredictorNodeConfig), values)
@@ -107,7 +107,7 @@ class Client:
         self.frame = 0
 
     def _collect(self, msg):
-        from uav_predict.ros.conversions import stamp_to_ns
+        from uav_common.ros.messages import stamp_to_ns
 
         with self.lock:
             self.stamps.append(stamp_to_ns(msg.header.stamp))
@@ -157,8 +157,8 @@ def _stop(process: subprocess.Popen, log_path: Path) -> str:
 
 
 def test_every_numeric_parameter_has_a_finite_range_that_holds_its_default():
+    from uav_common.ros.parameters import parameter_specs
     from uav_predict.ros.predictor_config import PredictorNodeConfig
-    from uav_synth.ros.conversions import parameter_specs
 
     numbers = [s.name for s in parameter_specs(PredictorNodeConfig) if s.hint in (int, float)]
     assert sorted(numbers) == sorted(SPECS)

@@ -19,6 +19,9 @@ Message layout (see docs/ROS_INTERFACE.md for the topics):
   covariance ellipses of every step and component, and ``nav_msgs/Path`` of the mixture mean.
   Pixels are drawn in the observation's optical frame at ``z = 0`` scaled by ``m_per_px``
   (x right, y down, like u and v), so the picture is the image seen from the camera.
+
+Stamps (an input's checked by :func:`~uav_common.ros.messages.valid_stamp_ns`) and
+:class:`~uav_common.ros.messages.MessageError` are :mod:`uav_common.ros.messages`.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ from uav_common.cloud_layout import (
     unpack_detections,
     unpack_track_predictions,
 )
-from uav_predict.errors import UavPredictError
+from uav_common.ros.messages import MessageError, ns_to_stamp, valid_stamp_ns
 from uav_predict.predictors.base import Prediction
 from uav_predict.tracker import Observation
 
@@ -57,45 +60,7 @@ _PREDICTION_DTYPE = np.dtype([(name, '<f4') for name in PREDICTION_FIELDS])
 _NS_PER_S = 1_000_000_000
 
 
-class MessageError(UavPredictError, ValueError):
-    """A message whose content does not follow the layout this module documents."""
-
-
 # --- time --------------------------------------------------------------------------------------
-
-def stamp_to_ns(stamp: Time) -> int:
-    """``builtin_interfaces/Time`` as integer nanoseconds."""
-    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
-
-
-def valid_stamp_ns(stamp: Time) -> int:
-    """A received stamp as integer nanoseconds, if the outputs can carry it on unchanged.
-
-    Raises:
-        MessageError: For a stamp before the epoch (``sec < 0``) or with ``nanosec`` of a
-            second or more (not normalised): no output could be stamped from it.
-    """
-    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
-    if sec < 0 or not 0 <= nanosec < _NS_PER_S:
-        msg = (f'stamp sec={sec}, nanosec={nanosec} is not a normalised time after the epoch '
-               f'(0 <= sec < 2^31, 0 <= nanosec < 10^9)')
-        raise MessageError(msg)
-    return sec * _NS_PER_S + nanosec
-
-
-def ns_to_stamp(stamp_ns: int) -> Time:
-    """Integer nanoseconds (>= 0) as ``builtin_interfaces/Time``.
-
-    Raises:
-        MessageError: For a negative or out-of-range time.
-    """
-    stamp_ns = int(stamp_ns)
-    sec, nanosec = divmod(stamp_ns, _NS_PER_S)
-    if not 0 <= sec < 2**31:
-        msg = f'stamp {stamp_ns} ns is outside builtin_interfaces/Time (0 .. 2^31 s)'
-        raise MessageError(msg)
-    return Time(sec=sec, nanosec=nanosec)
-
 
 def seconds_to_stamp(stamp_s: float) -> Time:
     """Seconds (>= 0) as ``builtin_interfaces/Time``, rounded to the nanosecond."""

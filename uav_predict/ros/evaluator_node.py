@@ -75,6 +75,7 @@ from uav_common.bags import ObservationBag, read_observation_bag
 from uav_common.configuration import require, require_topic_name
 from uav_common.errors import UavTrajError
 from uav_common.files import OutputError, atomic_directory
+from uav_common.ros.messages import MessageError, stamp_to_ns
 from uav_common.ros.node_main import run_node
 from uav_predict.bag_replay import (
     TargetStamp,
@@ -85,12 +86,7 @@ from uav_predict.bag_replay import (
 )
 from uav_predict.data.windows import WindowConfig
 from uav_predict.predictors.base import Prediction
-from uav_predict.ros.conversions import (
-    MessageError,
-    cloud_to_prediction,
-    cloud_to_track_predictions,
-    stamp_to_ns,
-)
+from uav_predict.ros.conversions import cloud_to_prediction, cloud_to_track_predictions
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
 from uav_predict.ros.self_score_watch import SelfScoreWatch

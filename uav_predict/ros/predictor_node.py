@@ -70,12 +70,17 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from uav_common.errors import ConfigError
+from uav_common.ros.messages import MessageError
 from uav_common.ros.node_main import print_invalid_parameters, run_node, spin_until_stopped
+from uav_common.ros.parameters import (
+    config_from_values,
+    current_values,
+    declare_config_parameters,
+)
 from uav_predict.errors import UavPredictError
 from uav_predict.input_monitor import InputMonitor
 from uav_predict.predictors.base import Predictor, uses_image_position
 from uav_predict.ros.conversions import (
-    MessageError,
     camera_info_to_frame,
     cloud_to_detections,
     msg_to_observation,
@@ -101,11 +106,6 @@ from uav_predict.tracker import (
     PredictionBatch,
     Tracker,
     TrackPrediction,
-)
-from uav_synth.ros.conversions import (
-    config_from_values,
-    current_values,
-    declare_config_parameters,
 )
 
 NODE_NAME = 'predictor'
@@ -333,7 +333,7 @@ class PredictorNode(Node):
                 self.tracker.set_image_frame(frame_id, centre, width)
                 self.get_logger().info(f'image frame of {frame_id!r}: centre '
                                        f'({centre[0]:g}, {centre[1]:g}) px, width {width:g} px')
-        except UavPredictError as exc:
+        except (MessageError, UavPredictError) as exc:
             self.get_logger().warning(f'ignored camera info: {exc}')
 
     def _drop_invalid(self, topic: str, what: str, exc: MessageError) -> None:

@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from uav_predict.ros.conversions import stamp_to_ns
+from uav_common.ros.messages import stamp_to_ns
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES, SELF_SCORE_KEY, status_name
 from uav_predict.ros.predictor_node import OWN_DIAGNOSTICS_TOPIC

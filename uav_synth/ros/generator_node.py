@@ -73,17 +73,19 @@ from visualization_msgs.msg import MarkerArray
 from uav_common.cloud_layout import pack_detections
 from uav_common.configuration import ranged, require, require_ranges, require_topic_name
 from uav_common.errors import ConfigError
+from uav_common.ros.messages import header
 from uav_common.ros.node_main import print_invalid_parameters, run_node, spin_until_stopped
+from uav_common.ros.parameters import (
+    config_from_values,
+    current_values,
+    declare_config_parameters,
+)
 from uav_synth.camera import frustum_corners
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.pipeline import Rejection, SynthConfig, generate_one
 from uav_synth.ros.conversions import (
     camera_transform,
-    config_from_values,
-    current_values,
-    declare_config_parameters,
     detections_message,
-    header,
     intrinsics_to_camera_info,
     point_world_to_msg,
     scene_markers,
