@@ -35,7 +35,7 @@ from pathlib import Path
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from uav_predict.ros.dds_env import apply_loopback_dds_env
+from uav_common.dds_env import apply_loopback_dds_env
 
 _PARENT_DOMAIN = os.environ.get('UAV_TRAJ_BENCH_DOMAIN')
 ENV = apply_loopback_dds_env(int(_PARENT_DOMAIN) if _PARENT_DOMAIN else None)

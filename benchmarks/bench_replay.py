@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from uav_common.bags import read_observation_bag
+from uav_common.dds_env import loopback_dds_env
 from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.predictors.fallback import FallbackPredictor
-from uav_predict.ros.dds_env import loopback_dds_env
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
 STAMP = re.compile(r'\[(\d+\.\d+)\] \[evaluator\]: (replaying|replayed)')

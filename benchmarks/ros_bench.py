@@ -20,7 +20,7 @@ from typing import Protocol
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 # The loopback DDS environment must be in place before rclpy loads the middleware.
-from uav_predict.ros.dds_env import apply_loopback_dds_env
+from uav_common.dds_env import apply_loopback_dds_env
 
 # The echo child runs bench_ros_latency.py too: it must join its parent's domain, not draw a
 # new one.

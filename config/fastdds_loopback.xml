@@ -2,7 +2,7 @@
 <!--
   Fast DDS 2.14 profile that keeps every uav-traj DDS packet on this machine.
 
-  Used by every test and benchmark (uav_predict.ros.dds_env points FASTRTPS_DEFAULT_PROFILES_FILE
+  Used by every test and benchmark (uav_common.dds_env points FASTRTPS_DEFAULT_PROFILES_FILE
   here) together with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID.
   - the builtin transports are off, so Fast DDS opens no sockets on other interfaces;
   - the only UDP transport is whitelisted to 127.0.0.1;

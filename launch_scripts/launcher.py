@@ -497,13 +497,12 @@ def _run(argv: Sequence[str]) -> int:
             params_files[node] = Path(path)
         env = None
         if args.loopback:
-            from uav_predict.errors import UavPredictError
-            from uav_predict.ros.dds_env import loopback_dds_env, user_domain_id
+            from uav_common.dds_env import DdsEnvError, loopback_dds_env, user_domain_id
 
             try:
                 kept = user_domain_id() is not None
                 env = loopback_dds_env(keep_domain_id=True)
-            except UavPredictError as exc:
+            except DdsEnvError as exc:
                 raise LaunchError(str(exc)) from None
             origin = 'from the environment' if kept else 'random'
             print(f'uav-launch: loopback DDS, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]} ({origin})',

@@ -23,7 +23,7 @@ from typing import Any
 
 import pytest
 
-from uav_predict.ros.dds_env import apply_loopback_dds_env, loopback_dds_env, random_domain_id
+from uav_common.dds_env import apply_loopback_dds_env, loopback_dds_env, random_domain_id
 
 NON_LOOPBACK_PREFIXES = ('lo',)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from uav_predict.ros.dds_env import random_domain_id
+from uav_common.dds_env import random_domain_id
 
 pytestmark = pytest.mark.ros
 

@@ -13,8 +13,7 @@ from collections.abc import Callable
 
 import pytest
 
-from uav_predict.errors import UavPredictError
-from uav_predict.ros.dds_env import DOMAIN_ID_RANGE, loopback_dds_env, user_domain_id
+from uav_common.dds_env import DOMAIN_ID_RANGE, DdsEnvError, loopback_dds_env, user_domain_id
 
 pytestmark = pytest.mark.ros
 
@@ -38,7 +37,7 @@ def test_keep_domain_id_keeps_the_users_and_only_then() -> None:
     assert drawn != {'42'}
     assert user_domain_id({'ROS_DOMAIN_ID': ' 12 '}) == 12
     for bad in ('abc', '-1', '233', '1.5'):
-        with pytest.raises(UavPredictError, match='ROS_DOMAIN_ID'):
+        with pytest.raises(DdsEnvError, match='ROS_DOMAIN_ID'):
             loopback_dds_env(base={'ROS_DOMAIN_ID': bad}, keep_domain_id=True)
 
 

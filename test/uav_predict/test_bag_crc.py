@@ -169,7 +169,7 @@ def test_committed_sample_bags_carry_crcs() -> None:
 
 @pytest.mark.ros
 def test_the_evaluator_refuses_a_corrupt_bag_with_one_line(tmp_path: Path) -> None:
-    from uav_predict.ros.dds_env import loopback_dds_env
+    from uav_common.dds_env import loopback_dds_env
 
     bag = _converted_bag(tmp_path)
     mcap = bag / 'bag.mcap'

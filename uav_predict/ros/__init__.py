@@ -1,5 +1,4 @@
 """ROS 2 layer of uav_predict: message conversions and the predictor node.
 
-The only place in uav_predict that imports rclpy or message packages. Importing this package
-itself loads no ROS module (so :mod:`uav_predict.ros.dds_env` can run before the middleware).
+The only place in uav_predict that imports rclpy or message packages.
 """

@@ -22,7 +22,7 @@ import random
 from collections.abc import Mapping
 from pathlib import Path
 
-from uav_predict.errors import UavPredictError
+from uav_common.errors import UavTrajError
 
 PROFILE_NAME = 'fastdds_loopback.xml'
 #: Domain ids drawn by :func:`random_domain_id` (inclusive); 0 is the ROS default, kept free.
@@ -31,13 +31,17 @@ DOMAIN_ID_RANGE = (1, 100)
 MAX_DOMAIN_ID = 232
 
 
+class DdsEnvError(UavTrajError):
+    """No loopback profile to point at, or a ``ROS_DOMAIN_ID`` that is not a domain id."""
+
+
 def profile_path() -> Path:
     """The loopback Fast DDS profile: the source tree's copy, else the installed share copy.
 
     Raises:
-        UavPredictError: If neither exists.
+        DdsEnvError: If neither exists.
     """
-    candidates = [Path(__file__).resolve().parents[2] / 'config' / PROFILE_NAME]
+    candidates = [Path(__file__).resolve().parents[1] / 'config' / PROFILE_NAME]
     if candidates[0].is_file():
         return candidates[0]
     try:
@@ -50,7 +54,7 @@ def profile_path() -> Path:
         if candidate.is_file():
             return candidate
     msg = f'Fast DDS loopback profile not found (looked in {", ".join(map(str, candidates))})'
-    raise UavPredictError(msg)
+    raise DdsEnvError(msg)
 
 
 def random_domain_id(rng: random.Random | None = None) -> int:
@@ -63,7 +67,7 @@ def user_domain_id(base: Mapping[str, str] | None = None) -> int | None:
     """The ``ROS_DOMAIN_ID`` set in ``base`` (default ``os.environ``), None if unset or empty.
 
     Raises:
-        UavPredictError: If it is set but not an integer in 0..:data:`MAX_DOMAIN_ID`.
+        DdsEnvError: If it is set but not an integer in 0..:data:`MAX_DOMAIN_ID`.
     """
     env = os.environ if base is None else base
     text = env.get('ROS_DOMAIN_ID', '').strip()
@@ -75,7 +79,7 @@ def user_domain_id(base: Mapping[str, str] | None = None) -> int | None:
         value = -1
     if not 0 <= value <= MAX_DOMAIN_ID:
         msg = f'ROS_DOMAIN_ID={text!r} is not an integer in 0..{MAX_DOMAIN_ID}'
-        raise UavPredictError(msg)
+        raise DdsEnvError(msg)
     return value
 
 
@@ -91,7 +95,7 @@ def loopback_dds_env(domain_id: int | None = None,
         keep_domain_id: Keep a ``ROS_DOMAIN_ID`` set in ``base`` (see the module docstring).
 
     Raises:
-        UavPredictError: If ``keep_domain_id`` and ``base`` has an invalid ``ROS_DOMAIN_ID``.
+        DdsEnvError: If ``keep_domain_id`` and ``base`` has an invalid ``ROS_DOMAIN_ID``.
     """
     env = dict(os.environ if base is None else base)
     if domain_id is None and keep_domain_id:
@@ -133,4 +137,4 @@ def domain_id() -> int:
         return int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
     except ValueError as exc:
         msg = f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]!r} is not an integer'
-        raise UavPredictError(msg) from exc
+        raise DdsEnvError(msg) from exc
