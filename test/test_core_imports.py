@@ -1,4 +1,4 @@
-"""The cores import neither argparse nor matplotlib nor rclpy (issue #13).
+"""The cores import neither argparse nor matplotlib nor rclpy, and the packages are layered.
 
 Command lines live in ``*/commands/``, ``uav_predict/analysis/cli/`` and the three ``cli.py``
 dispatchers, ROS in ``*/ros/``, figures in the figure modules below; every other module of
@@ -7,6 +7,13 @@ its figure with matplotlib imported inside the drawing function.
 
 argparse is checked in the source, not in ``sys.modules``: numpy (``numpy.testing``,
 ``numpy.f2py``) and torch import it themselves, so any core that uses them would load it.
+
+Layers, checked on every module's import statements (function-level ones included):
+``uav_common`` at the bottom imports neither package above it; ``uav_synth`` imports nothing of
+``uav_predict``; ``uav_predict`` imports ``uav_synth`` in one module only,
+:data:`SYNTHETIC_DATASET_READER`, which reads the synthetic dataset format. Everything else
+the two share (ROS parameters, stamps, processes, the DDS environment, sensors) is
+``uav_common``'s.
 """
 
 from __future__ import annotations
@@ -27,6 +34,9 @@ DISPATCHERS = frozenset({'uav_common.cli', 'uav_synth.cli', 'uav_predict.cli'})
 #: Loaded by no core, checked after importing each one.
 FORBIDDEN = ('matplotlib', 'rclpy')
 TIMEOUT_S = 120
+#: The one module of uav_predict that imports uav_synth: the synthetic dataset format is
+#: uav_synth's to define and uav_predict's to read.
+SYNTHETIC_DATASET_READER = 'uav_predict.data.synthetic'
 
 # Imports the modules one by one and names, for each forbidden package, the first module
 # after whose import it was loaded (or the first module that failed to import).
@@ -82,7 +92,9 @@ def _imports(path: Path) -> list[tuple[str, int]]:
 
 def test_the_core_list_is_plausible(project_root: Path) -> None:
     modules = core_modules(project_root)
+    # uav_common.dds_env among them: it must run before the middleware loads
     for expected in ('uav_common.bags', 'uav_common.configuration', 'uav_common.files',
+                     'uav_common.dds_env', 'uav_common.processes', 'uav_common.sensors',
                      'uav_synth.pipeline.run', 'uav_synth.pipeline.checks', 'uav_synth.mst.qp',
                      'uav_synth.mst.planning', 'uav_synth.flight.report',
                      'uav_predict.training', 'uav_predict.training.config',
@@ -127,3 +139,31 @@ def test_uav_common_imports_neither_synthesis_nor_prediction(project_root: Path)
                  for module, line in _imports(path)
                  if module.split('.')[0] in ('uav_synth', 'uav_predict')]
     assert not offenders, f'uav_common imports a package above it: {", ".join(offenders)}'
+
+
+def _package_imports(root: Path, package: str, imported: str) -> list[tuple[str, int, str]]:
+    """``(module, line, imported module)`` of every import of package ``imported`` in the
+    modules of ``package`` (all of them: cores, nodes and command lines)."""
+    return [(_module_name(root, path), line, module)
+            for path in sorted((root / package).rglob('*.py'))
+            for module, line in _imports(path)
+            if module.split('.')[0] == imported]
+
+
+def test_uav_synth_imports_nothing_of_uav_predict(project_root: Path) -> None:
+    offenders = [f'{name} (line {line}: {module})'
+                 for name, line, module in _package_imports(project_root, 'uav_synth',
+                                                            'uav_predict')]
+    assert not offenders, f'uav_synth imports uav_predict: {", ".join(offenders)}'
+
+
+def test_uav_predict_imports_uav_synth_only_to_read_synthetic_datasets(
+        project_root: Path) -> None:
+    found = _package_imports(project_root, 'uav_predict', 'uav_synth')
+    offenders = [f'{name} (line {line}: {module})' for name, line, module in found
+                 if name != SYNTHETIC_DATASET_READER]
+    assert not offenders, (
+        'uav_predict imports uav_synth outside the dataset reader (shared plumbing belongs '
+        f'in uav_common, dataset reading in {SYNTHETIC_DATASET_READER}): {", ".join(offenders)}')
+    assert any(name == SYNTHETIC_DATASET_READER for name, _, _ in found), (
+        f'{SYNTHETIC_DATASET_READER} no longer reads uav_synth datasets: update the rule')

@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from uav_common.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
 from uav_predict.data.annotations import printable_name, read_annotations
+from uav_predict.data.synthetic import is_synthetic_dataset, load_synthetic_dataset
 from uav_predict.data.windows import HORIZONS, Windows
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
@@ -61,8 +62,6 @@ from uav_predict.self_scoring import CameraScore
 LOG = logging.getLogger(__name__)
 
 DEFAULT_MODELS = ('rnn_mdn', 'rnn_mdn_raw', 'kalman_cv', 'linear', 'last_point')
-DATASET_MANIFEST = 'manifest.json'
-"""A folder holding this file is read as a synthetic dataset, not as annotations."""
 METRICS_FILE = 'metrics.csv'
 
 
@@ -94,8 +93,9 @@ def check_evaluation_output(path: str | Path, *, overwrite: bool) -> Path:
 def load_tracks(path: str | Path) -> tuple[list[Any], str]:
     """The tracks under ``path`` and a description of the source.
 
-    A folder with a ``manifest.json`` is a synthetic dataset
-    (:func:`uav_synth.dataset.load_dataset`); anything else is read as annotations.
+    A folder with a dataset manifest is a synthetic dataset
+    (:func:`uav_predict.data.synthetic.load_synthetic_dataset`); anything else is read as
+    annotations.
 
     Raises:
         AnnotationError: For missing or malformed annotations.
@@ -103,10 +103,8 @@ def load_tracks(path: str | Path) -> tuple[list[Any], str]:
     """
     path = Path(path)
     shown = printable_name(str(path))  # the description is written to metrics.md
-    if path.is_dir() and (path / DATASET_MANIFEST).is_file():
-        from uav_synth.dataset import load_dataset
-
-        dataset = load_dataset(path)
+    if is_synthetic_dataset(path):
+        dataset = load_synthetic_dataset(path)
         return list(dataset), f'synthetic dataset {shown} ({len(dataset)} trajectories)'
     sequences = read_annotations(path)
     return sequences, f'annotations {shown} ({len(sequences)} sequences)'

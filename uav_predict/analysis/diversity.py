@@ -64,8 +64,8 @@ from uav_predict.analysis.trajectory_stats import (
 )
 from uav_predict.data.annotations import annotation_files, read_sequence
 from uav_predict.data.augment import AugmentConfig, augment_windows
+from uav_predict.data.synthetic import is_synthetic_dataset, load_synthetic_dataset
 from uav_predict.errors import UavPredictError
-from uav_synth.dataset import MANIFEST_NAME, load_dataset
 
 
 @dataclass(frozen=True)
@@ -89,15 +89,9 @@ class TrackSet:
     fps: tuple[float, ...]
 
 
-def _looks_like_dataset(path: Path) -> bool:
-    """Whether ``path`` is a uav_synth dataset folder (it holds the dataset manifest)."""
-    return path.is_dir() and (path / MANIFEST_NAME).is_file()
-
-
 def _load_synthetic(path: Path, name: str) -> TrackSet:
-    dataset = load_dataset(path)
     tracks, sizes, rates = [], set(), set()
-    for record in dataset.records:
+    for record in load_synthetic_dataset(path):
         tracks.append(np.asarray(record.track_uv, dtype=float))
         intrinsics = record.intrinsics
         sizes.add((int(intrinsics.width_px), int(intrinsics.height_px)))
@@ -159,7 +153,7 @@ def load_track_set(path: str | Path, *, name: str | None = None) -> TrackSet:
         msg = f'input not found: {path}'
         raise UavPredictError(msg)
     name = name or _default_name(path)
-    if _looks_like_dataset(path):
+    if is_synthetic_dataset(path):
         return _load_synthetic(path, name)
     return _load_annotations(path, name)
 
