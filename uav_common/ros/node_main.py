@@ -141,7 +141,7 @@ def run_node(make_node: Callable[[], NodeT], spin: Callable[[NodeT], int | None]
     Returns:
         0 on a normal stop, ``spin``'s code, or 2 after one of ``errors``.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=None if args is None else list(args))
     node: NodeT | None = None
     code: int | None = 0
     try:

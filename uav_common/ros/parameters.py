@@ -101,7 +101,7 @@ def parameter_specs(cls: type, *, prefix: str = '') -> list[ParameterSpec]:
     docs = _docstring_attributes(cls)
     default_obj = cls()
     specs: list[ParameterSpec] = []
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+    for f in dataclasses.fields(cls):
         name = f'{prefix}{f.name}'
         value = getattr(default_obj, f.name)
         sub = _optional_dataclass(hints[f.name])

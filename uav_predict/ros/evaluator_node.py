@@ -263,8 +263,10 @@ class EvaluatorNode(Node):
         self.trust.watch_inputs([self.topic, *self._info_publishers])
         #: What the predictor reports on <predictor_node>/model (None until it does).
         self.reported_model: dict[str, str] | None = None
+        # rclpy passes the message info to a two-argument callback (Subscription.callback
+        # inspects the signature), but create_subscription is annotated one-argument only
         subscription = self.create_subscription(
-            PointCloud2, self.prediction_topic, self._on_prediction,
+            PointCloud2, self.prediction_topic, self._on_prediction,  # type: ignore[arg-type]
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE))
         self.trust.watch_output(self.prediction_topic, subscription)
@@ -277,7 +279,7 @@ class EvaluatorNode(Node):
         self.replay_summary = ''
         if self.config.predictor_node:
             self.trust.watch_output(self.model_topic, self.create_subscription(
-                String, self.model_topic, self._on_model,
+                String, self.model_topic, self._on_model,  # type: ignore[arg-type]  # as above
                 QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)))

@@ -52,6 +52,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from functools import partial
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -139,7 +140,7 @@ class PredictorNode(Node):
     """
 
     def __init__(self, *, context: rclpy.context.Context | None = None,
-                 parameter_overrides: list[Parameter] | None = None, **kwargs: object) -> None:
+                 parameter_overrides: list[Parameter] | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
                          **kwargs)
         self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)  # see _wall_timer
@@ -291,7 +292,8 @@ class PredictorNode(Node):
                 values[name] = []
         return values
 
-    def _subscribe(self, kind: type, topic: str, callback: object, qos: QoSProfile) -> None:
+    def _subscribe(self, kind: type, topic: str, callback: Callable[[Any], None],
+                   qos: QoSProfile) -> None:
         """An input subscription, with no QoS ``message_lost`` event handler.
 
         rmw_fastrtps_cpp 8.4.3 (Jazzy) deadlocks when the event is taken while Fast DDS
@@ -375,7 +377,7 @@ class PredictorNode(Node):
             self._process()
         elif self._process_gc is not None:
             self._process_gc.trigger()
-        elif self._window_timer.is_canceled():
+        elif self._window_timer is not None and self._window_timer.is_canceled():
             self._window_timer.reset()
 
     def _on_window(self) -> None:

@@ -52,8 +52,10 @@ class SelfScoreWatch:
         self._trust = trust
         #: The predictor's own diagnostics topic.
         self.topic = predictor_node.rstrip('/') + '/' + OWN_DIAGNOSTICS_TOPIC.removeprefix('~/')
+        # a two-argument callback gets the message info (rclpy inspects the signature), which
+        # create_subscription's one-argument annotation does not admit
         subscription = node.create_subscription(
-            DiagnosticArray, self.topic, self._on_diagnostics,
+            DiagnosticArray, self.topic, self._on_diagnostics,  # type: ignore[arg-type]
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE))
         if trust is not None:

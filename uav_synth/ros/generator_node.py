@@ -58,6 +58,7 @@ import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any, TypedDict
 
 import numpy as np
 import rclpy
@@ -65,8 +66,10 @@ from geometry_msgs.msg import PointStamped, PoseStamped, TransformStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
+from rclpy.timer import Timer
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -317,7 +320,9 @@ class StaticTransforms:
 
     def __init__(self, node: Node, latched: QoSProfile) -> None:
         self._transforms: dict[str, TransformStamped] = {}
-        self._broadcaster = self._publisher = self._message = None
+        self._broadcaster: Any = None  # tf2_ros.StaticTransformBroadcaster, if importable
+        self._publisher: Publisher | None = None
+        self._message: Any = None  # tf2_msgs.msg.TFMessage, if importable
         try:
             from tf2_ros import StaticTransformBroadcaster
         except ImportError:
@@ -344,6 +349,20 @@ class StaticTransforms:
             self._publisher.publish(self._message(transforms=list(self._transforms.values())))
 
 
+class _Streams(TypedDict):
+    """One target's (or UAV's) playback, publishers and timer."""
+
+    playback: TargetPlayback
+    camera_frame: str
+    observation: Publisher | None  # None in the multi-target output
+    camera_info: Publisher | None  # None in the multi-target output
+    ground_truth: Publisher
+    markers: Publisher
+    pose_topic: str
+    timer: Timer | None
+    period_s: float | None
+
+
 class GeneratorNode(Node):
     """See the module docstring.
 
@@ -354,7 +373,7 @@ class GeneratorNode(Node):
     """
 
     def __init__(self, *, context: rclpy.context.Context | None = None,
-                 parameter_overrides: list[Parameter] | None = None, **kwargs: object) -> None:
+                 parameter_overrides: list[Parameter] | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
                          **kwargs)
         self._node_specs = declare_config_parameters(
@@ -380,7 +399,7 @@ class GeneratorNode(Node):
         start_ns = self.get_clock().now().nanoseconds
         config = self.config
         multi = config.output == 'multi_target'
-        self._targets = []
+        self._targets: list[_Streams] = []
         for t in range(config.streams):
             ns = target_namespace(config, t)
             playback = TargetPlayback(self.synth, config.seed, t, config.streams,
@@ -400,7 +419,8 @@ class GeneratorNode(Node):
                 'timer': None,
                 'period_s': None,
             })
-        self._detections = self._camera_info = None
+        self._detections: Publisher | None = None
+        self._camera_info: Publisher | None = None
         if multi:
             self._detections = self.create_publisher(PointCloud2, config.detections_topic, qos)
             self._camera_info = self.create_publisher(
@@ -413,8 +433,8 @@ class GeneratorNode(Node):
             self.get_logger().info(
                 'tf2_msgs is not installed: no static transform on /tf_static; the camera '
                 'pose goes to ' + ', '.join(self._poses))
-        self._camera_timer = None
-        self._camera_period_s = None
+        self._camera_timer: Timer | None = None
+        self._camera_period_s: float | None = None
         if config.one_camera:
             self._schedule_camera()
         else:
@@ -535,12 +555,13 @@ class GeneratorNode(Node):
         if frame.first:
             target['markers'].publish(self._markers(record, frame.stamp_ns, t))
             self._send_camera_pose(t, record, frame.stamp_ns)
-        if target['observation'] is not None:
+        observation, camera_info = target['observation'], target['camera_info']
+        if observation is not None and camera_info is not None:
             msg = PointStamped()
             msg.header = header(frame.stamp_ns, camera_frame)
             msg.point.x, msg.point.y = float(frame.uv_px[0]), float(frame.uv_px[1])
-            target['observation'].publish(msg)
-            target['camera_info'].publish(
+            observation.publish(msg)
+            camera_info.publish(
                 intrinsics_to_camera_info(record.intrinsics, frame.stamp_ns, camera_frame))
         if frame.point_world is not None:
             target['ground_truth'].publish(point_world_to_msg(frame.point_world,
@@ -551,6 +572,7 @@ class GeneratorNode(Node):
         ids = [frame.record.index for _, frame in frames]
         uv = np.array([frame.uv_px for _, frame in frames], dtype=float).reshape(-1, 2)
         camera_frame = self._targets[frames[0][0]]['camera_frame']
+        assert self._detections is not None and self._camera_info is not None  # multi_target
         self._detections.publish(detections_message(pack_detections(ids, uv), stamp_ns,
                                                     camera_frame))
         self._camera_info.publish(intrinsics_to_camera_info(frames[0][1].record.intrinsics,
