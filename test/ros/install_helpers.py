@@ -7,8 +7,8 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 #: What setup.py builds from (the rest of the checkout is not part of an install).
-SOURCES = ('setup.py', 'setup.cfg', 'pyproject.toml', 'package.xml', 'resource', 'uav_synth',
-           'uav_predict', 'launch_scripts', 'ros_executables', 'config')
+SOURCES = ('setup.py', 'setup.cfg', 'pyproject.toml', 'package.xml', 'resource', 'uav_common',
+           'uav_synth', 'uav_predict', 'launch_scripts', 'ros_executables', 'config')
 
 
 def copy_sources(project_root: Path, dest: Path) -> Path:
