@@ -35,7 +35,7 @@ from pathlib import Path
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from uav_predict.ros.dds_env import apply_loopback_dds_env
+from uav_common.dds_env import apply_loopback_dds_env
 
 _PARENT_DOMAIN = os.environ.get('UAV_TRAJ_BENCH_DOMAIN')
 ENV = apply_loopback_dds_env(int(_PARENT_DOMAIN) if _PARENT_DOMAIN else None)
@@ -58,7 +58,8 @@ def load_main(tracks: int, duration_s: float, result_path: str) -> None:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
-    from uav_predict.ros.conversions import observation_to_msg, stamp_to_ns
+    from uav_common.ros.messages import stamp_to_ns
+    from uav_predict.ros.conversions import observation_to_msg
 
     rclpy.init()
     node = rclpy.create_node('bench_load')

@@ -5,7 +5,7 @@ the bags play with a stock ``ros2 bag play`` and with the project's own evaluato
 
 Per annotated frame one ``/uav/observation`` ``PointStamped`` (box centre px, frame ``i``
 stamped ``t0 + i / fps``, NaN when absent); once per sequence ``/camera/camera_info``
-(transient local; real width and height, nominal intrinsics of :mod:`uav_synth.camera`) and
+(transient local; real width and height, nominal intrinsics of :mod:`uav_common.sensors`) and
 ``/uav/sequence`` (its name); the sequence table in the bag metadata
 (``custom_data['uav_traj.sequences']``). With ``multi_target`` the observations are one
 ``/camera/detections`` ``PointCloud2`` per frame instead, ``id`` = the sequence's number in
@@ -52,13 +52,15 @@ from uav_common.bags import camera_info_cdr as intrinsics_camera_info_cdr
 from uav_common.configuration import require
 from uav_common.errors import BagError
 from uav_common.files import atomic_entries, check_output_folder, check_writable_folder
+from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, ANTI_UAV_SENSORS
 from uav_predict.errors import AnnotationError
 
 LOG = logging.getLogger(__name__)
 
 SENSORS = ('ir', 'eo', 'auto')
 #: Image size (w, h) px of each Anti-UAV sensor.
-SENSOR_SIZES_PX = {'ir': (640, 512), 'eo': (1920, 1080)}
+SENSOR_SIZES_PX = {name: (intr.width_px, intr.height_px)
+                   for name, intr in ANTI_UAV_SENSORS.items()}
 
 
 
@@ -137,8 +139,6 @@ def sensor_of(image_size_px: tuple[int, int], *, source: Path | str) -> str:
 
 def camera_info_cdr(stamp_ns: int, sensor: str, frame_id: str) -> bytes:
     """A serialised CameraInfo of the sensor's nominal intrinsics (only the size is real)."""
-    from uav_synth.camera import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS
-
     intr = ANTI_UAV_IR_INTRINSICS if sensor == 'ir' else ANTI_UAV_EO_INTRINSICS
     return intrinsics_camera_info_cdr(stamp_ns, intr, frame_id)
 

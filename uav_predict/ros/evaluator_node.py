@@ -12,7 +12,7 @@ times ``r``; no answer for ``timeout_s`` stops the replay and scores what was an
 It scores only the predictor it checked (:mod:`uav_predict.ros.graph_trust`): any other
 publisher on the topics it reads or replays ends the run with no metrics and exit code 1, as
 does a predictor running another model than ``expected_model``. Self-scoring's own report is
-copied into ``metrics.md`` (:mod:`uav_predict.ros.self_score_watch`). The node exits when
+copied into ``metrics.md`` (:mod:`uav_predict.ros.self_scoring_reader`). The node exits when
 done. Details: docs/ROS_INTERFACE.md ("Bag replay" and "Trust on the DDS graph").
 """
 
@@ -40,6 +40,7 @@ from uav_common.bags import ObservationBag, read_observation_bag
 from uav_common.configuration import require, require_topic_name
 from uav_common.errors import UavTrajError
 from uav_common.files import OutputError, atomic_directory
+from uav_common.ros.messages import MessageError, stamp_to_ns
 from uav_common.ros.node_main import run_node
 from uav_predict.bag_replay import (
     TargetStamp,
@@ -50,12 +51,7 @@ from uav_predict.bag_replay import (
 )
 from uav_predict.data.windows import WindowConfig
 from uav_predict.predictors.base import Prediction
-from uav_predict.ros.conversions import (
-    MessageError,
-    cloud_to_prediction,
-    cloud_to_track_predictions,
-    stamp_to_ns,
-)
+from uav_predict.ros.conversions import cloud_to_prediction, cloud_to_track_predictions
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
 from uav_predict.ros.self_scoring_reader import SelfScoringReader
@@ -235,8 +231,10 @@ class EvaluatorNode(Node):
         self.trust.watch_inputs([self.topic, *self._info_publishers])
         #: What the predictor reports on <predictor_node>/model (None until it does).
         self.reported_model: dict[str, str] | None = None
+        # rclpy passes the message info to a two-argument callback (Subscription.callback
+        # inspects the signature), but create_subscription is annotated one-argument only
         subscription = self.create_subscription(
-            PointCloud2, self.prediction_topic, self._on_prediction,
+            PointCloud2, self.prediction_topic, self._on_prediction,  # type: ignore[arg-type]
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE))
         self.trust.watch_output(self.prediction_topic, subscription)
@@ -249,7 +247,7 @@ class EvaluatorNode(Node):
         self.replay_summary = ''
         if self.config.predictor_node:
             self.trust.watch_output(self.model_topic, self.create_subscription(
-                String, self.model_topic, self._on_model,
+                String, self.model_topic, self._on_model,  # type: ignore[arg-type]  # as above
                 QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)))

@@ -28,6 +28,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from functools import partial
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -46,12 +47,17 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from uav_common.errors import ConfigError
+from uav_common.ros.messages import MessageError
 from uav_common.ros.node_main import print_invalid_parameters, run_node, spin_until_stopped
+from uav_common.ros.parameters import (
+    config_from_values,
+    current_values,
+    declare_config_parameters,
+)
 from uav_predict.errors import UavPredictError
 from uav_predict.input_monitor import InputMonitor
 from uav_predict.predictors.base import Predictor, uses_image_position
 from uav_predict.ros.conversions import (
-    MessageError,
     camera_info_to_frame,
     cloud_to_detections,
     msg_to_observation,
@@ -77,11 +83,6 @@ from uav_predict.tracker import (
     PredictionBatch,
     Tracker,
     TrackPrediction,
-)
-from uav_synth.ros.conversions import (
-    config_from_values,
-    current_values,
-    declare_config_parameters,
 )
 
 NODE_NAME = 'predictor'
@@ -115,7 +116,7 @@ class PredictorNode(Node):
     """
 
     def __init__(self, *, context: rclpy.context.Context | None = None,
-                 parameter_overrides: list[Parameter] | None = None, **kwargs: object) -> None:
+                 parameter_overrides: list[Parameter] | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides,
                          **kwargs)
         self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)  # see _wall_timer
@@ -267,7 +268,8 @@ class PredictorNode(Node):
                 values[name] = []
         return values
 
-    def _subscribe(self, kind: type, topic: str, callback: object, qos: QoSProfile) -> None:
+    def _subscribe(self, kind: type, topic: str, callback: Callable[[Any], None],
+                   qos: QoSProfile) -> None:
         """An input subscription, with no QoS ``message_lost`` event handler.
 
         rmw_fastrtps_cpp 8.4.3 (Jazzy) deadlocks when the event is taken while Fast DDS
@@ -309,7 +311,7 @@ class PredictorNode(Node):
                 self.tracker.set_image_frame(frame_id, centre, width)
                 self.get_logger().info(f'image frame of {frame_id!r}: centre '
                                        f'({centre[0]:g}, {centre[1]:g}) px, width {width:g} px')
-        except UavPredictError as exc:
+        except (MessageError, UavPredictError) as exc:
             self.get_logger().warning(f'ignored camera info: {exc}')
 
     def _drop_invalid(self, topic: str, what: str, exc: MessageError) -> None:
@@ -351,7 +353,7 @@ class PredictorNode(Node):
             self._process()
         elif self._process_gc is not None:
             self._process_gc.trigger()
-        elif self._window_timer.is_canceled():
+        elif self._window_timer is not None and self._window_timer.is_canceled():
             self._window_timer.reset()
 
     def _on_window(self) -> None:

@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from uav_predict.ros.conversions import stamp_to_ns
+from uav_common.ros.messages import stamp_to_ns
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_diagnostics import MAX_CAMERA_SCORES, SELF_SCORE_KEY, status_name
 from uav_predict.ros.predictor_node import OWN_DIAGNOSTICS_TOPIC
@@ -52,8 +52,10 @@ class SelfScoringReader:
         self._trust = trust
         #: The predictor's own diagnostics topic.
         self.topic = predictor_node.rstrip('/') + '/' + OWN_DIAGNOSTICS_TOPIC.removeprefix('~/')
+        # a two-argument callback gets the message info (rclpy inspects the signature), which
+        # create_subscription's one-argument annotation does not admit
         subscription = node.create_subscription(
-            DiagnosticArray, self.topic, self._on_diagnostics,
+            DiagnosticArray, self.topic, self._on_diagnostics,  # type: ignore[arg-type]
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE))
         if trust is not None:

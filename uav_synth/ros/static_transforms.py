@@ -5,8 +5,11 @@ publisher, else nothing (the PyPI wheels have neither; the camera pose topic rem
 
 from __future__ import annotations
 
+from typing import Any
+
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 
 TF_STATIC_TOPIC = '/tf_static'
@@ -21,7 +24,9 @@ class StaticTransforms:
 
     def __init__(self, node: Node, latched: QoSProfile) -> None:
         self._transforms: dict[str, TransformStamped] = {}
-        self._broadcaster = self._publisher = self._message = None
+        self._broadcaster: Any = None  # tf2_ros.StaticTransformBroadcaster, if importable
+        self._publisher: Publisher | None = None
+        self._message: Any = None  # tf2_msgs.msg.TFMessage, if importable
         try:
             from tf2_ros import StaticTransformBroadcaster
         except ImportError:
