@@ -256,7 +256,7 @@ def test_dataclass_parameters_round_trip_and_type_checks():
         config_from_values,
         parameter_specs,
     )
-    from uav_predict.ros.predictor_node import PredictorNodeConfig
+    from uav_predict.ros.predictor_config import PredictorNodeConfig
 
     specs = parameter_specs(PredictorNodeConfig)
     by_name = {s.name: s for s in specs}

@@ -29,7 +29,7 @@ class CloudProbe:
         from sensor_msgs.msg import PointCloud2
         from visualization_msgs.msg import MarkerArray
 
-        from uav_predict.ros.predictor_node import prediction_topics, track_prediction_topics
+        from uav_predict.ros.predictor_config import prediction_topics, track_prediction_topics
 
         self.node = harness.node('cloud_probe')
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

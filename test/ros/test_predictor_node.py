@@ -28,7 +28,7 @@ class Probe:
         from sensor_msgs.msg import PointCloud2
         from visualization_msgs.msg import MarkerArray
 
-        from uav_predict.ros.predictor_node import prediction_topics
+        from uav_predict.ros.predictor_config import prediction_topics
 
         self.node = harness.node('probe')
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -314,7 +314,7 @@ def test_config_file_lists_every_parameter_with_its_default(project_root):
     import yaml
 
     from uav_common.ros.parameters import config_from_values, parameter_specs
-    from uav_predict.ros.predictor_node import PredictorNodeConfig
+    from uav_predict.ros.predictor_config import PredictorNodeConfig
 
     data = yaml.safe_load((project_root / 'config' / 'predictor.yaml').read_text())
     values = _flatten(data['predictor']['ros__parameters'])

@@ -29,7 +29,7 @@ class Sender:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import PointCloud2
 
-        from uav_predict.ros.predictor_node import prediction_topics
+        from uav_predict.ros.predictor_config import prediction_topics
 
         self.node = harness.node('sender')
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

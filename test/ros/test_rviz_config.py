@@ -86,7 +86,7 @@ def test_every_topic_is_published_by_default_with_a_matching_type_and_qos(
         rviz: dict[str, Any], default_publishers: dict[str, Any]) -> None:
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-    from uav_predict.ros.predictor_node import PredictorNodeConfig, prediction_topics
+    from uav_predict.ros.predictor_config import PredictorNodeConfig, prediction_topics
     from uav_synth.ros.generator_config import GeneratorNodeConfig, target_namespace
 
     named = {}

@@ -63,9 +63,9 @@ def test_absolute_is_required_when_asked() -> None:
 
 
 @pytest.mark.parametrize(('config', 'params', 'field'), [
-    ('uav_predict.ros.predictor_node:PredictorNodeConfig',
+    ('uav_predict.ros.predictor_config:PredictorNodeConfig',
      {'observation_topics': ('bad topic!',)}, 'observation_topics[0]'),
-    ('uav_predict.ros.predictor_node:PredictorNodeConfig',
+    ('uav_predict.ros.predictor_config:PredictorNodeConfig',
      {'camera_info_topics': ('/a//b',)}, 'camera_info_topics[0]'),
     ('uav_predict.ros.evaluator_node:EvaluatorConfig',
      {'bag': 'x', 'topic': '/bad topic!'}, 'topic'),

@@ -53,7 +53,8 @@ from uav_predict.data.windows import WindowConfig
 from uav_predict.predictors.base import Prediction
 from uav_predict.ros.conversions import cloud_to_prediction, cloud_to_track_predictions
 from uav_predict.ros.graph_trust import GraphTrust
-from uav_predict.ros.predictor_node import MODEL_TOPIC, prediction_topics
+from uav_predict.ros.predictor_config import prediction_topics
+from uav_predict.ros.predictor_node import MODEL_TOPIC
 from uav_predict.ros.self_scoring_reader import SelfScoringReader
 
 #: The window protocol's defaults (the evaluator's parameters default to them).

@@ -6,7 +6,7 @@ its start; :meth:`DiagnosticsPeriod.close` turns the counters now into the perio
 list (rates, drops by kind, latency percentiles, tracks, predictions by source, and
 self-scoring's own score of its busiest cameras: :func:`camera_score_values`) and starts
 the next period. The node publishes it every ``diagnostics_period_s`` and logs the last one
-at shutdown.
+at shutdown; :func:`shared_input_warning` is its one warning about the graph.
 """
 
 from __future__ import annotations
@@ -14,11 +14,12 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter, deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from uav_predict.tracker import Tracker
 
@@ -31,6 +32,17 @@ SELF_SCORE_KEY = 'self-scoring '
 #: The cumulative counters a period reports the change of.
 DROP_KINDS = ('upstream', 'invalid', 'shed')
 COUNTERS = ('frames', 'observations', *DROP_KINDS)
+
+
+def shared_input_warning(topic: str, count: int,
+                         publishers: Iterable[TopicEndpointInfo]) -> str:
+    """The warning about an input topic with ``count`` (> 1) ``publishers``: their streams
+    merge into the same tracks."""
+    names = sorted({f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+                    for info in publishers})
+    return (f'{topic} has {count} publishers ({", ".join(names)}): an input topic carries '
+            'one stream (one target, or the frames of one camera), so theirs are merged '
+            'into the same tracks; give each sender its own topic (warned once per topic)')
 
 
 def percentile_ms(samples: Sequence[float], q: float) -> float:

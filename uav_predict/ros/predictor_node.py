@@ -12,7 +12,8 @@ MarkerArray. Publishes ``~/model`` once, latched (:data:`MODEL_TOPIC`), and
 ``/diagnostics`` every ``diagnostics_period_s``; a ``position_input`` model also reads
 ``camera_info_topics``.
 
-All maths is in :class:`uav_predict.tracker.Tracker`; per-topic observations that arrive
+All maths is in :class:`uav_predict.tracker.Tracker`, the outputs in
+:mod:`uav_predict.ros.prediction_outputs`; per-topic observations that arrive
 together are batched into one model call (``executor``, ``batch_window_s``). Topics, layouts,
 batching, parameters and overload behaviour: docs/ROS_INTERFACE.md.
 
@@ -25,7 +26,6 @@ import gc
 import json
 import sys
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
@@ -34,17 +34,14 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
-from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.timer import Timer
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
-from visualization_msgs.msg import MarkerArray
 
 from uav_common.errors import ConfigError
 from uav_common.ros.messages import MessageError
@@ -61,29 +58,22 @@ from uav_predict.ros.conversions import (
     camera_info_to_frame,
     cloud_to_detections,
     msg_to_observation,
-    prediction_batches_to_cloud,
-    prediction_batches_to_markers,
-    prediction_to_cloud,
-    prediction_to_markers,
-    prediction_to_path,
     target_key,
 )
+from uav_predict.ros.pending_observations import PendingObservations
+from uav_predict.ros.prediction_outputs import PredictionOutputs
 from uav_predict.ros.predictor_config import (
     READ_ONLY,
     TOPIC_LISTS,
     PredictorNodeConfig,
     load_models,
-    prediction_topics,
-    track_prediction_topics,
 )
-from uav_predict.ros.predictor_diagnostics import DiagnosticsPeriod, diagnostic_array
-from uav_predict.ros.rviz_budget import RvizBudget
-from uav_predict.tracker import (
-    Observation,
-    PredictionBatch,
-    Tracker,
-    TrackPrediction,
+from uav_predict.ros.predictor_diagnostics import (
+    DiagnosticsPeriod,
+    diagnostic_array,
+    shared_input_warning,
 )
+from uav_predict.tracker import Tracker
 
 NODE_NAME = 'predictor'
 #: Latched ``std_msgs/String`` (transient local, depth 1): JSON ``{"model": name of what
@@ -97,13 +87,14 @@ OWN_DIAGNOSTICS_TOPIC = '~/diagnostics'
 #: Batch window when the events executor is used and none is configured: that executor has no
 #: guard conditions, so a short one-shot timer collects the observations of one frame.
 EVENTS_MIN_WINDOW_S = 0.0005
-#: The token bucket holds what this much wall time accrues at ``rviz_max_load`` (the longest
-#: burst of RViz output after an idle spell: 30 ms of work at the default 0.15).
-RVIZ_BURST_S = 0.2
 #: Seconds between two log lines about dropped or failed inputs (they are all counted).
 DROP_LOG_PERIOD_S = 5.0
 #: Longest period of the steady-clock housekeeping (idle eviction, shared-topic check), s.
 GRAPH_CHECK_PERIOD_S = 1.0
+#: The QoS of ``~/model`` and of the camera infos read: the last message, kept for late joiners.
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class PredictorNode(Node):
@@ -146,34 +137,27 @@ class PredictorNode(Node):
         else:
             self.get_logger().info(f'predicting with {description}')
         # What answers, latched on ~/model (the evaluator checks it against what it asked for)
-        self._model_publisher = self.create_publisher(String, MODEL_TOPIC, QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._model_publisher = self.create_publisher(String, MODEL_TOPIC, LATCHED)
         self._model_publisher.publish(String(data=json.dumps(
             {'model': (model or fallback).name, 'description': description})))
 
     def _init_batching(self) -> None:
         """The pending queue, the drop counters and what triggers a batch (guard condition,
         or the batch-window timer)."""
-        self._pending: deque[Observation] = deque(maxlen=self.config.max_pending)
-        self._arrivals: deque[float] = deque(maxlen=self.config.max_pending)  # perf_counter
-        #: Pending observations that are predicted at once: one per input topic (a frame),
-        #: unless a batch window is configured (then the window decides).
-        self._flush_at = (max(1, min(len(self.config.observation_topics),
-                                     self.config.max_pending))
-                          if self.config.batch_window_s == 0 else self.config.max_pending)
-        self._first_pending_s = 0.0  # monotonic time the oldest pending observation came
         #: What arrived and what was dropped (upstream, invalid, shed).
         self.inputs = InputMonitor()
         self._next_drop_log = 0.0  # monotonic time of the next allowed log line about drops
-        #: Predictions that could not be published (e.g. an output that failed to convert).
-        self.publish_failures = 0
         self._process_gc = None
         self._window_timer = None
         window = self.config.batch_window_s
         if self.config.executor == 'events':
             window = max(window, EVENTS_MIN_WINDOW_S)
-        self._window_s = window if window > 0 else float('inf')
+        #: Pending observations that are predicted at once: one per input topic (a frame),
+        #: unless a batch window is configured (then the window decides).
+        flush_at = (max(1, min(len(self.config.observation_topics), self.config.max_pending))
+                    if self.config.batch_window_s == 0 else self.config.max_pending)
+        self._pending = PendingObservations(self.config.max_pending, flush_at,
+                                            window if window > 0 else float('inf'))
         if window > 0:
             self._window_timer = self._wall_timer(window, self._on_window)
             self._window_timer.cancel()
@@ -193,33 +177,17 @@ class PredictorNode(Node):
                        else ReliabilityPolicy.BEST_EFFORT)
         qos_in = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.depth,
                             reliability=reliability, durability=DurabilityPolicy.VOLATILE)
-        qos_out = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.depth,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-        self._publishers_by_topic = {}
         topics = self.config.observation_topics
         self._predictions = dict.fromkeys(topics, 0)  # predictions published per topic
-        #: Which predictions get RViz output (its counters: published, deferred).
-        self.rviz = RvizBudget(self.config.rviz_max_load, RVIZ_BURST_S)
+        #: Every input topic's prediction publishers, and the RViz budget (:attr:`rviz`).
+        self.outputs = PredictionOutputs(self, self.config)
+        self.rviz = self.outputs.rviz
         for topic in self.config.observation_topics:
-            self.rviz.add_topic(topic)
-            cloud, markers, path = prediction_topics(topic)
-            self._publishers_by_topic[topic] = (
-                self.create_publisher(PointCloud2, cloud, qos_out),
-                self.create_publisher(MarkerArray, markers, qos_out),
-                self.create_publisher(PathMsg, path, qos_out))
+            self.outputs.add_observation_topic(topic)
             self._subscribe(PointStamped, topic, partial(self._on_observation, topic), qos_in)
-        #: Per detection topic: (cloud, markers) publishers, and the ids drawn last time.
-        self._detection_publishers: dict[str, tuple[Publisher, Publisher]] = {}
-        self._drawn: dict[str, np.ndarray] = {}
         for topic in self.config.detection_topics:
-            cloud, markers = track_prediction_topics(topic)
-            self._detection_publishers[topic] = (
-                self.create_publisher(PointCloud2, cloud, qos_out),
-                self.create_publisher(MarkerArray, markers, qos_out))
+            self.outputs.add_detection_topic(topic)
             self._predictions[topic] = 0
-            self.rviz.add_topic(topic)
-            self._drawn[topic] = np.zeros(0, dtype=np.int64)
             self._subscribe(PointCloud2, topic, partial(self._on_detections, topic), qos_in)
 
     def _init_diagnostics(self) -> None:
@@ -252,11 +220,8 @@ class PredictorNode(Node):
             width, height = self.config.image_width_px, self.config.image_height_px
             self.tracker.set_image_frame(None, (width / 2.0, height / 2.0), width)
         if uses_image_position(model):
-            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
             for topic in self.config.camera_info_topics:
-                self.create_subscription(CameraInfo, topic, self._on_camera_info, latched)
+                self.create_subscription(CameraInfo, topic, self._on_camera_info, LATCHED)
             self.get_logger().info(
                 'the model uses the image position: reading camera info from '
                 f'{", ".join(self.config.camera_info_topics) or "nowhere"}')
@@ -300,6 +265,7 @@ class PredictorNode(Node):
         if config.tracker != self.config.tracker:
             self.tracker.reconfigure(config.tracker)
         self.config = config
+        self.outputs.config = config
         return SetParametersResult(successful=True)
 
     # --- observations --------------------------------------------------------------------
@@ -321,6 +287,12 @@ class PredictorNode(Node):
             f'dropped {what} on {topic}: {exc} ({self.inputs.invalid} invalid so far)',
             throttle_duration_sec=DROP_LOG_PERIOD_S)
 
+    def _log_inputs(self) -> None:
+        """Log what arrived and was dropped, at most once per ``DROP_LOG_PERIOD_S``."""
+        if time.monotonic() >= self._next_drop_log:
+            self._next_drop_log = time.monotonic() + DROP_LOG_PERIOD_S
+            self.get_logger().warning(f'inputs: {self.inputs.summary()}')
+
     def _on_observation(self, topic: str, msg: PointStamped) -> None:
         arrival = time.perf_counter()
         self._last_input_s[topic] = time.monotonic()
@@ -333,18 +305,13 @@ class PredictorNode(Node):
             return
         lost = self.inputs.arrived(topic, observation.stamp_ns,
                                    seen=bool(np.isfinite(observation.uv_px).all()))
-        shed = len(self._pending) == self._pending.maxlen
+        shed = self._pending.is_full()
         if shed:
             self.inputs.shed += 1  # the deque drops its oldest entry on append
-        if (lost or shed) and time.monotonic() >= self._next_drop_log:
-            self._next_drop_log = time.monotonic() + DROP_LOG_PERIOD_S
-            self.get_logger().warning(f'inputs: {self.inputs.summary()}')
-        if not self._pending:
-            self._first_pending_s = time.monotonic()
-        self._pending.append(observation)
-        self._arrivals.append(arrival)
-        if (len(self._pending) >= self._flush_at
-                or time.monotonic() - self._first_pending_s >= self._window_s):
+        if lost or shed:
+            self._log_inputs()
+        self._pending.add(observation, arrival)
+        if self._pending.is_due():
             # A frame's worth is waiting, or the oldest has waited the batch window: predict
             # now. Under load the batching timer's event queues behind every message event,
             # so waiting for it would let the backlog (and the latency) grow without bound.
@@ -364,36 +331,26 @@ class PredictorNode(Node):
     def _process(self) -> None:
         if not self._pending:
             return
-        pending = list(self._pending)
-        arrivals = list(self._arrivals)
-        self._pending.clear()
-        self._arrivals.clear()
+        pending, arrivals = self._pending.take()
         results = self.tracker.step(pending)
         # Every track's PointCloud2 first: the RViz output of a batch costs far more, and no
         # consumer of predictions should wait for another track's pictures.
         indexed = []
         for result in results:
             key = result.observation.key
-            if not self._publish_cloud(result):
+            if not self.outputs.publish_cloud(result):
                 continue
             indexed.append((self._predictions[key], key, result))
             self._predictions[key] += 1
         done = time.perf_counter()
         self._period.latencies.extend(done - t for t in arrivals)
-        config = self.config
-        if not (config.publish_markers or config.publish_path):
-            return
-        deferred: set[str] = set()
-        for index, key, result in self.rviz.in_turn(indexed):
-            if not self.rviz.is_due(key, index):  # a second prediction of a topic in one batch
-                continue
-            now = self.rviz.tokens_left(config.rviz_max_load)
-            if now is None:
-                self.rviz.deferred += key not in deferred  # once per topic and batch
-                deferred.add(key)
-                continue
-            self._publish_rviz(result)
-            self.rviz.spent(key, index, now, config.rviz_every_n)
+        if self.config.publish_markers or self.config.publish_path:
+            self.outputs.publish_rviz_in_turn(indexed)
+
+    @property
+    def publish_failures(self) -> int:
+        """Predictions that could not be published (e.g. an output that failed to convert)."""
+        return self.outputs.failures
 
     @property
     def rviz_published(self) -> int:
@@ -420,54 +377,22 @@ class PredictorNode(Node):
         # be followed by a pause, as between the sequences of a bag: not a loss
         seen = bool(np.isfinite(frame.uv_px).all(axis=1).any())
         lost = self.inputs.arrived(topic, frame.stamp_ns, seen=seen)
-        if lost and time.monotonic() >= self._next_drop_log:
-            self._next_drop_log = time.monotonic() + DROP_LOG_PERIOD_S
-            self.get_logger().warning(f'inputs: {self.inputs.summary()}')
+        if lost:
+            self._log_inputs()
         ids = frame.ids
         self._observations += int(ids.size)
         keys = [target_key(topic, i) for i in ids.tolist()]
         batches = self.tracker.step_frame(topic, frame.stamp_ns, frame.frame_id, keys,
                                           frame.uv_px)
-        by_id = [(ids[b.positions], b.prediction) for b in batches]
-        cloud_pub, marker_pub = self._detection_publishers[topic]
-        try:
-            cloud = prediction_batches_to_cloud(by_id, msg.header.stamp, frame.frame_id)
-        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
-            self.publish_failures += 1
-            self.get_logger().error(
-                f'predictions for {topic} not published: {exc} ({self.publish_failures} so '
-                'far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
+        if not self.outputs.publish_frame_cloud(topic, batches, ids, msg.header.stamp,
+                                                frame.frame_id):
             return
-        cloud_pub.publish(cloud)
         self._period.latencies.append(time.perf_counter() - arrival)
         index = self._predictions[topic]
         self._predictions[topic] += 1
         if self.config.publish_markers and self.rviz.is_due(topic, index):
-            self._publish_track_markers(topic, batches, ids, msg, frame.frame_id, index,
-                                        marker_pub)
-
-    def _publish_track_markers(self, topic: str, batches: list[PredictionBatch],
-                               ids: np.ndarray, msg: PointCloud2, frame_id: str, index: int,
-                               marker_pub: Publisher) -> None:
-        now = self.rviz.tokens_left(self.config.rviz_max_load)
-        if now is None:
-            self.rviz.deferred += 1
-            return
-        config = self.config
-        drawn = np.concatenate([ids[b.positions] for b in batches]) if batches else ids[:0]
-        ended = np.setdiff1d(self._drawn[topic], drawn)
-        try:
-            marker_pub.publish(prediction_batches_to_markers(
-                [(ids[b.positions], b.prediction) for b in batches], msg.header.stamp,
-                frame_id, topic=topic, ended=ended.tolist(), m_per_px=config.m_per_px,
-                segments=config.ellipse_segments, lifetime_s=config.marker_lifetime_s,
-                path=config.publish_path))
-            self._drawn[topic] = drawn
-        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
-            self.publish_failures += 1
-            self.get_logger().error(f'RViz output for {topic} not published: {exc}',
-                                    throttle_duration_sec=DROP_LOG_PERIOD_S)
-        self.rviz.spent(topic, index, now, config.rviz_every_n)
+            self.outputs.publish_track_markers(topic, batches, ids, msg.header.stamp,
+                                               frame.frame_id, index)
 
     # --- eviction and diagnostics ----------------------------------------------------------
 
@@ -491,12 +416,8 @@ class PredictorNode(Node):
             if count < 2:
                 continue
             self._unshared_inputs.remove(topic)
-            names = sorted({f'{info.node_namespace.rstrip("/")}/{info.node_name}'
-                            for info in self.get_publishers_info_by_topic(topic)})
-            self.get_logger().warning(
-                f'{topic} has {count} publishers ({", ".join(names)}): an input topic carries '
-                'one stream (one target, or the frames of one camera), so theirs are merged '
-                'into the same tracks; give each sender its own topic (warned once per topic)')
+            self.get_logger().warning(shared_input_warning(
+                topic, count, self.get_publishers_info_by_topic(topic)))
 
     def _evict_idle(self) -> None:
         """Free the tracks of input topics silent for ``idle_timeout_s`` of wall time."""
@@ -505,7 +426,7 @@ class PredictorNode(Node):
             if last > limit:
                 continue
             del self._last_input_s[topic]  # evicted once; the next message starts afresh
-            if topic in self._detection_publishers:
+            if self.outputs.is_detection_topic(topic):
                 count = self.tracker.evict_group(topic)
             else:
                 count = self.tracker.evict_keys([topic])
@@ -531,46 +452,6 @@ class PredictorNode(Node):
             model_description=self.model_description)
         for publisher in self._diagnostics_publishers:
             publisher.publish(report)
-
-    def _publish_cloud(self, result: TrackPrediction) -> bool:
-        observation = result.observation
-        cloud_pub = self._publishers_by_topic[observation.key][0]
-        try:
-            cloud = prediction_to_cloud(result.prediction, observation.stamp_ns,
-                                        observation.frame_id)
-        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
-            self.publish_failures += 1
-            self.get_logger().error(
-                f'prediction for {observation.key} not published: {exc} '
-                f'({self.publish_failures} so far)', throttle_duration_sec=DROP_LOG_PERIOD_S)
-            return False
-        cloud_pub.publish(cloud)
-        return True
-
-    def _publish_rviz(self, result: TrackPrediction) -> None:
-        observation = result.observation
-        _, marker_pub, path_pub = self._publishers_by_topic[observation.key]
-        try:
-            self._publish_rviz_messages(result, marker_pub, path_pub)
-        except (UavPredictError, ValueError, TypeError, OverflowError) as exc:
-            self.publish_failures += 1
-            self.get_logger().error(
-                f'RViz output for {observation.key} not published: {exc}',
-                throttle_duration_sec=DROP_LOG_PERIOD_S)
-
-    def _publish_rviz_messages(self, result: TrackPrediction, marker_pub: Publisher,
-                               path_pub: Publisher) -> None:
-        observation = result.observation
-        stamp, frame = observation.stamp_ns, observation.frame_id
-        config = self.config
-        if config.publish_markers:
-            marker_pub.publish(prediction_to_markers(
-                result.prediction, stamp, frame, namespace=observation.key,
-                m_per_px=config.m_per_px, segments=config.ellipse_segments,
-                lifetime_s=config.marker_lifetime_s, components=config.marker_components))
-        if config.publish_path:
-            path_pub.publish(prediction_to_path(result.prediction, stamp, frame,
-                                                m_per_px=config.m_per_px))
 
     def destroy_node(self) -> None:
         stats = self.tracker.stats
