@@ -1,7 +1,6 @@
 """Online multi-track prediction core: per-track state and one batched model call per step.
 
-The predictor node (``uav_predict.ros.predictor_node``) is a thin shell around
-:class:`Tracker`; this module imports no ROS and is tested without middleware.
+The predictor node is a thin shell around :class:`Tracker`, which imports no ROS.
 
 Every input key (a topic, or a target id of a multi-target topic) carries one target at a
 time. A non-finite or malformed observation (counted in
@@ -17,7 +16,7 @@ in *one* ``model.predict`` call, shorter ones (and tracks in a camera whose imag
 ``position_input`` model lacks, see :meth:`Tracker.set_image_frame`) with the fallback
 Kalman filter. A model that raises or returns non-finite values is replaced by the fallback
 for that batch; nothing non-finite is ever returned (such a prediction is dropped and counted
-in :attr:`TrackerStats.dropped_predictions`).
+in :attr:`TrackerStats.dropped_predictions`; guarded calls: :mod:`uav_predict.predictor_calls`).
 """
 
 from __future__ import annotations
@@ -27,8 +26,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from uav_predict.camera_frames import CameraFrames
 from uav_predict.data.annotations import MAX_COORDINATE_PX
-from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
+from uav_predict.predictor_calls import PredictorCalls
+from uav_predict.predictors.base import Prediction, Predictor, uses_image_position
 from uav_predict.self_scoring.online import SelfScoring, new_scoring
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.track_types import (
@@ -48,9 +49,6 @@ from uav_predict.track_types import (
 
 LOG = logging.getLogger(__name__)
 _NS_PER_S = 1_000_000_000
-#: Camera ``frame_id`` values remembered as already warned about (a stream of ever-new ones
-#: must not grow the state).
-MAX_WARNED_FRAMES = 256
 
 
 class Tracker:
@@ -65,8 +63,7 @@ class Tracker:
 
     def __init__(self, config: TrackerConfig, model: Predictor | None,
                  fallback: Predictor) -> None:
-        self._image_frames: dict[str | None, tuple[tuple[float, float], float]] = {}
-        self._warned_frames: set[str] = set()
+        self._image_frames = CameraFrames()
         if fallback.min_observations > 1:
             msg = (f'fallback predictor {fallback.name} needs {fallback.min_observations} '
                    'points; it must accept a single point')
@@ -74,6 +71,7 @@ class Tracker:
         self.model = model
         self.fallback = fallback
         self.stats = TrackerStats()
+        self._calls = PredictorCalls(model, fallback, self.stats)
         self._next_id = 0
         self.config = config
         self._history = self._effective_history(config)
@@ -131,15 +129,11 @@ class Tracker:
             UavPredictError: If the centre is not two finite numbers or the width is not
                 positive.
         """
-        frames = ImageFrames(np.asarray(centre_px, float).reshape(1, 2),
-                             np.array([width_px], float))
-        self._image_frames[frame_id] = ((float(frames.centre_px[0, 0]),
-                                         float(frames.centre_px[0, 1])),
-                                        float(frames.width_px[0]))
+        self._image_frames.set(frame_id, centre_px, width_px)
 
     def image_frame(self, frame_id: str) -> tuple[tuple[float, float], float] | None:
         """``((cx, cy), width)`` px used for tracks in camera ``frame_id``, or None."""
-        return self._image_frames.get(frame_id, self._image_frames.get(None))
+        return self._image_frames.get(frame_id)
 
     def live_tracks(self) -> dict[str, int]:
         """``{key: number of points}`` of every live track."""
@@ -416,12 +410,13 @@ class Tracker:
         short = list(np.flatnonzero(~is_ready).tolist())
         frames = None
         if ready.size and uses_image_position(self.model):
-            ready, frames = self._with_frames(frame_ids, ready, short)
+            ready, frames = self._image_frames.split(frame_ids, ready, short,
+                                                    self.fallback.name)
         out: list[PredictionBatch] = []
         if ready.size:
             assert self.model is not None and needed is not None
             batch = points[ready, -needed:]  # [B, T, 2] px
-            result = self._predict_model(batch, frames)
+            result = self._calls.model_batch(batch, frames)
             if result is None:
                 short.extend(ready.tolist())
             elif self._scoring is not None:
@@ -434,7 +429,7 @@ class Tracker:
             short_rows = np.array(sorted(short), dtype=np.int64)
             for L in np.unique(length[short_rows]).tolist():
                 members = short_rows[length[short_rows] == L]
-                made, keep = self._predict_fallback(points[members, -L:])
+                made, keep = self._calls.fallback_batch(points[members, -L:])
                 if made is not None:
                     out.append(self._batch(members[keep], position, track_id, length,
                                            self.fallback.name, made))
@@ -459,57 +454,9 @@ class Tracker:
         assert self._scoring is not None and self.model is not None
         scored = self._scoring.score_rounds(rounds, track_id.tolist(), frame_ids, index,
                                             points[:, -1], ready, result,
-                                            self._fallback_batch(batch))
+                                            self._calls.second_opinion(batch))
         return [self._batch(which, position, track_id, length, self.model.name, made)
                 for which, made in scored]
-
-    def _fallback_batch(self, batch: np.ndarray) -> Prediction | None:
-        """The fallback's forecasts of the ``[B, T, 2]`` windows in one call, or None if it
-        raised (the model's forecasts are then used as they are)."""
-        try:
-            result = self.fallback.predict(batch)
-        except Exception as exc:  # the model's forecasts stand without a second opinion
-            LOG.debug('fallback %s failed for self-scoring: %s', self.fallback.name, exc)
-            return None
-        self.stats.calls[self.fallback.name] += 1
-        return result if result.batch == batch.shape[0] else None
-
-    def _predict_fallback(self, batch: np.ndarray) -> tuple[Prediction | None, np.ndarray]:
-        """``[B]`` which of the ``[B, L, 2]`` windows got a usable fallback prediction (not
-        for a track whose prediction is not finite, or for which the fallback raised), and
-        those predictions (None when there are none)."""
-        B = batch.shape[0]
-        try:
-            result = self.fallback.predict(batch)
-            self.stats.calls[self.fallback.name] += 1
-            if result.batch != B:
-                msg = f'returned {result.batch} predictions for {B} tracks'
-                raise ValueError(msg)
-        except Exception as exc:  # one bad window must not cost the others their prediction
-            if B > 1:
-                singles = [self._predict_fallback(batch[b:b + 1]) for b in range(B)]
-                keep = np.array([bool(k[0]) for _, k in singles])
-                made = [p for p, k in singles if k[0] and p is not None]
-                if not made:
-                    return None, keep
-                return Prediction(np.concatenate([p.mean_px for p in made]),
-                                  np.concatenate([p.cov_px2 for p in made]),
-                                  np.concatenate([p.weight for p in made])), keep
-            self._drop(f'{type(exc).__name__}: {exc}')
-            return None, np.zeros(1, dtype=bool)
-        keep = result.finite_rows()
-        if keep.all():
-            return result, keep
-        for b in np.flatnonzero(~keep).tolist():
-            self._drop(f'non-finite forecast from {batch[b, -1].tolist()} px')
-        return (result.select(keep) if keep.any() else None), keep
-
-    def _drop(self, reason: str) -> None:
-        self.stats.dropped_predictions += 1
-        count = self.stats.dropped_predictions
-        if count <= 3 or count % 1000 == 0:
-            LOG.warning('fallback %s made no usable prediction (%d dropped so far): %s',
-                        self.fallback.name, count, reason)
 
     def _log_rejected(self, key: str, uv: np.ndarray) -> None:
         count = self.stats.invalid_observations
@@ -517,57 +464,6 @@ class Tracker:
             LOG.warning('observation on %s at %s px is beyond %g px, not an image position '
                         '(%d invalid observations so far); its track ends', key, uv.tolist(),
                         MAX_COORDINATE_PX, count)
-
-    def _with_frames(self, frame_ids: list[str], ready: np.ndarray,
-                     short: list[int]) -> tuple[np.ndarray, ImageFrames | None]:
-        """The ready tracks whose camera has a known image frame, and their frames; the
-        others are moved to ``short`` (the fallback)."""
-        known, centres, widths = [], [], []
-        for i in ready.tolist():
-            frame_id = frame_ids[i]
-            frame = self.image_frame(frame_id)
-            if frame is None:
-                short.append(i)
-                if (frame_id not in self._warned_frames
-                        and len(self._warned_frames) < MAX_WARNED_FRAMES):
-                    self._warned_frames.add(frame_id)
-                    LOG.warning('no image frame (size, centre) known for camera frame_id %r: '
-                                'its tracks use %s until its CameraInfo arrives',
-                                frame_id, self.fallback.name)
-                continue
-            known.append(i)
-            centres.append(frame[0])
-            widths.append(frame[1])
-        if not known:
-            return np.zeros(0, dtype=np.int64), None
-        return np.array(known, dtype=np.int64), ImageFrames(np.array(centres),
-                                                            np.array(widths))
-
-    def _predict_model(self, batch: np.ndarray,
-                       frames: ImageFrames | None = None) -> Prediction | None:
-        assert self.model is not None
-        try:
-            result = (self.model.predict(batch) if frames is None
-                      else self.model.predict(batch, frames))
-        except Exception as exc:  # any model bug must degrade to the fallback, not crash
-            self._model_failed(f'{type(exc).__name__}: {exc}')
-            return None
-        finite = result.is_finite()
-        if result.batch != batch.shape[0] or not finite:
-            self._model_failed(f'returned {result.batch} predictions for {batch.shape[0]} '
-                               f'tracks, finite={finite}')
-            return None
-        self.stats.calls[self.model.name] += 1
-        self.stats.model_batch_sizes[batch.shape[0]] += 1
-        return result
-
-    def _model_failed(self, reason: str) -> None:
-        self.stats.model_failures += 1
-        count = self.stats.model_failures
-        if count <= 3 or count % 1000 == 0:  # a broken model fails every frame: keep logs short
-            LOG.warning('model %s failed (%d times so far), using %s for this batch: %s',
-                        self.model.name if self.model else '?', count, self.fallback.name,
-                        reason)
 
 
 def _rounds(keys: list[str]) -> np.ndarray:
