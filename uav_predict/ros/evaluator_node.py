@@ -12,17 +12,17 @@ times ``r``; no answer for ``timeout_s`` stops the replay and scores what was an
 It scores only the predictor it checked (:mod:`uav_predict.ros.graph_trust`): any other
 publisher on the topics it reads or replays ends the run with no metrics and exit code 1, as
 does a predictor running another model than ``expected_model``. Self-scoring's own report is
-copied into ``metrics.md`` (:mod:`uav_predict.ros.self_scoring_reader`). The node exits when
-done. Details: docs/ROS_INTERFACE.md ("Bag replay" and "Trust on the DDS graph").
+copied into ``metrics.md`` (:mod:`uav_predict.ros.self_scoring_reader`). The replay loop is
+:mod:`uav_predict.ros.evaluator_replay`, the files :mod:`uav_predict.ros.evaluator_report`.
+The node exits when done. Details: docs/ROS_INTERFACE.md ("Bag replay", "Trust on the DDS
+graph").
 """
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,7 +39,7 @@ from std_msgs.msg import String
 from uav_common.bags import ObservationBag, read_observation_bag
 from uav_common.configuration import require, require_topic_name
 from uav_common.errors import UavTrajError
-from uav_common.files import OutputError, atomic_directory
+from uav_common.files import OutputError
 from uav_common.ros.messages import MessageError, stamp_to_ns
 from uav_common.ros.node_main import run_node
 from uav_predict.bag_replay import (
@@ -47,11 +47,12 @@ from uav_predict.bag_replay import (
     missing_summary,
     replayed_sequences,
     score_replay,
-    write_replay_report,
 )
 from uav_predict.data.windows import WindowConfig
 from uav_predict.predictors.base import Prediction
 from uav_predict.ros.conversions import cloud_to_prediction, cloud_to_track_predictions
+from uav_predict.ros.evaluator_replay import replay, spin_until
+from uav_predict.ros.evaluator_report import self_score_report, write_report
 from uav_predict.ros.graph_trust import GraphTrust
 from uav_predict.ros.predictor_config import prediction_topics
 from uav_predict.ros.predictor_node import MODEL_TOPIC
@@ -186,6 +187,31 @@ class EvaluatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__('evaluator')
+        self.config = self._declare_config()
+        _check_output(self.config)  # before the bag is read: a bad output_dir fails at once
+        self.bag: ObservationBag = read_observation_bag(self.config.bag, self.config.topic)
+        #: The replayed topic and the predictions topic (from the bag and its form).
+        self.topic = self.bag.topic
+        self.multi_target = self.bag.multi_target
+        self.prediction_topic = self.config.prediction_topic(self.topic, self.multi_target)
+        self._init_publishers()
+        #: Answers by stamp: a Prediction, or ``{target id: Prediction}`` for a cloud.
+        self.predictions: dict[int, Prediction | dict[int, Prediction]] = {}
+        self._prediction_data: dict[int, bytes] = {}  # the kept answers' point data
+        #: Stamps published so far (only answers to these count).
+        self.sent: set[int] = set()
+        self.rejected = 0  # malformed
+        self.unsent = 0  # for a stamp never published
+        self.duplicates = 0  # a second answer for a stamp (the first is kept) ...
+        self.conflicting = 0  # ... of which differed from the kept one
+        self.unattributed = 0  # before the predictor was identified on the topic
+        #: Who may publish where (a violation ends the run without metrics).
+        self.trust = GraphTrust(self, self.config.predictor_node, self.config.predictor_pid)
+        self.trust.watch_inputs([self.topic, *self._info_publishers])
+        self._init_subscriptions()
+
+    def _declare_config(self) -> EvaluatorConfig:
+        """Declare every parameter; the configuration of their values."""
         defaults = EvaluatorConfig.__dataclass_fields__
         values = {}
         for name, description in _DESCRIPTIONS.items():
@@ -196,13 +222,10 @@ class EvaluatorNode(Node):
         values['timeout_s'] = float(values['timeout_s'])
         values['startup_timeout_s'] = float(values['startup_timeout_s'])
         values['clean_threshold_px'] = float(values['clean_threshold_px'])
-        self.config = EvaluatorConfig(**values)
-        _check_output(self.config)  # before the bag is read: a bad output_dir fails at once
-        self.bag: ObservationBag = read_observation_bag(self.config.bag, self.config.topic)
-        #: The replayed topic and the predictions topic (from the bag and its form).
-        self.topic = self.bag.topic
-        self.multi_target = self.bag.multi_target
-        self.prediction_topic = self.config.prediction_topic(self.topic, self.multi_target)
+        return EvaluatorConfig(**values)
+
+    def _init_publishers(self) -> None:
+        """The replayed topic's publisher and the camera infos' (latched)."""
         qos = self.bag.qos[0] if self.bag.qos else None
         depth = max(10, self.config.max_in_flight * 2, qos.depth if qos else 0)
         # Reliable even if the recording was best effort: a replay must not lose frames.
@@ -217,19 +240,10 @@ class EvaluatorNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._info_publishers = {topic: self.create_publisher(CameraInfo, topic, latched)
                                  for topic in sorted({t for _, t, _ in self.bag.camera_infos})}
-        #: Answers by stamp: a Prediction, or ``{target id: Prediction}`` for a cloud.
-        self.predictions: dict[int, Prediction | dict[int, Prediction]] = {}
-        self._prediction_data: dict[int, bytes] = {}  # the kept answers' point data
-        #: Stamps published so far (only answers to these count).
-        self.sent: set[int] = set()
-        self.rejected = 0  # malformed
-        self.unsent = 0  # for a stamp never published
-        self.duplicates = 0  # a second answer for a stamp (the first is kept) ...
-        self.conflicting = 0  # ... of which differed from the kept one
-        self.unattributed = 0  # before the predictor was identified on the topic
-        #: Who may publish where (a violation ends the run without metrics).
-        self.trust = GraphTrust(self, self.config.predictor_node, self.config.predictor_pid)
-        self.trust.watch_inputs([self.topic, *self._info_publishers])
+
+    def _init_subscriptions(self) -> None:
+        """The predictions reader and, with ``predictor_node``, the model and self-scoring
+        readers."""
         #: What the predictor reports on <predictor_node>/model (None until it does).
         self.reported_model: dict[str, str] | None = None
         # rclpy passes the message info to a two-argument callback (Subscription.callback
@@ -342,95 +356,6 @@ class EvaluatorNode(Node):
         self._info_publishers[topic].publish(data)
 
 
-def _spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],
-                timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not done():
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            return False
-        executor.spin_once(timeout_sec=min(0.05, remaining))
-    return True
-
-
-def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
-    """Publish every observation, collecting predictions; returns the count left missing."""
-    config = node.config
-    log = node.get_logger()
-    messages = node.bag.messages
-    finite = [m.answer_due for m in messages]
-    infos = node.bag.camera_infos
-    next_info = 0
-    due: list[int] = []  # stamps published and still waiting for a prediction
-    start_wall = time.monotonic()
-    start_bag = messages[0].log_time_ns
-    last_progress = time.monotonic()
-    stalled = False
-    pace = 'flow control' if config.rate == 0 else f'{config.rate:g} x bag time'
-    log.info(f'replaying {len(messages)} messages from {node.bag.path} on {node.topic} '
-             f'({pace}{", detection clouds" if node.multi_target else ""}); predictions on '
-             f'{node.prediction_topic}')
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(messages), unit='obs', desc='replay', file=sys.stderr,
-               disable=not (config.progress and sys.stderr.isatty()), leave=False)
-    for index, message in enumerate(messages):
-        if node.trust.violations:
-            log.error(f'stopping the replay at message {index} of {len(messages)}: '
-                      'untrusted evaluation')
-            break
-        if config.rate > 0:
-            target = start_wall + (message.log_time_ns - start_bag) / 1e9 / config.rate
-            while (wait := target - time.monotonic()) > 0:
-                executor.spin_once(timeout_sec=min(0.05, wait))
-        else:
-            while True:
-                received = len(node.predictions)
-                due = [t for t in due if t not in node.predictions]
-                if len(due) < config.max_in_flight:
-                    break
-                executor.spin_once(timeout_sec=0.05)
-                node.trust.scan()
-                if node.trust.violations:
-                    break
-                if len(node.predictions) > received:
-                    last_progress = time.monotonic()
-                elif time.monotonic() - last_progress > config.timeout_s:
-                    stalled = True
-                    break
-            if stalled:
-                log.error(f'no prediction for {config.timeout_s:g} s with {len(due)} due: '
-                          f'predictor dead or stalled; stopping the replay at message '
-                          f'{index} of {len(messages)}')
-                break
-        while next_info < len(infos) and infos[next_info][0] <= message.log_time_ns:
-            node.publish_camera_info(infos[next_info][1], infos[next_info][2])
-            next_info += 1
-        node.publish_raw(message.data, message.stamp_ns)
-        bar.update(1)
-        if finite[index]:
-            if not due:
-                last_progress = time.monotonic()
-            due.append(message.stamp_ns)
-        executor.spin_once(timeout_sec=0.0)
-        node.trust.scan()
-    bar.close()
-    # Drain: the last predictions may still be on their way.
-    if not stalled and not node.trust.violations:
-        _spin_until(executor, lambda: (all(t in node.predictions for t in due)
-                                       or bool(node.trust.violations)), config.timeout_s)
-    node.trust.scan(force=True)
-    expected = [m.stamp_ns for m, ok in zip(messages, finite, strict=True) if ok]
-    missing = sum(1 for t in expected if t not in node.predictions)
-    log.info(f'replayed {node.bag.path}: {len(expected)} finite observations, '
-             f'{len(node.predictions)} predictions received, {missing} missing')
-    ignored = node.unsent + node.duplicates + node.rejected + node.unattributed
-    node.replay_summary = node.ignored_summary()  # for metrics.md: as logged, at the end
-    if ignored:
-        log.warning(node.replay_summary)
-    return missing
-
-
 def check_model(node: EvaluatorNode) -> tuple[str, str | None]:
     """``(label of the rows, error or None)``: the ``model`` parameter, unless the predictor
     reports another model than ``expected_model`` (then what answered, and the error)."""
@@ -465,7 +390,7 @@ def _final_check(node: EvaluatorNode, executor: SingleThreadedExecutor) -> bool:
         node.trust.scan(force=True)
         return bool(node.trust.violations) or not node.trust.unidentified()
 
-    _spin_until(executor, settled, node.config.timeout_s)
+    spin_until(executor, settled, node.config.timeout_s)
     for topic in node.trust.unidentified():
         node.trust.violate(f'a publisher on {topic} whose node the ROS graph never named')
     return not node.trust.violations
@@ -475,7 +400,7 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     """Wait for the predictor, replay, score; returns the process exit code."""
     config = node.config
     log = node.get_logger()
-    connected = _spin_until(executor, lambda: node.connected() or bool(node.trust.violations),
+    connected = spin_until(executor, lambda: node.connected() or bool(node.trust.violations),
                             config.startup_timeout_s)
     if node.trust.violations:
         return _untrusted(node)
@@ -507,57 +432,13 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     own = self_score_report(node, executor, label)
     if not _final_check(node, executor):
         return _untrusted(node)
-    from uav_predict.evaluation import EVALUATION_OUTPUT
-
-    out = Path(config.output_dir)
-    with atomic_directory(out, EVALUATION_OUTPUT, overwrite=config.overwrite) as tmp:
-        written = [out / p.name for p in write_replay_report(tmp, score, model=label,
-                                                             bag=node.bag.path)]
-        _append_notes(tmp / 'metrics.md', node, model_error, own)
+    written = write_report(node, score, label, model_error, own)
     log.info(f'{len(score.windows)} windows, {score.missing} without a prediction; wrote '
              + ', '.join(str(p) for p in written))
     if model_error:
         log.error(f'exit code 1: {model_error}')
         return 1
     return 0
-
-
-def self_score_report(node: EvaluatorNode, executor: SingleThreadedExecutor,
-                      label: str) -> list[str]:
-    """What the predictor's self-scoring measured of itself (logged, for metrics.md): its
-    first ``/diagnostics`` after the last prediction, awaited up to ``timeout_s``."""
-    watch, config = node.self_scores, node.config
-    if watch is None:
-        return []
-    if not _spin_until(executor, lambda: watch.current_after(node.last_answer_ns),
-                       config.timeout_s):
-        lines = [f'no self-scoring report: {config.predictor_node} published no /diagnostics '
-                 f'after the last prediction within {config.timeout_s:g} s '
-                 '(diagnostics_period_s 0, or a clock other than the wall clock)']
-    else:
-        lines = watch.lines(label, f"(from {config.predictor_node}'s /diagnostics after the "
-                                'replay: every forecast it scored since it started)')
-    for line in lines:
-        node.get_logger().info(line)
-    return lines
-
-
-def _append_notes(path: Path, node: EvaluatorNode, model_error: str | None,
-                  self_scores: list[str]) -> None:
-    """Add what the replay ignored, the model check and the predictor's own score to
-    metrics.md."""
-    lines = ['', '## Replay notes', '', f'- {node.replay_summary or node.ignored_summary()}']
-    if node.trust.trusted:
-        lines.append('- predictions scored from: '
-                     + ', '.join(sorted(set(node.trust.trusted.values())))
-                     + ' (no other publisher seen on the topics read or replayed)')
-    if node.reported_model is not None:
-        lines.append(f'- the predictor reported: {node.reported_model["description"]}')
-    lines += [f'- {line}' for line in self_scores]
-    if model_error:
-        lines.append(f'- error: {model_error}')
-    text = path.read_text(encoding='utf-8').rstrip('\n') + '\n' + '\n'.join(lines) + '\n'
-    path.write_text(text, encoding='utf-8')
 
 
 def _spin(node: EvaluatorNode) -> int:
