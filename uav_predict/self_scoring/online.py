@@ -5,44 +5,14 @@ predictor can score itself causally. :class:`SelfScoring` keeps, per track, the 
 its last ``N`` frames from the experts, the learned model (or its ``E`` experts: models
 trained for different label styles, grouped in the model's ``ensemble.yaml``) and the
 constant-velocity Kalman filter, and when a track's new point arrives it scores every
-forecast step that point matures:
-
-* **Expert weight.** The evidence against the model is the discounted sum, over matured
-  steps, of ``(e_model - e_filter) / (level + eps)`` (``e``: the step's Euclidean error, px;
-  ``level``: the camera's discounted mean of ``(e_model + e_filter) / 2``; each step counts
-  ``1/N``, so one whole forecast counts one). It follows the mean error, which the FDE is
-  (a log-error score, tried first, follows the median and preferred the filter on
-  Anti-UAV410, where the model wins by its tails), and it is scale free: a camera's pixel
-  size and speed drop out. The model's weight is
-  ``sigmoid(prior - sharpness * (E_camera + E_track))``: the camera's evidence (pooled over its
-  tracks, half-life ``camera_half_life`` forecasts) carries what was learned to new tracks,
-  the track's own (half-life ``track_half_life``) reacts within a track. With little evidence
-  the forecast is a blend; as one expert keeps winning the weight goes to 0 or 1 (the blend of
-  two forecasts that are equally good on average is better than either). With several model
-  experts (models trained for different label styles), the model is their mixture with
-  shares ``softmax(-sharpness * E_e)``, ``E_e`` each expert's camera evidence against the
-  filter (a label style belongs to the camera: no track evidence there), and that mixture is
-  weighed against the filter as the one expert above. Weighing every expert per track against
-  every other (Hedge over all of them) switches on noise, within tracks, and loses to the
-  anti_uav expert alone on Anti-UAV410 val (measured: docs/RESULTS.md).
-* **Forecast.** The mixture of the experts' predictive distributions with those weights
-  (each model expert's components, renormalised within it, times its share times the model's
-  weight ``w``; the filter's Gaussian times ``1 - w``), its spread, is centred on a point
-  forecast blended with the same evidence at ``point_sharpness`` instead of ``sharpness``
-  (every component moved by the same offset). The evidence is a discounted sum of strongly
-  correlated terms (consecutive forecasts share all but one observed point and score the
-  same truths): within one camera it swings by several log-odds on noise, and at
-  ``sharpness`` the point would flip between two near-equal experts where a steady blend of
-  them beats either; so the point follows the evidence more gently, and the spread is the
-  leading expert's (blending two spreads that disagree as gently over-covers).
-* **Covariance recalibration** (:mod:`uav_predict.self_scoring.recalibration`): each
-  expert's spread on its own forecasts, the model's tails on how often truths come from
-  them, and the blend's ``2σ`` highest-density region as a whole.
-* **Cost.** With many tracks on one camera, one call keeps at most ``calibration_per_call``
-  forecasts for the recalibration, the tracks taking turns, and tests at most
-  ``hdr_per_call`` of a camera's matured forecast steps against their region, tracks and
-  steps taking turns (the costliest test; a slowly moving correction needs few). The
-  weights score every track.
+forecast step that point matures. The model's weight is
+``sigmoid(prior - sharpness * (E_camera + E_track))``, from the scale-free evidence of each
+camera and track; the forecast is the mixture of the experts' distributions with those
+weights, centred on a point blended more gently (``point_sharpness``); each expert's spread,
+the model's tails and the blend's ``2σ`` region are recalibrated
+(:mod:`uav_predict.self_scoring.recalibration`); ``calibration_per_call`` and
+``hdr_per_call`` bound the cost per camera. Why each choice, and what was measured:
+docs/SELF_SCORING.md.
 
 Everything is causal and deterministic given the order of the points: the predictor node
 (through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
@@ -401,7 +371,6 @@ class SelfScoring:
         Returns:
             ``B`` forecasts with ``K + 1`` components (the model's, then the filter's).
         """
-        c = self.config
         if self._component_expert is not None and (
                 self._component_expert.size != model.components):
             msg = (f'the model forecast has {model.components} components, the experts '
@@ -409,6 +378,23 @@ class SelfScoring:
             raise UavPredictError(msg)
         cams = self._cameras(cameras)
         rows = self._rows(track_ids, cams)
+        weight, mean, points, filter_point, point = self._mixture(cams, rows, model, kalman)
+        slot = np.asarray(indices, dtype=np.int64) % self.horizon
+        self._made_at[rows, slot] = indices
+        self._points[rows, slot] = np.concatenate(
+            [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
+             filter_point[:, :, None], points, point[:, :, None]], axis=2)
+        self._filter_index = model.components
+        if self.config.recalibrate:
+            self._keep_for_calibration(cams, rows, slot, weight, mean, point, model, kalman)
+        return self._recalibrated(cams, weight, mean, point, model, kalman)
+
+    def _mixture(self, cams: np.ndarray, rows: np.ndarray, model: Prediction,
+                 kalman: Prediction) -> tuple[np.ndarray, ...]:
+        """The weighted mixture of the experts and the filter: its weights ``[B, N, K+1]``
+        and means ``[B, N, K+1, 2]``, each model expert's point ``[B, N, E, 2]``, the filter's
+        ``[B, N, 2]`` and the point forecast ``[B, N, 2]`` it is centred on."""
+        c = self.config
         weights = self._weights(cams, rows)  # [B, E]
         # each expert's components, renormalised within the expert, times its weight
         own, points = expert_points(model.weight, model.mean_px,
@@ -418,8 +404,6 @@ class SelfScoring:
         weight = np.concatenate(
             [own * share, kalman.weight * _filter_weight(weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
-        slot = np.asarray(indices, dtype=np.int64) % self.horizon
-        self._made_at[rows, slot] = indices
         filter_point = kalman.point_px()  # [B, N, 2]
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
             gentle = self._weights(cams, rows, c.point_sharpness)  # [B, E]
@@ -427,20 +411,27 @@ class SelfScoring:
                      + _filter_weight(gentle)[:, None, None] * filter_point)
         else:
             point = weighted_mean(weight, mean)  # the mixture's mean
-        self._points[rows, slot] = np.concatenate(
-            [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
-             filter_point[:, :, None], points, point[:, :, None]], axis=2)
-        self._filter_index = K = model.components
-        if c.recalibrate:  # the mixtures of at most calibration_per_call per camera, in turn
-            keep, self._cam_turn = round_robin(cams, c.calibration_per_call, self._cam_turn)
-            self._kept[rows, slot] = False
-            self._kept[rows[keep], slot[keep]] = True
-            take = slice(None) if keep.size == rows.size else keep  # (all: views, no copies)
-            kept_weight, kept_mean = weight[take], mean[take]
-            self._store_components(  # centred on the point forecast
-                rows[take], slot[take],
-                shifted(kept_mean, point[take] - weighted_mean(kept_weight, kept_mean)),
-                (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
+        return weight, mean, points, filter_point, point
+
+    def _keep_for_calibration(self, cams: np.ndarray, rows: np.ndarray, slot: np.ndarray,
+                              weight: np.ndarray, mean: np.ndarray, point: np.ndarray,
+                              model: Prediction, kalman: Prediction) -> None:
+        """Store the mixtures of at most ``calibration_per_call`` tracks per camera, in turn,
+        centred on their point forecasts, for the recalibration."""
+        keep, self._cam_turn = round_robin(cams, self.config.calibration_per_call, self._cam_turn)
+        self._kept[rows, slot] = False
+        self._kept[rows[keep], slot[keep]] = True
+        take = slice(None) if keep.size == rows.size else keep  # (all: views, no copies)
+        kept_weight, kept_mean = weight[take], mean[take]
+        self._store_components(  # centred on the point forecast
+            rows[take], slot[take],
+            shifted(kept_mean, point[take] - weighted_mean(kept_weight, kept_mean)),
+            (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
+
+    def _recalibrated(self, cams: np.ndarray, weight: np.ndarray, mean: np.ndarray,
+                      point: np.ndarray, model: Prediction, kalman: Prediction) -> Prediction:
+        """The mixture with each camera's tail factors and spread scales applied."""
+        K = model.components
         is_filter = np.arange(K + 1) == K
         weight, mean, core = recalibrated_blend(weight, mean, is_filter,
                                                 self._calibration.tail_factors(cams), point)
