@@ -13,7 +13,7 @@ import numpy as np
 
 from uav_predict.data.windows import Windows, track_and_frame
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction, Predictor, uses_image_position
+from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.online import SelfScoring, new_scoring
 
@@ -49,28 +49,18 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
     Returns:
         ``[W]`` forecasts, one per window, made at its last observed frame.
     """
-    if scoring is None:
-        scoring = new_scoring(model, config)
+    scoring = scoring if scoring is not None else new_scoring(model, config)
     T = model.min_observations
-    wanted: dict[tuple[str, int], int] = {
-        (str(name), int(start) + windows.observed_px.shape[1] - 1): w
-        for w, (name, start) in enumerate(zip(windows.sequence.tolist(),
-                                              windows.start_frame.tolist(), strict=True))}
+    wanted = _window_ends(windows)
     found: list[Prediction | None] = [None] * len(windows)
     next_track = 0
     for position, item in enumerate(tracks):
         name, track_px, frames = track_and_frame(item, position)
         present = np.isfinite(track_px).all(axis=1)
-        run_start = np.zeros(len(track_px), dtype=np.int64)  # first frame of each run
-        for t in range(1, len(track_px)):
-            run_start[t] = run_start[t - 1] if present[t - 1] else t
+        run_start = _run_starts(present)
         ends = np.flatnonzero(present & (np.arange(len(track_px)) - run_start >= T - 1))
         if ends.size:
-            batch = track_px[ends[:, None] + np.arange(-T + 1, 1)]  # [M, T, 2] px
-            made = (model.predict(batch, frames.select(np.zeros(ends.size, np.int64)))
-                    if frames is not None and uses_image_position(model)
-                    else model.predict(batch))
-            filtered = kalman.predict(batch)
+            made, filtered = _expert_forecasts(track_px, ends, frames, model, kalman)
         forecast_at = {int(t): m for m, t in enumerate(ends)}
         track_id = -1
         for t in range(len(track_px)):
@@ -91,6 +81,38 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
             if w is not None:
                 found[w] = combined
         scoring.end_track(track_id)
+    return _stacked(found)
+
+
+def _window_ends(windows: Windows) -> dict[tuple[str, int], int]:
+    """``{(sequence, last observed frame): window index}`` of every window."""
+    return {(str(name), int(start) + windows.observed_px.shape[1] - 1): w
+            for w, (name, start) in enumerate(zip(windows.sequence.tolist(),
+                                                  windows.start_frame.tolist(), strict=True))}
+
+
+def _run_starts(present: np.ndarray) -> np.ndarray:
+    """``[F]`` the first frame of the run of present frames each frame is in."""
+    run_start = np.zeros(len(present), dtype=np.int64)
+    for t in range(1, len(present)):
+        run_start[t] = run_start[t - 1] if present[t - 1] else t
+    return run_start
+
+
+def _expert_forecasts(track_px: np.ndarray, ends: np.ndarray, frames: ImageFrames | None,
+                      model: Predictor, kalman: Predictor) -> tuple[Prediction, Prediction]:
+    """The model's and the filter's forecasts made at frames ``ends`` of ``track_px``, each
+    from its last ``model.min_observations`` points (one batch each)."""
+    T = model.min_observations
+    batch = track_px[ends[:, None] + np.arange(-T + 1, 1)]  # [M, T, 2] px
+    made = (model.predict(batch, frames.select(np.zeros(ends.size, np.int64)))
+            if frames is not None and uses_image_position(model)
+            else model.predict(batch))
+    return made, kalman.predict(batch)
+
+
+def _stacked(found: list[Prediction | None]) -> Prediction:
+    """The forecasts of every window as one batch; raises if any window has none."""
     missing = [w for w, p in enumerate(found) if p is None]
     if missing:
         msg = f'{len(missing)} window(s) have no self-scored forecast (not cut from tracks?)'
