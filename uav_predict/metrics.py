@@ -302,6 +302,9 @@ def mass_below(mean_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray,
 
 def _check(model: str, prediction: Prediction, future_px: np.ndarray, clean: np.ndarray,
            horizons: Sequence[int]) -> None:
+    if prediction.batch == 0:
+        msg = f'{model}: nothing to score (zero windows)'
+        raise EvaluationError(msg)
     W = prediction.batch
     if future_px.ndim != 3 or future_px.shape[0] != W or future_px.shape[2] != 2:
         msg = (f'{model}: future_px must be [W={W}, N, 2] to match the predictions, '
@@ -367,9 +370,6 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
     """
     future_px = np.asarray(future_px, dtype=float)
     clean = np.asarray(clean, dtype=bool)
-    if prediction.batch == 0:
-        msg = f'{model}: nothing to score (zero windows)'
-        raise EvaluationError(msg)
     _check(model, prediction, future_px, clean, horizons)
     if not (isinstance(hdr_samples, int) and hdr_samples >= 10):
         msg = f'hdr_samples must be an integer >= 10, got {hdr_samples!r}'
@@ -388,18 +388,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         if count == 0:
             continue
         for h in horizons:
-            fde = errors[mask, h - 1]
-            rows.append(MetricRow(
-                model=model, subset=subset, horizon=int(h),
-                fde_mean=float(fde.mean()), fde_std=float(fde.std()),
-                fde_median=float(np.median(fde)),
-                ade_mean=float(errors[mask, :h].mean()),
-                nll_mean=float(-log_prob[mask, h - 1].mean()),
-                coverage_1sigma=float(np.mean(d2[mask, h - 1] <= D2_1SIGMA)),
-                coverage_2sigma=float(np.mean(d2[mask, h - 1] <= D2_2SIGMA)),
-                hdr_coverage_1sigma=float(np.mean(hdr[h][mask, 0])),
-                hdr_coverage_2sigma=float(np.mean(hdr[h][mask, 1])),
-                windows=count))
+            rows.append(_metric_row(model, subset, int(h), mask, errors, log_prob, d2,
+                                    hdr[h]))
             if calibration is not None:
                 inside = hdr[h][mask, len(COVERAGE_PROBABILITIES):]
                 calibration.extend(
@@ -407,6 +397,25 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                     for level, covered in zip(CALIBRATION_LEVELS, inside.mean(axis=0),
                                               strict=True))
     return rows
+
+
+def _metric_row(model: str, subset: str, h: int, mask: np.ndarray, errors: np.ndarray,
+                log_prob: np.ndarray, d2: np.ndarray, hdr: np.ndarray) -> MetricRow:
+    """The metrics at horizon ``h`` of the windows in ``mask``, from their ``[W, H]``
+    displacement errors, log densities and Mahalanobis distances and ``[W, >= 2]`` HDR
+    coverage at ``h``."""
+    fde = errors[mask, h - 1]
+    return MetricRow(
+        model=model, subset=subset, horizon=h,
+        fde_mean=float(fde.mean()), fde_std=float(fde.std()),
+        fde_median=float(np.median(fde)),
+        ade_mean=float(errors[mask, :h].mean()),
+        nll_mean=float(-log_prob[mask, h - 1].mean()),
+        coverage_1sigma=float(np.mean(d2[mask, h - 1] <= D2_1SIGMA)),
+        coverage_2sigma=float(np.mean(d2[mask, h - 1] <= D2_2SIGMA)),
+        hdr_coverage_1sigma=float(np.mean(hdr[mask, 0])),
+        hdr_coverage_2sigma=float(np.mean(hdr[mask, 1])),
+        windows=int(mask.sum()))
 
 
 def _densities(prediction: Prediction, truth: np.ndarray, horizons: Sequence[int],
