@@ -74,20 +74,10 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
     """
     out_dir = Path(out_dir)
     seeds = list(seeds)
-    require(bool(seeds) and all(isinstance(s, int) and not isinstance(s, bool)
-                                and 0 <= s <= SEED_MAX for s in seeds)
-            and len(set(seeds)) == len(seeds),
-            'seeds', seeds, f'a non-empty list of distinct integers from 0 to {SEED_MAX}')
-    require(isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1,
-            'workers', workers, 'an integer >= 1')
+    _check_seeds_and_workers(seeds, workers)
     members = [out_dir / member_name(seed) for seed in seeds]
     if not resume:
-        taken = [str(m) for m in members if (m / LAST_FILE).exists()]
-        if (out_dir / ENSEMBLE_FILE).exists() or taken:
-            msg = (f'{out_dir} already holds an ensemble or member runs '
-                   f'({", ".join(taken) or ENSEMBLE_FILE}); pass --resume or choose another '
-                   '--out')
-            raise UavPredictError(msg)
+        _refuse_taken(out_dir, members)
     jobs = [(seed, member,
              dataclasses.replace(config, train=dataclasses.replace(config.train, seed=seed)),
              resume and (member / LAST_FILE).exists())
@@ -95,17 +85,9 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
     remove_stale_temporaries(out_dir, (ENSEMBLE_FILE,))
     options: _MemberOptions = {'frames': frames, 'data_path': data_path,
                                'command_line': command_line}
-    results: dict[int, TrainResult] = {}
     workers = capped_workers(workers, len(jobs), tasks_name='ensemble members')
     if workers == 1:
-        for seed, member, member_config, member_resume in jobs:
-            LOG.info('member %s', member_name(seed))
-            try:
-                results[seed] = train(tracks, member_config, member, resume=member_resume,
-                                      progress=progress, **options)
-            except Exception as exc:
-                msg = f'ensemble member {member_name(seed)} failed: {exc}'
-                raise UavPredictError(msg) from exc
+        results = _train_members_here(tracks, jobs, options, progress)
     else:
         results = _train_members_in_processes(tracks, jobs, workers, options, progress)
     names = [member_name(seed) for seed in seeds]
@@ -114,12 +96,62 @@ def train_ensemble(tracks: Sequence[np.ndarray], config: RunConfig, out_dir: str
     return [results[seed] for seed in seeds]
 
 
+def _check_seeds_and_workers(seeds: list[int], workers: int) -> None:
+    """Raise ConfigError unless ``seeds`` are distinct valid seeds and ``workers >= 1``."""
+    require(bool(seeds) and all(isinstance(s, int) and not isinstance(s, bool)
+                                and 0 <= s <= SEED_MAX for s in seeds)
+            and len(set(seeds)) == len(seeds),
+            'seeds', seeds, f'a non-empty list of distinct integers from 0 to {SEED_MAX}')
+    require(isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1,
+            'workers', workers, 'an integer >= 1')
+
+
+def _refuse_taken(out_dir: Path, members: list[Path]) -> None:
+    """Raise UavPredictError if ``out_dir`` already holds an ensemble or a member run."""
+    taken = [str(m) for m in members if (m / LAST_FILE).exists()]
+    if (out_dir / ENSEMBLE_FILE).exists() or taken:
+        msg = (f'{out_dir} already holds an ensemble or member runs '
+               f'({", ".join(taken) or ENSEMBLE_FILE}); pass --resume or choose another '
+               '--out')
+        raise UavPredictError(msg)
+
+
+def _train_members_here(tracks: Sequence[np.ndarray],
+                        jobs: list[tuple[int, Path, RunConfig, bool]], options: _MemberOptions,
+                        progress: bool) -> dict[int, TrainResult]:
+    """:func:`train` for each job, one after another in this process."""
+    results: dict[int, TrainResult] = {}
+    for seed, member, member_config, member_resume in jobs:
+        LOG.info('member %s', member_name(seed))
+        try:
+            results[seed] = train(tracks, member_config, member, resume=member_resume,
+                                  progress=progress, **options)
+        except Exception as exc:
+            msg = f'ensemble member {member_name(seed)} failed: {exc}'
+            raise UavPredictError(msg) from exc
+    return results
+
+
 class _MemberOptions(TypedDict):
     """The keyword arguments of :func:`train` that every member of an ensemble shares."""
 
     frames: ImageFrames | None
     data_path: str | None
     command_line: str | None
+
+
+def _start_member(context: Any, tracks: Sequence[np.ndarray],
+                  job: tuple[int, Path, RunConfig, bool], options: _MemberOptions,
+                  running: dict[Any, tuple[int, Any]]) -> None:
+    """Start the member process of ``job``, entered in ``running`` by its result pipe."""
+    seed, member, member_config, member_resume = job
+    reader, writer = context.Pipe(duplex=False)
+    process = context.Process(
+        target=_train_member, name=f'train-{member_name(seed)}', daemon=True,
+        args=(writer, os.getpid(), tracks, member_config, member, member_resume, options))
+    running[reader] = (seed, process)
+    process.start()
+    writer.close()
 
 
 def _train_members_in_processes(tracks: Sequence[np.ndarray],
@@ -149,15 +181,7 @@ def _train_members_in_processes(tracks: Sequence[np.ndarray],
         with bar:
             while running or (queued and failure is None):
                 while queued and failure is None and len(running) < workers:
-                    seed, member, member_config, member_resume = queued.pop(0)
-                    reader, writer = context.Pipe(duplex=False)
-                    process = context.Process(
-                        target=_train_member, name=f'train-{member_name(seed)}', daemon=True,
-                        args=(writer, os.getpid(), tracks, member_config, member,
-                              member_resume, options))
-                    running[reader] = (seed, process)
-                    process.start()
-                    writer.close()
+                    _start_member(context, tracks, queued.pop(0), options, running)
                 # wait returns the readers it was given (typed as any waitable)
                 ready = cast(list[multiprocessing.connection.Connection],
                              multiprocessing.connection.wait(list(running)))
