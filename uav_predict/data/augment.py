@@ -171,6 +171,13 @@ class AugmentConfig:
     slow_median_step_px: tuple[float, float] = (0.1, 2.0)
 
     def __post_init__(self) -> None:
+        self._check_switches()
+        self._check_noise()
+        self._check_jumps()
+        self._check_label_styles()
+
+    def _check_switches(self) -> None:
+        """The true/false settings."""
         require(isinstance(self.enabled, bool), 'enabled', self.enabled, 'true or false')
         require(isinstance(self.noise_on_targets, bool), 'noise_on_targets',
                 self.noise_on_targets, 'true or false')
@@ -179,6 +186,9 @@ class AugmentConfig:
         require(isinstance(self.acceleration_noise_future_only, bool),
                 'acceleration_noise_future_only', self.acceleration_noise_future_only,
                 'true or false')
+
+    def _check_noise(self) -> None:
+        """The pairs (low, high) and the noise ranges."""
         for name in ('noise_sigma_px', 'keyframe_interval', 'jump_px', 'acceleration_noise_px',
                      'velocity_noise_px', 'velocity_noise_tau_frames', 'noise_correlation_frames'):
             pair = getattr(self, name)
@@ -199,6 +209,9 @@ class AugmentConfig:
         low_tau, high_tau = self.velocity_noise_tau_frames
         require(0 < low_tau <= high_tau, 'velocity_noise_tau_frames',
                 self.velocity_noise_tau_frames, '0 < low <= high (frames)')
+
+    def _check_jumps(self) -> None:
+        """Keyframes, jumps and the fractions."""
         low_k, high_k = self.keyframe_interval
         require(all(isinstance(v, int) for v in self.keyframe_interval) and 2 <= low_k <= high_k,
                 'keyframe_interval', self.keyframe_interval, 'integers 2 <= low <= high')
@@ -212,6 +225,9 @@ class AugmentConfig:
                      'label_style_fraction'):
             value = getattr(self, name)
             require(0.0 <= value <= 1.0, name, value, 'a fraction in [0, 1]')
+
+    def _check_label_styles(self) -> None:
+        """The label-style mix and each style's settings."""
         weights = self.label_style_weights
         require(isinstance(weights, tuple) and len(weights) == len(LABEL_STYLES)
                 and all(isinstance(w, int | float) and not isinstance(w, bool)
