@@ -170,6 +170,21 @@ def plot_example(path: str | Path, windows: Windows, index: int,
     return path
 
 
+def _draw_track(axes: Axes, observed: np.ndarray, future: np.ndarray,
+                region_steps: Sequence[int]) -> None:
+    """The observed track, the truth after it, and the truth at each of ``region_steps``."""
+    axes.plot(observed[:, 0], observed[:, 1], 'o-', color='black', ms=3.5, lw=1.2,
+              label='observed', zorder=4)
+    truth = np.vstack([observed[-1:], future])
+    axes.plot(truth[:, 0], truth[:, 1], 'o-', color='tab:green', ms=3.5, lw=1.2,
+              label='ground truth', zorder=4)
+    marked = [step for step in region_steps if step <= future.shape[0]]
+    if marked:
+        axes.plot(future[np.array(marked) - 1, 0], future[np.array(marked) - 1, 1], 's',
+                  mfc='none', mec='tab:green', ms=9, zorder=4,
+                  label='truth at step ' + ', '.join(map(str, marked)))
+
+
 def example_figure(windows: Windows, index: int, predictions: Mapping[str, Prediction],
                    region_steps: Sequence[int] = (8, 12),
                    probability: float = COVERAGE_PROBABILITIES[0]) -> Figure:
@@ -201,16 +216,7 @@ def example_figure(windows: Windows, index: int, predictions: Mapping[str, Predi
     if width > 0 and height > 0 and _border_in_view(low, high, width, height):
         axes.add_patch(Rectangle((0.0, 0.0), width, height, fill=False, color='black',
                                  lw=1.5, label=f'image border ({width:g} x {height:g} px)'))
-    axes.plot(observed[:, 0], observed[:, 1], 'o-', color='black', ms=3.5, lw=1.2,
-              label='observed', zorder=4)
-    truth = np.vstack([observed[-1:], future])
-    axes.plot(truth[:, 0], truth[:, 1], 'o-', color='tab:green', ms=3.5, lw=1.2,
-              label='ground truth', zorder=4)
-    marked = [step for step in region_steps if step <= future.shape[0]]
-    if marked:
-        axes.plot(future[np.array(marked) - 1, 0], future[np.array(marked) - 1, 1], 's',
-                  mfc='none', mec='tab:green', ms=9, zorder=4,
-                  label='truth at step ' + ', '.join(map(str, marked)))
+    _draw_track(axes, observed, future, region_steps)
     for color, (model, prediction) in zip(COLORS, predictions.items(), strict=False):
         mean = means[model]  # [N, 2] px
         extents = {}
