@@ -236,6 +236,22 @@ def _markdown(sets: Sequence[TrackSet], rows: Sequence[Sequence[object]], fit_on
     return '\n'.join(lines)
 
 
+def _augmented(sets: list[TrackSet], augment: Path, config: PrototypeConfig,
+               seed: int) -> list[TrackSet]:
+    """``sets`` with the synthetic ones augmented as the training config ``augment`` says."""
+    from uav_predict.training.config import load_run_config
+    augment_config = load_run_config(augment).augment
+    sets = [dataclasses.replace(s, tracks=augment_tracks(
+                s.tracks, augment_config, config.length,
+                np.random.default_rng([seed, 99, i])))
+            if s.kind == 'synthetic' else s for i, s in enumerate(sets)]
+    for s in sets:
+        if not s.tracks:
+            msg = f'{s.name}: no track of at least {config.length} frames to augment'
+            raise UavPredictError(msg)
+    return sets
+
+
 def write_diversity(paths: Sequence[Path], out: Path, *, config: PrototypeConfig,
                     names: Sequence[str] | None = None, fit_on: str = 'union', seed: int = 0,
                     augment: Path | None = None) -> list[str]:
@@ -269,16 +285,7 @@ def write_diversity(paths: Sequence[Path], out: Path, *, config: PrototypeConfig
         raise UavPredictError(msg)
     sets = [load_track_set(p, name=n) for p, n in zip(paths, names, strict=True)]
     if augment is not None:
-        from uav_predict.training.config import load_run_config
-        augment_config = load_run_config(augment).augment
-        sets = [dataclasses.replace(s, tracks=augment_tracks(
-                    s.tracks, augment_config, config.length,
-                    np.random.default_rng([seed, 99, i])))
-                if s.kind == 'synthetic' else s for i, s in enumerate(sets)]
-        for s in sets:
-            if not s.tracks:
-                msg = f'{s.name}: no track of at least {config.length} frames to augment'
-                raise UavPredictError(msg)
+        sets = _augmented(sets, augment, config, seed)
     cut = [analyse(s.tracks, config) for s in sets]
     rows: list[list[object]] = []
     summary = []
