@@ -22,8 +22,10 @@ synthetic-vs-real comparisons; nothing it computes is used to train or choose a 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -120,6 +122,31 @@ def by_position(observed: np.ndarray, future: np.ndarray, frames: ImageFrames,
     return cells
 
 
+def _binned(observed: np.ndarray, future: np.ndarray, horizon: int, values: np.ndarray,
+            bins: Sequence[float]) -> str:
+    """The persistence of the windows in each bin of ``values`` (20 windows or more)."""
+    cells = []
+    for low, high in itertools.pairwise(bins):
+        inside = (values >= low) & (values < high)
+        if inside.sum() >= 20:
+            a = persistence(observed[inside], future[inside], horizon)
+            cells.append(f'[{low:g}, {high:g}) n={int(inside.sum())} a={a:.2f}')
+    return ' | '.join(cells)
+
+
+def _per_track(tracks: Sequence[Any], horizon: int) -> list[float]:
+    """The persistence of each track with 20 clean windows or more (finite ones only)."""
+    per_track: list[float] = []
+    for track in tracks:
+        single = cut_windows([track])
+        if single.clean.sum() >= 20:
+            a = persistence(single.observed_px[single.clean], single.future_px[single.clean],
+                            horizon)
+            if np.isfinite(a):
+                per_track.append(a)
+    return per_track
+
+
 def persistence_report(path: str | Path, horizon: int) -> PersistenceReport:
     """The persistence figures of one data set (see the module docstring).
 
@@ -146,13 +173,7 @@ def persistence_report(path: str | Path, horizon: int) -> PersistenceReport:
     change = (late * early).sum(1) / np.maximum((early * early).sum(1), 1e-9)
     for name, values, bins in (('median step px/frame', step, SPEED_BINS_PX),
                                ('speed change (late / early)', change, CHANGE_BINS)):
-        cells = []
-        for low, high in itertools.pairwise(bins):
-            inside = (values >= low) & (values < high)
-            if inside.sum() >= 20:
-                a = persistence(observed[inside], future[inside], horizon)
-                cells.append(f'[{low:g}, {high:g}) n={int(inside.sum())} a={a:.2f}')
-        lines.append(f'  by {name}: ' + ' | '.join(cells))
+        lines.append(f'  by {name}: ' + _binned(observed, future, horizon, values, bins))
     trend = speed_change_slope(observed, future, change, horizon)
     if trend is not None:
         lines.append(f'  speed-change slope: share = {trend[0]:.2f} + {trend[1]:.2f} '
@@ -167,14 +188,7 @@ def persistence_report(path: str | Path, horizon: int) -> PersistenceReport:
             if row:
                 lines.append(f'  by offset from the image centre [{low:g}, {high:g}) widths, '
                              'moving: ' + ' | '.join(row))
-    per_track: list[float] = []
-    for track in tracks:
-        single = cut_windows([track])
-        if single.clean.sum() >= 20:
-            a = persistence(single.observed_px[single.clean], single.future_px[single.clean],
-                            horizon)
-            if np.isfinite(a):
-                per_track.append(a)
+    per_track = _per_track(tracks, horizon)
     if per_track:
         q = np.quantile(per_track, [0.1, 0.25, 0.5, 0.75, 0.9])
         lines.append(f'  per sequence ({len(per_track)}): a quantiles 10/25/50/75/90 % = '
