@@ -156,6 +156,23 @@ def _select(sequences: Sequence[Any], sensor: str, source: Path) -> list[tuple[A
     return chosen
 
 
+def _entries(chosen: Sequence[tuple[Any, str]], config: ConvertConfig) -> list[SequenceEntry]:
+    """Where each of the ``chosen`` ``(sequence, sensor)`` sits in the bag, one after another
+    at ``config.fps``, separated by ``config.gap_s``."""
+    period_ns = 1e9 / config.fps
+    entries: list[SequenceEntry] = []
+    start_ns = round(config.start_time_s * 1e9)
+    for number, (seq, sensor) in enumerate(chosen):
+        frames = int(np.asarray(seq.centers_px).shape[0])
+        width, height = SENSOR_SIZES_PX[sensor]
+        entries.append(SequenceEntry(str(seq.name), str(getattr(seq, 'source', '')), start_ns,
+                                     frames, float(config.fps), sensor, width, height,
+                                     number if config.multi_target else None))
+        # The closing NaN sits one period after the last frame, then the gap.
+        start_ns += round(frames * period_ns) + round(config.gap_s * 1e9)
+    return entries
+
+
 def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, *,
               overwrite: bool = False, progress: bool = False,
               log_as: Path | None = None) -> list[SequenceEntry]:
@@ -181,16 +198,7 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
     out = Path(out)
     chosen = _select(sequences, config.sensor, out)
     period_ns = 1e9 / config.fps
-    entries: list[SequenceEntry] = []
-    start_ns = round(config.start_time_s * 1e9)
-    for number, (seq, sensor) in enumerate(chosen):
-        frames = int(np.asarray(seq.centers_px).shape[0])
-        width, height = SENSOR_SIZES_PX[sensor]
-        entries.append(SequenceEntry(str(seq.name), str(getattr(seq, 'source', '')), start_ns,
-                                     frames, float(config.fps), sensor, width, height,
-                                     number if config.multi_target else None))
-        # The closing NaN sits one period after the last frame, then the gap.
-        start_ns += round(frames * period_ns) + round(config.gap_s * 1e9)
+    entries = _entries(chosen, config)
     total = sum(e.frames + 1 for e in entries)
     with mcap_bag(out, overwrite=overwrite, error=BagError) as writer:
         writer.set_custom_data(SEQUENCES_KEY,
