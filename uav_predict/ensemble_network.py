@@ -223,20 +223,7 @@ class StackedMdnLstm:
         rows = features.transpose(0, 1).reshape(1, T * B, F).expand(M, T * B, F)
         embedded = torch.baddbmm(self.embedding_bias, rows, self.embedding_weight).relu_()
         inputs = torch.baddbmm(self.gate_bias, embedded, self.input_weight).view(M, T, B, 4 * H)
-        hidden = cell = None
-        for t in range(T):
-            gates = (inputs[:, t] if hidden is None  # zero state: no h @ W_hh
-                     else torch.baddbmm(inputs[:, t], hidden, self.hidden_weight))
-            gates.sigmoid_()
-            i, f, o, g = gates.view(M, B, 4, H).unbind(2)
-            # c = f c + i tanh(x_g) with tanh(x_g) = 2 g - 1 (the cell gate's rows doubled)
-            if cell is None:  # zero state: no forget term
-                cell = torch.addcmul(-i, i, g, value=2.0)
-            else:
-                cell.mul_(f).sub_(i).addcmul_(i, g, value=2.0)
-            # h = o tanh(c) = 2 o sigmoid(2 c) - o
-            hidden = torch.mul(cell, 2.0).sigmoid_().mul_(o).mul_(2.0).sub_(o)
-        assert hidden is not None  # T >= 1: encode_inputs has indexed the last step
+        hidden = self._last_hidden(inputs)
         raw = torch.baddbmm(self.out_bias, torch.baddbmm(self.head_bias, hidden,
                                                          self.head_weight).relu_(),
                             self.out_weight).view(M, B, MdnLstm.PARAMETERS_PER_COMPONENT, K, N)
@@ -254,6 +241,27 @@ class StackedMdnLstm:
                           dim=2)
         weight = raw[:, :, 5].softmax(dim=2).div_(M)
         return loc_px, cov, weight
+
+
+    def _last_hidden(self, inputs: torch.Tensor) -> torch.Tensor:
+        """The LSTM's ``[M, B, H]`` hidden state after the last of the ``T`` steps of the
+        input projections ``inputs [M, T, B, 4H]`` (gates reordered, see the class)."""
+        M, T, B, H = inputs.shape[0], inputs.shape[1], inputs.shape[2], self.config.hidden_size
+        hidden = cell = None
+        for t in range(T):
+            gates = (inputs[:, t] if hidden is None  # zero state: no h @ W_hh
+                     else torch.baddbmm(inputs[:, t], hidden, self.hidden_weight))
+            gates.sigmoid_()
+            i, f, o, g = gates.view(M, B, 4, H).unbind(2)
+            # c = f c + i tanh(x_g) with tanh(x_g) = 2 g - 1 (the cell gate's rows doubled)
+            if cell is None:  # zero state: no forget term
+                cell = torch.addcmul(-i, i, g, value=2.0)
+            else:
+                cell.mul_(f).sub_(i).addcmul_(i, g, value=2.0)
+            # h = o tanh(c) = 2 o sigmoid(2 c) - o
+            hidden = torch.mul(cell, 2.0).sigmoid_().mul_(o).mul_(2.0).sub_(o)
+        assert hidden is not None  # T >= 1: encode_inputs has indexed the last step
+        return hidden
 
 
 def ensemble_layout(loc_px: np.ndarray, cov_px2: np.ndarray, weight: np.ndarray
