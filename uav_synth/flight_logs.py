@@ -12,16 +12,14 @@ inside the image less ``margin_fraction`` (closed form), or drawn from ``distanc
 frame that still falls outside is written absent (``exist`` 0), never cut. Boxes are square,
 ``drone_size_m`` at the target's depth, at least ``min_box_px``.
 
-Output (:func:`write_annotations`): ``<flight>_cam<k>/IR_label.json`` (``ir``, 640x512) or
-``RGB_label.json`` (``eo``, 1920x1080) in the Anti-UAV JSON layout, which ``uav-predict
-evaluate --annotations`` reads, and ``projection.yaml`` recording seed, style, sensor, frame
-rate, every camera and the source file names (never paths). :func:`label_dataset` writes a
-synthetic dataset the same way (sequences ``track_<index>``). Details: docs/LABEL_STYLES.md.
+The sequences (``<flight>_cam<k>``) are written by
+:func:`uav_synth.labelled_sequences.write_annotations`; the record of the run names seed,
+style, sensor, frame rate, every camera and the source file names (never paths). Details:
+docs/LABEL_STYLES.md.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import zlib
@@ -31,34 +29,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from uav_common.configuration import require
 from uav_common.errors import excerpt
-from uav_common.files import OutputKind, atomic_directory, read_text_file
+from uav_common.files import read_text_file
 from uav_common.limits import check_room
-from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, Intrinsics
+from uav_common.sensors import Intrinsics
 from uav_synth.camera import Camera, rotation_from_heading_inclination
-from uav_synth.dataset import Dataset
 from uav_synth.errors import UavSynthError
-from uav_synth.label_styles import (
-    MIXTURE,
-    LabelStyleConfig,
-    check_style_name,
-    draw_style,
-    label_track,
+from uav_synth.label_styles import LabelStyleConfig, check_style_name
+from uav_synth.labelled_sequences import (
+    SENSORS,
+    LabelledSequence,
+    box_size_px,
+    label_visible_runs,
 )
 
 LOG = logging.getLogger(__name__)
 
-SENSORS: dict[str, tuple[Intrinsics, str]] = {
-    'ir': (ANTI_UAV_IR_INTRINSICS, 'IR_label.json'),
-    'eo': (ANTI_UAV_EO_INTRINSICS, 'RGB_label.json'),
-}
-"""Sensor preset -> (intrinsics, annotation file name the Anti-UAV reader sizes by)."""
-FORMAT_NAME = 'uav-synth-labels'
-FORMAT_VERSION = 1
-RECORD_NAME = 'projection.yaml'
 LOG_SUFFIXES = ('.txt', '.csv', '.log')
 """File suffixes taken from a folder of flight logs (a file given by name may have any)."""
 _FIELDS = 8
@@ -66,18 +54,6 @@ _FIELDS = 8
 
 class FlightLogError(UavSynthError, ValueError):
     """A flight log that cannot be read (the message names the file and line)."""
-
-
-def _is_record(path: Path) -> bool:
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except (yaml.YAMLError, RecursionError):
-        return False
-    return isinstance(data, dict) and data.get('format') == FORMAT_NAME
-
-
-LABELS_OUTPUT = OutputKind('label folder', RECORD_NAME,
-                           (RECORD_NAME, '*_cam[0-9]*', 'track_[0-9]*'), _is_record)
 
 
 @dataclass(frozen=True, eq=False)
@@ -314,63 +290,6 @@ def place_cameras(points_world: np.ndarray, config: ProjectionConfig,
     return placements
 
 
-@dataclass(frozen=True, eq=False)
-class LabelledSequence:
-    """The labels of one sequence, ready to be written.
-
-    Attributes:
-        name: Folder name of the sequence (``<flight>_cam<k>``, ``track_<index>``).
-        center_uv: ``[F, 2]`` px, labelled box centres, image frame, NaN where absent.
-        box_wh_px: ``[F, 2]`` px, box sizes (NaN where absent).
-        style: The label style used.
-        details: What to record about the sequence in ``projection.yaml``.
-    """
-
-    name: str
-    center_uv: np.ndarray
-    box_wh_px: np.ndarray
-    style: str
-    details: dict[str, Any] = field(default_factory=dict)
-
-
-def box_size_px(depth_m: np.ndarray, intrinsics: Intrinsics, *, drone_size_m: float,
-                min_box_px: float) -> np.ndarray:
-    """``[F, 2]`` px box width and height of a ``drone_size_m`` target at ``depth_m [F]``."""
-    depth = np.asarray(depth_m, dtype=np.float64)
-    return np.maximum(min_box_px, np.stack([intrinsics.fx_px * drone_size_m / depth,
-                                            intrinsics.fy_px * drone_size_m / depth], axis=1))
-
-
-def label_visible_runs(track_uv: np.ndarray, visible: np.ndarray, box_wh_px: np.ndarray,
-                       intrinsics: Intrinsics, rng: np.random.Generator, *, fps: float,
-                       style: str, styles: LabelStyleConfig
-                       ) -> tuple[np.ndarray, np.ndarray, str, list[dict[str, Any]]]:
-    """Label each run of consecutive ``visible [F]`` frames of ``track_uv [F, 2]`` px.
-
-    For ``mixture`` one style is drawn for the whole sequence. A label outside the image is
-    made absent.
-
-    Returns:
-        ``(center_uv [F, 2], box_wh_px [F, 2], style, runs)``, NaN where absent; ``runs``
-        lists each labelled run's first frame, end frame (exclusive) and drawn parameters.
-    """
-    name = draw_style(rng, styles.weights) if style == MIXTURE else style
-    centers = np.full(track_uv.shape, np.nan)
-    boxes = np.full(track_uv.shape, np.nan)
-    runs: list[dict[str, Any]] = []
-    edges = np.diff(np.concatenate([[0], visible.astype(np.int8), [0]]))
-    for start, end in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
-        labels = label_track(track_uv[start:end], rng, fps=fps, style=name, config=styles,
-                             box_wh_px=box_wh_px[start:end])
-        centers[start:end] = labels.center_uv
-        boxes[start:end] = labels.box_wh_px
-        runs.append({'start': int(start), 'end': int(end), **labels.parameters})
-    outside = ~intrinsics.in_image(np.nan_to_num(centers, nan=-1.0))
-    centers[outside] = np.nan
-    boxes[outside] = np.nan
-    return centers, boxes, name, runs
-
-
 def _flight_key(name: str) -> int:
     """A seed component from a flight's name, so its cameras do not depend on the others."""
     return zlib.crc32(name.encode('utf-8'))
@@ -425,46 +344,6 @@ def project_flight(log: FlightLog, config: ProjectionConfig, seed: int
     return sequences
 
 
-def _number(value: float) -> int | float:
-    """A JSON number: whole values as integers (the rounded style writes whole pixels)."""
-    return int(value) if float(value).is_integer() else float(value)
-
-
-def annotation_json(center_uv: np.ndarray, box_wh_px: np.ndarray) -> str:
-    """The Anti-UAV JSON text of one sequence: ``x, y`` is the top-left corner."""
-    exist, rects = [], []
-    for (u, v), (w, h) in zip(center_uv.tolist(), box_wh_px.tolist(), strict=True):
-        if math.isfinite(u) and math.isfinite(v):
-            exist.append(1)
-            rects.append([_number(u - w / 2), _number(v - h / 2), _number(w), _number(h)])
-        else:
-            exist.append(0)
-            rects.append([])
-    return json.dumps({'exist': exist, 'gt_rect': rects}) + '\n'
-
-
-def write_annotations(out: str | Path, sequences: Sequence[LabelledSequence], *, sensor: str,
-                      record: dict[str, Any], overwrite: bool = False) -> Path:
-    """Write ``sequences`` and ``projection.yaml`` (``record`` plus the sequences) atomically.
-
-    Raises:
-        OutputError: See :func:`uav_common.files.atomic_directory`.
-    """
-    file_name = SENSORS[sensor][1]
-    document = {'format': FORMAT_NAME, 'version': FORMAT_VERSION, **record,
-                'sequences': [{'name': s.name, 'style': s.style, **s.details}
-                              for s in sequences]}
-    with atomic_directory(out, LABELS_OUTPUT, overwrite=overwrite) as tmp:
-        for sequence in sequences:
-            folder = tmp / sequence.name
-            folder.mkdir()
-            (folder / file_name).write_text(
-                annotation_json(sequence.center_uv, sequence.box_wh_px), encoding='utf-8')
-        text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
-        (tmp / RECORD_NAME).write_text(text, encoding='utf-8')
-    return Path(out)
-
-
 # Bytes of one labelled frame on disk (its JSON flag and box) and, below that, in memory.
 # Measured: 199 MB of annotations for the 2.4 million frames of 40 cameras at 60 fps watching
 # a 1,000 s log (83 bytes each), at a peak of 90 MB above the interpreter's own.
@@ -517,66 +396,3 @@ def project_flights(files: Sequence[Path], config: ProjectionConfig, seed: int, 
     return sequences, record
 
 
-def closest_sensor(intrinsics: Intrinsics) -> str:
-    """The preset whose image size is closest to ``intrinsics``' (log-ratio of each side)."""
-    def gap(name: str) -> float:
-        preset = SENSORS[name][0]
-        return (abs(math.log(intrinsics.width_px / preset.width_px))
-                + abs(math.log(intrinsics.height_px / preset.height_px)))
-
-    return min(SENSORS, key=gap)
-
-
-def label_dataset(dataset: Dataset, *, style: str, seed: int, sensor: str | None = None,
-                  styles: LabelStyleConfig | None = None, drone_size_m: float = 0.5,
-                  min_box_px: float = 2.0) -> tuple[list[LabelledSequence], dict[str, Any]]:
-    """Label every record of a synthetic dataset in ``style``.
-
-    The sequences are written for ``sensor`` (default: the preset closest in image size to
-    the first record's camera; pixel coordinates are kept, never rescaled). A record whose
-    track leaves that preset's image is skipped (counted in the record). Record ``i`` is
-    labelled with ``default_rng([seed, index])``. Boxes: ``drone_size_m`` at the record's
-    depth, with its own camera's focal lengths.
-
-    Raises:
-        FlightLogError: If no record fits the chosen image.
-    """
-    check_style_name(style)
-    require(isinstance(seed, int) and seed >= 0, 'seed', seed, 'an integer >= 0')
-    for name, value in (('drone_size_m', drone_size_m), ('min_box_px', min_box_px)):
-        require(math.isfinite(value) and value > 0, name, value, 'a positive number')
-    styles = styles or LabelStyleConfig()
-    if sensor is None:
-        sensor = closest_sensor(dataset.records[0].intrinsics) if len(dataset) else 'ir'
-    image = SENSORS[sensor][0]
-    sequences, skipped = [], []
-    for record in dataset:
-        track = np.asarray(record.track_uv, dtype=np.float64)
-        if not np.all(image.in_image(track)):
-            skipped.append(record.index)
-            continue
-        rel = record.points_world - record.camera_position_world  # [T, 3] world
-        depth = np.einsum('tij,ti->tj', record.camera_rotation_world_from_camera, rel)[:, 2]
-        boxes = box_size_px(depth, record.intrinsics, drone_size_m=drone_size_m,
-                            min_box_px=min_box_px)
-        visible = np.ones(len(track), dtype=bool)
-        centers, boxes, name, runs = label_visible_runs(
-            track, visible, boxes, image, np.random.default_rng([seed, record.index]),
-            fps=record.fps, style=style, styles=styles)
-        sequences.append(LabelledSequence(
-            name=f'track_{record.index:06d}', center_uv=centers, box_wh_px=boxes, style=name,
-            details={'index': record.index, 'fps': record.fps, 'frames': len(track),
-                     'present': int(np.all(np.isfinite(centers), axis=1).sum()),
-                     'runs': runs}))
-    if not sequences:
-        msg = (f'no track of the dataset fits the {sensor} image ({image.width_px}x'
-               f'{image.height_px} px); {len(skipped)} skipped')
-        raise FlightLogError(msg)
-    if skipped:
-        LOG.warning('%d of %d tracks leave the %dx%d image and are skipped', len(skipped),
-                    len(dataset), image.width_px, image.height_px)
-    source = dataset.path.name if dataset.path is not None else None
-    record_out = {'source': 'synthetic dataset', 'dataset': source, 'seed': seed,
-                  'style': style, 'sensor': sensor, 'drone_size_m': drone_size_m,
-                  'min_box_px': min_box_px, 'skipped_indices': skipped}
-    return sequences, record_out

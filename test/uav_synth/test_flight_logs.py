@@ -23,14 +23,9 @@ from uav_predict.data.annotations import read_annotations, read_sequence
 from uav_synth.camera import Camera, rotation_from_heading_inclination
 from uav_synth.cli import main
 from uav_synth.dataset import load_dataset
-from uav_synth.flight_logs import (
-    RECORD_NAME,
-    SENSORS,
-    ProjectionConfig,
-    fit_distance_m,
-    read_flight_log,
-)
+from uav_synth.flight_logs import ProjectionConfig, fit_distance_m, read_flight_log
 from uav_synth.label_styles import expected_zero_step_fraction, measure_style_evidence
+from uav_synth.labelled_sequences import RECORD_NAME, SENSORS
 
 RATE_HZ = 200.0
 

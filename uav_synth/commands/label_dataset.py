@@ -18,7 +18,8 @@ from uav_common.files import check_output_folder
 from uav_common.limits import check_seed
 from uav_synth.commands.project_flights import add_label_options
 from uav_synth.dataset import load_dataset
-from uav_synth.flight_logs import LABELS_OUTPUT, SENSORS, label_dataset, write_annotations
+from uav_synth.dataset_labels import label_dataset
+from uav_synth.labelled_sequences import LABELS_OUTPUT, SENSORS, write_annotations
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
