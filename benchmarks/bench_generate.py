@@ -31,7 +31,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-import uav_synth.pipeline.run as pipeline_run
+import uav_synth.pipeline.batch as pipeline_batch
 from uav_common.configuration import load_yaml, to_mapping
 from uav_synth.dataset import write_dataset
 from uav_synth.pipeline import CHUNK_SIZE, Rejection, SynthConfig, generate
@@ -52,7 +52,7 @@ def batched_rate(config: SynthConfig, candidates: int) -> tuple[float, float, st
     start = time.perf_counter()
     for first in range(0, candidates, CHUNK_SIZE):
         chunk = range(first, min(first + CHUNK_SIZE, candidates))
-        outcomes, _ = pipeline_run.run_batch(config, 0, chunk, timings)
+        outcomes, _ = pipeline_batch.run_batch(config, 0, chunk, timings)
         accepted += sum(not isinstance(o, Rejection) for o in outcomes)
     total = time.perf_counter() - start
     return candidates / total, accepted / candidates, _shares(timings, total)
@@ -89,12 +89,12 @@ def main() -> None:
     rate, accept, split = batched_rate(config, args.candidates)
     print(f'pipeline: {rate:8.0f} candidates/s = {rate * accept:6.0f} accepted/s '
           f'(1 process); {split}')
-    sparse_every = pipeline_run.VIEW_SAMPLE_EVERY
-    pipeline_run.VIEW_SAMPLE_EVERY = 1  # the first pass samples every frame: no saving
+    sparse_every = pipeline_batch.VIEW_SAMPLE_EVERY
+    pipeline_batch.VIEW_SAMPLE_EVERY = 1  # the first pass samples every frame: no saving
     try:
         full_rate, _, _ = batched_rate(config, args.candidates)
     finally:
-        pipeline_run.VIEW_SAMPLE_EVERY = sparse_every
+        pipeline_batch.VIEW_SAMPLE_EVERY = sparse_every
     print(f'pipeline without the sparse view pass: {full_rate:8.0f} candidates/s '
           f'(the pass: {rate / full_rate:.2f}x)')
     for workers in (1, 2):

@@ -95,7 +95,8 @@ def test_the_core_list_is_plausible(project_root: Path) -> None:
     # uav_common.dds_env among them: it must run before the middleware loads
     for expected in ('uav_common.bags', 'uav_common.configuration', 'uav_common.files',
                      'uav_common.dds_env', 'uav_common.processes', 'uav_common.sensors',
-                     'uav_synth.pipeline.run', 'uav_synth.pipeline.checks', 'uav_synth.mst.qp',
+                     'uav_synth.pipeline.run', 'uav_synth.pipeline.batch',
+                     'uav_synth.pipeline.checks', 'uav_synth.mst.qp',
                      'uav_synth.mst.planning', 'uav_synth.flight.report',
                      'uav_predict.training', 'uav_predict.training.config',
                      'uav_predict.training.loop', 'uav_predict.training.record',

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from synth_presets import paper_config
 
-import uav_synth.pipeline.run as run_module
+import uav_synth.pipeline.batch as batch_module
 from uav_common.configuration import from_mapping
 from uav_common.errors import ConfigError
 from uav_synth.camera import project_world
@@ -176,7 +176,7 @@ def test_solver_failure_is_a_rejection_naming_index_and_seed(monkeypatch):
         msg = 'KKT system singular'
         raise SolverError(msg)
 
-    monkeypatch.setattr(run_module, 'plan_group', failing_plan)
+    monkeypatch.setattr(batch_module, 'plan_group', failing_plan)
     result = generate_one(paper_config(), 42, 7)
     assert isinstance(result, Rejection) and result.reason == 'solver_failed'
     assert 'index=7' in result.detail and 'seed=42' in result.detail
@@ -314,7 +314,7 @@ def test_the_sparse_view_pass_accepts_and_rejects_as_checking_every_frame(sectio
     config = _config(**sections)
     assert config.checks.outside == 'reject' and config.camera.motion.mode == 'static'
     sparse = generate_batch(config, 4, range(300))
-    monkeypatch.setattr(run_module, 'VIEW_SAMPLE_EVERY', 1)
+    monkeypatch.setattr(batch_module, 'VIEW_SAMPLE_EVERY', 1)
     full = generate_batch(config, 4, range(300))
     accepted = [a for a in sparse if not isinstance(a, Rejection)]
     assert 20 <= len(accepted) <= 280
