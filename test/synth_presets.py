@@ -14,7 +14,7 @@ import yaml
 
 from uav_common.configuration import from_mapping, read_yaml
 from uav_synth.pipeline import SynthConfig
-from uav_synth.scene import CameraConfig, TrajectoryConfig
+from uav_synth.scene_config import CameraConfig, TrajectoryConfig
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 PAPER = CONFIG / 'paper' / 'synth.yaml'

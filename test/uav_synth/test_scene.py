@@ -12,7 +12,7 @@ from uav_common.sensors import ANTI_UAV_IR_INTRINSICS
 from uav_synth.camera import in_frustum, project_world
 from uav_synth.pipeline import SynthConfig
 from uav_synth.pipeline.sampling import sample_scene
-from uav_synth.scene import CameraConfig, TrajectoryConfig
+from uav_synth.scene_config import CameraConfig, TrajectoryConfig
 
 
 def _scenes(camera=None, trajectory=None, n=200, seed=0):

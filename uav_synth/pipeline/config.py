@@ -15,7 +15,7 @@ import numpy as np
 from uav_common.configuration import require
 from uav_synth.errors import UavSynthError
 from uav_synth.records import RecordArrays
-from uav_synth.scene import CameraConfig, TrajectoryConfig
+from uav_synth.scene_config import CameraConfig, TrajectoryConfig
 
 REJECTION_REASONS = ('solver_failed', 'too_short', 'too_long', 'non_finite', 'behind_camera',
                      'left_image', 'pixel_step', 'infeasible_flight', 'below_ground')

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from uav_common.configuration import require
 from uav_common.limits import SEED_MAX, capped_workers
 from uav_common.processes import bind_to_parent, kill_processes
+from uav_synth.camera_motion import import_motion_models
 from uav_synth.pipeline.batch import Outcomes, run_batch
 from uav_synth.pipeline.budget import (
     MEASURE_AFTER,
@@ -42,7 +43,6 @@ from uav_synth.pipeline.config import (
     SynthConfig,
 )
 from uav_synth.records import RecordArrays
-from uav_synth.scene import import_motion_models
 
 logger = logging.getLogger(__name__)
 

@@ -18,8 +18,9 @@ import numpy as np
 from numpy.random.bit_generator import ISeedSequence
 
 from uav_synth.camera import frustum_points_from_draws, rotation_from_heading_inclination
+from uav_synth.camera_motion import camera_motion_from_draws
 from uav_synth.pipeline.config import SynthConfig
-from uav_synth.scene import Scene, SceneDraws, camera_motion_from_draws, draw_scene
+from uav_synth.scene import Scene, SceneDraws, draw_scene
 
 
 @dataclass
