@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from uav_common.files import OutputError
+from uav_common.output_checks import OutputError
 from uav_synth.dataset import load_dataset
 
 SYNTH = 'uav_synth.cli'

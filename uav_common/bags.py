@@ -41,8 +41,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from uav_common.cloud_layout import CloudData, Field, pack_detections, unpack_detections
 from uav_common.errors import BagError, excerpt
-from uav_common.files import OutputKind, atomic_directory
+from uav_common.files import atomic_directory
 from uav_common.mcap_crc import CrcReport, McapCrcError, verify_crcs, write_crcs
+from uav_common.output_checks import OutputKind
 
 LOG = logging.getLogger(__name__)
 

@@ -1,124 +1,43 @@
 """Atomic file and directory output: nothing half-written is ever visible under its final name.
 
-An output folder is replaced (``overwrite``) only when it is recognisably the same tool's own
-output (:class:`OutputKind`: its signature file and nothing but the entries the tool writes);
-a regular file, a folder with anything else in it, the working folder and its parents are
-refused with one line. An empty folder is reused without ``overwrite`` (nothing is lost).
-
-The checks (:func:`check_output_folder`, :func:`check_writable_folder`,
-:func:`check_output_file`) run before the work: besides the permission bits (which root
-ignores, and which do not show a read-only mount) they create and remove a hidden probe folder
-where the output will go, and they refuse a path component longer than the file system allows.
+Files are written to a temporary beside their target and renamed (:func:`atomic_write_bytes`,
+:func:`atomic_path`); folders are built in a hidden ``.<name>.<pid>.*.partial`` folder and
+moved into place once complete (:func:`atomic_directory`, :func:`atomic_entries`), replacing
+an existing output only as :mod:`uav_common.output_checks` allows. An interrupted run leaves
+only such hidden folders, which the next run removes for dead processes.
 A write that fails for lack of space, quota or a read-only file system inside the atomic
-writers is an :class:`OutputError` naming the output, and leaves no temporary behind.
+writers is an :class:`~uav_common.output_checks.OutputError` naming the output, and leaves no
+temporary behind. :func:`read_text_file` is the matching read of a UTF-8 text input.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
-import fnmatch
 import glob
 import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
-from uav_common.errors import UavTrajError
-
-
-class OutputError(UavTrajError, OSError):
-    """An output path that cannot be written."""
-
+from uav_common.output_checks import (
+    OutputError,
+    OutputKind,
+    check_output_folder,
+    check_writable_folder,
+    resolved_output,
+    temporary_stem,
+)
 
 #: Errors of writing, not of reading: raised while an output is written, they are reported as
 #: that output's failure (one line naming it), whatever file the writer had open.
 WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
 
-#: Bytes of an output's name kept in its temporaries' names (``.<name>.<pid>.XXXXXXXX.partial``
-#: must stay within the usual 255-byte limit of one path component).
-_STEM_BYTES = 200
-
-
-def _stem(name: str) -> str:
-    """``name`` cut to at most ``_STEM_BYTES`` bytes, for the names of its temporaries."""
-    raw = os.fsencode(name)
-    return name if len(raw) <= _STEM_BYTES else os.fsdecode(raw[:_STEM_BYTES])
-
 
 def _write_error(target: Path | str, exc: OSError) -> OutputError:
     """``exc``, raised while ``target`` was written, as one line naming ``target``."""
     return OutputError(f'cannot write {target}: {exc.strerror or exc}')
-
-
-def _nearest_existing(path: Path) -> Path:
-    while not os.path.lexists(path) and path != path.parent:
-        path = path.parent
-    return path
-
-
-def _check_name_lengths(given: Path, resolved: Path) -> None:
-    """Refuse a component of ``resolved`` longer than its file system's limit (``os.stat``
-    would only say it does not exist, and the writer would fail after the work)."""
-    try:
-        limit = os.pathconf(_nearest_existing(resolved), 'PC_NAME_MAX')
-    except (OSError, ValueError):
-        limit = 255
-    for part in resolved.parts[1:]:
-        size = len(os.fsencode(part))
-        if size > limit:
-            msg = (f'cannot write {given}: the name {part[:40]!r}... is {size} bytes long, '
-                   f'more than the {limit} a file name may have')
-            raise OutputError(msg)
-
-
-def _probe(folder: Path, name: str, what: str) -> None:
-    """Create and remove a hidden folder in ``folder`` (an existing folder), or raise an
-    :class:`OutputError` naming ``what``: only trying tells whether it is writable."""
-    try:
-        probe = tempfile.mkdtemp(prefix=f'.{_stem(name)}.{os.getpid()}.', suffix='.partial',
-                                 dir=folder)
-    except OSError as exc:
-        msg = f'cannot write {what}: folder {folder} is not writable ({exc.strerror or exc})'
-        raise OutputError(msg) from exc
-    with contextlib.suppress(OSError):
-        os.rmdir(probe)
-
-
-@dataclass(frozen=True)
-class OutputKind:
-    """What a tool's own output folder holds, so that ``--overwrite`` replaces nothing else.
-
-    Attributes:
-        name: What the output is (``dataset``, ``bag``, ...), for messages.
-        signature: A file every such folder holds (``manifest.json``, ``metadata.yaml``).
-        entries: ``fnmatch`` patterns of every top-level entry the tool writes; anything
-            else makes the folder foreign.
-        check: Optional test of the signature file's content (True = ours).
-    """
-
-    name: str
-    signature: str
-    entries: tuple[str, ...]
-    check: Callable[[Path], bool] | None = None
-
-    def foreign(self, folder: Path) -> str | None:
-        """Why ``folder`` is not this kind's output (None if it is)."""
-        signature = folder / self.signature
-        if not signature.is_file():
-            return f'it holds no {self.signature}, so it is not a {self.name} this tool wrote'
-        try:
-            ours = self.check is None or self.check(signature)
-        except (OSError, ValueError, UnicodeDecodeError):
-            ours = False
-        if not ours:
-            return f'its {self.signature} is not a {self.name} this tool wrote'
-        for entry in sorted(os.listdir(folder)):
-            if not any(fnmatch.fnmatchcase(entry, pattern) for pattern in self.entries):
-                return f'it holds {entry!r}, which this tool does not write'
-        return None
 
 
 def _umask() -> int:
@@ -132,27 +51,8 @@ def _file_mode() -> int:
     return 0o666 & ~_umask()
 
 
-def _resolved(given: Path) -> Path:
-    """``given`` resolved, or an :class:`OutputError` if it is relative and the working
-    folder no longer exists (it was deleted while the command ran, or before)."""
-    try:
-        return given.resolve()
-    except FileNotFoundError as exc:  # (what os.getcwd raises for a deleted folder)
-        msg = (f'cannot place the output {given}: the working folder no longer exists '
-               '(run from an existing folder, or pass an absolute path)')
-        raise OutputError(msg) from exc
-
-
-def _working_folder() -> Path | None:
-    """The working folder, resolved; None if it no longer exists."""
-    try:
-        return Path.cwd().resolve()
-    except FileNotFoundError:
-        return None
-
-
 def _check_parent(path: Path) -> Path:
-    parent = _resolved(path).parent
+    parent = resolved_output(path).parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -192,7 +92,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     parent = _check_parent(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f'.{_stem(path.name)}.', suffix='.tmp', dir=parent)
+        fd, tmp = tempfile.mkstemp(prefix=f'.{temporary_stem(path.name)}.', suffix='.tmp',
+                                   dir=parent)
     except OSError as exc:
         raise _write_error(path, exc) from exc
     try:
@@ -228,7 +129,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     parent = _check_parent(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f'.{_stem(path.stem)}.',
+        fd, tmp = tempfile.mkstemp(prefix=f'.{temporary_stem(path.stem)}.',
                                    suffix=path.suffix or '.tmp', dir=parent)
     except OSError as exc:
         raise _write_error(path, exc) from exc
@@ -244,103 +145,6 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             tmp_path.unlink()
 
 
-def check_output_folder(path: str | Path, kind: OutputKind, *, overwrite: bool,
-                        probe: bool = True) -> Path:
-    """Refuse an output folder that cannot be (re)placed; return it resolved.
-
-    Call it before long work, so that a bad ``--out`` fails at once; :func:`atomic_directory`
-    calls it again just before it replaces anything. Nothing is left behind: with ``probe``
-    a hidden folder is created and removed where the output's temporary folder will go (in
-    the nearest existing folder on the way there).
-
-    Raises:
-        OutputError: ``path`` is the working folder or one of its parents, is not a folder,
-            exists (non-empty) without ``overwrite``, is not ``kind``'s output, has a name
-            too long for its file system, or (``probe``) its folder cannot be written.
-    """
-    resolved = _check_output_folder(Path(path), kind, overwrite=overwrite)
-    if probe:
-        _probe(_nearest_existing(resolved.parent), resolved.name, str(path))
-    return resolved
-
-
-def _check_output_folder(given: Path, kind: OutputKind, *, overwrite: bool) -> Path:
-    resolved = _resolved(given)
-    _check_name_lengths(given, resolved)
-    cwd = _working_folder()  # (a deleted one is neither the output nor inside it)
-    if cwd is not None and (resolved == cwd or resolved in cwd.parents):
-        msg = (f'refusing to write the {kind.name} onto {given} (the working folder or a '
-               'parent of it); pass a new folder')
-        raise OutputError(msg)
-    if given.is_symlink():
-        msg = f'output {given} is a symbolic link; refusing to replace it'
-        raise OutputError(msg)
-    if not os.path.lexists(resolved):
-        return resolved
-    if not resolved.is_dir():
-        msg = f'output {given} exists and is not a folder; refusing to replace it'
-        raise OutputError(msg)
-    if not any(resolved.iterdir()):
-        return resolved  # an empty folder: nothing to lose
-    if not overwrite:
-        msg = f'output {given} already exists (pass --overwrite to replace it)'
-        raise OutputError(msg)
-    reason = kind.foreign(resolved)
-    if reason is not None:
-        msg = f'refusing to overwrite {given}: {reason}'
-        raise OutputError(msg)
-    return resolved
-
-
-def check_writable_folder(path: str | Path, option: str = '--out') -> Path:
-    """Refuse at once an output folder that files cannot be written into; return it resolved.
-
-    For tools that write files into a folder one by one (no :class:`OutputKind`): the folder
-    must be one, or be creatable in a writable folder. Nothing is left behind (a hidden probe
-    folder is created and removed in the nearest existing folder on the way).
-
-    Raises:
-        OutputError: ``path`` exists and is not a folder, has a name too long for its file
-            system, or cannot be created or written.
-    """
-    given = Path(path)
-    resolved = _resolved(given)
-    _check_name_lengths(given, resolved)
-    if os.path.lexists(resolved) and not resolved.is_dir():
-        msg = f'{option} {given} exists and is not a folder'
-        raise OutputError(msg)
-    existing = resolved
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        msg = f'{option} {given} cannot be created: {existing} is not a folder'
-        raise OutputError(msg)
-    _probe(existing, resolved.name, f'{option} {given}')
-    return resolved
-
-
-def check_output_file(path: str | Path, option: str) -> Path:
-    """Refuse at once an output file that cannot be written (atomically, beside itself);
-    return it resolved. Nothing is left behind.
-
-    Raises:
-        OutputError: ``path`` is a folder, has a name too long for its file system, or its
-            folder cannot be created or written.
-    """
-    given = Path(path)
-    resolved = _resolved(given)
-    _check_name_lengths(given, resolved)
-    if resolved.is_dir():
-        msg = f'{option} {given} is a folder, not a file'
-        raise OutputError(msg)
-    existing = _nearest_existing(resolved.parent)
-    if not existing.is_dir():
-        msg = f'{option} {given} cannot be created: {existing} is not a folder'
-        raise OutputError(msg)
-    _probe(existing, resolved.name, f'{option} {given}')
-    return resolved
-
-
 @contextlib.contextmanager
 def new_folder(path: str | Path) -> Iterator[Path]:
     """Yield ``path`` as a folder, created (with the missing parents) if need be; on an
@@ -351,7 +155,7 @@ def new_folder(path: str | Path) -> Iterator[Path]:
         OutputError: If the folder cannot be created.
     """
     given = Path(path)
-    resolved = _resolved(given)
+    resolved = resolved_output(given)
     created = []
     missing = resolved
     while not os.path.lexists(missing) and missing != missing.parent:
@@ -386,7 +190,7 @@ def remove_stale_partials(parent: Path, name: str) -> list[Path]:
     """Remove ``.<name>.<pid>.*.partial`` folders of processes that no longer run (``name``
     as the temporaries' names keep it, see :func:`atomic_directory`)."""
     removed = []
-    prefix = f'.{_stem(name)}.'
+    prefix = f'.{temporary_stem(name)}.'
     for entry in parent.glob(f'{glob.escape(prefix)}*.partial'):
         pid_text = entry.name[len(prefix):].split('.', 1)[0]
         if pid_text.isdigit() and entry.is_dir() and not entry.is_symlink() \
@@ -399,8 +203,8 @@ def remove_stale_partials(parent: Path, name: str) -> list[Path]:
 def _partial(parent: Path, name: str) -> Path:
     """A new empty ``parent/.<name>.<pid>.XXXXXXXX.partial`` folder, mode as mkdir() gives."""
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f'.{_stem(name)}.{os.getpid()}.', suffix='.partial',
-                                    dir=parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f'.{temporary_stem(name)}.{os.getpid()}.',
+                                    suffix='.partial', dir=parent))
     except OSError as exc:
         raise _write_error(parent / name, exc) from exc
     os.chmod(tmp, 0o777 & ~_umask())  # (mkdtemp's folders are 0700)

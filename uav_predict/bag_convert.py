@@ -51,7 +51,8 @@ from uav_common.bags import (
 from uav_common.bags import camera_info_cdr as intrinsics_camera_info_cdr
 from uav_common.configuration import require
 from uav_common.errors import BagError
-from uav_common.files import atomic_entries, check_output_folder, check_writable_folder
+from uav_common.files import atomic_entries
+from uav_common.output_checks import check_output_folder, check_writable_folder
 from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, ANTI_UAV_SENSORS
 from uav_predict.errors import AnnotationError
 

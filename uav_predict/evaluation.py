@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from uav_common.files import OutputKind, atomic_directory, atomic_write_text, check_output_folder
+from uav_common.files import atomic_directory, atomic_write_text
+from uav_common.output_checks import OutputKind, check_output_folder
 from uav_predict.data.annotations import printable_name, read_annotations
 from uav_predict.data.synthetic import is_synthetic_dataset, load_synthetic_dataset
 from uav_predict.data.windows import HORIZONS, Windows
@@ -85,7 +86,7 @@ def check_evaluation_output(path: str | Path, *, overwrite: bool) -> Path:
     """Refuse at once an output folder :func:`atomic_directory` would refuse at the end.
 
     Raises:
-        OutputError: See :func:`uav_common.files.check_output_folder`.
+        OutputError: See :func:`uav_common.output_checks.check_output_folder`.
     """
     return check_output_folder(path, EVALUATION_OUTPUT, overwrite=overwrite)
 

@@ -48,7 +48,7 @@ from uav_common.bags import (
     string_cdr,
 )
 from uav_common.configuration import require
-from uav_common.files import OutputError
+from uav_common.output_checks import OutputError
 from uav_synth.dataset import Dataset
 
 logger = logging.getLogger(__name__)

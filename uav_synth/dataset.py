@@ -23,7 +23,8 @@ from typing import Any, overload
 import numpy as np
 
 from uav_common.errors import excerpt
-from uav_common.files import OutputKind, atomic_directory, read_text_file
+from uav_common.files import atomic_directory, read_text_file
+from uav_common.output_checks import OutputKind
 from uav_synth.errors import DatasetFormatError
 from uav_synth.records import FIELDS, RecordArrays, TrajectoryRecord
 

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from uav_common.files import OutputKind, atomic_directory
+from uav_common.files import atomic_directory
+from uav_common.output_checks import OutputKind
 from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, Intrinsics
 from uav_synth.label_styles import (
     MIXTURE,

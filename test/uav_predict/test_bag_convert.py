@@ -18,7 +18,7 @@ from uav_common.bags import (
     TYPESTORE,
 )
 from uav_common.errors import ConfigError
-from uav_common.files import OutputError
+from uav_common.output_checks import OutputError
 from uav_predict import cli
 from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.data.annotations import read_annotations, read_sequence

@@ -23,8 +23,8 @@ from uav_common.bags import (
 )
 from uav_common.configuration import from_mapping
 from uav_common.errors import ConfigError
-from uav_common.files import OutputError
 from uav_common.mcap_crc import verify_crcs
+from uav_common.output_checks import OutputError
 from uav_synth.bag_export import ExportConfig, export_bag
 from uav_synth.dataset import load_dataset, write_dataset
 from uav_synth.pipeline import SynthConfig, generate

@@ -8,7 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from uav_common.files import OutputError
+from uav_common.output_checks import OutputError
 from uav_common.sensors import Intrinsics
 from uav_synth.camera import PAPER_INTRINSICS
 from uav_synth.dataset import (

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from uav_common.files import OutputError, atomic_directory, remove_stale_partials
+from uav_common.files import atomic_directory, remove_stale_partials
+from uav_common.output_checks import OutputError
 from uav_synth.dataset import DATASET_OUTPUT, load_dataset, write_dataset
 
 

@@ -31,7 +31,8 @@ import numpy as np
 from scipy.spatial.distance import jensenshannon
 from tqdm import tqdm
 
-from uav_common.files import atomic_write_text, check_writable_folder
+from uav_common.files import atomic_write_text
+from uav_common.output_checks import check_writable_folder
 from uav_predict.analysis.prototypes import (
     Aligned,
     PrototypeConfig,

@@ -1,7 +1,7 @@
 """The figures of the analysis subcommands (matplotlib; imported only when a figure is drawn).
 
 Every figure is written atomically as a PNG; an unwritable path raises
-:class:`uav_common.files.OutputError`. Image-space axes follow the image frame (u right, v
+:class:`uav_common.output_checks.OutputError`. Image-space axes follow the image frame (u right, v
 down), so v is drawn downwards as on screen.
 """
 

@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 from uav_common.configuration import from_mapping, require
-from uav_common.files import check_writable_folder
 from uav_common.limits import check_seed
+from uav_common.output_checks import check_writable_folder
 from uav_predict.checkpoint import read_checkpoint
 from uav_predict.data.synthetic import tracks_from_dataset
 from uav_predict.errors import UavPredictError

@@ -39,7 +39,8 @@ from std_msgs.msg import String
 from uav_common.bags import ObservationBag, read_observation_bag
 from uav_common.configuration import require, require_topic_name
 from uav_common.errors import UavTrajError
-from uav_common.files import OutputError, atomic_directory
+from uav_common.files import atomic_directory
+from uav_common.output_checks import OutputError
 from uav_common.ros.messages import MessageError, stamp_to_ns
 from uav_common.ros.node_main import run_node
 from uav_predict.bag_replay import (

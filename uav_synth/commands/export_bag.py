@@ -7,7 +7,7 @@ from pathlib import Path
 
 from uav_common.bags import BAG_OUTPUT, DETECTIONS_TOPIC, OBSERVATION_TOPIC
 from uav_common.configuration import require
-from uav_common.files import check_output_folder
+from uav_common.output_checks import check_output_folder
 from uav_synth.bag_export import ExportConfig, export_bag
 from uav_synth.dataset import Dataset, load_dataset
 

@@ -13,8 +13,8 @@ import dataclasses
 from pathlib import Path
 
 from uav_common.configuration import load_yaml, require, to_mapping
-from uav_common.files import check_output_folder
 from uav_common.limits import check_seed, usable_cores
+from uav_common.output_checks import check_output_folder
 from uav_synth.dataset import DATASET_OUTPUT, write_dataset
 from uav_synth.pipeline import SynthConfig, generate
 from uav_synth.pipeline.budget import OutputBudget

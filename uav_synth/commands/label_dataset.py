@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uav_common.files import check_output_folder
 from uav_common.limits import check_seed
+from uav_common.output_checks import check_output_folder
 from uav_synth.commands.project_flights import add_label_options
 from uav_synth.dataset import load_dataset
 from uav_synth.dataset_labels import label_dataset

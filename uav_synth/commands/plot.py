@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from uav_common.configuration import require
-from uav_common.files import check_writable_folder
+from uav_common.output_checks import check_writable_folder
 from uav_synth.dataset import load_dataset
 from uav_synth.plotting import plot_dataset
 

@@ -15,9 +15,9 @@ import argparse
 from pathlib import Path
 
 from uav_common.errors import ConfigError
-from uav_common.files import check_output_folder
 from uav_common.label_styles import STYLES
 from uav_common.limits import check_seed
+from uav_common.output_checks import check_output_folder
 from uav_synth.flight_logs import ProjectionConfig, flight_log_files, project_flights
 from uav_synth.label_styles import MIXTURE, check_style_name
 from uav_synth.labelled_sequences import LABELS_OUTPUT, SENSORS, write_annotations

@@ -24,8 +24,9 @@ import numpy as np
 from tqdm import tqdm
 
 from uav_common.errors import UavTrajError
-from uav_common.files import OutputKind, atomic_directory, check_output_folder
+from uav_common.files import atomic_directory
 from uav_common.limits import available_memory_bytes, format_bytes
+from uav_common.output_checks import OutputKind, check_output_folder
 from uav_synth.errors import UavSynthError
 from uav_synth.flight.feasibility import check_flight_feasibility
 from uav_synth.flight.quadrotor import QuadrotorParams

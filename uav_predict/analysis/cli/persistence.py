@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uav_common.files import check_output_file
+from uav_common.output_checks import check_output_file
 from uav_predict.analysis.persistence import persistence_report
 
 
