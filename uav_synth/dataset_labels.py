@@ -18,10 +18,8 @@ from uav_common.configuration import require
 from uav_common.sensors import Intrinsics
 from uav_synth.dataset import Dataset
 from uav_synth.flight_logs import FlightLogError
-from uav_synth.label_styles import (
-    LabelStyleConfig,
-    check_style_name,
-)
+from uav_synth.label_style_config import LabelStyleConfig
+from uav_synth.label_styles import check_style_name
 from uav_synth.labelled_sequences import (
     SENSORS,
     LabelledSequence,

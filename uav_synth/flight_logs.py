@@ -37,7 +37,8 @@ from uav_common.limits import check_room
 from uav_common.sensors import Intrinsics
 from uav_synth.camera import Camera, rotation_from_heading_inclination
 from uav_synth.errors import UavSynthError
-from uav_synth.label_styles import LabelStyleConfig, check_style_name
+from uav_synth.label_style_config import LabelStyleConfig
+from uav_synth.label_styles import check_style_name
 from uav_synth.labelled_sequences import (
     SENSORS,
     LabelledSequence,

@@ -26,12 +26,8 @@ import yaml
 from uav_common.files import atomic_directory
 from uav_common.output_checks import OutputKind
 from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, Intrinsics
-from uav_synth.label_styles import (
-    MIXTURE,
-    LabelStyleConfig,
-    draw_style,
-    label_track,
-)
+from uav_synth.label_style_config import LabelStyleConfig
+from uav_synth.label_styles import MIXTURE, draw_style, label_track
 
 SENSORS: dict[str, tuple[Intrinsics, str]] = {
     'ir': (ANTI_UAV_IR_INTRINSICS, 'IR_label.json'),

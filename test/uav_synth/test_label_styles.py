@@ -11,23 +11,25 @@ from digests import digest
 
 from uav_common.errors import ConfigError
 from uav_common.label_styles import STYLES
-from uav_synth.label_styles import (
+from uav_synth.label_style_config import (
     DetectedStyle,
     FpsConversionStyle,
     HeldStyle,
     KeyframeStyle,
     LabelStyleConfig,
-    LabelTrack,
     MixtureWeights,
     RoundedStyle,
     SlowStyle,
+    with_weights,
+)
+from uav_synth.label_styles import (
+    LabelTrack,
     draw_style,
     duplicated_frames,
     expected_zero_step_fraction,
     keyframe_mask,
     label_track,
     measure_style_evidence,
-    with_weights,
 )
 
 
