@@ -25,13 +25,12 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
-import subprocess
 import sys
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from launch_scripts.process_graph import StopRequestedError, run_graph
 
 LOG = logging.getLogger(__name__)
 
@@ -204,90 +203,6 @@ def command(spec: NodeSpec, overrides: Sequence[str], env: Mapping[str, str] | N
     return argv
 
 
-class Graph:
-    """Running processes of one graph (see the module docstring for how they stop)."""
-
-    def __init__(self) -> None:
-        self.specs: list[NodeSpec] = []
-        self.processes: list[subprocess.Popen[bytes]] = []
-
-    def start(self, specs: Sequence[NodeSpec], argvs: Sequence[list[str]],
-              env: Mapping[str, str]) -> None:
-        """Start one process per node, in order.
-
-        A stop signal that arrives meanwhile is held (see :func:`_raise_stop`) until the
-        process being started is recorded, then raised: raised inside ``Popen`` after the
-        fork, it would leave a node running that :meth:`stop` does not know.
-        """
-        _STOP.hold = True
-        try:
-            for spec, argv in zip(specs, argvs, strict=True):
-                if _STOP.pending:
-                    break
-                pids = {s.name: p.pid for s, p in zip(self.specs, self.processes, strict=True)}
-                argv = [*argv, *(word for parameter, name in spec.pid_parameters
-                                 if name in pids
-                                 for word in ('-p', f'{parameter}:={pids[name]}'))]
-                LOG.info('starting %s: %s', spec.name, ' '.join(argv))
-                # own session: a terminal Ctrl-C reaches only the launcher, which then stops
-                # the nodes in order instead of racing them
-                self.processes.append(subprocess.Popen(argv, env=dict(env),
-                                                       start_new_session=True))
-                self.specs.append(spec)
-        finally:
-            _STOP.hold = False
-        if _STOP.pending:
-            raise _StopRequestedError(_STOP.pending)
-
-    def poll(self) -> tuple[NodeSpec, int] | None:
-        """The first node that has exited, with its code, or None."""
-        for spec, process in zip(self.specs, self.processes, strict=True):
-            code = process.poll()
-            if code is not None:
-                return spec, code
-        return None
-
-    def stop(self, grace_s: float = 10.0) -> dict[str, int]:
-        """SIGINT every running node, then SIGTERM, then SIGKILL; returns the exit codes."""
-        for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0),
-                            (signal.SIGKILL, 3.0)):
-            running = [p for p in self.processes if p.poll() is None]
-            if not running:
-                break
-            for process in running:
-                LOG.debug('sending %s to pid %d', sig.name, process.pid)
-                process.send_signal(sig)
-            deadline = time.monotonic() + wait_s
-            for process in running:
-                try:
-                    process.wait(timeout=max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    LOG.warning('pid %d did not stop on %s', process.pid, sig.name)
-        return {s.name: int(p.wait()) for s, p in zip(self.specs, self.processes, strict=True)}
-
-
-class _StopRequestedError(Exception):
-    """Raised by the signal handler to leave the wait loop."""
-
-
-class _StopState:
-    """``hold``: a stop signal is only recorded in ``pending`` (while nodes are started)."""
-
-    hold = False
-    pending: str | None = None
-
-
-_STOP = _StopState()
-
-
-def _raise_stop(signum: int, _frame: object) -> None:
-    name = signal.Signals(signum).name
-    if _STOP.hold:
-        _STOP.pending = name
-        return
-    raise _StopRequestedError(name)
-
-
 def launch(graph_name: str, arguments: Sequence[str] = (), *,
            env: Mapping[str, str] | None = None, grace_s: float = 10.0,
            params_files: Mapping[str, Path] | None = None) -> int:
@@ -319,26 +234,7 @@ def launch(graph_name: str, arguments: Sequence[str] = (), *,
                  ', '.join(dict.fromkeys(from_source)))
     if len(from_source) < len(specs):
         env = with_own_prefix(env)  # the nodes find their share/ files like ros2 run's do
-    _STOP.pending = None
-    previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    graph = Graph()
-    ended: tuple[NodeSpec, int] | None = None
-    try:
-        graph.start(specs, argvs, env)
-        while True:
-            ended = graph.poll()
-            if ended is not None:
-                break
-            time.sleep(0.1)
-        LOG.info('%s exited with code %d; stopping the graph', ended[0].name, ended[1])
-    except _StopRequestedError as stop:
-        LOG.info('%s: stopping the graph', stop)
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not orphan nodes
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        codes = graph.stop(grace_s)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    ended, codes = run_graph(specs, argvs, env, grace_s)
     for name, code in codes.items():
         LOG.info('%s exit code %d', name, code)
     if ended is not None and ended[0].ends_graph:
@@ -451,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             logging.basicConfig(level=logging.INFO, format='[uav-launch] %(message)s')
             return evaluate_main(argv[1:])
         return _run(argv)
-    except (KeyboardInterrupt, _StopRequestedError):  # before any node is started
+    except (KeyboardInterrupt, StopRequestedError):  # before any node is started
         print('uav-launch: interrupted before the graph started', file=sys.stderr)
         return 130
 
