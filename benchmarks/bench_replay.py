@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uav_common.bags import read_observation_bag
+from uav_common.bag_reader import read_observation_bag
 from uav_common.dds_env import loopback_dds_env
 from uav_predict.bag_convert import ConvertConfig, convert
 from uav_predict.predictors.fallback import FallbackPredictor

@@ -304,7 +304,7 @@ def _detection_arguments(bag: Path, extra: Sequence[str]) -> list[str]:
     """``predictor.detection_topics:=[<topic>]`` for a bag of detection clouds (the
     multi-target form), so the predictor reads what the evaluator replays; none otherwise
     (or when the bag cannot be read: the evaluator then says why)."""
-    from uav_common.bags import replay_topic
+    from uav_common.bag_reader import replay_topic
     from uav_common.errors import BagError
 
     topic = next((a.split(':=', 1)[1] for a in extra if a.startswith('evaluator.topic:=')), '')

@@ -31,7 +31,7 @@ PAPER = {'IR (paper)': 0.90, 'EO (paper)': 0.68}
 
 def forecast_figure(out: Path, window: int | None) -> int:
     """Draw one clean window of the sample bag; returns its index."""
-    from uav_common.bags import read_observation_bag
+    from uav_common.bag_reader import read_observation_bag
     from uav_predict.bag_replay import replayed_sequences
     from uav_predict.data.windows import cut_windows
     from uav_predict.evaluation import build_predictors, evaluate_predictors

@@ -93,7 +93,8 @@ def _imports(path: Path) -> list[tuple[str, int]]:
 def test_the_core_list_is_plausible(project_root: Path) -> None:
     modules = core_modules(project_root)
     # uav_common.dds_env among them: it must run before the middleware loads
-    for expected in ('uav_common.bags', 'uav_common.configuration', 'uav_common.files',
+    for expected in ('uav_common.bags', 'uav_common.bag_reader', 'uav_common.configuration',
+                     'uav_common.files', 'uav_common.output_checks',
                      'uav_common.dds_env', 'uav_common.processes', 'uav_common.sensors',
                      'uav_synth.pipeline.run', 'uav_synth.pipeline.batch',
                      'uav_synth.pipeline.checks', 'uav_synth.mst.qp',

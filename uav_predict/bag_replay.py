@@ -1,8 +1,8 @@
 """The sequences of a replayed bag, and scoring what a live predictor made of them.
 
 Pure core (rosbags + numpy, no rclpy): the evaluator node publishes the recorded observations
-(:func:`uav_common.bags.read_observation_bag`, which checks the bag's CRCs first) unchanged and
-collects the predictions by stamp; this module cuts the protocol's windows from
+(:func:`uav_common.bag_reader.read_observation_bag`, which checks the bag's CRCs first)
+unchanged and collects the predictions by stamp; this module cuts the protocol's windows from
 :func:`replayed_sequences` (which rebuilds the per-sequence tracks exactly as the converter,
 :mod:`uav_predict.bag_convert`, laid them out: the sequence table in ``custom_data``, else the
 ``/uav/sequence`` markers, else the whole topic as one sequence named after the bag), matches
@@ -28,10 +28,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from uav_common.bags import (
-    SEQUENCES_KEY,
-    ObservationBag,
-)
+from uav_common.bag_reader import ObservationBag
+from uav_common.bags import SEQUENCES_KEY
 from uav_common.errors import BagError, excerpt
 from uav_common.files import atomic_write_text
 from uav_predict.data.windows import HORIZONS, WindowConfig, Windows, cut_windows

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from uav_common.bags import TYPESTORE, read_observation_bag
+from uav_common.bag_reader import read_observation_bag
+from uav_common.bags import TYPESTORE
 from uav_common.mcap_crc import write_crcs
 from uav_predict.bag_convert import ConvertConfig, convert
 

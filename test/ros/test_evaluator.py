@@ -352,7 +352,7 @@ def test_missing_count_agrees_with_missing_csv(tmp_path: Path, dds_env: dict[str
     """Observations without a prediction cost a window only if they end its observed part:
     the warning counts both, and missing.csv lists exactly the windows it names. The run
     also replaces (overwrite:=true) an earlier evaluation in output_dir, stale example too."""
-    from uav_common.bags import read_observation_bag
+    from uav_common.bag_reader import read_observation_bag
     from uav_predict.bag_replay import replayed_sequences
 
     bag = _synthetic_bag(tmp_path, 40)  # windows start at 0, 5, .., 20: observed ends 7, .., 27

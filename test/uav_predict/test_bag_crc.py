@@ -18,14 +18,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
+from uav_common.bag_reader import read_observation_bag, verify_bag
 from uav_common.bags import (
     OBSERVATION_TOPIC,
     OBSERVATION_TYPE,
     STREAM_QOS,
     TYPESTORE,
     observation_cdr,
-    read_observation_bag,
-    verify_bag,
 )
 from uav_common.errors import BagError
 from uav_common.mcap_crc import McapCrcError, verify_crcs, write_crcs

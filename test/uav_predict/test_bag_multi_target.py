@@ -14,13 +14,8 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from uav_common.bags import (
-    DETECTIONS_TOPIC,
-    OBSERVATION_TOPIC,
-    SEQUENCES_KEY,
-    TYPESTORE,
-    read_observation_bag,
-)
+from uav_common.bag_reader import read_observation_bag
+from uav_common.bags import DETECTIONS_TOPIC, OBSERVATION_TOPIC, SEQUENCES_KEY, TYPESTORE
 from uav_common.cloud_layout import Field, unpack_detections
 from uav_common.configuration import from_mapping
 from uav_common.errors import BagError, ConfigError
@@ -192,7 +187,7 @@ def test_cli_flags(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 def test_launcher_points_the_predictor_at_a_bags_detections(tmp_path: Path) -> None:
     """``uav-launch evaluate`` reads the form from the bag's connections (no message)."""
     from launch_scripts.launcher import _detection_arguments
-    from uav_common.bags import replay_topic
+    from uav_common.bag_reader import replay_topic
 
     source = _write_txt(tmp_path / 'ann' / 'a.txt', 12)
     convert(source, tmp_path / 'single', ConvertConfig())

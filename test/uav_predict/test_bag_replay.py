@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from uav_common.bag_reader import read_observation_bag
 from uav_common.bags import (
     OBSERVATION_TOPIC,
     OBSERVATION_TYPE,
@@ -16,7 +17,6 @@ from uav_common.bags import (
     STREAM_QOS,
     TYPESTORE,
     observation_cdr,
-    read_observation_bag,
     string_cdr,
 )
 from uav_common.errors import BagError

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from uav_common.bags import read_observation_bag
+from uav_common.bag_reader import read_observation_bag
 from uav_common.errors import BagError
 from uav_predict.checkpoint import save_checkpoint
 from uav_predict.model import MdnLstm, ModelConfig

@@ -36,7 +36,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 
-from uav_common.bags import ObservationBag, read_observation_bag
+from uav_common.bag_reader import ObservationBag, read_observation_bag
 from uav_common.configuration import require, require_topic_name
 from uav_common.errors import UavTrajError
 from uav_common.files import atomic_directory
