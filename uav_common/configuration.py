@@ -181,6 +181,43 @@ def check_type(value: Any, hint: Any, field: str) -> Any:
     return value
 
 
+def _check_keys(cls: type, data: Mapping[str, Any], where: str) -> None:
+    """Refuse a key ``cls`` has no field for, and a missing ``CONFIG_REQUIRED_KEYS`` key."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    prefix = f'{where}.' if where else ''
+    unknown = sorted((k for k in data if not isinstance(k, str) or k not in fields), key=str)
+    if unknown:
+        names = ', '.join(f'{prefix}{k}' if isinstance(k, str) and k.isidentifier()
+                          and len(k) <= 80 else short_repr(k) for k in unknown[:20])
+        more = f' and {len(unknown) - 20} more' if len(unknown) > 20 else ''
+        msg = f'unknown config key(s): {names}{more} (known: {", ".join(sorted(fields))})'
+        raise ConfigError(msg)
+    required = getattr(cls, 'CONFIG_REQUIRED_KEYS', ())
+    missing = [k for k in required if k not in data]
+    if missing:
+        msg = (f'config section {where or "<root>"!r} is incomplete: missing '
+               f'{", ".join(prefix + k for k in missing)} (give all of {", ".join(required)})')
+        raise ConfigError(msg)
+
+
+def _field_value(hint: Any, value: Any, path: str) -> Any:
+    """``value`` checked against the field's annotation ``hint``; a mapping for a nested
+    dataclass field built into that dataclass (:func:`from_mapping`)."""
+    sub = _dataclass_type(hint)
+    if sub is None:
+        return check_type(value, hint, path)
+    if value is None and _allows_none(hint):
+        return None
+    if isinstance(value, sub):
+        return value
+    if value is None or isinstance(value, Mapping):
+        # An empty YAML section (``camera:``) is null: the section's defaults.
+        return from_mapping(sub, value, where=path)
+    msg = (f'config section {path!r} must be a mapping, got '
+           f'{type(value).__name__}: {short_repr(value)}')
+    raise ConfigError(msg)
+
+
 def from_mapping(cls: type[T], data: Mapping[str, Any] | None, *, where: str = '') -> T:
     """Build dataclass ``cls`` from ``data``, recursing into nested dataclass fields.
 
@@ -202,40 +239,10 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, *, where: str = '
                f'{type(data).__name__}')
         raise ConfigError(msg)
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    _check_keys(cls, data, where)
     prefix = f'{where}.' if where else ''
-    unknown = sorted((k for k in data if not isinstance(k, str) or k not in fields), key=str)
-    if unknown:
-        names = ', '.join(f'{prefix}{k}' if isinstance(k, str) and k.isidentifier()
-                          and len(k) <= 80 else short_repr(k) for k in unknown[:20])
-        more = f' and {len(unknown) - 20} more' if len(unknown) > 20 else ''
-        msg = f'unknown config key(s): {names}{more} (known: {", ".join(sorted(fields))})'
-        raise ConfigError(msg)
-    required = getattr(cls, 'CONFIG_REQUIRED_KEYS', ())
-    missing = [k for k in required if k not in data]
-    if missing:
-        msg = (f'config section {where or "<root>"!r} is incomplete: missing '
-               f'{", ".join(prefix + k for k in missing)} (give all of {", ".join(required)})')
-        raise ConfigError(msg)
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        hint = hints[key]
-        sub = _dataclass_type(hint)
-        path = f'{prefix}{key}'
-        if sub is not None:
-            if value is None and _allows_none(hint):
-                kwargs[key] = None
-            elif isinstance(value, sub):
-                kwargs[key] = value
-            elif value is None or isinstance(value, Mapping):
-                # An empty YAML section (``camera:``) is null: the section's defaults.
-                kwargs[key] = from_mapping(sub, value, where=path)
-            else:
-                msg = (f'config section {path!r} must be a mapping, got '
-                       f'{type(value).__name__}: {short_repr(value)}')
-                raise ConfigError(msg)
-        else:
-            kwargs[key] = check_type(value, hint, path)
+    kwargs = {key: _field_value(hints[key], value, f'{prefix}{key}')
+              for key, value in data.items()}
     try:
         return cls(**kwargs)
     except ConfigValueError as exc:
@@ -420,83 +427,3 @@ def require(condition: bool, field: str, value: Any, expectation: str) -> None:
     """
     if not condition:
         raise ConfigValueError(field, value, expectation)
-
-
-# --- ROS names ----------------------------------------------------------------------------------
-
-TOPIC_MAX_LENGTH = 255 - 8
-"""Longest fully qualified topic name rmw accepts (``RMW_TOPIC_MAX_NAME_LENGTH``)."""
-
-
-def topic_name_problem(name: Any, *, absolute: bool = False) -> str | None:
-    """Why ``name`` is not a valid ROS 2 topic name, or None if it is.
-
-    The rules of ``rcl_validate_topic_name`` (what rclpy checks when a publisher or
-    subscription is created), without needing rclpy: alphanumerics, ``_`` and ``/`` (plus
-    a leading ``~`` and ``{substitutions}``), no token starting with a digit, no trailing
-    ``/``; and of the expanded full name (``rmw_validate_full_topic_name``): no repeated
-    ``/`` and at most :data:`TOPIC_MAX_LENGTH` characters.
-
-    Args:
-        name: The name to check.
-        absolute: Also require a leading ``/``.
-    """
-    if not isinstance(name, str):
-        return 'a topic name must be a string'
-    if not name:
-        return 'topic name must not be empty'
-    if absolute and not name.startswith('/'):
-        return "topic name must be absolute (start with '/')"
-    if name[0].isdigit() and name[0].isascii():
-        return 'topic name token must not start with a number'
-    if name.endswith('/'):
-        return "topic name must not end with '/'"
-    in_brace = False
-    for i, char in enumerate(name):
-        if char.isascii() and char.isalnum():
-            if char.isdigit() and in_brace and name[i - 1] == '{':
-                return 'substitution name must not start with a number'
-        elif char in '_/':
-            if char == '/' and in_brace:
-                return "substitution name must not contain '/'"
-        elif char == '~':
-            if i != 0:
-                return "topic name must not have '~' unless it is the first character"
-        elif char == '{':
-            if in_brace:
-                return 'topic name must not nest substitutions {}'
-            in_brace = True
-        elif char == '}':
-            if not in_brace:
-                return "topic name must not have an unmatched '}'"
-            in_brace = False
-        else:
-            return (f'topic name must not contain {char!r} (only alphanumerics, "_", "/", a '
-                    'leading "~" and {substitutions})')
-    if in_brace:
-        return "topic name must not have an unmatched '{'"
-    for i, char in enumerate(name[:-1]):
-        nxt = name[i + 1]
-        if char == '/' and nxt.isdigit():
-            return 'topic name token must not start with a number'
-        if i == 0 and char == '~' and nxt != '/':
-            return "topic name must not have a '~' that is not followed by '/'"
-    if '//' in name:
-        return "topic name must not contain repeated '/'"
-    expanded = len(name) + (0 if name.startswith('/') else 1)
-    if expanded > TOPIC_MAX_LENGTH:
-        return f'topic name must not be longer than {TOPIC_MAX_LENGTH} characters'
-    return None
-
-
-def require_topic_name(name: Any, field: str, *, absolute: bool = False) -> None:
-    """Raise ConfigError naming ``field`` unless ``name`` is a valid ROS 2 topic name."""
-    problem = topic_name_problem(name, absolute=absolute)
-    if problem is not None:
-        raise ConfigValueError(field, name, f'a valid ROS 2 topic name ({problem})')
-
-
-def require_topic_names(names: Any, field: str, *, absolute: bool = False) -> None:
-    """:func:`require_topic_name` for each of ``names`` (errors name ``field[i]``)."""
-    for i, name in enumerate(names):
-        require_topic_name(name, f'{field}[{i}]', absolute=absolute)

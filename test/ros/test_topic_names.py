@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uav_common.configuration import TOPIC_MAX_LENGTH, topic_name_problem
 from uav_common.errors import ConfigError
+from uav_common.topic_names import TOPIC_MAX_LENGTH, topic_name_problem
 
 EXAMPLES = 300
 _alphabet = st.sampled_from([*'ab_Z09/~{} !-.é', '//', '/a', '/7'])

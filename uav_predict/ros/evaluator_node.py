@@ -37,12 +37,13 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 
 from uav_common.bag_reader import ObservationBag, read_observation_bag
-from uav_common.configuration import require, require_topic_name
+from uav_common.configuration import require
 from uav_common.errors import UavTrajError
 from uav_common.files import atomic_directory
 from uav_common.output_checks import OutputError
 from uav_common.ros.messages import MessageError, stamp_to_ns
 from uav_common.ros.node_main import run_node
+from uav_common.topic_names import require_topic_name
 from uav_predict.bag_replay import (
     TargetStamp,
     missing_summary,

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from uav_common.configuration import ranged, require, require_ranges, require_topic_names
+from uav_common.configuration import ranged, require, require_ranges
+from uav_common.topic_names import require_topic_names
 from uav_predict.predictors.base import Predictor
 from uav_predict.tracker import TrackerConfig
 

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from uav_common.configuration import ranged, require, require_ranges, require_topic_name
+from uav_common.configuration import ranged, require, require_ranges
+from uav_common.topic_names import require_topic_name
 
 OUTPUTS = ('per_topic', 'multi_target')
 #: Most trajectory streams at once (``targets``, or ``uavs`` in one camera).
