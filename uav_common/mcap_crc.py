@@ -129,16 +129,66 @@ def _metadata_text(body: bytes) -> tuple[str, str | None]:
     return name, None
 
 
+def _check_magic(f: BinaryIO, path: Path) -> int:
+    """The size of the open mcap file ``f``, after checking its leading and closing magic."""
+    size = f.seek(0, 2)
+    f.seek(0)
+    if size < 2 * len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
+        raise _fail(path, 0, 'not an mcap file (no leading magic)')
+    f.seek(size - len(MAGIC))
+    if f.read(len(MAGIC)) != MAGIC:
+        raise _fail(path, size - len(MAGIC), 'truncated mcap file (no closing magic)')
+    return size
+
+
+def _check_chunk(f: BinaryIO, path: Path, offset: int, length: int, index: int, *,
+                 write: bool) -> bool:
+    """Check (``write``: fill) the CRC of chunk ``index``, whose record is at ``offset`` and
+    whose body of ``length`` bytes ``f`` is positioned at; True if it stores none (0)."""
+    body = _read(f, length, path, offset, 'chunk')
+    if length < _CHUNK_HEAD.size:
+        raise _fail(path, offset, f'chunk {index} is too short')
+    start, end, raw_size, stored, comp_len = _CHUNK_HEAD.unpack_from(body)
+    pos = _CHUNK_HEAD.size + comp_len
+    if pos + 8 > length:
+        raise _fail(path, offset, f'chunk {index} is malformed')
+    compression = body[_CHUNK_HEAD.size:pos].decode('utf-8', errors='replace')
+    rec_len = int.from_bytes(body[pos:pos + 8], 'little')
+    if pos + 8 + rec_len > length:
+        raise _fail(path, offset, f'chunk {index} is malformed')
+    records = body[pos + 8:pos + 8 + rec_len]
+    crc = zlib.crc32(_decompressed(records, compression, raw_size, path, offset))
+    if write:
+        f.seek(offset + _PREFIX.size + _CRC_OFFSET_IN_CHUNK)
+        f.write(crc.to_bytes(4, 'little'))
+        return False
+    if stored == 0:
+        return True
+    if stored != crc:
+        raise _fail(path, offset, f'chunk {index} (messages logged {start}..{end} '
+                                  f'ns) fails its CRC check (stored 0x{stored:08x}, '
+                                  f'computed 0x{crc:08x})')
+    return False
+
+
+def _check_section(f: BinaryIO, path: Path, at: int, span: tuple[int, int], crc_at: int,
+                   stored: int, what: str, *, write: bool) -> bool:
+    """Check (``write``: fill at ``crc_at``) the CRC of the bytes ``span`` of section
+    ``what``, whose record is at ``at``; whether the section carries one."""
+    crc = _crc_of_range(f, *span)
+    if write:
+        f.seek(crc_at)
+        f.write(crc.to_bytes(4, 'little'))
+    elif stored and stored != crc:
+        raise _fail(path, at, f'{what} fails its CRC check (stored '
+                              f'0x{stored:08x}, computed 0x{crc:08x})')
+    return write or stored != 0
+
+
 def _scan(path: Path, *, write: bool) -> CrcReport:
     path = Path(path)
     with path.open('r+b' if write else 'rb') as f:
-        size = f.seek(0, 2)
-        f.seek(0)
-        if size < 2 * len(MAGIC) or f.read(len(MAGIC)) != MAGIC:
-            raise _fail(path, 0, 'not an mcap file (no leading magic)')
-        f.seek(size - len(MAGIC))
-        if f.read(len(MAGIC)) != MAGIC:
-            raise _fail(path, size - len(MAGIC), 'truncated mcap file (no closing magic)')
+        size = _check_magic(f, path)
         offset = len(MAGIC)
         chunks = without = 0
         data_end = footer = None
@@ -151,28 +201,7 @@ def _scan(path: Path, *, write: bool) -> CrcReport:
                 raise _fail(path, offset, f'record 0x{opcode:02x} of {length} bytes runs past '
                                           'the end of the file')
             if opcode == OP_CHUNK:
-                body = _read(f, length, path, offset, 'chunk')
-                if length < _CHUNK_HEAD.size:
-                    raise _fail(path, offset, f'chunk {chunks} is too short')
-                start, end, raw_size, stored, comp_len = _CHUNK_HEAD.unpack_from(body)
-                pos = _CHUNK_HEAD.size + comp_len
-                if pos + 8 > length:
-                    raise _fail(path, offset, f'chunk {chunks} is malformed')
-                compression = body[_CHUNK_HEAD.size:pos].decode('utf-8', errors='replace')
-                rec_len = int.from_bytes(body[pos:pos + 8], 'little')
-                if pos + 8 + rec_len > length:
-                    raise _fail(path, offset, f'chunk {chunks} is malformed')
-                records = body[pos + 8:pos + 8 + rec_len]
-                crc = zlib.crc32(_decompressed(records, compression, raw_size, path, offset))
-                if write:
-                    f.seek(body_at + _CRC_OFFSET_IN_CHUNK)
-                    f.write(crc.to_bytes(4, 'little'))
-                elif stored == 0:
-                    without += 1
-                elif stored != crc:
-                    raise _fail(path, offset, f'chunk {chunks} (messages logged {start}..{end} '
-                                              f'ns) fails its CRC check (stored 0x{stored:08x}, '
-                                              f'computed 0x{crc:08x})')
+                without += _check_chunk(f, path, offset, length, chunks, write=write)
                 chunks += 1
             elif opcode == OP_METADATA and data_end is None and length < 1 << 26:
                 name, text = _metadata_text(_read(f, length, path, offset, 'metadata'))
@@ -192,24 +221,13 @@ def _scan(path: Path, *, write: bool) -> CrcReport:
         data_crc = summary_crc = False
         if data_end is not None:
             at, stored = data_end
-            crc = _crc_of_range(f, 0, at)
-            if write:
-                f.seek(at + _PREFIX.size)
-                f.write(crc.to_bytes(4, 'little'))
-            elif stored and stored != crc:
-                raise _fail(path, at, f'data section fails its CRC check (stored '
-                                      f'0x{stored:08x}, computed 0x{crc:08x})')
-            data_crc = write or stored != 0
+            data_crc = _check_section(f, path, at, (0, at), at + _PREFIX.size, stored,
+                                      'data section', write=write)
         at, summary_start, _, stored = footer
         if 0 < summary_start <= at:
-            crc = _crc_of_range(f, summary_start, at + _PREFIX.size + 16)
-            if write:
-                f.seek(at + _PREFIX.size + 16)
-                f.write(crc.to_bytes(4, 'little'))
-            elif stored and stored != crc:
-                raise _fail(path, at, f'summary section fails its CRC check (stored '
-                                      f'0x{stored:08x}, computed 0x{crc:08x})')
-            summary_crc = write or stored != 0
+            end = at + _PREFIX.size + 16
+            summary_crc = _check_section(f, path, at, (summary_start, end), end, stored,
+                                         'summary section', write=write)
     return CrcReport(path, chunks, without, data_crc, summary_crc, metadata)
 
 
