@@ -188,6 +188,48 @@ def fly_flat_outputs(references: Sequence[FlatOutputs], *,
     return flights
 
 
+def _check_references(references: Sequence[FlatOutputs], params: QuadrotorParams,
+                      config: SimulationConfig) -> None:
+    """Refuse a reference not sampled at the simulation rate, or (``check_feasibility``) one
+    the quadrotor cannot fly."""
+    for index, reference in enumerate(references):
+        steps = np.diff(reference.t_s)
+        if steps.size and not np.allclose(steps, config.step_s, rtol=1e-6, atol=1e-9):
+            msg = (f'reference {index} is not sampled at {config.rate_hz} Hz '
+                   f'(steps {steps.min():.6g}..{steps.max():.6g} s)')
+            raise ValueError(msg)
+        if config.check_feasibility:
+            feasibility = check_flight_feasibility(reference, params)
+            if not feasibility.feasible:
+                raise InfeasibleFlightError(feasibility, f'reference {index}')
+
+
+def _padded_references(references: Sequence[FlatOutputs], total: int
+                       ) -> tuple[FloatArray, ...]:
+    """``(position [N, K, 3], velocity, acceleration, jerk, yaw [N, K], yaw_rate)`` of the
+    references padded to ``total`` steps: position and yaw held, their derivatives zero."""
+    return (_padded([r.position_world for r in references], total, hold=True),
+            _padded([r.velocity_world for r in references], total, hold=False),
+            _padded([r.acceleration_world for r in references], total, hold=False),
+            _padded([r.jerk_world for r in references], total, hold=False),
+            _padded([r.yaw_rad for r in references], total, hold=True),
+            _padded([r.yaw_rate_rad_s for r in references], total, hold=False))
+
+
+def _flight(reference: FlatOutputs, states: FloatArray, applied: FloatArray,
+            commanded: FloatArray) -> Flight:
+    """The flight of ``reference`` from its simulated ``states [n, STATE_SIZE]`` and rotor
+    thrusts ``applied`` and ``commanded [n, 4]``."""
+    return Flight(
+        t_s=reference.t_s.copy(), position_world=states[:, POSITION].copy(),
+        velocity_world=states[:, VELOCITY].copy(),
+        quaternion_world_from_body=states[:, QUATERNION].copy(),
+        angular_velocity_body=states[:, ANGULAR_VELOCITY].copy(),
+        rotor_thrusts_n=applied.copy(), rotor_commands_n=commanded.copy(),
+        planned_position_world=reference.position_world.copy(),
+        planned_velocity_world=reference.velocity_world.copy())
+
+
 def _fly_batch(references: Sequence[FlatOutputs], *, params: QuadrotorParams | None,
                gains: ControllerGains | None, config: SimulationConfig | None,
                initial_states: FloatArray | None, show_progress: bool,
@@ -199,25 +241,12 @@ def _fly_batch(references: Sequence[FlatOutputs], *, params: QuadrotorParams | N
     config = config or SimulationConfig()
     if not references:
         return [], []
-    for index, reference in enumerate(references):
-        steps = np.diff(reference.t_s)
-        if steps.size and not np.allclose(steps, config.step_s, rtol=1e-6, atol=1e-9):
-            msg = (f'reference {index} is not sampled at {config.rate_hz} Hz '
-                   f'(steps {steps.min():.6g}..{steps.max():.6g} s)')
-            raise ValueError(msg)
-        if config.check_feasibility:
-            feasibility = check_flight_feasibility(reference, params)
-            if not feasibility.feasible:
-                raise InfeasibleFlightError(feasibility, f'reference {index}')
+    _check_references(references, params, config)
     controller = NestedPDController(params, gains)
     lengths = [len(r) for r in references]
     total = max(lengths)
-    position = _padded([r.position_world for r in references], total, hold=True)  # [N, K, 3]
-    velocity = _padded([r.velocity_world for r in references], total, hold=False)
-    acceleration = _padded([r.acceleration_world for r in references], total, hold=False)
-    jerk = _padded([r.jerk_world for r in references], total, hold=False)
-    yaw = _padded([r.yaw_rad for r in references], total, hold=True)  # [N, K]
-    yaw_rate = _padded([r.yaw_rate_rad_s for r in references], total, hold=False)
+    position, velocity, acceleration, jerk, yaw, yaw_rate = _padded_references(references,
+                                                                              total)
     if initial_states is None:
         state = np.stack([initial_state(r, params) for r in references])
     else:
@@ -251,14 +280,7 @@ def _fly_batch(references: Sequence[FlatOutputs], *, params: QuadrotorParams | N
     flights = []
     for i, reference in enumerate(references):
         n = lengths[i]
-        flights.append(Flight(
-            t_s=reference.t_s.copy(), position_world=states[i, :n, POSITION].copy(),
-            velocity_world=states[i, :n, VELOCITY].copy(),
-            quaternion_world_from_body=states[i, :n, QUATERNION].copy(),
-            angular_velocity_body=states[i, :n, ANGULAR_VELOCITY].copy(),
-            rotor_thrusts_n=applied[i, :n].copy(), rotor_commands_n=commanded[i, :n].copy(),
-            planned_position_world=reference.position_world.copy(),
-            planned_velocity_world=reference.velocity_world.copy()))
+        flights.append(_flight(reference, states[i, :n], applied[i, :n], commanded[i, :n]))
         if raise_on_divergence:
             _check_divergence(states[i:i + 1, n - 1], reference.position_world[-1:], n - 1,
                               config, index=i)
