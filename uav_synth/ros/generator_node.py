@@ -153,26 +153,8 @@ class GeneratorNode(Node):
         start_ns = self.get_clock().now().nanoseconds
         config = self.config
         multi = config.output == 'multi_target'
-        self._targets: list[_Streams] = []
-        for t in range(config.streams):
-            ns = target_namespace(config, t)
-            playback = TargetPlayback(self.synth, config.seed, t, config.streams,
-                                      config.count, start_ns, config.max_rejections)
-            self._targets.append({
-                'playback': playback,
-                'camera_frame': target_camera_frame(config, t),
-                'observation': (None if multi else
-                                self.create_publisher(PointStamped, f'{ns}/observation', qos)),
-                # Latched (depth 1): a late subscriber still gets the current camera.
-                'camera_info': (None if multi else
-                                self.create_publisher(CameraInfo, f'{ns}/camera_info',
-                                                      latched)),
-                'ground_truth': self.create_publisher(PointStamped, f'{ns}/ground_truth', qos),
-                'markers': self.create_publisher(MarkerArray, f'{ns}/markers', latched),
-                'pose_topic': camera_pose_topic(config, t),
-                'timer': None,
-                'period_s': None,
-            })
+        self._targets: list[_Streams] = [self._target_streams(t, start_ns, qos, latched)
+                                         for t in range(config.streams)]
         self._detections: Publisher | None = None
         self._camera_info: Publisher | None = None
         if multi:
@@ -199,6 +181,30 @@ class GeneratorNode(Node):
         self.get_logger().info(
             f'publishing {config.streams} target(s) {where} ({config.output}), seed '
             f'{config.seed}, count {config.count or "forever"}, speedup {config.speedup}')
+
+    def _target_streams(self, t: int, start_ns: int, qos: QoSProfile,
+                        latched: QoSProfile) -> _Streams:
+        """Target ``t``'s playback and publishers (its own camera topics only with ``per_topic``
+        output; the multi-target output shares the camera's)."""
+        config = self.config
+        multi = config.output == 'multi_target'
+        ns = target_namespace(config, t)
+        playback = TargetPlayback(self.synth, config.seed, t, config.streams,
+                                  config.count, start_ns, config.max_rejections)
+        return {
+            'playback': playback,
+            'camera_frame': target_camera_frame(config, t),
+            'observation': (None if multi else
+                            self.create_publisher(PointStamped, f'{ns}/observation', qos)),
+            # Latched (depth 1): a late subscriber still gets the current camera.
+            'camera_info': (None if multi else
+                            self.create_publisher(CameraInfo, f'{ns}/camera_info', latched)),
+            'ground_truth': self.create_publisher(PointStamped, f'{ns}/ground_truth', qos),
+            'markers': self.create_publisher(MarkerArray, f'{ns}/markers', latched),
+            'pose_topic': camera_pose_topic(config, t),
+            'timer': None,
+            'period_s': None,
+        }
 
     def _schedule_camera(self) -> None:
         """(Re)create the shared camera's timer at its frame rate x speedup."""
