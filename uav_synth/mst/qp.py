@@ -249,6 +249,30 @@ def _inequality_constraints(pattern: _Pattern, times: NDArray[np.float64], degre
     return np.vstack(G_rows), np.concatenate(h_rows)
 
 
+def _check_solver(solver: str, available: Sequence[str]) -> None:
+    """Refuse a solver known to give wrong answers here, or one that is not installed."""
+    if solver in REFUSED_SOLVERS:
+        msg = f'solver={solver!r} is refused: {REFUSED_SOLVERS[solver]}; use clarabel or piqp'
+        raise ConfigError(msg)
+    if solver not in available:
+        msg = (f'solver={solver!r} is not available (installed: '
+               f'{", ".join(sorted(available))})')
+        raise ConfigError(msg)
+
+
+def _infeasible_error(corridors: Sequence[Corridor], bounds: DerivativeBounds | None,
+                      solver: str, status: str) -> InfeasibleError:
+    """The error of a solver that found the inequality constraints infeasible."""
+    what = []
+    if corridors:
+        what.append('corridor(s) on segment(s) ' + ', '.join(str(c.segment) for c in corridors))
+    if bounds is not None:
+        what.append(f'bounds {bounds.by_order()}')
+    msg = (f'no trajectory meets the inequality constraints ({"; ".join(what)}) '
+           f'together with the vertex constraints (solver {solver!r}: {status})')
+    return InfeasibleError(msg)
+
+
 def _solve_qp(pattern: _Pattern, times: NDArray[np.float64], degree: int, k: int,
               continuity: int, corridors: Sequence[Corridor], bounds: DerivativeBounds | None,
               solver: str) -> NDArray[np.float64]:
@@ -256,13 +280,7 @@ def _solve_qp(pattern: _Pattern, times: NDArray[np.float64], degree: int, k: int
     import qpsolvers  # only this path needs it; keeps the import of the fast path light
     import scipy.sparse as sparse
 
-    if solver in REFUSED_SOLVERS:
-        msg = f'solver={solver!r} is refused: {REFUSED_SOLVERS[solver]}; use clarabel or piqp'
-        raise ConfigError(msg)
-    if solver not in qpsolvers.available_solvers:
-        msg = (f'solver={solver!r} is not available (installed: '
-               f'{", ".join(sorted(qpsolvers.available_solvers))})')
-        raise ConfigError(msg)
+    _check_solver(solver, qpsolvers.available_solvers)
     segments, N, D = times.size, degree + 1, pattern.dimension
     A, b, labels = _equality_constraints(pattern, times, degree, continuity)
     if A.shape[0] > A.shape[1]:
@@ -294,15 +312,7 @@ def _solve_qp(pattern: _Pattern, times: NDArray[np.float64], degree: int, k: int
         logger.warning('solver %r stopped at reduced accuracy (%s)', solver, status)
     if (not solution.found or solution.x is None) and not almost:
         if 'infeasible' in status.lower():
-            what = []
-            if corridors:
-                what.append('corridor(s) on segment(s) '
-                            + ', '.join(str(c.segment) for c in corridors))
-            if bounds is not None:
-                what.append(f'bounds {bounds.by_order()}')
-            msg = (f'no trajectory meets the inequality constraints ({"; ".join(what)}) '
-                   f'together with the vertex constraints (solver {solver!r}: {status})')
-            raise InfeasibleError(msg)
+            raise _infeasible_error(corridors, bounds, solver, status)
         path = _save_problem(pattern, times, degree, k, continuity, corridors, bounds)
         msg = (f'solver {solver!r} failed with status {status}; reproduce with '
                f'uav_synth.mst.problem.load_problem({str(path)!r}) and '
