@@ -197,6 +197,37 @@ def _yaw_pattern(angles: NDArray[np.float64], start: BoundaryCondition, end: Bou
 # Planners
 
 
+def _checked_problems(waypoints_world: ArrayLike, segment_times_s: ArrayLike
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(points [B, M, 3], times [B, M-1])`` as float arrays, refused unless well formed."""
+    points = np.asarray(waypoints_world, dtype=np.float64)
+    times = np.asarray(segment_times_s, dtype=np.float64)
+    if points.ndim != 3 or points.shape[2] != 3 or points.shape[1] < 2:
+        msg = f'waypoints_world must have shape [B, M >= 2, 3], got {points.shape}'
+        raise ConfigError(msg)
+    count, m = points.shape[:2]
+    if times.shape != (count, m - 1):
+        msg = f'segment_times_s must have shape {(count, m - 1)}, got {times.shape}'
+        raise ConfigError(msg)
+    if not (np.isfinite(points).all() and np.isfinite(times).all() and (times > 0).all()):
+        msg = 'waypoints_world and segment_times_s must be finite, segment times > 0'
+        raise ConfigError(msg)
+    return points, times
+
+
+def _boundary_velocities(override: ArrayLike, condition: BoundaryCondition, name: str,
+                         count: int) -> NDArray[np.float64]:
+    """``[count, 3]`` per-problem velocities replacing ``condition``'s fixed one."""
+    if condition.velocity_mps is None:
+        msg = f'{name}_velocity_mps given but {name} leaves the velocity free'
+        raise ConfigError(msg)
+    velocity = np.asarray(override, dtype=np.float64)
+    if velocity.shape != (count, 3) or not np.isfinite(velocity).all():
+        msg = f'{name}_velocity_mps must be finite with shape {(count, 3)}'
+        raise ConfigError(msg)
+    return velocity
+
+
 def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLike, *,
                            yaw_rad: ArrayLike | None = None, start: BoundaryCondition = REST,
                            end: BoundaryCondition = REST,
@@ -221,31 +252,15 @@ def plan_flat_trajectories(waypoints_world: ArrayLike, segment_times_s: ArrayLik
     Raises:
         ConfigError: Malformed shapes, non-finite values or non-positive times.
     """
-    points = np.asarray(waypoints_world, dtype=np.float64)
-    times = np.asarray(segment_times_s, dtype=np.float64)
-    if points.ndim != 3 or points.shape[2] != 3 or points.shape[1] < 2:
-        msg = f'waypoints_world must have shape [B, M >= 2, 3], got {points.shape}'
-        raise ConfigError(msg)
+    points, times = _checked_problems(waypoints_world, segment_times_s)
     count, m = points.shape[:2]
-    if times.shape != (count, m - 1):
-        msg = f'segment_times_s must have shape {(count, m - 1)}, got {times.shape}'
-        raise ConfigError(msg)
-    if not (np.isfinite(points).all() and np.isfinite(times).all() and (times > 0).all()):
-        msg = 'waypoints_world and segment_times_s must be finite, segment times > 0'
-        raise ConfigError(msg)
     k = int(Derivative.SNAP)
     fixed, values = _position_pattern(points, start, end, k)
     for vertex, condition, override, name in ((0, start, start_velocity_mps, 'start'),
                                               (m - 1, end, end_velocity_mps, 'end')):
         if override is not None:
-            if condition.velocity_mps is None:
-                msg = f'{name}_velocity_mps given but {name} leaves the velocity free'
-                raise ConfigError(msg)
-            velocity = np.asarray(override, dtype=np.float64)
-            if velocity.shape != (count, 3) or not np.isfinite(velocity).all():
-                msg = f'{name}_velocity_mps must be finite with shape {(count, 3)}'
-                raise ConfigError(msg)
-            values[:, vertex, Derivative.VELOCITY] = velocity
+            values[:, vertex, Derivative.VELOCITY] = _boundary_velocities(
+                override, condition, name, count)
     yaw_k = int(Derivative.ACCELERATION)
     # The yaw solve's powers of the segment times are a subset of the position solve's.
     powers = time_powers(times, elimination_exponents(k) + elimination_exponents(yaw_k))
