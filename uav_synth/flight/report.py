@@ -171,6 +171,23 @@ def _markdown(rows: list[dict[str, Any]], rejected: dict[str, int], seed: int) -
     return '\n'.join(lines) + '\n'
 
 
+def _draw_frustum(axes: Any, corners: np.ndarray, camera: np.ndarray) -> None:
+    """The camera and its frustum ``corners [2, 4, 3]`` m (near, far) on 3D ``axes``, which
+    are scaled to hold all of it in equal units."""
+    for plane in corners:
+        closed = np.vstack([plane, plane[:1]])
+        axes.plot(*closed.T, color='gray', linestyle=':', linewidth=1.0)
+    for corner in corners[1]:
+        axes.plot(*np.stack([camera, corner]).T, color='gray', linestyle=':', linewidth=1.0)
+    axes.scatter(*camera, color='black', marker='^', s=40, label='camera')
+    everything = np.vstack([corners.reshape(-1, 3), camera[None]])
+    centre = (everything.max(axis=0) + everything.min(axis=0)) / 2
+    half = (everything.max(axis=0) - everything.min(axis=0)).max() / 2
+    axes.set_xlim(centre[0] - half, centre[0] + half)
+    axes.set_ylim(centre[1] - half, centre[1] + half)
+    axes.set_zlim(centre[2] - half, centre[2] + half)
+
+
 def _draw(candidate: FlownCandidate, path: Path) -> None:
     """The paper's Figure 1 for one candidate, plus a zoomed detail of its worst deviation."""
     import matplotlib
@@ -207,19 +224,7 @@ def _draw(candidate: FlownCandidate, path: Path) -> None:
         axes.set_zlabel('z (m)')
     overview.scatter(*scene.waypoints_world.T, color='gold', edgecolor='black', s=50,
                      label='waypoints', depthshade=False)
-    camera = scene.camera_position_world
-    for plane in corners:
-        closed = np.vstack([plane, plane[:1]])
-        overview.plot(*closed.T, color='gray', linestyle=':', linewidth=1.0)
-    for corner in corners[1]:
-        overview.plot(*np.stack([camera, corner]).T, color='gray', linestyle=':', linewidth=1.0)
-    overview.scatter(*camera, color='black', marker='^', s=40, label='camera')
-    everything = np.vstack([corners.reshape(-1, 3), camera[None]])
-    centre = (everything.max(axis=0) + everything.min(axis=0)) / 2
-    half = (everything.max(axis=0) - everything.min(axis=0)).max() / 2
-    overview.set_xlim(centre[0] - half, centre[0] + half)
-    overview.set_ylim(centre[1] - half, centre[1] + half)
-    overview.set_zlim(centre[2] - half, centre[2] + half)
+    _draw_frustum(overview, corners, scene.camera_position_world)
     overview.set_title(f'candidate {candidate.index}: {candidate.average_speed_mps:.1f} m/s '
                        f'average, max error {candidate.error_m.max() * 100:.1f} cm')
     overview.legend(loc='upper left', fontsize=8)
