@@ -90,6 +90,22 @@ def sequence_name(index: int) -> str:
     return f'synth_{index:06d}'
 
 
+def _sequence_rows(dataset: Dataset, config: ExportConfig) -> list[dict[str, Any]]:
+    """The bag's sequence table: one row per trajectory, laid out one after the other."""
+    rows: list[dict[str, Any]] = []
+    start_ns = round(config.start_time_s * 1e9)
+    for record in dataset:
+        rows.append({'name': sequence_name(record.index), 'index': record.index,
+                     'start_ns': start_ns, 'frames': record.frames, 'fps': record.fps,
+                     'width_px': record.intrinsics.width_px,
+                     'height_px': record.intrinsics.height_px})
+        if config.multi_target:
+            rows[-1]['target_id'] = int(record.index)
+        # The closing NaN is one period after the last frame, then the gap.
+        start_ns += round(record.frames * 1e9 / record.fps) + round(config.gap_s * 1e9)
+    return rows
+
+
 def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = None, *,
                overwrite: bool = False, progress: bool = False) -> list[dict[str, Any]]:
     """Write every trajectory of ``dataset`` into one mcap bag at ``out`` (atomically).
@@ -105,17 +121,7 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
     if len(dataset) == 0:
         msg = f'{dataset.path}: the dataset holds no trajectory; no bag written'
         raise OutputError(msg)
-    rows: list[dict[str, Any]] = []
-    start_ns = round(config.start_time_s * 1e9)
-    for record in dataset:
-        rows.append({'name': sequence_name(record.index), 'index': record.index,
-                     'start_ns': start_ns, 'frames': record.frames, 'fps': record.fps,
-                     'width_px': record.intrinsics.width_px,
-                     'height_px': record.intrinsics.height_px})
-        if config.multi_target:
-            rows[-1]['target_id'] = int(record.index)
-        # The closing NaN is one period after the last frame, then the gap.
-        start_ns += round(record.frames * 1e9 / record.fps) + round(config.gap_s * 1e9)
+    rows = _sequence_rows(dataset, config)
     total = sum(r.frames + 1 for r in dataset)
     nan = np.full(3, np.nan)
     with mcap_bag(out, overwrite=overwrite, error=OutputError) as writer:
