@@ -163,27 +163,15 @@ def pack_track_predictions(batches: Sequence[tuple[Sequence[int] | np.ndarray, n
     return CloudData(fields, dtype.itemsize, len(points), points.tobytes(), dense)
 
 
-def read_points(fields: Sequence[Field], point_step: int, width: int, height: int,
-                row_step: int, is_bigendian: bool, data: bytes, *, what: str,
-                required: dict[str, tuple[int, ...]],
-                optional: dict[str, tuple[int, ...]] | None = None) -> np.ndarray:
-    """The points of a cloud as a structured array of the wanted fields (native types).
-
-    Args:
-        fields: The cloud's fields (any order; others are ignored).
-        point_step, width, height, row_step, is_bigendian, data: As in PointCloud2.
-        what: What the cloud is, for error messages (``detection PointCloud2``).
-        required: Field name -> accepted PointField datatypes.
-        optional: The same for fields that may be absent (absent ones are left out).
-
-    The sizes are checked (``row_step x height`` must be the data's length) before any point
-    is read, and the read is one strided copy: its cost follows the data's size, never the
-    ``height`` a header claims (a cloud of no points with ``height`` 2^32 - 1 is as cheap as
-    any empty one).
+def _point_fields(fields: Sequence[Field], point_step: int, is_bigendian: bool, *, what: str,
+                  required: dict[str, tuple[int, ...]],
+                  optional: dict[str, tuple[int, ...]] | None
+                  ) -> tuple[list[str], list[str], list[int]]:
+    """``(names, numpy formats, offsets)`` of the wanted fields of one point (see
+    :func:`read_points`).
 
     Raises:
-        CloudLayoutError: On a missing or mistyped field, a field past ``point_step``, or
-            sizes that do not add up.
+        CloudLayoutError: On a missing or mistyped field, or a field past ``point_step``.
     """
     by_name = {f.name: f for f in fields}
     missing = [name for name in required if name not in by_name]
@@ -209,6 +197,33 @@ def read_points(fields: Sequence[Field], point_step: int, width: int, height: in
         names.append(name)
         formats.append(order + _NUMPY_OF[field.datatype])
         offsets.append(field.offset)
+    return names, formats, offsets
+
+
+def read_points(fields: Sequence[Field], point_step: int, width: int, height: int,
+                row_step: int, is_bigendian: bool, data: bytes, *, what: str,
+                required: dict[str, tuple[int, ...]],
+                optional: dict[str, tuple[int, ...]] | None = None) -> np.ndarray:
+    """The points of a cloud as a structured array of the wanted fields (native types).
+
+    Args:
+        fields: The cloud's fields (any order; others are ignored).
+        point_step, width, height, row_step, is_bigendian, data: As in PointCloud2.
+        what: What the cloud is, for error messages (``detection PointCloud2``).
+        required: Field name -> accepted PointField datatypes.
+        optional: The same for fields that may be absent (absent ones are left out).
+
+    The sizes are checked (``row_step x height`` must be the data's length) before any point
+    is read, and the read is one strided copy: its cost follows the data's size, never the
+    ``height`` a header claims (a cloud of no points with ``height`` 2^32 - 1 is as cheap as
+    any empty one).
+
+    Raises:
+        CloudLayoutError: On a missing or mistyped field, a field past ``point_step``, or
+            sizes that do not add up.
+    """
+    names, formats, offsets = _point_fields(fields, point_step, is_bigendian, what=what,
+                                            required=required, optional=optional)
     if (width < 0 or height < 0 or row_step < 0 or row_step * height != len(data)
             or point_step * width > row_step or (width > 0 and point_step < 1)):
         msg = (f'{what} holds {len(data)} bytes, expected row_step {row_step} x height '
