@@ -108,7 +108,8 @@ class _Framed:
 def generate_one(config: SynthConfig, seed: int, index: int, *,
                  timings: dict[str, float] | None = None) -> TrajectoryRecord | Rejection:
     """Candidate ``index`` of the run with ``seed``: :func:`generate_batch` of one, so the
-    record is the one :func:`generate` accepts for this (seed, index), bit for bit."""
+    record is the one :func:`~uav_synth.pipeline.run.generate` accepts for this (seed, index),
+    bit for bit."""
     return generate_batch(config, seed, [index], timings=timings)[0]
 
 
