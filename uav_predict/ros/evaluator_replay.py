@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 from rclpy.executors import SingleThreadedExecutor
 
-from uav_common.bags import RawObservation
+from uav_common.bag_reader import RawObservation
 
 if TYPE_CHECKING:
     from uav_predict.ros.evaluator_node import EvaluatorNode
