@@ -35,7 +35,7 @@ from uav_common.configuration import from_mapping, to_mapping
 from uav_common.errors import ConfigError, excerpt
 from uav_common.files import atomic_write_bytes
 from uav_predict.errors import CheckpointError
-from uav_predict.model import MdnLstm, ModelConfig
+from uav_predict.model import MAX_PARAMETERS, MdnLstm, ModelConfig
 
 FORMAT = 'uav_predict.rnn_mdn'
 VERSION = 1
@@ -56,6 +56,11 @@ def save_checkpoint(path: str | Path, model: MdnLstm, **extra: Any) -> Path:
     return atomic_write_bytes(path, buffer.getvalue())
 
 
+#: Largest checkpoint file read: the largest model the config bounds allow (float64 weights,
+#: twice over for the optimizer state of a partial run) with room for the rest.
+MAX_CHECKPOINT_BYTES = 2 * 8 * MAX_PARAMETERS + 64 * 1024**2
+
+
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The checked contents of a checkpoint file (weights not yet loaded into a model).
 
@@ -68,14 +73,22 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         msg = f'checkpoint {path} does not exist or is not a file'
         raise CheckpointError(msg)
     try:
+        if path.stat().st_size > MAX_CHECKPOINT_BYTES:
+            msg = (f'checkpoint {path} is {path.stat().st_size} bytes, more than any model '
+                   f'this project builds ({MAX_CHECKPOINT_BYTES} at most)')
+            raise CheckpointError(msg)
+        # from memory: a read past the end of a BytesIO returns what is there, so a length
+        # field claiming gigabytes (5 bytes suffice in the legacy pickle format) allocates
+        # nothing, where a file object would allocate the whole claimed length first
+        buffer = io.BytesIO(path.read_bytes())
         with warnings.catch_warnings():
             # torch warns (in two lines naming its installation) about a pickle it then refuses
             # to load; the CheckpointError below is the one message about the file.
             warnings.simplefilter('ignore')
-            data = torch.load(path, map_location='cpu', weights_only=True)
+            data = torch.load(buffer, map_location='cpu', weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile,
             pickle.UnpicklingError, KeyError, AttributeError, TypeError, IndexError,
-            OverflowError, RecursionError, struct.error) as exc:
+            OverflowError, RecursionError, struct.error, MemoryError) as exc:
         msg = (f'checkpoint {path} is truncated, corrupt or not a safe torch file '
                f'(torch.load(weights_only=True) failed: {_load_failure(exc)})')
         raise CheckpointError(msg) from exc

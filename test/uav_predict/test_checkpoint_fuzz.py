@@ -193,3 +193,15 @@ def test_arbitrary_and_corrupted_files(raw: bytes, edits: list[tuple[int, int]],
         path.write_bytes(data)
         _check_load(path)
 
+
+
+@pytest.mark.parametrize('length', [b'\x00\x00\x00}', b'\xff\xff\xff\x7f', b'\xff\xff\xff\xff'])
+def test_a_few_bytes_claiming_gigabytes_allocate_nothing(tmp_path: Path, length: bytes,
+                                                         memory_cap: None) -> None:
+    """A legacy-pickle string opcode with a 2-4 GB length in a 5-byte file: one
+    CheckpointError under the address-space cap, not a MemoryError from reading that much."""
+    path = tmp_path / 'model.pt'
+    path.write_bytes(b'X' + length)
+    with pytest.raises(CheckpointError) as info:
+        load_predictor(path)
+    assert '\n' not in str(info.value)
