@@ -6,8 +6,9 @@ Pure core (no ROS), used by the predictor node. Three kinds of drop are told apa
   means ``n - 1`` frames were lost before the node. The period is the median of the lowest
   well-supported cluster of the key's last :data:`WINDOW` stamp steps (at least
   :data:`SUPPORT` of them, and :data:`MIN_STEPS` before any gap is counted), so a few short
-  steps cannot shrink it and gaps do not widen it; an estimate that is an integer multiple of
-  the current one keeps the current one (a node that gets every ``n``-th frame for long). A
+  steps cannot shrink it and gaps do not widen it; the current period is kept while it holds
+  that share of the steps, and an estimate that is an integer multiple of it keeps it too (a
+  node that gets every ``n``-th frame for long). A
   jump over ``max_loss_gap_s``, a stamp going backwards, a repeated stamp and the step after
   a NaN observation are not losses.
 * ``invalid``: messages that arrived but cannot be used (a malformed stamp).
@@ -61,6 +62,10 @@ class _KeyState:
             del self.ordered[bisect.bisect_left(self.ordered, oldest)]
         self.recent.append(step)
         bisect.insort(self.ordered, step)
+        held = _supported_median(self.ordered, self.period_ns) if self.period_ns else 0
+        if held:
+            self.period_ns = held  # the period still holds its share: short steps are extras
+            return
         estimate = _lowest_cluster_median(self.ordered)
         if estimate and self.period_ns and estimate > self.period_ns:
             multiple = round(estimate / self.period_ns)
@@ -68,6 +73,15 @@ class _KeyState:
                     _TOLERANCE * self.period_ns):
                 return  # only every n-th frame arrives of late: the period is unchanged
         self.period_ns = estimate
+
+
+def _supported_median(ordered: list[int], period_ns: int) -> int:
+    """The median of the sorted steps ``ordered`` within the tolerance of ``period_ns``, if they
+    are enough to support it (see :func:`_lowest_cluster_median`), else 0."""
+    need = max(MIN_STEPS, math.ceil(SUPPORT * len(ordered)))
+    lo = bisect.bisect_left(ordered, period_ns * (1 - _TOLERANCE))
+    hi = bisect.bisect_right(ordered, period_ns * (1 + _TOLERANCE))
+    return ordered[(lo + hi) // 2] if hi - lo >= need else 0
 
 
 def _lowest_cluster_median(ordered: list[int]) -> int:

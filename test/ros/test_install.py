@@ -147,7 +147,9 @@ def _start_and_stop(prefix: Path, env: dict[str, str], tmp_path: Path, ros_conte
     then SIGINT it: each must exit 0 without a traceback."""
     bag = _bag(tmp_path, 30)
     args = {
-        'generator': [],
+        # in a namespace of its own: on /uav/observation it would be a foreign publisher of
+        # the evaluator's replayed topic, and the evaluator would end the run at once
+        'generator': ['-p', 'namespace:=/generated'],
         'predictor': ['-p', 'use_model:=false'],
         # it waits for predictions on a topic nobody publishes, so it is still running when
         # the test stops it (the predictor above would otherwise answer the whole replay)

@@ -114,8 +114,9 @@ def streams(draw, *, extras: bool):
         out.append(stamp)
         if rng.random() < repeat:
             out.append(stamp)
-        if k + 1 < count and k >= 1 and rng.random() < extra:
-            # an extra frame somewhere before the next one (never in the clean start's place)
+        if k + 1 < count and k >= 8 and rng.random() < extra:
+            # an extra frame somewhere before the next one, once the clean start has shown
+            # the period (before it, a stream of extras is a faster stream)
             out.append(stamp + int(rng.uniform(0.001, 0.999) * (stamps[k + 1] - stamp)))
     return out, int(gaps.sum())
 
