@@ -132,8 +132,8 @@ class GraphTrust:
                     self.violate(f'{matched} publishers are matched on {topic}, but the ROS '
                                  f'graph lists {len(watched.publishers)}: an unidentified '
                                  'writer may have sent this message')
-        if not any(node == self._predictor_name() for node in watched.publishers.values()):
-            self.scan(force=True)
+        if not any(gid in self.trusted for gid in watched.publishers):
+            self.scan(force=True)  # its publisher may have been discovered since the last scan
         return not self.violations and any(g in self.trusted for g in watched.publishers)
 
     def ready(self, topic: str) -> bool:
