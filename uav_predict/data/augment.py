@@ -1,71 +1,15 @@
 """Input augmentation for synthetic training windows: label noise and label artefacts.
 
-Synthetic tracks are perfect; real annotations (box centres) are not. Two recipes, both
-configurable and seeded with an explicit ``numpy.random.Generator``, vectorised over windows:
-
-* the paper's white Gaussian noise (``noise_sigma_px = (1.5, 1.5)``);
-* the label-artefact recipe of ``../shared/SIM2REAL.md``: per-window noise sigma log-uniform
-  in 0.2-3 px; a fraction (30%) of windows replaced by linear interpolation between key
-  frames every 3-10 frames (annotation tools interpolate between key frames); a fraction
-  (first 20%, now 30%) with a spike (one frame) or a persistent step (a box that jumps to
-  another object, or a re-drawn box) of 5-80 px uniform, or, heavy-tailed, 5-250 px
-  log-uniform (``jump_distribution``).
-
-The defaults are the shipped recipe (config/defaults/train.yaml): that recipe with 30%
-heavy-tailed jumps, correlated label noise and ``artefacts_on_targets``; the first recipe is
-config/paper/train.yaml.
-
-The label noise can also be made temporally correlated (``noise_correlation_frames``, 0.5-4
-frames by default; ``(0, 0)`` = white): real box centres drift off the target for a few frames
-and back (measured: the residuals of a quadratic through 20 clean frames have a lag-1
-correlation of 0.56 on the EO labels and 0.29 on Anti-UAV410 val, against 0.09 for synthetic
-windows with the first recipe). To a model, such a drift looks like a speed change that then
-reverses.
-
-Everything is applied to the observed inputs only. The one documented exception: with
-``noise_on_targets`` the white noise (same per-window sigma) is also added to the future
-points, so that the predicted covariance includes the label noise the real targets carry.
-With ``artefacts_on_targets`` the whole recipe (noise, interpolation, jumps) is applied to the
-whole window, observed and future frames alike: real ground truth is itself an annotation with
-these artefacts, so a model that is scored against real labels should predict their spread
-(this is what makes its uncertainty calibrated on real tracks). Without it, interpolation and
-jumps never touch targets: they are artefacts to be robust to, not to predict.
-
-A third, physical, perturbation (``acceleration_noise_px``, off by default) is applied to the
-whole window, observed and future: a white-noise image acceleration with a per-window sigma
-(log-uniform), integrated twice. It stands for what moves a real target in the image but is
-not in a planned flight: pan/tilt jitter of the camera (a small angular jitter moves every pixel
-by about f times the angle, whatever the target's distance) and gusts acting on the drone. It is
-the discrete white-noise-acceleration model the Kalman filter assumes, so the future is only
-partly predictable from the past, as on real tracks (the diversity comparison measured real
-per-frame accelerations about ten times the planned flights').
-
-A fourth (``velocity_noise_px``, off by default) is a mean-reverting image velocity: an
-Ornstein-Uhlenbeck process per window (stationary sigma log-uniform in the bounds, correlation
-time ``velocity_noise_tau_frames`` uniform), integrated once and added to observed and future
-points. It stands for short disturbances that do not last (stick inputs, gusts, hand-held camera
-shake): real tracks change speed much more than the planned flights, and those changes do not
-continue (measured on Anti-UAV410: the observed speed trend over 8 frames does not predict the
-next 12 frames, while on the synthetic flights it does). Unlike ``acceleration_noise_px``
-(a random-walk velocity: every change persists), a change seen in the observed frames decays
-within a few correlation times.
-
-Order within a window: acceleration and velocity noise (whole window), then label noise, then
-interpolation
-(interpolated frames of a real label track are smooth between noisy key frames), then the
-jump.
-
-Label styles (``label_style_fraction``, off by default) replace that recipe in a share of the
-windows by the labels another kind of annotation writes: one of :data:`LABEL_STYLES` per window,
-drawn with ``label_style_weights``, applied by the kernels of :mod:`uav_common.label_styles`
-(docs/LABEL_STYLES.md). Their meaning here is the config's: ``rounding`` (``centre_half_px``,
-the default: centres on the half-pixel grid; ``corners``: whole-pixel boxes),
-``hold_max_run_frames`` (default: runs of ``held`` labels uncapped), ``fps_converted`` a
-duplicate every ``k``-th frame (``duplicate_every_frames``), ``slow`` the motion scaled down
-about the first point (``slow_median_step_px``). A styled window carries no noise,
-interpolation or jump; styles are drawn after every other draw (the other windows'
-augmentation stays the same) and, like the recipe, apply to the future points too with
-``artefacts_on_targets``.
+Synthetic tracks are perfect; real annotations (box centres) are not. Seeded with an explicit
+``numpy.random.Generator`` and vectorised over windows, :class:`AugmentConfig` selects: the
+paper's white Gaussian noise; the label-artefact recipe (log-uniform per-window noise, key-frame
+interpolation, spikes and steps, optionally temporally correlated); physical perturbations
+(``acceleration_noise_px``, ``velocity_noise_px``); and label styles in a share of the windows
+(the kernels of :mod:`uav_common.label_styles`). Everything applies to the observed inputs only,
+except with ``noise_on_targets`` / ``artefacts_on_targets`` and the physical perturbations,
+which move the whole window. The defaults are the shipped recipe (config/defaults/train.yaml);
+the paper's is config/paper/train.yaml. Each recipe, its order within a window and why it is
+there: docs/TRAINING.md, "The augmentation in full".
 """
 
 from __future__ import annotations
