@@ -1,6 +1,6 @@
 """Readers for Anti-UAV tracking annotations: bounding boxes in, box centres out.
 
-Two layouts are read (see ``../shared/data/README.md``):
+Two layouts are read (docs/EVALUATION.md, "Annotation formats"):
 
 - **txt** (Anti-UAV410, thermal infrared, 640x512): one line per video frame, ``x,y,w,h`` in
   pixels with ``(x, y)`` the top-left corner; ``0,0,0,0`` means the target is absent or

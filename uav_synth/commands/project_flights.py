@@ -3,9 +3,10 @@
 Writes Anti-UAV JSON annotations that ``uav-predict evaluate --annotations OUT`` scores (see
 :mod:`uav_synth.flight_logs` and docs/LABEL_STYLES.md). Validation only: never train on them.
 
-Example::
+Example (``LOGS``: a folder of flight logs, e.g. the EuRoC MAV ground truths; their format:
+docs/EVALUATION.md, "Annotation formats")::
 
-    uav-synth project-flights ../shared/data/flights_3d/euroc_mav --out data/euroc_ir \\
+    uav-synth project-flights LOGS --out data/euroc_ir \\
         --sensor ir --cameras 4 --fps 30 --style mixture --seed 0
 """
 
