@@ -89,10 +89,14 @@ def score(name: str, annotations: Path, work: Path,
         return {(r['model'], r['subset'], int(r['horizon'])): r for r in csv.DictReader(handle)}
 
 
+def ratio(rows: dict, model: str, subset: str, horizon: int) -> float:
+    """FDE of ``model`` over the Kalman filter's, on ``subset`` at ``horizon``."""
+    return (float(rows[(model, subset, horizon)]['fde_mean'])
+            / float(rows[('kalman_cv', subset, horizon)]['fde_mean']))
+
+
 def ratios(rows: dict, model: str, subset: str) -> str:
-    values = [float(rows[(model, subset, h)]['fde_mean'])
-              / float(rows[('kalman_cv', subset, h)]['fde_mean']) for h in HORIZONS]
-    return '/'.join(f'{v:.3f}' for v in values)
+    return '/'.join(f'{ratio(rows, model, subset, h):.3f}' for h in HORIZONS)
 
 
 def _errors(predictor: Any, observed_px: Any, truth: Any, steps: list[int]) -> Any:
@@ -189,15 +193,13 @@ def summary_rows(name: str, rows: dict) -> list[dict[str, Any]]:
     out = []
     for subset in ('all', 'clean'):
         for h in HORIZONS:
-            reference = float(rows[('kalman_cv', subset, h)]['fde_mean'])
-            own, raw = rows[('rnn_mdn', subset, h)], rows[('rnn_mdn_raw', subset, h)]
             out.append({
                 'set': name, 'subset': subset, 'horizon': h,
                 'windows': rows[('kalman_cv', subset, h)]['windows'],
-                'ratio_self_scored': f"{float(own['fde_mean']) / reference:.4f}",
-                'ratio_raw': f"{float(raw['fde_mean']) / reference:.4f}",
-                'hdr_2sigma_self_scored': own['hdr_coverage_2sigma'],
-                'hdr_2sigma_raw': raw['hdr_coverage_2sigma']})
+                'ratio_self_scored': f"{ratio(rows, 'rnn_mdn', subset, h):.4f}",
+                'ratio_raw': f"{ratio(rows, 'rnn_mdn_raw', subset, h):.4f}",
+                'hdr_2sigma_self_scored': rows[('rnn_mdn', subset, h)]['hdr_coverage_2sigma'],
+                'hdr_2sigma_raw': rows[('rnn_mdn_raw', subset, h)]['hdr_coverage_2sigma']})
     return out
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -95,7 +95,7 @@ class GraphTrust:
 
     # --- what is watched ------------------------------------------------------------------
 
-    def watch_inputs(self, topics: Mapping[str, Any] | list[str]) -> None:
+    def watch_inputs(self, topics: Iterable[str]) -> None:
         """Topics the evaluator publishes and the predictor reads: no one else may publish."""
         for topic in topics:
             self._topics[topic] = _Topic(topic, 'self')
