@@ -73,9 +73,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         msg = f'checkpoint {path} does not exist or is not a file'
         raise CheckpointError(msg)
     try:
-        if path.stat().st_size > MAX_CHECKPOINT_BYTES:
-            msg = (f'checkpoint {path} is {path.stat().st_size} bytes, more than any model '
-                   f'this project builds ({MAX_CHECKPOINT_BYTES} at most)')
+        size = path.stat().st_size
+        if size > MAX_CHECKPOINT_BYTES:
+            msg = (f'checkpoint {path} is {size} bytes, more than any model this project '
+                   f'builds ({MAX_CHECKPOINT_BYTES} at most)')
             raise CheckpointError(msg)
         # from memory: a read past the end of a BytesIO returns what is there, so a length
         # field claiming gigabytes (5 bytes suffice in the legacy pickle format) allocates
