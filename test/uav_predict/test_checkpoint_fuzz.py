@@ -205,3 +205,13 @@ def test_a_few_bytes_claiming_gigabytes_allocate_nothing(tmp_path: Path, length:
     with pytest.raises(CheckpointError) as info:
         load_predictor(path)
     assert '\n' not in str(info.value)
+
+
+def test_a_file_larger_than_any_model_is_refused_unread(tmp_path: Path) -> None:
+    from uav_predict.checkpoint import MAX_CHECKPOINT_BYTES
+
+    path = tmp_path / 'model.pt'
+    with path.open('wb') as handle:
+        handle.truncate(MAX_CHECKPOINT_BYTES + 1)  # sparse: nothing is written or read
+    with pytest.raises(CheckpointError, match='more than any model this project builds'):
+        load_predictor(path)
