@@ -89,9 +89,9 @@ def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
         if batched:
             keys = [target_key(TOPIC, i) for i in frame.ids.tolist()]
             batches = tracker.step_frame(TOPIC, frame.stamp_ns, frame.frame_id, keys,
-                                         frame.uv_px)
+                                         frame.uv_px, frame.ids)
             t2 = time.perf_counter()
-            prediction_batches_to_cloud([(frame.ids[b.positions], b.prediction)
+            prediction_batches_to_cloud([(b.labels, b.prediction, b.coast)
                                          for b in batches], msg.header.stamp, 'cam')
         else:
             results = tracker.step(frame.observations(TOPIC))

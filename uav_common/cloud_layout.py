@@ -38,7 +38,11 @@ DETECTION_SIZE_FIELDS = ('w', 'h')
 #: Float32 fields of a prediction point (after ``id`` in a track-prediction cloud).
 PREDICTION_FIELDS = ('step', 'component', 'weight', 'mean_u', 'mean_v',
                      'cov_uu', 'cov_uv', 'cov_vv')
-TRACK_PREDICTION_FIELDS = ('id', *PREDICTION_FIELDS)
+#: Uint32 field of every prediction point: frames since the track's last detection (0: the
+#: forecast was made at a detection; ``c > 0``: the track coasts through ``c`` missed frames).
+COAST_FIELD = 'coast'
+TRACK_PREDICTION_FIELDS = ('id', *PREDICTION_FIELDS, COAST_FIELD)
+_UINT_FIELDS = ('id', COAST_FIELD)
 #: Largest target id (the ``id`` field is uint32).
 MAX_TARGET_ID = 2**32 - 1
 
@@ -73,10 +77,10 @@ class CloudData:
 
 
 def _packed(names: Sequence[str]) -> tuple[np.dtype, tuple[Field, ...]]:
-    formats = ['<u4' if name == 'id' else '<f4' for name in names]
+    formats = ['<u4' if name in _UINT_FIELDS else '<f4' for name in names]
     dtype = np.dtype({'names': list(names), 'formats': formats})
     offsets = [4 * i for i in range(len(names))]  # packed: every field is 4 bytes
-    fields = tuple(Field(name, offset, UINT32 if name == 'id' else FLOAT32)
+    fields = tuple(Field(name, offset, UINT32 if name in _UINT_FIELDS else FLOAT32)
                    for name, offset in zip(names, offsets, strict=True))
     return dtype, fields
 
@@ -126,32 +130,35 @@ def pack_detections(ids: Sequence[int] | np.ndarray, uv_px: np.ndarray,
 
 
 def pack_track_predictions(batches: Sequence[tuple[Sequence[int] | np.ndarray, np.ndarray,
-                                                   np.ndarray, np.ndarray]]) -> CloudData:
+                                                   np.ndarray, np.ndarray,
+                                                   Sequence[int] | np.ndarray]]) -> CloudData:
     """Every track's forecast of one frame as cloud data, tracks in the order given.
 
     Args:
-        batches: ``(ids [b], mean_px [b, N, K, 2], cov_px2 [b, N, K, 2, 2], weight [b, N, K])``
-            per group of tracks with one horizon and component count (e.g. one predictor
-            call; ``K`` may differ between groups, ``b = 1`` packs a track on its own). Each
-            group is packed with a few array operations, whatever its size.
+        batches: ``(ids [b], mean_px [b, N, K, 2], cov_px2 [b, N, K, 2, 2], weight [b, N, K],
+            coast [b])`` per group of tracks with one horizon and component count (e.g. one
+            predictor call; ``K`` may differ between groups, ``b = 1`` packs a track on its
+            own; ``coast``: see :data:`COAST_FIELD`). Each group is packed with a few array
+            operations, whatever its size.
 
     Raises:
         CloudLayoutError: On ids out of the uint32 range or an id count that does not match.
     """
     sizes = []
-    for ids, _, _, weight in batches:
+    for ids, _, _, weight, _ in batches:
         _ids(ids, np.shape(weight)[0], 'forecasts')
         sizes.append(int(np.size(weight)))
     dtype, fields = _packed(TRACK_PREDICTION_FIELDS)
     points = np.empty(sum(sizes), dtype=dtype)
     start = 0
-    for (ids, mean_px, cov_px2, weight), size in zip(batches, sizes, strict=True):
+    for (ids, mean_px, cov_px2, weight, coast), size in zip(batches, sizes, strict=True):
         if size == 0:
             continue
         B, N, K = np.shape(weight)
         block = points[start:start + size]
         start += size
         block['id'] = np.repeat(_ids(ids, B, 'forecasts'), N * K)
+        block[COAST_FIELD] = np.repeat(np.asarray(coast, dtype=np.uint32).reshape(B), N * K)
         block['step'] = np.tile(np.repeat(np.arange(1, N + 1), K), B)
         block['component'] = np.tile(np.arange(K), B * N)
         block['weight'] = np.asarray(weight).reshape(-1)

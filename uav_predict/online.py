@@ -4,8 +4,10 @@ get every track's forecast. No ROS import.
 :class:`OnlinePredictor` wraps :class:`uav_predict.tracker.Tracker` exactly as the predictor
 node does (the same model loading, Kalman fallback for short tracks, self-scoring per
 camera), so its forecasts equal the node's for the same frames. Each camera is one group of
-tracks: a track ends when its id is absent for longer than ``max_gap_s`` or its stamp goes
-backwards, and starts again with its next detection. Example: the README's "Python" section.
+tracks. A track whose id is absent from a frame coasts: it gets a forecast for that frame
+(``Forecast.coast`` frames since its last detection) and keeps its history, for up to
+``max_coast_frames`` frames in a row; ``(nan, nan)`` ends it at once, and so do a stamp that
+goes backwards and a gap longer than ``max_gap_s``. Example: the README's "Python" section.
 """
 
 from __future__ import annotations
@@ -35,9 +37,9 @@ class Forecast:
         weight: ``[N, K]`` mixture weights (each step's sum to 1).
         source: The predictor that made it: the model, or the Kalman filter while the
             track is shorter than the model needs.
-        points: Detections of the track it was conditioned on.
-        coasting: True for a forecast made while the track was not detected (always False
-            until tracks coast through missed detections).
+        points: Frames of the track it was conditioned on (detected or missed).
+        coast: Frames since the track's last detection: 0 for a forecast made at a
+            detection, ``c > 0`` while the track coasts through ``c`` missed frames.
     """
 
     track_id: Hashable
@@ -47,7 +49,12 @@ class Forecast:
     weight: np.ndarray
     source: str
     points: int
-    coasting: bool = False
+    coast: int = 0
+
+    @property
+    def coasting(self) -> bool:
+        """True for a forecast made at a frame that missed the target."""
+        return self.coast > 0
 
     @property
     def point_px(self) -> np.ndarray:
@@ -69,6 +76,10 @@ class OnlinePredictor:
                  config: TrackerConfig | None = None, description: str = '') -> None:
         self.tracker = Tracker(config or TrackerConfig(), model, fallback)
         self.description = description or (model or fallback).name
+        # the tracker keeps an integer label per track: each id's, both ways
+        self._label_of: dict[Hashable, int] = {}
+        self._id_of: dict[int, Hashable] = {}
+        self._next_label = 0
 
     @classmethod
     def load(cls, model_dir: str | Path | None = None, *, use_model: bool = True,
@@ -101,10 +112,12 @@ class OnlinePredictor:
     def step(self, stamp_ns: int, detections: Mapping[Hashable, Sequence[float]],
              camera: str = 'camera') -> dict[Hashable, Forecast]:
         """Apply one frame of ``camera``: ``{track id: (u, v) pixels}`` of every target
-        detected at ``stamp_ns`` (integer nanoseconds, increasing per camera).
+        detected at ``stamp_ns`` (integer nanoseconds, increasing per camera); a live track
+        whose id is absent coasts, ``(nan, nan)`` ends the id's track.
 
         Returns:
-            ``{track id: Forecast}`` for every detection that got one.
+            ``{track id: Forecast}`` for every detection and every coasting track that got
+            one (detections first, in input order).
 
         Raises:
             UavPredictError: If ``stamp_ns`` is not an integer or a position is not two
@@ -120,11 +133,32 @@ class OnlinePredictor:
             msg = f'detections must map each track id to (u, v) pixels, got {detections!r}'
             raise UavPredictError(msg) from None
         keys = [f'{camera}\0{track_id!r}' for track_id in ids]
-        out: dict[Hashable, Forecast] = {}
-        for batch in self.tracker.step_frame(camera, int(stamp_ns), camera, keys, uv_px):
+        labels = np.array([self._label(track_id) for track_id in ids], dtype=np.int64)
+        made: list[tuple[int, Forecast]] = []
+        for batch in self.tracker.step_frame(camera, int(stamp_ns), camera, keys, uv_px,
+                                             labels):
             prediction = batch.prediction
-            for j, position in enumerate(batch.positions.tolist()):
-                out[ids[position]] = Forecast(
-                    ids[position], int(stamp_ns), prediction.mean_px[j], prediction.cov_px2[j],
-                    prediction.weight[j], batch.source, int(batch.lengths[j]))
-        return {track_id: out[track_id] for track_id in ids if track_id in out}
+            for j, (position, label) in enumerate(zip(batch.positions.tolist(),
+                                                      batch.labels.tolist(), strict=True)):
+                track_id = self._id_of[label]
+                made.append((position, Forecast(
+                    track_id, int(stamp_ns), prediction.mean_px[j], prediction.cov_px2[j],
+                    prediction.weight[j], batch.source, int(batch.lengths[j]),
+                    int(batch.coast[j]))))
+        made.sort(key=lambda item: item[0])
+        return {forecast.track_id: forecast for _, forecast in made}
+
+    def _label(self, track_id: Hashable) -> int:
+        """The integer label of ``track_id`` (labels of ended tracks are forgotten when
+        there are twice as many as live tracks, so ever-new ids cannot grow the maps)."""
+        label = self._label_of.get(track_id)
+        if label is None:
+            if len(self._id_of) > 2 * max(self.tracker.live_count, 512):
+                live = set(self.tracker.live_labels())
+                self._id_of = {k: v for k, v in self._id_of.items() if k in live}
+                self._label_of = {v: k for k, v in self._id_of.items()}
+            label = self._next_label
+            self._next_label += 1
+            self._label_of[track_id] = label
+            self._id_of[label] = track_id
+        return label

@@ -18,11 +18,12 @@ from uav_predict.predictors.base import Prediction
 #: Reasons in :attr:`TrackerStats.tracks_ended` that are evictions, not track ends.
 EVICTION_REASONS = ('timeout', 'idle')
 # Outcome of an observation's validation (before it meets its track), one code per
-# observation in an int array.
-VALID, NOT_SEEN, INFINITE, BAD_STAMP, BAD_SHAPE, BEYOND = range(6)
+# observation in an int array. NOT_SEEN (NaN) coasts a live track; ENDED is an explicit end.
+VALID, NOT_SEEN, INFINITE, BAD_STAMP, BAD_SHAPE, BEYOND, ENDED = range(7)
 #: Why an observation of each invalid outcome ends its key's track.
 END_REASON = {NOT_SEEN: 'not seen', INFINITE: 'not seen', BAD_STAMP: 'bad stamp',
-              BAD_SHAPE: 'invalid observation', BEYOND: 'invalid observation'}
+              BAD_SHAPE: 'invalid observation', BEYOND: 'invalid observation',
+              ENDED: 'ended'}
 
 
 #: Upper bounds of :class:`TrackerConfig`: a time in seconds, points kept per track, live
@@ -31,6 +32,7 @@ MAX_SECONDS = 3600.0
 MAX_HISTORY = 1000
 MAX_TRACKS = 100_000
 MAX_TRACK_POINTS = 10_000_000
+MAX_COAST_FRAMES = 100
 
 
 @dataclass(frozen=True)
@@ -49,11 +51,16 @@ class TrackerConfig:
             newest frame is evicted, seconds; ``max_gap_s`` if that is longer (so that
             eviction never changes a prediction).
         max_tracks: Most tracks alive at once; a new one beyond is refused (counted, logged).
+        max_coast_frames: A track that misses a detection (NaN, or its id absent from a
+            frame) coasts: it gets a forecast for that frame, marked with the frames since
+            its last detection, and keeps its history. After this many missed frames in a
+            row the next miss ends it (0: every miss ends its track). Default: the horizon.
 
     Ranges (``ros2 param describe`` shows them): ``max_gap_s`` and ``track_timeout_s`` in
     (0, :data:`MAX_SECONDS`], ``history`` 1..:data:`MAX_HISTORY`, ``max_tracks``
-    1..:data:`MAX_TRACKS`, and ``history x max_tracks <= MAX_TRACK_POINTS`` (the track
-    state's size: 160 MB of points at most).
+    1..:data:`MAX_TRACKS`, ``max_coast_frames`` 0..:data:`MAX_COAST_FRAMES`, and
+    ``(history + max_coast_frames) x max_tracks <= MAX_TRACK_POINTS`` (the track state's
+    size: 160 MB of points at most).
     """
 
     max_gap_s: float = ranged(0.25, 0.0, MAX_SECONDS, low_open=True, unit='seconds')
@@ -61,15 +68,18 @@ class TrackerConfig:
     self_scoring: bool = True
     track_timeout_s: float = ranged(1.0, 0.0, MAX_SECONDS, low_open=True, unit='seconds')
     max_tracks: int = ranged(1000, 1, MAX_TRACKS)
+    max_coast_frames: int = ranged(12, 0, MAX_COAST_FRAMES)
 
     def __post_init__(self) -> None:
         require_ranges(self)
         require(isinstance(self.self_scoring, bool), 'self_scoring', self.self_scoring,
                 'true or false')
-        # the track state is one [max_tracks, history, 2] array at most: bound its size
-        require(self.history * self.max_tracks <= MAX_TRACK_POINTS, 'history', self.history,
-                f'at most {MAX_TRACK_POINTS // self.max_tracks} with max_tracks='
-                f'{self.max_tracks} (history x max_tracks <= {MAX_TRACK_POINTS})')
+        # the track state is one [max_tracks, history + coast, 2] array at most: bound it
+        frames = self.history + self.max_coast_frames
+        require(frames * self.max_tracks <= MAX_TRACK_POINTS, 'history', self.history,
+                f'at most {MAX_TRACK_POINTS // self.max_tracks - self.max_coast_frames} with '
+                f'max_tracks={self.max_tracks} and max_coast_frames={self.max_coast_frames} '
+                f'((history + max_coast_frames) x max_tracks <= {MAX_TRACK_POINTS})')
 
 
 @dataclass(frozen=True)
@@ -79,22 +89,24 @@ class Observation:
     Attributes:
         key: Which target (the input topic name).
         stamp_ns: Camera frame time, integer nanoseconds.
-        uv_px: ``[2]`` pixel position; NaN when the target was not seen.
+        uv_px: ``[2]`` pixel position; NaN when the target was not seen (the track coasts).
         frame_id: The camera optical frame the pixels are in.
+        ended: The target's track ends here (an explicit end; ``uv_px`` is not read).
     """
 
     key: str
     stamp_ns: int
     uv_px: np.ndarray
     frame_id: str = ''
+    ended: bool = False
 
 
 def observation_arrays(observations: Sequence[Observation]
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(stamps [B] int64 ns, uv [B, 2] px, status [B])`` of ``observations``: ``status``
-    is ``BAD_STAMP`` for a stamp that is not an integer, ``BAD_SHAPE`` for a position that is
-    not two numbers (its ``uv`` NaN), else ``VALID`` (the positions are checked by
-    :func:`classify_positions`)."""
+    is ``BAD_STAMP`` for a stamp that is not an integer, ``ENDED`` for an explicit end,
+    ``BAD_SHAPE`` for a position that is not two numbers (its ``uv`` NaN), else ``VALID`` (the
+    positions are checked by :func:`classify_positions`)."""
     B = len(observations)
     stamps = np.zeros(B, dtype=np.int64)
     uv = np.full((B, 2), np.nan)
@@ -104,6 +116,9 @@ def observation_arrays(observations: Sequence[Observation]
             stamps[b] = int(observation.stamp_ns)
         except (TypeError, ValueError, OverflowError):
             status[b] = BAD_STAMP
+            continue
+        if observation.ended:
+            status[b] = ENDED
             continue
         try:
             one = np.asarray(observation.uv_px, dtype=float).reshape(-1)
@@ -139,9 +154,11 @@ class TrackPrediction:
     Attributes:
         observation: The observation predicted from (its stamp and frame stamp the output).
         track_id: Identifier of the track, unique within a :class:`Tracker`.
-        length: Points the prediction was conditioned on.
+        length: Frames of the track the prediction was conditioned on (detected or missed).
         source: ``name`` of the predictor that made it (the model or the fallback).
         prediction: ``B = 1`` prediction, steps 1..N frames after the observation.
+        coast: Frames since the track's last detection (0: the observation is one; the
+            track coasts while it is positive).
     """
 
     observation: Observation
@@ -149,6 +166,7 @@ class TrackPrediction:
     length: int
     source: str
     prediction: Prediction
+    coast: int = 0
 
 
 @dataclass(frozen=True)
@@ -156,11 +174,16 @@ class PredictionBatch:
     """Predictions for several observations of one step, made by one predictor call.
 
     Attributes:
-        positions: ``[b]`` indices of the observations in the step's input.
+        positions: ``[b]`` indices of the observations in the step's input (for
+            :meth:`~uav_predict.tracker.Tracker.step_frame`, indices past its ``keys`` are
+            tracks the frame missed, in the order of :attr:`labels`).
         track_ids: ``[b]`` their tracks.
-        lengths: ``[b]`` points each prediction was conditioned on.
+        lengths: ``[b]`` frames each prediction was conditioned on.
         source: ``name`` of the predictor that made them.
         prediction: ``B = b`` predictions (all of one horizon and component count).
+        coast: ``[b]`` frames since each track's last detection (0: detected now).
+        labels: ``[b]`` the caller's label of each track (``step_frame``'s ``labels``; -1
+            where none was given).
     """
 
     positions: np.ndarray
@@ -168,6 +191,8 @@ class PredictionBatch:
     lengths: np.ndarray
     source: str
     prediction: Prediction
+    coast: np.ndarray
+    labels: np.ndarray
 
     def __len__(self) -> int:
         return int(self.positions.size)
@@ -185,11 +210,12 @@ class TrackerStats:
     ``tracks_ended`` counts by reason, evictions (``timeout``: stamp time, ``idle``: the caller
     freed a silent input) included; ``refused_tracks`` counts observations that would have
     started a track beyond ``max_tracks``. ``predictions_by_source`` counts predictions per
-    predictor name.
+    predictor name; ``coasted`` counts the predictions made for missed frames.
     """
 
     observations: int = 0
     predictions: int = 0
+    coasted: int = 0
     tracks_started: int = 0
     tracks_ended: Counter[str] = field(default_factory=Counter)
     refused_tracks: int = 0

@@ -3,18 +3,21 @@
 The predictor node is a thin shell around :class:`Tracker`, which imports no ROS.
 
 Every input key (a topic, or a target id of a multi-target topic) carries one target at a
-time. A non-finite or malformed observation (counted in
-:attr:`TrackerStats.invalid_observations`) ends its key's track; a stamp not later than the
-previous one, or later by more than ``max_gap_s``, starts a new one. Tracks of a multi-target
-group idle for ``track_timeout_s`` are evicted without changing any prediction, so a replay
-equals an offline run; at most ``max_tracks`` live at once. The rules in full:
-docs/ROS_INTERFACE.md ("Track contract").
+time. A missed detection (NaN, or an id absent from its multi-target frame) does not end the
+track: it coasts, with a forecast for the missed frame, for up to ``max_coast_frames`` frames
+in a row. An explicit end, a malformed observation (counted in
+:attr:`TrackerStats.invalid_observations`) or one miss too many ends its key's track; a stamp
+not later than the previous one, or later by more than ``max_gap_s``, starts a new one. Tracks
+of a multi-target group idle for ``track_timeout_s`` are evicted without changing any
+prediction, so a replay equals an offline run; at most ``max_tracks`` live at once. The rules
+in full: docs/ROS_INTERFACE.md ("Track contract").
 
-Each track keeps its last ``history`` points as rows of one array. :meth:`Tracker.step`
-predicts for every valid observation: tracks with at least ``model.min_observations`` points
-in *one* ``model.predict`` call, shorter ones (and tracks in a camera whose image frame a
+Each track keeps its last frames (NaN rows: missed) as rows of one array. :meth:`Tracker.step`
+predicts for every valid observation and miss: tracks with at least ``model.min_observations``
+frames in *one* ``model.predict`` call, shorter ones (and tracks in a camera whose image frame a
 ``position_input`` model lacks, see :meth:`Tracker.set_image_frame`) with the fallback
-Kalman filter. A model that raises or returns non-finite values is replaced by the fallback
+Kalman filter. A coasting track's window is the frames up to its last detection plus those it
+coasted (:mod:`uav_predict.predictors.gaps`). A model that raises or returns non-finite values is replaced by the fallback
 for that batch; nothing non-finite is ever returned (such a prediction is dropped and counted
 in :attr:`TrackerStats.dropped_predictions`; guarded calls: :mod:`uav_predict.predictor_calls`).
 """
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,12 +34,14 @@ from uav_predict.camera_frames import CameraFrames
 from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictor_calls import PredictorCalls
 from uav_predict.predictors.base import Prediction, Predictor, uses_image_position
+from uav_predict.predictors.gaps import reads_gaps
 from uav_predict.self_scoring.online import SelfScoring, new_scoring
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.track_types import (
     BAD_STAMP,
     BEYOND,
     END_REASON,
+    ENDED,
     NOT_SEEN,
     VALID,
     Observation,
@@ -74,14 +80,16 @@ class Tracker:
         self._calls = PredictorCalls(model, fallback, self.stats)
         self._next_id = 0
         self.config = config
-        self._history = self._effective_history(config)
+        self._base, self._history = self._effective_history(config)
         # Track state, one row per live track (rows are reused; see _allocate):
         self._row_of: dict[str, int] = {}  # key -> row
         self._key_of: list[str | None] = []  # row -> key (None: free)
         self._free: list[int] = []
-        self._points = np.zeros((0, self._history, 2))  # [R, H, 2] px, newest last
-        self._length = np.zeros(0, dtype=np.int64)  # [R] points held (<= H)
-        self._count = np.zeros(0, dtype=np.int64)  # [R] points the track has had
+        self._points = np.zeros((0, self._history, 2))  # [R, H, 2] px, newest last, NaN: miss
+        self._length = np.zeros(0, dtype=np.int64)  # [R] frames held (<= H)
+        self._count = np.zeros(0, dtype=np.int64)  # [R] frames the track has had
+        self._coast = np.zeros(0, dtype=np.int64)  # [R] frames since the last detection
+        self._label = np.zeros(0, dtype=np.int64)  # [R] the caller's label, -1: none
         self._last_ns = np.zeros(0, dtype=np.int64)  # [R] stamp of the newest point
         self._track_id = np.zeros(0, dtype=np.int64)  # [R]
         self._group = np.zeros(0, dtype=np.int64)  # [R] group index, -1: none
@@ -97,19 +105,22 @@ class Tracker:
         elif self._scoring is None:
             self._scoring = new_scoring(self.model)
 
-    def _effective_history(self, config: TrackerConfig) -> int:
+    def _effective_history(self, config: TrackerConfig) -> tuple[int, int]:
+        """``(base, held)``: the frames a track's predictor reads while it is detected, and
+        the frames kept per track (``base`` plus those it may coast)."""
         needed = self.model.min_observations if self.model is not None else 1
-        return max(config.history, needed)
+        base = max(config.history, needed)
+        return base, base + config.max_coast_frames
 
     @property
     def history(self) -> int:
-        """Points kept per track."""
+        """Frames kept per track (detected or missed)."""
         return self._history
 
     def reconfigure(self, config: TrackerConfig) -> None:
         """Use ``config`` from now on; live tracks keep their (possibly trimmed) points."""
         self.config = config
-        history = self._effective_history(config)
+        self._base, history = self._effective_history(config)
         if history != self._history:
             R, H = self._points.shape[:2]
             points = np.zeros((R, history, 2))
@@ -136,8 +147,14 @@ class Tracker:
         return self._image_frames.get(frame_id)
 
     def live_tracks(self) -> dict[str, int]:
-        """``{key: number of points}`` of every live track."""
-        return {key: int(self._length[row]) for key, row in self._row_of.items()}
+        """``{key: frames its predictor reads}`` of every live track."""
+        return {key: int(min(self._length[row], self._base + self._coast[row]))
+                for key, row in self._row_of.items()}
+
+    def live_labels(self) -> list[int]:
+        """The labels (see :meth:`step_frame`) of every live track."""
+        return self._label[np.fromiter(self._row_of.values(), dtype=np.int64,
+                                       count=len(self._row_of))].tolist()
 
     @property
     def live_count(self) -> int:
@@ -168,6 +185,8 @@ class Tracker:
         self._points = grown(self._points, 0.0)
         self._length = grown(self._length, 0)
         self._count = grown(self._count, 0)
+        self._coast = grown(self._coast, 0)
+        self._label = grown(self._label, -1)
         self._last_ns = grown(self._last_ns, 0)
         self._track_id = grown(self._track_id, -1)
         self._group = grown(self._group, -1)
@@ -219,6 +238,8 @@ class Tracker:
         self._key_of[row] = key
         self._length[row] = 0
         self._count[row] = 0
+        self._coast[row] = 0
+        self._label[row] = -1
         self._last_ns[row] = stamp_ns
         self._track_id[row] = self._next_id
         self._group[row] = group
@@ -266,7 +287,9 @@ class Tracker:
 
         All model-ready windows are predicted in one ``model.predict`` call; shorter ones by
         the fallback, one call per length. A key may appear several times; each of its
-        observations is predicted from the track as it was right after that observation.
+        observations is predicted from the track as it was right after that observation. A
+        NaN observation of a live track is a missed frame: the track coasts and gets a
+        prediction (``coast > 0``).
 
         Returns:
             One entry per usable observation, in input order, except those whose prediction
@@ -275,38 +298,45 @@ class Tracker:
         """
         stamps, uv, status = observation_arrays(observations)
         batches = self._step([o.key for o in observations], stamps, uv,
-                             [o.frame_id for o in observations], status, -1)
+                             [o.frame_id for o in observations], status, -1, None)
         out: list[tuple[int, TrackPrediction]] = []
         for batch in batches:
             for j, position in enumerate(batch.positions.tolist()):
                 out.append((position, TrackPrediction(
                     observations[position], int(batch.track_ids[j]), int(batch.lengths[j]),
-                    batch.source, batch.prediction.select(slice(j, j + 1)))))
+                    batch.source, batch.prediction.select(slice(j, j + 1)),
+                    int(batch.coast[j]))))
         out.sort(key=lambda item: item[0])
         return [made for _, made in out]
 
     def step_frame(self, group: str, stamp_ns: int, frame_id: str, keys: Sequence[str],
-                   uv_px: np.ndarray) -> list[PredictionBatch]:
-        """Apply one multi-target camera frame and predict for each usable target.
+                   uv_px: np.ndarray, labels: np.ndarray | None = None
+                   ) -> list[PredictionBatch]:
+        """Apply one multi-target camera frame and predict for each usable target and for
+        each track of ``group`` the frame missed.
 
         The tracks of ``group`` (the detection topic) that the frame leaves more than
         ``track_timeout_s`` behind are evicted first; then every target is one observation
-        of its key, all in one batch as in :meth:`step`.
+        of its key and every live track of the group absent from ``keys`` a missed frame
+        (it coasts, or ends after ``max_coast_frames``), all in one batch as in :meth:`step`.
 
         Args:
             group: The input the frame came on.
             stamp_ns: Frame time, integer nanoseconds.
             frame_id: The camera optical frame.
             keys: ``[D]`` distinct track keys of the targets.
-            uv_px: ``[D, 2]`` pixel positions (NaN: the target was lost).
+            uv_px: ``[D, 2]`` pixel positions (NaN: the target's track ends here).
+            labels: ``[D]`` integers kept with each track and returned in
+                :attr:`PredictionBatch.labels` (e.g. the target ids), or None.
 
         Returns:
             The predictions in batches (one per predictor call that made them); their
-            ``positions`` index ``keys``.
+            ``positions`` index ``keys`` and then the missed tracks.
         """
         D = len(keys)
         uv = np.asarray(uv_px, dtype=float).reshape(D, 2)
         status = np.zeros(D, dtype=np.int64)
+        status[np.isnan(uv).any(axis=1)] = ENDED
         try:
             stamp = int(stamp_ns)
         except (TypeError, ValueError, OverflowError):
@@ -315,26 +345,50 @@ class Tracker:
         gid = self._gid(group)
         if status.size == 0 or status[0] != BAD_STAMP:
             self._evict_stale(gid, stamp)
-        return self._step(list(keys), np.full(D, stamp, dtype=np.int64), uv,
-                          [frame_id] * D, status, gid)
+        given = (np.full(D, -1, dtype=np.int64) if labels is None
+                 else np.asarray(labels, dtype=np.int64).reshape(D))
+        all_keys = list(keys)
+        missed = self._missed_rows(gid, all_keys) if status.size == 0 or status[0] != BAD_STAMP \
+            else np.zeros(0, dtype=np.int64)
+        if missed.size:
+            all_keys += [self._key_of[r] or '' for r in missed.tolist()]
+            uv = np.concatenate([uv, np.full((missed.size, 2), np.nan)])
+            status = np.concatenate([status, np.full(missed.size, NOT_SEEN, dtype=np.int64)])
+            given = np.concatenate([given, self._label[missed]])
+        n = len(all_keys)
+        return self._step(all_keys, np.full(n, stamp, dtype=np.int64), uv, [frame_id] * n,
+                          status, gid, given, received=D)
+
+    def _missed_rows(self, group: int, keys: list[str]) -> np.ndarray:
+        """The rows of ``group``'s live tracks whose key is not in ``keys``."""
+        rows = np.flatnonzero(self._group == group)
+        if rows.size == 0:
+            return rows
+        present = set(keys)
+        return np.array([r for r in rows.tolist() if self._key_of[r] not in present],
+                        dtype=np.int64)
 
     def _step(self, keys: list[str], stamps: np.ndarray, uv: np.ndarray,
-              frame_ids: list[str], status: np.ndarray, group: int) -> list[PredictionBatch]:
-        """The common body of :meth:`step` and :meth:`step_frame` (``group`` -1: none)."""
+              frame_ids: list[str], status: np.ndarray, group: int,
+              labels: np.ndarray | None, received: int | None = None) -> list[PredictionBatch]:
+        """The common body of :meth:`step` and :meth:`step_frame` (``group`` -1: none;
+        ``received``: how many of ``keys`` were input, the others are missed tracks)."""
         B = len(keys)
-        self.stats.observations += B
+        self.stats.observations += B if received is None else received
         if B == 0:
             return []
         status = classify_positions(uv, status)
         round_of = _rounds(keys)
         last_round = int(round_of.max())
         # per usable observation (over all rounds, in round order)
-        positions, rows_used, lengths, indices, windows_at, ids = [], [], [], [], [], []
+        positions, rows_used, lengths, indices, windows_at, ids, coasts = [], [], [], [], [], [], []
         rounds: list[np.ndarray] = []  # per round, the slice of the above it covers
         start = 0
         for r in range(last_round + 1):
             members, rows = self._apply_round(keys, np.flatnonzero(round_of == r), stamps, uv,
                                               status, group)
+            if labels is not None:
+                self._label[rows] = labels[members]
             n = members.size
             rounds.append(np.arange(start, start + n))
             start += n
@@ -342,6 +396,7 @@ class Tracker:
             rows_used.append(rows)
             lengths.append(self._length[rows].copy())
             indices.append(self._count[rows] - 1)
+            coasts.append(self._coast[rows].copy())
             ids.append(self._track_id[rows])  # (a later round may reuse a freed row)
             # each round's windows are read before the next round moves the points
             windows_at.append(self._points[rows].copy() if r < last_round else None)
@@ -353,28 +408,32 @@ class Tracker:
                   else np.concatenate([w if w is not None else self._points[r]
                                        for w, r in zip(windows_at, rows_used, strict=True)]))
         frame_of = [frame_ids[b] for b in position.tolist()]
-        return self._predict(position, np.concatenate(ids), np.concatenate(lengths),
-                             np.concatenate(indices), points, frame_of, rounds)
+        track = _Tracks(position, np.concatenate(ids), np.concatenate(lengths),
+                        np.concatenate(indices), np.concatenate(coasts), self._label[row])
+        return self._predict(track, points, frame_of, rounds)
 
     def _apply_round(self, keys: list[str], members: np.ndarray, stamps: np.ndarray,
                      uv: np.ndarray, status: np.ndarray, group: int
                      ) -> tuple[np.ndarray, np.ndarray]:
         """Apply the observations ``members`` (of distinct keys) to their tracks: invalid
-        ones end their track; a stamp that goes backwards or jumps a gap ends it and starts a
-        new one; the point is appended. Returns the observations that were appended and the
-        rows of their tracks."""
+        ones and explicit ends end their track, a miss coasts a live one (or ends it after
+        ``max_coast_frames``); a stamp that goes backwards or jumps a gap ends it (and a
+        detection starts a new one); the point (NaN for a miss) is appended. Returns the
+        observations that were appended and the rows of their tracks."""
         rows = np.fromiter((self._row_of.get(keys[b], -1) for b in members.tolist()),
                            dtype=np.int64, count=members.size)
         st = status[members]
-        for b in members[st != VALID].tolist():  # the track ends; nothing starts
+        missed = (st == NOT_SEEN) & (rows >= 0)
+        missed &= self._coast[np.where(rows >= 0, rows, 0)] < self.config.max_coast_frames
+        for b in members[(st != VALID) & ~missed].tolist():  # the track ends; nothing starts
             code = int(status[b])
-            if code not in (NOT_SEEN,):
+            if code not in (NOT_SEEN, ENDED):
                 self.stats.invalid_observations += 1
             self._end(keys[b], END_REASON[code])
             if code == BEYOND:
                 self._log_rejected(keys[b], uv[b])
-        ok = st == VALID
-        members, rows = members[ok], rows[ok]
+        ok = (st == VALID) | missed
+        members, rows, missed = members[ok], rows[ok], missed[ok]
         stamp = stamps[members]
         known = rows >= 0
         last = self._last_ns[np.where(known, rows, 0)]
@@ -385,27 +444,51 @@ class Tracker:
         for b in members[gap].tolist():
             self._end(keys[b], 'gap')
         rows = np.where(backwards | gap, -1, rows)
-        for j in np.flatnonzero(rows < 0).tolist():
+        for j in np.flatnonzero((rows < 0) & ~missed).tolist():
             b = int(members[j])
             rows[j] = self._start(keys[b], int(stamps[b]), group)
         accepted = rows >= 0
         members, rows, stamp = members[accepted], rows[accepted], stamp[accepted]
-        # append the new points (newest last)
+        # append the new points (newest last; NaN for a miss)
         self._points[rows, :-1] = self._points[rows, 1:]
         self._points[rows, -1] = uv[members]
         self._length[rows] = np.minimum(self._length[rows] + 1, self._history)
         self._count[rows] += 1
+        self._coast[rows] = np.where(missed[accepted], self._coast[rows] + 1, 0)
         self._last_ns[rows] = stamp
         return members, rows
 
-    def _predict(self, position: np.ndarray, track_id: np.ndarray, length: np.ndarray,
-                 index: np.ndarray, points: np.ndarray, frame_ids: list[str],
+    def _windows(self, track: _Tracks, points: np.ndarray, which: np.ndarray, base: int
+                 ) -> np.ndarray:
+        """The windows of the tracks ``which``: the last ``base`` frames up to each one's
+        last detection and the frames it coasted since (no more than the track has), NaN
+        before that, as one ``[b, width, 2]`` array."""
+        coast = track.coast[which]
+        frames = np.minimum(track.length[which], base + coast)
+        width = int(frames.max())
+        window = points[which, -width:]
+        if int(frames.min()) < width:
+            window = window.copy()
+            window[np.arange(width)[None, :] < (width - frames)[:, None]] = np.nan
+        return window
+
+    def _predict(self, track: _Tracks, points: np.ndarray, frame_ids: list[str],
                  rounds: list[np.ndarray]) -> list[PredictionBatch]:
-        """Predict the ``P`` usable observations: ``points [P, H, 2]`` px hold each window in
-        its last ``length`` rows; ``index`` is each point's index in its track."""
-        P = position.size
+        """Predict the ``P`` usable observations: ``points [P, H, 2]`` px hold each track's
+        frames in its last ``length`` rows (NaN: missed)."""
+        P = track.position.size
         needed = self.model.min_observations if self.model is not None else None
-        is_ready = (length >= needed) if needed is not None else np.zeros(P, dtype=bool)
+        if needed is None:
+            is_ready = np.zeros(P, dtype=bool)
+        else:
+            is_ready = track.length >= needed
+            if not reads_gaps(self.model):
+                is_ready &= np.isfinite(points[:, -needed:, 0]).all(axis=1)
+            elif self.config.max_coast_frames > 0:  # two detections to read a motion from
+                window = points[:, -(needed + int(track.coast.max())):, 0]
+                age = np.arange(window.shape[1])[::-1][None, :]
+                inside = (age < needed + track.coast[:, None]) & (age < track.length[:, None])
+                is_ready &= (np.isfinite(window) & inside).sum(axis=1) >= 2
         ready = np.flatnonzero(is_ready)
         short = list(np.flatnonzero(~is_ready).tolist())
         frames = None
@@ -415,47 +498,46 @@ class Tracker:
         out: list[PredictionBatch] = []
         if ready.size:
             assert self.model is not None and needed is not None
-            batch = points[ready, -needed:]  # [B, T, 2] px
+            batch = self._windows(track, points, ready, needed)  # [B, T (+ coast), 2] px
             result = self._calls.model_batch(batch, frames)
             if result is None:
                 short.extend(ready.tolist())
             elif self._scoring is not None:
-                out.extend(self._self_score(position, track_id, length, index, points,
-                                            frame_ids, rounds, ready, result, batch))
+                out.extend(self._self_score(track, points, frame_ids, rounds, ready, result,
+                                            batch))
             else:
-                out.append(self._batch(ready, position, track_id, length, self.model.name,
-                                       result))
+                out.append(track.batch(ready, self.model.name, result, self._base))
         if short:
-            short_rows = np.array(sorted(short), dtype=np.int64)
-            for L in np.unique(length[short_rows]).tolist():
-                members = short_rows[length[short_rows] == L]
-                made, keep = self._calls.fallback_batch(points[members, -L:])
-                if made is not None:
-                    out.append(self._batch(members[keep], position, track_id, length,
-                                           self.fallback.name, made))
+            out.extend(self._fallback(track, points, np.array(sorted(short), dtype=np.int64)))
         for made_batch in out:
             self.stats.predictions_by_source[made_batch.source] += len(made_batch)
             self.stats.predictions += len(made_batch)
+            self.stats.coasted += int(np.count_nonzero(made_batch.coast))
         return out
 
-    @staticmethod
-    def _batch(which: np.ndarray, position: np.ndarray, track_id: np.ndarray,
-               length: np.ndarray, source: str, prediction: Prediction) -> PredictionBatch:
-        return PredictionBatch(position[which], track_id[which], length[which], source,
-                               prediction)
+    def _fallback(self, track: _Tracks, points: np.ndarray, short: np.ndarray
+                  ) -> list[PredictionBatch]:
+        """The fallback's forecasts of the tracks ``short``, one call per window width."""
+        out = []
+        frames = np.minimum(track.length[short], self._base + track.coast[short])
+        for L in np.unique(frames).tolist():
+            members = short[frames == L]
+            made, keep = self._calls.fallback_batch(points[members, -L:])
+            if made is not None:
+                out.append(track.batch(members[keep], self.fallback.name, made, self._base))
+        return out
 
-    def _self_score(self, position: np.ndarray, track_id: np.ndarray, length: np.ndarray,
-                    index: np.ndarray, points: np.ndarray, frame_ids: list[str],
+    def _self_score(self, track: _Tracks, points: np.ndarray, frame_ids: list[str],
                     rounds: list[np.ndarray], ready: np.ndarray, result: Prediction,
                     batch: np.ndarray) -> list[PredictionBatch]:
         """The self-scored combination (:meth:`SelfScoring.score_rounds`) of the model's
         forecasts ``result`` of the ``ready`` observations and the fallback's on the same
         ``batch`` windows."""
         assert self._scoring is not None and self.model is not None
-        scored = self._scoring.score_rounds(rounds, track_id.tolist(), frame_ids, index,
-                                            points[:, -1], ready, result,
+        scored = self._scoring.score_rounds(rounds, track.track_id.tolist(), frame_ids,
+                                            track.index, points[:, -1], ready, result,
                                             self._calls.second_opinion(batch))
-        return [self._batch(which, position, track_id, length, self.model.name, made)
+        return [track.batch(which, self.model.name, made, self._base)
                 for which, made in scored]
 
     def _log_rejected(self, key: str, uv: np.ndarray) -> None:
@@ -464,6 +546,26 @@ class Tracker:
             LOG.warning('observation on %s at %s px is beyond %g px, not an image position '
                         '(%d invalid observations so far); its track ends', key, uv.tolist(),
                         MAX_COORDINATE_PX, count)
+
+
+@dataclass(frozen=True)
+class _Tracks:
+    """Per usable observation of one step: its position in the input, track, frames held,
+    index of the frame in its track, frames since the last detection and label."""
+
+    position: np.ndarray
+    track_id: np.ndarray
+    length: np.ndarray
+    index: np.ndarray
+    coast: np.ndarray
+    labels: np.ndarray
+
+    def batch(self, which: np.ndarray, source: str, prediction: Prediction, base: int
+              ) -> PredictionBatch:
+        """The batch of the tracks ``which`` (``base``: frames read while detected)."""
+        read = np.minimum(self.length[which], base + self.coast[which])
+        return PredictionBatch(self.position[which], self.track_id[which], read, source,
+                               prediction, self.coast[which], self.labels[which])
 
 
 def _rounds(keys: list[str]) -> np.ndarray:

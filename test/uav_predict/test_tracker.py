@@ -95,15 +95,59 @@ def test_all_ready_tracks_go_into_one_model_call_with_unchanged_results():
         np.testing.assert_allclose(r.prediction.cov_px2, alone.cov_px2, rtol=1e-4, atol=1e-4)
 
 
-def test_nan_ends_the_track_and_predicts_nothing():
+def test_a_nan_coasts_the_track_and_the_detection_continues_it():
     tracker = Tracker(TrackerConfig(), None, kalman())
     first = [tracker.step([o])[0].track_id for o in line('/a', range(3))]
     assert len(set(first)) == 1
-    assert tracker.step([obs('/a', 3, math.nan, math.nan)]) == []
-    assert '/a' not in tracker.live_tracks()
+    (coasting,) = tracker.step([obs('/a', 3, math.nan, math.nan)])
+    assert coasting.track_id == first[0] and coasting.coast == 1 and coasting.length == 4
+    # the coasting forecast is the filter's through the missed frame: step 1 of it is the
+    # step 2 of the forecast made at the last detection
+    window = np.array([o.uv_px for o in line('/a', range(3))])
+    np.testing.assert_allclose(coasting.prediction.mean_px[0, 0],
+                               kalman().predict(window[None]).mean_px[0, 1], atol=1e-9)
     (after,) = tracker.step(line('/a', range(4, 5)))
-    assert after.track_id != first[0] and after.length == 1
+    assert after.track_id == first[0] and after.coast == 0 and after.length == 5
+    assert tracker.stats.coasted == 1 and tracker.stats.tracks_ended['not seen'] == 0
+
+
+def test_misses_beyond_max_coast_frames_or_an_explicit_end_end_the_track():
+    tracker = Tracker(TrackerConfig(max_coast_frames=2), None, kalman())
+    (start,) = tracker.step(line('/a', range(1)))
+    coasts = [tracker.step([obs('/a', f, math.nan, math.nan)]) for f in (1, 2, 3)]
+    assert [c[0].coast for c in coasts[:2]] == [1, 2] and coasts[2] == []
+    assert '/a' not in tracker.live_tracks()
     assert tracker.stats.tracks_ended['not seen'] == 1
+    (again,) = tracker.step(line('/a', range(4, 5)))
+    assert again.track_id != start.track_id and again.length == 1
+    ended = Observation('/a', 5 * FRAME_NS, np.array([math.nan, math.nan]), 'cam', ended=True)
+    assert tracker.step([ended]) == [] and '/a' not in tracker.live_tracks()
+    assert tracker.stats.tracks_ended['ended'] == 1
+    # with max_coast_frames=0 every miss ends its track
+    strict = Tracker(TrackerConfig(max_coast_frames=0), None, kalman())
+    strict.step(line('/a', range(2)))
+    assert strict.step([obs('/a', 2, math.nan, math.nan)]) == []
+    assert strict.live_count == 0
+
+
+def test_a_coasting_model_track_reads_its_history_with_the_hole():
+    model = small_model(observed=4)
+    tracker = Tracker(TrackerConfig(self_scoring=False), model, kalman())
+    observations = line('/a', range(10))
+    seen = [o for f, o in enumerate(observations) if f not in (5, 8)]
+    made = []
+    for f, o in enumerate(observations):
+        miss = obs('/a', f, math.nan, math.nan)
+        made.append(tracker.step([miss if f in (5, 8) else o])[0])
+    assert [r.coast for r in made] == [0, 0, 0, 0, 0, 1, 0, 0, 1, 0]
+    assert {r.track_id for r in made} == {made[0].track_id}
+    assert all(r.source == 'rnn_mdn' for r in made[3:])
+    # at frame 8 the model read the window up to frame 7 (the hole at 5 filled) then coasted
+    window = np.array([o.uv_px for o in observations[:9]])
+    window[[5, 8]] = np.nan
+    alone = model.predict(window[None, -5:])
+    np.testing.assert_allclose(made[8].prediction.mean_px, alone.mean_px, atol=1e-4)
+    assert len(seen) == 8
 
 
 @pytest.mark.parametrize('offset_frames', [-1, 0])
@@ -170,7 +214,7 @@ def test_history_without_a_model_and_reconfigure():
     assert tracker.step(line('/a', range(8, 9)))[0].length == 3
     # the model's window wins over a smaller history
     with_model = Tracker(TrackerConfig(history=2), small_model(observed=6), kalman())
-    assert with_model.history == 6
+    assert with_model.history == 6 + TrackerConfig().max_coast_frames  # and what it may coast
 
 
 def test_a_position_model_gets_each_cameras_image_frame(caplog):

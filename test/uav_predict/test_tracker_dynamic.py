@@ -31,12 +31,12 @@ def frame(tracker: Tracker, f: int, ids: list[int], uv: np.ndarray | None = None
         uv = np.array([[100.0 + 3.0 * (f % 100) + 10.0 * (i % 40), 200.0 + 0.5 * (f % 100)]
                        for i in ids]).reshape(-1, 2)
     batches = tracker.step_frame(TOPIC, f * FRAME_NS if stamp_ns is None else stamp_ns,
-                                 'cam', [key(i) for i in ids], uv)
+                                 'cam', [key(i) for i in ids], uv, np.array(ids, dtype=np.int64))
     out = {}
     for batch in batches:
-        for j, position in enumerate(batch.positions.tolist()):
-            out[ids[position]] = (batch.source, int(batch.lengths[j]),
-                                  batch.prediction.select(slice(j, j + 1)))
+        for j, label in enumerate(batch.labels.tolist()):
+            out[label] = (batch.source, int(batch.lengths[j]),
+                          batch.prediction.select(slice(j, j + 1)), int(batch.coast[j]))
     return out
 
 
@@ -52,12 +52,14 @@ def test_new_config_fields_are_validated():
 def test_ids_appear_and_disappear_across_frames():
     tracker = Tracker(TrackerConfig(), None, kalman())
     assert set(frame(tracker, 1, [1, 2])) == {1, 2}
-    assert set(frame(tracker, 2, [2, 3])) == {2, 3}
-    got = frame(tracker, 3, [1, 2, 3])
-    assert {i: length for i, (_, length, _) in got.items()} == {1: 2, 2: 3, 3: 2}
+    got = frame(tracker, 2, [2, 3])  # 1 is missed: it coasts
+    assert {i: coast for i, (_, _, _, coast) in got.items()} == {1: 1, 2: 0, 3: 0}
+    got = frame(tracker, 3, [1, 2, 3])  # 1 is back, its missed frame in its history
+    assert {i: length for i, (_, length, _, _) in got.items()} == {1: 3, 2: 3, 3: 2}
     assert tracker.stats.tracks_started == 3
-    assert frame(tracker, 4, []) == {}  # nothing seen: no prediction, tracks stay
-    assert tracker.live_count == 3
+    got = frame(tracker, 4, [])  # nothing seen: every track coasts
+    assert {i: coast for i, (_, _, _, coast) in got.items()} == {1: 1, 2: 1, 3: 1}
+    assert tracker.live_count == 3 and tracker.stats.coasted == 4
 
 
 def test_nan_ends_a_track_and_a_backwards_stamp_restarts_it():
@@ -65,27 +67,28 @@ def test_nan_ends_a_track_and_a_backwards_stamp_restarts_it():
     for f in range(1, 4):
         frame(tracker, f, [7, 8])
     got = frame(tracker, 4, [7, 8], np.array([[math.nan, math.nan], [50.0, 60.0]]))
-    assert set(got) == {8}
-    assert tracker.stats.tracks_ended['not seen'] == 1
+    assert set(got) == {8}  # the NaN point of an id ends its track
+    assert tracker.stats.tracks_ended['ended'] == 1
     assert key(7) not in tracker.live_tracks()
     # the stream restarts a little earlier (within the timeout): 8 restarts, 7 starts anew
     got = frame(tracker, 3, [7, 8], stamp_ns=3 * FRAME_NS)
-    assert {i: length for i, (_, length, _) in got.items()} == {7: 1, 8: 1}
+    assert {i: length for i, (_, length, _, _) in got.items()} == {7: 1, 8: 1}
     assert tracker.stats.tracks_ended['stamp went backwards'] == 1
 
 
 def test_tracks_left_behind_by_their_topic_are_evicted_after_the_timeout():
     tracker = Tracker(TrackerConfig(track_timeout_s=0.5), None, kalman())
     frame(tracker, 1, [1, 2])
-    frame(tracker, 2, [2])
+    assert frame(tracker, 2, [2])[1][3] == 1  # 1 coasts
     assert tracker.live_count == 2
-    # 0.5 s after frame 1 (15 frames) the track of 1 is still within the timeout
-    frame(tracker, 16, [2])
-    assert key(1) in tracker.live_tracks()
-    frame(tracker, 17, [])  # an empty frame also moves the topic's clock
+    # 0.5 s after frame 2 (15 frames) both tracks are still within the timeout
+    frame(tracker, 17, [], stamp_ns=17 * FRAME_NS - 1)  # ... and end on the gap instead
+    assert tracker.stats.tracks_ended['gap'] == 2 and tracker.live_count == 0
+    frame(tracker, 18, [1, 2])
+    frame(tracker, 34, [2])  # 16 frames later: the tracks are evicted first, 2 starts anew
     assert set(tracker.live_tracks()) == {key(2)}
-    assert tracker.stats.tracks_ended['timeout'] == 1
-    assert tracker.stats.tracks_evicted == 1
+    assert tracker.stats.tracks_ended['timeout'] == 2
+    assert tracker.stats.tracks_evicted == 2
     # a restarted stream (stamps far back) evicts what is left of the old one
     frame(tracker, 1, [5], stamp_ns=FRAME_NS // 2)
     assert set(tracker.live_tracks()) == {key(5)}
@@ -103,10 +106,10 @@ def test_tracks_beyond_max_tracks_are_refused_and_counted(caplog):
     assert set(got) == {1, 2, 3}
     assert tracker.stats.refused_tracks == 2
     assert 'max_tracks' in caplog.text
-    got = frame(tracker, 2, [1, 4])  # still full: 4 is refused again, 1 goes on
-    assert set(got) == {1} and tracker.stats.refused_tracks == 3
+    got = frame(tracker, 2, [1, 4])  # still full: 4 is refused again, 1 goes on, 2, 3 coast
+    assert set(got) == {1, 2, 3} and tracker.stats.refused_tracks == 3
     frame(tracker, 3, [2], np.array([[math.nan, math.nan]]))  # 2 ends: room for one
-    assert set(frame(tracker, 4, [4, 5])) == {4}
+    assert set(frame(tracker, 4, [4, 5])) == {1, 3, 4}
     assert tracker.live_count == 3
 
 
@@ -114,7 +117,7 @@ def test_ten_thousand_distinct_ids_keep_the_state_bounded():
     model = small_model(observed=4)
     tracker = Tracker(TrackerConfig(track_timeout_s=0.3, max_gap_s=0.25), model, kalman())
     per_frame, life = 10, 6  # each id is seen for 6 frames, 10 ids per frame
-    timeout_frames = math.ceil(0.3 * 30) + 1
+    coast = TrackerConfig().max_coast_frames  # then coasts, and ends at its next miss
     peak = 0
     next_id = 0
     alive: list[tuple[int, int]] = []  # (id, frames left)
@@ -128,11 +131,11 @@ def test_ten_thousand_distinct_ids_keep_the_state_bounded():
         if next_id >= 10_000:
             break
     assert next_id >= 10_000
-    # live: those seen within the timeout (ids leave after `life` frames, evicted after it)
-    bound = per_frame * (timeout_frames + life) // life + per_frame
+    # live: those seen or coasting (ids leave after `life` frames, end `coast` frames later)
+    bound = per_frame * (coast + 1 + life) // life + per_frame
     assert peak <= bound, (peak, bound)
     assert tracker.stats.tracks_started == next_id
-    assert tracker.stats.tracks_evicted >= next_id - bound
+    assert sum(tracker.stats.tracks_ended.values()) >= next_id - bound
     # every per-track store is bounded by the peak, not by the ids seen
     assert len(tracker._row_of) == tracker.live_count
     assert tracker._length.size <= 2 * max(peak, 16)
@@ -143,21 +146,26 @@ def test_ten_thousand_distinct_ids_keep_the_state_bounded():
 
 def test_a_frame_equals_the_same_observations_through_step():
     """The batched frame path and the per-observation path are one implementation."""
-    a = Tracker(TrackerConfig(), small_model(observed=4), kalman())
-    b = Tracker(TrackerConfig(), small_model(observed=4), kalman())
+    a = Tracker(TrackerConfig(max_coast_frames=3), small_model(observed=4), kalman())
+    b = Tracker(TrackerConfig(max_coast_frames=3), small_model(observed=4), kalman())
     rng = np.random.default_rng(3)
-    for f in range(1, 15):
+    for f in range(1, 25):
         ids = sorted(rng.choice(6, size=rng.integers(0, 6), replace=False).tolist())
         uv = rng.uniform(0, 600, (len(ids), 2))
-        batches = a.step_frame(TOPIC, f * FRAME_NS, 'cam', [key(i) for i in ids], uv)
-        results = b.step([Observation(key(i), f * FRAME_NS, uv[j], 'cam')
-                          for j, i in enumerate(ids)])
+        keys = [key(i) for i in ids]
+        missed = [k for k in b.live_tracks() if k not in keys]  # the frame's misses
+        batches = a.step_frame(TOPIC, f * FRAME_NS, 'cam', keys, uv, np.array(ids, np.int64))
+        results = b.step([Observation(k, f * FRAME_NS, uv[j], 'cam') for j, k in enumerate(keys)]
+                         + [Observation(k, f * FRAME_NS, np.full(2, math.nan), 'cam')
+                            for k in missed])
         by_key = {r.observation.key: r for r in results}
-        rows = [(batch, j, p) for batch in batches for j, p in enumerate(batch.positions)]
-        assert sorted(key(ids[p]) for _, _, p in rows) == sorted(by_key)
-        for batch, j, p in rows:
-            expected = by_key[key(ids[p])]
+        rows = [(batch, j, int(label)) for batch in batches
+                for j, label in enumerate(batch.labels)]
+        assert sorted(key(label) for _, _, label in rows) == sorted(by_key)
+        for batch, j, label in rows:
+            expected = by_key[key(label)]
             assert batch.source == expected.source
+            assert int(batch.coast[j]) == expected.coast
             assert int(batch.lengths[j]) == expected.length
             np.testing.assert_array_equal(batch.prediction.mean_px[j],
                                           expected.prediction.mean_px[0])
@@ -189,7 +197,7 @@ def test_eviction_never_changes_a_prediction(frames):
         want = frame(keeping, f, order, uv)
         assert got.keys() == want.keys()
         for i in got:
-            assert got[i][:2] == want[i][:2]
+            assert got[i][:2] == want[i][:2] and got[i][3] == want[i][3]
             np.testing.assert_array_equal(got[i][2].mean_px, want[i][2].mean_px)
         assert evicting.live_count <= keeping.live_count
 
@@ -253,12 +261,13 @@ def test_any_frame_content_gives_finite_predictions_for_the_valid_targets(frames
     for advance, points in frames:
         f += advance
         uv = np.array(points, dtype=float).reshape(-1, 2)
+        live = {int(k.rpartition('#')[2]) for k in tracker.live_tracks()}
         got = frame(tracker, f, list(range(len(points))), uv)
         valid = {i for i, p in enumerate(uv) if np.isfinite(p).all() and np.abs(p).max() <= 1e5}
-        assert set(got) <= valid
-        for _, _, prediction in got.values():
+        assert set(got) <= valid | (live - set(range(len(points))))  # or coasting
+        for _, _, prediction, _ in got.values():
             assert np.isfinite(prediction.mean_px).all() and np.isfinite(prediction.cov_px2).all()
         assert tracker.live_count <= 4
     stats = tracker.stats
-    assert stats.predictions + stats.refused_tracks + stats.invalid_observations <= \
-        stats.observations
+    assert stats.predictions - stats.coasted + stats.refused_tracks + \
+        stats.invalid_observations <= stats.observations

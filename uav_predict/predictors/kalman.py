@@ -42,7 +42,11 @@ from filterpy.common import Q_discrete_white_noise
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
+from uav_predict.predictors.gaps import present_groups, present_rows
 from uav_predict.predictors.last_point import check_observed
+
+#: Forecast maps kept per pattern of missed frames (each a few kB; see KalmanCV._map).
+MAX_CACHED_PATTERNS = 1024
 
 
 @dataclass(frozen=True)
@@ -99,27 +103,39 @@ class KalmanCV:
 
     name = 'kalman_cv'
     min_observations = 1
+    reads_gaps = True  # coasts through missed frames (uav_predict.predictors.gaps)
 
     def __init__(self, config: KalmanConfig | None = None) -> None:
         self.config = config or KalmanConfig()
         self.horizon = self.config.horizon
         self.F, self.Q, self.H, self.R = cv_model(self.config)
-        #: Per observed length T: the forecast's linear map and covariance (see predict).
-        self._maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        #: Per pattern of detected frames: the forecast's linear map and covariance (_map).
+        self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
-    def filter(self, observed_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Posterior ``(x [B, 4], P [B, 4, 4])`` after updating on every observed point.
+    def filter(self, observed_px: np.ndarray, present: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior ``(x [B, 4], P [B, 4, 4])`` after the last frame of the window.
 
         Args:
-            observed_px: ``[B, T, 2]`` finite pixel positions, oldest first.
+            observed_px: ``[B, T, 2]`` pixel positions, oldest first; finite where
+                ``present``.
+            present: ``[T]`` the frames with a detection (the same for every track; None:
+                all). The filter starts at the first and coasts (predicts without an update)
+                through the others.
         """
-        observed = check_observed(observed_px, self.min_observations, self.name)
+        observed = check_observed(observed_px, self.min_observations, self.name,
+                                  gaps=present is not None)
+        T = observed.shape[1]
+        present = np.ones(T, dtype=bool) if present is None else np.asarray(present, bool)
         F, Q, H, R = self.F, self.Q, self.H, self.R
-        x, P = initial_state(observed[:, 0], self.config)
+        start = int(np.argmax(present))
+        x, P = initial_state(observed[:, start], self.config)
         identity = np.eye(4)
-        for t in range(1, observed.shape[1]):
+        for t in range(start + 1, T):
             x = x @ F.T
             P = F @ P @ F.T + Q  # [B, 4, 4]
+            if not present[t]:
+                continue
             PHt = P @ H.T  # [B, 4, 2]
             S = H @ PHt + R  # [B, 2, 2] innovation covariance, px^2
             K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # [B, 4, 2]
@@ -144,26 +160,54 @@ class KalmanCV:
             cov += R
         return Prediction.gaussian(mean, cov)
 
-    def _linear_forecast(self, observed: np.ndarray) -> Prediction:
-        """:meth:`filter` then :meth:`forecast`, as one matrix product.
+    def _map(self, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The forecast's linear map ``[2n, N*2]`` of the ``n`` detected frames' values, and
+        its covariance ``[1, N, 1, 2, 2]``, for windows with detections at ``present [T]``.
 
         The filter's gains and covariances do not depend on the data (``P`` evolves the same
-        way for every track of ``T`` points), and the state starts at the first point with
-        zero velocity, so the forecast mean is a linear map of the ``2T`` observed values and
-        its covariance a constant; both are computed once per ``T`` by filtering the unit
-        vectors.
+        way for every track with the same frames detected), and the state starts at the first
+        detection with zero velocity, so the forecast mean is a linear map of the observed
+        values and its covariance a constant; both are computed once per pattern by filtering
+        the unit vectors (the last :data:`MAX_CACHED_PATTERNS` patterns are kept).
         """
-        B, T = observed.shape[:2]
-        cached = self._maps.get(T)
+        start = int(np.argmax(present))
+        key = present[start:].tobytes()
+        cached = self._maps.get(key)
         if cached is None:
-            basis = np.eye(2 * T).reshape(2 * T, T, 2)  # unit i: value 1 at (t, d) = divmod
-            made = self.forecast(*self.filter(basis))
-            cached = (made.mean_px[:, :, 0, :].reshape(2 * T, -1), made.cov_px2[:1])
-            self._maps[T] = cached
-        gain, cov = cached  # [2T, N*2], [1, N, 1, 2, 2]
-        mean = (observed.reshape(B, 2 * T) @ gain).reshape(B, self.horizon, 1, 2)
+            frames = np.flatnonzero(present[start:])
+            n, T = frames.size, present.size - start
+            basis = np.zeros((2 * n, T, 2))
+            basis.reshape(2 * n, T * 2)[np.arange(2 * n),
+                                        (frames[:, None] * 2 + np.arange(2)).reshape(-1)] = 1.0
+            made = self.forecast(*self.filter(basis, present[start:]))
+            cached = (made.mean_px[:, :, 0, :].reshape(2 * n, -1), made.cov_px2[:1])
+            if len(self._maps) >= MAX_CACHED_PATTERNS:
+                del self._maps[next(iter(self._maps))]
+            self._maps[key] = cached
+        return cached
+
+    def _linear_forecast(self, observed: np.ndarray, present: np.ndarray) -> Prediction:
+        """:meth:`filter` then :meth:`forecast` of ``observed [B, T, 2]`` with detections at
+        ``present [T]``, as one matrix product (see :meth:`_map`)."""
+        B = observed.shape[0]
+        gain, cov = self._map(present)  # [2n, N*2], [1, N, 1, 2, 2]
+        values = observed[:, present].reshape(B, -1)
+        mean = (values @ gain).reshape(B, self.horizon, 1, 2)
         return Prediction(mean, np.broadcast_to(cov, (B, *cov.shape[1:])).copy(),
                           np.ones((B, self.horizon, 1)))
+
+    def _forecast_windows(self, observed: np.ndarray) -> Prediction:
+        """The forecasts of windows that may have missed frames, one product per pattern."""
+        B, T, _ = observed.shape
+        if np.isfinite(observed).all():
+            return self._linear_forecast(observed, np.ones(T, dtype=bool))
+        present = present_rows(observed, self.name)
+        N = self.horizon
+        mean, cov = np.empty((B, N, 1, 2)), np.empty((B, N, 1, 2, 2))
+        for tracks, frames in present_groups(present):
+            made = self._linear_forecast(observed[tracks], present[tracks[0]])
+            mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
+        return Prediction(mean, cov, np.ones((B, N, 1)))
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
@@ -173,14 +217,14 @@ class KalmanCV:
             UavPredictError: If ``observed_px`` violates the Predictor contract, or the
                 forecast of a track is not finite (observations too large to extrapolate).
         """
-        observed = check_observed(observed_px, self.min_observations, self.name)
+        observed = check_observed(observed_px, self.min_observations, self.name, gaps=True)
         with np.errstate(over='ignore', invalid='ignore'):  # checked below instead
-            prediction = self._linear_forecast(observed)
+            prediction = self._forecast_windows(observed)
         bad = ~(np.isfinite(prediction.mean_px).all(axis=(1, 2, 3))
                 & np.isfinite(prediction.cov_px2).all(axis=(1, 2, 3, 4)))
         if bad.any():
             tracks = np.flatnonzero(bad)
-            largest = float(np.abs(np.asarray(observed_px, float)[tracks]).max())
+            largest = float(np.nanmax(np.abs(np.asarray(observed_px, float)[tracks])))
             msg = (f'{self.name}: forecast of track(s) {tracks[:10].tolist()} is not finite '
                    f'(observations up to {largest:.3g} px are too large to extrapolate)')
             raise UavPredictError(msg)

@@ -16,14 +16,19 @@ import numpy as np
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
+from uav_predict.predictors.gaps import present_groups, present_rows
 
 
-def check_observed(observed_px: np.ndarray, min_observations: int, name: str) -> np.ndarray:
+def check_observed(observed_px: np.ndarray, min_observations: int, name: str, *,
+                   gaps: bool = False) -> np.ndarray:
     """``observed_px`` as a float ``[B, T, 2]`` array, validated against the Predictor contract.
+
+    ``gaps``: NaN rows (missed frames, :mod:`uav_predict.predictors.gaps`) are accepted; the
+    caller checks them with :func:`~uav_predict.predictors.gaps.present_rows`.
 
     Raises:
         UavPredictError: If the shape is wrong, ``T < min_observations`` or a value is not
-            finite.
+            finite (not NaN, with ``gaps``).
     """
     observed = np.asarray(observed_px, dtype=float)
     if observed.ndim != 3 or observed.shape[2] != 2:
@@ -33,7 +38,7 @@ def check_observed(observed_px: np.ndarray, min_observations: int, name: str) ->
         msg = (f'{name}: needs at least {min_observations} observed points, '
                f'got {observed.shape[1]}')
         raise UavPredictError(msg)
-    if not np.all(np.isfinite(observed)):
+    if not np.all(np.isfinite(observed) | (gaps & np.isnan(observed))):
         msg = f'{name}: observed_px contains NaN or inf'
         raise UavPredictError(msg)
     return observed
@@ -81,8 +86,11 @@ class ClosedFormBaseline:
         self.config = config or self.config_class()
         self.horizon = self.config.horizon
 
-    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The forecast of validated ``observed`` ``[B, T, 2]`` px.
+    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The forecast of validated detections ``observed`` ``[B, n, 2]`` px made at frames
+        ``t [n]`` (increasing), from frame ``now >= t[-1]`` (``t = 0 .. n - 1 = now`` for a
+        window without misses).
 
         Returns:
             ``[B, N, 2]`` px means, ``[B, 2]`` px^2 per-axis noise variance before the floor,
@@ -93,8 +101,20 @@ class ClosedFormBaseline:
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
         """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used)."""
-        observed = check_observed(observed_px, self.min_observations, self.name)
-        mean, noise_sq, inflation = self._extrapolate(observed)
+        observed = check_observed(observed_px, self.min_observations, self.name, gaps=True)
+        B, T, _ = observed.shape
+        if np.isfinite(observed).all():
+            return self._forecast(observed, np.arange(T), T - 1)
+        present = present_rows(observed, self.name)
+        N = self.horizon
+        mean, cov = np.empty((B, N, 1, 2)), np.empty((B, N, 1, 2, 2))
+        for tracks, frames in present_groups(present):
+            made = self._forecast(observed[tracks][:, frames], frames, T - 1)
+            mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
+        return Prediction(mean, cov, np.ones((B, N, 1)))
+
+    def _forecast(self, observed: np.ndarray, t: np.ndarray, now: int) -> Prediction:
+        mean, noise_sq, inflation = self._extrapolate(observed, t, now)
         noise_sq = np.maximum(noise_sq, self.config.min_sigma_px ** 2)
         var = noise_sq[:, None, :] * inflation[None, :, None]  # [B, N, 2] px^2
         return Prediction.gaussian(mean, diagonal_cov(var))
@@ -115,13 +135,17 @@ class LastPoint(ClosedFormBaseline):
 
     name = 'last_point'
     min_observations = 1
+    reads_gaps = True
     config_class = LastPointConfig
 
-    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        B, T, _ = observed.shape
+    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        B, n, _ = observed.shape
         N = self.horizon
         mean = np.repeat(observed[:, -1:, :], N, axis=1)  # [B, N, 2] px
-        # [B, 2] px^2 mean squared per-frame displacement
-        step_sq = np.mean(np.diff(observed, axis=1) ** 2, axis=1) if T >= 2 else np.zeros((B, 2))
-        steps = np.arange(1, N + 1, dtype=float)
+        # [B, 2] px^2 mean squared displacement per frame (a random walk's, across a miss)
+        gaps = np.diff(t).astype(float)[None, :, None]
+        step_sq = (np.mean(np.diff(observed, axis=1) ** 2 / gaps, axis=1) if n >= 2
+                   else np.zeros((B, 2)))
+        steps = now - t[-1] + np.arange(1, N + 1, dtype=float)
         return mean, step_sq, steps ** 2

@@ -42,23 +42,28 @@ class LinearLeastSquares(ClosedFormBaseline):
 
     name = 'linear'
     min_observations = 2
+    reads_gaps = True
     config_class = LinearConfig
 
-    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        B, T, _ = observed.shape
-        t = np.arange(T, dtype=float)
-        t_centered = t - t.mean()  # [T] frames
+    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        B, n, _ = observed.shape
+        frames = t.astype(float)
+        t_centered = frames - frames.mean()  # [n] frames
         s_tt = float(np.sum(t_centered ** 2))
         mean_point = observed.mean(axis=1)  # [B, 2] px
-        slope = np.einsum('t,btd->bd', t_centered, observed) / s_tt  # [B, 2] px/frame
+        if s_tt > 0:  # (one detection left by misses: no slope)
+            slope = np.einsum('t,btd->bd', t_centered, observed) / s_tt  # [B, 2] px/frame
+        else:
+            slope = np.zeros((B, 2))
         fitted = mean_point[:, None, :] + t_centered[None, :, None] * slope[:, None, :]
-        if T > 2:
-            noise_sq = np.sum((observed - fitted) ** 2, axis=1) / (T - 2)  # [B, 2] px^2
+        if n > 2:
+            noise_sq = np.sum((observed - fitted) ** 2, axis=1) / (n - 2)  # [B, 2] px^2
         else:
             noise_sq = np.zeros((B, 2))
-        future_t = (T - 1 + np.arange(1, self.horizon + 1, dtype=float)) - t.mean()  # [N]
+        future_t = (now + np.arange(1, self.horizon + 1, dtype=float)) - frames.mean()  # [N]
         mean = mean_point[:, None, :] + future_t[None, :, None] * slope[:, None, :]
-        inflation = 1.0 + 1.0 / T + future_t ** 2 / s_tt  # [N]
+        inflation = 1.0 + 1.0 / n + (future_t ** 2 / s_tt if s_tt > 0 else 0.0)  # [N]
         return mean, noise_sq, inflation
 
 
@@ -67,14 +72,19 @@ class LinearLastTwo(ClosedFormBaseline):
 
     name = 'linear_last2'
     min_observations = 2
+    reads_gaps = True
     config_class = LinearConfig
 
-    def _extrapolate(self, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        B, T, _ = observed.shape
-        velocity = observed[:, -1] - observed[:, -2]  # [B, 2] px/frame
-        steps = np.arange(1, self.horizon + 1, dtype=float)  # [N]
+    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        B, n, _ = observed.shape
+        if n >= 2:  # px/frame, across the misses between the two
+            velocity = (observed[:, -1] - observed[:, -2]) / float(t[-1] - t[-2])
+        else:
+            velocity = np.zeros((B, 2))
+        steps = now - t[-1] + np.arange(1, self.horizon + 1, dtype=float)  # [N]
         mean = observed[:, -1:, :] + steps[None, :, None] * velocity[:, None, :]
-        if T >= 3:
+        if n >= 3:
             second = observed[:, 2:] - 2.0 * observed[:, 1:-1] + observed[:, :-2]
             noise_sq = np.mean(second ** 2, axis=1) / 6.0  # [B, 2] px^2
         else:

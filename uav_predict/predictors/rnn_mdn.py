@@ -37,6 +37,7 @@ from uav_predict.ensemble_network import FusedMdnLstm, StackedMdnLstm, ensemble_
 from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import MdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
+from uav_predict.predictors.gaps import predict_with_gaps
 
 MODEL_FILE = 'model.pt'
 PARTIAL_MODEL_FILE = 'model.partial.pt'  # an unfinished run's best (uav_predict.training)
@@ -54,6 +55,7 @@ class RnnMdnPredictor:
     """
 
     name = 'rnn_mdn'
+    reads_gaps = True
 
     def __init__(self, model: MdnLstm | FusedMdnLstm, *, num_threads: int | None = None) -> None:
         self.model = model.eval()
@@ -68,14 +70,21 @@ class RnnMdnPredictor:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`.
 
         Args:
-            observed_px: ``[B, T, 2]`` pixels, finite, ``T >= min_observations``; only the
-                last ``min_observations`` points are used.
+            observed_px: ``[B, T, 2]`` pixels, ``T >= min_observations``; the last
+                ``min_observations`` points are used, the frames before them only when a
+                track coasts (NaN rows: missed frames, :mod:`uav_predict.predictors.gaps`).
             frames: The tracks' image frames; required if the model has ``position_input``.
 
         Raises:
-            UavPredictError: On a wrong shape, too few points or non-finite values, or
+            UavPredictError: On a wrong shape, too few points or infinite values, or
                 missing or mismatched frames for a ``position_input`` model.
         """
+        return predict_with_gaps(observed_px, self.min_observations, self.name,
+                                 self._predict_complete, frames)
+
+    def _predict_complete(self, observed_px: np.ndarray, frames: ImageFrames | None
+                          ) -> Prediction:
+        """:meth:`predict` of windows whose last ``min_observations`` frames are detected."""
         window = _checked_window(observed_px, self.min_observations, self.name)
         if self.num_threads is not None and torch.get_num_threads() != self.num_threads:
             torch.set_num_threads(self.num_threads)
@@ -170,6 +179,7 @@ class EnsemblePredictor:
     """
 
     name = 'rnn_mdn'
+    reads_gaps = True
 
     def __init__(self, members: Sequence[RnnMdnPredictor], *,
                  experts: Sequence[Sequence[int]] | None = None,
@@ -243,7 +253,13 @@ class EnsemblePredictor:
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
-        """See :meth:`uav_predict.predictors.base.Predictor.predict`."""
+        """See :meth:`uav_predict.predictors.base.Predictor.predict` (and
+        :meth:`RnnMdnPredictor.predict` for missed frames)."""
+        return predict_with_gaps(observed_px, self.min_observations, self.name,
+                                 self._predict_complete, frames)
+
+    def _predict_complete(self, observed_px: np.ndarray, frames: ImageFrames | None
+                          ) -> Prediction:
         if self.stacked is not None:
             return self._regroup(self._predict_stacked(self.stacked, observed_px, frames))
         if self.fused is not None and len(observed_px) <= self.fuse_max_tracks:

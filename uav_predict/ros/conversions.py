@@ -40,6 +40,7 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from uav_common.cloud_layout import (
+    COAST_FIELD,
     FLOAT32,
     PREDICTION_FIELDS,
     CloudData,
@@ -53,10 +54,12 @@ from uav_common.cloud_layout import (
     unpack_track_predictions,
 )
 from uav_common.ros.messages import MessageError, ns_to_stamp, valid_stamp_ns
+from uav_common.track_contract import END_OF_TRACK_Z
 from uav_predict.predictors.base import Prediction
 from uav_predict.tracker import Observation
 
-_PREDICTION_DTYPE = np.dtype([(name, '<f4') for name in PREDICTION_FIELDS])
+_PREDICTION_DTYPE = np.dtype([*((name, '<f4') for name in PREDICTION_FIELDS),
+                              (COAST_FIELD, '<u4')])
 _NS_PER_S = 1_000_000_000
 
 
@@ -73,22 +76,24 @@ def seconds_to_stamp(stamp_s: float) -> Time:
 # --- observations ------------------------------------------------------------------------------
 
 def observation_to_msg(stamp_ns: int, uv_px: np.ndarray | tuple[float, float],
-                       frame_id: str) -> PointStamped:
-    """A pixel observation (NaN = not seen) as ``geometry_msgs/PointStamped``."""
-    u, v = (float(x) for x in uv_px)
+                       frame_id: str, *, ended: bool = False) -> PointStamped:
+    """A pixel observation (NaN = not seen) as ``geometry_msgs/PointStamped``; ``ended``:
+    the end-of-track marker instead (NaN pixels, ``point.z`` = :data:`END_OF_TRACK_Z`)."""
+    u, v = (math.nan, math.nan) if ended else (float(x) for x in uv_px)
     msg = PointStamped()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
     msg.point.x = u
     msg.point.y = v
-    msg.point.z = 0.0
+    msg.point.z = END_OF_TRACK_Z if ended else 0.0
     return msg
 
 
 def msg_to_observation(msg: PointStamped, key: str) -> Observation:
     """An observation message as a tracker :class:`~uav_predict.tracker.Observation` of ``key``.
 
-    A non-finite u or v is passed on as NaN (the tracker ends the track).
+    A non-finite u or v is passed on as NaN (a missed frame: the track coasts); with
+    ``point.z`` = :data:`END_OF_TRACK_Z` it is an explicit end of the track.
 
     Raises:
         MessageError: For a stamp no output can carry (see :func:`valid_stamp_ns`); the
@@ -98,7 +103,8 @@ def msg_to_observation(msg: PointStamped, key: str) -> Observation:
     u, v = float(msg.point.x), float(msg.point.y)
     if not (math.isfinite(u) and math.isfinite(v)):
         u = v = math.nan
-    return Observation(key, stamp_ns, np.array([u, v]), msg.header.frame_id)
+    ended = math.isnan(u) and msg.point.z == END_OF_TRACK_Z
+    return Observation(key, stamp_ns, np.array([u, v]), msg.header.frame_id, ended)
 
 
 def camera_info_to_frame(msg: CameraInfo) -> tuple[str, tuple[float, float], float]:
@@ -134,12 +140,14 @@ def _header(stamp: Time | int, frame_id: str) -> Header:
 
 
 def _prediction_fields() -> list[PointField]:
-    return [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
-            for i, name in enumerate(PREDICTION_FIELDS)]
+    return [*(PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+              for i, name in enumerate(PREDICTION_FIELDS)),
+            PointField(name=COAST_FIELD, offset=4 * len(PREDICTION_FIELDS),
+                       datatype=PointField.UINT32, count=1)]
 
 
 def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str,
-                        index: int = 0) -> PointCloud2:
+                        index: int = 0, coast: int = 0) -> PointCloud2:
     """Track ``index`` of ``prediction`` as a PointCloud2 in the documented layout.
 
     Args:
@@ -147,6 +155,7 @@ def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str
         stamp: The observation's stamp (``Time`` or integer nanoseconds).
         frame_id: The observation's frame.
         index: Which of the ``B`` tracks.
+        coast: Frames since the track's last detection (the ``coast`` field).
     """
     mean = prediction.mean_px[index]  # [N, K, 2] px
     cov = prediction.cov_px2[index]  # [N, K, 2, 2] px^2
@@ -161,6 +170,7 @@ def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str
     points['cov_uu'] = cov[..., 0, 0].reshape(-1)
     points['cov_uv'] = cov[..., 0, 1].reshape(-1)
     points['cov_vv'] = cov[..., 1, 1].reshape(-1)
+    points[COAST_FIELD] = coast
     msg = PointCloud2()
     msg.header = _header(stamp, frame_id)
     msg.height = 1
@@ -170,7 +180,7 @@ def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str
     msg.point_step = _PREDICTION_DTYPE.itemsize
     msg.row_step = msg.point_step * msg.width
     msg.data = array.array('B', points.tobytes())
-    msg.is_dense = bool(np.isfinite(points.view('<f4')).all())
+    msg.is_dense = all(bool(np.isfinite(points[name]).all()) for name in PREDICTION_FIELDS)
     return msg
 
 
@@ -272,9 +282,11 @@ def cloud_to_detections(msg: PointCloud2) -> Detections:
 
 
 def track_predictions_to_cloud(ids: Sequence[int], predictions: Sequence[Prediction],
-                               stamp: Time | int, frame_id: str) -> PointCloud2:
-    """The ``B = 1`` forecasts of one frame's tracks (``ids[i]`` for ``predictions[i]``) as
-    one track-prediction PointCloud2; none = an empty cloud.
+                               stamp: Time | int, frame_id: str,
+                               coast: Sequence[int] | None = None) -> PointCloud2:
+    """The ``B = 1`` forecasts of one frame's tracks (``ids[i]`` for ``predictions[i]``,
+    made ``coast[i]`` frames after its last detection, default 0) as one track-prediction
+    PointCloud2; none = an empty cloud.
 
     Raises:
         MessageError: On ids out of the uint32 range or a count mismatch.
@@ -283,8 +295,10 @@ def track_predictions_to_cloud(ids: Sequence[int], predictions: Sequence[Predict
         msg = f'{len(ids)} ids for {len(predictions)} forecasts'
         raise MessageError(msg)
     try:
-        data = pack_track_predictions([([track_id], p.mean_px[:1], p.cov_px2[:1], p.weight[:1])
-                                       for track_id, p in zip(ids, predictions, strict=True)])
+        coasts = [0] * len(ids) if coast is None else list(coast)
+        data = pack_track_predictions([([track_id], p.mean_px[:1], p.cov_px2[:1], p.weight[:1],
+                                        [c]) for track_id, p, c
+                                       in zip(ids, predictions, coasts, strict=True)])
     except CloudLayoutError as exc:
         raise MessageError(str(exc)) from None
     return cloud_message(data, stamp, frame_id)
@@ -304,10 +318,10 @@ def cloud_to_track_predictions(msg: PointCloud2) -> dict[int, Prediction]:
             for track_id, (mean, cov, weight) in tracks.items()}
 
 
-def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction]],
+def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction, np.ndarray]],
                                 stamp: Time | int, frame_id: str) -> PointCloud2:
-    """One frame's forecasts, given as batches ``(ids [b], Prediction with B = b)`` (e.g. one
-    per predictor call), as one track-prediction PointCloud2 (the layout of
+    """One frame's forecasts, given as batches ``(ids [b], Prediction with B = b, coast [b])``
+    (e.g. one per predictor call), as one track-prediction PointCloud2 (the layout of
     :func:`track_predictions_to_cloud`, which gives the same bytes for the same tracks in
     the same order); no batches or empty ones = an empty cloud.
 
@@ -317,8 +331,8 @@ def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction]]
         MessageError: On ids out of the uint32 range or an id count that does not match.
     """
     try:
-        data = pack_track_predictions([(ids, p.mean_px, p.cov_px2, p.weight)
-                                       for ids, p in batches])
+        data = pack_track_predictions([(ids, p.mean_px, p.cov_px2, p.weight, coast)
+                                       for ids, p, coast in batches])
     except CloudLayoutError as exc:
         raise MessageError(str(exc)) from None
     return cloud_message(data, stamp, frame_id)

@@ -106,7 +106,7 @@ class PredictionOutputs:
         cloud_pub = self._by_topic[observation.key][0]
         try:
             cloud = prediction_to_cloud(result.prediction, observation.stamp_ns,
-                                        observation.frame_id)
+                                        observation.frame_id, coast=result.coast)
         except CONVERSION_ERRORS as exc:
             self._failed(f'prediction for {observation.key}', exc)
             return False
@@ -153,10 +153,11 @@ class PredictionOutputs:
 
     # --- multi-target topics ---------------------------------------------------------------
 
-    def publish_frame_cloud(self, topic: str, batches: list[PredictionBatch], ids: np.ndarray,
-                            stamp: Time, frame_id: str) -> bool:
-        """Publish one frame's cloud of every track's forecast; False if it failed."""
-        by_id = [(ids[b.positions], b.prediction) for b in batches]
+    def publish_frame_cloud(self, topic: str, batches: list[PredictionBatch], stamp: Time,
+                            frame_id: str) -> bool:
+        """Publish one frame's cloud of every track's forecast (the batches' labels are the
+        target ids), coasting ones included; False if it failed."""
+        by_id = [(b.labels, b.prediction, b.coast) for b in batches]
         try:
             cloud = prediction_batches_to_cloud(by_id, stamp, frame_id)
         except CONVERSION_ERRORS as exc:
@@ -166,7 +167,7 @@ class PredictionOutputs:
         return True
 
     def publish_track_markers(self, topic: str, batches: list[PredictionBatch],
-                              ids: np.ndarray, stamp: Time, frame_id: str, index: int) -> None:
+                              stamp: Time, frame_id: str, index: int) -> None:
         """One frame's MarkerArray (deleting the tracks drawn last time and ended since), if
         the budget allows."""
         now = self.rviz.tokens_left(self.config.rviz_max_load)
@@ -174,11 +175,12 @@ class PredictionOutputs:
             self.rviz.deferred += 1
             return
         config = self.config
-        drawn = np.concatenate([ids[b.positions] for b in batches]) if batches else ids[:0]
+        drawn = (np.concatenate([b.labels for b in batches]) if batches
+                 else np.zeros(0, dtype=np.int64))
         ended = np.setdiff1d(self._drawn[topic], drawn)
         try:
             self._by_detection_topic[topic][1].publish(prediction_batches_to_markers(
-                [(ids[b.positions], b.prediction) for b in batches], stamp,
+                [(b.labels, b.prediction) for b in batches], stamp,
                 frame_id, topic=topic, ended=ended.tolist(), m_per_px=config.m_per_px,
                 segments=config.ellipse_segments, lifetime_s=config.marker_lifetime_s,
                 path=config.publish_path))

@@ -383,15 +383,15 @@ class PredictorNode(Node):
         self._observations += int(ids.size)
         keys = [target_key(topic, i) for i in ids.tolist()]
         batches = self.tracker.step_frame(topic, frame.stamp_ns, frame.frame_id, keys,
-                                          frame.uv_px)
-        if not self.outputs.publish_frame_cloud(topic, batches, ids, msg.header.stamp,
+                                          frame.uv_px, ids)
+        if not self.outputs.publish_frame_cloud(topic, batches, msg.header.stamp,
                                                 frame.frame_id):
             return
         self._period.latencies.append(time.perf_counter() - arrival)
         index = self._predictions[topic]
         self._predictions[topic] += 1
         if self.config.publish_markers and self.rviz.is_due(topic, index):
-            self.outputs.publish_track_markers(topic, batches, ids, msg.header.stamp,
+            self.outputs.publish_track_markers(topic, batches, msg.header.stamp,
                                                frame.frame_id, index)
 
     # --- eviction and diagnostics ----------------------------------------------------------

@@ -281,10 +281,12 @@ class SelfScoring:
         Args:
             track_ids: ``B`` distinct track identifiers.
             cameras: Their camera names.
-            indices: ``B`` index of the new point within its track.
-            uv_px: ``[B, 2]`` the new points, px.
+            indices: ``B`` index of the new point's frame within its track.
+            uv_px: ``[B, 2]`` the new points, px; NaN for a missed frame (nothing matures:
+                the forecasts of that frame are scored at the detections that follow).
         """
-        known = [b for b, t in enumerate(track_ids) if t in self._row_of]
+        seen = np.isfinite(np.asarray(uv_px, dtype=float).reshape(-1, 2)).all(axis=1)
+        known = [b for b, t in enumerate(track_ids) if seen[b] and t in self._row_of]
         if not known:
             return
         rows = np.array([self._row_of[track_ids[b]] for b in known])

@@ -1,0 +1,200 @@
+"""Windows with missed detections: how every predictor reads a history with holes.
+
+A window ``[B, L, 2]`` px has one row per camera frame, oldest first; a row of NaN is a frame
+in which the target was not detected, and the last row is the current frame (NaN while the
+track coasts). Every built-in predictor (``reads_gaps = True``) accepts such windows as long as
+each track has a detection in it. The classical predictors use the detections they have, at
+their frame times (:func:`present_groups`); the learned model, which was trained on complete
+windows, reads a window with holes through :func:`bridged_forecast`: holes are filled by linear
+interpolation, and a track that coasts is forecast from its last detection on. The design and
+its calibration are in docs/MISSED_DETECTIONS.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import numpy as np
+
+from uav_predict.errors import UavPredictError
+from uav_predict.predictors.base import ImageFrames, Prediction
+
+#: ``forward(windows [B, T, 2] px, tracks [B]) -> Prediction``: complete windows' forecasts
+#: (``tracks`` index the caller's batch, for per-track image frames).
+Forward = Callable[[np.ndarray, np.ndarray], Prediction]
+#: ``complete(windows [B, T, 2] px, frames) -> Prediction``: a learned model's own predict.
+Complete = Callable[[np.ndarray, ImageFrames | None], Prediction]
+
+
+def predict_with_gaps(observed_px: np.ndarray, T: int, name: str, complete: Complete,
+                      frames: ImageFrames | None) -> Prediction:
+    """A learned model's ``predict``: ``complete`` itself when the last ``T`` frames are all
+    detected, else :func:`bridged_forecast` around it.
+
+    Raises:
+        UavPredictError: On a wrong shape or fewer than ``T`` frames, an infinite value, a
+            half-NaN point or a track with no detection.
+    """
+    observed = np.asarray(observed_px, dtype=float)
+    if observed.ndim != 3 or observed.shape[2] != 2:
+        msg = f'observed_px must have shape [B, T, 2], got {observed.shape}'
+        raise UavPredictError(msg)
+    if observed.shape[1] < T:
+        msg = f'{name} needs at least {T} observed points, got {observed.shape[1]}'
+        raise UavPredictError(msg)
+    if np.isfinite(observed[:, -T:]).all():
+        return complete(observed_px, frames)
+
+    def forward(window: np.ndarray, tracks: np.ndarray) -> Prediction:
+        return complete(window, frames.select(tracks) if frames is not None else None)
+
+    return bridged_forecast(observed, T, forward)
+
+
+def reads_gaps(predictor: object) -> bool:
+    """True if ``predictor`` accepts windows with missed frames (NaN rows)."""
+    return bool(getattr(predictor, 'reads_gaps', False))
+
+
+def present_rows(observed_px: np.ndarray, name: str) -> np.ndarray:
+    """``[B, L]`` True where a frame has a detection; raises if a track has none, or if a
+    value is infinite or a row half NaN (not a missed frame: a malformed one)."""
+    nan = np.isnan(observed_px)
+    if np.isinf(observed_px).any() or (nan[..., 0] != nan[..., 1]).any():
+        msg = f'{name}: observed_px contains inf or a half-NaN point (a miss is a NaN row)'
+        raise UavPredictError(msg)
+    present = ~nan[..., 0]
+    empty = ~present.any(axis=1)
+    if empty.any():
+        msg = (f'{name}: track(s) {np.flatnonzero(empty)[:10].tolist()} have no detection '
+               'in the window')
+        raise UavPredictError(msg)
+    return present
+
+
+def present_groups(present: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per distinct pattern of detections in ``present [B, L]``: ``(tracks, frames)``, the
+    tracks with that pattern and the indices of their detected frames (oldest first)."""
+    packed = np.packbits(present, axis=1)
+    _, inverse = np.unique(packed, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    for g in range(int(inverse.max()) + 1):
+        tracks = np.flatnonzero(inverse == g)
+        yield tracks, np.flatnonzero(present[tracks[0]])
+
+
+def trailing_misses(present: np.ndarray) -> np.ndarray:
+    """``[B]`` frames since each track's last detection (0: the current frame has one)."""
+    L = present.shape[1]
+    last = L - 1 - np.argmax(present[:, ::-1], axis=1)
+    return (L - 1 - last).astype(np.int64)
+
+
+def fill_holes(window: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """``window [B, T, 2]`` with its missed frames filled: linear interpolation between
+    detections, and constant velocity from the two nearest detections outside them (constant
+    position with one detection). Detected rows are returned unchanged."""
+    B, T, _ = window.shape
+    t = np.arange(T)
+    prev = np.maximum.accumulate(np.where(present, t, -1), axis=1)  # [B, T] last at or before
+    nxt = np.minimum.accumulate(np.where(present, t, T)[:, ::-1], axis=1)[:, ::-1]
+    first, last = nxt[:, 0], prev[:, -1]  # [B] the first and last detected frame
+    # the detection after the first and before the last (themselves when there is one)
+    track = np.arange(B)
+    second = np.where(first + 1 < T, nxt[track, np.minimum(first + 1, T - 1)], T)
+    second = np.where(second < T, second, first)
+    before_last = np.where(last >= 1, prev[track, np.maximum(last - 1, 0)], -1)
+    before_last = np.where(before_last >= 0, before_last, last)
+    rows = track[:, None]
+    # interpolation anchors per frame: interior holes between prev and nxt, leading ones from
+    # (first, second), trailing ones from (before_last, last)
+    lo = np.where(prev < 0, first[:, None], np.where(nxt >= T, before_last[:, None], prev))
+    hi = np.where(prev < 0, second[:, None], np.where(nxt >= T, last[:, None], nxt))
+    p_lo, p_hi = window[rows, lo], window[rows, hi]  # [B, T, 2]
+    span = (hi - lo).astype(float)
+    frac = np.divide(t - lo, span, out=np.zeros_like(span), where=span > 0)
+    filled = p_lo + frac[..., None] * (p_hi - p_lo)
+    return np.where(present[..., None], window, filled)
+
+
+def _shifted_window(observed: np.ndarray, present: np.ndarray, end: np.ndarray, T: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``T`` frames of each track ending at frame ``end [B]`` (earlier than the given
+    context: missed), as ``(window [B, T, 2], present [B, T])``."""
+    index = end[:, None] + np.arange(-T + 1, 1)  # [B, T]
+    inside = index >= 0
+    index = np.maximum(index, 0)
+    rows = np.arange(observed.shape[0])[:, None]
+    return observed[rows, index], present[rows, index] & inside
+
+
+def bridged_forecast(observed: np.ndarray, T: int, forward: Forward) -> Prediction:
+    """A learned model's forecast from a window that may have missed frames.
+
+    ``forward`` forecasts complete ``T``-frame windows. A track detected in the current frame
+    is forecast from its last ``T`` frames with the holes filled (:func:`fill_holes`). A track
+    that has coasted ``c`` frames is forecast from its last detection (the ``T`` frames ending
+    there, filled): its step ``c + j`` is the step ``j`` answer while ``c + j`` is within the
+    horizon. The steps beyond come from a second forecast from the current frame, the coasted
+    frames filled with the first forecast's means, its covariances widened by the first
+    forecast's covariance at step ``c`` (the current position's uncertainty).
+
+    Args:
+        observed: ``[B, L, 2]`` px, ``L >= T``, NaN rows for missed frames (see the module
+            docstring); ``L - T`` frames before the ones used are context for a coasting
+            track's window.
+        T: Frames the model reads.
+        forward: ``forward(windows [B', T, 2], tracks [B'])`` for the tracks given (an
+            index array, for the per-track image frames).
+    """
+    present = present_rows(observed, 'gap bridging')
+    B, L, _ = observed.shape
+    coast = trailing_misses(present)
+    last = L - 1 - coast
+    window, seen = _shifted_window(observed, present, last, T)
+    made = forward(fill_holes(window, seen), np.arange(B))
+    coasting = np.flatnonzero(coast > 0)
+    if coasting.size == 0:
+        return made
+    return _coasted(observed[coasting], present[coasting], coast[coasting], coasting, made,
+                    T, forward)
+
+
+def _coasted(observed: np.ndarray, present: np.ndarray, coast: np.ndarray,
+             tracks: np.ndarray, made: Prediction, T: int, forward: Forward) -> Prediction:
+    """``made`` with the rows ``tracks`` (which coasted ``coast`` frames) moved on to the
+    current frame (see :func:`bridged_forecast`)."""
+    N = made.horizon
+    first = made.select(tracks)
+    point = first.point_px()  # [C, N, 2] px
+    cov_total = first.moment_matched_cov_px2()  # [C, N, 2, 2]
+    C, L, _ = observed.shape
+    # the coasted frames filled with the first forecast (constant velocity past its horizon)
+    step = np.arange(1, L + 1)
+    at = np.minimum(step, N)[None, :] - 1  # [1, L]
+    beyond = np.maximum(step - N, 0)[None, :, None]
+    velocity = (point[:, -1] - point[:, -2])[:, None, :] if N >= 2 else 0.0
+    filled_ahead = point[:, at[0]] + beyond * velocity  # [C, L, 2] steps 1..L ahead
+    frames = np.arange(L)[None, :]
+    since = frames - (L - 1 - coast)[:, None]  # [C, L] steps after the last detection
+    ahead = observed.copy()
+    fill = since > 0
+    ahead[fill] = filled_ahead[np.nonzero(fill)[0], since[fill] - 1]
+    now_present = present | fill
+    window, seen = _shifted_window(ahead, now_present, np.full(C, L - 1), T)
+    second = forward(fill_holes(window, seen), tracks)
+    mean = np.empty_like(first.mean_px)
+    cov = np.empty_like(first.cov_px2)
+    weight = np.empty_like(first.weight)
+    j = np.arange(1, N + 1)[None, :]
+    own = coast[:, None] + j <= N  # [C, N] the first forecast reaches that step itself
+    src = np.minimum(coast[:, None] + j, N) - 1
+    rows = np.arange(C)[:, None]
+    widen = cov_total[np.arange(C), np.minimum(coast, N) - 1][:, None, None]  # [C,1,1,2,2]
+    mean[:] = np.where(own[..., None, None], first.mean_px[rows, src], second.mean_px)
+    cov[:] = np.where(own[..., None, None, None], first.cov_px2[rows, src],
+                      second.cov_px2 + widen)
+    weight[:] = np.where(own[..., None], first.weight[rows, src], second.weight)
+    out_mean, out_cov, out_weight = made.mean_px.copy(), made.cov_px2.copy(), made.weight.copy()
+    out_mean[tracks], out_cov[tracks], out_weight[tracks] = mean, cov, weight
+    return Prediction(out_mean, out_cov, out_weight)
