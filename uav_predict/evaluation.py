@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,9 @@ from uav_common.files import atomic_directory, atomic_write_text
 from uav_common.output_checks import OutputKind, check_output_folder
 from uav_predict.data.annotations import printable_name, read_annotations
 from uav_predict.data.synthetic import is_synthetic_dataset, load_synthetic_dataset
-from uav_predict.data.windows import HORIZONS, Windows
+from uav_predict.data.misses import Misses
+from uav_predict.data.stream import replay_track
+from uav_predict.data.windows import HORIZONS, Windows, track_and_frame
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
     CALIBRATION_COLUMNS,
@@ -50,8 +53,11 @@ from uav_predict.predictors.base import (
     ImageFrames,
     Prediction,
     Predictor,
+    is_learned,
+    stack_predictions,
     uses_image_position,
 )
+from uav_predict.predictors.gaps import reads_gaps
 from uav_predict.predictors.registry import (
     RAW_MODEL_NAME,
     build_predictor,
@@ -59,6 +65,7 @@ from uav_predict.predictors.registry import (
 )
 from uav_predict.self_scoring.offline import SelfScoredModel
 from uav_predict.self_scoring.report import CameraScore
+from uav_predict.track_types import TrackerConfig
 
 LOG = logging.getLogger(__name__)
 
@@ -148,8 +155,8 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
                         predictions: dict[str, Prediction] | None = None,
                         calibration: list[CalibrationRow] | None = None,
                         hdr_samples: int = HDR_SAMPLES,
-                        self_scores: dict[str, list[CameraScore]] | None = None
-                        ) -> list[MetricRow]:
+                        self_scores: dict[str, list[CameraScore]] | None = None,
+                        misses: Misses | None = None) -> list[MetricRow]:
     """Run every predictor on the same windows and score it.
 
     Args:
@@ -165,6 +172,10 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
         hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage.
         self_scores: If given, filled with each self-scored model's own measure of its
             forecasts at the end of the replay (per camera, causal and discounted).
+        misses: Detections hidden from every predictor's input (never from the windows'
+            truth): each window's forecast is then the one the online tracker makes at its
+            last observed frame from the track with those misses
+            (:func:`online_windows`), coasting when that frame was missed.
 
     Returns:
         The ``metrics.csv`` rows, model by model.
@@ -178,24 +189,117 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
     rows: list[MetricRow] = []
     frames = windows.frames()
     keys = windows.keys()
+    if (misses is not None or any(isinstance(p, SelfScoredModel) for p in predictors)) \
+            and tracks is None:
+        msg = 'a self-scored model or --misses needs the tracks, not only windows'
+        raise EvaluationError(msg)
+    online = None
+    if misses is not None:
+        assert tracks is not None
+        learned = [p for p in predictors if is_learned(p)]
+        model_frames = max((p.min_observations for p in learned),
+                           default=windows.observed_px.shape[1])
+        online = online_windows(tracks, windows, misses, model_frames,
+                                model_reads_gaps=all(reads_gaps(p) for p in learned))
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
+        from_model = None
         if isinstance(predictor, SelfScoredModel):
-            if tracks is None:
-                msg = f'{predictor.name} is self-scored: it needs the tracks, not only windows'
-                raise EvaluationError(msg)
+            assert tracks is not None
             scoring = predictor.new_scoring()
-            prediction = predictor.predict_windows(tracks, windows, scoring)
+            made = predictor.predict_windows(tracks, windows, scoring, misses)
+            prediction, from_model = made.prediction, made.from_model
             if self_scores is not None:
                 self_scores[predictor.name] = scoring.camera_scores()
-        else:
+        elif online is None:
             prediction = predict_windows(predictor, windows.observed_px, frames=frames,
                                          progress=progress)
+            from_model = np.ones(len(windows), bool) if is_learned(predictor) else None
+        else:
+            prediction, from_model = _predict_online(predictor, online, frames, progress)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
                                   windows.clean, horizons, calibration=calibration, keys=keys,
-                                  hdr_samples=hdr_samples)
+                                  hdr_samples=hdr_samples, from_model=from_model)
         if predictions is not None:
             predictions[predictor.name] = prediction
     return rows
+
+
+@dataclass(frozen=True)
+class OnlineWindows:
+    """What the online tracker reads at each window's last observed frame (with misses).
+
+    Attributes:
+        observed_px: ``[W, width, 2]`` px, each window's input (NaN: missed, or before it).
+        ready: ``[W]`` the learned model makes that forecast (else the fallback).
+    """
+
+    observed_px: np.ndarray
+    ready: np.ndarray
+
+
+def online_windows(tracks: Sequence[Any], windows: Windows, misses: Misses,
+                   model_frames: int, tracker: TrackerConfig | None = None,
+                   model_reads_gaps: bool = True) -> OnlineWindows:
+    """The input of the forecast the tracker makes at each window's last observed frame,
+    replaying every track with ``misses`` (:func:`uav_predict.data.stream.replay_track`).
+
+    Raises:
+        EvaluationError: If a window's sequence is not among ``tracks``.
+    """
+    settings = tracker or TrackerConfig()
+    base = max(settings.history, model_frames)
+    O = windows.observed_px.shape[1]
+    ends = windows.start_frame + O - 1
+    found = np.zeros(len(windows), dtype=bool)
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    for position, item in enumerate(tracks):
+        name, track_px, _ = track_and_frame(item, position)
+        mine = np.flatnonzero(windows.sequence == name)
+        if mine.size == 0:
+            continue
+        hidden = misses.apply(name, track_px)
+        stream = replay_track(hidden, model_frames=model_frames, base=base,
+                              max_coast=settings.max_coast_frames,
+                              model_reads_gaps=model_reads_gaps)
+        at = stream.at(ends[mine])
+        if (at < 0).any():
+            msg = f'{name}: no live track at frame {int(ends[mine][at < 0][0])}'
+            raise EvaluationError(msg)
+        parts.append((mine, stream.windows(hidden, at), stream.ready[at]))
+        found[mine] = True
+    if not found.all():
+        msg = f'{int((~found).sum())} window(s) were not cut from the tracks given'
+        raise EvaluationError(msg)
+    width = max(p[1].shape[1] for p in parts)
+    observed = np.full((len(windows), width, 2), np.nan)
+    ready = np.zeros(len(windows), dtype=bool)
+    for mine, window, is_ready in parts:
+        observed[mine, width - window.shape[1]:] = window
+        ready[mine] = is_ready
+    return OnlineWindows(observed, ready)
+
+
+def _predict_online(predictor: Predictor, online: OnlineWindows, frames: ImageFrames | None,
+                    progress: bool) -> tuple[Prediction, np.ndarray | None]:
+    """``predictor``'s forecasts of the tracker's inputs ``online``: a learned one makes
+    those of the model-ready windows, the Kalman filter the others (as in the tracker)."""
+    if not is_learned(predictor):
+        return predict_windows(predictor, online.observed_px, progress=progress), None
+    ready = np.flatnonzero(online.ready)
+    short = np.flatnonzero(~online.ready)
+    parts, order = [], []
+    if ready.size:
+        parts.append(predict_windows(predictor, online.observed_px[ready],
+                                     frames=frames.select(ready) if frames else None,
+                                     progress=progress))
+        order.append(ready)
+    if short.size:
+        fallback = build_predictor('kalman_cv', horizon=predictor.horizon)
+        parts.append(fallback.predict(online.observed_px[short]))
+        order.append(short)
+    stacked = stack_predictions(parts)
+    inverse = np.argsort(np.concatenate(order))
+    return stacked.select(inverse), online.ready.copy()
 
 
 def choose_examples(windows: Windows, count: int, seed: int) -> np.ndarray:

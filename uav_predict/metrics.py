@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import astuple, dataclass, fields
+from dataclasses import astuple, dataclass, fields, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -66,6 +66,8 @@ class MetricRow:
         hdr_coverage_1sigma: Fraction inside the mixture's 68.27 % highest-density region.
         hdr_coverage_2sigma: Fraction inside the mixture's 95.45 % highest-density region.
         windows: Number of windows in the subset.
+        model_share: Share of the subset's forecasts the learned model made (not its
+            short-history fallback); 0 for a classical predictor.
     """
 
     model: str
@@ -81,6 +83,7 @@ class MetricRow:
     hdr_coverage_1sigma: float
     hdr_coverage_2sigma: float
     windows: int
+    model_share: float = 0.0
 
 
 METRIC_COLUMNS = tuple(f.name for f in fields(MetricRow))
@@ -343,7 +346,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
                       clean: np.ndarray, horizons: Sequence[int] = (8, 10, 12), *,
                       calibration: list[CalibrationRow] | None = None,
                       keys: np.ndarray | None = None,
-                      hdr_samples: int = HDR_SAMPLES) -> list[MetricRow]:
+                      hdr_samples: int = HDR_SAMPLES,
+                      from_model: np.ndarray | None = None) -> list[MetricRow]:
     """Every metric of one model, on the ``all`` and ``clean`` subsets, at every horizon.
 
     Args:
@@ -360,6 +364,8 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
             same in any order or subset. None: one seeded stream in window order.
         hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage, spread
             evenly over its components (more: less Monte-Carlo noise, proportionally slower).
+        from_model: ``[W]`` True where a learned model made the forecast (its share is the
+            ``model_share`` column); None: a classical predictor (share 0).
 
     Returns:
         One row per subset and horizon; a subset without windows yields no rows.
@@ -387,9 +393,10 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         count = int(mask.sum())
         if count == 0:
             continue
+        share = 0.0 if from_model is None else float(np.mean(np.asarray(from_model)[mask]))
         for h in horizons:
-            rows.append(_metric_row(model, subset, int(h), mask, errors, log_prob, d2,
-                                    hdr[h]))
+            rows.append(replace(_metric_row(model, subset, int(h), mask, errors, log_prob, d2,
+                                            hdr[h]), model_share=share))
             if calibration is not None:
                 inside = hdr[h][mask, len(COVERAGE_PROBABILITIES):]
                 calibration.extend(

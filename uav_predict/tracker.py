@@ -496,6 +496,7 @@ class Tracker:
             ready, frames = self._image_frames.split(frame_ids, ready, short,
                                                     self.fallback.name)
         out: list[PredictionBatch] = []
+        scored = False
         if ready.size:
             assert self.model is not None and needed is not None
             batch = self._windows(track, points, ready, needed)  # [B, T (+ coast), 2] px
@@ -505,8 +506,12 @@ class Tracker:
             elif self._scoring is not None:
                 out.extend(self._self_score(track, points, frame_ids, rounds, ready, result,
                                             batch))
+                scored = True
             else:
                 out.append(track.batch(ready, self.model.name, result, self._base))
+        if self._scoring is not None and not scored:  # the truth still matures forecasts
+            self._scoring.observe_rounds(rounds, track.track_id.tolist(), frame_ids,
+                                         track.index, points[:, -1])
         if short:
             out.extend(self._fallback(track, points, np.array(sorted(short), dtype=np.int64)))
         for made_batch in out:

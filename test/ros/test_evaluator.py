@@ -132,7 +132,7 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
         kalman = FallbackPredictor(None, horizon=offline.horizon).fallback
         self_scored_model = SelfScoredModel(offline, kalman)
         scoring = self_scored_model.new_scoring()
-        prediction = self_scored_model.predict_windows(sequences, windows, scoring)
+        prediction = self_scored_model.predict_windows(sequences, windows, scoring).prediction
         own = [self_score_line(name, score.camera, score.summary())
                for score in scoring.camera_scores()]
         raw = score_predictions(name, offline.predict(windows.observed_px), windows.future_px,

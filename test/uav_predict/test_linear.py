@@ -75,8 +75,10 @@ def test_last_point_stands_still_with_quadratically_growing_variance() -> None:
 
 @pytest.mark.parametrize('predictor', [LinearLeastSquares(), LinearLastTwo(), LastPoint()])
 def test_bad_input_is_named(predictor) -> None:
-    with pytest.raises(UavPredictError, match='NaN'):
+    with pytest.raises(UavPredictError, match='no detection'):
         predictor.predict(np.full((1, 8, 2), np.nan))
+    with pytest.raises(UavPredictError, match='non-finite'):
+        predictor.predict(np.full((1, 8, 2), np.inf))
     with pytest.raises(UavPredictError, match=r'\[B, T, 2\]'):
         predictor.predict(np.zeros((8, 2)))
     if predictor.min_observations > 1:

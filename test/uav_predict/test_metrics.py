@@ -140,7 +140,7 @@ def test_short_predictions_and_mismatched_truth_are_errors() -> None:
 def test_csv_has_the_exact_header() -> None:
     assert ','.join(METRIC_COLUMNS) == ('model,subset,horizon,fde_mean,fde_std,fde_median,'
                                         'ade_mean,nll_mean,coverage_1sigma,coverage_2sigma,'
-                                        'hdr_coverage_1sigma,hdr_coverage_2sigma,windows')
+                                        'hdr_coverage_1sigma,hdr_coverage_2sigma,windows,model_share')
     rows = score_predictions('m', isotropic(np.ones((2, 12, 2)), 1.0), np.zeros((2, 12, 2)),
                              np.ones(2, bool))
     lines = rows_to_csv(rows).splitlines()

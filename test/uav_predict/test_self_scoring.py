@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from uav_common.errors import ConfigError
+from uav_predict.data.misses import Misses
 from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.base import Prediction, stack_predictions
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import core_distance, discounted, round_robin
@@ -30,6 +31,7 @@ class Shifted:
     name = 'shifted'
     min_observations = 8
     horizon = HORIZON
+    reads_gaps = True  # as the filter it moves
 
     def __init__(self, offset_px: float, cov_scale: float = 1.0) -> None:
         self.kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
@@ -184,29 +186,37 @@ def test_each_expert_is_calibrated_on_its_own_whatever_its_weight() -> None:
         assert 0.92 <= inside <= 0.985, (component, inside)
 
 
-@pytest.mark.parametrize('experts', [1, 3])
-def test_offline_replay_equals_the_online_tracker(experts: int) -> None:
+@pytest.mark.parametrize(('experts', 'misses'), [(1, None), (3, None), (1, Misses(0.3, 3.0)),
+                                                 (3, Misses(0.2))])
+def test_offline_replay_equals_the_online_tracker(experts: int, misses: Misses | None) -> None:
     rng = np.random.default_rng(4)
     model = Shifted(0.4) if experts == 1 else Experts(0.4, -0.2, 0.1)
     kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
     tracks = _tracks(3, 90, rng)
-    tracks[1][40] = np.nan  # an absent frame ends a track
+    tracks[1][40:54] = np.nan  # a gap longer than max_coast_frames ends a track
+    tracks[2][30:33] = np.nan  # a short one is coasted through
     windows = cut_windows(tracks)
-    offline = SelfScoredModel(model, kalman).predict_windows(tracks, windows)
+    made_offline = SelfScoredModel(model, kalman).predict_windows(tracks, windows, None, misses)
+    offline = made_offline.prediction
     tracker = Tracker(TrackerConfig(), model, kalman)
     made = {}
     stamp = 0
     for i, track in enumerate(tracks):
         stamp += 10**10  # a new sequence: a new track
-        for frame, uv in enumerate(track):
+        fed = track if misses is None else misses.apply(f'track_{i}', track)
+        for frame, uv in enumerate(fed):
             stamp += 40_000_000
             for result in tracker.step([Observation('k', stamp, uv, 'camera_optical_frame')]):
-                made[(f'track_{i}', frame)] = result.prediction
+                made[(f'track_{i}', frame)] = result
     online = [made[(str(n), int(s) + 7)] for n, s in zip(windows.sequence, windows.start_frame,
                                                          strict=True)]
+    if misses is not None:  # some windows end in a missed frame: coasting forecasts
+        assert 0 < sum(r.coast > 0 for r in online) < len(online)
+    assert [r.source == model.name for r in online] == made_offline.from_model.tolist()
     for field in ('mean_px', 'cov_px2', 'weight'):
-        np.testing.assert_allclose(np.concatenate([getattr(p, field) for p in online]),
-                                   getattr(offline, field), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            stack_predictions([r.prediction for r in online]).__getattribute__(field),
+            getattr(offline, field), rtol=1e-9, atol=1e-9)
 
 
 def test_several_observations_of_a_track_in_one_batch_equal_one_by_one() -> None:
@@ -355,6 +365,7 @@ class Experts:
     name = 'experts'
     min_observations = 8
     horizon = HORIZON
+    reads_gaps = True
 
     def __init__(self, *offsets_px: float) -> None:
         self.parts = [Shifted(o) for o in offsets_px]
@@ -586,7 +597,8 @@ def test_the_cameras_own_score_is_the_mean_final_error_of_its_forecasts(experts:
     model = Shifted(0.4) if experts == 1 else Experts(0.4, -0.2, 0.1)
     kalman = KalmanCV(KalmanConfig(horizon=HORIZON))
     tracks = _tracks(4, 120, rng, drift_px=0.05)
-    tracks[2][70] = np.nan  # an absent frame ends a track: its pending forecasts never mature
+    # a gap longer than max_coast_frames ends a track: its pending forecasts never mature
+    tracks[2][70:70 + TrackerConfig().max_coast_frames + 1] = np.nan
     windows = cut_windows(tracks, stride=1)
     config = SelfScoringConfig(camera_half_life=1e12)
     if experts > 1:

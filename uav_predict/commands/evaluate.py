@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from uav_common.limits import check_seed
+from uav_predict.data.misses import Misses
 from uav_predict.data.windows import HORIZONS, WindowConfig, cut_windows
 from uav_predict.errors import EvaluationError
 from uav_predict.evaluation import (
@@ -25,6 +26,7 @@ from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.registry import parse_names
 from uav_predict.self_scoring.report import CameraScore, self_score_line
+from uav_predict.track_types import TrackerConfig
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -58,12 +60,23 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                              f'calibration curve, spread evenly over its components (default '
                              f'{HDR_SAMPLES}; more: less Monte-Carlo noise, proportionally '
                              'slower)')
+    parser.add_argument('--misses', default=None, metavar='RATE[:MEAN_BURST]',
+                        help='hide detections from every predictor, as a detector misses '
+                             'them: independent misses at RATE (e.g. 0.2), or bursts of mean '
+                             'length MEAN_BURST frames at the same rate (e.g. 0.2:3); never '
+                             'the scored future. The windows are those without misses')
+    parser.add_argument('--miss-seed', type=int, default=0,
+                        help='seed of the hidden detections, 0 to 2**63 - 1 (default 0)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
 def run(args: argparse.Namespace) -> int:
     """``uav-predict evaluate``."""
     check_seed(args.seed)
+    check_seed(args.miss_seed, '--miss-seed')
+    misses = (None if args.misses is None else
+              Misses.parse(args.misses, seed=args.miss_seed,
+                           max_run=TrackerConfig().max_coast_frames))
     if args.examples < 0:
         msg = f'--examples={args.examples} is invalid: must be >= 0'
         raise EvaluationError(msg)
@@ -92,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
     self_scores: dict[str, list[CameraScore]] = {}
     rows = evaluate_predictors(predictors, windows, tracks=tracks, progress=not args.no_progress,
                                predictions=predictions, calibration=calibration,
-                               hdr_samples=args.hdr_samples, self_scores=self_scores)
+                               hdr_samples=args.hdr_samples, self_scores=self_scores,
+                               misses=misses)
     own = [self_score_line(name, score.camera, score.summary())
            for name, scores in self_scores.items() for score in scores]
     out: Path = args.out
@@ -100,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
              f'{protocol.observed} observed + {protocol.future} future frames, stride '
              f'{args.stride}, clean threshold '
              f'{args.clean_threshold:g} px', *notes, *own]
+    if misses is not None:
+        notes.insert(2, f'missed detections: {misses.label} (seed {misses.seed}), hidden from '
+                        'every predictor, never from the scored future')
     examples: np.ndarray | list[int] = (choose_examples(windows, args.examples, args.seed)
                                         if args.examples else [])
     write_outputs(out, rows=rows, calibration=calibration, notes=notes, windows=windows,
@@ -111,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
                   f'{row.fde_mean:8.2f} px  (median {row.fde_median:.2f}, NLL '
                   f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
                   f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
-                  f'{row.hdr_coverage_2sigma:.2f})')
+                  f'{row.hdr_coverage_2sigma:.2f}, model share {row.model_share:.2f})')
     for line in own:
         print(line)
     print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"}, {out / "calibration.csv"}, '

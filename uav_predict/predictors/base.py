@@ -8,6 +8,7 @@ mixture per future step: ``K`` components with means, full 2x2 covariances and w
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -97,6 +98,24 @@ class Prediction:
                           np.ones((B, N, 1), dtype=mean_px.dtype))
 
 
+def stack_predictions(parts: Sequence[Prediction]) -> Prediction:
+    """The forecasts of ``parts`` (one horizon) as one batch, in order; parts with fewer
+    components get zero-weight copies of their last one (the mixtures are unchanged)."""
+    K = max(p.components for p in parts)
+
+    def padded(array: np.ndarray, p: Prediction) -> np.ndarray:
+        extra = K - p.components
+        if extra == 0:
+            return array
+        return np.concatenate([array, np.repeat(array[:, :, -1:], extra, axis=2)], axis=2)
+
+    weights = [np.concatenate([p.weight, np.zeros((p.batch, p.horizon, K - p.components))],
+                              axis=2) for p in parts]
+    return Prediction(np.concatenate([padded(p.mean_px, p) for p in parts]),
+                      np.concatenate([padded(p.cov_px2, p) for p in parts]),
+                      np.concatenate(weights))
+
+
 @dataclass(frozen=True)
 class ImageFrames:
     """Where in its image each of ``B`` tracks is seen: the image's centre and width.
@@ -149,6 +168,11 @@ class ImageFrames:
         return np.clip(offset / self.width_px[:, None, None], -1.0, 1.0)
 
 
+def is_learned(predictor: object) -> bool:
+    """True if ``predictor`` is a trained model (see :class:`Predictor`)."""
+    return bool(getattr(predictor, 'learned', False))
+
+
 def uses_image_position(predictor: object) -> bool:
     """True if ``predictor`` needs :class:`ImageFrames` (a ``position_input`` model)."""
     return bool(getattr(predictor, 'position_input', False))
@@ -162,6 +186,11 @@ class Predictor(Protocol):
         name: Short identifier used in metrics tables (``rnn_mdn``, ``kalman_cv``, ...).
         min_observations: The fewest observed points ``predict`` accepts.
         horizon: ``N``, the number of future steps predicted.
+
+    A predictor with ``reads_gaps = True`` also accepts windows with missed frames (NaN rows,
+    the last row the current frame; :mod:`uav_predict.predictors.gaps`); the online tracker
+    gives a coasting track only to such a predictor. One with ``learned = True`` is a trained
+    model: evaluations report the share of forecasts it made (not its fallback).
     """
 
     name: str
@@ -174,7 +203,7 @@ class Predictor(Protocol):
 
         Args:
             observed_px: ``[B, T, 2]`` observed positions, oldest first, one per frame,
-                finite, with ``T >= min_observations``.
+                finite (or NaN rows, see above), with ``T >= min_observations``.
             frames: The image frame of each track (``B`` of them); models that do not use the
                 image position ignore it, those that do raise without it.
 

@@ -60,8 +60,11 @@ def present_rows(observed_px: np.ndarray, name: str) -> np.ndarray:
     """``[B, L]`` True where a frame has a detection; raises if a track has none, or if a
     value is infinite or a row half NaN (not a missed frame: a malformed one)."""
     nan = np.isnan(observed_px)
-    if np.isinf(observed_px).any() or (nan[..., 0] != nan[..., 1]).any():
-        msg = f'{name}: observed_px contains inf or a half-NaN point (a miss is a NaN row)'
+    bad = np.isinf(observed_px).any(axis=2) | (nan[..., 0] != nan[..., 1])
+    if bad.any():
+        tracks = np.flatnonzero(bad.any(axis=1))
+        msg = (f'{name}: observed_px has non-finite values in track(s) {tracks[:10].tolist()} '
+               '(inf, or NaN in one coordinate; a missed frame is a NaN row)')
         raise UavPredictError(msg)
     present = ~nan[..., 0]
     empty = ~present.any(axis=1)

@@ -56,6 +56,7 @@ class RnnMdnPredictor:
 
     name = 'rnn_mdn'
     reads_gaps = True
+    learned = True
 
     def __init__(self, model: MdnLstm | FusedMdnLstm, *, num_threads: int | None = None) -> None:
         self.model = model.eval()
@@ -180,6 +181,7 @@ class EnsemblePredictor:
 
     name = 'rnn_mdn'
     reads_gaps = True
+    learned = True
 
     def __init__(self, members: Sequence[RnnMdnPredictor], *,
                  experts: Sequence[Sequence[int]] | None = None,

@@ -11,11 +11,21 @@ from typing import Any
 
 import numpy as np
 
+from uav_predict.data.misses import Misses
+from uav_predict.data.stream import replay_track
 from uav_predict.data.windows import Windows, track_and_frame
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import ImageFrames, Prediction, Predictor, uses_image_position
+from uav_predict.predictors.base import (
+    ImageFrames,
+    Prediction,
+    Predictor,
+    stack_predictions,
+    uses_image_position,
+)
+from uav_predict.predictors.gaps import reads_gaps
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.online import SelfScoring, new_scoring
+from uav_predict.track_types import TrackerConfig
 
 #: The camera name offline tracks are scored under (the converter's bags use this frame_id,
 #: so a live replay pools its evidence under the same name).
@@ -25,14 +35,27 @@ OFFLINE_CAMERA = 'camera_optical_frame'
 def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predictor,
                         kalman: Predictor, *, config: SelfScoringConfig | None = None,
                         camera: str = OFFLINE_CAMERA,
-                        scoring: SelfScoring | None = None) -> Prediction:
+                        scoring: SelfScoring | None = None,
+                        misses: Misses | None = None,
+                        tracker: TrackerConfig | None = None) -> Prediction:
+    """The forecasts of :func:`self_scored_forecasts` (the same arguments)."""
+    return self_scored_forecasts(tracks, windows, model, kalman, config=config, camera=camera,
+                                 scoring=scoring, misses=misses, tracker=tracker).prediction
+
+
+def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predictor,
+                          kalman: Predictor, *, config: SelfScoringConfig | None = None,
+                          camera: str = OFFLINE_CAMERA,
+                          scoring: SelfScoring | None = None,
+                          misses: Misses | None = None,
+                          tracker: TrackerConfig | None = None) -> ScoredForecasts:
     """The forecasts the online predictor makes for ``windows``, self-scored, offline.
 
     Every frame of every track is replayed in order, as the predictor node sees it (one
-    camera, tracks one after another; a track ends at an absent frame): each frame with
-    ``model.min_observations`` points of history gets both experts' forecasts from its last
-    ``min_observations`` points (computed in one batch per track: they do not depend on the
-    scoring state), then :class:`SelfScoring` scores and combines them in frame order.
+    camera, tracks one after another; :func:`~uav_predict.data.stream.replay_track` says when
+    a track coasts, ends and which forecasts the model makes): both experts' forecasts of a
+    track are computed in one batch (they do not depend on the scoring state), then
+    :class:`SelfScoring` scores and combines them in frame order.
 
     Args:
         tracks: What ``windows`` were cut from, in the same order (annotated sequences,
@@ -40,48 +63,79 @@ def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predicto
             :func:`uav_predict.data.windows.cut_windows`).
         windows: The windows to return forecasts for.
         model: The learned model.
-        kalman: The filter (``min_observations`` 1).
+        kalman: The filter (``min_observations`` 1), also the fallback of short tracks.
         config: Self-scoring settings.
         camera: Camera name of every track.
         scoring: The scoring state to run (default: a new one with ``config``), to read its
             :meth:`~uav_predict.self_scoring.online.SelfScoring.camera_scores` afterwards.
+        misses: Detections hidden from the replay (never from the windows' truth).
+        tracker: The tracker settings replayed (history, ``max_coast_frames``).
 
     Returns:
-        ``[W]`` forecasts, one per window, made at its last observed frame.
+        ``[W]`` forecasts, one per window, made at its last observed frame, and which of
+        them the model made.
+
+    Raises:
+        UavPredictError: If the tracker had no live track at a window's last frame.
     """
     scoring = scoring if scoring is not None else new_scoring(model, config)
+    settings = tracker or TrackerConfig()
     T = model.min_observations
+    base = max(settings.history, T)
     wanted = _window_ends(windows)
     found: list[Prediction | None] = [None] * len(windows)
+    from_model = np.zeros(len(windows), dtype=bool)
     next_track = 0
     for position, item in enumerate(tracks):
         name, track_px, frames = track_and_frame(item, position)
-        present = np.isfinite(track_px).all(axis=1)
-        run_start = _run_starts(present)
-        ends = np.flatnonzero(present & (np.arange(len(track_px)) - run_start >= T - 1))
-        if ends.size:
-            made, filtered = _expert_forecasts(track_px, ends, frames, model, kalman)
-        forecast_at = {int(t): m for m, t in enumerate(ends)}
-        track_id = -1
-        for t in range(len(track_px)):
-            if not present[t]:
-                continue
-            if run_start[t] == t:
+        if misses is not None:
+            track_px = misses.apply(name, track_px)
+        stream = replay_track(track_px, model_frames=T, base=base,
+                              max_coast=settings.max_coast_frames,
+                              model_reads_gaps=reads_gaps(model))
+        ready = np.flatnonzero(stream.ready)
+        made = filtered = None
+        if ready.size:
+            made, filtered = _expert_forecasts(stream.windows(track_px, ready), frames, model,
+                                               kalman)
+        slot = np.full(stream.frame.size, -1, dtype=np.int64)
+        slot[ready] = np.arange(ready.size)
+        track_id, segment = -1, -1
+        for m, t in enumerate(stream.frame.tolist()):
+            if stream.segment[m] != segment:
+                scoring.end_track(track_id)
+                segment = int(stream.segment[m])
                 next_track += 1
                 track_id = next_track
-            index = t - int(run_start[t])
+            index = int(stream.index[m])
             scoring.observe([track_id], [camera], [index], track_px[t:t + 1])
-            m = forecast_at.get(t)
-            if m is None:
-                continue
-            one = slice(m, m + 1)
-            combined = scoring.combine([track_id], [camera], [index], made.select(one),
-                                       filtered.select(one))
             w = wanted.get((name, t))
-            if w is not None:
-                found[w] = combined
+            j = int(slot[m])
+            if j >= 0:
+                assert made is not None and filtered is not None
+                one = slice(j, j + 1)
+                combined = scoring.combine([track_id], [camera], [index], made.select(one),
+                                           filtered.select(one))
+                if w is not None:
+                    found[w], from_model[w] = combined, True
+            elif w is not None:
+                found[w] = kalman.predict(stream.windows(track_px, np.array([m])))
         scoring.end_track(track_id)
-    return _stacked(found)
+    return ScoredForecasts(_stacked(found), from_model)
+
+
+@dataclass(frozen=True)
+class ScoredForecasts:
+    """Forecasts of windows and which predictor made them.
+
+    Attributes:
+        prediction: ``W`` forecasts.
+        from_model: ``[W]`` True where the learned model made the forecast (else its
+            short-history fallback).
+    """
+
+    prediction: Prediction
+    from_model: np.ndarray
 
 
 def _window_ends(windows: Windows) -> dict[tuple[str, int], int]:
@@ -91,21 +145,11 @@ def _window_ends(windows: Windows) -> dict[tuple[str, int], int]:
                                                   windows.start_frame.tolist(), strict=True))}
 
 
-def _run_starts(present: np.ndarray) -> np.ndarray:
-    """``[F]`` the first frame of the run of present frames each frame is in."""
-    run_start = np.zeros(len(present), dtype=np.int64)
-    for t in range(1, len(present)):
-        run_start[t] = run_start[t - 1] if present[t - 1] else t
-    return run_start
-
-
-def _expert_forecasts(track_px: np.ndarray, ends: np.ndarray, frames: ImageFrames | None,
+def _expert_forecasts(batch: np.ndarray, frames: ImageFrames | None,
                       model: Predictor, kalman: Predictor) -> tuple[Prediction, Prediction]:
-    """The model's and the filter's forecasts made at frames ``ends`` of ``track_px``, each
-    from its last ``model.min_observations`` points (one batch each)."""
-    T = model.min_observations
-    batch = track_px[ends[:, None] + np.arange(-T + 1, 1)]  # [M, T, 2] px
-    made = (model.predict(batch, frames.select(np.zeros(ends.size, np.int64)))
+    """The model's and the filter's forecasts of the windows ``batch [M, width, 2]`` px
+    (one batch each)."""
+    made = (model.predict(batch, frames.select(np.zeros(batch.shape[0], np.int64)))
             if frames is not None and uses_image_position(model)
             else model.predict(batch))
     return made, kalman.predict(batch)
@@ -117,9 +161,7 @@ def _stacked(found: list[Prediction | None]) -> Prediction:
     if missing:
         msg = f'{len(missing)} window(s) have no self-scored forecast (not cut from tracks?)'
         raise UavPredictError(msg)
-    return Prediction(np.concatenate([p.mean_px for p in found if p is not None]),
-                      np.concatenate([p.cov_px2 for p in found if p is not None]),
-                      np.concatenate([p.weight for p in found if p is not None]))
+    return stack_predictions([p for p in found if p is not None])
 
 
 @dataclass(frozen=True)
@@ -154,7 +196,8 @@ class SelfScoredModel:
         return new_scoring(self.model, self.config)
 
     def predict_windows(self, tracks: Sequence[Any], windows: Windows,
-                        scoring: SelfScoring | None = None) -> Prediction:
+                        scoring: SelfScoring | None = None,
+                        misses: Misses | None = None) -> ScoredForecasts:
         """See :func:`self_scored_windows`."""
-        return self_scored_windows(tracks, windows, self.model, self.kalman,
-                                   config=self.config, scoring=scoring)
+        return self_scored_forecasts(tracks, windows, self.model, self.kalman,
+                                     config=self.config, scoring=scoring, misses=misses)

@@ -475,9 +475,7 @@ class SelfScoring:
         slot[ready] = np.arange(ready.size)
         out = []
         for members in rounds:
-            self.observe([track_ids[i] for i in members.tolist()],
-                         [cameras[i] for i in members.tolist()], indices[members],
-                         uv_px[members])
+            self._observe_round(members, track_ids, cameras, indices, uv_px)
             s = slot[members]
             has = s >= 0
             both = members[has][usable[s[has]]]
@@ -492,6 +490,19 @@ class SelfScoring:
             if raw.size:
                 out.append((raw, model.select(slot[raw])))
         return out
+
+
+    def observe_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
+                       cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray) -> None:
+        """:meth:`observe` the points of one tracker step that made no model forecast (the
+        arguments as :meth:`score_rounds`)."""
+        for members in rounds:
+            self._observe_round(members, track_ids, cameras, indices, uv_px)
+
+    def _observe_round(self, members: np.ndarray, track_ids: Sequence[int],
+                       cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray) -> None:
+        self.observe([track_ids[i] for i in members.tolist()],
+                     [cameras[i] for i in members.tolist()], indices[members], uv_px[members])
 
 
 def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
