@@ -91,7 +91,7 @@ def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
             batches = tracker.step_frame(TOPIC, frame.stamp_ns, frame.frame_id, keys,
                                          frame.uv_px, frame.ids)
             t2 = time.perf_counter()
-            prediction_batches_to_cloud([(b.labels, b.prediction, b.coast)
+            prediction_batches_to_cloud([(b.labels, b.prediction, b.coast, b.fallback)
                                          for b in batches], msg.header.stamp, 'cam')
         else:
             results = tracker.step(frame.observations(TOPIC))

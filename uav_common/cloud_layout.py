@@ -41,8 +41,13 @@ PREDICTION_FIELDS = ('step', 'component', 'weight', 'mean_u', 'mean_v',
 #: Uint32 field of every prediction point: frames since the track's last detection (0: the
 #: forecast was made at a detection; ``c > 0``: the track coasts through ``c`` missed frames).
 COAST_FIELD = 'coast'
-TRACK_PREDICTION_FIELDS = ('id', *PREDICTION_FIELDS, COAST_FIELD)
-_UINT_FIELDS = ('id', COAST_FIELD)
+#: Uint32 field of every prediction point: 1 if the short-history fallback (the Kalman
+#: filter) made the forecast, 0 if the learned model did.
+FALLBACK_FIELD = 'fallback'
+#: The uint32 fields after the float32 ones in every prediction cloud.
+PREDICTION_FLAG_FIELDS = (COAST_FIELD, FALLBACK_FIELD)
+TRACK_PREDICTION_FIELDS = ('id', *PREDICTION_FIELDS, *PREDICTION_FLAG_FIELDS)
+_UINT_FIELDS = ('id', *PREDICTION_FLAG_FIELDS)
 #: Largest target id (the ``id`` field is uint32).
 MAX_TARGET_ID = 2**32 - 1
 
@@ -131,27 +136,30 @@ def pack_detections(ids: Sequence[int] | np.ndarray, uv_px: np.ndarray,
 
 def pack_track_predictions(batches: Sequence[tuple[Sequence[int] | np.ndarray, np.ndarray,
                                                    np.ndarray, np.ndarray,
-                                                   Sequence[int] | np.ndarray]]) -> CloudData:
+                                                   Sequence[int] | np.ndarray, bool]]
+                           ) -> CloudData:
     """Every track's forecast of one frame as cloud data, tracks in the order given.
 
     Args:
         batches: ``(ids [b], mean_px [b, N, K, 2], cov_px2 [b, N, K, 2, 2], weight [b, N, K],
-            coast [b])`` per group of tracks with one horizon and component count (e.g. one
-            predictor call; ``K`` may differ between groups, ``b = 1`` packs a track on its
-            own; ``coast``: see :data:`COAST_FIELD`). Each group is packed with a few array
-            operations, whatever its size.
+            coast [b], fallback)`` per group of tracks with one horizon and component count
+            (e.g. one predictor call; ``K`` may differ between groups, ``b = 1`` packs a track
+            on its own; ``coast`` and ``fallback``: see :data:`COAST_FIELD` and
+            :data:`FALLBACK_FIELD`). Each group is packed with a few array operations,
+            whatever its size.
 
     Raises:
         CloudLayoutError: On ids out of the uint32 range or an id count that does not match.
     """
     sizes = []
-    for ids, _, _, weight, _ in batches:
+    for ids, _, _, weight, _, _ in batches:
         _ids(ids, np.shape(weight)[0], 'forecasts')
         sizes.append(int(np.size(weight)))
     dtype, fields = _packed(TRACK_PREDICTION_FIELDS)
     points = np.empty(sum(sizes), dtype=dtype)
     start = 0
-    for (ids, mean_px, cov_px2, weight, coast), size in zip(batches, sizes, strict=True):
+    for (ids, mean_px, cov_px2, weight, coast, fallback), size in zip(batches, sizes,
+                                                                       strict=True):
         if size == 0:
             continue
         B, N, K = np.shape(weight)
@@ -159,6 +167,7 @@ def pack_track_predictions(batches: Sequence[tuple[Sequence[int] | np.ndarray, n
         start += size
         block['id'] = np.repeat(_ids(ids, B, 'forecasts'), N * K)
         block[COAST_FIELD] = np.repeat(np.asarray(coast, dtype=np.uint32).reshape(B), N * K)
+        block[FALLBACK_FIELD] = int(bool(fallback))
         block['step'] = np.tile(np.repeat(np.arange(1, N + 1), K), B)
         block['component'] = np.tile(np.arange(K), B * N)
         block['weight'] = np.asarray(weight).reshape(-1)
@@ -274,6 +283,30 @@ def unpack_detections(fields: Sequence[Field], point_step: int, width: int, heig
     size = (np.stack([points['w'], points['h']], axis=-1).astype(np.float64).reshape(-1, 2)
             if 'w' in names and 'h' in names else None)
     return ids, uv, size
+
+
+def prediction_flags(fields: Sequence[Field], point_step: int, width: int, height: int,
+                     row_step: int, is_bigendian: bool, data: bytes
+                     ) -> dict[int, tuple[int, bool]]:
+    """``{id: (coast, fallback)}`` of a prediction cloud (id -1 for a single-target one;
+    a cloud without the flag fields: ``(0, False)``).
+
+    Raises:
+        CloudLayoutError: On a layout error.
+    """
+    optional: dict[str, tuple[int, ...]] = dict.fromkeys(PREDICTION_FLAG_FIELDS, (UINT32,))
+    optional['id'] = (UINT32,)
+    points = read_points(fields, point_step, width, height, row_step, is_bigendian, data,
+                         what='prediction PointCloud2', required={}, optional=optional)
+    names = points.dtype.names or ()
+    ids = points['id'].astype(np.int64) if 'id' in names else np.full(points.size, -1)
+    coast = points[COAST_FIELD] if COAST_FIELD in names else np.zeros(points.size, np.uint32)
+    fallback = (points[FALLBACK_FIELD] if FALLBACK_FIELD in names
+                else np.zeros(points.size, np.uint32))
+    out: dict[int, tuple[int, bool]] = {}
+    for i, c, f in zip(ids.tolist(), coast.tolist(), fallback.tolist(), strict=True):
+        out.setdefault(int(i), (int(c), bool(f)))
+    return out
 
 
 def unpack_track_predictions(fields: Sequence[Field], point_step: int, width: int,

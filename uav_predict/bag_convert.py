@@ -4,13 +4,16 @@ Pure core (no rclpy): messages are built and CDR-serialised with the rosbags Jaz
 the bags play with a stock ``ros2 bag play`` and with the project's own evaluator node.
 
 Per annotated frame one ``/uav/observation`` ``PointStamped`` (box centre px, frame ``i``
-stamped ``t0 + i / fps``, NaN when absent); once per sequence ``/camera/camera_info``
-(transient local; real width and height, nominal intrinsics of :mod:`uav_common.sensors`) and
-``/uav/sequence`` (its name); the sequence table in the bag metadata
-(``custom_data['uav_traj.sequences']``). With ``multi_target`` the observations are one
-``/camera/detections`` ``PointCloud2`` per frame instead, ``id`` = the sequence's number in
-the bag, a NaN point where the PointStamped form has NaN. Sequences follow each other on one
-timeline, each closed by a NaN frame and a ``gap_s`` gap so the predictor's tracks end.
+stamped ``t0 + i / fps``, NaN when absent: the track coasts); once per sequence
+``/camera/camera_info`` (transient local; real width and height, nominal intrinsics of
+:mod:`uav_common.sensors`) and ``/uav/sequence`` (its name); the sequence table in the bag
+metadata (``custom_data['uav_traj.sequences']``). With ``multi_target`` the observations are
+one ``/camera/detections`` ``PointCloud2`` per frame instead, ``id`` = the sequence's number
+in the bag, an empty cloud where the PointStamped form has NaN. Sequences follow each other on
+one timeline, each closed by an end-of-track frame (:mod:`uav_common.track_contract`) and a
+``gap_s`` gap. With ``misses`` (:class:`uav_predict.data.misses.Misses`) detections are
+hidden as ``uav-predict evaluate --misses`` hides them; the table row of a sequence then
+lists them (``hidden``: ``[frame, u, v]``), so the evaluator scores against the truth.
 Layout in full: bags/README.md and docs/ROS_INTERFACE.md ("Multi-target PointCloud2 layouts").
 """
 
@@ -42,18 +45,23 @@ from uav_common.bags import (
     SEQUENCE_TYPE,
     SEQUENCES_KEY,
     STREAM_QOS,
+    cloud_cdr,
     connect,
     detection_cdr,
     mcap_bag,
     observation_cdr,
+    point_cdr,
     string_cdr,
 )
 from uav_common.bags import camera_info_cdr as intrinsics_camera_info_cdr
+from uav_common.cloud_layout import pack_detections
 from uav_common.configuration import require
 from uav_common.errors import BagError
 from uav_common.files import atomic_entries
 from uav_common.output_checks import check_output_folder, check_writable_folder
 from uav_common.sensors import ANTI_UAV_EO_INTRINSICS, ANTI_UAV_IR_INTRINSICS, ANTI_UAV_SENSORS
+from uav_common.track_contract import END_OF_TRACK_Z
+from uav_predict.data.misses import Misses
 from uav_predict.errors import AnnotationError
 
 LOG = logging.getLogger(__name__)
@@ -80,6 +88,7 @@ class ConvertConfig:
             frame; longer than any sensible track-gap parameter of the predictor.
         multi_target: Write detection clouds on ``/camera/detections`` (one point per frame,
             ``id`` = the sequence's number) instead of PointStamped on ``/uav/observation``.
+        misses: Detections to hide (None: none).
     """
 
     fps: float = 25.0
@@ -88,6 +97,7 @@ class ConvertConfig:
     start_time_s: float = 1_600_000_000.0
     gap_s: float = 2.0
     multi_target: bool = False
+    misses: Misses | None = None
 
     def __post_init__(self) -> None:
         require(math.isfinite(self.fps) and self.fps > 0, 'fps', self.fps, 'a positive number')
@@ -114,12 +124,18 @@ class SequenceEntry:
     width_px: int
     height_px: int
     target_id: int | None = None
+    hidden: tuple[tuple[int, float, float], ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
-        """The table row (``target_id`` only in the multi-target form)."""
+        """The table row (``target_id`` only in the multi-target form, ``hidden`` only with
+        hidden detections)."""
         row = dict(self.__dict__)
         if row['target_id'] is None:
             del row['target_id']
+        if row['hidden']:
+            row['hidden'] = [list(h) for h in self.hidden]
+        else:
+            del row['hidden']
         return row
 
 
@@ -164,14 +180,36 @@ def _entries(chosen: Sequence[tuple[Any, str]], config: ConvertConfig) -> list[S
     entries: list[SequenceEntry] = []
     start_ns = round(config.start_time_s * 1e9)
     for number, (seq, sensor) in enumerate(chosen):
-        frames = int(np.asarray(seq.centers_px).shape[0])
+        centers = np.asarray(seq.centers_px, dtype=float)
+        frames = int(centers.shape[0])
         width, height = SENSOR_SIZES_PX[sensor]
+        hidden: tuple[tuple[int, float, float], ...] = ()
+        if config.misses is not None:
+            mask = config.misses.hidden(str(seq.name), np.isfinite(centers).all(axis=1))
+            hidden = tuple((int(i), float(centers[i, 0]), float(centers[i, 1]))
+                           for i in np.flatnonzero(mask).tolist())
         entries.append(SequenceEntry(str(seq.name), str(getattr(seq, 'source', '')), start_ns,
                                      frames, float(config.fps), sensor, width, height,
-                                     number if config.multi_target else None))
-        # The closing NaN sits one period after the last frame, then the gap.
+                                     number if config.multi_target else None, hidden))
+        # The closing end-of-track frame sits one period after the last frame, then the gap.
         start_ns += round(frames * period_ns) + round(config.gap_s * 1e9)
     return entries
+
+
+def _frame_cdr(t_ns: int, entry: SequenceEntry, centers: np.ndarray, i: int,
+               frame_id: str) -> bytes:
+    """Frame ``i`` of a sequence as the track contract has it: the detection, a missed frame
+    (NaN, or an empty cloud), or after the last frame the end of the track."""
+    end = i >= entry.frames
+    if entry.target_id is None:
+        if end:
+            return point_cdr(t_ns, (math.nan, math.nan, END_OF_TRACK_Z), frame_id)
+        return observation_cdr(t_ns, centers[i], frame_id)
+    if end:  # a NaN point of the id ends its track
+        return detection_cdr(t_ns, entry.target_id, np.full(2, np.nan), frame_id)
+    if not np.isfinite(centers[i]).all():  # not detected: the id is absent from the frame
+        return cloud_cdr(t_ns, frame_id, pack_detections([], np.zeros((0, 2))))
+    return detection_cdr(t_ns, entry.target_id, centers[i], frame_id)
 
 
 def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, *,
@@ -211,20 +249,15 @@ def write_bag(out: Path | str, sequences: Sequence[Any], config: ConvertConfig, 
         info = connect(writer, CAMERA_INFO_TOPIC, CAMERA_INFO_TYPE, LATCHED_QOS)
         name = connect(writer, SEQUENCE_TOPIC, SEQUENCE_TYPE, LATCHED_QOS)
         bar = tqdm(total=total, unit='frame', disable=not progress, desc=out.name)
-        nan = np.full(2, np.nan)
         for (seq, _), entry in zip(chosen, entries, strict=True):
             writer.write(name, entry.start_ns, string_cdr(entry.name))
             writer.write(info, entry.start_ns,
                          camera_info_cdr(entry.start_ns, entry.sensor, config.frame_id))
-            centers = np.asarray(seq.centers_px, dtype=float)  # [F, 2] px
+            centers = np.array(seq.centers_px, dtype=float)  # [F, 2] px
+            centers[[i for i, _, _ in entry.hidden]] = np.nan
             for i in range(entry.frames + 1):
                 t_ns = entry.start_ns + round(i * period_ns)
-                uv = centers[i] if i < entry.frames else nan
-                if entry.target_id is not None:
-                    data = detection_cdr(t_ns, entry.target_id, uv, config.frame_id)
-                else:
-                    data = observation_cdr(t_ns, uv, config.frame_id)
-                writer.write(obs, t_ns, data)
+                writer.write(obs, t_ns, _frame_cdr(t_ns, entry, centers, i, config.frame_id))
             bar.update(entry.frames + 1)
         bar.close()
     LOG.info('wrote %s: %d sequence(s), %d observations', log_as or out, len(entries), total)

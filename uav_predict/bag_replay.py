@@ -119,6 +119,7 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
                 raise BagError(msg)
             track = (uv[first:first + frames].copy() if target_id is None
                      else _track_of(bag, target_id, first, first + frames))
+            _restore_hidden(bag, row, track)
             out.append(ReplayedSequence(name, track, size, bag.path,
                                         stamps[first:first + frames].copy(), first, target_id))
         return out
@@ -130,6 +131,22 @@ def replayed_sequences(bag: ObservationBag) -> list[ReplayedSequence]:
             out.append(ReplayedSequence(name, uv[lo:hi].copy(), (0, 0), bag.path,
                                         stamps[lo:hi].copy(), lo))
     return out
+
+
+def _restore_hidden(bag: ObservationBag, row: dict[str, Any], track: np.ndarray) -> None:
+    """Put the truth of the detections the converter hid (the row's ``hidden``) back into
+    ``track``: the windows and their scores are those without misses.
+
+    Raises:
+        BagError: On a malformed ``hidden`` list.
+    """
+    try:
+        for frame, u, v in row.get('hidden', ()):
+            track[int(frame)] = float(u), float(v)
+    except (TypeError, ValueError, IndexError) as exc:
+        msg = (f'bag {bag.path}: malformed hidden detections of {excerpt(str(row.get("name")))} '
+               f'in {SEQUENCES_KEY!r}: {excerpt(str(exc))}')
+        raise BagError(msg) from exc
 
 
 def _track_of(bag: ObservationBag, target_id: int, lo: int, hi: int) -> np.ndarray:
@@ -194,6 +211,25 @@ def window_stamps(sequences: list[ReplayedSequence], windows: Windows) -> np.nda
                     dtype=np.int64)
 
 
+def window_end_stamps(bag: ObservationBag, window_config: WindowConfig | None = None
+                      ) -> set[int]:
+    """The stamps of every window's last observed frame: an answer is due there even when
+    the frame's detection is missed (the track coasts). Empty for a bag whose sequences
+    cannot be read (scoring then says why)."""
+    config = window_config or WindowConfig()
+    try:
+        sequences = replayed_sequences(bag)
+    except BagError:
+        return set()
+    windows = _windows(sequences, config)
+    return set(window_stamps(sequences, windows).tolist()) if len(windows) else set()
+
+
+def _windows(sequences: list[ReplayedSequence], config: WindowConfig) -> Windows:
+    return cut_windows(sequences, observed=config.observed, future=config.future,
+                       stride=config.stride, clean_threshold_px=config.clean_threshold_px)
+
+
 def _stack(predictions: list[Prediction]) -> Prediction:
     """One ``[W, N, K, 2]`` prediction from ``B = 1`` ones (K padded with zero weights)."""
     N = min(p.horizon for p in predictions)
@@ -216,7 +252,9 @@ def _stack(predictions: list[Prediction]) -> Prediction:
 def score_replay(sequences: list[ReplayedSequence],
                  predictions: dict[int, Prediction] | dict[TargetStamp, Prediction],
                  model: str, window_config: WindowConfig | None = None,
-                 horizons: tuple[int, ...] = HORIZONS) -> ReplayScore:
+                 horizons: tuple[int, ...] = HORIZONS,
+                 from_model: dict[int, bool] | dict[TargetStamp, bool] | None = None
+                 ) -> ReplayScore:
     """Score the predictions a live predictor published for a replayed bag.
 
     Args:
@@ -226,6 +264,8 @@ def score_replay(sequences: list[ReplayedSequence],
         model: The ``model`` column of the metrics.
         window_config: The window protocol (default 8 observed + 12 future, stride 5).
         horizons: Frames after the last observation to score.
+        from_model: Whether the learned model made each prediction (same keys), for the
+            ``model_share`` column; None: a classical predictor (share 0).
 
     Raises:
         EvaluationError: If the bag yields no window, or no window has a prediction: metrics
@@ -234,8 +274,7 @@ def score_replay(sequences: list[ReplayedSequence],
     from uav_predict.metrics import score_predictions
 
     config = window_config or WindowConfig()
-    windows = cut_windows(sequences, observed=config.observed, future=config.future,
-                          stride=config.stride, clean_threshold_px=config.clean_threshold_px)
+    windows = _windows(sequences, config)
     if len(windows) == 0:
         names = ', '.join(s.name for s in sequences)
         msg = (f'no evaluation window ({config.length} consecutive frames) in the replayed '
@@ -254,8 +293,12 @@ def score_replay(sequences: list[ReplayedSequence],
     chosen = windows.select(predicted)
     stacked = _stack([table[key] for key, ok in zip(keys, predicted, strict=True) if ok])
     calibration: list[CalibrationRow] = []
+    made_by = dict(from_model or {})
+    share = (None if from_model is None else
+             np.array([bool(made_by.get(key, False)) for key, ok in zip(keys, predicted,
+                                                                         strict=True) if ok]))
     rows = score_predictions(model, stacked, chosen.future_px, chosen.clean, horizons,
-                             calibration=calibration, keys=chosen.keys())
+                             calibration=calibration, keys=chosen.keys(), from_model=share)
     return ReplayScore(windows, stamps, predicted, tuple(rows), tuple(calibration))
 
 

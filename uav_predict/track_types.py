@@ -159,6 +159,7 @@ class TrackPrediction:
         prediction: ``B = 1`` prediction, steps 1..N frames after the observation.
         coast: Frames since the track's last detection (0: the observation is one; the
             track coasts while it is positive).
+        fallback: The short-history fallback made it (not the learned model).
     """
 
     observation: Observation
@@ -167,6 +168,7 @@ class TrackPrediction:
     source: str
     prediction: Prediction
     coast: int = 0
+    fallback: bool = False
 
 
 @dataclass(frozen=True)
@@ -184,6 +186,7 @@ class PredictionBatch:
         coast: ``[b]`` frames since each track's last detection (0: detected now).
         labels: ``[b]`` the caller's label of each track (``step_frame``'s ``labels``; -1
             where none was given).
+        fallback: The short-history fallback made them (not the learned model).
     """
 
     positions: np.ndarray
@@ -193,6 +196,7 @@ class PredictionBatch:
     prediction: Prediction
     coast: np.ndarray
     labels: np.ndarray
+    fallback: bool = False
 
     def __len__(self) -> int:
         return int(self.positions.size)

@@ -305,7 +305,7 @@ class Tracker:
                 out.append((position, TrackPrediction(
                     observations[position], int(batch.track_ids[j]), int(batch.lengths[j]),
                     batch.source, batch.prediction.select(slice(j, j + 1)),
-                    int(batch.coast[j]))))
+                    int(batch.coast[j]), batch.fallback)))
         out.sort(key=lambda item: item[0])
         return [made for _, made in out]
 
@@ -529,7 +529,8 @@ class Tracker:
             members = short[frames == L]
             made, keep = self._calls.fallback_batch(points[members, -L:])
             if made is not None:
-                out.append(track.batch(members[keep], self.fallback.name, made, self._base))
+                out.append(track.batch(members[keep], self.fallback.name, made, self._base,
+                                       fallback=True))
         return out
 
     def _self_score(self, track: _Tracks, points: np.ndarray, frame_ids: list[str],
@@ -565,12 +566,12 @@ class _Tracks:
     coast: np.ndarray
     labels: np.ndarray
 
-    def batch(self, which: np.ndarray, source: str, prediction: Prediction, base: int
-              ) -> PredictionBatch:
+    def batch(self, which: np.ndarray, source: str, prediction: Prediction, base: int,
+              fallback: bool = False) -> PredictionBatch:
         """The batch of the tracks ``which`` (``base``: frames read while detected)."""
         read = np.minimum(self.length[which], base + self.coast[which])
         return PredictionBatch(self.position[which], self.track_id[which], read, source,
-                               prediction, self.coast[which], self.labels[which])
+                               prediction, self.coast[which], self.labels[which], fallback)
 
 
 def _rounds(keys: list[str]) -> np.ndarray:

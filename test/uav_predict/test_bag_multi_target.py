@@ -74,7 +74,10 @@ def _same_except_observations(single: Path, multi: Path, ids: list[int]) -> None
         stamp_a, uv_a = _point(point)
         stamp_b, cloud_ids, uv_b = _detections(cloud)
         assert t_a == t_b and stamp_a == stamp_b
-        assert cloud_ids.shape == (1,)  # one target per frame: a NaN point when not seen
+        if cloud_ids.shape == (0,):  # a missed frame: the id is absent from the cloud (the
+            assert np.isnan(uv_a).all()  # end of a track is a NaN point of its id)
+            continue
+        assert cloud_ids.shape == (1,)  # one target per frame
         # the layout's float32: exact for annotation boxes (half pixels), rounded otherwise
         np.testing.assert_array_equal(uv_b[0], uv_a.astype(np.float32))
         seen.append(int(cloud_ids[0]))

@@ -41,13 +41,16 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uav_common.cloud_layout import (
     COAST_FIELD,
+    FALLBACK_FIELD,
     FLOAT32,
     PREDICTION_FIELDS,
+    PREDICTION_FLAG_FIELDS,
     CloudData,
     CloudLayoutError,
     Field,
     pack_detections,
     pack_track_predictions,
+    prediction_flags,
     prediction_grid,
     read_points,
     unpack_detections,
@@ -59,7 +62,7 @@ from uav_predict.predictors.base import Prediction
 from uav_predict.tracker import Observation
 
 _PREDICTION_DTYPE = np.dtype([*((name, '<f4') for name in PREDICTION_FIELDS),
-                              (COAST_FIELD, '<u4')])
+                              *((name, '<u4') for name in PREDICTION_FLAG_FIELDS)])
 _NS_PER_S = 1_000_000_000
 
 
@@ -140,14 +143,15 @@ def _header(stamp: Time | int, frame_id: str) -> Header:
 
 
 def _prediction_fields() -> list[PointField]:
+    floats = len(PREDICTION_FIELDS)
     return [*(PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
               for i, name in enumerate(PREDICTION_FIELDS)),
-            PointField(name=COAST_FIELD, offset=4 * len(PREDICTION_FIELDS),
-                       datatype=PointField.UINT32, count=1)]
+            *(PointField(name=name, offset=4 * (floats + i), datatype=PointField.UINT32, count=1)
+              for i, name in enumerate(PREDICTION_FLAG_FIELDS))]
 
 
 def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str,
-                        index: int = 0, coast: int = 0) -> PointCloud2:
+                        index: int = 0, coast: int = 0, fallback: bool = False) -> PointCloud2:
     """Track ``index`` of ``prediction`` as a PointCloud2 in the documented layout.
 
     Args:
@@ -156,6 +160,7 @@ def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str
         frame_id: The observation's frame.
         index: Which of the ``B`` tracks.
         coast: Frames since the track's last detection (the ``coast`` field).
+        fallback: The short-history fallback made it (the ``fallback`` field).
     """
     mean = prediction.mean_px[index]  # [N, K, 2] px
     cov = prediction.cov_px2[index]  # [N, K, 2, 2] px^2
@@ -171,6 +176,7 @@ def prediction_to_cloud(prediction: Prediction, stamp: Time | int, frame_id: str
     points['cov_uv'] = cov[..., 0, 1].reshape(-1)
     points['cov_vv'] = cov[..., 1, 1].reshape(-1)
     points[COAST_FIELD] = coast
+    points[FALLBACK_FIELD] = int(fallback)
     msg = PointCloud2()
     msg.header = _header(stamp, frame_id)
     msg.height = 1
@@ -283,10 +289,11 @@ def cloud_to_detections(msg: PointCloud2) -> Detections:
 
 def track_predictions_to_cloud(ids: Sequence[int], predictions: Sequence[Prediction],
                                stamp: Time | int, frame_id: str,
-                               coast: Sequence[int] | None = None) -> PointCloud2:
+                               coast: Sequence[int] | None = None,
+                               fallback: Sequence[bool] | None = None) -> PointCloud2:
     """The ``B = 1`` forecasts of one frame's tracks (``ids[i]`` for ``predictions[i]``,
-    made ``coast[i]`` frames after its last detection, default 0) as one track-prediction
-    PointCloud2; none = an empty cloud.
+    made ``coast[i]`` frames after its last detection, by the fallback where ``fallback[i]``;
+    defaults 0 and False) as one track-prediction PointCloud2; none = an empty cloud.
 
     Raises:
         MessageError: On ids out of the uint32 range or a count mismatch.
@@ -296,12 +303,26 @@ def track_predictions_to_cloud(ids: Sequence[int], predictions: Sequence[Predict
         raise MessageError(msg)
     try:
         coasts = [0] * len(ids) if coast is None else list(coast)
+        made_by = [False] * len(ids) if fallback is None else list(fallback)
         data = pack_track_predictions([([track_id], p.mean_px[:1], p.cov_px2[:1], p.weight[:1],
-                                        [c]) for track_id, p, c
-                                       in zip(ids, predictions, coasts, strict=True)])
+                                        [c], f) for track_id, p, c, f
+                                       in zip(ids, predictions, coasts, made_by, strict=True)])
     except CloudLayoutError as exc:
         raise MessageError(str(exc)) from None
     return cloud_message(data, stamp, frame_id)
+
+
+def cloud_flags(msg: PointCloud2) -> dict[int, tuple[int, bool]]:
+    """``{id: (coast, fallback)}`` of a prediction cloud (id -1 for a single-target one), see
+    :func:`uav_common.cloud_layout.prediction_flags`.
+
+    Raises:
+        MessageError: On a layout error.
+    """
+    try:
+        return prediction_flags(*_layout(msg))
+    except CloudLayoutError as exc:
+        raise MessageError(str(exc)) from None
 
 
 def cloud_to_track_predictions(msg: PointCloud2) -> dict[int, Prediction]:
@@ -318,10 +339,11 @@ def cloud_to_track_predictions(msg: PointCloud2) -> dict[int, Prediction]:
             for track_id, (mean, cov, weight) in tracks.items()}
 
 
-def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction, np.ndarray]],
+def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction, np.ndarray,
+                                                         bool]],
                                 stamp: Time | int, frame_id: str) -> PointCloud2:
-    """One frame's forecasts, given as batches ``(ids [b], Prediction with B = b, coast [b])``
-    (e.g. one per predictor call), as one track-prediction PointCloud2 (the layout of
+    """One frame's forecasts, given as batches ``(ids [b], Prediction with B = b, coast [b],
+    fallback)`` (e.g. one per predictor call), as one track-prediction PointCloud2 (the layout of
     :func:`track_predictions_to_cloud`, which gives the same bytes for the same tracks in
     the same order); no batches or empty ones = an empty cloud.
 
@@ -331,8 +353,8 @@ def prediction_batches_to_cloud(batches: Sequence[tuple[np.ndarray, Prediction, 
         MessageError: On ids out of the uint32 range or an id count that does not match.
     """
     try:
-        data = pack_track_predictions([(ids, p.mean_px, p.cov_px2, p.weight, coast)
-                                       for ids, p, coast in batches])
+        data = pack_track_predictions([(ids, p.mean_px, p.cov_px2, p.weight, coast, fallback)
+                                       for ids, p, coast, fallback in batches])
     except CloudLayoutError as exc:
         raise MessageError(str(exc)) from None
     return cloud_message(data, stamp, frame_id)

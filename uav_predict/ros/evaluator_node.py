@@ -51,7 +51,11 @@ from uav_predict.bag_replay import (
 )
 from uav_predict.data.windows import WindowConfig
 from uav_predict.predictors.base import Prediction
-from uav_predict.ros.conversions import cloud_to_prediction, cloud_to_track_predictions
+from uav_predict.ros.conversions import (
+    cloud_flags,
+    cloud_to_prediction,
+    cloud_to_track_predictions,
+)
 from uav_predict.ros.evaluator_replay import replay, spin_until
 from uav_predict.ros.evaluator_report import self_score_report, write_report
 from uav_predict.ros.graph_trust import GraphTrust
@@ -199,6 +203,8 @@ class EvaluatorNode(Node):
         #: Answers by stamp: a Prediction, or ``{target id: Prediction}`` for a cloud.
         self.predictions: dict[int, Prediction | dict[int, Prediction]] = {}
         self._prediction_data: dict[int, bytes] = {}  # the kept answers' point data
+        #: Per kept answer, ``{id: (coast, fallback)}`` of its forecasts (-1: single target).
+        self._flags: dict[int, dict[int, tuple[int, bool]]] = {}
         #: Stamps published so far (only answers to these count).
         self.sent: set[int] = set()
         self.rejected = 0  # malformed
@@ -314,11 +320,13 @@ class EvaluatorNode(Node):
             prediction: Prediction | dict[int, Prediction] = (
                 cloud_to_track_predictions(msg) if self.multi_target
                 else cloud_to_prediction(msg))
+            flags = cloud_flags(msg)
         except MessageError as exc:
             self.rejected += 1
             self.get_logger().warning(f'ignored a malformed prediction: {exc}')
             return
         self.predictions[stamp] = prediction
+        self._flags[stamp] = flags
         self._prediction_data[stamp] = bytes(msg.data)
         self.last_answer_ns = time.time_ns()
 
@@ -329,6 +337,14 @@ class EvaluatorNode(Node):
             return {t: p for t, p in self.predictions.items() if isinstance(p, Prediction)}
         return {(i, t): p for t, tracks in self.predictions.items() if isinstance(tracks, dict)
                 for i, p in tracks.items()}
+
+    def scored_from_model(self) -> dict[int, bool] | dict[TargetStamp, bool]:
+        """Whether the learned model (not its fallback) made each kept answer, keyed as
+        :meth:`scored_predictions`."""
+        if not self.multi_target:
+            return {t: not flags.get(-1, (0, False))[1] for t, flags in self._flags.items()}
+        return {(i, t): not fallback for t, flags in self._flags.items()
+                for i, (_, fallback) in flags.items()}
 
     def connected(self) -> bool:
         """True once the predictor subscribes to the observations, publishes predictions
@@ -422,7 +438,7 @@ def run(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
         return _untrusted(node)
     try:
         score = score_replay(replayed_sequences(node.bag), node.scored_predictions(), label,
-                             config.window_config)
+                             config.window_config, from_model=node.scored_from_model())
     except UavTrajError as exc:
         if missing:
             log.warning(f'{missing} observation(s) got no prediction')

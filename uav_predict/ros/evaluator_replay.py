@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 from rclpy.executors import SingleThreadedExecutor
 
 from uav_common.bag_reader import RawObservation
+from uav_predict.bag_replay import window_end_stamps
 
 if TYPE_CHECKING:
     from uav_predict.ros.evaluator_node import EvaluatorNode
@@ -111,7 +112,9 @@ def replay(node: EvaluatorNode, executor: SingleThreadedExecutor) -> int:
     config = node.config
     log = node.get_logger()
     messages = node.bag.messages
-    finite = [m.answer_due for m in messages]
+    # a detection, or a window's last frame (whose detection may be missed: a coasting answer)
+    ends = window_end_stamps(node.bag, config.window_config)
+    finite = [m.answer_due or (m.valid_stamp and m.stamp_ns in ends) for m in messages]
     pace = 'flow control' if config.rate == 0 else f'{config.rate:g} x bag time'
     log.info(f'replaying {len(messages)} messages from {node.bag.path} on {node.topic} '
              f'({pace}{", detection clouds" if node.multi_target else ""}); predictions on '

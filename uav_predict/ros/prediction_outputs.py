@@ -106,7 +106,8 @@ class PredictionOutputs:
         cloud_pub = self._by_topic[observation.key][0]
         try:
             cloud = prediction_to_cloud(result.prediction, observation.stamp_ns,
-                                        observation.frame_id, coast=result.coast)
+                                        observation.frame_id, coast=result.coast,
+                                        fallback=result.fallback)
         except CONVERSION_ERRORS as exc:
             self._failed(f'prediction for {observation.key}', exc)
             return False
@@ -157,7 +158,7 @@ class PredictionOutputs:
                             frame_id: str) -> bool:
         """Publish one frame's cloud of every track's forecast (the batches' labels are the
         target ids), coasting ones included; False if it failed."""
-        by_id = [(b.labels, b.prediction, b.coast) for b in batches]
+        by_id = [(b.labels, b.prediction, b.coast, b.fallback) for b in batches]
         try:
             cloud = prediction_batches_to_cloud(by_id, stamp, frame_id)
         except CONVERSION_ERRORS as exc:
