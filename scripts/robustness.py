@@ -18,7 +18,10 @@ sets are for evaluation only: nothing here trains on them.
         [--model DIR] [--sets "EO sample,val"] [--raw MODEL [MODEL ...]] [--summary CSV]
 
 ``--summary`` also writes the table as CSV (one row per set, subset and horizon), the input of
-``scripts/readme_figures.py``.
+``scripts/readme_figures.py``. ``--misses 0.1 0.2 0.2:3 ...`` scores every set with those
+missed detections too (``uav-predict evaluate --misses``) and prints, per set and setting, the
+ratios, their change from the run without misses, the 2σ HDR coverage and the model's share
+(``--summary`` then writes those rows).
 """
 
 from __future__ import annotations
@@ -78,13 +81,15 @@ def build_sets(work: Path, data: Path, cameras: int) -> dict[str, Path]:
     return sets
 
 
-def score(name: str, annotations: Path, work: Path,
-          model: Path | None = None) -> dict[tuple[str, str, int], dict]:
-    out = work / 'eval' / name.replace(' ', '_').replace(',', '')
+def score(name: str, annotations: Path, work: Path, model: Path | None = None,
+          misses: str | None = None, models: str = 'rnn_mdn,rnn_mdn_raw,kalman_cv'
+          ) -> dict[tuple[str, str, int], dict]:
+    tag = '' if misses is None else '_misses_' + misses.replace(':', '_').replace('.', '')
+    out = work / 'eval' / (name.replace(' ', '_').replace(',', '') + tag)
     extra = ['--model', str(model)] if model is not None else []
+    extra += ['--misses', misses] if misses is not None else []
     run('uav_predict.cli', 'evaluate', '--annotations', str(annotations), '--out', str(out),
-        '--models', 'rnn_mdn,rnn_mdn_raw,kalman_cv', '--examples', '0', '--no-progress',
-        '--overwrite', *extra)
+        '--models', models, '--examples', '0', '--no-progress', '--overwrite', *extra)
     with (out / 'metrics.csv').open(encoding='utf-8') as handle:
         return {(r['model'], r['subset'], int(r['horizon'])): r for r in csv.DictReader(handle)}
 
@@ -152,6 +157,8 @@ def main() -> int:
                         help="only the raw models' ratios (no self-scoring), for these models")
     parser.add_argument('--summary', type=Path, default=None, metavar='CSV',
                         help='also write the table as CSV (docs/figures/robustness.csv)')
+    parser.add_argument('--misses', nargs='+', default=None, metavar='RATE[:MEAN_BURST]',
+                        help='score every set with these missed detections too')
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     sets = build_sets(args.work.resolve(), args.data.resolve(), args.cameras)
@@ -160,6 +167,11 @@ def main() -> int:
         sets = {n: p for n, p in sets.items() if any(w in n for w in wanted)}
     if args.raw:
         raw_table(sets, args.raw)
+        return 0
+    if args.misses:
+        rows = misses_table(sets, args.work.resolve(), args.model, args.misses)
+        if args.summary is not None:
+            write_summary(args.summary, rows, MISSES_COLUMNS)
         return 0
     print('| set | windows (clean) | self-scored all | clean | raw model all | clean '
           '| 2σ HDR @12 self-scored all / clean | raw all / clean |')
@@ -203,12 +215,50 @@ def summary_rows(name: str, rows: dict) -> list[dict[str, Any]]:
     return out
 
 
-def write_summary(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_summary(path: Path, rows: list[dict[str, Any]],
+                  columns: tuple[str, ...] = SUMMARY_COLUMNS) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open('w', newline='', encoding='utf-8') as handle:
-        writer = csv.DictWriter(handle, fieldnames=SUMMARY_COLUMNS, lineterminator='\n')
+        writer = csv.DictWriter(handle, fieldnames=columns, lineterminator='\n')
         writer.writeheader()
         writer.writerows(rows)
+
+
+MISSES_COLUMNS = ('set', 'misses', 'subset', 'horizon', 'windows', 'ratio', 'change',
+                  'hdr_2sigma', 'model_share')
+
+
+def misses_table(sets: dict[str, Path], work: Path, model: Path | None,
+                 specs: list[str]) -> list[dict[str, Any]]:
+    """Print, per set and miss setting, ``rnn_mdn``'s ratios to the coasting filter, their
+    change from no misses, 2σ HDR at 12 and the model's share; return them as CSV rows."""
+    print('| set | misses | all 8/10/12 (change) | clean 8/10/12 (change) '
+          '| 2σ HDR @12 all / clean | model share |')
+    print('|---|---|---|---|---|---|')
+    out: list[dict[str, Any]] = []
+    for name, path in sets.items():
+        base = score(name, path, work, model, None, 'rnn_mdn,kalman_cv')
+        for spec in ['0', *specs]:
+            rows = base if spec == '0' else score(name, path, work, model, spec,
+                                                  'rnn_mdn,kalman_cv')
+            cells = []
+            for subset in ('all', 'clean'):
+                now = [ratio(rows, 'rnn_mdn', subset, h) for h in HORIZONS]
+                was = [ratio(base, 'rnn_mdn', subset, h) for h in HORIZONS]
+                change = max(n - w for n, w in zip(now, was, strict=True))
+                cells.append('/'.join(f'{r:.3f}' for r in now) + f' ({change:+.3f})')
+                for h, n, w in zip(HORIZONS, now, was, strict=True):
+                    out.append({'set': name, 'misses': spec, 'subset': subset, 'horizon': h,
+                                'windows': rows[('kalman_cv', subset, h)]['windows'],
+                                'ratio': f'{n:.4f}', 'change': f'{n - w:+.4f}',
+                                'hdr_2sigma': rows[('rnn_mdn', subset, h)]['hdr_coverage_2sigma'],
+                                'model_share': rows[('rnn_mdn', subset, h)]['model_share']})
+            hdr = '/'.join(f"{float(rows[('rnn_mdn', s, 12)]['hdr_coverage_2sigma']):.2f}"
+                           for s in ('all', 'clean'))
+            share = float(rows[('rnn_mdn', 'all', 12)]['model_share'])
+            print(f'| {name} | {spec} | {cells[0]} | {cells[1]} | {hdr} | {share:.3f} |',
+                  flush=True)
+    return out
 
 
 if __name__ == '__main__':

@@ -293,7 +293,7 @@ def score_replay(sequences: list[ReplayedSequence],
     chosen = windows.select(predicted)
     stacked = _stack([table[key] for key, ok in zip(keys, predicted, strict=True) if ok])
     calibration: list[CalibrationRow] = []
-    made_by = dict(from_model or {})
+    made_by: dict[Any, bool] = dict(from_model or {})
     share = (None if from_model is None else
              np.array([bool(made_by.get(key, False)) for key, ok in zip(keys, predicted,
                                                                          strict=True) if ok]))

@@ -35,9 +35,9 @@ from tqdm import tqdm
 from uav_common.files import atomic_directory, atomic_write_text
 from uav_common.output_checks import OutputKind, check_output_folder
 from uav_predict.data.annotations import printable_name, read_annotations
-from uav_predict.data.synthetic import is_synthetic_dataset, load_synthetic_dataset
 from uav_predict.data.misses import Misses
 from uav_predict.data.stream import replay_track
+from uav_predict.data.synthetic import is_synthetic_dataset, load_synthetic_dataset
 from uav_predict.data.windows import HORIZONS, Windows, track_and_frame
 from uav_predict.errors import EvaluationError
 from uav_predict.metrics import (
@@ -248,8 +248,7 @@ def online_windows(tracks: Sequence[Any], windows: Windows, misses: Misses,
     """
     settings = tracker or TrackerConfig()
     base = max(settings.history, model_frames)
-    O = windows.observed_px.shape[1]
-    ends = windows.start_frame + O - 1
+    ends = windows.start_frame + windows.observed_px.shape[1] - 1
     found = np.zeros(len(windows), dtype=bool)
     parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for position, item in enumerate(tracks):

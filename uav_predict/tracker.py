@@ -17,9 +17,10 @@ predicts for every valid observation and miss: tracks with at least ``model.min_
 frames in *one* ``model.predict`` call, shorter ones (and tracks in a camera whose image frame a
 ``position_input`` model lacks, see :meth:`Tracker.set_image_frame`) with the fallback
 Kalman filter. A coasting track's window is the frames up to its last detection plus those it
-coasted (:mod:`uav_predict.predictors.gaps`). A model that raises or returns non-finite values is replaced by the fallback
-for that batch; nothing non-finite is ever returned (such a prediction is dropped and counted
-in :attr:`TrackerStats.dropped_predictions`; guarded calls: :mod:`uav_predict.predictor_calls`).
+coasted (:mod:`uav_predict.predictors.gaps`). A model that raises or returns non-finite values
+is replaced by the fallback for that batch; nothing non-finite is ever returned (such a
+prediction is dropped and counted in :attr:`TrackerStats.dropped_predictions`; guarded calls:
+:mod:`uav_predict.predictor_calls`).
 """
 
 from __future__ import annotations
@@ -381,7 +382,8 @@ class Tracker:
         round_of = _rounds(keys)
         last_round = int(round_of.max())
         # per usable observation (over all rounds, in round order)
-        positions, rows_used, lengths, indices, windows_at, ids, coasts = [], [], [], [], [], [], []
+        positions, rows_used, lengths, indices, windows_at = [], [], [], [], []
+        ids, coasts = [], []
         rounds: list[np.ndarray] = []  # per round, the slice of the above it covers
         start = 0
         for r in range(last_round + 1):

@@ -49,6 +49,7 @@ from uav_common.bags import (
 )
 from uav_common.configuration import require
 from uav_common.output_checks import OutputError
+from uav_common.track_contract import END_OF_TRACK_Z
 from uav_synth.dataset import Dataset
 
 logger = logging.getLogger(__name__)
@@ -152,8 +153,9 @@ def export_bag(dataset: Dataset, out: str | Path, config: ExportConfig | None = 
                     writer.write(pose, t, pose_cdr(
                         t, record.camera_position_world[k], quats[k], world))
                 t_end = int(stamps[-1])
+                # the end of the track (a NaN point of its id; NaN with z = END_OF_TRACK_Z)
                 writer.write(obs, t_end, detection_cdr(t_end, record.index, nan[:2], cam)
-                             if multi else point_cdr(t_end, nan, cam))
+                             if multi else point_cdr(t_end, (*nan[:2], END_OF_TRACK_Z), cam))
                 bar.update(record.frames + 1)
     logger.info('wrote %s: %d trajectories, %d frames, %d observations (with the closing NaNs)',
                 out, len(rows), total - len(rows), total)

@@ -95,10 +95,7 @@ class Misses:
             return out
         key = zlib.crc32(name.encode('utf-8', 'surrogateescape'))
         draws = np.random.default_rng([self.seed, key]).random(F)
-        if self.mean_burst is None:
-            wanted = draws < self.rate
-        else:
-            wanted = self._bursts(draws)
+        wanted = draws < self.rate if self.mean_burst is None else self._bursts(draws)
         run = 0
         for t in range(F):
             if not present[t]:

@@ -204,7 +204,7 @@ class KalmanCV:
         present = present_rows(observed, self.name)
         N = self.horizon
         mean, cov = np.empty((B, N, 1, 2)), np.empty((B, N, 1, 2, 2))
-        for tracks, frames in present_groups(present):
+        for tracks, _ in present_groups(present):
             made = self._linear_forecast(observed[tracks], present[tracks[0]])
             mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
         return Prediction(mean, cov, np.ones((B, N, 1)))

@@ -108,8 +108,8 @@ class ClosedFormBaseline:
         present = present_rows(observed, self.name)
         N = self.horizon
         mean, cov = np.empty((B, N, 1, 2)), np.empty((B, N, 1, 2, 2))
-        for tracks, frames in present_groups(present):
-            made = self._forecast(observed[tracks][:, frames], frames, T - 1)
+        for tracks, seen in present_groups(present):
+            made = self._forecast(observed[tracks][:, seen], seen, T - 1)
             mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
         return Prediction(mean, cov, np.ones((B, N, 1)))
 

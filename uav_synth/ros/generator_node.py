@@ -80,6 +80,7 @@ from uav_common.ros.parameters import (
     current_values,
     declare_config_parameters,
 )
+from uav_common.track_contract import END_OF_TRACK_Z
 from uav_synth.camera import frustum_corners
 from uav_synth.dataset import TrajectoryRecord
 from uav_synth.pipeline import SynthConfig
@@ -320,6 +321,8 @@ class GeneratorNode(Node):
             msg = PointStamped()
             msg.header = header(frame.stamp_ns, camera_frame)
             msg.point.x, msg.point.y = float(frame.uv_px[0]), float(frame.uv_px[1])
+            if frame.point_world is None:  # the separator after a trajectory ends its track
+                msg.point.z = END_OF_TRACK_Z
             observation.publish(msg)
             camera_info.publish(
                 intrinsics_to_camera_info(record.intrinsics, frame.stamp_ns, camera_frame))

@@ -105,7 +105,7 @@ class TargetPlayback:
             k = self._frame
             self._frame += 1
             return Frame(stamp, record.track_uv[k], record.points_world[k], record, k == 0)
-        # One frame past the end: the target is not seen, which ends the track.
+        # One frame past the end: the end of the target's track (docs/ROS_INTERFACE.md).
         self._record = None
         self.played += 1
         return Frame(stamp, np.array([math.nan, math.nan]), None, record, False)
