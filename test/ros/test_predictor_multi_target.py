@@ -122,24 +122,34 @@ def _exchange(probe, wait_for, frame, ids, uv=None, **kwargs):
 def test_one_answer_per_cloud_as_ids_appear_and_disappear(ros_context, wait_for, model_dir):
     node, probe = _start(ros_context, wait_for, model_dir=str(model_dir), rviz_max_load=1.0)
     assert node.config.observation_topics == ()
+    from uav_predict.ros.conversions import cloud_flags
+
     frames = [[1, 2], [1, 2, 3], [2, 3], [], [2, 3, 9], [2, 3, 9], [2, 3, 9], [3, 9]]
+    live: set[int] = set()
     for f, ids in enumerate(frames, start=1):
         stamp, frame_id, tracks = _exchange(probe, wait_for, f, ids)
         assert stamp == f * FRAME_NS and frame_id == 'cam'
-        assert sorted(tracks) == ids  # every target of the frame, nothing else
-        assert {p.horizon for p in tracks.values()} <= {10}
+        live |= set(ids)
+        assert sorted(tracks) == sorted(live)  # every target of the frame and every coasting
+        assert {p.horizon for p in tracks.values()} <= {10}  # track of the topic, no more
+        coast = {i: c for i, (c, _) in cloud_flags(probe.messages()[f - 1]).items()}
+        assert {i for i, c in coast.items() if c == 0} == set(ids)  # the others coast
     stats = node.tracker.stats
-    assert stats.tracks_started == 4
+    assert stats.tracks_started == 4 and stats.coasted == 9
     assert stats.predictions_by_source['rnn_mdn'] > 0  # track 2 reached 4 points
-    # the empty frame got an empty cloud
-    assert probe.messages()[3].width == 0
+    # the empty frame got the coasting tracks' forecasts
+    assert probe.messages()[3].width > 0
+    # a NaN point of an id ends its track at once
+    _, _, tracks = _exchange(probe, wait_for, 9, [3, 9], np.array([[math.nan, math.nan],
+                                                                   [120.0, 210.0]]))
+    assert sorted(tracks) == [1, 2, 9]
     # one MarkerArray per frame (no load limit), a namespace per track, DELETE for ended ones
-    assert wait_for(lambda: probe.count(kind='markers') == len(frames))
+    assert wait_for(lambda: probe.count(kind='markers') == len(frames) + 1)
     markers = probe.messages(kind='markers')
     last = markers[-1].markers
     added = {m.ns for m in last if m.action == m.ADD}
-    assert added == {f'{TOPIC}#3', f'{TOPIC}#9'}
-    assert {m.ns for m in last if m.action == m.DELETE} == {f'{TOPIC}#2'}
+    assert added == {f'{TOPIC}#1', f'{TOPIC}#2', f'{TOPIC}#9'}
+    assert {m.ns for m in last if m.action == m.DELETE} == {f'{TOPIC}#3'}
     assert all(m.header.frame_id == 'cam' for m in last)
 
 
@@ -149,8 +159,8 @@ def test_nan_ends_a_track_and_a_backwards_stamp_restarts(ros_context, wait_for):
         _exchange(probe, wait_for, f, [5, 6])
     _, _, tracks = _exchange(probe, wait_for, 4, [5, 6], np.array([[math.nan, 1.0],
                                                                     [40.0, 50.0]]))
-    assert sorted(tracks) == [6]
-    assert node.tracker.stats.tracks_ended['not seen'] == 1
+    assert sorted(tracks) == [6]  # a NaN point ends the track of its id
+    assert node.tracker.stats.tracks_ended['ended'] == 1
     stamp, _, tracks = _exchange(probe, wait_for, 2, [5, 6])  # back in time
     assert stamp == 2 * FRAME_NS and sorted(tracks) == [5, 6]
     assert node.tracker.stats.tracks_ended['stamp went backwards'] == 1
@@ -163,12 +173,13 @@ def test_tracks_are_evicted_by_timeout_and_refused_beyond_max_tracks(ros_context
     _, _, tracks = _exchange(probe, wait_for, 1, [1, 2, 3, 4])
     assert sorted(tracks) == [1, 2, 3]
     assert node.tracker.stats.refused_tracks == 1
-    _exchange(probe, wait_for, 2, [1])
-    # frame 11 is more than 0.3 s after frame 1 (2 and 3 are evicted: room for 4 and 5),
-    # not after frame 2 (1 goes on)
-    _, _, tracks = _exchange(probe, wait_for, 11, [1, 4, 5])
+    _, _, tracks = _exchange(probe, wait_for, 2, [1])
+    assert sorted(tracks) == [1, 2, 3]  # 2 and 3 are missed: they coast
+    # frame 13 is more than 0.3 s after frame 2: every track is evicted first (room for 4
+    # and 5), and 1 starts anew
+    _, _, tracks = _exchange(probe, wait_for, 13, [1, 4, 5])
     assert sorted(tracks) == [1, 4, 5]
-    assert node.tracker.stats.tracks_ended['timeout'] == 2
+    assert node.tracker.stats.tracks_ended['timeout'] == 3
     assert node.tracker.stats.refused_tracks == 1
 
 
@@ -278,8 +289,10 @@ def test_the_multi_target_path_predicts_what_the_per_topic_path_does(ros_context
 def test_ten_thousand_ids_keep_the_live_tracks_within_the_timeout(ros_context, wait_for):
     node, probe = _start(ros_context, wait_for, use_model=False, publish_markers=False,
                          diagnostics_period_s=0.0, **{'tracker.track_timeout_s': 0.25})
+    from uav_predict.track_types import TrackerConfig
+
     per_frame = 40
-    window = math.floor(0.25 * 30) + 1  # frames a track outlives its last observation
+    window = TrackerConfig().max_coast_frames  # frames a track coasts after its last one
     peak = 0
     for f in range(1, 10_000 // per_frame + 1):
         ids = list(range((f - 1) * per_frame, f * per_frame))  # every id seen once
@@ -340,11 +353,13 @@ def test_batched_packing_gives_the_bytes_of_the_per_track_packing():
 
     model, kalman = forecasts(3, 12, 4), forecasts(2, 12, 1)
     ids = [np.array([5, 9, 2]), np.array([7, 2**32 - 1])]
-    batched = prediction_batches_to_cloud(list(zip(ids, (model, kalman), strict=True)), 12,
-                                          'cam')
+    batched = prediction_batches_to_cloud([(ids[0], model, np.zeros(3), False),
+                                           (ids[1], kalman, np.array([0, 2]), True)], 12, 'cam')
     singles = ([model.select(slice(b, b + 1)) for b in range(3)]
                + [kalman.select(slice(b, b + 1)) for b in range(2)])
-    one_by_one = track_predictions_to_cloud([5, 9, 2, 7, 2**32 - 1], singles, 12, 'cam')
+    one_by_one = track_predictions_to_cloud([5, 9, 2, 7, 2**32 - 1], singles, 12, 'cam',
+                                            coast=[0, 0, 0, 0, 2],
+                                            fallback=[False] * 3 + [True] * 2)
     assert bytes(batched.data) == bytes(one_by_one.data)
     for name in ('fields', 'point_step', 'row_step', 'width', 'height', 'is_dense', 'header'):
         assert getattr(batched, name) == getattr(one_by_one, name), name
