@@ -195,6 +195,59 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
         assert float(got['coverage']) == pytest.approx(want.coverage, abs=1e-4)
 
 
+@pytest.mark.data
+@pytest.mark.parametrize('multi_target', [False, True])
+def test_live_metrics_under_misses_equal_uav_predict_evaluate(
+        real_sequences: Path, tmp_path: Path, dds_env: dict[str, str],
+        multi_target: bool) -> None:
+    """A bag written with missed detections (NaN observations, or ids absent from their
+    clouds) replays into the self-scored model with coasting tracks; the live metrics,
+    model_share included, equal ``uav-predict evaluate --misses`` on the annotations."""
+    from uav_common.bags import DETECTIONS_TOPIC
+    from uav_predict.data.annotations import read_annotations
+    from uav_predict.data.misses import Misses
+    from uav_predict.evaluation import evaluate_predictors
+    from uav_predict.predictors.rnn_mdn import load_predictor
+    from uav_predict.self_scoring.offline import SelfScoredModel
+
+    misses = Misses(0.25, 3.0, seed=7)
+    bag = tmp_path / 'bag'
+    convert(real_sequences, bag, ConvertConfig(multi_target=multi_target, misses=misses))
+    model_dir = _small_model(tmp_path / 'model', position_input=False)
+    extra = [f"detection_topics:=['{DETECTIONS_TOPIC}']", 'observation_topics:=[]'] \
+        if multi_target else []
+    predictor = _predictor(dds_env, model_dir, *extra)
+    out = tmp_path / 'live'
+    try:
+        evaluator = subprocess.run(_evaluator_argv(bag, out, 'model:=rnn_mdn'), env=dds_env,
+                                   capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    finally:
+        code, log = _stop(predictor)
+    assert evaluator.returncode == 0, evaluator.stderr
+    assert code == 0 and 'Traceback' not in log, log
+    assert _csv(out / 'missing.csv') == []
+    live = _csv(out / 'metrics.csv')
+    sequences = read_annotations(real_sequences)
+    windows = cut_windows(sequences)
+    model = load_predictor(model_dir)
+    kalman = FallbackPredictor(None, horizon=model.horizon).fallback
+    rows = evaluate_predictors([SelfScoredModel(model, kalman)], windows, tracks=sequences,
+                               misses=misses)
+    assert len(live) == len(rows) > 0
+    for got, want in zip(live, rows, strict=True):
+        assert (got['model'], got['subset'], int(got['windows'])) == (
+            want.model, want.subset, want.windows)
+        for column in ('fde_mean', 'ade_mean', 'nll_mean', 'hdr_coverage_2sigma',
+                       'model_share'):
+            assert float(got[column]) == pytest.approx(getattr(want, column), rel=1e-4,
+                                                       abs=1e-4), column
+    assert 0.9 <= rows[0].model_share <= 1.0
+    # the windows whose last frame was missed were scored on coasting forecasts
+    hidden = sum(len(misses.hidden(s.name, np.isfinite(s.centers_px).all(axis=1))
+                     .nonzero()[0]) for s in sequences)
+    assert hidden > 0
+
+
 def _synthetic_bag(tmp_path: Path, frames: int) -> Path:
     lines = [f'{100 + 2 * i},{200 + (i % 7)},10,8' for i in range(frames)]
     source = tmp_path / 'synthetic_seq.txt'
