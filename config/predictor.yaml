@@ -74,3 +74,7 @@ predictor:
       track_timeout_s: 1.0
       # Most live tracks; a new track beyond is refused (counted, logged).
       max_tracks: 1000
+      # A missed detection (NaN, or an id absent from its frame) coasts the track, with a
+      # forecast marked by its coast count, for up to this many frames in a row (0: a miss
+      # ends the track).
+      max_coast_frames: 12

@@ -35,9 +35,9 @@ def test_the_readme_example_runs_as_printed(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                             cwd=tmp_path, timeout=300)
     assert result.returncode == 0, result.stderr
-    source, *point = result.stdout.replace('[', ' ').replace(']', ' ').split()
-    assert source == 'rnn_mdn'
-    # the target moves (+3, +1) px a frame: 12 frames after (157, 219)
+    source, coast, *point = result.stdout.replace('[', ' ').replace(']', ' ').split()
+    assert source == 'rnn_mdn' and coast == '1'  # the missed frame's forecast: coasting
+    # the target moves (+3, +1) px a frame: 12 frames after the missed frame 19
     assert np.allclose([float(x) for x in point], [193.0, 231.0], atol=6.0), result.stdout
 
 
@@ -60,6 +60,21 @@ def test_tracks_are_kept_per_camera_and_id() -> None:
     # an id absent for longer than max_gap_s starts again with its next detection
     later = predictor.step(5 * FRAME_NS + int(1e9), {1: (20.0, 20.0)}, camera='a')
     assert later[1].points == 1
+
+
+def test_a_missed_id_coasts_and_nan_ends_its_track() -> None:
+    predictor = _kalman_only(max_coast_frames=2)
+    for frame in range(4):
+        made = predictor.step(frame * FRAME_NS, {1: (10.0 + frame, 20.0), 2: (50.0, 60.0)})
+    assert not made[1].coasting
+    missed = predictor.step(4 * FRAME_NS, {2: (50.0, 60.0)})  # 1 not detected
+    assert list(missed) == [2, 1] and missed[1].coast == 1 and missed[1].coasting
+    assert missed[1].points == 5  # its missed frame is in its history
+    assert missed[1].point_px[0, 0] == pytest.approx(15.0, abs=0.5)  # where it is by now
+    ended = predictor.step(5 * FRAME_NS, {1: (15.0, 20.0), 2: (np.nan, np.nan)})
+    assert list(ended) == [1] and ended[1].coast == 0 and ended[1].points == 6
+    coasts = [predictor.step((6 + k) * FRAME_NS, {}).get(1) for k in range(3)]
+    assert [c.coast if c else None for c in coasts] == [1, 2, None]  # max_coast_frames=2
 
 
 def test_the_model_answers_once_a_track_is_long_enough() -> None:
