@@ -52,6 +52,7 @@ from uav_predict.predictors.base import (
     Predictor,
     uses_image_position,
 )
+from uav_predict.predictors.kalman_tuned import tune_oracles
 from uav_predict.predictors.registry import (
     RAW_MODEL_NAME,
     build_predictor,
@@ -62,7 +63,8 @@ from uav_predict.self_scoring.report import CameraScore
 
 LOG = logging.getLogger(__name__)
 
-DEFAULT_MODELS = ('rnn_mdn', 'rnn_mdn_raw', 'kalman_cv', 'linear', 'last_point')
+DEFAULT_MODELS = ('rnn_mdn', 'rnn_mdn_raw', 'kalman_cv', 'kalman_cv_tuned', 'linear',
+                  'last_point')
 METRICS_FILE = 'metrics.csv'
 
 
@@ -155,7 +157,8 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
     Args:
         predictors: The models; their ``name`` goes into the ``model`` column. A
             :class:`~uav_predict.self_scoring.offline.SelfScoredModel` forecasts the ``tracks``
-            frame by frame, as the predictor node does.
+            frame by frame, as the predictor node does; the oracle ``kalman_cv_tuned`` is first
+            tuned on these windows (:mod:`uav_predict.predictors.kalman_tuned`).
         windows: From :func:`uav_predict.data.windows.cut_windows`.
         tracks: What ``windows`` were cut from (needed by a self-scored model).
         horizons: Future steps scored.
@@ -178,6 +181,8 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
     rows: list[MetricRow] = []
     frames = windows.frames()
     keys = windows.keys()
+    tune_oracles(predictors, windows.observed_px, windows.future_px, max(horizons),
+                 windows.clean)
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
         if isinstance(predictor, SelfScoredModel):
             if tracks is None:

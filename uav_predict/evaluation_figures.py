@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from uav_common.files import atomic_path
+from uav_predict.classical_bar import best_classical_markdown
 from uav_predict.data.windows import Windows
 from uav_predict.metrics import (
     COVERAGE_PROBABILITIES,
@@ -31,6 +32,7 @@ from uav_predict.predictors.base import Prediction
 DISPLAY_NAMES = {
     'rnn_mdn': 'RNN-MDN',
     'kalman_cv': 'Kalman filter (CV)',
+    'kalman_cv_tuned': 'Kalman filter (CV), process noise tuned in hindsight (oracle)',
     'linear': 'Linear (least squares)',
     'linear_last2': 'Linear (last two points)',
     'last_point': 'Last point',
@@ -44,7 +46,9 @@ def _display(model: str) -> str:
 
 def metrics_markdown(rows: Sequence[MetricRow], *, title: str = 'Evaluation',
                      notes: Sequence[str] = ()) -> str:
-    """The metrics as markdown: the paper's FDE table and an extended table per subset.
+    """The metrics as markdown: the paper's FDE table and an extended table per subset, then
+    the best classical predictor per subset and horizon
+    (:func:`uav_predict.classical_bar.best_classical_markdown`).
 
     Args:
         rows: Rows from :func:`uav_predict.metrics.score_predictions`.
@@ -88,6 +92,7 @@ def metrics_markdown(rows: Sequence[MetricRow], *, title: str = 'Evaluation',
                              f'{row.coverage_1sigma:.3f} | {row.coverage_2sigma:.3f} | '
                              f'{row.hdr_coverage_1sigma:.3f} | {row.hdr_coverage_2sigma:.3f} |')
         lines.append('')
+    lines += best_classical_markdown(rows)
     return '\n'.join(lines)
 
 

@@ -61,7 +61,7 @@ def test_cli_scores_the_shipped_default_model_by_default(annotations: Path,
     out = tmp_path / 'out'
     assert main(['evaluate', '--annotations', str(annotations), '--out', str(out),
                  '--examples', '0', '--no-progress']) == 0
-    models = ['rnn_mdn', 'rnn_mdn_raw', 'kalman_cv', 'linear', 'last_point']
+    models = ['rnn_mdn', 'rnn_mdn_raw', 'kalman_cv', 'kalman_cv_tuned', 'linear', 'last_point']
     assert [r['model'] for r in read_csv(out / 'metrics.csv')] == [
         m for m in models for _ in range(6)]
 
@@ -76,7 +76,8 @@ def test_cli_writes_csv_markdown_and_pngs(annotations: Path, tmp_path: Path,
                  '--examples', '2', '--no-progress'])
     assert code == 0
     rows = read_csv(out / 'metrics.csv')
-    models = ['kalman_cv', 'linear', 'last_point']  # rnn_mdn skipped: no model shipped
+    # rnn_mdn skipped: no model shipped
+    models = ['kalman_cv', 'kalman_cv_tuned', 'linear', 'last_point']
     assert [r['model'] for r in rows] == [m for m in models for _ in range(6)]
     assert {(r['subset'], r['horizon']) for r in rows} == {
         (s, h) for s in ('all', 'clean') for h in ('8', '10', '12')}
@@ -85,10 +86,16 @@ def test_cli_writes_csv_markdown_and_pngs(annotations: Path, tmp_path: Path,
     markdown = (out / 'metrics.md').read_text()
     assert '| Kalman filter (CV) |' in markdown and 'FDE/px 8/12' in markdown
     assert 'rnn_mdn skipped' in markdown
+    # the oracle is labelled as one, with the value it chose, in metrics.md and on stdout
+    assert '| Kalman filter (CV), process noise tuned in hindsight (oracle) |' in markdown
+    assert 'kalman_cv_tuned is an ORACLE (chosen in hindsight' in markdown
+    assert '## Best classical predictor' in markdown
+    printed = capsys.readouterr()
+    assert 'kalman_cv_tuned is an ORACLE' in printed.out and 'accel_var' in printed.out
     pngs = sorted((out / 'examples').glob('*.png'))
     assert len(pngs) == 2
     assert all(p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' for p in pngs)
-    assert 'rnn_mdn skipped' in capsys.readouterr().err
+    assert 'rnn_mdn skipped' in printed.err
     # The calibration curves: every model, subset, horizon and level, and their picture.
     with (out / 'calibration.csv').open(encoding='utf-8') as handle:
         curve = list(csv.DictReader(handle))

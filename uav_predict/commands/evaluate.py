@@ -23,6 +23,7 @@ from uav_predict.evaluation import (
 )
 from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
 from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.kalman_tuned import oracle_notes
 from uav_predict.predictors.registry import parse_names
 from uav_predict.self_scoring.report import CameraScore, self_score_line
 
@@ -95,11 +96,12 @@ def run(args: argparse.Namespace) -> int:
                                hdr_samples=args.hdr_samples, self_scores=self_scores)
     own = [self_score_line(name, score.camera, score.summary())
            for name, scores in self_scores.items() for score in scores]
+    oracle = oracle_notes(predictors)
     out: Path = args.out
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), '
              f'{protocol.observed} observed + {protocol.future} future frames, stride '
              f'{args.stride}, clean threshold '
-             f'{args.clean_threshold:g} px', *notes, *own]
+             f'{args.clean_threshold:g} px', *notes, *oracle, *own]
     examples: np.ndarray | list[int] = (choose_examples(windows, args.examples, args.seed)
                                         if args.examples else [])
     write_outputs(out, rows=rows, calibration=calibration, notes=notes, windows=windows,
@@ -107,12 +109,12 @@ def run(args: argparse.Namespace) -> int:
                   progress=not args.no_progress)
     for row in rows:
         if row.horizon == max(HORIZONS):
-            print(f'{row.model:>12s} {row.subset:>5s} FDE@{row.horizon} '
+            print(f'{row.model:>15s} {row.subset:>5s} FDE@{row.horizon} '
                   f'{row.fde_mean:8.2f} px  (median {row.fde_median:.2f}, NLL '
                   f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
                   f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
                   f'{row.hdr_coverage_2sigma:.2f})')
-    for line in own:
+    for line in (*oracle, *own):
         print(line)
     print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"}, {out / "calibration.csv"}, '
           f'{out / "calibration.png"} and {len(examples)} example(s)')

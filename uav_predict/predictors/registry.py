@@ -4,7 +4,8 @@
 default model shipped in ``uav_predict/models/default/`` when it exists; ``rnn_mdn_raw`` is
 the same network under the name the evaluations give its forecasts as they are, next to the
 self-scored ``rnn_mdn`` (:mod:`uav_predict.self_scoring`). The classic baselines need no
-files.
+files; ``kalman_cv_tuned`` is an oracle that predicts only once tuned on the windows it is
+scored on (:mod:`uav_predict.predictors.kalman_tuned`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from uav_predict.errors import EvaluationError
 from uav_predict.predictors.base import Predictor
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+from uav_predict.predictors.kalman_tuned import ORACLE_NAME, HindsightKalmanCV
 from uav_predict.predictors.last_point import LastPoint, LastPointConfig
 from uav_predict.predictors.linear import LinearConfig, LinearLastTwo, LinearLeastSquares
 
@@ -29,7 +31,8 @@ CLASSIC: dict[str, Callable[[int], Predictor]] = {
 }
 #: The model's forecasts without self-scoring, in tables beside the self-scored ``rnn_mdn``.
 RAW_MODEL_NAME = 'rnn_mdn_raw'
-PREDICTOR_NAMES = ('rnn_mdn', RAW_MODEL_NAME, *CLASSIC)
+#: The CV filter tuned in hindsight on the evaluated windows (an oracle: evaluation only).
+PREDICTOR_NAMES = ('rnn_mdn', RAW_MODEL_NAME, *CLASSIC, ORACLE_NAME)
 """Every name :func:`build_predictor` knows."""
 
 
@@ -53,6 +56,8 @@ def build_predictor(name: str, *, model_dir: str | Path | None = None,
     """
     if name in CLASSIC:
         return CLASSIC[name](horizon)
+    if name == ORACLE_NAME:
+        return HindsightKalmanCV(horizon)
     if name not in ('rnn_mdn', RAW_MODEL_NAME):
         msg = f'unknown predictor {name!r} (known: {", ".join(PREDICTOR_NAMES)})'
         raise EvaluationError(msg)
