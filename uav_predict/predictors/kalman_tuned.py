@@ -12,9 +12,11 @@ with the chosen value. No causal forecaster can know that value in advance, so t
 oracle and is labelled as one wherever it is printed; it never runs online.
 
 Because the grid holds the paper's 0.5, the oracle's FDE at the tuning horizon on all windows
-is never above ``kalman_cv``'s; at other horizons and on the clean subset it usually is below
-too, but need not be (one value for the whole run: tuning per subset and horizon would make
-it a different filter in each cell of the table).
+is never above ``kalman_cv``'s; at other horizons and on the clean subset it can be above
+(one value for the whole run, as a user tuning a filter to a camera gets one filter: tuning
+per subset and horizon would make it a different filter in each cell of the table). The
+grid's mean FDE on the clean windows is reported beside the choice, so the value they alone
+would pick is visible.
 """
 
 from __future__ import annotations
