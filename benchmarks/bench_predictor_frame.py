@@ -12,6 +12,10 @@ model-ready. No DDS: for end-to-end latency see ``bench_ros_latency.py --multi-t
     .venv/bin/python benchmarks/bench_predictor_frame.py [--tracks 100] [--frames 200]
         [--torch-threads 1] [--self-scoring on|off|both] [--model DIR [--model DIR ...]]
 
+``--coasting 0.2`` also measures the batched path with that share of the tracks missed in
+every frame (absent from the cloud: they coast) and prints its ratio to the frame without
+misses, interleaved in the same run.
+
 With several ``--model`` folders (default: the shipped model), each is measured on the
 same frames, interleaved with the others, e.g. a model with experts against one without.
 By default every variant runs with and without self-scoring, interleaved in the one process
@@ -63,7 +67,7 @@ class _Clock:
 
 
 def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
-        seed: int = 0, model_dir: str | None = None) -> np.ndarray:
+        seed: int = 0, model_dir: str | None = None, coasting: float = 0.0) -> np.ndarray:
     """``[frames, len(PARTS)]`` seconds per frame and part."""
     rng = np.random.default_rng(seed)
     model = build_predictor('rnn_mdn', model_dir=model_dir)
@@ -79,9 +83,11 @@ def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
     velocity = rng.uniform(-3, 3, (tracks, 2))
     ids = np.arange(tracks)
     out = []
+    misses = np.random.default_rng(seed + 1)
     for f in range(frames):
         uv = start + f * velocity + rng.normal(0, 1, (tracks, 2))
-        msg = detections_to_cloud((f + 1) * 33_333_333, 'cam', ids, uv)
+        seen = misses.random(tracks) >= coasting if f >= 20 else np.ones(tracks, bool)
+        msg = detections_to_cloud((f + 1) * 33_333_333, 'cam', ids[seen], uv[seen])
         model_clock.spent = scoring_clock.spent = 0.0
         t0 = time.perf_counter()
         frame = cloud_to_detections(msg)
@@ -118,17 +124,24 @@ def main() -> int:
                         dest='self_scoring', help='the same as --self-scoring off')
     parser.add_argument('--model', action='append', default=None,
                         help='model folder (repeat to compare; default: the shipped model)')
+    parser.add_argument('--coasting', type=float, default=0.0, metavar='SHARE',
+                        help='also measure frames that miss this share of the tracks')
     args = parser.parse_args()
     torch.set_num_threads(args.torch_threads)
     models = args.model or [None]
     scorings = {'on': [True], 'off': [False], 'both': [True, False]}[args.self_scoring]
     results: dict[tuple[str | None, bool, bool], list[np.ndarray]] = {}
+    coasting: dict[tuple[str | None, bool], list[np.ndarray]] = {}
     for _ in range(2):  # interleaved: drift hits every variant alike
         for model_dir in models:
             for scoring in scorings:
                 for batched in (False, True):
                     results.setdefault((model_dir, scoring, batched), []).append(
                         run(batched, args.tracks, args.frames, scoring, model_dir=model_dir))
+                if args.coasting > 0:
+                    coasting.setdefault((model_dir, scoring), []).append(
+                        run(True, args.tracks, args.frames, scoring, model_dir=model_dir,
+                            coasting=args.coasting))
     print(f'{args.tracks} tracks, torch threads {args.torch_threads}, load average '
           f'{os.getloadavg()[0]:.2f}; ms per frame (median / p99)')
     print(f'{"path":26s}' + ''.join(f'{p:>20s}' for p in PARTS))
@@ -142,6 +155,15 @@ def main() -> int:
                                 for c in ms.T)
                 name = f'{label}, self-scoring {"on" if scoring else "off"}'
                 print(f'{name:26s}{cells}')
+        for scoring in scorings if args.coasting > 0 else ():
+            with_misses = np.concatenate(coasting[(model_dir, scoring)])[:, -1]
+            without = np.concatenate(results[(model_dir, scoring, True)])[:, -1]
+            print(f'batched frame, self-scoring {"on" if scoring else "off"}, '
+                  f'{100 * args.coasting:g} % of the tracks coasting: median '
+                  f'{1e3 * np.median(with_misses):.2f} ms, p99 '
+                  f'{1e3 * np.percentile(with_misses, 99):.2f} ms; against none coasting '
+                  f'{np.median(with_misses) / np.median(without):.2f}x / '
+                  f'{np.percentile(with_misses, 99) / np.percentile(without, 99):.2f}x')
         if len(scorings) == 2:
             on, off = (np.concatenate(results[(model_dir, s, True)])[:, -1] for s in scorings)
             print(f'batched frame, self-scoring on / off: median '

@@ -34,7 +34,7 @@ from uav_common.errors import BagError, excerpt
 from uav_common.files import atomic_write_text
 from uav_predict.data.windows import HORIZONS, WindowConfig, Windows, cut_windows
 from uav_predict.errors import EvaluationError
-from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.base import Prediction, stack_predictions
 
 if TYPE_CHECKING:
     from uav_predict.metrics import CalibrationRow, MetricRow
@@ -231,22 +231,11 @@ def _windows(sequences: list[ReplayedSequence], config: WindowConfig) -> Windows
 
 
 def _stack(predictions: list[Prediction]) -> Prediction:
-    """One ``[W, N, K, 2]`` prediction from ``B = 1`` ones (K padded with zero weights)."""
+    """One ``[W, N, K, 2]`` prediction from ``B = 1`` ones (the shortest horizon; K padded
+    with zero weights, which leaves every mixture and metric unchanged)."""
     N = min(p.horizon for p in predictions)
-    K = max(p.components for p in predictions)
-    means, covs, weights = [], [], []
-    for p in predictions:
-        pad = K - p.components
-        mean, cov, weight = p.mean_px[:, :N], p.cov_px2[:, :N], p.weight[:, :N]
-        if pad:
-            # copies of component 0 at weight 0 leave the mixture (and every metric) unchanged
-            mean = np.concatenate([mean, np.repeat(mean[:, :, :1], pad, axis=2)], axis=2)
-            cov = np.concatenate([cov, np.repeat(cov[:, :, :1], pad, axis=2)], axis=2)
-            weight = np.concatenate([weight, np.zeros((1, N, pad))], axis=2)
-        means.append(mean)
-        covs.append(cov)
-        weights.append(weight)
-    return Prediction(np.concatenate(means), np.concatenate(covs), np.concatenate(weights))
+    return stack_predictions([Prediction(p.mean_px[:, :N], p.cov_px2[:, :N], p.weight[:, :N])
+                              for p in predictions])
 
 
 def score_replay(sequences: list[ReplayedSequence],

@@ -61,6 +61,19 @@ def test_the_filter_coasts_through_missed_frames_as_filterpy_does(pattern, seed)
         np.testing.assert_allclose(made.cov_px2[b, :, 0], cov, rtol=1e-9, atol=1e-7)
 
 
+def test_a_frequent_pattern_gets_a_cached_map_with_the_same_forecast():
+    rng = np.random.default_rng(6)
+    window = _line(40, T + 2, rng) + rng.normal(0, 1.5, (40, T + 2, 2))
+    window[:, [1, 4, T + 1]] = np.nan  # one pattern for all 40 tracks: worth a map
+    kalman = KalmanCV()
+    made = kalman.predict(window)
+    assert len(kalman._maps) == 1
+    for b in (0, 39):
+        mean, cov = _filterpy_coasting(window[b], KalmanConfig())
+        np.testing.assert_allclose(made.mean_px[b, :, 0], mean, rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(made.cov_px2[b, :, 0], cov, rtol=1e-9, atol=1e-7)
+
+
 def test_a_window_without_misses_is_forecast_exactly_as_before():
     rng = np.random.default_rng(1)
     window = _line(5, T, rng) + rng.normal(0, 1.0, (5, T, 2))

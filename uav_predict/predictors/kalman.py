@@ -47,6 +47,8 @@ from uav_predict.predictors.last_point import check_observed
 
 #: Forecast maps kept per pattern of missed frames (each a few kB; see KalmanCV._map).
 MAX_CACHED_PATTERNS = 1024
+#: Tracks of one pattern after which its map is computed (before: a filter pass each).
+MAP_AFTER = 16
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,7 @@ class KalmanCV:
         self.F, self.Q, self.H, self.R = cv_model(self.config)
         #: Per pattern of detected frames: the forecast's linear map and covariance (_map).
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self._seen: dict[bytes, int] = {}  # tracks seen per pattern without a map
 
     def filter(self, observed_px: np.ndarray, present: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -119,30 +122,41 @@ class KalmanCV:
         Args:
             observed_px: ``[B, T, 2]`` pixel positions, oldest first; finite where
                 ``present``.
-            present: ``[T]`` the frames with a detection (the same for every track; None:
-                all). The filter starts at the first and coasts (predicts without an update)
-                through the others.
+            present: ``[T]`` the frames with a detection, the same for every track, or
+                ``[B, T]`` each track's (None: all). A track's filter starts at its first
+                and coasts (predicts without an update) through the others.
         """
         observed = check_observed(observed_px, self.min_observations, self.name,
                                   gaps=present is not None)
-        T = observed.shape[1]
-        present = np.ones(T, dtype=bool) if present is None else np.asarray(present, bool)
+        B, T = observed.shape[:2]
+        seen = (np.ones((B, T), dtype=bool) if present is None
+                else np.broadcast_to(np.asarray(present, dtype=bool), (B, T)))
+        values = np.where(seen[..., None], observed, 0.0)
         F, Q, H, R = self.F, self.Q, self.H, self.R
-        start = int(np.argmax(present))
-        x, P = initial_state(observed[:, start], self.config)
+        start = np.argmax(seen, axis=1)  # [B] each track's first detection
+        x, P = initial_state(values[np.arange(B), start], self.config)
         identity = np.eye(4)
-        for t in range(start + 1, T):
-            x = x @ F.T
-            P = F @ P @ F.T + Q  # [B, 4, 4]
-            if not present[t]:
+        same = bool((start == start[0]).all())
+        for t in range(int(start.min()) + 1, T):
+            running = (t > start)[:, None]  # [B, 1] the track's filter has started
+            x_next, P_next = x @ F.T, F @ P @ F.T + Q  # [B, 4], [B, 4, 4]
+            x = x_next if same else np.where(running, x_next, x)
+            P = P_next if same else np.where(running[..., None], P_next, P)
+            update = seen[:, t] & running[:, 0]
+            if not update.any():
                 continue
             PHt = P @ H.T  # [B, 4, 2]
             S = H @ PHt + R  # [B, 2, 2] innovation covariance, px^2
             K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # [B, 4, 2]
-            innovation = observed[:, t] - x @ H.T  # [B, 2] px
-            x = x + np.einsum('bij,bj->bi', K, innovation)
+            innovation = values[:, t] - x @ H.T  # [B, 2] px
             I_KH = identity - K @ H  # [B, 4, 4]
-            P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+            x_post = x + np.einsum('bij,bj->bi', K, innovation)
+            P_post = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+            if update.all():
+                x, P = x_post, P_post
+            else:
+                x = np.where(update[:, None], x_post, x)
+                P = np.where(update[:, None, None], P_post, P)
         return x, P
 
     def forecast(self, x: np.ndarray, P: np.ndarray) -> Prediction:
@@ -197,17 +211,39 @@ class KalmanCV:
                           np.ones((B, self.horizon, 1)))
 
     def _forecast_windows(self, observed: np.ndarray) -> Prediction:
-        """The forecasts of windows that may have missed frames, one product per pattern."""
+        """The forecasts of windows that may have missed frames: one product per pattern of
+        detected frames whose map is cached (or seen often enough to be worth caching), one
+        filter pass over every other track at once."""
         B, T, _ = observed.shape
         if np.isfinite(observed).all():
             return self._linear_forecast(observed, np.ones(T, dtype=bool))
         present = present_rows(observed, self.name)
         N = self.horizon
         mean, cov = np.empty((B, N, 1, 2)), np.empty((B, N, 1, 2, 2))
+        rare: list[np.ndarray] = []
         for tracks, _ in present_groups(present):
-            made = self._linear_forecast(observed[tracks], present[tracks[0]])
+            if self._worth_a_map(present[tracks[0]], tracks.size):
+                made = self._linear_forecast(observed[tracks], present[tracks[0]])
+                mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
+            else:
+                rare.append(tracks)
+        if rare:
+            tracks = np.concatenate(rare)
+            made = self.forecast(*self.filter(observed[tracks], present[tracks]))
             mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
         return Prediction(mean, cov, np.ones((B, N, 1)))
+
+    def _worth_a_map(self, present: np.ndarray, tracks: int) -> bool:
+        """Whether the pattern ``present`` has a cached map, or has now been seen often
+        enough (:data:`MAP_AFTER` tracks) that computing one pays."""
+        key = present[int(np.argmax(present)):].tobytes()
+        if key in self._maps:
+            return True
+        seen = self._seen.get(key, 0) + tracks
+        if len(self._seen) >= 4 * MAX_CACHED_PATTERNS:
+            self._seen.clear()
+        self._seen[key] = seen
+        return seen >= MAP_AFTER
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
