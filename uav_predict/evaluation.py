@@ -64,6 +64,7 @@ from uav_predict.predictors.registry import (
     build_predictor,
     default_model_dir,
 )
+from uav_predict.reacquisition import ReacquisitionRow, reacquisition_rows, real_gaps
 from uav_predict.self_scoring.offline import SelfScoredModel
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.track_types import TrackerConfig
@@ -158,7 +159,9 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
                         calibration: list[CalibrationRow] | None = None,
                         hdr_samples: int = HDR_SAMPLES,
                         self_scores: dict[str, list[CameraScore]] | None = None,
-                        misses: Misses | None = None) -> list[MetricRow]:
+                        misses: Misses | None = None,
+                        reacquisition: list[ReacquisitionRow] | None = None
+                        ) -> list[MetricRow]:
     """Run every predictor on the same windows and score it.
 
     Args:
@@ -179,6 +182,9 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
             truth): each window's forecast is then the one the online tracker makes at its
             last observed frame from the track with those misses
             (:func:`online_windows`), coasting when that frame was missed.
+        reacquisition: If given (and without ``misses``), filled with each predictor's error
+            at the re-acquisition after the real gaps of ``tracks``
+            (:mod:`uav_predict.reacquisition`).
 
     Returns:
         The ``metrics.csv`` rows, model by model.
@@ -196,14 +202,22 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
             and tracks is None:
         msg = 'a self-scored model or --misses needs the tracks, not only windows'
         raise EvaluationError(msg)
+    learned = [p for p in predictors if is_learned(p)]
+    model_frames = max((p.min_observations for p in learned),
+                       default=windows.observed_px.shape[1])
+    gap_reading = all(reads_gaps(p) for p in learned)
     online = None
     if misses is not None:
         assert tracks is not None
-        learned = [p for p in predictors if is_learned(p)]
-        model_frames = max((p.min_observations for p in learned),
-                           default=windows.observed_px.shape[1])
-        online = online_windows(tracks, windows, misses, model_frames,
-                                model_reads_gaps=all(reads_gaps(p) for p in learned))
+        online = online_windows(tracks, windows.sequence,
+                                windows.start_frame + windows.observed_px.shape[1] - 1, misses,
+                                model_frames, model_reads_gaps=gap_reading)
+    # the real gaps of the annotations (a run without synthetic misses)
+    gaps = real_gaps(tracks, TrackerConfig().max_coast_frames) if (
+        tracks is not None and reacquisition is not None and misses is None) else []
+    at_gaps = (online_windows(tracks, np.array([g.sequence for g in gaps]),
+                              np.array([g.last_missed for g in gaps]), None, model_frames,
+                              model_reads_gaps=gap_reading) if gaps and tracks else None)
     tune_oracles(predictors, windows.observed_px if online is None else online.observed_px,
                  windows.future_px, max(horizons), windows.clean)
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
@@ -211,16 +225,25 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
         if isinstance(predictor, SelfScoredModel):
             assert tracks is not None
             scoring = predictor.new_scoring()
-            made = predictor.predict_windows(tracks, windows, scoring, misses)
+            made = predictor.predict_windows(tracks, windows, scoring, misses,
+                                             [(g.sequence, g.last_missed) for g in gaps])
             prediction, from_model = made.prediction, made.from_model
             if self_scores is not None:
                 self_scores[predictor.name] = scoring.camera_scores()
+            if made.also is not None and reacquisition is not None:
+                reacquisition += reacquisition_rows(predictor.name, gaps,
+                                                    made.also.point_px()[:, 0])
         elif online is None:
             prediction = predict_windows(predictor, windows.observed_px, frames=frames,
                                          progress=progress)
             from_model = np.ones(len(windows), bool) if is_learned(predictor) else None
         else:
             prediction, from_model = _predict_online(predictor, online, frames, progress)
+        if (at_gaps is not None and reacquisition is not None
+                and not isinstance(predictor, SelfScoredModel)
+                and not uses_image_position(predictor)):
+            point = _predict_online(predictor, at_gaps, None, False)[0].point_px()[:, 0]
+            reacquisition += reacquisition_rows(predictor.name, gaps, point)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
                                   windows.clean, horizons, calibration=calibration, keys=keys,
                                   hdr_samples=hdr_samples, from_model=from_model)
@@ -242,41 +265,42 @@ class OnlineWindows:
     ready: np.ndarray
 
 
-def online_windows(tracks: Sequence[Any], windows: Windows, misses: Misses,
-                   model_frames: int, tracker: TrackerConfig | None = None,
+def online_windows(tracks: Sequence[Any], sequence: np.ndarray, frame: np.ndarray,
+                   misses: Misses | None, model_frames: int,
+                   tracker: TrackerConfig | None = None,
                    model_reads_gaps: bool = True) -> OnlineWindows:
-    """The input of the forecast the tracker makes at each window's last observed frame,
-    replaying every track with ``misses`` (:func:`uav_predict.data.stream.replay_track`).
+    """The input of the forecast the tracker makes at frame ``frame[i]`` of track
+    ``sequence[i]``, replaying every track with ``misses``
+    (:func:`uav_predict.data.stream.replay_track`).
 
     Raises:
-        EvaluationError: If a window's sequence is not among ``tracks``.
+        EvaluationError: If a sequence is not among ``tracks``, or no track is live there.
     """
     settings = tracker or TrackerConfig()
     base = max(settings.history, model_frames)
-    ends = windows.start_frame + windows.observed_px.shape[1] - 1
-    found = np.zeros(len(windows), dtype=bool)
+    found = np.zeros(len(sequence), dtype=bool)
     parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for position, item in enumerate(tracks):
         name, track_px, _ = track_and_frame(item, position)
-        mine = np.flatnonzero(windows.sequence == name)
+        mine = np.flatnonzero(sequence == name)
         if mine.size == 0:
             continue
-        hidden = misses.apply(name, track_px)
+        hidden = track_px if misses is None else misses.apply(name, track_px)
         stream = replay_track(hidden, model_frames=model_frames, base=base,
                               max_coast=settings.max_coast_frames,
                               model_reads_gaps=model_reads_gaps)
-        at = stream.at(ends[mine])
+        at = stream.at(frame[mine])
         if (at < 0).any():
-            msg = f'{name}: no live track at frame {int(ends[mine][at < 0][0])}'
+            msg = f'{name}: no live track at frame {int(frame[mine][at < 0][0])}'
             raise EvaluationError(msg)
         parts.append((mine, stream.windows(hidden, at), stream.ready[at]))
         found[mine] = True
     if not found.all():
         msg = f'{int((~found).sum())} window(s) were not cut from the tracks given'
         raise EvaluationError(msg)
-    width = max(p[1].shape[1] for p in parts)
-    observed = np.full((len(windows), width, 2), np.nan)
-    ready = np.zeros(len(windows), dtype=bool)
+    width = max((p[1].shape[1] for p in parts), default=1)
+    observed = np.full((len(sequence), width, 2), np.nan)
+    ready = np.zeros(len(sequence), dtype=bool)
     for mine, window, is_ready in parts:
         observed[mine, width - window.shape[1]:] = window
         ready[mine] = is_ready
@@ -356,7 +380,7 @@ def write_outputs(out: Path, *, rows: Sequence[MetricRow],
                   calibration: Sequence[CalibrationRow], notes: Sequence[str],
                   windows: Windows, examples: Sequence[int] | np.ndarray,
                   predictions: dict[str, Prediction], overwrite: bool = False,
-                  progress: bool = True) -> None:
+                  progress: bool = True, sections: Sequence[str] = ()) -> None:
     """Write the evaluation folder ``out`` as a whole (see the module docstring).
 
     Args:
@@ -366,6 +390,7 @@ def write_outputs(out: Path, *, rows: Sequence[MetricRow],
         examples: Indices of the windows drawn as ``examples/example_NN.png``.
         overwrite: Replace an earlier evaluation's output (see :data:`EVALUATION_OUTPUT`).
         progress: A progress bar over the examples.
+        sections: Markdown lines appended to ``metrics.md``.
     """
     # The figures need matplotlib: imported here, so that scoring alone does not load it.
     from uav_predict.evaluation_figures import metrics_markdown, plot_calibration, plot_example
@@ -375,7 +400,10 @@ def write_outputs(out: Path, *, rows: Sequence[MetricRow],
         atomic_write_text(tmp / 'calibration.csv',
                           rows_to_csv(calibration, CALIBRATION_COLUMNS))
         plot_calibration(tmp / 'calibration.png', calibration)
-        atomic_write_text(tmp / 'metrics.md', metrics_markdown(rows, notes=notes))
+        report = metrics_markdown(rows, notes=notes)
+        if sections:
+            report = report.rstrip('\n') + '\n\n' + '\n'.join(sections)
+        atomic_write_text(tmp / 'metrics.md', report)
         for number, index in enumerate(tqdm(examples, desc='examples', unit='png',
                                             disable=not progress or len(examples) < 2)):
             plot_example(tmp / 'examples' / f'example_{number:02d}.png', windows, int(index),

@@ -26,6 +26,7 @@ from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman_tuned import oracle_notes
 from uav_predict.predictors.registry import parse_names
+from uav_predict.reacquisition import ReacquisitionRow, reacquisition_markdown
 from uav_predict.self_scoring.report import CameraScore, self_score_line
 from uav_predict.track_types import TrackerConfig
 
@@ -104,10 +105,11 @@ def run(args: argparse.Namespace) -> int:
     predictions: dict[str, Prediction] = {}
     calibration: list[CalibrationRow] = []
     self_scores: dict[str, list[CameraScore]] = {}
+    reacquisition: list[ReacquisitionRow] = []
     rows = evaluate_predictors(predictors, windows, tracks=tracks, progress=not args.no_progress,
                                predictions=predictions, calibration=calibration,
                                hdr_samples=args.hdr_samples, self_scores=self_scores,
-                               misses=misses)
+                               misses=misses, reacquisition=reacquisition)
     own = [self_score_line(name, score.camera, score.summary())
            for name, scores in self_scores.items() for score in scores]
     oracle = oracle_notes(predictors)
@@ -123,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
                                         if args.examples else [])
     write_outputs(out, rows=rows, calibration=calibration, notes=notes, windows=windows,
                   examples=examples, predictions=predictions, overwrite=args.overwrite,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress,
+                  sections=reacquisition_markdown(reacquisition))
     for row in rows:
         if row.horizon == max(HORIZONS):
             print(f'{row.model:>15s} {row.subset:>5s} FDE@{row.horizon} '

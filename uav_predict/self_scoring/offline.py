@@ -48,7 +48,8 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
                           camera: str = OFFLINE_CAMERA,
                           scoring: SelfScoring | None = None,
                           misses: Misses | None = None,
-                          tracker: TrackerConfig | None = None) -> ScoredForecasts:
+                          tracker: TrackerConfig | None = None,
+                          also_at: Sequence[tuple[str, int]] = ()) -> ScoredForecasts:
     """The forecasts the online predictor makes for ``windows``, self-scored, offline.
 
     Every frame of every track is replayed in order, as the predictor node sees it (one
@@ -70,6 +71,8 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
             :meth:`~uav_predict.self_scoring.online.SelfScoring.camera_scores` afterwards.
         misses: Detections hidden from the replay (never from the windows' truth).
         tracker: The tracker settings replayed (history, ``max_coast_frames``).
+        also_at: ``(sequence, frame)`` pairs whose forecasts are returned too
+            (:attr:`ScoredForecasts.also`).
 
     Returns:
         ``[W]`` forecasts, one per window, made at its last observed frame, and which of
@@ -83,7 +86,9 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
     T = model.min_observations
     base = max(settings.history, T)
     wanted = _window_ends(windows)
+    extra = {(str(n), int(t)): i for i, (n, t) in enumerate(also_at)}
     found: list[Prediction | None] = [None] * len(windows)
+    also: list[Prediction | None] = [None] * len(extra)
     from_model = np.zeros(len(windows), dtype=bool)
     next_track = 0
     for position, item in enumerate(tracks):
@@ -109,7 +114,7 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
                 track_id = next_track
             index = int(stream.index[m])
             scoring.observe([track_id], [camera], [index], track_px[t:t + 1])
-            w = wanted.get((name, t))
+            w, e = wanted.get((name, t)), extra.get((name, t))
             j = int(slot[m])
             if j >= 0:
                 assert made is not None and filtered is not None
@@ -118,10 +123,15 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
                                            filtered.select(one))
                 if w is not None:
                     found[w], from_model[w] = combined, True
-            elif w is not None:
-                found[w] = kalman.predict(stream.windows(track_px, np.array([m])))
+            elif w is not None or e is not None:
+                combined = kalman.predict(stream.windows(track_px, np.array([m])))
+                if w is not None:
+                    found[w] = combined
+            if e is not None:
+                also[e] = combined
         scoring.end_track(track_id)
-    return ScoredForecasts(_stacked(found), from_model)
+    return ScoredForecasts(_stacked(found), from_model,
+                           _stacked(also) if also else None)
 
 
 @dataclass(frozen=True)
@@ -132,10 +142,12 @@ class ScoredForecasts:
         prediction: ``W`` forecasts.
         from_model: ``[W]`` True where the learned model made the forecast (else its
             short-history fallback).
+        also: The forecasts asked for with ``also_at``, in that order (None: none asked).
     """
 
     prediction: Prediction
     from_model: np.ndarray
+    also: Prediction | None = None
 
 
 def _window_ends(windows: Windows) -> dict[tuple[str, int], int]:
@@ -197,7 +209,9 @@ class SelfScoredModel:
 
     def predict_windows(self, tracks: Sequence[Any], windows: Windows,
                         scoring: SelfScoring | None = None,
-                        misses: Misses | None = None) -> ScoredForecasts:
-        """See :func:`self_scored_windows`."""
+                        misses: Misses | None = None,
+                        also_at: Sequence[tuple[str, int]] = ()) -> ScoredForecasts:
+        """See :func:`self_scored_forecasts`."""
         return self_scored_forecasts(tracks, windows, self.model, self.kalman,
-                                     config=self.config, scoring=scoring, misses=misses)
+                                     config=self.config, scoring=scoring, misses=misses,
+                                     also_at=also_at)
