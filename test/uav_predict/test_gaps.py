@@ -61,13 +61,21 @@ def test_the_filter_coasts_through_missed_frames_as_filterpy_does(pattern, seed)
         np.testing.assert_allclose(made.cov_px2[b, :, 0], cov, rtol=1e-9, atol=1e-7)
 
 
-def test_a_frequent_pattern_gets_a_cached_map_with_the_same_forecast():
+def test_patterns_are_cached_and_the_filter_runs_each_tracks_own_pattern():
     rng = np.random.default_rng(6)
     window = _line(40, T + 2, rng) + rng.normal(0, 1.5, (40, T + 2, 2))
-    window[:, [1, 4, T + 1]] = np.nan  # one pattern for all 40 tracks: worth a map
+    window[:20, [1, 4, T + 1]] = np.nan  # two patterns of 20 tracks each
+    window[20:, [0, 5]] = np.nan
     kalman = KalmanCV()
     made = kalman.predict(window)
-    assert len(kalman._maps) == 1
+    cached = len(kalman._maps)
+    again = kalman.predict(window)
+    assert len(kalman._maps) == cached  # the second batch reuses the maps
+    np.testing.assert_array_equal(made.mean_px, again.mean_px)
+    present = np.isfinite(window[..., 0])
+    direct = kalman.forecast(*kalman.filter(window, present))  # per-track patterns at once
+    np.testing.assert_allclose(direct.mean_px, made.mean_px, rtol=1e-9, atol=1e-7)
+    np.testing.assert_allclose(direct.cov_px2, made.cov_px2, rtol=1e-9, atol=1e-7)
     for b in (0, 39):
         mean, cov = _filterpy_coasting(window[b], KalmanConfig())
         np.testing.assert_allclose(made.mean_px[b, :, 0], mean, rtol=1e-9, atol=1e-7)

@@ -42,13 +42,11 @@ from filterpy.common import Q_discrete_white_noise
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_predict.predictors.gaps import present_groups, present_rows
+from uav_predict.predictors.gaps import present_rows
 from uav_predict.predictors.last_point import check_observed
 
-#: Forecast maps kept per pattern of missed frames (each a few kB; see KalmanCV._map).
-MAX_CACHED_PATTERNS = 1024
-#: Tracks of one pattern after which its map is computed (before: a filter pass each).
-MAP_AFTER = 16
+#: Forecast maps kept per pattern of missed frames (a few kB each; see KalmanCV._map).
+MAX_CACHED_PATTERNS = 4096
 
 
 @dataclass(frozen=True)
@@ -113,7 +111,6 @@ class KalmanCV:
         self.F, self.Q, self.H, self.R = cv_model(self.config)
         #: Per pattern of detected frames: the forecast's linear map and covariance (_map).
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-        self._seen: dict[bytes, int] = {}  # tracks seen per pattern without a map
 
     def filter(self, observed_px: np.ndarray, present: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -211,39 +208,38 @@ class KalmanCV:
                           np.ones((B, self.horizon, 1)))
 
     def _forecast_windows(self, observed: np.ndarray) -> Prediction:
-        """The forecasts of windows that may have missed frames: one product per pattern of
-        detected frames whose map is cached (or seen often enough to be worth caching), one
-        filter pass over every other track at once."""
+        """The forecasts of windows that may have missed frames: each track's pattern of
+        detected frames has a map over all ``T`` frames (zero rows for the missed ones), so
+        the whole batch is one product with the maps gathered per track."""
         B, T, _ = observed.shape
         if np.isfinite(observed).all():
             return self._linear_forecast(observed, np.ones(T, dtype=bool))
         present = present_rows(observed, self.name)
+        _, first, inverse = np.unique(np.packbits(present, axis=1), axis=0, return_index=True,
+                                      return_inverse=True)
+        maps = [self._full_map(present[i]) for i in first.tolist()]
+        gains = np.stack([g for g, _ in maps])[inverse.reshape(-1)]  # [B, 2T, N*2]
+        covs = np.stack([c for _, c in maps])[inverse.reshape(-1)]  # [B, N, 2, 2]
+        values = np.where(present[..., None], observed, 0.0).reshape(B, 2 * T)
         N = self.horizon
-        mean, cov = np.empty((B, N, 1, 2)), np.empty((B, N, 1, 2, 2))
-        rare: list[np.ndarray] = []
-        for tracks, _ in present_groups(present):
-            if self._worth_a_map(present[tracks[0]], tracks.size):
-                made = self._linear_forecast(observed[tracks], present[tracks[0]])
-                mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
-            else:
-                rare.append(tracks)
-        if rare:
-            tracks = np.concatenate(rare)
-            made = self.forecast(*self.filter(observed[tracks], present[tracks]))
-            mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
-        return Prediction(mean, cov, np.ones((B, N, 1)))
+        mean = np.einsum('bi,bij->bj', values, gains).reshape(B, N, 1, 2)
+        return Prediction(mean, covs[:, :, None].copy(), np.ones((B, N, 1)))
 
-    def _worth_a_map(self, present: np.ndarray, tracks: int) -> bool:
-        """Whether the pattern ``present`` has a cached map, or has now been seen often
-        enough (:data:`MAP_AFTER` tracks) that computing one pays."""
-        key = present[int(np.argmax(present)):].tobytes()
-        if key in self._maps:
-            return True
-        seen = self._seen.get(key, 0) + tracks
-        if len(self._seen) >= 4 * MAX_CACHED_PATTERNS:
-            self._seen.clear()
-        self._seen[key] = seen
-        return seen >= MAP_AFTER
+    def _full_map(self, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_map` of ``present [T]`` over all ``T`` frames: ``([2T, N*2], [N, 2, 2])``
+        (the last :data:`MAX_CACHED_PATTERNS` kept)."""
+        key = b'full' + present.tobytes()
+        cached = self._maps.get(key)
+        if cached is None:
+            gain, cov = self._map(present)
+            full = np.zeros((2 * present.size, gain.shape[1]))
+            frames = np.flatnonzero(present)
+            full[(frames[:, None] * 2 + np.arange(2)).reshape(-1)] = gain
+            cached = (full, cov[0, :, 0])
+            if len(self._maps) >= MAX_CACHED_PATTERNS:
+                del self._maps[next(iter(self._maps))]
+            self._maps[key] = cached
+        return cached
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
