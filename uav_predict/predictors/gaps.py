@@ -137,10 +137,10 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward) -> Predicti
     ``forward`` forecasts complete ``T``-frame windows. A track detected in the current frame
     is forecast from its last ``T`` frames with the holes filled (:func:`fill_holes`). A track
     that has coasted ``c`` frames is forecast from its last detection (the ``T`` frames ending
-    there, filled): its step ``c + j`` is the step ``j`` answer while ``c + j`` is within the
-    horizon. The steps beyond come from a second forecast from the current frame, the coasted
-    frames filled with the first forecast's means, its covariances widened by the first
-    forecast's covariance at step ``c`` (the current position's uncertainty).
+    there, filled): its step ``j`` is that forecast's step ``c + j`` while ``c + j`` is within
+    the horizon ``N``; beyond it each component goes on at its last step's velocity, its
+    covariance growing as it grew into the last step (:func:`_beyond_horizon`). One model call
+    for every track, coasting or not.
 
     Args:
         observed: ``[B, L, 2]`` px, ``L >= T``, NaN rows for missed frames (see the module
@@ -153,51 +153,37 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward) -> Predicti
     present = present_rows(observed, 'gap bridging')
     B, L, _ = observed.shape
     coast = trailing_misses(present)
-    last = L - 1 - coast
-    window, seen = _shifted_window(observed, present, last, T)
+    window, seen = _shifted_window(observed, present, L - 1 - coast, T)
     made = forward(fill_holes(window, seen), np.arange(B))
     coasting = np.flatnonzero(coast > 0)
     if coasting.size == 0:
         return made
-    return _coasted(observed[coasting], present[coasting], coast[coasting], coasting, made,
-                    T, forward)
+    moved = _beyond_horizon(made.select(coasting), coast[coasting])
+    mean, cov, weight = made.mean_px.copy(), made.cov_px2.copy(), made.weight.copy()
+    mean[coasting], cov[coasting], weight[coasting] = moved.mean_px, moved.cov_px2, moved.weight
+    return Prediction(mean, cov, weight)
 
 
-def _coasted(observed: np.ndarray, present: np.ndarray, coast: np.ndarray,
-             tracks: np.ndarray, made: Prediction, T: int, forward: Forward) -> Prediction:
-    """``made`` with the rows ``tracks`` (which coasted ``coast`` frames) moved on to the
-    current frame (see :func:`bridged_forecast`)."""
-    N = made.horizon
-    first = made.select(tracks)
-    point = first.point_px()  # [C, N, 2] px
-    cov_total = first.moment_matched_cov_px2()  # [C, N, 2, 2]
-    C, L, _ = observed.shape
-    # the coasted frames filled with the first forecast (constant velocity past its horizon)
-    step = np.arange(1, L + 1)
-    at = np.minimum(step, N)[None, :] - 1  # [1, L]
-    beyond = np.maximum(step - N, 0)[None, :, None]
-    velocity = (point[:, -1] - point[:, -2])[:, None, :] if N >= 2 else 0.0
-    filled_ahead = point[:, at[0]] + beyond * velocity  # [C, L, 2] steps 1..L ahead
-    frames = np.arange(L)[None, :]
-    since = frames - (L - 1 - coast)[:, None]  # [C, L] steps after the last detection
-    ahead = observed.copy()
-    fill = since > 0
-    ahead[fill] = filled_ahead[np.nonzero(fill)[0], since[fill] - 1]
-    now_present = present | fill
-    window, seen = _shifted_window(ahead, now_present, np.full(C, L - 1), T)
-    second = forward(fill_holes(window, seen), tracks)
-    mean = np.empty_like(first.mean_px)
-    cov = np.empty_like(first.cov_px2)
-    weight = np.empty_like(first.weight)
-    j = np.arange(1, N + 1)[None, :]
-    own = coast[:, None] + j <= N  # [C, N] the first forecast reaches that step itself
-    src = np.minimum(coast[:, None] + j, N) - 1
+def _beyond_horizon(made: Prediction, coast: np.ndarray) -> Prediction:
+    """``made`` (forecasts from the last detection) moved on by ``coast [C]`` frames: step
+    ``j`` is step ``c + j``; past the horizon each component's mean goes on at the velocity of
+    its last step, and its covariance is the last step's times ``((N + k) / N) ** p``, ``p``
+    the exponent of its growth from step ``N - 1`` to ``N`` (between 0 and 3)."""
+    C, N = made.batch, made.horizon
+    steps = coast[:, None] + np.arange(1, N + 1)[None, :]  # [C, N] from the last detection
+    src = np.minimum(steps, N) - 1
+    beyond = np.maximum(steps - N, 0).astype(float)  # [C, N] steps past the horizon
     rows = np.arange(C)[:, None]
-    widen = cov_total[np.arange(C), np.minimum(coast, N) - 1][:, None, None]  # [C,1,1,2,2]
-    mean[:] = np.where(own[..., None, None], first.mean_px[rows, src], second.mean_px)
-    cov[:] = np.where(own[..., None, None, None], first.cov_px2[rows, src],
-                      second.cov_px2 + widen)
-    weight[:] = np.where(own[..., None], first.weight[rows, src], second.weight)
-    out_mean, out_cov, out_weight = made.mean_px.copy(), made.cov_px2.copy(), made.weight.copy()
-    out_mean[tracks], out_cov[tracks], out_weight[tracks] = mean, cov, weight
-    return Prediction(out_mean, out_cov, out_weight)
+    mean = made.mean_px[rows, src]  # [C, N, K, 2]
+    cov = made.cov_px2[rows, src]  # [C, N, K, 2, 2]
+    if N >= 2:
+        velocity = made.mean_px[:, -1] - made.mean_px[:, -2]  # [C, K, 2] px/frame
+        mean = mean + beyond[..., None, None] * velocity[:, None]
+        last = np.trace(made.cov_px2[:, -1], axis1=-2, axis2=-1)  # [C, K]
+        before = np.trace(made.cov_px2[:, -2], axis1=-2, axis2=-1)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            power = np.log(last / before) / np.log(N / (N - 1.0))
+        power = np.clip(np.nan_to_num(power, nan=2.0, posinf=3.0, neginf=0.0), 0.0, 3.0)
+        factor = ((N + beyond[..., None]) / N) ** power[:, None, :]  # [C, N, K]
+        cov = cov * factor[..., None, None]
+    return Prediction(mean, cov, made.weight[rows, src])
