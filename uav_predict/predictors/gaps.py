@@ -26,6 +26,22 @@ Forward = Callable[[np.ndarray, np.ndarray], Prediction]
 Complete = Callable[[np.ndarray, ImageFrames | None], Prediction]
 
 
+def checked_shape(observed_px: np.ndarray, T: int, name: str) -> np.ndarray:
+    """``observed_px`` as a ``[B, L, 2]`` array with ``L >= T`` (a learned model's input).
+
+    Raises:
+        UavPredictError: On another shape, or fewer than ``T`` frames.
+    """
+    observed = np.asarray(observed_px)
+    if observed.ndim != 3 or observed.shape[2] != 2:
+        msg = f'observed_px must have shape [B, T, 2], got {observed.shape}'
+        raise UavPredictError(msg)
+    if observed.shape[1] < T:
+        msg = f'{name} needs at least {T} observed points, got {observed.shape[1]}'
+        raise UavPredictError(msg)
+    return observed
+
+
 def predict_with_gaps(observed_px: np.ndarray, T: int, name: str, complete: Complete,
                       frames: ImageFrames | None) -> Prediction:
     """A learned model's ``predict``: ``complete`` itself when the last ``T`` frames are all
@@ -35,13 +51,7 @@ def predict_with_gaps(observed_px: np.ndarray, T: int, name: str, complete: Comp
         UavPredictError: On a wrong shape or fewer than ``T`` frames, an infinite value, a
             half-NaN point or a track with no detection.
     """
-    observed = np.asarray(observed_px, dtype=float)
-    if observed.ndim != 3 or observed.shape[2] != 2:
-        msg = f'observed_px must have shape [B, T, 2], got {observed.shape}'
-        raise UavPredictError(msg)
-    if observed.shape[1] < T:
-        msg = f'{name} needs at least {T} observed points, got {observed.shape[1]}'
-        raise UavPredictError(msg)
+    observed = checked_shape(observed_px, T, name)
     if np.isfinite(observed[:, -T:]).all():
         return complete(observed_px, frames)
 

@@ -37,7 +37,7 @@ from uav_predict.ensemble_network import FusedMdnLstm, StackedMdnLstm, ensemble_
 from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import MdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_predict.predictors.gaps import predict_with_gaps
+from uav_predict.predictors.gaps import checked_shape, predict_with_gaps
 
 MODEL_FILE = 'model.pt'
 PARTIAL_MODEL_FILE = 'model.partial.pt'  # an unfinished run's best (uav_predict.training)
@@ -111,14 +111,7 @@ def _checked_window(observed_px: np.ndarray, observed: int, name: str) -> np.nda
     Raises:
         UavPredictError: On a wrong shape, too few points or non-finite values.
     """
-    observed_px = np.asarray(observed_px)
-    if observed_px.ndim != 3 or observed_px.shape[2] != 2:
-        msg = f'observed_px must have shape [B, T, 2], got {observed_px.shape}'
-        raise UavPredictError(msg)
-    if observed_px.shape[1] < observed:
-        msg = f'{name} needs at least {observed} observed points, got {observed_px.shape[1]}'
-        raise UavPredictError(msg)
-    window = observed_px[:, -observed:]
+    window = checked_shape(observed_px, observed, name)[:, -observed:]
     if not np.isfinite(window).all():
         bad = np.flatnonzero(~np.isfinite(window).all(axis=(1, 2)))
         msg = f'observed_px has non-finite values in track(s) {bad[:10].tolist()}'
