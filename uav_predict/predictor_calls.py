@@ -37,13 +37,19 @@ class PredictorCalls:
         self.fallback = fallback
         self.stats = stats
 
-    def model_batch(self, batch: np.ndarray,
-                    frames: ImageFrames | None = None) -> Prediction | None:
-        """The model's forecasts of the ``[B, T, 2]`` windows, or None if it failed."""
+    def model_batch(self, batch: np.ndarray, frames: ImageFrames | None = None,
+                    last_forecast: Prediction | None = None,
+                    known: np.ndarray | None = None) -> Prediction | None:
+        """The model's forecasts of the ``[B, T, 2]`` windows, or None if it failed
+        (``last_forecast``, ``known``: passed on to a model that ``takes_last_forecast``)."""
         assert self.model is not None
         try:
-            result = (self.model.predict(batch) if frames is None
-                      else self.model.predict(batch, frames))
+            if last_forecast is not None and getattr(self.model, 'takes_last_forecast', False):
+                result = self.model.predict(batch, frames,  # type: ignore[call-arg]
+                                            last_forecast=last_forecast, known=known)
+            else:
+                result = (self.model.predict(batch) if frames is None
+                          else self.model.predict(batch, frames))
         except Exception as exc:  # any model bug must degrade to the fallback, not crash
             self._model_failed(f'{type(exc).__name__}: {exc}')
             return None

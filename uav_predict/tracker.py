@@ -96,6 +96,9 @@ class Tracker:
         self._group = np.zeros(0, dtype=np.int64)  # [R] group index, -1: none
         self._group_index: dict[str, int] = {}  # group name -> index (bounded: see _gid)
         self._refusal_logged = 0
+        #: Per track id: the model's own forecast at its last detection (mean, cov, weight of
+        #: one track), what a coasting track's forecast is made from (one model call a frame)
+        self._at_detection: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._scoring: SelfScoring | None = None
         self._configure_scoring(config)
         self._grow(16)
@@ -212,6 +215,7 @@ class Tracker:
         if row is None:
             return
         track_id = int(self._track_id[row])
+        self._at_detection.pop(track_id, None)
         if self._scoring is not None:
             self._scoring.end_track(track_id)
         self.stats.tracks_ended[reason] += 1
@@ -502,7 +506,10 @@ class Tracker:
         if ready.size:
             assert self.model is not None and needed is not None
             batch = self._windows(track, points, ready, needed)  # [B, T (+ coast), 2] px
-            result = self._calls.model_batch(batch, frames)
+            last, known = self._last_forecasts(track, ready)
+            result = self._calls.model_batch(batch, frames, last, known)
+            if result is not None:
+                self._keep_at_detection(track, ready, result)
             if result is None:
                 short.extend(ready.tolist())
             elif self._scoring is not None:
@@ -521,6 +528,35 @@ class Tracker:
             self.stats.predictions += len(made_batch)
             self.stats.coasted += int(np.count_nonzero(made_batch.coast))
         return out
+
+    def _last_forecasts(self, track: _Tracks, ready: np.ndarray
+                        ) -> tuple[Prediction | None, np.ndarray | None]:
+        """The model's forecasts at the last detection of the coasting tracks among ``ready``
+        (a ``B``-row Prediction, and which rows hold one), or ``(None, None)``."""
+        held: list[tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
+        for j in np.flatnonzero(track.coast[ready] > 0).tolist():
+            made = self._at_detection.get(int(track.track_id[ready[j]]))
+            if made is not None:
+                held.append((j, made))
+        if not held:
+            return None, None
+        mean, cov, weight = held[0][1]
+        B = ready.size
+        out = Prediction(np.zeros((B, *mean.shape)),
+                         np.broadcast_to(np.eye(2), (B, *cov.shape)).copy(),
+                         np.full((B, *weight.shape), 1.0 / weight.shape[-1]))
+        known = np.zeros(B, dtype=bool)
+        for j, (m, c, w) in held:
+            if m.shape == mean.shape:  # (one model: always)
+                out.mean_px[j], out.cov_px2[j], out.weight[j] = m, c, w
+                known[j] = True
+        return out, known
+
+    def _keep_at_detection(self, track: _Tracks, ready: np.ndarray, result: Prediction) -> None:
+        """Keep the model's forecasts of the tracks among ``ready`` detected this frame."""
+        for j in np.flatnonzero(track.coast[ready] == 0).tolist():
+            self._at_detection[int(track.track_id[ready[j]])] = (
+                result.mean_px[j].copy(), result.cov_px2[j].copy(), result.weight[j].copy())
 
     def _fallback(self, track: _Tracks, points: np.ndarray, short: np.ndarray
                   ) -> list[PredictionBatch]:

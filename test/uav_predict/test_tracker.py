@@ -133,6 +133,9 @@ def test_misses_beyond_max_coast_frames_or_an_explicit_end_end_the_track():
 def test_a_coasting_model_track_reads_its_history_with_the_hole():
     model = small_model(observed=4)
     tracker = Tracker(TrackerConfig(self_scoring=False), model, kalman())
+    forwards = []
+    complete = model._predict_complete
+    model._predict_complete = lambda w, f: forwards.append(len(w)) or complete(w, f)
     observations = line('/a', range(10))
     seen = [o for f, o in enumerate(observations) if f not in (5, 8)]
     made = []
@@ -142,6 +145,9 @@ def test_a_coasting_model_track_reads_its_history_with_the_hole():
     assert [r.coast for r in made] == [0, 0, 0, 0, 0, 1, 0, 0, 1, 0]
     assert {r.track_id for r in made} == {made[0].track_id}
     assert all(r.source == 'rnn_mdn' for r in made[3:])
+    # one forward per frame: a coasting track reuses the forecast of its last detection
+    assert forwards == [1] * 7
+    model._predict_complete = complete
     # at frame 8 the model read the window up to frame 7 (the hole at 5 filled) then coasted
     window = np.array([o.uv_px for o in observations[:9]])
     window[[5, 8]] = np.nan

@@ -43,9 +43,11 @@ def checked_shape(observed_px: np.ndarray, T: int, name: str) -> np.ndarray:
 
 
 def predict_with_gaps(observed_px: np.ndarray, T: int, name: str, complete: Complete,
-                      frames: ImageFrames | None) -> Prediction:
+                      frames: ImageFrames | None, last_forecast: Prediction | None = None,
+                      known: np.ndarray | None = None) -> Prediction:
     """A learned model's ``predict``: ``complete`` itself when the last ``T`` frames are all
-    detected, else :func:`bridged_forecast` around it.
+    detected, else :func:`bridged_forecast` around it (``last_forecast``, ``known``: see
+    there).
 
     Raises:
         UavPredictError: On a wrong shape or fewer than ``T`` frames, an infinite value, a
@@ -58,7 +60,7 @@ def predict_with_gaps(observed_px: np.ndarray, T: int, name: str, complete: Comp
     def forward(window: np.ndarray, tracks: np.ndarray) -> Prediction:
         return complete(window, frames.select(tracks) if frames is not None else None)
 
-    return bridged_forecast(observed, T, forward)
+    return bridged_forecast(observed, T, forward, last_forecast, known)
 
 
 def reads_gaps(predictor: object) -> bool:
@@ -141,16 +143,19 @@ def _shifted_window(observed: np.ndarray, present: np.ndarray, end: np.ndarray, 
     return observed[rows, index], present[rows, index] & inside
 
 
-def bridged_forecast(observed: np.ndarray, T: int, forward: Forward) -> Prediction:
+def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
+                     last_forecast: Prediction | None = None,
+                     known: np.ndarray | None = None) -> Prediction:
     """A learned model's forecast from a window that may have missed frames.
 
     ``forward`` forecasts complete ``T``-frame windows. A track detected in the current frame
     is forecast from its last ``T`` frames with the holes filled (:func:`fill_holes`). A track
     that has coasted ``c`` frames is forecast from its last detection (the ``T`` frames ending
-    there, filled): its step ``j`` is that forecast's step ``c + j`` while ``c + j`` is within
-    the horizon ``N``; beyond it each component goes on at its last step's velocity, its
-    covariance growing as it grew into the last step (:func:`_beyond_horizon`). One model call
-    for every track, coasting or not.
+    there, filled: the forecast ``F`` the model made at that detection): its step ``j`` is
+    ``F``'s step ``c + j`` while ``c + j`` is within the horizon. The steps beyond come from a
+    second forecast from the current frame, the coasted frames filled with ``F``'s means, its
+    covariances widened by ``F``'s covariance at step ``c`` (the current position's
+    uncertainty).
 
     Args:
         observed: ``[B, L, 2]`` px, ``L >= T``, NaN rows for missed frames (see the module
@@ -159,41 +164,81 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward) -> Predicti
         T: Frames the model reads.
         forward: ``forward(windows [B', T, 2], tracks [B'])`` for the tracks given (an
             index array, for the per-track image frames).
+        last_forecast: ``B`` forecasts, of which the rows ``known`` are ``F`` of coasting
+            tracks, made at their last detection by this model (the online tracker keeps
+            them): those tracks then need no second model call.
+        known: ``[B]`` bool, see ``last_forecast``.
     """
     present = present_rows(observed, 'gap bridging')
     B, L, _ = observed.shape
     coast = trailing_misses(present)
+    has = (np.zeros(B, dtype=bool) if known is None or last_forecast is None
+           else np.asarray(known, dtype=bool) & (coast > 0))
+    # first call: the windows up to the last detection, and the coasting tracks with a known
+    # F already moved on to the current frame
     window, seen = _shifted_window(observed, present, L - 1 - coast, T)
-    made = forward(fill_holes(window, seen), np.arange(B))
+    window = fill_holes(window, seen)
+    if has.any():
+        assert last_forecast is not None
+        window[has] = _moved_on(observed[has], present[has], coast[has],
+                                last_forecast.select(np.flatnonzero(has)), T)
+    made = forward(window, np.arange(B))
     coasting = np.flatnonzero(coast > 0)
     if coasting.size == 0:
         return made
-    moved = _beyond_horizon(made.select(coasting), coast[coasting])
+    first, second = made.select(coasting), made.select(coasting)
+    todo = np.flatnonzero(~has[coasting])  # coasting without a known F: F is in made
+    if has[coasting].any():
+        assert last_forecast is not None
+        first = _rows(first, np.flatnonzero(has[coasting]),
+                      last_forecast.select(coasting[has[coasting]]))
+    if todo.size:
+        rows = coasting[todo]
+        moved = _moved_on(observed[rows], present[rows], coast[rows], made.select(rows), T)
+        second = _rows(second, todo, forward(moved, rows))
+    out = _joined(first, second, coast[coasting])
     mean, cov, weight = made.mean_px.copy(), made.cov_px2.copy(), made.weight.copy()
-    mean[coasting], cov[coasting], weight[coasting] = moved.mean_px, moved.cov_px2, moved.weight
+    mean[coasting], cov[coasting], weight[coasting] = out.mean_px, out.cov_px2, out.weight
     return Prediction(mean, cov, weight)
 
 
-def _beyond_horizon(made: Prediction, coast: np.ndarray) -> Prediction:
-    """``made`` (forecasts from the last detection) moved on by ``coast [C]`` frames: step
-    ``j`` is step ``c + j``; past the horizon each component's mean goes on at the velocity of
-    its last step, and its covariance is the last step's times ``((N + k) / N) ** p``, ``p``
-    the exponent of its growth from step ``N - 1`` to ``N`` (between 0 and 3)."""
-    C, N = made.batch, made.horizon
-    steps = coast[:, None] + np.arange(1, N + 1)[None, :]  # [C, N] from the last detection
-    src = np.minimum(steps, N) - 1
-    beyond = np.maximum(steps - N, 0).astype(float)  # [C, N] steps past the horizon
+def _rows(target: Prediction, rows: np.ndarray, values: Prediction) -> Prediction:
+    """``target`` with its ``rows`` replaced by ``values``."""
+    mean, cov, weight = target.mean_px.copy(), target.cov_px2.copy(), target.weight.copy()
+    mean[rows], cov[rows], weight[rows] = values.mean_px, values.cov_px2, values.weight
+    return Prediction(mean, cov, weight)
+
+
+def _moved_on(observed: np.ndarray, present: np.ndarray, coast: np.ndarray,
+              first: Prediction, T: int) -> np.ndarray:
+    """``[C, T, 2]`` the windows ending at the current frame of coasting tracks, the coasted
+    frames filled with their forecast ``first``'s means (constant velocity past its horizon)
+    and the other holes interpolated."""
+    N = first.horizon
+    point = first.point_px()  # [C, N, 2] px
+    C, L, _ = observed.shape
+    step = np.arange(1, L + 1)
+    velocity = (point[:, -1] - point[:, -2])[:, None, :] if N >= 2 else 0.0
+    ahead = point[:, np.minimum(step, N) - 1] + np.maximum(step - N, 0)[None, :, None] * velocity
+    since = np.arange(L)[None, :] - (L - 1 - coast)[:, None]  # [C, L] steps after detection
+    filled = observed.copy()
+    fill = since > 0
+    filled[fill] = ahead[np.nonzero(fill)[0], since[fill] - 1]
+    window, seen = _shifted_window(filled, present | fill, np.full(C, L - 1), T)
+    return fill_holes(window, seen)
+
+
+def _joined(first: Prediction, second: Prediction, coast: np.ndarray) -> Prediction:
+    """Coasting forecasts: ``first``'s step ``c + j`` while within the horizon, then
+    ``second``'s step ``j`` widened by ``first``'s covariance at step ``c``."""
+    C, N = first.batch, first.horizon
+    j = np.arange(1, N + 1)[None, :]
+    own = coast[:, None] + j <= N  # [C, N]
+    src = np.minimum(coast[:, None] + j, N) - 1
     rows = np.arange(C)[:, None]
-    mean = made.mean_px[rows, src]  # [C, N, K, 2]
-    cov = made.cov_px2[rows, src]  # [C, N, K, 2, 2]
-    if N >= 2:
-        velocity = made.mean_px[:, -1] - made.mean_px[:, -2]  # [C, K, 2] px/frame
-        mean = mean + beyond[..., None, None] * velocity[:, None]
-        last = np.trace(made.cov_px2[:, -1], axis1=-2, axis2=-1)  # [C, K]
-        before = np.trace(made.cov_px2[:, -2], axis1=-2, axis2=-1)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            power = np.log(last / before) / np.log(N / (N - 1.0))
-        power = np.clip(np.nan_to_num(power, nan=2.0, posinf=3.0, neginf=0.0), 0.0, 3.0)
-        factor = ((N + beyond[..., None]) / N) ** power[:, None, :]  # [C, N, K]
-        cov = cov * factor[..., None, None]
-    return Prediction(mean, cov, made.weight[rows, src])
+    widen = first.moment_matched_cov_px2()[np.arange(C), np.minimum(coast, N) - 1]
+    mean = np.where(own[..., None, None], first.mean_px[rows, src], second.mean_px)
+    cov = np.where(own[..., None, None, None], first.cov_px2[rows, src],
+                   second.cov_px2 + widen[:, None, None])
+    weight = np.where(own[..., None], first.weight[rows, src], second.weight)
+    return Prediction(mean, cov, weight)

@@ -57,6 +57,7 @@ class RnnMdnPredictor:
     name = 'rnn_mdn'
     reads_gaps = True
     learned = True
+    takes_last_forecast = True  # see uav_predict.predictors.gaps.bridged_forecast
 
     def __init__(self, model: MdnLstm | FusedMdnLstm, *, num_threads: int | None = None) -> None:
         self.model = model.eval()
@@ -66,7 +67,8 @@ class RnnMdnPredictor:
         self.position_input = model.config.position_input
         self.num_threads = num_threads
 
-    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None, *,
+                last_forecast: Prediction | None = None, known: np.ndarray | None = None
                 ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict`.
 
@@ -75,13 +77,16 @@ class RnnMdnPredictor:
                 ``min_observations`` points are used, the frames before them only when a
                 track coasts (NaN rows: missed frames, :mod:`uav_predict.predictors.gaps`).
             frames: The tracks' image frames; required if the model has ``position_input``.
+            last_forecast, known: This model's forecasts at the last detection of the
+                coasting tracks ``known``, if the caller kept them
+                (:func:`~uav_predict.predictors.gaps.bridged_forecast`).
 
         Raises:
             UavPredictError: On a wrong shape, too few points or infinite values, or
                 missing or mismatched frames for a ``position_input`` model.
         """
         return predict_with_gaps(observed_px, self.min_observations, self.name,
-                                 self._predict_complete, frames)
+                                 self._predict_complete, frames, last_forecast, known)
 
     def _predict_complete(self, observed_px: np.ndarray, frames: ImageFrames | None
                           ) -> Prediction:
@@ -175,6 +180,7 @@ class EnsemblePredictor:
     name = 'rnn_mdn'
     reads_gaps = True
     learned = True
+    takes_last_forecast = True  # see uav_predict.predictors.gaps.bridged_forecast
 
     def __init__(self, members: Sequence[RnnMdnPredictor], *,
                  experts: Sequence[Sequence[int]] | None = None,
@@ -246,12 +252,13 @@ class EnsemblePredictor:
         return Prediction(prediction.mean_px, prediction.cov_px2,
                           prediction.weight * self._component_factor)
 
-    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
+    def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None, *,
+                last_forecast: Prediction | None = None, known: np.ndarray | None = None
                 ) -> Prediction:
         """See :meth:`uav_predict.predictors.base.Predictor.predict` (and
         :meth:`RnnMdnPredictor.predict` for missed frames)."""
         return predict_with_gaps(observed_px, self.min_observations, self.name,
-                                 self._predict_complete, frames)
+                                 self._predict_complete, frames, last_forecast, known)
 
     def _predict_complete(self, observed_px: np.ndarray, frames: ImageFrames | None
                           ) -> Prediction:
