@@ -217,7 +217,12 @@ class KalmanCV:
         present = present_rows(observed, self.name)
         _, first, inverse = np.unique(np.packbits(present, axis=1), axis=0, return_index=True,
                                       return_inverse=True)
-        maps = [self._full_map(present[i]) for i in first.tolist()]
+        patterns = present[first]  # [U, T]
+        keys = [b'full' + p.tobytes() for p in patterns]
+        found = [self._maps.get(key) for key in keys]
+        new = [u for u, made in enumerate(found) if made is None]
+        computed = iter(self._full_maps([keys[u] for u in new], patterns[new]) if new else [])
+        maps = [made if made is not None else next(computed) for made in found]
         gains = np.stack([g for g, _ in maps])[inverse.reshape(-1)]  # [B, 2T, N*2]
         covs = np.stack([c for _, c in maps])[inverse.reshape(-1)]  # [B, N, 2, 2]
         values = np.where(present[..., None], observed, 0.0).reshape(B, 2 * T)
@@ -225,21 +230,32 @@ class KalmanCV:
         mean = np.einsum('bi,bij->bj', values, gains).reshape(B, N, 1, 2)
         return Prediction(mean, covs[:, :, None].copy(), np.ones((B, N, 1)))
 
-    def _full_map(self, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_map` of ``present [T]`` over all ``T`` frames: ``([2T, N*2], [N, 2, 2])``
-        (the last :data:`MAX_CACHED_PATTERNS` kept)."""
-        key = b'full' + present.tobytes()
-        cached = self._maps.get(key)
-        if cached is None:
-            gain, cov = self._map(present)
-            full = np.zeros((2 * present.size, gain.shape[1]))
-            frames = np.flatnonzero(present)
-            full[(frames[:, None] * 2 + np.arange(2)).reshape(-1)] = gain
-            cached = (full, cov[0, :, 0])
+    def _full_maps(self, keys: list[bytes], patterns: np.ndarray
+                   ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The maps of ``patterns [P, T]`` over all ``T`` frames (``[2T, N*2]`` gain, zero
+        rows for the missed frames, and the ``[N, 2, 2]`` covariance; see :meth:`_map`), all
+        from one filter pass over their unit vectors; cached under ``keys`` (the last
+        :data:`MAX_CACHED_PATTERNS` kept)."""
+        P, T = patterns.shape
+        counts = 2 * patterns.sum(axis=1)  # unit vectors per pattern
+        rows = np.repeat(np.arange(P), counts)  # [R] the pattern of each unit vector
+        frames = np.concatenate([np.flatnonzero(p) for p in patterns])  # [R / 2]
+        slot = (frames[:, None] * 2 + np.arange(2)).reshape(-1)  # [R] its (frame, axis)
+        basis = np.zeros((rows.size, T * 2))
+        basis[np.arange(rows.size), slot] = 1.0
+        made = self.forecast(*self.filter(basis.reshape(-1, T, 2), patterns[rows]))
+        gains = made.mean_px[:, :, 0, :].reshape(rows.size, -1)  # [R, N*2]
+        ends = np.cumsum(counts)
+        out = []
+        for p, key in enumerate(keys):
+            lo, hi = ends[p] - counts[p], ends[p]
+            full = np.zeros((2 * T, gains.shape[1]))
+            full[slot[lo:hi]] = gains[lo:hi]
             if len(self._maps) >= MAX_CACHED_PATTERNS:
                 del self._maps[next(iter(self._maps))]
-            self._maps[key] = cached
-        return cached
+            self._maps[key] = (full, made.cov_px2[lo, :, 0])
+            out.append(self._maps[key])
+        return out
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
