@@ -217,33 +217,45 @@ class KalmanCV:
         present = present_rows(observed, self.name)
         _, first, inverse = np.unique(np.packbits(present, axis=1), axis=0, return_index=True,
                                       return_inverse=True)
+        inverse = inverse.reshape(-1)
         patterns = present[first]  # [U, T]
-        keys = [b'full' + p.tobytes() for p in patterns]
+        # a pattern's map starts at its first detection: the frames before it never count,
+        # so windows padded to any width share their maps
+        starts = np.argmax(patterns, axis=1)
+        keys = [b'from' + p[a:].tobytes() for p, a in zip(patterns, starts.tolist(),
+                                                            strict=True)]
         found = [self._maps.get(key) for key in keys]
         new = [u for u, made in enumerate(found) if made is None]
-        computed = iter(self._full_maps([keys[u] for u in new], patterns[new]) if new else [])
+        computed = iter(self._full_maps([keys[u] for u in new],
+                                        [patterns[u, starts[u]:] for u in new]) if new else [])
         maps = [made if made is not None else next(computed) for made in found]
-        gains = np.stack([g for g, _ in maps])[inverse.reshape(-1)]  # [B, 2T, N*2]
-        covs = np.stack([c for _, c in maps])[inverse.reshape(-1)]  # [B, N, 2, 2]
-        values = np.where(present[..., None], observed, 0.0).reshape(B, 2 * T)
         N = self.horizon
-        mean = np.einsum('bi,bij->bj', values, gains).reshape(B, N, 1, 2)
+        gains = np.zeros((len(maps), 2 * T, 2 * N))
+        for u, ((gain, _), a) in enumerate(zip(maps, starts.tolist(), strict=True)):
+            gains[u, 2 * a:] = gain
+        covs = np.stack([c for _, c in maps])[inverse]  # [B, N, 2, 2]
+        values = np.where(present[..., None], observed, 0.0).reshape(B, 2 * T)
+        mean = np.einsum('bi,bij->bj', values, gains[inverse]).reshape(B, N, 1, 2)
         return Prediction(mean, covs[:, :, None].copy(), np.ones((B, N, 1)))
 
-    def _full_maps(self, keys: list[bytes], patterns: np.ndarray
+    def _full_maps(self, keys: list[bytes], patterns: list[np.ndarray]
                    ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The maps of ``patterns [P, T]`` over all ``T`` frames (``[2T, N*2]`` gain, zero
-        rows for the missed frames, and the ``[N, 2, 2]`` covariance; see :meth:`_map`), all
-        from one filter pass over their unit vectors; cached under ``keys`` (the last
-        :data:`MAX_CACHED_PATTERNS` kept)."""
-        P, T = patterns.shape
-        counts = 2 * patterns.sum(axis=1)  # unit vectors per pattern
-        rows = np.repeat(np.arange(P), counts)  # [R] the pattern of each unit vector
-        frames = np.concatenate([np.flatnonzero(p) for p in patterns])  # [R / 2]
+        """The maps of ``patterns`` (each ``[T_p]``, from a detection on) over all their
+        frames (``[2 T_p, N*2]`` gain, zero rows for the missed frames, and the ``[N, 2, 2]``
+        covariance; see :meth:`_map`), all from one filter pass over their unit vectors,
+        padded to the longest; cached under ``keys`` (the last :data:`MAX_CACHED_PATTERNS`
+        kept)."""
+        T = max(p.size for p in patterns)
+        padded = np.zeros((len(patterns), T), dtype=bool)  # aligned at the end
+        for p, pattern in enumerate(patterns):
+            padded[p, T - pattern.size:] = pattern
+        counts = 2 * padded.sum(axis=1)  # unit vectors per pattern
+        rows = np.repeat(np.arange(len(patterns)), counts)  # [R] each unit vector's pattern
+        frames = np.concatenate([np.flatnonzero(p) for p in padded])  # [R / 2]
         slot = (frames[:, None] * 2 + np.arange(2)).reshape(-1)  # [R] its (frame, axis)
         basis = np.zeros((rows.size, T * 2))
         basis[np.arange(rows.size), slot] = 1.0
-        made = self.forecast(*self.filter(basis.reshape(-1, T, 2), patterns[rows]))
+        made = self.forecast(*self.filter(basis.reshape(-1, T, 2), padded[rows]))
         gains = made.mean_px[:, :, 0, :].reshape(rows.size, -1)  # [R, N*2]
         ends = np.cumsum(counts)
         out = []
@@ -251,6 +263,7 @@ class KalmanCV:
             lo, hi = ends[p] - counts[p], ends[p]
             full = np.zeros((2 * T, gains.shape[1]))
             full[slot[lo:hi]] = gains[lo:hi]
+            full = full[2 * (T - patterns[p].size):]  # the pattern's own frames
             if len(self._maps) >= MAX_CACHED_PATTERNS:
                 del self._maps[next(iter(self._maps))]
             self._maps[key] = (full, made.cov_px2[lo, :, 0])
