@@ -87,6 +87,7 @@ class DiagnosticsPeriod:
             ('latency samples', str(len(latencies))),
             ('predictions model', str(by_source[model.name] if model is not None else 0)),
             ('predictions fallback', str(by_source[tracker.fallback.name])),
+            ('predictions coasting', str(tracker.stats.coasted)),
             ('model', model_description),
             ('period s', f'{seconds:.3f}'),
             *camera_score_values(tracker),
