@@ -12,6 +12,11 @@ set in the environment (so other tools on that domain, e.g. RViz, see the graph)
 random one only when it is unset or empty. Tests leave it False: a test always gets a domain
 of its own, whatever the shell exports.
 
+``UAV_TRAJ_DOMAIN_ID_RANGE=LO-HI`` narrows the random draws to that part of
+:data:`DOMAIN_ID_RANGE` (in this process and in every process started with its environment):
+the test suite gives each of its parallel workers a range of its own, so that no two workers'
+nodes ever meet on one domain.
+
 No ROS import here: the environment must be set before the middleware loads.
 """
 
@@ -27,6 +32,8 @@ from uav_common.errors import UavTrajError
 PROFILE_NAME = 'fastdds_loopback.xml'
 #: Domain ids drawn by :func:`random_domain_id` (inclusive); 0 is the ROS default, kept free.
 DOMAIN_ID_RANGE = (1, 100)
+#: Environment variable that narrows :data:`DOMAIN_ID_RANGE` for the random draws (``LO-HI``).
+DOMAIN_ID_RANGE_VAR = 'UAV_TRAJ_DOMAIN_ID_RANGE'
 #: Largest ``ROS_DOMAIN_ID`` accepted from the user (Fast DDS's port formula ends at 232).
 MAX_DOMAIN_ID = 232
 
@@ -57,10 +64,36 @@ def profile_path() -> Path:
     raise DdsEnvError(msg)
 
 
-def random_domain_id(rng: random.Random | None = None) -> int:
-    """A domain id in :data:`DOMAIN_ID_RANGE`, from ``rng`` or the OS entropy source."""
+def domain_id_range(base: Mapping[str, str] | None = None) -> tuple[int, int]:
+    """The ids (inclusive) that :func:`random_domain_id` draws from.
+
+    :data:`DOMAIN_ID_RANGE`, or the part of it that ``UAV_TRAJ_DOMAIN_ID_RANGE`` (``LO-HI``)
+    in ``base`` (default ``os.environ``) names.
+
+    Raises:
+        DdsEnvError: If that variable is set but is not such a range.
+    """
+    env = os.environ if base is None else base
+    text = env.get(DOMAIN_ID_RANGE_VAR, '').strip()
+    if not text:
+        return DOMAIN_ID_RANGE
+    low_text, _, high_text = text.partition('-')
+    try:
+        low, high = int(low_text), int(high_text)
+    except ValueError:
+        low, high = 0, -1
+    if not DOMAIN_ID_RANGE[0] <= low <= high <= DOMAIN_ID_RANGE[1]:
+        msg = (f'{DOMAIN_ID_RANGE_VAR}={text!r} is not LO-HI within '
+               f'{DOMAIN_ID_RANGE[0]}-{DOMAIN_ID_RANGE[1]}')
+        raise DdsEnvError(msg)
+    return low, high
+
+
+def random_domain_id(rng: random.Random | None = None,
+                     base: Mapping[str, str] | None = None) -> int:
+    """A domain id in :func:`domain_id_range` of ``base``, from ``rng`` or the OS entropy."""
     rng = rng or random.SystemRandom()
-    return rng.randint(*DOMAIN_ID_RANGE)
+    return rng.randint(*domain_id_range(base))
 
 
 def user_domain_id(base: Mapping[str, str] | None = None) -> int | None:
@@ -90,12 +123,13 @@ def loopback_dds_env(domain_id: int | None = None,
 
     Args:
         domain_id: ``ROS_DOMAIN_ID``; if None, the user's (``keep_domain_id``) or a random
-            one from :data:`DOMAIN_ID_RANGE`.
+            one from :func:`domain_id_range`.
         base: The environment to start from.
         keep_domain_id: Keep a ``ROS_DOMAIN_ID`` set in ``base`` (see the module docstring).
 
     Raises:
-        DdsEnvError: If ``keep_domain_id`` and ``base`` has an invalid ``ROS_DOMAIN_ID``.
+        DdsEnvError: If ``keep_domain_id`` and ``base`` has an invalid ``ROS_DOMAIN_ID``, or
+            a random id is drawn and ``UAV_TRAJ_DOMAIN_ID_RANGE`` is invalid.
     """
     env = dict(os.environ if base is None else base)
     if domain_id is None and keep_domain_id:
@@ -104,7 +138,7 @@ def loopback_dds_env(domain_id: int | None = None,
     env.update({
         'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
         'ROS_STATIC_PEERS': '',
-        'ROS_DOMAIN_ID': str(random_domain_id() if domain_id is None else domain_id),
+        'ROS_DOMAIN_ID': str(random_domain_id(base=env) if domain_id is None else domain_id),
         'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp',
         # Fast DDS 2.14 reads the FASTRTPS_ name; later releases read FASTDDS_. Set both.
         'FASTRTPS_DEFAULT_PROFILES_FILE': profile,

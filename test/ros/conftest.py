@@ -23,7 +23,12 @@ from typing import Any
 
 import pytest
 
-from uav_common.dds_env import apply_loopback_dds_env, loopback_dds_env, random_domain_id
+from uav_common.dds_env import (
+    apply_loopback_dds_env,
+    domain_id_range,
+    loopback_dds_env,
+    random_domain_id,
+)
 
 NON_LOOPBACK_PREFIXES = ('lo',)
 
@@ -99,6 +104,23 @@ def ros_context(dds_env: dict[str, str]) -> Iterator[RosHarness]:
         yield harness
 
 
+#: Private domains handed out in this session (this process: one xdist worker, or the run).
+_USED_DOMAINS: set[int] = set()
+
+
+def fresh_domain_id(session: int) -> int:
+    """A random domain other than ``session`` and, while there are any, than those handed out
+    before in this session (where a killed node of an earlier test may linger)."""
+    low, high = domain_id_range()
+    free = set(range(low, high + 1)) - _USED_DOMAINS - {session}
+    if not free:
+        _USED_DOMAINS.clear()
+    while (domain := random_domain_id()) == session or (free and domain not in free):
+        pass
+    _USED_DOMAINS.add(domain)
+    return domain
+
+
 @dataclass
 class PrivateGraph:
     """A loopback domain of one test's own: ``env`` for its subprocesses, ``ros`` to watch it."""
@@ -115,9 +137,7 @@ def private_graph(dds_env: dict[str, str]) -> Iterator[PrivateGraph]:
     runs out, so a check that no ``predictor`` is left would see that stale one on the
     session's domain.
     """
-    session = int(dds_env['ROS_DOMAIN_ID'])
-    while (domain := random_domain_id()) == session:
-        pass
+    domain = fresh_domain_id(int(dds_env['ROS_DOMAIN_ID']))
     with _harness(domain) as harness:
         yield PrivateGraph(loopback_dds_env(domain, dds_env), harness)
 
