@@ -181,6 +181,7 @@ def _complete_bags(root: Path) -> int:
     return len(list(root.glob('*/*/metadata.yaml')))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('existing', [False, True], ids=['new folder', 'existing folder'])
 def test_per_sequence_bags_killed_half_way_leave_no_bag(tmp_path: Path, existing: bool) -> None:
     (tmp_path / 'ann').mkdir()

@@ -43,6 +43,7 @@ def run_bench(dds_env: dict[str, str], out: Path, *extra: str) -> dict:
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_multi_target_json_kalman_only(dds_env, tmp_path):
     result = run_bench(dds_env, tmp_path / 'bench.json', '--kalman-only')
     assert result.keys() >= KEYS

@@ -110,6 +110,7 @@ def _stand_in(harness: object) -> None:
     node.create_subscription(PointCloud2, DETECTIONS_TOPIC, on_cloud, qos)
 
 
+@pytest.mark.slow
 def test_multi_target_replay_scores_like_the_per_topic_one(
         tmp_path: Path, dds_env: dict[str, str], ros_context: object) -> None:
     from uav_predict.data.annotations import read_annotations

@@ -59,6 +59,7 @@ def _assert_clean(process: subprocess.Popen[str], log: str) -> None:
         assert text not in log, log
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('reliability, depth, flood_s', [('reliable', 50, 2.0),
                                                         ('best_effort', 1, 5.0)])
 def test_predictor_stops_cleanly_on_sigint_under_load(ros_context: object,

@@ -166,6 +166,7 @@ def test_every_numeric_parameter_has_a_finite_range_that_holds_its_default():
         assert math.isfinite(spec.bounds.high) and _in_range(name, spec.default), name
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(numeric_values(finite=True))

@@ -25,6 +25,7 @@ class Log:
         return self.text
 
 
+@pytest.mark.slow
 def test_a_second_publisher_on_an_input_topic_is_warned_about_once(ros_context, wait_for,
                                                                     capfd):
     from geometry_msgs.msg import PointStamped

@@ -74,6 +74,7 @@ def test_a_seed_out_of_range_is_one_error_line(tmp_path: Path, dataset: Path,
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_ensemble_workers_are_capped_at_the_cores_and_the_members(tmp_path: Path,
                                                                    dataset: Path) -> None:
     # The log line says how many run at once (the member pool starts no more than that);

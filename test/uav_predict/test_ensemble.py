@@ -153,6 +153,7 @@ def _experts_cli(*args: str) -> subprocess.CompletedProcess[str]:
                           capture_output=True, text=True, timeout=300, check=False)
 
 
+@pytest.mark.slow
 def test_experts_command_writes_an_ensemble_that_loads(tmp_path: Path) -> None:
     for name, seed in (('seed0', 0), ('seed1', 1), ('styles/seed0', 2)):
         _member(tmp_path / name, seed)

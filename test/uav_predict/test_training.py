@@ -235,6 +235,7 @@ def stop_line_tracks(rng: np.random.Generator, count: int, centre_u: float,
     return tracks
 
 
+@pytest.mark.slow
 def test_position_input_learns_where_tracks_stop(tmp_path: Path) -> None:
     from uav_predict.predictors.base import ImageFrames
     from uav_predict.predictors.kalman import KalmanCV
@@ -305,6 +306,7 @@ def same_weights(a: Path, b: Path) -> bool:
                                                   for k in first)
 
 
+@pytest.mark.slow
 def test_ensemble_members_are_the_single_seed_runs_in_parallel(tmp_path: Path) -> None:
     tracks = cv_tracks(np.random.default_rng(6), 15)
     config = with_train(TINY, epochs=2)
@@ -344,6 +346,7 @@ def test_ensemble_refuses_existing_runs_resumes_and_validates(tmp_path: Path) ->
                            progress=False)
 
 
+@pytest.mark.slow
 def test_failed_member_is_named_and_no_ensemble_file_is_written(tmp_path: Path) -> None:
     tracks = cv_tracks(np.random.default_rng(8), 12)
     config = with_train(TINY, epochs=1)
@@ -360,6 +363,7 @@ def test_failed_member_is_named_and_no_ensemble_file_is_written(tmp_path: Path) 
     assert not (out / 'ensemble.yaml').exists()
 
 
+@pytest.mark.slow
 def test_cli_trains_an_ensemble(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data, config = write_synthetic_dataset(tmp_path / 'synth'), tiny_config_file(tmp_path)
     out = tmp_path / 'model'

@@ -306,6 +306,7 @@ def test_flight_interpolation_matches_the_simulation_samples() -> None:
 
 # --- report -------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_flight_report_writes_figure_and_tables(tmp_path) -> None:
     pytest.importorskip('uav_synth.pipeline')
     from uav_synth.cli import main
@@ -326,6 +327,7 @@ def test_flight_report_writes_figure_and_tables(tmp_path) -> None:
     assert main(['flight-report', '--count', '2', '--out', str(out)]) == 2  # exists
 
 
+@pytest.mark.slow
 def test_a_pd_flight_does_not_depend_on_its_batch_and_infeasible_plans_are_isolated() -> None:
     slow, slower, aggressive = plan(1.0), plan(0.7), plan(5.0)
     times = [np.linspace(0.0, p.duration_s, 40) for p in (slow, aggressive, slower)]
