@@ -12,6 +12,7 @@ import math
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -23,6 +24,8 @@ pytestmark = pytest.mark.ros
 
 FRAME_NS = 33_333_333
 TOPIC = '/params/observation'
+#: Seconds without an answer before an observation is sent again as a new frame.
+RESEND_S = 1.0
 #: Resident memory the node may add over its own start-up size while the test runs (every
 #: value in range sizes far less; 100,000,000 points of history alone would be 1.6 GB).
 RSS_SLACK_KB = 300_000
@@ -117,16 +120,32 @@ class Client:
                 and self.subscription.get_publisher_count() > 0)
 
     def answers(self, wait_for) -> bool:
-        """Send the next observation; whether its prediction arrives."""
+        """Send the next observation; whether its prediction arrives.
+
+        Sent again as a new frame each second without an answer: ``connected`` can already
+        hold through a stopped predictor that the graph has not dropped yet, and a node that
+        matches only after a message was sent never gets that one (volatile QoS).
+        """
         from uav_predict.ros.conversions import observation_to_msg
 
-        self.frame += 1
-        stamp = self.frame * FRAME_NS
-        self.publisher.publish(observation_to_msg(stamp, (100.0 + self.frame, 50.0), 'cam'))
+        sent: list[int] = []
+        last_sent = [0.0]
+
+        def send() -> None:
+            self.frame += 1
+            sent.append(self.frame * FRAME_NS)
+            last_sent[0] = time.monotonic()
+            self.publisher.publish(observation_to_msg(sent[-1], (100.0 + self.frame, 50.0),
+                                                      'cam'))
 
         def answered():
             with self.lock:
-                return stamp in self.stamps
+                if any(stamp in self.stamps for stamp in sent):
+                    return True
+            if time.monotonic() - last_sent[0] > RESEND_S:
+                send()
+            return False
+        send()
         return wait_for(answered, timeout_s=20.0)
 
     def set(self, wait_for, name: str, value: object):
