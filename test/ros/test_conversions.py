@@ -76,28 +76,35 @@ def test_observation_round_trip_keeps_nan():
     np.testing.assert_array_equal(obs.uv_px, [12.5, 640.25])
     unseen = msg_to_observation(_cdr_round_trip(observation_to_msg(5, (math.nan, 3.0), 'c')),
                                 'k')
-    assert np.isnan(unseen.uv_px).all()
-    msg.point.x = math.inf
-    assert np.isnan(msg_to_observation(msg, 'k').uv_px).all()
+    assert np.isnan(unseen.uv_px).all() and not unseen.ended  # missed: the track coasts
+    msg.point.x = math.inf  # invalid: passed on for the tracker to reject (the track ends)
+    assert math.isinf(msg_to_observation(msg, 'k').uv_px[0])
+    end = msg_to_observation(_cdr_round_trip(observation_to_msg(7, (0.0, 0.0), 'c',
+                                                                ended=True)), 'k')
+    assert end.ended and np.isnan(end.uv_px).all()
 
 
 @pytest.mark.parametrize(('N', 'K'), [(12, 1), (8, 3)])
 def test_prediction_cloud_round_trip(N, K):
     from sensor_msgs.msg import PointField
 
+    from uav_common.cloud_layout import PREDICTION_FLAG_FIELDS
     from uav_predict.ros.conversions import (
         PREDICTION_FIELDS,
+        cloud_flags,
         cloud_to_prediction,
         prediction_to_cloud,
     )
 
     pred = _random_prediction(np.random.default_rng(3), 2, N, K)
-    msg = _cdr_round_trip(prediction_to_cloud(pred, 42_000_000_017, 'cam', index=1))
+    msg = _cdr_round_trip(prediction_to_cloud(pred, 42_000_000_017, 'cam', index=1, coast=3,
+                                              fallback=K == 1))
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (42, 17)
     assert msg.header.frame_id == 'cam'
-    assert [f.name for f in msg.fields] == list(PREDICTION_FIELDS)
-    assert all(f.datatype == PointField.FLOAT32 for f in msg.fields)
-    assert (msg.height, msg.width, msg.point_step) == (1, N * K, 32)
+    assert [f.name for f in msg.fields] == [*PREDICTION_FIELDS, *PREDICTION_FLAG_FIELDS]
+    assert [f.datatype for f in msg.fields] == [PointField.FLOAT32] * 8 + [PointField.UINT32] * 2
+    assert (msg.height, msg.width, msg.point_step) == (1, N * K, 40)
+    assert cloud_flags(msg) == {-1: (3, K == 1)}
     back = cloud_to_prediction(msg)
     assert (back.batch, back.horizon, back.components) == (1, N, K)
     # float32 storage: relative precision ~6e-8

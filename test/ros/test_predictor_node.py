@@ -124,8 +124,8 @@ def test_a_prediction_per_observation_with_its_stamp_and_layout(ros_context, wai
 
 
 @pytest.mark.parametrize('executor', ['events', 'single_threaded'])
-def test_nan_and_out_of_order_observations_end_tracks_without_crashing(ros_context, wait_for,
-                                                                       executor):
+def test_nan_coasts_and_out_of_order_observations_end_tracks_without_crashing(
+        ros_context, wait_for, executor):
     # 'single_threaded' flushes by guard condition, 'events' by the one-shot window timer
     node, probe = _start(ros_context, wait_for, use_model=False, executor=executor)
     topic = '/uav/observation'
@@ -133,13 +133,14 @@ def test_nan_and_out_of_order_observations_end_tracks_without_crashing(ros_conte
                 (5, 14.0, 14.0), (2, 50.0, 50.0), (6, math.inf, 1.0), (7, 16.0, 16.0)]
     for f, u, v in sequence:
         probe.publish(topic, f, u, v)
-    usable = [f for f, u, v in sequence if math.isfinite(u) and math.isfinite(v)]
-    assert wait_for(lambda: probe.count(topic) == len(usable))
-    assert probe.stamps(topic) == [f * FRAME_NS for f in usable]
+    # the NaN frame is missed: the track coasts through it (an answer); inf is invalid
+    answered = [f for f, u, v in sequence if not math.isinf(u)]
+    assert wait_for(lambda: probe.count(topic) == len(answered))
+    assert probe.stamps(topic) == [f * FRAME_NS for f in answered]
     stats = node.tracker.stats
-    assert stats.tracks_ended['not seen'] == 2
+    assert stats.coasted == 1 and stats.tracks_ended['not seen'] == 1  # (the inf)
     assert stats.tracks_ended['stamp went backwards'] == 1
-    assert stats.tracks_started == 4  # 1-2 | 4-5 | 2 | 7
+    assert stats.tracks_started == 3  # 1-5 | 2 | 7
 
 
 def test_parameters_are_validated_and_rejections_name_the_reason(ros_context, wait_for):

@@ -77,7 +77,7 @@ def test_last_point_stands_still_with_quadratically_growing_variance() -> None:
 def test_bad_input_is_named(predictor) -> None:
     with pytest.raises(UavPredictError, match='no detection'):
         predictor.predict(np.full((1, 8, 2), np.nan))
-    with pytest.raises(UavPredictError, match='non-finite'):
+    with pytest.raises(UavPredictError, match='inf'):
         predictor.predict(np.full((1, 8, 2), np.inf))
     with pytest.raises(UavPredictError, match=r'\[B, T, 2\]'):
         predictor.predict(np.zeros((8, 2)))

@@ -95,8 +95,9 @@ def observation_to_msg(stamp_ns: int, uv_px: np.ndarray | tuple[float, float],
 def msg_to_observation(msg: PointStamped, key: str) -> Observation:
     """An observation message as a tracker :class:`~uav_predict.tracker.Observation` of ``key``.
 
-    A non-finite u or v is passed on as NaN (a missed frame: the track coasts); with
-    ``point.z`` = :data:`END_OF_TRACK_Z` it is an explicit end of the track.
+    NaN pixels are a missed frame (the track coasts), and with ``point.z`` =
+    :data:`END_OF_TRACK_Z` an explicit end of the track; an infinite one is passed on as it is
+    (the tracker rejects it: an invalid observation ends the track).
 
     Raises:
         MessageError: For a stamp no output can carry (see :func:`valid_stamp_ns`); the
@@ -104,7 +105,7 @@ def msg_to_observation(msg: PointStamped, key: str) -> Observation:
     """
     stamp_ns = valid_stamp_ns(msg.header.stamp)
     u, v = float(msg.point.x), float(msg.point.y)
-    if not (math.isfinite(u) and math.isfinite(v)):
+    if math.isnan(u) or math.isnan(v):
         u = v = math.nan
     ended = math.isnan(u) and msg.point.z == END_OF_TRACK_Z
     return Observation(key, stamp_ns, np.array([u, v]), msg.header.frame_id, ended)
