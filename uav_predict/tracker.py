@@ -522,7 +522,12 @@ class Tracker:
             self._scoring.observe_rounds(rounds, track.track_id.tolist(), frame_ids,
                                          track.index, points[:, -1])
         if short:
-            out.extend(self._fallback(track, points, np.array(sorted(short), dtype=np.int64)))
+            short_rows = np.array(sorted(short), dtype=np.int64)
+            for i in short_rows[track.coast[short_rows] == 0].tolist():
+                # detected but not forecast by the model: no forecast of this detection to
+                # coast from (an older one must not be used)
+                self._at_detection.pop(int(track.track_id[i]), None)
+            out.extend(self._fallback(track, points, short_rows))
         for made_batch in out:
             self.stats.predictions_by_source[made_batch.source] += len(made_batch)
             self.stats.predictions += len(made_batch)
