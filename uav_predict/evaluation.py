@@ -64,7 +64,12 @@ from uav_predict.predictors.registry import (
     build_predictor,
     default_model_dir,
 )
-from uav_predict.reacquisition import ReacquisitionRow, reacquisition_rows, real_gaps
+from uav_predict.reacquisition import (
+    ReacquisitionRow,
+    RealGap,
+    reacquisition_rows,
+    real_gaps,
+)
 from uav_predict.self_scoring.offline import SelfScoredModel
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.track_types import TrackerConfig
@@ -202,22 +207,8 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
             and tracks is None:
         msg = 'a self-scored model or --misses needs the tracks, not only windows'
         raise EvaluationError(msg)
-    learned = [p for p in predictors if is_learned(p)]
-    model_frames = max((p.min_observations for p in learned),
-                       default=windows.observed_px.shape[1])
-    gap_reading = all(reads_gaps(p) for p in learned)
-    online = None
-    if misses is not None:
-        assert tracks is not None
-        online = online_windows(tracks, windows.sequence,
-                                windows.start_frame + windows.observed_px.shape[1] - 1, misses,
-                                model_frames, model_reads_gaps=gap_reading)
-    # the real gaps of the annotations (a run without synthetic misses)
-    gaps = real_gaps(tracks, TrackerConfig().max_coast_frames) if (
-        tracks is not None and reacquisition is not None and misses is None) else []
-    at_gaps = (online_windows(tracks, np.array([g.sequence for g in gaps]),
-                              np.array([g.last_missed for g in gaps]), None, model_frames,
-                              model_reads_gaps=gap_reading) if gaps and tracks else None)
+    online, gaps, at_gaps = _replayed_inputs(predictors, windows, tracks, misses,
+                                             reacquisition is not None)
     tune_oracles(predictors, windows.observed_px if online is None else online.observed_px,
                  windows.future_px, max(horizons), windows.clean)
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
@@ -233,23 +224,54 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
             if made.also is not None and reacquisition is not None:
                 reacquisition += reacquisition_rows(predictor.name, gaps,
                                                     made.also.point_px()[:, 0])
-        elif online is None:
-            prediction = predict_windows(predictor, windows.observed_px, frames=frames,
-                                         progress=progress)
-            from_model = np.ones(len(windows), bool) if is_learned(predictor) else None
         else:
-            prediction, from_model = _predict_online(predictor, online, frames, progress)
-        if (at_gaps is not None and reacquisition is not None
-                and not isinstance(predictor, SelfScoredModel)
-                and not uses_image_position(predictor)):
-            point = _predict_online(predictor, at_gaps, None, False)[0].point_px()[:, 0]
-            reacquisition += reacquisition_rows(predictor.name, gaps, point)
+            prediction, from_model = _raw_forecasts(predictor, windows, online, frames, progress)
+            if at_gaps is not None and reacquisition is not None \
+                    and not uses_image_position(predictor):
+                point = _predict_online(predictor, at_gaps, None, False)[0].point_px()[:, 0]
+                reacquisition += reacquisition_rows(predictor.name, gaps, point)
         rows += score_predictions(predictor.name, prediction, windows.future_px,
                                   windows.clean, horizons, calibration=calibration, keys=keys,
                                   hdr_samples=hdr_samples, from_model=from_model)
         if predictions is not None:
             predictions[predictor.name] = prediction
     return rows
+
+
+def _replayed_inputs(predictors: Sequence[Predictor | SelfScoredModel], windows: Windows,
+                     tracks: Sequence[Any] | None, misses: Misses | None, want_gaps: bool
+                     ) -> tuple[OnlineWindows | None, list[RealGap], OnlineWindows | None]:
+    """What the online tracker reads: at the windows' last frames with ``misses`` (None
+    without), and the real gaps of ``tracks`` with their inputs (only if ``want_gaps`` and
+    no ``misses``)."""
+    learned = [p for p in predictors if is_learned(p)]
+    model_frames = max((p.min_observations for p in learned),
+                       default=windows.observed_px.shape[1])
+    gap_reading = all(reads_gaps(p) for p in learned)
+    online = None
+    if misses is not None and tracks is not None:
+        online = online_windows(tracks, windows.sequence,
+                                windows.start_frame + windows.observed_px.shape[1] - 1, misses,
+                                model_frames, model_reads_gaps=gap_reading)
+    # the real gaps of the annotations (a run without synthetic misses)
+    gaps = (real_gaps(tracks, TrackerConfig().max_coast_frames)
+            if tracks is not None and want_gaps and misses is None else [])
+    at_gaps = (online_windows(tracks, np.array([g.sequence for g in gaps]),
+                              np.array([g.last_missed for g in gaps]), None, model_frames,
+                              model_reads_gaps=gap_reading) if gaps and tracks else None)
+    return online, gaps, at_gaps
+
+
+def _raw_forecasts(predictor: Predictor, windows: Windows, online: OnlineWindows | None,
+                   frames: ImageFrames | None, progress: bool
+                   ) -> tuple[Prediction, np.ndarray | None]:
+    """A predictor's own forecasts of the windows (of the tracker's inputs with misses), and
+    which of them a learned model made."""
+    if online is not None:
+        return _predict_online(predictor, online, frames, progress)
+    prediction = predict_windows(predictor, windows.observed_px, frames=frames,
+                                 progress=progress)
+    return prediction, (np.ones(len(windows), bool) if is_learned(predictor) else None)
 
 
 @dataclass(frozen=True)

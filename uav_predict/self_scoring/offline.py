@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from uav_predict.data.misses import Misses
-from uav_predict.data.stream import replay_track
+from uav_predict.data.stream import TrackStream, replay_track
 from uav_predict.data.windows import Windows, track_and_frame
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import (
@@ -85,12 +85,9 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
     settings = tracker or TrackerConfig()
     T = model.min_observations
     base = max(settings.history, T)
-    wanted = _window_ends(windows)
-    extra = {(str(n), int(t)): i for i, (n, t) in enumerate(also_at)}
-    found: list[Prediction | None] = [None] * len(windows)
-    also: list[Prediction | None] = [None] * len(extra)
-    from_model = np.zeros(len(windows), dtype=bool)
-    next_track = 0
+    out = _Collected(_window_ends(windows), {(str(n), int(t)): i for i, (n, t)
+                                             in enumerate(also_at)}, len(windows))
+    track_id = 0
     for position, item in enumerate(tracks):
         name, track_px, frames = track_and_frame(item, position)
         if misses is not None:
@@ -99,39 +96,57 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
                               max_coast=settings.max_coast_frames,
                               model_reads_gaps=reads_gaps(model))
         ready = np.flatnonzero(stream.ready)
-        made = filtered = None
-        if ready.size:
-            made, filtered = _expert_forecasts(stream.windows(track_px, ready), frames, model,
-                                               kalman)
-        slot = np.full(stream.frame.size, -1, dtype=np.int64)
-        slot[ready] = np.arange(ready.size)
-        track_id, segment = -1, -1
-        for m, t in enumerate(stream.frame.tolist()):
-            if stream.segment[m] != segment:
-                scoring.end_track(track_id)
-                segment = int(stream.segment[m])
-                next_track += 1
-                track_id = next_track
-            index = int(stream.index[m])
-            scoring.observe([track_id], [camera], [index], track_px[t:t + 1])
-            w, e = wanted.get((name, t)), extra.get((name, t))
-            j = int(slot[m])
-            if j >= 0:
-                assert made is not None and filtered is not None
-                one = slice(j, j + 1)
-                combined = scoring.combine([track_id], [camera], [index], made.select(one),
-                                           filtered.select(one))
-                if w is not None:
-                    found[w], from_model[w] = combined, True
-            elif w is not None or e is not None:
-                combined = kalman.predict(stream.windows(track_px, np.array([m])))
-                if w is not None:
-                    found[w] = combined
-            if e is not None:
-                also[e] = combined
-        scoring.end_track(track_id)
-    return ScoredForecasts(_stacked(found), from_model,
-                           _stacked(also) if also else None)
+        experts = (_expert_forecasts(stream.windows(track_px, ready), frames, model, kalman)
+                   if ready.size else None)
+        track_id = _score_track(scoring, camera, name, track_px, stream, experts, kalman, out,
+                                track_id)
+    return ScoredForecasts(_stacked(out.found), out.from_model,
+                           _stacked(out.also) if out.also else None)
+
+
+class _Collected:
+    """The forecasts of a replay wanted at windows' last frames (``wanted``) and elsewhere
+    (``extra``), as they are made."""
+
+    def __init__(self, wanted: dict[tuple[str, int], int], extra: dict[tuple[str, int], int],
+                 windows: int) -> None:
+        self.wanted, self.extra = wanted, extra
+        self.found: list[Prediction | None] = [None] * windows
+        self.also: list[Prediction | None] = [None] * len(extra)
+        self.from_model = np.zeros(windows, dtype=bool)
+
+
+def _score_track(scoring: SelfScoring, camera: str, name: str, track_px: np.ndarray,
+                 stream: TrackStream, experts: tuple[Prediction, Prediction] | None,
+                 kalman: Predictor, out: _Collected, last_id: int) -> int:
+    """Replay one track's frames through ``scoring`` (the tracks the replay starts get ids
+    after ``last_id``), keeping the wanted forecasts in ``out``; returns the last id used."""
+    slot = np.full(stream.frame.size, -1, dtype=np.int64)
+    slot[np.flatnonzero(stream.ready)] = np.arange(int(stream.ready.sum()))
+    track_id, segment = last_id, -1
+    for m, t in enumerate(stream.frame.tolist()):
+        if stream.segment[m] != segment:
+            scoring.end_track(track_id)
+            segment, track_id = int(stream.segment[m]), track_id + 1
+        index = int(stream.index[m])
+        scoring.observe([track_id], [camera], [index], track_px[t:t + 1])
+        w, e = out.wanted.get((name, t)), out.extra.get((name, t))
+        j = int(slot[m])
+        if j >= 0:
+            assert experts is not None
+            one = slice(j, j + 1)
+            combined = scoring.combine([track_id], [camera], [index], experts[0].select(one),
+                                       experts[1].select(one))
+            if w is not None:
+                out.found[w], out.from_model[w] = combined, True
+        elif w is not None or e is not None:
+            combined = kalman.predict(stream.windows(track_px, np.array([m])))
+            if w is not None:
+                out.found[w] = combined
+        if e is not None:
+            out.also[e] = combined
+    scoring.end_track(track_id)
+    return track_id
 
 
 @dataclass(frozen=True)
