@@ -70,7 +70,7 @@ from uav_predict.reacquisition import (
     reacquisition_rows,
     real_gaps,
 )
-from uav_predict.self_scoring.offline import SelfScoredModel
+from uav_predict.self_scoring.offline import ScoredForecasts, SelfScoredModel
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.track_types import TrackerConfig
 
@@ -167,60 +167,41 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
                         misses: Misses | None = None,
                         reacquisition: list[ReacquisitionRow] | None = None
                         ) -> list[MetricRow]:
-    """Run every predictor on the same windows and score it.
+    """Run every predictor on the same windows and score it (the ``metrics.csv`` rows).
 
-    Args:
-        predictors: The models; their ``name`` goes into the ``model`` column. A
-            :class:`~uav_predict.self_scoring.offline.SelfScoredModel` forecasts the ``tracks``
-            frame by frame, as the predictor node does; the oracle ``kalman_cv_tuned`` is first
-            tuned on these windows (:mod:`uav_predict.predictors.kalman_tuned`).
-        windows: From :func:`uav_predict.data.windows.cut_windows`.
-        tracks: What ``windows`` were cut from (needed by a self-scored model).
-        horizons: Future steps scored.
-        progress: Show progress bars.
-        predictions: If given, filled with each model's predictions (for plots).
-        calibration: If given, each model's calibration curves are appended to it.
-        hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage.
-        self_scores: If given, filled with each self-scored model's own measure of its
-            forecasts at the end of the replay (per camera, causal and discounted).
-        misses: Detections hidden from every predictor's input (never from the windows'
-            truth): each window's forecast is then the one the online tracker makes at its
-            last observed frame from the track with those misses
-            (:func:`online_windows`), coasting when that frame was missed.
-        reacquisition: If given (and without ``misses``), filled with each predictor's error
-            at the re-acquisition after the real gaps of ``tracks``
-            (:mod:`uav_predict.reacquisition`).
-
-    Returns:
-        The ``metrics.csv`` rows, model by model.
+    A ``SelfScoredModel`` forecasts the ``tracks`` (what ``windows`` were cut from) frame by
+    frame, as the node does; the oracle ``kalman_cv_tuned`` is first tuned on the windows.
+    With ``misses``, detections are hidden from every predictor (never from the truth) and a
+    window's forecast is what the online tracker makes at its last frame
+    (:func:`online_windows`). ``predictions``, ``calibration``, ``self_scores`` and
+    ``reacquisition``, if given, are filled with each model's predictions, calibration curves,
+    self-scored measure at the end of the replay and error at re-acquisition after the real
+    gaps of ``tracks`` (without ``misses``; :mod:`uav_predict.reacquisition`).
 
     Raises:
-        EvaluationError: On zero windows or predictions that cannot be scored.
+        EvaluationError: On zero windows, no ``tracks`` where needed, unscorable predictions.
     """
     if len(windows) == 0:
         msg = 'no windows to evaluate (every track is shorter than a window)'
         raise EvaluationError(msg)
-    rows: list[MetricRow] = []
-    frames = windows.frames()
-    keys = windows.keys()
     if (misses is not None or any(isinstance(p, SelfScoredModel) for p in predictors)) \
             and tracks is None:
         msg = 'a self-scored model or --misses needs the tracks, not only windows'
         raise EvaluationError(msg)
+    rows: list[MetricRow] = []
+    frames, keys = windows.frames(), windows.keys()
     online, gaps, at_gaps = _replayed_inputs(predictors, windows, tracks, misses,
                                              reacquisition is not None)
     tune_oracles(predictors, windows.observed_px if online is None else online.observed_px,
                  windows.future_px, max(horizons), windows.clean)
     for predictor in tqdm(predictors, desc='models', unit='model', disable=not progress):
-        from_model = None
+        from_model: np.ndarray | None
         if isinstance(predictor, SelfScoredModel):
             assert tracks is not None
-            scoring = predictor.new_scoring()
-            made = predictor.predict_windows(tracks, windows, scoring, misses,
-                                             [(g.sequence, g.last_missed) for g in gaps])
+            made, scores = _self_scored(predictor, tracks, windows, misses, gaps)
             prediction, from_model = made.prediction, made.from_model
             if self_scores is not None:
-                self_scores[predictor.name] = scoring.camera_scores()
+                self_scores[predictor.name] = scores
             if made.also is not None and reacquisition is not None:
                 reacquisition += reacquisition_rows(predictor.name, gaps,
                                                     made.also.point_px()[:, 0])
@@ -260,6 +241,16 @@ def _replayed_inputs(predictors: Sequence[Predictor | SelfScoredModel], windows:
                               np.array([g.last_missed for g in gaps]), None, model_frames,
                               model_reads_gaps=gap_reading) if gaps and tracks else None)
     return online, gaps, at_gaps
+
+
+def _self_scored(predictor: SelfScoredModel, tracks: Sequence[Any], windows: Windows,
+                 misses: Misses | None, gaps: list[RealGap]
+                 ) -> tuple[ScoredForecasts, list[CameraScore]]:
+    """The self-scored replay's forecasts (at the real ``gaps`` too) and its own measure."""
+    scoring = predictor.new_scoring()
+    made = predictor.predict_windows(tracks, windows, scoring, misses,
+                                     [(g.sequence, g.last_missed) for g in gaps])
+    return made, scoring.camera_scores()
 
 
 def _raw_forecasts(predictor: Predictor, windows: Windows, online: OnlineWindows | None,

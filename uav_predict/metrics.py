@@ -354,8 +354,7 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
         model: Name written to the ``model`` column.
         prediction: ``W`` predictions of at least ``max(horizons)`` steps.
         future_px: ``[W, N, 2]`` true future positions, pixels.
-        clean: ``[W]`` bool mask of the clean subset (see
-            :func:`uav_predict.data.windows.clean_mask`).
+        clean: ``[W]`` bool mask of the clean subset (``data.windows.clean_mask``).
         horizons: Future steps to score, frames (1-based).
         calibration: If given, the calibration curve of every subset and horizon is appended
             to it (same Monte-Carlo samples as the HDR coverage, which it does not change).
@@ -364,8 +363,7 @@ def score_predictions(model: str, prediction: Prediction, future_px: np.ndarray,
             same in any order or subset. None: one seeded stream in window order.
         hdr_samples: Monte-Carlo draws per window for a mixture's HDR coverage, spread
             evenly over its components (more: less Monte-Carlo noise, proportionally slower).
-        from_model: ``[W]`` True where a learned model made the forecast (its share is the
-            ``model_share`` column); None: a classical predictor (share 0).
+        from_model: ``[W]`` True where a learned model made the forecast (``model_share``).
 
     Returns:
         One row per subset and horizon; a subset without windows yields no rows.

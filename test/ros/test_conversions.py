@@ -168,7 +168,7 @@ def test_cloud_decoding_rejects_bad_layouts():
 
 
 def test_ellipse_points_lie_on_the_sigma_contour():
-    from uav_predict.ros.conversions import ellipse_points_px
+    from uav_predict.ros.rviz_conversions import ellipse_points_px
 
     mean = np.array([100.0, 50.0])
     cov = np.array([[9.0, 2.0], [2.0, 4.0]])
@@ -183,7 +183,7 @@ def test_ellipse_points_lie_on_the_sigma_contour():
 def test_markers_and_path_follow_the_prediction():
     from visualization_msgs.msg import Marker
 
-    from uav_predict.ros.conversions import (
+    from uav_predict.ros.rviz_conversions import (
         path_to_points_px,
         prediction_to_markers,
         prediction_to_path,

@@ -90,7 +90,8 @@ def _start(harness, wait_for, topics=('/uav/observation',), **parameters):
 
 def test_a_prediction_per_observation_with_its_stamp_and_layout(ros_context, wait_for,
                                                                 model_dir):
-    from uav_predict.ros.conversions import cloud_to_prediction, path_to_points_px
+    from uav_predict.ros.conversions import cloud_to_prediction
+    from uav_predict.ros.rviz_conversions import path_to_points_px
 
     # rviz_max_load 1: no limit, so every prediction also has its markers and path
     node, probe = _start(ros_context, wait_for, model_dir=str(model_dir), rviz_max_load=1.0)

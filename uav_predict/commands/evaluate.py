@@ -22,7 +22,7 @@ from uav_predict.evaluation import (
     load_tracks,
     write_outputs,
 )
-from uav_predict.metrics import HDR_SAMPLES, CalibrationRow
+from uav_predict.metrics import HDR_SAMPLES, CalibrationRow, MetricRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman_tuned import oracle_notes
 from uav_predict.predictors.registry import parse_names
@@ -72,19 +72,34 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
-def run(args: argparse.Namespace) -> int:
-    """``uav-predict evaluate``."""
+def _checked_options(args: argparse.Namespace) -> Misses | None:
+    """The options that need more than argparse's checks; returns the misses to hide."""
     check_seed(args.seed)
     check_seed(args.miss_seed, '--miss-seed')
-    misses = (None if args.misses is None else
-              Misses.parse(args.misses, seed=args.miss_seed,
-                           max_run=TrackerConfig().max_coast_frames))
     if args.examples < 0:
         msg = f'--examples={args.examples} is invalid: must be >= 0'
         raise EvaluationError(msg)
     if args.hdr_samples < 10:
         msg = f'--hdr-samples={args.hdr_samples} is invalid: must be >= 10'
         raise EvaluationError(msg)
+    return (None if args.misses is None else
+            Misses.parse(args.misses, seed=args.miss_seed,
+                         max_run=TrackerConfig().max_coast_frames))
+
+
+def _print_rows(rows: list[MetricRow]) -> None:
+    for row in rows:
+        if row.horizon == max(HORIZONS):
+            print(f'{row.model:>15s} {row.subset:>5s} FDE@{row.horizon} '
+                  f'{row.fde_mean:8.2f} px  (median {row.fde_median:.2f}, NLL '
+                  f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
+                  f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
+                  f'{row.hdr_coverage_2sigma:.2f}, model share {row.model_share:.2f})')
+
+
+def run(args: argparse.Namespace) -> int:
+    """``uav-predict evaluate``."""
+    misses = _checked_options(args)
     # before any data or model is loaded: a bad --out fails at once
     check_evaluation_output(args.out, overwrite=args.overwrite)
     explicit = args.models is not None
@@ -127,13 +142,7 @@ def run(args: argparse.Namespace) -> int:
                   examples=examples, predictions=predictions, overwrite=args.overwrite,
                   progress=not args.no_progress,
                   sections=reacquisition_markdown(reacquisition))
-    for row in rows:
-        if row.horizon == max(HORIZONS):
-            print(f'{row.model:>15s} {row.subset:>5s} FDE@{row.horizon} '
-                  f'{row.fde_mean:8.2f} px  (median {row.fde_median:.2f}, NLL '
-                  f'{row.nll_mean:.2f}, 1σ/2σ coverage {row.coverage_1sigma:.2f}/'
-                  f'{row.coverage_2sigma:.2f}, HDR {row.hdr_coverage_1sigma:.2f}/'
-                  f'{row.hdr_coverage_2sigma:.2f}, model share {row.model_share:.2f})')
+    _print_rows(rows)
     for line in (*oracle, *own):
         print(line)
     print(f'wrote {out / "metrics.csv"}, {out / "metrics.md"}, {out / "calibration.csv"}, '

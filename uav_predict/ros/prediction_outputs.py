@@ -23,19 +23,18 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from uav_predict.errors import UavPredictError
-from uav_predict.ros.conversions import (
-    prediction_batches_to_cloud,
-    prediction_batches_to_markers,
-    prediction_to_cloud,
-    prediction_to_markers,
-    prediction_to_path,
-)
+from uav_predict.ros.conversions import prediction_batches_to_cloud, prediction_to_cloud
 from uav_predict.ros.predictor_config import (
     PredictorNodeConfig,
     prediction_topics,
     track_prediction_topics,
 )
 from uav_predict.ros.rviz_budget import RvizBudget
+from uav_predict.ros.rviz_conversions import (
+    prediction_batches_to_markers,
+    prediction_to_markers,
+    prediction_to_path,
+)
 from uav_predict.tracker import PredictionBatch, TrackPrediction
 
 #: The token bucket holds what this much wall time accrues at ``rviz_max_load`` (the longest

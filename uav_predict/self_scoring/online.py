@@ -1,23 +1,13 @@
 """Online self-scoring: move each forecast towards whichever of model and filter has been right.
 
-In an online pipeline the truth of a forecast arrives ``k`` frames after it was made, so a
-predictor can score itself causally. :class:`SelfScoring` keeps, per track, the forecasts of
-its last ``N`` frames from the experts, the learned model (or its ``E`` experts: models
-trained for different label styles, grouped in the model's ``ensemble.yaml``) and the
-constant-velocity Kalman filter, and when a track's new point arrives it scores every
-forecast step that point matures. The model's weight is
-``sigmoid(prior - sharpness * (E_camera + E_track))``, from the scale-free evidence of each
-camera and track; the forecast is the mixture of the experts' distributions with those
-weights, centred on a point blended more gently (``point_sharpness``); each expert's spread,
-the model's tails and the blend's ``2σ`` region are recalibrated
-(:mod:`uav_predict.self_scoring.recalibration`); ``calibration_per_call`` and
-``hdr_per_call`` bound the cost per camera. Why each choice, and what was measured:
-docs/SELF_SCORING.md.
-
-Everything is causal and deterministic given the order of the points: the predictor node
-(through :class:`uav_predict.tracker.Tracker`), ``uav-predict evaluate`` and the live
-evaluator feed the same points in track order and get the same forecasts.
-"""
+The truth of a forecast arrives ``k`` frames after it was made, so a predictor can score
+itself causally. :class:`SelfScoring` keeps, per track, the last ``N`` frames' forecasts of
+the learned model (or its ``E`` experts) and the Kalman filter, scores every step a new point
+matures (a missed frame matures nothing), weighs the model by
+``sigmoid(prior - sharpness * (E_camera + E_track))`` and recalibrates the blend
+(:mod:`uav_predict.self_scoring.recalibration`). Causal and deterministic given the order of
+the points: the node, ``uav-predict evaluate`` and the live evaluator get the same forecasts.
+Why each choice, and what was measured: docs/SELF_SCORING.md."""
 
 from __future__ import annotations
 
@@ -282,8 +272,7 @@ class SelfScoring:
             track_ids: ``B`` distinct track identifiers.
             cameras: Their camera names.
             indices: ``B`` index of the new point's frame within its track.
-            uv_px: ``[B, 2]`` the new points, px; NaN for a missed frame (nothing matures:
-                the forecasts of that frame are scored at the detections that follow).
+            uv_px: ``[B, 2]`` the new points, px; NaN for a missed frame (it matures nothing).
         """
         seen = np.isfinite(np.asarray(uv_px, dtype=float).reshape(-1, 2)).all(axis=1)
         known = [b for b, t in enumerate(track_ids) if seen[b] and t in self._row_of]
@@ -494,19 +483,18 @@ class SelfScoring:
 
     def observe_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
                        cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray) -> None:
-        """:meth:`observe` the points of one tracker step that made no model forecast (the
-        arguments as :meth:`score_rounds`)."""
+        """:meth:`observe` a tracker step's points (arguments as :meth:`score_rounds`)."""
         for members in rounds:
             self._observe_round(members, track_ids, cameras, indices, uv_px)
 
     def _observe_round(self, members: np.ndarray, track_ids: Sequence[int],
                        cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray) -> None:
-        self.observe([track_ids[i] for i in members.tolist()],
-                     [cameras[i] for i in members.tolist()], indices[members], uv_px[members])
+        picked = members.tolist()
+        self.observe([track_ids[i] for i in picked], [cameras[i] for i in picked],
+                     indices[members], uv_px[members])
 
 
 def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
-    """A fresh :class:`SelfScoring` for ``model`` (its experts and their names, if it has
-    several)."""
+    """A fresh :class:`SelfScoring` for ``model`` (with its experts and their names)."""
     return SelfScoring(model.horizon, config, getattr(model, 'component_expert', None),
                        getattr(model, 'expert_names', None))
