@@ -6,10 +6,8 @@ import argparse
 from pathlib import Path
 
 from uav_common.bags import DETECTIONS_TOPIC, OBSERVATION_TOPIC
-from uav_common.limits import check_seed
 from uav_predict.bag_convert import SENSORS, ConvertConfig, convert
-from uav_predict.data.misses import Misses
-from uav_predict.track_types import TrackerConfig
+from uav_predict.commands.miss_options import add_miss_arguments, misses_from
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -29,19 +27,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--multi-target', action='store_true',
                         help=f'write detection clouds on {DETECTIONS_TOPIC} (one point per '
                              f'frame, id = sequence number) instead of {OBSERVATION_TOPIC}')
-    parser.add_argument('--misses', default=None, metavar='RATE[:MEAN_BURST]',
-                        help='hide detections as `uav-predict evaluate --misses` does (NaN '
-                             'observations, absent ids with --multi-target); the sequence '
-                             'table keeps the truth for the evaluator')
-    parser.add_argument('--miss-seed', type=int, default=0,
-                        help='seed of the hidden detections, 0 to 2**63 - 1 (default 0)')
+    add_miss_arguments(parser, 'as `uav-predict evaluate --misses` does (NaN observations, '
+                               'absent ids with --multi-target); the sequence table keeps the '
+                               'truth for the evaluator')
 
 
 def run(args: argparse.Namespace) -> int:
-    check_seed(args.miss_seed, '--miss-seed')
-    misses = (None if args.misses is None else
-              Misses.parse(args.misses, seed=args.miss_seed,
-                           max_run=TrackerConfig().max_coast_frames))
+    misses = misses_from(args)
     config = ConvertConfig(fps=args.fps, sensor=args.sensor, frame_id=args.frame_id,
                            multi_target=args.multi_target, misses=misses)
     bags = convert(args.source, args.out, config, per_sequence=args.per_sequence,

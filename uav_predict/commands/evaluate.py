@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from uav_common.limits import check_seed
+from uav_predict.commands.miss_options import add_miss_arguments, misses_from
 from uav_predict.data.misses import Misses
 from uav_predict.data.windows import HORIZONS, WindowConfig, cut_windows
 from uav_predict.errors import EvaluationError
@@ -28,7 +29,6 @@ from uav_predict.predictors.kalman_tuned import oracle_notes
 from uav_predict.predictors.registry import parse_names
 from uav_predict.reacquisition import ReacquisitionRow, reacquisition_markdown
 from uav_predict.self_scoring.report import CameraScore, self_score_line
-from uav_predict.track_types import TrackerConfig
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -62,29 +62,22 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                              f'calibration curve, spread evenly over its components (default '
                              f'{HDR_SAMPLES}; more: less Monte-Carlo noise, proportionally '
                              'slower)')
-    parser.add_argument('--misses', default=None, metavar='RATE[:MEAN_BURST]',
-                        help='hide detections from every predictor, as a detector misses '
-                             'them: independent misses at RATE (e.g. 0.2), or bursts of mean '
-                             'length MEAN_BURST frames at the same rate (e.g. 0.2:3); never '
-                             'the scored future. The windows are those without misses')
-    parser.add_argument('--miss-seed', type=int, default=0,
-                        help='seed of the hidden detections, 0 to 2**63 - 1 (default 0)')
+    add_miss_arguments(parser, 'from every predictor, never from the scored future (the '
+                               'windows are those without misses)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
 
 
 def _checked_options(args: argparse.Namespace) -> Misses | None:
     """The options that need more than argparse's checks; returns the misses to hide."""
     check_seed(args.seed)
-    check_seed(args.miss_seed, '--miss-seed')
+    misses = misses_from(args)
     if args.examples < 0:
         msg = f'--examples={args.examples} is invalid: must be >= 0'
         raise EvaluationError(msg)
     if args.hdr_samples < 10:
         msg = f'--hdr-samples={args.hdr_samples} is invalid: must be >= 10'
         raise EvaluationError(msg)
-    return (None if args.misses is None else
-            Misses.parse(args.misses, seed=args.miss_seed,
-                         max_run=TrackerConfig().max_coast_frames))
+    return misses
 
 
 def _print_rows(rows: list[MetricRow]) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 
 from uav_common.configuration import require
 from uav_predict.errors import EvaluationError
+from uav_predict.track_types import TrackerConfig
 
 #: Largest miss rate accepted (a detector that misses more is not bridged by 12 frames).
 MAX_RATE = 0.9
@@ -33,13 +34,13 @@ class Misses:
         mean_burst: Mean length of a run of hidden frames (Gilbert-Elliott), or None for
             independent misses.
         seed: Seed of every track's draw (with its name).
-        max_run: Longest run of hidden frames.
+        max_run: Longest run of hidden frames (default: the tracker's ``max_coast_frames``).
     """
 
     rate: float
     mean_burst: float | None = None
     seed: int = 0
-    max_run: int = 12
+    max_run: int = TrackerConfig().max_coast_frames
 
     def __post_init__(self) -> None:
         require(isinstance(self.rate, int | float) and 0.0 <= self.rate <= MAX_RATE, 'rate',
@@ -54,7 +55,8 @@ class Misses:
                 'an integer >= 1')
 
     @classmethod
-    def parse(cls, text: str, *, seed: int = 0, max_run: int = 12) -> Misses:
+    def parse(cls, text: str, *, seed: int = 0,
+              max_run: int = TrackerConfig().max_coast_frames) -> Misses:
         """``RATE`` or ``RATE:MEAN_BURST`` (e.g. ``0.2`` or ``0.2:3``).
 
         Raises:
