@@ -45,7 +45,7 @@ from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_predict.predictors.gaps import present_rows
 from uav_predict.predictors.last_point import check_observed
 
-#: Forecast maps kept per pattern of missed frames (a few kB each; see KalmanCV._map).
+#: Forecast maps kept per pattern of missed frames (a few kB each; see KalmanCV._maps_of).
 MAX_CACHED_PATTERNS = 4096
 
 
@@ -109,7 +109,7 @@ class KalmanCV:
         self.config = config or KalmanConfig()
         self.horizon = self.config.horizon
         self.F, self.Q, self.H, self.R = cv_model(self.config)
-        #: Per pattern of detected frames: the forecast's linear map and covariance (_map).
+        #: Per pattern of detected frames: the forecast's linear map and covariance (_maps_of).
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def filter(self, observed_px: np.ndarray, present: np.ndarray | None = None
@@ -171,49 +171,17 @@ class KalmanCV:
             cov += R
         return Prediction.gaussian(mean, cov)
 
-    def _map(self, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The forecast's linear map ``[2n, N*2]`` of the ``n`` detected frames' values, and
-        its covariance ``[1, N, 1, 2, 2]``, for windows with detections at ``present [T]``.
-
-        The filter's gains and covariances do not depend on the data (``P`` evolves the same
-        way for every track with the same frames detected), and the state starts at the first
-        detection with zero velocity, so the forecast mean is a linear map of the observed
-        values and its covariance a constant; both are computed once per pattern by filtering
-        the unit vectors (the last :data:`MAX_CACHED_PATTERNS` patterns are kept).
-        """
-        start = int(np.argmax(present))
-        key = present[start:].tobytes()
-        cached = self._maps.get(key)
-        if cached is None:
-            frames = np.flatnonzero(present[start:])
-            n, T = frames.size, present.size - start
-            basis = np.zeros((2 * n, T, 2))
-            basis.reshape(2 * n, T * 2)[np.arange(2 * n),
-                                        (frames[:, None] * 2 + np.arange(2)).reshape(-1)] = 1.0
-            made = self.forecast(*self.filter(basis, present[start:]))
-            cached = (made.mean_px[:, :, 0, :].reshape(2 * n, -1), made.cov_px2[:1])
-            if len(self._maps) >= MAX_CACHED_PATTERNS:
-                del self._maps[next(iter(self._maps))]
-            self._maps[key] = cached
-        return cached
-
-    def _linear_forecast(self, observed: np.ndarray, present: np.ndarray) -> Prediction:
-        """:meth:`filter` then :meth:`forecast` of ``observed [B, T, 2]`` with detections at
-        ``present [T]``, as one matrix product (see :meth:`_map`)."""
-        B = observed.shape[0]
-        gain, cov = self._map(present)  # [2n, N*2], [1, N, 1, 2, 2]
-        values = observed[:, present].reshape(B, -1)
-        mean = (values @ gain).reshape(B, self.horizon, 1, 2)
-        return Prediction(mean, np.broadcast_to(cov, (B, *cov.shape[1:])).copy(),
-                          np.ones((B, self.horizon, 1)))
-
     def _forecast_windows(self, observed: np.ndarray) -> Prediction:
-        """The forecasts of windows that may have missed frames: each track's pattern of
-        detected frames has a map over all ``T`` frames (zero rows for the missed ones), so
-        the whole batch is one product with the maps gathered per track."""
+        """The forecasts of ``observed [B, T, 2]`` (NaN rows: missed frames) as one product:
+        complete windows with one map, windows with misses with each one's pattern's map over
+        all ``T`` frames (zero rows for the missed ones), gathered per track."""
         B, T, _ = observed.shape
+        N = self.horizon
         if np.isfinite(observed).all():
-            return self._linear_forecast(observed, np.ones(T, dtype=bool))
+            ((gain, cov),) = self._maps_of([np.ones(T, dtype=bool)])  # [2T, N*2], [N, 2, 2]
+            mean = (observed.reshape(B, 2 * T) @ gain).reshape(B, N, 1, 2)
+            return Prediction(mean, np.broadcast_to(cov[:, None], (B, N, 1, 2, 2)).copy(),
+                              np.ones((B, N, 1)))
         present = present_rows(observed, self.name)
         _, first, inverse = np.unique(np.packbits(present, axis=1), axis=0, return_index=True,
                                       return_inverse=True)
@@ -221,36 +189,39 @@ class KalmanCV:
         patterns = present[first]  # [U, T]
         # a pattern's map starts at its first detection: the frames before it never count,
         # so windows padded to any width share their maps
-        starts = np.argmax(patterns, axis=1)
-        keys = [b'from' + p[a:].tobytes() for p, a in zip(patterns, starts.tolist(),
-                                                            strict=True)]
-        found = [self._maps.get(key) for key in keys]
-        new = [u for u, made in enumerate(found) if made is None]
-        computed = iter(self._full_maps([keys[u] for u in new],
-                                        [patterns[u, starts[u]:] for u in new]) if new else [])
-        maps = [made if made is not None else next(computed) for made in found]
-        N = self.horizon
+        starts = np.argmax(patterns, axis=1).tolist()
+        maps = self._maps_of([p[a:] for p, a in zip(patterns, starts, strict=True)])
         gains = np.zeros((len(maps), 2 * T, 2 * N))
-        for u, ((gain, _), a) in enumerate(zip(maps, starts.tolist(), strict=True)):
+        for u, ((gain, _), a) in enumerate(zip(maps, starts, strict=True)):
             gains[u, 2 * a:] = gain
         covs = np.stack([c for _, c in maps])[inverse]  # [B, N, 2, 2]
         values = np.where(present[..., None], observed, 0.0).reshape(B, 2 * T)
         mean = np.einsum('bi,bij->bj', values, gains[inverse]).reshape(B, N, 1, 2)
         return Prediction(mean, covs[:, :, None].copy(), np.ones((B, N, 1)))
 
-    def _full_maps(self, keys: list[bytes], patterns: list[np.ndarray]
-                   ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The maps of ``patterns`` (each ``[T_p]``, from a detection on) over all their
-        frames (``[2 T_p, N*2]`` gain, zero rows for the missed frames, and the ``[N, 2, 2]``
-        covariance; see :meth:`_map`), all from one filter pass over their unit vectors,
-        padded to the longest; cached under ``keys`` (the last :data:`MAX_CACHED_PATTERNS`
-        kept)."""
-        T = max(p.size for p in patterns)
-        padded = np.zeros((len(patterns), T), dtype=bool)  # aligned at the end
-        for p, pattern in enumerate(patterns):
-            padded[p, T - pattern.size:] = pattern
+    def _maps_of(self, patterns: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The forecast's linear map and covariance for windows with detections at each of
+        ``patterns`` (``[T_p]`` bool, a detection first): ``[2 T_p, N*2]`` (zero rows for the
+        missed frames) and ``[N, 2, 2]``.
+
+        The filter's gains and covariances do not depend on the data (``P`` evolves the same
+        way for every track with the same frames detected), and the state starts at the first
+        detection with zero velocity, so the forecast mean is a linear map of the observed
+        values and its covariance a constant. The patterns not cached are computed together,
+        from one filter pass over their unit vectors; the last :data:`MAX_CACHED_PATTERNS`
+        are kept.
+        """
+        keys = [p.tobytes() for p in patterns]
+        found = [self._maps.get(key) for key in keys]
+        new = [u for u, made in enumerate(found) if made is None]
+        if not new:
+            return [made for made in found if made is not None]
+        T = max(patterns[u].size for u in new)
+        padded = np.zeros((len(new), T), dtype=bool)  # aligned at the end
+        for p, u in enumerate(new):
+            padded[p, T - patterns[u].size:] = patterns[u]
         counts = 2 * padded.sum(axis=1)  # unit vectors per pattern
-        rows = np.repeat(np.arange(len(patterns)), counts)  # [R] each unit vector's pattern
+        rows = np.repeat(np.arange(len(new)), counts)  # [R] each unit vector's pattern
         frames = np.concatenate([np.flatnonzero(p) for p in padded])  # [R / 2]
         slot = (frames[:, None] * 2 + np.arange(2)).reshape(-1)  # [R] its (frame, axis)
         basis = np.zeros((rows.size, T * 2))
@@ -258,17 +229,15 @@ class KalmanCV:
         made = self.forecast(*self.filter(basis.reshape(-1, T, 2), padded[rows]))
         gains = made.mean_px[:, :, 0, :].reshape(rows.size, -1)  # [R, N*2]
         ends = np.cumsum(counts)
-        out = []
-        for p, key in enumerate(keys):
+        for p, u in enumerate(new):
             lo, hi = ends[p] - counts[p], ends[p]
             full = np.zeros((2 * T, gains.shape[1]))
             full[slot[lo:hi]] = gains[lo:hi]
-            full = full[2 * (T - patterns[p].size):]  # the pattern's own frames
+            computed = (full[2 * (T - patterns[u].size):], made.cov_px2[lo, :, 0])
             if len(self._maps) >= MAX_CACHED_PATTERNS:
                 del self._maps[next(iter(self._maps))]
-            self._maps[key] = (full, made.cov_px2[lo, :, 0])
-            out.append(self._maps[key])
-        return out
+            self._maps[keys[u]] = found[u] = computed
+        return [made for made in found if made is not None]
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
