@@ -163,10 +163,13 @@ class TrackerForecasts:
         return out, known
 
     def _keep_at_detection(self, track: StepTracks, ready: np.ndarray, result: Prediction) -> None:
-        """Keep the model's forecasts of the tracks among ``ready`` detected this frame."""
-        for j in np.flatnonzero(track.coast[ready] == 0).tolist():
+        """Keep the model's forecasts of the tracks among ``ready`` detected this frame (one
+        copy of those rows; each track keeps views into it)."""
+        detected = np.flatnonzero(track.coast[ready] == 0)
+        kept = result.select(detected)  # (fancy indexing: a copy)
+        for k, j in enumerate(detected.tolist()):
             self._at_detection[int(track.track_id[ready[j]])] = (
-                result.mean_px[j].copy(), result.cov_px2[j].copy(), result.weight[j].copy())
+                kept.mean_px[k], kept.cov_px2[k], kept.weight[k])
 
     def _fallback(self, track: StepTracks, points: np.ndarray, short: np.ndarray
                   ) -> list[PredictionBatch]:
