@@ -108,6 +108,15 @@ def test_baselines_use_the_detections_they_have_at_their_frame_times():
         0, 0, 0, 0, 0]
 
 
+def test_a_window_with_one_detection_holds_it():
+    window = np.full((2, T, 2), np.nan)
+    window[0, 0] = window[1, 3] = (120.0, 80.0)  # one detection each, then misses
+    for predictor in (LinearLeastSquares(), LinearLastTwo(), LastPoint(), KalmanCV()):
+        made = predictor.predict(window)
+        np.testing.assert_allclose(made.point_px(), np.full((2, N, 2), (120.0, 80.0)))
+        assert made.is_finite()
+
+
 def test_holes_are_filled_exactly_on_straight_lines():
     rng = np.random.default_rng(3)
     window = _line(6, T, rng)

@@ -63,7 +63,7 @@ class LinearLeastSquares(ClosedFormBaseline):
             noise_sq = np.zeros((B, 2))
         future_t = (now + np.arange(1, self.horizon + 1, dtype=float)) - frames.mean()  # [N]
         mean = mean_point[:, None, :] + future_t[None, :, None] * slope[:, None, :]
-        inflation = 1.0 + 1.0 / n + (future_t ** 2 / s_tt if s_tt > 0 else 0.0)  # [N]
+        inflation = 1.0 + 1.0 / n + (future_t ** 2 / s_tt if s_tt > 0 else 0.0 * future_t)  # [N]
         return mean, noise_sq, inflation
 
 
