@@ -5,7 +5,8 @@ The model's and the filter's own forecasts do not depend on the scoring, so each
 computed once and shared by the variants. Prints, per set and variant, the FDE ratio to the
 Kalman filter at 8/10/12 frames on all and on clean windows, and the 2σ and 1σ HDR coverage
 (``--hdr-samples`` draws per window; ``uav-predict evaluate`` uses 400) and the NLL at 12, on
-all / clean windows. For evaluation only: nothing here trains on the sets.
+all / clean windows, then the FDE ratio to the best of ``kalman_cv``, ``linear`` and
+``last_point`` (per subset and horizon). For evaluation only: nothing here trains on the sets.
 
     .venv/bin/python scripts/self_scoring_variants.py \\
         '{"default": {}, "sharp point": {"point_sharpness": 1.0}}' SET [SET ...]
@@ -59,7 +60,8 @@ def main() -> int:
     parser.add_argument('--hdr-samples', type=int, default=256)
     args = parser.parse_args()
     try:
-        variants = {name: SelfScoringConfig(**fields)
+        variants = {name: SelfScoringConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                               for k, v in fields.items()})
                     for name, fields in json.loads(args.variants).items()}
     except (ValueError, TypeError) as exc:
         parser.error(f'variants: {exc}')
@@ -83,6 +85,12 @@ def score_sets(variants: dict[str, SelfScoringConfig], sets: list[Path], model_d
         base = {(r.subset, r.horizon): r.fde_mean
                 for r in score_predictions('kalman_cv', filtered, windows.future_px,
                                            windows.clean, HORIZONS, hdr_samples=10)}
+        best = dict(base)
+        for other in ('linear', 'last_point'):
+            made = build_predictor(other, horizon=model.horizon).predict(windows.observed_px)
+            for r in score_predictions(other, made, windows.future_px, windows.clean,
+                                       HORIZONS, hdr_samples=10):
+                best[(r.subset, r.horizon)] = min(best[(r.subset, r.horizon)], r.fde_mean)
         for name, config in variants.items():
             made = self_scored_windows(tracks, windows, model, kalman, config=config)
             rows = {(r.subset, r.horizon): r
@@ -93,7 +101,10 @@ def score_sets(variants: dict[str, SelfScoringConfig], sets: list[Path], model_d
             cover = '/'.join(f'{rows[(s, 12)].hdr_coverage_2sigma:.3f}' for s in ('all', 'clean'))
             inner = '/'.join(f'{rows[(s, 12)].hdr_coverage_1sigma:.3f}' for s in ('all', 'clean'))
             nll = '/'.join(f'{rows[(s, 12)].nll_mean:.2f}' for s in ('all', 'clean'))
-            print(f'| {path.name} | {name} | {ratios} | {cover} | {inner} | {nll} |', flush=True)
+            to_best = ' | '.join('/'.join(f'{rows[(s, h)].fde_mean / best[(s, h)]:.3f}'
+                                          for h in HORIZONS) for s in ('all', 'clean'))
+            print(f'| {path.name} | {name} | {ratios} | {cover} | {inner} | {nll} | {to_best} |',
+                  flush=True)
         model.cache.clear()
         kalman.cache.clear()
 

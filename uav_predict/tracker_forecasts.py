@@ -191,8 +191,11 @@ class TrackerForecasts:
         forecasts ``result`` of the ``ready`` observations and the fallback's on the same
         ``batch`` windows."""
         assert self._scoring is not None and self.model is not None
+        second, context = self._calls.second_opinion(batch), None
+        if second is not None:
+            second, context = self._scoring.classical.forecasts(batch, second)
         scored = self._scoring.score_rounds(rounds, track.track_id.tolist(), frame_ids,
                                             track.index, points[:, -1], ready, result,
-                                            self._calls.second_opinion(batch))
+                                            second, context)
         return [track.batch(which, self.model.name, made, self._base)
                 for which, made in scored]

@@ -1,5 +1,9 @@
 """Self-scoring: the weight goes to whichever expert has been right, causally; the covariance
-scale follows the realised errors; the offline replay equals the online tracker."""
+scale follows the realised errors; the offline replay equals the online tracker.
+
+The mechanics of model against filter are tested with the filter alone on the classical side
+and one context (:func:`_filter_only`); the classical bank and contexts in
+test_classical_experts.py. The offline-online equality runs the defaults."""
 
 from __future__ import annotations
 
@@ -14,13 +18,25 @@ from uav_predict.predictors.base import Prediction, stack_predictions
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import core_distance, discounted, round_robin
-from uav_predict.self_scoring.offline import SelfScoredModel, self_scored_windows
+from uav_predict.self_scoring.offline import SelfScoredModel
+from uav_predict.self_scoring.offline import self_scored_windows as _replayed
 from uav_predict.self_scoring.online import SelfScoring
 from uav_predict.self_scoring.recalibration import CHI2_2SIGMA, Recalibration
 from uav_predict.self_scoring.report import self_score_line
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
 HORIZON = 12
+
+
+def _filter_only(**fields) -> SelfScoringConfig:
+    """Settings with the filter alone on the classical side, one context per camera."""
+    return SelfScoringConfig(classical=(), context_edges=(), **fields)
+
+
+def self_scored_windows(*args, config: SelfScoringConfig | None = None, **kwargs) -> Prediction:
+    """:func:`uav_predict.self_scoring.offline.self_scored_windows`, under
+    :func:`_filter_only` settings unless others are given."""
+    return _replayed(*args, config=config or _filter_only(), **kwargs)
 
 
 class Shifted:
@@ -121,8 +137,8 @@ def test_covariances_too_wide_are_shrunk_to_calibration() -> None:
     # the filter's covariances are far too wide on these tracks (1 px white label noise on
     # exact constant velocity), and three times more here: without recalibration every true
     # point is inside the 2σ region, with it about the nominal 95.45 %
-    for config, inside_low, inside_high in ((SelfScoringConfig(recalibrate=False), 0.99, 1.0),
-                                            (SelfScoringConfig(), 0.92, 0.985)):
+    for config, inside_low, inside_high in ((_filter_only(recalibrate=False), 0.99, 1.0),
+                                            (_filter_only(), 0.92, 0.985)):
         wide = KalmanCV(KalmanConfig(horizon=HORIZON))
         gated = self_scored_windows(tracks, windows, _Widened(model, 3.0),
                                     _Widened(wide, 3.0), config=config)
@@ -160,8 +176,8 @@ def test_two_near_equal_experts_give_a_steady_blend_better_than_either(seed: int
     best_single = min(_fde_at_12(e.predict(windows.observed_px), windows.future_px)
                       for e in (ahead, behind))
     fdes = {}
-    for name, config in (('gentle', SelfScoringConfig()),
-                         ('sharp', SelfScoringConfig(point_sharpness=1.0))):
+    for name, config in (('gentle', _filter_only()),
+                         ('sharp', _filter_only(point_sharpness=1.0))):
         gated = self_scored_windows(tracks, windows, ahead, behind, config=config)
         fdes[name] = _fde_at_12(gated, windows.future_px)
     assert fdes['gentle'] < 0.95 * best_single < fdes['sharp'], (fdes, best_single)
@@ -295,7 +311,7 @@ def test_core_distance_posterior_equals_the_log_space_one_far_from_every_compone
 
 
 def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
-    scoring = SelfScoring(HORIZON)
+    scoring = SelfScoring(HORIZON, _filter_only())
     assert scoring.model_weights([1], ['cam']) == pytest.approx([0.5])
     scoring.end_track(1)  # unknown: nothing happens
     for rows in range(40):  # more tracks than the first capacity
@@ -308,7 +324,11 @@ def test_evidence_starts_even_and_tracks_end_cleanly() -> None:
                                           ('prior', float('nan')), ('recalibrate', 1),
                                           ('min_calibration', 0), ('scale_bounds', (2.0, 4.0)),
                                           ('calibration_per_call', 0), ('hdr_per_call', 1.5),
-                                          ('eps_px', True)])
+                                          ('eps_px', True), ('classical', ['linear']),
+                                          ('classical', ('linear', 'linear')),
+                                          ('context_edges', (3.0, 1.0)),
+                                          ('context_edges', (1.0, float('inf'))),
+                                          ('classical_sharpness', 0)])
 def test_invalid_settings_are_refused(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         SelfScoringConfig(**{field: value})
@@ -339,7 +359,7 @@ def test_tails_that_never_happen_fade_and_the_point_forecast_stays() -> None:
     model = _WithTail()
     late = slice(len(windows) // 2, None)
     fixed = self_scored_windows(tracks, windows, model, kalman,
-                                config=SelfScoringConfig(recalibrate=False))
+                                config=_filter_only(recalibrate=False))
     calibrated = self_scored_windows(tracks, windows, model, kalman)
     assert fixed.weight[late, -1, 1].min() > 0.04  # the tail's share of the model's weight
     assert calibrated.weight[late, -1, 1].max() < 0.005
@@ -349,7 +369,7 @@ def test_tails_that_never_happen_fade_and_the_point_forecast_stays() -> None:
 def test_ever_new_camera_names_share_one_pool_beyond_the_limit() -> None:
     from uav_predict.self_scoring.online import MAX_CAMERAS
 
-    scoring = SelfScoring(HORIZON)
+    scoring = SelfScoring(HORIZON, _filter_only())
     forecast = KalmanCV(KalmanConfig(horizon=HORIZON)).predict(np.zeros((1, 8, 2)))
     for i in range(MAX_CAMERAS + 50):
         scoring.combine([i], [f'camera {i}'], [7], forecast, forecast)
@@ -474,7 +494,7 @@ def test_calibration_within_its_budget_per_call_scores_every_track() -> None:
     rng = np.random.default_rng(11)
     tracks = _tracks(6, 80, rng)
     model, kalman = _Widened(Shifted(0.2), 3.0), KalmanCV(KalmanConfig(horizon=HORIZON))
-    runs = [_lockstep(tracks, model, kalman, SelfScoringConfig(calibration_per_call=budget))[1]
+    runs = [_lockstep(tracks, model, kalman, _filter_only(calibration_per_call=budget))[1]
             for budget in (6, 10**9)]
     for (_, a), (_, b) in zip(*runs, strict=True):
         for field in ('mean_px', 'cov_px2', 'weight'):
@@ -489,8 +509,8 @@ def test_many_tracks_on_one_camera_take_turns_and_calibrate_alike() -> None:
     model, kalman = _Widened(Shifted(0.0), 3.0), _Widened(KalmanCV(KalmanConfig(horizon=HORIZON)),
                                                           3.0)
     covered = {}
-    for name, config in (('budgets', SelfScoringConfig()),  # 16 and 2 of 40 tracks per call
-                         ('all', SelfScoringConfig(calibration_per_call=10**9,
+    for name, config in (('budgets', _filter_only()),  # 16 and 2 of 40 tracks per call
+                         ('all', _filter_only(calibration_per_call=10**9,
                                                    hdr_per_call=10**9))):
         scoring, made = _lockstep(tracks, model, kalman, config)
         late = [(f, p) for f, p in made if f >= 300 and f + HORIZON < 400]
@@ -600,7 +620,7 @@ def test_the_cameras_own_score_is_the_mean_final_error_of_its_forecasts(experts:
     # a gap longer than max_coast_frames ends a track: its pending forecasts never mature
     tracks[2][70:70 + TrackerConfig().max_coast_frames + 1] = np.nan
     windows = cut_windows(tracks, stride=1)
-    config = SelfScoringConfig(camera_half_life=1e12)
+    config = _filter_only(camera_half_life=1e12)
     if experts > 1:
         model.expert_names = ('slow', 'fast', 'even')
     scoring = SelfScoredModel(model, kalman, config).new_scoring()
@@ -638,7 +658,7 @@ def test_the_cameras_own_score_forgets_old_forecasts_at_its_half_life() -> None:
     tracks = _tracks(2, 400, rng)
     scores = []
     for half_life in (1e12, 20.0):
-        scoring = SelfScoring(HORIZON, SelfScoringConfig(camera_half_life=half_life))
+        scoring = SelfScoring(HORIZON, _filter_only(camera_half_life=half_life))
         for offset, track in zip((0.0, 3.0), tracks, strict=True):
             windows = cut_windows([track], stride=1)
             self_scored_windows([track], windows, Shifted(offset), kalman, scoring=scoring)

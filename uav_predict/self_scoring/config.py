@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -35,6 +36,14 @@ class SelfScoringConfig:
             call tests against their 2σ highest-density region (the costliest part of the
             recalibration); beyond it, tracks and steps take turns.
         scale_bounds: Smallest and largest covariance scale.
+        classical: The classical experts weighed beside the fallback filter
+            (:data:`~uav_predict.self_scoring.classical.CLASSICAL_EXPERTS`); empty: the
+            filter alone.
+        context_edges: Increasing bounds on a window's irregularity (its largest second
+            difference over its median step) that split each camera's evidence into
+            contexts (:func:`~uav_predict.self_scoring.classical.window_contexts`); empty:
+            one context per camera.
+        classical_sharpness: Log-odds per unit of evidence between classical experts.
     """
 
     camera_half_life: float = 200.0
@@ -49,10 +58,13 @@ class SelfScoringConfig:
     calibration_per_call: int = 16
     hdr_per_call: int = 4
     scale_bounds: tuple[float, float] = (1e-4, 1e4)
+    classical: tuple[str, ...] = ('kalman_cv_q0.05', 'kalman_cv_q5', 'linear', 'last_point')
+    context_edges: tuple[float, ...] = (1.0, 3.0, 8.0)
+    classical_sharpness: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ('camera_half_life', 'track_half_life', 'sharpness', 'point_sharpness',
-                     'eps_px', 'calibration_rate'):
+                     'eps_px', 'calibration_rate', 'classical_sharpness'):
             value = getattr(self, name)
             require(isinstance(value, int | float) and not isinstance(value, bool)
                     and math.isfinite(value) and value > 0, name, value,
@@ -68,3 +80,11 @@ class SelfScoringConfig:
         low, high = self.scale_bounds
         require(0 < low <= 1 <= high and math.isfinite(high), 'scale_bounds',
                 self.scale_bounds, 'two numbers with 0 < low <= 1 <= high')
+        require(isinstance(self.classical, tuple) and len(set(self.classical))
+                == len(self.classical) and all(isinstance(n, str) for n in self.classical),
+                'classical', self.classical, 'a tuple of distinct expert names')
+        edges = self.context_edges
+        require(isinstance(edges, tuple) and all(
+            isinstance(e, int | float) and not isinstance(e, bool) and math.isfinite(e)
+            for e in edges) and all(a < b for a, b in itertools.pairwise(edges)),
+            'context_edges', edges, 'a tuple of increasing finite numbers')

@@ -96,8 +96,8 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
                               max_coast=settings.max_coast_frames,
                               model_reads_gaps=reads_gaps(model))
         ready = np.flatnonzero(stream.ready)
-        experts = (_expert_forecasts(stream.windows(track_px, ready), frames, model, kalman)
-                   if ready.size else None)
+        experts = (_expert_forecasts(stream.windows(track_px, ready), frames, model, kalman,
+                                     scoring) if ready.size else None)
         track_id = _score_track(scoring, camera, name, track_px, stream, experts, kalman, out,
                                 track_id)
     return ScoredForecasts(_stacked(out.found), out.from_model,
@@ -117,7 +117,8 @@ class _Collected:
 
 
 def _score_track(scoring: SelfScoring, camera: str, name: str, track_px: np.ndarray,
-                 stream: TrackStream, experts: tuple[Prediction, Prediction] | None,
+                 stream: TrackStream,
+                 experts: tuple[Prediction, Prediction, np.ndarray] | None,
                  kalman: Predictor, out: _Collected, last_id: int) -> int:
     """Replay one track's frames through ``scoring`` (the tracks the replay starts get ids
     after ``last_id``), keeping the wanted forecasts in ``out``; returns the last id used."""
@@ -136,7 +137,7 @@ def _score_track(scoring: SelfScoring, camera: str, name: str, track_px: np.ndar
             assert experts is not None
             one = slice(j, j + 1)
             combined = scoring.combine([track_id], [camera], [index], experts[0].select(one),
-                                       experts[1].select(one))
+                                       experts[1].select(one), experts[2][one])
             if w is not None:
                 out.found[w], out.from_model[w] = combined, True
         elif w is not None or e is not None:
@@ -172,14 +173,15 @@ def _window_ends(windows: Windows) -> dict[tuple[str, int], int]:
                                                   windows.start_frame.tolist(), strict=True))}
 
 
-def _expert_forecasts(batch: np.ndarray, frames: ImageFrames | None,
-                      model: Predictor, kalman: Predictor) -> tuple[Prediction, Prediction]:
-    """The model's and the filter's forecasts of the windows ``batch [M, width, 2]`` px
-    (one batch each)."""
+def _expert_forecasts(batch: np.ndarray, frames: ImageFrames | None, model: Predictor,
+                      kalman: Predictor, scoring: SelfScoring
+                      ) -> tuple[Prediction, Prediction, np.ndarray]:
+    """The model's and the classical experts' forecasts of the windows ``batch [M, width,
+    2]`` px (one batch each), and the windows' contexts."""
     made = (model.predict(batch, frames.select(np.zeros(batch.shape[0], np.int64)))
             if frames is not None and uses_image_position(model)
             else model.predict(batch))
-    return made, kalman.predict(batch)
+    return made, *scoring.classical.forecasts(batch, kalman.predict(batch))
 
 
 def _stacked(found: list[Prediction | None]) -> Prediction:

@@ -17,6 +17,7 @@ import numpy as np
 
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
+from uav_predict.self_scoring.classical import ClassicalPool, merged_gaussian
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import (
     component_scales,
@@ -30,6 +31,7 @@ from uav_predict.self_scoring.kernels import (
 )
 from uav_predict.self_scoring.recalibration import Recalibration
 from uav_predict.self_scoring.report import CameraScore
+from uav_predict.self_scoring.rounds import RoundsMixin
 
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
@@ -43,7 +45,7 @@ def _filter_weight(weights: np.ndarray) -> np.ndarray:
     return np.maximum(1.0 - weights.sum(axis=1), 0.0)
 
 
-class SelfScoring:
+class SelfScoring(RoundsMixin):
     """Causal expert weighting and recalibration of model and filter forecasts (module doc).
 
     Tracks and cameras live in arrays (a row per live track, one per camera), so one call
@@ -92,18 +94,25 @@ class SelfScoring:
         self._camera_decay = 0.5 ** (1.0 / (c.camera_half_life * N))
         self._track_decay = 0.5 ** (1.0 / (c.track_half_life * N))
         self._camera_index: dict[str, int] = {}
-        # [C, 1 + E] the model's evidence (its experts' mixture's), then each expert's
-        self._cam_evidence = np.zeros((0, 1 + self.experts))
-        # the columns of the gathered errors (model, filter, experts) that those are from
+        self.classical = ClassicalPool(N, c)
+        self._contexts = self.classical.contexts
+        # point columns of the classical bank's experts (none for the filter alone)
+        self._bank = self.classical.experts if self.classical.experts > 1 else 0
+        # [C * X, 2] the model's evidence (its experts' mixture's) against the classical
+        # forecast per camera and context, and the discounted count of its matured steps
+        self._ctx_evidence = np.zeros((0, 2))
+        # [C, E] each model expert's evidence (if there are several)
+        self._cam_evidence = np.zeros((0, self.experts if self.experts > 1 else 0))
+        # the columns of the gathered errors (model, classical, experts) those are from
         self._evidence_columns = [0, *range(2, 2 + self.experts)] if self.experts > 1 else [0]
         # [C, 2] discounted sum of the model's and filter's mean error (px), and count of
         # matured steps
         self._cam_error = np.zeros((0, 2))
         self._cam_turn = np.zeros(0, dtype=np.int64)  # whose forecasts to keep for calibration
-        # [C, 3 + E + 1] discounted sums of the final-step error of each point forecast
-        # (model, filter, experts, self-scored), and their count; [C] forecasts scored
+        # [C, 3 + E + J + 1] discounted sums of the final-step error of each point forecast
+        # (model, classical, experts, self-scored, bank), and their count; [C] forecasts
         self._forecast_decay = 0.5 ** (1.0 / c.camera_half_life)  # per matured forecast
-        self._cam_final = np.zeros((0, 4 + self.experts))
+        self._cam_final = np.zeros((0, 4 + self.experts + self._bank))
         self._cam_forecasts = np.zeros(0, dtype=np.int64)
         self._calibration = Recalibration(N, c, self._camera_decay)
         self._row_of: dict[int, int] = {}
@@ -130,9 +139,13 @@ class SelfScoring:
         self._made_at = grown(getattr(self, '_made_at', None), (N,), -1)  # [R, N] point index
         # [R, N] whether the forecast's mixtures were kept, to be scored for the calibration
         self._kept = grown(getattr(self, '_kept', None), (N,), False)
-        # [R, slot, step, 3 + E, 2] the point forecasts of the model (its experts' mixture),
-        # of the filter, of each model expert and the self-scored one: one gather reads them
-        self._points = grown(getattr(self, '_points', None), (N, N, 3 + E, 2), 0.0)
+        # [R, slot, step, 3 + E + J, 2] the point forecasts of the model (its experts'
+        # mixture), the classical one, each model expert's, the self-scored one and each
+        # classical expert's (with a bank): one gather reads them
+        self._points = grown(getattr(self, '_points', None), (N, N, 3 + E + self._bank, 2),
+                             0.0)
+        # [R, slot] camera * contexts + context of the forecast
+        self._context = grown(getattr(self, '_context', None), (N,), -1)
         # [R, slot, step, K, ...] the unscaled mixtures (weightless components pad them)
         K = self._components
         self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
@@ -182,12 +195,16 @@ class SelfScoring:
             index = self._camera_index.get(name)
         if index is None:
             index = self._camera_index[name] = len(self._camera_index)
-            self._cam_evidence = np.vstack([self._cam_evidence, np.zeros((1, 1 + self.experts))])
+            self._cam_evidence = np.vstack([self._cam_evidence,
+                                            np.zeros((1, self._cam_evidence.shape[1]))])
+            self._ctx_evidence = np.vstack([self._ctx_evidence, np.zeros((self._contexts, 2))])
             self._cam_error = np.vstack([self._cam_error, np.zeros((1, 2))])
             self._cam_turn = np.append(self._cam_turn, 0)
-            self._cam_final = np.vstack([self._cam_final, np.zeros((1, 4 + self.experts))])
+            self._cam_final = np.vstack([self._cam_final,
+                                         np.zeros((1, self._cam_final.shape[1]))])
             self._cam_forecasts = np.append(self._cam_forecasts, 0)
             self._calibration.add_camera()
+            self.classical.add_camera()
         return index
 
     def _rows(self, track_ids: Sequence[int], cameras: np.ndarray) -> np.ndarray:
@@ -215,26 +232,33 @@ class SelfScoring:
         """``[B]`` the model's weight (all its experts') for the next forecast of each track."""
         return self.expert_weights(track_ids, cameras).sum(axis=1)
 
-    def expert_weights(self, track_ids: Sequence[int], cameras: Sequence[str]) -> np.ndarray:
-        """``[B, E]`` each model expert's weight for the next forecast of each track (the
-        filter has the rest)."""
+    def expert_weights(self, track_ids: Sequence[int], cameras: Sequence[str],
+                       context: np.ndarray | None = None) -> np.ndarray:
+        """``[B, E]`` each model expert's weight for the next forecast of each track, in
+        its window's ``context`` (default 0; the classical forecast has the rest)."""
         cams = self._cameras(cameras)
         rows = np.array([self._row_of.get(t, -1) for t in track_ids], dtype=np.int64)
-        return self._weights(cams, rows)
+        return self._weights(cams, rows, self._keys(cams, context))
 
-    def _weights(self, cams: np.ndarray, rows: np.ndarray, sharpness: float | None = None
-                 ) -> np.ndarray:
-        """``[B, E]`` the model experts' weights (the filter has the rest).
+    def _keys(self, cams: np.ndarray, context: np.ndarray | None) -> np.ndarray:
+        """``[B]`` camera * contexts + context (``context`` None: 0)."""
+        keys = cams * self._contexts
+        return keys if context is None else keys + np.asarray(context, dtype=np.int64)
+
+    def _weights(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
+                 sharpness: float | None = None) -> np.ndarray:
+        """``[B, E]`` the model experts' weights (the classical forecast has the rest).
 
         A label style belongs to a camera, so the experts are weighed against each other by
         the camera's evidence alone: ``pi = softmax(-sharpness * E_camera)``; the model, their
-        ``pi``-mixture, is weighed against the filter as one expert is, by the camera's and the
-        track's evidence of the mixture's own point forecasts:
-        ``pi * sigmoid(prior - sharpness * (E_camera + E_track))``, at ``config.sharpness``
+        ``pi``-mixture, is weighed against the classical forecast as one expert is, by the
+        evidence of the mixture's own point forecasts, the camera's in the window's context
+        (``keys``: camera * contexts + context) and the track's:
+        ``pi * sigmoid(prior - sharpness * (E_context + E_track))``, at ``config.sharpness``
         unless ``sharpness`` is given."""
         c = self.config
         sharpness = c.sharpness if sharpness is None else sharpness
-        evidence = self._cam_evidence[cams, 0] + np.where(rows >= 0, self._track_evidence[rows],
+        evidence = self._ctx_evidence[keys, 0] + np.where(rows >= 0, self._track_evidence[rows],
                                                        0.0)
         z = np.clip(c.prior - sharpness * evidence, -50.0, 50.0)  # [B]
         return self._shares(cams, sharpness) / (1.0 + np.exp(-z))[:, None]
@@ -245,7 +269,7 @@ class SelfScoring:
         if self.experts == 1:
             return np.ones((cams.size, 1))
         sharpness = self.config.sharpness if sharpness is None else sharpness
-        logits = -sharpness * self._cam_evidence[:, 1:]  # per camera, then gathered
+        logits = -sharpness * self._cam_evidence  # per camera, then gathered
         share = np.exp(logits - logits.max(axis=1, keepdims=True))
         return (share / share.sum(axis=1, keepdims=True))[cams]
 
@@ -289,9 +313,10 @@ class SelfScoring:
         row = rows[r]
         truth = points[r]  # [D, 2]
         at = (row * self.horizon + slot) * self.horizon + k  # into [R * N * N] (row, slot, k)
-        points_at = flat_steps(self._points)[at]  # [D, 3 + E, 2]
+        points_at = flat_steps(self._points)[at]  # [D, 3 + E + J, 2]
         errors = np.hypot(points_at[..., 0] - truth[:, 0, None],
-                          points_at[..., 1] - truth[:, 1, None])  # [D, 3 + E]
+                          points_at[..., 1] - truth[:, 1, None])  # [D, 3 + E + J]
+        keys = flat_steps(self._context, lead=2)[row * self.horizon + slot]  # [D]
         e_model, e_filter = errors[:, 0], errors[:, 1]
         cam = self._track_camera[row]
         C = len(self._camera_index)
@@ -300,11 +325,17 @@ class SelfScoring:
         discounted(np.stack([0.5 * (e_model + e_filter), np.ones(r.size)], axis=1), cam, C,
                    self._camera_decay, self._cam_error)
         level = self._cam_error[cam, 0] / self._cam_error[cam, 1] + c.eps_px
-        # the model's terms, then each expert's (if there are several), against the filter's
+        # the model's terms, then each expert's (if there are several), against the
+        # classical forecast's; the classical experts' own errors
         scored = self._evidence_columns
         terms = errors[:, scored] - e_filter[:, None]
         terms /= (level * self.horizon)[:, None]
-        discounted(terms, cam, C, self._camera_decay, self._cam_evidence[:, :len(scored)])
+        discounted(np.stack([terms[:, 0], np.ones(r.size)], axis=1), keys,
+                   self._ctx_evidence.shape[0], self._camera_decay, self._ctx_evidence)
+        if self.experts > 1:
+            discounted(terms[:, 1:], cam, C, self._camera_decay, self._cam_evidence)
+        if self._bank:
+            self.classical.score(errors[:, 3 + self.experts:], keys, level * self.horizon)
         evidence = self._track_evidence[rows]
         discounted(terms[:, 0], r, len(rows), self._track_decay, evidence, ordered=True)
         self._track_evidence[rows] = evidence
@@ -319,7 +350,7 @@ class SelfScoring:
 
     def _score_final_steps(self, errors: np.ndarray, k: np.ndarray, cam: np.ndarray,
                            cameras: int) -> None:
-        """Add the matured forecasts' final-step errors (``errors [D, 3 + E]`` where ``k``
+        """Add the matured forecasts' final-step errors (``errors [D, 3 + E + J]`` where ``k``
         is the last step) to their cameras' discounted sums (:meth:`camera_scores`)."""
         final = np.flatnonzero(k == self.horizon - 1)
         if final.size:
@@ -330,25 +361,41 @@ class SelfScoring:
     def camera_scores(self) -> list[CameraScore]:
         """How each camera's forecasts have done, as the scoring measured them (causal: each
         forecast scored when its last step's truth arrived), cameras in order of first
-        appearance, the experts under :attr:`expert_names`."""
-        E = self.experts
-        names = self.expert_names
-        cams = np.arange(len(self._camera_index))
-        weights = self._weights(cams, np.full(cams.size, -1))  # [C, E] with no track evidence
+        appearance, the experts under :attr:`expert_names`; with a classical bank, ``filter``
+        is the fallback filter's and ``classical`` the classical forecast's error."""
+        E, names = self.experts, self.expert_names
+        weights = self._camera_weights()  # [C, E] with no track evidence
         count = self._cam_final[:, -1:]
-        fde = np.divide(self._cam_final[:, :-1], count, out=np.full((cams.size, 3 + E), np.nan),
-                        where=count > 0)  # [C, 3 + E] model, filter, experts, self-scored
-        return [CameraScore(
-            name, int(self._cam_forecasts[c]),
-            {'self_scored': float(fde[c, -1]), 'model': float(fde[c, 0]),
-             'filter': float(fde[c, 1])},
-            dict(zip(names, map(float, fde[c, 2:-1]), strict=True)),
-            float(weights[c].sum()), dict(zip(names, map(float, weights[c]), strict=True)),
-            self.config.camera_half_life)
-            for name, c in self._camera_index.items()]
+        fde = np.divide(self._cam_final[:, :-1], count,
+                        out=np.full((count.shape[0], self._cam_final.shape[1] - 1), np.nan),
+                        where=count > 0)  # [C, 3 + E + J] as the point columns
+        out = []
+        for name, c in self._camera_index.items():
+            errors = {'self_scored': float(fde[c, 2 + E]), 'model': float(fde[c, 0]),
+                      'filter': float(fde[c, 3 + E] if self._bank else fde[c, 1])}
+            if self._bank:
+                errors['classical'] = float(fde[c, 1])
+            out.append(CameraScore(
+                name, int(self._cam_forecasts[c]), errors,
+                dict(zip(names, map(float, fde[c, 2:2 + E]), strict=True)),
+                float(weights[c].sum()), dict(zip(names, map(float, weights[c]), strict=True)),
+                self.config.camera_half_life))
+        return out
+
+    def _camera_weights(self) -> np.ndarray:
+        """``[C, E]`` the experts' weights for a new track of each camera: over the contexts,
+        as often as each context's steps were scored (context 0 before any)."""
+        C, X = len(self._camera_index), self._contexts
+        cams = np.repeat(np.arange(C), X)
+        weights = self._weights(cams, np.full(cams.size, -1), np.arange(C * X))
+        count = self._ctx_evidence[:, 1].reshape(C, X)
+        share = np.where(count.sum(axis=1, keepdims=True) > 0, count, np.eye(X)[0])
+        share = share / share.sum(axis=1, keepdims=True)
+        return np.einsum('cx,cxe->ce', share, weights.reshape(C, X, self.experts))
 
     def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
-                indices: Sequence[int], model: Prediction, kalman: Prediction) -> Prediction:
+                indices: Sequence[int], model: Prediction, kalman: Prediction,
+                context: np.ndarray | None = None) -> Prediction:
         """The weighted, recalibrated forecasts of ``B`` distinct tracks made at their points
         ``indices``, recorded to be scored when their truth arrives.
 
@@ -357,10 +404,13 @@ class SelfScoring:
             cameras: ``B`` camera names (``frame_id``).
             indices: ``B`` index of each track's latest point (the forecast's origin).
             model: ``B`` model forecasts, ``K`` components.
-            kalman: ``B`` filter forecasts (one component).
+            kalman: ``B`` classical forecasts: the filter's (one component), or the classical
+                experts' (:meth:`ClassicalPool.forecasts`, one component each, merged here
+                with their shares in each window's context).
+            context: ``[B]`` the windows' contexts (default 0).
 
         Returns:
-            ``B`` forecasts with ``K + 1`` components (the model's, then the filter's).
+            ``B`` forecasts with ``K + 1`` components (the model's, then the classical one).
         """
         if self._component_expert is not None and (
                 self._component_expert.size != model.components):
@@ -369,24 +419,35 @@ class SelfScoring:
             raise UavPredictError(msg)
         cams = self._cameras(cameras)
         rows = self._rows(track_ids, cams)
-        weight, mean, points, filter_point, point = self._mixture(cams, rows, model, kalman)
+        keys = self._keys(cams, context)
+        bank: list[np.ndarray] = []
+        if self._bank:  # each classical expert's point, then their merged Gaussian
+            bank.append(kalman.mean_px if kalman.components == self._bank else
+                        np.repeat(kalman.point_px()[:, :, None], self._bank, axis=2))
+            kalman = merged_gaussian(kalman, self.classical.shares(keys))
+        elif kalman.components != 1:
+            msg = f'{kalman.components} classical forecasts for a pool of one (the filter)'
+            raise UavPredictError(msg)
+        weight, mean, points, filter_point, point = self._mixture(cams, rows, keys, model,
+                                                                  kalman)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
+        self._context[rows, slot] = keys
         self._points[rows, slot] = np.concatenate(
             [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
-             filter_point[:, :, None], points, point[:, :, None]], axis=2)
+             filter_point[:, :, None], points, point[:, :, None], *bank], axis=2)
         self._filter_index = model.components
         if self.config.recalibrate:
             self._keep_for_calibration(cams, rows, slot, weight, mean, point, model, kalman)
         return self._recalibrated(cams, weight, mean, point, model, kalman)
 
-    def _mixture(self, cams: np.ndarray, rows: np.ndarray, model: Prediction,
-                 kalman: Prediction) -> tuple[np.ndarray, ...]:
+    def _mixture(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
+                 model: Prediction, kalman: Prediction) -> tuple[np.ndarray, ...]:
         """The weighted mixture of the experts and the filter: its weights ``[B, N, K+1]``
         and means ``[B, N, K+1, 2]``, each model expert's point ``[B, N, E, 2]``, the filter's
         ``[B, N, 2]`` and the point forecast ``[B, N, 2]`` it is centred on."""
         c = self.config
-        weights = self._weights(cams, rows)  # [B, E]
+        weights = self._weights(cams, rows, keys)  # [B, E]
         # each expert's components, renormalised within the expert, times its weight
         own, points = expert_points(model.weight, model.mean_px,
                                     self._one_hot)  # [B, N, K], [B, N, E, 2]
@@ -397,7 +458,7 @@ class SelfScoring:
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         filter_point = kalman.point_px()  # [B, N, 2]
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
-            gentle = self._weights(cams, rows, c.point_sharpness)  # [B, E]
+            gentle = self._weights(cams, rows, keys, c.point_sharpness)  # [B, E]
             point = (weighted_mean(gentle[:, None], points)
                      + _filter_weight(gentle)[:, None, None] * filter_point)
         else:
@@ -431,67 +492,6 @@ class SelfScoring:
         scaled(model.cov_px2, factor[..., :K], cov[:, :, :K])
         scaled(kalman.cov_px2, factor[..., K:], cov[:, :, K:])
         return Prediction(mean, cov, weight)
-
-    def score_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
-                     cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray,
-                     ready: np.ndarray, model: Prediction, kalman: Prediction | None
-                     ) -> list[tuple[np.ndarray, Prediction]]:
-        """:meth:`observe` the ``P`` points of one tracker step and :meth:`combine` the
-        forecasts made at the ``ready`` ones.
-
-        The points are scored in rounds (the first point of every track, then the second,
-        ...), each round's forecasts combined after its points are scored, so a track with
-        several points in one step is handled as if they came one by one.
-
-        Args:
-            rounds: Per round, the indices (into the ``P``) of its points.
-            track_ids: ``P`` each point's track.
-            cameras: ``P`` each point's camera name.
-            indices: ``[P]`` each point's index within its track.
-            uv_px: ``[P, 2]`` the points, px.
-            ready: ``[B]`` the points the model forecast from (indices into the ``P``).
-            model: ``B`` model forecasts, in the order of ``ready``.
-            kalman: ``B`` filter forecasts of the same windows, or None if there are none.
-
-        Returns:
-            ``(points, forecasts)`` pairs: combined forecasts where the filter's is finite,
-            the model's as they are where it is not (or there is none).
-        """
-        usable = (np.zeros(ready.size, dtype=bool) if kalman is None
-                  else kalman.finite_rows())  # tracks with a finite filter forecast
-        filtered = kalman if kalman is not None else model  # (only read where usable)
-        slot = np.full(len(track_ids), -1, dtype=np.int64)
-        slot[ready] = np.arange(ready.size)
-        out = []
-        for members in rounds:
-            self._observe_round(members, track_ids, cameras, indices, uv_px)
-            s = slot[members]
-            has = s >= 0
-            both = members[has][usable[s[has]]]
-            if both.size:
-                rows = slot[both]
-                whole = rows.size == ready.size and bool((rows == np.arange(rows.size)).all())
-                out.append((both, self.combine(
-                    [track_ids[i] for i in both.tolist()], [cameras[i] for i in both.tolist()],
-                    indices[both], model if whole else model.select(rows),
-                    filtered if whole else filtered.select(rows))))
-            raw = members[has][~usable[s[has]]]
-            if raw.size:
-                out.append((raw, model.select(slot[raw])))
-        return out
-
-
-    def observe_rounds(self, rounds: Sequence[np.ndarray], track_ids: Sequence[int],
-                       cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray) -> None:
-        """:meth:`observe` a tracker step's points (arguments as :meth:`score_rounds`)."""
-        for members in rounds:
-            self._observe_round(members, track_ids, cameras, indices, uv_px)
-
-    def _observe_round(self, members: np.ndarray, track_ids: Sequence[int],
-                       cameras: Sequence[str], indices: np.ndarray, uv_px: np.ndarray) -> None:
-        picked = members.tolist()
-        self.observe([track_ids[i] for i in picked], [cameras[i] for i in picked],
-                     indices[members], uv_px[members])
 
 
 def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:

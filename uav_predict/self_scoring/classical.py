@@ -1,0 +1,155 @@
+"""The classical experts of self-scoring: the fallback filter and a bank of cheap forecasters,
+weighed per camera and window context.
+
+A user comparing tools will not stop at the paper's filter: holding the last point wins on
+cameras whose labels glitch and slew, a CV filter with less process noise on slow, tiny
+targets, a line on smooth, fast ones. So beside the fallback filter (always expert 0) the
+classical side holds the members named in ``SelfScoringConfig.classical``
+(:data:`CLASSICAL_EXPERTS`: CV filters across process noise, the least-squares line, the last
+point), each forecasting the same window as the filter, vectorised.
+
+Each forecast gets a *context* read from its window (:func:`window_contexts`: how irregular
+the observed motion is, scale free), because which expert wins depends on what the window
+shows (an observed jump is a glitch or a slew far more often than a manoeuvre on some
+cameras, and never on others). Per camera and context, each expert's evidence is the
+discounted sum of its scale-free errors (each matured step's error over the camera's error
+level, ``1/N`` per step, as the model's), and its share is
+``softmax(-classical_sharpness * evidence)``. The classical forecast is the moment-matched
+Gaussian of the experts' Gaussians with those shares (mean and covariance of the mixture
+kept): one Gaussian, which self-scoring weighs against the model, and recalibrates, as it did
+the filter alone. Measured in docs/SELF_SCORING.md.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from uav_predict.errors import UavPredictError
+from uav_predict.predictors.base import Prediction, Predictor
+from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
+from uav_predict.predictors.last_point import LastPoint, LastPointConfig
+from uav_predict.predictors.linear import LinearConfig, LinearLeastSquares
+from uav_predict.self_scoring.config import SelfScoringConfig
+from uav_predict.self_scoring.kernels import discounted
+
+CLASSICAL_EXPERTS: dict[str, Callable[[int], Predictor]] = {
+    'kalman_cv_q0.05': lambda horizon: KalmanCV(KalmanConfig(horizon=horizon, accel_var=0.05)),
+    'kalman_cv_q5': lambda horizon: KalmanCV(KalmanConfig(horizon=horizon, accel_var=5.0)),
+    'linear': lambda horizon: LinearLeastSquares(LinearConfig(horizon=horizon)),
+    'last_point': lambda horizon: LastPoint(LastPointConfig(horizon=horizon)),
+}
+"""The bank members ``SelfScoringConfig.classical`` can name (the fallback filter is always
+there too): the paper's CV filter with a tenth and ten times its process noise
+(``accel_var``, px²/frame⁴), the least-squares line, the last point."""
+
+#: px added to the window's median step in :func:`window_contexts` (a hovering target's
+#: steps are label noise: its second differences are not jumps)
+CONTEXT_FLOOR_PX = 0.5
+
+
+def window_contexts(batch: np.ndarray, edges: Sequence[float]) -> np.ndarray:
+    """``[B]`` the context (``0 .. len(edges)``) of each window ``batch [B, W, 2]`` px (NaN:
+    missed frames): where ``r = max |second difference| / (median |step| + 0.5 px)`` of its
+    detected points falls among ``edges`` (increasing). A window with fewer than three
+    consecutive detections is context 0."""
+    if not edges:
+        return np.zeros(batch.shape[0], dtype=np.int64)
+    steps = np.hypot(*np.moveaxis(np.diff(batch, axis=1), -1, 0))  # [B, W - 1]
+    second = np.hypot(*np.moveaxis(np.diff(batch, 2, axis=1), -1, 0))  # [B, W - 2]
+    if np.isfinite(batch).all():
+        median, largest = np.median(steps, axis=1), second.max(axis=1, initial=0.0)
+    else:
+        with warnings.catch_warnings():  # (all-NaN rows: context 0 below)
+            warnings.simplefilter('ignore', RuntimeWarning)
+            median = np.nanmedian(steps, axis=1)
+        largest = np.where(np.isfinite(second), second, 0.0).max(axis=1, initial=0.0)
+    ratio = np.where(np.isfinite(median), largest / (np.nan_to_num(median) + CONTEXT_FLOOR_PX),
+                     0.0)
+    return np.digitize(ratio, np.asarray(edges, dtype=float)).astype(np.int64)
+
+
+def merged_gaussian(forecasts: Prediction, shares: np.ndarray) -> Prediction:
+    """The one Gaussian per step with the mean and covariance of the mixture of
+    ``forecasts``' components (``[B, N, J]``, one per expert) with ``shares [B, J]``."""
+    mean = np.einsum('bj,bnjd->bnd', shares, forecasts.mean_px)
+    diff = forecasts.mean_px - mean[:, :, None, :]
+    cov = (np.einsum('bj,bnjxy->bnxy', shares, forecasts.cov_px2)
+           + np.einsum('bj,bnjx,bnjy->bnxy', shares, diff, diff))
+    return Prediction.gaussian(mean, cov)
+
+
+class ClassicalPool:
+    """The classical experts' forecasts, contexts, evidence and shares (module doc).
+
+    Args:
+        horizon: Steps ``N`` of every forecast.
+        config: Settings (``classical``, ``context_edges``, ``classical_sharpness``,
+            ``camera_half_life``).
+
+    Raises:
+        UavPredictError: On a member name that is not in :data:`CLASSICAL_EXPERTS`.
+    """
+
+    def __init__(self, horizon: int, config: SelfScoringConfig) -> None:
+        unknown = [n for n in config.classical if n not in CLASSICAL_EXPERTS]
+        if unknown:
+            msg = (f'unknown classical expert(s) {", ".join(unknown)} (known: '
+                   f'{", ".join(CLASSICAL_EXPERTS)})')
+            raise UavPredictError(msg)
+        self.horizon = horizon
+        self.config = config
+        self.members = tuple(CLASSICAL_EXPERTS[n](horizon) for n in config.classical)
+        self.names = ('filter', *config.classical)
+        self.contexts = len(config.context_edges) + 1
+        self._decay = 0.5 ** (1.0 / (config.camera_half_life * horizon))
+        # [C * X, J] each expert's discounted scale-free error per camera and context
+        self._evidence = np.zeros((0, len(self.names)))
+
+    @property
+    def experts(self) -> int:
+        """``J``: the filter and the bank's members."""
+        return len(self.names)
+
+    def add_camera(self) -> None:
+        """Room for one more camera's contexts (no evidence yet)."""
+        self._evidence = np.vstack([self._evidence, np.zeros((self.contexts, self.experts))])
+
+    def forecasts(self, batch: np.ndarray, filtered: Prediction
+                  ) -> tuple[Prediction, np.ndarray]:
+        """``(the experts' forecasts [B, N, J] (the filter's, then each member's Gaussian),
+        [B] the windows' contexts)`` of the windows ``batch [B, W, 2]`` px the filter made
+        ``filtered`` of. A member's forecast that fails or is not finite is replaced by the
+        filter's (then it cannot win or lose on that window)."""
+        parts = [filtered]
+        for member in self.members:
+            try:
+                made = member.predict(batch)
+            except UavPredictError:
+                made = filtered
+            bad = ~made.finite_rows()
+            if bad.any():
+                made = Prediction(np.where(bad[:, None, None, None], filtered.mean_px,
+                                           made.mean_px),
+                                  np.where(bad[:, None, None, None, None], filtered.cov_px2,
+                                           made.cov_px2), filtered.weight)
+            parts.append(made)
+        joined = Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
+                            np.concatenate([p.cov_px2 for p in parts], axis=2),
+                            np.full((*filtered.weight.shape[:2], len(parts)), 1.0 / len(parts)))
+        return joined, window_contexts(batch, self.config.context_edges)
+
+    def shares(self, keys: np.ndarray) -> np.ndarray:
+        """``[B, J]`` the experts' shares at ``keys [B]`` (camera * contexts + context)."""
+        logits = -self.config.classical_sharpness * self._evidence[keys]
+        share = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return share / share.sum(axis=1, keepdims=True)
+
+    def score(self, errors: np.ndarray, keys: np.ndarray, scale: np.ndarray) -> None:
+        """Add matured steps' errors ``[D, J]`` px, each divided by ``scale [D]`` (the
+        camera's error level times ``N``), to the evidence at ``keys [D]``."""
+        if errors.shape[0]:
+            discounted(errors / scale[:, None], keys, self._evidence.shape[0], self._decay,
+                       self._evidence)
