@@ -12,9 +12,11 @@ model-ready. No DDS: for end-to-end latency see ``bench_ros_latency.py --multi-t
     .venv/bin/python benchmarks/bench_predictor_frame.py [--tracks 100] [--frames 200]
         [--torch-threads 1] [--self-scoring on|off|both] [--model DIR [--model DIR ...]]
 
-``--coasting 0.2`` also measures the batched path with that share of the tracks missed in
-every frame (absent from the cloud: they coast) and prints its ratio to the frame without
-misses, interleaved in the same run.
+``--classical both`` also measures the batched frame with self-scoring's classical side the
+fallback filter alone (no bank of classical experts, one context) and prints the bank's
+ratio to it. ``--coasting 0.2`` also measures the batched path with that share of the
+tracks missed in every frame (absent from the cloud: they coast) and prints its ratio to the
+frame without misses, interleaved in the same run.
 
 With several ``--model`` folders (default: the shipped model), each is measured on the
 same frames, interleaved with the others, e.g. a model with experts against one without.
@@ -44,7 +46,11 @@ from uav_predict.ros.conversions import (
     target_key,
     track_predictions_to_cloud,
 )
+from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.tracker import Tracker, TrackerConfig
+
+#: Self-scoring with the fallback filter alone on the classical side (``--classical both``)
+FILTER_ONLY = SelfScoringConfig(classical=(), context_edges=())
 
 TOPIC = '/bench/detections'
 PARTS = ('decode', 'model', 'self-scoring', 'tracker (rest)', 'encode', 'frame')
@@ -67,12 +73,13 @@ class _Clock:
 
 
 def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
-        seed: int = 0, model_dir: str | None = None, coasting: float = 0.0) -> np.ndarray:
+        seed: int = 0, model_dir: str | None = None, coasting: float = 0.0,
+        scoring: SelfScoringConfig | None = None) -> np.ndarray:
     """``[frames, len(PARTS)]`` seconds per frame and part."""
     rng = np.random.default_rng(seed)
     model = build_predictor('rnn_mdn', model_dir=model_dir)
     kalman = build_predictor('kalman_cv', horizon=model.horizon)
-    tracker = Tracker(TrackerConfig(self_scoring=self_scoring), model, kalman)
+    tracker = Tracker(TrackerConfig(self_scoring=self_scoring), model, kalman, scoring)
     model_clock, scoring_clock = _Clock(), _Clock()
     model.predict = model_clock.wrap(model.predict)  # type: ignore[method-assign]
     if tracker._scoring is not None:
@@ -126,12 +133,16 @@ def main() -> int:
                         help='model folder (repeat to compare; default: the shipped model)')
     parser.add_argument('--coasting', type=float, default=0.0, metavar='SHARE',
                         help='also measure frames that miss this share of the tracks')
+    parser.add_argument('--classical', choices=('bank', 'both'), default='bank',
+                        help='both: also measure self-scoring with the filter alone on the '
+                        'classical side (no bank, one context), interleaved')
     args = parser.parse_args()
     torch.set_num_threads(args.torch_threads)
     models = args.model or [None]
     scorings = {'on': [True], 'off': [False], 'both': [True, False]}[args.self_scoring]
     results: dict[tuple[str | None, bool, bool], list[np.ndarray]] = {}
     coasting: dict[tuple[str | None, bool], list[np.ndarray]] = {}
+    filter_only: dict[str | None, list[np.ndarray]] = {}
     for _ in range(2):  # interleaved: drift hits every variant alike
         for model_dir in models:
             for scoring in scorings:
@@ -142,6 +153,10 @@ def main() -> int:
                     coasting.setdefault((model_dir, scoring), []).append(
                         run(True, args.tracks, args.frames, scoring, model_dir=model_dir,
                             coasting=args.coasting))
+                if args.classical == 'both' and scoring:
+                    filter_only.setdefault(model_dir, []).append(
+                        run(True, args.tracks, args.frames, True, model_dir=model_dir,
+                            scoring=FILTER_ONLY))
     print(f'{args.tracks} tracks, torch threads {args.torch_threads}, load average '
           f'{os.getloadavg()[0]:.2f}; ms per frame (median / p99)')
     print(f'{"path":26s}' + ''.join(f'{p:>20s}' for p in PARTS))
@@ -164,6 +179,12 @@ def main() -> int:
                   f'{1e3 * np.percentile(with_misses, 99):.2f} ms; against none coasting '
                   f'{np.median(with_misses) / np.median(without):.2f}x / '
                   f'{np.percentile(with_misses, 99) / np.percentile(without, 99):.2f}x')
+        if model_dir in filter_only:
+            bank = np.concatenate(results[(model_dir, True, True)])[:, -1]
+            alone = np.concatenate(filter_only[model_dir])[:, -1]
+            print(f'batched frame, self-scoring with the classical bank / the filter alone: '
+                  f'median {np.median(bank) / np.median(alone):.2f}x, p99 '
+                  f'{np.percentile(bank, 99) / np.percentile(alone, 99):.2f}x')
         if len(scorings) == 2:
             on, off = (np.concatenate(results[(model_dir, s, True)])[:, -1] for s in scorings)
             print(f'batched frame, self-scoring on / off: median '

@@ -34,6 +34,7 @@ from uav_predict.camera_frames import CameraFrames
 from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictor_calls import PredictorCalls
 from uav_predict.predictors.base import Predictor
+from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.online import SelfScoring, new_scoring
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.track_types import (
@@ -65,11 +66,13 @@ class Tracker(TrackerForecasts):
         model: The main predictor, or None to use only the fallback.
         fallback: Predictor for short tracks and for model failures; must accept
             ``min_observations <= 1`` so that every valid observation gets a prediction.
+        scoring: Self-scoring's settings (default: :class:`SelfScoringConfig`'s).
     """
 
     def __init__(self, config: TrackerConfig, model: Predictor | None,
-                 fallback: Predictor) -> None:
+                 fallback: Predictor, scoring: SelfScoringConfig | None = None) -> None:
         self._image_frames = CameraFrames()
+        self._scoring_config = scoring
         if fallback.min_observations > 1:
             msg = (f'fallback predictor {fallback.name} needs {fallback.min_observations} '
                    'points; it must accept a single point')
@@ -104,7 +107,7 @@ class Tracker(TrackerForecasts):
         if not (config.self_scoring and self.model is not None):
             self._scoring = None
         elif self._scoring is None:
-            self._scoring = new_scoring(self.model)
+            self._scoring = new_scoring(self.model, self._scoring_config)
 
     def _effective_history(self, config: TrackerConfig) -> tuple[int, int]:
         """``(base, held)``: the frames a track's predictor reads while it is detected, and

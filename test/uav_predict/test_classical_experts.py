@@ -106,8 +106,8 @@ def test_the_classical_share_goes_per_context_to_the_expert_that_is_right() -> N
     assert hover_context != 0 and window_contexts(straight[0][None, :8], EDGES)[0] == 0
     shares = scoring.classical.shares(np.array([0, hover_context]))  # camera 0
     last_point = 1 + names.index('last_point')
-    assert shares[1, last_point] > 0.9  # hovering: hold the point
-    assert shares[0, last_point] < 0.01  # straight: never
+    assert shares[1].argmax() == last_point and shares[1, last_point] > 0.5  # hovering: hold
+    assert shares[0, last_point] < 0.05  # straight: never
     # pooled into one context, one winner serves both kinds of track worse
     _, pooled, _ = _replay(tracks, SelfScoringConfig(context_edges=()))
     _, alone, _ = _replay(tracks, SelfScoringConfig(classical=(), context_edges=()))

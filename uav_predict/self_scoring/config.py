@@ -60,7 +60,7 @@ class SelfScoringConfig:
     scale_bounds: tuple[float, float] = (1e-4, 1e4)
     classical: tuple[str, ...] = ('kalman_cv_q0.05', 'kalman_cv_q5', 'linear', 'last_point')
     context_edges: tuple[float, ...] = (1.0, 3.0, 8.0)
-    classical_sharpness: float = 1.0
+    classical_sharpness: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ('camera_half_life', 'track_half_life', 'sharpness', 'point_sharpness',

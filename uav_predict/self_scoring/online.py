@@ -203,7 +203,8 @@ class SelfScoring(RoundsMixin):
             self._cam_final = np.vstack([self._cam_final,
                                          np.zeros((1, self._cam_final.shape[1]))])
             self._cam_forecasts = np.append(self._cam_forecasts, 0)
-            self._calibration.add_camera()
+            for _ in range(self._contexts):  # calibrated per camera and context
+                self._calibration.add_camera()
             self.classical.add_camera()
         return index
 
@@ -273,15 +274,17 @@ class SelfScoring(RoundsMixin):
         share = np.exp(logits - logits.max(axis=1, keepdims=True))
         return (share / share.sum(axis=1, keepdims=True))[cams]
 
-    def scales(self, cameras: Sequence[str]) -> np.ndarray:
+    def scales(self, cameras: Sequence[str], context: np.ndarray | None = None) -> np.ndarray:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
-        filter's and of the model's other components (:meth:`Recalibration.scales`)."""
-        return self._calibration.scales(self._cameras(cameras))
+        classical forecast's and of the model's other components in each camera and window
+        ``context`` (default 0; :meth:`Recalibration.scales`)."""
+        return self._calibration.scales(self._keys(self._cameras(cameras), context))
 
-    def tail_factors(self, cameras: Sequence[str]) -> np.ndarray:
+    def tail_factors(self, cameras: Sequence[str], context: np.ndarray | None = None
+                     ) -> np.ndarray:
         """``[B, N]`` factor on the weight of the model's components outside its core
-        (:meth:`Recalibration.tail_factors`)."""
-        return self._calibration.tail_factors(self._cameras(cameras))
+        (:meth:`Recalibration.tail_factors`), per camera and ``context`` as :meth:`scales`."""
+        return self._calibration.tail_factors(self._keys(self._cameras(cameras), context))
 
     # --- scoring -----------------------------------------------------------------------------
 
@@ -343,10 +346,10 @@ class SelfScoring(RoundsMixin):
         if c.recalibrate:
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
-                at, k, cam = at[kept], k[kept], cam[kept]
+                at = at[kept]
                 self._calibration.score(
                     truth[kept], flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at],
-                    flat_steps(self._weight_all)[at], self._filter_index, k, cam)
+                    flat_steps(self._weight_all)[at], self._filter_index, k[kept], keys[kept])
 
     def _score_final_steps(self, errors: np.ndarray, k: np.ndarray, cam: np.ndarray,
                            cameras: int) -> None:
@@ -439,7 +442,7 @@ class SelfScoring(RoundsMixin):
         self._filter_index = model.components
         if self.config.recalibrate:
             self._keep_for_calibration(cams, rows, slot, weight, mean, point, model, kalman)
-        return self._recalibrated(cams, weight, mean, point, model, kalman)
+        return self._recalibrated(keys, weight, mean, point, model, kalman)
 
     def _mixture(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
                  model: Prediction, kalman: Prediction) -> tuple[np.ndarray, ...]:
@@ -480,14 +483,15 @@ class SelfScoring(RoundsMixin):
             shifted(kept_mean, point[take] - weighted_mean(kept_weight, kept_mean)),
             (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
 
-    def _recalibrated(self, cams: np.ndarray, weight: np.ndarray, mean: np.ndarray,
+    def _recalibrated(self, keys: np.ndarray, weight: np.ndarray, mean: np.ndarray,
                       point: np.ndarray, model: Prediction, kalman: Prediction) -> Prediction:
-        """The mixture with each camera's tail factors and spread scales applied."""
+        """The mixture with the tail factors and spread scales of each forecast's camera and
+        context (``keys``) applied."""
         K = model.components
         is_filter = np.arange(K + 1) == K
         weight, mean, core = recalibrated_blend(weight, mean, is_filter,
-                                                self._calibration.tail_factors(cams), point)
-        factor = component_scales(self._calibration.scales(cams), core, is_filter)
+                                                self._calibration.tail_factors(keys), point)
+        factor = component_scales(self._calibration.scales(keys), core, is_filter)
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
         scaled(model.cov_px2, factor[..., :K], cov[:, :, :K])
         scaled(kalman.cov_px2, factor[..., K:], cov[:, :, K:])
