@@ -139,3 +139,18 @@ def test_classical_forecasts_for_a_pool_of_one_are_refused() -> None:
                      np.full((1, HORIZON, 2), 0.5))
     with pytest.raises(UavPredictError, match='2 classical forecasts'):
         scoring.combine([1], ['cam'], [7], kalman, two)
+
+
+def test_an_expert_that_fails_or_overflows_forecasts_as_the_filter() -> None:
+    pool = SelfScoring(HORIZON, SelfScoringConfig()).classical
+    batch = np.zeros((2, 8, 2))
+    batch[1, ::2] = 1e200  # squared steps overflow the last point's and the line's spread
+    filtered = KalmanCV(KalmanConfig(horizon=HORIZON)).predict(np.zeros((2, 8, 2)))
+    made, context = pool.forecasts(batch, filtered)
+    assert made.is_finite() and made.components == pool.experts
+    for name in ('last_point', 'linear'):  # broken on row 1: the filter's there, not on row 0
+        j = pool.names.index(name)
+        np.testing.assert_array_equal(made.mean_px[1, :, j], filtered.mean_px[1, :, 0])
+        np.testing.assert_array_equal(made.cov_px2[1, :, j], filtered.cov_px2[1, :, 0])
+        assert not np.array_equal(made.cov_px2[0, :, j], filtered.cov_px2[0, :, 0])
+    assert context.shape == (2,)

@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction, Predictor
+from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.predictors.last_point import LastPoint, LastPointConfig
 from uav_predict.predictors.linear import LinearConfig, LinearLeastSquares
@@ -74,10 +74,15 @@ def window_contexts(batch: np.ndarray, edges: Sequence[float]) -> np.ndarray:
 def merged_gaussian(forecasts: Prediction, shares: np.ndarray) -> Prediction:
     """The one Gaussian per step with the mean and covariance of the mixture of
     ``forecasts``' components (``[B, N, J]``, one per expert) with ``shares [B, J]``."""
-    mean = np.einsum('bj,bnjd->bnd', shares, forecasts.mean_px)
-    diff = forecasts.mean_px - mean[:, :, None, :]
-    cov = (np.einsum('bj,bnjxy->bnxy', shares, forecasts.cov_px2)
-           + np.einsum('bj,bnjx,bnjy->bnxy', shares, diff, diff))
+    B, N, J, _ = forecasts.mean_px.shape
+    weight = np.broadcast_to(shares[:, None, :], (B, N, J))
+    mean = weighted_mean(weight, forecasts.mean_px)  # [B, N, 2]
+    diff = forecasts.mean_px - mean[:, :, None, :]  # [B, N, J, 2]
+    cov = np.empty((B, N, 2, 2))
+    for x, y in ((0, 0), (0, 1), (1, 1)):  # entry by entry: the inner loop runs along J
+        np.einsum('bnj,bnj->bn', weight,
+                  forecasts.cov_px2[..., x, y] + diff[..., x] * diff[..., y], out=cov[..., x, y])
+    cov[..., 1, 0] = cov[..., 0, 1]
     return Prediction.gaussian(mean, cov)
 
 
@@ -123,22 +128,23 @@ class ClassicalPool:
         [B] the windows' contexts)`` of the windows ``batch [B, W, 2]`` px the filter made
         ``filtered`` of. A member's forecast that fails or is not finite is replaced by the
         filter's (then it cannot win or lose on that window)."""
-        parts = [filtered]
-        for member in self.members:
+        B, N = filtered.weight.shape[:2]
+        J = self.experts
+        mean, cov = np.empty((B, N, J, 2)), np.empty((B, N, J, 2, 2))
+        mean[:, :, 0], cov[:, :, 0] = filtered.mean_px[:, :, 0], filtered.cov_px2[:, :, 0]
+        for j, member in enumerate(self.members, start=1):
             try:
-                made = member.predict(batch)
+                with np.errstate(over='ignore', invalid='ignore'):  # (replaced below)
+                    made = member.predict(batch)
             except UavPredictError:
                 made = filtered
-            bad = ~made.finite_rows()
-            if bad.any():
-                made = Prediction(np.where(bad[:, None, None, None], filtered.mean_px,
-                                           made.mean_px),
-                                  np.where(bad[:, None, None, None, None], filtered.cov_px2,
-                                           made.cov_px2), filtered.weight)
-            parts.append(made)
-        joined = Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
-                            np.concatenate([p.cov_px2 for p in parts], axis=2),
-                            np.full((*filtered.weight.shape[:2], len(parts)), 1.0 / len(parts)))
+            mean[:, :, j], cov[:, :, j] = made.mean_px[:, :, 0], made.cov_px2[:, :, 0]
+        if not (np.isfinite(mean).all() and np.isfinite(cov).all()):  # (never, in practice)
+            bad = np.logical_not(np.logical_and(np.isfinite(mean).all(axis=(1, 3)),
+                                                np.isfinite(cov).all(axis=(1, 3, 4))))
+            mean = np.where(bad[:, None, :, None], mean[:, :, :1], mean)  # [B, J] bad
+            cov = np.where(bad[:, None, :, None, None], cov[:, :, :1], cov)
+        joined = Prediction(mean, cov, np.full((B, N, J), 1.0 / J))
         return joined, window_contexts(batch, self.config.context_edges)
 
     def shares(self, keys: np.ndarray) -> np.ndarray:
