@@ -78,3 +78,7 @@ predictor:
       # forecast marked by its coast count, for up to this many frames in a row (0: a miss
       # ends the track).
       max_coast_frames: 12
+      # Most Gaussians per step of each answered forecast: a larger mixture (the model's
+      # ensemble and the filter) is reduced by moment-preserving merging (Runnalls'; each
+      # step's mean and covariance are kept); 0: the full mixture.
+      answer_components: 3

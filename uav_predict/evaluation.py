@@ -59,6 +59,7 @@ from uav_predict.predictors.base import (
 )
 from uav_predict.predictors.gaps import reads_gaps
 from uav_predict.predictors.kalman_tuned import tune_oracles
+from uav_predict.predictors.mixture_reduction import DEFAULT_ANSWER_COMPONENTS, reduce_mixture
 from uav_predict.predictors.registry import (
     RAW_MODEL_NAME,
     build_predictor,
@@ -165,7 +166,8 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
                         hdr_samples: int = HDR_SAMPLES,
                         self_scores: dict[str, list[CameraScore]] | None = None,
                         misses: Misses | None = None,
-                        reacquisition: list[ReacquisitionRow] | None = None
+                        reacquisition: list[ReacquisitionRow] | None = None,
+                        answer_components: int = DEFAULT_ANSWER_COMPONENTS
                         ) -> list[MetricRow]:
     """Run every predictor on the same windows and score it (the ``metrics.csv`` rows).
 
@@ -177,6 +179,9 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
     ``reacquisition``, if given, are filled with each model's predictions, calibration curves,
     self-scored measure at the end of the replay and error at re-acquisition after the real
     gaps of ``tracks`` (without ``misses``; :mod:`uav_predict.reacquisition`).
+    Every predictor's forecasts are scored as the tracker answers them: reduced to at most
+    ``answer_components`` Gaussians per step (0: the full mixtures; a ``SelfScoredModel``
+    reduces its own, by its ``answer_components``).
 
     Raises:
         EvaluationError: On zero windows, no ``tracks`` where needed, unscorable predictions.
@@ -207,6 +212,7 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
                                                     made.also.point_px()[:, 0])
         else:
             prediction, from_model = _raw_forecasts(predictor, windows, online, frames, progress)
+            prediction = reduce_mixture(prediction, answer_components)
             if at_gaps is not None and reacquisition is not None \
                     and not uses_image_position(predictor):
                 point = _predict_online(predictor, at_gaps, None, False)[0].point_px()[:, 0]
@@ -363,12 +369,14 @@ def choose_examples(windows: Windows, count: int, seed: int) -> np.ndarray:
     return np.asarray(sorted(chosen), dtype=np.int64)
 
 
-def build_predictors(names: Sequence[str], model_dir: Path | None,
-           explicit: bool) -> tuple[list[Predictor | SelfScoredModel], list[str]]:
+def build_predictors(names: Sequence[str], model_dir: Path | None, explicit: bool,
+                     answer_components: int = DEFAULT_ANSWER_COMPONENTS
+                     ) -> tuple[list[Predictor | SelfScoredModel], list[str]]:
     """The predictors named, and notes on any that were skipped.
 
     ``rnn_mdn`` is the model self-scored against the Kalman filter, as the predictor node
-    runs it; ``rnn_mdn_raw`` the model's own forecasts. Without ``model_dir`` and without a
+    runs it (answering with at most ``answer_components`` Gaussians per step, 0: the full
+    mixture); ``rnn_mdn_raw`` the model's own forecasts. Without ``model_dir`` and without a
     shipped model, these two are skipped (with a note) unless ``explicit`` (the names were
     given by the user), when building them raises.
     """
@@ -381,8 +389,9 @@ def build_predictors(names: Sequence[str], model_dir: Path | None,
             continue
         predictor = build_predictor(name, model_dir=model_dir)
         if name == 'rnn_mdn':  # the node's default: self-scored against the Kalman filter
-            predictors.append(SelfScoredModel(predictor, build_predictor('kalman_cv',
-                                                                         horizon=predictor.horizon)))
+            predictors.append(SelfScoredModel(
+                predictor, build_predictor('kalman_cv', horizon=predictor.horizon),
+                answer_components=answer_components))
         else:
             predictors.append(predictor)
     return predictors, notes

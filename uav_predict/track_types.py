@@ -14,6 +14,10 @@ import numpy as np
 from uav_common.configuration import ranged, require, require_ranges
 from uav_predict.data.annotations import MAX_COORDINATE_PX
 from uav_predict.predictors.base import Prediction
+from uav_predict.predictors.mixture_reduction import (
+    DEFAULT_ANSWER_COMPONENTS,
+    MAX_ANSWER_COMPONENTS,
+)
 
 #: Reasons in :attr:`TrackerStats.tracks_ended` that are evictions, not track ends.
 EVICTION_REASONS = ('timeout', 'idle')
@@ -55,10 +59,16 @@ class TrackerConfig:
             frame) coasts: it gets a forecast for that frame, marked with the frames since
             its last detection, and keeps its history. After this many missed frames in a
             row the next miss ends it (0: every miss ends its track). Default: the horizon.
+        answer_components: Most Gaussians per step of every forecast answered: a larger
+            mixture (the model's ensemble and the filter, 13 for the shipped model) is
+            reduced by Runnalls' moment-preserving merging, which keeps each step's mean
+            and covariance (:mod:`uav_predict.predictors.mixture_reduction`); 0: the full
+            mixture. Self-scoring scores the full mixtures either way.
 
     Ranges (``ros2 param describe`` shows them): ``max_gap_s`` and ``track_timeout_s`` in
     (0, :data:`MAX_SECONDS`], ``history`` 1..:data:`MAX_HISTORY`, ``max_tracks``
-    1..:data:`MAX_TRACKS`, ``max_coast_frames`` 0..:data:`MAX_COAST_FRAMES`, and
+    1..:data:`MAX_TRACKS`, ``max_coast_frames`` 0..:data:`MAX_COAST_FRAMES`,
+    ``answer_components`` 0..:data:`MAX_ANSWER_COMPONENTS`, and
     ``(history + max_coast_frames) x max_tracks <= MAX_TRACK_POINTS`` (the track state's
     size: 160 MB of points at most).
     """
@@ -69,6 +79,7 @@ class TrackerConfig:
     track_timeout_s: float = ranged(1.0, 0.0, MAX_SECONDS, low_open=True, unit='seconds')
     max_tracks: int = ranged(1000, 1, MAX_TRACKS)
     max_coast_frames: int = ranged(12, 0, MAX_COAST_FRAMES)
+    answer_components: int = ranged(DEFAULT_ANSWER_COMPONENTS, 0, MAX_ANSWER_COMPONENTS)
 
     def __post_init__(self) -> None:
         require_ranges(self)

@@ -7,7 +7,7 @@ which track of a step, the windows they read, and the forecasts kept for coastin
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -15,6 +15,7 @@ from uav_predict.camera_frames import CameraFrames
 from uav_predict.predictor_calls import PredictorCalls
 from uav_predict.predictors.base import Prediction, Predictor, uses_image_position
 from uav_predict.predictors.gaps import reads_gaps
+from uav_predict.predictors.mixture_reduction import reduce_mixture
 from uav_predict.self_scoring.online import SelfScoring
 from uav_predict.track_types import PredictionBatch, TrackerConfig, TrackerStats
 
@@ -51,6 +52,14 @@ def key_rounds(keys: list[str]) -> np.ndarray:
             seen[key] = r + 1
             round_of[b] = r
     return round_of
+
+
+def compact_answer(batch: PredictionBatch, components: int) -> PredictionBatch:
+    """``batch`` with each forecast step reduced to at most ``components`` Gaussians
+    (:func:`~uav_predict.predictors.mixture_reduction.reduce_mixture`; 0: as it is): what the
+    tracker answers, after self-scoring has combined and recorded the forecasts."""
+    reduced = reduce_mixture(batch.prediction, components)
+    return batch if reduced is batch.prediction else replace(batch, prediction=reduced)
 
 
 def track_windows(track: StepTracks, points: np.ndarray, which: np.ndarray, base: int
@@ -133,6 +142,7 @@ class TrackerForecasts:
                 # coast from (an older one must not be used)
                 self._at_detection.pop(int(track.track_id[i]), None)
             out.extend(self._fallback(track, points, short_rows))
+        out = [compact_answer(made, self.config.answer_components) for made in out]
         for made_batch in out:
             self.stats.predictions_by_source[made_batch.source] += len(made_batch)
             self.stats.predictions += len(made_batch)

@@ -69,7 +69,7 @@ def test_zero_weight_components_are_dropped_first(case, zeros):
     made = _mixtures(seed, B, N, K, zeros=zeros)
     reduced = reduce_mixture(made, target)
     positive = (reduced.weight > 0).sum(axis=-1)
-    assert (positive == min(K - zeros, target)).all() if K > target else True
+    assert (positive == min(K - zeros, target)).all()
     if K > target >= K - zeros:  # nothing to merge: the positive ones, unchanged, in order
         kept = made.weight[0, 0] > 0
         assert np.array_equal(reduced.mean_px[0, 0, :kept.sum()], made.mean_px[0, 0, kept])

@@ -20,6 +20,9 @@ from uav_predict.self_scoring.recalibration import CHI2_2SIGMA, Recalibration
 from uav_predict.self_scoring.report import self_score_line
 from uav_predict.tracker import Observation, Tracker, TrackerConfig
 
+#: The tracker answering with the full mixtures (the tests that read components by place).
+FULL = TrackerConfig(answer_components=0)
+
 HORIZON = 12
 
 
@@ -417,7 +420,7 @@ def test_a_saturated_model_weight_leaves_the_filter_weight_zero_not_negative() -
     tracks = _tracks(2, 600, rng, noise_px=0.0, drift_px=0.3)
     windows = cut_windows(tracks)
     model = Experts(1.9, 1.95, 2.0)  # three experts, each nearly right
-    gated = self_scored_windows(tracks, windows, model, kalman)
+    gated = self_scored_windows(tracks, windows, model, kalman, tracker=FULL)
     assert gated.weight[:, :, -1].min() == 0.0  # saturated: the filter has no weight left
     assert gated.weight.min() >= 0.0
     np.testing.assert_allclose(gated.weight.sum(axis=-1), 1.0)
@@ -434,8 +437,8 @@ def test_experts_in_runs_or_interleaved_give_the_same_forecasts() -> None:
     runs.component_expert = np.array([0, 0, 1, 1])
     mixed = Experts(-2.0, 2.0, 1.0, 4.0)
     mixed.component_expert = np.array([0, 1, 0, 1])
-    a = self_scored_windows(tracks, windows, runs, kalman)
-    b = self_scored_windows(tracks, windows, mixed, kalman)
+    a = self_scored_windows(tracks, windows, runs, kalman, tracker=FULL)
+    b = self_scored_windows(tracks, windows, mixed, kalman, tracker=FULL)
     order = [0, 2, 1, 3, 4]  # mixed's components in the runs' order, then the filter's
     np.testing.assert_allclose(b.mean_px[:, :, order], a.mean_px, rtol=0, atol=1e-9)
     np.testing.assert_allclose(b.weight[:, :, order], a.weight, rtol=0, atol=1e-12)

@@ -241,7 +241,10 @@ def test_batching_never_changes_a_prediction(shared_model, sequence, cuts, self_
         [(r.observation, r.length, r.source) for r in expected]
     for a, b in zip(got, expected, strict=True):
         np.testing.assert_allclose(a.prediction.mean_px, b.prediction.mean_px, rtol=1e-6)
-        np.testing.assert_allclose(a.prediction.cov_px2, b.prediction.cov_px2, rtol=1e-6)
+        # (a small entry of a merged covariance, its spread term, carries the model's float32
+        # noise on the means: compared at the covariance's own scale)
+        np.testing.assert_allclose(a.prediction.cov_px2, b.prediction.cov_px2, rtol=1e-6,
+                                   atol=1e-6 * float(np.abs(b.prediction.cov_px2).max()))
         np.testing.assert_allclose(a.prediction.weight, b.prediction.weight, rtol=1e-6)
     assert batched.live_tracks() == one_by_one.live_tracks()
     assert batched.stats.tracks_ended == one_by_one.stats.tracks_ended

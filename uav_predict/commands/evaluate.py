@@ -26,9 +26,11 @@ from uav_predict.evaluation import (
 from uav_predict.metrics import HDR_SAMPLES, CalibrationRow, MetricRow
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman_tuned import oracle_notes
+from uav_predict.predictors.mixture_reduction import FULL_MIXTURE, MAX_ANSWER_COMPONENTS
 from uav_predict.predictors.registry import parse_names
 from uav_predict.reacquisition import ReacquisitionRow, reacquisition_markdown
 from uav_predict.self_scoring.report import CameraScore, self_score_line
+from uav_predict.track_types import TrackerConfig
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -62,6 +64,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                              f'calibration curve, spread evenly over its components (default '
                              f'{HDR_SAMPLES}; more: less Monte-Carlo noise, proportionally '
                              'slower)')
+    parser.add_argument('--answer-components', type=int,
+                        default=TrackerConfig().answer_components, metavar='N',
+                        help='score every forecast as the predictor answers it: each step '
+                             "reduced to at most N Gaussians (moment-preserving; the node's "
+                             'tracker.answer_components, default %(default)s; 0: the full '
+                             'mixture)')
     add_miss_arguments(parser, 'from every predictor, never from the scored future (the '
                                'windows are those without misses)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
@@ -77,7 +85,19 @@ def _checked_options(args: argparse.Namespace) -> Misses | None:
     if args.hdr_samples < 10:
         msg = f'--hdr-samples={args.hdr_samples} is invalid: must be >= 10'
         raise EvaluationError(msg)
+    if not 0 <= args.answer_components <= MAX_ANSWER_COMPONENTS:
+        msg = (f'--answer-components={args.answer_components} is invalid: must be in '
+               f'0..{MAX_ANSWER_COMPONENTS} (0: the full mixture)')
+        raise EvaluationError(msg)
     return misses
+
+
+def _answer_note(components: int) -> str:
+    """The line of ``metrics.md`` that says how the forecasts were scored."""
+    if components == FULL_MIXTURE:
+        return 'forecasts scored as full mixtures (--answer-components 0)'
+    return (f'forecasts scored as answered: at most {components} Gaussians per step '
+            '(moment-preserving reduction, --answer-components)')
 
 
 def _print_rows(rows: list[MetricRow]) -> None:
@@ -97,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     check_evaluation_output(args.out, overwrite=args.overwrite)
     explicit = args.models is not None
     names = parse_names(args.models) if explicit else list(DEFAULT_MODELS)
-    predictors, notes = build_predictors(names, args.model, explicit)
+    predictors, notes = build_predictors(names, args.model, explicit, args.answer_components)
     for note in notes:
         print(f'uav-predict evaluate: warning: {note}', file=sys.stderr)
     tracks, source = load_tracks(args.annotations)
@@ -117,7 +137,8 @@ def run(args: argparse.Namespace) -> int:
     rows = evaluate_predictors(predictors, windows, tracks=tracks, progress=not args.no_progress,
                                predictions=predictions, calibration=calibration,
                                hdr_samples=args.hdr_samples, self_scores=self_scores,
-                               misses=misses, reacquisition=reacquisition)
+                               misses=misses, reacquisition=reacquisition,
+                               answer_components=args.answer_components)
     own = [self_score_line(name, score.camera, score.summary())
            for name, scores in self_scores.items() for score in scores]
     oracle = oracle_notes(predictors)
@@ -125,7 +146,8 @@ def run(args: argparse.Namespace) -> int:
     notes = [f'source: {source}', f'windows: {len(windows)} ({clean} clean), '
              f'{protocol.observed} observed + {protocol.future} future frames, stride '
              f'{args.stride}, clean threshold '
-             f'{args.clean_threshold:g} px', *notes, *oracle, *own]
+             f'{args.clean_threshold:g} px', _answer_note(args.answer_components), *notes,
+             *oracle, *own]
     if misses is not None:
         notes.insert(2, f'missed detections: {misses.label} (seed {misses.seed}), hidden from '
                         'every predictor, never from the scored future')

@@ -23,6 +23,7 @@ from uav_predict.predictors.base import (
     uses_image_position,
 )
 from uav_predict.predictors.gaps import reads_gaps
+from uav_predict.predictors.mixture_reduction import DEFAULT_ANSWER_COMPONENTS, reduce_mixture
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.online import SelfScoring, new_scoring
 from uav_predict.track_types import TrackerConfig
@@ -70,7 +71,8 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
         scoring: The scoring state to run (default: a new one with ``config``), to read its
             :meth:`~uav_predict.self_scoring.online.SelfScoring.camera_scores` afterwards.
         misses: Detections hidden from the replay (never from the windows' truth).
-        tracker: The tracker settings replayed (history, ``max_coast_frames``).
+        tracker: The tracker settings replayed (history, ``max_coast_frames``, and
+            ``answer_components``: the forecasts are reduced as the tracker answers them).
         also_at: ``(sequence, frame)`` pairs whose forecasts are returned too
             (:attr:`ScoredForecasts.also`).
 
@@ -100,8 +102,9 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
                    if ready.size else None)
         track_id = _score_track(scoring, camera, name, track_px, stream, experts, kalman, out,
                                 track_id)
-    return ScoredForecasts(_stacked(out.found), out.from_model,
-                           _stacked(out.also) if out.also else None)
+    answer = settings.answer_components  # what the tracker answers: the reduced mixtures
+    return ScoredForecasts(reduce_mixture(_stacked(out.found), answer), out.from_model,
+                           reduce_mixture(_stacked(out.also), answer) if out.also else None)
 
 
 class _Collected:
@@ -203,12 +206,16 @@ class SelfScoredModel:
         kalman: The filter.
         config: Self-scoring settings.
         name: The name its rows get in metrics tables.
+        answer_components: Most Gaussians per forecast step, as the tracker answers
+            (:attr:`~uav_predict.track_types.TrackerConfig.answer_components`; 0: the full
+            mixture).
     """
 
     model: Predictor
     kalman: Predictor
     config: SelfScoringConfig = field(default_factory=SelfScoringConfig)
     name: str = 'rnn_mdn'
+    answer_components: int = DEFAULT_ANSWER_COMPONENTS
 
     @property
     def min_observations(self) -> int:
@@ -229,4 +236,5 @@ class SelfScoredModel:
         """See :func:`self_scored_forecasts`."""
         return self_scored_forecasts(tracks, windows, self.model, self.kalman,
                                      config=self.config, scoring=scoring, misses=misses,
-                                     also_at=also_at)
+                                     also_at=also_at, tracker=TrackerConfig(
+                                         answer_components=self.answer_components))
