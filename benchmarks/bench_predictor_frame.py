@@ -12,6 +12,10 @@ model-ready. No DDS: for end-to-end latency see ``bench_ros_latency.py --multi-t
     .venv/bin/python benchmarks/bench_predictor_frame.py [--tracks 100] [--frames 200]
         [--torch-threads 1] [--self-scoring on|off|both] [--model DIR [--model DIR ...]]
 
+``--answer-components 3,0`` measures each answer size (``tracker.answer_components``: at
+most that many Gaussians per step, 0 the full mixture) on the same frames, interleaved, and
+prints the batched frame's ratio to the first; the reduction is timed as its own part.
+
 ``--coasting 0.2`` also measures the batched path with that share of the tracks missed in
 every frame (absent from the cloud: they coast) and prints its ratio to the frame without
 misses, interleaved in the same run.
@@ -36,6 +40,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 import numpy as np
 import torch
 
+from uav_predict import tracker_forecasts
 from uav_predict.predictors.registry import build_predictor
 from uav_predict.ros.conversions import (
     cloud_to_detections,
@@ -47,7 +52,8 @@ from uav_predict.ros.conversions import (
 from uav_predict.tracker import Tracker, TrackerConfig
 
 TOPIC = '/bench/detections'
-PARTS = ('decode', 'model', 'self-scoring', 'tracker (rest)', 'encode', 'frame')
+_REDUCE = tracker_forecasts.reduce_mixture
+PARTS = ('decode', 'model', 'self-scoring', 'reduce', 'tracker (rest)', 'encode', 'frame')
 
 
 class _Clock:
@@ -67,14 +73,19 @@ class _Clock:
 
 
 def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
-        seed: int = 0, model_dir: str | None = None, coasting: float = 0.0) -> np.ndarray:
+        seed: int = 0, model_dir: str | None = None, coasting: float = 0.0,
+        answer_components: int | None = None) -> np.ndarray:
     """``[frames, len(PARTS)]`` seconds per frame and part."""
     rng = np.random.default_rng(seed)
     model = build_predictor('rnn_mdn', model_dir=model_dir)
     kalman = build_predictor('kalman_cv', horizon=model.horizon)
-    tracker = Tracker(TrackerConfig(self_scoring=self_scoring), model, kalman)
-    model_clock, scoring_clock = _Clock(), _Clock()
+    answer = ({} if answer_components is None
+              else {'answer_components': answer_components})
+    tracker = Tracker(TrackerConfig(self_scoring=self_scoring, **answer), model, kalman)
+    model_clock, scoring_clock, reduce_clock = _Clock(), _Clock(), _Clock()
     model.predict = model_clock.wrap(model.predict)  # type: ignore[method-assign]
+    tracker_forecasts.reduce_mixture = reduce_clock.wrap(  # type: ignore[assignment]
+        _REDUCE)
     if tracker._scoring is not None:
         scoring = tracker._scoring
         scoring.observe = scoring_clock.wrap(scoring.observe)  # type: ignore[method-assign]
@@ -88,7 +99,7 @@ def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
         uv = start + f * velocity + rng.normal(0, 1, (tracks, 2))
         seen = misses.random(tracks) >= coasting if f >= 20 else np.ones(tracks, bool)
         msg = detections_to_cloud((f + 1) * 33_333_333, 'cam', ids[seen], uv[seen])
-        model_clock.spent = scoring_clock.spent = 0.0
+        model_clock.spent = scoring_clock.spent = reduce_clock.spent = 0.0
         t0 = time.perf_counter()
         frame = cloud_to_detections(msg)
         t1 = time.perf_counter()
@@ -106,10 +117,41 @@ def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
                                         for r in results], [r.prediction for r in results],
                                        msg.header.stamp, 'cam')
         t3 = time.perf_counter()
-        inner = model_clock.spent + scoring_clock.spent
-        out.append((t1 - t0, model_clock.spent, scoring_clock.spent, t2 - t1 - inner, t3 - t2,
-                    t3 - t0))
+        inner = model_clock.spent + scoring_clock.spent + reduce_clock.spent
+        out.append((t1 - t0, model_clock.spent, scoring_clock.spent, reduce_clock.spent,
+                    t2 - t1 - inner, t3 - t2, t3 - t0))
     return np.array(out[20:])  # the tracks are model-ready after the first frames
+
+
+def _compare_answers(args: argparse.Namespace, models: list[str | None],
+                     scorings: list[bool], counts: list[int]) -> int:
+    """The batched frame of each answer size, interleaved; ratios to the first size."""
+    results: dict[tuple[str | None, bool, int], list[np.ndarray]] = {}
+    for _ in range(2):  # interleaved: drift hits every variant alike
+        for model_dir in models:
+            for scoring in scorings:
+                for count in counts:
+                    results.setdefault((model_dir, scoring, count), []).append(
+                        run(True, args.tracks, args.frames, scoring, model_dir=model_dir,
+                            answer_components=count))
+    print(f'{args.tracks} tracks, torch threads {args.torch_threads}, load average '
+          f'{os.getloadavg()[0]:.2f}; batched frame, ms per frame (median / p99)')
+    print(f'{"answer":34s}' + ''.join(f'{p:>20s}' for p in PARTS))
+    for model_dir in models:
+        for scoring in scorings:
+            base = np.concatenate(results[(model_dir, scoring, counts[0])])[:, -1]
+            for count in counts:
+                ms = np.concatenate(results[(model_dir, scoring, count)]) * 1e3
+                cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} '
+                                for c in ms.T)
+                name = (f'{count or "full"} components, self-scoring '
+                        f'{"on" if scoring else "off"}')
+                print(f'{name:34s}{cells}')
+                frame = ms[:, -1] / 1e3
+                print(f'{"":34s}frame / {counts[0] or "full"} components: median '
+                      f'{np.median(frame) / np.median(base):.3f}x, p99 '
+                      f'{np.percentile(frame, 99) / np.percentile(base, 99):.3f}x')
+    return 0
 
 
 def main() -> int:
@@ -126,10 +168,16 @@ def main() -> int:
                         help='model folder (repeat to compare; default: the shipped model)')
     parser.add_argument('--coasting', type=float, default=0.0, metavar='SHARE',
                         help='also measure frames that miss this share of the tracks')
+    parser.add_argument('--answer-components', default=None, metavar='N[,N...]',
+                        help='instead: the batched frame answering at most N Gaussians per '
+                             'step (0: the full mixture), each N on the same frames')
     args = parser.parse_args()
     torch.set_num_threads(args.torch_threads)
     models = args.model or [None]
     scorings = {'on': [True], 'off': [False], 'both': [True, False]}[args.self_scoring]
+    if args.answer_components is not None:
+        counts = [int(n) for n in args.answer_components.split(',')]
+        return _compare_answers(args, models, scorings, counts)
     results: dict[tuple[str | None, bool, bool], list[np.ndarray]] = {}
     coasting: dict[tuple[str | None, bool], list[np.ndarray]] = {}
     for _ in range(2):  # interleaved: drift hits every variant alike

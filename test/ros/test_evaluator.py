@@ -98,7 +98,8 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     """Live metrics equal offline ones: the node's Kalman filter; a model that reads the
     image position from the camera info the evaluator republishes from the bag (as it is,
     self-scoring off); and a model self-scored against the filter, as the node runs it by
-    default (offline, the same tracks are replayed frame by frame in the same order)."""
+    default (offline, the same tracks are replayed frame by frame in the same order), its
+    answers reduced to 2 components (``tracker.answer_components``) on both sides."""
     bag = tmp_path / 'bag'
     convert(real_sequences, bag, ConvertConfig())
     out = tmp_path / 'live'
@@ -106,8 +107,11 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
                  _small_model(tmp_path / 'model', position_input=model == 'rnn_mdn_position'))
     self_scored = model == 'rnn_mdn_self_scored'
     name = 'rnn_mdn' if model_dir else 'kalman_cv'
+    # the self-scored answer (2 + 1 components) is reduced to 2: offline must reduce alike
+    answer = ['tracker.answer_components:=2'] if self_scored else []
     predictor = _predictor(dds_env, model_dir,
-                           f'tracker.self_scoring:={"true" if self_scored else "false"}')
+                           f'tracker.self_scoring:={"true" if self_scored else "false"}',
+                           *answer)
     try:
         evaluator = subprocess.run(_evaluator_argv(bag, out, f'model:={name}'), env=dds_env,
                                    capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
@@ -130,7 +134,7 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
         from uav_predict.self_scoring.offline import SelfScoredModel
 
         kalman = FallbackPredictor(None, horizon=offline.horizon).fallback
-        self_scored_model = SelfScoredModel(offline, kalman)
+        self_scored_model = SelfScoredModel(offline, kalman, answer_components=2)
         scoring = self_scored_model.new_scoring()
         prediction = self_scored_model.predict_windows(sequences, windows, scoring).prediction
         own = [self_score_line(name, score.camera, score.summary())

@@ -79,7 +79,10 @@ def reduce_mixture(prediction: Prediction, components: int) -> Prediction:
 #: of its ``weighted`` (the cost's inputs) the same weight and mean, then ``w P`` (uu, uv, vv)
 #: and ``w log det P``.
 _W, _MU, _MV, _UU, _UV, _VV = range(6)
-_WUU, _WUV, _WVV, _WLD = range(3, 7)
+_MEAN, _COV = slice(1, 3), slice(3, 6)
+_WLD = 6
+#: The factors of the spread ``d d^T`` (uu, uv, vv) from ``d = (du, dv)``.
+_LEFT, _RIGHT = np.array([0, 0, 1]), np.array([0, 1, 1])
 #: Mixtures reduced together at most: the cost temporaries (``[K, M]`` float32) then stay
 #: within about 100 kB, below the allocator's threshold for fresh pages (beyond it every
 #: temporary costs page faults, several times the arithmetic).
@@ -104,8 +107,7 @@ class _Mixtures:
         p[_UU], p[_VV] = cov[..., 0, 0].T, cov[..., 1, 1].T
         np.add(cov[..., 0, 1].T, cov[..., 1, 0].T, out=p[_UV])
         p[_UV] *= 0.5  # (exact for a symmetric input)
-        self.weighted = np.empty((7, K, M), dtype=np.float32)
-        self.weighted[:] = _weighted(p)
+        self.weighted = _weighted(p)
         self.active = p[_W] > 0
         first, second = np.triu_indices(K, 1)
         self.first, self.second = first, second
@@ -113,7 +115,13 @@ class _Mixtures:
         self.pair[first, second] = self.pair[second, first] = np.arange(first.size)
         self.cost = np.empty((M, first.size + 1), dtype=np.float32)
         self.cost[:, -1] = np.inf
-        c, start = self.weighted, 0
+        c = self.weighted
+        if first.size * M <= _CHUNK_ELEMENTS:  # few mixtures: every pair in one go
+            pairs = _merge_cost(c[:, first], c[:, second])
+            pairs[~(self.active[first] & self.active[second])] = np.inf
+            self.cost[:, :-1] = pairs.T
+            return
+        start = 0
         for k in range(K - 1):  # one component against the later ones: a block of pairs
             block = _merge_cost(c[:, k:k + 1], c[:, k + 1:])  # [K - 1 - k, M]
             block[~(self.active[k] & self.active[k + 1:])] = np.inf
@@ -134,26 +142,23 @@ class _Mixtures:
         one, two = params.take(at_i, axis=1), params.take(at_j, axis=1)  # [6, R]
         total = one[_W] + two[_W]
         b = two[_W] / total
-        ab = (one[_W] / total) * b
-        du, dv = two[_MU] - one[_MU], two[_MV] - one[_MV]
-        merged = one  # written as moves from the first: identical ones merge exactly
-        merged[_UU] += b * (two[_UU] - one[_UU]) + ab * du * du
-        merged[_UV] += b * (two[_UV] - one[_UV]) + ab * du * dv
-        merged[_VV] += b * (two[_VV] - one[_VV]) + ab * dv * dv
-        merged[_MU] += b * du
-        merged[_MV] += b * dv
-        merged[_W] = total
-        params[:, at_i] = merged
+        d = two[_MEAN] - one[_MEAN]
+        # written as moves from the first: identical components merge exactly
+        one[_COV] += b * (two[_COV] - one[_COV]) + ((one[_W] / total) * b) * (
+            d[_LEFT] * d[_RIGHT])
+        one[_MEAN] += b * d
+        one[_W] = total
+        params[:, at_i] = one
         params[_W, at_j] = 0.0
         self.active.reshape(-1)[at_j] = False
-        cost_in = _weighted(merged).astype(np.float32)
-        self.weighted.reshape(7, K * M)[:, at_i] = cost_in
-        new = _merge_cost(cost_in[:, None], self.weighted[:, :, block])  # [K, R]
+        merged = _weighted(one)
+        self.weighted.reshape(7, K * M)[:, at_i] = merged
+        new = _merge_cost(merged[:, None], self.weighted[:, :, block])  # [K, R]
         new[~self.active[:, block]] = np.inf
-        new[i, np.arange(rows.size)] = np.inf
         width = self.cost.shape[1]
         cost = self.cost.reshape(-1)
         cost[(rows * width + self.pair[:, i]).ravel()] = new.ravel()
+        cost[rows * width + width - 1] = np.inf  # (the merged one with itself, just written)
         cost[(rows * width + self.pair[:, j]).ravel()] = np.inf
 
     def compacted(self, components: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -170,10 +175,13 @@ class _Mixtures:
 
 
 def _weighted(p: np.ndarray) -> np.ndarray:
-    """The cost inputs ``[7, ...]`` of the params ``p [6, ...]``."""
+    """The float32 cost inputs ``[7, ...]`` of the params ``p [6, ...]``."""
+    out = np.empty((7, *p.shape[1:]), dtype=np.float32)
+    out[:_UU] = p[:_UU]
+    out[_COV] = p[_W] * p[_COV]
     det = p[_UU] * p[_VV] - p[_UV] * p[_UV]
-    return np.stack([p[_W], p[_MU], p[_MV], p[_W] * p[_UU], p[_W] * p[_UV], p[_W] * p[_VV],
-                     p[_W] * np.log(np.maximum(det, _TINY_DET))])
+    out[_WLD] = p[_W] * np.log(np.maximum(det, _TINY_DET))
+    return out
 
 
 def _merge_cost(one: np.ndarray, other: np.ndarray) -> np.ndarray:
@@ -185,10 +193,7 @@ def _merge_cost(one: np.ndarray, other: np.ndarray) -> np.ndarray:
     total = one[_W] + other[_W]
     with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
         c = (one[_W] * other[_W]) / total
-        du, dv = other[_MU] - one[_MU], other[_MV] - one[_MV]
-        cdu = c * du
-        quu = (one[_WUU] + other[_WUU]) + cdu * du
-        quv = (one[_WUV] + other[_WUV]) + cdu * dv
-        qvv = (one[_WVV] + other[_WVV]) + (c * dv) * dv
-        det = np.maximum(quu * qvv - quv * quv, _TINY_DET32) / (total * total)
+        d = other[_MEAN] - one[_MEAN]
+        q = (one[_COV] + other[_COV]) + c * (d[_LEFT] * d[_RIGHT])
+        det = np.maximum(q[0] * q[2] - q[1] * q[1], _TINY_DET32) / (total * total)
         return total * np.log(det) - (one[_WLD] + other[_WLD])
