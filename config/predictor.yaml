@@ -80,5 +80,6 @@ predictor:
       max_coast_frames: 12
       # Most Gaussians per step of each answered forecast: a larger mixture (the model's
       # ensemble and the filter) is reduced by moment-preserving merging (Runnalls'; each
-      # step's mean and covariance are kept); 0: the full mixture.
-      answer_components: 3
+      # step's mean and covariance are kept); 0 (default): the full mixture. 3 gives a
+      # quarter of the bytes but makes the frame ~1.5-1.7x slower at 100 tracks.
+      answer_components: 0

@@ -63,7 +63,8 @@ class TrackerConfig:
             mixture (the model's ensemble and the filter, 13 for the shipped model) is
             reduced by Runnalls' moment-preserving merging, which keeps each step's mean
             and covariance (:mod:`uav_predict.predictors.mixture_reduction`); 0: the full
-            mixture. Self-scoring scores the full mixtures either way.
+            mixture (the default: the reduction costs more CPU time than it saves).
+            Self-scoring scores the full mixtures either way.
 
     Ranges (``ros2 param describe`` shows them): ``max_gap_s`` and ``track_timeout_s`` in
     (0, :data:`MAX_SECONDS`], ``history`` 1..:data:`MAX_HISTORY`, ``max_tracks``

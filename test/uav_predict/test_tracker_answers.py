@@ -77,7 +77,8 @@ def test_the_count_can_change_while_running() -> None:
             tracker.reconfigure(TrackerConfig(answer_components=1))
         batches = tracker.step_frame('/det', (f + 1) * FRAME_NS, 'cam', keys, uv)
         counts.append({b.prediction.components for b in batches if not b.fallback})
-    assert counts[9] == {3} and counts[10] == {1}  # default 3, then 1 (model + filter: 5)
+    # the default: the full mixture (the model's 4 and the filter), then 1
+    assert counts[9] == {5} and counts[10] == {1}
 
 
 @pytest.mark.parametrize('value', [-1, 101, 2.5, True, '3'])

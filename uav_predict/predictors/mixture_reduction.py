@@ -25,8 +25,10 @@ import numpy as np
 
 from uav_predict.predictors.base import Prediction
 
-#: Components per step of a published forecast by default (``answer_components``).
-DEFAULT_ANSWER_COMPONENTS = 3
+#: Components per step of a published forecast by default (``answer_components``): the full
+#: mixture, since the reduction of a 100-track frame costs more CPU time than the smaller
+#: answer saves (docs/ROS_INTERFACE.md, "Measured effect of compact answers").
+DEFAULT_ANSWER_COMPONENTS = 0
 #: ``answer_components`` value that keeps the full mixture.
 FULL_MIXTURE = 0
 #: Largest ``answer_components`` accepted (a bound for the parameter's range).
