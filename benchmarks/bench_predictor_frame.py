@@ -57,7 +57,7 @@ from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.tracker import Tracker, TrackerConfig
 
 #: Self-scoring with the fallback filter alone on the classical side (``--classical both``)
-FILTER_ONLY = SelfScoringConfig(classical=(), context_edges=())
+FILTER_ONLY = SelfScoringConfig.filter_alone()
 
 TOPIC = '/bench/detections'
 _REDUCE = tracker_forecasts.reduce_mixture

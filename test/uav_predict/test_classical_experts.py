@@ -110,7 +110,7 @@ def test_the_classical_share_goes_per_context_to_the_expert_that_is_right() -> N
     assert shares[0, last_point] < 0.05  # straight: never
     # pooled into one context, one winner serves both kinds of track worse
     _, pooled, _ = _replay(tracks, SelfScoringConfig(context_edges=()))
-    _, alone, _ = _replay(tracks, SelfScoringConfig(classical=(), context_edges=()))
+    _, alone, _ = _replay(tracks, SelfScoringConfig.filter_alone())
     assert _fde(made, future) < min(_fde(pooled, future), _fde(alone, future))
     scores = scoring.camera_scores()[0]
     assert scores.fde_px['classical'] < scores.fde_px['filter']
@@ -121,8 +121,7 @@ def test_the_fallback_filters_own_score_does_not_depend_on_the_bank() -> None:
     tracks = [_line(80, (2.0, 1.0), 1.0, rng) for _ in range(4)]
     config = dict(camera_half_life=1e12)
     with_bank = _replay(tracks, SelfScoringConfig(**config))[0].camera_scores()[0]
-    alone = _replay(tracks, SelfScoringConfig(classical=(), context_edges=(),
-                                              **config))[0].camera_scores()[0]
+    alone = _replay(tracks, SelfScoringConfig.filter_alone(**config))[0].camera_scores()[0]
     assert with_bank.fde_px['filter'] == pytest.approx(alone.fde_px['filter'], rel=1e-12)
     assert 'classical' not in alone.fde_px
 

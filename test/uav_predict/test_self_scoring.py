@@ -33,7 +33,7 @@ HORIZON = 12
 
 def _filter_only(**fields) -> SelfScoringConfig:
     """Settings with the filter alone on the classical side, one context per camera."""
-    return SelfScoringConfig(classical=(), context_edges=(), **fields)
+    return SelfScoringConfig.filter_alone(**fields)
 
 
 def self_scored_windows(*args, config: SelfScoringConfig | None = None, **kwargs) -> Prediction:

@@ -62,6 +62,12 @@ class SelfScoringConfig:
     context_edges: tuple[float, ...] = (1.0, 3.0, 8.0)
     classical_sharpness: float = 0.1
 
+    @staticmethod
+    def filter_alone(**fields: object) -> SelfScoringConfig:
+        """Settings with the fallback filter alone on the classical side and one context per
+        camera (the scheme of model against filter), other fields as given."""
+        return SelfScoringConfig(classical=(), context_edges=(), **fields)  # type: ignore[arg-type]
+
     def __post_init__(self) -> None:
         for name in ('camera_half_life', 'track_half_life', 'sharpness', 'point_sharpness',
                      'eps_px', 'calibration_rate', 'classical_sharpness'):
