@@ -198,7 +198,7 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
         from_model: np.ndarray | None
         if isinstance(predictor, SelfScoredModel):
             assert tracks is not None
-            made, scores = _self_scored(predictor, tracks, windows, misses, gaps)
+            made, scores = _self_scored(predictor, tracks, windows, misses, gaps, progress)
             prediction, from_model = made.prediction, made.from_model
             if self_scores is not None:
                 self_scores[predictor.name] = scores
@@ -244,12 +244,12 @@ def _replayed_inputs(predictors: Sequence[Predictor | SelfScoredModel], windows:
 
 
 def _self_scored(predictor: SelfScoredModel, tracks: Sequence[Any], windows: Windows,
-                 misses: Misses | None, gaps: list[RealGap]
+                 misses: Misses | None, gaps: list[RealGap], progress: bool
                  ) -> tuple[ScoredForecasts, list[CameraScore]]:
     """The self-scored replay's forecasts (at the real ``gaps`` too) and its own measure."""
     scoring = predictor.new_scoring()
     made = predictor.predict_windows(tracks, windows, scoring, misses,
-                                     [(g.sequence, g.last_missed) for g in gaps])
+                                     [(g.sequence, g.last_missed) for g in gaps], progress)
     return made, scoring.camera_scores()
 
 

@@ -5,11 +5,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from uav_predict.data.misses import Misses
 from uav_predict.data.stream import TrackStream, replay_track
@@ -31,6 +32,10 @@ from uav_predict.track_types import TrackerConfig
 #: so a live replay pools its evidence under the same name).
 OFFLINE_CAMERA = 'camera_optical_frame'
 
+#: Model forecasts computed together before they are scored (consecutive tracks, about this
+#: many windows: a few thousand per model call, and a bound on the memory they hold).
+CHUNK_FORECASTS = 4096
+
 
 def self_scored_windows(tracks: Sequence[Any], windows: Windows, model: Predictor,
                         kalman: Predictor, *, config: SelfScoringConfig | None = None,
@@ -49,14 +54,17 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
                           scoring: SelfScoring | None = None,
                           misses: Misses | None = None,
                           tracker: TrackerConfig | None = None,
-                          also_at: Sequence[tuple[str, int]] = ()) -> ScoredForecasts:
+                          also_at: Sequence[tuple[str, int]] = (),
+                          progress: bool = False) -> ScoredForecasts:
     """The forecasts the online predictor makes for ``windows``, self-scored, offline.
 
     Every frame of every track is replayed in order, as the predictor node sees it (one
     camera, tracks one after another; :func:`~uav_predict.data.stream.replay_track` says when
-    a track coasts, ends and which forecasts the model makes): both experts' forecasts of a
-    track are computed in one batch (they do not depend on the scoring state), then
-    :class:`SelfScoring` scores and combines them in frame order.
+    a track coasts, ends and which forecasts the model makes). The experts' forecasts do not
+    depend on the scoring state: those of consecutive tracks are computed first, in large
+    batches (:data:`CHUNK_FORECASTS` model forecasts at a time), then :class:`SelfScoring`
+    scores and combines them one frame at a time, in the same order as the node. So the
+    forecasts do not depend on the chunking: they equal a frame-by-frame replay.
 
     Args:
         tracks: What ``windows`` were cut from, in the same order (annotated sequences,
@@ -73,6 +81,7 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
         tracker: The tracker settings replayed (history, ``max_coast_frames``).
         also_at: ``(sequence, frame)`` pairs whose forecasts are returned too
             (:attr:`ScoredForecasts.also`).
+        progress: A progress bar over the replayed frames, on stderr (only on a terminal).
 
     Returns:
         ``[W]`` forecasts, one per window, made at its last observed frame, and which of
@@ -83,25 +92,97 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
     """
     scoring = scoring if scoring is not None else new_scoring(model, config)
     settings = tracker or TrackerConfig()
-    T = model.min_observations
-    base = max(settings.history, T)
     out = _Collected(_window_ends(windows), {(str(n), int(t)): i for i, (n, t)
                                              in enumerate(also_at)}, len(windows))
+    replays = [_replayed(item, position, misses, settings, model)
+               for position, item in enumerate(tracks)]
     track_id = 0
-    for position, item in enumerate(tracks):
-        name, track_px, frames = track_and_frame(item, position)
-        if misses is not None:
-            track_px = misses.apply(name, track_px)
-        stream = replay_track(track_px, model_frames=T, base=base,
-                              max_coast=settings.max_coast_frames,
-                              model_reads_gaps=reads_gaps(model))
-        ready = np.flatnonzero(stream.ready)
-        experts = (_expert_forecasts(stream.windows(track_px, ready), frames, model, kalman)
-                   if ready.size else None)
-        track_id = _score_track(scoring, camera, name, track_px, stream, experts, kalman, out,
-                                track_id)
+    with tqdm(total=sum(r.stream.frame.size for r in replays), desc='self-scoring',
+              unit='frame', leave=False, disable=True if not progress else None) as bar:
+        for chunk in _chunks(replays, CHUNK_FORECASTS):
+            for replay, experts in zip(chunk, _chunk_forecasts(chunk, model, kalman),
+                                       strict=True):
+                track_id = _score_track(scoring, camera, replay, experts, kalman, out,
+                                        track_id)
+                bar.update(replay.stream.frame.size)
     return ScoredForecasts(_stacked(out.found), out.from_model,
                            _stacked(out.also) if out.also else None)
+
+
+@dataclass(frozen=True)
+class _Replay:
+    """One track as the tracker replays it (misses hidden) and the frames the model
+    forecasts (``ready``: indices into ``stream.frame``)."""
+
+    name: str
+    track_px: np.ndarray
+    frames: ImageFrames | None
+    stream: TrackStream
+    ready: np.ndarray
+
+
+def _replayed(item: Any, position: int, misses: Misses | None, settings: TrackerConfig,
+              model: Predictor) -> _Replay:
+    """:func:`~uav_predict.data.stream.replay_track` of one of the tracks."""
+    name, track_px, frames = track_and_frame(item, position)
+    if misses is not None:
+        track_px = misses.apply(name, track_px)
+    T = model.min_observations
+    stream = replay_track(track_px, model_frames=T, base=max(settings.history, T),
+                          max_coast=settings.max_coast_frames,
+                          model_reads_gaps=reads_gaps(model))
+    return _Replay(name, track_px, frames, stream, np.flatnonzero(stream.ready))
+
+
+def _chunks(replays: Sequence[_Replay], size: int) -> Iterator[list[_Replay]]:
+    """Consecutive tracks, as few as make ``size`` model forecasts (the last chunk fewer)."""
+    chunk: list[_Replay] = []
+    count = 0
+    for replay in replays:
+        chunk.append(replay)
+        count += replay.ready.size
+        if count >= size:
+            yield chunk
+            chunk, count = [], 0
+    if chunk:
+        yield chunk
+
+
+def _chunk_forecasts(chunk: Sequence[_Replay], model: Predictor, kalman: Predictor
+                     ) -> list[tuple[Prediction, Prediction] | None]:
+    """Every forecast of the tracks of ``chunk`` that does not depend on the scoring state
+    (per track: the model's and the filter's of its ``ready`` windows, None without any),
+    in batches: one :func:`_expert_forecasts` per window width, on the windows of all the
+    tracks of that width (a track's windows are as wide as its widest one)."""
+    windows = [r.stream.windows(r.track_px, r.ready) if r.ready.size else None
+               for r in chunk]
+    groups: dict[tuple[int, bool], list[int]] = {}
+    for i, (replay, batch) in enumerate(zip(chunk, windows, strict=True)):
+        if batch is not None:
+            groups.setdefault((batch.shape[1], replay.frames is None), []).append(i)
+    made: list[tuple[Prediction, Prediction] | None] = [None] * len(chunk)
+    for members in groups.values():
+        sizes = [r.ready.size for r in (chunk[i] for i in members)]
+        frames = _joined_frames([chunk[i].frames for i in members], sizes)
+        joined = _expert_forecasts(np.concatenate([windows[i] for i in members]), frames,
+                                   model, kalman, np.cumsum(sizes)[:-1])
+        ends = np.cumsum([0, *sizes])
+        for i, start, end in zip(members, ends[:-1], ends[1:], strict=True):
+            part = slice(int(start), int(end))
+            made[i] = (joined[0].select(part), joined[1].select(part))
+    return made
+
+
+def _joined_frames(frames: Sequence[ImageFrames | None], sizes: Sequence[int]
+                   ) -> ImageFrames | None:
+    """The image frames of the rows of tracks of ``sizes`` windows each (None: unknown)."""
+    if any(f is None for f in frames):
+        return None
+    known = [f for f in frames if f is not None]
+    return ImageFrames(np.concatenate([np.repeat(f.centre_px, n, axis=0)
+                                       for f, n in zip(known, sizes, strict=True)]),
+                       np.concatenate([np.repeat(f.width_px, n)
+                                       for f, n in zip(known, sizes, strict=True)]))
 
 
 class _Collected:
@@ -116,11 +197,12 @@ class _Collected:
         self.from_model = np.zeros(windows, dtype=bool)
 
 
-def _score_track(scoring: SelfScoring, camera: str, name: str, track_px: np.ndarray,
-                 stream: TrackStream, experts: tuple[Prediction, Prediction] | None,
-                 kalman: Predictor, out: _Collected, last_id: int) -> int:
+def _score_track(scoring: SelfScoring, camera: str, replay: _Replay,
+                 experts: tuple[Prediction, Prediction] | None, kalman: Predictor,
+                 out: _Collected, last_id: int) -> int:
     """Replay one track's frames through ``scoring`` (the tracks the replay starts get ids
     after ``last_id``), keeping the wanted forecasts in ``out``; returns the last id used."""
+    name, track_px, stream = replay.name, replay.track_px, replay.stream
     slot = np.full(stream.frame.size, -1, dtype=np.int64)
     slot[np.flatnonzero(stream.ready)] = np.arange(int(stream.ready.sum()))
     track_id, segment = last_id, -1
@@ -172,14 +254,22 @@ def _window_ends(windows: Windows) -> dict[tuple[str, int], int]:
                                                   windows.start_frame.tolist(), strict=True))}
 
 
-def _expert_forecasts(batch: np.ndarray, frames: ImageFrames | None,
-                      model: Predictor, kalman: Predictor) -> tuple[Prediction, Prediction]:
-    """The model's and the filter's forecasts of the windows ``batch [M, width, 2]`` px
-    (one batch each)."""
-    made = (model.predict(batch, frames.select(np.zeros(batch.shape[0], np.int64)))
+def _expert_forecasts(batch: np.ndarray, frames: ImageFrames | None, model: Predictor,
+                      kalman: Predictor, splits: np.ndarray | None = None
+                      ) -> tuple[Prediction, Prediction]:
+    """The model's and the filter's forecasts of the windows ``batch [M, width, 2]`` px (of
+    several tracks: ``splits``, the rows where the next one starts; ``frames``: ``M`` rows).
+
+    The model forecasts them in one batch (its forecast of a window does not depend on the
+    windows batched with it); the filter each track's windows in one, as the replay always
+    has (its forecast is a matrix product, whose rounding depends on the batch's size).
+    """
+    made = (model.predict(batch, frames)
             if frames is not None and uses_image_position(model)
             else model.predict(batch))
-    return made, kalman.predict(batch)
+    parts = np.split(batch, splits) if splits is not None and splits.size else [batch]
+    filtered = [kalman.predict(part) for part in parts]
+    return made, filtered[0] if len(filtered) == 1 else stack_predictions(filtered)
 
 
 def _stacked(found: list[Prediction | None]) -> Prediction:
@@ -225,8 +315,9 @@ class SelfScoredModel:
     def predict_windows(self, tracks: Sequence[Any], windows: Windows,
                         scoring: SelfScoring | None = None,
                         misses: Misses | None = None,
-                        also_at: Sequence[tuple[str, int]] = ()) -> ScoredForecasts:
+                        also_at: Sequence[tuple[str, int]] = (),
+                        progress: bool = False) -> ScoredForecasts:
         """See :func:`self_scored_forecasts`."""
         return self_scored_forecasts(tracks, windows, self.model, self.kalman,
                                      config=self.config, scoring=scoring, misses=misses,
-                                     also_at=also_at)
+                                     also_at=also_at, progress=progress)
