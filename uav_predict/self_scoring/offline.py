@@ -63,8 +63,8 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
     a track coasts, ends and which forecasts the model makes). The experts' forecasts do not
     depend on the scoring state: those of consecutive tracks are computed first, in large
     batches (:data:`CHUNK_FORECASTS` model forecasts at a time), then :class:`SelfScoring`
-    scores and combines them one frame at a time, in the same order as the node. So the
-    forecasts do not depend on the chunking: they equal a frame-by-frame replay.
+    scores and combines them one frame at a time, in the same order as the node: the
+    forecasts are a frame-by-frame replay's (test_batched_replay.py).
 
     Args:
         tracks: What ``windows`` were cut from, in the same order (annotated sequences,
@@ -260,9 +260,12 @@ def _expert_forecasts(batch: np.ndarray, frames: ImageFrames | None, model: Pred
     """The model's and the filter's forecasts of the windows ``batch [M, width, 2]`` px (of
     several tracks: ``splits``, the rows where the next one starts; ``frames``: ``M`` rows).
 
-    The model forecasts them in one batch (its forecast of a window does not depend on the
-    windows batched with it); the filter each track's windows in one, as the replay always
-    has (its forecast is a matrix product, whose rounding depends on the batch's size).
+    The model forecasts them in one batch (the default model's forecasts of a track's
+    windows are bit for bit those it makes of them alone, checked on Anti-UAV410 val; only
+    ``B = 1`` rounds differently, at float32); the filter each track's windows in one, as
+    the replay always has (its forecast is a matrix product whose rounding, 1e-13 px,
+    depends on the batch's size: batched across tracks, the last digits of the metrics would
+    move).
     """
     made = (model.predict(batch, frames)
             if frames is not None and uses_image_position(model)
