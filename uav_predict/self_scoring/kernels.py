@@ -111,6 +111,14 @@ def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.nd
     order), that a call scores: at most ``budget`` per group, the next ones after those of
     the group's last call (round robin), and the groups' turns after it)``. ``turn``: where
     each group's turn is (any shape, indexed flat by the group)."""
+    if group.size <= budget:
+        return np.arange(group.size), turn
+    if group.min() == group.max():  # one group (one camera, one step): integer arithmetic
+        only, size = int(group[0]), group.size
+        flat = turn.reshape(-1).copy()
+        keep = (np.arange(size) - int(flat[only])) % size < budget
+        flat[only] = (int(flat[only]) + budget) % size
+        return np.flatnonzero(keep), flat.reshape(turn.shape)
     count = np.bincount(group)
     if count.max() <= budget:
         return np.arange(group.size), turn
@@ -226,6 +234,14 @@ def hdr_draws(turn: int, draws: int = HDR_DRAWS) -> np.ndarray:
 
 
 @functools.cache
+def _log_mass(draws: int) -> np.ndarray:
+    """``[draws]`` the log mass below each of :func:`outside_hdr`'s sorted draws."""
+    x = np.log((np.arange(draws) + 0.5) / draws)
+    x.flags.writeable = False  # (shared by every call)
+    return x
+
+
+@functools.cache
 def _spiral(draws: int) -> tuple[np.ndarray, np.ndarray]:
     """The radii and unturned angles of :func:`hdr_draws`."""
     i = np.arange(draws)
@@ -272,8 +288,9 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     dv *= dv
     dv *= (-0.5 * a / det)[..., None]
     term += dv  # -d2 / 2
-    with np.errstate(divide='ignore'):
-        term += (np.log(weight) - 0.5 * np.log(det))[..., None]
+    # (a weightless component's log weight is -inf; explicit where: cheaper than errstate)
+    log_weight = np.log(weight, out=np.full(weight.shape, -np.inf), where=weight > 0)
+    term += (log_weight - 0.5 * np.log(det))[..., None]
     peak = term.max(axis=1, keepdims=True)  # [D, 1, M]
     term -= peak
     np.exp(term, out=term)
@@ -282,14 +299,14 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     # (the j-th lowest holds the mass (j + 1/2) / S below it, exact for one Gaussian), the
     # truth's density placed among them in log mass, linearly (also exact for one Gaussian)
     drawn = np.sort(log_density[:, :-1].reshape(D, K, S), axis=2)
-    x = np.log((np.arange(S) + 0.5) / S)
+    x = _log_mass(S)
     truth_log = log_density[:, -1, None]  # [D, 1]
-    hi = np.clip(np.count_nonzero(drawn < truth_log[..., None], axis=2), 1, S - 1)  # [D, K]
+    hi = (drawn < truth_log[..., None]).sum(axis=2)  # [D, K], then clipped to 1 .. S - 1
+    np.minimum(np.maximum(hi, 1, out=hi), S - 1, out=hi)
     at = np.arange(D * K).reshape(D, K) * S + hi  # into the flat draws
     flat = drawn.reshape(-1)
     y0, y1 = flat[at - 1], flat[at]
-    with np.errstate(invalid='ignore', divide='ignore'):
-        slope = np.where(y1 > y0, (x[hi] - x[hi - 1]) / (y1 - y0), 0.0)
+    slope = np.divide(x[hi] - x[hi - 1], y1 - y0, out=np.zeros(hi.shape), where=y1 > y0)
     log_below = x[hi - 1] + (truth_log - y0) * slope
     below = (np.exp(np.minimum(log_below, 0.0)) * weight).sum(axis=1)
     return below <= 1.0 - level
