@@ -87,6 +87,7 @@ class Recalibration:
         self._tail = np.zeros((0, N, 2))
         self._hdr_turn = np.zeros(0, dtype=np.int64)  # whose turn for the region test
         self._hdr_calls = 0  # turns the region test's draws
+        self._tails: np.ndarray | None = None  # :meth:`_tail_table` until the tails change
 
     def add_camera(self) -> None:
         """Room for one more camera, uncalibrated."""
@@ -98,6 +99,7 @@ class Recalibration:
         self._matured = np.vstack([self._matured, np.zeros((1, N), dtype=np.int64)])
         self._tail = np.vstack([self._tail, np.zeros((1, N, 2))])
         self._hdr_turn = np.append(self._hdr_turn, 0)
+        self._tails = None
 
     def scales(self, cams: np.ndarray) -> np.ndarray:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
@@ -119,17 +121,24 @@ class Recalibration:
         core = self._log_quantile
         log_q = np.stack([core, self._log_quantile_filter, core + self._log_tail_spread],
                          axis=-1)
-        scale = np.clip(np.exp(log_q) / CHI2_2SIGMA, *c.scale_bounds)
+        low, high = c.scale_bounds  # (minimum of maximum: np.clip's values, fewer calls)
+        scale = np.minimum(np.maximum(np.exp(log_q) / CHI2_2SIGMA, low), high)
         return np.where(self._matured[:, :, None] >= c.min_calibration, scale, 1.0)
 
     def _tail_table(self) -> np.ndarray:
-        """:meth:`tail_factors` of every camera, ``[C, N]``."""
-        c = self.config
-        if not c.recalibrate:
-            return np.ones(self._matured.shape)
-        factor = np.clip((self._tail[..., 0] + 1e-3) / (self._tail[..., 1] + 1e-3),
-                         *c.scale_bounds)
-        return np.where(self._matured >= c.min_calibration, factor, 1.0)
+        """:meth:`tail_factors` of every camera, ``[C, N]`` (kept until the tails' counts
+        change: the region test and the next forecast read the same one; read only)."""
+        if self._tails is None:
+            c = self.config
+            if not c.recalibrate:
+                self._tails = np.ones(self._matured.shape)
+            else:
+                low, high = c.scale_bounds
+                factor = np.minimum(np.maximum(
+                    (self._tail[..., 0] + 1e-3) / (self._tail[..., 1] + 1e-3), low), high)
+                self._tails = np.where(self._matured >= c.min_calibration, factor, 1.0)
+            self._tails.flags.writeable = False
+        return self._tails
 
     def score(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np.ndarray,
               filter_index: int, k: np.ndarray, cam: np.ndarray) -> None:
@@ -144,6 +153,7 @@ class Recalibration:
     def _score_experts(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
                        weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray) -> None:
         C, N, rate = self._matured.shape[0], self.horizon, self.config.calibration_rate
+        self._tails = None  # the tails' counts and the matured counts change below
         weight = weight.copy()  # the model's mixture alone
         weight[:, fi] = 0.0
         weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
