@@ -194,10 +194,14 @@ def discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
         only = int(groups[0])
         state[only] = state[only] * powers[V] + powers[V - 1::-1] @ values
         return
+    n = np.bincount(groups, minlength=count)
+    if n.max() == 1:  # one value per group (one track's steps): the same sums, fewer calls
+        state += 0.0  # (as the sums below: a group without values adds +0.0)
+        state[groups] = state[groups] * powers[1] + (0.0 + values)
+        return
     order = slice(None) if ordered else np.argsort(groups, kind='stable')
     g = groups[order]
     first = np.searchsorted(g, np.arange(count))
-    n = np.bincount(groups, minlength=count)
     weight = powers[n[g] - 1 - (np.arange(V) - first[g])]  # (by the rank within its group)
     columns = [state] if values.ndim == 1 else [state[:, m] for m in range(values.shape[1])]
     ordered_values = values[order].reshape(V, -1)
