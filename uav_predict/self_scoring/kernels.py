@@ -293,7 +293,7 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     dv *= (-0.5 * a / det)[..., None]
     term += dv  # -d2 / 2
     # (a weightless component's log weight is -inf; explicit where: cheaper than errstate)
-    log_weight = np.log(weight, out=np.full(weight.shape, -np.inf), where=weight > 0)
+    log_weight = np.log(weight, out=np.full(weight.shape, -np.inf), where=weight != 0)
     term += (log_weight - 0.5 * np.log(det))[..., None]
     peak = term.max(axis=1, keepdims=True)  # [D, 1, M]
     term -= peak
