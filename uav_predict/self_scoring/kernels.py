@@ -314,3 +314,10 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     log_below = x[hi - 1] + (truth_log - y0) * slope
     below = (np.exp(np.minimum(log_below, 0.0)) * weight).sum(axis=1)
     return below <= 1.0 - level
+
+
+def classical_weight(weights: np.ndarray) -> np.ndarray:
+    """``[B]`` the classical forecast's weight, the rest of the model experts' ``weights [B,
+    E]``: never negative (where the model's weight saturates they can sum to 1 + 1 ulp, and a
+    weight of -2e-16 has a NaN log)."""
+    return np.maximum(1.0 - weights.sum(axis=1), 0.0)

@@ -20,6 +20,7 @@ from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
 from uav_predict.self_scoring.classical import ClassicalPool, merged_gaussian
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import (
+    classical_weight,
     component_scales,
     discounted,
     expert_points,
@@ -36,13 +37,6 @@ from uav_predict.self_scoring.rounds import RoundsMixin
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
-
-
-def _filter_weight(weights: np.ndarray) -> np.ndarray:
-    """``[B]`` the filter's weight, the rest of the model experts' ``weights [B, E]``: never
-    negative (where the model's weight saturates they can sum to 1 + 1 ulp, and a weight of
-    -2e-16 has a NaN log)."""
-    return np.maximum(1.0 - weights.sum(axis=1), 0.0)
 
 
 class SelfScoring(RoundsMixin):
@@ -349,7 +343,8 @@ class SelfScoring(RoundsMixin):
                 at = at[kept]
                 self._calibration.score(
                     truth[kept], flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at],
-                    flat_steps(self._weight_all)[at], self._filter_index, k[kept], keys[kept])
+                    flat_steps(self._weight_all)[at], self._filter_index, k[kept], keys[kept],
+                    keys[kept] // self._contexts)  # (the region tests' budget per camera)
 
     def _score_final_steps(self, errors: np.ndarray, k: np.ndarray, cam: np.ndarray,
                            cameras: int) -> None:
@@ -457,13 +452,13 @@ class SelfScoring(RoundsMixin):
         share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
                  else weights[:, None, self._component_expert])  # [B, 1, K]
         weight = np.concatenate(
-            [own * share, kalman.weight * _filter_weight(weights)[:, None, None]], axis=2)
+            [own * share, kalman.weight * classical_weight(weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
         filter_point = kalman.point_px()  # [B, N, 2]
         if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
             gentle = self._weights(cams, rows, keys, c.point_sharpness)  # [B, E]
             point = (weighted_mean(gentle[:, None], points)
-                     + _filter_weight(gentle)[:, None, None] * filter_point)
+                     + classical_weight(gentle)[:, None, None] * filter_point)
         else:
             point = weighted_mean(weight, mean)  # the mixture's mean
         return weight, mean, points, filter_point, point

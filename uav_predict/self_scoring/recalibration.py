@@ -141,12 +141,16 @@ class Recalibration:
         return self._tails
 
     def score(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np.ndarray,
-              filter_index: int, k: np.ndarray, cam: np.ndarray) -> None:
+              filter_index: int, k: np.ndarray, cam: np.ndarray,
+              budget_group: np.ndarray | None = None) -> None:
         """Score ``D`` matured steps: ``truth [D, 2]`` against the unscaled blends they
         mature (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``, ``weight [D, K]``, the filter's
-        component at ``filter_index``), of step ``k`` and camera ``cam`` (``[D]`` each)."""
+        component at ``filter_index``), of step ``k`` and camera ``cam`` (``[D]`` each;
+        ``budget_group``: what shares one ``hdr_per_call`` budget, default ``cam``: e.g. a
+        camera's several calibration units, so that they cost what one does)."""
         self._score_experts(truth, mean, cov, weight, filter_index, k, cam)
-        turns, self._hdr_turn = round_robin(cam, self.config.hdr_per_call, self._hdr_turn)
+        turns, self._hdr_turn = round_robin(cam if budget_group is None else budget_group,
+                                            self.config.hdr_per_call, self._hdr_turn)
         self._score_blend(truth[turns], mean[turns], cov[turns], weight[turns], filter_index,
                           k[turns], cam[turns])
 
