@@ -98,8 +98,11 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
     """Live metrics equal offline ones: the node's Kalman filter; a model that reads the
     image position from the camera info the evaluator republishes from the bag (as it is,
     self-scoring off); and a model self-scored against the filter, as the node runs it by
-    default (offline, the same tracks are replayed frame by frame in the same order), its
-    answers reduced to 2 components (``tracker.answer_components``) on both sides."""
+    default (offline, the same tracks are replayed frame by frame in the same order), full
+    mixtures answered (``tracker.answer_components`` 0, the default). (Reduced answers are
+    not compared here: which pair Runnalls' merge takes can flip between near-equal costs on
+    the float32 noise of a batch of one against a batch of many, and with it a window at the
+    edge of a calibration bin; test_tracker_answers.py checks the reduction itself.)"""
     bag = tmp_path / 'bag'
     convert(real_sequences, bag, ConvertConfig())
     out = tmp_path / 'live'
@@ -107,8 +110,7 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
                  _small_model(tmp_path / 'model', position_input=model == 'rnn_mdn_position'))
     self_scored = model == 'rnn_mdn_self_scored'
     name = 'rnn_mdn' if model_dir else 'kalman_cv'
-    # the self-scored answer (2 + 1 components) is reduced to 2: offline must reduce alike
-    answer = ['tracker.answer_components:=2'] if self_scored else []
+    answer = ['tracker.answer_components:=0'] if self_scored else []  # (the default)
     predictor = _predictor(dds_env, model_dir,
                            f'tracker.self_scoring:={"true" if self_scored else "false"}',
                            *answer)
@@ -134,7 +136,7 @@ def test_live_metrics_equal_offline(real_sequences: Path, tmp_path: Path,
         from uav_predict.self_scoring.offline import SelfScoredModel
 
         kalman = FallbackPredictor(None, horizon=offline.horizon).fallback
-        self_scored_model = SelfScoredModel(offline, kalman, answer_components=2)
+        self_scored_model = SelfScoredModel(offline, kalman, answer_components=0)
         scoring = self_scored_model.new_scoring()
         prediction = self_scored_model.predict_windows(sequences, windows, scoring).prediction
         own = [self_score_line(name, score.camera, score.summary())
