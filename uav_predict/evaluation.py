@@ -186,13 +186,7 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
     Raises:
         EvaluationError: On zero windows, no ``tracks`` where needed, unscorable predictions.
     """
-    if len(windows) == 0:
-        msg = 'no windows to evaluate (every track is shorter than a window)'
-        raise EvaluationError(msg)
-    if (misses is not None or any(isinstance(p, SelfScoredModel) for p in predictors)) \
-            and tracks is None:
-        msg = 'a self-scored model or --misses needs the tracks, not only windows'
-        raise EvaluationError(msg)
+    _check_inputs(predictors, windows, tracks, misses)
     rows: list[MetricRow] = []
     frames, keys = windows.frames(), windows.keys()
     online, gaps, at_gaps = _replayed_inputs(predictors, windows, tracks, misses,
@@ -223,6 +217,18 @@ def evaluate_predictors(predictors: Sequence[Predictor | SelfScoredModel], windo
         if predictions is not None:
             predictions[predictor.name] = prediction
     return rows
+
+
+def _check_inputs(predictors: Sequence[Predictor | SelfScoredModel], windows: Windows,
+                  tracks: Sequence[Any] | None, misses: Misses | None) -> None:
+    """Raise :class:`EvaluationError` on zero windows, or no ``tracks`` where needed."""
+    if len(windows) == 0:
+        msg = 'no windows to evaluate (every track is shorter than a window)'
+        raise EvaluationError(msg)
+    if (misses is not None or any(isinstance(p, SelfScoredModel) for p in predictors)) \
+            and tracks is None:
+        msg = 'a self-scored model or --misses needs the tracks, not only windows'
+        raise EvaluationError(msg)
 
 
 def _replayed_inputs(predictors: Sequence[Predictor | SelfScoredModel], windows: Windows,

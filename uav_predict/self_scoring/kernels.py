@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
+from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import weighted_mean
 
 #: A component belongs to a mixture's core when its weight is at least this share of the
@@ -321,3 +323,28 @@ def classical_weight(weights: np.ndarray) -> np.ndarray:
     E]``: never negative (where the model's weight saturates they can sum to 1 + 1 ulp, and a
     weight of -2e-16 has a NaN log)."""
     return np.maximum(1.0 - weights.sum(axis=1), 0.0)
+
+
+def expert_groups(component_expert: np.ndarray | None, expert_names: Sequence[str] | None
+                  ) -> tuple[np.ndarray | None, tuple[str, ...]]:
+    """``(component_expert as [K] ints, or None for one expert; a name per expert)``
+    (:class:`~uav_predict.self_scoring.online.SelfScoring`'s arguments, checked).
+
+    Raises:
+        UavPredictError: On experts not numbered ``0 .. E - 1``, or a name count that is
+            not ``E``.
+    """
+    groups = None
+    E = 1
+    if component_expert is not None:
+        groups = np.asarray(component_expert, dtype=np.int64)
+        E = int(groups.max()) + 1 if groups.size else 0
+        if groups.ndim != 1 or E < 1 or np.bincount(groups, minlength=E).min() == 0:
+            msg = f'component_expert must number the experts 0 .. E - 1, got {groups}'
+            raise UavPredictError(msg)
+    names = (tuple(expert_names) if expert_names is not None
+             else tuple(f'expert{e}' for e in range(E)))
+    if len(names) != E:
+        msg = f'{len(names)} expert names for {E} experts'
+        raise UavPredictError(msg)
+    return groups, names

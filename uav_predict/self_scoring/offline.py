@@ -74,8 +74,7 @@ def self_scored_forecasts(tracks: Sequence[Any], windows: Windows, model: Predic
         windows: The windows to return forecasts for.
         model: The learned model.
         kalman: The filter (``min_observations`` 1), also the fallback of short tracks.
-        config: Self-scoring settings.
-        camera: Camera name of every track.
+        config, camera: Self-scoring settings; the camera name of every track.
         scoring: The scoring state to run (default: a new one with ``config``), to read its
             :meth:`~uav_predict.self_scoring.online.SelfScoring.camera_scores` afterwards.
         misses: Detections hidden from the replay (never from the windows' truth).

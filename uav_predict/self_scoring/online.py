@@ -23,6 +23,7 @@ from uav_predict.self_scoring.kernels import (
     classical_weight,
     component_scales,
     discounted,
+    expert_groups,
     expert_points,
     flat_steps,
     recalibrated_blend,
@@ -65,22 +66,9 @@ class SelfScoring(RoundsMixin):
                  expert_names: Sequence[str] | None = None) -> None:
         self.horizon = N = int(horizon)
         self.config = c = config or SelfScoringConfig()
-        if component_expert is None:
-            self._component_expert: np.ndarray | None = None
-            self.experts = 1
-        else:
-            groups = np.asarray(component_expert, dtype=np.int64)
-            E = int(groups.max()) + 1 if groups.size else 0
-            if groups.ndim != 1 or E < 1 or np.bincount(groups, minlength=E).min() == 0:
-                msg = f'component_expert must number the experts 0 .. E - 1, got {groups}'
-                raise UavPredictError(msg)
-            self._component_expert = groups
-            self.experts = E
-        self.expert_names = (tuple(expert_names) if expert_names is not None
-                             else tuple(f'expert{e}' for e in range(self.experts)))
-        if len(self.expert_names) != self.experts:
-            msg = f'{len(self.expert_names)} expert names for {self.experts} experts'
-            raise UavPredictError(msg)
+        self._component_expert, self.expert_names = expert_groups(component_expert,
+                                                                  expert_names)
+        self.experts = len(self.expert_names)
         # [K, E] 1 where a component is the expert's: sums over experts are products with it
         self._one_hot = (None if self._component_expert is None
                          else np.eye(self.experts)[self._component_expert])
@@ -314,30 +302,13 @@ class SelfScoring(RoundsMixin):
         errors = np.hypot(points_at[..., 0] - truth[:, 0, None],
                           points_at[..., 1] - truth[:, 1, None])  # [D, 3 + E + J]
         keys = flat_steps(self._context, lead=2)[row * self.horizon + slot]  # [D]
-        e_model, e_filter = errors[:, 0], errors[:, 1]
         cam = self._track_camera[row]
-        C = len(self._camera_index)
-        c = self.config
-        # the camera's error level, this call's steps included, makes the terms scale free
-        discounted(np.stack([0.5 * (e_model + e_filter), np.ones(r.size)], axis=1), cam, C,
-                   self._camera_decay, self._cam_error)
-        level = self._cam_error[cam, 0] / self._cam_error[cam, 1] + c.eps_px
-        # the model's terms, then each expert's (if there are several), against the
-        # classical forecast's; the classical experts' own errors
-        scored = self._evidence_columns
-        terms = errors[:, scored] - e_filter[:, None]
-        terms /= (level * self.horizon)[:, None]
-        discounted(np.stack([terms[:, 0], np.ones(r.size)], axis=1), keys,
-                   self._ctx_evidence.shape[0], self._camera_decay, self._ctx_evidence)
-        if self.experts > 1:
-            discounted(terms[:, 1:], cam, C, self._camera_decay, self._cam_evidence)
-        if self._bank:
-            self.classical.score(errors[:, 3 + self.experts:], keys, level * self.horizon)
+        terms = self._add_evidence(errors, cam, keys)
         evidence = self._track_evidence[rows]
         discounted(terms[:, 0], r, len(rows), self._track_decay, evidence, ordered=True)
         self._track_evidence[rows] = evidence
-        self._score_final_steps(errors, k, cam, C)
-        if c.recalibrate:
+        self._score_final_steps(errors, k, cam, len(self._camera_index))
+        if self.config.recalibrate:
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
                 at = at[kept]
@@ -345,6 +316,29 @@ class SelfScoring(RoundsMixin):
                     truth[kept], flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at],
                     flat_steps(self._weight_all)[at], self._filter_index, k[kept], keys[kept],
                     keys[kept] // self._contexts)  # (the region tests' budget per camera)
+
+    def _add_evidence(self, errors: np.ndarray, cam: np.ndarray, keys: np.ndarray
+                      ) -> np.ndarray:
+        """Add matured steps' errors (``errors [D, 3 + E + J]``, of cameras ``cam`` and
+        contexts ``keys``) to the camera's error level and to the evidence of the model (per
+        camera and context), its experts (per camera) and the classical experts; returns the
+        model's and its experts' scale-free terms ``[D, 1 (+ E)]`` against the classical
+        forecast."""
+        e_model, e_filter = errors[:, 0], errors[:, 1]
+        C, ones = len(self._camera_index), np.ones(errors.shape[0])
+        # the camera's error level, this call's steps included, makes the terms scale free
+        discounted(np.stack([0.5 * (e_model + e_filter), ones], axis=1), cam, C,
+                   self._camera_decay, self._cam_error)
+        level = self._cam_error[cam, 0] / self._cam_error[cam, 1] + self.config.eps_px
+        terms = errors[:, self._evidence_columns] - e_filter[:, None]
+        terms /= (level * self.horizon)[:, None]
+        discounted(np.stack([terms[:, 0], ones], axis=1), keys, self._ctx_evidence.shape[0],
+                   self._camera_decay, self._ctx_evidence)
+        if self.experts > 1:
+            discounted(terms[:, 1:], cam, C, self._camera_decay, self._cam_evidence)
+        if self._bank:
+            self.classical.score(errors[:, 3 + self.experts:], keys, level * self.horizon)
+        return terms
 
     def _score_final_steps(self, errors: np.ndarray, k: np.ndarray, cam: np.ndarray,
                            cameras: int) -> None:
