@@ -104,7 +104,7 @@ def ros_context(dds_env: dict[str, str]) -> Iterator[RosHarness]:
         yield harness
 
 
-#: Private domains handed out in this session (this process: one xdist worker, or the run).
+#: Private domains handed out in this pytest session (this process: one xdist worker, or the run).
 _USED_DOMAINS: set[int] = set()
 
 

@@ -140,6 +140,15 @@ def test_classical_forecasts_for_a_pool_of_one_are_refused() -> None:
         scoring.combine([1], ['cam'], [7], kalman, two)
 
 
+def test_the_filters_forecast_alone_stands_for_every_classical_expert() -> None:
+    kalman = KalmanCV(KalmanConfig(horizon=HORIZON)).predict(np.zeros((1, 8, 2)))
+    with_bank, alone = SelfScoring(HORIZON), SelfScoring(HORIZON, SelfScoringConfig.filter_alone())
+    made = with_bank.combine([1], ['cam'], [7], kalman, kalman)
+    np.testing.assert_allclose(made.mean_px, alone.combine([1], ['cam'], [7], kalman,
+                                                           kalman).mean_px)
+    assert made.components == 2
+
+
 def test_an_expert_that_fails_or_overflows_forecasts_as_the_filter() -> None:
     pool = SelfScoring(HORIZON, SelfScoringConfig()).classical
     batch = np.zeros((2, 8, 2))

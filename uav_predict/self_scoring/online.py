@@ -413,13 +413,15 @@ class SelfScoring(RoundsMixin):
         rows = self._rows(track_ids, cams)
         keys = self._keys(cams, context)
         bank: list[np.ndarray] = []
-        if self._bank:  # each classical expert's point, then their merged Gaussian
-            bank.append(kalman.mean_px if kalman.components == self._bank else
-                        np.repeat(kalman.point_px()[:, :, None], self._bank, axis=2))
-            kalman = merged_gaussian(kalman, self.classical.shares(keys))
-        elif kalman.components != 1:
-            msg = f'{kalman.components} classical forecasts for a pool of one (the filter)'
+        if kalman.components not in (1, max(self._bank, 1)):
+            msg = (f'{kalman.components} classical forecasts for a pool of '
+                   f'{self.classical.experts} (or the filter alone)')
             raise UavPredictError(msg)
+        if self._bank and kalman.components == self._bank:  # the points, then their merge
+            bank.append(kalman.mean_px)
+            kalman = merged_gaussian(kalman, self.classical.shares(keys))
+        elif self._bank:  # the filter's alone: every classical expert forecasts it
+            bank.append(np.repeat(kalman.mean_px, self._bank, axis=2))
         weight, mean, points, filter_point, point = self._mixture(cams, rows, keys, model,
                                                                   kalman)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
