@@ -57,6 +57,14 @@ def test_contexts_read_how_irregular_the_observed_motion_is() -> None:
     missed[6] = np.nan  # a missed frame: the glitch is still read, nothing is NaN
     gappy = np.stack([missed, np.full((8, 2), np.nan)])
     assert window_contexts(gappy, EDGES).tolist() == [len(EDGES), 0]
+    # a glitch between two missed frames is still a glitch, and a line with holes a line
+    longer = _line(16, (3.0, 1.0), 0.0, rng)  # (as the tracker's history)
+    around = longer.copy()
+    around[8] += 40.0
+    around[[7, 9]] = np.nan  # no three detections in a row around it
+    holes = longer.copy()
+    holes[[1, 2, 5, 12]] = np.nan
+    assert window_contexts(np.stack([around, holes]), EDGES).tolist() == [len(EDGES), 0]
     assert window_contexts(batch, ()).tolist() == [0, 0, 0, 0]  # one context
 
 

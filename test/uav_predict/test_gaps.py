@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from uav_predict.errors import UavPredictError
 from uav_predict.model import MdnLstm, ModelConfig
-from uav_predict.predictors.gaps import fill_holes, present_rows, trailing_misses
+from uav_predict.predictors.gaps import fill_holes, fill_interior, present_rows, trailing_misses
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV, cv_model, initial_state
 from uav_predict.predictors.last_point import LastPoint
 from uav_predict.predictors.linear import LinearLastTwo, LinearLeastSquares
@@ -129,6 +129,13 @@ def test_holes_are_filled_exactly_on_straight_lines():
     np.testing.assert_allclose(fill_holes(one, present_rows(one, 'test')),
                                np.repeat(window[4:5, :1], T, axis=1))
     assert trailing_misses(present).tolist() == [0, 0, 2, 0, 0, 0]
+    # between detections only: leading and trailing misses stay NaN
+    inner = fill_interior(holes)
+    outside = np.isnan(holes[..., 0]) & ~np.isnan(inner[..., 0])
+    np.testing.assert_allclose(inner[outside], window[outside], atol=1e-9)
+    assert np.isnan(inner[0, [0, 1]]).all() and np.isnan(inner[2, [6, 7]]).all()
+    np.testing.assert_allclose(inner[1], window[1], atol=1e-9)  # (holes 3-5: inside)
+    assert fill_interior(window) is window  # nothing to fill
 
 
 def test_malformed_windows_are_named():

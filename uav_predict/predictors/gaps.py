@@ -132,6 +132,25 @@ def fill_holes(window: np.ndarray, present: np.ndarray) -> np.ndarray:
     return np.where(present[..., None], window, filled)
 
 
+def fill_interior(window: np.ndarray) -> np.ndarray:
+    """``window [B, W, 2]`` (NaN rows: missed frames) with the holes between two detections
+    filled by linear interpolation; frames before a track's first detection or after its last
+    stay NaN. Returns ``window`` itself when there is nothing to fill."""
+    present = ~np.isnan(window[..., 0])
+    W = window.shape[1]
+    t = np.arange(W)
+    prev = np.maximum.accumulate(np.where(present, t, -1), axis=1)  # [B, W] last at or before
+    nxt = np.minimum.accumulate(np.where(present, t, W)[:, ::-1], axis=1)[:, ::-1]
+    rows, frames = np.nonzero(~present & (prev >= 0) & (nxt < W))
+    if rows.size == 0:
+        return window
+    lo, hi = prev[rows, frames], nxt[rows, frames]
+    frac = ((frames - lo) / (hi - lo))[:, None]
+    out = window.copy()
+    out[rows, frames] = window[rows, lo] + frac * (window[rows, hi] - window[rows, lo])
+    return out
+
+
 def _shifted_window(observed: np.ndarray, present: np.ndarray, end: np.ndarray, T: int
                     ) -> tuple[np.ndarray, np.ndarray]:
     """The ``T`` frames of each track ending at frame ``end [B]`` (earlier than the given

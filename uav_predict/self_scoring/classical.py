@@ -29,6 +29,7 @@ import numpy as np
 
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
+from uav_predict.predictors.gaps import fill_interior
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
 from uav_predict.predictors.last_point import LastPoint, LastPointConfig
 from uav_predict.predictors.linear import LinearConfig, LinearLeastSquares
@@ -52,11 +53,15 @@ CONTEXT_FLOOR_PX = 0.5
 
 def window_contexts(batch: np.ndarray, edges: Sequence[float]) -> np.ndarray:
     """``[B]`` the context (``0 .. len(edges)``) of each window ``batch [B, W, 2]`` px (NaN:
-    missed frames): where ``r = max |second difference| / (median |step| + 0.5 px)`` of its
-    detected points falls among ``edges`` (increasing). A window with fewer than three
-    consecutive detections is context 0."""
+    missed frames): where ``r = max |second difference| / (median |step| + 0.5 px)`` falls
+    among ``edges`` (increasing). The holes between detections are read as the straight line
+    between them (:func:`~uav_predict.predictors.gaps.fill_interior`), so a jump next to a
+    missed frame is still a jump; frames before the first or after the last detection are
+    left out. A window with fewer than three frames from its first to its last detection is
+    context 0."""
     if not edges:
         return np.zeros(batch.shape[0], dtype=np.int64)
+    batch = fill_interior(batch)
     steps = np.hypot(*np.moveaxis(np.diff(batch, axis=1), -1, 0))  # [B, W - 1]
     second = np.hypot(*np.moveaxis(np.diff(batch, 2, axis=1), -1, 0))  # [B, W - 2]
     if np.isfinite(batch).all():
