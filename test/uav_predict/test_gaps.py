@@ -108,6 +108,33 @@ def test_baselines_use_the_detections_they_have_at_their_frame_times():
         0, 0, 0, 0, 0]
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_baselines_read_every_rows_own_misses_at_once(seed):
+    """Each row of a batch, its own pattern of misses: the line through its detections
+    (``np.polyfit`` at their frames), the last of them, a step spread from its own moves."""
+    rng = np.random.default_rng(seed)
+    B, L = 6, T + 4
+    window = np.cumsum(rng.normal(0, 3, (B, L, 2)), axis=1) + 300.0
+    window[rng.random((B, L)) < 0.35] = np.nan
+    window[np.arange(B), rng.integers(0, L, B)] = 200.0  # at least one detection each
+    line, held = LinearLeastSquares().predict(window), LastPoint().predict(window)
+    for b in range(B):
+        frames = np.flatnonzero(np.isfinite(window[b, :, 0]))
+        points = window[b, frames]
+        if frames.size >= 2:
+            fit = np.polyfit(frames, points, 1)  # [2 (slope, intercept), 2 axes]
+            ahead = L - 1 + np.arange(1, N + 1)[:, None]
+            np.testing.assert_allclose(line.point_px()[b], fit[0] * ahead + fit[1], atol=1e-6)
+        np.testing.assert_allclose(held.point_px()[b], np.repeat(points[-1:], N, axis=0))
+        moves = (np.mean(np.diff(points, axis=0) ** 2 / np.diff(frames)[:, None], axis=0)
+                 if frames.size >= 2 else np.zeros(2))
+        spread = np.maximum(moves, 1.5 ** 2) * (L - 1 - frames[-1] + 1.0) ** 2
+        np.testing.assert_allclose(np.diagonal(held.cov_px2[b, 0, 0]), spread, rtol=1e-12)
+        alone = LinearLeastSquares().predict(window[b:b + 1])  # the others do not matter
+        np.testing.assert_allclose(alone.mean_px[0], line.mean_px[b], rtol=1e-12)
+
+
 def test_a_window_with_one_detection_holds_it():
     window = np.full((2, T, 2), np.nan)
     window[0, 0] = window[1, 3] = (120.0, 80.0)  # one detection each, then misses

@@ -4,15 +4,16 @@ A window ``[B, L, 2]`` px has one row per camera frame, oldest first; a row of N
 in which the target was not detected, and the last row is the current frame (NaN while the
 track coasts). Every built-in predictor (``reads_gaps = True``) accepts such windows as long as
 each track has a detection in it. The classical predictors use the detections they have, at
-their frame times (:func:`present_groups`); the learned model, which was trained on complete
-windows, reads a window with holes through :func:`bridged_forecast`: holes are filled by linear
-interpolation, and a track that coasts is forecast from its last detection on. The design and
-its calibration are in docs/MISSED_DETECTIONS.md.
+their frame times (:class:`~uav_predict.predictors.last_point.Detections`, every row at
+once); the learned model, which was trained on complete windows, reads a window with holes
+through :func:`bridged_forecast`: holes are filled by linear interpolation, and a track that
+coasts is forecast from its last detection on. The design and its calibration are in
+docs/MISSED_DETECTIONS.md.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
 
@@ -85,17 +86,6 @@ def present_rows(observed_px: np.ndarray, name: str) -> np.ndarray:
                'in the window')
         raise UavPredictError(msg)
     return present
-
-
-def present_groups(present: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per distinct pattern of detections in ``present [B, L]``: ``(tracks, frames)``, the
-    tracks with that pattern and the indices of their detected frames (oldest first)."""
-    packed = np.packbits(present, axis=1)
-    _, inverse = np.unique(packed, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    for g in range(int(inverse.max()) + 1):
-        tracks = np.flatnonzero(inverse == g)
-        yield tracks, np.flatnonzero(present[tracks[0]])
 
 
 def trailing_misses(present: np.ndarray) -> np.ndarray:

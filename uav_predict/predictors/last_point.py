@@ -16,7 +16,7 @@ import numpy as np
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_predict.predictors.gaps import present_groups, present_rows
+from uav_predict.predictors.gaps import present_rows
 
 
 def check_observed(observed_px: np.ndarray, min_observations: int, name: str, *,
@@ -71,6 +71,47 @@ class BaselineConfig:
                 self.min_sigma_px, 'a finite number > 0')
 
 
+@dataclass(frozen=True)
+class Detections:
+    """A batch's detections, oldest first, packed to the front of each row (what the
+    closed-form baselines read: a window with misses is the same detections at later frames).
+
+    Attributes:
+        points: ``[B, T, 2]`` px, row ``b``'s detections in its first ``count[b]`` places
+            (0 beyond).
+        frames: ``[B, T]`` the frame index of each (0 beyond ``count``).
+        count: ``[B]`` detections per row, at least 1.
+        valid: ``[B, T]`` True in the first ``count`` places.
+    """
+
+    points: np.ndarray
+    frames: np.ndarray
+    count: np.ndarray
+    valid: np.ndarray
+
+    @staticmethod
+    def of(observed: np.ndarray, present: np.ndarray | None = None) -> Detections:
+        """The detections of ``observed [B, T, 2]`` (``present [B, T]``: which rows are
+        detections; None: all)."""
+        B, T, _ = observed.shape
+        if present is None:
+            return Detections(observed, np.broadcast_to(np.arange(T, dtype=float), (B, T)),
+                              np.full(B, T), np.ones((B, T), dtype=bool))
+        order = np.argsort(~present, axis=1, kind='stable')  # detections first, in order
+        count = present.sum(axis=1)
+        valid = np.arange(T)[None, :] < count[:, None]
+        points = np.where(valid[..., None], np.take_along_axis(observed, order[..., None], 1),
+                          0.0)
+        return Detections(points, np.where(valid, order, 0).astype(float), count, valid)
+
+    def last(self, back: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """``([B, 2] px, [B] frame)`` of each row's ``back``-th last detection (rows with
+        fewer detections: their first)."""
+        k = np.maximum(self.count - back, 0)
+        rows = np.arange(k.size)
+        return self.points[rows, k], self.frames[rows, k]
+
+
 class ClosedFormBaseline:
     """A baseline whose forecast is a mean plus an inflated, floored diagonal noise variance.
 
@@ -86,37 +127,28 @@ class ClosedFormBaseline:
         self.config = config or self.config_class()
         self.horizon = self.config.horizon
 
-    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+    def _extrapolate(self, seen: Detections, now: int
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The forecast of validated detections ``observed`` ``[B, n, 2]`` px made at frames
-        ``t [n]`` (increasing), from frame ``now >= t[-1]`` (``t = 0 .. n - 1 = now`` for a
-        window without misses).
+        """The forecast of each row's detections ``seen`` from frame ``now`` (at or after
+        its last detection; ``now = T - 1`` and every frame detected for a window without
+        misses).
 
         Returns:
             ``[B, N, 2]`` px means, ``[B, 2]`` px^2 per-axis noise variance before the floor,
-            and ``[N]`` the factor that variance is multiplied by at each future step.
+            and ``[B, N]`` the factor that variance is multiplied by at each future step.
         """
         raise NotImplementedError
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None
                 ) -> Prediction:
-        """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used)."""
+        """See :class:`uav_predict.predictors.base.Predictor` (``frames`` is not used). A
+        window with misses is read as its detections at their frames, every row at once."""
         observed = check_observed(observed_px, self.min_observations, self.name, gaps=True)
-        B, T, _ = observed.shape
-        if np.isfinite(observed).all():
-            return self._forecast(observed, np.arange(T), T - 1)
-        present = present_rows(observed, self.name)
-        N = self.horizon
-        mean, cov = np.empty((B, N, 1, 2)), np.empty((B, N, 1, 2, 2))
-        for tracks, seen in present_groups(present):
-            made = self._forecast(observed[tracks][:, seen], seen, T - 1)
-            mean[tracks], cov[tracks] = made.mean_px, made.cov_px2
-        return Prediction(mean, cov, np.ones((B, N, 1)))
-
-    def _forecast(self, observed: np.ndarray, t: np.ndarray, now: int) -> Prediction:
-        mean, noise_sq, inflation = self._extrapolate(observed, t, now)
+        T = observed.shape[1]
+        present = None if np.isfinite(observed).all() else present_rows(observed, self.name)
+        mean, noise_sq, inflation = self._extrapolate(Detections.of(observed, present), T - 1)
         noise_sq = np.maximum(noise_sq, self.config.min_sigma_px ** 2)
-        var = noise_sq[:, None, :] * inflation[None, :, None]  # [B, N, 2] px^2
+        var = noise_sq[:, None, :] * inflation[:, :, None]  # [B, N, 2] px^2
         return Prediction.gaussian(mean, diagonal_cov(var))
 
 
@@ -138,14 +170,17 @@ class LastPoint(ClosedFormBaseline):
     reads_gaps = True
     config_class = LastPointConfig
 
-    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+    def _extrapolate(self, seen: Detections, now: int
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        B, n, _ = observed.shape
         N = self.horizon
-        mean = np.repeat(observed[:, -1:, :], N, axis=1)  # [B, N, 2] px
+        last, at = seen.last()
+        mean = np.repeat(last[:, None, :], N, axis=1)  # [B, N, 2] px
         # [B, 2] px^2 mean squared displacement per frame (a random walk's, across a miss)
-        gaps = np.diff(t).astype(float)[None, :, None]
-        step_sq = (np.mean(np.diff(observed, axis=1) ** 2 / gaps, axis=1) if n >= 2
-                   else np.zeros((B, 2)))
-        steps = now - t[-1] + np.arange(1, N + 1, dtype=float)
+        pairs = seen.valid[:, 1:]  # [B, T - 1] consecutive detections
+        gaps = np.where(pairs, np.diff(seen.frames, axis=1), 1.0)[..., None]
+        moves = np.where(pairs[..., None], np.diff(seen.points, axis=1) ** 2 / gaps, 0.0)
+        many = seen.count >= 2
+        step_sq = np.where(many[:, None], moves.sum(axis=1)
+                           / np.maximum(seen.count - 1, 1)[:, None], 0.0)
+        steps = (now - at)[:, None] + np.arange(1, N + 1, dtype=float)  # [B, N]
         return mean, step_sq, steps ** 2

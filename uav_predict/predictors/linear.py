@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uav_predict.predictors.last_point import BaselineConfig, ClosedFormBaseline
+from uav_predict.predictors.last_point import BaselineConfig, ClosedFormBaseline, Detections
 
 
 @dataclass(frozen=True)
@@ -45,25 +45,22 @@ class LinearLeastSquares(ClosedFormBaseline):
     reads_gaps = True
     config_class = LinearConfig
 
-    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+    def _extrapolate(self, seen: Detections, now: int
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        B, n, _ = observed.shape
-        frames = t.astype(float)
-        t_centered = frames - frames.mean()  # [n] frames
-        s_tt = float(np.sum(t_centered ** 2))
-        mean_point = observed.mean(axis=1)  # [B, 2] px
-        if s_tt > 0:  # (one detection left by misses: no slope)
-            slope = np.einsum('t,btd->bd', t_centered, observed) / s_tt  # [B, 2] px/frame
-        else:
-            slope = np.zeros((B, 2))
-        fitted = mean_point[:, None, :] + t_centered[None, :, None] * slope[:, None, :]
-        if n > 2:
-            noise_sq = np.sum((observed - fitted) ** 2, axis=1) / (n - 2)  # [B, 2] px^2
-        else:
-            noise_sq = np.zeros((B, 2))
-        future_t = (now + np.arange(1, self.horizon + 1, dtype=float)) - frames.mean()  # [N]
-        mean = mean_point[:, None, :] + future_t[None, :, None] * slope[:, None, :]
-        inflation = 1.0 + 1.0 / n + (future_t ** 2 / s_tt if s_tt > 0 else 0.0 * future_t)  # [N]
+        n = seen.count.astype(float)[:, None]  # [B, 1]
+        t_mean = np.where(seen.valid, seen.frames, 0.0).sum(axis=1, keepdims=True) / n
+        t_centered = np.where(seen.valid, seen.frames - t_mean, 0.0)  # [B, T] frames
+        s_tt = np.sum(t_centered ** 2, axis=1, keepdims=True)  # [B, 1]
+        mean_point = seen.points.sum(axis=1) / n  # [B, 2] px (0 beyond the detections)
+        sloped = s_tt > 0  # (one detection left by misses: no slope)
+        slope = np.einsum('bt,btd->bd', t_centered, seen.points) / np.where(sloped, s_tt, 1.0)
+        fitted = mean_point[:, None, :] + t_centered[..., None] * slope[:, None, :]
+        residual = np.where(seen.valid[..., None], seen.points - fitted, 0.0)
+        noise_sq = np.where(n > 2, np.sum(residual ** 2, axis=1) / np.maximum(n - 2, 1), 0.0)
+        future_t = now + np.arange(1, self.horizon + 1, dtype=float) - t_mean  # [B, N]
+        mean = mean_point[:, None, :] + future_t[..., None] * slope[:, None, :]
+        inflation = 1.0 + 1.0 / n + np.where(sloped, future_t ** 2 / np.where(sloped, s_tt, 1.0),
+                                             0.0)  # [B, N]
         return mean, noise_sq, inflation
 
 
@@ -75,19 +72,19 @@ class LinearLastTwo(ClosedFormBaseline):
     reads_gaps = True
     config_class = LinearConfig
 
-    def _extrapolate(self, observed: np.ndarray, t: np.ndarray, now: int
+    def _extrapolate(self, seen: Detections, now: int
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        B, n, _ = observed.shape
-        if n >= 2:  # px/frame, across the misses between the two
-            velocity = (observed[:, -1] - observed[:, -2]) / float(t[-1] - t[-2])
-        else:
-            velocity = np.zeros((B, 2))
-        steps = now - t[-1] + np.arange(1, self.horizon + 1, dtype=float)  # [N]
-        mean = observed[:, -1:, :] + steps[None, :, None] * velocity[:, None, :]
-        if n >= 3:
-            second = observed[:, 2:] - 2.0 * observed[:, 1:-1] + observed[:, :-2]
-            noise_sq = np.mean(second ** 2, axis=1) / 6.0  # [B, 2] px^2
-        else:
-            noise_sq = np.zeros((B, 2))
-        inflation = (1.0 + steps) ** 2 + steps ** 2  # [N]
+        (last, at), (before, then) = seen.last(), seen.last(2)
+        two = seen.count >= 2
+        # px/frame, across the misses between the two
+        velocity = np.where(two[:, None], (last - before) / np.where(two, at - then, 1.0)[:, None],
+                            0.0)
+        steps = (now - at)[:, None] + np.arange(1, self.horizon + 1, dtype=float)  # [B, N]
+        mean = last[:, None, :] + steps[..., None] * velocity[:, None, :]
+        p = seen.points
+        triples = seen.valid[:, 2:]  # [B, T - 2] three consecutive detections
+        second = np.where(triples[..., None], p[:, 2:] - 2.0 * p[:, 1:-1] + p[:, :-2], 0.0)
+        noise_sq = np.where((seen.count >= 3)[:, None], np.sum(second ** 2, axis=1)
+                            / np.maximum(seen.count - 2, 1)[:, None] / 6.0, 0.0)  # [B, 2] px^2
+        inflation = (1.0 + steps) ** 2 + steps ** 2  # [B, N]
         return mean, noise_sq, inflation
