@@ -16,8 +16,7 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from uav_predict.errors import UavPredictError
-from uav_predict.model import MdnLstm, encode_inputs, mixture_from_raw, network_predict_px
+from uav_predict.model import MdnLstm, mixture_from_raw, model_inputs, network_predict_px
 
 
 def _linear(layers: nn.Sequential, index: int) -> nn.Linear:
@@ -118,10 +117,11 @@ class FusedMdnLstm(nn.Module):
         loc, scale_tril, _ = mixture_from_raw(raw, features, self.extrapolation, self.config)
         return loc, scale_tril, logits.transpose(1, 2).reshape(B, N, M * K)
 
-    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None
+    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None,
+                   presence: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """As :meth:`MdnLstm.predict_px`, with ``M x K`` components."""
-        return network_predict_px(self, observed_px, position)
+        return network_predict_px(self, observed_px, position, presence)
 
 
 class StackedMdnLstm:
@@ -193,14 +193,18 @@ class StackedMdnLstm:
             self.out_weight = stack([o.weight[outputs].T for o in outs])  # [M, D, O]
             self.out_bias = stack([o.bias[outputs][None] for o in outs])  # [M, 1, O]
 
-    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None
+    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None,
+                   presence: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The ensemble's mixture in pixels; call under ``torch.inference_mode``.
 
         Args:
-            observed_px: ``[B, T, 2]`` float32 pixels (``T = config.observed``).
+            observed_px: ``[B, T, 2]`` float32 pixels (``T = config.observed``), missed
+                frames filled.
             position: ``[B, T, 2]`` image-centre offsets, required by ``position_input``
-                models (see :func:`encode_inputs`).
+                models (see :func:`~uav_predict.model.encode_inputs`).
+            presence: ``[B, T]`` 1 detected, 0 filled, for ``presence_input`` models
+                (default: all detected); ignored by the others.
 
         Returns:
             Member-major views (``M`` first, components of a member together):
@@ -210,13 +214,7 @@ class StackedMdnLstm:
             divided by ``M``). :func:`ensemble_layout` reorders them to ``[B, N, M K, ...]``.
         """
         c = self.config
-        if not c.position_input:
-            position = None
-        elif position is None:
-            msg = ('this model uses the image position (position_input: true): it needs the '
-                   'image frame (size, centre) of every track')
-            raise UavPredictError(msg)
-        features, origin, scale = encode_inputs(observed_px, c.scale_floor_px, position)
+        features, origin, scale = model_inputs(c, observed_px, position, presence)
         B, T, F = features.shape
         M, N, K, H = self.members, c.horizon, self.member_components, c.hidden_size
         # Time-major rows, so that step t of every member is the slice [:, t].

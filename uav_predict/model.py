@@ -7,7 +7,10 @@ Gaussian mixture with ``K`` components and full covariance (``K = 1``: the paper
 Input, for an observed window ``x [T, 2] px``: ``scale = max(median step length,
 scale_floor_px)``; per step the position relative to the last observation and the first
 difference, both divided by ``scale`` (``[T, 4]``); with ``position_input`` also the offset
-from the image centre in image widths, clipped to +-1 (``[T, 6]``). Output in the same frame,
+from the image centre in image widths, clipped to +-1 (``[T, 6]``); with ``presence_input``
+one more, last: 1 for a detected frame and 0 for a missed one filled by interpolation
+(the window is then the filled one, :func:`uav_predict.predictors.gaps.fill_holes`; a
+complete window has all ones). Output in the same frame,
 mapped back as ``mean_px = last_px + scale * mean``, ``scale_tril_px = scale * scale_tril``:
 exactly translation invariant and scale equivariant. With ``residual`` (the default) the
 network predicts a residual on a constant-velocity extrapolation
@@ -40,6 +43,7 @@ if TYPE_CHECKING:
 BASELINES = ('least_squares', 'kalman_cv', 'last_two', 'none')
 INPUT_FEATURES = 4  # relative position (2) + first difference (2), both in units of the scale
 POSITION_FEATURES = 2  # offset from the image centre, image widths (position_input)
+PRESENCE_FEATURES = 1  # 1 detected, 0 a missed frame filled by interpolation (presence_input)
 # Upper bounds of ModelConfig. A checkpoint is untrusted input and its config is checked
 # before the network is built: without bounds, ``hidden_size: 1000000`` asks torch for a
 # 16 TB LSTM. The caps are far above the paper's model (8 observed, 12 future, 64 wide,
@@ -71,6 +75,9 @@ class ModelConfig:
         min_sigma: Floor added to the Cholesky diagonal, in units of the window scale.
         position_input: Also feed each point's offset from the image centre (see the module
             docstring); the model then needs the image frame of every track.
+        presence_input: Also feed, per observed step, 1 where the frame was detected and 0
+            where it was missed (a hole filled by interpolation): a model that knows which
+            points of a window with missed detections are real (docs/MISSED_DETECTIONS.md).
 
     Sizes are integers (not booleans) with upper bounds: ``observed`` and ``horizon`` at
     most ``MAX_STEPS``, ``components`` at most ``MAX_COMPONENTS``, layer widths at most
@@ -90,6 +97,7 @@ class ModelConfig:
     scale_floor_px: float = 0.5
     min_sigma: float = 0.01
     position_input: bool = False
+    presence_input: bool = False
 
     def __post_init__(self) -> None:
         for name, low, high, why in (
@@ -109,8 +117,9 @@ class ModelConfig:
             value = getattr(self, name)
             require(isinstance(value, int | float) and not isinstance(value, bool)
                     and math.isfinite(value) and value > 0, name, value, unit)
-        require(isinstance(self.position_input, bool), 'position_input', self.position_input,
-                'true or false')
+        for name in ('position_input', 'presence_input'):
+            require(isinstance(getattr(self, name), bool), name, getattr(self, name),
+                    'true or false')
         require(self.parameter_count <= MAX_PARAMETERS, 'model size', self.parameter_count,
                 f'at most {MAX_PARAMETERS} weights (embedding_size={self.embedding_size}, '
                 f'hidden_size={self.hidden_size}, head_size={self.head_size}, '
@@ -129,7 +138,8 @@ class ModelConfig:
     @property
     def input_features(self) -> int:
         """Features per observed step."""
-        return INPUT_FEATURES + POSITION_FEATURES * self.position_input
+        return (INPUT_FEATURES + POSITION_FEATURES * self.position_input
+                + PRESENCE_FEATURES * self.presence_input)
 
 
 def cv_extrapolation_matrix(observed: int, horizon: int, baseline: str) -> np.ndarray:
@@ -183,29 +193,58 @@ def window_scale(observed_px: torch.Tensor, floor_px: float) -> torch.Tensor:
 
 
 def encode_inputs(observed_px: torch.Tensor, floor_px: float,
-                  position: torch.Tensor | None = None
+                  position: torch.Tensor | None = None, presence: torch.Tensor | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The translation- and scale-free representation of observed windows.
 
     Args:
         observed_px: ``[B, T, 2]`` observed positions, pixels, oldest first (any common
-            offset per window: only differences are used).
+            offset per window: only differences are used); missed frames already filled.
         floor_px: Lower clip of the window scale.
         position: ``[B, T, 2]`` offsets from the image centre in image widths, appended as
             features when given (``position_input`` models).
+        presence: ``[B, T]`` 1 for a detected frame, 0 for a filled one, appended last when
+            given (``presence_input`` models).
 
     Returns:
         ``features [B, T, 4]`` (relative position and first difference, units of the scale;
-        ``[B, T, 6]`` with ``position``), ``origin_px [B, 2]`` (the last observation) and
-        ``scale_px [B]``.
+        two more with ``position``, one more with ``presence``), ``origin_px [B, 2]`` (the
+        last observation) and ``scale_px [B]``.
     """
     origin = observed_px[:, -1]  # [B, 2] px
     scale = window_scale(observed_px, floor_px)  # [B] px
     relative = (observed_px - origin[:, None, :]) / scale[:, None, None]  # [B, T, 2]
     steps = torch.zeros_like(relative)
     steps[:, 1:] = relative[:, 1:] - relative[:, :-1]
-    parts = [relative, steps] if position is None else [relative, steps, position]
+    parts = [relative, steps]
+    if position is not None:
+        parts.append(position)
+    if presence is not None:
+        parts.append(presence.to(relative.dtype)[..., None])
     return torch.cat(parts, dim=-1), origin, scale
+
+
+def model_inputs(config: ModelConfig, observed_px: torch.Tensor,
+                 position: torch.Tensor | None, presence: torch.Tensor | None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`encode_inputs` with what ``config`` takes: ``position`` is refused missing by a
+    ``position_input`` model and dropped by the others; ``presence`` defaults to all ones (a
+    complete window) for a ``presence_input`` model and is dropped by the others.
+
+    Raises:
+        UavPredictError: If a ``position_input`` model gets no ``position``.
+    """
+    if not config.position_input:
+        position = None
+    elif position is None:
+        msg = ('this model uses the image position (position_input: true): it needs the '
+               'image frame (size, centre) of every track')
+        raise UavPredictError(msg)
+    if not config.presence_input:
+        presence = None
+    elif presence is None:
+        presence = observed_px.new_ones(observed_px.shape[:2])
+    return encode_inputs(observed_px, config.scale_floor_px, position, presence)
 
 
 def mixture_distribution(loc: torch.Tensor, scale_tril: torch.Tensor,
@@ -295,19 +334,23 @@ class MdnLstm(nn.Module):
         """
         return mixture_distribution(*self.mixture_parameters(features))
 
-    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None
+    def predict_px(self, observed_px: torch.Tensor, position: torch.Tensor | None = None,
+                   presence: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Mixture parameters in pixels.
 
         Args:
-            observed_px: ``[B, T, 2]`` observed positions, pixels (``T = config.observed``).
+            observed_px: ``[B, T, 2]`` observed positions, pixels (``T = config.observed``),
+                missed frames filled.
             position: ``[B, T, 2]`` image-centre offsets, required by ``position_input``
                 models (see :func:`encode_inputs`).
+            presence: ``[B, T]`` 1 detected, 0 filled, for ``presence_input`` models
+                (default: all detected); ignored by the others.
 
         Returns:
             ``loc_px [B, N, K, 2]``, ``scale_tril_px [B, N, K, 2, 2]``, ``weight [B, N, K]``.
         """
-        return network_predict_px(self, observed_px, position)
+        return network_predict_px(self, observed_px, position, presence)
 
 
 def mixture_from_raw(raw: torch.Tensor, features: torch.Tensor, extrapolation: torch.Tensor,
@@ -327,22 +370,14 @@ def mixture_from_raw(raw: torch.Tensor, features: torch.Tensor, extrapolation: t
 
 
 def network_predict_px(model: MdnLstm | FusedMdnLstm, observed_px: torch.Tensor,
-                position: torch.Tensor | None
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                       position: torch.Tensor | None, presence: torch.Tensor | None = None
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:meth:`MdnLstm.predict_px` for a network or a
     :class:`~uav_predict.ensemble_network.FusedMdnLstm` of several."""
-    if not model.config.position_input:
-        position = None
-    elif position is None:
-        msg = ('this model uses the image position (position_input: true): it needs the '
-               'image frame (size, centre) of every track')
-        raise UavPredictError(msg)
-    features, origin, scale = encode_inputs(observed_px, model.config.scale_floor_px, position)
+    features, origin, scale = model_inputs(model.config, observed_px, position, presence)
     loc, scale_tril, logits = model.mixture_parameters(features)
     loc_px = origin[:, None, None, :] + scale[:, None, None, None] * loc
     return loc_px, scale[:, None, None, None, None] * scale_tril, logits.softmax(dim=-1)
-
-
 
 
 def scaled_targets(future_px: torch.Tensor, origin_px: torch.Tensor,

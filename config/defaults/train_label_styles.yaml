@@ -17,6 +17,7 @@ model:
   scale_floor_px: 0.5    # lower clip of the per-window median step length
   min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
   position_input: false  # also feed the offset from the image centre (needs image frames)
+  presence_input: false  # also feed 1 per detected frame, 0 per missed (filled) one
 augment:                 # the label-artefact recipe (docs/TRAINING.md)
   enabled: true
   noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper

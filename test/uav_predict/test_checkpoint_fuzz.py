@@ -74,6 +74,7 @@ _field_values = {
     'observed': _sizes, 'horizon': _sizes, 'components': _sizes, 'embedding_size': _sizes,
     'hidden_size': _sizes, 'head_size': _sizes,
     'residual': st.one_of(st.booleans(), junk), 'position_input': st.one_of(st.booleans(), junk),
+    'presence_input': st.one_of(st.booleans(), junk),
     'baseline': st.one_of(st.sampled_from(['least_squares', 'kalman_cv', 'last_two', 'none']),
                           junk),
     'scale_floor_px': st.one_of(st.floats(), _sizes, junk),

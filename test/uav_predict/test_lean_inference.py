@@ -144,9 +144,10 @@ def test_dispatch(monkeypatch: pytest.MonkeyPatch) -> None:
     stacked_predict = StackedMdnLstm.predict_px
 
     def counting(self: StackedMdnLstm, observed_px: torch.Tensor,
-                 position: torch.Tensor | None = None) -> object:
+                 position: torch.Tensor | None = None,
+                 presence: torch.Tensor | None = None) -> object:
         calls.append(len(observed_px))
-        return stacked_predict(self, observed_px, position)
+        return stacked_predict(self, observed_px, position, presence)
 
     monkeypatch.setattr(StackedMdnLstm, 'predict_px', counting)
     members = [perturbed_member(seed, components=3) for seed in range(3)]

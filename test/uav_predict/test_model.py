@@ -233,7 +233,8 @@ def test_predictor_rejects_bad_input() -> None:
 @pytest.mark.parametrize(('field', 'value'), [('components', 0), ('observed', 2),
                                                ('baseline', 'kalman'), ('min_sigma', 0.0),
                                                ('scale_floor_px', float('nan')),
-                                               ('position_input', 'yes')])
+                                               ('position_input', 'yes'),
+                                               ('presence_input', 1)])
 def test_model_config_validation_names_field(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         ModelConfig(**{field: value})

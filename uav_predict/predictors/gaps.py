@@ -4,10 +4,12 @@ A window ``[B, L, 2]`` px has one row per camera frame, oldest first; a row of N
 in which the target was not detected, and the last row is the current frame (NaN while the
 track coasts). Every built-in predictor (``reads_gaps = True``) accepts such windows as long as
 each track has a detection in it. The classical predictors use the detections they have, at
-their frame times (:func:`present_groups`); the learned model, which was trained on complete
-windows, reads a window with holes through :func:`bridged_forecast`: holes are filled by linear
-interpolation, and a track that coasts is forecast from its last detection on. The design and
-its calibration are in docs/MISSED_DETECTIONS.md.
+their frame times (:func:`present_groups`); the learned model reads a window with holes through
+:func:`bridged_forecast`: holes are filled by linear interpolation (:func:`fill_holes`), and a
+track that coasts is forecast from its last detection on. A model that also reads which frames
+were detected (``presence_input``) is given its windows with the holes still NaN and fills
+them itself (``fill=False``). The design and its calibration are in
+docs/MISSED_DETECTIONS.md.
 """
 
 from __future__ import annotations
@@ -19,10 +21,12 @@ import numpy as np
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
 
-#: ``forward(windows [B, T, 2] px, tracks [B]) -> Prediction``: complete windows' forecasts
-#: (``tracks`` index the caller's batch, for per-track image frames).
+#: ``forward(windows [B, T, 2] px, tracks [B]) -> Prediction``: forecasts of windows whose
+#: holes are filled (NaN rows with ``fill=False``); ``tracks`` index the caller's batch, for
+#: per-track image frames.
 Forward = Callable[[np.ndarray, np.ndarray], Prediction]
-#: ``complete(windows [B, T, 2] px, frames) -> Prediction``: a learned model's own predict.
+#: ``complete(windows [B, T, 2] px, frames) -> Prediction``: a learned model's own predict
+#: (of windows with NaN holes too, when called with ``fill=False``).
 Complete = Callable[[np.ndarray, ImageFrames | None], Prediction]
 
 
@@ -44,10 +48,10 @@ def checked_shape(observed_px: np.ndarray, T: int, name: str) -> np.ndarray:
 
 def predict_with_gaps(observed_px: np.ndarray, T: int, name: str, complete: Complete,
                       frames: ImageFrames | None, last_forecast: Prediction | None = None,
-                      known: np.ndarray | None = None) -> Prediction:
+                      known: np.ndarray | None = None, *, fill: bool = True) -> Prediction:
     """A learned model's ``predict``: ``complete`` itself when the last ``T`` frames are all
-    detected, else :func:`bridged_forecast` around it (``last_forecast``, ``known``: see
-    there).
+    detected, else :func:`bridged_forecast` around it (``last_forecast``, ``known``,
+    ``fill``: see there).
 
     Raises:
         UavPredictError: On a wrong shape or fewer than ``T`` frames, an infinite value, a
@@ -60,7 +64,7 @@ def predict_with_gaps(observed_px: np.ndarray, T: int, name: str, complete: Comp
     def forward(window: np.ndarray, tracks: np.ndarray) -> Prediction:
         return complete(window, frames.select(tracks) if frames is not None else None)
 
-    return bridged_forecast(observed, T, forward, last_forecast, known)
+    return bridged_forecast(observed, T, forward, last_forecast, known, fill=fill)
 
 
 def reads_gaps(predictor: object) -> bool:
@@ -132,6 +136,14 @@ def fill_holes(window: np.ndarray, present: np.ndarray) -> np.ndarray:
     return np.where(present[..., None], window, filled)
 
 
+def _filled(window: np.ndarray, present: np.ndarray, fill: bool) -> np.ndarray:
+    """``window [B, T, 2]`` with its frames not ``present`` filled (:func:`fill_holes`), or,
+    unless ``fill``, NaN (a copy either way)."""
+    if fill:
+        return fill_holes(window, present)
+    return np.where(present[..., None], window, np.nan)
+
+
 def _shifted_window(observed: np.ndarray, present: np.ndarray, end: np.ndarray, T: int
                     ) -> tuple[np.ndarray, np.ndarray]:
     """The ``T`` frames of each track ending at frame ``end [B]`` (earlier than the given
@@ -145,7 +157,7 @@ def _shifted_window(observed: np.ndarray, present: np.ndarray, end: np.ndarray, 
 
 def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
                      last_forecast: Prediction | None = None,
-                     known: np.ndarray | None = None) -> Prediction:
+                     known: np.ndarray | None = None, *, fill: bool = True) -> Prediction:
     """A learned model's forecast from a window that may have missed frames.
 
     ``forward`` forecasts complete ``T``-frame windows. A track detected in the current frame
@@ -155,7 +167,10 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
     ``F``'s step ``c + j`` while ``c + j`` is within the horizon. The steps beyond come from a
     second forecast from the current frame, the coasted frames filled with ``F``'s means, its
     covariances widened by ``F``'s covariance at step ``c`` (the current position's
-    uncertainty).
+    uncertainty). With ``fill=False`` (a ``presence_input`` model) the same windows reach
+    ``forward`` with their holes NaN, for the model to fill and mark itself; the coasted
+    frames of the second forecast's window are ``F``'s means there too, not holes (the
+    window a model is given always ends on a point it reads as detected, as in training).
 
     Args:
         observed: ``[B, L, 2]`` px, ``L >= T``, NaN rows for missed frames (see the module
@@ -168,6 +183,7 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
             tracks, made at their last detection by this model (the online tracker keeps
             them): those tracks then need no second model call.
         known: ``[B]`` bool, see ``last_forecast``.
+        fill: Fill the holes before ``forward`` (else leave them NaN).
     """
     present = present_rows(observed, 'gap bridging')
     B, L, _ = observed.shape
@@ -177,11 +193,11 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
     # first call: the windows up to the last detection, and the coasting tracks with a known
     # F already moved on to the current frame
     window, seen = _shifted_window(observed, present, L - 1 - coast, T)
-    window = fill_holes(window, seen)
+    window = _filled(window, seen, fill)
     if has.any():
         assert last_forecast is not None
         window[has] = _moved_on(observed[has], present[has], coast[has],
-                                last_forecast.select(np.flatnonzero(has)), T)
+                                last_forecast.select(np.flatnonzero(has)), T, fill)
     made = forward(window, np.arange(B))
     coasting = np.flatnonzero(coast > 0)
     if coasting.size == 0:
@@ -194,7 +210,8 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
                       last_forecast.select(coasting[has[coasting]]))
     if todo.size:
         rows = coasting[todo]
-        moved = _moved_on(observed[rows], present[rows], coast[rows], made.select(rows), T)
+        moved = _moved_on(observed[rows], present[rows], coast[rows], made.select(rows), T,
+                          fill)
         second = _rows(second, todo, forward(moved, rows))
     out = _joined(first, second, coast[coasting])
     mean, cov, weight = made.mean_px.copy(), made.cov_px2.copy(), made.weight.copy()
@@ -210,10 +227,10 @@ def _rows(target: Prediction, rows: np.ndarray, values: Prediction) -> Predictio
 
 
 def _moved_on(observed: np.ndarray, present: np.ndarray, coast: np.ndarray,
-              first: Prediction, T: int) -> np.ndarray:
+              first: Prediction, T: int, fill: bool = True) -> np.ndarray:
     """``[C, T, 2]`` the windows ending at the current frame of coasting tracks, the coasted
     frames filled with their forecast ``first``'s means (constant velocity past its horizon)
-    and the other holes interpolated."""
+    and the other holes interpolated (NaN unless ``fill``)."""
     N = first.horizon
     point = first.point_px()  # [C, N, 2] px
     C, L, _ = observed.shape
@@ -222,10 +239,10 @@ def _moved_on(observed: np.ndarray, present: np.ndarray, coast: np.ndarray,
     ahead = point[:, np.minimum(step, N) - 1] + np.maximum(step - N, 0)[None, :, None] * velocity
     since = np.arange(L)[None, :] - (L - 1 - coast)[:, None]  # [C, L] steps after detection
     filled = observed.copy()
-    fill = since > 0
-    filled[fill] = ahead[np.nonzero(fill)[0], since[fill] - 1]
-    window, seen = _shifted_window(filled, present | fill, np.full(C, L - 1), T)
-    return fill_holes(window, seen)
+    coasted = since > 0
+    filled[coasted] = ahead[np.nonzero(coasted)[0], since[coasted] - 1]
+    window, seen = _shifted_window(filled, present | coasted, np.full(C, L - 1), T)
+    return _filled(window, seen, fill)
 
 
 def _joined(first: Prediction, second: Prediction, coast: np.ndarray) -> Prediction:

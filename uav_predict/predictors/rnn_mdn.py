@@ -37,7 +37,7 @@ from uav_predict.ensemble_network import FusedMdnLstm, StackedMdnLstm, ensemble_
 from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import MdnLstm
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_predict.predictors.gaps import checked_shape, predict_with_gaps
+from uav_predict.predictors.gaps import checked_shape, fill_holes, predict_with_gaps, present_rows
 
 MODEL_FILE = 'model.pt'
 PARTIAL_MODEL_FILE = 'model.partial.pt'  # an unfinished run's best (uav_predict.training)
@@ -65,6 +65,9 @@ class RnnMdnPredictor:
         self.min_observations = model.config.observed
         self.horizon = model.config.horizon
         self.position_input = model.config.position_input
+        #: Reads windows with NaN holes itself and tells the network which frames were
+        #: detected (``presence_input``); other models get theirs filled by the caller.
+        self.presence_input = model.config.presence_input
         self.num_threads = num_threads
 
     def predict(self, observed_px: np.ndarray, frames: ImageFrames | None = None, *,
@@ -86,12 +89,21 @@ class RnnMdnPredictor:
                 missing or mismatched frames for a ``position_input`` model.
         """
         return predict_with_gaps(observed_px, self.min_observations, self.name,
-                                 self._predict_complete, frames, last_forecast, known)
+                                 self._predict_complete, frames, last_forecast, known,
+                                 fill=not self.presence_input)
 
     def _predict_complete(self, observed_px: np.ndarray, frames: ImageFrames | None
                           ) -> Prediction:
-        """:meth:`predict` of windows whose last ``min_observations`` frames are detected."""
-        window = _checked_window(observed_px, self.min_observations, self.name)
+        """:meth:`predict` of windows whose last ``min_observations`` frames are detected
+        (or, for a ``presence_input`` model, missed frames NaN: see :func:`model_window`)."""
+        window, presence = model_window(observed_px, self.min_observations, self.name,
+                                        self.presence_input)
+        return self._forecast(window, presence, frames)
+
+    def _forecast(self, window: np.ndarray, presence: np.ndarray | None,
+                  frames: ImageFrames | None) -> Prediction:
+        """The forecasts of the finite ``window [B, T, 2]`` px (``presence``: see
+        :func:`model_window`)."""
         if self.num_threads is not None and torch.get_num_threads() != self.num_threads:
             torch.set_num_threads(self.num_threads)
         with torch.inference_mode():
@@ -99,7 +111,8 @@ class RnnMdnPredictor:
             # at large image coordinates.
             origin = window[:, -1:, :]
             inputs = torch.from_numpy((window - origin).astype(np.float32))
-            loc, scale_tril, weight = self.model.predict_px(inputs, self._position(window, frames))
+            loc, scale_tril, weight = self.model.predict_px(
+                inputs, self._position(window, frames), _presence_tensor(presence))
             cov = scale_tril @ scale_tril.transpose(-1, -2)  # [B, N, K, 2, 2] px^2
         mean = loc.numpy().astype(np.float64) + origin[:, :, None, :]
         return Prediction(mean, cov.numpy().astype(np.float64), weight.numpy().astype(np.float64))
@@ -122,6 +135,40 @@ def _checked_window(observed_px: np.ndarray, observed: int, name: str) -> np.nda
         msg = f'observed_px has non-finite values in track(s) {bad[:10].tolist()}'
         raise UavPredictError(msg)
     return window
+
+
+def model_window(observed_px: np.ndarray, observed: int, name: str, holes: bool
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The last ``observed`` points of each track of ``observed_px [B, T, 2]``, checked, and
+    which of them were detected.
+
+    Args:
+        observed_px: The windows; with ``holes``, NaN rows are missed frames.
+        observed: Frames the model reads.
+        name: The model's name, for errors.
+        holes: Accept missed frames (a ``presence_input`` model): they are filled
+            (:func:`~uav_predict.predictors.gaps.fill_holes`) and marked.
+
+    Returns:
+        ``(window [B, observed, 2], presence)``: ``presence [B, observed]`` True where a frame
+        was detected, or None when every frame was (and always without ``holes``).
+
+    Raises:
+        UavPredictError: On a wrong shape, too few points or non-finite values (with
+            ``holes``: an infinite value, a half-NaN point or a track without detection).
+    """
+    if not holes:
+        return _checked_window(observed_px, observed, name), None
+    window = checked_shape(observed_px, observed, name)[:, -observed:]
+    present = present_rows(window, name)
+    if present.all():
+        return window, None
+    return fill_holes(window, present), present
+
+
+def _presence_tensor(presence: np.ndarray | None) -> torch.Tensor | None:
+    """``presence [B, T]`` bool as the network's float32 input (None: all detected)."""
+    return None if presence is None else torch.from_numpy(presence.astype(np.float32))
 
 
 def _position_features(position_input: bool, window: np.ndarray, frames: ImageFrames | None,
@@ -197,6 +244,9 @@ class EnsemblePredictor:
         self._group_experts(experts, expert_names)
         self.min_observations, self.horizon = shapes.pop()
         self.position_input = any(m.position_input for m in self.members)
+        # one member that reads holes itself: every member is given its window unfilled
+        # (the others fill it as bridged_forecast would: the same numbers)
+        self.presence_input = any(m.presence_input for m in self.members)
         self.num_threads = self.members[0].num_threads
         self.fuse_max_tracks = fuse_max_tracks
         self.fused: RnnMdnPredictor | None = None
@@ -258,26 +308,29 @@ class EnsemblePredictor:
         """See :meth:`uav_predict.predictors.base.Predictor.predict` (and
         :meth:`RnnMdnPredictor.predict` for missed frames)."""
         return predict_with_gaps(observed_px, self.min_observations, self.name,
-                                 self._predict_complete, frames, last_forecast, known)
+                                 self._predict_complete, frames, last_forecast, known,
+                                 fill=not self.presence_input)
 
     def _predict_complete(self, observed_px: np.ndarray, frames: ImageFrames | None
                           ) -> Prediction:
+        window, presence = model_window(observed_px, self.min_observations, self.name,
+                                        self.presence_input)
         if self.stacked is not None:
-            return self._regroup(self._predict_stacked(self.stacked, observed_px, frames))
-        if self.fused is not None and len(observed_px) <= self.fuse_max_tracks:
-            return self._regroup(self.fused.predict(observed_px, frames))
-        parts = [member.predict(observed_px, frames) for member in self.members]
+            return self._regroup(self._predict_stacked(self.stacked, window, presence, frames))
+        if self.fused is not None and len(window) <= self.fuse_max_tracks:
+            return self._regroup(self.fused._forecast(window, presence, frames))
+        parts = [member._forecast(window, presence, frames) for member in self.members]
         share = 1.0 / len(parts)
         return self._regroup(Prediction(np.concatenate([p.mean_px for p in parts], axis=2),
                                         np.concatenate([p.cov_px2 for p in parts], axis=2),
                                         np.concatenate([p.weight * share for p in parts],
                                                        axis=2)))
 
-    def _predict_stacked(self, network: StackedMdnLstm, observed_px: np.ndarray,
-                         frames: ImageFrames | None) -> Prediction:
-        """:meth:`predict` through the stacked members (checks as
-        :meth:`RnnMdnPredictor.predict`)."""
-        window = _checked_window(observed_px, self.min_observations, self.name)
+    def _predict_stacked(self, network: StackedMdnLstm, window: np.ndarray,
+                         presence: np.ndarray | None, frames: ImageFrames | None
+                         ) -> Prediction:
+        """The forecasts of the checked ``window`` (``presence``: see :func:`model_window`)
+        through the stacked members."""
         if self.num_threads is not None and torch.get_num_threads() != self.num_threads:
             torch.set_num_threads(self.num_threads)
         position = _position_features(network.config.position_input, window, frames,
@@ -285,7 +338,8 @@ class EnsemblePredictor:
         with torch.inference_mode():
             origin = window[:, -1:, :]  # float64 offset, as RnnMdnPredictor.predict
             inputs = torch.from_numpy((window - origin).astype(np.float32))
-            loc_t, cov_t, weight_t = network.predict_px(inputs, position)
+            loc_t, cov_t, weight_t = network.predict_px(inputs, position,
+                                                        _presence_tensor(presence))
             mean, cov, weight = ensemble_layout(loc_t.numpy(), cov_t.numpy(), weight_t.numpy())
         mean += origin[:, :, None, :]
         return Prediction(mean, cov, weight)
