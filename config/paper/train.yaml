@@ -39,6 +39,9 @@ augment:                 # the label-artefact recipe (docs/TRAINING.md)
   hold_max_run_frames: null     # held: longest run of one label, frames; null = no cap
   duplicate_every_frames: [4, 8]  # fps_converted: frames between duplicates
   slow_median_step_px: [0.1, 2.0] # slow: median step of the window, log-uniform
+  miss_fraction: 0.0           # windows given missed detections (filled, marked for presence_input); off
+  miss_rate: [0.0, 0.4]         # their per-window miss rate, uniform
+  miss_burst_frames: [1.0, 10.0]  # mean frames per run of misses (Gilbert-Elliott), uniform
 train:
   seed: 0
   stride: 2              # frames between window starts

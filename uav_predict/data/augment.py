@@ -5,11 +5,12 @@ Synthetic tracks are perfect; real annotations (box centres) are not. Seeded wit
 paper's white Gaussian noise; the label-artefact recipe (log-uniform per-window noise, key-frame
 interpolation, spikes and steps, optionally temporally correlated); physical perturbations
 (``acceleration_noise_px``, ``velocity_noise_px``); and label styles in a share of the windows
-(the kernels of :mod:`uav_common.label_styles`). Everything applies to the observed inputs only,
-except with ``noise_on_targets`` / ``artefacts_on_targets`` and the physical perturbations,
-which move the whole window. The defaults are the shipped recipe (config/defaults/train.yaml);
-the paper's is config/paper/train.yaml. Each recipe, its order within a window and why it is
-there: docs/TRAINING.md, "The augmentation in full".
+(the kernels of :mod:`uav_common.label_styles`); and missed detections (:func:`augment_misses`,
+drawn after everything else). Everything applies to the observed inputs only, except with
+``noise_on_targets`` / ``artefacts_on_targets`` and the physical perturbations, which move the
+whole window; misses only ever hide observed frames. The defaults are the shipped recipe
+(config/defaults/train.yaml); the paper's is config/paper/train.yaml. Each recipe, its order
+within a window and why it is there: docs/TRAINING.md, "The augmentation in full".
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from uav_common.label_styles import (
     slow_factor,
 )
 from uav_common.noise import ar1_filter
+from uav_predict.data.misses import window_misses
 
 #: Label styles a window can be given instead of the noise recipe (``label_style_weights``):
 #: all but ``keyframed`` and ``detected``, which the recipe's interpolation and label noise are.
@@ -88,6 +90,12 @@ class AugmentConfig:
             ``fps_converted`` (inclusive, uniform; 6 = 25 -> 30 fps).
         slow_median_step_px: ``(low, high)`` median step of a ``slow`` window, px,
             log-uniform.
+        miss_fraction: Fraction of windows given missed detections (:func:`augment_misses`;
+            0 = none, the shipped models' training).
+        miss_rate: ``(low, high)`` per-window miss rate, uniform; ``high`` at most
+            ``low_burst / (1 + low_burst)`` for the lower bound of ``miss_burst_frames``.
+        miss_burst_frames: ``(low, high)`` per-window mean length of a run of misses,
+            frames, uniform, ``low >= 1`` (two-state Gilbert-Elliott chain).
     """
 
     enabled: bool = True
@@ -113,12 +121,36 @@ class AugmentConfig:
     hold_max_run_frames: int | None = None
     duplicate_every_frames: tuple[int, int] = (4, 8)
     slow_median_step_px: tuple[float, float] = (0.1, 2.0)
+    miss_fraction: float = 0.0
+    miss_rate: tuple[float, float] = (0.0, 0.4)
+    miss_burst_frames: tuple[float, float] = (1.0, 10.0)
 
     def __post_init__(self) -> None:
         self._check_switches()
         self._check_noise()
         self._check_jumps()
         self._check_label_styles()
+        self._check_misses()
+
+    def _check_misses(self) -> None:
+        """The missed-detection settings."""
+        require(isinstance(self.miss_fraction, int | float)
+                and not isinstance(self.miss_fraction, bool)
+                and 0.0 <= self.miss_fraction <= 1.0, 'miss_fraction', self.miss_fraction,
+                'a fraction in [0, 1]')
+        for name in ('miss_rate', 'miss_burst_frames'):
+            pair = getattr(self, name)
+            require(isinstance(pair, tuple) and len(pair) == 2
+                    and all(isinstance(v, int | float) and not isinstance(v, bool)
+                            and np.isfinite(v) for v in pair) and pair[0] <= pair[1],
+                    name, pair, 'a pair (low, high) of numbers, low <= high')
+        low_b = self.miss_burst_frames[0]
+        require(low_b >= 1.0, 'miss_burst_frames', self.miss_burst_frames,
+                'a pair 1 <= low <= high (mean frames per run of misses)')
+        most = low_b / (1.0 + low_b)
+        require(self.miss_rate[0] >= 0.0 and self.miss_rate[1] <= most, 'miss_rate',
+                self.miss_rate, f'a pair 0 <= low <= high <= {most:g} (bursts of mean '
+                f'{low_b:g} frames must fit between detections)')
 
     def _check_switches(self) -> None:
         """The true/false settings."""
@@ -438,3 +470,15 @@ def label_styled_windows(clean_px: np.ndarray, rng: np.random.Generator,
         factor[slow] = slow_factor(labels[slow], slow_step[index][slow])
         labels[slow] = scale_motion(labels[slow], factor[slow])
     return index, labels, factor
+
+
+def augment_misses(rng: np.random.Generator, count: int, frames: int,
+                   config: AugmentConfig) -> np.ndarray | None:
+    """``[W, T]`` True where a frame of ``count`` windows of ``frames`` observed frames stays
+    detected (:func:`uav_predict.data.misses.window_misses`), or None when the config hides
+    nothing (then nothing is drawn). Draw it after :func:`augment_windows`, from the same
+    stream: the other draws stay those of a config without misses."""
+    if not config.enabled or config.miss_fraction <= 0.0 or count == 0:
+        return None
+    return window_misses(rng, count, frames, config.miss_fraction, config.miss_rate,
+                         config.miss_burst_frames)

@@ -7,7 +7,8 @@ every run of present frames is never hidden (a track starts on a detection), and
 hidden frames is longer than ``max_run`` (the tracker's ``max_coast_frames``), so every frame
 that has a target in truth is reached by a live track. The hidden frames of a track depend
 only on the seed and the track's name, so the converter's bags and ``uav-predict evaluate``
-hide the same frames. Details: docs/MISSED_DETECTIONS.md.
+hide the same frames. :func:`window_misses` draws misses of the same kind in training windows
+(``AugmentConfig.miss_fraction``). Details: docs/MISSED_DETECTIONS.md.
 """
 
 from __future__ import annotations
@@ -128,3 +129,45 @@ class Misses:
         track = np.array(track_px, dtype=float)
         track[self.hidden(name, np.isfinite(track).all(axis=1))] = np.nan
         return track
+
+
+def window_misses(rng: np.random.Generator, count: int, frames: int, fraction: float,
+                  rate: tuple[float, float], burst: tuple[float, float]) -> np.ndarray:
+    """``[W, T]`` True where a frame of ``count`` training windows of ``frames`` observed
+    frames stays detected: the training counterpart of :class:`Misses`, vectorised over
+    windows.
+
+    A share ``fraction`` of the windows is given misses: per window a rate uniform in
+    ``rate`` and a mean burst uniform in ``burst`` (frames), and a two-state Gilbert-Elliott
+    chain with that rate and mean burst, started in its stationary distribution. The last
+    frame is never missed (online, the model reads a window that ends on a detection) and at
+    least two frames stay detected (a frame drawn uniformly among the others is kept when
+    fewer are). Every draw is made for every window, so ``fraction`` does not shift the
+    others.
+
+    Args:
+        rng: The random stream.
+        count: ``W``.
+        frames: ``T``, at least 2.
+        fraction: Share of the windows with misses, in ``[0, 1]``.
+        rate: ``(low, high)``, with ``high <= low_burst / (1 + low_burst)`` (the chain can
+            then enter a burst often enough).
+        burst: ``(low, high)`` mean burst length, frames, ``low >= 1``.
+    """
+    W, T = count, frames
+    chosen = rng.random(W) < fraction
+    r = rng.uniform(rate[0], rate[1], W)
+    b = rng.uniform(burst[0], burst[1], W)
+    draws = rng.random((W, T))
+    keep = rng.integers(0, T - 1, W)  # the frame kept detected if fewer than two are left
+    enter = r / (b * (1.0 - r))  # detected -> missed, per frame
+    leave = 1.0 / b  # missed -> detected
+    missed = np.empty((W, T), dtype=bool)
+    missed[:, 0] = draws[:, 0] < r
+    for t in range(1, T):
+        missed[:, t] = np.where(missed[:, t - 1], draws[:, t] >= leave, draws[:, t] < enter)
+    missed &= chosen[:, None]
+    missed[:, -1] = False
+    few = np.flatnonzero(T - missed.sum(axis=1) < 2)
+    missed[few, keep[few]] = False
+    return ~missed

@@ -1,14 +1,17 @@
 """The training loop: :func:`train` cuts and splits the windows, builds (or restores) the
 model and optimiser, runs the epochs and publishes the best model.
 
-Per epoch: the training windows are augmented afresh (:mod:`uav_predict.data.augment`), encoded
-(:func:`uav_predict.model.encode_inputs`), shuffled with the run's numpy Generator, and fed in
-mini-batches; loss is the mean NLL per future point in the scaled frame (pixel NLL minus
-``2 log scale``, a constant per window, so that slow and fast windows weigh the same), Adam with
-exponential learning-rate decay per epoch, gradient-norm clipping. The validation windows are
-augmented once with their own stream (same distribution as training, same windows every
-epoch), and early stopping watches their NLL. After every epoch the run's files are rewritten
-(:mod:`uav_predict.training.record`, :mod:`uav_predict.training.resume`).
+Per epoch: the training windows are augmented afresh (:mod:`uav_predict.data.augment`; with
+``augment.miss_fraction`` some of their observed frames are then hidden and filled by
+interpolation, :func:`~uav_predict.predictors.gaps.fill_holes`, as the model reads a window
+with missed detections), encoded (:func:`uav_predict.model.encode_inputs`; a
+``presence_input`` model also gets which frames were detected), shuffled with the run's numpy
+Generator, and fed in mini-batches; loss is the mean NLL per future point in the scaled frame
+(pixel NLL minus ``2 log scale``, a constant per window, so that slow and fast windows weigh
+the same), Adam with exponential learning-rate decay per epoch, gradient-norm clipping. The
+validation windows are augmented once with their own stream (same distribution as training,
+same windows every epoch), and early stopping watches their NLL. After every epoch the run's
+files are rewritten (:mod:`uav_predict.training.record`, :mod:`uav_predict.training.resume`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from tqdm import tqdm
 from uav_common.configuration import to_mapping
 from uav_common.files import atomic_write_text
 from uav_predict.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
-from uav_predict.data.augment import augment_windows
+from uav_predict.data.augment import AugmentConfig, augment_misses, augment_windows
 from uav_predict.data.windows import TrainingWindows, cut_training_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.model import (
@@ -40,6 +43,7 @@ from uav_predict.model import (
     scaled_targets,
 )
 from uav_predict.predictors.base import ImageFrames
+from uav_predict.predictors.gaps import fill_holes
 from uav_predict.training.config import RunConfig, TrainConfig
 from uav_predict.training.record import (
     CONFIG_FILE,
@@ -101,25 +105,48 @@ def split_tracks(count: int, validation_fraction: float,
 class EncodedWindows:
     """Windows ready for the network (float32 tensors, scaled frame of each window)."""
 
-    features: torch.Tensor  # [W, T, 4] scaled frame
+    features: torch.Tensor  # [W, T, F] scaled frame (F: ModelConfig.input_features)
     targets: torch.Tensor  # [W, N, 2] scaled frame
     scale_px: torch.Tensor  # [W] px
 
 
 def encode_windows(observed_px: np.ndarray, future_px: np.ndarray, floor_px: float,
-                   frames: ImageFrames | None = None) -> EncodedWindows:
+                   frames: ImageFrames | None = None, *, present: np.ndarray | None = None,
+                   presence_input: bool = False) -> EncodedWindows:
     """Pixel windows (``[W, T, 2]``, ``[W, N, 2]``) as network inputs and scaled targets.
 
     ``frames`` (one per window) adds the image-position features of ``position_input``.
+    ``present [W, T]`` (False: a missed frame) fills the missed frames by interpolation
+    between the detected ones (:func:`~uav_predict.predictors.gaps.fill_holes`) before
+    anything is computed from the window; ``presence_input`` appends it as the last feature
+    (all ones without ``present``).
     """
+    if present is not None:
+        observed_px = fill_holes(observed_px, present)
     # Relative to the last observation before the float32 cast (sub-pixel precision).
     origin = observed_px[:, -1:, :]
     observed = torch.from_numpy((observed_px - origin).astype(np.float32))
     future = torch.from_numpy((future_px - origin).astype(np.float32))
     position = (None if frames is None
                 else torch.from_numpy(frames.position_features(observed_px).astype(np.float32)))
-    features, last, scale = encode_inputs(observed, floor_px, position)
+    presence = None
+    if presence_input:
+        presence = (torch.ones(observed.shape[:2]) if present is None
+                    else torch.from_numpy(present.astype(np.float32)))
+    features, last, scale = encode_inputs(observed, floor_px, position, presence)
     return EncodedWindows(features, scaled_targets(future, last, scale), scale)
+
+
+def augmented_inputs(windows: TrainingWindows, frames: ImageFrames | None,
+                     rng: np.random.Generator, augment: AugmentConfig,
+                     model: ModelConfig) -> EncodedWindows:
+    """``windows`` augmented (:func:`~uav_predict.data.augment.augment_windows`, then the
+    missed detections of :func:`~uav_predict.data.augment.augment_misses`, both from ``rng``)
+    and encoded for ``model``."""
+    observed, future = augment_windows(windows.observed_px, windows.future_px, rng, augment)
+    present = augment_misses(rng, observed.shape[0], observed.shape[1], augment)
+    return encode_windows(observed, future, model.scale_floor_px, frames, present=present,
+                          presence_input=model.presence_input)
 
 
 def _evaluate(model: MdnLstm, data: EncodedWindows, batch_size: int = 8192) -> tuple[float, float]:
@@ -168,9 +195,7 @@ def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: Trai
                  progress: bool) -> float:
     """One pass over freshly augmented, shuffled training windows; mean NLL per point."""
     tc = config.train
-    observed, future = augment_windows(windows.observed_px, windows.future_px, rng,
-                                       config.augment)
-    data = encode_windows(observed, future, config.model.scale_floor_px, frames)
+    data = augmented_inputs(windows, frames, rng, config.augment, config.model)
     order = torch.from_numpy(rng.permutation(len(windows)))
     model.train()
     total, seen = 0.0, 0
@@ -327,9 +352,8 @@ def _cut_and_split(tracks: Sequence[np.ndarray], frames: ImageFrames | None, con
     train_windows = windows.select(~is_val_track[windows.track])
     LOG.info('%d tracks (%d usable): %d training windows, %d validation windows',
              len(tracks), owners.size, len(train_windows), len(val_windows))
-    val = encode_windows(*augment_windows(val_windows.observed_px, val_windows.future_px,
-                                          val_rng, config.augment), mc.scale_floor_px,
-                         _window_frames(frames, val_windows))
+    val = augmented_inputs(val_windows, _window_frames(frames, val_windows), val_rng,
+                           config.augment, mc)
     return _RunData(train_windows, _window_frames(frames, train_windows), val,
                     _baseline_fde(val, mc), fingerprint,
                     {'train': len(train_windows), 'validation': len(val_windows)})
