@@ -167,10 +167,9 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
     ``F``'s step ``c + j`` while ``c + j`` is within the horizon. The steps beyond come from a
     second forecast from the current frame, the coasted frames filled with ``F``'s means, its
     covariances widened by ``F``'s covariance at step ``c`` (the current position's
-    uncertainty). With ``fill=False`` (a ``presence_input`` model) the same windows reach
-    ``forward`` with their holes NaN, for the model to fill and mark itself; the coasted
-    frames of the second forecast's window are ``F``'s means there too, not holes (the
-    window a model is given always ends on a point it reads as detected, as in training).
+    uncertainty). With ``fill=False`` (a ``presence_input`` model) the holes reach ``forward``
+    NaN, for the model to fill and mark; the coasted frames of the second window stay ``F``'s
+    means, read as detected (a window always ends on a detected point, as in training).
 
     Args:
         observed: ``[B, L, 2]`` px, ``L >= T``, NaN rows for missed frames (see the module
@@ -183,7 +182,7 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
             tracks, made at their last detection by this model (the online tracker keeps
             them): those tracks then need no second model call.
         known: ``[B]`` bool, see ``last_forecast``.
-        fill: Fill the holes before ``forward`` (else leave them NaN).
+        fill: Fill the holes before ``forward`` (else NaN).
     """
     present = present_rows(observed, 'gap bridging')
     B, L, _ = observed.shape
