@@ -220,10 +220,7 @@ def bridged_forecast(observed: np.ndarray, T: int, forward: Forward,
         moved = _moved_on(observed[rows], present[rows], coast[rows], made.select(rows), T,
                           fill)
         second = _rows(second, todo, forward(moved, rows))
-    out = _joined(first, second, coast[coasting])
-    mean, cov, weight = made.mean_px.copy(), made.cov_px2.copy(), made.weight.copy()
-    mean[coasting], cov[coasting], weight[coasting] = out.mean_px, out.cov_px2, out.weight
-    return Prediction(mean, cov, weight)
+    return _rows(made, coasting, _joined(first, second, coast[coasting]))
 
 
 def _rows(target: Prediction, rows: np.ndarray, values: Prediction) -> Prediction:
