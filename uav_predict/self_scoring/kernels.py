@@ -225,17 +225,18 @@ def flat_steps(array: np.ndarray, lead: int = 3) -> np.ndarray:
 HDR_DRAWS = 8
 
 
-def hdr_draws(turn: int, draws: int = HDR_DRAWS) -> np.ndarray:
-    """``[draws, 2]`` standard-normal draws for call ``turn`` of :func:`outside_hdr`: one in
-    the middle of each equal-probability ring (radii at the chi(2) quantiles of
-    ``(i + 1/2) / draws``, which makes the estimate exact for one Gaussian), on a
-    golden-angle spiral turned by a low-discrepancy step per call (a fixed set of directions
-    would bias it for elongated mixtures)."""
+def hdr_draws(turn: int | np.ndarray, draws: int = HDR_DRAWS) -> np.ndarray:
+    """``[draws, 2]`` standard-normal draws for call ``turn`` of :func:`outside_hdr` (``[T,
+    draws, 2]`` for ``[T]`` turns): one in the middle of each equal-probability ring (radii
+    at the chi(2) quantiles of ``(i + 1/2) / draws``, which makes the estimate exact for one
+    Gaussian), on a golden-angle spiral turned by a low-discrepancy step per call (a fixed
+    set of directions would bias it for elongated mixtures)."""
     radius, angle = _spiral(draws)
-    angle = angle + 2.0 * math.pi * ((turn * math.sqrt(2.0)) % 1.0)
-    out = np.empty((draws, 2))
-    np.multiply(radius, np.cos(angle), out=out[:, 0])
-    np.multiply(radius, np.sin(angle), out=out[:, 1])
+    turns = np.asarray(turn)
+    angle = angle + (2.0 * math.pi * ((turns * math.sqrt(2.0)) % 1.0))[..., None]
+    out = np.empty((*turns.shape, draws, 2))
+    np.multiply(radius, np.cos(angle), out=out[..., 0])
+    np.multiply(radius, np.sin(angle), out=out[..., 1])
     return out
 
 
@@ -265,12 +266,14 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
 
     As the evaluation's HDR coverage: the truth is outside when the mixture's mass at lower
     density than the truth's is at most ``1 - level``, estimated from the same draws ``z``
-    (``[S, 2]`` standard normal, :func:`hdr_draws`) of every component; per component, by
+    (``[S, 2]`` standard normal, :func:`hdr_draws`, or ``[D, S, 2]``: each truth's own) of
+    every component; per component, by
     placing the truth's density among its draws' in log mass, which is exact for one
     Gaussian (its log density is the log of its mass at lower density, up to a constant) and
     near it for few draws of a mixture."""
     D, K, _ = mean.shape
-    S = z.shape[0]
+    S = z.shape[-2]
+    zu, zv = (z[..., 0], z[..., 1]) if z.ndim == 2 else (z[:, None, :, 0], z[:, None, :, 1])
     a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]  # [D, K] each
     det = np.maximum(a * c - b * b, 1e-300)
     l11 = np.sqrt(a)  # the Cholesky factor, in closed form
@@ -280,9 +283,8 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     # every array below is [D, K, M], the long axis last (numpy's inner loop runs along it)
     u = np.empty((D, K * S + 1))
     v = np.empty((D, K * S + 1))
-    u[:, :-1] = (mean[..., 0, None] + l11[..., None] * z[:, 0]).reshape(D, -1)
-    v[:, :-1] = (mean[..., 1, None] + l21[..., None] * z[:, 0]
-                 + l22[..., None] * z[:, 1]).reshape(D, -1)
+    u[:, :-1] = (mean[..., 0, None] + l11[..., None] * zu).reshape(D, -1)
+    v[:, :-1] = (mean[..., 1, None] + l21[..., None] * zu + l22[..., None] * zv).reshape(D, -1)
     u[:, -1], v[:, -1] = truth[:, 0], truth[:, 1]
     du = u[:, None, :] - mean[..., 0, None]
     dv = v[:, None, :] - mean[..., 1, None]

@@ -205,11 +205,14 @@ def _score_track(scoring: SelfScoring, camera: str, replay: _Replay,
                  experts: tuple[Prediction, Prediction, np.ndarray] | None,
                  kalman: Predictor, out: _Collected, last_id: int) -> int:
     """Replay one track's frames through ``scoring`` (the tracks the replay starts get ids
-    after ``last_id``), keeping the wanted forecasts in ``out``; returns the last id used."""
+    after ``last_id``), keeping the wanted forecasts in ``out``; returns the last id used.
+    The model's answers are made after the track's last frame
+    (:meth:`~uav_predict.self_scoring.online.SelfScoring.combine_later`)."""
     name, track_px, stream = replay.name, replay.track_px, replay.stream
     slot = np.full(stream.frame.size, -1, dtype=np.int64)
     slot[np.flatnonzero(stream.ready)] = np.arange(int(stream.ready.sum()))
     track_id, segment = last_id, -1
+    later: list[tuple[int | None, int | None]] = []  # where combine_later's answers go
     for m, t in enumerate(stream.frame.tolist()):
         if stream.segment[m] != segment:
             scoring.end_track(track_id)
@@ -221,17 +224,24 @@ def _score_track(scoring: SelfScoring, camera: str, replay: _Replay,
         if j >= 0:
             assert experts is not None
             one = slice(j, j + 1)
-            combined = scoring.combine([track_id], [camera], [index], experts[0].select(one),
-                                       experts[1].select(one), experts[2][one])
-            if w is not None:
-                out.found[w], out.from_model[w] = combined, True
+            made = (experts[0].select(one), experts[1].select(one), experts[2][one])
+            if w is None and e is None:  # no answer wanted here
+                scoring.record([track_id], [camera], [index], *made)
+            else:
+                scoring.combine_later([track_id], [camera], [index], *made)
+                later.append((w, e))
         elif w is not None or e is not None:
             combined = kalman.predict(stream.windows(track_px, np.array([m])))
             if w is not None:
                 out.found[w] = combined
+            if e is not None:
+                out.also[e] = combined
+    scoring.end_track(track_id)
+    for (w, e), combined in zip(later, scoring.answers(), strict=True):
+        if w is not None:
+            out.found[w], out.from_model[w] = combined, True
         if e is not None:
             out.also[e] = combined
-    scoring.end_track(track_id)
     return track_id
 
 

@@ -31,6 +31,7 @@ from uav_predict.self_scoring.kernels import (
     scaled,
     shifted,
 )
+from uav_predict.self_scoring.later import LaterMixin
 from uav_predict.self_scoring.recalibration import Recalibration
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.self_scoring.rounds import RoundsMixin
@@ -40,7 +41,7 @@ MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
 
 
-class SelfScoring(RoundsMixin):
+class SelfScoring(RoundsMixin, LaterMixin):
     """Causal expert weighting and recalibration of model and filter forecasts (module doc).
 
     Tracks and cameras live in arrays (a row per live track, one per camera), so one call
@@ -100,6 +101,7 @@ class SelfScoring(RoundsMixin):
         self._row_of: dict[int, int] = {}
         self._free: list[int] = []
         self._components = 2  # mixture components stored per forecast step (grows)
+        self._later = []  # combine_later's marks and what it recorded, until answers
         self._filter_index = 1  # the filter's component: after the model's (set by combine)
         self._grow_tracks(16)
 
@@ -404,6 +406,15 @@ class SelfScoring(RoundsMixin):
         Returns:
             ``B`` forecasts with ``K + 1`` components (the model's, then the classical one).
         """
+        return self._recalibrated(*self._record(track_ids, cameras, indices, model, kalman,
+                                                context))
+
+    def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
+                indices: Sequence[int], model: Prediction, kalman: Prediction,
+                context: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                     np.ndarray, Prediction, Prediction]:
+        """Record the forecasts as :meth:`combine` does (its arguments); returns what
+        :meth:`_recalibrated` answers them from."""
         if self._component_expert is not None and (
                 self._component_expert.size != model.components):
             msg = (f'the model forecast has {model.components} components, the experts '
@@ -433,7 +444,7 @@ class SelfScoring(RoundsMixin):
         self._filter_index = model.components
         if self.config.recalibrate:
             self._keep_for_calibration(cams, rows, slot, weight, mean, point, model, kalman)
-        return self._recalibrated(keys, weight, mean, point, model, kalman)
+        return keys, weight, mean, point, model, kalman
 
     def _mixture(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
                  model: Prediction, kalman: Prediction) -> tuple[np.ndarray, ...]:
@@ -475,14 +486,17 @@ class SelfScoring(RoundsMixin):
             (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
 
     def _recalibrated(self, keys: np.ndarray, weight: np.ndarray, mean: np.ndarray,
-                      point: np.ndarray, model: Prediction, kalman: Prediction) -> Prediction:
+                      point: np.ndarray, model: Prediction, kalman: Prediction,
+                      tables: tuple[np.ndarray, np.ndarray] | None = None) -> Prediction:
         """The mixture with the tail factors and spread scales of each forecast's camera and
-        context (``keys``) applied."""
+        context (``keys``) applied (``tables``: those, as :meth:`Recalibration.marked`;
+        default: as they are now)."""
         K = model.components
         is_filter = np.arange(K + 1) == K
-        weight, mean, core = recalibrated_blend(weight, mean, is_filter,
-                                                self._calibration.tail_factors(keys), point)
-        factor = component_scales(self._calibration.scales(keys), core, is_filter)
+        tails, scales = tables or (self._calibration.tail_factors(keys),
+                                   self._calibration.scales(keys))
+        weight, mean, core = recalibrated_blend(weight, mean, is_filter, tails, point)
+        factor = component_scales(scales, core, is_filter)
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
         scaled(model.cov_px2, factor[..., :K], cov[:, :, :K])
         scaled(kalman.cov_px2, factor[..., K:], cov[:, :, K:])

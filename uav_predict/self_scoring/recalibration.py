@@ -37,11 +37,22 @@ it, the tails cannot move the region, and the experts' own calibration holds).
 With many tracks on one camera, a call tests at most ``hdr_per_call`` matured steps against
 their region, tracks and steps taking turns (the costliest test; a slowly moving correction
 needs few).
+
+**Applied in batches.** Nothing in self-scoring reads this state but the answers, so
+:meth:`Recalibration.score` keeps its calls and applies them when the state is next read,
+all the calls since then together (a replay reads it only where it answers, or asks for the
+state as it was at a point with :meth:`Recalibration.mark` and reads it later): each call's
+counts in turn, as one call at a time would, but the distances of all of them in one batch,
+and the region tests of different steps and cameras together (a test reads only the spread
+factor of its own camera and step, so only the tests of one (camera, step) wait for each
+other: :mod:`~uav_predict.self_scoring.pending`). The results are those of one call at a time,
+to the bit.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -57,10 +68,21 @@ from uav_predict.self_scoring.kernels import (
     round_robin,
     scaled,
 )
+from uav_predict.self_scoring.pending import (
+    Mark,
+    Pending,
+    Snapshots,
+    Tested,
+    TestsFound,
+    tests_in_rounds,
+)
 
 #: The probability of a 2σ region of a 2-D Gaussian, and its chi-square (2 dof) quantile.
 LEVEL = 0.954499736
 CHI2_2SIGMA = -2.0 * math.log(1.0 - LEVEL)
+
+#: Most :meth:`Recalibration.score` calls kept before they are applied (a bound on memory).
+MAX_PENDING = 1024
 
 
 class Recalibration:
@@ -88,9 +110,13 @@ class Recalibration:
         self._hdr_turn = np.zeros(0, dtype=np.int64)  # whose turn for the region test
         self._hdr_calls = 0  # turns the region test's draws
         self._tails: np.ndarray | None = None  # :meth:`_tail_table` until the tails change
+        self._pending: list[Pending | Mark] = []  # :meth:`score` calls not applied, marks
+        self._marks = 0  # marks handed out
+        self._marked: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # resolved, not read
 
     def add_camera(self) -> None:
         """Room for one more camera, uncalibrated."""
+        self.flush()
         N, start = self.horizon, math.log(CHI2_2SIGMA)
         self._log_quantile = np.vstack([self._log_quantile, np.full((1, N), start)])
         self._log_quantile_filter = np.vstack([self._log_quantile_filter,
@@ -105,40 +131,68 @@ class Recalibration:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
         filter's and of the model's other components (its tails: the core's times the
         factor from the blend's region); 1 until calibrated, or without ``recalibrate``."""
+        self.flush()
         return self._scale_table()[cams]
 
     def tail_factors(self, cams: np.ndarray) -> np.ndarray:
         """``[B, N]`` factor on the weight of the model's components outside its mixture's
         core: the realised share of truths from outside it over the predicted share (1 until
         calibrated, or without ``recalibrate``; within ``scale_bounds``)."""
+        self.flush()
         return self._tail_table()[cams]
+
+    def mark(self, cams: np.ndarray) -> int:
+        """A handle on :meth:`tail_factors` and :meth:`scales` at ``cams [B]`` as they are
+        after the :meth:`score` calls so far, to read with :meth:`marked` (the calls are
+        then applied with later ones)."""
+        handle, self._marks = self._marks, self._marks + 1
+        if any(isinstance(p, Pending) for p in self._pending):
+            self._pending.append(Mark(handle, np.asarray(cams, dtype=np.int64)))
+        else:
+            self._marked[handle] = (self._tail_table()[cams], self._scale_table()[cams])
+        return handle
+
+    def marked(self, handle: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(tail factors [B, N], scales [B, N, 3])`` of a :meth:`mark` (read once)."""
+        if handle not in self._marked:
+            self.flush()
+        return self._marked.pop(handle)
 
     def _scale_table(self) -> np.ndarray:
         """:meth:`scales` of every camera, ``[C, N, 3]``."""
+        return self._scales(self._log_quantile, self._log_quantile_filter,
+                            self._log_tail_spread, self._matured)
+
+    def _scales(self, core: np.ndarray, filter_quantile: np.ndarray, tail_spread: np.ndarray,
+                matured: np.ndarray) -> np.ndarray:
+        """``[..., 3]`` the scales of :meth:`scales` from the log quantiles of the core and
+        the filter, the tails' log spread factor and the matured counts (``[...]`` each)."""
         c = self.config
         if not c.recalibrate:
-            return np.ones((*self._matured.shape, 3))
-        core = self._log_quantile
-        log_q = np.stack([core, self._log_quantile_filter, core + self._log_tail_spread],
-                         axis=-1)
+            return np.ones((*matured.shape, 3))
+        log_q = np.stack([core, filter_quantile, core + tail_spread], axis=-1)
         low, high = c.scale_bounds  # (minimum of maximum: np.clip's values, fewer calls)
         scale = np.minimum(np.maximum(np.exp(log_q) / CHI2_2SIGMA, low), high)
-        return np.where(self._matured[:, :, None] >= c.min_calibration, scale, 1.0)
+        return np.where(matured[..., None] >= c.min_calibration, scale, 1.0)
 
     def _tail_table(self) -> np.ndarray:
         """:meth:`tail_factors` of every camera, ``[C, N]`` (kept until the tails' counts
         change: the region test and the next forecast read the same one; read only)."""
         if self._tails is None:
-            c = self.config
-            if not c.recalibrate:
-                self._tails = np.ones(self._matured.shape)
-            else:
-                low, high = c.scale_bounds
-                factor = np.minimum(np.maximum(
-                    (self._tail[..., 0] + 1e-3) / (self._tail[..., 1] + 1e-3), low), high)
-                self._tails = np.where(self._matured >= c.min_calibration, factor, 1.0)
+            self._tails = self._tail_factors(self._tail, self._matured)
             self._tails.flags.writeable = False
         return self._tails
+
+    def _tail_factors(self, tail: np.ndarray, matured: np.ndarray) -> np.ndarray:
+        """``[...]`` the factors of :meth:`tail_factors` from the tails' counts ``[..., 2]``
+        and the matured counts ``[...]``."""
+        c = self.config
+        if not c.recalibrate:
+            return np.ones(matured.shape)
+        low, high = c.scale_bounds
+        factor = np.minimum(np.maximum((tail[..., 0] + 1e-3) / (tail[..., 1] + 1e-3), low),
+                            high)
+        return np.where(matured >= c.min_calibration, factor, 1.0)
 
     def score(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np.ndarray,
               filter_index: int, k: np.ndarray, cam: np.ndarray,
@@ -147,15 +201,76 @@ class Recalibration:
         mature (``mean [D, K, 2]``, ``cov [D, K, 2, 2]``, ``weight [D, K]``, the filter's
         component at ``filter_index``), of step ``k`` and camera ``cam`` (``[D]`` each;
         ``budget_group``: what shares one ``hdr_per_call`` budget, default ``cam``: e.g. a
-        camera's several calibration units, so that they cost what one does)."""
-        self._score_experts(truth, mean, cov, weight, filter_index, k, cam)
-        turns, self._hdr_turn = round_robin(cam if budget_group is None else budget_group,
-                                            self.config.hdr_per_call, self._hdr_turn)
-        self._score_blend(truth[turns], mean[turns], cov[turns], weight[turns], filter_index,
-                          k[turns], cam[turns])
+        camera's several calibration units, so that they cost what one does).
+
+        Applied when the state is next read (module docstring), with the results of one
+        call at a time. The arrays are kept, not copied: the caller must not change them."""
+        self._pending.append(Pending(truth, mean, cov, weight, int(filter_index), k, cam,
+                                     cam if budget_group is None else budget_group))
+        if len(self._pending) >= MAX_PENDING:
+            self.flush()
+
+    def flush(self) -> None:
+        """Apply the pending :meth:`score` calls in order (the consecutive ones with the
+        same components together) and resolve the marks among them."""
+        pending, self._pending = self._pending, []
+        calls: list[Pending] = []
+        marks: list[tuple[int, Mark]] = []  # (the calls before it, the mark)
+        for entry in pending:
+            if isinstance(entry, Mark):
+                marks.append((len(calls), entry))
+                continue
+            if calls and (entry.weight.shape[1], entry.filter_index) != (
+                    calls[0].weight.shape[1], calls[0].filter_index):
+                self._apply(calls, marks)
+                calls, marks = [], []
+            calls.append(entry)
+        self._apply(calls, marks)
+
+    def _apply(self, calls: Sequence[Pending], marks: Sequence[tuple[int, Mark]]) -> None:
+        """Apply consecutive :meth:`score` calls of one component layout: the experts' and
+        the tails' counts call by call (:meth:`_score_experts`), then the region tests in
+        rounds (:meth:`_score_blend`, :func:`~uav_predict.self_scoring.pending.tests_in_rounds`),
+        and resolve ``marks`` (each after so many of the calls)."""
+        if not calls:
+            for _, mark in marks:
+                self._marked[mark.handle] = (self._tail_table()[mark.cams],
+                                             self._scale_table()[mark.cams])
+            return
+        truth, mean, cov, weight, k, cam, budget = (
+            getattr(calls[0], name) if len(calls) == 1
+            else np.concatenate([getattr(c, name) for c in calls])
+            for name in ('truth', 'mean', 'cov', 'weight', 'k', 'cam', 'budget'))
+        fi = calls[0].filter_index
+        snapshots = Snapshots(marks, self.horizon)
+        tested = self._score_experts(truth, mean, cov, weight, fi, k, cam, budget,
+                                     np.cumsum([c.k.size for c in calls]), snapshots)
+        group = cam[tested.item] * self.horizon + k[tested.item]
+        is_filter = np.arange(weight.shape[1]) == fi
+        tails = self._tail_factors(tested.tail, tested.matured)
+        draws = hdr_draws(tested.turn)  # [calls with tests, S, 2]
+        spread = self._log_tail_spread.reshape(-1)
+        for members, reads in tests_in_rounds(group, tested.call, tested.origin, snapshots):
+            snapshots.read_spread(reads, spread)
+            if members is None:
+                continue
+            at = tested.item[members]
+            self._score_blend(truth[at], mean[at], cov[at], weight[at], is_filter,
+                              group[members], tails[members], tested.quantile[members],
+                              tested.quantile_filter[members], tested.matured[members],
+                              draws[tested.call[members]])
+        for handle, (tail, quantile, quantile_filter, matured, spread_at) in snapshots.done():
+            self._marked[handle] = (self._tail_factors(tail, matured),
+                                    self._scales(quantile, quantile_filter, spread_at,
+                                                 matured))
 
     def _score_experts(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-                       weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray) -> None:
+                       weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray,
+                       budget: np.ndarray, ends: np.ndarray, snapshots: Snapshots) -> Tested:
+        """Count the steps of the calls ending at ``ends`` (exclusive) for the experts'
+        quantiles and the tails' weight, call by call (their distances in one batch), pick
+        each call's steps for the region test (:class:`Tested`) and take the marks'
+        snapshots of the state between them."""
         C, N, rate = self._matured.shape[0], self.horizon, self.config.calibration_rate
         self._tails = None  # the tails' counts and the matured counts change below
         weight = weight.copy()  # the model's mixture alone
@@ -165,37 +280,54 @@ class Recalibration:
         d2_filter = d2_each[:, fi]
         # how often the truth came from outside the core, against how often the mixture
         # said it would: the light components' weight is scaled by the ratio
-        expected = np.where(core, 0.0, weight).sum(axis=1)
-        group = cam * N + k
-        discounted(np.stack([outside, expected], axis=1), group, C * N, self.decay,
-                   self._tail.reshape(-1, 2))
-        # Robbins-Monro on each step's log quantile of the distance (against its value
-        # before this call): up by rate*level when outside, down by rate*(1 - level) inside;
-        # its fixed point is the level's quantile. For the model, over the truths that came
-        # from its core (the others are the tails' business); for the filter, over all.
-        for log_quantile, distance, count in ((self._log_quantile, d2, 1.0 - outside),
-                                              (self._log_quantile_filter, d2_filter, 1.0)):
-            above = distance > np.exp(log_quantile[cam, k])
-            np.add.at(log_quantile, (cam, k), rate * count * np.where(above, LEVEL, LEVEL - 1.0))
-        np.add.at(self._matured, (cam, k), 1)
+        counts = np.stack([outside, np.where(core, 0.0, weight).sum(axis=1)], axis=1)
+        inside, group = 1.0 - outside, cam * N + k
+        state = (self._tail.reshape(-1, 2), self._log_quantile.reshape(-1),
+                 self._log_quantile_filter.reshape(-1), self._matured.reshape(-1))
+        tail, quantile, quantile_filter, matured = state
+        tested = TestsFound()
+        start = 0
+        for c, end in enumerate(ends.tolist()):
+            snapshots.take(c, state)
+            part, g = slice(start, end), group[start:end]
+            discounted(counts[part], g, C * N, self.decay, tail)
+            # Robbins-Monro on each step's log quantile of the distance (against its value
+            # before this call): up by rate*level when outside, down by rate*(1 - level)
+            # inside; its fixed point is the level's quantile. For the model, over the truths
+            # that came from its core (the others are the tails' business); for the filter,
+            # over all.
+            for log_quantile, distance, count in ((quantile, d2[part], inside[part]),
+                                                  (quantile_filter, d2_filter[part], 1.0)):
+                above = distance > np.exp(log_quantile[g])
+                np.add.at(log_quantile, g, rate * count * np.where(above, LEVEL, LEVEL - 1.0))
+            np.add.at(matured, g, 1)
+            turns, self._hdr_turn = round_robin(budget[part], self.config.hdr_per_call,
+                                                self._hdr_turn)
+            if turns.size:  # the state its tests read, as it is now
+                self._hdr_calls += 1
+                tested.add(c, self._hdr_calls, turns + start, g[turns], state)
+            start = end
+        snapshots.take(len(ends), state)
+        return tested.done()
 
     def _score_blend(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-                     weight: np.ndarray, fi: int, k: np.ndarray, cam: np.ndarray) -> None:
+                     weight: np.ndarray, is_filter: np.ndarray, group: np.ndarray,
+                     tails: np.ndarray, quantile: np.ndarray, quantile_filter: np.ndarray,
+                     matured: np.ndarray, z: np.ndarray) -> None:
         """Robbins-Monro on the tails' factor, from whether the truths lie in the 2σ
-        highest-density regions of their forecasts as they would be made now."""
-        if truth.shape[0] == 0:
-            return
-        is_filter = np.arange(weight.shape[1]) == fi
+        highest-density regions of their forecasts as they would be made now: ``T`` steps
+        of distinct calibration ``group`` s (camera * N + step) or of one call, with the
+        state each reads but for the spread factor (tail factors, log quantiles and matured
+        counts, ``[T]`` each) and its draws ``z [T, S, 2]``."""
+        spread = self._log_tail_spread.reshape(-1)
         forecast_weight, forecast_mean, core = recalibrated_blend(
-            weight, mean, is_filter, self._tail_table()[cam, k], weighted_mean(weight, mean))
-        # (in place: this call's copy of the stored covariances)
-        scaled(cov, component_scales(self._scale_table()[cam, k], core, is_filter), cov)
-        self._hdr_calls += 1
-        outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, LEVEL,
-                              hdr_draws(self._hdr_calls))
+            weight, mean, is_filter, tails, weighted_mean(weight, mean))
+        scales = self._scales(quantile, quantile_filter, spread[group], matured)
+        scaled(cov, component_scales(scales, core, is_filter), cov)  # (in place: a copy)
+        outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, LEVEL, z)
         # each truth counts by what the tails can move: their share of the blend's mass, up
         # to the mass the region leaves out (a blend the filter leads moves nothing)
         tail_mass = np.where(core | is_filter, 0.0, forecast_weight).sum(axis=1)
         count = np.minimum(tail_mass / (1.0 - LEVEL), 1.0)
-        np.add.at(self._log_tail_spread, (cam, k), self.config.calibration_rate * count
+        np.add.at(spread, group, self.config.calibration_rate * count
                   * np.where(outside, LEVEL, LEVEL - 1.0))
