@@ -318,16 +318,28 @@ class Recalibration:
         highest-density regions of their forecasts as they would be made now: ``T`` steps
         of distinct calibration ``group`` s (camera * N + step) or of one call, with the
         state each reads but for the spread factor (tail factors, log quantiles and matured
-        counts, ``[T]`` each) and its draws ``z [T, S, 2]``."""
+        counts, ``[T]`` each) and its draws ``z [T, S, 2]``.
+
+        Each truth counts by what the tails can move: their share of the blend's mass, up
+        to the mass the region leaves out (a blend the filter leads moves nothing). Where
+        that moves its group's factor by less than it rounds to (the tails' share is
+        negligible), the region test cannot change the factor, and it is not run."""
         spread = self._log_tail_spread.reshape(-1)
         forecast_weight, forecast_mean, core = recalibrated_blend(
             weight, mean, is_filter, tails, weighted_mean(weight, mean))
-        scales = self._scales(quantile, quantile_filter, spread[group], matured)
-        scaled(cov, component_scales(scales, core, is_filter), cov)  # (in place: a copy)
-        outside = outside_hdr(truth, forecast_mean, cov, forecast_weight, LEVEL, z)
-        # each truth counts by what the tails can move: their share of the blend's mass, up
-        # to the mass the region leaves out (a blend the filter leads moves nothing)
         tail_mass = np.where(core | is_filter, 0.0, forecast_weight).sum(axis=1)
-        count = np.minimum(tail_mass / (1.0 - LEVEL), 1.0)
-        np.add.at(spread, group, self.config.calibration_rate * count
-                  * np.where(outside, LEVEL, LEVEL - 1.0))
+        step = self.config.calibration_rate * np.minimum(tail_mass / (1.0 - LEVEL), 1.0)
+        up, down = step * LEVEL, step * (LEVEL - 1.0)
+        now = spread[group]
+        ordered = np.sort(group)
+        tested = (np.arange(group.size) if (ordered[1:] == ordered[:-1]).any()  # (a group's
+                  else np.flatnonzero(now + up != now + down))  # several steps: all tested)
+        outside = np.zeros(group.size, dtype=bool)
+        if tested.size:
+            scales = self._scales(quantile[tested], quantile_filter[tested], now[tested],
+                                  matured[tested])
+            region_cov = cov[tested]
+            scaled(region_cov, component_scales(scales, core[tested], is_filter), region_cov)
+            outside[tested] = outside_hdr(truth[tested], forecast_mean[tested], region_cov,
+                                          forecast_weight[tested], LEVEL, z[tested])
+        np.add.at(spread, group, np.where(outside, up, down))
