@@ -74,16 +74,27 @@ def window_contexts(batch: np.ndarray, edges: Sequence[float]) -> np.ndarray:
 def merged_gaussian(forecasts: Prediction, shares: np.ndarray) -> Prediction:
     """The one Gaussian per step with the mean and covariance of the mixture of
     ``forecasts``' components (``[B, N, J]``, one per expert) with ``shares [B, J]``."""
+    mean = merged_mean(forecasts, shares)
+    return Prediction.gaussian(mean, merged_cov(forecasts, shares, mean))
+
+
+def merged_mean(forecasts: Prediction, shares: np.ndarray) -> np.ndarray:
+    """``[B, N, 2]`` the mean of :func:`merged_gaussian`."""
+    B, N, J, _ = forecasts.mean_px.shape
+    return weighted_mean(np.broadcast_to(shares[:, None, :], (B, N, J)), forecasts.mean_px)
+
+
+def merged_cov(forecasts: Prediction, shares: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """``[B, N, 2, 2]`` the covariance of :func:`merged_gaussian`, its ``mean`` given."""
     B, N, J, _ = forecasts.mean_px.shape
     weight = np.broadcast_to(shares[:, None, :], (B, N, J))
-    mean = weighted_mean(weight, forecasts.mean_px)  # [B, N, 2]
     diff = forecasts.mean_px - mean[:, :, None, :]  # [B, N, J, 2]
     cov = np.empty((B, N, 2, 2))
     for x, y in ((0, 0), (0, 1), (1, 1)):  # entry by entry: the inner loop runs along J
         np.einsum('bnj,bnj->bn', weight,
                   forecasts.cov_px2[..., x, y] + diff[..., x] * diff[..., y], out=cov[..., x, y])
     cov[..., 1, 0] = cov[..., 0, 1]
-    return Prediction.gaussian(mean, cov)
+    return cov
 
 
 class ClassicalPool:

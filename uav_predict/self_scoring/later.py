@@ -11,9 +11,7 @@ import numpy as np
 
 from uav_predict.predictors.base import Prediction, stack_predictions
 from uav_predict.self_scoring.recalibration import Recalibration
-
-#: What :meth:`SelfScoring._record` returns: keys, weights, means, points, model, classical.
-Recorded = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Prediction, Prediction]
+from uav_predict.self_scoring.stored import Answer
 
 
 class LaterMixin:
@@ -21,11 +19,14 @@ class LaterMixin:
     answer of :meth:`~uav_predict.self_scoring.online.SelfScoring.combine`."""
 
     _calibration: Recalibration
-    _later: list[tuple[int, Recorded]]
+    _ready: list[Answer]
 
     def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction,
-                context: np.ndarray | None) -> Recorded:
+                context: np.ndarray | None, answer: bool) -> None:
+        raise NotImplementedError
+
+    def _flush(self) -> None:
         raise NotImplementedError
 
     def _recalibrated(self, keys: np.ndarray, weight: np.ndarray, mean: np.ndarray,
@@ -37,34 +38,33 @@ class LaterMixin:
                indices: Sequence[int], model: Prediction, kalman: Prediction,
                context: np.ndarray | None = None) -> None:
         """Record the forecasts as :meth:`combine` does, without answering them (a replay
-        that wants no answer there; the recalibration then waits to be applied with later
-        calls', :mod:`~uav_predict.self_scoring.recalibration`). Arguments as
-        :meth:`combine`."""
-        self._record(track_ids, cameras, indices, model, kalman, context)
+        that wants no answer there: their blends are made, and the recalibration applied,
+        with later calls'). Arguments as :meth:`combine`."""
+        self._record(track_ids, cameras, indices, model, kalman, context, answer=False)
 
     def combine_later(self, track_ids: Sequence[int], cameras: Sequence[str],
                       indices: Sequence[int], model: Prediction, kalman: Prediction,
                       context: np.ndarray | None = None) -> None:
         """:meth:`combine`, its answer given by the next :meth:`answers` (a replay that
-        answers afterwards: the recalibration then is applied in large batches, the answer
-        made with the state it had here). Arguments as :meth:`combine`."""
-        made = self._record(track_ids, cameras, indices, model, kalman, context)
-        self._later.append((self._calibration.mark(made[0]), made))
+        answers afterwards: the blends are then made, and the recalibration applied, in
+        large batches, the answer with the state it had here). Arguments as
+        :meth:`combine`."""
+        self._record(track_ids, cameras, indices, model, kalman, context, answer=True)
 
     def answers(self) -> list[Prediction]:
         """The answers of the :meth:`combine_later` calls since the last :meth:`answers`, in
         order: what :meth:`combine` would have returned (made together)."""
-        later, self._later = self._later, []
-        if not later:
+        self._flush()
+        ready, self._ready = self._ready, []
+        if not ready:
             return []
-        tables = [self._calibration.marked(handle) for handle, _ in later]
-        parts = list(zip(*(made for _, made in later), strict=True))
+        tables = [self._calibration.marked(handle) for handle, _ in ready]
+        parts = list(zip(*(made for _, made in ready), strict=True))
         keys, weight, mean, point = (np.concatenate(part) for part in parts[:4])
         joined = self._recalibrated(keys, weight, mean, point, stack_predictions(parts[4]),
                                     stack_predictions(parts[5]),
                                     (np.concatenate([t[0] for t in tables]),
                                      np.concatenate([t[1] for t in tables])))
-        ends = np.cumsum([made[0].size for _, made in later])
+        ends = np.cumsum([made[0].size for _, made in ready])
         return [joined.select(slice(int(a), int(b)))
                 for a, b in zip([0, *ends[:-1]], ends, strict=True)]
-

@@ -16,8 +16,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
-from uav_predict.self_scoring.classical import ClassicalPool, merged_gaussian
+from uav_predict.predictors.base import (
+    Prediction,
+    Predictor,
+    stack_predictions,
+    weighted_mean,
+)
+from uav_predict.self_scoring.classical import ClassicalPool, merged_cov, merged_mean
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import (
     classical_weight,
@@ -29,12 +34,15 @@ from uav_predict.self_scoring.kernels import (
     recalibrated_blend,
     round_robin,
     scaled,
-    shifted,
 )
 from uav_predict.self_scoring.later import LaterMixin
 from uav_predict.self_scoring.recalibration import Recalibration
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.self_scoring.rounds import RoundsMixin
+from uav_predict.self_scoring.stored import Answer, Blends, KeptBlends, Made, Matured
+
+#: Most calls queued before their blends are made (:class:`KeptBlends`; a bound on memory).
+MAX_QUEUED = 512
 
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
@@ -100,8 +108,8 @@ class SelfScoring(RoundsMixin, LaterMixin):
         self._calibration = Recalibration(N, c, self._camera_decay)
         self._row_of: dict[int, int] = {}
         self._free: list[int] = []
-        self._components = 2  # mixture components stored per forecast step (grows)
-        self._later = []  # combine_later's marks and what it recorded, until answers
+        self._kept_blends = KeptBlends(N)  # the blends kept for the recalibration
+        self._ready: list[Answer] = []  # answers the blends are made for, to be made
         self._filter_index = 1  # the filter's component: after the model's (set by combine)
         self._grow_tracks(16)
 
@@ -130,40 +138,10 @@ class SelfScoring(RoundsMixin, LaterMixin):
                              0.0)
         # [R, slot] camera * contexts + context of the forecast
         self._context = grown(getattr(self, '_context', None), (N,), -1)
-        # [R, slot, step, K, ...] the unscaled mixtures (weightless components pad them)
-        K = self._components
-        self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
-        self._cov_all = grown(getattr(self, '_cov_all', None), (N, N, K, 2, 2), 1.0)
-        self._weight_all = grown(getattr(self, '_weight_all', None), (N, N, K), 0.0)
+        self._kept_blends.grow(capacity)
         self._track_evidence = grown(getattr(self, '_track_evidence', None), (), 0.0)
         self._track_camera = grown(getattr(self, '_track_camera', None), (), -1)
         self._free.extend(range(capacity - 1, old - 1, -1))
-
-    def _store_components(self, rows: np.ndarray, slot: np.ndarray, mean: np.ndarray,
-                          covs: Sequence[np.ndarray], weight: np.ndarray) -> None:
-        """Keep the unscaled mixtures of new forecasts (padded with weightless components
-        to a common count) for the calibration; ``covs``: the covariances of the leading
-        components, then of the rest (the model's, the filter's: never concatenated)."""
-        K = mean.shape[2]
-        if self._components < K:
-            pad = K - self._components
-            self._mean_all = np.concatenate(
-                [self._mean_all, np.zeros((*self._mean_all.shape[:3], pad, 2))], axis=3)
-            eye = np.broadcast_to(np.eye(2), (*self._cov_all.shape[:3], pad, 2, 2))
-            self._cov_all = np.concatenate([self._cov_all, eye], axis=3)
-            self._weight_all = np.concatenate(
-                [self._weight_all, np.zeros((*self._weight_all.shape[:3], pad))], axis=3)
-            self._components = K
-        at = rows * self.horizon + slot  # into [R * N] (row, slot)
-        weights = flat_steps(self._weight_all, lead=2)
-        if self._components > K:
-            weights[at] = 0.0
-        flat_steps(self._mean_all, lead=2)[at, :, :K] = mean
-        cov_all, start = flat_steps(self._cov_all, lead=2), 0
-        for cov in covs:
-            cov_all[at, :, start:start + cov.shape[2]] = cov
-            start += cov.shape[2]
-        weights[at, :, :K] = weight
 
     def _cameras(self, names: Sequence[str]) -> np.ndarray:
         """``[B]`` camera indices, new cameras added in order of first appearance (beyond
@@ -262,12 +240,14 @@ class SelfScoring(RoundsMixin, LaterMixin):
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
         classical forecast's and of the model's other components in each camera and window
         ``context`` (default 0; :meth:`Recalibration.scales`)."""
+        self._flush()
         return self._calibration.scales(self._keys(self._cameras(cameras), context))
 
     def tail_factors(self, cameras: Sequence[str], context: np.ndarray | None = None
                      ) -> np.ndarray:
         """``[B, N]`` factor on the weight of the model's components outside its core
         (:meth:`Recalibration.tail_factors`), per camera and ``context`` as :meth:`scales`."""
+        self._flush()
         return self._calibration.tail_factors(self._keys(self._cameras(cameras), context))
 
     # --- scoring -----------------------------------------------------------------------------
@@ -313,11 +293,9 @@ class SelfScoring(RoundsMixin, LaterMixin):
         if self.config.recalibrate:
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
-                at = at[kept]
-                self._calibration.score(
-                    truth[kept], flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at],
-                    flat_steps(self._weight_all)[at], self._filter_index, k[kept], keys[kept],
-                    keys[kept] // self._contexts)  # (the region tests' budget per camera)
+                self._queue(Matured(  # (the region tests' budget per camera)
+                    (row * self.horizon + slot)[kept], k[kept], truth[kept], keys[kept],
+                    keys[kept] // self._contexts, self._filter_index))
 
     def _add_evidence(self, errors: np.ndarray, cam: np.ndarray, keys: np.ndarray
                       ) -> np.ndarray:
@@ -406,35 +384,50 @@ class SelfScoring(RoundsMixin, LaterMixin):
         Returns:
             ``B`` forecasts with ``K + 1`` components (the model's, then the classical one).
         """
-        return self._recalibrated(*self._record(track_ids, cameras, indices, model, kalman,
-                                                context))
+        self._record(track_ids, cameras, indices, model, kalman, context, answer=True)
+        self._flush()
+        handle, made = self._ready.pop()
+        return self._recalibrated(*made, self._calibration.marked(handle))
+
+    def _queue(self, entry: Made | Matured) -> None:
+        """Queue a call's forecasts or matured steps for :meth:`_flush` (it runs at a bound
+        on how many wait)."""
+        self._kept_blends.add(entry)
+        if self._kept_blends.pending >= MAX_QUEUED:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Make the queued forecasts' blends, hand the matured steps to the recalibration
+        (:meth:`KeptBlends.flush`) and keep the answers to make."""
+        self._ready.extend(self._kept_blends.flush(self._blends, self._calibration))
 
     def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction,
-                context: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                     np.ndarray, Prediction, Prediction]:
-        """Record the forecasts as :meth:`combine` does (its arguments); returns what
-        :meth:`_recalibrated` answers them from."""
+                context: np.ndarray | None, answer: bool) -> None:
+        """Record the forecasts as :meth:`combine` does (its arguments), their blends queued
+        (:class:`KeptBlends`; ``answer``: to be answered)."""
         if self._component_expert is not None and (
                 self._component_expert.size != model.components):
             msg = (f'the model forecast has {model.components} components, the experts '
                    f'cover {self._component_expert.size}')
             raise UavPredictError(msg)
-        cams = self._cameras(cameras)
-        rows = self._rows(track_ids, cams)
-        keys = self._keys(cams, context)
-        bank: list[np.ndarray] = []
         if kalman.components not in (1, max(self._bank, 1)):
             msg = (f'{kalman.components} classical forecasts for a pool of '
                    f'{self.classical.experts} (or the filter alone)')
             raise UavPredictError(msg)
+        cams = self._cameras(cameras)
+        rows = self._rows(track_ids, cams)
+        keys = self._keys(cams, context)
+        bank, shares = [kalman.mean_px], None
         if self._bank and kalman.components == self._bank:  # the points, then their merge
-            bank.append(kalman.mean_px)
-            kalman = merged_gaussian(kalman, self.classical.shares(keys))
-        elif self._bank:  # the filter's alone: every classical expert forecasts it
-            bank.append(np.repeat(kalman.mean_px, self._bank, axis=2))
-        weight, mean, points, filter_point, point = self._mixture(cams, rows, keys, model,
-                                                                  kalman)
+            shares = self.classical.shares(keys)
+            merged = merged_mean(kalman, shares)  # [B, N, 2]
+            filter_point = weighted_mean(np.ones((*merged.shape[:2], 1)), merged[:, :, None])
+        else:  # the filter's (with a bank, every classical expert forecasts it)
+            merged, filter_point = kalman.mean_px[:, :, 0], kalman.point_px()
+            bank = [np.repeat(kalman.mean_px, self._bank, axis=2)] if self._bank else []
+        weights, own, points, point = self._mixture(cams, rows, keys, model, kalman, shares,
+                                                    merged, filter_point)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         self._context[rows, slot] = keys
@@ -442,48 +435,65 @@ class SelfScoring(RoundsMixin, LaterMixin):
             [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
              filter_point[:, :, None], points, point[:, :, None], *bank], axis=2)
         self._filter_index = model.components
+        keep = np.zeros(0, dtype=np.int64)
         if self.config.recalibrate:
-            self._keep_for_calibration(cams, rows, slot, weight, mean, point, model, kalman)
-        return keys, weight, mean, point, model, kalman
+            keep, self._cam_turn = round_robin(cams, self.config.calibration_per_call,
+                                               self._cam_turn)
+            self._kept[rows, slot] = False
+            self._kept[rows[keep], slot[keep]] = True
+            if model.components + 1 > self._kept_blends.components:
+                self._flush()
+                self._kept_blends.widen(model.components + 1)
+        self._queue(Made(rows * self.horizon + slot, keep, answer, keys, weights, own, point,
+                         model, kalman, shares, merged))
 
     def _mixture(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
-                 model: Prediction, kalman: Prediction) -> tuple[np.ndarray, ...]:
-        """The weighted mixture of the experts and the filter: its weights ``[B, N, K+1]``
-        and means ``[B, N, K+1, 2]``, each model expert's point ``[B, N, E, 2]``, the filter's
-        ``[B, N, 2]`` and the point forecast ``[B, N, 2]`` it is centred on."""
+                 model: Prediction, kalman: Prediction, shares: np.ndarray | None,
+                 merged: np.ndarray, filter_point: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The model experts' weights ``[B, E]``, each model component's weight within its
+        expert ``[B, N, K]``, each expert's point ``[B, N, E, 2]`` and the point forecast
+        ``[B, N, 2]`` the blend is centred on (the classical forecast: ``kalman``, merged
+        with ``shares`` into ``merged`` when they are given; its point ``filter_point``)."""
         c = self.config
         weights = self._weights(cams, rows, keys)  # [B, E]
         # each expert's components, renormalised within the expert, times its weight
         own, points = expert_points(model.weight, model.mean_px,
                                     self._one_hot)  # [B, N, K], [B, N, E, 2]
+        if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
+            gentle = self._weights(cams, rows, keys, c.point_sharpness)  # [B, E]
+            point = (weighted_mean(gentle[:, None], points)
+                     + classical_weight(gentle)[:, None, None] * filter_point)
+        else:  # the mixture's mean
+            blend = self._blend(weights, own, model, kalman if shares is None else
+                                Prediction.gaussian(merged, merged_cov(kalman, shares, merged)))
+            point = weighted_mean(blend.weight, blend.mean)
+        return weights, own, points, point
+
+    def _blends(self, made: Sequence[Made]) -> Blends:
+        """The blends of the forecasts of ``made``, their rows in order (one batch)."""
+        merged = [e.shares is not None for e in made]
+        if all(merged) or not any(merged):
+            classical = _joined([e.classical for e in made])
+            if merged[0]:
+                mean = np.concatenate([e.merged_mean for e in made])
+                classical = Prediction.gaussian(mean, merged_cov(
+                    classical, np.concatenate([e.shares for e in made]), mean))
+        else:  # (mixed: each call's own)
+            classical = _joined([self._blends([e]).classical for e in made])
+        return self._blend(np.concatenate([e.weights for e in made]),
+                           np.concatenate([e.own for e in made]),
+                           _joined([e.model for e in made]), classical)
+
+    def _blend(self, weights: np.ndarray, own: np.ndarray, model: Prediction,
+               kalman: Prediction) -> Blends:
+        """The blend of the model's components (``own``: each one's weight within its expert)
+        and the classical forecast's, with the model experts' ``weights [B, E]``."""
         share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
                  else weights[:, None, self._component_expert])  # [B, 1, K]
         weight = np.concatenate(
             [own * share, kalman.weight * classical_weight(weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
-        filter_point = kalman.point_px()  # [B, N, 2]
-        if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
-            gentle = self._weights(cams, rows, keys, c.point_sharpness)  # [B, E]
-            point = (weighted_mean(gentle[:, None], points)
-                     + classical_weight(gentle)[:, None, None] * filter_point)
-        else:
-            point = weighted_mean(weight, mean)  # the mixture's mean
-        return weight, mean, points, filter_point, point
-
-    def _keep_for_calibration(self, cams: np.ndarray, rows: np.ndarray, slot: np.ndarray,
-                              weight: np.ndarray, mean: np.ndarray, point: np.ndarray,
-                              model: Prediction, kalman: Prediction) -> None:
-        """Store the mixtures of at most ``calibration_per_call`` tracks per camera, in turn,
-        centred on their point forecasts, for the recalibration."""
-        keep, self._cam_turn = round_robin(cams, self.config.calibration_per_call, self._cam_turn)
-        self._kept[rows, slot] = False
-        self._kept[rows[keep], slot[keep]] = True
-        take = slice(None) if keep.size == rows.size else keep  # (all: views, no copies)
-        kept_weight, kept_mean = weight[take], mean[take]
-        self._store_components(  # centred on the point forecast
-            rows[take], slot[take],
-            shifted(kept_mean, point[take] - weighted_mean(kept_weight, kept_mean)),
-            (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
+        return Blends(weight, mean, kalman)
 
     def _recalibrated(self, keys: np.ndarray, weight: np.ndarray, mean: np.ndarray,
                       point: np.ndarray, model: Prediction, kalman: Prediction,
@@ -501,6 +511,11 @@ class SelfScoring(RoundsMixin, LaterMixin):
         scaled(model.cov_px2, factor[..., :K], cov[:, :, :K])
         scaled(kalman.cov_px2, factor[..., K:], cov[:, :, K:])
         return Prediction(mean, cov, weight)
+
+
+def _joined(parts: Sequence[Prediction]) -> Prediction:
+    """The forecasts of ``parts`` (of one layout) as one batch."""
+    return parts[0] if len(parts) == 1 else stack_predictions(parts)
 
 
 def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
