@@ -192,24 +192,48 @@ def discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
     if V == 0:
         return
     powers = _powers(decay, V + 1)
-    if groups.min() == groups.max():  # one group (one track, one camera): the common case
-        only = int(groups[0])
+    listed = groups.tolist() if V <= 64 else None  # (a frame's steps: python is quicker)
+    distinct = len(set(listed)) if listed is not None else None
+    if distinct == 1 or (distinct is None and groups.min() == groups.max()):
+        only = int(groups[0])  # one group (one track, one camera): the common case
         state[only] = state[only] * powers[V] + powers[V - 1::-1] @ values
         return
     n = np.bincount(groups, minlength=count)
-    if n.max() == 1:  # one value per group (one track's steps): the same sums, fewer calls
+    if distinct == V or (distinct is None and n.max() == 1):  # one value per group
         state += 0.0  # (as the sums below: a group without values adds +0.0)
         state[groups] = state[groups] * powers[1] + (0.0 + values)
         return
-    order = slice(None) if ordered else np.argsort(groups, kind='stable')
+    weight = powers[_exponents(listed) if listed is not None  # (by the rank in its group)
+                    else _ranked_exponents(groups, n, ordered)]
+    if values.ndim == 1:  # each sum from +0.0, value by value in order
+        np.multiply(state, powers[n], out=state)
+        state += np.bincount(groups, weights=values * weight, minlength=count)
+        return
+    sums = np.zeros(state.shape)
+    np.add.at(sums, groups, values * weight[:, None])
+    np.multiply(state, powers[n][:, None], out=state)
+    state += sums
+
+
+def _exponents(groups: list[int]) -> list[int]:
+    """Each value's power of the decay in :func:`discounted`: the values after it in its
+    group."""
+    rank, seen = [], {}  # type: ignore[var-annotated]
+    for g in groups:
+        rank.append(seen.get(g, 0))
+        seen[g] = rank[-1] + 1
+    return [seen[g] - 1 - r for g, r in zip(groups, rank, strict=True)]
+
+
+def _ranked_exponents(groups: np.ndarray, n: np.ndarray, ordered: bool) -> np.ndarray:
+    """:func:`_exponents` of many values (``n``: the count of each group; ``ordered``: the
+    groups are sorted)."""
+    order = np.arange(groups.size) if ordered else np.argsort(groups, kind='stable')
     g = groups[order]
-    first = np.searchsorted(g, np.arange(count))
-    weight = powers[n[g] - 1 - (np.arange(V) - first[g])]  # (by the rank within its group)
-    columns = [state] if values.ndim == 1 else [state[:, m] for m in range(values.shape[1])]
-    ordered_values = values[order].reshape(V, -1)
-    for m, column in enumerate(columns):
-        np.multiply(column, powers[n], out=column)
-        column += np.bincount(g, weights=ordered_values[:, m] * weight, minlength=count)
+    first = np.searchsorted(g, np.arange(n.size))
+    out = np.empty(groups.size, dtype=np.int64)
+    out[order] = n[g] - 1 - (np.arange(groups.size) - first[g])
+    return out
 
 
 def flat_steps(array: np.ndarray, lead: int = 3) -> np.ndarray:
