@@ -219,22 +219,35 @@ class SelfScoring(RoundsMixin, LaterMixin):
         (``keys``: camera * contexts + context) and the track's:
         ``pi * sigmoid(prior - sharpness * (E_context + E_track))``, at ``config.sharpness``
         unless ``sharpness`` is given."""
+        return self._weighed(cams, rows, keys, (
+            self.config.sharpness if sharpness is None else sharpness,))[1][0]
+
+    def _weighed(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
+                 sharpness: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """``([S, B, E] the experts' shares, [S, B, E] their weights)`` at each of ``S``
+        sharpnesses (:meth:`_weights`), together."""
         c = self.config
-        sharpness = c.sharpness if sharpness is None else sharpness
+        sharp = np.asarray(sharpness, dtype=float)[:, None]  # [S, 1]
         evidence = self._ctx_evidence[keys, 0] + np.where(rows >= 0, self._track_evidence[rows],
                                                        0.0)
-        z = np.clip(c.prior - sharpness * evidence, -50.0, 50.0)  # [B]
-        return self._shares(cams, sharpness) / (1.0 + np.exp(-z))[:, None]
+        # (minimum of maximum: np.clip's values, fewer calls)
+        z = np.minimum(np.maximum(c.prior - sharp * evidence, -50.0), 50.0)  # [S, B]
+        shares = self._shares_at(cams, sharp)
+        return shares, shares / (1.0 + np.exp(-z))[..., None]
 
     def _shares(self, cams: np.ndarray, sharpness: float | None = None) -> np.ndarray:
         """``[B, E]`` the experts' shares of the model: ``softmax(-sharpness *
         E_camera)`` over each one's camera evidence against the filter."""
+        return self._shares_at(cams, np.array([[
+            self.config.sharpness if sharpness is None else sharpness]]))[0]
+
+    def _shares_at(self, cams: np.ndarray, sharp: np.ndarray) -> np.ndarray:
+        """``[S, B, E]`` :meth:`_shares` at sharpnesses ``sharp [S, 1]``."""
         if self.experts == 1:
-            return np.ones((cams.size, 1))
-        sharpness = self.config.sharpness if sharpness is None else sharpness
-        logits = -sharpness * self._cam_evidence  # per camera, then gathered
-        share = np.exp(logits - logits.max(axis=1, keepdims=True))
-        return (share / share.sum(axis=1, keepdims=True))[cams]
+            return np.ones((sharp.shape[0], cams.size, 1))
+        logits = -sharp[:, :, None] * self._cam_evidence  # per camera, then gathered
+        share = np.exp(logits - logits.max(axis=2, keepdims=True))
+        return (share / share.sum(axis=2, keepdims=True))[:, cams]
 
     def scales(self, cameras: Sequence[str], context: np.ndarray | None = None) -> np.ndarray:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
@@ -265,25 +278,25 @@ class SelfScoring(RoundsMixin, LaterMixin):
             indices: ``B`` index of the new point's frame within its track.
             uv_px: ``[B, 2]`` the new points, px; NaN for a missed frame (it matures nothing).
         """
-        seen = np.isfinite(np.asarray(uv_px, dtype=float).reshape(-1, 2)).all(axis=1)
+        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+        seen = (np.isfinite(uv[:, 0]) & np.isfinite(uv[:, 1])).tolist()
         known = [b for b, t in enumerate(track_ids) if seen[b] and t in self._row_of]
         if not known:
             return
         rows = np.array([self._row_of[track_ids[b]] for b in known])
-        points = np.asarray(uv_px, dtype=float).reshape(-1, 2)[known]  # [R, 2]
-        steps = np.asarray(indices, dtype=np.int64)[known][:, None] - self._made_at[rows]
-        due = (self._made_at[rows] >= 0) & (steps >= 1) & (steps <= self.horizon)
-        r, slot = np.nonzero(due)  # items in track order, then slot order
-        if r.size == 0:
+        made = self._made_at[rows]
+        steps = np.asarray(indices, dtype=np.int64)[known][:, None] - made
+        # (steps 1 .. N: minus one, as unsigned, below N)
+        r, slot = np.nonzero((made >= 0) & ((steps - 1).view(np.uint64) < self.horizon))
+        if r.size == 0:  # (items in track order, then slot order)
             return
         k = steps[r, slot] - 1
         row = rows[r]
-        truth = points[r]  # [D, 2]
-        at = (row * self.horizon + slot) * self.horizon + k  # into [R * N * N] (row, slot, k)
-        points_at = flat_steps(self._points)[at]  # [D, 3 + E + J, 2]
-        errors = np.hypot(points_at[..., 0] - truth[:, 0, None],
-                          points_at[..., 1] - truth[:, 1, None])  # [D, 3 + E + J]
-        keys = flat_steps(self._context, lead=2)[row * self.horizon + slot]  # [D]
+        truth = uv[known][r]  # [D, 2]
+        forecast = row * self.horizon + slot  # into [R * N] (row, slot)
+        difference = flat_steps(self._points)[forecast * self.horizon + k] - truth[:, None]
+        errors = np.hypot(difference[..., 0], difference[..., 1])  # [D, 3 + E + J]
+        keys = self._context.reshape(-1)[forecast]  # [D]
         cam = self._track_camera[row]
         terms = self._add_evidence(errors, cam, keys)
         evidence = self._track_evidence[rows]
@@ -294,7 +307,7 @@ class SelfScoring(RoundsMixin, LaterMixin):
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
                 self._queue(Matured(  # (the region tests' budget per camera)
-                    (row * self.horizon + slot)[kept], k[kept], truth[kept], keys[kept],
+                    forecast[kept], k[kept], truth[kept], keys[kept],
                     keys[kept] // self._contexts, self._filter_index))
 
     def _add_evidence(self, errors: np.ndarray, cam: np.ndarray, keys: np.ndarray
@@ -305,15 +318,19 @@ class SelfScoring(RoundsMixin, LaterMixin):
         model's and its experts' scale-free terms ``[D, 1 (+ E)]`` against the classical
         forecast."""
         e_model, e_filter = errors[:, 0], errors[:, 1]
-        C, ones = len(self._camera_index), np.ones(errors.shape[0])
+        C = len(self._camera_index)
         # the camera's error level, this call's steps included, makes the terms scale free
-        discounted(np.stack([0.5 * (e_model + e_filter), ones], axis=1), cam, C,
-                   self._camera_decay, self._cam_error)
+        mean_error = np.empty((errors.shape[0], 2))  # (and a count of one)
+        np.add(e_model, e_filter, out=mean_error[:, 0])
+        mean_error[:, 0] *= 0.5
+        mean_error[:, 1] = 1.0
+        discounted(mean_error, cam, C, self._camera_decay, self._cam_error)
         level = self._cam_error[cam, 0] / self._cam_error[cam, 1] + self.config.eps_px
         terms = errors[:, self._evidence_columns] - e_filter[:, None]
         terms /= (level * self.horizon)[:, None]
-        discounted(np.stack([terms[:, 0], ones], axis=1), keys, self._ctx_evidence.shape[0],
-                   self._camera_decay, self._ctx_evidence)
+        mean_error[:, 0] = terms[:, 0]  # (reused: the model's term, and the count)
+        discounted(mean_error, keys, self._ctx_evidence.shape[0], self._camera_decay,
+                   self._ctx_evidence)
         if self.experts > 1:
             discounted(terms[:, 1:], cam, C, self._camera_decay, self._cam_evidence)
         if self._bank:
@@ -422,17 +439,17 @@ class SelfScoring(RoundsMixin, LaterMixin):
         if self._bank and kalman.components == self._bank:  # the points, then their merge
             shares = self.classical.shares(keys)
             merged = merged_mean(kalman, shares)  # [B, N, 2]
-            filter_point = weighted_mean(np.ones((*merged.shape[:2], 1)), merged[:, :, None])
+            filter_point = merged + 0.0  # (the point of its one Gaussian, bit for bit)
         else:  # the filter's (with a bank, every classical expert forecasts it)
             merged, filter_point = kalman.mean_px[:, :, 0], kalman.point_px()
             bank = [np.repeat(kalman.mean_px, self._bank, axis=2)] if self._bank else []
-        weights, own, points, point = self._mixture(cams, rows, keys, model, kalman, shares,
-                                                    merged, filter_point)
+        expert_shares, weights, own, points, point = self._mixture(
+            cams, rows, keys, model, kalman, shares, merged, filter_point)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         self._context[rows, slot] = keys
         self._points[rows, slot] = np.concatenate(
-            [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
+            [weighted_mean(expert_shares[:, None], points)[:, :, None],
              filter_point[:, :, None], points, point[:, :, None], *bank], axis=2)
         self._filter_index = model.components
         keep = np.zeros(0, dtype=np.int64)
@@ -450,24 +467,27 @@ class SelfScoring(RoundsMixin, LaterMixin):
     def _mixture(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
                  model: Prediction, kalman: Prediction, shares: np.ndarray | None,
                  merged: np.ndarray, filter_point: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The model experts' weights ``[B, E]``, each model component's weight within its
-        expert ``[B, N, K]``, each expert's point ``[B, N, E, 2]`` and the point forecast
-        ``[B, N, 2]`` the blend is centred on (the classical forecast: ``kalman``, merged
-        with ``shares`` into ``merged`` when they are given; its point ``filter_point``)."""
+        """The model experts' shares and weights ``[B, E]``, each model component's weight
+        within its expert ``[B, N, K]``, each expert's point ``[B, N, E, 2]`` and the point
+        forecast ``[B, N, 2]`` the blend is centred on (the classical forecast: ``kalman``,
+        merged with ``shares`` into ``merged`` when they are given; its point
+        ``filter_point``)."""
         c = self.config
-        weights = self._weights(cams, rows, keys)  # [B, E]
+        gentle = c.point_sharpness != c.sharpness  # the point blended more gently
+        expert_shares, weighed = self._weighed(
+            cams, rows, keys, (c.sharpness, c.point_sharpness) if gentle else (c.sharpness,))
+        weights = weighed[0]  # [B, E]
         # each expert's components, renormalised within the expert, times its weight
         own, points = expert_points(model.weight, model.mean_px,
                                     self._one_hot)  # [B, N, K], [B, N, E, 2]
-        if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
-            gentle = self._weights(cams, rows, keys, c.point_sharpness)  # [B, E]
-            point = (weighted_mean(gentle[:, None], points)
-                     + classical_weight(gentle)[:, None, None] * filter_point)
+        if gentle:  # centred on the gentler blend of the points
+            point = (weighted_mean(weighed[1][:, None], points)
+                     + classical_weight(weighed[1])[:, None, None] * filter_point)
         else:  # the mixture's mean
             blend = self._blend(weights, own, model, kalman if shares is None else
                                 Prediction.gaussian(merged, merged_cov(kalman, shares, merged)))
             point = weighted_mean(blend.weight, blend.mean)
-        return weights, own, points, point
+        return expert_shares[0], weights, own, points, point
 
     def _blends(self, made: Sequence[Made]) -> Blends:
         """The blends of the forecasts of ``made``, their rows in order (one batch)."""
