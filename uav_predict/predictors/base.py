@@ -22,7 +22,7 @@ def weighted_mean(weight: np.ndarray, points: np.ndarray) -> np.ndarray:
     coordinate by coordinate: numpy's inner loop then runs along ``K``, not along the pair,
     which is several times faster on a frame's many forecasts than one product over both."""
     shape = (weight.shape[:-1] if weight.shape == points.shape[:-1]  # (the common case)
-             else np.broadcast_shapes(weight.shape, points.shape[:-1])[:-1])
+             else np.broadcast(weight, points[..., 0]).shape[:-1])
     out = np.empty((*shape, 2), dtype=np.result_type(weight, points))
     for d in (0, 1):
         np.einsum('...k,...k->...', weight, points[..., d], out=out[..., d])

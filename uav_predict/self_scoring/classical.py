@@ -80,8 +80,7 @@ def merged_gaussian(forecasts: Prediction, shares: np.ndarray) -> Prediction:
 
 def merged_mean(forecasts: Prediction, shares: np.ndarray) -> np.ndarray:
     """``[B, N, 2]`` the mean of :func:`merged_gaussian`."""
-    B, N, J, _ = forecasts.mean_px.shape
-    return weighted_mean(np.broadcast_to(shares[:, None, :], (B, N, J)), forecasts.mean_px)
+    return weighted_mean(shares[:, None, :], forecasts.mean_px)  # (shares broadcast over N)
 
 
 def merged_cov(forecasts: Prediction, shares: np.ndarray, mean: np.ndarray) -> np.ndarray:
@@ -168,5 +167,16 @@ class ClassicalPool:
         """Add matured steps' errors ``[D, J]`` px, each divided by ``scale [D]`` (the
         camera's error level times ``N``), to the evidence at ``keys [D]``."""
         if errors.shape[0]:
-            discounted(errors / scale[:, None], keys, self._evidence.shape[0], self._decay,
-                       self._evidence)
+            values, state = self.terms(errors, scale)
+            discounted(values, keys, state.shape[0], self._decay, state)
+
+    def terms(self, errors: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(values, state)``: what :meth:`score` adds, and to what (for a
+        :func:`~uav_predict.self_scoring.kernels.discounted_together` with other sums over
+        the same keys and :attr:`decay`)."""
+        return errors / scale[:, None], self._evidence
+
+    @property
+    def decay(self) -> float:
+        """The discount per matured step of the evidence."""
+        return self._decay

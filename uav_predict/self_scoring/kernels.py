@@ -182,13 +182,20 @@ def _powers(decay: float, count: int) -> np.ndarray:
 
 
 def discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
-                state: np.ndarray, *, ordered: bool = False) -> None:
+               state: np.ndarray, *, ordered: bool = False) -> None:
     """``state[g] = decay**n * state[g] + sum_i decay**(n - 1 - i) * values_i`` for every
     group ``g`` over its ``n`` values in order (``groups``: ``[V]`` ints < ``count``;
     ``ordered``: they are already sorted): the recursion ``s = decay * s + v`` applied value
     by value, in closed form. ``values`` ``[V]`` with ``state`` ``[count]``, or ``[V, M]``
     with ``[count, M]``: ``M`` sums over the same groups at once."""
-    V = values.shape[0]
+    discounted_together([(values, state)], groups, count, decay, ordered=ordered)
+
+
+def discounted_together(sums: Sequence[tuple[np.ndarray, np.ndarray]], groups: np.ndarray,
+                        count: int, decay: float, *, ordered: bool = False) -> None:
+    """:func:`discounted` of several ``(values, state)`` pairs over the same ``groups`` and
+    ``decay`` (each as on its own, the groups sorted out once)."""
+    V = groups.shape[0]
     if V == 0:
         return
     powers = _powers(decay, V + 1)
@@ -196,29 +203,34 @@ def discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
     distinct = len(set(listed)) if listed is not None else None
     if distinct == 1 or (distinct is None and groups.min() == groups.max()):
         only = int(groups[0])  # one group (one track, one camera): the common case
-        state[only] = state[only] * powers[V] + powers[V - 1::-1] @ values
+        for values, state in sums:
+            state[only] = state[only] * powers[V] + powers[V - 1::-1] @ values
         return
     n = np.bincount(groups, minlength=count)
     if distinct == V or (distinct is None and n.max() == 1):  # one value per group
-        state += 0.0  # (as the sums below: a group without values adds +0.0)
-        state[groups] = state[groups] * powers[1] + (0.0 + values)
+        for values, state in sums:
+            state += 0.0  # (as the sums below: a group without values adds +0.0)
+            state[groups] = state[groups] * powers[1] + (0.0 + values)
         return
     weight = powers[_exponents(listed) if listed is not None  # (by the rank in its group)
                     else _ranked_exponents(groups, n, ordered)]
-    if values.ndim == 1:  # each sum from +0.0, value by value in order
-        np.multiply(state, powers[n], out=state)
-        state += np.bincount(groups, weights=values * weight, minlength=count)
-        return
-    sums = np.zeros(state.shape)
-    np.add.at(sums, groups, values * weight[:, None])
-    np.multiply(state, powers[n][:, None], out=state)
-    state += sums
+    decayed = powers[n]
+    for values, state in sums:
+        if values.ndim == 1:  # each sum from +0.0, value by value in order
+            np.multiply(state, decayed, out=state)
+            state += np.bincount(groups, weights=values * weight, minlength=count)
+            continue
+        added = np.zeros(state.shape)
+        np.add.at(added, groups, values * weight[:, None])
+        np.multiply(state, decayed[:, None], out=state)
+        state += added
 
 
 def _exponents(groups: list[int]) -> list[int]:
     """Each value's power of the decay in :func:`discounted`: the values after it in its
     group."""
-    rank, seen = [], {}  # type: ignore[var-annotated]
+    rank: list[int] = []
+    seen: dict[int, int] = {}
     for g in groups:
         rank.append(seen.get(g, 0))
         seen[g] = rank[-1] + 1

@@ -23,7 +23,8 @@ class LaterMixin:
 
     def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction,
-                context: np.ndarray | None, answer: bool) -> None:
+                context: np.ndarray | None, answer: bool,
+                points: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         raise NotImplementedError
 
     def _flush(self) -> None:
@@ -36,20 +37,24 @@ class LaterMixin:
 
     def record(self, track_ids: Sequence[int], cameras: Sequence[str],
                indices: Sequence[int], model: Prediction, kalman: Prediction,
-               context: np.ndarray | None = None) -> None:
+               context: np.ndarray | None = None,
+               points: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Record the forecasts as :meth:`combine` does, without answering them (a replay
         that wants no answer there: their blends are made, and the recalibration applied,
-        with later calls'). Arguments as :meth:`combine`."""
-        self._record(track_ids, cameras, indices, model, kalman, context, answer=False)
+        with later calls'). Arguments as :meth:`combine`; ``points``: the model's
+        :meth:`expert_points`, if made already (a replay makes those of many forecasts
+        together)."""
+        self._record(track_ids, cameras, indices, model, kalman, context, False, points)
 
     def combine_later(self, track_ids: Sequence[int], cameras: Sequence[str],
                       indices: Sequence[int], model: Prediction, kalman: Prediction,
-                      context: np.ndarray | None = None) -> None:
+                      context: np.ndarray | None = None,
+                      points: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """:meth:`combine`, its answer given by the next :meth:`answers` (a replay that
         answers afterwards: the blends are then made, and the recalibration applied, in
         large batches, the answer with the state it had here). Arguments as
-        :meth:`combine`."""
-        self._record(track_ids, cameras, indices, model, kalman, context, answer=True)
+        :meth:`record`."""
+        self._record(track_ids, cameras, indices, model, kalman, context, True, points)
 
     def answers(self) -> list[Prediction]:
         """The answers of the :meth:`combine_later` calls since the last :meth:`answers`, in

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from tqdm import tqdm
@@ -152,10 +152,10 @@ def _chunks(replays: Sequence[_Replay], size: int) -> Iterator[list[_Replay]]:
 
 def _chunk_forecasts(chunk: Sequence[_Replay], model: Predictor, kalman: Predictor,
                      scoring: SelfScoring
-                     ) -> list[tuple[Prediction, Prediction, np.ndarray] | None]:
+                     ) -> list[_Experts | None]:
     """Every forecast of the tracks of ``chunk`` that does not depend on the scoring state
-    (per track: the model's and the classical experts' of its ``ready`` windows, and their
-    contexts; None without any),
+    (per track: the model's and the classical experts' of its ``ready`` windows, their
+    contexts and the model's experts' points; None without any),
     in batches: one :func:`_expert_forecasts` per window width, on the windows of all the
     tracks of that width (a track's windows are as wide as its widest one)."""
     windows = [r.stream.windows(r.track_px, r.ready) if r.ready.size else None
@@ -164,17 +164,32 @@ def _chunk_forecasts(chunk: Sequence[_Replay], model: Predictor, kalman: Predict
     for i, (replay, batch) in enumerate(zip(chunk, windows, strict=True)):
         if batch is not None:
             groups.setdefault((batch.shape[1], replay.frames is None), []).append(i)
-    made: list[tuple[Prediction, Prediction, np.ndarray] | None] = [None] * len(chunk)
+    made: list[_Experts | None] = [None] * len(chunk)
     for members in groups.values():
         sizes = [r.ready.size for r in (chunk[i] for i in members)]
         frames = _joined_frames([chunk[i].frames for i in members], sizes)
         joined = _expert_forecasts(np.concatenate([windows[i] for i in members]), frames,
                                    model, kalman, scoring, np.cumsum(sizes)[:-1])
+        own, points = scoring.expert_points(joined[0])
         ends = np.cumsum([0, *sizes])
         for i, start, end in zip(members, ends[:-1], ends[1:], strict=True):
             part = slice(int(start), int(end))
-            made[i] = (joined[0].select(part), joined[1].select(part), joined[2][part])
+            made[i] = _Experts(joined[0].select(part), joined[1].select(part),
+                               joined[2][part], own[part], points[part])
     return made
+
+
+class _Experts(NamedTuple):
+    """A track's forecasts that do not depend on the scoring state, one per ``ready`` frame:
+    the model's, the classical experts' and their windows' contexts, and each model
+    component's weight within its expert and each expert's point
+    (:meth:`~uav_predict.self_scoring.online.SelfScoring.expert_points`)."""
+
+    model: Prediction
+    classical: Prediction
+    context: np.ndarray
+    own: np.ndarray
+    points: np.ndarray
 
 
 def _joined_frames(frames: Sequence[ImageFrames | None], sizes: Sequence[int]
@@ -202,7 +217,7 @@ class _Collected:
 
 
 def _score_track(scoring: SelfScoring, camera: str, replay: _Replay,
-                 experts: tuple[Prediction, Prediction, np.ndarray] | None,
+                 experts: _Experts | None,
                  kalman: Predictor, out: _Collected, last_id: int) -> int:
     """Replay one track's frames through ``scoring`` (the tracks the replay starts get ids
     after ``last_id``), keeping the wanted forecasts in ``out``; returns the last id used.
@@ -224,11 +239,13 @@ def _score_track(scoring: SelfScoring, camera: str, replay: _Replay,
         if j >= 0:
             assert experts is not None
             one = slice(j, j + 1)
-            made = (experts[0].select(one), experts[1].select(one), experts[2][one])
+            made = (experts.model.select(one), experts.classical.select(one),
+                    experts.context[one])
+            points = (experts.own[one], experts.points[one])
             if w is None and e is None:  # no answer wanted here
-                scoring.record([track_id], [camera], [index], *made)
+                scoring.record([track_id], [camera], [index], *made, points=points)
             else:
-                scoring.combine_later([track_id], [camera], [index], *made)
+                scoring.combine_later([track_id], [camera], [index], *made, points=points)
                 later.append((w, e))
         elif w is not None or e is not None:
             combined = kalman.predict(stream.windows(track_px, np.array([m])))

@@ -28,6 +28,7 @@ from uav_predict.self_scoring.kernels import (
     classical_weight,
     component_scales,
     discounted,
+    discounted_together,
     expert_groups,
     expert_points,
     flat_steps,
@@ -329,12 +330,15 @@ class SelfScoring(RoundsMixin, LaterMixin):
         terms = errors[:, self._evidence_columns] - e_filter[:, None]
         terms /= (level * self.horizon)[:, None]
         mean_error[:, 0] = terms[:, 0]  # (reused: the model's term, and the count)
-        discounted(mean_error, keys, self._ctx_evidence.shape[0], self._camera_decay,
-                   self._ctx_evidence)
+        by_key = [(mean_error, self._ctx_evidence)]  # (the classical experts' too: one decay)
+        if self._bank and self.classical.decay == self._camera_decay:
+            by_key.append(self.classical.terms(errors[:, 3 + self.experts:],
+                                               level * self.horizon))
+        elif self._bank:
+            self.classical.score(errors[:, 3 + self.experts:], keys, level * self.horizon)
+        discounted_together(by_key, keys, self._ctx_evidence.shape[0], self._camera_decay)
         if self.experts > 1:
             discounted(terms[:, 1:], cam, C, self._camera_decay, self._cam_evidence)
-        if self._bank:
-            self.classical.score(errors[:, 3 + self.experts:], keys, level * self.horizon)
         return terms
 
     def _score_final_steps(self, errors: np.ndarray, k: np.ndarray, cam: np.ndarray,
@@ -420,9 +424,11 @@ class SelfScoring(RoundsMixin, LaterMixin):
 
     def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction,
-                context: np.ndarray | None, answer: bool) -> None:
+                context: np.ndarray | None, answer: bool,
+                points: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Record the forecasts as :meth:`combine` does (its arguments), their blends queued
-        (:class:`KeptBlends`; ``answer``: to be answered)."""
+        (:class:`KeptBlends`; ``answer``: to be answered; ``points``: the model's
+        :meth:`expert_points`, or None to make them)."""
         if self._component_expert is not None and (
                 self._component_expert.size != model.components):
             msg = (f'the model forecast has {model.components} components, the experts '
@@ -443,14 +449,15 @@ class SelfScoring(RoundsMixin, LaterMixin):
         else:  # the filter's (with a bank, every classical expert forecasts it)
             merged, filter_point = kalman.mean_px[:, :, 0], kalman.point_px()
             bank = [np.repeat(kalman.mean_px, self._bank, axis=2)] if self._bank else []
-        expert_shares, weights, own, points, point = self._mixture(
-            cams, rows, keys, model, kalman, shares, merged, filter_point)
+        own, each = points or self.expert_points(model)  # [B, N, K], [B, N, E, 2]
+        expert_shares, weights, point = self._mixture(cams, rows, keys, model, kalman, shares,
+                                                      merged, filter_point, own, each)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         self._context[rows, slot] = keys
         self._points[rows, slot] = np.concatenate(
-            [weighted_mean(expert_shares[:, None], points)[:, :, None],
-             filter_point[:, :, None], points, point[:, :, None], *bank], axis=2)
+            [weighted_mean(expert_shares[:, None], each)[:, :, None],
+             filter_point[:, :, None], each, point[:, :, None], *bank], axis=2)
         self._filter_index = model.components
         keep = np.zeros(0, dtype=np.int64)
         if self.config.recalibrate:
@@ -466,20 +473,17 @@ class SelfScoring(RoundsMixin, LaterMixin):
 
     def _mixture(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
                  model: Prediction, kalman: Prediction, shares: np.ndarray | None,
-                 merged: np.ndarray, filter_point: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The model experts' shares and weights ``[B, E]``, each model component's weight
-        within its expert ``[B, N, K]``, each expert's point ``[B, N, E, 2]`` and the point
-        forecast ``[B, N, 2]`` the blend is centred on (the classical forecast: ``kalman``,
-        merged with ``shares`` into ``merged`` when they are given; its point
-        ``filter_point``)."""
+                 merged: np.ndarray, filter_point: np.ndarray, own: np.ndarray,
+                 points: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The model experts' shares and weights ``[B, E]`` and the point forecast ``[B, N,
+        2]`` the blend is centred on (the classical forecast: ``kalman``, merged with
+        ``shares`` into ``merged`` when they are given; its point ``filter_point``; the
+        model's :meth:`expert_points` ``own`` and ``points``)."""
         c = self.config
         gentle = c.point_sharpness != c.sharpness  # the point blended more gently
         expert_shares, weighed = self._weighed(
             cams, rows, keys, (c.sharpness, c.point_sharpness) if gentle else (c.sharpness,))
         weights = weighed[0]  # [B, E]
-        # each expert's components, renormalised within the expert, times its weight
-        own, points = expert_points(model.weight, model.mean_px,
-                                    self._one_hot)  # [B, N, K], [B, N, E, 2]
         if gentle:  # centred on the gentler blend of the points
             point = (weighted_mean(weighed[1][:, None], points)
                      + classical_weight(weighed[1])[:, None, None] * filter_point)
@@ -487,7 +491,12 @@ class SelfScoring(RoundsMixin, LaterMixin):
             blend = self._blend(weights, own, model, kalman if shares is None else
                                 Prediction.gaussian(merged, merged_cov(kalman, shares, merged)))
             point = weighted_mean(blend.weight, blend.mean)
-        return expert_shares[0], weights, own, points, point
+        return expert_shares[0], weights, point
+
+    def expert_points(self, model: Prediction) -> tuple[np.ndarray, np.ndarray]:
+        """``([B, N, K] each of the model's components' weight within its expert, [B, N, E,
+        2] each expert's point forecast)`` of ``B`` model forecasts (the experts' mixtures)."""
+        return expert_points(model.weight, model.mean_px, self._one_hot)
 
     def _blends(self, made: Sequence[Made]) -> Blends:
         """The blends of the forecasts of ``made``, their rows in order (one batch)."""
