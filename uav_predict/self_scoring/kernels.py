@@ -115,12 +115,16 @@ def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.nd
     each group's turn is (any shape, indexed flat by the group)."""
     if group.size <= budget:
         return np.arange(group.size), turn
-    if group.min() == group.max():  # one group (one camera, one step): integer arithmetic
-        only, size = int(group[0]), group.size
+    size = group.size
+    one = (len(set(group.tolist())) == 1 if size <= 64  # (python: quicker for a frame's few)
+           else group.min() == group.max())
+    if one:  # one group (one camera, one step): integer arithmetic
+        only = int(group[0])
         flat = turn.reshape(-1).copy()
-        keep = (np.arange(size) - int(flat[only])) % size < budget
-        flat[only] = (int(flat[only]) + budget) % size
-        return np.flatnonzero(keep), flat.reshape(turn.shape)
+        start = int(flat[only])
+        flat[only] = (start + budget) % size
+        return (np.array(sorted((start + j) % size for j in range(budget)), dtype=np.int64),
+                flat.reshape(turn.shape))
     count = np.bincount(group)
     if count.max() <= budget:
         return np.arange(group.size), turn

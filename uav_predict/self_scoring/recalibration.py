@@ -111,6 +111,7 @@ class Recalibration:
         self._hdr_calls = 0  # turns the region test's draws
         self._tails: np.ndarray | None = None  # :meth:`_tail_table` until the tails change
         self._pending: list[Pending | Mark] = []  # :meth:`score` calls not applied, marks
+        self._calls = 0  # of them, calls
         self._marks = 0  # marks handed out
         self._marked: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # resolved, not read
 
@@ -146,7 +147,7 @@ class Recalibration:
         after the :meth:`score` calls so far, to read with :meth:`marked` (the calls are
         then applied with later ones)."""
         handle, self._marks = self._marks, self._marks + 1
-        if any(isinstance(p, Pending) for p in self._pending):
+        if self._calls:
             self._pending.append(Mark(handle, np.asarray(cams, dtype=np.int64)))
         else:
             self._marked[handle] = (self._tail_table()[cams], self._scale_table()[cams])
@@ -207,13 +208,14 @@ class Recalibration:
         call at a time. The arrays are kept, not copied: the caller must not change them."""
         self._pending.append(Pending(truth, mean, cov, weight, int(filter_index), k, cam,
                                      cam if budget_group is None else budget_group))
+        self._calls += 1
         if len(self._pending) >= MAX_PENDING:
             self.flush()
 
     def flush(self) -> None:
         """Apply the pending :meth:`score` calls in order (the consecutive ones with the
         same components together) and resolve the marks among them."""
-        pending, self._pending = self._pending, []
+        pending, self._pending, self._calls = self._pending, [], 0
         calls: list[Pending] = []
         marks: list[tuple[int, Mark]] = []  # (the calls before it, the mark)
         for entry in pending:
@@ -245,20 +247,28 @@ class Recalibration:
         snapshots = Snapshots(marks, self.horizon)
         tested = self._score_experts(truth, mean, cov, weight, fi, k, cam, budget,
                                      np.cumsum([c.k.size for c in calls]), snapshots)
-        group = cam[tested.item] * self.horizon + k[tested.item]
+        at, rate = tested.item, self.config.calibration_rate
+        group = cam[at] * self.horizon + k[at]
+        weight, mean = weight[at], mean[at]
         is_filter = np.arange(weight.shape[1]) == fi
-        tails = self._tail_factors(tested.tail, tested.matured)
-        draws = hdr_draws(tested.turn)  # [calls with tests, S, 2]
+        # what the tests read that the rounds do not change, for all of them at once: their
+        # forecasts' weights and means as they would be made now, and how much the tails can
+        # move (their share of the blend's mass, up to the mass the region leaves out: a
+        # blend the filter leads moves nothing)
+        blend = recalibrated_blend(weight, mean, is_filter,
+                                   self._tail_factors(tested.tail, tested.matured),
+                                   weighted_mean(weight, mean))
+        tail_mass = np.where(blend[2] | is_filter, 0.0, blend[0]).sum(axis=1)
+        step = rate * np.minimum(tail_mass / (1.0 - LEVEL), 1.0)
+        moves = (step * LEVEL, step * (LEVEL - 1.0))  # outside, inside
+        draws = hdr_draws(tested.turn)[tested.call]  # [T, S, 2]
+        truth, cov = truth[at], cov[at]
         spread = self._log_tail_spread.reshape(-1)
         for members, reads in tests_in_rounds(group, tested.call, tested.origin, snapshots):
             snapshots.read_spread(reads, spread)
-            if members is None:
-                continue
-            at = tested.item[members]
-            self._score_blend(truth[at], mean[at], cov[at], weight[at], is_filter,
-                              group[members], tails[members], tested.quantile[members],
-                              tested.quantile_filter[members], tested.matured[members],
-                              draws[tested.call[members]])
+            if members is not None:
+                self._score_blend(members, group, moves, blend, truth, cov, is_filter, tested,
+                                  draws)
         for handle, (tail, quantile, quantile_filter, matured, spread_at) in snapshots.done():
             self._marked[handle] = (self._tail_factors(tail, matured),
                                     self._scales(quantile, quantile_filter, spread_at,
@@ -281,26 +291,36 @@ class Recalibration:
         # how often the truth came from outside the core, against how often the mixture
         # said it would: the light components' weight is scaled by the ratio
         counts = np.stack([outside, np.where(core, 0.0, weight).sum(axis=1)], axis=1)
-        inside, group = 1.0 - outside, cam * N + k
+        group = cam * N + k
+        # Robbins-Monro on each step's log quantile of the distance (against its value
+        # before the call): up by rate*level when outside, down by rate*(1 - level) inside;
+        # its fixed point is the level's quantile. For the model, over the truths that came
+        # from its core (the others are the tails' business); for the filter, over all.
+        # (Each step's two moves made at once for all the calls.)
+        core_rate = rate * (1.0 - outside)
+        moves = ((d2, core_rate * LEVEL, core_rate * (LEVEL - 1.0)),
+                 (d2_filter, np.full(d2.size, rate * 1.0 * LEVEL),
+                  np.full(d2.size, rate * 1.0 * (LEVEL - 1.0))))
         state = (self._tail.reshape(-1, 2), self._log_quantile.reshape(-1),
                  self._log_quantile_filter.reshape(-1), self._matured.reshape(-1))
-        tail, quantile, quantile_filter, matured = state
+        tail, matured = state[0], state[3]
         tested = TestsFound()
         start = 0
         for c, end in enumerate(ends.tolist()):
             snapshots.take(c, state)
             part, g = slice(start, end), group[start:end]
             discounted(counts[part], g, C * N, self.decay, tail)
-            # Robbins-Monro on each step's log quantile of the distance (against its value
-            # before this call): up by rate*level when outside, down by rate*(1 - level)
-            # inside; its fixed point is the level's quantile. For the model, over the truths
-            # that came from its core (the others are the tails' business); for the filter,
-            # over all.
-            for log_quantile, distance, count in ((quantile, d2[part], inside[part]),
-                                                  (quantile_filter, d2_filter[part], 1.0)):
-                above = distance > np.exp(log_quantile[g])
-                np.add.at(log_quantile, g, rate * count * np.where(above, LEVEL, LEVEL - 1.0))
-            np.add.at(matured, g, 1)
+            distinct = len(set(g.tolist())) == g.size  # (then in place: add.at's sums)
+            for log_quantile, (distance, up, down) in zip(state[1:3], moves, strict=True):
+                move = np.where(distance[part] > np.exp(log_quantile[g]), up[part], down[part])
+                if distinct:
+                    log_quantile[g] += move
+                else:
+                    np.add.at(log_quantile, g, move)
+            if distinct:
+                matured[g] += 1
+            else:
+                np.add.at(matured, g, 1)
             turns, self._hdr_turn = round_robin(budget[part], self.config.hdr_per_call,
                                                 self._hdr_turn)
             if turns.size:  # the state its tests read, as it is now
@@ -310,36 +330,36 @@ class Recalibration:
         snapshots.take(len(ends), state)
         return tested.done()
 
-    def _score_blend(self, truth: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-                     weight: np.ndarray, is_filter: np.ndarray, group: np.ndarray,
-                     tails: np.ndarray, quantile: np.ndarray, quantile_filter: np.ndarray,
-                     matured: np.ndarray, z: np.ndarray) -> None:
+    def _score_blend(self, members: np.ndarray, group: np.ndarray,
+                     moves: tuple[np.ndarray, np.ndarray],
+                     blend: tuple[np.ndarray, np.ndarray, np.ndarray], truth: np.ndarray,
+                     cov: np.ndarray, is_filter: np.ndarray, tested: Tested,
+                     draws: np.ndarray) -> None:
         """Robbins-Monro on the tails' factor, from whether the truths lie in the 2σ
-        highest-density regions of their forecasts as they would be made now: ``T`` steps
-        of distinct calibration ``group`` s (camera * N + step) or of one call, with the
-        state each reads but for the spread factor (tail factors, log quantiles and matured
-        counts, ``[T]`` each) and its draws ``z [T, S, 2]``.
+        highest-density regions of their forecasts as they would be made now: the tests
+        ``members`` (of distinct calibration ``group`` s, camera * N + step, or of one
+        call), each moving its group's factor by ``moves`` (outside, inside), with the
+        forecasts' recalibrated ``blend`` (weights, means, the model's core), the unscaled
+        covariances ``cov`` (``is_filter``: the filter's component), the state each reads
+        but for the spread factor (``tested``) and its ``draws [T, S, 2]`` (every array over
+        all the tests).
 
-        Each truth counts by what the tails can move: their share of the blend's mass, up
-        to the mass the region leaves out (a blend the filter leads moves nothing). Where
-        that moves its group's factor by less than it rounds to (the tails' share is
-        negligible), the region test cannot change the factor, and it is not run."""
+        Where the move rounds away (the tails' share is negligible), the region test cannot
+        change the factor, and it is not run."""
         spread = self._log_tail_spread.reshape(-1)
-        forecast_weight, forecast_mean, core = recalibrated_blend(
-            weight, mean, is_filter, tails, weighted_mean(weight, mean))
-        tail_mass = np.where(core | is_filter, 0.0, forecast_weight).sum(axis=1)
-        step = self.config.calibration_rate * np.minimum(tail_mass / (1.0 - LEVEL), 1.0)
-        up, down = step * LEVEL, step * (LEVEL - 1.0)
-        now = spread[group]
-        ordered = np.sort(group)
-        tested = (np.arange(group.size) if (ordered[1:] == ordered[:-1]).any()  # (a group's
-                  else np.flatnonzero(now + up != now + down))  # several steps: all tested)
-        outside = np.zeros(group.size, dtype=bool)
-        if tested.size:
-            scales = self._scales(quantile[tested], quantile_filter[tested], now[tested],
-                                  matured[tested])
-            region_cov = cov[tested]
-            scaled(region_cov, component_scales(scales, core[tested], is_filter), region_cov)
-            outside[tested] = outside_hdr(truth[tested], forecast_mean[tested], region_cov,
-                                          forecast_weight[tested], LEVEL, z[tested])
-        np.add.at(spread, group, np.where(outside, up, down))
+        g = group[members]
+        now = spread[g]
+        up, down = moves[0][members], moves[1][members]
+        ordered = np.sort(g)
+        run = (np.arange(g.size) if (ordered[1:] == ordered[:-1]).any()  # (a group's several
+               else np.flatnonzero(now + up != now + down))  # steps: all of them tested)
+        outside = np.zeros(g.size, dtype=bool)
+        if run.size:
+            t = members[run]
+            scales = self._scales(tested.quantile[t], tested.quantile_filter[t], now[run],
+                                  tested.matured[t])
+            region_cov = cov[t]
+            scaled(region_cov, component_scales(scales, blend[2][t], is_filter), region_cov)
+            outside[run] = outside_hdr(truth[t], blend[1][t], region_cov, blend[0][t], LEVEL,
+                                       draws[t])
+        np.add.at(spread, g, np.where(outside, up, down))
