@@ -79,16 +79,26 @@ def window_contexts(batch: np.ndarray, edges: Sequence[float]) -> np.ndarray:
 def merged_gaussian(forecasts: Prediction, shares: np.ndarray) -> Prediction:
     """The one Gaussian per step with the mean and covariance of the mixture of
     ``forecasts``' components (``[B, N, J]``, one per expert) with ``shares [B, J]``."""
+    mean = merged_mean(forecasts, shares)
+    return Prediction.gaussian(mean, merged_cov(forecasts, shares, mean))
+
+
+def merged_mean(forecasts: Prediction, shares: np.ndarray) -> np.ndarray:
+    """``[B, N, 2]`` the mean of :func:`merged_gaussian`."""
+    return weighted_mean(shares[:, None, :], forecasts.mean_px)  # (shares broadcast over N)
+
+
+def merged_cov(forecasts: Prediction, shares: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """``[B, N, 2, 2]`` the covariance of :func:`merged_gaussian`, its ``mean`` given."""
     B, N, J, _ = forecasts.mean_px.shape
     weight = np.broadcast_to(shares[:, None, :], (B, N, J))
-    mean = weighted_mean(weight, forecasts.mean_px)  # [B, N, 2]
     diff = forecasts.mean_px - mean[:, :, None, :]  # [B, N, J, 2]
     cov = np.empty((B, N, 2, 2))
     for x, y in ((0, 0), (0, 1), (1, 1)):  # entry by entry: the inner loop runs along J
         np.einsum('bnj,bnj->bn', weight,
                   forecasts.cov_px2[..., x, y] + diff[..., x] * diff[..., y], out=cov[..., x, y])
     cov[..., 1, 0] = cov[..., 0, 1]
-    return Prediction.gaussian(mean, cov)
+    return cov
 
 
 class ClassicalPool:
@@ -162,5 +172,16 @@ class ClassicalPool:
         """Add matured steps' errors ``[D, J]`` px, each divided by ``scale [D]`` (the
         camera's error level times ``N``), to the evidence at ``keys [D]``."""
         if errors.shape[0]:
-            discounted(errors / scale[:, None], keys, self._evidence.shape[0], self._decay,
-                       self._evidence)
+            values, state = self.terms(errors, scale)
+            discounted(values, keys, state.shape[0], self._decay, state)
+
+    def terms(self, errors: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(values, state)``: what :meth:`score` adds, and to what (for a
+        :func:`~uav_predict.self_scoring.kernels.discounted_together` with other sums over
+        the same keys and :attr:`decay`)."""
+        return errors / scale[:, None], self._evidence
+
+    @property
+    def decay(self) -> float:
+        """The discount per matured step of the evidence."""
+        return self._decay

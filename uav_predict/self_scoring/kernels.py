@@ -115,12 +115,16 @@ def round_robin(group: np.ndarray, budget: int, turn: np.ndarray) -> tuple[np.nd
     each group's turn is (any shape, indexed flat by the group)."""
     if group.size <= budget:
         return np.arange(group.size), turn
-    if group.min() == group.max():  # one group (one camera, one step): integer arithmetic
-        only, size = int(group[0]), group.size
+    size = group.size
+    one = (len(set(group.tolist())) == 1 if size <= 64  # (python: quicker for a frame's few)
+           else group.min() == group.max())
+    if one:  # one group (one camera, one step): integer arithmetic
+        only = int(group[0])
         flat = turn.reshape(-1).copy()
-        keep = (np.arange(size) - int(flat[only])) % size < budget
-        flat[only] = (int(flat[only]) + budget) % size
-        return np.flatnonzero(keep), flat.reshape(turn.shape)
+        start = int(flat[only])
+        flat[only] = (start + budget) % size
+        return (np.array(sorted((start + j) % size for j in range(budget)), dtype=np.int64),
+                flat.reshape(turn.shape))
     count = np.bincount(group)
     if count.max() <= budget:
         return np.arange(group.size), turn
@@ -182,34 +186,70 @@ def _powers(decay: float, count: int) -> np.ndarray:
 
 
 def discounted(values: np.ndarray, groups: np.ndarray, count: int, decay: float,
-                state: np.ndarray, *, ordered: bool = False) -> None:
+               state: np.ndarray, *, ordered: bool = False) -> None:
     """``state[g] = decay**n * state[g] + sum_i decay**(n - 1 - i) * values_i`` for every
     group ``g`` over its ``n`` values in order (``groups``: ``[V]`` ints < ``count``;
     ``ordered``: they are already sorted): the recursion ``s = decay * s + v`` applied value
     by value, in closed form. ``values`` ``[V]`` with ``state`` ``[count]``, or ``[V, M]``
     with ``[count, M]``: ``M`` sums over the same groups at once."""
-    V = values.shape[0]
+    discounted_together([(values, state)], groups, count, decay, ordered=ordered)
+
+
+def discounted_together(sums: Sequence[tuple[np.ndarray, np.ndarray]], groups: np.ndarray,
+                        count: int, decay: float, *, ordered: bool = False) -> None:
+    """:func:`discounted` of several ``(values, state)`` pairs over the same ``groups`` and
+    ``decay`` (each as on its own, the groups sorted out once)."""
+    V = groups.shape[0]
     if V == 0:
         return
     powers = _powers(decay, V + 1)
-    if groups.min() == groups.max():  # one group (one track, one camera): the common case
-        only = int(groups[0])
-        state[only] = state[only] * powers[V] + powers[V - 1::-1] @ values
+    listed = groups.tolist() if V <= 64 else None  # (a frame's steps: python is quicker)
+    distinct = len(set(listed)) if listed is not None else None
+    if distinct == 1 or (distinct is None and groups.min() == groups.max()):
+        only = int(groups[0])  # one group (one track, one camera): the common case
+        for values, state in sums:
+            state[only] = state[only] * powers[V] + powers[V - 1::-1] @ values
         return
     n = np.bincount(groups, minlength=count)
-    if n.max() == 1:  # one value per group (one track's steps): the same sums, fewer calls
-        state += 0.0  # (as the sums below: a group without values adds +0.0)
-        state[groups] = state[groups] * powers[1] + (0.0 + values)
+    if distinct == V or (distinct is None and n.max() == 1):  # one value per group
+        for values, state in sums:
+            state += 0.0  # (as the sums below: a group without values adds +0.0)
+            state[groups] = state[groups] * powers[1] + (0.0 + values)
         return
-    order = slice(None) if ordered else np.argsort(groups, kind='stable')
+    weight = powers[_exponents(listed) if listed is not None  # (by the rank in its group)
+                    else _ranked_exponents(groups, n, ordered)]
+    decayed = powers[n]
+    for values, state in sums:
+        if values.ndim == 1:  # each sum from +0.0, value by value in order
+            np.multiply(state, decayed, out=state)
+            state += np.bincount(groups, weights=values * weight, minlength=count)
+            continue
+        added = np.zeros(state.shape)
+        np.add.at(added, groups, values * weight[:, None])
+        np.multiply(state, decayed[:, None], out=state)
+        state += added
+
+
+def _exponents(groups: list[int]) -> list[int]:
+    """Each value's power of the decay in :func:`discounted`: the values after it in its
+    group."""
+    rank: list[int] = []
+    seen: dict[int, int] = {}
+    for g in groups:
+        rank.append(seen.get(g, 0))
+        seen[g] = rank[-1] + 1
+    return [seen[g] - 1 - r for g, r in zip(groups, rank, strict=True)]
+
+
+def _ranked_exponents(groups: np.ndarray, n: np.ndarray, ordered: bool) -> np.ndarray:
+    """:func:`_exponents` of many values (``n``: the count of each group; ``ordered``: the
+    groups are sorted)."""
+    order = np.arange(groups.size) if ordered else np.argsort(groups, kind='stable')
     g = groups[order]
-    first = np.searchsorted(g, np.arange(count))
-    weight = powers[n[g] - 1 - (np.arange(V) - first[g])]  # (by the rank within its group)
-    columns = [state] if values.ndim == 1 else [state[:, m] for m in range(values.shape[1])]
-    ordered_values = values[order].reshape(V, -1)
-    for m, column in enumerate(columns):
-        np.multiply(column, powers[n], out=column)
-        column += np.bincount(g, weights=ordered_values[:, m] * weight, minlength=count)
+    first = np.searchsorted(g, np.arange(n.size))
+    out = np.empty(groups.size, dtype=np.int64)
+    out[order] = n[g] - 1 - (np.arange(groups.size) - first[g])
+    return out
 
 
 def flat_steps(array: np.ndarray, lead: int = 3) -> np.ndarray:
@@ -225,17 +265,18 @@ def flat_steps(array: np.ndarray, lead: int = 3) -> np.ndarray:
 HDR_DRAWS = 8
 
 
-def hdr_draws(turn: int, draws: int = HDR_DRAWS) -> np.ndarray:
-    """``[draws, 2]`` standard-normal draws for call ``turn`` of :func:`outside_hdr`: one in
-    the middle of each equal-probability ring (radii at the chi(2) quantiles of
-    ``(i + 1/2) / draws``, which makes the estimate exact for one Gaussian), on a
-    golden-angle spiral turned by a low-discrepancy step per call (a fixed set of directions
-    would bias it for elongated mixtures)."""
+def hdr_draws(turn: int | np.ndarray, draws: int = HDR_DRAWS) -> np.ndarray:
+    """``[draws, 2]`` standard-normal draws for call ``turn`` of :func:`outside_hdr` (``[T,
+    draws, 2]`` for ``[T]`` turns): one in the middle of each equal-probability ring (radii
+    at the chi(2) quantiles of ``(i + 1/2) / draws``, which makes the estimate exact for one
+    Gaussian), on a golden-angle spiral turned by a low-discrepancy step per call (a fixed
+    set of directions would bias it for elongated mixtures)."""
     radius, angle = _spiral(draws)
-    angle = angle + 2.0 * math.pi * ((turn * math.sqrt(2.0)) % 1.0)
-    out = np.empty((draws, 2))
-    np.multiply(radius, np.cos(angle), out=out[:, 0])
-    np.multiply(radius, np.sin(angle), out=out[:, 1])
+    turns = np.asarray(turn)
+    angle = angle + (2.0 * math.pi * ((turns * math.sqrt(2.0)) % 1.0))[..., None]
+    out = np.empty((*turns.shape, draws, 2))
+    np.multiply(radius, np.cos(angle), out=out[..., 0])
+    np.multiply(radius, np.sin(angle), out=out[..., 1])
     return out
 
 
@@ -265,12 +306,14 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
 
     As the evaluation's HDR coverage: the truth is outside when the mixture's mass at lower
     density than the truth's is at most ``1 - level``, estimated from the same draws ``z``
-    (``[S, 2]`` standard normal, :func:`hdr_draws`) of every component; per component, by
+    (``[S, 2]`` standard normal, :func:`hdr_draws`, or ``[D, S, 2]``: each truth's own) of
+    every component; per component, by
     placing the truth's density among its draws' in log mass, which is exact for one
     Gaussian (its log density is the log of its mass at lower density, up to a constant) and
     near it for few draws of a mixture."""
     D, K, _ = mean.shape
-    S = z.shape[0]
+    S = z.shape[-2]
+    zu, zv = (z[..., 0], z[..., 1]) if z.ndim == 2 else (z[:, None, :, 0], z[:, None, :, 1])
     a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]  # [D, K] each
     det = np.maximum(a * c - b * b, 1e-300)
     l11 = np.sqrt(a)  # the Cholesky factor, in closed form
@@ -280,9 +323,8 @@ def outside_hdr(truth: np.ndarray, mean: np.ndarray, cov: np.ndarray, weight: np
     # every array below is [D, K, M], the long axis last (numpy's inner loop runs along it)
     u = np.empty((D, K * S + 1))
     v = np.empty((D, K * S + 1))
-    u[:, :-1] = (mean[..., 0, None] + l11[..., None] * z[:, 0]).reshape(D, -1)
-    v[:, :-1] = (mean[..., 1, None] + l21[..., None] * z[:, 0]
-                 + l22[..., None] * z[:, 1]).reshape(D, -1)
+    u[:, :-1] = (mean[..., 0, None] + l11[..., None] * zu).reshape(D, -1)
+    v[:, :-1] = (mean[..., 1, None] + l21[..., None] * zu + l22[..., None] * zv).reshape(D, -1)
     u[:, -1], v[:, -1] = truth[:, 0], truth[:, 1]
     du = u[:, None, :] - mean[..., 0, None]
     dv = v[:, None, :] - mean[..., 1, None]

@@ -16,31 +16,41 @@ from collections.abc import Sequence
 import numpy as np
 
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
-from uav_predict.self_scoring.classical import ClassicalPool, merged_gaussian
+from uav_predict.predictors.base import (
+    Prediction,
+    Predictor,
+    stack_predictions,
+    weighted_mean,
+)
+from uav_predict.self_scoring.classical import ClassicalPool, merged_cov, merged_mean
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import (
     classical_weight,
     component_scales,
     discounted,
+    discounted_together,
     expert_groups,
     expert_points,
     flat_steps,
     recalibrated_blend,
     round_robin,
     scaled,
-    shifted,
 )
+from uav_predict.self_scoring.later import LaterMixin
 from uav_predict.self_scoring.recalibration import Recalibration
 from uav_predict.self_scoring.report import CameraScore
 from uav_predict.self_scoring.rounds import RoundsMixin
+from uav_predict.self_scoring.stored import Answer, Blends, KeptBlends, Made, Matured
+
+#: Most calls queued before their blends are made (:class:`KeptBlends`; a bound on memory).
+MAX_QUEUED = 512
 
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
 
 
-class SelfScoring(RoundsMixin):
+class SelfScoring(RoundsMixin, LaterMixin):
     """Causal expert weighting and recalibration of model and filter forecasts (module doc).
 
     Tracks and cameras live in arrays (a row per live track, one per camera), so one call
@@ -99,7 +109,8 @@ class SelfScoring(RoundsMixin):
         self._calibration = Recalibration(N, c, self._camera_decay)
         self._row_of: dict[int, int] = {}
         self._free: list[int] = []
-        self._components = 2  # mixture components stored per forecast step (grows)
+        self._kept_blends = KeptBlends(N)  # the blends kept for the recalibration
+        self._ready: list[Answer] = []  # answers the blends are made for, to be made
         self._filter_index = 1  # the filter's component: after the model's (set by combine)
         self._grow_tracks(16)
 
@@ -128,40 +139,10 @@ class SelfScoring(RoundsMixin):
                              0.0)
         # [R, slot] camera * contexts + context of the forecast
         self._context = grown(getattr(self, '_context', None), (N,), -1)
-        # [R, slot, step, K, ...] the unscaled mixtures (weightless components pad them)
-        K = self._components
-        self._mean_all = grown(getattr(self, '_mean_all', None), (N, N, K, 2), 0.0)
-        self._cov_all = grown(getattr(self, '_cov_all', None), (N, N, K, 2, 2), 1.0)
-        self._weight_all = grown(getattr(self, '_weight_all', None), (N, N, K), 0.0)
+        self._kept_blends.grow(capacity)
         self._track_evidence = grown(getattr(self, '_track_evidence', None), (), 0.0)
         self._track_camera = grown(getattr(self, '_track_camera', None), (), -1)
         self._free.extend(range(capacity - 1, old - 1, -1))
-
-    def _store_components(self, rows: np.ndarray, slot: np.ndarray, mean: np.ndarray,
-                          covs: Sequence[np.ndarray], weight: np.ndarray) -> None:
-        """Keep the unscaled mixtures of new forecasts (padded with weightless components
-        to a common count) for the calibration; ``covs``: the covariances of the leading
-        components, then of the rest (the model's, the filter's: never concatenated)."""
-        K = mean.shape[2]
-        if self._components < K:
-            pad = K - self._components
-            self._mean_all = np.concatenate(
-                [self._mean_all, np.zeros((*self._mean_all.shape[:3], pad, 2))], axis=3)
-            eye = np.broadcast_to(np.eye(2), (*self._cov_all.shape[:3], pad, 2, 2))
-            self._cov_all = np.concatenate([self._cov_all, eye], axis=3)
-            self._weight_all = np.concatenate(
-                [self._weight_all, np.zeros((*self._weight_all.shape[:3], pad))], axis=3)
-            self._components = K
-        at = rows * self.horizon + slot  # into [R * N] (row, slot)
-        weights = flat_steps(self._weight_all, lead=2)
-        if self._components > K:
-            weights[at] = 0.0
-        flat_steps(self._mean_all, lead=2)[at, :, :K] = mean
-        cov_all, start = flat_steps(self._cov_all, lead=2), 0
-        for cov in covs:
-            cov_all[at, :, start:start + cov.shape[2]] = cov
-            start += cov.shape[2]
-        weights[at, :, :K] = weight
 
     def _cameras(self, names: Sequence[str]) -> np.ndarray:
         """``[B]`` camera indices, new cameras added in order of first appearance (beyond
@@ -239,33 +220,48 @@ class SelfScoring(RoundsMixin):
         (``keys``: camera * contexts + context) and the track's:
         ``pi * sigmoid(prior - sharpness * (E_context + E_track))``, at ``config.sharpness``
         unless ``sharpness`` is given."""
+        return self._weighed(cams, rows, keys, (
+            self.config.sharpness if sharpness is None else sharpness,))[1][0]
+
+    def _weighed(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
+                 sharpness: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """``([S, B, E] the experts' shares, [S, B, E] their weights)`` at each of ``S``
+        sharpnesses (:meth:`_weights`), together."""
         c = self.config
-        sharpness = c.sharpness if sharpness is None else sharpness
+        sharp = np.asarray(sharpness, dtype=float)[:, None]  # [S, 1]
         evidence = self._ctx_evidence[keys, 0] + np.where(rows >= 0, self._track_evidence[rows],
                                                        0.0)
-        z = np.clip(c.prior - sharpness * evidence, -50.0, 50.0)  # [B]
-        return self._shares(cams, sharpness) / (1.0 + np.exp(-z))[:, None]
+        # (minimum of maximum: np.clip's values, fewer calls)
+        z = np.minimum(np.maximum(c.prior - sharp * evidence, -50.0), 50.0)  # [S, B]
+        shares = self._shares_at(cams, sharp)
+        return shares, shares / (1.0 + np.exp(-z))[..., None]
 
     def _shares(self, cams: np.ndarray, sharpness: float | None = None) -> np.ndarray:
         """``[B, E]`` the experts' shares of the model: ``softmax(-sharpness *
         E_camera)`` over each one's camera evidence against the filter."""
+        return self._shares_at(cams, np.array([[
+            self.config.sharpness if sharpness is None else sharpness]]))[0]
+
+    def _shares_at(self, cams: np.ndarray, sharp: np.ndarray) -> np.ndarray:
+        """``[S, B, E]`` :meth:`_shares` at sharpnesses ``sharp [S, 1]``."""
         if self.experts == 1:
-            return np.ones((cams.size, 1))
-        sharpness = self.config.sharpness if sharpness is None else sharpness
-        logits = -sharpness * self._cam_evidence  # per camera, then gathered
-        share = np.exp(logits - logits.max(axis=1, keepdims=True))
-        return (share / share.sum(axis=1, keepdims=True))[cams]
+            return np.ones((sharp.shape[0], cams.size, 1))
+        logits = -sharp[:, :, None] * self._cam_evidence  # per camera, then gathered
+        share = np.exp(logits - logits.max(axis=2, keepdims=True))
+        return (share / share.sum(axis=2, keepdims=True))[:, cams]
 
     def scales(self, cameras: Sequence[str], context: np.ndarray | None = None) -> np.ndarray:
         """``[B, N, 3]`` covariance scale per step of the model's core components, of the
         classical forecast's and of the model's other components in each camera and window
         ``context`` (default 0; :meth:`Recalibration.scales`)."""
+        self._flush()
         return self._calibration.scales(self._keys(self._cameras(cameras), context))
 
     def tail_factors(self, cameras: Sequence[str], context: np.ndarray | None = None
                      ) -> np.ndarray:
         """``[B, N]`` factor on the weight of the model's components outside its core
         (:meth:`Recalibration.tail_factors`), per camera and ``context`` as :meth:`scales`."""
+        self._flush()
         return self._calibration.tail_factors(self._keys(self._cameras(cameras), context))
 
     # --- scoring -----------------------------------------------------------------------------
@@ -283,25 +279,25 @@ class SelfScoring(RoundsMixin):
             indices: ``B`` index of the new point's frame within its track.
             uv_px: ``[B, 2]`` the new points, px; NaN for a missed frame (it matures nothing).
         """
-        seen = np.isfinite(np.asarray(uv_px, dtype=float).reshape(-1, 2)).all(axis=1)
+        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+        seen = (np.isfinite(uv[:, 0]) & np.isfinite(uv[:, 1])).tolist()
         known = [b for b, t in enumerate(track_ids) if seen[b] and t in self._row_of]
         if not known:
             return
         rows = np.array([self._row_of[track_ids[b]] for b in known])
-        points = np.asarray(uv_px, dtype=float).reshape(-1, 2)[known]  # [R, 2]
-        steps = np.asarray(indices, dtype=np.int64)[known][:, None] - self._made_at[rows]
-        due = (self._made_at[rows] >= 0) & (steps >= 1) & (steps <= self.horizon)
-        r, slot = np.nonzero(due)  # items in track order, then slot order
-        if r.size == 0:
+        made = self._made_at[rows]
+        steps = np.asarray(indices, dtype=np.int64)[known][:, None] - made
+        # (steps 1 .. N: minus one, as unsigned, below N)
+        r, slot = np.nonzero((made >= 0) & ((steps - 1).view(np.uint64) < self.horizon))
+        if r.size == 0:  # (items in track order, then slot order)
             return
         k = steps[r, slot] - 1
         row = rows[r]
-        truth = points[r]  # [D, 2]
-        at = (row * self.horizon + slot) * self.horizon + k  # into [R * N * N] (row, slot, k)
-        points_at = flat_steps(self._points)[at]  # [D, 3 + E + J, 2]
-        errors = np.hypot(points_at[..., 0] - truth[:, 0, None],
-                          points_at[..., 1] - truth[:, 1, None])  # [D, 3 + E + J]
-        keys = flat_steps(self._context, lead=2)[row * self.horizon + slot]  # [D]
+        truth = uv[known][r]  # [D, 2]
+        forecast = row * self.horizon + slot  # into [R * N] (row, slot)
+        difference = flat_steps(self._points)[forecast * self.horizon + k] - truth[:, None]
+        errors = np.hypot(difference[..., 0], difference[..., 1])  # [D, 3 + E + J]
+        keys = self._context.reshape(-1)[forecast]  # [D]
         cam = self._track_camera[row]
         terms = self._add_evidence(errors, cam, keys)
         evidence = self._track_evidence[rows]
@@ -311,11 +307,9 @@ class SelfScoring(RoundsMixin):
         if self.config.recalibrate:
             kept = np.flatnonzero(self._kept[row, slot])
             if kept.size:
-                at = at[kept]
-                self._calibration.score(
-                    truth[kept], flat_steps(self._mean_all)[at], flat_steps(self._cov_all)[at],
-                    flat_steps(self._weight_all)[at], self._filter_index, k[kept], keys[kept],
-                    keys[kept] // self._contexts)  # (the region tests' budget per camera)
+                self._queue(Matured(  # (the region tests' budget per camera)
+                    forecast[kept], k[kept], truth[kept], keys[kept],
+                    keys[kept] // self._contexts, self._filter_index))
 
     def _add_evidence(self, errors: np.ndarray, cam: np.ndarray, keys: np.ndarray
                       ) -> np.ndarray:
@@ -325,19 +319,26 @@ class SelfScoring(RoundsMixin):
         model's and its experts' scale-free terms ``[D, 1 (+ E)]`` against the classical
         forecast."""
         e_model, e_filter = errors[:, 0], errors[:, 1]
-        C, ones = len(self._camera_index), np.ones(errors.shape[0])
+        C = len(self._camera_index)
         # the camera's error level, this call's steps included, makes the terms scale free
-        discounted(np.stack([0.5 * (e_model + e_filter), ones], axis=1), cam, C,
-                   self._camera_decay, self._cam_error)
+        mean_error = np.empty((errors.shape[0], 2))  # (and a count of one)
+        np.add(e_model, e_filter, out=mean_error[:, 0])
+        mean_error[:, 0] *= 0.5
+        mean_error[:, 1] = 1.0
+        discounted(mean_error, cam, C, self._camera_decay, self._cam_error)
         level = self._cam_error[cam, 0] / self._cam_error[cam, 1] + self.config.eps_px
         terms = errors[:, self._evidence_columns] - e_filter[:, None]
         terms /= (level * self.horizon)[:, None]
-        discounted(np.stack([terms[:, 0], ones], axis=1), keys, self._ctx_evidence.shape[0],
-                   self._camera_decay, self._ctx_evidence)
+        mean_error[:, 0] = terms[:, 0]  # (reused: the model's term, and the count)
+        by_key = [(mean_error, self._ctx_evidence)]  # (the classical experts' too: one decay)
+        if self._bank and self.classical.decay == self._camera_decay:
+            by_key.append(self.classical.terms(errors[:, 3 + self.experts:],
+                                               level * self.horizon))
+        elif self._bank:
+            self.classical.score(errors[:, 3 + self.experts:], keys, level * self.horizon)
+        discounted_together(by_key, keys, self._ctx_evidence.shape[0], self._camera_decay)
         if self.experts > 1:
             discounted(terms[:, 1:], cam, C, self._camera_decay, self._cam_evidence)
-        if self._bank:
-            self.classical.score(errors[:, 3 + self.experts:], keys, level * self.horizon)
         return terms
 
     def _score_final_steps(self, errors: np.ndarray, k: np.ndarray, cam: np.ndarray,
@@ -404,89 +405,146 @@ class SelfScoring(RoundsMixin):
         Returns:
             ``B`` forecasts with ``K + 1`` components (the model's, then the classical one).
         """
+        self._record(track_ids, cameras, indices, model, kalman, context, answer=True)
+        self._flush()
+        handle, made = self._ready.pop()
+        return self._recalibrated(*made, self._calibration.marked(handle))
+
+    def _queue(self, entry: Made | Matured) -> None:
+        """Queue a call's forecasts or matured steps for :meth:`_flush` (it runs at a bound
+        on how many wait)."""
+        self._kept_blends.add(entry)
+        if self._kept_blends.pending >= MAX_QUEUED:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Make the queued forecasts' blends, hand the matured steps to the recalibration
+        (:meth:`KeptBlends.flush`) and keep the answers to make."""
+        self._ready.extend(self._kept_blends.flush(self._blends, self._calibration))
+
+    def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
+                indices: Sequence[int], model: Prediction, kalman: Prediction,
+                context: np.ndarray | None, answer: bool,
+                points: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Record the forecasts as :meth:`combine` does (its arguments), their blends queued
+        (:class:`KeptBlends`; ``answer``: to be answered; ``points``: the model's
+        :meth:`expert_points`, or None to make them)."""
         if self._component_expert is not None and (
                 self._component_expert.size != model.components):
             msg = (f'the model forecast has {model.components} components, the experts '
                    f'cover {self._component_expert.size}')
             raise UavPredictError(msg)
-        cams = self._cameras(cameras)
-        rows = self._rows(track_ids, cams)
-        keys = self._keys(cams, context)
-        bank: list[np.ndarray] = []
         if kalman.components not in (1, max(self._bank, 1)):
             msg = (f'{kalman.components} classical forecasts for a pool of '
                    f'{self.classical.experts} (or the filter alone)')
             raise UavPredictError(msg)
+        cams = self._cameras(cameras)
+        rows = self._rows(track_ids, cams)
+        keys = self._keys(cams, context)
+        bank, shares = [kalman.mean_px], None
         if self._bank and kalman.components == self._bank:  # the points, then their merge
-            bank.append(kalman.mean_px)
-            kalman = merged_gaussian(kalman, self.classical.shares(keys))
-        elif self._bank:  # the filter's alone: every classical expert forecasts it
-            bank.append(np.repeat(kalman.mean_px, self._bank, axis=2))
-        weight, mean, points, filter_point, point = self._mixture(cams, rows, keys, model,
-                                                                  kalman)
+            shares = self.classical.shares(keys)
+            merged = merged_mean(kalman, shares)  # [B, N, 2]
+            filter_point = merged + 0.0  # (the point of its one Gaussian, bit for bit)
+        else:  # the filter's (with a bank, every classical expert forecasts it)
+            merged, filter_point = kalman.mean_px[:, :, 0], kalman.point_px()
+            bank = [np.repeat(kalman.mean_px, self._bank, axis=2)] if self._bank else []
+        own, each = points or self.expert_points(model)  # [B, N, K], [B, N, E, 2]
+        expert_shares, weights, point = self._mixture(cams, rows, keys, model, kalman, shares,
+                                                      merged, filter_point, own, each)
         slot = np.asarray(indices, dtype=np.int64) % self.horizon
         self._made_at[rows, slot] = indices
         self._context[rows, slot] = keys
         self._points[rows, slot] = np.concatenate(
-            [weighted_mean(self._shares(cams)[:, None], points)[:, :, None],
-             filter_point[:, :, None], points, point[:, :, None], *bank], axis=2)
+            [weighted_mean(expert_shares[:, None], each)[:, :, None],
+             filter_point[:, :, None], each, point[:, :, None], *bank], axis=2)
         self._filter_index = model.components
+        keep = np.zeros(0, dtype=np.int64)
         if self.config.recalibrate:
-            self._keep_for_calibration(cams, rows, slot, weight, mean, point, model, kalman)
-        return self._recalibrated(keys, weight, mean, point, model, kalman)
+            keep, self._cam_turn = round_robin(cams, self.config.calibration_per_call,
+                                               self._cam_turn)
+            self._kept[rows, slot] = False
+            self._kept[rows[keep], slot[keep]] = True
+            if model.components + 1 > self._kept_blends.components:
+                self._flush()
+                self._kept_blends.widen(model.components + 1)
+        self._queue(Made(rows * self.horizon + slot, keep, answer, keys, weights, own, point,
+                         model, kalman, shares, merged))
 
     def _mixture(self, cams: np.ndarray, rows: np.ndarray, keys: np.ndarray,
-                 model: Prediction, kalman: Prediction) -> tuple[np.ndarray, ...]:
-        """The weighted mixture of the experts and the filter: its weights ``[B, N, K+1]``
-        and means ``[B, N, K+1, 2]``, each model expert's point ``[B, N, E, 2]``, the filter's
-        ``[B, N, 2]`` and the point forecast ``[B, N, 2]`` it is centred on."""
+                 model: Prediction, kalman: Prediction, shares: np.ndarray | None,
+                 merged: np.ndarray, filter_point: np.ndarray, own: np.ndarray,
+                 points: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The model experts' shares and weights ``[B, E]`` and the point forecast ``[B, N,
+        2]`` the blend is centred on (the classical forecast: ``kalman``, merged with
+        ``shares`` into ``merged`` when they are given; its point ``filter_point``; the
+        model's :meth:`expert_points` ``own`` and ``points``)."""
         c = self.config
-        weights = self._weights(cams, rows, keys)  # [B, E]
-        # each expert's components, renormalised within the expert, times its weight
-        own, points = expert_points(model.weight, model.mean_px,
-                                    self._one_hot)  # [B, N, K], [B, N, E, 2]
+        gentle = c.point_sharpness != c.sharpness  # the point blended more gently
+        expert_shares, weighed = self._weighed(
+            cams, rows, keys, (c.sharpness, c.point_sharpness) if gentle else (c.sharpness,))
+        weights = weighed[0]  # [B, E]
+        if gentle:  # centred on the gentler blend of the points
+            point = (weighted_mean(weighed[1][:, None], points)
+                     + classical_weight(weighed[1])[:, None, None] * filter_point)
+        else:  # the mixture's mean
+            blend = self._blend(weights, own, model, kalman if shares is None else
+                                Prediction.gaussian(merged, merged_cov(kalman, shares, merged)))
+            point = weighted_mean(blend.weight, blend.mean)
+        return expert_shares[0], weights, point
+
+    def expert_points(self, model: Prediction) -> tuple[np.ndarray, np.ndarray]:
+        """``([B, N, K] each of the model's components' weight within its expert, [B, N, E,
+        2] each expert's point forecast)`` of ``B`` model forecasts (the experts' mixtures)."""
+        return expert_points(model.weight, model.mean_px, self._one_hot)
+
+    def _blends(self, made: Sequence[Made]) -> Blends:
+        """The blends of the forecasts of ``made``, their rows in order (one batch)."""
+        merged = [e.shares is not None for e in made]
+        if all(merged) or not any(merged):
+            classical = _joined([e.classical for e in made])
+            if merged[0]:
+                mean = np.concatenate([e.merged_mean for e in made])
+                classical = Prediction.gaussian(mean, merged_cov(
+                    classical, np.concatenate([e.shares for e in made]), mean))
+        else:  # (mixed: each call's own)
+            classical = _joined([self._blends([e]).classical for e in made])
+        return self._blend(np.concatenate([e.weights for e in made]),
+                           np.concatenate([e.own for e in made]),
+                           _joined([e.model for e in made]), classical)
+
+    def _blend(self, weights: np.ndarray, own: np.ndarray, model: Prediction,
+               kalman: Prediction) -> Blends:
+        """The blend of the model's components (``own``: each one's weight within its expert)
+        and the classical forecast's, with the model experts' ``weights [B, E]``."""
         share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
                  else weights[:, None, self._component_expert])  # [B, 1, K]
         weight = np.concatenate(
             [own * share, kalman.weight * classical_weight(weights)[:, None, None]], axis=2)
         mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
-        filter_point = kalman.point_px()  # [B, N, 2]
-        if c.point_sharpness != c.sharpness:  # the point blended more gently: centre on it
-            gentle = self._weights(cams, rows, keys, c.point_sharpness)  # [B, E]
-            point = (weighted_mean(gentle[:, None], points)
-                     + classical_weight(gentle)[:, None, None] * filter_point)
-        else:
-            point = weighted_mean(weight, mean)  # the mixture's mean
-        return weight, mean, points, filter_point, point
-
-    def _keep_for_calibration(self, cams: np.ndarray, rows: np.ndarray, slot: np.ndarray,
-                              weight: np.ndarray, mean: np.ndarray, point: np.ndarray,
-                              model: Prediction, kalman: Prediction) -> None:
-        """Store the mixtures of at most ``calibration_per_call`` tracks per camera, in turn,
-        centred on their point forecasts, for the recalibration."""
-        keep, self._cam_turn = round_robin(cams, self.config.calibration_per_call, self._cam_turn)
-        self._kept[rows, slot] = False
-        self._kept[rows[keep], slot[keep]] = True
-        take = slice(None) if keep.size == rows.size else keep  # (all: views, no copies)
-        kept_weight, kept_mean = weight[take], mean[take]
-        self._store_components(  # centred on the point forecast
-            rows[take], slot[take],
-            shifted(kept_mean, point[take] - weighted_mean(kept_weight, kept_mean)),
-            (model.cov_px2[take], kalman.cov_px2[take]), kept_weight)
+        return Blends(weight, mean, kalman)
 
     def _recalibrated(self, keys: np.ndarray, weight: np.ndarray, mean: np.ndarray,
-                      point: np.ndarray, model: Prediction, kalman: Prediction) -> Prediction:
+                      point: np.ndarray, model: Prediction, kalman: Prediction,
+                      tables: tuple[np.ndarray, np.ndarray] | None = None) -> Prediction:
         """The mixture with the tail factors and spread scales of each forecast's camera and
-        context (``keys``) applied."""
+        context (``keys``) applied (``tables``: those, as :meth:`Recalibration.marked`;
+        default: as they are now)."""
         K = model.components
         is_filter = np.arange(K + 1) == K
-        weight, mean, core = recalibrated_blend(weight, mean, is_filter,
-                                                self._calibration.tail_factors(keys), point)
-        factor = component_scales(self._calibration.scales(keys), core, is_filter)
+        tails, scales = tables or (self._calibration.tail_factors(keys),
+                                   self._calibration.scales(keys))
+        weight, mean, core = recalibrated_blend(weight, mean, is_filter, tails, point)
+        factor = component_scales(scales, core, is_filter)
         cov = np.empty((*mean.shape[:3], 2, 2))  # [B, N, K + 1, 2, 2], rescaled
         scaled(model.cov_px2, factor[..., :K], cov[:, :, :K])
         scaled(kalman.cov_px2, factor[..., K:], cov[:, :, K:])
         return Prediction(mean, cov, weight)
+
+
+def _joined(parts: Sequence[Prediction]) -> Prediction:
+    """The forecasts of ``parts`` (of one layout) as one batch."""
+    return parts[0] if len(parts) == 1 else stack_predictions(parts)
 
 
 def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:
