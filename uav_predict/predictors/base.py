@@ -103,6 +103,10 @@ def stack_predictions(parts: Sequence[Prediction]) -> Prediction:
     """The forecasts of ``parts`` (one horizon) as one batch, in order; parts with fewer
     components get zero-weight copies of their last one (the mixtures are unchanged)."""
     K = max(p.components for p in parts)
+    if all(p.components == K for p in parts):  # (the common case: simply joined)
+        return Prediction(np.concatenate([p.mean_px for p in parts]),
+                          np.concatenate([p.cov_px2 for p in parts]),
+                          np.concatenate([p.weight for p in parts]))
 
     def padded(array: np.ndarray, p: Prediction) -> np.ndarray:
         extra = K - p.components

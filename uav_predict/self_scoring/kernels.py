@@ -219,15 +219,21 @@ def discounted_together(sums: Sequence[tuple[np.ndarray, np.ndarray]], groups: n
     weight = powers[_exponents(listed) if listed is not None  # (by the rank in its group)
                     else _ranked_exponents(groups, n, ordered)]
     decayed = powers[n]
-    for values, state in sums:
-        if values.ndim == 1:  # each sum from +0.0, value by value in order
+    for values, state in sums:  # each sum from +0.0, value by value in order
+        if values.ndim == 1:
             np.multiply(state, decayed, out=state)
             state += np.bincount(groups, weights=values * weight, minlength=count)
-            continue
-        added = np.zeros(state.shape)
-        np.add.at(added, groups, values * weight[:, None])
-        np.multiply(state, decayed[:, None], out=state)
-        state += added
+        elif listed is not None:  # (a few values: one add.at for every column)
+            added = np.zeros(state.shape)
+            np.add.at(added, groups, values * weight[:, None])
+            np.multiply(state, decayed[:, None], out=state)
+            state += added
+        else:  # (many: bincount, column by column, is quicker)
+            weighted = values * weight[:, None]
+            for m in range(values.shape[1]):
+                column = state[:, m]
+                np.multiply(column, decayed, out=column)
+                column += np.bincount(groups, weights=weighted[:, m], minlength=count)
 
 
 def _exponents(groups: list[int]) -> list[int]:

@@ -504,13 +504,12 @@ class SelfScoring(RoundsMixin, LaterMixin):
         if all(merged) or not any(merged):
             classical = _joined([e.classical for e in made])
             if merged[0]:
-                mean = np.concatenate([e.merged_mean for e in made])
+                mean = _rows_of([e.merged_mean for e in made])
                 classical = Prediction.gaussian(mean, merged_cov(
-                    classical, np.concatenate([e.shares for e in made]), mean))
+                    classical, _rows_of([e.shares for e in made]), mean))
         else:  # (mixed: each call's own)
             classical = _joined([self._blends([e]).classical for e in made])
-        return self._blend(np.concatenate([e.weights for e in made]),
-                           np.concatenate([e.own for e in made]),
+        return self._blend(_rows_of([e.weights for e in made]), _rows_of([e.own for e in made]),
                            _joined([e.model for e in made]), classical)
 
     def _blend(self, weights: np.ndarray, own: np.ndarray, model: Prediction,
@@ -542,8 +541,14 @@ class SelfScoring(RoundsMixin, LaterMixin):
         return Prediction(mean, cov, weight)
 
 
+def _rows_of(parts: Sequence[np.ndarray | None]) -> np.ndarray:
+    """``parts`` joined along the first axis (one part: as it is)."""
+    arrays = [p for p in parts if p is not None]
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+
+
 def _joined(parts: Sequence[Prediction]) -> Prediction:
-    """The forecasts of ``parts`` (of one layout) as one batch."""
+    """The forecasts of ``parts`` as one batch (:func:`stack_predictions`)."""
     return parts[0] if len(parts) == 1 else stack_predictions(parts)
 
 

@@ -78,6 +78,9 @@ class TestsFound:
             none = np.zeros(0, dtype=np.int64)
             return Tested(none, none, none, none, np.zeros((0, 2)), np.zeros(0), np.zeros(0),
                           none)
+        if len(sizes) == 1:  # (one call's: as they are)
+            return Tested(self._items[0], np.zeros(sizes[0], dtype=np.int64),
+                          np.array(self._origin), np.array(self._turn), *self._state[0])
         return Tested(np.concatenate(self._items), np.repeat(np.arange(len(sizes)), sizes),
                       np.array(self._origin), np.array(self._turn),
                       *(np.concatenate(column) for column in zip(*self._state, strict=True)))
@@ -141,6 +144,14 @@ def tests_in_rounds(group: np.ndarray, call: np.ndarray, origin: np.ndarray,
     ``reads`` (indices into :attr:`Snapshots.groups`): those whose group has as many tested
     calls before the mark as rounds ran."""
     T = group.size
+    if origin.size <= 1:  # one call with tests (a live frame's): one round
+        tested = np.zeros(snapshots.groups.size, dtype=bool)
+        if T and tested.size:
+            tested = np.isin(snapshots.groups, group) & (snapshots.position > origin[0])
+        yield (np.arange(T) if T else None), np.flatnonzero(~tested)
+        if T:
+            yield None, np.flatnonzero(tested)
+        return
     round_of = np.zeros(T, dtype=np.int64)
     if T:
         order = np.lexsort((call, group))

@@ -227,7 +227,12 @@ class Recalibration:
                 self._apply(calls, marks)
                 calls, marks = [], []
             calls.append(entry)
-        self._apply(calls, marks)
+        # (the marks after the last call read the state as it is then: no snapshots)
+        last = [mark for position, mark in marks if position == len(calls)]
+        self._apply(calls, [(p, m) for p, m in marks if p < len(calls)])
+        for mark in last:
+            self._marked[mark.handle] = (self._tail_table()[mark.cams],
+                                         self._scale_table()[mark.cams])
 
     def _apply(self, calls: Sequence[Pending], marks: Sequence[tuple[int, Mark]]) -> None:
         """Apply consecutive :meth:`score` calls of one component layout: the experts' and
@@ -264,6 +269,10 @@ class Recalibration:
         draws = hdr_draws(tested.turn)[tested.call]  # [T, S, 2]
         truth, cov = truth[at], cov[at]
         spread = self._log_tail_spread.reshape(-1)
+        if tested.origin.size == 1 and not marks:  # (one call's tests, no marks: one round)
+            self._score_blend(np.arange(at.size), group, moves, blend, truth, cov, is_filter,
+                              tested, draws)
+            return
         for members, reads in tests_in_rounds(group, tested.call, tested.origin, snapshots):
             snapshots.read_spread(reads, spread)
             if members is not None:
@@ -298,9 +307,8 @@ class Recalibration:
         # from its core (the others are the tails' business); for the filter, over all.
         # (Each step's two moves made at once for all the calls.)
         core_rate = rate * (1.0 - outside)
-        moves = ((d2, core_rate * LEVEL, core_rate * (LEVEL - 1.0)),
-                 (d2_filter, np.full(d2.size, rate * 1.0 * LEVEL),
-                  np.full(d2.size, rate * 1.0 * (LEVEL - 1.0))))
+        core_up, core_down = core_rate * LEVEL, core_rate * (LEVEL - 1.0)
+        filter_up, filter_down = rate * 1.0 * LEVEL, rate * 1.0 * (LEVEL - 1.0)
         state = (self._tail.reshape(-1, 2), self._log_quantile.reshape(-1),
                  self._log_quantile_filter.reshape(-1), self._matured.reshape(-1))
         tail, matured = state[0], state[3]
@@ -310,9 +318,13 @@ class Recalibration:
             snapshots.take(c, state)
             part, g = slice(start, end), group[start:end]
             discounted(counts[part], g, C * N, self.decay, tail)
-            distinct = len(set(g.tolist())) == g.size  # (then in place: add.at's sums)
-            for log_quantile, (distance, up, down) in zip(state[1:3], moves, strict=True):
-                move = np.where(distance[part] > np.exp(log_quantile[g]), up[part], down[part])
+            distinct = (len(set(g.tolist())) == g.size if g.size <= 64  # (then in place:
+                        else int(np.bincount(g).max()) <= 1)  # add.at's sums)
+            steps: list[tuple[np.ndarray, np.ndarray, np.ndarray | float, np.ndarray | float]]
+            steps = [(state[1], d2[part], core_up[part], core_down[part]),
+                     (state[2], d2_filter[part], filter_up, filter_down)]
+            for log_quantile, distance, up, down in steps:
+                move = np.where(distance > np.exp(log_quantile[g]), up, down)
                 if distinct:
                     log_quantile[g] += move
                 else:

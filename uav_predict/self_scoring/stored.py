@@ -78,6 +78,11 @@ Answer = tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Predic
                           Prediction]]
 
 
+def _joined(parts: Sequence[np.ndarray]) -> np.ndarray:
+    """``parts`` joined along the first axis (one part: as it is)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 class KeptBlends:
     """The unscaled blends of the forecasts kept for the recalibration, per track row, slot
     and step, and the calls not applied yet (module docstring).
@@ -169,19 +174,21 @@ class KeptBlends:
             return _Kept(none, none, np.zeros((0, N, W, 2)), np.zeros((0, N, W, 2, 2)),
                          np.zeros((0, N, W)))
         offsets = np.cumsum([0, *(e.at.size for e in made[:-1])])
-        take = np.concatenate([e.keep + o for e, o in zip(made, offsets, strict=True)])
+        take = _joined([e.keep + o for e, o in zip(made, offsets, strict=True)])
         weight, mean = blends.weight[take], blends.mean[take]
-        point = np.concatenate([e.point[e.keep] for e in made])
+        point = _joined([e.point[e.keep] for e in made])
+        model_cov = _joined([e.model.cov_px2[e.keep] for e in made])
+        at = _joined([e.at[e.keep] for e in made])
+        position = np.repeat(np.asarray(positions, dtype=np.int64), sizes)
+        mean = shifted(mean, point - weighted_mean(weight, mean))
+        cov = np.concatenate([model_cov, blends.classical.cov_px2[take]], axis=2)
         K = weight.shape[2]
-        out = _Kept(np.concatenate([e.at[e.keep] for e in made]),
-                    np.repeat(np.asarray(positions, dtype=np.int64), sizes),
-                    np.zeros((take.size, N, W, 2)),
+        if K == W:  # (the common case)
+            return _Kept(at, position, mean, cov, weight)
+        out = _Kept(at, position, np.zeros((take.size, N, W, 2)),
                     np.empty((take.size, N, W, 2, 2)), np.zeros((take.size, N, W)))
-        out.mean[:, :, :K] = shifted(mean, point - weighted_mean(weight, mean))
-        out.cov[:, :, :K - 1] = np.concatenate([e.model.cov_px2[e.keep] for e in made])
-        out.cov[:, :, K - 1:K] = blends.classical.cov_px2[take]
+        out.mean[:, :, :K], out.cov[:, :, :K], out.weight[:, :, :K] = mean, cov, weight
         out.cov[:, :, K:] = np.eye(2)
-        out.weight[:, :, :K] = weight
         return out
 
     def _read(self, matured: Sequence[Matured], positions: Sequence[int], kept: _Kept
@@ -192,15 +199,14 @@ class KeptBlends:
         N, W = self.horizon, self.components
         if not matured:
             return np.zeros((0, W, 2)), np.zeros((0, W, 2, 2)), np.zeros((0, W))
-        at = np.concatenate([e.at for e in matured])
-        k = np.concatenate([e.k for e in matured])
+        at = _joined([e.at for e in matured])
+        k = _joined([e.k for e in matured])
         flat = at * N + k
         mean = self._mean.reshape(-1, W, 2)[flat]
         cov = self._cov.reshape(-1, W, 2, 2)[flat]
         weight = self._weight.reshape(-1, W)[flat]
-        if kept.at.size:
-            span = len(positions) + int(kept.position.max(initial=0)) + int(
-                max(positions)) + 1
+        if kept.at.size and int(kept.position.min()) < max(positions):  # (else: all stored)
+            span = int(max(kept.position.max(), max(positions))) + 1
             order = np.lexsort((kept.position, kept.at))
             written = kept.at[order] * span + kept.position[order]
             when = np.repeat(np.asarray(positions, dtype=np.int64),
@@ -218,9 +224,12 @@ class KeptBlends:
         """Store the last kept blend of each row and slot of a batch."""
         if not kept.at.size:
             return
-        order = np.lexsort((kept.position, kept.at))
-        ordered = kept.at[order]
-        last = order[np.append(ordered[1:] != ordered[:-1], True)]
+        if kept.position[0] == kept.position[-1]:  # one call's: distinct rows and slots
+            last: np.ndarray | slice = slice(None)
+        else:
+            order = np.lexsort((kept.position, kept.at))
+            ordered = kept.at[order]
+            last = order[np.append(ordered[1:] != ordered[:-1], True)]
         at = kept.at[last]
         self._mean[at] = kept.mean[last]
         self._cov[at] = kept.cov[last]
