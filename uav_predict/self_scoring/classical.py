@@ -157,6 +157,33 @@ class ClassicalPool:
         joined = Prediction(mean, cov, np.full((B, N, J), 1.0 / J))
         return joined, window_contexts(batch, self.config.context_edges)
 
+    def check(self, forecasts: Prediction) -> None:
+        """Refuse classical ``forecasts`` that are neither the bank's (one component per
+        expert) nor the filter's alone.
+
+        Raises:
+            UavPredictError: On any other component count.
+        """
+        if forecasts.components not in (1, self.experts):
+            msg = (f'{forecasts.components} classical forecasts for a pool of '
+                   f'{self.experts} (or the filter alone)')
+            raise UavPredictError(msg)
+
+    def merged(self, forecasts: Prediction, keys: np.ndarray
+               ) -> tuple[list[np.ndarray], np.ndarray | None, np.ndarray, np.ndarray]:
+        """What self-scoring reads of the classical ``forecasts`` (the bank's, or the filter's
+        alone: then every expert forecasts it) at ``keys [B]``: ``(each expert's point
+        [B, N, J, 2] in a list, empty without a bank; their shares [B, J], None for the
+        filter's alone; the classical forecast's mean [B, N, 2]; its point, bit for bit its
+        one Gaussian's)``."""
+        bank = self.experts if self.experts > 1 else 0
+        if bank and forecasts.components == bank:  # the points, then their merge
+            shares = self.shares(keys)
+            mean = merged_mean(forecasts, shares)  # [B, N, 2]
+            return [forecasts.mean_px], shares, mean, mean + 0.0
+        points = [np.repeat(forecasts.mean_px, bank, axis=2)] if bank else []
+        return points, None, forecasts.mean_px[:, :, 0], forecasts.point_px()
+
     def shares(self, keys: np.ndarray) -> np.ndarray:
         """``[B, J]`` the experts' shares at ``keys [B]`` (camera * contexts + context)."""
         logits = -self.config.classical_sharpness * self._evidence[keys]

@@ -1,7 +1,9 @@
-"""Self-scoring's answers made after the fact (:class:`LaterMixin`, part of
-:class:`~uav_predict.self_scoring.online.SelfScoring`): a replay records every forecast and
-asks for the answers it wants afterwards, so that the recalibration, which only the answers
-read, is applied in large batches (:mod:`~uav_predict.self_scoring.recalibration`)."""
+"""Self-scoring's forecasts recorded and answered (:class:`LaterMixin`, part of
+:class:`~uav_predict.self_scoring.online.SelfScoring`): at once (:meth:`LaterMixin.combine`,
+the node), or after the fact: a replay records every forecast and asks for the answers it
+wants afterwards, so that the blends and the recalibration, which only the answers read, are
+made and applied in large batches (:mod:`~uav_predict.self_scoring.stored`,
+:mod:`~uav_predict.self_scoring.recalibration`)."""
 
 from __future__ import annotations
 
@@ -11,15 +13,23 @@ import numpy as np
 
 from uav_predict.predictors.base import Prediction, stack_predictions
 from uav_predict.self_scoring.recalibration import Recalibration
-from uav_predict.self_scoring.stored import Answer
+from uav_predict.self_scoring.stored import Answer, Blends, KeptBlends, Made, Matured
+
+#: Most calls queued before their blends are made (:class:`KeptBlends`; a bound on memory).
+MAX_QUEUED = 512
 
 
 class LaterMixin:
-    """:meth:`record`, :meth:`combine_later` and :meth:`answers` over the recording and the
-    answer of :meth:`~uav_predict.self_scoring.online.SelfScoring.combine`."""
+    """:meth:`combine`, :meth:`record`, :meth:`combine_later` and :meth:`answers` over the
+    recording and the answer of
+    :class:`~uav_predict.self_scoring.online.SelfScoring`."""
 
     _calibration: Recalibration
+    _kept_blends: KeptBlends
     _ready: list[Answer]
+
+    def _blends(self, made: Sequence[Made]) -> Blends:
+        raise NotImplementedError
 
     def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction,
@@ -27,13 +37,47 @@ class LaterMixin:
                 points: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         raise NotImplementedError
 
-    def _flush(self) -> None:
-        raise NotImplementedError
-
     def _recalibrated(self, keys: np.ndarray, weight: np.ndarray, mean: np.ndarray,
                       point: np.ndarray, model: Prediction, kalman: Prediction,
                       tables: tuple[np.ndarray, np.ndarray] | None = None) -> Prediction:
         raise NotImplementedError
+
+    def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
+                indices: Sequence[int], model: Prediction, kalman: Prediction,
+                context: np.ndarray | None = None) -> Prediction:
+        """The weighted, recalibrated forecasts of ``B`` distinct tracks made at their points
+        ``indices``, recorded to be scored when their truth arrives.
+
+        Args:
+            track_ids: ``B`` distinct track identifiers.
+            cameras: ``B`` camera names (``frame_id``).
+            indices: ``B`` index of each track's latest point (the forecast's origin).
+            model: ``B`` model forecasts, ``K`` components.
+            kalman: ``B`` classical forecasts: the filter's (one component), or the classical
+                experts' (:meth:`ClassicalPool.forecasts`, one component each, merged here
+                with their shares in each window's context).
+            context: ``[B]`` the windows' contexts (default 0).
+
+        Returns:
+            ``B`` forecasts with ``K + 1`` components (the model's, then the classical one).
+        """
+        self._record(track_ids, cameras, indices, model, kalman, context, answer=True)
+        self._flush()
+        handle, made = self._ready.pop()
+        return self._recalibrated(*made, self._calibration.marked(handle))
+
+    def _queue(self, entry: Made | Matured) -> None:
+        """Queue a call's forecasts or matured steps for :meth:`_flush` (it runs at a bound
+        on how many wait)."""
+        self._kept_blends.add(entry)
+        if self._kept_blends.pending >= MAX_QUEUED:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Make the queued forecasts' blends, hand the matured steps to the recalibration
+        (:meth:`KeptBlends.flush`) and keep the answers to make."""
+        self._ready.extend(self._kept_blends.flush(self._blends, self._calibration))
+
 
     def record(self, track_ids: Sequence[int], cameras: Sequence[str],
                indices: Sequence[int], model: Prediction, kalman: Prediction,

@@ -19,10 +19,9 @@ from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import (
     Prediction,
     Predictor,
-    stack_predictions,
     weighted_mean,
 )
-from uav_predict.self_scoring.classical import ClassicalPool, merged_cov, merged_mean
+from uav_predict.self_scoring.classical import ClassicalPool, merged_cov
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import (
     classical_weight,
@@ -38,19 +37,24 @@ from uav_predict.self_scoring.kernels import (
 )
 from uav_predict.self_scoring.later import LaterMixin
 from uav_predict.self_scoring.recalibration import Recalibration
-from uav_predict.self_scoring.report import CameraScore
+from uav_predict.self_scoring.report import CameraScore, camera_scores
 from uav_predict.self_scoring.rounds import RoundsMixin
-from uav_predict.self_scoring.stored import Answer, Blends, KeptBlends, Made, Matured
-
-#: Most calls queued before their blends are made (:class:`KeptBlends`; a bound on memory).
-MAX_QUEUED = 512
+from uav_predict.self_scoring.stored import (
+    Answer,
+    Blends,
+    KeptBlends,
+    Made,
+    Matured,
+    blended,
+    blends_of,
+)
 
 #: Distinct camera names with a pool of their own; further ones share :data:`OVERFLOW_CAMERA`.
 MAX_CAMERAS = 256
 OVERFLOW_CAMERA = '\x00 other cameras'
 
 
-class SelfScoring(RoundsMixin, LaterMixin):
+class SelfScoring(LaterMixin, RoundsMixin):
     """Causal expert weighting and recalibration of model and filter forecasts (module doc).
 
     Tracks and cameras live in arrays (a row per live track, one per camera), so one call
@@ -356,24 +360,9 @@ class SelfScoring(RoundsMixin, LaterMixin):
         forecast scored when its last step's truth arrived), cameras in order of first
         appearance, the experts under :attr:`expert_names`; with a classical bank, ``filter``
         is the fallback filter's and ``classical`` the classical forecast's error."""
-        E, names = self.experts, self.expert_names
-        weights = self._camera_weights()  # [C, E] with no track evidence
-        count = self._cam_final[:, -1:]
-        fde = np.divide(self._cam_final[:, :-1], count,
-                        out=np.full((count.shape[0], self._cam_final.shape[1] - 1), np.nan),
-                        where=count > 0)  # [C, 3 + E + J] as the point columns
-        out = []
-        for name, c in self._camera_index.items():
-            errors = {'self_scored': float(fde[c, 2 + E]), 'model': float(fde[c, 0]),
-                      'filter': float(fde[c, 3 + E] if self._bank else fde[c, 1])}
-            if self._bank:
-                errors['classical'] = float(fde[c, 1])
-            out.append(CameraScore(
-                name, int(self._cam_forecasts[c]), errors,
-                dict(zip(names, map(float, fde[c, 2:2 + E]), strict=True)),
-                float(weights[c].sum()), dict(zip(names, map(float, weights[c]), strict=True)),
-                self.config.camera_half_life))
-        return out
+        return camera_scores(self._camera_index, self._cam_final, self._cam_forecasts,
+                             self._camera_weights(), self.expert_names, bool(self._bank),
+                             self.config.camera_half_life)
 
     def _camera_weights(self) -> np.ndarray:
         """``[C, E]`` the experts' weights for a new track of each camera: over the contexts,
@@ -385,42 +374,6 @@ class SelfScoring(RoundsMixin, LaterMixin):
         share = np.where(count.sum(axis=1, keepdims=True) > 0, count, np.eye(X)[0])
         share = share / share.sum(axis=1, keepdims=True)
         return np.einsum('cx,cxe->ce', share, weights.reshape(C, X, self.experts))
-
-    def combine(self, track_ids: Sequence[int], cameras: Sequence[str],
-                indices: Sequence[int], model: Prediction, kalman: Prediction,
-                context: np.ndarray | None = None) -> Prediction:
-        """The weighted, recalibrated forecasts of ``B`` distinct tracks made at their points
-        ``indices``, recorded to be scored when their truth arrives.
-
-        Args:
-            track_ids: ``B`` distinct track identifiers.
-            cameras: ``B`` camera names (``frame_id``).
-            indices: ``B`` index of each track's latest point (the forecast's origin).
-            model: ``B`` model forecasts, ``K`` components.
-            kalman: ``B`` classical forecasts: the filter's (one component), or the classical
-                experts' (:meth:`ClassicalPool.forecasts`, one component each, merged here
-                with their shares in each window's context).
-            context: ``[B]`` the windows' contexts (default 0).
-
-        Returns:
-            ``B`` forecasts with ``K + 1`` components (the model's, then the classical one).
-        """
-        self._record(track_ids, cameras, indices, model, kalman, context, answer=True)
-        self._flush()
-        handle, made = self._ready.pop()
-        return self._recalibrated(*made, self._calibration.marked(handle))
-
-    def _queue(self, entry: Made | Matured) -> None:
-        """Queue a call's forecasts or matured steps for :meth:`_flush` (it runs at a bound
-        on how many wait)."""
-        self._kept_blends.add(entry)
-        if self._kept_blends.pending >= MAX_QUEUED:
-            self._flush()
-
-    def _flush(self) -> None:
-        """Make the queued forecasts' blends, hand the matured steps to the recalibration
-        (:meth:`KeptBlends.flush`) and keep the answers to make."""
-        self._ready.extend(self._kept_blends.flush(self._blends, self._calibration))
 
     def _record(self, track_ids: Sequence[int], cameras: Sequence[str],
                 indices: Sequence[int], model: Prediction, kalman: Prediction,
@@ -434,21 +387,11 @@ class SelfScoring(RoundsMixin, LaterMixin):
             msg = (f'the model forecast has {model.components} components, the experts '
                    f'cover {self._component_expert.size}')
             raise UavPredictError(msg)
-        if kalman.components not in (1, max(self._bank, 1)):
-            msg = (f'{kalman.components} classical forecasts for a pool of '
-                   f'{self.classical.experts} (or the filter alone)')
-            raise UavPredictError(msg)
+        self.classical.check(kalman)
         cams = self._cameras(cameras)
         rows = self._rows(track_ids, cams)
         keys = self._keys(cams, context)
-        bank, shares = [kalman.mean_px], None
-        if self._bank and kalman.components == self._bank:  # the points, then their merge
-            shares = self.classical.shares(keys)
-            merged = merged_mean(kalman, shares)  # [B, N, 2]
-            filter_point = merged + 0.0  # (the point of its one Gaussian, bit for bit)
-        else:  # the filter's (with a bank, every classical expert forecasts it)
-            merged, filter_point = kalman.mean_px[:, :, 0], kalman.point_px()
-            bank = [np.repeat(kalman.mean_px, self._bank, axis=2)] if self._bank else []
+        bank, shares, merged, filter_point = self.classical.merged(kalman, keys)
         own, each = points or self.expert_points(model)  # [B, N, K], [B, N, E, 2]
         expert_shares, weights, point = self._mixture(cams, rows, keys, model, kalman, shares,
                                                       merged, filter_point, own, each)
@@ -488,8 +431,9 @@ class SelfScoring(RoundsMixin, LaterMixin):
             point = (weighted_mean(weighed[1][:, None], points)
                      + classical_weight(weighed[1])[:, None, None] * filter_point)
         else:  # the mixture's mean
-            blend = self._blend(weights, own, model, kalman if shares is None else
-                                Prediction.gaussian(merged, merged_cov(kalman, shares, merged)))
+            blend = blended(weights, own, model, kalman if shares is None else
+                            Prediction.gaussian(merged, merged_cov(kalman, shares, merged)),
+                            self._component_expert)
             point = weighted_mean(blend.weight, blend.mean)
         return expert_shares[0], weights, point
 
@@ -500,28 +444,7 @@ class SelfScoring(RoundsMixin, LaterMixin):
 
     def _blends(self, made: Sequence[Made]) -> Blends:
         """The blends of the forecasts of ``made``, their rows in order (one batch)."""
-        merged = [e.shares is not None for e in made]
-        if all(merged) or not any(merged):
-            classical = _joined([e.classical for e in made])
-            if merged[0]:
-                mean = _rows_of([e.merged_mean for e in made])
-                classical = Prediction.gaussian(mean, merged_cov(
-                    classical, _rows_of([e.shares for e in made]), mean))
-        else:  # (mixed: each call's own)
-            classical = _joined([self._blends([e]).classical for e in made])
-        return self._blend(_rows_of([e.weights for e in made]), _rows_of([e.own for e in made]),
-                           _joined([e.model for e in made]), classical)
-
-    def _blend(self, weights: np.ndarray, own: np.ndarray, model: Prediction,
-               kalman: Prediction) -> Blends:
-        """The blend of the model's components (``own``: each one's weight within its expert)
-        and the classical forecast's, with the model experts' ``weights [B, E]``."""
-        share = (weights[:, None, :] if self._component_expert is None  # [B, 1, 1]
-                 else weights[:, None, self._component_expert])  # [B, 1, K]
-        weight = np.concatenate(
-            [own * share, kalman.weight * classical_weight(weights)[:, None, None]], axis=2)
-        mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
-        return Blends(weight, mean, kalman)
+        return blends_of(made, self._component_expert)
 
     def _recalibrated(self, keys: np.ndarray, weight: np.ndarray, mean: np.ndarray,
                       point: np.ndarray, model: Prediction, kalman: Prediction,
@@ -539,17 +462,6 @@ class SelfScoring(RoundsMixin, LaterMixin):
         scaled(model.cov_px2, factor[..., :K], cov[:, :, :K])
         scaled(kalman.cov_px2, factor[..., K:], cov[:, :, K:])
         return Prediction(mean, cov, weight)
-
-
-def _rows_of(parts: Sequence[np.ndarray | None]) -> np.ndarray:
-    """``parts`` joined along the first axis (one part: as it is)."""
-    arrays = [p for p in parts if p is not None]
-    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
-
-
-def _joined(parts: Sequence[Prediction]) -> Prediction:
-    """The forecasts of ``parts`` as one batch (:func:`stack_predictions`)."""
-    return parts[0] if len(parts) == 1 else stack_predictions(parts)
 
 
 def new_scoring(model: Predictor, config: SelfScoringConfig | None = None) -> SelfScoring:

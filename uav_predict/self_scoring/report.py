@@ -7,7 +7,10 @@ predictor's ``/diagnostics`` carry) and the line (:func:`self_score_line`) that
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -63,3 +66,31 @@ def self_score_line(model: str, camera: str, summary: str) -> str:
     :meth:`CameraScore.summary`, as in the predictor's ``/diagnostics``)."""
     return (f'{model} scored itself online (each forecast when its truth arrived) on '
             f'{camera}: {summary}')
+
+
+def camera_scores(cameras: Mapping[str, int], final: np.ndarray, forecasts: np.ndarray,
+                  weights: np.ndarray, expert_names: Sequence[str], bank: bool,
+                  half_life: float) -> list[CameraScore]:
+    """The :class:`CameraScore` of each camera (``cameras``: name to index, in order of first
+    appearance) from ``final [C, 3 + E + J + 1]`` (the discounted sums of the final-step
+    errors of each point forecast: model, classical, the experts, self-scored, the classical
+    experts with a ``bank``; and their count), ``forecasts [C]`` scored and the experts'
+    ``weights [C, E]`` for a new track; with a bank, ``filter`` is the fallback filter's and
+    ``classical`` the classical forecast's error."""
+    E = len(expert_names)
+    count = final[:, -1:]
+    fde = np.divide(final[:, :-1], count, out=np.full((count.shape[0], final.shape[1] - 1),
+                                                      np.nan),
+                    where=count > 0)  # [C, 3 + E + J] as the point columns
+    out = []
+    for name, c in cameras.items():
+        errors = {'self_scored': float(fde[c, 2 + E]), 'model': float(fde[c, 0]),
+                  'filter': float(fde[c, 3 + E] if bank else fde[c, 1])}
+        if bank:
+            errors['classical'] = float(fde[c, 1])
+        out.append(CameraScore(
+            name, int(forecasts[c]), errors,
+            dict(zip(expert_names, map(float, fde[c, 2:2 + E]), strict=True)),
+            float(weights[c].sum()), dict(zip(expert_names, map(float, weights[c]),
+                                              strict=True)), half_life))
+    return out

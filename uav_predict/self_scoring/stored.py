@@ -20,8 +20,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uav_predict.predictors.base import Prediction, weighted_mean
-from uav_predict.self_scoring.kernels import shifted
+from uav_predict.predictors.base import Prediction, stack_predictions, weighted_mean
+from uav_predict.self_scoring.classical import merged_cov
+from uav_predict.self_scoring.kernels import classical_weight, shifted
 from uav_predict.self_scoring.recalibration import Recalibration
 
 
@@ -234,3 +235,37 @@ class KeptBlends:
         self._mean[at] = kept.mean[last]
         self._cov[at] = kept.cov[last]
         self._weight[at] = kept.weight[last]
+
+
+def blends_of(made: Sequence[Made], component_expert: np.ndarray | None) -> Blends:
+    """The blends of the forecasts of ``made``, their rows in order, in one batch (the model's
+    components belong to experts ``component_expert``, or None: one expert)."""
+    merged = [e.shares is not None for e in made]
+    if all(merged) or not any(merged):
+        classical = _predictions([e.classical for e in made])
+        if merged[0]:
+            mean = _joined([e.merged_mean for e in made])
+            classical = Prediction.gaussian(mean, merged_cov(
+                classical, _joined([e.shares for e in made if e.shares is not None]), mean))
+    else:  # (mixed: each call's own)
+        classical = _predictions([blends_of([e], component_expert).classical for e in made])
+    return blended(_joined([e.weights for e in made]), _joined([e.own for e in made]),
+                   _predictions([e.model for e in made]), classical, component_expert)
+
+
+def blended(weights: np.ndarray, own: np.ndarray, model: Prediction, kalman: Prediction,
+            component_expert: np.ndarray | None) -> Blends:
+    """The blend of the model's components (``own``: each one's weight within its expert,
+    ``component_expert`` its expert) and the classical forecast ``kalman``'s, with the model
+    experts' ``weights [B, E]``."""
+    share = (weights[:, None, :] if component_expert is None  # [B, 1, 1]
+             else weights[:, None, component_expert])  # [B, 1, K]
+    weight = np.concatenate(
+        [own * share, kalman.weight * classical_weight(weights)[:, None, None]], axis=2)
+    mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
+    return Blends(weight, mean, kalman)
+
+
+def _predictions(parts: Sequence[Prediction]) -> Prediction:
+    """The forecasts of ``parts`` as one batch (:func:`stack_predictions`)."""
+    return parts[0] if len(parts) == 1 else stack_predictions(parts)
