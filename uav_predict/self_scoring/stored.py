@@ -20,8 +20,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uav_predict.predictors.base import Prediction, weighted_mean
-from uav_predict.self_scoring.kernels import shifted
+from uav_predict.predictors.base import Prediction, stack_predictions, weighted_mean
+from uav_predict.self_scoring.classical import merged_cov
+from uav_predict.self_scoring.kernels import classical_weight, shifted
 from uav_predict.self_scoring.recalibration import Recalibration
 
 
@@ -76,6 +77,11 @@ class _Kept(NamedTuple):
 #: classical forecast) to answer from.
 Answer = tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Prediction,
                           Prediction]]
+
+
+def _joined(parts: Sequence[np.ndarray]) -> np.ndarray:
+    """``parts`` joined along the first axis (one part: as it is)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 class KeptBlends:
@@ -169,19 +175,21 @@ class KeptBlends:
             return _Kept(none, none, np.zeros((0, N, W, 2)), np.zeros((0, N, W, 2, 2)),
                          np.zeros((0, N, W)))
         offsets = np.cumsum([0, *(e.at.size for e in made[:-1])])
-        take = np.concatenate([e.keep + o for e, o in zip(made, offsets, strict=True)])
+        take = _joined([e.keep + o for e, o in zip(made, offsets, strict=True)])
         weight, mean = blends.weight[take], blends.mean[take]
-        point = np.concatenate([e.point[e.keep] for e in made])
+        point = _joined([e.point[e.keep] for e in made])
+        model_cov = _joined([e.model.cov_px2[e.keep] for e in made])
+        at = _joined([e.at[e.keep] for e in made])
+        position = np.repeat(np.asarray(positions, dtype=np.int64), sizes)
+        mean = shifted(mean, point - weighted_mean(weight, mean))
+        cov = np.concatenate([model_cov, blends.classical.cov_px2[take]], axis=2)
         K = weight.shape[2]
-        out = _Kept(np.concatenate([e.at[e.keep] for e in made]),
-                    np.repeat(np.asarray(positions, dtype=np.int64), sizes),
-                    np.zeros((take.size, N, W, 2)),
+        if K == W:  # (the common case)
+            return _Kept(at, position, mean, cov, weight)
+        out = _Kept(at, position, np.zeros((take.size, N, W, 2)),
                     np.empty((take.size, N, W, 2, 2)), np.zeros((take.size, N, W)))
-        out.mean[:, :, :K] = shifted(mean, point - weighted_mean(weight, mean))
-        out.cov[:, :, :K - 1] = np.concatenate([e.model.cov_px2[e.keep] for e in made])
-        out.cov[:, :, K - 1:K] = blends.classical.cov_px2[take]
+        out.mean[:, :, :K], out.cov[:, :, :K], out.weight[:, :, :K] = mean, cov, weight
         out.cov[:, :, K:] = np.eye(2)
-        out.weight[:, :, :K] = weight
         return out
 
     def _read(self, matured: Sequence[Matured], positions: Sequence[int], kept: _Kept
@@ -192,15 +200,14 @@ class KeptBlends:
         N, W = self.horizon, self.components
         if not matured:
             return np.zeros((0, W, 2)), np.zeros((0, W, 2, 2)), np.zeros((0, W))
-        at = np.concatenate([e.at for e in matured])
-        k = np.concatenate([e.k for e in matured])
+        at = _joined([e.at for e in matured])
+        k = _joined([e.k for e in matured])
         flat = at * N + k
         mean = self._mean.reshape(-1, W, 2)[flat]
         cov = self._cov.reshape(-1, W, 2, 2)[flat]
         weight = self._weight.reshape(-1, W)[flat]
-        if kept.at.size:
-            span = len(positions) + int(kept.position.max(initial=0)) + int(
-                max(positions)) + 1
+        if kept.at.size and int(kept.position.min()) < max(positions):  # (else: all stored)
+            span = int(max(kept.position.max(), max(positions))) + 1
             order = np.lexsort((kept.position, kept.at))
             written = kept.at[order] * span + kept.position[order]
             when = np.repeat(np.asarray(positions, dtype=np.int64),
@@ -218,10 +225,47 @@ class KeptBlends:
         """Store the last kept blend of each row and slot of a batch."""
         if not kept.at.size:
             return
-        order = np.lexsort((kept.position, kept.at))
-        ordered = kept.at[order]
-        last = order[np.append(ordered[1:] != ordered[:-1], True)]
+        if kept.position[0] == kept.position[-1]:  # one call's: distinct rows and slots
+            last: np.ndarray | slice = slice(None)
+        else:
+            order = np.lexsort((kept.position, kept.at))
+            ordered = kept.at[order]
+            last = order[np.append(ordered[1:] != ordered[:-1], True)]
         at = kept.at[last]
         self._mean[at] = kept.mean[last]
         self._cov[at] = kept.cov[last]
         self._weight[at] = kept.weight[last]
+
+
+def blends_of(made: Sequence[Made], component_expert: np.ndarray | None) -> Blends:
+    """The blends of the forecasts of ``made``, their rows in order, in one batch (the model's
+    components belong to experts ``component_expert``, or None: one expert)."""
+    merged = [e.shares is not None for e in made]
+    if all(merged) or not any(merged):
+        classical = _predictions([e.classical for e in made])
+        if merged[0]:
+            mean = _joined([e.merged_mean for e in made])
+            classical = Prediction.gaussian(mean, merged_cov(
+                classical, _joined([e.shares for e in made if e.shares is not None]), mean))
+    else:  # (mixed: each call's own)
+        classical = _predictions([blends_of([e], component_expert).classical for e in made])
+    return blended(_joined([e.weights for e in made]), _joined([e.own for e in made]),
+                   _predictions([e.model for e in made]), classical, component_expert)
+
+
+def blended(weights: np.ndarray, own: np.ndarray, model: Prediction, kalman: Prediction,
+            component_expert: np.ndarray | None) -> Blends:
+    """The blend of the model's components (``own``: each one's weight within its expert,
+    ``component_expert`` its expert) and the classical forecast ``kalman``'s, with the model
+    experts' ``weights [B, E]``."""
+    share = (weights[:, None, :] if component_expert is None  # [B, 1, 1]
+             else weights[:, None, component_expert])  # [B, 1, K]
+    weight = np.concatenate(
+        [own * share, kalman.weight * classical_weight(weights)[:, None, None]], axis=2)
+    mean = np.concatenate([model.mean_px, kalman.mean_px], axis=2)  # [B, N, K+1, 2]
+    return Blends(weight, mean, kalman)
+
+
+def _predictions(parts: Sequence[Prediction]) -> Prediction:
+    """The forecasts of ``parts`` as one batch (:func:`stack_predictions`)."""
+    return parts[0] if len(parts) == 1 else stack_predictions(parts)
