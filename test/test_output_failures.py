@@ -177,8 +177,12 @@ def test_per_sequence_bags_that_fill_the_disk_half_way_leave_none(
 
 
 def _complete_bags(root: Path) -> int:
-    """Bags with their metadata written, in ``root/<folder>/`` (hidden folders too)."""
-    return len(list(root.glob('*/*/metadata.yaml')))
+    """Bags with their metadata written, in ``root/<folder>/`` (hidden folders too); 0 while
+    the converter renames a folder under the glob (its partial folder becomes the output)."""
+    try:
+        return len(list(root.glob('*/*/metadata.yaml')))
+    except FileNotFoundError:
+        return 0
 
 
 @pytest.mark.slow
