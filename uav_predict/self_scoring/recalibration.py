@@ -101,8 +101,8 @@ class Recalibration:
         self.horizon = N = horizon
         self.config = config
         self.decay = decay
-        self._log_quantile = np.zeros((0, N))  # the model's core
-        self._log_quantile_filter = np.zeros((0, N))  # the filter's Gaussian
+        # [2, C, N] the log quantiles of the model's core and of the filter's Gaussian
+        self._log_quantiles = np.zeros((2, 0, N))
         self._log_tail_spread = np.zeros((0, N))  # the tails' spread factor, for the HDR
         self._matured = np.zeros((0, N), dtype=np.int64)
         # [C, N, 2] discounted truths from outside the core, and predicted weight outside it
@@ -119,9 +119,8 @@ class Recalibration:
         """Room for one more camera, uncalibrated."""
         self.flush()
         N, start = self.horizon, math.log(CHI2_2SIGMA)
-        self._log_quantile = np.vstack([self._log_quantile, np.full((1, N), start)])
-        self._log_quantile_filter = np.vstack([self._log_quantile_filter,
-                                               np.full((1, N), start)])
+        self._log_quantiles = np.concatenate([self._log_quantiles, np.full((2, 1, N), start)],
+                                             axis=1)
         self._log_tail_spread = np.vstack([self._log_tail_spread, np.zeros((1, N))])
         self._matured = np.vstack([self._matured, np.zeros((1, N), dtype=np.int64)])
         self._tail = np.vstack([self._tail, np.zeros((1, N, 2))])
@@ -161,7 +160,7 @@ class Recalibration:
 
     def _scale_table(self) -> np.ndarray:
         """:meth:`scales` of every camera, ``[C, N, 3]``."""
-        return self._scales(self._log_quantile, self._log_quantile_filter,
+        return self._scales(self._log_quantiles[0], self._log_quantiles[1],
                             self._log_tail_spread, self._matured)
 
     def _scales(self, core: np.ndarray, filter_quantile: np.ndarray, tail_spread: np.ndarray,
@@ -307,10 +306,13 @@ class Recalibration:
         # from its core (the others are the tails' business); for the filter, over all.
         # (Each step's two moves made at once for all the calls.)
         core_rate = rate * (1.0 - outside)
-        core_up, core_down = core_rate * LEVEL, core_rate * (LEVEL - 1.0)
-        filter_up, filter_down = rate * 1.0 * LEVEL, rate * 1.0 * (LEVEL - 1.0)
-        state = (self._tail.reshape(-1, 2), self._log_quantile.reshape(-1),
-                 self._log_quantile_filter.reshape(-1), self._matured.reshape(-1))
+        distance = np.stack([d2, d2_filter])  # [2, D]: the core's, the filter's
+        up = np.stack([core_rate * LEVEL, np.full(d2.size, rate * 1.0 * LEVEL)])
+        down = np.stack([core_rate * (LEVEL - 1.0),
+                         np.full(d2.size, rate * 1.0 * (LEVEL - 1.0))])
+        quantiles = self._log_quantiles.reshape(2, -1)
+        state = (self._tail.reshape(-1, 2), quantiles[0], quantiles[1],
+                 self._matured.reshape(-1))
         tail, matured = state[0], state[3]
         tested = TestsFound()
         start = 0
@@ -318,20 +320,16 @@ class Recalibration:
             snapshots.take(c, state)
             part, g = slice(start, end), group[start:end]
             discounted(counts[part], g, C * N, self.decay, tail)
-            distinct = (len(set(g.tolist())) == g.size if g.size <= 64  # (then in place:
-                        else int(np.bincount(g).max()) <= 1)  # add.at's sums)
-            steps: list[tuple[np.ndarray, np.ndarray, np.ndarray | float, np.ndarray | float]]
-            steps = [(state[1], d2[part], core_up[part], core_down[part]),
-                     (state[2], d2_filter[part], filter_up, filter_down)]
-            for log_quantile, distance, up, down in steps:
-                move = np.where(distance > np.exp(log_quantile[g]), up, down)
-                if distinct:
-                    log_quantile[g] += move
-                else:
-                    np.add.at(log_quantile, g, move)
-            if distinct:
+            move = np.where(distance[:, part] > np.exp(quantiles[:, g]), up[:, part],
+                            down[:, part])
+            distinct = (len(set(g.tolist())) == g.size if g.size <= 64
+                        else int(np.bincount(g).max()) <= 1)
+            if distinct:  # (in place: add.at's sums)
+                quantiles[:, g] += move
                 matured[g] += 1
             else:
+                np.add.at(quantiles[0], g, move[0])
+                np.add.at(quantiles[1], g, move[1])
                 np.add.at(matured, g, 1)
             turns, self._hdr_turn = round_robin(budget[part], self.config.hdr_per_call,
                                                 self._hdr_turn)
