@@ -5,9 +5,12 @@ itself causally. :class:`SelfScoring` keeps, per track, the last ``N`` frames' f
 the learned model (or its ``E`` experts) and the Kalman filter, scores every step a new point
 matures (a missed frame matures nothing), weighs the model by
 ``sigmoid(prior - sharpness * (E_camera + E_track))`` and recalibrates the blend
-(:mod:`uav_predict.self_scoring.recalibration`). Causal and deterministic given the order of
-the points: the node, ``uav-predict evaluate`` and the live evaluator get the same forecasts.
-Why each choice, and what was measured: docs/SELF_SCORING.md."""
+(:mod:`uav_predict.self_scoring.recalibration`). What only the answers and the recalibration
+read (the forecasts' blends, the recalibration's updates) is made in batches when read
+(:mod:`uav_predict.self_scoring.stored`), with the results of one call at a time. Causal and
+deterministic given the order of the points: the node, ``uav-predict evaluate`` and the live
+evaluator get the same forecasts. Why each choice, and what was measured:
+docs/SELF_SCORING.md."""
 
 from __future__ import annotations
 
@@ -16,11 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from uav_predict.errors import UavPredictError
-from uav_predict.predictors.base import (
-    Prediction,
-    Predictor,
-    weighted_mean,
-)
+from uav_predict.predictors.base import Prediction, Predictor, weighted_mean
 from uav_predict.self_scoring.classical import ClassicalPool, merged_cov
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.kernels import (
