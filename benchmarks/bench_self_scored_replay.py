@@ -3,7 +3,7 @@ track replayed through self-scoring) against the model's own row (``rnn_mdn_raw`
 
 Both are scored on the same windows in one process, alternately (``--repeats`` times each), so
 that a machine busy with other work slows them alike; printed: each run's wall and CPU time,
-the medians and their ratio (issue #30's target: at most 3x), and the self-scored row's time
+the medians and their ratio (the target: at most 3x), and the self-scored row's time
 split into the experts' forecasts and the scoring recursion.
 
 Usage: ``.venv/bin/python benchmarks/bench_self_scored_replay.py [--data ../shared/data]

@@ -72,9 +72,8 @@ def test_the_config_takes_presence_input_and_counts_its_weights() -> None:
 
 
 #: Digests of the committed ``seed0`` member's and the default model's forecasts of
-#: ``_pinned_windows()``, computed with the code before ``presence_input`` existed (main at
-#: d59d964): an old checkpoint forecasts bit for bit as before, complete windows, holes and
-#: coasting alike.
+#: ``_pinned_windows()`` (complete windows, holes and coasting): a checkpoint without the
+#: ``presence_input`` key must keep forecasting exactly these.
 _PINNED = {'seed0': ('e5c5d362682ec6dc', 'ac4ab8a1fb6c7279'),
            '': ('6a6be88d2313eb4a', 'a3712c4e5f74a3ee')}
 
