@@ -98,14 +98,23 @@ def trailing_misses(present: np.ndarray) -> np.ndarray:
     return (L - 1 - last).astype(np.int64)
 
 
+def _neighbours(present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``[B, T]`` each frame's last detected frame at or before it (-1: none) and first at or
+    after it (``T``: none), of ``present [B, T]``."""
+    T = present.shape[1]
+    t = np.arange(T)
+    prev = np.maximum.accumulate(np.where(present, t, -1), axis=1)
+    nxt = np.minimum.accumulate(np.where(present, t, T)[:, ::-1], axis=1)[:, ::-1]
+    return prev, nxt
+
+
 def fill_holes(window: np.ndarray, present: np.ndarray) -> np.ndarray:
     """``window [B, T, 2]`` with its missed frames filled: linear interpolation between
     detections, and constant velocity from the two nearest detections outside them (constant
     position with one detection). Detected rows are returned unchanged."""
     B, T, _ = window.shape
     t = np.arange(T)
-    prev = np.maximum.accumulate(np.where(present, t, -1), axis=1)  # [B, T] last at or before
-    nxt = np.minimum.accumulate(np.where(present, t, T)[:, ::-1], axis=1)[:, ::-1]
+    prev, nxt = _neighbours(present)
     first, last = nxt[:, 0], prev[:, -1]  # [B] the first and last detected frame
     # the detection after the first and before the last (themselves when there is one)
     track = np.arange(B)
@@ -131,9 +140,7 @@ def fill_interior(window: np.ndarray) -> np.ndarray:
     stay NaN. Returns ``window`` itself when there is nothing to fill."""
     present = ~np.isnan(window[..., 0])
     W = window.shape[1]
-    t = np.arange(W)
-    prev = np.maximum.accumulate(np.where(present, t, -1), axis=1)  # [B, W] last at or before
-    nxt = np.minimum.accumulate(np.where(present, t, W)[:, ::-1], axis=1)[:, ::-1]
+    prev, nxt = _neighbours(present)
     rows, frames = np.nonzero(~present & (prev >= 0) & (nxt < W))
     if rows.size == 0:
         return window
