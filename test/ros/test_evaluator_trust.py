@@ -293,6 +293,35 @@ def test_the_trust_checks_on_real_endpoints(ros_context: object,
     assert 'from another process than predictor_pid' in other.violations[0]
 
 
+def test_a_message_held_before_discovery_is_released_once_the_predictor_is_named(
+        ros_context: object, wait_for: Callable[..., bool]) -> None:
+    """A latched report taken before the graph names its writer is kept, and released only
+    once the predictor is identified as that topic's only publisher."""
+    from std_msgs.msg import String
+
+    from uav_predict.ros.graph_trust import GraphTrust
+
+    evaluator = ros_context.node('evaluator_hold')  # type: ignore[attr-defined]
+    subscription = evaluator.create_subscription(String, '/held', lambda _msg: None, 10)
+    trust = GraphTrust(evaluator, '/predictor_hold', predictor_pid=os.getpid())
+    trust.watch_output('/held', subscription)
+    assert not trust.message('/held', None)  # nobody is identified yet
+    assert not trust.violations
+    trust.hold('/held', {'model': 'kalman_cv'})
+    assert trust.released('/held') is None
+    ros_context.node('predictor_hold').create_publisher(  # type: ignore[attr-defined]
+        String, '/held', 10)
+    assert wait_for(lambda: trust.ready('/held'))
+    assert trust.released('/held') == {'model': 'kalman_cv'}
+    assert trust.released('/held') is None  # released once
+
+    foreign = GraphTrust(evaluator, '/someone_else', predictor_pid=os.getpid())
+    foreign.watch_output('/held', subscription)
+    foreign.hold('/held', {'model': 'rnn_mdn'})
+    assert foreign.released('/held') is None
+    assert 'foreign publisher on /held' in foreign.violations[0]
+
+
 def test_wrong_model_is_an_error_with_honest_rows(tmp_path: Path,
                                                   dds_env: dict[str, str]) -> None:
     """The predictor could not load its model and runs the Kalman filter: the evaluator that

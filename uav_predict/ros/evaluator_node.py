@@ -280,7 +280,8 @@ class EvaluatorNode(Node):
         return self.config.predictor_node.rstrip('/') + '/' + MODEL_TOPIC.removeprefix('~/')
 
     def _on_model(self, msg: String, info: dict[str, Any]) -> None:
-        if not self.trust.message(self.model_topic, info):
+        attributed = self.trust.message(self.model_topic, info)
+        if not attributed and self.trust.violations:
             return
         try:
             report = json.loads(msg.data)
@@ -290,8 +291,18 @@ class EvaluatorNode(Node):
             self.get_logger().warning(f'ignored a malformed model report on '
                                       f'{self.model_topic}: {exc}')
             return
-        self.reported_model = {'model': report['model'],
-                               'description': str(report.get('description', ''))}
+        report = {'model': report['model'], 'description': str(report.get('description', ''))}
+        if attributed:
+            self.reported_model = report
+        else:  # latched and sent once: kept until discovery names its publisher
+            self.trust.hold(self.model_topic, report)
+
+    def model_report(self) -> dict[str, str] | None:
+        """What the predictor reported on :attr:`model_topic` (None until it did), including
+        a report that arrived before its publisher was identified, once it is."""
+        if self.reported_model is None and self.config.predictor_node:
+            self.reported_model = self.trust.released(self.model_topic)
+        return self.reported_model
 
     def _on_prediction(self, msg: PointCloud2, info: dict[str, Any]) -> None:
         if not self.trust.message(self.prediction_topic, info):
@@ -351,7 +362,7 @@ class EvaluatorNode(Node):
         and (with ``expected_model``) has said which model it runs."""
         if self._publisher.get_subscription_count() == 0:
             return False
-        if self.config.expected_model and self.reported_model is None:
+        if self.config.expected_model and self.model_report() is None:
             return False
         if not self.config.predictor_node:
             return self.count_publishers(self.prediction_topic) > 0
@@ -379,7 +390,7 @@ def check_model(node: EvaluatorNode) -> tuple[str, str | None]:
     config = node.config
     if not config.expected_model:
         return config.model, None
-    report = node.reported_model
+    report = node.model_report()
     if report is None:
         return config.model, (f'the predictor did not report its model on {node.model_topic}: '
                               f'cannot confirm that {config.expected_model} answered')

@@ -62,6 +62,7 @@ class _Topic:
     subscription: Any = None
     last_sequence: int | None = None
     publishers: dict[str, str] = field(default_factory=dict)  # gid -> node, last scan
+    held: Any = None  # the last message taken before its publisher was identified
 
 
 class GraphTrust:
@@ -135,6 +136,26 @@ class GraphTrust:
         if not any(gid in self.trusted for gid in watched.publishers):
             self.scan(force=True)  # its publisher may have been discovered since the last scan
         return not self.violations and any(g in self.trusted for g in watched.publishers)
+
+    def hold(self, topic: str, item: Any) -> None:
+        """Keep ``item``, taken from ``topic`` while :meth:`message` could not attribute it
+        yet (a latched message arrives once, possibly before discovery names its writer),
+        for :meth:`released`."""
+        self._topics[topic].held = item
+
+    def released(self, topic: str) -> Any:
+        """The item :meth:`hold` kept, once the predictor is identified as the only
+        publisher of ``topic`` and nothing foreign was seen; else None."""
+        watched = self._topics[topic]
+        if watched.held is None or self.violations or not self.ready(topic):
+            return None
+        if not all(gid in self.trusted for gid in watched.publishers):
+            return None
+        if (watched.subscription is not None
+                and watched.subscription.get_publisher_count() > len(watched.publishers)):
+            return None
+        item, watched.held = watched.held, None
+        return item
 
     def ready(self, topic: str) -> bool:
         """True once the predictor is identified as a publisher of ``topic``."""
