@@ -133,6 +133,11 @@ def run(batched: bool, tracks: int, frames: int, self_scoring: bool,
     return np.array(out[20:])  # the tracks are model-ready after the first frames
 
 
+def _cells(ms: np.ndarray) -> str:
+    """Median / p99 of each part's column of ``ms [frames, parts]``, as a table row."""
+    return ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} ' for c in ms.T)
+
+
 def _compare_answers(args: argparse.Namespace, models: list[str | None],
                      scorings: list[bool], counts: list[int]) -> int:
     """The batched frame of each answer size, interleaved; ratios to the first size."""
@@ -152,11 +157,9 @@ def _compare_answers(args: argparse.Namespace, models: list[str | None],
             base = np.concatenate(results[(model_dir, scoring, counts[0])])[:, -1]
             for count in counts:
                 ms = np.concatenate(results[(model_dir, scoring, count)]) * 1e3
-                cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} '
-                                for c in ms.T)
                 name = (f'{count or "full"} components, self-scoring '
                         f'{"on" if scoring else "off"}')
-                print(f'{name:34s}{cells}')
+                print(f'{name:34s}{_cells(ms)}')
                 frame = ms[:, -1] / 1e3
                 print(f'{"":34s}frame / {counts[0] or "full"} components: median '
                       f'{np.median(frame) / np.median(base):.3f}x, p99 '
@@ -217,10 +220,8 @@ def main() -> int:
         for scoring in scorings:
             for batched, label in ((False, 'per track'), (True, 'batched')):
                 ms = np.concatenate(results[(model_dir, scoring, batched)]) * 1e3
-                cells = ''.join(f'{np.median(c):9.2f} /{np.percentile(c, 99):7.2f} '
-                                for c in ms.T)
                 name = f'{label}, self-scoring {"on" if scoring else "off"}'
-                print(f'{name:26s}{cells}')
+                print(f'{name:26s}{_cells(ms)}')
         for scoring in scorings if args.coasting > 0 else ():
             with_misses = np.concatenate(coasting[(model_dir, scoring)])[:, -1]
             without = np.concatenate(results[(model_dir, scoring, True)])[:, -1]
