@@ -134,6 +134,19 @@ def _load_failure(exc: BaseException) -> str:
     return lines[0] if len(lines[0]) <= _DETAIL_CHARS else f'{lines[0][:_DETAIL_CHARS]}...'
 
 
+#: Inputs a checkpoint's model config may lack, and what its network then reads: a config
+#: without the key comes from a network built without that input.
+ABSENT_INPUTS = {'presence_input': False}
+
+
+def _with_input_keys(stored: Any) -> Any:
+    """``stored`` (a checkpoint's model config) with :data:`ABSENT_INPUTS` filled in where
+    missing, so the input defaults of today's :class:`ModelConfig` never apply to it."""
+    if not isinstance(stored, Mapping):
+        return stored  # from_mapping names the problem
+    return {**ABSENT_INPUTS, **stored}
+
+
 def model_from_checkpoint(data: Mapping[str, Any], path: str | Path) -> MdnLstm:
     """Build the model described by checked checkpoint contents and load its weights.
 
@@ -143,7 +156,8 @@ def model_from_checkpoint(data: Mapping[str, Any], path: str | Path) -> MdnLstm:
     try:
         # Checked (types, bounds, total size) before the network is built: the config of an
         # untrusted file must not decide how much memory the construction allocates.
-        config = from_mapping(ModelConfig, data['model_config'], where='model_config')
+        config = from_mapping(ModelConfig, _with_input_keys(data['model_config']),
+                              where='model_config')
     except ConfigError as exc:
         msg = f'checkpoint {path} has an invalid model config: {exc}'
         raise CheckpointError(msg) from exc

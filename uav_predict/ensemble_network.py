@@ -16,7 +16,13 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from uav_predict.model import MdnLstm, mixture_from_raw, model_inputs, network_predict_px
+from uav_predict.model import (
+    MdnLstm,
+    ModelConfig,
+    mixture_from_raw,
+    model_inputs,
+    network_predict_px,
+)
 
 
 def _linear(layers: nn.Sequential, index: int) -> nn.Linear:
@@ -25,9 +31,11 @@ def _linear(layers: nn.Sequential, index: int) -> nn.Linear:
     return cast(nn.Linear, layers[index])
 
 
-def _same_members(members: Sequence[MdnLstm], verb: str) -> MdnLstm:
+def _same_members(members: Sequence[MdnLstm], verb: str, *, any_presence: bool = False
+                  ) -> MdnLstm:
     """The first of ``members``, after checking that all share its config and extrapolation
-    map (what lets them be ``verb`` into one network).
+    map (what lets them be ``verb`` into one network); with ``any_presence``, their configs
+    may differ in ``presence_input``.
 
     Raises:
         ValueError: If there are none, or they differ.
@@ -36,8 +44,12 @@ def _same_members(members: Sequence[MdnLstm], verb: str) -> MdnLstm:
         msg = f'nothing to be {verb}'
         raise ValueError(msg)
     first = members[0]
-    if any(m.config != first.config or not torch.equal(m.extrapolation, first.extrapolation)
-           for m in members):
+
+    def shape(config: ModelConfig) -> ModelConfig:
+        return dataclasses.replace(config, presence_input=False) if any_presence else config
+
+    if any(shape(m.config) != shape(first.config)
+           or not torch.equal(m.extrapolation, first.extrapolation) for m in members):
         msg = f'only networks with the same config and extrapolation map can be {verb}'
         raise ValueError(msg)
     return first
@@ -148,16 +160,22 @@ class StackedMdnLstm:
     :class:`uav_predict.predictors.rnn_mdn.EnsemblePredictor` concatenates them. The weights
     are copied here: later changes to the members are not seen.
 
+    Members may differ in ``presence_input``: the stack then reads the presence feature
+    (:attr:`config` has it), and a member without it has a zero weight for it, which adds
+    exact zeros to its embedding's sums.
+
     Args:
-        members: Networks with identical :class:`ModelConfig` and extrapolation map.
+        members: Networks with identical :class:`ModelConfig` (up to ``presence_input``) and
+            extrapolation map.
 
     Raises:
         ValueError: If the members differ in config or extrapolation map, or there are none.
     """
 
     def __init__(self, members: Sequence[MdnLstm]) -> None:
-        first = _same_members(members, 'stacked')
-        c = first.config
+        first = _same_members(members, 'stacked', any_presence=True)
+        reads_presence = any(m.config.presence_input for m in members)
+        c = dataclasses.replace(first.config, presence_input=reads_presence)
         self.config = c
         self.members = len(members)
         self.member_components = c.components
@@ -179,7 +197,11 @@ class StackedMdnLstm:
             embeddings = [_linear(m.embedding, 0) for m in members]
             hiddens = [_linear(m.head, 0) for m in members]
             outs = [_linear(m.head, 2) for m in members]
-            self.embedding_weight = stack([e.weight.T for e in embeddings])  # [M, F, E]
+            # a member that does not read presence: a zero row for that (last) feature
+            self.embedding_weight = stack([
+                e.weight.T if m.config.presence_input == reads_presence
+                else functional.pad(e.weight.T, (0, 0, 0, 1))
+                for e, m in zip(embeddings, members, strict=True)])  # [M, F, E]
             self.embedding_bias = stack([e.bias[None] for e in embeddings])  # [M, 1, E]
             self.input_weight = stack([(gain * m.lstm.get_parameter('weight_ih_l0')[gates]).T
                                        for m in members])  # [M, E, 4H]

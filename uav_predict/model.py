@@ -97,7 +97,7 @@ class ModelConfig:
     scale_floor_px: float = 0.5
     min_sigma: float = 0.01
     position_input: bool = False
-    presence_input: bool = False
+    presence_input: bool = True
 
     def __post_init__(self) -> None:
         for name, low, high, why in (

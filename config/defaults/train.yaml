@@ -1,8 +1,10 @@
 # Default configuration of `uav-predict train`: the shipped recipe, the one the default model's
-# members were trained with. Every value here equals the dataclass defaults in
+# anti_uav members were trained with. Every value here equals the dataclass defaults in
 # uav_predict/model.py, uav_predict/data/augment.py and uav_predict/training/config.py (a test checks it).
 # K = 3, label artefacts on observed and future points, heavy-tailed jumps, label noise
-# correlated over 0.5-4 frames. Use it as a template: `uav-predict train --config my.yaml ...`.
+# correlated over 0.5-4 frames, missed detections in half the windows (rate 0-0.4, mean burst
+# 1-10 frames) and the presence input (docs/MISSED_DETECTIONS.md). Use it as a template:
+# `uav-predict train --config my.yaml ...`.
 # Unknown keys are rejected.
 model:
   observed: 8            # T, observed points per window (paper)
@@ -16,7 +18,7 @@ model:
   scale_floor_px: 0.5    # lower clip of the per-window median step length
   min_sigma: 0.01        # Cholesky diagonal floor, units of the window scale
   position_input: false  # also feed the offset from the image centre (needs image frames)
-  presence_input: false  # also feed 1 per detected frame, 0 per missed (filled) one
+  presence_input: true   # also feed 1 per detected frame, 0 per missed (filled) one
 augment:                 # the label-artefact recipe (docs/TRAINING.md)
   enabled: true
   noise_sigma_px: [0.2, 3.0]   # per-window sigma, log-uniform; [1.5, 1.5] = the paper
@@ -41,7 +43,7 @@ augment:                 # the label-artefact recipe (docs/TRAINING.md)
   hold_max_run_frames: null     # held: longest run of one label, frames; null = no cap
   duplicate_every_frames: [4, 8]  # fps_converted: frames between duplicates
   slow_median_step_px: [0.1, 2.0] # slow: median step of the window, log-uniform
-  miss_fraction: 0.0           # windows given missed detections (filled, marked for presence_input); off
+  miss_fraction: 0.5           # windows given missed detections (filled, marked for presence_input)
   miss_rate: [0.0, 0.4]         # their per-window miss rate, uniform
   miss_burst_frames: [1.0, 10.0]  # mean frames per run of misses (Gilbert-Elliott), uniform
 train:

@@ -2,8 +2,10 @@
 # config/defaults/train_label_styles.yaml ...`): the shipped recipe (train.yaml) with 40 % of
 # the windows given exact, rounded (half-pixel grid), held (15-60 % repeated labels),
 # fps-converted (a duplicate every 4-8 frames) or slow (median step 0.1-2 px) labels instead
-# of the noise recipe, on observed and future points (docs/LABEL_STYLES.md). It differs from
-# train.yaml in augment.label_style_fraction only (a test checks it). The default model's
+# of the noise recipe, on observed and future points (docs/LABEL_STYLES.md), without missed
+# detections and the presence input (trained with them, this expert lost on exact and held
+# labels: docs/RESULTS.md). It differs from train.yaml in augment.label_style_fraction,
+# augment.miss_fraction and model.presence_input only (a test checks it). The default model's
 # self-scoring weighs this expert against the train.yaml members per camera (docs/RESULTS.md).
 model:
   observed: 8            # T, observed points per window (paper)

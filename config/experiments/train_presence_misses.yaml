@@ -1,10 +1,11 @@
-# config/defaults/train.yaml (the shipped recipe, the default model's seed members) plus missed
-# detections in training and the presence input (issue #28, "a model that reads histories with
-# holes"): half the windows get misses from a two-state Gilbert-Elliott chain (rate 0-0.4,
-# mean burst 1-10 frames, uniform per window; never the last observed frame, at least two
-# detections kept), the missed frames are filled by interpolation as at inference, and the
-# model is told which frames were detected (model.presence_input). Measured in docs/RESULTS.md
-# ("Missed detections"); not the default.
+# config/experiments/train_tgt_k3_heavy_corr.yaml (the recipe of the first default model's
+# members) plus missed detections in training and the presence input: half the windows get
+# misses from a two-state Gilbert-Elliott chain (rate 0-0.4, mean burst 1-10 frames, uniform
+# per window; never the last observed frame, at least two detections kept), the missed frames
+# are filled by interpolation as at inference, and the model is told which frames were
+# detected (model.presence_input). The default model's anti_uav members were trained with it
+# (their config.yaml records this name); config/defaults/train.yaml holds the same values.
+# Measured in docs/RESULTS.md ("Missed detections").
 # Every key is given, so the file keeps its meaning whatever the defaults are.
 model:
   observed: 8            # T, observed points per window (paper)

@@ -15,6 +15,7 @@ model:
   scale_floor_px: 0.5
   min_sigma: 0.01
   position_input: false
+  presence_input: false
 augment:
   enabled: true
   noise_sigma_px: [0.2, 3.0]
@@ -36,6 +37,7 @@ augment:
   hold_probability: [0.15, 0.6]
   duplicate_every_frames: [4, 8]
   slow_median_step_px: [0.1, 2.0]
+  miss_fraction: 0.0
 train:
   seed: 0
   stride: 5

@@ -72,22 +72,42 @@ def default_model() -> EnsemblePredictor:
 
 
 @pytest.mark.parametrize('batch', [1, 7, 32, 100, 400])
-def test_default_model_lean_path_equals_the_previous_dispatch(
+def test_default_model_lean_path_equals_the_members_one_by_one(
         default_model: EnsemblePredictor, batch: int) -> None:
+    """The default model's members differ in ``presence_input`` (its label-styles member
+    does not read it): they still run stacked, and agree with one call per member, on
+    complete windows and on windows with holes."""
     assert default_model.stacked is not None and default_model.fused is None
+    assert len({m.presence_input for m in default_model.members}) == 2
     groups, names = default_model.expert_groups, default_model.expert_names
-    previous = EnsemblePredictor(default_model.members, lean=False, experts=groups,
-                                 expert_names=names)
-    assert previous.stacked is None and previous.fused is not None
-    assert previous.fuse_max_tracks == 32  # so 1, 7, 32 fused, 100, 400 one by one
-    observed = _tracks(batch, seed=batch)
-    lean, old = default_model.predict(observed), previous.predict(observed)
-    assert lean.components == 3 * len(default_model.members)
-    _assert_same(lean, old, observed)
-    # The previous dispatch's two paths agree with each other to the same tolerance.
     one_by_one = EnsemblePredictor(default_model.members, fuse_max_tracks=0, lean=False,
                                    experts=groups, expert_names=names)
+    assert one_by_one.stacked is None and one_by_one.fused is None
+    observed = _tracks(batch, seed=batch)
+    lean = default_model.predict(observed)
+    assert lean.components == 3 * len(default_model.members)
     _assert_same(lean, one_by_one.predict(observed), observed)
+    holes = observed.copy()
+    holes[::2, 3] = holes[1::3, 5:7] = np.nan
+    _assert_same(default_model.predict(holes), one_by_one.predict(holes), observed)
+
+
+def test_a_member_without_presence_is_stacked_with_a_zero_weight_for_it() -> None:
+    """Members that differ only in ``presence_input`` run stacked; the member that does not
+    read presence forecasts what it forecasts alone, to the bit."""
+    members = [perturbed_member(0, presence_input=True), perturbed_member(1),
+               perturbed_member(2, presence_input=False)]
+    lean = EnsemblePredictor(members)
+    assert lean.stacked is not None and lean.stacked.config.presence_input
+    observed = _tracks(20)
+    observed[::3, 2] = observed[1::4, 4:6] = np.nan
+    prediction = lean.predict(observed)
+    _assert_same(prediction, EnsemblePredictor(members, fuse_max_tracks=0, lean=False)
+                 .predict(observed), np.nan_to_num(observed))
+    alone = EnsemblePredictor([perturbed_member(3, presence_input=False),
+                               members[2]]).predict(observed)  # stacked without presence
+    np.testing.assert_array_equal(prediction.mean_px[:, :, 6:], alone.mean_px[:, :, 3:])
+    np.testing.assert_array_equal(prediction.cov_px2[:, :, 6:], alone.cov_px2[:, :, 3:])
 
 
 def test_lean_path_accepts_longer_tracks_and_rejects_bad_input(

@@ -23,6 +23,7 @@ from uav_predict.training.config import RunConfig, TrainConfig, load_run_config
 from uav_predict.training.loop import augmented_inputs, encode_windows, train
 
 MISSES = dataclasses.replace(AugmentConfig(), miss_fraction=0.5)
+NO_MISSES = dataclasses.replace(AugmentConfig(), miss_fraction=0.0)
 
 
 def _runs(mask: np.ndarray) -> list[int]:
@@ -84,9 +85,9 @@ def test_off_draws_nothing_and_on_changes_no_other_draw() -> None:
     augmented windows are the same, the misses drawn after them."""
     observed, future = _windows()
     streams = [np.random.default_rng(7) for _ in range(3)]
-    plain = augment_windows(observed, future, streams[0], AugmentConfig())
-    off = augment_windows(observed, future, streams[1], AugmentConfig())
-    assert augment_misses(streams[1], len(observed), 8, AugmentConfig()) is None
+    plain = augment_windows(observed, future, streams[0], NO_MISSES)
+    off = augment_windows(observed, future, streams[1], NO_MISSES)
+    assert augment_misses(streams[1], len(observed), 8, NO_MISSES) is None
     assert streams[0].bit_generator.state == streams[1].bit_generator.state
     on = augment_windows(observed, future, streams[2], MISSES)
     for a, b, c in zip(plain, off, on, strict=True):
@@ -140,13 +141,22 @@ def test_bursts_that_need_a_lower_rate_are_allowed_with_longer_bursts() -> None:
                                miss_burst_frames=(3.0, 10.0)).miss_rate == (0.0, 0.7)
 
 
-def test_the_experiment_config_is_the_recipe_with_misses_and_presence(project_root: Path
-                                                                       ) -> None:
-    path = project_root / 'config' / 'experiments' / 'train_presence_misses.yaml'
-    config, default = to_mapping(load_run_config(path)), to_mapping(RunConfig())
-    changed = {f'{section}.{key}' for section, values in config.items()
-               for key, value in values.items() if default[section][key] != value}
-    assert changed == {'model.presence_input', 'augment.miss_fraction'}
+def test_the_experiment_configs_are_the_recipe_with_and_without_misses(project_root: Path
+                                                                        ) -> None:
+    """train_presence_misses.yaml (the name the anti_uav members record) is the shipped
+    recipe; train_tgt_k3_heavy_corr.yaml (the members before it) differs from it in the
+    misses and the presence input only."""
+    experiments = project_root / 'config' / 'experiments'
+    default = to_mapping(RunConfig())
+
+    def changed(name: str) -> set[str]:
+        config = to_mapping(load_run_config(experiments / name))
+        return {f'{section}.{key}' for section, values in config.items()
+                for key, value in values.items() if default[section][key] != value}
+
+    assert changed('train_presence_misses.yaml') == set()
+    assert changed('train_tgt_k3_heavy_corr.yaml') == {'model.presence_input',
+                                                       'augment.miss_fraction'}
 
 
 def test_a_presence_model_trains_with_misses(tmp_path: Path) -> None:

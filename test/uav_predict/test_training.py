@@ -427,10 +427,15 @@ def test_the_paper_config_loads_and_differs_from_the_defaults_in_the_recipe(
 def test_the_label_styles_expert_config_is_the_recipe_with_label_styles(
         project_root: Path) -> None:
     """config/defaults/train_label_styles.yaml (the default model's second expert) differs
-    from the shipped recipe in the share of label-styled windows only."""
+    from the shipped recipe in the share of label-styled windows and in having no missed
+    detections and no presence input, only."""
     from uav_predict.training.config import load_run_config
 
     styles = load_run_config(project_root / 'config' / 'defaults' / 'train_label_styles.yaml')
     assert styles.augment.label_style_fraction == 0.4
-    assert dataclasses.replace(styles, augment=dataclasses.replace(
-        styles.augment, label_style_fraction=0.0)) == RunConfig()
+    assert styles.augment.miss_fraction == 0.0 and not styles.model.presence_input
+    recipe = RunConfig()
+    assert dataclasses.replace(
+        styles, model=dataclasses.replace(styles.model, presence_input=True),
+        augment=dataclasses.replace(styles.augment, label_style_fraction=0.0,
+                                    miss_fraction=recipe.augment.miss_fraction)) == recipe

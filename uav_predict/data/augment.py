@@ -91,7 +91,7 @@ class AugmentConfig:
         slow_median_step_px: ``(low, high)`` median step of a ``slow`` window, px,
             log-uniform.
         miss_fraction: Fraction of windows given missed detections (:func:`augment_misses`;
-            0 = none, the shipped models' training).
+            0 = none; 0.5 the shipped recipe).
         miss_rate: ``(low, high)`` per-window miss rate, uniform; ``high`` at most
             ``low_burst / (1 + low_burst)`` for the lower bound of ``miss_burst_frames``.
         miss_burst_frames: ``(low, high)`` per-window mean length of a run of misses,
@@ -121,7 +121,7 @@ class AugmentConfig:
     hold_max_run_frames: int | None = None
     duplicate_every_frames: tuple[int, int] = (4, 8)
     slow_median_step_px: tuple[float, float] = (0.1, 2.0)
-    miss_fraction: float = 0.0
+    miss_fraction: float = 0.5
     miss_rate: tuple[float, float] = (0.0, 0.4)
     miss_burst_frames: tuple[float, float] = (1.0, 10.0)
 

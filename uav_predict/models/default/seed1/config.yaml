@@ -10,6 +10,7 @@ model:
   scale_floor_px: 0.5
   min_sigma: 0.01
   position_input: false
+  presence_input: true
 augment:
   enabled: true
   noise_sigma_px:
@@ -40,6 +41,34 @@ augment:
   - 250.0
   jump_distribution: log_uniform
   spike_probability: 0.5
+  label_style_fraction: 0.0
+  label_style_weights:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  rounding: centre_half_px
+  rounded_box_px:
+  - 2
+  - 40
+  hold_probability:
+  - 0.15
+  - 0.6
+  hold_max_run_frames: null
+  duplicate_every_frames:
+  - 4
+  - 8
+  slow_median_step_px:
+  - 0.1
+  - 2.0
+  miss_fraction: 0.5
+  miss_rate:
+  - 0.0
+  - 0.4
+  miss_burst_frames:
+  - 1.0
+  - 10.0
 train:
   seed: 1
   stride: 5
@@ -55,16 +84,16 @@ train:
   - 0.999
   num_threads: 1
 seed: 1
-data: out/default_data
-command: uav-predict train --data out/default_data --out out/default_model/seed1 --config
-  config/experiments/train_tgt_k3_heavy_corr.yaml --seed 1
+data: synth
+command: uav-predict train --data synth --out presence_seed1 --config config/experiments/train_presence_misses.yaml
+  --seed 1
 resumed_by: []
 windows:
   train: 280574
   validation: 33074
 validation_fde_px_baselines:
-  last_point: 24.040969435415047
-  last_two: 36.407948987559664
-  least_squares: 21.406314366453376
-  kalman_cv: 23.91309174245479
+  last_point: 24.040969434700127
+  last_two: 35.67595125319619
+  least_squares: 21.868528827883818
+  kalman_cv: 24.118750479510982
 torch_version: 2.13.0+cpu

@@ -10,6 +10,7 @@ model:
   scale_floor_px: 0.5
   min_sigma: 0.01
   position_input: false
+  presence_input: true
 augment:
   enabled: true
   noise_sigma_px:
@@ -40,6 +41,34 @@ augment:
   - 250.0
   jump_distribution: log_uniform
   spike_probability: 0.5
+  label_style_fraction: 0.0
+  label_style_weights:
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  - 1.0
+  rounding: centre_half_px
+  rounded_box_px:
+  - 2
+  - 40
+  hold_probability:
+  - 0.15
+  - 0.6
+  hold_max_run_frames: null
+  duplicate_every_frames:
+  - 4
+  - 8
+  slow_median_step_px:
+  - 0.1
+  - 2.0
+  miss_fraction: 0.5
+  miss_rate:
+  - 0.0
+  - 0.4
+  miss_burst_frames:
+  - 1.0
+  - 10.0
 train:
   seed: 2
   stride: 5
@@ -55,16 +84,16 @@ train:
   - 0.999
   num_threads: 1
 seed: 2
-data: out/default_data
-command: uav-predict train --data out/default_data --out out/default_model/seed2 --config
-  config/experiments/train_tgt_k3_heavy_corr.yaml --seed 2
+data: out/synth
+command: uav-predict train --data out/synth --out presence_seed2 --config config/experiments/train_presence_misses.yaml
+  --seed 2
 resumed_by: []
 windows:
   train: 283872
   validation: 29776
 validation_fde_px_baselines:
-  last_point: 26.467076207279526
-  last_two: 36.889906326035785
-  least_squares: 21.73545533982366
-  kalman_cv: 24.038995777500578
+  last_point: 26.467076211386637
+  last_two: 35.859049218069096
+  least_squares: 22.19526070774503
+  kalman_cv: 24.03454339097187
 torch_version: 2.13.0+cpu
