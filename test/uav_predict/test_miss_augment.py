@@ -117,7 +117,8 @@ def test_training_windows_carry_the_mask_only_for_a_presence_model() -> None:
     windows = cut_training_windows(list(np.concatenate([observed, future], axis=1)), 8, 12, 5)
     marked = augmented_inputs(windows, None, np.random.default_rng(1), MISSES,
                               ModelConfig(presence_input=True))
-    blind = augmented_inputs(windows, None, np.random.default_rng(1), MISSES, ModelConfig())
+    blind = augmented_inputs(windows, None, np.random.default_rng(1), MISSES,
+                             ModelConfig(presence_input=False))
     assert marked.features.shape[-1] == 5 and blind.features.shape[-1] == 4
     assert (marked.features[..., 4] == 0).any()
     np.testing.assert_array_equal(marked.features[..., :4], blind.features)

@@ -63,7 +63,7 @@ def hole_and_detection(B: int = 4, L: int = T + 3) -> tuple[np.ndarray, np.ndarr
 
 
 def test_the_config_takes_presence_input_and_counts_its_weights() -> None:
-    plain, marked = ModelConfig(), ModelConfig(presence_input=True)
+    plain, marked = ModelConfig(presence_input=False), ModelConfig(presence_input=True)
     assert marked.input_features == plain.input_features + 1
     assert marked.parameter_count == plain.parameter_count + plain.embedding_size
     assert marked.parameter_count == sum(p.numel() for p in MdnLstm(marked).parameters())
@@ -71,11 +71,11 @@ def test_the_config_takes_presence_input_and_counts_its_weights() -> None:
     assert both.input_features == 7
 
 
-#: Digests of the committed ``seed0`` member's and the default model's forecasts of
-#: ``_pinned_windows()`` (complete windows, holes and coasting): a checkpoint without the
-#: ``presence_input`` key must keep forecasting exactly these.
-_PINNED = {'seed0': ('e5c5d362682ec6dc', 'ac4ab8a1fb6c7279'),
-           '': ('6a6be88d2313eb4a', 'a3712c4e5f74a3ee')}
+#: Digests of the committed ``label_styles_seed0`` member's forecasts of ``_pinned_windows()``
+#: (complete windows, holes and coasting), taken with the code in which the presence input
+#: was not yet the default: a checkpoint without the ``presence_input`` key must keep
+#: forecasting exactly these.
+_PINNED = {'label_styles_seed0': ('3c5a72ff30d9c47e', '754c50a85dc7f7e2')}
 
 
 def _pinned_windows() -> np.ndarray:
@@ -94,10 +94,10 @@ def _pinned_windows() -> np.ndarray:
 @pytest.mark.parametrize('member', sorted(_PINNED))
 def test_an_old_checkpoint_loads_unchanged_and_forecasts_bit_for_bit(project_root: Path,
                                                                      member: str) -> None:
-    folder = project_root / 'uav_predict' / 'models' / 'default'
-    saved = read_checkpoint(folder / 'seed0' / 'model.pt')
+    folder = project_root / 'uav_predict' / 'models' / 'default' / member
+    saved = read_checkpoint(folder / 'model.pt')
     assert 'presence_input' not in saved['model_config']  # written before the option
-    predictor = load_predictor(folder / member if member else folder, num_threads=1)
+    predictor = load_predictor(folder, num_threads=1)
     assert not predictor.presence_input
     windows = _pinned_windows()
     made, complete = predictor.predict(windows), predictor.predict(windows[:8, -T:])

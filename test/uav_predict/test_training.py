@@ -417,10 +417,11 @@ def test_the_paper_config_loads_and_differs_from_the_defaults_in_the_recipe(
     paper_values, default_values = to_mapping(paper), to_mapping(RunConfig())
     changed = {f'{section}.{key}' for section, values in paper_values.items()
                for key, value in values.items() if default_values[section][key] != value}
-    assert changed == {'model.components', 'augment.noise_correlation_frames',
-                       'augment.jump_fraction', 'augment.jump_px', 'augment.jump_distribution',
-                       'augment.artefacts_on_targets', 'train.stride', 'train.epochs',
-                       'train.patience'}
+    assert changed == {'model.components', 'model.presence_input',
+                       'augment.noise_correlation_frames', 'augment.jump_fraction',
+                       'augment.jump_px', 'augment.jump_distribution',
+                       'augment.artefacts_on_targets', 'augment.miss_fraction', 'train.stride',
+                       'train.epochs', 'train.patience'}
     assert paper.model.components == 1 and paper.train.epochs == 100
 
 
