@@ -47,7 +47,7 @@ def constant_head(config: ModelConfig, raw: np.ndarray) -> MdnLstm:
 
 
 def test_nll_equals_closed_form_gaussian() -> None:
-    config = ModelConfig(horizon=3, residual=False, components=1)
+    config = ModelConfig(horizon=3, residual=False, components=1, presence_input=False)
     raw = np.zeros((3, 1, 6))
     raw[:, 0, 0:2] = [[0.5, -1.0], [2.0, 0.3], [-0.7, 1.1]]  # means (scaled frame)
     raw[:, 0, 2:4] = [[0.1, -0.4], [1.0, 0.2], [-1.5, 0.0]]  # raw Cholesky diagonals
