@@ -77,7 +77,9 @@ class ModelConfig:
             docstring); the model then needs the image frame of every track.
         presence_input: Also feed, per observed step, 1 where the frame was detected and 0
             where it was missed (a hole filled by interpolation): a model that knows which
-            points of a window with missed detections are real (docs/MISSED_DETECTIONS.md).
+            points of a window with missed detections are real (docs/MISSED_DETECTIONS.md;
+            the shipped recipe; a checkpoint whose config lacks the key is read without it,
+            :data:`uav_predict.checkpoint.ABSENT_INPUTS`).
 
     Sizes are integers (not booleans) with upper bounds: ``observed`` and ``horizon`` at
     most ``MAX_STEPS``, ``components`` at most ``MAX_COMPONENTS``, layer widths at most
