@@ -145,7 +145,7 @@ def test_bursts_that_need_a_lower_rate_are_allowed_with_longer_bursts() -> None:
 def test_the_experiment_configs_are_the_recipe_with_and_without_misses(project_root: Path
                                                                         ) -> None:
     """train_presence_misses.yaml (the name the anti_uav members record) is the shipped
-    recipe; train_tgt_k3_heavy_corr.yaml (the members before it) differs from it in the
+    recipe; train_tgt_k3_heavy_corr.yaml (the recipe without them) differs from it in the
     misses and the presence input only."""
     experiments = project_root / 'config' / 'experiments'
     default = to_mapping(RunConfig())

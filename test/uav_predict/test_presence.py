@@ -72,9 +72,8 @@ def test_the_config_takes_presence_input_and_counts_its_weights() -> None:
 
 
 #: Digests of the committed ``label_styles_seed0`` member's forecasts of ``_pinned_windows()``
-#: (complete windows, holes and coasting), taken with the code in which the presence input
-#: was not yet the default: a checkpoint without the ``presence_input`` key must keep
-#: forecasting exactly these.
+#: (complete windows, holes and coasting) as a model without the presence input: its
+#: checkpoint has no ``presence_input`` key and must keep forecasting exactly these.
 _PINNED = {'label_styles_seed0': ('3c5a72ff30d9c47e', '754c50a85dc7f7e2')}
 
 

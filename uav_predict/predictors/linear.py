@@ -53,14 +53,14 @@ class LinearLeastSquares(ClosedFormBaseline):
         s_tt = np.sum(t_centered ** 2, axis=1, keepdims=True)  # [B, 1]
         mean_point = seen.points.sum(axis=1) / n  # [B, 2] px (0 beyond the detections)
         sloped = s_tt > 0  # (one detection left by misses: no slope)
-        slope = np.einsum('bt,btd->bd', t_centered, seen.points) / np.where(sloped, s_tt, 1.0)
+        divisor = np.where(sloped, s_tt, 1.0)
+        slope = np.einsum('bt,btd->bd', t_centered, seen.points) / divisor
         fitted = mean_point[:, None, :] + t_centered[..., None] * slope[:, None, :]
         residual = np.where(seen.valid[..., None], seen.points - fitted, 0.0)
         noise_sq = np.where(n > 2, np.sum(residual ** 2, axis=1) / np.maximum(n - 2, 1), 0.0)
         future_t = now + np.arange(1, self.horizon + 1, dtype=float) - t_mean  # [B, N]
         mean = mean_point[:, None, :] + future_t[..., None] * slope[:, None, :]
-        inflation = 1.0 + 1.0 / n + np.where(sloped, future_t ** 2 / np.where(sloped, s_tt, 1.0),
-                                             0.0)  # [B, N]
+        inflation = 1.0 + 1.0 / n + np.where(sloped, future_t ** 2 / divisor, 0.0)  # [B, N]
         return mean, noise_sq, inflation
 
 

@@ -78,7 +78,6 @@ class LaterMixin:
         (:meth:`KeptBlends.flush`) and keep the answers to make."""
         self._ready.extend(self._kept_blends.flush(self._blends, self._calibration))
 
-
     def record(self, track_ids: Sequence[int], cameras: Sequence[str],
                indices: Sequence[int], model: Prediction, kalman: Prediction,
                context: np.ndarray | None = None,
