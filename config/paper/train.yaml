@@ -54,3 +54,7 @@ train:
   gradient_clip: 1.0     # max global gradient norm
   adam_betas: [0.8, 0.999]   # beta1 0.8: 0.9 overshot the shrinking variances at lr 0.01
   num_threads: 1         # 2 threads were up to 15x slower on the shared, loaded 2-core box
+distill:                 # a student trained on teachers' forecasts (uav_predict/training/distill.py); off
+  teachers: []           # trained members (folders with model.pt); empty = no distillation
+  samples: 4             # futures each teacher draws per window and batch
+  weight: 1.0            # share of the loss on the teachers' draws (the rest: the truth)

@@ -14,6 +14,7 @@ from uav_common.configuration import from_mapping, load_yaml, require, to_mappin
 from uav_common.limits import SEED_MAX
 from uav_predict.data.augment import AugmentConfig
 from uav_predict.model import ModelConfig
+from uav_predict.training.distill import DistillConfig
 
 
 @dataclass(frozen=True)
@@ -73,16 +74,19 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything a training run is made of (the YAML file's ``model``/``augment``/``train``);
-    the defaults are config/defaults/train.yaml, every key of which equals them."""
+    """Everything a training run is made of (the YAML file's ``model``/``augment``/``train``
+    and, for a student, ``distill``); the defaults are config/defaults/train.yaml, every key
+    of which equals them."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
 
 
 def load_run_config(path: str | Path | None) -> RunConfig:
-    """The run config from a YAML file (sections ``model``, ``augment``, ``train``)."""
+    """The run config from a YAML file (sections ``model``, ``augment``, ``train``,
+    ``distill``)."""
     if path is None:
         return RunConfig()
     return load_yaml(RunConfig, path)

@@ -45,6 +45,7 @@ from uav_predict.model import (
 from uav_predict.predictors.base import ImageFrames
 from uav_predict.predictors.gaps import fill_holes
 from uav_predict.training.config import RunConfig, TrainConfig
+from uav_predict.training.distill import distilled_loss, load_teachers
 from uav_predict.training.record import (
     CONFIG_FILE,
     CURVE_FILE,
@@ -192,8 +193,9 @@ def _window_frames(frames: ImageFrames | None, windows: TrainingWindows) -> Imag
 
 def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: TrainingWindows,
                  frames: ImageFrames | None, config: RunConfig, rng: np.random.Generator,
-                 progress: bool) -> float:
-    """One pass over freshly augmented, shuffled training windows; mean NLL per point."""
+                 progress: bool, teachers: Sequence[MdnLstm] = ()) -> float:
+    """One pass over freshly augmented, shuffled training windows; mean loss per point (the
+    NLL, or with ``teachers`` the distilled loss of :mod:`uav_predict.training.distill`)."""
     tc = config.train
     data = augmented_inputs(windows, frames, rng, config.augment, config.model)
     order = torch.from_numpy(rng.permutation(len(windows)))
@@ -203,7 +205,9 @@ def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: Trai
     for start in tqdm(batches, desc='batches', unit='batch', leave=False,
                       disable=not progress):
         index = order[start:start + tc.batch_size]
-        loss = nll(model(data.features[index]), data.targets[index])
+        features, targets = data.features[index], data.targets[index]
+        loss = (distilled_loss(model, list(teachers), features, targets, config.distill, rng)
+                if teachers else nll(model(features), targets))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), tc.gradient_clip)
@@ -299,6 +303,7 @@ class _Run:
     scheduler: torch.optim.lr_scheduler.LRScheduler
     train_rng: np.random.Generator
     state: TrainingState
+    teachers: list[MdnLstm]
 
 
 def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: RunConfig,
@@ -307,6 +312,7 @@ def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: Run
     """The body of :func:`train` (``checkpoint``: the checked ``last.pt`` when resuming)."""
     tc = config.train
     last_path = out_dir / LAST_FILE
+    teachers = load_teachers(config.distill, config.model)
     fingerprint = tracks_fingerprint(tracks)
     if checkpoint is not None:
         check_fingerprint(checkpoint, fingerprint, last_path)
@@ -329,7 +335,7 @@ def _train(tracks: Sequence[np.ndarray], frames: ImageFrames | None, config: Run
         document = resumed_document(out_dir, config, state.resumed_by)
     atomic_write_text(out_dir / CONFIG_FILE, document)
 
-    run = _Run(config, out_dir, data, model, optimizer, scheduler, train_rng, state)
+    run = _Run(config, out_dir, data, model, optimizer, scheduler, train_rng, state, teachers)
     stopped_early = _run_epochs(run, progress)
     if stopped_early:
         LOG.info('early stop: no better validation NLL for %d epochs', tc.patience)
@@ -396,7 +402,8 @@ def _epoch(run: _Run, epoch: int, progress: bool) -> dict[str, float]:
     learning_rate = run.optimizer.param_groups[0]['lr']
     started = time.perf_counter()
     train_nll = _train_epoch(run.model, run.optimizer, run.data.train_windows,
-                             run.data.train_frames, run.config, run.train_rng, progress)
+                             run.data.train_frames, run.config, run.train_rng, progress,
+                             run.teachers)
     elapsed = time.perf_counter() - started
     val_nll, val_fde = _evaluate(run.model, run.data.val)
     run.scheduler.step()
