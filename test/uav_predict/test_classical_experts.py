@@ -3,6 +3,8 @@ contexts, the merged Gaussian and the shares learned per camera and context."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -13,7 +15,7 @@ from uav_predict.data.windows import cut_windows
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import Prediction
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV
-from uav_predict.self_scoring.classical import merged_gaussian, window_contexts
+from uav_predict.self_scoring.classical import merged_gaussian, row_nanmedian, window_contexts
 from uav_predict.self_scoring.config import SelfScoringConfig
 from uav_predict.self_scoring.offline import self_scored_forecasts
 from uav_predict.self_scoring.online import SelfScoring
@@ -66,6 +68,17 @@ def test_contexts_read_how_irregular_the_observed_motion_is() -> None:
     holes[[1, 2, 5, 12]] = np.nan
     assert window_contexts(np.stack([around, holes]), EDGES).tolist() == [len(EDGES), 0]
     assert window_contexts(batch, ()).tolist() == [0, 0, 0, 0]  # one context
+
+
+@settings(max_examples=300, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(0, 12)),
+              elements=st.one_of(st.just(np.nan), st.floats(0.0, 1e6))))
+def test_the_row_median_is_numpys_nan_median_to_the_bit(values: np.ndarray) -> None:
+    with warnings.catch_warnings():  # all-NaN rows
+        warnings.simplefilter('ignore', RuntimeWarning)
+        expected = np.nanmedian(values, axis=1) if values.shape[1] else np.full(len(values),
+                                                                               np.nan)
+    assert np.array_equal(row_nanmedian(values), expected, equal_nan=True)
 
 
 @settings(max_examples=60, deadline=None)

@@ -12,7 +12,13 @@ from hypothesis import strategies as st
 
 from uav_predict.errors import UavPredictError
 from uav_predict.model import MdnLstm, ModelConfig
-from uav_predict.predictors.gaps import fill_holes, fill_interior, present_rows, trailing_misses
+from uav_predict.predictors.gaps import (
+    fill_holes,
+    fill_interior,
+    pattern_groups,
+    present_rows,
+    trailing_misses,
+)
 from uav_predict.predictors.kalman import KalmanConfig, KalmanCV, cv_model, initial_state
 from uav_predict.predictors.last_point import LastPoint
 from uav_predict.predictors.linear import LinearLastTwo, LinearLeastSquares
@@ -209,3 +215,14 @@ def test_a_detected_track_with_holes_reads_them_filled(model):
     # straight lines fill back to themselves: the model sees the complete window
     np.testing.assert_allclose(model.predict(holes).mean_px, model.predict(track).mean_px,
                                rtol=1e-5, atol=1e-4)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 30), st.sampled_from([1, 8, 62, 63, 100]), st.integers(0, 2**32 - 1))
+def test_pattern_groups_name_each_rows_pattern_once(rows: int, frames: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    present = rng.random((rows, frames)) < rng.uniform(0.3, 1.0)
+    present[rng.random(rows) < 0.5] = present[0]  # repeated patterns
+    first, inverse = pattern_groups(present)
+    np.testing.assert_array_equal(present[first][inverse], present)
+    assert len(np.unique(present[first], axis=0)) == first.size

@@ -91,6 +91,23 @@ def present_rows(observed_px: np.ndarray, name: str) -> np.ndarray:
     return present
 
 
+def pattern_groups(present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(first [U], inverse [B])``: a row of each distinct pattern of ``present [B, L]``
+    and each row's pattern (``present[first][inverse] == present``), in no set order.
+
+    Up to 62 frames a row is one integer (one sort of ``B`` numbers), longer rows are
+    compared as bytes.
+    """
+    L = present.shape[1]
+    if L <= 62:
+        keys = present.astype(np.int64) @ (np.int64(1) << np.arange(L, dtype=np.int64))
+    else:
+        keys = np.packbits(present, axis=1)
+    _, first, inverse = np.unique(keys, axis=0 if keys.ndim > 1 else None,
+                                  return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)
+
+
 def trailing_misses(present: np.ndarray) -> np.ndarray:
     """``[B]`` frames since each track's last detection (0: the current frame has one)."""
     L = present.shape[1]

@@ -42,7 +42,7 @@ from filterpy.common import Q_discrete_white_noise
 from uav_common.configuration import require
 from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
-from uav_predict.predictors.gaps import present_rows
+from uav_predict.predictors.gaps import pattern_groups, present_rows
 from uav_predict.predictors.last_point import check_observed
 
 #: Forecast maps kept per pattern of missed frames (a few kB each; see KalmanCV._maps_of).
@@ -183,9 +183,7 @@ class KalmanCV:
             return Prediction(mean, np.broadcast_to(cov[:, None], (B, N, 1, 2, 2)).copy(),
                               np.ones((B, N, 1)))
         present = present_rows(observed, self.name)
-        _, first, inverse = np.unique(np.packbits(present, axis=1), axis=0, return_index=True,
-                                      return_inverse=True)
-        inverse = inverse.reshape(-1)
+        first, inverse = pattern_groups(present)
         patterns = present[first]  # [U, T]
         # a pattern's map starts at its first detection: the frames before it never count,
         # so windows padded to any width share their maps

@@ -22,7 +22,6 @@ the filter alone. Measured in docs/SELF_SCORING.md.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -67,13 +66,25 @@ def window_contexts(batch: np.ndarray, edges: Sequence[float]) -> np.ndarray:
     if np.isfinite(batch).all():
         median, largest = np.median(steps, axis=1), second.max(axis=1, initial=0.0)
     else:
-        with warnings.catch_warnings():  # (all-NaN rows: context 0 below)
-            warnings.simplefilter('ignore', RuntimeWarning)
-            median = np.nanmedian(steps, axis=1)
+        median = row_nanmedian(steps)  # (all-NaN rows: context 0 below)
         largest = np.where(np.isfinite(second), second, 0.0).max(axis=1, initial=0.0)
     ratio = np.where(np.isfinite(median), largest / (np.nan_to_num(median) + CONTEXT_FLOOR_PX),
                      0.0)
     return np.digitize(ratio, np.asarray(edges, dtype=float)).astype(np.int64)
+
+
+def row_nanmedian(values: np.ndarray) -> np.ndarray:
+    """``[B]`` each row's median of ``values [B, W]`` over its finite entries (NaN for a row
+    without one): ``np.nanmedian(values, axis=1)`` to the bit, without its masked-array
+    path, which costs several times more on small rows."""
+    ordered = np.sort(values, axis=1)  # NaN last
+    count = np.isfinite(values).sum(axis=1)
+    if values.shape[1] == 0:
+        return np.full(values.shape[0], np.nan)
+    low = np.take_along_axis(ordered, (np.maximum(count - 1, 0) // 2)[:, None], axis=1)[:, 0]
+    high = np.take_along_axis(ordered, (count // 2)[:, None], axis=1)[:, 0]
+    middle = np.where(count % 2 == 1, low, (low + high) / 2)
+    return np.where(count > 0, middle, np.nan)
 
 
 def merged_gaussian(forecasts: Prediction, shares: np.ndarray) -> Prediction:
