@@ -128,48 +128,69 @@ class KalmanCV:
         B, T = observed.shape[:2]
         seen = (np.ones((B, T), dtype=bool) if present is None
                 else np.broadcast_to(np.asarray(present, dtype=bool), (B, T)))
-        values = np.where(seen[..., None], observed, 0.0)
+        return self._filter_rows(seen, np.where(seen[..., None], observed, 0.0), None)
+
+    def _filter_rows(self, seen: np.ndarray, values: np.ndarray, pattern: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`filter` of rows ``values [R, T, 2]`` (zero where missed) that share
+        patterns ``seen [U, T]`` (``pattern [R]``: each row's; None: row ``r`` has pattern
+        ``r``): ``(x [R, 4], P [U, 4, 4])``. The covariance and gain depend on the pattern
+        only, so they are computed once per pattern, the state once per row."""
         F, Q, H, R = self.F, self.Q, self.H, self.R
-        start = np.argmax(seen, axis=1)  # [B] each track's first detection
-        x, P = initial_state(values[np.arange(B), start], self.config)
+
+        def own(per_pattern: np.ndarray) -> np.ndarray:
+            """Each row's entry of a per-pattern array."""
+            return per_pattern if pattern is None else per_pattern[pattern]
+
+        start = np.argmax(seen, axis=1)  # [U] each pattern's first detection
+        x, _ = initial_state(values[np.arange(values.shape[0]), own(start)], self.config)
+        _, P = initial_state(np.zeros((seen.shape[0], 2)), self.config)
         identity = np.eye(4)
         same = bool((start == start[0]).all())
-        for t in range(int(start.min()) + 1, T):
-            running = (t > start)[:, None]  # [B, 1] the track's filter has started
-            x_next, P_next = x @ F.T, F @ P @ F.T + Q  # [B, 4], [B, 4, 4]
-            x = x_next if same else np.where(running, x_next, x)
-            P = P_next if same else np.where(running[..., None], P_next, P)
-            update = seen[:, t] & running[:, 0]
+        for t in range(int(start.min()) + 1, seen.shape[1]):
+            running = t > start  # [U] the pattern's filter has started
+            x_next, P_next = x @ F.T, F @ P @ F.T + Q  # [R, 4], [U, 4, 4]
+            x = x_next if same else np.where(own(running)[:, None], x_next, x)
+            P = P_next if same else np.where(running[:, None, None], P_next, P)
+            update = seen[:, t] & running
             if not update.any():
                 continue
-            PHt = P @ H.T  # [B, 4, 2]
-            S = H @ PHt + R  # [B, 2, 2] innovation covariance, px^2
-            K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # [B, 4, 2]
-            innovation = values[:, t] - x @ H.T  # [B, 2] px
-            I_KH = identity - K @ H  # [B, 4, 4]
-            x_post = x + np.einsum('bij,bj->bi', K, innovation)
+            PHt = P @ H.T  # [U, 4, 2]
+            S = H @ PHt + R  # [U, 2, 2] innovation covariance, px^2
+            K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)  # [U, 4, 2]
+            innovation = values[:, t] - x @ H.T  # [R, 2] px
+            I_KH = identity - K @ H  # [U, 4, 4]
+            x_post = x + np.einsum('bij,bj->bi', own(K), innovation)
             P_post = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
             if update.all():
                 x, P = x_post, P_post
             else:
-                x = np.where(update[:, None], x_post, x)
+                x = np.where(own(update)[:, None], x_post, x)
                 P = np.where(update[:, None, None], P_post, P)
         return x, P
 
     def forecast(self, x: np.ndarray, P: np.ndarray) -> Prediction:
         """Predict ``horizon`` steps ahead of posterior states ``x [B, 4]``, ``P [B, 4, 4]``."""
-        F, Q, H, R = self.F, self.Q, self.H, self.R
-        B, N = x.shape[0], self.horizon
-        mean = np.empty((B, N, 2))
-        cov = np.empty((B, N, 2, 2))
-        for n in range(N):
-            x = x @ F.T
+        return Prediction.gaussian(self._forecast_mean(x), self._forecast_cov(P))
+
+    def _forecast_mean(self, x: np.ndarray) -> np.ndarray:
+        """``[B, N, 2]`` the forecast positions of states ``x [B, 4]``."""
+        mean = np.empty((x.shape[0], self.horizon, 2))
+        for n in range(self.horizon):
+            x = x @ self.F.T
+            mean[:, n] = x @ self.H.T
+        return mean
+
+    def _forecast_cov(self, P: np.ndarray) -> np.ndarray:
+        """``[B, N, 2, 2]`` the forecast covariances of posteriors ``P [B, 4, 4]``."""
+        F, Q, H = self.F, self.Q, self.H
+        cov = np.empty((P.shape[0], self.horizon, 2, 2))
+        for n in range(self.horizon):
             P = F @ P @ F.T + Q
-            mean[:, n] = x @ H.T
             cov[:, n] = H @ P @ H.T
         if self.config.include_observation_noise:
-            cov += R
-        return Prediction.gaussian(mean, cov)
+            cov += self.R
+        return cov
 
     def _forecast_windows(self, observed: np.ndarray) -> Prediction:
         """The forecasts of ``observed [B, T, 2]`` (NaN rows: missed frames) as one product:
@@ -224,14 +245,15 @@ class KalmanCV:
         slot = (frames[:, None] * 2 + np.arange(2)).reshape(-1)  # [R] its (frame, axis)
         basis = np.zeros((rows.size, T * 2))
         basis[np.arange(rows.size), slot] = 1.0
-        made = self.forecast(*self.filter(basis.reshape(-1, T, 2), padded[rows]))
-        gains = made.mean_px[:, :, 0, :].reshape(rows.size, -1)  # [R, N*2]
+        x, P = self._filter_rows(padded, basis.reshape(-1, T, 2), rows)
+        gains = self._forecast_mean(x).reshape(rows.size, -1)  # [R, N*2]
+        covs = self._forecast_cov(P)  # [U, N, 2, 2]
         ends = np.cumsum(counts)
         for p, u in enumerate(new):
             lo, hi = ends[p] - counts[p], ends[p]
             full = np.zeros((2 * T, gains.shape[1]))
             full[slot[lo:hi]] = gains[lo:hi]
-            computed = (full[2 * (T - patterns[u].size):], made.cov_px2[lo, :, 0])
+            computed = (full[2 * (T - patterns[u].size):], covs[p])
             if len(self._maps) >= MAX_CACHED_PATTERNS:
                 del self._maps[next(iter(self._maps))]
             self._maps[keys[u]] = found[u] = computed
