@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_training import TINY, cv_tracks, learning, with_train
+from test_training import TINY, assert_resume_equals_uninterrupted_run, cv_tracks, with_train
 
-from uav_predict.checkpoint import load_model, read_checkpoint, save_checkpoint
+from uav_predict.checkpoint import load_model, save_checkpoint
 from uav_predict.data.windows import cut_training_windows
 from uav_predict.errors import CheckpointError, UavPredictError
 from uav_predict.model import MdnLstm, ModelConfig, mixture_distribution
@@ -84,17 +84,10 @@ def test_a_student_learns_its_teachers_forecast_not_the_data(tmp_path: Path) -> 
 
 
 def test_a_distilled_run_resumes_exactly(tmp_path: Path) -> None:
-    tracks = cv_tracks(np.random.default_rng(7), 20)
     teacher = offset_teacher(TINY.model, 1.0, tmp_path / 'teacher')
-    config = distilled(TINY, [teacher], 0.5)
-    full = train(tracks, with_train(config, epochs=3), tmp_path / 'full', progress=False)
-    train(tracks, with_train(config, epochs=1), tmp_path / 'part', progress=False)
-    resumed = train(tracks, with_train(config, epochs=3), tmp_path / 'part', resume=True,
-                    progress=False)
-    assert learning(resumed.history) == learning(full.history)
-    a = read_checkpoint(tmp_path / 'full' / 'last.pt')['state_dict']
-    b = read_checkpoint(tmp_path / 'part' / 'last.pt')['state_dict']
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert_resume_equals_uninterrupted_run(cv_tracks(np.random.default_rng(7), 20),
+                                           distilled(TINY, [teacher], 0.5), tmp_path,
+                                           epochs=3, stop=1)
 
 
 def test_a_teacher_must_read_the_students_inputs(tmp_path: Path) -> None:

@@ -129,17 +129,23 @@ def test_outputs_written(tmp_path: Path) -> None:
     assert read_checkpoint(out / 'model.pt')['epoch'] == result.best_epoch
 
 
-def test_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
-    tracks = cv_tracks(np.random.default_rng(2), 20)
-    config = dataclasses.replace(TINY, augment=AugmentConfig())  # every augmentation on
-    full = train(tracks, with_train(config, epochs=4), tmp_path / 'full', progress=False)
-    train(tracks, with_train(config, epochs=2), tmp_path / 'part', progress=False)
-    resumed = train(tracks, with_train(config, epochs=4), tmp_path / 'part', resume=True,
+def assert_resume_equals_uninterrupted_run(tracks: list[np.ndarray], config: RunConfig,
+                                           folder: Path, epochs: int, stop: int) -> None:
+    """A run of ``epochs`` equals one stopped after ``stop`` and resumed: history, weights."""
+    full = train(tracks, with_train(config, epochs=epochs), folder / 'full', progress=False)
+    train(tracks, with_train(config, epochs=stop), folder / 'part', progress=False)
+    resumed = train(tracks, with_train(config, epochs=epochs), folder / 'part', resume=True,
                     progress=False)
     assert learning(resumed.history) == learning(full.history)
-    a = read_checkpoint(tmp_path / 'full' / 'last.pt')['state_dict']
-    b = read_checkpoint(tmp_path / 'part' / 'last.pt')['state_dict']
+    a = read_checkpoint(folder / 'full' / 'last.pt')['state_dict']
+    b = read_checkpoint(folder / 'part' / 'last.pt')['state_dict']
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
+    config = dataclasses.replace(TINY, augment=AugmentConfig())  # every augmentation on
+    assert_resume_equals_uninterrupted_run(cv_tracks(np.random.default_rng(2), 20), config,
+                                           tmp_path, epochs=4, stop=2)
 
 
 def test_same_seed_same_model_other_seed_other_model(tmp_path: Path) -> None:
