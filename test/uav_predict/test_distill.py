@@ -12,6 +12,8 @@ import pytest
 import torch
 from test_training import TINY, assert_resume_equals_uninterrupted_run, cv_tracks, with_train
 
+from uav_common.configuration import to_mapping
+from uav_common.errors import ConfigError
 from uav_predict.checkpoint import load_model, save_checkpoint
 from uav_predict.data.windows import cut_training_windows
 from uav_predict.errors import CheckpointError, UavPredictError
@@ -19,6 +21,7 @@ from uav_predict.model import MdnLstm, ModelConfig, mixture_distribution
 from uav_predict.training.config import RunConfig
 from uav_predict.training.distill import DistillConfig, load_teachers, teacher_draws
 from uav_predict.training.loop import augmented_inputs, train
+from uav_predict.training.resume import check_resume_config
 
 
 def offset_teacher(config: ModelConfig, offset: float, path: Path) -> Path:
@@ -106,3 +109,13 @@ def test_a_teacher_must_read_the_students_inputs(tmp_path: Path) -> None:
         train(cv_tracks(np.random.default_rng(8), 10),
               distilled(TINY, [tmp_path / 'missing'], 1.0), tmp_path / 'run', progress=False)
     assert not (tmp_path / 'run' / 'last.pt').exists()
+
+
+def test_a_run_stored_without_a_distill_section_resumes_as_one_without_teachers() -> None:
+    stored = {k: v for k, v in to_mapping(TINY).items() if k != 'distill'}
+    check_resume_config(stored, TINY, Path('last.pt'))
+    with pytest.raises(ConfigError, match=r'differs from the interrupted run in '
+                       r'distill\.teachers \(only'):
+        check_resume_config({**stored, 'distill': {**to_mapping(DistillConfig()),
+                                                   'teachers': ['elsewhere']}},
+                            TINY, Path('last.pt'))

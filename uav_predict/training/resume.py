@@ -61,14 +61,16 @@ def tracks_fingerprint(tracks: Sequence[np.ndarray]) -> str:
 
 
 def check_resume_config(stored: dict[str, Any], config: RunConfig, path: Path) -> None:
-    """Raise ConfigError if ``config`` differs from the stored run in anything but epochs."""
+    """Raise ConfigError if ``config`` differs from the stored run in anything but epochs (a
+    section the stored run lacks, such as ``distill`` before it existed, is its defaults)."""
     current = to_mapping(config)
+    defaults = to_mapping(RunConfig())
     current['train'].pop('epochs')
     stored = json.loads(json.dumps(stored))
     stored.get('train', {}).pop('epochs', None)
     differences = [f'{section}.{key}' for section in current
                    for key in current[section]
-                   if stored.get(section, {}).get(key) != current[section][key]]
+                   if stored.get(section, defaults[section]).get(key) != current[section][key]]
     if differences:
         msg = (f'cannot resume {path}: the config differs from the interrupted run in '
                f'{", ".join(differences)} (only train.epochs may change)')
