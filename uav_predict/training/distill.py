@@ -106,8 +106,10 @@ def distilled_loss(student: MdnLstm, teachers: list[MdnLstm], features: torch.Te
     draws, weighed with its NLL of ``targets [B, N, 2]`` by ``config.weight``."""
     loc, scale_tril, logits = student.mixture_parameters(features)
     distribution = mixture_distribution(loc, scale_tril, logits)
-    draws = teacher_draws(teachers, features, config.samples, rng)
-    loss = -config.weight * distribution.log_prob(draws).mean()
+    terms = []
+    if config.weight > 0.0:
+        draws = teacher_draws(teachers, features, config.samples, rng)
+        terms.append(-config.weight * distribution.log_prob(draws).mean())
     if config.weight < 1.0:
-        loss = loss - (1.0 - config.weight) * distribution.log_prob(targets).mean()
-    return loss
+        terms.append(-(1.0 - config.weight) * distribution.log_prob(targets).mean())
+    return sum(terms[1:], terms[0])
