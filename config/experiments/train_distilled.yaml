@@ -2,7 +2,8 @@
 # config/experiments/train_presence_misses.yaml (the teachers' own), and a loss on futures
 # drawn from the three teachers' mixtures (uav_predict/training/distill.py), so one network
 # forecasts what the three-member ensemble does. Run from the project root (the teachers'
-# paths are relative to it). Measured in docs/RESULTS.md ("A distilled student").
+# paths are relative to it). Half the loss on the teachers' draws, half on the true future,
+# 50 epochs. Measured in docs/RESULTS.md ("A distilled student").
 # Every key is given, so the file keeps its meaning whatever the defaults are.
 model:
   observed: 8            # T, observed points per window (paper)
@@ -49,7 +50,7 @@ train:
   stride: 5              # frames between window starts
   validation_fraction: 0.1   # of tracks (split by trajectory)
   batch_size: 1024
-  epochs: 30
+  epochs: 50
   learning_rate: 0.01    # Adam (paper)
   lr_decay: 0.95         # per epoch (paper)
   patience: 6           # early stopping on validation NLL
@@ -60,4 +61,4 @@ distill:
   teachers: [uav_predict/models/default/seed0, uav_predict/models/default/seed1,
              uav_predict/models/default/seed2]
   samples: 4             # futures each teacher draws per window and batch
-  weight: 1.0            # share of the loss on the teachers' draws (the rest: the truth)
+  weight: 0.5            # share of the loss on the teachers' draws (the rest: the truth)
