@@ -3,7 +3,8 @@
 # drawn from the three teachers' mixtures (uav_predict/training/distill.py), so one network
 # forecasts what the three-member ensemble does. Run from the project root (the teachers'
 # paths are relative to it). Half the loss on the teachers' draws, half on the true future,
-# 50 epochs. Measured in docs/RESULTS.md ("A distilled student").
+# 80 epochs. The `anti_uav` expert of uav_predict/models/lean. Measured in docs/RESULTS.md
+# ("A distilled student").
 # Every key is given, so the file keeps its meaning whatever the defaults are.
 model:
   observed: 8            # T, observed points per window (paper)
@@ -50,7 +51,7 @@ train:
   stride: 5              # frames between window starts
   validation_fraction: 0.1   # of tracks (split by trajectory)
   batch_size: 1024
-  epochs: 50
+  epochs: 80
   learning_rate: 0.01    # Adam (paper)
   lr_decay: 0.95         # per epoch (paper)
   patience: 6           # early stopping on validation NLL

@@ -15,7 +15,7 @@ from uav_predict.errors import UavPredictError
 from uav_predict.predictors.base import ImageFrames, Prediction
 from uav_predict.predictors.rnn_mdn import EnsemblePredictor, load_predictor
 
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / 'uav_predict' / 'models' / 'default'
+MODELS = Path(__file__).resolve().parents[2] / 'uav_predict' / 'models'
 # Float tolerance of the comparison. The two paths sum in different orders (and the stacked
 # one computes tanh as 2 sigmoid(2x) - 1), so they differ in the last float32 bits; both
 # are about 1e-4 px from a float64 evaluation of the same networks on these tracks.
@@ -64,17 +64,28 @@ def _assert_same(lean: Prediction, old: Prediction, observed: np.ndarray) -> Non
     np.testing.assert_allclose(lean.weight.sum(axis=2), 1.0, rtol=0, atol=1e-6)
 
 
-@pytest.fixture(scope='module')
-def default_model() -> EnsemblePredictor:
-    predictor = load_predictor(DEFAULT_MODEL)
+@pytest.fixture(scope='module', params=['default', 'lean'])
+def default_model(request: pytest.FixtureRequest) -> EnsemblePredictor:
+    """Each shipped model: the default and the lean one (its ``anti_uav`` expert distilled
+    into one network)."""
+    predictor = load_predictor(MODELS / request.param)
     assert isinstance(predictor, EnsemblePredictor)
+    assert predictor.expert_names == ('anti_uav', 'label_styles')
     return predictor
+
+
+def test_the_lean_model_shares_the_default_models_label_styles_member() -> None:
+    default, lean = load_predictor(MODELS / 'default'), load_predictor(MODELS / 'lean')
+    assert isinstance(default, EnsemblePredictor) and isinstance(lean, EnsemblePredictor)
+    assert len(default.members) == 4 and len(lean.members) == 2
+    ours, theirs = lean.members[1].model.state_dict(), default.members[3].model.state_dict()
+    assert all(torch.equal(ours[k], theirs[k]) for k in theirs)
 
 
 @pytest.mark.parametrize('batch', [1, 7, 32, 100, 400])
 def test_default_model_lean_path_equals_the_members_one_by_one(
         default_model: EnsemblePredictor, batch: int) -> None:
-    """The default model's members differ in ``presence_input`` (its label-styles member
+    """A shipped model's members differ in ``presence_input`` (its label-styles member
     does not read it): they still run stacked, and agree with one call per member, on
     complete windows and on windows with holes."""
     assert default_model.stacked is not None and default_model.fused is None
