@@ -77,10 +77,10 @@ def row_nanmedian(values: np.ndarray) -> np.ndarray:
     """``[B]`` each row's median of ``values [B, W]`` over its finite entries (NaN for a row
     without one): ``np.nanmedian(values, axis=1)`` to the bit, without its masked-array
     path, which costs several times more on small rows."""
-    ordered = np.sort(values, axis=1)  # NaN last
-    count = np.isfinite(values).sum(axis=1)
     if values.shape[1] == 0:
         return np.full(values.shape[0], np.nan)
+    ordered = np.sort(values, axis=1)  # NaN last
+    count = np.isfinite(values).sum(axis=1)
     low = np.take_along_axis(ordered, (np.maximum(count - 1, 0) // 2)[:, None], axis=1)[:, 0]
     high = np.take_along_axis(ordered, (count // 2)[:, None], axis=1)[:, 0]
     middle = np.where(count % 2 == 1, low, (low + high) / 2)

@@ -8,9 +8,10 @@ with missed detections), encoded (:func:`uav_predict.model.encode_inputs`; a
 ``presence_input`` model also gets which frames were detected), shuffled with the run's numpy
 Generator, and fed in mini-batches; loss is the mean NLL per future point in the scaled frame
 (pixel NLL minus ``2 log scale``, a constant per window, so that slow and fast windows weigh
-the same), Adam with exponential learning-rate decay per epoch, gradient-norm clipping. The
-validation windows are augmented once with their own stream (same distribution as training,
-same windows every epoch), and early stopping watches their NLL. After every epoch the run's
+the same; with a ``distill`` section, the loss of :mod:`uav_predict.training.distill` on the
+teachers' draws), Adam with exponential learning-rate decay per epoch, gradient-norm
+clipping. The validation windows are augmented once with their own stream (same distribution
+as training, same windows every epoch), and early stopping watches their NLL. After every epoch the run's
 files are rewritten (:mod:`uav_predict.training.record`, :mod:`uav_predict.training.resume`).
 """
 
