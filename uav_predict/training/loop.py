@@ -11,8 +11,9 @@ Generator, and fed in mini-batches; loss is the mean NLL per future point in the
 the same; with a ``distill`` section, the loss of :mod:`uav_predict.training.distill` on the
 teachers' draws), Adam with exponential learning-rate decay per epoch, gradient-norm
 clipping. The validation windows are augmented once with their own stream (same distribution
-as training, same windows every epoch), and early stopping watches their NLL. After every epoch the run's
-files are rewritten (:mod:`uav_predict.training.record`, :mod:`uav_predict.training.resume`).
+as training, same windows every epoch), and early stopping watches their NLL. After every
+epoch the run's files are rewritten (:mod:`uav_predict.training.record`,
+:mod:`uav_predict.training.resume`).
 """
 
 from __future__ import annotations
