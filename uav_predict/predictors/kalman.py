@@ -90,12 +90,21 @@ def cv_model(config: KalmanConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 
 def initial_state(first_px: np.ndarray, config: KalmanConfig) -> tuple[np.ndarray, np.ndarray]:
     """``(x0 [B, 4], P0 [B, 4, 4])`` from ``[B, 2]`` first observations."""
-    B = first_px.shape[0]
-    x = np.zeros((B, 4))
+    return initial_mean(first_px), initial_covariance(first_px.shape[0], config)
+
+
+def initial_mean(first_px: np.ndarray) -> np.ndarray:
+    """``x0 [B, 4]``: at the ``[B, 2]`` first observations, at rest."""
+    x = np.zeros((first_px.shape[0], 4))
     x[:, 0], x[:, 2] = first_px[:, 0], first_px[:, 1]
+    return x
+
+
+def initial_covariance(count: int, config: KalmanConfig) -> np.ndarray:
+    """``P0 [count, 4, 4]``: a position as uncertain as one observation, a wide velocity."""
     r = config.sigma_obs_px ** 2
     P0 = np.diag([r, config.initial_velocity_var, r, config.initial_velocity_var])
-    return x, np.broadcast_to(P0, (B, 4, 4)).copy()
+    return np.broadcast_to(P0, (count, 4, 4)).copy()
 
 
 class KalmanCV:
@@ -143,8 +152,8 @@ class KalmanCV:
             return per_pattern if pattern is None else per_pattern[pattern]
 
         start = np.argmax(seen, axis=1)  # [U] each pattern's first detection
-        x, _ = initial_state(values[np.arange(values.shape[0]), own(start)], self.config)
-        _, P = initial_state(np.zeros((seen.shape[0], 2)), self.config)
+        x = initial_mean(values[np.arange(values.shape[0]), own(start)])  # [R, 4]
+        P = initial_covariance(seen.shape[0], self.config)  # [U, 4, 4]
         identity = np.eye(4)
         same = bool((start == start[0]).all())
         for t in range(int(start.min()) + 1, seen.shape[1]):
