@@ -103,9 +103,14 @@ def test_a_teacher_must_read_the_students_inputs(tmp_path: Path) -> None:
         load_teachers(DistillConfig(teachers=(str(teacher),)), student)
     assert len(load_teachers(DistillConfig(teachers=(str(teacher / 'model.pt'),)),
                              TINY.model)) == 1
-    with pytest.raises(CheckpointError, match='missing'):
+    with pytest.raises(CheckpointError, match='missing does not exist or is not a file'):
         load_teachers(DistillConfig(teachers=(str(tmp_path / 'missing'),)), TINY.model)
-    with pytest.raises(UavPredictError, match='teacher'):
+    unfinished = tmp_path / 'unfinished'
+    unfinished.mkdir()
+    (teacher / 'model.pt').rename(unfinished / 'model.partial.pt')
+    with pytest.raises(CheckpointError, match='unfinished training run'):
+        load_teachers(DistillConfig(teachers=(str(unfinished),)), TINY.model)
+    with pytest.raises(CheckpointError, match='missing does not exist or is not a file'):
         train(cv_tracks(np.random.default_rng(8), 10),
               distilled(TINY, [tmp_path / 'missing'], 1.0), tmp_path / 'run', progress=False)
     assert not (tmp_path / 'run' / 'last.pt').exists()

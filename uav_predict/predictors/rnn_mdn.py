@@ -441,12 +441,21 @@ def load_predictor(model_dir: str | Path, *,
 
 def load_single(path: str | Path, num_threads: int | None = None) -> RnnMdnPredictor:
     """:func:`load_predictor` of a single model: a folder's ``model.pt`` or a ``.pt`` file."""
+    return RnnMdnPredictor(load_model(model_file(path)), num_threads=num_threads)
+
+
+def model_file(path: str | Path) -> Path:
+    """The checkpoint of a single model: a folder's ``model.pt``, or ``path`` itself.
+
+    Raises:
+        CheckpointError: If the folder holds an unfinished training run.
+    """
     path = Path(path)
-    if path.is_dir():
-        if not (path / MODEL_FILE).exists() and (path / PARTIAL_MODEL_FILE).exists():
-            msg = (f'{path} holds an unfinished training run ({PARTIAL_MODEL_FILE}, no '
-                   f'{MODEL_FILE}): finish it with uav-predict train --resume, or load '
-                   f'{path / PARTIAL_MODEL_FILE} explicitly')
-            raise CheckpointError(msg)
-        path = path / MODEL_FILE
-    return RnnMdnPredictor(load_model(path), num_threads=num_threads)
+    if not path.is_dir():
+        return path
+    if not (path / MODEL_FILE).exists() and (path / PARTIAL_MODEL_FILE).exists():
+        msg = (f'{path} holds an unfinished training run ({PARTIAL_MODEL_FILE}, no '
+               f'{MODEL_FILE}): finish it with uav-predict train --resume, or load '
+               f'{path / PARTIAL_MODEL_FILE} explicitly')
+        raise CheckpointError(msg)
+    return path / MODEL_FILE

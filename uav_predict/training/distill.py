@@ -15,7 +15,6 @@ A teacher must read the same inputs and forecast the same steps as the student
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -24,12 +23,11 @@ from uav_common.configuration import ranged, require, require_ranges
 from uav_predict.checkpoint import load_model
 from uav_predict.errors import UavPredictError
 from uav_predict.model import MdnLstm, ModelConfig, mixture_distribution
+from uav_predict.predictors.rnn_mdn import model_file
 
 MATCHING_FIELDS = ('observed', 'horizon', 'scale_floor_px', 'presence_input', 'position_input')
 """What a teacher's model config shares with the student's: the encoded input, its scale
 and the forecast steps."""
-
-MODEL_FILE = 'model.pt'
 
 
 @dataclass(frozen=True)
@@ -57,13 +55,12 @@ def load_teachers(config: DistillConfig, student: ModelConfig) -> list[MdnLstm]:
     """The teachers of ``config``, frozen and checked against the student's config.
 
     Raises:
-        CheckpointError: If a teacher's checkpoint is missing or bad.
+        CheckpointError: If a teacher's checkpoint is missing or bad, or its run unfinished.
         UavPredictError: If a teacher reads other inputs or forecasts other steps.
     """
     teachers = []
     for name in config.teachers:
-        path = Path(name)
-        model = load_model(path / MODEL_FILE if path.is_dir() else path)
+        model = load_model(model_file(name))
         differing = [f for f in MATCHING_FIELDS
                      if getattr(model.config, f) != getattr(student, f)]
         if differing:
