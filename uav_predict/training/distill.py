@@ -14,6 +14,7 @@ A teacher must read the same inputs and forecast the same steps as the student
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,7 +74,7 @@ def load_teachers(config: DistillConfig, student: ModelConfig) -> list[MdnLstm]:
     return teachers
 
 
-def teacher_draws(teachers: list[MdnLstm], features: torch.Tensor, samples: int,
+def teacher_draws(teachers: Sequence[MdnLstm], features: torch.Tensor, samples: int,
                   rng: np.random.Generator) -> torch.Tensor:
     """``[len(teachers) * samples, B, N, 2]`` futures drawn from the teachers' mixtures
     (scaled frame), ``samples`` from each."""
@@ -96,7 +97,7 @@ def teacher_draws(teachers: list[MdnLstm], features: torch.Tensor, samples: int,
     return torch.cat(draws)
 
 
-def distilled_loss(student: MdnLstm, teachers: list[MdnLstm], features: torch.Tensor,
+def distilled_loss(student: MdnLstm, teachers: Sequence[MdnLstm], features: torch.Tensor,
                    targets: torch.Tensor, config: DistillConfig,
                    rng: np.random.Generator) -> torch.Tensor:
     """The student's loss on one batch (a scalar): mean NLL per point of the teachers'

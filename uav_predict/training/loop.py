@@ -208,7 +208,7 @@ def _train_epoch(model: MdnLstm, optimizer: torch.optim.Optimizer, windows: Trai
                       disable=not progress):
         index = order[start:start + tc.batch_size]
         features, targets = data.features[index], data.targets[index]
-        loss = (distilled_loss(model, list(teachers), features, targets, config.distill, rng)
+        loss = (distilled_loss(model, teachers, features, targets, config.distill, rng)
                 if teachers else nll(model(features), targets))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
