@@ -59,6 +59,17 @@ def _tall_empty_cloud(frame: int, height: int):
     return msg
 
 
+def _answered_warm_up(probe: Probe, wait_for, attempts: int = 30) -> int:
+    """Publish ordinary empty frames 1, 2, ... until one is answered; the last frame sent."""
+    from uav_predict.ros.conversions import detections_to_cloud
+
+    for frame in range(1, attempts + 1):
+        probe.publisher.publish(detections_to_cloud(frame * FRAME_NS, 'cam', [], np.zeros((0, 2))))
+        if wait_for(lambda f=frame: probe.answered(f) is not None, timeout_s=1.0):
+            return frame
+    raise AssertionError(f'no answer to {attempts} ordinary empty frames')
+
+
 @pytest.mark.parametrize('height', [2**30, 2**32 - 1])
 def test_a_cloud_of_billions_of_empty_rows_is_answered_at_once(ros_context, wait_for, dds_env,
                                                                project_root, tmp_path,
@@ -75,18 +86,21 @@ def test_a_cloud_of_billions_of_empty_rows_is_answered_at_once(ros_context, wait
     try:
         probe = Probe(ros_context)
         assert wait_for(probe.connected, timeout_s=30.0), 'no discovery with the node'
-        tall = _tall_empty_cloud(1, height)
+        # matching is seen from both ends only eventually, and a volatile reader drops what came
+        # before it matched: ordinary empty frames until one is answered prove the path is live
+        warm = _answered_warm_up(probe, wait_for)
+        tall = _tall_empty_cloud(warm + 1, height)
         assert len(bytes(tall.data)) == 0
         probe.publisher.publish(tall)
         # a functional deadline: walking the rows took 33 s at 2^30, minutes at 2^32 - 1
-        assert wait_for(lambda: probe.answered(1) is not None, timeout_s=15.0), \
+        assert wait_for(lambda: probe.answered(warm + 1) is not None, timeout_s=15.0), \
             'no answer to the tall empty cloud'
-        assert cloud_to_track_predictions(probe.answered(1)) == {}
-        for frame in (2, 3):
+        assert cloud_to_track_predictions(probe.answered(warm + 1)) == {}
+        for frame in (warm + 2, warm + 3):
             probe.publisher.publish(detections_to_cloud(frame * FRAME_NS, 'cam', [4],
                                                         np.array([[10.0 * frame, 5.0]])))
-        assert wait_for(lambda: probe.answered(3) is not None, timeout_s=15.0)
-        assert set(cloud_to_track_predictions(probe.answered(3))) == {4}
+        assert wait_for(lambda: probe.answered(warm + 3) is not None, timeout_s=15.0)
+        assert set(cloud_to_track_predictions(probe.answered(warm + 3))) == {4}
         assert process.poll() is None, 'the node exited'
     finally:
         interrupt(process)
