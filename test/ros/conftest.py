@@ -54,6 +54,20 @@ def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0,
     return bool(condition())
 
 
+def first_answered(send: Callable[[int], None], answered: Callable[[int], bool],
+                   attempts: int = 30, wait_s: float = 1.0) -> int:
+    """Send frames 1, 2, ... (``send(frame)``) until one is ``answered(frame)`` within
+    ``wait_s``; the frame that was. A node in another process can be matched as seen from the
+    sender's side before its reader has matched the sender's writer, and a volatile reader
+    never gets what was sent before it matched: the first messages after discovery can be
+    lost, so a test that counts answers first proves the path live with this."""
+    for frame in range(1, attempts + 1):
+        send(frame)
+        if wait_for(lambda f=frame: answered(f), timeout_s=wait_s):
+            return frame
+    raise AssertionError(f'none of {attempts} frames was answered')
+
+
 @dataclass
 class RosHarness:
     """A private rclpy context with an executor spinning in a background thread."""
@@ -177,6 +191,12 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def wait_for_fixture() -> Callable[..., bool]:
     """:func:`wait_for` for tests (test modules cannot import this conftest by name)."""
     return wait_for
+
+
+@pytest.fixture(name='first_answered')
+def first_answered_fixture() -> Callable[..., int]:
+    """:func:`first_answered` for tests."""
+    return first_answered
 
 
 @pytest.fixture(name='non_loopback_tx_packets')

@@ -59,21 +59,10 @@ def _tall_empty_cloud(frame: int, height: int):
     return msg
 
 
-def _answered_warm_up(probe: Probe, wait_for, attempts: int = 30) -> int:
-    """Publish ordinary empty frames 1, 2, ... until one is answered; the last frame sent."""
-    from uav_predict.ros.conversions import detections_to_cloud
-
-    for frame in range(1, attempts + 1):
-        probe.publisher.publish(detections_to_cloud(frame * FRAME_NS, 'cam', [], np.zeros((0, 2))))
-        if wait_for(lambda f=frame: probe.answered(f) is not None, timeout_s=1.0):
-            return frame
-    raise AssertionError(f'no answer to {attempts} ordinary empty frames')
-
-
 @pytest.mark.parametrize('height', [2**30, 2**32 - 1])
 def test_a_cloud_of_billions_of_empty_rows_is_answered_at_once(ros_context, wait_for, dds_env,
-                                                               project_root, tmp_path,
-                                                               height):
+                                                               first_answered, project_root,
+                                                               tmp_path, height):
     from uav_predict.ros.conversions import cloud_to_track_predictions, detections_to_cloud
 
     log_path = tmp_path / 'predictor.log'
@@ -86,9 +75,10 @@ def test_a_cloud_of_billions_of_empty_rows_is_answered_at_once(ros_context, wait
     try:
         probe = Probe(ros_context)
         assert wait_for(probe.connected, timeout_s=30.0), 'no discovery with the node'
-        # matching is seen from both ends only eventually, and a volatile reader drops what came
-        # before it matched: ordinary empty frames until one is answered prove the path is live
-        warm = _answered_warm_up(probe, wait_for)
+        warm = first_answered(  # ordinary empty frames, until one is answered
+            lambda f: probe.publisher.publish(detections_to_cloud(f * FRAME_NS, 'cam', [],
+                                                                  np.zeros((0, 2)))),
+            lambda f: probe.answered(f) is not None)
         tall = _tall_empty_cloud(warm + 1, height)
         assert len(bytes(tall.data)) == 0
         probe.publisher.publish(tall)

@@ -279,7 +279,7 @@ def test_a_broken_model_falls_back_to_the_kalman_filter(ros_context, wait_for, t
 
 
 def test_cross_process_node_answers_and_stays_on_loopback(ros_context, wait_for, dds_env,
-                                                          project_root,
+                                                          first_answered, project_root,
                                                           non_loopback_tx_packets):
     tx_before = non_loopback_tx_packets()
     command = [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
@@ -291,10 +291,14 @@ def test_cross_process_node_answers_and_stays_on_loopback(ros_context, wait_for,
     try:
         probe = Probe(ros_context, ['/ext/observation'])
         assert wait_for(probe.connected, timeout_s=30.0), 'no discovery with the subprocess'
-        for f in range(1, 6):
-            probe.publish('/ext/observation', f, 20.0 * f, 10.0)
-        assert wait_for(lambda: probe.count('/ext/observation') == 5, timeout_s=20.0)
-        assert probe.stamps('/ext/observation') == [f * FRAME_NS for f in range(1, 6)]
+        topic = '/ext/observation'
+        warm = first_answered(lambda f: probe.publish(topic, f, 20.0 * f, 10.0),
+                              lambda f: f * FRAME_NS in probe.stamps(topic))
+        frames = range(warm + 1, warm + 6)
+        for f in frames:
+            probe.publish(topic, f, 20.0 * f, 10.0)
+        assert wait_for(lambda: (warm + 5) * FRAME_NS in probe.stamps(topic), timeout_s=20.0)
+        assert probe.stamps(topic)[-5:] == [f * FRAME_NS for f in frames]
     finally:
         output = interrupt(process)
     assert process.returncode == 0, output

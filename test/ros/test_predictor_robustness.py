@@ -68,6 +68,14 @@ class Sender:
         with self.lock:
             return len(self.clouds[topic])
 
+    def answered(self, topic, frame):
+        """Whether the prediction of ``send_frame(topic, frame, ...)`` arrived."""
+        from uav_common.ros.messages import stamp_to_ns
+
+        with self.lock:
+            return any(stamp_to_ns(m.header.stamp) == frame * FRAME_NS
+                       for m in self.clouds[topic])
+
     def all_clouds(self):
         with self.lock:
             return [m for messages in self.clouds.values() for m in messages]
@@ -113,7 +121,7 @@ def test_malformed_stamps_are_dropped_counted_and_the_node_answers(ros_context, 
 
 
 def test_a_node_process_survives_the_probes_stamps(ros_context, wait_for, dds_env,
-                                                   project_root):
+                                                   first_answered, project_root):
     topic = '/probe/observation'
     command = [sys.executable, '-m', 'uav_predict.ros.predictor_node', '--ros-args',
                '-p', 'use_model:=false', '-p', f"observation_topics:=['{topic}']"]
@@ -122,13 +130,16 @@ def test_a_node_process_survives_the_probes_stamps(ros_context, wait_for, dds_en
     try:
         sender = Sender(ros_context, [topic])
         assert wait_for(sender.connected, timeout_s=30.0), 'no discovery with the subprocess'
-        for frame in range(1, 4):
+        warm = first_answered(lambda f: sender.send_frame(topic, f, 50.0 * f, 10.0),
+                              lambda f: sender.answered(topic, f))
+        for frame in range(warm + 1, warm + 4):
             sender.send_frame(topic, frame, 50.0 * frame, 10.0)
         for sec, nanosec in BAD_STAMPS:
             sender.send(topic, sec, nanosec, 200.0, 10.0)
-        for frame in range(4, 8):
+        for frame in range(warm + 4, warm + 8):
             sender.send_frame(topic, frame, 50.0 * frame, 10.0)
-        assert wait_for(lambda: sender.count(topic) == 7, timeout_s=20.0)
+        assert wait_for(lambda: all(sender.answered(topic, f) for f in range(warm + 1, warm + 8)),
+                        timeout_s=20.0)
         assert process.poll() is None, 'the node died'
     finally:
         output = interrupt(process)
