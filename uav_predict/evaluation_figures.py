@@ -121,7 +121,7 @@ def example_view(points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centre - side / 2, centre + side / 2
 
 
-def _region(axes: Axes, low: np.ndarray, high: np.ndarray, mean_px: np.ndarray,
+def hdr_region(axes: Axes, low: np.ndarray, high: np.ndarray, mean_px: np.ndarray,
             cov_px2: np.ndarray, weight: np.ndarray, probability: float, color: str,
             linestyle: str) -> str:
     """Trace the highest-density region of probability ``probability`` of one 2-D mixture
@@ -227,7 +227,7 @@ def example_figure(windows: Windows, index: int, predictions: Mapping[str, Predi
         extents = {}
         for k, step in enumerate(region_steps):
             if step <= mean.shape[0]:
-                extents[step] = _region(axes, low, high, prediction.mean_px[index, step - 1],
+                extents[step] = hdr_region(axes, low, high, prediction.mean_px[index, step - 1],
                                         prediction.cov_px2[index, step - 1],
                                         prediction.weight[index, step - 1], probability,
                                         color, STEP_STYLES[k % len(STEP_STYLES)])

@@ -1,0 +1,143 @@
+"""Where to search for a target the detector lost: each predictor's forecast of the next
+frame, scored by how many frames have passed since the last detection.
+
+A tracker reads the forecast made at the previous frame to find the target in this one: that
+forecast's first step is where to search, its spread how wide to gate. Right after a
+detection the target is one frame away from a measured point; after a run of misses the
+forecast has bridged several frames. :func:`search_errors` replays annotated tracks with
+some detections hidden through :class:`~uav_predict.online.OnlinePredictor`, frame by frame
+as a tracker feeds it (the hidden frames coast), and scores every frame whose truth is known
+against the first step of each predictor's forecast from the frame before, and against the
+last detection held. Nothing here is used to train or choose a model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from uav_predict.data.windows import track_and_frame
+from uav_predict.metrics import COVERAGE_PROBABILITIES, hdr_inside
+from uav_predict.online import Forecast, OnlinePredictor
+
+#: The name of the last detection, held, in :class:`SearchErrors`.
+LAST_DETECTION = 'last detection'
+
+
+class Hides(Protocol):
+    """Hides detections of a track (:class:`~uav_predict.data.misses.Misses`)."""
+
+    def apply(self, name: str, track_px: np.ndarray) -> np.ndarray:
+        """``track_px [F, 2]`` with the hidden frames NaN (a copy)."""
+        ...
+
+
+@dataclass(frozen=True)
+class SearchErrors:
+    """Scored frames of a replay (``S`` of them).
+
+    Attributes:
+        since: ``[S]`` frames since the last detection before the scored frame (1: the
+            frame before was detected).
+        detected: ``[S]`` the scored frame itself was detected (else it was hidden).
+        error_px: Predictor name -> ``[S]`` distance of its point forecast for the frame
+            (the mixture mean of the first step of its forecast from the frame before) from
+            the truth; :data:`LAST_DETECTION` -> the last detection's distance.
+        inside: Predictor name -> ``[S, 2]`` the truth lies in that first step's 68 % and
+            95 % highest-density regions (:func:`~uav_predict.metrics.hdr_inside`).
+    """
+
+    since: np.ndarray
+    detected: np.ndarray
+    error_px: Mapping[str, np.ndarray]
+    inside: Mapping[str, np.ndarray]
+
+    def by_since(self, largest: int) -> dict[str, np.ndarray]:
+        """Name -> ``[largest]`` mean error of the frames ``1 .. largest`` frames after the
+        last detection (NaN where none), and ``'frames'`` -> how many were scored."""
+        bins = np.arange(1, largest + 1)
+        rows = {name: np.array([errors[self.since == s].mean() if (self.since == s).any()
+                                else np.nan for s in bins])
+                for name, errors in self.error_px.items()}
+        rows['frames'] = np.array([(self.since == s).sum() for s in bins])
+        return rows
+
+
+def search_errors(tracks: Sequence[Any], hides: Hides,
+                  predictors: Mapping[str, Callable[[], OnlinePredictor]],
+                  camera: str = 'camera') -> SearchErrors:
+    """Replay ``tracks`` (annotated sequences, see
+    :func:`~uav_predict.data.windows.track_and_frame`) with the detections ``hides`` hides
+    through a fresh predictor of each of ``predictors`` (name -> factory), one track after
+    another on one ``camera``, and score each frame with a known truth that a forecast was
+    made for (module doc). Frames annotated absent are missed frames too."""
+    made = {name: replayed_forecasts(tracks, hides, factory(), camera)
+            for name, factory in predictors.items()}
+    scored: list[tuple[int, bool, float]] = []  # (since, detected, last detection's error)
+    truths: list[np.ndarray] = []
+    used: dict[str, list[Forecast]] = {name: [] for name in predictors}
+    for position, item in enumerate(tracks):
+        name, truth_px, _ = track_and_frame(item, position)
+        seen = np.isfinite(hides.apply(name, truth_px)).all(axis=1)
+        last = -1
+        for f in range(truth_px.shape[0]):
+            forecasts = [made[p].get((position, f - 1)) for p in predictors]
+            if last >= 0 and np.isfinite(truth_px[f]).all() and all(
+                    m is not None for m in forecasts):
+                scored.append((f - last, bool(seen[f]),
+                               float(np.linalg.norm(truth_px[f] - truth_px[last]))))
+                truths.append(truth_px[f])
+                for p, forecast in zip(predictors, forecasts, strict=True):
+                    assert forecast is not None
+                    used[p].append(forecast)
+            if seen[f]:
+                last = f
+    columns = np.array(scored, dtype=float).reshape(-1, 3)
+    truth = np.array(truths, dtype=float).reshape(-1, 2)
+    errors, inside = {}, {}
+    for p, kept in used.items():
+        errors[p], inside[p] = _first_steps(kept, truth)
+    errors[LAST_DETECTION] = columns[:, 2]
+    return SearchErrors(columns[:, 0].astype(np.int64), columns[:, 1].astype(bool), errors,
+                        inside)
+
+
+def replayed_forecasts(tracks: Sequence[Any], hides: Hides, predictor: OnlinePredictor,
+                       camera: str = 'camera') -> dict[tuple[int, int], Forecast]:
+    """``{(track, frame): forecast made there}`` of ``predictor`` replaying every track of
+    ``tracks`` in order, with the detections ``hides`` hides (as :func:`search_errors`)."""
+    out: dict[tuple[int, int], Forecast] = {}
+    stamp = 0
+    for position, item in enumerate(tracks):
+        name, truth_px, _ = track_and_frame(item, position)
+        shown = hides.apply(name, truth_px)
+        for f, uv in enumerate(shown.tolist()):
+            stamp += 33_333_333  # (a new track after the last: time only moves on)
+            seen = all(np.isfinite(uv))
+            forecasts = predictor.step(stamp, {position: uv} if seen else {}, camera)
+            if position in forecasts:
+                out[(position, f)] = forecasts[position]
+        stamp += 10 * 10**9  # beyond any gap: the next track starts afresh
+    return out
+
+
+def _first_steps(forecasts: Sequence[Forecast], truth_px: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``([S] point error px, [S, 2] inside the 68 % and 95 % highest-density regions)`` of
+    the forecasts' first steps against ``truth_px [S, 2]`` (forecasts of one component count
+    scored together: the model's, and the fallback's of short tracks)."""
+    error = np.empty(len(forecasts))
+    inside = np.zeros((len(forecasts), 2), dtype=bool)
+    by_components: dict[int, list[int]] = {}
+    for s, forecast in enumerate(forecasts):
+        error[s] = float(np.linalg.norm(forecast.point_px[0] - truth_px[s]))
+        by_components.setdefault(forecast.weight.shape[1], []).append(s)
+    for rows in by_components.values():
+        inside[rows] = hdr_inside(np.stack([forecasts[s].mean_px[0] for s in rows]),
+                                  np.stack([forecasts[s].cov_px2[0] for s in rows]),
+                                  np.stack([forecasts[s].weight[0] for s in rows]),
+                                  truth_px[rows], COVERAGE_PROBABILITIES)
+    return error, inside
