@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -35,7 +34,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from uav_predict.online import Forecast, OnlinePredictor
+    from uav_predict.online import Forecast
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / 'docs' / 'figures'
@@ -109,49 +108,41 @@ def coasting_figure(out: Path) -> None:
     """The coasting picture (module doc)."""
     from uav_common.bag_reader import read_observation_bag
     from uav_predict.analysis.bridging import (
-        LAST_DETECTION,
+        FILTER,
+        MODEL,
+        BridgingReport,
         replayed_forecasts,
         search_errors,
     )
+    from uav_predict.analysis.plots import draw_search_errors
     from uav_predict.bag_replay import replayed_sequences
     from uav_predict.data.misses import Misses
     from uav_predict.online import OnlinePredictor
 
     tracks = replayed_sequences(read_observation_bag(SAMPLE_BAG, ''))
     model = OnlinePredictor.load()
-    kalman = OnlinePredictor.load(use_model=False)
-
-    def fresh(base: OnlinePredictor) -> Callable[[], OnlinePredictor]:
-        return lambda: OnlinePredictor(base.tracker.model, base.tracker.fallback)
-
-    factories = {'RNN-MDN (self-scored)': fresh(model), 'Kalman filter (coasting)': fresh(kalman)}
+    factories = {MODEL: lambda: OnlinePredictor(model.tracker.model, model.tracker.fallback),
+                 FILTER: lambda: OnlinePredictor(None, model.tracker.fallback)}
+    labels = {MODEL: 'RNN-MDN (self-scored)', FILTER: 'Kalman filter (coasting)'}
     example, start = _burst_start(tracks)
-    truth = tracks[example].centers_px
     burst = _Burst(tracks[example].name, start)
-    made = {name: replayed_forecasts(tracks, burst, make()) for name, make in factories.items()}
+    made = {labels[name]: replayed_forecasts(tracks, burst, make())
+            for name, make in factories.items()}
     draws = [Misses.parse(SUMMARY_MISSES, seed=seed) for seed in range(SUMMARY_SEEDS)]
-    summary = [search_errors(tracks, misses, factories) for misses in draws]
+    report = BridgingReport(SAMPLE_BAG.name, draws,
+                            [search_errors(tracks, misses, factories) for misses in draws],
+                            SUMMARY_LARGEST)
     figure = Figure(figsize=(11.0, 4.6), dpi=110)
     FigureCanvasAgg(figure)
     left, right = figure.subplots(1, 2, gridspec_kw={'width_ratios': [1.15, 1.0]})
-    _draw_burst(left, truth, burst.start, example, made, tracks[example].name)
-    largest = SUMMARY_LARGEST
-    since = np.arange(1, largest + 1)
-    for (name, color) in zip([*factories, LAST_DETECTION], ('tab:red', 'tab:blue', 'gray'),
-                             strict=True):
-        errors = [np.array([r.error_px[name][r.since == s].mean() for s in since])
-                  for r in summary]
-        right.plot(since, np.nanmean(errors, axis=0), 'o-', color=color, label=name)
-    frames = sum(r.by_since(largest)['frames'] for r in summary)
-    right.set_xticks(since, [f'{s}\n({n})' for s, n in zip(since, frames, strict=True)])
-    right.set_xlabel(f'frames since the last detection (scored frames, {SUMMARY_SEEDS} draws)')
-    right.set_ylabel('search point to truth, mean px')
+    _draw_burst(left, tracks[example].centers_px, start, example, made, tracks[example].name)
+    draw_search_errors(right, report, labels)
     right.set_title(f'the sample bag, {100 * draws[0].rate:.0f} % of the detections missed '
                     f'in bursts of mean {draws[0].mean_burst:g}', fontsize=9)
-    right.grid(alpha=0.3)
-    right.legend(fontsize=8)
     figure.tight_layout()
     figure.savefig(out, format='png', bbox_inches='tight')
+    for line in report.lines():
+        print(line)
 
 
 def _draw_burst(axes: Axes, truth: np.ndarray, start: int, track: int,

@@ -24,6 +24,9 @@ SUBCOMMANDS = {
                    'how far a tuned constant-velocity filter could beat the default one'),
     'persistence': ('uav_predict.analysis.cli.persistence',
                     'how much of the constant-velocity forecast comes true'),
+    'bridging': ('uav_predict.analysis.cli.bridging',
+                 'where to search while detections are missed: the search error by frames '
+                 'since the last detection'),
     'ratios': ('uav_predict.analysis.cli.ratios',
                'FDE ratios (model / reference) from the metrics.csv of evaluation runs'),
 }

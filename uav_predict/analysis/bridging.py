@@ -1,6 +1,9 @@
 """Where to search for a target the detector lost: each predictor's forecast of the next
 frame, scored by how many frames have passed since the last detection.
 
+Usage: uav-predict bridging DATA [--model DIR] [--misses 0.2:3] [--draws 5] [--largest 6]
+[--csv OUT.csv] [--plot OUT.png]
+
 A tracker reads the forecast made at the previous frame to find the target in this one: that
 forecast's first step is where to search, its spread how wide to gate. Right after a
 detection the target is one frame away from a measured point; after a run of misses the
@@ -8,23 +11,34 @@ forecast has bridged several frames. :func:`search_errors` replays annotated tra
 some detections hidden through :class:`~uav_predict.online.OnlinePredictor`, frame by frame
 as a tracker feeds it (the hidden frames coast), and scores every frame whose truth is known
 against the first step of each predictor's forecast from the frame before, and against the
-last detection held. Nothing here is used to train or choose a model.
+last detection held. :func:`bridging_report` does it for ``uav-predict bridging``: the
+learned model (self-scored, as the node runs it) and the Kalman filter, both coasting, on
+several draws of hidden detections. Nothing here is used to train or choose a model.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
+from uav_common.files import atomic_write_text
+from uav_predict.data.misses import Misses
 from uav_predict.data.windows import track_and_frame
+from uav_predict.errors import UavPredictError
+from uav_predict.evaluation import load_tracks
 from uav_predict.metrics import COVERAGE_PROBABILITIES, hdr_inside
 from uav_predict.online import Forecast, OnlinePredictor
 
 #: The name of the last detection, held, in :class:`SearchErrors`.
 LAST_DETECTION = 'last detection'
+#: The predictors of :func:`bridging_report`.
+MODEL, FILTER = 'rnn_mdn', 'kalman_cv'
 
 
 class Hides(Protocol):
@@ -141,3 +155,99 @@ def _first_steps(forecasts: Sequence[Forecast], truth_px: np.ndarray
                                   np.stack([forecasts[s].weight[0] for s in rows]),
                                   truth_px[rows], COVERAGE_PROBABILITIES)
     return error, inside
+
+
+@dataclass(frozen=True)
+class BridgingReport:
+    """:func:`search_errors` of several draws of hidden detections on one data set.
+
+    Attributes:
+        source: What was replayed, in words.
+        misses: The draws (one :class:`~uav_predict.data.misses.Misses` each).
+        runs: Their search errors, in the same order.
+        largest: The most frames since the last detection reported on their own.
+    """
+
+    source: str
+    misses: Sequence[Misses]
+    runs: Sequence[SearchErrors]
+    largest: int
+
+    def table(self) -> dict[str, np.ndarray]:
+        """Row name -> ``[largest]`` value per frames since the last detection (1 ..
+        ``largest``), over every draw: ``frames``, each predictor's mean error (px) and, for
+        the model and the filter, the share of truths in the 68 % and 95 % regions."""
+        since = np.concatenate([r.since for r in self.runs])
+        bins = [since == s for s in range(1, self.largest + 1)]
+        rows: dict[str, np.ndarray] = {'frames': np.array([b.sum() for b in bins])}
+
+        def per_bin(values: np.ndarray) -> np.ndarray:
+            return np.array([values[b].mean() if b.any() else np.nan for b in bins])
+
+        for name in self.runs[0].error_px:
+            rows[f'{name} mean px'] = per_bin(np.concatenate([r.error_px[name]
+                                                              for r in self.runs]))
+        for name in self.runs[0].inside:
+            inside = np.concatenate([r.inside[name] for r in self.runs])
+            rows[f'{name} in 68 %'] = per_bin(inside[:, 0].astype(float))
+            rows[f'{name} in 95 %'] = per_bin(inside[:, 1].astype(float))
+        return rows
+
+    def lines(self) -> list[str]:
+        """The report as printed: what was replayed and the table."""
+        first = self.misses[0]
+        burst = (f' in bursts of mean {first.mean_burst:g} frames' if first.mean_burst
+                 else ' independently')
+        seeds = [m.seed for m in self.misses]
+        out = [f'{self.source}: {100 * first.rate:g} % of the detections hidden{burst}, '
+               f'{len(seeds)} draw(s) (miss seeds {seeds[0]}-{seeds[-1]})',
+               'where to search at a frame: the first step of the forecast from the frame '
+               'before (mean distance to the truth; share of truths in its regions)',
+               f'{"frames since the last detection":34s}'
+               + ''.join(f'{s:>8d}' for s in range(1, self.largest + 1))]
+        for name, values in self.table().items():
+            cells = ''.join(f'{v:8d}' if name == 'frames' else f'{v:8.3f}'
+                            for v in values.tolist())
+            out.append(f'{name:34s}{cells}')
+        return out
+
+    def csv_text(self) -> str:
+        """The table as CSV: one row per frames-since value, a column per row name."""
+        table = self.table()
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator='\n')
+        writer.writerow(['frames_since_detection', *table])
+        for s in range(self.largest):
+            writer.writerow([s + 1, *(repr(float(v)) if name != 'frames' else int(v)
+                                      for name, v in ((n, table[n][s]) for n in table))])
+        return buffer.getvalue()
+
+    def write_csv(self, path: str | Path) -> None:
+        """:meth:`csv_text`, written atomically."""
+        atomic_write_text(Path(path), self.csv_text())
+
+
+def bridging_report(path: str | Path, *, model_dir: str | Path | None = None,
+                    misses: str = '0.2:3', draws: int = 5, largest: int = 6) -> BridgingReport:
+    """The search errors of the learned model (self-scored) and the Kalman filter, both
+    coasting, on the tracks under ``path`` (annotations or a synthetic dataset) with
+    detections hidden as ``misses`` says (``RATE[:MEAN_BURST]``), for miss seeds ``0 ..
+    draws - 1``; every track on one camera, as one bag replayed through the node.
+
+    Raises:
+        UavPredictError: On a bad ``misses``, ``draws`` or ``largest``, or a model that
+            cannot be loaded.
+    """
+    if draws < 1 or largest < 1:
+        msg = f'draws and largest must be at least 1, got {draws} and {largest}'
+        raise UavPredictError(msg)
+    hidden = [Misses.parse(misses, seed=seed) for seed in range(draws)]
+    tracks, source = load_tracks(path)
+    model = OnlinePredictor.load(model_dir)
+    if not model.uses_model:
+        msg = f'no learned model to score: {model.description}'
+        raise UavPredictError(msg)
+    factories = {MODEL: lambda: OnlinePredictor(model.tracker.model, model.tracker.fallback),
+                 FILTER: lambda: OnlinePredictor(None, model.tracker.fallback)}
+    return BridgingReport(source, hidden, [search_errors(tracks, h, factories)
+                                           for h in hidden], largest)

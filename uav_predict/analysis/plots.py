@@ -31,6 +31,7 @@ from uav_predict.analysis.trajectory_stats import (
 )
 
 if TYPE_CHECKING:
+    from uav_predict.analysis.bridging import BridgingReport
     from uav_predict.analysis.diversity import TrackSet
 
 MAX_DRAWN_TRACKS = 300
@@ -244,4 +245,48 @@ def plot_persistence(results: Sequence[PersistenceReport], path: str | Path) -> 
                     'relative to it')
     right.legend(fontsize=8)
     right.grid(alpha=0.3, axis='y')
+    _save(figure, Path(path))
+
+
+#: The colour of each row of a bridging report's figure (the held last detection: gray).
+BRIDGING_COLOURS = {'rnn_mdn': 'tab:red', 'kalman_cv': 'tab:blue'}
+
+
+def draw_search_errors(ax: Axes, report: BridgingReport,
+                       labels: dict[str, str] | None = None) -> None:
+    """The mean search error by frames since the last detection, a line per predictor and
+    the last detection held (``labels``: display names), the scored frames under the
+    ticks."""
+    table = report.table()
+    since = np.arange(1, report.largest + 1)
+    for name in report.runs[0].error_px:
+        ax.plot(since, table[f'{name} mean px'], 'o-',
+                color=BRIDGING_COLOURS.get(name, 'gray'),
+                label=(labels or {}).get(name, name))
+    ax.set_xticks(since, [f'{s}\n({n})' for s, n in zip(since, table['frames'], strict=True)])
+    ax.set_xlabel(f'frames since the last detection (scored frames, {len(report.runs)} '
+                  'draws)')
+    ax.set_ylabel('search point to truth, mean px')
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def plot_bridging(report: BridgingReport, path: str | Path) -> None:
+    """The search error and the share of truths in the 95 % region by frames since the last
+    detection (:class:`~uav_predict.analysis.bridging.BridgingReport`)."""
+    figure = Figure(figsize=(10.0, 4.2), dpi=110)
+    error_ax, region_ax = figure.subplots(1, 2)
+    draw_search_errors(error_ax, report)
+    table = report.table()
+    since = np.arange(1, report.largest + 1)
+    for name in report.runs[0].inside:
+        region_ax.plot(since, table[f'{name} in 95 %'], 'o-',
+                       color=BRIDGING_COLOURS.get(name, 'gray'), label=name)
+    region_ax.axhline(0.9545, color='black', lw=1.0, ls='--', label='nominal')
+    region_ax.set_xlabel('frames since the last detection')
+    region_ax.set_ylabel("share of truths in the first step's 95 % region")
+    region_ax.grid(alpha=0.3)
+    region_ax.legend(fontsize=8)
+    figure.suptitle(report.lines()[0], fontsize=9)
+    figure.tight_layout()
     _save(figure, Path(path))

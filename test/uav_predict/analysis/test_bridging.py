@@ -68,3 +68,41 @@ def test_the_model_is_scored_on_the_same_frames(kalman):
     assert made.since.size == 39 and np.isfinite(made.error_px['model']).all()
     # (on an exact straight line the model's point is within a pixel of the truth)
     assert (made.error_px['model'][10:] < 1.0).all()
+
+
+def _write_track(path, centres: np.ndarray):
+    """An Anti-UAV txt annotation file of 10x10 px boxes around ``centres [F, 2]``."""
+    path.write_text('\n'.join(f'{x - 5:.3f},{y - 5:.3f},10,10' for x, y in centres) + '\n',
+                    encoding='utf-8')
+    return path
+
+
+def test_the_command_prints_and_writes_the_table_and_figure(uav_predict, tmp_path):
+    import csv
+
+    track = _write_track(tmp_path / 'line.txt', _line(120, (100.0, 200.0)))
+    table, png = tmp_path / 'bridging.csv', tmp_path / 'bridging.png'
+    result = uav_predict('bridging', str(track), '--misses', '0.3:3', '--draws', '2',
+                         '--largest', '4', '--csv', str(table), '--plot', str(png))
+    assert result.returncode == 0, result.stderr
+    assert '30 % of the detections hidden in bursts of mean 3 frames, 2 draw(s)' in result.stdout
+    rows = list(csv.DictReader(table.open(encoding='utf-8')))
+    assert [r['frames_since_detection'] for r in rows] == ['1', '2', '3', '4']
+    step = float(np.linalg.norm(STEP_PX))
+    for r in rows:  # the held detection is off by exactly the steps since it
+        assert float(r['last detection mean px']) == pytest.approx(
+            int(r['frames_since_detection']) * step)
+        assert float(r['rnn_mdn mean px']) < float(r['last detection mean px'])
+    assert sum(int(r['frames']) for r in rows) > 150
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_the_command_refuses_bad_input_in_one_line(uav_predict, one_line, tmp_path):
+    track = _write_track(tmp_path / 'line.txt', _line(40, (100.0, 200.0)))
+    assert 'misses' in one_line(uav_predict('bridging', str(track), '--misses', '2'),
+                                'bridging')
+    assert 'draws' in one_line(uav_predict('bridging', str(track), '--draws', '0'), 'bridging')
+    assert 'nowhere' in one_line(uav_predict('bridging', str(tmp_path / 'nowhere')),
+                                 'bridging')
+    assert '--plot' in one_line(uav_predict('bridging', str(track), '--plot',
+                                            str(track / 'x.png')), 'bridging')
