@@ -7,6 +7,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 UavPredict = Callable[..., subprocess.CompletedProcess[str]]
@@ -36,6 +37,19 @@ def one_line_error(result: subprocess.CompletedProcess[str], command: str) -> st
 def one_line() -> Callable[[subprocess.CompletedProcess[str], str], str]:
     """:func:`one_line_error`, as a fixture (test modules here are not importable)."""
     return one_line_error
+
+
+def write_track(path: Path, centres: np.ndarray) -> Path:
+    """An Anti-UAV txt annotation file of 10x10 px boxes around ``centres [F, 2]``."""
+    lines = [f'{x - 5:.3f},{y - 5:.3f},10,10' for x, y in centres]
+    path.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    return path
+
+
+@pytest.fixture(name='write_track', scope='session')
+def write_track_fixture() -> Callable[[Path, np.ndarray], Path]:
+    """:func:`write_track`, as a fixture."""
+    return write_track
 
 
 @pytest.fixture(scope='session')

@@ -70,17 +70,10 @@ def test_the_model_is_scored_on_the_same_frames(kalman):
     assert (made.error_px['model'][10:] < 1.0).all()
 
 
-def _write_track(path, centres: np.ndarray):
-    """An Anti-UAV txt annotation file of 10x10 px boxes around ``centres [F, 2]``."""
-    path.write_text('\n'.join(f'{x - 5:.3f},{y - 5:.3f},10,10' for x, y in centres) + '\n',
-                    encoding='utf-8')
-    return path
-
-
-def test_the_command_prints_and_writes_the_table_and_figure(uav_predict, tmp_path):
+def test_the_command_prints_and_writes_the_table_and_figure(uav_predict, write_track, tmp_path):
     import csv
 
-    track = _write_track(tmp_path / 'line.txt', _line(120, (100.0, 200.0)))
+    track = write_track(tmp_path / 'line.txt', _line(120, (100.0, 200.0)))
     table, png = tmp_path / 'bridging.csv', tmp_path / 'bridging.png'
     result = uav_predict('bridging', str(track), '--misses', '0.3:3', '--draws', '2',
                          '--largest', '4', '--csv', str(table), '--plot', str(png))
@@ -97,8 +90,9 @@ def test_the_command_prints_and_writes_the_table_and_figure(uav_predict, tmp_pat
     assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
-def test_the_command_refuses_bad_input_in_one_line(uav_predict, one_line, tmp_path):
-    track = _write_track(tmp_path / 'line.txt', _line(40, (100.0, 200.0)))
+def test_the_command_refuses_bad_input_in_one_line(uav_predict, one_line, write_track,
+                                                    tmp_path):
+    track = write_track(tmp_path / 'line.txt', _line(40, (100.0, 200.0)))
     assert 'misses' in one_line(uav_predict('bridging', str(track), '--misses', '2'),
                                 'bridging')
     assert 'draws' in one_line(uav_predict('bridging', str(track), '--draws', '0'), 'bridging')
