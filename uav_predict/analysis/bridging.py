@@ -69,16 +69,6 @@ class SearchErrors:
     error_px: Mapping[str, np.ndarray]
     inside: Mapping[str, np.ndarray]
 
-    def by_since(self, largest: int) -> dict[str, np.ndarray]:
-        """Name -> ``[largest]`` mean error of the frames ``1 .. largest`` frames after the
-        last detection (NaN where none), and ``'frames'`` -> how many were scored."""
-        bins = np.arange(1, largest + 1)
-        rows = {name: np.array([errors[self.since == s].mean() if (self.since == s).any()
-                                else np.nan for s in bins])
-                for name, errors in self.error_px.items()}
-        rows['frames'] = np.array([(self.since == s).sum() for s in bins])
-        return rows
-
 
 def search_errors(tracks: Sequence[Any], hides: Hides,
                   predictors: Mapping[str, Callable[[], OnlinePredictor]],

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_predict.analysis.bridging import LAST_DETECTION, search_errors
+from uav_predict.analysis.bridging import LAST_DETECTION, BridgingReport, search_errors
 from uav_predict.online import OnlinePredictor
 
 STEP_PX = np.array([3.0, -1.0])
@@ -53,9 +53,10 @@ def test_frames_are_scored_by_the_frames_since_the_last_detection(kalman):
     late = np.arange(made.since.size) % 39 >= 10
     assert (made.error_px['kalman'][late] < 0.3 * made.error_px[LAST_DETECTION][late]).all()
     assert made.inside['kalman'][late, 1].all()
-    means = made.by_since(4)
-    assert means['frames'].tolist() == [62, 2, 2, 2]
-    assert means[LAST_DETECTION] == pytest.approx(np.arange(1, 5) * step)
+    table = BridgingReport('two lines', [], [made], 4).table()
+    assert table['frames'].tolist() == [62, 2, 2, 2]
+    assert table[f'{LAST_DETECTION} mean px'] == pytest.approx(np.arange(1, 5) * step)
+    assert table['kalman in 95 %'][1:].tolist() == [1.0, 1.0, 1.0]
 
 
 def test_the_model_is_scored_on_the_same_frames(kalman):
