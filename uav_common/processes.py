@@ -43,7 +43,7 @@ def _set_parent_death_signal(signal_number: int) -> bool:
     if not sys.platform.startswith('linux'):
         return False
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
+        libc = _libc()
         result = libc.prctl(PR_SET_PDEATHSIG, signal_number, 0, 0, 0)
     except (OSError, AttributeError) as exc:
         logger.debug('prctl unavailable (%s): polling the parent instead', exc)
@@ -53,6 +53,16 @@ def _set_parent_death_signal(signal_number: int) -> bool:
                      os.strerror(ctypes.get_errno()))
         return False
     return True
+
+
+def _libc() -> ctypes.CDLL:
+    """The C library, by its glibc name first: ``ctypes.util.find_library`` runs
+    ``ldconfig`` in a forked child, a process more in every worker's start (and, for an
+    instant, one with the parent's command line)."""
+    try:
+        return ctypes.CDLL('libc.so.6', use_errno=True)
+    except OSError:
+        return ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
 
 
 def _watch_parent(parent_pid: int) -> None:
