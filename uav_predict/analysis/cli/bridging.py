@@ -18,8 +18,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help='detections hidden: RATE, or RATE:MEAN_BURST for bursts '
                              '(default %(default)s)')
     parser.add_argument('--draws', type=int, default=5,
-                        help='draws of hidden detections, miss seeds 0 .. N-1 '
-                             '(default %(default)s)')
+                        help='draws of hidden detections, miss seeds 0 .. N-1 (default '
+                             '%(default)s; each replays every frame through both predictors, '
+                             'about 2 ms a frame each)')
     parser.add_argument('--largest', type=int, default=6,
                         help='most frames since the last detection reported (default '
                              '%(default)s)')
