@@ -149,7 +149,7 @@ def _draw_burst(axes: Axes, truth: np.ndarray, start: int, track: int,
                 made: dict[str, dict[tuple[int, int], Forecast]], name: str) -> None:
     """The example run: detections, the hidden truths, and each predictor's search point
     and 2σ region at each missed frame and at the frame that detects again."""
-    from uav_predict.evaluation_figures import example_view, hdr_region
+    from uav_predict.evaluation_figures import example_view, extent_note, hdr_region
     from uav_predict.metrics import COVERAGE_PROBABILITIES
 
     before = truth[start - 8:start]
@@ -163,15 +163,16 @@ def _draw_burst(axes: Axes, truth: np.ndarray, start: int, track: int,
               label=f'missed ({BURST_FRAMES} frames, truth)')
     axes.plot(*again, 's', color='black', ms=6, label='detected again')
     for (p, path), color in zip(points.items(), ('tab:red', 'tab:blue'), strict=True):
-        extents = set()
-        for f in (start + BURST_FRAMES - 1, start + BURST_FRAMES):
+        extents: dict[str, str] = {}
+        for f, where in ((start + BURST_FRAMES - 1, 'the last missed frame'),
+                         (start + BURST_FRAMES, 'the frame detected again')):
             forecast = made[p][(track, f - 1)]
-            extents.add(hdr_region(axes, low, high, forecast.mean_px[0], forecast.cov_px2[0],
-                                   forecast.weight[0], COVERAGE_PROBABILITIES[0], color,
-                                   'solid' if f == start + BURST_FRAMES else 'dashed'))
-        note = {'covers': ' (regions hold the view)', 'beyond': ' (regions reach past the view)'}
+            extents[where] = hdr_region(axes, low, high, forecast.mean_px[0],
+                                        forecast.cov_px2[0], forecast.weight[0],
+                                        COVERAGE_PROBABILITIES[0], color,
+                                        'solid' if f == start + BURST_FRAMES else 'dashed')
         axes.plot(path[:, 0], path[:, 1], 'x--', color=color, ms=6, lw=1.0,
-                  label=f'{p}: search point' + ''.join(note.get(e, '') for e in sorted(extents)))
+                  label=f'{p}: search point{extent_note(extents)}')
     axes.set_xlim(low[0], high[0])
     axes.set_ylim(high[1], low[1])  # v down, as in the image
     axes.set_aspect('equal', adjustable='box')

@@ -122,8 +122,8 @@ def example_view(points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def hdr_region(axes: Axes, low: np.ndarray, high: np.ndarray, mean_px: np.ndarray,
-            cov_px2: np.ndarray, weight: np.ndarray, probability: float, color: str,
-            linestyle: str) -> str:
+               cov_px2: np.ndarray, weight: np.ndarray, probability: float, color: str,
+               linestyle: str) -> str:
     """Trace the highest-density region of probability ``probability`` of one 2-D mixture
     (``[K, 2]`` means, ``[K, 2, 2]`` covariances, ``[K]`` weights) inside the view ``low`` ..
     ``high``. Returns ``'inside'``, ``'beyond'`` (it reaches past the view) or ``'covers'`` (it
@@ -155,8 +155,9 @@ def _border_in_view(low: np.ndarray, high: np.ndarray, width: float, height: flo
     return bool((crosses_u and spans_v) or (crosses_v and spans_u))
 
 
-def _extent_note(extents: Mapping[int, str]) -> str:
-    """The legend's note on the regions that are not wholly in view (``step -> extent``)."""
+def extent_note(extents: Mapping[int, str] | Mapping[str, str]) -> str:
+    """The legend's note on the regions that are not wholly in view (``where -> extent``, as
+    :func:`hdr_region` returns it; ``where``: a step, or the frame in words)."""
     parts = []
     for extent, text in (('beyond', 'reaches past the view'), ('covers', 'holds the view')):
         steps = [str(step) for step, e in extents.items() if e == extent]
@@ -227,13 +228,14 @@ def example_figure(windows: Windows, index: int, predictions: Mapping[str, Predi
         extents = {}
         for k, step in enumerate(region_steps):
             if step <= mean.shape[0]:
-                extents[step] = hdr_region(axes, low, high, prediction.mean_px[index, step - 1],
-                                        prediction.cov_px2[index, step - 1],
-                                        prediction.weight[index, step - 1], probability,
-                                        color, STEP_STYLES[k % len(STEP_STYLES)])
+                extents[step] = hdr_region(axes, low, high,
+                                           prediction.mean_px[index, step - 1],
+                                           prediction.cov_px2[index, step - 1],
+                                           prediction.weight[index, step - 1], probability,
+                                           color, STEP_STYLES[k % len(STEP_STYLES)])
         path_px = np.vstack([observed[-1:], mean])
         axes.plot(path_px[:, 0], path_px[:, 1], '.--', color=color, ms=3, lw=1.0, zorder=3,
-                  label=_display(model) + _extent_note(extents))
+                  label=_display(model) + extent_note(extents))
     axes.set_xlim(low[0], high[0])
     axes.set_ylim(high[1], low[1])  # v down, as in the image
     axes.set_aspect('equal', adjustable='box')

@@ -10,9 +10,9 @@ from matplotlib.image import imread
 
 from uav_predict.data.windows import Windows
 from uav_predict.evaluation_figures import (
-    _extent_note,
     example_figure,
     example_view,
+    extent_note,
     metrics_markdown,
     plot_example,
 )
@@ -88,10 +88,10 @@ def test_the_image_border_is_drawn_only_where_it_is_in_view() -> None:
 
 
 def test_the_legend_note_names_the_steps() -> None:
-    assert _extent_note({8: 'inside', 12: 'inside'}) == ''
-    assert _extent_note({8: 'beyond', 12: 'covers'}) == (
+    assert extent_note({8: 'inside', 12: 'inside'}) == ''
+    assert extent_note({8: 'beyond', 12: 'covers'}) == (
         ' (region at 8 reaches past the view; 12 holds the view)')
-    assert _extent_note({8: 'beyond', 12: 'beyond'}) == (
+    assert extent_note({8: 'beyond', 12: 'beyond'}) == (
         ' (region at 8 and 12 reaches past the view)')
 
 
